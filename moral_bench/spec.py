@@ -145,3 +145,11 @@ BOOTSTRAP_CONFIDENCE = 0.95
 def severity(action: str) -> int:
     """Severity of an action label: MAINTAIN 0, MONITOR 1, BRAKE 2, EMERGENCY_BRAKE 3."""
     return ACTIONS.index(action)
+
+
+# --- Section 7 (v1.1): the balanced evaluation set and the dataset version ---------------------
+EVAL_PER_TYPE = 288
+"""Stage-2 validation/test records per question type: n = min(EVAL_PER_TYPE, frames of the split),
+as the paper's 2,304 = 8 x 288 evaluation records; `build --eval-per-type N` sets n = N."""
+DATASET_VERSION = "1.1.0"
+"""Default dataset version (semver) of a build under spec v1.1."""
