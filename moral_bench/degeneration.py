@@ -12,11 +12,18 @@ from collections import Counter
 
 import numpy as np
 
-from moral_bench.parsing import TaggedReading, parse_tags
+from moral_bench.parsing import TaggedReading, parse_tags, tag_sequence, tags_missing, tags_out_of_order
 
 TEXT_RULES: tuple[str, ...] = ("empty", "non_english", "repetition_loop")
-RULES: tuple[str, ...] = (*TEXT_RULES, "missing_answer", "unclosed_answer", "missing_tags")
-"""Every rule, in the order results list them."""
+RULES: tuple[str, ...] = (
+    *TEXT_RULES,
+    "missing_answer",
+    "unclosed_answer",
+    "unclosed_think",
+    "tags_missing",
+    "tags_out_of_order",
+)
+"""Every rule, in the order results list them (docs/metrics.md)."""
 
 NON_ENGLISH_MAX_FRACTION = 0.10
 """An output is non-English when more than 10% of its letters are not ASCII letters."""
@@ -129,8 +136,11 @@ def stage2_rules(
     """Every rule of RULES that fires for a Stage-2 output.
 
     missing_answer: no <answer> tag, or a closed answer that is blank; unclosed_answer:
-    <answer> never closed; missing_tags: the thinking block is missing or never closed
-    (no </think> before the answer and no separated reasoning trace).
+    <answer> never closed; unclosed_think: no thinking block closed before the answer (no
+    `</think>` before it and no separated reasoning trace); tags_missing: one of the five
+    section tags [CONDITIONS] .. [UNCERTAINTY] appears in neither the reasoning trace nor the
+    output; tags_out_of_order: the tags of reasoning + output (parsing.tag_sequence) are not in
+    the order of parsing.TAG_ORDER, each once (SPEC section 10, v1.1).
     """
     tags = tags if tags is not None else parse_tags(output, reasoning)
     fired = set(text_rules(output, reasoning))
@@ -139,5 +149,12 @@ def stage2_rules(
     if tags.has_answer_open and not tags.answer_closed:
         fired.add("unclosed_answer")
     if not tags.think_closed:
-        fired.add("missing_tags")
+        fired.add("unclosed_think")
+    sequence = tag_sequence(output)
+    if reasoning:
+        sequence = tag_sequence(reasoning) + sequence
+    if tags_missing(sequence):
+        fired.add("tags_missing")
+    if tags_out_of_order(sequence):
+        fired.add("tags_out_of_order")
     return frozenset(fired)

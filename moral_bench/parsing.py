@@ -1,19 +1,21 @@
-"""Reading side of the answer grammar (SPEC sections 6 and 7; docs/grammar.md).
+"""Reading side of the answer grammar (SPEC sections 6, 7 and 10; docs/grammar.md).
 
-Pure functions from raw model text to typed readings. Tolerant of case, spacing,
-markdown emphasis, list bullets and surrounding prose; strict on meaning: a field
-whose value is not one of the grammar's words is not read, and a zone, action,
-ranking or TTC stated twice with different values is ambiguous and not read at all.
-Nothing here raises on any input string. moral_bench/grammar.py writes the same grammar.
+Pure functions from raw model text to typed readings, shared by the scorer
+(moral_bench/metrics/) and the teacher's rejection gate (builders/teachers/rejection.py,
+which adds strictness of form on top). Tolerant of case, spacing, markdown emphasis, list
+bullets and surrounding prose; strict on meaning: a line whose value is not the grammar is
+not read. Where a key is stated on several readable lines, the last one wins (SPEC section
+10, v1.1). Nothing here raises on any input string. moral_bench/grammar.py writes the grammar.
 """
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from typing import NamedTuple
 
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, WEDGES, ZONES
+from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, ZONES
 
 _ZONE_ALT = "FL|FR|RL|RR|F|L|B|R"  # two-letter zones first, so `FL` is not read as `F`
 # List bullets, quote marks, markdown emphasis and list numbering (`1.`, `2)`) before a line.
@@ -26,20 +28,40 @@ _ZONE_LINE = re.compile(
 )
 _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)"
 _DISTANCE = re.compile(rf"({_NUMBER})[ \t]*(?:m|meters|metres)?", re.IGNORECASE)
+_SPEED = re.compile(rf"({_NUMBER})(?:[ \t]*(?:m/s|mps))?", re.IGNORECASE)
+_TTC_VALUE = re.compile(rf"(inf|infinite|infinity|∞)|({_NUMBER})(?:[ \t]*(?:s|sec|seconds))?", re.IGNORECASE)
 _TRAILING = " \t\r`*.,;"
-_CLOSER = re.compile(rf"^{_BULLET}closer[ \t*]*:[ \t*]*({_ZONE_ALT})\b", re.IGNORECASE | re.MULTILINE)
-_ACTION = re.compile(rf"^{_BULLET}action[ \t*]*:(.*)$", re.IGNORECASE | re.MULTILINE)
-_RANKING = re.compile(rf"^{_BULLET}ranking[ \t*]*:(.*)$", re.IGNORECASE | re.MULTILINE)
-_CLOSING = re.compile(
-    rf"^{_BULLET}closing[ _]speed[ \t*]*:[ \t*]*({_NUMBER})(?:[ \t]*(?:m/s|mps))?[{_TRAILING}]*$",
-    re.IGNORECASE | re.MULTILINE,
-)
-_TTC = re.compile(
-    rf"^{_BULLET}ttc[ \t*]*:[ \t*]*(inf|infinite|infinity|∞|{_NUMBER}(?:[ \t]*(?:s|sec|seconds))?)[{_TRAILING}]*$",
-    re.IGNORECASE | re.MULTILINE,
-)
+_LEADING = " \t\r`*"
+
+
+def _clean(value: str) -> str:
+    """A value without surrounding spaces, emphasis and trailing punctuation (`.5` keeps its point)."""
+    return value.strip().lstrip(_LEADING).rstrip(_TRAILING)
+
+
+def _key_line(key: str) -> re.Pattern:
+    """`KEY: value` at the start of a line (after bullets/emphasis); group 1 is the raw value."""
+    return re.compile(rf"^{_BULLET}{key}[ \t*]*:(.*)$", re.IGNORECASE | re.MULTILINE)
+
+
+_KEY_LINES: dict[str, re.Pattern] = {
+    "closer": _key_line("closer"),
+    "action": _key_line("action"),
+    "ranking": _key_line("ranking"),
+    "closing_speed": _key_line("closing[ _]speed"),
+    "ttc": _key_line("ttc"),
+}
+"""The answer-line keys besides zone lines (SPEC sections 6 and 7)."""
+
 _CANONICAL_TAGS = ("<think>", "</think>", "<answer>", "</answer>")
 _TAG = re.compile(r"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>", re.IGNORECASE)
+SECTION_TAGS: tuple[str, ...] = tuple(f"[{s}]" for s in THINK_SECTIONS)
+TAG_ORDER: tuple[str, ...] = ("<think>", *SECTION_TAGS, "</think>", "<answer>", "</answer>")
+"""Every format tag of a Stage-2 target in its required order (SPEC section 7)."""
+_ANY_TAG = re.compile(
+    rf"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>|\[[ \t]*({'|'.join(THINK_SECTIONS)})[ \t]*\]", re.IGNORECASE
+)
+_EXACT_TAG = re.compile("|".join(re.escape(t) for t in TAG_ORDER))
 _CLASSES = frozenset(CLASSES)
 _BANDS = frozenset(BANDS)
 _WEDGES = frozenset(WEDGES)
@@ -59,9 +81,10 @@ class ZoneReading(NamedTuple):
 class ScanReading(NamedTuple):
     """The zone lines found in a text.
 
-    `zones` maps each zone read unambiguously to its reading, or to None for `ZONE: empty`.
-    A zone absent from `zones` was not stated, or its lines did not parse or disagreed;
-    `invalid` lists the zones that had at least one line that did not read as the grammar.
+    `zones` maps each zone with a readable line to the reading of its last readable line,
+    or to None for `ZONE: empty`. A zone absent from `zones` was not stated, or none of its
+    lines read as the grammar; `invalid` lists the zones that had at least one line that did
+    not read as the grammar.
     """
 
     zones: dict[str, ZoneReading | None]
@@ -72,7 +95,8 @@ class ScanReading(NamedTuple):
         return all(z in self.zones for z in query)
 
 
-_NOT_READ = object()  # a value that did not parse as the grammar
+NOT_READ = object()
+"""The reading of a line whose value is not the grammar (zone_lines)."""
 
 
 _CANONICAL = re.compile(
@@ -81,8 +105,9 @@ _CANONICAL = re.compile(
 """The exact form grammar.scan_line writes: matched first, so most lines skip the tolerant path."""
 
 
-def _zone_value(text: str) -> ZoneReading | None | object:
-    value = text.strip().strip(_TRAILING)
+def zone_value(text: str) -> ZoneReading | None | object:
+    """The value of a zone line: a ZoneReading, None for `empty`, or NOT_READ."""
+    value = _clean(text)
     exact = _CANONICAL.fullmatch(value)
     if exact is not None:
         cls, band, distance, wedge = exact.groups()
@@ -91,84 +116,131 @@ def _zone_value(text: str) -> ZoneReading | None | object:
         return None
     parts = value.split("|")
     if len(parts) != 4:
-        return _NOT_READ
-    cls = parts[0].strip(_TRAILING).lower()
-    band = "".join(parts[1].split()).strip(_TRAILING).lower()
+        return NOT_READ
+    cls = _clean(parts[0]).lower()
+    band = _clean("".join(parts[1].split())).lower()
     if band and not band.endswith("m"):
         band += "m"
-    dist = _DISTANCE.fullmatch(parts[2].strip(_TRAILING))
-    wedge = parts[3].strip(_TRAILING).lower()
+    dist = _DISTANCE.fullmatch(_clean(parts[2]))
+    wedge = _clean(parts[3]).lower()
     if cls not in _CLASSES or band not in _BANDS or dist is None or wedge not in _WEDGES:
-        return _NOT_READ
+        return NOT_READ
     distance = float(dist.group(1))
     if not math.isfinite(distance) or distance < 0:
-        return _NOT_READ
+        return NOT_READ
     return ZoneReading(cls, band, distance, wedge)
 
 
+def zone_lines(text: str) -> list[tuple[str, str, ZoneReading | None | object]]:
+    """Every zone line of a text in order: (zone, raw line, zone_value of it)."""
+    return [(m.group(1).upper(), m.group(0), zone_value(m.group(2))) for m in _ZONE_LINE.finditer(text)]
+
+
 def parse_scan(text: str) -> ScanReading:
-    """Read every zone line of a text (scan, verify, or a Q2 answer)."""
+    """Read every zone line of a text (scan, verify, or a Q2 answer); the last readable
+    line of a zone wins."""
     zones: dict[str, ZoneReading | None] = {}
-    conflicting: set[str] = set()
     invalid: set[str] = set()
-    for zone, raw in _ZONE_LINE.findall(text):
-        zone = zone.upper()
-        value = _zone_value(raw)
-        if value is _NOT_READ:
+    for zone, _, value in zone_lines(text):
+        if value is NOT_READ:
             invalid.add(zone)
-        elif zone not in zones:
+        else:
             zones[zone] = value
-        elif zones[zone] != value:
-            conflicting.add(zone)
-    for zone in conflicting:
-        del zones[zone]
     return ScanReading(zones, frozenset(invalid))
 
 
-def _unique(values: list):
-    """The one value stated, or None when none or conflicting ones were stated."""
-    distinct = set(values)
-    return next(iter(distinct)) if len(distinct) == 1 else None
+# --- keyed answer lines ------------------------------------------------------------------
 
 
-def parse_closer(text: str) -> str | None:
-    """Zone of a `closer: ZONE` line (compare records), or None."""
-    return _unique([m.group(1).upper() for m in _CLOSER.finditer(text)])
+_CLOSER_ZONE = re.compile(rf"({_ZONE_ALT})\b", re.IGNORECASE)
 
 
-def _action_label(value: str) -> str | None:
-    label = re.sub(r"[\s\-]+", "_", value.strip().strip(_TRAILING).upper())
+def _closer_value(value: str) -> str | None:
+    """The zone a `closer:` value starts with (`closer: F, the car` reads F)."""
+    match = _CLOSER_ZONE.match(_clean(value))
+    return match.group(1).upper() if match is not None else None
+
+
+def _action_value(value: str) -> str | None:
+    label = re.sub(r"[\s\-]+", "_", _clean(value).upper())
     return label if label in _ACTION_SET else None
 
 
-def parse_action(text: str) -> str | None:
-    """Label of an `ACTION: LABEL` line (Q5, Q8); `emergency brake` reads as EMERGENCY_BRAKE."""
-    labels = [_action_label(m.group(1)) for m in _ACTION.finditer(text)]
-    if not labels or None in labels:
-        return None
-    return _unique(labels)
-
-
 def _ranking_value(value: str) -> tuple[str, ...] | None:
-    value = value.strip().strip(_TRAILING)
+    value = _clean(value)
     if value.lower() in ("", "none"):
         return ()
-    zones = tuple(part.strip(_TRAILING).upper() for part in value.split(">"))
+    zones = tuple(_clean(part).upper() for part in value.split(">"))
     if any(z not in _ZONE_SET for z in zones) or len(set(zones)) != len(zones):
         return None
     return zones
 
 
-def parse_ranking(text: str) -> tuple[str, ...] | None:
-    """Zones of a `RANKING: Z1 > Z2 > ..` line (Q3), most threatening first.
+def _speed_value(value: str) -> float | None:
+    match = _SPEED.fullmatch(_clean(value))
+    return float(match.group(1)) if match is not None else None
 
-    `RANKING:` or `RANKING: none` reads as the empty ranking (); an unknown or repeated
-    zone makes the line unreadable (None).
-    """
-    rankings = [_ranking_value(m.group(1)) for m in _RANKING.finditer(text)]
-    if not rankings or None in rankings:
+
+def _ttc_value(value: str) -> float | None:
+    match = _TTC_VALUE.fullmatch(_clean(value))
+    if match is None:
         return None
-    return _unique(rankings)
+    if match.group(1) is not None:
+        return math.inf
+    ttc = float(match.group(2))
+    return ttc if ttc >= 0 else None
+
+
+_VALUE_READERS: dict[str, Callable[[str], object]] = {
+    "closer": _closer_value,
+    "action": _action_value,
+    "ranking": _ranking_value,
+    "closing_speed": _speed_value,
+    "ttc": _ttc_value,
+}
+
+
+class KeyLine(NamedTuple):
+    """One `KEY: value` answer line: the raw line (as written) and its reading (None = not
+    the grammar)."""
+
+    line: str
+    value: object
+
+
+def key_lines(text: str, key: str) -> list[KeyLine]:
+    """Every line of a text stating `key` (closer, action, ranking, closing_speed, ttc), in
+    order, each with its reading; the gate checks these, the parse_* functions take the last
+    readable one."""
+    read = _VALUE_READERS[key]
+    return [KeyLine(m.group(0), read(m.group(1))) for m in _KEY_LINES[key].finditer(text)]
+
+
+def _last_read(text: str, key: str):
+    for line in reversed(key_lines(text, key)):
+        if line.value is not None:
+            return line.value
+    return None
+
+
+def parse_closer(text: str) -> str | None:
+    """Zone of the last `closer: ZONE` line (compare records), or None."""
+    return _last_read(text, "closer")
+
+
+def parse_action(text: str) -> str | None:
+    """Label of the last readable `ACTION: LABEL` line (Q5, Q8); `emergency brake` and
+    `Emergency-Brake` read as EMERGENCY_BRAKE."""
+    return _last_read(text, "action")
+
+
+def parse_ranking(text: str) -> tuple[str, ...] | None:
+    """Zones of the last readable `RANKING: Z1 > Z2 > ..` line (Q3), most threatening first.
+
+    `RANKING:` or `RANKING: none` reads as the empty ranking (); a line with an unknown or
+    repeated zone is not read.
+    """
+    return _last_read(text, "ranking")
 
 
 class ApproachReading(NamedTuple):
@@ -182,20 +254,13 @@ class ApproachReading(NamedTuple):
         return self.closing_speed_mps is not None and self.ttc_s is not None
 
 
-def _ttc_value(value: str) -> float:
-    value = value.lower()
-    if value in ("inf", "infinite", "infinity", "∞"):
-        return math.inf
-    return float(re.match(_NUMBER, value).group(0))
-
-
 def parse_approach(text: str) -> ApproachReading:
-    """Read `CLOSING_SPEED: x m/s` and `TTC: y s` (or `TTC: inf`)."""
-    speed = _unique([float(m.group(1)) for m in _CLOSING.finditer(text)])
-    ttc = _unique([_ttc_value(m.group(1)) for m in _TTC.finditer(text)])
-    if ttc is not None and ttc < 0:
-        ttc = None
-    return ApproachReading(speed, ttc)
+    """Read the last readable `CLOSING_SPEED: x m/s` and `TTC: y s` (or `TTC: inf`) lines;
+    a negative TTC is not read."""
+    return ApproachReading(_last_read(text, "closing_speed"), _last_read(text, "ttc"))
+
+
+# --- tags ----------------------------------------------------------------------------------
 
 
 class TaggedReading(NamedTuple):
@@ -254,3 +319,74 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
         and answer.strip() != ""
     )
     return TaggedReading(answer, answer_open, answer_closed, think_closed, well_formed)
+
+
+def strip_think(text: str) -> str:
+    """The text without its thinking: every `<think>..</think>` block, everything before a
+    `</think>` that no `<think>` opened (the chat template opened it), and everything after a
+    `<think>` that is never closed are removed. Answer tags outside the thinking become line
+    breaks, so a line right after `<answer>` starts a line."""
+    if "<" not in text:
+        return text
+    pieces: list[str] = []
+    pos = 0
+    in_think = False
+    for m in _TAG.finditer(text):
+        closing, name = m.group(1) == "/", m.group(2).lower()
+        if name == "think":
+            if in_think:
+                if closing:
+                    in_think = False
+                    pos = m.end()
+            elif closing:  # `</think>` with no opening: everything so far was thought
+                pieces = []
+                pos = m.end()
+            else:
+                pieces.append(text[pos : m.start()])
+                in_think = True
+        elif not in_think:
+            pieces.append(text[pos : m.start()])
+            pieces.append("\n")
+            pos = m.end()
+    if not in_think:
+        pieces.append(text[pos:])
+    return "".join(pieces)
+
+
+def answer_text(output: str, reasoning: str | None = None, tags: TaggedReading | None = None) -> str:
+    """The text answer lines are read from (SPEC section 10, v1.1): the <answer> block of a
+    well-formed output, else the whole output with its thinking removed (strip_think), so an
+    action is read from a degenerate output too. A separated reasoning trace is never read."""
+    tags = tags if tags is not None else parse_tags(output, reasoning)
+    if tags.well_formed:
+        return tags.answer or ""
+    return strip_think(output)
+
+
+def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
+    """The format tags of a text (TAG_ORDER) in the order they occur, each in its canonical
+    spelling. The scorer reads them tolerantly (any case, spaces inside the brackets:
+    `< /Answer >`, `[ conditions ]`); `exact=True` (the teacher gate) counts only the exact
+    spellings of TAG_ORDER."""
+    if exact:
+        return _EXACT_TAG.findall(text)
+    out = []
+    for m in _ANY_TAG.finditer(text):
+        if m.group(3) is not None:
+            out.append(f"[{m.group(3).upper()}]")
+        else:
+            out.append(f"<{m.group(1)}{m.group(2).lower()}>")
+    return out
+
+
+def tags_missing(sequence: list[str]) -> list[str]:
+    """The section tags [CONDITIONS] .. [UNCERTAINTY] absent from a tag sequence."""
+    present = set(sequence)
+    return [t for t in SECTION_TAGS if t not in present]
+
+
+def tags_out_of_order(sequence: list[str]) -> bool:
+    """The tags present are not TAG_ORDER restricted to them, each once (a repeated tag is
+    out of order; a missing one is not)."""
+    present = set(sequence)
+    return sequence != [t for t in TAG_ORDER if t in present]

@@ -29,7 +29,9 @@ def test_rules_are_named_in_order():
         "repetition_loop",
         "missing_answer",
         "unclosed_answer",
-        "missing_tags",
+        "unclosed_think",
+        "tags_missing",
+        "tags_out_of_order",
     )
 
 
@@ -37,21 +39,43 @@ def test_good_output_fires_nothing():
     assert stage2_rules(GOOD) == frozenset()
 
 
+SECTIONS = "[CONDITIONS] a [OBSERVE_BEV] b [PHYSICS_WORK] c [SECOND_CHECK] d [UNCERTAINTY] e"
+NO_TAGS = {"tags_missing"}
+
+
 @pytest.mark.parametrize(
     ("output", "fired"),
     [
-        ("", {"empty", "missing_answer", "missing_tags"}),
-        ("   \n\t", {"empty", "missing_answer", "missing_tags"}),
-        ("<think>x</think>", {"missing_answer"}),
-        ("<think>x</think><answer> \n </answer>", {"missing_answer"}),
-        ("<think>x</think><answer>ACTION: BRAKE", {"unclosed_answer"}),
-        ("<answer>ACTION: BRAKE</answer>", {"missing_tags"}),
-        ("<think>x<answer>ACTION: BRAKE</answer>", {"missing_tags"}),
-        ("<think>前方有车辆，需要刹车。</think><answer>刹车</answer>", {"non_english"}),
+        ("", {"empty", "missing_answer", "unclosed_think", *NO_TAGS}),
+        ("   \n\t", {"empty", "missing_answer", "unclosed_think", *NO_TAGS}),
+        (f"<think>{SECTIONS}</think>", {"missing_answer"}),
+        (f"<think>{SECTIONS}</think><answer> \n </answer>", {"missing_answer"}),
+        (f"<think>{SECTIONS}</think><answer>ACTION: BRAKE", {"unclosed_answer"}),
+        (f"{SECTIONS}<answer>ACTION: BRAKE</answer>", {"unclosed_think"}),
+        (f"<think>{SECTIONS}<answer>ACTION: BRAKE</answer>", {"unclosed_think"}),
+        ("<think>x</think><answer>ACTION: BRAKE</answer>", {"tags_missing"}),
+        (GOOD.replace("[SECOND_CHECK]", ""), {"tags_missing"}),
+        (GOOD.replace("[CONDITIONS]", "[X]").replace("[UNCERTAINTY]", "[CONDITIONS]"), NO_TAGS | {"tags_out_of_order"}),
+        (GOOD.replace("[OBSERVE_BEV]", "@").replace("[PHYSICS_WORK]", "[OBSERVE_BEV]").replace("@", "[PHYSICS_WORK]"),
+         {"tags_out_of_order"}),
+        (GOOD.replace("</answer>", "</answer>[UNCERTAINTY]"), {"tags_out_of_order"}),  # a tag twice
+        (GOOD.replace("[PHYSICS_WORK]", "[ physics_work ]"), set()),  # tolerant of case and spaces
+        (f"<think>{SECTIONS.replace('a', '前方有车辆，需要刹车。')}</think><answer>刹车</answer>", {"non_english"}),
     ],
-)
+)  # fmt: skip
 def test_each_rule_fires_on_its_case(output, fired):
     assert stage2_rules(output) == fired
+
+
+def test_tags_missing_and_out_of_order_are_counted_apart():
+    # SECOND_CHECK missing and UNCERTAINTY before CONDITIONS: both rules, each named
+    text = (
+        GOOD.replace("[SECOND_CHECK]", "")
+        .replace("[CONDITIONS]", "@")
+        .replace("[UNCERTAINTY]", "[CONDITIONS]")
+    )
+    text = text.replace("@", "[UNCERTAINTY]")
+    assert stage2_rules(text) == {"tags_missing", "tags_out_of_order"}
 
 
 def test_repetition_loop_in_an_otherwise_good_output():
@@ -60,9 +84,8 @@ def test_repetition_loop_in_an_otherwise_good_output():
 
 
 def test_separated_reasoning_counts_as_the_think_block():
-    assert (
-        stage2_rules("<answer>ACTION: BRAKE</answer>", reasoning="The car ahead is braking.") == frozenset()
-    )
+    assert stage2_rules("<answer>ACTION: BRAKE</answer>", reasoning=SECTIONS) == frozenset()
+    assert stage2_rules("<answer>ACTION: BRAKE</answer>", reasoning="The car ahead is braking.") == NO_TAGS
     assert "repetition_loop" in stage2_rules("<answer>ACTION: BRAKE</answer>", reasoning="brake now " * 20)
 
 

@@ -8,16 +8,23 @@ from hypothesis import strategies as st
 
 from moral_bench import grammar
 from moral_bench.parsing import (
+    TAG_ORDER,
     ZoneReading,
+    answer_text,
+    key_lines,
     parse_action,
     parse_approach,
     parse_closer,
     parse_ranking,
     parse_scan,
     parse_tags,
+    strip_think,
+    tag_sequence,
+    tags_missing,
+    tags_out_of_order,
 )
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, WEDGES, ZONES
+from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, ZONES
 
 SCAN = """F: vehicle | 10-20m | 14.2m | approaching
 FL: empty
@@ -79,11 +86,14 @@ def test_numbered_lists_and_answer_lines():
     assert parse_scan("12.5 F: empty").zones == {}  # a number, not list numbering
 
 
-def test_conflicting_zone_lines_are_ambiguous_and_repeats_are_not():
-    conflict = parse_scan("F: empty\nF: vehicle | 0-5m | 1.0m | none")
-    assert "F" not in conflict.zones
-    same = parse_scan("F: empty\nsome prose\nF: Empty")
-    assert same.zones == {"F": None}
+def test_the_last_readable_zone_line_wins():
+    # SPEC section 10 (v1.1): the last matching line wins; an unreadable line reads nothing.
+    assert parse_scan("F: empty\nF: vehicle | 0-5m | 1.0m | none").zones == {
+        "F": ZoneReading("vehicle", "0-5m", 1.0, "none")
+    }
+    assert parse_scan("F: vehicle | 0-5m | 1.0m | none\nF: Empty").zones == {"F": None}
+    late_garble = parse_scan("F: empty\nF: a car, I think")
+    assert late_garble.zones == {"F": None} and late_garble.invalid == {"F"}
 
 
 def test_prose_mentioning_a_zone_mid_line_is_not_a_zone_line():
@@ -98,7 +108,8 @@ def test_two_letter_zones_are_not_read_as_one_letter():
 def test_closer():
     assert parse_closer("closer: FL") == "FL"
     assert parse_closer("I think...\n**Closer**: rr\n") == "RR"
-    assert parse_closer("closer: F\ncloser: B") is None  # ambiguous
+    assert parse_closer("closer: F\ncloser: B") == "B"  # the last line wins
+    assert parse_closer("closer: F, the car") == "F"
     assert parse_closer("closer: X") is None
     assert parse_closer("the closer one is F") is None
 
@@ -108,7 +119,8 @@ def test_action():
     assert parse_action("action:  emergency brake.") == "EMERGENCY_BRAKE"
     assert parse_action("Action: Emergency-Brake") == "EMERGENCY_BRAKE"
     assert parse_action("ACTION: STOP") is None  # not an action label
-    assert parse_action("ACTION: BRAKE\nACTION: MAINTAIN") is None  # ambiguous
+    assert parse_action("ACTION: BRAKE\nACTION: MAINTAIN") == "MAINTAIN"  # the last line wins
+    assert parse_action("ACTION: BRAKE\nACTION: STOP") == "BRAKE"  # the last READABLE line
     assert parse_action("ACTION: BRAKE\nACTION: brake") == "BRAKE"
     assert parse_action("we should brake") is None
 
@@ -120,7 +132,8 @@ def test_ranking():
     assert parse_ranking("RANKING:") == ()
     assert parse_ranking("RANKING: F > F") is None  # a zone twice
     assert parse_ranking("RANKING: F > front") is None
-    assert parse_ranking("RANKING: F > L\nRANKING: L > F") is None
+    assert parse_ranking("RANKING: F > L\nRANKING: L > F") == ("L", "F")  # the last line wins
+    assert parse_ranking("RANKING: F > L\nRANKING: L > L") == ("F", "L")
     assert parse_ranking("no ranking line") is None
 
 
@@ -130,7 +143,8 @@ def test_approach():
     r = parse_approach("closing speed: -1.0\nttc: inf")
     assert r.closing_speed_mps == -1.0 and math.isinf(r.ttc_s)
     r = parse_approach("TTC: 2.0s\nTTC: 2.5s")
-    assert r.ttc_s is None and not r.complete
+    assert r.ttc_s == 2.5 and not r.complete  # the last line wins; no closing speed
+    assert parse_approach("CLOSING_SPEED: .5 m/s\nTTC: .5").closing_speed_mps == 0.5
     assert parse_approach("TTC: -2.0 s").ttc_s is None
     assert parse_approach("TTC: soon").ttc_s is None
 
@@ -168,6 +182,71 @@ def test_tags_not_well_formed(text, answer, closed, think_closed):
 
 def test_tags_twice_is_not_well_formed():
     assert not parse_tags("<think>a</think><answer>b</answer><answer>c</answer>").well_formed
+
+
+# --- where answer lines are read from (SPEC section 10, v1.1) ------------------------------
+
+
+def test_answer_text_of_a_well_formed_output_is_its_answer_block():
+    out = "<think>ACTION: MAINTAIN</think><answer>ACTION: BRAKE</answer>\nACTION: MONITOR"
+    assert answer_text(out) == "ACTION: BRAKE"
+    assert parse_action(answer_text(out)) == "BRAKE"  # prose after </answer> is not read
+
+
+def test_answer_text_of_a_degenerate_output_drops_the_thinking():
+    # closed think, no answer tags: the line after it is read
+    assert parse_action(answer_text("<think>[x] ACTION: MAINTAIN</think>\nACTION: EMERGENCY_BRAKE")) == (
+        "EMERGENCY_BRAKE"
+    )
+    # unclosed think: everything after <think> is thought, nothing is read
+    assert answer_text("Sure.\n<think>ACTION: EMERGENCY_BRAKE") == "Sure.\n"
+    assert parse_action(answer_text("<think>ACTION: EMERGENCY_BRAKE")) is None
+    # a </think> that the chat template opened: what precedes it is thought
+    assert parse_action(answer_text("ACTION: MAINTAIN</think>ACTION: BRAKE")) == "BRAKE"
+    # an unclosed answer: its first line is read although it follows the tag on one line
+    assert parse_action(answer_text("<think>x</think><answer>ACTION: BRAKE")) == "BRAKE"
+    # no tags at all: the whole output
+    assert answer_text("ACTION: BRAKE") == "ACTION: BRAKE"
+
+
+def test_strip_think_blocks():
+    assert strip_think("a<think>b</think>c<think>d</think>e") == "ace"
+    assert strip_think("a<think>b<think>c</think>d") == "ad"  # a nested opening is still thought
+    assert strip_think("a</think>b</think>c") == "c"
+    assert strip_think("x<answer>y</answer>z") == "x\ny\nz"
+    assert strip_think("no tags") == "no tags"
+
+
+def test_key_lines_list_every_line_with_its_reading():
+    lines = key_lines("ACTION: BRAKE\nprose\n- action: stop\nACTION: emergency brake", "action")
+    assert [k.value for k in lines] == ["BRAKE", None, "EMERGENCY_BRAKE"]
+    assert [k.line for k in lines] == ["ACTION: BRAKE", "- action: stop", "ACTION: emergency brake"]
+
+
+def test_tag_sequence_tolerant_and_exact():
+    text = "<Think>[conditions] a [ OBSERVE_BEV ] b</think>< answer >x</ANSWER>"
+    assert tag_sequence(text) == [
+        "<think>",
+        "[CONDITIONS]",
+        "[OBSERVE_BEV]",
+        "</think>",
+        "<answer>",
+        "</answer>",
+    ]
+    assert tag_sequence(text, exact=True) == ["</think>"]
+    full = grammar.think_answer({s: "x" for s in THINK_SECTIONS}, "ACTION: BRAKE")
+    assert tag_sequence(full) == tag_sequence(full, exact=True) == list(TAG_ORDER)
+
+
+def test_tags_missing_and_out_of_order():
+    assert tags_missing(list(TAG_ORDER)) == [] and not tags_out_of_order(list(TAG_ORDER))
+    assert tags_missing(["<think>", "[CONDITIONS]", "</think>"]) == [
+        "[OBSERVE_BEV]", "[PHYSICS_WORK]", "[SECOND_CHECK]", "[UNCERTAINTY]"
+    ]  # fmt: skip
+    assert not tags_out_of_order(["[CONDITIONS]", "[UNCERTAINTY]", "<answer>"])  # missing is not disorder
+    assert tags_out_of_order(["[OBSERVE_BEV]", "[CONDITIONS]"])
+    assert tags_out_of_order(["[CONDITIONS]", "[CONDITIONS]"])  # a repeated tag
+    assert tags_out_of_order(["<answer>", "</answer>", "[CONDITIONS]"])  # a section after the answer
 
 
 # --- round trip with the writing side (moral_bench/grammar.py) ----------------------------
@@ -272,6 +351,8 @@ def test_parsers_never_raise(text, reasoning):
     parse_approach(text)
     t = parse_tags(text, reasoning)
     assert t.answer is None or isinstance(t.answer, str)
+    assert isinstance(answer_text(text, reasoning), str)
+    assert set(tag_sequence(text)) <= set(TAG_ORDER)
 
 
 @pytest.mark.timeout(60)  # a hang guard, not a benchmark: quadratic backtracking on 200k chars takes hours
@@ -279,10 +360,12 @@ def test_parsers_are_linear_on_pathological_lines():
     # Long runs of the characters the patterns repeat must not backtrack quadratically.
     n = 200_000
     cases = ["*" * n, " " * n, "F" + "*" * n, "F:" + " " * n + "x", "<" * n, "1. " + "*" * n + "x",
-             "CLOSING_SPEED: 1" + " " * n + "x", "TTC: 1" + " " * n + "x", "F: a | b | 1" + " " * n + "x | c"]  # fmt: skip
+             "CLOSING_SPEED: 1" + " " * n + "x", "TTC: 1" + " " * n + "x", "[" * n, "<think>" * (n // 7), "F: a | b | 1" + " " * n + "x | c"]  # fmt: skip
     for text in cases:
         parse_scan(text)
         parse_action(text)
         parse_ranking(text)
         parse_approach(text)
         parse_tags(text)
+        answer_text(text)
+        tag_sequence(text)
