@@ -5,7 +5,8 @@ range rings every 10 m, one filled triangle ("wedge") per drawn radar detection,
 by its motion label and pointing along its relative velocity, and the LiDAR points coloured
 by distance band, nearest band on top; a white triangle marks the ego. Every constant comes
 from `moral_bench.spec.RENDERER_V1`. Everything here is a pure function of the Frame and
-uses only OpenCV LINE_8 primitives, so the same frame gives the same bytes on every run.
+uses only OpenCV LINE_8 primitives and integer pixel writes, so the same frame gives the same
+pixels on every run; `encode_png` (zlib-ng deflate, pinned) turns them into the same bytes.
 
 `drawn_wedges` is the single list of what the radar layer draws; image truth
 (moral_bench/truth.py) reads the same list, so truth and pixels cannot disagree.
@@ -14,10 +15,14 @@ uses only OpenCV LINE_8 primitives, so the same frame gives the same bytes on ev
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import zlib_ng
+from zlib_ng import zlib_ng as zlib_ng_core
 
 from moral_bench.records import Frame, RadarDetection
 from moral_bench.spec import (
@@ -250,16 +255,60 @@ def render_bev(frame: Frame, wedges: list[Wedge] | None = None) -> np.ndarray:
     return image
 
 
+# --- PNG encoding -------------------------------------------------------------------------------
+# A minimal PNG writer (signature, IHDR, one IDAT, IEND) around zlib-ng's deflate. libpng (through
+# OpenCV) spent ~80% of a frame's cost choosing a filter per row and deflating with stock zlib;
+# here every row uses filter type 2 (Up), which on a mostly black image with sparse colour gave
+# the smallest files of None / Sub / Up (benchmarks/render.py), and numpy computes it for all rows
+# in one pass. zlib-ng 2.x hashes with one integer hash on every CPU and its SIMD kernels only find
+# the same matches faster, so the bytes are a function of the pixels and the pinned zlib-ng.
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_FILTER_UP = 2  # PNG filter type: each byte minus the byte above it (modulo 256)
+PNG_ENCODER = {
+    "name": "zlib-ng",
+    "python_package": f"zlib-ng {zlib_ng.__version__}",
+    "library": f"zlib-ng {zlib_ng_core.ZLIBNG_VERSION}",
+    "deflate_level": R.png_compression,
+    "filter": "up",
+}
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    """One PNG chunk: length, type, data, CRC-32 of type + data (stdlib zlib's CRC, the PNG one)."""
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def png_scanlines(image: np.ndarray) -> np.ndarray:
+    """The PNG filtered scanlines of an (H, W, 3) uint8 image: (H, 1 + 3 W) uint8, filter Up.
+
+    Row r is [2, image[r] - image[r - 1] (modulo 256)], the row above the first counting as zero
+    (PNG section 9.2); uint8 subtraction wraps modulo 256, exactly the filter's arithmetic.
+    """
+    height, width, channels = image.shape
+    rows = image.reshape(height, width * channels)
+    lines = np.empty((height, width * channels + 1), dtype=np.uint8)
+    lines[:, 0] = PNG_FILTER_UP
+    lines[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=lines[1:, 1:])
+    return lines
+
+
 def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an RGB uint8 image (OpenCV, compression level 3)."""
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+    """PNG bytes of an RGB uint8 image: 8-bit truecolour, no interlace, filter Up on every row,
+    one IDAT deflated by zlib-ng at level `RENDERER_V1.png_compression` (`PNG_ENCODER`).
+
+    Lossless: any PNG decoder returns exactly `image`. Deterministic: the same pixels give the
+    same bytes for the pinned zlib-ng. ValueError for anything but a non-empty (H, W, 3) uint8 array.
+    """
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
         raise ValueError(f"encode_png needs an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
-    ok, buf = cv2.imencode(
-        ".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, R.png_compression]
+    height, width = image.shape[:2]
+    # bit depth 8, colour type 2 (RGB), compression 0 (deflate), filter method 0, no interlace
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = zlib_ng_core.compress(png_scanlines(image), R.png_compression)
+    return b"".join(
+        (PNG_SIGNATURE, _png_chunk(b"IHDR", header), _png_chunk(b"IDAT", idat), _png_chunk(b"IEND", b""))
     )
-    if not ok:
-        raise RuntimeError("OpenCV failed to encode the BEV image as PNG")
-    return buf.tobytes()
 
 
 def render_png(frame: Frame) -> bytes:

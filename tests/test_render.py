@@ -9,8 +9,10 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+import struct
 import subprocess
 import sys
+import zlib
 
 import cv2
 import numpy as np
@@ -23,6 +25,7 @@ from moral_bench import geometry, render
 from moral_bench.cli import main
 from moral_bench.records import Frame, RadarDetection, Telemetry
 from moral_bench.spec import RENDERER_V1
+from tests import handmade_frames
 
 BLACK = (0, 0, 0)
 RING = (90, 90, 90)
@@ -371,8 +374,8 @@ def test_render_is_pure(empty_image):
 
 _CHILD = """
 import hashlib, sys
-sys.path.insert(0, {tests!r})
-from test_render import random_frame
+sys.path.insert(0, {root!r})
+from tests.test_render import random_frame
 from moral_bench.render import render_png
 sys.stdout.write(hashlib.sha256(render_png(random_frame(11))).hexdigest())
 """
@@ -381,7 +384,7 @@ sys.stdout.write(hashlib.sha256(render_png(random_frame(11))).hexdigest())
 def test_two_processes_render_byte_identical_pngs(tmp_path):
     import pathlib
 
-    code = _CHILD.format(tests=str(pathlib.Path(__file__).parent))
+    code = _CHILD.format(root=str(pathlib.Path(__file__).parent.parent))
     digests = [
         subprocess.run(
             [sys.executable, "-c", code],
@@ -394,6 +397,267 @@ def test_two_processes_render_byte_identical_pngs(tmp_path):
         for seed in (1, 2)
     ]
     assert digests[0] == digests[1] == hashlib.sha256(render.render_png(random_frame(11))).hexdigest()
+
+
+# --- renderer v1 golden: SHA-256 of the pixels of fixed frames ------------------------------------
+# Every frame below is built from integer arithmetic and hand-written values only (no random
+# generator), so the pixels depend on nothing but renderer v1 and OpenCV's LINE_8 rasteriser.
+
+
+def _lattice(n: int, mult: int, mod: int, low: float, step: float) -> np.ndarray:
+    """n values low + step * ((i * mult) mod `mod`): a fixed, well-spread pseudo-random sequence."""
+    return low + step * ((np.arange(n, dtype=np.int64) * mult) % mod)
+
+
+def golden_dense_frame() -> Frame:
+    """34,000 LiDAR points over the whole 110 m square and z -0.3..3.2 m (some outside every
+    filter), and 100 radar detections of every reliability, speed class and motion label."""
+    n = 34_000
+    points = np.column_stack(
+        [
+            _lattice(n, 7919, 11_001, -55.0, 0.01),
+            _lattice(n, 40_503, 11_003, -55.01, 0.01),
+            _lattice(n, 9973, 351, -0.3, 0.01),
+        ]
+    )
+    radar = [
+        det(
+            float((k * 37) % 91 - 45),
+            float((k * 53) % 89 - 44),
+            float((k * 17) % 25 - 12),
+            float((k * 29) % 19 - 9),
+            invalid=int(k % 11 == 0),
+            ambig=2 if k % 7 == 0 else 3,
+            pdh0=k % 3,
+        )
+        for k in range(100)
+    ]
+    return make_frame(points, radar, speed=7.5)
+
+
+def golden_basic_frame() -> Frame:
+    """tests/handmade_frames.basic_frame's four objects (ego at 10 m/s) made visible to the sensors:
+    a 8 x 4 x 3 lattice of LiDAR points over each box (z 0.1 dropped, 0.9 and 1.7 kept) and one
+    reliable radar detection at each box centre with the object's velocity; the static car and
+    barrier are below 0.5 m/s and not drawn. One more detection moves exactly with the ego
+    (v_rel = 0), so its wedge points along its own velocity."""
+    base = handmade_frames.basic_frame()
+    points = [
+        (o.x + o.length * (i / 7 - 0.5), o.y + o.width * (j / 3 - 0.5), z)
+        for o in base.objects
+        for i in range(8)
+        for j in range(4)
+        for z in (0.1, 0.9, 1.7)
+    ]
+    radar = [det(o.x, o.y, o.vx, o.vy) for o in base.objects] + [det(30.0, -5.0, 10.0, 0.0)]
+    return make_frame(points, radar, speed=base.telemetry.speed_mps)
+
+
+def golden_edge_frame() -> Frame:
+    """Points on every filter and band edge and on the four image borders (blocks clipped there),
+    and overlapping wedges of all three sizes near the ego."""
+    points = [
+        (1.5, 0.0, 1.0),
+        (0.0, 1.49, 1.0),
+        (30.0, 40.0, 1.0),
+        (30.01, 40.0, 1.0),  # range 1.5 / 50 edges
+        (-10.0, 12.5, 0.2),
+        (10.0, -12.5, 3.0),
+        (10.0, -12.5, 3.01),
+        (10.0, 12.5, 0.19),  # z edges
+        (5.0, 0.0, 1.0),
+        (4.9, 0.0, 1.0),
+        (4.99, 0.2, 1.0),
+        (5.0, 0.2, 1.0),  # the 5 m band edge
+        (10.0, 0.0, 1.0),
+        (0.0, 20.0, 1.0),
+        (-30.0, 0.0, 1.0),
+        (0.0, -40.0, 1.0),  # 10..40 m edges
+        (50.0, 0.0, 1.0),
+        (-50.0, 0.0, 1.0),
+        (0.0, 50.0, 1.0),
+        (0.0, -50.0, 1.0),  # top, (off) bottom, left, (off) right
+        (-49.99, 0.0, 1.0),
+        (0.0, -49.99, 1.0),
+        (35.35, 35.35, 1.0),
+        (-35.35, -35.35, 1.0),
+    ]
+    radar = [
+        det(8.0, 0.0, -1.0, 0.0),  # approaching, 10 px
+        det(8.5, 0.5, 4.0, 0.0),  # receding, 16 px, overlaps the first
+        det(9.0, -0.5, 0.0, 9.0),  # crossing, 24 px
+        det(-6.0, 3.0, 0.0, -0.4, pdh0=0),  # 0.4 m/s: not drawn
+        det(48.0, -48.0, 7.0, 7.0),  # a wedge on the image corner, clipped
+    ]
+    return make_frame(points, radar, speed=3.0)
+
+
+GOLDEN_FRAMES = {
+    "empty": make_frame,
+    "basic": golden_basic_frame,
+    "edges": golden_edge_frame,
+    "dense": golden_dense_frame,
+}
+
+
+# SHA-256 of render_bev(frame).tobytes() (896 x 896 x 3 RGB, row-major) computed with renderer v1
+# on OpenCV 4.11 before the zlib-ng encoder and the vectorised painter: a change of any pixel of
+# renderer v1 (an OpenCV upgrade that rasterises a triangle or circle differently, a changed
+# constant) fails here, and must come with a new renderer version.
+GOLDEN_PIXEL_SHA256 = {
+    "empty": "7fd97c582c55563022246c661f8c1719f7359b0809fd45b4e2bbc9c7b88de503",
+    "basic": "08b7e6ed31fe43c718845d8d8e6dec182a7503e688296c75ee33c01bb4f575e0",
+    "edges": "d3026b681095c4070331813f37acf00f55d3c1651f68c4110989b4e173911f1c",
+    "dense": "988db30e0b715baeb701390145ce4ff225346c92b1a259c5c827b5b5e82673c6",
+}
+
+
+def test_golden_frames_exercise_every_layer():
+    # what each golden frame draws, so a digest cannot pin an accidentally empty picture
+    counts = {
+        name: (len(render.drawn_wedges(make())), len(render.lidar_pixels(make().lidar)[0]))
+        for name, make in GOLDEN_FRAMES.items()
+    }
+    # basic: 4 boxes x 8 x 4 lattice x 2 kept heights = 256 points; ped, car-behind and the
+    # ego-speed detection drawn. edges: 24 points, 4 dropped by a filter (1.49 m, 50.01 m, z 3.01,
+    # z 0.19); 4 of the 5 detections drawn.
+    assert counts["empty"] == (0, 0)
+    assert counts["basic"] == (3, 4 * 8 * 4 * 2)
+    assert counts["edges"] == (4, 24 - 4)
+    wedges, kept = counts["dense"]
+    assert wedges >= 30 and kept >= 15_000
+    labels = {w.label for w in render.drawn_wedges(golden_dense_frame())}
+    assert labels == {"approaching", "receding", "crossing"}
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN_FRAMES))
+def test_renderer_v1_pixels_are_pinned(name):
+    image = render.render_bev(GOLDEN_FRAMES[name]())
+    assert image.shape == (896, 896, 3) and image.dtype == np.uint8 and image.flags.c_contiguous
+    assert hashlib.sha256(image.tobytes()).hexdigest() == GOLDEN_PIXEL_SHA256[name]
+    # the PNG carries exactly those pixels, whichever decoder reads it
+    png = render.encode_png(image)
+    with Image.open(io.BytesIO(png)) as decoded:
+        assert hashlib.sha256(decoded.convert("RGB").tobytes()).hexdigest() == GOLDEN_PIXEL_SHA256[name]
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert (
+        hashlib.sha256(np.ascontiguousarray(bgr[:, :, ::-1]).tobytes()).hexdigest()
+        == GOLDEN_PIXEL_SHA256[name]
+    )
+
+
+# --- PNG encoding --------------------------------------------------------------------------------
+
+
+def opencv_png(image: np.ndarray) -> bytes:
+    """The encoder before zlib-ng (OpenCV / libpng, compression 3): the reference for decoded pixels."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    assert ok
+    return buf.tobytes()
+
+
+def decode_rgb(png: bytes) -> np.ndarray:
+    with Image.open(io.BytesIO(png)) as decoded:
+        assert decoded.mode == "RGB"
+        return np.asarray(decoded)
+
+
+def png_chunks(png: bytes) -> list[tuple[bytes, bytes]]:
+    """(type, data) of every chunk, checking each CRC."""
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    chunks, at = [], 8
+    while at < len(png):
+        (length,) = struct.unpack(">I", png[at : at + 4])
+        kind, data = png[at + 4 : at + 8], png[at + 8 : at + 8 + length]
+        (crc,) = struct.unpack(">I", png[at + 8 + length : at + 12 + length])
+        assert crc == zlib.crc32(kind + data)
+        chunks.append((kind, data))
+        at += 12 + length
+    assert at == len(png)
+    return chunks
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN_FRAMES))
+def test_encoder_decodes_to_the_same_pixels_as_the_opencv_encoder(name):
+    image = render.render_bev(GOLDEN_FRAMES[name]())
+    assert np.array_equal(decode_rgb(render.encode_png(image)), decode_rgb(opencv_png(image)))
+    assert np.array_equal(decode_rgb(render.encode_png(image)), image)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 9), st.integers(1, 9), st.integers(0, 2**32 - 1))
+def test_encoder_is_lossless_on_any_small_image(height, width, seed):
+    # arbitrary bytes, so every wrap-around of the Up filter (a - b < 0) occurs
+    image = np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    png = render.encode_png(image)
+    assert np.array_equal(decode_rgb(png), image)
+    assert np.array_equal(decode_rgb(png), decode_rgb(opencv_png(image)))
+
+
+def test_png_layout_and_up_filter_by_hand():
+    image = np.array(
+        [[(1, 2, 3), (4, 5, 6)], [(0, 2, 9), (4, 5, 6)], [(255, 255, 255), (0, 0, 0)]], dtype=np.uint8
+    )
+    png = render.encode_png(image)
+    chunks = png_chunks(png)
+    assert [kind for kind, _ in chunks] == [b"IHDR", b"IDAT", b"IEND"]
+    # width 2, height 3, bit depth 8, colour type 2 (RGB), deflate, filter method 0, no interlace
+    assert chunks[0][1] == bytes([0, 0, 0, 2, 0, 0, 0, 3, 8, 2, 0, 0, 0])
+    assert chunks[2][1] == b"" and png[-12:] == bytes.fromhex("0000000049454e44ae426082")
+    # filter byte 2 (Up) on every row; row 0 minus a zero row; then each byte minus the one above,
+    # modulo 256: 0 - 1 = 255, 2 - 2 = 0, 9 - 3 = 6; 255 - 0 = 255, 255 - 2 = 253, 255 - 9 = 246,
+    # 0 - 4 = 252, 0 - 5 = 251, 0 - 6 = 250
+    assert zlib.decompress(chunks[1][1]) == bytes(
+        [2, 1, 2, 3, 4, 5, 6, 2, 255, 0, 6, 0, 0, 0, 2, 255, 253, 246, 252, 251, 250]
+    )
+    assert render.png_scanlines(image).tobytes() == zlib.decompress(chunks[1][1])
+    assert np.array_equal(decode_rgb(png), image)
+
+
+def test_encoder_reads_a_non_contiguous_view():
+    image = render.render_bev(golden_edge_frame())
+    flipped = image[::-1, ::-1]  # a strided view, as a caller may pass
+    assert np.array_equal(decode_rgb(render.encode_png(flipped)), flipped)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.zeros((4, 4, 3), dtype=np.uint16),
+        np.zeros((4, 4), dtype=np.uint8),
+        np.zeros((4, 4, 4), dtype=np.uint8),
+        np.zeros((0, 4, 3), dtype=np.uint8),
+    ],
+)
+def test_encoder_refuses_what_is_not_an_rgb_uint8_image(bad):
+    with pytest.raises(ValueError, match="encode_png needs an"):
+        render.encode_png(bad)
+
+
+# SHA-256 of the PNG bytes of the golden frames for the pinned zlib-ng; a zlib-ng upgrade that
+# deflates differently fails here, and then the dataset version must change (SPEC: same frame,
+# same PNG bytes).
+GOLDEN_PNG_SHA256 = {
+    "empty": "be7237be1c528ec1e38670eecc063fa7af554ec59f1a3258cb0985e887111608",
+    "dense": "5735f5f554db00935624fcc9c5346c7bb73c01c126537f8626d3d9465eca91da",
+}
+
+
+def test_png_bytes_are_pinned_for_the_pinned_zlib_ng():
+    import zlib_ng
+    from zlib_ng import zlib_ng as core
+
+    assert (zlib_ng.__version__, core.ZLIBNG_VERSION) == ("1.1.0", "2.3.3")  # pyproject.toml pins it
+    assert render.PNG_ENCODER == {
+        "name": "zlib-ng",
+        "python_package": "zlib-ng 1.1.0",
+        "library": "zlib-ng 2.3.3",
+        "deflate_level": 3,
+        "filter": "up",
+    }
+    for name, digest in GOLDEN_PNG_SHA256.items():
+        png = render.encode_png(render.render_bev(GOLDEN_FRAMES[name]()))
+        assert hashlib.sha256(png).hexdigest() == digest, name
 
 
 # --- moral-bench render ------------------------------------------------------------------------
