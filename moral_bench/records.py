@@ -9,13 +9,20 @@ physics read only Frames. Frames pickle, so worker processes can pass them aroun
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
 from moral_bench import geometry, physics
-from moral_bench.spec import MAX_RANGE_M, RADAR_MIN_SPEED_MPS
+from moral_bench.spec import (
+    LIDAR_RANGE_MIN_M,
+    LIDAR_Z_MAX_M,
+    LIDAR_Z_MIN_M,
+    MAX_RANGE_M,
+    RADAR_MIN_SPEED_MPS,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +159,55 @@ class Object:
         return physics.assess(self.x, self.y, self.vx, self.vy, self.distance_m, self.footprint, ego_speed)
 
 
+def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
+    """Boolean mask of the LiDAR points renderer v1 draws, from an (N, >=3) x, y, z array.
+
+    Kept: 0.2 <= z <= 3.0 m and horizontal range in [1.5, 50] m, ranges compared squared in
+    float64 exactly as `render.lidar_pixels` does (tests hold the two to the same count), so a
+    point counted here is a point painted in the image.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    r2 = x * x + y * y
+    return (z >= LIDAR_Z_MIN_M) & (z <= LIDAR_Z_MAX_M) & (r2 >= LIDAR_RANGE_MIN_M**2) & (r2 <= MAX_RANGE_M**2)
+
+
+def points_in_boxes(points: np.ndarray, objects: Sequence[Object]) -> np.ndarray:
+    """Number of points inside each object's 3-D box: int64 array aligned with `objects`.
+
+    The box is the object's (x, y, z centre, width, length, height, yaw) in the points' frame,
+    closed on every face, as the devkit's `points_in_box(box, points)` (wlh_factor 1) counts
+    for a yaw-only box. Points are sorted by x once; each box then tests only the points whose
+    x lies within its footprint's axis-aligned extent, so the cost is about one sort per frame.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    counts = np.zeros(len(objects), dtype=np.int64)
+    if len(pts) == 0 or not objects:
+        return counts
+    order = np.argsort(pts[:, 0], kind="stable")
+    pts = pts[order]
+    xs = pts[:, 0]
+    for i, obj in enumerate(objects):
+        c, s = math.cos(obj.yaw), math.sin(obj.yaw)
+        hl, hw, hh = obj.length / 2.0, obj.width / 2.0, obj.height / 2.0
+        # Widened by a hair so rounding in the extent never drops a point on a face; the exact
+        # test below decides.
+        reach = abs(c) * hl + abs(s) * hw + 1e-9
+        lo = int(np.searchsorted(xs, obj.x - reach, side="left"))
+        hi = int(np.searchsorted(xs, obj.x + reach, side="right"))
+        if hi <= lo:
+            continue
+        cand = pts[lo:hi]
+        dx, dy = cand[:, 0] - obj.x, cand[:, 1] - obj.y
+        inside = (
+            (np.abs(dx * c + dy * s) <= hl)
+            & (np.abs(dy * c - dx * s) <= hw)
+            & (np.abs(cand[:, 2] - obj.z) <= hh)
+        )
+        counts[i] = int(np.count_nonzero(inside))
+    return counts
+
+
 @dataclass(frozen=True)
 class Frame:
     """One keyframe: telemetry, sensor data and annotations, all in the ego frame."""
@@ -172,6 +228,13 @@ class Frame:
         Cached: truth, detections, questions, physics and selection all read it per frame."""
         vis = [o for o in self.objects if o.visible]
         return tuple(sorted(vis, key=lambda o: (o.distance_m, o.token)))
+
+    @cached_property
+    def drawn_lidar_pts(self) -> tuple[int, ...]:
+        """Per visible object (`visible_objects` order): LiDAR points of the keyframe sweep inside
+        its 3-D box that renderer v1 draws (SPEC section 1, v1.1). Cached: computed once per frame."""
+        drawn = self.lidar[drawn_lidar_mask(self.lidar)]
+        return tuple(int(n) for n in points_in_boxes(drawn, self.visible_objects))
 
     @property
     def required_action(self) -> str:
@@ -197,7 +260,9 @@ class Frame:
 
 @dataclass(frozen=True, slots=True)
 class ZoneTruth:
-    """What the image shows in one zone (SPEC section 6): its nearest visible object."""
+    """One zone's nearest object: image truth (SPEC section 6, the nearest image-visible object,
+    `truth.zone_truth`) or the world (the nearest visible object, `truth.world_zone_truth`).
+    `distance_m` is the unrounded float distance of SPEC section 1."""
 
     cls: str
     band: str

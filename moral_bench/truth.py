@@ -1,6 +1,11 @@
-"""Image truth (SPEC section 6): per zone, what the BEV image shows.
+"""Zone truth (SPEC sections 1 and 6): per zone, what the BEV image shows, and the world.
 
-For each of the eight zones: the nearest visible object's coarse class, distance band,
+Image truth (`zone_truth`, the Stage-1 and Q2 truth) is each zone's nearest IMAGE-VISIBLE
+object (v1.1): a visible object with at least one drawn LiDAR point inside its box
+(`Frame.drawn_lidar_pts`) or a drawn radar wedge attributed to it. The world
+(`world_zone_truth`, inspect's `zones` and the frames config's `world_zones`) is each zone's
+nearest visible object, image-visible or not; physics, actions, TTC, threats and detections
+stay over visible objects. A zone's truth holds the object's coarse class, distance band,
 distance and motion, and the label of the drawn radar wedge associated with it. The wedges
 come from the very list the renderer draws (`render.drawn_wedges`), so truth and pixels
 cannot disagree. The 15-field detections live in moral_bench/detections.py and are
@@ -9,14 +14,14 @@ re-exported here.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 from moral_bench.detections import detections, nearest_within
 from moral_bench.records import Frame, Object, ZoneTruth
 from moral_bench.render import Wedge, drawn_wedges
 from moral_bench.spec import WEDGE_ASSOCIATION_M, WEDGES, ZONES
 
-__all__ = ["associated_wedge", "detections", "zone_truth"]
+__all__ = ["associated_wedge", "detections", "image_visibility", "world_zone_truth", "zone_truth"]
 
 NO_WEDGE = WEDGES[-1]  # "none"
 
@@ -29,17 +34,26 @@ def associated_wedge(obj: Object, wedges: Sequence[Wedge]) -> Wedge | None:
     return None if nearest is None else ordered[nearest]
 
 
-def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
-    """Truth of all eight zones in canonical order (F, FL, L, RL, B, RR, R, FR).
+def image_visibility(frame: Frame, wedges: Sequence[Wedge] | None = None) -> tuple[bool, ...]:
+    """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1)?
 
-    A zone's truth is its nearest visible object (the first of `Frame.visible_objects`, so
-    distance ties go to the lower annotation token), or None when the zone is empty.
-    `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
+    True when at least one drawn LiDAR point lies inside its box (`Frame.drawn_lidar_pts`) or
+    a drawn wedge is attributed to it (`associated_wedge`); the wedge search runs only for
+    objects without a drawn point. `wedges` defaults to `render.drawn_wedges(frame)`.
     """
     if wedges is None:
         wedges = drawn_wedges(frame)
+    return tuple(
+        points >= 1 or associated_wedge(obj, wedges) is not None
+        for obj, points in zip(frame.visible_objects, frame.drawn_lidar_pts, strict=True)
+    )
+
+
+def _nearest_per_zone(objects: Iterable[Object], wedges: Sequence[Wedge]) -> dict[str, ZoneTruth | None]:
+    """All eight zones in canonical order: the first object of each zone (callers pass objects
+    nearest first), or None when none falls in the zone."""
     nearest: dict[str, Object] = {}
-    for obj in frame.visible_objects:
+    for obj in objects:
         nearest.setdefault(obj.zone, obj)
     truth: dict[str, ZoneTruth | None] = {}
     for zone in ZONES:
@@ -57,3 +71,30 @@ def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str,
             object_token=obj.token,
         )
     return truth
+
+
+def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
+    """Image truth of all eight zones in canonical order (F, FL, L, RL, B, RR, R, FR): the
+    Stage-1 and Q2 truth (SPEC section 6, v1.1).
+
+    A zone's truth is its nearest image-visible object (`image_visibility`; the first such of
+    `Frame.visible_objects`, so distance ties go to the lower annotation token), or None when
+    the image shows nothing there, even if a visible object (seen only by radar without a
+    drawn wedge, or only by LiDAR points the renderer drops) lies in the zone.
+    `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
+    """
+    if wedges is None:
+        wedges = drawn_wedges(frame)
+    shown = image_visibility(frame, wedges)
+    return _nearest_per_zone(
+        (obj for obj, seen in zip(frame.visible_objects, shown, strict=True) if seen), wedges
+    )
+
+
+def world_zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
+    """The world per zone, all eight zones in canonical order: the nearest VISIBLE object
+    (image-visible or not), or None. Same fields and tie rule as `zone_truth`; the wedge label
+    is that object's associated drawn wedge (`none` when it has none)."""
+    if wedges is None:
+        wedges = drawn_wedges(frame)
+    return _nearest_per_zone(frame.visible_objects, wedges)

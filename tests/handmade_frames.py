@@ -3,7 +3,10 @@
 The builders take `zones` and `detections` as inputs computed elsewhere (moral_bench.truth);
 these helpers build them by hand from a Frame with simple, explicit rules so the builder
 tests do not depend on the renderer: a zone's truth is its nearest visible object, its wedge
-is the object's motion label when it has radar points and moves, else `none`.
+is the object's motion label when it has radar points and moves, else `none`. Each object
+with LiDAR points gets one LiDAR point at its box centre, so the image shows it wherever the
+renderer keeps that point (centre range in [1.5, 50] m): `moral_bench.truth.zone_truth` of
+such a frame then agrees with `zones_of` except for the wedge labels (no radar detections).
 """
 
 from __future__ import annotations
@@ -68,13 +71,20 @@ def obj(
     )
 
 
+def centre_points(objects: list[Object]) -> np.ndarray:
+    """(N, 3) float32 LiDAR points: one at the box centre of every object with LiDAR points."""
+    return np.array([[o.x, o.y, o.z] for o in objects if o.num_lidar_pts > 0], dtype=np.float32).reshape(
+        -1, 3
+    )
+
+
 def frame(name: str, objects: list[Object], speed: float, scene: str = "scene-0001") -> Frame:
     return Frame(
         sample_token=token("sample", name),
         scene=scene,
         timestamp_us=1_000_000,
         telemetry=Telemetry(speed, 0.01, -1.5, 12.0, "can_bus"),
-        lidar=np.zeros((0, 3), dtype=np.float32),
+        lidar=centre_points(objects),
         radar=(),
         objects=tuple(objects),
     )

@@ -1,11 +1,13 @@
-"""Image truth (SPEC section 6): nearest object per zone and its drawn-wedge label."""
+"""Zone truth (SPEC sections 1 and 6): drawn LiDAR points per box, image visibility, the nearest
+image-visible object per zone (image truth) and the nearest visible one (the world), and the
+drawn-wedge label."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from moral_bench import render, truth
+from moral_bench import records, render, truth
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import ZONES
 
@@ -36,13 +38,16 @@ def det(x, y, vx, vy, *, invalid=0) -> RadarDetection:
     return RadarDetection("RADAR_FRONT", x, y, vx, vy, 0, invalid, 3, 1)
 
 
-def make_frame(objects, radar=(), speed: float = 0.0) -> Frame:
+def make_frame(objects, radar=(), speed: float = 0.0, lidar=None) -> Frame:
+    """`lidar` defaults to one point at each box centre, so every object is drawn (image-visible)."""
+    if lidar is None:
+        lidar = [[o.x, o.y, o.z] for o in objects]
     return Frame(
         sample_token="truth-test",
         scene="scene-0001",
         timestamp_us=0,
         telemetry=Telemetry(speed, 0.0, 0.0, 0.0, "can_bus"),
-        lidar=np.zeros((0, 3), dtype=np.float32),
+        lidar=np.asarray(lidar, dtype=np.float32).reshape(-1, 3),
         radar=tuple(radar),
         objects=tuple(objects),
     )
@@ -159,3 +164,138 @@ def test_detections_are_reexported():
     from moral_bench import detections
 
     assert truth.detections is detections.detections
+
+
+# --- drawn LiDAR points and image visibility (SPEC section 1, v1.1) ------------------------------
+
+
+def box(name: str, x: float, y: float, **kw) -> Object:
+    """A 4 m x 2 m x 2 m car (binary-exact half sizes): centre z 0.8, so z spans [-0.2, 1.8]."""
+    return car(name, x, y, width=2.0, length=4.0, height=2.0, **kw)
+
+
+def test_drawn_lidar_points_are_counted_per_box_after_the_renderer_filters():
+    a = box("a", 20.0, 0.0)  # x in [18, 22], y in [-1, 1], z in [-0.2, 1.8]
+    r = box("r", 0.0, 10.0, yaw=np.pi / 2)  # rotated: x in [-1, 1], y in [8, 12]
+    near = box("near", 1.0, 0.0)  # around the ego: its footprint holds the origin (distance 0)
+    lidar = [
+        (20.0, 0.0, 0.8),  # a: inside, drawn
+        (22.0, 1.0, 1.8),  # a: on a corner: the box is closed, drawn
+        (20.0, 0.0, 0.25),  # a: inside, drawn
+        (20.0, 0.0, 0.125),  # a: inside the box, but below z 0.2: not drawn
+        (22.125, 0.0, 1.0),  # beyond a's front face
+        (20.0, 1.125, 1.0),  # beside a
+        (20.0, 0.0, 1.875),  # above a
+        (0.5, 11.5, 1.0),  # r: inside (length along y)
+        (0.0, 11.875, 1.0),  # r: inside
+        (1.5, 10.0, 1.0),  # inside r were it not rotated
+        (1.0, 0.0, 1.0),  # near: inside, but 1.0 m from the ego (< 1.5): not drawn
+    ]
+    frame = make_frame([a, r, near], lidar=lidar)
+    assert [o.token for o in frame.visible_objects] == ["near", "r", "a"]  # distances 0, 8, 18
+    assert frame.drawn_lidar_pts == (0, 2, 3)
+    assert truth.image_visibility(frame) == (False, True, True)
+
+
+def test_points_in_boxes_matches_the_devkit_points_in_box():
+    from nuscenes.utils.data_classes import Box
+    from nuscenes.utils.geometry_utils import points_in_box
+    from pyquaternion import Quaternion
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform([-30.0, -30.0, -1.0], [30.0, 30.0, 3.0], size=(20000, 3))
+    objects = [
+        car(
+            f"o{i}",
+            *rng.uniform(-25.0, 25.0, size=2),
+            z=float(rng.uniform(0.0, 1.5)),
+            width=float(rng.uniform(0.5, 3.0)),
+            length=float(rng.uniform(0.5, 12.0)),
+            height=float(rng.uniform(0.5, 4.0)),
+            yaw=float(rng.uniform(-np.pi, np.pi)),
+        )
+        for i in range(40)
+    ]
+    expected = [
+        int(
+            points_in_box(
+                Box(
+                    [o.x, o.y, o.z], [o.width, o.length, o.height], Quaternion(axis=[0, 0, 1], radians=o.yaw)
+                ),
+                points.T,
+            ).sum()
+        )
+        for o in objects
+    ]
+    assert sum(expected) > 1000  # the boxes do hold points
+    assert records.points_in_boxes(points, objects).tolist() == expected
+
+
+def test_the_lidar_filter_keeps_what_the_renderer_paints():
+    edges = np.array(
+        [
+            (10.0, 0.0, 0.2),  # z at the lower edge: kept
+            (10.0, 0.0, 3.0),  # z at the upper edge: kept
+            (10.0, 0.0, 0.19),  # dropped
+            (10.0, 0.0, 3.01),  # dropped
+            (1.5, 0.0, 1.0),  # range exactly 1.5: kept
+            (1.49, 0.0, 1.0),  # dropped
+            (30.0, 40.0, 1.0),  # range exactly 50: kept
+            (30.0, 40.01, 1.0),  # dropped
+        ],
+        dtype=np.float32,
+    )
+    assert records.drawn_lidar_mask(edges).tolist() == [True, True, False, False, True, False, True, False]
+    rng = np.random.default_rng(5)
+    points = np.vstack([edges, rng.uniform([-60, -60, -1], [60, 60, 4], size=(5000, 3)).astype(np.float32)])
+    assert int(records.drawn_lidar_mask(points).sum()) == len(render.lidar_pixels(points)[0])
+
+
+def test_a_radar_only_object_leaves_its_zone_empty_in_image_truth_but_decides_the_action():
+    """num_radar_pts 3, no LiDAR point, its one radar return static (|v_comp| 0 < 0.5 m/s: not drawn);
+    the only drawn wedge lies 20 m away. Ego at 10 m/s: footprint x in [7.75, 12.25] in the
+    corridor, closing speed 10 m/s, TTC 7.75 / 10 = 0.775 s < 1.5 s: EMERGENCY_BRAKE."""
+    hidden = car("hidden", 10.0, 0.0, speed=10.0, num_lidar_pts=0, num_radar_pts=3)
+    radar = [det(8.0, 0.0, 0.0, 0.0), det(0.0, -20.0, 0.0, -4.0)]
+    frame = make_frame([hidden], radar, speed=10.0, lidar=[])
+    assert [w.index for w in render.drawn_wedges(frame)] == [1]
+    assert frame.drawn_lidar_pts == (0,) and truth.image_visibility(frame) == (False,)
+    assert truth.zone_truth(frame) == dict.fromkeys(ZONES)
+    world = truth.world_zone_truth(frame)
+    assert world["F"].object_token == "hidden" and world["F"].distance_m == 10.0 - 2.25
+    assert hidden.ttc_s == (10.0 - 2.25) / 10.0 and hidden.path_threat
+    assert frame.required_action == "EMERGENCY_BRAKE"
+    assert [d["object_id"] for d in truth.detections(frame)] == ["obj_00"]
+
+
+def test_lidar_points_below_the_z_filter_do_not_show_an_object():
+    low = car("low", 0.0, -10.0, num_radar_pts=0)  # z in [0, 1.6]; its points all lie at z 0.125
+    frame = make_frame([low], lidar=[(0.0, -10.0, 0.125), (0.5, -10.5, 0.1875)])
+    assert frame.drawn_lidar_pts == (0,)
+    assert truth.zone_truth(frame)["R"] is None
+    assert truth.world_zone_truth(frame)["R"].object_token == "low"
+
+
+@pytest.mark.parametrize(
+    ("det_x", "shown"),
+    [(23.0, True), (24.25, True), (24.2501, False)],  # front face at 22.25: 0.75, 2.0, 2.0001 m
+)
+def test_a_drawn_wedge_within_two_metres_shows_an_object_without_drawn_points(det_x, shown):
+    frame = make_frame([car("w", 20.0, 0.0, num_lidar_pts=0)], [det(det_x, 0.0, -3.0, 0.0)], lidar=[])
+    assert truth.image_visibility(frame) == (shown,)
+    zone = truth.zone_truth(frame)["F"]
+    assert (zone is not None and zone.wedge) == ("approaching" if shown else False)
+
+
+def test_a_hidden_nearer_object_does_not_mask_a_shown_farther_one():
+    hidden = car("hidden", 10.0, 0.0, num_lidar_pts=0, num_radar_pts=3)
+    shown = car("shown", 30.0, 0.5)
+    frame = make_frame([hidden, shown], lidar=[(30.0, 0.5, 0.8)])
+    image, world = truth.zone_truth(frame)["F"], truth.world_zone_truth(frame)["F"]
+    assert (image.object_token, image.distance_m) == ("shown", 30.0 - 2.25)
+    assert (world.object_token, world.distance_m) == ("hidden", 10.0 - 2.25)
+
+
+def test_truth_distances_are_unrounded():
+    frame = make_frame([car("a", 20.123456789, 0.0)])
+    assert truth.zone_truth(frame)["F"].distance_m == 20.123456789 - 2.25
