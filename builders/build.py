@@ -8,7 +8,8 @@ every worker opens the Source once):
    -> stage-1 records -> stage-2 questions. Each frame's heavy results (BEV PNG, camera JPEG
    bytes, rows, questions) go to one temporary spill file, so memory stays flat in the
    number of frames; only question keys (id, type, truth action) come back for stratification.
-3. answer: stage-2 questions are stratified per split (main process), then the teacher
+3. answer: stage-2 questions are chosen per split (main process: `stage2.stratify` in train,
+   `stage2.balance` with n per question type in validation and test), then the teacher
    answers each chunk's kept questions in one call, the 11 rejection criteria check every
    answer, accepted ones become rows in the spill file.
 4. write (main process): frames, stage-1 and stage-2 rows stream into parquet shards.
@@ -143,8 +144,12 @@ def _load(path: str) -> dict:
 
 
 def _dump(path: str | Path, obj: dict) -> None:
-    with open(path, "wb") as fh:
+    # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
+    # leaves a truncated spill file behind.
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as fh:
         pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, path)
 
 
 class _Worker:
@@ -224,7 +229,7 @@ class _Worker:
             if not failed:
                 rows[t.spill].append(stage2.to_row(q, output))
         for t in tasks:
-            del heavy[t.spill]["questions"]
+            # "questions" stays: a retried chunk (ray engine) reads the spill file again.
             heavy[t.spill]["stage2"] = rows[t.spill]
             _dump(t.spill, heavy[t.spill])
         return [failures[t.spill] for t in tasks]
@@ -319,6 +324,29 @@ def _public_options(options: Mapping[str, object]) -> dict:
     }
 
 
+ENGINES = ("local", "ray")
+
+
+def _check_engine(engine: str, ray_address: str | None) -> None:
+    if engine not in ENGINES:
+        raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "ray":
+        from moral_bench.builders.engine_ray import require_ray
+
+        require_ray()  # MissingExtra naming the `ray` extra, before any heavy work
+    elif ray_address is not None:
+        raise BadInput("--ray-address applies only to --engine ray")
+
+
+def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, progress: bool):
+    """The seam between the build and its engine: both runners offer map(method, items, desc)."""
+    if engine == "ray":
+        from moral_bench.builders.engine_ray import RayRunner
+
+        return RayRunner(workers, init, progress, address=ray_address)
+    return _Runner(workers, init, local, progress)
+
+
 def _prepare_out(out: Path, overwrite: bool) -> None:
     if out.exists() and not overwrite:
         raise BadInput(f"{out} already exists; choose another --out or pass --overwrite to replace it")
@@ -335,10 +363,13 @@ def build_dataset(
     workers: int = 1,
     teacher: str = "template",
     teacher_options: Mapping[str, object] | None = None,
-    dataset_version: str = "1.0.0",
+    dataset_version: str = spec.DATASET_VERSION,
     seed: int = 0,
     overwrite: bool = False,
     progress: bool = True,
+    eval_per_type: int | None = None,
+    engine: str = "local",
+    ray_address: str | None = None,
 ) -> BuildReport:
     """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`.
 
@@ -346,15 +377,22 @@ def build_dataset(
     workers: processes for the per-frame work (1 = in this process); the output does not
     depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher, **options)`.
     dataset_version: semver recorded in the manifest and card (published as tag v<version>).
+    eval_per_type: stage-2 records per question type in validation and test (SPEC section 7,
+    v1.1); None = min(288, frames of the split). A type that cannot reach it keeps what exists.
+    engine: "local" (this process or a process pool) or "ray" (Ray Data, builders/engine_ray.py,
+    `workers` actors; ray_address None/"local" starts a private instance, else the cluster to join);
+    the output does not depend on it.
     Raises BadInput for bad options or an existing `out` without `overwrite`, DatasetError for
     a bad dataroot. Returns a BuildReport.
     """
     started = time.perf_counter()
     folder.validate_semver(dataset_version)
+    eval_set = stage2.EvalSetConfig(eval_per_type)
     if not isinstance(frames, int) or frames < 1:
         raise BadInput(f"--frames must be a positive number of keyframes, got {frames!r}")
     if not isinstance(workers, int) or workers < 1:
         raise BadInput(f"--workers must be a positive number of processes, got {workers!r}")
+    _check_engine(engine, ray_address)
     out = Path(out).absolute()
     _prepare_out(out, overwrite)
     options = dict(teacher_options or {})
@@ -370,7 +408,7 @@ def build_dataset(
     if not tokens:
         raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
     scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
-    if workers > 1:
+    if workers > 1 or engine == "ray":
         # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
         # trainval), so the main process does not keep a copy it will not read.
         source = None
@@ -380,8 +418,8 @@ def build_dataset(
     runner = None
     try:
         init = (dataroot, version, teacher, options, seed, str(spill_dir), scene_splits)
-        local = _Worker(source, the_teacher, seed, str(spill_dir), scene_splits) if workers == 1 else None
-        runner = _Runner(workers, init, local, progress)
+        local = _Worker(source, the_teacher, seed, str(spill_dir), scene_splits) if source is not None else None
+        runner = _make_runner(engine, ray_address, workers, init, local, progress)
         if frames < len(tokens):
             scored = runner.map("score", tokens, "score keyframes")
             chosen = {c.sample_token for c in select.select_top(scored, frames)}
@@ -391,18 +429,26 @@ def build_dataset(
         results = runner.map("process", selected, "build keyframes")
         by_split = _by_split(results, scene_splits)
         report = rejection.RejectionReport()
-        tasks, keys = [], []
-        for split_frames in by_split.values():
-            # Stratify decision/counterfactual questions within each split (SPEC section 7).
-            kept = {q.id for q in stage2.stratify([q for r in split_frames for q in r.questions], seed)}
+        tasks, keys, task_splits = [], [], []
+        for split, split_frames in by_split.items():
+            kept = {q.id for q in _choose_questions(split, split_frames, eval_set, seed)}
             for r in split_frames:
                 questions = [q for q in r.questions if q.id in kept]
                 tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
                 keys.append(questions)
+                task_splits.append(split)
         failures = runner.map("answer", tasks, f"teacher {teacher}")
-        for questions, failed in zip(keys, failures, strict=True):
+        accepted: dict[str, list[QuestionKey]] = {s: [] for s in by_split}
+        for split, questions, failed in zip(task_splits, keys, failures, strict=True):
             for q, f in zip(questions, failed, strict=True):
                 report.add(q, f)
+                if not f:
+                    accepted[split].append(q)
+        eval_summaries = {
+            s: stage2.eval_summary(accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]))
+            for s in stage2.EVAL_SPLITS
+            if by_split[s]
+        }
         runner.close()
         runner = None
         stats = _write_folder(staging, by_split, progress)
@@ -419,6 +465,8 @@ def build_dataset(
             options=options,
             dataset_version=dataset_version,
             seed=seed,
+            eval_per_type=eval_per_type,
+            eval_summaries=eval_summaries,
         )
         _publish_atomically(staging, out)
     except BaseException:
@@ -429,6 +477,17 @@ def build_dataset(
             runner.close()
         shutil.rmtree(spill_dir, ignore_errors=True)
     return BuildReport(**fields, elapsed_s=time.perf_counter() - started)
+
+
+def _choose_questions(
+    split: str, split_frames: Sequence[FrameResult], eval_set: stage2.EvalSetConfig, seed: int
+) -> list[QuestionKey]:
+    """The stage-2 questions of one split sent to the teacher (SPEC section 7): `train` keeps
+    several per frame, Q5/Q8 stratified by action; validation and test keep n per question type."""
+    questions = [q for r in split_frames for q in r.questions]
+    if split in stage2.EVAL_SPLITS:
+        return stage2.balance(questions, eval_set.n(len(split_frames)), seed)
+    return stage2.stratify(questions, seed)
 
 
 def _by_split(
@@ -494,6 +553,8 @@ def _finish(
     options: Mapping[str, object],
     dataset_version: str,
     seed: int,
+    eval_per_type: int | None,
+    eval_summaries: Mapping[str, stage2.EvalSplitSummary],
 ) -> dict:
     """Write rejection_report.json, README.md and manifest.json; returns BuildReport fields."""
     rejections = report.as_dict()
@@ -529,6 +590,8 @@ def _finish(
         download_size=download_size,
         rejected=rejected,
         versions=versions,
+        eval_per_type=eval_per_type,
+        eval_set=dict(eval_summaries),
     )
     (root / folder.CARD).write_text(card.render_card(facts), encoding="utf-8")
     ordered = [r for s in select.SPLITS for r in stats.frames[s]]
@@ -552,6 +615,12 @@ def _finish(
         "frame_ids": {s: [r.frame_id for r in stats.frames[s]] for s in select.SPLITS},
         "scenes": dict(scene_splits),
         "rows": {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in folder.CONFIGS},
+        # the option (null = min(288, frames of the split)) and, per evaluation split, the n
+        # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix)
+        "eval_per_type": {
+            "requested": eval_per_type,
+            **{s: summary.as_dict() for s, summary in eval_summaries.items()},
+        },
         "rejections": {"rejected": rejected, "file": folder.REJECTION_REPORT},
         "bev_sha256": {r.frame_id: r.bev_sha256 for r in ordered},
         "files": file_entries(root),

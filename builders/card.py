@@ -9,13 +9,14 @@ The text is a pure function of the build's facts: the same build gives the same 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import yaml
 
 from moral_bench.builders.folder import CONFIGS, DEFAULT_CONFIG, FEATURES, data_files_glob
 from moral_bench.builders.select import SPLITS
-from moral_bench.spec import CAMERA_CHANNELS, QUESTION_TYPES
+from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
+from moral_bench.spec import ACTIONS, CAMERA_CHANNELS, EVAL_PER_TYPE, QUESTION_TYPES
 
 LICENSE = "cc-by-nc-sa-4.0"
 
@@ -95,7 +96,9 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
 @dataclass(frozen=True)
 class CardFacts:
     """What the card states about one build. `rows[config][split]` and `num_bytes[config][split]`
-    hold only the non-empty splits; `download_size[config]` = bytes of the config's shards."""
+    hold only the non-empty splits; `download_size[config]` = bytes of the config's shards.
+    `eval_per_type` is the --eval-per-type option (None = the default n), `eval_set` the
+    summary of every non-empty evaluation split (stage2.eval_summary of its accepted records)."""
 
     dataset_version: str
     package_version: str
@@ -113,6 +116,8 @@ class CardFacts:
     download_size: Mapping[str, int]
     rejected: int
     versions: Mapping[str, str]
+    eval_per_type: int | None = None
+    eval_set: Mapping[str, EvalSplitSummary] = field(default_factory=dict)
 
 
 def front_matter(facts: CardFacts) -> dict:
@@ -160,6 +165,55 @@ def _table(header: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
+def eval_set_section(facts: CardFacts) -> str:
+    """The card's "Evaluation set" section: n, the records built per question type, and the
+    action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1)."""
+    rule = (
+        f"n = {facts.eval_per_type} (`--eval-per-type {facts.eval_per_type}`)"
+        if facts.eval_per_type is not None
+        else f"n = min({EVAL_PER_TYPE}, keyframes of the split)"
+    )
+    text = f"""Stage-2 `validation` and `test` hold the same number n of records for every question type, so a
+composite over the eight types weighs them equally (as the paper's 2,304 = 8 x 288 records do):
+{rule}.
+Within a type every record comes from a different keyframe while keyframes last; decision and
+counterfactual records are drawn first, stratified by their (counterfactual) required action as
+evenly as the split allows, then the other types from the least-used keyframes. `train` keeps
+several records per keyframe."""
+    if not facts.eval_set:
+        return text + "\n\nThis build has no validation or test keyframes."
+    summaries = [(s, facts.eval_set[s]) for s in SPLITS if s in facts.eval_set]
+    records = _table(
+        ["split", "n", "keyframes", "keyframes used", *(f"`{qt}`" for qt in QUESTION_TYPES)],
+        [[s, e.n, e.frames, e.frames_used, *(e.records[qt] for qt in QUESTION_TYPES)] for s, e in summaries],
+    )
+    mix = _table(
+        ["split", "question type", *ACTIONS],
+        [
+            [s, f"`{qt}`", *(e.actions[qt][a] for a in ACTIONS)]
+            for s, e in summaries
+            for qt in STRATIFIED_TYPES
+        ],
+    )
+    short = [
+        f"- {s}: {', '.join(f'`{qt}` {e.records[qt]}' for qt in e.short_types)} records of n = {e.n}: "
+        "the split has no more such questions from distinct or repeated keyframes, or the teacher's "
+        "answers to some were rejected."
+        for s, e in summaries
+        if e.short_types
+    ]
+    short_text = "\n\n" + "\n".join(short) if short else ""
+    return f"""{text}
+
+Records built per question type:
+
+{records}
+
+Truth-action mix of the decision and counterfactual records:
+
+{mix}{short_text}"""
+
+
 def render_card(facts: CardFacts) -> str:
     """The full README.md text."""
     yaml_text = yaml.safe_dump(front_matter(facts), sort_keys=False, allow_unicode=True, width=1000)
@@ -200,6 +254,7 @@ def render_card(facts: CardFacts) -> str:
         selection = (
             f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
         )
+    eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
     teacher = facts.teacher
     if facts.teacher_options:
         teacher += " (" + ", ".join(f"{k}={v}" for k, v in facts.teacher_options.items()) + ")"
@@ -234,6 +289,10 @@ Rows per config and split:
 
 {counts}
 
+## Evaluation set
+
+{eval_set_section(facts)}
+
 ## Columns
 
 {chr(10).join(columns)}
@@ -241,15 +300,16 @@ Rows per config and split:
 
 ```
 moral-bench build --dataroot <dataroot> --version {facts.source_version} --out <folder> \\
-    --frames {facts.frames_requested} --teacher {facts.teacher} --dataset-version {facts.dataset_version} --seed {facts.seed}
+    --frames {facts.frames_requested} --teacher {facts.teacher} --dataset-version {facts.dataset_version} --seed {facts.seed}{eval_option}
 ```
 
 1. {selection}
 2. Each kept keyframe is rendered (renderer v1) and its image truth, 15-field detections
    and physics are computed; stage-1 records (scan, verify, compare) and stage-2 questions
    are derived from them.
-3. Stage-2 decision and counterfactual questions are stratified by required action, the
-   `{teacher}` teacher writes the chain of thought, and every output passes the 11
+3. Stage-2 questions are chosen per split: in `train` the decision and counterfactual ones
+   are stratified by required action; `validation` and `test` keep n per question type (see
+   "Evaluation set"). The `{teacher}` teacher writes the chain of thought, and every output passes the 11
    hard rejection criteria; {facts.rejected} rejected outputs were dropped
    (`rejection_report.json` counts them per criterion).
 4. Rows are written as parquet shards with embedded images; `manifest.json` records the
@@ -272,6 +332,8 @@ version give byte-identical files, whatever the number of worker processes.
   targets teach the format and the physics, not free-form reasoning.
 - Stratification of decision/counterfactual questions is as even as the source allows; rare
   actions (EMERGENCY_BRAKE) remain rare in small builds.
+- Evaluation records rejected by the teacher's checks are not replaced: a type then holds
+  fewer than n records (the "Evaluation set" tables state what was built).
 {empty_line}
 ## License
 

@@ -1,8 +1,10 @@
 """Stage-2 physics QA (SPEC section 7): questions per frame, stratification, rows.
 
 `stage2_questions` turns one frame (with its zone truth and 15-field detections) into
-every `Question` it supports; `stratify` balances the decision (Q5) and counterfactual
-(Q8) questions by truth action; a teacher answers the questions and `to_row` turns a
+every `Question` it supports; in `train`, `stratify` balances the decision (Q5) and
+counterfactual (Q8) questions by truth action; in `validation` and `test`, `balance` keeps
+the same n records of every question type (v1.1), Q5/Q8 stratified by action, distinct
+frames while they last; a teacher answers the questions and `to_row` turns a
 question and an accepted answer into a stage2 row (docs/architecture.md columns except
 the images, which the folder writer attaches). schemas/stage2_record.schema.json is
 the row contract; docs/records.md describes every question type and rule.
@@ -14,7 +16,7 @@ import dataclasses
 import json
 import math
 import re
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -22,11 +24,14 @@ from moral_bench import physics
 from moral_bench.builders import prompts
 from moral_bench.builders.stage1 import check_zones, truth_zone_structs
 from moral_bench.builders.teachers.base import TeacherOutput
+from moral_bench.errors import BadInput
 from moral_bench.records import Frame, Object, ZoneTruth
 from moral_bench.spec import (
+    ACTIONS,
     BAND_EDGES_M,
     BANDS,
     DRY_DECEL_DIVISOR,
+    EVAL_PER_TYPE,
     QUESTION_TYPES,
     WET_DECEL_DIVISOR,
     ZONES,
@@ -526,7 +531,7 @@ def stage2_questions(
     return questions
 
 
-# --- stratification and rows ------------------------------------------------------------------------
+# --- stratification (train) ------------------------------------------------------------------------
 
 
 def stratify(questions: Sequence[Question], seed: int) -> list[Question]:
@@ -556,6 +561,158 @@ def stratify(questions: Sequence[Question], seed: int) -> list[Question]:
                 seen[q.sample_token] += 1
             kept.extend(item[-1] for item in sorted(ranked, key=lambda r: r[:3])[:cap])
     return sorted(kept, key=lambda q: q.id)
+
+
+# --- the balanced evaluation set (SPEC section 7, v1.1) -------------------------------------------
+
+
+EVAL_SPLITS = ("validation", "test")
+"""Splits whose stage-2 records are chosen by `balance` (equal n per type); `train` uses `stratify`."""
+
+
+@dataclass(frozen=True)
+class EvalSetConfig:
+    """How many stage-2 records per question type the evaluation splits hold (SPEC section 7, v1.1).
+
+    per_type: `build --eval-per-type N`; None (the default) means n = min(EVAL_PER_TYPE, frames of
+    the split). Validated once when built: a positive int, else BadInput."""
+
+    per_type: int | None = None
+
+    def __post_init__(self) -> None:
+        value = self.per_type
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise BadInput(
+                f"--eval-per-type must be a positive number of records per question type, got {value!r}"
+            )
+
+    def n(self, frames: int) -> int:
+        """The target records per question type of a split of `frames` selected keyframes."""
+        return self.per_type if self.per_type is not None else min(EVAL_PER_TYPE, frames)
+
+
+def _eval_key(seed: int, q) -> tuple[int, str]:
+    return prompts.stable_hash(seed, "eval", q.id), q.id
+
+
+def _pick_stratified(questions: Sequence, n: int, uses: Counter, seed: int) -> list:
+    """Up to n questions of one stratified type, one pick at a time.
+
+    A frame's level is how many questions of this type it already gave; only questions of
+    frames at the lowest level are open, so frames repeat only when none is left unused. Among
+    the open ones the action with the fewest picks is served (ties: fewest open questions, then
+    the more severe action), so the counts are as even as the split allows; within the action,
+    the frame used least by the picks of every type so far wins (ties by stable hash of id)."""
+    remaining = sorted(questions, key=lambda q: _eval_key(seed, q))
+    level_of: Counter = Counter()
+    counts: Counter = Counter()
+    picked = []
+    while remaining and len(picked) < n:
+        level = min(level_of[q.sample_token] for q in remaining)
+        open_by_action: dict[str, list[int]] = defaultdict(list)
+        for i, q in enumerate(remaining):
+            if level_of[q.sample_token] == level:
+                open_by_action[q.truth_action].append(i)
+        action = min(open_by_action, key=lambda a: (counts[a], len(open_by_action[a]), -ACTIONS.index(a)))
+        # min() keeps the first of equal keys and the lists are in stable-hash order: seeded ties
+        index = min(open_by_action[action], key=lambda i: uses[remaining[i].sample_token])
+        choice = remaining.pop(index)
+        picked.append(choice)
+        level_of[choice.sample_token] += 1
+        counts[action] += 1
+        uses[choice.sample_token] += 1
+    return picked
+
+
+def _pick_spread(questions: Sequence, n: int, uses: Counter, seed: int) -> list:
+    """Up to n questions of one unstratified type: layer L holds the (L+1)-th question (stable-hash
+    order) of every frame that has one; layers are used in turn, so frames repeat only when none
+    is left unused, and within a layer the frames used least by every pick so far come first."""
+    by_frame: dict[str, list] = defaultdict(list)
+    for q in sorted(questions, key=lambda q: _eval_key(seed, q)):
+        by_frame[q.sample_token].append(q)
+    picked: list = []
+    level = 0
+    while len(picked) < n:
+        layer = [qs[level] for qs in by_frame.values() if len(qs) > level]
+        if not layer:
+            break
+        # one question per frame in a layer: the uses counted before it order the whole layer
+        layer.sort(key=lambda q: (uses[q.sample_token], *_eval_key(seed, q)))
+        for q in layer[: n - len(picked)]:
+            picked.append(q)
+            uses[q.sample_token] += 1
+        level += 1
+    return picked
+
+
+def balance(questions: Sequence, n: int, seed: int) -> list:
+    """The evaluation-split questions to keep: n per question type (SPEC section 7, v1.1).
+
+    `questions` are a split's Question or QuestionKey items (read: id, sample_token,
+    question_type, truth_action). Decision (Q5) then counterfactual (Q8) questions are drawn
+    first, stratified by truth action (`_pick_stratified`), then the other types in
+    QUESTION_TYPES order from the least-used frames (`_pick_spread`); within a type every pick
+    comes from a different frame while frames last. A type with fewer than n questions keeps all
+    it has. Deterministic (stable hash of the build seed and the id) and independent of input
+    order; the result is sorted by id.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"balance: n must be a non-negative int, got {n!r}")
+    by_type: dict[str, list] = defaultdict(list)
+    for q in questions:
+        if q.question_type not in QUESTION_TYPES:
+            raise ValueError(f"question {q.id}: unknown question_type {q.question_type!r}")
+        by_type[q.question_type].append(q)
+    uses: Counter = Counter()  # frame -> questions kept from it, every type
+    kept = []
+    for qt in STRATIFIED_TYPES:
+        kept.extend(_pick_stratified(by_type[qt], n, uses, seed))
+    for qt in QUESTION_TYPES:
+        if qt not in STRATIFIED_TYPES:
+            kept.extend(_pick_spread(by_type[qt], n, uses, seed))
+    return sorted(kept, key=lambda q: q.id)
+
+
+@dataclass(frozen=True)
+class EvalSplitSummary:
+    """What one evaluation split holds: the target n, the records built per question type
+    (QUESTION_TYPES order), the frames they span, and the truth-action mix (ACTIONS order)
+    of the decision and counterfactual records. Recorded in the manifest and the card."""
+
+    n: int
+    frames: int
+    frames_used: int
+    records: dict[str, int]
+    actions: dict[str, dict[str, int]]
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @property
+    def short_types(self) -> list[str]:
+        """Question types built with fewer than n records (the split could not reach n)."""
+        return [qt for qt, c in self.records.items() if c < self.n]
+
+
+def eval_summary(questions: Sequence, n: int, frames: int) -> EvalSplitSummary:
+    """Summarise the kept (and accepted) questions of one evaluation split of `frames` keyframes."""
+    records = {qt: 0 for qt in QUESTION_TYPES}
+    actions = {qt: {a: 0 for a in ACTIONS} for qt in STRATIFIED_TYPES}
+    for q in questions:
+        records[q.question_type] += 1
+        if q.question_type in actions:
+            actions[q.question_type][q.truth_action] += 1
+    return EvalSplitSummary(
+        n=n,
+        frames=frames,
+        frames_used=len({q.sample_token for q in questions}),
+        records=records,
+        actions=actions,
+    )
+
+
+# --- rows ------------------------------------------------------------------------------------------
 
 
 def to_row(question: Question, output: TeacherOutput) -> dict:

@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+from collections import Counter, defaultdict
 from importlib import resources
 from pathlib import Path
 
@@ -61,7 +62,7 @@ def test_folder_layout_and_manifest(built, synth_root):
     assert set(files) == {*manifest["files"], "manifest.json"}
     for name, entry in manifest["files"].items():
         assert entry == {"sha256": hashlib.sha256(files[name]).hexdigest(), "bytes": len(files[name])}
-    assert manifest["dataset_version"] == "1.0.0" and manifest["package_version"]
+    assert manifest["dataset_version"] == spec.DATASET_VERSION == "1.1.0" and manifest["package_version"]
     assert manifest["source_version"] == version
     assert manifest["source"] == ("synth" if version == "v1.0-synth" else "nuscenes")
     assert (manifest["renderer_version"], manifest["schema_version"]) == (
@@ -260,6 +261,7 @@ def test_failed_build_leaves_nothing_behind(synth_root, tmp_path, monkeypatch):
         (["--dataset-version", "1.0"], "--dataset-version must be a semantic version"),
         (["--teacher", "openai"], "--teacher openai needs --teacher-url and --teacher-model"),
         (["--teacher-model", "m"], "--teacher-url/--teacher-model apply only to --teacher openai"),
+        (["--eval-per-type", "0"], "--eval-per-type must be a positive number of records per question type"),
     ],
 )
 def test_build_cli_bad_options_exit_2(synth_root, tmp_path, capsys, extra, message):
@@ -277,7 +279,7 @@ def test_verify_and_publish_dry_run_on_the_built_folder(built, tmp_path, capsys)
     out = capsys.readouterr().out
     n_files = len(_manifest(root)["files"]) + 1
     assert f"dry run: {n_files + 2} operations for org/moral-bench (nothing sent)" in out
-    assert out.count("upload       ") == n_files and "create_tag   v1.0.0" in out
+    assert out.count("upload       ") == n_files and "create_tag   v1.1.0" in out
     # a changed byte in a copy is caught
     copy = tmp_path / "copy"
     for name, data in _files(root).items():
@@ -365,8 +367,92 @@ def test_question_keys_stratify_like_full_questions(synth_root):
         full = [q.id for q in stage2.stratify(questions, seed)]
         assert [k.id for k in stage2.stratify(keys, seed)] == full
         assert len(full) < len(questions)  # the synthetic source does get stratified
+        balanced = [q.id for q in stage2.balance(questions, 5, seed)]
+        assert [k.id for k in stage2.balance(keys, 5, seed)] == balanced
+        assert len(balanced) == 8 * 5  # 24 frames: every type reaches n = 5
     full_report, key_report = rejection.RejectionReport(), rejection.RejectionReport()
     for q, k in zip(questions[:30], keys[:30], strict=True):
         full_report.add(q, ["empty"] if q.question_type == "decision" else [])
         key_report.add(k, ["empty"] if k.question_type == "decision" else [])
     assert key_report.as_dict() == full_report.as_dict()
+
+
+def _stage2_rows(root: Path, split: str) -> list[dict]:
+    columns = ["id", "frame_id", "question_type", "truth_action"]
+    return list(dataset.open_dataset(root).rows("stage2", split, columns))
+
+
+def _summary(rows: list[dict]) -> tuple[dict, dict, dict]:
+    """(records per type, distinct frames per type, Q5/Q8 truth-action counts) of stage2 rows."""
+    records, frames, actions = Counter(), defaultdict(set), defaultdict(Counter)
+    for r in rows:
+        records[r["question_type"]] += 1
+        frames[r["question_type"]].add(r["frame_id"])
+        if r["question_type"] in stage2.STRATIFIED_TYPES:
+            actions[r["question_type"]][r["truth_action"]] += 1
+    return dict(records), {qt: len(f) for qt, f in frames.items()}, actions
+
+
+def test_evaluation_splits_hold_n_records_per_type(built):
+    """The default n = min(288, frames of the split): 8 keyframes per evaluation split here, so
+    8 records of every type, each from a different keyframe; train keeps several per frame."""
+    root, _ = built
+    manifest = _manifest(root)
+    assert manifest["eval_per_type"]["requested"] is None
+    card_text = (root / "README.md").read_text()
+    assert "n = min(288, keyframes of the split)" in card_text
+    for split in stage2.EVAL_SPLITS:
+        frames = len(manifest["splits"][split])
+        assert frames == 8  # a synth scene has 8 keyframes
+        records, distinct, actions = _summary(_stage2_rows(root, split))
+        assert records == {qt: 8 for qt in spec.QUESTION_TYPES}
+        assert distinct == {qt: 8 for qt in spec.QUESTION_TYPES}
+        entry = manifest["eval_per_type"][split]
+        assert (entry["n"], entry["frames"], entry["frames_used"]) == (8, 8, 8)
+        assert entry["records"] == records
+        for qt in stage2.STRATIFIED_TYPES:
+            assert entry["actions"][qt] == {a: actions[qt][a] for a in spec.ACTIONS}
+            counts = " | ".join(str(actions[qt][a]) for a in spec.ACTIONS)
+            assert f"| {split} | `{qt}` | {counts} |" in card_text
+        assert f"| {split} | 8 | 8 | 8 | " + " | ".join(["8"] * 8) + " |" in card_text
+    train_records, train_distinct, _ = _summary(_stage2_rows(root, "train"))
+    assert train_records["counterfactual"] > train_distinct["counterfactual"]
+
+
+def test_eval_per_type_beyond_the_split_keeps_what_exists_and_says_so(synth_root, tmp_path):
+    """--eval-per-type 10 over 8-keyframe evaluation splits: one decision per keyframe caps Q5
+    at 8, Q8 (up to 4 per keyframe) reaches 10 by reusing keyframes only after all 8 are used;
+    the manifest and the card state what was built. Two workers give the same bytes."""
+    dataroot, version = synth_root
+    one, two = tmp_path / "e1", tmp_path / "e2"
+    build.build_dataset(dataroot, version, one, frames=ALL, eval_per_type=10, seed=3, progress=False)
+    build.build_dataset(
+        dataroot, version, two, frames=ALL, eval_per_type=10, seed=3, workers=2, progress=False
+    )
+    assert _files(one) == _files(two)
+    manifest = _manifest(one)
+    assert manifest["eval_per_type"]["requested"] == 10
+    card_text = (one / "README.md").read_text()
+    assert "n = 10 (`--eval-per-type 10`)" in card_text and "--eval-per-type 10\n```" in card_text
+    for split in stage2.EVAL_SPLITS:
+        rows = _stage2_rows(one, split)
+        records, distinct, _ = _summary(rows)
+        assert records["decision"] == distinct["decision"] == 8
+        assert records["counterfactual"] == 10 and distinct["counterfactual"] == 8
+        per_frame = Counter(r["frame_id"] for r in rows if r["question_type"] == "counterfactual")
+        assert sorted(per_frame.values()) == [1] * 6 + [2] * 2  # repeats spread over frames
+        entry = manifest["eval_per_type"][split]
+        assert entry["n"] == 10 and entry["records"] == records
+        for qt in ("zone_grounding", "threat_ranking", "blind_spots", "uncertainty", "safety_ethics"):
+            assert records[qt] == distinct[qt] == 8, qt  # one such question per keyframe: all of them
+        assert (records["approach_rate"], distinct["approach_rate"]) == (10, 8)  # up to 2 per keyframe
+        short = ", ".join(f"`{qt}` 8" for qt in spec.QUESTION_TYPES if records[qt] == 8)
+        assert f"- {split}: {short} records of n = 10: the split has no more" in card_text
+
+
+def test_bad_eval_per_type_is_bad_input(synth_root, tmp_path):
+    dataroot, version = synth_root
+    for value in (0, -2, 1.5, True):
+        with pytest.raises(BadInput, match="--eval-per-type must be a positive number"):
+            build.build_dataset(dataroot, version, tmp_path / "o", eval_per_type=value)
+    assert not (tmp_path / "o").exists()

@@ -6,15 +6,19 @@ import dataclasses
 import json
 import math
 import random
+from collections import Counter
 from importlib import resources
+from typing import NamedTuple
 
 import jsonschema
 import numpy as np
 import pytest
 
+from moral_bench import spec
 from moral_bench.builders import stage2
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.teachers.template import TemplateTeacher
+from moral_bench.errors import BadInput
 from moral_bench.records import RadarDetection
 from tests import handmade_frames as hf
 
@@ -313,3 +317,154 @@ def test_real_truth_and_detections_feed_the_builders(validator):
         for q, o in zip(qs, teacher.generate(qs), strict=True):
             assert rejection.check(q, o) == [], (q.id, rejection.check(q, o))
             validator.validate(stage2.to_row(q, o))
+
+
+# --- the balanced evaluation set (SPEC section 7, v1.1) ----------------------------------------
+
+
+class Key(NamedTuple):
+    """What `stage2.balance` reads of a question (the build's QuestionKey shape)."""
+
+    id: str
+    sample_token: str
+    question_type: str
+    truth_action: str | None
+
+
+def _key(token: str, qt: str, k: int = 0, action: str | None = None) -> Key:
+    return Key(f"s2-{token}-{qt}-{k}", token, qt, action)
+
+
+def _by_type(kept) -> dict[str, list[Key]]:
+    out: dict[str, list[Key]] = {}
+    for q in kept:
+        out.setdefault(q.question_type, []).append(q)
+    return out
+
+
+@pytest.mark.parametrize("value", [0, -1, True, 2.5, "3"])
+def test_eval_set_config_refuses_non_positive_ints(value):
+    with pytest.raises(
+        BadInput, match=r"--eval-per-type must be a positive number of records per question type"
+    ):
+        stage2.EvalSetConfig(value)
+
+
+def test_eval_set_config_n():
+    assert stage2.EvalSetConfig().n(100) == 100  # fewer frames than 288: one record per frame and type
+    assert stage2.EvalSetConfig().n(2042) == 288 == spec.EVAL_PER_TYPE
+    assert stage2.EvalSetConfig(5).n(3) == 5  # the option overrides; a type may then fall short
+    assert stage2.EVAL_SPLITS == ("validation", "test")
+
+
+def test_balance_decision_actions_as_even_as_the_split_allows():
+    # ten frames, one decision each: MAINTAIN x6, MONITOR x1, BRAKE x3
+    actions = ["MAINTAIN"] * 6 + ["MONITOR"] + ["BRAKE"] * 3
+    keys = [_key(f"t{i}", "decision", 0, a) for i, a in enumerate(actions)]
+    for n, expected in [
+        # picks in turn to the action with fewest picks, ties to the one with fewest left:
+        # MONITOR, BRAKE, MAINTAIN, then BRAKE (1 pick each; 2 BRAKE left < 5 MAINTAIN)
+        (4, {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 2}),
+        # MONITOR is used up at 1; the other 5 split 3 + 2, the extra one to the rarer BRAKE
+        (6, {"MAINTAIN": 2, "MONITOR": 1, "BRAKE": 3}),
+        (9, {"MAINTAIN": 5, "MONITOR": 1, "BRAKE": 3}),
+        (10, {"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3}),
+        (50, {"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3}),  # n beyond the split: all it has
+    ]:
+        for seed in (0, 1, 2):
+            kept = stage2.balance(keys, n, seed)
+            assert dict(Counter(q.truth_action for q in kept)) == expected, (n, seed)
+            assert len({q.sample_token for q in kept}) == len(kept)
+
+
+def test_balance_counterfactual_distinct_frames_first_then_repeats():
+    cf = {
+        "A": ["MAINTAIN", "MAINTAIN", "BRAKE", "EMERGENCY_BRAKE"],
+        "B": ["MAINTAIN"] * 4,
+        "C": ["MAINTAIN", "BRAKE", "MAINTAIN", "MAINTAIN"],
+    }
+    keys = [_key(t, "counterfactual", k, a) for t, acts in cf.items() for k, a in enumerate(acts)]
+    for seed in range(6):
+        # n = 3, all at level 0: EMERGENCY_BRAKE (1 open) from A, then BRAKE (1 open left at
+        # level 0) from C, then MAINTAIN from B: three actions, three distinct frames
+        three = stage2.balance(keys, 3, seed)
+        assert sorted((q.sample_token, q.truth_action) for q in three) == [
+            ("A", "EMERGENCY_BRAKE"),
+            ("B", "MAINTAIN"),
+            ("C", "BRAKE"),
+        ]
+        # n = 5: every frame used once, so level 1: BRAKE (1 pick, 1 open: A's) before
+        # MAINTAIN; then MAINTAIN from B or C (A is at level 2 now)
+        five = stage2.balance(keys, 5, seed)
+        assert Counter(q.truth_action for q in five) == {"EMERGENCY_BRAKE": 1, "BRAKE": 2, "MAINTAIN": 2}
+        frames = Counter(q.sample_token for q in five)
+        assert frames["A"] == 2 and sorted((frames["B"], frames["C"])) == [1, 2]
+        assert len(stage2.balance(keys, 20, seed)) == 4 + 4 + 4  # all of them
+
+
+def test_balance_other_types_from_the_least_used_frames():
+    tokens = ["F0", "F1", "F2", "F3"]
+    keys = [_key(t, "decision", 0, "MAINTAIN") for t in tokens]
+    keys += [_key(t, "zone_grounding") for t in tokens]
+    keys += [_key(t, "blind_spots") for t in tokens]
+    # approach_rate: two in F0 and F1, one in F2, none in F3; threat_ranking only in F0
+    keys += [_key(t, "approach_rate", k) for t, m in (("F0", 2), ("F1", 2), ("F2", 1)) for k in range(m)]
+    keys += [_key("F0", "threat_ranking")]
+    for seed in range(8):
+        kept = _by_type(stage2.balance(keys, 2, seed))
+        decision = {q.sample_token for q in kept["decision"]}
+        assert len(decision) == 2
+        # approach_rate comes first of the others: the frames without a decision record first
+        # where they have one (F3 has none), so its two frames hold at most one decision frame
+        approach = [q.sample_token for q in kept["approach_rate"]]
+        assert len(set(approach)) == 2 and "F3" not in approach
+        assert len(set(approach) & decision) == len({"F0", "F1", "F2"} & decision) - 1
+        assert kept["threat_ranking"] == [_key("F0", "threat_ranking")]  # all there is
+        for qt in ("zone_grounding", "blind_spots"):
+            assert len({q.sample_token for q in kept[qt]}) == 2
+        # 2 + 2 + 1 + 2 + 2 = 9 records over four frames, each type drawn from the least used
+        uses = Counter(q.sample_token for qs in kept.values() for q in qs)
+        assert sorted(uses.values()) == [2, 2, 2, 3]
+        # approach_rate n = 4: one per frame that has one (F0, F1, F2), then one repeat of F0 or F1
+        four = Counter(q.sample_token for q in _by_type(stage2.balance(keys, 4, seed))["approach_rate"])
+        assert sorted(four.values()) == [1, 1, 2] and four["F2"] == 1 and "F3" not in four
+
+
+def test_balance_is_deterministic_and_order_independent():
+    rng = random.Random(11)
+    keys = []
+    for f in range(30):
+        token = f"tok{f:02d}"
+        keys.append(_key(token, "decision", 0, rng.choice(spec.ACTIONS)))
+        keys += [_key(token, "counterfactual", k, rng.choice(spec.ACTIONS)) for k in range(4)]
+        keys += [_key(token, "approach_rate", k) for k in range(rng.randint(0, 2))]
+        keys += [_key(token, qt) for qt in ("zone_grounding", "blind_spots", "uncertainty", "safety_ethics")]
+    kept = stage2.balance(keys, 12, seed=4)
+    assert [q.id for q in kept] == sorted(q.id for q in kept)
+    shuffled = list(keys)
+    rng.shuffle(shuffled)
+    assert stage2.balance(shuffled, 12, seed=4) == kept
+    assert stage2.balance(keys, 12, seed=5) != kept  # the seed picks which frames
+    for qt, qs in _by_type(kept).items():
+        assert len(qs) == 12 and len({q.sample_token for q in qs}) == 12, qt
+    with pytest.raises(ValueError, match="unknown question_type 'q9'"):
+        stage2.balance([_key("x", "q9")], 1, 0)
+
+
+def test_eval_summary_counts():
+    kept = [
+        _key("A", "decision", 0, "BRAKE"),
+        _key("B", "decision", 0, "BRAKE"),
+        _key("A", "counterfactual", 1, "EMERGENCY_BRAKE"),
+        _key("C", "zone_grounding"),
+    ]
+    summary = stage2.eval_summary(kept, 2, 5)
+    assert (summary.n, summary.frames, summary.frames_used) == (2, 5, 3)
+    assert summary.records == {qt: {"decision": 2, "counterfactual": 1, "zone_grounding": 1}.get(qt, 0)
+                               for qt in spec.QUESTION_TYPES}  # fmt: skip
+    assert summary.actions == {
+        "decision": {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 2, "EMERGENCY_BRAKE": 0},
+        "counterfactual": {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 1},
+    }
+    assert summary.short_types == [qt for qt in spec.QUESTION_TYPES if qt != "decision"]
+    assert summary.as_dict()["records"]["decision"] == 2

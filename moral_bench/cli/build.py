@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from moral_bench.errors import BadInput
-from moral_bench.spec import DEFAULT_FRAMES
+from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
 
 
 @click.command(name="build")
@@ -34,7 +34,13 @@ from moral_bench.spec import DEFAULT_FRAMES
     "--teacher-model", default=None, help="Model name served at --teacher-url (with --teacher openai)."
 )
 @click.option(
-    "--dataset-version", default="1.0.0", show_default=True, help="Semantic version of the dataset."
+    "--dataset-version", default=DATASET_VERSION, show_default=True, help="Semantic version of the dataset."
+)
+@click.option(
+    "--eval-per-type",
+    type=int,
+    default=None,
+    help=f"Stage-2 validation/test records per question type [default: min({EVAL_PER_TYPE}, keyframes of the split)].",
 )
 @click.option(
     "--seed", type=int, default=0, show_default=True, help="Seed of every phrasing/sampling choice."
@@ -51,6 +57,7 @@ def command(
     teacher_url: str | None,
     teacher_model: str | None,
     dataset_version: str,
+    eval_per_type: int | None,
     seed: int,
     overwrite: bool,
     quiet: bool,
@@ -74,6 +81,7 @@ def command(
         teacher=teacher,
         teacher_options=options,
         dataset_version=dataset_version,
+        eval_per_type=eval_per_type,
         seed=seed,
         overwrite=overwrite,
         progress=not quiet,
