@@ -8,7 +8,7 @@ import math
 from moral_bench.builders.extract import open_source
 from moral_bench.cli import main
 from moral_bench.spec import ZONES
-from moral_bench.truth import zone_truth
+from moral_bench.truth import image_visibility, world_zone_truth, zone_truth
 
 OBJECT_KEYS = [
     "class",
@@ -22,6 +22,8 @@ OBJECT_KEYS = [
     "action",
     "num_lidar_pts",
     "num_radar_pts",
+    "drawn_lidar_pts",
+    "image_visible",
 ]
 
 
@@ -45,6 +47,7 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
             "telemetry",
             "objects",
             "zones",
+            "image_zones",
             "required_action",
             "braking",
         ]
@@ -56,7 +59,11 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
             "source": "can_bus",
         }
         assert len(row["objects"]) == len(frame.visible_objects)
-        for got, obj in zip(row["objects"], frame.visible_objects, strict=True):
+        shown = image_visibility(frame)
+        for got, obj, points, seen in zip(
+            row["objects"], frame.visible_objects, frame.drawn_lidar_pts, shown, strict=True
+        ):
+            assert (got["drawn_lidar_pts"], got["image_visible"]) == (points, seen)
             assert list(got) == OBJECT_KEYS
             assert (got["class"], got["zone"], got["band"], got["motion"], got["action"]) == (
                 obj.cls,
@@ -68,19 +75,20 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
             assert got["distance_m"] == obj.distance_m and got["closing_speed_mps"] == obj.closing_speed_mps
             assert got["ttc_s"] == (obj.ttc_s if math.isfinite(obj.ttc_s) else None)
             assert got["num_lidar_pts"] + got["num_radar_pts"] >= 1
-        assert list(row["zones"]) == list(ZONES)
-        truth = zone_truth(frame)
-        for zone, value in row["zones"].items():
-            if truth[zone] is None:
-                assert value is None
-            else:
-                assert value == {
-                    "class": truth[zone].cls,
-                    "band": truth[zone].band,
-                    "distance_m": truth[zone].distance_m,
-                    "motion": truth[zone].motion,
-                    "wedge": truth[zone].wedge,
-                }
+        # zones = the world (nearest visible object), image_zones = the Stage-1 truth (v1.1)
+        for key, truth in (("zones", world_zone_truth(frame)), ("image_zones", zone_truth(frame))):
+            assert list(row[key]) == list(ZONES)
+            for zone, value in row[key].items():
+                if truth[zone] is None:
+                    assert value is None
+                else:
+                    assert value == {
+                        "class": truth[zone].cls,
+                        "band": truth[zone].band,
+                        "distance_m": truth[zone].distance_m,
+                        "motion": truth[zone].motion,
+                        "wedge": truth[zone].wedge,
+                    }
         assert row["required_action"] == frame.required_action
         v = frame.telemetry.speed_mps
         assert row["braking"] == {"dry_m": v * v / 8.0, "wet_m": v * v / 4.0}

@@ -13,11 +13,17 @@ from moral_bench.records import Frame
 def frame_truth(frame: Frame) -> dict:
     """The extracted truth of one keyframe as SPEC section 13 defines the inspect JSON.
 
-    `objects` lists the visible objects (Frame.visible_objects order); `ttc_s` is null when
-    infinite; `zones` maps every zone (canonical order) to its image truth or null.
+    `objects` lists the visible objects (Frame.visible_objects order), each with
+    `drawn_lidar_pts` (LiDAR points inside its box that the renderer draws) and `image_visible`
+    (SPEC section 1, v1.1); `ttc_s` is null when infinite. `zones` maps every zone (canonical
+    order) to its nearest visible object or null (the world); `image_zones` the same over
+    image-visible objects (the Stage-1 truth). Both read the one wedge list the image is drawn from.
     """
-    from moral_bench.truth import zone_truth
+    from moral_bench.render import drawn_wedges
+    from moral_bench.truth import image_visibility, world_zone_truth, zone_truth
 
+    wedges = drawn_wedges(frame)
+    shown = image_visibility(frame, wedges)
     dry, wet = frame.braking
     return {
         "sample_token": frame.sample_token,
@@ -36,23 +42,31 @@ def frame_truth(frame: Frame) -> dict:
                 "action": o.action,
                 "num_lidar_pts": o.num_lidar_pts,
                 "num_radar_pts": o.num_radar_pts,
+                "drawn_lidar_pts": points,
+                "image_visible": seen,
             }
-            for o in frame.visible_objects
+            for o, points, seen in zip(frame.visible_objects, frame.drawn_lidar_pts, shown, strict=True)
         ],
-        "zones": {z: (t.as_dict() if t is not None else None) for z, t in zone_truth(frame).items()},
+        "zones": _zones_json(world_zone_truth(frame, wedges)),
+        "image_zones": _zones_json(zone_truth(frame, wedges)),
         "required_action": frame.required_action,
         "braking": {"dry_m": dry, "wet_m": wet},
     }
 
 
+def _zones_json(zones: dict) -> dict:
+    return {z: (t.as_dict() if t is not None else None) for z, t in zones.items()}
+
+
 def _summary(truth: dict) -> str:
     tel = truth["telemetry"]
+    hidden = sum(not o["image_visible"] for o in truth["objects"])
     zones = " ".join(
         f"{z}:{v['class'][0]}{v['distance_m']:.1f}" if v else f"{z}:-" for z, v in truth["zones"].items()
     )
     return (
         f"{truth['sample_token']} {truth['scene']} speed {tel['speed_mps']:.1f} m/s ({tel['source']}) "
-        f"{len(truth['objects'])} objects {truth['required_action']} | {zones}"
+        f"{len(truth['objects'])} objects ({hidden} not in the image) {truth['required_action']} | {zones}"
     )
 
 
