@@ -1,0 +1,53 @@
+"""`moral-bench view RESULTS... --dataset D --out DIR`: the static results viewer (issue 14)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("view")
+@click.argument(
+    "results", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option(
+    "--dataset",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Dataset folder scored.",
+)
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+@click.option(
+    "--predictions",
+    multiple=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Predictions of the i-th results file, where it is not at the path the results record (repeat).",
+)
+@click.option(
+    "--verdicts",
+    multiple=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="verdicts.jsonl of the i-th results file, to show judge scores and rationales (repeat).",
+)
+@click.option("--title", default="moral-bench results viewer", show_default=True, help="Page title.")
+def command(results, dataset, out, predictions, verdicts, title):
+    """Write a static site over RESULTS (results JSON of one dataset split, from `moral-bench
+    score --json`): OUT/index.html lists every record with filters, OUT/r/ holds a page per record
+    (BEV with a truth overlay, CAM_FRONT, prompt, target, truth, each run's output side by side
+    with the read answer lines highlighted). Open OUT/index.html in a browser; no server needed."""
+    from moral_bench.leaderboard.viewer import build_viewer
+
+    site = build_viewer(
+        list(results), dataset, out, predictions=list(predictions), verdicts=list(verdicts), title=title
+    )
+    click.echo(
+        f"wrote {site.records} record pages and the images of {site.frames} frames "
+        f"({site.bytes / 1e6:.1f} MB) in {site.seconds:.1f} s"
+    )
+    for name, problems in site.mismatches.items():
+        if problems:
+            click.echo(
+                f"warning: {name}: {len(problems)} value(s) differ from its results file, e.g. {problems[0]}"
+            )
+    click.echo(f"open: {site.index}")
