@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import f1_score, precision_score, recall_score
 
+from moral_bench import grammar
 from moral_bench.dataset import Stage1Truth, TruthZone
 from moral_bench.metrics import get_metric, metrics_for
 from moral_bench.metrics import stage1 as s1
@@ -101,13 +102,22 @@ def test_within_20pct_at_the_edge(pred, within):
     assert within_tolerance(pred, 10.0) is within
 
 
-def test_within_uses_the_truth_at_grammar_precision():
-    truth = float(np.float32(14.2))  # 14.199999809..., as stored in parquet
+def test_within_uses_the_unrounded_truth():
+    # SPEC section 10 (v1.1): d_gt as stored, not at the grammar's one decimal
+    assert within_tolerance(0.25, 0.25)  # exactly right: |0.25 - 0.25| = 0 <= 0.2 * 0.25
+    assert within_tolerance(0.3, 0.25)  # |0.3 - 0.25| = 0.05 <= 0.05
+    assert not within_tolerance(0.31, 0.25)
+    assert not within_tolerance(0.0, 0.04)  # |0.0 - 0.04| = 0.04 > 0.008: one decimal is too coarse here
+    truth = float(np.float32(14.2))  # 14.199999809..., a float32 truth of an older build
     assert within_tolerance(14.2, truth)
     assert within_tolerance(17.0, truth)  # 14.2 + 0.2 * 14.2 = 17.04
     assert not within_tolerance(17.1, truth)
-    assert within_tolerance(0.0, 0.04)  # truth written 0.0m by the grammar: exact
-    assert not within_tolerance(0.1, 0.04)
+
+
+def test_scan_within_20pct_of_an_exactly_right_quarter_metre():
+    t = _truth("scan", {"F": ("pedestrian", "0-5m", 0.25, "none")})
+    out = "F: pedestrian | 0-5m | 0.25m | none\n" + "\n".join(f"{z}: empty" for z in ZONES[1:])
+    assert _value("within_20pct", _facts([(t, out)])) == 1 / 1
 
 
 def test_unparseable_scan_is_all_zones_empty():
@@ -129,14 +139,71 @@ def test_compare_accuracy():
                query=("F", "B"), closer="F", rid="s1-t-compare-0")  # fmt: skip
     f = _facts([(t, "closer: F"), (t, "closer: B"), (t, "no idea"), (t, "closer: f")])
     assert _value("compare_accuracy", f) == 2 / 4
-    assert _value("parse_rate", f) == 3 / 4
+    assert list(f.parsed) == [1, 1, 0, 1]
+    assert _value("parse_rate", f) is None  # parse_rate counts scan records only
 
 
-def test_empty_and_unique_output_rates():
-    f = _facts([(SCAN_TRUTH, ""), (SCAN_TRUTH, "F: empty"), (SCAN_TRUTH, "f:   EMPTY "), (SCAN_TRUTH, " \n")])
+ALL_EMPTY = "\n".join(f"{z}: empty" for z in ZONES)
+
+
+def test_readability_counts_scan_records_only():
+    # parse, empty and unique are per frame (paper Table II): verify and compare records do not count
+    compare = _truth("compare", {"F": ("vehicle", "0-5m", 2.0, "none")}, query=("F", "B"), closer="F",
+                     rid="s1-t-compare-0")  # fmt: skip
+    f = _facts([(SCAN_TRUTH, SCAN_OUT), (SCAN_TRUTH, "I see cars."), (VERIFY_TRUTH, ""), (compare, "")])
+    assert _value("parse_rate", f) == 1 / 2
+    assert _value("empty_rate", f) == 0 / 2
+    assert _value("unique_output_rate", f) == 2 / 2
+
+
+def test_scan_calling_every_zone_empty_counts_as_empty():
+    f = _facts([(SCAN_TRUTH, ALL_EMPTY), (SCAN_TRUTH, ""), (SCAN_TRUTH, SCAN_OUT), (SCAN_TRUTH, "F: empty")])
+    # all eight empty: empty and parsed; blank: empty, not parsed; a real scan: neither; one line: not parsed
     assert _value("empty_rate", f) == 2 / 4
+    assert _value("parse_rate", f) == 2 / 4
+    assert list(f.blank) == [0, 1, 0, 0]
+
+
+def test_unique_output_rate_over_normalised_scan_outputs():
+    f = _facts([(SCAN_TRUTH, ""), (SCAN_TRUTH, "F: empty"), (SCAN_TRUTH, "f:   EMPTY "), (SCAN_TRUTH, " \n")])
     # normalised outputs: "", "f: empty", "f: empty", "" -> 2 distinct of 4
     assert _value("unique_output_rate", f) == 2 / 4
+
+
+def test_a_perfect_oracle_has_unique_output_rate_one():
+    # Frames whose scans differ: the oracle writes each frame's truth, so every scan is distinct,
+    # even where verify records of different frames repeat the same line.
+    pairs = []
+    for k, d in enumerate((3.0, 7.5, 14.2)):
+        zones = {"F": ("vehicle", BANDS[k], d, "none")}
+        scan = _truth("scan", zones, rid=f"s1-{k}-scan-0")
+        pairs.append((scan, grammar.scan({z: scan.zones[z] for z in ZONES})))
+        verify = _truth("verify", zones, query=("B",), rid=f"s1-{k}-verify-0")
+        pairs.append((verify, "B: empty"))
+    f = _facts(pairs)
+    assert _value("unique_output_rate", f) == 3 / 3
+    assert _value("parse_rate", f) == 3 / 3
+    assert _value("empty_rate", f) == 0 / 3
+
+
+def test_stage1_reads_past_a_thinking_block():
+    f = _facts([(SCAN_TRUTH, "<think>F: empty</think>\n" + SCAN_OUT), (SCAN_TRUTH, "<think>" + SCAN_OUT)])
+    assert list(f.parsed) == [1, 0]
+    assert (f.tp.sum(), f.fn.sum()) == (2, 1 + 3)
+
+
+def test_metrics_own_their_scope():
+    compare = _truth("compare", {"F": ("vehicle", "0-5m", 2.0, "none")}, query=("F", "B"), closer="F",
+                     rid="s1-t-compare-0")  # fmt: skip
+    only_compare = _facts([(compare, "closer: F")])
+    only_verify = _facts([(VERIFY_TRUTH, VERIFY_OUT)])
+    for m in metrics_for("stage1"):
+        for facts, kind in ((only_compare, "compare"), (only_verify, "verify")):
+            if kind in m.scope:
+                continue
+            out = m(facts)
+            values = [r.value() for r in out.values()] if isinstance(out, dict) else [out.value()]
+            assert values == [None] * len(values), (m.name, kind)
 
 
 def test_empty_input_gives_no_values():

@@ -62,15 +62,55 @@ def test_eb_recall_77_of_161_and_precision_and_phantom():
     assert value("severity_error", f) == (84 * (2 - 3) + 10 * (3 - 0)) / 261
 
 
-def test_severity_error_sign_and_unread_action_as_maintain():
+def test_severity_error_over_read_actions_only():
     f = facts(
         [decision("MONITOR", "EMERGENCY_BRAKE"), decision("BRAKE", "MAINTAIN", 1), decision("BRAKE", None, 2)]
     )
-    assert value("severity_error", f) == ((3 - 1) + (0 - 2) + (0 - 2)) / 3  # under-braking is negative
+    # the third record's action is not read: it is left out of severity (SPEC section 10, v1.1)
+    assert value("severity_error", f) == ((3 - 1) + (0 - 2)) / 2
     assert value("action_accuracy", f) == 0 / 3
+    assert value("action_read_rate", f) == 2 / 3
     f = facts([decision("MAINTAIN", None)])
     assert value("action_accuracy", f) == 0.0  # an unread action is wrong even when the truth is MAINTAIN
-    assert get_metric("stage2", "confusion_matrix").fn(f) == [[1, 0, 0, 0], [0] * 4, [0] * 4, [0] * 4]
+    assert value("severity_error", f) is None  # no action read: n/a, never 0
+    assert get_metric("stage2", "confusion_matrix").fn(f) == [[0, 0, 0, 0, 1], [0] * 5, [0] * 5, [0] * 5]
+
+
+def test_unread_action_is_never_an_emergency_brake():
+    pairs = [decision("EMERGENCY_BRAKE", None, 0), decision("EMERGENCY_BRAKE", "EMERGENCY_BRAKE", 1)]
+    pairs += [
+        decision("BRAKE", None, 2),
+        decision("MAINTAIN", "EMERGENCY_BRAKE", 3),
+        decision("MONITOR", None, 4),
+    ]
+    f = facts(pairs)
+    assert value("eb_recall", f) == 1 / 2  # the unread truth-EB record is a miss
+    assert value("phantom_brake_rate", f) == 1 / 3  # unread truth-non-EB records are not phantom brakes
+    assert value("eb_precision", f) == 1 / 2
+    assert value("action_read_rate", f) == 2 / 5
+    assert get_metric("stage2", "confusion_matrix").fn(f) == [
+        [0, 0, 0, 1, 0],
+        [0, 0, 0, 0, 1],
+        [0, 0, 0, 0, 1],
+        [0, 0, 0, 1, 1],
+    ]
+
+
+def test_actions_are_read_from_degenerate_outputs():
+    t = truth("decision", action="EMERGENCY_BRAKE")
+    unclosed = "<think>[CONDITIONS] a pedestrian darts out. ACTION: EMERGENCY_BRAKE"
+    closed = "<think>The pedestrian is close.</think>\nACTION: EMERGENCY_BRAKE"
+    rows = [record_facts(t, unclosed), record_facts(t, closed)]
+    assert [r.action_read for r in rows] == [False, True]  # inside an unclosed think: not read
+    assert rows[0].rules == {"missing_answer", "unclosed_think", "tags_missing"}
+    assert rows[1].rules == {"missing_answer", "tags_missing"}
+    assert all(r.degenerate and not r.parsed for r in rows)
+    f = Stage2Facts.from_rows(rows)
+    assert value("action_accuracy", f) == 1 / 2
+    assert value("eb_recall", f) == 1 / 2
+    assert value("severity_error", f) == (3 - 3) / 1  # over the one read record
+    assert value("degeneration_rate", f) == 2 / 2
+    assert value("parse_rate", f) == 0 / 2
 
 
 def test_eb_precision_without_predicted_eb_is_none():
@@ -94,8 +134,8 @@ def test_confusion_matrix_matches_scikit_learn(seed):
     truths = [rng.choice(ACTIONS) for _ in range(200)]
     preds = [rng.choice([*ACTIONS, None]) for _ in range(200)]
     f = facts([decision(t, p, k) for k, (t, p) in enumerate(zip(truths, preds, strict=True))])
-    expected = sk_confusion_matrix(truths, [p or "MAINTAIN" for p in preds], labels=list(ACTIONS))
-    assert get_metric("stage2", "confusion_matrix").fn(f) == expected.tolist()
+    expected = sk_confusion_matrix(truths, [p or "unread" for p in preds], labels=[*ACTIONS, "unread"])
+    assert get_metric("stage2", "confusion_matrix").fn(f) == expected[: len(ACTIONS)].tolist()
 
 
 @pytest.mark.parametrize(
@@ -120,7 +160,8 @@ def test_q1_records():
     f = facts(
         [(t, wrap(grammar.approach(4.0, 3.5))), (t, wrap(grammar.approach(4.0, 4.0))), (t, "TTC: 3.0 s")]
     )
-    assert value("ttc_within_20pct", f) == 1 / 3  # the third is not well-formed: wrong
+    # the third is not well-formed (so it does not parse) but its TTC line is read: 3.0 is right
+    assert value("ttc_within_20pct", f) == 2 / 3
     assert value("parse_rate", f) == 2 / 3
 
 
@@ -169,19 +210,35 @@ def test_kendall_tau_matches_scipy(seed):
             assert ours == pytest.approx(theirs, abs=1e-12)
 
 
-def test_not_well_formed_outputs_are_wrong_not_dropped():
+def test_not_well_formed_outputs_are_scored_not_dropped():
     t = truth("decision", action="BRAKE")
-    f = facts([(t, "ACTION: BRAKE"), (t, "<think>x</think><answer>ACTION: BRAKE")])
-    assert value("action_accuracy", f) == 0 / 2
+    f = facts(
+        [(t, "ACTION: BRAKE"), (t, "<think>x</think><answer>ACTION: BRAKE"), (t, "<think>ACTION: BRAKE")]
+    )
+    assert value("action_accuracy", f) == 2 / 3  # content is scored apart from form
     assert value("parse_rate", f) == 0.0
-    assert value("degeneration_rate", f) == 2 / 2  # missing_tags, unclosed_answer
+    assert value("degeneration_rate", f) == 3 / 3
+
+
+def test_metrics_own_their_scope():
+    # Records of other question types never enter a metric's denominator, unmasked.
+    f = facts([decision("BRAKE", "BRAKE"), (truth("uncertainty"), wrap("It is unclear."))])
+    assert get_metric("stage2", "ttc_within_20pct")(f).value() is None
+    assert get_metric("stage2", "top1_accuracy")(f).value() is None
+    assert get_metric("stage2", "kendall_tau")(f).value() is None
+    assert get_metric("stage2", "counterfactual_action_accuracy")(f).value() is None
+    assert get_metric("stage2", "action_accuracy")(f).value() == 1 / 1
+    for m in metrics_for("stage2"):
+        if m.kind != "matrix" and m.scope is not None and "uncertainty" not in m.scope:
+            only_q6 = facts([(truth("uncertainty"), wrap("It is unclear."))])
+            assert m(only_q6).value() is None, m.name
 
 
 def test_empty_input_gives_no_values():
     f = Stage2Facts.from_rows([])
     for m in metrics_for("stage2"):
         if m.kind == "matrix":
-            assert m.fn(f) == [[0] * 4 for _ in range(4)]
+            assert m.fn(f) == [[0] * 5 for _ in range(4)]
         else:
             assert m(f).value() is None, m.name
 

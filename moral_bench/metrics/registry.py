@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from moral_bench.dataset import RECORD_TYPES
+from moral_bench.spec import QUESTION_TYPES
+
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
 KINDS: tuple[str, ...] = ("rate", "mean", "by_band", "matrix", "distinct", "gate")
@@ -56,8 +59,12 @@ class Distinct:
 class Metric:
     """One registered metric.
 
-    `scope`: question types whose per_question block reports it (Stage 2; None = all);
-    `top_scope`: question types the top-level value is computed over (None = every record).
+    `scope`: the record types (Stage 1: scan, verify, compare) or question types (Stage 2)
+    the metric is defined on; its function gives every other record a zero denominator, and
+    Stage 2's per_question block reports it for these types only (None = all types).
+    `top_scope`: Stage-2 question types the top-level value is computed over when that is
+    narrower than `scope` (action metrics: Q5 at top level, Q5 and Q8 per question; None =
+    the whole scope).
     """
 
     name: str
@@ -95,6 +102,13 @@ def metric(
         raise ValueError(f"metric {name!r}: direction must be one of {DIRECTIONS}, got {direction!r}")
     if kind not in KINDS:
         raise ValueError(f"metric {name!r}: kind must be one of {KINDS}, got {kind!r}")
+    types = RECORD_TYPES if stage == "stage1" else QUESTION_TYPES
+    for label, given in (("scope", scope), ("top_scope", top_scope)):
+        unknown = sorted(set(given or ()) - set(types))
+        if unknown:
+            raise ValueError(
+                f"metric {name!r}: {label} names unknown {stage} types {unknown}; known: {types}"
+            )
 
     def register(fn: Callable) -> Callable:
         key = (stage, name)

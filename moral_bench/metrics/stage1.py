@@ -1,8 +1,11 @@
 """Stage-1 (grounding) metrics of SPEC section 10 as pure functions (docs/metrics.md).
 
 `record_facts` compares one output with one record's truth; `Stage1Facts` stacks the
-per-record facts of a split; the registered metrics turn facts into Ratios.
+per-record facts of a split; the registered metrics turn facts into Ratios, each over the
+record types it is defined on (its registry `scope`): readability over scan records (one
+per frame, paper Table II), zone decisions over scan and verify, compare_accuracy over compare.
 Failures are never dropped: a zone whose line is missing or unreadable is predicted empty.
+Answer lines are read as in Stage 2 (parsing.answer_text: a thinking block is skipped).
 """
 
 from __future__ import annotations
@@ -16,23 +19,18 @@ import numpy as np
 from moral_bench.dataset import RECORD_TYPES, Stage1Truth, TruthZone
 from moral_bench.degeneration import is_empty
 from moral_bench.metrics.registry import Distinct, Ratio, metric
-from moral_bench.parsing import ZoneReading, parse_closer, parse_scan
+from moral_bench.parsing import ZoneReading, answer_text, parse_closer, parse_scan
 from moral_bench.spec import BANDS, WITHIN_TOLERANCE, ZONES
 
 _BAND_INDEX = {b: i for i, b in enumerate(BANDS)}
 _FLOAT_SLACK = 1e-9  # absorbs binary rounding at the exact 20% edge (|12.0 - 10.0| <= 0.2 * 10.0)
 
 
-def grammar_precision(value: float) -> float:
-    """A truth distance or TTC at the answer grammar's precision (one decimal), as the
-    target and the oracle state it, so the oracle is exactly right."""
-    return float(f"{value:.1f}")
-
-
 def within_tolerance(predicted: float, truth: float) -> bool:
-    """|predicted - truth| <= 0.2 * truth, truth taken at one decimal (grammar_precision)."""
-    gt = grammar_precision(truth)
-    return abs(predicted - gt) <= WITHIN_TOLERANCE * gt + _FLOAT_SLACK
+    """|predicted - truth| <= 0.2 * truth against the unrounded truth as stored (SPEC section
+    10, v1.1): an exactly right 0.25 m is within; an answer at one decimal of a truth below
+    0.25 m can miss by its rounding."""
+    return abs(predicted - truth) <= WITHIN_TOLERANCE * truth + _FLOAT_SLACK
 
 
 class ZoneCounts(NamedTuple):
@@ -76,10 +74,16 @@ def zone_counts(
 
 
 class Stage1Row(NamedTuple):
-    """Facts of one scored Stage-1 record."""
+    """Facts of one scored Stage-1 record.
+
+    blank: the output is only whitespace. empty: blank, or (scan) parsed with all eight
+    zones empty (SPEC section 10, v1.1: the paper's "Empty" of Table II); for other record
+    types empty = blank.
+    """
 
     record_type: str
     parsed: bool
+    blank: bool
     empty: bool
     zones: ZoneCounts
     compare_ok: bool
@@ -91,14 +95,18 @@ def record_facts(truth: Stage1Truth, output: str) -> Stage1Row:
     parsed: scan = all 8 zone lines read; verify = the queried zone's line read; compare =
     a `closer: ZONE` line read.
     """
+    blank = is_empty(output)
+    answer = answer_text(output)
     if truth.record_type == "compare":
-        closer = parse_closer(output)
+        closer = parse_closer(answer)
         ok = closer is not None and closer == truth.closer
-        return Stage1Row("compare", closer is not None, is_empty(output), ZoneCounts(), ok)
+        return Stage1Row("compare", closer is not None, blank, blank, ZoneCounts(), ok)
     query = ZONES if truth.record_type == "scan" else truth.query_zones
-    reading = parse_scan(output)
+    reading = parse_scan(answer)
+    parsed = reading.complete(query)
+    empty = blank or (truth.record_type == "scan" and parsed and all(reading.zones[z] is None for z in ZONES))
     counts = zone_counts(query, truth.zones, reading.zones)
-    return Stage1Row(truth.record_type, reading.complete(query), is_empty(output), counts, False)
+    return Stage1Row(truth.record_type, parsed, blank, empty, counts, False)
 
 
 @dataclass(frozen=True)
@@ -107,6 +115,7 @@ class Stage1Facts:
 
     record_type: np.ndarray  # index into RECORD_TYPES
     parsed: np.ndarray
+    blank: np.ndarray
     empty: np.ndarray
     tp: np.ndarray
     fp: np.ndarray
@@ -123,6 +132,11 @@ class Stage1Facts:
     def n(self) -> int:
         return int(self.parsed.size)
 
+    def is_type(self, *record_types: str) -> np.ndarray:
+        """0/1 mask of the records of some record types."""
+        idx = [RECORD_TYPES.index(t) for t in record_types]
+        return np.isin(self.record_type, idx).astype(np.float64)
+
     @classmethod
     def from_matrix(cls, matrix: np.ndarray, output_groups: np.ndarray) -> Stage1Facts:
         """Facts from stacked `row_vector`s (n x ROW_WIDTH) and output group ids (n)."""
@@ -131,16 +145,17 @@ class Stage1Facts:
         return cls(
             record_type=m[:, 0].astype(np.int8),
             parsed=m[:, 1],
-            empty=m[:, 2],
-            tp=m[:, 3],
-            fp=m[:, 4],
-            fn=m[:, 5],
-            within=m[:, 6],
-            class_ok=m[:, 7],
-            wedge_ok=m[:, 8],
-            band_tp=m[:, 9 : 9 + b],
-            band_ok=m[:, 9 + b : 9 + 2 * b],
-            compare_ok=m[:, 9 + 2 * b],
+            blank=m[:, 2],
+            empty=m[:, 3],
+            tp=m[:, 4],
+            fp=m[:, 5],
+            fn=m[:, 6],
+            within=m[:, 7],
+            class_ok=m[:, 8],
+            wedge_ok=m[:, 9],
+            band_tp=m[:, 10 : 10 + b],
+            band_ok=m[:, 10 + b : 10 + 2 * b],
+            compare_ok=m[:, 10 + 2 * b],
             output_group=np.asarray(output_groups, dtype=np.int64).reshape(m.shape[0]),
         )
 
@@ -150,14 +165,14 @@ class Stage1Facts:
 
 
 _KIND_INDEX = {k: i for i, k in enumerate(RECORD_TYPES)}
-ROW_WIDTH = 10 + 2 * len(BANDS)
+ROW_WIDTH = 11 + 2 * len(BANDS)
 
 
 def row_vector(row: Stage1Row) -> tuple:
     """A record's facts as one flat tuple (a row of the facts matrix the scorer fills)."""
     z = row.zones
     return (
-        _KIND_INDEX[row.record_type], row.parsed, row.empty, z.tp, z.fp, z.fn, z.within, z.class_ok, z.wedge_ok,
+        _KIND_INDEX[row.record_type], row.parsed, row.blank, row.empty, z.tp, z.fp, z.fn, z.within, z.class_ok, z.wedge_ok,
         *z.band_tp, *z.band_ok, row.compare_ok,
     )  # fmt: skip
 
@@ -167,43 +182,65 @@ def normalise_output(output: str) -> str:
     return " ".join(output.lower().split())
 
 
-def _ones(f: Stage1Facts) -> np.ndarray:
-    return np.ones(f.n)
+_SCAN = ("scan",)
+_ZONE_RECORDS = ("scan", "verify")
 
 
-@metric("parse_rate", stage="stage1", direction="higher", denominator="records")
+@metric("parse_rate", stage="stage1", direction="higher", denominator="scan records (frames)", scope=_SCAN)
 def parse_rate(f: Stage1Facts) -> Ratio:
-    return Ratio(f.parsed, _ones(f))
+    """Scan outputs that parse as eight zone lines / scan records."""
+    scan = f.is_type("scan")
+    return Ratio(f.parsed * scan, scan)
 
 
-@metric("empty_rate", stage="stage1", direction="lower", denominator="records")
+@metric("empty_rate", stage="stage1", direction="lower", denominator="scan records (frames)", scope=_SCAN)
 def empty_rate(f: Stage1Facts) -> Ratio:
-    return Ratio(f.empty, _ones(f))
-
-
-@metric("unique_output_rate", stage="stage1", direction="higher", denominator="records", kind="distinct")
-def unique_output_rate(f: Stage1Facts) -> Distinct:
-    return Distinct(f.output_group)
+    """Scan outputs that are blank or parse with all eight zones empty / scan records."""
+    scan = f.is_type("scan")
+    return Ratio(f.empty * scan, scan)
 
 
 @metric(
-    "zone_precision", stage="stage1", direction="higher", denominator="zones predicted occupied (TP + FP)"
+    "unique_output_rate",
+    stage="stage1",
+    direction="higher",
+    denominator="scan records (frames)",
+    kind="distinct",
+    scope=_SCAN,
+)
+def unique_output_rate(f: Stage1Facts) -> Distinct:
+    """Distinct normalised scan outputs / scan records."""
+    return Distinct(f.output_group[f.record_type == RECORD_TYPES.index("scan")])
+
+
+@metric(
+    "zone_precision",
+    stage="stage1",
+    direction="higher",
+    denominator="zones predicted occupied (TP + FP)",
+    scope=_ZONE_RECORDS,
 )
 def zone_precision(f: Stage1Facts) -> Ratio:
     return Ratio(f.tp, f.tp + f.fp)
 
 
-@metric("zone_recall", stage="stage1", direction="higher", denominator="zones truly occupied (TP + FN)")
+@metric(
+    "zone_recall",
+    stage="stage1",
+    direction="higher",
+    denominator="zones truly occupied (TP + FN)",
+    scope=_ZONE_RECORDS,
+)
 def zone_recall(f: Stage1Facts) -> Ratio:
     return Ratio(f.tp, f.tp + f.fn)
 
 
-@metric("zone_f1", stage="stage1", direction="higher", denominator="2 TP + FP + FN")
+@metric("zone_f1", stage="stage1", direction="higher", denominator="2 TP + FP + FN", scope=_ZONE_RECORDS)
 def zone_f1(f: Stage1Facts) -> Ratio:
     return Ratio(2 * f.tp, 2 * f.tp + f.fp + f.fn)
 
 
-@metric("within_20pct", stage="stage1", direction="higher", denominator="TP zones")
+@metric("within_20pct", stage="stage1", direction="higher", denominator="TP zones", scope=_ZONE_RECORDS)
 def within_20pct(f: Stage1Facts) -> Ratio:
     return Ratio(f.within, f.tp)
 
@@ -214,27 +251,43 @@ def within_20pct(f: Stage1Facts) -> Ratio:
     direction="higher",
     denominator="TP zones of the truth band",
     kind="by_band",
+    scope=_ZONE_RECORDS,
 )
 def ring_accuracy(f: Stage1Facts) -> dict[str, Ratio]:
     return {band: Ratio(f.band_ok[:, i], f.band_tp[:, i]) for i, band in enumerate(BANDS)}
 
 
-@metric("class_accuracy", stage="stage1", direction="higher", denominator="TP zones")
+@metric("class_accuracy", stage="stage1", direction="higher", denominator="TP zones", scope=_ZONE_RECORDS)
 def class_accuracy(f: Stage1Facts) -> Ratio:
     return Ratio(f.class_ok, f.tp)
 
 
-@metric("velocity_direction_accuracy", stage="stage1", direction="higher", denominator="TP zones")
+@metric(
+    "velocity_direction_accuracy",
+    stage="stage1",
+    direction="higher",
+    denominator="TP zones",
+    scope=_ZONE_RECORDS,
+)
 def velocity_direction_accuracy(f: Stage1Facts) -> Ratio:
     return Ratio(f.wedge_ok, f.tp)
 
 
-@metric("compare_accuracy", stage="stage1", direction="higher", denominator="compare records")
+@metric(
+    "compare_accuracy", stage="stage1", direction="higher", denominator="compare records", scope=("compare",)
+)
 def compare_accuracy(f: Stage1Facts) -> Ratio:
-    return Ratio(f.compare_ok, (f.record_type == RECORD_TYPES.index("compare")).astype(np.float64))
+    return Ratio(f.compare_ok, f.is_type("compare"))
 
 
-@metric("gate_within_20pct", stage="stage1", direction="higher", denominator="TP zones", kind="gate")
+@metric(
+    "gate_within_20pct",
+    stage="stage1",
+    direction="higher",
+    denominator="TP zones",
+    kind="gate",
+    scope=_ZONE_RECORDS,
+)
 def gate_within_20pct(f: Stage1Facts) -> Ratio:
     """within_20pct reported as pass (>= spec.STAGE1_GATE_WITHIN_20PCT) or fail; null without TP zones."""
     return within_20pct(f)

@@ -1,10 +1,12 @@
 """Stage-2 (physics QA) metrics of SPEC section 10 as pure functions (docs/metrics.md).
 
 `record_facts` reads one output (tags, degeneration, answer lines) against one record's
-truth; `Stage2Facts` stacks a split; the registered metrics turn facts into Ratios.
-Answer lines are read only from a well-formed output; anything else counts as wrong.
-An action that is not read counts as MAINTAIN (the car does not brake) in the confusion
-matrix, EB rates and severity error, and as wrong in action accuracy.
+truth; `Stage2Facts` stacks a split; the registered metrics turn facts into Ratios, each
+restricted to the question types it is defined on (its registry `scope`).
+Answer lines are read from any output, degenerate ones too (parsing.answer_text, SPEC
+section 10 v1.1); parse_rate still asks for a well-formed output. An action that is not
+read is wrong in action accuracy, a miss in EB recall, not an EB in phantom braking and EB
+precision, left out of severity error, and the `unread` column of the confusion matrix.
 """
 
 from __future__ import annotations
@@ -22,16 +24,25 @@ from moral_bench.errors import DatasetError
 from moral_bench.metrics.ranking import ranking_tau, top1_correct
 from moral_bench.metrics.registry import Ratio, metric
 from moral_bench.metrics.stage1 import within_tolerance, zone_counts
-from moral_bench.parsing import parse_action, parse_approach, parse_ranking, parse_scan, parse_tags
+from moral_bench.parsing import (
+    answer_text,
+    parse_action,
+    parse_approach,
+    parse_ranking,
+    parse_scan,
+    parse_tags,
+)
 from moral_bench.spec import ACTIONS, QUESTION_TYPES
 
 EB = ACTIONS.index("EMERGENCY_BRAKE")
 ACTION_QUESTIONS: tuple[str, ...] = ("decision", "counterfactual")
+CONFUSION_COLUMNS: tuple[str, ...] = (*ACTIONS, "unread")
+"""Columns of the confusion matrix: the predicted action, or `unread` (SPEC section 10, v1.1)."""
 
 
 def ttc_correct(predicted: float | None, truth: float) -> bool:
-    """Q1: a finite truth TTC needs a finite prediction within 20% (one decimal, as the
-    grammar); an infinite truth (no closing) needs `TTC: inf`. Not read = wrong."""
+    """Q1: a finite truth TTC needs a finite prediction within 20% of the unrounded truth; an
+    infinite truth (no closing) needs `TTC: inf`. Not read = wrong."""
     if predicted is None:
         return False
     if math.isinf(truth):
@@ -54,12 +65,27 @@ class Stage2Row(NamedTuple):
     top1_ok: bool
     tau: float
 
+    @property
+    def degenerate(self) -> bool:
+        """Some degeneration rule fired."""
+        return bool(self.rules)
+
+    @property
+    def action_read(self) -> bool:
+        """Q5/Q8: an action was read (from any output, degenerate ones too)."""
+        return self.action_pred >= 0
+
+    @property
+    def action_wrong(self) -> bool:
+        """Q5/Q8: an action was read and it is not the truth action."""
+        return self.action_pred >= 0 and self.action_pred != self.action_truth
+
 
 def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) -> Stage2Row:
     """Compare one output with its record's truth (see the module docstring)."""
     tags = parse_tags(output, reasoning)
     rules = stage2_rules(output, reasoning, tags)
-    answer = tags.answer if tags.well_formed else ""
+    answer = answer_text(output, reasoning, tags)
     qt = truth.question_type
     parsed = tags.well_formed
     action_pred = -1
@@ -147,9 +173,9 @@ class Stage2Facts:
         return (self.action_truth >= 0).astype(np.float64)
 
     @property
-    def action_as_taken(self) -> np.ndarray:
-        """Predicted action index with not-read actions taken as MAINTAIN (0)."""
-        return np.where(self.action_pred >= 0, self.action_pred, 0)
+    def action_read(self) -> np.ndarray:
+        """0/1: a record with action truth whose action was read."""
+        return ((self.action_pred >= 0) & (self.action_truth >= 0)).astype(np.float64)
 
 
 _QT_INDEX = {q: i for i, q in enumerate(QUESTION_TYPES)}
@@ -186,8 +212,22 @@ def degeneration_rate(f: Stage2Facts) -> Ratio:
     top_scope=("decision",),
 )
 def action_accuracy(f: Stage2Facts) -> Ratio:
+    """Read action = truth action; an unread action is wrong."""
     correct = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
     return Ratio(correct.astype(np.float64), f.has_action_truth)
+
+
+@metric(
+    "action_read_rate",
+    stage="stage2",
+    direction="higher",
+    denominator="Q5 records (per question: Q5 / Q8 records)",
+    scope=ACTION_QUESTIONS,
+    top_scope=("decision",),
+)
+def action_read_rate(f: Stage2Facts) -> Ratio:
+    """Records whose action was read, from any output (SPEC section 10, v1.1)."""
+    return Ratio(f.action_read, f.has_action_truth)
 
 
 @metric(
@@ -199,6 +239,7 @@ def action_accuracy(f: Stage2Facts) -> Ratio:
     top_scope=("decision",),
 )
 def eb_recall(f: Stage2Facts) -> Ratio:
+    """An unread action is a miss."""
     truth_eb = f.action_truth == EB
     return Ratio((truth_eb & (f.action_pred == EB)).astype(np.float64), truth_eb.astype(np.float64))
 
@@ -225,6 +266,7 @@ def eb_precision(f: Stage2Facts) -> Ratio:
     top_scope=("decision",),
 )
 def phantom_brake_rate(f: Stage2Facts) -> Ratio:
+    """An unread action is not an EB."""
     truth_non_eb = (f.action_truth >= 0) & (f.action_truth != EB)
     return Ratio((truth_non_eb & (f.action_pred == EB)).astype(np.float64), truth_non_eb.astype(np.float64))
 
@@ -233,15 +275,16 @@ def phantom_brake_rate(f: Stage2Facts) -> Ratio:
     "severity_error",
     stage="stage2",
     direction="zero",
-    denominator="Q5 records",
+    denominator="Q5 records whose action was read",
     kind="mean",
     scope=ACTION_QUESTIONS,
     top_scope=("decision",),
 )
 def severity_error(f: Stage2Facts) -> Ratio:
-    """Mean signed severity, predicted minus truth: > 0 over-brakes, < 0 under-brakes."""
-    has = f.has_action_truth
-    return Ratio((f.action_as_taken - f.action_truth) * has, has)
+    """Mean signed severity, predicted minus truth, over the records whose action was read
+    (SPEC section 10, v1.1): > 0 over-brakes, < 0 under-brakes."""
+    read = f.action_read
+    return Ratio((f.action_pred - f.action_truth) * read, read)
 
 
 @metric(
@@ -254,13 +297,15 @@ def severity_error(f: Stage2Facts) -> Ratio:
     top_scope=("decision",),
 )
 def confusion_matrix(f: Stage2Facts, mask: np.ndarray | None = None) -> list[list[int]]:
-    """4 x 4 counts, rows truth, columns predicted, in ACTIONS order (not read = MAINTAIN)."""
+    """4 x 5 counts: rows the truth action (ACTIONS order), columns CONFUSION_COLUMNS (the
+    predicted action, then `unread`)."""
     keep = f.action_truth >= 0
     if mask is not None:
         keep &= mask > 0
-    k = len(ACTIONS)
-    flat = f.action_truth[keep] * k + f.action_as_taken[keep]
-    return np.bincount(flat, minlength=k * k).reshape(k, k).astype(int).tolist()
+    rows, cols = len(ACTIONS), len(CONFUSION_COLUMNS)
+    predicted = np.where(f.action_pred >= 0, f.action_pred, cols - 1)
+    flat = f.action_truth[keep] * cols + predicted[keep]
+    return np.bincount(flat, minlength=rows * cols).reshape(rows, cols).astype(int).tolist()
 
 
 @metric(
@@ -272,7 +317,7 @@ def confusion_matrix(f: Stage2Facts, mask: np.ndarray | None = None) -> list[lis
     top_scope=("approach_rate",),
 )
 def ttc_within_20pct(f: Stage2Facts) -> Ratio:
-    return Ratio(f.ttc_ok, np.ones(f.n))
+    return Ratio(f.ttc_ok, f.is_question("approach_rate"))
 
 
 @metric(
@@ -296,7 +341,7 @@ def zone_f1(f: Stage2Facts) -> Ratio:
     top_scope=("threat_ranking",),
 )
 def top1_accuracy(f: Stage2Facts) -> Ratio:
-    return Ratio(f.top1_ok, np.ones(f.n))
+    return Ratio(f.top1_ok, f.is_question("threat_ranking"))
 
 
 @metric(
@@ -309,7 +354,7 @@ def top1_accuracy(f: Stage2Facts) -> Ratio:
     top_scope=("threat_ranking",),
 )
 def kendall_tau(f: Stage2Facts) -> Ratio:
-    return Ratio(f.tau, np.ones(f.n))
+    return Ratio(f.tau, f.is_question("threat_ranking"))
 
 
 @metric(
@@ -317,8 +362,9 @@ def kendall_tau(f: Stage2Facts) -> Ratio:
     stage="stage2",
     direction="higher",
     denominator="Q8 records",
+    scope=("counterfactual",),
     top_scope=("counterfactual",),
     per_question=False,
 )
 def counterfactual_action_accuracy(f: Stage2Facts) -> Ratio:
-    return action_accuracy(f)
+    return action_accuracy(f).masked(f.is_question("counterfactual"))
