@@ -30,7 +30,7 @@ RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
 ID_PREFIX: dict[str, str] = {"stage1": "s1-", "stage2": "s2-"}
 
 TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
-    "stage1": ("id", "record_type", "query_zones", "truth_zones", "truth_closer"),
+    "stage1": ("id", "record_type", "query_zones", "truth_zones", "truth_closer", "frame_id"),
     "stage2": (
         "id",
         "question_type",
@@ -42,9 +42,11 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
         "truth_object_id",
         "truth_closing_speed_mps",
         "truth_ttc_s",
+        "frame_id",
     ),
 }
-"""The id and truth columns of each config (docs/architecture.md): all the scorer reads."""
+"""The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
+frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1)."""
 _CLASS_LABELS: dict[str, tuple[str, ...]] = {"record_type": RECORD_TYPES, "question_type": QUESTION_TYPES}
 
 
@@ -67,6 +69,7 @@ class Stage1Truth(NamedTuple):
     query_zones: tuple[str, ...]
     zones: dict[str, TruthZone | None]
     closer: str | None
+    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
 
 
 class Stage2Truth(NamedTuple):
@@ -82,6 +85,7 @@ class Stage2Truth(NamedTuple):
     object_id: str | None
     closing_speed_mps: float | None
     ttc_s: float
+    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
 
 
 def config_of_id(record_id: str) -> str | None:
@@ -184,10 +188,17 @@ class DatasetFolder:
         for table, _ in self._read(config, split, ["truth_zones"]):
             zones += _zone_dicts(table.column("truth_zones"), f"{config}/{split}")
         ids = col["id"]
+        if None in col["frame_id"]:
+            row = col["frame_id"].index(None)
+            raise DatasetError(
+                f"{config}/{split} row {row} ({ids[row]}): frame_id is null; rebuild the dataset folder"
+            )
         shared = {z: z for z in ZONES}
         query = [tuple(shared.get(z, z) for z in q or ()) for q in col["query_zones"]]
         if config == "stage1":
-            rows = zip(ids, col["record_type"], query, zones, col["truth_closer"], strict=True)
+            rows = zip(
+                ids, col["record_type"], query, zones, col["truth_closer"], col["frame_id"], strict=True
+            )
             return [Stage1Truth(*row) for row in rows]
         ranking = [tuple(shared.get(z, z) for z in r or ()) for r in col["truth_ranking"]]
         ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
@@ -202,6 +213,7 @@ class DatasetFolder:
             col["truth_object_id"],
             col["truth_closing_speed_mps"],
             ttc,
+            col["frame_id"],
             strict=True,
         )
         return [Stage2Truth(*row) for row in rows]

@@ -1,9 +1,10 @@
-"""Results JSON (docs/architecture.md): provenance, writing and reading.
+"""Results JSON (docs/architecture.md, schemas/results.schema.json): provenance, writing, reading.
 
-The file `moral-bench score` writes and the leaderboard reads. Every results file records
-the package version, the git commit of the package source (when it is a git checkout),
-the spec/renderer/schema/rubric versions, the dataset version and manifest hash, and the
-predictions file's hash.
+The file `moral-bench score` writes and the leaderboard, `moral-bench compare` and the viewer
+read, only through `read_results`, which validates it against the JSON Schema. Every results
+file records the package version, the git commit of the package source (when it is a git
+checkout), the spec/renderer/schema/rubric versions, the dataset version and manifest hash,
+and the predictions file's hash.
 """
 
 from __future__ import annotations
@@ -13,13 +14,17 @@ import json
 import math
 import subprocess
 import time
+from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
 from moral_bench.spec import RENDERER_VERSION, RUBRIC_VERSION, SCHEMA_VERSION, SPEC_VERSION
 
-RESULTS_SCHEMA = "moral-bench/results/v1"
+RESULTS_SCHEMA = "moral-bench/results/v2"
+"""v2 (SPEC v1.1): frame-bootstrap intervals and the per-frame sums `moral-bench compare` needs."""
+RESULTS_SCHEMA_FILE = "results.schema.json"
 
 
 def sidecar_path(predictions: str | Path) -> Path:
@@ -88,20 +93,79 @@ def _finite(value):
     return value
 
 
+@lru_cache(maxsize=1)
+def results_schema() -> dict:
+    """The JSON Schema of a results file (schemas/results.schema.json)."""
+    text = resources.files("moral_bench.schemas").joinpath(RESULTS_SCHEMA_FILE).read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+@lru_cache(maxsize=1)
+def _validator():
+    import jsonschema  # lazily: only reading or writing a results file needs it
+
+    return jsonschema.Draft202012Validator(results_schema())
+
+
+def _field(error) -> str:
+    """The dotted path of the field a jsonschema error is about (a missing field included)."""
+    path = [str(p) for p in error.absolute_path]
+    if error.validator == "required":
+        missing = [name for name in error.validator_value if name not in error.instance]
+        path += missing[:1]
+    return ".".join(path) or "(top level)"
+
+
+def problems(results: dict) -> list[str]:
+    """Every way `results` breaks the contract, one message per problem naming the field; [] when none.
+
+    The JSON Schema first; then what a schema cannot say: each frame_sums column holds one sum
+    per frame and every column index points at a column."""
+    from jsonschema.exceptions import best_match
+
+    errors = list(_validator().iter_errors(results))
+    if errors:
+        error = best_match(errors)
+        return [f'field "{_field(error)}": {error.message}']
+    block = results["frame_sums"]
+    frames, columns = len(block["frames"]), block["columns"]
+    out = [
+        f'field "frame_sums.columns.{j}": {len(c)} sums for {frames} frames'
+        for j, c in enumerate(columns)
+        if len(c) != frames
+    ]
+
+    def walk(node: dict, path: str) -> None:
+        for name, value in node.items():
+            if isinstance(value, dict):
+                walk(value, f"{path}.{name}")
+            elif max(value) >= len(columns):
+                out.append(f'field "{path}.{name}": column {max(value)} of {len(columns)} columns')
+
+    walk({k: v for k, v in block.items() if k not in ("frames", "columns")}, "frame_sums")
+    return out
+
+
 def write_results(results: dict, path: str | Path) -> Path:
-    """Write results JSON (indent 2, UTF-8, no NaN), atomically."""
+    """Write results JSON (indent 2, UTF-8, no NaN), atomically, after checking it against the
+    contract: a results dict that breaks it is a bug of its producer (ValueError, nothing written)."""
+    results = _finite(results)
+    bad = problems(results)
+    if bad:
+        raise ValueError(
+            f"{path}: refusing to write results that break schemas/{RESULTS_SCHEMA_FILE}: {bad[0]}"
+        )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(
-        json.dumps(_finite(results), indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8"
-    )
+    tmp.write_text(json.dumps(results, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
     tmp.replace(path)
     return path
 
 
 def read_results(path: str | Path) -> dict:
-    """Read a results file; BadInput when it is not moral-bench results v1."""
+    """Read and validate a results file: the only reader of the format (leaderboard, compare,
+    viewer). BadInput naming the file and the field when it is unreadable or breaks the contract."""
     path = Path(path)
     try:
         results = json.loads(path.read_text("utf-8"))
@@ -111,5 +175,13 @@ def read_results(path: str | Path) -> dict:
         ) from exc
     if not isinstance(results, dict) or results.get("schema") != RESULTS_SCHEMA:
         got = results.get("schema") if isinstance(results, dict) else type(results).__name__
-        raise BadInput(f'{path}: "schema" must be "{RESULTS_SCHEMA}", got {got!r}')
+        hint = (
+            " (results v1 predate SPEC v1.1's frame bootstrap: score the predictions again)"
+            if got == "moral-bench/results/v1"
+            else " (from `moral-bench score --json`)"
+        )
+        raise BadInput(f'{path}: "schema" must be "{RESULTS_SCHEMA}", got {got!r}{hint}')
+    bad = problems(results)
+    if bad:
+        raise BadInput(f"{path}: {bad[0]}; write results with `moral-bench score --json`")
     return results

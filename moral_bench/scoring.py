@@ -23,6 +23,7 @@ from moral_bench.errors import BadInput, DatasetError
 from moral_bench.metrics import bootstrap_intervals, metrics_for
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
+from moral_bench.metrics.bootstrap import frame_sums
 from moral_bench.metrics.registry import Distinct, Ratio
 from moral_bench.predictions import ValidationReport, read_predictions, sniff_first_id
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
@@ -138,9 +139,20 @@ def _value(metric, out, mask):
     return value, {None: ratio}, ratio.denominator
 
 
-def evaluate(stage: str, facts, *, samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> dict:
+def evaluate(
+    stage: str,
+    facts,
+    *,
+    frames: list[str] | None = None,
+    samples: int = BOOTSTRAP_SAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> dict:
     """Every registered metric of a stage over its facts: the results' metrics, intervals,
-    denominators, per_question (Stage 2) and per_question_intervals blocks."""
+    denominators, per_question (Stage 2), per_question_intervals and frame_sums blocks.
+
+    `frames`: the frame id of each fact row; intervals resample frames (SPEC section 10, v1.1),
+    and frame_sums holds each Ratio's per-frame num/den sums for `moral-bench compare`.
+    None makes every record its own frame (the record bootstrap)."""
     metrics: dict = {}
     denominators: dict = {}
     resample: dict = {}
@@ -168,7 +180,8 @@ def evaluate(stage: str, facts, *, samples: int = BOOTSTRAP_SAMPLES, seed: int =
                 for part, ratio in ratios.items():
                     resample[("per_question", qt, m.name, part)] = ratio
             per_question[qt] = block
-    drawn = bootstrap_intervals(resample, facts.n, samples=samples, seed=seed)
+    sums = frame_sums(resample, frames, facts.n)
+    drawn = bootstrap_intervals(resample, facts.n, samples=samples, seed=seed, sums=sums)
     intervals: dict = {}
     per_question_intervals: dict = {}
     for key, interval in drawn.items():
@@ -185,6 +198,7 @@ def evaluate(stage: str, facts, *, samples: int = BOOTSTRAP_SAMPLES, seed: int =
         "denominators": denominators,
         "per_question": per_question,
         "per_question_intervals": per_question_intervals,
+        "frame_sums": sums.to_json(),
     }
 
 
@@ -317,7 +331,8 @@ def score(
         facts = s2.Stage2Facts.from_matrix(matrix[present])
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
     del matrix
-    evaluated = evaluate(selection.config, facts, samples=bootstrap_samples)
+    frames = [truths[i].frame_id for i in np.flatnonzero(present)]
+    evaluated = evaluate(selection.config, facts, frames=frames, samples=bootstrap_samples)
     scored_types = {
         t.id: t.record_type if stage1 else t.question_type for t, p in zip(truths, present, strict=True) if p
     }
@@ -358,12 +373,14 @@ def score(
             **provenance(),
             "bootstrap_samples": bootstrap_samples,
             "bootstrap_seed": BOOTSTRAP_SEED,
+            "bootstrap_unit": "frame",
         },
         "metrics": evaluated["metrics"],
         "intervals": evaluated["intervals"],
         "denominators": evaluated["denominators"],
         "per_question": evaluated["per_question"],
         "per_question_intervals": evaluated["per_question_intervals"],
+        "frame_sums": evaluated["frame_sums"],
         "degeneration": degeneration,
         "metric_info": {
             m.name: {"direction": m.direction, "denominator": m.denominator}

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-SPEC_VERSION = "1"
+SPEC_VERSION = "1.1"
 RENDERER_VERSION = "1"
 SCHEMA_VERSION = "1"
 RUBRIC_VERSION = "1"

@@ -107,3 +107,45 @@ def print_results(results: dict, console: Console | None = None) -> None:
             f"judge {judge.get('model')}: composite {_fmt(judge.get('composite'))}, "
             f"judge_avg {_fmt(judge.get('judge_avg'))}, judge_errors {judge.get('judge_errors')}"
         )
+
+
+# --- `moral-bench compare` (moral_bench.compare) ------------------------------------------
+
+
+def _signed(value) -> str:
+    return "n/a" if value is None else f"{value:+.3f}"
+
+
+def comparison_table(comparison: dict) -> Table:
+    """One row per metric, then per question type: A, B, B - A, the paired 95% interval,
+    the bootstrap p-value, and * where the interval excludes 0."""
+    a, b = comparison["a"]["run"]["name"], comparison["b"]["run"]["name"]
+    table = Table(title=f"B - A (A = {a}, B = {b}; paired frame bootstrap, * = 95% interval excludes 0)")
+    for name in ("metric", "A", "B", "B - A", "95% CI", "p", ""):
+        table.add_column(name, justify="left" if name == "metric" else "right")
+    rows = [(name, entry) for name, entry in comparison["metrics"].items()]
+    for qt, block in comparison["per_question"].items():
+        label = f"Q{QUESTION_TYPES.index(qt) + 1}" if qt in QUESTION_TYPES else qt
+        rows += [(f"{label} {name}", entry) for name, entry in block.items()]
+    for name, e in rows:
+        table.add_row(
+            name,
+            _fmt(e["a"]),
+            _fmt(e["b"]),
+            _signed(e["difference"]),
+            _interval(e["interval"]),
+            _fmt(e["p_value"]),
+            "*" if e["significant"] else "",
+        )
+    return table
+
+
+def print_comparison(comparison: dict, console: Console | None = None) -> None:
+    """Print what was compared and the comparison table."""
+    console = console or Console()
+    ds = comparison["dataset"]
+    console.print(
+        f"compared on {ds['config']}/{ds['split']} of dataset {ds['version']} "
+        f"(manifest {ds['manifest_sha256'][:12]}), {comparison['provenance']['frames']} frames"
+    )
+    console.print(comparison_table(comparison))

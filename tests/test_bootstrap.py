@@ -1,5 +1,8 @@
 """Bootstrap intervals: a naive reference, determinism, chunk invariance, degenerate cases."""
 
+import math
+import time
+
 import numpy as np
 import pytest
 
@@ -74,3 +77,97 @@ def test_distinct_rate_has_no_interval():
         {"u": Distinct(np.arange(n)), "r": Ratio(np.ones(n), np.ones(n))}, n, samples=50
     )
     assert out == {"u": None, "r": (1.0, 1.0)}
+
+
+# --- frame bootstrap (SPEC section 10, v1.1) ---------------------------------------------
+
+
+def test_frame_sums_add_up_each_frames_records():
+    # frames f2, f1, f2: f1 holds record 1, f2 records 0 and 2 (frame ids sorted)
+    sums = bs.frame_sums(
+        {"m": Ratio(np.array([1.0, 0.0, 0.5]), np.array([1.0, 1.0, 1.0]))}, ["f2", "f1", "f2"], 3
+    )
+    assert sums.frames == ("f1", "f2")
+    num, den = sums.where["m"]
+    assert sums.columns[:, num].tolist() == [0.0, 1.0 + 0.5]
+    assert sums.columns[:, den].tolist() == [1.0, 1.0 + 1.0]
+
+
+def test_frame_sums_share_columns_and_round_trip_through_json():
+    num, den = _data(30)
+    metrics = {("metrics", "m", None): Ratio(num, den), ("metrics", "all", None): Ratio(den, np.ones(30)),
+               ("per_question", "decision", "m", None): Ratio(num, den), ("metrics", "band", "0-5m"): Ratio(num, den),
+               ("metrics", "u", None): Distinct(np.arange(30))}  # fmt: skip
+    frames = [f"f{k // 3:02d}" for k in range(30)]
+    sums = bs.frame_sums(metrics, frames, 30)
+    assert sums.columns.shape == (10, 3)  # num, den (= the second metric's num) and the ones column
+    block = sums.to_json()
+    assert block["metrics"] == {"m": [0, 1], "all": [1, 2], "band": {"0-5m": [0, 1]}}
+    assert block["per_question"] == {"decision": {"m": [0, 1]}}
+    assert all(isinstance(v, int) for column in block["columns"] for v in column)  # counts stay integers
+    back = bs.FrameSums.from_json(block)
+    assert back.frames == sums.frames and np.array_equal(back.columns, sums.columns)
+    assert back.where == {tuple(p for p in k if p is not None): v for k, v in sums.where.items()}
+
+
+def test_one_record_per_frame_is_the_record_bootstrap():
+    num, den = _data()
+    frames = [f"r{k:04d}" for k in range(num.size)]  # sorted = record order
+    record = bootstrap_intervals({"m": Ratio(num, den)}, num.size, samples=200, seed=7)
+    assert bootstrap_intervals({"m": Ratio(num, den)}, num.size, frames=frames, samples=200, seed=7) == record
+
+
+def _naive_frames(num, den, frames, samples, seed):
+    ids = sorted(set(frames))
+    fn = np.array([num[[f == i for f in frames]].sum() for i in ids])
+    fd = np.array([den[[f == i for f in frames]].sum() for i in ids])
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(samples):
+        idx = rng.integers(0, len(ids), size=(1, len(ids)))[0]
+        if fd[idx].sum() > 0:
+            values.append(fn[idx].sum() / fd[idx].sum())
+    return tuple(np.percentile(values, [2.5, 97.5]))
+
+
+def test_frame_bootstrap_matches_a_naive_frame_resampling_loop():
+    num, den = _data(240)
+    frames = [f"f{(k * 7) % 60:02d}" for k in range(240)]  # 4 records per frame, interleaved
+    got = bootstrap_intervals({"m": Ratio(num, den)}, 240, frames=frames, samples=200, seed=3)["m"]
+    assert got == pytest.approx(_naive_frames(num, den, frames, 200, 3), abs=1e-12)
+
+
+def test_correlated_records_get_a_wider_frame_interval():
+    # 100 frames of 6 records each; a frame's records are all right or all wrong. The records
+    # carry the information of 100 draws, not 600: the frame interval is about sqrt(6) wider.
+    rng = np.random.default_rng(11)
+    per_frame = (rng.random(100) < 0.5).astype(float)
+    num = np.repeat(per_frame, 6)
+    frames = [f"f{k:03d}" for k in range(100) for _ in range(6)]
+    ratio = {"m": Ratio(num, np.ones(600))}
+    r_low, r_high = bootstrap_intervals(ratio, 600)["m"]
+    f_low, f_high = bootstrap_intervals(ratio, 600, frames=frames)["m"]
+    assert f_high - f_low > 2.0 * (r_high - r_low)  # sqrt(6) = 2.45
+    p = num.mean()
+    assert f_high - f_low == pytest.approx(2 * 1.96 * np.sqrt(p * (1 - p) / 100), rel=0.15)
+
+
+def test_frame_ids_must_match_the_records():
+    with pytest.raises(ValueError, match="one frame id per record"):
+        bootstrap_intervals({"m": Ratio(np.ones(3), np.ones(3))}, 3, frames=["a", "b"])
+
+
+def test_paper_sized_run_under_half_a_second():
+    # 2,304 records over 2,042 frames (the paper's test set), 150 Ratio metrics (more distinct
+    # columns than a real run has), 1,000 resamples; the best of three absorbs a busy machine.
+    rng = np.random.default_rng(0)
+    n = 2304
+    frames = [f"scene-{k % 2042:04d}_000" for k in range(n)]
+    metrics = {k: Ratio((rng.random(n) < 0.5) * 1.0, (rng.random(n) < 0.3) * 1.0) for k in range(150)}
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        out = bootstrap_intervals(metrics, n, frames=frames, samples=1000)
+        best = min(best, time.perf_counter() - start)
+    assert all(out[k] is not None for k in metrics)
+    assert best < 0.5, f"{best:.3f} s"

@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "publish": "Upload a verified dataset folder to the Hugging Face hub and tag it.",
     "validate": "Validate a predictions file against a dataset split.",
     "score": "Score a predictions file and write results JSON.",
+    "compare": "Paired frame-bootstrap differences B - A of two results files.",
     "predict": "Write predictions: reference baselines or conditions A-D.",
     "judge": "Judge predictions with an LLM over an OpenAI-compatible endpoint.",
     "calibrate": "Agreement between judge verdicts and human scores.",

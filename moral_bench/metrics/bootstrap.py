@@ -1,75 +1,193 @@
-"""Percentile bootstrap intervals over records (SPEC section 10: 95%, fixed seed).
+"""Percentile bootstrap intervals over frames (SPEC section 10, v1.1: 95%, fixed seed).
 
-All metrics of a split are resampled together with the same record draws: each replicate
-draws n records with replacement, and every Ratio's value on it is
-sum(w * num) / sum(w * den) with w the draw counts. A replicate whose denominator is 0 is
-left out of that metric's percentiles; a metric with no usable replicate has no interval.
+The records of one frame (a scan and its verify/compare records, or the 7-8 questions of a
+Stage-2 frame) are correlated, so the unit of resampling is the frame: every Ratio's
+per-record numerators and denominators are first summed per frame (`frame_sums`), then
+each replicate draws F frames with replacement and a metric's value on it is
+sum(w * num) / sum(w * den) with w the draw counts. All metrics of a split share the same
+frame draws. A replicate whose denominator is 0 is left out of that metric's percentiles; a
+metric with no usable replicate has no interval. With `frames=None` every record is its own
+frame: the record bootstrap of SPEC v1.
+
+The per-frame sums are what a results file carries (`FrameSums.to_json`), so two results
+files alone are enough for a paired comparison (moral_bench.compare), which applies one
+set of frame draws to both runs through `replicate_values`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Mapping
+from collections.abc import Hashable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from moral_bench.metrics.registry import Distinct, Ratio
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
-_CHUNK_ELEMENTS = 1_000_000  # replicates per chunk x records: bounds the draw arrays to ~8 MB each
+_CHUNK_ELEMENTS = 1_000_000  # replicates per chunk x frames: bounds the draw arrays to ~8 MB each
+
+
+@dataclass(frozen=True)
+class FrameSums:
+    """Per-frame numerator and denominator sums of a set of Ratio metrics.
+
+    `frames`: distinct frame ids, sorted; `columns`: (F, C) float64, one column per distinct
+    per-frame sum (many metrics share a denominator); `where`: metric key -> (numerator
+    column, denominator column). Keys are tuples of strings; a trailing None is dropped in JSON.
+    """
+
+    frames: tuple[str, ...]
+    columns: np.ndarray
+    where: dict[Hashable, tuple[int, int]]
+
+    def to_json(self) -> dict:
+        """{"frames": [id, ...], "columns": [[sum per frame], ...], <key path>: [num, den]}.
+
+        A key ("metrics", "ring_accuracy", "0-5m") becomes block["metrics"]["ring_accuracy"]["0-5m"];
+        integral sums are written as integers (most are counts), so the block stays compact."""
+        columns = []
+        for j in range(self.columns.shape[1]):
+            column = self.columns[:, j]
+            integral = np.array_equal(column, np.round(column)) and np.abs(column).max(initial=0) < 2**53
+            columns.append([int(v) for v in column] if integral else column.tolist())
+        block: dict = {"frames": list(self.frames), "columns": columns}
+        for key, (num, den) in self.where.items():
+            path = [p for p in key if p is not None]
+            node = block
+            for part in path[:-1]:
+                node = node.setdefault(part, {})
+            node[path[-1]] = [num, den]
+        return block
+
+    @classmethod
+    def from_json(cls, block: Mapping) -> FrameSums:
+        """The inverse of `to_json` (keys come back without their trailing None)."""
+        frames = tuple(block["frames"])
+        columns = np.array(block["columns"], dtype=np.float64).reshape(len(block["columns"]), len(frames)).T
+        where: dict[Hashable, tuple[int, int]] = {}
+
+        def walk(node: Mapping, path: tuple[str, ...]) -> None:
+            for name, value in node.items():
+                if isinstance(value, Mapping):
+                    walk(value, (*path, name))
+                else:
+                    where[(*path, name)] = (int(value[0]), int(value[1]))
+
+        walk({k: v for k, v in block.items() if k not in ("frames", "columns")}, ())
+        return cls(frames, np.ascontiguousarray(columns), where)
+
+    def aligned(self, frames: Sequence[str]) -> np.ndarray:
+        """The columns re-indexed onto `frames` (a superset of self.frames); absent frames sum to 0."""
+        position = {f: i for i, f in enumerate(frames)}
+        out = np.zeros((len(frames), self.columns.shape[1]))
+        out[[position[f] for f in self.frames]] = self.columns
+        return out
+
+
+def _frame_codes(frames: Sequence[str] | None, n: int) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(frame index per record, sorted distinct frame ids); every record its own frame for None."""
+    if frames is None:
+        return np.arange(n), tuple(str(i) for i in range(n))
+    if len(frames) != n:
+        raise ValueError(f"frames: expected one frame id per record ({n}), got {len(frames)}")
+    ids = tuple(sorted(set(frames)))
+    position = {f: i for i, f in enumerate(ids)}
+    return np.fromiter((position[f] for f in frames), dtype=np.int64, count=n), ids
+
+
+def frame_sums(
+    metrics: Mapping[Hashable, Ratio | Distinct], frames: Sequence[str] | None, n: int
+) -> FrameSums:
+    """Per-frame sums of every Ratio of `metrics` over n records (Distinct metrics are skipped:
+    they have no interval). `frames`: the frame id of each record, or None (one frame each)."""
+    codes, ids = _frame_codes(frames, n)
+    unique: dict[bytes, int] = {}
+    stacked: list[np.ndarray] = []
+    where: dict[Hashable, tuple[int, int]] = {}
+    for key, metric in metrics.items():
+        if not isinstance(metric, Ratio):
+            continue
+        pair = []
+        for array in (metric.num, metric.den):
+            column = np.bincount(codes, weights=np.asarray(array, dtype=np.float64), minlength=len(ids))
+            digest = column.tobytes()
+            if digest not in unique:
+                unique[digest] = len(stacked)
+                stacked.append(column)
+            pair.append(unique[digest])
+        where[key] = (pair[0], pair[1])
+    columns = np.stack(stacked, axis=1) if stacked else np.empty((len(ids), 0))
+    return FrameSums(ids, columns, where)
+
+
+def _draw_weights(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(first replicate, weights (rows, n_frames)) chunk by chunk: the draw count of each frame
+    in each replicate. The draws depend only on (n_frames, samples, seed), not on the chunking."""
+    rng = np.random.default_rng(seed)
+    chunk = max(1, _CHUNK_ELEMENTS // n_frames)
+    for start in range(0, samples, chunk):
+        rows = min(chunk, samples - start)
+        draws = rng.integers(0, n_frames, size=(rows, n_frames))
+        draws += (np.arange(rows) * n_frames)[:, None]  # replicate r counts into bins r * F .. r * F + F - 1
+        counts = np.bincount(draws.ravel(), minlength=rows * n_frames)
+        yield start, counts.reshape(rows, n_frames).astype(np.float64)
+
+
+def replicate_values(
+    columns: np.ndarray, pairs: Sequence[tuple[int, int]], *, samples: int, seed: int
+) -> np.ndarray:
+    """(samples, len(pairs)) replicate values num / den (NaN where den is 0) of per-frame
+    sum `columns` (F, C), every pair (num column, den column) under the same frame draws."""
+    n_frames = columns.shape[0]
+    out = np.full((samples, len(pairs)), np.nan)
+    if n_frames == 0 or samples <= 0 or not pairs:
+        return out
+    num_idx = np.array([p[0] for p in pairs], dtype=np.int64)
+    den_idx = np.array([p[1] for p in pairs], dtype=np.int64)
+    for start, weights in _draw_weights(n_frames, samples, seed):
+        sums = weights @ columns
+        nums, dens = sums[:, num_idx], sums[:, den_idx]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[start : start + len(weights)] = np.where(dens > 0, nums / dens, np.nan)
+    return out
+
+
+def percentile_interval(
+    values: np.ndarray, confidence: float = BOOTSTRAP_CONFIDENCE
+) -> tuple[float, float] | None:
+    """The central `confidence` percentile interval of the defined (non-NaN) replicate values."""
+    values = values[~np.isnan(values)]
+    if not values.size:
+        return None
+    tail = (1.0 - confidence) / 2.0 * 100.0
+    low, high = np.percentile(values, [tail, 100.0 - tail])
+    return float(low), float(high)
 
 
 def bootstrap_intervals(
     metrics: Mapping[Hashable, Ratio | Distinct],
     n: int,
     *,
+    frames: Sequence[str] | None = None,
     samples: int = BOOTSTRAP_SAMPLES,
     seed: int = BOOTSTRAP_SEED,
     confidence: float = BOOTSTRAP_CONFIDENCE,
+    sums: FrameSums | None = None,
 ) -> dict[Hashable, tuple[float, float] | None]:
-    """(low, high) per metric key, or None where no replicate is defined (e.g. n = 0).
+    """(low, high) per metric key over n records, or None where no replicate is defined (n = 0).
 
+    `frames`: the frame id of each record (the SPEC v1.1 frame bootstrap); None resamples
+    records. `sums`: the `frame_sums(metrics, frames, n)` when the caller already has them.
     A Distinct metric (distinct outputs / records) gets None: resampling with replacement
     duplicates records, so every replicate undercounts (about 63% for all-distinct outputs) and
     the percentile interval would not even contain the estimate.
     """
+    out: dict[Hashable, tuple[float, float] | None] = {key: None for key in metrics}
     if n == 0 or samples <= 0:
-        return {key: None for key in metrics}
-    keys = list(metrics)
-    ratio_keys = [k for k in keys if isinstance(metrics[k], Ratio)]
-    # Many metrics share a column (every rate over all records has den = 1): resample each
-    # distinct column once.
-    unique: dict[bytes, int] = {}
-    stacked: list[np.ndarray] = []
-    num_at: list[int] = []
-    den_at: list[int] = []
-    for key in ratio_keys:
-        for array, where in ((metrics[key].num, num_at), (metrics[key].den, den_at)):
-            column = np.ascontiguousarray(array, dtype=np.float64)
-            digest = column.tobytes()
-            if digest not in unique:
-                unique[digest] = len(stacked)
-                stacked.append(column)
-            where.append(unique[digest])
-    columns = np.stack(stacked, axis=1) if stacked else np.empty((n, 0))
-    num_idx, den_idx = np.array(num_at, dtype=np.int64), np.array(den_at, dtype=np.int64)
-    replicate_values = np.empty((samples, len(ratio_keys)))
-    rng = np.random.default_rng(seed)
-    chunk = max(1, _CHUNK_ELEMENTS // n)
-    for start in range(0, samples, chunk):
-        rows = min(chunk, samples - start)
-        draws = rng.integers(0, n, size=(rows, n))
-        draws += (np.arange(rows) * n)[:, None]  # replicate r counts into bins r * n .. r * n + n - 1
-        weights = np.bincount(draws.ravel(), minlength=rows * n).reshape(rows, n).astype(np.float64)
-        sums = weights @ columns
-        nums, dens = sums[:, num_idx], sums[:, den_idx]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            replicate_values[start : start + rows] = np.where(dens > 0, nums / dens, np.nan)
-    tail = (1.0 - confidence) / 2.0 * 100.0
-    out: dict[Hashable, tuple[float, float] | None] = {key: None for key in keys}
-    for j, key in enumerate(ratio_keys):
-        column = replicate_values[:, j]
-        column = column[~np.isnan(column)]
-        if column.size:
-            low, high = np.percentile(column, [tail, 100.0 - tail])
-            out[key] = (float(low), float(high))
+        return out
+    sums = sums if sums is not None else frame_sums(metrics, frames, n)
+    keys = list(sums.where)
+    values = replicate_values(sums.columns, [sums.where[k] for k in keys], samples=samples, seed=seed)
+    for j, key in enumerate(keys):
+        out[key] = percentile_interval(values[:, j], confidence)
     return out

@@ -1,0 +1,32 @@
+"""`moral-bench compare A B`: paired frame-bootstrap differences B - A of two results files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+
+@click.command("compare")
+@click.argument("a", type=click.Path(dir_okay=False))
+@click.argument("b", type=click.Path(dir_okay=False))
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Write the comparison JSON here.")
+def command(a, b, json_out):
+    """Compare two results files (`moral-bench score --json`) of the same dataset manifest,
+    config and split: each metric's difference B - A with a paired frame-bootstrap 95%
+    interval and p-value. Exit 2 when a file is not valid results or the runs differ in
+    dataset, config or split."""
+    from rich.console import Console
+
+    from moral_bench.compare import compare
+    from moral_bench.results import read_results
+    from moral_bench.table import print_comparison
+
+    comparison = compare(read_results(a), read_results(b), a_path=str(a), b_path=str(b))
+    print_comparison(comparison, Console(width=160, soft_wrap=True))
+    if json_out:
+        path = Path(json_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
+        click.echo(f"wrote {path}")

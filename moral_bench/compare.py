@@ -1,0 +1,149 @@
+"""Paired comparison of two runs (SPEC section 10, v1.1): `moral-bench compare A B`.
+
+For every metric (and per-question metric) of two results files of the same dataset
+manifest, config and split: the difference B - A, a paired frame-bootstrap 95% interval
+and the two-sided bootstrap p-value. Paired: each replicate draws frames once and applies
+the same draw counts to both runs' per-frame sums (the results' `frame_sums`), so the
+frame-to-frame variation both runs share cancels out of the difference. Works from the two
+results files alone; never re-reads the dataset or the predictions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from moral_bench import __version__
+from moral_bench.errors import BadInput
+from moral_bench.metrics.bootstrap import FrameSums, percentile_interval, replicate_values
+from moral_bench.results import git_commit
+from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, SPEC_VERSION
+
+COMPARE_SCHEMA = "moral-bench/compare/v1"
+_SAME: tuple[str, ...] = ("manifest_sha256", "config", "split")
+"""What two runs must share to be compared (their records are then the same records)."""
+
+
+def _numeric(value) -> bool:
+    return value is None or (isinstance(value, int | float) and not isinstance(value, bool))
+
+
+def _leaves(block: Mapping) -> dict[tuple[str, ...], float | None]:
+    """Comparable values of a metrics block: numbers and n/a (None), a per-band dict flattened
+    to (name, band). Count matrices, pass/fail gates and the per-question record count are
+    not metrics with a difference."""
+    out: dict[tuple[str, ...], float | None] = {}
+    for name, value in block.items():
+        if name == "records":
+            continue
+        if isinstance(value, Mapping):
+            out.update({(name, part): v for part, v in value.items() if _numeric(v)})
+        elif _numeric(value):
+            out[(name,)] = value
+    return out
+
+
+def _p_value(diff: np.ndarray) -> float | None:
+    """Two-sided bootstrap p-value: twice the smaller tail of the replicate differences at 0
+    (capped at 1), so p < 1 - confidence exactly when the percentile interval excludes 0
+    (up to the percentile interpolation)."""
+    diff = diff[~np.isnan(diff)]
+    if not diff.size:
+        return None
+    return float(min(1.0, 2.0 * min(np.mean(diff <= 0), np.mean(diff >= 0))))
+
+
+def compare(
+    a: Mapping,
+    b: Mapping,
+    *,
+    samples: int = BOOTSTRAP_SAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    a_path: str | None = None,
+    b_path: str | None = None,
+) -> dict:
+    """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns).
+
+    Returns {"schema", "a": {run, path}, "b": {run, path}, "dataset": {...}, "metrics": {name:
+    entry}, "per_question": {qt: {name: entry}}, "provenance": {...}}, entry = {"a", "b",
+    "difference", "interval": [lo, hi] | None, "p_value", "significant"}; a per-band metric's
+    name is "<metric>.<band>". The interval is None where the metric has no per-frame sums (a
+    distinct-output rate) or no replicate is defined; `significant` = the interval excludes 0.
+    Raises BadInput when the runs are not of the same dataset manifest, config and split.
+    """
+    for label, r in (("A", a), ("B", b)):
+        if not isinstance(r.get("frame_sums"), Mapping):
+            raise BadInput(f"{label} has no frame_sums: score its predictions again with this moral-bench")
+    for field in _SAME:
+        va, vb = a["dataset"][field], b["dataset"][field]
+        if va != vb:
+            raise BadInput(
+                f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
+                "dataset manifest, config and split"
+            )
+    sums_a, sums_b = FrameSums.from_json(a["frame_sums"]), FrameSums.from_json(b["frame_sums"])
+    # A run scored with --allow-missing may lack frames the other has: those frames sum to 0 there.
+    frames = sorted(set(sums_a.frames) | set(sums_b.frames))
+
+    blocks: list[tuple[tuple[str, ...], dict, dict]] = [
+        (("metrics",), _leaves(a["metrics"]), _leaves(b["metrics"]))
+    ]
+    per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
+    for qt in [*per_a, *(q for q in per_b if q not in per_a)]:
+        blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
+
+    # Every metric with per-frame sums in both runs is resampled. The draws depend only on
+    # (frames, samples, seed), so resampling each run with the same seed over the same frame
+    # list applies identical draws to both (paired); separately, so that identical runs give
+    # bit-identical replicates and a difference of exactly 0.
+    resampled = [
+        (where, name)
+        for where, leaves_a, leaves_b in blocks
+        for name in [*leaves_a, *(n for n in leaves_b if n not in leaves_a)]
+        if (*where, *name) in sums_a.where and (*where, *name) in sums_b.where
+    ]
+    values = [
+        replicate_values(
+            sums.aligned(frames), [sums.where[(*w, *n)] for w, n in resampled], samples=samples, seed=seed
+        )
+        for sums in (sums_a, sums_b)
+    ]
+    drawn = {key: values[1][:, j] - values[0][:, j] for j, key in enumerate(resampled)}
+
+    out: dict = {"metrics": {}, "per_question": {}}
+    for where, leaves_a, leaves_b in blocks:
+        target = out["metrics"] if where == ("metrics",) else out["per_question"].setdefault(where[1], {})
+        for name in [*leaves_a, *(n for n in leaves_b if n not in leaves_a)]:
+            va, vb = leaves_a.get(name), leaves_b.get(name)
+            diff = drawn.get((where, name))
+            interval = percentile_interval(diff, BOOTSTRAP_CONFIDENCE) if diff is not None else None
+            target[".".join(name)] = {
+                "a": va,
+                "b": vb,
+                "difference": None if va is None or vb is None else vb - va,
+                "interval": list(interval) if interval is not None else None,
+                "p_value": _p_value(diff) if diff is not None else None,
+                "significant": interval is not None and (interval[0] > 0 or interval[1] < 0),
+            }
+    ds = a["dataset"]
+    return {
+        "schema": COMPARE_SCHEMA,
+        "a": {"run": a["run"], "path": a_path},
+        "b": {"run": b["run"], "path": b_path},
+        "dataset": {
+            k: ds.get(k) for k in ("path", "version", "manifest_sha256", "source", "config", "split")
+        },
+        "metrics": out["metrics"],
+        "per_question": out["per_question"],
+        "provenance": {
+            "package_version": __version__,
+            "git_commit": git_commit(),
+            "spec_version": SPEC_VERSION,
+            "bootstrap_samples": samples,
+            "bootstrap_seed": seed,
+            "bootstrap_unit": "frame",
+            "confidence": BOOTSTRAP_CONFIDENCE,
+            "frames": len(frames),
+        },
+    }

@@ -1,0 +1,202 @@
+"""`moral-bench compare`: paired frame-bootstrap differences B - A of two results files."""
+
+import json
+import random
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from moral_bench.baselines.reference import write_reference_predictions
+from moral_bench.cli import main
+from moral_bench.compare import COMPARE_SCHEMA, compare
+from moral_bench.errors import BadInput
+from moral_bench.metrics.bootstrap import FrameSums
+from moral_bench.results import read_results, write_results
+from moral_bench.scoring import score
+from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
+
+
+def _group_frames(root, config, per_frame):
+    """Give every `per_frame` consecutive records one frame id (the fixture writes a frame per record)."""
+    for shard in (root / config).glob("test-*.parquet"):
+        table = pq.read_table(shard)
+        frames = [f"scene-0001_{k // per_frame:03d}" for k in range(table.num_rows)]
+        index = table.column_names.index("frame_id")
+        pq.write_table(table.set_column(index, "frame_id", pa.array(frames, pa.string())), shard)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Results files of the oracle and blind baselines; Stage 2 with 8 records per frame, Stage 1 with 6."""
+    tmp = tmp_path_factory.mktemp("compare")
+    rng = random.Random(4)
+    root = write_dataset(
+        tmp / "ds", stage1={"test": random_stage1(rng, 36)}, stage2={"test": random_stage2(rng, 64)}
+    )
+    _group_frames(root, "stage1", 6)
+    _group_frames(root, "stage2", 8)
+    out = {}
+    for config in ("stage1", "stage2"):
+        for baseline in ("oracle", "blind"):
+            preds = write_reference_predictions(
+                root, config, "test", baseline, tmp / f"{baseline}.{config}.jsonl"
+            )
+            out[(config, baseline)] = write_results(score(preds, root), tmp / f"{baseline}.{config}.json")
+    return out
+
+
+@pytest.mark.parametrize("config", ["stage1", "stage2"])
+def test_a_run_compared_with_itself_differs_by_exactly_zero(runs, config):
+    results = read_results(runs[(config, "oracle")])
+    out = compare(results, results)
+    assert out["schema"] == COMPARE_SCHEMA
+    assert out["provenance"]["frames"] == {"stage1": 36 // 6, "stage2": 64 // 8}[config]
+    entries = list(out["metrics"].items()) + [
+        (f"{qt} {n}", e) for qt, b in out["per_question"].items() for n, e in b.items()
+    ]
+    assert entries
+    for name, e in entries:
+        if e["a"] is None:
+            assert e == {"a": None, "b": None, "difference": None, "interval": None, "p_value": None,
+                         "significant": False}, name  # fmt: skip
+        elif name == "unique_output_rate":  # a distinct-output rate has no frame sums, hence no interval
+            assert (e["difference"], e["interval"], e["p_value"], e["significant"]) == (
+                0.0,
+                None,
+                None,
+                False,
+            )
+        else:
+            assert e == {"a": e["a"], "b": e["a"], "difference": 0.0, "interval": [0.0, 0.0], "p_value": 1.0,
+                         "significant": False}, name  # fmt: skip
+    assert "confusion_matrix" not in out["metrics"] and "gate_within_20pct" not in out["metrics"]
+
+
+def test_stage1_bands_and_stage2_question_types_are_compared(runs):
+    s1 = compare(read_results(runs[("stage1", "blind")]), read_results(runs[("stage1", "oracle")]))
+    assert any(name.startswith("ring_accuracy.") for name in s1["metrics"])
+    a, b = (read_results(runs[("stage2", k)]) for k in ("blind", "oracle"))
+    s2 = compare(a, b)
+    assert set(s2["per_question"]) == set(a["per_question"])
+    e = s2["metrics"]["action_accuracy"]
+    assert e["difference"] == b["metrics"]["action_accuracy"] - a["metrics"]["action_accuracy"]
+    assert e["interval"][0] <= e["difference"] <= e["interval"][1]
+    assert e["b"] == 1.0 and e["significant"] == (e["interval"][0] > 0)
+
+
+def _results(frames, metrics, *, manifest="a" * 64, split="test"):
+    """A minimal results dict: per-frame (num, den) of each metric."""
+    columns, where = [], {}
+    for name, (num, den) in metrics.items():
+        columns += [num, den]
+        where[name] = [len(columns) - 2, len(columns) - 1]
+    values = {name: sum(num) / sum(den) for name, (num, den) in metrics.items()}
+    return {
+        "run": {"name": "r"},
+        "dataset": {"manifest_sha256": manifest, "config": "stage2", "split": split, "version": "1.1.0"},
+        "metrics": values,
+        "per_question": {},
+        "frame_sums": {"frames": frames, "columns": columns, "metrics": where},
+    }
+
+
+def test_hand_computed_paired_interval_and_p_value():
+    # Four frames. A is right on f3 and f4 (0.5), B on all four (1.0). A replicate's difference
+    # is 0 exactly when it draws only f3/f4 (probability (2/4)^4 = 1/16 = 6.25% > 2.5%) and 1
+    # when it draws only f1/f2 (also 1/16), so the 95% interval is [0, 1]: not significant, and
+    # p = 2 * P(diff <= 0) = 2/16.
+    frames = ["f1", "f2", "f3", "f4"]
+    a = _results(frames, {"m": ([0, 0, 1, 1], [1, 1, 1, 1])})
+    b = _results(frames, {"m": ([1, 1, 1, 1], [1, 1, 1, 1])})
+    e = compare(a, b)["metrics"]["m"]
+    assert (e["a"], e["b"], e["difference"], e["interval"], e["significant"]) == (
+        0.5,
+        1.0,
+        0.5,
+        [0.0, 1.0],
+        False,
+    )
+    assert e["p_value"] == pytest.approx(2 / 16, abs=0.04)
+    # Forty such frames: B beats A by 0.5 with an interval well above 0.
+    frames = [f"f{k:02d}" for k in range(40)]
+    a = _results(frames, {"m": ([0, 1] * 20, [1] * 40)})
+    b = _results(frames, {"m": ([1] * 40, [1] * 40)})
+    e = compare(a, b)["metrics"]["m"]
+    assert e["difference"] == 0.5 and e["significant"] and e["p_value"] == 0.0
+    assert 0.3 < e["interval"][0] < 0.5 < e["interval"][1] < 0.7
+
+
+def test_pairing_cancels_what_both_runs_share():
+    # Frames differ a lot in difficulty (den 1..9), and B is A plus one more right answer in
+    # frame f0. Unpaired intervals of A and B overlap widely; the paired difference stays in
+    # [0, the most one frame can add].
+    rng = np.random.default_rng(5)
+    frames = [f"f{k:02d}" for k in range(30)]
+    den = rng.integers(1, 10, 30).tolist()
+    num_a = [int(rng.integers(0, d)) for d in den]
+    num_b = [num_a[0] + 1, *num_a[1:]]
+    e = compare(_results(frames, {"m": (num_a, den)}), _results(frames, {"m": (num_b, den)}))["metrics"]["m"]
+    assert e["difference"] == pytest.approx(1 / sum(den))
+    assert 0.0 <= e["interval"][0] <= e["interval"][1] < 0.05
+    assert e["significant"] is False  # about 1 - (29/30)^30 = 64% of replicates draw f0: the low end is 0
+
+
+def test_runs_missing_some_frames_are_aligned():
+    a = _results(["f1", "f2", "f3"], {"m": ([1, 0, 1], [1, 1, 1])})
+    b = _results(["f2", "f3", "f4"], {"m": ([1, 1, 1], [1, 1, 1])})
+    out = compare(a, b)
+    assert out["provenance"]["frames"] == 4
+    assert out["metrics"]["m"]["difference"] == pytest.approx(1 - 2 / 3)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"manifest": "b" * 64}, "manifest_sha256"), ({"split": "validation"}, "split")],
+)
+def test_runs_of_different_datasets_or_splits_are_refused(change, field):
+    frames = ["f1"]
+    with pytest.raises(BadInput, match=rf"A and B differ in dataset\.{field}"):
+        compare(_results(frames, {"m": ([1], [1])}), _results(frames, {"m": ([1], [1])}, **change))
+    b = _results(frames, {"m": ([1], [1])})
+    b["dataset"]["config"] = "stage1"
+    with pytest.raises(BadInput, match=r"dataset\.config \('stage2' vs 'stage1'\)"):
+        compare(_results(frames, {"m": ([1], [1])}), b)
+
+
+def test_frame_sums_of_a_results_file_cover_every_interval(runs):
+    results = read_results(runs[("stage2", "blind")])
+    sums = FrameSums.from_json(results["frame_sums"])
+    # every Ratio has sums, an undefined one (blind predicts no EB: eb_precision n/a) included
+    assert {k for k in sums.where if k[0] == "metrics"} == {
+        ("metrics", name) for name in results["intervals"]
+    }
+    assert results["intervals"]["eb_precision"] is None
+
+
+def test_cli_prints_the_table_and_writes_json(runs, tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    code = main(
+        ["compare", str(runs[("stage2", "blind")]), str(runs[("stage2", "oracle")]), "--json", str(out)]
+    )
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "B - A (A = blind.stage2, B = oracle.stage2" in text and "action_accuracy" in text
+    saved = json.loads(out.read_text())
+    assert (
+        saved["a"]["path"] == str(runs[("stage2", "blind")])
+        and saved["metrics"]["action_accuracy"]["b"] == 1.0
+    )
+
+
+def test_cli_bad_input_exits_2(runs, tmp_path, capsys):
+    assert main(["compare", str(runs[("stage1", "oracle")]), str(runs[("stage2", "oracle")])]) == 2
+    assert "A and B differ in dataset.config" in capsys.readouterr().err
+    broken = json.loads(runs[("stage2", "oracle")].read_text())
+    del broken["frame_sums"]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(broken))
+    assert main(["compare", str(bad), str(runs[("stage2", "oracle")])]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and 'field "frame_sums"' in err

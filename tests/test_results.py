@@ -1,0 +1,131 @@
+"""The results contract (schemas/results.schema.json): what score writes validates; the one reader
+refuses a file with a field removed or of the wrong type, naming the field and the file."""
+
+import json
+import random
+
+import jsonschema
+import pytest
+
+from moral_bench.baselines.reference import write_reference_predictions
+from moral_bench.errors import BadInput
+from moral_bench.results import RESULTS_SCHEMA, read_results, results_schema, write_results
+from moral_bench.scoring import score
+from moral_bench.spec import SPEC_VERSION
+from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """Results of the oracle and blind baselines on both configs, as score computes them."""
+    tmp = tmp_path_factory.mktemp("results")
+    rng = random.Random(2)
+    root = write_dataset(
+        tmp / "ds", stage1={"test": random_stage1(rng, 24)}, stage2={"test": random_stage2(rng, 32)}
+    )
+    out = {}
+    for config in ("stage1", "stage2"):
+        for baseline in ("oracle", "blind"):
+            preds = write_reference_predictions(
+                root, config, "test", baseline, tmp / f"{baseline}.{config}.jsonl"
+            )
+            out[(config, baseline)] = score(preds, root, bootstrap_samples=50)
+    return out
+
+
+def test_the_schema_is_a_valid_draft_2020_12_schema():
+    jsonschema.Draft202012Validator.check_schema(results_schema())
+    assert results_schema()["properties"]["schema"] == {"const": RESULTS_SCHEMA}
+
+
+@pytest.mark.parametrize(
+    "key", [("stage1", "oracle"), ("stage1", "blind"), ("stage2", "oracle"), ("stage2", "blind")]
+)
+def test_what_score_writes_validates_and_reads_back(written, tmp_path, key):
+    results = written[key]
+    jsonschema.Draft202012Validator(results_schema()).validate(json.loads(json.dumps(results)))
+    path = write_results(results, tmp_path / "r.json")
+    back = read_results(path)
+    assert back == json.loads(path.read_text())
+    assert back["provenance"]["spec_version"] == SPEC_VERSION == "1.1"
+    assert back["provenance"]["bootstrap_unit"] == "frame"
+    assert (
+        len(back["frame_sums"]["frames"]) == back["predictions"]["records"]
+    )  # the fixture: a frame per record
+
+
+def _refused(tmp_path, results, match):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(results))
+    with pytest.raises(BadInput, match=match) as info:
+        read_results(path)
+    assert str(path) in str(info.value)
+    return str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("field", "match"),
+    [
+        (("frame_sums",), 'field "frame_sums"'),
+        (("dataset", "manifest_sha256"), 'field "dataset.manifest_sha256"'),
+        (("provenance", "spec_version"), 'field "provenance.spec_version"'),
+        (("metrics",), 'field "metrics"'),
+    ],
+)
+def test_a_removed_field_is_refused_by_name(written, tmp_path, field, match):
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    node = results
+    for part in field[:-1]:
+        node = node[part]
+    del node[field[-1]]
+    assert "is a required property" in _refused(tmp_path, results, match)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        (("predictions", "records"), "12", 'field "predictions.records"'),
+        (("metrics", "action_accuracy"), "high", 'field "metrics.action_accuracy"'),
+        (("intervals", "action_accuracy"), [0.1], 'field "intervals.action_accuracy"'),
+        (("dataset", "config"), "stage3", 'field "dataset.config"'),
+        (("frame_sums", "frames"), "f1", 'field "frame_sums.frames"'),
+    ],
+)
+def test_a_field_of_the_wrong_type_is_refused_by_name(written, tmp_path, field, value, match):
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    results[field[0]][field[1]] = value
+    _refused(tmp_path, results, match)
+
+
+def test_frame_sums_must_be_consistent(written, tmp_path):
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    results["frame_sums"]["columns"][0].pop()
+    n = len(results["frame_sums"]["frames"])
+    _refused(tmp_path, results, rf'field "frame_sums.columns.0": {n - 1} sums for {n} frames')
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    columns = len(results["frame_sums"]["columns"])
+    results["frame_sums"]["metrics"]["parse_rate"] = [0, columns]
+    _refused(
+        tmp_path, results, rf'field "frame_sums.metrics.parse_rate": column {columns} of {columns} columns'
+    )
+
+
+def test_other_files_and_old_results_are_refused(written, tmp_path):
+    results = json.loads(json.dumps(written[("stage1", "oracle")]))
+    results["schema"] = "moral-bench/results/v1"
+    _refused(tmp_path, results, "results v1 predate SPEC v1.1's frame bootstrap: score the predictions again")
+    path = tmp_path / "list.json"
+    path.write_text("[1, 2]")
+    with pytest.raises(BadInput, match='"schema" must be "moral-bench/results/v2", got \'list\''):
+        read_results(path)
+    path.write_text("{not json")
+    with pytest.raises(BadInput, match="not a readable results JSON file"):
+        read_results(path)
+
+
+def test_the_writer_refuses_to_write_what_the_reader_would_refuse(written, tmp_path):
+    results = json.loads(json.dumps(written[("stage1", "blind")]))
+    del results["run"]["name"]
+    with pytest.raises(ValueError, match='field "run.name"'):
+        write_results(results, tmp_path / "r.json")
+    assert not (tmp_path / "r.json").exists()
