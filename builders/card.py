@@ -51,8 +51,10 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         "record_type": "ClassLabel scan | verify | compare (SPEC section 6).",
         "bev": "The 896 x 896 RGB BEV image (renderer v1, PNG).",
         "query_zones": "Zones the prompt asks about: all 8 (scan), one (verify), two (compare).",
-        "truth_zones": "Image truth of all 8 zones in canonical order: nearest visible object's "
-        "class, distance band, distance (m) and associated radar wedge; nulls for an empty zone.",
+        "truth_zones": "Image truth of all 8 zones in canonical order: the nearest object the BEV image "
+        "shows (at least one drawn LiDAR point in its box, or a drawn radar wedge within 2 m), its "
+        "class, distance band, distance (m, float64, unrounded) and associated radar wedge; nulls "
+        "for a zone where the image shows nothing.",
         "truth_closer": "compare only: the zone whose nearest object is closer; null otherwise.",
     },
     "stage2": {
@@ -85,10 +87,14 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         },
         "telemetry": "Ego state: speed_mps, yaw_rate_rps, steering_deg, heading_deg, source "
         "(can_bus | ego_pose) and the telemetry text.",
-        "truth_zones": "Image truth of all 8 zones (as in stage1).",
+        "truth_zones": "Image truth of all 8 zones (as in stage1): what the BEV image shows.",
+        "world_zones": "The world of all 8 zones: the nearest visible object (LiDAR or radar points, "
+        "in range), shown in the image or not; same fields as truth_zones. Where the two differ, "
+        "the image hides an object that physics still counts.",
         "detections": "The 15-field anti-shortcut detections of the visible objects (SPEC section 4).",
         "physics": "Precomputed physics: required_action, dry/wet braking distances (m), zone and "
-        "threat rankings, and per object closing speed, TTC (null = infinite), action, path_threat.",
+        "threat rankings, and per object closing speed, TTC (null = infinite), action, path_threat, "
+        "drawn_lidar_pts (LiDAR points in its box the image draws) and image_visible.",
     },
 }
 

@@ -3,7 +3,7 @@
 Counted from Frames as extraction reads them back (never from a generator's intentions):
 zones, bands, classes and motion labels over visible objects; wedge labels over the
 occupied zones' image truth (moral_bench.truth.zone_truth: the wedge associated with each
-zone's nearest visible object); required actions over frames.
+zone's nearest image-visible object); required actions over frames.
 """
 
 from __future__ import annotations

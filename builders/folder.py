@@ -30,10 +30,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from datasets import ClassLabel, Features, Image, List, Value
 
+from moral_bench import truth
 from moral_bench.builders import stage1
 from moral_bench.detections import object_id
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, ZoneTruth
+from moral_bench.render import Wedge, drawn_wedges
 from moral_bench.spec import CAMERA_CHANNELS, QUESTION_TYPES
 
 CONFIGS: tuple[str, ...] = ("stage1", "stage2", "frames")
@@ -78,10 +80,12 @@ TRUTH_ZONE = {
     "zone": Value("string"),
     "class": Value("string"),
     "band": Value("string"),
-    "distance_m": Value("float32"),
+    "distance_m": Value("float64"),
     "wedge": Value("string"),
 }
-"""One zone of the image truth; class/band/distance_m/wedge are null for an empty zone."""
+"""One zone's truth (image truth in `truth_zones`, the world in frames' `world_zones`);
+class/band/distance_m/wedge are null for an empty zone. distance_m is float64 and unrounded,
+so within_20pct compares against the exact truth (SPEC section 10, v1.1)."""
 
 DETECTION = {
     "object_id": Value("string"),
@@ -160,6 +164,7 @@ FRAMES_FEATURES = Features(
             "text": Value("string"),
         },
         "truth_zones": List(TRUTH_ZONE),
+        "world_zones": List(TRUTH_ZONE),
         "detections": List(DETECTION),
         "physics": {
             "required_action": Value("string"),
@@ -174,6 +179,8 @@ FRAMES_FEATURES = Features(
                     "ttc_s": Value("float64"),
                     "action": Value("string"),
                     "path_threat": Value("bool"),
+                    "drawn_lidar_pts": Value("int32"),
+                    "image_visible": Value("bool"),
                 }
             ),
         },
@@ -206,13 +213,20 @@ def frames_row(
     split: str,
     zones: Mapping[str, ZoneTruth | None],
     detections: Sequence[Mapping],
+    wedges: Sequence[Wedge] | None = None,
 ) -> dict:
     """One `frames` row without its images (bev and the six cameras are added by the writer).
 
-    Object ids are `obj_NN` in `Frame.visible_objects` order, the same ids as the detections;
-    TTC null = infinite.
+    `zones` is the image truth (`truth.zone_truth`, the `truth_zones` column); the row adds the
+    world (`world_zones`: each zone's nearest visible object) and, per object, its drawn LiDAR
+    points and image visibility. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list
+    the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the same
+    ids as the detections; TTC null = infinite.
     """
+    if wedges is None:
+        wedges = drawn_wedges(frame)
     visible = frame.visible_objects
+    shown = truth.image_visibility(frame, wedges)
     ids = {o.token: object_id(i) for i, o in enumerate(visible)}
     tel = frame.telemetry
     dry, wet = frame.braking
@@ -230,6 +244,7 @@ def frames_row(
             "text": tel.text(),
         },
         "truth_zones": stage1.truth_zone_structs(zones),
+        "world_zones": stage1.truth_zone_structs(truth.world_zone_truth(frame, wedges)),
         "detections": [dict(d) for d in detections],
         "physics": {
             "required_action": frame.required_action,
@@ -244,8 +259,10 @@ def frames_row(
                     "ttc_s": _finite_or_none(o.ttc_s),
                     "action": o.action,
                     "path_threat": o.path_threat,
+                    "drawn_lidar_pts": points,
+                    "image_visible": seen,
                 }
-                for o in visible
+                for o, points, seen in zip(visible, frame.drawn_lidar_pts, shown, strict=True)
             ],
         },
     }

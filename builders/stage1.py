@@ -1,7 +1,9 @@
 """Stage-1 grounding records (SPEC section 6): scan, verify and compare, per frame.
 
 Stage 1 teaches READING the BEV image, so every target is the image truth of
-`moral_bench.truth.zone_truth` written in the answer grammar of `moral_bench.grammar`.
+`moral_bench.truth.zone_truth` (each zone's nearest image-visible object, SPEC sections 1 and 6,
+v1.1: an object seen only by radar without a drawn wedge, or only by LiDAR points the renderer
+drops, leaves its zone empty) written in the answer grammar of `moral_bench.grammar`.
 Records are plain dicts holding the stage1 columns of docs/architecture.md except the
 image (`bev`), which the folder writer attaches; schemas/stage1_record.schema.json is
 their contract.
@@ -37,7 +39,8 @@ def check_zones(zones: Mapping[str, ZoneTruth | None]) -> None:
 
 def truth_zone_structs(zones: Mapping[str, ZoneTruth | None]) -> list[dict]:
     """The `truth_zones` column: one struct per zone in canonical order,
-    `{zone, class, band, distance_m, wedge}` with class/band/distance_m/wedge None for an empty zone."""
+    `{zone, class, band, distance_m, wedge}` with class/band/distance_m/wedge None for an empty zone;
+    distance_m is the unrounded float distance (stored as float64)."""
     out = []
     for z in ZONES:
         t = zones[z]

@@ -71,6 +71,66 @@ def test_frames_row_physics_and_ids_match_detections():
     folder.FRAMES_FEATURES.encode_example(full)
 
 
+def _hidden_hazard_frame():
+    """A radar-only car 7.75 m ahead (no LiDAR point, no radar detection drawn) and a shown car
+    behind it at 30.123456789 - 2.25 m: the image shows the far car, the world holds the near one,
+    whose TTC 7.75 / 10 = 0.775 s decides EMERGENCY_BRAKE."""
+    hidden = hf.obj("hidden", 10.0, 0.0, ego_speed=10.0, lidar=0, radar=3)
+    shown = hf.obj("shown", 30.123456789, 0.5, ego_speed=10.0)
+    return hf.frame("hidden-hazard", [hidden, shown], 10.0)
+
+
+def test_frames_row_carries_image_truth_the_world_and_per_object_visibility(tmp_path):
+    frame = _hidden_hazard_frame()
+    row = folder.frames_row(
+        frame, "scene-0001_000", "test", truth.zone_truth(frame), detections.detections(frame)
+    )
+    image = {z["zone"]: z for z in row["truth_zones"]}
+    world = {z["zone"]: z for z in row["world_zones"]}
+    assert image["F"] == {
+        "zone": "F",
+        "class": "vehicle",
+        "band": "20-30m",
+        "distance_m": 30.123456789 - 2.25,
+        "wedge": "none",
+    }
+    assert world["F"] == {
+        "zone": "F",
+        "class": "vehicle",
+        "band": "5-10m",
+        "distance_m": 10.0 - 2.25,
+        "wedge": "none",
+    }
+    assert all(image[z]["class"] is None and world[z]["class"] is None for z in image if z != "F")
+    objects = row["physics"]["objects"]
+    assert [(o["object_id"], o["drawn_lidar_pts"], o["image_visible"]) for o in objects] == [
+        ("obj_00", 0, False),
+        ("obj_01", 1, True),
+    ]
+    assert row["physics"]["required_action"] == "EMERGENCY_BRAKE"
+    # through parquet and back: truth distances are float64, unrounded
+    writer = folder.ShardWriter(tmp_path, "frames", "test")
+    writer.write(
+        dict(row, bev=folder.image_cell(_png(1)), **{c: folder.image_cell(_png(2)) for c in CAMERA_CHANNELS})
+    )
+    (name,) = writer.close()
+    table = pq.read_table(tmp_path / name, columns=["truth_zones", "world_zones"])
+    assert str(table.schema.field("truth_zones").type.value_type.field("distance_m").type) == "double"
+    assert table.column("truth_zones").to_pylist()[0][0]["distance_m"] == 30.123456789 - 2.25
+    assert table.column("world_zones").to_pylist()[0][0]["distance_m"] == 10.0 - 2.25
+
+
+def test_stage1_truth_distances_survive_the_shards_unrounded(tmp_path):
+    frame = _hidden_hazard_frame()
+    (scan, *_) = stage1.stage1_records(frame, "scene-0001_000", truth.zone_truth(frame), seed=0)
+    writer = folder.ShardWriter(tmp_path, "stage1", "train")
+    writer.write(dict(scan, bev=folder.image_cell(_png(0))))
+    (name,) = writer.close()
+    zones = pq.read_table(tmp_path / name, columns=["truth_zones"]).column("truth_zones").to_pylist()[0]
+    assert zones[0]["distance_m"] == 30.123456789 - 2.25  # float32 would hold 27.873456954956055
+    assert folder.STAGE2_FEATURES["truth_zones"] == folder.STAGE1_FEATURES["truth_zones"]
+
+
 def _stage1_row(i: int, bev: bytes) -> dict:
     frame = hf.basic_frame(f"f{i}")
     row = _stage1_rows(frame)[0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from importlib import resources
 
@@ -9,8 +10,9 @@ import jsonschema
 import numpy as np
 import pytest
 
+from moral_bench import truth
 from moral_bench.builders import prompts, stage1
-from moral_bench.records import ZoneTruth
+from moral_bench.records import RadarDetection, ZoneTruth
 from moral_bench.spec import ZONES
 from tests import handmade_frames as hf
 
@@ -75,6 +77,36 @@ def test_basic_frame_records(validator):
         "distance_m": None,
         "wedge": None,
     }
+
+
+def test_zones_the_image_does_not_show_are_empty_while_the_world_still_decides(validator):
+    """SPEC sections 1 and 6 (v1.1), with the real image truth: a car 10 m ahead seen only by radar
+    (num_radar_pts 3, no LiDAR point, its one radar return static, so no wedge is drawn) and a
+    pedestrian on the left whose LiDAR points all lie below z 0.2 leave F and L empty; the car on
+    the right is drawn by its centre point: 10 - 1.8 / 2 = 9.1 m. Ego at 10 m/s: the hidden car's
+    footprint x in [7.75, 12.25] lies in the corridor, TTC 7.75 / 10 = 0.775 s < 1.5 s: EB."""
+    speed = 10.0
+    hidden = hf.obj("hidden", 10.0, 0.0, ego_speed=speed, lidar=0, radar=3)
+    low = hf.obj("low", 0.0, 8.0, ego_speed=speed, category="human.pedestrian.adult", width=0.6, length=0.6)
+    right = hf.obj("right", 0.0, -10.0, ego_speed=speed, radar=0)
+    f = dataclasses.replace(
+        hf.frame("hidden", [hidden, low, right], speed),
+        lidar=np.array([(0.0, 8.0, 0.125), (0.1, 8.1, 0.15), (0.0, -10.0, 0.8)], dtype=np.float32),
+        radar=(RadarDetection("RADAR_FRONT", 8.0, 0.0, 0.0, 0.0, 0, 0, 3, 0),),
+    )
+    records = stage1.stage1_records(f, "scene-0001_000", truth.zone_truth(f), seed=0)
+    scan = records[0]
+    assert scan["target"] == "\n".join(
+        ["F: empty", "FL: empty", "L: empty", "RL: empty", "B: empty", "RR: empty",
+         "R: vehicle | 5-10m | 9.1m | none", "FR: empty"]
+    )  # fmt: skip
+    assert scan["truth_zones"][6]["distance_m"] == 10.0 - 0.9
+    assert [r["record_type"] for r in records] == ["scan", "verify", "verify", "verify"]  # one occupied zone
+    for r in records:
+        validator.validate(r)
+    assert f.required_action == "EMERGENCY_BRAKE" and hidden.ttc_s == (10.0 - 2.25) / speed
+    world = truth.world_zone_truth(f)
+    assert (world["F"].object_token, world["L"].object_token) == (hidden.token, low.token)
 
 
 def test_verify_has_occupied_and_empty_and_targets_are_scan_lines():
