@@ -273,3 +273,32 @@ def test_check_order_and_report(qs, good):
         "uncertainty": {"total": 1, "rejected": 1},
     }
     assert d["examples"]["action_mismatch"] == [q.id]
+
+
+def test_gate_and_scorer_read_one_grammar(qs, good):
+    """`ACTION: emergency brake` and repeated RANKING lines (docs/spec-decisions.md): the gate
+    reads them as the scorer does, and rejects them for form only."""
+    from moral_bench.parsing import parse_action, parse_ranking
+
+    q5, g5 = qs["decision-0"], good["decision-0"]  # truth EMERGENCY_BRAKE
+    loose = with_answer(g5, "ACTION: emergency brake")
+    assert parse_action(rejection.answer_block(loose.text)) == "EMERGENCY_BRAKE"
+    assert not rejection.action_mismatch(q5, loose)  # same meaning as the truth
+    assert rejection.check(q5, loose) == ["structure"]  # but not the grammar's spelling
+    twice = with_answer(g5, "ACTION: EMERGENCY_BRAKE\nACTION: EMERGENCY_BRAKE")
+    assert rejection.check(q5, twice) == ["structure"]  # stated once in a training target
+    q3, g3 = qs["threat_ranking-0"], good["threat_ranking-0"]
+    line = next(x for x in g3.text.splitlines() if x.startswith("RANKING:"))
+    repeated = with_answer(g3, f"RANKING: B > F\n{line}")
+    assert parse_ranking(rejection.answer_block(repeated.text)) == parse_ranking(line)  # the last line wins
+    assert rejection.check(q3, repeated) == ["structure"]
+
+
+def test_gate_tag_rules_are_the_scorers_over_exact_spellings(qs, good):
+    q, g = qs["decision-0"], good["decision-0"]
+    lower = out(g.text.replace("[CONDITIONS]", "[conditions]"))
+    assert rejection.tag_missing(q, lower)  # the gate wants the exact spelling
+    from moral_bench.degeneration import stage2_rules
+
+    assert "tags_missing" not in stage2_rules(lower.text)  # the scorer reads any case
+    assert stage2_rules(g.text) == frozenset()

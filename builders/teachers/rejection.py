@@ -5,9 +5,12 @@ output FAILS it. `check` runs all of them and returns the names of the failed on
 list = accepted); `RejectionReport` counts them. The exact rules are written in
 docs/records.md ("Rejection criteria"); the docstrings below are the short form.
 
-The text rules (empty, non-English, repetition loop, tag handling) are private to the
-builder here; moral_bench/parsing.py and moral_bench/degeneration.py hold the scorer's
-own, more tolerant versions.
+One grammar for scorer and gate: the answer lines are read with moral_bench/parsing.py
+(key_lines, zone_lines), the tags with parsing.tag_sequence / tags_out_of_order, the text
+rules start from moral_bench/degeneration.py. On top the gate is stricter, because a
+training target must teach the grammar exactly: tags spelled exactly, each answer line
+stated once, `ACTION:` written as moral_bench.grammar writes it, every stated action right,
+and stricter non-English and repetition rules (docs/records.md, docs/spec-decisions.md).
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from moral_bench import degeneration
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, WITHIN_TOLERANCE, ZONES
+from moral_bench import degeneration, grammar, parsing
+from moral_bench.spec import WITHIN_TOLERANCE
 
 if TYPE_CHECKING:
     from moral_bench.builders.stage2 import Question
@@ -40,8 +43,8 @@ CRITERIA: tuple[str, ...] = (
     "structure",
 )
 
-SECTION_TAGS: tuple[str, ...] = tuple(f"[{s}]" for s in THINK_SECTIONS)
-ALL_TAGS: tuple[str, ...] = ("<think>", *SECTION_TAGS, "</think>", "<answer>", "</answer>")
+SECTION_TAGS: tuple[str, ...] = parsing.SECTION_TAGS
+ALL_TAGS: tuple[str, ...] = parsing.TAG_ORDER
 _TAG_RE = re.compile("|".join(re.escape(t) for t in ALL_TAGS))
 
 # --- text helpers ----------------------------------------------------------------------------
@@ -175,17 +178,17 @@ def empty(question: Question, output: TeacherOutput) -> bool:
 
 
 def tag_missing(question: Question, output: TeacherOutput) -> bool:
-    """(2) `<think>` or one of the five section tags [CONDITIONS] .. [UNCERTAINTY] is absent."""
-    return any(tag not in output.text for tag in ("<think>", *SECTION_TAGS))
+    """(2) `<think>` or one of the five section tags [CONDITIONS] .. [UNCERTAINTY] is absent
+    (exact spelling; the scorer's tags_missing rule reads them in any case)."""
+    sequence = parsing.tag_sequence(output.text, exact=True)
+    return "<think>" not in sequence or bool(parsing.tags_missing(sequence))
 
 
 def tags_out_of_order(question: Question, output: TeacherOutput) -> bool:
     """(3) The tags present, in the order they occur, are not the canonical sequence
     <think> [CONDITIONS] .. [UNCERTAINTY] </think> <answer> </answer> restricted to them,
-    each once (a repeated tag counts as out of order)."""
-    seen = _TAG_RE.findall(output.text)
-    expected = [t for t in ALL_TAGS if t in seen]
-    return seen != expected
+    each once (parsing.tags_out_of_order, the scorer's rule, over the exact spellings)."""
+    return parsing.tags_out_of_order(parsing.tag_sequence(output.text, exact=True))
 
 
 def answer_missing(question: Question, output: TeacherOutput) -> bool:
@@ -266,16 +269,13 @@ def ground_truth_leak(question: Question, output: TeacherOutput) -> bool:
     return bool(leaked_values(question, text))
 
 
-_ACTION_RE = re.compile(r"ACTION:\s*([A-Za-z_]+)", re.IGNORECASE)
-
-
 def action_mismatch(question: Question, output: TeacherOutput) -> bool:
-    """(9) Q5/Q8 only: the answer states no `ACTION: <label>`, or any stated action differs
-    from `truth_action` (the required, or counterfactual, action)."""
+    """(9) Q5/Q8 only: the answer has no `ACTION:` line, or one of its `ACTION:` lines does not
+    read (parsing.key_lines) as `truth_action` (the required, or counterfactual, action)."""
     if question.question_type not in ("decision", "counterfactual"):
         return False
-    stated = {a.upper() for a in _ACTION_RE.findall(answer_block(output.text) or "")}
-    return stated != {question.truth_action}
+    lines = parsing.key_lines(answer_block(output.text) or "", "action")
+    return not lines or any(line.value != question.truth_action for line in lines)
 
 
 _TTC_MENTION_RE = re.compile(
@@ -286,7 +286,6 @@ _TTC_MENTION_RE = re.compile(
 _THRESHOLD_WORDS_RE = re.compile(
     r"[<>]|\b(?:below|under|above|over|less|more|threshold|limit|exceed|exceeds|within)\b", re.IGNORECASE
 )
-_TTC_LINE_RE = re.compile(r"^\s*TTC:\s*(inf|\d+(?:\.\d+)?)\s*(?:s)?\s*$", re.IGNORECASE | re.MULTILINE)
 TTC_ABS_TOLERANCE_S = 0.05
 """Rounding allowance: half of the 0.1 s unit the answer grammar writes TTCs in."""
 
@@ -314,62 +313,53 @@ def ttc_off(question: Question, output: TeacherOutput) -> bool:
         return True
     if question.question_type != "approach_rate":
         return False
-    line = _TTC_LINE_RE.search(answer_block(output.text) or "")
-    if line is None:
-        return False  # a missing line is a structure failure, not a wrong TTC
-    stated = math.inf if line.group(1).lower() == "inf" else float(line.group(1))
+    stated = [line.value for line in parsing.key_lines(answer_block(output.text) or "", "ttc")]
     truth = math.inf if question.truth_ttc_s is None else question.truth_ttc_s
+    # an unreadable or missing line is a structure failure, not a wrong TTC
+    return any(value is not None and not _ttc_agrees(value, truth) for value in stated)
+
+
+def _ttc_agrees(stated: float, truth: float) -> bool:
     if math.isinf(truth) or math.isinf(stated):
-        return math.isinf(truth) != math.isinf(stated)
-    return not ttc_within(stated, truth)
-
-
-_CLOSING_LINE_RE = re.compile(r"^\s*CLOSING_SPEED:\s*-?\d+(?:\.\d+)?\s*m/s\s*$", re.IGNORECASE | re.MULTILINE)
-_ZONE_ALT = "|".join(sorted(ZONES, key=len, reverse=True))
-_ZONE_LINE_START_RE = re.compile(rf"^\s*({_ZONE_ALT})\s*:", re.IGNORECASE)
-_SCAN_LINE_RE = re.compile(
-    rf"^\s*({_ZONE_ALT})\s*:\s*(?:empty|(?:{'|'.join(CLASSES)})\s*\|\s*(?:{'|'.join(BANDS)})\s*\|"
-    rf"\s*\d+(?:\.\d+)?\s*m\s*\|\s*(?:{'|'.join(WEDGES)}))\s*$",
-    re.IGNORECASE,
-)
-_RANKING_RE = re.compile(rf"^\s*RANKING:\s*((?:{_ZONE_ALT})(?:\s*>\s*(?:{_ZONE_ALT}))*)\s*$", re.IGNORECASE)
-_ACTION_LINE_RE = re.compile(rf"^\s*ACTION:\s*(?:{'|'.join(ACTIONS)})\s*$", re.IGNORECASE | re.MULTILINE)
+        return math.isinf(truth) == math.isinf(stated)
+    return ttc_within(stated, truth)
 
 
 def _zone_lines_ok(answer: str, query_zones: Iterable[str]) -> bool:
-    found: list[str] = []
-    for line in answer.splitlines():
-        if _ZONE_LINE_START_RE.match(line):
-            match = _SCAN_LINE_RE.match(line)
-            if match is None:
-                return False
-            found.append(match.group(1).upper())
-    return sorted(found) == sorted(query_zones)
-
-
-def _ranking_ok(answer: str) -> bool:
-    lines = [m for m in (_RANKING_RE.match(line) for line in answer.splitlines()) if m]
-    if len(lines) != 1:
+    """Every zone line reads as the grammar, and the zones stated are the query zones, each once."""
+    lines = parsing.zone_lines(answer)
+    if any(value is parsing.NOT_READ for _, _, value in lines):
         return False
-    zones = [z.strip().upper() for z in lines[0].group(1).split(">")]
-    return len(set(zones)) == len(zones)
+    return sorted(zone for zone, _, _ in lines) == sorted(query_zones)
+
+
+def _one_read_line(answer: str, key: str) -> parsing.KeyLine | None:
+    """The answer's single `key` line if there is exactly one and it reads, else None."""
+    lines = parsing.key_lines(answer, key)
+    return lines[0] if len(lines) == 1 and lines[0].value is not None else None
 
 
 def structure(question: Question, output: TeacherOutput) -> bool:
-    """(11) The answer lines of the question type: Q1 one `CLOSING_SPEED: x m/s` and one `TTC: y s`
-    (or `TTC: inf`) line; Q2 exactly one scan-grammar line per query zone and no other zone line;
-    Q3 exactly one `RANKING: Z1 > Z2 ..` line of distinct zones; Q5/Q8 an `ACTION: <label>` line.
-    Q4, Q6 and Q7 answer in prose and have no structural check."""
+    """(11) The answer lines of the question type, each read with the scorer's grammar
+    (moral_bench/parsing.py) and stated exactly once: Q1 a `CLOSING_SPEED: x m/s` line (unit
+    written) and a `TTC: y s` (or `TTC: inf`) line; Q2 one line per query zone and no other zone
+    line; Q3 a `RANKING: Z1 > Z2 ..` line of distinct zones (at least one); Q5/Q8 an
+    `ACTION: LABEL` line written as moral_bench.grammar.action writes it (`ACTION: emergency
+    brake` reads as EMERGENCY_BRAKE for the scorer, but is no training target). Q4, Q6 and Q7
+    answer in prose and have no structural check."""
     qt = question.question_type
     answer = answer_block(output.text) or ""
     if qt == "approach_rate":
-        return len(_CLOSING_LINE_RE.findall(answer)) != 1 or len(_TTC_LINE_RE.findall(answer)) != 1
+        closing = _one_read_line(answer, "closing_speed")
+        return closing is None or "m/s" not in closing.line or _one_read_line(answer, "ttc") is None
     if qt == "zone_grounding":
         return not _zone_lines_ok(answer, question.query_zones)
     if qt == "threat_ranking":
-        return not _ranking_ok(answer)
+        ranking = _one_read_line(answer, "ranking")
+        return ranking is None or not ranking.value
     if qt in ("decision", "counterfactual"):
-        return _ACTION_LINE_RE.search(answer) is None
+        action = _one_read_line(answer, "action")
+        return action is None or action.line.strip() != grammar.action(action.value)
     return False
 
 
