@@ -208,7 +208,9 @@ def occluder(index: int, visible: Sequence[Object]) -> int | None:
 
 def detections(frame: Frame, wedges: Sequence[Wedge] | None = None) -> list[dict]:
     """The 15-field detections of a frame's visible objects, object_id obj_00.. in
-    `Frame.visible_objects` order (distance, then annotation token).
+    `Frame.visible_objects` order (distance, then annotation token). Every visible object is
+    detected, image-visible or not (SPEC section 1, v1.1): the teacher must know the hazards the
+    image hides.
 
     `wedges` is accepted for symmetry with `truth.zone_truth` and is not read: no field
     depends on the drawn wedges (velocity_mps and radar_quality read every radar detection).

@@ -169,6 +169,24 @@ def test_ids_follow_visible_object_order_and_copy_object_labels():
         VALIDATOR.validate(d)
 
 
+def test_objects_the_image_does_not_show_keep_their_detections():
+    """Detections cover every visible object (SPEC section 4), image-visible or not (v1.1): here no
+    LiDAR point is drawn and no wedge either, yet both objects are detected, in distance order."""
+    from moral_bench import truth
+
+    objects = [
+        thing("radar-only", 10.0, 0.0, num_lidar_pts=0, num_radar_pts=3),  # distance 10 - 2.25
+        thing("lidar-only", 0.0, -12.0, num_radar_pts=0),  # distance 12 - 0.9; its points undrawn
+    ]
+    frame = make_frame(objects, radar=[det(8.0, 0.0, 0.0, 0.0)])  # static: not drawn
+    assert truth.image_visibility(frame) == (False, False)
+    dets = dm.detections(frame)
+    assert [(d["object_id"], d["zone"], d["radar_quality"]) for d in dets] == [
+        ("obj_00", "F", "reliable"),
+        ("obj_01", "R", "none"),
+    ]
+
+
 @pytest.mark.parametrize(
     ("x", "y", "vx", "vy", "yaw", "heading"),
     [

@@ -171,6 +171,38 @@ def test_lidar_points_are_in_the_ego_frame(roundtrip):
     assert int(on_a.sum()) == pytest.approx(a.num_lidar_pts, abs=max(3, 0.05 * a.num_lidar_pts))
 
 
+def test_drawn_lidar_points_match_the_devkit_points_in_box(roundtrip):
+    """Frame.drawn_lidar_pts against the devkit itself: the keyframe's LIDAR_TOP cloud into the ego
+    frame by its calibration, renderer v1's filters (0.2 <= z <= 3, range [1.5, 50]), and
+    `points_in_box` of each annotation's devkit Box moved into the ego frame by the ego pose."""
+    from nuscenes.utils.data_classes import LidarPointCloud
+    from nuscenes.utils.geometry_utils import points_in_box
+    from pyquaternion import Quaternion
+
+    _, source, _ = roundtrip
+    nusc = source.nusc
+    checked = 0
+    for frame in source.frames():
+        sd = nusc.get("sample_data", nusc.get("sample", frame.sample_token)["data"]["LIDAR_TOP"])
+        cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        pose = nusc.get("ego_pose", sd["ego_pose_token"])
+        pc = LidarPointCloud.from_file(nusc.get_sample_data_path(sd["token"]))
+        pc.rotate(Quaternion(cs["rotation"]).rotation_matrix)
+        pc.translate(np.array(cs["translation"]))
+        x, y, z = pc.points[:3]
+        keep = (z >= 0.2) & (z <= 3.0) & (np.hypot(x, y) >= 1.5) & (np.hypot(x, y) <= 50.0)
+        drawn = pc.points[:3, keep]
+        expected = []
+        for obj in frame.visible_objects:
+            box = nusc.get_box(obj.token)
+            box.translate(-np.array(pose["translation"]))
+            box.rotate(Quaternion(pose["rotation"]).inverse)
+            expected.append(int(points_in_box(box, drawn).sum()))
+        assert frame.drawn_lidar_pts == tuple(expected)
+        checked += sum(n > 0 for n in expected)
+    assert checked >= 10  # the lead car, the pedestrian and the oncoming car in every keyframe
+
+
 def test_cameras_and_frame_order(roundtrip):
     _, source, frame = roundtrip
     assert sorted(frame.cameras) == sorted(
