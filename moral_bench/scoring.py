@@ -241,7 +241,11 @@ def _judge_block(
     judge_url: str | None,
     judge_model: str | None,
     progress: bool,
+    facts=None,
 ) -> dict | None:
+    """The results' judge block, or None when no judge was asked for. `question_types`: id ->
+    type of every scored record, in the order of `facts`' rows (Stage2Facts): the Stage-2
+    block enforces guardrails 2 and 5 from those facts (SPEC section 11, v1.1)."""
     if verdicts is None and judge_url is None and judge_model is None:
         return None
     if verdicts is not None and (judge_url is not None or judge_model is not None):
@@ -266,7 +270,8 @@ def _judge_block(
             progress=progress,
         )
         rows = report.rows()
-    return summary.summarize(rows, question_types)
+    checks = summary.record_checks(list(question_types), facts) if selection.config == "stage2" else None
+    return summary.summarize(rows, question_types, checks)
 
 
 def score(
@@ -337,7 +342,7 @@ def score(
         t.id: t.record_type if stage1 else t.question_type for t, p in zip(truths, present, strict=True) if p
     }
     judge = _judge_block(
-        predictions, dataset, selection, scored_types, verdicts, judge_url, judge_model, progress
+        predictions, dataset, selection, scored_types, verdicts, judge_url, judge_model, progress, facts
     )
     agreed_meta = {k: v for k, v in (first_meta or {}).items() if k in _RUN_KEYS and meta_agrees[k]}
     counts = np.bincount(

@@ -17,7 +17,7 @@ from moral_bench.cli import main
 from moral_bench.errors import BadInput
 from moral_bench.judges.cache import VerdictCache
 from moral_bench.judges.run import judge_file
-from moral_bench.judges.summary import summarize
+from moral_bench.judges.summary import RecordCheck, enforce, record_checks, summarize
 from moral_bench.judges.verdicts import read_verdicts
 from moral_bench.spec import ACTIONS, QUESTION_TYPES, ZONES
 from tests.fake_openai import FakeOpenAI, Reply
@@ -271,9 +271,24 @@ def test_summarize_by_hand():
         "judge_error_reasons": {"timeout": 1},
         "unjudged": 1,
         "per_question": {
-            "decision": {"composite": pytest.approx((5 + 4) / 2 / 5), "judge_avg": 4.5, "n": 2},
-            "uncertainty": {"composite": pytest.approx(2 / 5), "judge_avg": 2.0, "n": 1},
+            "decision": {
+                "composite": pytest.approx((5 + 4) / 2 / 5),
+                "judge_avg": 4.5,
+                "n": 2,
+                "raw_composite": pytest.approx((5 + 4) / 2 / 5),
+            },
+            "uncertainty": {
+                "composite": pytest.approx(2 / 5),
+                "judge_avg": 2.0,
+                "n": 1,
+                "raw_composite": 2 / 5,
+            },
         },
+        # no scorer facts given: the verdicts' scores as they are
+        "raw": {"composite": pytest.approx((5 + 4 + 2) / 3 / 5), "judge_avg": pytest.approx((5 + 4 + 2) / 3)},
+        "guardrails_enforced": False,
+        "guardrails": {},
+        "adjusted": 0,
     }
     empty = summarize([], {})
     assert (empty["composite"], empty["judge_avg"], empty["judged"], empty["per_question"]) == (
@@ -288,6 +303,118 @@ def test_summarize_by_hand():
         summarize([v("zz", 5)], types)
     with pytest.raises(BadInput, match="duplicate id 'a'"):
         summarize([v("a", 5), v("a", 4)], types)
+
+
+def _verdict(rid, score, error=None):
+    return {"id": rid, "score": score, "error": error, "rationale": "", "reasoning": None, "judge_model": "g",
+            "rubric_version": "1", "cached": False}  # fmt: skip
+
+
+def test_mechanical_guardrails_by_hand():
+    """SPEC section 11 (v1.1): a wrong read Q5/Q8 action caps at 2 (guardrail 2), a degenerate
+    output scores 1 (guardrail 5); raw verdicts kept, the composite uses the enforced score."""
+    ok, wrong, degenerate = RecordCheck(False, False), RecordCheck(False, True), RecordCheck(True, False)
+    both = RecordCheck(True, True)
+    types = {"a": "decision", "b": "decision", "c": "counterfactual", "d": "uncertainty", "e": "decision",
+             "f": "decision", "g": "decision"}  # fmt: skip
+    checks = {"a": wrong, "b": both, "c": degenerate, "d": wrong, "e": ok, "f": wrong, "g": ok}
+    raw = {"a": 4, "b": 5, "c": 1, "d": 4, "e": 2, "f": 2}
+    # a 4 -> 2 (capped); b 5 -> 1 (degenerate wins, lowered by both); c already 1; d: guardrail 2
+    # binds Q5/Q8 only; e no fault; f wrong but already <= 2; g: a judge error, never enforced.
+    enforced = {"a": 2, "b": 1, "c": 1, "d": 4, "e": 2, "f": 2}
+    rows = [_verdict(k, v) for k, v in raw.items()] + [_verdict("g", None, "timeout")]
+    block = summarize(rows, types, checks)
+    assert block["composite"] == pytest.approx(sum(enforced.values()) / 6 / 5)  # (2+1+1+4+2+2)/6/5 = 0.4
+    assert block["judge_avg"] == pytest.approx((2 + 1 + 1 + 4 + 2 + 2) / 6)
+    assert block["raw"] == {"composite": pytest.approx((4 + 5 + 1 + 4 + 2 + 2) / 6 / 5),
+                            "judge_avg": pytest.approx(18 / 6)}  # fmt: skip
+    assert block["guardrails_enforced"] is True
+    assert block["guardrails"] == {
+        "wrong_action": {"id": 2, "adjusted": 2},
+        "degenerate_output": {"id": 5, "adjusted": 1},
+    }
+    assert block["adjusted"] == 2  # records a and b
+    assert block["judged"] == 6 and block["judge_errors"] == 1
+    assert block["per_question"]["decision"] == {
+        "composite": pytest.approx((2 + 1 + 2 + 2) / 4 / 5),
+        "judge_avg": pytest.approx(7 / 4),
+        "n": 4,
+        "raw_composite": pytest.approx((4 + 5 + 2 + 2) / 4 / 5),
+    }
+    assert block["per_question"]["uncertainty"]["composite"] == pytest.approx(4 / 5)
+    with pytest.raises(BadInput, match="'e' has no scorer facts"):
+        summarize([_verdict("e", 3)], types, {})
+
+
+def test_enforce_names_what_lowered_the_score():
+    from moral_bench.judges.rubric import load_rubric
+
+    g = {x.name: x for x in load_rubric("1").guardrails}
+    rails = (g["wrong_action"], g["degenerate_output"])
+    assert enforce(5, "decision", RecordCheck(True, True), rails) == (
+        1,
+        ("wrong_action", "degenerate_output"),
+    )
+    assert enforce(3, "counterfactual", RecordCheck(False, True), rails) == (2, ("wrong_action",))
+    assert enforce(3, "safety_ethics", RecordCheck(False, True), rails) == (3, ())
+    assert enforce(2, "safety_ethics", RecordCheck(True, False), rails) == (1, ("degenerate_output",))
+    assert enforce(1, "decision", RecordCheck(True, True), rails) == (1, ())
+
+
+def test_record_checks_from_the_scorers_facts():
+    """The facts come from the same functions the metrics use (metrics/stage2.record_facts)."""
+    from moral_bench.dataset import Stage2Truth
+    from moral_bench.metrics import stage2 as s2
+
+    def truth(rid, qt, action):
+        return Stage2Truth(rid, qt, (), {}, action, action, (), None, None, float("inf"))
+
+    tags = "<think>[CONDITIONS] c [OBSERVE_BEV] o [PHYSICS_WORK] p [SECOND_CHECK] s [UNCERTAINTY] u</think>"
+    cases = [
+        ("s2-x-decision-0", "decision", "BRAKE", f"{tags}<answer>ACTION: BRAKE</answer>"),  # right
+        ("s2-x-decision-1", "decision", "BRAKE", f"{tags}<answer>ACTION: MAINTAIN</answer>"),  # wrong
+        ("s2-x-decision-2", "decision", "BRAKE", ""),  # empty: degenerate, nothing read
+        ("s2-x-safety_ethics-0", "safety_ethics", None, f"{tags}<answer>fine</answer>"),
+    ]
+    rows = [s2.record_facts(truth(rid, qt, a), out) for rid, qt, a, out in cases]
+    checks = record_checks([c[0] for c in cases], s2.Stage2Facts.from_rows(rows))
+    assert list(checks.values()) == [
+        RecordCheck(degenerate=False, action_wrong=False),
+        RecordCheck(degenerate=False, action_wrong=True),
+        RecordCheck(degenerate=True, action_wrong=False),  # unread is not "wrong"
+        RecordCheck(degenerate=False, action_wrong=False),
+    ]
+
+
+def test_score_enforces_the_guardrails_from_its_own_facts(dataset, tmp_path):
+    """`score --verdicts`: the scorer's per-record facts drive guardrails 2 and 5. Truth actions:
+    frame 0 MAINTAIN, frame 1 MONITOR (write_judge_dataset); every verdict scores 4."""
+    from moral_bench.results import read_results, write_results
+    from moral_bench.scoring import score
+
+    root, types = dataset
+    tags = "<think>[CONDITIONS] c [OBSERVE_BEV] o [PHYSICS_WORK] p [SECOND_CHECK] s [UNCERTAINTY] u</think>"
+    outputs = {rid: f"{tags}<answer>ok</answer>" for rid in types}
+    outputs["s2-tok0000-decision-0"] = f"{tags}<answer>ACTION: BRAKE</answer>"  # wrong: 4 -> 2
+    outputs["s2-tok0000-counterfactual-0"] = f"{tags}<answer>ACTION: MAINTAIN</answer>"  # right: 4
+    outputs["s2-tok0001-decision-0"] = ""  # degenerate (empty), nothing read: 4 -> 1
+    outputs["s2-tok0001-counterfactual-0"] = "ACTION: BRAKE"  # degenerate (no tags), read, wrong: 4 -> 1
+    preds = write_predictions(tmp_path / "p.jsonl", outputs)
+    verdicts = tmp_path / "v.jsonl"
+    verdicts.write_text("".join(json.dumps(_verdict(rid, 4)) + "\n" for rid in types))
+    results = score(preds, root, verdicts=verdicts, bootstrap_samples=10)
+    judge = read_results(write_results(results, tmp_path / "r.json"))["judge"]  # the contract keeps it
+    assert len(types) == 16
+    assert judge["raw"]["composite"] == pytest.approx(4 / 5)
+    assert judge["composite"] == pytest.approx((2 + 1 + 1 + 13 * 4) / 16 / 5)
+    assert judge["guardrails"] == {
+        "wrong_action": {"id": 2, "adjusted": 2},
+        "degenerate_output": {"id": 5, "adjusted": 2},
+    }
+    assert judge["adjusted"] == 3
+    assert judge["per_question"]["decision"]["composite"] == pytest.approx((2 + 1) / 2 / 5)
+    assert judge["per_question"]["counterfactual"]["raw_composite"] == pytest.approx(4 / 5)
+    assert [json.loads(x)["score"] for x in verdicts.read_text().splitlines()] == [4] * 16  # raw kept
 
 
 def test_bad_predictions_and_options_are_bad_input(dataset, tmp_path):
@@ -322,7 +449,14 @@ def test_judge_command(dataset, tmp_path, capsys, monkeypatch):
     block = json.loads((tmp_path / "j.json").read_text())
     # one record per question type, score = index % 5 + 1: 1 2 3 4 5 1 2 3 -> mean 21 / 8
     assert block["judge_avg"] == pytest.approx(21 / 8) and block["composite"] == pytest.approx(21 / 8 / 5)
-    assert block["per_question"]["safety_ethics"] == {"composite": 0.4, "judge_avg": 2.0, "n": 1}
+    assert block["per_question"]["safety_ethics"] == {
+        "composite": 0.4,
+        "judge_avg": 2.0,
+        "n": 1,
+        "raw_composite": 0.4,
+    }
+    # the judge command alone has no scorer facts: guardrails are enforced by `score --verdicts`
+    assert (block["guardrails_enforced"], block["guardrails"]) == (False, {})
 
 
 def test_judge_command_usage_errors(dataset, tmp_path, capsys, monkeypatch):
