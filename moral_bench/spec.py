@@ -153,3 +153,9 @@ EVAL_PER_TYPE = 288
 as the paper's 2,304 = 8 x 288 evaluation records; `build --eval-per-type N` sets n = N."""
 DATASET_VERSION = "1.1.0"
 """Default dataset version (semver) of a build under spec v1.1."""
+
+
+# --- Section 10 (v1.1): the confusion matrix's columns ------------------------------------------
+CONFUSION_COLUMNS: tuple[str, ...] = (*ACTIONS, "unread")
+"""Columns of the Stage-2 confusion matrix (rows: the truth action in ACTIONS order): the read
+action, or `unread` where no action was read; an unread action is never EMERGENCY_BRAKE."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from moral_bench.spec import ACTIONS, QUESTION_TYPES
+from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, QUESTION_TYPES
 
 
 def _fmt(value) -> str:
@@ -67,12 +67,10 @@ def _per_question_table(results: dict) -> Table | None:
 
 
 def _confusion_table(matrix: list[list[int]]) -> Table:
-    table = Table(
-        title="Q5 confusion matrix (rows truth, columns predicted; an unread action sits in MAINTAIN)"
-    )
+    table = Table(title="Q5 confusion matrix (rows truth, columns predicted; unread: no action read)")
     table.add_column("truth \\ predicted")
-    for action in ACTIONS:
-        table.add_column(action, justify="right")
+    for column in CONFUSION_COLUMNS:
+        table.add_column(column, justify="right")
     for action, row in zip(ACTIONS, matrix, strict=True):
         table.add_row(action, *(str(c) for c in row))
     return table

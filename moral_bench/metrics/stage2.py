@@ -32,12 +32,10 @@ from moral_bench.parsing import (
     parse_scan,
     parse_tags,
 )
-from moral_bench.spec import ACTIONS, QUESTION_TYPES
+from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, QUESTION_TYPES
 
 EB = ACTIONS.index("EMERGENCY_BRAKE")
 ACTION_QUESTIONS: tuple[str, ...] = ("decision", "counterfactual")
-CONFUSION_COLUMNS: tuple[str, ...] = (*ACTIONS, "unread")
-"""Columns of the confusion matrix: the predicted action, or `unread` (SPEC section 10, v1.1)."""
 
 
 def ttc_correct(predicted: float | None, truth: float) -> bool:
