@@ -16,6 +16,13 @@ mean score, descending (ties by name); with two or more conditions the report sa
 judge's ranking equals the humans', the share of resamples in which it does, and Kendall's tau
 between the two vectors of condition means with its interval.
 Every statistic is None where it is undefined (fewer than two items, or no variation).
+
+Judge vs judge (issue 14): the reference side may be a second verdict set instead of human
+scores (two judge models, or one model under two rubric versions). `judge_reference` turns it
+into one "rater" per item, so every statistic, interval and the ranking comparison are the same
+computation; the report's `reference` block says which kind of reference it was
+({"kind": "human"} or {"kind": "judge", "model", "rubric_version", "errors"}), and reference
+judge errors are excluded and counted like the calibrated judge's.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.errors import BadInput
+from moral_bench.judges.annotate import check_rating, ratings_validator
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
@@ -213,8 +221,9 @@ def _score(value, where: str) -> int:
 
 
 def read_human_scores(path: str | Path, condition: str | None = None) -> list[HumanScore]:
-    """Human scores from JSON Lines or CSV (header id,rater,score[,condition]). `condition`
-    (from COND=PATH) applies to rows without one; a row naming another condition is an error."""
+    """Human scores from JSON Lines (schemas/ratings.schema.json: what `moral-bench annotate`
+    writes) or CSV (header id,rater,score[,condition]). `condition` (from COND=PATH) applies to
+    rows without one; a row naming another condition is an error."""
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"--human {path}: no such file")
@@ -238,11 +247,15 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
                 if not isinstance(row, dict):
                     raise BadInput(f"{path.name} line {i}: expected a JSON object")
                 rows.append((f"{path.name} line {i}", row))
+    validator = ratings_validator() if path.suffix.lower() != ".csv" else None
     scores = []
     for where, row in rows:
         for key in ("id", "rater"):
             if not isinstance(row.get(key), str | int) or str(row[key]) == "":
                 raise BadInput(f"{where}: {key!r} must be a non-empty string, got {row.get(key)!r}")
+        if validator is not None:
+            # the explicit checks above name the common mistakes; the schema covers the rest
+            check_rating({**row, "score": _score(row.get("score"), where)}, where, validator)
         own = row.get("condition") or None
         if own is not None and condition is not None and str(own) != condition:
             raise BadInput(f"{where}: condition {own!r} differs from {condition!r} given for the file")
@@ -255,6 +268,21 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
             )
         )
     return scores
+
+
+def judge_reference(
+    verdict_sets: Mapping[str, Mapping[str, int | None]], rater: str
+) -> tuple[list[HumanScore], dict[str, int]]:
+    """A second judge's verdicts as the reference side: one score per (condition, id) under the
+    rater name `rater`, and the count of its judge errors (excluded) per condition."""
+    scores = [
+        HumanScore(condition, rid, rater, score)
+        for condition, verdicts in verdict_sets.items()
+        for rid, score in verdicts.items()
+        if score is not None
+    ]
+    errors = {c: sum(1 for s in v.values() if s is None) for c, v in verdict_sets.items()}
+    return scores, errors
 
 
 # --- matching and bootstrap -----------------------------------------------------------------------
@@ -382,10 +410,13 @@ def calibrate(
     samples: int = BOOTSTRAP_SAMPLES,
     seed: int = BOOTSTRAP_SEED,
     judge: Mapping[str, str | None] | None = None,
+    reference: Mapping[str, object] | None = None,
 ) -> dict:
     """The calibration report (JSON-ready): per condition and overall statistics with
     bootstrap intervals, and the condition-ranking comparison. `judge` ({model,
-    rubric_version}) is recorded so the leaderboard can say which judge was calibrated."""
+    rubric_version}) is recorded so the leaderboard can say which judge was calibrated;
+    `reference` says what it was compared with (default {"kind": "human"}; a second judge:
+    {"kind": "judge", "model", "rubric_version", "errors"}, see `judge_reference`)."""
     if samples < 1:
         raise BadInput(f"--samples must be >= 1, got {samples}")
     data = match(verdict_sets, humans)
@@ -462,6 +493,7 @@ def calibrate(
     return {
         "schema": CALIBRATION_SCHEMA,
         **({"judge": dict(judge)} if judge else {}),
+        "reference": dict(reference) if reference else {"kind": "human"},
         "conditions": {c: {**describe(data[c]), "statistics": block(point[c], boot[c])} for c in conditions},
         "overall": {
             "n_items": int(len(overall.judge)),
@@ -485,7 +517,8 @@ def render_report(report: Mapping, console=None) -> None:
     from rich.table import Table
 
     console = console or Console()
-    table = Table(title="judge vs human agreement (95% bootstrap intervals)")
+    kind = (report.get("reference") or {}).get("kind", "human")
+    table = Table(title=f"judge vs {kind} agreement (95% bootstrap intervals)")
     table.add_column("condition")
     table.add_column("items", justify="right")
     table.add_column("judge / human mean", justify="right")
@@ -507,15 +540,22 @@ def render_report(report: Mapping, console=None) -> None:
     console.print(table)
     overall = report["overall"]
     console.print(
-        f"{overall['n_ratings']} human ratings by {len(overall['raters'])} raters; judge errors excluded: "
-        f"{overall['judge_errors']}; human scores without a verdict: {overall['unmatched_human']}"
+        f"{overall['n_ratings']} {kind} ratings by {len(overall['raters'])} raters; judge errors excluded: "
+        f"{overall['judge_errors']}; {kind} scores without a verdict: {overall['unmatched_human']}"
     )
+    if kind == "judge":
+        ref = report["reference"]
+        console.print(
+            f"reference judge {ref.get('model')} (rubric v{ref.get('rubric_version')}); its errors excluded: "
+            f"{sum(ref.get('errors', {}).values())}"
+        )
     ranking = report["ranking"]
     if ranking:
         verdict = "matches" if ranking["match"] else "DIFFERS FROM"
         tau = ranking["kendall_tau_b"]
+        whose = "the humans'" if kind == "human" else "the reference judge's"
         console.print(
-            f"condition ranking by judge ({' > '.join(ranking['judge'])}) {verdict} the humans' "
+            f"condition ranking by judge ({' > '.join(ranking['judge'])}) {verdict} {whose} "
             f"({' > '.join(ranking['human'])}); it matches in {ranking['match_rate']:.0%} of resamples; "
             f"Kendall tau-b {tau['value'] if tau['value'] is None else round(tau['value'], 3)}"
         )

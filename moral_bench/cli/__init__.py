@@ -28,9 +28,11 @@ COMMANDS: dict[str, str] = {
     "compare": "Paired frame-bootstrap differences B - A of two results files.",
     "predict": "Write predictions: reference baselines or conditions A-D.",
     "judge": "Judge predictions with an LLM over an OpenAI-compatible endpoint.",
-    "calibrate": "Agreement between judge verdicts and human scores.",
+    "calibrate": "Agreement between judge verdicts and human scores or a second judge.",
+    "annotate": "Serve a local page for human ratings of a stratified sample (for calibrate).",
     "train": "Reference two-stage LoRA training (MoRAL).",
     "leaderboard": "Render the paper's tables, figures and an HTML page from results.",
+    "view": "Write a static results viewer: every record, filters, side-by-side runs.",
     "demo": "End to end on a small synthetic source: synth, build, predict, score, leaderboard.",
 }
 

@@ -1,0 +1,482 @@
+"""Human rating of Stage-2 outputs on a local page, for judge calibration (issue 14, SPEC 11).
+
+`stratified_sample` draws the items: for each question type, `per_cell` record ids (seeded, from
+the ids every condition predicted), each shown once per condition, so the sample is stratified
+over condition x question type and paired across conditions; the order is shuffled with the same
+seed, so conditions interleave. Two raters with the same seed rate the same sample.
+
+`AnnotationSession` holds the sample, the outputs and the ratings file; `serve` runs the page on
+127.0.0.1 (stdlib http.server). The rater sees one item at a time (BEV, CAM_FRONT, telemetry,
+question, answer) and never its condition; gives a 1-5 score, the primary failure mode (the
+paper's Table IV vocabulary, FAILURE_MODES) and a comment; keyboard shortcuts for all of it.
+Every rating is appended to the ratings file as one JSON line (schemas/ratings.schema.json,
+what `calibrate --human` reads) and flushed to disk before the page moves on; a restarted
+session skips what its rater already rated, so it resumes at the first unrated item.
+The page's script is allowed by its hash (CSP); writes need the session's token and a
+127.0.0.1/localhost Host header, so another web page cannot post ratings.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import html
+import json
+import os
+import random
+import secrets
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+from moral_bench.dataset import DatasetFolder, open_dataset
+from moral_bench.errors import BadInput
+from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN
+from moral_bench.media import image_mime
+from moral_bench.predictions import ValidationReport, read_predictions
+from moral_bench.results import file_sha256
+from moral_bench.spec import QUESTION_TYPES
+
+RATINGS_SCHEMA = "moral-bench/ratings/v1"
+FAILURE_MODES: tuple[tuple[str, str, str], ...] = (
+    ("none", "no failure", "g"),
+    ("non_english_output", "non-English output", "n"),
+    ("format_collapse", "format collapse", "f"),
+    ("hallucinated_spatial_claims", "hallucinated spatial claims", "h"),
+    ("weak_metric_physics_reasoning", "weak metric and physics reasoning", "p"),
+    ("over_cautious", "over-cautious", "c"),
+    ("other", "other", "o"),
+)
+"""(value, label, keyboard key): the paper's Table IV failure modes, plus none and other."""
+DEFAULT_PER_CELL = 5
+DEFAULT_SAMPLE_SEED = 0
+DEFAULT_PORT = 8765
+HOST = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class Item:
+    """One item to rate: a record's output under one condition."""
+
+    index: int
+    condition: str
+    id: str
+    question_type: str
+
+
+def stratified_sample(
+    ids_by_condition: Mapping[str, Sequence[str]],
+    question_types: Mapping[str, str],
+    per_cell: int,
+    seed: int,
+) -> list[Item]:
+    """Per question type, `per_cell` ids drawn (seeded) from the ids every condition holds, each
+    paired with every condition; shuffled with the same seed. Deterministic in its inputs."""
+    if per_cell < 1:
+        raise BadInput(f"--per-cell must be >= 1, got {per_cell}")
+    if not ids_by_condition:
+        raise BadInput("give at least one predictions file")
+    common = set.intersection(*(set(ids) for ids in ids_by_condition.values()))
+    rng = random.Random(seed)
+    chosen: list[tuple[str, str]] = []
+    for qt in QUESTION_TYPES:
+        pool = sorted(rid for rid in common if question_types.get(rid) == qt)
+        chosen += [(rid, qt) for rid in rng.sample(pool, min(per_cell, len(pool)))]
+    pairs = [(condition, rid, qt) for condition in sorted(ids_by_condition) for rid, qt in chosen]
+    rng.shuffle(pairs)
+    return [Item(k, condition, rid, qt) for k, (condition, rid, qt) in enumerate(pairs)]
+
+
+def split_condition(spec: str | Path) -> tuple[str, Path]:
+    """`COND=PATH` -> (COND, PATH); a plain PATH is named by its file stem."""
+    text = str(spec)
+    head, sep, tail = text.partition("=")
+    if sep and head and "/" not in head and tail:
+        return head, Path(tail)
+    path = Path(text)
+    return path.name.split(".")[0], path
+
+
+def read_ratings(path: str | Path) -> list[dict]:
+    """The rows of a ratings file, each checked against schemas/ratings.schema.json; BadInput
+    naming the line and field. A missing file has no rows."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    validator = ratings_validator()
+    rows = []
+    with path.open(encoding="utf-8") as fh:
+        for number, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise BadInput(f"{path.name} line {number}: invalid JSON ({exc.msg})") from None
+            check_rating(row, f"{path.name} line {number}", validator)
+            rows.append(row)
+    return rows
+
+
+def ratings_validator():
+    """A jsonschema validator of schemas/ratings.schema.json."""
+    from importlib import resources
+
+    import jsonschema
+
+    schema = json.loads(resources.files("moral_bench.schemas").joinpath("ratings.schema.json").read_text())
+    return jsonschema.Draft202012Validator(schema)
+
+
+def check_rating(row: object, where: str, validator=None) -> None:
+    """BadInput naming `where` and the field when a row does not match the ratings schema."""
+    validator = validator or ratings_validator()
+    errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
+    if errors:
+        err = errors[0]
+        field = ".".join(str(p) for p in err.absolute_path) or "(row)"
+        raise BadInput(f"{where}: field {field!r}: {err.message}")
+
+
+# --- the session ----------------------------------------------------------------------------
+
+
+@dataclass
+class _Record:
+    bev: bytes | None
+    cam: bytes | None
+    telemetry: str
+    question: str
+
+
+class AnnotationSession:
+    """A rater's pass over a sample: what to show, what is done, and the append-only ratings file."""
+
+    def __init__(
+        self,
+        dataset: str | Path | DatasetFolder,
+        predictions: Sequence[str | Path],
+        out: str | Path,
+        rater: str,
+        *,
+        split: str = "test",
+        per_cell: int = DEFAULT_PER_CELL,
+        seed: int = DEFAULT_SAMPLE_SEED,
+    ):
+        if not rater or not rater.strip():
+            raise BadInput("--rater must be a non-empty name")
+        self.dataset = open_dataset(dataset)
+        self.rater = rater.strip()
+        self.seed = seed
+        self.out = Path(out)
+        question_types = dict(
+            zip(*self.dataset.columns("stage2", split, ["id", "question_type"]).values(), strict=True)
+        )
+        self.outputs: dict[str, dict[str, str]] = {}
+        self.digests: dict[str, str] = {}
+        for spec in predictions:
+            condition, path = split_condition(spec)
+            if condition in self.outputs:
+                raise BadInput(
+                    f"--predictions {spec}: condition {condition!r} given twice; name each as COND=PATH"
+                )
+            report = ValidationReport(path, split_label=f"stage2/{split}")
+            self.outputs[condition] = {p.id: p.output for p in read_predictions(path, question_types, report)}
+            report.raise_if_invalid(allow_missing=True)
+            self.digests[condition] = file_sha256(path)
+        ids = {c: sorted(outputs) for c, outputs in self.outputs.items()}
+        self.sample = stratified_sample(ids, question_types, per_cell, seed)
+        if not self.sample:
+            raise BadInput("the sample is empty: the predictions hold no common stage-2 ids of the split")
+        wanted = {item.id for item in self.sample}
+        self.records: dict[str, _Record] = {}
+        columns = ("id", "bev", "cam_front", "telemetry", "question")
+        for row in self.dataset.rows("stage2", split, columns, batch_size=64):
+            if row["id"] in wanted:
+                self.records[row["id"]] = _Record(
+                    (row.get("bev") or {}).get("bytes"),
+                    (row.get("cam_front") or {}).get("bytes"),
+                    row.get("telemetry") or "",
+                    row.get("question") or "",
+                )
+        self.done: set[tuple[str, str]] = {
+            (r.get("condition"), r["id"]) for r in read_ratings(self.out) if r["rater"] == self.rater
+        }
+        self.token = secrets.token_urlsafe(24)
+        self._lock = threading.Lock()
+
+    def next_item(self) -> Item | None:
+        """The first item of the sample this rater has not rated, or None when all are rated."""
+        return next((i for i in self.sample if (i.condition, i.id) not in self.done), None)
+
+    def state(self) -> dict:
+        """What the page shows: progress and the next item (its condition left out)."""
+        item = self.next_item()
+        shown = None
+        if item is not None:
+            record = self.records[item.id]
+            shown = {
+                "index": item.index,
+                "question_type": item.question_type,
+                "telemetry": record.telemetry,
+                "question": record.question,
+                "answer": self.outputs[item.condition][item.id],
+                "bev": f"/image/{item.index}/bev" if record.bev else None,
+                "cam": f"/image/{item.index}/cam" if record.cam else None,
+            }
+        return {"rater": self.rater, "total": len(self.sample), "done": self._rated(), "item": shown}
+
+    def _rated(self) -> int:
+        return sum((i.condition, i.id) in self.done for i in self.sample)
+
+    def image(self, index: int, which: str) -> bytes | None:
+        if not 0 <= index < len(self.sample) or which not in ("bev", "cam"):
+            return None
+        record = self.records[self.sample[index].id]
+        return record.bev if which == "bev" else record.cam
+
+    def rate(self, index: object, score: object, failure_mode: object, comment: object) -> dict:
+        """Append one rating (flushed and fsynced before returning) and return the new state."""
+        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(self.sample):
+            raise BadInput(f"'index' must be an item index 0-{len(self.sample) - 1}, got {index!r}")
+        if isinstance(score, bool) or not isinstance(score, int) or not SCORE_MIN <= score <= SCORE_MAX:
+            raise BadInput(f"'score' must be an integer {SCORE_MIN}-{SCORE_MAX}, got {score!r}")
+        modes = [m[0] for m in FAILURE_MODES]
+        if failure_mode not in modes:
+            raise BadInput(f"'failure_mode' must be one of {', '.join(modes)}, got {failure_mode!r}")
+        if comment is not None and not isinstance(comment, str):
+            raise BadInput(f"'comment' must be a string, got {type(comment).__name__}")
+        item = self.sample[index]
+        row = {
+            "schema": RATINGS_SCHEMA,
+            "id": item.id,
+            "condition": item.condition,
+            "rater": self.rater,
+            "score": score,
+            "failure_mode": failure_mode,
+            "comment": (comment or "").strip() or None,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "sample_seed": self.seed,
+            "sample_index": item.index,
+            "question_type": item.question_type,
+            "dataset_manifest_sha256": self.dataset.manifest_sha256,
+            "predictions_sha256": self.digests[item.condition],
+        }
+        check_rating(row, "rating")
+        with self._lock:
+            if (item.condition, item.id) in self.done:
+                raise BadInput(f"item {index} is already rated by {self.rater!r}; ratings are append-only")
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            with self.out.open("a", encoding="utf-8") as fh:
+                fh.write(json.dumps(row, ensure_ascii=False) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            self.done.add((item.condition, item.id))
+        return self.state()
+
+
+# --- the page and the server ------------------------------------------------------------------
+
+_SCRIPT = r"""(function () {
+  var token = document.querySelector('meta[name="annotate-token"]').getAttribute("content");
+  var modes = JSON.parse(document.getElementById("modes").textContent);
+  var $ = function (id) { return document.getElementById(id); };
+  var current = null, score = null, mode = null;
+  function select(kind, value) {
+    if (kind === "score") score = value; else mode = value;
+    var buttons = document.querySelectorAll("button[data-" + kind + "]");
+    Array.prototype.forEach.call(buttons, function (b) {
+      b.setAttribute("aria-pressed", String(b.getAttribute("data-" + kind) === String(value)));
+    });
+    $("submit").disabled = !(current && score !== null && mode !== null);
+  }
+  function show(state) {
+    current = state.item;
+    $("progress").textContent = state.done + " of " + state.total + " rated by " + state.rater;
+    $("progress").setAttribute("data-done", String(state.done));
+    $("item").hidden = !current;
+    $("finished").hidden = !!current;
+    select("score", null); select("mode", null); $("comment").value = "";
+    if (!current) return;
+    $("item").setAttribute("data-index", String(current.index));
+    $("position").textContent = "item " + (state.done + 1) + " (sample #" + current.index + ", " + current.question_type + ")";
+    $("telemetry").textContent = current.telemetry;
+    $("question").textContent = current.question;
+    $("answer").textContent = current.answer;
+    $("bev").hidden = !current.bev; if (current.bev) $("bev").src = current.bev;
+    $("cam").hidden = !current.cam; if (current.cam) $("cam").src = current.cam;
+  }
+  function error(text) { $("error").textContent = text; $("error").hidden = !text; }
+  function load() {
+    fetch("/api/state").then(function (r) { return r.json(); }).then(show).catch(function (e) { error(String(e)); });
+  }
+  function submit() {
+    if (!current || score === null || mode === null) return;
+    $("submit").disabled = true;
+    fetch("/api/rate", {method: "POST", headers: {"Content-Type": "application/json", "X-Annotate-Token": token},
+      body: JSON.stringify({index: current.index, score: score, failure_mode: mode, comment: $("comment").value})})
+      .then(function (r) { return r.json().then(function (body) { return [r.ok, body]; }); })
+      .then(function (res) { if (res[0]) { error(""); show(res[1]); } else { error(res[1].error); load(); } })
+      .catch(function (e) { error(String(e)); });
+  }
+  Array.prototype.forEach.call(document.querySelectorAll("button[data-score]"), function (b) {
+    b.addEventListener("click", function () { select("score", Number(b.getAttribute("data-score"))); });
+  });
+  Array.prototype.forEach.call(document.querySelectorAll("button[data-mode]"), function (b) {
+    b.addEventListener("click", function () { select("mode", b.getAttribute("data-mode")); });
+  });
+  $("submit").addEventListener("click", submit);
+  document.addEventListener("keydown", function (ev) {
+    if (ev.target === $("comment")) {
+      if (ev.key === "Enter" && (ev.ctrlKey || ev.metaKey)) { ev.preventDefault(); submit(); }
+      if (ev.key === "Escape") $("comment").blur();
+      return;
+    }
+    if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
+    if (/^[1-5]$/.test(ev.key)) { select("score", Number(ev.key)); return; }
+    if (ev.key === "Enter") { ev.preventDefault(); submit(); return; }
+    if (ev.key === "t") { ev.preventDefault(); $("comment").focus(); return; }
+    var hit = modes.filter(function (m) { return m[2] === ev.key; })[0];
+    if (hit) select("mode", hit[0]);
+  });
+  load();
+})();
+"""
+
+_STYLE = """
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0 auto; max-width: 1500px;
+       padding: .8rem 1.4rem 2rem; color: #1d1d1f; }
+h1 { font-size: 1.25rem; margin: .2rem 0; }
+.media { display: flex; flex-wrap: wrap; gap: 1rem; }
+.media img { width: 480px; max-width: 100%; height: auto; border: 1px solid #ddd; background: #000; }
+pre { white-space: pre-wrap; word-break: break-word; background: #f6f6f8; border: 1px solid #e3e3e6;
+      padding: .5rem .7rem; font-size: .8rem; max-height: 26rem; overflow: auto; }
+button { font-size: .9rem; margin: .15rem; padding: .3rem .6rem; border: 1px solid #999; background: #fff; border-radius: 4px; }
+button[aria-pressed=true] { background: #1d4ed8; color: #fff; border-color: #1d4ed8; }
+kbd { font-size: .75rem; border: 1px solid #aaa; border-radius: 3px; padding: 0 .25rem; margin-left: .2rem; }
+textarea { width: 100%; max-width: 60rem; height: 4rem; }
+#error { color: #b3261e; font-weight: 600; }
+.meta { color: #555; font-size: .85rem; }
+"""
+
+
+def page(token: str) -> str:
+    """The rating page (pure but for the token): markup, the failure-mode list and the script."""
+    digest = base64.b64encode(hashlib.sha256(_SCRIPT.encode("utf-8")).digest()).decode("ascii")
+    csp = (
+        "default-src 'none'; img-src 'self'; style-src 'unsafe-inline'; connect-src 'self'; "
+        f"script-src 'sha256-{digest}'; form-action 'none'; base-uri 'none'"
+    )
+    e = html.escape
+    scores = "".join(
+        f'<button type="button" data-score="{s}">{s}<kbd>{s}</kbd></button>'
+        for s in range(SCORE_MIN, SCORE_MAX + 1)
+    )
+    modes = "".join(
+        f'<button type="button" data-mode="{e(v)}">{e(label)}<kbd>{e(key)}</kbd></button>'
+        for v, label, key in FAILURE_MODES
+    )
+    modes_json = json.dumps([list(m) for m in FAILURE_MODES]).replace("<", "\\u003c")
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f'<meta http-equiv="Content-Security-Policy" content="{e(csp)}">'
+        f'<meta name="annotate-token" content="{e(token)}"><title>moral-bench rating</title>'
+        f"<style>{_STYLE}</style></head><body>"
+        '<h1>moral-bench human rating</h1><p class="meta" id="progress" data-done="0"></p>'
+        '<p id="error" hidden></p><p id="finished" hidden>Every item of the sample is rated. Thank you.</p>'
+        '<section id="item" hidden><p class="meta" id="position"></p>'
+        '<div class="media"><img id="bev" alt="BEV"><img id="cam" alt="CAM_FRONT"></div>'
+        '<p class="meta">telemetry: <span id="telemetry"></span></p>'
+        '<h2>Question</h2><pre id="question"></pre><h2>Answer</h2><pre id="answer"></pre>'
+        f"<p>Score (1 worst, 5 best): {scores}</p><p>Primary failure mode: {modes}</p>"
+        '<p><label>Comment <kbd>t</kbd> (<kbd>Ctrl+Enter</kbd> submits)<br><textarea id="comment"></textarea></label></p>'
+        '<p><button type="button" id="submit" disabled>Submit and next<kbd>Enter</kbd></button></p></section>'
+        f'<script type="application/json" id="modes">{modes_json}</script>'
+        f"<script>{_SCRIPT}</script></body></html>\n"
+    )
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+
+    def log_message(self, format: str, *args) -> None:  # noqa: A002 - stdlib signature
+        pass  # the terminal shows progress, not every request
+
+    def _send(self, status: int, body: bytes, content_type: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _json(self, status: int, obj: dict) -> None:
+        self._send(
+            status, json.dumps(obj, ensure_ascii=False).encode("utf-8"), "application/json; charset=utf-8"
+        )
+
+    def _host_ok(self) -> bool:
+        host = (self.headers.get("Host") or "").rsplit(":", 1)[0]
+        return host in ("127.0.0.1", "localhost")
+
+    def do_GET(self) -> None:  # noqa: N802 - stdlib name
+        session = self.server.session
+        if not self._host_ok():
+            return self._json(403, {"error": "the rating page answers only on 127.0.0.1 / localhost"})
+        if self.path == "/":
+            return self._send(200, page(session.token).encode("utf-8"), "text/html; charset=utf-8")
+        if self.path == "/api/state":
+            return self._json(200, session.state())
+        if self.path == "/favicon.ico":  # browsers ask for one; an empty answer keeps the log clean
+            return self._send(204, b"", "image/x-icon")
+        parts = self.path.strip("/").split("/")
+        if len(parts) == 3 and parts[0] == "image" and parts[1].isdigit():
+            data = session.image(int(parts[1]), parts[2])
+            if data:
+                return self._send(200, data, image_mime(data))
+        self._json(404, {"error": f"no such page {self.path}"})
+
+    def do_POST(self) -> None:  # noqa: N802 - stdlib name
+        session = self.server.session
+        if self.path != "/api/rate":
+            return self._json(404, {"error": f"no such endpoint {self.path}"})
+        if not self._host_ok() or not secrets.compare_digest(
+            self.headers.get("X-Annotate-Token", ""), session.token
+        ):
+            return self._json(403, {"error": "missing or wrong session token"})
+        try:
+            length = int(self.headers.get("Content-Length") or 0)
+            body = json.loads(self.rfile.read(min(length, 1 << 20)) or b"{}")
+            if not isinstance(body, dict):
+                raise BadInput("expected a JSON object")
+            state = session.rate(
+                body.get("index"), body.get("score"), body.get("failure_mode"), body.get("comment")
+            )
+        except (BadInput, ValueError) as exc:
+            return self._json(400, {"error": str(exc)})
+        self._json(200, state)
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def __init__(self, session: AnnotationSession, port: int):
+        self.session = session
+        super().__init__((HOST, port), _Handler)
+
+
+def serve(session: AnnotationSession, port: int = DEFAULT_PORT) -> _Server:
+    """A server for the session bound to 127.0.0.1 (port 0 picks a free one), not yet serving:
+    call `serve_forever()` (the CLI) or run it in a thread (tests); `url` says where it is."""
+    try:
+        server = _Server(session, port)
+    except OSError as exc:
+        raise BadInput(
+            f"--port {port}: cannot listen on {HOST} ({exc.strerror or exc}); pick another port"
+        ) from exc
+    server.url = f"http://{HOST}:{server.server_address[1]}/"
+    return server
