@@ -3,6 +3,7 @@ refuses a file with a field removed or of the wrong type, naming the field and t
 
 import json
 import random
+from pathlib import Path
 
 import jsonschema
 import pytest
@@ -129,3 +130,20 @@ def test_the_writer_refuses_to_write_what_the_reader_would_refuse(written, tmp_p
     with pytest.raises(ValueError, match='field "run.name"'):
         write_results(results, tmp_path / "r.json")
     assert not (tmp_path / "r.json").exists()
+
+
+def test_the_results_fixtures_are_what_the_writer_writes_now(tmp_path):
+    # tests/data/results/*.stage?.json (read by the leaderboard tests) come from generate.py; a
+    # change of the scorer or the contract shows here first: regenerate them, then the goldens.
+    import importlib.util
+
+    path = Path(__file__).parent / "data" / "results" / "generate.py"
+    spec = importlib.util.spec_from_file_location("results_fixtures", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    drifted = [
+        p.name for p in module.generate(tmp_path) if p.read_bytes() != (path.parent / p.name).read_bytes()
+    ]
+    assert not drifted, f"run `.venv/bin/python {path.relative_to(path.parents[3])}`: {drifted} drifted"
+    for p in path.parent.glob("*.stage?.json"):
+        read_results(p)
