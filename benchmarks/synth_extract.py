@@ -1,7 +1,9 @@
 """Benchmark: synth of the default 10-scene set, and frame extraction keyframes/s on one core.
 
 Prints the synth wall time (target < 60 s for 10 default scenes) and extraction throughput
-(target >= 50 keyframes/s on one core), with the devkit's bare file decode (LidarPointCloud +
+(target >= 50 keyframes/s on one core), alone and with the image-visible truth every frame
+then needs (drawn LiDAR points per box, the drawn wedges, image visibility and the image zones,
+SPEC sections 1 and 6, v1.1), with the devkit's bare file decode (LidarPointCloud +
 RadarPointCloud of every keyframe, no transforms, objects or telemetry) run side by side as the
 baseline, so the ratio shows what extraction adds on top of reading the files.
 
@@ -68,6 +70,18 @@ def main() -> None:
         t0, c0 = time.perf_counter(), time.process_time()
         frames = list(source.frames())
         t_extract, c_extract = time.perf_counter() - t0, time.process_time() - c0
+        from moral_bench import truth
+
+        t0, c0 = time.perf_counter(), time.process_time()
+        image_zones = [truth.zone_truth(f) for f in frames]
+        t_truth, c_truth = time.perf_counter() - t0, time.process_time() - c0
+        hidden = sum(not seen for f in frames for seen in truth.image_visibility(f))
+        emptied = sum(
+            img[z] is None and world[z] is not None
+            for f, img in zip(frames, image_zones, strict=True)
+            for world in [truth.world_zone_truth(f)]
+            for z in img
+        )
         points = sum(len(f.lidar) for f in frames) / len(frames)
         radar = sum(len(f.radar) for f in frames) / len(frames)
         objects = sum(len(f.objects) for f in frames) / len(frames)
@@ -89,9 +103,20 @@ def main() -> None:
             f"extraction (Frame)          {keyframes / t_extract:8.1f} keyframes/s wall, {keyframes / c_extract:.1f}/s CPU"
             f" ({1000 * t_extract / keyframes:.2f} ms; target >= 50/s)"
         )
+        print(
+            f"image truth (v1.1)          {1000 * t_truth / keyframes:8.2f} ms/keyframe wall, "
+            f"{1000 * c_truth / keyframes:.2f} ms CPU"
+        )
+        print(
+            f"extraction + image truth    {keyframes / (t_extract + t_truth):8.1f} keyframes/s wall, "
+            f"{keyframes / (c_extract + c_truth):.1f}/s CPU (target >= 50/s)"
+        )
         print(f"extraction / bare decode    {t_extract / t_decode:8.2f} x")
         print(
             f"per keyframe: {points:.0f} LiDAR points, {radar:.0f} radar detections, {objects:.0f} annotations"
+        )
+        print(
+            f"not image-visible: {hidden} visible objects; {emptied} zones empty in the image but not the world"
         )
     finally:
         if tmp is not None:
