@@ -189,3 +189,59 @@ def test_calibrate_command(tmp_path, capsys):
     assert report["schema"] == "moral-bench/calibration/v1"
     assert report["judge"] == {"model": "g", "rubric_version": "1"}
     assert main(["calibrate", "--verdicts", str(tmp_path / "nope.jsonl"), "--human", str(human_csv)]) == 2
+
+
+def test_judge_vs_judge_uses_the_same_statistics(tmp_path, capsys):
+    from moral_bench.judges.calibrate import judge_reference
+
+    rng = np.random.default_rng(11)
+    a = rng.integers(1, 6, 80)
+    b = np.clip(a + rng.integers(-1, 2, 80), 1, 5)
+    first = {"all": {f"r{i}": int(s) for i, s in enumerate(a)}}
+    second = {"all": {f"r{i}": int(s) for i, s in enumerate(b)}}
+    second["all"]["r79"] = None  # the reference judge failed on one record: excluded, counted
+    rows, errors = judge_reference(second, "other")
+    assert errors == {"all": 1} and len(rows) == 79 and {r.rater for r in rows} == {"other"}
+    ref = {"kind": "judge", "model": "m2", "rubric_version": "1", "errors": errors}
+    report = calibrate(first, rows, samples=30, reference=ref)
+    stats = report["overall"]["statistics"]
+    assert report["reference"] == ref and report["overall"]["n_items"] == 79
+    assert report["overall"]["verdicts_without_human"] == 1
+    # one reference score per item: the statistics are the plain two-judge ones
+    kappa = cohen_kappa_score(a[:79], b[:79], labels=[1, 2, 3, 4, 5], weights="quadratic")
+    assert stats["quadratic_weighted_kappa"]["value"] == pytest.approx(kappa, abs=1e-12)
+    assert stats["spearman"]["value"] == pytest.approx(spearmanr(a[:79], b[:79]).statistic, abs=1e-12)
+    assert stats["mae"]["value"] == pytest.approx(np.abs(a[:79] - b[:79]).mean())
+    units = [[int(x), int(y)] for x, y in zip(a[:79], b[:79], strict=True)]
+    assert stats["krippendorff_alpha"]["value"] == pytest.approx(krippendorff_alpha_ordinal(units))
+
+    def write(path, scores, model, rubric):
+        path.write_text(
+            "".join(
+                json.dumps({"id": rid, "score": s, "error": None if s else "timeout", "rationale": "r",
+                            "reasoning": None, "judge_model": model, "rubric_version": rubric, "cached": False})
+                + "\n"
+                for rid, s in scores.items()
+            )
+        )  # fmt: skip
+
+    va, vb = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    write(va, first["all"], "m1", "1")
+    write(vb, second["all"], "m1", "2")  # the same model under another rubric version
+    out = tmp_path / "jj.json"
+    argv = ["calibrate", "--verdicts", str(va), "--samples", "30"]
+    assert main([*argv, "--against", str(vb), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "judge vs judge agreement" in printed and "reference judge m1 (rubric v2)" in printed
+    written = json.loads(out.read_text())
+    assert written["reference"] == {
+        "kind": "judge",
+        "model": "m1",
+        "rubric_version": "2",
+        "errors": {"all": 1},
+    }
+    assert written["judge"] == {"model": "m1", "rubric_version": "1"}
+    assert written["overall"]["statistics"] == stats
+    assert main([*argv, "--against", str(va)]) == 2  # a judge against itself
+    assert main([*argv, "--against", str(vb), "--human", str(out)]) == 2  # one reference side only
+    assert main(argv) == 2
