@@ -429,9 +429,10 @@ def build_dataset(
         results = runner.map("process", selected, "build keyframes")
         by_split = _by_split(results, scene_splits)
         report = rejection.RejectionReport()
-        tasks, keys, task_splits = [], [], []
+        tasks, keys, task_splits, chosen = [], [], [], {}
         for split, split_frames in by_split.items():
-            kept = {q.id for q in _choose_questions(split, split_frames, eval_set, seed)}
+            chosen[split] = _choose_questions(split, split_frames, eval_set, seed)
+            kept = {q.id for q in chosen[split]}
             for r in split_frames:
                 questions = [q for q in r.questions if q.id in kept]
                 tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
@@ -445,7 +446,7 @@ def build_dataset(
                 if not f:
                     accepted[split].append(q)
         eval_summaries = {
-            s: stage2.eval_summary(accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]))
+            s: stage2.eval_summary(accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s])
             for s in stage2.EVAL_SPLITS
             if by_split[s]
         }

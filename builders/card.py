@@ -171,6 +171,11 @@ def _table(header: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
+def _shortfall(summary: EvalSplitSummary, qt: str) -> str:
+    rejected = summary.chosen[qt] - summary.records[qt]
+    return f"`{qt}` {summary.records[qt]}" + (f" ({rejected} rejected)" if rejected else "")
+
+
 def eval_set_section(facts: CardFacts) -> str:
     """The card's "Evaluation set" section: n, the records built per question type, and the
     action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1)."""
@@ -202,12 +207,17 @@ several records per keyframe."""
         ],
     )
     short = [
-        f"- {s}: {', '.join(f'`{qt}` {e.records[qt]}' for qt in e.short_types)} records of n = {e.n}: "
-        "the split has no more such questions from distinct or repeated keyframes, or the teacher's "
-        "answers to some were rejected."
+        f"- {s} (n = {e.n}): {', '.join(_shortfall(e, qt) for qt in e.short_types)}"
         for s, e in summaries
         if e.short_types
     ]
+    if short:
+        # say why: the split had no more such questions, or the teacher's checks rejected some
+        short.insert(
+            0,
+            "Types built with fewer than n records (the split has no more such questions; "
+            "`(k rejected)`: k answers failed the teacher's checks and were not replaced):\n",
+        )
     short_text = "\n\n" + "\n".join(short) if short else ""
     return f"""{text}
 

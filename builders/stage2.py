@@ -677,14 +677,16 @@ def balance(questions: Sequence, n: int, seed: int) -> list:
 @dataclass(frozen=True)
 class EvalSplitSummary:
     """What one evaluation split holds: the target n, the records built per question type
-    (QUESTION_TYPES order), the frames they span, and the truth-action mix (ACTIONS order)
-    of the decision and counterfactual records. Recorded in the manifest and the card."""
+    (QUESTION_TYPES order), the frames they span, the truth-action mix (ACTIONS order) of the
+    decision and counterfactual records, and per type how many `balance` chose before the
+    teacher's rejections (`chosen` - `records` were rejected). Recorded in the manifest and card."""
 
     n: int
     frames: int
     frames_used: int
     records: dict[str, int]
     actions: dict[str, dict[str, int]]
+    chosen: dict[str, int]
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -695,9 +697,15 @@ class EvalSplitSummary:
         return [qt for qt, c in self.records.items() if c < self.n]
 
 
-def eval_summary(questions: Sequence, n: int, frames: int) -> EvalSplitSummary:
-    """Summarise the kept (and accepted) questions of one evaluation split of `frames` keyframes."""
+def eval_summary(
+    questions: Sequence, n: int, frames: int, chosen: Sequence | None = None
+) -> EvalSplitSummary:
+    """Summarise the accepted questions of one evaluation split of `frames` keyframes; `chosen`
+    are the questions `balance` kept before the teacher answered (None: the same as `questions`)."""
     records = {qt: 0 for qt in QUESTION_TYPES}
+    chosen_counts = {qt: 0 for qt in QUESTION_TYPES}
+    for q in questions if chosen is None else chosen:
+        chosen_counts[q.question_type] += 1
     actions = {qt: {a: 0 for a in ACTIONS} for qt in STRATIFIED_TYPES}
     for q in questions:
         records[q.question_type] += 1
@@ -709,6 +717,7 @@ def eval_summary(questions: Sequence, n: int, frames: int) -> EvalSplitSummary:
         frames_used=len({q.sample_token for q in questions}),
         records=records,
         actions=actions,
+        chosen=chosen_counts,
     )
 
 

@@ -7,6 +7,7 @@ HF_HUB_OFFLINE=1 and HF_HOME / HF_DATASETS_CACHE in a temporary folder, as a use
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -23,7 +24,7 @@ import pytest
 from PIL import Image
 
 from moral_bench import dataset, detections, render, spec, truth
-from moral_bench.builders import build, extract, folder, select, stage2
+from moral_bench.builders import build, card, extract, folder, select, stage2
 from moral_bench.builders.select import SPLITS
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.verify import verify_folder
@@ -447,7 +448,8 @@ def test_eval_per_type_beyond_the_split_keeps_what_exists_and_says_so(synth_root
             assert records[qt] == distinct[qt] == 8, qt  # one such question per keyframe: all of them
         assert (records["approach_rate"], distinct["approach_rate"]) == (10, 8)  # up to 2 per keyframe
         short = ", ".join(f"`{qt}` 8" for qt in spec.QUESTION_TYPES if records[qt] == 8)
-        assert f"- {split}: {short} records of n = 10: the split has no more" in card_text
+        assert f"- {split} (n = 10): {short}\n" in card_text
+        assert entry["chosen"] == records  # the template teacher's answers are never rejected
 
 
 def test_bad_eval_per_type_is_bad_input(synth_root, tmp_path):
@@ -456,3 +458,39 @@ def test_bad_eval_per_type_is_bad_input(synth_root, tmp_path):
         with pytest.raises(BadInput, match="--eval-per-type must be a positive number"):
             build.build_dataset(dataroot, version, tmp_path / "o", eval_per_type=value)
     assert not (tmp_path / "o").exists()
+
+
+def test_card_states_eval_shortfalls_and_rejections():
+    """The card's evaluation section from hand-made summaries: n, the counts, the action mix,
+    and each type below n with the answers the teacher's checks rejected."""
+    records = {qt: 4 for qt in spec.QUESTION_TYPES} | {"threat_ranking": 2, "decision": 3}
+    chosen = dict(records, decision=4)  # one decision answer rejected; threat_ranking: only 2 exist
+    mix = {
+        qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1} for qt in stage2.STRATIFIED_TYPES
+    }
+    mix["decision"]["EMERGENCY_BRAKE"] = 0
+    summary = stage2.EvalSplitSummary(
+        n=4, frames=4, frames_used=4, records=records, actions=mix, chosen=chosen
+    )
+    facts = card.CardFacts(
+        **{
+            f.name: None
+            for f in dataclasses.fields(card.CardFacts)
+            if f.name not in ("eval_per_type", "eval_set")
+        },
+        eval_per_type=None,
+        eval_set={"test": summary},
+    )
+    text = card.eval_set_section(facts)
+    assert "n = min(288, keyframes of the split)." in text
+    assert "| test | 4 | 4 | 4 | 4 | 4 | 2 | 4 | 3 | 4 | 4 | 4 |" in text
+    assert (
+        "| test | `decision` | 1 | 1 | 1 | 0 |" in text
+        and "| test | `counterfactual` | 1 | 1 | 1 | 1 |" in text
+    )
+    assert text.endswith("- test (n = 4): `threat_ranking` 2, `decision` 3 (1 rejected)")
+    assert "validation" not in text.split("several records per keyframe.")[1]
+    empty = card.eval_set_section(dataclasses.replace(facts, eval_set={}, eval_per_type=6))
+    assert "n = 6 (`--eval-per-type 6`)" in empty and empty.endswith(
+        "This build has no validation or test keyframes."
+    )

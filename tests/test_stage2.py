@@ -467,4 +467,7 @@ def test_eval_summary_counts():
         "counterfactual": {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 1},
     }
     assert summary.short_types == [qt for qt in spec.QUESTION_TYPES if qt != "decision"]
-    assert summary.as_dict()["records"]["decision"] == 2
+    assert summary.as_dict()["records"]["decision"] == 2 and summary.chosen == summary.records
+    # chosen before the teacher: the zone_grounding answer was rejected
+    partial = stage2.eval_summary(kept[:3], 2, 5, chosen=kept)
+    assert (partial.records["zone_grounding"], partial.chosen["zone_grounding"]) == (0, 1)
