@@ -24,7 +24,8 @@ STAGE1_NAMES = [
     "ring_accuracy", "class_accuracy", "velocity_direction_accuracy", "compare_accuracy", "gate_within_20pct",
 ]  # fmt: skip
 STAGE2_NAMES = [
-    "parse_rate", "degeneration_rate", "action_accuracy", "eb_recall", "eb_precision", "phantom_brake_rate",
+    "parse_rate", "degeneration_rate", "action_accuracy", "action_read_rate", "eb_recall", "eb_precision",
+    "phantom_brake_rate",
     "severity_error", "confusion_matrix", "ttc_within_20pct", "zone_f1", "top1_accuracy", "kendall_tau",
     "counterfactual_action_accuracy",
 ]  # fmt: skip
@@ -127,7 +128,7 @@ def test_failures_count_as_wrong(dataset, tmp_path):
     assert (m["parse_rate"], m["degeneration_rate"], m["action_accuracy"], m["zone_f1"], m["top1_accuracy"]) == (
         0.0, 1.0, 0.0, 0.0, 0.0,
     )  # fmt: skip
-    assert r["degeneration"]["missing_answer"] == r["degeneration"]["missing_tags"] == len(ids)
+    assert r["degeneration"]["missing_answer"] == r["degeneration"]["tags_missing"] == len(ids)
     assert m["eb_precision"] is None  # nothing predicted EB: n/a, not 0
 
 
@@ -255,7 +256,9 @@ def test_judge_url_judges_then_summarises(tmp_path, capsys, monkeypatch):
                           "--judge-model", "fake-model", "--json", tmp_path / "r.json", "--no-progress")  # fmt: skip
     assert code == 0, text
     results = read_results(tmp_path / "r.json")
-    # one record per question type, score = index % 5 + 1: 1 2 3 4 5 1 2 3 -> mean 21 / 8
-    assert results["judge"]["judge_avg"] == pytest.approx(21 / 8)
+    # one record per question type, score = index % 5 + 1: 1 2 3 4 5 1 2 3 -> raw mean 21 / 8;
+    # "no tags" is degenerate, so guardrail 5 (SPEC section 11, v1.1) enforces 1 on every record
+    assert results["judge"]["raw"]["judge_avg"] == pytest.approx(21 / 8)
+    assert results["judge"]["judge_avg"] == 1.0
     assert results["judge"]["judge_errors"] == 0
     assert results["metrics"]["parse_rate"] == 0.0  # the judge does not change the judge-free metrics
