@@ -42,6 +42,7 @@ from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.parsing import (
     ApproachReading,
+    answer_text,
     parse_action,
     parse_approach,
     parse_closer,
@@ -124,18 +125,17 @@ def load_run(
 # --- what was read, per record ---------------------------------------------------------------------
 
 
-def answer_region(config: str, output: str, reasoning: str | None = None) -> tuple[int, int]:
-    """[start, end) of the text the scorer reads answer lines from: a Stage-2 output's
-    <answer> block when it is well formed (nothing otherwise), a Stage-1 output whole."""
-    if config == "stage1":
-        return 0, len(output)
+def _answer_block(config: str, output: str, reasoning: str | None) -> tuple[int, int]:
+    """[start, end) of the output that can hold the read answer lines: a well-formed Stage-2
+    output's <answer> block (parsing.answer_text reads exactly that block), else the whole
+    output (answer_text then reads it with the thinking removed)."""
     tags = parse_tags(output, reasoning)
-    if not tags.well_formed or tags.answer is None:
-        return 0, 0
-    # The block's text follows the first <answer> tag (the tag may carry spaces or case).
-    opening = re.search(r"<[ \t]*answer[ \t]*>", output, re.IGNORECASE)
-    start = opening.end() if opening else output.find(tags.answer)
-    return start, start + len(tags.answer)
+    if config == "stage2" and tags.well_formed and tags.answer is not None:
+        # the block's text follows the first <answer> tag (the tag may carry spaces or case)
+        opening = re.search(r"<[ \t]*answer[ \t]*>", output, re.IGNORECASE)
+        if opening is not None and output.startswith(tags.answer, opening.end()):
+            return opening.end(), opening.end() + len(tags.answer)
+    return 0, len(output)
 
 
 @dataclass(frozen=True)
@@ -192,40 +192,48 @@ def reading_summary(reading: Reading, query: Sequence[str]) -> str:
     return ""
 
 
-def highlighted_lines(
-    config: str, kind: str, output: str, reasoning: str | None, reading: Reading
-) -> set[int]:
-    """Indexes of the output's lines (str.splitlines(keepends=True)) that gave a read value:
-    for each field, the last line inside the answer region whose own reading agrees with it."""
-    start, end = answer_region(config, output, reasoning)
-    if end <= start:
-        return set()
-    last: dict[str, int] = {}
-    offset = 0
-    for k, line in enumerate(output.splitlines(keepends=True)):
-        lo, hi = offset, offset + len(line)
-        offset = hi
-        if hi <= start or lo >= end:
-            continue
-        text = output[max(lo, start) : min(hi, end)]
-        own = read_answer(config, kind, text)
+def read_lines(config: str, kind: str, text: str, reading: Reading) -> list[str]:
+    """The lines of an answer text that gave the read values: per field, the last line whose own
+    reading agrees with the value read from the whole text (the parsers' last-line-wins rule)."""
+    last: dict[str, str] = {}
+    for line in text.splitlines():
+        own = read_answer(config, kind, line)
         if reading.zones is not None and own.zones:
             for zone, value in own.zones.items():
                 if zone in reading.zones and reading.zones[zone] == value:
-                    last[f"zone:{zone}"] = k
+                    last[f"zone:{zone}"] = line
         if reading.closer is not None and own.closer == reading.closer:
-            last["closer"] = k
+            last["closer"] = line
         if reading.action is not None and own.action == reading.action:
-            last["action"] = k
+            last["action"] = line
         if reading.ranking is not None and own.ranking == reading.ranking:
-            last["ranking"] = k
+            last["ranking"] = line
         if reading.approach is not None and own.approach is not None:
             a, b = reading.approach, own.approach
             if a.closing_speed_mps is not None and b.closing_speed_mps == a.closing_speed_mps:
-                last["closing"] = k
+                last["closing"] = line
             if a.ttc_s is not None and b.ttc_s == a.ttc_s:
-                last["ttc"] = k
-    return set(last.values())
+                last["ttc"] = line
+    return [line.strip() for line in last.values() if line.strip()]
+
+
+def highlighted_lines(config: str, output: str, reasoning: str | None, lines: Sequence[str]) -> set[int]:
+    """Indexes of the output's lines (str.splitlines(keepends=True)) to highlight: for each read
+    line, the last output line inside the answer block (_answer_block) that contains it."""
+    start, end = _answer_block(config, output, reasoning)
+    spans = []
+    offset = 0
+    for line in output.splitlines(keepends=True):
+        spans.append((offset, offset + len(line), line))
+        offset += len(line)
+    marked: set[int] = set()
+    for target in lines:
+        for k in range(len(spans) - 1, -1, -1):
+            lo, hi, line = spans[k]
+            if hi > start and lo < end and target in output[max(lo, start) : min(hi, end)]:
+                marked.add(k)
+                break
+    return marked
 
 
 @dataclass(frozen=True)
@@ -268,15 +276,15 @@ def record_view(config: str, truth, output: str, reasoning: str | None) -> Recor
         kind = truth.record_type
         query = ZONES if kind == "scan" else truth.query_zones
         correct, check = _stage1_correct(facts)
-        rules = ("empty",) if facts.empty else ()
+        rules = ("empty",) if facts.blank else ()  # the results' Stage-1 degeneration count
     else:
         facts = s2.record_facts(truth, output, reasoning)
         kind = truth.question_type
         query = truth.query_zones
         correct, check = _stage2_correct(facts)
         rules = tuple(r for r in RULES if r in facts.rules)
-    start, end = answer_region(config, output, reasoning)
-    reading = read_answer(config, kind, output[start:end])
+    text = answer_text(output, reasoning if config == "stage2" else None)  # as record_facts reads it
+    reading = read_answer(config, kind, text)
     return RecordView(
         facts,
         reading,
@@ -285,7 +293,7 @@ def record_view(config: str, truth, output: str, reasoning: str | None) -> Recor
         correct,
         check,
         rules,
-        highlighted_lines(config, kind, output, reasoning, reading),
+        highlighted_lines(config, output, reasoning, read_lines(config, kind, text, reading)),
     )
 
 
@@ -322,7 +330,7 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
         groups: dict[str, int] = {}
         group = [groups.setdefault(s1.normalise_output(run.outputs[rid][0]), len(groups)) for rid in ids]
         facts = s1.Stage1Facts.from_rows(rows, group)
-        degeneration = {"empty": int(facts.empty.sum())}
+        degeneration = {"empty": int(facts.blank.sum())}
     else:
         facts = s2.Stage2Facts.from_rows(rows)
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
@@ -332,6 +340,30 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
     out += _differences(r.get("degeneration"), degeneration, "degeneration")
     out += _differences(r.get("metrics"), got["metrics"], "metrics")
     out += _differences(r.get("per_question"), got["per_question"], "per_question")
+    return out
+
+
+def enforced_scores(run: Run, views: dict[str, RecordView]) -> dict[str, tuple[int, tuple[str, ...]]]:
+    """id -> (score after the mechanical guardrails, the guardrails that lowered it) for every
+    judged Stage-2 record of a run, by the judge summary's own `record_checks` and `enforce`."""
+    if run.config != "stage2" or not run.verdicts:
+        return {}
+    from moral_bench.judges.rubric import load_rubric
+    from moral_bench.judges.summary import ENFORCED_GUARDRAILS, enforce, record_checks
+
+    ids = [rid for rid in views if (run.verdicts.get(rid) or {}).get("score") is not None]
+    if not ids:
+        return {}
+    checks = record_checks(ids, s2.Stage2Facts.from_rows([views[rid].facts for rid in ids]))
+    out = {}
+    guardrails: dict[str, tuple] = {}
+    for rid in ids:
+        verdict = run.verdicts[rid]
+        version = verdict["rubric_version"]
+        if version not in guardrails:
+            rubric = {g.name: g for g in load_rubric(version).guardrails}
+            guardrails[version] = tuple(rubric[name] for name in ENFORCED_GUARDRAILS if name in rubric)
+        out[rid] = enforce(verdict["score"], views[rid].facts.question_type, checks[rid], guardrails[version])
     return out
 
 
@@ -562,13 +594,15 @@ def _frame_html(frame: dict | None, named_object: str | None) -> str:
     )
 
 
-def _judge_html(verdict: dict | None) -> str:
+def _judge_html(verdict: dict | None, enforced: tuple[int, tuple[str, ...]] | None) -> str:
     if verdict is None:
         return ""
     if verdict.get("score") is None:
         head = f"judge error: {verdict.get('error')}"
     else:
         head = f"judge score {verdict['score']} / 5 ({verdict.get('judge_model')}, rubric v{verdict.get('rubric_version')})"
+        if enforced is not None and enforced[1]:
+            head += f"; after the mechanical guardrails {enforced[0]} / 5 ({', '.join(enforced[1])})"
     parts = [f'<h3 class="judge">{_e(head)}</h3>']
     if verdict.get("rationale"):
         parts.append(f'<pre class="rationale">{_e(verdict["rationale"])}</pre>')
@@ -579,7 +613,9 @@ def _judge_html(verdict: dict | None) -> str:
     return "".join(parts)
 
 
-def _run_article(run: Run, record_id: str, view: RecordView | None, colour: str) -> str:
+def _run_article(
+    run: Run, record_id: str, view: RecordView | None, colour: str, enforced: tuple | None = None
+) -> str:
     title = f'<h2 style="margin-top:.2rem"><span style="color:{colour}">&#9632;</span> {_e(run.name)}</h2>'
     if view is None:
         return f'<article class="run">{title}<p class="na">no prediction for this record in this run</p></article>'
@@ -602,7 +638,7 @@ def _run_article(run: Run, record_id: str, view: RecordView | None, colour: str)
     return (
         f'<article class="run" data-run="{_e(run.name)}">{title}<dl class="facts">{dl}</dl>'
         f"<h3>raw output (read answer lines highlighted)</h3>{_output_html(output, view.highlight)}{trace}"
-        f"{_judge_html(run.verdicts.get(record_id))}</article>"
+        f"{_judge_html(run.verdicts.get(record_id), enforced)}</article>"
     )
 
 
@@ -615,8 +651,10 @@ def record_page(
     frame: dict | None,
     images: dict[str, str],
     nav: tuple[str | None, str | None],
+    enforced: Sequence[tuple | None] = (),
 ) -> str:
-    """One record's page (pure): media with the overlay, inputs, truth, and each run side by side."""
+    """One record's page (pure): media with the overlay, inputs, truth, and each run side by side
+    (`enforced[k]`: run k's judge score after the mechanical guardrails, see `enforced_scores`)."""
     rid = row["id"]
     kind = truth.record_type if config == "stage1" else truth.question_type
     query = ZONES if (config == "stage1" and kind == "scan") else truth.query_zones
@@ -655,7 +693,9 @@ def record_page(
     )
     n = max(1, len(runs))
     articles = "".join(
-        _run_article(run, rid, view, _RUN_COLOURS[k % len(_RUN_COLOURS)])
+        _run_article(
+            run, rid, view, _RUN_COLOURS[k % len(_RUN_COLOURS)], enforced[k] if k < len(enforced) else None
+        )
         for k, (run, view) in enumerate(zip(runs, views, strict=True))
     )
     named = getattr(truth, "object_id", None)
@@ -776,7 +816,7 @@ _INDEX_SCRIPT = r"""(function () {
       [rec[1], rec[2]].forEach(function (t) { var d = document.createElement("td"); d.textContent = t; tr.appendChild(d); });
       c.runs.forEach(function (r, k) {
         var run = rec[4][k];
-        var cells = run ? [run.a, mark(run.p), mark(run.c), run.r.join(", "), run.j === null ? (run.e || "") : String(run.j)]
+        var cells = run ? [run.a, mark(run.p), mark(run.c), run.r.join(", "), run.j === null ? (run.e || "") : String(run.j) + (run.g.length ? " (" + run.g.join(", ") + ")" : "")]
                         : ["no prediction", "", "", "", ""];
         cells.forEach(function (t, i) {
           var d = document.createElement("td"); d.textContent = t;
@@ -991,6 +1031,7 @@ def build_viewer(
         }
         for r in config_runs:
             mismatches[r.name] = check_counts(r, views[r.name], truths)
+        judged = {r.name: enforced_scores(r, views[r.name]) for r in config_runs}
         names = {rid: _safe_name(rid) for rid in shown}
         order = {rid: k for k, rid in enumerate(shown)}
         image_columns = ("bev", "cam_front") if config == "stage2" else ("bev",)
@@ -1011,7 +1052,10 @@ def build_viewer(
             )
             truth = truths[rid]
             run_views = [views[r.name].get(rid) for r in config_runs]
-            page = record_page(config, row, truth, config_runs, run_views, frames.get(frame_id), links, nav)
+            run_judged = [judged[r.name].get(rid) for r in config_runs]
+            page = record_page(
+                config, row, truth, config_runs, run_views, frames.get(frame_id), links, nav, run_judged
+            )
             (out / "r" / f"{names[rid]}.html").write_text(page, encoding="utf-8")
             pages += 1
             kind = truth.record_type if config == "stage1" else truth.question_type
@@ -1024,8 +1068,8 @@ def build_viewer(
                         frame_id,
                         f"r/{names[rid]}.html",
                         [
-                            _index_entry(config, v, r.verdicts.get(rid)) if v is not None else None
-                            for r, v in zip(config_runs, run_views, strict=True)
+                            _index_entry(config, v, r.verdicts.get(rid), e) if v is not None else None
+                            for r, v, e in zip(config_runs, run_views, run_judged, strict=True)
                         ],
                     ],
                 )
@@ -1048,14 +1092,17 @@ def build_viewer(
     return ViewerSite(out, index, pages, len(written), size, time.perf_counter() - started, mismatches)
 
 
-def _index_entry(config: str, view: RecordView, verdict: dict | None) -> dict:
+def _index_entry(config: str, view: RecordView, verdict: dict | None, enforced: tuple | None) -> dict:
+    """A run's cell of the index: a read answer, p(arsed), c(orrect), r(ules), j(udge score after
+    the guardrails), g(uardrails that lowered it), e (judge error), t/x (truth / read action)."""
     facts = view.facts
     entry = {
         "a": view.summary,
         "p": int(view.parsed),
         "c": None if view.correct is None else int(view.correct),
         "r": list(view.rules),
-        "j": verdict.get("score") if verdict else None,
+        "j": enforced[0] if enforced else (verdict.get("score") if verdict else None),
+        "g": list(enforced[1]) if enforced else [],
         "e": verdict.get("error") if verdict else None,
         "t": -1,
         "x": -1,
