@@ -331,7 +331,7 @@ def score(
     report.raise_if_invalid(allow_missing)
     if stage1:
         facts = s1.Stage1Facts.from_matrix(matrix[present], groups[present])
-        degeneration = {"empty": int(facts.empty.sum())}
+        degeneration = {"empty": int(facts.blank.sum())}  # blank outputs, as the Stage-2 rule
     else:
         facts = s2.Stage2Facts.from_matrix(matrix[present])
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
