@@ -83,9 +83,7 @@ def composite_by_condition(store: Store, paper: Paper | None) -> bytes:
     for row in paper.rows_for("III") if paper else []:
         v = row.values.get("composite")
         if v is not None and _finite(v.value):
-            bars.append(
-                (_label(f"{row.label} ({row.condition})") + "\npaper", float(v.value), _PAPER_COLOUR, "//")
-            )
+            bars.append((_label(row.label) + "\npaper", float(v.value), _PAPER_COLOUR, "//"))
 
     def draw(fig):
         ax = fig.add_subplot(1, 1, 1)
@@ -179,12 +177,12 @@ def action_confusion(store: Store) -> bytes:
 def ring_accuracy_by_band(store: Store, paper: Paper | None) -> bytes:
     """Ring (distance band) accuracy per truth band for every Stage-1 run; paper points as grey x."""
     runs = store.stage("stage1")
-    paper_points = []
+    paper_points = []  # one series per paper row (the paper gives no 20-30 m value: a gap)
     for row in paper.rows_for("II") if paper else []:
-        for b, band in enumerate(BANDS):
-            v = row.values.get(f"ring_accuracy/{band}")
-            if v is not None and _finite(v.value):
-                paper_points.append((b, float(v.value), _label(f"{row.label} ({row.condition}), paper")))
+        values = [row.values.get(f"ring_accuracy/{band}") for band in BANDS]
+        if any(v is not None and _finite(v.value) for v in values):
+            ys = [float(v.value) if v is not None and _finite(v.value) else math.nan for v in values]
+            paper_points.append((ys, _label(f"{row.label} ({row.condition}), paper")))
 
     def draw(fig):
         ax = fig.add_subplot(1, 1, 1)
@@ -193,8 +191,8 @@ def ring_accuracy_by_band(store: Store, paper: Paper | None) -> bytes:
             rings = run.metrics.get("ring_accuracy") or {}
             ys = [float(rings[b]) if _finite(rings.get(b)) else math.nan for b in BANDS]
             ax.plot(xs, ys, marker="o", color=_PALETTE[i % len(_PALETTE)], label=_run_label(run))
-        for b, value, label in paper_points:
-            ax.plot([b], [value], marker="x", markersize=9, linestyle="none", color="#444444", label=label)
+        for ys, label in paper_points:
+            ax.plot(xs, ys, marker="x", markersize=9, linestyle="none", color="#444444", label=label)
         ax.set_xticks(xs, list(BANDS))
         ax.set_ylim(-0.03, 1.05)
         ax.set_xlabel("truth distance band")

@@ -123,14 +123,13 @@ def _figures_html(figures: dict[str, bytes]) -> str:
 
 def _paper_html(paper: Paper) -> str:
     c = paper.citation
-    cite = f"{', '.join(c['authors'])}. {c['title']}. arXiv:{c['arxiv']}, {c['year']}."
-    sources = "".join(f"<li><b>{_e(k)}</b>: {_e(v)}</li>" for k, v in paper.sources.items())
+    cite = f"{', '.join(c['authors'])}. {c['title']}. {c['affiliation']}."
     notes = "".join(f"<li>{_e(n)}</li>" for n in paper.notes)
     return (
         '<section id="paper"><h2>Paper reference values</h2>'
         f'<p class="caption">{_e(cite)} <a href="{_e(c["url"])}">{_e(c["url"])}</a></p>'
-        f'<p class="caption">Each paper cell names its source (hover it):</p><ul class="sources">{sources}</ul>'
-        f'<ul class="sources">{notes}</ul></section>'
+        f'<p class="caption">{_e(paper.source)} Hover a paper cell for the table cell or sentence it was '
+        f'read from.</p><ul class="sources">{notes}</ul></section>'
     )
 
 
@@ -148,8 +147,9 @@ def render_page(
     lead = (
         "Measured rows first, each saying what it was measured on (source, dataset version, config and "
         "split, records; hover a row for the results file, predictions hash and git commit). Rows marked "
-        "paper are the values the MoRAL paper published, each citing its source. Click a column header to "
-        "sort; \u2014 means not measured or not published."
+        "paper are the values the MoRAL paper published, each citing the table cell or sentence of the paper "
+        "it was read from. Table VII marks with * a difference whose paired 95% frame-bootstrap interval "
+        "excludes 0. Click a column header to sort; \u2014 means not measured or not published."
     )
     return (
         "<!DOCTYPE html>\n"

@@ -1,11 +1,13 @@
 """The results store: a folder of JSON files, one per scored run (plus calibration files).
 
-A results file is what `moral-bench score --json` writes (schema `moral-bench/results/v1`,
-docs/architecture.md); a calibration file is what `moral-bench calibrate --json` writes
-(schema `moral-bench/calibration/v1`, the shape documented in docs/leaderboard.md). The
-store reads both into typed records, strictly: a malformed file is a BadInput naming the
-file, the field and what was expected. The paper's published values (paper_results.json,
-package data) load into `PaperRow`s through `load_paper()`.
+A results file is what `moral-bench score --json` writes (schemas/results.schema.json,
+docs/architecture.md), read only through `moral_bench.results.read_results`, which validates
+it; a calibration file is what `moral-bench calibrate --json` writes (schema
+`moral-bench/calibration/v1`, the shape documented in docs/leaderboard.md). The store reads
+both into typed records, strictly: a malformed file is a BadInput naming the file, the field
+and what was expected. The paper's published values (paper_results.json, package data, every
+value read from the paper's own text with the table cell or sentence it came from) load into
+`PaperRow`s through `load_paper()`.
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ from typing import Any
 
 from moral_bench.errors import BadInput
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
-from moral_bench.results import RESULTS_SCHEMA
+from moral_bench.results import RESULTS_SCHEMA, read_results
 
-PAPER_SCHEMA = "moral-bench/paper-results/v1"
+PAPER_SCHEMA = "moral-bench/paper-results/v2"
+PAPER_TABLES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
+"""The paper's tables, in its numbering (a value's `where.table`)."""
 
 CONDITION_ORDER: tuple[str, ...] = ("A", "B", "C", "D", "blind", "oracle")
 """Display order of conditions: the paper's A-D, then the judge-free floors."""
@@ -64,11 +68,16 @@ class Provenance:
 
 @dataclass(frozen=True)
 class Judge:
+    """The results' judge block: composite and judge_avg after the mechanical guardrails (SPEC
+    section 11, v1.1); raw_composite before them; adjusted = records each guardrail lowered."""
+
     model: str
     composite: float | None
     judge_avg: float | None
     judge_errors: int
     per_question: dict[str, float]
+    raw_composite: float | None = None
+    adjusted: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -87,6 +96,8 @@ class Run:
     judge: Judge | None
     edge: dict[str, Any] | None
     provenance: Provenance
+    results: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    """The whole results document (what `moral_bench.compare.compare` reads)."""
 
     @property
     def sort_key(self) -> tuple:
@@ -123,26 +134,41 @@ class Calibration:
 
 @dataclass(frozen=True)
 class PaperValue:
+    """One published value: the number (or text), the form the paper prints, and where it is:
+    {table, row, column} of a paper table, or {section, quote} of its text."""
+
     value: float | str
     published: str
-    source: str
+    where: dict[str, str]
+
+    def cite(self) -> str:
+        return cite(self.where)
+
+
+def cite(where: dict[str, str]) -> str:
+    """`Table III, row Q1 Approach Rate, column C` or `text (section): "quote"`."""
+    if "table" in where:
+        column = f", column {where['column']}" if "column" in where else ""
+        return f"Table {where['table']}, row {where['row']}{column}"
+    return f'text ({where["section"]}): "{where["quote"]}"'
 
 
 @dataclass(frozen=True)
 class PaperRow:
-    """A reference row: values the paper published, each with the source it was read from."""
+    """A reference row: values the paper published, each with the place it was read from."""
 
     table: str
     label: str
     condition: str
     config: str
+    evaluation: str  # key of Paper.evaluation: what the paper measured this row on
     values: dict[str, PaperValue]
 
 
 @dataclass(frozen=True)
 class Paper:
     citation: dict[str, Any]
-    sources: dict[str, str]
+    source: str
     notes: list[str]
     evaluation: dict[str, dict[str, Any]]
     conditions: list[dict[str, Any]]
@@ -255,19 +281,24 @@ def parse_results(doc: dict, path: str) -> Run:
     judge = None
     if judge_doc is not None:
         per_q = {}
-        for qt, v in r.get(judge_doc, "per_question", "judge", dict).items():
-            # {qt: composite} (docs/architecture.md) or {qt: {composite, judge_avg, n}} (judges/summary.py)
-            value = r.number(v, "composite", f"judge.per_question.{qt}") if isinstance(v, dict) else v
-            if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
-                raise r.fail(f"judge.per_question.{qt}", "a number or an object with a composite", v)
+        per_question_doc = r.get(judge_doc, "per_question", "judge", dict)
+        for qt in per_question_doc:  # {qt: {composite, judge_avg, n}}, as judges/summary.py writes it
+            block = r.get(per_question_doc, qt, "judge.per_question", dict)
+            value = r.number(block, "composite", f"judge.per_question.{qt}")
             if value is not None:
-                per_q[qt] = float(value)
+                per_q[qt] = value
+        raw = r.get(judge_doc, "raw", "judge", dict) if "raw" in judge_doc else {}
+        guardrails = r.get(judge_doc, "guardrails", "judge", dict) if "guardrails" in judge_doc else {}
         judge = Judge(
             model=r.get(judge_doc, "model", "judge", str, nullable=True) or "unknown judge",
             composite=r.number(judge_doc, "composite", "judge"),
             judge_avg=r.number(judge_doc, "judge_avg", "judge"),
             judge_errors=r.get(judge_doc, "judge_errors", "judge", int),
             per_question=per_q,
+            raw_composite=r.number(raw, "composite", "judge.raw") if raw else None,
+            adjusted={
+                name: r.get(g, "adjusted", f"judge.guardrails.{name}", int) for name, g in guardrails.items()
+            },
         )
     per_question = r.get(doc, "per_question", "", dict) if "per_question" in doc else {}
     for qt, v in per_question.items():
@@ -285,6 +316,7 @@ def parse_results(doc: dict, path: str) -> Run:
         degeneration=r.get(doc, "degeneration", "", dict) if "degeneration" in doc else {},
         judge=judge,
         edge=r.get(run, "edge", "run", dict, nullable=True) if "edge" in run else None,
+        results=doc,
         provenance=Provenance(
             results_path=path,
             source=r.get(dataset, "source", "dataset", str),
@@ -384,8 +416,9 @@ def load_store(paths: list[str | Path]) -> Store:
     for f in files:
         doc = _read_json(f)
         schema = doc.get("schema")
-        if schema == RESULTS_SCHEMA:
-            store.runs.append(parse_results(doc, str(f)))
+        if isinstance(schema, str) and schema.startswith("moral-bench/results/"):
+            # read_results validates against the contract (an older results version is refused there)
+            store.runs.append(parse_results(read_results(f), str(f)))
         elif is_calibration(doc):
             store.calibrations.append(parse_calibration(doc, str(f)))
         else:
@@ -418,26 +451,46 @@ def _safe_name(name: str) -> str:
     return safe or "run"
 
 
+def _paper_value(label: str, metric: str, v: Any) -> PaperValue:
+    where = v.get("where") if isinstance(v, dict) else None
+    ok = (
+        isinstance(where, dict)
+        and isinstance(v.get("published"), str)
+        and isinstance(v.get("value"), (int, float, str))
+        and (
+            (where.get("table") in PAPER_TABLES and isinstance(where.get("row"), str))
+            or (isinstance(where.get("section"), str) and isinstance(where.get("quote"), str))
+        )
+    )
+    if not ok:
+        raise BadInput(
+            f"paper_results.json: {label} {metric} must be {{value, published, where: {{table, row, column}} "
+            f"or {{section, quote}}}}, got {json.dumps(v)[:120]}"
+        )
+    return PaperValue(value=v["value"], published=v["published"], where=dict(where))
+
+
 def load_paper() -> Paper:
-    """The paper's published values (package data leaderboard/paper_results.json)."""
+    """The paper's published values (package data leaderboard/paper_results.json), each with the
+    table cell or sentence of the paper it was read from; BadInput when a value lacks one."""
     text = resources.files("moral_bench.leaderboard").joinpath("paper_results.json").read_text("utf-8")
     doc = json.loads(text)
     if doc.get("schema") != PAPER_SCHEMA:
         raise BadInput(f"paper_results.json: schema must be {PAPER_SCHEMA}, got {doc.get('schema')!r}")
-    sources = doc["sources"]
     rows = []
     for row in doc["rows"]:
-        values = {}
-        for metric, v in row["values"].items():
-            if v["source"] not in sources:
-                raise BadInput(
-                    f"paper_results.json: {row['label']} {metric} cites unknown source {v['source']!r}"
-                )
-            values[metric] = PaperValue(value=v["value"], published=v["published"], source=v["source"])
-        rows.append(PaperRow(row["table"], row["label"], row["condition"], row["config"], values))
+        values = {metric: _paper_value(row["label"], metric, v) for metric, v in row["values"].items()}
+        if row["evaluation"] not in doc["evaluation"]:
+            raise BadInput(f"paper_results.json: {row['label']}: unknown evaluation {row['evaluation']!r}")
+        rows.append(
+            PaperRow(row["table"], row["label"], row["condition"], row["config"], row["evaluation"], values)
+        )
+    for c in doc["conditions"]:
+        for stage, v in c.get("trainable", {}).items():
+            _paper_value(f"condition {c['condition']}", f"trainable.{stage}", v)
     return Paper(
         citation=doc["citation"],
-        sources=sources,
+        source=doc["source"],
         notes=doc["notes"],
         evaluation=doc["evaluation"],
         conditions=doc["conditions"],

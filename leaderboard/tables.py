@@ -1,11 +1,13 @@
-"""The paper's tables I-VI from a results store, as Markdown and LaTeX (booktabs).
+"""The paper's tables I-VI from a results store, as Markdown and LaTeX (booktabs), and
+Table VII: paired differences between the measured runs.
 
 Each table is first built as a renderer-neutral `Table` (cells hold plain text, a sort
 key and a tooltip); `to_markdown`, `to_latex` and the HTML page (html.py) only format it.
 Measured rows come first, in the store's order; the paper's reference rows (kind
-`paper`) follow, each showing the value as published and citing its source.
-A measured row's last cell says what it was measured on (source, dataset version,
-config/split, records).
+`paper`) follow, each showing the value as published and citing the paper's table cell or
+sentence it was read from. A measured row's last cell says what it was measured on (source,
+dataset version, config/split, records). Table VII marks with SIGNIFICANT a difference whose
+paired frame-bootstrap 95% interval excludes 0 (`moral_bench.compare.compare`, SPEC section 10).
 """
 
 from __future__ import annotations
@@ -17,10 +19,35 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from moral_bench.leaderboard.store import Calibration, ConditionAgreement, Paper, PaperRow, Run, Store
+from moral_bench.compare import compare as compare_runs
+from moral_bench.leaderboard.store import (
+    Calibration,
+    ConditionAgreement,
+    Paper,
+    PaperRow,
+    Run,
+    Store,
+    cite,
+)
 from moral_bench.spec import BANDS, QUESTION_TYPES
 
 DASH = "—"  # an empty cell: the value is not measured or not published
+SIGNIFICANT = "*"
+"""Appended to a Table VII difference whose paired 95% interval excludes 0."""
+
+SPEC_FLOORS: dict[str, dict[str, str]] = {
+    "blind": {
+        "model": "reference baseline",
+        "inputs": "BEV blanked (language prior)",
+        "role": "judge-free floor",
+    },
+    "oracle": {
+        "model": "reference baseline",
+        "inputs": "reads the truth",
+        "role": "upper bound that checks the scorer",
+    },
+}
+"""The judge-free floors of SPEC section 12 (not in the paper)."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +119,7 @@ def published(row: PaperRow, metric: str, paper: Paper, digits: int = 3, signed:
     v = row.values.get(metric)
     if v is None:
         return Cell(DASH)
-    source = f"paper, source: {v.source}"
+    source = f"paper, {v.cite()}"
     if not _finite(v.value):
         return Cell(str(v.value), str(v.value), f"{source}; published as {v.published!r}")
     text = (
@@ -124,9 +151,11 @@ def _run_row(run: Run, cells: list[Cell]) -> Row:
 
 
 def _paper_where(row: PaperRow, paper: Paper) -> str:
-    sources = sorted({v.source for v in row.values.values()})
-    evaluation = paper.evaluation.get(row.config if row.table != "IV" else "human_pilot", {}).get("text", "")
-    return f"paper [{', '.join(sources)}]: {evaluation}"
+    places = sorted(
+        {f"Table {v.where['table']}" if "table" in v.where else "text" for v in row.values.values()}
+    )
+    evaluation = paper.evaluation[row.evaluation]["text"]
+    return f"paper [{', '.join(places)}]: {evaluation}"
 
 
 def _paper_row(row: PaperRow, paper: Paper, cells: list[Cell]) -> Row:
@@ -180,15 +209,31 @@ def _metric(run: Run, metric: str) -> tuple[Any, Any]:
 # --- the tables ----------------------------------------------------------------------------
 
 
+def _definition(paper: Paper, condition: str | None) -> dict[str, Any]:
+    """A condition's model, inputs and role: the paper's Table I, or SPEC section 12's floors."""
+    return paper.condition(condition) or SPEC_FLOORS.get(condition or "", {})
+
+
+def _trainable(c: dict[str, Any]) -> Cell:
+    t = c.get("trainable")
+    if not t:
+        return Cell(DASH)
+    text = f"{t['stage1']['published']} (Stage 1) + {t['stage2']['published']} (Stage 2)"
+    return Cell(
+        text, t["stage2"]["value"], "; ".join(f"{k}: paper, {cite(v['where'])}" for k, v in t.items())
+    )
+
+
 def table_conditions(store: Store, paper: Paper) -> Table:
-    """Table I: the conditions (SPEC section 12) and the measured runs of each."""
+    """Table I: the conditions (the paper's Table I; the floors of SPEC section 12) and the
+    measured runs of each."""
     cols = (
         Column("Row"),
         Column("Cond.", "Cond."),
         Column("Model"),
         Column("Backend"),
         Column("Inputs"),
-        Column("Training"),
+        Column("Role"),
         Column("Trainable params"),
         Column("Scored"),
         WHERE,
@@ -198,7 +243,7 @@ def table_conditions(store: Store, paper: Paper) -> Table:
         groups.setdefault((run.name, run.condition, run.model, run.backend), []).append(run)
     rows = []
     for (name, condition, model, backend), runs in groups.items():
-        definition = paper.condition(condition) or {}
+        definition = _definition(paper, condition)
         configs = ", ".join(sorted({r.config for r in runs}))
         wheres = "; ".join(dict.fromkeys(r.provenance.short() for r in runs))
         longs = " | ".join(r.provenance.long() for r in runs)
@@ -208,28 +253,25 @@ def table_conditions(store: Store, paper: Paper) -> Table:
             text_cell(model),
             text_cell(backend),
             text_cell(definition.get("inputs")),
-            text_cell(definition.get("training")),
+            text_cell(definition.get("role")),
             Cell(DASH),
             text_cell(configs),
             Cell(wheres, wheres, longs),
         )
         rows.append(Row("measured", cells, longs))
-    for c in paper.conditions:
-        trainable = c.get("trainable")
-        source = c["source"] + (f"; params: {', '.join(trainable['sources'])}" if trainable else "")
-        where = f"paper [{source}]"
+    definitions = [(c, f"paper [{cite(c['where'])}]", "(paper)") for c in paper.conditions]
+    # the floors are not the paper's: shown beside its conditions, citing SPEC
+    definitions += [({"condition": k, **v}, "SPEC section 12", "(SPEC)") for k, v in SPEC_FLOORS.items()]
+    for c, where, tag in definitions:
+        label = f"Condition {c['condition']}" if tag == "(paper)" else f"{c['condition']} baseline"
         cells = (
-            text_cell(
-                f"Condition {c['condition']} (paper)"
-                if c["condition"] in ("A", "B", "C", "D")
-                else f"{c['condition']} baseline (SPEC)"
-            ),
+            text_cell(f"{label} {tag}"),
             text_cell(c["condition"]),
             text_cell(c["model"]),
             Cell(DASH),
             text_cell(c["inputs"]),
-            text_cell(c["training"]),
-            Cell(trainable["published"], trainable["stage2"], where) if trainable else Cell(DASH),
+            text_cell(c["role"]),
+            _trainable(c),
             Cell(DASH),
             Cell(where, where, where),
         )
@@ -237,7 +279,8 @@ def table_conditions(store: Store, paper: Paper) -> Table:
     return Table(
         "I",
         "Table I. Conditions",
-        "Conditions A-D of the paper and the judge-free floors (SPEC section 12), with the runs measured here.",
+        "Conditions A-D of the paper (its Table I) and the judge-free floors (SPEC section 12), with the "
+        "runs measured here.",
         cols,
         tuple(rows),
     )
@@ -301,8 +344,11 @@ def table_judge(store: Store, paper: Paper) -> Table:
             return None, None
         if metric in QUESTION_TYPES:
             return run.judge.per_question.get(metric), None
+        if metric.startswith("adjusted/"):
+            return run.judge.adjusted.get(metric.split("/", 1)[1]), None
         return {
             "composite": run.judge.composite,
+            "raw_composite": run.judge.raw_composite,
             "judge_avg": run.judge.judge_avg,
             "judge_errors": run.judge.judge_errors,
         }[metric], None  # the judge block carries no bootstrap intervals
@@ -311,14 +357,19 @@ def table_judge(store: Store, paper: Paper) -> Table:
         *((QUESTION_HEADERS[qt], QUESTION_HEADERS[qt], qt, 3, False) for qt in QUESTION_TYPES),
         ("Composite", "Composite", "composite", 3, False),
         ("Judge avg (1-5)", "Judge avg (1--5)", "judge_avg", 2, False),
+        ("Raw composite", "Raw composite", "raw_composite", 3, False),
+        ("Capped (wrong action)", "Capped (wrong action)", "adjusted/wrong_action", 0, False),
+        ("Set to 1 (degenerate)", "Set to 1 (degenerate)", "adjusted/degenerate_output", 0, False),
         ("Judge errors", "Judge errors", "judge_errors", 0, False),
     ]
     return _metric_table(
         "III",
         "Table III. Judge scores per question",
         "Mean normalised judge score s/5 per question type, the composite (mean over judged records, "
-        "eq. 1 of the paper), the mean raw score and the count of judge errors (never folded in). "
-        "Runs scored without a judge show empty cells.",
+        "eq. 1 of the paper) and the mean score 1-5, after the mechanical guardrails (SPEC section 11: "
+        "a wrong read Q5/Q8 action caps the score at 2, a degenerate output scores 1); the raw "
+        "composite before them, the records each guardrail lowered, and the count of judge errors "
+        "(never folded in). Runs scored without a judge show empty cells.",
         columns,
         store.stage("stage2"),
         paper.rows_for("III"),
@@ -361,22 +412,26 @@ def table_human(store: Store, paper: Paper) -> Table:
         Column("Alpha", r"$\alpha$", numeric=True),
         Column("MAE", numeric=True),
         Column("Ranking match"),
+        Column("Primary failure mode"),
         WHERE,
     )
     rows = []
     for cal in store.calibrations:
         rows.extend(_calibration_rows(cal))
     for prow in paper.rows_for("IV"):
-        cells = [published(prow, "n", paper, 0)] + [Cell(DASH)] * 7 + [Cell(DASH)]
+        # The paper's pilot gives a human mean per condition, not a judge agreement.
+        cells = [published(prow, "n", paper, 0), published(prow, "human_mean", paper, 2)]
+        cells += [Cell(DASH)] * 7 + [published(prow, "failure_mode", paper)]
         where = _paper_where(prow, paper)
-        head = [text_cell(f"{prow.label} (paper)"), text_cell(prow.condition), text_cell(PAPER_JUDGE)]
+        head = [text_cell(f"{prow.label} (paper)"), text_cell(prow.condition), Cell(DASH)]
         rows.append(Row("paper", (*head, *cells, Cell(where, where, where)), where))
     return Table(
         "IV",
         "Table IV. Human pilot",
-        "Agreement between the judge and human scores per condition: Spearman, Kendall, quadratic "
-        "weighted kappa, Krippendorff's alpha (ordinal), mean absolute error, and whether the judge "
-        "ranks the conditions as the humans do.",
+        "Human and judge mean scores (1-5) per condition and their agreement: Spearman, Kendall, "
+        "quadratic weighted kappa, Krippendorff's alpha (ordinal), mean absolute error, and whether the "
+        "judge ranks the conditions as the humans do; the paper's rows give its 40-frame human pilot "
+        "(human mean and primary failure mode per condition).",
         cols,
         tuple(rows),
     )
@@ -401,6 +456,7 @@ def _calibration_rows(cal: Calibration) -> list[Row]:
             text_cell(cal.judge_model),
             *_agreement_cells(a),
             match,
+            Cell(DASH),
             Cell(where, where, full),
         )
         rows.append(Row("measured", cells, full))
@@ -436,6 +492,7 @@ EDGE_COLUMNS = (
     ("VRAM load (GB)", "VRAM load (GB)", "vram_load_gb", 2, False),
     ("VRAM peak (GB)", "VRAM peak (GB)", "vram_peak_gb", 2, False),
     ("Tokens/s", "Tokens/s", "tokens_per_s", 1, False),
+    ("Latency mean (s)", "Latency mean (s)", "latency_s/mean", 2, False),
     ("Latency p50 (s)", "Latency p50 (s)", "latency_s/p50", 2, False),
     ("English rate", "English rate", "english_output_rate", 3, False),
 )
@@ -456,27 +513,112 @@ def table_edge(store: Store, paper: Paper) -> Table:
     def device(run: Run) -> Cell:
         return text_cell(" ".join(str(run.edge[k]) for k in ("device", "dtype") if run.edge.get(k)) or None)
 
+    def paper_device(prow: PaperRow) -> Cell:
+        parts = [prow.values[k] for k in ("device", "dtype") if k in prow.values]
+        text = " ".join(v.published for v in parts)
+        return Cell(text or DASH, text or None, "; ".join(f"paper, {v.cite()}" for v in parts))
+
     return _metric_table(
         "VI",
         "Table VI. Edge metrics",
-        "Model load time, GPU memory at load and at peak, generation throughput, median per-batch "
-        "latency and the English-output rate, from the prediction run's sidecar.",
+        "Model load time, GPU memory at load and at peak, generation throughput, mean and median "
+        "per-batch latency and the English-output rate, from the prediction run's sidecar (the paper's "
+        "latency is per frame and its English rate over question types).",
         list(EDGE_COLUMNS),
         runs,
         paper.rows_for("VI"),
         paper,
         _edge,
-        extra=(Column("Device"), device, lambda prow: published(prow, "device", paper)),
+        extra=(Column("Device"), device, paper_device),
     )
 
 
-def build_tables(store: Store, paper: Paper, include_paper: bool = True) -> list[Table]:
-    """All tables in paper order; `include_paper=False` leaves the paper's reference rows out
-    (Table I still takes the condition definitions from the paper data)."""
+DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
+    "stage1": (
+        ("Parse", "parse_rate", False),
+        ("Empty", "empty_rate", False),
+        ("Zone F1", "zone_f1", False),
+        ("Within 20%", "within_20pct", False),
+        ("Class", "class_accuracy", False),
+        ("Vel. dir.", "velocity_direction_accuracy", False),
+    ),
+    "stage2": (
+        ("Correct (Q5)", "action_accuracy", False),
+        ("Action read", "action_read_rate", False),
+        ("Severity error", "severity_error", True),
+        ("EB recall", "eb_recall", False),
+        ("Phantom brake", "phantom_brake_rate", False),
+        ("Degeneration", "degeneration_rate", False),
+        ("Parse", "parse_rate", False),
+    ),
+}
+"""Table VII's columns per config: (header, metric name in compare's output, signed)."""
+
+Compare = Callable[[dict, dict], dict]
+
+
+def _difference_cell(entry: dict | None) -> Cell:
+    if entry is None or entry.get("difference") is None:
+        return Cell(DASH)
+    d = entry["difference"]
+    text = fmt(d, 3, signed=True) + (f" {SIGNIFICANT}" if entry["significant"] else "")
+    interval, p = entry.get("interval"), entry.get("p_value")
+    title = f"{fmt(entry['b'], 3)} - {fmt(entry['a'], 3)}"
+    if interval is not None:
+        title += f"; paired 95% frame-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
+    if p is not None:
+        title += f"; p = {p:.3f}"
+    return Cell(text, float(d), title)
+
+
+def table_differences(store: Store, config: str, compare: Compare) -> Table:
+    """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
+    manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
+    X - Y of each headline metric, marked SIGNIFICANT when its paired frame-bootstrap 95% interval
+    excludes 0. compare's B - A with A = Y and B = X: `compare(y.results, x.results)`."""
+    metrics = DIFFERENCE_METRICS[config]
+    groups: dict[tuple, list[Run]] = {}
+    for run in store.stage(config):
+        dataset = run.results.get("dataset", {})
+        groups.setdefault((dataset.get("manifest_sha256"), dataset.get("split")), []).append(run)
+    rows = []
+    for runs in groups.values():
+        for k, x in enumerate(runs):
+            for y in runs[k + 1 :]:
+                result = compare(y.results, x.results)
+                frames = result.get("provenance", {}).get("frames")
+                cells = [_difference_cell(result["metrics"].get(m)) for _, m, _ in metrics]
+                where = f"{x.provenance.short()}; paired over {frames} frames"
+                full = f"{x.name}: {x.provenance.long()} | {y.name}: {y.provenance.long()}"
+                head = (
+                    text_cell(f"{x.name} - {y.name}"),
+                    text_cell(f"{x.condition or DASH} - {y.condition or DASH}"),
+                )
+                rows.append(Row("measured", (*head, *cells, Cell(where, where, full)), full))
+    part = "a" if config == "stage1" else "b"
+    stage = "Stage-1" if config == "stage1" else "Stage-2"
+    return Table(
+        f"VII{part}",
+        f"Table VII-{part}. Paired differences, {stage}",
+        f"Difference X - Y of each metric for every pair of measured {config} runs on the same dataset "
+        f"and split, X before Y in condition order; {SIGNIFICANT} = the paired frame-bootstrap 95% interval "
+        "excludes 0 (hover a cell for the interval and the bootstrap p-value). The paper reports no "
+        "intervals.",
+        (Column("Pair (X - Y)"), Column("Cond."), *(Column(h, numeric=True) for h, _, _ in metrics), WHERE),
+        tuple(rows),
+    )
+
+
+def build_tables(
+    store: Store, paper: Paper, include_paper: bool = True, compare: Compare = compare_runs
+) -> list[Table]:
+    """All tables in paper order, then the paired differences (Table VII); `include_paper=False`
+    leaves the paper's reference rows out (Table I still takes the condition definitions from the
+    paper data). `compare`: the paired comparison of two results dicts (moral_bench.compare)."""
     ref = (
         paper
         if include_paper
-        else Paper(paper.citation, paper.sources, [], paper.evaluation, paper.conditions, [])
+        else Paper(paper.citation, paper.source, [], paper.evaluation, paper.conditions, [])
     )
     tables = [
         table_conditions(store, ref),
@@ -486,6 +628,8 @@ def build_tables(store: Store, paper: Paper, include_paper: bool = True) -> list
         table_human(store, ref),
         table_safety(store, ref),
         table_edge(store, ref),
+        table_differences(store, "stage1", compare),
+        table_differences(store, "stage2", compare),
     ]
     if include_paper:
         return tables
@@ -528,11 +672,13 @@ def to_markdown(table: Table) -> str:
 
 
 def markdown_document(tables: list[Table], paper: Paper | None) -> str:
-    """The Markdown file: every table, then the paper's citation, sources and notes."""
+    """The Markdown file: every table, then the paper's citation, where its values come from, and notes."""
     parts = ["# moral-bench leaderboard", ""]
     parts.append(
         "Measured rows first; rows marked `(paper)` are the values the MoRAL paper published, "
-        f"each citing its source below. `{DASH}` = not measured / not published."
+        f"each citing the paper's table cell or sentence it was read from (below: where the values come "
+        f"from). `{DASH}` = not measured / not published; in Table VII `{SIGNIFICANT}` marks a difference "
+        "whose paired 95% interval excludes 0."
     )
     parts.append("")
     for t in tables:
@@ -540,9 +686,9 @@ def markdown_document(tables: list[Table], paper: Paper | None) -> str:
     if paper is not None:
         c = paper.citation
         parts += ["## Paper reference values", ""]
-        parts.append(_prose(f"{', '.join(c['authors'])}. {c['title']}. arXiv:{c['arxiv']} ({c['url']})."))
+        parts.append(_prose(f"{', '.join(c['authors'])}. {c['title']}. {c['url']}"))
         parts.append("")
-        parts += [f"- `{name}`: {_prose(text)}" for name, text in paper.sources.items()]
+        parts.append(_prose(paper.source))
         parts.append("")
         parts += [f"- {_prose(n)}" for n in paper.notes]
         parts.append("")

@@ -48,8 +48,8 @@ def test_every_figure_is_a_png_of_the_stated_size(rendered):
         assert kinds[0] == b"IHDR" and kinds[-1] == b"IEND"
         width, height = struct.unpack(">II", dict(chunks(png))[b"IHDR"][:8])
         sizes[name] = (width, height)
-    # figsize (inches) x DPI 110: composite 2 runs + 2 paper bars -> max(5.0, 1.1 * 4 + 2) = 6.4 in wide
-    assert sizes["composite_by_condition.png"] == (round(6.4 * 110), round(3.6 * 110))
+    # figsize (inches) x DPI 110: composite 3 judged runs + the paper's 4 (A-D) -> max(5.0, 1.1 * 7 + 2) in
+    assert sizes["composite_by_condition.png"] == (round((1.1 * 7 + 2) * 110), round(3.6 * 110))
     # three Stage-2 runs with a confusion matrix -> one row of three panels: 3.0 * 3 + 0.4 in
     assert sizes["action_confusion.png"] == (round(9.4 * 110), round(3.3 * 110))
     assert sizes["ring_accuracy_by_band.png"] == (660, 396)

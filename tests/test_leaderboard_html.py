@@ -41,7 +41,8 @@ def test_page_is_self_contained_and_escaped(board):
     assert EVIL not in text
     assert "&lt;script&gt;window.__moral_pwned = 1&lt;/script&gt;" in text
     assert text.count("<script>") == 1  # only the page's own sorting script
-    assert not re.search(r"""(src|href)=["'](?!data:|#|https://arxiv\.org/)""", text)  # nothing fetched
+    # nothing fetched: images inline, links only in-page or the paper's artefacts link (never loaded)
+    assert not re.search(r"""(src|href)=["'](?!data:|#|https://huggingface\.co/AmbarishGK/)""", text)
     assert text.count('src="data:image/png;base64,') == 4
 
 

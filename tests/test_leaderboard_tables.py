@@ -21,6 +21,17 @@ GOLDEN = DATA / "golden"
 # Golden history (tests/data/golden/tables.md, tables.tex), newest last:
 # 2026-12-13  first version: Tables I, II, II-b, III, IV, V, VI from the seven fixtures in
 #             tests/data/results (oracle, blind, tiny-B on stage1 and stage2, one calibration).
+# 2026-12-15  SPEC v1.1 (issue 11). The paper rows are rebuilt from the paper's own text only
+#             (paper_results.json v2: each value cites its table cell or sentence; the digest,
+#             author-page and arXiv sources are gone): Table III gains the per-question scores of
+#             A-D (e.g. Q1 C 0.533, Q6 C 0.722) and judge averages, Table IV the human scores and
+#             failure modes, Table V rows B/C/D with B's degeneration 94.1% (was on D), Table II
+#             Base 2B's 53/694 and MoRAL's ring accuracies per band, Table VI load time, mean
+#             latency and English rate; Table I shows the paper's roles (SPEC floors apart).
+#             Table III adds the raw composite and the mechanical guardrail adjustments; Table
+#             VII-a/b (new) the paired frame-bootstrap differences, * where the interval excludes
+#             0. The fixtures themselves are now results v2 from the real scorer (H3's generate.py):
+#             new numbers throughout the measured rows.
 
 
 @pytest.fixture(scope="module")
@@ -74,22 +85,30 @@ def test_store_reads_every_fixture_in_condition_order(store):
 
 def test_cells_format_the_fixture_values(tables):
     t2 = tables["II"]
-    assert _cell(t2, "tiny-B", "Parse") == "0.125"  # 0.125 exactly, three decimals
-    assert _cell(t2, "blind", "Unique") == "0.036"  # 0.0357 rounded
+    assert _cell(t2, "tiny-B", "Parse") == "0.000"
+    assert _cell(t2, "blind", "Unique") == "0.125"  # 1 distinct scan output over 8 frames
     assert _cell(t2, "oracle", "Gate") == "pass"
+    assert _cell(t2, "tiny-B", "Gate") == "—"  # no true-positive zone: no within-20% value, no gate
+    t2b = tables["IIb"]
+    assert _cell(t2b, "blind", "Compare") == "0.688"  # 0.6875 = 11/16, three decimals
     t5 = tables["V"]
     assert _cell(t5, "oracle", "Severity error") == "+0.000"  # signed metric keeps its sign
-    assert _cell(t5, "blind", "Severity error") == "-1.000"
+    assert _cell(t5, "blind", "Severity error") == "-1.875"
     assert _cell(t5, "blind", "EB precision") == "—"  # null in the results: no EB predicted
+    assert _cell(t5, "tiny-B", "Severity error") == "—"  # no action read: no severity (v1.1)
     t3 = tables["III"]
-    assert _cell(t3, "blind", "Judge") == "not judged"
-    assert _cell(t3, "oracle", "Composite") == "0.950"
+    assert _cell(t3, "oracle", "Composite") == "0.949"
     assert _cell(t3, "oracle", "Judge avg (1-5)") == "4.75"
+    # tiny-B: every output degenerate, so guardrail 5 sets each judged score to 1: composite 1/5,
+    # raw verdicts 1,1,1,2 (one judge error) -> 0.251; 16 records lowered from 2 to 1
+    assert _cell(t3, "tiny-B", "Composite") == "0.200"
+    assert _cell(t3, "tiny-B", "Raw composite") == "0.251"
+    assert _cell(t3, "tiny-B", "Set to 1 (degenerate)") == "16"
+    assert _cell(t3, "tiny-B", "Capped (wrong action)") == "0"
     t6 = tables["VI"]
     assert [r.cells[0].text for r in t6.rows if r.kind == "measured"] == ["tiny-B", "tiny-B"]
     assert _cell(t6, "tiny-B", "Device") == "cpu float32"
     assert _cell(t6, "tiny-B", "Tokens/s") == "118.5"
-    assert _cell(t6, "tiny-B", "Latency p50 (s)") == "0.20"
     assert _cell(t6, "tiny-B", "VRAM peak (GB)") == "—"  # CPU run: no GPU memory
 
 
@@ -122,12 +141,12 @@ def test_human_pilot_rows_from_a_calibrate_report(tables):
 
 
 def test_interval_goes_into_the_cell_tooltip(tables):
-    cell = _row(tables["II"], "tiny-B").cells[3]  # Parse; fixture interval [0.075, 0.175]
-    assert cell.title == "95% bootstrap interval [0.075, 0.175]"
-    assert cell.sort == 0.125
     names = [c.name for c in tables["IIb"].columns]
+    cell = _row(tables["IIb"], "blind").cells[names.index("Compare")]  # fixture interval [0.4375, 0.9375]
+    assert (cell.text, cell.sort) == ("0.688", 0.6875)
+    assert cell.title == "95% bootstrap interval [0.438, 0.938]"
     ring = _row(tables["IIb"], "oracle").cells[names.index("Ring 0-5m")]  # nested per band
-    assert (ring.text, ring.title) == ("1.000", "95% bootstrap interval [0.900, 1.000]")
+    assert (ring.text, ring.title) == ("1.000", "95% bootstrap interval [1.000, 1.000]")
 
 
 def test_every_measured_row_says_what_it_was_measured_on(tables):
@@ -138,88 +157,71 @@ def test_every_measured_row_says_what_it_was_measured_on(tables):
                 # a calibration report names no dataset (yet): the row names the report and raters
                 assert where == "calibration calibration.json, 2 rater(s)"
             elif row.kind == "measured":
-                assert "synth v1.0-synth" in where and "dataset 0.1.0" in where and "test" in where
+                assert "synth v1.0-synth" in where and "dataset 1.0.0" in where and "test" in where
                 assert row.provenance  # the long form: results file, sha256, git commit
+            elif table.key == "I" and row.cells[1].text in ("blind", "oracle"):
+                assert where == "SPEC section 12"  # the floors are not the paper's
             else:
                 assert where.startswith("paper [")
 
 
 def test_measured_provenance_long_form(store):
     run = store.runs[0]
-    assert run.provenance.short() == "synth v1.0-synth, dataset 0.1.0, stage1/test, 56 records"
-    assert "predictions sha256 " + "3" * 64 in run.provenance.long()
-    assert "git 36a88de9" in run.provenance.long()
+    assert (
+        run.provenance.short() == "synth v1.0-synth, dataset 1.0.0, stage1/test, 48 records"
+    )  # 6 x 8 frames
+    assert "predictions sha256 " + run.results["predictions"]["sha256"] in run.provenance.long()
+    assert "git " + "0" * 40 in run.provenance.long()  # generate.py's fixed commit
 
 
-def test_paper_reference_values_equal_the_papers_numbers(paper):
-    """The data file against the values found in the sources (leaderboard/paper_results.json cites
-    each one): arXiv abstract of 2608.02449v1, the digest's Table II, the author's page, the issue."""
-    values = {
-        (r.table, r.label, m): (v.value, v.published, v.source)
-        for r in paper.rows
-        for m, v in r.values.items()
-    }
-    expected = {
-        # Table II (Stage-1 readability, 808 frames), digest
-        ("II", "Base 2B (ZS)", "parse_rate"): (0 / 808, "none of 808 parseable", "digest"),
-        ("II", "Base 8B (ZS)", "parse_rate"): (645 / 808, "645/808", "digest"),
-        ("II", "Base 8B (ZS)", "empty_rate"): (79.2 / 100, "79.2%", "digest"),
-        ("II", "Base 8B (ZS)", "unique_output_rate"): (15 / 808, "15/808", "digest"),
-        ("II", "MoRAL S1", "parse_rate"): (803 / 808, "803/808", "digest"),
-        ("II", "MoRAL S1", "empty_rate"): (0.4 / 100, "0.4%", "digest"),
-        ("II", "MoRAL S1", "unique_output_rate"): (781 / 808, "781/808", "digest"),
-        ("II", "MoRAL S1", "zone_f1"): (0.89, "0.89", "digest"),
-        ("II", "MoRAL S1", "within_20pct"): (0.58, "0.58", "digest"),
-        ("II", "MoRAL S1", "zone_precision"): (0.91, "0.91", "digest"),
-        ("II", "MoRAL S1", "zone_recall"): (0.90, "0.90", "digest"),
-        ("II", "MoRAL S1", "class_accuracy"): (0.62, "0.62", "digest"),
-        ("II", "MoRAL S1", "velocity_direction_accuracy"): (0.89, "0.89", "digest"),
-        ("II", "MoRAL S1", "ring_accuracy/30-40m"): (0.227, "0.227", "digest"),
-        # Table III composite, author's page
-        ("III", "MoRAL", "composite"): (0.565, "0.565", "author_page"),
-        ("III", "Zero-shot 8B", "composite"): (0.439, "0.439", "author_page"),
-        # Table IV: the human pilot's 40 frames, 10 per condition
-        ("IV", "Human pilot", "n"): (10, "10", "digest"),
-        # Table V, abstract
-        ("V", "MoRAL", "eb_recall"): (47.8 / 100, "47.8%", "abstract"),
-        ("V", "MoRAL", "degeneration_rate"): (20.8 / 100, "20.8%", "abstract"),
-        ("V", "Zero-shot 8B", "eb_recall"): (10.8 / 100, "10.8%", "abstract"),
-        ("V", "Zero-shot 8B", "degeneration_rate"): (94.1 / 100, "94.1%", "abstract"),
-        # Table VI, issue text and abstract
-        ("VI", "MoRAL", "vram_load_gb"): (4.27, "4.27", "issue"),
-        ("VI", "MoRAL", "vram_peak_gb"): (4.61, "4.61", "issue"),
-        ("VI", "MoRAL", "tokens_per_s"): (42, "42", "abstract"),
-    }
-    numeric = {k: v for k, v in values.items() if not isinstance(v[0], str)}
-    assert set(numeric) == set(expected)
-    for key, (value, published, source) in expected.items():
-        assert numeric[key][0] == pytest.approx(value, abs=1e-12), key
-        assert numeric[key][1:] == (published, source), key
-    # Conditions of the paper rows (SPEC section 12): 2B zero-shot = B, MoRAL = C, 8B zero-shot = D.
-    assert {(r.table, r.label): r.condition for r in paper.rows if r.table != "IV"} == {
-        ("II", "Base 2B (ZS)"): "B",
-        ("II", "Base 8B (ZS)"): "D",
-        ("II", "MoRAL S1"): "C",
-        ("III", "MoRAL"): "C",
-        ("III", "Zero-shot 8B"): "D",
-        ("V", "MoRAL"): "C",
-        ("V", "Zero-shot 8B"): "D",
-        ("VI", "MoRAL"): "C",
-    }
-    trainable = paper.condition("C")["trainable"]
-    assert (trainable["stage1"], trainable["stage2"]) == (14_400_000, 52_000_000)
-    assert paper.citation["arxiv"] == "2608.02449v1"
-    assert "2,304 Stage-2 records" in paper.evaluation["stage2"]["text"]
-    assert "161 EMERGENCY_BRAKE" in paper.evaluation["stage2"]["text"]
-    assert "5,655 Stage-1 records" in paper.evaluation["stage1"]["text"]
+def test_paper_rows_carry_the_papers_tables(tables):
+    """The values themselves are checked against the paper's text in tests/test_paper_results.py;
+    here, that the tables show them in the right rows and columns."""
+    t3 = tables["III"]
+    assert [r.cells[0].text for r in t3.rows if r.kind == "paper"] == [
+        "A: 6-cam ZS 2B (paper)",
+        "B: BEV ZS 2B (paper)",
+        "C: BEV FT 2B (paper)",
+        "D: BEV ZS 8B (paper)",
+    ]
+    assert _cell(t3, "C: BEV FT 2B (paper)", "Q1 approach rate") == "0.533"
+    assert _cell(t3, "C: BEV FT 2B (paper)", "Q6 uncertainty") == "0.722"
+    assert _cell(t3, "D: BEV ZS 8B (paper)", "Q4 blind spots") == "0.552"
+    assert _cell(t3, "C: BEV FT 2B (paper)", "Composite") == "0.565"
+    assert _cell(t3, "B: BEV ZS 2B (paper)", "Judge avg (1-5)") == "1.33"
+    assert _cell(t3, "A: 6-cam ZS 2B (paper)", "Judge") == "Gemma 4 (31B)"
+    t5 = tables["V"]
+    assert _cell(t5, "B: ZS 2B (paper)", "Degeneration") == "0.941 (94.1%)"  # B's, not D's
+    assert _cell(t5, "D: ZS 8B (paper)", "Degeneration") == "0.522 (52.2%)"
+    assert _cell(t5, "D: ZS 8B (paper)", "EB recall") == "0.108 (10.8%)"
+    assert _cell(t5, "C: MoRAL (paper)", "Severity error") == "+0.347"
+    assert _cell(t5, "B: ZS 2B (paper)", "Severity error") == "-0.445"
+    assert _cell(t5, "C: MoRAL (paper)", "Phantom brake") == "—"  # not published
+    t4 = tables["IV"]
+    assert _cell(t4, "C: MoRAL FT 2B (paper)", "Human mean") == "3.18"
+    assert _cell(t4, "A: 6-cam ZS 2B (paper)", "Human mean") == "1.70"
+    assert _cell(t4, "B: BEV ZS 2B (paper)", "Primary failure mode") == "Non-English output, format collapse"
+    assert _cell(t4, "D: BEV ZS 8B (paper)", "N") == "10"
+    t6 = tables["VI"]
+    assert _cell(t6, "MoRAL (paper)", "Latency mean (s)") == "5.7"
+    assert _cell(t6, "MoRAL (paper)", "English rate") == "1.000 (100%)"
+    assert _cell(tables["I"], "Condition C (paper)", "Trainable params") == "14.4M (Stage 1) + 52M (Stage 2)"
 
 
 def test_paper_cells_show_the_published_form(tables):
     assert _cell(tables["II"], "MoRAL S1 (paper)", "Parse") == "0.994 (803/808)"
     assert _cell(tables["II"], "MoRAL S1 (paper)", "Zone F1") == "0.89"  # plain decimals verbatim
-    assert _cell(tables["V"], "Zero-shot 8B (paper)", "EB recall") == "0.108 (10.8%)"
-    assert _cell(tables["III"], "MoRAL (paper)", "Q1 approach rate") == "—"  # not published
-    assert _row(tables["II"], "MoRAL S1 (paper)").cells[3].title == "paper, source: digest"
+    assert _cell(tables["II"], "Base 2B (ZS) (paper)", "Unique") == "0.076 (53/694)"
+    assert _cell(tables["IIb"], "MoRAL S1 (paper)", "Ring 10-20m") == "0.710"
+    assert _cell(tables["IIb"], "MoRAL S1 (paper)", "Ring 20-30m") == "—"  # the paper gives none
+    assert (
+        _row(tables["II"], "MoRAL S1 (paper)").cells[3].title == "paper, Table II, row MoRAL S1, column Parse"
+    )
+    names = [c.name for c in tables["IIb"].columns]
+    zone_p = _row(tables["IIb"], "MoRAL S1 (paper)").cells[names.index("Zone P")]
+    assert zone_p.title == (
+        'paper, text (Stage 1: BEV Vocabulary Learnability): "Zone F1 of 0.89 (precision 0.91, recall 0.90)"'
+    )
 
 
 def test_without_paper_only_measured_rows(store, paper):
@@ -247,10 +249,11 @@ def test_latex_is_booktabs_with_paper_rows_after_a_rule(tables):
     lines = tex.splitlines()
     assert lines[lines.index(r"\toprule") + 2] == r"\midrule"
     body = lines[lines.index(r"\toprule") + 3 : lines.index(r"\bottomrule")]
-    # three measured rows, a rule, then the two paper rows in italics
-    assert [x.startswith(r"\textit") for x in body] == [False, False, False, False, True, True]
+    # three measured rows, a rule, then the paper's three rows (B, C, D) in italics
+    assert [x.startswith(r"\textit") for x in body] == [False, False, False, False, True, True, True]
     assert body[3] == r"\midrule"
-    assert body[4].startswith(r"\textit{MoRAL (paper)} & \textit{C}")
+    assert body[4].startswith(r"\textit{B: ZS 2B (paper)} & \textit{B}")
+    assert r"\textit{0.941 (94.1\%)}" in body[4]
 
 
 def test_save_results_round_trips(tmp_path):
@@ -267,15 +270,25 @@ def test_save_results_round_trips(tmp_path):
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
-        (lambda d: d.pop("metrics"), "metrics must be an object, got nothing (field missing)"),
-        (lambda d: d["dataset"].update(config="stage3"), 'dataset.config must be "stage1" or "stage2"'),
-        (lambda d: d["predictions"].update(records="12"), 'predictions.records must be an integer, got "12"'),
-        (lambda d: d["run"].update(name=None), "run.name must be a string, got null"),
-        (lambda d: d.update(schema="other/v9"), '"schema" must be "moral-bench/results/v1"'),
+        # the results contract (moral_bench.results.read_results) names the field
+        (lambda d: d.pop("metrics"), "field \"metrics\": 'metrics' is a required property"),
+        (lambda d: d["dataset"].update(config="stage3"), "field \"dataset.config\": 'stage3' is not one of"),
+        (
+            lambda d: d["predictions"].update(records="12"),
+            "field \"predictions.records\": '12' is not of type",
+        ),
+        (lambda d: d["run"].update(name=None), "field \"run.name\": None is not of type 'string'"),
+        (lambda d: d.update(schema="moral-bench/results/v1"), "results v1 predate SPEC v1.1"),
+        (lambda d: d.update(schema="other/v9"), '"schema" must be "moral-bench/results/v2"'),
+        # the old {qt: composite} judge shape is no longer read
+        (
+            lambda d: d["judge"]["per_question"].update(decision=0.5),
+            "judge.per_question.decision must be an object",
+        ),
     ],
 )
 def test_bad_results_name_file_and_field(tmp_path, mutate, message):
-    doc = json.loads((RESULTS / "blind.stage1.json").read_text())
+    doc = json.loads((RESULTS / "blind.stage2.json").read_text())
     mutate(doc)
     (tmp_path / "bad.json").write_text(json.dumps(doc))
     with pytest.raises(BadInput) as err:
@@ -311,3 +324,77 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     (tmp_path / "b.json").write_text("[]")
     assert main(["leaderboard", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "b.json: must hold a JSON object, got list" in capsys.readouterr().err
+
+
+def test_paired_differences_mark_intervals_that_exclude_zero(store):
+    """Table VII-b from a fake compare (the shape moral_bench.compare.compare returns): X - Y for
+    X before Y in condition order is compare's B - A with A = Y, B = X."""
+    calls = []
+
+    def fake(a, b):
+        calls.append((a["run"]["name"], b["run"]["name"]))
+        return {
+            "metrics": {
+                "eb_recall": {
+                    "a": 0.25,
+                    "b": 0.5,
+                    "difference": 0.5 - 0.25,
+                    "interval": [0.1, 0.4],
+                    "p_value": 0.004,
+                    "significant": True,
+                },  # fmt: skip
+                "degeneration_rate": {
+                    "a": 0.3,
+                    "b": 0.2,
+                    "difference": 0.2 - 0.3,
+                    "interval": [-0.3, 0.05],
+                    "p_value": 0.2,
+                    "significant": False,
+                },  # fmt: skip
+                "severity_error": {
+                    "a": None,
+                    "b": 0.1,
+                    "difference": None,
+                    "interval": None,
+                    "p_value": None,
+                    "significant": False,
+                },  # fmt: skip
+            },
+            "per_question": {},
+            "provenance": {"frames": 8},
+        }
+
+    table = tables_mod.table_differences(store, "stage2", fake)
+    assert calls == [("blind", "tiny-B"), ("oracle", "tiny-B"), ("oracle", "blind")]
+    assert [r.cells[0].text for r in table.rows] == ["tiny-B - blind", "tiny-B - oracle", "blind - oracle"]
+    assert _cell(table, "tiny-B - blind", "Cond.") == "B - blind"
+    eb = _row(table, "tiny-B - oracle").cells[[c.name for c in table.columns].index("EB recall")]
+    assert (eb.text, eb.sort) == ("+0.250 *", 0.25)
+    assert eb.title == "0.500 - 0.250; paired 95% frame-bootstrap interval [0.100, 0.400]; p = 0.004"
+    assert _cell(table, "blind - oracle", "Degeneration") == "-0.100"  # interval holds 0: no mark
+    assert _cell(table, "blind - oracle", "Severity error") == "—"  # one side n/a
+    assert _cell(table, "blind - oracle", "Correct (Q5)") == "—"  # not in compare's output
+    assert _cell(table, "blind - oracle", "Measured on").endswith(
+        "stage2/test, 64 records; paired over 8 frames"
+    )
+
+
+def test_paired_differences_with_the_real_compare(store, tmp_path):
+    t7 = {t.key: t for t in tables_mod.build_tables(store, store_mod.load_paper())}["VIIb"]
+    # tiny-B parses nothing, the oracle everything: a difference of -1 in every frame
+    assert _cell(t7, "tiny-B - oracle", "Parse") == "-1.000 *"
+    assert _cell(t7, "tiny-B - oracle", "Degeneration") == "+1.000 *"
+    # a results file against a copy of itself: difference 0, interval [0, 0], not marked
+    doc = json.loads((RESULTS / "oracle.stage2.json").read_text())
+    (tmp_path / "oracle.json").write_text(json.dumps(doc))
+    doc["run"]["name"] = "oracle-again"
+    (tmp_path / "again.json").write_text(json.dumps(doc))
+    (table,) = [
+        t
+        for t in tables_mod.build_tables(store_mod.load_store([tmp_path]), store_mod.load_paper())
+        if t.key == "VIIb"
+    ]
+    (row,) = table.rows
+    assert row.cells[0].text == "oracle - oracle-again"
+    assert [c.text for c in row.cells[2:-1]] == ["+0.000"] * 7
+    assert "interval [0.000, 0.000]" in row.cells[2].title
