@@ -93,6 +93,7 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
         v = frame.telemetry.speed_mps
         assert row["braking"] == {"dry_m": v * v / 8.0, "wet_m": v * v / 4.0}
     assert any(o["ttc_s"] is None for r in rows for o in r["objects"])
+    assert any(not o["image_visible"] for r in rows for o in r["objects"])  # the image hides some
     assert any(z and z["wedge"] != "none" for r in rows for z in r["zones"].values())
 
 
