@@ -191,9 +191,8 @@ def lidar_pixels(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"LiDAR points must be an (N, 3) array of x, y, z, got shape {pts.shape}")
-    # Each column promoted to float64 on its own: contiguous arrays for the arithmetic below,
-    # and no copy of columns beyond z.
-    x, y, z = (pts[:, i].astype(np.float64) for i in range(3))
+    pts = pts.astype(np.float64)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     r2 = x * x + y * y
     keep = (z >= LIDAR_Z_MIN_M) & (z <= LIDAR_Z_MAX_M) & (r2 >= LIDAR_RANGE_MIN_M**2) & (r2 <= MAX_RANGE_M**2)
     kept = np.flatnonzero(keep)
@@ -210,27 +209,25 @@ def _paint_lidar(image: np.ndarray, points: np.ndarray) -> None:
     size, block = R.size_px, R.point_block_px
     # One 3-byte item per pixel: a colour is written as one item, twice as fast as a row.
     pixels = image.reshape(-1, 3).view(_RGB_ITEM).reshape(-1)
-    offsets = np.array([dv * size + du for dv in range(block) for du in range(block)], dtype=np.int64)
+    offsets = [(du, dv) for dv in range(block) for du in range(block)]
     # Blocks wholly inside the image are written without bounds checks; the few touching
     # the right or bottom edge are clipped pixel by pixel.
     interior = (u >= 0) & (v >= 0) & (u <= size - block) & (v <= size - block)
-    inner = np.flatnonzero(interior)
-    # Interior points grouped by band with one sort (radix sort for int8) instead of a mask per
-    # band; starts[b]:starts[b + 1] are band b's points.
-    order = inner[np.argsort(band[inner], kind="stable")]
-    starts = np.searchsorted(band[order], np.arange(len(_BAND_ITEMS) + 1))
-    block_pixels = (v[order] * size + u[order])[:, None] + offsets[None, :]
-    edge = np.flatnonzero(~interior)
+    flat = v * size + u
     # Farthest band first, so nearer bands overwrite it. Each write holds one colour, so
     # repeated pixel indices within a write cannot make the result order-dependent.
     for b in range(len(_BAND_ITEMS) - 1, -1, -1):
         item = _BAND_ITEMS[b]
-        pixels[block_pixels[starts[b] : starts[b + 1]].ravel()] = item
-        on_edge = edge[band[edge] == b]
-        for du, dv in ((o % size, o // size) for o in offsets):
-            pu, pv = u[on_edge] + du, v[on_edge] + dv
-            ok = (pu >= 0) & (pu < size) & (pv >= 0) & (pv < size)
-            pixels[pv[ok] * size + pu[ok]] = item
+        in_band = band == b
+        inner = flat[in_band & interior]
+        for du, dv in offsets:
+            pixels[inner + (dv * size + du)] = item
+        edge = in_band & ~interior
+        if edge.any():
+            for du, dv in offsets:
+                pu, pv = u[edge] + du, v[edge] + dv
+                ok = (pu >= 0) & (pu < size) & (pv >= 0) & (pv < size)
+                pixels[pv[ok] * size + pu[ok]] = item
 
 
 def render_bev(frame: Frame, wedges: list[Wedge] | None = None) -> np.ndarray:
@@ -243,11 +240,9 @@ def render_bev(frame: Frame, wedges: list[Wedge] | None = None) -> np.ndarray:
     """
     if wedges is None:
         wedges = drawn_wedges(frame)
-    # calloc'd zeros are the black background for free; another colour is filled by whole rows
-    # (broadcasting a 3-byte colour pixel by pixel costs ~8 ms).
-    image = np.zeros((R.size_px, R.size_px, 3), dtype=np.uint8)
-    if any(R.background_rgb):
-        image[...] = np.tile(np.asarray(R.background_rgb, dtype=np.uint8), (R.size_px, 1))
+    image = np.empty((R.size_px, R.size_px, 3), dtype=np.uint8)
+    # Filling by whole rows: broadcasting a 3-byte colour pixel by pixel costs ~8 ms.
+    image[...] = np.tile(np.asarray(R.background_rgb, dtype=np.uint8), (R.size_px, 1))
     centre = (R.centre_px, R.centre_px)
     for radius in R.ring_radii_m:
         cv2.circle(image, centre, ring_radius_px(radius), R.ring_rgb, R.ring_thickness_px, cv2.LINE_8)
