@@ -1,14 +1,19 @@
 """Benchmark `build_dataset`: keyframes per second at --workers 1 and 2, and peak memory vs frames.
 
-    .venv/bin/python benchmarks/build.py [--frames 200 2000] [--workers 1 2] [--scenes-per-100 3]
+    .venv/bin/python benchmarks/build.py [--frames 200 2000] [--workers 1 2] [--samples-per-scene 40]
+        [--stages N]
 
 For each frame count N a synthetic source of N keyframes is written once (`synth`), then for each
 worker count the build runs in a fresh subprocess (template teacher, all N frames selected, so
 stage 1 + stage 2 + frames are built for every keyframe). Reported per run: wall seconds, frames
 per second, seconds per frame, and peak memory: the largest sum of RSS over the build process and
 its workers (sampled every 50 ms with psutil) and the largest single-process ru_maxrss
-(resource.getrusage of the children). Timings on a shared machine are noisy: run it twice.
-Targets (issue 4): >= 25 frames/s with 2 workers; peak memory < 1 GB and flat in N.
+(resource.getrusage of the children), and the CPU seconds the build spent (user + system of the
+build process and its workers), whose frames per CPU-second is what an idle machine would reach
+per core. Timings on a shared machine are noisy: run it twice.
+--stages N adds one in-process build of N frames with every pass and per-frame step timed in
+CPU milliseconds per frame (where the time goes).
+Targets (issue 16): >= 60 frames/s with 2 workers; peak memory < 1 GB and flat in N.
 """
 
 from __future__ import annotations
@@ -47,7 +52,8 @@ def _tree_rss(proc: psutil.Process) -> int:
 
 def run_build(dataroot: Path, version: str, out: Path, frames: int, workers: int) -> dict:
     """One build in a subprocess; returns its report, wall time and peak memory figures."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    before, cpu_before = usage.ru_maxrss, usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(dataroot), version, str(out), str(frames), str(workers)],
@@ -66,14 +72,98 @@ def run_build(dataroot: Path, version: str, out: Path, frames: int, workers: int
     if child.returncode != 0:
         raise SystemExit(f"build failed (workers={workers}, frames={frames}):\n{stderr[-4000:]}")
     result = json.loads(stdout.strip().splitlines()[-1])
-    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    after = usage.ru_maxrss
     result.update(
         wall_s=wall,
+        # the build process and its (waited-for) workers, start-up imports included
+        cpu_s=usage.ru_utime + usage.ru_stime - cpu_before,
         peak_tree_rss_mb=peak / 2**20,
         # ru_maxrss of the children is a running max in KiB; it only says something when it grew
         max_single_rss_mb=max(before, after) / 1024,
     )
     return result
+
+
+_STAGES_CHILD = r"""
+import functools, json, sys, time
+from collections import defaultdict
+import cv2
+cv2.setNumThreads(1)
+t_import = time.process_time()
+from moral_bench import detections, render, truth
+from moral_bench.builders import build, extract, folder, stage1, stage2
+from moral_bench.builders.teachers import rejection, template
+t_import = time.process_time() - t_import
+cpu = defaultdict(float)
+calls = defaultdict(int)
+
+def timed(owner, name, label):
+    fn = getattr(owner, name)
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        start = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            cpu[label] += time.process_time() - start
+            calls[label] += 1
+    setattr(owner, name, wrapper)
+
+# passes (inclusive), then the steps inside them
+for owner, name, label in [
+    (extract, "open_source", "open source (devkit import + tables)"),
+    (build._Worker, "score", "pass 1 score"),
+    (build._Worker, "process", "pass 2 process"),
+    (build._Worker, "answer", "pass 3 answer"),
+    (build, "_write_folder", "pass 4 write parquet"),
+    (build, "_finish", "finish (card, manifest, file hashes)"),
+    (extract.Source, "frame", "  2 extract (Source.frame)"),
+    (render, "drawn_wedges", "  2 drawn_wedges"),
+    (render, "render_bev", "  2 render_bev"),
+    (render, "encode_png", "  2 encode_png"),
+    (truth, "zone_truth", "  2 zone_truth"),
+    (detections, "detections", "  2 detections"),
+    (stage2, "stage2_questions", "  2 stage2_questions"),
+    (folder, "frames_row", "  2 frames_row"),
+    (stage1, "stage1_records", "  2 stage1_records"),
+    (build, "_read_cameras", "  2/3 read cameras"),
+    (build, "_dump", "  2/3 spill dump (pickle)"),
+    (build, "_load", "  3/4 spill load (pickle)"),
+    (template.TemplateTeacher, "generate", "  3 template teacher"),
+    (rejection, "check", "  3 rejection checks"),
+    (stage2, "to_row", "  3 stage2 to_row"),
+]:
+    timed(owner, name, label)
+dataroot, version, out, frames = sys.argv[1:5]
+wall, start = time.perf_counter(), time.process_time()
+report = build.build_dataset(dataroot, version, out, frames=int(frames), workers=1, progress=False)
+total = time.process_time() - start
+print(json.dumps({"import_s": t_import, "total_s": total, "wall_s": time.perf_counter() - wall,
+                  "frames": sum(report.frames.values()), "cpu": cpu, "calls": calls}))
+"""
+
+
+def profile_stages(dataroot: Path, version: str, out: Path, frames: int) -> None:
+    """One in-process build (workers=1) with every pass and step timed in CPU seconds."""
+    child = subprocess.run(
+        [sys.executable, "-c", _STAGES_CHILD, str(dataroot), version, str(out), str(frames)],
+        capture_output=True,
+        text=True,
+    )
+    if child.returncode != 0:
+        raise SystemExit(f"stage profile failed:\n{child.stderr[-4000:]}")
+    r = json.loads(child.stdout.strip().splitlines()[-1])
+    n = r["frames"]
+    print(
+        f"\nwhere the CPU time goes (one process, {n} frames, {r['total_s']:.2f} CPU s in build_dataset, "
+        f"{r['wall_s']:.2f} s wall; package imports before it {r['import_s']:.2f} s):"
+    )
+    print(f"  {'step':<42} {'CPU ms/frame':>12} {'share':>7}")
+    for label, seconds in r["cpu"].items():
+        print(f"  {label:<42} {1000 * seconds / n:>12.2f} {100 * seconds / r['total_s']:>6.1f}%")
+    passes = sum(s for label, s in r["cpu"].items() if not label.startswith("  "))
+    print(f"  {'rest of build_dataset':<42} {1000 * (r['total_s'] - passes) / n:>12.2f}")
 
 
 def main() -> None:
@@ -84,6 +174,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--samples-per-scene", type=int, default=40, help="keyframes per synthetic scene")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stages", type=int, default=0, help="also profile one in-process build of N frames")
     parser.add_argument(
         "--keep", type=Path, default=None, help="keep the sources and folders under this path"
     )
@@ -95,7 +186,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     print(
         f"{'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
-        f"{'peak tree MB':>13} {'max proc MB':>12} {'stage1':>7} {'stage2':>7}"
+        f"{'peak tree MB':>13} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13}"
     )
     try:
         for n in args.frames:
@@ -113,12 +204,22 @@ def main() -> None:
                 print(
                     f"{r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
                     f"{1000 / fps:>9.1f} {r['peak_tree_rss_mb']:>13.0f} {r['max_single_rss_mb']:>12.0f} "
-                    f"{r['rows']['stage1']:>7} {r['rows']['stage2']:>7}",
+                    f"{r['rows']['stage1']:>7} {r['rows']['stage2']:>7} {r['cpu_s']:>7.1f} "
+                    f"{r['frames'] / r['cpu_s']:>13.1f}",
                     flush=True,
                 )
                 synth_s = 0.0
                 if not args.keep:
                     shutil.rmtree(out, ignore_errors=True)
+        if args.stages:
+            n = args.stages
+            dataroot = work / f"synth-{n}"
+            if not dataroot.exists():
+                scenes = max(3, -(-n // args.samples_per_scene))
+                synthesize(dataroot, scenes=scenes, samples_per_scene=args.samples_per_scene, seed=args.seed)
+            out = work / f"ds-{n}-stages"
+            shutil.rmtree(out, ignore_errors=True)
+            profile_stages(dataroot, "v1.0-synth", out, n)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
