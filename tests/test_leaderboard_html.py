@@ -62,6 +62,24 @@ def test_figures_inline_are_the_figure_files(board):
         assert base64.b64encode(path.read_bytes()).decode() in text
 
 
+def test_page_shows_the_papers_tables_and_the_paired_marks(board):
+    files, _ = board
+    text = files.html.read_text(encoding="utf-8")
+    table3 = re.search(r'<table class="sortable" data-table="III">.*?</table>', text, re.S).group(0)
+    row_c = re.search(
+        r'<tr class="paper"[^>]*><td[^>]*>C: BEV FT 2B \(paper\)</td>.*?</tr>', table3, re.S
+    ).group(0)
+    assert ">0.533</td>" in row_c and ">0.722</td>" in row_c  # Q1 and Q6 of condition C
+    assert 'title="paper, Table III, row Q1 Approach Rate, column C"' in row_c
+    table5 = re.search(r'<table class="sortable" data-table="V">.*?</table>', text, re.S).group(0)
+    row_b = re.search(r'<tr class="paper"[^>]*><td[^>]*>B: ZS 2B \(paper\)</td>.*?</tr>', table5, re.S).group(
+        0
+    )
+    assert ">0.941 (94.1%)</td>" in row_b
+    table7 = re.search(r'<table class="sortable" data-table="VIIb">.*?</table>', text, re.S).group(0)
+    assert ">-1.000 *</td>" in table7  # tiny-B - oracle parse rate: interval excludes 0
+
+
 def test_same_results_same_page(tmp_path):
     first = page_mod.write_leaderboard([RESULTS], tmp_path / "a")
     again = page_mod.write_leaderboard([RESULTS], tmp_path / "b")
