@@ -110,6 +110,7 @@ def summarize(
     verdicts: Iterable[Mapping],
     question_types: Mapping[str, str],
     checks: Mapping[str, RecordCheck] | None = None,
+    scores_out: dict[str, int] | None = None,
 ) -> dict:
     """The "judge" block: {model, rubric_version, composite, judge_avg, judged, judge_errors,
     judge_error_reasons, unjudged, per_question: {qt: {composite, judge_avg, n, raw_composite}},
@@ -120,6 +121,7 @@ def summarize(
     id -> question type, covering every verdict id; checks: record id -> RecordCheck for every
     judged id (the scorer's facts), or None to report the verdicts as they are (no mechanical
     guardrails; guardrails_enforced false). Means are None when nothing was judged.
+    scores_out (H3, for the frame bootstrap): filled with id -> enforced score of each judged record.
     """
     rows = list(verdicts)
     models = sorted({r["judge_model"] for r in rows})
@@ -157,6 +159,8 @@ def summarize(
             adjusted += bool(fired)
         raw.append(r["score"])
         scores.append(score)
+        if scores_out is not None:
+            scores_out[rid] = score
         per_type.setdefault(qt, []).append((score, r["score"]))
     composite, judge_avg = _means(scores)
     raw_composite, raw_avg = _means(raw)

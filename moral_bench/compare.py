@@ -66,7 +66,9 @@ def compare(
     """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns).
 
     Returns {"schema", "a": {run, path}, "b": {run, path}, "dataset": {...}, "metrics": {name:
-    entry}, "per_question": {qt: {name: entry}}, "provenance": {...}}, entry = {"a", "b",
+    entry}, "per_question": {qt: {name: entry}}, "judge": None (unless both runs were judged) |
+    {"composite": entry, "per_question": {qt: {"composite": entry}}}, "provenance": {...}},
+    entry = {"a", "b",
     "difference", "interval": [lo, hi] | None, "p_value", "significant"}; a per-band metric's
     name is "<metric>.<band>". The interval is None where the metric has no per-frame sums (a
     distinct-output rate) or no replicate is defined; `significant` = the interval excludes 0.
@@ -92,6 +94,17 @@ def compare(
     per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
     for qt in [*per_a, *(q for q in per_b if q not in per_a)]:
         blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
+    judged = a.get("judge") is not None and b.get("judge") is not None
+    if judged:  # the judge's composite, overall and per question type (SPEC section 10, eq. 1)
+        ja, jb = a["judge"], b["judge"]
+        blocks.append(
+            (("judge",), {("composite",): ja.get("composite")}, {("composite",): jb.get("composite")})
+        )
+        jpa, jpb = ja.get("per_question") or {}, jb.get("per_question") or {}
+        for qt in [*jpa, *(q for q in jpb if q not in jpa)]:
+            leaf_a = {("composite",): jpa[qt].get("composite")} if qt in jpa else {}
+            leaf_b = {("composite",): jpb[qt].get("composite")} if qt in jpb else {}
+            blocks.append((("judge", "per_question", qt), leaf_a, leaf_b))
 
     # Every metric with per-frame sums in both runs is resampled. The draws depend only on
     # (frames, samples, seed), so resampling each run with the same seed over the same frame
@@ -111,9 +124,11 @@ def compare(
     ]
     drawn = {key: values[1][:, j] - values[0][:, j] for j, key in enumerate(resampled)}
 
-    out: dict = {"metrics": {}, "per_question": {}}
+    out: dict = {"metrics": {}, "per_question": {}, "judge": {} if judged else None}
     for where, leaves_a, leaves_b in blocks:
-        target = out["metrics"] if where == ("metrics",) else out["per_question"].setdefault(where[1], {})
+        target = out
+        for part in where:  # ("judge", "per_question", qt) -> out["judge"]["per_question"][qt]
+            target = target.setdefault(part, {})
         for name in [*leaves_a, *(n for n in leaves_b if n not in leaves_a)]:
             va, vb = leaves_a.get(name), leaves_b.get(name)
             diff = drawn.get((where, name))
@@ -136,6 +151,7 @@ def compare(
         },
         "metrics": out["metrics"],
         "per_question": out["per_question"],
+        "judge": out["judge"],
         "provenance": {
             "package_version": __version__,
             "git_commit": git_commit(),

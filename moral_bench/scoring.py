@@ -146,13 +146,15 @@ def evaluate(
     frames: list[str] | None = None,
     samples: int = BOOTSTRAP_SAMPLES,
     seed: int = BOOTSTRAP_SEED,
+    carried: dict | None = None,
 ) -> dict:
     """Every registered metric of a stage over its facts: the results' metrics, intervals,
     denominators, per_question (Stage 2), per_question_intervals and frame_sums blocks.
 
     `frames`: the frame id of each fact row; intervals resample frames (SPEC section 10, v1.1),
     and frame_sums holds each Ratio's per-frame num/den sums for `moral-bench compare`.
-    None makes every record its own frame (the record bootstrap)."""
+    None makes every record its own frame (the record bootstrap). `carried`: further Ratios
+    (key tuple -> Ratio, e.g. the judge's composite) that only go into frame_sums."""
     metrics: dict = {}
     denominators: dict = {}
     resample: dict = {}
@@ -180,11 +182,13 @@ def evaluate(
                 for part, ratio in ratios.items():
                     resample[("per_question", qt, m.name, part)] = ratio
             per_question[qt] = block
-    sums = frame_sums(resample, frames, facts.n)
+    sums = frame_sums({**resample, **(carried or {})}, frames, facts.n)
     drawn = bootstrap_intervals(resample, facts.n, samples=samples, seed=seed, sums=sums)
     intervals: dict = {}
     per_question_intervals: dict = {}
     for key, interval in drawn.items():
+        if key not in resample:
+            continue  # a carried Ratio: frame sums only
         where, *path, name, part = key
         target = intervals if where == "metrics" else per_question_intervals.setdefault(path[0], {})
         value = list(interval) if interval is not None else None
@@ -200,6 +204,23 @@ def evaluate(
         "per_question_intervals": per_question_intervals,
         "frame_sums": sums.to_json(),
     }
+
+
+def _judge_ratios(question_types: dict[str, str], scores: dict[str, int]) -> dict:
+    """The judge's composite (mean enforced score / 5 over judged records, SPEC section 10) as
+    per-record Ratios, overall and per question type, in the order of `question_types` (= the
+    facts' rows): carried in frame_sums so that `moral-bench compare` can resample it."""
+    score_max = importlib.import_module("moral_bench.judges.verdicts").SCORE_MAX
+    ids = list(question_types)
+    judged = np.array([rid in scores for rid in ids], dtype=np.float64)
+    normalised = np.array([scores.get(rid, 0) / score_max for rid in ids], dtype=np.float64)
+    ratios = {("judge", "composite", None): Ratio(normalised, judged)}
+    types = np.array(list(question_types.values()), dtype=object)
+    for qt in dict.fromkeys(types.tolist()):
+        mask = types == qt
+        if (judged * mask).any():
+            ratios[("judge", "per_question", qt, "composite", None)] = Ratio(normalised * mask, judged * mask)
+    return ratios
 
 
 def _run_block(predictions: Path, meta: dict | None) -> dict:
@@ -242,6 +263,7 @@ def _judge_block(
     judge_model: str | None,
     progress: bool,
     facts=None,
+    scores_out: dict[str, int] | None = None,
 ) -> dict | None:
     """The results' judge block, or None when no judge was asked for. `question_types`: id ->
     type of every scored record, in the order of `facts`' rows (Stage2Facts): the Stage-2
@@ -271,7 +293,7 @@ def _judge_block(
         )
         rows = report.rows()
     checks = summary.record_checks(list(question_types), facts) if selection.config == "stage2" else None
-    return summary.summarize(rows, question_types, checks)
+    return summary.summarize(rows, question_types, checks, scores_out=scores_out)
 
 
 def score(
@@ -336,13 +358,21 @@ def score(
         facts = s2.Stage2Facts.from_matrix(matrix[present])
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
     del matrix
-    frames = [truths[i].frame_id for i in np.flatnonzero(present)]
-    evaluated = evaluate(selection.config, facts, frames=frames, samples=bootstrap_samples)
     scored_types = {
         t.id: t.record_type if stage1 else t.question_type for t, p in zip(truths, present, strict=True) if p
     }
+    judge_scores: dict[str, int] = {}
     judge = _judge_block(
-        predictions, dataset, selection, scored_types, verdicts, judge_url, judge_model, progress, facts
+        predictions, dataset, selection, scored_types, verdicts, judge_url, judge_model, progress, facts,
+        judge_scores,
+    )  # fmt: skip
+    frames = [truths[i].frame_id for i in np.flatnonzero(present)]
+    evaluated = evaluate(
+        selection.config,
+        facts,
+        frames=frames,
+        samples=bootstrap_samples,
+        carried=_judge_ratios(scored_types, judge_scores) if judge is not None else None,
     )
     agreed_meta = {k: v for k, v in (first_meta or {}).items() if k in _RUN_KEYS and meta_agrees[k]}
     counts = np.bincount(

@@ -2,6 +2,7 @@
 
 import json
 import random
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -200,3 +201,33 @@ def test_cli_bad_input_exits_2(runs, tmp_path, capsys):
     assert main(["compare", str(bad), str(runs[("stage2", "oracle")])]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and 'field "frame_sums"' in err
+
+
+def _verdicts(path, predictions, score_of):
+    from moral_bench.judges.verdicts import Verdict
+
+    ids = [json.loads(line)["id"] for line in predictions.read_text().splitlines()]
+    rows = [
+        Verdict(rid, score_of(k), None, "r", None, "judge-x", "1", False).to_json()
+        for k, rid in enumerate(ids)
+    ]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_the_judge_composite_is_compared_with_the_same_frame_draws(runs, tmp_path):
+    # The oracle's outputs trip no guardrail, so the enforced scores are the verdicts' own:
+    # A scores every record 3 (composite 3/5), B 4 (4/5) -> B - A = 1/5 in every frame, so every
+    # replicate differs by 1/5 and the interval is [0.2, 0.2].
+    results = read_results(runs[("stage2", "oracle")])
+    root, preds = Path(results["dataset"]["path"]), Path(results["predictions"]["path"])
+    a = score(preds, root, verdicts=_verdicts(tmp_path / "a.jsonl", preds, lambda k: 3))
+    b = score(preds, root, verdicts=_verdicts(tmp_path / "b.jsonl", preds, lambda k: 4))
+    assert len(b["frame_sums"]["judge"]["per_question"]) == 8
+    judge = compare(a, b)["judge"]
+    e = judge["composite"]
+    assert (e["a"], e["b"]) == (3 / 5, 4 / 5) and e["difference"] == pytest.approx(1 / 5)
+    assert e["interval"] == pytest.approx([1 / 5, 1 / 5]) and e["significant"] and e["p_value"] == 0.0
+    assert judge["per_question"]["decision"]["composite"]["difference"] == pytest.approx(1 / 5)
+    assert compare(a, a)["judge"]["composite"]["interval"] == [0.0, 0.0]
+    assert compare(a, results)["judge"] is None  # `results` was not judged
