@@ -564,6 +564,7 @@ def _finish(
         "package": __version__,
         "spec": spec.SPEC_VERSION,
         "renderer": spec.RENDERER_VERSION,
+        "png_encoder": render.PNG_ENCODER_LABEL,  # the BEV PNG bytes depend on it
         "schema": spec.SCHEMA_VERSION,
         "rubric": spec.RUBRIC_VERSION,
     }
@@ -604,6 +605,7 @@ def _finish(
         "source_version": version,
         "spec_version": spec.SPEC_VERSION,
         "renderer_version": spec.RENDERER_VERSION,
+        "png_encoder": dict(render.PNG_ENCODER),  # the BEV PNG bytes depend on it
         "schema_version": spec.SCHEMA_VERSION,
         "rubric_version": spec.RUBRIC_VERSION,
         "seed": seed,

@@ -271,6 +271,10 @@ PNG_ENCODER = {
     "deflate_level": R.png_compression,
     "filter": "up",
 }
+PNG_ENCODER_LABEL = (
+    f"{PNG_ENCODER['library']} (Python {PNG_ENCODER['python_package']}), "
+    f"deflate level {PNG_ENCODER['deflate_level']}, filter Up"
+)
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
