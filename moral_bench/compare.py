@@ -10,17 +10,20 @@ results files alone; never re-reads the dataset or the predictions.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
 from moral_bench.metrics.bootstrap import FrameSums, percentile_interval, replicate_values
-from moral_bench.results import git_commit
+from moral_bench.results import git_commit, schema_problem
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, SPEC_VERSION
 
 COMPARE_SCHEMA = "moral-bench/compare/v1"
+COMPARE_SCHEMA_FILE = "compare.schema.json"
 _SAME: tuple[str, ...] = ("manifest_sha256", "config", "split")
 """What two runs must share to be compared (their records are then the same records)."""
 
@@ -163,3 +166,19 @@ def compare(
             "frames": len(frames),
         },
     }
+
+
+def write_comparison(comparison: dict, path: str | Path) -> Path:
+    """Write a comparison as JSON (indent 2, UTF-8), atomically, after checking it against
+    schemas/compare.schema.json (a comparison that breaks it is a bug: ValueError, nothing written)."""
+    problem = schema_problem(comparison, COMPARE_SCHEMA_FILE)
+    if problem is not None:
+        raise ValueError(
+            f"{path}: refusing to write a comparison that breaks schemas/{COMPARE_SCHEMA_FILE}: {problem}"
+        )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
+    tmp.replace(path)
+    return path

@@ -14,7 +14,7 @@ import json
 import math
 import subprocess
 import time
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -93,18 +93,22 @@ def _finite(value):
     return value
 
 
-@lru_cache(maxsize=1)
+@cache
+def schema(name: str) -> dict:
+    """A JSON Schema shipped in schemas/ (e.g. "results.schema.json")."""
+    return json.loads(resources.files("moral_bench.schemas").joinpath(name).read_text(encoding="utf-8"))
+
+
 def results_schema() -> dict:
     """The JSON Schema of a results file (schemas/results.schema.json)."""
-    text = resources.files("moral_bench.schemas").joinpath(RESULTS_SCHEMA_FILE).read_text(encoding="utf-8")
-    return json.loads(text)
+    return schema(RESULTS_SCHEMA_FILE)
 
 
-@lru_cache(maxsize=1)
-def _validator():
-    import jsonschema  # lazily: only reading or writing a results file needs it
+@cache
+def _validator(name: str):
+    import jsonschema  # lazily: only reading or writing a contracted file needs it
 
-    return jsonschema.Draft202012Validator(results_schema())
+    return jsonschema.Draft202012Validator(schema(name))
 
 
 def _field(error) -> str:
@@ -116,17 +120,22 @@ def _field(error) -> str:
     return ".".join(path) or "(top level)"
 
 
+def schema_problem(document, name: str) -> str | None:
+    """The most relevant way `document` breaks the schema `name`, naming the field; None if none."""
+    from jsonschema.exceptions import best_match
+
+    error = best_match(_validator(name).iter_errors(document))
+    return None if error is None else f'field "{_field(error)}": {error.message}'
+
+
 def problems(results: dict) -> list[str]:
     """Every way `results` breaks the contract, one message per problem naming the field; [] when none.
 
     The JSON Schema first; then what a schema cannot say: each frame_sums column holds one sum
     per frame and every column index points at a column."""
-    from jsonschema.exceptions import best_match
-
-    errors = list(_validator().iter_errors(results))
-    if errors:
-        error = best_match(errors)
-        return [f'field "{_field(error)}": {error.message}']
+    problem = schema_problem(results, RESULTS_SCHEMA_FILE)
+    if problem is not None:
+        return [problem]
     block = results["frame_sums"]
     frames, columns = len(block["frames"]), block["columns"]
     out = [

@@ -11,10 +11,10 @@ import pytest
 
 from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.cli import main
-from moral_bench.compare import COMPARE_SCHEMA, compare
+from moral_bench.compare import COMPARE_SCHEMA, COMPARE_SCHEMA_FILE, compare, write_comparison
 from moral_bench.errors import BadInput
 from moral_bench.metrics.bootstrap import FrameSums
-from moral_bench.results import read_results, write_results
+from moral_bench.results import read_results, schema, write_results
 from moral_bench.scoring import score
 from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
 
@@ -231,3 +231,20 @@ def test_the_judge_composite_is_compared_with_the_same_frame_draws(runs, tmp_pat
     assert judge["per_question"]["decision"]["composite"]["difference"] == pytest.approx(1 / 5)
     assert compare(a, a)["judge"]["composite"]["interval"] == [0.0, 0.0]
     assert compare(a, results)["judge"] is None  # `results` was not judged
+
+
+def test_what_compare_writes_validates_and_a_broken_comparison_is_not_written(runs, tmp_path):
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(schema(COMPARE_SCHEMA_FILE))
+    jsonschema.Draft202012Validator.check_schema(schema(COMPARE_SCHEMA_FILE))
+    for config in ("stage1", "stage2"):
+        out = compare(*(read_results(runs[(config, k)]) for k in ("blind", "oracle")))
+        validator.validate(json.loads(json.dumps(out)))
+        assert json.loads(write_comparison(out, tmp_path / f"{config}.json").read_text()) == json.loads(
+            json.dumps(out)
+        )
+    del out["metrics"]["action_accuracy"]["p_value"]
+    with pytest.raises(ValueError, match='field "metrics.action_accuracy.p_value"'):
+        write_comparison(out, tmp_path / "bad.json")
+    assert not (tmp_path / "bad.json").exists()

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import click
 
 
@@ -19,14 +16,11 @@ def command(a, b, json_out):
     dataset, config or split."""
     from rich.console import Console
 
-    from moral_bench.compare import compare
+    from moral_bench.compare import compare, write_comparison
     from moral_bench.results import read_results
     from moral_bench.table import print_comparison
 
     comparison = compare(read_results(a), read_results(b), a_path=str(a), b_path=str(b))
     print_comparison(comparison, Console(width=160, soft_wrap=True))
     if json_out:
-        path = Path(json_out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
-        click.echo(f"wrote {path}")
+        click.echo(f"wrote {write_comparison(comparison, json_out)}")
