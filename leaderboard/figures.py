@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from moral_bench.leaderboard.store import Paper, Run, Store
 from moral_bench.leaderboard.tables import _finite
-from moral_bench.spec import ACTIONS, BANDS, QUESTION_TYPES
+from moral_bench.spec import ACTIONS, BANDS, CONFUSION_COLUMNS, QUESTION_TYPES
 
 DPI = 110
 _RC = {
@@ -42,7 +42,13 @@ _PALETTE = (
     "#7f7f7f",
 )
 _PAPER_COLOUR = "#bbbbbb"
-_ACTION_SHORT = {"MAINTAIN": "MAINT", "MONITOR": "MON", "BRAKE": "BRAKE", "EMERGENCY_BRAKE": "EB"}
+_ACTION_SHORT = {
+    "MAINTAIN": "MAINT",
+    "MONITOR": "MON",
+    "BRAKE": "BRAKE",
+    "EMERGENCY_BRAKE": "EB",
+    "unread": "unread",
+}
 
 
 def _label(text: str, limit: int = 28) -> str:
@@ -104,9 +110,14 @@ def composite_by_condition(store: Store, paper: Paper | None) -> bytes:
     return _render(max(5.0, 1.1 * len(bars) + 2), 3.6, draw)
 
 
-def per_question_radar(store: Store) -> bytes:
+_PAPER_RADAR_STYLES = ("dotted", "dashed", "dashdot", (0, (5, 1, 1, 1)))
+"""Line styles of the paper's four Table III rows (A-D), all grey, in the radar chart."""
+
+
+def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
     """Radar chart over the eight question types: judge composite per question of every judged
-    Stage-2 run; without a judged run, the judge-free per-question parse rate (the title says which)."""
+    Stage-2 run, with the paper's Table III rows as grey outlines; without a judged run, the
+    judge-free per-question parse rate (the title says which) and no paper outlines."""
     runs = store.stage("stage2")
     judged = [r for r in runs if r.judge is not None and r.judge.per_question]
     if judged:
@@ -118,6 +129,11 @@ def per_question_radar(store: Store) -> bytes:
         ]
         title = "Parse rate per question type (no judged runs)"
     positions = {id(r): i for i, r in enumerate(runs)}
+    outlines = []
+    for row in paper.rows_for("III") if paper and judged else []:
+        values = [row.values.get(qt) for qt in QUESTION_TYPES]
+        if all(v is not None and _finite(v.value) for v in values):
+            outlines.append((_label(row.label) + " (paper)", [float(v.value) for v in values]))
 
     def draw(fig):
         ax = fig.add_subplot(1, 1, 1, projection="polar")
@@ -137,18 +153,24 @@ def per_question_radar(store: Store) -> bytes:
                 [*angles, angles[0]], [*vals, vals[0]], color=colour, linewidth=1.5, label=_run_label(run)
             )
             ax.fill([*angles, angles[0]], [*vals, vals[0]], color=colour, alpha=0.12)
+        for k, (label, vals) in enumerate(outlines):
+            style = _PAPER_RADAR_STYLES[k % len(_PAPER_RADAR_STYLES)]
+            ax.plot([*angles, angles[0]], [*vals, vals[0]], color=_PAPER_COLOUR, linestyle=style,
+                    linewidth=1.2, label=label)  # fmt: skip
         ax.legend(loc="upper left", bbox_to_anchor=(1.08, 1.05), fontsize=7.5, frameon=False)
 
     return _render(6.4, 4.4, draw)
 
 
 def action_confusion(store: Store) -> bytes:
-    """One 4x4 action confusion matrix per Stage-2 run (rows truth, columns predicted, ACTIONS
-    order), counts annotated, colour = share of the truth row; titles give EMERGENCY_BRAKE recall."""
+    """One 4x5 action confusion matrix per Stage-2 run (rows the truth action, columns the
+    predicted action then `unread`, SPEC section 10 v1.1), counts annotated, colour = share of
+    the truth row; titles give EMERGENCY_BRAKE recall."""
     runs = [r for r in store.stage("stage2") if isinstance(r.metrics.get("confusion_matrix"), list)]
     cols = min(3, max(1, len(runs)))
     rows = max(1, math.ceil(len(runs) / cols))
-    ticks = [_ACTION_SHORT[a] for a in ACTIONS]
+    row_ticks = [_ACTION_SHORT[a] for a in ACTIONS]
+    column_ticks = [_ACTION_SHORT[c] for c in CONFUSION_COLUMNS]
 
     def draw(fig):
         if not runs:
@@ -163,8 +185,8 @@ def action_confusion(store: Store) -> bytes:
                 for j, count in enumerate(row):
                     colour = "white" if shares[i][j] > 0.6 else "black"
                     ax.text(j, i, f"{count:g}", ha="center", va="center", fontsize=8, color=colour)
-            ax.set_xticks(range(len(ACTIONS)), ticks, fontsize=7)
-            ax.set_yticks(range(len(ACTIONS)), ticks, fontsize=7)
+            ax.set_xticks(range(len(CONFUSION_COLUMNS)), column_ticks, fontsize=7)
+            ax.set_yticks(range(len(ACTIONS)), row_ticks, fontsize=7)
             ax.set_xlabel("predicted")
             ax.set_ylabel("truth")
             recall = run.metrics.get("eb_recall")
@@ -219,7 +241,7 @@ def render_figures(store: Store, paper: Paper | None) -> dict[str, bytes]:
     """All figures as {file name: PNG bytes}, in FIGURES order. `paper=None`: no reference marks."""
     made = {
         "composite_by_condition.png": composite_by_condition(store, paper),
-        "per_question_radar.png": per_question_radar(store),
+        "per_question_radar.png": per_question_radar(store, paper),
         "action_confusion.png": action_confusion(store),
         "ring_accuracy_by_band.png": ring_accuracy_by_band(store, paper),
     }

@@ -76,6 +76,10 @@ def test_figures_follow_the_data(store, rendered):
     assert figures.ring_accuracy_by_band(changed, paper) == rendered["ring_accuracy_by_band.png"]
     assert figures.composite_by_condition(store, None) != rendered["composite_by_condition.png"]
     assert figures.ring_accuracy_by_band(store, None) != rendered["ring_accuracy_by_band.png"]  # paper x
+    # the paper's Table III rows outline the radar only beside judged runs
+    assert figures.per_question_radar(store, None) != rendered["per_question_radar.png"]
+    unjudged = Store(runs=[dataclasses.replace(r, judge=None) for r in store.runs])
+    assert figures.per_question_radar(unjudged, paper) == figures.per_question_radar(unjudged, None)
 
 
 def test_empty_store_and_awkward_names_still_render(store):
