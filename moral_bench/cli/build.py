@@ -47,6 +47,18 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
 )
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
+@click.option(
+    "--engine",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="Per-frame work in local processes, or on Ray Data (pip install 'moral-bench[ray]'); same bytes.",
+)
+@click.option(
+    "--ray-address",
+    default=None,
+    help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
+)
 def command(
     dataroot: str,
     version: str,
@@ -61,6 +73,8 @@ def command(
     seed: int,
     overwrite: bool,
     quiet: bool,
+    engine: str,
+    ray_address: str | None,
 ) -> None:
     """Build the versioned dataset folder (stage1, stage2, frames; card and manifest)."""
     from moral_bench.builders.build import build_dataset
@@ -85,5 +99,7 @@ def command(
         seed=seed,
         overwrite=overwrite,
         progress=not quiet,
+        engine=engine,
+        ray_address=ray_address,
     )
     click.echo(report.summary())

@@ -1,0 +1,301 @@
+"""The build's per-frame passes on Ray Data (`build --engine ray`).
+
+`RayRunner` is the second implementation of the seam `builders.build._Runner`: `map(method, items,
+desc)` runs one `_Worker` method (score / process / answer) over chunks of frames and returns the
+results in item order; `close()` releases what it started. Each call is one Ray Data pipeline:
+
+    from_items(chunks, one block per chunk)
+      -> map_batches(_FrameActor, ActorPoolStrategy(size=workers), batch_size=1)
+      -> iter_rows() on the driver, sorted on the chunk's stable index
+
+`_FrameActor` opens the nuScenes source and the teacher once per actor with the very function the
+local process pool uses (`build._init_worker`), so the teacher's calls run inside the pipeline and a
+chunk is computed by the same code whichever engine runs it. The chunks are those of the local
+engine (`build._chunks`), every result is put back in chunk order, and the one shard writer of
+build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
+
+Memory: rows are small (frame keys, question keys, rejection verdicts); the heavy part of a frame
+(PNG, camera JPEGs, rows) goes to the build's spill folder as in the local engine, so the driver
+holds no image. On a cluster that folder (beside `--out`) and the dataroot must be on storage every
+node sees (docs/scale.md).
+
+Faults: a worker that dies (killed, out of memory) is restarted by Ray up to `max_restarts` times
+and its chunks are rerun (`max_task_retries`); every pass is idempotent (a chunk's spill files are
+rewritten whole), so a retried build gives the same bytes. Past the retries the pass raises one
+`RayEngineError`; build.py then removes its staging folder, so no half folder is left.
+
+Privacy: every Ray instance this module starts itself (`address` None or "local") is bound to
+127.0.0.1 with the dashboard off and usage statistics off, and is given `num_cpus=workers`, a
+bounded object store and a bounded spilling folder.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import shutil
+import tempfile
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from tqdm import tqdm
+
+from moral_bench import errors
+from moral_bench.errors import MissingExtra, MoralBenchError
+
+EXTRA = "ray"
+LOCAL = "local"  # --ray-address value (and the default) that starts a private local instance
+# Environment every self-started instance needs BEFORE `import ray`: usage statistics off, and
+# Ray's "cluster mode" off. With cluster mode on (Ray's default on Linux), Ray rewrites a node
+# address of 127.0.0.1 into the machine's routable address (services.resolve_ip_for_localhost) and
+# its processes then talk to each other over it; off, every socket stays on 127.0.0.1.
+_LOCAL_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+LOCALHOST = "127.0.0.1"
+REASON_CHARS = 240  # of Ray's error text kept in RayEngineError's one line
+
+
+class RayEngineError(MoralBenchError):
+    """A pass on Ray failed for a reason that is not the user's input (workers died past their
+    retries, the cluster went away). Exit code 1."""
+
+
+@dataclass(frozen=True)
+class RayLimits:
+    """Resource bounds of a self-started Ray instance and of every pipeline.
+
+    object_store_bytes: plasma store size (Ray's minimum is 75 MiB). Rows are small, so a small
+    store suffices; what does not fit spills to `spill_dir`.
+    disk_fraction: Ray refuses to spill once the spill disk is this full
+    (RayConfig local_fs_capacity_threshold), so spilling never fills the disk.
+    max_restarts / max_task_retries: a dead worker is restarted, and its chunk rerun, at most this
+    often (Ray Data's default is forever, which turns a worker that always dies into a hang).
+    """
+
+    object_store_bytes: int = 256 * 2**20
+    disk_fraction: float = 0.9
+    max_restarts: int = 3
+    max_task_retries: int = 3
+
+
+def require_ray():
+    """Import ray (with Ray Data) or raise MissingExtra naming the `ray` extra."""
+    try:
+        import ray
+        import ray.data  # noqa: F401  (ray without the [data] extra lacks pandas/pyarrow pieces)
+    except ImportError as exc:
+        raise MissingExtra("ray", EXTRA) from exc
+    return ray
+
+
+DEFAULT_LIMITS = RayLimits()
+
+
+def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits | None = None):
+    """Start a private Ray instance on this machine: 127.0.0.1 only, no dashboard, no usage
+    statistics, `num_cpus` CPUs, a bounded object store spilling into `spill_dir` (a new temporary
+    folder when None) up to `limits.disk_fraction` of its disk. Returns the `ray` module.
+    Raises RayEngineError when Ray was imported before with cluster mode on and still binds the
+    machine's address (it is shut down again)."""
+    limits = limits or DEFAULT_LIMITS
+    os.environ.update(_LOCAL_ENV)
+    ray = require_ray()
+    # When ray was imported before the variables above were set, its constant already says
+    # "cluster mode"; the driver reads it at call time, the raylet and workers from the env.
+    import ray._private.ray_constants as ray_constants
+
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    spill_dir = spill_dir or tempfile.mkdtemp(prefix="moral-bench-ray-spill-")
+    ray.init(
+        num_cpus=num_cpus,
+        _node_ip_address=LOCALHOST,
+        include_dashboard=False,
+        object_store_memory=limits.object_store_bytes,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+        object_spilling_directory=spill_dir,
+        _system_config={"local_fs_capacity_threshold": limits.disk_fraction},
+    )
+    address = ray._private.worker.global_worker.node.node_ip_address
+    if address != LOCALHOST:
+        ray.shutdown()
+        raise RayEngineError(
+            f"the local Ray instance bound {address}, not {LOCALHOST}; start the build in a fresh "
+            "process (ray was imported before moral-bench could set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0)"
+        )
+    return ray
+
+
+# --- the actor (runs in Ray worker processes) -------------------------------------------------
+
+
+def _encode_error(exc: MoralBenchError) -> tuple[str, str]:
+    return ("error", f"{type(exc).__name__}\n{exc}")
+
+
+def _decode_error(payload: str) -> MoralBenchError:
+    """The driver-side copy of an error a worker raised on purpose: the same class when it takes
+    a message alone (every moral_bench.errors class but MissingExtra), else its nearest base, so
+    the CLI prints the same message with the same exit code as a local build."""
+    name, message = payload.split("\n", 1)
+    cls = getattr(errors, name, None)
+    if not (isinstance(cls, type) and issubclass(cls, MoralBenchError)) or cls is MissingExtra:
+        cls = errors.BadInput if name == "MissingExtra" else MoralBenchError
+    return cls(message)
+
+
+class _FrameActor:
+    """One Ray Data actor: `build._init_worker(*init)` once (Source + teacher), then one `_Worker`
+    method per chunk. Rows in: {"index", "chunk" (pickled items)}; rows out: {"index", "out"
+    (pickled ("ok", results) or ("error", "Class\\nmessage"))}. Errors the project raises on purpose
+    travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
+
+    def __init__(self, method: str, init: tuple):
+        from moral_bench.builders import build
+
+        self._build = build
+        self._method = method
+        build._init_worker(*init)
+
+    def __call__(self, batch: dict) -> dict:
+        import numpy as np
+
+        out = []
+        for chunk in batch["chunk"]:
+            try:
+                result = ("ok", self._build._call(self._method, pickle.loads(chunk)))
+            except MoralBenchError as exc:
+                result = _encode_error(exc)
+            out.append(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+        return {"index": np.asarray(batch["index"]), "out": np.array(out, dtype=object)}
+
+
+# --- the runner (driver) ----------------------------------------------------------------------
+
+
+class RayRunner:
+    """`_Runner` on Ray Data: `workers` actors per pass (one CPU each).
+
+    address: None or "local" = start a private local instance with `workers` CPUs (stopped by
+    close()), unless this process is already connected to Ray (then that instance is used and left
+    running); "auto" or "HOST:PORT" or "ray://HOST:PORT" = connect to that cluster (disconnected
+    by close()). spill_dir: where a self-started instance spills objects (default: a temporary
+    folder removed by close()).
+    """
+
+    def __init__(
+        self,
+        workers: int,
+        init: tuple,
+        progress: bool,
+        address: str | None = None,
+        spill_dir: str | None = None,
+        limits: RayLimits | None = None,
+    ):
+        self.workers = workers
+        self.init = init
+        self.progress = progress
+        self.limits = limits = limits or DEFAULT_LIMITS
+        ray = require_ray()
+        self._owned = not ray.is_initialized()
+        self._tmp_spill = None
+        if self._owned:
+            if address in (None, LOCAL):
+                if spill_dir is None:
+                    spill_dir = self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
+                ray = start_local(workers, spill_dir, limits)
+            else:
+                os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+                try:
+                    ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+                except (ConnectionError, ValueError, RuntimeError) as exc:
+                    raise RayEngineError(f"--ray-address {address}: cannot connect to Ray ({exc})") from exc
+        quiet_ray_logs()
+        self._ray = ray
+
+    def map(self, method: str, items: Sequence, desc: str) -> list:
+        """`getattr(_Worker, method)(chunk)` for every chunk of `items`, results concatenated in
+        item order. Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
+        from moral_bench.builders.build import _chunks
+
+        chunks = _chunks(items)
+        if not chunks:
+            return []
+        ds = self._pipeline(method, chunks)
+        done: dict[int, list] = {}
+        try:
+            with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
+                for row in ds.iter_rows():
+                    index = int(row["index"])
+                    status, value = pickle.loads(row["out"])
+                    if status == "error":
+                        raise _decode_error(value)
+                    done[index] = value
+                    bar.update(len(chunks[index]))
+        except self._ray.exceptions.RayError as exc:
+            raise RayEngineError(
+                f"ray engine, pass {desc!r} ({method}) failed: {_reason(exc)}; a worker is restarted "
+                f"at most {self.limits.max_restarts} times and a chunk rerun at most "
+                f"{self.limits.max_task_retries} times; no dataset folder was written"
+            ) from None
+        if sorted(done) != list(range(len(chunks))):
+            raise RayEngineError(
+                f"ray engine, pass {desc!r}: {len(done)} of {len(chunks)} chunks came back; "
+                "no dataset folder was written"
+            )
+        return [r for i in range(len(chunks)) for r in done[i]]
+
+    def _pipeline(self, method: str, chunks: list[list]):
+        data = self._ray.data
+        items = [
+            {"index": i, "chunk": pickle.dumps(c, protocol=pickle.HIGHEST_PROTOCOL)}
+            for i, c in enumerate(chunks)
+        ]
+        # One block per chunk: Ray Data hands whole blocks to an actor, so fewer blocks than chunks
+        # would leave workers idle.
+        ds = data.from_items(items, override_num_blocks=len(items))
+        ctx = ds.context
+        ctx.execution_options.preserve_order = True
+        ctx.enable_progress_bars = False  # the build draws its own bar
+        ctx.max_errored_blocks = 0
+        with warnings.catch_warnings():
+            # Ray 2.61 deprecates passing max_restarts/max_task_retries as remote args but names
+            # no replacement; without them Ray Data retries a dying worker forever.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            warnings.filterwarnings("ignore", message=".*ray_remote_args.*")
+            return ds.map_batches(
+                _FrameActor,
+                fn_constructor_kwargs={"method": method, "init": self.init},
+                batch_size=1,
+                batch_format="numpy",
+                compute=data.ActorPoolStrategy(size=self.workers),
+                num_cpus=1,
+                max_restarts=self.limits.max_restarts,
+                max_task_retries=self.limits.max_task_retries,
+            )
+
+    def close(self) -> None:
+        if self._owned and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._owned = False
+        if self._tmp_spill is not None:
+            shutil.rmtree(self._tmp_spill, ignore_errors=True)
+            self._tmp_spill = None
+
+
+def _reason(exc: BaseException) -> str:
+    """Ray's error in one line: its last non-empty line (the exception Ray re-raised), without
+    the driver-side traceback Ray prepends."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    reason = lines[-1] if lines else type(exc).__name__
+    # Ray appends a paragraph of troubleshooting hints; its first sentences say what happened.
+    return reason if len(reason) <= REASON_CHARS else reason[: REASON_CHARS - 3].rstrip() + "..."
+
+
+def quiet_ray_logs() -> None:
+    """Ray Data logs every pipeline's plan at INFO; a build prints only its own progress."""
+    for name in ("ray", "ray.data"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    # ...and warns once that its own bars are off, which the build turned off on purpose.
+    logging.getLogger("ray.data._internal.progress").setLevel(logging.ERROR)
