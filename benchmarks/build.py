@@ -1,7 +1,7 @@
 """Benchmark `build_dataset`: keyframes per second at --workers 1 and 2, and peak memory vs frames.
 
     .venv/bin/python benchmarks/build.py [--frames 200 2000] [--workers 1 2] [--samples-per-scene 40]
-        [--stages N]
+        [--compare-opencv] [--stages N]
 
 For each frame count N a synthetic source of N keyframes is written once (`synth`), then for each
 worker count the build runs in a fresh subprocess (template teacher, all N frames selected, so
@@ -13,6 +13,8 @@ build process and its workers), whose frames per CPU-second is what an idle mach
 per core. Timings on a shared machine are noisy: run it twice.
 --stages N adds one in-process build of N frames with every pass and per-frame step timed in
 CPU milliseconds per frame (where the time goes).
+--compare-opencv runs every build a second time with the OpenCV PNG encoder used before (the
+baseline), side by side.
 Targets (issue 16): >= 60 frames/s with 2 workers; peak memory < 1 GB and flat in N.
 """
 
@@ -34,7 +36,16 @@ import psutil
 _CHILD = r"""
 import json, sys, time
 from moral_bench.builders.build import build_dataset
-dataroot, version, out, frames, workers = sys.argv[1:6]
+dataroot, version, out, frames, workers, encoder = sys.argv[1:7]
+if encoder == "opencv":  # the encoder before zlib-ng; forked workers inherit the patch
+    import cv2
+    from moral_bench import render
+
+    def opencv_png(image):
+        bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        return cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 3])[1].tobytes()
+
+    render.encode_png = opencv_png
 t0 = time.perf_counter()
 report = build_dataset(dataroot, version, out, frames=int(frames), workers=int(workers), progress=False)
 print(json.dumps({"seconds": time.perf_counter() - t0, "frames": sum(report.frames.values()),
@@ -50,13 +61,15 @@ def _tree_rss(proc: psutil.Process) -> int:
     return total
 
 
-def run_build(dataroot: Path, version: str, out: Path, frames: int, workers: int) -> dict:
+def run_build(
+    dataroot: Path, version: str, out: Path, frames: int, workers: int, encoder: str = "zlib-ng"
+) -> dict:
     """One build in a subprocess; returns its report, wall time and peak memory figures."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     before, cpu_before = usage.ru_maxrss, usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
     child = subprocess.Popen(
-        [sys.executable, "-c", _CHILD, str(dataroot), version, str(out), str(frames), str(workers)],
+        [sys.executable, "-c", _CHILD, str(dataroot), version, str(out), str(frames), str(workers), encoder],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -174,6 +187,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--samples-per-scene", type=int, default=40, help="keyframes per synthetic scene")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--compare-opencv",
+        action="store_true",
+        help="also run each build with the OpenCV PNG encoder used before (the baseline)",
+    )
     parser.add_argument("--stages", type=int, default=0, help="also profile one in-process build of N frames")
     parser.add_argument(
         "--keep", type=Path, default=None, help="keep the sources and folders under this path"
@@ -185,7 +203,7 @@ def main() -> None:
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="moral-bench-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     print(
-        f"{'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
+        f"{'encoder':>8} {'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
         f"{'peak tree MB':>13} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13}"
     )
     try:
@@ -196,13 +214,14 @@ def main() -> None:
             if not dataroot.exists():
                 synthesize(dataroot, scenes=scenes, samples_per_scene=args.samples_per_scene, seed=args.seed)
             synth_s = time.perf_counter() - t0
-            for w in args.workers:
+            runs = [(w, e) for w in args.workers for e in ("zlib-ng", "opencv")[: 1 + args.compare_opencv]]
+            for w, encoder in runs:
                 out = work / f"ds-{n}-w{w}"
                 shutil.rmtree(out, ignore_errors=True)
-                r = run_build(dataroot, "v1.0-synth", out, n, w)
+                r = run_build(dataroot, "v1.0-synth", out, n, w, encoder)
                 fps = r["frames"] / r["seconds"]
                 print(
-                    f"{r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
+                    f"{encoder:>8} {r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
                     f"{1000 / fps:>9.1f} {r['peak_tree_rss_mb']:>13.0f} {r['max_single_rss_mb']:>12.0f} "
                     f"{r['rows']['stage1']:>7} {r['rows']['stage2']:>7} {r['cpu_s']:>7.1f} "
                     f"{r['frames'] / r['cpu_s']:>13.1f}",
