@@ -715,7 +715,8 @@ def record_page(
 _INDEX_SCRIPT = r"""(function () {
   var data = JSON.parse(document.getElementById("viewer-data").textContent);
   var $ = function (id) { return document.getElementById(id); };
-  var state = {config: data.order[0], sortKey: null, asc: true};
+  var PAGE = 1000;  // rows drawn at a time: thousands of rows would make every filter slow
+  var state = {config: data.order[0], sortKey: null, asc: true, limit: PAGE};
   function option(select, value, text) {
     var o = document.createElement("option"); o.value = value; o.textContent = text; select.appendChild(o);
   }
@@ -810,7 +811,7 @@ _INDEX_SCRIPT = r"""(function () {
     }
     var body = $("rows"), frag = document.createDocumentFragment();
     while (body.firstChild) body.removeChild(body.firstChild);
-    recs.forEach(function (rec) {
+    recs.slice(0, state.limit).forEach(function (rec) {
       var tr = document.createElement("tr"), td = document.createElement("td"), a = document.createElement("a");
       a.href = rec[3]; a.textContent = rec[0]; td.appendChild(a); tr.appendChild(td);
       [rec[1], rec[2]].forEach(function (t) { var d = document.createElement("td"); d.textContent = t; tr.appendChild(d); });
@@ -827,14 +828,21 @@ _INDEX_SCRIPT = r"""(function () {
       frag.appendChild(tr);
     });
     body.appendChild(frag);
-    $("count").textContent = recs.length + " of " + c.records.length + " records";
+    var shown = Math.min(recs.length, state.limit);
+    $("count").textContent = recs.length + " of " + c.records.length + " records" +
+      (shown < recs.length ? " (showing the first " + shown + ")" : "");
     $("count").setAttribute("data-n", String(recs.length));
+    $("more").hidden = shown >= recs.length;
   }
+  function reset() { state.limit = PAGE; render(); }
+  $("more").addEventListener("click", function () { state.limit += PAGE; render(); });
   var configSelect = $("f-config");
   fill(configSelect, data.order.map(function (c) { return [c, c]; }));
-  configSelect.addEventListener("change", function () { state.config = configSelect.value; state.sortKey = null; setupConfig(); render(); });
-  ["f-run", "f-type", "f-result", "f-rule", "f-cell", "f-parsed"].forEach(function (id) { $(id).addEventListener("change", render); });
-  $("f-search").addEventListener("input", render);
+  configSelect.addEventListener("change", function () {
+    state.config = configSelect.value; state.sortKey = null; setupConfig(); reset();
+  });
+  ["f-run", "f-type", "f-result", "f-rule", "f-cell", "f-parsed"].forEach(function (id) { $(id).addEventListener("change", reset); });
+  $("f-search").addEventListener("input", reset);
   setupConfig(); render();
 })();
 """
@@ -843,7 +851,7 @@ _INDEX_SCRIPT = r"""(function () {
 def index_page(configs: dict[str, dict], title: str) -> str:
     """The index (pure): the records of every config as JSON data, rendered and filtered by one
     inline script (allowed by its hash); every string reaches the page as text."""
-    order = [c for c in CONFIGS if c in configs]
+    order = [c for c in ("stage2", "stage1") if c in configs]  # the physics QA first, as the paper
     data = {"order": order, "configs": configs}
     runs = "".join(
         f"<li>{_e(c)}: "
@@ -880,7 +888,7 @@ def index_page(configs: dict[str, dict], title: str) -> str:
         + 'another scorer version?):<ul id="warnings"></ul></div>'
         + f'<div class="controls">{controls}</div><p><span id="count" data-n="0"></span></p>'
         + '<div style="overflow-x:auto"><table id="records"><thead><tr id="head"></tr></thead><tbody id="rows">'
-        + "</tbody></table></div>"
+        + '</tbody></table></div><p><button type="button" id="more" hidden>show more</button></p>'
         + f'<script type="application/json" id="viewer-data">{_json_script(data)}</script>'
         + f"<script>{_INDEX_SCRIPT}</script></body></html>\n"
     )

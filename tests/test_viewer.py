@@ -24,6 +24,7 @@ from tests.test_leaderboard_html import _chromium
 
 EVIL = '</pre><script>window.__moral_pwned = 1</script><img src=x onerror="window.__moral_pwned = 2">'
 FRAMES = 24
+ROWS_DRAWN = 1000  # the index draws this many rows at a time ("show more" draws the next)
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +197,7 @@ def _set(driver, element_id: str, value: str) -> None:
 
 def _count(driver) -> int:
     n = int(driver.find_element("id", "count").get_attribute("data-n"))
-    assert len(driver.find_elements("css selector", "#rows tr")) == n
+    assert len(driver.find_elements("css selector", "#rows tr")) == min(n, ROWS_DRAWN)
     return n
 
 
