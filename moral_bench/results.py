@@ -131,18 +131,26 @@ def schema_problem(document, name: str) -> str | None:
 def problems(results: dict) -> list[str]:
     """Every way `results` breaks the contract, one message per problem naming the field; [] when none.
 
-    The JSON Schema first; then what a schema cannot say: each frame_sums column holds one sum
-    per frame and every column index points at a column."""
+    The JSON Schema first; then what a schema cannot say (or says slowly, item by item, for the
+    tens of thousands of per-frame sums): frame ids distinct, sorted strings; each frame_sums
+    column holds one number per frame; every column index points at a column."""
     problem = schema_problem(results, RESULTS_SCHEMA_FILE)
     if problem is not None:
         return [problem]
     block = results["frame_sums"]
-    frames, columns = len(block["frames"]), block["columns"]
+    ids, columns = block["frames"], block["columns"]
+    if not all(isinstance(f, str) for f in ids) or ids != sorted(set(ids)):
+        return ['field "frame_sums.frames": must be distinct frame id strings in sorted order']
+    frames = len(ids)
     out = [
         f'field "frame_sums.columns.{j}": {len(c)} sums for {frames} frames'
         for j, c in enumerate(columns)
         if len(c) != frames
     ]
+    for j, column in enumerate(columns):
+        # bool is an int in Python and not a number in JSON Schema; one pass per column
+        if not all(type(v) in (int, float) for v in column):
+            out.append(f'field "frame_sums.columns.{j}": every per-frame sum must be a number')
 
     def walk(node: dict, path: str) -> None:
         for name, value in node.items():
@@ -167,9 +175,32 @@ def write_results(results: dict, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
+    tmp.write_text(_dumps(results) + "\n", "utf-8")
     tmp.replace(path)
     return path
+
+
+def _dumps(results: dict) -> str:
+    """Indented JSON, except that the frame ids and each per-frame sum column stay on one line:
+    indenting them would put tens of thousands of numbers on a line each."""
+    block = results["frame_sums"]
+    compact = {"frames": block["frames"], **{f"column {j}": c for j, c in enumerate(block["columns"])}}
+    marks = {name: f"@@moral-bench frame_sums {name}@@" for name in compact}
+    shell = {
+        **results,
+        "frame_sums": {
+            **block,
+            "frames": marks["frames"],
+            "columns": [marks[f"column {j}"] for j in range(len(block["columns"]))],
+        },
+    }
+    text = json.dumps(shell, indent=2, ensure_ascii=False, allow_nan=False)
+    if any(text.count(json.dumps(mark)) != 1 for mark in marks.values()):  # a mark inside the data
+        return json.dumps(results, indent=2, ensure_ascii=False, allow_nan=False)
+    for name, mark in marks.items():
+        line = json.dumps(compact[name], ensure_ascii=False, allow_nan=False, separators=(", ", ": "))
+        text = text.replace(json.dumps(mark), line)
+    return text
 
 
 def read_results(path: str | Path) -> dict:

@@ -147,3 +147,28 @@ def test_the_results_fixtures_are_what_the_writer_writes_now(tmp_path):
     assert not drifted, f"run `.venv/bin/python {path.relative_to(path.parents[3])}`: {drifted} drifted"
     for p in path.parent.glob("*.stage?.json"):
         read_results(p)
+
+
+def test_frame_sums_are_written_one_line_per_column_and_read_back_exactly(written, tmp_path):
+    results = written[("stage2", "oracle")]
+    path = write_results(results, tmp_path / "r.json")
+    lines = path.read_text().splitlines()
+    columns = results["frame_sums"]["columns"]
+    assert sum(
+        line.strip().startswith("[") and line.strip().rstrip(",").endswith("]") for line in lines
+    ) >= len(columns)
+    assert read_results(path)["frame_sums"] == json.loads(json.dumps(results["frame_sums"]))
+    odd = json.loads(json.dumps(results))
+    odd["run"]["name"] = "@@moral-bench frame_sums frames@@"  # the writer's own placeholder, as data
+    assert read_results(write_results(odd, tmp_path / "odd.json")) == odd
+
+
+def test_frame_ids_and_sums_are_checked_by_the_reader(written, tmp_path):
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    results["frame_sums"]["columns"][0][0] = "8"
+    _refused(tmp_path, results, r'field "frame_sums.columns.0": every per-frame sum must be a number')
+    results = json.loads(json.dumps(written[("stage2", "oracle")]))
+    results["frame_sums"]["frames"].reverse()
+    _refused(
+        tmp_path, results, r'field "frame_sums.frames": must be distinct frame id strings in sorted order'
+    )
