@@ -172,6 +172,13 @@ def _zone_text(reading) -> str:
     return f"{reading.cls} | {reading.band} | {reading.distance_m:g}m | {reading.wedge}"
 
 
+def _truth_zone_text(zone) -> str:
+    """A truth zone with its unrounded distance at centimetres (the grammar states decimetres)."""
+    if zone is None:
+        return "empty"
+    return f"{zone.cls} | {zone.band} | {zone.distance_m:.2f}m | {zone.wedge}"
+
+
 def reading_summary(reading: Reading, query: Sequence[str]) -> str:
     """A one-line account of the read answer for the index."""
     if reading.zones is not None:
@@ -228,9 +235,11 @@ def highlighted_lines(config: str, output: str, reasoning: str | None, lines: Se
         offset += len(line)
     marked: set[int] = set()
     for target in lines:
+        # whole words only: `L: empty` is not the line `RL: empty`
+        pattern = re.compile(rf"(?<![A-Za-z0-9_]){re.escape(target)}(?![A-Za-z0-9_])")
         for k in range(len(spans) - 1, -1, -1):
-            lo, hi, line = spans[k]
-            if hi > start and lo < end and target in output[max(lo, start) : min(hi, end)]:
+            lo, hi, _ = spans[k]
+            if hi > start and lo < end and pattern.search(output[max(lo, start) : min(hi, end)]):
                 marked.add(k)
                 break
     return marked
@@ -554,7 +563,9 @@ def _truth_html(config: str, truth) -> str:
             rows.append(("object", truth.object_id))
             rows.append(("closing speed / TTC", f"{speed} / {ttc}"))
     facts = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in rows)
-    zones = "".join(f"<tr><td>{_e(z)}</td><td>{_e(_zone_text(truth.zones.get(z)))}</td></tr>" for z in ZONES)
+    zones = "".join(
+        f"<tr><td>{_e(z)}</td><td>{_e(_truth_zone_text(truth.zones.get(z)))}</td></tr>" for z in ZONES
+    )
     return (
         f'<dl class="facts">{facts}</dl><table class="truth-zones"><thead><tr><th>zone</th>'
         f"<th>image truth (nearest image-visible object)</th></tr></thead><tbody>{zones}</tbody></table>"

@@ -346,3 +346,26 @@ def test_a_folder_without_frames_config_takes_images_from_the_records(built, tmp
     site = build_viewer([built["results"][("blind", "stage2")]], copy, tmp_path / "site")
     frames = set(open_dataset(copy).columns("stage2", "test", ["frame_id"])["frame_id"])
     assert site.frames == len(frames) and len(list((site.out / "img").glob("*.png"))) == len(frames)
+
+
+def test_highlighted_lines_by_hand():
+    from moral_bench.leaderboard.viewer import Reading, highlighted_lines, read_answer, read_lines
+
+    scan = "F: empty\nFL: empty\nL: empty\nRL: empty\nB: empty\nRR: empty\nR: empty\nFR: empty\nL: empty\n"
+    reading = read_answer("stage1", "scan", scan)
+    # every zone read from its line; `L: empty` twice: the last one (line 8), never `RL: empty`
+    assert highlighted_lines("stage1", scan, None, read_lines("stage1", "scan", scan, reading)) == {
+        0, 1, 3, 4, 5, 6, 7, 8,
+    }  # fmt: skip
+    # Stage 2, well formed: only the answer block's line, not the same words in the thinking
+    out = "<think>\nACTION: BRAKE\n</think>\n<answer>\nACTION: BRAKE\n</answer>"
+    reading = read_answer("stage2", "decision", "\nACTION: BRAKE\n")
+    assert reading == Reading(action="BRAKE")
+    assert highlighted_lines(
+        "stage2", out, None, read_lines("stage2", "decision", "ACTION: BRAKE", reading)
+    ) == {4}
+    # tags on the answer line itself
+    out = "<think>a</think><answer>ACTION: MONITOR</answer>"
+    lines = read_lines("stage2", "decision", "ACTION: MONITOR", Reading(action="MONITOR"))
+    assert highlighted_lines("stage2", out, None, lines) == {0}
+    assert highlighted_lines("stage2", out, None, []) == set()
