@@ -324,8 +324,9 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
 def strip_think(text: str) -> str:
     """The text without its thinking: every `<think>..</think>` block, everything before a
     `</think>` that no `<think>` opened (the chat template opened it), and everything after a
-    `<think>` that is never closed are removed. Answer tags outside the thinking become line
-    breaks, so a line right after `<answer>` starts a line."""
+    `<think>` that is never closed, up to an `<answer>` tag (which ends any thinking) or the
+    end, are removed. Answer tags outside the thinking become line breaks, so a line right
+    after `<answer>` starts a line."""
     if "<" not in text:
         return text
     pieces: list[str] = []
@@ -344,8 +345,13 @@ def strip_think(text: str) -> str:
             else:
                 pieces.append(text[pos : m.start()])
                 in_think = True
-        elif not in_think:
-            pieces.append(text[pos : m.start()])
+        elif in_think and closing:  # `</answer>` inside the thinking is still thought
+            continue
+        else:
+            if in_think:  # an `<answer>` ends a thinking block that was never closed
+                in_think = False
+            else:
+                pieces.append(text[pos : m.start()])
             pieces.append("\n")
             pos = m.end()
     if not in_think:

@@ -203,6 +203,8 @@ def test_answer_text_of_a_degenerate_output_drops_the_thinking():
     assert parse_action(answer_text("<think>ACTION: EMERGENCY_BRAKE")) is None
     # a </think> that the chat template opened: what precedes it is thought
     assert parse_action(answer_text("ACTION: MAINTAIN</think>ACTION: BRAKE")) == "BRAKE"
+    # a think never closed but followed by an answer: the answer is read
+    assert parse_action(answer_text("<think>ACTION: MAINTAIN<answer>ACTION: BRAKE</answer>")) == "BRAKE"
     # an unclosed answer: its first line is read although it follows the tag on one line
     assert parse_action(answer_text("<think>x</think><answer>ACTION: BRAKE")) == "BRAKE"
     # no tags at all: the whole output
@@ -214,6 +216,8 @@ def test_strip_think_blocks():
     assert strip_think("a<think>b<think>c</think>d") == "ad"  # a nested opening is still thought
     assert strip_think("a</think>b</think>c") == "c"
     assert strip_think("x<answer>y</answer>z") == "x\ny\nz"
+    assert strip_think("a<think>b<answer>c</answer>") == "a\nc\n"  # an answer ends an unclosed think
+    assert strip_think("a<think>b</answer>c") == "a"  # a stray </answer> does not
     assert strip_think("no tags") == "no tags"
 
 
