@@ -248,3 +248,16 @@ def test_what_compare_writes_validates_and_a_broken_comparison_is_not_written(ru
     with pytest.raises(ValueError, match='field "metrics.action_accuracy.p_value"'):
         write_comparison(out, tmp_path / "bad.json")
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_a_results_file_alone_reproduces_its_intervals(runs):
+    from moral_bench.metrics.bootstrap import percentile_interval, replicate_values
+
+    results = read_results(runs[("stage2", "blind")])
+    sums = FrameSums.from_json(results["frame_sums"])
+    samples = results["provenance"]["bootstrap_samples"]
+    seed = results["provenance"]["bootstrap_seed"]
+    for name, interval in results["intervals"].items():
+        values = replicate_values(sums.columns, [sums.where[("metrics", name)]], samples=samples, seed=seed)
+        again = percentile_interval(values[:, 0])
+        assert (list(again) if again is not None else None) == interval, name
