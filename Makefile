@@ -5,12 +5,12 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint chromium clean
+.PHONY: install demo test test-fast lint chromium clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip setuptools wheel
-	$(BIN)/python -m pip install -q -e '.[dev,train,judge]'
+	$(BIN)/python -m pip install -q -e '.[dev,train,judge,ray]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -32,6 +32,10 @@ lint: install
 
 test: install chromium lint
 	$(BIN)/python -m pytest -q
+
+# The inner loop: everything but the tests marked slow (tiny model, training, packaging, demo, Ray).
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow"
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info demo-out
