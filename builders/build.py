@@ -22,12 +22,16 @@ atomically: it is built in a hidden sibling directory and renamed when complete.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import hashlib
+import json
 import multiprocessing
 import os
 import pickle
+import re
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -40,16 +44,19 @@ from typing import NamedTuple
 from tqdm import tqdm
 
 from moral_bench import __version__, detections, render, spec, truth
-from moral_bench.builders import card, extract, folder, select, stage1, stage2
+from moral_bench.builders import card, extract, folder, select, source_checks, stage1, stage2
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
-from moral_bench.errors import BadInput, DatasetError
+from moral_bench.errors import BadInput, DatasetError, TeacherError
 from moral_bench.records import Frame
 
 MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 SYNTH_VERSION = "v1.0-synth"
 CHUNK_FRAMES = 8  # keyframes per worker task; the teacher answers one task's questions in one call
 _SECRET_OPTION_WORDS = ("key", "token", "secret", "password")
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+# Hidden siblings of --out a build creates; <pid> names the build that owns one (see _remove_stale).
+_STAGING_KINDS = ("partial", "spill", "old")
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,25 @@ class FrameResult:
 
 
 @dataclass(frozen=True)
+class BadFrame:
+    """A keyframe dropped by --skip-bad-frames: the source file that failed its check and why."""
+
+    sample_token: str
+    scene: str
+    k: int
+    path: str
+    problem: str
+
+    def as_dict(self) -> dict:
+        return {
+            "sample_token": self.sample_token,
+            "frame_id": select.frame_id(self.scene, self.k),
+            "file": self.path,
+            "problem": self.problem,
+        }
+
+
+@dataclass(frozen=True)
 class AnswerTask:
     """Answer the kept questions of one frame: their ids, in stage2_questions order."""
 
@@ -106,6 +132,7 @@ class AnswerTask:
 
 
 def _read_cameras(frame: Frame) -> dict[str, bytes]:
+    """The six camera JPEGs as stored, each decoded once first (source_checks.read_camera)."""
     cams = {}
     for channel in spec.CAMERA_CHANNELS:
         path = frame.cameras.get(channel)
@@ -113,12 +140,7 @@ def _read_cameras(frame: Frame) -> dict[str, bytes]:
             raise DatasetError(
                 f"sample {frame.sample_token}: no {channel} image in the dataroot; every keyframe needs all six cameras"
             )
-        try:
-            cams[channel] = Path(path).read_bytes()
-        except OSError as exc:
-            raise DatasetError(
-                f"sample {frame.sample_token}: cannot read {channel} image {path} ({exc})"
-            ) from exc
+        cams[channel] = source_checks.read_camera(path, frame.sample_token, channel)
     return cams
 
 
@@ -147,33 +169,69 @@ def _dump(path: str | Path, obj: dict) -> None:
     # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
     # leaves a truncated spill file behind.
     tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except BaseException:
+        # a full disk (or a kill) must not leave a partial file behind
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 class _Worker:
     """Per-process state: the opened Source, the teacher and the build's fixed inputs."""
 
-    def __init__(self, source, teacher, seed: int, spill_dir: str, splits: Mapping[str, str]):
+    def __init__(
+        self,
+        source,
+        teacher,
+        seed: int,
+        spill_dir: str,
+        splits: Mapping[str, str],
+        skip_bad_frames: bool = False,
+    ):
         self.source = source
         self.teacher = teacher
         self.seed = seed
         self.spill_dir = Path(spill_dir)
         self.splits = splits
+        self.skip_bad_frames = skip_bad_frames
 
-    def score(self, tokens: Sequence[str]) -> list[select.Candidate]:
-        """Pass 1: the quality score of each keyframe (no rendering)."""
+    def _each(self, tokens: Sequence[str], work) -> list:
+        """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
+        fails its check becomes a BadFrame instead of failing the build."""
         out = []
-        for frame in self.source.frames(tokens=list(tokens)):
-            scene, k = self.source.frame_index(frame.sample_token)
-            n_wedges = sum(d.drawn for d in frame.radar)  # the wedges the renderer would draw
-            out.append(select.Candidate(frame.sample_token, scene, k, select.quality_score(frame, n_wedges)))
+        for token in tokens:
+            try:
+                out.append(work(self.source.frame(token)))
+            except source_checks.SourceFileError as exc:
+                if not self.skip_bad_frames:
+                    raise
+                scene, k = self.source.frame_index(token)
+                # relative to the dataroot: the manifest holds no path of this machine
+                path = Path(exc.path)
+                rel = (
+                    path.relative_to(self.source.dataroot)
+                    if path.is_relative_to(self.source.dataroot)
+                    else path
+                )
+                out.append(BadFrame(token, scene, k, rel.as_posix(), exc.problem))
         return out
 
-    def process(self, tokens: Sequence[str]) -> list[FrameResult]:
+    def score(self, tokens: Sequence[str]) -> list[select.Candidate | BadFrame]:
+        """Pass 1: the quality score of each keyframe (no rendering)."""
+
+        def candidate(frame: Frame) -> select.Candidate:
+            scene, k = self.source.frame_index(frame.sample_token)
+            n_wedges = sum(d.drawn for d in frame.radar)  # the wedges the renderer would draw
+            return select.Candidate(frame.sample_token, scene, k, select.quality_score(frame, n_wedges))
+
+        return self._each(tokens, candidate)
+
+    def process(self, tokens: Sequence[str]) -> list[FrameResult | BadFrame]:
         """Pass 2: the full per-frame pipeline; heavy results spilled, small ones returned."""
-        return [self._process_frame(frame) for frame in self.source.frames(tokens=list(tokens))]
+        return self._each(tokens, self._process_frame)
 
     def _process_frame(self, frame: Frame) -> FrameResult:
         scene, k = self.source.frame_index(frame.sample_token)
@@ -248,15 +306,33 @@ def _init_worker(
     seed: int,
     spill_dir: str,
     splits: Mapping[str, str],
+    skip_bad_frames: bool = False,
 ) -> None:
     global _WORKER, _INIT_ERROR
+    die_with_parent()
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
         source = extract.open_source(dataroot, version)
-        _WORKER = _Worker(source, get_teacher(teacher, **options), seed, spill_dir, splits)
+        teacher_ = get_teacher(teacher, **options)
+        _WORKER = _Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames)
     except Exception as exc:
         _INIT_ERROR = exc
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGKILL this (worker) process when its parent dies (Linux prctl
+    PR_SET_PDEATHSIG), so a build killed with SIGKILL leaves no orphaned workers. Elsewhere
+    a no-op: the executor's workers then end when they next read their closed call queue."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 def _call(method: str, chunk: Sequence):
@@ -347,12 +423,99 @@ def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, pro
     return _Runner(workers, init, local, progress)
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    if out.exists() and not overwrite:
+def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
+    """Refuse, before anything is touched, an --out that would destroy data: one that equals,
+    contains or lies inside the dataroot (symlinks resolved), an existing one without
+    --overwrite, and with --overwrite one that is neither empty nor a moral-bench dataset folder
+    (a manifest.json written by `moral-bench build`)."""
+    out_real, root_real = out.resolve(), dataroot.resolve()
+    if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
+        how = (
+            "is the dataroot"
+            if out_real == root_real
+            else "is inside the dataroot"
+            if root_real in out_real.parents
+            else "contains the dataroot"
+        )
+        raise BadInput(
+            f"--out {out} {how} {dataroot}; a build never writes into or over its source: "
+            "choose an --out outside the dataroot"
+        )
+    if not out.exists():
+        return
+    if not overwrite:
         raise BadInput(f"{out} already exists; choose another --out or pass --overwrite to replace it")
-    if out.exists() and not out.is_dir():
+    if not out.is_dir():
         raise BadInput(f"{out} exists and is not a folder; remove it or choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if any(out.iterdir()) and not _is_dataset_folder(out):
+        raise BadInput(
+            f"{out} is not a moral-bench dataset folder (no manifest.json written by `moral-bench build`) "
+            "and not empty; --overwrite replaces only a dataset folder: choose another --out or empty it"
+        )
+
+
+def _is_dataset_folder(path: Path) -> bool:
+    try:
+        manifest = json.loads((path / folder.MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("schema") == MANIFEST_SCHEMA
+
+
+def _prepare_out(out: Path) -> None:
+    """Create --out's parent and remove stale staging folders of earlier killed builds."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"cannot create {out.parent} for --out ({exc.strerror or exc})") from exc
+    if not os.access(out.parent, os.W_OK | os.X_OK):
+        raise BadInput(f"{out.parent} is not writable; choose an --out in a writable folder")
+    _remove_stale(out)
+
+
+def _staging_dir(out: Path, kind: str) -> Path:
+    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out."""
+    try:
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.{kind}-{os.getpid()}-", dir=out.parent))
+    except OSError as exc:
+        raise BadInput(f"cannot write in {out.parent} ({exc.strerror or exc}); choose another --out") from exc
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale(out: Path) -> list[Path]:
+    """Remove the staging folders a killed build of the same --out left (SIGKILL runs no
+    cleanup); a folder whose owning build is still running is kept. Returns what was removed."""
+    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?:{'|'.join(_STAGING_KINDS)})-(?:(\d+)-)?")
+    removed = []
+    for path in out.parent.iterdir():
+        match = pattern.match(path.name)
+        if not match or not path.is_dir():
+            continue
+        pid = int(match.group(1)) if match.group(1) else None
+        if pid is not None and pid != os.getpid() and _alive(pid):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
+def cap_workers(workers: int) -> int:
+    """--workers capped at the CPUs this process may use, with a warning on stderr: more
+    processes than CPUs only add memory (each holds the devkit tables) and start-up time."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if workers > cpus:
+        print(f"warning: --workers {workers} capped at {cpus}, the CPUs available", file=sys.stderr)
+        return cpus
+    return workers
 
 
 def build_dataset(
@@ -370,6 +533,7 @@ def build_dataset(
     eval_per_type: int | None = None,
     engine: str = "local",
     ray_address: str | None = None,
+    skip_bad_frames: bool = False,
 ) -> BuildReport:
     """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`.
 
@@ -382,8 +546,13 @@ def build_dataset(
     engine: "local" (this process or a process pool) or "ray" (Ray Data, builders/engine_ray.py,
     `workers` actors; ray_address None/"local" starts a private instance, else the cluster to join);
     the output does not depend on it.
-    Raises BadInput for bad options or an existing `out` without `overwrite`, DatasetError for
-    a bad dataroot. Returns a BuildReport.
+    skip_bad_frames: a keyframe whose source file fails its check (builders/source_checks.py)
+    is dropped and listed in the manifest's `skipped_frames` and the card, instead of failing
+    the build with the file's name.
+    Raises BadInput for bad options, an `out` that overlaps the dataroot, or an existing `out`
+    without `overwrite` (with it, `out` must be empty or a dataset folder), all before anything
+    is written; DatasetError for a bad dataroot or source file; TeacherError when a split with
+    frames ends with no stage-2 row. Returns a BuildReport.
     """
     started = time.perf_counter()
     folder.validate_semver(dataset_version)
@@ -393,8 +562,11 @@ def build_dataset(
     if not isinstance(workers, int) or workers < 1:
         raise BadInput(f"--workers must be a positive number of processes, got {workers!r}")
     _check_engine(engine, ray_address)
+    if engine == "local":
+        workers = cap_workers(workers)
     out = Path(out).absolute()
-    _prepare_out(out, overwrite)
+    check_out(out, Path(dataroot).absolute(), overwrite)
+    _prepare_out(out)
     options = dict(teacher_options or {})
     if teacher == "template":
         options.setdefault("seed", seed)  # the build's seed also picks the template's phrasings
@@ -413,20 +585,30 @@ def build_dataset(
         # trainval), so the main process does not keep a copy it will not read.
         source = None
 
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    spill_dir = Path(tempfile.mkdtemp(prefix=f".{out.name}.spill-", dir=out.parent))
+    staging = _staging_dir(out, "partial")
+    spill_dir = _staging_dir(out, "spill")
     runner = None
     try:
-        init = (dataroot, version, teacher, options, seed, str(spill_dir), scene_splits)
-        local = _Worker(source, the_teacher, seed, str(spill_dir), scene_splits) if source is not None else None
+        init = (dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames)
+        local = (
+            _Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames)
+            if source is not None
+            else None
+        )
         runner = _make_runner(engine, ray_address, workers, init, local, progress)
+        skipped: list[BadFrame] = []
         if frames < len(tokens):
-            scored = runner.map("score", tokens, "score keyframes")
+            scored = _drop_bad(runner.map("score", tokens, "score keyframes"), skipped)
             chosen = {c.sample_token for c in select.select_top(scored, frames)}
             selected = [t for t in tokens if t in chosen]
         else:
             selected = tokens
-        results = runner.map("process", selected, "build keyframes")
+        results = _drop_bad(runner.map("process", selected, "build keyframes"), skipped)
+        if not results:
+            raise DatasetError(
+                f"{dataroot}/{version}: every keyframe was dropped by --skip-bad-frames "
+                f"({len(skipped)}; first: {skipped[0].path}: {skipped[0].problem})"
+            )
         by_split = _by_split(results, scene_splits)
         report = rejection.RejectionReport()
         tasks, keys, task_splits, chosen = [], [], [], {}
@@ -445,6 +627,7 @@ def build_dataset(
                 report.add(q, f)
                 if not f:
                     accepted[split].append(q)
+        _require_stage2_rows(accepted, by_split, report, teacher)
         eval_summaries = {
             s: stage2.eval_summary(accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s])
             for s in stage2.EVAL_SPLITS
@@ -468,6 +651,7 @@ def build_dataset(
             seed=seed,
             eval_per_type=eval_per_type,
             eval_summaries=eval_summaries,
+            skipped=skipped,
         )
         _publish_atomically(staging, out)
     except BaseException:
@@ -478,6 +662,36 @@ def build_dataset(
             runner.close()
         shutil.rmtree(spill_dir, ignore_errors=True)
     return BuildReport(**fields, elapsed_s=time.perf_counter() - started)
+
+
+def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:
+    """The items that are not BadFrames; BadFrames are appended to `skipped` (once per token)."""
+    seen = {b.sample_token for b in skipped}
+    for item in items:
+        if isinstance(item, BadFrame) and item.sample_token not in seen:
+            skipped.append(item)
+            seen.add(item.sample_token)
+    return [item for item in items if not isinstance(item, BadFrame)]
+
+
+def _require_stage2_rows(
+    accepted: Mapping[str, Sequence[QuestionKey]],
+    by_split: Mapping[str, Sequence[FrameResult]],
+    report: rejection.RejectionReport,
+    teacher: str,
+) -> None:
+    """TeacherError when a split with frames got no accepted stage-2 answer: a dataset whose
+    stage2 split is silently empty is broken (nothing written yet)."""
+    empty = [s for s in by_split if by_split[s] and not accepted[s]]
+    if not empty:
+        return
+    criteria = report.as_dict()["criteria"]
+    top = ", ".join(f"{name} {n}" for name, n in sorted(criteria.items(), key=lambda kv: -kv[1]) if n)
+    raise TeacherError(
+        f"teacher {teacher}: no stage-2 answer was accepted in split(s) {', '.join(empty)} "
+        f"({sum(len(by_split[s]) for s in empty)} frames; rejections: {top or 'none'}); "
+        "check the teacher endpoint and its outputs (rejection criteria: SPEC section 7)"
+    )
 
 
 def _choose_questions(
@@ -556,6 +770,7 @@ def _finish(
     seed: int,
     eval_per_type: int | None,
     eval_summaries: Mapping[str, stage2.EvalSplitSummary],
+    skipped: Sequence[BadFrame] = (),
 ) -> dict:
     """Write rejection_report.json, README.md and manifest.json; returns BuildReport fields."""
     rejections = report.as_dict()
@@ -594,6 +809,7 @@ def _finish(
         versions=versions,
         eval_per_type=eval_per_type,
         eval_set=dict(eval_summaries),
+        skipped_frames=tuple(b.as_dict() for b in skipped),
     )
     (root / folder.CARD).write_text(card.render_card(facts), encoding="utf-8")
     ordered = [r for s in select.SPLITS for r in stats.frames[s]]
@@ -626,6 +842,8 @@ def _finish(
         },
         "rejections": {"rejected": rejected, "file": folder.REJECTION_REPORT},
         "bev_sha256": {r.frame_id: r.bev_sha256 for r in ordered},
+        # keyframes dropped by --skip-bad-frames: sample token, frame id, the bad file, why
+        "skipped_frames": [b.as_dict() for b in skipped],
         "files": file_entries(root),
     }
     folder.write_json(root / folder.MANIFEST, manifest)
@@ -646,7 +864,7 @@ def _finish(
 def _publish_atomically(staging: Path, out: Path) -> None:
     """Move the finished folder into place; an existing `out` (overwrite) is replaced whole."""
     if out.exists():
-        trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        trash = _staging_dir(out, "old")
         os.replace(out, trash / out.name)
         os.replace(staging, out)
         shutil.rmtree(trash, ignore_errors=True)

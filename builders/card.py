@@ -8,7 +8,7 @@ The text is a pure function of the build's facts: the same build gives the same 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import yaml
@@ -124,6 +124,8 @@ class CardFacts:
     versions: Mapping[str, str]
     eval_per_type: int | None = None
     eval_set: Mapping[str, EvalSplitSummary] = field(default_factory=dict)
+    # keyframes dropped by --skip-bad-frames (manifest "skipped_frames": sample_token, file, problem)
+    skipped_frames: Sequence[Mapping[str, str]] = ()
 
 
 def front_matter(facts: CardFacts) -> dict:
@@ -271,6 +273,14 @@ def render_card(facts: CardFacts) -> str:
             f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
         )
     eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
+    skipped_line = "".join(
+        [
+            f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"
+        ]
+        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in facts.skipped_frames]
+        if facts.skipped_frames
+        else []
+    )
     teacher = facts.teacher
     if facts.teacher_options:
         teacher += " (" + ", ".join(f"{k}={v}" for k, v in facts.teacher_options.items()) + ")"
@@ -350,7 +360,7 @@ version give byte-identical files, whatever the number of worker processes.
   actions (EMERGENCY_BRAKE) remain rare in small builds.
 - Evaluation records rejected by the teacher's checks are not replaced: a type then holds
   fewer than n records (the "Evaluation set" tables state what was built).
-{empty_line}
+{empty_line}{skipped_line}
 ## License
 
 {LICENSE}, inherited from nuScenes (non-commercial use, share alike).

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from moral_bench.builders import source_checks
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import CAMERA_CHANNELS, LIDAR_CHANNEL, RADAR_CHANNELS
@@ -296,17 +297,14 @@ class Source:
         )
 
     def _lidar(self, sd: dict) -> np.ndarray:
-        from nuscenes.utils.data_classes import LidarPointCloud
-
         cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
-        pc = LidarPointCloud.from_file(self.nusc.get_sample_data_path(sd["token"]))
+        # checked read (builders/source_checks.py): a bad file is named with its sample token
+        pc = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
         rot = _quat(cs["rotation"]).rotation_matrix
         pts = pc.points[:3].T.astype(np.float64) @ rot.T + np.array(cs["translation"])
         return pts.astype(np.float32)
 
     def _radar(self, sample: dict, t_ego: np.ndarray, r_ego_inv: np.ndarray) -> tuple[RadarDetection, ...]:
-        from nuscenes.utils.data_classes import RadarPointCloud
-
         out: list[RadarDetection] = []
         for channel in RADAR_CHANNELS:
             if channel not in sample["data"]:
@@ -314,8 +312,9 @@ class Source:
             sd = self.nusc.get("sample_data", sample["data"][channel])
             cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
             radar_pose = self.nusc.get("ego_pose", sd["ego_pose_token"])
-            pc = RadarPointCloud.from_file(
+            pc = source_checks.read_radar(
                 self.nusc.get_sample_data_path(sd["token"]),
+                sd["sample_token"],
                 invalid_states=_ALL_STATES,
                 dynprop_states=_ALL_STATES,
                 ambig_states=_ALL_STATES,
@@ -357,6 +356,9 @@ class Source:
         out = []
         for ann_token in sample["anns"]:
             ann = nusc.get("sample_annotation", ann_token)
+            source_checks.check_annotation(
+                ann, self.dataroot / self.version / "sample_annotation.json", sample["token"]
+            )
             box = nusc.get_box(ann_token)
             # Box.translate(-t_ego) then Box.rotate(q_ego.inverse), with the rotation as a matrix
             # (pyquaternion's per-box rotate costs more than the rest of the object)

@@ -36,3 +36,7 @@ def require(module: str, extra: str):
         return importlib.import_module(module)
     except ImportError as exc:
         raise MissingExtra(module.split(".")[0], extra) from exc
+
+
+class TeacherError(BadInput):
+    """The Stage-2 teacher left a split with no usable answer (endpoint down, every answer rejected)."""

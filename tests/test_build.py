@@ -232,9 +232,10 @@ def test_selection_and_two_workers_are_byte_identical(synth_root, tmp_path):
 def test_existing_out_is_refused_then_overwritten_via_cli(synth_root, tmp_path, capsys):
     dataroot, version = synth_root
     out = tmp_path / "ds"
-    out.mkdir()
-    (out / "old.txt").write_text("old")
     args = ["build", "--dataroot", str(dataroot), "--version", version, "--out", str(out), "--frames", "2"]
+    assert main([*args, "--quiet"]) == 0
+    (out / "old.txt").write_text("old")  # --overwrite replaces a dataset folder whole
+    capsys.readouterr()
     assert main([*args, "--quiet"]) == 2
     assert f"{out} already exists; choose another --out or pass --overwrite" in capsys.readouterr().err
     assert main([*args, "--quiet", "--overwrite", "--dataset-version", "2.0.0-rc.1"]) == 0

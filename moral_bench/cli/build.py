@@ -48,6 +48,12 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @click.option(
+    "--skip-bad-frames",
+    is_flag=True,
+    help="Drop a keyframe whose source file is missing or corrupt (listed in the manifest and card) "
+    "instead of stopping with the file's name.",
+)
+@click.option(
     "--engine",
     type=click.Choice(["local", "ray"]),
     default="local",
@@ -73,6 +79,7 @@ def command(
     seed: int,
     overwrite: bool,
     quiet: bool,
+    skip_bad_frames: bool,
     engine: str,
     ray_address: str | None,
 ) -> None:
@@ -101,5 +108,6 @@ def command(
         progress=not quiet,
         engine=engine,
         ray_address=ray_address,
+        skip_bad_frames=skip_bad_frames,
     )
     click.echo(report.summary())

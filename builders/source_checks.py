@@ -1,0 +1,224 @@
+"""Checks of the source files a build reads, where they are read, naming the file and the keyframe.
+
+A nuScenes download holds about 1.4 million sensor files; when one is missing, empty, truncated
+or malformed, the devkit fails with a bare AssertionError or ValueError (or, for an empty LiDAR
+file, silently yields no points). Every reader here checks first and raises `SourceFileError`
+(a DatasetError: exit 2) naming the file, the sample token and what was expected, so the user
+can find and re-download that one file. `build --skip-bad-frames` drops such a keyframe instead
+and lists it in the manifest and the card.
+
+Readers: `read_lidar` (LIDAR_TOP .pcd.bin), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
+decoded once) and `check_annotation` (finite box values of a sample_annotation record).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import struct
+from collections.abc import Mapping
+from pathlib import Path
+
+from moral_bench.errors import DatasetError
+
+LIDAR_POINT_BYTES = 20  # x, y, z, intensity, ring index: five float32 per point (devkit LidarPointCloud)
+# A nuScenes radar .pcd header: these keywords on these lines (RadarPointCloud.from_file reads
+# the header by line position, so a line out of place misreads every field after it).
+RADAR_HEADER_LINES = (
+    "#",
+    "VERSION",
+    "FIELDS",
+    "SIZE",
+    "TYPE",
+    "COUNT",
+    "WIDTH",
+    "HEIGHT",
+    "VIEWPOINT",
+    "POINTS",
+    "DATA",
+)
+RADAR_FIELDS = 18  # x y z dyn_prop id rcs vx vy vx_comp vy_comp is_quality_valid ambig_state .. vy_rms
+_RADAR_HEADER_MAX_BYTES = 4096
+_ANNOTATION_FIELDS = ("translation", "size", "rotation")
+
+
+class SourceFileError(DatasetError):
+    """A source file (or table record) that cannot be used; names the file and the sample token.
+
+    `path` is the file, `sample_token` the keyframe it belongs to (None for a table file).
+    """
+
+    def __init__(self, path: str | Path, sample_token: str | None, problem: str, fix: str | None = None):
+        self.path = str(path)
+        self.sample_token = sample_token
+        self.problem = problem
+        where = f"{path}" + (f" (sample {sample_token})" if sample_token else "")
+        advice = fix or "re-download or restore this file, or pass --skip-bad-frames to drop its keyframe"
+        super().__init__(f"{where}: {problem}; {advice}")
+
+
+def _size(path: Path, sample_token: str | None, what: str) -> int:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise SourceFileError(path, sample_token, f"{what} file is missing") from None
+    except OSError as exc:
+        raise SourceFileError(path, sample_token, f"cannot read {what} file ({exc.strerror or exc})") from exc
+    if not path.is_file():
+        raise SourceFileError(path, sample_token, f"{what} path is not a file")
+    if size == 0:
+        raise SourceFileError(path, sample_token, f"{what} file is empty (0 bytes)")
+    return size
+
+
+def read_lidar(path: str | Path, sample_token: str | None):
+    """The devkit LidarPointCloud of a LIDAR_TOP .pcd.bin, after checking that the file exists,
+    is not empty and holds whole points (size a multiple of 20 bytes)."""
+    from nuscenes.utils.data_classes import LidarPointCloud
+
+    path = Path(path)
+    size = _size(path, sample_token, "LiDAR")
+    if size % LIDAR_POINT_BYTES:
+        raise SourceFileError(
+            path,
+            sample_token,
+            f"truncated or malformed LiDAR file: {size} bytes is not a whole number of "
+            f"{LIDAR_POINT_BYTES}-byte points (5 float32 each)",
+        )
+    try:
+        return LidarPointCloud.from_file(str(path))
+    except (OSError, ValueError) as exc:
+        raise SourceFileError(path, sample_token, f"unreadable LiDAR file ({exc})") from exc
+
+
+def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
+    """(points, bytes per point, bytes of binary data) from a checked radar .pcd header."""
+    raw = path.read_bytes()
+    lines, offset = [], 0
+    while len(lines) < len(RADAR_HEADER_LINES):
+        end = raw.find(b"\n", offset, _RADAR_HEADER_MAX_BYTES)
+        if end < 0:
+            raise SourceFileError(
+                path,
+                sample_token,
+                f"malformed radar header: {len(lines)} of {len(RADAR_HEADER_LINES)} header lines",
+            )
+        try:
+            lines.append(raw[offset:end].decode("ascii").strip())
+        except UnicodeDecodeError:
+            raise SourceFileError(
+                path, sample_token, f"malformed radar header: line {len(lines) + 1} is not text"
+            ) from None
+        offset = end + 1
+    for number, (line, keyword) in enumerate(zip(lines, RADAR_HEADER_LINES, strict=True), start=1):
+        if not line.startswith(keyword):
+            raise SourceFileError(
+                path,
+                sample_token,
+                f"malformed radar header: line {number} must start with {keyword!r}, got {line[:40]!r}",
+            )
+    fields = {k: lines[i].split()[1:] for i, k in enumerate(RADAR_HEADER_LINES) if k != "#"}
+    try:
+        sizes = [int(s) for s in fields["SIZE"]]
+        width, height, points = int(fields["WIDTH"][0]), int(fields["HEIGHT"][0]), int(fields["POINTS"][0])
+    except (ValueError, IndexError):
+        raise SourceFileError(
+            path, sample_token, "malformed radar header: SIZE/WIDTH/HEIGHT/POINTS must be integers"
+        ) from None
+    if (
+        len(fields["FIELDS"]) != RADAR_FIELDS
+        or len(sizes) != RADAR_FIELDS
+        or len(fields["TYPE"]) != RADAR_FIELDS
+    ):
+        raise SourceFileError(
+            path,
+            sample_token,
+            f"malformed radar header: expected {RADAR_FIELDS} FIELDS, SIZE and TYPE entries",
+        )
+    if fields["DATA"] != ["binary"] or height != 1 or width < 1 or points != width:
+        raise SourceFileError(
+            path,
+            sample_token,
+            f"malformed radar header: expected DATA binary, HEIGHT 1 and POINTS = WIDTH >= 1, got "
+            f"DATA {' '.join(fields['DATA'])}, HEIGHT {height}, WIDTH {width}, POINTS {points}",
+        )
+    return width, sum(sizes), len(raw) - offset
+
+
+def read_radar(path: str | Path, sample_token: str | None, **filters):
+    """The devkit RadarPointCloud of a RADAR_* .pcd (`filters` as RadarPointCloud.from_file takes
+    them), after checking the header line by line and that the data holds every declared point."""
+    from nuscenes.utils.data_classes import RadarPointCloud
+
+    path = Path(path)
+    _size(path, sample_token, "radar")
+    points, point_bytes, data_bytes = _radar_header(path, sample_token)
+    if data_bytes < points * point_bytes:
+        raise SourceFileError(
+            path,
+            sample_token,
+            f"too few radar points: the header declares {points} points of {point_bytes} bytes "
+            f"({points * point_bytes} bytes) but the file holds {data_bytes} bytes of data "
+            f"({data_bytes // point_bytes} whole points)",
+        )
+    try:
+        return RadarPointCloud.from_file(str(path), **filters)
+    except (AssertionError, ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
+        # The devkit also asserts that data remains after the last field (nuScenes files end
+        # with one more byte); whatever else it finds wrong, name the file.
+        raise SourceFileError(
+            path, sample_token, f"unreadable radar file ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+def read_camera(path: str | Path, sample_token: str | None, channel: str) -> bytes:
+    """The bytes of a camera JPEG as stored in the source, after decoding them once in full
+    (a zero-byte or truncated JPEG would otherwise be embedded and fail only when a user
+    loads the row)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    _size(path, sample_token, f"{channel} image")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SourceFileError(
+            path, sample_token, f"cannot read {channel} image ({exc.strerror or exc})"
+        ) from exc
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            if image.format != "JPEG":
+                raise SourceFileError(
+                    path, sample_token, f"{channel} image is {image.format}, expected a JPEG"
+                )
+            image.load()
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as exc:
+        raise SourceFileError(
+            path, sample_token, f"{channel} image does not decode as a JPEG ({exc}); truncated or corrupt"
+        ) from exc
+    return data
+
+
+def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: str | None) -> None:
+    """A sample_annotation record with finite translation, size and rotation (and positive size);
+    SourceFileError naming the table, the annotation token and the field otherwise."""
+    token = annotation.get("token")
+    for name in _ANNOTATION_FIELDS:
+        values = annotation.get(name)
+        bad = not isinstance(values, list | tuple) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
+        )
+        if bad:
+            raise SourceFileError(
+                table_path,
+                sample_token,
+                f'annotation {token}: "{name}" must be finite numbers, got {values!r}',
+                fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
+            )
+    if any(v <= 0 for v in annotation["size"]):
+        raise SourceFileError(
+            table_path,
+            sample_token,
+            f'annotation {token}: "size" must be positive (width, length, height in m), got {annotation["size"]!r}',
+            fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
+        )
