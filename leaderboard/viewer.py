@@ -376,6 +376,57 @@ def enforced_scores(run: Run, views: dict[str, RecordView]) -> dict[str, tuple[i
     return out
 
 
+# --- object and wedge geometry (from the source dataroot) ------------------------------------------
+
+
+def frame_geometry(frame) -> dict:
+    """The overlay's geometry of one Frame (moral_bench.records): every visible object's
+    footprint (ego frame, m) with its object_id (`Frame.visible_objects` order, as the 15-field
+    detections) and whether the image shows it (truth.image_visibility), and every drawn wedge
+    (pixel vertices, label) with the objects it is attributed to (truth.associated_wedge)."""
+    from moral_bench.detections import object_id
+    from moral_bench.render import drawn_wedges
+    from moral_bench.truth import associated_wedge, image_visibility
+
+    wedges = drawn_wedges(frame)
+    shown = image_visibility(frame, wedges)
+    attributed: dict[int, list[str]] = {}
+    objects = []
+    for k, (obj, image_visible) in enumerate(zip(frame.visible_objects, shown, strict=True)):
+        wedge = associated_wedge(obj, wedges)
+        if wedge is not None:
+            attributed.setdefault(wedge.index, []).append(object_id(k))
+        objects.append(
+            {
+                "object_id": object_id(k),
+                "class": obj.cls,
+                "footprint": [[float(x), float(y)] for x, y in obj.footprint],
+                "image_visible": bool(image_visible),
+            }
+        )
+    return {
+        "objects": objects,
+        "wedges": [
+            {
+                "vertices_px": [list(v) for v in w.vertices_px],
+                "label": w.label,
+                "objects": attributed.get(w.index, []),
+            }
+            for w in wedges
+        ],
+    }
+
+
+def load_geometry(dataroot: str | Path, version: str, tokens: dict[str, str]) -> dict[str, dict]:
+    """frame_id -> frame_geometry for the frames whose sample tokens are given (frame_id -> token),
+    re-extracted from the nuScenes-format dataroot the dataset was built from."""
+    from moral_bench.builders.extract import open_source
+
+    source = open_source(dataroot, version)
+    frame_of = {token: frame_id for frame_id, token in tokens.items()}
+    return {frame_of[f.sample_token]: frame_geometry(f) for f in source.frames(frame_of)}
+
+
 # --- HTML pieces -----------------------------------------------------------------------------
 
 
@@ -498,11 +549,65 @@ def _arc(distance_m: float, zone: str, colour: str, width: float, dash: str | No
     )
 
 
-def overlay_svg(truth_zones: dict, query: Sequence[str], predicted: Sequence[tuple[str, dict]]) -> str:
+def _pixel(x: float, y: float) -> tuple[float, float]:
+    r = RENDERER_V1
+    return r.centre_px - y * r.px_per_m, r.centre_px - x * r.px_per_m
+
+
+def _geometry_svg(geometry: dict) -> list[str]:
+    parts = []
+    colours = dict(RENDERER_V1.wedge_rgb)
+    centres = {}
+    for obj in geometry.get("objects", []):
+        points = [_pixel(x, y) for x, y in obj["footprint"]]
+        centres[obj["object_id"]] = (
+            sum(u for u, _ in points) / len(points),
+            sum(v for _, v in points) / len(points),
+        )
+        shown = obj["image_visible"]
+        dash = "" if shown else ' stroke-dasharray="4 3"'
+        kind = "image-visible" if shown else "hidden (visible, not in the image)"
+        parts.append(
+            f'<polygon class="footprint" data-object="{_e(obj["object_id"])}" data-image-visible="{str(shown).lower()}" '
+            f'points="{" ".join(f"{u:.1f},{v:.1f}" for u, v in points)}" fill="none" '
+            f'stroke="{"#ffffff" if shown else "#ff9f1c"}" stroke-width="1.6"{dash}>'
+            f"<title>{_e(obj['object_id'])} {_e(obj['class'])}: {kind}</title></polygon>"
+        )
+    for wedge in geometry.get("wedges", []):
+        rgb = colours.get(wedge["label"], (255, 255, 255))
+        points = " ".join(f"{u},{v}" for u, v in wedge["vertices_px"])
+        names = ", ".join(wedge["objects"]) or "no object"
+        parts.append(
+            f'<polygon class="wedge" data-objects="{_e(" ".join(wedge["objects"]))}" points="{points}" fill="none" '
+            f'stroke="rgb{tuple(rgb)}" stroke-width="2"><title>{_e(wedge["label"])} wedge, attributed to '
+            f"{_e(names)}</title></polygon>"
+        )
+        cu = sum(v[0] for v in wedge["vertices_px"]) / 3
+        cv = sum(v[1] for v in wedge["vertices_px"]) / 3
+        for name in wedge["objects"]:
+            if name in centres:
+                u, v = centres[name]
+                parts.append(
+                    f'<line class="attribution" x1="{cu:.1f}" y1="{cv:.1f}" x2="{u:.1f}" y2="{v:.1f}" '
+                    f'stroke="rgb{tuple(rgb)}" stroke-width="1" stroke-dasharray="2 2"/>'
+                )
+    return parts
+
+
+def overlay_svg(
+    truth_zones: dict,
+    query: Sequence[str],
+    predicted: Sequence[tuple[str, dict]],
+    geometry: dict | None = None,
+) -> str:
     """The truth overlay: zone sectors and labels, the truth nearest object per zone as a solid arc
-    at its distance (with its label), and each run's read zone lines as dashed arcs."""
+    at its distance (with its label), each run's read zone lines as dashed arcs and, where the
+    geometry is known (`frame_geometry`), every visible object's footprint (white: image-visible,
+    dashed orange: hidden) and every drawn wedge outlined, joined to the objects it is attributed to."""
     r = RENDERER_V1
     parts = [f'<svg viewBox="0 0 {r.size_px} {r.size_px}" class="overlay" aria-label="truth overlay">']
+    if geometry:
+        parts += _geometry_svg(geometry)
     edge = r.ring_radii_m[-1]
     for zone in ZONES:
         lo, _ = _zone_span(zone)
@@ -663,6 +768,7 @@ def record_page(
     images: dict[str, str],
     nav: tuple[str | None, str | None],
     enforced: Sequence[tuple | None] = (),
+    geometry: dict | None = None,
 ) -> str:
     """One record's page (pure): media with the overlay, inputs, truth, and each run side by side
     (`enforced[k]`: run k's judge score after the mechanical guardrails, see `enforced_scores`)."""
@@ -674,13 +780,19 @@ def record_page(
         for run, view in zip(runs, views, strict=True)
         if view and view.reading.zones
     ]
-    overlay = overlay_svg(truth.zones, query, predicted)
+    overlay = overlay_svg(truth.zones, query, predicted, geometry)
     legend = f'<div class="legend">overlay: <span style="background:{_TRUTH_COLOUR}"></span>truth nearest object per zone'
     for k, (name, _) in enumerate(predicted):
         legend += (
             f'<span style="background:{_RUN_COLOURS[k % len(_RUN_COLOURS)]}"></span>{_e(name)} read (dashed)'
         )
-    legend += "; dashed white lines: zone sectors</div>"
+    legend += "; dashed white lines: zone sectors"
+    if geometry:
+        legend += (
+            "; footprints of the visible objects (white: image-visible, dashed orange: hidden), drawn wedges "
+            "outlined and joined to the objects they are attributed to"
+        )
+    legend += "</div>"
     bev = (
         '<div class="bev"><input type="checkbox" id="overlay"> <label class="toggle" for="overlay">'
         "truth overlay</label>"
@@ -981,12 +1093,16 @@ def build_viewer(
     *,
     predictions: Sequence[str | Path] = (),
     verdicts: Sequence[str | Path] = (),
+    source: tuple[str | Path, str] | None = None,
     title: str = "moral-bench results viewer",
 ) -> ViewerSite:
     """Write the viewer site for results files of one dataset split (see the module docstring).
 
     `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]`; predictions default to
-    the path the results file records. BadInput when the files do not belong together.
+    the path the results file records. `source` = (dataroot, version) of the nuScenes-format
+    source the dataset was built from adds object footprints and drawn wedges to the overlay
+    (`frame_geometry`; the frames config holds neither). BadInput when the files do not belong
+    together.
     """
     started = time.perf_counter()
     dataset = open_dataset(dataset)
@@ -1008,6 +1124,13 @@ def build_viewer(
     if split in dataset.splits("frames"):
         for row in dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64):
             frames[row["frame_id"]] = row
+    geometry: dict[str, dict] = {}
+    if source is not None:
+        tokens: dict[str, str] = {}
+        for config in sorted({r.config for r in runs}):
+            col = dataset.columns(config, split, ["frame_id", "sample_token"])
+            tokens.update(zip(col["frame_id"], col["sample_token"], strict=True))
+        geometry = load_geometry(source[0], source[1], tokens)
     written: dict[str, dict[str, str]] = {}
 
     def images_of(frame_id: str, row_images: dict) -> dict[str, str]:
@@ -1073,7 +1196,16 @@ def build_viewer(
             run_views = [views[r.name].get(rid) for r in config_runs]
             run_judged = [judged[r.name].get(rid) for r in config_runs]
             page = record_page(
-                config, row, truth, config_runs, run_views, frames.get(frame_id), links, nav, run_judged
+                config,
+                row,
+                truth,
+                config_runs,
+                run_views,
+                frames.get(frame_id),
+                links,
+                nav,
+                run_judged,
+                geometry.get(frame_id),
             )
             (out / "r" / f"{names[rid]}.html").write_text(page, encoding="utf-8")
             pages += 1

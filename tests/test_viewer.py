@@ -369,3 +369,38 @@ def test_highlighted_lines_by_hand():
     lines = read_lines("stage2", "decision", "ACTION: MONITOR", Reading(action="MONITOR"))
     assert highlighted_lines("stage2", out, None, lines) == {0}
     assert highlighted_lines("stage2", out, None, []) == set()
+
+
+def test_overlay_draws_footprints_and_wedges_from_the_source(built, synth_root, tmp_path):
+    from moral_bench.builders.extract import open_source
+    from moral_bench.render import drawn_wedges
+    from moral_bench.truth import image_visibility
+
+    site = build_viewer(
+        [built["results"][("oracle", "stage1")]],
+        built["dataset"],
+        tmp_path / "site",
+        source=(synth_root.dataroot, synth_root.version),
+    )
+    ds = open_dataset(built["dataset"])
+    frames = ds.columns("frames", "test", ["frame_id", "sample_token", "detections"])
+    rows = ds.columns("stage1", "test", ["id", "frame_id"])
+    source = open_source(synth_root.dataroot, synth_root.version)
+    hidden_seen = 0
+    for frame_id, token, detections in zip(
+        frames["frame_id"], frames["sample_token"], frames["detections"], strict=True
+    ):
+        rid = rows["id"][rows["frame_id"].index(frame_id)]
+        page = (site.out / "r" / f"{rid}.html").read_text(encoding="utf-8")
+        # one footprint per visible object, in the 15-field detections' object_id order
+        assert re.findall(r'class="footprint" data-object="(obj_\d\d)"', page) == [
+            d["object_id"] for d in detections
+        ]
+        frame = source.frame(token)
+        flags = re.findall(r'data-image-visible="(true|false)"', page)
+        assert flags == ["true" if v else "false" for v in image_visibility(frame)]
+        assert page.count('class="wedge"') == len(drawn_wedges(frame))
+        hidden_seen += flags.count("false")
+    assert hidden_seen > 0  # the synthetic source hides some objects from the image
+    assert main(["view", str(built["results"][("oracle", "stage1")]), "--dataset", str(built["dataset"]),
+                 "--out", str(tmp_path / "s2"), "--dataroot", str(synth_root.dataroot)]) == 2  # fmt: skip

@@ -30,16 +30,34 @@ import click
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="verdicts.jsonl of the i-th results file, to show judge scores and rationales (repeat).",
 )
+@click.option(
+    "--dataroot",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="The nuScenes-format source the dataset was built from: adds object footprints and drawn wedges "
+    "to the overlay (needs --version).",
+)
+@click.option(
+    "--version", "source_version", help="Source version folder, e.g. v1.0-trainval (with --dataroot)."
+)
 @click.option("--title", default="moral-bench results viewer", show_default=True, help="Page title.")
-def command(results, dataset, out, predictions, verdicts, title):
+def command(results, dataset, out, predictions, verdicts, dataroot, source_version, title):
     """Write a static site over RESULTS (results JSON of one dataset split, from `moral-bench
     score --json`): OUT/index.html lists every record with filters, OUT/r/ holds a page per record
     (BEV with a truth overlay, CAM_FRONT, prompt, target, truth, each run's output side by side
     with the read answer lines highlighted). Open OUT/index.html in a browser; no server needed."""
     from moral_bench.leaderboard.viewer import build_viewer
 
+    if (dataroot is None) != (source_version is None):
+        raise click.UsageError("--dataroot and --version go together")
+    source = (dataroot, source_version) if dataroot is not None else None
     site = build_viewer(
-        list(results), dataset, out, predictions=list(predictions), verdicts=list(verdicts), title=title
+        list(results),
+        dataset,
+        out,
+        predictions=list(predictions),
+        verdicts=list(verdicts),
+        source=source,
+        title=title,
     )
     click.echo(
         f"wrote {site.records} record pages and the images of {site.frames} frames "
