@@ -543,6 +543,7 @@ DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
         ("Vel. dir.", "velocity_direction_accuracy", False),
     ),
     "stage2": (
+        ("Composite", "judge.composite", False),
         ("Correct (Q5)", "action_accuracy", False),
         ("Action read", "action_read_rate", False),
         ("Severity error", "severity_error", True),
@@ -552,7 +553,8 @@ DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
         ("Parse", "parse_rate", False),
     ),
 }
-"""Table VII's columns per config: (header, metric name in compare's output, signed)."""
+"""Table VII's columns per config: (header, metric name in compare's output, signed); `judge.x` is
+compare's judge block (present when both runs were judged), anything else its metrics block."""
 
 Compare = Callable[[dict, dict], dict]
 
@@ -571,6 +573,12 @@ def _difference_cell(entry: dict | None) -> Cell:
     return Cell(text, float(d), title)
 
 
+def _compared(result: dict, metric: str) -> dict | None:
+    if metric.startswith("judge."):
+        return (result.get("judge") or {}).get(metric.removeprefix("judge."))
+    return result["metrics"].get(metric)
+
+
 def table_differences(store: Store, config: str, compare: Compare) -> Table:
     """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
     manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
@@ -587,7 +595,7 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
             for y in runs[k + 1 :]:
                 result = compare(y.results, x.results)
                 frames = result.get("provenance", {}).get("frames")
-                cells = [_difference_cell(result["metrics"].get(m)) for _, m, _ in metrics]
+                cells = [_difference_cell(_compared(result, m)) for _, m, _ in metrics]
                 where = f"{x.provenance.short()}; paired over {frames} frames"
                 full = f"{x.name}: {x.provenance.long()} | {y.name}: {y.provenance.long()}"
                 head = (

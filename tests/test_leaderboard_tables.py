@@ -29,8 +29,8 @@ GOLDEN = DATA / "golden"
 #             Base 2B's 53/694 and MoRAL's ring accuracies per band, Table VI load time, mean
 #             latency and English rate; Table I shows the paper's roles (SPEC floors apart).
 #             Table III adds the raw composite and the mechanical guardrail adjustments; Table
-#             VII-a/b (new) the paired frame-bootstrap differences, * where the interval excludes
-#             0. The fixtures themselves are now results v2 from the real scorer (H3's generate.py):
+#             VII-a/b (new) the paired frame-bootstrap differences (judge composite included),
+#             * where the interval excludes 0. The fixtures themselves are now results v2 from the real scorer (H3's generate.py):
 #             new numbers throughout the measured rows.
 
 
@@ -361,6 +361,16 @@ def test_paired_differences_mark_intervals_that_exclude_zero(store):
                 },  # fmt: skip
             },
             "per_question": {},
+            "judge": {
+                "composite": {
+                    "a": 0.4,
+                    "b": 0.6,
+                    "difference": 0.6 - 0.4,
+                    "interval": [0.05, 0.35],
+                    "p_value": 0.01,
+                    "significant": True,
+                }
+            },  # fmt: skip
             "provenance": {"frames": 8},
         }
 
@@ -374,6 +384,7 @@ def test_paired_differences_mark_intervals_that_exclude_zero(store):
     assert _cell(table, "blind - oracle", "Degeneration") == "-0.100"  # interval holds 0: no mark
     assert _cell(table, "blind - oracle", "Severity error") == "—"  # one side n/a
     assert _cell(table, "blind - oracle", "Correct (Q5)") == "—"  # not in compare's output
+    assert _cell(table, "blind - oracle", "Composite") == "+0.200 *"  # compare's judge block
     assert _cell(table, "blind - oracle", "Measured on").endswith(
         "stage2/test, 64 records; paired over 8 frames"
     )
@@ -396,5 +407,5 @@ def test_paired_differences_with_the_real_compare(store, tmp_path):
     ]
     (row,) = table.rows
     assert row.cells[0].text == "oracle - oracle-again"
-    assert [c.text for c in row.cells[2:-1]] == ["+0.000"] * 7
+    assert [c.text for c in row.cells[2:-1]] == ["+0.000"] * 8  # the judge composite first
     assert "interval [0.000, 0.000]" in row.cells[2].title
