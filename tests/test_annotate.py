@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 import threading
 import urllib.error
 import urllib.request
@@ -221,3 +222,48 @@ def test_bad_input(rated, tmp_path):
         read_ratings(bad)
     with pytest.raises(BadInput, match=r"bad.jsonl line 1: field '\(row\)': Additional properties"):
         read_human_scores(bad)
+
+
+def test_annotate_command_serves_on_localhost_and_resumes(rated, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    dataset, specs, _ = rated
+    out = tmp_path / "ratings.jsonl"
+    argv = [sys.executable, "-m", "moral_bench", "annotate", "--dataset", str(dataset), "--out", str(out)]
+    argv += [
+        *(a for s in specs for a in ("--predictions", s)),
+        "--rater",
+        "ann",
+        "--per-cell",
+        "1",
+        "--port",
+        "0",
+    ]
+
+    def run_once(rate: bool) -> str:
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            first = proc.stdout.readline()
+            url = proc.stdout.readline().split()[1]
+            assert url.startswith("http://127.0.0.1:")
+            with urllib.request.urlopen(url + "api/state", timeout=10) as response:
+                state = json.loads(response.read())
+            if rate:
+                with urllib.request.urlopen(url, timeout=10) as response:
+                    token = re.search(
+                        r'name="annotate-token" content="([^"]+)"', response.read().decode()
+                    ).group(1)
+                assert _post(url, {"index": 0, "score": 2, "failure_mode": "other"}, token)[0] == 200
+            return first + json.dumps(state["done"])
+        finally:
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(10) == 0 and "Traceback" not in proc.stderr.read()
+
+    assert run_once(rate=True).startswith(
+        "16 items (2 conditions x up to 1 records per question type, seed 0)"
+    )
+    assert run_once(rate=False).endswith("1 already rated by ann; ratings go to " + str(out) + "\n1")
+    assert os.path.getsize(out) > 0 and len(read_ratings(out)) == 1

@@ -404,3 +404,24 @@ def test_overlay_draws_footprints_and_wedges_from_the_source(built, synth_root, 
     assert hidden_seen > 0  # the synthetic source hides some objects from the image
     assert main(["view", str(built["results"][("oracle", "stage1")]), "--dataset", str(built["dataset"]),
                  "--out", str(tmp_path / "s2"), "--dataroot", str(synth_root.dataroot)]) == 2  # fmt: skip
+
+
+def test_record_view_of_degenerate_outputs_by_hand():
+    import math
+
+    from moral_bench.dataset import Stage2Truth
+    from moral_bench.leaderboard.viewer import record_view
+
+    truth = Stage2Truth("s2-x-decision-0", "decision", (), {}, "EMERGENCY_BRAKE", "EMERGENCY_BRAKE", (), None,
+                        None, math.inf, "f")  # fmt: skip
+    # a closed think block without the section tags: degenerate, yet the action is read after it
+    view = record_view("stage2", truth, "<think>\nACTION: MAINTAIN\n</think>\nACTION: EMERGENCY_BRAKE", None)
+    assert view.reading.action == "EMERGENCY_BRAKE" and view.correct is True and view.parsed is False
+    assert "missing_answer" in view.rules and view.highlight == {3}
+    # an unclosed think block: what follows `<think>` is thinking, so the line before it is read
+    view = record_view("stage2", truth, "ACTION: BRAKE\n<think>\nACTION: EMERGENCY_BRAKE", None)
+    assert view.reading.action == "BRAKE" and view.correct is False and view.highlight == {0}
+    # nothing readable: nothing highlighted, wrong
+    view = record_view("stage2", truth, "I would slow down.", None)
+    assert view.reading.action is None and view.correct is False and view.highlight == set()
+    assert view.summary == ""

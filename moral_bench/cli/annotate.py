@@ -64,5 +64,7 @@ def command(dataset, prediction_specs, out, rater, split, per_cell, seed, port):
     click.echo(f"open {server.url}  (Ctrl+C stops; run again to resume)")
     try:
         server.serve_forever()
+    except KeyboardInterrupt:  # Ctrl+C is how a rater stops: every rating is already on disk
+        click.echo(f"stopped: {session.state()['done']} of {len(session.sample)} rated by {session.rater}")
     finally:
         server.server_close()
