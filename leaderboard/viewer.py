@@ -5,16 +5,19 @@
 each results file names (its SHA-256 must match) and the dataset folder, and writes:
 
     index.html          every record: type, frame, read answer, parsed / correct per run,
-                        degeneration rules fired, judge score; filters, sort, search, counts
-    r/<record>.html     BEV with a truth overlay toggle, CAM_FRONT, prompt, target, truth,
-                        each run's raw output with the answer lines that were read highlighted,
-                        the judge's rationale and reasoning
+                        degeneration rules fired, judge score after the mechanical guardrails
+                        (with --verdicts); filters, sort, search, counts
+    r/<record>.html     BEV with a truth overlay toggle (zone sectors, truth and read zone arcs;
+                        object footprints and drawn wedges when the source dataroot is given),
+                        CAM_FRONT, prompt, target, truth, each run's raw output with the answer
+                        lines that were read highlighted, the judge's rationale and reasoning
     img/<frame>.png     the BEV, written once per frame; img/<frame>.jpg CAM_FRONT (at most
                         VIEW_CAMERA_WIDTH_PX wide), loaded lazily
 
-Per-record facts come from the scorer's own `record_facts` (metrics/stage1.py, stage2.py), so
-the index counts are the results' counts; `build_viewer` re-derives every metric from those
-facts with the scorer's `evaluate` and reports any difference from the results file.
+Per-record facts come from the scorer's own `record_facts` (metrics/stage1.py, stage2.py) and
+answers from its own `parsing.answer_text` and `parse_*`, so the index counts are the results'
+counts; `build_viewer` re-derives every metric from those facts with the scorer's `evaluate`
+and reports any difference from the results file (docs/viewer.md).
 Everything from a results, predictions or verdicts file is HTML-escaped (record pages carry no
 script at all; the overlay toggle is CSS); pages ship a Content-Security-Policy, as the
 leaderboard page does. Opens from disk: no server, nothing fetched from the network.
