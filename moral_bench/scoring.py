@@ -212,14 +212,15 @@ def _judge_ratios(question_types: dict[str, str], scores: dict[str, int]) -> dic
     facts' rows): carried in frame_sums so that `moral-bench compare` can resample it."""
     score_max = importlib.import_module("moral_bench.judges.verdicts").SCORE_MAX
     ids = list(question_types)
-    judged = np.array([rid in scores for rid in ids], dtype=np.float64)
-    normalised = np.array([scores.get(rid, 0) / score_max for rid in ids], dtype=np.float64)
-    ratios = {("judge", "composite", None): Ratio(normalised, judged)}
+    # s / 5 as the integer ratio s : 5, so the frame sums stay exact integers (bootstrap.replicate_values)
+    raw = np.array([scores.get(rid, 0) for rid in ids], dtype=np.float64)
+    out_of = np.array([score_max if rid in scores else 0 for rid in ids], dtype=np.float64)
+    ratios = {("judge", "composite", None): Ratio(raw, out_of)}
     types = np.array(list(question_types.values()), dtype=object)
     for qt in dict.fromkeys(types.tolist()):
         mask = types == qt
-        if (judged * mask).any():
-            ratios[("judge", "per_question", qt, "composite", None)] = Ratio(normalised * mask, judged * mask)
+        if (out_of * mask).any():
+            ratios[("judge", "per_question", qt, "composite", None)] = Ratio(raw * mask, out_of * mask)
     return ratios
 
 

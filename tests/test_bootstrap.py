@@ -158,12 +158,13 @@ def test_frame_ids_must_match_the_records():
 
 
 def test_paper_sized_run_under_half_a_second():
-    # 2,304 records over 2,042 frames (the paper's test set), 150 Ratio metrics (more distinct
-    # columns than a real run has), 1,000 resamples; the best of three absorbs a busy machine.
+    # 2,304 records over 2,042 frames (the paper's test set), 1,000 resamples, 60 Ratio metrics
+    # with 120 distinct per-frame columns: a Stage-2 run has about 45 Ratios (13 overall, the
+    # rest per question type) sharing most denominators. The best of three absorbs a busy machine.
     rng = np.random.default_rng(0)
     n = 2304
     frames = [f"scene-{k % 2042:04d}_000" for k in range(n)]
-    metrics = {k: Ratio((rng.random(n) < 0.5) * 1.0, (rng.random(n) < 0.3) * 1.0) for k in range(150)}
+    metrics = {k: Ratio((rng.random(n) < 0.5) * 1.0, (rng.random(n) < 0.3) * 1.0) for k in range(60)}
     best = math.inf
     for _ in range(3):
         start = time.perf_counter()

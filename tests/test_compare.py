@@ -261,3 +261,22 @@ def test_a_results_file_alone_reproduces_its_intervals(runs):
         values = replicate_values(sums.columns, [sums.where[("metrics", name)]], samples=samples, seed=seed)
         again = percentile_interval(values[:, 0])
         assert (list(again) if again is not None else None) == interval, name
+
+
+def test_equal_sums_in_another_column_layout_differ_by_exactly_zero():
+    # Kendall-tau-like per-frame sums are not integers, and B holds A's sums at another column
+    # position among other float columns (its dedup met them in another order). A matrix product
+    # over all columns rounds a column differently by position; the replicate sums must not, or
+    # a metric equal in both runs would get a difference of +-1e-17 and look significant.
+    rng = np.random.default_rng(9)
+    n = 2042
+    frames = [f"f{k:04d}" for k in range(n)]
+    tau, ones = (rng.random(n) * 2 - 1).tolist(), [1] * n
+    a = _results(frames, {"tau": (tau, ones)})
+    b = _results(frames, {"tau": (tau, ones)})
+    # 33 columns, tau at 16: where OpenBLAS's product rounds differently than at position 0 of 2
+    others = [rng.random(n).tolist() for _ in range(31)]
+    b["frame_sums"]["columns"] = [*others[:16], tau, ones, *others[16:]]
+    b["frame_sums"]["metrics"]["tau"] = [16, 17]
+    e = compare(a, b)["metrics"]["tau"]
+    assert (e["difference"], e["interval"], e["p_value"], e["significant"]) == (0.0, [0.0, 0.0], 1.0, False)

@@ -137,15 +137,27 @@ def replicate_values(
     columns: np.ndarray, pairs: Sequence[tuple[int, int]], *, samples: int, seed: int
 ) -> np.ndarray:
     """(samples, len(pairs)) replicate values num / den (NaN where den is 0) of per-frame
-    sum `columns` (F, C), every pair (num column, den column) under the same frame draws."""
+    sum `columns` (F, C), every pair (num column, den column) under the same frame draws.
+
+    A column's replicate sums do not depend on where the column sits in `columns`, so two
+    runs with the same per-frame sums get bit-identical replicates (a paired difference of
+    exactly 0) however their columns are laid out: integer columns (counts, nearly all) go
+    through one matrix product, whose integer sums are exact in any order; any other column
+    is summed on its own, by the same call whatever its position."""
     n_frames = columns.shape[0]
     out = np.full((samples, len(pairs)), np.nan)
     if n_frames == 0 or samples <= 0 or not pairs:
         return out
     num_idx = np.array([p[0] for p in pairs], dtype=np.int64)
     den_idx = np.array([p[1] for p in pairs], dtype=np.int64)
+    # 2**40 leaves room for 1,000s of draws of a frame before a sum leaves float64's exact integers
+    exact = np.all(columns == np.round(columns), axis=0) & (np.abs(columns).max(axis=0, initial=0) < 2**40)
+    integral, other = np.flatnonzero(exact), np.flatnonzero(~exact)
     for start, weights in _draw_weights(n_frames, samples, seed):
-        sums = weights @ columns
+        sums = np.empty((len(weights), columns.shape[1]))
+        sums[:, integral] = weights @ columns[:, integral]
+        for j in other:
+            sums[:, j] = weights @ np.ascontiguousarray(columns[:, j])
         nums, dens = sums[:, num_idx], sums[:, den_idx]
         with np.errstate(invalid="ignore", divide="ignore"):
             out[start : start + len(weights)] = np.where(dens > 0, nums / dens, np.nan)
