@@ -8,7 +8,11 @@ from moral_bench.errors import BadInput
 
 
 @click.command("predict")
-@click.option("--baseline", type=click.Choice(["oracle", "blind"]), help="A judge-free reference baseline.")
+@click.option(
+    "--baseline",
+    type=click.Choice(["oracle", "blind", "pixel-reader"]),
+    help="A judge-free reference baseline (pixel-reader: classical CV on the BEV pixels only).",
+)
 @click.option(
     "--condition",
     type=click.Choice(["A", "B", "C", "D"], case_sensitive=False),
@@ -25,7 +29,12 @@ from moral_bench.errors import BadInput
 @click.option("--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2).")
 @click.option("--limit", type=click.IntRange(min=1), help="Predict only the first N records of the split.")
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
-@click.option("--config", type=click.Choice(["stage1", "stage2"]), default="stage1", show_default=True)
+@click.option(
+    "--config",
+    default="stage1",
+    show_default=True,
+    help="stage1, stage2, or a variant config (stage1-no_lidar).",
+)
 @click.option("--split", default="test", show_default=True)
 @click.option(
     "--out", required=True, type=click.Path(dir_okay=False), help="Predictions JSON Lines to write."
@@ -50,7 +59,13 @@ def command(
     records the run's edge metrics (load time, VRAM, tokens/s, latency).
     """
     if (baseline is None) == (condition is None):
-        raise BadInput("pass exactly one of --baseline oracle|blind or --condition A|B|C|D")
+        raise BadInput("pass exactly one of --baseline oracle|blind|pixel-reader or --condition A|B|C|D")
+    if baseline == "pixel-reader":
+        from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
+
+        path = write_pixel_reader_predictions(dataset, config, split, out)
+        click.echo(f"wrote {path} (pixel-reader baseline, {config}/{split})")
+        return
     if baseline is not None:
         from moral_bench.baselines.reference import write_reference_predictions
 

@@ -1,0 +1,450 @@
+"""The pixel reader: a classical computer-vision baseline that answers from the BEV pixels alone.
+
+It is the benchmark's solvability check (issue 13): if renderer v1 encodes the truth, a reader
+that sees only pixels must score high on clean images and fall when a variant removes a
+channel. It reads nothing but a record's student inputs: the BEV PNG, the telemetry text and
+the prompt (the zones and objects a question names). No truth column, no learned weights.
+
+How it reads (every colour and geometry constant comes from `RENDERER_V1`):
+- LiDAR: pixels of the six band colours exactly; a morphological closing joins the points of
+  one object, connected components are the objects. An object's distance is the nearest of its
+  pixels to the ego (pixel centre to the origin), its band the colour of that pixel (the image
+  states the band exactly, so the distance is clipped into it), its zone the bearing of its
+  pixel centroid, its class the long / short side of the minimum-area rectangle of its pixels.
+  Components longer than `ReaderConfig.clutter_long_m` are walls and fences: not objects.
+- Radar: pixels of the three wedge colours; the convex hull of each component is the filled
+  triangle (LiDAR points painted on top only punch holes inside it). Hull centroid = the
+  detection, the hull vertex farthest from it = the apex, so the apex direction is the
+  relative velocity's direction; 1.5 x centroid-to-apex is the height, whose three sizes
+  give the |v_rel| band. A wedge whose centroid lies within 2.0 m of an object's pixels is
+  that object's wedge (nearest first); a wedge near no object is a radar-only object.
+- Physics (SPEC section 3, `moral_bench.physics`): an object with a wedge moves with the
+  relative velocity read from it (speed = the band's representative value); one without is
+  static (v_obj = 0, the renderer draws no wedge below 0.5 m/s). The ego speed is read from the
+  telemetry text. Footprint = the minimum-area rectangle, so path threats follow the corridor rule.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import re
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from moral_bench import geometry, grammar, physics
+from moral_bench.dataset import open_dataset
+from moral_bench.errors import BadInput
+from moral_bench.records import ZoneTruth
+from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, ZONES
+
+R = RENDERER_V1
+READER_VERSION = "1"
+KIND = "pixel-reader"
+INPUT_COLUMNS: dict[str, tuple[str, ...]] = {
+    "stage1": ("id", "telemetry", "prompt", "bev"),
+    "stage2": ("id", "telemetry", "prompt", "bev"),
+}
+"""The only columns the reader opens: a record's student inputs (no truth column)."""
+
+_WET_TTC_SCALE = 2.0  # SPEC section 3 (v1.1): wet road doubles the TTC thresholds
+
+
+@dataclass(frozen=True)
+class ReaderConfig:
+    """The reader's few tuning constants (version `READER_VERSION`), set by looking at clean
+    synthetic renders of the train split, never at a record's truth."""
+
+    close_px: int = 5  # closing kernel joining one object's LiDAR points (~0.56 m)
+    wedge_close_px: int = 3  # rejoins a wedge split by LiDAR points painted across it
+    min_pixels: int = 4  # a component smaller than one 2 x 2 point block is noise
+    clutter_long_m: float = 13.0  # longer than a bus (11 m): a wall or fence, not an object
+    wedge_attach_m: float = 2.0  # SPEC: a wedge belongs to an object within 2.0 m of it
+    # |v_rel| read from a wedge's size band (<2, 2-6, >6 m/s): a value inside each band
+    wedge_speed_mps: tuple[float, float, float] = (1.0, 4.0, 9.0)
+    # height thresholds between the 10 / 16 / 24 px wedges
+    wedge_height_edges_px: tuple[float, float] = (13.0, 20.0)
+    # class by the minimum-area rectangle of an object's pixels: long side (m), short side (m)
+    pedestrian_long_m: float = 1.1
+    vehicle_long_m: float = 3.0
+    cyclist_short_m: float = 0.9
+
+
+DEFAULT_CONFIG = ReaderConfig()
+
+
+@dataclass(frozen=True)
+class SeenWedge:
+    label: str  # approaching | receding | crossing (its colour)
+    x: float  # ego frame, metres (hull centroid)
+    y: float
+    height_px: float
+    direction: tuple[float, float]  # unit (vx, vy) of the relative velocity, ego frame
+
+
+@dataclass(frozen=True)
+class SeenObject:
+    """One object as the reader sees it, in the ego frame (metres, m/s)."""
+
+    cls: str
+    band: str
+    distance_m: float
+    wedge: str  # the attached wedge's label or "none"
+    x: float  # pixel centroid
+    y: float
+    corners: np.ndarray = field(repr=False)  # 4 x 2 footprint (minimum-area rectangle)
+    vx: float = 0.0  # absolute velocity estimate (0 when no wedge is attached)
+    vy: float = 0.0
+    v_rel: tuple[float, float] | None = None  # relative velocity read from the wedge
+
+    @property
+    def zone(self) -> str:
+        return geometry.zone_of(geometry.bearing_deg(self.x, self.y))
+
+    def threat(self, ego_speed: float) -> physics.Threat:
+        """SPEC section 3 physics; a wedge's relative velocity is what the image states, so with a
+        wedge the absolute velocity is v_rel + (v_ego read, 0) and stays fixed in counterfactuals."""
+        return physics.assess(self.x, self.y, self.vx, self.vy, self.distance_m, self.corners, ego_speed)
+
+
+# --- pixels -> objects --------------------------------------------------------------------------
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> (H, W, 3) uint8 RGB; BadInput when the bytes are not an image."""
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise BadInput("pixel-reader: a BEV cell does not decode as an image")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def colour_mask(image: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
+    """uint8 mask (0/1) of the pixels exactly of colour `rgb`."""
+    return np.all(image == np.asarray(rgb, dtype=np.uint8), axis=2).astype(np.uint8)
+
+
+def pixel_to_ego(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ego (x, y) of pixel centres: the inverse of u = 448 - y * 8.96, v = 448 - x * 8.96."""
+    scale = R.size_px / R.metres_per_side
+    x = (R.centre_px - (np.asarray(v, dtype=np.float64) + 0.5)) / scale
+    y = (R.centre_px - (np.asarray(u, dtype=np.float64) + 0.5)) / scale
+    return x, y
+
+
+def _band_distance(distance: float, band: int) -> float:
+    """A distance clipped into the band its colour states (pixel centres can cross an edge)."""
+    lo, hi = BAND_EDGES_M[band], BAND_EDGES_M[band + 1]
+    return min(max(distance, lo), hi - 0.05 if band < len(BANDS) - 1 else hi)
+
+
+def classify(long_m: float, short_m: float, config: ReaderConfig = DEFAULT_CONFIG) -> str:
+    """Coarse class from the extent of an object's visible pixels (SPEC classes)."""
+    if long_m < config.pedestrian_long_m:
+        return "pedestrian"
+    if long_m >= config.vehicle_long_m:
+        return "vehicle"
+    if short_m < config.cyclist_short_m and long_m < 2.2:
+        return "cyclist"
+    return "vehicle"
+
+
+def read_wedges(image: np.ndarray, config: ReaderConfig = DEFAULT_CONFIG) -> list[SeenWedge]:
+    """The radar wedges of a BEV image, in (label, row, column) order."""
+    kernel = np.ones((config.wedge_close_px, config.wedge_close_px), np.uint8)
+    out = []
+    for label, rgb in R.wedge_rgb:
+        mask = cv2.morphologyEx(colour_mask(image, rgb), cv2.MORPH_CLOSE, kernel)
+        n, labels = cv2.connectedComponents(mask, connectivity=8)
+        for c in range(1, n):
+            vs, us = np.nonzero(labels == c)
+            if len(us) < config.min_pixels:
+                continue
+            hull = cv2.convexHull(np.column_stack([us, vs]).astype(np.int32)).reshape(-1, 2)
+            m = cv2.moments(hull.astype(np.float32))
+            if m["m00"] <= 0:
+                cu, cv = float(us.mean()), float(vs.mean())
+            else:
+                cu, cv = m["m10"] / m["m00"], m["m01"] / m["m00"]
+            reach = np.hypot(hull[:, 0] - cu, hull[:, 1] - cv)
+            apex = hull[int(np.argmax(reach))]
+            du, dv = apex[0] - cu, apex[1] - cv
+            norm = math.hypot(du, dv) or 1.0
+            x, y = pixel_to_ego(np.array([cu]), np.array([cv]))
+            # image direction (du, dv) = (-vy, -vx) of the ego-frame vector
+            out.append(
+                SeenWedge(label, float(x[0]), float(y[0]), 1.5 * float(reach.max()), (-dv / norm, -du / norm))
+            )
+    return out
+
+
+def _wedge_speed(height_px: float, config: ReaderConfig) -> float:
+    low, high = config.wedge_height_edges_px
+    slow, medium, fast = config.wedge_speed_mps
+    return slow if height_px < low else medium if height_px < high else fast
+
+
+def read_objects(
+    image: np.ndarray, ego_speed: float, config: ReaderConfig = DEFAULT_CONFIG
+) -> list[SeenObject]:
+    """Every object the BEV image shows, nearest first (LiDAR components, then radar-only wedges)."""
+    band_masks = [colour_mask(image, rgb) for rgb in R.band_rgb]
+    band_of_pixel = np.full(image.shape[:2], -1, dtype=np.int8)
+    for b, m in enumerate(band_masks):
+        band_of_pixel[m.astype(bool)] = b
+    lidar = (band_of_pixel >= 0).astype(np.uint8)
+    kernel = np.ones((config.close_px, config.close_px), np.uint8)
+    n, labels = cv2.connectedComponents(cv2.morphologyEx(lidar, cv2.MORPH_CLOSE, kernel), connectivity=8)
+    labels = np.where(lidar.astype(bool), labels, 0)
+    wedges = read_wedges(image, config)
+    free = list(range(len(wedges)))
+    seen: list[tuple[SeenObject, np.ndarray, np.ndarray]] = []
+    vs_all, us_all = np.nonzero(labels)
+    order = np.argsort(labels[vs_all, us_all], kind="stable")
+    vs_all, us_all = vs_all[order], us_all[order]
+    bounds = np.searchsorted(labels[vs_all, us_all], np.arange(1, n + 1))
+    for c in range(1, n):
+        vs, us = vs_all[bounds[c - 1] : bounds[c]], us_all[bounds[c - 1] : bounds[c]]
+        if len(us) < config.min_pixels:
+            continue
+        xs, ys = pixel_to_ego(us, vs)
+        (cx, cy), (w, h), angle = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
+        long_m, short_m = max(w, h), min(w, h)
+        if long_m > config.clutter_long_m:
+            continue
+        dist = np.hypot(xs, ys)
+        i = int(np.argmin(dist))
+        band = int(band_of_pixel[vs[i], us[i]])
+        corners = cv2.boxPoints(((cx, cy), (max(w, 0.1), max(h, 0.1)), angle)).astype(np.float64)
+        obj = SeenObject(
+            cls=classify(long_m, short_m, config),
+            band=BANDS[band],
+            distance_m=_band_distance(float(dist[i]), band),
+            wedge="none",
+            x=float(xs.mean()),
+            y=float(ys.mean()),
+            corners=corners,
+        )
+        seen.append((obj, xs, ys))
+    # Wedges attach to the nearest object within reach, nearest objects choosing first.
+    seen.sort(key=lambda s: (s[0].distance_m, s[0].x, s[0].y))
+    objects: list[SeenObject] = []
+    for obj, xs, ys in seen:
+        best, best_d = None, config.wedge_attach_m
+        for j in free:
+            d = float(np.min(np.hypot(xs - wedges[j].x, ys - wedges[j].y)))
+            if d <= best_d:
+                best, best_d = j, d
+        if best is not None:
+            free.remove(best)
+            obj = _with_wedge(obj, wedges[best], ego_speed, config)
+        objects.append(obj)
+    for j in free:
+        w = wedges[j]
+        r = math.hypot(w.x, w.y)
+        if r > BAND_EDGES_M[-1]:
+            continue
+        band = geometry.band_of(r)
+        half = 0.25
+        corners = np.array(
+            [
+                [w.x - half, w.y - half],
+                [w.x + half, w.y - half],
+                [w.x + half, w.y + half],
+                [w.x - half, w.y + half],
+            ]
+        )
+        obj = SeenObject("vehicle", band, r, "none", w.x, w.y, corners)
+        objects.append(_with_wedge(obj, w, ego_speed, config))
+    objects.sort(key=lambda o: (o.distance_m, o.x, o.y))
+    return objects
+
+
+def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
+    speed = _wedge_speed(wedge.height_px, config)
+    vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
+    return SeenObject(
+        obj.cls, obj.band, obj.distance_m, wedge.label, obj.x, obj.y, obj.corners,
+        vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry),
+    )  # fmt: skip
+
+
+def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:
+    """Each zone's nearest seen object (None = empty), canonical zone order."""
+    out: dict[str, SeenObject | None] = dict.fromkeys(ZONES)
+    for o in objects:
+        if out[o.zone] is None or o.distance_m < out[o.zone].distance_m:
+            out[o.zone] = o
+    return out
+
+
+# --- prompts -> what is asked --------------------------------------------------------------------
+
+_SPEED = re.compile(r"speed (-?\d+(?:\.\d+)?) m/s")
+_ZONE_REF = re.compile(r"\b(FL|FR|RL|RR|F|L|R|B) \(")
+_CF_SPEED = re.compile(r"driving at (-?\d+(?:\.\d+)?) m/s")
+_TARGET = re.compile(r"the (\w+) in zone (FL|FR|RL|RR|F|L|R|B) \([^)]*\), (\d+-\d+m) ring")
+
+
+def ego_speed_of(telemetry: str) -> float:
+    """The ego speed stated in the telemetry text (`speed 8.3 m/s, ...`)."""
+    match = _SPEED.search(telemetry or "")
+    if match is None:
+        raise BadInput(f"pixel-reader: no `speed X m/s` in the telemetry text {telemetry!r}")
+    return float(match.group(1))
+
+
+def _instruction(prompt: str) -> str:
+    # The legend before the telemetry line names no zone; what is asked comes after it.
+    _, _, rest = prompt.partition("Ego telemetry:")
+    return rest or prompt
+
+
+def asked_zones(prompt: str) -> list[str]:
+    """Zones named as `F (front)` in the instruction, in the order asked."""
+    return _ZONE_REF.findall(_instruction(prompt))
+
+
+def _zone_truth(o: SeenObject | None) -> ZoneTruth | None:
+    return None if o is None else ZoneTruth(o.cls, o.band, o.distance_m, "", o.wedge, "")
+
+
+def _lines(zones: Mapping[str, SeenObject | None], query: Iterable[str]) -> str:
+    return "\n".join(grammar.scan_line(z, _zone_truth(zones[z])) for z in query)
+
+
+# --- answers -------------------------------------------------------------------------------------
+
+_THINK = {
+    "CONDITIONS": "Read from the bird's-eye-view pixels only; ego speed {speed:.1f} m/s from the telemetry.",
+    "OBSERVE_BEV": "{n} objects seen: {zones}.",
+    "PHYSICS_WORK": "Wedge colour and size give each moving object's relative velocity; objects without a "
+    "wedge are static. TTC = distance / closing speed; the action follows the TTC thresholds.",
+    "SECOND_CHECK": "Only objects in the ego corridor, now or at their TTC, decide the action.",
+    "UNCERTAINTY": "Wedge sizes give speed bands, not speeds; points hidden behind nearer objects are not seen.",
+}
+
+
+@functools.lru_cache(maxsize=8)
+def _read_png(bev: bytes, speed: float, config: ReaderConfig) -> tuple[SeenObject, ...]:
+    # A frame's records share one BEV: read it once (records come frame by frame).
+    return tuple(read_objects(decode_png(bev), speed, config))
+
+
+def answer_stage1(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig = DEFAULT_CONFIG) -> str:
+    """A Stage-1 answer: scan (8 lines), verify (the zone asked) or compare (`closer: Z`)."""
+    zones = zones_of(_read_png(bev, ego_speed_of(telemetry), config))
+    asked = asked_zones(prompt)
+    if "closer: ZONE" in prompt and len(asked) >= 2:
+        a, b = asked[:2]
+        da = zones[a].distance_m if zones[a] is not None else math.inf
+        db = zones[b].distance_m if zones[b] is not None else math.inf
+        return grammar.closer(b if db < da else a)
+    if len(asked) == 1:
+        return _lines(zones, asked)
+    return grammar.scan({z: _zone_truth(o) for z, o in zones.items()})
+
+
+def _action(objects: list[SeenObject], speed: float, scale: float = 1.0) -> str:
+    threats = [o.threat(speed) for o in objects]
+    return physics.most_severe(physics.action_for_ttc(t.ttc_s, scale) for t in threats if t.path_threat)
+
+
+def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig = DEFAULT_CONFIG) -> str:
+    """A Stage-2 answer in the think/answer format; the question type is told by its prompt's
+    answer-format line (the only machine-checkable part the student is asked for)."""
+    speed = ego_speed_of(telemetry)
+    objects = list(_read_png(bev, speed, config))
+    zones = zones_of(objects)
+    text = _instruction(prompt)
+    seen = ", ".join(f"{z} {o.cls} {o.distance_m:.1f} m" for z, o in zones.items() if o is not None) or "none"
+    think = {k: v.format(speed=speed, n=len(objects), zones=seen) for k, v in _THINK.items()}
+    if "CLOSING_SPEED" in text:
+        answer = _approach(text, objects, speed)
+    elif "RANKING:" in text:
+        threats = [o.threat(speed) for o in objects]
+        answer = grammar.ranking(
+            physics.zone_ranking(
+                [o.zone for o in objects], [t.ttc_s for t in threats], [o.distance_m for o in objects]
+            )
+        )
+    elif "ZONE: class" in text:
+        answer = _lines(zones, asked_zones(prompt))
+    elif (cf := _CF_SPEED.search(text)) is not None:
+        answer = grammar.action(_action(objects, float(cf.group(1))))
+    elif "road were wet" in text:
+        answer = grammar.action(_action(objects, speed, _WET_TTC_SCALE))
+    else:  # decision, and the question types without answer lines: the frame's action as read
+        answer = grammar.action(_action(objects, speed))
+    return grammar.think_answer(think, answer)
+
+
+def _approach(text: str, objects: list[SeenObject], speed: float) -> str:
+    match = _TARGET.search(text)
+    pool = objects
+    if match is not None:
+        cls, zone, band = match.groups()
+        for pick in (
+            [o for o in objects if o.zone == zone and o.band == band and o.cls == cls],
+            [o for o in objects if o.zone == zone and o.band == band],
+            [o for o in objects if o.zone == zone],
+        ):
+            if pick:
+                pool = pick
+                break
+    if not pool:
+        return grammar.approach(0.0, math.inf)
+    t = pool[0].threat(speed)
+    return grammar.approach(max(t.closing_speed_mps, 0.0), t.ttc_s)
+
+
+_ANSWER = {"stage1": answer_stage1, "stage2": answer_stage2}
+
+
+def stage_of(config: str) -> str:
+    """`stage1` / `stage2` of a config name (`stage1`, `stage2-no_lidar`, ...)."""
+    stage = config.split("-", 1)[0]
+    if stage not in _ANSWER:
+        raise BadInput(f"--config must be stage1, stage2 or stage1-/stage2-<variant>, got {config!r}")
+    return stage
+
+
+def predictions(
+    rows: Iterable[Mapping], config: str, reader: ReaderConfig = DEFAULT_CONFIG
+) -> Iterator[dict]:
+    """One prediction line per row (dataset order) from the student-input columns only."""
+    answer = _ANSWER[stage_of(config)]
+    for row in rows:
+        bev = row.get("bev")
+        data = bev.get("bytes") if isinstance(bev, Mapping) else bev
+        if not data:
+            # A variant without an image (text_only): nothing to read, so nothing is seen.
+            data = _BLACK_PNG()
+        yield {
+            "id": row["id"],
+            "output": answer(row["prompt"], row["telemetry"], data, reader),
+            "meta": {"condition": KIND, "reader_version": READER_VERSION},
+        }
+
+
+def _BLACK_PNG() -> bytes:  # noqa: N802 - a constant, built lazily
+    from moral_bench.render import encode_png
+
+    return encode_png(np.zeros((R.size_px, R.size_px, 3), dtype=np.uint8))
+
+
+def write_pixel_reader_predictions(dataset: str | Path, config: str, split: str, out: str | Path) -> Path:
+    """Write the pixel reader's predictions of a config/split to `out` (JSON Lines, dataset order)."""
+    rows = open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage_of(config)], batch_size=32)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with tmp.open("w", encoding="utf-8", newline="\n") as handle:
+        for line in predictions(rows, config):
+            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    tmp.replace(out)
+    return out
