@@ -121,10 +121,18 @@ def comparison_table(comparison: dict) -> Table:
     table = Table(title=f"B - A (A = {a}, B = {b}; paired frame bootstrap, * = 95% interval excludes 0)")
     for name in ("metric", "A", "B", "B - A", "95% CI", "p", ""):
         table.add_column(name, justify="left" if name == "metric" else "right")
+
+    def label(qt: str) -> str:
+        return f"Q{QUESTION_TYPES.index(qt) + 1}" if qt in QUESTION_TYPES else qt
+
     rows = [(name, entry) for name, entry in comparison["metrics"].items()]
     for qt, block in comparison["per_question"].items():
-        label = f"Q{QUESTION_TYPES.index(qt) + 1}" if qt in QUESTION_TYPES else qt
-        rows += [(f"{label} {name}", entry) for name, entry in block.items()]
+        rows += [(f"{label(qt)} {name}", entry) for name, entry in block.items()]
+    judge = comparison.get("judge")
+    if judge:
+        rows.append(("judge composite", judge["composite"]))
+        for qt, block in (judge.get("per_question") or {}).items():
+            rows += [(f"{label(qt)} judge {name}", entry) for name, entry in block.items()]
     for name, e in rows:
         table.add_row(
             name,

@@ -230,6 +230,15 @@ def test_the_judge_composite_is_compared_with_the_same_frame_draws(runs, tmp_pat
     assert e["interval"] == pytest.approx([1 / 5, 1 / 5]) and e["significant"] and e["p_value"] == 0.0
     assert judge["per_question"]["decision"]["composite"]["difference"] == pytest.approx(1 / 5)
     assert compare(a, a)["judge"]["composite"]["interval"] == [0.0, 0.0]
+    import io
+
+    from rich.console import Console
+
+    from moral_bench.table import print_comparison
+
+    text = io.StringIO()
+    print_comparison(compare(a, b), Console(file=text, width=160))
+    assert "judge composite" in text.getvalue() and "Q5 judge composite" in text.getvalue()
     assert compare(a, results)["judge"] is None  # `results` was not judged
 
 
