@@ -1,33 +1,35 @@
-"""Verify a dataset folder against its manifest: every file re-hashed (SHA-256).
+"""Verify a dataset folder against its manifest: every file re-hashed (SHA-256), and the
+manifest checked against itself.
 
 The manifest's `files` maps each folder-relative POSIX path (manifest.json itself excluded)
 to {"sha256", "bytes"}. A folder verifies when the files on disk are exactly those, with
-those hashes. Git and hub-client bookkeeping (`.git/`, `.gitattributes`, `.cache/`) is not
-dataset content and is ignored, so a hub clone or snapshot of a published folder verifies.
+those hashes, and (for a manifest written by `moral-bench build`, which has "schema") the
+manifest is consistent: versions, splits, frame ids and row counts against the shards
+(`moral_bench.integrity.manifest_problems`), so an edited manifest.json does not verify.
+Git and hub-client bookkeeping (`.git/`, `.gitattributes`, `.cache/`) is not dataset
+content and is ignored, so a hub clone or snapshot of a published folder verifies.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import DatasetError
+from moral_bench.integrity import manifest_problems, sha256_file
 
 MANIFEST = "manifest.json"
 _IGNORED_DIRS = (".git", ".cache")
 _IGNORED_FILES = (".gitattributes",)
-_CHUNK = 1 << 20
-
-
-def sha256_file(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
+__all__ = [
+    "file_entries",
+    "folder_files",
+    "read_manifest",
+    "require_verified",
+    "sha256_file",
+    "verify_folder",
+]
 
 
 def folder_files(root: Path) -> list[str]:
@@ -86,19 +88,25 @@ class VerifyReport:
     missing: list[str] = field(default_factory=list)
     extra: list[str] = field(default_factory=list)
     changed: list[str] = field(default_factory=list)
+    # problems of manifest.json itself; None = not checked (a hand-made manifest without "schema")
+    inconsistent: list[str] | None = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return not (self.missing or self.extra or self.changed)
+        return not (self.missing or self.extra or self.changed or self.inconsistent)
 
     def describe(self) -> str:
-        """One line when ok; otherwise one line per problem file."""
+        """One line when ok; otherwise one line per problem file or manifest field."""
         if self.ok:
-            return f"ok: {self.checked} files match {self.root / MANIFEST} (dataset {self.dataset_version})"
+            line = f"ok: {self.checked} files match {self.root / MANIFEST} (dataset {self.dataset_version})"
+            if self.inconsistent is None:
+                line += '; manifest consistency not checked (no "schema": not written by moral-bench build)'
+            return line
         lines = [f"{self.root}: does not match its {MANIFEST}"]
         lines += [f"  missing: {p}" for p in self.missing]
         lines += [f"  extra:   {p}" for p in self.extra]
         lines += [f"  changed: {p}" for p in self.changed]
+        lines += [f"  {MANIFEST}: {p}" for p in self.inconsistent or ()]
         lines.append("  rebuild the folder (moral-bench build --overwrite) or restore the files")
         return "\n".join(lines)
 
@@ -119,6 +127,10 @@ def verify_folder(root: str | Path) -> VerifyReport:
     missing = sorted(set(expected) - present)
     extra = sorted(present - set(expected))
     changed = sorted(name for name in set(expected) & present if not _matches(root / name, expected[name]))
+    inconsistent: list[str] | None = None
+    if "schema" in manifest:
+        # only over files that match: a changed shard is already reported, and reading it could fail
+        inconsistent = [] if (missing or extra or changed) else manifest_problems(root, manifest)
     return VerifyReport(
         root=root,
         dataset_version=manifest.get("dataset_version"),
@@ -126,6 +138,7 @@ def verify_folder(root: str | Path) -> VerifyReport:
         missing=missing,
         extra=extra,
         changed=changed,
+        inconsistent=inconsistent,
     )
 
 

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from moral_bench.errors import DatasetError
+from moral_bench.integrity import check_shards
 from moral_bench.spec import QUESTION_TYPES, ZONES
 
 _ZONE_SET = frozenset(ZONES)
@@ -128,6 +129,8 @@ class DatasetFolder:
                 f"{self.path}: no {config}/{split}-*.parquet shards; "
                 f"splits present for {config}: {', '.join(have) or 'none'}"
             )
+        # every reader opens shards through here: refuse one that differs from the manifest
+        check_shards(self.path, self.manifest, self.manifest_sha256, shards)
         return shards
 
     def splits(self, config: str) -> list[str]:
