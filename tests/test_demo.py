@@ -40,5 +40,13 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
     assert judge_requests == 3 * n_stage2
     for run in ("oracle", "blind", "tiny-B"):
         judge = docs[f"{run}.stage2.json"]["judge"]
-        assert judge["composite"] == 4 / 5 and judge["judge_avg"] == 4.0 and judge["judge_errors"] == 0
+        assert judge["raw"]["composite"] == 4 / 5 and judge["raw"]["judge_avg"] == 4.0
+        assert judge["judge_errors"] == 0
+        # Guardrails after the verdict (SPEC 11, v1.1): degenerate -> 1, else a wrong read action -> 2.
+        g2, g5 = (judge["guardrails"][g]["adjusted"] for g in ("wrong_action", "degenerate_output"))
+        lowered = judge["adjusted"]
+        total = 4 * (n_stage2 - lowered) + 2 * (lowered - g5) + 1 * g5
+        assert judge["composite"] == total / n_stage2 / 5, run
+    assert docs["oracle.stage2.json"]["judge"]["adjusted"] == 0  # the oracle is never lowered
+    assert docs["tiny-B.stage2.json"]["judge"]["adjusted"] > 0  # a random model's outputs are degenerate
     assert docs["oracle.stage1.json"]["judge"] is None
