@@ -45,6 +45,7 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
         # Guardrails after the verdict (SPEC 11, v1.1): degenerate -> 1, else a wrong read action -> 2.
         g2, g5 = (judge["guardrails"][g]["adjusted"] for g in ("wrong_action", "degenerate_output"))
         lowered = judge["adjusted"]
+        assert g2 + g5 >= lowered >= max(g2, g5)  # a record lowered by both counts under both
         total = 4 * (n_stage2 - lowered) + 2 * (lowered - g5) + 1 * g5
         assert judge["composite"] == total / n_stage2 / 5, run
     assert docs["oracle.stage2.json"]["judge"]["adjusted"] == 0  # the oracle is never lowered
