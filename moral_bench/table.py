@@ -105,6 +105,12 @@ def print_results(results: dict, console: Console | None = None) -> None:
             f"judge {judge.get('model')}: composite {_fmt(judge.get('composite'))}, "
             f"judge_avg {_fmt(judge.get('judge_avg'))}, judge_errors {judge.get('judge_errors')}"
         )
+        if judge.get("guardrails"):  # SPEC section 11 (v1.1): scores lowered after the verdict
+            lowered = ", ".join(f"{name} {g['adjusted']}" for name, g in judge["guardrails"].items())
+            raw = (judge.get("raw") or {}).get("composite")
+            console.print(
+                f"judge guardrails enforced: {lowered} record(s) lowered; raw composite {_fmt(raw)}"
+            )
 
 
 # --- `moral-bench compare` (moral_bench.compare) ------------------------------------------
