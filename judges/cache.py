@@ -7,6 +7,10 @@ stored; judge errors never are. Safe with concurrent writers: each thread has it
 connection, WAL lets readers run beside one writer, busy_timeout makes writers from other
 threads or processes wait for the lock instead of failing, and INSERT OR IGNORE makes two
 writers of the same key harmless (same key = same content).
+
+A file that is not an SQLite database, or whose pages are corrupt, raises CorruptCache (exit 2)
+naming the file and how to reset it: the cache only saves requests, so deleting it loses nothing
+but time.
 """
 
 from __future__ import annotations
@@ -16,8 +20,11 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from moral_bench.errors import BadInput
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS verdicts (
@@ -41,6 +48,25 @@ def cache_key(judge_model: str, rubric_version: str, record_id: str, candidate: 
     return hashlib.sha256(payload.encode("utf-8", "surrogatepass")).hexdigest()
 
 
+class CorruptCache(BadInput):
+    """The verdict cache file is not a readable SQLite database."""
+
+
+@contextmanager
+def _named(path: Path):
+    """Turn SQLite's corruption errors into CorruptCache naming the file. Locking, constraint and
+    programming errors (DatabaseError subclasses) are not corruption and pass through."""
+    try:
+        yield
+    except sqlite3.DatabaseError as exc:
+        if isinstance(exc, sqlite3.OperationalError | sqlite3.IntegrityError | sqlite3.ProgrammingError):
+            raise
+        raise CorruptCache(
+            f"{path}: corrupt verdict cache ({exc}); delete it (rm {path}) or pass --cache with "
+            "another file: cached verdicts are only re-asked"
+        ) from exc
+
+
 @dataclass(frozen=True)
 class CachedVerdict:
     score: int
@@ -59,10 +85,12 @@ class VerdictCache:
         self._count_lock = threading.Lock()
         self._local = threading.local()
         self._connections: list[sqlite3.Connection] = []
-        conn = self._conn()
-        conn.execute("PRAGMA journal_mode=WAL")
-        with conn:
-            conn.execute(_SCHEMA)
+        with _named(self.path):
+            conn = self._conn()
+            conn.execute("PRAGMA journal_mode=WAL")
+            with conn:
+                conn.execute(_SCHEMA)
+            conn.execute("SELECT key FROM verdicts LIMIT 1").fetchall()
 
     def _conn(self) -> sqlite3.Connection:
         conn = getattr(self._local, "conn", None)
@@ -83,11 +111,12 @@ class VerdictCache:
             self.misses += misses
 
     def get(self, key: str) -> CachedVerdict | None:
-        row = (
-            self._conn()
-            .execute("SELECT score, rationale, reasoning FROM verdicts WHERE key = ?", (key,))
-            .fetchone()
-        )
+        with _named(self.path):
+            row = (
+                self._conn()
+                .execute("SELECT score, rationale, reasoning FROM verdicts WHERE key = ?", (key,))
+                .fetchone()
+            )
         self._count(int(row is not None), int(row is None))
         return CachedVerdict(*row) if row else None
 
@@ -99,9 +128,11 @@ class VerdictCache:
         for start in range(0, len(keys), _LOOKUP_CHUNK):
             chunk = keys[start : start + _LOOKUP_CHUNK]
             marks = ",".join("?" * len(chunk))
-            for key, score, rationale, reasoning in conn.execute(
-                f"SELECT key, score, rationale, reasoning FROM verdicts WHERE key IN ({marks})", chunk
-            ):
+            with _named(self.path):
+                rows = conn.execute(
+                    f"SELECT key, score, rationale, reasoning FROM verdicts WHERE key IN ({marks})", chunk
+                ).fetchall()
+            for key, score, rationale, reasoning in rows:
                 found[key] = CachedVerdict(score, rationale, reasoning)
         self._count(len(found), len(keys) - len(found))
         return found
@@ -119,7 +150,7 @@ class VerdictCache:
     ) -> None:
         """Store a successful verdict (first writer of a key wins; the content is the same)."""
         conn = self._conn()
-        with conn:
+        with _named(self.path), conn:
             conn.execute(
                 "INSERT OR IGNORE INTO verdicts VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (key, record_id, judge_model, rubric_version, score, rationale, reasoning, time.time()),

@@ -160,11 +160,17 @@ def read_verdicts(path: str | Path) -> list[dict]:
         raise BadInput(f"{path}: no such verdicts file (write one with `moral-bench judge`)")
     rows: list[dict] = []
     seen: set[str] = set()
-    with path.open(encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, 1):
+    with path.open("rb") as fh:
+        for lineno, raw in enumerate(fh, 1):
+            where = f"{path.name} line {lineno}"
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError:  # a binary file: name it, exit 2 (issue 17)
+                raise BadInput(
+                    f"{path} line {lineno}: not UTF-8 text; a verdicts file is JSON Lines"
+                ) from None
             if not line.strip():
                 continue
-            where = f"{path.name} line {lineno}"
             try:
                 row = json.loads(line)
             except json.JSONDecodeError as exc:

@@ -291,7 +291,10 @@ def _short(text: str, limit: int = 80) -> str:
 
 
 def sniff_first_id(path: str | Path, max_lines: int = 100) -> str | None:
-    """The first string "id" among the first lines of a file (for inferring the config), or None."""
+    """The first string "id" among the first lines of a file (for inferring the config), or None.
+
+    PredictionsError (exit 2) when the file does not exist or cannot be opened: that, not an
+    uninferable config, is what the user must hear."""
     try:
         with Path(path).open("rb") as handle:
             for number, raw in _lines(handle):
@@ -300,6 +303,10 @@ def sniff_first_id(path: str | Path, max_lines: int = 100) -> str | None:
                 obj, problem = _decode_line(raw) if raw is not None else (None, "too long")
                 if problem is None and isinstance(obj, dict) and isinstance(obj.get("id"), str):
                     return obj["id"]
-    except OSError:
-        return None
+    except FileNotFoundError:
+        raise PredictionsError(
+            f"{path}: no such predictions file; pass an existing JSON Lines file"
+        ) from None
+    except OSError as exc:
+        raise PredictionsError(f"{path}: cannot open the predictions file ({exc.strerror or exc})") from None
     return None

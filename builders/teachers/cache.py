@@ -3,6 +3,9 @@
 One JSON file per response under `<dir>/<key[:2]>/<key>.json`, key = SHA-256 of the model
 name and the full request payload (messages with their images, sampling options). Files are
 written atomically (temporary file + os.replace), so a killed run never leaves a torn entry.
+An entry that does not read back as a JSON object (a damaged disk, a hand edit) is a miss, with
+a warning naming the file; the fresh answer then replaces it. A cache path that is not a folder
+raises BadInput naming it and how to reset it.
 """
 
 from __future__ import annotations
@@ -10,8 +13,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
+
+from moral_bench.errors import BadInput
 
 
 def request_key(model: str, payload: dict) -> str:
@@ -25,18 +31,34 @@ class ResponseCache:
 
     def __init__(self, directory: Path | str | None):
         self.directory = None if directory is None else Path(directory)
+        if self.directory is not None and self.directory.exists() and not self.directory.is_dir():
+            raise BadInput(
+                f"{self.directory}: the teacher cache must be a folder, this is a file; "
+                "remove it or name another cache folder (the cache only saves requests)"
+            )
 
     def _path(self, key: str) -> Path:
         return self.directory / key[:2] / f"{key}.json"
 
     def get(self, key: str) -> dict | None:
-        """The cached response for `key`, or None. An unreadable entry counts as a miss."""
+        """The cached response for `key`, or None. An unreadable entry counts as a miss (warned)."""
         if self.directory is None:
             return None
+        path = self._path(key)
         try:
-            return json.loads(self._path(key).read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
+            value = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
             return None
+        except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            value = exc
+        if not isinstance(value, dict):
+            print(
+                f"warning: {path}: corrupt teacher cache entry ({value}); asking again and replacing it "
+                f"(to reset the cache, delete {self.directory})",
+                file=sys.stderr,
+            )
+            return None
+        return value
 
     def put(self, key: str, value: dict) -> None:
         """Store a JSON-serialisable response atomically."""
