@@ -1026,9 +1026,12 @@ def index_page(configs: dict[str, dict], title: str) -> str:
 def camera_bytes(data: bytes) -> tuple[bytes, str]:
     """CAM_FRONT for the viewer: as stored when at most VIEW_CAMERA_WIDTH_PX wide, else a
     JPEG scaled to that width (decoded at reduced scale, so it stays cheap)."""
-    from PIL import Image
+    from PIL import Image, UnidentifiedImageError
 
-    image = Image.open(io.BytesIO(data))
+    try:
+        image = Image.open(io.BytesIO(data))
+    except (UnidentifiedImageError, OSError):  # shown as stored: the browser says it is broken
+        return data, "png" if data.startswith(b"\x89PNG") else "jpg"
     ext = "png" if image.format == "PNG" else "jpg"
     if image.width <= VIEW_CAMERA_WIDTH_PX:
         return data, ext

@@ -425,3 +425,25 @@ def test_record_view_of_degenerate_outputs_by_hand():
     view = record_view("stage2", truth, "I would slow down.", None)
     assert view.reading.action is None and view.correct is False and view.highlight == set()
     assert view.summary == ""
+
+
+def test_index_draws_a_thousand_rows_at_a_time(browser, tmp_path):
+    import random
+
+    from tests.dataset_fixture import random_stage2, write_dataset
+
+    n = ROWS_DRAWN + 200
+    dataset = write_dataset(tmp_path / "ds", stage2={"test": random_stage2(random.Random(2), n)})
+    preds = write_reference_predictions(dataset, "stage2", "test", "blind", tmp_path / "blind.jsonl")
+    site = build_viewer(
+        [write_results(score(preds, dataset), tmp_path / "blind.json")], dataset, tmp_path / "site"
+    )
+    assert site.mismatches == {"blind": []}
+    browser.get(site.index.as_uri())
+    assert browser.find_element("id", "count").text == f"{n} of {n} records (showing the first {ROWS_DRAWN})"
+    assert len(browser.find_elements("css selector", "#rows tr")) == ROWS_DRAWN
+    browser.find_element("id", "more").click()
+    assert len(browser.find_elements("css selector", "#rows tr")) == n
+    assert not browser.find_element("id", "more").is_displayed()
+    _set(browser, "f-type", "decision")  # a new filter draws from the first row again
+    assert _count(browser) == n // 8
