@@ -130,7 +130,8 @@ def test_every_table_value_is_the_cell_it_names(doc, tables):
         shown = cell(tables, where)
         assert re.search(rf"(?<![\d.]){re.escape(v['published'])}(?![\d.])", shown), (path, shown)
         checked += 1
-    assert checked >= 70  # Tables II-VI: 9 + 40 + 8 + 12 + 7, plus Table VI's trainable count
+    # Tables II (2 + 3 + 5 cells), III (10 x 4), IV (2 x 4), V (4 x 3), VI (8), Table VI's trainable count
+    assert checked == (2 + 3 + 5) + 10 * 4 + 2 * 4 + 4 * 3 + 8 + 1
 
 
 def test_conditions_are_table_one(doc, tables):
