@@ -121,7 +121,8 @@ def summarize(
     id -> question type, covering every verdict id; checks: record id -> RecordCheck for every
     judged id (the scorer's facts), or None to report the verdicts as they are (no mechanical
     guardrails; guardrails_enforced false). Means are None when nothing was judged.
-    scores_out (H3, for the frame bootstrap): filled with id -> enforced score of each judged record.
+    scores_out: when given, filled with record id -> enforced score of each judged record (what the
+    scorer sums per frame for the judge composite's bootstrap and `moral-bench compare`).
     """
     rows = list(verdicts)
     models = sorted({r["judge_model"] for r in rows})

@@ -323,7 +323,9 @@ def test_mechanical_guardrails_by_hand():
     # binds Q5/Q8 only; e no fault; f wrong but already <= 2; g: a judge error, never enforced.
     enforced = {"a": 2, "b": 1, "c": 1, "d": 4, "e": 2, "f": 2}
     rows = [_verdict(k, v) for k, v in raw.items()] + [_verdict("g", None, "timeout")]
-    block = summarize(rows, types, checks)
+    scores: dict[str, int] = {}
+    block = summarize(rows, types, checks, scores_out=scores)
+    assert scores == enforced  # the per-record enforced scores; the judge error has none
     assert block["composite"] == pytest.approx(sum(enforced.values()) / 6 / 5)  # (2+1+1+4+2+2)/6/5 = 0.4
     assert block["judge_avg"] == pytest.approx((2 + 1 + 1 + 4 + 2 + 2) / 6)
     assert block["raw"] == {"composite": pytest.approx((4 + 5 + 1 + 4 + 2 + 2) / 6 / 5),
