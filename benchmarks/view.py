@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moral_bench.baselines.reference import write_reference_predictions  # noqa: E402
+from moral_bench.integrity import sha256_file  # noqa: E402
 from moral_bench.results import write_results  # noqa: E402
 from moral_bench.scoring import score  # noqa: E402
 
@@ -96,7 +97,13 @@ def replicate(base: Path, out: Path) -> Path:
         ids = [f"{prefix}r{k:05d}{rid[2:]}" for k, rid in enumerate(rows.column("id").to_pylist())]
         rows = _set(_set(rows, "id", ids), "frame_id", [frame_ids[frame_of(k)] for k in range(n)])
         _write(rows, out, config)
-    shutil.copy(base / "manifest.json", out / "manifest.json")
+    # the base manifest, its file list replaced by the replicated shards (readers check them)
+    manifest = json.loads((base / "manifest.json").read_text())
+    manifest["files"] = {
+        p.relative_to(out).as_posix(): {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+        for p in sorted(out.glob("*/*.parquet"))
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return out
 
 
