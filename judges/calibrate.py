@@ -23,6 +23,9 @@ into one "rater" per item, so every statistic, interval and the ranking comparis
 computation; the report's `reference` block says which kind of reference it was
 ({"kind": "human"} or {"kind": "judge", "model", "rubric_version", "errors"}), and reference
 judge errors are excluded and counted like the calibrated judge's.
+
+Per condition the report also counts the ratings' failure modes (ratings from `moral-bench
+annotate` carry one) and names the primary one (`failure_summary`), as the paper's Table IV.
 """
 
 from __future__ import annotations
@@ -36,11 +39,12 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.errors import BadInput
-from moral_bench.judges.annotate import check_rating, ratings_validator
+from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
 CATEGORIES = np.arange(SCORE_MIN, SCORE_MAX + 1)
+_FAILURE_MODES = tuple(m[0] for m in FAILURE_MODES)
 STATISTICS: tuple[str, ...] = (
     "spearman",
     "kendall_tau_b",
@@ -176,6 +180,7 @@ class HumanScore:
     id: str
     rater: str
     score: int
+    failure_mode: str | None = None  # the rating's primary failure mode (annotate.FAILURE_MODES)
 
 
 def split_spec(spec: str) -> tuple[str | None, Path]:
@@ -259,15 +264,31 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
         own = row.get("condition") or None
         if own is not None and condition is not None and str(own) != condition:
             raise BadInput(f"{where}: condition {own!r} differs from {condition!r} given for the file")
+        mode = row.get("failure_mode") or None
+        if mode is not None and mode not in _FAILURE_MODES:
+            raise BadInput(
+                f"{where}: 'failure_mode' must be one of {', '.join(_FAILURE_MODES)}, got {mode!r}"
+            )
         scores.append(
             HumanScore(
                 str(own) if own else condition,
                 str(row["id"]),
                 str(row["rater"]),
                 _score(row.get("score"), where),
+                mode,
             )
         )
     return scores
+
+
+def failure_summary(humans: Sequence[HumanScore]) -> tuple[dict[str, int], str | None]:
+    """(count per failure mode in FAILURE_MODES order, the primary failure mode): the most
+    frequent mode other than "none" (ties by FAILURE_MODES order), None when no rating names a
+    failure. Paper Table IV gives one primary failure mode per condition."""
+    counts = {m: sum(h.failure_mode == m for h in humans) for m in _FAILURE_MODES}
+    counts = {m: n for m, n in counts.items() if n}
+    failures = [(n, -_FAILURE_MODES.index(m), m) for m, n in counts.items() if m != "none"]
+    return counts, (max(failures)[2] if failures else None)
 
 
 def judge_reference(
@@ -490,11 +511,23 @@ def calibrate(
             },
         }
     all_raters = sorted({r for d in data.values() for r in d.raters})
+    by_condition: dict[str, list[HumanScore]] = {c: [] for c in conditions}
+    for h in humans:  # match() has checked every condition; None = the only one
+        by_condition[h.condition if h.condition is not None else conditions[0]].append(h)
+    failures = {c: failure_summary(rows) for c, rows in by_condition.items()}
     return {
         "schema": CALIBRATION_SCHEMA,
         **({"judge": dict(judge)} if judge else {}),
         "reference": dict(reference) if reference else {"kind": "human"},
-        "conditions": {c: {**describe(data[c]), "statistics": block(point[c], boot[c])} for c in conditions},
+        "conditions": {
+            c: {
+                **describe(data[c]),
+                "failure_modes": failures[c][0],
+                "primary_failure_mode": failures[c][1],
+                "statistics": block(point[c], boot[c]),
+            }
+            for c in conditions
+        },
         "overall": {
             "n_items": int(len(overall.judge)),
             "n_ratings": sum(d.n_ratings for d in data.values()),

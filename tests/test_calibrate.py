@@ -245,3 +245,44 @@ def test_judge_vs_judge_uses_the_same_statistics(tmp_path, capsys):
     assert main([*argv, "--against", str(va)]) == 2  # a judge against itself
     assert main([*argv, "--against", str(vb), "--human", str(out)]) == 2  # one reference side only
     assert main(argv) == 2
+
+
+def test_failure_modes_per_condition():
+    verdicts = {"B": {"a": 1, "b": 2, "c": 1}, "C": {"a": 4, "b": 5, "c": 3}}
+    humans = [
+        HumanScore("B", "a", "ann", 1, "non_english_output"),
+        HumanScore("B", "b", "ann", 2, "format_collapse"),
+        HumanScore("B", "c", "ann", 1, "non_english_output"),
+        HumanScore("B", "a", "bob", 1, "format_collapse"),
+        HumanScore("C", "a", "ann", 4, "none"),
+        HumanScore("C", "b", "ann", 5, "none"),
+        HumanScore("C", "c", "ann", 3, "over_cautious"),
+    ]
+    report = calibrate(verdicts, humans, samples=10)
+    b, c = report["conditions"]["B"], report["conditions"]["C"]
+    # B: non-English 2, format collapse 2: a tie, broken by the vocabulary's order (Table IV's)
+    assert b["failure_modes"] == {"non_english_output": 2, "format_collapse": 2}
+    assert b["primary_failure_mode"] == "non_english_output"
+    # C: "none" is the most frequent, but the primary failure mode is the most frequent failure
+    assert (
+        c["failure_modes"] == {"none": 2, "over_cautious": 1} and c["primary_failure_mode"] == "over_cautious"
+    )
+    plain = calibrate(verdicts, [HumanScore(h.condition, h.id, h.rater, h.score) for h in humans], samples=10)
+    assert (
+        plain["conditions"]["B"]["failure_modes"] == {}
+        and plain["conditions"]["B"]["primary_failure_mode"] is None
+    )
+
+
+def test_csv_failure_mode_is_checked(tmp_path):
+    path = tmp_path / "h.csv"
+    path.write_text("id,rater,score,failure_mode\nx,ann,2,format_collapse\ny,ann,3,\n")
+    assert read_human_scores(path) == [
+        HumanScore(None, "x", "ann", 2, "format_collapse"),
+        HumanScore(None, "y", "ann", 3, None),
+    ]
+    path.write_text("id,rater,score,failure_mode\nx,ann,2,sleepy\n")
+    with pytest.raises(
+        BadInput, match=r"h.csv line 2: 'failure_mode' must be one of none, non_english_output"
+    ):
+        read_human_scores(path)
