@@ -90,16 +90,6 @@ def stratified_sample(
     return [Item(k, condition, rid, qt) for k, (condition, rid, qt) in enumerate(pairs)]
 
 
-def split_condition(spec: str | Path) -> tuple[str, Path]:
-    """`COND=PATH` -> (COND, PATH); a plain PATH is named by its file stem."""
-    text = str(spec)
-    head, sep, tail = text.partition("=")
-    if sep and head and "/" not in head and tail:
-        return head, Path(tail)
-    path = Path(text)
-    return path.name.split(".")[0], path
-
-
 def read_ratings(path: str | Path) -> list[dict]:
     """The rows of a ratings file, each checked against schemas/ratings.schema.json; BadInput
     naming the line and field. A missing file has no rows."""
@@ -177,8 +167,11 @@ class AnnotationSession:
         )
         self.outputs: dict[str, dict[str, str]] = {}
         self.digests: dict[str, str] = {}
+        from moral_bench.judges.calibrate import split_spec  # imported here: calibrate imports this module
+
         for spec in predictions:
-            condition, path = split_condition(spec)
+            condition, path = split_spec(str(spec))
+            condition = condition or path.name.split(".")[0]  # a plain PATH is named by its file stem
             if condition in self.outputs:
                 raise BadInput(
                     f"--predictions {spec}: condition {condition!r} given twice; name each as COND=PATH"
