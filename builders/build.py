@@ -44,7 +44,7 @@ from typing import NamedTuple
 from tqdm import tqdm
 
 from moral_bench import __version__, detections, render, spec, truth
-from moral_bench.builders import card, extract, folder, select, source_checks, stage1, stage2
+from moral_bench.builders import card, extract, folder, select, source_checks, stage1, stage2, variants
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
 from moral_bench.errors import BadInput, DatasetError, TeacherError
@@ -190,7 +190,9 @@ class _Worker:
         spill_dir: str,
         splits: Mapping[str, str],
         skip_bad_frames: bool = False,
+        variant_names: Sequence[str] = (),
     ):
+        self.variants = variants.parse_variants(tuple(variant_names))  # evaluation variants, issue 13
         self.source = source
         self.teacher = teacher
         self.seed = seed
@@ -250,6 +252,10 @@ class _Worker:
                 "frames_row": folder.frames_row(frame, fid, self.splits[scene], zones, dets),
                 "stage1": stage1.stage1_records(frame, fid, zones, self.seed),
                 "questions": questions,
+                # the variants' student inputs (validation / test frames only), builders/variants.py
+                "variants": variants.render_variants(self.variants, frame, png, dets, self.seed)
+                if self.splits[scene] in variants.VARIANT_SPLITS
+                else {},
             },
         )
         return FrameResult(
@@ -307,6 +313,7 @@ def _init_worker(
     spill_dir: str,
     splits: Mapping[str, str],
     skip_bad_frames: bool = False,
+    variant_names: Sequence[str] = (),
 ) -> None:
     global _WORKER, _INIT_ERROR
     die_with_parent()
@@ -315,7 +322,7 @@ def _init_worker(
     try:
         source = extract.open_source(dataroot, version)
         teacher_ = get_teacher(teacher, **options)
-        _WORKER = _Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames)
+        _WORKER = _Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames, variant_names)
     except Exception as exc:
         _INIT_ERROR = exc
 
@@ -534,6 +541,7 @@ def build_dataset(
     engine: str = "local",
     ray_address: str | None = None,
     skip_bad_frames: bool = False,
+    variant_names: str | Sequence[str] | None = None,
 ) -> BuildReport:
     """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`.
 
@@ -557,6 +565,8 @@ def build_dataset(
     started = time.perf_counter()
     folder.validate_semver(dataset_version)
     eval_set = stage2.EvalSetConfig(eval_per_type)
+    built_variants = variants.parse_variants(variant_names)  # BadInput for an unknown name, up front
+    variant_names = tuple(v.name for v in built_variants)
     if not isinstance(frames, int) or frames < 1:
         raise BadInput(f"--frames must be a positive number of keyframes, got {frames!r}")
     if not isinstance(workers, int) or workers < 1:
@@ -589,9 +599,11 @@ def build_dataset(
     spill_dir = _staging_dir(out, "spill")
     runner = None
     try:
-        init = (dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames)
+        init = (
+            dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names
+        )  # fmt: skip
         local = (
-            _Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames)
+            _Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names)
             if source is not None
             else None
         )
@@ -635,7 +647,7 @@ def build_dataset(
         }
         runner.close()
         runner = None
-        stats = _write_folder(staging, by_split, progress)
+        stats = _write_folder(staging, by_split, progress, built_variants)
         fields = _finish(
             staging,
             stats,
@@ -722,16 +734,21 @@ class _Stats:
     rows: dict[str, dict[str, int]]
     num_bytes: dict[str, dict[str, int]]
     frames: dict[str, list[FrameResult]]
+    variants: dict | None = None  # the manifest's `variants` block (builders/variants.py)
 
 
-def _write_folder(root: Path, by_split: Mapping[str, list[FrameResult]], progress: bool) -> _Stats:
+def _write_folder(
+    root: Path, by_split: Mapping[str, list[FrameResult]], progress: bool, built_variants: Sequence = ()
+) -> _Stats:
     """Stream every row into parquet shards, split by split, frame by frame (spills deleted)."""
     rows = {c: {} for c in folder.CONFIGS}
     num_bytes = {c: {} for c in folder.CONFIGS}
     total = sum(len(v) for v in by_split.values())
+    variant_writers: list = []
     with tqdm(total=total, desc="write shards", unit="frame", disable=not progress) as bar:
         for split, split_frames in by_split.items():
             writers = {c: folder.ShardWriter(root, c, split) for c in folder.CONFIGS}
+            variant_writers.append(variants.VariantWriters(root, split, built_variants))
             for r in split_frames:
                 heavy = _load(r.spill)
                 os.unlink(r.spill)
@@ -745,13 +762,16 @@ def _write_folder(root: Path, by_split: Mapping[str, list[FrameResult]], progres
                 cam_front = folder.image_cell(heavy["cameras"]["CAM_FRONT"])
                 for row in heavy["stage2"]:
                     writers["stage2"].write(dict(row, bev=bev, cam_front=cam_front))
+                variant_writers[-1].write(heavy, r.frame_id, cam_front)
                 bar.update(1)
             for config, writer in writers.items():
                 writer.close()
                 if writer.rows:
                     rows[config][split] = writer.rows
                     num_bytes[config][split] = writer.arrow_bytes
-    return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split))
+            variant_writers[-1].close(rows, num_bytes)
+    variant_block = variants.manifest_block(built_variants, variant_writers) if built_variants else None
+    return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)
 
 
 def _finish(
@@ -846,6 +866,11 @@ def _finish(
         "skipped_frames": [b.as_dict() for b in skipped],
         "files": file_entries(root),
     }
+    if stats.variants is not None:  # issue 13: the variant configs, their rows and BEV digests
+        names = [c for c in stats.rows if c not in folder.CONFIGS]
+        stats.variants["configs"] = names
+        stats.variants["rows"] = {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in names}
+        manifest["variants"] = stats.variants
     folder.write_json(root / folder.MANIFEST, manifest)
     manifest_sha = hashlib.sha256((root / folder.MANIFEST).read_bytes()).hexdigest()
     return {

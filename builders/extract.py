@@ -287,6 +287,7 @@ class Source:
             timestamp_us=int(sample["timestamp"]),
             telemetry=telemetry,
             lidar=self._lidar(lidar_sd),
+            lidar_ring=self._lidar_ring(lidar_sd),
             radar=self._radar(sample, t_ego, r_ego_inv),
             objects=self._objects(sample, t_ego, r_ego_inv, telemetry.speed_mps),
             cameras={
@@ -303,6 +304,11 @@ class Source:
         rot = _quat(cs["rotation"]).rotation_matrix
         pts = pc.points[:3].T.astype(np.float64) @ rot.T + np.array(cs["translation"])
         return pts.astype(np.float32)
+
+    def _lidar_ring(self, sd: dict) -> np.ndarray:
+        # The devkit's LidarPointCloud keeps 4 of the 5 columns; the ring index is the 5th.
+        path = self.nusc.get_sample_data_path(sd["token"])
+        return np.fromfile(path, dtype="<f4").reshape(-1, 5)[:, 4].astype(np.int16)
 
     def _radar(self, sample: dict, t_ego: np.ndarray, r_ego_inv: np.ndarray) -> tuple[RadarDetection, ...]:
         out: list[RadarDetection] = []

@@ -89,6 +89,13 @@ class Stage2Truth(NamedTuple):
     frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
 
 
+def base_config(config: str) -> str:
+    """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py, issue 13);
+    any other name unchanged. A variant's records keep the clean ids and truth columns."""
+    stage, sep, name = config.partition("-")
+    return stage if sep and stage in CONFIGS and name.replace("_", "").isalnum() else config
+
+
 def config_of_id(record_id: str) -> str | None:
     """`stage1` for an `s1-` id, `stage2` for `s2-`, else None."""
     for config, prefix in ID_PREFIX.items():
@@ -120,7 +127,7 @@ class DatasetFolder:
 
     def shards(self, config: str, split: str) -> list[Path]:
         """The parquet shards of a config and split, in order; DatasetError when there are none."""
-        if config not in (*CONFIGS, "frames"):
+        if config not in (*CONFIGS, "frames") and base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
         shards = sorted((self.path / config).glob(f"{split}-*.parquet"))
         if not shards:
@@ -177,15 +184,15 @@ class DatasetFolder:
 
     def truth(self, config: str, split: str) -> pa.Table:
         """The id and truth columns (TRUTH_COLUMNS) of a config/split; class labels as strings."""
-        if config not in CONFIGS:
+        if base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
-        return self.table(config, split, TRUTH_COLUMNS[config])
+        return self.table(config, split, TRUTH_COLUMNS[base_config(config)])
 
     def truth_records(self, config: str, split: str) -> list[Stage1Truth] | list[Stage2Truth]:
         """Typed truth of every record of a config/split, in dataset order."""
-        if config not in CONFIGS:
+        if base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
-        names = [c for c in TRUTH_COLUMNS[config] if c != "truth_zones"]
+        names = [c for c in TRUTH_COLUMNS[base_config(config)] if c != "truth_zones"]
         col = self.columns(config, split, names)
         zones: list[dict[str, TruthZone | None]] = []
         for table, _ in self._read(config, split, ["truth_zones"]):
@@ -198,7 +205,7 @@ class DatasetFolder:
             )
         shared = {z: z for z in ZONES}
         query = [tuple(shared.get(z, z) for z in q or ()) for q in col["query_zones"]]
-        if config == "stage1":
+        if base_config(config) == "stage1":
             rows = zip(
                 ids, col["record_type"], query, zones, col["truth_closer"], col["frame_id"], strict=True
             )

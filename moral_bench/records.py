@@ -220,6 +220,9 @@ class Frame:
     radar: tuple[RadarDetection, ...]
     objects: tuple[Object, ...]  # every annotation of the sample, visible or not
     cameras: dict[str, str] = field(default_factory=dict)  # channel -> absolute image path
+    # (N,) beam index of each `lidar` point (the 5th .pcd.bin column), None when not read; the
+    # sensor-corruption variants (builders/variants.py) drop beams by it
+    lidar_ring: np.ndarray | None = None
 
     @cached_property
     def visible_objects(self) -> tuple[Object, ...]:

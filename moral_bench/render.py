@@ -230,13 +230,14 @@ def _paint_lidar(image: np.ndarray, points: np.ndarray) -> None:
                 pixels[pv[ok] * size + pu[ok]] = item
 
 
-def render_bev(frame: Frame, wedges: list[Wedge] | None = None) -> np.ndarray:
+def render_bev(frame: Frame, wedges: list[Wedge] | None = None, *, rings: bool = True) -> np.ndarray:
     """The BEV image of a frame: (896, 896, 3) uint8, RGB.
 
     Draw order (SPEC section 2): black background, range rings, radar wedges, LiDAR points
     (farthest band first, 2 x 2 px blocks whose top-left pixel is the point's pixel, clipped
     at the image edge), ego marker. `wedges` defaults to `drawn_wedges(frame)`; pass that
-    list when the caller also needs it (truth), so both read one list.
+    list when the caller also needs it (truth), so both read one list. `rings=False` leaves the
+    range rings out (the no_rings / blank variants of builders/variants.py; renderer v1 draws them).
     """
     if wedges is None:
         wedges = drawn_wedges(frame)
@@ -244,7 +245,7 @@ def render_bev(frame: Frame, wedges: list[Wedge] | None = None) -> np.ndarray:
     # Filling by whole rows: broadcasting a 3-byte colour pixel by pixel costs ~8 ms.
     image[...] = np.tile(np.asarray(R.background_rgb, dtype=np.uint8), (R.size_px, 1))
     centre = (R.centre_px, R.centre_px)
-    for radius in R.ring_radii_m:
+    for radius in R.ring_radii_m if rings else ():
         cv2.circle(image, centre, ring_radius_px(radius), R.ring_rgb, R.ring_thickness_px, cv2.LINE_8)
     for wedge in wedges:
         _fill_triangle(image, wedge.vertices_px, wedge.rgb)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, config_of_id, open_dataset
+from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, base_config, config_of_id, open_dataset
 from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput, DatasetError
 from moral_bench.metrics import bootstrap_intervals, metrics_for
@@ -46,13 +46,18 @@ class Selection:
     def label(self) -> str:
         return f"{self.config}/{self.split}"
 
+    @property
+    def stage(self) -> str:
+        """stage1 / stage2, also of a variant config such as stage1-no_lidar (issue 13)."""
+        return base_config(self.config)
+
     def describe(self) -> str:
         return f"config {self.config} ({self.config_source}), split {self.split} ({self.split_source})"
 
 
 def select(predictions: str | Path, config: str | None, split: str | None) -> Selection:
     """Resolve the config (given, else from the first id's s1-/s2- prefix) and split (default test)."""
-    if config is not None and config not in CONFIGS:
+    if config is not None and base_config(config) not in CONFIGS:
         raise BadInput(f"--config must be one of {', '.join(CONFIGS)}, got {config!r}")
     config_source = "given"
     if config is None:
@@ -78,8 +83,8 @@ def _unknown_hint(dataset: DatasetFolder, selection: Selection) -> Callable[[str
     def hint(record_id: str) -> str:
         other = config_of_id(record_id)
         if other is None:
-            return f" (ids of {selection.config} start with {ID_PREFIX[selection.config]})"
-        if other != selection.config:
+            return f" (ids of {selection.config} start with {ID_PREFIX[selection.stage]})"
+        if other != selection.stage:
             return f" (an {ID_PREFIX[other]} id is a {other} record: pass --config {other})"
         for split in dataset.splits(selection.config):
             if split == selection.split:
@@ -293,7 +298,7 @@ def _judge_block(
             progress=progress,
         )
         rows = report.rows()
-    checks = summary.record_checks(list(question_types), facts) if selection.config == "stage2" else None
+    checks = summary.record_checks(list(question_types), facts) if selection.stage == "stage2" else None
     return summary.summarize(rows, question_types, checks, scores_out=scores_out)
 
 
@@ -325,7 +330,7 @@ def score(
             f"{dataset.path}: {selection.label} holds duplicate record ids; rebuild the dataset folder"
         )
     report = ValidationReport(predictions, split_label=selection.label)
-    stage1 = selection.config == "stage1"
+    stage1 = selection.stage == "stage1"
     # Facts go straight into a preallocated matrix (a row per record), so memory holds
     # numbers, not outputs or row objects.
     width = s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH
@@ -369,7 +374,7 @@ def score(
     )  # fmt: skip
     frames = [truths[i].frame_id for i in np.flatnonzero(present)]
     evaluated = evaluate(
-        selection.config,
+        selection.stage,
         facts,
         frames=frames,
         samples=bootstrap_samples,
@@ -420,7 +425,7 @@ def score(
         "degeneration": degeneration,
         "metric_info": {
             m.name: {"direction": m.direction, "denominator": m.denominator}
-            for m in metrics_for(selection.config)
+            for m in metrics_for(selection.stage)
         },
         "judge": judge,
     }

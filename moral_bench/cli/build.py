@@ -65,6 +65,13 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
     default=None,
     help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
 )
+@click.option(
+    "--variants",
+    "variant_names",
+    default=None,
+    help="Also build evaluation variants (validation/test) as configs stage1-<v>/stage2-<v>: "
+    "'all' or NAME,NAME (builders/variants.py, docs/variants.md).",
+)
 def command(
     dataroot: str,
     version: str,
@@ -82,6 +89,7 @@ def command(
     skip_bad_frames: bool,
     engine: str,
     ray_address: str | None,
+    variant_names: str | None,
 ) -> None:
     """Build the versioned dataset folder (stage1, stage2, frames; card and manifest)."""
     from moral_bench.builders.build import build_dataset
@@ -109,5 +117,6 @@ def command(
         engine=engine,
         ray_address=ray_address,
         skip_bad_frames=skip_bad_frames,
+        variant_names=variant_names,
     )
     click.echo(report.summary())

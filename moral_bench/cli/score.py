@@ -9,7 +9,7 @@ import click
 @click.argument("predictions", type=click.Path(dir_okay=False))
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
 @click.option(
-    "--config", type=click.Choice(["stage1", "stage2"]), help="Default: inferred from the ids (s1-/s2-)."
+    "--config", help="stage1, stage2 or a variant config (stage1-no_lidar); default: inferred from the ids."
 )
 @click.option("--split", help="Default: test.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Write results JSON here.")
