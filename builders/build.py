@@ -23,6 +23,7 @@ atomically: it is built in a hidden sibling directory and renamed when complete.
 from __future__ import annotations
 
 import ctypes
+import errno
 import functools
 import hashlib
 import json
@@ -666,6 +667,10 @@ def build_dataset(
             skipped=skipped,
         )
         _publish_atomically(staging, out)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        _raise_write_error(exc, out)
+        raise
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -674,6 +679,20 @@ def build_dataset(
             runner.close()
         shutil.rmtree(spill_dir, ignore_errors=True)
     return BuildReport(**fields, elapsed_s=time.perf_counter() - started)
+
+
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
+
+
+def _raise_write_error(exc: OSError, out: Path) -> None:
+    """BadInput naming the file for an OSError of the machine, not of the code: a full disk, a
+    quota, a read-only or forbidden folder (pyarrow's errors carry no errno, only the text)."""
+    if exc.errno in _WRITE_ERRNOS or "No space left on device" in str(exc):
+        where = exc.filename or out.parent
+        raise BadInput(
+            f"{where}: {exc.strerror or exc}; the build left nothing behind: free space or "
+            f"choose another --out than {out}"
+        ) from exc
 
 
 def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:

@@ -52,9 +52,14 @@ class SourceFileError(DatasetError):
         self.path = str(path)
         self.sample_token = sample_token
         self.problem = problem
+        self.fix = fix
         where = f"{path}" + (f" (sample {sample_token})" if sample_token else "")
         advice = fix or "re-download or restore this file, or pass --skip-bad-frames to drop its keyframe"
         super().__init__(f"{where}: {problem}; {advice}")
+
+    def __reduce__(self):
+        # raised in build worker processes: must cross the process boundary whole
+        return (type(self), (self.path, self.sample_token, self.problem, self.fix))
 
 
 def _size(path: Path, sample_token: str | None, what: str) -> int:
