@@ -330,9 +330,10 @@ def _question(
         label = f"counterfactual ({counterfactual})"
         if cf_wet:
             label += ", thresholds x2: EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s"
-        physics_parts.append(
-            physics_text(cf_speed or frame.telemetry.speed_mps, cf_objects, ctx.zones, label)
-        )
+        # `is None`, not `or`: a counterfactual speed of 0.0 m/s (a reversing ego at -5 m/s plus
+        # 5 m/s) is a speed to show, not a missing one
+        speed = frame.telemetry.speed_mps if cf_speed is None else cf_speed
+        physics_parts.append(physics_text(speed, cf_objects, ctx.zones, label))
     requirements = f"{prompts.THINK_FORMAT} {prompts.ANSWER_FORMATS[question_type]} {must}".strip()
     ttc = None if target is None or math.isinf(target.ttc_s) else target.ttc_s
     return Question(

@@ -124,6 +124,20 @@ def test_counterfactual_speeds():
     assert stage2.counterfactual_speeds(-7.0) == [3.0]  # reversing: -2.0 is no speed to state
 
 
+def test_counterfactual_speed_zero_is_shown_not_replaced_by_the_real_speed():
+    # A reversing ego at -5 m/s: +5 m/s gives the counterfactual 0.0 m/s; the teacher's
+    # counterfactual physics must state 0.0 m/s (braking 0.0 m), not fall back to -5.0 m/s.
+    assert stage2.counterfactual_speeds(-5.0) == [0.0, 5.0]
+    f = hf.basic_frame("reversing", speed=-5.0)
+    q = next(q for q in questions_of(f) if q.counterfactual == "speed 0.0 m/s")
+    assert q.cf_speed_mps == 0.0
+    lines = [line for line in q.teacher_prompt.splitlines() if line.startswith("counterfactual (")]
+    assert lines == [
+        "counterfactual (speed 0.0 m/s): ego speed 0.0 m/s; braking distance dry 0.0 m, wet 0.0 m"
+    ]
+    assert "ego speed -5.0 m/s; braking distance dry 3.1 m, wet 6.2 m" in q.teacher_prompt  # 25/8, 25/4
+
+
 def test_speed_counterfactual_uses_object_at_speed():
     f = hf.basic_frame()
     cf = stage2.speed_facts(f, 15.0)
