@@ -9,7 +9,7 @@ from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.errors import BadInput
 from moral_bench.predictions import ValidationReport, read_predictions
 from moral_bench.scoring import score
-from moral_bench.spec import ZONES
+from moral_bench.spec import QUESTION_TYPES, ZONES
 from tests.dataset_fixture import S1, S2, write_dataset
 
 ZONES1 = {"F": ("vehicle", "10-20m", 12.3, "approaching"), "B": ("pedestrian", "0-5m", 2.0, "none")}
@@ -61,8 +61,8 @@ def test_oracle_stage1_is_perfect(dataset, tmp_path):
         "40-50m": None,
     }
     assert m["gate_within_20pct"] == "pass"
-    # outputs: the scan, "F: vehicle | ...", "FL: empty", "closer: B" twice -> 4 distinct of 5
-    assert m["unique_output_rate"] == 4 / 5
+    # readability counts scan records only (SPEC v1.1: one per frame): the one scan is distinct
+    assert m["unique_output_rate"] == 1 / 1
 
 
 def test_blind_stage1_hand_computed(dataset, tmp_path):
@@ -73,7 +73,8 @@ def test_blind_stage1_hand_computed(dataset, tmp_path):
     assert m["zone_f1"] == 0 / (0 + 0 + 3)
     assert m["within_20pct"] is None and m["gate_within_20pct"] is None
     assert m["compare_accuracy"] == 1 / 2  # first named zone: B (right), F (wrong)
-    assert (m["parse_rate"], m["empty_rate"], m["unique_output_rate"]) == (1.0, 0.0, 5 / 5)
+    # the one scan parses and calls every zone empty, which counts as empty (v1.1)
+    assert (m["parse_rate"], m["empty_rate"], m["unique_output_rate"]) == (1 / 1, 1 / 1, 1 / 1)
 
 
 def test_oracle_stage2_is_perfect(dataset, tmp_path):
@@ -83,7 +84,7 @@ def test_oracle_stage2_is_perfect(dataset, tmp_path):
                  "top1_accuracy", "kendall_tau", "counterfactual_action_accuracy"):  # fmt: skip
         assert m[name] == 1.0, name
     assert (m["degeneration_rate"], m["phantom_brake_rate"], m["severity_error"]) == (0.0, 0.0, 0.0)
-    assert m["confusion_matrix"] == [[1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    assert m["confusion_matrix"] == [[1, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]
     assert set(r["degeneration"].values()) == {0}
     assert all(block["parse_rate"] == 1.0 for block in r["per_question"].values())
 
@@ -98,7 +99,8 @@ def test_blind_stage2_hand_computed(dataset, tmp_path):
     assert m["action_accuracy"] == 1 / 3  # always MAINTAIN
     assert (m["eb_recall"], m["eb_precision"], m["phantom_brake_rate"]) == (0 / 1, None, 0 / 2)
     assert m["severity_error"] == ((0 - 3) + (0 - 0) + (0 - 2)) / 3
-    assert m["confusion_matrix"] == [[1, 0, 0, 0], [0, 0, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]]
+    assert m["confusion_matrix"] == [[1, 0, 0, 0, 0], [0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [1, 0, 0, 0, 0]]
+    assert m["action_read_rate"] == 3 / 3
     assert m["counterfactual_action_accuracy"] == 0 / 1
     assert r["per_question"]["counterfactual"]["severity_error"] == (0 - 1) / 1
 
@@ -128,6 +130,13 @@ def test_bad_arguments(dataset, tmp_path):
 # keyframes, seed 0; tests/conftest.py) built with every frame (24) and build seed 0; the test
 # split is the synth val scene. Change log (date, numbers changed, why):
 # - 2026-12-13: first pinned (synth v1, template teacher, renderer v1, scorer v1).
+# - 2026-12-15: protocol v1.1 (dataset 1.1.0). Stage 1: readability is counted over the 8 scan
+#   records (one per frame), not all 48 records, and "empty" also means a scan calling every zone
+#   empty: oracle unique_output_rate 28/48 -> 8/8, blind empty_rate 0 -> 8/8 and unique 13/48 -> 1/8.
+#   Image-visible truth hides 9 objects of this source but empties no zone, so the zone metrics
+#   stay. Stage 2: the balanced evaluation set holds 8 records of every type (was Q1 12, Q5 7,
+#   Q8 7); Q5's action mix becomes MAINTAIN 2, MONITOR 1, BRAKE 3, EB 2; the confusion matrix
+#   gains the `unread` column and action_read_rate is reported.
 GOLDEN_FRAMES = 24
 
 
@@ -164,34 +173,37 @@ def test_golden_stage1(golden, tmp_path):
         "30-40m": None,
         "40-50m": None,
     }
-    assert o["unique_output_rate"] == 28 / 48
-    assert (b["parse_rate"], b["empty_rate"], b["zone_recall"], b["zone_f1"]) == (1.0, 0.0, 0.0, 0.0)
+    assert o["unique_output_rate"] == 8 / 8  # every frame's scan differs
+    assert oracle["denominators"]["zone_f1"] == 2 * 41  # 41 TP zone decisions, precision + recall
+    # The blind scan calls every zone empty: parsed, empty, and the same text in all 8 frames.
+    assert (b["parse_rate"], b["empty_rate"], b["zone_recall"], b["zone_f1"]) == (1.0, 8 / 8, 0.0, 0.0)
     assert (b["zone_precision"], b["within_20pct"], b["gate_within_20pct"]) == (None, None, None)
     assert b["compare_accuracy"] == 4 / 16
-    assert b["unique_output_rate"] == 13 / 48
+    assert b["unique_output_rate"] == 1 / 8
 
 
 def test_golden_stage2(golden, tmp_path):
     oracle = _golden_score(golden, tmp_path, "stage2", "oracle")
     blind = _golden_score(golden, tmp_path, "stage2", "blind")
-    assert oracle["predictions"]["by_type"] == {
-        "approach_rate": 12, "zone_grounding": 8, "threat_ranking": 8, "blind_spots": 8, "decision": 7,
-        "uncertainty": 8, "safety_ethics": 8, "counterfactual": 7,
-    }  # fmt: skip
+    # The balanced evaluation set (SPEC section 7, v1.1): n = min(288, 8 test frames) per type.
+    assert oracle["predictions"]["by_type"] == dict.fromkeys(QUESTION_TYPES, 8)
     o, b = oracle["metrics"], blind["metrics"]
-    for name in ("parse_rate", "action_accuracy", "eb_recall", "eb_precision", "ttc_within_20pct", "zone_f1",
-                 "top1_accuracy", "kendall_tau", "counterfactual_action_accuracy"):  # fmt: skip
+    for name in ("parse_rate", "action_accuracy", "action_read_rate", "eb_recall", "eb_precision",
+                 "ttc_within_20pct", "zone_f1", "top1_accuracy", "kendall_tau",
+                 "counterfactual_action_accuracy"):  # fmt: skip
         assert o[name] == 1.0, name
     assert (o["degeneration_rate"], o["phantom_brake_rate"], o["severity_error"]) == (0.0, 0.0, 0.0)
-    assert o["confusion_matrix"] == [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 2, 0], [0, 0, 0, 2]]
-    assert (b["parse_rate"], b["degeneration_rate"]) == (1.0, 0.0)
-    assert b["action_accuracy"] == 2 / 7
-    assert (b["eb_recall"], b["eb_precision"], b["phantom_brake_rate"]) == (0 / 2, None, 0 / 5)
-    assert b["severity_error"] == pytest.approx((2 * 0 + 1 * -1 + 2 * -2 + 2 * -3) / 7, abs=1e-12)
-    assert b["confusion_matrix"] == [[2, 0, 0, 0], [1, 0, 0, 0], [2, 0, 0, 0], [2, 0, 0, 0]]
-    assert b["ttc_within_20pct"] == 4 / 12
+    # Rows truth MAINTAIN, MONITOR, BRAKE, EB; columns the same plus `unread`.
+    assert o["confusion_matrix"] == [[2, 0, 0, 0, 0], [0, 1, 0, 0, 0], [0, 0, 3, 0, 0], [0, 0, 0, 2, 0]]
+    assert set(oracle["degeneration"].values()) == {0}
+    assert (b["parse_rate"], b["degeneration_rate"], b["action_read_rate"]) == (1.0, 0.0, 1.0)
+    assert b["action_accuracy"] == 2 / 8  # blind always says MAINTAIN: right on the 2 MAINTAIN frames
+    assert (b["eb_recall"], b["eb_precision"], b["phantom_brake_rate"]) == (0 / 2, None, 0 / 6)
+    assert b["severity_error"] == pytest.approx((2 * 0 + 1 * -1 + 3 * -2 + 2 * -3) / 8, abs=1e-12)
+    assert b["confusion_matrix"] == [[2, 0, 0, 0, 0], [1, 0, 0, 0, 0], [3, 0, 0, 0, 0], [2, 0, 0, 0, 0]]
+    assert b["ttc_within_20pct"] == 2 / 8
     assert (b["zone_f1"], b["top1_accuracy"], b["kendall_tau"]) == (0.0, 0.0, 0.0)
-    assert b["counterfactual_action_accuracy"] == 2 / 7
+    assert b["counterfactual_action_accuracy"] == 2 / 8
 
 
 @pytest.mark.parametrize("config", ["stage1", "stage2"])
