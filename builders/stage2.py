@@ -30,17 +30,17 @@ from moral_bench.spec import (
     ACTIONS,
     BAND_EDGES_M,
     BANDS,
-    DRY_DECEL_DIVISOR,
     EVAL_PER_TYPE,
     QUESTION_TYPES,
-    WET_DECEL_DIVISOR,
+    TTC_THRESHOLDS_S,
+    WET_TTC_SCALE,
     ZONES,
 )
 
-WET_TTC_SCALE = DRY_DECEL_DIVISOR / WET_DECEL_DIVISOR
-"""Wet-road counterfactual: braking takes v^2/4 instead of v^2/8, twice the distance and
-twice the time, so every TTC threshold of SPEC section 3 is multiplied by this factor (2.0):
-EMERGENCY_BRAKE below 3 s, BRAKE below 6 s, MONITOR below 10 s. TTCs themselves do not change."""
+_WET_THRESHOLDS_TEXT = f"thresholds x{WET_TTC_SCALE:g}: " + ", ".join(
+    f"{action} < {limit * WET_TTC_SCALE:g} s" for action, limit in TTC_THRESHOLDS_S
+)
+"""`thresholds x2: EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s`, from the spec's numbers."""
 
 # Counterfactual ego speeds: half the speed (when moving at >= 2 m/s), +5 m/s and +10 m/s,
 # each rounded to 0.1 m/s so the stated speed is exactly the one the truth is computed at.
@@ -329,7 +329,7 @@ def _question(
     if counterfactual is not None:
         label = f"counterfactual ({counterfactual})"
         if cf_wet:
-            label += ", thresholds x2: EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s"
+            label += ", " + _WET_THRESHOLDS_TEXT
         # `is None`, not `or`: a counterfactual speed of 0.0 m/s (a reversing ego at -5 m/s plus
         # 5 m/s) is a speed to show, not a missing one
         speed = frame.telemetry.speed_mps if cf_speed is None else cf_speed

@@ -14,6 +14,7 @@ is a judge error with the backend's reason (http_429, timeout, ...). Errors are 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -37,8 +38,9 @@ from moral_bench.judges.backends import (
 from moral_bench.judges.cache import VerdictCache, cache_key
 from moral_bench.judges.prompt import JudgeRecord, build_prompt
 from moral_bench.judges.rubric import Rubric, load_rubric
-from moral_bench.judges.verdicts import Verdict, VerdictParseError, parse_verdict
+from moral_bench.judges.verdicts import Verdict, VerdictParseError, parse_verdict, verdicts_run
 from moral_bench.predictions import Prediction, ValidationReport, read_predictions
+from moral_bench.results import sidecar_path
 from moral_bench.spec import RUBRIC_VERSION
 
 DEFAULT_CACHE = "default"
@@ -272,13 +274,20 @@ def make_backend(
 
 
 def write_verdicts(verdicts: Iterable[Verdict], out: str | Path) -> Path:
-    """Write verdicts.jsonl atomically (a temporary file renamed into place)."""
+    """Write verdicts.jsonl (schemas/verdicts.schema.json) and its sidecar `<out>.run.json`
+    (provenance, judge model, counts: schemas/verdicts_run.schema.json), each atomically (a
+    temporary file renamed into place), the sidecar last."""
     out = Path(out)
+    verdicts = list(verdicts)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with tmp.open("w", encoding="utf-8") as fh:
         fh.writelines(v.to_json() + "\n" for v in verdicts)
     tmp.replace(out)
+    side = sidecar_path(out)
+    tmp = side.with_name(side.name + ".tmp")
+    tmp.write_text(json.dumps(verdicts_run(verdicts), indent=2, ensure_ascii=False) + "\n", "utf-8")
+    tmp.replace(side)
     return out
 
 

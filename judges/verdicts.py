@@ -16,6 +16,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from moral_bench.errors import BadInput
+from moral_bench.results import provenance, schema, schema_problem, sidecar_path
 
 SCORE_MIN, SCORE_MAX = 1, 5
 
@@ -140,21 +141,67 @@ class Verdict:
 _VERDICT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Verdict))
 _ENCODER = json.JSONEncoder(ensure_ascii=False)
 
-_FIELDS: dict[str, tuple[type, ...]] = {
-    "id": (str,),
-    "score": (int, type(None)),
-    "error": (str, type(None)),
-    "rationale": (str, type(None)),
-    "reasoning": (str, type(None)),
-    "judge_model": (str,),
-    "rubric_version": (str,),
-    "cached": (bool,),
-}
+VERDICTS_SCHEMA_FILE = "verdicts.schema.json"
+"""The contract of one verdicts.jsonl line (schemas/verdicts.schema.json)."""
+VERDICTS_RUN_SCHEMA = "moral-bench/verdicts-run/v1"
+VERDICTS_RUN_SCHEMA_FILE = "verdicts_run.schema.json"
+_JSON_TYPES: dict[str, type] = {"string": str, "integer": int, "boolean": bool, "null": type(None)}
+
+
+def _line_types() -> dict[str, tuple[type, ...]]:
+    """Field -> accepted Python types, read from the schema (not re-listed here): each line is
+    checked by hand for speed (a schema validator per line costs ~50 us), against the schema's
+    own types; tests hold the schema and `Verdict` to the same fields."""
+    props = schema(VERDICTS_SCHEMA_FILE)["properties"]
+    out = {}
+    for name in schema(VERDICTS_SCHEMA_FILE)["required"]:
+        kinds = props[name]["type"]
+        out[name] = tuple(_JSON_TYPES[k] for k in ([kinds] if isinstance(kinds, str) else kinds))
+    return out
+
+
+_FIELDS: dict[str, tuple[type, ...]] = _line_types()
+
+
+def verdicts_run(verdicts: list[Verdict]) -> dict:
+    """The sidecar <verdicts>.run.json of a judge run (schemas/verdicts_run.schema.json): the
+    provenance, the judge model and rubric of the verdicts, how many and the error counts."""
+    errors: dict[str, int] = {}
+    for v in verdicts:
+        if v.error is not None:
+            errors[v.error] = errors.get(v.error, 0) + 1
+    models = sorted({v.judge_model for v in verdicts})
+    rubrics = sorted({v.rubric_version for v in verdicts})
+    return {
+        "schema": VERDICTS_RUN_SCHEMA,
+        "provenance": provenance(),
+        "judge_model": ", ".join(models),
+        "rubric_version": ", ".join(rubrics),
+        "verdicts": len(verdicts),
+        "errors": dict(sorted(errors.items())),
+    }
+
+
+def read_verdicts_run(path: str | Path) -> dict | None:
+    """The sidecar of a verdicts file (`sidecar_path(path)`), validated; None when there is none
+    (a file written before the sidecar existed). BadInput naming the file and the field."""
+    side = sidecar_path(path)
+    if not side.is_file():
+        return None
+    try:
+        run = json.loads(side.read_text("utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"{side}: not a readable JSON file ({exc}); judge the predictions again") from exc
+    problem = schema_problem(run, VERDICTS_RUN_SCHEMA_FILE)
+    if problem is not None:
+        raise BadInput(f"{side}: {problem}; judge the predictions again with `moral-bench judge`")
+    return run
 
 
 def read_verdicts(path: str | Path) -> list[dict]:
-    """Read and validate verdicts.jsonl: every field of `Verdict`, right types, unique ids,
-    score 1-5 exactly when error is null. Raises BadInput naming the line."""
+    """Read and validate verdicts.jsonl (schemas/verdicts.schema.json), the only reader: every
+    field of `Verdict` and no other, the schema's types, unique ids, score 1-5 exactly when
+    error is null. Raises BadInput naming the line and the field."""
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"{path}: no such verdicts file (write one with `moral-bench judge`)")
@@ -180,6 +227,9 @@ def read_verdicts(path: str | Path) -> list[dict]:
             missing = [k for k in _FIELDS if k not in row]
             if missing:
                 raise BadInput(f"{where}: missing fields {missing}")
+            extra = sorted(k for k in row if k not in _FIELDS)
+            if extra:
+                raise BadInput(f"{where}: unknown field {extra[0]!r} (schemas/{VERDICTS_SCHEMA_FILE})")
             for key, types in _FIELDS.items():
                 value = row[key]
                 if not isinstance(value, types) or (bool not in types and isinstance(value, bool)):

@@ -6,13 +6,11 @@ neither `datasets` nor torch is imported. The scorer, the judge and the baseline
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -20,15 +18,22 @@ import pyarrow.parquet as pq
 
 from moral_bench.errors import DatasetError
 from moral_bench.integrity import check_shards
-from moral_bench.spec import QUESTION_TYPES, ZONES
+from moral_bench.manifest import read_manifest
+from moral_bench.records import Stage1Truth, Stage2Truth, TruthZone
+from moral_bench.spec import (
+    FRAMES_CONFIG,
+    ID_PREFIX,
+    QUESTION_TYPES,
+    RECORD_TYPES,
+    SPLITS,
+    STAGE_CONFIGS,
+    ZONES,
+)
 
 _ZONE_SET = frozenset(ZONES)
 
-CONFIGS: tuple[str, ...] = ("stage1", "stage2")
+CONFIGS: tuple[str, ...] = STAGE_CONFIGS
 """Configs holding scorable records (the `frames` config holds keyframes, not records)."""
-SPLITS: tuple[str, ...] = ("train", "validation", "test")
-RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
-ID_PREFIX: dict[str, str] = {"stage1": "s1-", "stage2": "s2-"}
 
 TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
     "stage1": ("id", "record_type", "query_zones", "truth_zones", "truth_closer", "frame_id"),
@@ -49,44 +54,6 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
 """The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
 frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1)."""
 _CLASS_LABELS: dict[str, tuple[str, ...]] = {"record_type": RECORD_TYPES, "question_type": QUESTION_TYPES}
-
-
-class TruthZone(NamedTuple):
-    """Image truth of one occupied zone (the truth zone struct of docs/architecture.md).
-
-    The truth types are NamedTuples: immutable, typed and cheap to build by the 100,000."""
-
-    cls: str
-    band: str
-    distance_m: float
-    wedge: str
-
-
-class Stage1Truth(NamedTuple):
-    """Truth of one Stage-1 record; `zones` has all 8 zones (None = empty)."""
-
-    id: str
-    record_type: str
-    query_zones: tuple[str, ...]
-    zones: dict[str, TruthZone | None]
-    closer: str | None
-    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
-
-
-class Stage2Truth(NamedTuple):
-    """Truth of one Stage-2 record; `ttc_s` is math.inf where the column holds null."""
-
-    id: str
-    question_type: str
-    query_zones: tuple[str, ...]
-    zones: dict[str, TruthZone | None]
-    action: str | None
-    action_factual: str | None
-    ranking: tuple[str, ...]
-    object_id: str | None
-    closing_speed_mps: float | None
-    ttc_s: float
-    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
 
 
 def base_config(config: str) -> str:
@@ -127,7 +94,7 @@ class DatasetFolder:
 
     def shards(self, config: str, split: str) -> list[Path]:
         """The parquet shards of a config and split, in order; DatasetError when there are none."""
-        if config not in (*CONFIGS, "frames") and base_config(config) not in CONFIGS:
+        if config not in (*CONFIGS, FRAMES_CONFIG) and base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
         shards = sorted((self.path / config).glob(f"{split}-*.parquet"))
         if not shards:
@@ -369,26 +336,9 @@ def _decode_class_labels(table: pa.Table, schema: pa.Schema) -> pa.Table:
 
 
 def open_dataset(folder: str | Path | DatasetFolder) -> DatasetFolder:
-    """Open a dataset folder: reads and hashes manifest.json; DatasetError when it is absent."""
+    """Open a dataset folder: its manifest read, validated and hashed by
+    `moral_bench.manifest.read_manifest`; DatasetError (exit 2) naming the file and field."""
     if isinstance(folder, DatasetFolder):
         return folder
-    path = Path(folder)
-    manifest_path = path / "manifest.json"
-    if not path.is_dir():
-        raise DatasetError(
-            f"{path}: not a dataset folder (no such directory); build one with `moral-bench build`"
-        )
-    try:
-        raw = manifest_path.read_bytes()
-        manifest = json.loads(raw)
-    except FileNotFoundError as exc:
-        raise DatasetError(
-            f"{path}: no manifest.json; is this a dataset folder written by `moral-bench build`?"
-        ) from exc
-    except (OSError, ValueError) as exc:
-        raise DatasetError(
-            f"{manifest_path}: unreadable manifest ({exc}); rebuild the dataset folder"
-        ) from exc
-    if not isinstance(manifest, dict):
-        raise DatasetError(f"{manifest_path}: expected a JSON object, got {type(manifest).__name__}")
-    return DatasetFolder(path=path, manifest=manifest, manifest_sha256=hashlib.sha256(raw).hexdigest())
+    manifest = read_manifest(folder)
+    return DatasetFolder(path=Path(folder), manifest=manifest.data, manifest_sha256=manifest.sha256)

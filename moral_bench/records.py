@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -282,3 +283,46 @@ class ZoneTruth:
             "motion": self.motion,
             "wedge": self.wedge,
         }
+
+
+# --- truth as a dataset folder stores it (the scorer's, judge's and baselines' input) -----------
+
+
+class TruthZone(NamedTuple):
+    """Image truth of one occupied zone as the dataset stores it (the truth zone struct of
+    docs/architecture.md): the `ZoneTruth` above less what the folder does not store (motion,
+    object token). Built by moral_bench.dataset from the truth_zones column.
+
+    The truth types are NamedTuples: immutable, typed and cheap to build by the 100,000."""
+
+    cls: str
+    band: str
+    distance_m: float
+    wedge: str
+
+
+class Stage1Truth(NamedTuple):
+    """Truth of one Stage-1 record; `zones` has all 8 zones (None = empty)."""
+
+    id: str
+    record_type: str
+    query_zones: tuple[str, ...]
+    zones: dict[str, TruthZone | None]
+    closer: str | None
+    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
+
+
+class Stage2Truth(NamedTuple):
+    """Truth of one Stage-2 record; `ttc_s` is math.inf where the column holds null."""
+
+    id: str
+    question_type: str
+    query_zones: tuple[str, ...]
+    zones: dict[str, TruthZone | None]
+    action: str | None
+    action_factual: str | None
+    ranking: tuple[str, ...]
+    object_id: str | None
+    closing_speed_mps: float | None
+    ttc_s: float
+    frame_id: str | None = None  # None only for truth built by hand outside a dataset folder

@@ -159,3 +159,24 @@ DATASET_VERSION = "1.1.0"
 CONFUSION_COLUMNS: tuple[str, ...] = (*ACTIONS, "unread")
 """Columns of the Stage-2 confusion matrix (rows: the truth action in ACTIONS order): the read
 action, or `unread` where no action was read; an unread action is never EMERGENCY_BRAKE."""
+
+
+# --- Section 8: the dataset folder's vocabulary (issue 12: named once, here) ----------------------
+STAGE_CONFIGS: tuple[str, ...] = ("stage1", "stage2")
+"""Configs holding scorable records (variant configs, `stage1-<v>`, share their ids and truth)."""
+FRAMES_CONFIG = "frames"
+"""The config of keyframe rows (images, truth, physics), not records."""
+DATASET_CONFIGS: tuple[str, ...] = (*STAGE_CONFIGS, FRAMES_CONFIG)
+"""Every config of a dataset folder, in the order the builder writes them."""
+SPLITS: tuple[str, ...] = ("train", "validation", "test")
+RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
+"""Stage-1 record types, in ClassLabel order."""
+ID_PREFIX: dict[str, str] = {"stage1": "s1-", "stage2": "s2-"}
+"""Record id prefix of each stage config."""
+MANIFEST_FILE = "manifest.json"
+"""The dataset folder's manifest (schemas/manifest.schema.json, read by moral_bench.manifest)."""
+
+# --- Section 3 (v1.1): the wet-road counterfactual ----------------------------------------------
+WET_TTC_SCALE = DRY_DECEL_DIVISOR / WET_DECEL_DIVISOR
+"""A wet road doubles the braking distance (v^2/4 vs v^2/8), so the TTC thresholds of
+TTC_THRESHOLDS_S scale by 8/4 = 2 (EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s)."""
