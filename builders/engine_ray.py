@@ -35,6 +35,7 @@ import logging
 import os
 import pickle
 import shutil
+import socket
 import tempfile
 import warnings
 from collections.abc import Sequence
@@ -53,6 +54,7 @@ LOCAL = "local"  # --ray-address value (and the default) that starts a private l
 # its processes then talk to each other over it; off, every socket stays on 127.0.0.1.
 _LOCAL_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 LOCALHOST = "127.0.0.1"
+CONNECT_TIMEOUT_S = 5.0  # for --ray-address HOST:PORT to accept a TCP connection
 REASON_CHARS = 240  # of Ray's error text kept in RayEngineError's one line
 
 
@@ -95,7 +97,8 @@ DEFAULT_LIMITS = RayLimits()
 def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits | None = None):
     """Start a private Ray instance on this machine: 127.0.0.1 only, no dashboard, no usage
     statistics, `num_cpus` CPUs, a bounded object store spilling into `spill_dir` (a new temporary
-    folder when None) up to `limits.disk_fraction` of its disk. Returns the `ray` module.
+    folder when None, left to the caller) up to `limits.disk_fraction` of its disk. Returns the
+    `ray` module; `ray.shutdown()` stops the instance.
     Raises RayEngineError when Ray was imported before with cluster mode on and still binds the
     machine's address (it is shut down again)."""
     limits = limits or DEFAULT_LIMITS
@@ -177,10 +180,10 @@ class _FrameActor:
 class RayRunner:
     """`_Runner` on Ray Data: `workers` actors per pass (one CPU each).
 
-    address: None or "local" = start a private local instance with `workers` CPUs (stopped by
-    close()), unless this process is already connected to Ray (then that instance is used and left
-    running); "auto" or "HOST:PORT" or "ray://HOST:PORT" = connect to that cluster (disconnected
-    by close()). spill_dir: where a self-started instance spills objects (default: a temporary
+    address: None = the instance this process is already connected to (left running), else as
+    "local"; "local" = start a private local instance with `workers` CPUs (stopped by close());
+    "auto", "HOST:PORT" or "ray://HOST:PORT" = connect to that cluster (disconnected by close()).
+    An explicit address while this process is already connected raises RayEngineError. spill_dir: where a self-started instance spills objects (default: a temporary
     folder removed by close()).
     """
 
@@ -199,6 +202,11 @@ class RayRunner:
         self.limits = limits = limits or DEFAULT_LIMITS
         ray = require_ray()
         self._owned = not ray.is_initialized()
+        if not self._owned and address is not None:
+            raise RayEngineError(
+                f"--ray-address {address}: this process is already connected to Ray; leave the "
+                "option out to build on that instance, or call ray.shutdown() first"
+            )
         self._tmp_spill = None
         if self._owned:
             if address in (None, LOCAL):
@@ -206,6 +214,7 @@ class RayRunner:
                     spill_dir = self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
                 ray = start_local(workers, spill_dir, limits)
             else:
+                _check_reachable(address)
                 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
                 try:
                     ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
@@ -282,6 +291,21 @@ class RayRunner:
         if self._tmp_spill is not None:
             shutil.rmtree(self._tmp_spill, ignore_errors=True)
             self._tmp_spill = None
+
+
+def _check_reachable(address: str) -> None:
+    """A HOST:PORT address must accept a TCP connection within CONNECT_TIMEOUT_S: ray.init would
+    otherwise retry an unreachable head for minutes before failing."""
+    host, sep, port = address.rpartition(":")
+    if address == "auto" or "://" in address or not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise RayEngineError(
+            f"--ray-address {address}: no Ray head answers there ({exc}); start one with "
+            "`ray start --head --port=PORT`, or pass --ray-address local"
+        ) from None
 
 
 def _reason(exc: BaseException) -> str:

@@ -8,6 +8,7 @@ function `--ray-address local` uses; they skip, saying why, where ray is not ins
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import threading
@@ -29,14 +30,14 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def ray_instance():
+def ray_instance(tmp_path_factory):
     pytest.importorskip("ray", reason="ray is not installed: pip install 'moral-bench[ray]'")
     pytest.importorskip("ray.data", reason="ray[data] is not installed: pip install 'moral-bench[ray]'")
     import ray
 
     if ray.is_initialized():  # another module's instance: these tests need their own
         ray.shutdown()
-    ray = engine_ray.start_local(num_cpus=2)
+    ray = engine_ray.start_local(num_cpus=2, spill_dir=str(tmp_path_factory.mktemp("ray-objects")))
     yield ray
     ray.shutdown()
 
@@ -130,7 +131,11 @@ def test_worker_killed_without_retries_fails_with_one_message_and_no_folder(
     assert len(killer.killed) == 1
     message = str(info.value)
     assert "\n" not in message and len(message) < 500
-    assert message.startswith("ray engine, pass 'build keyframes' (process) failed: ")
+    # the kill lands in the process pass (first spill file seen); on a very fast machine it may
+    # reach the answer pass's worker instead: either way one line naming the pass
+    assert re.match(
+        r"ray engine, pass '(build keyframes|teacher template)' \((process|answer)\) failed: ", message
+    )
     assert message.endswith(
         "a worker is restarted at most 0 times and a chunk rerun at most 0 times; no dataset folder was written"
     )
@@ -187,6 +192,33 @@ def test_engine_options_are_checked_before_any_work(synth_root, tmp_path, capsys
     assert main([*args, "--ray-address", "auto", "--quiet"]) == 2
     assert "error: --ray-address applies only to --engine ray" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_unreachable_ray_address_fails_fast_with_one_message():
+    """ray.init retries an unreachable head for minutes; the build checks HOST:PORT first."""
+    import socket
+
+    with socket.socket() as probe:  # a port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    started = time.perf_counter()
+    with pytest.raises(engine_ray.RayEngineError) as info:
+        engine_ray._check_reachable(f"127.0.0.1:{port}")
+    assert time.perf_counter() - started < engine_ray.CONNECT_TIMEOUT_S
+    message = str(info.value)
+    assert message.startswith(f"--ray-address 127.0.0.1:{port}: no Ray head answers there (")
+    assert message.endswith("start one with `ray start --head --port=PORT`, or pass --ray-address local")
+    for not_host_port in ("auto", "ray://head:10001", "local-cluster"):
+        engine_ray._check_reachable(not_host_port)  # left to ray.init
+
+
+@pytest.mark.slow
+def test_explicit_address_while_connected_is_refused(ray_instance):
+    with pytest.raises(
+        engine_ray.RayEngineError, match=r"--ray-address auto: this process is already connected"
+    ):
+        engine_ray.RayRunner(1, (), progress=False, address="auto")
+    assert ray_instance.is_initialized()
 
 
 def test_worker_errors_come_back_typed():
