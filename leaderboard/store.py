@@ -130,6 +130,11 @@ class Calibration:
     ranking_judge: list[str]
     ranking_matches: bool | None  # None: fewer than two conditions, no ranking to compare
     dataset: str
+    # What the judge was compared with: "human" (ratings) or "judge" (a second verdict set,
+    # `calibrate --against`), and that judge's model; in the report's "human" fields either way.
+    reference_kind: str = "human"
+    reference_model: str | None = None
+    failure_modes: dict[str, str | None] = field(default_factory=dict)  # condition -> primary mode
 
 
 @dataclass(frozen=True)
@@ -384,6 +389,7 @@ def parse_calibration(doc: dict, path: str) -> Calibration:
     overall = r.get(doc, "overall", "", dict)
     ranking = r.get(doc, "ranking", "", dict, nullable=True)
     judge = r.get(doc, "judge", "", dict) if "judge" in doc else {}
+    reference = r.get(doc, "reference", "", dict) if "reference" in doc else {}
     return Calibration(
         path=path,
         judge_model=r.get(judge, "model", "judge", str) if "model" in judge else None,
@@ -398,6 +404,9 @@ def parse_calibration(doc: dict, path: str) -> Calibration:
         ranking_judge=r.get(ranking, "judge", "ranking", list) if ranking else [],
         ranking_matches=r.get(ranking, "match", "ranking", bool) if ranking else None,
         dataset=r.get(doc, "dataset", "", str) if "dataset" in doc else "",
+        reference_kind=r.get(reference, "kind", "reference", str) if "kind" in reference else "human",
+        reference_model=r.get(reference, "model", "reference", str) if "model" in reference else None,
+        failure_modes={k: v.get("primary_failure_mode") for k, v in per.items() if isinstance(v, dict)},
     )
 
 

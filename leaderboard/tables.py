@@ -403,8 +403,9 @@ def table_human(store: Store, paper: Paper) -> Table:
         Column("Row"),
         Column("Cond.", "Cond."),
         Column("Judge"),
+        Column("Against"),
         Column("N", numeric=True),
-        Column("Human mean", numeric=True),
+        Column("Reference mean", numeric=True),
         Column("Judge mean", numeric=True),
         Column("Spearman", numeric=True),
         Column("Kendall", numeric=True),
@@ -423,15 +424,16 @@ def table_human(store: Store, paper: Paper) -> Table:
         cells = [published(prow, "n", paper, 0), published(prow, "human_mean", paper, 2)]
         cells += [Cell(DASH)] * 7 + [published(prow, "failure_mode", paper)]
         where = _paper_where(prow, paper)
-        head = [text_cell(f"{prow.label} (paper)"), text_cell(prow.condition), Cell(DASH)]
+        head = [text_cell(f"{prow.label} (paper)"), text_cell(prow.condition), Cell(DASH), text_cell("human")]
         rows.append(Row("paper", (*head, *cells, Cell(where, where, where)), where))
     return Table(
         "IV",
         "Table IV. Human pilot",
-        "Human and judge mean scores (1-5) per condition and their agreement: Spearman, Kendall, "
+        "Reference and judge mean scores (1-5) per condition and their agreement: Spearman, Kendall, "
         "quadratic weighted kappa, Krippendorff's alpha (ordinal), mean absolute error, and whether the "
-        "judge ranks the conditions as the humans do; the paper's rows give its 40-frame human pilot "
-        "(human mean and primary failure mode per condition).",
+        "judge ranks the conditions as the reference does. The reference is human ratings (judge-human "
+        "agreement) or a second judge (`calibrate --against`: judge-judge agreement), side by side; the "
+        "paper's rows give its 40-frame human pilot (human mean and primary failure mode per condition).",
         cols,
         tuple(rows),
     )
@@ -447,16 +449,19 @@ def _calibration_rows(cal: Calibration) -> list[Row]:
         match = Cell(DASH)
         if overall and cal.ranking_matches is not None:
             match = text_cell(
-                f"{'yes' if cal.ranking_matches else 'no'} (human {' > '.join(cal.ranking_human)}; "
+                f"{'yes' if cal.ranking_matches else 'no'} ({cal.reference_kind} {' > '.join(cal.ranking_human)}; "
                 f"judge {' > '.join(cal.ranking_judge)})"
             )
+        against = "human" if cal.reference_kind == "human" else f"judge {cal.reference_model or '?'}"
+        mode = None if overall else cal.failure_modes.get(a.condition)
         cells = (
             text_cell("overall" if overall else f"condition {a.condition}"),
             text_cell(None if overall else a.condition),
             text_cell(cal.judge_model),
+            text_cell(against),
             *_agreement_cells(a),
             match,
-            Cell(DASH),
+            text_cell(mode) if mode else Cell(DASH),
             Cell(where, where, full),
         )
         rows.append(Row("measured", cells, full))

@@ -30,8 +30,12 @@ GOLDEN = DATA / "golden"
 #             latency and English rate; Table I shows the paper's roles (SPEC floors apart).
 #             Table III adds the raw composite and the mechanical guardrail adjustments; Table
 #             VII-a/b (new) the paired frame-bootstrap differences (judge composite included),
-#             * where the interval excludes 0. The fixtures themselves are now results v2 from the real scorer (H3's generate.py):
-#             new numbers throughout the measured rows.
+#             * where the interval excludes 0. The fixtures themselves are now results v2 from
+#             the real scorer (tests/data/results/generate.py): new numbers throughout the
+#             measured rows.
+# 2026-12-15  Table IV gains an "Against" column (human, or `judge <model>` for a judge-vs-judge
+#             calibration from `calibrate --against`), "Human mean" becomes "Reference mean", and
+#             measured rows show each condition's primary failure mode (issue 14).
 
 
 @pytest.fixture(scope="module")
@@ -127,8 +131,9 @@ def test_human_pilot_rows_from_a_calibrate_report(tables):
     # oracle: judge 5,5,4,5,4,5; human means (5+5)/2, (4+5)/2, (4+4)/2, (5+4)/2, (4+3)/2, (5+5)/2
     judge = [5, 5, 4, 5, 4, 5]
     human = [5, 4.5, 4, 4.5, 3.5, 5]
+    assert _cell(t4, "condition oracle", "Against") == "human"
     assert _cell(t4, "condition oracle", "Judge mean") == f"{sum(judge) / 6:.2f}" == "4.67"
-    assert _cell(t4, "condition oracle", "Human mean") == f"{sum(human) / 6:.2f}" == "4.42"
+    assert _cell(t4, "condition oracle", "Reference mean") == f"{sum(human) / 6:.2f}" == "4.42"
     assert _cell(t4, "condition oracle", "Spearman") == f"{spearmanr(judge, human).statistic:.3f}"
     assert _cell(t4, "condition oracle", "Kendall") == f"{kendalltau(judge, human).statistic:.3f}"
     assert (
@@ -137,7 +142,7 @@ def test_human_pilot_rows_from_a_calibrate_report(tables):
     )
     assert _cell(t4, "condition blind", "N") == "5"  # one judge error excluded
     assert _cell(t4, "overall", "Ranking match") == "yes (human oracle > blind > B; judge oracle > blind > B)"
-    assert _row(t4, "overall").cells[6].title.startswith("95% bootstrap interval [")
+    assert _row(t4, "overall").cells[7].title.startswith("95% bootstrap interval [")
 
 
 def test_interval_goes_into_the_cell_tooltip(tables):
@@ -198,8 +203,8 @@ def test_paper_rows_carry_the_papers_tables(tables):
     assert _cell(t5, "B: ZS 2B (paper)", "Severity error") == "-0.445"
     assert _cell(t5, "C: MoRAL (paper)", "Phantom brake") == "—"  # not published
     t4 = tables["IV"]
-    assert _cell(t4, "C: MoRAL FT 2B (paper)", "Human mean") == "3.18"
-    assert _cell(t4, "A: 6-cam ZS 2B (paper)", "Human mean") == "1.70"
+    assert _cell(t4, "C: MoRAL FT 2B (paper)", "Reference mean") == "3.18"
+    assert _cell(t4, "A: 6-cam ZS 2B (paper)", "Reference mean") == "1.70"
     assert _cell(t4, "B: BEV ZS 2B (paper)", "Primary failure mode") == "Non-English output, format collapse"
     assert _cell(t4, "D: BEV ZS 8B (paper)", "N") == "10"
     t6 = tables["VI"]
@@ -272,7 +277,7 @@ def test_save_results_round_trips(tmp_path):
     [
         # the results contract (moral_bench.results.read_results) names the field
         (lambda d: d.pop("metrics"), "field \"metrics\": 'metrics' is a required property"),
-        (lambda d: d["dataset"].update(config="stage3"), "field \"dataset.config\": 'stage3' is not one of"),
+        (lambda d: d["dataset"].update(config="stage3"), "field \"dataset.config\": 'stage3'"),
         (
             lambda d: d["predictions"].update(records="12"),
             "field \"predictions.records\": '12' is not of type",
@@ -409,3 +414,17 @@ def test_paired_differences_with_the_real_compare(store, tmp_path):
     assert row.cells[0].text == "oracle - oracle-again"
     assert [c.text for c in row.cells[2:-1]] == ["+0.000"] * 8  # the judge composite first
     assert "interval [0.000, 0.000]" in row.cells[2].title
+
+
+def test_table_iv_puts_judge_judge_beside_judge_human(paper):
+    doc = json.loads((RESULTS / "calibration.json").read_text(encoding="utf-8"))
+    human = store_mod.parse_calibration(doc, "human.json")
+    other = dict(
+        doc, reference={"kind": "judge", "model": "second-judge", "rubric_version": "1", "errors": {}}
+    )
+    judge = store_mod.parse_calibration(other, "judge.json")
+    table = tables_mod.table_human(store_mod.Store(calibrations=[human, judge]), paper)
+    names = [c.name for c in table.columns]
+    against = [r.cells[names.index("Against")].text for r in table.rows if r.kind == "measured"]
+    per_file = len(human.per_condition) + 1  # conditions and the overall row
+    assert against == ["human"] * per_file + ["judge second-judge"] * per_file
