@@ -517,6 +517,47 @@ def _remove_stale(out: Path) -> list[Path]:
     return removed
 
 
+ENDPOINT_CHECK_TIMEOUT_S = 10.0  # the up-front model list: seconds, not the completion timeout
+ENDPOINT_CONNECT_TIMEOUT_S = 5.0
+
+
+def check_teacher_endpoint(teacher) -> None:
+    """For an endpoint teacher (one with a base_url), TeacherError (exit 2) unless the endpoint
+    answers GET /models within seconds and serves the teacher's model: before any heavy work,
+    as the judge checks its endpoint, so a server that is down or slow to accept is not found
+    out minutes later as rejected answers. Messages carry no server text (it may echo the key)."""
+    base_url = getattr(teacher, "base_url", None)
+    if base_url is None:
+        return
+    import openai
+
+    timeout = openai.Timeout(ENDPOINT_CHECK_TIMEOUT_S, connect=ENDPOINT_CONNECT_TIMEOUT_S)
+    client = openai.OpenAI(base_url=base_url, api_key=teacher.api_key, timeout=timeout, max_retries=0)
+    try:
+        served = [m.id for m in client.models.list()]
+    except openai.APIStatusError as exc:
+        raise TeacherError(
+            f"teacher endpoint {base_url}: GET /models answered HTTP {exc.status_code}; "
+            "check --teacher-url and the API key"
+        ) from None
+    except openai.APIError as exc:
+        what = (
+            f"no answer to GET /models within {ENDPOINT_CHECK_TIMEOUT_S:g} s"
+            if isinstance(exc, openai.APITimeoutError)
+            else f"cannot connect for GET /models ({type(exc).__name__})"
+        )
+        raise TeacherError(
+            f"teacher endpoint {base_url}: {what}; is the server running? (e.g. vllm serve MODEL --port ...)"
+        ) from None
+    finally:
+        client.close()
+    if teacher.model not in served:
+        shown = ", ".join(served[:5]) + (", ..." if len(served) > 5 else "")
+        raise TeacherError(
+            f"teacher model {teacher.model!r} is not served at {base_url}; served: {shown or 'none'}"
+        )
+
+
 def cap_workers(workers: int) -> int:
     """--workers capped at the CPUs this process may use, with a warning on stderr: more
     processes than CPUs only add memory (each holds the devkit tables) and start-up time."""
@@ -585,6 +626,7 @@ def build_dataset(
     elif teacher == "openai":
         options.setdefault("progress", False)  # one bar per worker would garble the build's own bar
     the_teacher = get_teacher(teacher, **options)  # fail on a bad teacher before any heavy work
+    check_teacher_endpoint(the_teacher)
 
     dataroot = str(Path(dataroot).absolute())
     source = extract.open_source(dataroot, version)

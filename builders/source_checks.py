@@ -19,7 +19,9 @@ import struct
 from collections.abc import Mapping
 from pathlib import Path
 
-from moral_bench.errors import DatasetError
+from moral_bench.errors import SourceFileError
+
+__all__ = ["SourceFileError", "check_annotation", "read_camera", "read_lidar", "read_radar"]
 
 LIDAR_POINT_BYTES = 20  # x, y, z, intensity, ring index: five float32 per point (devkit LidarPointCloud)
 # A nuScenes radar .pcd header: these keywords on these lines (RadarPointCloud.from_file reads
@@ -42,37 +44,28 @@ _RADAR_HEADER_MAX_BYTES = 4096
 _ANNOTATION_FIELDS = ("translation", "size", "rotation")
 
 
-class SourceFileError(DatasetError):
-    """A source file (or table record) that cannot be used; names the file and the sample token.
-
-    `path` is the file, `sample_token` the keyframe it belongs to (None for a table file).
-    """
-
-    def __init__(self, path: str | Path, sample_token: str | None, problem: str, fix: str | None = None):
-        self.path = str(path)
-        self.sample_token = sample_token
-        self.problem = problem
-        self.fix = fix
-        where = f"{path}" + (f" (sample {sample_token})" if sample_token else "")
-        advice = fix or "re-download or restore this file, or pass --skip-bad-frames to drop its keyframe"
-        super().__init__(f"{where}: {problem}; {advice}")
-
-    def __reduce__(self):
-        # raised in build worker processes: must cross the process boundary whole
-        return (type(self), (self.path, self.sample_token, self.problem, self.fix))
+def _error(
+    path: str | Path, sample_token: str | None, problem: str, fix: str | None = None
+) -> SourceFileError:
+    """The SourceFileError for `problem` of `path`: `<path> (sample <token>): <problem>; <fix>`."""
+    where = f"{path}" + (f" (sample {sample_token})" if sample_token else "")
+    advice = fix or "re-download or restore this file, or pass --skip-bad-frames to drop its keyframe"
+    return SourceFileError(
+        f"{where}: {problem}; {advice}", path=str(path), sample_token=sample_token, problem=problem
+    )
 
 
 def _size(path: Path, sample_token: str | None, what: str) -> int:
     try:
         size = path.stat().st_size
     except FileNotFoundError:
-        raise SourceFileError(path, sample_token, f"{what} file is missing") from None
+        raise _error(path, sample_token, f"{what} file is missing") from None
     except OSError as exc:
-        raise SourceFileError(path, sample_token, f"cannot read {what} file ({exc.strerror or exc})") from exc
+        raise _error(path, sample_token, f"cannot read {what} file ({exc.strerror or exc})") from exc
     if not path.is_file():
-        raise SourceFileError(path, sample_token, f"{what} path is not a file")
+        raise _error(path, sample_token, f"{what} path is not a file")
     if size == 0:
-        raise SourceFileError(path, sample_token, f"{what} file is empty (0 bytes)")
+        raise _error(path, sample_token, f"{what} file is empty (0 bytes)")
     return size
 
 
@@ -84,7 +77,7 @@ def read_lidar(path: str | Path, sample_token: str | None):
     path = Path(path)
     size = _size(path, sample_token, "LiDAR")
     if size % LIDAR_POINT_BYTES:
-        raise SourceFileError(
+        raise _error(
             path,
             sample_token,
             f"truncated or malformed LiDAR file: {size} bytes is not a whole number of "
@@ -93,7 +86,7 @@ def read_lidar(path: str | Path, sample_token: str | None):
     try:
         return LidarPointCloud.from_file(str(path))
     except (OSError, ValueError) as exc:
-        raise SourceFileError(path, sample_token, f"unreadable LiDAR file ({exc})") from exc
+        raise _error(path, sample_token, f"unreadable LiDAR file ({exc})") from exc
 
 
 def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
@@ -103,7 +96,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
     while len(lines) < len(RADAR_HEADER_LINES):
         end = raw.find(b"\n", offset, _RADAR_HEADER_MAX_BYTES)
         if end < 0:
-            raise SourceFileError(
+            raise _error(
                 path,
                 sample_token,
                 f"malformed radar header: {len(lines)} of {len(RADAR_HEADER_LINES)} header lines",
@@ -111,13 +104,13 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
         try:
             lines.append(raw[offset:end].decode("ascii").strip())
         except UnicodeDecodeError:
-            raise SourceFileError(
+            raise _error(
                 path, sample_token, f"malformed radar header: line {len(lines) + 1} is not text"
             ) from None
         offset = end + 1
     for number, (line, keyword) in enumerate(zip(lines, RADAR_HEADER_LINES, strict=True), start=1):
         if not line.startswith(keyword):
-            raise SourceFileError(
+            raise _error(
                 path,
                 sample_token,
                 f"malformed radar header: line {number} must start with {keyword!r}, got {line[:40]!r}",
@@ -127,7 +120,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
         sizes = [int(s) for s in fields["SIZE"]]
         width, height, points = int(fields["WIDTH"][0]), int(fields["HEIGHT"][0]), int(fields["POINTS"][0])
     except (ValueError, IndexError):
-        raise SourceFileError(
+        raise _error(
             path, sample_token, "malformed radar header: SIZE/WIDTH/HEIGHT/POINTS must be integers"
         ) from None
     if (
@@ -135,13 +128,13 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
         or len(sizes) != RADAR_FIELDS
         or len(fields["TYPE"]) != RADAR_FIELDS
     ):
-        raise SourceFileError(
+        raise _error(
             path,
             sample_token,
             f"malformed radar header: expected {RADAR_FIELDS} FIELDS, SIZE and TYPE entries",
         )
     if fields["DATA"] != ["binary"] or height != 1 or width < 1 or points != width:
-        raise SourceFileError(
+        raise _error(
             path,
             sample_token,
             f"malformed radar header: expected DATA binary, HEIGHT 1 and POINTS = WIDTH >= 1, got "
@@ -159,7 +152,7 @@ def read_radar(path: str | Path, sample_token: str | None, **filters):
     _size(path, sample_token, "radar")
     points, point_bytes, data_bytes = _radar_header(path, sample_token)
     if data_bytes < points * point_bytes:
-        raise SourceFileError(
+        raise _error(
             path,
             sample_token,
             f"too few radar points: the header declares {points} points of {point_bytes} bytes "
@@ -171,9 +164,7 @@ def read_radar(path: str | Path, sample_token: str | None, **filters):
     except (AssertionError, ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
         # The devkit also asserts that data remains after the last field (nuScenes files end
         # with one more byte); whatever else it finds wrong, name the file.
-        raise SourceFileError(
-            path, sample_token, f"unreadable radar file ({type(exc).__name__}: {exc})"
-        ) from exc
+        raise _error(path, sample_token, f"unreadable radar file ({type(exc).__name__}: {exc})") from exc
 
 
 def read_camera(path: str | Path, sample_token: str | None, channel: str) -> bytes:
@@ -187,18 +178,14 @@ def read_camera(path: str | Path, sample_token: str | None, channel: str) -> byt
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise SourceFileError(
-            path, sample_token, f"cannot read {channel} image ({exc.strerror or exc})"
-        ) from exc
+        raise _error(path, sample_token, f"cannot read {channel} image ({exc.strerror or exc})") from exc
     try:
         with Image.open(io.BytesIO(data)) as image:
             if image.format != "JPEG":
-                raise SourceFileError(
-                    path, sample_token, f"{channel} image is {image.format}, expected a JPEG"
-                )
+                raise _error(path, sample_token, f"{channel} image is {image.format}, expected a JPEG")
             image.load()
     except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as exc:
-        raise SourceFileError(
+        raise _error(
             path, sample_token, f"{channel} image does not decode as a JPEG ({exc}); truncated or corrupt"
         ) from exc
     return data
@@ -214,14 +201,14 @@ def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: 
             isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
         )
         if bad:
-            raise SourceFileError(
+            raise _error(
                 table_path,
                 sample_token,
                 f'annotation {token}: "{name}" must be finite numbers, got {values!r}',
                 fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
             )
     if any(v <= 0 for v in annotation["size"]):
-        raise SourceFileError(
+        raise _error(
             table_path,
             sample_token,
             f'annotation {token}: "size" must be positive (width, length, height in m), got {annotation["size"]!r}',

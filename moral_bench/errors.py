@@ -17,6 +17,23 @@ class DatasetError(BadInput):
     """A dataroot or dataset folder is missing, malformed or fails verification."""
 
 
+class SourceFileError(DatasetError):
+    """A source file (or table record) a build cannot use (moral_bench.builders.source_checks).
+
+    The message names the file and the sample token; `path`, `sample_token` and `problem` hold
+    them apart (None when the error was rebuilt from its message alone, e.g. across Ray)."""
+
+    def __init__(self, message: str, path: str | None = None, sample_token: str | None = None, problem=None):
+        super().__init__(message)
+        self.path = path
+        self.sample_token = sample_token
+        self.problem = problem
+
+    def __reduce__(self):
+        # raised in build worker processes: crosses the process boundary whole
+        return (type(self), (str(self), self.path, self.sample_token, self.problem))
+
+
 class PredictionsError(BadInput):
     """A predictions file fails validation."""
 

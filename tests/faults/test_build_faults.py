@@ -231,3 +231,60 @@ def test_skip_bad_frames_drops_the_keyframe_and_lists_it(source, tmp_path, capsy
     )
     assert cli(capsys, "verify", out)[0] == 0
     assert leftovers(tmp_path) == []
+
+
+def _options(url: str, model: str = "m") -> dict:
+    return {"base_url": url, "model": model, "api_key": "sk-never-shown"}
+
+
+def test_a_teacher_endpoint_that_refuses_connections_fails_up_front(source, tmp_path):
+    import socket
+
+    dataroot, version = source
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        url = f"http://127.0.0.1:{s.getsockname()[1]}/v1"
+    started = time.monotonic()
+    with pytest.raises(TeacherError) as info:
+        build.build_dataset(
+            dataroot, version, tmp_path / "ds", teacher="openai", teacher_options=_options(url)
+        )
+    assert time.monotonic() - started < build.ENDPOINT_CHECK_TIMEOUT_S
+    assert f"teacher endpoint {url}: cannot connect for GET /models (APIConnectionError)" in str(info.value)
+    assert "sk-never-shown" not in str(info.value)
+    assert leftovers(tmp_path) == [] and not (tmp_path / "ds").exists()
+
+
+def test_a_teacher_endpoint_that_never_answers_fails_within_seconds(source, tmp_path, monkeypatch):
+    import socket
+
+    dataroot, version = source
+    monkeypatch.setattr(build, "ENDPOINT_CHECK_TIMEOUT_S", 0.5)
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)  # the kernel accepts connections; nobody ever answers
+        url = f"http://127.0.0.1:{server.getsockname()[1]}/v1"
+        started = time.monotonic()
+        with pytest.raises(TeacherError, match=r"no answer to GET /models within 0\.5 s"):
+            build.build_dataset(
+                dataroot, version, tmp_path / "ds", teacher="openai", teacher_options=_options(url)
+            )
+        assert time.monotonic() - started < 5.0
+
+
+def test_a_teacher_model_that_is_not_served_fails_up_front(source, tmp_path):
+    from tests.fake_openai import FakeOpenAI, Reply
+
+    dataroot, version = source
+    with FakeOpenAI(lambda request, index: Reply(content="x"), model="served-model") as server:
+        with pytest.raises(
+            TeacherError, match=r"teacher model 'other' is not served at .*; served: served-model"
+        ):
+            build.build_dataset(
+                dataroot,
+                version,
+                tmp_path / "ds",
+                teacher="openai",
+                teacher_options=_options(server.base_url, "other"),
+            )
+        assert list(server.requests) == []  # nothing was asked
