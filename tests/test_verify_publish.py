@@ -75,6 +75,35 @@ def test_verify_reports_changed_missing_and_extra(tmp_path, capsys):
     assert "extra:   loader.py" in err and "Traceback" not in err
 
 
+def test_a_hand_made_manifest_says_its_consistency_was_not_checked(tmp_path, capsys):
+    root = _folder(tmp_path)  # no "schema": not written by moral-bench build
+    report = verify.verify_folder(root)
+    assert report.ok and report.inconsistent is None
+    assert report.describe().endswith(
+        '(dataset 1.2.3); manifest consistency not checked (no "schema": not written by moral-bench build)'
+    )
+
+
+def test_a_build_manifest_is_checked_against_itself(tmp_path, capsys):
+    root = _folder(tmp_path)
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["schema"] = "moral-bench/manifest/v1"  # claims to be a build's, holds none of its fields
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    report = verify.verify_folder(root)
+    assert not report.ok
+    assert report.inconsistent == [
+        "\"dataset_version\" '1.2.3' is not the version the dataset card (README.md) states",
+        '"package_version" must be a non-empty string, got None',
+        '"spec_version" must be a non-empty string, got None',
+        '"renderer_version" must be a non-empty string, got None',
+        '"schema_version" must be a non-empty string, got None',
+        '"rubric_version" must be a non-empty string, got None',
+        '"splits" must map train, validation, test to sample tokens',
+    ]
+    assert main(["verify", str(root)]) == 2
+    assert '  manifest.json: "splits" must map train, validation, test' in capsys.readouterr().err
+
+
 def test_verify_without_manifest_is_bad_input(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
     assert "no manifest.json" in capsys.readouterr().err
