@@ -206,7 +206,7 @@ def load_model_and_processor(model: str | Path, dtype=None, device: str = "cpu")
     adapter folder when it holds one (the trainer saves it there), else from the base.
     """
     transformers = require("transformers", "train")
-    from moral_bench.baselines.processor import load_processor
+    from moral_bench.models import load_processor
 
     # On CUDA the weights load straight onto the device (no full copy in host memory first).
     options = {"dtype": dtype, "device_map": device} if device.startswith("cuda") else {"dtype": dtype}
@@ -223,7 +223,7 @@ def load_model_and_processor(model: str | Path, dtype=None, device: str = "cpu")
         if not base:
             raise BadInput(f"{adapter_config}: no base_model_name_or_path; cannot find the base model")
         net = transformers.Qwen3VLForConditionalGeneration.from_pretrained(base, **options)
-        from moral_bench.baselines.train import ADAPTER_LINEAGE
+        from moral_bench.models import ADAPTER_LINEAGE
 
         lineage = path / ADAPTER_LINEAGE  # written by baselines.train: a Stage-2 adapter sits on Stage 1
         first = json.loads(lineage.read_text()).get("stage1_adapter") if lineage.is_file() else None

@@ -207,13 +207,13 @@ def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
 
     Deterministic: the same seed gives the same weights and the same tokenizer files.
     Loadable with Qwen3VLForConditionalGeneration.from_pretrained and
-    moral_bench.baselines.processor.load_processor.
+    moral_bench.models.load_processor.
     """
     torch = require("torch", "train")
     transformers = require("transformers", "train")
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
-    from moral_bench.baselines.processor import processor_class
+    from moral_bench.models import processor_class
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from moral_bench.baselines.conditions import ModelInput, build_input
 from moral_bench.errors import BadInput, require
+from moral_bench.models import ADAPTER_LINEAGE, TRAIN_RECORD, load_processor
 
 VISION_ATTENTION = r"model\.visual\.blocks\.\d+\.attn\.(qkv|proj)"
 LM_LINEAR = r"model\.language_model\.layers\.\d+\.(self_attn\.(q|k|v|o)_proj|mlp\.(gate|up|down)_proj)"
@@ -39,8 +40,6 @@ VISION_LINEAR = r"model\.visual\.(blocks\.\d+\.(attn\.(qkv|proj)|mlp\.linear_fc[
 """Every linear layer of the vision tower (blocks and mergers): the paper's 14.4M is r=32 on these."""
 
 MAX_LENGTH = 4096
-ADAPTER_LINEAGE = "moral_bench.json"
-"""File in a saved adapter folder naming its base model and (stage 2) the Stage-1 adapter under it."""
 PAPER_TRAINABLE: dict[str, int] = {"stage1": 14_400_000, "stage2": 52_000_000}
 REAL_2B_TRAINABLE: dict[str, int] = {"stage1": 2_359_296, "stage2": 18_612_224}
 """Trainable parameters of the stated ranks on the real Cosmos-Reason2-2B config (REFERENCE.md)."""
@@ -308,8 +307,6 @@ def load_base(model: str | Path, stage1: str | Path | None, device: str, dtype):
     """The base model (stage 2: with the Stage-1 adapter merged in) and its processor."""
     peft = require("peft", "train")
     transformers = require("transformers", "train")
-    from moral_bench.baselines.processor import load_processor
-
     options = {"dtype": dtype, "device_map": device} if device.startswith("cuda") else {"dtype": dtype}
     net = transformers.Qwen3VLForConditionalGeneration.from_pretrained(str(model), **options)
     if stage1 is not None:

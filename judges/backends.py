@@ -208,7 +208,7 @@ class OpenAIBackend:
 def _load_processor(path: Path):
     """AutoProcessor for the checkpoint; for a Qwen3-VL folder whose processor cannot load
     (Qwen3VLProcessor wants a video processor, which needs torchvision), the project's
-    image-only Qwen3-VL processor (moral_bench.baselines.processor)."""
+    image-only Qwen3-VL processor (moral_bench.models)."""
     transformers = require("transformers", "train")
     processor = transformers.AutoProcessor.from_pretrained(path)
     if hasattr(processor, "image_processor"):
@@ -217,7 +217,7 @@ def _load_processor(path: Path):
     config = transformers.AutoConfig.from_pretrained(path)
     if config.model_type not in ("qwen3_vl", "qwen3_vl_moe"):
         raise BadInput(f"{path}: no image processor could be loaded for model type {config.model_type!r}")
-    from moral_bench.baselines.processor import load_processor
+    from moral_bench.models import load_processor
 
     return load_processor(path)
 

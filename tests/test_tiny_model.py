@@ -36,7 +36,7 @@ def test_loads_through_from_pretrained_and_generates(tiny):
     from PIL import Image
     from transformers import AutoConfig, Qwen3VLForConditionalGeneration
 
-    from moral_bench.baselines.processor import load_processor
+    from moral_bench.models import load_processor
     from moral_bench.baselines.tiny import REASONING_TOKENS, SPECIAL_TOKENS
 
     config = AutoConfig.from_pretrained(tiny)

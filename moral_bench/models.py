@@ -1,4 +1,9 @@
-"""An image-only Qwen3-VL processor, loaded the same way for the tiny model and real checkpoints.
+"""Model files shared by the baselines and the judge: the image-only Qwen3-VL processor (loaded the
+same way for the tiny model and real checkpoints) and the names of a training run's files.
+
+In the core because both baselines/ (predict, train, the tiny model) and judges/ (a local
+checkpoint as judge) load checkpoints, and neither may import the other (tests/test_imports.py).
+Importing this module imports neither torch nor transformers.
 
 transformers' Qwen3VLProcessor insists on a video processor, and the video processor
 needs torchvision, which does not import next to the CPU torch this project pins. The
@@ -11,6 +16,13 @@ from __future__ import annotations
 
 from functools import cache
 from pathlib import Path
+
+ADAPTER_LINEAGE = "moral_bench.json"
+"""File in a saved adapter folder naming its base model and (stage 2) the Stage-1 adapter under it
+(written by moral_bench.baselines.train, read by moral_bench.baselines.backends)."""
+TRAIN_RECORD = "train.json"
+"""The record of a `moral-bench train` run in its out folder (schemas/train.schema.json); a folder
+holding it is a train out folder (its merged/ or adapter/ is the checkpoint)."""
 
 
 @cache
