@@ -7,7 +7,8 @@ For each frame count N a synthetic source of N keyframes is written once (`synth
 worker count the build runs in a fresh subprocess (template teacher, all N frames selected, so
 stage 1 + stage 2 + frames are built for every keyframe). Reported per run: wall seconds, frames
 per second, seconds per frame, and peak memory: the largest sum of RSS over the build process and
-its workers (sampled every 50 ms with psutil) and the largest single-process ru_maxrss
+its workers (sampled every 50 ms with psutil), the largest sum of PSS (every 0.5 s: shared
+copy-on-write pages split between the processes that share them), the largest single-process ru_maxrss
 (resource.getrusage of the children), and the CPU seconds the build spent (user + system of the
 build process and its workers), whose frames per CPU-second is what an idle machine would reach
 per core. Timings on a shared machine are noisy: run it twice.
@@ -61,6 +62,16 @@ def _tree_rss(proc: psutil.Process) -> int:
     return total
 
 
+def _tree_pss(proc: psutil.Process) -> int:
+    """Proportional set size of the tree: forked workers share the devkit tables copy-on-write,
+    which RSS counts once per process and PSS splits between them (the memory really used)."""
+    total = 0
+    for p in [proc, *proc.children(recursive=True)]:
+        with contextlib.suppress(psutil.Error, AttributeError):
+            total += p.memory_full_info().pss
+    return total
+
+
 def run_build(
     dataroot: Path, version: str, out: Path, frames: int, workers: int, encoder: str = "zlib-ng"
 ) -> dict:
@@ -75,10 +86,14 @@ def run_build(
         text=True,
     )
     proc = psutil.Process(child.pid)
-    peak = 0
+    peak = peak_pss = 0
+    samples = 0
     while child.poll() is None:
         with contextlib.suppress(psutil.Error):
             peak = max(peak, _tree_rss(proc))
+            if samples % 10 == 0:  # reading smaps costs more: every 0.5 s
+                peak_pss = max(peak_pss, _tree_pss(proc))
+        samples += 1
         time.sleep(0.05)
     stdout, stderr = child.communicate()
     wall = time.perf_counter() - start
@@ -92,6 +107,7 @@ def run_build(
         # the build process and its (waited-for) workers, start-up imports included
         cpu_s=usage.ru_utime + usage.ru_stime - cpu_before,
         peak_tree_rss_mb=peak / 2**20,
+        peak_tree_pss_mb=peak_pss / 2**20,
         # ru_maxrss of the children is a running max in KiB; it only says something when it grew
         max_single_rss_mb=max(before, after) / 1024,
     )
@@ -204,7 +220,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     print(
         f"{'encoder':>8} {'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
-        f"{'peak tree MB':>13} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13}"
+        f"{'peak tree MB':>13} {'tree PSS MB':>12} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13}"
     )
     try:
         for n in args.frames:
@@ -222,7 +238,7 @@ def main() -> None:
                 fps = r["frames"] / r["seconds"]
                 print(
                     f"{encoder:>8} {r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
-                    f"{1000 / fps:>9.1f} {r['peak_tree_rss_mb']:>13.0f} {r['max_single_rss_mb']:>12.0f} "
+                    f"{1000 / fps:>9.1f} {r['peak_tree_rss_mb']:>13.0f} {r['peak_tree_pss_mb']:>12.0f} {r['max_single_rss_mb']:>12.0f} "
                     f"{r['rows']['stage1']:>7} {r['rows']['stage2']:>7} {r['cpu_s']:>7.1f} "
                     f"{r['frames'] / r['cpu_s']:>13.1f}",
                     flush=True,
