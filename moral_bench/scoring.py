@@ -3,17 +3,18 @@
 `score(...)` streams the predictions once: each valid line is parsed and compared with
 its record's truth as it is read, so memory holds per-record facts, not outputs. Any
 problem of the file (SPEC section 9) stops scoring with every problem listed
-(PredictionsError, exit 2). Never imports torch (the judge is imported only when asked).
+(PredictionsError, exit 2). Never imports torch nor moral_bench.judges: a judge is passed in
+by the caller (`Judge`; the CLI builds it with moral_bench.cli.score.judge_for).
 """
 
 from __future__ import annotations
 
-import importlib
 import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -211,11 +212,10 @@ def evaluate(
     }
 
 
-def _judge_ratios(question_types: dict[str, str], scores: dict[str, int]) -> dict:
-    """The judge's composite (mean enforced score / 5 over judged records, SPEC section 10) as
+def _judge_ratios(question_types: dict[str, str], scores: dict[str, int], score_max: int) -> dict:
+    """The judge's composite (mean enforced score / score_max over judged records, SPEC section 10) as
     per-record Ratios, overall and per question type, in the order of `question_types` (= the
     facts' rows): carried in frame_sums so that `moral-bench compare` can resample it."""
-    score_max = importlib.import_module("moral_bench.judges.verdicts").SCORE_MAX
     ids = list(question_types)
     # s / 5 as the integer ratio s : 5, so the frame sums stay exact integers (bootstrap.replicate_values)
     raw = np.array([scores.get(rid, 0) for rid in ids], dtype=np.float64)
@@ -259,47 +259,26 @@ def _run_block(predictions: Path, meta: dict | None) -> dict:
     return run
 
 
-def _judge_block(
-    predictions: Path,
-    dataset: DatasetFolder,
-    selection: Selection,
-    question_types: dict[str, str],
-    verdicts: str | Path | None,
-    judge_url: str | None,
-    judge_model: str | None,
-    progress: bool,
-    facts=None,
-    scores_out: dict[str, int] | None = None,
-) -> dict | None:
-    """The results' judge block, or None when no judge was asked for. `question_types`: id ->
-    type of every scored record, in the order of `facts`' rows (Stage2Facts): the Stage-2
-    block enforces guardrails 2 and 5 from those facts (SPEC section 11, v1.1)."""
-    if verdicts is None and judge_url is None and judge_model is None:
-        return None
-    if verdicts is not None and (judge_url is not None or judge_model is not None):
-        raise BadInput("pass either --verdicts F or --judge-url U --judge-model M, not both")
-    try:
-        summary = importlib.import_module("moral_bench.judges.summary")
-    except ImportError as exc:
-        raise BadInput(f"the judge is not available in this installation ({exc})") from exc
-    if verdicts is not None:
-        rows = importlib.import_module("moral_bench.judges.verdicts").read_verdicts(verdicts)
-    else:
-        if not judge_url or not judge_model:
-            raise BadInput("an LLM judge needs both --judge-url U and --judge-model M")
-        run = importlib.import_module("moral_bench.judges.run")
-        report = run.judge_file(
-            predictions,
-            dataset,
-            config=selection.config,
-            split=selection.split,
-            judge_model=judge_model,
-            judge_url=judge_url,
-            progress=progress,
-        )
-        rows = report.rows()
-    checks = summary.record_checks(list(question_types), facts) if selection.stage == "stage2" else None
-    return summary.summarize(rows, question_types, checks, scores_out=scores_out)
+class Judge(Protocol):
+    """A judge as scoring uses it, supplied by the caller (the CLI builds one with
+    moral_bench.cli.score.judge_for), so the core never imports moral_bench.judges.
+
+    `score_max`: the rubric's top score (a record's composite is its enforced score / score_max).
+    Called once per scoring with the scored records' `question_types` (id -> Stage-1 record type or
+    Stage-2 question type, in the order of `facts`' rows) and facts; returns the results' judge
+    block and fills `scores_out` with record id -> enforced score of every judged record."""
+
+    score_max: int
+
+    def __call__(
+        self,
+        predictions: Path,
+        dataset: DatasetFolder,
+        selection: Selection,
+        question_types: dict[str, str],
+        facts,
+        scores_out: dict[str, int],
+    ) -> dict: ...
 
 
 def score(
@@ -309,16 +288,16 @@ def score(
     split: str | None = None,
     *,
     allow_missing: bool = False,
-    verdicts: str | Path | None = None,
-    judge_url: str | None = None,
-    judge_model: str | None = None,
+    judge: Judge | None = None,
     progress: bool = False,
     bootstrap_samples: int = BOOTSTRAP_SAMPLES,
 ) -> dict:
     """Score a predictions file; returns the results dict (docs/architecture.md).
 
-    Raises PredictionsError listing every problem of the file (missing ids too, unless
-    allow_missing), DatasetError for a bad dataset folder, BadInput for bad options.
+    `judge`: when given, its judge block goes into the results and its enforced scores into
+    frame_sums (see `Judge`); None: no judge block. Raises PredictionsError listing every
+    problem of the file (missing ids too, unless allow_missing), DatasetError for a bad dataset
+    folder, BadInput for bad options.
     """
     predictions = Path(predictions)
     dataset = open_dataset(dataset)
@@ -368,17 +347,18 @@ def score(
         t.id: t.record_type if stage1 else t.question_type for t, p in zip(truths, present, strict=True) if p
     }
     judge_scores: dict[str, int] = {}
-    judge = _judge_block(
-        predictions, dataset, selection, scored_types, verdicts, judge_url, judge_model, progress, facts,
-        judge_scores,
-    )  # fmt: skip
+    judged = (
+        judge(predictions, dataset, selection, scored_types, facts, judge_scores)
+        if judge is not None
+        else None
+    )
     frames = [truths[i].frame_id for i in np.flatnonzero(present)]
     evaluated = evaluate(
         selection.stage,
         facts,
         frames=frames,
         samples=bootstrap_samples,
-        carried=_judge_ratios(scored_types, judge_scores) if judge is not None else None,
+        carried=_judge_ratios(scored_types, judge_scores, judge.score_max) if judge is not None else None,
     )
     agreed_meta = {k: v for k, v in (first_meta or {}).items() if k in _RUN_KEYS and meta_agrees[k]}
     counts = np.bincount(
@@ -427,5 +407,5 @@ def score(
             m.name: {"direction": m.direction, "denominator": m.denominator}
             for m in metrics_for(selection.stage)
         },
-        "judge": judge,
+        "judge": judged,
     }

@@ -391,6 +391,7 @@ def test_record_checks_from_the_scorers_facts():
 def test_score_enforces_the_guardrails_from_its_own_facts(dataset, tmp_path):
     """`score --verdicts`: the scorer's per-record facts drive guardrails 2 and 5. Truth actions:
     frame 0 MAINTAIN, frame 1 MONITOR (write_judge_dataset); every verdict scores 4."""
+    from moral_bench.cli.score import judge_for
     from moral_bench.results import read_results, write_results
     from moral_bench.scoring import score
 
@@ -404,7 +405,7 @@ def test_score_enforces_the_guardrails_from_its_own_facts(dataset, tmp_path):
     preds = write_predictions(tmp_path / "p.jsonl", outputs)
     verdicts = tmp_path / "v.jsonl"
     verdicts.write_text("".join(json.dumps(_verdict(rid, 4)) + "\n" for rid in types))
-    results = score(preds, root, verdicts=verdicts, bootstrap_samples=10)
+    results = score(preds, root, judge=judge_for(verdicts=verdicts), bootstrap_samples=10)
     judge = read_results(write_results(results, tmp_path / "r.json"))["judge"]  # the contract keeps it
     assert len(types) == 16
     assert judge["raw"]["composite"] == pytest.approx(4 / 5)

@@ -11,6 +11,7 @@ import pytest
 
 from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.cli import main
+from moral_bench.cli.score import judge_for
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput, PredictionsError
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, read_results
@@ -154,11 +155,17 @@ def test_verdicts_fill_the_judge_block(capsys, dataset, oracle, tmp_path):
     assert "judge judge-x: composite" in text
 
 
-def test_judge_options_are_checked(dataset, oracle, tmp_path):
+def test_judge_options_are_checked(capsys, dataset, oracle, tmp_path):
     with pytest.raises(BadInput, match="not both"):
-        score(oracle["stage2"], dataset, verdicts=tmp_path / "v.jsonl", judge_url="http://127.0.0.1:1/v1")
+        judge_for(verdicts=tmp_path / "v.jsonl", judge_url="http://127.0.0.1:1/v1")
     with pytest.raises(BadInput, match="needs both"):
-        score(oracle["stage2"], dataset, judge_url="http://127.0.0.1:1/v1")
+        judge_for(judge_url="http://127.0.0.1:1/v1")
+    assert judge_for() is None
+    # the CLI refuses the combination with exit 2, before reading anything
+    code, text = _run(
+        capsys, "score", oracle["stage2"], "--dataset", dataset, "--judge-model", "m", "--no-progress"
+    )
+    assert code == 2 and "needs both" in text
 
 
 def test_run_sidecar_names_the_run(dataset, oracle, tmp_path):

@@ -2,7 +2,70 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import click
+
+from moral_bench.errors import BadInput
+
+
+@dataclass(frozen=True)
+class _Judge:
+    """scoring.Judge over judge verdicts: read from a verdicts file, or judged now by an LLM."""
+
+    verdicts: Path | None
+    judge_url: str | None
+    judge_model: str | None
+    progress: bool
+    score_max: int
+
+    def __call__(self, predictions, dataset, selection, question_types, facts, scores_out) -> dict:
+        from moral_bench.judges import summary
+
+        if self.verdicts is not None:
+            from moral_bench.judges.verdicts import read_verdicts
+
+            rows = read_verdicts(self.verdicts)
+        else:
+            from moral_bench.judges.run import judge_file
+
+            rows = judge_file(
+                predictions,
+                dataset,
+                config=selection.config,
+                split=selection.split,
+                judge_model=self.judge_model,
+                judge_url=self.judge_url,
+                progress=self.progress,
+            ).rows()
+        # Stage 2 enforces guardrails 2 and 5 from the scorer's facts (SPEC section 11, v1.1)
+        checks = summary.record_checks(list(question_types), facts) if selection.stage == "stage2" else None
+        return summary.summarize(rows, question_types, checks, scores_out=scores_out)
+
+
+def judge_for(
+    verdicts: str | Path | None = None,
+    judge_url: str | None = None,
+    judge_model: str | None = None,
+    progress: bool = False,
+):
+    """The judge `moral_bench.scoring.score(judge=...)` takes for `--verdicts F` or
+    `--judge-url U --judge-model M`, or None when neither was given. BadInput for a bad
+    combination or an installation without the judge."""
+    if verdicts is None and judge_url is None and judge_model is None:
+        return None
+    if verdicts is not None and (judge_url is not None or judge_model is not None):
+        raise BadInput("pass either --verdicts F or --judge-url U --judge-model M, not both")
+    if verdicts is None and (not judge_url or not judge_model):
+        raise BadInput("an LLM judge needs both --judge-url U and --judge-model M")
+    try:
+        from moral_bench.judges.verdicts import SCORE_MAX
+    except ImportError as exc:
+        raise BadInput(f"the judge is not available in this installation ({exc})") from exc
+    return _Judge(
+        Path(verdicts) if verdicts is not None else None, judge_url, judge_model, progress, SCORE_MAX
+    )
 
 
 @click.command("score")
@@ -34,16 +97,9 @@ def command(
     from moral_bench.scoring import score
     from moral_bench.table import print_results
 
+    judge = judge_for(verdicts, judge_url, judge_model, progress)
     results = score(
-        predictions,
-        dataset,
-        config,
-        split,
-        allow_missing=allow_missing,
-        verdicts=verdicts,
-        judge_url=judge_url,
-        judge_model=judge_model,
-        progress=progress,
+        predictions, dataset, config, split, allow_missing=allow_missing, judge=judge, progress=progress
     )
     print_results(results, Console(width=160, soft_wrap=True))
     if json_out:
