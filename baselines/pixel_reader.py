@@ -26,6 +26,7 @@ How it reads (every colour and geometry constant comes from `RENDERER_V1`):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -69,10 +70,26 @@ class ReaderConfig:
     wedge_speed_mps: tuple[float, float, float] = (1.0, 4.0, 9.0)
     # height thresholds between the 10 / 16 / 24 px wedges
     wedge_height_edges_px: tuple[float, float] = (13.0, 20.0)
-    # class by the minimum-area rectangle of an object's pixels: long side (m), short side (m)
-    pedestrian_long_m: float = 1.1
+    # class by the minimum-area rectangle of an object's pixels: long side (m), short side (m).
+    # Set from the train split's renders: poles (0.25 m) read below 0.45 m, cones 0.45-0.62,
+    # pedestrians 0.62-0.92, tree trunks (0.9 m) about 1.0 x 0.9-1.0.
+    pole_long_m: float = 0.45  # shorter: a pole or post, not an object
+    cone_long_m: float = 0.62  # shorter: a cone (barrier)
+    pedestrian_long_m: float = 0.92
+    tree_long_m: float = 1.25  # below, with a short side >= tree_short_m: a tree trunk, not an object
+    tree_short_m: float = 0.8
+    person_long_m: float = 1.1  # other blobs below this: still a pedestrian
+    # barriers (2.4 x 0.5 m) read 2.1-2.8 long and 0.45-0.8 wide; cars seen from one side are thinner
+    barrier_long_m: tuple[float, float] = (2.1, 2.8)
+    barrier_short_m: tuple[float, float] = (0.45, 0.8)
+    # a straight face longer than a truck and thinner than a bus (3 m): a wall or fence
+    wall_long_m: float = 9.5
+    wall_short_m: float = 1.5
+    thin_wall_long_m: float = 8.5  # ... or longer than this and thinner than thin_wall_short_m
+    thin_wall_short_m: float = 0.35
     vehicle_long_m: float = 3.0
-    cyclist_short_m: float = 0.9
+    cyclist_long_m: float = 2.2
+    cyclist_short_m: tuple[float, float] = (0.45, 0.9)  # a car's rear face alone is thinner
 
 
 DEFAULT_CONFIG = ReaderConfig()
@@ -101,6 +118,9 @@ class SeenObject:
     vx: float = 0.0  # absolute velocity estimate (0 when no wedge is attached)
     vy: float = 0.0
     v_rel: tuple[float, float] | None = None  # relative velocity read from the wedge
+    long_m: float = 0.0  # sides of the minimum-area rectangle of its pixels (0 for radar-only)
+    short_m: float = 0.0
+    pixels: int = 0
 
     @property
     def zone(self) -> str:
@@ -136,19 +156,51 @@ def pixel_to_ego(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def block_corners(mask: np.ndarray) -> np.ndarray:
+    """Pixels (v, u) of a boolean mask whose 2 x 2 block (v..v+1, u..u+1) is wholly in the mask."""
+    out = mask.copy()
+    out[:, :-1] &= mask[:, 1:]
+    out[:-1, :] &= mask[1:, :] & np.pad(mask[1:, 1:], ((0, 0), (0, 1)))
+    out[-1, :] = False
+    out[:, -1] = False
+    return out
+
+
 def _band_distance(distance: float, band: int) -> float:
     """A distance clipped into the band its colour states (pixel centres can cross an edge)."""
     lo, hi = BAND_EDGES_M[band], BAND_EDGES_M[band + 1]
     return min(max(distance, lo), hi - 0.05 if band < len(BANDS) - 1 else hi)
 
 
+CLUTTER = "clutter"
+
+
 def classify(long_m: float, short_m: float, config: ReaderConfig = DEFAULT_CONFIG) -> str:
-    """Coarse class from the extent of an object's visible pixels (SPEC classes)."""
-    if long_m < config.pedestrian_long_m:
+    """Coarse class from the extent of an object's visible pixels (SPEC classes), or `CLUTTER`
+    for what looks like a pole, a tree trunk or a wall (drawn, but no road user)."""
+    c = config
+    if long_m < c.pole_long_m or long_m > c.clutter_long_m:
+        return CLUTTER
+    if long_m < c.cone_long_m:
+        return "barrier"
+    if long_m < c.pedestrian_long_m:
         return "pedestrian"
-    if long_m >= config.vehicle_long_m:
+    if long_m < c.tree_long_m and short_m >= c.tree_short_m:
+        return CLUTTER
+    if long_m < c.person_long_m:
+        return "pedestrian"
+    if (long_m > c.wall_long_m and short_m < c.wall_short_m) or (
+        long_m > c.thin_wall_long_m and short_m < c.thin_wall_short_m
+    ):
+        return CLUTTER
+    if long_m >= c.vehicle_long_m:
         return "vehicle"
-    if short_m < config.cyclist_short_m and long_m < 2.2:
+    if (
+        c.barrier_long_m[0] <= long_m < c.barrier_long_m[1]
+        and c.barrier_short_m[0] <= short_m < c.barrier_short_m[1]
+    ):
+        return "barrier"
+    if c.cyclist_short_m[0] <= short_m < c.cyclist_short_m[1] and long_m < c.cyclist_long_m:
         return "cyclist"
     return "vehicle"
 
@@ -200,6 +252,9 @@ def read_objects(
     kernel = np.ones((config.close_px, config.close_px), np.uint8)
     n, labels = cv2.connectedComponents(cv2.morphologyEx(lidar, cv2.MORPH_CLOSE, kernel), connectivity=8)
     labels = np.where(lidar.astype(bool), labels, 0)
+    # A point paints the 2 x 2 block whose top-left pixel it falls in: pixels whose block is wholly
+    # painted are where points can be, so distances are measured from them (else up to 2 px off).
+    corner = block_corners(lidar.astype(bool))
     wedges = read_wedges(image, config)
     free = list(range(len(wedges)))
     seen: list[tuple[SeenObject, np.ndarray, np.ndarray]] = []
@@ -214,20 +269,25 @@ def read_objects(
         xs, ys = pixel_to_ego(us, vs)
         (cx, cy), (w, h), angle = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
         long_m, short_m = max(w, h), min(w, h)
-        if long_m > config.clutter_long_m:
+        cls = classify(long_m, short_m, config)
+        if cls == CLUTTER:
             continue
         dist = np.hypot(xs, ys)
-        i = int(np.argmin(dist))
+        at_point = corner[vs, us]
+        i = int(np.argmin(np.where(at_point, dist, np.inf))) if at_point.any() else int(np.argmin(dist))
         band = int(band_of_pixel[vs[i], us[i]])
         corners = cv2.boxPoints(((cx, cy), (max(w, 0.1), max(h, 0.1)), angle)).astype(np.float64)
         obj = SeenObject(
-            cls=classify(long_m, short_m, config),
+            cls=cls,
             band=BANDS[band],
             distance_m=_band_distance(float(dist[i]), band),
             wedge="none",
             x=float(xs.mean()),
             y=float(ys.mean()),
             corners=corners,
+            long_m=float(long_m),
+            short_m=float(short_m),
+            pixels=len(us),
         )
         seen.append((obj, xs, ys))
     # Wedges attach to the nearest object within reach, nearest objects choosing first.
@@ -267,10 +327,7 @@ def read_objects(
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
     speed = _wedge_speed(wedge.height_px, config)
     vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
-    return SeenObject(
-        obj.cls, obj.band, obj.distance_m, wedge.label, obj.x, obj.y, obj.corners,
-        vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry),
-    )  # fmt: skip
+    return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry))
 
 
 def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:
