@@ -2,7 +2,9 @@
 
 synth (nuScenes-format dataroot) -> build (dataset folder) -> predict (oracle, blind, and
 the tiny random Qwen3-VL model as condition B) -> score (results JSON, one file per run) ->
-judge (only when $MORAL_JUDGE_URL is set) -> leaderboard (tables, figures, HTML page).
+judge (only when $MORAL_JUDGE_URL is set) -> leaderboard (tables, figures, HTML page) ->
+robustness (the build also makes two variants, no_lidar and lidar_8beam, builders/variants.py;
+the pixel reader predicts the clean and variant configs and its robustness row is printed).
 Every step is the public Python API the CLI commands call; nothing here is demo-only
 scoring. Each step prints one line with its timing.
 """
@@ -42,6 +44,8 @@ class DemoOptions:
     judge_url: str | None = None
     judge_model: str | None = None
     progress: bool = True
+    # evaluation variants built in the same pass (issue 13); the pixel reader's robustness row
+    variants: tuple[str, ...] = ("no_lidar", "lidar_8beam")
 
 
 @dataclass
@@ -52,6 +56,8 @@ class DemoResult:
     page: Path | None = None
     judged: bool = False
     seconds: dict[str, float] = field(default_factory=dict)
+    robustness: list[Path] = field(default_factory=list)  # the pixel reader's results, clean and variants
+    robustness_table: str = ""
 
 
 def options_from_env(out: str | Path = "demo-out", **overrides) -> DemoOptions:
@@ -84,6 +90,30 @@ def _results_table(results: dict) -> str:
     console = Console(file=io.StringIO(), width=110, color_system=None)
     print_results(results, console)
     return console.file.getvalue()
+
+
+def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoResult) -> str:
+    """The pixel reader predicts and is scored on the clean and variant configs of the split; returns
+    its robustness rows (Markdown). Kept apart from results/: the leaderboard ranks clean runs."""
+    from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
+    from moral_bench.builders.variants import parse_variants
+    from moral_bench.leaderboard.robustness import robustness, to_markdown
+    from moral_bench.results import write_results
+    from moral_bench.scoring import score
+
+    docs = []
+    for stage in CONFIGS:
+        configs = [stage] + [v.config(stage) for v in parse_variants(options.variants) if stage in v.configs]
+        for config in configs:
+            preds = write_pixel_reader_predictions(
+                dataset, config, options.split, where / f"pixel-reader.{config}.jsonl"
+            )
+            doc = score(preds, dataset, config, options.split, progress=False)
+            path = where / f"pixel-reader.{config}.json"
+            write_results(doc, path)
+            result.robustness.append(path)
+            docs.append(doc)
+    return "\n".join(to_markdown(robustness(docs, stage)) for stage in CONFIGS)
 
 
 def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoResult:
@@ -131,6 +161,7 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
             dataset_version=options.dataset_version,
             seed=options.seed,
             progress=options.progress,
+            variant_names=",".join(options.variants) or None,
         ),
     )
     log(synth_report.table())
@@ -210,6 +241,13 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
         lambda: write_leaderboard([results_dir], out / "leaderboard"),
     )
     result.page = files.html
+    if options.variants:
+        result.robustness_table = step(
+            "robustness",
+            f"pixel reader on the clean and {', '.join(options.variants)} configs, paired deltas",
+            lambda: _robustness(dataset, out / "robustness", options, result),
+        )
+        log(result.robustness_table)
     log(f"done in {time.perf_counter() - started:.1f} s")
     log(f"tables:  {files.markdown}")
     log(f"page:    {files.html}  (open it in a browser)")

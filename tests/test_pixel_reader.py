@@ -153,3 +153,30 @@ def test_reads_the_clean_image_and_falls_to_nothing_on_blank(built, tmp_path):
     # no LiDAR: only radar-only objects remain (wedges), far fewer zones found
     assert no_lidar["zone_recall"] < clean["zone_recall"] - 0.3
     assert not math.isnan(no_lidar["zone_f1"])
+
+
+def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
+    from moral_bench.baselines.reference import write_reference_predictions
+    from moral_bench.leaderboard import robustness as rb
+
+    docs = []
+    for config in ("stage1", "stage1-blank", "stage1-no_lidar"):
+        preds = pr.write_pixel_reader_predictions(built, config, "test", tmp_path / f"{config}.jsonl")
+        docs.append(score(preds, built, config=config, split="test"))
+    blind = write_reference_predictions(built, "stage1", "test", "blind", tmp_path / "blind.jsonl")
+    docs.append(score(blind, built, config="stage1", split="test"))  # no variant results: no row
+    table = rb.robustness(docs, "stage1")
+    assert table.runs == ["pixel-reader"] and table.variants == ["no_lidar", "blank"]
+    assert table.metrics == ["zone_f1"]
+    clean_f1 = docs[0]["metrics"]["zone_f1"]
+    blank = table.cells[("pixel-reader", "zone_f1")]["blank"]
+    assert blank.clean == clean_f1 and blank.variant == 0.0
+    assert blank.difference == pytest.approx(0.0 - clean_f1)
+    assert blank.significant and blank.interval[1] < 0.0
+    md = rb.to_markdown(table)
+    assert "| pixel-reader | zone_f1 |" in md and f"{-clean_f1:+.3f}*" in md
+    assert 'class="sig"' in rb.to_html(table) and "\\textbf{" in rb.to_latex(table)
+    png = rb.heatmap(table, tmp_path / "robustness.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(BadInput, match="not a variant config"):
+        rb.variant_cells(docs[0], docs[3], ["zone_f1"])

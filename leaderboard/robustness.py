@@ -1,0 +1,280 @@
+"""The robustness table (issue 13): how each run's scores move on every variant of the data.
+
+Rows are runs (a condition such as pixel-reader, blind, oracle or A-D), columns are the variants
+built with `build --variants` (builders/variants.py), and each cell is the change against the
+same run on the clean config: variant minus clean, with the paired frame-bootstrap 95% interval
+of `moral_bench.compare.compare` (a variant record keeps its clean record's id and truth, so the
+two runs pair record by record and frame by frame) and a mark where the interval excludes 0.
+
+Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
+the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
+config (`stage1`, `stage1-no_lidar`, ...); a run without its clean results has no row.
+"""
+
+from __future__ import annotations
+
+import html
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moral_bench.compare import compare
+from moral_bench.dataset import base_config
+from moral_bench.errors import BadInput
+from moral_bench.results import read_results
+
+METRICS: dict[str, tuple[str, ...]] = {
+    "stage1": ("zone_f1",),
+    "stage2": ("action_accuracy", "eb_recall", "judge_composite"),
+}
+"""The metrics each stage's robustness cells report (the judge composite only when judged)."""
+MARK = "*"  # the paired 95% interval excludes 0
+
+
+@dataclass(frozen=True)
+class Cell:
+    """variant - clean of one metric: the difference, its paired interval, whether it excludes 0,
+    and the two values."""
+
+    clean: float | None
+    variant: float | None
+    difference: float | None
+    interval: tuple[float, float] | None
+    significant: bool
+
+    def text(self, digits: int = 3) -> str:
+        if self.difference is None:
+            return "n/a"
+        mark = MARK if self.significant else ""
+        if self.interval is None:
+            return f"{self.difference:+.{digits}f}{mark}"
+        lo, hi = self.interval
+        return f"{self.difference:+.{digits}f}{mark} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
+
+
+@dataclass
+class RobustnessTable:
+    """cells[(run, metric)][variant] = Cell, for one stage; `variants` and `runs` in display order."""
+
+    stage: str
+    runs: list[str] = field(default_factory=list)
+    variants: list[str] = field(default_factory=list)
+    metrics: list[str] = field(default_factory=list)
+    cells: dict[tuple[str, str], dict[str, Cell]] = field(default_factory=dict)
+    clean: dict[tuple[str, str], float | None] = field(default_factory=dict)
+
+
+def _entry(result: Mapping, metric: str) -> Cell | None:
+    if metric == "judge_composite":
+        judge = result.get("judge")
+        entry = judge.get("composite") if judge else None
+    else:
+        entry = result["metrics"].get(metric)
+    if entry is None:
+        return None
+    interval = entry.get("interval")
+    return Cell(
+        clean=entry.get("a"),
+        variant=entry.get("b"),
+        difference=entry.get("difference"),
+        interval=tuple(interval) if interval else None,
+        significant=bool(entry.get("significant")),
+    )
+
+
+def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> dict[str, Cell | None]:
+    """Per metric, the paired change variant - clean of one run (`compare(clean, variant)`).
+
+    BadInput when `variant` is not a variant config of `clean`'s config, or not of the same
+    dataset manifest and split."""
+    c_cfg, v_cfg = clean["dataset"]["config"], variant["dataset"]["config"]
+    if base_config(v_cfg) != c_cfg or v_cfg == c_cfg:
+        raise BadInput(
+            f"robustness: {v_cfg!r} is not a variant config of {c_cfg!r} (expected {c_cfg}-<variant>)"
+        )
+    # The variant's records are the clean records with other inputs: compare them as one config.
+    paired = dict(variant, dataset=dict(variant["dataset"], config=c_cfg))
+    result = compare(clean, paired)
+    return {m: _entry(result, m) for m in metrics}
+
+
+def run_key(result: Mapping) -> str:
+    """The row a results file belongs to: its condition (pixel-reader, oracle, A..), else its name."""
+    run = result.get("run") or {}
+    return str(run.get("condition") or run.get("name"))
+
+
+def robustness(results: Iterable[Mapping], stage: str) -> RobustnessTable:
+    """The robustness table of one stage from any set of results files (read_results dicts)."""
+    if stage not in METRICS:
+        raise BadInput(f"robustness: stage must be stage1 or stage2, got {stage!r}")
+    grouped: dict[str, dict[str, Mapping]] = {}
+    for r in results:
+        config = r["dataset"]["config"]
+        if base_config(config) != stage:
+            continue
+        key = run_key(r)
+        if config in grouped.setdefault(key, {}):
+            raise BadInput(f"robustness: two results of run {key!r} for config {config!r}")
+        grouped[key][config] = r
+    table = RobustnessTable(stage)
+    variant_names: set[str] = set()
+    for key in sorted(grouped, key=_run_order):
+        configs = grouped[key]
+        if stage not in configs or len(configs) == 1:
+            continue
+        table.runs.append(key)
+        clean = configs[stage]
+        for config in sorted(c for c in configs if c != stage):
+            name = config.partition("-")[2]
+            variant_names.add(name)
+            for metric, cell in variant_cells(clean, configs[config], METRICS[stage]).items():
+                if cell is not None:
+                    table.cells.setdefault((key, metric), {})[name] = cell
+                    table.clean[(key, metric)] = cell.clean
+    table.variants = _variant_order(variant_names)
+    table.metrics = [m for m in METRICS[stage] if any((r, m) in table.cells for r in table.runs)]
+    return table
+
+
+def _run_order(key: str) -> tuple[int, str]:
+    order = ("A", "B", "C", "D", "pixel-reader", "oracle", "blind")
+    return (order.index(key) if key in order else len(order), key)
+
+
+def _variant_order(names: Iterable[str]) -> list[str]:
+    from moral_bench.builders.variants import BY_NAME, REGISTRY
+
+    known = [v.name for v in REGISTRY if v.name in set(names)]
+    return known + sorted(n for n in names if n not in BY_NAME)
+
+
+def read_all(paths: Sequence[str | Path]) -> list[dict]:
+    """read_results of every path (a folder: its *.json results files)."""
+    files: list[Path] = []
+    for p in map(Path, paths):
+        files += sorted(p.glob("*.json")) if p.is_dir() else [p]
+    return [read_results(f) for f in files]
+
+
+# --- rendering --------------------------------------------------------------------------------------
+
+
+def _rows(table: RobustnessTable) -> list[tuple[str, str, float | None, list[Cell | None]]]:
+    return [
+        (
+            run,
+            metric,
+            table.clean.get((run, metric)),
+            [table.cells.get((run, metric), {}).get(v) for v in table.variants],
+        )
+        for run in table.runs
+        for metric in table.metrics
+        if (run, metric) in table.cells
+    ]
+
+
+def _clean_text(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def to_markdown(table: RobustnessTable) -> str:
+    """A Markdown table: run, metric, the clean value, then one column per variant."""
+    if not table.runs:
+        return f"No {table.stage} run has both clean and variant results.\n"
+    head = ["run", "metric", "clean", *table.variants]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for run, metric, clean, cells in _rows(table):
+        texts = [c.text() if c is not None else "" for c in cells]
+        lines.append("| " + " | ".join([run, metric, _clean_text(clean), *texts]) + " |")
+    note = (
+        f"\nCells: variant - clean with the paired frame-bootstrap 95% interval; {MARK} = the interval "
+        "excludes 0.\n"
+    )
+    return "\n".join(lines) + "\n" + note
+
+
+def _latex_escape(text: str) -> str:
+    return text.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+
+
+def to_latex(table: RobustnessTable) -> str:
+    """A LaTeX tabular (booktabs): differences with their intervals, significant ones in bold."""
+    cols = "ll" + "r" * (1 + len(table.variants))
+    head = " & ".join(_latex_escape(h) for h in ["run", "metric", "clean", *table.variants])
+    out = [f"\\begin{{tabular}}{{{cols}}}", "\\toprule", head + r" \\", "\\midrule"]
+    for run, metric, clean, cells in _rows(table):
+        texts = []
+        for c in cells:
+            if c is None or c.difference is None:
+                texts.append("--")
+                continue
+            value = f"{c.difference:+.3f}"
+            value = f"\\textbf{{{value}}}" if c.significant else value
+            if c.interval is not None:
+                value += f" \\scriptsize[{c.interval[0]:+.2f}, {c.interval[1]:+.2f}]"
+            texts.append(value)
+        out.append(
+            " & ".join([_latex_escape(run), _latex_escape(metric), _clean_text(clean), *texts]) + r" \\"
+        )
+    out += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(out) + "\n"
+
+
+def to_html(table: RobustnessTable) -> str:
+    """An HTML <table> (class robustness); significant cells carry class `sig` and the mark."""
+    e = html.escape
+    head = "".join(f"<th>{e(h)}</th>" for h in ["run", "metric", "clean", *table.variants])
+    body = []
+    for run, metric, clean, cells in _rows(table):
+        tds = []
+        for c in cells:
+            if c is None:
+                tds.append("<td></td>")
+                continue
+            cls = ' class="sig"' if c.significant else ""
+            tds.append(f"<td{cls}>{e(c.text())}</td>")
+        body.append(
+            f"<tr><th>{e(run)}</th><td>{e(metric)}</td><td>{_clean_text(clean)}</td>{''.join(tds)}</tr>"
+        )
+    return (
+        f'<table class="robustness" data-stage="{e(table.stage)}"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table>"
+    )
+
+
+def heatmap(table: RobustnessTable, path: str | Path) -> Path:
+    """A heatmap PNG of the differences (rows run/metric, columns variants); significant cells marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rows = _rows(table)
+    values = np.array(
+        [[np.nan if c is None or c.difference is None else c.difference for c in cells] for *_, cells in rows]
+        or [[np.nan]]
+    )
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * max(1, len(table.variants)), 1.2 + 0.45 * max(1, len(rows))))
+    im = ax.imshow(values, cmap="RdBu", vmin=-1.0, vmax=1.0, aspect="auto")
+    ax.set_xticks(range(len(table.variants)), table.variants, rotation=45, ha="right")
+    ax.set_yticks(range(len(rows)), [f"{run} {metric}" for run, metric, *_ in rows])
+    for i, (*_, cells) in enumerate(rows):
+        for j, c in enumerate(cells):
+            if c is not None and c.difference is not None:
+                ax.text(
+                    j,
+                    i,
+                    f"{c.difference:+.2f}{MARK if c.significant else ''}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                )
+    ax.set_title(f"{table.stage}: variant - clean (paired 95% CI; {MARK} excludes 0)")
+    fig.colorbar(im, ax=ax, fraction=0.03)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120, metadata={"Software": None})
+    plt.close(fig)
+    return path
