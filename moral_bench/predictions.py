@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+import msgspec
+
 from moral_bench.errors import PredictionsError
 
 ALLOWED_FIELDS: tuple[str, ...] = ("id", "output", "reasoning", "meta")
@@ -202,6 +204,48 @@ def _decode_line(raw: bytes) -> tuple[object, str | None]:
         return None, "invalid JSON: nested too deeply"
 
 
+class _Line(msgspec.Struct, forbid_unknown_fields=True):
+    """A predictions line exactly as the contract allows it (the fast path's type)."""
+
+    id: str
+    output: str
+    reasoning: str | None = None
+    meta: dict | None = None
+
+
+_FAST_DECODER = msgspec.json.Decoder(_Line)
+_BOM = b"\xef\xbb\xbf"
+_MAX_FAST_BRACKETS = 256
+"""More opening brackets than this go the strict way, whose decoder names deep nesting."""
+
+
+def _fast_line(raw: bytes) -> _Line | None:
+    """The line decoded and type-checked in one C pass when it is a valid predictions object
+    the strict path (_decode_line + _check_object) would accept as it is; None sends the line
+    to that path, which finds and words its problem. msgspec refuses what the strict path
+    refuses (NaN, invalid UTF-8, control characters, trailing data, unknown fields, wrong
+    types); what the decoders could read differently (escapes, repeated field names, a BOM,
+    deep nesting) never takes the fast path."""
+    if (
+        b"\\u" in raw
+        or raw.startswith(_BOM)
+        or raw.count(b'"id"') > 1
+        or raw.count(b'"output"') > 1
+        or raw.count(b'"reasoning"') > 1
+        or raw.count(b'"meta"') > 1
+        or raw.count(b"{") + raw.count(b"[") > _MAX_FAST_BRACKETS
+    ):
+        return None
+    try:
+        line = _FAST_DECODER.decode(raw)
+    except msgspec.MsgspecError:
+        return None
+    return line if line.id else None
+
+
+_new_prediction = tuple.__new__  # Prediction rows built in C, not through NamedTuple's Python __new__
+
+
 def _lines(handle) -> Iterator[tuple[int, bytes | None]]:
     """(line number, bytes without the line ending) per line; None for a line over MAX_LINE_BYTES."""
     number = 0
@@ -258,6 +302,13 @@ def read_predictions(
             if raw is None:
                 report.add(number, f"line longer than {MAX_LINE_BYTES // (1024 * 1024)} MiB; not read")
                 continue
+            fast = _fast_line(raw)
+            if fast is not None and fast.id not in seen and (expected is None or fast.id in expected):
+                seen[fast.id] = number
+                report.valid += 1
+                yield _new_prediction(Prediction, (fast.id, fast.output, fast.reasoning, fast.meta, number))
+                continue
+            # Anything else (a problem, a duplicate or unknown id): the strict path words it.
             obj, problem = _decode_line(raw)
             if problem is not None:
                 report.add(number, problem)
