@@ -952,8 +952,17 @@ def _publish_atomically(staging: Path, out: Path) -> None:
     """Move the finished folder into place; an existing `out` (overwrite) is replaced whole."""
     if out.exists():
         trash = _staging_dir(out, "old")
-        os.replace(out, trash / out.name)
-        os.replace(staging, out)
+        try:
+            os.replace(out, trash / out.name)
+        except OSError:  # e.g. a read-only --out: the old folder stays, no trash is left
+            shutil.rmtree(trash, ignore_errors=True)
+            raise
+        try:
+            os.replace(staging, out)
+        except OSError:
+            os.replace(trash / out.name, out)  # put the old dataset back
+            shutil.rmtree(trash, ignore_errors=True)
+            raise
         shutil.rmtree(trash, ignore_errors=True)
     else:
         os.replace(staging, out)

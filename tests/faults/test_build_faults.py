@@ -288,3 +288,22 @@ def test_a_teacher_model_that_is_not_served_fails_up_front(source, tmp_path):
                 teacher_options=_options(server.base_url, "other"),
             )
         assert list(server.requests) == []  # nothing was asked
+
+
+def test_an_overwrite_that_cannot_move_the_old_folder_keeps_it(source, tmp_path, monkeypatch, capsys):
+    dataroot, version = source
+    out = tmp_path / "ds"
+    assert cli(capsys, *_build(dataroot, version, out, "--frames", "2"))[0] == 0
+    before = digest(out)
+    real_replace = os.replace
+
+    def read_only(src, dst):
+        if os.fspath(src) == os.fspath(out):  # moving a read-only folder to another parent
+            raise PermissionError(errno.EACCES, "Permission denied", os.fspath(src))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(build.os, "replace", read_only)
+    code, err = cli(capsys, *_build(dataroot, version, out, "--frames", "2", "--overwrite"))
+    assert code == 2
+    assert f"{out}: Permission denied; the build left nothing behind" in err
+    assert digest(out) == before and leftovers(tmp_path) == []
