@@ -33,6 +33,7 @@ from pathlib import Path
 from moral_bench.baselines.conditions import ModelInput, build_input
 from moral_bench.errors import BadInput, require
 from moral_bench.models import ADAPTER_LINEAGE, TRAIN_RECORD, load_processor
+from moral_bench.results import provenance, schema_problem
 
 VISION_ATTENTION = r"model\.visual\.blocks\.\d+\.attn\.(qkv|proj)"
 LM_LINEAR = r"model\.language_model\.layers\.\d+\.(self_attn\.(q|k|v|o)_proj|mlp\.(gate|up|down)_proj)"
@@ -320,36 +321,109 @@ def load_base(model: str | Path, stage1: str | Path | None, device: str, dtype):
     return net.to(device), load_processor(model)
 
 
-def train(
-    stage: str,
-    model: str | Path,
-    dataset: str | Path,
-    out: str | Path,
-    *,
-    stage1: str | Path | None = None,
-    epochs: int = 1,
-    max_steps: int | None = None,
-    lr: float | None = None,
-    batch_size: int = 1,
-    grad_accum: int = 1,
-    max_length: int = MAX_LENGTH,
-    warmup_ratio: float = 0.03,
-    seed: int = 0,
-    train_split: str = "train",
-    val_split: str = "validation",
-    val_limit: int | None = None,
-    val_max_new_tokens: int | None = None,
-    device: str | None = None,
-    save_merged: bool | None = None,
-    progress: bool = True,
-) -> TrainResult:
-    """Train one stage and write `out/` (adapter/, epoch-K/, merged/ for stage 2, train.json).
+TRAIN_SCHEMA = "moral-bench/train/v1"
+TRAIN_SCHEMA_FILE = "train.schema.json"
 
-    Stage 2 needs `stage1` (the Stage-1 out folder or its adapter). `max_steps` caps the
-    optimiser steps over all epochs. Stage 1 keeps the epoch with the best validation
-    zone_f1 (ties: the earlier epoch) as `out/adapter`; stage 2 keeps the last epoch and
-    also saves the merged model (base + Stage 1 + Stage 2) as `out/merged`, a plain
-    checkpoint for condition C.
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One `moral-bench train` run, validated once here (the CLI maps its flags onto it).
+
+    `stage1` (stage 2 only, required there): the Stage-1 out folder or its adapter.
+    `max_steps` caps the optimiser steps over all epochs (and wins over `epochs`). `lr` None:
+    the stage plan's (2e-4 stage 1, 1e-4 stage 2). `val_limit`: stage 1 validates each epoch on
+    the first N records. `device` None: cuda when available, else cpu. `save_merged` None:
+    stage 2 saves out/merged, stage 1 does not. Paths are kept as strings (train.json's form).
+    """
+
+    stage: str
+    model: str
+    dataset: str
+    out: str
+    stage1: str | None = None
+    epochs: int = 1
+    max_steps: int | None = None
+    lr: float | None = None
+    batch_size: int = 1
+    grad_accum: int = 1
+    max_length: int = MAX_LENGTH
+    warmup_ratio: float = 0.03
+    seed: int = 0
+    train_split: str = "train"
+    val_split: str = "validation"
+    val_limit: int | None = None
+    val_max_new_tokens: int | None = None
+    device: str | None = None
+    save_merged: bool | None = None
+
+    def __post_init__(self) -> None:
+        stage_plan(self.stage)
+        for name in ("model", "dataset", "out", "stage1"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, str(value))
+        if self.stage == "stage2" and self.stage1 is None:
+            raise BadInput("train stage2 needs --stage1 DIR (the out folder of `moral-bench train stage1`)")
+        if self.stage == "stage1" and self.stage1 is not None:
+            raise BadInput("--stage1 is for stage2 only")
+        for name in ("epochs", "batch_size", "grad_accum", "max_length", "max_steps", "val_limit",
+                     "val_max_new_tokens"):  # fmt: skip
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise BadInput(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
+        if self.lr is not None and not (isinstance(self.lr, int | float) and self.lr > 0):
+            raise BadInput(f"--lr must be a positive number, got {self.lr!r}")
+        if not 0.0 <= self.warmup_ratio <= 1.0:
+            raise BadInput(f"warmup_ratio must be in [0, 1], got {self.warmup_ratio!r}")
+
+    @property
+    def plan(self) -> StagePlan:
+        return stage_plan(self.stage)
+
+    @property
+    def learning_rate(self) -> float:
+        return self.plan.lr if self.lr is None else float(self.lr)
+
+
+def write_train_record(result: TrainResult, config: TrainConfig, path: str | Path) -> Path:
+    """Write train.json (schemas/train.schema.json): the provenance, the config and the result,
+    after checking them against the schema (a record that breaks it is this module's bug:
+    ValueError, nothing written)."""
+    record = {"schema": TRAIN_SCHEMA, "provenance": provenance(), "config": asdict(config), **asdict(result)}
+    problem = schema_problem(record, TRAIN_SCHEMA_FILE)
+    if problem is not None:
+        raise ValueError(
+            f"{path}: refusing to write a training record that breaks schemas/{TRAIN_SCHEMA_FILE}: {problem}"
+        )
+    path = Path(path)
+    path.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n", "utf-8")
+    return path
+
+
+def read_train_record(path: str | Path) -> dict:
+    """Read and validate a train.json (a train out folder's, or the file): the only reader.
+    BadInput naming the file and the field when it is unreadable or breaks the schema."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / TRAIN_RECORD
+    try:
+        record = json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BadInput(
+            f"{path}: not a readable training record ({exc}); write it with `moral-bench train`"
+        ) from exc
+    problem = schema_problem(record, TRAIN_SCHEMA_FILE)
+    if problem is not None:
+        raise BadInput(f"{path}: {problem}; write it with `moral-bench train`")
+    return record
+
+
+def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
+    """Train one stage and write `config.out/` (adapter/, epoch-K/, merged/ for stage 2, train.json).
+
+    Stage 1 keeps the epoch with the best validation zone_f1 (ties: the earlier epoch) as
+    `out/adapter`; stage 2 keeps the last epoch and also saves the merged model (base + Stage 1
+    + Stage 2) as `out/merged`, a plain checkpoint for condition C.
     """
     torch = require("torch", "train")
     transformers = require("transformers", "train")
@@ -358,18 +432,19 @@ def train(
     from moral_bench.baselines.backends import TransformersBackend
     from moral_bench.baselines.predict import batched, predict
 
-    plan = stage_plan(stage)
-    if stage == "stage2" and stage1 is None:
-        raise BadInput("train stage2 needs --stage1 DIR (the out folder of `moral-bench train stage1`)")
-    if stage == "stage1" and stage1 is not None:
-        raise BadInput("--stage1 is for stage2 only")
-    for name, value in (("epochs", epochs), ("batch-size", batch_size), ("grad-accum", grad_accum)):
-        if value < 1:
-            raise BadInput(f"--{name} must be >= 1, got {value}")
-    lr = plan.lr if lr is None else lr
-    out = Path(out)
+    plan, lr = config.plan, config.learning_rate
+    stage, model, dataset, stage1 = config.stage, config.model, config.dataset, config.stage1
+    epochs, max_steps, batch_size = config.epochs, config.max_steps, config.batch_size
+    grad_accum, max_length, warmup_ratio, seed = (
+        config.grad_accum,
+        config.max_length,
+        config.warmup_ratio,
+        config.seed,
+    )
+    train_split, val_split = config.train_split, config.val_split
+    out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = config.device or ("cuda" if torch.cuda.is_available() else "cpu")
     on_cuda = device.startswith("cuda")
     bf16 = on_cuda and torch.cuda.is_bf16_supported()
     dtype = torch.bfloat16 if bf16 else torch.float32
@@ -457,7 +532,7 @@ def train(
             preds_path.unlink(missing_ok=True)  # never resume from an earlier run's weights
             preds = predict(
                 dataset, stage, val_split, preds_path, condition="C", model=str(model),
-                engine=engine, limit=val_limit, max_new_tokens=val_max_new_tokens, progress=progress,
+                engine=engine, limit=config.val_limit, max_new_tokens=config.val_max_new_tokens, progress=progress,
             )  # fmt: skip
             score = validation_score(preds, dataset, stage, val_split, plan.select_best_by)
             record[f"{val_split}_{plan.select_best_by}"] = score
@@ -477,14 +552,14 @@ def train(
     shutil.copytree(out / f"epoch-{kept}" / "adapter", adapter)
     processor.save_pretrained(adapter)
     _pin_base(adapter, model, stage1)
-    if save_merged if save_merged is not None else stage == "stage2":
+    if config.save_merged if config.save_merged is not None else stage == "stage2":
         peft = require("peft", "train")
         merged_base, _ = load_base(model, stage1, "cpu", dtype)
         merged = peft.PeftModel.from_pretrained(merged_base, str(adapter)).merge_and_unload()
         merged.save_pretrained(out / "merged")
         processor.save_pretrained(out / "merged")
         result.merged = str(out / "merged")
-    (out / "train.json").write_text(json.dumps(asdict(result), indent=2) + "\n")
+    write_train_record(result, config, out / TRAIN_RECORD)
     return result
 
 

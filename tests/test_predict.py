@@ -107,7 +107,7 @@ def write_dataset_folder(root: Path, frames_per_split: int = 2) -> Path:
             # One frame per row group: camera lookups (condition A) cross row groups.
             pq.write_table(pa.Table.from_pylist(rows), root / config / f"{split}-00000-of-00001.parquet",
                            row_group_size=1 if config == "frames" else None)  # fmt: skip
-        manifest["splits"][split] = frames_per_split
+        manifest["splits"][split] = [f["sample_token"] for f in frames]  # the build manifest's shape
     (root / "manifest.json").write_text(json.dumps(manifest))
     return root
 
@@ -431,10 +431,10 @@ def test_end_to_end_on_the_built_dataset(synth_root, tiny, tmp_path, capsys):
         assert report.valid == 2 and report.ok(allow_missing=True), report.format()
         results = score(out, ds, "stage2", "test", allow_missing=True, bootstrap_samples=10)
         assert results["predictions"]["records"] == 2 and results["run"]["condition"] == condition
-    from moral_bench.baselines.train import train
+    from moral_bench.baselines.train import TrainConfig, train
 
-    result = train("stage1", tiny, ds, tmp_path / "s1", max_steps=1, val_limit=1, val_max_new_tokens=2,
-                   progress=False)  # fmt: skip
+    config = TrainConfig("stage1", tiny, ds, tmp_path / "s1", max_steps=1, val_limit=1, val_max_new_tokens=2)
+    result = train(config, progress=False)
     assert (
         result.steps == 1 and result.dropped_too_long == 0 and result.epochs[0]["validation_zone_f1"] >= 0.0
     )

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
+from moral_bench.baselines.train import TrainConfig, read_train_record
 from moral_bench.cli import main
+from moral_bench.errors import BadInput
 from tests.test_predict import write_dataset_folder
 
 # Real Cosmos-Reason2-2B shapes: vision hidden 1024 (qkv 1024 -> 3072, proj 1024 -> 1024, MLP 1024 <-> 4096),
@@ -17,6 +18,7 @@ VISION_ATTN_PER_RANK = 24 * ((1024 + 3072) + (1024 + 1024))
 LM_PER_RANK = 28 * ((2048 + 2048) + 2 * (2048 + 1024) + (2048 + 2048) + 3 * (2048 + 6144))
 
 
+@pytest.mark.slow
 def test_stated_ranks_on_the_real_2b_config_meta_device():
     from moral_bench.baselines.train import REAL_2B_TRAINABLE, meta_trainable_params
 
@@ -25,6 +27,7 @@ def test_stated_ranks_on_the_real_2b_config_meta_device():
     assert REAL_2B_TRAINABLE == {"stage1": 2_359_296, "stage2": 18_612_224}
 
 
+@pytest.mark.slow
 def test_paper_14_4m_is_rank_32_on_every_vision_linear():
     import peft
     import torch
@@ -80,13 +83,14 @@ def dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def stage1_run(tiny, dataset, tmp_path_factory):
-    from moral_bench.baselines.train import train
+    from moral_bench.baselines.train import TrainConfig, train
 
     out = tmp_path_factory.mktemp("s1") / "stage1"
     # One train record: every step sees the same (repeated) batch. A large lr shows the fall within a few
     # steps; the stage defaults are checked in test_stage_plans.
-    result = train("stage1", tiny, dataset, out, epochs=2, max_steps=3, lr=5e-3, batch_size=1,
-                   val_limit=1, val_max_new_tokens=4, progress=False)  # fmt: skip
+    config = TrainConfig("stage1", tiny, dataset, out, epochs=2, max_steps=3, lr=5e-3, batch_size=1,
+                         val_limit=1, val_max_new_tokens=4)  # fmt: skip
+    result = train(config, progress=False)
     return result, out
 
 
@@ -99,6 +103,7 @@ def _state(path_or_model):
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
+@pytest.mark.slow
 def test_stage1_trains_vision_lora_only(stage1_run, tiny):
     import peft
     import torch
@@ -120,8 +125,10 @@ def test_stage1_trains_vision_lora_only(stage1_run, tiny):
     assert all(0.0 <= e["validation_zone_f1"] <= 1.0 for e in result.epochs)
     best = max(result.epochs, key=lambda e: (e["validation_zone_f1"], -e["epoch"]))
     assert result.best_epoch == best["epoch"]
-    saved = json.loads((out / "train.json").read_text())
+    saved = read_train_record(out)  # validated against schemas/train.schema.json
     assert saved["report"]["trainable_params"] == report["trainable_params"]
+    assert saved["config"]["max_steps"] == 3 and saved["config"]["lr"] == 5e-3
+    assert saved["provenance"]["spec_version"] == "1.1" and saved["schema"] == "moral-bench/train/v1"
     assert (
         saved["hyperparameters"]["lora"]["vision_rank"] == 16
         and saved["hyperparameters"]["lora"]["lm_rank"] is None
@@ -148,6 +155,7 @@ def test_stage1_trains_vision_lora_only(stage1_run, tiny):
     assert differ and all(k.startswith("model.visual.blocks.") and ".attn." in k for k in differ)
 
 
+@pytest.mark.slow
 def test_stage2_from_merged_stage1(stage1_run, tiny, dataset, tmp_path, capsys):
     import peft
     import torch
@@ -168,7 +176,7 @@ def test_stage2_from_merged_stage1(stage1_run, tiny, dataset, tmp_path, capsys):
     # o (64 -> 64), gate, up (64 -> 128), down (128 -> 64) x 2 layers.
     expected = 8 * 2 * (128 + 64) + 16 * 2 * (128 + 2 * 96 + 128 + 3 * 192)
     assert f"{expected:,} trainable" in captured.out
-    saved = json.loads((out / "train.json").read_text())
+    saved = read_train_record(out / "train.json")
     assert saved["report"]["trainable_params"] == expected
     ranks = saved["report"]["ranks"]
     assert ranks["model.visual.blocks.N.attn.qkv"]["rank"] == 8
@@ -200,6 +208,7 @@ def test_stage2_from_merged_stage1(stage1_run, tiny, dataset, tmp_path, capsys):
     assert report.ok(), report.format()
 
 
+@pytest.mark.slow
 def test_train_bad_input(tiny, dataset, tmp_path, capsys):
     assert (
         main(["train", "stage2", "--model", str(tiny), "--dataset", str(dataset), "--out", str(tmp_path)])
@@ -210,3 +219,26 @@ def test_train_bad_input(tiny, dataset, tmp_path, capsys):
                  "--max-length", "100"])  # fmt: skip
     assert code == 2
     assert "fits max length 100" in capsys.readouterr().err
+
+
+def test_train_config_validated_once():
+    # No torch: the record refuses a bad run before any model loads.
+    config = TrainConfig("stage1", Path("m"), Path("d"), Path("o"))
+    assert (config.model, config.learning_rate, config.plan.vision_rank) == ("m", 2e-4, 16)
+    assert TrainConfig("stage2", "m", "d", "o", stage1=Path("s1"), lr=1e-3).learning_rate == 1e-3
+    bad = [
+        ({"stage": "stage3"}, "stage must be stage1 or stage2"),
+        ({"stage": "stage2"}, "needs --stage1"),
+        ({"stage1": "s1"}, "--stage1 is for stage2 only"),
+        ({"epochs": 0}, "--epochs must be an integer >= 1, got 0"),
+        ({"max_steps": 1.5}, "--max-steps must be an integer >= 1, got 1.5"),
+        ({"batch_size": True}, "--batch-size must be an integer >= 1, got True"),
+        ({"lr": 0.0}, "--lr must be a positive number, got 0.0"),
+        ({"warmup_ratio": 1.5}, "warmup_ratio must be in [0, 1], got 1.5"),
+    ]
+    for change, message in bad:
+        kwargs = {"stage": "stage1", "model": "m", "dataset": "d", "out": "o", **change}
+        with pytest.raises(BadInput, match=message.replace("[", r"\[").replace("]", r"\]")):
+            TrainConfig(**kwargs)
+    with pytest.raises(AttributeError):  # frozen
+        config.lr = 1.0

@@ -28,12 +28,13 @@ import click
 def command(stage, model, dataset, out, stage1_dir, epochs, max_steps, lr, batch_size, grad_accum, max_length,
             val_limit, seed):  # fmt: skip
     """Train a LoRA stage; prints and records (out/train.json) the actual trainable parameters."""
-    from moral_bench.baselines.train import train
+    from moral_bench.baselines.train import TrainConfig, train
 
-    result = train(
+    config = TrainConfig(
         stage, model, dataset, out, stage1=stage1_dir, epochs=epochs, max_steps=max_steps, lr=lr,
         batch_size=batch_size, grad_accum=grad_accum, max_length=max_length, val_limit=val_limit, seed=seed,
     )  # fmt: skip
+    result = train(config)
     report = result.report
     click.echo(f"{stage}: {report['trainable_params']:,} trainable of {report['total_params']:,} parameters")
     for key, info in report["ranks"].items():
