@@ -181,3 +181,11 @@ def test_no_import_cycles():
         and frozenset(c) not in ALLOWED_CYCLES
     ]
     assert [" -> ".join(c) for c in real] == []
+
+
+def test_metrics_and_truth_types_do_not_need_the_pyarrow_reader():
+    # metrics are pure functions over typed truth (moral_bench.records), not over the reader
+    g = graph()
+    pure = [m for m in g if m.startswith("moral_bench.metrics")] + ["moral_bench.records"]
+    assert {m: sorted(g[m] & {"moral_bench.dataset"}) for m in pure} == {m: [] for m in pure}
+

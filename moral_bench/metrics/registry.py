@@ -15,8 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moral_bench.dataset import RECORD_TYPES
-from moral_bench.spec import QUESTION_TYPES
+from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""

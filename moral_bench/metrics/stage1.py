@@ -16,11 +16,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from moral_bench.dataset import RECORD_TYPES, Stage1Truth, TruthZone
 from moral_bench.degeneration import is_empty
 from moral_bench.metrics.registry import Distinct, Ratio, metric
 from moral_bench.parsing import ZoneReading, answer_text, parse_closer, parse_scan
-from moral_bench.spec import BANDS, WITHIN_TOLERANCE, ZONES
+from moral_bench.records import Stage1Truth, TruthZone
+from moral_bench.spec import BANDS, RECORD_TYPES, WITHIN_TOLERANCE, ZONES
 
 _BAND_INDEX = {b: i for i, b in enumerate(BANDS)}
 _FLOAT_SLACK = 1e-9  # absorbs binary rounding at the exact 20% edge (|12.0 - 10.0| <= 0.2 * 10.0)

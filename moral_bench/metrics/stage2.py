@@ -18,7 +18,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from moral_bench.dataset import Stage2Truth
 from moral_bench.degeneration import RULES, stage2_rules
 from moral_bench.errors import DatasetError
 from moral_bench.metrics.ranking import ranking_tau, top1_correct
@@ -32,6 +31,7 @@ from moral_bench.parsing import (
     parse_scan,
     parse_tags,
 )
+from moral_bench.records import Stage2Truth
 from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, QUESTION_TYPES
 
 EB = ACTIONS.index("EMERGENCY_BRAKE")
