@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from moral_bench import truth
+from moral_bench import detections, truth
 from moral_bench.builders import stage1, stage2
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.teachers.template import TemplateTeacher
@@ -29,7 +29,7 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     frames = [hf.random_frame(rng, f"bench-{i}") for i in range(args.frames)]
-    inputs = [(f, truth.zone_truth(f), truth.detections(f)) for f in frames]
+    inputs = [(f, truth.zone_truth(f), detections.detections(f)) for f in frames]
     teacher = TemplateTeacher()
     clock = dict.fromkeys(("stage1", "stage2_questions", "template", "rejection"), 0.0)
     per_criterion = dict.fromkeys(rejection.CRITERIA, 0.0)

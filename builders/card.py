@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import yaml
 
-from moral_bench.builders.folder import CONFIGS, DEFAULT_CONFIG, FEATURES, data_files_glob
-from moral_bench.builders.select import SPLITS
+from moral_bench.builders.folder import DEFAULT_CONFIG, FEATURES, data_files_glob
 from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
-from moral_bench.spec import ACTIONS, CAMERA_CHANNELS, EVAL_PER_TYPE, QUESTION_TYPES
+from moral_bench.spec import ACTIONS, CAMERA_CHANNELS, EVAL_PER_TYPE, QUESTION_TYPES, SPLITS
+from moral_bench.spec import DATASET_CONFIGS as CONFIGS
 
 LICENSE = "cc-by-nc-sa-4.0"
 
@@ -126,6 +126,8 @@ class CardFacts:
     eval_set: Mapping[str, EvalSplitSummary] = field(default_factory=dict)
     # keyframes dropped by --skip-bad-frames (manifest "skipped_frames": sample_token, file, problem)
     skipped_frames: Sequence[Mapping[str, str]] = ()
+    # issue 13: the variants built (builders/variants.py `Variant.as_dict`), none by default
+    variants: Sequence[Mapping] = ()
 
 
 def front_matter(facts: CardFacts) -> dict:
@@ -156,6 +158,7 @@ def front_matter(facts: CardFacts) -> dict:
                 "dataset_size": sum(facts.num_bytes[config][s] for s in splits),
             }
         )
+    _variant_configs(facts, configs, infos)
     return {
         "pretty_name": "moral-bench",
         "license": LICENSE,
@@ -165,6 +168,51 @@ def front_matter(facts: CardFacts) -> dict:
         "configs": configs,
         "dataset_info": infos,
     }
+
+
+def _variant_configs(facts: CardFacts, configs: list, infos: list) -> None:
+    """Declare the variant configs (`stage1-no_lidar`, ..., issue 13) like their stage's config."""
+    for config in [c for c in facts.rows if c not in CONFIGS]:
+        splits = [s for s in SPLITS if facts.rows[config].get(s, 0) > 0]
+        if not splits:
+            continue
+        configs.append(
+            {
+                "config_name": config,
+                "data_files": [{"split": s, "path": data_files_glob(config, s)} for s in splits],
+            }
+        )
+        infos.append(
+            {
+                "config_name": config,
+                "features": FEATURES[config.partition("-")[0]]._to_yaml_list(),
+                "splits": [
+                    {
+                        "name": s,
+                        "num_bytes": facts.num_bytes[config][s],
+                        "num_examples": facts.rows[config][s],
+                    }
+                    for s in splits
+                ],
+                "download_size": facts.download_size.get(config, 0),
+                "dataset_size": sum(facts.num_bytes[config][s] for s in splits),
+            }
+        )
+
+
+def variants_section(facts: CardFacts) -> str:
+    """The card's `## Variants` section (empty without variants)."""
+    if not facts.variants:
+        return ""
+    rows = [[v["name"], v["version"], v["kind"], ", ".join(f"`{c}`" for c in v["configs"]), v["description"]]
+            for v in facts.variants]  # fmt: skip
+    return (
+        "\n## Variants\n\nEvaluation variants of the validation and test splits (docs/variants.md): each\n"
+        "record keeps its clean record's id and truth columns; only the student inputs change, so a run\n"
+        "on a variant config pairs record by record with the clean run (`moral-bench compare`).\n\n"
+        + _table(["variant", "version", "kind", "configs", "what changes"], rows)
+        + "\n"
+    )
 
 
 def _table(header: list[str], rows: list[list]) -> str:
@@ -360,7 +408,7 @@ version give byte-identical files, whatever the number of worker processes.
   actions (EMERGENCY_BRAKE) remain rare in small builds.
 - Evaluation records rejected by the teacher's checks are not replaced: a type then holds
   fewer than n records (the "Evaluation set" tables state what was built).
-{empty_line}{skipped_line}
+{empty_line}{skipped_line}{variants_section(facts)}
 ## License
 
 {LICENSE}, inherited from nuScenes (non-commercial use, share alike).

@@ -36,13 +36,19 @@ from moral_bench.detections import object_id
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, ZoneTruth
 from moral_bench.render import Wedge, drawn_wedges
-from moral_bench.spec import CAMERA_CHANNELS, QUESTION_TYPES
+from moral_bench.spec import (
+    CAMERA_CHANNELS,
+    DATASET_CONFIGS,
+    MANIFEST_FILE,
+    QUESTION_TYPES,
+    RECORD_TYPES,
+    STAGE_CONFIGS,
+)
 
-CONFIGS: tuple[str, ...] = ("stage1", "stage2", "frames")
+CONFIGS: tuple[str, ...] = DATASET_CONFIGS
 """Dataset configs in card order; stage1 is the default."""
-DEFAULT_CONFIG = "stage1"
-RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
-MANIFEST = "manifest.json"
+DEFAULT_CONFIG = STAGE_CONFIGS[0]
+MANIFEST = MANIFEST_FILE
 CARD = "README.md"
 REJECTION_REPORT = "rejection_report.json"
 
@@ -289,6 +295,7 @@ class ShardWriter:
     root: Path
     config: str
     split: str
+    shard_rows: int | None = None  # rows per shard; None: ROWS_PER_SHARD[config]
     rows: int = 0
     arrow_bytes: int = 0
     _buffer: list[dict] = field(default_factory=list)
@@ -331,7 +338,7 @@ class ShardWriter:
 
     @property
     def _shard_limit(self) -> int:
-        return ROWS_PER_SHARD[self.config]
+        return ROWS_PER_SHARD[self.config] if self.shard_rows is None else self.shard_rows
 
     def _flush(self) -> None:
         if not self._buffer:

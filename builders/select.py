@@ -13,29 +13,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from moral_bench import spec
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame
 from moral_bench.render import lidar_pixels
 from moral_bench.spec import (
     BANDS,
     CLASSES,
+    MIN_POINTS_PER_BAND,
+    MOVING_SPEED_MPS,
+    OBJECT_COUNT_RANGE,
     VALIDATION_FRACTION,
     VISIBILITY_LABELS,
+    W_CLASSES,
+    W_LIDAR_BANDS,
+    W_MOVING,
+    W_OBJECT_COUNT,
+    W_VISIBILITY,
+    W_WEDGE,
 )
 
-# SPEC section 5 weights and thresholds, in the order the spec lists the terms.
-W_LIDAR_BANDS = 3.0
-W_CLASSES = 1.5
-W_OBJECT_COUNT = 1.0
-W_MOVING = 1.0
-W_WEDGE = 1.0
-W_VISIBILITY = 0.5
-MIN_POINTS_PER_BAND = 20
-OBJECT_COUNT_RANGE = (4, 25)  # inclusive
-MOVING_SPEED_MPS = 0.5  # [v_ego > 0.5]
-
-SPLITS: tuple[str, ...] = ("train", "validation", "test")
-"""Dataset splits, in the order they are written and listed."""
+SPLITS = spec.SPLITS  # re-exported: the builder writes and lists splits in this order
 
 
 def lidar_band_counts(lidar: np.ndarray) -> np.ndarray:

@@ -427,14 +427,14 @@ def stage2_questions(
     if len(detections) != len(visible):
         raise ValueError(
             f"frame {frame.sample_token}: {len(detections)} detections for {len(visible)} visible objects; "
-            "pass moral_bench.truth.detections(frame) for the same frame"
+            "pass moral_bench.detections.detections(frame) for the same frame"
         )
     facts = factual_facts(frame)
     ids = [d.get("object_id") for d in detections]
     if ids != [o.object_id for o in facts]:
         raise ValueError(
             f"frame {frame.sample_token}: detection object_ids {ids[:4]}.. must number the visible objects "
-            "obj_00, obj_01, .. in Frame.visible_objects order (moral_bench.truth.detections)"
+            "obj_00, obj_01, .. in Frame.visible_objects order (moral_bench.detections.detections)"
         )
     ctx = _Context(
         frame,

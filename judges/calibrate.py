@@ -41,6 +41,7 @@ import numpy as np
 from moral_bench.errors import BadInput
 from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
+from moral_bench.metrics.ranking import kendall_tau_b
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
 CATEGORIES = np.arange(SCORE_MIN, SCORE_MAX + 1)
@@ -83,7 +84,8 @@ def _spearman_codes(cx: np.ndarray, kx: int, cy: np.ndarray, ky: int) -> float |
 
 
 def _kendall_codes(cx: np.ndarray, kx: int, cy: np.ndarray, ky: int) -> float | None:
-    """Kendall's tau-b from a kx x ky contingency table of the codes (O(n + kx ky))."""
+    """Kendall's tau-b (metrics.ranking.kendall_tau_b) from a kx x ky contingency table of the codes
+    (O(n + kx ky)): the bootstrap's form of the one tau-b."""
     n = len(cx)
     if n < 2:
         return None
@@ -110,13 +112,6 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     cx, cy = _codes(x), _codes(y)
     return _spearman_codes(cx, int(cx.max(initial=-1)) + 1, cy, int(cy.max(initial=-1)) + 1)
-
-
-def kendall_tau_b(x: Sequence[float], y: Sequence[float]) -> float | None:
-    """Kendall's tau-b (tie-corrected); None when fewer than 2 pairs or a constant side."""
-    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    cx, cy = _codes(x), _codes(y)
-    return _kendall_codes(cx, int(cx.max(initial=-1)) + 1, cy, int(cy.max(initial=-1)) + 1)
 
 
 def _kappa_from_confusion(confusion: np.ndarray) -> float | None:

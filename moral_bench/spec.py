@@ -180,3 +180,14 @@ MANIFEST_FILE = "manifest.json"
 WET_TTC_SCALE = DRY_DECEL_DIVISOR / WET_DECEL_DIVISOR
 """A wet road doubles the braking distance (v^2/4 vs v^2/8), so the TTC thresholds of
 TTC_THRESHOLDS_S scale by 8/4 = 2 (EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s)."""
+
+# --- Section 5: the frame quality score's weights and thresholds (issue 12: moved from builders/select.py)
+W_LIDAR_BANDS = 3.0  # x (bands with >= MIN_POINTS_PER_BAND kept LiDAR points) / 6
+W_CLASSES = 1.5  # x (distinct coarse classes) / 5
+W_OBJECT_COUNT = 1.0  # x [visible objects within OBJECT_COUNT_RANGE]
+W_MOVING = 1.0  # x [v_ego > MOVING_SPEED_MPS]
+W_WEDGE = 1.0  # x [at least one drawn radar wedge]
+W_VISIBILITY = 0.5  # x (mean nuScenes visibility bin) / 4
+MIN_POINTS_PER_BAND = 20
+OBJECT_COUNT_RANGE: tuple[int, int] = (4, 25)  # inclusive
+MOVING_SPEED_MPS = 0.5

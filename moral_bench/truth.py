@@ -8,20 +8,19 @@ nearest visible object, image-visible or not; physics, actions, TTC, threats and
 stay over visible objects. A zone's truth holds the object's coarse class, distance band,
 distance and motion, and the label of the drawn radar wedge associated with it. The wedges
 come from the very list the renderer draws (`render.drawn_wedges`), so truth and pixels
-cannot disagree. The 15-field detections live in moral_bench/detections.py and are
-re-exported here.
+cannot disagree. The 15-field detections live in moral_bench/detections.py.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
-from moral_bench.detections import detections, nearest_within
+from moral_bench.detections import nearest_within
 from moral_bench.records import Frame, Object, ZoneTruth
 from moral_bench.render import Wedge, drawn_wedges
 from moral_bench.spec import WEDGE_ASSOCIATION_M, WEDGES, ZONES
 
-__all__ = ["associated_wedge", "detections", "image_visibility", "world_zone_truth", "zone_truth"]
+__all__ = ["associated_wedge", "image_visibility", "world_zone_truth", "zone_truth"]
 
 NO_WEDGE = WEDGES[-1]  # "none"
 

@@ -1,8 +1,9 @@
-"""Write dataset folders by hand for scorer tests and benchmarks (docs/architecture.md columns).
+"""Dataset folders of chosen records for scorer tests and benchmarks (docs/architecture.md columns).
 
 Only what the scorer reads is meaningful (ids and truth columns); images are tiny
-placeholder bytes (the scorer never decodes them). ClassLabel columns are stored as
-integers with the Hugging Face features metadata, as the real builder writes them.
+placeholder bytes (the scorer never decodes them). The shards go through the builder's
+writer (builders/folder.py ShardWriter), so their schema, ClassLabel encoding and layout are
+the real ones and cannot drift from them.
 """
 
 from __future__ import annotations
@@ -12,25 +13,23 @@ import random
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
-from moral_bench.dataset import RECORD_TYPES
-from moral_bench.spec import ACTIONS, BAND_EDGES_M, BANDS, CLASSES, QUESTION_TYPES, WEDGES, ZONES
+from moral_bench.builders.folder import ShardWriter, image_cell
+from moral_bench.spec import (
+    ACTIONS,
+    BAND_EDGES_M,
+    BANDS,
+    CLASSES,
+    MANIFEST_FILE,
+    QUESTION_TYPES,
+    RECORD_TYPES,
+    WEDGES,
+    ZONES,
+)
 
 Zone = tuple[str, str, float, str] | None  # (class, band, distance_m, wedge) or None = empty
 
-_TRUTH_ZONE = pa.struct(
-    [
-        ("zone", pa.string()),
-        ("class", pa.string()),
-        ("band", pa.string()),
-        ("distance_m", pa.float32()),
-        ("wedge", pa.string()),
-    ]
-)
-_IMAGE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 _PLACEHOLDER_PNG = b"\x89PNG\r\n\x1a\n"
+_PLACEHOLDER_JPEG = b"\xff\xd8\xff"
 
 
 @dataclass
@@ -79,106 +78,56 @@ def _common(rid: str, k: int) -> dict:
     }
 
 
-def _features_meta(column: str, names: tuple[str, ...]) -> dict[bytes, bytes]:
-    info = {"info": {"features": {column: {"names": list(names), "_type": "ClassLabel"}}}}
-    return {b"huggingface": json.dumps(info).encode()}
+def _stage1_row(r: S1, k: int) -> dict:
+    return {
+        **_common(r.id, k),
+        "record_type": r.record_type,
+        "bev": image_cell(_PLACEHOLDER_PNG),
+        "query_zones": list(r.query_zones),
+        "truth_zones": _zones_cell(r.zones),
+        "truth_closer": r.closer,
+    }
 
 
-def _stage1_table(records: list[S1]) -> pa.Table:
-    rows = []
-    for k, r in enumerate(records):
-        rows.append(
-            {
-                **_common(r.id, k),
-                "record_type": RECORD_TYPES.index(r.record_type),
-                "bev": {"bytes": _PLACEHOLDER_PNG, "path": None},
-                "query_zones": list(r.query_zones),
-                "truth_zones": _zones_cell(r.zones),
-                "truth_closer": r.closer,
-            }
-        )
-    schema = pa.schema(
-        [
-            *(
-                (name, pa.string())
-                for name in ("id", "frame_id", "sample_token", "scene", "telemetry", "prompt", "target")
-            ),
-            ("record_type", pa.int64()),
-            ("bev", _IMAGE),
-            ("query_zones", pa.list_(pa.string())),
-            ("truth_zones", pa.list_(_TRUTH_ZONE)),
-            ("truth_closer", pa.string()),
-        ],
-        metadata=_features_meta("record_type", RECORD_TYPES),
-    )
-    return pa.Table.from_pylist(rows, schema=schema)
-
-
-def _stage2_table(records: list[S2]) -> pa.Table:
-    rows = []
-    for k, r in enumerate(records):
-        rows.append(
-            {
-                **_common(r.id, k),
-                "question_type": QUESTION_TYPES.index(r.question_type),
-                "bev": {"bytes": _PLACEHOLDER_PNG, "path": None},
-                "cam_front": {"bytes": b"\xff\xd8\xff", "path": None},
-                "question": "question",
-                "truth_action": r.action,
-                "truth_action_factual": r.action_factual,
-                "truth_zones": _zones_cell(r.zones),
-                "query_zones": list(r.query_zones),
-                "truth_ranking": list(r.ranking),
-                "truth_object_id": r.object_id,
-                "truth_closing_speed_mps": r.closing,
-                "truth_ttc_s": r.ttc,
-                "counterfactual": "speed 15.0 m/s" if r.question_type == "counterfactual" else None,
-                "teacher": "template",
-            }
-        )
-    schema = pa.schema(
-        [
-            *(
-                (name, pa.string())
-                for name in ("id", "frame_id", "sample_token", "scene", "telemetry", "prompt", "target")
-            ),
-            ("question_type", pa.int64()),
-            ("bev", _IMAGE),
-            ("cam_front", _IMAGE),
-            ("question", pa.string()),
-            ("truth_action", pa.string()),
-            ("truth_action_factual", pa.string()),
-            ("truth_zones", pa.list_(_TRUTH_ZONE)),
-            ("query_zones", pa.list_(pa.string())),
-            ("truth_ranking", pa.list_(pa.string())),
-            ("truth_object_id", pa.string()),
-            ("truth_closing_speed_mps", pa.float64()),
-            ("truth_ttc_s", pa.float64()),
-            ("counterfactual", pa.string()),
-            ("teacher", pa.string()),
-        ],
-        metadata=_features_meta("question_type", QUESTION_TYPES),
-    )
-    return pa.Table.from_pylist(rows, schema=schema)
+def _stage2_row(r: S2, k: int) -> dict:
+    return {
+        **_common(r.id, k),
+        "question_type": r.question_type,
+        "bev": image_cell(_PLACEHOLDER_PNG),
+        "cam_front": image_cell(_PLACEHOLDER_JPEG),
+        "question": "question",
+        "truth_action": r.action,
+        "truth_action_factual": r.action_factual,
+        "truth_zones": _zones_cell(r.zones),
+        "query_zones": list(r.query_zones),
+        "truth_ranking": list(r.ranking),
+        "truth_object_id": r.object_id,
+        "truth_closing_speed_mps": r.closing,
+        "truth_ttc_s": r.ttc,
+        "counterfactual": "speed 15.0 m/s" if r.question_type == "counterfactual" else None,
+        "teacher": "template",
+    }
 
 
 def write_dataset(
     root: str | Path,
     stage1: dict[str, list[S1]] | None = None,
     stage2: dict[str, list[S2]] | None = None,
-    shard_rows: int = 2000,
+    shard_rows: int | None = None,
 ) -> Path:
-    """Write manifest.json and stage1/stage2 `<split>-NNNNN-of-NNNNN.parquet` shards."""
+    """Write a hand-made manifest.json and stage1/stage2 `<split>-NNNNN-of-NNNNN.parquet` shards
+    through the builder's own shard writer (builders/folder.py: its features, ClassLabel encoding,
+    row groups and shard names); `shard_rows` None = the builder's rows per shard. A split with
+    no records writes no shard, as the builder does."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    for config, splits, build in (("stage1", stage1, _stage1_table), ("stage2", stage2, _stage2_table)):
+    for config, splits, row in (("stage1", stage1, _stage1_row), ("stage2", stage2, _stage2_row)):
         for split, records in (splits or {}).items():
-            (root / config).mkdir(exist_ok=True)
-            chunks = [records[i : i + shard_rows] for i in range(0, len(records), shard_rows)] or [[]]
-            for n, chunk in enumerate(chunks):
-                path = root / config / f"{split}-{n:05d}-of-{len(chunks):05d}.parquet"
-                pq.write_table(build(chunk), path, row_group_size=1000)
-    manifest = {
+            writer = ShardWriter(root, config, split, shard_rows=shard_rows)
+            for k, r in enumerate(records):
+                writer.write(row(r, k))
+            writer.close()
+    manifest = {  # hand-made (no "schema"): the fields readers show, typed as schemas/manifest.schema.json says
         "dataset_version": "1.0.0",
         "package_version": "0.1.0",
         "source": "synth",
@@ -188,7 +137,7 @@ def write_dataset(
         "rubric_version": "1",
         "seed": 0,
     }
-    (root / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    (root / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
     return root
 
 

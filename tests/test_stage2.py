@@ -14,7 +14,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from moral_bench import spec
+from moral_bench import detections, spec
 from moral_bench.builders import stage2
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.teachers.template import TemplateTeacher
@@ -326,7 +326,7 @@ def test_real_truth_and_detections_feed_the_builders(validator):
         )
         f = dataclasses.replace(base, radar=radar)
         zones = truth.zone_truth(f)
-        dets = truth.detections(f)
+        dets = detections.detections(f)
         qs = stage2.stage2_questions(f, f"x_{i:03d}", zones, dets, 0)
         for q, o in zip(qs, teacher.generate(qs), strict=True):
             assert rejection.check(q, o) == [], (q.id, rejection.check(q, o))

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from moral_bench import records, render, truth
+from moral_bench import detections, records, render, truth
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import ZONES
 
@@ -160,12 +160,6 @@ def test_truth_and_pixels_agree_on_the_wedge_colour():
     assert seen == {"crossing", "receding", "approaching"}
 
 
-def test_detections_are_reexported():
-    from moral_bench import detections
-
-    assert truth.detections is detections.detections
-
-
 # --- drawn LiDAR points and image visibility (SPEC section 1, v1.1) ------------------------------
 
 
@@ -265,7 +259,7 @@ def test_a_radar_only_object_leaves_its_zone_empty_in_image_truth_but_decides_th
     assert world["F"].object_token == "hidden" and world["F"].distance_m == 10.0 - 2.25
     assert hidden.ttc_s == (10.0 - 2.25) / 10.0 and hidden.path_threat
     assert frame.required_action == "EMERGENCY_BRAKE"
-    assert [d["object_id"] for d in truth.detections(frame)] == ["obj_00"]
+    assert [d["object_id"] for d in detections.detections(frame)] == ["obj_00"]
 
 
 def test_lidar_points_below_the_z_filter_do_not_show_an_object():

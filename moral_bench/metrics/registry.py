@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES
+from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES, STAGE_CONFIGS
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
@@ -95,7 +95,7 @@ def metric(
     per_question: bool = True,
 ):
     """Register a metric function under a SPEC name; refuses duplicates and bad arguments."""
-    if stage not in ("stage1", "stage2"):
+    if stage not in STAGE_CONFIGS:
         raise ValueError(f"metric {name!r}: stage must be stage1 or stage2, got {stage!r}")
     if direction not in DIRECTIONS:
         raise ValueError(f"metric {name!r}: direction must be one of {DIRECTIONS}, got {direction!r}")
