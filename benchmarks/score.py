@@ -1,19 +1,24 @@
-"""Benchmark `moral-bench score`: wall time and peak memory, start-up included.
+"""Benchmark `moral-bench score` against the scorer before it, side by side in one run.
 
 Sizes: the paper's test set (5,655 stage-1 + 2,304 stage-2 predictions) and 100,000 of each.
 Each size gets a synthetic dataset folder with the architecture.md truth columns (tiny
 placeholder images, tests/dataset_fixture.py) and oracle and blind predictions. Every
 `score` runs in a fresh subprocess (python -m moral_bench score ...), timed with its peak
-RSS from getrusage; an interpreter that only imports moral_bench is the start-up baseline.
-Targets: paper size < 3 s per config including start-up; 100k + 100k < 20 s in all,
-peak < 500 MB.
+RSS and CPU time from getrusage (report CPU time when other work shares the machine); an
+interpreter that only imports moral_bench is the start-up baseline. The reference is the
+scorer of `--reference COMMIT` (default: the commit before issue 16's fast scorer), its package
+files taken with `git archive` into the work folder and imported from there; both scorers'
+results must be equal except for their provenance (the script stops otherwise). The floor is
+the CPU time to only decode the predictions with msgspec, the fastest decoder tried.
+Targets (issue 16): 100k + 100k < 6 s wall and < 400 MB including start-up; paper size < 1.5 s.
 
-    .venv/bin/python benchmarks/score.py [--sizes paper,100k] [--work /tmp/moral-bench-bench]
+    .venv/bin/python benchmarks/score.py [--sizes paper,100k] [--reference COMMIT|none] [--work DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import subprocess
@@ -28,9 +33,13 @@ from moral_bench.baselines.reference import write_reference_predictions  # noqa:
 from tests.dataset_fixture import random_stage1, random_stage2, write_dataset  # noqa: E402
 
 SIZES = {"paper": (5_655, 2_304), "100k": (100_000, 100_000)}
+REFERENCE = "4fcb736"
+"""The scorer before issue 16 (json + per-field checks, regex tag scans, the judge via importlib)."""
+# The package's source folders as the installed package lays them out (pyproject package-dir).
+_SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
 
 
-def _child(cmd: list[str]) -> tuple[float, float, float]:
+def _child(cmd: list[str], cwd: Path = ROOT, env: dict | None = None) -> tuple[float, float, float]:
     """(wall seconds, peak RSS MB, CPU seconds user + system) of one fresh subprocess."""
     start = time.perf_counter()
     # A fork of this (large) benchmark process would report our RSS: run via a tiny wrapper.
@@ -39,12 +48,29 @@ def _child(cmd: list[str]) -> tuple[float, float, float]:
                "u=resource.getrusage(resource.RUSAGE_CHILDREN);"
                "print('PEAK_KB', u.ru_maxrss, 'CPU', u.ru_utime + u.ru_stime, file=sys.stderr);"
                "sys.exit(r)", *cmd]  # fmt: skip
-    proc = subprocess.run(wrapper, capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(wrapper, capture_output=True, text=True, cwd=cwd, env=env)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     fields = proc.stderr.rsplit("PEAK_KB", 1)[1].split()
     return wall, int(fields[0]) / 1024, float(fields[2])
+
+
+def reference_tree(work: Path, commit: str) -> Path:
+    """The package of `commit` laid out as installed (moral_bench/ with its subpackages inside),
+    importable by running from that folder (cwd first on sys.path, before the editable install)."""
+    tree = work / f"reference-{commit}"
+    if not (tree / "moral_bench" / "scoring.py").exists():
+        tree.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", commit, "moral_bench", *_SUBPACKAGES],
+            capture_output=True,
+            check=True,
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+        for name in _SUBPACKAGES:
+            (tree / name).rename(tree / "moral_bench" / name)
+    return tree
 
 
 def prepare(work: Path, size: str) -> Path:
@@ -65,43 +91,95 @@ def prepare(work: Path, size: str) -> Path:
     return folder
 
 
+def decode_floor(path: Path) -> float:
+    """CPU seconds to only read and decode a predictions file with msgspec (decode_lines)."""
+    import msgspec
+
+    from moral_bench.predictions import _Line
+
+    decoder = msgspec.json.Decoder(_Line)
+    start = time.process_time()
+    with path.open("rb") as handle:
+        while chunk := handle.read(1 << 24):
+            chunk += handle.readline()  # whole lines only
+            decoder.decode_lines(chunk)
+    return time.process_time() - start
+
+
+def _same_results(a: Path, b: Path) -> bool:
+    """Equal results documents, provenance (commit, time) aside."""
+    docs = [json.loads(p.read_text("utf-8")) for p in (a, b)]
+    for doc in docs:
+        doc.pop("provenance")
+    return docs[0] == docs[1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--sizes", default="paper,100k")
+    parser.add_argument("--reference", default=REFERENCE, help="commit of the reference scorer, or none")
     parser.add_argument(
         "--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "moral-bench-bench"
     )
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-    base_wall, base_peak, base_cpu = _child([py, "-c", "import moral_bench.cli, moral_bench.scoring"])
-    print(
-        f"start-up baseline (import moral_bench.cli + scoring): {base_wall:.2f} s wall, {base_cpu:.2f} s CPU, "
-        f"peak {base_peak:.0f} MB; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
-    )
+    scorers = {"now": (ROOT, None)}
+    if args.reference != "none":
+        tree = reference_tree(args.work, args.reference)
+        scorers[args.reference] = (tree, {**os.environ, "PYTHONPATH": str(tree)})
+    for name, (cwd, env) in scorers.items():
+        base_wall, base_peak, base_cpu = _child(
+            [py, "-c", "import moral_bench.cli, moral_bench.scoring"], cwd, env
+        )
+        print(
+            f"start-up ({name}: import moral_bench.cli + scoring): {base_wall:.2f} s wall, {base_cpu:.2f} s CPU, "
+            f"peak {base_peak:.0f} MB"
+        )
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     for size in args.sizes.split(","):
         folder = prepare(args.work, size)
         n = dict(zip(("stage1", "stage2"), SIZES[size], strict=True))
         print(f"\n{size}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions")
-        print(f"  {'command':<28} {'wall s':>7} {'CPU s':>7} {'peak MB':>8} {'CPU us/record':>14}")
+        floor = {c: decode_floor(args.work / f"{size}-{c}-oracle.jsonl") for c in n}
+        print(
+            f"  floor (msgspec decode only, oracle): stage1 {floor['stage1']:.2f} s, stage2 {floor['stage2']:.2f} s CPU"
+        )
+        print(f"  {'command':<30} {'scorer':<8} {'wall s':>7} {'CPU s':>7} {'peak MB':>8} {'CPU x':>6}")
         for kind in ("oracle", "blind"):
-            total = total_cpu = 0.0
+            totals = {name: [0.0, 0.0, 0.0] for name in scorers}
             for config in ("stage1", "stage2"):
-                preds = args.work / f"{size}-{config}-{kind}.jsonl"
-                cmd = [py, "-m", "moral_bench", "score", str(preds), "--dataset", str(folder), "--no-progress",
-                       "--json", str(args.work / f"{size}-{config}-{kind}.results.json")]  # fmt: skip
-                wall, peak, cpu = _child(cmd)
-                total += wall
-                total_cpu += cpu
-                per = (cpu - base_cpu) / n[config] * 1e6
-                print(f"  score {config} {kind:<14} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {per:14.1f}")
-            print(f"  score stage1 + stage2 {kind:<6} {total:7.2f} {total_cpu:7.2f}")
-            cmd = [py, "-m", "moral_bench", "validate", str(args.work / f"{size}-stage2-{kind}.jsonl"),
+                cpu_of = {}
+                for name, (cwd, env) in scorers.items():
+                    out = args.work / f"{size}-{config}-{kind}.{name}.results.json"
+                    preds = args.work / f"{size}-{config}-{kind}.jsonl"
+                    cmd = [py, "-m", "moral_bench", "score", str(preds), "--dataset", str(folder), "--no-progress",
+                           "--json", str(out)]  # fmt: skip
+                    wall, peak, cpu = _child(cmd, cwd, env)
+                    cpu_of[name] = cpu
+                    total = totals[name]
+                    total[0], total[1], total[2] = total[0] + wall, total[1] + cpu, max(total[2], peak)
+                    ratio = f"{cpu_of[name] / cpu_of['now']:6.2f}" if name != "now" else ""
+                    print(f"  score {config} {kind:<17} {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {ratio}")
+                for name in scorers:
+                    a = args.work / f"{size}-{config}-{kind}.now.results.json"
+                    b = args.work / f"{size}-{config}-{kind}.{name}.results.json"
+                    if name != "now" and not _same_results(a, b):
+                        raise SystemExit(f"results differ between the scorers: {a} {b}")
+            for name, (wall, cpu, peak) in totals.items():
+                ratio = f"{cpu / totals['now'][1]:6.2f}" if name != "now" else ""
+                print(
+                    f"  score stage1 + stage2 {kind:<8} {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {ratio}"
+                )
+        if len(scorers) > 1:
+            print("  results: equal between the scorers (provenance aside)")
+        for name, (cwd, env) in scorers.items():
+            cmd = [py, "-m", "moral_bench", "validate", str(args.work / f"{size}-stage2-blind.jsonl"),
                    "--dataset", str(folder)]  # fmt: skip
-        wall, peak, cpu = _child(cmd)
-        print(f"  validate stage2 blind        {wall:7.2f} {cpu:7.2f} {peak:8.0f}")
+            wall, peak, cpu = _child(cmd, cwd, env)
+            print(f"  validate stage2 blind          {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f}")
 
 
 if __name__ == "__main__":

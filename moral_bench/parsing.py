@@ -108,6 +108,8 @@ _CANONICAL = re.compile(
 def zone_value(text: str) -> ZoneReading | None | object:
     """The value of a zone line: a ZoneReading, None for `empty`, or NOT_READ."""
     value = _clean(text)
+    if value == "empty":  # the commonest value, as grammar writes it
+        return None
     exact = _CANONICAL.fullmatch(value)
     if exact is not None:
         cls, band, distance, wedge = exact.groups()
@@ -141,11 +143,12 @@ def parse_scan(text: str) -> ScanReading:
     line of a zone wins."""
     zones: dict[str, ZoneReading | None] = {}
     invalid: set[str] = set()
-    for zone, _, value in zone_lines(text):
+    for zone, raw in _ZONE_LINE.findall(text):  # zone_lines without the raw lines
+        value = zone_value(raw)
         if value is NOT_READ:
-            invalid.add(zone)
+            invalid.add(zone.upper())
         else:
-            zones[zone] = value
+            zones[zone.upper()] = value
     return ScanReading(zones, frozenset(invalid))
 
 
@@ -284,7 +287,8 @@ class TaggedReading(NamedTuple):
 def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
     """Read the tag structure of a Stage-2 output (reasoning: a separated thinking trace)."""
     if output.count("<") == 4:  # the common case: exactly the four tags, as grammar writes them
-        a, b, c, d = (output.find(tag) for tag in _CANONICAL_TAGS)
+        a, b = output.find("<think>"), output.find("</think>")
+        c, d = output.find("<answer>"), output.find("</answer>")
         if 0 <= a < b < c < d:
             answer = output[c + len(_CANONICAL_TAGS[2]) : d]
             return TaggedReading(answer, True, True, True, answer.strip() != "")
@@ -376,17 +380,39 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
     spellings of TAG_ORDER."""
     if exact:
         return _EXACT_TAG.findall(text)
-    out = []
-    for m in _ANY_TAG.finditer(text):
-        if m.group(3) is not None:
-            out.append(f"[{m.group(3).upper()}]")
-        else:
-            out.append(f"<{m.group(1)}{m.group(2).lower()}>")
-    return out
+    openers = text.count("<") + text.count("[")
+    if openers == 0:
+        return []
+    if openers == len(TAG_ORDER):  # perhaps exactly the tags of TAG_ORDER, as written: find them
+        pos = 0
+        for tag in TAG_ORDER:
+            pos = text.find(tag, pos)
+            if pos < 0:
+                break
+            pos += len(tag)
+        else:  # every `<` and `[` opens one of them, so there is no other tag
+            return list(TAG_ORDER)
+    # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
+    # (case, spaces) are spelled out one by one
+    return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]
+
+
+def _spelling(groups: tuple[str, str, str]) -> str:
+    """The canonical spelling of one _ANY_TAG match from its groups (slash, tag name, section)."""
+    slash, name, section = groups
+    return f"[{section.upper()}]" if section else f"<{slash}{name.lower()}>"
+
+
+_CANONICAL_SPELLING: dict[tuple[str, str, str], str] = {
+    **{("", "", s): f"[{s}]" for s in THINK_SECTIONS},
+    **{(slash, name, ""): f"<{slash}{name}>" for slash in ("", "/") for name in ("think", "answer")},
+}
 
 
 def tags_missing(sequence: list[str]) -> list[str]:
     """The section tags [CONDITIONS] .. [UNCERTAINTY] absent from a tag sequence."""
+    if sequence == _TAG_ORDER_LIST:  # the common case: every tag once, in order
+        return []
     present = set(sequence)
     return [t for t in SECTION_TAGS if t not in present]
 
@@ -394,5 +420,10 @@ def tags_missing(sequence: list[str]) -> list[str]:
 def tags_out_of_order(sequence: list[str]) -> bool:
     """The tags present are not TAG_ORDER restricted to them, each once (a repeated tag is
     out of order; a missing one is not)."""
+    if sequence == _TAG_ORDER_LIST:
+        return False
     present = set(sequence)
     return sequence != [t for t in TAG_ORDER if t in present]
+
+
+_TAG_ORDER_LIST = list(TAG_ORDER)
