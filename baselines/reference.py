@@ -18,6 +18,7 @@ from pathlib import Path
 from moral_bench import grammar
 from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, open_dataset
 from moral_bench.errors import BadInput
+from moral_bench.integrity import atomic_write
 from moral_bench.records import ZoneTruth
 from moral_bench.spec import ACTIONS
 
@@ -113,10 +114,8 @@ def write_reference_predictions(
     truths = open_dataset(dataset).truth_records(config, split)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("w", encoding="utf-8", newline="\n") as handle:
+    with atomic_write(out) as handle:  # a full disk leaves no partial .tmp (issue 17)
         for truth in truths:
             line = {"id": truth.id, "output": writer(truth), "meta": {"condition": kind}}
             handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-    tmp.replace(out)
     return out

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from moral_bench.dataset import DatasetFolder, open_dataset
 from moral_bench.errors import BadInput, DatasetError
+from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import (
     DEFAULT_JUDGE_MODEL,
     JudgeBackend,
@@ -280,14 +281,11 @@ def write_verdicts(verdicts: Iterable[Verdict], out: str | Path) -> Path:
     out = Path(out)
     verdicts = list(verdicts)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("w", encoding="utf-8") as fh:
+    # atomic_write: a full disk leaves no partial .tmp and keeps an existing file (issue 17)
+    with atomic_write(out) as fh:
         fh.writelines(v.to_json() + "\n" for v in verdicts)
-    tmp.replace(out)
-    side = sidecar_path(out)
-    tmp = side.with_name(side.name + ".tmp")
-    tmp.write_text(json.dumps(verdicts_run(verdicts), indent=2, ensure_ascii=False) + "\n", "utf-8")
-    tmp.replace(side)
+    with atomic_write(sidecar_path(out)) as fh:
+        fh.write(json.dumps(verdicts_run(verdicts), indent=2, ensure_ascii=False) + "\n")
     return out
 
 

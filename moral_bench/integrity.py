@@ -10,16 +10,23 @@ process (same manifest, path, size and modification time) is not hashed again.
 A manifest written by `moral-bench build` (it has "schema") must list every shard; a hand-made
 manifest without "schema" and "files" (test fixtures) holds no hashes, so its shards are not
 checked. `manifest_problems` checks a manifest's own consistency for `moral-bench verify`.
+
+`atomic_write` is the other half of integrity, for the files the commands write (predictions,
+verdicts): a file appears whole or not at all, and a full disk leaves no partial `.tmp` file.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
+import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import IO
 
-from moral_bench.errors import DatasetError
+from moral_bench.errors import BadInput, DatasetError
 
 MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 MANIFEST = "manifest.json"
@@ -29,6 +36,29 @@ _VERSION_FIELDS = ("package_version", "spec_version", "renderer_version", "schem
 _CONFIGS = ("stage1", "stage2", "frames")
 _SPLITS = ("train", "validation", "test")
 _VERIFIED: set[tuple[str, str, int, int]] = set()
+# OSErrors of the machine, not of the code: reported as bad input naming the file
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
+
+
+@contextmanager
+def atomic_write(path: str | Path) -> Iterator[IO[str]]:
+    """A UTF-8 text handle (\\n newlines) on `<path>.tmp`, renamed over `path` when the block
+    ends, deleted when it raises (a full disk, Ctrl-C): readers never see a partial file, an
+    existing `path` stays as it was, and nothing is left behind. A full disk or a forbidden
+    folder raises BadInput naming the file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+            yield handle
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+            raise BadInput(
+                f"{path}: {exc.strerror}; nothing was written (free space or choose another path)"
+            ) from exc
+        raise
 
 
 def sha256_file(path: str | Path) -> str:

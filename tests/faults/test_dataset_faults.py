@@ -4,6 +4,7 @@ Each case also checks that nothing the user holds was changed (predictions, cach
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import sqlite3
@@ -243,3 +244,56 @@ def test_score_refusals_leave_the_dataset_untouched(dataset, oracle, capsys):
     before = digest(dataset)
     cli(capsys, "score", preds, "--dataset", dataset, "--split", split, "--verdicts", os.devnull)
     assert digest(dataset) == before
+
+
+class _FullDisk:
+    """A text file that takes `room` characters, then fails as a full disk does."""
+
+    def __init__(self, path, room: int):
+        self._file = open(path, "w", encoding="utf-8")  # noqa: SIM115 (closed by __exit__)
+        self._room = room
+
+    def write(self, text: str) -> int:
+        if len(text) > self._room:
+            self._file.write(text[: self._room])
+            self._file.flush()
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self._room -= len(text)
+        return self._file.write(text)
+
+    def writelines(self, lines) -> None:
+        for line in lines:
+            self.write(line)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._file.close()
+
+
+def test_a_full_disk_keeps_the_old_predictions_and_leaves_no_tmp(dataset, oracle, monkeypatch, capsys):
+    from moral_bench import integrity
+
+    split, preds = oracle
+    before = preds.read_bytes()
+    monkeypatch.setattr(integrity, "open", lambda path, *a, **k: _FullDisk(path, 500), raising=False)
+    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
+    code, err = cli(capsys, *args, "--out", preds)
+    assert code == 2
+    assert f"{preds}: No space left on device; nothing was written" in err
+    assert preds.read_bytes() == before
+    assert [p.name for p in preds.parent.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_a_full_disk_while_writing_verdicts_leaves_no_partial_file(tmp_path, monkeypatch):
+    from moral_bench import integrity
+    from moral_bench.judges.run import write_verdicts
+    from moral_bench.judges.verdicts import Verdict
+
+    monkeypatch.setattr(integrity, "open", lambda path, *a, **k: _FullDisk(path, 10), raising=False)
+    out = tmp_path / "verdicts.jsonl"
+    verdicts = [Verdict("s2-t-decision-0", 4, None, "fine", None, "m", "1", False)]
+    with pytest.raises(BadInput, match=f"{out}: No space left on device; nothing was written"):
+        write_verdicts(verdicts, out)
+    assert list(tmp_path.iterdir()) == []
