@@ -9,7 +9,6 @@ and the predictions file's hash.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import subprocess
@@ -20,6 +19,7 @@ from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
+from moral_bench.integrity import sha256_file
 from moral_bench.spec import RENDERER_VERSION, RUBRIC_VERSION, SCHEMA_VERSION, SPEC_VERSION
 
 RESULTS_SCHEMA = "moral-bench/results/v2"
@@ -35,14 +35,9 @@ def sidecar_path(predictions: str | Path) -> Path:
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
-
-def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+file_sha256 = sha256_file
+"""SHA-256 of a file's bytes (moral_bench.integrity.sha256_file, the one implementation), under the
+name score, annotate and the viewer import."""
 
 
 def git_commit(path: Path = _PACKAGE_DIR) -> str | None:
