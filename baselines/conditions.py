@@ -139,8 +139,3 @@ def build_input(row: Mapping, config: str, condition: str, frame: Mapping | None
     else:
         images = (MediaImage("bev", image_bytes(row["bev"], "bev", record_id)),)
     return ModelInput(id=record_id, images=images, text=student_text(row, config, condition))
-
-
-def needs_frames(condition: str) -> bool:
-    """Whether a condition reads the `frames` config (the six cameras)."""
-    return check_condition(condition) == "A"

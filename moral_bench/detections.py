@@ -7,11 +7,8 @@ is the contract; tests validate every detection produced here against it.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
-from functools import lru_cache
-from importlib import resources
 
 import numpy as np
 
@@ -19,9 +16,11 @@ from moral_bench import geometry
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection
 from moral_bench.render import Wedge
+from moral_bench.results import schema
 from moral_bench.spec import (
     CORRIDOR_HALF_WIDTH_M,
     HEADINGS,
+    LATERAL_SIDES,
     LIDAR_DENSITY,
     LIDAR_DENSITY_EDGES,
     RADAR_DETECTION_ASSOCIATION_M,
@@ -56,11 +55,9 @@ FIELDS: tuple[str, ...] = (
 """The 15 fields, in the order every detection dict holds them."""
 
 
-@lru_cache(maxsize=1)
 def detection_schema() -> dict:
     """The JSON Schema of one detection (schemas/detection.schema.json)."""
-    text = resources.files("moral_bench.schemas").joinpath(SCHEMA_FILE).read_text(encoding="utf-8")
-    return json.loads(text)
+    return schema(SCHEMA_FILE)
 
 
 def object_id(index: int) -> str:
@@ -138,11 +135,12 @@ def size_class(area_m2: float) -> str:
 
 def lateral_side(y: float) -> str:
     """center when the box centre is within the corridor half width (|y| <= 2.0 m), else left/right."""
+    left, right, center = LATERAL_SIDES
     if y > CORRIDOR_HALF_WIDTH_M:
-        return "left"
+        return left
     if y < -CORRIDOR_HALF_WIDTH_M:
-        return "right"
-    return "center"
+        return right
+    return center
 
 
 def visibility_label(obj: Object) -> str:
