@@ -48,6 +48,7 @@ from moral_bench import __version__, detections, render, spec, truth
 from moral_bench.builders import card, extract, folder, select, source_checks, stage1, stage2, variants
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
+from moral_bench.endpoint import NO_API_KEY
 from moral_bench.errors import BadInput, DatasetError, TeacherError
 from moral_bench.records import Frame
 
@@ -286,6 +287,7 @@ class _Worker:
             raise RuntimeError(
                 f"teacher {self.teacher.name} returned {len(outputs)} outputs for {len(pending)} questions"
             )
+        _require_replies(self.teacher, outputs)
         failures: dict[str, list[list[str]]] = {t.spill: [] for t in tasks}
         rows: dict[str, list[dict]] = {t.spill: [] for t in tasks}
         for (t, q), output in zip(pending, outputs, strict=True):
@@ -298,6 +300,26 @@ class _Worker:
             heavy[t.spill]["stage2"] = rows[t.spill]
             _dump(t.spill, heavy[t.spill])
         return [failures[t.spill] for t in tasks]
+
+
+def _require_replies(teacher, outputs: Sequence) -> None:
+    """TeacherError when a request got no reply after the teacher's retries (finish_reason
+    "error": connection refused, timeouts, 5xx): a transport failure names the endpoint and
+    fails the build, rather than being counted as an `empty` answer by the rejection criteria.
+    The API key is redacted from the error text (a server may echo the request headers)."""
+    failed = [o for o in outputs if o.finish_reason == "error"]
+    if not failed:
+        return
+    detail = str(getattr(failed[0], "error", "") or "no reply")
+    key = getattr(teacher, "api_key", None)
+    if key and len(key) >= 4 and key != NO_API_KEY:
+        detail = detail.replace(key, "***")
+    where = getattr(teacher, "base_url", None)
+    raise TeacherError(
+        f"teacher {teacher.name}{f' at {where}' if where else ''}: {len(failed)} of {len(outputs)} "
+        f"requests got no reply after every retry (last error: {detail[:300]}); check the endpoint, "
+        "then rerun: answers already received are cached"
+    )
 
 
 _START_METHOD = "fork" if sys.platform == "linux" else "spawn"

@@ -307,3 +307,25 @@ def test_an_overwrite_that_cannot_move_the_old_folder_keeps_it(source, tmp_path,
     assert code == 2
     assert f"{out}: Permission denied; the build left nothing behind" in err
     assert digest(out) == before and leftovers(tmp_path) == []
+
+
+def test_teacher_requests_without_reply_fail_the_build_naming_the_endpoint(source, tmp_path):
+    from tests.fake_openai import FakeOpenAI, Reply
+
+    dataroot, version = source
+    key = "sk-echoed-by-the-server"
+    echo = Reply(
+        status=503, body='{"error": {"message": "overloaded; you sent Authorization: Bearer ' + key + '"}}'
+    )
+    with FakeOpenAI(lambda request, index: echo, model="m") as server:
+        options = {**_options(server.base_url), "api_key": key, "max_retries": 0}
+        with pytest.raises(TeacherError) as info:
+            build.build_dataset(
+                dataroot, version, tmp_path / "ds", frames=2, teacher="openai", teacher_options=options
+            )
+    message = str(info.value)
+    assert f"teacher openai at {server.base_url}: " in message
+    assert "requests got no reply after every retry (last error: InternalServerError: " in message
+    assert key not in message and "Bearer ***" in message
+    assert "rejections" not in message  # a transport failure, not a content rejection
+    assert leftovers(tmp_path) == [] and not (tmp_path / "ds").exists()
