@@ -889,8 +889,8 @@ def _finish(
     }
     source_kind = "synth" if version == SYNTH_VERSION else "nuscenes"
     download_size = {
-        c: sum((root / p).stat().st_size for p in (root / c).glob("*.parquet")) for c in folder.CONFIGS
-    }
+        c: sum((root / p).stat().st_size for p in (root / c).glob("*.parquet")) for c in stats.rows
+    }  # stats.rows: the configs, then any variant configs
     frames_per_split = {s: len(fs) for s, fs in stats.frames.items()}
     scenes_per_split = {s: sum(v == s for v in scene_splits.values()) for s in select.SPLITS}
     rejected = int(rejections["rejected"])
@@ -914,6 +914,7 @@ def _finish(
         eval_per_type=eval_per_type,
         eval_set=dict(eval_summaries),
         skipped_frames=tuple(b.as_dict() for b in skipped),
+        variants=tuple(stats.variants["built"]) if stats.variants else (),
     )
     (root / folder.CARD).write_text(card.render_card(facts), encoding="utf-8")
     ordered = [r for s in select.SPLITS for r in stats.frames[s]]

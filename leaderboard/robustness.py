@@ -256,7 +256,7 @@ def heatmap(table: RobustnessTable, path: str | Path) -> Path:
         [[np.nan if c is None or c.difference is None else c.difference for c in cells] for *_, cells in rows]
         or [[np.nan]]
     )
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * max(1, len(table.variants)), 1.2 + 0.45 * max(1, len(rows))))
+    fig, ax = plt.subplots(figsize=(2.5 + 0.75 * max(1, len(table.variants)), 2.8 + 0.45 * max(1, len(rows))))
     im = ax.imshow(values, cmap="RdBu", vmin=-1.0, vmax=1.0, aspect="auto")
     ax.set_xticks(range(len(table.variants)), table.variants, rotation=45, ha="right")
     ax.set_yticks(range(len(rows)), [f"{run} {metric}" for run, metric, *_ in rows])

@@ -237,3 +237,22 @@ def test_variant_builds_are_byte_identical(built_variants, synth_root, tmp_path)
     assert (again / "manifest.json").read_bytes() == (built_variants / "manifest.json").read_bytes()
     for shard in sorted(built_variants.glob("stage1-*/*.parquet")):
         assert pq.read_table(shard).equals(pq.read_table(again / shard.relative_to(built_variants)))
+
+
+def test_card_declares_the_variant_configs_and_load_dataset_reads_them(built_variants):
+    import yaml
+    from datasets import load_dataset
+
+    card = (built_variants / "README.md").read_text()
+    front = yaml.safe_load(card.split("---")[1])
+    names = [c["config_name"] for c in front["configs"]]
+    assert (
+        names[:3] == ["stage1", "stage2", "frames"]
+        and "stage1-no_lidar" in names
+        and "stage2-text_only" in names
+    )
+    assert "stage1-text_only" not in names  # a stage-2-only variant
+    assert "## Variants" in card and "`stage1-lidar_8beam`" in card
+    ds = load_dataset(str(built_variants), "stage1-lidar_8beam", split="test")
+    assert ds["id"] == open_dataset(built_variants).ids("stage1", "test")
+    assert ds[0]["bev"].size == (896, 896)
