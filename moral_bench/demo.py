@@ -123,6 +123,7 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
     from moral_bench.baselines.tiny import save_tiny_model
     from moral_bench.builders.build import build_dataset
     from moral_bench.builders.synth import synthesize
+    from moral_bench.cli.score import judge_for
     from moral_bench.leaderboard.html import write_leaderboard
     from moral_bench.leaderboard.store import save_results
     from moral_bench.scoring import score
@@ -226,8 +227,11 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
                 dataset,
                 config,
                 options.split,
-                judge_url=options.judge_url if judge else None,
-                judge_model=options.judge_model if judge else None,
+                judge=judge_for(
+                    judge_url=options.judge_url, judge_model=options.judge_model, progress=options.progress
+                )
+                if judge
+                else None,
                 progress=options.progress,
             ),
         )
