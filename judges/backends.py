@@ -41,6 +41,10 @@ class Completion:
     finish_reason: str | None
 
 
+MODEL_LIST_TIMEOUT_S = 10.0  # the up-front GET /models check (H9, issue 17)
+CONNECT_TIMEOUT_S = 5.0
+
+
 class JudgeTransportError(RuntimeError):
     """No completion after the retries; `reason` is a short code (http_429, http_503, timeout,
     connection_error, bad_response, http_400, ...) and `detail` the last error message."""
@@ -125,7 +129,9 @@ class OpenAIBackend:
     def check_model(self) -> None:
         """GET /models: BadInput when the endpoint is unreachable or does not serve the model."""
         try:
-            served = [m.id for m in self._client.models.list()]
+            # seconds, not the completion timeout: a server that accepts and never answers (H9)
+            quick = self._openai.Timeout(MODEL_LIST_TIMEOUT_S, connect=CONNECT_TIMEOUT_S)
+            served = [m.id for m in self._client.with_options(timeout=quick).models.list()]
         except self._openai.APIError as exc:
             raise BadInput(
                 f"cannot list models at {self.base_url} ({type(exc).__name__}: {exc}); is the judge "
@@ -194,12 +200,20 @@ class OpenAIBackend:
             except openai.APIStatusError as exc:
                 reason, detail, last = f"http_{exc.status_code}", str(exc), exc
                 if exc.status_code != 429 and exc.status_code < 500:
-                    raise JudgeTransportError(reason, detail) from None  # 4xx: asking again cannot help
+                    raise JudgeTransportError(
+                        reason, self._redact(detail)
+                    ) from None  # 4xx: asking again cannot help
             except ValueError as exc:  # a 200 whose body is not a chat completion
                 reason, detail, last = "bad_response", str(exc), exc
             if attempt < self.max_retries:
                 time.sleep(self._backoff(attempt, last))
-        raise JudgeTransportError(reason, f"{detail} (after {self.max_retries + 1} attempts)")
+        raise JudgeTransportError(reason, self._redact(f"{detail} (after {self.max_retries + 1} attempts)"))
+
+    def _redact(self, text: str) -> str:
+        """The API key out of an error text (a server may echo the request headers; the text is
+        printed and written into verdicts.jsonl) (H9, issue 17)."""
+        key = self._client.api_key
+        return text.replace(key, "***") if key and key != NO_API_KEY and len(key) >= 4 else text
 
     def close(self) -> None:
         self._client.close()
