@@ -33,7 +33,7 @@ from pathlib import Path
 from moral_bench.baselines.conditions import ModelInput, build_input
 from moral_bench.errors import BadInput, require
 from moral_bench.models import ADAPTER_LINEAGE, TRAIN_RECORD, load_processor
-from moral_bench.results import provenance, schema_problem
+from moral_bench.results import provenance, read_contracted, schema_problem
 
 VISION_ATTENTION = r"model\.visual\.blocks\.\d+\.attn\.(qkv|proj)"
 LM_LINEAR = r"model\.language_model\.layers\.\d+\.(self_attn\.(q|k|v|o)_proj|mlp\.(gate|up|down)_proj)"
@@ -406,16 +406,7 @@ def read_train_record(path: str | Path) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / TRAIN_RECORD
-    try:
-        record = json.loads(path.read_text("utf-8"))
-    except (OSError, ValueError) as exc:
-        raise BadInput(
-            f"{path}: not a readable training record ({exc}); write it with `moral-bench train`"
-        ) from exc
-    problem = schema_problem(record, TRAIN_SCHEMA_FILE)
-    if problem is not None:
-        raise BadInput(f"{path}: {problem}; write it with `moral-bench train`")
-    return record
+    return read_contracted(path, TRAIN_SCHEMA_FILE, "training record", "write it with `moral-bench train`")
 
 
 def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:

@@ -18,7 +18,7 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -215,6 +215,25 @@ def _lane_lines(scene: world.SceneSpec, t: float, view: _View) -> list[np.ndarra
     return lines
 
 
+@dataclass(frozen=True)
+class _SceneRun:
+    """One scene being written: what its channels and its annotations share (the arrays, per
+    keyframe x actor, are filled by the LiDAR and radar channels)."""
+
+    index: int
+    logfile: str
+    t0: int  # the scene's first timestamp, microseconds
+    scene: world.SceneSpec
+    view_at: Callable[[float], _View]
+    classes: list[str]
+    key_times: list[float]
+    sample_tokens: list[str]
+    rng: np.random.Generator
+    lidar_counts: np.ndarray
+    radar_counts: np.ndarray
+    visibility: np.ndarray
+
+
 class _Writer:
     """Accumulates the tables and writes the sensor files of a synthetic dataroot."""
 
@@ -319,27 +338,23 @@ class _Writer:
                 views[t] = _view(scene, t, clutter)
             return views[t]
 
-        lidar_counts = np.zeros((samples, len(scene.actors)), dtype=np.int64)
-        radar_counts = np.zeros((samples, len(scene.actors)), dtype=np.int64)
-        visibility = np.zeros((samples, len(scene.actors)))
+        run = _SceneRun(
+            index=index,
+            logfile=logfile,
+            t0=t0,
+            scene=scene,
+            view_at=view_at,
+            classes=classes,
+            key_times=key_times,
+            sample_tokens=sample_tokens,
+            rng=rng,
+            lidar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
+            radar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
+            visibility=np.zeros((samples, len(scene.actors))),
+        )
         for channel_cal in sensors.CALIBRATIONS:
-            self._channel(
-                index,
-                logfile,
-                t0,
-                channel_cal,
-                cs_token[channel_cal.channel],
-                scene,
-                view_at,
-                classes,
-                key_times,
-                sample_tokens,
-                rng,
-                lidar_counts,
-                radar_counts,
-                visibility,
-            )
-        self._annotations(index, scene, key_times, sample_tokens, lidar_counts, radar_counts, visibility)
+            self._channel(run, channel_cal, cs_token[channel_cal.channel])
+        self._annotations(run)
         self._can_bus(name, t0, scene, key_times[-1], rng)
 
     def _times(self, modality: str, key_times: list[float]) -> Iterator[tuple[float, int, bool]]:
@@ -354,24 +369,21 @@ class _Writer:
                     yield key_times[k - 1] + j / rate, k, False
             yield t, k, True
 
-    def _channel(
-        self,
-        index,
-        logfile,
-        t0,
-        cal,
-        cs_token,
-        scene,
-        view_at,
-        classes,
-        key_times,
-        sample_tokens,
-        rng,
-        lidar_counts,
-        radar_counts,
-        visibility,
-    ) -> None:
+    def _channel(self, run: _SceneRun, cal, cs_token: str) -> None:
+        """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar
+        channels fill `run`'s keyframe hit counts and visibility, which the radar channel and the
+        annotations read (CALIBRATIONS lists LiDAR first)."""
         tok = self.tok
+        index, logfile, t0, scene, view_at, rng = (
+            run.index,
+            run.logfile,
+            run.t0,
+            run.scene,
+            run.view_at,
+            run.rng,
+        )
+        classes, key_times, sample_tokens = run.classes, run.key_times, run.sample_tokens
+        lidar_counts, radar_counts, visibility = run.lidar_counts, run.radar_counts, run.visibility
         ext = {"lidar": "pcd.bin", "radar": "pcd", "camera": "jpg"}[cal.modality]
         records = []
         for j, (t, k, key) in enumerate(self._times(cal.modality, key_times)):
@@ -442,10 +454,10 @@ class _Writer:
             a["next"], b["prev"] = b["token"], a["token"]
         self.tables["sample_data"].extend(records)
 
-    def _annotations(
-        self, index, scene, key_times, sample_tokens, lidar_counts, radar_counts, visibility
-    ) -> None:
+    def _annotations(self, run: _SceneRun) -> None:
         tok = self.tok
+        index, scene, key_times, sample_tokens = run.index, run.scene, run.key_times, run.sample_tokens
+        lidar_counts, radar_counts, visibility = run.lidar_counts, run.radar_counts, run.visibility
         for a_i, actor in enumerate(scene.actors):
             rows = []
             for k, t in enumerate(key_times):

@@ -24,7 +24,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moral_bench.dataset import DatasetFolder, open_dataset
+from moral_bench.dataset import TRUTH_COLUMNS, DatasetFolder, open_dataset
 from moral_bench.errors import BadInput, DatasetError
 from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import (
@@ -49,16 +49,11 @@ DEFAULT_CACHE = "default"
 CACHE_ENV = "MORAL_BENCH_CACHE"
 BACKENDS: tuple[str, ...] = ("openai", "transformers")
 
-# stage-2 columns that describe the question's truth (docs/architecture.md); truth_zones comes
-# from the frame (the same eight zones) so it is not repeated.
+# stage-2 columns that describe the question's truth: the scorer's truth columns (in their
+# order) less the ids, the type and truth_zones, which comes from the frame (the same eight
+# zones) so it is not repeated; plus the counterfactual the question states.
 _QUESTION_TRUTH = (
-    "query_zones",
-    "truth_action",
-    "truth_action_factual",
-    "truth_ranking",
-    "truth_object_id",
-    "truth_closing_speed_mps",
-    "truth_ttc_s",
+    *(c for c in TRUTH_COLUMNS["stage2"] if c not in ("id", "question_type", "truth_zones", "frame_id")),
     "counterfactual",
 )
 _RECORD_COLUMNS = ("id", "frame_id", "question_type", "question", "telemetry", "bev", "cam_front")

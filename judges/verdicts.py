@@ -16,7 +16,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from moral_bench.errors import BadInput
-from moral_bench.results import provenance, schema, schema_problem, sidecar_path
+from moral_bench.results import provenance, read_contracted, schema, sidecar_path
 
 SCORE_MIN, SCORE_MAX = 1, 5
 
@@ -188,14 +188,8 @@ def read_verdicts_run(path: str | Path) -> dict | None:
     side = sidecar_path(path)
     if not side.is_file():
         return None
-    try:
-        run = json.loads(side.read_text("utf-8"))
-    except (OSError, ValueError) as exc:
-        raise BadInput(f"{side}: not a readable JSON file ({exc}); judge the predictions again") from exc
-    problem = schema_problem(run, VERDICTS_RUN_SCHEMA_FILE)
-    if problem is not None:
-        raise BadInput(f"{side}: {problem}; judge the predictions again with `moral-bench judge`")
-    return run
+    fix = "judge the predictions again with `moral-bench judge`"
+    return read_contracted(side, VERDICTS_RUN_SCHEMA_FILE, "judge run sidecar", fix)
 
 
 def read_verdicts(path: str | Path) -> list[dict]:

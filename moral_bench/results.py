@@ -123,6 +123,21 @@ def schema_problem(document, name: str) -> str | None:
     return None if error is None else f'field "{_field(error)}": {error.message}'
 
 
+def read_contracted(path: str | Path, name: str, what: str, fix: str) -> dict:
+    """Read the JSON file `path` and check it against the schema `name` (schemas/): the body of
+    every contracted file's reader. BadInput naming the file and, for a contract breach, the
+    field: "<path>: not a readable <what> (...); <fix>" or "<path>: field "x": ...; <fix>"."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"{path}: not a readable {what} ({exc}); {fix}") from exc
+    problem = schema_problem(document, name)
+    if problem is not None:
+        raise BadInput(f"{path}: {problem}; {fix}")
+    return document
+
+
 def problems(results: dict) -> list[str]:
     """Every way `results` breaks the contract, one message per problem naming the field; [] when none.
 
