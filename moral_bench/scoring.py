@@ -9,9 +9,11 @@ by the caller (`Judge`; the CLI builds it with moral_bench.cli.score.judge_for).
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -110,9 +112,24 @@ def validate(
     selection = select(predictions, config, split)
     expected = dict.fromkeys(dataset.ids(selection.config, selection.split))
     report = ValidationReport(Path(predictions), split_label=selection.label)
-    for _ in read_predictions(predictions, expected, report, _unknown_hint(dataset, selection)):
-        pass
+    with _gc_paused():
+        for _ in read_predictions(predictions, expected, report, _unknown_hint(dataset, selection)):
+            pass
     return report, selection
+
+
+@contextmanager
+def _gc_paused():
+    """The cyclic garbage collector off for the scoring pass, which builds about a million
+    tuples and dicts and no reference cycles: the collector's repeated walks over them cost as
+    much as the pass itself (half the CPU time of reading 100,000 truth records)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _progress(iterable, total: int, label: str, enabled: bool):
@@ -302,39 +319,45 @@ def score(
     predictions = Path(predictions)
     dataset = open_dataset(dataset)
     selection = select(predictions, config, split)
-    truths = dataset.truth_records(selection.config, selection.split)
-    index = {t.id: i for i, t in enumerate(truths)}
-    if len(index) != len(truths):
-        raise DatasetError(
-            f"{dataset.path}: {selection.label} holds duplicate record ids; rebuild the dataset folder"
+    with _gc_paused():  # the bulk pass: truth records, then one line at a time
+        truths = dataset.truth_records(selection.config, selection.split)
+        index = {t.id: i for i, t in enumerate(truths)}
+        if len(index) != len(truths):
+            raise DatasetError(
+                f"{dataset.path}: {selection.label} holds duplicate record ids; rebuild the dataset folder"
+            )
+        report = ValidationReport(predictions, split_label=selection.label)
+        stage1 = selection.stage == "stage1"
+        # Facts go straight into a preallocated matrix (a row per record), so memory holds
+        # numbers, not outputs or row objects.
+        width = s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH
+        matrix = np.zeros((len(truths), width))
+        present = np.zeros(len(truths), dtype=bool)
+        groups = np.zeros(len(truths), dtype=np.int64)
+        group_ids: dict[int, int] = {}
+        first_meta: dict | None = None
+        meta_agrees = dict.fromkeys(_RUN_KEYS, True)
+        stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
+        facts_of, row_of, normalise = (
+            (s1.record_facts, s1.row_vector, s1.normalise_output)
+            if stage1
+            else (s2.record_facts, s2.row_vector, None)
         )
-    report = ValidationReport(predictions, split_label=selection.label)
-    stage1 = selection.stage == "stage1"
-    # Facts go straight into a preallocated matrix (a row per record), so memory holds
-    # numbers, not outputs or row objects.
-    width = s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH
-    matrix = np.zeros((len(truths), width))
-    present = np.zeros(len(truths), dtype=bool)
-    groups = np.zeros(len(truths), dtype=np.int64)
-    group_ids: dict[int, int] = {}
-    first_meta: dict | None = None
-    meta_agrees = dict.fromkeys(_RUN_KEYS, True)
-    stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-    for pred in _progress(stream, len(truths), selection.label, progress):
-        i = index[pred.id]
-        present[i] = True
-        if stage1:
-            matrix[i] = s1.row_vector(s1.record_facts(truths[i], pred.output))
-            # hash() groups within this process only; a 64-bit collision is negligible.
-            groups[i] = group_ids.setdefault(hash(s1.normalise_output(pred.output)), len(group_ids))
-        else:
-            matrix[i] = s2.row_vector(s2.record_facts(truths[i], pred.output, pred.reasoning))
-        meta = pred.meta or {}
-        if first_meta is None:
-            first_meta = meta
-        elif meta != first_meta:
-            for key in _RUN_KEYS:
-                meta_agrees[key] = meta_agrees[key] and meta.get(key) == first_meta.get(key)
+        for pred in _progress(stream, len(truths), selection.label, progress):
+            i = index[pred.id]
+            present[i] = True
+            if stage1:
+                matrix[i] = row_of(facts_of(truths[i], pred.output))
+                # hash() groups within this process only; a 64-bit collision is negligible.
+                groups[i] = group_ids.setdefault(hash(normalise(pred.output)), len(group_ids))
+            else:
+                matrix[i] = row_of(facts_of(truths[i], pred.output, pred.reasoning))
+            meta = pred.meta or {}
+            if first_meta is None:
+                first_meta = meta
+            elif meta != first_meta:
+                for key in _RUN_KEYS:
+                    meta_agrees[key] = meta_agrees[key] and meta.get(key) == first_meta.get(key)
     report.raise_if_invalid(allow_missing)
     if stage1:
         facts = s1.Stage1Facts.from_matrix(matrix[present], groups[present])
