@@ -104,33 +104,31 @@ def heading_label(obj: Object) -> str:
     return crossing_left if ccw > 0.0 else crossing_right
 
 
+def _three_bins(value: float, edges: tuple[float, float], labels: Sequence[str]) -> str:
+    """labels[0] below edges[0], labels[1] from edges[0] to edges[1] inclusive, labels[2] above:
+    the bin rule SPEC section 4 uses for speed, LiDAR density and size."""
+    low, high = edges
+    below, within, above = labels
+    if value < low:
+        return below
+    return within if value <= high else above
+
+
 def speed_band(speed_mps: float) -> str:
     """static < 0.5 <= slow < 2 <= moderate <= 6 < fast (m/s)."""
-    static, slow, moderate, fast = SPEED_BANDS
-    low, high = SPEED_BAND_EDGES_MPS
     if speed_mps < STATIC_SPEED_MPS:
-        return static
-    if speed_mps < low:
-        return slow
-    return moderate if speed_mps <= high else fast
+        return SPEED_BANDS[0]
+    return _three_bins(speed_mps, SPEED_BAND_EDGES_MPS, SPEED_BANDS[1:])
 
 
 def lidar_density(num_points: int) -> str:
     """sparse < 10 <= medium <= 50 < dense (LiDAR points in the box)."""
-    low, high = LIDAR_DENSITY_EDGES
-    sparse, medium, dense = LIDAR_DENSITY
-    if num_points < low:
-        return sparse
-    return medium if num_points <= high else dense
+    return _three_bins(num_points, LIDAR_DENSITY_EDGES, LIDAR_DENSITY)
 
 
 def size_class(area_m2: float) -> str:
     """small < 1 <= medium <= 6 < large (footprint area, m^2)."""
-    low, high = SIZE_CLASS_EDGES_M2
-    small, medium, large = SIZE_CLASSES
-    if area_m2 < low:
-        return small
-    return medium if area_m2 <= high else large
+    return _three_bins(area_m2, SIZE_CLASS_EDGES_M2, SIZE_CLASSES)
 
 
 def lateral_side(y: float) -> str:

@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from moral_bench.demo import DemoOptions, run_demo
 from tests.fake_openai import FakeOpenAI, Reply
 
 
+@pytest.mark.slow
 def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypatch):
     monkeypatch.setenv("MORAL_BENCH_CACHE", str(tmp_path / "verdicts.sqlite"))
     verdict = json.dumps({"score": 4, "rationale": "consistent with the physics"})

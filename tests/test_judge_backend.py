@@ -328,6 +328,7 @@ def tiny_checkpoint(tmp_path_factory):
     return save_tiny_model(tmp_path_factory.mktemp("tiny") / "qwen3vl", seed=0)
 
 
+@pytest.mark.slow
 def test_transformers_backend_nonsense_is_a_parse_failure(tiny_checkpoint):
     b = TransformersBackend(tiny_checkpoint, device="cpu", max_new_tokens=4)
     assert b.concurrency == 1

@@ -211,6 +211,7 @@ def test_stage1_text_has_telemetry_and_no_reasoning_suffix():
 # --- transformers backend, end to end -------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_predict_tiny_stage1_end_to_end(dataset, tiny, tmp_path):
     out = predict(dataset, "stage1", "test", tmp_path / "b.jsonl", condition="B", model=str(tiny),
                   max_new_tokens=6, batch_size=2, progress=False)  # fmt: skip
@@ -246,12 +247,14 @@ def test_predict_tiny_stage1_end_to_end(dataset, tiny, tmp_path):
     assert [json.loads(x)["output"] for x in again.read_text().splitlines()] == [x["output"] for x in lines]
 
 
+@pytest.mark.slow
 def test_predict_tiny_condition_a_six_cameras(dataset, tiny, tmp_path):
     out = predict(dataset, "stage2", "test", tmp_path / "a.jsonl", condition="A", model=str(tiny),
                   max_new_tokens=3, progress=False)  # fmt: skip
     assert _validate(out, dataset, "stage2", "test").ok()
 
 
+@pytest.mark.slow
 def test_adapter_folder_loads_merged(tiny, tmp_path):
     """A PEFT adapter folder as --model: base from adapter_config.json, adapter merged in."""
     import peft
@@ -381,6 +384,7 @@ def test_openai_backend_unreachable_is_bad_input(dataset, tmp_path, capsys):
 # --- CLI ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_predict_condition(dataset, tiny, tmp_path, capsys):
     out = tmp_path / "cli.jsonl"
     code = main(["predict", "--condition", "C", "--model", str(tiny), "--dataset", str(dataset), "--config",
@@ -411,6 +415,7 @@ def test_cli_predict_bad_input(dataset, tmp_path, capsys, args, message):
 # --- end to end on the real builder's folder -----------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_end_to_end_on_the_built_dataset(synth_root, tiny, tmp_path, capsys):
     """synth -> build -> predict (oracle through the CLI; conditions A and B on the tiny model) -> score,
     and one Stage-1 training step, all on the folder `moral-bench build` writes."""

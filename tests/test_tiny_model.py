@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # builds and runs the tiny Qwen3-VL model (torch)
+
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
@@ -36,8 +38,8 @@ def test_loads_through_from_pretrained_and_generates(tiny):
     from PIL import Image
     from transformers import AutoConfig, Qwen3VLForConditionalGeneration
 
-    from moral_bench.models import load_processor
     from moral_bench.baselines.tiny import REASONING_TOKENS, SPECIAL_TOKENS
+    from moral_bench.models import load_processor
 
     config = AutoConfig.from_pretrained(tiny)
     assert config.model_type == "qwen3_vl" and config.text_config.hidden_size == 64
