@@ -270,6 +270,7 @@ def heatmap(table: RobustnessTable, path: str | Path) -> Path:
                     ha="center",
                     va="center",
                     fontsize=7,
+                    color="white" if abs(c.difference) > 0.6 else "black",  # readable on dark cells
                 )
     ax.set_title(f"{table.stage}: variant - clean (paired 95% CI; {MARK} excludes 0)")
     fig.colorbar(im, ax=ax, fraction=0.03)
@@ -278,3 +279,59 @@ def heatmap(table: RobustnessTable, path: str | Path) -> Path:
     fig.savefig(path, dpi=120, metadata={"Software": None})
     plt.close(fig)
     return path
+
+
+@dataclass(frozen=True)
+class RobustnessFiles:
+    markdown: Path
+    latex: Path
+    html: Path
+    figures: tuple[Path, ...]
+
+
+_PAGE_STYLE = (
+    "body{font-family:system-ui,sans-serif;margin:2em}table{border-collapse:collapse;margin:1em 0}"
+    "th,td{border:1px solid #ccc;padding:3px 6px;font-size:13px;text-align:right}"
+    "td.sig{background:#fde2e2;font-weight:600}img{max-width:100%}"
+)
+
+
+def write_robustness(
+    results: Sequence[str | Path], out: str | Path, title: str = "moral-bench robustness"
+) -> RobustnessFiles:
+    """Render the robustness tables of the results at `results` (files and/or folders) into `out`:
+    robustness.md, robustness.tex, figures/robustness-<stage>.png and robustness.html (one
+    self-contained page, figures inlined). Deterministic: the same results give the same bytes."""
+    import base64
+
+    docs = read_all(results)
+    out = Path(out)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    tables = [robustness(docs, stage) for stage in METRICS]
+    md, tex, sections, figures = [], [], [], []
+    for t in tables:
+        md.append(f"## {t.stage}\n\n{to_markdown(t)}")
+        tex.append(f"% {t.stage}\n{to_latex(t)}")
+        png = heatmap(t, out / "figures" / f"robustness-{t.stage}.png")
+        figures.append(png)
+        data = base64.b64encode(png.read_bytes()).decode("ascii")
+        sections.append(
+            f"<h2>{html.escape(t.stage)}</h2>{to_html(t)}"
+            f'<img alt="{html.escape(t.stage)} robustness heatmap" src="data:image/png;base64,{data}">'
+        )
+    note = html.escape(
+        f"Cells: variant - clean, paired frame-bootstrap 95% interval; {MARK} = the interval excludes 0."
+    )
+    page = (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+        f"<style>{_PAGE_STYLE}</style></head><body><h1>{html.escape(title)}</h1><p>{note}</p>"
+        + "".join(sections)
+        + "</body></html>\n"
+    )
+    paths = RobustnessFiles(
+        out / "robustness.md", out / "robustness.tex", out / "robustness.html", tuple(figures)
+    )
+    paths.markdown.write_text(f"# {title}\n\n" + "\n".join(md), encoding="utf-8")
+    paths.latex.write_text("\n".join(tex), encoding="utf-8")
+    paths.html.write_text(page, encoding="utf-8")
+    return paths

@@ -180,3 +180,36 @@ def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(BadInput, match="not a variant config"):
         rb.variant_cells(docs[0], docs[3], ["zone_f1"])
+
+
+def test_robustness_page_in_headless_chromium(built, tmp_path):
+    from moral_bench.leaderboard import robustness as rb
+    from tests.test_leaderboard_html import _chromium
+
+    runs = tmp_path / "runs"
+    for config in ("stage1", "stage1-blank", "stage2", "stage2-blank", "stage2-no_lidar"):
+        preds = pr.write_pixel_reader_predictions(built, config, "test", tmp_path / f"{config}.jsonl")
+        rb_doc = score(preds, built, config=config, split="test")
+        from moral_bench.results import write_results
+
+        write_results(rb_doc, runs / f"pixel-reader.{config}.json")
+    files = rb.write_robustness([runs], tmp_path / "page")
+    again = rb.write_robustness([runs], tmp_path / "again")
+    assert again.html.read_bytes() == files.html.read_bytes()
+    driver = _chromium()
+    try:
+        driver.get(files.html.as_uri())
+        assert driver.title == "moral-bench robustness"
+        s1 = driver.find_elements("css selector", 'table[data-stage="stage1"] tbody tr')
+        s2 = driver.find_elements("css selector", 'table[data-stage="stage2"] tbody tr')
+        assert len(s1) == 1 and len(s2) == 2  # zone_f1; action_accuracy and eb_recall
+        heads = [h.text for h in driver.find_elements("css selector", 'table[data-stage="stage2"] thead th')]
+        assert heads == ["run", "metric", "clean", "no_lidar", "blank"]
+        blank_f1 = s1[0].find_elements("css selector", "td")[-1]
+        assert blank_f1.get_attribute("class") == "sig" and blank_f1.text.startswith("-")
+        images = driver.find_elements("css selector", "img")
+        assert len(images) == 2 and all(
+            driver.execute_script("return arguments[0].naturalWidth", i) > 0 for i in images
+        )
+    finally:
+        driver.quit()
