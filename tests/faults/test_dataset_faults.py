@@ -297,3 +297,34 @@ def test_a_full_disk_while_writing_verdicts_leaves_no_partial_file(tmp_path, mon
     with pytest.raises(BadInput, match=f"{out}: No space left on device; nothing was written"):
         write_verdicts(verdicts, out)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("name", "data", "expected"),
+    [
+        (
+            "nul",
+            b"\x00\x01binary",
+            "nul.jsonl: binary data (NUL byte at offset 0); expected UTF-8 JSON Lines",
+        ),
+        ("array", b'[{"id": "a"}]\n', "array.jsonl line 1: the file is a JSON array; write JSON Lines"),
+        ("empty", b"", 'empty.jsonl: file is empty: expected one {"id": ..., "output": ...} object per line'),
+        ("bad_id", b'{"id": 5, "output": ""}\n', 'bad_id.jsonl line 1: "id" must be a string, got number 5'),
+        ("not_json", b"not json\n", "not_json.jsonl line 1: invalid JSON: Expecting value at column 1"),
+    ],
+)
+@pytest.mark.parametrize("command", ["validate", "score"])
+def test_malformed_predictions_keep_working(dataset, oracle, capsys, command, name, data, expected):
+    """Cases that already worked before issue 17, kept working: exit 2, the file and line named,
+    no results written, the predictions file untouched."""
+    split, _ = oracle
+    preds = dataset.parent / f"{name}.jsonl"
+    preds.write_bytes(data)
+    results = dataset.parent / "results.json"
+    extra = ("--json", results) if command == "score" else ()
+    code, err = cli(
+        capsys, command, preds, "--dataset", dataset, "--config", "stage2", "--split", split, *extra
+    )
+    assert code == 2 and "Traceback" not in err
+    assert f"{dataset.parent}/{expected}" in err  # the full path of the file, then the problem
+    assert preds.read_bytes() == data and not results.exists()
