@@ -326,5 +326,6 @@ def test_malformed_predictions_keep_working(dataset, oracle, capsys, command, na
         capsys, command, preds, "--dataset", dataset, "--config", "stage2", "--split", split, *extra
     )
     assert code == 2 and "Traceback" not in err
-    assert f"{dataset.parent}/{expected}" in err  # the full path of the file, then the problem
+    assert f"error: {preds}: " in err  # the full path first, then each problem by file name and line
+    assert f"\n{expected}" in err
     assert preds.read_bytes() == data and not results.exists()
