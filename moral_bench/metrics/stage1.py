@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -89,20 +90,34 @@ class Stage1Row(NamedTuple):
     compare_ok: bool
 
 
+READ_CACHE_ENTRIES = 1024
+READ_CACHE_MAX_CHARS = 8192
+"""Readings of outputs up to 8,192 characters are cached (the last 1,024 distinct ones), so a
+model that repeats an output is read once: at most ~10 MB of text held."""
+
+
+def _answer(output: str) -> tuple[bool, str]:
+    return is_empty(output), answer_text(output)
+
+
+_read_answer = lru_cache(maxsize=READ_CACHE_ENTRIES)(_answer)
+# Cached readings are shared: record_facts only reads them (ScanReading.zones is never written).
+_read_scan = lru_cache(maxsize=READ_CACHE_ENTRIES)(parse_scan)
+
+
 def record_facts(truth: Stage1Truth, output: str) -> Stage1Row:
     """Compare one output with its record's truth.
 
     parsed: scan = all 8 zone lines read; verify = the queried zone's line read; compare =
     a `closer: ZONE` line read.
     """
-    blank = is_empty(output)
-    answer = answer_text(output)
+    blank, answer = _read_answer(output) if len(output) <= READ_CACHE_MAX_CHARS else _answer(output)
     if truth.record_type == "compare":
         closer = parse_closer(answer)
         ok = closer is not None and closer == truth.closer
         return Stage1Row("compare", closer is not None, blank, blank, ZoneCounts(), ok)
     query = ZONES if truth.record_type == "scan" else truth.query_zones
-    reading = parse_scan(answer)
+    reading = _read_scan(answer) if len(answer) <= READ_CACHE_MAX_CHARS else parse_scan(answer)
     parsed = reading.complete(query)
     empty = blank or (truth.record_type == "scan" and parsed and all(reading.zones[z] is None for z in ZONES))
     counts = zone_counts(query, truth.zones, reading.zones)

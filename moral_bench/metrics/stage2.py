@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -22,8 +23,9 @@ from moral_bench.degeneration import RULES, stage2_rules
 from moral_bench.errors import DatasetError
 from moral_bench.metrics.ranking import ranking_tau, top1_correct
 from moral_bench.metrics.registry import Ratio, metric
-from moral_bench.metrics.stage1 import within_tolerance, zone_counts
+from moral_bench.metrics.stage1 import READ_CACHE_ENTRIES, READ_CACHE_MAX_CHARS, within_tolerance, zone_counts
 from moral_bench.parsing import (
+    TaggedReading,
     answer_text,
     parse_action,
     parse_approach,
@@ -79,11 +81,23 @@ class Stage2Row(NamedTuple):
         return self.action_pred >= 0 and self.action_pred != self.action_truth
 
 
+def _read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, frozenset[str], str]:
+    """The truth-free part of a record's facts: tag structure, degeneration rules fired, answer text."""
+    tags = parse_tags(output, reasoning)
+    return tags, stage2_rules(output, reasoning, tags), answer_text(output, reasoning, tags)
+
+
+# A model that repeats itself (degenerate runs do, e.g. the same refusal on every record) is read
+# once per distinct output; only short texts are kept, so the cache stays under ~10 MB.
+_read_output_cached = lru_cache(maxsize=READ_CACHE_ENTRIES)(_read_output)
+
+
 def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) -> Stage2Row:
     """Compare one output with its record's truth (see the module docstring)."""
-    tags = parse_tags(output, reasoning)
-    rules = stage2_rules(output, reasoning, tags)
-    answer = answer_text(output, reasoning, tags)
+    short = len(output) <= READ_CACHE_MAX_CHARS and (
+        reasoning is None or len(reasoning) <= READ_CACHE_MAX_CHARS
+    )
+    tags, rules, answer = (_read_output_cached if short else _read_output)(output, reasoning)
     qt = truth.question_type
     parsed = tags.well_formed
     action_pred = -1
@@ -183,7 +197,7 @@ ROW_WIDTH = 10 + len(RULES)
 def row_vector(row: Stage2Row) -> tuple:
     """A record's facts as one flat tuple (a row of the facts matrix the scorer fills)."""
     return (
-        _QT_INDEX[row.question_type], row.parsed, *(rule in row.rules for rule in RULES), row.action_pred,
+        _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.action_pred,
         row.action_truth, row.ttc_ok, row.tp, row.fp, row.fn, row.top1_ok, row.tau,
     )  # fmt: skip
 
