@@ -44,7 +44,7 @@ def per_frame(dataroot: Path, version: str, keyframes: int, repeat: int) -> None
     for frame in frames:
         wedges = render.drawn_wedges(frame)
         png = render.encode_png(render.render_bev(frame, wedges))
-        dets = detections.detections(frame, wedges)
+        dets = detections.detections(frame)
         clean_ms.append(1e3 * _best(lambda f=frame: render.encode_png(render.render_bev(f)), repeat))
         for v in variants.REGISTRY:
             extra[v.name].append(

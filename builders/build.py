@@ -243,7 +243,7 @@ class _Worker:
         wedges = render.drawn_wedges(frame)
         png = render.encode_png(render.render_bev(frame, wedges))
         zones = truth.zone_truth(frame, wedges)
-        dets = detections.detections(frame, wedges)
+        dets = detections.detections(frame)
         questions = stage2.stage2_questions(frame, fid, zones, dets, self.seed)
         spill = self.spill_dir / f"{fid}.pkl"
         _dump(

@@ -15,7 +15,6 @@ import numpy as np
 from moral_bench import geometry
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection
-from moral_bench.render import Wedge
 from moral_bench.results import schema
 from moral_bench.spec import (
     CORRIDOR_HALF_WIDTH_M,
@@ -202,16 +201,13 @@ def occluder(index: int, visible: Sequence[Object]) -> int | None:
     return None
 
 
-def detections(frame: Frame, wedges: Sequence[Wedge] | None = None) -> list[dict]:
+def detections(frame: Frame) -> list[dict]:
     """The 15-field detections of a frame's visible objects, object_id obj_00.. in
     `Frame.visible_objects` order (distance, then annotation token). Every visible object is
     detected, image-visible or not (SPEC section 1, v1.1): the teacher must know the hazards the
-    image hides.
-
-    `wedges` is accepted for symmetry with `truth.zone_truth` and is not read: no field
-    depends on the drawn wedges (velocity_mps and radar_quality read every radar detection).
+    image hides. No field depends on the drawn wedges (velocity_mps and radar_quality read
+    every radar detection), so unlike `truth.zone_truth` it takes no wedge list.
     """
-    del wedges
     visible = frame.visible_objects
     out: list[dict] = []
     for i, obj in enumerate(visible):

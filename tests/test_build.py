@@ -361,7 +361,7 @@ def test_question_keys_stratify_like_full_questions(synth_root):
     for frame in source.frames():
         wedges = render.drawn_wedges(frame)
         zones = truth.zone_truth(frame, wedges)
-        dets = detections.detections(frame, wedges)
+        dets = detections.detections(frame)
         fid = select.frame_id(*source.frame_index(frame.sample_token))
         questions.extend(stage2.stage2_questions(frame, fid, zones, dets, 3))
     keys = [build.question_key(q) for q in questions]
