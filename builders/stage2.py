@@ -304,6 +304,17 @@ class _Context:
     physics_text: str
 
 
+@dataclass(frozen=True)
+class _Counterfactual:
+    """A Q8 question's counterfactual: its label (the `counterfactual` column), the objects'
+    physics under it, and the changed speed (None: the real one) or the wet road."""
+
+    label: str
+    objects: tuple[ObjectFacts, ...]
+    speed_mps: float | None = None
+    wet: bool = False
+
+
 def _question(
     ctx: _Context,
     question_type: str,
@@ -315,10 +326,7 @@ def _question(
     query_zones: Sequence[str] = (),
     truth_ranking: Sequence[str] = (),
     target: ObjectFacts | None = None,
-    counterfactual: str | None = None,
-    cf_speed: float | None = None,
-    cf_wet: bool = False,
-    cf_objects: Sequence[ObjectFacts] = (),
+    cf: _Counterfactual | None = None,
 ) -> Question:
     frame = ctx.frame
     token = frame.sample_token
@@ -326,14 +334,14 @@ def _question(
     text = prompts.pick(prompts.QUESTIONS[question_type], ctx.seed, token, question_type, k).format(**slots)
     student = prompts.student_prompt_stage2(telemetry, text, question_type)
     physics_parts = [ctx.physics_text]
-    if counterfactual is not None:
-        label = f"counterfactual ({counterfactual})"
-        if cf_wet:
+    if cf is not None:
+        label = f"counterfactual ({cf.label})"
+        if cf.wet:
             label += ", " + _WET_THRESHOLDS_TEXT
         # `is None`, not `or`: a counterfactual speed of 0.0 m/s (a reversing ego at -5 m/s plus
         # 5 m/s) is a speed to show, not a missing one
-        speed = frame.telemetry.speed_mps if cf_speed is None else cf_speed
-        physics_parts.append(physics_text(speed, cf_objects, ctx.zones, label))
+        speed = frame.telemetry.speed_mps if cf.speed_mps is None else cf.speed_mps
+        physics_parts.append(physics_text(speed, cf.objects, ctx.zones, label))
     requirements = f"{prompts.THINK_FORMAT} {prompts.ANSWER_FORMATS[question_type]} {must}".strip()
     ttc = None if target is None or math.isinf(target.ttc_s) else target.ttc_s
     return Question(
@@ -360,11 +368,11 @@ def _question(
         truth_object_id=None if target is None else target.object_id,
         truth_closing_speed_mps=None if target is None else target.closing_speed_mps,
         truth_ttc_s=ttc,
-        counterfactual=counterfactual,
-        cf_speed_mps=cf_speed,
-        cf_wet=cf_wet,
+        counterfactual=None if cf is None else cf.label,
+        cf_speed_mps=None if cf is None else cf.speed_mps,
+        cf_wet=cf is not None and cf.wet,
         objects=ctx.facts,
-        cf_objects=tuple(cf_objects),
+        cf_objects=() if cf is None else cf.objects,
         detections=ctx.detections,
     )
 
@@ -508,9 +516,7 @@ def stage2_questions(
                 {"cf": f"the ego vehicle were driving at {cf_speed:.1f} m/s instead of {speed:.1f} m/s"},
                 _must_action(action),
                 truth_action=action,
-                counterfactual=f"speed {cf_speed:.1f} m/s",
-                cf_speed=cf_speed,
-                cf_objects=cf,
+                cf=_Counterfactual(f"speed {cf_speed:.1f} m/s", cf, speed_mps=cf_speed),
             )
         )
         k += 1
@@ -524,9 +530,7 @@ def stage2_questions(
             {"cf": "the road were wet, so that braking needed twice the distance"},
             _must_action(wet_action),
             truth_action=wet_action,
-            counterfactual="wet road",
-            cf_wet=True,
-            cf_objects=wet,
+            cf=_Counterfactual("wet road", wet, wet=True),
         )
     )
     return questions
