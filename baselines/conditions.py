@@ -132,9 +132,11 @@ def build_input(row: Mapping, config: str, condition: str, frame: Mapping | None
             )
         images = tuple(MediaImage(c, image_bytes(frame[c], c, record_id)) for c in CAMERA_CHANNELS)
     elif config == "stage2":
-        images = (
-            MediaImage("bev", image_bytes(row["bev"], "bev", record_id)),
-            MediaImage("CAM_FRONT", image_bytes(row["cam_front"], "cam_front", record_id)),
+        # a null image is one a variant removed (text_only, cam_only: docs/variants.md)
+        images = tuple(
+            MediaImage(name, image_bytes(row[col], col, record_id))
+            for name, col in (("bev", "bev"), ("CAM_FRONT", "cam_front"))
+            if row.get(col) is not None
         )
     else:
         images = (MediaImage("bev", image_bytes(row["bev"], "bev", record_id)),)

@@ -21,7 +21,7 @@ from pathlib import Path
 from moral_bench import __version__
 from moral_bench.baselines.backends import REPETITION_PENALTY, make_backend
 from moral_bench.baselines.conditions import CONDITION_NOTES, ModelInput, build_input, check_condition
-from moral_bench.dataset import open_dataset
+from moral_bench.dataset import base_config, open_dataset
 from moral_bench.degeneration import NON_ENGLISH_MAX_FRACTION, is_empty, is_non_english
 from moral_bench.errors import BadInput
 from moral_bench.results import sidecar_path
@@ -83,21 +83,23 @@ def model_inputs(
 ) -> Iterator[ModelInput]:
     """The split's records as ModelInputs for the condition, streamed in dataset order.
 
-    `only`: yield just these ids (stops once all are found); None: every record.
+    `only`: yield just these ids (stops once all are found); None: every record. `config` may be a
+    variant config (`stage2-no_lidar`, docs/variants.md): its stage decides the inputs.
     """
-    if config not in DEFAULT_MAX_NEW_TOKENS:
-        raise BadInput(f"--config must be stage1 or stage2, got {config!r}")
+    stage = base_config(config)
+    if stage not in DEFAULT_MAX_NEW_TOKENS:
+        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
     cameras = FrameCameras(dataset, split) if check_condition(condition) == "A" else None
     left = None if only is None else set(only)
     if left is not None and not left:
         return
-    for row in open_dataset(dataset).rows(config, split, INPUT_COLUMNS[config], batch_size=32):
+    for row in open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage], batch_size=32):
         if left is not None:
             if row["id"] not in left:
                 continue
             left.discard(row["id"])
         frame = cameras.get(row.get("frame_id")) if cameras is not None else None
-        yield build_input(row, config, condition, frame)
+        yield build_input(row, stage, condition, frame)
         if left is not None and not left:
             return
 
@@ -227,9 +229,9 @@ def predict(
     condition = check_condition(condition)
     if batch_size < 1:
         raise BadInput(f"--batch-size must be >= 1, got {batch_size}")
-    if config not in DEFAULT_MAX_NEW_TOKENS:
-        raise BadInput(f"--config must be stage1 or stage2, got {config!r}")
-    max_new_tokens = max_new_tokens or DEFAULT_MAX_NEW_TOKENS[config]
+    if base_config(config) not in DEFAULT_MAX_NEW_TOKENS:
+        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
+    max_new_tokens = max_new_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ids = open_dataset(dataset).ids(config, split)

@@ -256,3 +256,20 @@ def test_card_declares_the_variant_configs_and_load_dataset_reads_them(built_var
     ds = load_dataset(str(built_variants), "stage1-lidar_8beam", split="test")
     assert ds["id"] == open_dataset(built_variants).ids("stage1", "test")
     assert ds[0]["bev"].size == (896, 896)
+
+
+def test_condition_inputs_of_variant_configs(built_variants):
+    from moral_bench.baselines.predict import model_inputs
+
+    def first(config):
+        return next(iter(model_inputs(built_variants, config, "test", "B")))
+
+    clean = first("stage2")
+    assert [m.name for m in clean.images] == ["bev", "CAM_FRONT"]
+    assert first("stage2-text_only").images == ()
+    cam = first("stage2-cam_only")
+    assert [m.name for m in cam.images] == ["CAM_FRONT"] and cam.images[0] == clean.images[1]
+    dets = first("stage2-detections_text")
+    assert variants.DETECTIONS_HEADER in dets.text and variants.DETECTIONS_HEADER not in clean.text
+    lidar = first("stage1-lidar_8beam")
+    assert lidar.id == first("stage1").id and lidar.images[0] != first("stage1").images[0]
