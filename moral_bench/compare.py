@@ -18,6 +18,7 @@ import numpy as np
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
+from moral_bench.integrity import atomic_write
 from moral_bench.metrics.bootstrap import FrameSums, percentile_interval, replicate_values
 from moral_bench.results import git_commit, schema_problem
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, SPEC_VERSION
@@ -178,7 +179,6 @@ def write_comparison(comparison: dict, path: str | Path) -> Path:
         )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n", "utf-8")
-    tmp.replace(path)
+    with atomic_write(path) as handle:  # a full disk leaves no partial file and names the path
+        handle.write(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n")
     return path

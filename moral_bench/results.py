@@ -19,7 +19,7 @@ from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
-from moral_bench.integrity import sha256_file
+from moral_bench.integrity import atomic_write, sha256_file
 from moral_bench.spec import RENDERER_VERSION, RUBRIC_VERSION, SCHEMA_VERSION, SPEC_VERSION
 
 RESULTS_SCHEMA = "moral-bench/results/v2"
@@ -184,9 +184,8 @@ def write_results(results: dict, path: str | Path) -> Path:
         )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(_dumps(results) + "\n", "utf-8")
-    tmp.replace(path)
+    with atomic_write(path) as handle:  # a full disk leaves no partial file and names the path
+        handle.write(_dumps(results) + "\n")
     return path
 
 

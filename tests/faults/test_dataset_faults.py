@@ -329,3 +329,24 @@ def test_malformed_predictions_keep_working(dataset, oracle, capsys, command, na
     assert f"error: {preds}: " in err  # the full path first, then each problem by file name and line
     assert f"\n{expected}" in err
     assert preds.read_bytes() == data and not results.exists()
+
+
+def test_a_full_disk_while_writing_results_keeps_the_old_file(dataset, oracle, monkeypatch, capsys):
+    from moral_bench import integrity
+
+    split, preds = oracle
+    out = dataset.parent / "results.json"
+    out.write_text("old results\n")
+    real_open = open  # score also reads through integrity (the shard hashes): only writes fail
+
+    def full_disk_open(path, mode="r", *args, **kwargs):
+        return _FullDisk(path, 500) if "w" in mode else real_open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(integrity, "open", full_disk_open, raising=False)
+    code, err = cli(
+        capsys, "score", preds, "--dataset", dataset, "--config", "stage2", "--split", split, "--json", out
+    )
+    assert code == 2, err
+    assert f"{out}: No space left on device; nothing was written" in err
+    assert out.read_text() == "old results\n"
+    assert [p.name for p in out.parent.iterdir() if p.name.endswith(".tmp")] == []
