@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from moral_bench import grammar
-from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, open_dataset
+from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, base_config, open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
 from moral_bench.records import ZoneTruth
@@ -108,9 +108,10 @@ def write_reference_predictions(
     order, `meta` {"condition": kind}); returns `out`."""
     if kind not in KINDS:
         raise BadInput(f"--baseline must be one of {', '.join(KINDS)}, got {kind!r}")
-    if config not in ("stage1", "stage2"):
-        raise BadInput(f"--config must be stage1 or stage2, got {config!r}")
-    writer = _WRITERS[(kind, config)]
+    stage = base_config(config)  # a variant config (stage1-no_lidar) answers like its stage
+    if stage not in ("stage1", "stage2"):
+        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
+    writer = _WRITERS[(kind, stage)]
     truths = open_dataset(dataset).truth_records(config, split)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

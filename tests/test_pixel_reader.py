@@ -165,8 +165,13 @@ def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
         docs.append(score(preds, built, config=config, split="test"))
     blind = write_reference_predictions(built, "stage1", "test", "blind", tmp_path / "blind.jsonl")
     docs.append(score(blind, built, config="stage1", split="test"))  # no variant results: no row
+    for config in ("stage1", "stage1-blank"):  # the oracle reads truth: a variant changes nothing
+        oracle = write_reference_predictions(built, config, "test", "oracle", tmp_path / f"o-{config}.jsonl")
+        docs.append(score(oracle, built, config=config, split="test"))
     table = rb.robustness(docs, "stage1")
-    assert table.runs == ["pixel-reader"] and table.variants == ["no_lidar", "blank"]
+    assert table.runs == ["pixel-reader", "oracle"] and table.variants == ["no_lidar", "blank"]
+    unmoved = table.cells[("oracle", "zone_f1")]["blank"]
+    assert (unmoved.clean, unmoved.variant, unmoved.difference, unmoved.significant) == (1.0, 1.0, 0.0, False)
     assert table.metrics == ["zone_f1"]
     clean_f1 = docs[0]["metrics"]["zone_f1"]
     blank = table.cells[("pixel-reader", "zone_f1")]["blank"]
