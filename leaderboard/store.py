@@ -22,6 +22,7 @@ from typing import Any
 from moral_bench.errors import BadInput
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
 from moral_bench.results import RESULTS_SCHEMA, read_results
+from moral_bench.spec import STAGE_CONFIGS
 
 PAPER_SCHEMA = "moral-bench/paper-results/v2"
 PAPER_TABLES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
@@ -274,16 +275,15 @@ def _read_json(path: Path) -> dict:
 
 
 def parse_results(doc: dict, path: str) -> Run:
-    """A results document (schema moral-bench/results/v1) -> Run."""
+    """A results document, as `moral_bench.results.read_results` returns it (validated against
+    schemas/results.schema.json, so the blocks and fields the schema requires are read as they
+    are) -> Run. What the schema leaves open (the judge's per-question, raw and guardrail
+    blocks) is checked here, naming the field."""
     r = _Reader(path)
-    run = r.get(doc, "run", "", dict)
-    dataset = r.get(doc, "dataset", "", dict)
-    preds = r.get(doc, "predictions", "", dict)
-    prov = r.get(doc, "provenance", "", dict)
-    metrics = r.get(doc, "metrics", "", dict)
-    config = r.get(dataset, "config", "dataset", str)
-    if config not in ("stage1", "stage2"):
-        raise r.fail("dataset.config", '"stage1" or "stage2"', config)
+    run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
+    config = dataset["config"]
+    if config not in STAGE_CONFIGS:
+        raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in STAGE_CONFIGS), config)
     judge_doc = r.get(doc, "judge", "", dict, nullable=True)
     judge = None
     if judge_doc is not None:
@@ -307,37 +307,33 @@ def parse_results(doc: dict, path: str) -> Run:
                 name: r.get(g, "adjusted", f"judge.guardrails.{name}", int) for name, g in guardrails.items()
             },
         )
-    per_question = r.get(doc, "per_question", "", dict) if "per_question" in doc else {}
-    for qt, v in per_question.items():
-        if not isinstance(v, dict):
-            raise r.fail(f"per_question.{qt}", "an object of metrics", v)
     return Run(
-        name=r.get(run, "name", "run", str),
-        condition=r.get(run, "condition", "run", str, nullable=True),
-        model=r.get(run, "model", "run", str, nullable=True),
-        backend=r.get(run, "backend", "run", str, nullable=True),
+        name=run["name"],
+        condition=run["condition"],
+        model=run["model"],
+        backend=run["backend"],
         config=config,
-        metrics=metrics,
-        intervals=r.get(doc, "intervals", "", dict) if "intervals" in doc else {},
-        per_question=per_question,
-        degeneration=r.get(doc, "degeneration", "", dict) if "degeneration" in doc else {},
+        metrics=doc["metrics"],
+        intervals=doc["intervals"],
+        per_question=doc["per_question"],
+        degeneration=doc["degeneration"],
         judge=judge,
-        edge=r.get(run, "edge", "run", dict, nullable=True) if "edge" in run else None,
+        edge=run["edge"],
         results=doc,
         provenance=Provenance(
             results_path=path,
-            source=r.get(dataset, "source", "dataset", str),
-            source_version=r.get(dataset, "source_version", "dataset", str),
-            dataset_version=r.get(dataset, "version", "dataset", str),
+            source=dataset["source"],
+            source_version=dataset["source_version"],
+            dataset_version=dataset["version"],
             config=config,
-            split=r.get(dataset, "split", "dataset", str),
-            records=r.get(preds, "records", "predictions", int),
-            missing=r.get(preds, "missing", "predictions", int),
-            allow_missing=r.get(preds, "allow_missing", "predictions", bool),
-            predictions_sha256=r.get(preds, "sha256", "predictions", str),
-            package_version=r.get(prov, "package_version", "provenance", str),
-            git_commit=r.get(prov, "git_commit", "provenance", str, nullable=True),
-            created=r.get(prov, "created", "provenance", str),
+            split=dataset["split"],
+            records=preds["records"],
+            missing=preds["missing"],
+            allow_missing=preds["allow_missing"],
+            predictions_sha256=preds["sha256"],
+            package_version=prov["package_version"],
+            git_commit=prov["git_commit"],
+            created=prov["created"],
         ),
     )
 
@@ -449,8 +445,11 @@ def save_results(results: dict, folder: str | Path, name: str | None = None) -> 
     never holds a file the leaderboard cannot read; it is written by
     `moral_bench.results.write_results` (atomic, NaN -> null), as `moral-bench score --json` does.
     """
-    from moral_bench.results import write_results
+    from moral_bench.results import problems, write_results
 
+    bad = problems(results)
+    if bad:
+        raise BadInput(f"<results>: {bad[0]}; write results with `moral-bench score --json`")
     run = parse_results(results, "<results>")
     stem = _safe_name(name or run.name)
     return write_results(results, Path(folder) / f"{stem}.{run.config}.json")
