@@ -269,3 +269,23 @@ def test_judge_url_judges_then_summarises(tmp_path, capsys, monkeypatch):
     assert results["judge"]["judge_avg"] == 1.0
     assert results["judge"]["judge_errors"] == 0
     assert results["metrics"]["parse_rate"] == 0.0  # the judge does not change the judge-free metrics
+
+
+def test_score_takes_the_judge_from_its_caller(dataset, oracle):
+    # scoring never imports moral_bench.judges: any object with score_max and this call is a judge
+    calls = []
+
+    class Fixed:
+        score_max = 4
+
+        def __call__(self, predictions, dataset_, selection, question_types, facts, scores_out):
+            calls.append((selection.stage, len(question_types), facts.n))
+            scores_out.update(dict.fromkeys(list(question_types)[:2], 3))  # two records judged 3 of 4
+            return {"model": "fixed"}
+
+    results = score(oracle["stage2"], dataset, judge=Fixed(), bootstrap_samples=10)
+    assert calls == [("stage2", 64, 64)] and results["judge"] == {"model": "fixed"}
+    sums = results["frame_sums"]
+    num, den = sums["judge"]["composite"]
+    assert (sum(sums["columns"][num]), sum(sums["columns"][den])) == (3 + 3, 4 + 4)
+    assert score(oracle["stage2"], dataset, bootstrap_samples=10)["judge"] is None
