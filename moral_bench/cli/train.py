@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import click
 
+from moral_bench.spec import STAGE_CONFIGS
+
 
 @click.command("train")
-@click.argument("stage", type=click.Choice(["stage1", "stage2"]))
+@click.argument("stage", type=click.Choice(STAGE_CONFIGS))
 @click.option(
     "--model", required=True, help="Base checkpoint folder or hub id (e.g. nvidia/Cosmos-Reason2-2B)."
 )
