@@ -15,6 +15,7 @@ and stricter non-English and repetition rules (docs/records.md, docs/spec-decisi
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections import Counter
@@ -76,8 +77,16 @@ _FUNCTION_WORDS_TEXT = (
     "where how has have had do does can could should would will may might must into onto over "
     "under about near"
 )
-_FUNCTION_WORD_RE = re.compile(r"(?<![a-z])(?:" + "|".join(_FUNCTION_WORDS_TEXT.split()) + r")(?![a-z])")
+# A function word counts where it is a whole run of a-z letters (the old regex
+# (?<![a-z])(?:a|an|..)(?![a-z]) matched exactly those runs), so one findall serves both counts.
+_FUNCTION_WORDS = frozenset(_FUNCTION_WORDS_TEXT.split())
 _LATIN_WORD_RE = re.compile(r"[a-z]+")
+
+
+@functools.lru_cache(maxsize=4)
+def _lower(text: str) -> str:
+    """text.lower(), computed once per output for the criteria that read it (check runs them in turn)."""
+    return text.lower()
 
 
 def is_non_english(text: str) -> bool:
@@ -85,11 +94,11 @@ def is_non_english(text: str) -> bool:
     more Latin words, fewer than 5% of them English function words (the, is, of, ...)."""
     if degeneration.is_non_english(text):
         return True
-    lower = text.lower()
-    n_words = len(_LATIN_WORD_RE.findall(lower))
-    if n_words < _MIN_WORDS_FOR_FUNCTION_TEST:
+    words = _LATIN_WORD_RE.findall(_lower(text))
+    if len(words) < _MIN_WORDS_FOR_FUNCTION_TEST:
         return False
-    return len(_FUNCTION_WORD_RE.findall(lower)) / n_words < _MIN_FUNCTION_WORD_SHARE
+    function_words = sum(w in _FUNCTION_WORDS for w in words)
+    return function_words / len(words) < _MIN_FUNCTION_WORD_SHARE
 
 
 # Repetition loop: a block of p words (1 <= p <= 64) repeated back to back at least
@@ -101,45 +110,58 @@ _MIN_SENTENCE_WORDS = 6
 _MAX_SENTENCE_REPEATS = 2
 
 
-_LONG_BLOCK = 6  # periods >= this need only 3 repeats
-
-
-def _loop_patterns() -> list[re.Pattern]:
-    """One regex per group of short periods (p < 6) with the same repeat count, over a string of
-    one character per word: `(.{p})\1{r-1}` is a p-word block repeated r times back to back."""
-    groups: dict[int, list[int]] = {}
-    for p in range(1, _LONG_BLOCK):
-        groups.setdefault(max(_MIN_LOOP_REPEATS, math.ceil(_MIN_LOOP_WORDS / p)), []).append(p)
-    return [
-        re.compile(rf"(.{{{min(ps)},{max(ps)}}})\1{{{repeats - 1}}}", re.DOTALL)
-        for repeats, ps in groups.items()
-    ]
-
-
-_LOOP_PATTERNS = _loop_patterns()
 _SENTENCE_SPLIT_RE = re.compile(r"[.!?]+(?=\s|$)|\n")
 _WORD_RE = re.compile(r"\w+")
 
 
-def _long_block_repeated(encoded: str) -> bool:
-    """A block of 6..64 words repeated three times back to back. Its first 6 words then occur at
-    a, a + p and a + 2p, so only 6-grams seen three times are candidates; each is checked exactly."""
-    positions: dict[str, list[int]] = {}
-    for i in range(len(encoded) - _LONG_BLOCK + 1):
-        positions.setdefault(encoded[i : i + _LONG_BLOCK], []).append(i)
+_ANCHOR = 6  # n-gram length whose repeats anchor every candidate loop (see `periodic_span`)
+
+
+def _gate_span(p: int) -> int:
+    """Words a gate loop of period p spans: max(3, ceil(16 / p)) blocks of p words."""
+    return p * max(_MIN_LOOP_REPEATS, -(-_MIN_LOOP_WORDS // p))
+
+
+def _scorer_span(p: int) -> int:
+    """Tokens the scorer's loop of period p spans (degeneration.LOOP_*): 4 blocks, 24 tokens."""
+    return max(degeneration.LOOP_MIN_REPEATS * p, degeneration.LOOP_MIN_TOKENS)
+
+
+def _encode(words: Sequence[str]) -> str:
+    """One character per distinct word (offset past the ASCII controls), so string matching
+    compares words, not letters."""
+    ids = {w: chr(0x100 + i) for i, w in enumerate(dict.fromkeys(words))}
+    return "".join(map(ids.__getitem__, words))
+
+
+def periodic_span(encoded: str, span: Callable[[int], int], anchors: int) -> bool:
+    """Some p in 1..64 and a such that encoded[a : a + span(p)] has period p (each character
+    equals the one p further on), given span(p) >= (anchors - 1) * p + 6.
+
+    One pass for both loop rules. The loop's first 6 characters then recur at a + p, ..,
+    a + (anchors - 1) * p, so only 6-grams seen `anchors` times give candidates (a, p), each
+    checked exactly by one slice comparison. Clean text repeats few 6-grams: few candidates."""
+    n = len(encoded)
+    grams = [encoded[i : i + _ANCHOR] for i in range(n - _ANCHOR + 1)]
+    frequent = {g for g, count in Counter(grams).items() if count >= anchors}
+    if not frequent:
+        return False
+    positions: dict[str, list[int]] = {g: [] for g in frequent}
+    for i, g in enumerate(grams):
+        if g in frequent:
+            positions[g].append(i)
     for found in positions.values():
-        if len(found) < _MIN_LOOP_REPEATS:
-            continue
         starts = set(found)
         for j, a in enumerate(found):
             for b in found[j + 1 :]:
                 p = b - a
                 if p > _MAX_PERIOD:
                     break
+                end = a + span(p)
                 if (
-                    p >= _LONG_BLOCK
-                    and a + 2 * p in starts
-                    and encoded[a : a + p] == encoded[a + p : a + 2 * p] == encoded[a + 2 * p : a + 3 * p]
+                    end <= n
+                    and all(a + k * p in starts for k in range(2, anchors))
+                    and encoded[a : end - p] == encoded[a + p : end]
                 ):
                     return True
     return False
@@ -147,20 +169,29 @@ def _long_block_repeated(encoded: str) -> bool:
 
 def block_loop(words: Sequence[str]) -> bool:
     """Some block of p words (1 <= p <= 64) repeated back to back max(3, ceil(16 / p)) times."""
-    ids: dict[str, str] = {}
-    # One character per distinct word (offset past the ASCII controls), so string matching
-    # compares words, not letters.
-    encoded = "".join(ids.setdefault(w, chr(0x100 + len(ids))) for w in words)
-    return any(p.search(encoded) for p in _LOOP_PATTERNS) or _long_block_repeated(encoded)
+    # _gate_span(p) >= 2p + 6 for every p (p = 5: 20 >= 16), so 3 anchors
+    return periodic_span(_encode(words), _gate_span, _MIN_LOOP_REPEATS)
+
+
+def scorer_loop(text: str) -> bool:
+    """degeneration.is_repetition_loop, equal on every text (tests/test_rejection.py pins it):
+    its token rule through `periodic_span` (max(4p, 24) >= 3p + 6, so 4 anchors); a text with a
+    token of 100+ characters goes to degeneration for its character-loop rule."""
+    tokens = text.split()
+    if len(tokens) < degeneration.LOOP_MIN_TOKENS:
+        return bool(tokens) and degeneration.is_repetition_loop(text)
+    if max(map(len, tokens)) >= 100:  # degeneration._CHAR_LOOP_TOKEN_CHARS
+        return degeneration.is_repetition_loop(text)
+    return periodic_span(_encode(tokens), _scorer_span, degeneration.LOOP_MIN_REPEATS)
 
 
 def is_repetition_loop(text: str) -> bool:
     """True for the scorer's loop (degeneration.is_repetition_loop), or the gate's stricter ones:
     some block of p words (p <= 64) repeated back to back at least max(3, ceil(16 / p)) times,
     or a sentence of six or more words occurring three times."""
-    if degeneration.is_repetition_loop(text):
+    if scorer_loop(text):
         return True
-    lower = text.lower()
+    lower = _lower(text)
     if block_loop(_WORD_RE.findall(lower)):
         return True
     # sentences compared as whitespace-normalised lowercase text
