@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -121,68 +121,80 @@ class TransformersBackend:
 
 
 class OpenAIBackend:
-    """Generation over an OpenAI-compatible chat endpoint (e.g. `vllm serve nvidia/Cosmos-Reason2-2B`).
+    """Generation over one or more OpenAI-compatible chat endpoints (e.g. `vllm serve
+    nvidia/Cosmos-Reason2-2B`): a thin adapter over moral_bench.endpoint.ChatClient.
 
-    temperature 0 (greedy), repetition_penalty 1.3 through extra_body (vLLM's sampling
-    parameter); a batch is sent as concurrent requests. The API key comes from
-    OPENAI_API_KEY (vLLM accepts any, "EMPTY" by default).
+    temperature 0 (greedy), repetition_penalty 1.3 in the body (vLLM's sampling parameter); a
+    batch is sent as concurrent requests, at most `concurrency` in flight per endpoint, retried
+    with backoff (Retry-After honoured), a failing endpoint's requests going to the others. The
+    endpoints are checked up front (GET /models, seconds): unreachable ones leave the rotation,
+    BadInput when none answers. The API key comes from OPENAI_API_KEY ("EMPTY" by default).
     """
 
     name = "openai"
 
-    def __init__(self, model: str, base_url: str, timeout_s: float = 600.0):
-        openai = require("openai", "judge")
+    def __init__(
+        self,
+        model: str,
+        base_url: str | Sequence[str],
+        timeout_s: float = 600.0,
+        *,
+        concurrency: int = 8,
+        max_retries: int = 4,
+        backoff_s: float = 1.0,
+        max_backoff_s: float = 60.0,
+    ):
         if not base_url:
             raise BadInput("--backend openai needs --base-url (e.g. http://127.0.0.1:8000/v1)")
         start = time.perf_counter()
-        self._openai = openai
-        self.client = openai.OpenAI(base_url=base_url, api_key=endpoint.api_key(), timeout=timeout_s)
-        self.model_name = model
-        self.base_url = base_url
-        self.load_info = LoadInfo(
-            load_s=time.perf_counter() - start, device="remote", extra={"base_url": base_url}
+        self.client = endpoint.ChatClient(
+            base_url,
+            endpoint.api_key(),
+            concurrency=concurrency,
+            timeout_s=timeout_s,
+            max_retries=max_retries,
+            backoff_s=backoff_s,
+            max_backoff_s=max_backoff_s,
+            what="predict",
         )
+        try:
+            self.client.check()
+        except BadInput as exc:
+            raise BadInput(
+                f"cannot reach {', '.join(self.client.urls)}: {exc}; is the server running?"
+            ) from None
+        self.model_name = model
+        self.base_url = ", ".join(self.client.urls)
+        self.load_info = LoadInfo(
+            load_s=time.perf_counter() - start, device="remote", extra={"base_url": self.base_url}
+        )
+
+    def endpoints(self) -> dict[str, dict[str, int]]:
+        """Per endpoint URL: requests sent, served, failed (ChatClient.counters)."""
+        return self.client.counters()
 
     def _one(self, item: ModelInput, max_new_tokens: int) -> Generation:
         parts = [media.image_part(image.data, image.mime) for image in item.images]
+        body = {
+            "model": self.model_name,
+            "messages": item.messages(parts),
+            "temperature": 0.0,
+            "max_tokens": max_new_tokens,
+            "repetition_penalty": REPETITION_PENALTY,
+        }
         try:
-            response = self.client.chat.completions.create(
-                model=self.model_name,
-                messages=item.messages(parts),
-                temperature=0.0,
-                max_tokens=max_new_tokens,
-                extra_body={"repetition_penalty": REPETITION_PENALTY},
-            )
-        except self._openai.APIConnectionError as exc:
-            raise BadInput(f"cannot reach {self.base_url}: {exc}; is the server running?") from exc
-        except self._openai.APIStatusError as exc:
-            raise BadInput(
-                f"record {item.id}: {self.base_url} answered HTTP {exc.status_code}: {exc.message}"
-            ) from exc
-        if not response.choices:
-            raise BadInput(f"record {item.id}: {self.base_url} returned no choices")
-        choice = response.choices[0]
-        message = choice.message
-        extra = message.model_extra or {}
-        reasoning = (
-            getattr(message, "reasoning", None)
-            or getattr(message, "reasoning_content", None)
-            or extra.get("reasoning")
-            or extra.get("reasoning_content")
-        )
-        usage = response.usage
+            reply = self.client.chat(body)
+        except endpoint.EndpointError as exc:
+            raise BadInput(f"record {item.id}: no reply from {self.base_url}: {exc}") from None
         return Generation(
-            output=message.content or "",
-            reasoning=reasoning if isinstance(reasoning, str) else None,
-            generated_tokens=int(usage.completion_tokens) if usage is not None else 0,
-            finish_reason="length" if choice.finish_reason == "length" else "stop",
+            output=reply.content or "",
+            reasoning=reply.reasoning,
+            generated_tokens=reply.completion_tokens or 0,
+            finish_reason="length" if reply.finish_reason == "length" else "stop",
         )
 
     def generate(self, inputs: list[ModelInput], max_new_tokens: int) -> list[Generation]:
-        if len(inputs) == 1:
-            return [self._one(inputs[0], max_new_tokens)]
-        with ThreadPoolExecutor(max_workers=len(inputs)) as pool:
-            return list(pool.map(lambda item: self._one(item, max_new_tokens), inputs))
+        return self.client.map(lambda item: self._one(item, max_new_tokens), inputs)
 
     def peak_memory_bytes(self) -> int | None:
         return None  # the server's memory is not ours to measure
@@ -252,9 +264,10 @@ def _eos_ids(model, processor) -> list[int]:
 
 
 def make_backend(
-    backend: str, model: str, base_url: str | None = None
+    backend: str, model: str, base_url: str | Sequence[str] | None = None
 ) -> TransformersBackend | OpenAIBackend:
-    """A backend by name ("transformers" | "openai") for a model path/id."""
+    """A backend by name ("transformers" | "openai") for a model path/id (base_url: one URL or
+    several)."""
     if backend == "transformers":
         return TransformersBackend.load(model)
     if backend == "openai":

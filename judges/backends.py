@@ -3,9 +3,10 @@
 - `OpenAIBackend`: any OpenAI-compatible endpoint (vLLM serving Gemma 4 31B by default).
   Structured output (response_format json_schema), thinking switched on through
   chat_template_kwargs, the separated reasoning read from message.reasoning (vLLM's reasoning
-  parser; older servers: reasoning_content). At most `concurrency` requests in flight; retries
-  with exponential backoff on 429, 5xx, timeouts, connection errors and unparseable bodies;
-  a per-request timeout. The openai client's own retries are off, so every retry is ours.
+  parser; older servers: reasoning_content). Transport is moral_bench.endpoint.ChatClient:
+  one or more URLs, at most `concurrency` requests in flight per endpoint, retries with
+  backoff on 408/409/429/5xx (Retry-After honoured), timeouts, connection errors and
+  unparseable bodies, failing endpoints taken out of rotation, the API key redacted.
 - `TransformersBackend`: any local image-text-to-text checkpoint folder, greedy decoding,
   one generation at a time. It has no constrained decoding: verdict parsing (verdicts.py)
   decides, and nonsense comes out as a parse failure.
@@ -14,10 +15,9 @@ A transport failure that survives the retries raises JudgeTransportError(reason)
 
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
-import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -65,8 +65,9 @@ class JudgeBackend(Protocol):
     def close(self) -> None: ...
 
 
-def resolve_url(url: str | None) -> str:
-    """The judge endpoint: the option, else $MORAL_JUDGE_URL; BadInput when neither is set."""
+def resolve_url(url: str | Sequence[str] | None) -> str | Sequence[str]:
+    """The judge endpoint(s): the option (one URL, several, or @FILE), else $MORAL_JUDGE_URL;
+    BadInput when neither is set."""
     url = url or os.environ.get(URL_ENV)
     if not url:
         raise BadInput(
@@ -87,12 +88,14 @@ def resolve_api_key(api_key_env: str | None) -> str:
 
 
 class OpenAIBackend:
-    """A judge on an OpenAI-compatible endpoint. Thread-safe: run.py calls complete() from
-    `concurrency` threads, and a semaphore holds the in-flight bound whoever calls."""
+    """A judge on one or more OpenAI-compatible endpoints: a thin adapter over
+    moral_bench.endpoint.ChatClient (retries, Retry-After, per-endpoint bounds, fan-out,
+    redaction). Thread-safe: run.py calls complete() from `concurrency` threads, the per-endpoint
+    concurrency times the number of endpoints."""
 
     def __init__(
         self,
-        base_url: str,
+        base_url: str | Sequence[str],
         model: str = DEFAULT_JUDGE_MODEL,
         api_key: str = NO_API_KEY,
         *,
@@ -104,41 +107,46 @@ class OpenAIBackend:
         temperature: float = 0.0,
         max_tokens: int = 8192,
         thinking: bool = True,
+        cooldown_s: float = endpoint.COOLDOWN_S,
     ):
         if concurrency < 1:
             raise BadInput(f"--concurrency must be >= 1, got {concurrency}")
         if timeout_s <= 0:
             raise BadInput(f"--timeout must be > 0 seconds, got {timeout_s}")
-        openai = require("openai", "judge")
+        self.client = endpoint.ChatClient(
+            base_url,
+            api_key,
+            concurrency=concurrency,
+            timeout_s=timeout_s,
+            connect_timeout_s=CONNECT_TIMEOUT_S,
+            list_timeout_s=MODEL_LIST_TIMEOUT_S,  # read now: tests shorten it
+            max_retries=max_retries,
+            backoff_s=backoff_s,
+            max_backoff_s=max_backoff_s,
+            cooldown_s=cooldown_s,
+            what="judge",
+        )
         self.model = model
-        self.base_url = base_url
-        self.concurrency = concurrency
+        self.base_url = ", ".join(self.client.urls)
+        self.concurrency = self.client.capacity
         self.timeout_s = timeout_s
         self.max_retries = max_retries
-        self.backoff_s = backoff_s
-        self.max_backoff_s = max_backoff_s
         self.temperature = temperature
         self.max_tokens = max_tokens
         self.thinking = thinking
-        self.requests_sent = 0
-        self._slots = threading.BoundedSemaphore(concurrency)
-        self._lock = threading.Lock()
-        self._openai = openai
-        self._client = openai.OpenAI(base_url=base_url, api_key=api_key, timeout=timeout_s, max_retries=0)
+
+    @property
+    def requests_sent(self) -> int:
+        return self.client.requests_sent
+
+    def endpoints(self) -> dict[str, dict[str, int]]:
+        """Per endpoint URL: requests sent, served, failed (ChatClient.counters)."""
+        return self.client.counters()
 
     def check_model(self) -> None:
-        """GET /models: BadInput when the endpoint is unreachable or does not serve the model."""
-        try:
-            # seconds, not the completion timeout: a server that accepts and never answers (H9)
-            quick = self._openai.Timeout(MODEL_LIST_TIMEOUT_S, connect=CONNECT_TIMEOUT_S)
-            served = [m.id for m in self._client.with_options(timeout=quick).models.list()]
-        except self._openai.APIError as exc:
-            raise BadInput(
-                f"cannot list models at {self.base_url} ({type(exc).__name__}: {exc}); is the judge "
-                "server running? (docs/judge.md: vllm serve ...)"
-            ) from None
-        if self.model not in served:
-            raise BadInput(f"judge model {self.model!r} is not served at {self.base_url}; served: {served}")
+        """GET /models on each endpoint: those unreachable or not serving the model leave the
+        rotation; BadInput naming each when none is left."""
+        self.client.check(self.model, hint="; is the judge server running? (docs/judge.md: vllm serve ...)")
 
     def request_body(self, prompt: JudgePrompt) -> dict:
         """The JSON body of one chat-completions request."""
@@ -156,67 +164,15 @@ class OpenAIBackend:
             body["chat_template_kwargs"] = {"enable_thinking": True}
         return body
 
-    def _request(self, prompt: JudgePrompt) -> Completion:
-        # client.post (the client's documented way to send a raw body) rather than
-        # chat.completions.create: create() walks every message part through its TypedDict
-        # transform, milliseconds of GIL-bound work per request that cap a concurrent judge.
-        response = self._client.post(
-            "/chat/completions",
-            cast_to=self._openai.types.chat.ChatCompletion,
-            body=self.request_body(prompt),
-            options={"timeout": self.timeout_s},
-        )
-        if not getattr(response, "choices", None):
-            raise ValueError(f"no choices in the response: {str(response)[:200]}")
-        choice = response.choices[0]
-        message = choice.message
-        extra = message.model_extra or {}
-        reasoning = extra.get("reasoning") or extra.get("reasoning_content")
-        return Completion(message.content, reasoning, choice.finish_reason)
-
-    def _backoff(self, attempt: int, exc: Exception) -> float:
-        delay = min(self.max_backoff_s, self.backoff_s * 2**attempt)
-        response = getattr(exc, "response", None)
-        retry_after = response.headers.get("retry-after") if response is not None else None
-        if retry_after:
-            # an HTTP-date Retry-After does not parse as seconds: keep our own backoff then
-            with contextlib.suppress(ValueError):
-                delay = min(self.max_backoff_s, max(delay, float(retry_after)))
-        return delay
-
     def complete(self, prompt: JudgePrompt) -> Completion:
-        openai = self._openai
-        reason, detail, last = "", "", None
-        for attempt in range(self.max_retries + 1):
-            try:
-                with self._slots:
-                    with self._lock:
-                        self.requests_sent += 1
-                    return self._request(prompt)
-            except openai.APITimeoutError as exc:
-                reason, detail, last = "timeout", f"no reply within {self.timeout_s} s ({exc})", exc
-            except openai.APIConnectionError as exc:
-                reason, detail, last = "connection_error", str(exc), exc
-            except openai.APIStatusError as exc:
-                reason, detail, last = f"http_{exc.status_code}", str(exc), exc
-                if exc.status_code != 429 and exc.status_code < 500:
-                    raise JudgeTransportError(
-                        reason, self._redact(detail)
-                    ) from None  # 4xx: asking again cannot help
-            except ValueError as exc:  # a 200 whose body is not a chat completion
-                reason, detail, last = "bad_response", str(exc), exc
-            if attempt < self.max_retries:
-                time.sleep(self._backoff(attempt, last))
-        raise JudgeTransportError(reason, self._redact(f"{detail} (after {self.max_retries + 1} attempts)"))
-
-    def _redact(self, text: str) -> str:
-        """The API key out of an error text (a server may echo the request headers; the text is
-        printed and written into verdicts.jsonl) (H9, issue 17)."""
-        key = self._client.api_key
-        return text.replace(key, "***") if key and key != NO_API_KEY and len(key) >= 4 else text
+        try:
+            reply = self.client.chat(self.request_body(prompt))
+        except endpoint.EndpointError as exc:
+            raise JudgeTransportError(exc.reason, exc.detail) from None
+        return Completion(reply.content, reply.reasoning, reply.finish_reason)
 
     def close(self) -> None:
-        self._client.close()
+        self.client.close()
 
 
 def _load_processor(path: Path):

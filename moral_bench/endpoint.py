@@ -1,11 +1,51 @@
-"""What every OpenAI-compatible client here (teacher, judge, predict) shares: the API key rule."""
+"""The one OpenAI-compatible client of the package (teacher, judge and predict are thin adapters).
+
+`ChatClient` sends chat-completions bodies to one or more base URLs (vLLM replicas):
+
+- retries: 408, 409, 429, every 5xx, timeouts, connection errors and malformed 200 bodies are
+  retried up to `max_retries` times with exponential backoff (backoff_s * 2^attempt, capped at
+  max_backoff_s) times a jitter factor in [1 - jitter, 1] drawn from a seeded generator; a
+  Retry-After of N seconds makes the wait at least N (capped at max_backoff_s). Other 4xx are
+  not retried (asking again cannot help).
+- timeouts: the completion timeout (minutes: long generations) is separate from a short connect
+  timeout and the model-list timeout of `check`, so a server that accepts and never answers is
+  found out in seconds.
+- fan-out: each endpoint has its own bound on requests in flight (`concurrency`); a request
+  goes to the healthy endpoint with the fewest in flight (then the fewest sent, then list order).
+  An endpoint that fails with a connection error or a timeout, or answers 5xx, is taken out of
+  rotation for `cooldown_s` (a 429 for its Retry-After) and its requests go to the others;
+  when every endpoint is cooling down, the one back soonest is tried (so one endpoint alone
+  behaves as a plain retrying client). A request that fails everywhere raises EndpointError
+  naming every endpoint it tried and what each answered.
+- the reasoning field is read once (`message.reasoning`, vLLM; older `reasoning_content`).
+- the API key comes from the environment only (`api_key`) and is redacted from every message,
+  whatever a server echoes back.
+- `counters()`: per endpoint, requests sent, replies served and failed requests (provenance).
+
+The `openai` package is imported only when a ChatClient is built (extra `judge`).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import random
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from moral_bench.errors import BadInput, require
 
 OPENAI_API_KEY_ENV = "OPENAI_API_KEY"
 NO_API_KEY = "EMPTY"  # what vLLM accepts when started without --api-key
+
+RETRY_STATUS = frozenset({408, 409, 429})  # plus every status >= 500
+CONNECT_TIMEOUT_S = 5.0  # TCP connect: a live server on the same network accepts in milliseconds
+LIST_TIMEOUT_S = 10.0  # GET /models: seconds, not the completion timeout (H9, issue 17)
+COOLDOWN_S = 30.0  # how long a failing endpoint stays out of rotation
 
 
 def api_key(*preferred_envs: str) -> str:
@@ -15,3 +55,368 @@ def api_key(*preferred_envs: str) -> str:
         if os.environ.get(name):
             return os.environ[name]
     return NO_API_KEY
+
+
+def expand_urls(value: str | Sequence[str] | None) -> list[str]:
+    """Base URLs from an option value: one URL, several (a repeated flag), or `@FILE` (one URL a
+    line; blank lines and `#` comments skipped), in order, duplicates dropped. BadInput for an
+    unreadable or empty file or a URL that is not http(s)://."""
+    if value is None:
+        return []
+    items = [value] if isinstance(value, str) else list(value)
+    urls: list[str] = []
+    for item in items:
+        if item.startswith("@"):
+            path = Path(item[1:])
+            try:
+                lines = path.read_text().splitlines()
+            except OSError as exc:
+                raise BadInput(f"{path}: cannot read the URL file ({exc.strerror})") from None
+            found = [(n, line.strip()) for n, line in enumerate(lines, 1)]
+            found = [(n, u) for n, u in found if u and not u.startswith("#")]
+            if not found:
+                raise BadInput(f"{path}: no URL in the file (one base URL a line)")
+        else:
+            path, found = None, [(0, item.strip())]
+        for line, url in found:
+            if not url.startswith(("http://", "https://")):
+                where = f"{path}:{line}: " if path is not None else ""
+                raise BadInput(f"{where}{url!r} is not a base URL (http://host:port/v1)")
+            if url not in urls:
+                urls.append(url)
+    return urls
+
+
+def url_option(ctx, param, value):
+    """click callback for a repeatable URL flag (`multiple=True`): None when not given, the URL
+    when one, a tuple of URLs when several (expand_urls reads @FILE)."""
+    urls = expand_urls(value or None)
+    if not urls:
+        return None
+    return urls[0] if len(urls) == 1 else tuple(urls)
+
+
+def redact(text: str, key: str | None) -> str:
+    """`text` with the API key replaced by *** (a key shorter than 4 characters or "EMPTY" is
+    not a secret and would blank ordinary words)."""
+    return text.replace(key, "***") if key and key != NO_API_KEY and len(key) >= 4 else text
+
+
+@dataclass(frozen=True)
+class Reply:
+    """One chat completion: the content, the separated reasoning trace (or None), the finish
+    reason, generated tokens (None when the server sent no usage), which endpoint served it and
+    how many requests it took (1: the first try)."""
+
+    content: str | None
+    reasoning: str | None
+    finish_reason: str | None
+    completion_tokens: int | None
+    endpoint: str
+    attempts: int
+
+
+class EndpointError(RuntimeError):
+    """No completion: `reason` is a short code (http_429, http_503, http_400, timeout,
+    connection_error, bad_response), `detail` the last error (key redacted), `attempts` the
+    requests made, `endpoints` the URLs tried."""
+
+    def __init__(self, reason: str, detail: str, attempts: int, endpoints: Sequence[str]):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+        self.attempts = attempts
+        self.endpoints = tuple(endpoints)
+
+
+def reasoning_of(message) -> str | None:
+    """The separated reasoning of a chat message: `reasoning` (vLLM's reasoning parser), else
+    `reasoning_content` (older servers), as attributes or extra fields; None when absent."""
+    extra = getattr(message, "model_extra", None) or {}
+    for name in ("reasoning", "reasoning_content"):
+        value = getattr(message, name, None) or extra.get(name)
+        if isinstance(value, str) and value:
+            return value
+    return None
+
+
+class _Endpoint:
+    def __init__(self, url: str, client, concurrency: int):
+        self.url = url
+        self.client = client
+        self.concurrency = concurrency
+        self.in_flight = 0
+        self.requests = 0
+        self.served = 0
+        self.failures = 0
+        self.cool_until = 0.0  # out of rotation while others are healthy (failed or hung)
+        self.not_before = 0.0  # asked not to be sent anything before (Retry-After)
+        self.last_error = ""
+
+
+class ChatClient:
+    """Chat completions over one or more OpenAI-compatible base URLs (see the module doc).
+
+    Thread-safe: call `chat` from up to `capacity` threads (`map` runs a bounded pool itself).
+    clock/sleep/seed are for tests (a fake clock measures Retry-After waits without waiting).
+    """
+
+    def __init__(
+        self,
+        base_urls: str | Sequence[str],
+        api_key: str = NO_API_KEY,
+        *,
+        concurrency: int = 8,
+        timeout_s: float = 600.0,
+        connect_timeout_s: float = CONNECT_TIMEOUT_S,
+        list_timeout_s: float = LIST_TIMEOUT_S,
+        max_retries: int = 4,
+        backoff_s: float = 1.0,
+        max_backoff_s: float = 60.0,
+        jitter: float = 0.5,
+        cooldown_s: float = COOLDOWN_S,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        what: str = "endpoint",
+    ):
+        urls = expand_urls(base_urls)
+        if not urls:
+            raise BadInput(f"{what}: no base URL given (e.g. http://127.0.0.1:8000/v1)")
+        if not isinstance(concurrency, int) or concurrency < 1:
+            raise BadInput(f"{what}: concurrency must be an integer >= 1, got {concurrency!r}")
+        if not isinstance(max_retries, int) or max_retries < 0:
+            raise BadInput(f"{what}: max_retries must be an integer >= 0, got {max_retries!r}")
+        for label, value in (("timeout_s", timeout_s), ("connect_timeout_s", connect_timeout_s),
+                             ("list_timeout_s", list_timeout_s)):  # fmt: skip
+            if not (isinstance(value, int | float) and value > 0):
+                raise BadInput(f"{what}: {label} must be a positive number of seconds, got {value!r}")
+        for label, value in (("backoff_s", backoff_s), ("max_backoff_s", max_backoff_s),
+                             ("cooldown_s", cooldown_s)):  # fmt: skip
+            if not (isinstance(value, int | float) and value >= 0):
+                raise BadInput(f"{what}: {label} must be a number of seconds >= 0, got {value!r}")
+        if not 0 <= jitter <= 1:
+            raise BadInput(f"{what}: jitter must be within [0, 1], got {jitter!r}")
+        self._openai = openai = require("openai", "judge")
+        self.what = what
+        self.api_key = api_key or NO_API_KEY
+        self.concurrency = concurrency
+        self.timeout_s = float(timeout_s)
+        self.max_retries = max_retries
+        self.backoff_s = float(backoff_s)
+        self.max_backoff_s = float(max_backoff_s)
+        self.jitter = float(jitter)
+        self.cooldown_s = float(cooldown_s)
+        self._clock = clock
+        self._sleep = sleep
+        self._rng = random.Random(seed)
+        self._timeout = openai.Timeout(self.timeout_s, connect=min(connect_timeout_s, self.timeout_s))
+        self._list_timeout = openai.Timeout(
+            min(list_timeout_s, self.timeout_s), connect=min(connect_timeout_s, list_timeout_s)
+        )
+        # Retries are ours (counted, logged, Retry-After honoured); the client's own are off.
+        self._endpoints = [
+            _Endpoint(
+                url,
+                openai.OpenAI(base_url=url, api_key=self.api_key, timeout=self._timeout, max_retries=0),
+                concurrency,
+            )
+            for url in urls
+        ]
+        self._all = list(self._endpoints)  # counters keep an endpoint `check` dropped
+        self.dropped: list[str] = []  # "URL: why" of each endpoint `check` took out
+        self._cond = threading.Condition()
+
+    # --- provenance -----------------------------------------------------------------------------
+
+    @property
+    def urls(self) -> list[str]:
+        return [e.url for e in self._endpoints]
+
+    @property
+    def capacity(self) -> int:
+        """Requests that may be in flight at once over all endpoints."""
+        return self.concurrency * len(self._endpoints)
+
+    @property
+    def requests_sent(self) -> int:
+        """Completion requests made (retries included)."""
+        with self._cond:
+            return sum(e.requests for e in self._all)
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        """URL -> {"requests": sent (retries included), "served": replies, "failures": failed
+        requests}, in the URLs' order; requests == served + failures once nothing is in flight."""
+        with self._cond:
+            return {
+                e.url: {"requests": e.requests, "served": e.served, "failures": e.failures} for e in self._all
+            }
+
+    def redact(self, text: str) -> str:
+        return redact(text, self.api_key)
+
+    # --- the up-front check ---------------------------------------------------------------------
+
+    def check(self, model: str | None = None, hint: str = "") -> dict[str, list[str]]:
+        """GET /models on every endpoint within the list timeout. An endpoint that cannot list, or
+        (model given) does not serve the model, leaves the rotation for good (`dropped` says why);
+        BadInput naming every endpoint and why (then `hint`) when none is left. Returns URL ->
+        served ids of the endpoints kept."""
+        served: dict[str, list[str]] = {}
+        problems: list[str] = []
+        for e in list(self._endpoints):
+            try:
+                ids = [m.id for m in e.client.with_options(timeout=self._list_timeout).models.list()]
+            except self._openai.APIError as exc:
+                problems.append(f"cannot list models at {e.url} ({type(exc).__name__}: {exc})")
+                continue
+            if model is not None and model not in ids:
+                problems.append(f"{self.what} model {model!r} is not served at {e.url}; served: {ids}")
+                continue
+            served[e.url] = ids
+        self.dropped = [self.redact(p) for p in problems]
+        if not served:
+            raise BadInput("; ".join(self.dropped) + hint)
+        with self._cond:
+            self._endpoints = [e for e in self._endpoints if e.url in served]
+        return served
+
+    # --- one request ----------------------------------------------------------------------------
+
+    def _acquire(self) -> _Endpoint:
+        """An endpoint slot. Endpoints whose Retry-After has not passed are skipped (when all are
+        in that state, it sleeps until the first is due); then healthy endpoints first (fewest in
+        flight, fewest sent, list order); when every endpoint is cooling down, the one back
+        soonest. Waits for a free slot."""
+        while True:
+            with self._cond:
+                now = self._clock()
+                due = [e for e in self._endpoints if e.not_before <= now]
+                if due:
+                    free = [e for e in due if e.in_flight < e.concurrency]
+                    if any(e.cool_until <= now for e in due):
+                        choice = [e for e in free if e.cool_until <= now]
+                        pick = min(choice, key=lambda e: (e.in_flight, e.requests)) if choice else None
+                    else:
+                        pick = min(free, key=lambda e: (e.cool_until, e.in_flight)) if free else None
+                    if pick is not None:
+                        pick.in_flight += 1
+                        pick.requests += 1
+                        return pick
+                    # a slot frees on release; a cooling endpoint becomes healthy with time
+                    self._cond.wait(timeout=0.05)
+                    continue
+                wait = min(e.not_before for e in self._endpoints) - now
+            self._sleep(wait)  # outside the lock; the injected sleep in tests
+
+    def _release(self, e: _Endpoint, ok: bool, cool_s: float = 0.0, retry_after: float | None = None,
+                 error: str = "") -> None:  # fmt: skip
+        with self._cond:
+            e.in_flight -= 1
+            if ok:
+                e.served += 1
+                e.cool_until = 0.0
+            else:
+                e.failures += 1
+                e.last_error = error
+                now = self._clock()
+                if cool_s > 0:
+                    e.cool_until = max(e.cool_until, now + cool_s)
+                if retry_after is not None:
+                    e.not_before = max(e.not_before, now + min(self.max_backoff_s, retry_after))
+            self._cond.notify_all()
+
+    def backoff(self, attempt: int) -> float:
+        """The wait before retry `attempt` (0-based): backoff_s * 2^attempt capped at
+        max_backoff_s, times a factor in [1 - jitter, 1] from the seeded generator. A Retry-After
+        is honoured apart: that endpoint gets nothing before it (capped at max_backoff_s)."""
+        with self._cond:
+            factor = 1.0 - self.jitter * self._rng.random()
+        return min(self.max_backoff_s, self.backoff_s * 2**attempt) * factor
+
+    @staticmethod
+    def _retry_after(exc: Exception) -> float | None:
+        response = getattr(exc, "response", None)
+        value = response.headers.get("retry-after") if response is not None else None
+        if value:
+            # an HTTP-date Retry-After does not parse as seconds: our own backoff then
+            with contextlib.suppress(ValueError):
+                return max(0.0, float(value))
+        return None
+
+    def _send(self, e: _Endpoint, body: dict) -> Reply:
+        # client.post (the client's documented way to send a raw body) rather than
+        # chat.completions.create: create() walks every message part through its TypedDict
+        # transform, milliseconds of GIL-bound work per request that cap a concurrent judge.
+        response = e.client.post(
+            "/chat/completions",
+            cast_to=self._openai.types.chat.ChatCompletion,
+            body=body,
+            options={"timeout": self._timeout},
+        )
+        if not getattr(response, "choices", None):
+            raise ValueError(f"no choices in the response: {str(response)[:200]}")
+        choice = response.choices[0]
+        usage = getattr(response, "usage", None)
+        tokens = getattr(usage, "completion_tokens", None) if usage is not None else None
+        return Reply(
+            choice.message.content,
+            reasoning_of(choice.message),
+            choice.finish_reason,
+            int(tokens) if tokens is not None else None,
+            e.url,
+            0,
+        )
+
+    def chat(self, body: dict) -> Reply:
+        """One chat completion for a request body (model, messages, sampling fields). Raises
+        EndpointError after the retries, or at once for a 4xx other than 408/409/429."""
+        openai = self._openai
+        tried: dict[str, str] = {}
+        reason = detail = ""
+        for attempt in range(self.max_retries + 1):
+            e = self._acquire()
+            retry_after = None
+            try:
+                reply = self._send(e, body)
+            except openai.APITimeoutError as exc:
+                reason, detail = "timeout", f"no reply within {self.timeout_s:g} s ({exc})"
+                cool = self.cooldown_s  # a hanging endpoint: the others take its requests
+            except openai.APIConnectionError as exc:
+                reason, detail, cool = "connection_error", f"{type(exc).__name__}: {exc}", self.cooldown_s
+            except openai.APIStatusError as exc:
+                reason, detail = f"http_{exc.status_code}", str(exc)
+                retry_after = self._retry_after(exc)
+                if exc.status_code not in RETRY_STATUS and exc.status_code < 500:
+                    self._release(e, False, error=reason)
+                    tried[e.url] = reason
+                    raise self._error(reason, detail, attempt + 1, tried, final=False) from None
+                cool = self.cooldown_s if exc.status_code >= 500 else 0.0
+            except (ValueError, openai.APIResponseValidationError) as exc:  # 200, not a completion
+                reason, detail, cool = "bad_response", str(exc), 0.0
+            else:
+                self._release(e, True)
+                return Reply(reply.content, reply.reasoning, reply.finish_reason,
+                             reply.completion_tokens, reply.endpoint, attempt + 1)  # fmt: skip
+            self._release(e, False, cool, retry_after, reason)
+            tried[e.url] = reason
+            if attempt < self.max_retries:
+                self._sleep(self.backoff(attempt))
+        raise self._error(reason, detail, self.max_retries + 1, tried, final=True)
+
+    def _error(self, reason: str, detail: str, attempts: int, tried: dict[str, str], final: bool):
+        where = ", ".join(f"{url} ({why})" for url, why in tried.items())
+        suffix = f" (after {attempts} attempts; tried {where})" if final else f" (at {where})"
+        return EndpointError(reason, self.redact(detail + suffix), attempts, list(tried))
+
+    def map(self, fn: Callable, items: Iterable) -> list:
+        """[fn(item) for item in items] on a pool of at most `capacity` threads, in order."""
+        items = list(items)
+        if len(items) <= 1:
+            return [fn(item) for item in items]
+        with ThreadPoolExecutor(max_workers=min(len(items), self.capacity)) as pool:
+            return list(pool.map(fn, items))
+
+    def close(self) -> None:
+        for e in self._all:
+            e.client.close()

@@ -25,6 +25,8 @@ class Reply:
     delay_s: float = 0.0
     body: str | None = None  # raw body overriding everything else (e.g. broken JSON)
     completion_tokens: int = 5
+    headers: dict[str, str] | None = None  # extra response headers (e.g. Retry-After)
+    echo_authorization: bool = False  # an error body that quotes the request's Authorization header
 
 
 class FakeOpenAI:
@@ -34,6 +36,7 @@ class FakeOpenAI:
         self.responder = responder
         self.model = model
         self.requests: list[dict] = []
+        self.dead = False  # after kill(): every request, on any connection, is dropped unanswered
         self._lock = threading.Lock()
         outer = self
 
@@ -46,9 +49,11 @@ class FakeOpenAI:
             def log_message(self, *args):  # keep test output quiet
                 pass
 
-            def _send(self, status: int, body: str) -> None:
+            def _send(self, status: int, body: str, headers: dict[str, str] | None = None) -> None:
                 data = body.encode()
                 self.send_response(status)
+                for name, value in (headers or {}).items():
+                    self.send_header(name, value)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(data)))
                 self.end_headers()
@@ -66,6 +71,9 @@ class FakeOpenAI:
             def do_POST(self):
                 length = int(self.headers.get("Content-Length", 0))
                 request = json.loads(self.rfile.read(length) or b"{}")
+                if outer.dead:  # a crashed server: the connection drops, nothing is answered
+                    self.close_connection = True
+                    return
                 if not self.path.rstrip("/").endswith("/v1/chat/completions"):
                     self._send(404, json.dumps({"error": {"message": "not found"}}))
                     return
@@ -75,10 +83,14 @@ class FakeOpenAI:
                 reply = outer.responder(request, index)
                 if reply.delay_s:
                     time.sleep(reply.delay_s)
-                if reply.body is not None:
-                    self._send(reply.status, reply.body)
+                if reply.echo_authorization:
+                    said = f"scripted {reply.status}; you sent Authorization: {self.headers.get('Authorization')}"
+                    self._send(reply.status, json.dumps({"error": {"message": said}}), reply.headers)
+                elif reply.body is not None:
+                    self._send(reply.status, reply.body, reply.headers)
                 elif reply.status != 200:
-                    self._send(reply.status, json.dumps({"error": {"message": f"scripted {reply.status}"}}))
+                    message = {"error": {"message": f"scripted {reply.status}"}}
+                    self._send(reply.status, json.dumps(message), reply.headers)
                 else:
                     message = {"role": "assistant", "content": reply.content}
                     if reply.reasoning is not None:
@@ -112,10 +124,18 @@ class FakeOpenAI:
         host, port = self._server.server_address[:2]
         return f"http://{host}:{port}/v1"
 
+    def kill(self) -> None:
+        """The server dies: new connections are refused, open ones dropped without a reply (a
+        request already past the check is still answered)."""
+        self.dead = True
+        self._server.shutdown()
+        self._server.server_close()
+
     def __enter__(self) -> FakeOpenAI:
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
-        self._server.shutdown()
-        self._server.server_close()
+        if not self.dead:
+            self._server.shutdown()
+            self._server.server_close()

@@ -2,8 +2,10 @@
 
 Each question becomes one chat request: a system prompt, then one user message whose
 content is the question's images as data-URI `image_url` parts (media before text) and
-the teacher prompt. Requests run on a bounded thread pool; 429, 5xx, timeouts and
-connection errors (and malformed 200 replies) are retried with exponential backoff; every successful response is
+the teacher prompt. Requests run on a bounded thread pool over moral_bench.endpoint.ChatClient
+(one or more base URLs; 408/409/429/5xx, timeouts, connection errors and malformed 200 replies
+retried with backoff honouring Retry-After; a failing endpoint leaves the rotation for a
+cool-down and the others take its requests); every successful response is
 cached on disk (cache.py) under the hash of the model and the request payload, so an
 interrupted run resumes without asking again. A separated reasoning trace (vLLM's
 `message.reasoning`, older `reasoning_content`) is kept in TeacherOutput.reasoning and,
@@ -13,7 +15,6 @@ when the content holds no `<think>` block, put back in front of it as one.
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -21,11 +22,10 @@ from pathlib import Path
 from moral_bench import endpoint, media
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
 from moral_bench.builders.teachers.cache import ResponseCache, request_key
-from moral_bench.errors import BadInput, require
+from moral_bench.errors import BadInput
 
 SYSTEM_PROMPT = "You are a helpful assistant."
 DEFAULT_TEMPERATURE = 0.7
-RETRY_STATUS = frozenset({408, 409, 429})  # plus every status >= 500
 
 
 def merge_reasoning(content: str, reasoning: str | None) -> str:
@@ -39,10 +39,12 @@ def merge_reasoning(content: str, reasoning: str | None) -> str:
 class OpenAITeacher:
     """Teacher over an OpenAI-compatible endpoint.
 
-    base_url: the endpoint root ending in /v1; model: the served model name; api_key: None sends
-    `EMPTY` (vLLM accepts any); concurrency: parallel requests (threads); timeout_s: per-request
-    timeout; max_retries: retries after the first try for 429/5xx/timeouts/connection errors, with
-    sleeps of backoff_s * 2^i capped at max_backoff_s; cache_dir: response cache (None: none);
+    base_url: the endpoint root ending in /v1, or several (a sequence, or "@FILE" one a line);
+    model: the served model name; api_key: None sends `EMPTY` (vLLM accepts any); concurrency:
+    parallel requests per endpoint; timeout_s: per-request timeout; max_retries: retries after the
+    first try for 408/409/429/5xx/timeouts/connection errors, with sleeps of about
+    backoff_s * 2^i capped at max_backoff_s (at least Retry-After); cooldown_s: how long a failing
+    endpoint stays out of rotation; cache_dir: response cache (None: none);
     temperature (SPEC: 0.7) and max_tokens go into every request; progress: a tqdm bar on stderr.
     """
 
@@ -62,8 +64,10 @@ class OpenAITeacher:
         backoff_s: float = 1.0,
         max_backoff_s: float = 30.0,
         progress: bool = True,
+        cooldown_s: float = endpoint.COOLDOWN_S,
     ):
-        if not base_url or not model:
+        urls = endpoint.expand_urls(base_url or None)
+        if not urls or not model:
             raise BadInput(
                 "openai teacher: base_url and model are required (e.g. http://host:8000/v1 and the served name)"
             )
@@ -81,7 +85,9 @@ class OpenAITeacher:
         for label, value in (("backoff_s", backoff_s), ("max_backoff_s", max_backoff_s)):
             if not (isinstance(value, int | float) and value >= 0):
                 raise BadInput(f"openai teacher: {label} must be a number of seconds >= 0, got {value!r}")
-        self.base_url = base_url
+        self.base_urls = urls
+        self.base_url = ", ".join(urls)  # what messages name
+        self.cooldown_s = float(cooldown_s)
         self.model = model
         self.api_key = api_key or endpoint.api_key()
         self.concurrency = concurrency
@@ -117,24 +123,35 @@ class OpenAITeacher:
             "max_tokens": self.max_tokens,
         }
 
-    def _get_client(self):
+    def _get_client(self) -> endpoint.ChatClient:
         if self._client is None:
-            openai = require("openai", "judge")
-            # Retries are ours (logged, cached, bounded); the client's own are switched off.
-            self._client = openai.OpenAI(
-                base_url=self.base_url, api_key=self.api_key, timeout=self.timeout_s, max_retries=0
+            self._client = endpoint.ChatClient(
+                self.base_urls,
+                self.api_key,
+                concurrency=self.concurrency,
+                timeout_s=self.timeout_s,
+                max_retries=self.max_retries,
+                backoff_s=self.backoff_s,
+                max_backoff_s=self.max_backoff_s,
+                cooldown_s=self.cooldown_s,
+                what="teacher",
             )
         return self._client
 
+    def endpoints(self) -> dict[str, dict[str, int]]:
+        """Per endpoint URL: requests sent, served, failed (ChatClient.counters); {} before
+        the first request."""
+        return self._client.counters() if self._client is not None else {}
+
     def generate(self, questions: Sequence, images: ImageSource | None = None) -> list[TeacherOutput]:
         """One output per question, in order. Failures after every retry come back as
-        finish_reason `error` with empty text (the rejection checks then reject them)."""
+        finish_reason `error` with empty text (the build then fails naming the endpoints)."""
         if not questions:
             return []
         client = self._get_client()
         from tqdm import tqdm
 
-        with ThreadPoolExecutor(max_workers=self.concurrency) as pool:
+        with ThreadPoolExecutor(max_workers=min(len(questions), client.capacity)) as pool:
             futures = [pool.submit(self._one, client, q, images) for q in questions]
             bar = tqdm(
                 total=len(futures), desc="teacher", unit="q", file=sys.stderr, disable=not self.progress
@@ -146,47 +163,19 @@ class OpenAITeacher:
             bar.close()
         return outputs
 
-    def _retryable(self, exc: Exception) -> bool:
-        openai = require("openai", "judge")
-        if isinstance(exc, openai.APITimeoutError | openai.APIConnectionError):
-            return True
-        if isinstance(exc, openai.APIStatusError):
-            return exc.status_code in RETRY_STATUS or exc.status_code >= 500
-        return False
-
-    def _one(self, client, question, images: ImageSource | None) -> TeacherOutput:
+    def _one(self, client: endpoint.ChatClient, question, images: ImageSource | None) -> TeacherOutput:
         payload = self.payload(question, images)
         key = request_key(self.model, payload)
         cached = self.cache.get(key)
         if cached is not None:
             return TeacherOutput(cached["text"], cached["finish_reason"], cached["reasoning"], self.label, 0)
-        openai = require("openai", "judge")
-        error = ""
-        for attempt in range(self.max_retries + 1):
-            if attempt:
-                time.sleep(min(self.max_backoff_s, self.backoff_s * 2 ** (attempt - 1)))
-            try:
-                response = client.chat.completions.create(**payload)
-                if not response.choices:
-                    raise ValueError("the response holds no choices")
-            except openai.OpenAIError as exc:
-                error = f"{type(exc).__name__}: {exc}"
-                if self._retryable(exc):
-                    continue
-                return TeacherOutput("", "error", None, self.label, attempt + 1, error)
-            except (
-                ValueError
-            ) as exc:  # a 200 whose body is not a chat completion (a proxy's page, no choices)
-                error = f"malformed response: {exc}"
-                continue
-            choice = response.choices[0]
-            message = choice.message
-            extra = message.model_extra or {}
-            reasoning = extra.get("reasoning") or extra.get("reasoning_content")
-            text = merge_reasoning(message.content or "", reasoning)
-            finish = choice.finish_reason or "stop"
-            self.cache.put(
-                key, {"text": text, "finish_reason": finish, "reasoning": reasoning, "model": self.model}
-            )
-            return TeacherOutput(text, finish, reasoning, self.label, attempt + 1)
-        return TeacherOutput("", "error", None, self.label, self.max_retries + 1, error)
+        try:
+            reply = client.chat(payload)
+        except endpoint.EndpointError as exc:
+            return TeacherOutput("", "error", None, self.label, exc.attempts, str(exc))
+        text = merge_reasoning(reply.content or "", reply.reasoning)
+        finish = reply.finish_reason or "stop"
+        self.cache.put(
+            key, {"text": text, "finish_reason": finish, "reasoning": reply.reasoning, "model": self.model}
+        )
+        return TeacherOutput(text, finish, reply.reasoning, self.label, reply.attempts)

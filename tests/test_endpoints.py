@@ -1,0 +1,267 @@
+"""moral_bench.endpoint.ChatClient: fan-out over several real 127.0.0.1 servers (tests/fake_openai.py),
+one of which dies half-way; Retry-After and backoff measured on a fake clock; the API key never in
+a message; a hanging server found out by the short list/connect timeout (issue 15 item 2, issue 12)."""
+
+from __future__ import annotations
+
+import random
+import socket
+import threading
+import time
+
+import pytest
+
+from moral_bench import endpoint
+from moral_bench.endpoint import ChatClient, EndpointError, expand_urls
+from moral_bench.errors import BadInput
+from tests.fake_openai import FakeOpenAI, Reply
+
+KEY = "sk-live-0123456789abcdef"
+FAST = {"backoff_s": 0.01, "max_backoff_s": 0.05, "timeout_s": 5.0}
+
+
+def body(i: int) -> dict:
+    return {"model": "fake-model", "messages": [{"role": "user", "content": f"q{i}"}]}
+
+
+def asked(request: dict) -> str:
+    return request["messages"][0]["content"]
+
+
+def echo(request, index):
+    return Reply(content="a" + asked(request)[1:])
+
+
+class FakeClock:
+    """time.monotonic/time.sleep stand-ins: sleeping advances the clock and is recorded."""
+
+    def __init__(self):
+        self.now = 0.0
+        self.sleeps: list[float] = []
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now += seconds
+
+
+def refused_url() -> str:
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        return f"http://127.0.0.1:{s.getsockname()[1]}/v1"
+
+
+def test_one_of_three_servers_dies_half_way_every_request_answered_once():
+    n = 30
+    with FakeOpenAI(echo) as a, FakeOpenAI(echo) as c:
+        holder = {}
+
+        def dying(request, index):
+            if index == 4:  # the fifth request is answered, then the server is gone
+                holder["b"].dead = True  # at once: b's next request is dropped whatever the scheduler
+                threading.Thread(target=holder["b"].kill).start()  # closing the socket takes ~0.5 s
+            return echo(request, index)
+
+        with FakeOpenAI(dying) as b:
+            holder["b"] = b
+            client = ChatClient([a.base_url, b.base_url, c.base_url], concurrency=1, **FAST)
+            replies = client.map(client.chat, [body(i) for i in range(n)])
+            counters = client.counters()
+            client.close()
+    assert [r.content for r in replies] == [f"a{i}" for i in range(n)]  # in order, none lost
+    answered = [asked(r) for s in (a, b, c) for r in s.requests]
+    assert sorted(answered) == sorted(f"q{i}" for i in range(n))  # each exactly once
+    # b served 5, then one request found it dead (its only one in flight: concurrency 1) and it
+    # left the rotation for the 30 s cool-down; a and c served the other 30 - 5
+    assert counters[b.base_url] == {"requests": 5 + 1, "served": 5, "failures": 1}
+    assert counters[a.base_url]["served"] + counters[c.base_url]["served"] == n - 5
+    assert counters[a.base_url]["failures"] == counters[c.base_url]["failures"] == 0
+    for s in (a, b, c):
+        assert counters[s.base_url]["served"] == len(s.requests)
+    assert sum(x["served"] for x in counters.values()) == n
+    served_by = [r.endpoint for r in replies]
+    assert served_by.count(b.base_url) == 5
+    assert sum(r.attempts for r in replies) == n + 1  # one retry: the request b dropped
+
+
+def test_bounded_concurrency_per_endpoint():
+    lock = threading.Lock()
+    state = {"now": 0, "max": 0}
+
+    def slow(request, index):
+        with lock:
+            state["now"] += 1
+            state["max"] = max(state["max"], state["now"])
+        time.sleep(0.05)
+        with lock:
+            state["now"] -= 1
+        return echo(request, index)
+
+    with FakeOpenAI(slow) as a, FakeOpenAI(slow) as b:
+        client = ChatClient([a.base_url, b.base_url], concurrency=2, **FAST)
+        assert client.capacity == 2 * 2
+        threads = [threading.Thread(target=client.chat, args=(body(i),)) for i in range(16)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        counters = client.counters()
+    # two endpoints x two slots: never more than 4 at once over both servers
+    assert state["max"] == 4
+    assert counters[a.base_url]["served"] + counters[b.base_url]["served"] == 16
+    assert len(a.requests) + len(b.requests) == 16
+
+
+def test_retry_after_is_honoured_on_a_fake_clock():
+    fake = FakeClock()
+    script = [Reply(status=429, headers={"Retry-After": "7"}), Reply(content="ok")]
+    with FakeOpenAI(lambda request, index: script[min(index, 1)]) as server:
+        client = ChatClient(server.base_url, backoff_s=0.5, max_backoff_s=60.0, jitter=0.0,
+                            clock=fake.clock, sleep=fake.sleep)  # fmt: skip
+        reply = client.chat(body(0))
+    assert (reply.content, reply.attempts) == ("ok", 2)
+    # the backoff (0.5 s), then the rest of the 7 s the server asked for: 7 s in all
+    assert fake.sleeps == [0.5, 7.0 - 0.5] and fake.now == 7.0
+
+
+def test_retry_after_sends_the_retry_to_another_endpoint_at_once():
+    fake = FakeClock()
+    with (
+        FakeOpenAI(lambda request, index: Reply(status=429, headers={"Retry-After": "7"})) as busy,
+        FakeOpenAI(echo) as free,
+    ):
+        client = ChatClient([busy.base_url, free.base_url], backoff_s=0.5, jitter=0.0,
+                            clock=fake.clock, sleep=fake.sleep)  # fmt: skip
+        first = client.chat(body(1))
+        second = client.chat(body(2))  # busy is still inside its 7 s: free takes it first time
+    assert (first.endpoint, first.attempts, second.endpoint, second.attempts) == (
+        free.base_url, 2, free.base_url, 1)  # fmt: skip
+    assert fake.sleeps == [0.5] and len(busy.requests) == 1
+
+
+def test_backoff_is_exponential_capped_and_seeded_jitter():
+    fake = FakeClock()
+    script = [Reply(status=503)] * 4 + [Reply(content="ok")]
+    with FakeOpenAI(lambda request, index: script[min(index, 4)]) as server:
+        client = ChatClient(server.base_url, backoff_s=0.5, max_backoff_s=3.0, jitter=0.0,
+                            max_retries=4, clock=fake.clock, sleep=fake.sleep)  # fmt: skip
+        assert client.chat(body(0)).attempts == 5
+    assert fake.sleeps == [0.5, 1.0, 2.0, 3.0]  # 0.5 * 2^i, the last capped at 3.0
+    jittered = ChatClient("http://127.0.0.1:9/v1", backoff_s=1.0, max_backoff_s=60.0, jitter=0.5, seed=7)
+    rng = random.Random(7)
+    assert [jittered.backoff(i) for i in range(3)] == [2**i * (1 - 0.5 * rng.random()) for i in range(3)]
+
+
+def test_an_http_date_retry_after_falls_back_to_the_backoff():
+    fake = FakeClock()
+    script = [
+        Reply(status=503, headers={"Retry-After": "Wed, 21 Oct 2026 07:28:00 GMT"}),
+        Reply(content="ok"),
+    ]
+    with FakeOpenAI(lambda request, index: script[min(index, 1)]) as server:
+        client = ChatClient(server.base_url, backoff_s=0.25, jitter=0.0, clock=fake.clock, sleep=fake.sleep)
+        assert client.chat(body(0)).content == "ok"
+    assert fake.sleeps == [0.25]
+
+
+@pytest.mark.parametrize("status", [400, 503])
+def test_an_echoed_authorization_header_never_reaches_a_message(status):
+    with (
+        FakeOpenAI(lambda r, i: Reply(status=status, echo_authorization=True)) as a,
+        FakeOpenAI(lambda r, i: Reply(status=status, echo_authorization=True)) as b,
+    ):
+        client = ChatClient([a.base_url, b.base_url], KEY, max_retries=1, **FAST)
+        with pytest.raises(EndpointError) as info:
+            client.chat(body(0))
+    assert info.value.reason == f"http_{status}"
+    assert KEY not in str(info.value) and "Bearer ***" in info.value.detail
+    assert client.redact(f"x {KEY} y") == "x *** y" and endpoint.redact("EMPTY", "EMPTY") == "EMPTY"
+
+
+def test_a_hanging_server_is_found_out_by_the_list_timeout_and_dropped():
+    with socket.socket() as hang, FakeOpenAI(echo) as good:
+        hang.bind(("127.0.0.1", 0))
+        hang.listen(8)  # the kernel accepts connections; nobody ever answers
+        hung = f"http://127.0.0.1:{hang.getsockname()[1]}/v1"
+        client = ChatClient([hung, good.base_url], timeout_s=600.0, list_timeout_s=0.5, **{
+            k: v for k, v in FAST.items() if k != "timeout_s"})  # fmt: skip
+        started = time.monotonic()
+        served = client.check("fake-model")
+        assert time.monotonic() - started < 3.0  # seconds, not the 600 s completion timeout
+        assert list(served) == [good.base_url]
+        assert client.dropped == [f"cannot list models at {hung} (APITimeoutError: Request timed out.)"]
+        assert client.chat(body(3)).endpoint == good.base_url
+        only_hung = ChatClient(hung, timeout_s=600.0, list_timeout_s=0.5)
+        started = time.monotonic()
+        with pytest.raises(BadInput, match=f"cannot list models at {hung}"):
+            only_hung.check()
+        assert time.monotonic() - started < 3.0
+
+
+def test_a_hanging_completion_times_out_and_the_other_endpoint_takes_over():
+    with socket.socket() as hang, FakeOpenAI(echo) as good:
+        hang.bind(("127.0.0.1", 0))
+        hang.listen(8)
+        hung = f"http://127.0.0.1:{hang.getsockname()[1]}/v1"
+        client = ChatClient([hung, good.base_url], timeout_s=0.5, backoff_s=0.01, max_backoff_s=0.05)
+        replies = [client.chat(body(i)) for i in range(4)]
+        counters = client.counters()
+    assert [r.content for r in replies] == ["a0", "a1", "a2", "a3"]
+    assert [r.attempts for r in replies] == [2, 1, 1, 1]  # the first went to hung, timed out
+    assert counters == {
+        hung: {"requests": 1, "served": 0, "failures": 1},  # then out for the 30 s cool-down
+        good.base_url: {"requests": 4, "served": 4, "failures": 0},
+    }
+
+
+def test_all_endpoints_down_is_one_error_naming_them():
+    one, two = refused_url(), refused_url()
+    client = ChatClient([one, two], max_retries=1, **FAST)
+    with pytest.raises(EndpointError) as info:
+        client.chat(body(0))
+    assert info.value.reason == "connection_error" and info.value.endpoints == (one, two)
+    assert f"tried {one} (connection_error), {two} (connection_error)" in str(info.value)
+    with pytest.raises(BadInput) as listed:
+        client.check()
+    assert str(listed.value) == (
+        f"cannot list models at {one} (APIConnectionError: Connection error.); "
+        f"cannot list models at {two} (APIConnectionError: Connection error.)"
+    )
+
+
+def test_expand_urls_repeated_and_at_file(tmp_path):
+    urls = tmp_path / "urls.txt"
+    urls.write_text(
+        "# replicas\nhttp://10.0.0.1:8000/v1\n\nhttp://10.0.0.2:8000/v1\nhttp://10.0.0.1:8000/v1\n"
+    )
+    assert expand_urls(["http://h:1/v1", f"@{urls}"]) == [
+        "http://h:1/v1", "http://10.0.0.1:8000/v1", "http://10.0.0.2:8000/v1"]  # fmt: skip
+    assert expand_urls("http://h:1/v1") == ["http://h:1/v1"] and expand_urls(None) == []
+    assert endpoint.url_option(None, None, ("http://h:1/v1",)) == "http://h:1/v1"
+    assert endpoint.url_option(None, None, ()) is None
+    assert endpoint.url_option(None, None, (f"@{urls}",)) == (
+        "http://10.0.0.1:8000/v1",
+        "http://10.0.0.2:8000/v1",
+    )
+    bad = tmp_path / "bad.txt"
+    bad.write_text("http://ok:1/v1\nlocalhost:8000\n")
+    with pytest.raises(BadInput, match=f"{bad}:2: 'localhost:8000' is not a base URL"):
+        expand_urls(f"@{bad}")
+    with pytest.raises(BadInput, match="cannot read the URL file"):
+        expand_urls(f"@{tmp_path / 'missing.txt'}")
+    (tmp_path / "empty.txt").write_text("# nothing\n")
+    with pytest.raises(BadInput, match="no URL in the file"):
+        expand_urls(f"@{tmp_path / 'empty.txt'}")
+
+
+def test_reasoning_is_read_from_either_field():
+    with FakeOpenAI(lambda r, i: Reply(content="c", reasoning="why", completion_tokens=9)) as server:
+        reply = ChatClient(server.base_url, **FAST).chat(body(0))
+    assert (reply.content, reply.reasoning, reply.completion_tokens, reply.finish_reason) == (
+        "c",
+        "why",
+        9,
+        "stop",
+    )
