@@ -18,6 +18,7 @@ import math
 import os
 from collections.abc import Iterable, Iterator
 from contextlib import redirect_stdout
+from itertools import repeat
 from pathlib import Path
 
 import numpy as np
@@ -302,8 +303,12 @@ class Source:
         # checked read (builders/source_checks.py): a bad file is named with its sample token
         pc = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
         rot = _quat(cs["rotation"]).rotation_matrix
-        pts = pc.points[:3].T.astype(np.float64) @ rot.T + np.array(cs["translation"])
-        return pts.astype(np.float32)
+        # (3, N) layout: the product and the float32 rounding run over contiguous rows, then one
+        # transposing copy gives the (N, 3) C-ordered array (the same values as the (N, 3) product)
+        pts = (rot @ pc.points[:3].astype(np.float64) + np.array(cs["translation"])[:, None]).astype(
+            np.float32
+        )
+        return np.ascontiguousarray(pts.T)
 
     def _lidar_ring(self, sd: dict) -> np.ndarray:
         # The devkit's LidarPointCloud keeps 4 of the 5 columns; the ring index is the 5th.
@@ -328,33 +333,30 @@ class Source:
             if pc.nbr_points() == 0:
                 continue
             # sensor -> ego at the radar's time -> global -> ego at the keyframe (LIDAR_TOP) time.
-            rot = (
-                r_ego_inv
-                @ _quat(radar_pose["rotation"]).rotation_matrix
-                @ _quat(cs["rotation"]).rotation_matrix
-            )
+            r_pose = _quat(radar_pose["rotation"]).rotation_matrix
+            rot = r_ego_inv @ r_pose @ _quat(cs["rotation"]).rotation_matrix
             shift = r_ego_inv @ (
-                _quat(radar_pose["rotation"]).rotation_matrix @ np.array(cs["translation"])
-                + np.array(radar_pose["translation"])
-                - t_ego
+                r_pose @ np.array(cs["translation"]) + np.array(radar_pose["translation"]) - t_ego
             )
             p = pc.points
             xyz = rot @ p[0:3] + shift[:, None]
             vel = rot @ np.vstack([p[8], p[9], np.zeros(p.shape[1])])  # velocities rotate, never translate
-            for i in range(p.shape[1]):
-                out.append(
-                    RadarDetection(
-                        channel=channel,
-                        x=float(xyz[0, i]),
-                        y=float(xyz[1, i]),
-                        vx_comp=float(vel[0, i]),
-                        vy_comp=float(vel[1, i]),
-                        dyn_prop=int(p[3, i]),
-                        invalid_state=int(p[14, i]),
-                        ambig_state=int(p[11, i]),
-                        pdh0=int(p[15, i]),
-                    )
+            # whole rows to Python numbers at once (tolist gives what float() / int() of each
+            # element gives), one RadarDetection per column, fields in declaration order
+            out.extend(
+                map(
+                    RadarDetection,
+                    repeat(channel),
+                    xyz[0].tolist(),
+                    xyz[1].tolist(),
+                    vel[0].tolist(),
+                    vel[1].tolist(),
+                    map(int, p[3].tolist()),  # dyn_prop
+                    map(int, p[14].tolist()),  # invalid_state
+                    map(int, p[11].tolist()),  # ambig_state
+                    map(int, p[15].tolist()),  # pdh0
                 )
+            )
         return tuple(out)
 
     def _objects(self, sample, t_ego, r_ego_inv, ego_speed: float) -> tuple[Object, ...]:
