@@ -18,8 +18,17 @@ from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.leaderboard.figures import FIGURES, render_figures
+from moral_bench.leaderboard.robustness import heatmap_png
 from moral_bench.leaderboard.store import Paper, load_paper, load_store
-from moral_bench.leaderboard.tables import Cell, Table, build_tables, latex_document, markdown_document
+from moral_bench.leaderboard.tables import (
+    Cell,
+    Table,
+    build_tables,
+    latex_document,
+    markdown_document,
+    robustness_tables,
+)
+from moral_bench.spec import STAGE_CONFIGS
 
 _SCRIPT = """(function () {
   function key(td) {
@@ -109,7 +118,10 @@ def _table_html(table: Table) -> str:
 
 
 def _figures_html(figures: dict[str, bytes]) -> str:
-    captions = dict(FIGURES)
+    captions = dict(FIGURES) | {
+        f"robustness_{stage}.png": f"Robustness, {stage}: variant - clean per run (* = interval excludes 0)"
+        for stage in STAGE_CONFIGS
+    }
     parts = []
     for name, png in figures.items():
         uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
@@ -191,8 +203,10 @@ def write_leaderboard(
     store = load_store(list(results))
     paper = load_paper()
     shown = paper if include_paper else None
-    tables = build_tables(store, paper, include_paper=include_paper)
+    robust = robustness_tables(store)
+    tables = build_tables(store, paper, include_paper=include_paper, robust=robust)
     figures = render_figures(store, shown)
+    figures.update({f"robustness_{t.stage}.png": heatmap_png(t) for t in robust})
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     md = out / "tables.md"

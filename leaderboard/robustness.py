@@ -244,7 +244,16 @@ def to_html(table: RobustnessTable) -> str:
 
 
 def heatmap(table: RobustnessTable, path: str | Path) -> Path:
+    """Write `heatmap_png(table)` to `path`."""
+    path = Path(path)
+    path.write_bytes(heatmap_png(table))
+    return path
+
+
+def heatmap_png(table: RobustnessTable) -> bytes:
     """A heatmap PNG of the differences (rows run/metric, columns variants); significant cells marked."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -275,10 +284,10 @@ def heatmap(table: RobustnessTable, path: str | Path) -> Path:
     ax.set_title(f"{table.stage}: variant - clean (paired 95% CI; {MARK} excludes 0)")
     fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120, metadata={"Software": None})
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120, metadata={"Software": None})
     plt.close(fig)
-    return path
+    return buffer.getvalue()
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
 from moral_bench.results import RESULTS_SCHEMA, read_results
@@ -195,6 +196,9 @@ class Store:
 
     runs: list[Run] = field(default_factory=list)
     calibrations: list[Calibration] = field(default_factory=list)
+    # Results of variant configs (`stage1-no_lidar`, ...; `build --variants`): not runs of the
+    # paper's tables, only the robustness table's, which pairs each with its run's clean results.
+    variant_results: list[dict] = field(default_factory=list)
 
     def stage(self, config: str) -> list[Run]:
         return [r for r in self.runs if r.config == config]
@@ -425,7 +429,11 @@ def load_store(paths: list[str | Path]) -> Store:
         schema = doc.get("schema")
         if isinstance(schema, str) and schema.startswith("moral-bench/results/"):
             # read_results validates against the contract (an older results version is refused there)
-            store.runs.append(parse_results(read_results(f), str(f)))
+            doc = read_results(f)
+            if base_config(doc["dataset"]["config"]) != doc["dataset"]["config"]:
+                store.variant_results.append(doc)
+            else:
+                store.runs.append(parse_results(doc, str(f)))
         elif is_calibration(doc):
             store.calibrations.append(parse_calibration(doc, str(f)))
         else:

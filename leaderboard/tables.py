@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from moral_bench.compare import compare as compare_runs
+from moral_bench.leaderboard.robustness import Cell as RobustnessCell
+from moral_bench.leaderboard.robustness import RobustnessTable, robustness
 from moral_bench.leaderboard.store import (
     Calibration,
     ConditionAgreement,
@@ -29,7 +31,7 @@ from moral_bench.leaderboard.store import (
     Store,
     cite,
 )
-from moral_bench.spec import BANDS, QUESTION_TYPES
+from moral_bench.spec import BANDS, QUESTION_TYPES, STAGE_CONFIGS
 
 DASH = "—"  # an empty cell: the value is not measured or not published
 SIGNIFICANT = "*"
@@ -622,10 +624,68 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
     )
 
 
+def _robustness_cell(cell: RobustnessCell | None) -> Cell:
+    if cell is None or cell.difference is None:
+        return Cell(DASH)
+    text = fmt(cell.difference, 3, signed=True) + (f" {SIGNIFICANT}" if cell.significant else "")
+    title = f"{fmt(cell.variant, 3)} - {fmt(cell.clean, 3)}"
+    if cell.interval is not None:
+        title += f"; paired 95% frame-bootstrap interval [{cell.interval[0]:.3f}, {cell.interval[1]:.3f}]"
+    return Cell(text, float(cell.difference), title)
+
+
+def table_robustness(rt: RobustnessTable) -> Table:
+    """Table VIII-a (stage1) / VIII-b (stage2): per run and metric, the change on every variant of
+    the evaluation split against the same run on the clean split (leaderboard/robustness.py)."""
+    rows = []
+    for run in rt.runs:
+        for metric in rt.metrics:
+            cells = rt.cells.get((run, metric))
+            if not cells:
+                continue
+            row = (
+                text_cell(run),
+                text_cell(metric),
+                measured(rt.clean.get((run, metric)), 3),
+                *(_robustness_cell(cells.get(v)) for v in rt.variants),
+            )
+            rows.append(Row("measured", row, f"{run} {metric}"))
+    part = "a" if rt.stage == "stage1" else "b"
+    return Table(
+        f"VIII{part}",
+        f"Table VIII-{part}. Robustness to sensor ablations and corruptions, {rt.stage}",
+        f"Each run's change on every variant of the {rt.stage} evaluation split (`build --variants`, "
+        f"docs/variants.md) against the same run on the clean split: variant - clean; {SIGNIFICANT} = the "
+        "paired frame-bootstrap 95% interval excludes 0 (hover a cell for the interval). Beyond the paper.",
+        (
+            Column("Run"),
+            Column("Metric"),
+            Column("Clean", numeric=True),
+            *(Column(v, numeric=True) for v in rt.variants),
+        ),
+        tuple(rows),
+    )
+
+
+def robustness_tables(store: Store) -> list[RobustnessTable]:
+    """The robustness tables of the stages that have variant results in the store (none: [])."""
+    docs = [r.results for r in store.runs] + store.variant_results
+    return (
+        [t for t in (robustness(docs, stage) for stage in STAGE_CONFIGS) if t.runs]
+        if store.variant_results
+        else []
+    )
+
+
 def build_tables(
-    store: Store, paper: Paper, include_paper: bool = True, compare: Compare = compare_runs
+    store: Store,
+    paper: Paper,
+    include_paper: bool = True,
+    compare: Compare = compare_runs,
+    robust: Sequence[RobustnessTable] = (),
 ) -> list[Table]:
-    """All tables in paper order, then the paired differences (Table VII); `include_paper=False`
+    """All tables in paper order, then the paired differences (Table VII) and the robustness
+    tables of `robust` (Table VIII, from `robustness_tables(store)`); `include_paper=False`
     leaves the paper's reference rows out (Table I still takes the condition definitions from the
     paper data). `compare`: the paired comparison of two results dicts (moral_bench.compare)."""
     ref = (
@@ -643,6 +703,7 @@ def build_tables(
         table_edge(store, ref),
         table_differences(store, "stage1", compare),
         table_differences(store, "stage2", compare),
+        *(table_robustness(t) for t in robust),
     ]
     if include_paper:
         return tables

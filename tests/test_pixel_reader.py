@@ -218,3 +218,27 @@ def test_robustness_page_in_headless_chromium(built, tmp_path):
         )
     finally:
         driver.quit()
+
+
+def test_leaderboard_shows_the_robustness_table_from_variant_results(built, tmp_path):
+    from moral_bench.leaderboard.html import write_leaderboard
+    from moral_bench.leaderboard.store import load_store
+    from moral_bench.results import write_results
+
+    runs = tmp_path / "runs"
+    docs = {}
+    for config in ("stage1", "stage1-blank"):
+        preds = pr.write_pixel_reader_predictions(built, config, "test", tmp_path / f"{config}.jsonl")
+        docs[config] = score(preds, built, config=config, split="test")
+        write_results(docs[config], runs / f"pixel-reader.{config}.json")
+    store = load_store([runs])
+    # the variant run is no run of the paper's tables, only of the robustness table
+    assert [r.config for r in store.runs] == ["stage1"] and len(store.variant_results) == 1
+    files = write_leaderboard([runs], tmp_path / "board")
+    md = files.markdown.read_text(encoding="utf-8")
+    clean = docs["stage1"]["metrics"]["zone_f1"]
+    row = f"| pixel-reader | zone_f1 | {clean:.3f} | {0.0 - clean:+.3f} * |"
+    assert "Table VIII-a. Robustness to sensor ablations and corruptions, stage1" in md and row in md
+    assert "Table VIII-b" not in md  # no stage-2 variant results
+    assert "robustness_stage1.png" in [p.name for p in files.figures]
+    assert 'data-name="robustness_stage1.png"' in files.html.read_text(encoding="utf-8")
