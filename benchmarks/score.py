@@ -106,6 +106,34 @@ def decode_floor(path: Path) -> float:
     return time.process_time() - start
 
 
+def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, int, int]:
+    """(best CPU seconds of the frame bootstrap at 1,000 resamples for every metric of a run,
+    records, frames): scoring.evaluate with 1,000 samples minus evaluate with none (target 4)."""
+    from moral_bench import scoring
+
+    seen: dict = {}
+    evaluate = scoring.evaluate
+
+    def capture(stage, facts, **options):
+        seen.update(stage=stage, facts=facts, options=options)
+        return evaluate(stage, facts, **options)
+
+    scoring.evaluate = capture
+    try:
+        scoring.score(preds, folder)
+    finally:
+        scoring.evaluate = evaluate
+    stage, facts, options = seen["stage"], seen["facts"], seen["options"]
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        evaluate(stage, facts, **{**options, "samples": 1000})
+        middle = time.process_time()
+        evaluate(stage, facts, **{**options, "samples": 0})
+        best = min(best, (middle - start) - (time.process_time() - middle))
+    return best, facts.n, len(set(options["frames"]))
+
+
 def _same_results(a: Path, b: Path) -> bool:
     """Equal results documents, provenance (commit, time) aside."""
     docs = [json.loads(p.read_text("utf-8")) for p in (a, b)]
@@ -143,6 +171,10 @@ def main() -> None:
         folder = prepare(args.work, size)
         n = dict(zip(("stage1", "stage2"), SIZES[size], strict=True))
         print(f"\n{size}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions")
+        for config in n:
+            seconds, records, frames = bootstrap_time(folder, args.work / f"{size}-{config}-oracle.jsonl")
+            print(f"  frame bootstrap, 1,000 resamples, every metric, {config} ({records} records, {frames} frames): "
+                  f"{seconds:.3f} s CPU")  # fmt: skip
         floor = {c: decode_floor(args.work / f"{size}-{c}-oracle.jsonl") for c in n}
         print(
             f"  floor (msgspec decode only, oracle): stage1 {floor['stage1']:.2f} s, stage2 {floor['stage2']:.2f} s CPU"
