@@ -67,6 +67,15 @@ class Item:
     question_type: str
 
 
+def split_spec(spec: str) -> tuple[str | None, Path]:
+    """ "COND=PATH" -> (COND, PATH); "PATH" -> (None, PATH): how --predictions, --verdicts and
+    --against name a file's condition."""
+    head, sep, tail = spec.partition("=")
+    if sep and head and "/" not in head and tail:
+        return head, Path(tail)
+    return None, Path(spec)
+
+
 def stratified_sample(
     ids_by_condition: Mapping[str, Sequence[str]],
     question_types: Mapping[str, str],
@@ -167,7 +176,6 @@ class AnnotationSession:
         )
         self.outputs: dict[str, dict[str, str]] = {}
         self.digests: dict[str, str] = {}
-        from moral_bench.judges.calibrate import split_spec  # imported here: calibrate imports this module
 
         for spec in predictions:
             condition, path = split_spec(str(spec))

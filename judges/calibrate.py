@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.errors import BadInput
-from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator
+from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator, split_spec
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.metrics.ranking import kendall_tau_b
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
@@ -176,14 +176,6 @@ class HumanScore:
     rater: str
     score: int
     failure_mode: str | None = None  # the rating's primary failure mode (annotate.FAILURE_MODES)
-
-
-def split_spec(spec: str) -> tuple[str | None, Path]:
-    """ "COND=PATH" -> (COND, PATH); "PATH" -> (None, PATH)."""
-    head, sep, tail = spec.partition("=")
-    if sep and head and "/" not in head and tail:
-        return head, Path(tail)
-    return None, Path(spec)
 
 
 def load_verdict_sets(specs: Sequence[str], judges: set | None = None) -> dict[str, dict[str, int | None]]:

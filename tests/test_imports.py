@@ -40,9 +40,6 @@ ALLOWED_CYCLES: dict[frozenset[str], str] = {
     # engine lazily for --engine ray. To untie: move the shared pieces (_chunks, the frame pass)
     # into a module both import.
     frozenset({"moral_bench.builders.build", "moral_bench.builders.engine_ray"}): "H8/H9: engine seam",
-    # H6 owns both: calibrate imports annotate's rating checks, annotate imports calibrate's
-    # split_spec lazily. To untie: move split_spec beside the rating checks.
-    frozenset({"moral_bench.judges.annotate", "moral_bench.judges.calibrate"}): "H6: split_spec",
 }
 """Pairs of modules importing each other that are tolerated for now, each naming its owner."""
 
@@ -188,4 +185,3 @@ def test_metrics_and_truth_types_do_not_need_the_pyarrow_reader():
     g = graph()
     pure = [m for m in g if m.startswith("moral_bench.metrics")] + ["moral_bench.records"]
     assert {m: sorted(g[m] & {"moral_bench.dataset"}) for m in pure} == {m: [] for m in pure}
-

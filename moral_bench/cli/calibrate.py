@@ -54,13 +54,13 @@ def command(
     (--against): Spearman, Kendall tau-b, quadratic weighted kappa, Krippendorff's alpha
     (ordinal), MAE, per condition and overall, with bootstrap intervals, and whether the
     condition ranking matches."""
+    from moral_bench.judges.annotate import split_spec
     from moral_bench.judges.calibrate import (
         calibrate,
         judge_reference,
         load_verdict_sets,
         read_human_scores,
         render_report,
-        split_spec,
     )
 
     if bool(human_specs) == bool(against_specs):
