@@ -13,9 +13,13 @@ once per process and cached.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import json
 import math
 import os
+import sys
+import types
 from collections.abc import Iterable, Iterator
 from contextlib import redirect_stdout
 from itertools import repeat
@@ -94,11 +98,41 @@ def _first_bad_table(table_root: Path) -> str | None:
     return None
 
 
+class _DeferredModule(types.ModuleType):
+    """Stands in sys.modules for a module not yet loaded: the first attribute it lacks (any
+    real use) imports the real modules in its place and answers from them."""
+
+    def __getattr__(self, attr: str):
+        for name in _DEFERRED:
+            if sys.modules.get(name).__class__ is _DeferredModule:
+                del sys.modules[name]
+        real = importlib.import_module(self.__name__)
+        return getattr(real, attr)
+
+
+_DEFERRED = ("sklearn", "sklearn.metrics")
+
+
+def _defer_sklearn() -> None:
+    """Let the devkit's `import sklearn.metrics` bind stand-ins that load on first use.
+
+    nuscenes.nuscenes imports scikit-learn (1.3 CPU s of the devkit's 1.9 s import, per build)
+    for one map-rendering method a build never calls. With `_DeferredModule`s under both names
+    that import costs nothing; the devkit's map rendering, or any other code using sklearn
+    later, loads the real modules then. Skipped when scikit-learn is already imported or is
+    not installed."""
+    if any(name in sys.modules for name in _DEFERRED) or importlib.util.find_spec("sklearn") is None:
+        return
+    for name in _DEFERRED:
+        sys.modules[name] = _DeferredModule(name)
+
+
 def _load_devkit(dataroot: Path, version: str):
     key = (str(dataroot.resolve()), version)
     if key in _DEVKITS:
         return _DEVKITS[key]
     table_root = _check_layout(dataroot, version)
+    _defer_sklearn()
     from nuscenes.nuscenes import NuScenes
 
     try:
