@@ -15,7 +15,7 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 from moral_bench import __version__
@@ -211,7 +211,7 @@ def predict(
     condition: str,
     model: str,
     backend: str = "transformers",
-    base_url: str | None = None,
+    base_url: str | Sequence[str] | None = None,
     batch_size: int = 1,
     max_new_tokens: int | None = None,
     limit: int | None = None,
@@ -287,6 +287,8 @@ def predict(
         "model": engine.model_name,
         "backend": engine.name,
         "base_url": info.extra.get("base_url"),
+        # which endpoint served how many requests (fan-out over several URLs, issue 15)
+        "endpoints": engine.endpoints() if hasattr(engine, "endpoints") else None,
         "dataset": {
             "path": str(dataset),
             "version": open_dataset(dataset).version,

@@ -40,6 +40,7 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import NamedTuple
 
 from tqdm import tqdm
@@ -269,10 +270,13 @@ class _Worker:
             questions=[question_key(q) for q in questions],
         )
 
-    def answer(self, tasks: Sequence[AnswerTask]) -> list[list[list[str]]]:
+    def answer(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict]]:
         """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
         is checked by the rejection criteria and accepted ones become stage2 rows (spilled).
-        Returns, per task, the failed criteria of each kept question (in `kept` order)."""
+        Returns, per task, the failed criteria of each kept question (in `kept` order) and, on
+        the first task only, what this call added to the teacher's endpoint counters (URL ->
+        requests/served/failures; {} for a teacher without endpoints), for the manifest."""
+        before = _endpoint_counts(self.teacher)
         heavy = {t.spill: _load(t.spill) for t in tasks}
         pending = []  # (task, question)
         for t in tasks:
@@ -299,7 +303,21 @@ class _Worker:
             # "questions" stays: a retried chunk (ray engine) reads the spill file again.
             heavy[t.spill]["stage2"] = rows[t.spill]
             _dump(t.spill, heavy[t.spill])
-        return [failures[t.spill] for t in tasks]
+        delta = _count_delta(_endpoint_counts(self.teacher), before)
+        return [(failures[t.spill], delta if i == 0 else {}) for i, t in enumerate(tasks)]
+
+
+def _endpoint_counts(teacher) -> dict[str, dict[str, int]]:
+    counted = getattr(teacher, "endpoints", None)  # endpoint teachers (openai_teacher) only
+    return counted() if callable(counted) else {}
+
+
+def _count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
+    """after - before, endpoint by endpoint (an endpoint missing from before counts from 0)."""
+    return {
+        url: {k: n - before.get(url, {}).get(k, 0) for k, n in counts.items()}
+        for url, counts in after.items()
+    }
 
 
 def _require_replies(teacher, outputs: Sequence) -> None:
@@ -551,6 +569,13 @@ def check_teacher_endpoint(teacher) -> None:
     base_url = getattr(teacher, "base_url", None)
     if base_url is None:
         return
+    urls = getattr(teacher, "base_urls", None) or [base_url]
+    if len(urls) > 1:  # several endpoints (issue 15): each one checked, by the same rules
+        for url in urls:
+            check_teacher_endpoint(
+                SimpleNamespace(base_url=url, api_key=teacher.api_key, model=teacher.model)
+            )
+        return
     import openai
 
     timeout = openai.Timeout(ENDPOINT_CHECK_TIMEOUT_S, connect=ENDPOINT_CONNECT_TIMEOUT_S)
@@ -698,7 +723,14 @@ def build_dataset(
                 tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
                 keys.append(questions)
                 task_splits.append(split)
-        failures = runner.map("answer", tasks, f"teacher {teacher}")
+        answered = runner.map("answer", tasks, f"teacher {teacher}")
+        failures = [failed for failed, _ in answered]
+        teacher_endpoints: dict[str, dict[str, int]] = {}  # summed over the workers' calls
+        for _, counts in answered:
+            for url, c in counts.items():
+                total = teacher_endpoints.setdefault(url, dict.fromkeys(c, 0))
+                for k, n in c.items():
+                    total[k] = total.get(k, 0) + n
         accepted: dict[str, list[QuestionKey]] = {s: [] for s in by_split}
         for split, questions, failed in zip(task_splits, keys, failures, strict=True):
             for q, f in zip(questions, failed, strict=True):
@@ -714,6 +746,7 @@ def build_dataset(
         runner.close()
         runner = None
         stats = _write_folder(staging, by_split, progress, built_variants)
+        stats.teacher_endpoints = teacher_endpoints
         fields = _finish(
             staging,
             stats,
@@ -819,6 +852,7 @@ class _Stats:
     num_bytes: dict[str, dict[str, int]]
     frames: dict[str, list[FrameResult]]
     variants: dict | None = None  # the manifest's `variants` block (builders/variants.py)
+    teacher_endpoints: dict | None = None  # URL -> requests/served/failures of an endpoint teacher
 
 
 def _write_folder(
@@ -930,7 +964,13 @@ def _finish(
         "schema_version": spec.SCHEMA_VERSION,
         "rubric_version": spec.RUBRIC_VERSION,
         "seed": seed,
-        "teacher": {"name": teacher, "options": _public_options(options)},
+        "teacher": {
+            "name": teacher,
+            "options": _public_options(options),
+            # which endpoint served how many teacher requests (issue 15); only when there are
+            # endpoints, so a template-teacher build's bytes do not change
+            **({"endpoints": stats.teacher_endpoints} if stats.teacher_endpoints else {}),
+        },
         "frames_requested": frames,
         "candidates": candidates,
         "configs": list(folder.CONFIGS),

@@ -86,6 +86,9 @@ class JudgeReport:
     elapsed_s: float = 0.0
     out: Path | None = None
     errors: dict[str, int] = field(default_factory=dict)
+    # endpoint URL -> {"requests", "served", "failures"} of this run (fan-out, issue 15); {} when
+    # everything was cached or the backend is local
+    endpoints: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def rows(self) -> list[dict]:
         """The verdicts as the dicts of verdicts.jsonl."""
@@ -369,6 +372,8 @@ def judge_file(
                 )
             )
         sent = (owned or backend).requests_sent - requests_before if todo else 0
+        counted = getattr(owned or backend, "endpoints", None) if todo else None
+        endpoints = counted() if callable(counted) else {}
     finally:
         if owned is not None:
             owned.close()
@@ -389,6 +394,7 @@ def judge_file(
         cache_misses=len(todo) if store is not None else 0,
         requests_sent=sent,
         errors=dict(sorted(errors.items())),
+        endpoints=endpoints,
     )
     if out is not None:
         result.out = write_verdicts(ordered, out)

@@ -119,10 +119,12 @@ class Reply:
 class EndpointError(RuntimeError):
     """No completion: `reason` is a short code (http_429, http_503, http_400, timeout,
     connection_error, bad_response), `detail` the last error (key redacted), `attempts` the
-    requests made, `endpoints` the URLs tried."""
+    requests made, `endpoints` the URLs tried, `kind` the last exception's class name
+    (InternalServerError, APITimeoutError, ...)."""
 
-    def __init__(self, reason: str, detail: str, attempts: int, endpoints: Sequence[str]):
+    def __init__(self, reason: str, detail: str, attempts: int, endpoints: Sequence[str], kind: str = ""):
         super().__init__(f"{reason}: {detail}")
+        self.kind = kind or reason
         self.reason = reason
         self.detail = detail
         self.attempts = attempts
@@ -373,26 +375,30 @@ class ChatClient:
         EndpointError after the retries, or at once for a 4xx other than 408/409/429."""
         openai = self._openai
         tried: dict[str, str] = {}
-        reason = detail = ""
+        reason = detail = kind = ""
         for attempt in range(self.max_retries + 1):
             e = self._acquire()
             retry_after = None
             try:
                 reply = self._send(e, body)
             except openai.APITimeoutError as exc:
+                kind = type(exc).__name__
                 reason, detail = "timeout", f"no reply within {self.timeout_s:g} s ({exc})"
                 cool = self.cooldown_s  # a hanging endpoint: the others take its requests
             except openai.APIConnectionError as exc:
+                kind = type(exc).__name__
                 reason, detail, cool = "connection_error", f"{type(exc).__name__}: {exc}", self.cooldown_s
             except openai.APIStatusError as exc:
+                kind = type(exc).__name__
                 reason, detail = f"http_{exc.status_code}", str(exc)
                 retry_after = self._retry_after(exc)
                 if exc.status_code not in RETRY_STATUS and exc.status_code < 500:
                     self._release(e, False, error=reason)
                     tried[e.url] = reason
-                    raise self._error(reason, detail, attempt + 1, tried, final=False) from None
+                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
                 cool = self.cooldown_s if exc.status_code >= 500 else 0.0
             except (ValueError, openai.APIResponseValidationError) as exc:  # 200, not a completion
+                kind = "malformed response"
                 reason, detail, cool = "bad_response", str(exc), 0.0
             else:
                 self._release(e, True)
@@ -402,12 +408,12 @@ class ChatClient:
             tried[e.url] = reason
             if attempt < self.max_retries:
                 self._sleep(self.backoff(attempt))
-        raise self._error(reason, detail, self.max_retries + 1, tried, final=True)
+        raise self._error(reason, detail, self.max_retries + 1, tried, kind, final=True)
 
-    def _error(self, reason: str, detail: str, attempts: int, tried: dict[str, str], final: bool):
+    def _error(self, reason: str, detail: str, attempts: int, tried: dict[str, str], kind: str, final: bool):
         where = ", ".join(f"{url} ({why})" for url, why in tried.items())
         suffix = f" (after {attempts} attempts; tried {where})" if final else f" (at {where})"
-        return EndpointError(reason, self.redact(detail + suffix), attempts, list(tried))
+        return EndpointError(reason, self.redact(detail + suffix), attempts, list(tried), kind)
 
     def map(self, fn: Callable, items: Iterable) -> list:
         """[fn(item) for item in items] on a pool of at most `capacity` threads, in order."""

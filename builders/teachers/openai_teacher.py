@@ -172,7 +172,7 @@ class OpenAITeacher:
         try:
             reply = client.chat(payload)
         except endpoint.EndpointError as exc:
-            return TeacherOutput("", "error", None, self.label, exc.attempts, str(exc))
+            return TeacherOutput("", "error", None, self.label, exc.attempts, f"{exc.kind}: {exc.detail}")
         text = merge_reasoning(reply.content or "", reply.reasoning)
         finish = reply.finish_reason or "stop"
         self.cache.put(

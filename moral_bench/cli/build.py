@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
 
@@ -29,7 +30,13 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
     show_default=True,
     help="Stage-2 teacher: rule-based template, or an OpenAI-compatible endpoint.",
 )
-@click.option("--teacher-url", default=None, help="OpenAI-compatible base URL (with --teacher openai).")
+@click.option(
+    "--teacher-url",
+    multiple=True,
+    callback=url_option,
+    help="OpenAI-compatible base URL (with --teacher openai)."
+    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
+)
 @click.option(
     "--teacher-model", default=None, help="Model name served at --teacher-url (with --teacher openai)."
 )

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from moral_bench.endpoint import url_option
 from moral_bench.judges.backends import API_KEY_ENVS, DEFAULT_JUDGE_MODEL, URL_ENV
 from moral_bench.judges.run import BACKENDS, CACHE_ENV
 
@@ -50,7 +51,11 @@ def print_judge_summary(block: dict, report, console=None) -> None:
 @click.option("--split", default="test", show_default=True)
 @click.option("--backend", type=click.Choice(BACKENDS), default="openai", show_default=True)
 @click.option(
-    "--judge-url", default=None, help=f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."
+    "--judge-url",
+    multiple=True,
+    callback=url_option,
+    help=f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."
+    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
 )
 @click.option(
     "--judge-model",

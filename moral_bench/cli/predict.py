@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 
 
@@ -23,7 +24,11 @@ from moral_bench.errors import BadInput
     "--backend", type=click.Choice(["transformers", "openai"]), default="transformers", show_default=True
 )
 @click.option(
-    "--base-url", help="OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1."
+    "--base-url",
+    multiple=True,
+    callback=url_option,
+    help="OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1."
+    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
 )
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2).")

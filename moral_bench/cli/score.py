@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 
 
@@ -80,7 +81,13 @@ def judge_for(
 @click.option(
     "--verdicts", type=click.Path(dir_okay=False, exists=True), help="Judge verdicts JSONL to summarise."
 )
-@click.option("--judge-url", help="OpenAI-compatible endpoint of an LLM judge (with --judge-model).")
+@click.option(
+    "--judge-url",
+    multiple=True,
+    callback=url_option,
+    help="OpenAI-compatible endpoint of an LLM judge (with --judge-model)."
+    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
+)
 @click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
 def command(
