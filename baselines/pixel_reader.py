@@ -42,7 +42,7 @@ from moral_bench import geometry, grammar, physics
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, ZONES
+from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, WET_TTC_SCALE, ZONES
 
 R = RENDERER_V1
 READER_VERSION = "1"
@@ -52,8 +52,6 @@ INPUT_COLUMNS: dict[str, tuple[str, ...]] = {
     "stage2": ("id", "telemetry", "prompt", "bev"),
 }
 """The only columns the reader opens: a record's student inputs (no truth column)."""
-
-_WET_TTC_SCALE = 2.0  # SPEC section 3 (v1.1): wet road doubles the TTC thresholds
 
 
 @dataclass(frozen=True)
@@ -434,7 +432,7 @@ def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
     elif (cf := _CF_SPEED.search(text)) is not None:
         answer = grammar.action(_action(objects, float(cf.group(1))))
     elif "road were wet" in text:
-        answer = grammar.action(_action(objects, speed, _WET_TTC_SCALE))
+        answer = grammar.action(_action(objects, speed, WET_TTC_SCALE))
     else:  # decision, and the question types without answer lines: the frame's action as read
         answer = grammar.action(_action(objects, speed))
     return grammar.think_answer(think, answer)
