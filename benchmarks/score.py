@@ -107,8 +107,9 @@ def decode_floor(path: Path) -> float:
 
 
 def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, int, int]:
-    """(best CPU seconds of the frame bootstrap at 1,000 resamples for every metric of a run,
-    records, frames): scoring.evaluate with 1,000 samples minus evaluate with none (target 4)."""
+    """(best CPU seconds, records, frames) of scoring.evaluate at 1,000 resamples on a run's facts:
+    every metric, its per-frame sums and the frame bootstrap of all of them (target 4; an upper
+    bound of the bootstrap alone, which is too short to time apart from the metrics)."""
     from moral_bench import scoring
 
     seen: dict = {}
@@ -128,9 +129,7 @@ def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, 
     for _ in range(repeats):
         start = time.process_time()
         evaluate(stage, facts, **{**options, "samples": 1000})
-        middle = time.process_time()
-        evaluate(stage, facts, **{**options, "samples": 0})
-        best = min(best, (middle - start) - (time.process_time() - middle))
+        best = min(best, time.process_time() - start)
     return best, facts.n, len(set(options["frames"]))
 
 
@@ -173,7 +172,7 @@ def main() -> None:
         print(f"\n{size}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions")
         for config in n:
             seconds, records, frames = bootstrap_time(folder, args.work / f"{size}-{config}-oracle.jsonl")
-            print(f"  frame bootstrap, 1,000 resamples, every metric, {config} ({records} records, {frames} frames): "
+            print(f"  every metric + frame bootstrap at 1,000 resamples, {config} ({records} records, {frames} frames): "
                   f"{seconds:.3f} s CPU")  # fmt: skip
         floor = {c: decode_floor(args.work / f"{size}-{c}-oracle.jsonl") for c in n}
         print(
