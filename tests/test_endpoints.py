@@ -265,3 +265,91 @@ def test_reasoning_is_read_from_either_field():
         9,
         "stop",
     )
+
+
+# --- the three clients over several endpoints --------------------------------------------------
+
+
+def test_judge_over_two_endpoints_one_dies_then_everything_cached(tmp_path, capsys):
+    from moral_bench.cli import main
+    from moral_bench.judges.run import judge_file
+    from tests.test_judge_run import by_type_responder, write_judge_dataset, write_predictions
+
+    root = tmp_path / "ds"
+    types = write_judge_dataset(root, frames=2)  # 16 stage-2 records
+    preds = write_predictions(tmp_path / "p.jsonl", {rid: f"answer {rid}" for rid in types})
+    cache = tmp_path / "cache.sqlite"
+    holder = {}
+
+    def dying(request, index):
+        if index == 3:  # the fourth verdict is sent, then the server is gone
+            holder["b"].dead = True
+            threading.Thread(target=holder["b"].kill).start()
+        return by_type_responder(request, index)
+
+    with FakeOpenAI(by_type_responder) as a, FakeOpenAI(dying) as b:
+        holder["b"] = b
+        report = judge_file(
+            preds, root, judge_url=(a.base_url, b.base_url), judge_model="fake-model", concurrency=1,
+            cache=cache, progress=False, backend_options={"backoff_s": 0.01, "max_backoff_s": 0.05},
+        )  # fmt: skip
+        answered = len(a.requests) + len(b.requests)
+        args = ["judge", str(preds), "--dataset", str(root), "--judge-url", a.base_url, "--judge-url",
+                b.base_url, "--judge-model", "fake-model", "--cache", str(cache), "--out",
+                str(tmp_path / "v.jsonl"), "--no-progress"]  # fmt: skip
+        assert main(args) == 0
+        assert len(a.requests) + len(b.requests) == answered  # nothing sent twice once cached
+    assert "requests sent: 0" in capsys.readouterr().out
+    assert [v.error for v in report.verdicts] == [None] * 16 and answered == 16
+    assert report.endpoints == {
+        a.base_url: {"requests": 16 - 4, "served": 16 - 4, "failures": 0},
+        b.base_url: {"requests": 4 + 1, "served": 4, "failures": 1},  # the one it dropped
+    }
+    assert report.requests_sent == 16 + 1
+
+
+def test_teacher_over_two_endpoints_counts_and_caches(tmp_path):
+    from moral_bench.builders import stage2
+    from moral_bench.builders.teachers.openai_teacher import OpenAITeacher
+    from tests import handmade_frames as hf
+
+    f = hf.basic_frame()
+    qs = stage2.stage2_questions(f, "scene-0001_000", hf.zones_of(f), hf.detections_of(f), 0)[:6]
+    with FakeOpenAI(lambda r, i: Reply(content="x")) as a, FakeOpenAI(lambda r, i: Reply(content="x")) as b:
+        options = {"cache_dir": tmp_path / "cache", "progress": False, "concurrency": 1, **FAST}
+        teacher = OpenAITeacher([a.base_url, b.base_url], "fake-model", **options)
+        first = teacher.generate(qs)
+        counts = teacher.endpoints()
+        again = OpenAITeacher([a.base_url, b.base_url], "fake-model", **options).generate(qs)
+        sent = len(a.requests) + len(b.requests)
+    assert teacher.base_url == f"{a.base_url}, {b.base_url}"
+    assert [o.attempts for o in first] == [1] * 6 and [o.attempts for o in again] == [0] * 6
+    assert sent == 6 and sum(c["served"] for c in counts.values()) == 6
+    assert counts[a.base_url]["served"] == len(a.requests) and counts[b.base_url]["served"] == len(b.requests)
+
+
+def test_predict_cli_repeated_base_url_writes_the_counters(tmp_path, capsys):
+    import json
+
+    from moral_bench.cli import main
+    from moral_bench.results import sidecar_path
+    from tests.test_predict import write_dataset_folder
+
+    dataset = write_dataset_folder(tmp_path / "moral-bench")
+    out = tmp_path / "p.jsonl"
+    reply = Reply(content="<answer>ACTION: MONITOR</answer>")
+    with FakeOpenAI(lambda r, i: reply) as a, FakeOpenAI(lambda r, i: reply) as b:
+        urls = tmp_path / "urls.txt"
+        urls.write_text(f"{a.base_url}\n{b.base_url}\n")
+        code = main(["predict", "--condition", "B", "--model", "m", "--backend", "openai", "--base-url",
+                     f"@{urls}", "--dataset", str(dataset), "--config", "stage1", "--split", "test",
+                     "--batch-size", "4", "--out", str(out)])  # fmt: skip
+        assert code == 0, capsys.readouterr().err
+        served = {a.base_url: len(a.requests), b.base_url: len(b.requests)}
+    side = json.loads(sidecar_path(out).read_text())
+    n = len(out.read_text().splitlines())
+    assert side["base_url"] == f"{a.base_url}, {b.base_url}"
+    assert side["endpoints"] == {
+        url: {"requests": k, "served": k, "failures": 0} for url, k in served.items()
+    }
+    assert sum(served.values()) == n > 0

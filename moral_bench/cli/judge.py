@@ -70,7 +70,11 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     help=f"Environment variable holding the API key; default {' then '.join(API_KEY_ENVS)}, else none.",
 )
 @click.option(
-    "--concurrency", type=click.IntRange(min=1), default=8, show_default=True, help="Requests in flight."
+    "--concurrency",
+    type=click.IntRange(min=1),
+    default=8,
+    show_default=True,
+    help="Requests in flight per endpoint.",
 )
 @click.option(
     "--timeout", "timeout_s", type=click.FloatRange(min=0, min_open=True), default=600.0, show_default=True,
