@@ -140,18 +140,22 @@ def _progress(iterable, total: int, label: str, enabled: bool):
     return tqdm(iterable, total=total, desc=f"score {label}", unit="rec", file=sys.stderr, leave=False)
 
 
-def _value(metric, out, mask):
-    """(value, ratios for the bootstrap, denominator) of one metric restricted to a mask."""
+def _value(metric, out, mask, computed: dict):
+    """(value, ratios for the bootstrap, denominator) of one metric restricted to a mask.
+    `computed`: metric name -> its unmasked result, filled on first use (metrics are pure, so the
+    top level and every question type share one evaluation)."""
     if metric.kind == "matrix":
         return metric.fn(out, mask), {}, None
+    if metric.name not in computed:
+        computed[metric.name] = metric.fn(out)
+    result = computed[metric.name]
     if metric.kind == "by_band":
-        parts = {band: (r.masked(mask) if mask is not None else r) for band, r in metric.fn(out).items()}
+        parts = {band: (r.masked(mask) if mask is not None else r) for band, r in result.items()}
         return (
             {band: r.value() for band, r in parts.items()},
             parts,
             {band: r.denominator for band, r in parts.items()},
         )
-    result = metric.fn(out)
     if isinstance(result, Distinct):
         return result.value(), {None: result}, int(result.groups.size)
     ratio: Ratio = result.masked(mask) if mask is not None else result
@@ -181,9 +185,10 @@ def evaluate(
     metrics: dict = {}
     denominators: dict = {}
     resample: dict = {}
+    computed: dict = {}
     for m in metrics_for(stage):
         mask = facts.is_question(*m.top_scope) if stage == "stage2" and m.top_scope else None
-        value, ratios, den = _value(m, facts, mask)
+        value, ratios, den = _value(m, facts, mask, computed)
         metrics[m.name] = value
         if den is not None:
             denominators[m.name] = den
@@ -200,7 +205,7 @@ def evaluate(
             for m in metrics_for(stage):
                 if not m.per_question or (m.scope is not None and qt not in m.scope):
                     continue
-                value, ratios, _ = _value(m, facts, mask)
+                value, ratios, _ = _value(m, facts, mask, computed)
                 block[m.name] = value
                 for part, ratio in ratios.items():
                     resample[("per_question", qt, m.name, part)] = ratio
