@@ -220,9 +220,12 @@ def key_lines(text: str, key: str) -> list[KeyLine]:
 
 
 def _last_read(text: str, key: str):
-    for line in reversed(key_lines(text, key)):
-        if line.value is not None:
-            return line.value
+    """The reading of the last readable `key` line (key_lines' values, last first, without the lines)."""
+    read = _VALUE_READERS[key]
+    for raw in reversed(_KEY_LINES[key].findall(text)):
+        value = read(raw)
+        if value is not None:
+            return value
     return None
 
 

@@ -195,3 +195,15 @@ def test_results_equal_with_every_line_read_the_strict_way(built, monkeypatch, c
     for doc in (fast, strict):
         doc["provenance"].pop("created")
     assert json.dumps(fast, sort_keys=True) == json.dumps(strict, sort_keys=True)
+
+
+def test_the_last_readable_key_line_equals_key_lines():
+    rng = random.Random(5)
+    lines = ["ACTION: BRAKE", "action: emergency brake", "ACTION: stop", "closer: F", "Closer: fl, the car", "closer: X",
+             "RANKING: F > L", "ranking: none", "RANKING: F > F", "CLOSING_SPEED: 3.5 m/s", "closing speed: fast",
+             "TTC: inf", "TTC: -1 s", "ttc: 2.5 s", "- **ACTION**: MAINTAIN", "prose"]  # fmt: skip
+    for _ in range(2000):
+        text = "\n".join(rng.choice(lines) for _ in range(rng.randrange(0, 8)))
+        for key in ("action", "closer", "ranking", "closing_speed", "ttc"):
+            readable = [line.value for line in parsing.key_lines(text, key) if line.value is not None]
+            assert parsing._last_read(text, key) == (readable[-1] if readable else None), (key, text)
