@@ -4,19 +4,20 @@
 
 - retries: 408, 409, 429, every 5xx, timeouts, connection errors and malformed 200 bodies are
   retried up to `max_retries` times with exponential backoff (backoff_s * 2^attempt, capped at
-  max_backoff_s) times a jitter factor in [1 - jitter, 1] drawn from a seeded generator; a
-  Retry-After of N seconds makes the wait at least N (capped at max_backoff_s). Other 4xx are
-  not retried (asking again cannot help).
+  max_backoff_s) times a jitter factor in [1 - jitter, 1] drawn from a seeded generator. Other
+  4xx are not retried (asking again cannot help).
+- Retry-After: N seconds (capped at max_backoff_s) keep that endpoint idle for N s: with other
+  endpoints the retry goes to them at once; alone, the client waits the rest of the N s.
 - timeouts: the completion timeout (minutes: long generations) is separate from a short connect
   timeout and the model-list timeout of `check`, so a server that accepts and never answers is
   found out in seconds.
 - fan-out: each endpoint has its own bound on requests in flight (`concurrency`); a request
   goes to the healthy endpoint with the fewest in flight (then the fewest sent, then list order).
   An endpoint that fails with a connection error or a timeout, or answers 5xx, is taken out of
-  rotation for `cooldown_s` (a 429 for its Retry-After) and its requests go to the others;
-  when every endpoint is cooling down, the one back soonest is tried (so one endpoint alone
-  behaves as a plain retrying client). A request that fails everywhere raises EndpointError
-  naming every endpoint it tried and what each answered.
+  rotation for `cooldown_s` and its requests go to the others; when every endpoint is cooling
+  down, the one back soonest is tried (so one endpoint alone behaves as a plain retrying
+  client). A request that fails everywhere raises EndpointError naming every endpoint it tried
+  and what each answered.
 - the reasoning field is read once (`message.reasoning`, vLLM; older `reasoning_content`).
 - the API key comes from the environment only (`api_key`) and is redacted from every message,
   whatever a server echoes back.
