@@ -168,9 +168,9 @@ def read_radar(path: str | Path, sample_token: str | None, **filters):
 
 
 def read_camera(path: str | Path, sample_token: str | None, channel: str) -> bytes:
-    """The bytes of a camera JPEG as stored in the source, after decoding them once in full
-    (a zero-byte or truncated JPEG would otherwise be embedded and fail only when a user
-    loads the row)."""
+    """The bytes of a camera JPEG as stored in the source, after decoding them once (every
+    byte of the compressed stream, pixels at 1/8 scale): a zero-byte or truncated JPEG would
+    otherwise be embedded and fail only when a user loads the row."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
@@ -183,6 +183,10 @@ def read_camera(path: str | Path, sample_token: str | None, channel: str) -> byt
         with Image.open(io.BytesIO(data)) as image:
             if image.format != "JPEG":
                 raise _error(path, sample_token, f"{channel} image is {image.format}, expected a JPEG")
+            # Decoded at 1/8 scale (libjpeg DCT scaling, issue 16: 1.3 -> 0.4 ms per image): the
+            # whole entropy-coded stream is still read and decoded, so a truncated or corrupt file
+            # fails as it does at full size; only the inverse DCT is cheaper.
+            image.draft(image.mode, (image.size[0] // 8, image.size[1] // 8))
             image.load()
     except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as exc:
         raise _error(
