@@ -16,7 +16,7 @@ class _Judge:
     """scoring.Judge over judge verdicts: read from a verdicts file, or judged now by an LLM."""
 
     verdicts: Path | None
-    judge_url: str | None
+    judge_url: str | tuple[str, ...] | None  # several endpoints share the requests (judges.run)
     judge_model: str | None
     progress: bool
     score_max: int
@@ -47,7 +47,7 @@ class _Judge:
 
 def judge_for(
     verdicts: str | Path | None = None,
-    judge_url: str | None = None,
+    judge_url: str | tuple[str, ...] | None = None,
     judge_model: str | None = None,
     progress: bool = False,
 ):
