@@ -353,3 +353,29 @@ def test_predict_cli_repeated_base_url_writes_the_counters(tmp_path, capsys):
         url: {"requests": k, "served": k, "failures": 0} for url, k in served.items()
     }
     assert sum(served.values()) == n > 0
+
+
+def test_build_cli_repeated_teacher_url_sums_the_workers_counters(synth_root, tmp_path, capsys):
+    import json
+
+    from moral_bench.cli import main
+
+    dataroot, version = synth_root
+    answer = (  # tests/test_build.py's answer: accepted for some question types, rejected for others
+        "<think>[CONDITIONS] Dry road. [OBSERVE_BEV] Nothing is close ahead. [PHYSICS_WORK] No object "
+        "closes in. [SECOND_CHECK] Rechecked. [UNCERTAINTY] Radar is sparse.</think><answer>ACTION: MAINTAIN</answer>"
+    )
+    reply = Reply(content=answer)
+    with FakeOpenAI(lambda r, i: reply) as a, FakeOpenAI(lambda r, i: reply) as b:
+        code = main(["build", "--dataroot", str(dataroot), "--version", version, "--out", str(tmp_path / "ds"),
+                     "--frames", "2", "--workers", "2", "--teacher", "openai", "--teacher-url", a.base_url,
+                     "--teacher-url", b.base_url, "--teacher-model", "fake-model"])  # fmt: skip
+        assert code == 0, capsys.readouterr().err
+        sent = {a.base_url: len(a.requests), b.base_url: len(b.requests)}
+    teacher = json.loads((tmp_path / "ds" / "manifest.json").read_text())["teacher"]
+    assert teacher["options"]["base_url"] == [a.base_url, b.base_url]
+    # each build worker has its own client over both URLs; the manifest sums what they report
+    assert teacher["endpoints"] == {
+        url: {"requests": k, "served": k, "failures": 0} for url, k in sent.items()
+    }
+    assert sum(sent.values()) > 0
