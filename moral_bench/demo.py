@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import BadInput
+from moral_bench.spec import DATASET_VERSION
 
 MARKER = ".moral-bench-demo"  # marks a folder this demo made, so a rerun may clear it
 JUDGE_URL_ENV = "MORAL_JUDGE_URL"
@@ -37,7 +38,7 @@ class DemoOptions:
     samples_per_scene: int = 8  # 8 keyframes per scene cover every action, EMERGENCY_BRAKE in the test split
     seed: int = 0
     workers: int = 2
-    dataset_version: str = "1.0.0"
+    dataset_version: str = DATASET_VERSION  # spec v1.1 datasets are 1.1.0
     split: str = "test"
     # The tiny model is random: a few tokens show the pipeline; long outputs only cost time.
     tiny_max_new_tokens: int = 16
