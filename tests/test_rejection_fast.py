@@ -84,3 +84,54 @@ def test_non_english_counts_whole_letter_runs():
     assert rejection.is_non_english("the1 " + "lorem " * 29)
     # 2 of 30 ("the" twice): 6.7% >= 5%
     assert not rejection.is_non_english("the the " + "lorem " * 28)
+
+
+def test_hex_token_is_the_regex():
+    """has_hex_token == _HEX_TOKEN_RE.search: hex runs of 30..34 digits among letters, non-ASCII
+    characters and lone surrogates."""
+    rng = random.Random(8)
+    pieces = ["0123456789abcdefABCDEF", "ghxyz .-_", "\u00e9\u0660\uff10\ud800"]
+    hits = 0
+    for _ in range(4000):
+        parts = []
+        for _ in range(rng.randint(0, 6)):
+            if rng.random() < 0.5:
+                parts.append("".join(rng.choice(pieces[0]) for _ in range(rng.randint(30, 34))))
+            else:
+                parts.append("".join(rng.choice(rng.choice(pieces[1:])) for _ in range(rng.randint(0, 3))))
+        text = "".join(parts)
+        expected = rejection._HEX_TOKEN_RE.search(text) is not None
+        hits += expected
+        assert rejection.has_hex_token(text) == expected, repr(text)
+    assert 200 < hits < 3800
+    assert rejection.has_hex_token("token " + "a" * 32 + ".")
+    assert not rejection.has_hex_token("a" * 33)  # one digit too many
+    assert not rejection.has_hex_token("g" + "a" * 31)  # 31 hex digits after a non-hex letter
+
+
+def test_leak_words_are_the_regex():
+    rng = random.Random(9)
+    words = [
+        "ground truth",
+        "Ground-Truth",
+        "GROUND_truth",
+        "groundtruth",
+        "ground  truths",
+        "annotation",
+        "Annotations",
+        "annotated",
+        "ANNOTATOR",
+        "annotators",
+        "annotate",
+        "reannotated",
+        "background",
+    ]
+    hits = 0
+    for _ in range(2000):
+        text = " ".join(
+            rng.choice(words + ["the", "car", "\u0131", "\u017f"]) for _ in range(rng.randint(0, 5))
+        )
+        expected = rejection._LEAK_WORDS_RE.search(text) is not None
+        hits += expected
+        assert rejection.has_leak_words(text) == expected, text
+    assert 200 < hits < 1800

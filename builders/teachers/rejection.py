@@ -289,11 +289,29 @@ def leaked_values(question: Question, text: str) -> list[str]:
     return out
 
 
+# bytes.translate marks hex digits "h" and every other byte " " (a non-ASCII character is
+# bytes >= 0x80 in UTF-8, never a hex digit), so the maximal hex runs are the split's words.
+_HEX_MARKS = bytes(ord("h") if chr(b) in "0123456789abcdefABCDEF" else ord(" ") for b in range(256))
+
+
+def has_hex_token(text: str) -> bool:
+    """A run of exactly 32 hex digits with no hex digit either side (_HEX_TOKEN_RE.search)."""
+    marked = text.encode("utf-8", "surrogatepass").translate(_HEX_MARKS)
+    return b"h" * 32 in marked and any(len(run) == 32 for run in marked.split())
+
+
+def has_leak_words(text: str) -> bool:
+    """_LEAK_WORDS_RE.search, run only on texts holding `ground` or `annotat` in any case: the
+    regex's case-blind letters (no i or s in those stems) match only their ASCII forms."""
+    lower = _lower(text)
+    return ("ground" in lower or "annotat" in lower) and _LEAK_WORDS_RE.search(text) is not None
+
+
 def ground_truth_leak(question: Question, output: TeacherOutput) -> bool:
     """(8) A 32-hex token or one of the frame's own sample/annotation tokens, the words
     `ground truth` / `annotation(s)` / `annotated`, or a leaked value (`leaked_values`)."""
     text = output.text
-    if _HEX_TOKEN_RE.search(text) or _LEAK_WORDS_RE.search(text):
+    if has_hex_token(text) or has_leak_words(text):
         return True
     if any(tok and len(tok) >= 8 and tok in text for tok in question.tokens()):
         return True
