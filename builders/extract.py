@@ -337,11 +337,12 @@ class Source:
         # checked read (builders/source_checks.py): a bad file is named with its sample token
         pc = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
         rot = _quat(cs["rotation"]).rotation_matrix
-        # (3, N) layout: the product and the float32 rounding run over contiguous rows, then one
-        # transposing copy gives the (N, 3) C-ordered array (the same values as the (N, 3) product)
-        pts = (rot @ pc.points[:3].astype(np.float64) + np.array(cs["translation"])[:, None]).astype(
-            np.float32
-        )
+        # (3, N) C-ordered layout (pc.points is a strided view of the file's (N, 5) rows; a plain
+        # astype would keep that layout and cost 3x): the product and the float32 rounding run
+        # over contiguous rows, then one transposing copy gives the (N, 3) C-ordered array, the
+        # same values as the (N, 3) product
+        xyz = np.ascontiguousarray(pc.points[:3], dtype=np.float64)
+        pts = (rot @ xyz + np.array(cs["translation"])[:, None]).astype(np.float32)
         return np.ascontiguousarray(pts.T)
 
     def _lidar_ring(self, sd: dict) -> np.ndarray:
