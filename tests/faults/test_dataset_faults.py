@@ -13,7 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from moral_bench.builders.teachers.cache import ResponseCache
+from moral_bench.builders.teachers.cache import CACHE_FILE, ResponseCache
 from moral_bench.errors import BadInput
 from moral_bench.judges.cache import CorruptCache, VerdictCache
 from tests.faults.util import cli, digest
@@ -220,16 +220,16 @@ def test_a_verdict_cache_with_a_corrupt_page_is_named(tmp_path):
         cache.get_many([f"k{i}" for i in range(200)])
 
 
-def test_a_corrupt_teacher_cache_entry_is_a_named_miss(tmp_path, capsys):
+def test_a_corrupt_teacher_cache_is_named_with_its_reset(tmp_path):
     cache = ResponseCache(tmp_path / "cache")
     cache.put("ab" + "0" * 62, {"text": "answer"})
-    entry = tmp_path / "cache" / "ab" / ("ab" + "0" * 62 + ".json")
-    entry.write_bytes(BINARY)
-    assert cache.get("ab" + "0" * 62) is None
-    err = capsys.readouterr().err
-    assert f"warning: {entry}: corrupt teacher cache entry" in err and f"delete {tmp_path / 'cache'}" in err
-    cache.put("ab" + "0" * 62, {"text": "again"})  # the fresh answer replaces it
-    assert cache.get("ab" + "0" * 62) == {"text": "again"}
+    assert ResponseCache(tmp_path / "cache").get("ab" + "0" * 62) == {"text": "answer"}  # a rerun reads it
+    store = tmp_path / "cache" / CACHE_FILE
+    for leftover in store.parent.glob(CACHE_FILE + "-*"):  # the WAL and shared-memory files
+        leftover.unlink()
+    store.write_bytes(BINARY)
+    with pytest.raises(CorruptCache, match=f"{store}: corrupt teacher cache .*delete {tmp_path / 'cache'}"):
+        ResponseCache(tmp_path / "cache")
 
 
 def test_a_teacher_cache_path_that_is_a_file_is_bad_input(tmp_path):
