@@ -1,7 +1,7 @@
 """Benchmark `build_dataset`: keyframes per second at --workers 1 and 2, and peak memory vs frames.
 
     .venv/bin/python benchmarks/build.py [--frames 200 2000] [--workers 1 2] [--samples-per-scene 40]
-        [--compare-opencv] [--stages N]
+        [--compare-opencv] [--stages N] [--reference COMMIT [--reference-paths PATH ...]]
 
 For each frame count N a synthetic source of N keyframes is written once (`synth`), then for each
 worker count the build runs in a fresh subprocess (template teacher, all N frames selected, so
@@ -16,6 +16,10 @@ per core. Timings on a shared machine are noisy: run it twice.
 CPU milliseconds per frame (where the time goes).
 --compare-opencv runs every build a second time with the OpenCV PNG encoder used before (the
 baseline), side by side.
+--reference COMMIT runs every build a second time with the package of COMMIT (git archive, run
+from that folder), side by side; with --reference-paths only those files are taken from COMMIT
+and the rest from HEAD, so the rows differ by exactly those files. Both folders' files are
+compared byte for byte (column `same`).
 Targets (issue 16): >= 60 frames/s with 2 workers; peak memory < 1 GB and flat in N.
 """
 
@@ -30,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import psutil
@@ -49,7 +54,8 @@ if encoder == "opencv":  # the encoder before zlib-ng; forked workers inherit th
     render.encode_png = opencv_png
 t0 = time.perf_counter()
 report = build_dataset(dataroot, version, out, frames=int(frames), workers=int(workers), progress=False)
-print(json.dumps({"seconds": time.perf_counter() - t0, "frames": sum(report.frames.values()),
+import moral_bench
+print(json.dumps({"seconds": time.perf_counter() - t0, "package": moral_bench.__file__, "frames": sum(report.frames.values()),
                   "rows": {c: sum(v.values()) for c, v in report.rows.items()}, "rejected": report.rejected}))
 """
 
@@ -72,15 +78,58 @@ def _tree_pss(proc: psutil.Process) -> int:
     return total
 
 
+ROOT = Path(__file__).resolve().parents[1]
+_SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
+
+
+def reference_tree(work: Path, commit: str, paths: Sequence[str] = ()) -> Path:
+    """The package laid out as installed (moral_bench/ with its subpackages inside), importable
+    by running from that folder (cwd first on sys.path, before the editable install): all of
+    COMMIT, or, with `paths`, HEAD with those repository paths as COMMIT has them."""
+    tree = work / f"reference-{commit}"
+    shutil.rmtree(tree, ignore_errors=True)
+    tree.mkdir(parents=True)
+    base = "HEAD" if paths else commit
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", base, "moral_bench", *_SUBPACKAGES],
+        capture_output=True,
+        check=True,
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    for path in paths:
+        old = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{commit}:{path}"], capture_output=True, check=True
+        ).stdout
+        (tree / path).write_bytes(old)
+    for name in _SUBPACKAGES:
+        (tree / name).rename(tree / "moral_bench" / name)
+    return tree
+
+
+def same_files(a: Path, b: Path) -> bool:
+    """The two dataset folders hold the same files with the same bytes."""
+    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file())
+    return files_a == files_b and all((a / f).read_bytes() == (b / f).read_bytes() for f in files_a)
+
+
 def run_build(
-    dataroot: Path, version: str, out: Path, frames: int, workers: int, encoder: str = "zlib-ng"
+    dataroot: Path,
+    version: str,
+    out: Path,
+    frames: int,
+    workers: int,
+    encoder: str = "zlib-ng",
+    tree: Path | None = None,
 ) -> dict:
-    """One build in a subprocess; returns its report, wall time and peak memory figures."""
+    """One build in a subprocess (the package of `tree` when given, else the installed one);
+    returns its report, wall time and peak memory figures."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     before, cpu_before = usage.ru_maxrss, usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(dataroot), version, str(out), str(frames), str(workers), encoder],
+        cwd=tree,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -209,6 +258,10 @@ def main() -> None:
         help="also run each build with the OpenCV PNG encoder used before (the baseline)",
     )
     parser.add_argument("--stages", type=int, default=0, help="also profile one in-process build of N frames")
+    parser.add_argument("--reference", default=None, help="also build with the package of this commit")
+    parser.add_argument(
+        "--reference-paths", nargs="*", default=(), help="take only these files from --reference"
+    )
     parser.add_argument(
         "--keep", type=Path, default=None, help="keep the sources and folders under this path"
     )
@@ -218,9 +271,10 @@ def main() -> None:
 
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="moral-bench-bench-"))
     work.mkdir(parents=True, exist_ok=True)
+    ref = reference_tree(work, args.reference, args.reference_paths) if args.reference else None
     print(
-        f"{'encoder':>8} {'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
-        f"{'peak tree MB':>13} {'tree PSS MB':>12} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13}"
+        f"{'encoder':>8} {'code':>4} {'frames':>7} {'workers':>7} {'synth s':>8} {'build s':>8} {'frames/s':>9} {'ms/frame':>9} "
+        f"{'peak tree MB':>13} {'tree PSS MB':>12} {'max proc MB':>12} {'stage1':>7} {'stage2':>7} {'CPU s':>7} {'frames/CPU s':>13} {'same':>5}"
     )
     try:
         for n in args.frames:
@@ -230,21 +284,32 @@ def main() -> None:
             if not dataroot.exists():
                 synthesize(dataroot, scenes=scenes, samples_per_scene=args.samples_per_scene, seed=args.seed)
             synth_s = time.perf_counter() - t0
-            runs = [(w, e) for w in args.workers for e in ("zlib-ng", "opencv")[: 1 + args.compare_opencv]]
-            for w, encoder in runs:
-                out = work / f"ds-{n}-w{w}"
+            runs = [
+                (w, e, t)
+                for w in args.workers
+                for e in ("zlib-ng", "opencv")[: 1 + args.compare_opencv]
+                for t in ("head", "ref")[: 1 + (ref is not None)]
+            ]
+            for w, encoder, which in runs:
+                out = work / f"ds-{n}-w{w}-{encoder}-{which}"
                 shutil.rmtree(out, ignore_errors=True)
-                r = run_build(dataroot, "v1.0-synth", out, n, w, encoder)
+                r = run_build(dataroot, "v1.0-synth", out, n, w, encoder, ref if which == "ref" else None)
+                same = ""
+                if which == "ref":
+                    head_out = work / f"ds-{n}-w{w}-{encoder}-head"
+                    same = "yes" if same_files(head_out, out) else "NO"
+                    if not args.keep:
+                        shutil.rmtree(head_out, ignore_errors=True)
                 fps = r["frames"] / r["seconds"]
                 print(
-                    f"{encoder:>8} {r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
+                    f"{encoder:>8} {which:>4} {r['frames']:>7} {w:>7} {synth_s:>8.1f} {r['seconds']:>8.1f} {fps:>9.1f} "
                     f"{1000 / fps:>9.1f} {r['peak_tree_rss_mb']:>13.0f} {r['peak_tree_pss_mb']:>12.0f} {r['max_single_rss_mb']:>12.0f} "
                     f"{r['rows']['stage1']:>7} {r['rows']['stage2']:>7} {r['cpu_s']:>7.1f} "
-                    f"{r['frames'] / r['cpu_s']:>13.1f}",
+                    f"{r['frames'] / r['cpu_s']:>13.1f} {same:>5}",
                     flush=True,
                 )
                 synth_s = 0.0
-                if not args.keep:
+                if not args.keep and (which == "ref" or ref is None):
                     shutil.rmtree(out, ignore_errors=True)
         if args.stages:
             n = args.stages
