@@ -127,26 +127,21 @@ def _scorer_span(p: int) -> int:
     return max(degeneration.LOOP_MIN_REPEATS * p, degeneration.LOOP_MIN_TOKENS)
 
 
-def _encode(words: Sequence[str]) -> str:
-    """One character per distinct word (offset past the ASCII controls), so string matching
-    compares words, not letters."""
-    ids = {w: chr(0x100 + i) for i, w in enumerate(dict.fromkeys(words))}
-    return "".join(map(ids.__getitem__, words))
+def periodic_span(words: Sequence[str], span: Callable[[int], int], anchors: int) -> bool:
+    """Some p in 1..64 and a such that words[a : a + span(p)] has period p (each word equals
+    the one p further on), given span(p) >= (anchors - 1) * p + 6.
 
-
-def periodic_span(encoded: str, span: Callable[[int], int], anchors: int) -> bool:
-    """Some p in 1..64 and a such that encoded[a : a + span(p)] has period p (each character
-    equals the one p further on), given span(p) >= (anchors - 1) * p + 6.
-
-    One pass for both loop rules. The loop's first 6 characters then recur at a + p, ..,
+    One pass for both loop rules. The loop's first 6 words then recur at a + p, ..,
     a + (anchors - 1) * p, so only 6-grams seen `anchors` times give candidates (a, p), each
     checked exactly by one slice comparison. Clean text repeats few 6-grams: few candidates."""
-    n = len(encoded)
-    grams = [encoded[i : i + _ANCHOR] for i in range(n - _ANCHOR + 1)]
+    words = list(words)
+    n = len(words)
+    # the 6-gram starting at each i (shorter shifted lists end the zip early, as they should)
+    grams = list(zip(*(words[k:] for k in range(_ANCHOR)), strict=False))
     frequent = {g for g, count in Counter(grams).items() if count >= anchors}
     if not frequent:
         return False
-    positions: dict[str, list[int]] = {g: [] for g in frequent}
+    positions: dict[tuple[str, ...], list[int]] = {g: [] for g in frequent}
     for i, g in enumerate(grams):
         if g in frequent:
             positions[g].append(i)
@@ -161,7 +156,7 @@ def periodic_span(encoded: str, span: Callable[[int], int], anchors: int) -> boo
                 if (
                     end <= n
                     and all(a + k * p in starts for k in range(2, anchors))
-                    and encoded[a : end - p] == encoded[a + p : end]
+                    and words[a : end - p] == words[a + p : end]
                 ):
                     return True
     return False
@@ -170,7 +165,7 @@ def periodic_span(encoded: str, span: Callable[[int], int], anchors: int) -> boo
 def block_loop(words: Sequence[str]) -> bool:
     """Some block of p words (1 <= p <= 64) repeated back to back max(3, ceil(16 / p)) times."""
     # _gate_span(p) >= 2p + 6 for every p (p = 5: 20 >= 16), so 3 anchors
-    return periodic_span(_encode(words), _gate_span, _MIN_LOOP_REPEATS)
+    return periodic_span(words, _gate_span, _MIN_LOOP_REPEATS)
 
 
 def scorer_loop(text: str) -> bool:
@@ -182,7 +177,7 @@ def scorer_loop(text: str) -> bool:
         return bool(tokens) and degeneration.is_repetition_loop(text)
     if max(map(len, tokens)) >= 100:  # degeneration._CHAR_LOOP_TOKEN_CHARS
         return degeneration.is_repetition_loop(text)
-    return periodic_span(_encode(tokens), _scorer_span, degeneration.LOOP_MIN_REPEATS)
+    return periodic_span(tokens, _scorer_span, degeneration.LOOP_MIN_REPEATS)
 
 
 def is_repetition_loop(text: str) -> bool:
