@@ -170,7 +170,7 @@ import cv2
 cv2.setNumThreads(1)
 t_import = time.process_time()
 from moral_bench import detections, render, truth
-from moral_bench.builders import build, extract, folder, stage1, stage2
+from moral_bench.builders import build, extract, folder, stage1, stage2, worker
 from moral_bench.builders.teachers import rejection, template
 t_import = time.process_time() - t_import
 cpu = defaultdict(float)
@@ -191,9 +191,9 @@ def timed(owner, name, label):
 # passes (inclusive), then the steps inside them
 for owner, name, label in [
     (extract, "open_source", "open source (devkit import + tables)"),
-    (build._Worker, "score", "pass 1 score"),
-    (build._Worker, "process", "pass 2 process"),
-    (build._Worker, "answer", "pass 3 answer"),
+    (worker.Worker, "score", "pass 1 score"),
+    (worker.Worker, "process", "pass 2 process"),
+    (worker.Worker, "answer", "pass 3 answer"),
     (build, "_write_folder", "pass 4 write parquet"),
     (build, "_finish", "finish (card, manifest, file hashes)"),
     (extract.Source, "frame", "  2 extract (Source.frame)"),
@@ -205,9 +205,9 @@ for owner, name, label in [
     (stage2, "stage2_questions", "  2 stage2_questions"),
     (folder, "frames_row", "  2 frames_row"),
     (stage1, "stage1_records", "  2 stage1_records"),
-    (build, "_read_cameras", "  2/3 read cameras"),
-    (build, "_dump", "  2/3 spill dump (pickle)"),
-    (build, "_load", "  3/4 spill load (pickle)"),
+    (worker, "_read_cameras", "  2/3 read cameras"),
+    (worker, "dump_spill", "  2/3 spill dump (pickle)"),
+    (worker, "load_spill", "  3/4 spill load (pickle)"),
     (template.TemplateTeacher, "generate", "  3 template teacher"),
     (rejection, "check", "  3 rejection checks"),
     (stage2, "to_row", "  3 stage2 to_row"),

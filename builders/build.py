@@ -22,42 +22,39 @@ atomically: it is built in a hidden sibling directory and renamed when complete.
 
 from __future__ import annotations
 
-import ctypes
 import errno
-import functools
 import hashlib
 import json
-import multiprocessing
 import os
-import pickle
 import re
 import shutil
-import signal
 import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
-from typing import NamedTuple
 
 from tqdm import tqdm
 
-from moral_bench import __version__, detections, render, spec, truth
-from moral_bench.builders import card, extract, folder, select, source_checks, stage1, stage2, variants
+from moral_bench import __version__, render, spec
+from moral_bench.builders import card, extract, folder, select, stage2, variants, worker
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
-from moral_bench.endpoint import NO_API_KEY
+from moral_bench.builders.worker import (
+    AnswerTask,
+    BadFrame,
+    FrameResult,
+    LocalRunner,
+    QuestionKey,
+    Worker,
+)
 from moral_bench.errors import BadInput, DatasetError, TeacherError
-from moral_bench.records import Frame
 
 MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 SYNTH_VERSION = "v1.0-synth"
-CHUNK_FRAMES = 8  # keyframes per worker task; the teacher answers one task's questions in one call
 _SECRET_OPTION_WORDS = ("key", "token", "secret", "password")
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 # Hidden siblings of --out a build creates; <pid> names the build that owns one (see _remove_stale).
 _STAGING_KINDS = ("partial", "spill", "old")
 
@@ -85,356 +82,6 @@ class BuildReport:
             f"rows: {per}; {self.rejected} teacher outputs rejected; {self.files} files; "
             f"{self.elapsed_s:.1f} s"
         )
-
-
-# --- per-frame work (runs in worker processes) --------------------------------------------------
-
-
-@dataclass(frozen=True)
-class FrameResult:
-    """The small part of a processed frame that goes back to the main process."""
-
-    sample_token: str
-    scene: str
-    k: int
-    bev_sha256: str
-    spill: str  # path of the spilled heavy part
-    # QuestionKeys of the frame's stage-2 questions, in stage2_questions order
-    questions: list = field(default_factory=list)
-
-    @property
-    def frame_id(self) -> str:
-        return select.frame_id(self.scene, self.k)
-
-
-@dataclass(frozen=True)
-class BadFrame:
-    """A keyframe dropped by --skip-bad-frames: the source file that failed its check and why."""
-
-    sample_token: str
-    scene: str
-    k: int
-    path: str
-    problem: str
-
-    def as_dict(self) -> dict:
-        return {
-            "sample_token": self.sample_token,
-            "frame_id": select.frame_id(self.scene, self.k),
-            "file": self.path,
-            "problem": self.problem,
-        }
-
-
-@dataclass(frozen=True)
-class AnswerTask:
-    """Answer the kept questions of one frame: their ids, in stage2_questions order."""
-
-    spill: str
-    kept: tuple[str, ...]
-
-
-def _read_cameras(frame: Frame) -> dict[str, bytes]:
-    """The six camera JPEGs as stored, each decoded once first (source_checks.read_camera)."""
-    cams = {}
-    for channel in spec.CAMERA_CHANNELS:
-        path = frame.cameras.get(channel)
-        if path is None:
-            raise DatasetError(
-                f"sample {frame.sample_token}: no {channel} image in the dataroot; every keyframe needs all six cameras"
-            )
-        cams[channel] = source_checks.read_camera(path, frame.sample_token, channel)
-    return cams
-
-
-class QuestionKey(NamedTuple):
-    """What stratification and the rejection report read of a stage-2 question (see the
-    `stage2.stratify` docstring): ~250 bytes instead of the ~17 kB of a full Question. The main
-    process holds the keys of every question of a split; full questions stay in the spill files,
-    so memory stays flat in the number of frames."""
-
-    id: str
-    sample_token: str
-    question_type: str
-    truth_action: str | None
-
-
-def question_key(question: stage2.Question) -> QuestionKey:
-    return QuestionKey(question.id, question.sample_token, question.question_type, question.truth_action)
-
-
-def _load(path: str) -> dict:
-    with open(path, "rb") as fh:
-        return pickle.load(fh)
-
-
-def _dump(path: str | Path, obj: dict) -> None:
-    # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
-    # leaves a truncated spill file behind.
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "wb") as fh:
-            pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-    except BaseException:
-        # a full disk (or a kill) must not leave a partial file behind
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-class _Worker:
-    """Per-process state: the opened Source, the teacher and the build's fixed inputs."""
-
-    def __init__(
-        self,
-        source,
-        teacher,
-        seed: int,
-        spill_dir: str,
-        splits: Mapping[str, str],
-        skip_bad_frames: bool = False,
-        variant_names: Sequence[str] = (),
-    ):
-        self.variants = variants.parse_variants(tuple(variant_names))  # evaluation variants, issue 13
-        self.source = source
-        self.teacher = teacher
-        self.seed = seed
-        self.spill_dir = Path(spill_dir)
-        self.splits = splits
-        self.skip_bad_frames = skip_bad_frames
-
-    def _each(self, tokens: Sequence[str], work) -> list:
-        """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
-        fails its check becomes a BadFrame instead of failing the build."""
-        out = []
-        for token in tokens:
-            try:
-                out.append(work(self.source.frame(token)))
-            except source_checks.SourceFileError as exc:
-                if not self.skip_bad_frames:
-                    raise
-                scene, k = self.source.frame_index(token)
-                # relative to the dataroot: the manifest holds no path of this machine
-                path = Path(exc.path)
-                rel = (
-                    path.relative_to(self.source.dataroot)
-                    if path.is_relative_to(self.source.dataroot)
-                    else path
-                )
-                out.append(BadFrame(token, scene, k, rel.as_posix(), exc.problem))
-        return out
-
-    def score(self, tokens: Sequence[str]) -> list[select.Candidate | BadFrame]:
-        """Pass 1: the quality score of each keyframe (no rendering)."""
-
-        def candidate(frame: Frame) -> select.Candidate:
-            scene, k = self.source.frame_index(frame.sample_token)
-            n_wedges = sum(d.drawn for d in frame.radar)  # the wedges the renderer would draw
-            return select.Candidate(frame.sample_token, scene, k, select.quality_score(frame, n_wedges))
-
-        return self._each(tokens, candidate)
-
-    def process(self, tokens: Sequence[str]) -> list[FrameResult | BadFrame]:
-        """Pass 2: the full per-frame pipeline; heavy results spilled, small ones returned."""
-        return self._each(tokens, self._process_frame)
-
-    def _process_frame(self, frame: Frame) -> FrameResult:
-        scene, k = self.source.frame_index(frame.sample_token)
-        fid = select.frame_id(scene, k)
-        wedges = render.drawn_wedges(frame)
-        png = render.encode_png(render.render_bev(frame, wedges))
-        zones = truth.zone_truth(frame, wedges)
-        dets = detections.detections(frame)
-        questions = stage2.stage2_questions(frame, fid, zones, dets, self.seed)
-        spill = self.spill_dir / f"{fid}.pkl"
-        _dump(
-            spill,
-            {
-                "bev": png,
-                "cameras": _read_cameras(frame),
-                "frames_row": folder.frames_row(frame, fid, self.splits[scene], zones, dets),
-                "stage1": stage1.stage1_records(frame, fid, zones, self.seed),
-                "questions": questions,
-                # the variants' student inputs (validation / test frames only), builders/variants.py
-                "variants": variants.render_variants(self.variants, frame, png, dets, self.seed)
-                if self.splits[scene] in variants.VARIANT_SPLITS
-                else {},
-            },
-        )
-        return FrameResult(
-            sample_token=frame.sample_token,
-            scene=scene,
-            k=k,
-            bev_sha256=hashlib.sha256(png).hexdigest(),
-            spill=str(spill),
-            questions=[question_key(q) for q in questions],
-        )
-
-    def answer(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict]]:
-        """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
-        is checked by the rejection criteria and accepted ones become stage2 rows (spilled).
-        Returns, per task, the failed criteria of each kept question (in `kept` order) and, on
-        the first task only, what this call added to the teacher's endpoint counters (URL ->
-        requests/served/failures; {} for a teacher without endpoints), for the manifest."""
-        before = _endpoint_counts(self.teacher)
-        heavy = {t.spill: _load(t.spill) for t in tasks}
-        pending = []  # (task, question)
-        for t in tasks:
-            by_id = {q.id: q for q in heavy[t.spill]["questions"]}
-            pending.extend((t, by_id[qid]) for qid in t.kept)
-        images = {
-            q.id: {"bev": heavy[t.spill]["bev"], "cam_front": heavy[t.spill]["cameras"]["CAM_FRONT"]}
-            for t, q in pending
-        }
-        outputs = self.teacher.generate([q for _, q in pending], lambda q: images[q.id]) if pending else []
-        if len(outputs) != len(pending):
-            raise RuntimeError(
-                f"teacher {self.teacher.name} returned {len(outputs)} outputs for {len(pending)} questions"
-            )
-        _require_replies(self.teacher, outputs)
-        failures: dict[str, list[list[str]]] = {t.spill: [] for t in tasks}
-        rows: dict[str, list[dict]] = {t.spill: [] for t in tasks}
-        for (t, q), output in zip(pending, outputs, strict=True):
-            failed = rejection.check(q, output)
-            failures[t.spill].append(failed)
-            if not failed:
-                rows[t.spill].append(stage2.to_row(q, output))
-        for t in tasks:
-            # "questions" stays: a retried chunk (ray engine) reads the spill file again.
-            heavy[t.spill]["stage2"] = rows[t.spill]
-            _dump(t.spill, heavy[t.spill])
-        delta = _count_delta(_endpoint_counts(self.teacher), before)
-        return [(failures[t.spill], delta if i == 0 else {}) for i, t in enumerate(tasks)]
-
-
-def _endpoint_counts(teacher) -> dict[str, dict[str, int]]:
-    counted = getattr(teacher, "endpoints", None)  # endpoint teachers (openai_teacher) only
-    return counted() if callable(counted) else {}
-
-
-def _count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
-    """after - before, endpoint by endpoint (an endpoint missing from before counts from 0)."""
-    return {
-        url: {k: n - before.get(url, {}).get(k, 0) for k, n in counts.items()}
-        for url, counts in after.items()
-    }
-
-
-def _require_replies(teacher, outputs: Sequence) -> None:
-    """TeacherError when a request got no reply after the teacher's retries (finish_reason
-    "error": connection refused, timeouts, 5xx): a transport failure names the endpoint and
-    fails the build, rather than being counted as an `empty` answer by the rejection criteria.
-    The API key is redacted from the error text (a server may echo the request headers)."""
-    failed = [o for o in outputs if o.finish_reason == "error"]
-    if not failed:
-        return
-    detail = str(getattr(failed[0], "error", "") or "no reply")
-    key = getattr(teacher, "api_key", None)
-    if key and len(key) >= 4 and key != NO_API_KEY:
-        detail = detail.replace(key, "***")
-    where = getattr(teacher, "base_url", None)
-    raise TeacherError(
-        f"teacher {teacher.name}{f' at {where}' if where else ''}: {len(failed)} of {len(outputs)} "
-        f"requests got no reply after every retry (last error: {detail[:300]}); check the endpoint, "
-        "then rerun: answers already received are cached"
-    )
-
-
-_START_METHOD = "fork" if sys.platform == "linux" else "spawn"
-_WORKER: _Worker | None = None
-_INIT_ERROR: Exception | None = None
-
-
-def _init_worker(
-    dataroot: str,
-    version: str,
-    teacher: str,
-    options: Mapping[str, object],
-    seed: int,
-    spill_dir: str,
-    splits: Mapping[str, str],
-    skip_bad_frames: bool = False,
-    variant_names: Sequence[str] = (),
-) -> None:
-    global _WORKER, _INIT_ERROR
-    die_with_parent()
-    # A failing Pool initializer makes the pool respawn workers forever; keep the error and
-    # raise it from the first task instead, so it reaches the main process.
-    try:
-        source = extract.open_source(dataroot, version)
-        teacher_ = get_teacher(teacher, **options)
-        _WORKER = _Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames, variant_names)
-    except Exception as exc:
-        _INIT_ERROR = exc
-
-
-def die_with_parent() -> None:
-    """Ask the kernel to SIGKILL this (worker) process when its parent dies (Linux prctl
-    PR_SET_PDEATHSIG), so a build killed with SIGKILL leaves no orphaned workers. Elsewhere
-    a no-op: the executor's workers then end when they next read their closed call queue."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):
-        return
-    parent = multiprocessing.parent_process()
-    if parent is not None and os.getppid() != parent.pid:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-def _call(method: str, chunk: Sequence):
-    if _INIT_ERROR is not None:
-        raise _INIT_ERROR
-    return getattr(_WORKER, method)(chunk)
-
-
-def _chunks(items: Sequence) -> list[list]:
-    return [list(items[i : i + CHUNK_FRAMES]) for i in range(0, len(items), CHUNK_FRAMES)]
-
-
-class _Runner:
-    """Runs `_Worker` methods over chunks of frames, in this process or in a spawn pool.
-
-    The pool (when workers > 1) starts once and serves every pass; results come back in
-    chunk order, so the output never depends on which process computed what.
-    """
-
-    def __init__(self, workers: int, init: tuple, local: _Worker | None, progress: bool):
-        self.progress = progress
-        self.local = local
-        self.pool = None
-        if workers > 1:
-            # fork on Linux: workers inherit the imported devkit (about 3 s of imports per
-            # spawned interpreter, most of a small build) and share its pages copy-on-write;
-            # spawn elsewhere, where fork is unsafe. Either way each worker opens the Source
-            # once. An executor, not multiprocessing.Pool: a worker that dies (e.g. out of
-            # memory) fails the build with BrokenProcessPool instead of being respawned forever.
-            self.pool = ProcessPoolExecutor(
-                workers,
-                mp_context=multiprocessing.get_context(_START_METHOD),
-                initializer=_init_worker,
-                initargs=init,
-            )
-
-    def map(self, method: str, items: Sequence, desc: str) -> list:
-        chunks = _chunks(items)
-        results = []
-        with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
-            if self.pool is None:
-                stream = (getattr(self.local, method)(c) for c in chunks)
-            else:
-                stream = self.pool.map(functools.partial(_call, method), chunks)
-            for chunk, out in zip(chunks, stream, strict=True):
-                results.extend(out)
-                bar.update(len(chunk))
-        return results
-
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
 
 
 # --- orchestration ------------------------------------------------------------------------------
@@ -469,7 +116,7 @@ def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, pro
         from moral_bench.builders.engine_ray import RayRunner
 
         return RayRunner(workers, init, progress, address=ray_address)
-    return _Runner(workers, init, local, progress)
+    return LocalRunner(workers, init, local, progress)
 
 
 def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
@@ -694,7 +341,7 @@ def build_dataset(
             dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names
         )  # fmt: skip
         local = (
-            _Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names)
+            Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names)
             if source is not None
             else None
         )
@@ -868,7 +515,7 @@ def _write_folder(
             writers = {c: folder.ShardWriter(root, c, split) for c in folder.CONFIGS}
             variant_writers.append(variants.VariantWriters(root, split, built_variants))
             for r in split_frames:
-                heavy = _load(r.spill)
+                heavy = worker.load_spill(r.spill)  # via the module: benchmarks/build.py times it
                 os.unlink(r.spill)
                 bev = folder.image_cell(heavy["bev"])
                 frame_row = dict(heavy["frames_row"], bev=bev)

@@ -1,7 +1,7 @@
 """The build's per-frame passes on Ray Data (`build --engine ray`).
 
-`RayRunner` is the second implementation of the seam `builders.build._Runner`: `map(method, items,
-desc)` runs one `_Worker` method (score / process / answer) over chunks of frames and returns the
+`RayRunner` is the second implementation of the seam `builders.worker.LocalRunner`: `map(method,
+items, desc)` runs one `Worker` method (score / process / answer) over chunks of frames and returns the
 results in item order; `close()` releases what it started. Each call is one Ray Data pipeline:
 
     from_items(chunks, one block per chunk)
@@ -9,9 +9,9 @@ results in item order; `close()` releases what it started. Each call is one Ray 
       -> iter_rows() on the driver, sorted on the chunk's stable index
 
 `_FrameActor` opens the nuScenes source and the teacher once per actor with the very function the
-local process pool uses (`build._init_worker`), so the teacher's calls run inside the pipeline and a
+local process pool uses (`worker.init_worker`), so the teacher's calls run inside the pipeline and a
 chunk is computed by the same code whichever engine runs it. The chunks are those of the local
-engine (`build._chunks`), every result is put back in chunk order, and the one shard writer of
+engine (`worker.chunks_of`), every result is put back in chunk order, and the one shard writer of
 build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
 
 Memory: rows are small (frame keys, question keys, rejection verdicts); the heavy part of a frame
@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from moral_bench import errors
+from moral_bench.builders import worker
 from moral_bench.errors import MissingExtra, MoralBenchError
 
 EXTRA = "ray"
@@ -149,17 +150,14 @@ def _decode_error(payload: str) -> MoralBenchError:
 
 
 class _FrameActor:
-    """One Ray Data actor: `build._init_worker(*init)` once (Source + teacher), then one `_Worker`
+    """One Ray Data actor: `worker.init_worker(*init)` once (Source + teacher), then one `Worker`
     method per chunk. Rows in: {"index", "chunk" (pickled items)}; rows out: {"index", "out"
     (pickled ("ok", results) or ("error", "Class\\nmessage"))}. Errors the project raises on purpose
     travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
 
     def __init__(self, method: str, init: tuple):
-        from moral_bench.builders import build
-
-        self._build = build
         self._method = method
-        build._init_worker(*init)
+        worker.init_worker(*init)
 
     def __call__(self, batch: dict) -> dict:
         import numpy as np
@@ -167,7 +165,7 @@ class _FrameActor:
         out = []
         for chunk in batch["chunk"]:
             try:
-                result = ("ok", self._build._call(self._method, pickle.loads(chunk)))
+                result = ("ok", worker.call(self._method, pickle.loads(chunk)))
             except MoralBenchError as exc:
                 result = _encode_error(exc)
             out.append(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
@@ -178,7 +176,7 @@ class _FrameActor:
 
 
 class RayRunner:
-    """`_Runner` on Ray Data: `workers` actors per pass (one CPU each).
+    """`LocalRunner`'s twin on Ray Data: `workers` actors per pass (one CPU each).
 
     address: None = the instance this process is already connected to (left running), else as
     "local"; "local" = start a private local instance with `workers` CPUs (stopped by close());
@@ -224,11 +222,9 @@ class RayRunner:
         self._ray = ray
 
     def map(self, method: str, items: Sequence, desc: str) -> list:
-        """`getattr(_Worker, method)(chunk)` for every chunk of `items`, results concatenated in
+        """`getattr(Worker, method)(chunk)` for every chunk of `items`, results concatenated in
         item order. Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
-        from moral_bench.builders.build import _chunks
-
-        chunks = _chunks(items)
+        chunks = worker.chunks_of(items)
         if not chunks:
             return []
         ds = self._pipeline(method, chunks)

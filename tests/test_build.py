@@ -24,7 +24,7 @@ import pytest
 from PIL import Image
 
 from moral_bench import dataset, detections, render, spec, truth
-from moral_bench.builders import build, card, extract, folder, select, stage2
+from moral_bench.builders import build, card, extract, folder, select, stage2, worker
 from moral_bench.builders.select import SPLITS
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.verify import verify_folder
@@ -366,7 +366,7 @@ def test_question_keys_stratify_like_full_questions(synth_root):
         dets = detections.detections(frame)
         fid = select.frame_id(*source.frame_index(frame.sample_token))
         questions.extend(stage2.stage2_questions(frame, fid, zones, dets, 3))
-    keys = [build.question_key(q) for q in questions]
+    keys = [worker.question_key(q) for q in questions]
     for seed in (0, 3):
         full = [q.id for q in stage2.stratify(questions, seed)]
         assert [k.id for k in stage2.stratify(keys, seed)] == full

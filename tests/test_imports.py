@@ -35,13 +35,9 @@ EDGES = ("moral_bench.leaderboard", "moral_bench.cli", "moral_bench.demo", "mora
 ALLOWED: dict[tuple[str, str], str] = {}
 """(importer, imported) -> why an edge against the direction is tolerated for now. Empty: none is
 (scoring's importlib judge loading was removed by H11: the CLI passes the judge in)."""
-ALLOWED_CYCLES: dict[frozenset[str], str] = {
-    # H8/H9 own both files: the Ray engine reuses build's per-frame work, and build imports the
-    # engine lazily for --engine ray. To untie: move the shared pieces (_chunks, the frame pass)
-    # into a module both import.
-    frozenset({"moral_bench.builders.build", "moral_bench.builders.engine_ray"}): "H8/H9: engine seam",
-}
-"""Pairs of modules importing each other that are tolerated for now, each naming its owner."""
+ALLOWED_CYCLES: dict[frozenset[str], str] = {}
+"""Pairs of modules importing each other that are tolerated for now, each naming its owner. Empty:
+the last one (build <-> engine_ray) was untied by H15: both engines import builders/worker.py."""
 
 
 def _module_name(path: Path) -> str:

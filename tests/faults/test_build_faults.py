@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from moral_bench.builders import build, folder
+from moral_bench.builders import build, folder, worker
 from moral_bench.builders.teachers import rejection
 from moral_bench.errors import BadInput, TeacherError
 from tests.faults.util import cli, digest, first_keyframe_file, leftovers
@@ -135,8 +135,8 @@ _ORPHAN_SCRIPT = textwrap.dedent(
     """
     import multiprocessing, os, sys, time
     from concurrent.futures import ProcessPoolExecutor
-    from moral_bench.builders import build
-    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=build.die_with_parent)
+    from moral_bench.builders import worker
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=worker.die_with_parent)
     print(pool.submit(os.getpid).result(), flush=True)
     time.sleep(60)
     """
@@ -190,7 +190,7 @@ def test_full_disk_while_spilling_leaves_no_tmp_file(source, tmp_path, monkeypat
         fh.write(b"\x80\x05partial")
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(build.pickle, "dump", full)
+    monkeypatch.setattr(worker.pickle, "dump", full)
     with pytest.raises(BadInput, match="No space left on device; the build left nothing behind"):
         build.build_dataset(dataroot, version, tmp_path / "ds", frames=2, progress=False)
     assert leftovers(tmp_path) == [] and not (tmp_path / "ds").exists()
