@@ -32,7 +32,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -97,17 +97,6 @@ def _public_options(options: Mapping[str, object]) -> dict:
 
 
 ENGINES = ("local", "ray")
-
-
-def _check_engine(engine: str, ray_address: str | None) -> None:
-    if engine not in ENGINES:
-        raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    if engine == "ray":
-        from moral_bench.builders.engine_ray import require_ray
-
-        require_ray()  # MissingExtra naming the `ray` extra, before any heavy work
-    elif ray_address is not None:
-        raise BadInput("--ray-address applies only to --engine ray")
 
 
 def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, progress: bool):
@@ -262,59 +251,112 @@ def cap_workers(workers: int) -> int:
     return workers
 
 
+@dataclass(frozen=True)
+class BuildConfig:
+    """The options of one `moral-bench build`, validated once here (the CLI maps its flags onto
+    it; every error is BadInput naming the flag), so a build never starts on a bad option.
+
+    frames: K, the number of keyframes kept by quality score (all when the source has fewer).
+    workers: processes (or Ray actors) for the per-frame work (1 = in this process); the output
+    does not depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher,
+    **options)` (copied into a dict). dataset_version: semver recorded in the manifest and card
+    (published as tag v<version>). eval_per_type: stage-2 records per question type in validation
+    and test (SPEC section 7, v1.1); None = min(288, frames of the split); a type that cannot reach
+    it keeps what exists. engine: "local" (this process or a process pool) or "ray" (Ray Data,
+    builders/engine_ray.py; ray_address None/"local" starts a private instance, else the cluster to
+    join); the output does not depend on it. skip_bad_frames: a keyframe whose source file fails
+    its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
+    and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
+    or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
+    """
+
+    frames: int = spec.DEFAULT_FRAMES
+    workers: int = 1
+    teacher: str = "template"
+    teacher_options: Mapping[str, object] = field(default_factory=dict)
+    dataset_version: str = spec.DATASET_VERSION
+    seed: int = 0
+    overwrite: bool = False
+    progress: bool = True
+    eval_per_type: int | None = None
+    engine: str = "local"
+    ray_address: str | None = None
+    skip_bad_frames: bool = False
+    variant_names: str | Sequence[str] | None = ()
+
+    def __post_init__(self) -> None:
+        folder.validate_semver(self.dataset_version)
+        stage2.EvalSetConfig(self.eval_per_type)  # BadInput naming --eval-per-type
+        # BadInput for an unknown name, up front; kept normalised so equal configs compare equal
+        names = tuple(v.name for v in variants.parse_variants(self.variant_names))
+        object.__setattr__(self, "variant_names", names)
+        for flag, value, what in (
+            ("frames", self.frames, "keyframes"),
+            ("workers", self.workers, "processes"),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadInput(f"--{flag} must be a positive number of {what}, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise BadInput(f"--seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.teacher, str) or not self.teacher:
+            raise BadInput(f"--teacher must name a teacher, got {self.teacher!r}")
+        if self.teacher_options is None:
+            object.__setattr__(self, "teacher_options", {})
+        elif not isinstance(self.teacher_options, Mapping):
+            raise BadInput(
+                f"teacher options must be a mapping of names to values, got {self.teacher_options!r}"
+            )
+        else:
+            object.__setattr__(self, "teacher_options", dict(self.teacher_options))
+        if self.engine not in ENGINES:
+            raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.engine != "ray" and self.ray_address is not None:
+            raise BadInput("--ray-address applies only to --engine ray")
+
+
 def build_dataset(
     dataroot: str | Path,
     version: str,
     out: str | Path,
-    frames: int = spec.DEFAULT_FRAMES,
-    workers: int = 1,
-    teacher: str = "template",
-    teacher_options: Mapping[str, object] | None = None,
-    dataset_version: str = spec.DATASET_VERSION,
-    seed: int = 0,
-    overwrite: bool = False,
-    progress: bool = True,
-    eval_per_type: int | None = None,
-    engine: str = "local",
-    ray_address: str | None = None,
-    skip_bad_frames: bool = False,
-    variant_names: str | Sequence[str] | None = None,
+    config: BuildConfig | None = None,
+    **options,
 ) -> BuildReport:
-    """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`.
+    """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`
+    with the options of `config` (a BuildConfig). Keyword options instead of `config` are a
+    convenience: they build the BuildConfig (the one validation path); both at once is a
+    TypeError.
 
-    frames: K, the number of keyframes kept by quality score (all when the source has fewer).
-    workers: processes for the per-frame work (1 = in this process); the output does not
-    depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher, **options)`.
-    dataset_version: semver recorded in the manifest and card (published as tag v<version>).
-    eval_per_type: stage-2 records per question type in validation and test (SPEC section 7,
-    v1.1); None = min(288, frames of the split). A type that cannot reach it keeps what exists.
-    engine: "local" (this process or a process pool) or "ray" (Ray Data, builders/engine_ray.py,
-    `workers` actors; ray_address None/"local" starts a private instance, else the cluster to join);
-    the output does not depend on it.
-    skip_bad_frames: a keyframe whose source file fails its check (builders/source_checks.py)
-    is dropped and listed in the manifest's `skipped_frames` and the card, instead of failing
-    the build with the file's name.
     Raises BadInput for bad options, an `out` that overlaps the dataroot, or an existing `out`
     without `overwrite` (with it, `out` must be empty or a dataset folder), all before anything
-    is written; DatasetError for a bad dataroot or source file; TeacherError when a split with
-    frames ends with no stage-2 row. Returns a BuildReport.
+    is written; MissingExtra for engine "ray" without the `ray` extra; DatasetError for a bad
+    dataroot or source file; TeacherError when a split with frames ends with no stage-2 row.
+    Returns a BuildReport.
     """
     started = time.perf_counter()
-    folder.validate_semver(dataset_version)
+    if config is None:
+        config = BuildConfig(**options)
+    elif options:
+        raise TypeError(
+            f"build_dataset: pass either config or keyword options, not both ({', '.join(options)})"
+        )
+    frames, teacher, seed, engine = config.frames, config.teacher, config.seed, config.engine
+    dataset_version, eval_per_type, progress = config.dataset_version, config.eval_per_type, config.progress
+    ray_address, skip_bad_frames, variant_names = (
+        config.ray_address,
+        config.skip_bad_frames,
+        config.variant_names,
+    )
     eval_set = stage2.EvalSetConfig(eval_per_type)
-    built_variants = variants.parse_variants(variant_names)  # BadInput for an unknown name, up front
-    variant_names = tuple(v.name for v in built_variants)
-    if not isinstance(frames, int) or frames < 1:
-        raise BadInput(f"--frames must be a positive number of keyframes, got {frames!r}")
-    if not isinstance(workers, int) or workers < 1:
-        raise BadInput(f"--workers must be a positive number of processes, got {workers!r}")
-    _check_engine(engine, ray_address)
-    if engine == "local":
-        workers = cap_workers(workers)
+    built_variants = variants.parse_variants(variant_names)
+    if engine == "ray":
+        from moral_bench.builders.engine_ray import require_ray
+
+        require_ray()  # MissingExtra naming the `ray` extra, before any heavy work
+    workers = cap_workers(config.workers) if engine == "local" else config.workers
     out = Path(out).absolute()
-    check_out(out, Path(dataroot).absolute(), overwrite)
+    check_out(out, Path(dataroot).absolute(), config.overwrite)
     _prepare_out(out)
-    options = dict(teacher_options or {})
+    options = dict(config.teacher_options)
     if teacher == "template":
         options.setdefault("seed", seed)  # the build's seed also picks the template's phrasings
     elif teacher == "openai":

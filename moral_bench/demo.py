@@ -122,7 +122,7 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
     from moral_bench.baselines.predict import predict
     from moral_bench.baselines.reference import write_reference_predictions
     from moral_bench.baselines.tiny import save_tiny_model
-    from moral_bench.builders.build import build_dataset
+    from moral_bench.builders.build import BuildConfig, build_dataset
     from moral_bench.builders.synth import synthesize
     from moral_bench.cli.score import judge_for
     from moral_bench.leaderboard.html import write_leaderboard
@@ -157,13 +157,15 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
             dataroot,
             "v1.0-synth",
             dataset,
-            frames=options.scenes * options.samples_per_scene,
-            workers=options.workers,
-            teacher="template",
-            dataset_version=options.dataset_version,
-            seed=options.seed,
-            progress=options.progress,
-            variant_names=",".join(options.variants) or None,
+            config=BuildConfig(
+                frames=options.scenes * options.samples_per_scene,
+                workers=options.workers,
+                teacher="template",
+                dataset_version=options.dataset_version,
+                seed=options.seed,
+                progress=options.progress,
+                variant_names=tuple(options.variants),
+            ),
         ),
     )
     log(synth_report.table())

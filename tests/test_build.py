@@ -310,6 +310,47 @@ def test_bad_frames_is_bad_input(synth_root, tmp_path):
         build.build_dataset(dataroot, version, tmp_path / "o", frames=0)
 
 
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"frames": 0}, "--frames must be a positive number of keyframes, got 0"),
+        ({"frames": True}, "--frames must be a positive number of keyframes, got True"),
+        ({"workers": -1}, "--workers must be a positive number of processes, got -1"),
+        ({"seed": "3"}, "--seed must be an integer, got '3'"),
+        ({"dataset_version": "1.0"}, "--dataset-version must be a semantic version"),
+        ({"eval_per_type": 0}, "--eval-per-type must be a positive number of records per question type"),
+        ({"engine": "spark"}, "--engine must be one of local, ray, got 'spark'"),
+        ({"ray_address": "auto"}, "--ray-address applies only to --engine ray"),
+        (
+            {"variant_names": "no_lidr"},
+            "--variants: unknown variant 'no_lidr' \\(did you mean 'no_lidar'\\?\\)",
+        ),
+        ({"teacher_options": ["model"]}, "teacher options must be a mapping"),
+    ],
+)
+def test_build_config_refuses_each_bad_option_naming_its_flag(options, message):
+    with pytest.raises(BadInput, match=message):
+        build.BuildConfig(**options)
+
+
+def test_build_config_is_frozen_and_normalised(synth_root, tmp_path):
+    options = {"model": "m"}
+    config = build.BuildConfig(teacher_options=options, variant_names="lidar_8beam,no_lidar")
+    options["model"] = "changed"  # the config holds its own copy
+    # registry order, whatever order the flag named them in
+    assert (config.teacher_options, config.variant_names) == ({"model": "m"}, ("no_lidar", "lidar_8beam"))
+    assert build.BuildConfig(variant_names=None).variant_names == ()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.frames = 3
+    dataroot, version = synth_root
+    # the keyword convenience builds the same config (one validation path); both at once is refused
+    with pytest.raises(BadInput, match="--frames must be a positive number"):
+        build.build_dataset(dataroot, version, tmp_path / "o", frames=-2)
+    with pytest.raises(TypeError, match=r"either config or keyword options, not both \(frames\)"):
+        build.build_dataset(dataroot, version, tmp_path / "o", config=build.BuildConfig(), frames=2)
+    assert not (tmp_path / "o").exists()
+
+
 def test_openai_teacher_build_drops_rejected_answers(synth_root, tmp_path):
     """The openai teacher through a real local HTTP server: every question is sent with its BEV
     (PNG) and CAM_FRONT (JPEG); answers failing the rejection criteria are dropped and counted."""

@@ -99,7 +99,7 @@ def command(
     variant_names: str | None,
 ) -> None:
     """Build the versioned dataset folder (stage1, stage2, frames; card and manifest)."""
-    from moral_bench.builders.build import build_dataset
+    from moral_bench.builders.build import BuildConfig, build_dataset
 
     options: dict[str, str] = {}
     if teacher == "openai":
@@ -108,10 +108,7 @@ def command(
         options = {"base_url": teacher_url, "model": teacher_model}
     elif teacher_url or teacher_model:
         raise BadInput("--teacher-url/--teacher-model apply only to --teacher openai")
-    report = build_dataset(
-        dataroot,
-        version,
-        out,
+    config = BuildConfig(  # every flag checked here, before anything is read or written
         frames=frames,
         workers=workers,
         teacher=teacher,
@@ -126,4 +123,4 @@ def command(
         skip_bad_frames=skip_bad_frames,
         variant_names=variant_names,
     )
-    click.echo(report.summary())
+    click.echo(build_dataset(dataroot, version, out, config=config).summary())
