@@ -16,10 +16,11 @@ import statistics
 import sys
 import time
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from moral_bench import __version__
-from moral_bench.baselines.backends import REPETITION_PENALTY, make_backend
+from moral_bench.baselines.backends import BACKENDS, REPETITION_PENALTY, make_backend
 from moral_bench.baselines.conditions import CONDITION_NOTES, ModelInput, build_input, check_condition
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.degeneration import NON_ENGLISH_MAX_FRACTION, is_empty, is_non_english
@@ -202,36 +203,80 @@ def edge_metrics(records: list[dict]) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class PredictConfig:
+    """How one `moral-bench predict --condition` run generates, validated once here; the CLI maps
+    its flags onto it and every error is BadInput naming the flag.
+
+    condition: A|B|C|D (upper-cased). model: a checkpoint folder, hub id or served model name.
+    backend: "transformers" | "openai" (base_url: one URL or several, for openai). batch_size:
+    records per generate call. max_new_tokens: None = the config's default. limit: predict only
+    the first N records (dataset order); None = all.
+    """
+
+    condition: str
+    model: str
+    backend: str = "transformers"
+    base_url: str | Sequence[str] | None = None
+    batch_size: int = 1
+    max_new_tokens: int | None = None
+    limit: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "condition", check_condition(self.condition))
+        if not isinstance(self.model, str) or not self.model:
+            raise BadInput(
+                f"--model must name a checkpoint folder, hub id or served model, got {self.model!r}"
+            )
+        if self.backend not in BACKENDS:
+            raise BadInput(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        for flag, value, optional in (
+            ("batch-size", self.batch_size, False),
+            ("max-new-tokens", self.max_new_tokens, True),
+            ("limit", self.limit, True),
+        ):
+            if value is None and optional:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadInput(f"--{flag} must be >= 1, got {value!r}")
+        if isinstance(self.base_url, list):  # a repeated --base-url: kept immutable
+            object.__setattr__(self, "base_url", tuple(self.base_url))
+
+
 def predict(
     dataset: str | Path,
     config: str,
     split: str,
     out: str | Path,
+    settings: PredictConfig | None = None,
     *,
-    condition: str,
-    model: str,
-    backend: str = "transformers",
-    base_url: str | Sequence[str] | None = None,
-    batch_size: int = 1,
-    max_new_tokens: int | None = None,
-    limit: int | None = None,
     engine=None,
-    progress: bool = True,
+    **options,
 ) -> Path:
-    """Predict a split under a condition and return the predictions path (its sidecar beside it).
+    """Predict a split under `settings` (a PredictConfig) and return the predictions path (its
+    sidecar beside it). Keyword options instead of `settings` are a convenience that builds the
+    PredictConfig (the one validation path); both at once is a TypeError.
 
     `engine` is an already built backend (e.g. the trainer's in-memory model); otherwise
-    `backend` and `model` build one. `limit` predicts only the first N records (dataset
-    order). Resumes: records whose id is already in `out` are not generated again.
+    `settings.backend` and `settings.model` build one. Resumes: records whose id is already in
+    `out` are not generated again. BadInput for a bad option or config.
     """
     from tqdm import tqdm
 
-    condition = check_condition(condition)
-    if batch_size < 1:
-        raise BadInput(f"--batch-size must be >= 1, got {batch_size}")
+    if settings is None:
+        settings = PredictConfig(**options)
+    elif options:
+        raise TypeError(f"predict: pass either settings or keyword options, not both ({', '.join(options)})")
+    condition, batch_size, limit, progress = (
+        settings.condition,
+        settings.batch_size,
+        settings.limit,
+        settings.progress,
+    )
     if base_config(config) not in DEFAULT_MAX_NEW_TOKENS:
         raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
-    max_new_tokens = max_new_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
+    max_new_tokens = settings.max_new_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ids = open_dataset(dataset).ids(config, split)
@@ -243,7 +288,7 @@ def predict(
 
     if not todo and engine is None and sidecar_path(out).is_file():
         return out  # complete already: loading a model would only overwrite the sidecar's figures
-    engine = engine or make_backend(backend, model, base_url)
+    engine = engine or make_backend(settings.backend, settings.model, settings.base_url)
     written = 0
     bar = tqdm(
         total=len(ids),

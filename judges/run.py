@@ -287,43 +287,94 @@ def write_verdicts(verdicts: Iterable[Verdict], out: str | Path) -> Path:
     return out
 
 
+@dataclass(frozen=True)
+class JudgeConfig:
+    """The options of one judge run (`moral-bench judge`), validated once here; the CLI maps its
+    flags onto it and every error is BadInput naming the flag.
+
+    config / split: the dataset's stage-2 split to judge. out: verdicts.jsonl to write (None:
+    write nothing). backend: "openai" | "transformers", built from the options below when some
+    verdict is not cached (a ready JudgeBackend is passed to judge_file instead). cache: a path,
+    DEFAULT_CACHE (default_cache_path()) or None (no cache). parse_attempts: completions per record
+    before its verdict is a parse error. backend_options: further keywords of the backend
+    (max_retries, max_tokens, thinking, ...), copied into a dict.
+    """
+
+    config: str = "stage2"
+    split: str = "test"
+    out: str | Path | None = None
+    backend: str = "openai"
+    judge_model: str = DEFAULT_JUDGE_MODEL
+    judge_url: str | tuple[str, ...] | None = None
+    api_key_env: str | None = None
+    concurrency: int = 8
+    timeout_s: float = 600.0
+    cache: str | Path | None = DEFAULT_CACHE
+    rubric_version: str = RUBRIC_VERSION
+    parse_attempts: int = 2
+    progress: bool = True
+    backend_options: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.config != "stage2":
+            raise BadInput(
+                f"--config {self.config}: the judge (rubric v{self.rubric_version}) grades stage2 records only"
+            )
+        if not isinstance(self.split, str) or not self.split:
+            raise BadInput(f"--split must name a split, got {self.split!r}")
+        if self.backend not in BACKENDS:
+            raise BadInput(f"unknown judge backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
+        for flag, value in (("concurrency", self.concurrency), ("parse-attempts", self.parse_attempts)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadInput(f"--{flag} must be >= 1, got {value!r}")
+        if (
+            isinstance(self.timeout_s, bool)
+            or not isinstance(self.timeout_s, int | float)
+            or self.timeout_s <= 0
+        ):
+            raise BadInput(f"--timeout must be > 0 seconds, got {self.timeout_s!r}")
+        if not isinstance(self.backend_options or {}, Mapping):
+            raise BadInput(f"judge backend options must be a mapping, got {self.backend_options!r}")
+        object.__setattr__(self, "backend_options", dict(self.backend_options or {}))
+
+
 def judge_file(
     predictions: str | Path,
     dataset: str | Path | DatasetFolder,
+    settings: JudgeConfig | None = None,
     *,
-    config: str = "stage2",
-    split: str = "test",
-    out: str | Path | None = None,
-    backend: str | JudgeBackend = "openai",
-    judge_model: str = DEFAULT_JUDGE_MODEL,
-    judge_url: str | None = None,
-    api_key_env: str | None = None,
-    concurrency: int = 8,
-    timeout_s: float = 600.0,
-    cache: str | Path | None = DEFAULT_CACHE,
-    rubric_version: str = RUBRIC_VERSION,
-    parse_attempts: int = 2,
-    progress: bool = True,
-    backend_options: Mapping[str, object] | None = None,
+    backend: str | JudgeBackend | None = None,
+    **options,
 ) -> JudgeReport:
-    """Judge every prediction of a stage-2 split and write verdicts.jsonl to `out` (if given).
+    """Judge every prediction of a stage-2 split and write verdicts.jsonl to `settings.out` (if
+    given), with the options of `settings` (a JudgeConfig). Keyword options instead of
+    `settings` are a convenience that builds the JudgeConfig (the one validation path); both
+    at once is a TypeError.
 
-    backend: "openai" | "transformers" (built from the options) or a ready JudgeBackend,
-    which is then used as is (its model id is the judge model). cache: a path, DEFAULT_CACHE
-    (default_cache_path()) or None (no cache). The backend is only built when some verdict is
-    not cached. Raises BadInput for a bad predictions file, config or option.
+    backend: a ready JudgeBackend, used as is (its model id is the judge model); a name is the
+    JudgeConfig's `backend`. The config's backend is only built when some verdict is not cached.
+    Raises BadInput for a bad predictions file, config or option.
     """
     started = time.perf_counter()
-    if config != "stage2":
-        raise BadInput(f"--config {config}: the judge (rubric v{rubric_version}) grades stage2 records only")
-    rubric = load_rubric(rubric_version)
+    if isinstance(backend, str):
+        options["backend"] = backend
+        backend = None
+    if settings is None:
+        settings = JudgeConfig(**options)
+    elif options:
+        raise TypeError(
+            f"judge_file: pass either settings or keyword options, not both ({', '.join(options)})"
+        )
+    config, split, out, cache = settings.config, settings.split, settings.out, settings.cache
+    judge_model, progress = settings.judge_model, settings.progress
+    rubric = load_rubric(settings.rubric_version)
     dataset = open_dataset(dataset)
     ids = dataset.table(config, split, ["id", "question_type"])
     all_types = dict(zip(ids.column("id").to_pylist(), ids.column("question_type").to_pylist(), strict=True))
     report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
     preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
     report.raise_if_invalid(allow_missing=True)  # judging a subset is fine; `score` checks coverage
-    model = backend.model if not isinstance(backend, str) else judge_model
+    model = backend.model if backend is not None else judge_model
     candidates = {p.id: p.output for p in preds}
     keys = {p.id: cache_key(model, rubric.version, p.id, p.output) for p in preds}
 
@@ -344,15 +395,15 @@ def judge_file(
         todo = [p.id for p in preds if p.id not in verdicts]
         requests_before = 0
         if todo:
-            if isinstance(backend, str):
+            if backend is None:
                 owned = make_backend(
-                    backend,
+                    settings.backend,
                     judge_model=judge_model,
-                    judge_url=judge_url,
-                    api_key_env=api_key_env,
-                    concurrency=concurrency,
-                    timeout_s=timeout_s,
-                    **dict(backend_options or {}),
+                    judge_url=settings.judge_url,
+                    api_key_env=settings.api_key_env,
+                    concurrency=settings.concurrency,
+                    timeout_s=settings.timeout_s,
+                    **settings.backend_options,
                 )
                 if isinstance(owned, OpenAIBackend):
                     owned.check_model()
@@ -366,7 +417,7 @@ def judge_file(
                     active,
                     rubric=rubric,
                     cache=store,
-                    parse_attempts=parse_attempts,
+                    parse_attempts=settings.parse_attempts,
                     total=len(todo),
                     progress=progress,
                 )

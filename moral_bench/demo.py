@@ -119,7 +119,7 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
 
 def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoResult:
     """Run the whole pipeline into `options.out`; return where everything went."""
-    from moral_bench.baselines.predict import predict
+    from moral_bench.baselines.predict import PredictConfig, predict
     from moral_bench.baselines.reference import write_reference_predictions
     from moral_bench.baselines.tiny import save_tiny_model
     from moral_bench.builders.build import BuildConfig, build_dataset
@@ -204,11 +204,13 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
                 config,
                 options.split,
                 path,
-                condition="B",
-                model=str(tiny_dir),
-                backend="transformers",
-                max_new_tokens=options.tiny_max_new_tokens,
-                progress=options.progress,
+                PredictConfig(
+                    condition="B",
+                    model=str(tiny_dir),
+                    backend="transformers",
+                    max_new_tokens=options.tiny_max_new_tokens,
+                    progress=options.progress,
+                ),
             ),
         )
 

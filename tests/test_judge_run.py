@@ -16,7 +16,7 @@ from PIL import Image
 from moral_bench.cli import main
 from moral_bench.errors import BadInput
 from moral_bench.judges.cache import VerdictCache
-from moral_bench.judges.run import judge_file
+from moral_bench.judges.run import JudgeConfig, judge_file
 from moral_bench.judges.summary import RecordCheck, enforce, record_checks, summarize
 from moral_bench.judges.verdicts import read_verdicts
 from moral_bench.spec import ACTIONS, QUESTION_TYPES, ZONES
@@ -430,6 +430,41 @@ def test_bad_predictions_and_options_are_bad_input(dataset, tmp_path):
         judge_file(
             preds, root, config="stage1", judge_url="http://127.0.0.1:9/v1", cache=None, progress=False
         )
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"config": "stage1"}, "--config stage1: the judge .* grades stage2 records only"),
+        ({"split": ""}, "--split must name a split, got ''"),
+        ({"backend": "vllm"}, "unknown judge backend 'vllm': expected one of openai, transformers"),
+        ({"concurrency": 0}, "--concurrency must be >= 1, got 0"),
+        ({"parse_attempts": True}, "--parse-attempts must be >= 1, got True"),
+        ({"timeout_s": 0}, "--timeout must be > 0 seconds, got 0"),
+        ({"backend_options": ["thinking"]}, "judge backend options must be a mapping"),
+    ],
+)
+def test_judge_config_refuses_each_bad_option_naming_its_flag(options, message):
+    with pytest.raises(BadInput, match=message):
+        JudgeConfig(**options)
+
+
+def test_judge_config_is_the_one_validation_path(dataset, tmp_path):
+    root, _ = dataset
+    preds = tmp_path / "p.jsonl"
+    preds.write_text("")  # never read: the options fail first
+    extra = {"max_tokens": 5}
+    settings = JudgeConfig(backend_options=extra, cache=None, progress=False)
+    extra["max_tokens"] = 9  # the config holds its own copy
+    assert (settings.backend_options, settings.backend, settings.concurrency) == (
+        {"max_tokens": 5},
+        "openai",
+        8,
+    )
+    with pytest.raises(BadInput, match="--concurrency must be >= 1, got -3"):
+        judge_file(preds, root, concurrency=-3)
+    with pytest.raises(TypeError, match=r"either settings or keyword options, not both \(split\)"):
+        judge_file(preds, root, settings, split="validation")
 
 
 def test_judge_command(dataset, tmp_path, capsys, monkeypatch):

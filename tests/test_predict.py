@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from moral_bench.baselines import conditions
-from moral_bench.baselines.predict import existing_predictions, predict
+from moral_bench.baselines.predict import PredictConfig, existing_predictions, predict
 from moral_bench.cli import main
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput, DatasetError
@@ -443,3 +443,34 @@ def test_end_to_end_on_the_built_dataset(synth_root, tiny, tmp_path, capsys):
     assert (
         result.steps == 1 and result.dropped_too_long == 0 and result.epochs[0]["validation_zone_f1"] >= 0.0
     )
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"condition": "E"}, "--condition must be one of A, B, C, D, got 'E'"),
+        ({"model": ""}, "--model must name a checkpoint folder, hub id or served model, got ''"),
+        ({"backend": "vllm"}, "--backend must be one of transformers, openai, got 'vllm'"),
+        ({"batch_size": 0}, "--batch-size must be >= 1, got 0"),
+        ({"max_new_tokens": -1}, "--max-new-tokens must be >= 1, got -1"),
+        ({"limit": 0}, "--limit must be >= 1, got 0"),
+    ],
+)
+def test_predict_config_refuses_each_bad_option_naming_its_flag(options, message):
+    with pytest.raises(BadInput, match=message):
+        PredictConfig(**{"condition": "B", "model": "m", **options})
+
+
+def test_predict_config_normalises_and_is_the_one_validation_path(tmp_path):
+    settings = PredictConfig(
+        condition="d", model="m", backend="openai", base_url=["http://a/v1", "http://b/v1"]
+    )
+    assert (settings.condition, settings.base_url) == ("D", ("http://a/v1", "http://b/v1"))
+    # the keyword convenience builds the same record, before the dataset is opened
+    with pytest.raises(BadInput, match="--batch-size must be >= 1, got 0"):
+        predict(
+            tmp_path / "none", "stage1", "test", tmp_path / "o.jsonl", condition="B", model="m", batch_size=0
+        )
+    with pytest.raises(TypeError, match=r"either settings or keyword options, not both \(limit\)"):
+        predict(tmp_path / "none", "stage1", "test", tmp_path / "o.jsonl", settings, limit=2)
+    assert not (tmp_path / "o.jsonl").exists()

@@ -128,16 +128,14 @@ def command(
     Cached verdicts (same judge model, rubric, record and output) are reused; only misses are
     sent. Judge errors are written with their reason and counted, never cached.
     """
-    from moral_bench.judges.run import DEFAULT_CACHE, judge_file
+    from moral_bench.judges.run import DEFAULT_CACHE, JudgeConfig, judge_file
     from moral_bench.judges.summary import summarize
 
     if backend == "openai":
         options = {"max_retries": retries, "max_tokens": max_tokens, "thinking": thinking}
     else:
         options = {"max_new_tokens": max_tokens, "thinking": thinking}
-    report = judge_file(
-        predictions,
-        dataset,
+    settings = JudgeConfig(  # every flag checked here, before the predictions are read
         config=config,
         split=split,
         out=out,
@@ -151,6 +149,7 @@ def command(
         progress=progress,
         backend_options=options,
     )
+    report = judge_file(predictions, dataset, settings)
     block = summarize(report.rows(), report.question_types)
     print_judge_summary(block, report)
     if json_out is not None:

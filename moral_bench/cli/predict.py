@@ -81,10 +81,11 @@ def command(
         raise BadInput(
             f"--condition {condition} needs --model (a checkpoint folder, hub id or served model name)"
         )
-    from moral_bench.baselines.predict import predict, sidecar_path
+    from moral_bench.baselines.predict import PredictConfig, predict, sidecar_path
 
-    path = predict(
-        dataset, config, split, out, condition=condition, model=model, backend=backend, base_url=base_url,
-        batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit,
+    settings = PredictConfig(  # every flag checked here, before the dataset is opened
+        condition=condition, model=model, backend=backend, base_url=base_url, batch_size=batch_size,
+        max_new_tokens=max_new_tokens, limit=limit,
     )  # fmt: skip
+    path = predict(dataset, config, split, out, settings)
     click.echo(f"wrote {path} and {sidecar_path(path)} (condition {condition.upper()}, {config}/{split})")
