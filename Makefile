@@ -31,11 +31,11 @@ lint: install
 	$(BIN)/ruff format --check .
 
 test: install chromium lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 # The inner loop: everything but the tests marked slow (tiny model, training, packaging, demo, Ray).
 test-fast: install
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info demo-out
