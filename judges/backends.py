@@ -41,7 +41,7 @@ class Completion:
     finish_reason: str | None
 
 
-MODEL_LIST_TIMEOUT_S = 10.0  # the up-front GET /models check (H9, issue 17)
+MODEL_LIST_TIMEOUT_S = endpoint.LIST_TIMEOUT_S  # the up-front GET /models check: seconds, not minutes
 CONNECT_TIMEOUT_S = 5.0
 
 

@@ -264,7 +264,7 @@ def _read_json(path: Path) -> dict:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise BadInput(f"{path}: cannot be read ({exc.strerror}); pass an existing results file") from exc
-    except UnicodeDecodeError as exc:  # a binary file (H9, issue 17: name the file, exit 2)
+    except UnicodeDecodeError as exc:  # a binary file: name it, exit 2
         raise BadInput(f"{path}: not UTF-8 text (byte {exc.start}); pass a results JSON file") from exc
     try:
         doc = json.loads(text)

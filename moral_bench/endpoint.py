@@ -45,7 +45,7 @@ NO_API_KEY = "EMPTY"  # what vLLM accepts when started without --api-key
 
 RETRY_STATUS = frozenset({408, 409, 429})  # plus every status >= 500
 CONNECT_TIMEOUT_S = 5.0  # TCP connect: a live server on the same network accepts in milliseconds
-LIST_TIMEOUT_S = 10.0  # GET /models: seconds, not the completion timeout (H9, issue 17)
+LIST_TIMEOUT_S = 10.0  # GET /models: seconds, not the completion timeout
 COOLDOWN_S = 30.0  # how long a failing endpoint stays out of rotation
 
 

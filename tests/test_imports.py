@@ -34,10 +34,10 @@ EDGES = ("moral_bench.leaderboard", "moral_bench.cli", "moral_bench.demo", "mora
 
 ALLOWED: dict[tuple[str, str], str] = {}
 """(importer, imported) -> why an edge against the direction is tolerated for now. Empty: none is
-(scoring's importlib judge loading was removed by H11: the CLI passes the judge in)."""
+(scoring takes its judge from the CLI instead of importing it)."""
 ALLOWED_CYCLES: dict[frozenset[str], str] = {}
 """Pairs of modules importing each other that are tolerated for now, each naming its owner. Empty:
-the last one (build <-> engine_ray) was untied by H15: both engines import builders/worker.py."""
+both engines import builders/worker.py instead of each other."""
 
 
 def _module_name(path: Path) -> str:
