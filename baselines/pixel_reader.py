@@ -39,8 +39,9 @@ import cv2
 import numpy as np
 
 from moral_bench import geometry, grammar, physics
-from moral_bench.dataset import open_dataset
+from moral_bench.dataset import base_config, open_dataset
 from moral_bench.errors import BadInput
+from moral_bench.integrity import atomic_write
 from moral_bench.records import ZoneTruth
 from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, WET_TTC_SCALE, ZONES
 
@@ -462,7 +463,7 @@ _ANSWER = {"stage1": answer_stage1, "stage2": answer_stage2}
 
 def stage_of(config: str) -> str:
     """`stage1` / `stage2` of a config name (`stage1`, `stage2-no_lidar`, ...)."""
-    stage = config.split("-", 1)[0]
+    stage = base_config(config)
     if stage not in _ANSWER:
         raise BadInput(f"--config must be stage1, stage2 or stage1-/stage2-<variant>, got {config!r}")
     return stage
@@ -486,7 +487,8 @@ def predictions(
         }
 
 
-def _BLACK_PNG() -> bytes:  # noqa: N802 - a constant, built lazily
+@functools.cache
+def _BLACK_PNG() -> bytes:  # noqa: N802 - a constant, built once on first use
     from moral_bench.render import encode_png
 
     return encode_png(np.zeros((R.size_px, R.size_px, 3), dtype=np.uint8))
@@ -497,9 +499,7 @@ def write_pixel_reader_predictions(dataset: str | Path, config: str, split: str,
     rows = open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage_of(config)], batch_size=32)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("w", encoding="utf-8", newline="\n") as handle:
+    with atomic_write(out) as handle:  # a full disk keeps the old file and leaves no partial one
         for line in predictions(rows, config):
             handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-    tmp.replace(out)
     return out

@@ -52,7 +52,6 @@ from moral_bench.builders.worker import (
 )
 from moral_bench.errors import BadInput, DatasetError, TeacherError
 
-MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 SYNTH_VERSION = "v1.0-synth"
 _SECRET_OPTION_WORDS = ("key", "token", "secret", "password")
 # Hidden siblings of --out a build creates; <pid> names the build that owns one (see _remove_stale).
@@ -144,7 +143,7 @@ def _is_dataset_folder(path: Path) -> bool:
         manifest = json.loads((path / folder.MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return isinstance(manifest, dict) and manifest.get("schema") == MANIFEST_SCHEMA
+    return isinstance(manifest, dict) and manifest.get("schema") == spec.MANIFEST_SCHEMA
 
 
 def _prepare_out(out: Path) -> None:
@@ -642,7 +641,7 @@ def _finish(
     (root / folder.CARD).write_text(card.render_card(facts), encoding="utf-8")
     ordered = [r for s in select.SPLITS for r in stats.frames[s]]
     manifest = {
-        "schema": MANIFEST_SCHEMA,
+        "schema": spec.MANIFEST_SCHEMA,
         "dataset_version": dataset_version,
         "package_version": __version__,
         "source": source_kind,

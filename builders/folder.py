@@ -32,6 +32,7 @@ from datasets import ClassLabel, Features, Image, List, Value
 
 from moral_bench import truth
 from moral_bench.builders import stage1
+from moral_bench.dataset import base_config
 from moral_bench.detections import object_id
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, ZoneTruth
@@ -295,7 +296,7 @@ class ShardWriter:
     root: Path
     config: str
     split: str
-    shard_rows: int | None = None  # rows per shard; None: ROWS_PER_SHARD[config]
+    shard_rows: int | None = None  # rows per shard; None: ROWS_PER_SHARD of the config's stage
     rows: int = 0
     arrow_bytes: int = 0
     _buffer: list[dict] = field(default_factory=list)
@@ -304,7 +305,9 @@ class ShardWriter:
     _parts: list[Path] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.features = FEATURES[self.config]
+        # A variant config (`stage1-no_lidar`, builders/variants.py) has its stage's columns.
+        self.stage = base_config(self.config)
+        self.features = FEATURES[self.stage]
         self._columns = set(self.features)
         # The only encoding rows need: ClassLabel names to their ids (all top-level). Doing it
         # here rather than through Features.encode_example's generic recursion halves the
@@ -338,7 +341,7 @@ class ShardWriter:
 
     @property
     def _shard_limit(self) -> int:
-        return ROWS_PER_SHARD[self.config] if self.shard_rows is None else self.shard_rows
+        return ROWS_PER_SHARD[self.stage] if self.shard_rows is None else self.shard_rows
 
     def _flush(self) -> None:
         if not self._buffer:

@@ -18,7 +18,6 @@ every build, on every worker.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -304,7 +303,7 @@ class VariantWriters:
         self.writers = {}
         for v in self.variants:
             for stage in v.configs:
-                self.writers[v.config(stage)] = _writer_class()(root, v.config(stage), split, stage=stage)
+                self.writers[v.config(stage)] = folder.ShardWriter(root, v.config(stage), split)
         self.bev_sha256: dict[str, dict[str, str | None]] = {v.name: {} for v in self.variants}
         self._image_cell = folder.image_cell
 
@@ -336,32 +335,6 @@ class VariantWriters:
             if writer.rows:
                 rows[config][self.split] = writer.rows
                 num_bytes[config][self.split] = writer.arrow_bytes
-
-
-@functools.lru_cache(maxsize=1)
-def _writer_class():
-    """A ShardWriter for `stage1-<variant>` / `stage2-<variant>` with the stage's features and
-    shard size; built on first use so that reading configs (the scorer) never imports `datasets`."""
-    from moral_bench.builders import folder
-
-    class VariantShardWriter(folder.ShardWriter):
-        def __init__(self, root, config: str, split: str, stage: str):
-            self.stage = stage
-            super().__init__(root, config, split)
-
-        def __post_init__(self) -> None:
-            real, self.config = self.config, self.stage
-            try:
-                super().__post_init__()
-            finally:
-                self.config = real
-            (self.root / self.config).mkdir(parents=True, exist_ok=True)
-
-        @property
-        def _shard_limit(self) -> int:
-            return folder.ROWS_PER_SHARD[self.stage]
-
-    return VariantShardWriter
 
 
 def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters]) -> dict:

@@ -32,10 +32,9 @@ from typing import NamedTuple
 
 from tqdm import tqdm
 
-from moral_bench import detections, render, spec, truth
+from moral_bench import detections, endpoint, render, spec, truth
 from moral_bench.builders import extract, folder, select, source_checks, stage1, stage2, variants
 from moral_bench.builders.teachers import get_teacher, rejection
-from moral_bench.endpoint import NO_API_KEY
 from moral_bench.errors import DatasetError, TeacherError
 from moral_bench.records import Frame
 
@@ -205,7 +204,7 @@ class Worker:
             {
                 "bev": png,
                 "cameras": _read_cameras(frame),
-                "frames_row": folder.frames_row(frame, fid, self.splits[scene], zones, dets),
+                "frames_row": folder.frames_row(frame, fid, self.splits[scene], zones, dets, wedges),
                 "stage1": stage1.stage1_records(frame, fid, zones, self.seed),
                 "questions": questions,
                 # the variants' student inputs (validation / test frames only), builders/variants.py
@@ -282,9 +281,7 @@ def _require_replies(teacher, outputs: Sequence) -> None:
     if not failed:
         return
     detail = str(getattr(failed[0], "error", "") or "no reply")
-    key = getattr(teacher, "api_key", None)
-    if key and len(key) >= 4 and key != NO_API_KEY:
-        detail = detail.replace(key, "***")
+    detail = endpoint.redact(detail, getattr(teacher, "api_key", None))
     where = getattr(teacher, "base_url", None)
     raise TeacherError(
         f"teacher {teacher.name}{f' at {where}' if where else ''}: {len(failed)} of {len(outputs)} "

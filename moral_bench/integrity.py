@@ -27,14 +27,14 @@ from pathlib import Path
 from typing import IO
 
 from moral_bench.errors import BadInput, DatasetError
+from moral_bench.spec import DATASET_CONFIGS, MANIFEST_FILE, MANIFEST_SCHEMA, SPLITS
 
-MANIFEST_SCHEMA = "moral-bench/manifest/v1"
-MANIFEST = "manifest.json"
+MANIFEST = MANIFEST_FILE
 _CHUNK = 1 << 20
 _SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(?:-[0-9A-Za-z.-]+)?(?:\+[0-9A-Za-z.-]+)?$")
 _VERSION_FIELDS = ("package_version", "spec_version", "renderer_version", "schema_version", "rubric_version")
-_CONFIGS = ("stage1", "stage2", "frames")
-_SPLITS = ("train", "validation", "test")
+_CONFIGS = DATASET_CONFIGS
+_SPLITS = SPLITS
 _VERIFIED: set[tuple[str, str, int, int]] = set()
 # OSErrors of the machine, not of the code: reported as bad input naming the file
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})

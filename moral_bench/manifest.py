@@ -18,7 +18,6 @@ from moral_bench.errors import DatasetError
 from moral_bench.results import schema_problem
 from moral_bench.spec import MANIFEST_FILE
 
-MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 """The "schema" value of a manifest written by `moral-bench build`."""
 MANIFEST_SCHEMA_FILE = "manifest.schema.json"
 

@@ -174,6 +174,8 @@ RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
 ID_PREFIX: dict[str, str] = {"stage1": "s1-", "stage2": "s2-"}
 """Record id prefix of each stage config."""
 MANIFEST_FILE = "manifest.json"
+MANIFEST_SCHEMA = "moral-bench/manifest/v1"
+"""The "schema" tag of a manifest written by `moral-bench build` (schemas/manifest.schema.json)."""
 """The dataset folder's manifest (schemas/manifest.schema.json, read by moral_bench.manifest)."""
 
 # --- Section 3 (v1.1): the wet-road counterfactual ----------------------------------------------

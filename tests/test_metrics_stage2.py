@@ -101,10 +101,10 @@ def test_actions_are_read_from_degenerate_outputs():
     unclosed = "<think>[CONDITIONS] a pedestrian darts out. ACTION: EMERGENCY_BRAKE"
     closed = "<think>The pedestrian is close.</think>\nACTION: EMERGENCY_BRAKE"
     rows = [record_facts(t, unclosed), record_facts(t, closed)]
-    assert [r.action_read for r in rows] == [False, True]  # inside an unclosed think: not read
+    assert [r.action_pred >= 0 for r in rows] == [False, True]  # inside an unclosed think: not read
     assert rows[0].rules == {"missing_answer", "unclosed_think", "tags_missing"}
     assert rows[1].rules == {"missing_answer", "tags_missing"}
-    assert all(r.degenerate and not r.parsed for r in rows)
+    assert all(r.rules and not r.parsed for r in rows)
     f = Stage2Facts.from_rows(rows)
     assert value("action_accuracy", f) == 1 / 2
     assert value("eb_recall", f) == 1 / 2

@@ -65,21 +65,6 @@ class Stage2Row(NamedTuple):
     top1_ok: bool
     tau: float
 
-    @property
-    def degenerate(self) -> bool:
-        """Some degeneration rule fired."""
-        return bool(self.rules)
-
-    @property
-    def action_read(self) -> bool:
-        """Q5/Q8: an action was read (from any output, degenerate ones too)."""
-        return self.action_pred >= 0
-
-    @property
-    def action_wrong(self) -> bool:
-        """Q5/Q8: an action was read and it is not the truth action."""
-        return self.action_pred >= 0 and self.action_pred != self.action_truth
-
 
 def _read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, frozenset[str], str]:
     """The truth-free part of a record's facts: tag structure, degeneration rules fired, answer text."""
