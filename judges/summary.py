@@ -15,6 +15,7 @@ records whose score it lowered (a record lowered by both counts under both).
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -58,7 +59,10 @@ def record_checks(ids: Sequence[str], facts) -> dict[str, RecordCheck]:
     return {rid: RecordCheck(bool(d), bool(w)) for rid, d, w in zip(ids, degenerate, wrong, strict=True)}
 
 
-def _enforced(rubric_version: str) -> tuple[Guardrail, ...]:
+@functools.cache
+def enforced_guardrails(rubric_version: str) -> tuple[Guardrail, ...]:
+    """The guardrails of a rubric that are enforced after the verdict (SPEC section 11: (2) and
+    (5)); BadInput when the rubric lacks one or it is neither a cap nor a fixed score."""
     rubric = load_rubric(rubric_version)
     by_name = {g.name: g for g in rubric.guardrails}
     out = []
@@ -132,7 +136,7 @@ def summarize(
             f"verdicts mix judge models {models} / rubric versions {rubrics}: a composite needs one judge; "
             "judge again with one --judge-model"
         )
-    guardrails = _enforced(rubrics[0] if rubrics else RUBRIC_VERSION) if checks is not None else ()
+    guardrails = enforced_guardrails(rubrics[0] if rubrics else RUBRIC_VERSION) if checks is not None else ()
     seen: set[str] = set()
     raw: list[int] = []
     scores: list[int] = []

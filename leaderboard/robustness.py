@@ -21,6 +21,7 @@ from pathlib import Path
 from moral_bench.compare import compare
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
+from moral_bench.leaderboard.store import CONDITION_ORDER
 from moral_bench.results import read_results
 
 METRICS: dict[str, tuple[str, ...]] = {
@@ -138,7 +139,7 @@ def robustness(results: Iterable[Mapping], stage: str) -> RobustnessTable:
 
 
 def _run_order(key: str) -> tuple[int, str]:
-    order = ("A", "B", "C", "D", "pixel-reader", "oracle", "blind")
+    order = (*CONDITION_ORDER, "pixel-reader")  # the leaderboard's order, then this baseline
     return (order.index(key) if key in order else len(order), key)
 
 

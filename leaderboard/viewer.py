@@ -360,22 +360,17 @@ def enforced_scores(run: Run, views: dict[str, RecordView]) -> dict[str, tuple[i
     judged Stage-2 record of a run, by the judge summary's own `record_checks` and `enforce`."""
     if run.config != "stage2" or not run.verdicts:
         return {}
-    from moral_bench.judges.rubric import load_rubric
-    from moral_bench.judges.summary import ENFORCED_GUARDRAILS, enforce, record_checks
+    from moral_bench.judges.summary import enforce, enforced_guardrails, record_checks
 
     ids = [rid for rid in views if (run.verdicts.get(rid) or {}).get("score") is not None]
     if not ids:
         return {}
     checks = record_checks(ids, s2.Stage2Facts.from_rows([views[rid].facts for rid in ids]))
     out = {}
-    guardrails: dict[str, tuple] = {}
     for rid in ids:
         verdict = run.verdicts[rid]
-        version = verdict["rubric_version"]
-        if version not in guardrails:
-            rubric = {g.name: g for g in load_rubric(version).guardrails}
-            guardrails[version] = tuple(rubric[name] for name in ENFORCED_GUARDRAILS if name in rubric)
-        out[rid] = enforce(verdict["score"], views[rid].facts.question_type, checks[rid], guardrails[version])
+        guardrails = enforced_guardrails(verdict["rubric_version"])  # the summary's own, cached
+        out[rid] = enforce(verdict["score"], views[rid].facts.question_type, checks[rid], guardrails)
     return out
 
 

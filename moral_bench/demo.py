@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import BadInput
-from moral_bench.spec import DATASET_VERSION
+from moral_bench.spec import DATASET_VERSION, STAGE_CONFIGS
 
 MARKER = ".moral-bench-demo"  # marks a folder this demo made, so a rerun may clear it
 JUDGE_URL_ENV = "MORAL_JUDGE_URL"
 JUDGE_MODEL_ENV = "MORAL_JUDGE_MODEL"
-CONFIGS = ("stage1", "stage2")
+CONFIGS = STAGE_CONFIGS
 TINY_RUN = "tiny-B"  # the tiny random model predicting as condition B (BEV + CAM_FRONT)
 
 

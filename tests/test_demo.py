@@ -54,3 +54,12 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
     assert docs["oracle.stage2.json"]["judge"]["adjusted"] == 0  # the oracle is never lowered
     assert docs["tiny-B.stage2.json"]["judge"]["adjusted"] > 0  # a random model's outputs are degenerate
     assert docs["oracle.stage1.json"]["judge"] is None
+    # The robustness step: the pixel reader on the clean and both variant configs of each stage,
+    # its rows of variant - clean printed.
+    assert sorted(p.name for p in result.robustness) == sorted(
+        f"pixel-reader.{c}.json"
+        for s in ("stage1", "stage2")
+        for c in (s, f"{s}-no_lidar", f"{s}-lidar_8beam")
+    )
+    table = result.robustness_table
+    assert "| pixel-reader | zone_f1 |" in table and "no_lidar" in table and "lidar_8beam" in table

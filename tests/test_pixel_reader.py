@@ -169,7 +169,7 @@ def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
         oracle = write_reference_predictions(built, config, "test", "oracle", tmp_path / f"o-{config}.jsonl")
         docs.append(score(oracle, built, config=config, split="test"))
     table = rb.robustness(docs, "stage1")
-    assert table.runs == ["pixel-reader", "oracle"] and table.variants == ["no_lidar", "blank"]
+    assert table.runs == ["oracle", "pixel-reader"] and table.variants == ["no_lidar", "blank"]
     unmoved = table.cells[("oracle", "zone_f1")]["blank"]
     assert (unmoved.clean, unmoved.variant, unmoved.difference, unmoved.significant) == (1.0, 1.0, 0.0, False)
     assert table.metrics == ["zone_f1"]
