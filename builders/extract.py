@@ -316,13 +316,14 @@ class Source:
         t_ego = np.array(pose["translation"], dtype=np.float64)
         r_ego_inv = q_ego.inverse.rotation_matrix
         telemetry = self._telemetry(scene_name, sample, lidar_sd, q_ego)
+        lidar, lidar_ring = self._lidar(lidar_sd)
         return Frame(
             sample_token=token,
             scene=scene_name,
             timestamp_us=int(sample["timestamp"]),
             telemetry=telemetry,
-            lidar=self._lidar(lidar_sd),
-            lidar_ring=self._lidar_ring(lidar_sd),
+            lidar=lidar,
+            lidar_ring=lidar_ring,
             radar=self._radar(sample, t_ego, r_ego_inv),
             objects=self._objects(sample, t_ego, r_ego_inv, telemetry.speed_mps),
             cameras={
@@ -332,23 +333,19 @@ class Source:
             },
         )
 
-    def _lidar(self, sd: dict) -> np.ndarray:
+    def _lidar(self, sd: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(points (N, 3) float32 in the ego frame, ring index (N,) int16) from one checked read."""
         cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
         # checked read (builders/source_checks.py): a bad file is named with its sample token
-        pc = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
+        rows = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
         rot = _quat(cs["rotation"]).rotation_matrix
-        # (3, N) C-ordered layout (pc.points is a strided view of the file's (N, 5) rows; a plain
-        # astype would keep that layout and cost 3x): the product and the float32 rounding run
-        # over contiguous rows, then one transposing copy gives the (N, 3) C-ordered array, the
-        # same values as the (N, 3) product
-        xyz = np.ascontiguousarray(pc.points[:3], dtype=np.float64)
+        # (3, N) C-ordered layout (rows[:, :3].T is a strided view; a plain astype would keep that
+        # layout and cost 3x): the product and the float32 rounding run over contiguous rows,
+        # then one transposing copy gives the (N, 3) C-ordered array, the same values as the
+        # (N, 3) product
+        xyz = np.ascontiguousarray(rows[:, :3].T, dtype=np.float64)
         pts = (rot @ xyz + np.array(cs["translation"])[:, None]).astype(np.float32)
-        return np.ascontiguousarray(pts.T)
-
-    def _lidar_ring(self, sd: dict) -> np.ndarray:
-        # The devkit's LidarPointCloud keeps 4 of the 5 columns; the ring index is the 5th.
-        path = self.nusc.get_sample_data_path(sd["token"])
-        return np.fromfile(path, dtype="<f4").reshape(-1, 5)[:, 4].astype(np.int16)
+        return np.ascontiguousarray(pts.T), rows[:, 4].astype(np.int16)
 
     def _radar(self, sample: dict, t_ego: np.ndarray, r_ego_inv: np.ndarray) -> tuple[RadarDetection, ...]:
         out: list[RadarDetection] = []

@@ -7,7 +7,7 @@ file, silently yields no points). Every reader here checks first and raises `Sou
 can find and re-download that one file. `build --skip-bad-frames` drops such a keyframe instead
 and lists it in the manifest and the card.
 
-Readers: `read_lidar` (LIDAR_TOP .pcd.bin), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
+Readers: `read_lidar` (LIDAR_TOP .pcd.bin rows), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
 decoded once) and `check_annotation` (finite box values of a sample_annotation record).
 """
 
@@ -18,6 +18,8 @@ import math
 import struct
 from collections.abc import Mapping
 from pathlib import Path
+
+import numpy as np
 
 from moral_bench.errors import SourceFileError
 
@@ -69,11 +71,11 @@ def _size(path: Path, sample_token: str | None, what: str) -> int:
     return size
 
 
-def read_lidar(path: str | Path, sample_token: str | None):
-    """The devkit LidarPointCloud of a LIDAR_TOP .pcd.bin, after checking that the file exists,
-    is not empty and holds whole points (size a multiple of 20 bytes)."""
-    from nuscenes.utils.data_classes import LidarPointCloud
-
+def read_lidar(path: str | Path, sample_token: str | None) -> np.ndarray:
+    """The (N, 5) little-endian float32 rows (x, y, z, intensity, ring; sensor frame) of a
+    LIDAR_TOP .pcd.bin, as the devkit's LidarPointCloud.from_file reads them, after checking that
+    the file exists, is not empty and holds whole points (size a multiple of 20 bytes). One read
+    serves the points and the ring index (the devkit keeps 4 of the 5 columns)."""
     path = Path(path)
     size = _size(path, sample_token, "LiDAR")
     if size % LIDAR_POINT_BYTES:
@@ -84,7 +86,7 @@ def read_lidar(path: str | Path, sample_token: str | None):
             f"{LIDAR_POINT_BYTES}-byte points (5 float32 each)",
         )
     try:
-        return LidarPointCloud.from_file(str(path))
+        return np.fromfile(path, dtype="<f4").reshape(-1, LIDAR_POINT_BYTES // 4)
     except (OSError, ValueError) as exc:
         raise _error(path, sample_token, f"unreadable LiDAR file ({exc})") from exc
 
