@@ -9,20 +9,18 @@ two runs pair record by record and frame by frame) and a mark where the interval
 Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
 the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
 config (`stage1`, `stage1-no_lidar`, ...); a run without its clean results has no row.
+The leaderboard renders the tables (leaderboard/tables.py, Table VIII) and `heatmap_png` figures.
 """
 
 from __future__ import annotations
 
-import html
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from moral_bench.compare import compare
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
 from moral_bench.leaderboard.store import CONDITION_ORDER
-from moral_bench.results import read_results
 
 METRICS: dict[str, tuple[str, ...]] = {
     "stage1": ("zone_f1",),
@@ -150,14 +148,6 @@ def _variant_order(names: Iterable[str]) -> list[str]:
     return known + sorted(n for n in names if n not in BY_NAME)
 
 
-def read_all(paths: Sequence[str | Path]) -> list[dict]:
-    """read_results of every path (a folder: its *.json results files)."""
-    files: list[Path] = []
-    for p in map(Path, paths):
-        files += sorted(p.glob("*.json")) if p.is_dir() else [p]
-    return [read_results(f) for f in files]
-
-
 # --- rendering --------------------------------------------------------------------------------------
 
 
@@ -173,82 +163,6 @@ def _rows(table: RobustnessTable) -> list[tuple[str, str, float | None, list[Cel
         for metric in table.metrics
         if (run, metric) in table.cells
     ]
-
-
-def _clean_text(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.3f}"
-
-
-def to_markdown(table: RobustnessTable) -> str:
-    """A Markdown table: run, metric, the clean value, then one column per variant."""
-    if not table.runs:
-        return f"No {table.stage} run has both clean and variant results.\n"
-    head = ["run", "metric", "clean", *table.variants]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for run, metric, clean, cells in _rows(table):
-        texts = [c.text() if c is not None else "" for c in cells]
-        lines.append("| " + " | ".join([run, metric, _clean_text(clean), *texts]) + " |")
-    note = (
-        f"\nCells: variant - clean with the paired frame-bootstrap 95% interval; {MARK} = the interval "
-        "excludes 0.\n"
-    )
-    return "\n".join(lines) + "\n" + note
-
-
-def _latex_escape(text: str) -> str:
-    return text.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
-
-
-def to_latex(table: RobustnessTable) -> str:
-    """A LaTeX tabular (booktabs): differences with their intervals, significant ones in bold."""
-    cols = "ll" + "r" * (1 + len(table.variants))
-    head = " & ".join(_latex_escape(h) for h in ["run", "metric", "clean", *table.variants])
-    out = [f"\\begin{{tabular}}{{{cols}}}", "\\toprule", head + r" \\", "\\midrule"]
-    for run, metric, clean, cells in _rows(table):
-        texts = []
-        for c in cells:
-            if c is None or c.difference is None:
-                texts.append("--")
-                continue
-            value = f"{c.difference:+.3f}"
-            value = f"\\textbf{{{value}}}" if c.significant else value
-            if c.interval is not None:
-                value += f" \\scriptsize[{c.interval[0]:+.2f}, {c.interval[1]:+.2f}]"
-            texts.append(value)
-        out.append(
-            " & ".join([_latex_escape(run), _latex_escape(metric), _clean_text(clean), *texts]) + r" \\"
-        )
-    out += ["\\bottomrule", "\\end{tabular}"]
-    return "\n".join(out) + "\n"
-
-
-def to_html(table: RobustnessTable) -> str:
-    """An HTML <table> (class robustness); significant cells carry class `sig` and the mark."""
-    e = html.escape
-    head = "".join(f"<th>{e(h)}</th>" for h in ["run", "metric", "clean", *table.variants])
-    body = []
-    for run, metric, clean, cells in _rows(table):
-        tds = []
-        for c in cells:
-            if c is None:
-                tds.append("<td></td>")
-                continue
-            cls = ' class="sig"' if c.significant else ""
-            tds.append(f"<td{cls}>{e(c.text())}</td>")
-        body.append(
-            f"<tr><th>{e(run)}</th><td>{e(metric)}</td><td>{_clean_text(clean)}</td>{''.join(tds)}</tr>"
-        )
-    return (
-        f'<table class="robustness" data-stage="{e(table.stage)}"><thead><tr>{head}</tr></thead>'
-        f"<tbody>{''.join(body)}</tbody></table>"
-    )
-
-
-def heatmap(table: RobustnessTable, path: str | Path) -> Path:
-    """Write `heatmap_png(table)` to `path`."""
-    path = Path(path)
-    path.write_bytes(heatmap_png(table))
-    return path
 
 
 def heatmap_png(table: RobustnessTable) -> bytes:
@@ -289,59 +203,3 @@ def heatmap_png(table: RobustnessTable) -> bytes:
     fig.savefig(buffer, format="png", dpi=120, metadata={"Software": None})
     plt.close(fig)
     return buffer.getvalue()
-
-
-@dataclass(frozen=True)
-class RobustnessFiles:
-    markdown: Path
-    latex: Path
-    html: Path
-    figures: tuple[Path, ...]
-
-
-_PAGE_STYLE = (
-    "body{font-family:system-ui,sans-serif;margin:2em}table{border-collapse:collapse;margin:1em 0}"
-    "th,td{border:1px solid #ccc;padding:3px 6px;font-size:13px;text-align:right}"
-    "td.sig{background:#fde2e2;font-weight:600}img{max-width:100%}"
-)
-
-
-def write_robustness(
-    results: Sequence[str | Path], out: str | Path, title: str = "moral-bench robustness"
-) -> RobustnessFiles:
-    """Render the robustness tables of the results at `results` (files and/or folders) into `out`:
-    robustness.md, robustness.tex, figures/robustness-<stage>.png and robustness.html (one
-    self-contained page, figures inlined). Deterministic: the same results give the same bytes."""
-    import base64
-
-    docs = read_all(results)
-    out = Path(out)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    tables = [robustness(docs, stage) for stage in METRICS]
-    md, tex, sections, figures = [], [], [], []
-    for t in tables:
-        md.append(f"## {t.stage}\n\n{to_markdown(t)}")
-        tex.append(f"% {t.stage}\n{to_latex(t)}")
-        png = heatmap(t, out / "figures" / f"robustness-{t.stage}.png")
-        figures.append(png)
-        data = base64.b64encode(png.read_bytes()).decode("ascii")
-        sections.append(
-            f"<h2>{html.escape(t.stage)}</h2>{to_html(t)}"
-            f'<img alt="{html.escape(t.stage)} robustness heatmap" src="data:image/png;base64,{data}">'
-        )
-    note = html.escape(
-        f"Cells: variant - clean, paired frame-bootstrap 95% interval; {MARK} = the interval excludes 0."
-    )
-    page = (
-        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-        f"<style>{_PAGE_STYLE}</style></head><body><h1>{html.escape(title)}</h1><p>{note}</p>"
-        + "".join(sections)
-        + "</body></html>\n"
-    )
-    paths = RobustnessFiles(
-        out / "robustness.md", out / "robustness.tex", out / "robustness.html", tuple(figures)
-    )
-    paths.markdown.write_text(f"# {title}\n\n" + "\n".join(md), encoding="utf-8")
-    paths.latex.write_text("\n".join(tex), encoding="utf-8")
-    paths.html.write_text(page, encoding="utf-8")
-    return paths

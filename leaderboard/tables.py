@@ -643,13 +643,15 @@ def table_robustness(rt: RobustnessTable) -> Table:
             cells = rt.cells.get((run, metric))
             if not cells:
                 continue
+            where = f"{run}: {rt.stage} vs {rt.stage}-<variant>, paired over the same records"
             row = (
                 text_cell(run),
                 text_cell(metric),
                 measured(rt.clean.get((run, metric)), 3),
                 *(_robustness_cell(cells.get(v)) for v in rt.variants),
+                Cell(where, where, where),
             )
-            rows.append(Row("measured", row, f"{run} {metric}"))
+            rows.append(Row("measured", row, where))
     part = "a" if rt.stage == "stage1" else "b"
     return Table(
         f"VIII{part}",
@@ -662,6 +664,7 @@ def table_robustness(rt: RobustnessTable) -> Table:
             Column("Metric"),
             Column("Clean", numeric=True),
             *(Column(v, numeric=True) for v in rt.variants),
+            WHERE,
         ),
         tuple(rows),
     )

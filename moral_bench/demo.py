@@ -98,7 +98,8 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
     its robustness rows (Markdown). Kept apart from results/: the leaderboard ranks clean runs."""
     from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
     from moral_bench.builders.variants import parse_variants
-    from moral_bench.leaderboard.robustness import robustness, to_markdown
+    from moral_bench.leaderboard.robustness import robustness
+    from moral_bench.leaderboard.tables import table_robustness, to_markdown
     from moral_bench.results import write_results
     from moral_bench.scoring import score
 
@@ -114,7 +115,7 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
             write_results(doc, path)
             result.robustness.append(path)
             docs.append(doc)
-    return "\n".join(to_markdown(robustness(docs, stage)) for stage in CONFIGS)
+    return "\n".join(to_markdown(table_robustness(robustness(docs, stage))) for stage in CONFIGS)
 
 
 def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoResult:

@@ -158,6 +158,7 @@ def test_reads_the_clean_image_and_falls_to_nothing_on_blank(built, tmp_path):
 def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
     from moral_bench.baselines.reference import write_reference_predictions
     from moral_bench.leaderboard import robustness as rb
+    from moral_bench.leaderboard import tables
 
     docs = []
     for config in ("stage1", "stage1-blank", "stage1-no_lidar"):
@@ -178,44 +179,42 @@ def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
     assert blank.clean == clean_f1 and blank.variant == 0.0
     assert blank.difference == pytest.approx(0.0 - clean_f1)
     assert blank.significant and blank.interval[1] < 0.0
-    md = rb.to_markdown(table)
-    assert "| pixel-reader | zone_f1 |" in md and f"{-clean_f1:+.3f}*" in md
-    assert 'class="sig"' in rb.to_html(table) and "\\textbf{" in rb.to_latex(table)
-    png = rb.heatmap(table, tmp_path / "robustness.png")
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rendered = tables.table_robustness(table)  # Table VIII of the leaderboard
+    md = tables.to_markdown(rendered)
+    assert f"| pixel-reader | zone_f1 | {clean_f1:.3f} | " in md and f"{-clean_f1:+.3f} *" in md
+    assert "\\textbf{" not in tables.to_latex(rendered)  # the shared renderer: plain cells, * marks
+    assert f"{-clean_f1:+.3f} *" in tables.to_latex(rendered)
+    assert rb.heatmap_png(table)[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(BadInput, match="not a variant config"):
         rb.variant_cells(docs[0], docs[3], ["zone_f1"])
 
 
-def test_robustness_page_in_headless_chromium(built, tmp_path):
-    from moral_bench.leaderboard import robustness as rb
+def test_robustness_table_on_the_leaderboard_page_in_headless_chromium(built, tmp_path):
+    from moral_bench.leaderboard.html import write_leaderboard
+    from moral_bench.results import write_results
     from tests.test_leaderboard_html import _chromium
 
     runs = tmp_path / "runs"
     for config in ("stage1", "stage1-blank", "stage2", "stage2-blank", "stage2-no_lidar"):
         preds = pr.write_pixel_reader_predictions(built, config, "test", tmp_path / f"{config}.jsonl")
-        rb_doc = score(preds, built, config=config, split="test")
-        from moral_bench.results import write_results
-
-        write_results(rb_doc, runs / f"pixel-reader.{config}.json")
-    files = rb.write_robustness([runs], tmp_path / "page")
-    again = rb.write_robustness([runs], tmp_path / "again")
+        write_results(score(preds, built, config=config, split="test"), runs / f"pixel-reader.{config}.json")
+    files = write_leaderboard([runs], tmp_path / "page")
+    again = write_leaderboard([runs], tmp_path / "again")
     assert again.html.read_bytes() == files.html.read_bytes()
     driver = _chromium()
     try:
         driver.get(files.html.as_uri())
-        assert driver.title == "moral-bench robustness"
-        s1 = driver.find_elements("css selector", 'table[data-stage="stage1"] tbody tr')
-        s2 = driver.find_elements("css selector", 'table[data-stage="stage2"] tbody tr')
+        s1 = driver.find_elements("css selector", 'table[data-table="VIIIa"] tbody tr')
+        s2 = driver.find_elements("css selector", 'table[data-table="VIIIb"] tbody tr')
         assert len(s1) == 1 and len(s2) == 2  # zone_f1; action_accuracy and eb_recall
-        heads = [h.text for h in driver.find_elements("css selector", 'table[data-stage="stage2"] thead th')]
-        assert heads == ["run", "metric", "clean", "no_lidar", "blank"]
-        blank_f1 = s1[0].find_elements("css selector", "td")[-1]
-        assert blank_f1.get_attribute("class") == "sig" and blank_f1.text.startswith("-")
-        images = driver.find_elements("css selector", "img")
-        assert len(images) == 2 and all(
-            driver.execute_script("return arguments[0].naturalWidth", i) > 0 for i in images
-        )
+        heads = [h.text for h in driver.find_elements("css selector", 'table[data-table="VIIIb"] thead th')]
+        assert heads[:5] == ["Run", "Metric", "Clean", "no_lidar", "blank"]
+        blank_f1 = s1[0].find_elements("css selector", "td")[3]  # run, metric, clean, blank, where
+        assert blank_f1.text.startswith("-") and blank_f1.text.endswith("*")
+        names = [i.get_attribute("data-name") for i in driver.find_elements("css selector", "img")]
+        assert {"robustness_stage1.png", "robustness_stage2.png"} <= set(names)
+        for image in driver.find_elements("css selector", 'img[data-name^="robustness_"]'):
+            assert driver.execute_script("return arguments[0].naturalWidth", image) > 0
     finally:
         driver.quit()
 
