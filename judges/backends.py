@@ -42,7 +42,6 @@ class Completion:
 
 
 MODEL_LIST_TIMEOUT_S = endpoint.LIST_TIMEOUT_S  # the up-front GET /models check: seconds, not minutes
-CONNECT_TIMEOUT_S = 5.0
 
 
 class JudgeTransportError(RuntimeError):
@@ -118,7 +117,7 @@ class OpenAIBackend:
             api_key,
             concurrency=concurrency,
             timeout_s=timeout_s,
-            connect_timeout_s=CONNECT_TIMEOUT_S,
+            connect_timeout_s=endpoint.CONNECT_TIMEOUT_S,
             list_timeout_s=MODEL_LIST_TIMEOUT_S,  # read now: tests shorten it
             max_retries=max_retries,
             backoff_s=backoff_s,
@@ -128,7 +127,6 @@ class OpenAIBackend:
         )
         self.model = model
         self.base_url = ", ".join(self.client.urls)
-        self.concurrency = self.client.capacity
         self.timeout_s = timeout_s
         self.max_retries = max_retries
         self.temperature = temperature
@@ -142,6 +140,12 @@ class OpenAIBackend:
     def endpoints(self) -> dict[str, dict[str, int]]:
         """Per endpoint URL: requests sent, served, failed (ChatClient.counters)."""
         return self.client.counters()
+
+    @property
+    def concurrency(self) -> int:
+        """Requests in flight at most: the client's capacity over the endpoints still in rotation
+        (after `check_model` has dropped those that cannot serve)."""
+        return self.client.capacity
 
     def check_model(self) -> None:
         """GET /models on each endpoint: those unreachable or not serving the model leave the
