@@ -29,6 +29,11 @@ _SAME: tuple[str, ...] = ("manifest_sha256", "config", "split")
 """What two runs must share to be compared (their records are then the same records)."""
 
 
+def _union(a, b) -> list:
+    """The keys of `a` in order, then those of `b` that `a` lacks."""
+    return list(dict.fromkeys([*a, *b]))
+
+
 def _numeric(value) -> bool:
     return value is None or (isinstance(value, int | float) and not isinstance(value, bool))
 
@@ -96,7 +101,7 @@ def compare(
         (("metrics",), _leaves(a["metrics"]), _leaves(b["metrics"]))
     ]
     per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
-    for qt in [*per_a, *(q for q in per_b if q not in per_a)]:
+    for qt in _union(per_a, per_b):
         blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
     judged = a.get("judge") is not None and b.get("judge") is not None
     if judged:  # the judge's composite, overall and per question type (SPEC section 10, eq. 1)
@@ -105,7 +110,7 @@ def compare(
             (("judge",), {("composite",): ja.get("composite")}, {("composite",): jb.get("composite")})
         )
         jpa, jpb = ja.get("per_question") or {}, jb.get("per_question") or {}
-        for qt in [*jpa, *(q for q in jpb if q not in jpa)]:
+        for qt in _union(jpa, jpb):
             leaf_a = {("composite",): jpa[qt].get("composite")} if qt in jpa else {}
             leaf_b = {("composite",): jpb[qt].get("composite")} if qt in jpb else {}
             blocks.append((("judge", "per_question", qt), leaf_a, leaf_b))
@@ -117,7 +122,7 @@ def compare(
     resampled = [
         (where, name)
         for where, leaves_a, leaves_b in blocks
-        for name in [*leaves_a, *(n for n in leaves_b if n not in leaves_a)]
+        for name in _union(leaves_a, leaves_b)
         if (*where, *name) in sums_a.where and (*where, *name) in sums_b.where
     ]
     values = [
@@ -133,7 +138,7 @@ def compare(
         target = out
         for part in where:  # ("judge", "per_question", qt) -> out["judge"]["per_question"][qt]
             target = target.setdefault(part, {})
-        for name in [*leaves_a, *(n for n in leaves_b if n not in leaves_a)]:
+        for name in _union(leaves_a, leaves_b):
             va, vb = leaves_a.get(name), leaves_b.get(name)
             diff = drawn.get((where, name))
             interval = percentile_interval(diff, BOOTSTRAP_CONFIDENCE) if diff is not None else None
