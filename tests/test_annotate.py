@@ -260,7 +260,8 @@ def test_annotate_command_serves_on_localhost_and_resumes(rated, tmp_path):
             return first + json.dumps(state["done"])
         finally:
             proc.send_signal(signal.SIGINT)
-            assert proc.wait(10) == 0 and "Traceback" not in proc.stderr.read()
+            # generous: under a loaded machine (the Ray tests beside it) the interpreter exits slowly
+            assert proc.wait(60) == 0 and "Traceback" not in proc.stderr.read()
 
     assert run_once(rate=True).startswith(
         "16 items (2 conditions x up to 1 records per question type, seed 0)"
