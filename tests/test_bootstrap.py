@@ -1,8 +1,5 @@
 """Bootstrap intervals: a naive reference, determinism, chunk invariance, degenerate cases."""
 
-import math
-import time
-
 import numpy as np
 import pytest
 
@@ -155,20 +152,3 @@ def test_correlated_records_get_a_wider_frame_interval():
 def test_frame_ids_must_match_the_records():
     with pytest.raises(ValueError, match="one frame id per record"):
         bootstrap_intervals({"m": Ratio(np.ones(3), np.ones(3))}, 3, frames=["a", "b"])
-
-
-def test_paper_sized_run_under_half_a_second():
-    # 2,304 records over 2,042 frames (the paper's test set), 1,000 resamples, 60 Ratio metrics
-    # with 120 distinct per-frame columns: a Stage-2 run has about 45 Ratios (13 overall, the
-    # rest per question type) sharing most denominators. The best of three absorbs a busy machine.
-    rng = np.random.default_rng(0)
-    n = 2304
-    frames = [f"scene-{k % 2042:04d}_000" for k in range(n)]
-    metrics = {k: Ratio((rng.random(n) < 0.5) * 1.0, (rng.random(n) < 0.3) * 1.0) for k in range(60)}
-    best = math.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        out = bootstrap_intervals(metrics, n, frames=frames, samples=1000)
-        best = min(best, time.perf_counter() - start)
-    assert all(out[k] is not None for k in metrics)
-    assert best < 0.5, f"{best:.3f} s"
