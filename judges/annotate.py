@@ -19,7 +19,6 @@ The page's script is allowed by its hash (CSP); writes need the session's token 
 from __future__ import annotations
 
 import base64
-import functools
 import hashlib
 import html
 import json
@@ -121,10 +120,8 @@ def read_ratings(path: str | Path) -> list[dict]:
     return rows
 
 
-@functools.cache
 def ratings_validator():
-    """The jsonschema validator of schemas/ratings.schema.json (read once: the server checks
-    every rating it receives)."""
+    """A jsonschema validator of schemas/ratings.schema.json."""
     from importlib import resources
 
     import jsonschema

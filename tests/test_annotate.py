@@ -244,7 +244,8 @@ def test_annotate_command_serves_on_localhost_and_resumes(rated, tmp_path):
     ]
 
     def run_once(rate: bool) -> str:
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        env = {**os.environ, "PYTHONFAULTHANDLER": "1"}  # a hang is dumped, not just timed out
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         try:
             first = proc.stdout.readline()
             url = proc.stdout.readline().split()[1]
@@ -260,8 +261,13 @@ def test_annotate_command_serves_on_localhost_and_resumes(rated, tmp_path):
             return first + json.dumps(state["done"])
         finally:
             proc.send_signal(signal.SIGINT)
-            # generous: under a loaded machine (the Ray tests beside it) the interpreter exits slowly
-            assert proc.wait(60) == 0 and "Traceback" not in proc.stderr.read()
+            try:
+                code = proc.wait(60)  # generous: a loaded machine (the Ray tests beside it) is slow
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+                proc.wait(30)
+                pytest.fail(f"annotate did not stop on Ctrl-C:\n{proc.stderr.read()[-4000:]}")
+            assert code == 0 and "Traceback" not in proc.stderr.read()
 
     assert run_once(rate=True).startswith(
         "16 items (2 conditions x up to 1 records per question type, seed 0)"
