@@ -245,7 +245,17 @@ def test_annotate_command_serves_on_localhost_and_resumes(rated, tmp_path):
 
     def run_once(rate: bool) -> str:
         env = {**os.environ, "PYTHONFAULTHANDLER": "1"}  # a hang is dumped, not just timed out
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        # Ctrl-C as a terminal delivers it: the test process may ignore SIGINT (Ray, started by the
+        # engine tests in the same pytest worker, sets it to SIG_IGN), and an ignored signal is
+        # inherited across exec, so the child gets the default disposition back.
+        proc = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         try:
             first = proc.stdout.readline()
             url = proc.stdout.readline().split()[1]
