@@ -19,6 +19,7 @@ The page's script is allowed by its hash (CSP); writes need the session's token 
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import html
 import json
@@ -120,8 +121,10 @@ def read_ratings(path: str | Path) -> list[dict]:
     return rows
 
 
+@functools.cache
 def ratings_validator():
-    """A jsonschema validator of schemas/ratings.schema.json."""
+    """The jsonschema validator of schemas/ratings.schema.json (read once: the server checks
+    every rating it receives)."""
     from importlib import resources
 
     import jsonschema
