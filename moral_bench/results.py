@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import subprocess
 import time
 from functools import cache
@@ -77,6 +78,10 @@ def provenance() -> dict:
     }
 
 
+_NUMBERS = frozenset((int, float))
+_NOT_FLOATS = frozenset((str, int, bool, type(None)))
+
+
 def _finite(value):
     """JSON has no NaN or infinity: such values become null (n/a)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -84,6 +89,10 @@ def _finite(value):
     if isinstance(value, dict):
         return {k: _finite(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
+        # a per-frame sum column or the frame ids (100,000s of scalars): checked at C speed
+        kinds = set(map(type, value))
+        if kinds <= _NOT_FLOATS or (kinds <= _NUMBERS and all(map(math.isfinite, value))):
+            return list(value)
         return [_finite(v) for v in value]
     return value
 
@@ -149,7 +158,7 @@ def problems(results: dict) -> list[str]:
         return [problem]
     block = results["frame_sums"]
     ids, columns = block["frames"], block["columns"]
-    if not all(isinstance(f, str) for f in ids) or ids != sorted(set(ids)):
+    if not set(map(type, ids)) <= {str} or not all(map(operator.lt, ids, ids[1:])):
         return ['field "frame_sums.frames": must be distinct frame id strings in sorted order']
     frames = len(ids)
     out = [
@@ -159,7 +168,7 @@ def problems(results: dict) -> list[str]:
     ]
     for j, column in enumerate(columns):
         # bool is an int in Python and not a number in JSON Schema; one pass per column
-        if not all(type(v) in (int, float) for v in column):
+        if not set(map(type, column)) <= _NUMBERS:
             out.append(f'field "frame_sums.columns.{j}": every per-frame sum must be a number')
 
     def walk(node: dict, path: str) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 from moral_bench.metrics.registry import Distinct, Ratio
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
-_CHUNK_ELEMENTS = 1_000_000  # replicates per chunk x frames: bounds the draw arrays to ~8 MB each
+_CHUNK_ELEMENTS = 4_000_000  # replicates per block x frames: bounds a block of counts to 16 MB
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class FrameSums:
         for j in range(self.columns.shape[1]):
             column = self.columns[:, j]
             integral = np.array_equal(column, np.round(column)) and np.abs(column).max(initial=0) < 2**53
-            columns.append([int(v) for v in column] if integral else column.tolist())
+            columns.append(column.astype(np.int64).tolist() if integral else column.tolist())
         block: dict = {"frames": list(self.frames), "columns": columns}
         for key, (num, den) in self.where.items():
             path = [p for p in key if p is not None]
@@ -120,17 +120,23 @@ def frame_sums(
     return FrameSums(ids, columns, where)
 
 
-def _draw_weights(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
-    """(first replicate, weights (rows, n_frames)) chunk by chunk: the draw count of each frame
-    in each replicate. The draws depend only on (n_frames, samples, seed), not on the chunking."""
+def _draw_counts(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(first replicate, counts (rows, n_frames) float32) block by block: the draw count of each
+    frame in each replicate (exact: a count is at most n_frames < 2**24). Each replicate draws its
+    n_frames frames as one row of the generator's stream, so the draws depend only on
+    (n_frames, samples, seed), not on the blocking."""
     rng = np.random.default_rng(seed)
-    chunk = max(1, _CHUNK_ELEMENTS // n_frames)
-    for start in range(0, samples, chunk):
-        rows = min(chunk, samples - start)
-        draws = rng.integers(0, n_frames, size=(rows, n_frames))
-        draws += (np.arange(rows) * n_frames)[:, None]  # replicate r counts into bins r * F .. r * F + F - 1
-        counts = np.bincount(draws.ravel(), minlength=rows * n_frames)
-        yield start, counts.reshape(rows, n_frames).astype(np.float64)
+    block = max(1, _CHUNK_ELEMENTS // n_frames)
+    for start in range(0, samples, block):
+        counts = np.empty((min(block, samples - start), n_frames), dtype=np.float32)
+        for row in counts:  # a row's draws stay in cache while they are counted
+            row[:] = np.bincount(rng.integers(0, n_frames, size=n_frames), minlength=n_frames)
+        yield start, counts
+
+
+_FLOAT32_EXACT = 2**24
+"""Integers below 2**24 are exact in float32: a count-weighted sum of an integer column c over F
+frames is at most F * max|c| at every step, so below this bound a float32 product is exact."""
 
 
 def replicate_values(
@@ -142,25 +148,32 @@ def replicate_values(
     A column's replicate sums do not depend on where the column sits in `columns`, so two
     runs with the same per-frame sums get bit-identical replicates (a paired difference of
     exactly 0) however their columns are laid out: integer columns (counts, nearly all) go
-    through one matrix product, whose integer sums are exact in any order; any other column
-    is summed on its own, by the same call whatever its position."""
+    through one matrix product, whose integer sums are exact in any order (in float32 when
+    every partial sum stays below 2**24, else in float64); any other column is summed on its
+    own, by the same call whatever its position."""
     n_frames = columns.shape[0]
     out = np.full((samples, len(pairs)), np.nan)
     if n_frames == 0 or samples <= 0 or not pairs:
         return out
     num_idx = np.array([p[0] for p in pairs], dtype=np.int64)
     den_idx = np.array([p[1] for p in pairs], dtype=np.int64)
+    bound = np.abs(columns).max(axis=0, initial=0)
     # 2**40 leaves room for 1,000s of draws of a frame before a sum leaves float64's exact integers
-    exact = np.all(columns == np.round(columns), axis=0) & (np.abs(columns).max(axis=0, initial=0) < 2**40)
-    integral, other = np.flatnonzero(exact), np.flatnonzero(~exact)
-    for start, weights in _draw_weights(n_frames, samples, seed):
-        sums = np.empty((len(weights), columns.shape[1]))
-        sums[:, integral] = weights @ columns[:, integral]
-        for j in other:
-            sums[:, j] = weights @ np.ascontiguousarray(columns[:, j])
+    exact = np.all(columns == np.round(columns), axis=0) & (bound < 2**40)
+    narrow = exact & (bound * n_frames < _FLOAT32_EXACT)
+    small, wide, other = np.flatnonzero(narrow), np.flatnonzero(exact & ~narrow), np.flatnonzero(~exact)
+    small_columns = np.ascontiguousarray(columns[:, small], dtype=np.float32)
+    for start, counts in _draw_counts(n_frames, samples, seed):
+        sums = np.empty((len(counts), columns.shape[1]))
+        sums[:, small] = counts @ small_columns
+        if wide.size or other.size:
+            weights = counts.astype(np.float64)
+            sums[:, wide] = weights @ columns[:, wide]
+            for j in other:
+                sums[:, j] = weights @ np.ascontiguousarray(columns[:, j])
         nums, dens = sums[:, num_idx], sums[:, den_idx]
         with np.errstate(invalid="ignore", divide="ignore"):
-            out[start : start + len(weights)] = np.where(dens > 0, nums / dens, np.nan)
+            out[start : start + len(counts)] = np.where(dens > 0, nums / dens, np.nan)
     return out
 
 
