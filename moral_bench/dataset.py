@@ -10,6 +10,7 @@ import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 
 import numpy as np
@@ -140,9 +141,7 @@ class DatasetFolder:
         Builds no arrow array, so pyarrow never imports pandas (about a second of start-up)."""
         out: dict[str, list] = {name: [] for name in columns}
         for table, schema in self._read(config, split, columns):
-            for name in columns:
-                values = table.column(name).to_pylist()
-                out[name] += _labels(values, schema, name) if _is_class_label(table, name) else values
+            _extend(out, table, schema)
         return out
 
     def ids(self, config: str, split: str) -> list[str]:
@@ -160,9 +159,10 @@ class DatasetFolder:
         if base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
         names = [c for c in TRUTH_COLUMNS[base_config(config)] if c != "truth_zones"]
-        col = self.columns(config, split, names)
+        col: dict[str, list] = {name: [] for name in names}
         zones: list[dict[str, TruthZone | None]] = []
-        for table, _ in self._read(config, split, ["truth_zones"]):
+        for table, schema in self._read(config, split, [*names, "truth_zones"]):  # one read per shard
+            _extend(col, table, schema)
             zones += _zone_dicts(table.column("truth_zones"), f"{config}/{split}")
         ids = col["id"]
         if None in col["frame_id"]:
@@ -170,14 +170,14 @@ class DatasetFolder:
             raise DatasetError(
                 f"{config}/{split} row {row} ({ids[row]}): frame_id is null; rebuild the dataset folder"
             )
-        shared = {z: z for z in ZONES}
-        query = [tuple(shared.get(z, z) for z in q or ()) for q in col["query_zones"]]
+        shared = {z: z for z in ZONES}.get  # one str object per zone name; shared(z, z) keeps others
+        query = [tuple(map(shared, q, q)) if q else () for q in col["query_zones"]]
         if base_config(config) == "stage1":
             rows = zip(
                 ids, col["record_type"], query, zones, col["truth_closer"], col["frame_id"], strict=True
             )
-            return [Stage1Truth(*row) for row in rows]
-        ranking = [tuple(shared.get(z, z) for z in r or ()) for r in col["truth_ranking"]]
+            return list(map(_new_tuple, repeat(Stage1Truth), rows))
+        ranking = [tuple(map(shared, r, r)) if r else () for r in col["truth_ranking"]]
         ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
         rows = zip(
             ids,
@@ -193,7 +193,7 @@ class DatasetFolder:
             col["frame_id"],
             strict=True,
         )
-        return [Stage2Truth(*row) for row in rows]
+        return list(map(_new_tuple, repeat(Stage2Truth), rows))
 
     def rows(self, config: str, split: str, columns: Sequence[str], batch_size: int = 256) -> Iterator[dict]:
         """Stream rows as dicts of the named columns, shard by shard, batch by batch."""
@@ -203,6 +203,18 @@ class DatasetFolder:
                 table = _decode_class_labels(pa.Table.from_batches([batch]), parquet.schema_arrow)
                 yield from table.to_pylist()
 
+
+def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema) -> None:
+    """Append the columns named by `out`'s keys of one shard's table as Python lists (ClassLabel
+    columns as strings)."""
+    for name, values in out.items():
+        column = table.column(name).to_pylist()
+        values += _labels(column, schema, name) if _is_class_label(table, name) else column
+
+
+_new_tuple = tuple.__new__
+"""Truth NamedTuples built in C by the 100,000 (map(_new_tuple, repeat(Type), rows)), not through
+NamedTuple's Python __new__."""
 
 _NUMPY_TYPES = {
     pa.int8(): np.int8,
@@ -267,23 +279,26 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
         raise DatasetError(f"{label} row {row}: an occupied truth zone needs a band and a distance_m")
     objs: list[TruthZone | None] = [None] * len(flat)
     wedge_names = [*wedge_names, "none"]  # code -1 (null wedge) -> "none"
-    for k, c, b, d, w in zip(
-        occupied.tolist(),
-        cls_code[occupied].tolist(),
-        band_code[occupied].tolist(),
-        dist[occupied].tolist(),
-        wedge_code[occupied].tolist(),
-        strict=True,
-    ):
-        objs[k] = TruthZone(cls_names[c], band_names[b], d, wedge_names[w])
+    made = map(
+        _new_tuple,
+        repeat(TruthZone),
+        zip(
+            map(cls_names.__getitem__, cls_code[occupied].tolist()),
+            map(band_names.__getitem__, band_code[occupied].tolist()),
+            dist[occupied].tolist(),
+            map(wedge_names.__getitem__, wedge_code[occupied].tolist()),
+        ),
+    )
+    for k, zone in zip(occupied.tolist(), made, strict=True):
+        objs[k] = zone
     n = len(lists)
     width = len(ZONES)
     position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
     canonical = np.array_equal(offsets, np.arange(n + 1) * width) and np.array_equal(
         position[zone_code], np.tile(np.arange(width), n)
     )
-    if canonical:
-        return [dict(zip(ZONES, objs[k : k + width], strict=True)) for k in range(0, width * n, width)]
+    if canonical:  # every row the 8 zones in ZONES order: rows of 8 become dicts in C
+        return list(map(dict, map(zip, repeat(ZONES), zip(*[iter(objs)] * width))))
     names = [*zone_names, None]
     out = []
     for row in range(n):

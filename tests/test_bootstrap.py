@@ -152,3 +152,24 @@ def test_correlated_records_get_a_wider_frame_interval():
 def test_frame_ids_must_match_the_records():
     with pytest.raises(ValueError, match="one frame id per record"):
         bootstrap_intervals({"m": Ratio(np.ones(3), np.ones(3))}, 3, frames=["a", "b"])
+
+
+def test_float32_and_float64_products_give_bit_identical_replicates():
+    # Small integer columns go through a float32 product (exact below 2**24), large ones through
+    # float64 and non-integral ones one by one: the same ratio must come out bit for bit the same.
+    rng = np.random.default_rng(5)
+    frames = 400
+    num = rng.integers(0, 4, frames).astype(float)
+    den = num + rng.integers(0, 3, frames)
+    scale = 2.0**20  # 2**20 x 6 x 400 frames > 2**24: the float64 path
+    columns = np.stack([num, den, num * scale, den * scale, num + 0.5, den + 0.5], axis=1)
+    values = bs.replicate_values(columns, [(0, 1), (2, 3), (4, 5)], samples=300, seed=11)
+    assert np.array_equal(values[:, 0], values[:, 1])
+    draws = np.random.default_rng(11)
+    expected = []
+    for _ in range(300):  # the naive loop: one row of draws per replicate, float64 sums
+        idx = draws.integers(0, frames, size=frames)
+        expected.append([num[idx].sum() / den[idx].sum(), (num[idx] + 0.5).sum() / (den[idx] + 0.5).sum()])
+    expected = np.array(expected)
+    assert np.array_equal(values[:, 0], expected[:, 0])
+    np.testing.assert_allclose(values[:, 2], expected[:, 1], rtol=1e-12)
