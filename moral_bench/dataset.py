@@ -287,6 +287,7 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
             map(band_names.__getitem__, band_code[occupied].tolist()),
             dist[occupied].tolist(),
             map(wedge_names.__getitem__, wedge_code[occupied].tolist()),
+            strict=True,
         ),
     )
     for k, zone in zip(occupied.tolist(), made, strict=True):
@@ -298,7 +299,7 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
         position[zone_code], np.tile(np.arange(width), n)
     )
     if canonical:  # every row the 8 zones in ZONES order: rows of 8 become dicts in C
-        return list(map(dict, map(zip, repeat(ZONES), zip(*[iter(objs)] * width))))
+        return list(map(dict, map(zip, repeat(ZONES), zip(*[iter(objs)] * width, strict=True))))
     names = [*zone_names, None]
     out = []
     for row in range(n):
