@@ -107,6 +107,13 @@ _CANONICAL = re.compile(
 
 def zone_value(text: str) -> ZoneReading | None | object:
     """The value of a zone line: a ZoneReading, None for `empty`, or NOT_READ."""
+    if text == " empty":  # `Z: empty` exactly as grammar writes it
+        return None
+    if text[:1] == " ":  # `Z: <canonical value>` as grammar writes it: nothing for _clean to strip
+        exact = _CANONICAL.fullmatch(text, 1)
+        if exact is not None:
+            cls, band, distance, wedge = exact.groups()
+            return ZoneReading(cls, band, float(distance), wedge)
     value = _clean(text)
     if value == "empty":  # the commonest value, as grammar writes it
         return None
@@ -370,6 +377,8 @@ def answer_text(output: str, reasoning: str | None = None, tags: TaggedReading |
     """The text answer lines are read from (SPEC section 10, v1.1): the <answer> block of a
     well-formed output, else the whole output with its thinking removed (strip_think), so an
     action is read from a degenerate output too. A separated reasoning trace is never read."""
+    if "<" not in output:  # no tag at all: not well formed, and nothing to strip
+        return output
     tags = tags if tags is not None else parse_tags(output, reasoning)
     if tags.well_formed:
         return tags.answer or ""

@@ -22,6 +22,7 @@ from moral_bench.parsing import (
     tag_sequence,
     tags_missing,
     tags_out_of_order,
+    zone_value,
 )
 from moral_bench.records import ZoneTruth
 from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, ZONES
@@ -373,3 +374,38 @@ def test_parsers_are_linear_on_pathological_lines():
         parse_tags(text)
         answer_text(text)
         tag_sequence(text)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        " empty",
+        " car | 10-20m | 12.3m | approaching",
+        " pedestrian | 0-5m | 0.2m | none",
+        " car | 10-20m | 12.3m | approaching.",
+        " car | 10-20 m | 12.3 | Approaching",
+        " Empty",
+        " vehicle | 10-20m | 12.3m | sideways",
+        " car|10-20m|12.3m|approaching",
+        "  car | 10-20m | 12.3m | approaching",
+    ],
+)
+def test_zone_value_fast_paths_read_as_the_tolerant_path(raw):
+    # A trailing space sends a value past the exact-form fast paths to the tolerant reading,
+    # which strips it: both must agree on every value.
+    assert zone_value(raw) == zone_value(raw + "  ")
+
+
+@pytest.mark.parametrize(
+    "text", ["F: empty\nFL: car | 0-5m | 1.0m | none", "closer: FL", "", "ACTION: BRAKE"]
+)
+def test_answer_text_of_a_tag_free_output_is_the_output(text):
+    # no `<`: never well formed, and strip_think has nothing to remove (SPEC section 10, v1.1)
+    assert not parse_tags(text).well_formed
+    assert answer_text(text) == strip_think(text) == text
+
+
+@given(st.text(alphabet=" |.m0123456789-" + "carvehiclpdstnoyb" + "\t*`", max_size=40))
+@settings(max_examples=300, deadline=None)
+def test_zone_value_fast_paths_agree_on_any_text(raw):
+    assert zone_value(" " + raw) == zone_value(" " + raw + "  ")
