@@ -26,7 +26,7 @@ from moral_bench.errors import BadInput, DatasetError
 from moral_bench.metrics import bootstrap_intervals, metrics_for
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.bootstrap import frame_sums
+from moral_bench.metrics.bootstrap import FrameSumsBuilder
 from moral_bench.metrics.registry import Distinct, Ratio
 from moral_bench.predictions import ValidationReport, read_predictions, sniff_first_id
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
@@ -184,8 +184,14 @@ def evaluate(
     (key tuple -> Ratio, e.g. the judge's composite) that only go into frame_sums."""
     metrics: dict = {}
     denominators: dict = {}
-    resample: dict = {}
+    resample: dict = {}  # the bootstrapped keys; each Ratio's arrays are dropped once summed per frame
     computed: dict = {}
+    builder = FrameSumsBuilder(frames, facts.n)
+
+    def keep(key: tuple, ratio) -> None:
+        resample[key] = None
+        builder.add(key, ratio)
+
     for m in metrics_for(stage):
         mask = facts.is_question(*m.top_scope) if stage == "stage2" and m.top_scope else None
         value, ratios, den = _value(m, facts, mask, computed)
@@ -193,7 +199,7 @@ def evaluate(
         if den is not None:
             denominators[m.name] = den
         for part, ratio in ratios.items():
-            resample[("metrics", m.name, part)] = ratio
+            keep(("metrics", m.name, part), ratio)
     per_question: dict = {}
     if stage == "stage2":
         for qt in QUESTION_TYPES:
@@ -208,9 +214,11 @@ def evaluate(
                 value, ratios, _ = _value(m, facts, mask, computed)
                 block[m.name] = value
                 for part, ratio in ratios.items():
-                    resample[("per_question", qt, m.name, part)] = ratio
+                    keep(("per_question", qt, m.name, part), ratio)
             per_question[qt] = block
-    sums = frame_sums({**resample, **(carried or {})}, frames, facts.n)
+    for key, ratio in (carried or {}).items():
+        builder.add(key, ratio)
+    sums = builder.result()
     drawn = bootstrap_intervals(resample, facts.n, samples=samples, seed=seed, sums=sums)
     intervals: dict = {}
     per_question_intervals: dict = {}

@@ -95,29 +95,48 @@ def _frame_codes(frames: Sequence[str] | None, n: int) -> tuple[np.ndarray, tupl
     return np.fromiter((position[f] for f in frames), dtype=np.int64, count=n), ids
 
 
+class FrameSumsBuilder:
+    """Per-frame sums of Ratios added one by one (`add`), so a caller can drop each Ratio's
+    per-record arrays as soon as they are summed: `frame_sums` without holding every metric."""
+
+    def __init__(self, frames: Sequence[str] | None, n: int):
+        self.codes, self.ids = _frame_codes(frames, n)
+        self._unique: dict[bytes, int] = {}
+        self._stacked: list[np.ndarray] = []
+        self.where: dict[Hashable, tuple[int, int]] = {}
+
+    def add(self, key: Hashable, metric: Ratio | Distinct) -> None:
+        """Sum a Ratio's numerator and denominator per frame (a Distinct metric is skipped: it
+        has no interval); a column equal to one already summed is shared."""
+        if not isinstance(metric, Ratio):
+            return
+        pair = []
+        for array in (metric.num, metric.den):
+            column = np.bincount(
+                self.codes, weights=np.asarray(array, dtype=np.float64), minlength=len(self.ids)
+            )
+            digest = column.tobytes()
+            if digest not in self._unique:
+                self._unique[digest] = len(self._stacked)
+                self._stacked.append(column)
+            pair.append(self._unique[digest])
+        self.where[key] = (pair[0], pair[1])
+
+    def result(self) -> FrameSums:
+        stacked = self._stacked
+        columns = np.stack(stacked, axis=1) if stacked else np.empty((len(self.ids), 0))
+        return FrameSums(self.ids, columns, dict(self.where))
+
+
 def frame_sums(
     metrics: Mapping[Hashable, Ratio | Distinct], frames: Sequence[str] | None, n: int
 ) -> FrameSums:
     """Per-frame sums of every Ratio of `metrics` over n records (Distinct metrics are skipped:
     they have no interval). `frames`: the frame id of each record, or None (one frame each)."""
-    codes, ids = _frame_codes(frames, n)
-    unique: dict[bytes, int] = {}
-    stacked: list[np.ndarray] = []
-    where: dict[Hashable, tuple[int, int]] = {}
+    builder = FrameSumsBuilder(frames, n)
     for key, metric in metrics.items():
-        if not isinstance(metric, Ratio):
-            continue
-        pair = []
-        for array in (metric.num, metric.den):
-            column = np.bincount(codes, weights=np.asarray(array, dtype=np.float64), minlength=len(ids))
-            digest = column.tobytes()
-            if digest not in unique:
-                unique[digest] = len(stacked)
-                stacked.append(column)
-            pair.append(unique[digest])
-        where[key] = (pair[0], pair[1])
-    columns = np.stack(stacked, axis=1) if stacked else np.empty((len(ids), 0))
-    return FrameSums(ids, columns, where)
+        builder.add(key, metric)
+    return builder.result()
 
 
 def _draw_counts(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
@@ -190,7 +209,7 @@ def percentile_interval(
 
 
 def bootstrap_intervals(
-    metrics: Mapping[Hashable, Ratio | Distinct],
+    metrics: Mapping[Hashable, Ratio | Distinct | None],
     n: int,
     *,
     frames: Sequence[str] | None = None,
@@ -202,7 +221,8 @@ def bootstrap_intervals(
     """(low, high) per metric key over n records, or None where no replicate is defined (n = 0).
 
     `frames`: the frame id of each record (the SPEC v1.1 frame bootstrap); None resamples
-    records. `sums`: the `frame_sums(metrics, frames, n)` when the caller already has them.
+    records. `sums`: the `frame_sums(metrics, frames, n)` when the caller already has them;
+    then only the keys of `metrics` are used (their values may be None: summed already).
     A Distinct metric (distinct outputs / records) gets None: resampling with replacement
     duplicates records, so every replicate undercounts (about 63% for all-distinct outputs) and
     the percentile interval would not even contain the estimate.
