@@ -133,6 +133,62 @@ def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, 
     return best, facts.n, len(set(options["frames"]))
 
 
+def phases(folder: Path, preds: Path, config: str) -> dict[str, float]:
+    """CPU seconds of each phase of scoring one file, in process and in the scorer's order (the
+    garbage collector paused, as score pauses it): where the time goes. Each phase calls what
+    `score` calls (truth_records, read_predictions, record_facts + row_vector, evaluate,
+    write_results), so the phases add up to about one `score` less its start-up."""
+    import gc
+    import tempfile
+
+    import numpy as np
+
+    from moral_bench import scoring
+    from moral_bench.metrics import stage1 as s1
+    from moral_bench.metrics import stage2 as s2
+    from moral_bench.results import write_results
+
+    clock = time.process_time
+    out: dict[str, float] = {}
+    results = scoring.score(preds, folder)  # the document to write, untimed
+    gc.disable()
+    try:
+        start = clock()
+        dataset = scoring.open_dataset(folder)
+        truths = dataset.truth_records(config, "test")
+        index = {t.id: i for i, t in enumerate(truths)}
+        out["truth records (parquet + objects)"] = clock() - start
+        start = clock()
+        report = scoring.ValidationReport(preds, split_label=f"{config}/test")
+        predictions = list(scoring.read_predictions(preds, index, report))
+        out["read, decode, validate lines"] = clock() - start
+        start = clock()
+        if config == "stage1":
+            rows = [s1.row_vector(s1.record_facts(truths[index[p.id]], p.output)) for p in predictions]
+            groups = np.unique(
+                [hash(s1.normalise_output(p.output)) for p in predictions], return_inverse=True
+            )[1]
+            facts = s1.Stage1Facts.from_matrix(np.array(rows, dtype=np.float64), groups)
+        else:
+            rows = [
+                s2.row_vector(s2.record_facts(truths[index[p.id]], p.output, p.reasoning))
+                for p in predictions
+            ]
+            facts = s2.Stage2Facts.from_matrix(np.array(rows, dtype=np.float64))
+        out["per-record facts (parse, compare)"] = clock() - start
+        frames = [truths[index[p.id]].frame_id for p in predictions]
+        start = clock()
+        scoring.evaluate(config, facts, frames=frames)
+        out["metrics, frame sums, bootstrap"] = clock() - start
+        start = clock()
+        with tempfile.TemporaryDirectory() as tmp:
+            write_results(results, Path(tmp) / "results.json")
+        out["write results (check, JSON)"] = clock() - start
+    finally:
+        gc.enable()
+    return out
+
+
 def _same_results(a: Path, b: Path) -> bool:
     """Equal results documents, provenance (commit, time) aside."""
     docs = [json.loads(p.read_text("utf-8")) for p in (a, b)]
@@ -174,6 +230,11 @@ def main() -> None:
             seconds, records, frames = bootstrap_time(folder, args.work / f"{size}-{config}-oracle.jsonl")
             print(f"  every metric + frame bootstrap at 1,000 resamples, {config} ({records} records, {frames} frames): "
                   f"{seconds:.3f} s CPU")  # fmt: skip
+        for config in n:
+            timed = phases(folder, args.work / f"{size}-{config}-oracle.jsonl", config)
+            print(f"  where the time goes, {config} oracle (CPU s, in process): "
+                  + ", ".join(f"{name} {seconds:.2f}" for name, seconds in timed.items())
+                  + f"; total {sum(timed.values()):.2f}")  # fmt: skip
         floor = {c: decode_floor(args.work / f"{size}-{c}-oracle.jsonl") for c in n}
         print(
             f"  floor (msgspec decode only, oracle): stage1 {floor['stage1']:.2f} s, stage2 {floor['stage2']:.2f} s CPU"

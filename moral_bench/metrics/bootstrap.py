@@ -17,6 +17,7 @@ set of frame draws to both runs through `replicate_values`.
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +25,7 @@ import numpy as np
 from moral_bench.metrics.registry import Distinct, Ratio
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
-_CHUNK_ELEMENTS = 4_000_000  # replicates per block x frames: bounds a block of counts to 16 MB
+_CHUNK_ELEMENTS = 2_000_000  # replicates per block x frames: a block of draws is 16 MB, two at a time
 
 
 @dataclass(frozen=True)
@@ -139,18 +140,14 @@ def frame_sums(
     return builder.result()
 
 
-def _draw_counts(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
-    """(first replicate, counts (rows, n_frames) float32) block by block: the draw count of each
-    frame in each replicate (exact: a count is at most n_frames < 2**24). Each replicate draws its
+def _draws(n_frames: int, samples: int, seed: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(first replicate, draws (rows, n_frames) int64) block by block: each replicate draws its
     n_frames frames as one row of the generator's stream, so the draws depend only on
     (n_frames, samples, seed), not on the blocking."""
     rng = np.random.default_rng(seed)
     block = max(1, _CHUNK_ELEMENTS // n_frames)
     for start in range(0, samples, block):
-        counts = np.empty((min(block, samples - start), n_frames), dtype=np.float32)
-        for row in counts:  # a row's draws stay in cache while they are counted
-            row[:] = np.bincount(rng.integers(0, n_frames, size=n_frames), minlength=n_frames)
-        yield start, counts
+        yield start, rng.integers(0, n_frames, size=(min(block, samples - start), n_frames))
 
 
 _FLOAT32_EXACT = 2**24
@@ -182,7 +179,12 @@ def replicate_values(
     narrow = exact & (bound * n_frames < _FLOAT32_EXACT)
     small, wide, other = np.flatnonzero(narrow), np.flatnonzero(exact & ~narrow), np.flatnonzero(~exact)
     small_columns = np.ascontiguousarray(columns[:, small], dtype=np.float32)
-    for start, counts in _draw_counts(n_frames, samples, seed):
+
+    def summed(start: int, draws: np.ndarray) -> None:
+        """Replicates start.. of one block of draws: each frame's draw count, then the sums."""
+        counts = np.empty(draws.shape, dtype=np.float32)  # exact: a count is at most n_frames < 2**24
+        for row, drawn in zip(counts, draws, strict=True):  # a row's draws stay in cache as they are counted
+            row[:] = np.bincount(drawn, minlength=n_frames)
         sums = np.empty((len(counts), columns.shape[1]))
         sums[:, small] = counts @ small_columns
         if wide.size or other.size:
@@ -193,6 +195,18 @@ def replicate_values(
         nums, dens = sums[:, num_idx], sums[:, den_idx]
         with np.errstate(invalid="ignore", divide="ignore"):
             out[start : start + len(counts)] = np.where(dens > 0, nums / dens, np.nan)
+
+    # The generator's stream is sequential; counting and summing a block is not: a second thread
+    # sums block k while this one draws block k + 1 (numpy releases the GIL in both), one block
+    # in flight at a time, so the draws stay in their order and the result does not depend on it.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bootstrap") as pool:
+        pending = None
+        for start, draws in _draws(n_frames, samples, seed):
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(summed, start, draws)
+        if pending is not None:
+            pending.result()
     return out
 
 
