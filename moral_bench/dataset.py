@@ -277,29 +277,46 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
     if bad.size:
         row = int(np.searchsorted(offsets, bad[0], side="right") - 1)
         raise DatasetError(f"{label} row {row}: an occupied truth zone needs a band and a distance_m")
-    objs: list[TruthZone | None] = [None] * len(flat)
     wedge_names = [*wedge_names, "none"]  # code -1 (null wedge) -> "none"
-    made = map(
-        _new_tuple,
-        repeat(TruthZone),
-        zip(
-            map(cls_names.__getitem__, cls_code[occupied].tolist()),
-            map(band_names.__getitem__, band_code[occupied].tolist()),
-            dist[occupied].tolist(),
-            map(wedge_names.__getitem__, wedge_code[occupied].tolist()),
-            strict=True,
-        ),
-    )
-    for k, zone in zip(occupied.tolist(), made, strict=True):
-        objs[k] = zone
+
+    def zones_at(flat_positions: np.ndarray, slots: np.ndarray, size: int) -> list[TruthZone | None]:
+        """A list of `size` with the TruthZone of each occupied flat position at its slot, None elsewhere."""
+        out: list[TruthZone | None] = [None] * size
+        made = map(
+            _new_tuple,
+            repeat(TruthZone),
+            zip(
+                map(cls_names.__getitem__, cls_code[flat_positions].tolist()),
+                map(band_names.__getitem__, band_code[flat_positions].tolist()),
+                dist[flat_positions].tolist(),
+                map(wedge_names.__getitem__, wedge_code[flat_positions].tolist()),
+                strict=True,
+            ),
+        )
+        for slot, zone in zip(slots.tolist(), made, strict=True):
+            out[slot] = zone
+        return out
+
     n = len(lists)
     width = len(ZONES)
     position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
     canonical = np.array_equal(offsets, np.arange(n + 1) * width) and np.array_equal(
         position[zone_code], np.tile(np.arange(width), n)
     )
-    if canonical:  # every row the 8 zones in ZONES order: rows of 8 become dicts in C
-        return list(map(dict, map(zip, repeat(ZONES), zip(*[iter(objs)] * width, strict=True))))
+    if canonical:
+        # Every row the 8 zones in ZONES order. The records of a frame share its truth zones, so
+        # a row equal to the row before shares that row's dict (truth is never written): each
+        # frame's zones are built once, and rows of 8 become dicts in C.
+        rows = [f.reshape(n, width) for f in (cls_code, band_code, wedge_code, dist.view(np.int64))]
+        repeats = np.zeros(n, dtype=bool)  # equal to the row before (empty distances: one NaN, equal bits)
+        repeats[1:] = np.logical_and.reduce([(r[1:] == r[:-1]).all(axis=1) for r in rows])
+        rank = np.cumsum(~repeats) - 1  # row -> its dict among the distinct rows
+        built = occupied[~repeats[occupied // width]]
+        distinct = int(rank[-1]) + 1 if n else 0
+        objs = zones_at(built, rank[built // width] * width + built % width, distinct * width)
+        dicts = list(map(dict, map(zip, repeat(ZONES), zip(*[iter(objs)] * width, strict=True))))
+        return list(map(dicts.__getitem__, rank.tolist()))
+    objs = zones_at(occupied, occupied, len(flat))
     names = [*zone_names, None]
     out = []
     for row in range(n):

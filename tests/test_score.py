@@ -220,6 +220,31 @@ def test_dataset_reader_columns_and_labels(dataset):
     assert set(truths[0].zones) == set(ZONES)
 
 
+def test_records_of_a_frame_share_their_truth_zones(tmp_path):
+    from moral_bench.records import TruthZone
+    from tests.dataset_fixture import S1
+
+    near = {"F": ("vehicle", "10-20m", 12.5, "approaching")}
+    far = {"B": ("pedestrian", "0-5m", 1.25, "none")}
+    records = [
+        S1("s1-a-scan-0", "scan", zones=near),
+        S1("s1-a-verify-0", "verify", ("F",), zones=near),
+        S1("s1-b-scan-0", "scan", zones=far),
+        S1("s1-c-scan-0", "scan", zones=near),
+    ]
+    truths = open_dataset(write_dataset(tmp_path / "ds", {"test": records})).truth_records("stage1", "test")
+    assert truths[0].zones == {
+        z: TruthZone("vehicle", "10-20m", 12.5, "approaching") if z == "F" else None for z in ZONES
+    }
+    assert truths[2].zones == {
+        z: TruthZone("pedestrian", "0-5m", 1.25, "none") if z == "B" else None for z in ZONES
+    }
+    assert truths[3].zones == truths[0].zones
+    # a row equal to the row before shares its dict; any other row has its own
+    assert truths[1].zones is truths[0].zones
+    assert truths[2].zones is not truths[1].zones and truths[3].zones is not truths[0].zones
+
+
 def test_truth_zones_in_another_order_and_bad_layouts(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
