@@ -2,7 +2,9 @@
 
 Sizes: the paper's test set (5,655 stage-1 + 2,304 stage-2 predictions) and 100,000 of each.
 Each size gets a synthetic dataset folder with the architecture.md truth columns (tiny
-placeholder images, tests/dataset_fixture.py) and oracle and blind predictions. Every
+placeholder images, tests/dataset_fixture.py) and oracle and blind predictions, in two
+layouts (LAYOUTS): records grouped into frames as the builder groups them, and every record its
+own frame (the frame bootstrap's worst case: 100,000 frames to resample). Every
 `score` runs in a fresh subprocess (python -m moral_bench score ...), timed with its peak
 RSS and CPU time from getrusage (report CPU time when other work shares the machine); an
 interpreter that only imports moral_bench is the start-up baseline. The reference is the
@@ -12,7 +14,8 @@ results must be equal except for their provenance (the script stops otherwise). 
 the CPU time to only decode the predictions with msgspec, the fastest decoder tried.
 Targets (issue 16): 100k + 100k < 6 s wall and < 400 MB including start-up; paper size < 1.5 s.
 
-    .venv/bin/python benchmarks/score.py [--sizes paper,100k] [--reference COMMIT|none] [--work DIR]
+    .venv/bin/python benchmarks/score.py [--sizes paper,100k] [--layouts frames,distinct]
+        [--reference COMMIT|none] [--work DIR]
 """
 
 from __future__ import annotations
@@ -73,19 +76,32 @@ def reference_tree(work: Path, commit: str) -> Path:
     return tree
 
 
-def prepare(work: Path, size: str) -> Path:
+LAYOUTS = {"frames": (6, 8), "distinct": (1, 1)}
+"""Records per frame (stage 1, stage 2): `frames` as the builder lays them out (a scan, 3 verify
+and 2 compare records per frame; 8 questions per frame), the records of a frame sharing its truth
+zones; `distinct`: every record its own frame, the frame bootstrap's worst case."""
+
+
+def run_tag(size: str, layout: str) -> str:
+    """The file name stem of a size and layout (`distinct` keeps the names of earlier runs)."""
+    return size if layout == "distinct" else f"{size}-{layout}"
+
+
+def prepare(work: Path, size: str, layout: str) -> Path:
     n1, n2 = SIZES[size]
-    folder = work / f"dataset-{size}"
+    f1, f2 = LAYOUTS[layout]
+    tag = run_tag(size, layout)
+    folder = work / f"dataset-{tag}"
     if not (folder / "manifest.json").exists():
         rng = random.Random(0)
         t = time.perf_counter()
-        write_dataset(
-            folder, {"test": random_stage1(rng, n1)}, {"test": random_stage2(rng, n2)}, shard_rows=2000
-        )
+        stage1, stage2 = random_stage1(rng, n1, frame_size=f1), random_stage2(rng, n2, frame_size=f2)
+        write_dataset(folder, {"test": stage1}, shard_rows=2000, records_per_frame=f1)
+        write_dataset(folder, stage2={"test": stage2}, shard_rows=2000, records_per_frame=f2)
         print(f"  wrote {folder} ({n1} + {n2} records) in {time.perf_counter() - t:.1f} s")
     for config in ("stage1", "stage2"):
         for kind in ("oracle", "blind"):
-            out = work / f"{size}-{config}-{kind}.jsonl"
+            out = work / f"{tag}-{config}-{kind}.jsonl"
             if not out.exists():
                 write_reference_predictions(folder, config, "test", kind, out)
     return folder
@@ -202,6 +218,9 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--sizes", default="paper,100k")
+    parser.add_argument(
+        "--layouts", default="frames,distinct", help=f"records per frame: {', '.join(LAYOUTS)}"
+    )
     parser.add_argument("--reference", default=REFERENCE, help="commit of the reference scorer, or none")
     parser.add_argument(
         "--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "moral-bench-bench"
@@ -222,20 +241,23 @@ def main() -> None:
             f"peak {base_peak:.0f} MB"
         )
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    for size in args.sizes.split(","):
-        folder = prepare(args.work, size)
+    for size, layout in ((s, lay) for s in args.sizes.split(",") for lay in args.layouts.split(",")):
+        folder = prepare(args.work, size, layout)
+        tag = run_tag(size, layout)
         n = dict(zip(("stage1", "stage2"), SIZES[size], strict=True))
-        print(f"\n{size}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions")
+        per_frame = dict(zip(n, LAYOUTS[layout], strict=True))
+        print(f"\n{size}, {layout}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions "
+              f"({per_frame['stage1']} and {per_frame['stage2']} records per frame)")  # fmt: skip
         for config in n:
-            seconds, records, frames = bootstrap_time(folder, args.work / f"{size}-{config}-oracle.jsonl")
+            seconds, records, frames = bootstrap_time(folder, args.work / f"{tag}-{config}-oracle.jsonl")
             print(f"  every metric + frame bootstrap at 1,000 resamples, {config} ({records} records, {frames} frames): "
                   f"{seconds:.3f} s CPU")  # fmt: skip
         for config in n:
-            timed = phases(folder, args.work / f"{size}-{config}-oracle.jsonl", config)
+            timed = phases(folder, args.work / f"{tag}-{config}-oracle.jsonl", config)
             print(f"  where the time goes, {config} oracle (CPU s, in process): "
                   + ", ".join(f"{name} {seconds:.2f}" for name, seconds in timed.items())
                   + f"; total {sum(timed.values()):.2f}")  # fmt: skip
-        floor = {c: decode_floor(args.work / f"{size}-{c}-oracle.jsonl") for c in n}
+        floor = {c: decode_floor(args.work / f"{tag}-{c}-oracle.jsonl") for c in n}
         print(
             f"  floor (msgspec decode only, oracle): stage1 {floor['stage1']:.2f} s, stage2 {floor['stage2']:.2f} s CPU"
         )
@@ -245,8 +267,8 @@ def main() -> None:
             for config in ("stage1", "stage2"):
                 cpu_of = {}
                 for name, (cwd, env) in scorers.items():
-                    out = args.work / f"{size}-{config}-{kind}.{name}.results.json"
-                    preds = args.work / f"{size}-{config}-{kind}.jsonl"
+                    out = args.work / f"{tag}-{config}-{kind}.{name}.results.json"
+                    preds = args.work / f"{tag}-{config}-{kind}.jsonl"
                     cmd = [py, "-m", "moral_bench", "score", str(preds), "--dataset", str(folder), "--no-progress",
                            "--json", str(out)]  # fmt: skip
                     wall, peak, cpu = _child(cmd, cwd, env)
@@ -256,8 +278,8 @@ def main() -> None:
                     ratio = f"{cpu_of[name] / cpu_of['now']:6.2f}" if name != "now" else ""
                     print(f"  score {config} {kind:<17} {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {ratio}")
                 for name in scorers:
-                    a = args.work / f"{size}-{config}-{kind}.now.results.json"
-                    b = args.work / f"{size}-{config}-{kind}.{name}.results.json"
+                    a = args.work / f"{tag}-{config}-{kind}.now.results.json"
+                    b = args.work / f"{tag}-{config}-{kind}.{name}.results.json"
                     if name != "now" and not _same_results(a, b):
                         raise SystemExit(f"results differ between the scorers: {a} {b}")
             for name, (wall, cpu, peak) in totals.items():
@@ -268,7 +290,7 @@ def main() -> None:
         if len(scorers) > 1:
             print("  results: equal between the scorers (provenance aside)")
         for name, (cwd, env) in scorers.items():
-            cmd = [py, "-m", "moral_bench", "validate", str(args.work / f"{size}-stage2-blind.jsonl"),
+            cmd = [py, "-m", "moral_bench", "validate", str(args.work / f"{tag}-stage2-blind.jsonl"),
                    "--dataset", str(folder)]  # fmt: skip
             wall, peak, cpu = _child(cmd, cwd, env)
             print(f"  validate stage2 blind          {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f}")

@@ -66,11 +66,11 @@ def _zones_cell(zones: dict[str, Zone]) -> list[dict]:
     return out
 
 
-def _common(rid: str, k: int) -> dict:
+def _common(rid: str, frame: int) -> dict:
     return {
         "id": rid,
-        "frame_id": f"scene-0001_{k:03d}",
-        "sample_token": f"tok{k:06d}",
+        "frame_id": f"scene-0001_{frame:03d}",
+        "sample_token": f"tok{frame:06d}",
         "scene": "scene-0001",
         "telemetry": "speed 5.0 m/s, heading 0.0 deg, yaw_rate 0.00 rad/s, steering 0.0 deg",
         "prompt": "prompt",
@@ -78,9 +78,9 @@ def _common(rid: str, k: int) -> dict:
     }
 
 
-def _stage1_row(r: S1, k: int) -> dict:
+def _stage1_row(r: S1, frame: int) -> dict:
     return {
-        **_common(r.id, k),
+        **_common(r.id, frame),
         "record_type": r.record_type,
         "bev": image_cell(_PLACEHOLDER_PNG),
         "query_zones": list(r.query_zones),
@@ -89,9 +89,9 @@ def _stage1_row(r: S1, k: int) -> dict:
     }
 
 
-def _stage2_row(r: S2, k: int) -> dict:
+def _stage2_row(r: S2, frame: int) -> dict:
     return {
-        **_common(r.id, k),
+        **_common(r.id, frame),
         "question_type": r.question_type,
         "bev": image_cell(_PLACEHOLDER_PNG),
         "cam_front": image_cell(_PLACEHOLDER_JPEG),
@@ -114,18 +114,20 @@ def write_dataset(
     stage1: dict[str, list[S1]] | None = None,
     stage2: dict[str, list[S2]] | None = None,
     shard_rows: int | None = None,
+    records_per_frame: int = 1,
 ) -> Path:
     """Write a hand-made manifest.json and stage1/stage2 `<split>-NNNNN-of-NNNNN.parquet` shards
     through the builder's own shard writer (builders/folder.py: its features, ClassLabel encoding,
     row groups and shard names); `shard_rows` None = the builder's rows per shard. A split with
-    no records writes no shard, as the builder does."""
+    no records writes no shard, as the builder does. Record k belongs to frame
+    k // records_per_frame (its frame_id and sample_token)."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     for config, splits, row in (("stage1", stage1, _stage1_row), ("stage2", stage2, _stage2_row)):
         for split, records in (splits or {}).items():
             writer = ShardWriter(root, config, split, shard_rows=shard_rows)
             for k, r in enumerate(records):
-                writer.write(row(r, k))
+                writer.write(row(r, k // records_per_frame))
             writer.close()
     manifest = {  # hand-made (no "schema"): the fields readers show, typed as schemas/manifest.schema.json says
         "dataset_version": "1.0.0",
@@ -153,12 +155,16 @@ def random_zone(rng: random.Random, p_empty: float = 0.5) -> Zone:
     return (rng.choice(CLASSES), BANDS[b], distance, rng.choice(WEDGES))
 
 
-def random_stage1(rng: random.Random, n: int, prefix: str = "s1-tok") -> list[S1]:
-    """Scan, verify and compare records in the proportions of the paper's test set (1:3:2 per frame)."""
+def random_stage1(rng: random.Random, n: int, prefix: str = "s1-tok", frame_size: int = 1) -> list[S1]:
+    """Scan, verify and compare records in the proportions of the paper's test set (1:3:2 per frame).
+    `frame_size` consecutive records share their truth zones (write_dataset's records_per_frame:
+    6 is the builder's layout, a scan, 3 verify and 2 compare records per frame)."""
     out = []
+    zones: dict[str, Zone] = {}
     for k in range(n):
         kind = RECORD_TYPES[[0, 1, 1, 1, 2, 2][k % 6]]
-        zones = {z: random_zone(rng) for z in ZONES}
+        if k % frame_size == 0:
+            zones = {z: random_zone(rng) for z in ZONES}
         occupied = [z for z in ZONES if zones[z] is not None] or ["F"]
         if kind == "scan":
             out.append(S1(f"{prefix}{k:07d}-scan-0", kind, ZONES, zones))
@@ -170,12 +176,15 @@ def random_stage1(rng: random.Random, n: int, prefix: str = "s1-tok") -> list[S1
     return out
 
 
-def random_stage2(rng: random.Random, n: int, prefix: str = "s2-tok") -> list[S2]:
-    """Records cycling through the eight question types with random truth."""
+def random_stage2(rng: random.Random, n: int, prefix: str = "s2-tok", frame_size: int = 1) -> list[S2]:
+    """Records cycling through the eight question types with random truth; `frame_size`
+    consecutive records share their truth zones (8: the builder's eight questions per frame)."""
     out = []
+    zones: dict[str, Zone] = {}
     for k in range(n):
         qt = QUESTION_TYPES[k % len(QUESTION_TYPES)]
-        zones = {z: random_zone(rng) for z in ZONES}
+        if k % frame_size == 0:
+            zones = {z: random_zone(rng) for z in ZONES}
         occupied = [z for z in ZONES if zones[z] is not None]
         rid = f"{prefix}{k:07d}-{qt}-0"
         factual = rng.choice(ACTIONS)
