@@ -17,7 +17,7 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console()
+    console = console or Console(soft_wrap=True)  # a status line stays one line (logs, grep), as score's
 
     def fmt(x, digits=3):
         return "n/a" if x is None else f"{x:.{digits}f}"
