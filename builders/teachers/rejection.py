@@ -89,15 +89,42 @@ def _lower(text: str) -> str:
     return text.lower()
 
 
+# bytes.translate tables: the kept bytes stay, every other byte becomes a space, so the words
+# are the split's (a non-ASCII character is bytes >= 0x80 in UTF-8, never kept).
+_LATIN_MARKS = bytes(b if 0x61 <= b <= 0x7A else 0x20 for b in range(256))  # a-z
+_ASCII_WORD_MARKS = bytes(  # what \w matches in ASCII: a-z, A-Z, 0-9, _ (lowercased text: no A-Z)
+    b if b < 0x80 and (chr(b).isalnum() or b == 0x5F) else 0x20 for b in range(256)
+)
+_FUNCTION_WORD_BYTES = frozenset(w.encode() for w in _FUNCTION_WORDS)
+
+
+def _utf8(text: str) -> bytes:
+    return text.encode("utf-8", "surrogatepass")
+
+
+def latin_words(lower: str) -> list[bytes]:
+    """_LATIN_WORD_RE.findall(lower) as bytes: the runs of a-z (one translate and split)."""
+    return _utf8(lower).translate(_LATIN_MARKS).split()
+
+
+def gate_words(lower: str) -> list[str] | list[bytes]:
+    """_WORD_RE.findall(lower) (the runs of \\w); for ASCII text as bytes, from one translate
+    and split (a run of \\w in ASCII is a run of a-z, A-Z, 0-9 and _). Words compare equal as
+    bytes exactly when they do as text, which is all the loop rule asks of them."""
+    if lower.isascii():
+        return lower.encode("ascii").translate(_ASCII_WORD_MARKS).split()
+    return _WORD_RE.findall(lower)
+
+
 def is_non_english(text: str) -> bool:
     """degeneration.is_non_english (more than 10% of the letters outside ASCII), or, over 30 or
     more Latin words, fewer than 5% of them English function words (the, is, of, ...)."""
     if degeneration.is_non_english(text):
         return True
-    words = _LATIN_WORD_RE.findall(_lower(text))
+    words = latin_words(_lower(text))
     if len(words) < _MIN_WORDS_FOR_FUNCTION_TEST:
         return False
-    function_words = sum(w in _FUNCTION_WORDS for w in words)
+    function_words = sum(map(_FUNCTION_WORD_BYTES.__contains__, words))
     return function_words / len(words) < _MIN_FUNCTION_WORD_SHARE
 
 
@@ -138,14 +165,15 @@ def periodic_span(words: Sequence[str], span: Callable[[int], int], anchors: int
     n = len(words)
     # the 6-gram starting at each i (shorter shifted lists end the zip early, as they should)
     grams = list(zip(*(words[k:] for k in range(_ANCHOR)), strict=False))
-    frequent = {g for g, count in Counter(grams).items() if count >= anchors}
-    if not frequent:
+    counts = Counter(grams)
+    if max(counts.values(), default=0) < anchors:
         return False
-    positions: dict[tuple[str, ...], list[int]] = {g: [] for g in frequent}
-    for i, g in enumerate(grams):
-        if g in frequent:
-            positions[g].append(i)
-    for found in positions.values():
+    for gram in [g for g, count in counts.items() if count >= anchors]:
+        found = []  # the gram's positions, in order (list.index scans at C speed)
+        at = -1
+        for _ in range(counts[gram]):
+            at = grams.index(gram, at + 1)
+            found.append(at)
         starts = set(found)
         for j, a in enumerate(found):
             for b in found[j + 1 :]:
@@ -187,12 +215,28 @@ def is_repetition_loop(text: str) -> bool:
     if scorer_loop(text):
         return True
     lower = _lower(text)
-    if block_loop(_WORD_RE.findall(lower)):
+    if block_loop(gate_words(lower)):
         return True
-    # sentences compared as whitespace-normalised lowercase text
-    sentences = (" ".join(s.split()) for s in _SENTENCE_SPLIT_RE.split(lower))
-    counts = Counter(s for s in sentences if s.count(" ") + 1 >= _MIN_SENTENCE_WORDS)
+    counts = Counter(s for s in sentences(lower) if s.count(" ") + 1 >= _MIN_SENTENCE_WORDS)
     return any(n > _MAX_SENTENCE_REPEATS for n in counts.values())
+
+
+_SENTENCE_MARK = "\x00"
+
+
+def sentences(lower: str) -> list[str]:
+    """The pieces of _SENTENCE_SPLIT_RE.split(lower), each whitespace-normalised (words joined
+    by one space), without the regex: the split points are every newline and every maximal
+    run of . ! ? followed by whitespace or the end. With the text's whitespace normalised and
+    each newline a word of its own (the mark), such a run is a run of . ! ? before a space or at
+    the end: replacing its last mark and the space by the mark and stripping the rest of the run
+    from the piece's end gives the same pieces. A text holding the mark itself goes to the regex."""
+    if _SENTENCE_MARK in lower:
+        return [" ".join(s.split()) for s in _SENTENCE_SPLIT_RE.split(lower)]
+    normal = " ".join(lower.replace("\n", f" {_SENTENCE_MARK} ").split())
+    for end in ". ", "! ", "? ":
+        normal = normal.replace(end, _SENTENCE_MARK)
+    return [piece.rstrip(".!?").strip(" ") for piece in normal.split(_SENTENCE_MARK)]
 
 
 # --- the 11 criteria ---------------------------------------------------------------------------
@@ -203,10 +247,17 @@ def empty(question: Question, output: TeacherOutput) -> bool:
     return re.search(r"\w", _TAG_RE.sub("", output.text)) is None
 
 
+@functools.lru_cache(maxsize=4)
+def _exact_tags(text: str) -> list[str]:
+    """parsing.tag_sequence(text, exact=True), read once per output for criteria 2 and 3
+    (neither changes the list)."""
+    return parsing.tag_sequence(text, exact=True)
+
+
 def tag_missing(question: Question, output: TeacherOutput) -> bool:
     """(2) `<think>` or one of the five section tags [CONDITIONS] .. [UNCERTAINTY] is absent
     (exact spelling; the scorer's tags_missing rule reads them in any case)."""
-    sequence = parsing.tag_sequence(output.text, exact=True)
+    sequence = _exact_tags(output.text)
     return "<think>" not in sequence or bool(parsing.tags_missing(sequence))
 
 
@@ -214,7 +265,7 @@ def tags_out_of_order(question: Question, output: TeacherOutput) -> bool:
     """(3) The tags present, in the order they occur, are not the canonical sequence
     <think> [CONDITIONS] .. [UNCERTAINTY] </think> <answer> </answer> restricted to them,
     each once (parsing.tags_out_of_order, the scorer's rule, over the exact spellings)."""
-    return parsing.tags_out_of_order(parsing.tag_sequence(output.text, exact=True))
+    return parsing.tags_out_of_order(_exact_tags(output.text))
 
 
 def answer_missing(question: Question, output: TeacherOutput) -> bool:
@@ -271,17 +322,55 @@ def leaked_values(question: Question, text: str) -> list[str]:
     exact object speed or closing speed (for `m/s`, sign ignored), and not within 0.05 of a
     number the student is given or can derive from it (telemetry, counterfactual speed,
     braking distances)."""
-    allowed = question.input_numbers()
-    distances = question.exact_distances()
-    speeds = question.exact_speeds()
     out = []
-    for regex, references in ((_DISTANCE_RE, distances), (_SPEED_RE, speeds)):
-        for match in regex.finditer(text):
+    allowed = None  # computed at the first precise literal near a truth value
+    references = {_DISTANCE_RE: question.exact_distances, _SPEED_RE: question.exact_speeds}
+    for regex, values in references.items():
+        truth = None
+        for match in _precise_matches(regex, text):
             literal = match.group(1)
             value = float(literal)
-            if _precise(literal) and _near(value, references) and not _near(value, allowed):
+            if not _precise(literal):
+                continue
+            truth = values() if truth is None else truth
+            if not _near(value, truth):
+                continue
+            allowed = question.input_numbers() if allowed is None else allowed
+            if not _near(value, allowed):
                 out.append(match.group(0))
     return out
+
+
+# ASCII digits as "0", everything else as itself: a decimal literal holds "0.0"
+_DIGIT_MARKS = bytes(0x30 if 0x30 <= b <= 0x39 else b for b in range(256))
+
+
+def _precise_matches(regex: re.Pattern, text: str) -> Iterable[re.Match]:
+    """The matches of regex.finditer(text) whose number (group 1) has decimals, for the two
+    `_NUMBER`-led regexes: at least every such match, in order (the caller tests `_precise`).
+
+    A match starts where its number does (`_NUMBER`: digits not after a word character or a
+    dot), and a number with decimals holds a digit, a dot and a digit: in ASCII text only the
+    starts of the digit runs just before each "d.d" can begin one, so the regex is tried there
+    (`match` at that position reads the look-behind as finditer does) instead of at every
+    character. Matches never overlap a later start (a match ends in its unit's letters), so the
+    positions tried give finditer's matches. Non-ASCII text (Unicode digits) goes to finditer."""
+    if not text.isascii():
+        yield from regex.finditer(text)
+        return
+    marked = text.encode("ascii").translate(_DIGIT_MARKS)
+    last = -1
+    dot = marked.find(b"0.0")
+    while dot >= 0:
+        start = dot
+        while start > 0 and marked[start - 1] == 0x30:  # back to the first digit of the run
+            start -= 1
+        if start > last:
+            last = start
+            match = regex.match(text, start)
+            if match is not None:
+                yield match
+        dot = marked.find(b"0.0", dot + 1)
 
 
 # bytes.translate marks hex digits "h" and every other byte " " (a non-ASCII character is
@@ -341,11 +430,31 @@ def ttc_within(stated: float, truth: float) -> bool:
 
 def stated_ttcs(text: str) -> list[float]:
     """TTC values stated in prose (`TTC of 2.3 s`, `time to collision near 4 s`); thresholds skipped."""
-    return [
-        float(m.group(2))
-        for m in _TTC_MENTION_RE.finditer(text)
-        if not _THRESHOLD_WORDS_RE.search(m.group(1))
-    ]
+    return [float(m.group(2)) for m in _ttc_mentions(text) if not _THRESHOLD_WORDS_RE.search(m.group(1))]
+
+
+def _ttc_mentions(text: str) -> Iterable[re.Match]:
+    """_TTC_MENTION_RE.finditer(text). A mention starts with `TTC` or `time` in any case, so in
+    ASCII text (where the case-blind letters match only their ASCII pairs) the regex is tried
+    only where the lowercased text holds one of them, in order, each after the last match as
+    finditer goes on (`match` at a position reads the \\b before it as finditer does)."""
+    if not text.isascii():
+        yield from _TTC_MENTION_RE.finditer(text)
+        return
+    lower = text.lower()
+    starts = []
+    for word in ("ttc", "time"):
+        at = lower.find(word)
+        while at >= 0:
+            starts.append(at)
+            at = lower.find(word, at + 1)
+    end = 0
+    for start in sorted(starts):
+        if start >= end:
+            match = _TTC_MENTION_RE.match(text, start)
+            if match is not None:
+                end = match.end()
+                yield match
 
 
 def ttc_off(question: Question, output: TeacherOutput) -> bool:
