@@ -22,6 +22,7 @@ atomically: it is built in a hidden sibling directory and renamed when complete.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -31,7 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -377,6 +378,8 @@ def build_dataset(
     staging = _staging_dir(out, "partial")
     spill_dir = _staging_dir(out, "spill")
     runner = None
+    # before the pool forks, so its workers start that way too; restored for the caller
+    restore_threads = worker.single_threaded()
     try:
         init = (
             dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names
@@ -411,7 +414,21 @@ def build_dataset(
                 tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
                 keys.append(questions)
                 task_splits.append(split)
-        answered = runner.map("answer", tasks, f"teacher {teacher}")
+        answered: list[tuple[list[list[str]], dict]] = []
+        if hasattr(runner, "imap"):
+            # The answers stream into the shards as they come (each frame written once its
+            # answers are in; the tasks are in the folder's order): the writing overlaps the
+            # workers' answering, and no stage-2 row is spilled.
+            def stage2_rows():
+                for failed, counts, rows in runner.imap("answer_rows", tasks, f"teacher {teacher}"):
+                    answered.append((failed, counts))
+                    yield rows
+
+            # one bar, the answer pass's: the writing keeps pace with it
+            stats = _write_folder(staging, by_split, False, built_variants, stage2_rows())
+        else:  # an engine without imap (ray): answer every frame, then write
+            answered = runner.map("answer", tasks, f"teacher {teacher}")
+            stats = None
         failures = [failed for failed, _ in answered]
         teacher_endpoints: dict[str, dict[str, int]] = {}  # summed over the workers' calls
         for _, counts in answered:
@@ -433,7 +450,8 @@ def build_dataset(
         }
         runner.close()
         runner = None
-        stats = _write_folder(staging, by_split, progress, built_variants)
+        if stats is None:
+            stats = _write_folder(staging, by_split, progress, built_variants)
         stats.teacher_endpoints = teacher_endpoints
         fields = _finish(
             staging,
@@ -464,6 +482,7 @@ def build_dataset(
         if runner is not None:
             runner.close()
         shutil.rmtree(spill_dir, ignore_errors=True)
+        restore_threads()
     return BuildReport(**fields, elapsed_s=time.perf_counter() - started)
 
 
@@ -544,9 +563,15 @@ class _Stats:
 
 
 def _write_folder(
-    root: Path, by_split: Mapping[str, list[FrameResult]], progress: bool, built_variants: Sequence = ()
+    root: Path,
+    by_split: Mapping[str, list[FrameResult]],
+    progress: bool,
+    built_variants: Sequence = (),
+    stage2_rows: Iterator[list[dict]] | None = None,
 ) -> _Stats:
-    """Stream every row into parquet shards, split by split, frame by frame (spills deleted)."""
+    """Stream every row into parquet shards, split by split, frame by frame (spills deleted).
+    `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming);
+    without it they are read from each frame's stage-2 spill file."""
     rows = {c: {} for c in folder.CONFIGS}
     num_bytes = {c: {} for c in folder.CONFIGS}
     total = sum(len(v) for v in by_split.values())
@@ -556,19 +581,8 @@ def _write_folder(
             writers = {c: folder.ShardWriter(root, c, split) for c in folder.CONFIGS}
             variant_writers.append(variants.VariantWriters(root, split, built_variants))
             for r in split_frames:
-                heavy = worker.load_spill(r.spill)  # via the module: benchmarks/build.py times it
-                os.unlink(r.spill)
-                bev = folder.image_cell(heavy["bev"])
-                frame_row = dict(heavy["frames_row"], bev=bev)
-                for channel in spec.CAMERA_CHANNELS:
-                    frame_row[channel] = folder.image_cell(heavy["cameras"][channel])
-                writers["frames"].write(frame_row)
-                for row in heavy["stage1"]:
-                    writers["stage1"].write(dict(row, bev=bev))
-                cam_front = folder.image_cell(heavy["cameras"]["CAM_FRONT"])
-                for row in heavy["stage2"]:
-                    writers["stage2"].write(dict(row, bev=bev, cam_front=cam_front))
-                variant_writers[-1].write(heavy, r.frame_id, cam_front)
+                stage2 = next(stage2_rows) if stage2_rows is not None else None
+                _write_frame(writers, variant_writers[-1], r, stage2)
                 bar.update(1)
             for config, writer in writers.items():
                 writer.close()
@@ -578,6 +592,29 @@ def _write_folder(
             variant_writers[-1].close(rows, num_bytes)
     variant_block = variants.manifest_block(built_variants, variant_writers) if built_variants else None
     return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)
+
+
+def _write_frame(writers: Mapping, variant_writer, r: FrameResult, stage2: list[dict] | None) -> None:
+    """One frame's rows into the split's writers, from its spill files (then deleted); its
+    stage-2 rows as given, or (None) from its stage-2 spill file."""
+    heavy = worker.load_spill(r.spill)  # via the module: benchmarks/build.py times it
+    if stage2 is None:
+        stage2 = worker.load_spill(worker.stage2_spill(r.spill))["stage2"]
+    heavy["stage2"] = stage2
+    for path in worker.spill_files(r.spill):
+        with contextlib.suppress(FileNotFoundError):  # no stage-2 spill when the rows came streamed
+            os.unlink(path)
+    bev = folder.image_cell(heavy["bev"])
+    frame_row = dict(heavy["frames_row"], bev=bev)
+    for channel in spec.CAMERA_CHANNELS:
+        frame_row[channel] = folder.image_cell(heavy["cameras"][channel])
+    writers["frames"].write(frame_row)
+    for row in heavy["stage1"]:
+        writers["stage1"].write(dict(row, bev=bev))
+    cam_front = folder.image_cell(heavy["cameras"]["CAM_FRONT"])
+    for row in stage2:
+        writers["stage2"].write(dict(row, bev=bev, cam_front=cam_front))
+    variant_writer.write(heavy, r.frame_id, cam_front)
 
 
 def _finish(

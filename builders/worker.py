@@ -19,12 +19,14 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import itertools
 import multiprocessing
 import os
 import pickle
 import signal
 import sys
-from collections.abc import Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +41,7 @@ from moral_bench.errors import DatasetError, TeacherError
 from moral_bench.records import Frame
 
 CHUNK_FRAMES = 8  # keyframes per worker task; the teacher answers one task's questions in one call
+IMAP_AHEAD = 4  # chunks per worker LocalRunner.imap computes ahead of its consumer
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -120,6 +123,23 @@ def load_spill(path: str) -> dict:
         return pickle.load(fh)
 
 
+def questions_spill(spill: str | Path) -> str:
+    """The file beside a frame's spill that holds its stage-2 questions (pass 2 writes it, pass 3
+    reads it): pass 3 needs neither the images nor the rows of the frame's main spill file."""
+    return f"{spill}.questions"
+
+
+def stage2_spill(spill: str | Path) -> str:
+    """The file beside a frame's spill that holds its accepted stage-2 rows (pass 3 writes it,
+    pass 4 reads it), so the answer pass never rewrites the frame's main spill file."""
+    return f"{spill}.stage2"
+
+
+def spill_files(spill: str | Path) -> tuple[str, str, str]:
+    """Every file of a frame's spill: the main one, its questions and its stage-2 rows."""
+    return str(spill), questions_spill(spill), stage2_spill(spill)
+
+
 def dump_spill(path: str | Path, obj: dict) -> None:
     # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
     # leaves a truncated spill file behind.
@@ -199,6 +219,8 @@ class Worker:
         dets = detections.detections(frame)
         questions = stage2.stage2_questions(frame, fid, zones, dets, self.seed)
         spill = self.spill_dir / f"{fid}.pkl"
+        # the questions apart: pass 3 reads only them (and the images, for a teacher that looks)
+        dump_spill(questions_spill(spill), {"questions": questions})
         dump_spill(
             spill,
             {
@@ -206,7 +228,6 @@ class Worker:
                 "cameras": _read_cameras(frame),
                 "frames_row": folder.frames_row(frame, fid, self.splits[scene], zones, dets, wedges),
                 "stage1": stage1.stage1_records(frame, fid, zones, self.seed),
-                "questions": questions,
                 # the variants' student inputs (validation / test frames only), builders/variants.py
                 "variants": variants.render_variants(self.variants, frame, png, dets, self.seed)
                 if self.splits[scene] in variants.VARIANT_SPLITS
@@ -228,17 +249,37 @@ class Worker:
         Returns, per task, the failed criteria of each kept question (in `kept` order) and, on
         the first task only, what this call added to the teacher's endpoint counters (URL ->
         requests/served/failures; {} for a teacher without endpoints), for the manifest."""
+        answered = self._answer(tasks)
+        for t, (_, _, rows) in zip(tasks, answered, strict=True):
+            # a file of its own: the questions stay as they are for a retried chunk (ray engine)
+            dump_spill(stage2_spill(t.spill), {"stage2": rows})
+        return [(failed, delta) for failed, delta, _ in answered]
+
+    def answer_rows(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
+        """`answer`, with each task's stage2 rows returned (third) instead of spilled: for an
+        engine whose results the main process writes as they come (`LocalRunner.imap`), so
+        they are held only until their frame is written."""
+        return self._answer(tasks)
+
+    def _answer(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
         before = _endpoint_counts(self.teacher)
-        heavy = {t.spill: load_spill(t.spill) for t in tasks}
         pending = []  # (task, question)
         for t in tasks:
-            by_id = {q.id: q for q in heavy[t.spill]["questions"]}
+            by_id = {q.id: q for q in load_spill(questions_spill(t.spill))["questions"]}
             pending.extend((t, by_id[qid]) for qid in t.kept)
-        images = {
-            q.id: {"bev": heavy[t.spill]["bev"], "cam_front": heavy[t.spill]["cameras"]["CAM_FRONT"]}
-            for t, q in pending
-        }
-        outputs = self.teacher.generate([q for _, q in pending], lambda q: images[q.id]) if pending else []
+        spill_of = {q.id: t.spill for t, q in pending}
+
+        @functools.cache  # once per frame (an endpoint teacher asks from threads)
+        def frame_images(spill: str) -> dict[str, bytes]:
+            heavy = load_spill(spill)
+            return {"bev": heavy["bev"], "cam_front": heavy["cameras"]["CAM_FRONT"]}
+
+        # the images are read only when the teacher asks for them (the template teacher never does)
+        outputs = (
+            self.teacher.generate([q for _, q in pending], lambda q: frame_images(spill_of[q.id]))
+            if pending
+            else []
+        )
         if len(outputs) != len(pending):
             raise RuntimeError(
                 f"teacher {self.teacher.name} returned {len(outputs)} outputs for {len(pending)} questions"
@@ -251,12 +292,8 @@ class Worker:
             failures[t.spill].append(failed)
             if not failed:
                 rows[t.spill].append(stage2.to_row(q, output))
-        for t in tasks:
-            # "questions" stays: a retried chunk (ray engine) reads the spill file again.
-            heavy[t.spill]["stage2"] = rows[t.spill]
-            dump_spill(t.spill, heavy[t.spill])
         delta = _count_delta(_endpoint_counts(self.teacher), before)
-        return [(failures[t.spill], delta if i == 0 else {}) for i, t in enumerate(tasks)]
+        return [(failures[t.spill], delta if i == 0 else {}, rows[t.spill]) for i, t in enumerate(tasks)]
 
 
 def _endpoint_counts(teacher) -> dict[str, dict[str, int]]:
@@ -308,6 +345,7 @@ def init_worker(
 ) -> None:
     global _WORKER, _INIT_ERROR
     die_with_parent()
+    single_threaded()  # a worker process: kept for its life
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
@@ -316,6 +354,29 @@ def init_worker(
         _WORKER = Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames, variant_names)
     except Exception as exc:
         _INIT_ERROR = exc
+
+
+def single_threaded() -> Callable[[], None]:
+    """Run OpenCV's calls (the renderer's) and the BLAS behind numpy (the frame's 3 x 3
+    transforms) on the calling thread; returns the function that puts the thread counts back.
+
+    A frame's OpenCV and BLAS work is a few small calls: their thread pools only add helper
+    threads that spin (OpenBLAS: sched_yield in a loop) between calls, which cost 40% more CPU
+    than the build itself and, with one worker per core, steal the other workers' cores (issue
+    16). No value depends on it: a small product is split over threads by columns, each column
+    summed as on one thread, and OpenCV's draws are exact. The BLAS limit is threadpoolctl's."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv2_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    blas = threadpool_limits(limits=1, user_api="blas")
+
+    def restore() -> None:
+        cv2.setNumThreads(cv2_threads)
+        blas.restore_original_limits()
+
+    return restore
 
 
 def die_with_parent() -> None:
@@ -355,6 +416,7 @@ class LocalRunner:
     def __init__(self, workers: int, init: tuple, local: Worker | None, progress: bool):
         self.progress = progress
         self.local = local
+        self.workers = workers
         self.pool = None
         if workers > 1:
             # fork on Linux: workers inherit the imported devkit (about 3 s of imports per
@@ -381,6 +443,32 @@ class LocalRunner:
                 results.extend(out)
                 bar.update(len(chunk))
         return results
+
+    def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
+        """`map`'s results one by one, in item order, as they come: a pool computes at most
+        IMAP_AHEAD chunks per worker ahead of the consumer, so results not yet consumed stay
+        bounded whatever the number of items (and the consumer's work overlaps the workers')."""
+        chunks = chunks_of(items)
+        with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
+            if self.pool is None:
+                for chunk in chunks:
+                    out = getattr(self.local, method)(chunk)
+                    bar.update(len(chunk))
+                    yield from out
+                return
+            todo = iter(chunks)
+            running = deque(
+                (chunk, self.pool.submit(call, method, chunk))
+                for chunk in itertools.islice(todo, IMAP_AHEAD * self.workers)
+            )
+            while running:
+                chunk, future = running.popleft()
+                out = future.result()
+                following = next(todo, None)
+                if following is not None:
+                    running.append((following, self.pool.submit(call, method, following)))
+                bar.update(len(chunk))
+                yield from out
 
     def close(self) -> None:
         if self.pool is not None:
