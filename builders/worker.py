@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import gc
 import hashlib
 import itertools
 import multiprocessing
@@ -424,6 +425,10 @@ class LocalRunner:
             # spawn elsewhere, where fork is unsafe. Either way each worker opens the Source
             # once. An executor, not multiprocessing.Pool: a worker that dies (e.g. out of
             # memory) fails the build with BrokenProcessPool instead of being respawned forever.
+            # Objects alive now (the devkit's tables above all) are moved out of the collector's
+            # reach, so no collection in a forked worker writes their headers and copies their
+            # pages: the workers keep sharing them (the gc docs' advice before a fork).
+            gc.freeze()
             self.pool = ProcessPoolExecutor(
                 workers,
                 mp_context=multiprocessing.get_context(START_METHOD),
@@ -474,3 +479,4 @@ class LocalRunner:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
+            gc.unfreeze()

@@ -166,3 +166,26 @@ def test_build_restores_opencv_and_blas_threads(synth_root, tmp_path):
         worker.Worker._process_frame = original
         cv2.setNumThreads(before)
     assert seen and all(n == 1 and blas <= {1} for n, blas in seen)
+
+
+def test_a_worker_pool_forks_with_the_parents_objects_frozen(synth_root, tmp_path):
+    """gc.freeze before the fork (the workers' collections leave the parent's pages shared),
+    gc.unfreeze when the pool closes; a build without a pool freezes nothing."""
+    import gc
+
+    dataroot, version = synth_root
+    source = extract.open_source(dataroot, version)
+    splits = {s: source.scene_split(s) for s in source.scenes()}
+    init = (str(dataroot), version, "template", {}, 0, str(tmp_path), splits, False, ())
+    assert gc.get_freeze_count() == 0
+    runner = worker.LocalRunner(
+        1, init, worker.Worker(source, None, 0, str(tmp_path), splits), progress=False
+    )
+    assert gc.get_freeze_count() == 0
+    runner.close()
+    runner = worker.LocalRunner(2, init, None, progress=False)
+    try:
+        assert gc.get_freeze_count() > 0
+    finally:
+        runner.close()
+    assert gc.get_freeze_count() == 0
