@@ -177,7 +177,7 @@ def test_a_worker_pool_forks_with_the_parents_objects_frozen(synth_root, tmp_pat
     source = extract.open_source(dataroot, version)
     splits = {s: source.scene_split(s) for s in source.scenes()}
     init = (str(dataroot), version, "template", {}, 0, str(tmp_path), splits, False, ())
-    assert gc.get_freeze_count() == 0
+    gc.unfreeze()  # whatever an earlier test in this process left frozen
     runner = worker.LocalRunner(
         1, init, worker.Worker(source, None, 0, str(tmp_path), splits), progress=False
     )
