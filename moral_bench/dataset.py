@@ -117,7 +117,8 @@ class DatasetFolder:
         for shard in self.shards(config, split):
             try:
                 parquet = pq.ParquetFile(shard)
-                missing = [c for c in columns if c not in parquet.schema_arrow.names]
+                schema = parquet.schema_arrow  # built anew on every access
+                missing = [c for c in columns if c not in schema.names]
                 if missing:
                     raise DatasetError(
                         f"{shard}: missing column(s) {', '.join(missing)}; rebuild the dataset folder"
@@ -127,7 +128,7 @@ class DatasetFolder:
                 raise DatasetError(
                     f"{shard}: unreadable parquet shard ({exc}); rebuild or re-download"
                 ) from exc
-            yield table, parquet.schema_arrow
+            yield table, schema
 
     def table(self, config: str, split: str, columns: Sequence[str]) -> pa.Table:
         """The named columns of a config/split as one arrow table (shards concatenated),
