@@ -193,7 +193,7 @@ for owner, name, label in [
     (extract, "open_source", "open source (devkit import + tables)"),
     (worker.Worker, "score", "pass 1 score"),
     (worker.Worker, "process", "pass 2 process"),
-    (worker.Worker, "_answer", "pass 3 answer"),
+    (worker.Worker, "answer_rows", "pass 3 answer"),
     (build, "_write_frame", "pass 4 write parquet (streamed with pass 3)"),
     (build, "_finish", "finish (card, manifest, file hashes)"),
     (extract.Source, "frame", "  2 extract (Source.frame)"),

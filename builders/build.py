@@ -428,7 +428,7 @@ def build_dataset(
             stats = _write_folder(staging, by_split, False, built_variants, stage2_rows())
         else:  # an engine without imap (ray): answer every frame, then write
             answered = runner.map("answer", tasks, f"teacher {teacher}")
-            stats = None
+            stats = _write_folder(staging, by_split, progress, built_variants)
         failures = [failed for failed, _ in answered]
         teacher_endpoints: dict[str, dict[str, int]] = {}  # summed over the workers' calls
         for _, counts in answered:
@@ -450,8 +450,6 @@ def build_dataset(
         }
         runner.close()
         runner = None
-        if stats is None:
-            stats = _write_folder(staging, by_split, progress, built_variants)
         stats.teacher_endpoints = teacher_endpoints
         fields = _finish(
             staging,

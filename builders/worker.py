@@ -250,7 +250,7 @@ class Worker:
         Returns, per task, the failed criteria of each kept question (in `kept` order) and, on
         the first task only, what this call added to the teacher's endpoint counters (URL ->
         requests/served/failures; {} for a teacher without endpoints), for the manifest."""
-        answered = self._answer(tasks)
+        answered = self.answer_rows(tasks)
         for t, (_, _, rows) in zip(tasks, answered, strict=True):
             # a file of its own: the questions stay as they are for a retried chunk (ray engine)
             dump_spill(stage2_spill(t.spill), {"stage2": rows})
@@ -260,9 +260,6 @@ class Worker:
         """`answer`, with each task's stage2 rows returned (third) instead of spilled: for an
         engine whose results the main process writes as they come (`LocalRunner.imap`), so
         they are held only until their frame is written."""
-        return self._answer(tasks)
-
-    def _answer(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
         before = _endpoint_counts(self.teacher)
         pending = []  # (task, question)
         for t in tasks:
