@@ -107,17 +107,15 @@ _CANONICAL = re.compile(
 
 def zone_value(text: str) -> ZoneReading | None | object:
     """The value of a zone line: a ZoneReading, None for `empty`, or NOT_READ."""
-    if text == " empty":  # `Z: empty` exactly as grammar writes it
+    if text == " empty":  # `Z: empty` exactly as grammar writes it, the commonest value
         return None
-    if text[:1] == " ":  # `Z: <canonical value>` as grammar writes it: nothing for _clean to strip
-        exact = _CANONICAL.fullmatch(text, 1)
-        if exact is not None:
-            cls, band, distance, wedge = exact.groups()
-            return ZoneReading(cls, band, float(distance), wedge)
-    value = _clean(text)
-    if value == "empty":  # the commonest value, as grammar writes it
-        return None
-    exact = _CANONICAL.fullmatch(value)
+    # `Z: <value>` as grammar writes it leaves _clean nothing to strip
+    exact = _CANONICAL.fullmatch(text, 1) if text[:1] == " " else None
+    if exact is None:
+        value = _clean(text)
+        if value == "empty":
+            return None
+        exact = _CANONICAL.fullmatch(value)
     if exact is not None:
         cls, band, distance, wedge = exact.groups()
         return ZoneReading(cls, band, float(distance), wedge)
