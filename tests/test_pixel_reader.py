@@ -66,6 +66,20 @@ def test_reads_band_distance_wedge_and_class_from_pixels(bev):
     assert abs(car.v_rel[1]) < 1.0
 
 
+def test_colour_mask_is_the_exact_colour_match(bev):
+    """OpenCV's inRange mask equals numpy's definition (all three channels equal), 0/1 uint8, on a
+    rendered BEV for every colour the reader looks for and on random pixels near those colours."""
+    rng = np.random.default_rng(3)
+    rendered = pr.decode_png(bev)
+    for rgb in [*pr.R.band_rgb, *(rgb for _, rgb in pr.R.wedge_rgb)]:
+        near = np.clip(np.array(rgb) + rng.integers(-1, 2, (64, 64, 3)), 0, 255).astype(np.uint8)
+        for image in (rendered, near):
+            expected = np.all(image == np.array(rgb, dtype=np.uint8), axis=2).astype(np.uint8)
+            got = pr.colour_mask(image, rgb)
+            assert got.dtype == np.uint8 and got.shape == expected.shape
+            assert np.array_equal(got, expected), rgb
+
+
 def test_answers_in_the_grammar_with_the_section3_physics(bev):
     scan = pr.answer_stage1("Ego telemetry: speed 5.0 m/s. Scan the eight zones.", "speed 5.0 m/s", bev)
     lines = scan.splitlines()
