@@ -42,6 +42,9 @@ class DemoOptions:
     split: str = "test"
     # The tiny model is random: a few tokens show the pipeline; long outputs only cost time.
     tiny_max_new_tokens: int = 16
+    # 8 records a generate call: one decode loop per batch instead of per record (about a quarter
+    # less time on CPU); greedy outputs are the same batched or not (tests/test_predict.py).
+    tiny_batch_size: int = 8
     judge_url: str | None = None
     judge_model: str | None = None
     progress: bool = True
@@ -210,6 +213,7 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
                     model=str(tiny_dir),
                     backend="transformers",
                     max_new_tokens=options.tiny_max_new_tokens,
+                    batch_size=options.tiny_batch_size,
                     progress=options.progress,
                 ),
             ),
