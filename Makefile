@@ -13,7 +13,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev,train,judge,ray]'
 	touch $(STAMP)
 
+# pip byte-compiles what it installs, but not the source folders of an editable install; where
+# PYTHONDONTWRITEBYTECODE is set (as on the project's machines) nothing would ever write their
+# .pyc files, and every command would compile the package anew (~0.4 s of each start on 2 cores).
+# compileall writes only the stale ones; Python checks each .pyc against its source as usual.
+PACKAGE_DIRS := moral_bench builders schemas judges baselines leaderboard
+
 install: $(STAMP)
+	$(BIN)/python -m compileall -q $(PACKAGE_DIRS)
 
 demo: install
 	$(BIN)/moral-bench demo

@@ -82,6 +82,13 @@ ROOT = Path(__file__).resolve().parents[1]
 _SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
 
 
+def byte_compile(*folders: Path) -> None:
+    """Write the .pyc files of `folders` (as `make install` does for the head's package): where
+    PYTHONDONTWRITEBYTECODE is set, neither the head nor the reference then compiles its sources
+    in every start-up."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *map(str, folders)], check=True)
+
+
 def reference_tree(work: Path, commit: str, paths: Sequence[str] = ()) -> Path:
     """The package laid out as installed (moral_bench/ with its subpackages inside), importable
     by running from that folder (cwd first on sys.path, before the editable install): all of
@@ -103,6 +110,7 @@ def reference_tree(work: Path, commit: str, paths: Sequence[str] = ()) -> Path:
         (tree / path).write_bytes(old)
     for name in _SUBPACKAGES:
         (tree / name).rename(tree / "moral_bench" / name)
+    byte_compile(tree, *(ROOT / d for d in ("moral_bench", *_SUBPACKAGES)))
     return tree
 
 

@@ -59,6 +59,13 @@ def _child(cmd: list[str], cwd: Path = ROOT, env: dict | None = None) -> tuple[f
     return wall, int(fields[0]) / 1024, float(fields[2])
 
 
+def byte_compile(*folders: Path) -> None:
+    """Write the .pyc files of `folders` (as `make install` does for the head's package): where
+    PYTHONDONTWRITEBYTECODE is set, neither the head nor the reference then compiles its sources
+    in every start-up."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *map(str, folders)], check=True)
+
+
 def reference_tree(work: Path, commit: str) -> Path:
     """The package of `commit` laid out as installed (moral_bench/ with its subpackages inside),
     importable by running from that folder (cwd first on sys.path, before the editable install)."""
@@ -73,6 +80,7 @@ def reference_tree(work: Path, commit: str) -> Path:
         subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
         for name in _SUBPACKAGES:
             (tree / name).rename(tree / "moral_bench" / name)
+    byte_compile(tree, *(ROOT / d for d in ("moral_bench", *_SUBPACKAGES)))
     return tree
 
 
