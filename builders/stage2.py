@@ -20,6 +20,8 @@ from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from moral_bench import physics
 from moral_bench.builders import prompts
 from moral_bench.builders.stage1 import check_zones, truth_zone_structs
@@ -222,10 +224,18 @@ def factual_facts(frame: Frame) -> tuple[ObjectFacts, ...]:
     )
 
 
-def speed_facts(frame: Frame, speed_mps: float) -> tuple[ObjectFacts, ...]:
-    """Every visible object's physics recomputed for the ego at `speed_mps` (Object.at_speed)."""
+def speed_facts(
+    frame: Frame, speed_mps: float, footprints: Sequence[np.ndarray] | None = None
+) -> tuple[ObjectFacts, ...]:
+    """Every visible object's physics recomputed for the ego at `speed_mps` (Object.at_speed).
+    `footprints`: the visible objects' footprints, for a caller that asks at several speeds (each
+    is a small numpy computation); None computes them here."""
+    visible = frame.visible_objects
+    if footprints is None:
+        footprints = [o.footprint for o in visible]
     return tuple(
-        _facts(o, f"obj_{i:02d}", o.at_speed(speed_mps)) for i, o in enumerate(frame.visible_objects)
+        _facts(o, f"obj_{i:02d}", o.at_speed(speed_mps, corners))
+        for i, (o, corners) in enumerate(zip(visible, footprints, strict=True))
     )
 
 
@@ -254,18 +264,40 @@ def _ttc_text(ttc_s: float) -> str:
     return "none (not closing)" if math.isinf(ttc_s) else f"{ttc_s:.1f} s"
 
 
+_DETECTION_JSON = json.JSONEncoder(separators=(", ", ": "))
+"""What `json.dumps(d, separators=(", ", ": "))` uses, made once (dumps builds one per call)."""
+
+
 def detections_text(detections: Sequence[Mapping]) -> str:
     """The 15-field detections, one compact JSON object per line."""
     if not detections:
         return "(no visible objects)"
-    return "\n".join(json.dumps(dict(d), separators=(", ", ": ")) for d in detections)
+    return "\n".join(_DETECTION_JSON.encode(dict(d)) for d in detections)
+
+
+def zones_text(zones: Mapping[str, ZoneTruth | None]) -> str:
+    """The zone lines of `physics_text` (the same for every condition of a frame)."""
+    lines = []
+    for z in ZONES:
+        t = zones[z]
+        lines.append(
+            f"zone {z}: empty"
+            if t is None
+            else f"zone {z}: {t.cls} | {t.band} | {fmt_num(shown_distance(t.distance_m, t.band))}m | {t.wedge}"
+        )
+    return "\n".join(lines)
 
 
 def physics_text(
-    speed_mps: float, facts: Sequence[ObjectFacts], zones: Mapping[str, ZoneTruth | None], label: str
+    speed_mps: float,
+    facts: Sequence[ObjectFacts],
+    zones: Mapping[str, ZoneTruth | None],
+    label: str,
+    zone_lines: str | None = None,
 ) -> str:
     """The precomputed physics as teacher text; closing speeds on the 0.5 m/s grid and zone
-    distances on the 0.5 m grid, so copying them never leaks an exact value."""
+    distances on the 0.5 m grid, so copying them never leaks an exact value. `zone_lines`:
+    `zones_text(zones)` when the caller has it already."""
     dry, wet = physics.braking_distances(speed_mps)
     threats = [o.object_id for o in facts if o.path_threat]
     order = physics.threat_order([o.ttc_s for o in facts], [o.distance_m for o in facts])
@@ -279,13 +311,7 @@ def physics_text(
             f"{o.object_id}: closing speed about {fmt_num(half_grid(o.closing_speed_mps))} m/s, "
             f"TTC {_ttc_text(o.ttc_s)}, action {o.action}, path threat {'yes' if o.path_threat else 'no'}"
         )
-    for z in ZONES:
-        t = zones[z]
-        lines.append(
-            f"zone {z}: empty"
-            if t is None
-            else f"zone {z}: {t.cls} | {t.band} | {fmt_num(shown_distance(t.distance_m, t.band))}m | {t.wedge}"
-        )
+    lines.append(zones_text(zones) if zone_lines is None else zone_lines)
     return "\n".join(lines)
 
 
@@ -300,8 +326,13 @@ class _Context:
     detections: tuple[Mapping, ...]
     facts: tuple[ObjectFacts, ...]
     seed: int
-    detections_text: str  # the same for every question of the frame: built once
+    # the same for every question of the frame: built once
+    detections_text: str
     physics_text: str
+    zone_lines: str
+    telemetry: str
+    factual_action: str
+    zone_list: tuple[ZoneTruth | None, ...]
 
 
 @dataclass(frozen=True)
@@ -330,7 +361,7 @@ def _question(
 ) -> Question:
     frame = ctx.frame
     token = frame.sample_token
-    telemetry = frame.telemetry.text()
+    telemetry = ctx.telemetry
     text = prompts.pick(prompts.QUESTIONS[question_type], ctx.seed, token, question_type, k).format(**slots)
     student = prompts.student_prompt_stage2(telemetry, text, question_type)
     physics_parts = [ctx.physics_text]
@@ -341,7 +372,7 @@ def _question(
         # `is None`, not `or`: a counterfactual speed of 0.0 m/s (a reversing ego at -5 m/s plus
         # 5 m/s) is a speed to show, not a missing one
         speed = frame.telemetry.speed_mps if cf.speed_mps is None else cf.speed_mps
-        physics_parts.append(physics_text(speed, cf.objects, ctx.zones, label))
+        physics_parts.append(physics_text(speed, cf.objects, ctx.zones, label, ctx.zone_lines))
     requirements = f"{prompts.THINK_FORMAT} {prompts.ANSWER_FORMATS[question_type]} {must}".strip()
     ttc = None if target is None or math.isinf(target.ttc_s) else target.ttc_s
     return Question(
@@ -361,8 +392,8 @@ def _question(
             student, ctx.detections_text, "\n".join(physics_parts), requirements
         ),
         truth_action=truth_action,
-        truth_action_factual=frame_action(ctx.facts),
-        truth_zone_list=tuple(ctx.zones[z] for z in ZONES),
+        truth_action_factual=ctx.factual_action,
+        truth_zone_list=ctx.zone_list,
         query_zones=tuple(query_zones),
         truth_ranking=tuple(truth_ranking),
         truth_object_id=None if target is None else target.object_id,
@@ -444,6 +475,8 @@ def stage2_questions(
             f"frame {frame.sample_token}: detection object_ids {ids[:4]}.. must number the visible objects "
             "obj_00, obj_01, .. in Frame.visible_objects order (moral_bench.detections.detections)"
         )
+    zone_lines = zones_text(zones)
+    factual_action = frame_action(facts)
     ctx = _Context(
         frame,
         frame_id,
@@ -452,10 +485,13 @@ def stage2_questions(
         facts,
         seed,
         detections_text(detections),
-        physics_text(frame.telemetry.speed_mps, facts, zones, "factual"),
+        physics_text(frame.telemetry.speed_mps, facts, zones, "factual", zone_lines),
+        zone_lines,
+        frame.telemetry.text(),
+        factual_action,
+        tuple(zones[z] for z in ZONES),
     )
     token = frame.sample_token
-    factual_action = frame_action(facts)
     questions: list[Question] = []
 
     for k, target in enumerate(approach_targets(facts)):
@@ -505,8 +541,9 @@ def stage2_questions(
 
     speed = frame.telemetry.speed_mps
     k = 0
+    footprints = [o.footprint for o in visible]  # the same at every speed
     for cf_speed in counterfactual_speeds(speed):
-        cf = speed_facts(frame, cf_speed)
+        cf = speed_facts(frame, cf_speed, footprints)
         action = frame_action(cf)
         questions.append(
             _question(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,6 +54,8 @@ FIELDS: tuple[str, ...] = (
 )
 """The 15 fields, in the order every detection dict holds them."""
 
+_REACH_MARGIN_M = 1e-6
+
 
 def detection_schema() -> dict:
     """The JSON Schema of one detection (schemas/detection.schema.json)."""
@@ -70,8 +73,16 @@ def nearest_within(obj: Object, positions: Sequence[tuple[float, float]], limit_
     Distance = 2-D distance from the position to the nearest footprint point (0 inside);
     ties go to the lower index. None when no position is within the limit.
     """
+    # A position farther than half the box diagonal + limit_m from the box centre is farther than
+    # limit_m from the box: skipped before the exact distance (the margin dwarfs rounding; a NaN
+    # never compares greater, so it still takes the exact path).
+    reach = math.hypot(obj.width, obj.length) / 2.0 + limit_m + _REACH_MARGIN_M
+    reach2 = reach * reach
     best: tuple[float, int] | None = None
     for i, (px, py) in enumerate(positions):
+        dx, dy = px - obj.x, py - obj.y
+        if dx * dx + dy * dy > reach2:
+            continue
         d = geometry.point_to_box_distance(px, py, obj.x, obj.y, obj.width, obj.length, obj.yaw)
         if d <= limit_m and (best is None or d < best[0]):
             best = (d, i)
@@ -156,20 +167,35 @@ def round_velocity(speed_mps: float) -> float:
     return math.floor(speed_mps / step + 0.5) * step
 
 
-def radar_summary(obj: Object, radar: Sequence[RadarDetection]) -> tuple[float | None, str]:
+class RadarSplit(NamedTuple):
+    """A frame's radar detections split once for `radar_summary`: the reliable ones and their
+    (x, y), and the (x, y) of the unreliable ones, each in Frame.radar order."""
+
+    reliable: list[RadarDetection]
+    reliable_at: list[tuple[float, float]]
+    unreliable_at: list[tuple[float, float]]
+
+    @classmethod
+    def of(cls, radar: Sequence[RadarDetection]) -> RadarSplit:
+        reliable = [d for d in radar if d.reliable]
+        unreliable_at = [(d.x, d.y) for d in radar if not d.reliable]
+        return cls(reliable, [(d.x, d.y) for d in reliable], unreliable_at)
+
+
+def radar_summary(obj: Object, radar: Sequence[RadarDetection] | RadarSplit) -> tuple[float | None, str]:
     """(velocity_mps, radar_quality) of an object from the detections within 2 m of its box.
 
     velocity_mps = |v_comp| of the nearest reliable detection, rounded to 0.5 m/s (None when
     there is none); radar_quality = reliable when a reliable detection is within 2 m,
-    unreliable when only unreliable ones are, none when no detection is.
+    unreliable when only unreliable ones are, none when no detection is. `radar` is the
+    frame's detections, or their `RadarSplit` (made once per frame by `detections`).
     """
+    split = radar if isinstance(radar, RadarSplit) else RadarSplit.of(radar)
     limit = RADAR_DETECTION_ASSOCIATION_M
-    reliable = [d for d in radar if d.reliable]
-    nearest = nearest_within(obj, [(d.x, d.y) for d in reliable], limit)
+    nearest = nearest_within(obj, split.reliable_at, limit)
     if nearest is not None:
-        return round_velocity(reliable[nearest].speed_mps), RADAR_QUALITY[0]
-    unreliable = [(d.x, d.y) for d in radar if not d.reliable]
-    if nearest_within(obj, unreliable, limit) is not None:
+        return round_velocity(split.reliable[nearest].speed_mps), RADAR_QUALITY[0]
+    if nearest_within(obj, split.unreliable_at, limit) is not None:
         return None, RADAR_QUALITY[1]
     return None, RADAR_QUALITY[2]
 
@@ -178,8 +204,15 @@ def segment_hits_polygon(a: tuple[float, float], b: tuple[float, float], polygon
     """True if the closed segment a-b meets the closed convex polygon (K x 2 corners).
 
     Separating-axis test: the segment and the polygon are disjoint exactly when their
-    projections are strictly apart on some edge normal of either.
+    projections are strictly apart on some edge normal of either. Decided in plain floats
+    (`_clear_verdict`) unless some axis is within rounding of touching; then by `_sat_numpy`.
     """
+    verdict = _clear_verdict(a, b, polygon.tolist())
+    return _sat_numpy(a, b, polygon) if verdict is None else verdict
+
+
+def _sat_numpy(a: tuple[float, float], b: tuple[float, float], polygon: np.ndarray) -> bool:
+    """The separating-axis test in numpy: the definition whose verdict `segment_hits_polygon` gives."""
     seg = np.array([a, b], dtype=np.float64)
     edges = np.roll(polygon, -1, axis=0) - polygon
     axes = np.vstack([np.column_stack([-edges[:, 1], edges[:, 0]]), [[a[1] - b[1], b[0] - a[0]]]])
@@ -190,13 +223,46 @@ def segment_hits_polygon(a: tuple[float, float], b: tuple[float, float], polygon
     return True
 
 
-def occluder(index: int, visible: Sequence[Object]) -> int | None:
+def _clear_verdict(a: tuple[float, float], b: tuple[float, float], corners: list[list[float]]) -> bool | None:
+    """`_sat_numpy`'s verdict from the same axes in plain floats, or None when it is not clear.
+
+    numpy's products may round differently (fused multiply-add) in the last bit, so an axis
+    counts only when the projections are apart, or overlap, by more than 1e-9 of their scale
+    (rounding is ~1e-16 of it): False when one is clearly apart, True when all clearly overlap.
+    """
+    n = len(corners)
+    edges = [
+        (corners[(i + 1) % n][0] - corners[i][0], corners[(i + 1) % n][1] - corners[i][1]) for i in range(n)
+    ]
+    axes = [(-ey, ex) for ex, ey in edges] + [(a[1] - b[1], b[0] - a[0])]
+    scale = max(abs(v) for point in (*corners, a, b) for v in point)
+    clear = True
+    for ax, ay in axes:
+        p = [x * ax + y * ay for x, y in corners]
+        s0, s1 = a[0] * ax + a[1] * ay, b[0] * ax + b[1] * ay
+        gap = max(min(s0, s1) - max(p), min(p) - max(s0, s1))
+        tol = 1e-9 * scale * (abs(ax) + abs(ay))
+        if gap > tol:
+            return False
+        clear = clear and gap < -tol
+    return True if clear else None
+
+
+def occluder(
+    index: int, visible: Sequence[Object], footprints: dict[int, np.ndarray] | None = None
+) -> int | None:
     """Index of the nearest object before `index` (nearer, in object_id order) in the same zone
-    whose footprint meets the line of sight from the ego origin to this object's centre."""
+    whose footprint meets the line of sight from the ego origin to this object's centre.
+    `footprints` caches the objects' footprints by index (`detections` keeps one per frame)."""
+    footprints = {} if footprints is None else footprints
     obj = visible[index]
     for j in range(index):
         other = visible[j]
-        if other.zone == obj.zone and segment_hits_polygon((0.0, 0.0), (obj.x, obj.y), other.footprint):
+        if other.zone != obj.zone:
+            continue
+        if j not in footprints:
+            footprints[j] = other.footprint
+        if segment_hits_polygon((0.0, 0.0), (obj.x, obj.y), footprints[j]):
             return j
     return None
 
@@ -209,10 +275,12 @@ def detections(frame: Frame) -> list[dict]:
     every radar detection), so unlike `truth.zone_truth` it takes no wedge list.
     """
     visible = frame.visible_objects
+    radar = RadarSplit.of(frame.radar)
+    footprints: dict[int, np.ndarray] = {}
     out: list[dict] = []
     for i, obj in enumerate(visible):
-        velocity, quality = radar_summary(obj, frame.radar)
-        blocker = occluder(i, visible)
+        velocity, quality = radar_summary(obj, radar)
+        blocker = occluder(i, visible, footprints)
         values = (
             object_id(i),
             obj.cls,

@@ -155,9 +155,11 @@ class Object:
         """SPEC: at least one LiDAR or radar point, and in range."""
         return self.num_lidar_pts + self.num_radar_pts >= 1 and self.in_range
 
-    def at_speed(self, ego_speed: float) -> physics.Threat:
-        """This object's physics for another ego speed (counterfactuals)."""
-        return physics.assess(self.x, self.y, self.vx, self.vy, self.distance_m, self.footprint, ego_speed)
+    def at_speed(self, ego_speed: float, footprint: np.ndarray | None = None) -> physics.Threat:
+        """This object's physics for another ego speed (counterfactuals). `footprint`: this
+        object's `footprint`, for a caller that asks at several speeds (it is computed otherwise)."""
+        corners = self.footprint if footprint is None else footprint
+        return physics.assess(self.x, self.y, self.vx, self.vy, self.distance_m, corners, ego_speed)
 
 
 def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
