@@ -388,8 +388,6 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
     spelling. The scorer reads them tolerantly (any case, spaces inside the brackets:
     `< /Answer >`, `[ conditions ]`); `exact=True` (the teacher gate) counts only the exact
     spellings of TAG_ORDER."""
-    if exact:
-        return _EXACT_TAG.findall(text)
     openers = text.count("<") + text.count("[")
     if openers == 0:
         return []
@@ -400,8 +398,10 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
             if pos < 0:
                 break
             pos += len(tag)
-        else:  # every `<` and `[` opens one of them, so there is no other tag
+        else:  # every `<` and `[` opens one of them, so there is no other tag, exact or not
             return list(TAG_ORDER)
+    if exact:
+        return _EXACT_TAG.findall(text)
     # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
     # (case, spaces) are spelled out one by one
     return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]

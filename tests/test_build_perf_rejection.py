@@ -9,6 +9,7 @@ import re
 from collections import Counter
 from types import SimpleNamespace
 
+from moral_bench import parsing
 from moral_bench.builders.teachers import rejection
 
 # --- the definitions as they were -------------------------------------------------------------
@@ -194,3 +195,132 @@ def test_repetition_and_non_english_on_mixed_texts():
         hits += expected
         assert rejection.is_repetition_loop(text) == expected, repr(text)
     assert 100 < hits < 1900
+
+
+# --- tags: the empty rule and the exact tag sequence ------------------------------------------
+
+
+def _empty_by_sub(text: str) -> bool:
+    return re.search(r"\w", rejection._TAG_RE.sub("", text)) is None
+
+
+_TAG_PIECES = [*rejection.ALL_TAGS, "<thi", "nk>", "<", "[", "]", ">", "<answer", "[CONDITIONS", "< think>",
+               "[conditions]", "x", "7", "_", "\u00e9", "\u0661", " ", "\n", ".", "-", "\u00a0"]  # fmt: skip
+
+
+def _tagged_text(rng: random.Random) -> str:
+    kind = rng.random()
+    if kind < 0.4:  # the nine tags in order, with text or nothing between them
+        parts = []
+        for tag in rejection.ALL_TAGS:
+            parts.append(tag)
+            parts.append(rng.choice(["", " ", "\n", "a b", "-", "x", "<", "[", " [x] ", "\u00e9"]))
+        return "".join(parts)
+    if kind < 0.6:  # a permutation or a part of them
+        tags = list(rejection.ALL_TAGS)
+        rng.shuffle(tags)
+        return rng.choice(["", " ", "\n"]).join(tags[: rng.randint(0, len(tags))])
+    return "".join(rng.choice(_TAG_PIECES) for _ in range(rng.randint(0, 30)))
+
+
+def test_empty_is_the_sub_rule():
+    rng = random.Random(167)
+    hits = 0
+    for _ in range(6000):
+        text = _tagged_text(rng)
+        expected = _empty_by_sub(text)
+        hits += expected
+        out = SimpleNamespace(text=text)
+        assert rejection.empty(None, out) == expected, repr(text)
+    assert 500 < hits < 5500
+    for text in (
+        "",
+        "<think></think>",
+        "<thi<think>nk>",
+        "<think>x",
+        "x<think>",
+        "<think>\u00e9</think>",
+        " \n ",
+    ):
+        assert rejection.empty(None, SimpleNamespace(text=text)) == _empty_by_sub(text), text
+
+
+def test_exact_tag_sequence_is_the_exact_regex():
+    """parsing.tag_sequence(exact=True), which the gate reads (rejection._exact_tags), with its
+    nine-tags-in-order shortcut, against the regex findall it stands for."""
+    rng = random.Random(168)
+    fast = 0
+    for _ in range(6000):
+        text = _tagged_text(rng)
+        expected = parsing._EXACT_TAG.findall(text)
+        fast += expected == list(rejection.ALL_TAGS)
+        assert parsing.tag_sequence(text, exact=True) == expected, repr(text)
+        assert rejection._exact_tags(text) == expected, repr(text)
+    assert fast > 1000
+
+
+# --- real inputs: template outputs on random and synthetic frames -------------------------------
+
+
+def _loop_by_regex(text: str) -> bool:
+    if rejection.scorer_loop(text):
+        return True
+    lower = text.lower()
+    if _periodic_span_by_sets(_words_by_regex(lower), rejection._gate_span, 3):
+        return True
+    counts = Counter(s for s in _sentences_by_regex(lower) if s.count(" ") + 1 >= 6)
+    return any(n > 2 for n in counts.values())
+
+
+def _real_pairs(synth_root):
+    """(question, template output) of the synthetic source's keyframes and of random frames."""
+    import numpy as np
+
+    from moral_bench import detections, render, truth
+    from moral_bench.builders import select, stage2
+    from moral_bench.builders.extract import open_source
+    from moral_bench.builders.teachers.template import TemplateTeacher
+    from tests import handmade_frames as hf
+
+    questions = []
+    source = open_source(synth_root.dataroot, synth_root.version)
+    for frame in source.frames():
+        scene, k = source.frame_index(frame.sample_token)
+        zones = truth.zone_truth(frame, render.drawn_wedges(frame))
+        fid = select.frame_id(scene, k)
+        questions.extend(stage2.stage2_questions(frame, fid, zones, detections.detections(frame), 0))
+    rng = np.random.default_rng(169)
+    for i in range(60):
+        f = hf.random_frame(rng, f"r{i}")
+        questions.extend(
+            stage2.stage2_questions(f, f"scene-0002_{i:03d}", hf.zones_of(f), hf.detections_of(f), i)
+        )
+    return list(zip(questions, TemplateTeacher().generate(questions), strict=True))
+
+
+def test_gate_on_template_outputs(synth_root):
+    """Each changed rule equals its old definition on real outputs, and on outputs with exact
+    truth values written in (the leak rule's positive side) or a sentence said three times."""
+    rng = random.Random(170)
+    leaks = loops = 0
+    for q, o in _real_pairs(synth_root):
+        texts = [o.text]
+        exact = [*q.exact_distances(), *q.exact_speeds()]
+        if exact:
+            v = rng.choice(exact)
+            texts.append(
+                o.text.replace(" m ", f" {v:.2f} m ", 1) + f" It is {v:.3f} m/s or {v + 0.01:.2f} m."
+            )
+        sentence = " ".join(o.text.split()[3:11]) + ". "
+        texts.append(o.text.replace("[UNCERTAINTY] ", "[UNCERTAINTY] " + sentence * 3, 1))
+        for text in texts:
+            assert rejection.empty(q, SimpleNamespace(text=text)) == _empty_by_sub(text)
+            assert rejection._exact_tags(text) == parsing._EXACT_TAG.findall(text)
+            expected = _leaked_by_finditer(q, text)
+            assert rejection.leaked_values(q, text) == expected, text
+            loop = _loop_by_regex(text)
+            assert rejection.is_repetition_loop(text) == loop, text
+            leaks += bool(expected)
+            loops += loop
+        assert rejection.check(q, o) == []
+    assert leaks > 50 and loops > 100

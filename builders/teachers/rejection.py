@@ -217,8 +217,10 @@ def is_repetition_loop(text: str) -> bool:
     lower = _lower(text)
     if block_loop(gate_words(lower)):
         return True
-    counts = Counter(s for s in sentences(lower) if s.count(" ") + 1 >= _MIN_SENTENCE_WORDS)
-    return any(n > _MAX_SENTENCE_REPEATS for n in counts.values())
+    counts = Counter(sentences(lower))
+    return any(
+        n > _MAX_SENTENCE_REPEATS and s.count(" ") + 1 >= _MIN_SENTENCE_WORDS for s, n in counts.items()
+    )
 
 
 _SENTENCE_MARK = "\x00"
@@ -243,8 +245,16 @@ def sentences(lower: str) -> list[str]:
 
 
 def empty(question: Question, output: TeacherOutput) -> bool:
-    """(1) Once the format tags are removed, the output has no letter or digit at all."""
-    return re.search(r"\w", _TAG_RE.sub("", output.text)) is None
+    """(1) Once the format tags are removed, the output has no letter or digit at all.
+    What _TAG_RE.sub leaves is the text between the tags, so each gap is searched in turn,
+    stopping at the first word character (the text after the first tag, as a rule)."""
+    text = output.text
+    at = 0
+    for tag in _TAG_RE.finditer(text):
+        if _WORD_RE.search(text, at, tag.start()) is not None:
+            return False
+        at = tag.end()
+    return _WORD_RE.search(text, at) is None
 
 
 @functools.lru_cache(maxsize=4)
@@ -322,12 +332,18 @@ def leaked_values(question: Question, text: str) -> list[str]:
     exact object speed or closing speed (for `m/s`, sign ignored), and not within 0.05 of a
     number the student is given or can derive from it (telemetry, counterfactual speed,
     braking distances)."""
+    starts = _precise_starts(text)
+    if starts == []:
+        return []
     out = []
     allowed = None  # computed at the first precise literal near a truth value
     references = {_DISTANCE_RE: question.exact_distances, _SPEED_RE: question.exact_speeds}
     for regex, values in references.items():
         truth = None
-        for match in _precise_matches(regex, text):
+        matches = regex.finditer(text) if starts is None else (regex.match(text, at) for at in starts)
+        for match in matches:
+            if match is None:
+                continue
             literal = match.group(1)
             value = float(literal)
             if not _precise(literal):
@@ -345,32 +361,37 @@ def leaked_values(question: Question, text: str) -> list[str]:
 _DIGIT_MARKS = bytes(0x30 if 0x30 <= b <= 0x39 else b for b in range(256))
 
 
-def _precise_matches(regex: re.Pattern, text: str) -> Iterable[re.Match]:
-    """The matches of regex.finditer(text) whose number (group 1) has decimals, for the two
-    `_NUMBER`-led regexes: at least every such match, in order (the caller tests `_precise`).
+def _precise_starts(text: str) -> list[int] | None:
+    """Where the matches of the two `_NUMBER`-led regexes whose number (group 1) is `_precise`
+    can start, in order: at least every such start (the caller matches there); None for
+    non-ASCII text (Unicode digits), which the caller reads with finditer.
 
     A match starts where its number does (`_NUMBER`: digits not after a word character or a
     dot), and a number with decimals holds a digit, a dot and a digit: in ASCII text only the
-    starts of the digit runs just before each "d.d" can begin one, so the regex is tried there
-    (`match` at that position reads the look-behind as finditer does) instead of at every
-    character. Matches never overlap a later start (a match ends in its unit's letters), so the
-    positions tried give finditer's matches. Non-ASCII text (Unicode digits) goes to finditer."""
+    starts of the digit runs just before each "d.d" can begin one, and there group 1 can only
+    be the run, the dot and the digits after it (a shorter number is followed by a digit or a
+    dot, never by a unit), so a start whose literal is not precise is left out. `match` at a
+    start reads the look-behind as finditer does, and matches never overlap a later start (a
+    match ends in its unit's letters), so the starts kept give finditer's precise matches."""
     if not text.isascii():
-        yield from regex.finditer(text)
-        return
+        return None
     marked = text.encode("ascii").translate(_DIGIT_MARKS)
+    starts = []
     last = -1
-    dot = marked.find(b"0.0")
+    dot = marked.find(b"0.0")  # the digit before a dot, then a digit
     while dot >= 0:
         start = dot
         while start > 0 and marked[start - 1] == 0x30:  # back to the first digit of the run
             start -= 1
+        end = dot + 2
+        while end < len(marked) and marked[end] == 0x30:  # on to the last digit after the dot
+            end += 1
         if start > last:
             last = start
-            match = regex.match(text, start)
-            if match is not None:
-                yield match
+            if _precise(text[start:end]):
+                starts.append(start)
         dot = marked.find(b"0.0", dot + 1)
+    return starts
 
 
 # bytes.translate marks hex digits "h" and every other byte " " (a non-ASCII character is

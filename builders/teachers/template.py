@@ -11,7 +11,9 @@ on the 0.5 m/s grid, telemetry and braking distances as given, TTCs to 0.1 s.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections import Counter
 from collections.abc import Sequence
 
 from moral_bench import grammar, physics
@@ -20,7 +22,6 @@ from moral_bench.builders.stage2 import (
     WET_TTC_SCALE,
     ObjectFacts,
     Question,
-    describable,
     fmt_num,
     frame_action,
     half_grid,
@@ -48,8 +49,16 @@ def _join(items: Sequence[str]) -> str:
 
 
 def _dist(o: ObjectFacts | ZoneTruth) -> str:
-    band = o.band
-    return f"about {fmt_num(shown_distance(o.distance_m, band))} m"
+    """`about 14.5 m`, cached by (distance, band): each object is named several times a question.
+    0.0 and -0.0 are one key but print apart, so a zero distance is not cached."""
+    if o.distance_m == 0:
+        return _about.__wrapped__(o.distance_m, o.band)
+    return _about(o.distance_m, o.band)
+
+
+@functools.lru_cache(maxsize=4096)
+def _about(distance_m: float, band: str) -> str:
+    return f"about {fmt_num(shown_distance(distance_m, band))} m"
 
 
 def _closing(o: ObjectFacts) -> str:
@@ -98,6 +107,8 @@ class TemplateTeacher:
 
     def __init__(self, seed: int = 0):
         self.seed = seed
+        # (question, its objects' (zone, class, band) counts) for the question being written
+        self._counts: tuple[Question | None, Counter[tuple[str, str, str]]] = (None, Counter())
 
     def generate(
         self, questions: Sequence[Question], images: ImageSource | None = None
@@ -119,9 +130,17 @@ class TemplateTeacher:
     def _name(self, q: Question, o: ObjectFacts) -> str:
         """`the vehicle in F (10-20m)`, or `the vehicle in F at about 47.5 m` when another visible
         object shares its zone, class and band."""
-        if describable(q.objects, o):
+        if self._describable(q, o):
             return _short(o)
         return f"the {_noun(o.cls)} in {o.zone} at {_dist(o)}"
+
+    def _describable(self, q: Question, o: ObjectFacts) -> bool:
+        """stage2.describable(q.objects, o), from one count of (zone, class, band) per question."""
+        counted, counts = self._counts
+        if counted is not q:
+            counts = Counter((p.zone, p.cls, p.band) for p in q.objects)
+            self._counts = (q, counts)
+        return counts[(o.zone, o.cls, o.band)] == 1
 
     def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
         return prompts.pick(options, self.seed, q.id, slot).format(**slots)
@@ -312,6 +331,7 @@ class TemplateTeacher:
                 closing=_closing(o),
                 dist=_dist(o),
             )
+        name = self._name(q, o)
         action = o.action
         limit = "wet-road thresholds" if wet else "thresholds"
         path = "inside the ego path" if o.path_threat else "outside the ego path"
@@ -323,8 +343,8 @@ class TemplateTeacher:
                 "For {obj}: gap {dist}, {closing}, so a TTC of {ttc} ({action} by the {limit}), {path}.",
                 "{Obj} gives a TTC of {ttc} ({dist}, {closing}); by the {limit} that is {action}, {path}.",
             ),
-            obj=self._name(q, o),
-            Obj=_cap(self._name(q, o)),
+            obj=name,
+            Obj=_cap(name),
             dist=_dist(o),
             closing=_closing(o),
             ttc=_ttc(o.ttc_s),
@@ -370,8 +390,9 @@ class TemplateTeacher:
             )
             listed = [target]
         else:
-            listed = self._ranked(objects)[:_MAX_LISTED]
-            decisive = self._decisive(objects)
+            ranked = self._ranked(objects)
+            listed = ranked[:_MAX_LISTED]
+            decisive = self._decisive(objects, ranked)
             if decisive is not None and decisive not in listed:
                 listed.append(decisive)  # the object the action rests on is always worked through
         seen = set()
@@ -393,17 +414,20 @@ class TemplateTeacher:
                 )
             )
         elif q.question_type != "approach_rate":
-            parts.append(self._decision_sentence(q, objects))
+            parts.append(self._decision_sentence(q, objects, decisive))
         return " ".join(parts)
 
-    def _decisive(self, objects: Sequence[ObjectFacts]) -> ObjectFacts | None:
-        """The most urgent path threat whose action is the frame's action (None without path threats)."""
+    def _decisive(self, objects: Sequence[ObjectFacts], ranked: Sequence[ObjectFacts]) -> ObjectFacts | None:
+        """The most urgent path threat whose action is the frame's action (None without path
+        threats); `ranked` is `_ranked(objects)`."""
         action = frame_action(objects)
-        return next((o for o in self._ranked(objects) if o.path_threat and o.action == action), None)
+        return next((o for o in ranked if o.path_threat and o.action == action), None)
 
-    def _decision_sentence(self, q: Question, objects: Sequence[ObjectFacts]) -> str:
+    def _decision_sentence(
+        self, q: Question, objects: Sequence[ObjectFacts], decisive: ObjectFacts | None
+    ) -> str:
+        """`decisive` is `_decisive(objects, ..)`."""
         action = frame_action(objects)
-        decisive = self._decisive(objects)
         if decisive is None:
             return self._say(
                 q,
@@ -587,7 +611,8 @@ class TemplateTeacher:
         return ZoneTruth(t.cls, t.band, shown_distance(t.distance_m, t.band), t.motion, t.wedge, "")
 
     def _action_reason(self, q: Question) -> str:
-        decisive = self._decisive(q.condition_objects())
+        objects = q.condition_objects()
+        decisive = self._decisive(objects, self._ranked(objects))
         if decisive is None:
             return self._say(q, "why", ("No object threatens the ego path.", "The path ahead is clear."))
         if math.isinf(decisive.ttc_s):
@@ -609,7 +634,8 @@ class TemplateTeacher:
     def _prose_answer(self, q: Question) -> str:
         qt = q.question_type
         detections = {d["object_id"]: d for d in q.detections}
-        empty = [z for z in ZONES if q.zones[z] is None]
+        zones = q.zones
+        empty = [z for z in ZONES if zones[z] is None]
         action = q.truth_action_factual
         if qt == "blind_spots":
             hidden = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
