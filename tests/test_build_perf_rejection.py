@@ -175,23 +175,25 @@ def test_periodic_span_is_the_set_version():
     assert 300 < hits < 5700
 
 
+def _loop_by_regex(text: str) -> bool:
+    """The gate's repetition rule over the regex words and sentences (the definitions before)."""
+    if rejection.scorer_loop(text):
+        return True
+    lower = text.lower()
+    if _periodic_span_by_sets(_words_by_regex(lower), rejection._gate_span, 3):
+        return True
+    counts = Counter(s for s in _sentences_by_regex(lower) if s.count(" ") + 1 >= 6)
+    return any(n > 2 for n in counts.values())
+
+
 def test_repetition_and_non_english_on_mixed_texts():
     """is_repetition_loop / is_non_english over bytes words equal the regex words' verdicts."""
-
-    def loop_by_regex(text: str) -> bool:
-        if rejection.scorer_loop(text):
-            return True
-        lower = text.lower()
-        if _periodic_span_by_sets(_words_by_regex(lower), rejection._gate_span, 3):
-            return True
-        counts = Counter(s for s in _sentences_by_regex(lower) if s.count(" ") + 1 >= 6)
-        return any(n > 2 for n in counts.values())
 
     rng = random.Random(166)
     hits = 0
     for trial in range(2000):
         text = _text(rng, ascii_only=trial % 2 == 0)
-        expected = loop_by_regex(text)
+        expected = _loop_by_regex(text)
         hits += expected
         assert rejection.is_repetition_loop(text) == expected, repr(text)
     assert 100 < hits < 1900
@@ -260,16 +262,6 @@ def test_exact_tag_sequence_is_the_exact_regex():
 
 
 # --- real inputs: template outputs on random and synthetic frames -------------------------------
-
-
-def _loop_by_regex(text: str) -> bool:
-    if rejection.scorer_loop(text):
-        return True
-    lower = text.lower()
-    if _periodic_span_by_sets(_words_by_regex(lower), rejection._gate_span, 3):
-        return True
-    counts = Counter(s for s in _sentences_by_regex(lower) if s.count(" ") + 1 >= 6)
-    return any(n > 2 for n in counts.values())
 
 
 def _real_pairs(synth_root):
