@@ -188,7 +188,6 @@ def _loop_by_regex(text: str) -> bool:
 
 def test_repetition_and_non_english_on_mixed_texts():
     """is_repetition_loop / is_non_english over bytes words equal the regex words' verdicts."""
-
     rng = random.Random(166)
     hits = 0
     for trial in range(2000):
