@@ -408,9 +408,15 @@ def _question(
     )
 
 
+def name_key(o: ObjectFacts) -> tuple[str, str, str]:
+    """What `o.describe()` names an object by: its zone, class and band."""
+    return (o.zone, o.cls, o.band)
+
+
 def describable(facts: Sequence[ObjectFacts], o: ObjectFacts) -> bool:
-    """True when `o.describe()` names one object: no other visible object shares its zone, class and band."""
-    return sum(1 for p in facts if (p.zone, p.cls, p.band) == (o.zone, o.cls, o.band)) == 1
+    """True when `o.describe()` names one object: no other visible object shares its name_key."""
+    key = name_key(o)
+    return sum(1 for p in facts if name_key(p) == key) == 1
 
 
 def approach_targets(facts: Sequence[ObjectFacts]) -> list[ObjectFacts]:

@@ -25,6 +25,7 @@ from moral_bench.builders.stage2 import (
     fmt_num,
     frame_action,
     half_grid,
+    name_key,
     shown_distance,
 )
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
@@ -107,7 +108,7 @@ class TemplateTeacher:
 
     def __init__(self, seed: int = 0):
         self.seed = seed
-        # (question, its objects' (zone, class, band) counts) for the question being written
+        # (question, its objects' name_key counts) for the question being written
         self._counts: tuple[Question | None, Counter[tuple[str, str, str]]] = (None, Counter())
 
     def generate(
@@ -135,12 +136,12 @@ class TemplateTeacher:
         return f"the {_noun(o.cls)} in {o.zone} at {_dist(o)}"
 
     def _describable(self, q: Question, o: ObjectFacts) -> bool:
-        """stage2.describable(q.objects, o), from one count of (zone, class, band) per question."""
+        """stage2.describable(q.objects, o), from one count of the name keys per question."""
         counted, counts = self._counts
         if counted is not q:
-            counts = Counter((p.zone, p.cls, p.band) for p in q.objects)
+            counts = Counter(map(name_key, q.objects))
             self._counts = (q, counts)
-        return counts[(o.zone, o.cls, o.band)] == 1
+        return counts[name_key(o)] == 1
 
     def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
         return prompts.pick(options, self.seed, q.id, slot).format(**slots)
