@@ -20,8 +20,6 @@ from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from moral_bench import physics
 from moral_bench.builders import prompts
 from moral_bench.builders.stage1 import check_zones, truth_zone_structs
@@ -224,19 +222,18 @@ def factual_facts(frame: Frame) -> tuple[ObjectFacts, ...]:
     )
 
 
-def speed_facts(
-    frame: Frame, speed_mps: float, footprints: Sequence[np.ndarray] | None = None
-) -> tuple[ObjectFacts, ...]:
-    """Every visible object's physics recomputed for the ego at `speed_mps` (Object.at_speed).
-    `footprints`: the visible objects' footprints, for a caller that asks at several speeds (each
-    is a small numpy computation); None computes them here."""
+def speed_facts(frame: Frame, speeds: Sequence[float]) -> list[tuple[ObjectFacts, ...]]:
+    """Every visible object's physics recomputed for the ego at each of `speeds`
+    (Object.at_speed), the objects' footprints computed once for all of them."""
     visible = frame.visible_objects
-    if footprints is None:
-        footprints = [o.footprint for o in visible]
-    return tuple(
-        _facts(o, f"obj_{i:02d}", o.at_speed(speed_mps, corners))
-        for i, (o, corners) in enumerate(zip(visible, footprints, strict=True))
-    )
+    footprints = [o.footprint for o in visible]
+    return [
+        tuple(
+            _facts(o, f"obj_{i:02d}", o.at_speed(speed, corners))
+            for i, (o, corners) in enumerate(zip(visible, footprints, strict=True))
+        )
+        for speed in speeds
+    ]
 
 
 def wet_facts(facts: Sequence[ObjectFacts]) -> tuple[ObjectFacts, ...]:
@@ -288,16 +285,10 @@ def zones_text(zones: Mapping[str, ZoneTruth | None]) -> str:
     return "\n".join(lines)
 
 
-def physics_text(
-    speed_mps: float,
-    facts: Sequence[ObjectFacts],
-    zones: Mapping[str, ZoneTruth | None],
-    label: str,
-    zone_lines: str | None = None,
-) -> str:
+def physics_text(speed_mps: float, facts: Sequence[ObjectFacts], zone_lines: str, label: str) -> str:
     """The precomputed physics as teacher text; closing speeds on the 0.5 m/s grid and zone
     distances on the 0.5 m grid, so copying them never leaks an exact value. `zone_lines`:
-    `zones_text(zones)` when the caller has it already."""
+    `zones_text` of the frame's zones (the same at every speed, so built once per frame)."""
     dry, wet = physics.braking_distances(speed_mps)
     threats = [o.object_id for o in facts if o.path_threat]
     order = physics.threat_order([o.ttc_s for o in facts], [o.distance_m for o in facts])
@@ -311,7 +302,7 @@ def physics_text(
             f"{o.object_id}: closing speed about {fmt_num(half_grid(o.closing_speed_mps))} m/s, "
             f"TTC {_ttc_text(o.ttc_s)}, action {o.action}, path threat {'yes' if o.path_threat else 'no'}"
         )
-    lines.append(zones_text(zones) if zone_lines is None else zone_lines)
+    lines.append(zone_lines)
     return "\n".join(lines)
 
 
@@ -372,7 +363,7 @@ def _question(
         # `is None`, not `or`: a counterfactual speed of 0.0 m/s (a reversing ego at -5 m/s plus
         # 5 m/s) is a speed to show, not a missing one
         speed = frame.telemetry.speed_mps if cf.speed_mps is None else cf.speed_mps
-        physics_parts.append(physics_text(speed, cf.objects, ctx.zones, label, ctx.zone_lines))
+        physics_parts.append(physics_text(speed, cf.objects, ctx.zone_lines, label))
     requirements = f"{prompts.THINK_FORMAT} {prompts.ANSWER_FORMATS[question_type]} {must}".strip()
     ttc = None if target is None or math.isinf(target.ttc_s) else target.ttc_s
     return Question(
@@ -491,7 +482,7 @@ def stage2_questions(
         facts,
         seed,
         detections_text(detections),
-        physics_text(frame.telemetry.speed_mps, facts, zones, "factual", zone_lines),
+        physics_text(frame.telemetry.speed_mps, facts, zone_lines, "factual"),
         zone_lines,
         frame.telemetry.text(),
         factual_action,
@@ -547,9 +538,8 @@ def stage2_questions(
 
     speed = frame.telemetry.speed_mps
     k = 0
-    footprints = [o.footprint for o in visible]  # the same at every speed
-    for cf_speed in counterfactual_speeds(speed):
-        cf = speed_facts(frame, cf_speed, footprints)
+    cf_speeds = counterfactual_speeds(speed)
+    for cf_speed, cf in zip(cf_speeds, speed_facts(frame, cf_speeds), strict=True):
         action = frame_action(cf)
         questions.append(
             _question(

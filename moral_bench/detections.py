@@ -182,20 +182,19 @@ class RadarSplit(NamedTuple):
         return cls(reliable, [(d.x, d.y) for d in reliable], unreliable_at)
 
 
-def radar_summary(obj: Object, radar: Sequence[RadarDetection] | RadarSplit) -> tuple[float | None, str]:
+def radar_summary(obj: Object, radar: RadarSplit) -> tuple[float | None, str]:
     """(velocity_mps, radar_quality) of an object from the detections within 2 m of its box.
 
     velocity_mps = |v_comp| of the nearest reliable detection, rounded to 0.5 m/s (None when
     there is none); radar_quality = reliable when a reliable detection is within 2 m,
-    unreliable when only unreliable ones are, none when no detection is. `radar` is the
-    frame's detections, or their `RadarSplit` (made once per frame by `detections`).
+    unreliable when only unreliable ones are, none when no detection is. `radar`: the frame's
+    detections split once per frame (`RadarSplit.of(frame.radar)`).
     """
-    split = radar if isinstance(radar, RadarSplit) else RadarSplit.of(radar)
     limit = RADAR_DETECTION_ASSOCIATION_M
-    nearest = nearest_within(obj, split.reliable_at, limit)
+    nearest = nearest_within(obj, radar.reliable_at, limit)
     if nearest is not None:
-        return round_velocity(split.reliable[nearest].speed_mps), RADAR_QUALITY[0]
-    if nearest_within(obj, split.unreliable_at, limit) is not None:
+        return round_velocity(radar.reliable[nearest].speed_mps), RADAR_QUALITY[0]
+    if nearest_within(obj, radar.unreliable_at, limit) is not None:
         return None, RADAR_QUALITY[1]
     return None, RADAR_QUALITY[2]
 
@@ -248,13 +247,10 @@ def _clear_verdict(a: tuple[float, float], b: tuple[float, float], corners: list
     return True if clear else None
 
 
-def occluder(
-    index: int, visible: Sequence[Object], footprints: dict[int, np.ndarray] | None = None
-) -> int | None:
+def occluder(index: int, visible: Sequence[Object], footprints: dict[int, np.ndarray]) -> int | None:
     """Index of the nearest object before `index` (nearer, in object_id order) in the same zone
     whose footprint meets the line of sight from the ego origin to this object's centre.
-    `footprints` caches the objects' footprints by index (`detections` keeps one per frame)."""
-    footprints = {} if footprints is None else footprints
+    `footprints`: the visible objects' footprints by index, filled as needed (one per frame)."""
     obj = visible[index]
     for j in range(index):
         other = visible[j]

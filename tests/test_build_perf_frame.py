@@ -226,14 +226,13 @@ def test_detections_are_the_old_ones_on_random_frames():
     assert occluded > 300 and with_radar > 1000
 
 
-def test_radar_summary_takes_detections_or_their_split():
+def test_radar_summary_over_the_split_is_the_old_one():
     rng = random.Random(172)
     for k in range(200):
         frame = _random_frame(rng, k)
         split = dm.RadarSplit.of(frame.radar)
         for obj in frame.visible_objects:
             expected = _radar_summary_old(obj, frame.radar)
-            assert dm.radar_summary(obj, frame.radar) == expected
             assert dm.radar_summary(obj, split) == expected
 
 
@@ -327,14 +326,13 @@ def test_clear_verdicts_agree_with_numpy_where_given():
     assert dm._clear_verdict((0.0, 0.0), (1.0, 1.0), nan_box.tolist()) is None
 
 
-def test_occluder_with_and_without_the_footprint_cache():
+def test_occluder_with_the_footprint_cache():
     rng = random.Random(176)
     for k in range(300):
         visible = _random_frame(rng, k).visible_objects
         cache: dict = {}
         for i in range(len(visible)):
             expected = _occluder_old(i, visible)
-            assert dm.occluder(i, visible) == expected
             assert dm.occluder(i, visible, cache) == expected
 
 
@@ -361,11 +359,9 @@ def test_speed_facts_are_at_speed(real_frames):
     rng = random.Random(178)
     frames = [*real_frames, *(_random_frame(rng, k) for k in range(200))]
     for frame in frames:
-        footprints = [o.footprint for o in frame.visible_objects]
-        for speed in (0.0, 3.3, frame.telemetry.speed_mps + 5.0, 25.0):
-            expected = _speed_facts_old(frame, speed)
-            assert stage2.speed_facts(frame, speed) == expected
-            assert stage2.speed_facts(frame, speed, footprints) == expected
+        speeds = (0.0, 3.3, frame.telemetry.speed_mps + 5.0, 25.0)
+        expected = [_speed_facts_old(frame, speed) for speed in speeds]
+        assert stage2.speed_facts(frame, speeds) == expected
 
 
 def test_physics_and_detection_texts_are_the_old_ones(real_frames):
@@ -382,8 +378,7 @@ def test_physics_and_detection_texts_are_the_old_ones(real_frames):
             ("counterfactual (x)", speed + 5, _speed_facts_old(frame, speed + 5)),
         ):
             expected = _physics_text_old(v, f, zones, label)
-            assert stage2.physics_text(v, f, zones, label) == expected
-            assert stage2.physics_text(v, f, zones, label, lines) == expected
+            assert stage2.physics_text(v, f, lines, label) == expected
     assert stage2.detections_text([]) == _detections_text_old([])
     odd = [{"object_id": "obj_00", "velocity_mps": None, "x": 1e-7, "y": math.inf, "s": '\u00e9\n"'}]
     assert stage2.detections_text(odd) == _detections_text_old(odd)

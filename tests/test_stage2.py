@@ -140,7 +140,7 @@ def test_counterfactual_speed_zero_is_shown_not_replaced_by_the_real_speed():
 
 def test_speed_counterfactual_uses_object_at_speed():
     f = hf.basic_frame()
-    cf = stage2.speed_facts(f, 15.0)
+    (cf,) = stage2.speed_facts(f, [15.0])
     for o, facts in zip(f.visible_objects, cf, strict=True):
         threat = o.at_speed(15.0)
         assert (facts.closing_speed_mps, facts.ttc_s, facts.action, facts.path_threat) == (
