@@ -434,17 +434,8 @@ class LocalRunner:
             )
 
     def map(self, method: str, items: Sequence, desc: str) -> list:
-        chunks = chunks_of(items)
-        results = []
-        with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
-            if self.pool is None:
-                stream = (getattr(self.local, method)(c) for c in chunks)
-            else:
-                stream = self.pool.map(functools.partial(call, method), chunks)
-            for chunk, out in zip(chunks, stream, strict=True):
-                results.extend(out)
-                bar.update(len(chunk))
-        return results
+        """`method` of the workers over `items` in chunks: the results in item order."""
+        return list(self.imap(method, items, desc))
 
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
         """`map`'s results one by one, in item order, as they come: a pool computes at most
