@@ -5,9 +5,11 @@ Each size gets a synthetic dataset folder with the architecture.md truth columns
 placeholder images, tests/dataset_fixture.py) and oracle and blind predictions, in two
 layouts (LAYOUTS): records grouped into frames as the builder groups them, and every record its
 own frame (the frame bootstrap's worst case: 100,000 frames to resample). Every
-`score` runs in a fresh subprocess (python -m moral_bench score ...), timed with its peak
-RSS and CPU time from getrusage (report CPU time when other work shares the machine); an
-interpreter that only imports moral_bench is the start-up baseline. The reference is the
+`score` runs in a fresh subprocess (python -m moral_bench score ...), timed with the peak PSS
+of it and its worker processes and their CPU time from getrusage (report CPU time when other
+work shares the machine); "now" is the default (worker processes from 20,000 records), "now -w1"
+the same code with `--workers 1`; an interpreter that only imports moral_bench is the start-up
+baseline. The reference is the
 scorer of `--reference COMMIT` (default: the commit before issue 16's fast scorer), its package
 files taken with `git archive` into the work folder and imported from there; both scorers'
 results must be equal except for their provenance (the script stops otherwise). The floor is
@@ -21,13 +23,17 @@ Targets (issue 16): 100k + 100k < 6 s wall and < 400 MB including start-up; pape
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
+import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -42,21 +48,34 @@ REFERENCE = "4fcb736"
 _SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
 
 
+def _tree_pss(proc: psutil.Process) -> int:
+    """Proportional set size of a process and its children: forked scoring workers share the
+    truth pages copy-on-write, which RSS counts once per process and PSS splits between them."""
+    total = 0
+    for p in [proc, *proc.children(recursive=True)]:
+        with contextlib.suppress(psutil.Error, AttributeError):
+            total += p.memory_full_info().pss
+    return total
+
+
 def _child(cmd: list[str], cwd: Path = ROOT, env: dict | None = None) -> tuple[float, float, float]:
-    """(wall seconds, peak RSS MB, CPU seconds user + system) of one fresh subprocess."""
+    """(wall seconds, peak tree PSS MB, CPU seconds user + system) of one fresh subprocess and
+    the workers it forks; PSS sampled every 0.1 s."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_before = usage.ru_utime + usage.ru_stime
     start = time.perf_counter()
-    # A fork of this (large) benchmark process would report our RSS: run via a tiny wrapper.
-    wrapper = [sys.executable, "-c", "import resource,subprocess,sys;"
-               "r=subprocess.run(sys.argv[1:]).returncode;"
-               "u=resource.getrusage(resource.RUSAGE_CHILDREN);"
-               "print('PEAK_KB', u.ru_maxrss, 'CPU', u.ru_utime + u.ru_stime, file=sys.stderr);"
-               "sys.exit(r)", *cmd]  # fmt: skip
-    proc = subprocess.run(wrapper, capture_output=True, text=True, cwd=cwd, env=env)
+    child = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = psutil.Process(child.pid)
+    peak = 0
+    while child.poll() is None:
+        peak = max(peak, _tree_pss(proc))
+        time.sleep(0.1)
+    stderr = child.communicate()[1].decode(errors="replace")
     wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    fields = proc.stderr.rsplit("PEAK_KB", 1)[1].split()
-    return wall, int(fields[0]) / 1024, float(fields[2])
+    if child.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({child.returncode}):\n{stderr[-2000:]}")
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, peak / 2**20, usage.ru_utime + usage.ru_stime - cpu_before
 
 
 def byte_compile(*folders: Path) -> None:
@@ -236,11 +255,13 @@ def main() -> None:
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-    scorers = {"now": (ROOT, None)}
+    # "now": the default (worker processes for 20,000 records or more); "now -w1": one process
+    scorers = {"now": (ROOT, None, []), "now -w1": (ROOT, None, ["--workers", "1"])}
     if args.reference != "none":
         tree = reference_tree(args.work, args.reference)
-        scorers[args.reference] = (tree, {**os.environ, "PYTHONPATH": str(tree)})
-    for name, (cwd, env) in scorers.items():
+        scorers[args.reference] = (tree, {**os.environ, "PYTHONPATH": str(tree)}, [])
+    trees = {name: run for name, run in scorers.items() if not run[2]}  # each code tree once
+    for name, (cwd, env, _) in trees.items():
         base_wall, base_peak, base_cpu = _child(
             [py, "-c", "import moral_bench.cli, moral_bench.scoring"], cwd, env
         )
@@ -269,35 +290,42 @@ def main() -> None:
         print(
             f"  floor (msgspec decode only, oracle): stage1 {floor['stage1']:.2f} s, stage2 {floor['stage2']:.2f} s CPU"
         )
-        print(f"  {'command':<30} {'scorer':<8} {'wall s':>7} {'CPU s':>7} {'peak MB':>8} {'CPU x':>6}")
+        print(
+            f"  {'command':<30} {'scorer':<8} {'wall s':>7} {'CPU s':>7} {'PSS MB':>8} {'wall x':>6} {'CPU x':>6}"
+        )
         for kind in ("oracle", "blind"):
             totals = {name: [0.0, 0.0, 0.0] for name in scorers}
             for config in ("stage1", "stage2"):
-                cpu_of = {}
-                for name, (cwd, env) in scorers.items():
-                    out = args.work / f"{tag}-{config}-{kind}.{name}.results.json"
+                cpu_of, wall_of = {}, {}
+                for name, (cwd, env, options) in scorers.items():
+                    out = args.work / f"{tag}-{config}-{kind}.{name.replace(' ', '')}.results.json"
                     preds = args.work / f"{tag}-{config}-{kind}.jsonl"
                     cmd = [py, "-m", "moral_bench", "score", str(preds), "--dataset", str(folder), "--no-progress",
-                           "--json", str(out)]  # fmt: skip
+                           "--json", str(out), *options]  # fmt: skip
                     wall, peak, cpu = _child(cmd, cwd, env)
                     cpu_of[name] = cpu
                     total = totals[name]
                     total[0], total[1], total[2] = total[0] + wall, total[1] + cpu, max(total[2], peak)
-                    ratio = f"{cpu_of[name] / cpu_of['now']:6.2f}" if name != "now" else ""
+                    wall_of[name] = wall
+                    ratio = (
+                        f"{wall / wall_of['now']:6.2f} {cpu / cpu_of['now']:6.2f}" if name != "now" else ""
+                    )
                     print(f"  score {config} {kind:<17} {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {ratio}")
                 for name in scorers:
                     a = args.work / f"{tag}-{config}-{kind}.now.results.json"
-                    b = args.work / f"{tag}-{config}-{kind}.{name}.results.json"
+                    b = args.work / f"{tag}-{config}-{kind}.{name.replace(' ', '')}.results.json"
                     if name != "now" and not _same_results(a, b):
                         raise SystemExit(f"results differ between the scorers: {a} {b}")
             for name, (wall, cpu, peak) in totals.items():
-                ratio = f"{cpu / totals['now'][1]:6.2f}" if name != "now" else ""
+                ratio = (
+                    f"{wall / totals['now'][0]:6.2f} {cpu / totals['now'][1]:6.2f}" if name != "now" else ""
+                )
                 print(
                     f"  score stage1 + stage2 {kind:<8} {name:<8} {wall:7.2f} {cpu:7.2f} {peak:8.0f} {ratio}"
                 )
         if len(scorers) > 1:
             print("  results: equal between the scorers (provenance aside)")
-        for name, (cwd, env) in scorers.items():
+        for name, (cwd, env, _) in trees.items():
             cmd = [py, "-m", "moral_bench", "validate", str(args.work / f"{tag}-stage2-blind.jsonl"),
                    "--dataset", str(folder)]  # fmt: skip
             wall, peak, cpu = _child(cmd, cwd, env)

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import sys
+from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -138,6 +140,99 @@ def _progress(iterable, total: int, label: str, enabled: bool):
     from tqdm import tqdm
 
     return tqdm(iterable, total=total, desc=f"score {label}", unit="rec", file=sys.stderr, leave=False)
+
+
+MAX_WORKERS = 4
+PARALLEL_MIN_RECORDS = 20_000
+"""A split smaller than this is scored in one process by default: forking workers and sending
+them the outputs costs more than it saves (the paper's test sets take ~0.3 s of comparing)."""
+_BATCH = 1_000  # outputs per task sent to a worker
+_AHEAD = 4  # tasks queued per worker: memory holds a few thousand outputs, never the file
+_FORK = sys.platform == "linux"  # as the builder's pool: workers inherit the truth by fork
+
+
+def _workers_for(workers: int | None, records: int) -> int:
+    if workers is not None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise BadInput(f"workers must be a whole number >= 1, got {workers!r}")
+        return workers if _FORK else 1
+    if records < PARALLEL_MIN_RECORDS or not _FORK:
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(MAX_WORKERS, cpus))
+
+
+def _row(truths: list, stage1: bool, i: int, output: str, reasoning: str | None) -> tuple:
+    """(facts row, output hash) of one output against record i's truth. The hash groups the
+    normalised Stage-1 outputs (distinct outputs); hash() agrees between this process and its
+    forked workers, and a 64-bit collision is negligible."""
+    if stage1:
+        return s1.row_vector(s1.record_facts(truths[i], output)), hash(s1.normalise_output(output))
+    return s2.row_vector(s2.record_facts(truths[i], output, reasoning)), None
+
+
+_shared: tuple = ()  # (truths, stage1) in a worker, inherited through fork (no pickling)
+
+
+def _share(truths: list, stage1: bool) -> None:
+    global _shared
+    _shared = (truths, stage1)
+
+
+def _rows_task(batch: list[tuple[int, str, str | None]]) -> tuple[np.ndarray, list]:
+    truths, stage1 = _shared
+    done = [_row(truths, stage1, i, output, reasoning) for i, output, reasoning in batch]
+    return np.array([row for row, _ in done], dtype=np.float64), [h for _, h in done]
+
+
+@dataclass(frozen=True)
+class _RowMaker:
+    """Facts rows of the valid predictions, in file order: compared here (workers == 1), or by
+    forked worker processes while this one goes on reading and validating the file."""
+
+    truths: list
+    stage1: bool
+    workers: int
+
+    def of(self, stream, index: dict[str, int]):
+        """(prediction, record index, facts row, output hash) per prediction of `stream`."""
+        if self.workers == 1:
+            for pred in stream:
+                i = index[pred.id]
+                yield (pred, i, *_row(self.truths, self.stage1, i, pred.output, pred.reasoning))
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        context = multiprocessing.get_context("fork")
+        pending: deque = deque()
+        with ProcessPoolExecutor(
+            self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage1)
+        ) as pool:
+            for batch in _batches(stream, _BATCH):
+                indices = [index[p.id] for p in batch]
+                tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
+                pending.append((batch, indices, pool.submit(_rows_task, tasks)))
+                if len(pending) >= _AHEAD * self.workers:
+                    yield from _collect(*pending.popleft())
+            while pending:
+                yield from _collect(*pending.popleft())
+
+
+def _batches(iterable, size: int):
+    batch = []
+    for item in iterable:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _collect(batch: list, indices: list[int], future):
+    rows, hashes = future.result()
+    yield from zip(batch, indices, rows, hashes, strict=True)
 
 
 def _value(metric, out, mask, computed: dict):
@@ -321,8 +416,13 @@ def score(
     judge: Judge | None = None,
     progress: bool = False,
     bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+    workers: int | None = None,
 ) -> dict:
     """Score a predictions file; returns the results dict (docs/architecture.md).
+
+    `workers`: processes that compare outputs with their truth while this one reads the file
+    (None: one per CPU, up to MAX_WORKERS, for splits of PARALLEL_MIN_RECORDS records or more, else
+    1; 1: all in this process). The results are the same for every value.
 
     `judge`: when given, its judge block goes into the results and its enforced scores into
     frame_sums (see `Judge`); None: no judge block. Raises PredictionsError listing every
@@ -351,20 +451,14 @@ def score(
         first_meta: dict | None = None
         meta_agrees = dict.fromkeys(_RUN_KEYS, True)
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-        facts_of, row_of, normalise = (
-            (s1.record_facts, s1.row_vector, s1.normalise_output)
-            if stage1
-            else (s2.record_facts, s2.row_vector, None)
-        )
-        for pred in _progress(stream, len(truths), selection.label, progress):
-            i = index[pred.id]
+        rows = _RowMaker(truths, stage1, _workers_for(workers, len(truths)))
+        for pred, i, row, output_hash in rows.of(
+            _progress(stream, len(truths), selection.label, progress), index
+        ):
             present[i] = True
+            matrix[i] = row
             if stage1:
-                matrix[i] = row_of(facts_of(truths[i], pred.output))
-                # hash() groups within this process only; a 64-bit collision is negligible.
-                groups[i] = group_ids.setdefault(hash(normalise(pred.output)), len(group_ids))
-            else:
-                matrix[i] = row_of(facts_of(truths[i], pred.output, pred.reasoning))
+                groups[i] = group_ids.setdefault(output_hash, len(group_ids))
             meta = pred.meta or {}
             if first_meta is None:
                 first_meta = meta

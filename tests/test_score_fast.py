@@ -7,12 +7,16 @@ sent the strict way against the normal run (results equal to the last decimal).
 """
 
 import json
+import os
 import random
+import sys
 
 import pytest
 
-from moral_bench import parsing, predictions
+from moral_bench import parsing, predictions, scoring
 from moral_bench.baselines.reference import write_reference_predictions
+from moral_bench.cli import main
+from moral_bench.errors import BadInput, PredictionsError
 from moral_bench.parsing import NOT_READ, TAG_ORDER, ScanReading, parse_scan, tag_sequence, zone_lines
 from moral_bench.predictions import (
     ValidationReport,
@@ -207,3 +211,71 @@ def test_the_last_readable_key_line_equals_key_lines():
         for key in ("action", "closer", "ranking", "closing_speed", "ttc"):
             readable = [line.value for line in parsing.key_lines(text, key) if line.value is not None]
             assert parsing._last_read(text, key) == (readable[-1] if readable else None), (key, text)
+
+
+@pytest.mark.parametrize("kind", ["oracle", "blind", "mixed"])
+@pytest.mark.parametrize("config", ["stage1", "stage2"])
+def test_results_equal_with_worker_processes(built, monkeypatch, config, kind):
+    """Outputs compared by forked workers, in batches of 7 (many batches, the queue full), give
+    the one-process results to the last decimal, distinct-output groups included."""
+    root, runs = built
+    alone = score(runs[(config, kind)], root, bootstrap_samples=200, workers=1)
+    monkeypatch.setattr(scoring, "_BATCH", 7)
+    for workers in (2, 3):
+        shared = score(runs[(config, kind)], root, bootstrap_samples=200, workers=workers)
+        for doc in (alone, shared):
+            doc["provenance"].pop("created", None)
+        assert json.dumps(shared, sort_keys=True) == json.dumps(alone, sort_keys=True)
+
+
+def test_workers_report_a_bad_file_as_one_process_does(built, tmp_path, monkeypatch):
+    root, runs = built
+    lines = runs[("stage2", "mixed")].read_text().splitlines()
+    bad = tmp_path / "bad.jsonl"
+    # a duplicate of line 1 (read by a worker's batch), an unknown id, a broken line, one dropped
+    bad.write_text(
+        "\n".join([*lines[:30], lines[0], '{"id": "s2-nope", "output": ""}', "{", *lines[31:]]) + "\n"
+    )
+    monkeypatch.setattr(scoring, "_BATCH", 5)
+    messages = []
+    for workers in (1, 2):
+        with pytest.raises(PredictionsError) as info:
+            score(bad, root, workers=workers)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+    assert "line 31: duplicate id" in messages[0] and "line 32: unknown id" in messages[0]
+    assert (
+        "line 33: invalid JSON" in messages[0]
+        and "1 of 80 ids of stage2/test have no prediction" in messages[0]
+    )
+
+
+def test_worker_count():
+    assert scoring._workers_for(None, scoring.PARALLEL_MIN_RECORDS - 1) == 1
+    assert scoring._workers_for(3, 10) == (3 if sys.platform == "linux" else 1)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    expected = min(scoring.MAX_WORKERS, cpus) if sys.platform == "linux" else 1
+    assert scoring._workers_for(None, scoring.PARALLEL_MIN_RECORDS) == expected
+    for bad in (0, -1, True, 1.5):
+        with pytest.raises(BadInput, match="workers must be a whole number >= 1"):
+            scoring._workers_for(bad, 10)
+
+
+def test_score_command_takes_workers(built, tmp_path, capsys):
+    root, runs = built
+    outs = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"r{workers}.json"
+        argv = ["score", str(runs[("stage1", "mixed")]), "--dataset", str(root), "--no-progress"]
+        assert main([*argv, "--workers", workers, "--json", str(out)]) == 0
+        doc = json.loads(out.read_text())
+        doc["provenance"].pop("created", None)
+        outs.append(doc)
+    assert outs[0] == outs[1]
+    assert main(["score", str(runs[("stage1", "mixed")]), "--dataset", str(root), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    assert main(["score", "--help"]) == 0
+    helped = " ".join(capsys.readouterr().out.split())
+    assert (
+        f"{scoring.PARALLEL_MIN_RECORDS:,} records" in helped and f"at most {scoring.MAX_WORKERS}" in helped
+    )

@@ -89,9 +89,25 @@ def judge_for(
     " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
 )
 @click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    help="Processes comparing outputs with the truth while the file is read; the results are the"
+    " same for any number. Default: one per CPU (at most 4) for splits of 20,000 records or more, else 1.",
+)
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
 def command(
-    predictions, dataset, config, split, json_out, allow_missing, verdicts, judge_url, judge_model, progress
+    predictions,
+    dataset,
+    config,
+    split,
+    json_out,
+    allow_missing,
+    verdicts,
+    judge_url,
+    judge_model,
+    workers,
+    progress,
 ):
     """Score PREDICTIONS against a dataset split; print a table; optionally write results JSON.
 
@@ -106,7 +122,14 @@ def command(
 
     judge = judge_for(verdicts, judge_url, judge_model, progress)
     results = score(
-        predictions, dataset, config, split, allow_missing=allow_missing, judge=judge, progress=progress
+        predictions,
+        dataset,
+        config,
+        split,
+        allow_missing=allow_missing,
+        judge=judge,
+        progress=progress,
+        workers=workers,
     )
     print_results(results, Console(width=160, soft_wrap=True))
     if json_out:
