@@ -7,16 +7,30 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo test test-fast lint chromium clean
 
+# Bytecode: pip would byte-compile all ~21,000 files it installs (about half of a fresh install's
+# time on 2 cores), most of which nothing imports. It installs with --no-compile instead, and
+# Python writes each module's .pyc when it is first imported: make's commands run with
+# PYTHONDONTWRITEBYTECODE emptied, which the project's machines set. The install then imports
+# every module of the package and the stacks its commands load, so that neither the first
+# demo nor the first test compiles them; later imports read the .pyc (checked against the source).
+export PYTHONDONTWRITEBYTECODE :=
+PACKAGES := moral_bench moral_bench.builders moral_bench.baselines moral_bench.judges moral_bench.leaderboard
+STACKS := torch transformers transformers.models.qwen3_vl.modeling_qwen3_vl peft trl datasets ray.data openai sklearn scipy.stats
+WARM := import importlib, pkgutil; \
+  packages = [importlib.import_module(p) for p in '$(PACKAGES)'.split()]; \
+  modules = [m.name for p in packages for m in pkgutil.walk_packages(p.__path__, p.__name__ + '.')]; \
+  [importlib.import_module(m) for m in modules + '$(STACKS)'.split() if not m.endswith('__main__')]
+
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip setuptools wheel
-	$(BIN)/python -m pip install -q -e '.[dev,train,judge,ray]'
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev,train,judge,ray]'
+	$(BIN)/python -c "$(WARM)"
 	touch $(STAMP)
 
-# pip byte-compiles what it installs, but not the source folders of an editable install; where
-# PYTHONDONTWRITEBYTECODE is set (as on the project's machines) nothing would ever write their
-# .pyc files, and every command would compile the package anew (~0.4 s of each start on 2 cores).
-# compileall writes only the stale ones; Python checks each .pyc against its source as usual.
+# The package's own sources change between installs: compileall rewrites their stale .pyc
+# files, so that a command run outside make (where PYTHONDONTWRITEBYTECODE may be set) does not
+# compile the package anew (~0.4 s of each start on 2 cores).
 PACKAGE_DIRS := moral_bench builders schemas judges baselines leaderboard
 
 install: $(STAMP)
