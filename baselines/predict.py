@@ -15,7 +15,7 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ from moral_bench.baselines.conditions import CONDITION_NOTES, ModelInput, build_
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.degeneration import NON_ENGLISH_MAX_FRACTION, is_empty, is_non_english
 from moral_bench.errors import BadInput
+from moral_bench.predictions import batched
 from moral_bench.results import sidecar_path
 
 SIDECAR_SCHEMA = "moral-bench/run/v1"
@@ -153,18 +154,6 @@ def _parse_line(raw: bytes) -> dict | None:
 def english_output(text: str) -> bool:
     """The sidecar's English-output rule: not empty and not non-English (moral_bench.degeneration rules)."""
     return not is_empty(text) and not is_non_english(text)
-
-
-def batched(items: Iterable, size: int) -> Iterator[list]:
-    """Consecutive lists of `size` items (the last may be shorter); itertools.batched is 3.12+."""
-    batch: list[ModelInput] = []
-    for item in items:
-        batch.append(item)
-        if len(batch) == size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
 
 
 def edge_metrics(records: list[dict]) -> dict:

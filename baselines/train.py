@@ -421,7 +421,8 @@ def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
     from tqdm import tqdm
 
     from moral_bench.baselines.backends import TransformersBackend
-    from moral_bench.baselines.predict import batched, predict
+    from moral_bench.baselines.predict import predict
+    from moral_bench.predictions import batched
 
     plan, lr = config.plan, config.learning_rate
     stage, model, dataset, stage1 = config.stage, config.model, config.dataset, config.stage1

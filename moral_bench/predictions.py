@@ -10,7 +10,7 @@ file's bytes (binary, invalid UTF-8, huge lines, NaN, arrays...).
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -361,3 +361,16 @@ def sniff_first_id(path: str | Path, max_lines: int = 100) -> str | None:
     except OSError as exc:
         raise PredictionsError(f"{path}: cannot open the predictions file ({exc.strerror or exc})") from None
     return None
+
+
+def batched(items: Iterable, size: int) -> Iterator[list]:
+    """Consecutive lists of `size` items (the last may be shorter), as predict sends records to a
+    backend and score sends predictions to its workers; itertools.batched is 3.12+."""
+    batch: list = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch

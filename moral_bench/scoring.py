@@ -30,7 +30,7 @@ from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics.bootstrap import FrameSumsBuilder
 from moral_bench.metrics.registry import Distinct, Ratio
-from moral_bench.predictions import ValidationReport, read_predictions, sniff_first_id
+from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
 from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, QUESTION_TYPES, STAGE1_GATE_WITHIN_20PCT
 
@@ -209,7 +209,7 @@ class _RowMaker:
         with ProcessPoolExecutor(
             self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage1)
         ) as pool:
-            for batch in _batches(stream, _BATCH):
+            for batch in batched(stream, _BATCH):
                 indices = [index[p.id] for p in batch]
                 tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
                 pending.append((batch, indices, pool.submit(_rows_task, tasks)))
@@ -217,17 +217,6 @@ class _RowMaker:
                     yield from _collect(*pending.popleft())
             while pending:
                 yield from _collect(*pending.popleft())
-
-
-def _batches(iterable, size: int):
-    batch = []
-    for item in iterable:
-        batch.append(item)
-        if len(batch) == size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
 
 
 def _collect(batch: list, indices: list[int], future):

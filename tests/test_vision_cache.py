@@ -20,7 +20,8 @@ from moral_bench.baselines.backends import (
     VisionCache,
 )
 from moral_bench.baselines.conditions import MediaImage, ModelInput
-from moral_bench.baselines.predict import batched, model_inputs
+from moral_bench.baselines.predict import model_inputs
+from moral_bench.predictions import batched
 
 MAX_NEW_TOKENS = 16  # the demo's (moral_bench/demo.py DemoOptions.tiny_max_new_tokens)
 
