@@ -51,12 +51,15 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# --dist worksteal: an idle worker takes queued tests from a busy one, so the suite's few long
+# tests (Ray, the tiny model, the demo) do not leave one core idle at the end (186.6 -> 161.0 s
+# wall for the suite on an idle 2-core machine, 2026-12-22).
 test: install chromium lint
-	$(BIN)/python -m pytest -q -n auto
+	$(BIN)/python -m pytest -q -n auto --dist worksteal
 
 # The inner loop: everything but the tests marked slow (tiny model, training, packaging, demo, Ray).
 test-fast: install
-	$(BIN)/python -m pytest -q -n auto -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not slow"
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info demo-out
