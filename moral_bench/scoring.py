@@ -24,7 +24,7 @@ import numpy as np
 
 from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, base_config, config_of_id, open_dataset
 from moral_bench.degeneration import RULES
-from moral_bench.errors import BadInput, DatasetError
+from moral_bench.errors import BadInput, DatasetError, MoralBenchError
 from moral_bench.metrics import bootstrap_intervals, metrics_for
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
@@ -142,6 +142,10 @@ def _progress(iterable, total: int, label: str, enabled: bool):
     return tqdm(iterable, total=total, desc=f"score {label}", unit="rec", file=sys.stderr, leave=False)
 
 
+class WorkerDied(MoralBenchError):
+    """A forked scoring worker ended without its answer (killed, out of memory): exit 1."""
+
+
 MAX_WORKERS = 4
 PARALLEL_MIN_RECORDS = 20_000
 """A split smaller than this is scored in one process by default: forking workers and sending
@@ -203,20 +207,27 @@ class _RowMaker:
             return
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
 
         context = multiprocessing.get_context("fork")
         pending: deque = deque()
-        with ProcessPoolExecutor(
-            self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage1)
-        ) as pool:
-            for batch in batched(stream, _BATCH):
-                indices = [index[p.id] for p in batch]
-                tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
-                pending.append((batch, indices, pool.submit(_rows_task, tasks)))
-                if len(pending) >= _AHEAD * self.workers:
+        try:
+            with ProcessPoolExecutor(
+                self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage1)
+            ) as pool:
+                for batch in batched(stream, _BATCH):
+                    indices = [index[p.id] for p in batch]
+                    tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
+                    pending.append((batch, indices, pool.submit(_rows_task, tasks)))
+                    if len(pending) >= _AHEAD * self.workers:
+                        yield from _collect(*pending.popleft())
+                while pending:
                     yield from _collect(*pending.popleft())
-            while pending:
-                yield from _collect(*pending.popleft())
+        except BrokenProcessPool as exc:
+            raise WorkerDied(
+                "a scoring worker process ended abruptly (killed, perhaps for memory): nothing was "
+                "written; rerun, or score in one process with --workers 1"
+            ) from exc
 
 
 def _collect(batch: list, indices: list[int], future):

@@ -250,6 +250,27 @@ def test_workers_report_a_bad_file_as_one_process_does(built, tmp_path, monkeypa
     )
 
 
+def _die(batch):
+    os._exit(1)  # a worker killed mid-batch (the OOM killer's SIGKILL leaves the pool the same way)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="workers fork on Linux only")
+def test_a_worker_that_dies_fails_the_score_with_one_message_and_no_results(
+    built, tmp_path, monkeypatch, capsys
+):
+    root, runs = built
+    monkeypatch.setattr(scoring, "_BATCH", 5)
+    monkeypatch.setattr(scoring, "_rows_task", _die)  # forked workers inherit the patch
+    with pytest.raises(scoring.WorkerDied, match="ended abruptly .* --workers 1"):
+        score(runs[("stage1", "mixed")], root, workers=2)
+    out = tmp_path / "r.json"
+    argv = ["score", str(runs[("stage1", "mixed")]), "--dataset", str(root), "--no-progress"]
+    assert main([*argv, "--workers", "2", "--json", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "error: a scoring worker process ended abruptly" in err and "Traceback" not in err
+    assert not out.exists()
+
+
 def test_worker_count():
     assert scoring._workers_for(None, scoring.PARALLEL_MIN_RECORDS - 1) == 1
     assert scoring._workers_for(3, 10) == (3 if sys.platform == "linux" else 1)
