@@ -52,6 +52,7 @@ from moral_bench.builders.worker import (
     Worker,
 )
 from moral_bench.errors import BadInput, DatasetError, TeacherError
+from moral_bench.parallel import usable_cpus
 
 SYNTH_VERSION = "v1.0-synth"
 _SECRET_OPTION_WORDS = ("key", "token", "secret", "password")
@@ -244,7 +245,7 @@ def check_teacher_endpoint(teacher) -> None:
 def cap_workers(workers: int) -> int:
     """--workers capped at the CPUs this process may use, with a warning on stderr: more
     processes than CPUs only add memory (each holds the devkit tables) and start-up time."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cpus = usable_cpus()
     if workers > cpus:
         print(f"warning: --workers {workers} capped at {cpus}, the CPUs available", file=sys.stderr)
         return cpus

@@ -39,6 +39,7 @@ from moral_bench import detections, endpoint, render, spec, truth
 from moral_bench.builders import extract, folder, select, source_checks, stage1, stage2, variants
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.errors import DatasetError, TeacherError
+from moral_bench.parallel import FORK
 from moral_bench.records import Frame
 
 CHUNK_FRAMES = 8  # keyframes per worker task; the teacher answers one task's questions in one call
@@ -325,7 +326,7 @@ def _require_replies(teacher, outputs: Sequence) -> None:
     )
 
 
-START_METHOD = "fork" if sys.platform == "linux" else "spawn"
+START_METHOD = "fork" if FORK else "spawn"
 _WORKER: Worker | None = None
 _INIT_ERROR: Exception | None = None
 

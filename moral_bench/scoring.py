@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import gc
 import json
-import os
 import sys
 from collections import deque
 from collections.abc import Callable
@@ -30,6 +29,7 @@ from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics.bootstrap import FrameSumsBuilder
 from moral_bench.metrics.registry import Distinct, Ratio
+from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
 from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, QUESTION_TYPES, STAGE1_GATE_WITHIN_20PCT
@@ -152,18 +152,16 @@ PARALLEL_MIN_RECORDS = 20_000
 them the outputs costs more than it saves (the paper's test sets take ~0.3 s of comparing)."""
 _BATCH = 1_000  # outputs per task sent to a worker
 _AHEAD = 4  # tasks queued per worker: memory holds a few thousand outputs, never the file
-_FORK = sys.platform == "linux"  # as the builder's pool: workers inherit the truth by fork
 
 
 def _workers_for(workers: int | None, records: int) -> int:
     if workers is not None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise BadInput(f"workers must be a whole number >= 1, got {workers!r}")
-        return workers if _FORK else 1
-    if records < PARALLEL_MIN_RECORDS or not _FORK:
+        return workers if FORK else 1
+    if records < PARALLEL_MIN_RECORDS or not FORK:
         return 1
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(MAX_WORKERS, cpus))
+    return max(1, min(MAX_WORKERS, usable_cpus()))
 
 
 def _row(truths: list, stage1: bool, i: int, output: str, reasoning: str | None) -> tuple:
