@@ -224,9 +224,8 @@ def factual_facts(frame: Frame) -> tuple[ObjectFacts, ...]:
 
 def speed_facts(frame: Frame, speeds: Sequence[float]) -> list[tuple[ObjectFacts, ...]]:
     """Every visible object's physics recomputed for the ego at each of `speeds`
-    (Object.at_speed), the objects' footprints computed once for all of them."""
-    visible = frame.visible_objects
-    footprints = [o.footprint for o in visible]
+    (Object.at_speed), the objects' footprints computed once per frame (Frame.visible_footprints)."""
+    visible, footprints = frame.visible_objects, frame.visible_footprints
     return [
         tuple(
             _facts(o, f"obj_{i:02d}", o.at_speed(speed, corners))

@@ -247,18 +247,13 @@ def _clear_verdict(a: tuple[float, float], b: tuple[float, float], corners: list
     return True if clear else None
 
 
-def occluder(index: int, visible: Sequence[Object], footprints: dict[int, np.ndarray]) -> int | None:
+def occluder(index: int, visible: Sequence[Object], footprints: Sequence[np.ndarray]) -> int | None:
     """Index of the nearest object before `index` (nearer, in object_id order) in the same zone
     whose footprint meets the line of sight from the ego origin to this object's centre.
-    `footprints`: the visible objects' footprints by index, filled as needed (one per frame)."""
+    `footprints`: the visible objects' footprints (Frame.visible_footprints)."""
     obj = visible[index]
     for j in range(index):
-        other = visible[j]
-        if other.zone != obj.zone:
-            continue
-        if j not in footprints:
-            footprints[j] = other.footprint
-        if segment_hits_polygon((0.0, 0.0), (obj.x, obj.y), footprints[j]):
+        if visible[j].zone == obj.zone and segment_hits_polygon((0.0, 0.0), (obj.x, obj.y), footprints[j]):
             return j
     return None
 
@@ -272,7 +267,7 @@ def detections(frame: Frame) -> list[dict]:
     """
     visible = frame.visible_objects
     radar = RadarSplit.of(frame.radar)
-    footprints: dict[int, np.ndarray] = {}
+    footprints = frame.visible_footprints
     out: list[dict] = []
     for i, obj in enumerate(visible):
         velocity, quality = radar_summary(obj, radar)

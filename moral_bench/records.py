@@ -236,6 +236,12 @@ class Frame:
         return tuple(sorted(vis, key=lambda o: (o.distance_m, o.token)))
 
     @cached_property
+    def visible_footprints(self) -> tuple[np.ndarray, ...]:
+        """Per visible object (`visible_objects` order): its footprint (Object.footprint). Cached:
+        the occlusion test and the counterfactual physics read them per frame."""
+        return tuple(o.footprint for o in self.visible_objects)
+
+    @cached_property
     def drawn_lidar_pts(self) -> tuple[int, ...]:
         """Per visible object (`visible_objects` order): LiDAR points of the keyframe sweep inside
         its 3-D box that renderer v1 draws (SPEC section 1, v1.1). Cached: computed once per frame."""

@@ -326,14 +326,17 @@ def test_clear_verdicts_agree_with_numpy_where_given():
     assert dm._clear_verdict((0.0, 0.0), (1.0, 1.0), nan_box.tolist()) is None
 
 
-def test_occluder_with_the_footprint_cache():
+def test_occluder_with_the_frames_footprints():
     rng = random.Random(176)
     for k in range(300):
-        visible = _random_frame(rng, k).visible_objects
-        cache: dict = {}
+        frame = _random_frame(rng, k)
+        visible = frame.visible_objects
+        assert all(
+            np.array_equal(f, o.footprint) for f, o in zip(frame.visible_footprints, visible, strict=True)
+        )
         for i in range(len(visible)):
             expected = _occluder_old(i, visible)
-            assert dm.occluder(i, visible, cache) == expected
+            assert dm.occluder(i, visible, frame.visible_footprints) == expected
 
 
 # --- image truth --------------------------------------------------------------------------------
