@@ -13,6 +13,7 @@ the row contract; docs/records.md describes every question type and rule.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -154,6 +155,12 @@ class Question:
 
     def object(self, object_id: str) -> ObjectFacts:
         return next(o for o in self.objects if o.object_id == object_id)
+
+    @functools.cached_property
+    def name_counts(self) -> Counter[tuple[str, str, str]]:
+        """How many of `objects` share each name_key: `describable(self.objects, o)` is
+        `name_counts[name_key(o)] == 1`, counted once for a teacher that names many objects."""
+        return Counter(map(name_key, self.objects))
 
     def condition_objects(self) -> tuple[ObjectFacts, ...]:
         """The objects under the question's conditions: counterfactual for Q8, else factual."""

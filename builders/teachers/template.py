@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import math
-from collections import Counter
 from collections.abc import Sequence
 
 from moral_bench import grammar, physics
@@ -108,8 +107,6 @@ class TemplateTeacher:
 
     def __init__(self, seed: int = 0):
         self.seed = seed
-        # (question, its objects' name_key counts) for the question being written
-        self._counts: tuple[Question | None, Counter[tuple[str, str, str]]] = (None, Counter())
 
     def generate(
         self, questions: Sequence[Question], images: ImageSource | None = None
@@ -136,12 +133,8 @@ class TemplateTeacher:
         return f"the {_noun(o.cls)} in {o.zone} at {_dist(o)}"
 
     def _describable(self, q: Question, o: ObjectFacts) -> bool:
-        """stage2.describable(q.objects, o), from one count of the name keys per question."""
-        counted, counts = self._counts
-        if counted is not q:
-            counts = Counter(map(name_key, q.objects))
-            self._counts = (q, counts)
-        return counts[name_key(o)] == 1
+        """stage2.describable(q.objects, o), from the question's one count of the name keys."""
+        return q.name_counts[name_key(o)] == 1
 
     def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
         return prompts.pick(options, self.seed, q.id, slot).format(**slots)
