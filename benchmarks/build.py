@@ -34,10 +34,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import psutil
+from _reference import reference_tree  # benchmarks/, this script's folder
 
 _CHILD = r"""
 import json, sys, time
@@ -76,42 +76,6 @@ def _tree_pss(proc: psutil.Process) -> int:
         with contextlib.suppress(psutil.Error, AttributeError):
             total += p.memory_full_info().pss
     return total
-
-
-ROOT = Path(__file__).resolve().parents[1]
-_SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
-
-
-def byte_compile(*folders: Path) -> None:
-    """Write the .pyc files of `folders` (as `make install` does for the head's package): where
-    PYTHONDONTWRITEBYTECODE is set, neither the head nor the reference then compiles its sources
-    in every start-up."""
-    subprocess.run([sys.executable, "-m", "compileall", "-q", *map(str, folders)], check=True)
-
-
-def reference_tree(work: Path, commit: str, paths: Sequence[str] = ()) -> Path:
-    """The package laid out as installed (moral_bench/ with its subpackages inside), importable
-    by running from that folder (cwd first on sys.path, before the editable install): all of
-    COMMIT, or, with `paths`, HEAD with those repository paths as COMMIT has them."""
-    tree = work / f"reference-{commit}"
-    shutil.rmtree(tree, ignore_errors=True)
-    tree.mkdir(parents=True)
-    base = "HEAD" if paths else commit
-    archive = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", base, "moral_bench", *_SUBPACKAGES],
-        capture_output=True,
-        check=True,
-    ).stdout
-    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-    for path in paths:
-        old = subprocess.run(
-            ["git", "-C", str(ROOT), "show", f"{commit}:{path}"], capture_output=True, check=True
-        ).stdout
-        (tree / path).write_bytes(old)
-    for name in _SUBPACKAGES:
-        (tree / name).rename(tree / "moral_bench" / name)
-    byte_compile(tree, *(ROOT / d for d in ("moral_bench", *_SUBPACKAGES)))
-    return tree
 
 
 def same_files(a: Path, b: Path) -> bool:

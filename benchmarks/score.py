@@ -38,14 +38,14 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _reference import reference_tree  # noqa: E402  (benchmarks/, this script's folder)
+
 from moral_bench.baselines.reference import write_reference_predictions  # noqa: E402
 from tests.dataset_fixture import random_stage1, random_stage2, write_dataset  # noqa: E402
 
 SIZES = {"paper": (5_655, 2_304), "100k": (100_000, 100_000)}
 REFERENCE = "4fcb736"
 """The scorer before issue 16 (json + per-field checks, regex tag scans, the judge via importlib)."""
-# The package's source folders as the installed package lays them out (pyproject package-dir).
-_SUBPACKAGES = ("schemas", "judges", "builders", "baselines", "leaderboard")
 
 
 def _tree_pss(proc: psutil.Process) -> int:
@@ -76,31 +76,6 @@ def _child(cmd: list[str], cwd: Path = ROOT, env: dict | None = None) -> tuple[f
         raise SystemExit(f"{' '.join(cmd)} failed ({child.returncode}):\n{stderr[-2000:]}")
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, peak / 2**20, usage.ru_utime + usage.ru_stime - cpu_before
-
-
-def byte_compile(*folders: Path) -> None:
-    """Write the .pyc files of `folders` (as `make install` does for the head's package): where
-    PYTHONDONTWRITEBYTECODE is set, neither the head nor the reference then compiles its sources
-    in every start-up."""
-    subprocess.run([sys.executable, "-m", "compileall", "-q", *map(str, folders)], check=True)
-
-
-def reference_tree(work: Path, commit: str) -> Path:
-    """The package of `commit` laid out as installed (moral_bench/ with its subpackages inside),
-    importable by running from that folder (cwd first on sys.path, before the editable install)."""
-    tree = work / f"reference-{commit}"
-    if not (tree / "moral_bench" / "scoring.py").exists():
-        tree.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(
-            ["git", "-C", str(ROOT), "archive", commit, "moral_bench", *_SUBPACKAGES],
-            capture_output=True,
-            check=True,
-        ).stdout
-        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-        for name in _SUBPACKAGES:
-            (tree / name).rename(tree / "moral_bench" / name)
-    byte_compile(tree, *(ROOT / d for d in ("moral_bench", *_SUBPACKAGES)))
-    return tree
 
 
 LAYOUTS = {"frames": (6, 8), "distinct": (1, 1)}
