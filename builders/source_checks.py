@@ -8,7 +8,12 @@ can find and re-download that one file. `build --skip-bad-frames` drops such a k
 and lists it in the manifest and the card.
 
 Readers: `read_lidar` (LIDAR_TOP .pcd.bin rows), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
-decoded once) and `check_annotation` (finite box values of a sample_annotation record).
+decoded once) and `check_annotation` (finite box values of a sample_annotation record). Every other
+numeric field a keyframe is built from is checked the same way where it is read: `check_pose`
+(an ego_pose or calibrated_sensor record: finite translation, a finite non-zero rotation
+quaternion) and `check_can` (the CAN bus speed, yaw rate and steering angle of the message a
+keyframe uses); each names its table or file and the keyframe, and --skip-bad-frames drops just
+the keyframes that read the bad record.
 """
 
 from __future__ import annotations
@@ -23,7 +28,15 @@ import numpy as np
 
 from moral_bench.errors import SourceFileError
 
-__all__ = ["SourceFileError", "check_annotation", "read_camera", "read_lidar", "read_radar"]
+__all__ = [
+    "SourceFileError",
+    "check_annotation",
+    "check_can",
+    "check_pose",
+    "read_camera",
+    "read_lidar",
+    "read_radar",
+]
 
 LIDAR_POINT_BYTES = 20  # x, y, z, intensity, ring index: five float32 per point (devkit LidarPointCloud)
 # A nuScenes radar .pcd header: these keywords on these lines (RadarPointCloud.from_file reads
@@ -220,3 +233,44 @@ def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: 
             f'annotation {token}: "size" must be positive (width, length, height in m), got {annotation["size"]!r}',
             fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
         )
+
+
+def _finite_numbers(values, count: int) -> bool:
+    return (
+        isinstance(values, list | tuple)
+        and len(values) == count
+        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    )
+
+
+def check_pose(record: Mapping, table_path: str | Path, sample_token: str | None, table: str) -> Mapping:
+    """An ego_pose or calibrated_sensor record (`table` names which) with a finite translation
+    (x, y, z in m) and a finite rotation quaternion (w, x, y, z) that is not all zeros;
+    SourceFileError naming the table file, the record token, the field and the keyframe
+    otherwise. Returns the record."""
+    token = record.get("token")
+    for name, count, what in (("translation", 3, "x, y, z in m"), ("rotation", 4, "a quaternion w, x, y, z")):
+        values = record.get(name)
+        if not _finite_numbers(values, count) or (name == "rotation" and not any(values)):
+            raise _error(
+                table_path,
+                sample_token,
+                f'{table} {token}: "{name}" must be {count} finite numbers ({what}'
+                + ("; not all zero" if name == "rotation" else "")
+                + f"), got {values!r}",
+                fix="correct this record, or pass --skip-bad-frames to drop the keyframes that use it",
+            )
+    return record
+
+
+def check_can(values: Mapping[str, float], path: str | Path, sample_token: str | None) -> None:
+    """The CAN bus values a keyframe's telemetry is read from (field -> number) must be finite;
+    SourceFileError naming the CAN bus file, the field and the keyframe otherwise."""
+    for field, value in values.items():
+        if not math.isfinite(value):
+            raise _error(
+                path,
+                sample_token,
+                f'CAN bus message field "{field}" is {value!r}, not a finite number',
+                fix="correct or remove this message, or pass --skip-bad-frames to drop its keyframe",
+            )

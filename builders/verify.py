@@ -8,6 +8,13 @@ manifest is consistent: versions, splits, frame ids and row counts against the s
 (`moral_bench.integrity.manifest_problems`), so an edited manifest.json does not verify.
 Git and hub-client bookkeeping (`.git/`, `.gitattributes`, `.cache/`) is not dataset
 content and is ignored, so a hub clone or snapshot of a published folder verifies.
+
+A listed file that is not a regular file of the folder (a FIFO, a device, a link out of the
+folder) counts as changed without being opened. For a build manifest whose files match, every
+parquet shard's schema is checked against the dataset's features (builders/folder.py FEATURES,
+the schema the build writes with) and its truth columns against their types and for NaN or
+infinite values (moral_bench.integrity.truth_problems): a shard rewritten with a broken truth
+column and rehashed into the manifest does not verify.
 """
 
 from __future__ import annotations
@@ -17,7 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import DatasetError
-from moral_bench.integrity import manifest_problems, sha256_file
+from moral_bench.integrity import manifest_problems, sha256_file, shard_stat, truth_problems
+from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_deep
 
 MANIFEST = "manifest.json"
 _IGNORED_DIRS = (".git", ".cache")
@@ -61,13 +69,20 @@ def read_manifest(root: Path) -> dict:
         raise DatasetError(f"{root}: no such dataset folder; build one with `moral-bench build`")
     path = root / MANIFEST
     try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        if too_deep(text):
+            raise DatasetError(
+                f"{path}: unreadable manifest (nested more than {MAX_DEPTH} levels deep); rebuild the folder"
+            )
+        manifest = json.loads(text)
     except FileNotFoundError as exc:
         raise DatasetError(
             f"{root}: no {MANIFEST}; is this a folder written by `moral-bench build`?"
         ) from exc
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         raise DatasetError(f"{path}: unreadable manifest ({exc}); rebuild the folder") from exc
+    except PARSE_ERRORS as exc:
+        raise DatasetError(f"{path}: unreadable manifest ({parse_problem(exc)}); rebuild the folder") from exc
     files = manifest.get("files") if isinstance(manifest, dict) else None
     if not isinstance(files, dict) or not all(
         isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in files.values()
@@ -111,11 +126,60 @@ class VerifyReport:
         return "\n".join(lines)
 
 
-def _matches(path: Path, entry: dict) -> bool:
+def _matches(root: Path, path: Path, entry: dict) -> bool:
+    # Not a regular file of the folder (a FIFO blocks, /dev/zero never ends): changed, unopened.
     # A size mismatch settles it without reading the file; otherwise the hash decides.
-    if "bytes" in entry and path.stat().st_size != entry["bytes"]:
+    try:
+        size = shard_stat(root, path).st_size
+    except DatasetError:
+        return False
+    if "bytes" in entry and size != entry["bytes"]:
         return False
     return sha256_file(path) == entry["sha256"]
+
+
+def shard_problems(root: Path, manifest: dict) -> list[str]:
+    """Each parquet shard of the manifest's configs (variants included) against the dataset's
+    features: a missing, extra or retyped column, then its truth columns' types and values
+    (integrity.truth_problems). One line per problem, naming the shard."""
+    import pyarrow.parquet as pq
+
+    from moral_bench.builders.folder import FEATURES
+    from moral_bench.dataset import TRUTH_COLUMNS, base_config
+
+    configs = [*(manifest.get("configs") or []), *((manifest.get("variants") or {}).get("configs") or [])]
+    problems = []
+    for config in dict.fromkeys(configs):
+        features = FEATURES.get(base_config(config))
+        if features is None:
+            continue
+        expected = features.arrow_schema
+        for shard in sorted((root / config).glob("*.parquet")):
+            rel = shard.relative_to(root).as_posix()
+            try:
+                schema = pq.read_schema(shard)
+            except Exception as exc:  # pyarrow raises several types for a file that is not parquet
+                problems.append(f"{rel}: unreadable parquet shard ({exc})")
+                continue
+            wrong = [
+                f"column {f.name!r} is {schema.field(f.name).type}, the features say {f.type}"
+                if f.name in schema.names
+                else f"column {f.name!r} is missing"
+                for f in expected
+                if f.name not in schema.names or not schema.field(f.name).type.equals(f.type)
+            ]
+            wrong += [
+                f"column {name!r} is not in the features"
+                for name in schema.names
+                if name not in expected.names
+            ]
+            truth = [
+                c for c in (*TRUTH_COLUMNS.get(base_config(config), ()), "truth_zones") if c in schema.names
+            ]
+            if not wrong and truth:
+                wrong = truth_problems(pq.read_table(shard, columns=list(dict.fromkeys(truth))))
+            problems += [f"{rel}: {w}" for w in wrong]
+    return problems
 
 
 def verify_folder(root: str | Path) -> VerifyReport:
@@ -126,11 +190,17 @@ def verify_folder(root: str | Path) -> VerifyReport:
     present = set(folder_files(root))
     missing = sorted(set(expected) - present)
     extra = sorted(present - set(expected))
-    changed = sorted(name for name in set(expected) & present if not _matches(root / name, expected[name]))
+    changed = sorted(
+        name for name in set(expected) & present if not _matches(root, root / name, expected[name])
+    )
     inconsistent: list[str] | None = None
     if "schema" in manifest:
         # only over files that match: a changed shard is already reported, and reading it could fail
-        inconsistent = [] if (missing or extra or changed) else manifest_problems(root, manifest)
+        inconsistent = (
+            []
+            if (missing or extra or changed)
+            else manifest_problems(root, manifest) + shard_problems(root, manifest)
+        )
     return VerifyReport(
         root=root,
         dataset_version=manifest.get("dataset_version"),

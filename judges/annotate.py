@@ -14,11 +14,20 @@ what `calibrate --human` reads) and flushed to disk before the page moves on; a 
 session skips what its rater already rated, so it resumes at the first unrated item.
 The page's script is allowed by its hash (CSP); writes need the session's token and a
 127.0.0.1/localhost Host header, so another web page cannot post ratings.
+
+The ratings file is checked at the start (not an input, not in the dataset folder, writable), and
+each rating is appended under an exclusive lock of the file (fcntl.flock) after re-reading it: two
+sessions of one rater on one file (two servers, two terminals) never write the same item twice,
+and a last line without its newline (a file edited by hand) gets one before the next rating. A
+request with a bad header or body is answered 400 (a token header that is not ASCII, a body that
+is not JSON or nests too deeply), one with a negative or oversized Content-Length 413; none
+reaches the rater's terminal as a traceback.
 """
 
 from __future__ import annotations
 
 import base64
+import fcntl
 import functools
 import hashlib
 import html
@@ -35,8 +44,10 @@ from pathlib import Path
 
 from moral_bench.dataset import DatasetFolder, open_dataset
 from moral_bench.errors import BadInput
+from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_deep
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN
 from moral_bench.media import image_mime
+from moral_bench.outputs import check_output
 from moral_bench.predictions import ValidationReport, read_predictions
 from moral_bench.results import file_sha256
 from moral_bench.spec import QUESTION_TYPES
@@ -56,6 +67,7 @@ DEFAULT_PER_CELL = 5
 DEFAULT_SAMPLE_SEED = 0
 DEFAULT_PORT = 8765
 HOST = "127.0.0.1"
+MAX_BODY_BYTES = 1 << 20  # a rating is a few hundred bytes; its comment a few kilobytes
 
 
 @dataclass(frozen=True)
@@ -113,9 +125,11 @@ def read_ratings(path: str | Path) -> list[dict]:
             if not line.strip():
                 continue
             try:
+                if too_deep(line):
+                    raise RecursionError
                 row = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise BadInput(f"{path.name} line {number}: invalid JSON ({exc.msg})") from None
+            except PARSE_ERRORS as exc:
+                raise BadInput(f"{path.name} line {number}: invalid JSON ({parse_problem(exc)})") from None
             check_rating(row, f"{path.name} line {number}", validator)
             rows.append(row)
     return rows
@@ -174,6 +188,9 @@ class AnnotationSession:
         self.rater = rater.strip()
         self.seed = seed
         self.out = Path(out)
+        inputs = [split_spec(str(spec))[1] for spec in predictions]
+        check_output(self.out, "--out", inputs=inputs, datasets=[self.dataset.path])
+        _check_appendable(self.out)
         question_types = dict(
             zip(*self.dataset.columns("stage2", split, ["id", "question_type"]).values(), strict=True)
         )
@@ -273,13 +290,67 @@ class AnnotationSession:
         with self._lock:
             if (item.condition, item.id) in self.done:
                 raise BadInput(f"item {index} is already rated by {self.rater!r}; ratings are append-only")
-            self.out.parent.mkdir(parents=True, exist_ok=True)
-            with self.out.open("a", encoding="utf-8") as fh:
-                fh.write(json.dumps(row, ensure_ascii=False) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
+            self._append(row, (item.condition, item.id))
             self.done.add((item.condition, item.id))
         return self.state()
+
+    def _append(self, row: dict, key: tuple[str, str]) -> None:
+        """Append one rating line under an exclusive lock of the ratings file, after re-reading
+        it: what another session of this rater wrote meanwhile joins `done`, and an item it
+        already rated is refused; a last line without its newline gets one first."""
+        line = (json.dumps(row, ensure_ascii=False) + "\n").encode("utf-8")
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            with self.out.open("a+b") as fh:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX)  # released when the file closes
+                fh.seek(0)
+                data = fh.read()
+                self.done |= _rated_by(data, self.rater)
+                if key in self.done:
+                    raise BadInput(
+                        f"item {row['sample_index']} is already rated by {self.rater!r} in {self.out} "
+                        "(another session of this rater wrote it); ratings are append-only"
+                    )
+                fh.write((b"\n" if data and not data.endswith(b"\n") else b"") + line)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise BadInput(
+                f"{self.out}: cannot append the rating ({exc.strerror or exc}); it was not saved"
+            ) from exc
+
+
+def _rated_by(data: bytes, rater: str) -> set[tuple[str, str]]:
+    """(condition, id) of every rating line of `rater` in a ratings file's bytes (lines that do
+    not parse are skipped: read_ratings names them when the file is read)."""
+    rated = set()
+    for raw in data.splitlines():
+        try:
+            row = json.loads(raw) if raw.strip() and not too_deep(raw) else None
+        except PARSE_ERRORS:
+            continue
+        if isinstance(row, dict) and row.get("rater") == rater and isinstance(row.get("id"), str):
+            rated.add((row.get("condition"), row["id"]))
+    return rated
+
+
+def _check_appendable(path: Path) -> None:
+    """BadInput naming the ratings file when it cannot be appended to (a folder, a read-only
+    or missing folder): found at the start, not after the rater's first rating. A file the
+    check creates is removed again."""
+    existed = path.exists()
+    if path.is_dir():
+        raise BadInput(f"--out {path} is a folder; the ratings go to a JSON Lines file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):
+            pass
+    except OSError as exc:
+        raise BadInput(
+            f"--out {path}: cannot append ratings there ({exc.strerror or exc}); choose a writable file"
+        ) from exc
+    if not existed:
+        path.unlink(missing_ok=True)
 
 
 # --- the page and the server ------------------------------------------------------------------
@@ -448,19 +519,34 @@ class _Handler(BaseHTTPRequestHandler):
         session = self.server.session
         if self.path != "/api/rate":
             return self._json(404, {"error": f"no such endpoint {self.path}"})
-        if not self._host_ok() or not secrets.compare_digest(
-            self.headers.get("X-Annotate-Token", ""), session.token
-        ):
+        token = self.headers.get("X-Annotate-Token", "")
+        if not token.isascii():  # compare_digest takes ASCII strings only
+            self.close_connection = True
+            return self._json(400, {"error": "the X-Annotate-Token header must be ASCII"})
+        if not self._host_ok() or not secrets.compare_digest(token, session.token):
             return self._json(403, {"error": "missing or wrong session token"})
+        declared = (self.headers.get("Content-Length") or "0").strip()
+        if not declared.lstrip("-").isdigit():
+            self.close_connection = True
+            return self._json(400, {"error": f"Content-Length must be a number of bytes, got {declared!r}"})
+        length = int(declared)
+        if not 0 <= length <= MAX_BODY_BYTES:
+            self.close_connection = True  # the body is not read: the connection cannot be reused
+            return self._json(413, {"error": f"a rating body holds 0-{MAX_BODY_BYTES} bytes, got {length}"})
         try:
-            length = int(self.headers.get("Content-Length") or 0)
-            body = json.loads(self.rfile.read(min(length, 1 << 20)) or b"{}")
+            raw = self.rfile.read(length)
+            if too_deep(raw):
+                raise BadInput(f"the body nests more than {MAX_DEPTH} levels deep")
+            try:
+                body = json.loads(raw or b"{}")
+            except PARSE_ERRORS as exc:
+                raise BadInput(f"the body is not JSON ({parse_problem(exc)})") from None
             if not isinstance(body, dict):
                 raise BadInput("expected a JSON object")
             state = session.rate(
                 body.get("index"), body.get("score"), body.get("failure_mode"), body.get("comment")
             )
-        except (BadInput, ValueError) as exc:
+        except BadInput as exc:
             return self._json(400, {"error": str(exc)})
         self._json(200, state)
 

@@ -10,7 +10,13 @@ writers of one key harmless (same key = same content).
 
 A file that is not an SQLite database, or whose pages are corrupt, raises CorruptCache (exit 2)
 naming the file and how to reset it: the cache only saves requests, so deleting it loses
-nothing but time.
+nothing but time. A value SQLite cannot hold (sqlite3.DataError: a string or blob over its
+limit) is not corruption: it is not stored (asked again next time). A cache file that cannot be
+created (a read-only or missing folder) is bad input naming it and how to choose another.
+
+`user_cache_dir` is where default caches live: $XDG_CACHE_HOME, else ~/.cache of a usable home
+folder; with HOME empty, unset (and no home in the password database) or not a folder there is
+no default (BadInput saying how to name a cache file), and nothing is created at the root.
 """
 
 from __future__ import annotations
@@ -38,6 +44,32 @@ _BUSY_TIMEOUT_MS = 60_000
 _LOOKUP_CHUNK = 500  # stays under SQLite's bound-parameter limit
 
 
+CACHE_HINT = "pass --cache FILE with a writable file (or --no-cache), or set MORAL_BENCH_CACHE"
+
+
+def user_cache_dir() -> Path:
+    """$XDG_CACHE_HOME when it is an absolute path, else <home>/.cache, where home is $HOME when
+    set and non-empty (else the password database's entry) and must be an existing folder other
+    than the root. BadInput naming the cause and CACHE_HINT when there is none."""
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg and os.path.isabs(xdg):
+        return Path(xdg)
+    home = os.environ.get("HOME")
+    if not home:
+        try:
+            import pwd
+
+            home = pwd.getpwuid(os.getuid()).pw_dir
+        except (ImportError, KeyError, OSError):
+            home = ""
+        why = f"HOME is {'empty' if 'HOME' in os.environ else 'not set'}"
+    else:
+        why = f"HOME is {home!r}"
+    if not home or not os.path.isabs(home) or Path(home) == Path("/") or not os.path.isdir(home):
+        raise BadInput(f"no folder for the default cache ({why}, not a home folder); {CACHE_HINT}")
+    return Path(home) / ".cache"
+
+
 def content_key(*parts: str) -> str:
     """SHA-256 hex of the parts, each written as `<length in characters>:<text>`, so no two
     different tuples share an encoding."""
@@ -61,27 +93,44 @@ class ResponseStore:
         self.reset = reset or f"delete it (rm {self.path}): cached answers are only re-asked"
         if self.path.is_dir():
             raise BadInput(f"{self.path}: the {what} must be a file, this is a folder; name another file")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BadInput(
+                f"{self.path}: cannot create the {what}'s folder {self.path.parent} ({exc.strerror or exc}); "
+                f"{CACHE_HINT}"
+            ) from exc
         self.hits = 0
         self.misses = 0
         self._count_lock = threading.Lock()
         self._local = threading.local()
         self._connections: list[sqlite3.Connection] = []
-        with self._named():
-            conn = self._conn()
-            conn.execute("PRAGMA journal_mode=WAL")
-            with conn:
-                conn.execute(_SCHEMA)
-            conn.execute("SELECT key FROM responses LIMIT 1").fetchall()
+        try:
+            with self._named():
+                conn = self._conn()
+                conn.execute("PRAGMA journal_mode=WAL")
+                with conn:
+                    conn.execute(_SCHEMA)
+                conn.execute("SELECT key FROM responses LIMIT 1").fetchall()
+        except sqlite3.OperationalError as exc:  # e.g. "unable to open database file", a read-only folder
+            self.close()
+            raise BadInput(f"{self.path}: cannot open the {what} ({exc}); {CACHE_HINT}") from exc
 
     @contextmanager
     def _named(self):
-        """SQLite's corruption errors -> CorruptCache naming the file. Locking, constraint and
-        programming errors (DatabaseError subclasses) are not corruption and pass through."""
+        """SQLite's corruption errors -> CorruptCache naming the file. Locking, constraint,
+        programming and data errors (DatabaseError subclasses: a value too big is a DataError) are
+        not corruption and pass through."""
         try:
             yield
         except sqlite3.DatabaseError as exc:
-            if isinstance(exc, sqlite3.OperationalError | sqlite3.IntegrityError | sqlite3.ProgrammingError):
+            if isinstance(
+                exc,
+                sqlite3.OperationalError
+                | sqlite3.IntegrityError
+                | sqlite3.ProgrammingError
+                | sqlite3.DataError,
+            ):
                 raise
             raise CorruptCache(f"{self.path}: corrupt {self.what} ({exc}); {self.reset}") from exc
 
@@ -132,8 +181,11 @@ class ResponseStore:
         """Store a JSON object under `key` (the first writer of a key wins: same key, same content)."""
         text = json.dumps(value, sort_keys=True, ensure_ascii=False)
         conn = self._conn()
-        with self._named(), conn:
-            conn.execute("INSERT OR IGNORE INTO responses VALUES (?, ?, ?)", (key, text, time.time()))
+        try:
+            with self._named(), conn:
+                conn.execute("INSERT OR IGNORE INTO responses VALUES (?, ?, ?)", (key, text, time.time()))
+        except sqlite3.DataError:
+            pass  # over SQLite's size limit: not stored, the answer is asked again next time
 
     def __len__(self) -> int:
         with self._named():

@@ -20,7 +20,16 @@
   and what each answered.
 - the reasoning field is read once (`message.reasoning`, vLLM; older `reasoning_content`).
 - the API key comes from the environment only (`api_key`) and is redacted from every message,
-  whatever a server echoes back.
+  whatever a server echoes back; so is a password in a URL (`http://user:KEY@host/v1` is shown,
+  counted and recorded as `http://user:***@host/v1`).
+- what a server may send back is bounded (`_GuardedTransport`, under the openai client): a
+  redirect to another origin (scheme, host, port) is refused before it is followed, naming both
+  origins, so the prompt never goes anywhere but the configured endpoint; each request has a
+  wall-clock deadline (the timeout), checked on every read, so a server that trickles its reply
+  a byte at a time times out like one that says nothing; a reply is read up to MAX_REPLY_BYTES
+  (no compression is asked for, gzip/deflate are decoded within the same bound) and refused when
+  it nests deeper than jsonlimits.MAX_DEPTH; every reply that cannot be decoded into a completion
+  is a `bad_response`.
 - `counters()`: per endpoint, requests sent, replies served and failed requests (provenance).
 
 The `openai` package is imported only when a ChatClient is built (extra `judge`).
@@ -31,14 +40,17 @@ from __future__ import annotations
 import contextlib
 import os
 import random
+import re
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from moral_bench.errors import BadInput, require
+from moral_bench.jsonlimits import MAX_DEPTH, too_deep
 
 OPENAI_API_KEY_ENV = "OPENAI_API_KEY"
 NO_API_KEY = "EMPTY"  # what vLLM accepts when started without --api-key
@@ -47,6 +59,7 @@ RETRY_STATUS = frozenset({408, 409, 429})  # plus every status >= 500
 CONNECT_TIMEOUT_S = 5.0  # TCP connect: a live server on the same network accepts in milliseconds
 LIST_TIMEOUT_S = 10.0  # GET /models: seconds, not the completion timeout
 COOLDOWN_S = 30.0  # how long a failing endpoint stays out of rotation
+MAX_REPLY_BYTES = 16 << 20  # a completion of 8192 tokens with its reasoning is well under 1 MiB
 
 
 def api_key(*preferred_envs: str) -> str:
@@ -97,10 +110,242 @@ def url_option(ctx, param, value):
     return urls[0] if len(urls) == 1 else tuple(urls)
 
 
-def redact(text: str, key: str | None) -> str:
-    """`text` with the API key replaced by *** (a key shorter than 4 characters or "EMPTY" is
-    not a secret and would blank ordinary words)."""
-    return text.replace(key, "***") if key and key != NO_API_KEY and len(key) >= 4 else text
+_USERINFO = re.compile(r"(?i)\b(https?://)([^/@\s:]*)(:[^/@\s]*)?@")
+
+
+def display_url(url: str) -> str:
+    """`url` with the password of its user part (or a lone user part, a token) replaced by
+    ***: how a URL with credentials is shown, counted and recorded."""
+    return _USERINFO.sub(lambda m: f"{m[1]}{m[2]}:***@" if m[3] else f"{m[1]}***@", url)
+
+
+def redact(text: str, key: str | None, secrets: Sequence[str] = ()) -> str:
+    """`text` with the API key and `secrets` (the passwords of the configured URLs) replaced by
+    ***, and the credentials of any URL in it too. A secret shorter than 4 characters or "EMPTY"
+    would blank ordinary words and is not replaced by itself."""
+    for secret in (key, *secrets):
+        if secret and secret != NO_API_KEY and len(secret) >= 4:
+            text = text.replace(secret, "***")
+    return display_url(text)
+
+
+def _url_secrets(url: str) -> list[str]:
+    """The secret of a URL's user part: its password, or a lone user name (a token); percent-
+    decoded too, and the Basic authorization the HTTP client makes of it (base64 of user:pass)."""
+    import base64
+    from urllib.parse import unquote, urlsplit
+
+    parts = urlsplit(url)
+    if parts.username is None and parts.password is None:
+        return []
+    secret = parts.password if parts.password is not None else parts.username
+    user, password = unquote(parts.username or ""), unquote(parts.password or "")
+    basic = base64.b64encode(f"{user}:{password}".encode()).decode("ascii")
+    return [v for v in dict.fromkeys((secret, unquote(secret), basic)) if v]
+
+
+class ReplyRefused(Exception):
+    """A reply the client does not take (`_GuardedTransport`): `reason` "redirect" (to another
+    origin; not retried) or "bad_response" (over the size cap, nested too deeply, an encoding
+    that cannot be bounded); `detail` says which, naming the endpoint."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+_DEADLINE = threading.local()  # .at: time.monotonic() by which the current request must end
+
+
+def _origin(url) -> tuple[str, str, int | None]:
+    """(scheme, host, port) of an httpx URL, the port filled in for http/https."""
+    scheme = url.scheme.lower()
+    return scheme, (url.host or "").lower(), url.port or {"http": 80, "https": 443}.get(scheme)
+
+
+def _origin_text(origin: tuple[str, str, int | None]) -> str:
+    return f"{origin[0]}://{origin[1]}:{origin[2]}"
+
+
+def _left(what: str):
+    """Seconds left before the current request's deadline (None: no deadline); raises the
+    timeout `what` (an exception class) when it has passed."""
+    at = getattr(_DEADLINE, "at", None)
+    if at is None:
+        return None
+    left = at - time.monotonic()
+    if left <= 0:
+        raise what("the request's deadline passed (a reply that trickles in is timed as a whole)")
+    return left
+
+
+class _DeadlineStream:
+    """A network stream whose reads and writes never wait past the request's deadline."""
+
+    def __init__(self, stream, httpcore):
+        self._stream = stream
+        self._httpcore = httpcore
+
+    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+        left = _left(self._httpcore.ReadTimeout)
+        return self._stream.read(max_bytes, left if timeout is None or left is None else min(timeout, left))
+
+    def write(self, buffer: bytes, timeout: float | None = None) -> None:
+        left = _left(self._httpcore.WriteTimeout)
+        return self._stream.write(buffer, left if timeout is None or left is None else min(timeout, left))
+
+    def start_tls(self, *args, **kwargs):
+        return _DeadlineStream(self._stream.start_tls(*args, **kwargs), self._httpcore)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+class _DeadlineBackend:
+    """The connection pool's network backend, its streams wrapped in _DeadlineStream."""
+
+    def __init__(self, backend, httpcore):
+        self._backend = backend
+        self._httpcore = httpcore
+
+    def connect_tcp(self, *args, **kwargs):
+        return _DeadlineStream(self._backend.connect_tcp(*args, **kwargs), self._httpcore)
+
+    def connect_unix_socket(self, *args, **kwargs):
+        return _DeadlineStream(self._backend.connect_unix_socket(*args, **kwargs), self._httpcore)
+
+    def __getattr__(self, name):
+        return getattr(self._backend, name)
+
+
+def _httpx():
+    """The HTTP library the openai client is built on (httpx2 in newer releases, else httpx),
+    and its transport layer (httpcore2 / httpcore)."""
+    import importlib
+
+    for http, core in (("httpx2", "httpcore2"), ("httpx", "httpcore")):
+        try:
+            return importlib.import_module(http), importlib.import_module(core)
+        except ImportError:
+            continue
+    return require("httpx", "judge"), require("httpcore", "judge")
+
+
+class _GuardedTransport:
+    """The HTTP transport of one endpoint's client: refuses a redirect to another origin before
+    it is followed, and reads each final reply whole here, bounded by the request's deadline
+    (checked on every read, the headers' included), by MAX_REPLY_BYTES and by MAX_DEPTH."""
+
+    def __init__(self, base_url: str, max_bytes: int):
+        httpx, httpcore = self._httpx, self._httpcore = _httpx()
+        self.shown = display_url(base_url)
+        self.origin = _origin(httpx.URL(base_url))
+        self.max_bytes = max_bytes
+        self._inner = httpx.HTTPTransport(proxy=_env_proxy(base_url))
+        pool = getattr(self._inner, "_pool", None)
+        if pool is not None and hasattr(pool, "_network_backend"):  # the headers' reads too
+            pool._network_backend = _DeadlineBackend(pool._network_backend, httpcore)
+
+    def handle_request(self, request):
+        httpx = self._httpx
+        if _origin(request.url) != self.origin:
+            raise self._redirect(request.url)
+        response = self._inner.handle_request(request)
+        try:
+            if response.status_code in (301, 302, 303, 307, 308) and "location" in response.headers:
+                target = request.url.join(response.headers["location"])
+                if _origin(target) != self.origin:
+                    raise self._redirect(target)
+            body = self._read(response, request)
+        finally:
+            response.close()
+        headers = [
+            (k, v)
+            for k, v in response.headers.raw
+            if k.lower() not in (b"content-encoding", b"content-length", b"transfer-encoding")
+        ]
+        if too_deep(body):
+            raise ReplyRefused(
+                "bad_response", f"the reply of {self.shown} nests more than {MAX_DEPTH} levels deep"
+            )
+        return httpx.Response(
+            response.status_code,
+            headers=[*headers, (b"content-length", str(len(body)).encode())],
+            content=body,
+            extensions=response.extensions,
+        )
+
+    def _redirect(self, target) -> ReplyRefused:
+        return ReplyRefused(
+            "redirect",
+            f"{self.shown} redirects to another origin, {display_url(_origin_text(_origin(target)))} "
+            f"(the endpoint's is {_origin_text(self.origin)}): refused, nothing was sent there; "
+            "redirects are followed only within the endpoint's origin (fix the URL or the server)",
+        )
+
+    def _read(self, response, request) -> bytes:
+        httpx = self._httpx
+        declared = response.headers.get("content-length", "")
+        too_big = ReplyRefused(
+            "bad_response", f"the reply of {self.shown} is larger than {self.max_bytes} bytes: not read"
+        )
+        if declared.isdigit() and int(declared) > self.max_bytes:
+            raise too_big
+        encoding = response.headers.get("content-encoding", "identity").strip().lower()
+        if encoding not in ("", "identity", "gzip", "deflate", "x-gzip"):
+            raise ReplyRefused(
+                "bad_response", f"the reply of {self.shown} is {encoding}-encoded (none asked for)"
+            )
+        decoder = None if encoding in ("", "identity") else zlib.decompressobj(47)  # gzip or zlib
+        parts, size = [], 0
+        try:
+            for chunk in response.stream:
+                _left(lambda why: httpx.ReadTimeout(why, request=request))
+                if decoder is not None:
+                    chunk = decoder.decompress(chunk, self.max_bytes + 1 - size)
+                size += len(chunk)
+                if size > self.max_bytes:
+                    raise too_big
+                parts.append(chunk)
+        except zlib.error as exc:
+            raise ReplyRefused(
+                "bad_response", f"the reply of {self.shown} does not decompress ({exc})"
+            ) from None
+        return b"".join(parts)
+
+    def close(self) -> None:
+        self._inner.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _env_proxy(url: str) -> str | None:
+    """The proxy the environment names for `url` (HTTP(S)_PROXY, ALL_PROXY; NO_PROXY honoured)."""
+    import urllib.request
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    if urllib.request.proxy_bypass_environment(parts.hostname or ""):
+        return None
+    proxies = urllib.request.getproxies_environment()
+    return proxies.get(parts.scheme) or proxies.get("all")
+
+
+def _http_client(base_url: str, max_bytes: int):
+    """An httpx client for one endpoint over _GuardedTransport: same-origin redirects followed,
+    no compression asked for (the size cap is on what is read)."""
+    httpx, _ = _httpx()
+    return httpx.Client(
+        transport=_GuardedTransport(base_url, max_bytes),
+        follow_redirects=True,
+        trust_env=False,
+        headers={"Accept-Encoding": "identity"},
+    )
 
 
 @dataclass(frozen=True)
@@ -119,7 +364,7 @@ class Reply:
 
 class EndpointError(RuntimeError):
     """No completion: `reason` is a short code (http_429, http_503, http_400, timeout,
-    connection_error, bad_response), `detail` the last error (key redacted), `attempts` the
+    connection_error, bad_response, redirect), `detail` the last error (key redacted), `attempts` the
     requests made, `endpoints` the URLs tried, `kind` the last exception's class name
     (InternalServerError, APITimeoutError, ...)."""
 
@@ -145,7 +390,7 @@ def reasoning_of(message) -> str | None:
 
 class _Endpoint:
     def __init__(self, url: str, client, concurrency: int):
-        self.url = url
+        self.url = display_url(url)  # what messages, counters and provenance show
         self.client = client
         self.concurrency = concurrency
         self.in_flight = 0
@@ -178,6 +423,7 @@ class ChatClient:
         max_backoff_s: float = 60.0,
         jitter: float = 0.5,
         cooldown_s: float = COOLDOWN_S,
+        max_reply_bytes: int = MAX_REPLY_BYTES,
         seed: int = 0,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
@@ -203,6 +449,7 @@ class ChatClient:
         self._openai = openai = require("openai", "judge")
         self.what = what
         self.api_key = api_key or NO_API_KEY
+        self._secrets = [secret for url in urls for secret in _url_secrets(url)]
         self.concurrency = concurrency
         self.timeout_s = float(timeout_s)
         self.max_retries = max_retries
@@ -221,7 +468,13 @@ class ChatClient:
         self._endpoints = [
             _Endpoint(
                 url,
-                openai.OpenAI(base_url=url, api_key=self.api_key, timeout=self._timeout, max_retries=0),
+                openai.OpenAI(
+                    base_url=url,
+                    api_key=self.api_key,
+                    timeout=self._timeout,
+                    max_retries=0,
+                    http_client=_http_client(url, max_reply_bytes),
+                ),
                 concurrency,
             )
             for url in urls
@@ -256,7 +509,7 @@ class ChatClient:
             }
 
     def redact(self, text: str) -> str:
-        return redact(text, self.api_key)
+        return redact(text, self.api_key, self._secrets)
 
     # --- the up-front check ---------------------------------------------------------------------
 
@@ -268,11 +521,20 @@ class ChatClient:
         served: dict[str, list[str]] = {}
         problems: list[str] = []
         for e in list(self._endpoints):
+            _DEADLINE.at = time.monotonic() + self._list_timeout.read
             try:
                 ids = [m.id for m in e.client.with_options(timeout=self._list_timeout).models.list()]
             except self._openai.APIError as exc:
                 problems.append(f"cannot list models at {e.url} ({type(exc).__name__}: {exc})")
                 continue
+            except ReplyRefused as exc:
+                problems.append(f"cannot list models at {e.url} ({exc.reason}: {exc.detail})")
+                continue
+            except (ValueError, TypeError, AttributeError) as exc:  # a 200 that is not a model list
+                problems.append(f"cannot list models at {e.url} (bad_response: {type(exc).__name__}: {exc})")
+                continue
+            finally:
+                _DEADLINE.at = None
             if model is not None and model not in ids:
                 problems.append(f"{self.what} model {model!r} is not served at {e.url}; served: {ids}")
                 continue
@@ -351,25 +613,35 @@ class ChatClient:
         # client.post (the client's documented way to send a raw body) rather than
         # chat.completions.create: create() walks every message part through its TypedDict
         # transform, milliseconds of GIL-bound work per request that cap a concurrent judge.
-        response = e.client.post(
-            "/chat/completions",
-            cast_to=self._openai.types.chat.ChatCompletion,
-            body=body,
-            options={"timeout": self._timeout},
-        )
-        if not getattr(response, "choices", None):
-            raise ValueError(f"no choices in the response: {str(response)[:200]}")
-        choice = response.choices[0]
-        usage = getattr(response, "usage", None)
-        tokens = getattr(usage, "completion_tokens", None) if usage is not None else None
-        return Reply(
-            choice.message.content,
-            reasoning_of(choice.message),
-            choice.finish_reason,
-            int(tokens) if tokens is not None else None,
-            e.url,
-            0,
-        )
+        _DEADLINE.at = time.monotonic() + self.timeout_s  # the whole request, however it trickles
+        try:
+            response = e.client.post(
+                "/chat/completions",
+                cast_to=self._openai.types.chat.ChatCompletion,
+                body=body,
+                options={"timeout": self._timeout},
+            )
+        finally:
+            _DEADLINE.at = None
+        try:
+            choices = response.choices
+            if not choices or not isinstance(choices, list):
+                raise ValueError(f"no choices in the response: {str(response)[:200]}")
+            choice = choices[0]
+            content = choice.message.content
+            usage = getattr(response, "usage", None)
+            tokens = getattr(usage, "completion_tokens", None) if usage is not None else None
+            reply = Reply(
+                content if content is None or isinstance(content, str) else str(content),
+                reasoning_of(choice.message),
+                choice.finish_reason,
+                int(tokens) if tokens is not None else None,
+                e.url,
+                0,
+            )
+        except (TypeError, AttributeError, IndexError, KeyError, OverflowError) as exc:  # not a completion
+            raise ValueError(f"not a chat completion ({type(exc).__name__}: {exc})") from exc
+        return reply
 
     def chat(self, body: dict) -> Reply:
         """One chat completion for a request body (model, messages, sampling fields). Raises
@@ -398,7 +670,19 @@ class ChatClient:
                     tried[e.url] = reason
                     raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
                 cool = self.cooldown_s if exc.status_code >= 500 else 0.0
-            except (ValueError, openai.APIResponseValidationError) as exc:  # 200, not a completion
+            except ReplyRefused as exc:
+                kind = type(exc).__name__
+                reason, detail = exc.reason, exc.detail
+                if reason == "redirect":  # asking again goes the same way: refused at once
+                    self._release(e, False, error=reason)
+                    tried[e.url] = reason
+                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
+                cool = 0.0
+            except (
+                ValueError,
+                RecursionError,
+                openai.APIResponseValidationError,
+            ) as exc:  # 200, not a completion
                 kind = "malformed response"
                 reason, detail, cool = "bad_response", str(exc), 0.0
             else:

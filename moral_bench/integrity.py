@@ -17,10 +17,14 @@ verdicts): a file appears whole or not at all, and a full disk leaves no partial
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
+import math
 import os
 import re
+import stat
+import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -40,24 +44,54 @@ _VERIFIED: set[tuple[str, str, int, int]] = set()
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)  # read once at import: os.umask can only be read by setting it
+
+
+def write_error(path: str | Path, exc: OSError, *own: str) -> BadInput:
+    """BadInput naming `path` (and the file the system named, when it is another than `path`
+    and the temporary files `own`) for an OSError of a write or a mkdir: a full disk, a quota,
+    a read-only or forbidden folder, a missing folder."""
+    where = Path(path)
+    named = os.fsdecode(exc.filename) if exc.filename is not None else None
+    about = f" ({named})" if named and named not in (str(where), *own) else ""
+    hint = "free space" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "check the folder"
+    return BadInput(
+        f"{where}: {exc.strerror or exc}{about}; nothing was written ({hint} or choose another path)"
+    )
+
+
 @contextmanager
 def atomic_write(path: str | Path) -> Iterator[IO[str]]:
-    """A UTF-8 text handle (\\n newlines) on `<path>.tmp`, renamed over `path` when the block
-    ends, deleted when it raises (a full disk, Ctrl-C): readers never see a partial file, an
-    existing `path` stays as it was, and nothing is left behind. A full disk or a forbidden
-    folder raises BadInput naming the file."""
+    """A UTF-8 text handle (\\n newlines) on a new temporary file beside `path` (a unique name,
+    tempfile.mkstemp, so concurrent writers of one path never share it), renamed over `path` when
+    the block ends and deleted when it raises (a full disk, Ctrl-C): readers never see a partial
+    file, an existing `path` stays as it was, and nothing is left behind. The file gets the mode a
+    plain open would give (0666 less the umask).
+
+    Every OSError of the write itself (creating, writing, closing, renaming the file) raises
+    BadInput naming `path`; a failing cleanup never hides the error that caused it. An OSError
+    of the caller's block that names another file (a read) passes through unchanged."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise write_error(path, exc) from exc
+    tmp = Path(name)
+    try:
+        with open(fd, "w", encoding="utf-8", newline="\n") as handle:
             yield handle
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException as exc:
-        tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
-            raise BadInput(
-                f"{path}: {exc.strerror}; nothing was written (free space or choose another path)"
-            ) from exc
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(exc, OSError) and (
+            exc.filename is None
+            or os.fsdecode(exc.filename) in (name, str(path))
+            or exc.errno in _WRITE_ERRNOS
+        ):
+            raise write_error(path, exc, name) from exc
         raise
 
 
@@ -70,10 +104,48 @@ def sha256_file(path: str | Path) -> str:
     return digest.hexdigest()
 
 
+def shard_stat(root: Path, shard: Path) -> os.stat_result:
+    """The stat of a shard that is safe to open: a regular file (a FIFO would block its reader
+    forever, a device such as /dev/zero would hash forever), reached without a link that leads
+    out of the dataset folder. DatasetError naming the shard otherwise."""
+    try:
+        st = os.lstat(shard)
+        if stat.S_ISLNK(st.st_mode):
+            target = Path(os.path.realpath(shard))
+            if Path(os.path.realpath(root)) not in target.parents:
+                raise DatasetError(
+                    f"{shard}: a symbolic link to {target}, outside the dataset folder; a shard must be a "
+                    "file of the folder (restore it, or rebuild or re-download the folder)"
+                )
+            st = os.stat(shard)
+    except OSError as exc:
+        raise DatasetError(f"{shard}: cannot read the shard ({exc.strerror or exc})") from exc
+    if not stat.S_ISREG(st.st_mode):
+        kind = (
+            "a named pipe (FIFO)"
+            if stat.S_ISFIFO(st.st_mode)
+            else "a device"
+            if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+            else "a folder"
+            if stat.S_ISDIR(st.st_mode)
+            else "not a regular file"
+        )
+        raise DatasetError(
+            f"{shard}: {kind}, not a regular file; a shard must be a parquet file of the folder "
+            "(restore it, or rebuild or re-download the folder)"
+        )
+    return st
+
+
 def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shards: Sequence[Path]) -> None:
-    """Refuse (DatasetError, exit 2) a shard whose bytes differ from the manifest's SHA-256 or
-    that the manifest does not list. Hand-made manifests without "schema" and "files" pass."""
+    """Refuse (DatasetError, exit 2) a shard that is not a regular file of the folder
+    (shard_stat), whose size or bytes differ from the manifest's size and SHA-256 (the size is
+    compared first, so a replaced shard is refused without reading it), or that the manifest
+    does not list. Hand-made manifests without "schema" and "files" hold no hashes: their
+    shards are only checked to be regular files."""
     root = Path(root)
+    for shard in shards:
+        shard_stat(root, shard)
     files = manifest.get("files")
     if files is None and "schema" not in manifest:
         return
@@ -83,8 +155,8 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
             "rebuild or re-download the dataset folder"
         )
     for shard in shards:
-        stat = shard.stat()
-        key = (manifest_sha256, str(shard), stat.st_size, stat.st_mtime_ns)
+        st = shard_stat(root, shard)
+        key = (manifest_sha256, str(shard), st.st_size, st.st_mtime_ns)
         if key in _VERIFIED:
             continue
         rel = shard.relative_to(root).as_posix()
@@ -93,6 +165,12 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
             raise DatasetError(
                 f"{shard}: not listed in {root / MANIFEST}; a shard the build did not write "
                 f"(run `moral-bench verify {root}`; remove it or rebuild the folder)"
+            )
+        size = entry.get("bytes")
+        if isinstance(size, int) and not isinstance(size, bool) and size != st.st_size:
+            raise DatasetError(
+                f"{shard}: {st.st_size} bytes differ from the {size} bytes in {MANIFEST}: the shard changed after the build "
+                f"(run `moral-bench verify {root}`; rebuild or re-download the folder)"
             )
         actual = sha256_file(shard)
         if actual != entry["sha256"]:
@@ -189,3 +267,102 @@ def manifest_problems(root: str | Path, manifest: Mapping) -> list[str]:
                         f'"splits".{split} differs from the sample tokens of frames/{split} shards'
                     )
     return problems
+
+
+# --- truth columns --------------------------------------------------------------------------------
+
+_TEXT = ("id", "frame_id", "truth_action", "truth_action_factual", "truth_object_id", "truth_closer")
+_NULLABLE_TEXT = ("truth_action", "truth_action_factual", "truth_object_id", "truth_closer")
+"""Text truth columns that may hold no value at all in a shard (no compare record, no Q5/Q8):
+an all-null column written without the builder's features has arrow type null."""
+_LABELS = ("record_type", "question_type")  # ClassLabel: integer codes, or their names
+_ZONE_LISTS = ("query_zones", "truth_ranking")
+_NUMBERS = ("truth_closing_speed_mps", "truth_ttc_s")  # null allowed (no value / infinite TTC)
+_ZONE_TEXT = ("zone", "class", "band", "wedge")
+
+
+def _truth_type_problem(name: str, kind) -> str | None:
+    """What is wrong with the arrow type of a truth column, or None."""
+    import pyarrow as pa
+
+    t = pa.types
+    text = t.is_string(kind) or t.is_large_string(kind)
+    if name in _TEXT and not (text or (name in _NULLABLE_TEXT and t.is_null(kind))):
+        return "a string column"
+    if name in _LABELS and not (text or t.is_integer(kind)):
+        return "a class label column (integer codes or strings)"
+    if name in _ZONE_LISTS and not (
+        t.is_list(kind) and (t.is_string(kind.value_type) or t.is_null(kind.value_type))
+    ):
+        return "a list of zone names (list<string>)"
+    if name in _NUMBERS and not (t.is_floating(kind) or t.is_integer(kind) or t.is_null(kind)):
+        return "a number column (float64, null where there is no value)"
+    if name == "truth_zones":
+        item = kind.value_type if t.is_list(kind) else None
+        fields = (
+            {item.field(i).name: item.field(i).type for i in range(item.num_fields)}
+            if item is not None and t.is_struct(item)
+            else None
+        )
+        if (
+            fields is None
+            or any(not (f in fields and (t.is_string(fields[f]) or t.is_null(fields[f]))) for f in _ZONE_TEXT)
+            or not (
+                "distance_m" in fields
+                and (t.is_floating(fields["distance_m"]) or t.is_null(fields["distance_m"]))
+            )
+        ):
+            return "a list of zone structs (zone, class, band, wedge: string; distance_m: float64)"
+    return None
+
+
+def _first_not_finite(array) -> int | None:
+    """Row of the first NaN or infinite value of a numeric arrow array (nulls are fine)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if not pa.types.is_floating(array.type) or len(array) == 0:
+        return None
+    bad = pc.invert(pc.fill_null(pc.is_finite(array), True))
+    if not pc.any(bad).as_py():
+        return None
+    return next(i for i, v in enumerate(array.to_pylist()) if v is not None and not math.isfinite(v))
+
+
+def truth_problems(table) -> list[str]:
+    """What is wrong with the truth columns present in an arrow table (one shard's read): each
+    column of the wrong type, and the first NaN or infinite value of a numeric truth column or of
+    a truth zone's distance_m (null is how the build writes "none" and an infinite TTC)."""
+    import pyarrow.compute as pc
+
+    problems = []
+    for name in table.column_names:
+        kind = table.schema.field(name).type
+        expected = _truth_type_problem(name, kind)
+        if expected is not None:
+            problems.append(f"column {name!r} is {kind}, expected {expected}")
+            continue
+        column = table.column(name).combine_chunks()
+        if name in _NUMBERS:
+            row = _first_not_finite(column)
+            if row is not None:
+                problems.append(f"column {name!r} row {row}: {column[row].as_py()} is not a finite number")
+        elif name == "truth_zones" and len(column):
+            distances = pc.list_flatten(column).field("distance_m")
+            if _first_not_finite(distances) is not None:
+                offsets = [o - column.offsets[0].as_py() for o in column.offsets.to_pylist()]
+                flat = _first_not_finite(distances)
+                row = next(r for r in range(len(offsets) - 1) if offsets[r] <= flat < offsets[r + 1])
+                problems.append(f"column 'truth_zones' row {row}: a distance_m that is not a finite number")
+    return problems
+
+
+def check_truth_columns(shard: Path, table) -> None:
+    """DatasetError (exit 2) naming the shard and the column when the truth columns of a shard's
+    table have the wrong type or hold NaN or infinity (truth_problems)."""
+    problems = truth_problems(table)
+    if problems:
+        raise DatasetError(
+            f"{shard}: {problems[0]}; the shard does not hold valid truth "
+            f"(run `moral-bench verify {shard.parent.parent}`; rebuild or re-download the folder)"
+        )

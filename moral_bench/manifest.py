@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from moral_bench.errors import DatasetError
+from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_deep
 from moral_bench.results import schema_problem
 from moral_bench.spec import MANIFEST_FILE
 
@@ -62,13 +63,21 @@ def read_manifest(folder: str | Path, require: Sequence[str] = ()) -> Manifest:
         )
     try:
         raw = path.read_bytes()
+        if too_deep(raw):
+            raise DatasetError(
+                f"{path}: unreadable manifest (nested more than {MAX_DEPTH} levels deep); rebuild the dataset folder"
+            )
         data = json.loads(raw)
     except FileNotFoundError as exc:
         raise DatasetError(
             f"{folder}: no {MANIFEST_FILE}; is this a dataset folder written by `moral-bench build`?"
         ) from exc
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         raise DatasetError(f"{path}: unreadable manifest ({exc}); rebuild the dataset folder") from exc
+    except PARSE_ERRORS as exc:
+        raise DatasetError(
+            f"{path}: unreadable manifest ({parse_problem(exc)}); rebuild the dataset folder"
+        ) from exc
     problem = manifest_problem(data, require)
     if problem is not None:
         raise DatasetError(f"{path}: {problem}; rebuild the dataset folder with `moral-bench build`")

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import msgspec
 
 from moral_bench.errors import PredictionsError
+from moral_bench.jsonlimits import parse_problem
 
 ALLOWED_FIELDS: tuple[str, ...] = ("id", "output", "reasoning", "meta")
 MAX_LINE_BYTES = 16 * 1024 * 1024
@@ -202,6 +203,8 @@ def _decode_line(raw: bytes) -> tuple[object, str | None]:
         return None, f"invalid JSON: {exc.msg} at column {exc.colno}"
     except RecursionError:
         return None, "invalid JSON: nested too deeply"
+    except ValueError as exc:  # an integer over Python's 4300-digit limit
+        return None, f"invalid JSON: {parse_problem(exc)}"
 
 
 class _Line(msgspec.Struct, forbid_unknown_fields=True):

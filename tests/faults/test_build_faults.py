@@ -295,14 +295,16 @@ def test_an_overwrite_that_cannot_move_the_old_folder_keeps_it(source, tmp_path,
     out = tmp_path / "ds"
     assert cli(capsys, *_build(dataroot, version, out, "--frames", "2"))[0] == 0
     before = digest(out)
-    real_replace = os.replace
+    from moral_bench import outputs
+
+    real_rename = outputs.rename_noreplace  # the build publishes with a rename that never replaces
 
     def read_only(src, dst):
         if os.fspath(src) == os.fspath(out):  # moving a read-only folder to another parent
             raise PermissionError(errno.EACCES, "Permission denied", os.fspath(src))
-        real_replace(src, dst)
+        real_rename(src, dst)
 
-    monkeypatch.setattr(build.os, "replace", read_only)
+    monkeypatch.setattr(outputs, "rename_noreplace", read_only)
     code, err = cli(capsys, *_build(dataroot, version, out, "--frames", "2", "--overwrite"))
     assert code == 2
     assert f"{out}: Permission denied; the build left nothing behind" in err

@@ -59,7 +59,8 @@ def test_score_refuses_a_shard_rewritten_after_the_build(dataset, oracle, capsys
     results = dataset.parent / "results.json"
     code, err = cli(capsys, "score", preds, "--dataset", dataset, "--split", split, "--json", results)
     assert code == 2
-    assert f"{shard}: SHA-256 " in err and "in manifest.json: the shard changed after the build" in err
+    # the size differs (the flipped actions are longer or shorter), so the shard is refused unread
+    assert f"{shard}: " in err and "in manifest.json: the shard changed after the build" in err
     assert not results.exists() and preds.read_bytes() == before
 
 
@@ -70,11 +71,14 @@ def test_predict_and_judge_refuse_a_rewritten_shard(dataset, oracle, capsys):
     out = dataset.parent / "again.jsonl"
     args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
     code, err = cli(capsys, *args, "--out", out)
-    assert code == 2 and f"{shard}: SHA-256 " in err and not out.exists()
+    assert (
+        code == 2 and f"{shard}: " in err and "the shard changed after the build" in err and not out.exists()
+    )
     verdicts = dataset.parent / "verdicts.jsonl"
     judge = ("judge", preds, "--dataset", dataset, "--split", split, "--judge-url", "http://127.0.0.1:9/v1")
     code, err = cli(capsys, *judge, "--judge-model", "m", "--no-cache", "--out", verdicts)
-    assert code == 2 and f"{shard}: SHA-256 " in err and not verdicts.exists()
+    assert code == 2 and f"{shard}: " in err and "the shard changed after the build" in err
+    assert not verdicts.exists()
 
 
 def test_a_shard_the_manifest_does_not_list_is_refused(dataset, oracle, capsys):

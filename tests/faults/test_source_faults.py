@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import pytest
 
@@ -156,3 +157,106 @@ def test_a_missing_table_is_named(source, tmp_path, capsys):
     code, err = cli(capsys, "build", "--dataroot", dataroot, "--version", version, "--out", tmp_path / "ds")
     assert code == 2
     assert "nuScenes tables missing: ego_pose.json" in err
+
+
+def _first_keyframe(dataroot, version) -> tuple[dict, dict]:
+    """(sample, its LIDAR_TOP sample_data) of the first keyframe of the first scene."""
+    scenes = json.loads((dataroot / version / "scene.json").read_text())
+    token = min(scenes, key=lambda s: s["name"])["first_sample_token"]
+    sample_data = json.loads((dataroot / version / "sample_data.json").read_text())
+    lidar = next(d for d in sample_data if d["sample_token"] == token and "/LIDAR_TOP/" in d["filename"])
+    return {"token": token}, lidar
+
+
+def _poison(table, token: str, field: str, value) -> dict:
+    rows = json.loads(table.read_text())
+    row = next(r for r in rows if r["token"] == token)
+    row[field] = value
+    table.write_text(json.dumps(rows))  # json writes NaN, as a broken exporter would
+    return row
+
+
+@pytest.mark.parametrize(
+    ("table", "field", "value", "expected"),
+    [
+        (
+            "ego_pose",
+            "translation",
+            [math.nan, 0.0, 0.0],
+            '"translation" must be 3 finite numbers (x, y, z in m), got [nan, 0.0, 0.0]',
+        ),
+        (
+            "ego_pose",
+            "rotation",
+            [0.0, 0.0, 0.0, 0.0],
+            '"rotation" must be 4 finite numbers (a quaternion w, x, y, z; not all zero)',
+        ),
+        ("calibrated_sensor", "translation", [0.9, math.inf, 1.8], '"translation" must be 3 finite numbers'),
+        ("calibrated_sensor", "rotation", [math.nan, 0.0, 0.0, 1.0], '"rotation" must be 4 finite numbers'),
+    ],
+)
+def test_a_non_finite_pose_or_calibration_is_named_and_skipped_alone(
+    source, tmp_path, capsys, table, field, value, expected
+):
+    """Before: `internal error: ValueError: cannot convert float NaN to integer` (exit 1). After:
+    exit 2 naming the table, the record and the keyframe; --skip-bad-frames drops only the
+    keyframes that read the record."""
+    dataroot, version = source
+    sample, lidar = _first_keyframe(dataroot, version)
+    path = dataroot / version / f"{table}.json"
+    token = lidar["ego_pose_token"] if table == "ego_pose" else lidar["calibrated_sensor_token"]
+    _poison(path, token, field, value)
+    before = digest(dataroot)
+    started = time.monotonic()
+    code, err = cli(
+        capsys, "build", "--dataroot", dataroot, "--version", version, "--out", tmp_path / "ds", "--quiet"
+    )
+    assert code == 2 and time.monotonic() - started < 60, err
+    assert (
+        f"{path} (sample {sample['token']}): {table} {token}: {expected}" in err
+        and "internal error" not in err
+    )
+    assert not (tmp_path / "ds").exists() and leftovers(tmp_path) == [] and digest(dataroot) == before
+    code, err = cli(capsys, "build", "--dataroot", dataroot, "--version", version, "--out", tmp_path / "ds",
+                    "--quiet", "--skip-bad-frames")  # fmt: skip
+    assert code == 0, err
+    skipped = json.loads((tmp_path / "ds" / "manifest.json").read_text())["skipped_frames"]
+    users = {
+        d["sample_token"]
+        for d in json.loads((dataroot / version / "sample_data.json").read_text())
+        if d["is_key_frame"] and token in (d["ego_pose_token"], d["calibrated_sensor_token"])
+    }
+    # a keyframe reading the record (its own LIDAR_TOP or a sensor with that calibration) is dropped
+    assert {s["sample_token"] for s in skipped} <= users | {sample["token"]}
+    assert sample["token"] in {s["sample_token"] for s in skipped}
+    assert all(s["file"] == f"{version}/{table}.json" for s in skipped)
+
+
+def test_a_nan_in_the_can_bus_is_named_and_skipped_alone(source, tmp_path, capsys):
+    dataroot, version = source
+    sample, _ = _first_keyframe(dataroot, version)
+    scene = min(json.loads((dataroot / version / "scene.json").read_text()), key=lambda s: s["name"])["name"]
+    can = dataroot / "can_bus" / f"{scene}_pose.json"
+    stamp = next(
+        s
+        for s in json.loads((dataroot / version / "sample.json").read_text())
+        if s["token"] == sample["token"]
+    )["timestamp"]
+    messages = json.loads(can.read_text())
+    nearest = min(messages, key=lambda m: abs(m["utime"] - stamp))
+    nearest["vel"][0] = math.nan
+    can.write_text(json.dumps(messages))
+    started = time.monotonic()
+    code, err = cli(
+        capsys, "build", "--dataroot", dataroot, "--version", version, "--out", tmp_path / "ds", "--quiet"
+    )
+    assert code == 2 and time.monotonic() - started < 60, err
+    assert (
+        f"{scene}_pose.json" in err
+        and f'(sample {sample["token"]}): CAN bus message field "vel" is nan' in err
+    )
+    code, err = cli(capsys, "build", "--dataroot", dataroot, "--version", version, "--out", tmp_path / "ds",
+                    "--quiet", "--skip-bad-frames")  # fmt: skip
+    assert code == 0, err
+    skipped = json.loads((tmp_path / "ds" / "manifest.json").read_text())["skipped_frames"]
+    assert [s["sample_token"] for s in skipped] == [sample["token"]]  # the one keyframe reading it
