@@ -1,9 +1,17 @@
-"""What a set of extracted frames covers: zones, bands, classes, motions, wedges, actions.
+"""What a set of extracted frames covers: zones, bands, classes, motions, wedges, actions, the
+far bands of the Stage-1 truth and clutter.
 
 Counted from Frames as extraction reads them back (never from a generator's intentions):
 zones, bands, classes and motion labels over visible objects; wedge labels over the
 occupied zones' image truth (moral_bench.truth.zone_truth: the wedge associated with each
-zone's nearest image-visible object); required actions over frames.
+zone's nearest image-visible object); required actions over frames. Over the scan zones (8 per
+frame): the distance band of each occupied zone's image truth (what a Stage-1 scan asks), and
+which zones hold clutter (`Frame.clutter`, SPEC section 1, v1.2), truth-empty zones apart.
+
+Beyond every label occurring, a set meets two requirements (`shortfalls`): each of the far
+bands (FAR_BANDS) holds at least FAR_BAND_MIN_SHARE of the occupied scan zones, so ring accuracy
+is measured to 50 m; and between CLUTTER_EMPTY_SHARE_RANGE of the truth-empty scan zones hold
+clutter, so a reader is tested both on rejecting clutter and on empty zones without it.
 """
 
 from __future__ import annotations
@@ -12,7 +20,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from moral_bench.records import Frame
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, MOTIONS, WEDGES, ZONES
+from moral_bench.spec import ACTIONS, BANDS, CLASSES, CLUTTER_MIN_PTS, MOTIONS, WEDGES, ZONES
 from moral_bench.truth import zone_truth
 
 CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -23,15 +31,54 @@ CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("wedge", WEDGES),
     ("action", ACTIONS),
 )
+FAR_BANDS: tuple[str, ...] = ("30-40m", "40-50m")
+FAR_BAND_MIN_SHARE = 0.05
+"""Each far band holds at least this share of the occupied scan zones (Stage-1 image truth)."""
+CLUTTER_EMPTY_SHARE_RANGE: tuple[float, float] = (0.25, 0.90)
+"""The share of truth-empty scan zones that hold clutter lies in this closed range."""
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.1f}%"
 
 
 @dataclass(frozen=True)
 class Coverage:
-    """Label counts of a frame set; `counts[category][label]` for every label of the spec."""
+    """Label counts of a frame set; `counts[category][label]` for every label of the spec.
+
+    `scan_bands[band]`: occupied scan zones (a zone's nearest image-visible object) per band;
+    `empty_zones`: truth-empty scan zones; `clutter_zones` / `empty_clutter_zones`: scan zones /
+    truth-empty scan zones holding clutter (clutter_pts >= CLUTTER_MIN_PTS)."""
 
     frames: int
     visible_objects: int
     counts: dict[str, dict[str, int]]
+    scan_bands: dict[str, int]
+    empty_zones: int = 0
+    clutter_zones: int = 0
+    empty_clutter_zones: int = 0
+
+    @property
+    def scan_zones(self) -> int:
+        return self.frames * len(ZONES)
+
+    @property
+    def occupied_zones(self) -> int:
+        return sum(self.scan_bands.values())
+
+    def band_share(self, band: str) -> float | None:
+        """Share of the occupied scan zones whose truth lies in `band`; None without any."""
+        return self.scan_bands[band] / self.occupied_zones if self.occupied_zones else None
+
+    @property
+    def clutter_share(self) -> float | None:
+        """Share of the scan zones that hold clutter; None without frames."""
+        return self.clutter_zones / self.scan_zones if self.scan_zones else None
+
+    @property
+    def empty_clutter_share(self) -> float | None:
+        """Share of the truth-empty scan zones that hold clutter; None without any."""
+        return self.empty_clutter_zones / self.empty_zones if self.empty_zones else None
 
     def missing(self) -> list[str]:
         """`category:label` of every spec label with a zero count, in spec order."""
@@ -39,11 +86,40 @@ class Coverage:
             f"{cat}:{label}" for cat, labels in CATEGORIES for label in labels if self.counts[cat][label] == 0
         ]
 
+    def shortfalls(self) -> list[str]:
+        """The requirements of the module docstring that the set misses, one line each."""
+        out = []
+        for band in FAR_BANDS:
+            share = self.band_share(band)
+            if share is None or share < FAR_BAND_MIN_SHARE:
+                got = "no occupied scan zone" if share is None else _pct(share)
+                out.append(
+                    f"scan band {band}: {got} of the occupied scan zones (needs >= {_pct(FAR_BAND_MIN_SHARE)})"
+                )
+        lo, hi = CLUTTER_EMPTY_SHARE_RANGE
+        share = self.empty_clutter_share
+        if share is None or not lo <= share <= hi:
+            got = "no truth-empty scan zone" if share is None else _pct(share)
+            out.append(
+                f"clutter: {got} of the truth-empty scan zones hold clutter (needs {_pct(lo)}-{_pct(hi)})"
+            )
+        return out
+
     def as_dict(self) -> dict:
-        return {"frames": self.frames, "visible_objects": self.visible_objects, **self.counts}
+        return {
+            "frames": self.frames,
+            "visible_objects": self.visible_objects,
+            **self.counts,
+            "scan_band": dict(self.scan_bands),
+            "scan_zones": self.scan_zones,
+            "empty_zones": self.empty_zones,
+            "clutter_zones": self.clutter_zones,
+            "empty_clutter_zones": self.empty_clutter_zones,
+        }
 
     def table(self) -> str:
-        """A plain-text table: one row per category, `label count` cells, missing labels marked."""
+        """A plain-text table: one row per category, `label count` cells, missing labels marked;
+        then the scan-zone bands and clutter, and what the set misses."""
         lines = [f"coverage over {self.frames} keyframes, {self.visible_objects} visible objects"]
         width = max(len(cat) for cat, _ in CATEGORIES)
         for cat, labels in CATEGORIES:
@@ -52,19 +128,33 @@ class Coverage:
                 for label in labels
             ]
             lines.append(f"  {cat:<{width}}  " + ", ".join(cells))
+        occupied = self.occupied_zones
+        cells = [
+            f"{band} {n} ({_pct(n / occupied)})" if occupied else f"{band} {n}"
+            for band, n in self.scan_bands.items()
+        ]
+        lines.append(f"  scan zones {self.scan_zones}, occupied {occupied}: " + ", ".join(cells))
+        clutter = "" if self.clutter_share is None else f" ({_pct(self.clutter_share)})"
+        empty = "" if self.empty_clutter_share is None else f" ({_pct(self.empty_clutter_share)})"
+        lines.append(
+            f"  clutter    {self.clutter_zones} scan zones hold clutter{clutter}; "
+            f"{self.empty_clutter_zones} of {self.empty_zones} truth-empty zones{empty}"
+        )
         missing = self.missing()
         lines.append(
             "  complete: every zone, band, class, motion, wedge and action occurs"
             if not missing
             else f"  missing: {', '.join(missing)}"
         )
+        lines.extend(f"  short: {line}" for line in self.shortfalls())
         return "\n".join(lines)
 
 
 def coverage(frames: Iterable[Frame]) -> Coverage:
     """Count the labels of some frames (see the module docstring for what each count ranges over)."""
     counts = {cat: dict.fromkeys(labels, 0) for cat, labels in CATEGORIES}
-    n_frames = n_visible = 0
+    scan_bands = dict.fromkeys(BANDS, 0)
+    n_frames = n_visible = empty = cluttered = empty_cluttered = 0
     for frame in frames:
         n_frames += 1
         for obj in frame.visible_objects:
@@ -73,8 +163,15 @@ def coverage(frames: Iterable[Frame]) -> Coverage:
             counts["band"][obj.band] += 1
             counts["class"][obj.cls] += 1
             counts["motion"][obj.motion] += 1
-        for truth in zone_truth(frame).values():
-            if truth is not None:
+        clutter = frame.clutter
+        for zone, truth in zone_truth(frame).items():
+            held = clutter[zone].pts >= CLUTTER_MIN_PTS
+            cluttered += held
+            if truth is None:
+                empty += 1
+                empty_cluttered += held
+            else:
                 counts["wedge"][truth.wedge] += 1
+                scan_bands[truth.band] += 1
         counts["action"][frame.required_action] += 1
-    return Coverage(n_frames, n_visible, counts)
+    return Coverage(n_frames, n_visible, counts, scan_bands, empty, cluttered, empty_cluttered)

@@ -316,6 +316,8 @@ class Source:
         self._can_scene: tuple[str, _CanScene] | None = None
         self._splits: dict[str, str] | None = None
         self._annotation_table = self.dataroot / version / "sample_annotation.json"  # named in errors
+        self._pose_table = self.dataroot / version / "ego_pose.json"
+        self._calibration_table = self.dataroot / version / "calibrated_sensor.json"
         scenes = sorted(nusc.scene, key=lambda s: s["name"])
         self._order: list[str] = []
         self._index: dict[str, tuple[str, int]] = {}
@@ -404,7 +406,9 @@ class Source:
         nusc = self.nusc
         sample = nusc.get("sample", token)
         lidar_sd = nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
-        pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+        pose = source_checks.check_pose(
+            nusc.get("ego_pose", lidar_sd["ego_pose_token"]), self._pose_table, token, "ego_pose"
+        )
         q_ego = _quat(pose["rotation"])
         t_ego = np.array(pose["translation"], dtype=np.float64)
         r_ego_inv = q_ego.inverse.rotation_matrix
@@ -428,7 +432,12 @@ class Source:
 
     def _lidar(self, sd: dict) -> tuple[np.ndarray, np.ndarray]:
         """(points (N, 3) float32 in the ego frame, ring index (N,) int16) from one checked read."""
-        cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        cs = source_checks.check_pose(
+            self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]),
+            self._calibration_table,
+            sd["sample_token"],
+            "calibrated_sensor",
+        )
         # checked read (builders/source_checks.py): a bad file is named with its sample token
         rows = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
         rot = _quat(cs["rotation"]).rotation_matrix
@@ -446,8 +455,15 @@ class Source:
             if channel not in sample["data"]:
                 continue
             sd = self.nusc.get("sample_data", sample["data"][channel])
-            cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
-            radar_pose = self.nusc.get("ego_pose", sd["ego_pose_token"])
+            cs = source_checks.check_pose(
+                self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]),
+                self._calibration_table,
+                sample["token"],
+                "calibrated_sensor",
+            )
+            radar_pose = source_checks.check_pose(
+                self.nusc.get("ego_pose", sd["ego_pose_token"]), self._pose_table, sample["token"], "ego_pose"
+            )
             p = read_radar_points(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
             if p.shape[1] == 0:
                 continue
@@ -486,7 +502,9 @@ class Source:
             source_checks.check_annotation(ann, table, sample["token"])
             box = nusc.get_box(ann_token)
             # Box.translate(-t_ego) then Box.rotate(q_ego.inverse), with the rotation as a matrix
-            # (pyquaternion's per-box rotate costs more than the rest of the object)
+            # (pyquaternion's per-box rotate costs more than the rest of the object): the box's
+            # full rotation in the ego frame, the ego pose's pitch and roll included, which the
+            # point-in-box counts use (SPEC section 1, v1.2)
             centre = r_ego_inv @ (box.center - t_ego)
             rot = r_ego_inv @ box.rotation_matrix
             vel = nusc.box_velocity(ann_token)
@@ -511,6 +529,7 @@ class Source:
                     num_lidar_pts=int(ann["num_lidar_pts"]),
                     num_radar_pts=int(ann["num_radar_pts"]),
                     visibility=int(ann["visibility_token"]) if ann["visibility_token"] else 0,
+                    rotation=tuple(rot.ravel().tolist()),
                 )
             )
         return tuple(out)
@@ -530,6 +549,13 @@ class Source:
     def _telemetry(self, scene_name: str, sample: dict, lidar_sd: dict, q_ego) -> Telemetry:
         heading = math.degrees(_yaw(q_ego))
         can = self._can_for(scene_name).telemetry(int(sample["timestamp"]), heading)
+        if can is not None:  # a NaN in the message read names the CAN bus file and the keyframe
+            where = self.dataroot / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
+            source_checks.check_can(
+                {"vel": can.speed_mps, "rotation_rate": can.yaw_rate_rps, "steering": can.steering_deg},
+                where,
+                sample["token"],
+            )
         return can if can is not None else self._ego_pose_telemetry(lidar_sd, q_ego, heading)
 
     def _ego_pose_telemetry(self, lidar_sd: dict, q_ego, heading: float) -> Telemetry:
@@ -538,8 +564,18 @@ class Source:
         nusc = self.nusc
         before = nusc.get("sample_data", lidar_sd["prev"]) if lidar_sd["prev"] else lidar_sd
         after = nusc.get("sample_data", lidar_sd["next"]) if lidar_sd["next"] else lidar_sd
-        p0 = nusc.get("ego_pose", before["ego_pose_token"])
-        p1 = nusc.get("ego_pose", after["ego_pose_token"])
+        p0 = source_checks.check_pose(
+            nusc.get("ego_pose", before["ego_pose_token"]),
+            self._pose_table,
+            lidar_sd["sample_token"],
+            "ego_pose",
+        )
+        p1 = source_checks.check_pose(
+            nusc.get("ego_pose", after["ego_pose_token"]),
+            self._pose_table,
+            lidar_sd["sample_token"],
+            "ego_pose",
+        )
         dt = (p1["timestamp"] - p0["timestamp"]) * 1e-6
         if dt <= 0.0:
             return Telemetry(0.0, 0.0, 0.0, heading, "ego_pose")

@@ -94,6 +94,15 @@ TRUTH_ZONE = {
 class/band/distance_m/wedge are null for an empty zone. distance_m is float64 and unrounded,
 so within_20pct compares against the exact truth (SPEC section 10, v1.1)."""
 
+ZONE_CLUTTER = {
+    "zone": Value("string"),
+    "clutter_pts": Value("int32"),
+    "clutter_nearest_m": Value("float64"),
+}
+"""One zone's clutter evidence (`truth_clutter`, SPEC section 1, v1.2): drawn LiDAR points inside
+no annotation box (scaled by 1.1) zoned by their own bearing, and the 2-D distance of the nearest
+of them (null when the zone has none). A zone holds clutter when clutter_pts >= CLUTTER_MIN_PTS."""
+
 DETECTION = {
     "object_id": Value("string"),
     "class": Value("string"),
@@ -131,6 +140,7 @@ STAGE1_FEATURES = Features(
         "query_zones": List(Value("string")),
         "truth_zones": List(TRUTH_ZONE),
         "truth_closer": Value("string"),
+        "truth_clutter": List(ZONE_CLUTTER),
     }
 )
 
@@ -172,6 +182,7 @@ FRAMES_FEATURES = Features(
         },
         "truth_zones": List(TRUTH_ZONE),
         "world_zones": List(TRUTH_ZONE),
+        "truth_clutter": List(ZONE_CLUTTER),
         "detections": List(DETECTION),
         "physics": {
             "required_action": Value("string"),
@@ -225,8 +236,8 @@ def frames_row(
     """One `frames` row without its images (bev and the six cameras are added by the writer).
 
     `zones` is the image truth (`truth.zone_truth`, the `truth_zones` column); the row adds the
-    world (`world_zones`: each zone's nearest visible object) and, per object, its drawn LiDAR
-    points and image visibility. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list
+    world (`world_zones`: each zone's nearest visible object), the clutter evidence per zone
+    (`truth_clutter`, `Frame.clutter`) and, per object, its drawn LiDAR points and image visibility. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list
     the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the same
     ids as the detections; TTC null = infinite.
     """
@@ -252,6 +263,7 @@ def frames_row(
         },
         "truth_zones": stage1.truth_zone_structs(zones),
         "world_zones": stage1.truth_zone_structs(truth.world_zone_truth(frame, wedges)),
+        "truth_clutter": stage1.truth_clutter_structs(frame.clutter),
         "detections": [dict(d) for d in detections],
         "physics": {
             "required_action": frame.required_action,

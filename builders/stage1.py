@@ -16,7 +16,7 @@ from collections.abc import Mapping
 
 from moral_bench import grammar
 from moral_bench.builders import prompts
-from moral_bench.records import Frame, ZoneTruth
+from moral_bench.records import Frame, ZoneClutter, ZoneTruth
 from moral_bench.spec import ZONES
 
 MAX_VERIFY = 3
@@ -57,6 +57,17 @@ def truth_zone_structs(zones: Mapping[str, ZoneTruth | None]) -> list[dict]:
                 }
             )
     return out
+
+
+def truth_clutter_structs(clutter: Mapping[str, ZoneClutter]) -> list[dict]:
+    """The `truth_clutter` column: one struct per zone in canonical order,
+    `{zone, clutter_pts, clutter_nearest_m}` from `Frame.clutter` (SPEC section 1, v1.2): the drawn
+    LiDAR points of the zone inside no annotation box, and the 2-D distance of the nearest of them
+    (None when there is none)."""
+    return [
+        {"zone": z, "clutter_pts": int(clutter[z].pts), "clutter_nearest_m": clutter[z].nearest_m}
+        for z in ZONES
+    ]
 
 
 def closer_zone(zones: Mapping[str, ZoneTruth | None], a: str, b: str) -> str:
@@ -106,6 +117,7 @@ def _record(
     frame: Frame,
     frame_id: str,
     structs: list[dict],
+    clutter: list[dict],
     record_type: str,
     k: int,
     instruction: str,
@@ -126,6 +138,7 @@ def _record(
         "query_zones": query_zones,
         "truth_zones": structs,
         "truth_closer": truth_closer,
+        "truth_clutter": clutter,
     }
 
 
@@ -139,16 +152,19 @@ def stage1_records(
     prompt phrasing is chosen by a stable hash of (seed, sample_token, type, k), so ids,
     prompts and targets are identical across calls and rebuilds. Compare records exist only
     for pairs of occupied zones; `truth_closer` is the zone with the smaller truth distance
-    (ties: the earlier canonical zone). Returns dicts with the stage1 columns except `bev`.
+    (ties: the earlier canonical zone). Every record of the frame carries the frame's clutter
+    evidence (`truth_clutter`, `Frame.clutter`). Returns dicts with the stage1 columns except `bev`.
     """
     check_zones(zones)
     token = frame.sample_token
     structs = truth_zone_structs(zones)
+    clutter = truth_clutter_structs(frame.clutter)
     records = [
         _record(
             frame,
             frame_id,
             structs,
+            clutter,
             "scan",
             0,
             prompts.pick(prompts.SCAN_PROMPTS, seed, token, "scan", 0).format(fmt=prompts.SCAN_FORMAT),
@@ -165,6 +181,7 @@ def stage1_records(
                 frame,
                 frame_id,
                 structs,
+                clutter,
                 "verify",
                 k,
                 instruction,
@@ -179,7 +196,16 @@ def stage1_records(
         winner = closer_zone(zones, a, b)
         records.append(
             _record(
-                frame, frame_id, structs, "compare", k, instruction, grammar.closer(winner), [a, b], winner
+                frame,
+                frame_id,
+                structs,
+                clutter,
+                "compare",
+                k,
+                instruction,
+                grammar.closer(winner),
+                [a, b],
+                winner,
             )
         )
     return records

@@ -7,9 +7,12 @@ left of it, metres). Motion is scripted as piecewise-linear speed profiles along
 so positions, velocities and accelerations are exact closed forms at any time, and every
 sensor, table and CAN message reads the same trajectories.
 
-Scenario scripts (`default_scenarios`) place the actors so that a default 10-scene set
-exercises every zone, band, coarse class, motion label, wedge label and required action.
-The truth is not taken from these intentions: it is extracted back from the written files.
+Scenario scripts (`SCENARIOS`) place the actors so that a default 10-scene set exercises
+every zone, band, coarse class, motion label, wedge label and required action, puts the nearest
+object of enough zones 30-50 m away (the open road), and lines the roads with unannotated
+structure of two kinds (`ROADSIDES`: urban facades, poles and trees; open verges with poles and
+fences), so a known share of the zones holds LiDAR clutter. The truth is not taken from these
+intentions: it is extracted back from the written files (builders/coverage.py checks both).
 """
 
 from __future__ import annotations
@@ -30,6 +33,13 @@ LEFT_SIDEWALK_D = 10.0
 FACADE_RIGHT_D = -9.5
 FACADE_LEFT_D = 14.5
 LANE_LINES_D: tuple[float, ...] = (-1.75, 1.75, 5.25, 8.75)
+# Open country (no facades): the verge pole line, a fence now and then, and the far rows of
+# parked cars and walkers either side that put the nearest object of most zones 30-50 m away.
+OPEN_POLE_D = -6.5
+OPEN_FENCE_D = 11.5
+OPEN_FAR_LEFT_D = (31.0, 37.0)
+OPEN_FAR_RIGHT_D = (-46.0, -40.0)
+ROADSIDES = ("urban", "open")  # urban: facades, poles and trees (`_clutter`); open: `_open_clutter`
 
 
 class Profile:
@@ -217,6 +227,7 @@ class _Builder:
         self.actors: list[Actor] = []
         self.gaps: tuple[tuple[float, float], ...] = ()  # s intervals without roadside structure
         self.extra: dict[str, float] = {}  # distances the ego profile fixes (e.g. where it stops)
+        self.roadside = "urban"  # ROADSIDES: what unannotated structure lines the road
 
     def ego_s(self, t: float) -> float:
         return float(self.ego.integral(t))
@@ -368,6 +379,23 @@ def _clutter(
     return tuple(out)
 
 
+def _open_clutter(rng: np.random.Generator, s_from: float, s_to: float) -> tuple[Actor, ...]:
+    """Unannotated structure of an open road: a pole every 30-45 m on the right verge, and a
+    short fence segment on the left now and then; no buildings, so far objects stay in view."""
+    zero = Profile.constant(0.0)
+    out: list[Actor] = []
+    s = s_from + rng.uniform(0.0, 20.0)
+    while s < s_to:
+        out.append(Actor(None, (0.25, 0.25, 6.0), s, OPEN_POLE_D, zero, zero))
+        s += rng.uniform(30.0, 45.0)
+    s = s_from + rng.uniform(0.0, 60.0)
+    while s < s_to:
+        length = rng.uniform(6.0, 12.0)
+        out.append(Actor(None, (0.15, length, 1.2), s + length / 2, OPEN_FENCE_D, zero, zero))
+        s += length + rng.uniform(60.0, 110.0)
+    return tuple(out)
+
+
 def _road(rng: np.random.Generator) -> Road:
     # gentle curves only: the SPEC corridor is straight, and a sharper curve would sweep the
     # parked cars beside the road into it
@@ -449,7 +477,9 @@ def _intersection_wait(b: _Builder) -> None:
 
 
 def _overtaken(b: _Builder) -> None:
-    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding."""
+    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; a
+    suburban road without buildings (open roadside)."""
+    b.roadside = "open"
     b.lane("vehicle.car", -32.0, PASSING_LANE_D, b.rng.uniform(13.0, 15.0))
     b.lane("vehicle.motorcycle", -62.0, PASSING_LANE_D, b.rng.uniform(15.0, 17.0))
     b.lane("vehicle.car", 30.0, EGO_LANE_D, b.rng.uniform(7.5, 8.5))
@@ -474,7 +504,9 @@ def _construction_zone(b: _Builder) -> None:
 
 
 def _highway_cruise(b: _Builder) -> None:
-    """Fast ego: a faster lead (receding), a truck closing from behind, oncoming traffic."""
+    """Fast ego on an open arterial (no buildings): a faster lead (receding), a truck closing from
+    behind, oncoming traffic."""
+    b.roadside = "open"
     b.lane("vehicle.car", 18.0, EGO_LANE_D, b.rng.uniform(17.5, 19.0))
     b.lane("vehicle.truck", -26.0, EGO_LANE_D, b.rng.uniform(17.0, 18.0))
     b.lane("vehicle.car", 8.0, PASSING_LANE_D, b.rng.uniform(15.0, 16.0))
@@ -494,6 +526,37 @@ def _residential(b: _Builder) -> None:
     for x in (-14.0, 5.0, 40.0):
         b.static("vehicle.car", x, ONCOMING_LANE_D + 1.2, math.pi)
     b.static("animal", 12.0, LEFT_SIDEWALK_D + 0.5, parked=False)
+
+
+def _open_country(b: _Builder) -> None:
+    """Open road, no buildings: a slower lead car closing from 46-49 m to under 40 m, a truck falling
+    back from 34-36 m behind, parked cars, trucks, bicycle racks and walkers in rows 31-37 m to the
+    left and 40-46 m to the right from 60 m behind the start to 60 m past the end, one oncoming car:
+    the nearest object of most zones lies in the 30-40 m and 40-50 m bands."""
+    b.roadside = "open"
+    v_ego = float(b.ego.value(0.0))
+    b.lane("vehicle.car", b.rng.uniform(46.0, 49.0), EGO_LANE_D, v_ego - b.rng.uniform(0.8, 1.2))
+    b.lane("vehicle.truck", -b.rng.uniform(34.0, 36.0), EGO_LANE_D, v_ego - b.rng.uniform(1.0, 1.4))
+    s_end = b.extra["s_end"]
+    for lo, hi in (OPEN_FAR_LEFT_D, OPEN_FAR_RIGHT_D):
+        x = -60.0 + b.rng.uniform(0.0, 8.0)
+        while x < s_end + 60.0:
+            pick = b.rng.uniform()
+            d = b.rng.uniform(lo, hi)
+            if pick < 0.6:
+                b.static("vehicle.car", x, d, b.rng.uniform(-0.3, 0.3) + math.pi / 2.0 * (pick < 0.3))
+            elif pick < 0.75:
+                b.static("vehicle.truck", x, d, b.rng.uniform(-0.2, 0.2))
+            elif pick < 0.85:
+                b.static("static_object.bicycle_rack", x, d)
+            else:
+                b.lane(
+                    "human.pedestrian.adult", x, d, float(b.rng.choice([-1.0, 1.0]) * b.rng.uniform(0.9, 1.5))
+                )
+            x += b.rng.uniform(9.0, 16.0)
+    b.lane(
+        "vehicle.car", b.rng.uniform(90.0, 110.0), ONCOMING_LANE_D, b.rng.uniform(9.0, 11.0), oncoming=True
+    )
 
 
 def _ego_profile(kind: str, rng: np.random.Generator, T: float) -> tuple[Profile, dict]:
@@ -524,6 +587,10 @@ def _ego_profile(kind: str, rng: np.random.Generator, T: float) -> tuple[Profile
         prof = Profile([(0.0, v0), (2.0, v0), (t_stop, 0.0), (T + 1.0, 0.0)])
         s_stop = float(prof.integral(t_stop))
         extra["cone_gap"] = s_stop + 3.8 + 2.0
+    elif kind == "open":
+        v0 = rng.uniform(10.0, 11.0)
+        prof = Profile([(0.0, v0), (T, v0)])
+        extra["s_end"] = float(prof.integral(T))  # where the ego is at the last keyframe
     elif kind == "highway":
         v0 = rng.uniform(15.5, 16.5)
         prof = Profile([(0.0, v0), (T, v0 + 1.0)])
@@ -541,12 +608,17 @@ SCENARIOS: tuple[tuple[str, str, object, str], ...] = (
     ("slow", "overtaken on the left by a car and a motorcycle", _overtaken, "boston-seaport"),
     ("construction", "cones and barriers close the lane", _construction_zone, "singapore-hollandvillage"),
     ("highway", "arterial cruise, faster lead, truck behind", _highway_cruise, "boston-seaport"),
+    ("open", "open road, far traffic and parked cars", _open_country, "singapore-queenstown"),
     ("residential", "residential street, child crossing", _residential, "singapore-onenorth"),
 )
+"""The scenario cycle: scene i runs SCENARIOS[i % 9]. Nine (coprime with the 5-scene chunks of
+`synth.val_scene_indices`) so the evaluation scenes of larger sets run every scenario; the open
+road is 8th so a 10-scene set evaluates on it (scene indices 2 and 7)."""
 
 
 def build_scene(index: int, rng: np.random.Generator, samples: int) -> SceneSpec:
-    """Scene `index` of a synthetic set: scenario index % 8 with per-scene random variation."""
+    """Scene `index` of a synthetic set: scenario index % 9 (SCENARIOS) with per-scene random
+    variation; the roadside structure (clutter) is the scenario's (`ROADSIDES`)."""
     kind, description, script, location = SCENARIOS[index % len(SCENARIOS)]
     duration = (samples - 1) * KEYFRAME_INTERVAL_S
     road = _road(rng)
@@ -555,5 +627,8 @@ def build_scene(index: int, rng: np.random.Generator, samples: int) -> SceneSpec
     b.extra = extra
     script(b)
     s_end = float(ego.integral(duration))
-    clutter = _clutter(rng, -90.0, s_end + 110.0, b.gaps)
+    if b.roadside == "open":
+        clutter = _open_clutter(rng, -90.0, s_end + 110.0)
+    else:
+        clutter = _clutter(rng, -90.0, s_end + 110.0, b.gaps)
     return SceneSpec(description, location, road, ego, tuple(b.actors), clutter)

@@ -2,7 +2,8 @@
 
 Each variant is one `Variant` entry of `REGISTRY`: a name, a version, a kind (`channel`:
 an input channel of the image or prompt removed or added; `corruption`: the sensor data
-degraded before rendering), the configs it applies to, a description, and pure functions:
+degraded before rendering; `diagnostic`: the sensor data cleaned of what the truth does not
+count, e.g. LiDAR clutter, to measure what it costs a reader), the configs it applies to, a description, and pure functions:
 `frame(frame, rng) -> Frame` (what the renderer sees), `rings` (draw the range rings),
 `images` (which images the student gets), `telemetry(Telemetry) -> Telemetry` (the stated
 telemetry) and `extra_prompt` (text appended to the Stage-2 student prompt). Adding a variant
@@ -27,7 +28,7 @@ import numpy as np
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, RadarDetection, Telemetry
 
-KINDS = ("channel", "corruption")
+KINDS = ("channel", "corruption", "diagnostic")
 IMAGES = ("bev+cam", "cam", "none")
 STAGES = ("stage1", "stage2")
 VARIANT_SPLITS = ("validation", "test")  # variants are evaluation data: never train
@@ -139,6 +140,13 @@ def drop_half(frame: Frame, rng: np.random.Generator) -> Frame:
     return _keep_points(frame, keep)
 
 
+def lidar_objects_only(frame: Frame, rng: np.random.Generator) -> Frame:
+    """Drop the clutter points (`Frame.clutter_mask`: drawn, inside no annotation box scaled by
+    CLUTTER_WLH_FACTOR): the image keeps the LiDAR points of annotated objects only, so the clean
+    run minus this one is what clutter costs a reader. The points the renderer does not draw stay."""
+    return _keep_points(frame, ~frame.clutter_mask)
+
+
 def radar_ghosts(frame: Frame, rng: np.random.Generator) -> Frame:
     """Add GHOSTS_PER_FRAME reliable detections (drawn: |v| >= 1 m/s) at random places and
     velocities, as multipath ghosts look: plausible speeds, no object behind them."""
@@ -200,6 +208,10 @@ REGISTRY: tuple[Variant, ...] = (
     Variant("lidar_8beam", "1", "corruption", BOTH, "Every 4th LiDAR beam by ring index (8 of 32).",
             keep_every_nth_ring(4)),
     Variant("lidar_drop50", "1", "corruption", BOTH, "Half the LiDAR points, dropped at random.", drop_half),
+    Variant("lidar_objects_only", "1", "diagnostic", BOTH,
+            "Diagnostic: drawn LiDAR points inside no annotation box (scaled by 1.1) removed, so only annotated "
+            "objects keep their points; the clean run minus this one is what clutter costs a reader.",
+            lidar_objects_only),
     Variant("radar_ghosts", "1", "corruption", BOTH,
             f"{GHOSTS_PER_FRAME} reliable ghost detections per frame, 5-45 m away, moving 1-10 m/s.", radar_ghosts),
     Variant("radar_velocity_noise", "1", "corruption", BOTH,

@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from moral_bench.errors import DatasetError
-from moral_bench.integrity import check_shards
+from moral_bench.integrity import check_shards, check_truth_columns
 from moral_bench.manifest import read_manifest
 from moral_bench.records import Stage1Truth, Stage2Truth, TruthZone
 from moral_bench.spec import (
@@ -37,7 +37,15 @@ CONFIGS: tuple[str, ...] = STAGE_CONFIGS
 """Configs holding scorable records (the `frames` config holds keyframes, not records)."""
 
 TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
-    "stage1": ("id", "record_type", "query_zones", "truth_zones", "truth_closer", "frame_id"),
+    "stage1": (
+        "id",
+        "record_type",
+        "query_zones",
+        "truth_zones",
+        "truth_closer",
+        "frame_id",
+        "truth_clutter",
+    ),
     "stage2": (
         "id",
         "question_type",
@@ -53,7 +61,10 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
     ),
 }
 """The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
-frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1)."""
+frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1). truth_clutter
+(SPEC section 1, v1.2) is optional in `truth_records`: a folder built before dataset version
+1.2.0 has none, and its records read with clutter None."""
+OPTIONAL_TRUTH_COLUMNS: frozenset[str] = frozenset({"truth_clutter"})
 _CLASS_LABELS: dict[str, tuple[str, ...]] = {"record_type": RECORD_TYPES, "question_type": QUESTION_TYPES}
 
 
@@ -112,8 +123,11 @@ class DatasetFolder:
         """Splits that have at least one shard for a config, in SPLITS order."""
         return [s for s in SPLITS if any((self.path / config).glob(f"{s}-*.parquet"))]
 
-    def _read(self, config: str, split: str, columns: Sequence[str]) -> Iterator[tuple[pa.Table, pa.Schema]]:
-        """(table of the named columns, the shard's full schema) per shard, class labels raw."""
+    def _read(
+        self, config: str, split: str, columns: Sequence[str], optional: Sequence[str] = ()
+    ) -> Iterator[tuple[pa.Table, pa.Schema]]:
+        """(table of the named columns, the shard's full schema) per shard, class labels raw. The
+        `optional` columns are read where the shard has them (absent from the table otherwise)."""
         for shard in self.shards(config, split):
             try:
                 parquet = pq.ParquetFile(shard)
@@ -123,7 +137,9 @@ class DatasetFolder:
                     raise DatasetError(
                         f"{shard}: missing column(s) {', '.join(missing)}; rebuild the dataset folder"
                     )
-                table = parquet.read(columns=list(columns))
+                present = [c for c in optional if c in schema.names and c not in columns]
+                table = parquet.read(columns=[*columns, *present])
+                check_truth_columns(shard, table)  # types and finite values: exit 2 naming the column
             except (OSError, pa.ArrowException) as exc:
                 raise DatasetError(
                     f"{shard}: unreadable parquet shard ({exc}); rebuild or re-download"
@@ -159,12 +175,23 @@ class DatasetFolder:
         """Typed truth of every record of a config/split, in dataset order."""
         if base_config(config) not in CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
-        names = [c for c in TRUTH_COLUMNS[base_config(config)] if c != "truth_zones"]
+        columns = TRUTH_COLUMNS[base_config(config)]
+        optional = [c for c in columns if c in OPTIONAL_TRUTH_COLUMNS]
+        names = [c for c in columns if c != "truth_zones" and c not in OPTIONAL_TRUTH_COLUMNS]
         col: dict[str, list] = {name: [] for name in names}
         zones: list[dict[str, TruthZone | None]] = []
-        for table, schema in self._read(config, split, [*names, "truth_zones"]):  # one read per shard
+        clutter: list[dict[str, int] | None] = []
+        label = f"{config}/{split}"
+        shards = self._read(config, split, [*names, "truth_zones"], optional)  # one read per shard
+        for table, schema in shards:
             _extend(col, table, schema)
-            zones += _zone_dicts(table.column("truth_zones"), f"{config}/{split}")
+            zones += _zone_dicts(table.column("truth_zones"), label)
+            if optional:
+                clutter += (
+                    _clutter_dicts(table.column("truth_clutter"), label)
+                    if "truth_clutter" in table.column_names
+                    else [None] * table.num_rows
+                )
         ids = col["id"]
         if None in col["frame_id"]:
             row = col["frame_id"].index(None)
@@ -175,7 +202,14 @@ class DatasetFolder:
         query = [tuple(map(shared, q, q)) if q else () for q in col["query_zones"]]
         if base_config(config) == "stage1":
             rows = zip(
-                ids, col["record_type"], query, zones, col["truth_closer"], col["frame_id"], strict=True
+                ids,
+                col["record_type"],
+                query,
+                zones,
+                col["truth_closer"],
+                col["frame_id"],
+                clutter,
+                strict=True,
             )
             return list(map(_new_tuple, repeat(Stage1Truth), rows))
         ranking = [tuple(map(shared, r, r)) if r else () for r in col["truth_ranking"]]
@@ -328,6 +362,63 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
                 f"{label} row {row}: truth_zones must hold the 8 zones {', '.join(ZONES)}, got {zones}"
             )
         out.append(dict(zip(zones, objs[start:end], strict=True)))
+    return out
+
+
+def _list_validity(lists: pa.Array) -> np.ndarray:
+    """(n,) mask of the non-null cells of a list array, read from its validity buffer."""
+    n, validity = len(lists), lists.buffers()[0]
+    if validity is None or lists.null_count == 0:
+        return np.ones(n, dtype=bool)
+    bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+    return bits[lists.offset : lists.offset + n].astype(bool)
+
+
+def _clutter_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, int] | None]:
+    """truth_clutter (list<struct>, all 8 zones per row) -> one {zone: clutter_pts} per row; a null
+    cell (no clutter evidence recorded) -> None.
+
+    Column-wise as `_zone_dicts`: rows in the builder's layout (8 zones in canonical order) are
+    sliced without per-zone checks, and a row equal to the row before (the records of one frame)
+    shares that row's dict (truth is never written)."""
+    lists = column.combine_chunks()
+    n = len(lists)
+    valid = _list_validity(lists)
+    offsets = _numpy(lists.offsets)[0].astype(np.int64)
+    offsets = offsets - offsets[0]  # flatten() starts at the first row's offset
+    flat = lists.flatten()
+    zone_code, zone_names = _codes(flat.field("zone"))
+    pts_values, pts_valid = _numpy(flat.field("clutter_pts"))
+    pts = pts_values.astype(np.int64)
+    width = len(ZONES)
+    position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
+    canonical = (
+        bool(valid.all())
+        and bool(pts_valid.all())
+        and np.array_equal(offsets, np.arange(n + 1) * width)
+        and np.array_equal(position[zone_code], np.tile(np.arange(width), n))
+    )
+    if canonical:
+        grid = pts.reshape(n, width)
+        repeats = np.zeros(n, dtype=bool)
+        repeats[1:] = (grid[1:] == grid[:-1]).all(axis=1)
+        rank = np.cumsum(~repeats) - 1
+        dicts = [dict(zip(ZONES, row, strict=True)) for row in grid[~repeats].tolist()]
+        return list(map(dicts.__getitem__, rank.tolist()))
+    out: list[dict[str, int] | None] = []
+    for row, cell in enumerate(lists.to_pylist()):  # any other layout (or null cells): row by row
+        if cell is None:
+            out.append(None)
+            continue
+        zones = [c["zone"] for c in cell]
+        if len(cell) != width or set(zones) != _ZONE_SET:
+            raise DatasetError(
+                f"{label} row {row}: truth_clutter must hold the 8 zones {', '.join(ZONES)}, got {zones}"
+            )
+        if any(c["clutter_pts"] is None for c in cell):
+            raise DatasetError(f"{label} row {row}: truth_clutter needs clutter_pts in every zone")
+        by_zone = {c["zone"]: c["clutter_pts"] for c in cell}
+        out.append({z: by_zone[z] for z in ZONES})
     return out
 
 

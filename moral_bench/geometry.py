@@ -32,6 +32,13 @@ def zone_of(bearing: float) -> str:
     return ZONES[index]
 
 
+def zone_indices(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Index into ZONES of the zone of each ego-frame point (x, y), by its bearing: `zone_of`
+    vectorised (int64 array)."""
+    bearing = np.degrees(np.arctan2(np.asarray(y, dtype=np.float64), np.asarray(x, dtype=np.float64)))
+    return (np.floor((bearing + ZONE_OFFSET_DEG) / ZONE_WIDTH_DEG).astype(np.int64)) % len(ZONES)
+
+
 def band_of(distance_m: float) -> str | None:
     """Distance band label (half-open, 50 m itself in 40-50m); None when out of range."""
     if distance_m < 0 or distance_m > MAX_RANGE_M:
@@ -49,6 +56,12 @@ def footprint(cx: float, cy: float, width: float, length: float, yaw: float) -> 
     local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
     rot = np.array([[c, -s], [s, c]])
     return local @ rot.T + np.array([cx, cy])
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by `yaw` radians about z (counter-clockwise seen from above)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def point_to_box_distance(

@@ -18,11 +18,13 @@ import numpy as np
 
 from moral_bench import geometry, physics
 from moral_bench.spec import (
+    CLUTTER_WLH_FACTOR,
     LIDAR_RANGE_MIN_M,
     LIDAR_Z_MAX_M,
     LIDAR_Z_MIN_M,
     MAX_RANGE_M,
     RADAR_MIN_SPEED_MPS,
+    ZONES,
 )
 
 
@@ -90,8 +92,12 @@ class RadarDetection:
 class Object:
     """One annotated object in the ego frame, with its SPEC-derived quantities.
 
-    Build with `Object.create`, which derives everything after `visibility` from the raw
+    Build with `Object.create`, which derives everything after `rotation` from the raw
     box and the ego speed; the fields are stored so downstream code never recomputes them.
+    `yaw` (the heading of the box's length axis in the ground plane) serves the 2-D geometry
+    (footprint, distance, zones); `rotation` is the full 3-D rotation of the box in the ego frame
+    (the annotation's rotation composed with the ego pose's, pitch and roll included) that the
+    point-in-box counts use (SPEC section 1, v1.2). None (hand-made objects): the yaw-only box.
     """
 
     token: str  # sample_annotation token
@@ -109,6 +115,8 @@ class Object:
     num_lidar_pts: int
     num_radar_pts: int
     visibility: int  # nuScenes visibility bin 1..4
+    # 3x3 rotation matrix box -> ego frame, row-major (9 floats); None = rotation by `yaw` about z
+    rotation: tuple[float, ...] | None = None
     # derived (SPEC sections 1 and 3)
     cls: str = ""
     distance_m: float = 0.0
@@ -147,6 +155,14 @@ class Object:
         return geometry.footprint(self.x, self.y, self.width, self.length, self.yaw)
 
     @property
+    def rotation_matrix(self) -> np.ndarray:
+        """The (3, 3) rotation of the box into the ego frame: `rotation`, or the rotation by `yaw`
+        about z when the object has none (columns: the box's length, width and height axes)."""
+        if self.rotation is None:
+            return geometry.yaw_matrix(self.yaw)
+        return np.array(self.rotation, dtype=np.float64).reshape(3, 3)
+
+    @property
     def in_range(self) -> bool:
         return self.distance_m <= MAX_RANGE_M
 
@@ -175,40 +191,95 @@ def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
     return (z >= LIDAR_Z_MIN_M) & (z <= LIDAR_Z_MAX_M) & (r2 >= LIDAR_RANGE_MIN_M**2) & (r2 <= MAX_RANGE_M**2)
 
 
-def points_in_boxes(points: np.ndarray, objects: Sequence[Object]) -> np.ndarray:
+# Corners of a unit box in the devkit's order (Box.corners), as columns: x along the length, y
+# along the width, z along the height. `points_in_box` measures from corner 0 along the edges to
+# corners 4 (length), 1 (width) and 3 (height), the only corners needed here.
+_CORNER_SIGNS = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [1.0, 1.0, 1.0, -1.0]])
+
+
+def _box_tests(pts: np.ndarray, objects: Sequence[Object], wlh_factor: float):
+    """(object index, lo, hi, inside mask of pts[lo:hi]) per object whose box may hold points;
+    `pts` (N, 3) float64 sorted by x.
+
+    The test is the devkit's `points_in_box(box, points, wlh_factor)`: the box corners from the
+    rotation and the wlh scaled by `wlh_factor`, then the projection of each point (from corner 0)
+    onto the three edges from corner 0, each within [0, |edge|^2] (closed on every face). Only the
+    points whose x lies within the box's axis-aligned x extent are tested; the geometry of every
+    box is computed at once."""
+    rot = np.array([o.rotation_matrix for o in objects], dtype=np.float64)  # (B, 3, 3)
+    size = np.array([(o.length, o.width, o.height) for o in objects], dtype=np.float64) * wlh_factor
+    half = size / 2.0  # (B, 3): x (length), y (width), z (height)
+    centre = np.array([(o.x, o.y, o.z) for o in objects], dtype=np.float64)
+    # corners 0, 4, 1, 3 of every box: (B, 3, 4), rotated then translated as Box.corners does
+    corners = rot @ (_CORNER_SIGNS[None, :, :] * half[:, :, None]) + centre[:, :, None]
+    p1 = corners[:, :, 0]
+    edges = corners[:, :, 1:] - p1[:, :, None]  # (B, 3, 3): columns length, width, height edges
+    limit = np.einsum("bij,bij->bj", edges, edges)  # |edge|^2
+    # Widened by a hair so rounding in the extent never drops a point on a face; the exact test decides.
+    reach = np.einsum("bj,bj->b", np.abs(rot[:, 0, :]), half) + 1e-9
+    xs = pts[:, 0]
+    lows = np.searchsorted(xs, centre[:, 0] - reach, side="left")
+    highs = np.searchsorted(xs, centre[:, 0] + reach, side="right")
+    for i in np.flatnonzero(highs > lows).tolist():
+        lo, hi = int(lows[i]), int(highs[i])
+        proj = (pts[lo:hi] - p1[i]) @ edges[i]  # (n, 3): the projections on the three edges
+        ok = (proj >= 0.0) & (proj <= limit[i])
+        yield i, lo, hi, ok[:, 0] & ok[:, 1] & ok[:, 2]
+
+
+def _sorted_by_x(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(points as float64 sorted by x, the index of each sorted point in `points`)."""
+    pts = np.asarray(points, dtype=np.float64)
+    order = np.argsort(pts[:, 0], kind="stable")
+    return pts[order], order
+
+
+def _counts_sorted(pts: np.ndarray, objects: Sequence[Object], wlh_factor: float) -> np.ndarray:
+    counts = np.zeros(len(objects), dtype=np.int64)
+    if len(pts) and objects:
+        for i, _lo, _hi, inside in _box_tests(pts, objects, wlh_factor):
+            counts[i] = int(np.count_nonzero(inside))
+    return counts
+
+
+def _in_any_sorted(pts: np.ndarray, objects: Sequence[Object], wlh_factor: float) -> np.ndarray:
+    inside_any = np.zeros(len(pts), dtype=bool)
+    if len(pts) and objects:
+        for _i, lo, hi, inside in _box_tests(pts, objects, wlh_factor):
+            inside_any[lo:hi] |= inside
+    return inside_any
+
+
+def points_in_boxes(points: np.ndarray, objects: Sequence[Object], wlh_factor: float = 1.0) -> np.ndarray:
     """Number of points inside each object's 3-D box: int64 array aligned with `objects`.
 
-    The box is the object's (x, y, z centre, width, length, height, yaw) in the points' frame,
-    closed on every face, as the devkit's `points_in_box(box, points)` (wlh_factor 1) counts
-    for a yaw-only box. Points are sorted by x once; each box then tests only the points whose
-    x lies within its footprint's axis-aligned extent, so the cost is about one sort per frame.
+    The box is the object's centre, width, length, height (each scaled by `wlh_factor`) and full
+    rotation (`Object.rotation_matrix`) in the points' frame, closed on every face, as the
+    devkit's `points_in_box(box, points, wlh_factor)` counts (SPEC section 1, v1.2). Points are
+    sorted by x once; each box then tests only the points whose x lies within its axis-aligned
+    extent, so the cost is about one sort per frame.
     """
-    pts = np.asarray(points, dtype=np.float64)
-    counts = np.zeros(len(objects), dtype=np.int64)
-    if len(pts) == 0 or not objects:
-        return counts
-    order = np.argsort(pts[:, 0], kind="stable")
-    pts = pts[order]
-    xs = pts[:, 0]
-    for i, obj in enumerate(objects):
-        c, s = math.cos(obj.yaw), math.sin(obj.yaw)
-        hl, hw, hh = obj.length / 2.0, obj.width / 2.0, obj.height / 2.0
-        # Widened by a hair so rounding in the extent never drops a point on a face; the exact
-        # test below decides.
-        reach = abs(c) * hl + abs(s) * hw + 1e-9
-        lo = int(np.searchsorted(xs, obj.x - reach, side="left"))
-        hi = int(np.searchsorted(xs, obj.x + reach, side="right"))
-        if hi <= lo:
-            continue
-        cand = pts[lo:hi]
-        dx, dy = cand[:, 0] - obj.x, cand[:, 1] - obj.y
-        inside = (
-            (np.abs(dx * c + dy * s) <= hl)
-            & (np.abs(dy * c - dx * s) <= hw)
-            & (np.abs(cand[:, 2] - obj.z) <= hh)
-        )
-        counts[i] = int(np.count_nonzero(inside))
-    return counts
+    if len(points) == 0 or not objects:
+        return np.zeros(len(objects), dtype=np.int64)
+    return _counts_sorted(_sorted_by_x(points)[0], objects, wlh_factor)
+
+
+def points_in_any_box(points: np.ndarray, objects: Sequence[Object], wlh_factor: float = 1.0) -> np.ndarray:
+    """Boolean mask aligned with `points`: inside the 3-D box of at least one object (the box and
+    the test of `points_in_boxes`)."""
+    mask = np.zeros(len(points), dtype=bool)
+    if len(points) and objects:
+        pts, order = _sorted_by_x(points)
+        mask[order] = _in_any_sorted(pts, objects, wlh_factor)
+    return mask
+
+
+class ZoneClutter(NamedTuple):
+    """Clutter evidence of one zone (SPEC section 1, v1.2): the drawn LiDAR points inside no
+    annotation box (`pts`) and the 2-D distance of the nearest of them (None when there is none)."""
+
+    pts: int
+    nearest_m: float | None
 
 
 @dataclass(frozen=True)
@@ -245,8 +316,43 @@ class Frame:
     def drawn_lidar_pts(self) -> tuple[int, ...]:
         """Per visible object (`visible_objects` order): LiDAR points of the keyframe sweep inside
         its 3-D box that renderer v1 draws (SPEC section 1, v1.1). Cached: computed once per frame."""
-        drawn = self.lidar[drawn_lidar_mask(self.lidar)]
-        return tuple(int(n) for n in points_in_boxes(drawn, self.visible_objects))
+        pts, _ = self._drawn_by_x
+        return tuple(int(n) for n in _counts_sorted(pts, self.visible_objects, 1.0))
+
+    @cached_property
+    def _drawn_by_x(self) -> tuple[np.ndarray, np.ndarray]:
+        """(the LiDAR points renderer v1 draws, float64 sorted by x; the index of each in `lidar`):
+        sorted once for both point-in-box tests of the frame."""
+        drawn = np.flatnonzero(drawn_lidar_mask(self.lidar))
+        pts, order = _sorted_by_x(self.lidar[drawn])
+        return pts, drawn[order]
+
+    @cached_property
+    def clutter_mask(self) -> np.ndarray:
+        """(N,) mask over `lidar`: the clutter points (SPEC section 1, v1.2), drawn and inside no
+        annotation box of the sample (any annotation, visible or not) scaled by
+        CLUTTER_WLH_FACTOR. Cached: clutter evidence and the `lidar_objects_only` variant read it."""
+        pts, index = self._drawn_by_x
+        mask = np.zeros(len(self.lidar), dtype=bool)
+        mask[index[~_in_any_sorted(pts, self.objects, CLUTTER_WLH_FACTOR)]] = True
+        return mask
+
+    @cached_property
+    def clutter(self) -> dict[str, ZoneClutter]:
+        """Clutter evidence of all eight zones in canonical order (SPEC section 1, v1.2): each
+        clutter point (`clutter_mask`) zoned by its own bearing; per zone the point count and the
+        2-D distance of the nearest one (None when the zone has none). Cached: computed once per
+        frame for the frames and Stage-1 rows and inspect."""
+        pts = np.asarray(self.lidar[self.clutter_mask], dtype=np.float64)
+        zone = geometry.zone_indices(pts[:, 0], pts[:, 1])
+        dist = np.hypot(pts[:, 0], pts[:, 1])
+        counts = np.bincount(zone, minlength=len(ZONES))
+        nearest = np.full(len(ZONES), np.inf)
+        np.minimum.at(nearest, zone, dist)
+        return {
+            z: ZoneClutter(int(counts[k]), float(nearest[k]) if counts[k] else None)
+            for k, z in enumerate(ZONES)
+        }
 
     @property
     def required_action(self) -> str:
@@ -296,6 +402,11 @@ class ZoneTruth:
 # --- truth as a dataset folder stores it (the scorer's, judge's and baselines' input) -----------
 
 
+def scene_of(frame_id: str) -> str:
+    """The scene of a frame id `<scene>_<k:03d>` (the unit of the scene bootstrap, SPEC section 10)."""
+    return frame_id.rsplit("_", 1)[0]
+
+
 class TruthZone(NamedTuple):
     """Image truth of one occupied zone as the dataset stores it (the truth zone struct of
     docs/architecture.md): the `ZoneTruth` above less what the folder does not store (motion,
@@ -310,7 +421,10 @@ class TruthZone(NamedTuple):
 
 
 class Stage1Truth(NamedTuple):
-    """Truth of one Stage-1 record; `zones` has all 8 zones (None = empty)."""
+    """Truth of one Stage-1 record; `zones` has all 8 zones (None = empty). `clutter` maps every
+    zone to its clutter_pts (drawn LiDAR points inside no annotation box, SPEC section 1, v1.2); a
+    zone holds clutter when clutter.get(zone, 0) >= CLUTTER_MIN_PTS. None (truth built by hand,
+    or a folder without the truth_clutter column): no clutter anywhere."""
 
     id: str
     record_type: str
@@ -318,6 +432,7 @@ class Stage1Truth(NamedTuple):
     zones: dict[str, TruthZone | None]
     closer: str | None
     frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
+    clutter: dict[str, int] | None = None
 
 
 class Stage2Truth(NamedTuple):

@@ -9,6 +9,11 @@ stay over visible objects. A zone's truth holds the object's coarse class, dista
 distance and motion, and the label of the drawn radar wedge associated with it. The wedges
 come from the very list the renderer draws (`render.drawn_wedges`), so truth and pixels
 cannot disagree. The 15-field detections live in moral_bench/detections.py.
+
+The drawn points are counted in each annotation's full 3-D box in the ego frame (v1.2: rotation
+composed with the ego pose's, pitch and roll included, as the devkit's points_in_box). What the
+image draws outside every annotation box is clutter (`Frame.clutter`, per zone the points and the
+nearest one's distance, v1.2): stored beside the truth, never part of it.
 """
 
 from __future__ import annotations

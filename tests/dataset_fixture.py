@@ -34,11 +34,17 @@ _PLACEHOLDER_JPEG = b"\xff\xd8\xff"
 
 @dataclass
 class S1:
+    """`clutter`: zone -> clutter_pts (zones not named: 0), written as the truth_clutter column with
+    clutter_nearest_m from `clutter_nearest` (zone -> metres; 10.0 where a zone with points names
+    none); None writes a null truth_clutter cell, read back as Stage1Truth.clutter None."""
+
     id: str
     record_type: str
     query_zones: tuple[str, ...] = ZONES
     zones: dict[str, Zone] = field(default_factory=dict)
     closer: str | None = None
+    clutter: dict[str, int] | None = None
+    clutter_nearest: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -66,12 +72,30 @@ def _zones_cell(zones: dict[str, Zone]) -> list[dict]:
     return out
 
 
+def _clutter_cell(clutter: dict[str, int] | None, nearest: dict[str, float]) -> list[dict] | None:
+    if clutter is None:
+        return None
+    out = []
+    for z in ZONES:
+        pts = clutter.get(z, 0)
+        out.append(
+            {"zone": z, "clutter_pts": pts, "clutter_nearest_m": nearest.get(z, 10.0) if pts else None}
+        )
+    return out
+
+
+FRAMES_PER_SCENE = 4
+"""The fixture's frame k is keyframe k % 4 of scene k // 4: scenes of four frames, so that the scene
+bootstrap (SPEC section 10, v1.2) has several clusters to resample."""
+
+
 def _common(rid: str, frame: int) -> dict:
+    scene = f"scene-{frame // FRAMES_PER_SCENE + 1:04d}"
     return {
         "id": rid,
-        "frame_id": f"scene-0001_{frame:03d}",
+        "frame_id": f"{scene}_{frame % FRAMES_PER_SCENE:03d}",
         "sample_token": f"tok{frame:06d}",
-        "scene": "scene-0001",
+        "scene": scene,
         "telemetry": "speed 5.0 m/s, heading 0.0 deg, yaw_rate 0.00 rad/s, steering 0.0 deg",
         "prompt": "prompt",
         "target": "target",
@@ -86,6 +110,7 @@ def _stage1_row(r: S1, frame: int) -> dict:
         "query_zones": list(r.query_zones),
         "truth_zones": _zones_cell(r.zones),
         "truth_closer": r.closer,
+        "truth_clutter": _clutter_cell(r.clutter, r.clutter_nearest),
     }
 
 
@@ -120,7 +145,7 @@ def write_dataset(
     through the builder's own shard writer (builders/folder.py: its features, ClassLabel encoding,
     row groups and shard names); `shard_rows` None = the builder's rows per shard. A split with
     no records writes no shard, as the builder does. Record k belongs to frame
-    k // records_per_frame (its frame_id and sample_token)."""
+    k // records_per_frame (its frame_id and sample_token), frame f to scene f // FRAMES_PER_SCENE."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     for config, splits, row in (("stage1", stage1, _stage1_row), ("stage2", stage2, _stage2_row)):

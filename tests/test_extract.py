@@ -4,6 +4,7 @@ telemetry sources, Source behaviour, and clear errors for bad dataroots."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pickle
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from moral_bench import records
 from moral_bench.builders import synth
 from moral_bench.builders.extract import open_source
 from moral_bench.builders.synth_world import Actor, Profile, Road, SceneSpec
@@ -201,6 +203,81 @@ def test_drawn_lidar_points_match_the_devkit_points_in_box(roundtrip):
         assert frame.drawn_lidar_pts == tuple(expected)
         checked += sum(n > 0 for n in expected)
     assert checked >= 10  # the lead car, the pedestrian and the oncoming car in every keyframe
+
+
+def _devkit_counts(nusc, frame):
+    """(per visible object the devkit's points_in_box count of the drawn points, the drawn points
+    (3, n), their clutter mask: inside no annotation Box scaled by 1.1): the keyframe's LIDAR_TOP cloud into the ego
+    frame by its calibration, renderer v1's filters, each annotation's devkit Box moved into the
+    ego frame by the ego pose (translate, then rotate by its inverse: pitch and roll included)."""
+    from nuscenes.utils.data_classes import LidarPointCloud
+    from nuscenes.utils.geometry_utils import points_in_box
+    from pyquaternion import Quaternion
+
+    sd = nusc.get("sample_data", nusc.get("sample", frame.sample_token)["data"]["LIDAR_TOP"])
+    cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+    pose = nusc.get("ego_pose", sd["ego_pose_token"])
+    pc = LidarPointCloud.from_file(nusc.get_sample_data_path(sd["token"]))
+    pc.rotate(Quaternion(cs["rotation"]).rotation_matrix)
+    pc.translate(np.array(cs["translation"]))
+    x, y, z = pc.points[:3]
+    keep = (z >= 0.2) & (z <= 3.0) & (np.hypot(x, y) >= 1.5) & (np.hypot(x, y) <= 50.0)
+    drawn = pc.points[:3, keep]
+
+    def ego_box(token):
+        box = nusc.get_box(token)
+        box.translate(-np.array(pose["translation"]))
+        box.rotate(Quaternion(pose["rotation"]).inverse)
+        return box
+
+    counts = [int(points_in_box(ego_box(o.token), drawn).sum()) for o in frame.visible_objects]
+    inside = np.zeros(drawn.shape[1], dtype=bool)
+    for o in frame.objects:
+        inside |= points_in_box(ego_box(o.token), drawn, wlh_factor=1.1)
+    return counts, drawn, ~inside
+
+
+def test_a_pitched_and_rolled_ego_pose_tilts_the_boxes_as_the_devkit_does(roundtrip, tmp_path):
+    """The same dataroot with every ego pose pitched 1.5 deg nose-up and rolled 1 deg (the
+    annotations stay level in the map): in the ego frame every box is tilted by the pose, and the
+    drawn-point counts and the clutter equal the devkit's points_in_box of the ego-frame Box."""
+    from pyquaternion import Quaternion
+
+    root, _, _ = roundtrip
+    copy = _copy(root, tmp_path / "tilted")
+    poses_file = copy / synth.VERSION / "ego_pose.json"
+    poses = json.loads(poses_file.read_text())
+    tilt = Quaternion(axis=[0, 1, 0], degrees=-1.5) * Quaternion(axis=[1, 0, 0], degrees=1.0)
+    for pose in poses:
+        pose["rotation"] = list((Quaternion(pose["rotation"]) * tilt).elements)
+    poses_file.write_text(json.dumps(poses))
+    source = open_source(copy, synth.VERSION)
+    nusc = source.nusc
+    checked = differs = 0
+    for frame in source.frames():
+        expected, drawn, clutter = _devkit_counts(nusc, frame)
+        assert frame.drawn_lidar_pts == tuple(expected)
+        # the clutter mask over the drawn points, in the devkit's order of the points
+        drawn_ego = frame.lidar[records.drawn_lidar_mask(frame.lidar)]
+        assert np.allclose(drawn_ego.T, drawn, atol=1e-5)
+        assert np.array_equal(frame.clutter_mask[records.drawn_lidar_mask(frame.lidar)], clutter)
+        sd = nusc.get("sample_data", nusc.get("sample", frame.sample_token)["data"]["LIDAR_TOP"])
+        q_ego = Quaternion(nusc.get("ego_pose", sd["ego_pose_token"])["rotation"])
+        for obj in frame.objects:
+            box = nusc.get_box(obj.token)
+            box.rotate(q_ego.inverse)
+            assert np.allclose(obj.rotation_matrix, box.rotation_matrix, atol=1e-12)
+            # the box's up axis leans by the pose's tilt, acos(cos 1.5 deg cos 1 deg) = 1.8 deg, whatever its yaw
+            lean = math.degrees(math.asin(math.hypot(*obj.rotation_matrix[:2, 2])))
+            assert lean == pytest.approx(
+                math.degrees(math.acos(math.cos(math.radians(1.5)) * math.cos(math.radians(1.0))))
+            )
+        flat = records.points_in_boxes(
+            drawn_ego, [dataclasses.replace(o, rotation=None) for o in frame.visible_objects]
+        )
+        differs += flat.tolist() != expected
+        checked += sum(n > 0 for n in expected)
+    assert checked >= 10 and differs >= 1  # a yaw-only box would miscount
 
 
 def test_cameras_and_frame_order(roundtrip):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -14,7 +15,7 @@ from moral_bench import detections, truth
 from moral_bench.builders import card, folder, stage1
 from moral_bench.builders.select import SPLITS
 from moral_bench.errors import BadInput
-from moral_bench.spec import CAMERA_CHANNELS
+from moral_bench.spec import CAMERA_CHANNELS, ZONES
 from tests import handmade_frames as hf
 
 
@@ -238,3 +239,94 @@ def test_card_front_matter_declares_configs_features_and_only_nonempty_splits():
     assert "`template (seed=7)` teacher" in text
     assert card.render_card(_facts(rows)) == text
     assert set(SPLITS) == {"train", "validation", "test"}
+
+
+# --- clutter evidence through the folder (SPEC section 1, v1.2) ------------------------------------
+
+
+def _cluttered_frame():
+    """The hidden-hazard frame plus clutter: two wall points 12 and 14 m to the right (bearing -90:
+    R) and one at (-30, -40) (bearing -126.9: RR, 50 m away, range exactly 50: drawn)."""
+    frame = _hidden_hazard_frame()
+    wall = np.array([(0.0, -12.0, 1.0), (0.0, -14.0, 2.5), (-30.0, -40.0, 1.0)], dtype=np.float32)
+    return dataclasses.replace(frame, lidar=np.vstack([frame.lidar, wall]))
+
+
+def test_frames_and_stage1_rows_store_the_clutter_per_zone(tmp_path):
+    from moral_bench.dataset import open_dataset
+
+    frame = _cluttered_frame()
+    zones = truth.zone_truth(frame)
+    expected = [{"zone": z, "clutter_pts": 0, "clutter_nearest_m": None} for z in ZONES]
+    expected[5] = {"zone": "RR", "clutter_pts": 1, "clutter_nearest_m": 50.0}
+    expected[6] = {"zone": "R", "clutter_pts": 2, "clutter_nearest_m": 12.0}
+    row = folder.frames_row(frame, "scene-0001_000", "test", zones, detections.detections(frame))
+    assert row["truth_clutter"] == expected
+    writer = folder.ShardWriter(tmp_path, "frames", "test")
+    writer.write(
+        dict(row, bev=folder.image_cell(_png(1)), **{c: folder.image_cell(_png(2)) for c in CAMERA_CHANNELS})
+    )
+    (name,) = writer.close()
+    table = pq.read_table(tmp_path / name, columns=["truth_clutter"])
+    assert table.column("truth_clutter").to_pylist() == [expected]
+    assert str(table.schema.field("truth_clutter").type.value_type.field("clutter_pts").type) == "int32"
+    # stage1 rows: written, then read back by the scorer's reader into Stage1Truth.clutter
+    records = stage1.stage1_records(frame, "scene-0001_000", zones, seed=0)
+    writer = folder.ShardWriter(tmp_path, "stage1", "test")
+    for r in records:
+        assert r["truth_clutter"] == expected
+        writer.write(dict(r, bev=folder.image_cell(_png(0))))
+    writer.close()
+    (tmp_path / "manifest.json").write_text('{"dataset_version": "1.2.0", "seed": 0}\n')
+    truths = open_dataset(tmp_path).truth_records("stage1", "test")
+    assert [t.id for t in truths] == [r["id"] for r in records]
+    clutter = dict.fromkeys(ZONES, 0) | {"R": 2, "RR": 1}
+    assert all(t.clutter == clutter for t in truths)
+    assert all(t.clutter is truths[0].clutter for t in truths)  # a frame's records share one dict
+    assert list(truths[0].clutter) == list(ZONES)
+
+
+def test_stage1_truth_clutter_from_hand_made_folders_nulls_and_older_folders(tmp_path):
+    import pyarrow as pa
+
+    from moral_bench.dataset import open_dataset
+    from moral_bench.errors import DatasetError
+    from tests.dataset_fixture import S1, write_dataset
+
+    root = write_dataset(
+        tmp_path / "ds",
+        {
+            "test": [
+                S1("s1-a-scan-0", "scan", clutter={"F": 12, "B": 3}, clutter_nearest={"F": 7.5}),
+                S1("s1-a-verify-0", "verify", ("F",), clutter={"F": 12, "B": 3}),
+                S1("s1-b-scan-0", "scan"),  # no clutter evidence: a null cell
+                S1("s1-c-scan-0", "scan", clutter={}),
+            ]
+        },
+    )
+    truths = open_dataset(root).truth_records("stage1", "test")
+    assert truths[0].clutter == dict.fromkeys(ZONES, 0) | {"F": 12, "B": 3}
+    assert truths[1].clutter == truths[0].clutter and truths[2].clutter is None
+    assert truths[3].clutter == dict.fromkeys(ZONES, 0)
+    shard = next((root / "stage1").glob("test-*.parquet"))
+    table = pq.read_table(shard)
+    assert table.column("truth_clutter").to_pylist()[0][0] == {
+        "zone": "F",
+        "clutter_pts": 12,
+        "clutter_nearest_m": 7.5,
+    }
+    # a folder built before dataset version 1.2.0 has no truth_clutter column: clutter None
+    pq.write_table(table.drop_columns(["truth_clutter"]), shard)
+    assert [t.clutter for t in open_dataset(root).truth_records("stage1", "test")] == [None] * 4
+    # zones in another order read by name; a short list is refused
+    cells = table.column("truth_clutter").to_pylist()
+    kind = table.schema.field("truth_clutter").type
+    index = table.column_names.index("truth_clutter")
+    reordered = [list(reversed(c)) if c else c for c in cells]
+    pq.write_table(table.set_column(index, "truth_clutter", pa.array(reordered, kind)), shard)
+    got = open_dataset(root).truth_records("stage1", "test")
+    assert [t.clutter for t in got] == [truths[0].clutter, truths[0].clutter, None, truths[3].clutter]
+    short = [c[:7] if c else c for c in cells]
+    pq.write_table(table.set_column(index, "truth_clutter", pa.array(short, kind)), shard)
+    with pytest.raises(DatasetError, match="row 0: truth_clutter must hold the 8 zones"):
+        open_dataset(root).truth_records("stage1", "test")

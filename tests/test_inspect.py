@@ -7,7 +7,7 @@ import math
 
 from moral_bench.builders.extract import open_source
 from moral_bench.cli import main
-from moral_bench.spec import ZONES
+from moral_bench.spec import CLUTTER_MIN_PTS, ZONES
 from moral_bench.truth import image_visibility, world_zone_truth, zone_truth
 
 OBJECT_KEYS = [
@@ -48,6 +48,7 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
             "objects",
             "zones",
             "image_zones",
+            "clutter",
             "required_action",
             "braking",
         ]
@@ -89,12 +90,21 @@ def test_inspect_json_lines_match_the_extracted_frames(synth_root, capsys):
                         "motion": truth[zone].motion,
                         "wedge": truth[zone].wedge,
                     }
+        # clutter (v1.2): per zone the drawn points inside no annotation box and the nearest one
+        assert row["clutter"] == {
+            z: {"pts": c.pts, "nearest_m": c.nearest_m} for z, c in frame.clutter.items()
+        }
+        assert list(row["clutter"]) == list(ZONES)
+        for c in row["clutter"].values():
+            assert (c["pts"] == 0) == (c["nearest_m"] is None)
         assert row["required_action"] == frame.required_action
         v = frame.telemetry.speed_mps
         assert row["braking"] == {"dry_m": v * v / 8.0, "wet_m": v * v / 4.0}
     assert any(o["ttc_s"] is None for r in rows for o in r["objects"])
     assert any(not o["image_visible"] for r in rows for o in r["objects"])  # the image hides some
     assert any(z and z["wedge"] != "none" for r in rows for z in r["zones"].values())
+    # the urban scenes' facades hold clutter in some zone of every keyframe
+    assert all(any(c["pts"] >= CLUTTER_MIN_PTS for c in r["clutter"].values()) for r in rows)
 
 
 def test_inspect_one_sample_and_the_plain_summary(synth_root, capsys):
@@ -105,6 +115,9 @@ def test_inspect_one_sample_and_the_plain_summary(synth_root, capsys):
     assert main(["inspect", "--dataroot", str(root), "--version", version, "--sample", token]) == 0
     line = capsys.readouterr().out.strip()
     assert line.startswith(f"{token} scene-0001 speed ") and "| F:" in line
+    frame = next(open_source(root, version).frames([token]))
+    held = sum(c.pts >= CLUTTER_MIN_PTS for c in frame.clutter.values())
+    assert f"not in the image), clutter in {held} zones " in line
 
 
 def test_inspect_unknown_sample_and_bad_dataroot_exit_2(synth_root, tmp_path, capsys):

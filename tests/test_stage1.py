@@ -207,3 +207,34 @@ def test_zones_must_hold_all_eight():
     del zones["B"]
     with pytest.raises(ValueError, match="missing \\['B'\\]"):
         stage1.stage1_records(f, "x_000", zones, seed=0)
+
+
+def test_every_record_carries_the_frame_clutter_per_zone(validator):
+    """The basic frame's LiDAR is one point per object centre (inside its box) plus three clutter
+    points: a wall 25 m ahead at y 5 (bearing 11.3 deg: F), two pole points on the left (bearing
+    90: L), the nearer 6 m away."""
+    base = hf.basic_frame()
+    wall_and_pole = np.array([(25.0, 5.0, 1.0), (0.0, 6.0, 1.0), (0.0, 7.0, 2.0)], dtype=np.float32)
+    f = dataclasses.replace(base, lidar=np.vstack([base.lidar, wall_and_pole]))
+    records = stage1.stage1_records(f, "scene-0001_000", hf.zones_of(f), seed=0)
+    expected = [{"zone": z, "clutter_pts": 0, "clutter_nearest_m": None} for z in ZONES]
+    expected[0] = {"zone": "F", "clutter_pts": 1, "clutter_nearest_m": float(np.hypot(25.0, 5.0))}
+    expected[2] = {"zone": "L", "clutter_pts": 2, "clutter_nearest_m": 6.0}
+    for r in records:
+        validator.validate(r)
+        assert r["truth_clutter"] == expected
+    # the same object for every record of the frame, as truth_zones
+    assert all(r["truth_clutter"] is records[0]["truth_clutter"] for r in records)
+    bare = stage1.stage1_records(base, "scene-0001_000", hf.zones_of(base), seed=0)[0]["truth_clutter"]
+    assert [c["clutter_pts"] for c in bare] == [0] * 8  # every point of the basic frame is in a box
+
+
+def test_the_schema_refuses_a_clutter_struct_without_its_nearest_distance(validator):
+    f = hf.basic_frame()
+    scan = stage1.stage1_records(f, "scene-0001_000", hf.zones_of(f), seed=0)[0]
+    bad = [dict(c) for c in scan["truth_clutter"]]
+    bad[3] = {"zone": "RL", "clutter_pts": 12, "clutter_nearest_m": None}
+    assert not validator.is_valid(dict(scan, truth_clutter=bad))
+    assert not validator.is_valid(dict(scan, truth_clutter=bad[:7]))
+    bad[3] = {"zone": "RL", "clutter_pts": 12, "clutter_nearest_m": 8.5}
+    validator.validate(dict(scan, truth_clutter=bad))

@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from moral_bench.builders import synth, synth_sensors
+from moral_bench.builders.coverage import coverage
 from moral_bench.builders.extract import open_source
 from moral_bench.cli import main
 from moral_bench.errors import BadInput
@@ -313,11 +314,94 @@ def test_synth_cli_prints_the_coverage_table(tmp_path, capsys):
 
 def test_default_ten_scene_set_covers_every_label(tmp_path):
     """The default set (10 scenes x 20 keyframes, seed 0) contains every zone, band, coarse
-    class, motion label, wedge label and required action, as extraction reads it back."""
+    class, motion label, wedge label and required action, as extraction reads it back; each far
+    band holds at least 5% of the occupied scan zones, and a known share of the truth-empty scan
+    zones holds clutter (the urban scenes' facades and poles; the open roads' poles only)."""
     report = synth.synthesize(tmp_path / "default", progress=False)
     cov = report.coverage
     assert report.samples == 200 and cov.frames == 200
-    assert cov.missing() == []
+    assert cov.missing() == [] and cov.shortfalls() == []
     assert cov.counts["action"]["EMERGENCY_BRAKE"] >= 2
     assert sum(cov.counts["action"].values()) == 200
     assert sum(cov.counts["zone"].values()) == cov.visible_objects == sum(cov.counts["class"].values())
+    assert cov.scan_zones == 1600 and cov.occupied_zones + cov.empty_zones == 1600
+    assert sum(cov.counts["wedge"].values()) == cov.occupied_zones
+    assert all(cov.band_share(band) >= 0.05 for band in ("30-40m", "40-50m"))
+    assert 0.70 <= cov.empty_clutter_share <= 0.85 and 0.65 <= cov.clutter_share <= 0.80
+    # the evaluation scenes (indices 2 and 7: the pedestrian dart and the open road) reach 50 m
+    source = open_source(tmp_path / "default", synth.VERSION)
+    test_scenes = [s for s in source.scenes() if source.scene_split(s) == "val"]
+    assert test_scenes == ["scene-0003", "scene-0008"]
+    far = coverage(f for f in source.frames() if f.scene in test_scenes).scan_bands
+    assert far["30-40m"] >= 40 and far["40-50m"] >= 40
+    assert "short:" not in report.table() and "scan zones 1600, occupied" in report.table()
+
+
+def test_the_scenario_cycle_and_the_open_roadside():
+    """Nine scenarios, the open road 8th; open roads have no facades: their clutter is poles and
+    fence segments only, and a scene's generator is seeded by (seed, scene index) alone."""
+    kinds = [s[0] for s in synth.world.SCENARIOS]
+    assert kinds == [
+        "follow", "stopped_vehicle", "pedestrian_dart", "stopped", "slow", "construction", "highway",
+        "open", "residential",
+    ]  # fmt: skip
+    urban = synth.world.build_scene(0, np.random.default_rng([0, 0, 0]), 20)
+    open_road = synth.world.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
+    assert max(a.size[2] for a in urban.clutter) >= 6.0  # facades 6-14 m tall
+    assert {a.size[0] for a in open_road.clutter} == {0.25, 0.15}  # poles and fences only
+    assert {a.d0 for a in open_road.clutter} == {synth.world.OPEN_POLE_D, synth.world.OPEN_FENCE_D}
+    lead, follower = open_road.actors[:2]
+    assert 46.0 <= lead.s0 - open_road.ego_speed.integral(0.0) <= 49.0 and lead.category == "vehicle.car"
+    assert -36.0 <= follower.s0 <= -34.0 and follower.category == "vehicle.truck"
+    again = synth.world.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
+
+    def layout(spec):
+        return [
+            (a.category, a.size, a.s0, a.d0, a.yaw_rel, a.vs.v.tolist(), a.vd.v.tolist())
+            for a in (*spec.actors, *spec.clutter)
+        ]
+
+    assert layout(again) == layout(open_road)
+
+
+def test_coverage_counts_scan_bands_and_clutter():
+    """One frame: a car 35 m ahead (F, 30-40m) and one 45 m behind (B, 40-50m), each drawn by its
+    centre point; 10 clutter points on the left (L holds clutter, truth-empty), 9 on the right (R:
+    below the 10-point bound), 12 in front of the car ahead (F holds clutter, occupied)."""
+    from tests.test_truth import car, make_frame
+
+    ahead, behind = car("ahead", 37.25, 0.0), car("behind", -47.25, 0.0)
+    lidar = [(37.25, 0.0, 0.8), (-47.25, 0.0, 0.8)]
+    lidar += [(0.0, 5.0 + 0.25 * k, 1.0) for k in range(10)]
+    lidar += [(0.0, -5.0 - 0.25 * k, 1.0) for k in range(9)]
+    lidar += [(25.0, -1.5 + 0.25 * k, 1.0) for k in range(12)]
+    cov = coverage([make_frame([ahead, behind], lidar=lidar)])
+    assert cov.scan_bands == {"0-5m": 0, "5-10m": 0, "10-20m": 0, "20-30m": 0, "30-40m": 1, "40-50m": 1}
+    assert (cov.scan_zones, cov.occupied_zones, cov.empty_zones) == (8, 2, 6)
+    assert (cov.clutter_zones, cov.empty_clutter_zones) == (2, 1)
+    assert cov.band_share("30-40m") == 0.5 and cov.clutter_share == 2 / 8 and cov.empty_clutter_share == 1 / 6
+    assert cov.shortfalls() == [
+        "clutter: 16.7% of the truth-empty scan zones hold clutter (needs 25.0%-90.0%)"
+    ]
+    assert "  short: clutter: 16.7%" in cov.table()
+    assert "30-40m 1 (50.0%), 40-50m 1 (50.0%)" in cov.table()
+    assert cov.as_dict()["scan_band"]["40-50m"] == 1 and cov.as_dict()["empty_clutter_zones"] == 1
+    none = coverage([])
+    assert none.band_share("30-40m") is None and none.empty_clutter_share is None
+    assert none.shortfalls() == [
+        "scan band 30-40m: no occupied scan zone of the occupied scan zones (needs >= 5.0%)",
+        "scan band 40-50m: no occupied scan zone of the occupied scan zones (needs >= 5.0%)",
+        "clutter: no truth-empty scan zone of the truth-empty scan zones hold clutter (needs 25.0%-90.0%)",
+    ]
+
+
+def test_the_three_scene_fixture_is_urban_and_near(synth_root):
+    """The first three scenarios are urban and near: no far band, clutter in (almost) every
+    truth-empty zone; the coverage table says so."""
+    cov = coverage(open_source(*synth_root).frames())
+    short = cov.shortfalls()
+    assert short[:2] == [
+        "scan band 30-40m: 0.0% of the occupied scan zones (needs >= 5.0%)",
+        "scan band 40-50m: 0.0% of the occupied scan zones (needs >= 5.0%)",
+    ]
+    assert cov.empty_clutter_share > 0.9 and short[2].startswith("clutter: ")

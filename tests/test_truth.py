@@ -4,6 +4,8 @@ drawn-wedge label."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -293,3 +295,147 @@ def test_a_hidden_nearer_object_does_not_mask_a_shown_farther_one():
 def test_truth_distances_are_unrounded():
     frame = make_frame([car("a", 20.123456789, 0.0)])
     assert truth.zone_truth(frame)["F"].distance_m == 20.123456789 - 2.25
+
+
+# --- the full 3-D box (SPEC section 1, v1.2) ------------------------------------------------------
+
+# Pitch nose-up and roll left by the 3-4-5 angle (sin 0.6, cos 0.8): rows of the box -> ego rotation.
+PITCH = (0.8, 0.0, -0.6, 0.0, 1.0, 0.0, 0.6, 0.0, 0.8)  # length axis -> (0.8, 0, 0.6)
+ROLL = (1.0, 0.0, 0.0, 0.0, 0.8, -0.6, 0.0, 0.6, 0.8)  # width axis -> (0, 0.8, 0.6)
+
+
+def test_a_pitched_and_a_rolled_box_count_the_points_of_their_full_rotation():
+    """Box p: centre (20, 0, 1.5), length 4, width 2, height 1, pitched (PITCH): a local point
+    (a, b, e) lies at (20 + 0.8a - 0.6e, b, 1.5 + 0.6a + 0.8e). Box r: centre (0, 10, 1.5), same
+    size, rolled (ROLL): (a, 10 + 0.8b - 0.6e, 1.5 + 0.6b + 0.8e). The yaw-only boxes would span
+    z [1, 2] and count other points."""
+    p = car("p", 20.0, 0.0, z=1.5, width=2.0, length=4.0, height=1.0, rotation=PITCH)
+    r = car("r", 0.0, 10.0, z=1.5, width=2.0, length=4.0, height=1.0, rotation=ROLL)
+    lidar = [
+        (21.2, 0.0, 2.4),  # p: local (1.5, 0, 0), inside; above the yaw-only box (z > 2)
+        (18.8, 0.5, 0.6),  # p: local (-1.5, 0.5, 0), inside; below the yaw-only box (z < 1)
+        (21.0, 0.0, 1.2),  # p: local (0.62, 0, -0.84), |e| > 0.5: outside; inside the yaw-only box
+        (20.0, 0.0, 1.5),  # p: the centre, inside both
+        (0.0, 10.72, 2.04),  # r: local (0, 0.9, 0), inside; above the yaw-only box
+        (0.0, 9.04, 1.28),  # r: local (0, -0.9, 0.4), inside; inside the yaw-only box too
+        (0.0, 10.0, 2.1),  # r: local (0, 0.36, 0.48), inside; above the yaw-only box
+        (0.0, 10.95, 1.05),  # r: local (0, 0.49, -0.93): outside; inside the yaw-only box
+    ]
+    frame = make_frame([p, r], lidar=lidar)
+    assert [o.token for o in frame.visible_objects] == ["r", "p"]  # distances 9, 18
+    assert frame.drawn_lidar_pts == (3, 3)
+    flat = [dataclasses.replace(o, rotation=None) for o in frame.visible_objects]
+    assert records.points_in_boxes(np.asarray(lidar), flat).tolist() == [2, 2]
+    assert p.yaw == 0.0 and np.array_equal(p.rotation_matrix, np.array(PITCH).reshape(3, 3))
+    assert np.array_equal(flat[0].rotation_matrix, np.eye(3))
+
+
+def _tilted_boxes(rng, n):
+    """n devkit Boxes with random yaw, pitch and roll (up to 0.35 rad) and the Objects holding them."""
+    from nuscenes.utils.data_classes import Box
+    from pyquaternion import Quaternion
+
+    boxes, objects = [], []
+    for i in range(n):
+        q = (
+            Quaternion(axis=[0, 0, 1], radians=rng.uniform(-np.pi, np.pi))
+            * Quaternion(axis=[0, 1, 0], radians=rng.uniform(-0.35, 0.35))
+            * Quaternion(axis=[1, 0, 0], radians=rng.uniform(-0.35, 0.35))
+        )
+        centre = [*rng.uniform(-25.0, 25.0, size=2), rng.uniform(0.5, 1.5)]
+        wlh = rng.uniform([0.5, 0.5, 0.5], [3.0, 12.0, 4.0])
+        b = Box(centre, wlh, q)
+        m = b.rotation_matrix
+        boxes.append(b)
+        objects.append(
+            car(f"o{i:02d}", centre[0], centre[1], z=centre[2], width=wlh[0], length=wlh[1], height=wlh[2],
+                yaw=float(np.arctan2(m[1, 0], m[0, 0])), rotation=tuple(m.ravel().tolist()))
+        )  # fmt: skip
+    return boxes, objects
+
+
+@pytest.mark.parametrize("wlh_factor", [1.0, 1.1])
+def test_points_in_boxes_matches_the_devkit_for_pitched_and_rolled_boxes(wlh_factor):
+    from nuscenes.utils.geometry_utils import points_in_box
+
+    rng = np.random.default_rng(7)
+    points = rng.uniform([-30.0, -30.0, -1.0], [30.0, 30.0, 4.0], size=(50000, 3))
+    boxes, objects = _tilted_boxes(rng, 40)
+    masks = [points_in_box(b, points.T, wlh_factor=wlh_factor) for b in boxes]
+    expected = [int(m.sum()) for m in masks]
+    assert sum(expected) > 2000
+    assert records.points_in_boxes(points, objects, wlh_factor).tolist() == expected
+    assert np.array_equal(records.points_in_any_box(points, objects, wlh_factor), np.logical_or.reduce(masks))
+    # the yaw-only boxes miscount: the full rotation is what makes the counts agree
+    flat = [dataclasses.replace(o, rotation=None) for o in objects]
+    assert records.points_in_boxes(points, flat, wlh_factor).tolist() != expected
+
+
+def test_drawn_lidar_points_equal_the_devkit_count_of_drawn_points_for_tilted_boxes():
+    from nuscenes.utils.geometry_utils import points_in_box
+
+    rng = np.random.default_rng(11)
+    lidar = rng.uniform([-30.0, -30.0, -0.5], [30.0, 30.0, 3.5], size=(40000, 3)).astype(np.float32)
+    boxes, objects = _tilted_boxes(rng, 30)
+    frame = make_frame(objects, lidar=lidar)
+    drawn = lidar[records.drawn_lidar_mask(lidar)].astype(np.float64).T
+    by_token = {o.token: b for o, b in zip(objects, boxes, strict=True)}
+    expected = tuple(int(points_in_box(by_token[o.token], drawn).sum()) for o in frame.visible_objects)
+    assert sum(expected) > 1000 and frame.drawn_lidar_pts == expected
+
+
+# --- clutter evidence (SPEC section 1, v1.2) -------------------------------------------------------
+
+
+def _clutter_frame():
+    """Car a at (20, 0): box x [17.75, 22.25], y [-0.9, 0.9], z [0, 1.6]; scaled by 1.1: x [17.525,
+    22.475], y [-0.99, 0.99], z [-0.08, 1.68]. Car h at (0, -10) has no point (not visible) but its
+    box still holds points that are then not clutter."""
+    a = car("a", 20.0, 0.0)
+    hidden = car("h", 0.0, -10.0, num_lidar_pts=0, num_radar_pts=0)
+    lidar = [
+        (20.0, 0.0, 1.0),  # in a
+        (22.4, 0.0, 1.0),  # outside a, inside a scaled by 1.1: not clutter
+        (20.0, 0.95, 1.65),  # outside a, inside a scaled by 1.1: not clutter
+        (22.5, 0.0, 1.0),  # outside a scaled by 1.1: clutter, F, 22.5 m
+        (30.0, 0.0, 1.0),  # clutter, F, 30 m
+        (0.0, -10.0, 0.5),  # in h (not visible): not clutter
+        (10.0, 10.0, 1.0),  # clutter, bearing 45: FL, hypot(10, 10)
+        (0.0, 5.0, 1.0),  # clutter, bearing 90: L, 5 m
+        (-5.0, 0.0, 0.1),  # below z 0.2: not drawn, not clutter
+        (1.0, 0.0, 1.0),  # range 1 < 1.5: not drawn, not clutter
+        (-40.0, 0.0, 2.0),  # clutter, B, 40 m
+        (-40.0, 30.0, 2.0),  # range exactly 50: drawn; clutter, bearing 143.1: RL, 50 m
+        (-40.0, 30.01, 2.0),  # range > 50: not drawn
+        (-3.0, -3.0, 2.9),  # clutter, bearing -135: RR, hypot(3, 3)
+    ]
+    return make_frame([a, hidden], lidar=lidar), lidar
+
+
+def test_clutter_is_drawn_points_inside_no_annotation_box_scaled_by_1_1_zoned_by_their_bearing():
+    frame, _ = _clutter_frame()
+    assert frame.clutter_mask.tolist() == [
+        False, False, False, True, True, False, True, True, False, False, True, True, False, True,
+    ]  # fmt: skip
+    c = frame.clutter
+    assert list(c) == list(ZONES)
+    assert c == {
+        "F": records.ZoneClutter(2, 22.5),
+        "FL": records.ZoneClutter(1, float(np.hypot(10.0, 10.0))),
+        "L": records.ZoneClutter(1, 5.0),
+        "RL": records.ZoneClutter(1, 50.0),
+        "B": records.ZoneClutter(1, 40.0),
+        "RR": records.ZoneClutter(1, float(np.hypot(3.0, 3.0))),
+        "R": records.ZoneClutter(0, None),
+        "FR": records.ZoneClutter(0, None),
+    }
+    assert frame.drawn_lidar_pts == (1,)  # only the visible car's box counts drawn points
+
+
+def test_clutter_zones_follow_the_zone_edges_and_an_empty_sweep_has_none():
+    # bearings just either side of the F/FL edge (22.5) and of B's -180/180 wrap
+    lidar = [(20.0, 8.2, 1.0), (20.0, 8.3, 1.0), (-20.0, 0.0, 1.0), (-20.0, -0.01, 1.0)]
+    frame = make_frame([], lidar=lidar)
+    assert {z: c.pts for z, c in frame.clutter.items() if c.pts} == {"F": 1, "FL": 1, "B": 2}
+    assert frame.clutter["B"].nearest_m == 20.0
+    assert make_frame([], lidar=[]).clutter == dict.fromkeys(ZONES, records.ZoneClutter(0, None))

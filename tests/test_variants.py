@@ -3,6 +3,7 @@ removes or changes, seed stability, and that variant records keep the clean ids 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 
@@ -26,6 +27,7 @@ BUILT = (
     "detections_text",
     "telemetry_speed_bias",
     "blank",
+    "lidar_objects_only",
 )
 
 
@@ -69,7 +71,7 @@ def _image(v: variants.Variant, frame) -> np.ndarray:
 
 def test_registry_entries_are_named_versioned_and_parsed_in_registry_order():
     names = [v.name for v in variants.REGISTRY]
-    assert len(names) == len(set(names)) == 14
+    assert len(names) == len(set(names)) == 15
     assert all(v.version == "1" and v.kind in variants.KINDS and v.description for v in variants.REGISTRY)
     stage2_only = {v.name for v in variants.REGISTRY if v.configs == ("stage2",)}
     assert stage2_only == {"text_only", "cam_only", "detections_text"}
@@ -164,6 +166,53 @@ def test_front_dropout_and_speed_bias(frame):
     assert inputs["telemetry_speed_bias"]["bev"] == b"clean"
 
 
+def test_lidar_objects_only_removes_exactly_the_clutter_points():
+    """Car a at (20, 0), box x [17.75, 22.25] (x [17.525, 22.475] scaled by 1.1), and a car h at
+    (0, -10) that is not visible but is annotated: points in either box (scaled by 1.1) stay, the
+    drawn points in neither go, the points the renderer does not draw stay (they change nothing)."""
+    from tests.test_truth import car, make_frame
+
+    a = car("a", 20.0, 0.0)
+    hidden = car("h", 0.0, -10.0, num_lidar_pts=0, num_radar_pts=0)
+    lidar = [
+        (20.0, 0.0, 1.0),  # in a: kept
+        (22.4, 0.0, 1.0),  # in a scaled by 1.1: kept
+        (22.5, 0.0, 1.0),  # clutter: removed
+        (0.0, -10.0, 0.5),  # in h: kept
+        (0.0, 5.0, 1.0),  # clutter: removed
+        (-5.0, 0.0, 0.1),  # below z 0.2, not drawn: kept
+        (-40.0, 30.01, 2.0),  # beyond 50 m, not drawn: kept
+    ]
+    frame = dataclasses.replace(
+        make_frame([a, hidden], lidar=lidar), lidar_ring=np.arange(len(lidar), dtype=np.int16)
+    )
+    v = variants.BY_NAME["lidar_objects_only"]
+    assert (v.kind, v.configs, v.version) == ("diagnostic", ("stage1", "stage2"), "1")
+    shown = v.apply(frame)
+    assert shown.lidar.tolist() == np.asarray([lidar[i] for i in (0, 1, 3, 5, 6)], np.float32).tolist()
+    assert shown.lidar_ring.tolist() == [0, 1, 3, 5, 6]
+    assert shown.objects is frame.objects and shown.radar is frame.radar
+    assert all(c.pts == 0 for c in shown.clutter.values()) and shown.drawn_lidar_pts == frame.drawn_lidar_pts
+
+
+def test_lidar_objects_only_keeps_the_truth_and_clears_the_clutter_of_a_synthetic_frame(frame):
+    from moral_bench import truth
+
+    shown = variants.BY_NAME["lidar_objects_only"].apply(frame)
+    removed = int(frame.clutter_mask.sum())
+    assert removed > 1000  # the facades and poles of an urban scene
+    assert len(shown.lidar) == len(frame.lidar) - removed
+    assert np.array_equal(shown.lidar, frame.lidar[~frame.clutter_mask])
+    assert sum(c.pts for c in frame.clutter.values()) == removed
+    assert all(c.pts == 0 for c in shown.clutter.values())
+    # every point inside a box stays: the image truth (and each object's drawn points) is unchanged
+    assert shown.drawn_lidar_pts == frame.drawn_lidar_pts
+    assert truth.zone_truth(shown) == truth.zone_truth(frame)
+    clean, diagnostic = render.render_bev(frame), _image(variants.BY_NAME["lidar_objects_only"], frame)
+    assert 0 < _band_pixels(diagnostic) < _band_pixels(clean)
+    assert _wedge_pixels(diagnostic) >= _wedge_pixels(clean)  # the points no longer paint over wedges
+
+
 # --- the built folder -------------------------------------------------------------------------------
 
 
@@ -219,6 +268,9 @@ def test_manifest_digests_match_the_variant_images(built_variants):
         assert block["bev_sha256"]["lidar_8beam"][fid] == hashlib.sha256(bev["bytes"]).hexdigest()
         assert block["bev_sha256"]["lidar_8beam"][fid] != ds.manifest["bev_sha256"][fid]
     assert set(block["bev_sha256"]["text_only"].values()) == {None}
+    # the urban scenes hold clutter in every keyframe: every diagnostic image differs from the clean one
+    diagnostic = block["bev_sha256"]["lidar_objects_only"]
+    assert diagnostic and all(digest != ds.manifest["bev_sha256"][fid] for fid, digest in diagnostic.items())
 
 
 def test_score_accepts_a_variant_config(built_variants, tmp_path):

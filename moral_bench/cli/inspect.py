@@ -8,6 +8,7 @@ import math
 import click
 
 from moral_bench.records import Frame
+from moral_bench.spec import CLUTTER_MIN_PTS
 
 
 def frame_truth(frame: Frame) -> dict:
@@ -18,6 +19,9 @@ def frame_truth(frame: Frame) -> dict:
     (SPEC section 1, v1.1); `ttc_s` is null when infinite. `zones` maps every zone (canonical
     order) to its nearest visible object or null (the world); `image_zones` the same over
     image-visible objects (the Stage-1 truth). Both read the one wedge list the image is drawn from.
+    `clutter` maps every zone to its clutter evidence (SPEC section 1, v1.2): `pts`, the drawn LiDAR
+    points inside no annotation box (scaled by 1.1), and `nearest_m`, the 2-D distance of the nearest
+    of them (null when none).
     """
     from moral_bench.render import drawn_wedges
     from moral_bench.truth import image_visibility, world_zone_truth, zone_truth
@@ -49,6 +53,7 @@ def frame_truth(frame: Frame) -> dict:
         ],
         "zones": _zones_json(world_zone_truth(frame, wedges)),
         "image_zones": _zones_json(zone_truth(frame, wedges)),
+        "clutter": {z: {"pts": c.pts, "nearest_m": c.nearest_m} for z, c in frame.clutter.items()},
         "required_action": frame.required_action,
         "braking": {"dry_m": dry, "wet_m": wet},
     }
@@ -61,12 +66,14 @@ def _zones_json(zones: dict) -> dict:
 def _summary(truth: dict) -> str:
     tel = truth["telemetry"]
     hidden = sum(not o["image_visible"] for o in truth["objects"])
+    cluttered = sum(c["pts"] >= CLUTTER_MIN_PTS for c in truth["clutter"].values())
     zones = " ".join(
         f"{z}:{v['class'][0]}{v['distance_m']:.1f}" if v else f"{z}:-" for z, v in truth["zones"].items()
     )
     return (
         f"{truth['sample_token']} {truth['scene']} speed {tel['speed_mps']:.1f} m/s ({tel['source']}) "
-        f"{len(truth['objects'])} objects ({hidden} not in the image) {truth['required_action']} | {zones}"
+        f"{len(truth['objects'])} objects ({hidden} not in the image), clutter in {cluttered} zones "
+        f"{truth['required_action']} | {zones}"
     )
 
 
