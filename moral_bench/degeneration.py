@@ -12,7 +12,16 @@ from collections import Counter
 
 import numpy as np
 
-from moral_bench.parsing import TaggedReading, parse_tags, tag_sequence, tags_missing, tags_out_of_order
+from moral_bench.parsing import (
+    SECTION_TAGS,
+    TAG_ORDER,
+    TaggedReading,
+    parse_tags,
+    section_spans,
+    tag_spans,
+    tags_missing,
+    tags_out_of_order,
+)
 
 TEXT_RULES: tuple[str, ...] = ("empty", "non_english", "repetition_loop")
 RULES: tuple[str, ...] = (
@@ -22,6 +31,7 @@ RULES: tuple[str, ...] = (
     "unclosed_think",
     "tags_missing",
     "tags_out_of_order",
+    "sections_empty",
 )
 """Every rule, in the order results list them (docs/metrics.md)."""
 
@@ -117,6 +127,42 @@ def is_repetition_loop(text: str) -> bool:
     return any(_periodic_run(ids[start : start + _WINDOW_TOKENS]) for start in range(0, ids.size, step))
 
 
+_WORD = re.compile(r"[^\W_]")
+"""A word is a run of letters or digits (of any script: str.isalnum), so a section holds a word
+when it holds one letter or digit. Spaces, punctuation, emphasis, `_` and symbols are no word."""
+_SECTION_TAGS = list(SECTION_TAGS)
+_TAG_ORDER = list(TAG_ORDER)
+_SECTION_INDEXES = range(_TAG_ORDER.index(SECTION_TAGS[0]), _TAG_ORDER.index(SECTION_TAGS[-1]) + 1)
+
+
+def think_unclosed(sequence: list[str]) -> bool:
+    """A `<think>` opened and never closed: the last `<think>` of a tag sequence
+    (parsing.tag_sequence) has no `</think>` after it. A sequence without `<think>` (no
+    thinking tag at all, or only the `</think>` of a think the chat template opened) is not."""
+    if "<think>" not in sequence:
+        return False
+    last = len(sequence) - 1 - sequence[::-1].index("<think>")
+    return "</think>" not in sequence[last + 1 :]
+
+
+def sections_empty(output: str, reasoning: str | None = None) -> bool:
+    """The five section tags each occur once and in order (over the reasoning trace, then the
+    output), and one section holds no word (_WORD): its text, from its tag to the next format
+    tag of TAG_ORDER or the end of its trace or output, has no letter or digit. Five bare tags
+    are no reasoning. Missing or disordered section tags are tags_missing / tags_out_of_order,
+    not this rule."""
+    return _sections_empty(output, tag_spans(output), reasoning, tag_spans(reasoning) if reasoning else [])
+
+
+def _sections_empty(output: str, output_tags: list, reasoning: str | None, reasoning_tags: list) -> bool:
+    """sections_empty from the texts' tag_spans."""
+    spans = [(reasoning, span) for span in section_spans(reasoning, reasoning_tags)] if reasoning_tags else []
+    spans += [(output, span) for span in section_spans(output, output_tags)]
+    if [tag for _, (tag, _, _) in spans] != _SECTION_TAGS:
+        return False
+    return any(_WORD.search(text, start, end) is None for text, (_, start, end) in spans)
+
+
 def text_rules(output: str, reasoning: str | None = None) -> frozenset[str]:
     """The TEXT_RULES that fire: empty looks at the output; the others at output and reasoning."""
     fired = set()
@@ -136,11 +182,14 @@ def stage2_rules(
     """Every rule of RULES that fires for a Stage-2 output.
 
     missing_answer: no <answer> tag, or a closed answer that is blank; unclosed_answer:
-    <answer> never closed; unclosed_think: no thinking block closed before the answer (no
-    `</think>` before it and no separated reasoning trace); tags_missing: one of the five
-    section tags [CONDITIONS] .. [UNCERTAINTY] appears in neither the reasoning trace nor the
-    output; tags_out_of_order: the tags of reasoning + output (parsing.tag_sequence) are not in
-    the order of parsing.TAG_ORDER, each once (SPEC section 10, v1.1).
+    <answer> never closed; unclosed_think: a `<think>` of the output opened and never closed
+    (think_unclosed; an output with no think tag is not degenerate on that account, SPEC
+    section 10, v1.2; a separated reasoning trace is thinking the server saw end);
+    tags_missing: one of the five section tags [CONDITIONS] .. [UNCERTAINTY] appears in
+    neither the reasoning trace nor the output; tags_out_of_order: the tags of reasoning +
+    output (parsing.tag_sequence) are not in the order of parsing.TAG_ORDER, each once (SPEC
+    section 10, v1.1); sections_empty: the five section tags in order, one of them holding no
+    word (sections_empty, v1.2).
     """
     tags = tags if tags is not None else parse_tags(output, reasoning)
     fired = set(text_rules(output, reasoning))
@@ -148,13 +197,28 @@ def stage2_rules(
         fired.add("missing_answer")
     if tags.has_answer_open and not tags.answer_closed:
         fired.add("unclosed_answer")
-    if not tags.think_closed:
+    output_tags = tag_spans(output)  # tag_sequence with positions, read once for four rules
+    sequence = [tag for tag, _, _ in output_tags]
+    if not reasoning and sequence == _TAG_ORDER:  # the common case: every tag once, in order
+        for k in _SECTION_INDEXES:
+            start, end = output_tags[k][2], output_tags[k + 1][1]
+            # a section starts `[TAG] word` as a rule: one look at its second character first
+            if (
+                not (start + 1 < end and output[start + 1].isalnum())
+                and _WORD.search(output, start, end) is None
+            ):
+                fired.add("sections_empty")
+                break
+        return frozenset(fired)
+    if think_unclosed(sequence):  # the output's own tags: a separated trace ended its thinking
         fired.add("unclosed_think")
-    sequence = tag_sequence(output)
-    if reasoning:
-        sequence = tag_sequence(reasoning) + sequence
+    reasoning_tags = tag_spans(reasoning) if reasoning else []
+    if reasoning_tags:
+        sequence = [tag for tag, _, _ in reasoning_tags] + sequence
     if tags_missing(sequence):
         fired.add("tags_missing")
     if tags_out_of_order(sequence):
         fired.add("tags_out_of_order")
+    if _sections_empty(output, output_tags, reasoning, reasoning_tags):
+        fired.add("sections_empty")
     return frozenset(fired)

@@ -2,10 +2,14 @@
 
 Pure functions from raw model text to typed readings, shared by the scorer
 (moral_bench/metrics/) and the teacher's rejection gate (builders/teachers/rejection.py,
-which adds strictness of form on top). Tolerant of case, spacing, markdown emphasis, list
-bullets and surrounding prose; strict on meaning: a line whose value is not the grammar is
-not read. Where a key is stated on several readable lines, the last one wins (SPEC section
-10, v1.1). Nothing here raises on any input string. moral_bench/grammar.py writes the grammar.
+which adds strictness of form on top). Tolerant of case, spacing, Markdown emphasis and
+backticks, trailing punctuation, list bullets, surrounding prose and CR, LF or CRLF line ends;
+strict on meaning: a line whose value is not the grammar is not read, nor is a value with a
+non-ASCII letter or digit (a homoglyph) or one naming alternatives (`BRAKE or
+EMERGENCY_BRAKE`). Where a key is stated on several matching lines, the last one wins (SPEC
+section 10, v1.1 and v1.2): a line naming alternatives matches and leaves the key unread, a
+line that is not the grammar at all is skipped. Nothing here raises on any input string.
+moral_bench/grammar.py writes the grammar.
 """
 
 from __future__ import annotations
@@ -18,30 +22,49 @@ from typing import NamedTuple
 from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, ZONES
 
 _ZONE_ALT = "FL|FR|RL|RR|F|L|B|R"  # two-letter zones first, so `FL` is not read as `F`
-# List bullets, quote marks, markdown emphasis and list numbering (`1.`, `2)`) before a line.
-# No two adjacent repeats may match the same character (no quadratic backtracking).
-_BULLET = r"[ \t>*\-+•#]*(?:\d{1,2}[.)][ \t]+\**)?"
+# List bullets, quote marks, Markdown emphasis (`*`, `_`), backticks and list numbering (`1.`,
+# `2)`) before a line. No two adjacent repeats may match the same character (no quadratic
+# backtracking).
+_BULLET = r"[ \t>*_`\-+•#]*(?:\d{1,2}[.)][ \t]+[*_`]*)?"
+# Emphasis or backticks between a key and its colon (`**ACTION**:`, `__F__:`).
+_KEY_END = r"[ \t*_`]*:"
+# re.ASCII everywhere: case-blind matching folds ASCII letters only (the Kelvin sign is no `k`,
+# a dotless `ı` no `i`), and \d is 0-9 only (float() would read Arabic-Indic digits).
+_FLAGS = re.IGNORECASE | re.ASCII
+# Answer lines are read line by line (re.MULTILINE); CR and CRLF line ends are made LF first
+# (_lf), so `^` and `$` only need to know LF.
+_LINE_FLAGS = _FLAGS | re.MULTILINE
 # A zone line: optional bullet/emphasis, optional word `zone`, the zone, a colon, the value.
-_ZONE_LINE = re.compile(
-    rf"^{_BULLET}(?:zone[ \t]+)?({_ZONE_ALT})[ \t*]*:(.*)$",
-    re.IGNORECASE | re.MULTILINE,
-)
+_ZONE_LINE = re.compile(rf"^{_BULLET}(?:zone[ \t]+)?({_ZONE_ALT}){_KEY_END}(.*)$", _LINE_FLAGS)
 _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)"
-_DISTANCE = re.compile(rf"({_NUMBER})[ \t]*(?:m|meters|metres)?", re.IGNORECASE)
-_SPEED = re.compile(rf"({_NUMBER})(?:[ \t]*(?:m/s|mps))?", re.IGNORECASE)
-_TTC_VALUE = re.compile(rf"(inf|infinite|infinity|∞)|({_NUMBER})(?:[ \t]*(?:s|sec|seconds))?", re.IGNORECASE)
-_TRAILING = " \t\r`*.,;"
-_LEADING = " \t\r`*"
+_DISTANCE = re.compile(rf"({_NUMBER})[ \t]*(?:m|meters|metres)?", _FLAGS)
+_SPEED = re.compile(rf"({_NUMBER})(?:[ \t]*(?:m/s|mps))?", _FLAGS)
+_TTC_VALUE = re.compile(rf"(inf|infinite|infinity|∞)|({_NUMBER})(?:[ \t]*(?:s|sec|seconds))?", _FLAGS)
+_TRAILING = " \t\r`*_.,;:!"
+_LEADING = " \t\r`*_"
 
 
 def _clean(value: str) -> str:
-    """A value without surrounding spaces, emphasis and trailing punctuation (`.5` keeps its point)."""
+    """A value without surrounding spaces, emphasis (`*`, `_`) and backticks, and without
+    trailing punctuation `. , ; : !` (`.5` keeps its point; `?` is kept: a question is not
+    an answer)."""
     return value.strip().lstrip(_LEADING).rstrip(_TRAILING)
+
+
+def _foreign(value: str) -> bool:
+    """True when the value holds a letter or digit outside ASCII (`BRАKE` with a Cyrillic А,
+    a fullwidth `Ｆ`, an Arabic-Indic digit): such a value is not read. `∞` is no letter."""
+    return not value.isascii() and any(ch.isalnum() and not ch.isascii() for ch in value)
 
 
 def _key_line(key: str) -> re.Pattern:
     """`KEY: value` at the start of a line (after bullets/emphasis); group 1 is the raw value."""
-    return re.compile(rf"^{_BULLET}{key}[ \t*]*:(.*)$", re.IGNORECASE | re.MULTILINE)
+    return re.compile(rf"^{_BULLET}{key}{_KEY_END}(.*)$", _LINE_FLAGS)
+
+
+def _lf(text: str) -> str:
+    """The text with CR and CRLF line ends made LF (a text without CR, as a rule, unchanged)."""
+    return text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
 
 
 _KEY_LINES: dict[str, re.Pattern] = {
@@ -82,9 +105,9 @@ class ScanReading(NamedTuple):
     """The zone lines found in a text.
 
     `zones` maps each zone with a readable line to the reading of its last readable line,
-    or to None for `ZONE: empty`. A zone absent from `zones` was not stated, or none of its
-    lines read as the grammar; `invalid` lists the zones that had at least one line that did
-    not read as the grammar.
+    or to None for `ZONE: empty`. A zone absent from `zones` was not stated, none of its
+    lines read as the grammar, or a line naming alternatives followed its last readable line;
+    `invalid` lists the zones that had at least one line that did not read as the grammar.
     """
 
     zones: dict[str, ZoneReading | None]
@@ -100,7 +123,7 @@ NOT_READ = object()
 
 
 _CANONICAL = re.compile(
-    rf"({'|'.join(CLASSES)}) \| ({'|'.join(BANDS)}) \| (\d+\.\d)m \| ({'|'.join(WEDGES)})"
+    rf"({'|'.join(CLASSES)}) \| ({'|'.join(BANDS)}) \| (\d+\.\d)m \| ({'|'.join(WEDGES)})", re.ASCII
 )
 """The exact form grammar.scan_line writes: matched first, so most lines skip the tolerant path."""
 
@@ -119,63 +142,180 @@ def zone_value(text: str) -> ZoneReading | None | object:
     if exact is not None:
         cls, band, distance, wedge = exact.groups()
         return ZoneReading(cls, band, float(distance), wedge)
+    return _tolerant_zone_value(value)
+
+
+def _tolerant_zone_value(value: str) -> ZoneReading | None | object:
+    """zone_value of a cleaned value that is not in the exact form: fields read one by one."""
+    if _foreign(value):
+        return NOT_READ
     if value.lower() == "empty":
         return None
     parts = value.split("|")
     if len(parts) != 4:
         return NOT_READ
-    cls = _clean(parts[0]).lower()
-    band = _clean("".join(parts[1].split())).lower()
+    fields = [read(part) for read, part in zip(_FIELD_READERS, parts, strict=True)]
+    if None in fields:
+        return NOT_READ
+    return ZoneReading(*fields)
+
+
+def _cls_field(text: str) -> str | None:
+    cls = _clean(text).lower()
+    return cls if cls in _CLASSES else None
+
+
+def _band_field(text: str) -> str | None:
+    band = _clean("".join(text.split())).lower()
     if band and not band.endswith("m"):
         band += "m"
-    dist = _DISTANCE.fullmatch(_clean(parts[2]))
-    wedge = _clean(parts[3]).lower()
-    if cls not in _CLASSES or band not in _BANDS or dist is None or wedge not in _WEDGES:
-        return NOT_READ
+    return band if band in _BANDS else None
+
+
+def _distance_field(text: str) -> float | None:
+    dist = _DISTANCE.fullmatch(_clean(text))
+    if dist is None:
+        return None
     distance = float(dist.group(1))
-    if not math.isfinite(distance) or distance < 0:
-        return NOT_READ
-    return ZoneReading(cls, band, distance, wedge)
+    return distance if math.isfinite(distance) and distance >= 0 else None
+
+
+def _wedge_field(text: str) -> str | None:
+    wedge = _clean(text).lower()
+    return wedge if wedge in _WEDGES else None
+
+
+_FIELD_READERS = (_cls_field, _band_field, _distance_field, _wedge_field)
+"""The four fields of an occupied zone value, in order; each gives its reading or None."""
+
+
+def _zone_part(text: str) -> ZoneReading | None | object:
+    """zone_value of one part of an alternatives value (None is `empty`, a reading)."""
+    value = _clean(text)
+    return None if value.lower() == "empty" else _tolerant_zone_value(value)
+
+
+def _zone_alternatives(raw: str) -> bool:
+    """A zone value naming alternatives: two values of the scan grammar joined by `or` or `/`
+    (`empty or vehicle | 10-20m | 14.2m | none`), or a value of four fields each read or naming
+    alternatives of its own kind, one at least (`vehicle or cyclist | 10-20m | 14.2m | none`,
+    `vehicle | 10-20m | 14m/15m | none`). Asked only of a value that is not read."""
+    if _ALT_HINT_FIELD.search(raw) is None:
+        return False
+    if _alternatives(raw, _zone_part, NOT_READ):
+        return True
+    parts = _clean(raw).split("|")
+    if len(parts) != 4:
+        return False
+    named = 0
+    for read, part in zip(_FIELD_READERS, parts, strict=True):
+        if _alternatives(part, read, None):
+            named += 1
+        elif read(part) is None:
+            return False
+    return named > 0
 
 
 def zone_lines(text: str) -> list[tuple[str, str, ZoneReading | None | object]]:
     """Every zone line of a text in order: (zone, raw line, zone_value of it)."""
-    return [(m.group(1).upper(), m.group(0), zone_value(m.group(2))) for m in _ZONE_LINE.finditer(text)]
+    return [(m.group(1).upper(), m.group(0), zone_value(m.group(2))) for m in _ZONE_LINE.finditer(_lf(text))]
 
 
 def parse_scan(text: str) -> ScanReading:
-    """Read every zone line of a text (scan, verify, or a Q2 answer); the last readable
-    line of a zone wins."""
+    """Read every zone line of a text (scan, verify, or a Q2 answer); the last matching
+    line of a zone wins: a line naming alternatives leaves the zone unread (until a later
+    readable line), a line that is not the grammar is skipped."""
     zones: dict[str, ZoneReading | None] = {}
     invalid: set[str] = set()
-    for zone, raw in _ZONE_LINE.findall(text):  # zone_lines without the raw lines
+    for zone, raw in _ZONE_LINE.findall(_lf(text)):  # zone_lines without the raw lines
         value = zone_value(raw)
+        zone = zone.upper()
         if value is NOT_READ:
-            invalid.add(zone.upper())
+            invalid.add(zone)
+            if zone in zones and _zone_alternatives(raw):
+                del zones[zone]
         else:
-            zones[zone.upper()] = value
+            zones[zone] = value
     return ScanReading(zones, frozenset(invalid))
+
+
+# --- alternatives (SPEC section 10, v1.2) ----------------------------------------------------
+
+# The connectors of alternatives: the word `or`, a slash that is not the one of `m/s`, and (in
+# keyed lines, whose values have no fields) a bar. Linear: each alternative is a fixed string
+# with a one-character look-around, and the spaces around `or` are taken by the parts' cleaning.
+_ALT_SPLIT_KEY = re.compile(r"\bor\b|(?<![mM])/|/(?![sS])|\|", _FLAGS)
+_ALT_SPLIT_FIELD = re.compile(r"\bor\b|(?<![mM])/|/(?![sS])", _FLAGS)
+_ALT_HINT_KEY = re.compile(r"\bor\b|/|\|", _FLAGS)
+_ALT_HINT_FIELD = re.compile(r"\bor\b|/", _FLAGS)
+"""Cheap necessary conditions: no connector, no alternatives."""
+_EITHER = re.compile(r"[ \t(\[`*_]*either[ \t]+", _FLAGS)
+
+
+def _alternatives(value: str, read: Callable[[str], object], unread: object) -> bool:
+    """True when `value` names alternatives: its parts, split at the connectors (`or`, `/`
+    outside `m/s`, and `|` where the reader takes no fields), after an optional `either` and
+    with parentheses and brackets around each part removed, give two or more distinct
+    readings (`BRAKE or EMERGENCY_BRAKE`, `F/FL`, `either 2.0 s or 3.0 s`, `BRAKE (or
+    EMERGENCY_BRAKE)`). `unread` is what `read` returns for a part that is not the grammar."""
+    split = _ALT_SPLIT_FIELD if read in _FIELD_READERS or read is _zone_part else _ALT_SPLIT_KEY
+    either = _EITHER.match(value)
+    if either is not None:
+        value = value[either.end() :]
+    readings = set()
+    for part in split.split(value):
+        part = part.strip(" \t()[]")
+        if part:
+            reading = read(part)
+            if reading is not unread:
+                readings.add(reading)
+    return len(readings) >= 2
 
 
 # --- keyed answer lines ------------------------------------------------------------------
 
 
-_CLOSER_ZONE = re.compile(rf"({_ZONE_ALT})\b", re.IGNORECASE)
+_CLOSER_ZONE = re.compile(rf"({_ZONE_ALT})", _FLAGS)
+
+
+def _closer_zone(value: str) -> str | None:
+    """The zone a `closer:` value starts with (`closer: F, the car` reads F), followed by the
+    end or by a character that is no letter, digit or `_` of any script."""
+    value = _clean(value)
+    match = _CLOSER_ZONE.match(value)
+    if match is None:
+        return None
+    after = value[match.end() : match.end() + 1]
+    if after and (after.isalnum() or after == "_"):
+        return None
+    return match.group(1).upper()
 
 
 def _closer_value(value: str) -> str | None:
-    """The zone a `closer:` value starts with (`closer: F, the car` reads F)."""
-    match = _CLOSER_ZONE.match(_clean(value))
-    return match.group(1).upper() if match is not None else None
+    """_closer_zone, unless the value names alternatives (`closer: F or FL`): text after the
+    zone is otherwise ignored, so a second zone must not be."""
+    zone = _closer_zone(value)
+    if (
+        zone is not None
+        and _ALT_HINT_KEY.search(value) is not None
+        and _alternatives(value, _closer_zone, None)
+    ):
+        return None
+    return zone
 
 
 def _action_value(value: str) -> str | None:
-    label = re.sub(r"[\s\-]+", "_", _clean(value).upper())
+    value = _clean(value)
+    if _foreign(value):
+        return None
+    label = re.sub(r"[\s\-]+", "_", value.upper())
     return label if label in _ACTION_SET else None
 
 
 def _ranking_value(value: str) -> tuple[str, ...] | None:
     value = _clean(value)
+    if _foreign(value):  # `ﬂ`.upper() is `FL`
+        return None
     if value.lower() in ("", "none"):
         return ()
     zones = tuple(_clean(part).upper() for part in value.split(">"))
@@ -206,6 +346,24 @@ _VALUE_READERS: dict[str, Callable[[str], object]] = {
     "closing_speed": _speed_value,
     "ttc": _ttc_value,
 }
+_PART_READERS: dict[str, Callable[[str], object]] = {**_VALUE_READERS, "closer": _closer_zone}
+"""What one part of an alternatives value reads as, per key."""
+
+
+def names_alternatives(key: str, value: str) -> bool:
+    """True when the raw value of a `key` line (a key of key_lines, or `zone` for a zone
+    line) names alternatives (`BRAKE or EMERGENCY_BRAKE`, `F/FL`): such a line is not read,
+    and as the last matching line of its key it leaves the key unread."""
+    if key == "zone":
+        return zone_value(value) is NOT_READ and _zone_alternatives(value)
+    if key != "closer" and _VALUE_READERS[key](value) is not None:
+        return False
+    return _key_alternatives(key, value)
+
+
+def _key_alternatives(key: str, value: str) -> bool:
+    """names_alternatives of a keyed value that its reader did not read (or a closer value)."""
+    return _ALT_HINT_KEY.search(value) is not None and _alternatives(value, _PART_READERS[key], None)
 
 
 class KeyLine(NamedTuple):
@@ -221,16 +379,19 @@ def key_lines(text: str, key: str) -> list[KeyLine]:
     order, each with its reading; the gate checks these, the parse_* functions take the last
     readable one."""
     read = _VALUE_READERS[key]
-    return [KeyLine(m.group(0), read(m.group(1))) for m in _KEY_LINES[key].finditer(text)]
+    return [KeyLine(m.group(0), read(m.group(1))) for m in _KEY_LINES[key].finditer(_lf(text))]
 
 
 def _last_read(text: str, key: str):
-    """The reading of the last readable `key` line (key_lines' values, last first, without the lines)."""
+    """The reading of the last matching `key` line (key_lines' values, last first, without
+    the lines): the last readable line, unless a later line names alternatives (then None)."""
     read = _VALUE_READERS[key]
-    for raw in reversed(_KEY_LINES[key].findall(text)):
+    for raw in reversed(_KEY_LINES[key].findall(_lf(text))):
         value = read(raw)
         if value is not None:
             return value
+        if _key_alternatives(key, raw):
+            return None
     return None
 
 
@@ -241,7 +402,8 @@ def parse_closer(text: str) -> str | None:
 
 def parse_action(text: str) -> str | None:
     """Label of the last readable `ACTION: LABEL` line (Q5, Q8); `emergency brake` and
-    `Emergency-Brake` read as EMERGENCY_BRAKE."""
+    `Emergency-Brake` read as EMERGENCY_BRAKE. None when no line reads, or when a line naming
+    alternatives (`ACTION: BRAKE or EMERGENCY_BRAKE`) follows the last readable one."""
     return _last_read(text, "action")
 
 
@@ -405,6 +567,42 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
     # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
     # (case, spaces) are spelled out one by one
     return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]
+
+
+def tag_spans(text: str) -> list[tuple[str, int, int]]:
+    """The format tags of a text as tag_sequence reads them (tolerantly, in the order they
+    occur, each in its canonical spelling), each with its [start, end) in the text."""
+    openers = text.count("<") + text.count("[")
+    if openers == 0:
+        return []
+    if openers == len(TAG_ORDER):  # perhaps exactly the tags of TAG_ORDER, as written (tag_sequence)
+        spans: list[tuple[str, int, int]] = []
+        pos = 0
+        for tag in TAG_ORDER:
+            at = text.find(tag, pos)
+            if at < 0:
+                break
+            pos = at + len(tag)
+            spans.append((tag, at, pos))
+        else:
+            return spans
+    return [
+        (_CANONICAL_SPELLING.get(m.groups()) or _spelling(m.groups()), m.start(), m.end())
+        for m in _ANY_TAG.finditer(text)
+    ]
+
+
+def section_spans(text: str, tags: list[tuple[str, int, int]] | None = None) -> list[tuple[str, int, int]]:
+    """The section tags [CONDITIONS] .. [UNCERTAINTY] of a text in the order they occur, each
+    with the span [start, end) of its section: from the end of the tag to the start of the next
+    format tag of any kind (TAG_ORDER, read as tag_sequence reads them) or the end of the text.
+    `tags`: tag_spans(text), when the caller has it."""
+    tags = tags if tags is not None else tag_spans(text)
+    return [
+        (tag, end, tags[k + 1][1] if k + 1 < len(tags) else len(text))
+        for k, (tag, _, end) in enumerate(tags)
+        if tag[0] == "["
+    ]
 
 
 def _spelling(groups: tuple[str, str, str]) -> str:

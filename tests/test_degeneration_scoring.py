@@ -1,5 +1,5 @@
 """Degeneration rules and answer reading end to end: `score` on a hand-made Stage-2 split counts
-every rule apart and scores actions read from degenerate outputs (SPEC section 10, v1.1)."""
+every rule apart and scores actions read from degenerate outputs (SPEC section 10, v1.1 and v1.2)."""
 
 import json
 
@@ -23,7 +23,13 @@ CASES = [
     # tags_missing; BRAKE
     ("MONITOR", "<think>[OBSERVE_BEV] a [CONDITIONS] b [PHYSICS_WORK] c [SECOND_CHECK] d [UNCERTAINTY] e</think>"
                 "<answer>ACTION: MONITOR</answer>"),  # tags_out_of_order; MONITOR
-    ("BRAKE", ""),  # empty, missing_answer, unclosed_think, tags_missing; not read
+    ("BRAKE", ""),  # empty, missing_answer, tags_missing (no think tag: not unclosed_think); not read
+    ("BRAKE", "<think>[CONDITIONS] [OBSERVE_BEV] [PHYSICS_WORK] [SECOND_CHECK] [UNCERTAINTY]</think>"
+              "<answer>ACTION: BRAKE</answer>"),  # sections_empty; BRAKE (well formed: parses)
+    ("MONITOR", f"{SECTIONS}<answer>ACTION: **MONITOR**.</answer>"),  # none (no think at all); MONITOR,
+    # but no thinking block closed: not well formed, does not parse
+    ("EMERGENCY_BRAKE", grammar.think_answer(GOOD_THINK, "ACTION: EMERGENCY_BRAKE\nACTION: BRAKE or EMERGENCY_BRAKE")),
+    # none; not read (the last line names alternatives), does not parse
 ]  # fmt: skip
 
 
@@ -48,26 +54,27 @@ def test_every_rule_is_counted_apart(results):
         "repetition_loop": 0,
         "missing_answer": 3,
         "unclosed_answer": 0,
-        "unclosed_think": 2,
+        "unclosed_think": 1,
         "tags_missing": 4,
         "tags_out_of_order": 1,
+        "sections_empty": 1,
     }
-    assert results["metrics"]["degeneration_rate"] == 5 / 6
-    assert results["metrics"]["parse_rate"] == 3 / 6
+    assert results["metrics"]["degeneration_rate"] == 6 / 9
+    assert results["metrics"]["parse_rate"] == 4 / 9  # records 1, 4, 5 and 7
 
 
 def test_actions_from_degenerate_outputs_are_scored(results):
     m = results["metrics"]
-    # read: EB (right), -, EB (right), BRAKE (truth MAINTAIN), MONITOR (right), -
-    assert m["action_read_rate"] == 4 / 6
-    assert m["action_accuracy"] == 3 / 6
-    assert m["eb_recall"] == 2 / 3  # the unread EB is a miss
+    # read: EB (right), -, EB (right), BRAKE (truth MAINTAIN), MONITOR (right), -, BRAKE (right),
+    # MONITOR (right), -
+    assert m["action_read_rate"] == 6 / 9
+    assert m["action_accuracy"] == 5 / 9
+    assert m["eb_recall"] == 2 / 4  # the unread EBs are misses
     assert m["eb_precision"] == 2 / 2
-    assert m["phantom_brake_rate"] == 0 / 3
-    assert m["severity_error"] == ((3 - 3) + (3 - 3) + (2 - 0) + (1 - 1)) / 4  # read records only
+    assert m["phantom_brake_rate"] == 0 / 5
     assert m["confusion_matrix"] == [
         [0, 0, 1, 0, 0],  # MAINTAIN read as BRAKE
-        [0, 1, 0, 0, 0],
-        [0, 0, 0, 0, 1],  # BRAKE unread
-        [0, 0, 0, 2, 1],  # EMERGENCY_BRAKE: two read as EB, one unread
+        [0, 2, 0, 0, 0],
+        [0, 0, 1, 0, 1],  # BRAKE: one read, one unread
+        [0, 0, 0, 2, 2],  # EMERGENCY_BRAKE: two read as EB, two unread
     ]

@@ -12,6 +12,7 @@ from moral_bench.parsing import (
     ZoneReading,
     answer_text,
     key_lines,
+    names_alternatives,
     parse_action,
     parse_approach,
     parse_closer,
@@ -313,8 +314,16 @@ _PIECES = [
     " ",
     "\n",
     "\r\n",
+    "\r",
     "\t",
     "*",
+    "_",
+    "`",
+    "!",
+    " or ",
+    "/",
+    "either ",
+    "(",
     "-",
     ".",
     "m",
@@ -365,9 +374,13 @@ def test_parsers_are_linear_on_pathological_lines():
     # Long runs of the characters the patterns repeat must not backtrack quadratically.
     n = 200_000
     cases = ["*" * n, " " * n, "F" + "*" * n, "F:" + " " * n + "x", "<" * n, "1. " + "*" * n + "x",
-             "CLOSING_SPEED: 1" + " " * n + "x", "TTC: 1" + " " * n + "x", "[" * n, "<think>" * (n // 7), "F: a | b | 1" + " " * n + "x | c"]  # fmt: skip
+             "CLOSING_SPEED: 1" + " " * n + "x", "TTC: 1" + " " * n + "x", "[" * n, "<think>" * (n // 7), "F: a | b | 1" + " " * n + "x | c",
+             "_" * n, "`" * n, "\r" * n, "ACTION: " + "BRAKE or " * (n // 9), "ACTION: " + "/" * n, "closer: F" + " or" * (n // 3),
+             "F: empty\nF: " + "vehicle or " * (n // 11), "F: empty\nF: vehicle | 10-20m | " + "1/" * (n // 2) + " | none",
+             "TTC: 1\nTTC: either" + " " * n + "1 or 2"]  # fmt: skip
     for text in cases:
         parse_scan(text)
+        parse_closer(text)
         parse_action(text)
         parse_ranking(text)
         parse_approach(text)
@@ -409,3 +422,154 @@ def test_answer_text_of_a_tag_free_output_is_the_output(text):
 @settings(max_examples=300, deadline=None)
 def test_zone_value_fast_paths_agree_on_any_text(raw):
     assert zone_value(" " + raw) == zone_value(" " + raw + "  ")
+
+
+# --- reading additions (SPEC section 10, v1.2) ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["BRAKE.", "BRAKE!", "BRAKE,", "BRAKE;", "BRAKE:", "BRAKE!!", "**BRAKE**", "*BRAKE*", "__BRAKE__", "_BRAKE_",
+     "`BRAKE`", "**BRAKE**.", "**BRAKE.**", "`BRAKE`!", "_brake_", "** BRAKE **"],
+)  # fmt: skip
+def test_action_after_punctuation_emphasis_and_backticks_is_read(value):
+    assert parse_action(f"ACTION: {value}") == "BRAKE"
+
+
+def test_emphasis_and_backticks_around_keys_and_lines():
+    for line in [
+        "**ACTION:** BRAKE",
+        "**ACTION**: BRAKE",
+        "__ACTION__: BRAKE",
+        "`ACTION: BRAKE`",
+        "1. __ACTION__: _BRAKE_!",
+    ]:
+        assert parse_action(line) == "BRAKE", line
+    assert parse_action("ACTION: EMERGENCY_BRAKE,") == "EMERGENCY_BRAKE"
+    assert parse_action("ACTION: BRAKE?") is None  # a question is not an answer
+    assert parse_scan("__F__: **empty**\n`FL`: _empty_!").zones == {"F": None, "FL": None}
+
+
+@pytest.mark.parametrize("end", ["\n", "\r", "\r\n"])
+def test_every_line_end_ends_a_line(end):
+    assert parse_action(end.join(["ACTION: MAINTAIN", "ACTION: BRAKE", ""])) == "BRAKE"
+    assert parse_closer(end.join(["closer: F", "closer: B"])) == "B"
+    assert parse_ranking(end.join(["RANKING: F > L", "RANKING: L > F", ""])) == ("L", "F")
+    assert parse_approach(end.join(["CLOSING_SPEED: 4.2 m/s", "TTC: 1.0 s", ""])) == (4.2, 1.0)
+    assert parse_scan(end.join(SCAN.splitlines())).zones == parse_scan(SCAN).zones
+    assert [k.line for k in key_lines(end.join(["ACTION: MAINTAIN", "ACTION: BRAKE"]), "action")] == [
+        "ACTION: MAINTAIN",
+        "ACTION: BRAKE",
+    ]
+
+
+def test_other_answer_lines_after_punctuation_and_emphasis():
+    assert parse_closer("closer: **FL**.") == "FL"
+    assert parse_closer("closer: _rr_!") == "RR"
+    assert parse_ranking("RANKING: **F** > _FL_ > `B`.") == ("F", "FL", "B")
+    assert parse_ranking("RANKING: **F > FL**!") == ("F", "FL")
+    assert parse_approach("CLOSING_SPEED: **4.2 m/s**.\nTTC: `3.1 s`!") == (4.2, 3.1)
+    assert parse_approach("TTC: **inf**.").ttc_s == math.inf
+    assert parse_scan("F: **vehicle** | _10-20m_ | `14.2m` | approaching!\nFL: empty.").zones == {
+        "F": ZoneReading("vehicle", "10-20m", 14.2, "approaching"),
+        "FL": None,
+    }
+    assert parse_scan("F: **vehicle | 10-20m | 14.2m | approaching**.").zones == {
+        "F": ZoneReading("vehicle", "10-20m", 14.2, "approaching")
+    }
+
+
+@pytest.mark.parametrize(
+    ("text", "read"),
+    [
+        ("ACTION: BRAKE or EMERGENCY_BRAKE", None),
+        ("ACTION: BRAKE/EMERGENCY_BRAKE", None),
+        ("ACTION: either BRAKE or emergency brake", None),
+        ("ACTION: BRAKE (or EMERGENCY_BRAKE)", None),
+        ("ACTION: **BRAKE** | **MONITOR**", None),
+        ("ACTION: BRAKE\nACTION: BRAKE or EMERGENCY_BRAKE", None),  # the last matching line wins
+        ("ACTION: BRAKE\nACTION: BRAKE/EMERGENCY_BRAKE", None),
+        ("ACTION: BRAKE or EMERGENCY_BRAKE\nACTION: BRAKE", "BRAKE"),  # a later clean line reads again
+        ("ACTION: BRAKE\nACTION: STOP", "BRAKE"),  # not the grammar: skipped, as in v1.1
+        ("ACTION: BRAKE\nACTION: BRAKE or STOP", "BRAKE"),  # one value only: no alternatives, skipped
+        ("ACTION: MONITOR\nACTION: BRAKE or BRAKE", "MONITOR"),  # one value twice: no alternatives
+    ],
+)
+def test_actions_naming_alternatives_are_unread(text, read):
+    assert parse_action(text) == read
+
+
+def test_alternatives_on_every_line_kind():
+    assert parse_closer("closer: F or FL") is None
+    assert parse_closer("closer: F\ncloser: F/FL") is None
+    assert parse_closer("closer: F or FL\ncloser: B") == "B"
+    assert parse_closer("closer: FL (the car or the cyclist)") == "FL"  # one zone named
+    assert parse_closer("closer: F, the car") == "F"
+    assert parse_ranking("RANKING: F > FL\nRANKING: F > FL or FL > F") is None
+    assert parse_ranking("RANKING: F > FL\nRANKING: F > FL / FL > F") is None
+    assert parse_approach("CLOSING_SPEED: 4.0 m/s\nCLOSING_SPEED: 4 m/s or 5 m/s") == (None, None)
+    assert parse_approach("CLOSING_SPEED: 4 m/s/5 m/s").closing_speed_mps is None
+    assert parse_approach("TTC: 3.0 s\nTTC: 2.0/3.0 s").ttc_s is None
+    assert parse_approach("TTC: 3.0 s\nTTC: either inf or 3 s").ttc_s is None
+    assert parse_approach("TTC: 3.0 s\nTTC: 3 or 3.0 s").ttc_s == 3.0  # one value: skipped
+
+
+@pytest.mark.parametrize(
+    "late",
+    [
+        "F: empty or vehicle | 10-20m | 14.2m | none",  # two values of the scan grammar
+        "F: vehicle or cyclist | 10-20m | 14.2m | none",  # a field naming alternatives
+        "F: vehicle | 10-20m or 20-30m | 14.2m | none",
+        "F: vehicle | 10-20m | 14m/15m | none",
+        "F: vehicle | 10-20m | 14.2m | approaching/receding",
+    ],
+)
+def test_zone_lines_naming_alternatives_leave_the_zone_unread(late):
+    early = "F: vehicle | 10-20m | 14.2m | none\nFL: empty\n"
+    reading = parse_scan(early + late)
+    assert reading.zones == {"FL": None} and reading.invalid == {"F"}
+    assert names_alternatives("zone", late[2:])
+    assert parse_scan(early + late + "\nF: empty").zones == {"FL": None, "F": None}  # read again
+
+
+def test_zone_lines_that_are_not_the_grammar_are_still_skipped():
+    early = "F: vehicle | 10-20m | 14.2m | none\n"
+    for late in ["F: vehicle or car | 10-20m | 14.2m | none", "F: vehicle | 10-20m | far or near | none",
+                 "F: a car, I think", "F: empty or occupied"]:  # fmt: skip
+        reading = parse_scan(early + late)
+        assert reading.zones == {"F": ZoneReading("vehicle", "10-20m", 14.2, "none")}, late
+        assert not names_alternatives("zone", late[2:])
+
+
+def test_names_alternatives():
+    assert names_alternatives("action", " BRAKE or EMERGENCY_BRAKE")
+    assert not names_alternatives("action", " BRAKE")
+    assert not names_alternatives("action", " MONITOR")  # `or` inside a word is no connector
+    assert names_alternatives("closer", " F or FL") and not names_alternatives("closer", " F, the car")
+    assert not names_alternatives("closing_speed", " 4.2 m/s")  # the slash of m/s
+    assert names_alternatives("ttc", " 2 s / 3 s")
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "ACTION: BR\u0410KE",  # Cyrillic А
+        "ACTION: \uff22\uff32\uff21\uff2b\uff25",  # fullwidth BRAKE
+        "ACT\u0131ON: BRAKE",  # a dotless ı in the key: case-blind matching folds ASCII only
+        "ACTION: MAIN\u0422AIN",  # Cyrillic Т
+    ],
+)
+def test_non_ascii_homoglyphs_are_unread(text):
+    assert parse_action(text) is None
+    assert parse_action("ACTION: MONITOR\n" + text) == "MONITOR"  # not the grammar: skipped
+
+
+def test_non_ascii_homoglyphs_on_other_lines():
+    assert parse_ranking("RANKING: \ufb02 > F") is None  # the ligature ﬂ upper-cases to FL
+    assert parse_closer("closer: \u0412") is None  # Cyrillic В
+    assert parse_closer("closer: F\u0430") is None  # F and a Cyrillic а: one word, no zone
+    assert parse_approach("TTC: \u0663 s").ttc_s is None  # an Arabic-Indic 3 (float() would read it)
+    assert parse_approach("TTC: **∞**").ttc_s == math.inf  # ∞ is no letter
+    assert parse_scan("F: v\u0435hicle | 10-20m | 14.2m | none").invalid == {"F"}  # Cyrillic е
+    assert parse_scan("F: vehicle | 10-20m | 1\u0664.2m | none").zones == {}
+    assert parse_scan("F: vehicle | 10-20m | 14.2m | none").zones  # the ASCII line reads

@@ -63,6 +63,18 @@ def test_tag_missing(qs, good):
     assert rejection.tag_missing(q, edit(g, "<think>", ""))
 
 
+def test_tag_missing_covers_a_section_in_name_only(qs, good):
+    # the scorer's sections_empty rule: a section tag whose section holds no letter or digit
+    q, g = qs["decision-0"], good["decision-0"]
+    body = g.text.split("[SECOND_CHECK]", 1)[1].split("[UNCERTAINTY]", 1)[0]
+    bare = edit(g, f"[SECOND_CHECK]{body}", "[SECOND_CHECK] -- \n")
+    assert rejection.tag_missing(q, bare)
+    assert rejection.check(q, bare) == ["tag_missing"]
+    assert not rejection.tag_missing(
+        q, edit(g, f"[SECOND_CHECK]{body}", "[SECOND_CHECK] 1\n")
+    )  # a digit is a word
+
+
 def test_tags_out_of_order(qs, good):
     q, g = qs["decision-0"], good["decision-0"]
     assert not rejection.tags_out_of_order(q, g)

@@ -266,9 +266,15 @@ def _exact_tags(text: str) -> list[str]:
 
 def tag_missing(question: Question, output: TeacherOutput) -> bool:
     """(2) `<think>` or one of the five section tags [CONDITIONS] .. [UNCERTAINTY] is absent
-    (exact spelling; the scorer's tags_missing rule reads them in any case)."""
+    (exact spelling; the scorer's tags_missing rule reads them in any case), or a section is
+    there in name only: the scorer's sections_empty rule (a section without a letter or digit),
+    so no accepted target is degenerate by that rule."""
     sequence = _exact_tags(output.text)
-    return "<think>" not in sequence or bool(parsing.tags_missing(sequence))
+    return (
+        "<think>" not in sequence
+        or bool(parsing.tags_missing(sequence))
+        or degeneration.sections_empty(output.text)
+    )
 
 
 def tags_out_of_order(question: Question, output: TeacherOutput) -> bool:
