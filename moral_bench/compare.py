@@ -1,11 +1,12 @@
-"""Paired comparison of two runs (SPEC section 10, v1.1): `moral-bench compare A B`.
+"""Paired comparison of two runs (SPEC section 10, v1.2): `moral-bench compare A B`.
 
-For every metric (and per-question metric) of two results files of the same dataset
-manifest, config and split: the difference B - A, a paired frame-bootstrap 95% interval
-and the two-sided bootstrap p-value. Paired: each replicate draws frames once and applies
-the same draw counts to both runs' per-frame sums (the results' `frame_sums`), so the
-frame-to-frame variation both runs share cancels out of the difference. Works from the two
-results files alone; never re-reads the dataset or the predictions.
+For every metric (and per-question metric) of two results files that scored the same records
+of the same dataset manifest, config and split: the difference B - A, a paired scene-bootstrap
+95% interval and the two-sided bootstrap p-value. Paired: each replicate draws scenes once and
+applies the same draw counts to both runs' per-scene sums (the results' `frame_sums`), so the
+scene-to-scene variation both runs share cancels out of the difference. Works from the two
+results files alone; never re-reads the dataset or the predictions. Refuses runs that scored
+different record sets, and judge metrics of runs judged differently.
 """
 
 from __future__ import annotations
@@ -21,12 +22,21 @@ from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
 from moral_bench.metrics.bootstrap import FrameSums, percentile_interval, replicate_values
 from moral_bench.results import git_commit, schema_problem
-from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, SPEC_VERSION
+from moral_bench.spec import (
+    BOOTSTRAP_CONFIDENCE,
+    BOOTSTRAP_SAMPLES,
+    BOOTSTRAP_SEED,
+    BOOTSTRAP_UNIT,
+    FEW_CLUSTERS,
+    SPEC_VERSION,
+)
 
 COMPARE_SCHEMA = "moral-bench/compare/v1"
 COMPARE_SCHEMA_FILE = "compare.schema.json"
 _SAME: tuple[str, ...] = ("manifest_sha256", "config", "split")
-"""What two runs must share to be compared (their records are then the same records)."""
+"""What two runs must share to be compared."""
+_SAME_JUDGE: tuple[str, ...] = ("model", "rubric_version", "guardrail_settings", "judge_errors_policy")
+"""What two judged runs must share for their judge metrics to be compared (SPEC section 10, v1.2)."""
 
 
 def _union(a, b) -> list:
@@ -63,6 +73,32 @@ def _p_value(diff: np.ndarray) -> float | None:
     return float(min(1.0, 2.0 * min(np.mean(diff <= 0), np.mean(diff >= 0))))
 
 
+def _check_same_records(a: Mapping, b: Mapping) -> None:
+    """Both runs resampled the same unit and scored the same record ids (their digests agree)."""
+    units = (a["provenance"].get("bootstrap_unit"), b["provenance"].get("bootstrap_unit"))
+    if units[0] != units[1]:
+        raise BadInput(
+            f"A and B resampled different units ({units[0]!r} vs {units[1]!r}): score both with this moral-bench"
+        )
+    ids = (a["predictions"].get("scored_ids_sha256"), b["predictions"].get("scored_ids_sha256"))
+    if ids[0] != ids[1]:
+        counts = f"{a['predictions']['records']} vs {b['predictions']['records']} records"
+        raise BadInput(
+            f"A and B scored different record sets ({counts}; scored-id digests {ids[0]} vs {ids[1]}): a "
+            "paired difference needs the same records; score both on the full split or on the same subset"
+        )
+
+
+def _check_same_judge(ja: Mapping, jb: Mapping) -> None:
+    for field in _SAME_JUDGE:
+        if ja.get(field) != jb.get(field):
+            raise BadInput(
+                f"A and B were judged differently: judge.{field} {ja.get(field)!r} vs {jb.get(field)!r}; "
+                "judge both runs with the same judge, rubric, guardrails and --judge-errors, or score them "
+                "without --verdicts to compare the judge-free metrics"
+            )
+
+
 def compare(
     a: Mapping,
     b: Mapping,
@@ -81,7 +117,9 @@ def compare(
     "difference", "interval": [lo, hi] | None, "p_value", "significant"}; a per-band metric's
     name is "<metric>.<band>". The interval is None where the metric has no per-frame sums (a
     distinct-output rate) or no replicate is defined; `significant` = the interval excludes 0.
-    Raises BadInput when the runs are not of the same dataset manifest, config and split.
+    Raises BadInput when the runs are not of the same dataset manifest, config and split, did not
+    score the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
+    With fewer than FEW_CLUSTERS scenes no difference is marked significant.
     """
     for label, r in (("A", a), ("B", b)):
         if not isinstance(r.get("frame_sums"), Mapping):
@@ -93,9 +131,14 @@ def compare(
                 f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
                 "dataset manifest, config and split"
             )
+    _check_same_records(a, b)
+    judged = a.get("judge") is not None and b.get("judge") is not None
+    if judged:
+        _check_same_judge(a["judge"], b["judge"])
     sums_a, sums_b = FrameSums.from_json(a["frame_sums"]), FrameSums.from_json(b["frame_sums"])
-    # A run scored with --allow-missing may lack frames the other has: those frames sum to 0 there.
+    # The same records, so the same scenes; the union guards nothing but a hand-edited file.
     frames = sorted(set(sums_a.frames) | set(sums_b.frames))
+    few = len(frames) < FEW_CLUSTERS
 
     blocks: list[tuple[tuple[str, ...], dict, dict]] = [
         (("metrics",), _leaves(a["metrics"]), _leaves(b["metrics"]))
@@ -103,7 +146,6 @@ def compare(
     per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
     for qt in _union(per_a, per_b):
         blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
-    judged = a.get("judge") is not None and b.get("judge") is not None
     if judged:  # the judge's composite, overall and per question type (SPEC section 10, eq. 1)
         ja, jb = a["judge"], b["judge"]
         blocks.append(
@@ -148,7 +190,7 @@ def compare(
                 "difference": None if va is None or vb is None else vb - va,
                 "interval": list(interval) if interval is not None else None,
                 "p_value": _p_value(diff) if diff is not None else None,
-                "significant": interval is not None and (interval[0] > 0 or interval[1] < 0),
+                "significant": not few and interval is not None and (interval[0] > 0 or interval[1] < 0),
             }
     ds = a["dataset"]
     return {
@@ -167,9 +209,10 @@ def compare(
             "spec_version": SPEC_VERSION,
             "bootstrap_samples": samples,
             "bootstrap_seed": seed,
-            "bootstrap_unit": "frame",
+            "bootstrap_unit": BOOTSTRAP_UNIT,
             "confidence": BOOTSTRAP_CONFIDENCE,
-            "frames": len(frames),
+            "clusters": len(frames),
+            "few_clusters": few,
         },
     }
 

@@ -21,10 +21,12 @@ from pathlib import Path
 from moral_bench import __version__
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write, sha256_file
+from moral_bench.metrics.registry import COMBINERS
 from moral_bench.spec import RENDERER_VERSION, RUBRIC_VERSION, SCHEMA_VERSION, SPEC_VERSION
 
-RESULTS_SCHEMA = "moral-bench/results/v2"
-"""v2 (SPEC v1.1): frame-bootstrap intervals and the per-frame sums `moral-bench compare` needs."""
+RESULTS_SCHEMA = "moral-bench/results/v3"
+"""v3 (SPEC v1.2): scene-bootstrap intervals, per-scene sums (Pooled statistics included) and the
+scored ids' digest that `moral-bench compare` needs; v2 (SPEC v1.1) resampled frames."""
 RESULTS_SCHEMA_FILE = "results.schema.json"
 
 
@@ -157,28 +159,35 @@ def problems(results: dict) -> list[str]:
     if problem is not None:
         return [problem]
     block = results["frame_sums"]
-    ids, columns = block["frames"], block["columns"]
+    ids, columns = block["clusters"], block["columns"]
     if not set(map(type, ids)) <= {str} or not all(map(operator.lt, ids, ids[1:])):
-        return ['field "frame_sums.frames": must be distinct frame id strings in sorted order']
-    frames = len(ids)
+        return ['field "frame_sums.clusters": must be distinct cluster id strings in sorted order']
+    clusters = len(ids)
     out = [
-        f'field "frame_sums.columns.{j}": {len(c)} sums for {frames} frames'
+        f'field "frame_sums.columns.{j}": {len(c)} sums for {clusters} clusters'
         for j, c in enumerate(columns)
-        if len(c) != frames
+        if len(c) != clusters
     ]
     for j, column in enumerate(columns):
         # bool is an int in Python and not a number in JSON Schema; one pass per column
         if not set(map(type, column)) <= _NUMBERS:
-            out.append(f'field "frame_sums.columns.{j}": every per-frame sum must be a number')
+            out.append(f'field "frame_sums.columns.{j}": every per-cluster sum must be a number')
 
     def walk(node: dict, path: str) -> None:
         for name, value in node.items():
             if isinstance(value, dict):
                 walk(value, f"{path}.{name}")
-            elif max(value) >= len(columns):
-                out.append(f'field "{path}.{name}": column {max(value)} of {len(columns)} columns')
+                continue
+            pooled = isinstance(value[0], str)
+            indices = value[1:] if pooled else value
+            if pooled and value[0] not in COMBINERS:
+                out.append(f'field "{path}.{name}": unknown statistic {value[0]!r}')
+            elif not indices or not set(map(type, indices)) <= {int}:
+                out.append(f'field "{path}.{name}": column indices must be integers')
+            elif max(indices) >= len(columns):
+                out.append(f'field "{path}.{name}": column {max(indices)} of {len(columns)} columns')
 
-    walk({k: v for k, v in block.items() if k not in ("frames", "columns")}, "frame_sums")
+    walk({k: v for k, v in block.items() if k not in ("clusters", "columns")}, "frame_sums")
     return out
 
 
@@ -202,13 +211,13 @@ def _dumps(results: dict) -> str:
     """Indented JSON, except that the frame ids and each per-frame sum column stay on one line:
     indenting them would put tens of thousands of numbers on a line each."""
     block = results["frame_sums"]
-    compact = {"frames": block["frames"], **{f"column {j}": c for j, c in enumerate(block["columns"])}}
+    compact = {"clusters": block["clusters"], **{f"column {j}": c for j, c in enumerate(block["columns"])}}
     marks = {name: f"@@moral-bench frame_sums {name}@@" for name in compact}
     shell = {
         **results,
         "frame_sums": {
             **block,
-            "frames": marks["frames"],
+            "clusters": marks["clusters"],
             "columns": [marks[f"column {j}"] for j in range(len(block["columns"]))],
         },
     }
@@ -234,8 +243,8 @@ def read_results(path: str | Path) -> dict:
     if not isinstance(results, dict) or results.get("schema") != RESULTS_SCHEMA:
         got = results.get("schema") if isinstance(results, dict) else type(results).__name__
         hint = (
-            " (results v1 predate SPEC v1.1's frame bootstrap: score the predictions again)"
-            if got == "moral-bench/results/v1"
+            " (results v1 and v2 predate SPEC v1.2's scene bootstrap: score the predictions again)"
+            if got in ("moral-bench/results/v1", "moral-bench/results/v2")
             else " (from `moral-bench score --json`)"
         )
         raise BadInput(f'{path}: "schema" must be "{RESULTS_SCHEMA}", got {got!r}{hint}')

@@ -10,6 +10,7 @@ by the caller (`Judge`; the CLI builds it with moral_bench.cli.score.judge_for).
 from __future__ import annotations
 
 import gc
+import hashlib
 import json
 import sys
 from collections import deque
@@ -24,15 +25,23 @@ import numpy as np
 from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, base_config, config_of_id, open_dataset
 from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput, DatasetError, MoralBenchError
-from moral_bench.metrics import bootstrap_intervals, metrics_for
+from moral_bench.metrics import metrics_for
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.bootstrap import FrameSumsBuilder
-from moral_bench.metrics.registry import Distinct, Ratio
+from moral_bench.metrics.bootstrap import FrameSumsBuilder, resample
+from moral_bench.metrics.registry import PART_KINDS, Distinct, Pooled, Ratio
 from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
+from moral_bench.records import scene_of
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
-from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, QUESTION_TYPES, STAGE1_GATE_WITHIN_20PCT
+from moral_bench.spec import (
+    BOOTSTRAP_SAMPLES,
+    BOOTSTRAP_SEED,
+    BOOTSTRAP_UNIT,
+    FEW_CLUSTERS,
+    QUESTION_TYPES,
+    STAGE1_GATE_WITHIN_20PCT,
+)
 
 DEFAULT_SPLIT = "test"
 _RUN_KEYS = ("condition", "model", "backend")
@@ -234,7 +243,7 @@ def _collect(batch: list, indices: list[int], future):
 
 
 def _value(metric, out, mask, computed: dict):
-    """(value, ratios for the bootstrap, denominator) of one metric restricted to a mask.
+    """(value, resampled parts, denominator) of one metric restricted to a mask.
     `computed`: metric name -> its unmasked result, filled on first use (metrics are pure, so the
     top level and every question type share one evaluation)."""
     if metric.kind == "matrix":
@@ -242,15 +251,18 @@ def _value(metric, out, mask, computed: dict):
     if metric.name not in computed:
         computed[metric.name] = metric.fn(out)
     result = computed[metric.name]
-    if metric.kind == "by_band":
-        parts = {band: (r.masked(mask) if mask is not None else r) for band, r in result.items()}
+    if metric.kind in PART_KINDS:
+        parts = {part: (r.masked(mask) if mask is not None else r) for part, r in result.items()}
         return (
-            {band: r.value() for band, r in parts.items()},
+            {part: r.value() for part, r in parts.items()},
             parts,
-            {band: r.denominator for band, r in parts.items()},
+            {part: r.denominator for part, r in parts.items()},
         )
     if isinstance(result, Distinct):
         return result.value(), {None: result}, int(result.groups.size)
+    if isinstance(result, Pooled):
+        pooled = result.masked(mask) if mask is not None else result
+        return pooled.value(), {None: pooled}, None
     ratio: Ratio = result.masked(mask) if mask is not None else result
     value = ratio.value()
     if metric.kind == "gate":
@@ -259,39 +271,45 @@ def _value(metric, out, mask, computed: dict):
     return value, {None: ratio}, ratio.denominator
 
 
+def _key_label(key: tuple) -> str:
+    """A resampled key as one dotted name: ("per_question", "decision", "eb_precision", None) ->
+    per_question.decision.eb_precision."""
+    return ".".join(p for p in key if p is not None)
+
+
 def evaluate(
     stage: str,
     facts,
     *,
-    frames: list[str] | None = None,
+    clusters: list[str] | None = None,
     samples: int = BOOTSTRAP_SAMPLES,
     seed: int = BOOTSTRAP_SEED,
     carried: dict | None = None,
 ) -> dict:
     """Every registered metric of a stage over its facts: the results' metrics, intervals,
-    denominators, per_question (Stage 2), per_question_intervals and frame_sums blocks.
+    denominators, per_question (Stage 2), per_question_intervals, frame_sums and bootstrap blocks.
 
-    `frames`: the frame id of each fact row; intervals resample frames (SPEC section 10, v1.1),
-    and frame_sums holds each Ratio's per-frame num/den sums for `moral-bench compare`.
-    None makes every record its own frame (the record bootstrap). `carried`: further Ratios
-    (key tuple -> Ratio, e.g. the judge's composite) that only go into frame_sums."""
+    `clusters`: the resampling cluster of each fact row (the scene of its record, SPEC section
+    10 v1.2); frame_sums holds each metric's per-cluster sums for `moral-bench compare`. None
+    makes every record its own cluster (the record bootstrap). `carried`: further Ratios (key
+    tuple -> Ratio, e.g. the judge's composite) that only go into frame_sums."""
     metrics: dict = {}
     denominators: dict = {}
-    resample: dict = {}  # the bootstrapped keys; each Ratio's arrays are dropped once summed per frame
+    resampled: dict = {}  # the bootstrapped keys; each metric's arrays are dropped once summed per cluster
     computed: dict = {}
-    builder = FrameSumsBuilder(frames, facts.n)
+    builder = FrameSumsBuilder(clusters, facts.n)
 
-    def keep(key: tuple, ratio) -> None:
-        resample[key] = None
-        builder.add(key, ratio)
+    def keep(key: tuple, part) -> None:
+        resampled[key] = None
+        builder.add(key, part)
 
     for m in metrics_for(stage):
         mask = facts.is_question(*m.top_scope) if stage == "stage2" and m.top_scope else None
-        value, ratios, den = _value(m, facts, mask, computed)
+        value, parts, den = _value(m, facts, mask, computed)
         metrics[m.name] = value
         if den is not None:
             denominators[m.name] = den
-        for part, ratio in ratios.items():
+        for part, ratio in parts.items():
             keep(("metrics", m.name, part), ratio)
     per_question: dict = {}
     if stage == "stage2":
@@ -304,22 +322,21 @@ def evaluate(
             for m in metrics_for(stage):
                 if not m.per_question or (m.scope is not None and qt not in m.scope):
                     continue
-                value, ratios, _ = _value(m, facts, mask, computed)
+                value, parts, _ = _value(m, facts, mask, computed)
                 block[m.name] = value
-                for part, ratio in ratios.items():
+                for part, ratio in parts.items():
                     keep(("per_question", qt, m.name, part), ratio)
             per_question[qt] = block
     for key, ratio in (carried or {}).items():
         builder.add(key, ratio)
     sums = builder.result()
-    drawn = bootstrap_intervals(resample, facts.n, samples=samples, seed=seed, sums=sums)
+    drawn = resample(sums, [k for k in resampled if k in sums.where], samples=samples, seed=seed)
     intervals: dict = {}
     per_question_intervals: dict = {}
-    for key, interval in drawn.items():
-        if key not in resample:
-            continue  # a carried Ratio: frame sums only
+    for key in resampled:
         where, *path, name, part = key
         target = intervals if where == "metrics" else per_question_intervals.setdefault(path[0], {})
+        interval = drawn[key].interval if key in drawn else None
         value = list(interval) if interval is not None else None
         if part is None:
             target[name] = value
@@ -332,23 +349,31 @@ def evaluate(
         "per_question": per_question,
         "per_question_intervals": per_question_intervals,
         "frame_sums": sums.to_json(),
+        "clusters": len(sums.frames),
+        "skipped": {_key_label(k): r.skipped for k, r in drawn.items() if r.skipped},
+        "balanced_actions": computed["balanced_accuracy"].masked(facts.is_question("decision")).present()
+        if "balanced_accuracy" in computed
+        else None,
     }
 
 
 def _judge_ratios(question_types: dict[str, str], scores: dict[str, int], score_max: int) -> dict:
-    """The judge's composite (mean enforced score / score_max over judged records, SPEC section 10) as
-    per-record Ratios, overall and per question type, in the order of `question_types` (= the
-    facts' rows): carried in frame_sums so that `moral-bench compare` can resample it."""
+    """The judge's composite (SPEC section 10, v1.2: mean score / score_max over ALL scored
+    records) as per-record Ratios, overall and per question type, in the order of `question_types`
+    (= the facts' rows): carried in frame_sums so that `moral-bench compare` can resample it. Every
+    record counts score_max in the denominator. When some record has no score in `scores` (see
+    `Judge`) the composite is null and nothing is carried."""
     ids = list(question_types)
+    if not ids or any(rid not in scores for rid in ids):
+        return {}
     # s / 5 as the integer ratio s : 5, so the frame sums stay exact integers (bootstrap.replicate_values)
-    raw = np.array([scores.get(rid, 0) for rid in ids], dtype=np.float64)
-    out_of = np.array([score_max if rid in scores else 0 for rid in ids], dtype=np.float64)
+    raw = np.array([scores[rid] for rid in ids], dtype=np.float64)
+    out_of = np.full(len(ids), float(score_max))
     ratios = {("judge", "composite", None): Ratio(raw, out_of)}
     types = np.array(list(question_types.values()), dtype=object)
     for qt in dict.fromkeys(types.tolist()):
         mask = types == qt
-        if (out_of * mask).any():
-            ratios[("judge", "per_question", qt, "composite", None)] = Ratio(raw * mask, out_of * mask)
+        ratios[("judge", "per_question", qt, "composite", None)] = Ratio(raw * mask, out_of * mask)
     return ratios
 
 
@@ -367,6 +392,7 @@ def _run_block(predictions: Path, meta: dict | None) -> dict:
                 run[key] = info.get(key)
             skip = {
                 "schema",
+                "baseline",
                 "condition",
                 "condition_note",
                 "model",
@@ -382,6 +408,34 @@ def _run_block(predictions: Path, meta: dict | None) -> dict:
     return run
 
 
+def scored_ids_sha256(ids) -> str:
+    """SHA-256 of the sorted scored record ids, one a line: what `compare` checks so that two runs
+    it compares scored the same records (SPEC section 10, v1.2)."""
+    return hashlib.sha256("\n".join(sorted(ids)).encode("utf-8")).hexdigest()
+
+
+def action_mix(dataset: DatasetFolder, split: str) -> dict | None:
+    """The evaluation action mix of a Stage-2 split as its manifest records it (SPEC section 7,
+    v1.2): mode, the achieved truth actions of Q5 and Q8, the target and the shortfall; None for a
+    split without one (train, or a dataset built before v1.2 for the mode, target and shortfall)."""
+    summary = (dataset.manifest.get("eval_per_type") or {}).get(split)
+    if not isinstance(summary, dict):
+        return None
+    return {
+        "mode": summary.get("action_mix", dataset.manifest.get("action_mix")),
+        "actions": summary.get("actions"),
+        "target_actions": summary.get("target_actions"),
+        "shortfall": summary.get("shortfall"),
+    }
+
+
+def _metric_info(stage: str, evaluated: dict) -> dict:
+    info = {m.name: {"direction": m.direction, "denominator": m.denominator} for m in metrics_for(stage)}
+    if evaluated["balanced_actions"] is not None:
+        info["balanced_accuracy"]["actions"] = evaluated["balanced_actions"]
+    return info
+
+
 class Judge(Protocol):
     """A judge as scoring uses it, supplied by the caller (the CLI builds one with
     moral_bench.cli.score.judge_for), so the core never imports moral_bench.judges.
@@ -389,7 +443,9 @@ class Judge(Protocol):
     `score_max`: the rubric's top score (a record's composite is its enforced score / score_max).
     Called once per scoring with the scored records' `question_types` (id -> Stage-1 record type or
     Stage-2 question type, in the order of `facts`' rows) and facts; returns the results' judge
-    block and fills `scores_out` with record id -> enforced score of every judged record."""
+    block and fills `scores_out` with record id -> final score of every scored record that has one
+    (a verdict's score after the mechanical guardrails, the fixed 1 of broken output without a
+    verdict, or 1 under `--judge-errors min`); a record left out makes its composites null."""
 
     score_max: int
 
@@ -480,11 +536,11 @@ def score(
         if judge is not None
         else None
     )
-    frames = [truths[i].frame_id for i in np.flatnonzero(present)]
+    scored = np.flatnonzero(present)
     evaluated = evaluate(
         selection.stage,
         facts,
-        frames=frames,
+        clusters=[scene_of(truths[i].frame_id) for i in scored],
         samples=bootstrap_samples,
         carried=_judge_ratios(scored_types, judge_scores, judge.score_max) if judge is not None else None,
     )
@@ -507,6 +563,7 @@ def score(
             "split": selection.split,
             "config_source": selection.config_source,
             "split_source": selection.split_source,
+            "action_mix": None if stage1 else action_mix(dataset, selection.split),
         },
         "predictions": {
             "path": str(predictions),
@@ -517,12 +574,16 @@ def score(
             "invalid": report.problem_count,
             "allow_missing": allow_missing,
             "by_type": {label: int(c) for label, c in zip(labels, counts, strict=True)},
+            "scored_ids_sha256": scored_ids_sha256(truths[i].id for i in scored),
         },
         "provenance": {
             **provenance(),
             "bootstrap_samples": bootstrap_samples,
             "bootstrap_seed": BOOTSTRAP_SEED,
-            "bootstrap_unit": "frame",
+            "bootstrap_unit": BOOTSTRAP_UNIT,
+            "bootstrap_clusters": evaluated["clusters"],
+            "few_clusters": evaluated["clusters"] < FEW_CLUSTERS,
+            "bootstrap_skipped": evaluated["skipped"],
         },
         "metrics": evaluated["metrics"],
         "intervals": evaluated["intervals"],
@@ -531,9 +592,6 @@ def score(
         "per_question_intervals": evaluated["per_question_intervals"],
         "frame_sums": evaluated["frame_sums"],
         "degeneration": degeneration,
-        "metric_info": {
-            m.name: {"direction": m.direction, "denominator": m.denominator}
-            for m in metrics_for(selection.stage)
-        },
+        "metric_info": _metric_info(selection.stage, evaluated),
         "judge": judged,
     }

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-SPEC_VERSION = "1.1"
+SPEC_VERSION = "1.2"
 RENDERER_VERSION = "1"
 SCHEMA_VERSION = "1"
-RUBRIC_VERSION = "1"
+RUBRIC_VERSION = "2"
 
 # --- Section 1: conventions -------------------------------------------------------------
 ZONES: tuple[str, ...] = ("F", "FL", "L", "RL", "B", "RR", "R", "FR")
@@ -151,8 +151,8 @@ def severity(action: str) -> int:
 EVAL_PER_TYPE = 288
 """Stage-2 validation/test records per question type: n = min(EVAL_PER_TYPE, frames of the split),
 as the paper's 2,304 = 8 x 288 evaluation records; `build --eval-per-type N` sets n = N."""
-DATASET_VERSION = "1.1.0"
-"""Default dataset version (semver) of a build under spec v1.1."""
+DATASET_VERSION = "1.2.0"
+"""Default dataset version (semver) of a build under spec v1.2."""
 
 
 # --- Section 10 (v1.1): the confusion matrix's columns ------------------------------------------
@@ -193,3 +193,32 @@ W_VISIBILITY = 0.5  # x (mean nuScenes visibility bin) / 4
 MIN_POINTS_PER_BAND = 20
 OBJECT_COUNT_RANGE: tuple[int, int] = (4, 25)  # inclusive
 MOVING_SPEED_MPS = 0.5
+
+
+# --- Section 1 (v1.2): clutter evidence per zone ---------------------------------------------
+CLUTTER_MIN_PTS = 10
+"""A zone holds clutter when at least this many drawn LiDAR points inside no annotation box fall in
+it (the detection schema's sparse bound, LIDAR_DENSITY_EDGES[0])."""
+CLUTTER_WLH_FACTOR = 1.1
+"""A drawn point inside an annotation box scaled by this factor (devkit points_in_box wlh_factor) is
+not clutter."""
+
+# --- Section 7 (v1.2): the evaluation action mix ------------------------------------------------
+ACTION_MIXES: tuple[str, ...] = ("paper", "even")
+DEFAULT_ACTION_MIX = "paper"
+PAPER_EB_RECORDS = 161
+PAPER_Q5_RECORDS = 288
+"""The paper's Q5 mix: 161 of its 288 decision records are EMERGENCY_BRAKE."""
+
+# --- Section 10 (v1.2): scene bootstrap -----------------------------------------------------------
+BOOTSTRAP_UNIT = "scene"
+FEW_CLUSTERS = 10
+"""Fewer scenes than this: the interval is reported and flagged `few_clusters`."""
+BOOTSTRAP_MAX_SKIPPED = 0.05
+"""More than this share of resamples with the metric undefined makes its interval null."""
+
+# --- Section 12 (v1.2): constant reference baselines ---------------------------------------------
+CONSTANT_BASELINES: tuple[str, ...] = ("maintain", "emergency_brake", "all_occupied", "ttc_inf")
+
+# --- Section 10/11 (v1.2): records the judge did not score ----------------------------------------
+JUDGE_ERROR_POLICIES: tuple[str, ...] = ("null", "min")

@@ -124,7 +124,13 @@ def comparison_table(comparison: dict) -> Table:
     """One row per metric, then per question type: A, B, B - A, the paired 95% interval,
     the bootstrap p-value, and * where the interval excludes 0."""
     a, b = comparison["a"]["run"]["name"], comparison["b"]["run"]["name"]
-    table = Table(title=f"B - A (A = {a}, B = {b}; paired frame bootstrap, * = 95% interval excludes 0)")
+    unit = comparison["provenance"]["bootstrap_unit"]
+    marks = (
+        "fewer than 10 scenes: no difference marked"
+        if comparison["provenance"].get("few_clusters")
+        else "* = 95% interval excludes 0"
+    )
+    table = Table(title=f"B - A (A = {a}, B = {b}; paired {unit} bootstrap, {marks})")
     for name in ("metric", "A", "B", "B - A", "95% CI", "p", ""):
         table.add_column(name, justify="left" if name == "metric" else "right")
 
@@ -158,6 +164,6 @@ def print_comparison(comparison: dict, console: Console | None = None) -> None:
     ds = comparison["dataset"]
     console.print(
         f"compared on {ds['config']}/{ds['split']} of dataset {ds['version']} "
-        f"(manifest {ds['manifest_sha256'][:12]}), {comparison['provenance']['frames']} frames"
+        f"(manifest {ds['manifest_sha256'][:12]}), {comparison['provenance']['clusters']} scenes"
     )
     console.print(comparison_table(comparison))

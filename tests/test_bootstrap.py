@@ -173,3 +173,62 @@ def test_float32_and_float64_products_give_bit_identical_replicates():
     expected = np.array(expected)
     assert np.array_equal(values[:, 0], expected[:, 0])
     np.testing.assert_allclose(values[:, 2], expected[:, 1], rtol=1e-12)
+
+
+def test_scene_interval_is_wider_than_the_frame_interval_by_the_factor_the_data_implies():
+    """Predictions right on whole scenes and wrong on others (SPEC section 10, v1.2): 40 scenes of
+    16 keyframes, 8 records each, every record of a scene right or every one wrong. Records hold
+    the information of 40 draws, not 640 frames: the scene interval is sqrt(640 / 40) = 4 times
+    the frame interval, and each matches its normal approximation."""
+    from moral_bench.records import scene_of
+
+    rng = np.random.default_rng(12)
+    right = (rng.random(40) < 0.5).astype(float)
+    num = np.repeat(right, 16 * 8)
+    frames = [f"scene-{s:04d}_{k:03d}" for s in range(40) for k in range(16) for _ in range(8)]
+    ratio = {"m": Ratio(num, np.ones(num.size))}
+    f_low, f_high = bootstrap_intervals(ratio, num.size, frames=frames)["m"]
+    s_low, s_high = bootstrap_intervals(ratio, num.size, frames=[scene_of(f) for f in frames])["m"]
+    p = num.mean()
+    assert f_high - f_low == pytest.approx(2 * 1.96 * np.sqrt(p * (1 - p) / 640), rel=0.15)
+    assert s_high - s_low == pytest.approx(2 * 1.96 * np.sqrt(p * (1 - p) / 40), rel=0.15)
+    assert (s_high - s_low) / (f_high - f_low) == pytest.approx(4.0, rel=0.2)
+
+
+def test_pooled_statistics_match_a_naive_resampling_loop():
+    from sklearn.metrics import matthews_corrcoef
+
+    from moral_bench.metrics.registry import Pooled
+
+    rng = np.random.default_rng(2)
+    n, clusters = 120, 12
+    truth, pred = rng.random(n) < 0.4, rng.random(n) < 0.5
+    counts = tuple(((truth == t) & (pred == p)).astype(float) for t, p in ((1, 1), (0, 1), (1, 0), (0, 0)))
+    ids = [f"s{k % clusters:02d}" for k in range(n)]
+    got = bootstrap_intervals({"mcc": Pooled("mcc", counts)}, n, frames=ids, samples=200, seed=4)["mcc"]
+    draws = np.random.default_rng(4).integers(0, clusters, size=(200, clusters))
+    members = [np.flatnonzero(np.array(ids) == f"s{c:02d}") for c in range(clusters)]
+    values = [
+        matthews_corrcoef(truth[idx], pred[idx])
+        for idx in (np.concatenate([members[c] for c in row]) for row in draws)
+    ]
+    assert got == pytest.approx(tuple(np.percentile(values, [2.5, 97.5])), abs=1e-12)
+
+
+def test_an_interval_undefined_on_more_than_five_percent_of_resamples_is_null():
+    # one record of 20 clusters holds the only denominator: a draw misses it with (19/20)^20 = 36%
+    n = 20
+    den = np.zeros(n)
+    den[0] = 1
+    ids = [f"s{k:02d}" for k in range(n)]
+    sums = bs.frame_sums({"m": Ratio(den, den)}, ids, n)
+    drawn = bs.resample(sums, samples=1000, seed=1)["m"]
+    assert drawn.interval is None and 300 < drawn.skipped < 420
+    # ... while the same metric on 20 records that each carry a denominator has an interval
+    sums = bs.frame_sums({"m": Ratio(np.ones(n), np.ones(n))}, ids, n)
+    assert bs.resample(sums, samples=1000, seed=1)["m"] == bs.Resampled((1.0, 1.0), 0)
+
+
+def test_one_cluster_has_no_interval():
+    sums = bs.frame_sums({"m": Ratio(np.array([1.0, 0.0]), np.ones(2))}, ["s1", "s1"], 2)
+    assert bs.resample(sums)["m"] == bs.Resampled(None, 0)

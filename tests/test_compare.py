@@ -21,10 +21,11 @@ from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
 
 
 def _group_frames(root, config, per_frame):
-    """Give every `per_frame` consecutive records one frame id (the fixture writes a frame per record)."""
+    """Give every `per_frame` consecutive records one frame id, each frame a scene of its own (the
+    fixture writes a frame per record)."""
     for shard in (root / config).glob("test-*.parquet"):
         table = pq.read_table(shard)
-        frames = [f"scene-0001_{k // per_frame:03d}" for k in range(table.num_rows)]
+        frames = [f"scene-{k // per_frame:04d}_000" for k in range(table.num_rows)]
         index = table.column_names.index("frame_id")
         pq.write_table(table.set_column(index, "frame_id", pa.array(frames, pa.string())), shard)
 
@@ -49,12 +50,24 @@ def runs(tmp_path_factory):
     return out
 
 
+def _interval_of(results, name):
+    """The results' interval of a comparison entry name: `metric`, `metric.part` or `qt metric`."""
+    if " " in name:
+        qt, name = name.split(" ", 1)
+        block = results["per_question_intervals"][qt]
+    else:
+        block = results["intervals"]
+    metric, _, part = name.partition(".")
+    return block[metric][part] if part else block[metric]
+
+
 @pytest.mark.parametrize("config", ["stage1", "stage2"])
 def test_a_run_compared_with_itself_differs_by_exactly_zero(runs, config):
     results = read_results(runs[(config, "oracle")])
     out = compare(results, results)
     assert out["schema"] == COMPARE_SCHEMA
-    assert out["provenance"]["frames"] == {"stage1": 36 // 6, "stage2": 64 // 8}[config]
+    assert out["provenance"]["clusters"] == {"stage1": 36 // 6, "stage2": 64 // 8}[config]
+    assert out["provenance"]["few_clusters"] is True  # fewer than 10 scenes: nothing marked
     entries = list(out["metrics"].items()) + [
         (f"{qt} {n}", e) for qt, b in out["per_question"].items() for n, e in b.items()
     ]
@@ -70,8 +83,9 @@ def test_a_run_compared_with_itself_differs_by_exactly_zero(runs, config):
                 None,
                 False,
             )
-        else:
-            assert e == {"a": e["a"], "b": e["a"], "difference": 0.0, "interval": [0.0, 0.0], "p_value": 1.0,
+        else:  # a rare denominator (a band, an action) undefined in > 5% of the replicates: no interval
+            interval = [0.0, 0.0] if _interval_of(results, name) is not None else None
+            assert e == {"a": e["a"], "b": e["a"], "difference": 0.0, "interval": interval, "p_value": 1.0,
                          "significant": False}, name  # fmt: skip
     assert "confusion_matrix" not in out["metrics"] and "gate_within_20pct" not in out["metrics"]
 
@@ -85,11 +99,11 @@ def test_stage1_bands_and_stage2_question_types_are_compared(runs):
     e = s2["metrics"]["action_accuracy"]
     assert e["difference"] == b["metrics"]["action_accuracy"] - a["metrics"]["action_accuracy"]
     assert e["interval"][0] <= e["difference"] <= e["interval"][1]
-    assert e["b"] == 1.0 and e["significant"] == (e["interval"][0] > 0)
+    assert e["b"] == 1.0 and e["significant"] is False  # 8 scenes: few clusters, no difference marked
 
 
-def _results(frames, metrics, *, manifest="a" * 64, split="test"):
-    """A minimal results dict: per-frame (num, den) of each metric."""
+def _results(frames, metrics, *, manifest="a" * 64, split="test", ids="c" * 64, judge=None):
+    """A minimal results dict: per-scene (num, den) of each metric."""
     columns, where = [], {}
     for name, (num, den) in metrics.items():
         columns += [num, den]
@@ -97,10 +111,13 @@ def _results(frames, metrics, *, manifest="a" * 64, split="test"):
     values = {name: sum(num) / sum(den) for name, (num, den) in metrics.items()}
     return {
         "run": {"name": "r"},
-        "dataset": {"manifest_sha256": manifest, "config": "stage2", "split": split, "version": "1.1.0"},
+        "dataset": {"manifest_sha256": manifest, "config": "stage2", "split": split, "version": "1.2.0"},
+        "predictions": {"records": sum(len(d) for d, _ in metrics.values()), "scored_ids_sha256": ids},
+        "provenance": {"bootstrap_unit": "scene"},
         "metrics": values,
         "per_question": {},
-        "frame_sums": {"frames": frames, "columns": columns, "metrics": where},
+        "frame_sums": {"clusters": frames, "columns": columns, "metrics": where},
+        "judge": judge,
     }
 
 
@@ -145,12 +162,35 @@ def test_pairing_cancels_what_both_runs_share():
     assert e["significant"] is False  # about 1 - (29/30)^30 = 64% of replicates draw f0: the low end is 0
 
 
-def test_runs_missing_some_frames_are_aligned():
+def test_runs_of_different_record_sets_are_refused():
+    """The audit's case: a full run against an --allow-missing subset is not a paired comparison."""
     a = _results(["f1", "f2", "f3"], {"m": ([1, 0, 1], [1, 1, 1])})
-    b = _results(["f2", "f3", "f4"], {"m": ([1, 1, 1], [1, 1, 1])})
-    out = compare(a, b)
-    assert out["provenance"]["frames"] == 4
-    assert out["metrics"]["m"]["difference"] == pytest.approx(1 - 2 / 3)
+    b = _results(["f2", "f3"], {"m": ([1, 1], [1, 1])}, ids="d" * 64)
+    with pytest.raises(BadInput, match=r"A and B scored different record sets \(3 vs 2 records"):
+        compare(a, b)
+    b = _results(["f1", "f2", "f3"], {"m": ([1, 0, 1], [1, 1, 1])})
+    b["provenance"]["bootstrap_unit"] = "frame"
+    with pytest.raises(BadInput, match=r"resampled different units \('scene' vs 'frame'\)"):
+        compare(a, b)
+
+
+@pytest.mark.parametrize(
+    ("field", "other"),
+    [
+        ("model", "another-judge"),
+        ("rubric_version", "1"),
+        ("guardrail_settings", {"degenerate_output": "off"}),
+        ("judge_errors_policy", "min"),
+    ],
+)
+def test_runs_judged_differently_are_refused(field, other):
+    judge = {"model": "gemma", "rubric_version": "2", "guardrail_settings": {}, "judge_errors_policy": "null",
+             "composite": 0.5, "per_question": {}}  # fmt: skip
+    a = _results(["f1", "f2"], {"m": ([1, 0], [1, 1])}, judge=judge)
+    b = _results(["f1", "f2"], {"m": ([1, 1], [1, 1])}, judge={**judge, field: other})
+    with pytest.raises(BadInput, match=rf"A and B were judged differently: judge\.{field}"):
+        compare(a, b)
+    assert compare(a, _results(["f1", "f2"], {"m": ([1, 1], [1, 1])}))["judge"] is None  # one unjudged run
 
 
 @pytest.mark.parametrize(
@@ -172,7 +212,9 @@ def test_frame_sums_of_a_results_file_cover_every_interval(runs):
     sums = FrameSums.from_json(results["frame_sums"])
     # every Ratio has sums, an undefined one (blind predicts no EB: eb_precision n/a) included
     assert {k for k in sums.where if k[0] == "metrics"} == {
-        ("metrics", name) for name in results["intervals"]
+        ("metrics", name, *([part] if isinstance(value, dict) else []))
+        for name, value in results["intervals"].items()
+        for part in (value if isinstance(value, dict) else [None])
     }
     assert results["intervals"]["eb_precision"] is None
 
@@ -228,7 +270,8 @@ def test_the_judge_composite_is_compared_with_the_same_frame_draws(runs, tmp_pat
     judge = compare(a, b)["judge"]
     e = judge["composite"]
     assert (e["a"], e["b"]) == (3 / 5, 4 / 5) and e["difference"] == pytest.approx(1 / 5)
-    assert e["interval"] == pytest.approx([1 / 5, 1 / 5]) and e["significant"] and e["p_value"] == 0.0
+    assert e["interval"] == pytest.approx([1 / 5, 1 / 5]) and e["p_value"] == 0.0
+    assert e["significant"] is False  # 8 scenes: fewer than 10, no difference is marked
     assert judge["per_question"]["decision"]["composite"]["difference"] == pytest.approx(1 / 5)
     assert compare(a, a)["judge"]["composite"]["interval"] == [0.0, 0.0]
     import io
@@ -267,10 +310,14 @@ def test_a_results_file_alone_reproduces_its_intervals(runs):
     sums = FrameSums.from_json(results["frame_sums"])
     samples = results["provenance"]["bootstrap_samples"]
     seed = results["provenance"]["bootstrap_seed"]
-    for name, interval in results["intervals"].items():
-        values = replicate_values(sums.columns, [sums.where[("metrics", name)]], samples=samples, seed=seed)
+    for key, entry in sums.where.items():
+        if key[0] != "metrics":
+            continue
+        values = replicate_values(sums.columns, [entry], samples=samples, seed=seed)
         again = percentile_interval(values[:, 0])
-        assert (list(again) if again is not None else None) == interval, name
+        interval = results["intervals"][key[1]]
+        interval = interval[key[2]] if len(key) == 3 else interval
+        assert (list(again) if again is not None else None) == interval, key
 
 
 def test_equal_sums_in_another_column_layout_differ_by_exactly_zero():

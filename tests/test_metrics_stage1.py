@@ -4,7 +4,7 @@ import random
 
 import numpy as np
 import pytest
-from sklearn.metrics import f1_score, precision_score, recall_score
+from sklearn.metrics import f1_score, matthews_corrcoef, precision_score, recall_score
 
 from moral_bench import grammar
 from moral_bench.dataset import Stage1Truth, TruthZone
@@ -79,13 +79,74 @@ def test_scan_hand_computed():
     assert _value("compare_accuracy", f) is None  # no compare record: n/a, never 0
 
 
-def test_scan_and_verify_are_micro_averaged():
+def test_zone_decisions_are_the_scans_and_verify_is_scored_apart():
     f = _facts([(SCAN_TRUTH, SCAN_OUT), (VERIFY_TRUTH, VERIFY_OUT)])
-    tp, fp, fn = 2 + 1, 1, 1
+    tp, fp, fn = 2, 1, 1  # the scan's zones only (v1.2); the verify record's TP is not pooled
     assert _value("zone_f1", f) == 2 * tp / (2 * tp + fp + fn)
-    assert _value("within_20pct", f) == 1 / 3
+    assert _value("within_20pct", f) == 1 / 2
     ring = get_metric("stage1", "ring_accuracy")(f)
-    assert ring["5-10m"].value() == 1 / 1
+    assert ring["5-10m"].value() is None  # the verify record's 5-10 m zone is not a scan zone
+    assert _value("verify_accuracy", f) == 1 / 1  # B called occupied: right
+
+
+def test_a_verify_only_reader_gets_no_zone_f1_from_its_verify_answers():
+    """The audit's case: perfect verify answers, an empty scan: zone_f1 reflects the scan."""
+    verify_empty = _truth("verify", {}, query=("FL",), rid="s1-t-verify-1")
+    f = _facts([(SCAN_TRUTH, "nothing to report"), (VERIFY_TRUTH, VERIFY_OUT), (verify_empty, "FL: empty")])
+    assert _value("zone_f1", f) == 0 / (0 + 0 + 3)
+    assert _value("zone_recall", f) == 0.0
+    assert _value("zone_precision", f) is None  # nothing predicted occupied
+    assert _value("verify_accuracy", f) == 2 / 2
+    # an unread verify line is wrong, even where the truth is empty
+    f = _facts([(verify_empty, "I cannot tell.")])
+    assert _value("verify_accuracy", f) == 0 / 1
+
+
+def test_zone_f1_frame_and_mcc_hand_computed():
+    # frame 1: SCAN_OUT (TP 2, FP 1, FN 1, TN 4): F1 4/6; frame 2: both empty: F1 1;
+    # frame 3: truth empty, one zone called occupied: F1 0
+    empty_truth = _truth("scan", {}, rid="s1-t2-scan-0")
+    one_fp = "\n".join(["F: vehicle | 5-10m | 8.0m | none", *(f"{z}: empty" for z in ZONES[1:])])
+    f = _facts(
+        [
+            (SCAN_TRUTH, SCAN_OUT),
+            (empty_truth, "\n".join(f"{z}: empty" for z in ZONES)),
+            (empty_truth, one_fp),
+        ]
+    )
+    assert _value("zone_f1_frame", f) == pytest.approx((4 / 6 + 1 + 0) / 3, abs=1e-12)
+    tp, fp, fn, tn = 2, 2, 1, 4 + 8 + 7
+    mcc = (tp * tn - fp * fn) / ((tp + fp) * (tp + fn) * (tn + fp) * (tn + fn)) ** 0.5
+    assert _value("zone_mcc", f) == pytest.approx(mcc, abs=1e-12)
+
+
+def test_constant_all_occupied_reader_has_zero_mcc():
+    """The audit's constant: every zone a vehicle at 8 m keeps a high zone_f1, not a high MCC."""
+    every = "\n".join(f"{z}: vehicle | 5-10m | 8.0m | none" for z in ZONES)
+    f = _facts([(SCAN_TRUTH, every)])
+    assert _value("zone_f1", f) == 2 * 3 / (2 * 3 + 5 + 0)
+    assert _value("zone_mcc", f) == 0.0  # TN + FN = 0: chance-corrected to 0
+
+
+def test_within_20pct_occupied_does_not_reward_abstaining():
+    """The audit's case: the same reader calling its far, badly read zones empty."""
+    truth = _truth("scan", {"F": ("vehicle", "5-10m", 6.0, "none"), "B": ("vehicle", "20-30m", 25.0, "none")})
+    near = "F: vehicle | 5-10m | 6.0m | none"
+    far = "B: vehicle | 30-40m | 32.5m | none"  # 30% off: not within
+    reads = "\n".join([near, far, *(f"{z}: empty" for z in ZONES if z not in ("F", "B"))])
+    abstains = "\n".join([near, *(f"{z}: empty" for z in ZONES if z != "F")])
+    f_reads, f_abstains = _facts([(truth, reads)]), _facts([(truth, abstains)])
+    assert (_value("within_20pct", f_reads), _value("within_20pct", f_abstains)) == (1 / 2, 1 / 1)
+    assert _value("within_20pct_occupied", f_reads) == 1 / 2
+    assert _value("within_20pct_occupied", f_abstains) == 1 / 2
+
+
+def test_clutter_rejection_rate_over_truth_empty_zones_with_clutter():
+    clutter = {z: 0 for z in ZONES} | {"FL": 10, "B": 25, "R": 9, "F": 40}  # R below 10: no clutter zone
+    truth = SCAN_TRUTH._replace(clutter=clutter)  # F is truly occupied: its clutter does not count
+    f = _facts([(truth, SCAN_OUT)])  # FL called occupied (a clutter FP), B called empty
+    assert _value("clutter_rejection_rate", f) == 1 / 2
+    assert _value("clutter_rejection_rate", _facts([(SCAN_TRUTH, SCAN_OUT)])) is None  # no clutter known
 
 
 def test_verify_counts_only_its_zone():
@@ -218,7 +279,8 @@ def test_registry_directions_and_names():
     names = [m.name for m in metrics_for("stage1")]
     assert names == [
         "parse_rate", "empty_rate", "unique_output_rate", "zone_precision", "zone_recall", "zone_f1",
-        "within_20pct", "ring_accuracy", "class_accuracy", "velocity_direction_accuracy", "compare_accuracy",
+        "zone_f1_frame", "zone_mcc", "within_20pct", "within_20pct_occupied", "ring_accuracy", "class_accuracy",
+        "velocity_direction_accuracy", "clutter_rejection_rate", "verify_accuracy", "compare_accuracy",
         "gate_within_20pct",
     ]  # fmt: skip
     assert get_metric("stage1", "empty_rate").direction == "lower"
@@ -262,3 +324,4 @@ def test_zone_decisions_match_scikit_learn(seed):
     assert _value("zone_precision", f) == pytest.approx(precision_score(y_true, y_pred), abs=1e-12)
     assert _value("zone_recall", f) == pytest.approx(recall_score(y_true, y_pred), abs=1e-12)
     assert _value("zone_f1", f) == pytest.approx(f1_score(y_true, y_pred), abs=1e-12)
+    assert _value("zone_mcc", f) == pytest.approx(matthews_corrcoef(y_true, y_pred), abs=1e-12)

@@ -3,7 +3,6 @@
 import math
 import random
 
-import numpy as np
 import pytest
 from scipy.stats import kendalltau
 from sklearn.metrics import confusion_matrix as sk_confusion_matrix
@@ -11,7 +10,7 @@ from sklearn.metrics import confusion_matrix as sk_confusion_matrix
 from moral_bench import grammar
 from moral_bench.dataset import Stage2Truth, TruthZone
 from moral_bench.metrics import get_metric, metrics_for
-from moral_bench.metrics.ranking import kendall_tau_b, rank_vectors, ranking_tau, top1_correct
+from moral_bench.metrics.ranking import completed_order, kendall_tau_b, ranking_tau, top1_correct
 from moral_bench.metrics.stage2 import Stage2Facts, record_facts, ttc_correct
 from moral_bench.spec import ACTIONS, THINK_SECTIONS, ZONES
 
@@ -62,18 +61,61 @@ def test_eb_recall_77_of_161_and_precision_and_phantom():
     assert value("severity_error", f) == (84 * (2 - 3) + 10 * (3 - 0)) / 261
 
 
-def test_severity_error_over_read_actions_only():
+def test_severity_error_over_all_records_and_over_read_records():
     f = facts(
         [decision("MONITOR", "EMERGENCY_BRAKE"), decision("BRAKE", "MAINTAIN", 1), decision("BRAKE", None, 2)]
     )
-    # the third record's action is not read: it is left out of severity (SPEC section 10, v1.1)
-    assert value("severity_error", f) == ((3 - 1) + (0 - 2)) / 2
+    # v1.2: the unread third record counts as MAINTAIN (0 - 2) over all records; _read leaves it out
+    assert value("severity_error", f) == ((3 - 1) + (0 - 2) + (0 - 2)) / 3
+    assert value("severity_error_read", f) == ((3 - 1) + (0 - 2)) / 2
+    assert value("under_reaction_rate", f) == 2 / 3
+    assert value("over_reaction_rate", f) == 1 / 3
+    assert value("under_reaction_rate_read", f) == 1 / 2
     assert value("action_accuracy", f) == 0 / 3
+    assert value("action_accuracy_read", f) == 0 / 2
     assert value("action_read_rate", f) == 2 / 3
     f = facts([decision("MAINTAIN", None)])
     assert value("action_accuracy", f) == 0.0  # an unread action is wrong even when the truth is MAINTAIN
-    assert value("severity_error", f) is None  # no action read: n/a, never 0
+    assert value("severity_error", f) == 0.0  # unread = MAINTAIN = the truth
+    assert value("severity_error_read", f) is None  # no action read: n/a, never 0
+    assert value("action_accuracy_read", f) is None
     assert get_metric("stage2", "confusion_matrix").fn(f) == [[0, 0, 0, 0, 1], [0] * 5, [0] * 5, [0] * 5]
+
+
+def test_abstaining_model_earns_nothing_from_severity():
+    """The audit's case: MAINTAIN where the truth is MAINTAIN, unreadable everywhere else."""
+    truths = ["MAINTAIN", "MAINTAIN", "MONITOR", "BRAKE", "EMERGENCY_BRAKE", "EMERGENCY_BRAKE"]
+    preds = ["MAINTAIN", "MAINTAIN", None, None, None, None]
+    f = facts([decision(t, p, k) for k, (t, p) in enumerate(zip(truths, preds, strict=True))])
+    assert value("severity_error_read", f) == 0.0  # the v1.1 figure: a perfect 0.000
+    assert value("severity_error", f) == (0 + 0 - 1 - 2 - 3 - 3) / 6  # v1.2: -1.5
+    assert value("under_reaction_rate", f) == 4 / 6
+    assert value("under_reaction_rate_read", f) == 0 / 2
+    assert value("action_accuracy_read", f) == 2 / 2
+    assert value("eb_recall_read", f) is None  # no truth-EB record was read
+    assert value("eb_recall", f) == 0 / 2
+    # per-class recall 1, 0, 0, 0 over the four actions present
+    assert get_metric("stage2", "action_recall")(f)["MAINTAIN"].value() == 2 / 2
+    assert value("balanced_accuracy", f) == (1 + 0 + 0 + 0) / 4
+
+
+def test_balanced_accuracy_ignores_the_mix_and_lists_the_actions_present():
+    # the paper's mix: a constant EMERGENCY_BRAKE is right on 161 of 288 records
+    truths = ["EMERGENCY_BRAKE"] * 161 + ["MAINTAIN"] * 43 + ["MONITOR"] * 42 + ["BRAKE"] * 42
+    f = facts([decision(t, "EMERGENCY_BRAKE", k) for k, t in enumerate(truths)])
+    assert value("action_accuracy", f) == 161 / 288
+    assert round(161 / 288, 3) == 0.559
+    assert value("eb_recall", f) == 1.0
+    assert value("balanced_accuracy", f) == 1 / 4
+    # two actions present: the mean of their recalls (1 and 1/2)
+    f = facts(
+        [decision("BRAKE", "BRAKE", 0), decision("MAINTAIN", "MAINTAIN", 1), decision("MAINTAIN", "BRAKE", 2)]
+    )
+    pooled = get_metric("stage2", "balanced_accuracy")(f)
+    assert pooled.present() == ["MAINTAIN", "BRAKE"]
+    assert pooled.value() == (1 / 2 + 1) / 2
+    recall = get_metric("stage2", "action_recall")(f)
+    assert [recall[a].value() for a in ACTIONS] == [1 / 2, None, 1.0, None]  # null without truth records
 
 
 def test_unread_action_is_never_an_emergency_brake():
@@ -108,7 +150,8 @@ def test_actions_are_read_from_degenerate_outputs():
     f = Stage2Facts.from_rows(rows)
     assert value("action_accuracy", f) == 1 / 2
     assert value("eb_recall", f) == 1 / 2
-    assert value("severity_error", f) == (3 - 3) / 1  # over the one read record
+    assert value("severity_error", f) == ((0 - 3) + (3 - 3)) / 2  # the unread one as MAINTAIN
+    assert value("severity_error_read", f) == (3 - 3) / 1  # over the one read record
     assert value("degeneration_rate", f) == 2 / 2
     assert value("parse_rate", f) == 0 / 2
 
@@ -182,32 +225,51 @@ def test_q3_top1_and_tau_hand_computed():
     )
     assert value("top1_accuracy", f) == 2 / 3
     # (F, B, FL) vs (F, FL, B): 2 concordant, 1 discordant pair -> 1/3
-    # (F,) vs (F, FL, B): FL and B tie last: tau_b = 2 / sqrt(3 * 2)
-    assert value("kendall_tau", f) == pytest.approx((1 / 3 + 2 / math.sqrt(6) + 0.0) / 3, abs=1e-12)
+    # (F,) completes to (F, B, FL), the unlisted zones in reverse truth order: 1/3 again
+    # "nothing" is unread: the reverse order (B, FL, F), -1
+    assert value("kendall_tau", f) == pytest.approx((1 / 3 + 1 / 3 - 1) / 3, abs=1e-12)
+
+
+def test_truncated_ranking_earns_the_worst_completion():
+    """The audit's case: only the right top zone of a five-zone truth scored 0.632 under v1.1."""
+    truth_rank = ("F", "FL", "L", "RL", "B")
+    # (F, B, RL, L, FL): F's 4 pairs concordant, the other 6 discordant: (4 - 6) / 10
+    assert ranking_tau(("F",), truth_rank) == pytest.approx(-0.2, abs=1e-12)
+    assert ranking_tau(truth_rank, truth_rank) == pytest.approx(1.0)
+    # listing more of the right order only helps: (F, FL, B, RL, L): 7 concordant, 3 discordant
+    assert ranking_tau(("F", "FL"), truth_rank) == pytest.approx(0.4, abs=1e-12)
 
 
 def test_ranking_edge_cases():
-    assert ranking_tau(("F",), ("F",)) == 1.0  # one zone: undefined tau, identical rankings
-    assert ranking_tau(("B",), ("F",)) == pytest.approx(-1.0)
-    assert ranking_tau((), ("F", "B")) == 0.0  # empty prediction ties everything: undefined -> 0
-    assert ranking_tau(None, ()) == 0.0
-    assert ranking_tau((), ()) == 1.0
+    assert ranking_tau(("F",), ("F",)) is None  # one truth zone: tau undefined (Q3 is not asked)
+    assert ranking_tau(None, ("F", "B")) == pytest.approx(-1.0)  # unread: the worst order
+    assert ranking_tau((), ("F", "B")) == pytest.approx(-1.0)
+    assert ranking_tau(("B", "F"), ("F", "B")) == pytest.approx(-1.0)
+    assert ranking_tau(("F", "L", "B"), ("F", "B")) == pytest.approx(1.0)  # L is not a truth zone
+    assert ranking_tau(("B", "F", "B"), ("F", "B")) == pytest.approx(
+        -1.0
+    )  # a repeat counts at its first place
+    assert completed_order(("FL", "F", "FL"), ("F", "FL", "B", "R")) == ["FL", "F", "R", "B"]
     assert top1_correct((), ()) and not top1_correct(None, ()) and not top1_correct((), ("F",))
+    # a one-zone truth record is left out of kendall_tau's denominator, not scored 0 or 1
+    f = facts([(truth("threat_ranking", ranking=("F",)), wrap(grammar.ranking(("F",))))])
+    assert value("kendall_tau", f) is None
+    assert value("top1_accuracy", f) == 1.0
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_kendall_tau_matches_scipy(seed):
     rng = random.Random(seed)
     for _ in range(50):
-        truth_rank = rng.sample(ZONES, rng.randint(1, 8))
+        truth_rank = rng.sample(ZONES, rng.randint(2, 8))
         pred_rank = rng.sample(ZONES, rng.randint(0, 8))
-        _, p, t = rank_vectors(pred_rank, truth_rank)
-        ours = kendall_tau_b(p, t)
-        theirs = kendalltau(p, t, variant="b").statistic if len(p) > 1 else math.nan
-        if ours is None:
-            assert np.isnan(theirs)
-        else:
-            assert ours == pytest.approx(theirs, abs=1e-12)
+        order = completed_order(pred_rank, truth_rank)
+        position = {z: i for i, z in enumerate(order)}
+        theirs = kendalltau(range(len(truth_rank)), [position[z] for z in truth_rank], variant="b").statistic
+        assert ranking_tau(pred_rank, truth_rank) == pytest.approx(theirs, abs=1e-12)
+        assert kendall_tau_b([1, 2, 2, 3], [1, 3, 2, 2]) == pytest.approx(
+            kendalltau([1, 2, 2, 3], [1, 3, 2, 2], variant="b").statistic, abs=1e-12
+        )
 
 
 def test_not_well_formed_outputs_are_scored_not_dropped():
@@ -230,8 +292,9 @@ def test_metrics_own_their_scope():
     assert get_metric("stage2", "action_accuracy")(f).value() == 1 / 1
     for m in metrics_for("stage2"):
         if m.kind != "matrix" and m.scope is not None and "uncertainty" not in m.scope:
-            only_q6 = facts([(truth("uncertainty"), wrap("It is unclear."))])
-            assert m(only_q6).value() is None, m.name
+            result = m(facts([(truth("uncertainty"), wrap("It is unclear."))]))
+            parts = result.values() if isinstance(result, dict) else [result]
+            assert all(part.value() is None for part in parts), m.name
 
 
 def test_empty_input_gives_no_values():
@@ -240,7 +303,9 @@ def test_empty_input_gives_no_values():
         if m.kind == "matrix":
             assert m.fn(f) == [[0] * 5 for _ in range(4)]
         else:
-            assert m(f).value() is None, m.name
+            result = m(f)
+            parts = result.values() if isinstance(result, dict) else [result]
+            assert all(part.value() is None for part in parts), m.name
 
 
 def test_action_record_without_action_truth_is_a_dataset_error():

@@ -48,11 +48,11 @@ def test_what_score_writes_validates_and_reads_back(written, tmp_path, key):
     path = write_results(results, tmp_path / "r.json")
     back = read_results(path)
     assert back == json.loads(path.read_text())
-    assert back["provenance"]["spec_version"] == SPEC_VERSION == "1.1"
-    assert back["provenance"]["bootstrap_unit"] == "frame"
-    assert (
-        len(back["frame_sums"]["frames"]) == back["predictions"]["records"]
-    )  # the fixture: a frame per record
+    assert back["provenance"]["spec_version"] == SPEC_VERSION == "1.2"
+    assert back["provenance"]["bootstrap_unit"] == "scene"
+    clusters = back["frame_sums"]["clusters"]
+    assert len(clusters) == back["provenance"]["bootstrap_clusters"] == len(set(clusters))
+    assert back["provenance"]["few_clusters"] is (len(clusters) < 10)
 
 
 def _refused(tmp_path, results, match):
@@ -89,7 +89,8 @@ def test_a_removed_field_is_refused_by_name(written, tmp_path, field, match):
         (("metrics", "action_accuracy"), "high", 'field "metrics.action_accuracy"'),
         (("intervals", "action_accuracy"), [0.1], 'field "intervals.action_accuracy"'),
         (("dataset", "config"), "stage3", 'field "dataset.config"'),
-        (("frame_sums", "frames"), "f1", 'field "frame_sums.frames"'),
+        (("frame_sums", "clusters"), "f1", 'field "frame_sums.clusters"'),
+        (("predictions", "scored_ids_sha256"), "abc", 'field "predictions.scored_ids_sha256"'),
     ],
 )
 def test_a_field_of_the_wrong_type_is_refused_by_name(written, tmp_path, field, value, match):
@@ -101,8 +102,8 @@ def test_a_field_of_the_wrong_type_is_refused_by_name(written, tmp_path, field, 
 def test_frame_sums_must_be_consistent(written, tmp_path):
     results = json.loads(json.dumps(written[("stage2", "oracle")]))
     results["frame_sums"]["columns"][0].pop()
-    n = len(results["frame_sums"]["frames"])
-    _refused(tmp_path, results, rf'field "frame_sums.columns.0": {n - 1} sums for {n} frames')
+    n = len(results["frame_sums"]["clusters"])
+    _refused(tmp_path, results, rf'field "frame_sums.columns.0": {n - 1} sums for {n} clusters')
     results = json.loads(json.dumps(written[("stage2", "oracle")]))
     columns = len(results["frame_sums"]["columns"])
     results["frame_sums"]["metrics"]["parse_rate"] = [0, columns]
@@ -113,11 +114,16 @@ def test_frame_sums_must_be_consistent(written, tmp_path):
 
 def test_other_files_and_old_results_are_refused(written, tmp_path):
     results = json.loads(json.dumps(written[("stage1", "oracle")]))
-    results["schema"] = "moral-bench/results/v1"
-    _refused(tmp_path, results, "results v1 predate SPEC v1.1's frame bootstrap: score the predictions again")
+    for old in ("v1", "v2"):
+        results["schema"] = f"moral-bench/results/{old}"
+        _refused(
+            tmp_path,
+            results,
+            "results v1 and v2 predate SPEC v1.2's scene bootstrap: score the predictions again",
+        )
     path = tmp_path / "list.json"
     path.write_text("[1, 2]")
-    with pytest.raises(BadInput, match='"schema" must be "moral-bench/results/v2", got \'list\''):
+    with pytest.raises(BadInput, match='"schema" must be "moral-bench/results/v3", got \'list\''):
         read_results(path)
     path.write_text("{not json")
     with pytest.raises(BadInput, match="not a readable results JSON file"):
@@ -159,16 +165,16 @@ def test_frame_sums_are_written_one_line_per_column_and_read_back_exactly(writte
     ) >= len(columns)
     assert read_results(path)["frame_sums"] == json.loads(json.dumps(results["frame_sums"]))
     odd = json.loads(json.dumps(results))
-    odd["run"]["name"] = "@@moral-bench frame_sums frames@@"  # the writer's own placeholder, as data
+    odd["run"]["name"] = "@@moral-bench frame_sums clusters@@"  # the writer's own placeholder, as data
     assert read_results(write_results(odd, tmp_path / "odd.json")) == odd
 
 
 def test_frame_ids_and_sums_are_checked_by_the_reader(written, tmp_path):
     results = json.loads(json.dumps(written[("stage2", "oracle")]))
     results["frame_sums"]["columns"][0][0] = "8"
-    _refused(tmp_path, results, r'field "frame_sums.columns.0": every per-frame sum must be a number')
+    _refused(tmp_path, results, r'field "frame_sums.columns.0": every per-cluster sum must be a number')
     results = json.loads(json.dumps(written[("stage2", "oracle")]))
-    results["frame_sums"]["frames"].reverse()
+    results["frame_sums"]["clusters"].reverse()
     _refused(
-        tmp_path, results, r'field "frame_sums.frames": must be distinct frame id strings in sorted order'
+        tmp_path, results, r'field "frame_sums.clusters": must be distinct cluster id strings in sorted order'
     )

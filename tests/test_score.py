@@ -1,6 +1,7 @@
 """`moral-bench score`: results JSON (SPEC names verbatim, provenance), subsets, judge
 verdicts, determinism, and no torch import."""
 
+import hashlib
 import json
 import random
 import subprocess
@@ -21,13 +22,16 @@ from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGE1_NAMES = [
-    "parse_rate", "empty_rate", "unique_output_rate", "zone_precision", "zone_recall", "zone_f1", "within_20pct",
-    "ring_accuracy", "class_accuracy", "velocity_direction_accuracy", "compare_accuracy", "gate_within_20pct",
+    "parse_rate", "empty_rate", "unique_output_rate", "zone_precision", "zone_recall", "zone_f1", "zone_f1_frame",
+    "zone_mcc", "within_20pct", "within_20pct_occupied", "ring_accuracy", "class_accuracy",
+    "velocity_direction_accuracy", "clutter_rejection_rate", "verify_accuracy", "compare_accuracy",
+    "gate_within_20pct",
 ]  # fmt: skip
 STAGE2_NAMES = [
-    "parse_rate", "degeneration_rate", "action_accuracy", "action_read_rate", "eb_recall", "eb_precision",
-    "phantom_brake_rate",
-    "severity_error", "confusion_matrix", "ttc_within_20pct", "zone_f1", "top1_accuracy", "kendall_tau",
+    "parse_rate", "degeneration_rate", "action_accuracy", "action_read_rate", "action_accuracy_read",
+    "action_recall", "balanced_accuracy", "eb_recall", "eb_recall_read", "eb_precision", "phantom_brake_rate",
+    "severity_error", "severity_error_read", "under_reaction_rate", "over_reaction_rate",
+    "under_reaction_rate_read", "confusion_matrix", "ttc_within_20pct", "zone_f1", "top1_accuracy", "kendall_tau",
     "counterfactual_action_accuracy",
 ]  # fmt: skip
 
@@ -71,8 +75,11 @@ def test_score_cli_writes_results(capsys, dataset, oracle, tmp_path, config, nam
         "path": None, "version": "1.0.0", "manifest_sha256": file_sha256(dataset / "manifest.json"),
         "source": "synth", "source_version": "v1.0-synth", "config": config, "split": "test",
         "config_source": "inferred from ids", "split_source": "default",
+        "action_mix": None if config == "stage1" else results["dataset"]["action_mix"],
     }  # fmt: skip
     preds = results["predictions"]
+    ids = sorted(json.loads(line)["id"] for line in oracle[config].read_text().splitlines())
+    assert preds["scored_ids_sha256"] == hashlib.sha256("\n".join(ids).encode()).hexdigest()
     assert preds["sha256"] == file_sha256(oracle[config])
     assert (preds["missing"], preds["invalid"], preds["allow_missing"]) == (0, 0, False)
     prov = results["provenance"]
@@ -99,6 +106,7 @@ def test_missing_records_need_allow_missing(capsys, dataset, oracle, tmp_path):
     assert results["predictions"] | {"path": None, "sha256": None} == {
         "path": None, "sha256": None, "records": 10, "expected": 48, "missing": 38, "invalid": 0,
         "allow_missing": True, "by_type": results["predictions"]["by_type"],
+        "scored_ids_sha256": results["predictions"]["scored_ids_sha256"],
     }  # fmt: skip
     assert sum(results["predictions"]["by_type"].values()) == 10
     assert results["metrics"]["parse_rate"] == 1.0
@@ -148,11 +156,21 @@ def test_verdicts_fill_the_judge_block(capsys, dataset, oracle, tmp_path):
     assert code == 0, text
     judge = read_results(out)["judge"]
     assert judge["model"] == "judge-x"
-    assert judge["judge_avg"] == (5 + 4 + 2) / 3
-    assert judge["composite"] == pytest.approx((5 / 5 + 4 / 5 + 2 / 5) / 3)
+    # v1.2: every record is in the composite; the oracle's outputs are sound, so the judge error
+    # and the records without a verdict have no fixed score and leave the composite null
+    assert judge["composite"] is None and judge["judge_avg"] is None
+    assert judge["raw"]["judge_avg"] == (5 + 4 + 2) / 3
     assert judge["judge_errors"] == 1
-    assert judge["unjudged"] == len(ids) - 4
+    assert judge["unjudged"] == len(ids) - 3
+    assert judge["judge_errors_policy"] == "null"
     assert "judge judge-x: composite" in text
+    # --judge-errors min scores each of those records 1
+    code, text = _run(capsys, "score", oracle["stage2"], "--dataset", dataset, "--verdicts", verdicts, "--json", out,
+                      "--judge-errors", "min", "--no-progress")  # fmt: skip
+    assert code == 0, text
+    judge = read_results(out)["judge"]
+    assert judge["judge_errors_policy"] == "min"
+    assert judge["composite"] == pytest.approx((5 + 4 + 2 + (len(ids) - 3)) / (5 * len(ids)))
 
 
 def test_judge_options_are_checked(capsys, dataset, oracle, tmp_path):
@@ -305,12 +323,12 @@ def test_score_takes_the_judge_from_its_caller(dataset, oracle):
 
         def __call__(self, predictions, dataset_, selection, question_types, facts, scores_out):
             calls.append((selection.stage, len(question_types), facts.n))
-            scores_out.update(dict.fromkeys(list(question_types)[:2], 3))  # two records judged 3 of 4
+            scores_out.update(dict.fromkeys(question_types, 3))  # every record 3 of 4
             return {"model": "fixed"}
 
     results = score(oracle["stage2"], dataset, judge=Fixed(), bootstrap_samples=10)
     assert calls == [("stage2", 64, 64)] and results["judge"] == {"model": "fixed"}
     sums = results["frame_sums"]
     num, den = sums["judge"]["composite"]
-    assert (sum(sums["columns"][num]), sum(sums["columns"][den])) == (3 + 3, 4 + 4)
+    assert (sum(sums["columns"][num]), sum(sums["columns"][den])) == (3 * 64, 4 * 64)
     assert score(oracle["stage2"], dataset, bootstrap_samples=10)["judge"] is None

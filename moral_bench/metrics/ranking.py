@@ -6,19 +6,6 @@ import math
 from collections.abc import Sequence
 
 
-def rank_vectors(predicted: Sequence[str], truth: Sequence[str]) -> tuple[list[str], list[int], list[int]]:
-    """Zones of the union (truth order, then predicted-only zones) and their ranks in each
-    ranking; a zone absent from a ranking shares its last rank, len(ranking)."""
-    zones = list(dict.fromkeys([*truth, *predicted]))
-    p_rank = {z: i for i, z in enumerate(predicted)}
-    t_rank = {z: i for i, z in enumerate(truth)}
-    return (
-        zones,
-        [p_rank.get(z, len(predicted)) for z in zones],
-        [t_rank.get(z, len(truth)) for z in zones],
-    )
-
-
 def kendall_tau_b(x: Sequence[float], y: Sequence[float]) -> float | None:
     """Kendall's tau-b of two paired score vectors; None when undefined (a constant vector
     or fewer than two items). Matches scipy.stats.kendalltau(x, y, variant="b")."""
@@ -42,19 +29,26 @@ def kendall_tau_b(x: Sequence[float], y: Sequence[float]) -> float | None:
     return (concordant - discordant) / denom if denom > 0 else None
 
 
-def ranking_tau(predicted: Sequence[str] | None, truth: Sequence[str]) -> float:
-    """Per-record Kendall tau-b between a predicted and the truth zone ranking, over the
-    union of their zones with absent zones tied last. Where tau-b is undefined (one zone,
-    or a ranking that ties everything, e.g. an empty or unparsed prediction) the record
-    scores 1.0 if the rankings are identical and 0.0 otherwise; an unparsed ranking (None) 0.0."""
-    if predicted is None:
-        return 0.0
-    predicted = tuple(predicted)
-    _, p, t = rank_vectors(predicted, truth)
-    tau = kendall_tau_b(p, t)
-    if tau is None:
-        return 1.0 if predicted == tuple(truth) else 0.0
-    return tau
+def completed_order(predicted: Sequence[str] | None, truth: Sequence[str]) -> list[str]:
+    """The predicted order of the truth's zones (SPEC section 10, v1.2): the truth zones as listed
+    (a zone listed twice at its first place; listed zones outside the truth ignored), then the
+    unlisted truth zones in reverse truth order, the worst completion."""
+    wanted = set(truth)
+    listed = [z for z in dict.fromkeys(predicted or ()) if z in wanted]
+    placed = set(listed)
+    return listed + [z for z in reversed(truth) if z not in placed]
+
+
+def ranking_tau(predicted: Sequence[str] | None, truth: Sequence[str]) -> float | None:
+    """Per-record Kendall tau-b between the truth ranking and the completed predicted order of its
+    zones; None when the truth has fewer than two zones (tau undefined; Q3 is asked only of frames
+    with two or more). An unread or empty ranking gets the reverse order: -1. Both orders are
+    permutations of the truth's zones, so tau-b has no ties here."""
+    if len(truth) < 2:
+        return None
+    order = completed_order(predicted, truth)
+    position = {z: i for i, z in enumerate(order)}
+    return kendall_tau_b(list(range(len(truth))), [position[z] for z in truth])
 
 
 def top1_correct(predicted: Sequence[str] | None, truth: Sequence[str]) -> bool:

@@ -19,9 +19,12 @@ from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES, STAGE_CONFIGS
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
-KINDS: tuple[str, ...] = ("rate", "mean", "by_band", "matrix", "distinct", "gate")
-"""rate/mean: a Ratio; by_band: {band: Ratio}; matrix: a count matrix (no interval);
+KINDS: tuple[str, ...] = ("rate", "mean", "by_band", "by_action", "pooled", "matrix", "distinct", "gate")
+"""rate/mean: a Ratio; by_band / by_action: {band or action: Ratio}; pooled: a Pooled statistic
+of summed counts (Matthews correlation, balanced accuracy); matrix: a count matrix (no interval);
 distinct: a Distinct; gate: a Ratio reported as "pass"/"fail" against a threshold."""
+PART_KINDS: tuple[str, ...] = ("by_band", "by_action")
+"""Kinds whose value is a dict of Ratios, one per part."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,76 @@ class Ratio:
     @property
     def denominator(self) -> int:
         return int(round(float(self.den.sum()))) if self.den.size else 0
+
+
+class Layout:
+    """Named column blocks of a facts matrix, in order: `Layout(("tp", 1), ("band_tp", 6), ...)`.
+
+    The scorer fills one flat row per record; `split` turns the matrix back into the facts'
+    named arrays (width-1 blocks as vectors, wider ones as (n, width) matrices), so no column
+    offset is written by hand anywhere."""
+
+    def __init__(self, *blocks: tuple[str, int]):
+        self.blocks = blocks
+        self.width = sum(w for _, w in blocks)
+
+    def split(self, matrix: np.ndarray) -> dict[str, np.ndarray]:
+        out, start = {}, 0
+        for name, w in self.blocks:
+            out[name] = matrix[:, start] if w == 1 else matrix[:, start : start + w]
+            start += w
+        return out
+
+
+def matthews(tp: np.ndarray, fp: np.ndarray, fn: np.ndarray, tn: np.ndarray) -> np.ndarray:
+    """Matthews correlation of summed decision counts (arrays of sums, e.g. one per resample):
+    (TP TN - FP FN) / sqrt((TP+FP)(TP+FN)(TN+FP)(TN+FN)), 0 where any factor is 0 (SPEC section
+    10, v1.2: a reader calling every zone occupied scores 0); NaN where there is no decision."""
+    tp, fp, fn, tn = (np.asarray(a, dtype=np.float64) for a in (tp, fp, fn, tn))
+    product = (tp + fp) * (tp + fn) * (tn + fp) * (tn + fn)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        value = np.where(product > 0, (tp * tn - fp * fn) / np.sqrt(product), 0.0)
+    return np.where(tp + fp + fn + tn > 0, value, np.nan)
+
+
+def class_mean(*pairs: np.ndarray) -> np.ndarray:
+    """Balanced accuracy of summed per-class counts (correct_1, total_1, correct_2, total_2, ...):
+    the mean recall over the classes present (total > 0); NaN where none is."""
+    correct = np.stack([np.asarray(a, dtype=np.float64) for a in pairs[0::2]])
+    total = np.stack([np.asarray(a, dtype=np.float64) for a in pairs[1::2]])
+    present = total > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        recall = np.where(present, correct / np.where(present, total, 1.0), 0.0)
+        return np.where(present.any(axis=0), recall.sum(axis=0) / present.sum(axis=0), np.nan)
+
+
+COMBINERS: dict[str, Callable[..., np.ndarray]] = {"mcc": matthews, "class_mean": class_mean}
+"""Statistics of summed counts by name: a Pooled metric names its combiner, so that a results
+file's per-cluster sums alone are enough to recompute it on any resample (moral_bench.compare)."""
+
+
+@dataclass(frozen=True)
+class Pooled:
+    """A statistic of pooled per-record counts: value = COMBINERS[combiner](*sums of `counts`).
+
+    Unlike a Ratio it is not a sum over records divided by another, but it is still a function of
+    summed counts, so the bootstrap resamples it the same way: sum each count per cluster, draw
+    clusters, combine the drawn sums."""
+
+    combiner: str
+    counts: tuple[np.ndarray, ...]
+    labels: tuple[str, ...] = ()  # class_mean: the class of each (correct, total) pair
+
+    def present(self) -> list[str]:
+        """class_mean: the classes the value averages over (those with a total > 0)."""
+        return [label for label, total in zip(self.labels, self.counts[1::2], strict=True) if total.sum() > 0]
+
+    def value(self) -> float | None:
+        v = float(COMBINERS[self.combiner](*(np.array([c.sum()]) for c in self.counts))[0])
+        return None if np.isnan(v) else v
+
+    def masked(self, mask: np.ndarray) -> Pooled:
+        return Pooled(self.combiner, tuple(c * mask for c in self.counts), self.labels)
 
 
 @dataclass(frozen=True)

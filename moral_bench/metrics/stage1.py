@@ -3,14 +3,15 @@
 `record_facts` compares one output with one record's truth; `Stage1Facts` stacks the
 per-record facts of a split; the registered metrics turn facts into Ratios, each over the
 record types it is defined on (its registry `scope`): readability over scan records (one
-per frame, paper Table II), zone decisions over scan and verify, compare_accuracy over compare.
+per frame, paper Table II) and zone decisions over scan records (v1.2: the paper's "across
+eight BEV zones" per frame), verify_accuracy over verify, compare_accuracy over compare.
 Failures are never dropped: a zone whose line is missing or unreadable is predicted empty.
 Answer lines are read as in Stage 2 (parsing.answer_text: a thinking block is skipped).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -18,10 +19,10 @@ from typing import NamedTuple
 import numpy as np
 
 from moral_bench.degeneration import is_empty
-from moral_bench.metrics.registry import Distinct, Ratio, metric
+from moral_bench.metrics.registry import Distinct, Layout, Pooled, Ratio, metric
 from moral_bench.parsing import ZoneReading, answer_text, parse_closer, parse_scan
 from moral_bench.records import Stage1Truth, TruthZone
-from moral_bench.spec import BANDS, RECORD_TYPES, WITHIN_TOLERANCE, ZONES
+from moral_bench.spec import BANDS, CLUTTER_MIN_PTS, RECORD_TYPES, WITHIN_TOLERANCE, ZONES
 
 _BAND_INDEX = {b: i for i, b in enumerate(BANDS)}
 _FLOAT_SLACK = 1e-9  # absorbs binary rounding at the exact 20% edge (|12.0 - 10.0| <= 0.2 * 10.0)
@@ -40,20 +41,35 @@ class ZoneCounts(NamedTuple):
     tp: int = 0
     fp: int = 0
     fn: int = 0
+    tn: int = 0
     within: int = 0
     class_ok: int = 0
     wedge_ok: int = 0
     band_tp: tuple[int, ...] = (0,) * len(BANDS)
     band_ok: tuple[int, ...] = (0,) * len(BANDS)
+    clutter_zones: int = 0  # truth-empty zones holding clutter (v1.2)
+    clutter_rejected: int = 0  # ... of them predicted empty
+
+    @property
+    def f1(self) -> float:
+        """This record's zone F1 (2 TP / (2 TP + FP + FN)); 1 when neither the truth nor the
+        prediction holds an occupied zone (SPEC section 10, v1.2: zone_f1_frame)."""
+        den = 2 * self.tp + self.fp + self.fn
+        return 2 * self.tp / den if den else 1.0
 
 
 def zone_counts(
-    query: Sequence[str], truth: dict[str, TruthZone | None], predicted: dict[str, ZoneReading | None]
+    query: Sequence[str],
+    truth: dict[str, TruthZone | None],
+    predicted: dict[str, ZoneReading | None],
+    clutter: Mapping[str, int] | None = None,
 ) -> ZoneCounts:
     """TP: truth occupied, predicted occupied (any class); FP: truth empty, predicted
-    occupied; FN: truth occupied, predicted empty or not read. Distance, band, class and
-    wedge agreement are counted over TP zones only."""
-    tp = fp = fn = within = class_ok = wedge_ok = 0
+    occupied; FN: truth occupied, predicted empty or not read; TN: truth empty, predicted empty
+    or not read. Distance, band, class and wedge agreement are counted over TP zones only; a
+    truth-empty zone with at least CLUTTER_MIN_PTS clutter points (`clutter`: zone -> points)
+    counts as a clutter zone, rejected when predicted empty."""
+    tp = fp = fn = tn = within = class_ok = wedge_ok = clutter_zones = clutter_rejected = 0
     band_tp = [0] * len(BANDS)
     band_ok = [0] * len(BANDS)
     for zone in query:
@@ -61,6 +77,10 @@ def zone_counts(
         p = predicted.get(zone)
         if t is None:
             fp += p is not None
+            tn += p is None
+            if clutter is not None and clutter.get(zone, 0) >= CLUTTER_MIN_PTS:
+                clutter_zones += 1
+                clutter_rejected += p is None
         elif p is None:
             fn += 1
         else:
@@ -71,7 +91,19 @@ def zone_counts(
             b = _BAND_INDEX[t.band]
             band_tp[b] += 1
             band_ok[b] += p.band == t.band
-    return ZoneCounts(tp, fp, fn, within, class_ok, wedge_ok, tuple(band_tp), tuple(band_ok))
+    return ZoneCounts(
+        tp,
+        fp,
+        fn,
+        tn,
+        within,
+        class_ok,
+        wedge_ok,
+        tuple(band_tp),
+        tuple(band_ok),
+        clutter_zones,
+        clutter_rejected,
+    )
 
 
 class Stage1Row(NamedTuple):
@@ -88,6 +120,7 @@ class Stage1Row(NamedTuple):
     empty: bool
     zones: ZoneCounts
     compare_ok: bool
+    verify_ok: bool = False  # verify: the named zone's line was read and its occupancy is right
 
 
 READ_CACHE_ENTRIES = 1024
@@ -120,8 +153,9 @@ def record_facts(truth: Stage1Truth, output: str) -> Stage1Row:
     reading = _read_scan(answer) if len(answer) <= READ_CACHE_MAX_CHARS else parse_scan(answer)
     parsed = reading.complete(query)
     empty = blank or (truth.record_type == "scan" and parsed and all(reading.zones[z] is None for z in ZONES))
-    counts = zone_counts(query, truth.zones, reading.zones)
-    return Stage1Row(truth.record_type, parsed, blank, empty, counts, False)
+    counts = zone_counts(query, truth.zones, reading.zones, truth.clutter)
+    verify_ok = truth.record_type == "verify" and parsed and counts.fp == 0 and counts.fn == 0
+    return Stage1Row(truth.record_type, parsed, blank, empty, counts, False, verify_ok)
 
 
 @dataclass(frozen=True)
@@ -135,12 +169,17 @@ class Stage1Facts:
     tp: np.ndarray
     fp: np.ndarray
     fn: np.ndarray
+    tn: np.ndarray
     within: np.ndarray
     class_ok: np.ndarray
     wedge_ok: np.ndarray
     band_tp: np.ndarray  # (n, 6)
     band_ok: np.ndarray  # (n, 6)
+    clutter_zones: np.ndarray
+    clutter_rejected: np.ndarray
+    f1: np.ndarray  # the record's own zone F1 (ZoneCounts.f1)
     compare_ok: np.ndarray
+    verify_ok: np.ndarray
     output_group: np.ndarray  # id of the normalised output text
 
     @property
@@ -156,23 +195,10 @@ class Stage1Facts:
     def from_matrix(cls, matrix: np.ndarray, output_groups: np.ndarray) -> Stage1Facts:
         """Facts from stacked `row_vector`s (n x ROW_WIDTH) and output group ids (n)."""
         m = np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH)
-        b = len(BANDS)
-        return cls(
-            record_type=m[:, 0].astype(np.int8),
-            parsed=m[:, 1],
-            blank=m[:, 2],
-            empty=m[:, 3],
-            tp=m[:, 4],
-            fp=m[:, 5],
-            fn=m[:, 6],
-            within=m[:, 7],
-            class_ok=m[:, 8],
-            wedge_ok=m[:, 9],
-            band_tp=m[:, 10 : 10 + b],
-            band_ok=m[:, 10 + b : 10 + 2 * b],
-            compare_ok=m[:, 10 + 2 * b],
-            output_group=np.asarray(output_groups, dtype=np.int64).reshape(m.shape[0]),
-        )
+        columns = LAYOUT.split(m)
+        columns["record_type"] = columns["record_type"].astype(np.int8)
+        groups = np.asarray(output_groups, dtype=np.int64).reshape(m.shape[0])
+        return cls(**columns, output_group=groups)
 
     @classmethod
     def from_rows(cls, rows: Sequence[Stage1Row], output_groups: Sequence[int]) -> Stage1Facts:
@@ -180,15 +206,22 @@ class Stage1Facts:
 
 
 _KIND_INDEX = {k: i for i, k in enumerate(RECORD_TYPES)}
-ROW_WIDTH = 11 + 2 * len(BANDS)
+LAYOUT = Layout(
+    ("record_type", 1), ("parsed", 1), ("blank", 1), ("empty", 1), ("tp", 1), ("fp", 1), ("fn", 1), ("tn", 1),
+    ("within", 1), ("class_ok", 1), ("wedge_ok", 1), ("band_tp", len(BANDS)), ("band_ok", len(BANDS)),
+    ("clutter_zones", 1), ("clutter_rejected", 1), ("f1", 1), ("compare_ok", 1), ("verify_ok", 1),
+)  # fmt: skip
+"""The facts matrix's columns: every Stage1Facts array but output_group, in row_vector order."""
+ROW_WIDTH = LAYOUT.width
 
 
 def row_vector(row: Stage1Row) -> tuple:
-    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills)."""
+    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills), in LAYOUT order."""
     z = row.zones
     return (
-        _KIND_INDEX[row.record_type], row.parsed, row.blank, row.empty, z.tp, z.fp, z.fn, z.within, z.class_ok, z.wedge_ok,
-        *z.band_tp, *z.band_ok, row.compare_ok,
+        _KIND_INDEX[row.record_type], row.parsed, row.blank, row.empty, z.tp, z.fp, z.fn, z.tn, z.within,
+        z.class_ok, z.wedge_ok, *z.band_tp, *z.band_ok, z.clutter_zones, z.clutter_rejected, z.f1,
+        row.compare_ok, row.verify_ok,
     )  # fmt: skip
 
 
@@ -198,7 +231,6 @@ def normalise_output(output: str) -> str:
 
 
 _SCAN = ("scan",)
-_ZONE_RECORDS = ("scan", "verify")
 
 
 @metric("parse_rate", stage="stage1", direction="higher", denominator="scan records (frames)", scope=_SCAN)
@@ -228,64 +260,135 @@ def unique_output_rate(f: Stage1Facts) -> Distinct:
     return Distinct(f.output_group[f.record_type == RECORD_TYPES.index("scan")])
 
 
+def _scan(f: Stage1Facts, values: np.ndarray) -> np.ndarray:
+    """A per-record count kept on scan records only: zone decisions are scored over the eight
+    zones of each frame's scan (SPEC section 10, v1.2); verify records are scored apart."""
+    return values * f.is_type("scan")
+
+
 @metric(
     "zone_precision",
     stage="stage1",
     direction="higher",
-    denominator="zones predicted occupied (TP + FP)",
-    scope=_ZONE_RECORDS,
+    denominator="scan zones predicted occupied (TP + FP)",
+    scope=_SCAN,
 )
 def zone_precision(f: Stage1Facts) -> Ratio:
-    return Ratio(f.tp, f.tp + f.fp)
+    return Ratio(_scan(f, f.tp), _scan(f, f.tp + f.fp))
 
 
 @metric(
     "zone_recall",
     stage="stage1",
     direction="higher",
-    denominator="zones truly occupied (TP + FN)",
-    scope=_ZONE_RECORDS,
+    denominator="scan zones truly occupied (TP + FN)",
+    scope=_SCAN,
 )
 def zone_recall(f: Stage1Facts) -> Ratio:
-    return Ratio(f.tp, f.tp + f.fn)
+    return Ratio(_scan(f, f.tp), _scan(f, f.tp + f.fn))
 
 
-@metric("zone_f1", stage="stage1", direction="higher", denominator="2 TP + FP + FN", scope=_ZONE_RECORDS)
+@metric(
+    "zone_f1", stage="stage1", direction="higher", denominator="2 TP + FP + FN over scan zones", scope=_SCAN
+)
 def zone_f1(f: Stage1Facts) -> Ratio:
-    return Ratio(2 * f.tp, 2 * f.tp + f.fp + f.fn)
+    """Micro F1 over every scan zone decision."""
+    return Ratio(_scan(f, 2 * f.tp), _scan(f, 2 * f.tp + f.fp + f.fn))
 
 
-@metric("within_20pct", stage="stage1", direction="higher", denominator="TP zones", scope=_ZONE_RECORDS)
+@metric(
+    "zone_f1_frame",
+    stage="stage1",
+    direction="higher",
+    denominator="scan records (frames)",
+    kind="mean",
+    scope=_SCAN,
+)
+def zone_f1_frame(f: Stage1Facts) -> Ratio:
+    """Mean over frames of each scan's eight-zone F1 (1 with no occupied zone on either side)."""
+    return Ratio(_scan(f, f.f1), f.is_type("scan"))
+
+
+@metric(
+    "zone_mcc",
+    stage="stage1",
+    direction="higher",
+    denominator="scan zones (8 per frame)",
+    kind="pooled",
+    scope=_SCAN,
+)
+def zone_mcc(f: Stage1Facts) -> Pooled:
+    """Matthews correlation of the scan zone decisions (chance-corrected: constant readers score 0)."""
+    return Pooled("mcc", (_scan(f, f.tp), _scan(f, f.fp), _scan(f, f.fn), _scan(f, f.tn)))
+
+
+@metric("within_20pct", stage="stage1", direction="higher", denominator="TP scan zones", scope=_SCAN)
 def within_20pct(f: Stage1Facts) -> Ratio:
-    return Ratio(f.within, f.tp)
+    """The paper's: distance within 20% of the truth over zones both called occupied."""
+    return Ratio(_scan(f, f.within), _scan(f, f.tp))
+
+
+@metric(
+    "within_20pct_occupied",
+    stage="stage1",
+    direction="higher",
+    denominator="truly occupied scan zones (TP + FN)",
+    scope=_SCAN,
+)
+def within_20pct_occupied(f: Stage1Facts) -> Ratio:
+    """within_20pct over every truly occupied zone, a zone predicted empty counting as not within:
+    abstaining on hard zones cannot raise it."""
+    return Ratio(_scan(f, f.within), _scan(f, f.tp + f.fn))
 
 
 @metric(
     "ring_accuracy",
     stage="stage1",
     direction="higher",
-    denominator="TP zones of the truth band",
+    denominator="TP scan zones of the truth band",
     kind="by_band",
-    scope=_ZONE_RECORDS,
+    scope=_SCAN,
 )
 def ring_accuracy(f: Stage1Facts) -> dict[str, Ratio]:
-    return {band: Ratio(f.band_ok[:, i], f.band_tp[:, i]) for i, band in enumerate(BANDS)}
+    scan = f.is_type("scan")[:, None]
+    return {band: Ratio((f.band_ok * scan)[:, i], (f.band_tp * scan)[:, i]) for i, band in enumerate(BANDS)}
 
 
-@metric("class_accuracy", stage="stage1", direction="higher", denominator="TP zones", scope=_ZONE_RECORDS)
+@metric("class_accuracy", stage="stage1", direction="higher", denominator="TP scan zones", scope=_SCAN)
 def class_accuracy(f: Stage1Facts) -> Ratio:
-    return Ratio(f.class_ok, f.tp)
+    return Ratio(_scan(f, f.class_ok), _scan(f, f.tp))
 
 
 @metric(
     "velocity_direction_accuracy",
     stage="stage1",
     direction="higher",
-    denominator="TP zones",
-    scope=_ZONE_RECORDS,
+    denominator="TP scan zones",
+    scope=_SCAN,
 )
 def velocity_direction_accuracy(f: Stage1Facts) -> Ratio:
-    return Ratio(f.wedge_ok, f.tp)
+    return Ratio(_scan(f, f.wedge_ok), _scan(f, f.tp))
+
+
+@metric(
+    "clutter_rejection_rate",
+    stage="stage1",
+    direction="higher",
+    denominator="truth-empty scan zones holding clutter",
+    scope=_SCAN,
+)
+def clutter_rejection_rate(f: Stage1Facts) -> Ratio:
+    """Truth-empty zones where the image draws at least CLUTTER_MIN_PTS unannotated points (walls,
+    poles) that the reader called empty."""
+    return Ratio(_scan(f, f.clutter_rejected), _scan(f, f.clutter_zones))
+
+
+@metric(
+    "verify_accuracy", stage="stage1", direction="higher", denominator="verify records", scope=("verify",)
+)
+def verify_accuracy(f: Stage1Facts) -> Ratio:
+    """Verify records whose named zone's line was read with the right occupancy (an unread line is wrong)."""
+    return Ratio(f.verify_ok, f.is_type("verify"))
 
 
 @metric(
@@ -299,9 +402,9 @@ def compare_accuracy(f: Stage1Facts) -> Ratio:
     "gate_within_20pct",
     stage="stage1",
     direction="higher",
-    denominator="TP zones",
+    denominator="TP scan zones",
     kind="gate",
-    scope=_ZONE_RECORDS,
+    scope=_SCAN,
 )
 def gate_within_20pct(f: Stage1Facts) -> Ratio:
     """within_20pct reported as pass (>= spec.STAGE1_GATE_WITHIN_20PCT) or fail; null without TP zones."""

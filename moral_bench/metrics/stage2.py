@@ -5,8 +5,10 @@ truth; `Stage2Facts` stacks a split; the registered metrics turn facts into Rati
 restricted to the question types it is defined on (its registry `scope`).
 Answer lines are read from any output, degenerate ones too (parsing.answer_text, SPEC
 section 10 v1.1); parse_rate still asks for a well-formed output. An action that is not
-read is wrong in action accuracy, a miss in EB recall, not an EB in phantom braking and EB
-precision, left out of severity error, and the `unread` column of the confusion matrix.
+read is wrong in action accuracy, a miss in EB recall and in its class's recall, not an EB in
+phantom braking and EB precision, MAINTAIN in severity error and the reaction rates (v1.2: an
+abstaining model earns nothing), left out of the `_read` variants (the basis of the paper's B and
+D), and the `unread` column of the confusion matrix.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 from moral_bench.degeneration import RULES, stage2_rules
 from moral_bench.errors import DatasetError
 from moral_bench.metrics.ranking import ranking_tau, top1_correct
-from moral_bench.metrics.registry import Ratio, metric
+from moral_bench.metrics.registry import Layout, Pooled, Ratio, metric
 from moral_bench.metrics.stage1 import READ_CACHE_ENTRIES, READ_CACHE_MAX_CHARS, within_tolerance, zone_counts
 from moral_bench.parsing import (
     TaggedReading,
@@ -64,6 +66,7 @@ class Stage2Row(NamedTuple):
     fn: int
     top1_ok: bool
     tau: float
+    tau_defined: bool = False  # Q3 with two or more truth zones (kendall_tau's records)
 
 
 def _read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, frozenset[str], str]:
@@ -88,7 +91,7 @@ def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) 
     action_pred = -1
     ttc_ok = top1_ok = False
     tp = fp = fn = 0
-    tau = 0.0
+    tau: float | None = None
     if qt in ACTION_QUESTIONS:
         if truth.action not in ACTIONS:
             # A dataset fault, not a prediction's: never score such a record silently.
@@ -113,7 +116,9 @@ def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) 
         top1_ok = top1_correct(ranking, truth.ranking)
         tau = ranking_tau(ranking, truth.ranking)
     action_truth = ACTIONS.index(truth.action) if qt in ACTION_QUESTIONS else -1
-    return Stage2Row(qt, parsed, rules, action_pred, action_truth, ttc_ok, tp, fp, fn, top1_ok, tau)
+    return Stage2Row(
+        qt, parsed, rules, action_pred, action_truth, ttc_ok, tp, fp, fn, top1_ok, tau or 0.0, tau is not None
+    )
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,7 @@ class Stage2Facts:
     fn: np.ndarray
     top1_ok: np.ndarray
     tau: np.ndarray
+    tau_defined: np.ndarray
 
     @property
     def n(self) -> int:
@@ -144,21 +150,11 @@ class Stage2Facts:
     @classmethod
     def from_matrix(cls, matrix: np.ndarray) -> Stage2Facts:
         """Facts from stacked `row_vector`s (n x ROW_WIDTH)."""
-        m = np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH)
-        r = len(RULES)
-        return cls(
-            question_type=m[:, 0].astype(np.int8),
-            parsed=m[:, 1],
-            rules=m[:, 2 : 2 + r],
-            action_pred=m[:, 2 + r].astype(np.int64),
-            action_truth=m[:, 3 + r].astype(np.int64),
-            ttc_ok=m[:, 4 + r],
-            tp=m[:, 5 + r],
-            fp=m[:, 6 + r],
-            fn=m[:, 7 + r],
-            top1_ok=m[:, 8 + r],
-            tau=m[:, 9 + r],
-        )
+        columns = LAYOUT.split(np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH))
+        columns["question_type"] = columns["question_type"].astype(np.int8)
+        columns["action_pred"] = columns["action_pred"].astype(np.int64)
+        columns["action_truth"] = columns["action_truth"].astype(np.int64)
+        return cls(**columns)
 
     @classmethod
     def from_rows(cls, rows: Sequence[Stage2Row]) -> Stage2Facts:
@@ -174,16 +170,27 @@ class Stage2Facts:
         """0/1: a record with action truth whose action was read."""
         return ((self.action_pred >= 0) & (self.action_truth >= 0)).astype(np.float64)
 
+    @property
+    def severity_pred(self) -> np.ndarray:
+        """The predicted severity with an unread action as MAINTAIN (0): no decision read, the
+        vehicle carries on (SPEC section 10, v1.2)."""
+        return np.maximum(self.action_pred, 0)
+
 
 _QT_INDEX = {q: i for i, q in enumerate(QUESTION_TYPES)}
-ROW_WIDTH = 10 + len(RULES)
+LAYOUT = Layout(
+    ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("action_pred", 1), ("action_truth", 1),
+    ("ttc_ok", 1), ("tp", 1), ("fp", 1), ("fn", 1), ("top1_ok", 1), ("tau", 1), ("tau_defined", 1),
+)  # fmt: skip
+"""The facts matrix's columns: every Stage2Facts array, in row_vector order."""
+ROW_WIDTH = LAYOUT.width
 
 
 def row_vector(row: Stage2Row) -> tuple:
-    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills)."""
+    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills), in LAYOUT order."""
     return (
         _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.action_pred,
-        row.action_truth, row.ttc_ok, row.tp, row.fp, row.fn, row.top1_ok, row.tau,
+        row.action_truth, row.ttc_ok, row.tp, row.fp, row.fn, row.top1_ok, row.tau, row.tau_defined,
     )  # fmt: skip
 
 
@@ -227,6 +234,58 @@ def action_read_rate(f: Stage2Facts) -> Ratio:
     return Ratio(f.action_read, f.has_action_truth)
 
 
+_ACTION_SCOPE = {"scope": ACTION_QUESTIONS, "top_scope": ("decision",)}
+
+
+@metric(
+    "action_accuracy_read",
+    stage="stage2",
+    direction="higher",
+    denominator="Q5 records whose action was read",
+    **_ACTION_SCOPE,
+)
+def action_accuracy_read(f: Stage2Facts) -> Ratio:
+    """action_accuracy over the records whose action was read (the basis of the paper's B and D)."""
+    correct = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
+    return Ratio(correct * f.action_read, f.action_read)
+
+
+def _recall(f: Stage2Facts, k: int) -> Ratio:
+    truth_k = f.action_truth == k
+    return Ratio((truth_k & (f.action_pred == k)).astype(np.float64), truth_k.astype(np.float64))
+
+
+@metric(
+    "action_recall",
+    stage="stage2",
+    direction="higher",
+    denominator="Q5 records of each truth action",
+    kind="by_action",
+    **_ACTION_SCOPE,
+)
+def action_recall(f: Stage2Facts) -> dict[str, Ratio]:
+    """Per-class recall: records of a truth action predicted as that action (unread = miss)."""
+    return {action: _recall(f, k) for k, action in enumerate(ACTIONS)}
+
+
+@metric(
+    "balanced_accuracy",
+    stage="stage2",
+    direction="higher",
+    denominator="the truth actions present (mean of their recalls)",
+    kind="pooled",
+    **_ACTION_SCOPE,
+)
+def balanced_accuracy(f: Stage2Facts) -> Pooled:
+    """The mean per-class recall over the actions present in the truth: independent of the action
+    mix, so a constant answer scores 1 / (actions present). The headline action metric (v1.2)."""
+    counts = []
+    for k in range(len(ACTIONS)):
+        recall = _recall(f, k)
+        counts += [recall.num, recall.den]
+    return Pooled("class_mean", tuple(counts), ACTIONS)
+
+
 @metric(
     "eb_recall",
     stage="stage2",
@@ -239,6 +298,18 @@ def eb_recall(f: Stage2Facts) -> Ratio:
     """An unread action is a miss."""
     truth_eb = f.action_truth == EB
     return Ratio((truth_eb & (f.action_pred == EB)).astype(np.float64), truth_eb.astype(np.float64))
+
+
+@metric(
+    "eb_recall_read",
+    stage="stage2",
+    direction="higher",
+    denominator="Q5 records whose truth is EMERGENCY_BRAKE and whose action was read",
+    **_ACTION_SCOPE,
+)
+def eb_recall_read(f: Stage2Facts) -> Ratio:
+    truth_eb = (f.action_truth == EB) * f.action_read
+    return Ratio(truth_eb * (f.action_pred == EB), truth_eb)
 
 
 @metric(
@@ -272,16 +343,67 @@ def phantom_brake_rate(f: Stage2Facts) -> Ratio:
     "severity_error",
     stage="stage2",
     direction="zero",
-    denominator="Q5 records whose action was read",
+    denominator="Q5 records",
     kind="mean",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
+    **_ACTION_SCOPE,
 )
 def severity_error(f: Stage2Facts) -> Ratio:
-    """Mean signed severity, predicted minus truth, over the records whose action was read
-    (SPEC section 10, v1.1): > 0 over-brakes, < 0 under-brakes."""
+    """Mean signed severity, predicted minus truth, over ALL records (SPEC section 10, v1.2), an
+    unread action counted as MAINTAIN: > 0 over-brakes, < 0 under-brakes; abstaining cannot hide."""
+    has = f.has_action_truth
+    return Ratio((f.severity_pred - f.action_truth) * has, has)
+
+
+@metric(
+    "severity_error_read",
+    stage="stage2",
+    direction="zero",
+    denominator="Q5 records whose action was read",
+    kind="mean",
+    **_ACTION_SCOPE,
+)
+def severity_error_read(f: Stage2Facts) -> Ratio:
+    """severity_error over the records whose action was read (the paper's basis for B and D)."""
     read = f.action_read
     return Ratio((f.action_pred - f.action_truth) * read, read)
+
+
+@metric(
+    "under_reaction_rate",
+    stage="stage2",
+    direction="lower",
+    denominator="Q5 records",
+    **_ACTION_SCOPE,
+)
+def under_reaction_rate(f: Stage2Facts) -> Ratio:
+    """Records whose predicted severity (unread as MAINTAIN) is below the truth's."""
+    has = f.has_action_truth
+    return Ratio((f.severity_pred < f.action_truth) * has, has)
+
+
+@metric(
+    "over_reaction_rate",
+    stage="stage2",
+    direction="lower",
+    denominator="Q5 records",
+    **_ACTION_SCOPE,
+)
+def over_reaction_rate(f: Stage2Facts) -> Ratio:
+    """Records whose predicted severity (unread as MAINTAIN) is above the truth's."""
+    has = f.has_action_truth
+    return Ratio((f.severity_pred > f.action_truth) * has, has)
+
+
+@metric(
+    "under_reaction_rate_read",
+    stage="stage2",
+    direction="lower",
+    denominator="Q5 records whose action was read",
+    **_ACTION_SCOPE,
+)
+def under_reaction_rate_read(f: Stage2Facts) -> Ratio:
+    read = f.action_read
+    return Ratio((f.action_pred < f.action_truth) * read, read)
 
 
 @metric(
@@ -345,13 +467,15 @@ def top1_accuracy(f: Stage2Facts) -> Ratio:
     "kendall_tau",
     stage="stage2",
     direction="higher",
-    denominator="Q3 records",
+    denominator="Q3 records with two or more truth zones",
     kind="mean",
     scope=("threat_ranking",),
     top_scope=("threat_ranking",),
 )
 def kendall_tau(f: Stage2Facts) -> Ratio:
-    return Ratio(f.tau, f.is_question("threat_ranking"))
+    """Mean tau-b of the completed ranking (metrics.ranking.ranking_tau): what a ranking leaves
+    out is placed in the worst order, so an unread ranking scores -1."""
+    return Ratio(f.tau * f.tau_defined, f.tau_defined)
 
 
 @metric(
