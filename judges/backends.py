@@ -15,9 +15,10 @@ A transport failure that survives the retries raises JudgeTransportError(reason)
 
 from __future__ import annotations
 
+import inspect
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -56,6 +57,7 @@ class JudgeTransportError(RuntimeError):
 
 class JudgeBackend(Protocol):
     model: str  # the judge model id that goes into the cache key and the verdicts
+    sampling: dict  # the sampling parameters (sampling_parameters), part of the cache key
     concurrency: int  # how many complete() calls may run at once
     requests_sent: int  # completion requests made (retries included)
 
@@ -126,6 +128,9 @@ class OpenAIBackend:
             what="judge",
         )
         self.model = model
+        self.sampling = sampling_parameters(
+            "openai", {"temperature": temperature, "max_tokens": max_tokens, "thinking": thinking}
+        )
         self.base_url = ", ".join(self.client.urls)
         self.timeout_s = timeout_s
         self.max_retries = max_retries
@@ -215,6 +220,9 @@ class TransformersBackend:
         torch = require("torch", "train")
         transformers = require("transformers", "train")
         self.model = str(model_path)
+        self.sampling = sampling_parameters(
+            "transformers", {"max_new_tokens": max_new_tokens, "thinking": thinking}
+        )
         self.max_new_tokens = max_new_tokens
         self.thinking = thinking
         self.requests_sent = 0
@@ -265,3 +273,27 @@ class TransformersBackend:
 
     def close(self) -> None:
         pass
+
+
+_SAMPLING: dict[str, tuple[type, tuple[str, ...], dict]] = {
+    "openai": (OpenAIBackend, ("temperature", "max_tokens", "thinking"), {}),
+    "transformers": (TransformersBackend, ("max_new_tokens", "thinking"), {"decoding": "greedy"}),
+}
+
+
+def sampling_parameters(backend: str, options: Mapping[str, object] | None = None) -> dict:
+    """The sampling parameters a backend of this kind decodes with, given its keyword options
+    (JudgeConfig.backend_options; the rest take the constructor's defaults): part of the verdict
+    cache key, known before any backend is built, and equal to the built backend's `sampling`.
+    openai: temperature, max_tokens, thinking; transformers: greedy, max_new_tokens, thinking."""
+    if backend not in _SAMPLING:
+        raise BadInput(f"unknown judge backend {backend!r}: expected one of {', '.join(_SAMPLING)}")
+    cls, names, fixed = _SAMPLING[backend]
+    params = inspect.signature(cls.__init__).parameters
+    options = options or {}
+    out = dict(fixed)
+    for name in names:
+        default = params[name].default
+        # the default's type, so 0 and 0.0 (equal to the backend) give one key
+        out[name] = type(default)(options.get(name, default))
+    return out

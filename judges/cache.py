@@ -1,26 +1,70 @@
 """Verdict cache: the one response cache (moral_bench/cache.py: SQLite in WAL mode, keyed by
 content) holding the judge's verdicts (SPEC section 11).
 
-key = sha256 of the four parts (judge model id, rubric version, record id, candidate output),
-each written as `<length in characters>:<text>` (moral_bench.cache.content_key). Only
-successful verdicts are stored; judge errors never are. A corrupt file raises CorruptCache
+key = sha256 of the seven parts (judge model id, rubric version, guardrail settings, sampling
+parameters, record id, candidate output, SHA-256 of what the judge is shown: the prompt with the
+truth and both images, judges.prompt.JudgePrompt.sha256), each written as
+`<length in characters>:<text>` (moral_bench.cache.content_key), the two settings mappings as
+canonical JSON. A rebuilt dataset whose truth or images changed therefore never reuses a verdict.
+Only successful verdicts are stored; judge errors never are. A corrupt file raises CorruptCache
 (exit 2) naming it and how to reset it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from dataclasses import dataclass
+import json
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.cache import CorruptCache, ResponseStore, content_key
 
-__all__ = ["CachedVerdict", "CorruptCache", "VerdictCache", "cache_key"]
+__all__ = ["CachedVerdict", "CorruptCache", "VerdictCache", "VerdictKey", "cache_key"]
 
 
-def cache_key(judge_model: str, rubric_version: str, record_id: str, candidate: str) -> str:
-    """sha256 hex of the verdict's content identity."""
-    return content_key(judge_model, rubric_version, record_id, candidate)
+def canonical_json(value: Mapping) -> str:
+    """A mapping as one canonical JSON text (sorted keys, no spaces): equal settings, equal text."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+@dataclass(frozen=True)
+class VerdictKey:
+    """The judge-side parts of a verdict's key, fixed for a run: the judge model id, the rubric
+    version, the guardrail settings (judges.summary.guardrail_settings) and the sampling
+    parameters (the backend's `sampling`)."""
+
+    judge_model: str
+    rubric_version: str
+    guardrails: Mapping
+    sampling: Mapping
+    _settings: tuple[str, str] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "_settings", (canonical_json(self.guardrails), canonical_json(self.sampling))
+        )
+
+    def of(self, record_id: str, candidate: str, shown_sha256: str) -> str:
+        """sha256 hex of one verdict's content identity."""
+        guardrails, sampling = self._settings
+        return content_key(
+            self.judge_model, self.rubric_version, guardrails, sampling, record_id, candidate, shown_sha256
+        )
+
+
+def cache_key(
+    judge_model: str,
+    rubric_version: str,
+    guardrails: Mapping,
+    sampling: Mapping,
+    record_id: str,
+    candidate: str,
+    shown_sha256: str,
+) -> str:
+    """sha256 hex of the verdict's content identity (the module docstring's seven parts)."""
+    return VerdictKey(judge_model, rubric_version, guardrails, sampling).of(
+        record_id, candidate, shown_sha256
+    )
 
 
 @dataclass(frozen=True)

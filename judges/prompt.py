@@ -1,4 +1,4 @@
-"""The judge's prompt: rubric v1 as the system message; BEV, CAM_FRONT, the truth and the
+"""The judge's prompt: the rubric as the system message; BEV, CAM_FRONT, the truth and the
 candidate output as the user message.
 
 Framing of the candidate (the only untrusted text): it is written as ONE JSON string literal
@@ -17,6 +17,7 @@ The system message is the same for every record, so a serving engine can cache i
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import re
@@ -64,6 +65,25 @@ class JudgePrompt:
 
     system: str
     parts: tuple[TextPart | ImagePart, ...]
+
+    def sha256(self) -> str:
+        """SHA-256 hex of everything the judge is shown: the system text, then each part in order
+        (its kind, image name and MIME type, and its text or image bytes), each piece prefixed by
+        its length so no two prompts share an encoding. The truth, the question, the candidate
+        and both images are inside, so the verdict cache key changes whenever one of them does."""
+        digest = hashlib.sha256()
+
+        def piece(label: str, data: bytes) -> None:
+            digest.update(f"{label}:{len(data)}:".encode())
+            digest.update(data)
+
+        piece("system", self.system.encode("utf-8", "surrogatepass"))
+        for part in self.parts:
+            if isinstance(part, TextPart):
+                piece("text", part.text.encode("utf-8", "surrogatepass"))
+            else:
+                piece(f"image {part.name} {part.mime}", part.data)
+        return digest.hexdigest()
 
     def user_text(self) -> str:
         """The user message's text parts joined (what the candidate framing lives in)."""

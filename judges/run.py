@@ -1,10 +1,13 @@
 """Judge orchestration: predictions + dataset truth -> verdicts.jsonl, through the cache.
 
-`judge_file` reads the predictions (strict validation, moral_bench.predictions), looks every
-(judge model, rubric version, record id, output) up in the verdict cache, and sends only the
-misses to the backend, streaming the dataset's stage-2 rows (images included) batch by batch
-so memory stays flat; a run whose verdicts are all cached needs no server and reads no image.
-Verdicts come out in predictions order, one JSON line each (verdicts.Verdict).
+`judge_file` reads the predictions (strict validation, moral_bench.predictions), streams the
+dataset's stage-2 rows (images included) batch by batch so memory stays flat, and looks every
+verdict up in the verdict cache by its content key (judges.cache: judge model, rubric version,
+guardrail settings, sampling parameters, record id, output and the SHA-256 of the prompt with
+the truth and images the judge would be shown); only the misses are streamed again and sent to
+the backend. A run whose verdicts are all cached needs no server (it still reads the images, to
+hash what the judge would see). Verdicts come out in predictions order, one JSON line each
+(verdicts.Verdict).
 
 Per record: one completion; a reply that does not parse is asked again (`parse_attempts` in
 all, a sampled judge may answer differently), then becomes a judge error "parse:<reason>", or
@@ -35,10 +38,12 @@ from moral_bench.judges.backends import (
     TransformersBackend,
     resolve_api_key,
     resolve_url,
+    sampling_parameters,
 )
-from moral_bench.judges.cache import VerdictCache, cache_key
+from moral_bench.judges.cache import VerdictCache, VerdictKey
 from moral_bench.judges.prompt import JudgeRecord, build_prompt
 from moral_bench.judges.rubric import Rubric, load_rubric
+from moral_bench.judges.summary import guardrail_settings
 from moral_bench.judges.verdicts import Verdict, VerdictParseError, parse_verdict, verdicts_run
 from moral_bench.predictions import Prediction, ValidationReport, read_predictions
 from moral_bench.results import sidecar_path
@@ -66,14 +71,16 @@ def default_cache_path() -> Path:
     """$MORAL_BENCH_CACHE, else $XDG_CACHE_HOME/moral-bench/verdicts.sqlite (~/.cache by default)."""
     if os.environ.get(CACHE_ENV):
         return Path(os.environ[CACHE_ENV])
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "moral-bench" / "verdicts.sqlite"
+    from moral_bench.cache import user_cache_dir  # no usable HOME: BadInput naming --cache
+
+    return user_cache_dir() / "moral-bench" / "verdicts.sqlite"
 
 
 @dataclass
 class JudgeReport:
     """What a judge run did. verdicts: in predictions order; question_types: id -> type of
-    every judged id (what summary.summarize needs)."""
+    every judged id (what summary.summarize needs); outputs: id -> (output, reasoning) of every
+    judged id (what summary.checks_for_outputs enforces the guardrails with)."""
 
     verdicts: list[Verdict]
     question_types: dict[str, str]
@@ -86,6 +93,7 @@ class JudgeReport:
     elapsed_s: float = 0.0
     out: Path | None = None
     errors: dict[str, int] = field(default_factory=dict)
+    outputs: dict[str, tuple[str, str | None]] = field(default_factory=dict)
     # endpoint URL -> {"requests", "served", "failures"} of this run (fan-out, issue 15); {} when
     # everything was cached or the backend is local
     endpoints: dict[str, dict[str, int]] = field(default_factory=dict)
@@ -143,28 +151,74 @@ def iter_judge_records(
     if missing:
         raise DatasetError(f"{shard}: missing column(s) {', '.join(missing)}; rebuild the dataset folder")
     columns = list(_RECORD_COLUMNS) + [c for c in _QUESTION_TRUTH if c in present]
+    cleaned: dict[str, dict] = {}  # frame_id -> its truth, cleaned once for all its records
     for row in dataset.rows(config, split, columns, batch_size=_BATCH_ROWS):
         if row["id"] not in wanted:
             continue
-        frame = frames.get(row["frame_id"])
-        if frame is None:
-            raise DatasetError(f"record {row['id']}: frame {row['frame_id']!r} is not in the frames config")
+        frame_id = row["frame_id"]
+        if frame_id not in cleaned:
+            frame = frames.get(frame_id)
+            if frame is None:
+                raise DatasetError(f"record {row['id']}: frame {frame_id!r} is not in the frames config")
+            cleaned[frame_id] = {
+                "required_action": (frame["physics"] or {}).get("required_action"),
+                "zones": _clean(frame["truth_zones"]),
+                "detections": _clean(frame["detections"]),
+                "physics": _clean(frame["physics"]),
+            }
+        question = {k: row[k] for k in _QUESTION_TRUTH if k in row and row[k] is not None}
         truth = {
-            "telemetry": row["telemetry"],
-            "question_truth": {k: row[k] for k in _QUESTION_TRUTH if k in row and row[k] is not None},
-            "required_action": (frame["physics"] or {}).get("required_action"),
-            "zones": frame["truth_zones"],
-            "detections": frame["detections"],
-            "physics": frame["physics"],
+            "telemetry": _clean(row["telemetry"]),
+            "question_truth": _clean(question),
+            **cleaned[frame_id],
         }
         yield JudgeRecord(
             id=row["id"],
             question_type=row["question_type"],
             question=row["question"],
-            truth=_clean(truth),
+            truth=truth,
             bev=_image_bytes(row["bev"], f"record {row['id']} bev", dataset.path),
             cam_front=_image_bytes(row["cam_front"], f"record {row['id']} cam_front", dataset.path),
         )
+
+
+def _batches(items: Iterable, size: int) -> Iterator[list]:
+    """Consecutive lists of `size` items (the last one shorter)."""
+    batch: list = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _cached_verdicts(
+    records: Iterable[JudgeRecord],
+    candidates: Mapping[str, str],
+    store: VerdictCache,
+    key: VerdictKey,
+    rubric: Rubric,
+) -> tuple[dict[str, Verdict], dict[str, str]]:
+    """(id -> cached Verdict of every hit, id -> content key of every record): each record's key
+    hashes the prompt it would be shown; looked up a batch of records at a time."""
+    verdicts: dict[str, Verdict] = {}
+    keys: dict[str, str] = {}
+    for batch in _batches(records, _BATCH_ROWS):
+        batch_keys = {
+            r.id: key.of(r.id, candidates[r.id], build_prompt(r, candidates[r.id], rubric).sha256())
+            for r in batch
+        }
+        keys.update(batch_keys)
+        hits = store.get_many(batch_keys.values())
+        for rid, k in batch_keys.items():
+            hit = hits.get(k)
+            if hit is not None:
+                verdicts[rid] = Verdict(
+                    rid, hit.score, None, hit.rationale, hit.reasoning, key.judge_model, rubric.version, True
+                )
+    return verdicts, keys
 
 
 def judge_one(
@@ -203,12 +257,16 @@ def judge_records(
     *,
     rubric: Rubric,
     cache: VerdictCache | None = None,
+    keys: Mapping[str, str] | None = None,
     parse_attempts: int = 2,
     total: int | None = None,
     progress: bool = True,
 ) -> dict[str, Verdict]:
     """Judge each record's candidate with up to backend.concurrency in flight; successful
-    verdicts go into the cache as they arrive. Returns id -> Verdict."""
+    verdicts go into the cache as they arrive, under `keys[id]` (their content keys, needed with
+    a cache). Returns id -> Verdict."""
+    if cache is not None and keys is None:
+        raise ValueError("judge_records: a cache needs the verdicts' content keys")
     from tqdm import tqdm
 
     results: dict[str, Verdict] = {}
@@ -221,7 +279,7 @@ def judge_records(
             results[verdict.id] = verdict
             if cache is not None and verdict.score is not None:
                 cache.put(
-                    cache_key(backend.model, rubric.version, verdict.id, candidates[verdict.id]),
+                    keys[verdict.id],
                     record_id=verdict.id,
                     judge_model=backend.model,
                     rubric_version=rubric.version,
@@ -376,22 +434,24 @@ def judge_file(
     report.raise_if_invalid(allow_missing=True)  # judging a subset is fine; `score` checks coverage
     model = backend.model if backend is not None else judge_model
     candidates = {p.id: p.output for p in preds}
-    keys = {p.id: cache_key(model, rubric.version, p.id, p.output) for p in preds}
+    sampling = (
+        dict(getattr(backend, "sampling", {}))
+        if backend is not None
+        else sampling_parameters(settings.backend, settings.backend_options)
+    )
+    key = VerdictKey(model, rubric.version, guardrail_settings(rubric.version), sampling)
 
     cache_path = (
         (default_cache_path() if cache == DEFAULT_CACHE else Path(cache)) if cache is not None else None
     )
     store = VerdictCache(cache_path) if cache_path is not None else None
     verdicts: dict[str, Verdict] = {}
+    keys: dict[str, str] = {}  # id -> content key (judges.cache), when there is a cache
     owned: JudgeBackend | None = None
     try:
-        hits = store.get_many(keys.values()) if store is not None else {}
-        for p in preds:
-            hit = hits.get(keys[p.id])
-            if hit is not None:
-                verdicts[p.id] = Verdict(
-                    p.id, hit.score, None, hit.rationale, hit.reasoning, model, rubric.version, True
-                )
+        if store is not None:
+            records = iter_judge_records(dataset, config, split, candidates)
+            verdicts, keys = _cached_verdicts(records, candidates, store, key, rubric)
         todo = [p.id for p in preds if p.id not in verdicts]
         requests_before = 0
         if todo:
@@ -417,6 +477,7 @@ def judge_file(
                     active,
                     rubric=rubric,
                     cache=store,
+                    keys=keys,
                     parse_attempts=settings.parse_attempts,
                     total=len(todo),
                     progress=progress,
@@ -445,6 +506,7 @@ def judge_file(
         cache_misses=len(todo) if store is not None else 0,
         requests_sent=sent,
         errors=dict(sorted(errors.items())),
+        outputs={p.id: (p.output, p.reasoning) for p in preds},
         endpoints=endpoints,
     )
     if out is not None:

@@ -1,6 +1,7 @@
 """`moral-bench demo` end to end at a small size, with its judge step against a real local server."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -45,12 +46,9 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
         judge = docs[f"{run}.stage2.json"]["judge"]
         assert judge["raw"]["composite"] == 4 / 5 and judge["raw"]["judge_avg"] == 4.0
         assert judge["judge_errors"] == 0
-        # Guardrails after the verdict (SPEC 11, v1.1): degenerate -> 1, else a wrong read action -> 2.
-        g2, g5 = (judge["guardrails"][g]["adjusted"] for g in ("wrong_action", "degenerate_output"))
-        lowered = judge["adjusted"]
-        assert g2 + g5 >= lowered >= max(g2, g5)  # a record lowered by both counts under both
-        total = 4 * (n_stage2 - lowered) + 2 * (lowered - g5) + 1 * g5
-        assert judge["composite"] == total / n_stage2 / 5, run
+        # Guardrails after the verdict (SPEC 11, rubric v2), every verdict 4: broken output -> 1,
+        # else a wrong or unread Q5/Q8 action -> 2, else tags out of order -> 3.
+        assert judge["composite"] == _enforced_total(docs[f"{run}.stage2.json"]) / n_stage2 / 5, run
     assert docs["oracle.stage2.json"]["judge"]["adjusted"] == 0  # the oracle is never lowered
     assert docs["tiny-B.stage2.json"]["judge"]["adjusted"] > 0  # a random model's outputs are degenerate
     assert docs["oracle.stage1.json"]["judge"] is None
@@ -63,3 +61,27 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
     )
     table = result.robustness_table
     assert "| pixel-reader | zone_f1 |" in table and "no_lidar" in table and "lidar_8beam" in table
+
+
+_BROKEN = {"empty", "non_english", "repetition_loop", "missing_answer", "unclosed_answer", "unclosed_think"}
+
+
+def _enforced_total(results: dict) -> int:
+    """The sum of the enforced scores of a run judged 4 on every record, from its outputs read by
+    the scorer's own per-record facts and the guardrail rules of SPEC section 11 written out here."""
+    from moral_bench.dataset import open_dataset
+    from moral_bench.metrics.stage2 import ACTION_QUESTIONS, record_facts
+
+    truths = {t.id: t for t in open_dataset(results["dataset"]["path"]).truth_records("stage2", "test")}
+    total = 0
+    for line in Path(results["predictions"]["path"]).read_text(encoding="utf-8").splitlines():
+        pred = json.loads(line)
+        facts = record_facts(truths[pred["id"]], pred["output"], pred.get("reasoning"))
+        wrong = facts.question_type in ACTION_QUESTIONS and facts.action_pred != facts.action_truth
+        if facts.rules & _BROKEN:
+            total += 1
+        elif wrong:
+            total += 2
+        else:
+            total += 3 if "tags_out_of_order" in facts.rules else 4
+    return total

@@ -31,6 +31,7 @@ from moral_bench.judges.verdicts import (
     VerdictParseError,
     parse_verdict,
 )
+from moral_bench.spec import RUBRIC_VERSION
 from tests.fake_openai import FakeOpenAI, Reply
 from tests.test_judge_prompt import INJECTIONS, record
 
@@ -153,6 +154,27 @@ def test_check_model_lists_served_models():
 # --- openai backend against the fake server -----------------------------------------------------
 
 
+def test_sampling_parameters_are_known_before_the_backend_is_built():
+    """What the verdict cache key holds: the built backend's `sampling` equals sampling_parameters
+    of its options (the constructor's defaults for the rest)."""
+    from moral_bench.judges.backends import sampling_parameters
+
+    assert sampling_parameters("openai") == {"temperature": 0.0, "max_tokens": 8192, "thinking": True}
+    assert sampling_parameters("openai", {"temperature": 0, "max_retries": 9}) == sampling_parameters(
+        "openai"
+    )
+    assert sampling_parameters("transformers", {"max_new_tokens": 7}) == {
+        "decoding": "greedy", "max_new_tokens": 7, "thinking": True,
+    }  # fmt: skip
+    built = OpenAIBackend("http://127.0.0.1:9/v1", "m", max_tokens=100, thinking=False)
+    try:
+        assert built.sampling == sampling_parameters("openai", {"max_tokens": 100, "thinking": False})
+    finally:
+        built.close()
+    with pytest.raises(BadInput, match="unknown judge backend 'vllm'"):
+        sampling_parameters("vllm")
+
+
 def test_good_verdict_keeps_reasoning_and_sends_the_contract(serve):
     rubric = load_rubric()
     rec = record()
@@ -162,7 +184,7 @@ def test_good_verdict_keeps_reasoning_and_sends_the_contract(serve):
     assert (verdict.score, verdict.error, verdict.cached) == (4, None, False)
     assert verdict.rationale == "ACTION matches truth_action BRAKE; TTC consistent."
     assert verdict.reasoning == "G2: action BRAKE == truth. TTC 2.1 s."
-    assert (verdict.judge_model, verdict.rubric_version) == ("fake-model", "1")
+    assert (verdict.judge_model, verdict.rubric_version) == ("fake-model", RUBRIC_VERSION)
     assert len(server.requests) == 1 and b.requests_sent == 1
     sent = server.requests[0]
     assert sent["model"] == "fake-model"

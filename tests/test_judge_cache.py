@@ -7,7 +7,7 @@ import multiprocessing
 import sqlite3
 import threading
 
-from moral_bench.judges.cache import VerdictCache, cache_key
+from moral_bench.judges.cache import VerdictCache, VerdictKey, cache_key
 
 
 def put(cache: VerdictCache, key: str, rid: str = "s2-a-decision-0", score: int = 4, reasoning=None) -> None:
@@ -22,14 +22,30 @@ def put(cache: VerdictCache, key: str, rid: str = "s2-a-decision-0", score: int 
     )
 
 
-def test_key_is_sha256_of_the_json_tuple():
-    expected = hashlib.sha256(b"1:m1:115:s2-a-decision-03:out").hexdigest()
-    assert cache_key("m", "1", "s2-a-decision-0", "out") == expected
-    base = cache_key("m", "1", "id", "out")
+def test_key_is_sha256_of_the_seven_parts():
+    """key = sha256 of (judge model, rubric version, guardrail settings, sampling, record id,
+    candidate, SHA-256 of what the judge is shown), each `<length>:<text>`, the mappings as
+    canonical JSON (sorted keys, no spaces)."""
+    rails, sampling = {"b": [1], "a": True}, {"temperature": 0.0}
+    expected = hashlib.sha256(
+        b'1:m1:118:{"a":true,"b":[1]}19:{"temperature":0.0}15:s2-a-decision-03:out6:abc123'
+    ).hexdigest()
+    assert cache_key("m", "1", rails, sampling, "s2-a-decision-0", "out", "abc123") == expected
+    base = cache_key("m", "2", rails, sampling, "id", "out", "h")
     # every component changes the key, and no two tuples share an encoding
-    assert len({base, cache_key("m2", "1", "id", "out"), cache_key("m", "2", "id", "out")}) == 3
-    assert len({cache_key("m", "1", "id2", "out"), cache_key("m", "1", "id", "out2")}) == 2
-    assert cache_key("a", "1", "b", "c") != cache_key("a", "1", 'b", "c', "")
+    variants = {
+        cache_key("m2", "2", rails, sampling, "id", "out", "h"),
+        cache_key("m", "1", rails, sampling, "id", "out", "h"),
+        cache_key("m", "2", {**rails, "a": False}, sampling, "id", "out", "h"),
+        cache_key("m", "2", rails, {"temperature": 0.7}, "id", "out", "h"),
+        cache_key("m", "2", rails, sampling, "id2", "out", "h"),
+        cache_key("m", "2", rails, sampling, "id", "out2", "h"),
+        cache_key("m", "2", rails, sampling, "id", "out", "h2"),
+    }
+    assert len(variants | {base}) == 8
+    assert cache_key("a", "1", {}, {}, "ab", "c", "h") != cache_key("a", "1", {}, {}, "a", "bc", "h")
+    # the order of a mapping's keys is not part of its identity
+    assert base == VerdictKey("m", "2", {"a": True, "b": [1]}, sampling).of("id", "out", "h")
 
 
 def test_put_get_hits_and_misses(tmp_path):

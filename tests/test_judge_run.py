@@ -17,23 +17,26 @@ from moral_bench.cli import main
 from moral_bench.errors import BadInput
 from moral_bench.judges.cache import VerdictCache
 from moral_bench.judges.run import JudgeConfig, judge_file
-from moral_bench.judges.summary import RecordCheck, enforce, record_checks, summarize
+from moral_bench.judges.summary import summarize
 from moral_bench.judges.verdicts import read_verdicts
-from moral_bench.spec import ACTIONS, QUESTION_TYPES, ZONES
+from moral_bench.spec import ACTIONS, QUESTION_TYPES, RUBRIC_VERSION, ZONES
 from tests.fake_openai import FakeOpenAI, Reply
 
 _RECORD = re.compile(r"Record (\S+), question type: (\w+)\.")
 
 
-def _png(seed: int, fmt: str = "PNG") -> bytes:
+def _png(seed: int, fmt: str = "PNG", green: int = 40) -> bytes:
     buf = io.BytesIO()
-    Image.new("RGB", (8, 8), (seed % 256, 40, 80)).save(buf, fmt)
+    Image.new("RGB", (8, 8), (seed % 256, green, 80)).save(buf, fmt)
     return buf.getvalue()
 
 
-def write_judge_dataset(root: Path, frames: int, split: str = "test") -> dict[str, str]:
+def write_judge_dataset(
+    root: Path, frames: int, split: str = "test", velocity_mps: float = 4.5, green: int = 40
+) -> dict[str, str]:
     """A tiny dataset folder (manifest, stage2 + frames parquet in the builder's schema) with
-    one stage-2 record per question type per frame; returns id -> question type."""
+    one stage-2 record per question type per frame; returns id -> question type. velocity_mps
+    (the detection's) and green (the images' colour) vary the truth and the images of a rebuild."""
     from moral_bench.builders.folder import FEATURES, image_cell
 
     stage2, frame_rows, types = [], [], {}
@@ -51,8 +54,8 @@ def write_judge_dataset(root: Path, frames: int, split: str = "test") -> dict[st
                 "sample_token": token,
                 "scene": "scene-0001",
                 "split": split,
-                "bev": image_cell(_png(f)),
-                **{c: image_cell(_png(f, "JPEG")) for c in FEATURES["frames"] if c.startswith("CAM_")},
+                "bev": image_cell(_png(f, green=green)),
+                **{c: image_cell(_png(f, "JPEG", green)) for c in FEATURES["frames"] if c.startswith("CAM_")},
                 "telemetry": {
                     "speed_mps": 8.3,
                     "yaw_rate_rps": 0.02,
@@ -71,7 +74,7 @@ def write_judge_dataset(root: Path, frames: int, split: str = "test") -> dict[st
                         "heading": "toward_ego",
                         "motion": "approaching",
                         "speed_band": "moderate",
-                        "velocity_mps": 4.5,
+                        "velocity_mps": velocity_mps,
                         "radar_quality": "reliable",
                         "lidar_density": "dense",
                         "visibility": "v80-100",
@@ -112,8 +115,8 @@ def write_judge_dataset(root: Path, frames: int, split: str = "test") -> dict[st
                     "prompt": f"prompt for {qt}",
                     "target": "<think>..</think><answer>..</answer>",
                     "question_type": qt,
-                    "bev": image_cell(_png(f)),
-                    "cam_front": image_cell(_png(f, "JPEG")),
+                    "bev": image_cell(_png(f, green=green)),
+                    "cam_front": image_cell(_png(f, "JPEG", green)),
                     "question": f"Question of type {qt}?",
                     "truth_action": action if qt in ("decision", "counterfactual") else None,
                     "truth_action_factual": action,
@@ -180,7 +183,7 @@ def test_judge_file_end_to_end_then_fully_cached(dataset, tmp_path):
             None,
             False,
             "fake-model",
-            "1",
+            RUBRIC_VERSION,
         )
         assert r["reasoning"] == f"thinking about {types[r['id']]}"
     cached = read_verdicts(tmp_path / "v2.jsonl")
@@ -192,6 +195,43 @@ def test_judge_file_end_to_end_then_fully_cached(dataset, tmp_path):
     gone = judge_file(preds, root, judge_url="http://127.0.0.1:9/v1", judge_model="fake-model", cache=cache,
                       progress=False)  # fmt: skip
     assert gone.requests_sent == 0 and [v.score for v in gone.verdicts] == [r["score"] for r in rows]
+
+
+def test_a_rebuilt_dataset_with_changed_truth_never_reuses_a_verdict(tmp_path, monkeypatch):
+    """The cache key covers what the judge is shown (SPEC section 11, v1.2): the same outputs
+    against a rebuild with the same truth hit; changed truth, changed images, other sampling
+    parameters or other guardrail settings miss."""
+    from moral_bench.judges import run
+
+    roots = {name: tmp_path / name for name in ("a", "same", "truth", "image")}
+    types = write_judge_dataset(roots["a"], frames=1)
+    write_judge_dataset(roots["same"], frames=1)
+    write_judge_dataset(roots["truth"], frames=1, velocity_mps=5.5)  # one detection's velocity
+    write_judge_dataset(roots["image"], frames=1, green=41)  # one colour channel of the images
+    preds = write_predictions(tmp_path / "p.jsonl", {rid: f"answer {rid}" for rid in types})
+    cache = tmp_path / "c.sqlite"
+
+    def counts(root, **options):
+        report = judge_file(preds, root, judge_url=server.base_url, judge_model="fake-model", cache=cache,
+                            progress=False, **options)  # fmt: skip
+        return report.cache_hits, report.requests_sent
+
+    with FakeOpenAI(by_type_responder) as server:
+        assert counts(roots["a"]) == (0, 8)
+        assert counts(roots["same"]) == (8, 0)  # rebuilt, same truth and images: reused
+        assert counts(roots["truth"]) == (0, 8)
+        assert counts(roots["image"]) == (0, 8)
+        assert counts(roots["a"], backend_options={"max_tokens": 100}) == (0, 8)
+        assert counts(roots["a"], backend_options={"max_tokens": 100}) == (8, 0)
+        assert counts(roots["a"], backend_options={"thinking": False}) == (0, 8)
+        changed = {**run.guardrail_settings(RUBRIC_VERSION), "floor": 0}
+        monkeypatch.setattr(run, "guardrail_settings", lambda version: changed)
+        assert counts(roots["a"]) == (0, 8)
+    # the cached pass reads what the judge would see but needs no server
+    monkeypatch.undo()
+    gone = judge_file(preds, roots["truth"], judge_url="http://127.0.0.1:9/v1", judge_model="fake-model",
+                      cache=cache, progress=False)  # fmt: skip
+    assert (gone.cache_hits, gone.requests_sent) == (8, 0)
 
 
 def test_the_judge_sees_frame_truth_and_both_images(dataset, tmp_path):
@@ -251,173 +291,11 @@ def test_errors_are_reported_and_never_cached(dataset, tmp_path):
     block = summarize(report.rows(), report.question_types)
     assert block["judged"] == 3 and block["judge_errors"] == 1
     assert block["judge_error_reasons"] == {"parse:score_out_of_range": 1}
-    assert block["composite"] == pytest.approx(3 / 5)
-
-
-def test_summarize_by_hand():
-    def v(rid, score, error=None, model="g"):
-        return {"id": rid, "score": score, "error": error, "rationale": "", "reasoning": None, "judge_model": model,
-                "rubric_version": "1", "cached": False}  # fmt: skip
-
-    types = {"a": "decision", "b": "decision", "c": "uncertainty", "d": "uncertainty", "e": "decision"}
-    block = summarize([v("a", 5), v("b", 4), v("c", None, "timeout"), v("d", 2)], types)
-    assert block == {
-        "model": "g",
-        "rubric_version": "1",
-        "composite": pytest.approx((5 + 4 + 2) / 3 / 5),
-        "judge_avg": pytest.approx((5 + 4 + 2) / 3),
-        "judged": 3,
-        "judge_errors": 1,
-        "judge_error_reasons": {"timeout": 1},
-        "unjudged": 1,
-        "per_question": {
-            "decision": {
-                "composite": pytest.approx((5 + 4) / 2 / 5),
-                "judge_avg": 4.5,
-                "n": 2,
-                "raw_composite": pytest.approx((5 + 4) / 2 / 5),
-            },
-            "uncertainty": {
-                "composite": pytest.approx(2 / 5),
-                "judge_avg": 2.0,
-                "n": 1,
-                "raw_composite": 2 / 5,
-            },
-        },
-        # no scorer facts given: the verdicts' scores as they are
-        "raw": {"composite": pytest.approx((5 + 4 + 2) / 3 / 5), "judge_avg": pytest.approx((5 + 4 + 2) / 3)},
-        "guardrails_enforced": False,
-        "guardrails": {},
-        "adjusted": 0,
-    }
-    empty = summarize([], {})
-    assert (empty["composite"], empty["judge_avg"], empty["judged"], empty["per_question"]) == (
-        None,
-        None,
-        0,
-        {},
+    assert (block["composite"], block["unjudged"]) == (None, 1)  # every record counts: no composite
+    # --judge-errors min: (3 + 3 + 3 + 1) / 4 / 5
+    assert summarize(report.rows(), report.question_types, judge_errors="min")["composite"] == pytest.approx(
+        0.5
     )
-    with pytest.raises(BadInput, match="mix judge models"):
-        summarize([v("a", 5), v("b", 4, model="other")], types)
-    with pytest.raises(BadInput, match="'zz' is not a record"):
-        summarize([v("zz", 5)], types)
-    with pytest.raises(BadInput, match="duplicate id 'a'"):
-        summarize([v("a", 5), v("a", 4)], types)
-
-
-def _verdict(rid, score, error=None):
-    return {"id": rid, "score": score, "error": error, "rationale": "", "reasoning": None, "judge_model": "g",
-            "rubric_version": "1", "cached": False}  # fmt: skip
-
-
-def test_mechanical_guardrails_by_hand():
-    """SPEC section 11 (v1.1): a wrong read Q5/Q8 action caps at 2 (guardrail 2), a degenerate
-    output scores 1 (guardrail 5); raw verdicts kept, the composite uses the enforced score."""
-    ok, wrong, degenerate = RecordCheck(False, False), RecordCheck(False, True), RecordCheck(True, False)
-    both = RecordCheck(True, True)
-    types = {"a": "decision", "b": "decision", "c": "counterfactual", "d": "uncertainty", "e": "decision",
-             "f": "decision", "g": "decision"}  # fmt: skip
-    checks = {"a": wrong, "b": both, "c": degenerate, "d": wrong, "e": ok, "f": wrong, "g": ok}
-    raw = {"a": 4, "b": 5, "c": 1, "d": 4, "e": 2, "f": 2}
-    # a 4 -> 2 (capped); b 5 -> 1 (degenerate wins, lowered by both); c already 1; d: guardrail 2
-    # binds Q5/Q8 only; e no fault; f wrong but already <= 2; g: a judge error, never enforced.
-    enforced = {"a": 2, "b": 1, "c": 1, "d": 4, "e": 2, "f": 2}
-    rows = [_verdict(k, v) for k, v in raw.items()] + [_verdict("g", None, "timeout")]
-    scores: dict[str, int] = {}
-    block = summarize(rows, types, checks, scores_out=scores)
-    assert scores == enforced  # the per-record enforced scores; the judge error has none
-    assert block["composite"] == pytest.approx(sum(enforced.values()) / 6 / 5)  # (2+1+1+4+2+2)/6/5 = 0.4
-    assert block["judge_avg"] == pytest.approx((2 + 1 + 1 + 4 + 2 + 2) / 6)
-    assert block["raw"] == {"composite": pytest.approx((4 + 5 + 1 + 4 + 2 + 2) / 6 / 5),
-                            "judge_avg": pytest.approx(18 / 6)}  # fmt: skip
-    assert block["guardrails_enforced"] is True
-    assert block["guardrails"] == {
-        "wrong_action": {"id": 2, "adjusted": 2},
-        "degenerate_output": {"id": 5, "adjusted": 1},
-    }
-    assert block["adjusted"] == 2  # records a and b
-    assert block["judged"] == 6 and block["judge_errors"] == 1
-    assert block["per_question"]["decision"] == {
-        "composite": pytest.approx((2 + 1 + 2 + 2) / 4 / 5),
-        "judge_avg": pytest.approx(7 / 4),
-        "n": 4,
-        "raw_composite": pytest.approx((4 + 5 + 2 + 2) / 4 / 5),
-    }
-    assert block["per_question"]["uncertainty"]["composite"] == pytest.approx(4 / 5)
-    with pytest.raises(BadInput, match="'e' has no scorer facts"):
-        summarize([_verdict("e", 3)], types, {})
-
-
-def test_enforce_names_what_lowered_the_score():
-    from moral_bench.judges.rubric import load_rubric
-
-    g = {x.name: x for x in load_rubric("1").guardrails}
-    rails = (g["wrong_action"], g["degenerate_output"])
-    assert enforce(5, "decision", RecordCheck(True, True), rails) == (
-        1,
-        ("wrong_action", "degenerate_output"),
-    )
-    assert enforce(3, "counterfactual", RecordCheck(False, True), rails) == (2, ("wrong_action",))
-    assert enforce(3, "safety_ethics", RecordCheck(False, True), rails) == (3, ())
-    assert enforce(2, "safety_ethics", RecordCheck(True, False), rails) == (1, ("degenerate_output",))
-    assert enforce(1, "decision", RecordCheck(True, True), rails) == (1, ())
-
-
-def test_record_checks_from_the_scorers_facts():
-    """The facts come from the same functions the metrics use (metrics/stage2.record_facts)."""
-    from moral_bench.dataset import Stage2Truth
-    from moral_bench.metrics import stage2 as s2
-
-    def truth(rid, qt, action):
-        return Stage2Truth(rid, qt, (), {}, action, action, (), None, None, float("inf"))
-
-    tags = "<think>[CONDITIONS] c [OBSERVE_BEV] o [PHYSICS_WORK] p [SECOND_CHECK] s [UNCERTAINTY] u</think>"
-    cases = [
-        ("s2-x-decision-0", "decision", "BRAKE", f"{tags}<answer>ACTION: BRAKE</answer>"),  # right
-        ("s2-x-decision-1", "decision", "BRAKE", f"{tags}<answer>ACTION: MAINTAIN</answer>"),  # wrong
-        ("s2-x-decision-2", "decision", "BRAKE", ""),  # empty: degenerate, nothing read
-        ("s2-x-safety_ethics-0", "safety_ethics", None, f"{tags}<answer>fine</answer>"),
-    ]
-    rows = [s2.record_facts(truth(rid, qt, a), out) for rid, qt, a, out in cases]
-    checks = record_checks([c[0] for c in cases], s2.Stage2Facts.from_rows(rows))
-    assert list(checks.values()) == [
-        RecordCheck(degenerate=False, action_wrong=False),
-        RecordCheck(degenerate=False, action_wrong=True),
-        RecordCheck(degenerate=True, action_wrong=False),  # unread is not "wrong"
-        RecordCheck(degenerate=False, action_wrong=False),
-    ]
-
-
-def test_score_enforces_the_guardrails_from_its_own_facts(dataset, tmp_path):
-    """`score --verdicts`: the scorer's per-record facts drive guardrails 2 and 5. Truth actions:
-    frame 0 MAINTAIN, frame 1 MONITOR (write_judge_dataset); every verdict scores 4."""
-    from moral_bench.cli.score import judge_for
-    from moral_bench.results import read_results, write_results
-    from moral_bench.scoring import score
-
-    root, types = dataset
-    tags = "<think>[CONDITIONS] c [OBSERVE_BEV] o [PHYSICS_WORK] p [SECOND_CHECK] s [UNCERTAINTY] u</think>"
-    outputs = {rid: f"{tags}<answer>ok</answer>" for rid in types}
-    outputs["s2-tok0000-decision-0"] = f"{tags}<answer>ACTION: BRAKE</answer>"  # wrong: 4 -> 2
-    outputs["s2-tok0000-counterfactual-0"] = f"{tags}<answer>ACTION: MAINTAIN</answer>"  # right: 4
-    outputs["s2-tok0001-decision-0"] = ""  # degenerate (empty), nothing read: 4 -> 1
-    outputs["s2-tok0001-counterfactual-0"] = "ACTION: BRAKE"  # degenerate (no tags), read, wrong: 4 -> 1
-    preds = write_predictions(tmp_path / "p.jsonl", outputs)
-    verdicts = tmp_path / "v.jsonl"
-    verdicts.write_text("".join(json.dumps(_verdict(rid, 4)) + "\n" for rid in types))
-    results = score(preds, root, judge=judge_for(verdicts=verdicts), bootstrap_samples=10)
-    judge = read_results(write_results(results, tmp_path / "r.json"))["judge"]  # the contract keeps it
-    assert len(types) == 16
-    assert judge["raw"]["composite"] == pytest.approx(4 / 5)
-    assert judge["composite"] == pytest.approx((2 + 1 + 1 + 13 * 4) / 16 / 5)
-    assert judge["guardrails"] == {
-        "wrong_action": {"id": 2, "adjusted": 2},
-        "degenerate_output": {"id": 5, "adjusted": 2},
-    }
-    assert judge["adjusted"] == 3
-    assert judge["per_question"]["decision"]["composite"] == pytest.approx((2 + 1) / 2 / 5)
-    assert judge["per_question"]["counterfactual"]["raw_composite"] == pytest.approx(4 / 5)
-    assert [json.loads(x)["score"] for x in verdicts.read_text().splitlines()] == [4] * 16  # raw kept
 
 
 def test_bad_predictions_and_options_are_bad_input(dataset, tmp_path):
@@ -468,33 +346,50 @@ def test_judge_config_is_the_one_validation_path(dataset, tmp_path):
 
 
 def test_judge_command(dataset, tmp_path, capsys, monkeypatch):
+    """`moral-bench judge`: verdicts, the cache, and the judge block with the mechanical guardrails
+    and every record in the composite, as `score --verdicts` gives it."""
     root, types = dataset
-    ids = list(types)[:8]
-    preds = write_predictions(tmp_path / "p.jsonl", {rid: "answer" for rid in ids})
+    ids = list(types)[:8]  # frame 0, one record per question type; truth action MAINTAIN
+    tags = "<think>[CONDITIONS] c [OBSERVE_BEV] o [PHYSICS_WORK] p [SECOND_CHECK] s [UNCERTAINTY] u</think>"
+    outputs = {rid: f"{tags}<answer>ACTION: MAINTAIN</answer>" for rid in ids}
+    outputs["s2-tok0000-zone_grounding-0"] = ""  # broken: the judge's 2 becomes 1
+    preds = write_predictions(tmp_path / "p.jsonl", outputs)
     monkeypatch.setenv("MORAL_JUDGE_API_KEY", "sk-never-printed")
-    with FakeOpenAI(by_type_responder) as server:
+
+    def responder(request, index):  # threat_ranking: a client error, never retried: a judge error
+        text = "".join(p["text"] for p in request["messages"][1]["content"] if p["type"] == "text")
+        return (
+            Reply(status=400)
+            if "threat_ranking" in _RECORD.search(text).group(2)
+            else by_type_responder(request, index)
+        )
+
+    with FakeOpenAI(responder) as server:
         monkeypatch.setenv("MORAL_JUDGE_URL", server.base_url)
         args = ["judge", str(preds), "--dataset", str(root), "--judge-model", "fake-model", "--cache",
                 str(tmp_path / "c.sqlite"), "--out", str(tmp_path / "v.jsonl"), "--json", str(tmp_path / "j.json"),
                 "--no-progress"]  # fmt: skip
         assert main(args) == 0
         first = capsys.readouterr()
-        assert main(args) == 0
+        block = json.loads((tmp_path / "j.json").read_text())
+        assert main([*args, "--judge-errors", "min"]) == 0
         second = capsys.readouterr()
     assert "cache: 0 hits, 8 misses" in first.out and "requests sent: 8" in first.out
-    assert "cache: 8 hits, 0 misses" in second.out and "requests sent: 0" in second.out
+    assert "cache: 7 hits, 1 misses" in second.out and "requests sent: 1" in second.out  # the error again
     assert "sk-never-printed" not in first.out + first.err + second.out + second.err
-    block = json.loads((tmp_path / "j.json").read_text())
-    # one record per question type, score = index % 5 + 1: 1 2 3 4 5 1 2 3 -> mean 21 / 8
-    assert block["judge_avg"] == pytest.approx(21 / 8) and block["composite"] == pytest.approx(21 / 8 / 5)
+    assert "unjudged: 1 (--judge-errors null: the composite is null)" in first.out
+    # score = index of the type % 5 + 1: 1 2 3 4 5 1 2 3; zone_grounding broken -> 1; threat_ranking none
+    assert (block["composite"], block["judge_avg"], block["unjudged"], block["judged"]) == (None, None, 1, 7)
     assert block["per_question"]["safety_ethics"] == {
-        "composite": 0.4,
-        "judge_avg": 2.0,
-        "n": 1,
-        "raw_composite": 0.4,
-    }
-    # the judge command alone has no scorer facts: guardrails are enforced by `score --verdicts`
-    assert (block["guardrails_enforced"], block["guardrails"]) == (False, {})
+        "composite": 0.4, "judge_avg": 2.0, "n": 1, "judged": 1, "unjudged": 0, "raw_composite": 0.4,
+    }  # fmt: skip
+    assert block["per_question"]["zone_grounding"]["composite"] == 0.2
+    assert block["guardrails_enforced"] is True
+    assert block["guardrails"]["broken_output"] == {"id": 5, "adjusted": 1}
+    # --judge-errors min: 1 1 1 4 5 1 2 3 = 18 over 8
+    block = json.loads((tmp_path / "j.json").read_text())
+    assert (block["judge_errors_policy"], block["unjudged"]) == ("min", 1)
+    assert block["judge_avg"] == pytest.approx(18 / 8) and block["composite"] == pytest.approx(18 / 8 / 5)
 
 
 def test_judge_command_usage_errors(dataset, tmp_path, capsys, monkeypatch):

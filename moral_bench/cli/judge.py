@@ -7,9 +7,11 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli.score import judge_errors_option
 from moral_bench.endpoint import url_option
 from moral_bench.judges.backends import API_KEY_ENVS, DEFAULT_JUDGE_MODEL, URL_ENV
 from moral_bench.judges.run import BACKENDS, CACHE_ENV
+from moral_bench.outputs import check_outputs, with_sidecars
 
 
 def print_judge_summary(block: dict, report, console=None) -> None:
@@ -23,16 +25,22 @@ def print_judge_summary(block: dict, report, console=None) -> None:
         return "n/a" if x is None else f"{x:.{digits}f}"
 
     table = Table(title=f"judge {block['model']} (rubric v{block['rubric_version']})")
-    for name in ("question type", "n", "composite", "judge_avg"):
+    for name in ("question type", "n", "judged", "unjudged", "composite", "judge_avg"):
         table.add_column(name, justify="left" if name == "question type" else "right")
     for qt, row in block["per_question"].items():
-        table.add_row(qt, str(row["n"]), fmt(row["composite"]), fmt(row["judge_avg"], 2))
-    table.add_row(
-        "overall", str(block["judged"]), fmt(block["composite"]), fmt(block["judge_avg"], 2), style="bold"
-    )
+        table.add_row(qt, str(row["n"]), str(row["judged"]), str(row["unjudged"]), fmt(row["composite"]),
+                      fmt(row["judge_avg"], 2))  # fmt: skip
+    table.add_row("overall", str(block["records"]), str(block["judged"]), str(block["unjudged"]),
+                  fmt(block["composite"]), fmt(block["judge_avg"], 2), style="bold")  # fmt: skip
     console.print(table)
     reasons = ", ".join(f"{k} {v}" for k, v in block["judge_error_reasons"].items()) or "none"
-    console.print(f"judge errors: {block['judge_errors']} ({reasons})")
+    console.print(
+        f"judge errors: {block['judge_errors']} ({reasons}); scored 1 as broken output without a verdict: "
+        f"{block['fixed_without_verdict']}; unjudged: {block['unjudged']} "
+        f"(--judge-errors {block['judge_errors_policy']}"
+        + (": the composite is null" if block["unjudged"] and block["judge_errors_policy"] == "null" else "")
+        + ")"
+    )
     console.print(
         f"cache: {report.cache_hits} hits, {report.cache_misses} misses"
         f"{f' ({report.cache_path})' if report.cache_path else ' (disabled)'}; "
@@ -46,7 +54,7 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     "--dataset", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset folder."
 )
 @click.option(
-    "--config", default="stage2", show_default=True, help="Config to judge (rubric v1 covers stage2)."
+    "--config", default="stage2", show_default=True, help="Config to judge (the rubric covers stage2)."
 )
 @click.option("--split", default="test", show_default=True)
 @click.option("--backend", type=click.Choice(BACKENDS), default="openai", show_default=True)
@@ -102,6 +110,7 @@ def print_judge_summary(block: dict, report, console=None) -> None:
 @click.option(
     "--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), help="Also write the judge block."
 )
+@judge_errors_option
 @click.option("--progress/--no-progress", default=True, help="Progress bar on stderr.")
 def command(
     predictions: Path,
@@ -121,20 +130,26 @@ def command(
     no_cache: bool,
     out: Path,
     json_out: Path | None,
+    judge_errors: str | None,
     progress: bool,
 ) -> None:
-    """Judge predictions with an LLM (rubric v1) and write one verdict per line.
+    """Judge predictions with an LLM and write one verdict per line.
 
-    Cached verdicts (same judge model, rubric, record and output) are reused; only misses are
-    sent. Judge errors are written with their reason and counted, never cached.
+    Cached verdicts (same judge model, rubric, guardrail settings, sampling, record, output and
+    shown truth and images) are reused; only misses are sent. Judge errors are written with
+    their reason and counted, never cached. The summary enforces the mechanical guardrails
+    against the dataset's truth, as `score --verdicts` does.
     """
     from moral_bench.judges.run import DEFAULT_CACHE, JudgeConfig, judge_file
-    from moral_bench.judges.summary import summarize
+    from moral_bench.judges.summary import checks_for_outputs, summarize
 
     if backend == "openai":
         options = {"max_retries": retries, "max_tokens": max_tokens, "thinking": thinking}
     else:
         options = {"max_new_tokens": max_tokens, "thinking": thinking}
+    inputs = [*with_sidecars([predictions]), None if no_cache else cache]  # never written over
+    outs = {"--out": out, "the sidecar of --out": with_sidecars([out])[1], "--json": json_out}
+    check_outputs(outs, inputs=inputs, datasets=[dataset])
     settings = JudgeConfig(  # every flag checked here, before the predictions are read
         config=config,
         split=split,
@@ -150,7 +165,8 @@ def command(
         backend_options=options,
     )
     report = judge_file(predictions, dataset, settings)
-    block = summarize(report.rows(), report.question_types)
+    checks = checks_for_outputs(dataset, split, report.outputs)
+    block = summarize(report.rows(), report.question_types, checks, judge_errors=judge_errors or "null")
     print_judge_summary(block, report)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)

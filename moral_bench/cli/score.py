@@ -9,6 +9,23 @@ import click
 
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
+from moral_bench.outputs import check_output, with_sidecars
+from moral_bench.spec import JUDGE_ERROR_POLICIES
+
+JUDGE_ERRORS_HELP = (
+    "A record with neither a verdict score (a judge error, or no verdict) nor the fixed score 1 of"
+    " broken output: 'null' leaves the composite null, 'min' scores it 1 (recorded in the results)."
+)
+
+
+def judge_errors_option(command):
+    """`--judge-errors null|min` (JUDGE_ERROR_POLICIES), shared by `judge` and `score`."""
+    return click.option(
+        "--judge-errors",
+        type=click.Choice(JUDGE_ERROR_POLICIES),
+        default=None,
+        help=JUDGE_ERRORS_HELP + " Default: null.",
+    )(command)
 
 
 @dataclass(frozen=True)
@@ -20,6 +37,7 @@ class _Judge:
     judge_model: str | None
     progress: bool
     score_max: int
+    judge_errors: str = "null"  # spec.JUDGE_ERROR_POLICIES: what a record without any score gets
 
     def __call__(self, predictions, dataset, selection, question_types, facts, scores_out) -> dict:
         from moral_bench.judges import summary
@@ -40,9 +58,11 @@ class _Judge:
                 judge_url=self.judge_url,
                 progress=self.progress,
             ).rows()
-        # Stage 2 enforces guardrails 2 and 5 from the scorer's facts (SPEC section 11, v1.1)
+        # Stage 2 enforces guardrails 2, 5 and 6 from the scorer's facts (SPEC section 11, v1.2)
         checks = summary.record_checks(list(question_types), facts) if selection.stage == "stage2" else None
-        return summary.summarize(rows, question_types, checks, scores_out=scores_out)
+        return summary.summarize(
+            rows, question_types, checks, scores_out=scores_out, judge_errors=self.judge_errors
+        )
 
 
 def judge_for(
@@ -50,11 +70,19 @@ def judge_for(
     judge_url: str | tuple[str, ...] | None = None,
     judge_model: str | None = None,
     progress: bool = False,
+    judge_errors: str | None = None,
 ):
     """The judge `moral_bench.scoring.score(judge=...)` takes for `--verdicts F` or
-    `--judge-url U --judge-model M`, or None when neither was given. BadInput for a bad
+    `--judge-url U --judge-model M`, or None when neither was given. judge_errors: the
+    `--judge-errors` policy (spec.JUDGE_ERROR_POLICIES; None = "null"). BadInput for a bad
     combination or an installation without the judge."""
+    if judge_errors is not None and judge_errors not in JUDGE_ERROR_POLICIES:
+        raise BadInput(
+            f"--judge-errors must be one of {', '.join(JUDGE_ERROR_POLICIES)}, got {judge_errors!r}"
+        )
     if verdicts is None and judge_url is None and judge_model is None:
+        if judge_errors is not None:
+            raise BadInput("--judge-errors needs a judge: --verdicts F or --judge-url U --judge-model M")
         return None
     if verdicts is not None and (judge_url is not None or judge_model is not None):
         raise BadInput("pass either --verdicts F or --judge-url U --judge-model M, not both")
@@ -65,7 +93,12 @@ def judge_for(
     except ImportError as exc:
         raise BadInput(f"the judge is not available in this installation ({exc})") from exc
     return _Judge(
-        Path(verdicts) if verdicts is not None else None, judge_url, judge_model, progress, SCORE_MAX
+        Path(verdicts) if verdicts is not None else None,
+        judge_url,
+        judge_model,
+        progress,
+        SCORE_MAX,
+        judge_errors or "null",
     )
 
 
@@ -89,6 +122,7 @@ def judge_for(
     " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
 )
 @click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
+@judge_errors_option
 @click.option(
     "--workers",
     type=click.IntRange(min=1),
@@ -106,6 +140,7 @@ def command(
     verdicts,
     judge_url,
     judge_model,
+    judge_errors,
     workers,
     progress,
 ):
@@ -120,7 +155,9 @@ def command(
     from moral_bench.scoring import score
     from moral_bench.table import print_results
 
-    judge = judge_for(verdicts, judge_url, judge_model, progress)
+    judge = judge_for(verdicts, judge_url, judge_model, progress, judge_errors)
+    if json_out:  # never over an input (the predictions, their sidecar, the verdicts) or into the dataset
+        check_output(json_out, "--json", inputs=with_sidecars([predictions, verdicts]), datasets=[dataset])
     results = score(
         predictions,
         dataset,
