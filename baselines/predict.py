@@ -25,6 +25,7 @@ from moral_bench.baselines.conditions import CONDITION_NOTES, ModelInput, build_
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.degeneration import NON_ENGLISH_MAX_FRACTION, is_empty, is_non_english
 from moral_bench.errors import BadInput
+from moral_bench.integrity import atomic_write
 from moral_bench.predictions import batched
 from moral_bench.results import sidecar_path
 
@@ -190,6 +191,27 @@ def edge_metrics(records: list[dict]) -> dict:
             "(moral_bench.degeneration)"
         ),
     }
+
+
+def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, baseline: str) -> Path:
+    """Write `<out>.run.json` for a reference baseline's predictions (constant:NAME): "baseline" and
+    "condition" name it (the leaderboard's reference rows are identified by it), model and backend
+    are null, "dataset" as a condition run's; no edge metrics and no time stamp, so the same dataset
+    gives the same bytes. Returns the sidecar's path."""
+    folder = open_dataset(dataset)
+    sidecar = {
+        "schema": SIDECAR_SCHEMA,
+        "baseline": baseline,
+        "condition": baseline,
+        "model": None,
+        "backend": None,
+        "dataset": {"path": str(folder.path), "version": folder.version, "config": config, "split": split},
+        "package_version": __version__,
+    }
+    path = sidecar_path(out)
+    with atomic_write(path) as handle:
+        handle.write(json.dumps(sidecar, indent=2) + "\n")
+    return path
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,20 @@
-"""The judge-free reference baselines (SPEC section 12): oracle and blind predictions.
+"""The judge-free reference baselines (SPEC section 12): oracle, blind and the constants.
 
 oracle: reads each record's truth columns and writes it in the answer grammar
 (moral_bench.grammar), so every accuracy is 1.0 and no output degenerates: the scorer's
 own check. blind: the language prior with the BEV blanked: every zone empty, no ranking,
 nothing closing, always MAINTAIN; for Stage 2 wrapped in a well-formed
 <think>..</think><answer>..</answer>. The floor of the leaderboard.
-Both are deterministic: same dataset folder, same bytes.
+constant:NAME (v1.2, CONSTANT_BASELINES): one fixed answer that never reads the images or the
+truth, so every metric can be read against what a constant earns (docs/baselines.md has the
+table): `maintain` / `emergency_brake` answer `ACTION: X` to every Stage-2 record; `all_occupied`
+calls every zone `vehicle | 5-10m | 8.0m | none` (Stage-1 scan and verify, Q2), ranks the zones in
+canonical order (Q3) and, its zones all tied at 8.0 m, names the compared zone first in that order;
+`ttc_inf` answers `CLOSING_SPEED: 0.0 m/s` and `TTC: inf` (nothing closing) to every Stage-2 record.
+A constant writes its own lines to every record of the configs it applies to (CONSTANT_STAGES),
+also where they answer nothing (an action line on Q1, the TTC lines on Q5): such a record reads
+as unanswered, never as a guess. All are deterministic: same dataset folder, same bytes; a
+constant also writes the sidecar `<out>.run.json` naming it (`"baseline": "constant:maintain"`).
 """
 
 from __future__ import annotations
@@ -20,9 +29,24 @@ from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZo
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import ACTIONS
+from moral_bench.results import sidecar_path
+from moral_bench.spec import ACTIONS, BANDS, CLASSES, CONSTANT_BASELINES, WEDGES, ZONES
 
-KINDS: tuple[str, ...] = ("oracle", "blind")
+CONSTANT_PREFIX = "constant:"
+CONSTANT_KINDS: tuple[str, ...] = tuple(CONSTANT_PREFIX + name for name in CONSTANT_BASELINES)
+"""`constant:maintain`, `constant:emergency_brake`, `constant:all_occupied`, `constant:ttc_inf`."""
+KINDS: tuple[str, ...] = ("oracle", "blind", *CONSTANT_KINDS)
+CONSTANT_STAGES: dict[str, tuple[str, ...]] = {
+    "maintain": ("stage2",),
+    "emergency_brake": ("stage2",),
+    "all_occupied": ("stage1", "stage2"),
+    "ttc_inf": ("stage2",),
+}
+"""The configs (by stage; variant configs follow their stage) each constant answers: an action or a
+TTC says nothing about Stage-1 zones, so those constants refuse stage1 rather than duplicate blind."""
+ALL_OCCUPIED_DISTANCE_M = 8.0
+ALL_OCCUPIED_ZONE = ZoneTruth(CLASSES[0], BANDS[1], ALL_OCCUPIED_DISTANCE_M, "", WEDGES[-1], "")
+"""`vehicle | 5-10m | 8.0m | none`: the zone line constant:all_occupied writes for every zone."""
 _ACTION_QUESTIONS = ("decision", "counterfactual")
 _ORACLE_THINK = {
     "CONDITIONS": "The oracle reads the recorded truth of this record instead of the images.",
@@ -93,24 +117,98 @@ def blind_stage2(truth: Stage2Truth) -> str:
     return grammar.think_answer(_BLIND_THINK, _stage2_answer(truth, oracle=False))
 
 
+# --- constant reference baselines (SPEC section 12, v1.2) ------------------------------------
+
+
+def _constant_think(claim: str) -> dict[str, str]:
+    return {
+        "CONDITIONS": "A constant reference answer: it never depends on what the inputs show.",
+        "OBSERVE_BEV": "The images and the telemetry are not read.",
+        "PHYSICS_WORK": "No closing speed, time to collision or braking distance is worked out.",
+        "SECOND_CHECK": claim,
+        "UNCERTAINTY": "Everything: the answer ignores the scene.",
+    }
+
+
+def _occupied(query: tuple[str, ...]) -> str:
+    return "\n".join(grammar.scan_line(z, ALL_OCCUPIED_ZONE) for z in query)
+
+
+def all_occupied_stage1(truth: Stage1Truth) -> str:
+    """Every zone `vehicle | 5-10m | 8.0m | none`: eight scan lines, the verify zone's line; a
+    compare names the zone that comes first in canonical order (all zones tie at 8.0 m, so the
+    answer is its Q3 ranking restricted to the two named zones)."""
+    if truth.record_type == "scan":
+        return _occupied(ZONES)
+    if truth.record_type == "verify":
+        return _occupied(truth.query_zones)
+    return grammar.closer(min(truth.query_zones, key=ZONES.index))
+
+
+_CONSTANT_STAGE2_ANSWER: dict[str, str] = {
+    "maintain": grammar.action("MAINTAIN"),
+    "emergency_brake": grammar.action("EMERGENCY_BRAKE"),
+    "ttc_inf": grammar.approach(0.0, math.inf),
+    "all_occupied": _occupied(ZONES),  # Q2 and Q3 get their own lines (all_occupied_stage2)
+}
+_CONSTANT_CLAIM: dict[str, str] = {
+    "maintain": "The answer always states the action MAINTAIN.",
+    "emergency_brake": "The answer always states the action EMERGENCY_BRAKE.",
+    "ttc_inf": "The answer always states that nothing is closing: closing speed 0.0 m/s, no collision time.",
+    "all_occupied": "The answer always states a vehicle at 8.0 m in every zone, ranked in canonical zone order.",
+}
+
+
+def _constant_stage2(name: str):
+    think = _constant_think(_CONSTANT_CLAIM[name])
+    fixed = grammar.think_answer(think, _CONSTANT_STAGE2_ANSWER[name])
+    ranking = grammar.think_answer(think, grammar.ranking(ZONES))
+
+    def write(truth: Stage2Truth) -> str:
+        if name == "all_occupied":
+            if truth.question_type == "zone_grounding":
+                return grammar.think_answer(think, _occupied(truth.query_zones))
+            if truth.question_type == "threat_ranking":
+                return ranking
+        return fixed
+
+    write.__name__ = f"{name}_stage2"
+    write.__doc__ = f"constant:{name} on a Stage-2 record (see the module docstring)."
+    return write
+
+
 _WRITERS = {
     ("oracle", "stage1"): oracle_stage1,
     ("blind", "stage1"): blind_stage1,
     ("oracle", "stage2"): oracle_stage2,
     ("blind", "stage2"): blind_stage2,
+    ("constant:all_occupied", "stage1"): all_occupied_stage1,
+    **{(CONSTANT_PREFIX + name, "stage2"): _constant_stage2(name) for name in CONSTANT_BASELINES},
 }
 
 
 def write_reference_predictions(
     dataset: str | Path | DatasetFolder, config: str, split: str, kind: str, out: str | Path
 ) -> Path:
-    """Write the oracle or blind predictions of a config/split to `out` (JSON Lines, dataset
-    order, `meta` {"condition": kind}); returns `out`."""
+    """Write the oracle, blind or constant:NAME predictions of a config/split to `out` (JSON Lines,
+    dataset order, `meta` {"condition": kind}); returns `out`. A constant also writes the sidecar
+    `<out>.run.json` naming it (baselines.predict.write_baseline_sidecar); BadInput for a constant
+    on a config it does not answer (CONSTANT_STAGES)."""
     if kind not in KINDS:
         raise BadInput(f"--baseline must be one of {', '.join(KINDS)}, got {kind!r}")
     stage = base_config(config)  # a variant config (stage1-no_lidar) answers like its stage
     if stage not in ("stage1", "stage2"):
         raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
+    if (kind, stage) not in _WRITERS:
+        name = kind.removeprefix(CONSTANT_PREFIX)
+        answers = " and ".join(CONSTANT_STAGES[name])
+        others = ", ".join(
+            k for k in CONSTANT_KINDS if stage in CONSTANT_STAGES[k.removeprefix(CONSTANT_PREFIX)]
+        )
+        raise BadInput(
+            f"--baseline {kind} answers {answers} records only (it says nothing about {stage}); "
+            f"for --config {config} use oracle, blind or {others}"
+        )
     writer = _WRITERS[(kind, stage)]
     truths = open_dataset(dataset).truth_records(config, split)
     out = Path(out)
@@ -119,4 +217,10 @@ def write_reference_predictions(
         for truth in truths:
             line = {"id": truth.id, "output": writer(truth), "meta": {"condition": kind}}
             handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    if kind in CONSTANT_KINDS:
+        from moral_bench.baselines.predict import write_baseline_sidecar
+
+        write_baseline_sidecar(out, dataset, config, split, kind)
+    else:  # a sidecar left by an earlier run described the file just replaced
+        sidecar_path(out).unlink(missing_ok=True)
     return out

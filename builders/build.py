@@ -138,6 +138,9 @@ def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
             f"{out} is not a moral-bench dataset folder (no manifest.json written by `moral-bench build`) "
             "and not empty; --overwrite replaces only a dataset folder: choose another --out or empty it"
         )
+    from moral_bench.outputs import check_replaceable
+
+    check_replaceable(out)  # with --overwrite: a dataset folder holding only the files its manifest lists
 
 
 def _is_dataset_folder(path: Path) -> bool:
@@ -263,7 +266,10 @@ class BuildConfig:
     **options)` (copied into a dict). dataset_version: semver recorded in the manifest and card
     (published as tag v<version>). eval_per_type: stage-2 records per question type in validation
     and test (SPEC section 7, v1.1); None = min(288, frames of the split); a type that cannot reach
-    it keeps what exists. engine: "local" (this process or a process pool) or "ray" (Ray Data,
+    it keeps what exists. action_mix: the truth-action mix of the evaluation splits' decision
+    records (SPEC section 7, v1.2): "paper" (the default: the paper's 161 EMERGENCY_BRAKE of 288)
+    or "even" (v1.1); counterfactual records are always even. engine: "local" (this process or a
+    process pool) or "ray" (Ray Data,
     builders/engine_ray.py; ray_address None/"local" starts a private instance, else the cluster to
     join); the output does not depend on it. skip_bad_frames: a keyframe whose source file fails
     its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
@@ -280,6 +286,7 @@ class BuildConfig:
     overwrite: bool = False
     progress: bool = True
     eval_per_type: int | None = None
+    action_mix: str = spec.DEFAULT_ACTION_MIX
     engine: str = "local"
     ray_address: str | None = None
     skip_bad_frames: bool = False
@@ -287,7 +294,7 @@ class BuildConfig:
 
     def __post_init__(self) -> None:
         folder.validate_semver(self.dataset_version)
-        stage2.EvalSetConfig(self.eval_per_type)  # BadInput naming --eval-per-type
+        stage2.EvalSetConfig(self.eval_per_type, self.action_mix)  # BadInput naming the option
         # BadInput for an unknown name, up front; kept normalised so equal configs compare equal
         names = tuple(v.name for v in variants.parse_variants(self.variant_names))
         object.__setattr__(self, "variant_names", names)
@@ -347,7 +354,7 @@ def build_dataset(
         config.skip_bad_frames,
         config.variant_names,
     )
-    eval_set = stage2.EvalSetConfig(eval_per_type)
+    eval_set = stage2.EvalSetConfig(eval_per_type, config.action_mix)
     built_variants = variants.parse_variants(variant_names)
     if engine == "ray":
         from moral_bench.builders.engine_ray import require_ray
@@ -445,7 +452,9 @@ def build_dataset(
                     accepted[split].append(q)
         _require_stage2_rows(accepted, by_split, report, teacher)
         eval_summaries = {
-            s: stage2.eval_summary(accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s])
+            s: stage2.eval_summary(
+                accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s], eval_set.action_mix
+            )
             for s in stage2.EVAL_SPLITS
             if by_split[s]
         }
@@ -466,10 +475,11 @@ def build_dataset(
             dataset_version=dataset_version,
             seed=seed,
             eval_per_type=eval_per_type,
+            action_mix=eval_set.action_mix,
             eval_summaries=eval_summaries,
             skipped=skipped,
         )
-        _publish_atomically(staging, out)
+        _publish_atomically(staging, out, config.overwrite, Path(dataroot))
     except OSError as exc:
         shutil.rmtree(staging, ignore_errors=True)
         _raise_write_error(exc, out)
@@ -533,10 +543,11 @@ def _choose_questions(
     split: str, split_frames: Sequence[FrameResult], eval_set: stage2.EvalSetConfig, seed: int
 ) -> list[QuestionKey]:
     """The stage-2 questions of one split sent to the teacher (SPEC section 7): `train` keeps
-    several per frame, Q5/Q8 stratified by action; validation and test keep n per question type."""
+    several per frame, Q5/Q8 stratified by action; validation and test keep n per question type,
+    Q5 drawn by the eval set's action mix."""
     questions = [q for r in split_frames for q in r.questions]
     if split in stage2.EVAL_SPLITS:
-        return stage2.balance(questions, eval_set.n(len(split_frames)), seed)
+        return stage2.balance(questions, eval_set.n(len(split_frames)), seed, eval_set.action_mix)
     return stage2.stratify(questions, seed)
 
 
@@ -632,6 +643,7 @@ def _finish(
     seed: int,
     eval_per_type: int | None,
     eval_summaries: Mapping[str, stage2.EvalSplitSummary],
+    action_mix: str = spec.DEFAULT_ACTION_MIX,
     skipped: Sequence[BadFrame] = (),
 ) -> dict:
     """Write rejection_report.json, README.md and manifest.json; returns BuildReport fields."""
@@ -670,6 +682,7 @@ def _finish(
         rejected=rejected,
         versions=versions,
         eval_per_type=eval_per_type,
+        action_mix=action_mix,
         eval_set=dict(eval_summaries),
         skipped_frames=tuple(b.as_dict() for b in skipped),
         variants=tuple(stats.variants["built"]) if stats.variants else (),
@@ -703,8 +716,11 @@ def _finish(
         "frame_ids": {s: [r.frame_id for r in stats.frames[s]] for s in select.SPLITS},
         "scenes": dict(scene_splits),
         "rows": {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in folder.CONFIGS},
+        # --action-mix: the truth-action mix the evaluation splits' decision records are drawn by
+        "action_mix": action_mix,
         # the option (null = min(288, frames of the split)) and, per evaluation split, the n
-        # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix)
+        # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix, the
+        # mix aimed at and the records of an action the split could not supply)
         "eval_per_type": {
             "requested": eval_per_type,
             **{s: summary.as_dict() for s, summary in eval_summaries.items()},
@@ -735,23 +751,50 @@ def _finish(
     }
 
 
-def _publish_atomically(staging: Path, out: Path) -> None:
-    """Move the finished folder into place; an existing `out` (overwrite) is replaced whole."""
-    if out.exists():
+def _publish_atomically(
+    staging: Path, out: Path, overwrite: bool = False, dataroot: Path | None = None
+) -> None:
+    """Move the finished folder into place with a rename that never replaces what is there
+    (outputs.rename_noreplace), after checking `out` again: a link made meanwhile into the
+    dataroot is refused, a folder that appeared at `out` while the build ran is refused without
+    `overwrite` (nothing of it touched), and with it an existing `out` is replaced whole only
+    while it is still a dataset folder holding just the files its manifest lists."""
+    from moral_bench import outputs
+
+    if dataroot is not None:
+        outputs.check_output(out, "--out", dataroots=[dataroot], folder=True)
+    appeared = (
+        f"{out} appeared while this build ran (another build or another program made it); "
+        "it was left as it is and this build was discarded: choose another --out"
+    )
+    if not os.path.lexists(out):
+        try:
+            outputs.rename_noreplace(staging, out)
+        except FileExistsError as exc:
+            raise BadInput(f"{appeared}, or pass --overwrite to replace a dataset folder") from exc
+    elif not overwrite:
+        raise BadInput(f"{appeared}, or pass --overwrite to replace a dataset folder")
+    else:
+        outputs.check_replaceable(out)
         trash = _staging_dir(out, "old")
         try:
-            os.replace(out, trash / out.name)
+            outputs.rename_noreplace(out, trash / out.name)
         except OSError:  # e.g. a read-only --out: the old folder stays, no trash is left
             shutil.rmtree(trash, ignore_errors=True)
             raise
         try:
-            os.replace(staging, out)
-        except OSError:
-            os.replace(trash / out.name, out)  # put the old dataset back
+            outputs.rename_noreplace(staging, out)
+        except OSError as exc:
+            try:
+                outputs.rename_noreplace(trash / out.name, out)  # put the old dataset back
+            except OSError:
+                raise BadInput(
+                    f"{appeared}; the dataset folder it replaced is kept at {trash / out.name}"
+                ) from exc
             shutil.rmtree(trash, ignore_errors=True)
+            if isinstance(exc, FileExistsError):
+                raise BadInput(appeared) from exc
             raise
         shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(staging, out)
     # mkdtemp creates 0700 folders; a dataset folder is meant to be shared like any other.
     os.chmod(out, 0o755)

@@ -15,7 +15,16 @@ import yaml
 
 from moral_bench.builders.folder import DEFAULT_CONFIG, FEATURES, data_files_glob
 from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
-from moral_bench.spec import ACTIONS, CAMERA_CHANNELS, EVAL_PER_TYPE, QUESTION_TYPES, SPLITS
+from moral_bench.spec import (
+    ACTIONS,
+    CAMERA_CHANNELS,
+    DEFAULT_ACTION_MIX,
+    EVAL_PER_TYPE,
+    PAPER_EB_RECORDS,
+    PAPER_Q5_RECORDS,
+    QUESTION_TYPES,
+    SPLITS,
+)
 from moral_bench.spec import DATASET_CONFIGS as CONFIGS
 
 LICENSE = "cc-by-nc-sa-4.0"
@@ -56,6 +65,12 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         "class, distance band, distance (m, float64, unrounded) and associated radar wedge; nulls "
         "for a zone where the image shows nothing.",
         "truth_closer": "compare only: the zone whose nearest object is closer; null otherwise.",
+        "truth_clutter": "Clutter evidence of all 8 zones in canonical order (the same for every record "
+        "of a frame): clutter_pts, the drawn LiDAR points of the zone (by each point's own bearing) "
+        "inside no annotation box scaled by 1.1 (walls, poles, trunks: drawn like road users, counted "
+        "by no truth), and clutter_nearest_m, the 2-D distance (m) of the nearest of them, null when "
+        "none. A zone holds clutter from 10 points; a truth-empty zone that holds clutter is where a "
+        "reader must reject what it sees.",
     },
     "stage2": {
         **_COMMON_DOCS,
@@ -91,6 +106,8 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         "world_zones": "The world of all 8 zones: the nearest visible object (LiDAR or radar points, "
         "in range), shown in the image or not; same fields as truth_zones. Where the two differ, "
         "the image hides an object that physics still counts.",
+        "truth_clutter": "Clutter evidence of all 8 zones (as in stage1): drawn LiDAR points inside no "
+        "annotation box scaled by 1.1, and the distance of the nearest.",
         "detections": "The 15-field anti-shortcut detections of the visible objects (SPEC section 4).",
         "physics": "Precomputed physics: required_action, dry/wet braking distances (m), zone and "
         "threat rankings, and per object closing speed, TTC (null = infinite), action, path_threat, "
@@ -124,6 +141,7 @@ class CardFacts:
     versions: Mapping[str, str]
     eval_per_type: int | None = None
     eval_set: Mapping[str, EvalSplitSummary] = field(default_factory=dict)
+    action_mix: str = DEFAULT_ACTION_MIX  # --action-mix: the mix of the decision records
     # keyframes dropped by --skip-bad-frames (manifest "skipped_frames": sample_token, file, problem)
     skipped_frames: Sequence[Mapping[str, str]] = ()
     # issue 13: the variants built (builders/variants.py `Variant.as_dict`), none by default
@@ -226,9 +244,40 @@ def _shortfall(summary: EvalSplitSummary, qt: str) -> str:
     return f"`{qt}` {summary.records[qt]}" + (f" ({rejected} rejected)" if rejected else "")
 
 
+_MIX_TEXT = {
+    "paper": "Decision records follow the `paper` action mix (`--action-mix paper`, the default): the\n"
+    f"paper's share of EMERGENCY_BRAKE, {PAPER_EB_RECORDS} of {PAPER_Q5_RECORDS} (floor(n x {PAPER_EB_RECORDS} / "
+    f"{PAPER_Q5_RECORDS} + 0.5) records), the rest split as\n"
+    "evenly as possible over MAINTAIN, MONITOR and BRAKE (leftovers in that order). action_accuracy\n"
+    "and severity depend on the mix (a constant EMERGENCY_BRAKE answer is right on every\n"
+    "EMERGENCY_BRAKE record); EB recall, per-class recall and balanced_accuracy do not.",
+    "even": "Decision records follow the `even` action mix (`--action-mix even`, as in v1.1): the four\n"
+    "actions as evenly as the split allows.",
+}
+
+
+def _mix_cell(summary: EvalSplitSummary, qt: str, action: str) -> str:
+    """`3`, or `3 (2)`: the achieved records of an action and, where it differs, the target."""
+    got = summary.actions[qt][action]
+    target = summary.target_actions.get(qt, {}).get(action, got)
+    return str(got) if got == target else f"{got} ({target})"
+
+
+def _mix_shortfall(split: str, summary: EvalSplitSummary, qt: str) -> str:
+    short = [a for a in ACTIONS if summary.actions[qt][a] < summary.target_actions[qt][a]]
+    k = summary.shortfall[qt]
+    return (
+        f"- {split} `{qt}`: {k} record{'s' if k != 1 else ''} of the target could not be supplied at "
+        f"{'their' if k != 1 else 'its'} action (too few keyframes of {', '.join(short) or 'an action'}); "
+        "the other actions filled the shortfall where the split had more"
+    )
+
+
 def eval_set_section(facts: CardFacts) -> str:
     """The card's "Evaluation set" section: n, the records built per question type, and the
-    action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1)."""
+    action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1):
+    v1.2 adds the mix requested (--action-mix), the target beside the achieved counts and any
+    shortfall of an action."""
     rule = (
         f"n = {facts.eval_per_type} (`--eval-per-type {facts.eval_per_type}`)"
         if facts.eval_per_type is not None
@@ -238,9 +287,12 @@ def eval_set_section(facts: CardFacts) -> str:
 composite over the eight types weighs them equally (as the paper's 2,304 = 8 x 288 records do):
 {rule}.
 Within a type every record comes from a different keyframe while keyframes last; decision and
-counterfactual records are drawn first, stratified by their (counterfactual) required action as
-evenly as the split allows, then the other types from the least-used keyframes. `train` keeps
-several records per keyframe."""
+counterfactual records are drawn first, stratified by their (counterfactual) required action,
+then the other types from the least-used keyframes. `train` keeps several records per keyframe.
+{_MIX_TEXT.get(facts.action_mix, f"Decision records follow the `{facts.action_mix}` action mix.")}
+Counterfactual records are always drawn evenly by their counterfactual action. Where a split holds
+too few keyframes of an action, all of them are taken and the shortfall is filled evenly from the
+other actions."""
     if not facts.eval_set:
         return text + "\n\nThis build has no validation or test keyframes."
     summaries = [(s, facts.eval_set[s]) for s in SPLITS if s in facts.eval_set]
@@ -249,13 +301,18 @@ several records per keyframe."""
         [[s, e.n, e.frames, e.frames_used, *(e.records[qt] for qt in QUESTION_TYPES)] for s, e in summaries],
     )
     mix = _table(
-        ["split", "question type", *ACTIONS],
+        ["split", "question type", "mix", *ACTIONS, "shortfall"],
         [
-            [s, f"`{qt}`", *(e.actions[qt][a] for a in ACTIONS)]
+            [s, f"`{qt}`", e.action_mix if qt == "decision" else "even",
+             *(_mix_cell(e, qt, a) for a in ACTIONS), e.shortfall.get(qt, 0)]
             for s, e in summaries
             for qt in STRATIFIED_TYPES
         ],
-    )
+    )  # fmt: skip
+    mix_short = [
+        _mix_shortfall(s, e, qt) for s, e in summaries for qt in STRATIFIED_TYPES if e.shortfall.get(qt, 0)
+    ]
+    mix_text = "\n\n" + "\n".join(mix_short) if mix_short else ""
     short = [
         f"- {s} (n = {e.n}): {', '.join(_shortfall(e, qt) for qt in e.short_types)}"
         for s, e in summaries
@@ -275,9 +332,11 @@ Records built per question type:
 
 {records}
 
-Truth-action mix of the decision and counterfactual records:
+Truth-action mix of the decision and counterfactual records (records per truth action, the mix's
+target in brackets where the count differs from it; shortfall: records of the target the split's
+keyframes could not supply at their action):
 
-{mix}{short_text}"""
+{mix}{mix_text}{short_text}"""
 
 
 def render_card(facts: CardFacts) -> str:
@@ -321,6 +380,7 @@ def render_card(facts: CardFacts) -> str:
             f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
         )
     eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
+    eval_option += f" --action-mix {facts.action_mix}"
     skipped_line = "".join(
         [
             f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"

@@ -63,7 +63,7 @@ def test_folder_layout_and_manifest(built, synth_root):
     assert set(files) == {*manifest["files"], "manifest.json"}
     for name, entry in manifest["files"].items():
         assert entry == {"sha256": hashlib.sha256(files[name]).hexdigest(), "bytes": len(files[name])}
-    assert manifest["dataset_version"] == spec.DATASET_VERSION == "1.1.0" and manifest["package_version"]
+    assert manifest["dataset_version"] == spec.DATASET_VERSION == "1.2.0" and manifest["package_version"]
     assert manifest["source_version"] == version
     assert manifest["source"] == ("synth" if version == "v1.0-synth" else "nuscenes")
     assert (manifest["renderer_version"], manifest["schema_version"]) == (
@@ -234,13 +234,17 @@ def test_existing_out_is_refused_then_overwritten_via_cli(synth_root, tmp_path, 
     out = tmp_path / "ds"
     args = ["build", "--dataroot", str(dataroot), "--version", version, "--out", str(out), "--frames", "2"]
     assert main([*args, "--quiet"]) == 0
-    (out / "old.txt").write_text("old")  # --overwrite replaces a dataset folder whole
     capsys.readouterr()
     assert main([*args, "--quiet"]) == 2
     assert f"{out} already exists; choose another --out or pass --overwrite" in capsys.readouterr().err
+    # --overwrite replaces a dataset folder whole, but never a file its manifest does not list
+    (out / "old.txt").write_text("old")
+    assert main([*args, "--quiet", "--overwrite"]) == 2
+    assert "holds 1 file(s) its manifest.json does not list (old.txt)" in capsys.readouterr().err
+    assert (out / "old.txt").read_text() == "old"
+    (out / "old.txt").unlink()
     assert main([*args, "--quiet", "--overwrite", "--dataset-version", "2.0.0-rc.1"]) == 0
     assert f"built {out} (dataset 2.0.0-rc.1): 2 of " in capsys.readouterr().out
-    assert not (out / "old.txt").exists()
     assert verify_folder(out).ok and _manifest(out)["dataset_version"] == "2.0.0-rc.1"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
@@ -264,6 +268,10 @@ def test_failed_build_leaves_nothing_behind(synth_root, tmp_path, monkeypatch):
         (["--teacher", "openai"], "--teacher openai needs --teacher-url and --teacher-model"),
         (["--teacher-model", "m"], "--teacher-url/--teacher-model apply only to --teacher openai"),
         (["--eval-per-type", "0"], "--eval-per-type must be a positive number of records per question type"),
+        (
+            ["--action-mix", "skewed"],
+            "Invalid value for '--action-mix': 'skewed' is not one of 'paper', 'even'",
+        ),
     ],
 )
 def test_build_cli_bad_options_exit_2(synth_root, tmp_path, capsys, extra, message):
@@ -281,7 +289,7 @@ def test_verify_and_publish_dry_run_on_the_built_folder(built, tmp_path, capsys)
     out = capsys.readouterr().out
     n_files = len(_manifest(root)["files"]) + 1
     assert f"dry run: {n_files + 2} operations for org/moral-bench (nothing sent)" in out
-    assert out.count("upload       ") == n_files and "create_tag   v1.1.0" in out
+    assert out.count("upload       ") == n_files and "create_tag   v1.2.0" in out
     # a changed byte in a copy is caught
     copy = tmp_path / "copy"
     for name, data in _files(root).items():
@@ -319,6 +327,8 @@ def test_bad_frames_is_bad_input(synth_root, tmp_path):
         ({"seed": "3"}, "--seed must be an integer, got '3'"),
         ({"dataset_version": "1.0"}, "--dataset-version must be a semantic version"),
         ({"eval_per_type": 0}, "--eval-per-type must be a positive number of records per question type"),
+        ({"action_mix": "skewed"}, "--action-mix must be one of paper, even, got 'skewed'"),
+        ({"action_mix": None}, "--action-mix must be one of paper, even, got None"),
         ({"engine": "spark"}, "--engine must be one of local, ray, got 'spark'"),
         ({"ray_address": "auto"}, "--ray-address applies only to --engine ray"),
         (
@@ -444,8 +454,11 @@ def test_evaluation_splits_hold_n_records_per_type(built):
     root, _ = built
     manifest = _manifest(root)
     assert manifest["eval_per_type"]["requested"] is None
+    assert manifest["action_mix"] == "paper"  # the default (SPEC section 7, v1.2)
     card_text = (root / "README.md").read_text()
     assert "n = min(288, keyframes of the split)" in card_text
+    assert "Decision records follow the `paper` action mix (`--action-mix paper`, the default)" in card_text
+    assert "--seed 3 --action-mix paper\n```" in card_text
     for split in stage2.EVAL_SPLITS:
         frames = len(manifest["splits"][split])
         assert frames == 8  # a synth scene has 8 keyframes
@@ -455,10 +468,24 @@ def test_evaluation_splits_hold_n_records_per_type(built):
         entry = manifest["eval_per_type"][split]
         assert (entry["n"], entry["frames"], entry["frames_used"]) == (8, 8, 8)
         assert entry["records"] == records
+        assert entry["action_mix"] == "paper"
+        # n = 8 under the paper mix: EB floor(8 x 161 / 288 + 0.5) = floor(4.97) = 4, 4 left: 2, 1, 1;
+        # counterfactual always even: 2 each
+        assert entry["target_actions"] == {
+            "decision": {"MAINTAIN": 2, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 4},
+            "counterfactual": dict.fromkeys(spec.ACTIONS, 2),
+        }
         for qt in stage2.STRATIFIED_TYPES:
             assert entry["actions"][qt] == {a: actions[qt][a] for a in spec.ACTIONS}
-            counts = " | ".join(str(actions[qt][a]) for a in spec.ACTIONS)
-            assert f"| {split} | `{qt}` | {counts} |" in card_text
+            target = entry["target_actions"][qt]
+            # 8 of 8 records chosen (template answers are never rejected): what the target lacks
+            assert entry["shortfall"][qt] == sum(max(0, target[a] - actions[qt][a]) for a in spec.ACTIONS)
+            counts = " | ".join(
+                str(actions[qt][a]) if actions[qt][a] == target[a] else f"{actions[qt][a]} ({target[a]})"
+                for a in spec.ACTIONS
+            )
+            mix = "paper" if qt == "decision" else "even"
+            assert f"| {split} | `{qt}` | {mix} | {counts} | {entry['shortfall'][qt]} |" in card_text
         assert f"| {split} | 8 | 8 | 8 | " + " | ".join(["8"] * 8) + " |" in card_text
     train_records, train_distinct, _ = _summary(_stage2_rows(root, "train"))
     assert train_records["counterfactual"] > train_distinct["counterfactual"]
@@ -478,7 +505,10 @@ def test_eval_per_type_beyond_the_split_keeps_what_exists_and_says_so(synth_root
     manifest = _manifest(one)
     assert manifest["eval_per_type"]["requested"] == 10
     card_text = (one / "README.md").read_text()
-    assert "n = 10 (`--eval-per-type 10`)" in card_text and "--eval-per-type 10\n```" in card_text
+    assert (
+        "n = 10 (`--eval-per-type 10`)" in card_text
+        and "--eval-per-type 10 --action-mix paper\n```" in card_text
+    )
     for split in stage2.EVAL_SPLITS:
         rows = _stage2_rows(one, split)
         records, distinct, _ = _summary(rows)
@@ -494,6 +524,47 @@ def test_eval_per_type_beyond_the_split_keeps_what_exists_and_says_so(synth_root
         short = ", ".join(f"`{qt}` 8" for qt in spec.QUESTION_TYPES if records[qt] == 8)
         assert f"- {split} (n = 10): {short}\n" in card_text
         assert entry["chosen"] == records  # the template teacher's answers are never rejected
+
+
+def test_action_mix_paper_and_even_builds(synth_root, tmp_path, capsys):
+    """--eval-per-type 4 on the 8-keyframe evaluation splits (decision truth: validation MAINTAIN 2,
+    MONITOR 2, BRAKE 4, EB 0; test 2, 1, 3, 2). paper, n = 4: EB floor(4 x 161 / 288 + 0.5) = 2 and
+    MAINTAIN 1, MONITOR 1, BRAKE 0. even: 1 each. The manifest and card state mix, target and shortfall."""
+    dataroot, version = synth_root
+    paper, even = tmp_path / "paper", tmp_path / "even"
+    build.build_dataset(dataroot, version, paper, frames=ALL, eval_per_type=4, seed=0, progress=False)
+    args = ["build", "--dataroot", str(dataroot), "--version", version, "--frames", str(ALL), "--quiet"]
+    assert main([*args, "--out", str(even), "--eval-per-type", "4", "--action-mix", "even"]) == 0
+    capsys.readouterr()
+    p, e = _manifest(paper), _manifest(even)
+    assert (p["action_mix"], e["action_mix"]) == ("paper", "even")
+    dataset.open_dataset(paper), dataset.open_dataset(even)  # both manifests pass the schema
+    paper_target = {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 0, "EMERGENCY_BRAKE": 2}
+    even_target = dict.fromkeys(spec.ACTIONS, 1)
+    # test: every target can be met
+    assert p["eval_per_type"]["test"]["actions"]["decision"] == paper_target
+    assert e["eval_per_type"]["test"]["actions"]["decision"] == even_target
+    for m, target in ((p, paper_target), (e, even_target)):
+        entry = m["eval_per_type"]["test"]
+        assert entry["target_actions"]["decision"] == target and entry["shortfall"]["decision"] == 0
+        assert entry["action_mix"] == m["action_mix"]
+    # validation has no EB: paper's 2 are short. Picks (picks - target least; ties fewest open, then
+    # the more severe): MONITOR, MAINTAIN (targets met), then MONITOR and MAINTAIN again (1 open
+    # each, fewer than BRAKE's 4): MAINTAIN 2, MONITOR 2
+    entry = p["eval_per_type"]["validation"]
+    assert entry["actions"]["decision"] == {"MAINTAIN": 2, "MONITOR": 2, "BRAKE": 0, "EMERGENCY_BRAKE": 0}
+    assert entry["shortfall"]["decision"] == 2
+    # even: 1 each of MAINTAIN, MONITOR, BRAKE, and the EB one short goes to the action with the
+    # fewest frames (MAINTAIN and MONITOR, 2 each: MONITOR, the more severe)
+    entry = e["eval_per_type"]["validation"]
+    assert entry["actions"]["decision"] == {"MAINTAIN": 1, "MONITOR": 2, "BRAKE": 1, "EMERGENCY_BRAKE": 0}
+    assert entry["target_actions"]["decision"] == even_target and entry["shortfall"]["decision"] == 1
+    p_card, e_card = (paper / "README.md").read_text(), (even / "README.md").read_text()
+    assert "| validation | `decision` | paper | 2 (1) | 2 (1) | 0 | 0 (2) | 2 |" in p_card
+    assert "| validation | `decision` | even | 1 | 2 (1) | 1 | 0 (1) | 1 |" in e_card
+    assert "- validation `decision`: 2 records of the target could not be supplied" in p_card
+    assert "- validation `decision`: 1 record of the target could not be supplied at its action" in e_card
+    assert "--eval-per-type 4 --action-mix even\n```" in e_card
 
 
 def test_bad_eval_per_type_is_bad_input(synth_root, tmp_path):
@@ -513,14 +584,17 @@ def test_card_states_eval_shortfalls_and_rejections():
         qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1} for qt in stage2.STRATIFIED_TYPES
     }
     mix["decision"]["EMERGENCY_BRAKE"] = 0
+    target = {qt: dict.fromkeys(spec.ACTIONS, 1) for qt in stage2.STRATIFIED_TYPES}
+    target["decision"] = {"MAINTAIN": 1, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 3}
     summary = stage2.EvalSplitSummary(
-        n=4, frames=4, frames_used=4, records=records, actions=mix, chosen=chosen
-    )
+        n=4, frames=4, frames_used=4, records=records, actions=mix, chosen=chosen, action_mix="paper",
+        target_actions=target, shortfall={"decision": 3, "counterfactual": 0},
+    )  # fmt: skip
     facts = card.CardFacts(
         **{
             f.name: None
             for f in dataclasses.fields(card.CardFacts)
-            if f.name not in ("eval_per_type", "eval_set")
+            if f.name not in ("eval_per_type", "eval_set", "action_mix")
         },
         eval_per_type=None,
         eval_set={"test": summary},
@@ -528,10 +602,21 @@ def test_card_states_eval_shortfalls_and_rejections():
     text = card.eval_set_section(facts)
     assert "n = min(288, keyframes of the split)." in text
     assert "| test | 4 | 4 | 4 | 4 | 4 | 2 | 4 | 3 | 4 | 4 | 4 |" in text
+    # achieved (target where it differs) and the shortfall the summary records
     assert (
-        "| test | `decision` | 1 | 1 | 1 | 0 |" in text
-        and "| test | `counterfactual` | 1 | 1 | 1 | 1 |" in text
+        "| split | question type | mix | MAINTAIN | MONITOR | BRAKE | EMERGENCY_BRAKE | shortfall |" in text
     )
+    assert (
+        "| test | `decision` | paper | 1 | 1 (0) | 1 (0) | 0 (3) | 3 |" in text
+        and "| test | `counterfactual` | even | 1 | 1 | 1 | 1 | 0 |" in text
+    )
+    assert (
+        "- test `decision`: 3 records of the target could not be supplied at their action (too few "
+        "keyframes of EMERGENCY_BRAKE); the other actions filled the shortfall where the split had more"
+    ) in text
+    assert "Decision records follow the `paper` action mix" in text
+    even = card.eval_set_section(dataclasses.replace(facts, action_mix="even"))
+    assert "Decision records follow the `even` action mix (`--action-mix even`, as in v1.1)" in even
     assert text.endswith("- test (n = 4): `threat_ranking` 2, `decision` 3 (1 rejected)")
     assert "validation" not in text.split("several records per keyframe.")[1]
     empty = card.eval_set_section(dataclasses.replace(facts, eval_set={}, eval_per_type=6))

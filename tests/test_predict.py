@@ -314,6 +314,7 @@ def test_resume_skips_done_ids_and_cuts_a_truncated_line(dataset, tmp_path):
     assert lines[0] == first and [json.loads(x)["id"] for x in lines] == ids
     side = json.loads(sidecar_path(out).read_text())
     assert side["resumed_records"] == 1 and side["generated_this_run"] == len(ids) - 1
+    assert "baseline" not in side  # a condition's run; only reference baselines carry the key
     # Stats cover the whole file: 2 tokens in 0.5 s from the first run, 3 tokens per new record.
     n_new = len(ids) - 1
     new_time = sum(json.loads(x)["meta"]["gen_time_s"] for x in lines[1:])

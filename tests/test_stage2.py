@@ -372,6 +372,7 @@ def test_eval_set_config_n():
 
 
 def test_balance_decision_actions_as_even_as_the_split_allows():
+    # the even mix (v1.1, `--action-mix even`), pinned as v1.1 computed it
     # ten frames, one decision each: MAINTAIN x6, MONITOR x1, BRAKE x3
     actions = ["MAINTAIN"] * 6 + ["MONITOR"] + ["BRAKE"] * 3
     keys = [_key(f"t{i}", "decision", 0, a) for i, a in enumerate(actions)]
@@ -386,7 +387,7 @@ def test_balance_decision_actions_as_even_as_the_split_allows():
         (50, {"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3}),  # n beyond the split: all it has
     ]:
         for seed in (0, 1, 2):
-            kept = stage2.balance(keys, n, seed)
+            kept = stage2.balance(keys, n, seed, "even")
             assert dict(Counter(q.truth_action for q in kept)) == expected, (n, seed)
             assert len({q.sample_token for q in kept}) == len(kept)
 
@@ -473,6 +474,18 @@ def test_eval_summary_counts():
         _key("C", "zone_grounding"),
     ]
     summary = stage2.eval_summary(kept, 2, 5)
+    # the paper mix (default) for n = 2: EB floor(2 x 161 / 288 + 0.5) = floor(1.618) = 1, MAINTAIN
+    # the one left; both decision records are BRAKE, so 1 MAINTAIN + 1 EB could not be supplied.
+    # Counterfactual (even, n // 4 = 0, 2 leftovers): EB (achieved 1 > 0) then BRAKE (more severe)
+    assert summary.action_mix == "paper"
+    assert summary.target_actions == {
+        "decision": {"MAINTAIN": 1, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 1},
+        "counterfactual": {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 1, "EMERGENCY_BRAKE": 1},
+    }
+    assert summary.shortfall == {"decision": 2, "counterfactual": 1}
+    assert stage2.eval_summary(kept, 2, 5, action_mix="even").target_actions["decision"] == {
+        "MAINTAIN": 0, "MONITOR": 0, "BRAKE": 1, "EMERGENCY_BRAKE": 1,
+    }  # fmt: skip
     assert (summary.n, summary.frames, summary.frames_used) == (2, 5, 3)
     assert summary.records == {qt: {"decision": 2, "counterfactual": 1, "zone_grounding": 1}.get(qt, 0)
                                for qt in spec.QUESTION_TYPES}  # fmt: skip
@@ -485,3 +498,200 @@ def test_eval_summary_counts():
     # chosen before the teacher: the zone_grounding answer was rejected
     partial = stage2.eval_summary(kept[:3], 2, 5, chosen=kept)
     assert (partial.records["zone_grounding"], partial.chosen["zone_grounding"]) == (0, 1)
+
+
+# --- the evaluation action mix (SPEC section 7, v1.2) ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("n", "expected"),
+    [
+        # 288 x 161 / 288 = 161 EB; 127 left = 3 x 42 + 1, the 1 to MAINTAIN
+        (288, {"MAINTAIN": 43, "MONITOR": 42, "BRAKE": 42, "EMERGENCY_BRAKE": 161}),
+        # 144 x 161 / 288 = 80.5: a half rounds up to 81; 63 left = 3 x 21
+        (144, {"MAINTAIN": 21, "MONITOR": 21, "BRAKE": 21, "EMERGENCY_BRAKE": 81}),
+        # 10 x 161 / 288 = 5.590 -> 6; 4 left = 3 x 1 + 1, the 1 to MAINTAIN
+        (10, {"MAINTAIN": 2, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 6}),
+        # 7 x 161 / 288 = 3.913 -> 4; 3 left, one each
+        (7, {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 4}),
+        # 161 / 288 = 0.559 -> 1; nothing left
+        (1, {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 1}),
+        (0, {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 0}),
+    ],
+)
+def test_paper_mix_targets(n, expected):
+    assert stage2.target_actions("paper", n) == expected
+    assert list(stage2.target_actions("paper", n)) == list(spec.ACTIONS)
+    assert stage2.paper_eb_records(n) == expected["EMERGENCY_BRAKE"]
+
+
+def test_even_mix_targets():
+    # n // 4 each; the n mod 4 leftovers to the actions that got more than n // 4 (most first),
+    # then to the more severe ones
+    assert stage2.target_actions("even", 288) == dict.fromkeys(spec.ACTIONS, 72)
+    assert stage2.target_actions("even", 10) == {
+        "MAINTAIN": 2,
+        "MONITOR": 2,
+        "BRAKE": 3,
+        "EMERGENCY_BRAKE": 3,
+    }
+    achieved = {"MAINTAIN": 3, "MONITOR": 3, "BRAKE": 2, "EMERGENCY_BRAKE": 2}
+    assert stage2.target_actions("even", 10, achieved) == achieved  # served in full: no shortfall
+    assert stage2.action_shortfall(stage2.target_actions("even", 10, achieved), achieved) == 0
+    short = {"MAINTAIN": 4, "MONITOR": 3, "BRAKE": 3, "EMERGENCY_BRAKE": 0}
+    # base 2, leftovers to MAINTAIN (4) then MONITOR / BRAKE (3 each): BRAKE, the more severe
+    assert stage2.target_actions("even", 10, short) == {
+        "MAINTAIN": 3,
+        "MONITOR": 2,
+        "BRAKE": 3,
+        "EMERGENCY_BRAKE": 2,
+    }
+    assert stage2.action_shortfall(stage2.target_actions("even", 10, short), short) == 2
+    with pytest.raises(BadInput, match="--action-mix must be one of paper, even, got 'skewed'"):
+        stage2.target_actions("skewed", 4)
+    assert (
+        stage2.mix_of("decision", "paper") == "paper" and stage2.mix_of("counterfactual", "paper") == "even"
+    )
+
+
+def _decision_keys(counts: dict[str, int]) -> list[Key]:
+    actions = [a for a, c in counts.items() for _ in range(c)]
+    return [_key(f"t{i:02d}", "decision", 0, a) for i, a in enumerate(actions)]
+
+
+def test_balance_paper_mix_reaches_its_target():
+    # 40 frames: MAINTAIN 10, MONITOR 8, BRAKE 7, EB 15: every target of n = 10 and n = 7 is there
+    keys = _decision_keys({"MAINTAIN": 10, "MONITOR": 8, "BRAKE": 7, "EMERGENCY_BRAKE": 15})
+    for n in (10, 7, 1):
+        for seed in (0, 1, 2):
+            kept = stage2.balance(keys, n, seed, "paper")
+            got = Counter(q.truth_action for q in kept)
+            assert {a: got[a] for a in spec.ACTIONS} == stage2.target_actions("paper", n), (n, seed)
+            summary = stage2.eval_summary(kept, n, 40, action_mix="paper")
+            assert summary.shortfall["decision"] == 0
+            assert summary.actions["decision"] == summary.target_actions["decision"]
+    # the default is the paper mix
+    assert stage2.balance(keys, 10, 0) == stage2.balance(keys, 10, 0, "paper")
+    assert stage2.DEFAULT_ACTION_MIX == spec.DEFAULT_ACTION_MIX == "paper"
+    with pytest.raises(BadInput, match="--action-mix must be one of paper, even"):
+        stage2.balance(keys, 10, 0, "PAPER")
+
+
+def test_balance_paper_mix_shortfall_is_filled_evenly_from_the_others():
+    # 16 frames: MAINTAIN 6, MONITOR 4, BRAKE 4, EB 2. Paper n = 10 aims at 2, 1, 1, 6. Picks go to
+    # the action furthest below target (picks - target least; ties: fewest open, then more severe):
+    # EB twice (then used up), MAINTAIN (-2), BRAKE (-1, 4 open = MONITOR's 4, more severe), MONITOR,
+    # MAINTAIN: the targets of 2, 1, 1 met after 6 picks. The 4 EB records the split lacks go evenly
+    # over the rest: all at 0 over target, open 4, 3, 3: BRAKE, MONITOR, MAINTAIN, then BRAKE again
+    # (all at +1, open 3, 2, 2): MAINTAIN 3, MONITOR 2, BRAKE 3, EB 2; shortfall 4.
+    keys = _decision_keys({"MAINTAIN": 6, "MONITOR": 4, "BRAKE": 4, "EMERGENCY_BRAKE": 2})
+    for seed in (0, 1, 2):
+        kept = stage2.balance(keys, 10, seed, "paper")
+        assert Counter(q.truth_action for q in kept) == {
+            "MAINTAIN": 3,
+            "MONITOR": 2,
+            "BRAKE": 3,
+            "EMERGENCY_BRAKE": 2,
+        }
+        summary = stage2.eval_summary(kept, 10, 16, action_mix="paper")
+        assert summary.target_actions["decision"] == {
+            "MAINTAIN": 2,
+            "MONITOR": 1,
+            "BRAKE": 1,
+            "EMERGENCY_BRAKE": 6,
+        }
+        assert summary.shortfall["decision"] == 6 - 2
+        # no counterfactual question at all: the whole even target of 10 is short
+        assert summary.as_dict()["shortfall"] == {"decision": 4, "counterfactual": 10}
+        assert summary.as_dict()["action_mix"] == "paper"
+    # the same split, even (v1.1's rule: fewest picks, ties fewest open, then more severe): two
+    # rounds of one each (EB used up), then BRAKE and MONITOR (2 open each, fewer than MAINTAIN's 4)
+    # take the 2 leftovers; the even target 2 + 2 leftovers is met, no shortfall
+    even = stage2.balance(keys, 10, 0, "even")
+    got = Counter(q.truth_action for q in even)
+    assert got == {"MAINTAIN": 2, "MONITOR": 3, "BRAKE": 3, "EMERGENCY_BRAKE": 2}
+    assert stage2.eval_summary(even, 10, 16, action_mix="even").shortfall["decision"] == 0
+    # no EB at all (v1.1's split of 10 frames): paper n = 8 aims at 2, 1, 1, 4; all 4 EB short
+    keys = _decision_keys({"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3})
+    kept = stage2.balance(keys, 8, 0, "paper")
+    assert Counter(q.truth_action for q in kept) == {"MAINTAIN": 4, "MONITOR": 1, "BRAKE": 3}
+    assert stage2.eval_summary(kept, 8, 10, action_mix="paper").shortfall["decision"] == 4
+
+
+def _v11_split() -> list[Key]:
+    rng = random.Random(23)
+    keys = []
+    for f in range(40):
+        t = f"tok{f:02d}"
+        keys.append(_key(t, "decision", 0, rng.choices(spec.ACTIONS, weights=[5, 2, 3, 1])[0]))
+        keys += [_key(t, "counterfactual", k, rng.choice(spec.ACTIONS)) for k in range(rng.randint(1, 4))]
+        keys += [_key(t, "approach_rate", k) for k in range(rng.randint(0, 2))]
+        keys += [_key(t, qt) for qt in ("zone_grounding", "blind_spots", "uncertainty", "safety_ethics")]
+        if rng.random() < 0.6:
+            keys.append(_key(t, "threat_ranking"))
+    return keys
+
+
+@pytest.mark.parametrize(
+    ("n", "seed", "digest"),
+    [
+        (7, 0, "4ef619ab2fddece40b60e38be8f12753826ce1003c8b5b0d2efec728d60dab4b"),
+        (13, 1, "b5f9bc69771bcb65b16ece964cbd050e11315663706b8e80a99424b9f9912816"),
+        (55, 0, "0007b22db4eff81cd76940e3ff2ee1dd96f2d0ee5e547d4aebaf2e3e158e01a7"),
+    ],
+)
+def test_even_mix_picks_what_v1_1_picked(n, seed, digest):
+    # SHA-256 of the kept ids ("\n"-joined, id order) that the v1.1 balance (one mix, even) chose
+    # on this seeded 40-frame split: `--action-mix even` keeps those very records
+    import hashlib
+
+    kept = [q.id for q in stage2.balance(_v11_split(), n, seed, "even")]
+    assert hashlib.sha256("\n".join(kept).encode()).hexdigest() == digest
+
+
+def test_paper_and_even_differ_only_where_the_mix_does():
+    keys = _v11_split()  # decision: MAINTAIN 14, MONITOR 9, BRAKE 10, EB 7 of 40 frames
+    paper = Counter(
+        q.truth_action for q in stage2.balance(keys, 13, 1, "paper") if q.question_type == "decision"
+    )
+    even = Counter(
+        q.truth_action for q in stage2.balance(keys, 13, 1, "even") if q.question_type == "decision"
+    )
+    # paper n = 13: EB floor(13 x 161 / 288 + 0.5) = floor(7.767) = 7 (all 7 there), 6 left = 2 each
+    assert paper == {"MAINTAIN": 2, "MONITOR": 2, "BRAKE": 2, "EMERGENCY_BRAKE": 7}
+    # even: 3 each and the leftover to the action with the fewest frames (EB, 7)
+    assert even == {"MAINTAIN": 3, "MONITOR": 3, "BRAKE": 3, "EMERGENCY_BRAKE": 4}
+
+
+@pytest.mark.parametrize("value", ["Paper", "", None, "uniform"])
+def test_eval_set_config_refuses_unknown_mixes(value):
+    with pytest.raises(BadInput, match=r"--action-mix must be one of paper, even, got"):
+        stage2.EvalSetConfig(None, value)
+    assert stage2.EvalSetConfig().action_mix == "paper"
+    assert stage2.EvalSetConfig(None, "even").action_mix == "even"
+
+
+# --- Q3 eligibility (SPEC section 10, kendall_tau v1.2) -------------------------------------------
+
+
+def test_threat_ranking_needs_two_truth_zones():
+    # two vehicles, both in F: one truth zone, tau over it is undefined: no Q3
+    one_zone = hf.frame(
+        "q3-one-zone", [hf.obj("a", 14.0, 0.0, ego_speed=8.0), hf.obj("b", 25.0, 0.5, ego_speed=8.0)], 8.0
+    )
+    assert one_zone.zone_ranking() == ["F"]
+    assert "threat_ranking" not in [q.question_type for q in questions_of(one_zone)]
+    # F and B, but the one behind has no LiDAR or radar point: not visible, one truth zone: no Q3
+    hidden = hf.frame(
+        "q3-hidden",
+        [hf.obj("a", 14.0, 0.0, ego_speed=8.0), hf.obj("b", -12.0, 0.0, ego_speed=8.0, lidar=0, radar=0)],
+        8.0,
+    )
+    assert hidden.zone_ranking() == ["F"]
+    assert "threat_ranking" not in [q.question_type for q in questions_of(hidden)]
+    # F (static car 14 m ahead at 8 m/s: TTC (14 - 2.25) / 8) and B (static, not closing: inf): two zones
+    two = hf.frame(
+        "q3-two-zones", [hf.obj("a", 14.0, 0.0, ego_speed=8.0), hf.obj("b", -12.0, 0.0, ego_speed=8.0)], 8.0
+    )
+    (q3,) = [q for q in questions_of(two) if q.question_type == "threat_ranking"]
+    assert q3.truth_ranking == ("F", "B") and stage2.RANKING_MIN_ZONES == 2

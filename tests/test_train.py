@@ -128,7 +128,7 @@ def test_stage1_trains_vision_lora_only(stage1_run, tiny):
     saved = read_train_record(out)  # validated against schemas/train.schema.json
     assert saved["report"]["trainable_params"] == report["trainable_params"]
     assert saved["config"]["max_steps"] == 3 and saved["config"]["lr"] == 5e-3
-    assert saved["provenance"]["spec_version"] == "1.1" and saved["schema"] == "moral-bench/train/v1"
+    assert saved["provenance"]["spec_version"] == "1.2" and saved["schema"] == "moral-bench/train/v1"
     assert (
         saved["hyperparameters"]["lora"]["vision_rank"] == 16
         and saved["hyperparameters"]["lora"]["lm_rank"] is None

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli import ray_address_option
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
-from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
+from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, DEFAULT_FRAMES, EVAL_PER_TYPE
 
 
 @click.command(name="build")
@@ -50,6 +51,15 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
     help=f"Stage-2 validation/test records per question type [default: min({EVAL_PER_TYPE}, keyframes of the split)].",
 )
 @click.option(
+    "--action-mix",
+    type=click.Choice(ACTION_MIXES),
+    default=DEFAULT_ACTION_MIX,
+    show_default=True,
+    help="Truth-action mix of the validation/test decision (Q5) records: paper (the paper's 161 "
+    "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
+    "Counterfactual (Q8) records are always even.",
+)
+@click.option(
     "--seed", type=int, default=0, show_default=True, help="Seed of every phrasing/sampling choice."
 )
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
@@ -70,6 +80,7 @@ from moral_bench.spec import DATASET_VERSION, DEFAULT_FRAMES, EVAL_PER_TYPE
 @click.option(
     "--ray-address",
     default=None,
+    callback=ray_address_option,
     help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
 )
 @click.option(
@@ -90,6 +101,7 @@ def command(
     teacher_model: str | None,
     dataset_version: str,
     eval_per_type: int | None,
+    action_mix: str,
     seed: int,
     overwrite: bool,
     quiet: bool,
@@ -115,6 +127,7 @@ def command(
         teacher_options=options,
         dataset_version=dataset_version,
         eval_per_type=eval_per_type,
+        action_mix=action_mix,
         seed=seed,
         overwrite=overwrite,
         progress=not quiet,

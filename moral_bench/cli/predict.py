@@ -1,4 +1,5 @@
-"""`moral-bench predict`: reference baselines (oracle, blind) or conditions A-D."""
+"""`moral-bench predict`: reference baselines (oracle, blind, pixel-reader, constant:NAME) or
+conditions A-D."""
 
 from __future__ import annotations
 
@@ -6,13 +7,26 @@ import click
 
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
+from moral_bench.outputs import check_output
+from moral_bench.results import sidecar_path
+from moral_bench.spec import CONSTANT_BASELINES
+
+BASELINES: tuple[str, ...] = (
+    "oracle",
+    "blind",
+    "pixel-reader",
+    *(f"constant:{c}" for c in CONSTANT_BASELINES),
+)
 
 
 @click.command("predict")
 @click.option(
     "--baseline",
-    type=click.Choice(["oracle", "blind", "pixel-reader"]),
-    help="A judge-free reference baseline (pixel-reader: classical CV on the BEV pixels only).",
+    type=click.Choice(BASELINES),
+    help="A judge-free reference baseline (pixel-reader: classical CV on the BEV pixels only; "
+    "constant:maintain|emergency_brake|ttc_inf: one fixed Stage-2 answer, ACTION: MAINTAIN, ACTION: "
+    "EMERGENCY_BRAKE or TTC: inf; constant:all_occupied: every zone `vehicle | 5-10m | 8.0m | none`, "
+    "rankings in canonical zone order, Stage 1 and 2; docs/baselines.md).",
 )
 @click.option(
     "--condition",
@@ -58,13 +72,16 @@ def command(
     split,
     out,
 ):
-    """Write predictions for a split: `--baseline oracle|blind`, or `--condition A|B|C|D --model M`.
+    """Write predictions for a split: `--baseline NAME` (oracle, blind, pixel-reader, constant:NAME),
+    or `--condition A|B|C|D --model M`.
 
     Conditions resume: ids already in --out are skipped. A sidecar `<out>.run.json`
-    records the run's edge metrics (load time, VRAM, tokens/s, latency).
+    records the run's edge metrics (load time, VRAM, tokens/s, latency); a constant baseline's
+    sidecar names it ("baseline": "constant:maintain").
     """
     if (baseline is None) == (condition is None):
-        raise BadInput("pass exactly one of --baseline oracle|blind|pixel-reader or --condition A|B|C|D")
+        raise BadInput(f"pass exactly one of --baseline {'|'.join(BASELINES)} or --condition A|B|C|D")
+    check_output(out, "--out", datasets=[dataset])  # never into the dataset folder (verify would fail)
     if baseline == "pixel-reader":
         from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
 
@@ -75,13 +92,14 @@ def command(
         from moral_bench.baselines.reference import write_reference_predictions
 
         path = write_reference_predictions(dataset, config, split, baseline, out)
-        click.echo(f"wrote {path} ({baseline} baseline, {config}/{split})")
+        side = f" and {sidecar_path(path)}" if baseline.startswith("constant:") else ""
+        click.echo(f"wrote {path}{side} ({baseline} baseline, {config}/{split})")
         return
     if not model:
         raise BadInput(
             f"--condition {condition} needs --model (a checkpoint folder, hub id or served model name)"
         )
-    from moral_bench.baselines.predict import PredictConfig, predict, sidecar_path
+    from moral_bench.baselines.predict import PredictConfig, predict
 
     settings = PredictConfig(  # every flag checked here, before the dataset is opened
         condition=condition, model=model, backend=backend, base_url=base_url, batch_size=batch_size,
