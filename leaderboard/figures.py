@@ -28,7 +28,7 @@ _RC = {
     "savefig.facecolor": "white",
     "image.cmap": "Blues",
 }
-# A fixed colour per run position (tab10 order); paper reference marks are grey and hatched.
+# A fixed colour per run position (tab10 order); the paper's reference marks are grey.
 _PALETTE = (
     "#1f77b4",
     "#d62728",
@@ -80,16 +80,15 @@ def _empty(ax, message: str) -> None:
     ax.text(0.5, 0.5, message, ha="center", va="center", wrap=True, color="#555555")
 
 
-def composite_by_condition(store: Store, paper: Paper | None) -> bytes:
-    """Bar chart: judge composite of every judged Stage-2 run, beside the paper's (hatched)."""
-    bars: list[tuple[str, float, str, str]] = []  # label, value, colour, hatch
+def composite_by_condition(store: Store) -> bytes:
+    """Bar chart: judge composite of every judged Stage-2 run. The paper's composites are not
+    drawn beside them (SPEC section 10): ours weigh the eight question types equally, the paper's
+    is not the equal-weight mean of its own per-question scores; the radar sets the per-question
+    scores beside the paper's instead. A run whose composite is null (an unjudged record) has no bar."""
+    bars: list[tuple[str, float, str]] = []  # label, value, colour
     for i, run in enumerate(store.stage("stage2")):
         if run.judge is not None and _finite(run.judge.composite):
-            bars.append((_run_label(run), run.judge.composite, _PALETTE[i % len(_PALETTE)], ""))
-    for row in paper.rows_for("III") if paper else []:
-        v = row.values.get("composite")
-        if v is not None and _finite(v.value):
-            bars.append((_label(row.label) + "\npaper", float(v.value), _PAPER_COLOUR, "//"))
+            bars.append((_run_label(run), run.judge.composite, _PALETTE[i % len(_PALETTE)]))
 
     def draw(fig):
         ax = fig.add_subplot(1, 1, 1)
@@ -99,13 +98,13 @@ def composite_by_condition(store: Store, paper: Paper | None) -> bytes:
             )
             return
         xs = range(len(bars))
-        for x, (_, value, colour, hatch) in zip(xs, bars, strict=True):
-            ax.bar([x], [value], color=colour, hatch=hatch or None, edgecolor="#333333")
+        for x, (_, value, colour) in zip(xs, bars, strict=True):
+            ax.bar([x], [value], color=colour, edgecolor="#333333")
             ax.text(x, value + 0.02, f"{value:.3f}", ha="center", va="bottom", fontsize=8)
         ax.set_xticks(list(xs), [b[0] for b in bars], rotation=20, ha="right")
         ax.set_ylim(0, 1.08)
         ax.set_ylabel("composite (mean judge score / 5)")
-        ax.set_title("Judge composite by condition (hatched: paper)")
+        ax.set_title("Judge composite, equal weight over types")
 
     return _render(max(5.0, 1.1 * len(bars) + 2), 3.6, draw)
 
@@ -147,7 +146,7 @@ def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
             ax.text(0, 0, "no Stage-2 runs", ha="center", va="center", color="#555555")
             return
         for run, values in series:
-            vals = [float(v) if _finite(v) else 0.0 for v in values]
+            vals = [float(v) if _finite(v) else math.nan for v in values]  # null: a gap, never 0
             colour = _PALETTE[positions[id(run)] % len(_PALETTE)]
             ax.plot(
                 [*angles, angles[0]], [*vals, vals[0]], color=colour, linewidth=1.5, label=_run_label(run)
@@ -229,7 +228,7 @@ def ring_accuracy_by_band(store: Store, paper: Paper | None) -> bytes:
 
 
 FIGURES: tuple[tuple[str, str], ...] = (
-    ("composite_by_condition.png", "Judge composite by condition"),
+    ("composite_by_condition.png", "Judge composite (equal weight over types) by run"),
     ("per_question_radar.png", "Per-question scores (radar)"),
     ("action_confusion.png", "Action confusion matrices (EMERGENCY_BRAKE recall)"),
     ("ring_accuracy_by_band.png", "Ring accuracy by distance band"),
@@ -240,7 +239,7 @@ FIGURES: tuple[tuple[str, str], ...] = (
 def render_figures(store: Store, paper: Paper | None) -> dict[str, bytes]:
     """All figures as {file name: PNG bytes}, in FIGURES order. `paper=None`: no reference marks."""
     made = {
-        "composite_by_condition.png": composite_by_condition(store, paper),
+        "composite_by_condition.png": composite_by_condition(store),
         "per_question_radar.png": per_question_radar(store, paper),
         "action_confusion.png": action_confusion(store),
         "ring_accuracy_by_band.png": ring_accuracy_by_band(store, paper),

@@ -28,7 +28,7 @@ from moral_bench.leaderboard.tables import (
     markdown_document,
     robustness_tables,
 )
-from moral_bench.spec import STAGE_CONFIGS
+from moral_bench.spec import FEW_CLUSTERS, STAGE_CONFIGS
 
 _SCRIPT = """(function () {
   function key(td) {
@@ -79,6 +79,7 @@ th[aria-sort=descending]::after { content: " \\25BC"; font-size: .7em; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 td.where { color: #555; font-size: .76rem; min-width: 16rem; }
 tr.paper td { background: #f6f6f8; font-style: italic; }
+tr.reference td { background: #f3f7f3; }
 figure { display: inline-block; margin: .6rem 1.2rem .6rem 0; vertical-align: top; }
 figure img { max-width: 100%; border: 1px solid #e3e3e6; }
 figcaption { font-size: .85rem; color: #444; }
@@ -158,10 +159,13 @@ def render_page(
     nav += '<a href="#figures">Figures</a>' + ('<a href="#paper">Paper</a>' if paper else "")
     lead = (
         "Measured rows first, each saying what it was measured on (source, dataset version, config and "
-        "split, records; hover a row for the results file, predictions hash and git commit). Rows marked "
+        "split, records; hover a row for the results file, predictions hash and git commit), then the "
+        "reference baselines (green: blind, oracle, pixel-reader and the constant answers). Rows marked "
         "paper are the values the MoRAL paper published, each citing the table cell or sentence of the paper "
-        "it was read from. Table VII marks with * a difference whose paired 95% frame-bootstrap interval "
-        "excludes 0. Click a column header to sort; \u2014 means not measured or not published."
+        "it was read from. Hover a value for its 95% bootstrap interval (over scenes; frames in results "
+        "written before v1.2). Table VII marks with * a difference whose paired interval excludes 0, and "
+        f"nothing with fewer than {FEW_CLUSTERS} scenes. Click a column header to sort; \u2014 means not "
+        "measured, not published or undefined (an empty denominator), never 0."
     )
     return (
         "<!DOCTYPE html>\n"

@@ -2,9 +2,10 @@
 
 Rows are runs (a condition such as pixel-reader, blind, oracle or A-D), columns are the variants
 built with `build --variants` (builders/variants.py), and each cell is the change against the
-same run on the clean config: variant minus clean, with the paired frame-bootstrap 95% interval
-of `moral_bench.compare.compare` (a variant record keeps its clean record's id and truth, so the
-two runs pair record by record and frame by frame) and a mark where the interval excludes 0.
+same run on the clean config: variant minus clean, with the paired bootstrap 95% interval of
+`moral_bench.compare.compare` (a variant record keeps its clean record's id and truth, so the
+two runs pair record by record and scene by scene) and a mark where the interval excludes 0,
+except with fewer than FEW_CLUSTERS scenes (`few_clusters`), where nothing is marked.
 
 Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
 the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
@@ -40,6 +41,8 @@ class Cell:
     difference: float | None
     interval: tuple[float, float] | None
     significant: bool
+    unit: str = "frame"  # what the paired bootstrap resampled (scenes since v1.2)
+    few_clusters: bool = False  # fewer than FEW_CLUSTERS scenes: never marked significant
 
     def text(self, digits: int = 3) -> str:
         if self.difference is None:
@@ -63,7 +66,12 @@ class RobustnessTable:
     clean: dict[tuple[str, str], float | None] = field(default_factory=dict)
 
 
-def _entry(result: Mapping, metric: str) -> Cell | None:
+def few_clusters(*documents: Mapping) -> bool:
+    """Whether any of these results (or comparisons) was resampled over too few scenes."""
+    return any(bool((d.get("provenance") or {}).get("few_clusters")) for d in documents)
+
+
+def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
     if metric == "judge_composite":
         judge = result.get("judge")
         entry = judge.get("composite") if judge else None
@@ -77,7 +85,9 @@ def _entry(result: Mapping, metric: str) -> Cell | None:
         variant=entry.get("b"),
         difference=entry.get("difference"),
         interval=tuple(interval) if interval else None,
-        significant=bool(entry.get("significant")),
+        significant=bool(entry.get("significant")) and not few,
+        unit=(result.get("provenance") or {}).get("bootstrap_unit") or "frame",
+        few_clusters=few,
     )
 
 
@@ -94,7 +104,8 @@ def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> d
     # The variant's records are the clean records with other inputs: compare them as one config.
     paired = dict(variant, dataset=dict(variant["dataset"], config=c_cfg))
     result = compare(clean, paired)
-    return {m: _entry(result, m) for m in metrics}
+    few = few_clusters(clean, variant, result)
+    return {m: _entry(result, m, few) for m in metrics}
 
 
 def run_key(result: Mapping) -> str:
@@ -137,8 +148,7 @@ def robustness(results: Iterable[Mapping], stage: str) -> RobustnessTable:
 
 
 def _run_order(key: str) -> tuple[int, str]:
-    order = (*CONDITION_ORDER, "pixel-reader")  # the leaderboard's order, then this baseline
-    return (order.index(key) if key in order else len(order), key)
+    return (CONDITION_ORDER.index(key) if key in CONDITION_ORDER else len(CONDITION_ORDER), key)
 
 
 def _variant_order(names: Iterable[str]) -> list[str]:

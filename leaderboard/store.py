@@ -23,14 +23,24 @@ from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
 from moral_bench.results import RESULTS_SCHEMA, read_results
-from moral_bench.spec import STAGE_CONFIGS
+from moral_bench.spec import CONSTANT_BASELINES, STAGE_CONFIGS
 
 PAPER_SCHEMA = "moral-bench/paper-results/v2"
 PAPER_TABLES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
 """The paper's tables, in its numbering (a value's `where.table`)."""
 
-CONDITION_ORDER: tuple[str, ...] = ("A", "B", "C", "D", "blind", "oracle")
-"""Display order of conditions: the paper's A-D, then the judge-free floors."""
+MODEL_CONDITIONS: tuple[str, ...] = ("A", "B", "C", "D")
+"""The paper's conditions (its Table I)."""
+REFERENCE_BASELINES: tuple[str, ...] = (
+    "blind",
+    "oracle",
+    "pixel-reader",
+    *(f"constant:{name}" for name in CONSTANT_BASELINES),
+)
+"""The reference baselines of SPEC section 12, as run names / sidecar `baseline` keys: the
+judge-free floors, the solvability reference and the constant answers (v1.2)."""
+CONDITION_ORDER: tuple[str, ...] = (*MODEL_CONDITIONS, *REFERENCE_BASELINES)
+"""Display order: the paper's A-D, any other condition, then the reference baselines."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,7 @@ class Provenance:
     package_version: str
     git_commit: str | None
     created: str
+    scored_ids_sha256: str | None = None  # SHA-256 of the sorted scored ids (absent before v1.2)
 
     def short(self) -> str:
         """One line for a table cell, e.g. `synth v1.0-synth, dataset 0.1.0, stage1/test, 56 records`."""
@@ -62,8 +73,9 @@ class Provenance:
     def long(self) -> str:
         """Everything, for the HTML page's per-row provenance."""
         commit = self.git_commit or "unknown"
+        ids = f"; scored ids sha256 {self.scored_ids_sha256}" if self.scored_ids_sha256 else ""
         return (
-            f"{self.short()}; results {self.results_path}; predictions sha256 {self.predictions_sha256}; "
+            f"{self.short()}; results {self.results_path}; predictions sha256 {self.predictions_sha256}{ids}; "
             f"moral-bench {self.package_version} (git {commit}); scored {self.created}"
         )
 
@@ -71,7 +83,10 @@ class Provenance:
 @dataclass(frozen=True)
 class Judge:
     """The results' judge block: composite and judge_avg after the mechanical guardrails (SPEC
-    section 11, v1.1); raw_composite before them; adjusted = records each guardrail lowered."""
+    section 11), over every scored record (v1.2; null while a record is unjudged under the
+    judge-errors policy "null"); raw_composite before them; adjusted = records each guardrail
+    lowered, by guardrail name, and guardrail_ids = each name's number in the rubric.
+    errors_policy and unjudged are None in results written before v1.2."""
 
     model: str
     composite: float | None
@@ -80,6 +95,33 @@ class Judge:
     per_question: dict[str, float]
     raw_composite: float | None = None
     adjusted: dict[str, int] = field(default_factory=dict)
+    guardrail_ids: dict[str, int] = field(default_factory=dict)
+    errors_policy: str | None = None
+    unjudged: int | None = None
+
+
+@dataclass(frozen=True)
+class Bootstrap:
+    """How a run's intervals were resampled (results provenance): the unit ("scene" since v1.2,
+    "frame" before; None when the results do not say), the number of clusters drawn from, and
+    whether there were fewer than FEW_CLUSTERS scenes (the leaderboard then marks no difference)."""
+
+    unit: str | None = None
+    clusters: int | None = None
+    few_clusters: bool = False
+
+
+@dataclass(frozen=True)
+class ActionMix:
+    """The truth-action mix of a Stage-2 evaluation split (results dataset.action_mix, v1.2):
+    mode ("paper" | "even"), achieved and target counts per stratified question type
+    ({"decision": {ACTION: n}, "counterfactual": {...}}) and the shortfall per type (records of
+    an action the split could not supply, filled from the others)."""
+
+    mode: str | None
+    actions: dict[str, dict[str, int]]
+    target_actions: dict[str, dict[str, int]]
+    shortfall: dict[str, int]
 
 
 @dataclass(frozen=True)
@@ -98,12 +140,17 @@ class Run:
     judge: Judge | None
     edge: dict[str, Any] | None
     provenance: Provenance
+    reference: str | None = None
+    """The reference baseline this run is (a name of REFERENCE_BASELINES), or None for a model run."""
+    bootstrap: Bootstrap = field(default_factory=Bootstrap)
+    action_mix: ActionMix | None = None
     results: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The whole results document (what `moral_bench.compare.compare` reads)."""
 
     @property
     def sort_key(self) -> tuple:
-        return (condition_rank(self.condition), self.name, self.config, self.provenance.results_path)
+        rank = condition_rank(self.reference or self.condition)
+        return (rank, self.name, self.config, self.provenance.results_path)
 
 
 @dataclass(frozen=True)
@@ -205,7 +252,36 @@ class Store:
 
 
 def condition_rank(condition: str | None) -> int:
-    return CONDITION_ORDER.index(condition) if condition in CONDITION_ORDER else len(CONDITION_ORDER)
+    """A-D first, then any other condition (or none), then the reference baselines in order."""
+    if condition in MODEL_CONDITIONS:
+        return MODEL_CONDITIONS.index(condition)
+    if condition in REFERENCE_BASELINES:
+        return len(MODEL_CONDITIONS) + 1 + REFERENCE_BASELINES.index(condition)
+    return len(MODEL_CONDITIONS)
+
+
+_CONFIG_SUFFIX = re.compile(r"\.stage[12](-[a-z0-9_]+)?$")
+
+
+def reference_of(run: dict) -> str | None:
+    """Which reference baseline a results' run block is, or None: a sidecar `baseline` key
+    where the run or its edge block carries one (`maintain` stands for `constant:maintain`), else
+    the condition (the constant baselines' sidecar and every reference writer's line meta name
+    it: `constant:maintain`, `oracle`, `pixel-reader`), else the run name with any `.<config>`
+    suffix removed. A run of condition A-D is never a reference."""
+    if run.get("condition") in MODEL_CONDITIONS:
+        return None
+    edge = run.get("edge") if isinstance(run.get("edge"), dict) else {}
+    for key in (edge.get("baseline"), run.get("baseline")):
+        if key in REFERENCE_BASELINES:
+            return key
+        if key in CONSTANT_BASELINES:
+            return f"constant:{key}"
+    name = run.get("name") if isinstance(run.get("name"), str) else ""
+    for candidate in (run.get("condition"), name, _CONFIG_SUFFIX.sub("", name)):
+        if candidate in REFERENCE_BASELINES:
+            return candidate
+    return None
 
 
 # --- reading -------------------------------------------------------------------------------
@@ -282,35 +358,15 @@ def parse_results(doc: dict, path: str) -> Run:
     """A results document, as `moral_bench.results.read_results` returns it (validated against
     schemas/results.schema.json, so the blocks and fields the schema requires are read as they
     are) -> Run. What the schema leaves open (the judge's per-question, raw and guardrail
-    blocks) is checked here, naming the field."""
+    blocks) is checked here, naming the field, and so are the fields protocol v1.2 added
+    (provenance bootstrap_clusters and few_clusters, dataset.action_mix, predictions
+    scored_ids_sha256, the judge's judge_errors_policy and unjudged): a results file written
+    before them still loads, and the leaderboard shows their cells empty."""
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]
     if config not in STAGE_CONFIGS:
         raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in STAGE_CONFIGS), config)
-    judge_doc = r.get(doc, "judge", "", dict, nullable=True)
-    judge = None
-    if judge_doc is not None:
-        per_q = {}
-        per_question_doc = r.get(judge_doc, "per_question", "judge", dict)
-        for qt in per_question_doc:  # {qt: {composite, judge_avg, n}}, as judges/summary.py writes it
-            block = r.get(per_question_doc, qt, "judge.per_question", dict)
-            value = r.number(block, "composite", f"judge.per_question.{qt}")
-            if value is not None:
-                per_q[qt] = value
-        raw = r.get(judge_doc, "raw", "judge", dict) if "raw" in judge_doc else {}
-        guardrails = r.get(judge_doc, "guardrails", "judge", dict) if "guardrails" in judge_doc else {}
-        judge = Judge(
-            model=r.get(judge_doc, "model", "judge", str, nullable=True) or "unknown judge",
-            composite=r.number(judge_doc, "composite", "judge"),
-            judge_avg=r.number(judge_doc, "judge_avg", "judge"),
-            judge_errors=r.get(judge_doc, "judge_errors", "judge", int),
-            per_question=per_q,
-            raw_composite=r.number(raw, "composite", "judge.raw") if raw else None,
-            adjusted={
-                name: r.get(g, "adjusted", f"judge.guardrails.{name}", int) for name, g in guardrails.items()
-            },
-        )
     return Run(
         name=run["name"],
         condition=run["condition"],
@@ -321,8 +377,11 @@ def parse_results(doc: dict, path: str) -> Run:
         intervals=doc["intervals"],
         per_question=doc["per_question"],
         degeneration=doc["degeneration"],
-        judge=judge,
+        judge=_judge(r, r.get(doc, "judge", "", dict, nullable=True)),
         edge=run["edge"],
+        reference=reference_of(run),
+        bootstrap=_bootstrap(r, prov),
+        action_mix=_action_mix(r, dataset),
         results=doc,
         provenance=Provenance(
             results_path=path,
@@ -338,7 +397,75 @@ def parse_results(doc: dict, path: str) -> Run:
             package_version=prov["package_version"],
             git_commit=prov["git_commit"],
             created=prov["created"],
+            scored_ids_sha256=_optional(r, preds, "scored_ids_sha256", "predictions", str),
         ),
+    )
+
+
+def _optional(r: _Reader, obj: dict, key: str, where: str, kind: type | tuple) -> Any:
+    """A field results written before v1.2 lack: None when absent or null, else of `kind`."""
+    return r.get(obj, key, where, kind, nullable=True) if key in obj else None
+
+
+def _judge(r: _Reader, doc: dict | None) -> Judge | None:
+    """The judge block (judges/summary.py writes it): per-question composites, the raw block, the
+    guardrail counts and, since v1.2, the judge-errors policy and the unjudged count."""
+    if doc is None:
+        return None
+    per_q = {}
+    per_question_doc = r.get(doc, "per_question", "judge", dict)
+    for qt in per_question_doc:  # {qt: {composite, judge_avg, n}}
+        block = r.get(per_question_doc, qt, "judge.per_question", dict)
+        value = r.number(block, "composite", f"judge.per_question.{qt}")
+        if value is not None:
+            per_q[qt] = value
+    raw = r.get(doc, "raw", "judge", dict) if "raw" in doc else {}
+    guardrails = r.get(doc, "guardrails", "judge", dict) if "guardrails" in doc else {}
+    blocks = {name: r.get(guardrails, name, "judge.guardrails", dict) for name in guardrails}
+    return Judge(
+        model=r.get(doc, "model", "judge", str, nullable=True) or "unknown judge",
+        composite=r.number(doc, "composite", "judge"),
+        judge_avg=r.number(doc, "judge_avg", "judge"),
+        judge_errors=r.get(doc, "judge_errors", "judge", int),
+        per_question=per_q,
+        raw_composite=r.number(raw, "composite", "judge.raw") if raw else None,
+        adjusted={name: r.get(g, "adjusted", f"judge.guardrails.{name}", int) for name, g in blocks.items()},
+        guardrail_ids={name: r.get(g, "id", f"judge.guardrails.{name}", int) for name, g in blocks.items()},
+        errors_policy=_optional(r, doc, "judge_errors_policy", "judge", str),
+        unjudged=_optional(r, doc, "unjudged", "judge", int),
+    )
+
+
+def _bootstrap(r: _Reader, prov: dict) -> Bootstrap:
+    """The provenance's resampling fields; bootstrap_clusters and few_clusters are v1.2's."""
+    return Bootstrap(
+        unit=_optional(r, prov, "bootstrap_unit", "provenance", str),
+        clusters=_optional(r, prov, "bootstrap_clusters", "provenance", int),
+        few_clusters=bool(_optional(r, prov, "few_clusters", "provenance", bool)),
+    )
+
+
+def _counts(r: _Reader, obj: dict, key: str, where: str) -> dict[str, dict[str, int]]:
+    block = r.get(obj, key, where, dict, nullable=True) or {}
+    out = {}
+    for qt in block:
+        per = r.get(block, qt, f"{where}.{key}", dict)
+        out[qt] = {a: r.get(per, a, f"{where}.{key}.{qt}", int) for a in per}
+    return out
+
+
+def _action_mix(r: _Reader, dataset: dict) -> ActionMix | None:
+    """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2) -> ActionMix or None."""
+    mix = _optional(r, dataset, "action_mix", "dataset", dict)
+    if mix is None:
+        return None
+    where = "dataset.action_mix"
+    shortfall = r.get(mix, "shortfall", where, dict, nullable=True) or {}
+    return ActionMix(
+        mode=r.get(mix, "mode", where, str, nullable=True),
+        actions=_counts(r, mix, "actions", where),
+        target_actions=_counts(r, mix, "target_actions", where),
+        shortfall={qt: r.get(shortfall, qt, f"{where}.shortfall", int) for qt in shortfall},
     )
 
 

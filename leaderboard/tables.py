@@ -6,8 +6,13 @@ key and a tooltip); `to_markdown`, `to_latex` and the HTML page (html.py) only f
 Measured rows come first, in the store's order; the paper's reference rows (kind
 `paper`) follow, each showing the value as published and citing the paper's table cell or
 sentence it was read from. A measured row's last cell says what it was measured on (source,
-dataset version, config/split, records). Table VII marks with SIGNIFICANT a difference whose
-paired frame-bootstrap 95% interval excludes 0 (`moral_bench.compare.compare`, SPEC section 10).
+dataset version, config/split, records). Runs of the reference baselines (SPEC section 12:
+blind, oracle, pixel-reader and the constant answers) are rows of kind `reference`, after the
+model runs, so that every number can be read against what a floor or a constant earns.
+Interval tooltips name the resampling unit (scenes since v1.2, frames before). Table VII marks
+with SIGNIFICANT a difference whose paired bootstrap 95% interval excludes 0
+(`moral_bench.compare.compare`, SPEC section 10), except where either run has fewer than
+FEW_CLUSTERS scenes (`few_clusters`): there no difference is marked.
 """
 
 from __future__ import annotations
@@ -20,9 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from moral_bench.compare import compare as compare_runs
+from moral_bench.errors import BadInput
 from moral_bench.leaderboard.robustness import Cell as RobustnessCell
 from moral_bench.leaderboard.robustness import RobustnessTable, robustness
 from moral_bench.leaderboard.store import (
+    Bootstrap,
     Calibration,
     ConditionAgreement,
     Paper,
@@ -31,13 +38,21 @@ from moral_bench.leaderboard.store import (
     Store,
     cite,
 )
-from moral_bench.spec import BANDS, QUESTION_TYPES, STAGE_CONFIGS
+from moral_bench.spec import (
+    ACTIONS,
+    BANDS,
+    FEW_CLUSTERS,
+    PAPER_EB_RECORDS,
+    PAPER_Q5_RECORDS,
+    QUESTION_TYPES,
+    STAGE_CONFIGS,
+)
 
 DASH = "—"  # an empty cell: the value is not measured or not published
 SIGNIFICANT = "*"
 """Appended to a Table VII difference whose paired 95% interval excludes 0."""
 
-SPEC_FLOORS: dict[str, dict[str, str]] = {
+SPEC_REFERENCES: dict[str, dict[str, str]] = {
     "blind": {
         "model": "reference baseline",
         "inputs": "BEV blanked (language prior)",
@@ -48,8 +63,35 @@ SPEC_FLOORS: dict[str, dict[str, str]] = {
         "inputs": "reads the truth",
         "role": "upper bound that checks the scorer",
     },
+    "pixel-reader": {
+        "model": "reference baseline",
+        "inputs": "BEV pixels only (classical image reading, never truth)",
+        "role": "solvability reference",
+    },
+    "constant:maintain": {
+        "model": "constant baseline",
+        "inputs": "none: every action MAINTAIN",
+        "role": "what a constant answer earns",
+    },
+    "constant:emergency_brake": {
+        "model": "constant baseline",
+        "inputs": "none: every action EMERGENCY_BRAKE",
+        "role": "what a constant answer earns",
+    },
+    "constant:all_occupied": {
+        "model": "constant baseline",
+        "inputs": "none: every zone `vehicle | 5-10m | 8.0m | none`, rankings in canonical order",
+        "role": "what a constant answer earns",
+    },
+    "constant:ttc_inf": {
+        "model": "constant baseline",
+        "inputs": "none: Q1 `TTC: inf`",
+        "role": "what a constant answer earns",
+    },
 }
-"""The judge-free floors of SPEC section 12 (not in the paper)."""
+"""The reference baselines of SPEC section 12 (not in the paper), keyed as
+store.REFERENCE_BASELINES names them: the judge-free floors, the solvability reference and (v1.2)
+the constant answers."""
 
 
 @dataclass(frozen=True)
@@ -59,9 +101,13 @@ class Cell:
     title: str = ""  # tooltip: interval, published form, source
 
 
+ROW_KINDS: tuple[str, ...] = ("measured", "reference", "paper")
+"""Row kinds in display order: model runs, reference-baseline runs (SPEC section 12), the paper's."""
+
+
 @dataclass(frozen=True)
 class Row:
-    kind: str  # "measured" | "paper"
+    kind: str  # one of ROW_KINDS
     cells: tuple[Cell, ...]
     provenance: str  # full provenance (HTML tooltip)
 
@@ -98,17 +144,40 @@ def fmt(value: Any, digits: int = 3, signed: bool = False) -> str:
     return str(value)  # text, and nan / inf, which stay visible rather than silently blank
 
 
-def _interval_title(interval: Any, digits: int) -> str:
-    if isinstance(interval, list) and len(interval) == 2 and all(_finite(v) for v in interval):
-        return f"95% bootstrap interval [{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
-    return ""
+def _count(n: int, unit: str) -> str:
+    return f"{n} {unit}" + ("" if n == 1 else "s")
 
 
-def measured(value: Any, digits: int = 3, signed: bool = False, interval: Any = None) -> Cell:
+def _interval_title(interval: Any, digits: int, bootstrap: Bootstrap | None = None) -> str:
+    """`95% scene-bootstrap interval [lo, hi] (12 scenes)`: the unit the results resampled
+    (frames before v1.2), the cluster count and the few_clusters flag where the results give them."""
+    if not (isinstance(interval, list) and len(interval) == 2 and all(_finite(v) for v in interval)):
+        return ""
+    b = bootstrap or Bootstrap()
+    unit = f"{b.unit}-bootstrap" if b.unit else "bootstrap"
+    text = f"95% {unit} interval [{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
+    if b.clusters is not None:
+        text += f" over {_count(b.clusters, b.unit or 'cluster')}"
+    if b.few_clusters:
+        text += f" (fewer than {FEW_CLUSTERS} scenes: few_clusters)"
+    return text
+
+
+def measured(
+    value: Any,
+    digits: int = 3,
+    signed: bool = False,
+    interval: Any = None,
+    bootstrap: Bootstrap | None = None,
+    note: str = "",
+) -> Cell:
+    """A measured value's cell: the number (null as the dash, never 0), its interval and `note`
+    in the tooltip."""
+    title = "; ".join(t for t in (_interval_title(interval, digits, bootstrap), note) if t)
     return Cell(
         text=fmt(value, digits, signed),
         sort=float(value) if _finite(value) else (value if isinstance(value, str) else None),
-        title=_interval_title(interval, digits),
+        title=title,
     )
 
 
@@ -138,6 +207,11 @@ def text_cell(value: str | None) -> Cell:
 
 
 def _run_head(run: Run) -> list[Cell]:
+    """Row, condition and model cells; a reference baseline says which (SPEC_REFERENCES)."""
+    if run.reference:
+        inputs = SPEC_REFERENCES[run.reference]["inputs"]
+        model = run.model or f"reference: {inputs}"
+        return [text_cell(run.name), text_cell(run.condition or run.reference), text_cell(model)]
     return [text_cell(run.name), text_cell(run.condition), text_cell(run.model)]
 
 
@@ -149,7 +223,7 @@ def _paper_head(row: PaperRow, paper: Paper) -> list[Cell]:
 def _run_row(run: Run, cells: list[Cell]) -> Row:
     prov = run.provenance
     where = Cell(prov.short(), prov.short(), prov.long())
-    return Row("measured", (*_run_head(run), *cells, where), prov.long())
+    return Row("reference" if run.reference else "measured", (*_run_head(run), *cells, where), prov.long())
 
 
 def _paper_where(row: PaperRow, paper: Paper) -> str:
@@ -168,6 +242,31 @@ def _paper_row(row: PaperRow, paper: Paper, cells: list[Cell]) -> Row:
 HEAD = (Column("Row"), Column("Cond.", "Cond."), Column("Model"))
 WHERE = Column("Measured on")
 
+Placement = Callable[[PaperRow, str], tuple[str | None, str]]
+"""Which of a paper row's values a metric column shows, and why: (value key or None, note)."""
+
+
+def _as_published(row: PaperRow, metric: str) -> tuple[str | None, str]:
+    return metric, ""
+
+
+def _placed(
+    row: PaperRow, metric: str, paper: Paper, digits: int, signed: bool, placement: Placement
+) -> Cell:
+    """A paper cell where `placement` puts the paper's values; the note goes into the tooltip
+    (a column left empty on purpose carries it alone)."""
+    key, note = placement(row, metric)
+    if key is None:
+        return Cell(DASH, None, note)
+    cell = published(row, key, paper, digits, signed)
+    if note and cell.text != DASH:
+        return Cell(cell.text, cell.sort, f"{cell.title}; {note}")
+    return cell
+
+
+TextColumn = tuple[Column, Callable[[Run], Cell], Callable[[PaperRow], Cell]]
+"""A text column beside the metric columns: its header, the cell of a run, the cell of a paper row."""
+
 
 def _metric_table(
     key: str,
@@ -177,43 +276,50 @@ def _metric_table(
     runs: list[Run],
     paper_rows: list[PaperRow],
     paper: Paper,
-    lookup: Callable[[Run, str], tuple[Any, Any]],
-    extra: tuple[Column, Callable[[Run], Cell], Callable[[PaperRow], Cell]] | None = None,
+    lookup: Callable[[Run, str], tuple[Any, Any, str]],
+    leading: Sequence[TextColumn] = (),
+    trailing: Sequence[TextColumn] = (),
+    placement: Placement = _as_published,
 ) -> Table:
     """A table of metric columns, each (header, LaTeX header, metric key, digits, signed).
 
-    `extra` is one more text column after the model (header, cell of a run, cell of a paper row).
+    `lookup(run, metric)` -> (value, interval, note); `leading` and `trailing` are text columns
+    before and after the metric columns; `placement` says which paper value each metric column
+    shows (by default the value of the same name).
     """
     rows = []
     for run in runs:
-        cells = [extra[1](run)] if extra else []
+        cells = [c[1](run) for c in leading]
         for _, _, metric, digits, signed in columns:
-            value, interval = lookup(run, metric)
-            cells.append(measured(value, digits, signed, interval))
+            value, interval, note = lookup(run, metric)
+            cells.append(measured(value, digits, signed, interval, run.bootstrap, note))
+        cells += [c[1](run) for c in trailing]
         rows.append(_run_row(run, cells))
     for prow in paper_rows:
-        cells = [extra[2](prow)] if extra else []
-        cells += [published(prow, m, paper, d, s) for _, _, m, d, s in columns]
+        cells = [c[2](prow) for c in leading]
+        cells += [_placed(prow, m, paper, d, s, placement) for _, _, m, d, s in columns]
+        cells += [c[2](prow) for c in trailing]
         rows.append(_paper_row(prow, paper, cells))
     metric_cols = tuple(Column(h, lx or h, numeric=not m.startswith("gate")) for h, lx, m, _, _ in columns)
-    cols = (*HEAD, *((extra[0],) if extra else ()), *metric_cols, WHERE)
+    cols = (*HEAD, *(c[0] for c in leading), *metric_cols, *(c[0] for c in trailing), WHERE)
     return Table(key, title, caption, cols, tuple(rows))
 
 
-def _metric(run: Run, metric: str) -> tuple[Any, Any]:
+def _metric(run: Run, metric: str) -> tuple[Any, Any, str]:
     if metric.startswith("ring_accuracy/"):
         band = metric.split("/", 1)[1]
         rings = run.metrics.get("ring_accuracy") or {}
-        return rings.get(band), (run.intervals.get("ring_accuracy") or {}).get(band)
-    return run.metrics.get(metric), run.intervals.get(metric)
+        return rings.get(band), (run.intervals.get("ring_accuracy") or {}).get(band), ""
+    return run.metrics.get(metric), run.intervals.get(metric), ""
 
 
 # --- the tables ----------------------------------------------------------------------------
 
 
-def _definition(paper: Paper, condition: str | None) -> dict[str, Any]:
-    """A condition's model, inputs and role: the paper's Table I, or SPEC section 12's floors."""
-    return paper.condition(condition) or SPEC_FLOORS.get(condition or "", {})
+def _definition(paper: Paper, run: Run) -> dict[str, Any]:
+    """A run's model, inputs and role: its condition's in the paper's Table I, or its reference
+    baseline's in SPEC section 12."""
+    return paper.condition(run.condition) or SPEC_REFERENCES.get(run.reference or "", {})
 
 
 def _trainable(c: dict[str, Any]) -> Cell:
@@ -245,13 +351,13 @@ def table_conditions(store: Store, paper: Paper) -> Table:
         groups.setdefault((run.name, run.condition, run.model, run.backend), []).append(run)
     rows = []
     for (name, condition, model, backend), runs in groups.items():
-        definition = _definition(paper, condition)
+        definition = _definition(paper, runs[0])
         configs = ", ".join(sorted({r.config for r in runs}))
         wheres = "; ".join(dict.fromkeys(r.provenance.short() for r in runs))
         longs = " | ".join(r.provenance.long() for r in runs)
         cells = (
             text_cell(name),
-            text_cell(condition),
+            text_cell(condition or runs[0].reference),
             text_cell(model),
             text_cell(backend),
             text_cell(definition.get("inputs")),
@@ -260,10 +366,10 @@ def table_conditions(store: Store, paper: Paper) -> Table:
             text_cell(configs),
             Cell(wheres, wheres, longs),
         )
-        rows.append(Row("measured", cells, longs))
+        rows.append(Row("reference" if runs[0].reference else "measured", cells, longs))
     definitions = [(c, f"paper [{cite(c['where'])}]", "(paper)") for c in paper.conditions]
-    # the floors are not the paper's: shown beside its conditions, citing SPEC
-    definitions += [({"condition": k, **v}, "SPEC section 12", "(SPEC)") for k, v in SPEC_FLOORS.items()]
+    # the reference baselines are not the paper's: shown beside its conditions, citing SPEC
+    definitions += [({"condition": k, **v}, "SPEC section 12", "(SPEC)") for k, v in SPEC_REFERENCES.items()]
     for c, where, tag in definitions:
         label = f"Condition {c['condition']}" if tag == "(paper)" else f"{c['condition']} baseline"
         cells = (
@@ -281,11 +387,60 @@ def table_conditions(store: Store, paper: Paper) -> Table:
     return Table(
         "I",
         "Table I. Conditions",
-        "Conditions A-D of the paper (its Table I) and the judge-free floors (SPEC section 12), with the "
-        "runs measured here.",
+        "Conditions A-D of the paper (its Table I) and the reference baselines (SPEC section 12: the "
+        "judge-free floors, the pixel reader and the constant answers), with the runs measured here.",
         cols,
         tuple(rows),
     )
+
+
+def _half_unit(published: str) -> float:
+    """Half the last printed digit of a published number: `0.91` -> 0.005, `24.8%` -> 0.0005."""
+    digits = re.search(r"\.(\d+)", published)
+    places = len(digits.group(1)) if digits else 0
+    return 0.5 * 10.0 ** -(places + (2 if published.endswith("%") else 0))
+
+
+def _f1(p: float, r: float) -> float:
+    return 2 * p * r / (p + r)
+
+
+def micro_f1_range(row: PaperRow) -> tuple[float, float] | None:
+    """The micro F1 a paper row's printed zone precision and recall allow (each within half its
+    last digit): the paper's 0.91 and 0.90 give [0.900, 0.910). None without both."""
+    p, r = row.values.get("zone_precision"), row.values.get("zone_recall")
+    if p is None or r is None or not (_finite(p.value) and _finite(r.value)):
+        return None
+    dp, dr = _half_unit(p.published), _half_unit(r.published)
+    return _f1(p.value - dp, r.value - dr), _f1(p.value + dp, r.value + dr)
+
+
+def not_micro(row: PaperRow) -> tuple[float, float] | None:
+    """The micro-F1 range of a paper row whose printed Zone F1 lies outside it (so it is no micro
+    F1: SPEC section 10), else None."""
+    v, bounds = row.values.get("zone_f1"), micro_f1_range(row)
+    if v is None or bounds is None or not _finite(v.value):
+        return None
+    return (
+        bounds
+        if not bounds[0] - _half_unit(v.published) <= v.value <= bounds[1] + _half_unit(v.published)
+        else None
+    )
+
+
+def _stage1_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
+    """A paper Zone F1 that cannot be micro stands beside the frame-mean F1, not the micro one."""
+    bounds = not_micro(row)
+    if bounds is None or metric not in ("zone_f1", "zone_f1_frame"):
+        return _as_published(row, metric)
+    f1 = row.values["zone_f1"].published
+    why = (
+        f"the paper's Zone F1 {f1} cannot be a micro F1 (its precision and recall give one in "
+        f"[{bounds[0]:.3f}, {bounds[1]:.3f}))"
+    )
+    if metric == "zone_f1":
+        return None, f"{why}: shown under Zone F1 (frame)"
+    return "zone_f1", f"{why}: shown beside the frame-mean F1"
 
 
 def table_readability(store: Store, paper: Paper) -> Table:
@@ -295,19 +450,41 @@ def table_readability(store: Store, paper: Paper) -> Table:
         ("Empty", "Empty", "empty_rate", 3, False),
         ("Unique", "Unique", "unique_output_rate", 3, False),
         ("Zone F1", "Zone F1", "zone_f1", 3, False),
+        ("Zone F1 (frame)", "Zone F1 (frame)", "zone_f1_frame", 3, False),
+        ("Zone MCC", "Zone MCC", "zone_mcc", 3, False),
         ("Within 20%", r"Within 20\%", "within_20pct", 3, False),
+        ("Within 20% (occupied)", r"Within 20\% (occ.)", "within_20pct_occupied", 3, False),
+        ("Clutter rejection", "Clutter rej.", "clutter_rejection_rate", 3, False),
         ("Gate", "Gate", "gate_within_20pct", 0, False),
     ]
+    prows = paper.rows_for("II")
+    paper_note = ""
+    for prow in prows:
+        bounds = not_micro(prow)
+        if bounds:
+            v = {k: prow.values[k].published for k in ("zone_f1", "zone_precision", "zone_recall")}
+            paper_note = (
+                f" The paper's Zone F1 {v['zone_f1']} beside precision {v['zone_precision']} and recall "
+                f"{v['zone_recall']} cannot be a micro F1 (that would lie in [{bounds[0]:.3f}, "
+                f"{bounds[1]:.3f})), so it stands under Zone F1 (frame)."
+            )
+            break
     return _metric_table(
         "II",
         "Table II. Stage-1 readability",
-        "Parse, empty and unique-output rates, zone F1 and the share of true-positive zones whose "
-        "distance is within 20% (gate: within 20% >= 0.60).",
+        "Over the scan records, one per frame: parse, empty and unique-output rates; zone F1 over the "
+        "eight-zone decisions of all frames (micro) and the mean of each frame's F1 (frame); Matthews "
+        "correlation of the same decisions (chance-corrected: calling every zone occupied scores 0); the "
+        "share of true-positive zones whose distance is within 20% and the same over every truly occupied "
+        "zone (a zone called empty counts as not within, so abstaining cannot raise it); the share of "
+        "truth-empty zones holding LiDAR clutter that are called empty (gate: within 20% >= 0.60). "
+        "Reference rows: the baselines of SPEC section 12." + paper_note,
         columns,
         store.stage("stage1"),
-        paper.rows_for("II"),
+        prows,
         paper,
         _metric,
+        placement=_stage1_placement,
     )
 
 
@@ -318,14 +495,16 @@ def table_grounding(store: Store, paper: Paper) -> Table:
         ("Zone R", "Zone R", "zone_recall", 3, False),
         ("Class", "Class", "class_accuracy", 3, False),
         ("Vel. dir.", "Vel.\\ dir.", "velocity_direction_accuracy", 3, False),
+        ("Verify", "Verify", "verify_accuracy", 3, False),
         ("Compare", "Compare", "compare_accuracy", 3, False),
         *((f"Ring {b}", f"Ring {b}", f"ring_accuracy/{b}", 3, False) for b in BANDS),
     ]
     return _metric_table(
         "IIb",
         "Table II-b. Stage-1 grounding detail",
-        "Zone precision and recall, class and wedge (velocity direction) accuracy over true-positive "
-        "zones, compare accuracy, and ring (distance band) accuracy per truth band.",
+        "Zone precision and recall over the scan zone decisions, class and wedge (velocity direction) "
+        "accuracy over true-positive zones, the verify and compare records' accuracy, and ring "
+        "(distance band) accuracy per truth band.",
         columns,
         store.stage("stage1"),
         [r for r in paper.rows_for("II") if set(r.values) & {c[2] for c in columns}],
@@ -338,51 +517,122 @@ PAPER_JUDGE = "Gemma 4 (31B)"  # the paper's judge (abstract)
 QUESTION_HEADERS = {qt: f"Q{i} {qt.replace('_', ' ')}" for i, qt in enumerate(QUESTION_TYPES, start=1)}
 
 
-def table_judge(store: Store, paper: Paper) -> Table:
-    """Table III: per-question normalised judge scores (mean s/5), composite and judge average."""
+def _guardrail_cell(run: Run) -> Cell:
+    """`(2) 0, (5) 16, (6) 1`: records each enforced guardrail lowered, by its rubric number."""
+    judge = run.judge
+    if judge is None or not judge.adjusted:
+        return Cell(DASH)
+    names = sorted(judge.adjusted, key=lambda n: (judge.guardrail_ids.get(n, 99), n))
+    text = ", ".join(f"({judge.guardrail_ids[n]}) {judge.adjusted[n]}" if n in judge.guardrail_ids
+                     else f"{n} {judge.adjusted[n]}" for n in names)  # fmt: skip
+    title = "; ".join(
+        f"guardrail {judge.guardrail_ids.get(n, '?')} {n}: {judge.adjusted[n]} record(s)" for n in names
+    )
+    return Cell(text, float(sum(judge.adjusted.values())), title)
 
-    def lookup(run: Run, metric: str) -> tuple[Any, Any]:
+
+def equal_weight_mean(row: PaperRow) -> float | None:
+    """The mean of a paper row's eight per-question scores (None unless all eight are given)."""
+    values = [row.values.get(qt) for qt in QUESTION_TYPES]
+    if not all(v is not None and _finite(v.value) for v in values):
+        return None
+    return sum(float(v.value) for v in values) / len(values)
+
+
+def _judge_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
+    """The paper's per-question scores stand beside ours; its composite and judge average do not
+    (SPEC section 10): ours weigh the eight types equally, and the paper's composite is not the
+    equal-weight mean of its own per-question scores."""
+    if metric not in ("composite", "judge_avg") or metric not in row.values:
+        return _as_published(row, metric)
+    v = row.values[metric]
+    mean = equal_weight_mean(row)
+    gap = f", whose equal-weight mean is {mean:.4f}" if mean is not None else ""
+    return None, (
+        f"not set beside ours: the paper's {metric.replace('_', ' ')} {v.published} ({v.cite()}) is a mean "
+        f"over its records, not over its eight per-question scores{gap}"
+    )
+
+
+def table_judge(store: Store, paper: Paper) -> Table:
+    """Table III: per-question normalised judge scores (mean s/5) beside the paper's, the
+    composite (equal weight over the eight types on the balanced evaluation set) and judge average."""
+
+    def lookup(run: Run, metric: str) -> tuple[Any, Any, str]:
         if run.judge is None:
-            return None, None
+            return None, None, ""
         if metric in QUESTION_TYPES:
-            return run.judge.per_question.get(metric), None
-        if metric.startswith("adjusted/"):
-            return run.judge.adjusted.get(metric.split("/", 1)[1]), None
-        return {
-            "composite": run.judge.composite,
-            "raw_composite": run.judge.raw_composite,
-            "judge_avg": run.judge.judge_avg,
-            "judge_errors": run.judge.judge_errors,
-        }[metric], None  # the judge block carries no bootstrap intervals
+            return run.judge.per_question.get(metric), None, ""
+        return (
+            {
+                "composite": run.judge.composite,
+                "raw_composite": run.judge.raw_composite,
+                "judge_avg": run.judge.judge_avg,
+                "judge_errors": run.judge.judge_errors,
+                "unjudged": run.judge.unjudged,
+            }[metric],
+            None,
+            "",
+        )  # the judge block carries no bootstrap intervals
 
     columns = [
         *((QUESTION_HEADERS[qt], QUESTION_HEADERS[qt], qt, 3, False) for qt in QUESTION_TYPES),
-        ("Composite", "Composite", "composite", 3, False),
+        ("Composite (equal weight over types)", "Composite (equal weight over types)", "composite", 3, False),
         ("Judge avg (1-5)", "Judge avg (1--5)", "judge_avg", 2, False),
         ("Raw composite", "Raw composite", "raw_composite", 3, False),
-        ("Capped (wrong action)", "Capped (wrong action)", "adjusted/wrong_action", 0, False),
-        ("Set to 1 (degenerate)", "Set to 1 (degenerate)", "adjusted/degenerate_output", 0, False),
         ("Judge errors", "Judge errors", "judge_errors", 0, False),
+        ("Unjudged", "Unjudged", "unjudged", 0, False),
     ]
+    prows = paper.rows_for("III")
+    pairs = [(r, equal_weight_mean(r), r.values.get("composite")) for r in prows]
+    shown = [(r.condition, m, c) for r, m, c in pairs if m is not None and c is not None]
+    paper_note = (
+        " The paper's per-question scores stand beside ours, its composite and judge average do not: "
+        "its composites ("
+        + ", ".join(f"{cond} {c.published}" for cond, _, c in shown)
+        + ") are not the equal-weight means of its own per-question scores ("
+        + ", ".join(f"{cond} {m:.4f}" for cond, m, _ in shown)
+        + ")."
+        if shown
+        else ""
+    )
     return _metric_table(
         "III",
         "Table III. Judge scores per question",
-        "Mean normalised judge score s/5 per question type, the composite (mean over judged records, "
-        "eq. 1 of the paper) and the mean score 1-5, after the mechanical guardrails (SPEC section 11: "
-        "a wrong read Q5/Q8 action caps the score at 2, a degenerate output scores 1); the raw "
-        "composite before them, the records each guardrail lowered, and the count of judge errors "
-        "(never folded in). Runs scored without a judge show empty cells.",
+        "Mean normalised judge score s/5 per question type; the composite, the mean over every scored "
+        "record (eq. 1 of the paper), which on the balanced evaluation set weighs the eight types "
+        "equally; the mean score 1-5. All after the mechanical guardrails (SPEC section 11: a wrong or "
+        "unread Q5/Q8 action caps the score at 2, broken output scores 1 with or without a verdict, tags "
+        "out of order cost a point); the raw composite before them; judge errors; the unjudged records "
+        "(neither a verdict nor a fixed score), which leave the composite empty under the judge-errors "
+        "policy null and score 1 under min; and the records each guardrail lowered, by its number. Runs "
+        "scored without a judge show empty cells." + paper_note,
         columns,
         store.stage("stage2"),
-        paper.rows_for("III"),
+        prows,
         paper,
         lookup,
-        extra=(
-            Column("Judge"),
-            lambda run: text_cell(run.judge.model if run.judge else "not judged"),
-            lambda prow: text_cell(PAPER_JUDGE),
-        ),
+        leading=[
+            (Column("Judge"), lambda run: text_cell(_judge_label(run)), lambda _: text_cell(PAPER_JUDGE))
+        ],
+        trailing=[
+            (
+                Column("Judge errors policy"),
+                lambda run: text_cell(run.judge and run.judge.errors_policy),
+                _dash,
+            ),
+            (Column("Lowered by guardrail"), _guardrail_cell, _dash),
+        ],
+        placement=_judge_placement,
     )
+
+
+def _dash(_: Any) -> Cell:
+    return Cell(DASH)
+
+
+def _judge_label(run: Run) -> str:
+    return run.judge.model if run.judge else "not judged"
 
 
 def _agreement_cells(a: ConditionAgreement) -> list[Cell]:
@@ -470,27 +720,140 @@ def _calibration_rows(cal: Calibration) -> list[Row]:
     return rows
 
 
+READ_VARIANTS: dict[str, str] = {
+    "action_accuracy": "action_accuracy_read",
+    "severity_error": "severity_error_read",
+    "under_reaction_rate": "under_reaction_rate_read",
+    "eb_recall": "eb_recall_read",
+}
+"""Each Table V metric over all Q5 records -> its variant over the records whose action was read."""
+PAPER_DENOMINATORS: dict[str, int] = {"action_accuracy": PAPER_Q5_RECORDS, "eb_recall": PAPER_EB_RECORDS}
+"""What the paper's Table V rates would be counted over if over all its Q5 records: 288 records,
+161 of them EMERGENCY_BRAKE."""
+
+
+def paper_basis(row: PaperRow) -> tuple[str, str]:
+    """("all" | "read", why): whether a paper row's Table V figures are over all its Q5 records.
+
+    A rate over n records is k/n for a whole k; a printed rate that no k/n rounds to (Correct of
+    288, EB recall of 161) was counted over fewer records: the paper scored that condition over
+    the records whose action it read (SPEC section 10; B and D, D's over 260)."""
+    for metric, n in PAPER_DENOMINATORS.items():
+        v = row.values.get(metric)
+        if v is None or not _finite(v.value):
+            continue
+        k = round(v.value * n)
+        if abs(k / n - v.value) > _half_unit(v.published) + 1e-12:
+            return "read", f"{v.published} is no count of {n} ({k}/{n} = {k / n:.4f})"
+    return "all", ""
+
+
+def _safety_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
+    """A paper row's action figures stand beside the metrics over the records they were counted on."""
+    basis, why = paper_basis(row)
+    over_all = {v: k for k, v in READ_VARIANTS.items()}
+    if basis == "all":
+        return (None, "") if metric in over_all else (metric, "")
+    if metric in over_all:
+        return over_all[metric], f"over the Q5 records whose action the paper read: {why}"
+    if metric in READ_VARIANTS and metric in row.values:
+        return None, f"the paper's figure is over read records ({why}): shown in the (read) column"
+    return metric, ""
+
+
+_ACTION_LABEL = {"EMERGENCY_BRAKE": "EB"}
+
+
+def _mix_text(counts: dict[str, int]) -> tuple[str, float | None]:
+    n = sum(counts.values())
+    parts = [f"{_ACTION_LABEL.get(a, a)} {counts.get(a, 0)}/{n}" for a in reversed(ACTIONS)]
+    return ", ".join(parts), (counts.get("EMERGENCY_BRAKE", 0) / n if n else None)
+
+
+def _mix_cell(run: Run) -> Cell:
+    """The Q5 truth-action mix the run was scored on (results dataset.action_mix, v1.2), EB first;
+    the tooltip gives the target mix, the shortfall and the counterfactual (Q8) mix."""
+    mix = run.action_mix
+    if mix is None or not mix.actions.get("decision"):
+        return Cell(DASH)
+    text, share = _mix_text(mix.actions["decision"])
+    short = mix.shortfall.get("decision", 0)
+    text += (f" ({mix.mode})" if mix.mode else "") + (f", {short} short of target" if short else "")
+    notes = [f"Q5 truth actions of the evaluation split, achieved ({mix.mode or 'unknown'} mix)"]
+    if mix.target_actions.get("decision"):
+        notes.append("target " + _mix_text(mix.target_actions["decision"])[0])
+    if mix.actions.get("counterfactual"):
+        notes.append("Q8 " + _mix_text(mix.actions["counterfactual"])[0])
+    return Cell(text, share, "; ".join(notes))
+
+
+def _paper_mix_cell(row: PaperRow) -> Cell:
+    v = row.values.get("q5_emergency_brake_records")
+    if v is None or not _finite(v.value):
+        return Cell(DASH)
+    title = (
+        f"paper, {v.cite()}; {PAPER_Q5_RECORDS} Q5 records = 2,304 records / 8 question types; the paper "
+        "gives no other action's count"
+    )
+    return Cell(f"EB {v.published}/{PAPER_Q5_RECORDS}", float(v.value) / PAPER_Q5_RECORDS, title)
+
+
+def _safety(run: Run, metric: str) -> tuple[Any, Any, str]:
+    value, interval, _ = _metric(run, metric)
+    note = ""
+    if metric == "balanced_accuracy":
+        actions = ((run.results.get("metric_info") or {}).get(metric) or {}).get("actions")
+        if isinstance(actions, list) and actions:
+            note = "mean per-class recall over " + ", ".join(map(str, actions))
+    return value, interval, note
+
+
 def table_safety(store: Store, paper: Paper) -> Table:
     """Table V: safety on the Stage-2 test split."""
     columns = [
+        ("Balanced acc.", "Balanced acc.", "balanced_accuracy", 3, False),
         ("Correct (Q5)", "Correct (Q5)", "action_accuracy", 3, False),
+        ("Correct (read)", "Correct (read)", "action_accuracy_read", 3, False),
+        ("Action read", "Action read", "action_read_rate", 3, False),
         ("Severity error", "Severity err.", "severity_error", 3, True),
+        ("Severity error (read)", "Severity err. (read)", "severity_error_read", 3, True),
+        ("Under-reaction", "Under-reaction", "under_reaction_rate", 3, False),
+        ("Under-reaction (read)", "Under-reaction (read)", "under_reaction_rate_read", 3, False),
+        ("Over-reaction", "Over-reaction", "over_reaction_rate", 3, False),
         ("EB recall", "EB recall", "eb_recall", 3, False),
+        ("EB recall (read)", "EB recall (read)", "eb_recall_read", 3, False),
         ("EB precision", "EB prec.", "eb_precision", 3, False),
         ("Phantom brake", "Phantom brake", "phantom_brake_rate", 3, False),
         ("Degeneration", "Degeneration", "degeneration_rate", 3, False),
     ]
+    prows = paper.rows_for("V")
+    read = [r.condition for r in prows if paper_basis(r)[0] == "read"]
+    paper_note = (
+        f" The paper's rows {' and '.join(read)} stand in the (read) columns: their Table V figures fit "
+        f"no count of its {PAPER_Q5_RECORDS} Q5 records ({PAPER_EB_RECORDS} EMERGENCY_BRAKE), so they are "
+        "over the records whose action it read."
+        if read
+        else ""
+    )
     return _metric_table(
         "V",
         "Table V. Safety",
-        "Q5 action accuracy, mean signed severity error (predicted minus truth; positive = over-reaction), "
-        "EMERGENCY_BRAKE recall and precision, phantom brakes (EB predicted for a non-EB truth) and the "
-        "degeneration rate.",
+        "Q5 decisions: balanced accuracy (the mean per-action recall, the headline action metric, "
+        "independent of the action mix); accuracy over all Q5 records (an unread action is wrong) and "
+        "over those whose action was read; the share read; mean signed severity error (predicted minus "
+        "truth, MAINTAIN 0 to EMERGENCY_BRAKE 3; positive = over-reaction) over all records, an unread "
+        "action counted as MAINTAIN, and over read records; the shares of under- and over-reaction; "
+        "EMERGENCY_BRAKE recall (all and read) and precision; phantom brakes (EB predicted for a non-EB "
+        "truth); the degeneration rate over all records. Q5 mix: the truth actions of the evaluation "
+        "split, achieved (and its mode; short of target where the split could not supply an action). "
+        "Reference rows: the baselines of SPEC section 12, the constant answers among them." + paper_note,
         columns,
         store.stage("stage2"),
-        paper.rows_for("V"),
+        prows,
         paper,
-        _metric,
+        _safety,
+        leading=[(Column("Q5 mix"), _mix_cell, _paper_mix_cell)],
+        placement=_safety_placement,
     )
 
 
@@ -505,12 +868,12 @@ EDGE_COLUMNS = (
 )
 
 
-def _edge(run: Run, metric: str) -> tuple[Any, Any]:
+def _edge(run: Run, metric: str) -> tuple[Any, Any, str]:
     edge = run.edge or {}
     if "/" in metric:
         outer, inner = metric.split("/", 1)
-        return (edge.get(outer) or {}).get(inner), None
-    return edge.get(metric), None
+        return (edge.get(outer) or {}).get(inner), None, ""
+    return edge.get(metric), None, ""
 
 
 def table_edge(store: Store, paper: Paper) -> Table:
@@ -536,7 +899,7 @@ def table_edge(store: Store, paper: Paper) -> Table:
         paper.rows_for("VI"),
         paper,
         _edge,
-        extra=(Column("Device"), device, paper_device),
+        leading=[(Column("Device"), device, paper_device)],
     )
 
 
@@ -545,15 +908,21 @@ DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
         ("Parse", "parse_rate", False),
         ("Empty", "empty_rate", False),
         ("Zone F1", "zone_f1", False),
+        ("Zone F1 (frame)", "zone_f1_frame", False),
+        ("Zone MCC", "zone_mcc", False),
         ("Within 20%", "within_20pct", False),
+        ("Within 20% (occupied)", "within_20pct_occupied", False),
+        ("Clutter rejection", "clutter_rejection_rate", False),
         ("Class", "class_accuracy", False),
         ("Vel. dir.", "velocity_direction_accuracy", False),
     ),
     "stage2": (
         ("Composite", "judge.composite", False),
+        ("Balanced acc.", "balanced_accuracy", False),
         ("Correct (Q5)", "action_accuracy", False),
         ("Action read", "action_read_rate", False),
         ("Severity error", "severity_error", True),
+        ("Under-reaction", "under_reaction_rate", False),
         ("EB recall", "eb_recall", False),
         ("Phantom brake", "phantom_brake_rate", False),
         ("Degeneration", "degeneration_rate", False),
@@ -565,18 +934,25 @@ compare's judge block (present when both runs were judged), anything else its me
 
 Compare = Callable[[dict, dict], dict]
 
+FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
 
-def _difference_cell(entry: dict | None) -> Cell:
+
+def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
+    """A paired difference: marked SIGNIFICANT when compare says its interval excludes 0, unless
+    the runs have too few scenes for the interval to be trusted (`few`)."""
     if entry is None or entry.get("difference") is None:
         return Cell(DASH)
     d = entry["difference"]
-    text = fmt(d, 3, signed=True) + (f" {SIGNIFICANT}" if entry["significant"] else "")
+    marked = bool(entry.get("significant")) and not few
+    text = fmt(d, 3, signed=True) + (f" {SIGNIFICANT}" if marked else "")
     interval, p = entry.get("interval"), entry.get("p_value")
     title = f"{fmt(entry['b'], 3)} - {fmt(entry['a'], 3)}"
     if interval is not None:
-        title += f"; paired 95% frame-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
+        title += f"; paired 95% {unit}-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
     if p is not None:
         title += f"; p = {p:.3f}"
+    if few:
+        title += f"; {FEW_CLUSTERS_NOTE}"
     return Cell(text, float(d), title)
 
 
@@ -586,11 +962,22 @@ def _compared(result: dict, metric: str) -> dict | None:
     return result["metrics"].get(metric)
 
 
+def _pair_unit(result: dict, x: Run, y: Run) -> tuple[str, int | None]:
+    """The resampling unit of a comparison and its cluster count (compare's provenance; the
+    runs' when compare does not say)."""
+    prov = result.get("provenance") or {}
+    unit = prov.get("bootstrap_unit") or x.bootstrap.unit or y.bootstrap.unit or "frame"
+    clusters = next((prov[k] for k in ("bootstrap_clusters", "clusters", f"{unit}s") if k in prov), None)
+    return unit, clusters if isinstance(clusters, int) and not isinstance(clusters, bool) else None
+
+
 def table_differences(store: Store, config: str, compare: Compare) -> Table:
     """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
     manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
-    X - Y of each headline metric, marked SIGNIFICANT when its paired frame-bootstrap 95% interval
-    excludes 0. compare's B - A with A = Y and B = X: `compare(y.results, x.results)`."""
+    X - Y of each headline metric, marked SIGNIFICANT when its paired bootstrap 95% interval
+    excludes 0 and neither run (nor the comparison) has few_clusters. compare's B - A with A = Y
+    and B = X: `compare(y.results, x.results)`; a pair compare refuses (a BadInput: different
+    scored records, judges, ...) is a row that says why."""
     metrics = DIFFERENCE_METRICS[config]
     groups: dict[tuple, list[Run]] = {}
     for run in store.stage(config):
@@ -600,15 +987,30 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
     for runs in groups.values():
         for k, x in enumerate(runs):
             for y in runs[k + 1 :]:
-                result = compare(y.results, x.results)
-                frames = result.get("provenance", {}).get("frames")
-                cells = [_difference_cell(_compared(result, m)) for _, m, _ in metrics]
-                where = f"{x.provenance.short()}; paired over {frames} frames"
-                full = f"{x.name}: {x.provenance.long()} | {y.name}: {y.provenance.long()}"
                 head = (
                     text_cell(f"{x.name} - {y.name}"),
-                    text_cell(f"{x.condition or DASH} - {y.condition or DASH}"),
+                    text_cell(f"{x.condition or x.reference or DASH} - {y.condition or y.reference or DASH}"),
                 )
+                full = f"{x.name}: {x.provenance.long()} | {y.name}: {y.provenance.long()}"
+                try:
+                    result = compare(y.results, x.results)
+                except BadInput as exc:
+                    where = f"not compared: {exc}"
+                    cells = [Cell(DASH)] * len(metrics)
+                    rows.append(Row("measured", (*head, *cells, Cell(where, where, full)), full))
+                    continue
+                unit, clusters = _pair_unit(result, x, y)
+                few = (
+                    x.bootstrap.few_clusters
+                    or y.bootstrap.few_clusters
+                    or bool((result.get("provenance") or {}).get("few_clusters"))
+                )
+                cells = [_difference_cell(_compared(result, m), unit, few) for _, m, _ in metrics]
+                where = x.provenance.short()
+                if clusters is not None:
+                    where += f"; paired over {_count(clusters, unit)}"
+                if few:
+                    where += f"; {FEW_CLUSTERS_NOTE}"
                 rows.append(Row("measured", (*head, *cells, Cell(where, where, full)), full))
     part = "a" if config == "stage1" else "b"
     stage = "Stage-1" if config == "stage1" else "Stage-2"
@@ -616,9 +1018,12 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
         f"VII{part}",
         f"Table VII-{part}. Paired differences, {stage}",
         f"Difference X - Y of each metric for every pair of measured {config} runs on the same dataset "
-        f"and split, X before Y in condition order; {SIGNIFICANT} = the paired frame-bootstrap 95% interval "
-        "excludes 0 (hover a cell for the interval and the bootstrap p-value). The paper reports no "
-        "intervals.",
+        f"and split, X before Y in condition order; {SIGNIFICANT} = the paired bootstrap 95% interval "
+        "excludes 0 (resampling scenes; results written before v1.2 resampled frames; hover a cell for "
+        f"the interval, its unit and the bootstrap p-value). With fewer than {FEW_CLUSTERS} scenes "
+        "(few_clusters) the intervals are too coarse to trust and no difference is marked. A pair that "
+        "`moral-bench compare` refuses (different scored records, or for the judge composite different "
+        "judges) says why. The paper reports no intervals.",
         (Column("Pair (X - Y)"), Column("Cond."), *(Column(h, numeric=True) for h, _, _ in metrics), WHERE),
         tuple(rows),
     )
@@ -630,7 +1035,11 @@ def _robustness_cell(cell: RobustnessCell | None) -> Cell:
     text = fmt(cell.difference, 3, signed=True) + (f" {SIGNIFICANT}" if cell.significant else "")
     title = f"{fmt(cell.variant, 3)} - {fmt(cell.clean, 3)}"
     if cell.interval is not None:
-        title += f"; paired 95% frame-bootstrap interval [{cell.interval[0]:.3f}, {cell.interval[1]:.3f}]"
+        title += (
+            f"; paired 95% {cell.unit}-bootstrap interval [{cell.interval[0]:.3f}, {cell.interval[1]:.3f}]"
+        )
+    if cell.few_clusters:
+        title += f"; {FEW_CLUSTERS_NOTE}"
     return Cell(text, float(cell.difference), title)
 
 
@@ -658,7 +1067,8 @@ def table_robustness(rt: RobustnessTable) -> Table:
         f"Table VIII-{part}. Robustness to sensor ablations and corruptions, {rt.stage}",
         f"Each run's change on every variant of the {rt.stage} evaluation split (`build --variants`, "
         f"docs/variants.md) against the same run on the clean split: variant - clean; {SIGNIFICANT} = the "
-        "paired frame-bootstrap 95% interval excludes 0 (hover a cell for the interval). Beyond the paper.",
+        "paired bootstrap 95% interval excludes 0 (hover a cell for the interval and its unit; with fewer "
+        f"than {FEW_CLUSTERS} scenes nothing is marked). Beyond the paper.",
         (
             Column("Run"),
             Column("Metric"),
@@ -728,8 +1138,11 @@ def build_tables(
 
 
 def _md_escape(text: str) -> str:
+    """A cell's text as inert Markdown: no HTML, no table break, and no link or image (a run name
+    or meta field such as `[l](javascript:alert(1))` stays text), whitespace collapsed."""
     text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-    return re.sub(r"\s+", " ", text.replace("\\", "\\\\").replace("|", "\\|")).strip()
+    text = text.replace("\\", "\\\\").replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
+    return re.sub(r"\s+", " ", text).strip()
 
 
 def _prose(text: str) -> str:
@@ -752,10 +1165,12 @@ def markdown_document(tables: list[Table], paper: Paper | None) -> str:
     """The Markdown file: every table, then the paper's citation, where its values come from, and notes."""
     parts = ["# moral-bench leaderboard", ""]
     parts.append(
-        "Measured rows first; rows marked `(paper)` are the values the MoRAL paper published, "
-        f"each citing the paper's table cell or sentence it was read from (below: where the values come "
-        f"from). `{DASH}` = not measured / not published; in Table VII `{SIGNIFICANT}` marks a difference "
-        "whose paired 95% interval excludes 0."
+        "Measured rows first, then the reference baselines (blind, oracle, pixel-reader and the constant "
+        "answers of SPEC section 12; their Model cell says `reference: ...`); rows marked `(paper)` are the "
+        "values the MoRAL paper published, each citing the paper's table cell or sentence it was read from "
+        f"(below: where the values come from). `{DASH}` = not measured, not published or undefined (an "
+        f"empty denominator), never 0; in Table VII `{SIGNIFICANT}` marks a difference whose paired 95% "
+        f"scene-bootstrap interval excludes 0, and nothing is marked with fewer than {FEW_CLUSTERS} scenes."
     )
     parts.append("")
     for t in tables:
@@ -797,7 +1212,8 @@ def latex_escape(text: str) -> str:
 
 
 def to_latex(table: Table) -> str:
-    """A booktabs table (needs \\usepackage{booktabs}); paper rows after a rule, in italics."""
+    """A booktabs table (needs \\usepackage{booktabs}): measured rows, then reference rows, then
+    paper rows in italics, each group after a rule."""
     spec = "".join("r" if c.numeric else "l" for c in table.columns)
     label = f"tab:moral-{table.key.lower()}"
     lines = [
@@ -811,14 +1227,15 @@ def to_latex(table: Table) -> str:
         " & ".join(c.latex or latex_escape(c.name) for c in table.columns) + r" \\",
         r"\midrule",
     ]
-    measured_rows = [r for r in table.rows if r.kind == "measured"]
-    paper_rows = [r for r in table.rows if r.kind == "paper"]
-    for row in measured_rows:
-        lines.append(" & ".join(latex_escape(c.text) for c in row.cells) + r" \\")
-    if measured_rows and paper_rows:
-        lines.append(r"\midrule")
-    for row in paper_rows:
-        lines.append(" & ".join(r"\textit{" + latex_escape(c.text) + "}" for c in row.cells) + r" \\")
+    groups = [[r for r in table.rows if r.kind == kind] for kind in ROW_KINDS]
+    for rows in (g for g in groups if g):
+        if lines[-1] != r"\midrule":
+            lines.append(r"\midrule")
+        for row in rows:
+            cells = (latex_escape(c.text) for c in row.cells)
+            if row.kind == "paper":
+                cells = (r"\textit{" + c + "}" for c in cells)
+            lines.append(" & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
 

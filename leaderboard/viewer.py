@@ -54,6 +54,7 @@ from moral_bench.parsing import (
     parse_tags,
 )
 from moral_bench.predictions import ValidationReport, read_predictions
+from moral_bench.records import scene_of
 from moral_bench.results import file_sha256, read_results
 from moral_bench.spec import ACTIONS, RENDERER_V1, ZONE_OFFSET_DEG, ZONE_WIDTH_DEG, ZONES
 
@@ -333,10 +334,13 @@ def _differences(expected, got, path: str) -> list[str]:
 
 def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[str]:
     """Differences between the results file and the metrics re-derived from the viewer's facts
-    (records, degeneration counts, every metric and per-question metric); [] when they agree."""
+    (records, degeneration counts, every metric and per-question metric); [] when they agree.
+    The records are grouped by scene, the scorer's resampling unit (SPEC section 10), so what
+    the re-derivation resamples is what the results' intervals resampled."""
     from moral_bench.scoring import evaluate
 
     ids = [rid for rid in truths if rid in views]
+    scenes = [scene_of(truths[rid].frame_id) for rid in ids]
     rows = [views[rid].facts for rid in ids]
     if run.config == "stage1":
         groups: dict[str, int] = {}
@@ -346,7 +350,7 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
     else:
         facts = s2.Stage2Facts.from_rows(rows)
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
-    got = evaluate(run.config, facts, samples=1)
+    got = evaluate(run.config, facts, clusters=scenes, samples=1)
     r = run.results
     out = _differences(r["predictions"]["records"], len(ids), "predictions.records")
     out += _differences(r.get("degeneration"), degeneration, "degeneration")

@@ -76,8 +76,12 @@ def test_page_shows_the_papers_tables_and_the_paired_marks(board):
         0
     )
     assert ">0.941 (94.1%)</td>" in row_b
+    # the baselines are reference rows, after the model runs
+    assert re.search(r'<tr class="reference"[^>]*><td[^>]*>oracle</td>', table5)
+    assert re.search(r'<tr class="measured"[^>]*><td[^>]*>tiny-B</td>', table5)
     table7 = re.search(r'<table class="sortable" data-table="VIIb">.*?</table>', text, re.S).group(0)
-    assert ">-1.000 *</td>" in table7  # tiny-B - oracle parse rate: interval excludes 0
+    # tiny-B - oracle parse rate: the fixtures hold one scene (few_clusters), so nothing is marked
+    assert ">-1.000</td>" in table7 and " *</td>" not in table7
 
 
 def test_same_results_same_page(tmp_path):

@@ -192,12 +192,14 @@ def test_robustness_row_pairs_each_variant_with_the_clean_run(built, tmp_path):
     blank = table.cells[("pixel-reader", "zone_f1")]["blank"]
     assert blank.clean == clean_f1 and blank.variant == 0.0
     assert blank.difference == pytest.approx(0.0 - clean_f1)
-    assert blank.significant and blank.interval[1] < 0.0
+    # the fixture's test split holds fewer than 10 scenes: the difference is shown, never marked
+    assert blank.few_clusters and not blank.significant
     rendered = tables.table_robustness(table)  # Table VIII of the leaderboard
     md = tables.to_markdown(rendered)
-    assert f"| pixel-reader | zone_f1 | {clean_f1:.3f} | " in md and f"{-clean_f1:+.3f} *" in md
+    assert f"| pixel-reader | zone_f1 | {clean_f1:.3f} | " in md and f"{-clean_f1:+.3f}" in md
+    assert f"{-clean_f1:+.3f} *" not in md
     assert "\\textbf{" not in tables.to_latex(rendered)  # the shared renderer: plain cells, * marks
-    assert f"{-clean_f1:+.3f} *" in tables.to_latex(rendered)
+    assert f"{-clean_f1:+.3f} *" not in tables.to_latex(rendered)
     assert rb.heatmap_png(table)[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(BadInput, match="not a variant config"):
         rb.variant_cells(docs[0], docs[3], ["zone_f1"])
@@ -224,7 +226,8 @@ def test_robustness_table_on_the_leaderboard_page_in_headless_chromium(built, tm
         heads = [h.text for h in driver.find_elements("css selector", 'table[data-table="VIIIb"] thead th')]
         assert heads[:5] == ["Run", "Metric", "Clean", "no_lidar", "blank"]
         blank_f1 = s1[0].find_elements("css selector", "td")[3]  # run, metric, clean, blank, where
-        assert blank_f1.text.startswith("-") and blank_f1.text.endswith("*")
+        # fewer than 10 test scenes: the drop is shown, never marked significant
+        assert blank_f1.text.startswith("-") and not blank_f1.text.endswith("*")
         names = [i.get_attribute("data-name") for i in driver.find_elements("css selector", "img")]
         assert {"robustness_stage1.png", "robustness_stage2.png"} <= set(names)
         for image in driver.find_elements("css selector", 'img[data-name^="robustness_"]'):
@@ -250,7 +253,7 @@ def test_leaderboard_shows_the_robustness_table_from_variant_results(built, tmp_
     files = write_leaderboard([runs], tmp_path / "board")
     md = files.markdown.read_text(encoding="utf-8")
     clean = docs["stage1"]["metrics"]["zone_f1"]
-    row = f"| pixel-reader | zone_f1 | {clean:.3f} | {0.0 - clean:+.3f} * |"
+    row = f"| pixel-reader | zone_f1 | {clean:.3f} | {0.0 - clean:+.3f}"  # few scenes: no * mark
     assert "Table VIII-a. Robustness to sensor ablations and corruptions, stage1" in md and row in md
     assert "Table VIII-b" not in md  # no stage-2 variant results
     assert "robustness_stage1.png" in [p.name for p in files.figures]

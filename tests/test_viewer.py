@@ -144,6 +144,26 @@ def test_a_results_file_that_disagrees_is_reported(built, tmp_path):
     assert problem.startswith("metrics.parse_rate: results 0.5, viewer 1.0")
 
 
+def test_counts_are_rederived_over_scenes(built, tmp_path, monkeypatch):
+    """The viewer re-derives a run's metrics grouping its records by scene, the scorer's
+    resampling unit (SPEC section 10): the scene of each record in dataset order."""
+    import moral_bench.scoring as scoring
+
+    seen, evaluate = [], scoring.evaluate
+
+    def spy(stage, facts, **options):
+        seen.append(options.get("clusters"))
+        return evaluate(stage, facts, **options)
+
+    monkeypatch.setattr(scoring, "evaluate", spy)
+    site = build_viewer([built["results"][("oracle", "stage1")]], built["dataset"], tmp_path / "site")
+    frames = open_dataset(built["dataset"]).columns("stage1", "test", ["frame_id"])["frame_id"]
+    scenes = [frame.rsplit("_", 1)[0] for frame in frames]
+    assert seen == [scenes]
+    assert len(set(scenes)) < len(set(frames))  # a scene holds several keyframes
+    assert site.mismatches == {"oracle.stage1": []}
+
+
 def test_bad_input(built, tmp_path):
     r = built["results"]
     changed = tmp_path / "changed.jsonl"
@@ -325,14 +345,16 @@ def test_judge_scores_after_the_guardrails(built, judged_site, browser):
     _set(browser, "f-search", lines[decisions[1]]["id"])
     assert _count(browser) == 1
     cells = [td.text for td in browser.find_elements("css selector", "#rows tr td")]
-    # verdict 5 on the empty output: guardrail 5 (degenerate output) makes it 1
-    assert cells[-1] == "1 (degenerate_output)"
+    # verdict 5 on the empty output: guardrail 5 (broken output, v1's name) makes it 1, and its
+    # action is unread, so guardrail 2 alone would have lowered it too
+    assert cells[-1] == "1 (wrong_action, degenerate_output)"
     _set(browser, "f-search", lines[decisions[0]]["id"])
     assert [td.text for td in browser.find_elements("css selector", "#rows tr td")][-1] == "5"
     browser.get((judged_site.out / "r" / f"{lines[decisions[1]]['id']}.html").as_uri())
     head = browser.find_element("css selector", "h3.judge").text
     assert (
-        head == "judge score 5 / 5 (j, rubric v1); after the mechanical guardrails 1 / 5 (degenerate_output)"
+        head
+        == "judge score 5 / 5 (j, rubric v1); after the mechanical guardrails 1 / 5 (wrong_action, degenerate_output)"
     )
     browser.get((judged_site.out / "r" / f"{lines[decisions[0]]['id']}.html").as_uri())
     assert browser.find_element("css selector", "pre.rationale").text == "fine " + EVIL

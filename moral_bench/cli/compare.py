@@ -17,9 +17,12 @@ def command(a, b, json_out):
     from rich.console import Console
 
     from moral_bench.compare import compare, write_comparison
+    from moral_bench.outputs import check_output
     from moral_bench.results import read_results
     from moral_bench.table import print_comparison
 
+    if json_out:  # never over a results file it reads
+        check_output(json_out, "--json", inputs=[a, b])
     comparison = compare(read_results(a), read_results(b), a_path=str(a), b_path=str(b))
     print_comparison(comparison, Console(width=160, soft_wrap=True))
     if json_out:

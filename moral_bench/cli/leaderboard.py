@@ -17,7 +17,10 @@ def command(results, out, no_paper, title):
     from `moral-bench calibrate --json`, or single files) into OUT: tables.md, tables.tex
     (booktabs), figures/*.png and a self-contained index.html."""
     from moral_bench.leaderboard.html import write_leaderboard
+    from moral_bench.outputs import LEADERBOARD_MARKER, claim_folder
 
+    # never a folder of others' files, never over an input
+    claim_folder(out, LEADERBOARD_MARKER, "--out", "leaderboard", inputs=results)
     files = write_leaderboard(list(results), out, include_paper=not no_paper, title=title)
     click.echo(f"read {files.runs} results file(s) and {files.calibrations} calibration file(s)")
     click.echo(f"tables:  {files.markdown}")

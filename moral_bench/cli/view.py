@@ -46,10 +46,13 @@ def command(results, dataset, out, predictions, verdicts, dataroot, source_versi
     (BEV with a truth overlay, CAM_FRONT, prompt, target, truth, each run's output side by side
     with the read answer lines highlighted). Open OUT/index.html in a browser; no server needed."""
     from moral_bench.leaderboard.viewer import build_viewer
+    from moral_bench.outputs import VIEW_MARKER, claim_folder
 
     if (dataroot is None) != (source_version is None):
         raise click.UsageError("--dataroot and --version go together")
     source = (dataroot, source_version) if dataroot is not None else None
+    inputs = [*results, *predictions, *verdicts]  # a folder it did not write, an input, the dataset: refused
+    claim_folder(out, VIEW_MARKER, "--out", "view", inputs=inputs, datasets=[dataset], dataroots=[dataroot])
     site = build_viewer(
         list(results),
         dataset,
