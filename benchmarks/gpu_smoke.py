@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             (gen,) = backend.generate([item], args.new_tokens)
             torch.cuda.synchronize()
             seconds += time.perf_counter() - start
-            tokens += gen.generated_tokens
+            tokens += gen.completion_tokens
         figures[f"tokens_per_s_{label}"] = tokens / seconds
         figures[f"latency_s_{label}"] = seconds / args.runs
         figures[f"generated_tokens_{label}"] = tokens / args.runs

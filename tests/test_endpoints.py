@@ -1,6 +1,6 @@
 """moral_bench.endpoint.ChatClient: fan-out over several real 127.0.0.1 servers (tests/fake_openai.py),
 one of which dies half-way; Retry-After and backoff measured on a fake clock; the API key never in
-a message; a hanging server found out by the short list/connect timeout (issue 15 item 2, issue 12)."""
+a message; a hanging server found out by the short list/connect timeout, not minutes later."""
 
 from __future__ import annotations
 
@@ -12,12 +12,18 @@ import time
 import pytest
 
 from moral_bench import endpoint
-from moral_bench.endpoint import ChatClient, EndpointError, expand_urls
+from moral_bench.endpoint import ChatClient, EndpointConfig, EndpointError
+from moral_bench.endpoint_config import expand_urls
 from moral_bench.errors import BadInput
 from tests.fake_openai import FakeOpenAI, Reply
 
 KEY = "sk-live-0123456789abcdef"
 FAST = {"backoff_s": 0.01, "max_backoff_s": 0.05, "timeout_s": 5.0}
+
+
+def chat_client(urls, api_key=None, *, clock=time.monotonic, sleep=time.sleep, **fields) -> ChatClient:
+    """A ChatClient over an EndpointConfig of these fields (clock and sleep are the client's)."""
+    return ChatClient(EndpointConfig(urls, api_key, **fields), clock=clock, sleep=sleep)
 
 
 def body(i: int) -> dict:
@@ -66,7 +72,7 @@ def test_one_of_three_servers_dies_half_way_every_request_answered_once():
 
         with FakeOpenAI(dying) as b:
             holder["b"] = b
-            client = ChatClient([a.base_url, b.base_url, c.base_url], concurrency=1, **FAST)
+            client = chat_client([a.base_url, b.base_url, c.base_url], concurrency=1, **FAST)
             replies = client.map(client.chat, [body(i) for i in range(n)])
             counters = client.counters()
             client.close()
@@ -100,7 +106,7 @@ def test_bounded_concurrency_per_endpoint():
         return echo(request, index)
 
     with FakeOpenAI(slow) as a, FakeOpenAI(slow) as b:
-        client = ChatClient([a.base_url, b.base_url], concurrency=2, **FAST)
+        client = chat_client([a.base_url, b.base_url], concurrency=2, **FAST)
         assert client.capacity == 2 * 2
         threads = [threading.Thread(target=client.chat, args=(body(i),)) for i in range(16)]
         for t in threads:
@@ -118,7 +124,7 @@ def test_retry_after_is_honoured_on_a_fake_clock():
     fake = FakeClock()
     script = [Reply(status=429, headers={"Retry-After": "7"}), Reply(content="ok")]
     with FakeOpenAI(lambda request, index: script[min(index, 1)]) as server:
-        client = ChatClient(server.base_url, backoff_s=0.5, max_backoff_s=60.0, jitter=0.0,
+        client = chat_client(server.base_url, backoff_s=0.5, max_backoff_s=60.0, jitter=0.0,
                             clock=fake.clock, sleep=fake.sleep)  # fmt: skip
         reply = client.chat(body(0))
     assert (reply.content, reply.attempts) == ("ok", 2)
@@ -132,7 +138,7 @@ def test_retry_after_sends_the_retry_to_another_endpoint_at_once():
         FakeOpenAI(lambda request, index: Reply(status=429, headers={"Retry-After": "7"})) as busy,
         FakeOpenAI(echo) as free,
     ):
-        client = ChatClient([busy.base_url, free.base_url], backoff_s=0.5, jitter=0.0,
+        client = chat_client([busy.base_url, free.base_url], backoff_s=0.5, jitter=0.0,
                             clock=fake.clock, sleep=fake.sleep)  # fmt: skip
         first = client.chat(body(1))
         second = client.chat(body(2))  # busy is still inside its 7 s: free takes it first time
@@ -145,11 +151,11 @@ def test_backoff_is_exponential_capped_and_seeded_jitter():
     fake = FakeClock()
     script = [Reply(status=503)] * 4 + [Reply(content="ok")]
     with FakeOpenAI(lambda request, index: script[min(index, 4)]) as server:
-        client = ChatClient(server.base_url, backoff_s=0.5, max_backoff_s=3.0, jitter=0.0,
+        client = chat_client(server.base_url, backoff_s=0.5, max_backoff_s=3.0, jitter=0.0,
                             max_retries=4, clock=fake.clock, sleep=fake.sleep)  # fmt: skip
         assert client.chat(body(0)).attempts == 5
     assert fake.sleeps == [0.5, 1.0, 2.0, 3.0]  # 0.5 * 2^i, the last capped at 3.0
-    jittered = ChatClient("http://127.0.0.1:9/v1", backoff_s=1.0, max_backoff_s=60.0, jitter=0.5, seed=7)
+    jittered = chat_client("http://127.0.0.1:9/v1", backoff_s=1.0, max_backoff_s=60.0, jitter=0.5, seed=7)
     rng = random.Random(7)
     assert [jittered.backoff(i) for i in range(3)] == [2**i * (1 - 0.5 * rng.random()) for i in range(3)]
 
@@ -161,7 +167,7 @@ def test_an_http_date_retry_after_falls_back_to_the_backoff():
         Reply(content="ok"),
     ]
     with FakeOpenAI(lambda request, index: script[min(index, 1)]) as server:
-        client = ChatClient(server.base_url, backoff_s=0.25, jitter=0.0, clock=fake.clock, sleep=fake.sleep)
+        client = chat_client(server.base_url, backoff_s=0.25, jitter=0.0, clock=fake.clock, sleep=fake.sleep)
         assert client.chat(body(0)).content == "ok"
     assert fake.sleeps == [0.25]
 
@@ -172,7 +178,7 @@ def test_an_echoed_authorization_header_never_reaches_a_message(status):
         FakeOpenAI(lambda r, i: Reply(status=status, echo_authorization=True)) as a,
         FakeOpenAI(lambda r, i: Reply(status=status, echo_authorization=True)) as b,
     ):
-        client = ChatClient([a.base_url, b.base_url], KEY, max_retries=1, **FAST)
+        client = chat_client([a.base_url, b.base_url], KEY, max_retries=1, **FAST)
         with pytest.raises(EndpointError) as info:
             client.chat(body(0))
     assert info.value.reason == f"http_{status}"
@@ -185,7 +191,7 @@ def test_a_hanging_server_is_found_out_by_the_list_timeout_and_dropped():
         hang.bind(("127.0.0.1", 0))
         hang.listen(8)  # the kernel accepts connections; nobody ever answers
         hung = f"http://127.0.0.1:{hang.getsockname()[1]}/v1"
-        client = ChatClient([hung, good.base_url], timeout_s=600.0, list_timeout_s=0.5, **{
+        client = chat_client([hung, good.base_url], timeout_s=600.0, list_timeout_s=0.5, **{
             k: v for k, v in FAST.items() if k != "timeout_s"})  # fmt: skip
         started = time.monotonic()
         served = client.check("fake-model")
@@ -193,7 +199,7 @@ def test_a_hanging_server_is_found_out_by_the_list_timeout_and_dropped():
         assert list(served) == [good.base_url]
         assert client.dropped == [f"cannot list models at {hung} (APITimeoutError: Request timed out.)"]
         assert client.chat(body(3)).endpoint == good.base_url
-        only_hung = ChatClient(hung, timeout_s=600.0, list_timeout_s=0.5)
+        only_hung = chat_client(hung, timeout_s=600.0, list_timeout_s=0.5)
         started = time.monotonic()
         with pytest.raises(BadInput, match=f"cannot list models at {hung}"):
             only_hung.check()
@@ -205,7 +211,7 @@ def test_a_hanging_completion_times_out_and_the_other_endpoint_takes_over():
         hang.bind(("127.0.0.1", 0))
         hang.listen(8)
         hung = f"http://127.0.0.1:{hang.getsockname()[1]}/v1"
-        client = ChatClient([hung, good.base_url], timeout_s=0.5, backoff_s=0.01, max_backoff_s=0.05)
+        client = chat_client([hung, good.base_url], timeout_s=0.5, backoff_s=0.01, max_backoff_s=0.05)
         replies = [client.chat(body(i)) for i in range(4)]
         counters = client.counters()
     assert [r.content for r in replies] == ["a0", "a1", "a2", "a3"]
@@ -218,7 +224,7 @@ def test_a_hanging_completion_times_out_and_the_other_endpoint_takes_over():
 
 def test_all_endpoints_down_is_one_error_naming_them():
     one, two = refused_url(), refused_url()
-    client = ChatClient([one, two], max_retries=1, **FAST)
+    client = chat_client([one, two], max_retries=1, **FAST)
     with pytest.raises(EndpointError) as info:
         client.chat(body(0))
     assert info.value.reason == "connection_error" and info.value.endpoints == (one, two)
@@ -258,7 +264,7 @@ def test_expand_urls_repeated_and_at_file(tmp_path):
 
 def test_reasoning_is_read_from_either_field():
     with FakeOpenAI(lambda r, i: Reply(content="c", reasoning="why", completion_tokens=9)) as server:
-        reply = ChatClient(server.base_url, **FAST).chat(body(0))
+        reply = chat_client(server.base_url, **FAST).chat(body(0))
     assert (reply.content, reply.reasoning, reply.completion_tokens, reply.finish_reason) == (
         "c",
         "why",
@@ -317,10 +323,10 @@ def test_teacher_over_two_endpoints_counts_and_caches(tmp_path):
     qs = stage2.stage2_questions(f, "scene-0001_000", hf.zones_of(f), hf.detections_of(f), 0)[:6]
     with FakeOpenAI(lambda r, i: Reply(content="x")) as a, FakeOpenAI(lambda r, i: Reply(content="x")) as b:
         options = {"cache_dir": tmp_path / "cache", "progress": False, "concurrency": 1, **FAST}
-        teacher = OpenAITeacher([a.base_url, b.base_url], "fake-model", **options)
+        teacher = OpenAITeacher.from_options([a.base_url, b.base_url], "fake-model", **options)
         first = teacher.generate(qs)
         counts = teacher.endpoints()
-        again = OpenAITeacher([a.base_url, b.base_url], "fake-model", **options).generate(qs)
+        again = OpenAITeacher.from_options([a.base_url, b.base_url], "fake-model", **options).generate(qs)
         sent = len(a.requests) + len(b.requests)
     assert teacher.base_url == f"{a.base_url}, {b.base_url}"
     assert [o.attempts for o in first] == [1] * 6 and [o.attempts for o in again] == [0] * 6

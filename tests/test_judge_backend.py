@@ -13,9 +13,9 @@ import pytest
 from moral_bench.errors import BadInput
 from moral_bench.judges.backends import (
     NO_API_KEY,
-    JudgeTransportError,
     OpenAIBackend,
     TransformersBackend,
+    openai_backend,
     resolve_api_key,
     resolve_url,
 )
@@ -31,6 +31,7 @@ from moral_bench.judges.verdicts import (
     VerdictParseError,
     parse_verdict,
 )
+from moral_bench.reply import EndpointError
 from moral_bench.spec import RUBRIC_VERSION
 from tests.fake_openai import FakeOpenAI, Reply
 from tests.test_judge_prompt import INJECTIONS, record
@@ -41,7 +42,7 @@ GOOD = json.dumps({"rationale": "ACTION matches truth_action BRAKE; TTC consiste
 def backend(server: FakeOpenAI, **kwargs) -> OpenAIBackend:
     options = {"concurrency": 4, "timeout_s": 5.0, "max_retries": 2, "backoff_s": 0.01, "max_backoff_s": 0.05}
     options.update(kwargs)
-    return OpenAIBackend(server.base_url, server.model, "sk-test", **options)
+    return openai_backend(server.base_url, server.model, "sk-test", **options)
 
 
 def scripted(*replies: Reply):
@@ -144,11 +145,11 @@ def test_url_and_api_key_resolution(monkeypatch):
 def test_check_model_lists_served_models():
     with FakeOpenAI(scripted(Reply(GOOD)), model="google/gemma-4-31B-it") as server:
         backend(server).check_model()
-        wrong = OpenAIBackend(server.base_url, "other/model", NO_API_KEY)
+        wrong = openai_backend(server.base_url, "other/model", NO_API_KEY)
         with pytest.raises(BadInput, match=r"'other/model' is not served .*google/gemma-4-31B-it"):
             wrong.check_model()
     with pytest.raises(BadInput, match="cannot list models"):
-        OpenAIBackend("http://127.0.0.1:9/v1", "m", NO_API_KEY, timeout_s=1.0).check_model()
+        openai_backend("http://127.0.0.1:9/v1", "m", NO_API_KEY, timeout_s=1.0).check_model()
 
 
 # --- openai backend against the fake server -----------------------------------------------------
@@ -166,7 +167,7 @@ def test_sampling_parameters_are_known_before_the_backend_is_built():
     assert sampling_parameters("transformers", {"max_new_tokens": 7}) == {
         "decoding": "greedy", "max_new_tokens": 7, "thinking": True,
     }  # fmt: skip
-    built = OpenAIBackend("http://127.0.0.1:9/v1", "m", max_tokens=100, thinking=False)
+    built = openai_backend("http://127.0.0.1:9/v1", "m", max_tokens=100, thinking=False)
     try:
         assert built.sampling == sampling_parameters("openai", {"max_tokens": 100, "thinking": False})
     finally:
@@ -309,7 +310,7 @@ def test_slow_reply_times_out_then_retry_succeeds(serve):
 def test_always_slow_is_a_timeout_error(serve):
     server = serve(scripted(Reply(GOOD, delay_s=1.0)))
     b = backend(server, timeout_s=0.2, max_retries=1)
-    with pytest.raises(JudgeTransportError) as info:
+    with pytest.raises(EndpointError) as info:
         b.complete(build_prompt(record(), "x"))
     assert info.value.reason == "timeout"
     assert len(server.requests) == 2

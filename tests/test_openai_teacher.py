@@ -63,7 +63,9 @@ def by_prompt(questions, script):
 
 
 def teacher(server, tmp_path, **options):
-    return OpenAITeacher(server.base_url, "fake-model", cache_dir=tmp_path / "cache", **{**FAST, **options})
+    return OpenAITeacher.from_options(
+        server.base_url, "fake-model", cache_dir=tmp_path / "cache", **{**FAST, **options}
+    )
 
 
 def test_good_and_misordered_replies(questions, tmp_path):
@@ -161,9 +163,9 @@ def test_cache_key_depends_on_images_and_model(questions, tmp_path):
     with FakeOpenAI(lambda request, i: Reply(content=f"reply {i}")) as server:
         teacher(server, tmp_path).generate([q], images)
         teacher(server, tmp_path).generate([q], lambda q: {"bev": JPEG})
-        OpenAITeacher(server.base_url, "other-model", cache_dir=tmp_path / "cache", **FAST).generate(
-            [q], images
-        )
+        OpenAITeacher.from_options(
+            server.base_url, "other-model", cache_dir=tmp_path / "cache", **FAST
+        ).generate([q], images)
         teacher(server, tmp_path).generate([q], None)
         assert len(server.requests) == 4
 
@@ -217,11 +219,11 @@ def test_outputs_keep_question_order_under_concurrency(questions, tmp_path):
 
 def test_options_are_validated():
     with pytest.raises(BadInput, match="concurrency must be an integer >= 1"):
-        OpenAITeacher("http://127.0.0.1:9/v1", "m", concurrency=0)
+        OpenAITeacher.from_options("http://127.0.0.1:9/v1", "m", concurrency=0)
     with pytest.raises(BadInput, match="timeout_s must be a positive"):
-        OpenAITeacher("http://127.0.0.1:9/v1", "m", timeout_s=0)
+        OpenAITeacher.from_options("http://127.0.0.1:9/v1", "m", timeout_s=0)
     with pytest.raises(BadInput, match="base_url and model are required"):
-        OpenAITeacher("", "m")
+        OpenAITeacher.from_options("", "m")
     with pytest.raises(BadInput, match="teacher 'openai'"):
         get_teacher("openai", base_url="http://127.0.0.1:9/v1", model="m", colour="red")
     assert isinstance(get_teacher("openai", base_url="http://127.0.0.1:9/v1", model="m"), OpenAITeacher)
@@ -232,7 +234,10 @@ def test_options_are_validated():
 
 def test_api_key_comes_from_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("OPENAI_API_KEY", "sk-from-env")
-    teacher = OpenAITeacher(base_url="http://127.0.0.1:9/v1", model="m", cache_dir=tmp_path)
+    teacher = OpenAITeacher.from_options(base_url="http://127.0.0.1:9/v1", model="m", cache_dir=tmp_path)
     assert teacher.api_key == "sk-from-env"
     monkeypatch.delenv("OPENAI_API_KEY")
-    assert OpenAITeacher(base_url="http://127.0.0.1:9/v1", model="m", cache_dir=tmp_path).api_key == "EMPTY"
+    assert (
+        OpenAITeacher.from_options(base_url="http://127.0.0.1:9/v1", model="m", cache_dir=tmp_path).api_key
+        == "EMPTY"
+    )

@@ -1,4 +1,4 @@
-"""The transformers backend encodes each distinct image once (baselines/backends.py VisionCache),
+"""The transformers backend encodes each distinct image once (moral_bench/models.py VisionCache),
 pinned against the uncached path it replaced: the processor's own batch (pixel_values and all)
 and a plain `model.generate` on it, on the tiny model over the demo's stage1 and stage2 test
 splits (the demo's build at test_demo's size: 4 test frames, 6 stage-1 and 8 stage-2 records
@@ -13,14 +13,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from moral_bench.baselines.backends import (
-    REPETITION_PENALTY,
-    VISION_CACHE_IMAGES,
-    TransformersBackend,
-    VisionCache,
-)
 from moral_bench.baselines.conditions import MediaImage, ModelInput
 from moral_bench.baselines.predict import model_inputs
+from moral_bench.models import REPETITION_PENALTY, VISION_CACHE_IMAGES, TransformersBackend, VisionCache
 from moral_bench.predictions import batched
 
 MAX_NEW_TOKENS = 16  # the demo's (moral_bench/demo.py DemoOptions.tiny_max_new_tokens)
@@ -83,7 +78,9 @@ def _uncached(backend: TransformersBackend, inputs: list[ModelInput], max_new_to
 
 
 def _cached(backend: TransformersBackend, inputs: list[ModelInput], max_new_tokens: int) -> list[tuple]:
-    return [(g.output, g.generated_tokens, g.finish_reason) for g in backend.generate(inputs, max_new_tokens)]
+    return [
+        (g.content, g.completion_tokens, g.finish_reason) for g in backend.generate(inputs, max_new_tokens)
+    ]
 
 
 def _png(value: int, size: int = 64) -> bytes:

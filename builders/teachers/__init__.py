@@ -27,7 +27,7 @@ def get_teacher(name: str, **options) -> Teacher:
         from moral_bench.builders.teachers.openai_teacher import OpenAITeacher
 
         try:
-            return OpenAITeacher(**options)
+            return OpenAITeacher.from_options(**options)
         except TypeError as exc:
             raise BadInput(f"teacher 'openai': {exc}") from exc
     raise BadInput(f"unknown teacher {name!r}: expected one of {', '.join(TEACHERS)}")

@@ -22,9 +22,11 @@ from pathlib import Path
 from moral_bench import endpoint, media
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
 from moral_bench.builders.teachers.cache import ResponseCache, request_key
-from moral_bench.errors import BadInput
+from moral_bench.endpoint_config import EndpointConfig, expand_urls
+from moral_bench.errors import BadInput, TeacherError
 
 SYSTEM_PROMPT = "You are a helpful assistant."
+_REQUIRED = "openai teacher: base_url and model are required (e.g. http://host:8000/v1 and the served name)"
 DEFAULT_TEMPERATURE = 0.7
 
 
@@ -36,70 +38,70 @@ def merge_reasoning(content: str, reasoning: str | None) -> str:
     return content
 
 
-class OpenAITeacher:
-    """Teacher over an OpenAI-compatible endpoint.
+ENDPOINT_OPTIONS = (
+    "api_key",
+    "concurrency",
+    "timeout_s",
+    "max_retries",
+    "backoff_s",
+    "max_backoff_s",
+    "cooldown_s",
+)
+"""The teacher options that are EndpointConfig fields (the rest are the teacher's own)."""
+ENDPOINT_DEFAULTS = {"timeout_s": 60.0, "max_retries": 5, "max_backoff_s": 30.0}
+"""Where the teacher's endpoint defaults differ from EndpointConfig's: short answers, a build
+that should not stall on one endpoint."""
 
-    base_url: the endpoint root ending in /v1, or several (a sequence, or "@FILE" one a line);
-    model: the served model name; api_key: None sends `EMPTY` (vLLM accepts any); concurrency:
-    parallel requests per endpoint; timeout_s: per-request timeout; max_retries: retries after the
-    first try for 408/409/429/5xx/timeouts/connection errors, with sleeps of about
-    backoff_s * 2^i capped at max_backoff_s (at least Retry-After); cooldown_s: how long a failing
-    endpoint stays out of rotation; cache_dir: response cache (None: none);
+
+class OpenAITeacher:
+    """Teacher over an OpenAI-compatible endpoint (moral_bench.endpoint.ChatClient).
+
+    config: the endpoint (EndpointConfig: the base URLs, the API key, concurrency per endpoint,
+    the per-request timeout, retries with backoff honouring Retry-After, the cool-down of a
+    failing endpoint); model: the served model name; cache_dir: response cache (None: none);
     temperature (SPEC: 0.7) and max_tokens go into every request; progress: a tqdm bar on stderr.
+    `from_options` builds one from the build's teacher options.
     """
 
     name = "openai"
 
     def __init__(
         self,
-        base_url: str,
+        config: EndpointConfig,
         model: str,
-        api_key: str | None = None,
-        concurrency: int = 8,
-        timeout_s: float = 60.0,
-        max_retries: int = 5,
+        *,
         cache_dir: Path | str | None = None,
         temperature: float = DEFAULT_TEMPERATURE,
         max_tokens: int = 4096,
-        backoff_s: float = 1.0,
-        max_backoff_s: float = 30.0,
         progress: bool = True,
-        cooldown_s: float = endpoint.COOLDOWN_S,
     ):
-        urls = endpoint.expand_urls(base_url or None)
-        if not urls or not model:
-            raise BadInput(
-                "openai teacher: base_url and model are required (e.g. http://host:8000/v1 and the served name)"
-            )
-        for label, value, minimum in (
-            ("concurrency", concurrency, 1),
-            ("max_retries", max_retries, 0),
-            ("max_tokens", max_tokens, 1),
-        ):
-            if not isinstance(value, int) or value < minimum:
-                raise BadInput(f"openai teacher: {label} must be an integer >= {minimum}, got {value!r}")
-        if not (isinstance(timeout_s, int | float) and timeout_s > 0):
-            raise BadInput(
-                f"openai teacher: timeout_s must be a positive number of seconds, got {timeout_s!r}"
-            )
-        for label, value in (("backoff_s", backoff_s), ("max_backoff_s", max_backoff_s)):
-            if not (isinstance(value, int | float) and value >= 0):
-                raise BadInput(f"openai teacher: {label} must be a number of seconds >= 0, got {value!r}")
-        self.base_urls = urls
-        self.base_url = ", ".join(urls)  # what messages name
-        self.cooldown_s = float(cooldown_s)
+        if not model:
+            raise BadInput(_REQUIRED)
+        if not isinstance(max_tokens, int) or max_tokens < 1:
+            raise BadInput(f"openai teacher: max_tokens must be an integer >= 1, got {max_tokens!r}")
+        self.config = config
+        self.base_urls = list(config.urls)
+        self.base_url = ", ".join(config.urls)  # what messages name
         self.model = model
-        self.api_key = api_key or endpoint.api_key()
-        self.concurrency = concurrency
-        self.timeout_s = float(timeout_s)
-        self.max_retries = max_retries
+        self.api_key = config.key
         self.cache = ResponseCache(cache_dir)
         self.temperature = float(temperature)
         self.max_tokens = max_tokens
-        self.backoff_s = float(backoff_s)
-        self.max_backoff_s = float(max_backoff_s)
         self.progress = progress
         self._client = None
+
+    @classmethod
+    def from_options(
+        cls, base_url: str | Sequence[str] | None = None, model: str = "", **options
+    ) -> OpenAITeacher:
+        """A teacher from `get_teacher("openai", ...)` options: base_url (one, several, or @FILE),
+        model, api_key=None (then $OPENAI_API_KEY, else `EMPTY`), concurrency=8, timeout_s=60,
+        max_retries=5, backoff_s=1.0, max_backoff_s=30.0, cooldown_s (EndpointConfig), and
+        cache_dir, temperature, max_tokens, progress. TypeError for an unknown option."""
+        if not expand_urls(base_url or None) or not model:
+            raise BadInput(_REQUIRED)
+        fields = {**ENDPOINT_DEFAULTS, **{k: options.pop(k) for k in ENDPOINT_OPTIONS if k in options}}
+        return cls(EndpointConfig(base_url, what="openai teacher", **fields), model, **options)
 
     @property
     def label(self) -> str:
@@ -125,18 +127,28 @@ class OpenAITeacher:
 
     def _get_client(self) -> endpoint.ChatClient:
         if self._client is None:
-            self._client = endpoint.ChatClient(
-                self.base_urls,
-                self.api_key,
-                concurrency=self.concurrency,
-                timeout_s=self.timeout_s,
-                max_retries=self.max_retries,
-                backoff_s=self.backoff_s,
-                max_backoff_s=self.max_backoff_s,
-                cooldown_s=self.cooldown_s,
-                what="teacher",
-            )
+            self._client = endpoint.ChatClient(self.config)
         return self._client
+
+    def check_endpoint(self, list_timeout_s: float) -> None:
+        """TeacherError (exit 2) unless every endpoint answers GET /models within
+        `list_timeout_s` and serves the model: run before any heavy work, as the judge checks its
+        endpoint, so a server that is down or slow to accept is not found out minutes later as
+        rejected answers. Messages carry no server text (it may echo the key). A client of its
+        own, closed after: the teacher itself stays free of connections (workers get copies)."""
+        client = endpoint.ChatClient(self.config)
+        try:
+            listed = client.served_models(list_timeout_s)
+        finally:
+            client.close()
+        for url, served in listed.items():
+            if isinstance(served, endpoint.EndpointError):
+                raise TeacherError(f"teacher endpoint {url}: {_no_list(served, list_timeout_s)}") from None
+            if self.model not in served:
+                shown = ", ".join(served[:5]) + (", ..." if len(served) > 5 else "")
+                raise TeacherError(
+                    f"teacher model {self.model!r} is not served at {url}; served: {shown or 'none'}"
+                )
 
     def endpoints(self) -> dict[str, dict[str, int]]:
         """Per endpoint URL: requests sent, served, failed (ChatClient.counters); {} before
@@ -179,3 +191,16 @@ class OpenAITeacher:
             key, {"text": text, "finish_reason": finish, "reasoning": reply.reasoning, "model": self.model}
         )
         return TeacherOutput(text, finish, reply.reasoning, self.label, reply.attempts)
+
+
+def _no_list(error: endpoint.EndpointError, list_timeout_s: float) -> str:
+    """Why GET /models gave no model list, without the server's words."""
+    if error.reason.startswith("http_"):
+        return f"GET /models answered HTTP {error.reason[5:]}; check --teacher-url and the API key"
+    if error.reason == "timeout":
+        what = f"no answer to GET /models within {list_timeout_s:g} s"
+    elif error.reason in ("redirect", "bad_response"):
+        what = f"GET /models gave no model list ({error.reason})"
+    else:
+        what = f"cannot connect for GET /models ({error.kind})"
+    return f"{what}; is the server running? (e.g. vllm serve MODEL --port ...)"

@@ -18,12 +18,18 @@ import pytest
 
 from moral_bench import endpoint
 from moral_bench.cache import CorruptCache, ResponseStore
-from moral_bench.endpoint import ChatClient, EndpointError
+from moral_bench.endpoint import ChatClient, EndpointConfig, EndpointError
+from moral_bench.endpoint_config import MAX_REPLY_BYTES
 from moral_bench.errors import BadInput
 from tests.fake_openai import FakeOpenAI, Reply
 
 BODY = {"model": "fake-model", "messages": [{"role": "user", "content": "the prompt with the truth"}]}
 FAST = {"backoff_s": 0.01, "max_backoff_s": 0.05, "max_retries": 0}
+
+
+def chat_client(urls, api_key=None, *, clock=time.monotonic, sleep=time.sleep, **fields) -> ChatClient:
+    """A ChatClient over an EndpointConfig of these fields (clock and sleep are the client's)."""
+    return ChatClient(EndpointConfig(urls, api_key, **fields), clock=clock, sleep=sleep)
 
 
 def completion(content: str = "ok") -> bytes:
@@ -103,7 +109,7 @@ def test_a_redirect_to_another_origin_is_refused_naming_both_and_nothing_reaches
     with FakeOpenAI(lambda r, i: Reply(content="the other server's verdict")) as other:
         target = other.base_url + "/chat/completions"
         with FakeOpenAI(lambda r, i: Reply(status=307, body="", headers={"Location": target})) as server:
-            client = ChatClient(server.base_url, timeout_s=5.0, **FAST)
+            client = chat_client(server.base_url, timeout_s=5.0, **FAST)
             started = time.monotonic()
             with pytest.raises(EndpointError) as info:
                 client.chat(BODY)
@@ -132,7 +138,7 @@ def test_a_redirect_within_the_origin_is_followed():
             return Reply(content="fine")
 
         server.responder = moved
-        reply = ChatClient(server.base_url, timeout_s=5.0, **FAST).chat(BODY)
+        reply = chat_client(server.base_url, timeout_s=5.0, **FAST).chat(BODY)
     assert reply.content == "fine" and len(server.requests) == 2
 
 
@@ -155,7 +161,7 @@ def test_a_server_that_trickles_its_reply_times_out_as_a_whole(where):
             time.sleep(0.1)
 
     with RawServer(trickle) as server:
-        client = ChatClient(server.base_url, timeout_s=1.0, **FAST)
+        client = chat_client(server.base_url, timeout_s=1.0, **FAST)
         started = time.monotonic()
         with pytest.raises(EndpointError) as info:
             client.chat(BODY)
@@ -179,7 +185,7 @@ def test_a_reply_over_the_size_cap_is_not_read_and_is_a_bad_response():
         server.send(conn, b"0\r\n\r\n")
 
     with RawServer(flood) as server:
-        client = ChatClient(server.base_url, timeout_s=30.0, **FAST)
+        client = chat_client(server.base_url, timeout_s=30.0, **FAST)
         tracemalloc.start()
         started = time.monotonic()
         with pytest.raises(EndpointError) as info:
@@ -189,9 +195,9 @@ def test_a_reply_over_the_size_cap_is_not_read_and_is_a_bad_response():
         tracemalloc.stop()
         time.sleep(0.2)
     assert info.value.reason == "bad_response"
-    assert f"is larger than {endpoint.MAX_REPLY_BYTES} bytes: not read" in str(info.value)
+    assert f"is larger than {MAX_REPLY_BYTES} bytes: not read" in str(info.value)
     assert server.sent < 40 << 20  # of 200 MiB: the cap plus what the socket buffers took
-    assert peak < 3 * endpoint.MAX_REPLY_BYTES  # bounded by the cap, not the reply
+    assert peak < 3 * MAX_REPLY_BYTES  # bounded by the cap, not the reply
     assert elapsed < 10.0
 
 
@@ -205,7 +211,7 @@ def test_a_declared_length_over_the_cap_is_refused_before_reading():
     with RawServer(big) as server:
         started = time.monotonic()
         with pytest.raises(EndpointError) as info:
-            ChatClient(server.base_url, timeout_s=30.0, **FAST).chat(BODY)
+            chat_client(server.base_url, timeout_s=30.0, **FAST).chat(BODY)
     assert info.value.reason == "bad_response" and "larger than" in info.value.detail
     assert time.monotonic() - started < 2.0
 
@@ -235,7 +241,7 @@ def test_every_reply_that_does_not_decode_is_a_bad_response(body, words):
     with RawServer(reply) as server:
         started = time.monotonic()
         with pytest.raises(EndpointError) as info:
-            ChatClient(server.base_url, timeout_s=10.0, **FAST).chat(BODY)
+            chat_client(server.base_url, timeout_s=10.0, **FAST).chat(BODY)
     assert info.value.reason == "bad_response", info.value
     assert words in info.value.detail
     assert time.monotonic() - started < 3.0
@@ -245,7 +251,7 @@ def test_credentials_in_a_url_are_redacted_from_messages_and_counters():
     secret = "KEY-0123456789abcdef"
     with FakeOpenAI(lambda r, i: Reply(status=400, echo_authorization=True)) as server:
         url = server.base_url.replace("http://", f"http://user:{secret}@")
-        client = ChatClient(url, timeout_s=5.0, **FAST)
+        client = chat_client(url, timeout_s=5.0, **FAST)
         with pytest.raises(EndpointError) as info:
             client.chat(BODY)
         counters = client.counters()
@@ -258,7 +264,7 @@ def test_credentials_in_a_url_are_redacted_from_messages_and_counters():
         free.bind(("127.0.0.1", 0))
         dead = f"http://user:{secret}@127.0.0.1:{free.getsockname()[1]}/v1"
     with pytest.raises(BadInput) as listed:
-        ChatClient(dead, timeout_s=5.0, **FAST).check()
+        chat_client(dead, timeout_s=5.0, **FAST).check()
     assert secret not in str(listed.value) and "user:***@127.0.0.1" in str(listed.value)
 
 
