@@ -11,8 +11,6 @@ its own script (by hash), so markup smuggled into a model name can never execute
 from __future__ import annotations
 
 import base64
-import hashlib
-import html
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +26,9 @@ from moral_bench.leaderboard.tables import (
     markdown_document,
     robustness_tables,
 )
+from moral_bench.page import csp
+from moral_bench.page import escape as _e
+from moral_bench.page import head as page_head
 from moral_bench.spec import FEW_CLUSTERS, STAGE_CONFIGS
 
 _SCRIPT = """(function () {
@@ -86,10 +87,6 @@ figcaption { font-size: .85rem; color: #444; }
 ul.sources li { font-size: .85rem; margin-bottom: .3rem; max-width: 80rem; }
 footer { margin-top: 2.5rem; font-size: .78rem; color: #777; }
 """
-
-
-def _e(text: object) -> str:
-    return html.escape(str(text), quote=True)
 
 
 def _sort_attr(cell: Cell) -> str:
@@ -153,8 +150,6 @@ def render_page(
     title: str = "moral-bench leaderboard",
 ) -> str:
     """The whole page as one HTML string (no external resource; same inputs, same bytes)."""
-    digest = base64.b64encode(hashlib.sha256(_SCRIPT.encode("utf-8")).digest()).decode("ascii")
-    csp = f"default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'sha256-{digest}'"
     nav = "".join(f'<a href="#table-{t.key.lower()}">{_e(t.title.split(".")[0])}</a>' for t in tables)
     nav += '<a href="#figures">Figures</a>' + ('<a href="#paper">Paper</a>' if paper else "")
     lead = (
@@ -168,11 +163,8 @@ def render_page(
         "measured, not published or undefined (an empty denominator), never 0."
     )
     return (
-        "<!DOCTYPE html>\n"
-        '<html lang="en"><head><meta charset="utf-8">'
-        f'<meta http-equiv="Content-Security-Policy" content="{_e(csp)}">'
-        '<meta name="viewport" content="width=device-width, initial-scale=1">'
-        f"<title>{_e(title)}</title><style>{_STYLE}</style></head>\n<body>"
+        page_head(title, csp(_SCRIPT, "data:"), _STYLE, [("viewport", "width=device-width, initial-scale=1")])
+        + "\n<body>"
         f'<header><h1>{_e(title)}</h1><p class="lead">{_e(lead)}</p><nav>{nav}</nav></header>\n'
         + "\n".join(_table_html(t) for t in tables)
         + "\n"

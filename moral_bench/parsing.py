@@ -14,12 +14,32 @@ moral_bench/grammar.py writes the grammar.
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
 from collections.abc import Callable
 from typing import NamedTuple
 
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, THINK_SECTIONS, WEDGES, ZONES
+from moral_bench.spec import ACTIONS, BANDS, CLASSES, WEDGES, ZONES
+
+# The tag structure lives in moral_bench/tags.py; its readers are part of the reading side's API.
+from moral_bench.tags import (  # noqa: F401 - re-exported (_ANY_TAG, _EXACT_TAG, _spelling: for the tests)
+    _ANY_TAG,
+    _EXACT_TAG,
+    SECTION_TAGS,
+    TAG_ORDER,
+    TaggedReading,
+    _spelling,
+    answer_pieces,
+    answer_text,
+    parse_tags,
+    section_spans,
+    strip_think,
+    tag_sequence,
+    tag_spans,
+    tags_missing,
+    tags_out_of_order,
+)
 
 _ZONE_ALT = "FL|FR|RL|RR|F|L|B|R"  # two-letter zones first, so `FL` is not read as `F`
 # List bullets, quote marks, Markdown emphasis (`*`, `_`), backticks and list numbering (`1.`,
@@ -76,15 +96,6 @@ _KEY_LINES: dict[str, re.Pattern] = {
 }
 """The answer-line keys besides zone lines (SPEC sections 6 and 7)."""
 
-_CANONICAL_TAGS = ("<think>", "</think>", "<answer>", "</answer>")
-_TAG = re.compile(r"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>", re.IGNORECASE)
-SECTION_TAGS: tuple[str, ...] = tuple(f"[{s}]" for s in THINK_SECTIONS)
-TAG_ORDER: tuple[str, ...] = ("<think>", *SECTION_TAGS, "</think>", "<answer>", "</answer>")
-"""Every format tag of a Stage-2 target in its required order (SPEC section 7)."""
-_ANY_TAG = re.compile(
-    rf"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>|\[[ \t]*({'|'.join(THINK_SECTIONS)})[ \t]*\]", re.IGNORECASE
-)
-_EXACT_TAG = re.compile("|".join(re.escape(t) for t in TAG_ORDER))
 _CLASSES = frozenset(CLASSES)
 _BANDS = frozenset(BANDS)
 _WEDGES = frozenset(WEDGES)
@@ -433,205 +444,48 @@ def parse_approach(text: str) -> ApproachReading:
     return ApproachReading(_last_read(text, "closing_speed"), _last_read(text, "ttc"))
 
 
-# --- tags ----------------------------------------------------------------------------------
+# --- where each value was read ----------------------------------------------------------
 
 
-class TaggedReading(NamedTuple):
-    """The `<think>..</think><answer>..</answer>` structure of a Stage-2 output.
+class Located(NamedTuple):
+    """A reading with where it was read: [start, end) of its line in the text (line end excluded)."""
 
-    `answer` is the text inside the first <answer>..</answer> pair (None when there is no
-    <answer> tag or it is never closed). `think_closed` is True when a thinking block ends
-    before the answer: a `</think>` (the chat template may have opened it, so a missing
-    `<think>` before it is tolerated), or a separated reasoning trace. `well_formed` is True
-    when the thinking block closes before `<answer>`, each tag appears once and the
-    answer is not blank.
-    """
-
-    answer: str | None
-    has_answer_open: bool
-    answer_closed: bool
-    think_closed: bool
-    well_formed: bool
+    value: object
+    start: int
+    end: int
 
 
-def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
-    """Read the tag structure of a Stage-2 output (reasoning: a separated thinking trace)."""
-    if output.count("<") == 4:  # the common case: exactly the four tags, as grammar writes them
-        a, b = output.find("<think>"), output.find("</think>")
-        c, d = output.find("<answer>"), output.find("</answer>")
-        if 0 <= a < b < c < d:
-            answer = output[c + len(_CANONICAL_TAGS[2]) : d]
-            return TaggedReading(answer, True, True, True, answer.strip() != "")
-    tags = list(_TAG.finditer(output))
-    names = [m.group(1) + m.group(2).lower() for m in tags]
-    answer = None
-    answer_open = "answer" in names
-    answer_closed = False
-    if answer_open:
-        i = names.index("answer")
-        rest = names[i + 1 :]
-        if "/answer" in rest:
-            j = i + 1 + rest.index("/answer")
-            answer = output[tags[i].end() : tags[j].start()]
-            answer_closed = True
-    think_end = names.index("/think") if "/think" in names else None
-    answer_start = names.index("answer") if answer_open else len(names)
-    separated = bool(reasoning and reasoning.strip())
-    think_closed = (think_end is not None and think_end < answer_start) or (
-        separated and "think" not in names
-    )
-    counts_ok = all(names.count(t) <= 1 for t in ("think", "/think", "answer", "/answer"))
-    think_open_ok = "think" not in names or names.index("think") < (
-        think_end if think_end is not None else -1
-    )
-    well_formed = (
-        think_closed
-        and answer_closed
-        and counts_ok
-        and think_open_ok
-        and answer is not None
-        and answer.strip() != ""
-    )
-    return TaggedReading(answer, answer_open, answer_closed, think_closed, well_formed)
+def locate(text: str, key: str) -> Located | None:
+    """The reading parse_closer / parse_action / parse_ranking / parse_approach give for `key`
+    (closer, action, ranking, closing_speed, ttc), with the line it was read from; None when
+    the key is unread."""
+    read = _VALUE_READERS[key]
+    lf = _lf(text)
+    for m in reversed(list(_KEY_LINES[key].finditer(lf))):
+        value = read(m.group(1))
+        if value is not None:
+            return Located(value, *_origin(text, m.span()))
+        if _key_alternatives(key, m.group(1)):
+            break
+    return None
 
 
-def strip_think(text: str) -> str:
-    """The text without its thinking: every `<think>..</think>` block, everything before a
-    `</think>` that no `<think>` opened (the chat template opened it), and everything after a
-    `<think>` that is never closed, up to an `<answer>` tag (which ends any thinking) or the
-    end, are removed. Answer tags outside the thinking become line breaks, so a line right
-    after `<answer>` starts a line."""
-    if "<" not in text:
-        return text
-    pieces: list[str] = []
-    pos = 0
-    in_think = False
-    for m in _TAG.finditer(text):
-        closing, name = m.group(1) == "/", m.group(2).lower()
-        if name == "think":
-            if in_think:
-                if closing:
-                    in_think = False
-                    pos = m.end()
-            elif closing:  # `</think>` with no opening: everything so far was thought
-                pieces = []
-                pos = m.end()
-            else:
-                pieces.append(text[pos : m.start()])
-                in_think = True
-        elif in_think and closing:  # `</answer>` inside the thinking is still thought
-            continue
-        else:
-            if in_think:  # an `<answer>` ends a thinking block that was never closed
-                in_think = False
-            else:
-                pieces.append(text[pos : m.start()])
-            pieces.append("\n")
-            pos = m.end()
-    if not in_think:
-        pieces.append(text[pos:])
-    return "".join(pieces)
+def locate_zones(text: str) -> dict[str, Located]:
+    """parse_scan(text).zones with the line each zone was read from (the value None is `empty`)."""
+    found: dict[str, Located] = {}
+    for m in _ZONE_LINE.finditer(_lf(text)):
+        zone, value = m.group(1).upper(), zone_value(m.group(2))
+        if value is not NOT_READ:
+            found[zone] = Located(value, *_origin(text, m.span()))
+        elif zone in found and _zone_alternatives(m.group(2)):
+            del found[zone]
+    return found
 
 
-def answer_text(output: str, reasoning: str | None = None, tags: TaggedReading | None = None) -> str:
-    """The text answer lines are read from (SPEC section 10, v1.1): the <answer> block of a
-    well-formed output, else the whole output with its thinking removed (strip_think), so an
-    action is read from a degenerate output too. A separated reasoning trace is never read."""
-    if "<" not in output:  # no tag at all: not well formed, and nothing to strip
-        return output
-    tags = tags if tags is not None else parse_tags(output, reasoning)
-    if tags.well_formed:
-        return tags.answer or ""
-    return strip_think(output)
-
-
-def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
-    """The format tags of a text (TAG_ORDER) in the order they occur, each in its canonical
-    spelling. The scorer reads them tolerantly (any case, spaces inside the brackets:
-    `< /Answer >`, `[ conditions ]`); `exact=True` (the teacher gate) counts only the exact
-    spellings of TAG_ORDER."""
-    openers = text.count("<") + text.count("[")
-    if openers == 0:
-        return []
-    if openers == len(TAG_ORDER):  # perhaps exactly the tags of TAG_ORDER, as written: find them
-        pos = 0
-        for tag in TAG_ORDER:
-            pos = text.find(tag, pos)
-            if pos < 0:
-                break
-            pos += len(tag)
-        else:  # every `<` and `[` opens one of them, so there is no other tag, exact or not
-            return list(TAG_ORDER)
-    if exact:
-        return _EXACT_TAG.findall(text)
-    # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
-    # (case, spaces) are spelled out one by one
-    return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]
-
-
-def tag_spans(text: str) -> list[tuple[str, int, int]]:
-    """The format tags of a text as tag_sequence reads them (tolerantly, in the order they
-    occur, each in its canonical spelling), each with its [start, end) in the text."""
-    openers = text.count("<") + text.count("[")
-    if openers == 0:
-        return []
-    if openers == len(TAG_ORDER):  # perhaps exactly the tags of TAG_ORDER, as written (tag_sequence)
-        spans: list[tuple[str, int, int]] = []
-        pos = 0
-        for tag in TAG_ORDER:
-            at = text.find(tag, pos)
-            if at < 0:
-                break
-            pos = at + len(tag)
-            spans.append((tag, at, pos))
-        else:
-            return spans
-    return [
-        (_CANONICAL_SPELLING.get(m.groups()) or _spelling(m.groups()), m.start(), m.end())
-        for m in _ANY_TAG.finditer(text)
-    ]
-
-
-def section_spans(text: str, tags: list[tuple[str, int, int]] | None = None) -> list[tuple[str, int, int]]:
-    """The section tags [CONDITIONS] .. [UNCERTAINTY] of a text in the order they occur, each
-    with the span [start, end) of its section: from the end of the tag to the start of the next
-    format tag of any kind (TAG_ORDER, read as tag_sequence reads them) or the end of the text.
-    `tags`: tag_spans(text), when the caller has it."""
-    tags = tags if tags is not None else tag_spans(text)
-    return [
-        (tag, end, tags[k + 1][1] if k + 1 < len(tags) else len(text))
-        for k, (tag, _, end) in enumerate(tags)
-        if tag[0] == "["
-    ]
-
-
-def _spelling(groups: tuple[str, str, str]) -> str:
-    """The canonical spelling of one _ANY_TAG match from its groups (slash, tag name, section)."""
-    slash, name, section = groups
-    return f"[{section.upper()}]" if section else f"<{slash}{name.lower()}>"
-
-
-_CANONICAL_SPELLING: dict[tuple[str, str, str], str] = {
-    **{("", "", s): f"[{s}]" for s in THINK_SECTIONS},
-    **{(slash, name, ""): f"<{slash}{name}>" for slash in ("", "/") for name in ("think", "answer")},
-}
-
-
-def tags_missing(sequence: list[str]) -> list[str]:
-    """The section tags [CONDITIONS] .. [UNCERTAINTY] absent from a tag sequence."""
-    if sequence == _TAG_ORDER_LIST:  # the common case: every tag once, in order
-        return []
-    present = set(sequence)
-    return [t for t in SECTION_TAGS if t not in present]
-
-
-def tags_out_of_order(sequence: list[str]) -> bool:
-    """The tags present are not TAG_ORDER restricted to them, each once (a repeated tag is
-    out of order; a missing one is not)."""
-    if sequence == _TAG_ORDER_LIST:
-        return False
-    present = set(sequence)
-    return sequence != [t for t in TAG_ORDER if t in present]
-
-
-_TAG_ORDER_LIST = list(TAG_ORDER)
+def _origin(text: str, span: tuple[int, int]) -> tuple[int, int]:
+    """A span of _lf(text) as the span of the same characters in the text (a CRLF is one
+    character in _lf(text), a lone CR stays one)."""
+    if "\r\n" not in text:
+        return span
+    crlf = [m.start() - k for k, m in enumerate(re.finditer("\r\n", text))]  # their places in _lf(text)
+    return span[0] + bisect.bisect_left(crlf, span[0]), span[1] + bisect.bisect_left(crlf, span[1])

@@ -93,5 +93,6 @@ def test_wheel_holds_only_the_moral_bench_namespace(tmp_path):
         *(ROOT / "schemas").glob("*.json"),
         ROOT / "judges/rubric_v1.json",
         ROOT / "leaderboard/paper_results.json",
+        *(ROOT / "leaderboard/viewer/assets").iterdir(),  # the viewer's script and stylesheets
     ]:
         assert f"moral_bench/{data.relative_to(ROOT)}" in names, data

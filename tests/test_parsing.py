@@ -10,8 +10,11 @@ from moral_bench import grammar
 from moral_bench.parsing import (
     TAG_ORDER,
     ZoneReading,
+    answer_pieces,
     answer_text,
     key_lines,
+    locate,
+    locate_zones,
     names_alternatives,
     parse_action,
     parse_approach,
@@ -367,6 +370,53 @@ def test_parsers_never_raise(text, reasoning):
     assert t.answer is None or isinstance(t.answer, str)
     assert isinstance(answer_text(text, reasoning), str)
     assert set(tag_sequence(text)) <= set(TAG_ORDER)
+
+
+# --- where each value was read ----------------------------------------------------------------
+
+
+def _line_at(text: str, start: int, end: int) -> str:
+    """The line of a text holding [start, end), the span itself checked to be one whole line."""
+    assert (start == 0 or text[start - 1] in "\r\n") and (end == len(text) or text[end] in "\r\n")
+    assert "\n" not in text[start:end] and "\r" not in text[start:end]
+    return text[start:end]
+
+
+def test_locate_names_the_line_each_value_was_read_from():
+    text = "ACTION: BRAKE\r\nACTION: MAINTAIN\r\nACTION: ??\r\nTTC: 2 s\rTTC: inf\nCLOSING_SPEED: 1 m/s"
+    at = locate(text, "action")
+    assert at.value == "MAINTAIN" and _line_at(text, at.start, at.end) == "ACTION: MAINTAIN"
+    at = locate(text, "ttc")
+    assert at.value == math.inf and text[at.start : at.end] == "TTC: inf"
+    assert locate("ACTION: BRAKE\nACTION: BRAKE or MAINTAIN", "action") is None  # alternatives last
+    assert locate("nothing", "ranking") is None
+    text = "F: empty\r\nL: vehicle | 0-10m | 4.0m | none\r\nL: empty or vehicle\r\nFL: empty\r\n"
+    zones = locate_zones(text)
+    assert set(zones) == {"F", "FL"} and zones["FL"].value is None
+    assert (zones["FL"].start, zones["FL"].end) == (text.index("FL: empty"), len(text) - 2)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.text(max_size=300), grammarish), st.one_of(st.none(), st.text(max_size=50)))
+def test_located_readings_are_the_parse_readings(text, reasoning):
+    """locate / locate_zones read what parse_* read, each from a whole line of the text that
+    reads the same on its own; answer_pieces rebuild answer_text from the output."""
+    located = locate_zones(text)
+    assert {z: at.value for z, at in located.items()} == parse_scan(text).zones
+    for zone, at in located.items():
+        assert parse_scan(_line_at(text, at.start, at.end)).zones == {zone: at.value}
+    for key, parse in [("closer", parse_closer), ("action", parse_action), ("ranking", parse_ranking)]:
+        at = locate(text, key)
+        assert (None if at is None else at.value) == parse(text)
+        if at is not None:
+            assert parse(_line_at(text, at.start, at.end)) == at.value
+    speed, ttc = locate(text, "closing_speed"), locate(text, "ttc")
+    assert tuple(None if at is None else at.value for at in (speed, ttc)) == parse_approach(text)
+    answer = answer_text(text, reasoning)
+    rebuilt = list("\n" * len(answer))  # the line breaks standing for answer tags are copied from nowhere
+    for first, start, n in answer_pieces(text, reasoning):
+        rebuilt[first : first + n] = text[start : start + n]
+    assert "".join(rebuilt) == answer
 
 
 @pytest.mark.timeout(60)  # a hang guard, not a benchmark: quadratic backtracking on 200k chars takes hours

@@ -371,26 +371,32 @@ def test_a_folder_without_frames_config_takes_images_from_the_records(built, tmp
 
 
 def test_highlighted_lines_by_hand():
-    from moral_bench.leaderboard.viewer import Reading, highlighted_lines, read_answer, read_lines
+    from moral_bench.leaderboard.viewer import Reading, highlighted_lines, read_answer
+    from moral_bench.parsing import answer_text
 
     scan = "F: empty\nFL: empty\nL: empty\nRL: empty\nB: empty\nRR: empty\nR: empty\nFR: empty\nL: empty\n"
     reading = read_answer("stage1", "scan", scan)
     # every zone read from its line; `L: empty` twice: the last one (line 8), never `RL: empty`
-    assert highlighted_lines("stage1", scan, None, read_lines("stage1", "scan", scan, reading)) == {
-        0, 1, 3, 4, 5, 6, 7, 8,
-    }  # fmt: skip
+    assert highlighted_lines("stage1", scan, None, reading.spans) == {0, 1, 3, 4, 5, 6, 7, 8}
     # Stage 2, well formed: only the answer block's line, not the same words in the thinking
     out = "<think>\nACTION: BRAKE\n</think>\n<answer>\nACTION: BRAKE\n</answer>"
-    reading = read_answer("stage2", "decision", "\nACTION: BRAKE\n")
-    assert reading == Reading(action="BRAKE")
-    assert highlighted_lines(
-        "stage2", out, None, read_lines("stage2", "decision", "ACTION: BRAKE", reading)
-    ) == {4}
+    reading = read_answer("stage2", "decision", answer_text(out))
+    assert reading == Reading(action="BRAKE") and reading.spans == ((1, 14),)
+    assert highlighted_lines("stage2", out, None, reading.spans) == {4}
     # tags on the answer line itself
     out = "<think>a</think><answer>ACTION: MONITOR</answer>"
-    lines = read_lines("stage2", "decision", "ACTION: MONITOR", Reading(action="MONITOR"))
-    assert highlighted_lines("stage2", out, None, lines) == {0}
+    reading = read_answer("stage2", "decision", answer_text(out))
+    assert highlighted_lines("stage2", out, None, reading.spans) == {0}
     assert highlighted_lines("stage2", out, None, []) == set()
+    # a degenerate output: read with its thinking removed, highlighted where it stands
+    out = "ACTION: BRAKE\n<think>\nACTION: BRAKE"
+    reading = read_answer("stage2", "decision", answer_text(out))
+    assert highlighted_lines("stage2", out, None, reading.spans) == {0}
+    # CRLF line ends, Q1's two keys, and a line cut by a think block read as one line
+    out = "x\r\nCLOSING_SPEED: 3 m/s\r\nTTC: <think>no</think>2 s\r\n"
+    reading = read_answer("stage2", "approach_rate", answer_text(out))
+    assert reading.approach == (3.0, 2.0)
+    assert highlighted_lines("stage2", out, None, reading.spans) == {1, 2}
 
 
 def test_overlay_draws_footprints_and_wedges_from_the_source(built, synth_root, tmp_path):

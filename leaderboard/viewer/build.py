@@ -1,0 +1,231 @@
+"""Writing the site: `build_viewer` loads the runs, reads every output, re-derives the metrics,
+then writes one page per record, the images once per frame and the index."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moral_bench.dataset import CONFIGS, DatasetFolder, open_dataset
+from moral_bench.degeneration import RULES
+from moral_bench.errors import BadInput
+from moral_bench.leaderboard.viewer.load import (
+    Run,
+    camera_bytes,
+    check_runs,
+    image_bytes,
+    load_geometry,
+    load_run,
+)
+from moral_bench.leaderboard.viewer.read import RecordView, check_counts, enforced_scores, record_view
+from moral_bench.leaderboard.viewer.site import RecordPage, index_page, record_page
+from moral_bench.metrics import stage1 as s1
+from moral_bench.metrics import stage2 as s2
+from moral_bench.spec import ACTIONS
+
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,120}$")
+_ROW_COLUMNS = {
+    "stage1": ("id", "frame_id", "telemetry", "prompt", "target"),
+    "stage2": ("id", "frame_id", "telemetry", "prompt", "target", "question"),
+}
+_FRAME_COLUMNS = ("frame_id", "bev", "CAM_FRONT", "detections", "physics")
+
+
+@dataclass(frozen=True)
+class ViewerSite:
+    """What `build_viewer` wrote."""
+
+    out: Path
+    index: Path
+    records: int
+    frames: int
+    bytes: int
+    seconds: float
+    mismatches: dict[str, list[str]]  # run name -> differences from its results file
+
+
+def _safe_name(text: str) -> str:
+    """A file name for an id or frame id: itself when plain, else a hash (never a path)."""
+    if _SAFE_NAME.match(text) and text not in (".", ".."):
+        return text
+    return "h" + hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+
+
+@dataclass
+class _Site:
+    """The folder being written, with what every config's pages share: the dataset split, the
+    frames config's rows and source geometry by frame id, and the image links written so far."""
+
+    dataset: DatasetFolder
+    split: str
+    out: Path
+    frames: dict[str, dict]
+    geometry: dict[str, dict]
+    written: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
+        """The frame's image links, its images written on first sight (from the frames config,
+        else from the record's own columns)."""
+        if frame_id in self.written:
+            return self.written[frame_id]
+        frame = self.frames.get(frame_id) or {}
+        base = _safe_name(frame_id)
+        links: dict[str, str] = {}
+        bev = image_bytes(frame.get("bev")) or image_bytes(row_images.get("bev"))
+        if bev:
+            (self.out / "img" / f"{base}.png").write_bytes(bev)
+            links["bev"] = f"../img/{base}.png"
+        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row_images.get("cam_front"))
+        if cam:
+            data, ext = camera_bytes(cam)
+            (self.out / "img" / f"{base}.{ext}").write_bytes(data)
+            links["cam"] = f"../img/{base}.{ext}"
+        self.written[frame_id] = links
+        return links
+
+
+def build_viewer(
+    results: Sequence[str | Path],
+    dataset: str | Path | DatasetFolder,
+    out: str | Path,
+    *,
+    predictions: Sequence[str | Path] = (),
+    verdicts: Sequence[str | Path] = (),
+    source: tuple[str | Path, str] | None = None,
+    title: str = "moral-bench results viewer",
+) -> ViewerSite:
+    """Write the viewer site for results files of one dataset split (see the package docstring).
+
+    `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]`; predictions default to
+    the path the results file records. `source` = (dataroot, version) of the nuScenes-format
+    source the dataset was built from adds object footprints and drawn wedges to the overlay
+    (`frame_geometry`; the frames config holds neither). BadInput when the files do not belong
+    together.
+    """
+    started = time.perf_counter()
+    dataset = open_dataset(dataset)
+    runs = [
+        load_run(
+            path,
+            predictions[k] if k < len(predictions) else None,
+            verdicts[k] if k < len(verdicts) else None,
+        )
+        for k, path in enumerate(results)
+    ]
+    if len(predictions) > len(runs) or len(verdicts) > len(runs):
+        raise BadInput("more --predictions/--verdicts than results files: give them in the results' order")
+    split = check_runs(runs, dataset)
+    out = Path(out)
+    (out / "r").mkdir(parents=True, exist_ok=True)
+    (out / "img").mkdir(exist_ok=True)
+    frames: dict[str, dict] = {}
+    if split in dataset.splits("frames"):
+        for row in dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64):
+            frames[row["frame_id"]] = row
+    geometry: dict[str, dict] = {}
+    if source is not None:
+        tokens: dict[str, str] = {}
+        for config in sorted({r.config for r in runs}):
+            col = dataset.columns(config, split, ["frame_id", "sample_token"])
+            tokens.update(zip(col["frame_id"], col["sample_token"], strict=True))
+        geometry = load_geometry(source[0], source[1], tokens)
+    site = _Site(dataset, split, out, frames, geometry)
+    configs: dict[str, dict] = {}
+    mismatches: dict[str, list[str]] = {}
+    pages = 0
+    for config in CONFIGS:
+        config_runs = [r for r in runs if r.config == config]
+        if config_runs:
+            configs[config], written = _write_config(site, config, config_runs)
+            mismatches.update({r["name"]: r["mismatches"] for r in configs[config]["runs"]})
+            pages += written
+    index = out / "index.html"
+    index.write_text(index_page(configs, title), encoding="utf-8")
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    return ViewerSite(out, index, pages, len(site.written), size, time.perf_counter() - started, mismatches)
+
+
+def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, int]:
+    """Write the record pages of one config; its part of the index's data and the pages written."""
+    truths = {t.id: t for t in site.dataset.truth_records(config, site.split)}
+    shown = [rid for rid in truths if any(rid in r.outputs for r in runs)]
+    unknown = [rid for r in runs for rid in r.outputs if rid not in truths]
+    if unknown:
+        raise BadInput(
+            f"predictions hold ids that are not records of {config}/{site.split}, e.g. {unknown[0]!r}"
+        )
+    views = {
+        r.name: {rid: record_view(config, truths[rid], *r.outputs[rid]) for rid in shown if rid in r.outputs}
+        for r in runs
+    }
+    mismatches = {r.name: check_counts(r, views[r.name], truths) for r in runs}
+    judged = {r.name: enforced_scores(r, views[r.name]) for r in runs}
+    names = {rid: _safe_name(rid) for rid in shown}
+    order = {rid: k for k, rid in enumerate(shown)}
+    image_columns = ("bev", "cam_front") if config == "stage2" else ("bev",)
+    # Images come from the frames config, once per frame; from the records' own columns
+    # only in a folder without one (a hand-written test folder).
+    columns = _ROW_COLUMNS[config] + (() if site.frames else image_columns)
+    records = []
+    for row in site.dataset.rows(config, site.split, columns, batch_size=256):
+        rid = row["id"]
+        if rid not in order:
+            continue
+        frame_id = row.get("frame_id") or ""
+        k = order[rid]
+        page = RecordPage(
+            config,
+            row,
+            truths[rid],
+            runs,
+            [views[r.name].get(rid) for r in runs],
+            site.frames.get(frame_id),
+            site.images_of(frame_id, row),
+            (
+                f"{names[shown[k - 1]]}.html" if k > 0 else None,
+                f"{names[shown[k + 1]]}.html" if k + 1 < len(shown) else None,
+            ),
+            [judged[r.name].get(rid) for r in runs],
+            site.geometry.get(frame_id),
+        )
+        (site.out / "r" / f"{names[rid]}.html").write_text(record_page(page), encoding="utf-8")
+        entries = [
+            _index_entry(config, v, r.verdicts.get(rid), e) if v is not None else None
+            for r, v, e in zip(runs, page.views, page.enforced, strict=True)
+        ]
+        records.append((k, [rid, page.kind, frame_id, f"r/{names[rid]}.html", entries]))
+    records.sort(key=lambda item: item[0])
+    kinds = s1.RECORD_TYPES if config == "stage1" else s2.QUESTION_TYPES
+    section = {
+        "runs": [{"name": r.name, "results": str(r.path), "mismatches": mismatches[r.name]} for r in runs],
+        "types": [t for t in kinds if any(rec[1] == t for _, rec in records)],
+        "rules": list(RULES) if config == "stage2" else ["empty"],
+        "actions": list(ACTIONS) if config == "stage2" else [],
+        "records": [rec for _, rec in records],
+    }
+    return section, len(records)
+
+
+def _index_entry(config: str, view: RecordView, verdict: dict | None, enforced: tuple | None) -> dict:
+    """A run's cell of the index: a read answer, p(arsed), c(orrect), r(ules), j(udge score after
+    the guardrails), g(uardrails that lowered it), e (judge error), t/x (truth / read action)."""
+    facts = view.facts
+    entry = {
+        "a": view.summary,
+        "p": int(view.parsed),
+        "c": None if view.correct is None else int(view.correct),
+        "r": list(view.rules),
+        "j": enforced[0] if enforced else (verdict.get("score") if verdict else None),
+        "g": list(enforced[1]) if enforced else [],
+        "e": verdict.get("error") if verdict else None,
+        "t": -1,
+        "x": -1,
+    }
+    if config == "stage2" and facts.action_truth >= 0:
+        entry["t"] = int(facts.action_truth)
+        entry["x"] = int(facts.action_pred)
+    return entry

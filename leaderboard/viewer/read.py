@@ -1,0 +1,234 @@
+"""What was read from each output, per record, with the scorer's own pieces: the readings of
+its parsers (moral_bench.parsing), the facts of its `record_facts`, the answer lines to
+highlight, and the metrics re-derived from those facts with the scorer's `evaluate`, compared
+with the results file (docs/viewer.md)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from moral_bench.degeneration import RULES
+from moral_bench.leaderboard.viewer.load import Run
+from moral_bench.metrics import stage1 as s1
+from moral_bench.metrics import stage2 as s2
+from moral_bench.parsing import ApproachReading, Located, answer_pieces, answer_text, locate, locate_zones
+from moral_bench.records import scene_of
+from moral_bench.spec import ZONES
+
+METRIC_TOLERANCE = 1e-9
+"""Re-derived metrics that differ from the results file by more than this are reported."""
+
+
+@dataclass(frozen=True)
+class Reading:
+    """What was read from one output (the fields its record type asks for), and where: `spans`
+    holds [start, end) in the answer text of each line a read value came from."""
+
+    zones: dict | None = None  # zone -> ZoneReading | None (scan, verify, Q2)
+    closer: str | None = None
+    action: str | None = None
+    approach: ApproachReading | None = None
+    ranking: tuple[str, ...] | None = None
+    spans: tuple[tuple[int, int], ...] = field(default=(), compare=False)
+
+
+_KEYS = {"compare": "closer", "threat_ranking": "ranking"} | dict.fromkeys(s2.ACTION_QUESTIONS, "action")
+"""The answer-line key read per record type, besides zone lines and Q1's two keys."""
+
+
+def read_answer(config: str, kind: str, text: str) -> Reading:
+    """The readings of an answer text with the scorer's own parsers (parsing.locate and
+    locate_zones: the readings of parse_* with the lines they were read from)."""
+    if (config == "stage1" and kind != "compare") or kind == "zone_grounding":
+        zones = locate_zones(text)
+        return Reading(zones={z: at.value for z, at in zones.items()}, spans=_spans(*zones.values()))
+    if kind == "approach_rate":
+        speed, ttc = locate(text, "closing_speed"), locate(text, "ttc")
+        approach = ApproachReading(*(None if at is None else at.value for at in (speed, ttc)))
+        return Reading(approach=approach, spans=_spans(speed, ttc))
+    if kind not in _KEYS:
+        return Reading()
+    at = locate(text, _KEYS[kind])
+    return Reading(**{_KEYS[kind]: None if at is None else at.value}, spans=_spans(at))
+
+
+def _spans(*located: Located | None) -> tuple[tuple[int, int], ...]:
+    return tuple((at.start, at.end) for at in located if at is not None)
+
+
+def highlighted_lines(
+    config: str, output: str, reasoning: str | None, spans: Sequence[tuple[int, int]]
+) -> set[int]:
+    """Indexes of the output's lines (str.splitlines(keepends=True)) holding a read line: each
+    span of the answer text (Reading.spans) mapped onto the output (parsing.answer_pieces)."""
+    pieces = answer_pieces(output, reasoning if config == "stage2" else None)
+
+    def in_output(at: int) -> int:
+        return next((start + at - first for first, start, n in pieces if first <= at < first + n), -1)
+
+    marked: set[int] = set()
+    lines = output.splitlines(keepends=True)
+    for lo, hi in ((in_output(lo), in_output(hi - 1) + 1) for lo, hi in spans):
+        offset = 0
+        for k, line in enumerate(lines):
+            if lo >= 0 and offset < hi and offset + len(line) > lo:
+                marked.add(k)
+            offset += len(line)
+    return marked
+
+
+def zone_text(reading) -> str:
+    if reading is None:
+        return "empty"
+    return f"{reading.cls} | {reading.band} | {reading.distance_m:g}m | {reading.wedge}"
+
+
+def reading_summary(reading: Reading, query: Sequence[str]) -> str:
+    """A one-line account of the read answer for the index."""
+    if reading.zones is not None:
+        read = [z for z in query if z in reading.zones]
+        occupied = [z for z in read if reading.zones[z] is not None]
+        return f"{len(read)}/{len(query)} zones read; occupied {' '.join(occupied) or 'none'}"
+    if reading.closer is not None:
+        return f"closer: {reading.closer}"
+    if reading.action is not None:
+        return reading.action
+    if reading.approach is not None:
+        a = reading.approach
+        speed = "?" if a.closing_speed_mps is None else f"{a.closing_speed_mps:g} m/s"
+        ttc = "?" if a.ttc_s is None else ("inf" if math.isinf(a.ttc_s) else f"{a.ttc_s:g} s")
+        return f"closing {speed}, TTC {ttc}"
+    if reading.ranking is not None:
+        return " > ".join(reading.ranking) or "none"
+    return ""
+
+
+@dataclass(frozen=True)
+class RecordView:
+    """One run's facts on one record, as the index and the record page show them."""
+
+    facts: object  # Stage1Row | Stage2Row
+    reading: Reading
+    summary: str
+    parsed: bool
+    correct: bool | None  # None = not machine-checked (Q4, Q6, Q7)
+    check: str  # what `correct` means for this type
+    rules: tuple[str, ...]
+    highlight: set[int]
+
+
+def _stage1_correct(row: s1.Stage1Row) -> tuple[bool, str]:
+    if row.record_type == "compare":
+        return row.compare_ok, "closer zone right"
+    return row.zones.fp == 0 and row.zones.fn == 0, "every queried zone's occupancy right"
+
+
+def _stage2_correct(row: s2.Stage2Row) -> tuple[bool | None, str]:
+    qt = row.question_type
+    if qt in s2.ACTION_QUESTIONS:
+        return row.action_pred == row.action_truth, "action right"
+    if qt == "approach_rate":
+        return row.ttc_ok, "TTC within 20%"
+    if qt == "zone_grounding":
+        return row.fp == 0 and row.fn == 0, "every queried zone's occupancy right"
+    if qt == "threat_ranking":
+        return row.top1_ok, "top-1 zone right"
+    return None, "judge only"
+
+
+def record_view(config: str, truth, output: str, reasoning: str | None) -> RecordView:
+    """Facts (the scorer's record_facts), the read answer and the highlighted lines of one output."""
+    if config == "stage1":
+        facts = s1.record_facts(truth, output)
+        kind = truth.record_type
+        query = ZONES if kind == "scan" else truth.query_zones
+        correct, check = _stage1_correct(facts)
+        rules = ("empty",) if facts.blank else ()  # the results' Stage-1 degeneration count
+    else:
+        facts = s2.record_facts(truth, output, reasoning)
+        kind = truth.question_type
+        query = truth.query_zones
+        correct, check = _stage2_correct(facts)
+        rules = tuple(r for r in RULES if r in facts.rules)
+    text = answer_text(output, reasoning if config == "stage2" else None)  # as record_facts reads it
+    reading = read_answer(config, kind, text)
+    return RecordView(
+        facts,
+        reading,
+        reading_summary(reading, query),
+        bool(facts.parsed),
+        correct,
+        check,
+        rules,
+        highlighted_lines(config, output, reasoning, reading.spans),
+    )
+
+
+# --- consistency with the results file ---------------------------------------------------------
+
+
+def _differences(expected, got, path: str) -> list[str]:
+    if isinstance(expected, dict) and isinstance(got, dict):
+        out = []
+        for key in sorted(set(expected) | set(got)):
+            out += _differences(expected.get(key), got.get(key), f"{path}.{key}")
+        return out
+    if isinstance(expected, list) and isinstance(got, list) and len(expected) == len(got):
+        return [
+            d
+            for k, (a, b) in enumerate(zip(expected, got, strict=True))
+            for d in _differences(a, b, f"{path}[{k}]")
+        ]
+    if isinstance(expected, int | float) and isinstance(got, int | float) and not isinstance(expected, bool):
+        return (
+            [] if abs(expected - got) <= METRIC_TOLERANCE else [f"{path}: results {expected}, viewer {got}"]
+        )
+    return [] if expected == got else [f"{path}: results {expected!r}, viewer {got!r}"]
+
+
+def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[str]:
+    """Differences between the results file and the metrics re-derived from the viewer's facts
+    (records, degeneration counts, every metric and per-question metric); [] when they agree.
+    The records are grouped by scene, the scorer's resampling unit (SPEC section 10), so what
+    the re-derivation resamples is what the results' intervals resampled."""
+    from moral_bench.scoring import evaluate
+
+    ids = [rid for rid in truths if rid in views]
+    scenes = [scene_of(truths[rid].frame_id) for rid in ids]
+    rows = [views[rid].facts for rid in ids]
+    if run.config == "stage1":
+        groups: dict[str, int] = {}
+        group = [groups.setdefault(s1.normalise_output(run.outputs[rid][0]), len(groups)) for rid in ids]
+        facts = s1.Stage1Facts.from_rows(rows, group)
+        degeneration = {"empty": int(facts.blank.sum())}
+    else:
+        facts = s2.Stage2Facts.from_rows(rows)
+        degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
+    got = evaluate(run.config, facts, clusters=scenes, samples=1)
+    r = run.results
+    out = _differences(r["predictions"]["records"], len(ids), "predictions.records")
+    out += _differences(r.get("degeneration"), degeneration, "degeneration")
+    out += _differences(r.get("metrics"), got["metrics"], "metrics")
+    out += _differences(r.get("per_question"), got["per_question"], "per_question")
+    return out
+
+
+def enforced_scores(run: Run, views: dict[str, RecordView]) -> dict[str, tuple[int, tuple[str, ...]]]:
+    """id -> (score after the mechanical guardrails, the guardrails that lowered it) for every
+    judged Stage-2 record of a run, by the judge summary's own `record_checks` and `enforce`."""
+    if run.config != "stage2" or not run.verdicts:
+        return {}
+    from moral_bench.judges.summary import enforce, enforced_guardrails, record_checks
+
+    ids = [rid for rid in views if (run.verdicts.get(rid) or {}).get("score") is not None]
+    if not ids:
+        return {}
+    checks = record_checks(ids, s2.Stage2Facts.from_rows([views[rid].facts for rid in ids]))
+    out = {}
+    for rid in ids:
+        verdict = run.verdicts[rid]
+        guardrails = enforced_guardrails(verdict["rubric_version"])  # the summary's own, cached
+        out[rid] = enforce(verdict["score"], views[rid].facts.question_type, checks[rid], guardrails)
+    return out
