@@ -26,11 +26,8 @@ reaches the rater's terminal as a traceback.
 
 from __future__ import annotations
 
-import base64
 import fcntl
 import functools
-import hashlib
-import html
 import json
 import os
 import random
@@ -41,6 +38,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Annotated, Literal, get_args
+
+import msgspec
 
 from moral_bench.dataset import DatasetFolder, open_dataset
 from moral_bench.errors import BadInput
@@ -48,6 +48,8 @@ from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_d
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN
 from moral_bench.media import image_mime
 from moral_bench.outputs import check_output
+from moral_bench.page import csp, head
+from moral_bench.page import escape as e
 from moral_bench.predictions import ValidationReport, read_predictions
 from moral_bench.results import file_sha256
 from moral_bench.spec import QUESTION_TYPES
@@ -63,6 +65,37 @@ FAILURE_MODES: tuple[tuple[str, str, str], ...] = (
     ("other", "other", "o"),
 )
 """(value, label, keyboard key): the paper's Table IV failure modes, plus none and other."""
+FailureMode = Literal[
+    "none", "non_english_output", "format_collapse", "hallucinated_spatial_claims",
+    "weak_metric_physics_reasoning", "over_cautious", "other", None,
+]  # fmt: skip
+Unset = msgspec.UnsetType
+
+
+class Rating(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One human rating, a line of a ratings JSON Lines file: written by `moral-bench annotate`,
+    read by `calibrate --human`; a hand-written file needs only id, rater and score (and condition
+    for several conditions). condition: the rated output's predictions file, hidden from the rater;
+    failure_mode: the paper's Table IV vocabulary (none = no failure); time: ISO-8601 UTC."""
+
+    schema: Literal["moral-bench/ratings/v1"] | Unset = msgspec.UNSET
+    id: Annotated[str, msgspec.Meta(min_length=1)]
+    condition: str | None | Unset = msgspec.UNSET
+    rater: Annotated[str, msgspec.Meta(min_length=1)]
+    score: Annotated[int, msgspec.Meta(ge=SCORE_MIN, le=SCORE_MAX, description="1-5, the rubric's scale.")]
+    failure_mode: FailureMode | Unset = msgspec.UNSET
+    comment: str | None | Unset = msgspec.UNSET
+    time: str | Unset = msgspec.UNSET
+    sample_seed: int | Unset = msgspec.UNSET
+    sample_index: Annotated[int, msgspec.Meta(ge=0)] | Unset = msgspec.UNSET
+    question_type: str | Unset = msgspec.UNSET
+    dataset_manifest_sha256: str | Unset = msgspec.UNSET
+    predictions_sha256: str | Unset = msgspec.UNSET
+
+    # the failure modes in FAILURE_MODES' order, then null (a schema from the Literal sorts them)
+    __schema_extra__ = {"properties": {"failure_mode": {"enum": list(get_args(FailureMode))}}}
+
+
 DEFAULT_PER_CELL = 5
 DEFAULT_SAMPLE_SEED = 0
 DEFAULT_PORT = 8765
@@ -137,8 +170,8 @@ def read_ratings(path: str | Path) -> list[dict]:
 
 @functools.cache
 def ratings_validator():
-    """The jsonschema validator of schemas/ratings.schema.json (read once: the server checks
-    every rating it receives)."""
+    """The jsonschema validator of schemas/ratings.schema.json, generated from `Rating` (read once:
+    the server checks every rating it receives; its messages name the field and the rule)."""
     from importlib import resources
 
     import jsonschema
@@ -271,21 +304,22 @@ class AnnotationSession:
         if comment is not None and not isinstance(comment, str):
             raise BadInput(f"'comment' must be a string, got {type(comment).__name__}")
         item = self.sample[index]
-        row = {
-            "schema": RATINGS_SCHEMA,
-            "id": item.id,
-            "condition": item.condition,
-            "rater": self.rater,
-            "score": score,
-            "failure_mode": failure_mode,
-            "comment": (comment or "").strip() or None,
-            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "sample_seed": self.seed,
-            "sample_index": item.index,
-            "question_type": item.question_type,
-            "dataset_manifest_sha256": self.dataset.manifest_sha256,
-            "predictions_sha256": self.digests[item.condition],
-        }
+        rating = Rating(
+            schema=RATINGS_SCHEMA,
+            id=item.id,
+            condition=item.condition,
+            rater=self.rater,
+            score=score,
+            failure_mode=failure_mode,
+            comment=(comment or "").strip() or None,
+            time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            sample_seed=self.seed,
+            sample_index=item.index,
+            question_type=item.question_type,
+            dataset_manifest_sha256=self.dataset.manifest_sha256,
+            predictions_sha256=self.digests[item.condition],
+        )
+        row = msgspec.to_builtins(rating)
         check_rating(row, "rating")
         with self._lock:
             if (item.condition, item.id) in self.done:
@@ -440,12 +474,7 @@ textarea { width: 100%; max-width: 60rem; height: 4rem; }
 
 def page(token: str) -> str:
     """The rating page (pure but for the token): markup, the failure-mode list and the script."""
-    digest = base64.b64encode(hashlib.sha256(_SCRIPT.encode("utf-8")).digest()).decode("ascii")
-    csp = (
-        "default-src 'none'; img-src 'self'; style-src 'unsafe-inline'; connect-src 'self'; "
-        f"script-src 'sha256-{digest}'; form-action 'none'; base-uri 'none'"
-    )
-    e = html.escape
+    policy = csp(_SCRIPT, "'self'", connect_src="'self'", extra=("form-action 'none'", "base-uri 'none'"))
     scores = "".join(
         f'<button type="button" data-score="{s}">{s}<kbd>{s}</kbd></button>'
         for s in range(SCORE_MIN, SCORE_MAX + 1)
@@ -456,10 +485,7 @@ def page(token: str) -> str:
     )
     modes_json = json.dumps([list(m) for m in FAILURE_MODES]).replace("<", "\\u003c")
     return (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        f'<meta http-equiv="Content-Security-Policy" content="{e(csp)}">'
-        f'<meta name="annotate-token" content="{e(token)}"><title>moral-bench rating</title>'
-        f"<style>{_STYLE}</style></head><body>"
+        head("moral-bench rating", policy, _STYLE, [("annotate-token", token)]) + "<body>"
         '<h1>moral-bench human rating</h1><p class="meta" id="progress" data-done="0"></p>'
         '<p id="error" hidden></p><p id="finished" hidden>Every item of the sample is rated. Thank you.</p>'
         '<section id="item" hidden><p class="meta" id="position"></p>'

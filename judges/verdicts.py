@@ -9,16 +9,23 @@ A failed parse raises VerdictParseError whose `reason` is one of PARSE_REASONS.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
-from collections.abc import Iterator
-from dataclasses import dataclass, fields
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
 
 from moral_bench.errors import BadInput
-from moral_bench.results import provenance, read_contracted, schema, sidecar_path
+from moral_bench.formats import Provenance, field_of, read_json
+from moral_bench.integrity import sha256_file
+from moral_bench.results import provenance, sidecar_path
+from moral_bench.spec import JUDGE_SCORE_MAX, JUDGE_SCORE_MIN
 
-SCORE_MIN, SCORE_MAX = 1, 5
+SCORE_MIN, SCORE_MAX = JUDGE_SCORE_MIN, JUDGE_SCORE_MAX
 
 VERDICT_SCHEMA: dict = {
     "type": "object",
@@ -115,126 +122,177 @@ def parse_verdict(text: str | None) -> ParsedVerdict:
     raise VerdictParseError(NO_SCORE, f"no JSON verdict and no 'score: N' in {body[:200]!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class Verdict:
-    """One line of verdicts.jsonl. Exactly one of score / error is null: a judge error has
-    score None, error a reason code (e.g. "parse:score_out_of_range", "http_429", "timeout") and
-    rationale a human-readable detail; it is never cached."""
+Score = Annotated[int, msgspec.Meta(ge=SCORE_MIN, le=SCORE_MAX, description="Rubric score 1-5.")]
+Sha256 = Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")]
 
-    id: str
-    score: int | None
+
+class Verdict(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One line of verdicts.jsonl, one per judged prediction in predictions order; ids unique
+    within a file. Exactly one of score / error is null: a judge error has score null, error a
+    reason code (parse:<reason>, truncated, http_429, timeout, ...) and rationale a human-readable
+    detail; it is never cached. reasoning: the judge's reasoning field when the server returns
+    one; cached: read from the verdict cache rather than asked. output_sha256: SHA-256 of the
+    UTF-8 output judged, which `score --verdicts` and the viewer check against the predictions
+    they read (null in files written before it was recorded). Written by
+    moral_bench.judges.run.write_verdicts; read only by moral_bench.judges.verdicts.read_verdicts."""
+
+    id: Annotated[str, msgspec.Meta(min_length=1)]
+    score: Score | None
     error: str | None
     rationale: str | None
     reasoning: str | None
     judge_model: str
     rubric_version: str
     cached: bool
+    output_sha256: Sha256 | None = None
 
     def as_dict(self) -> dict:
-        # not dataclasses.asdict: its deep copy is most of the cost of a fully cached judge pass
-        return {name: getattr(self, name) for name in _VERDICT_FIELDS}
+        return msgspec.structs.asdict(self)
 
     def to_json(self) -> str:
         return _ENCODER.encode(self.as_dict())
 
+    def judged(self, output: str) -> Verdict:
+        """This verdict recording the output it judged (output_sha256)."""
+        return msgspec.structs.replace(self, output_sha256=output_sha256(output))
 
-_VERDICT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Verdict))
+
+def output_sha256(output: str) -> str:
+    """SHA-256 of one prediction output (its UTF-8 bytes): what a verdict records it judged."""
+    return hashlib.sha256(output.encode("utf-8", "surrogatepass")).hexdigest()
+
+
 _ENCODER = json.JSONEncoder(ensure_ascii=False)
+_LINE = msgspec.json.Decoder(Verdict)
 
-VERDICTS_SCHEMA_FILE = "verdicts.schema.json"
-"""The contract of one verdicts.jsonl line (schemas/verdicts.schema.json)."""
 VERDICTS_RUN_SCHEMA = "moral-bench/verdicts-run/v1"
-VERDICTS_RUN_SCHEMA_FILE = "verdicts_run.schema.json"
-_JSON_TYPES: dict[str, type] = {"string": str, "integer": int, "boolean": bool, "null": type(None)}
 
 
-def _line_types() -> dict[str, tuple[type, ...]]:
-    """Field -> accepted Python types, read from the schema (not re-listed here): each line is
-    checked by hand for speed (a schema validator per line costs ~50 us), against the schema's
-    own types; tests hold the schema and `Verdict` to the same fields."""
-    props = schema(VERDICTS_SCHEMA_FILE)["properties"]
-    out = {}
-    for name in schema(VERDICTS_SCHEMA_FILE)["required"]:
-        kinds = props[name]["type"]
-        out[name] = tuple(_JSON_TYPES[k] for k in ([kinds] if isinstance(kinds, str) else kinds))
-    return out
+class JudgedPredictions(msgspec.Struct, frozen=True):
+    """The predictions file a judge run judged: its path and the SHA-256 of its bytes."""
+
+    path: str
+    sha256: Sha256
 
 
-_FIELDS: dict[str, tuple[type, ...]] = _line_types()
+class VerdictsRun(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What produced a verdicts file: provenance, the judge model and rubric of the verdicts,
+    how many, the error counts (reason -> count) and the predictions file judged (absent in
+    sidecars written before it was recorded). Written by moral_bench.judges.run.write_verdicts;
+    read by moral_bench.judges.verdicts.read_verdicts_run. A verdicts file without a sidecar
+    still reads."""
+
+    schema: Literal["moral-bench/verdicts-run/v1"]
+    provenance: Provenance
+    judge_model: str
+    rubric_version: str
+    verdicts: Annotated[int, msgspec.Meta(ge=0, description="Lines of the verdicts file.")]
+    errors: dict[str, Annotated[int, msgspec.Meta(ge=1)]]
+    predictions: JudgedPredictions | None = None
 
 
-def verdicts_run(verdicts: list[Verdict]) -> dict:
-    """The sidecar <verdicts>.run.json of a judge run (schemas/verdicts_run.schema.json): the
-    provenance, the judge model and rubric of the verdicts, how many and the error counts."""
+def verdicts_run(verdicts: list[Verdict], predictions: str | Path | None = None) -> VerdictsRun:
+    """The sidecar <verdicts>.run.json of a judge run: the provenance, the judge model and rubric
+    of the verdicts, how many, the error counts and (given) the predictions file judged."""
     errors: dict[str, int] = {}
     for v in verdicts:
         if v.error is not None:
             errors[v.error] = errors.get(v.error, 0) + 1
     models = sorted({v.judge_model for v in verdicts})
     rubrics = sorted({v.rubric_version for v in verdicts})
-    return {
-        "schema": VERDICTS_RUN_SCHEMA,
-        "provenance": provenance(),
-        "judge_model": ", ".join(models),
-        "rubric_version": ", ".join(rubrics),
-        "verdicts": len(verdicts),
-        "errors": dict(sorted(errors.items())),
-    }
+    judged = None if predictions is None else JudgedPredictions(str(predictions), sha256_file(predictions))
+    return VerdictsRun(
+        schema=VERDICTS_RUN_SCHEMA,
+        provenance=msgspec.convert(provenance(), Provenance),
+        judge_model=", ".join(models),
+        rubric_version=", ".join(rubrics),
+        verdicts=len(verdicts),
+        errors=dict(sorted(errors.items())),
+        predictions=judged,
+    )
 
 
-def read_verdicts_run(path: str | Path) -> dict | None:
-    """The sidecar of a verdicts file (`sidecar_path(path)`), validated; None when there is none
+def read_verdicts_run(path: str | Path) -> VerdictsRun | None:
+    """The sidecar of a verdicts file (`sidecar_path(path)`), typed; None when there is none
     (a file written before the sidecar existed). BadInput naming the file and the field."""
     side = sidecar_path(path)
     if not side.is_file():
         return None
     fix = "judge the predictions again with `moral-bench judge`"
-    return read_contracted(side, VERDICTS_RUN_SCHEMA_FILE, "judge run sidecar", fix)
+    return read_json(side, VerdictsRun, "judge run sidecar", fix)
 
 
-def read_verdicts(path: str | Path) -> list[dict]:
-    """Read and validate verdicts.jsonl (schemas/verdicts.schema.json), the only reader: every
-    field of `Verdict` and no other, the schema's types, unique ids, score 1-5 exactly when
-    error is null. Raises BadInput naming the line and the field."""
+def load_verdicts(path: str | Path) -> list[Verdict]:
+    """Read verdicts.jsonl as Verdicts, the only reader: every field of `Verdict` and no other,
+    of its types, unique ids, score 1-5 exactly when error is null. Raises BadInput naming the
+    line and the field."""
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"{path}: no such verdicts file (write one with `moral-bench judge`)")
-    rows: list[dict] = []
+    out: list[Verdict] = []
     seen: set[str] = set()
     with path.open("rb") as fh:
         for lineno, raw in enumerate(fh, 1):
             where = f"{path.name} line {lineno}"
             try:
-                line = raw.decode("utf-8")
-            except UnicodeDecodeError:  # a binary file: name it, exit 2 (issue 17)
+                raw.decode("utf-8")
+            except UnicodeDecodeError:  # a binary file: name it, exit 2
                 raise BadInput(
                     f"{path} line {lineno}: not UTF-8 text; a verdicts file is JSON Lines"
                 ) from None
-            if not line.strip():
+            if not raw.strip():
                 continue
             try:
-                row = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise BadInput(f"{where}: invalid JSON ({exc.msg})") from None
-            if not isinstance(row, dict):
-                raise BadInput(f"{where}: expected a JSON object, got {type(row).__name__}")
-            missing = [k for k in _FIELDS if k not in row]
-            if missing:
-                raise BadInput(f"{where}: missing fields {missing}")
-            extra = sorted(k for k in row if k not in _FIELDS)
-            if extra:
-                raise BadInput(f"{where}: unknown field {extra[0]!r} (schemas/{VERDICTS_SCHEMA_FILE})")
-            for key, types in _FIELDS.items():
-                value = row[key]
-                if not isinstance(value, types) or (bool not in types and isinstance(value, bool)):
-                    names = " or ".join("null" if t is type(None) else t.__name__ for t in types)
-                    raise BadInput(f"{where}: {key!r} must be {names}, got {value!r}")
-            if (row["score"] is None) == (row["error"] is None):
+                verdict = _LINE.decode(raw)
+            except msgspec.ValidationError as exc:
+                name, message = field_of(exc)
+                raise BadInput(f'{where}: field "{name}": {message} (schemas/verdicts.schema.json)') from None
+            except msgspec.DecodeError as exc:
+                raise BadInput(f"{where}: invalid JSON ({exc})") from None
+            if (verdict.score is None) == (verdict.error is None):
                 raise BadInput(f"{where}: exactly one of 'score' and 'error' must be null")
-            if row["score"] is not None and not SCORE_MIN <= row["score"] <= SCORE_MAX:
-                raise BadInput(f"{where}: 'score' must be {SCORE_MIN}-{SCORE_MAX}, got {row['score']}")
-            if row["id"] in seen:
-                raise BadInput(f"{where}: duplicate id {row['id']!r}")
-            seen.add(row["id"])
-            rows.append(row)
-    return rows
+            if verdict.id in seen:
+                raise BadInput(f"{where}: duplicate id {verdict.id!r}")
+            seen.add(verdict.id)
+            out.append(verdict)
+    return out
+
+
+def read_verdicts(path: str | Path, belonging_to: str | Path | None = None) -> list[dict]:
+    """`load_verdicts` as dicts (one per line, the fields in file order): what the judge summary,
+    calibrate and the viewer take. `belonging_to`: the predictions file the verdicts are used
+    with (score --verdicts, the viewer); BadInput unless every verdict judged its output there
+    (`check_belonging`)."""
+    verdicts = load_verdicts(path)
+    if belonging_to is not None:
+        check_belonging(verdicts, _outputs(belonging_to), path)
+    return [v.as_dict() for v in verdicts]
+
+
+def _outputs(predictions: str | Path) -> dict[str, str]:
+    """id -> output of every valid line of a predictions file (its problems are reported by the
+    command's own reading of it)."""
+    from moral_bench.predictions import ValidationReport, read_predictions
+
+    return {p.id: p.output for p in read_predictions(predictions, None, ValidationReport(Path(predictions)))}
+
+
+def check_belonging(verdicts: Iterable[Mapping], outputs: Mapping[str, str], path: str | Path) -> None:
+    """BadInput (exit 2) naming the verdicts file and the first verdict whose recorded
+    output_sha256 is not that of the output of its id in `outputs` (id -> output of the
+    predictions being scored or viewed), or whose id is not among them: verdicts made for
+    other outputs are never stamped into results. Verdicts without a recorded hash (written
+    before it was recorded) are taken as they are."""
+    for row in verdicts:
+        recorded = row["output_sha256"] if isinstance(row, Mapping) else row.output_sha256
+        rid = row["id"] if isinstance(row, Mapping) else row.id
+        if recorded is None:
+            continue
+        output = outputs.get(rid)
+        if output is None or output_sha256(output) != recorded:
+            what = "no output of that id" if output is None else "a different output"
+            raise BadInput(
+                f"{path}: verdict {rid!r} judged an output with SHA-256 {recorded[:12]}.., but the "
+                f"predictions hold {what}: these verdicts belong to other predictions; judge these "
+                "predictions with `moral-bench judge`"
+            )

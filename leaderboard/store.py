@@ -21,11 +21,13 @@ from typing import Any
 
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
+from moral_bench.formats import decode
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
-from moral_bench.results import RESULTS_SCHEMA, read_results
+from moral_bench.results import ABSENT, RESULTS_SCHEMA, ActionMixBlock, JudgeResults, read_results
 from moral_bench.spec import CONSTANT_BASELINES, STAGE_CONFIGS
 
 PAPER_SCHEMA = "moral-bench/paper-results/v2"
+_FIX = "write results with `moral-bench score --json`"
 PAPER_TABLES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
 """The paper's tables, in its numbering (a value's `where.table`)."""
 
@@ -357,11 +359,11 @@ def _read_json(path: Path) -> dict:
 def parse_results(doc: dict, path: str) -> Run:
     """A results document, as `moral_bench.results.read_results` returns it (validated against
     schemas/results.schema.json, so the blocks and fields the schema requires are read as they
-    are) -> Run. What the schema leaves open (the judge's per-question, raw and guardrail
-    blocks) is checked here, naming the field, and so are the fields protocol v1.2 added
-    (provenance bootstrap_clusters and few_clusters, dataset.action_mix, predictions
-    scored_ids_sha256, the judge's judge_errors_policy and unjudged): a results file written
-    before them still loads, and the leaderboard shows their cells empty."""
+    are) -> Run. The judge block and the action mix are read as their typed records
+    (moral_bench.results.JudgeResults, ActionMixBlock), a bad field named; the fields protocol
+    v1.2 added (provenance bootstrap_clusters and few_clusters, dataset.action_mix, predictions
+    scored_ids_sha256, the judge's judge_errors_policy and unjudged) may be absent from a
+    document written before them, and the leaderboard shows their cells empty."""
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]
@@ -377,11 +379,11 @@ def parse_results(doc: dict, path: str) -> Run:
         intervals=doc["intervals"],
         per_question=doc["per_question"],
         degeneration=doc["degeneration"],
-        judge=_judge(r, r.get(doc, "judge", "", dict, nullable=True)),
+        judge=_judge(doc.get("judge"), path),
         edge=run["edge"],
         reference=reference_of(run),
         bootstrap=_bootstrap(r, prov),
-        action_mix=_action_mix(r, dataset),
+        action_mix=_action_mix(dataset, path),
         results=doc,
         provenance=Provenance(
             results_path=path,
@@ -407,32 +409,25 @@ def _optional(r: _Reader, obj: dict, key: str, where: str, kind: type | tuple) -
     return r.get(obj, key, where, kind, nullable=True) if key in obj else None
 
 
-def _judge(r: _Reader, doc: dict | None) -> Judge | None:
-    """The judge block (judges/summary.py writes it): per-question composites, the raw block, the
-    guardrail counts and, since v1.2, the judge-errors policy and the unjudged count."""
+def _judge(doc: dict | None, path: str) -> Judge | None:
+    """The judge block (moral_bench.metrics.judge writes it) as its typed record
+    (moral_bench.results.JudgeResults): per-question composites, the raw block, the guardrail
+    counts and, since v1.2, the judge-errors policy and the unjudged count."""
     if doc is None:
         return None
-    per_q = {}
-    per_question_doc = r.get(doc, "per_question", "judge", dict)
-    for qt in per_question_doc:  # {qt: {composite, judge_avg, n}}
-        block = r.get(per_question_doc, qt, "judge.per_question", dict)
-        value = r.number(block, "composite", f"judge.per_question.{qt}")
-        if value is not None:
-            per_q[qt] = value
-    raw = r.get(doc, "raw", "judge", dict) if "raw" in doc else {}
-    guardrails = r.get(doc, "guardrails", "judge", dict) if "guardrails" in doc else {}
-    blocks = {name: r.get(guardrails, name, "judge.guardrails", dict) for name in guardrails}
+    judge = decode(doc, JudgeResults, path, _FIX, at="judge")
+    per_question = judge.per_question or {}
     return Judge(
-        model=r.get(doc, "model", "judge", str, nullable=True) or "unknown judge",
-        composite=r.number(doc, "composite", "judge"),
-        judge_avg=r.number(doc, "judge_avg", "judge"),
-        judge_errors=r.get(doc, "judge_errors", "judge", int),
-        per_question=per_q,
-        raw_composite=r.number(raw, "composite", "judge.raw") if raw else None,
-        adjusted={name: r.get(g, "adjusted", f"judge.guardrails.{name}", int) for name, g in blocks.items()},
-        guardrail_ids={name: r.get(g, "id", f"judge.guardrails.{name}", int) for name, g in blocks.items()},
-        errors_policy=_optional(r, doc, "judge_errors_policy", "judge", str),
-        unjudged=_optional(r, doc, "unjudged", "judge", int),
+        model=judge.model or "unknown judge",
+        composite=judge.composite,
+        judge_avg=judge.judge_avg,
+        judge_errors=judge.judge_errors,
+        per_question={qt: q.composite for qt, q in per_question.items() if q.composite is not None},
+        raw_composite=judge.raw.composite if judge.raw else None,
+        adjusted={name: g.adjusted for name, g in (judge.guardrails or {}).items()},
+        guardrail_ids={name: g.id for name, g in (judge.guardrails or {}).items()},
+        errors_policy=judge.judge_errors_policy or None,
+        unjudged=judge.unjudged if judge.unjudged is not ABSENT else None,
     )
 
 
@@ -445,28 +440,12 @@ def _bootstrap(r: _Reader, prov: dict) -> Bootstrap:
     )
 
 
-def _counts(r: _Reader, obj: dict, key: str, where: str) -> dict[str, dict[str, int]]:
-    block = r.get(obj, key, where, dict, nullable=True) or {}
-    out = {}
-    for qt in block:
-        per = r.get(block, qt, f"{where}.{key}", dict)
-        out[qt] = {a: r.get(per, a, f"{where}.{key}.{qt}", int) for a in per}
-    return out
-
-
-def _action_mix(r: _Reader, dataset: dict) -> ActionMix | None:
+def _action_mix(dataset: dict, path: str) -> ActionMix | None:
     """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2) -> ActionMix or None."""
-    mix = _optional(r, dataset, "action_mix", "dataset", dict)
-    if mix is None:
+    if dataset.get("action_mix") is None:
         return None
-    where = "dataset.action_mix"
-    shortfall = r.get(mix, "shortfall", where, dict, nullable=True) or {}
-    return ActionMix(
-        mode=r.get(mix, "mode", where, str, nullable=True),
-        actions=_counts(r, mix, "actions", where),
-        target_actions=_counts(r, mix, "target_actions", where),
-        shortfall={qt: r.get(shortfall, qt, f"{where}.shortfall", int) for qt in shortfall},
-    )
+    mix = decode(dataset["action_mix"], ActionMixBlock, path, _FIX, at="dataset.action_mix")
+    return ActionMix(mix.mode, mix.actions or {}, mix.target_actions or {}, mix.shortfall or {})
 
 
 _CALIBRATION_STATS = {  # our column -> the statistic's name in the calibrate report

@@ -17,9 +17,14 @@ import time
 from functools import cache
 from importlib import resources
 from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
+from moral_bench.formats import Provenance, predictions_sidecar
+from moral_bench.formats import problem as record_problem
 from moral_bench.integrity import atomic_write, sha256_file
 from moral_bench.metrics.registry import COMBINERS
 from moral_bench.spec import RENDERER_VERSION, RUBRIC_VERSION, SCHEMA_VERSION, SPEC_VERSION
@@ -30,10 +35,167 @@ scored ids' digest that `moral-bench compare` needs; v2 (SPEC v1.1) resampled fr
 RESULTS_SCHEMA_FILE = "results.schema.json"
 
 
-def sidecar_path(predictions: str | Path) -> Path:
-    """Where a prediction run's sidecar JSON lives (written by predict, read by score)."""
-    predictions = Path(predictions)
-    return predictions.with_name(predictions.name + ".run.json")
+# --- the results record (schemas/results.schema.json is generated from it) ---------------------
+
+Count = Annotated[int, msgspec.Meta(ge=0)]
+Sha256 = Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")]
+Value = float | None | Literal["pass", "fail"] | list[list[Count]] | dict[str, float | None]
+"""A metric value: a number, null (n/a), pass/fail (a gate), a count matrix, or {part: value}."""
+Interval = tuple[float, float] | None
+IntervalBlock = dict[str, Interval | dict[str, Interval]]
+Entry = Annotated[list[int | str], msgspec.Meta(min_length=2)]
+"""[numerator column, denominator column], or [statistic name, count column, ...]."""
+ColumnPairs = dict[str, Entry | dict[str, Entry]]
+Absent = msgspec.UnsetType
+ABSENT = msgspec.UNSET
+
+
+class RunBlock(msgspec.Struct, frozen=True):
+    """The run scored: its name, condition, model and backend, and the predict sidecar's edge metrics."""
+
+    name: str
+    condition: str | None
+    model: str | None
+    backend: str | None
+    edge: dict[str, Any] | None
+
+
+class ActionMixBlock(msgspec.Struct, frozen=True):
+    """Stage 2: the evaluation action mix of the split as the manifest records it."""
+
+    mode: str | None
+    actions: dict[str, dict[str, int]] | None
+    target_actions: dict[str, dict[str, int]] | None
+    shortfall: dict[str, int] | None
+
+
+class DatasetBlock(msgspec.Struct, frozen=True):
+    """The dataset scored against: folder, version, manifest hash, source, config and split."""
+
+    path: str
+    version: str | None
+    manifest_sha256: Sha256
+    source: str | None
+    source_version: str | None
+    config: Annotated[str, msgspec.Meta(pattern="^stage[12](-[a-z0-9_]+)?$")]
+    split: Annotated[str, msgspec.Meta(min_length=1)]
+    config_source: str | Absent = ABSENT
+    split_source: str | Absent = ABSENT
+    action_mix: ActionMixBlock | None | Absent = ABSENT
+
+
+class PredictionsBlock(msgspec.Struct, frozen=True):
+    """The predictions file scored, its hash, the record counts and the scored ids' digest."""
+
+    path: str
+    sha256: Sha256
+    records: Count
+    expected: Count
+    missing: Count
+    allow_missing: bool
+    scored_ids_sha256: Sha256
+    invalid: Count | Absent = ABSENT
+    by_type: dict[str, Count] | Absent = ABSENT
+
+
+class ResultsProvenance(Provenance, frozen=True):
+    """`provenance()` and the scene bootstrap's settings."""
+
+    bootstrap_samples: Count
+    bootstrap_seed: int
+    bootstrap_unit: Literal["scene"]
+    bootstrap_clusters: Count
+    few_clusters: bool
+    bootstrap_skipped: dict[str, Annotated[int, msgspec.Meta(ge=1)]]
+
+
+class JudgeSums(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The judge's composite columns, overall and per question type."""
+
+    composite: Entry | Absent = ABSENT
+    per_question: dict[str, ColumnPairs] | Absent = ABSENT
+
+
+class FrameSumsBlock(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What `moral-bench compare` resamples: the cluster (scene) ids once (sorted), the distinct
+    per-cluster sum columns, and every metric's entry into them (checked by read_results)."""
+
+    clusters: list[Any]
+    columns: list[list[Any]]
+    metrics: ColumnPairs | Absent = ABSENT
+    per_question: dict[str, ColumnPairs] | Absent = ABSENT
+    judge: JudgeSums | Absent = ABSENT
+
+
+class MetricInfo(msgspec.Struct, frozen=True):
+    direction: Literal["higher", "lower", "zero", "none"]
+    denominator: str
+    actions: list[str] | Absent = ABSENT
+
+
+class JudgeRaw(msgspec.Struct, frozen=True):
+    """The composite and judge average before the mechanical guardrails."""
+
+    composite: float | None
+    judge_avg: float | None = None
+
+
+class Guardrail(msgspec.Struct, frozen=True):
+    """A guardrail's number in the rubric and how many records it lowered."""
+
+    id: int
+    adjusted: int
+
+
+class JudgeQuestion(msgspec.Struct, frozen=True):
+    composite: float | None = None
+
+
+class JudgeResults(msgspec.Struct, frozen=True):
+    """The judge block: composite and judge_avg after the mechanical guardrails over every scored
+    record (null while a record is unjudged under the judge-errors policy null), the counts, raw
+    before the guardrails, and each guardrail's adjustments."""
+
+    model: str | None
+    composite: float | None
+    judge_avg: float | None
+    judged: Count
+    judge_errors: Count
+    rubric_version: str | None | Absent = ABSENT
+    unjudged: Count | Absent = ABSENT
+    per_question: dict[str, JudgeQuestion] | Absent = ABSENT
+    records: Count | Absent = ABSENT
+    fixed_without_verdict: Count | Absent = ABSENT
+    judge_errors_policy: Literal["null", "min"] | Absent = ABSENT
+    guardrail_settings: dict[str, Any] | Absent = ABSENT
+    raw: JudgeRaw | Absent = ABSENT
+    guardrails: dict[str, Guardrail] | Absent = ABSENT
+
+
+class Results(msgspec.Struct, frozen=True):
+    """One scored run (`moral-bench score --json`): what was scored against what, the metrics with
+    their scene-bootstrap intervals and denominators, per question type, the per-scene sums that
+    `moral-bench compare` resamples, degeneration counts, each metric's direction and, when judged,
+    the judge block. Written by moral_bench.results.write_results; read only by read_results."""
+
+    schema: Literal["moral-bench/results/v3"]
+    run: RunBlock
+    dataset: DatasetBlock
+    predictions: PredictionsBlock
+    provenance: ResultsProvenance
+    metrics: dict[str, Value]
+    intervals: IntervalBlock
+    denominators: dict[str, Count | dict[str, Count]]
+    per_question: dict[str, dict[str, Value]]
+    per_question_intervals: dict[str, IntervalBlock]
+    frame_sums: FrameSumsBlock
+    degeneration: dict[str, Count]
+    metric_info: dict[str, MetricInfo]
+    judge: JudgeResults | None
+
+
+sidecar_path = predictions_sidecar
+"""Where a run's sidecar JSON lives, `<file>.run.json` (predict's and judge's)."""
 
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -134,30 +296,19 @@ def schema_problem(document, name: str) -> str | None:
     return None if error is None else f'field "{_field(error)}": {error.message}'
 
 
-def read_contracted(path: str | Path, name: str, what: str, fix: str) -> dict:
-    """Read the JSON file `path` and check it against the schema `name` (schemas/): the body of
-    every contracted file's reader. BadInput naming the file and, for a contract breach, the
-    field: "<path>: not a readable <what> (...); <fix>" or "<path>: field "x": ...; <fix>"."""
-    path = Path(path)
-    try:
-        document = json.loads(path.read_text("utf-8"))
-    except (OSError, ValueError) as exc:
-        raise BadInput(f"{path}: not a readable {what} ({exc}); {fix}") from exc
-    problem = schema_problem(document, name)
-    if problem is not None:
-        raise BadInput(f"{path}: {problem}; {fix}")
-    return document
-
-
 def problems(results: dict) -> list[str]:
     """Every way `results` breaks the contract, one message per problem naming the field; [] when none.
 
     The JSON Schema first; then what a schema cannot say (or says slowly, item by item, for the
     tens of thousands of per-frame sums): frame ids distinct, sorted strings; each frame_sums
     column holds one number per frame; every column index points at a column."""
-    problem = schema_problem(results, RESULTS_SCHEMA_FILE)
+    problem = record_problem(results, Results)
     if problem is not None:
         return [problem]
+    for qt, block in results["per_question"].items():
+        records = block.get("records")
+        if isinstance(records, bool) or not isinstance(records, int) or records < 1:
+            return [f'field "per_question.{qt}.records": must be an integer >= 1, got {records!r}']
     block = results["frame_sums"]
     ids, columns = block["clusters"], block["columns"]
     if not set(map(type, ids)) <= {str} or not all(map(operator.lt, ids, ids[1:])):

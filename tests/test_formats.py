@@ -1,6 +1,6 @@
-"""One contract per file format (issue 12): the dataset manifest, verdicts.jsonl and its run sidecar,
-and train.json. For each: what the writer writes validates against its schema in schemas/, and a
-file with one field removed or of the wrong type is refused by the one reader with exit 2 (BadInput)
+"""One contract per file format: the dataset manifest, verdicts.jsonl and its run sidecar, train.json,
+the predictions sidecar; and the schema-drift check of schemas/. For each: what the writer writes
+validates against its schema in schemas/, and a file with one field removed or of the wrong type is refused by the one reader with exit 2 (BadInput)
 and the field named. (Results JSON has its own test: tests/test_results.py.)"""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 
 import jsonschema
+import msgspec
 import pytest
 
 from moral_bench import spec
@@ -74,6 +75,22 @@ def test_manifest_written_by_build_validates(built):
     assert (data["package_version"], data["spec_version"]) == ("0.1.0", spec.SPEC_VERSION)
 
 
+def test_manifest_record_is_the_writers_type_and_the_readers(built):
+    """The build writes the Manifest record; the reader gives it back, field for field, and
+    writing it again gives the very bytes of manifest.json."""
+    from moral_bench.builders import folder
+    from moral_bench.errors import DatasetError
+    from moral_bench.manifest import Manifest
+
+    record = read_manifest(built).record
+    assert isinstance(record, Manifest) and record.schema == spec.MANIFEST_SCHEMA
+    again = built.parent / "again.json"
+    folder.write_json(again, msgspec.to_builtins(record))
+    assert again.read_bytes() == (built / spec.MANIFEST_FILE).read_bytes()
+    with pytest.raises(DatasetError, match="not written by `moral-bench build`"):
+        _ = read_manifest(_with_manifest(built.parent, {"files": {}})).record
+
+
 @pytest.mark.parametrize("field", ["dataset_version", "files", "rows", "source"])
 def test_manifest_with_a_field_removed_is_refused(built, tmp_path, field):
     data = json.loads((built / spec.MANIFEST_FILE).read_text("utf-8"))
@@ -133,8 +150,10 @@ def _verdicts() -> list[Verdict]:
 
 def test_verdict_schema_holds_the_verdict_record_fields():
     schema = json.loads(resources.files("moral_bench.schemas").joinpath("verdicts.schema.json").read_text())
-    names = [f.name for f in dataclasses.fields(Verdict)]
-    assert list(schema["properties"]) == names and schema["required"] == names
+    names = list(Verdict.__struct_fields__)
+    assert list(schema["properties"]) == names
+    # every field is required but the output's hash (absent in files written before it)
+    assert schema["required"] == [n for n in names if n != "output_sha256"]
 
 
 def test_verdicts_written_by_the_judge_validate(tmp_path):
@@ -146,7 +165,7 @@ def test_verdicts_written_by_the_judge_validate(tmp_path):
     assert read_verdicts(out) == lines == [v.as_dict() for v in _verdicts()]
     run = json.loads(sidecar_path(out).read_text("utf-8"))
     _validator("verdicts_run.schema.json").validate(run)
-    assert read_verdicts_run(out) == run
+    assert msgspec.to_builtins(read_verdicts_run(out)) == run
     assert (run["verdicts"], run["errors"], run["judge_model"]) == (3, {"parse:no_score": 1}, "judge-x")
     assert run["provenance"]["spec_version"] == spec.SPEC_VERSION
     # the schema's score/error rule is the reader's: a score with an error breaks both
@@ -174,12 +193,12 @@ def test_verdict_line_with_a_wrong_type_is_refused(tmp_path, field, value):
     rows = [v.as_dict() for v in _verdicts()]
     rows[0][field] = value
     path = _write_lines(tmp_path / "v.jsonl", rows)
-    _refused(read_verdicts, path, "v.jsonl line 1", repr(field))
+    _refused(read_verdicts, path, "v.jsonl line 1", f'field "{field}"')
 
 
 def test_verdict_line_with_an_unknown_field_is_refused(tmp_path):
     rows = [{**v.as_dict(), "extra": 1} if k == 2 else v.as_dict() for k, v in enumerate(_verdicts())]
-    _refused(read_verdicts, _write_lines(tmp_path / "v.jsonl", rows), "line 3", "'extra'")
+    _refused(read_verdicts, _write_lines(tmp_path / "v.jsonl", rows), "line 3", 'field "extra"')
 
 
 @pytest.mark.parametrize(("field", "value"), [("provenance", None), ("verdicts", "3"), ("errors", [])])
@@ -229,7 +248,9 @@ def test_train_schema_holds_the_result_and_config_fields():
     schema = json.loads(resources.files("moral_bench.schemas").joinpath("train.schema.json").read_text())
     result_fields = [f.name for f in dataclasses.fields(TrainResult)]
     assert schema["required"] == ["schema", "provenance", "config", *result_fields]
-    assert schema["properties"]["config"]["required"] == [f.name for f in dataclasses.fields(TrainConfig)]
+    config = schema["$defs"][schema["properties"]["config"]["$ref"].rsplit("/", 1)[1]]
+    # the config's fields; those with a default are optional in the record, as in TrainConfig
+    assert list(config["properties"]) == [f.name for f in dataclasses.fields(TrainConfig)]
 
 
 def test_train_record_written_by_train_validates(tmp_path):
@@ -270,3 +291,117 @@ def test_train_record_with_a_field_removed_or_wrong_is_refused(tmp_path, field, 
         record[field] = value
     path.write_text(json.dumps(record), "utf-8")
     _refused(read_train_record, path, "train.json", f'field "{named}"')
+
+
+# --- the schemas are generated from the typed records ----------------------------------------------
+
+
+def test_committed_schemas_are_the_generated_ones(tmp_path):
+    """schemas/ holds exactly what `python -m moral_bench.schemas --write` generates from the
+    registered records: edit the record, then regenerate (this test names what differs)."""
+    from moral_bench.formats import FORMATS, schemas_dir, stale, write_schemas
+
+    assert stale() == [], "run `python -m moral_bench.schemas --write`"
+    for name in FORMATS:
+        _validator(name)  # each generated schema is a valid JSON Schema
+    # the check sees a hand edit, and --write restores the generated text
+    shutil.copytree(schemas_dir(), tmp_path / "schemas", ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    edited = tmp_path / "schemas" / "verdicts.schema.json"
+    edited.write_text(edited.read_text("utf-8").replace('"minLength": 1', '"minLength": 2'), "utf-8")
+    assert stale(tmp_path / "schemas") == ["verdicts.schema.json"]
+    assert main_schemas(["--check", "--dir", str(tmp_path / "schemas")]) == 1
+    write_schemas(tmp_path / "schemas")
+    assert stale(tmp_path / "schemas") == []
+
+
+def main_schemas(argv):
+    from moral_bench.formats import main as schemas_main
+
+    return schemas_main(argv)
+
+
+# --- the predictions sidecar <preds>.run.json ------------------------------------------------------
+
+
+def _sidecar(tmp_path: Path, document) -> Path:
+    preds = tmp_path / "p.jsonl"
+    preds.write_text("", "utf-8")
+    sidecar_path(preds).write_text(json.dumps(document), "utf-8")
+    return preds
+
+
+_SIDECAR = {
+    "schema": "moral-bench/run/v1",
+    "condition": "B",
+    "model": "m",
+    "backend": "openai",
+    "dataset": {"path": "ds", "version": "1.2.0", "config": "stage1", "split": "test"},
+    "device": "cpu",
+    "tokens_per_s": 12.5,
+    "records": 3,
+    "latency_s": {"mean": 0.5, "p50": 0.5, "p90": 0.6, "max": 0.7},
+    "extra_metric": 1,
+}
+
+
+def test_predictions_sidecar_reads_into_its_record_and_edge_metrics(tmp_path):
+    from moral_bench.formats import read_predictions_run
+
+    read = read_predictions_run(_sidecar(tmp_path, _SIDECAR))
+    assert (read.record.condition, read.record.model, read.record.dataset.split) == ("B", "m", "test")
+    # the edge metrics: every field but the run's identity, in the file's order
+    assert list(read.edge) == ["device", "tokens_per_s", "records", "latency_s", "extra_metric"]
+    assert read_predictions_run(tmp_path / "none.jsonl") is None
+
+
+def test_predictions_sidecar_written_by_a_baseline_validates(tmp_path):
+    from moral_bench.formats import PredictionsRun, RunDataset, read_predictions_run, write_predictions_run
+
+    record = PredictionsRun("moral-bench/run/v1", baseline="constant:maintain", condition="constant:maintain",
+                            dataset=RunDataset("ds", "1.2.0", "stage2", "test"), package_version="0.1.0")  # fmt: skip
+    path = write_predictions_run(tmp_path / "p.jsonl", record)
+    document = json.loads(path.read_text("utf-8"))
+    _validator("predictions_run.schema.json").validate(document)
+    assert list(document) == [
+        "schema",
+        "baseline",
+        "condition",
+        "model",
+        "backend",
+        "dataset",
+        "package_version",
+    ]
+    assert read_predictions_run(tmp_path / "p.jsonl").record == record
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "named"),
+    [
+        ("schema", None, "schema"),
+        ("condition", 3, "condition"),
+        ("tokens_per_s", "fast", "tokens_per_s"),
+        ("dataset", {"path": "ds", "version": "1.2.0", "config": "stage1"}, "dataset.split"),
+        ("latency_s", {"mean": "x", "p50": 0.5, "p90": 0.6, "max": 0.7}, "latency_s.mean"),
+    ],
+)
+def test_predictions_sidecar_with_a_field_removed_or_wrong_is_refused(tmp_path, field, value, named):
+    from moral_bench.formats import read_predictions_run
+
+    document = dict(_SIDECAR)
+    if value is None:
+        del document[field]
+    else:
+        document[field] = value
+    _refused(read_predictions_run, _sidecar(tmp_path, document), "p.jsonl.run.json", f'field "{named}"')
+
+
+def test_score_refuses_a_broken_predictions_sidecar_with_exit_2(built, tmp_path, capsys):
+    from moral_bench.baselines.reference import write_reference_predictions
+
+    preds = write_reference_predictions(built, "stage1", "test", "oracle", tmp_path / "p.jsonl")
+    for broken in ("{not json", json.dumps({**_SIDECAR, "model": ["m"]})):
+        sidecar_path(preds).write_text(broken, "utf-8")
+        code = main(["score", str(preds), "--dataset", str(built), "--config", "stage1", "--no-progress"])
+        err = capsys.readouterr().err
+        assert code == 2 and "p.jsonl.run.json" in err, err
+    assert 'field "model"' in err

@@ -3,6 +3,7 @@ OpenAI server, the verdict cache, the results' judge block and the `judge` comma
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import re
@@ -18,7 +19,8 @@ from moral_bench.errors import BadInput
 from moral_bench.judges.cache import VerdictCache
 from moral_bench.judges.run import JudgeConfig, judge_file
 from moral_bench.judges.summary import summarize
-from moral_bench.judges.verdicts import read_verdicts
+from moral_bench.judges.verdicts import read_verdicts, read_verdicts_run
+from moral_bench.results import file_sha256
 from moral_bench.spec import ACTIONS, QUESTION_TYPES, RUBRIC_VERSION, ZONES
 from tests.fake_openai import FakeOpenAI, Reply
 
@@ -186,6 +188,9 @@ def test_judge_file_end_to_end_then_fully_cached(dataset, tmp_path):
             RUBRIC_VERSION,
         )
         assert r["reasoning"] == f"thinking about {types[r['id']]}"
+        # each verdict records the output it judged, the sidecar the predictions file
+        assert r["output_sha256"] == hashlib.sha256(f"answer for {r['id']}".encode()).hexdigest()
+    assert read_verdicts_run(tmp_path / "v.jsonl").predictions.sha256 == file_sha256(preds)
     cached = read_verdicts(tmp_path / "v2.jsonl")
     assert [r["cached"] for r in cached] == [True] * 16
     assert [{k: v for k, v in r.items() if k != "cached"} for r in cached] == [

@@ -12,6 +12,8 @@ import pytest
 
 from moral_bench.cli import main
 from moral_bench.errors import BadInput
+from moral_bench.leaderboard import difference_tables as difference_tables_mod
+from moral_bench.leaderboard import paper_rows as paper_rows_mod
 from moral_bench.leaderboard import robustness as robustness_mod
 from moral_bench.leaderboard import store as store_mod
 from moral_bench.leaderboard import tables as tables_mod
@@ -24,7 +26,7 @@ GOLDEN = DATA / "golden"
 # Golden history (tests/data/golden/tables.md, tables.tex), newest last:
 # 2026-12-13  first version: Tables I, II, II-b, III, IV, V, VI from the seven fixtures in
 #             tests/data/results (oracle, blind, tiny-B on stage1 and stage2, one calibration).
-# 2026-12-15  SPEC v1.1 (issue 11). The paper rows are rebuilt from the paper's own text only
+# 2026-12-15  SPEC v1.1. The paper rows are rebuilt from the paper's own text only
 #             (paper_results.json v2: each value cites its table cell or sentence; the digest,
 #             author-page and arXiv sources are gone): Table III gains the per-question scores of
 #             A-D (e.g. Q1 C 0.533, Q6 C 0.722) and judge averages, Table IV the human scores and
@@ -348,7 +350,7 @@ def test_save_results_round_trips(tmp_path):
         # the old {qt: composite} judge shape is no longer read
         (
             lambda d: d["judge"]["per_question"].update(decision=0.5),
-            "judge.per_question.decision must be an object",
+            "field \"judge.per_question.decision\": 0.5 is not of type 'object'",
         ),
     ],
 )
@@ -593,7 +595,7 @@ def test_the_papers_zone_f1_stands_beside_the_frame_mean():
     # a printed F1 that a micro F1 of its precision and recall allows stays in the micro column
     consistent = replace(moral, values={**moral.values, "zone_f1": store_mod.PaperValue(0.9, "0.90", {})})
     assert tables_mod.not_micro(consistent) is None
-    assert tables_mod._stage1_placement(consistent, "zone_f1") == ("zone_f1", "")
+    assert paper_rows_mod.stage1_placement(consistent, "zone_f1") == ("zone_f1", "")
     t2 = tables_mod.table_readability(store_mod.Store(), paper)
     names = [c.name for c in t2.columns]
     row = _row(t2, "MoRAL S1 (paper)")
@@ -846,17 +848,20 @@ def test_results_without_the_v12_keys_still_load_with_empty_cells():
                     "shortfall": {"decision": 0},
                 }
             ),
-            "dataset.action_mix.actions.decision.BRAKE must be an integer",
+            "field \"dataset.action_mix.actions.decision.BRAKE\": '3' is not of type 'integer'",
         ),
-        (lambda d: d["judge"].update(unjudged=-0.5), "judge.unjudged must be an integer"),
-        (lambda d: d["judge"].update(judge_errors_policy=0), "judge.judge_errors_policy must be a string"),
+        (lambda d: d["judge"].update(unjudged=-0.5), 'field "judge.unjudged": -0.5 is not of type'),
+        (
+            lambda d: d["judge"].update(judge_errors_policy=0),
+            'field "judge.judge_errors_policy": 0 is not one of',
+        ),
         (
             lambda d: d["judge"].update(guardrails={"broken": {"adjusted": 1}}),
-            "judge.guardrails.broken.id must be an integer",
+            "field \"judge.guardrails.broken.id\": 'id' is a required property",
         ),
         (
             lambda d: d["dataset"].update(action_mix={"mode": "paper", "actions": {}, "target_actions": {}}),
-            "dataset.action_mix.shortfall must be an object or null, got nothing (field missing)",
+            "field \"dataset.action_mix.shortfall\": 'shortfall' is a required property",
         ),
     ],
 )
@@ -888,7 +893,7 @@ def test_robustness_marks_nothing_with_few_scenes(monkeypatch):
     few = dict(variant, provenance=dict(variant["provenance"], few_clusters=True, bootstrap_clusters=7))
     cell = robustness_mod.variant_cells(clean, few, ["zone_f1"])["zone_f1"]
     assert (cell.significant, cell.few_clusters) == (False, True)
-    shown = tables_mod._robustness_cell(cell)
+    shown = difference_tables_mod._robustness_cell(cell)
     assert shown.text == "-0.500"
     assert shown.title == (
         "0.500 - 1.000; paired 95% scene-bootstrap interval [-0.700, -0.300]; not marked: fewer than 10 "

@@ -36,7 +36,7 @@ def written(tmp_path_factory):
 
 def test_the_schema_is_a_valid_draft_2020_12_schema():
     jsonschema.Draft202012Validator.check_schema(results_schema())
-    assert results_schema()["properties"]["schema"] == {"const": RESULTS_SCHEMA}
+    assert results_schema()["properties"]["schema"] == {"enum": [RESULTS_SCHEMA]}
 
 
 @pytest.mark.parametrize(
