@@ -11,36 +11,32 @@ every worker opens the Source once):
 3. answer: stage-2 questions are chosen per split (main process: `stage2.stratify` in train,
    `stage2.balance` with n per question type in validation and test), then the teacher
    answers each chunk's kept questions in one call, the 11 rejection criteria check every
-   answer, accepted ones become rows in the spill file.
-4. write (main process): frames, stage-1 and stage-2 rows stream into parquet shards.
+   answer, accepted ones become rows that come back in folder order (`imap`, either engine).
+4. write (main process, as pass 3's rows come): frames, stage-1 and stage-2 rows stream into
+   parquet shards; then the rejection report, the card and the manifest (`Manifest`).
 
 Determinism: every output is ordered by stable keys (split, scene, keyframe index, record
 order), workers only change who computes a frame, and no file holds a timestamp or a path of
 this machine, so reruns and any --workers give byte-identical folders. The folder appears
-atomically: it is built in a hidden sibling directory and renamed when complete.
+atomically: it is built in a hidden sibling directory and renamed when complete (builders/staging.py).
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
-import json
 import os
-import re
-import shutil
-import sys
-import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
+import msgspec
 from tqdm import tqdm
 
 from moral_bench import __version__, render, spec
-from moral_bench.builders import card, extract, folder, select, stage2, variants, worker
+from moral_bench.builders import card, extract, folder, select, stage2, staging, variants, worker
+from moral_bench.builders.build_config import BuildConfig, BuildReport, cap_workers
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
 from moral_bench.builders.worker import (
@@ -50,39 +46,13 @@ from moral_bench.builders.worker import (
     LocalRunner,
     QuestionKey,
     Worker,
+    WorkerInit,
 )
-from moral_bench.errors import BadInput, DatasetError, TeacherError
-from moral_bench.parallel import usable_cpus
+from moral_bench.errors import DatasetError, TeacherError
+from moral_bench.manifest import Manifest, ManifestTeacher
 
 SYNTH_VERSION = "v1.0-synth"
 _SECRET_OPTION_WORDS = ("key", "token", "secret", "password")
-# Hidden siblings of --out a build creates; <pid> names the build that owns one (see _remove_stale).
-_STAGING_KINDS = ("partial", "spill", "old")
-
-
-@dataclass(frozen=True)
-class BuildReport:
-    """What a build wrote. `rows[config][split]`, `frames[split]` count what is in the folder."""
-
-    out: Path
-    dataset_version: str
-    candidates: int
-    frames: dict[str, int]
-    rows: dict[str, dict[str, int]]
-    rejected: int
-    rejections: dict[str, int]
-    files: int
-    elapsed_s: float
-    manifest_sha256: str
-
-    def summary(self) -> str:
-        per = ", ".join(f"{c} {sum(self.rows[c].values())}" for c in folder.CONFIGS)
-        return (
-            f"built {self.out} (dataset {self.dataset_version}): {sum(self.frames.values())} of "
-            f"{self.candidates} keyframes ({', '.join(f'{s} {n}' for s, n in self.frames.items())}); "
-            f"rows: {per}; {self.rejected} teacher outputs rejected; {self.files} files; "
-            f"{self.elapsed_s:.1f} s"
-        )
 
 
 # --- orchestration ------------------------------------------------------------------------------
@@ -97,11 +67,8 @@ def _public_options(options: Mapping[str, object]) -> dict:
     }
 
 
-ENGINES = ("local", "ray")
-
-
-def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, progress: bool):
-    """The seam between the build and its engine: both runners offer map(method, items, desc)."""
+def _make_runner(engine: str, ray_address, workers: int, init: WorkerInit, local, progress: bool):
+    """The seam between the build and its engine: both runners offer map and imap(method, items, desc)."""
     if engine == "ray":
         from moral_bench.builders.engine_ray import RayRunner
 
@@ -109,217 +76,16 @@ def _make_runner(engine: str, ray_address, workers: int, init: tuple, local, pro
     return LocalRunner(workers, init, local, progress)
 
 
-def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
-    """Refuse, before anything is touched, an --out that would destroy data: one that equals,
-    contains or lies inside the dataroot (symlinks resolved), an existing one without
-    --overwrite, and with --overwrite one that is neither empty nor a moral-bench dataset folder
-    (a manifest.json written by `moral-bench build`)."""
-    out_real, root_real = out.resolve(), dataroot.resolve()
-    if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
-        how = (
-            "is the dataroot"
-            if out_real == root_real
-            else "is inside the dataroot"
-            if root_real in out_real.parents
-            else "contains the dataroot"
-        )
-        raise BadInput(
-            f"--out {out} {how} {dataroot}; a build never writes into or over its source: "
-            "choose an --out outside the dataroot"
-        )
-    if not out.exists():
-        return
-    if not overwrite:
-        raise BadInput(f"{out} already exists; choose another --out or pass --overwrite to replace it")
-    if not out.is_dir():
-        raise BadInput(f"{out} exists and is not a folder; remove it or choose another --out")
-    if any(out.iterdir()) and not _is_dataset_folder(out):
-        raise BadInput(
-            f"{out} is not a moral-bench dataset folder (no manifest.json written by `moral-bench build`) "
-            "and not empty; --overwrite replaces only a dataset folder: choose another --out or empty it"
-        )
-    from moral_bench.outputs import check_replaceable
-
-    check_replaceable(out)  # with --overwrite: a dataset folder holding only the files its manifest lists
-
-
-def _is_dataset_folder(path: Path) -> bool:
-    try:
-        manifest = json.loads((path / folder.MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(manifest, dict) and manifest.get("schema") == spec.MANIFEST_SCHEMA
-
-
-def _prepare_out(out: Path) -> None:
-    """Create --out's parent and remove stale staging folders of earlier killed builds."""
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise BadInput(f"cannot create {out.parent} for --out ({exc.strerror or exc})") from exc
-    if not os.access(out.parent, os.W_OK | os.X_OK):
-        raise BadInput(f"{out.parent} is not writable; choose an --out in a writable folder")
-    _remove_stale(out)
-
-
-def _staging_dir(out: Path, kind: str) -> Path:
-    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out."""
-    try:
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.{kind}-{os.getpid()}-", dir=out.parent))
-    except OSError as exc:
-        raise BadInput(f"cannot write in {out.parent} ({exc.strerror or exc}); choose another --out") from exc
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_stale(out: Path) -> list[Path]:
-    """Remove the staging folders a killed build of the same --out left (SIGKILL runs no
-    cleanup); a folder whose owning build is still running is kept. Returns what was removed."""
-    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?:{'|'.join(_STAGING_KINDS)})-(?:(\d+)-)?")
-    removed = []
-    for path in out.parent.iterdir():
-        match = pattern.match(path.name)
-        if not match or not path.is_dir():
-            continue
-        pid = int(match.group(1)) if match.group(1) else None
-        if pid is not None and pid != os.getpid() and _alive(pid):
-            continue
-        shutil.rmtree(path, ignore_errors=True)
-        removed.append(path)
-    return removed
-
-
 ENDPOINT_CHECK_TIMEOUT_S = 10.0  # the up-front model list: seconds, not the completion timeout
-ENDPOINT_CONNECT_TIMEOUT_S = 5.0
 
 
 def check_teacher_endpoint(teacher) -> None:
-    """For an endpoint teacher (one with a base_url), TeacherError (exit 2) unless the endpoint
-    answers GET /models within seconds and serves the teacher's model: before any heavy work,
-    as the judge checks its endpoint, so a server that is down or slow to accept is not found
-    out minutes later as rejected answers. Messages carry no server text (it may echo the key)."""
-    base_url = getattr(teacher, "base_url", None)
-    if base_url is None:
-        return
-    urls = getattr(teacher, "base_urls", None) or [base_url]
-    if len(urls) > 1:  # several endpoints (issue 15): each one checked, by the same rules
-        for url in urls:
-            check_teacher_endpoint(
-                SimpleNamespace(base_url=url, api_key=teacher.api_key, model=teacher.model)
-            )
-        return
-    import openai
-
-    timeout = openai.Timeout(ENDPOINT_CHECK_TIMEOUT_S, connect=ENDPOINT_CONNECT_TIMEOUT_S)
-    client = openai.OpenAI(base_url=base_url, api_key=teacher.api_key, timeout=timeout, max_retries=0)
-    try:
-        served = [m.id for m in client.models.list()]
-    except openai.APIStatusError as exc:
-        raise TeacherError(
-            f"teacher endpoint {base_url}: GET /models answered HTTP {exc.status_code}; "
-            "check --teacher-url and the API key"
-        ) from None
-    except openai.APIError as exc:
-        what = (
-            f"no answer to GET /models within {ENDPOINT_CHECK_TIMEOUT_S:g} s"
-            if isinstance(exc, openai.APITimeoutError)
-            else f"cannot connect for GET /models ({type(exc).__name__})"
-        )
-        raise TeacherError(
-            f"teacher endpoint {base_url}: {what}; is the server running? (e.g. vllm serve MODEL --port ...)"
-        ) from None
-    finally:
-        client.close()
-    if teacher.model not in served:
-        shown = ", ".join(served[:5]) + (", ..." if len(served) > 5 else "")
-        raise TeacherError(
-            f"teacher model {teacher.model!r} is not served at {base_url}; served: {shown or 'none'}"
-        )
-
-
-def cap_workers(workers: int) -> int:
-    """--workers capped at the CPUs this process may use, with a warning on stderr: more
-    processes than CPUs only add memory (each holds the devkit tables) and start-up time."""
-    cpus = usable_cpus()
-    if workers > cpus:
-        print(f"warning: --workers {workers} capped at {cpus}, the CPUs available", file=sys.stderr)
-        return cpus
-    return workers
-
-
-@dataclass(frozen=True)
-class BuildConfig:
-    """The options of one `moral-bench build`, validated once here (the CLI maps its flags onto
-    it; every error is BadInput naming the flag), so a build never starts on a bad option.
-
-    frames: K, the number of keyframes kept by quality score (all when the source has fewer).
-    workers: processes (or Ray actors) for the per-frame work (1 = in this process); the output
-    does not depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher,
-    **options)` (copied into a dict). dataset_version: semver recorded in the manifest and card
-    (published as tag v<version>). eval_per_type: stage-2 records per question type in validation
-    and test (SPEC section 7, v1.1); None = min(288, frames of the split); a type that cannot reach
-    it keeps what exists. action_mix: the truth-action mix of the evaluation splits' decision
-    records (SPEC section 7, v1.2): "paper" (the default: the paper's 161 EMERGENCY_BRAKE of 288)
-    or "even" (v1.1); counterfactual records are always even. engine: "local" (this process or a
-    process pool) or "ray" (Ray Data,
-    builders/engine_ray.py; ray_address None/"local" starts a private instance, else the cluster to
-    join); the output does not depend on it. skip_bad_frames: a keyframe whose source file fails
-    its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
-    and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
-    or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
-    """
-
-    frames: int = spec.DEFAULT_FRAMES
-    workers: int = 1
-    teacher: str = "template"
-    teacher_options: Mapping[str, object] = field(default_factory=dict)
-    dataset_version: str = spec.DATASET_VERSION
-    seed: int = 0
-    overwrite: bool = False
-    progress: bool = True
-    eval_per_type: int | None = None
-    action_mix: str = spec.DEFAULT_ACTION_MIX
-    engine: str = "local"
-    ray_address: str | None = None
-    skip_bad_frames: bool = False
-    variant_names: str | Sequence[str] | None = ()
-
-    def __post_init__(self) -> None:
-        folder.validate_semver(self.dataset_version)
-        stage2.EvalSetConfig(self.eval_per_type, self.action_mix)  # BadInput naming the option
-        # BadInput for an unknown name, up front; kept normalised so equal configs compare equal
-        names = tuple(v.name for v in variants.parse_variants(self.variant_names))
-        object.__setattr__(self, "variant_names", names)
-        for flag, value, what in (
-            ("frames", self.frames, "keyframes"),
-            ("workers", self.workers, "processes"),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise BadInput(f"--{flag} must be a positive number of {what}, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise BadInput(f"--seed must be an integer, got {self.seed!r}")
-        if not isinstance(self.teacher, str) or not self.teacher:
-            raise BadInput(f"--teacher must name a teacher, got {self.teacher!r}")
-        if self.teacher_options is None:
-            object.__setattr__(self, "teacher_options", {})
-        elif not isinstance(self.teacher_options, Mapping):
-            raise BadInput(
-                f"teacher options must be a mapping of names to values, got {self.teacher_options!r}"
-            )
-        else:
-            object.__setattr__(self, "teacher_options", dict(self.teacher_options))
-        if self.engine not in ENGINES:
-            raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
-        if self.engine != "ray" and self.ray_address is not None:
-            raise BadInput("--ray-address applies only to --engine ray")
+    """For an endpoint teacher (one with `check_endpoint`), TeacherError (exit 2) unless each of
+    its endpoints answers GET /models within ENDPOINT_CHECK_TIMEOUT_S and serves the teacher's
+    model (OpenAITeacher.check_endpoint, through the one client): before any heavy work."""
+    check = getattr(teacher, "check_endpoint", None)
+    if check is not None:
+        check(ENDPOINT_CHECK_TIMEOUT_S)
 
 
 def build_dataset(
@@ -347,166 +113,126 @@ def build_dataset(
         raise TypeError(
             f"build_dataset: pass either config or keyword options, not both ({', '.join(options)})"
         )
-    frames, teacher, seed, engine = config.frames, config.teacher, config.seed, config.engine
-    dataset_version, eval_per_type, progress = config.dataset_version, config.eval_per_type, config.progress
-    ray_address, skip_bad_frames, variant_names = (
-        config.ray_address,
-        config.skip_bad_frames,
-        config.variant_names,
-    )
-    eval_set = stage2.EvalSetConfig(eval_per_type, config.action_mix)
-    built_variants = variants.parse_variants(variant_names)
-    if engine == "ray":
+    if config.engine == "ray":
         from moral_bench.builders.engine_ray import require_ray
 
         require_ray()  # MissingExtra naming the `ray` extra, before any heavy work
-    workers = cap_workers(config.workers) if engine == "local" else config.workers
-    out = Path(out).absolute()
-    check_out(out, Path(dataroot).absolute(), config.overwrite)
-    _prepare_out(out)
+    workers = cap_workers(config.workers) if config.engine == "local" else config.workers
+    out, dataroot = Path(out).absolute(), Path(dataroot).absolute()
+    staging.check_out(out, dataroot, config.overwrite)
+    staging.prepare_out(out)
     options = dict(config.teacher_options)
-    if teacher == "template":
-        options.setdefault("seed", seed)  # the build's seed also picks the template's phrasings
-    elif teacher == "openai":
+    if config.teacher == "template":
+        options.setdefault("seed", config.seed)  # the build's seed also picks the template's phrasings
+    elif config.teacher == "openai":
         options.setdefault("progress", False)  # one bar per worker would garble the build's own bar
-    the_teacher = get_teacher(teacher, **options)  # fail on a bad teacher before any heavy work
-    check_teacher_endpoint(the_teacher)
-
-    dataroot = str(Path(dataroot).absolute())
-    source = extract.open_source(dataroot, version)
+    teacher = get_teacher(config.teacher, **options)  # fail on a bad teacher before any heavy work
+    check_teacher_endpoint(teacher)
+    source = extract.open_source(str(dataroot), version)
     tokens = list(source.sample_tokens())
     if not tokens:
         raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
     scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
-    if workers > 1 or engine == "ray":
+    if workers > 1 or config.engine == "ray":
         # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
         # trainval), so the main process does not keep a copy it will not read.
         source = None
-
-    staging = _staging_dir(out, "partial")
-    spill_dir = _staging_dir(out, "spill")
-    runner = None
-    # before the pool forks, so its workers start that way too; restored for the caller
-    restore_threads = worker.single_threaded()
-    try:
-        init = (
-            dataroot, version, teacher, options, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names
+    with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
+        # before the pool forks, so its workers start that way too; restored for the caller
+        stack.callback(worker.single_threaded())
+        init = WorkerInit(
+            str(dataroot), version, config.teacher, options, config.seed, str(spill_dir), scene_splits,
+            config.skip_bad_frames, config.variant_names,
         )  # fmt: skip
-        local = (
-            Worker(source, the_teacher, seed, str(spill_dir), scene_splits, skip_bad_frames, variant_names)
-            if source is not None
-            else None
+        local = Worker(init, source, teacher) if source is not None else None
+        runner = _make_runner(config.engine, config.ray_address, workers, init, local, config.progress)
+        stack.callback(runner.close)
+        built = _run_passes(runner, init, tokens, root, config)
+        runner.close()  # before the card and hashes: a Ray instance or a pool is let go early
+        fields = _finish(root, built, config)
+        staging.publish(root, out, config.overwrite, dataroot)
+    return BuildReport(out=out, **fields, elapsed_s=time.perf_counter() - started)
+
+
+@dataclass
+class _Built:
+    """What the passes made, for the folder's metadata (rejection report, card, manifest)."""
+
+    init: WorkerInit
+    candidates: int
+    stats: _Stats
+    report: rejection.RejectionReport
+    eval_summaries: dict[str, stage2.EvalSplitSummary]
+    skipped: list[BadFrame]
+
+
+def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, config: BuildConfig) -> _Built:
+    """Passes 1-4 (see the module docstring): the shards of `root` written, what they hold counted."""
+    skipped: list[BadFrame] = []
+    if config.frames < len(tokens):
+        scored = _drop_bad(runner.map("score", tokens, "score keyframes"), skipped)
+        chosen = {c.sample_token for c in select.select_top(scored, config.frames)}
+        selected = [t for t in tokens if t in chosen]
+    else:
+        selected = tokens
+    results = _drop_bad(runner.map("process", selected, "build keyframes"), skipped)
+    if not results:
+        raise DatasetError(
+            f"{init.dataroot}/{init.version}: every keyframe was dropped by --skip-bad-frames "
+            f"({len(skipped)}; first: {skipped[0].path}: {skipped[0].problem})"
         )
-        runner = _make_runner(engine, ray_address, workers, init, local, progress)
-        skipped: list[BadFrame] = []
-        if frames < len(tokens):
-            scored = _drop_bad(runner.map("score", tokens, "score keyframes"), skipped)
-            chosen = {c.sample_token for c in select.select_top(scored, frames)}
-            selected = [t for t in tokens if t in chosen]
-        else:
-            selected = tokens
-        results = _drop_bad(runner.map("process", selected, "build keyframes"), skipped)
-        if not results:
-            raise DatasetError(
-                f"{dataroot}/{version}: every keyframe was dropped by --skip-bad-frames "
-                f"({len(skipped)}; first: {skipped[0].path}: {skipped[0].problem})"
-            )
-        by_split = _by_split(results, scene_splits)
-        report = rejection.RejectionReport()
-        tasks, keys, task_splits, chosen = [], [], [], {}
-        for split, split_frames in by_split.items():
-            chosen[split] = _choose_questions(split, split_frames, eval_set, seed)
-            kept = {q.id for q in chosen[split]}
-            for r in split_frames:
-                questions = [q for q in r.questions if q.id in kept]
-                tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
-                keys.append(questions)
-                task_splits.append(split)
-        answered: list[tuple[list[list[str]], dict]] = []
-        if hasattr(runner, "imap"):
-            # The answers stream into the shards as they come (each frame written once its
-            # answers are in; the tasks are in the folder's order): the writing overlaps the
-            # workers' answering, and no stage-2 row is spilled.
-            def stage2_rows():
-                for failed, counts, rows in runner.imap("answer_rows", tasks, f"teacher {teacher}"):
-                    answered.append((failed, counts))
-                    yield rows
+    by_split = _by_split(results, init.splits)
+    eval_set = stage2.EvalSetConfig(config.eval_per_type, config.action_mix)
+    tasks, keys, task_splits, chosen = [], [], [], {}
+    for split, split_frames in by_split.items():
+        chosen[split] = _choose_questions(split, split_frames, eval_set, config.seed)
+        kept = {q.id for q in chosen[split]}
+        for r in split_frames:
+            questions = [q for q in r.questions if q.id in kept]
+            tasks.append(AnswerTask(r.spill, tuple(q.id for q in questions)))
+            keys.append(questions)
+            task_splits.append(split)
+    answered: list[tuple[list[list[str]], dict]] = []
 
-            # one bar, the answer pass's: the writing keeps pace with it
-            stats = _write_folder(staging, by_split, False, built_variants, stage2_rows())
-        else:  # an engine without imap (ray): answer every frame, then write
-            answered = runner.map("answer", tasks, f"teacher {teacher}")
-            stats = _write_folder(staging, by_split, progress, built_variants)
-        failures = [failed for failed, _ in answered]
-        teacher_endpoints: dict[str, dict[str, int]] = {}  # summed over the workers' calls
-        for _, counts in answered:
-            for url, c in counts.items():
-                total = teacher_endpoints.setdefault(url, dict.fromkeys(c, 0))
-                for k, n in c.items():
-                    total[k] = total.get(k, 0) + n
-        accepted: dict[str, list[QuestionKey]] = {s: [] for s in by_split}
-        for split, questions, failed in zip(task_splits, keys, failures, strict=True):
-            for q, f in zip(questions, failed, strict=True):
-                report.add(q, f)
-                if not f:
-                    accepted[split].append(q)
-        _require_stage2_rows(accepted, by_split, report, teacher)
-        eval_summaries = {
-            s: stage2.eval_summary(
-                accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s], eval_set.action_mix
-            )
-            for s in stage2.EVAL_SPLITS
-            if by_split[s]
-        }
-        runner.close()
-        runner = None
-        stats.teacher_endpoints = teacher_endpoints
-        fields = _finish(
-            staging,
-            stats,
-            report,
-            scene_splits,
-            out=out,
-            version=version,
-            frames=frames,
-            candidates=len(tokens),
-            teacher=teacher,
-            options=options,
-            dataset_version=dataset_version,
-            seed=seed,
-            eval_per_type=eval_per_type,
-            action_mix=eval_set.action_mix,
-            eval_summaries=eval_summaries,
-            skipped=skipped,
+    def stage2_rows() -> Iterator[list[dict]]:
+        # The answers stream into the shards as they come (each frame written once its answers
+        # are in; the tasks are in the folder's order): the writing overlaps the workers'
+        # answering, and no stage-2 row is spilled.
+        for failed, counts, rows in runner.imap("answer_rows", tasks, f"teacher {config.teacher}"):
+            answered.append((failed, counts))
+            yield rows
+
+    # one bar, the answer pass's: the writing keeps pace with it
+    built_variants = variants.parse_variants(config.variant_names)
+    stats = _write_folder(root, by_split, False, built_variants, stage2_rows())
+    report = rejection.RejectionReport()
+    accepted: dict[str, list[QuestionKey]] = {s: [] for s in by_split}
+    for split, questions, (failed, _) in zip(task_splits, keys, answered, strict=True):
+        for q, f in zip(questions, failed, strict=True):
+            report.add(q, f)
+            if not f:
+                accepted[split].append(q)
+    _require_stage2_rows(accepted, by_split, report, config.teacher)
+    stats.teacher_endpoints = _sum_endpoints(counts for _, counts in answered)
+    summaries = {
+        s: stage2.eval_summary(
+            accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s], eval_set.action_mix
         )
-        _publish_atomically(staging, out, config.overwrite, Path(dataroot))
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        _raise_write_error(exc, out)
-        raise
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    finally:
-        if runner is not None:
-            runner.close()
-        shutil.rmtree(spill_dir, ignore_errors=True)
-        restore_threads()
-    return BuildReport(**fields, elapsed_s=time.perf_counter() - started)
+        for s in stage2.EVAL_SPLITS
+        if by_split[s]
+    }
+    return _Built(init, len(tokens), stats, report, summaries, skipped)
 
 
-_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
-
-
-def _raise_write_error(exc: OSError, out: Path) -> None:
-    """BadInput naming the file for an OSError of the machine, not of the code: a full disk, a
-    quota, a read-only or forbidden folder (pyarrow's errors carry no errno, only the text)."""
-    if exc.errno in _WRITE_ERRNOS or "No space left on device" in str(exc):
-        where = exc.filename or out.parent
-        raise BadInput(
-            f"{where}: {exc.strerror or exc}; the build left nothing behind: free space or "
-            f"choose another --out than {out}"
-        ) from exc
+def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[str, dict[str, int]]:
+    """The teacher's endpoint counters (URL -> requests/served/failures) summed over its calls."""
+    total: dict[str, dict[str, int]] = {}
+    for counts in deltas:
+        for url, c in counts.items():
+            sums = total.setdefault(url, dict.fromkeys(c, 0))
+            for k, n in c.items():
+                sums[k] = sums.get(k, 0) + n
+    return total
 
 
 def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:
@@ -576,12 +302,11 @@ def _write_folder(
     root: Path,
     by_split: Mapping[str, list[FrameResult]],
     progress: bool,
-    built_variants: Sequence = (),
-    stage2_rows: Iterator[list[dict]] | None = None,
+    built_variants: Sequence,
+    stage2_rows: Iterator[list[dict]],
 ) -> _Stats:
     """Stream every row into parquet shards, split by split, frame by frame (spills deleted).
-    `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming);
-    without it they are read from each frame's stage-2 spill file."""
+    `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming)."""
     rows = {c: {} for c in folder.CONFIGS}
     num_bytes = {c: {} for c in folder.CONFIGS}
     total = sum(len(v) for v in by_split.values())
@@ -591,8 +316,7 @@ def _write_folder(
             writers = {c: folder.ShardWriter(root, c, split) for c in folder.CONFIGS}
             variant_writers.append(variants.VariantWriters(root, split, built_variants))
             for r in split_frames:
-                stage2 = next(stage2_rows) if stage2_rows is not None else None
-                _write_frame(writers, variant_writers[-1], r, stage2)
+                _write_frame(writers, variant_writers[-1], r, next(stage2_rows))
                 bar.update(1)
             for config, writer in writers.items():
                 writer.close()
@@ -604,16 +328,13 @@ def _write_folder(
     return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)
 
 
-def _write_frame(writers: Mapping, variant_writer, r: FrameResult, stage2: list[dict] | None) -> None:
-    """One frame's rows into the split's writers, from its spill files (then deleted); its
-    stage-2 rows as given, or (None) from its stage-2 spill file."""
+def _write_frame(writers: Mapping, variant_writer, r: FrameResult, stage2: list[dict]) -> None:
+    """One frame's rows into the split's writers: its spill files (then deleted) and its stage-2
+    rows as the answer pass gave them."""
     heavy = worker.load_spill(r.spill)  # via the module: benchmarks/build.py times it
-    if stage2 is None:
-        stage2 = worker.load_spill(worker.stage2_spill(r.spill))["stage2"]
     heavy["stage2"] = stage2
     for path in worker.spill_files(r.spill):
-        with contextlib.suppress(FileNotFoundError):  # no stage-2 spill when the rows came streamed
-            os.unlink(path)
+        os.unlink(path)
     bev = folder.image_cell(heavy["bev"])
     frame_row = dict(heavy["frames_row"], bev=bev)
     for channel in spec.CAMERA_CHANNELS:
@@ -627,174 +348,77 @@ def _write_frame(writers: Mapping, variant_writer, r: FrameResult, stage2: list[
     variant_writer.write(heavy, r.frame_id, cam_front)
 
 
-def _finish(
-    root: Path,
-    stats: _Stats,
-    report,
-    scene_splits: Mapping[str, str],
-    *,
-    out: Path,
-    version: str,
-    frames: int,
-    candidates: int,
-    teacher: str,
-    options: Mapping[str, object],
-    dataset_version: str,
-    seed: int,
-    eval_per_type: int | None,
-    eval_summaries: Mapping[str, stage2.EvalSplitSummary],
-    action_mix: str = spec.DEFAULT_ACTION_MIX,
-    skipped: Sequence[BadFrame] = (),
-) -> dict:
-    """Write rejection_report.json, README.md and manifest.json; returns BuildReport fields."""
-    rejections = report.as_dict()
+def _finish(root: Path, built: _Built, config: BuildConfig) -> dict:
+    """Write rejection_report.json, README.md (from the manifest) and manifest.json (with the
+    hashes of every other file); returns the BuildReport fields they give."""
+    rejections = built.report.as_dict()
     folder.write_json(root / folder.REJECTION_REPORT, rejections)
-    versions = {
-        "package": __version__,
-        "spec": spec.SPEC_VERSION,
-        "renderer": spec.RENDERER_VERSION,
-        "png_encoder": render.PNG_ENCODER_LABEL,  # the BEV PNG bytes depend on it
-        "schema": spec.SCHEMA_VERSION,
-        "rubric": spec.RUBRIC_VERSION,
-    }
-    source_kind = "synth" if version == SYNTH_VERSION else "nuscenes"
+    stats = built.stats
+    manifest = _manifest(built, config, int(rejections["rejected"]))
     download_size = {
         c: sum((root / p).stat().st_size for p in (root / c).glob("*.parquet")) for c in stats.rows
     }  # stats.rows: the configs, then any variant configs
-    frames_per_split = {s: len(fs) for s, fs in stats.frames.items()}
-    scenes_per_split = {s: sum(v == s for v in scene_splits.values()) for s in select.SPLITS}
-    rejected = int(rejections["rejected"])
-    facts = card.CardFacts(
-        dataset_version=dataset_version,
-        package_version=__version__,
-        source=source_kind,
-        source_version=version,
-        seed=seed,
-        teacher=teacher,
-        teacher_options=_public_options(options),
-        frames_requested=frames,
-        candidates=candidates,
-        frames=frames_per_split,
-        scenes=scenes_per_split,
-        rows=stats.rows,
-        num_bytes=stats.num_bytes,
-        download_size=download_size,
-        rejected=rejected,
-        versions=versions,
-        eval_per_type=eval_per_type,
-        action_mix=action_mix,
-        eval_set=dict(eval_summaries),
-        skipped_frames=tuple(b.as_dict() for b in skipped),
-        variants=tuple(stats.variants["built"]) if stats.variants else (),
-    )
+    facts = card.card_facts(manifest, stats.num_bytes, download_size, built.eval_summaries)
     (root / folder.CARD).write_text(card.render_card(facts), encoding="utf-8")
-    ordered = [r for s in select.SPLITS for r in stats.frames[s]]
-    manifest = {
-        "schema": spec.MANIFEST_SCHEMA,
-        "dataset_version": dataset_version,
-        "package_version": __version__,
-        "source": source_kind,
-        "source_version": version,
-        "spec_version": spec.SPEC_VERSION,
-        "renderer_version": spec.RENDERER_VERSION,
-        "png_encoder": dict(render.PNG_ENCODER),  # the BEV PNG bytes depend on it
-        "schema_version": spec.SCHEMA_VERSION,
-        "rubric_version": spec.RUBRIC_VERSION,
-        "seed": seed,
-        "teacher": {
-            "name": teacher,
-            "options": _public_options(options),
-            # which endpoint served how many teacher requests (issue 15); only when there are
-            # endpoints, so a template-teacher build's bytes do not change
-            **({"endpoints": stats.teacher_endpoints} if stats.teacher_endpoints else {}),
-        },
-        "frames_requested": frames,
-        "candidates": candidates,
-        "configs": list(folder.CONFIGS),
-        "default_config": folder.DEFAULT_CONFIG,
-        "splits": {s: [r.sample_token for r in stats.frames[s]] for s in select.SPLITS},
-        "frame_ids": {s: [r.frame_id for r in stats.frames[s]] for s in select.SPLITS},
-        "scenes": dict(scene_splits),
-        "rows": {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in folder.CONFIGS},
-        # --action-mix: the truth-action mix the evaluation splits' decision records are drawn by
-        "action_mix": action_mix,
+    manifest.files = file_entries(root)
+    folder.write_json(root / spec.MANIFEST_FILE, msgspec.to_builtins(manifest))
+    return {
+        "dataset_version": manifest.dataset_version,
+        "candidates": manifest.candidates,
+        "frames": facts.frames,
+        "rows": manifest.rows,
+        "rejected": manifest.rejections["rejected"],
+        "rejections": dict(rejections["criteria"]),
+        "files": len(manifest.files) + 1,
+        "manifest_sha256": hashlib.sha256((root / spec.MANIFEST_FILE).read_bytes()).hexdigest(),
+    }
+
+
+def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
+    """The build's manifest, its `files` still empty (they are hashed once the card is written)."""
+    stats, init = built.stats, built.init
+    frames = stats.frames
+    variant_block = stats.variants
+    if variant_block is not None:  # the variant configs, their rows and BEV digests
+        names = [c for c in stats.rows if c not in folder.CONFIGS]
+        variant_block["configs"] = names
+        variant_block["rows"] = {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in names}
+    return Manifest(
+        schema=spec.MANIFEST_SCHEMA,
+        dataset_version=config.dataset_version,
+        package_version=__version__,
+        source="synth" if init.version == SYNTH_VERSION else "nuscenes",
+        source_version=init.version,
+        spec_version=spec.SPEC_VERSION,
+        renderer_version=spec.RENDERER_VERSION,
+        png_encoder=dict(render.PNG_ENCODER),  # the BEV PNG bytes depend on it
+        schema_version=spec.SCHEMA_VERSION,
+        rubric_version=spec.RUBRIC_VERSION,
+        seed=config.seed,
+        # which endpoint served how many teacher requests: only for a teacher with endpoints
+        teacher=ManifestTeacher(
+            config.teacher, _public_options(init.options), stats.teacher_endpoints or None
+        ),
+        frames_requested=config.frames,
+        candidates=built.candidates,
+        configs=list(folder.CONFIGS),
+        default_config=folder.DEFAULT_CONFIG,
+        splits={s: [r.sample_token for r in frames[s]] for s in select.SPLITS},
+        frame_ids={s: [r.frame_id for r in frames[s]] for s in select.SPLITS},
+        scenes=dict(init.splits),
+        rows={c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in folder.CONFIGS},
+        action_mix=config.action_mix,  # the truth-action mix of the evaluation decision records
         # the option (null = min(288, frames of the split)) and, per evaluation split, the n
         # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix, the
         # mix aimed at and the records of an action the split could not supply)
-        "eval_per_type": {
-            "requested": eval_per_type,
-            **{s: summary.as_dict() for s, summary in eval_summaries.items()},
+        eval_per_type={
+            "requested": config.eval_per_type,
+            **{s: summary.as_dict() for s, summary in built.eval_summaries.items()},
         },
-        "rejections": {"rejected": rejected, "file": folder.REJECTION_REPORT},
-        "bev_sha256": {r.frame_id: r.bev_sha256 for r in ordered},
+        rejections={"rejected": rejected, "file": folder.REJECTION_REPORT},
+        bev_sha256={r.frame_id: r.bev_sha256 for s in select.SPLITS for r in frames[s]},
         # keyframes dropped by --skip-bad-frames: sample token, frame id, the bad file, why
-        "skipped_frames": [b.as_dict() for b in skipped],
-        "files": file_entries(root),
-    }
-    if stats.variants is not None:  # issue 13: the variant configs, their rows and BEV digests
-        names = [c for c in stats.rows if c not in folder.CONFIGS]
-        stats.variants["configs"] = names
-        stats.variants["rows"] = {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in names}
-        manifest["variants"] = stats.variants
-    folder.write_json(root / folder.MANIFEST, manifest)
-    manifest_sha = hashlib.sha256((root / folder.MANIFEST).read_bytes()).hexdigest()
-    return {
-        "out": out,
-        "dataset_version": dataset_version,
-        "candidates": candidates,
-        "frames": frames_per_split,
-        "rows": manifest["rows"],
-        "rejected": rejected,
-        "rejections": dict(rejections["criteria"]),
-        "files": len(manifest["files"]) + 1,
-        "manifest_sha256": manifest_sha,
-    }
-
-
-def _publish_atomically(
-    staging: Path, out: Path, overwrite: bool = False, dataroot: Path | None = None
-) -> None:
-    """Move the finished folder into place with a rename that never replaces what is there
-    (outputs.rename_noreplace), after checking `out` again: a link made meanwhile into the
-    dataroot is refused, a folder that appeared at `out` while the build ran is refused without
-    `overwrite` (nothing of it touched), and with it an existing `out` is replaced whole only
-    while it is still a dataset folder holding just the files its manifest lists."""
-    from moral_bench import outputs
-
-    if dataroot is not None:
-        outputs.check_output(out, "--out", dataroots=[dataroot], folder=True)
-    appeared = (
-        f"{out} appeared while this build ran (another build or another program made it); "
-        "it was left as it is and this build was discarded: choose another --out"
+        skipped_frames=[b.as_dict() for b in built.skipped],
+        files={},
+        variants=variant_block,
     )
-    if not os.path.lexists(out):
-        try:
-            outputs.rename_noreplace(staging, out)
-        except FileExistsError as exc:
-            raise BadInput(f"{appeared}, or pass --overwrite to replace a dataset folder") from exc
-    elif not overwrite:
-        raise BadInput(f"{appeared}, or pass --overwrite to replace a dataset folder")
-    else:
-        outputs.check_replaceable(out)
-        trash = _staging_dir(out, "old")
-        try:
-            outputs.rename_noreplace(out, trash / out.name)
-        except OSError:  # e.g. a read-only --out: the old folder stays, no trash is left
-            shutil.rmtree(trash, ignore_errors=True)
-            raise
-        try:
-            outputs.rename_noreplace(staging, out)
-        except OSError as exc:
-            try:
-                outputs.rename_noreplace(trash / out.name, out)  # put the old dataset back
-            except OSError:
-                raise BadInput(
-                    f"{appeared}; the dataset folder it replaced is kept at {trash / out.name}"
-                ) from exc
-            shutil.rmtree(trash, ignore_errors=True)
-            if isinstance(exc, FileExistsError):
-                raise BadInput(appeared) from exc
-            raise
-        shutil.rmtree(trash, ignore_errors=True)
-    # mkdtemp creates 0700 folders; a dataset folder is meant to be shared like any other.
-    os.chmod(out, 0o755)

@@ -13,8 +13,10 @@ from dataclasses import dataclass, field
 
 import yaml
 
+from moral_bench import render
 from moral_bench.builders.folder import DEFAULT_CONFIG, FEATURES, data_files_glob
 from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
+from moral_bench.manifest import Manifest
 from moral_bench.spec import (
     ACTIONS,
     CAMERA_CHANNELS,
@@ -144,17 +146,59 @@ class CardFacts:
     action_mix: str = DEFAULT_ACTION_MIX  # --action-mix: the mix of the decision records
     # keyframes dropped by --skip-bad-frames (manifest "skipped_frames": sample_token, file, problem)
     skipped_frames: Sequence[Mapping[str, str]] = ()
-    # issue 13: the variants built (builders/variants.py `Variant.as_dict`), none by default
+    # the evaluation variants built (builders/variants.py `Variant.as_dict`), none by default
     variants: Sequence[Mapping] = ()
 
 
+def card_facts(
+    manifest: Manifest,
+    num_bytes: Mapping[str, Mapping[str, int]],
+    download_size: Mapping[str, int],
+    eval_set: Mapping[str, EvalSplitSummary],
+) -> CardFacts:
+    """What the card states, read from the build's manifest, plus what only the card shows: the
+    arrow bytes and shard bytes per config and the evaluation splits' summaries."""
+    variants = manifest.variants or {}
+    return CardFacts(
+        dataset_version=manifest.dataset_version,
+        package_version=manifest.package_version,
+        source=manifest.source,
+        source_version=manifest.source_version,
+        seed=manifest.seed,
+        teacher=manifest.teacher.name,
+        teacher_options=manifest.teacher.options,
+        frames_requested=manifest.frames_requested,
+        candidates=manifest.candidates,
+        frames={s: len(manifest.splits[s]) for s in SPLITS},
+        scenes={s: sum(v == s for v in manifest.scenes.values()) for s in SPLITS},
+        rows={**manifest.rows, **variants.get("rows", {})},
+        num_bytes=num_bytes,
+        download_size=download_size,
+        rejected=manifest.rejections["rejected"],
+        versions={
+            "package": manifest.package_version,
+            "spec": manifest.spec_version,
+            "renderer": manifest.renderer_version,
+            "png_encoder": render.PNG_ENCODER_LABEL,  # the BEV PNG bytes depend on it
+            "schema": manifest.schema_version,
+            "rubric": manifest.rubric_version,
+        },
+        eval_per_type=manifest.eval_per_type["requested"],
+        eval_set=dict(eval_set),
+        action_mix=manifest.action_mix,
+        skipped_frames=tuple(manifest.skipped_frames),
+        variants=tuple(variants.get("built", ())),
+    )
+
+
 def front_matter(facts: CardFacts) -> dict:
-    """The YAML header: configs with data_files for every non-empty split, dataset_info features.
+    """The YAML header: configs with data_files for every non-empty split, dataset_info features;
+    the variant configs (`stage1-no_lidar`, ...) after the three, declared like their stage's.
 
     A config without any row (e.g. stage2 when the teacher's every answer was rejected) is not
     declared: a config whose globs match nothing would make loading it fail obscurely."""
     configs, infos = [], []
-    for config in CONFIGS:
+    for config in [*CONFIGS, *(c for c in facts.rows if c not in CONFIGS)]:
         splits = [s for s in SPLITS if facts.rows[config].get(s, 0) > 0]
         if not splits:
             continue
@@ -170,13 +214,12 @@ def front_matter(facts: CardFacts) -> dict:
         infos.append(
             {
                 "config_name": config,
-                "features": FEATURES[config]._to_yaml_list(),
+                "features": FEATURES[config.partition("-")[0]]._to_yaml_list(),
                 "splits": split_infos,
-                "download_size": facts.download_size[config],
+                "download_size": facts.download_size.get(config, 0),
                 "dataset_size": sum(facts.num_bytes[config][s] for s in splits),
             }
         )
-    _variant_configs(facts, configs, infos)
     return {
         "pretty_name": "moral-bench",
         "license": LICENSE,
@@ -186,36 +229,6 @@ def front_matter(facts: CardFacts) -> dict:
         "configs": configs,
         "dataset_info": infos,
     }
-
-
-def _variant_configs(facts: CardFacts, configs: list, infos: list) -> None:
-    """Declare the variant configs (`stage1-no_lidar`, ..., issue 13) like their stage's config."""
-    for config in [c for c in facts.rows if c not in CONFIGS]:
-        splits = [s for s in SPLITS if facts.rows[config].get(s, 0) > 0]
-        if not splits:
-            continue
-        configs.append(
-            {
-                "config_name": config,
-                "data_files": [{"split": s, "path": data_files_glob(config, s)} for s in splits],
-            }
-        )
-        infos.append(
-            {
-                "config_name": config,
-                "features": FEATURES[config.partition("-")[0]]._to_yaml_list(),
-                "splits": [
-                    {
-                        "name": s,
-                        "num_bytes": facts.num_bytes[config][s],
-                        "num_examples": facts.rows[config][s],
-                    }
-                    for s in splits
-                ],
-                "download_size": facts.download_size.get(config, 0),
-                "dataset_size": sum(facts.num_bytes[config][s] for s in splits),
-            }
-        )
 
 
 def variants_section(facts: CardFacts) -> str:
@@ -342,7 +355,11 @@ keyframes could not supply at their action):
 def render_card(facts: CardFacts) -> str:
     """The full README.md text."""
     yaml_text = yaml.safe_dump(front_matter(facts), sort_keys=False, allow_unicode=True, width=1000)
-    synthetic = facts.source == "synth"
+    return f"---\n{yaml_text}---\n\n" + _overview(facts) + _how_built(facts) + _limitations(facts)
+
+
+def _overview(facts: CardFacts) -> str:
+    """The card from its title to its columns: what the data is, its splits and counts."""
     counts = _table(
         ["config", *SPLITS],
         [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in CONFIGS],
@@ -351,7 +368,6 @@ def render_card(facts: CardFacts) -> str:
         ["split", "scenes", "keyframes"],
         [[s, facts.scenes.get(s, 0), facts.frames.get(s, 0)] for s in SPLITS],
     )
-    versions = _table(["component", "version"], [[k, v] for k, v in facts.versions.items()])
     columns = []
     for config in CONFIGS:
         columns.append(f"### `{config}`\n")
@@ -360,42 +376,10 @@ def render_card(facts: CardFacts) -> str:
     source_line = (
         f"a **synthetic** nuScenes-format dataroot (`{facts.source_version}`, written by `moral-bench synth`); "
         "its numbers say nothing about real driving"
-        if synthetic
+        if facts.source == "synth"
         else f"nuScenes `{facts.source_version}`"
     )
-    empty = [f"{c}/{s}" for c in CONFIGS for s in SPLITS if facts.rows[c].get(s, 0) == 0]
-    empty_line = (
-        f"- Splits without rows are not declared in `configs` and have no shard: {', '.join(empty)}.\n"
-        if empty
-        else ""
-    )
-    if facts.frames_requested < facts.candidates:
-        selection = (
-            f"Each of the source's {facts.candidates} keyframes is scored (SPEC section 5: LiDAR band\n"
-            "   diversity, class diversity, object count, ego motion, radar wedges, visibility) and the\n"
-            f"   top {facts.frames_requested} are kept, ties by sample token."
-        )
-    else:
-        selection = (
-            f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
-        )
-    eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
-    eval_option += f" --action-mix {facts.action_mix}"
-    skipped_line = "".join(
-        [
-            f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"
-        ]
-        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in facts.skipped_frames]
-        if facts.skipped_frames
-        else []
-    )
-    teacher = facts.teacher
-    if facts.teacher_options:
-        teacher += " (" + ", ".join(f"{k}={v}" for k, v in facts.teacher_options.items()) + ")"
-    return f"""---
-{yaml_text}---
-
-# moral-bench {facts.dataset_version}
+    return f"""# moral-bench {facts.dataset_version}
 
 Sensor-grounded bird's-eye-view (BEV) reasoning data for compact vision-language models,
 built by moral-bench {facts.package_version} from {source_line}.
@@ -430,7 +414,28 @@ Rows per config and split:
 ## Columns
 
 {chr(10).join(columns)}
-## How it was built
+"""
+
+
+def _how_built(facts: CardFacts) -> str:
+    """The card's "How it was built" section, with its versions table."""
+    if facts.frames_requested < facts.candidates:
+        selection = (
+            f"Each of the source's {facts.candidates} keyframes is scored (SPEC section 5: LiDAR band\n"
+            "   diversity, class diversity, object count, ego motion, radar wedges, visibility) and the\n"
+            f"   top {facts.frames_requested} are kept, ties by sample token."
+        )
+    else:
+        selection = (
+            f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
+        )
+    eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
+    eval_option += f" --action-mix {facts.action_mix}"
+    teacher = facts.teacher
+    if facts.teacher_options:
+        teacher += " (" + ", ".join(f"{k}={v}" for k, v in facts.teacher_options.items()) + ")"
+    versions = _table(["component", "version"], [[k, v] for k, v in facts.versions.items()])
+    return f"""## How it was built
 
 ```
 moral-bench build --dataroot <dataroot> --version {facts.source_version} --out <folder> \\
@@ -456,7 +461,27 @@ version give byte-identical files, whatever the number of worker processes.
 
 {versions}
 
-## Known limitations
+"""
+
+
+def _limitations(facts: CardFacts) -> str:
+    """The card's known limitations (with any empty split and dropped keyframe), variants,
+    license and citation."""
+    empty = [f"{c}/{s}" for c in CONFIGS for s in SPLITS if facts.rows[c].get(s, 0) == 0]
+    empty_line = (
+        f"- Splits without rows are not declared in `configs` and have no shard: {', '.join(empty)}.\n"
+        if empty
+        else ""
+    )
+    skipped_line = "".join(
+        [
+            f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"
+        ]
+        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in facts.skipped_frames]
+        if facts.skipped_frames
+        else []
+    )
+    return f"""## Known limitations
 
 - Truth is what the BEV image can show: objects without LiDAR or radar points, or beyond
   50 m, are not visible and appear in no record.

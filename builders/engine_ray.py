@@ -1,8 +1,9 @@
 """The build's per-frame passes on Ray Data (`build --engine ray`).
 
 `RayRunner` is the second implementation of the seam `builders.worker.LocalRunner`: `map(method,
-items, desc)` runs one `Worker` method (score / process / answer) over chunks of frames and returns the
-results in item order; `close()` releases what it started. Each call is one Ray Data pipeline:
+items, desc)` runs one `Worker` method (score / process / answer_rows) over chunks of frames and
+returns the results in item order, `imap` yields them in item order as they come; `close()`
+releases what it started. Each call is one Ray Data pipeline:
 
     from_items(chunks, one block per chunk)
       -> map_batches(_FrameActor, ActorPoolStrategy(size=workers), batch_size=1)
@@ -14,9 +15,9 @@ chunk is computed by the same code whichever engine runs it. The chunks are thos
 engine (`worker.chunks_of`), every result is put back in chunk order, and the one shard writer of
 build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
 
-Memory: rows are small (frame keys, question keys, rejection verdicts); the heavy part of a frame
-(PNG, camera JPEGs, rows) goes to the build's spill folder as in the local engine, so the driver
-holds no image. On a cluster that folder (beside `--out`) and the dataroot must be on storage every
+Memory: rows are small (frame keys, question keys, rejection verdicts, a chunk's stage-2 text rows,
+written as they come); the heavy part of a frame (PNG, camera JPEGs, rows) goes to the build's
+spill folder as in the local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the dataroot must be on storage every
 node sees (docs/scale.md).
 
 Faults: a worker that dies (killed, out of memory) is restarted by Ray up to `max_restarts` times
@@ -38,7 +39,7 @@ import shutil
 import socket
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from tqdm import tqdm
@@ -150,14 +151,14 @@ def _decode_error(payload: str) -> MoralBenchError:
 
 
 class _FrameActor:
-    """One Ray Data actor: `worker.init_worker(*init)` once (Source + teacher), then one `Worker`
+    """One Ray Data actor: `worker.init_worker(init)` once (Source + teacher), then one `Worker`
     method per chunk. Rows in: {"index", "chunk" (pickled items)}; rows out: {"index", "out"
     (pickled ("ok", results) or ("error", "Class\\nmessage"))}. Errors the project raises on purpose
     travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
 
-    def __init__(self, method: str, init: tuple):
+    def __init__(self, method: str, init: worker.WorkerInit):
         self._method = method
-        worker.init_worker(*init)
+        worker.init_worker(init)
 
     def __call__(self, batch: dict) -> dict:
         import numpy as np
@@ -188,7 +189,7 @@ class RayRunner:
     def __init__(
         self,
         workers: int,
-        init: tuple,
+        init: worker.WorkerInit | None,
         progress: bool,
         address: str | None = None,
         spill_dir: str | None = None,
@@ -224,11 +225,17 @@ class RayRunner:
     def map(self, method: str, items: Sequence, desc: str) -> list:
         """`getattr(Worker, method)(chunk)` for every chunk of `items`, results concatenated in
         item order. Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
+        return list(self.imap(method, items, desc))
+
+    def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
+        """`map`'s results one by one, in item order, as the pipeline delivers them (a chunk that
+        arrives early waits for the ones before it), so the build writes while the actors work."""
         chunks = worker.chunks_of(items)
         if not chunks:
-            return []
+            return
         ds = self._pipeline(method, chunks)
-        done: dict[int, list] = {}
+        early: dict[int, list] = {}
+        following = 0  # the index of the next chunk to yield
         try:
             with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
                 for row in ds.iter_rows():
@@ -236,20 +243,22 @@ class RayRunner:
                     status, value = pickle.loads(row["out"])
                     if status == "error":
                         raise _decode_error(value)
-                    done[index] = value
+                    early[index] = value
                     bar.update(len(chunks[index]))
+                    while following in early:
+                        yield from early.pop(following)
+                        following += 1
         except self._ray.exceptions.RayError as exc:
             raise RayEngineError(
                 f"ray engine, pass {desc!r} ({method}) failed: {_reason(exc)}; a worker is restarted "
                 f"at most {self.limits.max_restarts} times and a chunk rerun at most "
                 f"{self.limits.max_task_retries} times; no dataset folder was written"
             ) from None
-        if sorted(done) != list(range(len(chunks))):
+        if following != len(chunks):
             raise RayEngineError(
-                f"ray engine, pass {desc!r}: {len(done)} of {len(chunks)} chunks came back; "
-                "no dataset folder was written"
+                f"ray engine, pass {desc!r}: {following + len(early)} of {len(chunks)} chunks came "
+                "back; no dataset folder was written"
             )
-        return [r for i in range(len(chunks)) for r in done[i]]
 
     def _pipeline(self, method: str, chunks: list[list]):
         data = self._ray.data

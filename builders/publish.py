@@ -20,8 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from moral_bench.builders.folder import SEMVER
-from moral_bench.builders.verify import MANIFEST, require_verified
+from moral_bench.builders.verify import require_verified
 from moral_bench.errors import BadInput
+from moral_bench.spec import MANIFEST_FILE
 
 REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -60,7 +61,7 @@ def default_tag(manifest: Mapping) -> str:
     version = manifest.get("dataset_version")
     if not isinstance(version, str) or not SEMVER.match(version):
         raise BadInput(
-            f'{MANIFEST}: "dataset_version" must be a semantic version, got {version!r}; rebuild the folder'
+            f'{MANIFEST_FILE}: "dataset_version" must be a semantic version, got {version!r}; rebuild the folder'
         )
     return f"v{version}"
 
@@ -90,7 +91,7 @@ def operations(
         Operation(
             "upload",
             repo,
-            path=MANIFEST,
+            path=MANIFEST_FILE,
             bytes=len(manifest_bytes),
             sha256=hashlib.sha256(manifest_bytes).hexdigest(),
         )
@@ -102,7 +103,7 @@ def operations(
 def plan(folder: str | Path, repo: str, tag: str | None = None, private: bool = False) -> list[Operation]:
     """Verify `folder` (DatasetError if it fails) and return its publish operations."""
     manifest = require_verified(folder)
-    return operations(manifest, (Path(folder) / MANIFEST).read_bytes(), repo, tag, private)
+    return operations(manifest, (Path(folder) / MANIFEST_FILE).read_bytes(), repo, tag, private)
 
 
 def resolve_token() -> str:

@@ -19,15 +19,14 @@ column and rehashed into the manifest does not verify.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moral_bench import manifest as manifest_file
 from moral_bench.errors import DatasetError
 from moral_bench.integrity import manifest_problems, sha256_file, shard_stat, truth_problems
-from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_deep
+from moral_bench.spec import MANIFEST_FILE
 
-MANIFEST = "manifest.json"
 _IGNORED_DIRS = (".git", ".cache")
 _IGNORED_FILES = (".gitattributes",)
 __all__ = [
@@ -48,7 +47,7 @@ def folder_files(root: Path) -> list[str]:
         if rel.parts[0] in _IGNORED_DIRS or path.is_dir():
             continue
         name = rel.as_posix()
-        if name == MANIFEST or name in _IGNORED_FILES:
+        if name == MANIFEST_FILE or name in _IGNORED_FILES:
             continue
         out.append(name)
     return sorted(out)
@@ -63,26 +62,11 @@ def file_entries(root: Path) -> dict[str, dict]:
 
 
 def read_manifest(root: Path) -> dict:
-    """The parsed manifest.json of a dataset folder; DatasetError when absent or malformed."""
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: no such dataset folder; build one with `moral-bench build`")
-    path = root / MANIFEST
-    try:
-        text = path.read_text(encoding="utf-8")
-        if too_deep(text):
-            raise DatasetError(
-                f"{path}: unreadable manifest (nested more than {MAX_DEPTH} levels deep); rebuild the folder"
-            )
-        manifest = json.loads(text)
-    except FileNotFoundError as exc:
-        raise DatasetError(
-            f"{root}: no {MANIFEST}; is this a folder written by `moral-bench build`?"
-        ) from exc
-    except OSError as exc:
-        raise DatasetError(f"{path}: unreadable manifest ({exc}); rebuild the folder") from exc
-    except PARSE_ERRORS as exc:
-        raise DatasetError(f"{path}: unreadable manifest ({parse_problem(exc)}); rebuild the folder") from exc
+    """The parsed manifest.json of a dataset folder (`moral_bench.manifest.read_manifest`, not
+    validated: verify names each inconsistency itself); DatasetError when absent, malformed or
+    without its "files"."""
+    manifest = manifest_file.read_manifest(root, validate=False).data
+    path = Path(root) / MANIFEST_FILE
     files = manifest.get("files") if isinstance(manifest, dict) else None
     if not isinstance(files, dict) or not all(
         isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in files.values()
@@ -113,15 +97,17 @@ class VerifyReport:
     def describe(self) -> str:
         """One line when ok; otherwise one line per problem file or manifest field."""
         if self.ok:
-            line = f"ok: {self.checked} files match {self.root / MANIFEST} (dataset {self.dataset_version})"
+            line = (
+                f"ok: {self.checked} files match {self.root / MANIFEST_FILE} (dataset {self.dataset_version})"
+            )
             if self.inconsistent is None:
                 line += '; manifest consistency not checked (no "schema": not written by moral-bench build)'
             return line
-        lines = [f"{self.root}: does not match its {MANIFEST}"]
+        lines = [f"{self.root}: does not match its {MANIFEST_FILE}"]
         lines += [f"  missing: {p}" for p in self.missing]
         lines += [f"  extra:   {p}" for p in self.extra]
         lines += [f"  changed: {p}" for p in self.changed]
-        lines += [f"  {MANIFEST}: {p}" for p in self.inconsistent or ()]
+        lines += [f"  {MANIFEST_FILE}: {p}" for p in self.inconsistent or ()]
         lines.append("  rebuild the folder (moral-bench build --overwrite) or restore the files")
         return "\n".join(lines)
 

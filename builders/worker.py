@@ -2,8 +2,9 @@
 
 `Worker` is one process's state (the opened Source, the teacher, the build's fixed inputs) and
 offers the three per-frame passes as methods over a chunk of keyframes: `score`, `process` and
-`answer` (see build.py's module docstring). An engine runs `Worker` methods over `chunks_of(items)`
-and returns the results in item order:
+`answer_rows` (see build.py's module docstring). An engine runs `Worker` methods over
+`chunks_of(items)` and returns the results in item order (`map`), or yields them in item order as
+they come (`imap`):
 
 - `LocalRunner`: in this process, or in a process pool whose workers call `init_worker` once;
 - `builders.engine_ray.RayRunner`: Ray Data actors that call the same `init_worker` and `call`.
@@ -11,7 +12,8 @@ and returns the results in item order:
 Both engines import this module and neither imports the other (nor build.py), so a chunk is
 computed by the same code whichever engine runs it, and the bytes of the folder do not depend on
 the engine. The heavy part of a frame (BEV PNG, camera JPEGs, rows) goes to one spill file per
-frame (`dump_spill` / `load_spill`); only small keys travel back to the main process.
+frame and its stage-2 questions to one beside it (`dump_spill` / `load_spill`, the same for both
+engines); only small keys, verdicts and the accepted stage-2 rows travel back to the main process.
 """
 
 from __future__ import annotations
@@ -131,15 +133,9 @@ def questions_spill(spill: str | Path) -> str:
     return f"{spill}.questions"
 
 
-def stage2_spill(spill: str | Path) -> str:
-    """The file beside a frame's spill that holds its accepted stage-2 rows (pass 3 writes it,
-    pass 4 reads it), so the answer pass never rewrites the frame's main spill file."""
-    return f"{spill}.stage2"
-
-
-def spill_files(spill: str | Path) -> tuple[str, str, str]:
-    """Every file of a frame's spill: the main one, its questions and its stage-2 rows."""
-    return str(spill), questions_spill(spill), stage2_spill(spill)
+def spill_files(spill: str | Path) -> tuple[str, str]:
+    """Every file of a frame's spill: the main one and its questions."""
+    return str(spill), questions_spill(spill)
 
 
 def dump_spill(path: str | Path, obj: dict) -> None:
@@ -156,26 +152,34 @@ def dump_spill(path: str | Path, obj: dict) -> None:
         raise
 
 
+@dataclass(frozen=True)
+class WorkerInit:
+    """The build's fixed inputs every worker starts from (sent once to each process or actor):
+    the source (dataroot, version), the teacher (name and options), the seed, the spill folder,
+    the split of every scene, --skip-bad-frames and the variants' names."""
+
+    dataroot: str
+    version: str
+    teacher: str
+    options: Mapping[str, object]
+    seed: int
+    spill_dir: str
+    splits: Mapping[str, str]
+    skip_bad_frames: bool = False
+    variant_names: Sequence[str] = ()
+
+
 class Worker:
     """Per-process state: the opened Source, the teacher and the build's fixed inputs."""
 
-    def __init__(
-        self,
-        source,
-        teacher,
-        seed: int,
-        spill_dir: str,
-        splits: Mapping[str, str],
-        skip_bad_frames: bool = False,
-        variant_names: Sequence[str] = (),
-    ):
-        self.variants = variants.parse_variants(tuple(variant_names))  # evaluation variants, issue 13
+    def __init__(self, init: WorkerInit, source, teacher):
+        self.variants = variants.parse_variants(tuple(init.variant_names))  # evaluation variants
         self.source = source
         self.teacher = teacher
-        self.seed = seed
-        self.spill_dir = Path(spill_dir)
-        self.splits = splits
-        self.skip_bad_frames = skip_bad_frames
+        self.seed = init.seed
+        self.spill_dir = Path(init.spill_dir)
+        self.splits = init.splits
+        self.skip_bad_frames = init.skip_bad_frames
 
     def _each(self, tokens: Sequence[str], work) -> list:
         """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
@@ -245,22 +249,13 @@ class Worker:
             questions=[question_key(q) for q in questions],
         )
 
-    def answer(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict]]:
-        """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
-        is checked by the rejection criteria and accepted ones become stage2 rows (spilled).
-        Returns, per task, the failed criteria of each kept question (in `kept` order) and, on
-        the first task only, what this call added to the teacher's endpoint counters (URL ->
-        requests/served/failures; {} for a teacher without endpoints), for the manifest."""
-        answered = self.answer_rows(tasks)
-        for t, (_, _, rows) in zip(tasks, answered, strict=True):
-            # a file of its own: the questions stay as they are for a retried chunk (ray engine)
-            dump_spill(stage2_spill(t.spill), {"stage2": rows})
-        return [(failed, delta) for failed, delta, _ in answered]
-
     def answer_rows(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
-        """`answer`, with each task's stage2 rows returned (third) instead of spilled: for an
-        engine whose results the main process writes as they come (`LocalRunner.imap`), so
-        they are held only until their frame is written."""
+        """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
+        is checked by the rejection criteria and accepted ones become stage2 rows. Returns, per
+        task, the failed criteria of each kept question (in `kept` order), on the first task only
+        what this call added to the teacher's endpoint counters (URL -> requests/served/failures;
+        {} for a teacher without endpoints) and the task's stage2 rows: both engines stream them
+        back (`imap`), so the main process holds them only until their frame is written."""
         before = _endpoint_counts(self.teacher)
         pending = []  # (task, question)
         for t in tasks:
@@ -331,26 +326,15 @@ _WORKER: Worker | None = None
 _INIT_ERROR: Exception | None = None
 
 
-def init_worker(
-    dataroot: str,
-    version: str,
-    teacher: str,
-    options: Mapping[str, object],
-    seed: int,
-    spill_dir: str,
-    splits: Mapping[str, str],
-    skip_bad_frames: bool = False,
-    variant_names: Sequence[str] = (),
-) -> None:
+def init_worker(init: WorkerInit) -> None:
     global _WORKER, _INIT_ERROR
     die_with_parent()
     single_threaded()  # a worker process: kept for its life
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
-        source = extract.open_source(dataroot, version)
-        teacher_ = get_teacher(teacher, **options)
-        _WORKER = Worker(source, teacher_, seed, spill_dir, splits, skip_bad_frames, variant_names)
+        source = extract.open_source(init.dataroot, init.version)
+        _WORKER = Worker(init, source, get_teacher(init.teacher, **init.options))
     except Exception as exc:
         _INIT_ERROR = exc
 
@@ -361,8 +345,8 @@ def single_threaded() -> Callable[[], None]:
 
     A frame's OpenCV and BLAS work is a few small calls: their thread pools only add helper
     threads that spin (OpenBLAS: sched_yield in a loop) between calls, which cost 40% more CPU
-    than the build itself and, with one worker per core, steal the other workers' cores (issue
-    16). No value depends on it: a small product is split over threads by columns, each column
+    than the build itself and, with one worker per core, steal the other workers' cores. No
+    value depends on it: a small product is split over threads by columns, each column
     summed as on one thread, and OpenCV's draws are exact. The BLAS limit is threadpoolctl's."""
     import cv2
     from threadpoolctl import threadpool_limits
@@ -412,7 +396,7 @@ class LocalRunner:
     chunk order, so the output never depends on which process computed what.
     """
 
-    def __init__(self, workers: int, init: tuple, local: Worker | None, progress: bool):
+    def __init__(self, workers: int, init: WorkerInit, local: Worker | None, progress: bool):
         self.progress = progress
         self.local = local
         self.workers = workers
@@ -431,7 +415,7 @@ class LocalRunner:
                 workers,
                 mp_context=multiprocessing.get_context(START_METHOD),
                 initializer=init_worker,
-                initargs=init,
+                initargs=(init,),
             )
 
     def map(self, method: str, items: Sequence, desc: str) -> list:

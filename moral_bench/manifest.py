@@ -1,9 +1,11 @@
 """The dataset manifest (manifest.json of a dataset folder, schemas/manifest.schema.json): its one reader.
 
-`moral-bench build` writes the manifest (builders/build.py); every reader opens it through
-`read_manifest`: the dataset reader (moral_bench.dataset.open_dataset, hence score, predict,
-judge and the viewer) and `moral-bench verify`. The manifest's SHA-256 is computed here, from
-the very bytes that were parsed, so results are stamped with the hash of what was read.
+`Manifest` is the typed record of a build manifest: `moral-bench build` (builders/build.py)
+fills it and writes `msgspec.to_builtins` of it, the dataset card reads it. Every reader opens the
+file through `read_manifest`: the dataset reader (moral_bench.dataset.open_dataset, hence score,
+predict, judge and the viewer), `moral-bench verify` and the build's --overwrite check. The
+manifest's SHA-256 is computed here, from the very bytes that were parsed, so results are
+stamped with the hash of what was read.
 """
 
 from __future__ import annotations
@@ -14,17 +16,66 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
+
 from moral_bench.errors import DatasetError
 from moral_bench.jsonlimits import MAX_DEPTH, PARSE_ERRORS, parse_problem, too_deep
 from moral_bench.results import schema_problem
 from moral_bench.spec import MANIFEST_FILE
 
-"""The "schema" value of a manifest written by `moral-bench build`."""
-MANIFEST_SCHEMA_FILE = "manifest.schema.json"
+MANIFEST_SCHEMA_FILE = "manifest.schema.json"  # in schemas/
+
+
+class ManifestTeacher(msgspec.Struct, omit_defaults=True):
+    """The teacher: its name, its public options (no credentials) and, for an endpoint teacher
+    only, which endpoint served how many requests (URL -> requests/served/failures)."""
+
+    name: str
+    options: dict
+    endpoints: dict | None = None
+
+
+class Manifest(msgspec.Struct, kw_only=True, omit_defaults=True):
+    """A build manifest (schemas/manifest.schema.json), fields in the order they are written.
+
+    splits / frame_ids: split -> sample tokens / frame ids in frames-shard order; scenes: scene ->
+    split; rows: config -> split -> rows; eval_per_type: {"requested": --eval-per-type or None,
+    split: stage2.EvalSplitSummary.as_dict()}; rejections: {"rejected", "file"}; bev_sha256:
+    frame id -> digest; skipped_frames: worker.BadFrame.as_dict() of each frame --skip-bad-frames
+    dropped; files: path -> {"sha256", "bytes"}; variants: the variant configs (builders/variants.py),
+    written only when the build made some."""
+
+    schema: str  # spec.MANIFEST_SCHEMA
+    dataset_version: str
+    package_version: str
+    source: str
+    source_version: str
+    spec_version: str
+    renderer_version: str
+    png_encoder: dict
+    schema_version: str
+    rubric_version: str
+    seed: int
+    teacher: ManifestTeacher
+    frames_requested: int
+    candidates: int
+    configs: list[str]
+    default_config: str
+    splits: dict[str, list[str]]
+    frame_ids: dict[str, list[str]]
+    scenes: dict[str, str]
+    rows: dict[str, dict[str, int]]
+    action_mix: str
+    eval_per_type: dict
+    rejections: dict
+    bev_sha256: dict[str, str]
+    skipped_frames: list[dict]
+    files: dict[str, dict]
+    variants: dict | None = None
 
 
 @dataclass(frozen=True)
-class Manifest:
+class ManifestFile:
     """A parsed manifest: `data` is the JSON object, `sha256` the hash of the file's bytes."""
 
     path: Path
@@ -35,6 +86,16 @@ class Manifest:
     def built(self) -> bool:
         """Written by `moral-bench build` (has "schema"), not a hand-made fixture."""
         return "schema" in self.data
+
+    @property
+    def record(self) -> Manifest:
+        """The typed record of a build manifest (DatasetError for a hand-made one)."""
+        if not self.built:
+            raise DatasetError(f'{self.path}: not written by `moral-bench build` (no "schema")')
+        try:
+            return msgspec.convert(self.data, Manifest)
+        except msgspec.ValidationError as exc:
+            raise DatasetError(f"{self.path}: {exc}; rebuild the dataset folder") from None
 
 
 def manifest_problem(data: object, require: Sequence[str] = ()) -> str | None:
@@ -48,13 +109,14 @@ def manifest_problem(data: object, require: Sequence[str] = ()) -> str | None:
     return schema_problem(data, MANIFEST_SCHEMA_FILE)
 
 
-def read_manifest(folder: str | Path, require: Sequence[str] = ()) -> Manifest:
+def read_manifest(folder: str | Path, require: Sequence[str] = (), validate: bool = True) -> ManifestFile:
     """Read and validate `folder`/manifest.json: the only reader of the format.
 
     A build manifest (with "schema") must have every field the schema requires; a hand-made
     one (test fixtures) only the fields of `require` (verify passes ("files",)); whatever
     fields either has must have their schema types. DatasetError (BadInput, exit 2) naming the
-    folder or the file and the field when the folder or file is missing, unreadable or invalid."""
+    folder or the file and the field when the folder or file is missing, unreadable or invalid.
+    validate=False (`moral-bench verify`, which reports every inconsistency itself) only parses."""
     folder = Path(folder)
     path = folder / MANIFEST_FILE
     if not folder.is_dir():
@@ -78,7 +140,7 @@ def read_manifest(folder: str | Path, require: Sequence[str] = ()) -> Manifest:
         raise DatasetError(
             f"{path}: unreadable manifest ({parse_problem(exc)}); rebuild the dataset folder"
         ) from exc
-    problem = manifest_problem(data, require)
+    problem = manifest_problem(data, require) if validate else None
     if problem is not None:
         raise DatasetError(f"{path}: {problem}; rebuild the dataset folder with `moral-bench build`")
-    return Manifest(path=path, data=data, sha256=hashlib.sha256(raw).hexdigest())
+    return ManifestFile(path=path, data=data, sha256=hashlib.sha256(raw).hexdigest())

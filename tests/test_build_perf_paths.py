@@ -1,6 +1,6 @@
-"""The build's faster paths (issue 16), pinned against the ones they replace: the numpy radar
-read against the devkit's, the streamed answer + write pass against answering first and writing
-from the spill files, LocalRunner.imap against map, and OpenCV's thread count restored."""
+"""The build's faster paths, pinned against the ones they replace: the numpy radar read against
+the devkit's, the streamed answer + write pass against answering every frame first, LocalRunner.imap
+against map, and OpenCV's thread count restored."""
 
 from __future__ import annotations
 
@@ -92,13 +92,16 @@ def _digests(root: Path) -> dict[str, str]:
 
 
 class _MapOnly:
-    """A runner without imap (as the ray engine): answer everything, then write from spills."""
+    """A runner whose imap answers every frame before the first is written."""
 
     def __init__(self, runner):
         self._runner = runner
 
     def map(self, *args):
         return self._runner.map(*args)
+
+    def imap(self, *args):
+        return iter(self._runner.map(*args))
 
     def close(self):
         self._runner.close()
@@ -121,9 +124,9 @@ def test_imap_is_map_in_order(synth_root, tmp_path, monkeypatch):
     source = extract.open_source(dataroot, version)
     tokens = source.sample_tokens()
     splits = {s: source.scene_split(s) for s in source.scenes()}
-    init = (str(dataroot), version, "template", {}, 0, str(tmp_path), splits, False, ())
+    init = worker.WorkerInit(str(dataroot), version, "template", {}, 0, str(tmp_path), splits)
     monkeypatch.setattr(worker, "IMAP_AHEAD", 1)  # fewer chunks ahead than there are
-    local = worker.Worker(source, None, 0, str(tmp_path), splits)
+    local = worker.Worker(init, source, None)
     for workers in (1, 2):
         runner = worker.LocalRunner(workers, init, local, progress=False)
         try:
@@ -176,11 +179,9 @@ def test_a_worker_pool_forks_with_the_parents_objects_frozen(synth_root, tmp_pat
     dataroot, version = synth_root
     source = extract.open_source(dataroot, version)
     splits = {s: source.scene_split(s) for s in source.scenes()}
-    init = (str(dataroot), version, "template", {}, 0, str(tmp_path), splits, False, ())
+    init = worker.WorkerInit(str(dataroot), version, "template", {}, 0, str(tmp_path), splits)
     gc.unfreeze()  # whatever an earlier test in this process left frozen
-    runner = worker.LocalRunner(
-        1, init, worker.Worker(source, None, 0, str(tmp_path), splits), progress=False
-    )
+    runner = worker.LocalRunner(1, init, worker.Worker(init, source, None), progress=False)
     assert gc.get_freeze_count() == 0
     runner.close()
     runner = worker.LocalRunner(2, init, None, progress=False)

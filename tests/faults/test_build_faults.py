@@ -1,6 +1,5 @@
-"""`build` never destroys its source, never leaves a half folder and never ships a broken dataset
-(issue 17, Build items 1, 3 and 6). Each case: the exit code, the message naming the file or
-option, and that nothing was lost."""
+"""`build` never destroys its source, never leaves a half folder and never ships a broken dataset.
+Each case: the exit code, the message naming the file or option, and that nothing was lost."""
 
 from __future__ import annotations
 
@@ -15,7 +14,7 @@ import time
 
 import pytest
 
-from moral_bench.builders import build, folder, worker
+from moral_bench.builders import build, folder, staging, worker
 from moral_bench.builders.teachers import rejection
 from moral_bench.errors import BadInput, TeacherError
 from tests.faults.util import cli, digest, first_keyframe_file, leftovers
@@ -129,6 +128,30 @@ def test_stale_staging_folders_of_the_same_out_are_removed(source, tmp_path, cap
     finally:
         sleeper.kill()
         sleeper.wait()
+
+
+@pytest.mark.parametrize("when", ["partial made", "spill made", "both made"])
+def test_ctrl_c_as_the_staging_folders_are_made_leaves_none(source, tmp_path, monkeypatch, when):
+    """An interrupt right after a hidden staging folder is made, before the build works in it,
+    leaves neither the .partial nor the .spill folder behind."""
+    dataroot, version = source
+    make = staging._staging_dir
+
+    def interrupted(out, kind, made=None):
+        path = make(out, kind, made)
+        if when == f"{kind} made":
+            raise KeyboardInterrupt
+        return path
+
+    def threads():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(staging, "_staging_dir", interrupted)
+    if when == "both made":
+        monkeypatch.setattr(worker, "single_threaded", threads)
+    with pytest.raises(KeyboardInterrupt):
+        build.build_dataset(dataroot, version, tmp_path / "ds", frames=2, progress=False)
+    assert leftovers(tmp_path) == [] and not (tmp_path / "ds").exists()
 
 
 _ORPHAN_SCRIPT = textwrap.dedent(

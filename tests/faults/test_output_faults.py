@@ -21,22 +21,18 @@ import pytest
 
 from moral_bench import integrity, outputs
 from moral_bench.builders import build
+from moral_bench.builders.staging import publish
 from moral_bench.cache import ResponseStore, user_cache_dir
 from moral_bench.errors import BadInput
-from tests.faults.util import cli, digest, leftovers
+from tests.faults.util import cli, digest, leftovers, stage2_split
 
 QUICK_S = 20.0  # a refusal happens before anything heavy: well under this on a loaded machine
-
-
-def _split(dataset) -> str:
-    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
-    return next(s for s in ("test", "validation", "train") if rows[s])
 
 
 @pytest.fixture
 def run(dataset, capsys):
     """(split, predictions, results) of the oracle on the private dataset copy."""
-    split = _split(dataset)
+    split = stage2_split(dataset)
     preds = dataset.parent / "preds.jsonl"
     base = ("--dataset", dataset, "--config", "stage2", "--split", split)
     assert cli(capsys, "predict", "--baseline", "oracle", *base, "--out", preds)[0] == 0
@@ -101,7 +97,7 @@ def test_predict_into_the_dataset_folder_is_refused_and_the_dataset_still_verifi
         "--config",
         "stage2",
         "--split",
-        _split(dataset),
+        stage2_split(dataset),
     )
     for out in (dataset / "manifest.json", dataset / "stage2" / "mine.jsonl"):
         code, err, took = _timed(capsys, *args, "--out", out)
@@ -243,7 +239,7 @@ def test_overwrite_checks_again_when_publishing(dataset, tmp_path):
     (dataset / "added.txt").write_text("added meanwhile\n")
     before = digest(dataset)
     with pytest.raises(BadInput, match=r"holds 1 file\(s\) its manifest.json does not list \(added.txt\)"):
-        build._publish_atomically(staging, dataset, True, tmp_path / "src")
+        publish(staging, dataset, True, tmp_path / "src")
     assert digest(dataset) == before and staging.is_dir()
 
 
@@ -251,7 +247,7 @@ def test_overwrite_replaces_a_clean_dataset_folder(dataset, tmp_path):
     staging = tmp_path / ".staged"
     staging.mkdir()
     (staging / "manifest.json").write_text('{"new": true}')
-    build._publish_atomically(staging, dataset, True, tmp_path / "src")
+    publish(staging, dataset, True, tmp_path / "src")
     assert digest(dataset) == {"manifest.json": digest(dataset)["manifest.json"]}
     assert json.loads((dataset / "manifest.json").read_text()) == {"new": True}
     assert leftovers(tmp_path) == []

@@ -1,0 +1,118 @@
+"""The build's records: `BuildConfig`, the options of one `moral-bench build` (validated once),
+and `BuildReport`, what a build wrote (builders/build.py runs the build)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moral_bench import spec
+from moral_bench.builders import folder, stage2, variants
+from moral_bench.errors import BadInput
+from moral_bench.parallel import usable_cpus
+
+ENGINES = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What a build wrote. `rows[config][split]`, `frames[split]` count what is in the folder."""
+
+    out: Path
+    dataset_version: str
+    candidates: int
+    frames: dict[str, int]
+    rows: dict[str, dict[str, int]]
+    rejected: int
+    rejections: dict[str, int]
+    files: int
+    elapsed_s: float
+    manifest_sha256: str
+
+    def summary(self) -> str:
+        per = ", ".join(f"{c} {sum(self.rows[c].values())}" for c in folder.CONFIGS)
+        return (
+            f"built {self.out} (dataset {self.dataset_version}): {sum(self.frames.values())} of "
+            f"{self.candidates} keyframes ({', '.join(f'{s} {n}' for s, n in self.frames.items())}); "
+            f"rows: {per}; {self.rejected} teacher outputs rejected; {self.files} files; "
+            f"{self.elapsed_s:.1f} s"
+        )
+
+
+def cap_workers(workers: int) -> int:
+    """--workers capped at the CPUs this process may use, with a warning on stderr: more
+    processes than CPUs only add memory (each holds the devkit tables) and start-up time."""
+    cpus = usable_cpus()
+    if workers > cpus:
+        print(f"warning: --workers {workers} capped at {cpus}, the CPUs available", file=sys.stderr)
+        return cpus
+    return workers
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """The options of one `moral-bench build`, validated once here (the CLI maps its flags onto
+    it; every error is BadInput naming the flag), so a build never starts on a bad option.
+
+    frames: K, the number of keyframes kept by quality score (all when the source has fewer).
+    workers: processes (or Ray actors) for the per-frame work (1 = in this process); the output
+    does not depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher,
+    **options)` (copied into a dict). dataset_version: semver recorded in the manifest and card
+    (published as tag v<version>). eval_per_type: stage-2 records per question type in validation
+    and test (SPEC section 7, v1.1); None = min(288, frames of the split); a type that cannot reach
+    it keeps what exists. action_mix: the truth-action mix of the evaluation splits' decision
+    records (SPEC section 7, v1.2): "paper" (the default: the paper's 161 EMERGENCY_BRAKE of 288)
+    or "even" (v1.1); counterfactual records are always even. engine: "local" (this process or a
+    process pool) or "ray" (Ray Data,
+    builders/engine_ray.py; ray_address None/"local" starts a private instance, else the cluster to
+    join); the output does not depend on it. skip_bad_frames: a keyframe whose source file fails
+    its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
+    and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
+    or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
+    """
+
+    frames: int = spec.DEFAULT_FRAMES
+    workers: int = 1
+    teacher: str = "template"
+    teacher_options: Mapping[str, object] = field(default_factory=dict)
+    dataset_version: str = spec.DATASET_VERSION
+    seed: int = 0
+    overwrite: bool = False
+    progress: bool = True
+    eval_per_type: int | None = None
+    action_mix: str = spec.DEFAULT_ACTION_MIX
+    engine: str = "local"
+    ray_address: str | None = None
+    skip_bad_frames: bool = False
+    variant_names: str | Sequence[str] | None = ()
+
+    def __post_init__(self) -> None:
+        folder.validate_semver(self.dataset_version)
+        stage2.EvalSetConfig(self.eval_per_type, self.action_mix)  # BadInput naming the option
+        # BadInput for an unknown name, up front; kept normalised so equal configs compare equal
+        names = tuple(v.name for v in variants.parse_variants(self.variant_names))
+        object.__setattr__(self, "variant_names", names)
+        for flag, value, what in (
+            ("frames", self.frames, "keyframes"),
+            ("workers", self.workers, "processes"),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadInput(f"--{flag} must be a positive number of {what}, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise BadInput(f"--seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.teacher, str) or not self.teacher:
+            raise BadInput(f"--teacher must name a teacher, got {self.teacher!r}")
+        if self.teacher_options is None:
+            object.__setattr__(self, "teacher_options", {})
+        elif not isinstance(self.teacher_options, Mapping):
+            raise BadInput(
+                f"teacher options must be a mapping of names to values, got {self.teacher_options!r}"
+            )
+        else:
+            object.__setattr__(self, "teacher_options", dict(self.teacher_options))
+        if self.engine not in ENGINES:
+            raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.engine != "ray" and self.ray_address is not None:
+            raise BadInput("--ray-address applies only to --engine ray")
