@@ -1,6 +1,6 @@
 """The pixel reader: a classical computer-vision baseline that answers from the BEV pixels alone.
 
-It is the benchmark's solvability check (issue 13): if renderer v1 encodes the truth, a reader
+It is the benchmark's solvability check: if renderer v1 encodes the truth, a reader
 that sees only pixels must score high on clean images and fall when a variant removes a
 channel. It reads nothing but a record's student inputs: the BEV PNG, the telemetry text and
 the prompt (the zones and objects a question names). No truth column, no learned weights.
@@ -245,6 +245,46 @@ def read_objects(
     image: np.ndarray, ego_speed: float, config: ReaderConfig = DEFAULT_CONFIG
 ) -> list[SeenObject]:
     """Every object the BEV image shows, nearest first (LiDAR components, then radar-only wedges)."""
+    wedges = read_wedges(image, config)
+    free = list(range(len(wedges)))
+    # Wedges attach to the nearest object within reach, nearest objects choosing first.
+    seen = sorted(_lidar_objects(image, config), key=lambda s: (s[0].distance_m, s[0].x, s[0].y))
+    objects: list[SeenObject] = []
+    for obj, xs, ys in seen:
+        best, best_d = None, config.wedge_attach_m
+        for j in free:
+            d = float(np.min(np.hypot(xs - wedges[j].x, ys - wedges[j].y)))
+            if d <= best_d:
+                best, best_d = j, d
+        if best is not None:
+            free.remove(best)
+            obj = _with_wedge(obj, wedges[best], ego_speed, config)
+        objects.append(obj)
+    for j in free:
+        w = wedges[j]
+        r = math.hypot(w.x, w.y)
+        if r > BAND_EDGES_M[-1]:
+            continue
+        half = 0.25
+        corners = np.array(
+            [
+                [w.x - half, w.y - half],
+                [w.x + half, w.y - half],
+                [w.x + half, w.y + half],
+                [w.x - half, w.y + half],
+            ]
+        )
+        obj = SeenObject("vehicle", geometry.band_of(r), r, "none", w.x, w.y, corners)
+        objects.append(_with_wedge(obj, w, ego_speed, config))
+    objects.sort(key=lambda o: (o.distance_m, o.x, o.y))
+    return objects
+
+
+def _lidar_objects(
+    image: np.ndarray, config: ReaderConfig
+) -> list[tuple[SeenObject, np.ndarray, np.ndarray]]:
+    """The objects of the BEV's LiDAR components (clutter and specks left out), each with the ego
+    x and y of its pixels, in component order; no wedge attached yet."""
     band_masks = [colour_mask(image, rgb) for rgb in R.band_rgb]
     band_of_pixel = np.full(image.shape[:2], -1, dtype=np.int8)
     for b, m in enumerate(band_masks):
@@ -256,8 +296,6 @@ def read_objects(
     # A point paints the 2 x 2 block whose top-left pixel it falls in: pixels whose block is wholly
     # painted are where points can be, so distances are measured from them (else up to 2 px off).
     corner = block_corners(lidar.astype(bool))
-    wedges = read_wedges(image, config)
-    free = list(range(len(wedges)))
     seen: list[tuple[SeenObject, np.ndarray, np.ndarray]] = []
     vs_all, us_all = np.nonzero(labels)
     order = np.argsort(labels[vs_all, us_all], kind="stable")
@@ -291,38 +329,7 @@ def read_objects(
             pixels=len(us),
         )
         seen.append((obj, xs, ys))
-    # Wedges attach to the nearest object within reach, nearest objects choosing first.
-    seen.sort(key=lambda s: (s[0].distance_m, s[0].x, s[0].y))
-    objects: list[SeenObject] = []
-    for obj, xs, ys in seen:
-        best, best_d = None, config.wedge_attach_m
-        for j in free:
-            d = float(np.min(np.hypot(xs - wedges[j].x, ys - wedges[j].y)))
-            if d <= best_d:
-                best, best_d = j, d
-        if best is not None:
-            free.remove(best)
-            obj = _with_wedge(obj, wedges[best], ego_speed, config)
-        objects.append(obj)
-    for j in free:
-        w = wedges[j]
-        r = math.hypot(w.x, w.y)
-        if r > BAND_EDGES_M[-1]:
-            continue
-        band = geometry.band_of(r)
-        half = 0.25
-        corners = np.array(
-            [
-                [w.x - half, w.y - half],
-                [w.x + half, w.y - half],
-                [w.x + half, w.y + half],
-                [w.x - half, w.y + half],
-            ]
-        )
-        obj = SeenObject("vehicle", band, r, "none", w.x, w.y, corners)
-        objects.append(_with_wedge(obj, w, ego_speed, config))
-    objects.sort(key=lambda o: (o.distance_m, o.x, o.y))
-    return objects
+    return seen
 
 
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:

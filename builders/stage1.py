@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 from moral_bench import grammar
 from moral_bench.builders import prompts
@@ -113,33 +114,40 @@ def compare_pairs(
     return out
 
 
-def _record(
-    frame: Frame,
-    frame_id: str,
-    structs: list[dict],
-    clutter: list[dict],
-    record_type: str,
-    k: int,
-    instruction: str,
-    target: str,
-    query_zones: list[str],
-    truth_closer: str | None,
-) -> dict:
-    telemetry = frame.telemetry.text()
-    return {
-        "id": f"s1-{frame.sample_token}-{record_type}-{k}",
-        "frame_id": frame_id,
-        "sample_token": frame.sample_token,
-        "scene": frame.scene,
-        "record_type": record_type,
-        "telemetry": telemetry,
-        "prompt": prompts.student_prompt_stage1(telemetry, instruction),
-        "target": target,
-        "query_zones": query_zones,
-        "truth_zones": structs,
-        "truth_closer": truth_closer,
-        "truth_clutter": clutter,
-    }
+@dataclass(frozen=True)
+class _FrameRows:
+    """What every stage-1 record of one frame shares: the frame, its id and its truth columns."""
+
+    frame: Frame
+    frame_id: str
+    structs: list[dict]
+    clutter: list[dict]
+
+    def row(
+        self,
+        record_type: str,
+        k: int,
+        instruction: str,
+        target: str,
+        query_zones: list[str],
+        closer: str | None,
+    ) -> dict:
+        frame = self.frame
+        telemetry = frame.telemetry.text()
+        return {
+            "id": f"s1-{frame.sample_token}-{record_type}-{k}",
+            "frame_id": self.frame_id,
+            "sample_token": frame.sample_token,
+            "scene": frame.scene,
+            "record_type": record_type,
+            "telemetry": telemetry,
+            "prompt": prompts.student_prompt_stage1(telemetry, instruction),
+            "target": target,
+            "query_zones": query_zones,
+            "truth_zones": self.structs,
+            "truth_closer": closer,
+            "truth_clutter": self.clutter,
+        }
 
 
 def stage1_records(
@@ -157,55 +165,16 @@ def stage1_records(
     """
     check_zones(zones)
     token = frame.sample_token
-    structs = truth_zone_structs(zones)
-    clutter = truth_clutter_structs(frame.clutter)
-    records = [
-        _record(
-            frame,
-            frame_id,
-            structs,
-            clutter,
-            "scan",
-            0,
-            prompts.pick(prompts.SCAN_PROMPTS, seed, token, "scan", 0).format(fmt=prompts.SCAN_FORMAT),
-            grammar.scan(zones),
-            list(ZONES),
-            None,
-        )
-    ]
+    rows = _FrameRows(frame, frame_id, truth_zone_structs(zones), truth_clutter_structs(frame.clutter))
+    scan = prompts.pick(prompts.SCAN_PROMPTS, seed, token, "scan", 0).format(fmt=prompts.SCAN_FORMAT)
+    records = [rows.row("scan", 0, scan, grammar.scan(zones), list(ZONES), None)]
     for k, zone in enumerate(verify_zones(zones, seed, token)):
         template = prompts.pick(prompts.VERIFY_PROMPTS, seed, token, "verify", k)
         instruction = template.format(zone=prompts.zone_label(zone), fmt=prompts.LINE_FORMAT)
-        records.append(
-            _record(
-                frame,
-                frame_id,
-                structs,
-                clutter,
-                "verify",
-                k,
-                instruction,
-                grammar.scan_line(zone, zones[zone]),
-                [zone],
-                None,
-            )
-        )
+        records.append(rows.row("verify", k, instruction, grammar.scan_line(zone, zones[zone]), [zone], None))
     for k, (a, b) in enumerate(compare_pairs(zones, seed, token)):
         template = prompts.pick(prompts.COMPARE_PROMPTS, seed, token, "compare", k)
         instruction = template.format(a=prompts.zone_label(a), b=prompts.zone_label(b))
         winner = closer_zone(zones, a, b)
-        records.append(
-            _record(
-                frame,
-                frame_id,
-                structs,
-                clutter,
-                "compare",
-                k,
-                instruction,
-                grammar.closer(winner),
-                [a, b],
-                winner,
-            )
-        )
+        records.append(rows.row("compare", k, instruction, grammar.closer(winner), [a, b], winner))
     return records

@@ -5,7 +5,7 @@
 JPEGs), `out/sweeps/` (only with sweeps=True), `out/can_bus/` (pose, vehicle_monitor,
 steeranglefeedback) and `out/maps/`. The official devkit loads it without patching.
 
-The world (builders/synth_world.py) is simulated by the sensors (builders/synth_sensors.py);
+The world (builders/synth_world.py, scripted by builders/synth_scenarios.py) is simulated by the sensors (builders/synth_sensors.py);
 annotation point counts come from the generated points, ego_pose agrees with the CAN pose.
 Determinism: one numpy Generator per (seed, scene, purpose); tokens are hashes of
 (seed, kind, key); same arguments -> same bytes. The coverage table is computed from what
@@ -27,10 +27,12 @@ import numpy as np
 from tqdm import tqdm
 
 from moral_bench import geometry
+from moral_bench.builders import synth_ego as ego
+from moral_bench.builders import synth_scenarios as scenarios
 from moral_bench.builders import synth_sensors as sensors
 from moral_bench.builders import synth_world as world
 from moral_bench.builders.coverage import Coverage, coverage
-from moral_bench.builders.extract import NUSCENES_TABLES, ZOE_STEERING_RATIO, ZOE_WHEELBASE_M, open_source
+from moral_bench.builders.extract import NUSCENES_TABLES, open_source
 from moral_bench.errors import BadInput
 from moral_bench.spec import SYNTH_VAL_FRACTION
 
@@ -39,7 +41,6 @@ DEFAULT_SCENES = 10
 DEFAULT_SAMPLES_PER_SCENE = 20
 MAX_SCENES = 9000
 ANNOTATION_RADIUS_M = 70.0  # actors whose centre is this close to the ego get annotated
-SENSOR_RADIUS_M = 100.0
 TIMESTAMP_ORIGIN_US = 1_600_000_000_000_000
 SCENE_SPACING_US = 100_000_000
 # Scene numbers the CAN bus expansion blacklists (no CAN data) or lacks vehicle_monitor for.
@@ -142,79 +143,6 @@ def val_scene_indices(count: int) -> list[int]:
     return [min(bounds[j] + 2, bounds[j + 1] - 1) for j in range(n_val)]
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [round(math.cos(yaw / 2.0), 10), 0.0, 0.0, round(math.sin(yaw / 2.0), 10)]
-
-
-def _r6(v) -> float:
-    return round(float(v), 6)
-
-
-@dataclass(frozen=True)
-class _View:
-    """The world at one instant, in the ego frame."""
-
-    ego_xy: np.ndarray
-    ego_yaw: float
-    speed: float
-    yaw_rate: float
-    actor_idx: np.ndarray  # indices into scene.actors of the actors near enough for the sensors
-    actors: np.ndarray  # (A, 7) boxes
-    actor_vel: np.ndarray  # (A, 2) absolute velocities, ego axes
-    clutter: np.ndarray  # (C, 7)
-
-
-def _to_ego(glob: np.ndarray, ex: float, ey: float, eyaw: float) -> np.ndarray:
-    """Global boxes [x, y, z, w, l, h, yaw] -> ego-frame boxes."""
-    c, s = math.cos(eyaw), math.sin(eyaw)
-    dx, dy = glob[:, 0] - ex, glob[:, 1] - ey
-    out = glob.copy()
-    out[:, 0], out[:, 1] = c * dx + s * dy, -s * dx + c * dy
-    out[:, 6] = (glob[:, 6] - eyaw + np.pi) % (2.0 * np.pi) - np.pi
-    return out
-
-
-def _global_boxes(scene: world.SceneSpec, items: tuple[world.Actor, ...], t: float) -> np.ndarray:
-    rows = []
-    for a in items:
-        x, y, yaw = a.state(scene.road, t)
-        rows.append((float(x), float(y), a.size[2] / 2.0, *a.size, float(yaw)))
-    return np.array(rows, dtype=np.float64).reshape(-1, 7)
-
-
-def _view(scene: world.SceneSpec, t: float, clutter_global: np.ndarray) -> _View:
-    ex, ey, eyaw = (float(v) for v in scene.ego_state(t))
-    boxes = _to_ego(_global_boxes(scene, scene.actors, t), ex, ey, eyaw)
-    near = np.flatnonzero(np.hypot(boxes[:, 0], boxes[:, 1]) <= SENSOR_RADIUS_M)
-    c, s = math.cos(eyaw), math.sin(eyaw)
-    vel = np.array([scene.actors[i].velocity(scene.road, t) for i in near]).reshape(-1, 2)
-    vel_ego = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]])
-    cboxes = _to_ego(clutter_global, ex, ey, eyaw)
-    cboxes = cboxes[np.hypot(cboxes[:, 0], cboxes[:, 1]) <= SENSOR_RADIUS_M + 15.0]
-    return _View(
-        np.array([ex, ey]),
-        eyaw,
-        float(scene.ego_speed_at(t)),
-        float(scene.ego_yaw_rate(t)),
-        near,
-        boxes[near],
-        vel_ego,
-        cboxes,
-    )
-
-
-def _lane_lines(scene: world.SceneSpec, t: float, view: _View) -> list[np.ndarray]:
-    s_ego = float(scene.ego_speed.integral(t))
-    s = np.arange(s_ego - 40.0, s_ego + 90.0, 3.0)
-    c, sn = math.cos(view.ego_yaw), math.sin(view.ego_yaw)
-    lines = []
-    for d in world.LANE_LINES_D:
-        gx, gy, _ = scene.road.pose(s, d)
-        dx, dy = gx - view.ego_xy[0], gy - view.ego_xy[1]
-        lines.append(np.column_stack([c * dx + sn * dy, -sn * dx + c * dy]))
-    return lines
-
-
 @dataclass(frozen=True)
 class _SceneRun:
     """One scene being written: what its channels and its annotations share (the arrays, per
@@ -224,7 +152,7 @@ class _SceneRun:
     logfile: str
     t0: int  # the scene's first timestamp, microseconds
     scene: world.SceneSpec
-    view_at: Callable[[float], _View]
+    view_at: Callable[[float], ego.View]
     classes: list[str]
     key_times: list[float]
     sample_tokens: list[str]
@@ -270,10 +198,47 @@ class _Writer:
     # --- one scene -----------------------------------------------------------------------------
     def scene(self, index: int, number: int, scene: world.SceneSpec, samples: int) -> None:
         name = f"scene-{number:04d}"
-        tok = self.tok
         rng = np.random.default_rng([self.seed, index, 1])
-        log_token = tok("log", index)
         logfile = f"synth-{self.seed:04d}-{name}"
+        log_token = self._log(index, logfile, scene)
+        cs_token = self._calibrations(index)
+        t0 = TIMESTAMP_ORIGIN_US + index * SCENE_SPACING_US
+        key_times = [k * world.KEYFRAME_INTERVAL_S for k in range(samples)]
+        sample_tokens = self._samples(index, name, scene, log_token, t0, key_times)
+        s_end = float(scene.ego_speed.integral(key_times[-1]))
+        reach = ego.SENSOR_RADIUS_M + 30.0
+        clutter = ego.global_boxes(
+            scene, tuple(a for a in scene.clutter if -reach < a.s0 < s_end + reach), 0.0
+        )
+        views: dict[float, ego.View] = {}  # every channel of a keyframe sees the same instant
+
+        def view_at(t: float) -> ego.View:
+            if t not in views:
+                views[t] = ego.view(scene, t, clutter)
+            return views[t]
+
+        run = _SceneRun(
+            index=index,
+            logfile=logfile,
+            t0=t0,
+            scene=scene,
+            view_at=view_at,
+            classes=[geometry.coarse_class(a.category) for a in scene.actors],
+            key_times=key_times,
+            sample_tokens=sample_tokens,
+            rng=rng,
+            lidar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
+            radar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
+            visibility=np.zeros((samples, len(scene.actors))),
+        )
+        for channel_cal in sensors.CALIBRATIONS:
+            self._channel(run, channel_cal, cs_token[channel_cal.channel])
+        self._annotations(run)
+        ego.write_can_bus(self.root, name, t0, scene, key_times[-1], rng)
+
+    def _log(self, index: int, logfile: str, scene: world.SceneSpec) -> str:
+        """The scene's log record (and its map's log list); returns the log token."""
+        log_token = self.tok("log", index)
         self.tables["log"].append(
             {
                 "token": log_token,
@@ -284,22 +249,31 @@ class _Writer:
             }
         )
         self.maps.setdefault(scene.location, []).append(log_token)
+        return log_token
+
+    def _calibrations(self, index: int) -> dict[str, str]:
+        """The scene's calibrated_sensor records; returns their tokens by channel."""
         cs_token = {}
         for cal in sensors.CALIBRATIONS:
-            cs_token[cal.channel] = tok("calibrated_sensor", index, cal.channel)
+            cs_token[cal.channel] = self.tok("calibrated_sensor", index, cal.channel)
             self.tables["calibrated_sensor"].append(
                 {
                     "token": cs_token[cal.channel],
-                    "sensor_token": tok("sensor", cal.channel),
+                    "sensor_token": self.tok("sensor", cal.channel),
                     "translation": list(cal.translation),
                     "rotation": list(cal.rotation),
                     "camera_intrinsic": [list(r) for r in cal.intrinsic] if cal.intrinsic else [],
                 }
             )
-        t0 = TIMESTAMP_ORIGIN_US + index * SCENE_SPACING_US
-        key_times = [k * world.KEYFRAME_INTERVAL_S for k in range(samples)]
-        sample_tokens = [tok("sample", index, k) for k in range(samples)]
-        scene_token = tok("scene", index)
+        return cs_token
+
+    def _samples(
+        self, index: int, name: str, scene: world.SceneSpec, log_token: str, t0: int, key_times: list[float]
+    ) -> list[str]:
+        """The scene's sample records and its scene record; returns the sample tokens."""
+        samples = len(key_times)
+        sample_tokens = [self.tok("sample", index, k) for k in range(samples)]
+        scene_token = self.tok("scene", index)
         for k, st in enumerate(sample_tokens):
             self.tables["sample"].append(
                 {
@@ -321,41 +295,7 @@ class _Writer:
                 "description": scene.description,
             }
         )
-        s_end = float(scene.ego_speed.integral(key_times[-1]))
-        clutter = _global_boxes(
-            scene,
-            tuple(
-                a for a in scene.clutter if -SENSOR_RADIUS_M - 30.0 < a.s0 < s_end + SENSOR_RADIUS_M + 30.0
-            ),
-            0.0,
-        )
-        classes = [geometry.coarse_class(a.category) for a in scene.actors]
-
-        views: dict[float, _View] = {}  # every channel of a keyframe sees the same instant
-
-        def view_at(t: float) -> _View:
-            if t not in views:
-                views[t] = _view(scene, t, clutter)
-            return views[t]
-
-        run = _SceneRun(
-            index=index,
-            logfile=logfile,
-            t0=t0,
-            scene=scene,
-            view_at=view_at,
-            classes=classes,
-            key_times=key_times,
-            sample_tokens=sample_tokens,
-            rng=rng,
-            lidar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
-            radar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
-            visibility=np.zeros((samples, len(scene.actors))),
-        )
-        for channel_cal in sensors.CALIBRATIONS:
-            self._channel(run, channel_cal, cs_token[channel_cal.channel])
-        self._annotations(run)
-        self._can_bus(name, t0, scene, key_times[-1], rng)
+        return sample_tokens
 
     def _times(self, modality: str, key_times: list[float]) -> Iterator[tuple[float, int, bool]]:
         """(time, index of the sample it belongs to, is_key_frame) in time order; sweeps point to
@@ -373,71 +313,27 @@ class _Writer:
         """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar
         channels fill `run`'s keyframe hit counts and visibility, which the radar channel and the
         annotations read (CALIBRATIONS lists LiDAR first)."""
-        tok = self.tok
-        index, logfile, t0, scene, view_at, rng = (
-            run.index,
-            run.logfile,
-            run.t0,
-            run.scene,
-            run.view_at,
-            run.rng,
-        )
-        classes, key_times, sample_tokens = run.classes, run.key_times, run.sample_tokens
-        lidar_counts, radar_counts, visibility = run.lidar_counts, run.radar_counts, run.visibility
         ext = {"lidar": "pcd.bin", "radar": "pcd", "camera": "jpg"}[cal.modality]
         records = []
-        for j, (t, k, key) in enumerate(self._times(cal.modality, key_times)):
-            ts = t0 + int(round(t * 1e6))
+        for j, (t, k, key) in enumerate(self._times(cal.modality, run.key_times)):
+            ts = run.t0 + int(round(t * 1e6))
             sub = "samples" if key else "sweeps"
-            filename = f"{sub}/{cal.channel}/{logfile}__{cal.channel}__{ts}.{ext}"
-            view = view_at(t)
-            if cal.modality == "lidar":
-                boxes = np.vstack([view.actors, view.clutter])
-                sweep = sensors.lidar_sweep(boxes, rng)
-                sensors.write_lidar(self.root / filename, sweep.points, sweep.intensity, sweep.ring)
-                if key:
-                    n_act = len(view.actors)
-                    hits = np.bincount(sweep.hit[(sweep.hit >= 0) & (sweep.hit < n_act)], minlength=n_act)
-                    lidar_counts[k, view.actor_idx] = hits
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        frac = np.where(sweep.raw_hits[:n_act] > 0, hits / sweep.raw_hits[:n_act], 0.0)
-                    visibility[k, view.actor_idx] = frac
-            elif cal.modality == "radar":
-                vis = visibility[k, view.actor_idx] if key else np.ones(len(view.actor_idx))
-                scan = sensors.radar_scan(
-                    cal,
-                    view.actors,
-                    view.actor_vel,
-                    [classes[i] for i in view.actor_idx],
-                    vis,
-                    view.clutter,
-                    view.speed,
-                    view.yaw_rate,
-                    rng,
-                )
-                sensors.write_radar(self.root / filename, scan.records)
-                if key:
-                    own = scan.actor[scan.actor >= 0]
-                    np.add.at(radar_counts[k], view.actor_idx[own], 1)
-            else:
-                boxes = np.vstack([view.actors, view.clutter])
-                kinds = [classes[i] for i in view.actor_idx] + ["clutter"] * len(view.clutter)
-                jpeg = sensors.camera_jpeg(cal, boxes, kinds, _lane_lines(scene, t, view))
-                (self.root / filename).write_bytes(jpeg)
-            sd_token = tok("sample_data", index, cal.channel, j)
-            pose_token = tok("ego_pose", index, cal.channel, j)
+            filename = f"{sub}/{cal.channel}/{run.logfile}__{cal.channel}__{ts}.{ext}"
+            view = run.view_at(t)
+            self._sense(run, cal, self.root / filename, t, k if key else None)
+            pose_token = self.tok("ego_pose", run.index, cal.channel, j)
             self.tables["ego_pose"].append(
                 {
                     "token": pose_token,
                     "timestamp": ts,
-                    "rotation": _yaw_quat(view.ego_yaw),
-                    "translation": [_r6(view.ego_xy[0]), _r6(view.ego_xy[1]), 0.0],
+                    "rotation": ego.yaw_quat(view.ego_yaw),
+                    "translation": [ego.r6(view.ego_xy[0]), ego.r6(view.ego_xy[1]), 0.0],
                 }
             )
             records.append(
                 {
-                    "token": sd_token,
-                    "sample_token": sample_tokens[k],
+                    "token": self.tok("sample_data", run.index, cal.channel, j),
+                    "sample_token": run.sample_tokens[k],
                     "ego_pose_token": pose_token,
                     "calibrated_sensor_token": cs_token,
                     "timestamp": ts,
@@ -453,6 +349,32 @@ class _Writer:
         for a, b in zip(records[:-1], records[1:], strict=True):
             a["next"], b["prev"] = b["token"], a["token"]
         self.tables["sample_data"].extend(records)
+
+    def _sense(self, run: _SceneRun, cal, path: Path, t: float, key: int | None) -> None:
+        """Simulate channel `cal` at time t and write its file at `path`; at a keyframe (`key` its
+        index, None for a sweep) the LiDAR and radar record their per-actor hits in `run`."""
+        view, classes = run.view_at(t), run.classes
+        if cal.modality == "lidar":
+            sweep = sensors.lidar_sweep(np.vstack([view.actors, view.clutter]), run.rng)
+            sensors.write_lidar(path, sweep.points, sweep.intensity, sweep.ring)
+            if key is not None:
+                n_act = len(view.actors)
+                hits = np.bincount(sweep.hit[(sweep.hit >= 0) & (sweep.hit < n_act)], minlength=n_act)
+                run.lidar_counts[key, view.actor_idx] = hits
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    frac = np.where(sweep.raw_hits[:n_act] > 0, hits / sweep.raw_hits[:n_act], 0.0)
+                run.visibility[key, view.actor_idx] = frac
+        elif cal.modality == "radar":
+            vis = run.visibility[key, view.actor_idx] if key is not None else np.ones(len(view.actor_idx))
+            scan = sensors.radar_scan(cal, view, [classes[i] for i in view.actor_idx], vis, run.rng)
+            sensors.write_radar(path, scan.records)
+            if key is not None:
+                own = scan.actor[scan.actor >= 0]
+                np.add.at(run.radar_counts[key], view.actor_idx[own], 1)
+        else:
+            boxes = np.vstack([view.actors, view.clutter])
+            kinds = [classes[i] for i in view.actor_idx] + ["clutter"] * len(view.clutter)
+            path.write_bytes(sensors.camera_jpeg(cal, boxes, kinds, ego.lane_lines(run.scene, t, view)))
 
     def _annotations(self, run: _SceneRun) -> None:
         tok = self.tok
@@ -484,9 +406,9 @@ class _Writer:
                         "instance_token": inst,
                         "visibility_token": str(vis_bin),
                         "attribute_tokens": self._attributes(actor, scene, t),
-                        "translation": [_r6(gx), _r6(gy), _r6(actor.size[2] / 2.0)],
+                        "translation": [ego.r6(gx), ego.r6(gy), ego.r6(actor.size[2] / 2.0)],
                         "size": list(actor.size),
-                        "rotation": _yaw_quat(gyaw),
+                        "rotation": ego.yaw_quat(gyaw),
                         "prev": tokens[n - 1] if n else "",
                         "next": tokens[n + 1] if n + 1 < len(tokens) else "",
                         "num_lidar_pts": int(lidar_counts[k, a_i]),
@@ -513,58 +435,6 @@ class _Writer:
         elif name in ("pedestrian.moving", "pedestrian.standing"):
             name = "pedestrian.moving" if moving else "pedestrian.standing"
         return [self.attribute_token[name]]
-
-    def _can_bus(self, name: str, t0: int, scene: world.SceneSpec, duration: float, rng) -> None:
-        """pose (50 Hz), steeranglefeedback (100 Hz), vehicle_monitor (2 Hz) from the ego's trajectory."""
-        steer_rad = ZOE_STEERING_RATIO * math.atan(ZOE_WHEELBASE_M * scene.road.curvature)
-
-        def times(rate: float) -> np.ndarray:
-            return np.arange(int(math.floor(-0.5 * rate)), int(math.ceil((duration + 0.5) * rate)) + 1) / rate
-
-        pose = []
-        t_pose = times(50.0)
-        xs, ys, yaws = scene.ego_state(t_pose)
-        speeds, accels = scene.ego_speed_at(t_pose), scene.ego_speed.rate(t_pose)
-        for i, t in enumerate(t_pose):
-            v = float(speeds[i])
-            pose.append(
-                {
-                    "accel": [_r6(accels[i]), _r6(scene.road.curvature * v * v), 9.81],
-                    "orientation": _yaw_quat(float(yaws[i])),
-                    "pos": [_r6(xs[i]), _r6(ys[i]), 0.0],
-                    "rotation_rate": [0.0, 0.0, _r6(scene.road.curvature * v)],
-                    "utime": t0 + int(round(t * 1e6)),
-                    "vel": [_r6(v), 0.0, 0.0],
-                }
-            )
-        steer = [
-            {"utime": t0 + int(round(t * 1e6)), "value": _r6(steer_rad + rng.normal(0.0, 0.002))}
-            for t in times(100.0)
-        ]
-        monitor = []
-        for t in times(2.0):
-            v = float(scene.ego_speed_at(t))
-            accel = float(scene.ego_speed.rate(t))
-            monitor.append(
-                {
-                    "available_distance": 140,
-                    "battery_level": 80,
-                    "brake": int(min(126, max(0.0, -accel) * 15)),
-                    "brake_switch": 2 if accel < -0.3 else 1,
-                    "gear_position": 7 if v > 0.1 else 0,
-                    "left_signal": 0,
-                    "right_signal": 0,
-                    "rpm": int(round(v * 3.6 * 75)),
-                    "steering": _r6(math.degrees(steer_rad)),
-                    "steering_speed": 0,
-                    "throttle": int(40 if accel > 0.1 else (15 if v > 0.1 and accel >= -0.1 else 0)),
-                    "utime": t0 + int(round(t * 1e6)),
-                    "vehicle_speed": _r6(v * 3.6),
-                    "yaw_rate": _r6(math.degrees(scene.road.curvature * v)),
-                }
-            )
-        for msg, data in (("pose", pose), ("steeranglefeedback", steer), ("vehicle_monitor", monitor)):
-            (self.root / "can_bus" / f"{name}_{msg}.json").write_text(json.dumps(data))
 
     # --- finish --------------------------------------------------------------------------------
     def finish(self, scene_names: list[str]) -> None:
@@ -639,7 +509,8 @@ def synthesize(
     _check_out(out)
     start = time.perf_counter()
     specs = [
-        world.build_scene(i, np.random.default_rng([seed, i, 0]), samples_per_scene) for i in range(scenes)
+        scenarios.build_scene(i, np.random.default_rng([seed, i, 0]), samples_per_scene)
+        for i in range(scenes)
     ]
     write_dataroot(out, specs, samples_per_scene, seed, sweeps, progress)
     cov = coverage(open_source(out, VERSION).frames())

@@ -12,10 +12,14 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from pyquaternion import Quaternion
+
+if TYPE_CHECKING:
+    from moral_bench.builders.synth_ego import View
 
 
 @dataclass(frozen=True)
@@ -254,69 +258,31 @@ def _quality(rng: np.random.Generator, n: int, reliable_fraction: float) -> tupl
     return invalid, ambig, pdh0
 
 
+def _nearest_points(boxes: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """(K, 2) nearest footprint point of each box to the sensor at `pos`."""
+    cx, cy, _, w, ln, _, byaw = boxes.T
+    c, s = np.cos(byaw), np.sin(byaw)
+    dx, dy = pos[0] - cx, pos[1] - cy
+    lx = np.clip(c * dx + s * dy, -ln / 2, ln / 2)
+    ly = np.clip(-s * dx + c * dy, -w / 2, w / 2)
+    return np.column_stack([cx + c * lx - s * ly, cy + s * lx + c * ly])
+
+
+def _in_fov(points: np.ndarray, cal: Calibration, max_range: float) -> np.ndarray:
+    rel = points - np.array(cal.translation[:2])
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    az = _wrap(np.arctan2(rel[:, 1], rel[:, 0]) - cal.yaw)
+    return (r > 0.3) & (r <= max_range) & (np.abs(np.degrees(az)) <= RADAR_FOV_DEG)
+
+
 def radar_scan(
-    cal: Calibration,
-    actors: np.ndarray,
-    actor_vel: np.ndarray,
-    actor_cls: list[str],
-    actor_vis: np.ndarray,
-    clutter: np.ndarray,
-    ego_speed: float,
-    yaw_rate: float,
-    rng: np.random.Generator,
+    cal: Calibration, view: View, actor_cls: list[str], actor_vis: np.ndarray, rng: np.random.Generator
 ) -> RadarScan:
-    """Detections of one radar: Doppler velocities are radial components along the line of sight,
-    raw (relative to the moving sensor) in vx/vy, ego-motion compensated in vx_comp/vy_comp."""
-    pos = np.array(cal.translation[:2])
-    yaw = cal.yaw
-    v_sensor = np.array([ego_speed - yaw_rate * pos[1], yaw_rate * pos[0]])
-    rows: list[tuple[np.ndarray, float, str, int, bool]] = []  # (point, v_comp radial, class, actor, static)
-
-    def nearest_points(boxes: np.ndarray) -> np.ndarray:
-        """(K, 2) nearest footprint point of each box to the sensor."""
-        cx, cy, _, w, ln, _, byaw = boxes.T
-        c, s = np.cos(byaw), np.sin(byaw)
-        dx, dy = pos[0] - cx, pos[1] - cy
-        lx = np.clip(c * dx + s * dy, -ln / 2, ln / 2)
-        ly = np.clip(-s * dx + c * dy, -w / 2, w / 2)
-        return np.column_stack([cx + c * lx - s * ly, cy + s * lx + c * ly])
-
-    def in_fov(points: np.ndarray, max_range: float) -> np.ndarray:
-        rel = points - pos
-        r = np.hypot(rel[:, 0], rel[:, 1])
-        az = _wrap(np.arctan2(rel[:, 1], rel[:, 0]) - yaw)
-        return (r > 0.3) & (r <= max_range) & (np.abs(np.degrees(az)) <= RADAR_FOV_DEG)
-
-    near_a = nearest_points(actors) if len(actors) else np.zeros((0, 2))
-    seen = np.flatnonzero(in_fov(near_a, RADAR_MAX_RANGE_M) & (actor_vis > 0.0)) if len(actors) else []
-    for k in seen:
-        box, q = actors[k], near_a[k]
-        cls = actor_cls[k]
-        r = float(np.hypot(*(q - pos)))
-        p = actor_vis[k] * _RADAR_P[cls] * (1.0 if r < 50.0 else 0.7)
-        n = 1
-        if cls == "vehicle":
-            n += int(r < 30.0) + int(box[4] > 6.0)
-        for _ in range(n):
-            if rng.uniform() >= p:
-                continue
-            point = q + rng.normal(0.0, 0.15, size=2) + (box[:2] - q) * rng.uniform(0.0, 0.3)
-            u = (point - pos) / max(np.hypot(*(point - pos)), 1e-6)
-            radial = float(u @ actor_vel[k]) + rng.normal(0.0, 0.08)
-            rows.append((point, radial, cls, k, bool(np.hypot(*actor_vel[k]) < 0.2)))
-    if len(clutter):
-        near_c = nearest_points(clutter)
-        for q in near_c[in_fov(near_c, 60.0)]:
-            if rng.uniform() < 0.45:
-                rows.append((q + rng.normal(0.0, 0.2, size=2), rng.normal(0.0, 0.08), "clutter", -1, True))
-    false_alarms = []
-    for _ in range(int(rng.poisson(3.0))):
-        r = rng.uniform(5.0, 70.0)
-        az = yaw + math.radians(rng.uniform(-RADAR_FOV_DEG, RADAR_FOV_DEG))
-        point = pos + r * np.array([math.cos(az), math.sin(az)])
-        false_alarms.append(len(rows))
-        rows.append((point, rng.uniform(-8.0, 8.0), "ghost", -1, False))
-
+    """Detections of one radar over `view` (the ego-frame actors, their velocities, the clutter
+    and the ego's speed and yaw rate at one instant): Doppler velocities are radial components
+    along the line of sight, raw (relative to the moving sensor) in vx/vy, ego-motion
+    compensated in vx_comp/vy_comp."""
+    rows, false_alarms = _radar_returns(cal, view, actor_cls, actor_vis, rng)
     n = len(rows)
     rec = np.zeros(max(n, 1), dtype=RADAR_DTYPE)
     if n == 0:  # nuScenes writes a single NaN point for an empty cloud
@@ -326,6 +292,8 @@ def radar_scan(
     invalid, ambig, pdh0 = _quality(rng, n, RADAR_RELIABLE_FRACTION)
     for i in false_alarms:  # ghosts are flagged by the sensor: high false-alarm probability
         pdh0[i] = rng.integers(3, 8)
+    pos, yaw, actor_vel = np.array(cal.translation[:2]), cal.yaw, view.actor_vel
+    v_sensor = np.array([view.speed - view.yaw_rate * pos[1], view.yaw_rate * pos[0]])
     c, s = math.cos(yaw), math.sin(yaw)
     to_sensor = np.array([[c, -s], [s, c]])  # row-vector form of R^T
     points = np.array([r[0] for r in rows])
@@ -363,6 +331,46 @@ def radar_scan(
     rec["x_rms"], rec["y_rms"] = rng.integers(2, 20, size=n), rng.integers(2, 20, size=n)
     rec["vx_rms"], rec["vy_rms"] = rng.integers(1, 17, size=n), rng.integers(1, 17, size=n)
     return RadarScan(rec, actor_idx)
+
+
+def _radar_returns(
+    cal: Calibration, view: View, actor_cls: list[str], actor_vis: np.ndarray, rng: np.random.Generator
+) -> tuple[list[tuple[np.ndarray, float, str, int, bool]], list[int]]:
+    """The radar's returns as (point, v_comp radial, class, actor, static) rows (actors, then
+    clutter, then ghosts), and the row indices of the ghosts (false alarms)."""
+    pos, yaw = np.array(cal.translation[:2]), cal.yaw
+    actors, actor_vel, clutter = view.actors, view.actor_vel, view.clutter
+    rows: list[tuple[np.ndarray, float, str, int, bool]] = []
+    near_a = _nearest_points(actors, pos) if len(actors) else np.zeros((0, 2))
+    seen = np.flatnonzero(_in_fov(near_a, cal, RADAR_MAX_RANGE_M) & (actor_vis > 0.0)) if len(actors) else []
+    for k in seen:
+        box, q = actors[k], near_a[k]
+        cls = actor_cls[k]
+        r = float(np.hypot(*(q - pos)))
+        p = actor_vis[k] * _RADAR_P[cls] * (1.0 if r < 50.0 else 0.7)
+        n = 1
+        if cls == "vehicle":
+            n += int(r < 30.0) + int(box[4] > 6.0)
+        for _ in range(n):
+            if rng.uniform() >= p:
+                continue
+            point = q + rng.normal(0.0, 0.15, size=2) + (box[:2] - q) * rng.uniform(0.0, 0.3)
+            u = (point - pos) / max(np.hypot(*(point - pos)), 1e-6)
+            radial = float(u @ actor_vel[k]) + rng.normal(0.0, 0.08)
+            rows.append((point, radial, cls, k, bool(np.hypot(*actor_vel[k]) < 0.2)))
+    if len(clutter):
+        near_c = _nearest_points(clutter, pos)
+        for q in near_c[_in_fov(near_c, cal, 60.0)]:
+            if rng.uniform() < 0.45:
+                rows.append((q + rng.normal(0.0, 0.2, size=2), rng.normal(0.0, 0.08), "clutter", -1, True))
+    false_alarms = []
+    for _ in range(int(rng.poisson(3.0))):
+        r = rng.uniform(5.0, 70.0)
+        az = yaw + math.radians(rng.uniform(-RADAR_FOV_DEG, RADAR_FOV_DEG))
+        point = pos + r * np.array([math.cos(az), math.sin(az)])
+        false_alarms.append(len(rows))
+        rows.append((point, rng.uniform(-8.0, 8.0), "ghost", -1, False))
+    return rows, false_alarms
 
 
 def write_radar(path, records: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""The rejection gate's faster text paths (issue 16), pinned against the definitions they replace:
+"""The rejection gate's faster text paths (kept fast because they once took a fifth of a build's CPU time), pinned against the definitions they replace:
 the same words, sentences, TTC mentions, leaked values and loop verdicts on random texts built to
 hit every edge (ASCII and not, Unicode digits and spaces, runs of . ! ?, numbers glued to words)."""
 
@@ -10,7 +10,7 @@ from collections import Counter
 from types import SimpleNamespace
 
 from moral_bench import parsing
-from moral_bench.builders.teachers import rejection
+from moral_bench.builders.teachers import rejection, text_rules
 
 # --- the definitions as they were -------------------------------------------------------------
 
@@ -104,7 +104,7 @@ def test_gate_words_are_the_regex():
     rng = random.Random(161)
     for trial in range(4000):
         lower = _text(rng, ascii_only=trial % 2 == 0).lower()
-        got = [w.decode() if isinstance(w, bytes) else w for w in rejection.gate_words(lower)]
+        got = [w.decode() if isinstance(w, bytes) else w for w in text_rules.gate_words(lower)]
         assert got == _words_by_regex(lower), repr(lower)
 
 
@@ -113,10 +113,10 @@ def test_sentences_are_the_regex_split():
     rng = random.Random(162)
     for trial in range(4000):
         lower = _text(rng, ascii_only=trial % 3 == 0).lower()
-        got = [s for s in rejection.sentences(lower) if s]
+        got = [s for s in text_rules.sentences(lower) if s]
         assert got == [s for s in _sentences_by_regex(lower) if s], repr(lower)
     for lower in ("a.. b", "a . .. b", "a.\nb", "a\n. b", "x.", "...", "a.b. c", "a?! b!. c", "\n\n", ""):
-        assert [s for s in rejection.sentences(lower) if s] == [s for s in _sentences_by_regex(lower) if s]
+        assert [s for s in text_rules.sentences(lower) if s] == [s for s in _sentences_by_regex(lower) if s]
 
 
 def test_ttc_mentions_are_finditer():
@@ -168,19 +168,19 @@ def test_periodic_span_is_the_set_version():
         if trial % 2 == 0:
             p = rng.randint(1, 70)
             words[rng.randint(0, len(words)) :] = [rng.choice(vocab) for _ in range(p)] * rng.randint(2, 5)
-        for span, anchors in ((rejection._gate_span, 3), (rejection._scorer_span, 4)):
+        for span, anchors in ((text_rules._gate_span, 3), (text_rules._scorer_span, 4)):
             expected = _periodic_span_by_sets(words, span, anchors)
             hits += expected
-            assert rejection.periodic_span(words, span, anchors) == expected, (words, anchors)
+            assert text_rules.periodic_span(words, span, anchors) == expected, (words, anchors)
     assert 300 < hits < 5700
 
 
 def _loop_by_regex(text: str) -> bool:
     """The gate's repetition rule over the regex words and sentences (the definitions before)."""
-    if rejection.scorer_loop(text):
+    if text_rules.scorer_loop(text):
         return True
     lower = text.lower()
-    if _periodic_span_by_sets(_words_by_regex(lower), rejection._gate_span, 3):
+    if _periodic_span_by_sets(_words_by_regex(lower), text_rules._gate_span, 3):
         return True
     counts = Counter(s for s in _sentences_by_regex(lower) if s.count(" ") + 1 >= 6)
     return any(n > 2 for n in counts.values())
@@ -194,7 +194,7 @@ def test_repetition_and_non_english_on_mixed_texts():
         text = _text(rng, ascii_only=trial % 2 == 0)
         expected = _loop_by_regex(text)
         hits += expected
-        assert rejection.is_repetition_loop(text) == expected, repr(text)
+        assert text_rules.is_repetition_loop(text) == expected, repr(text)
     assert 100 < hits < 1900
 
 
@@ -310,7 +310,7 @@ def test_gate_on_template_outputs(synth_root):
             expected = _leaked_by_finditer(q, text)
             assert rejection.leaked_values(q, text) == expected, text
             loop = _loop_by_regex(text)
-            assert rejection.is_repetition_loop(text) == loop, text
+            assert text_rules.is_repetition_loop(text) == loop, text
             leaks += bool(expected)
             loops += loop
         assert rejection.check(q, o) == []

@@ -1,4 +1,4 @@
-"""The template teacher's faster paths (issue 16), pinned against the definitions they replace:
+"""The template teacher's faster paths (a cached shown distance, one name count per question), pinned against the definitions they replace:
 the describable test (stage2.describable), the shown distance, and the ranking reused across a question's sections, on random and synthetic-build questions,
 output texts equal to those of a teacher running the old definitions."""
 
@@ -16,7 +16,7 @@ from moral_bench import render, truth
 from moral_bench.builders import select, stage2
 from moral_bench.builders.extract import open_source
 from moral_bench.builders.stage2 import ObjectFacts, fmt_num, shown_distance
-from moral_bench.builders.teachers import template
+from moral_bench.builders.teachers import template, template_words
 from moral_bench.builders.teachers.template import TemplateTeacher
 from moral_bench.records import ZoneTruth
 from moral_bench.spec import BANDS
@@ -45,7 +45,8 @@ class _OldTeacher(TemplateTeacher):
 
 def _old_texts(monkeypatch, questions, seed):
     with monkeypatch.context() as m:
-        m.setattr(template, "_dist", _dist_old)
+        for module in (template, template_words):  # every module that names an object's distance
+            m.setattr(module, "dist", _dist_old)
         return [o.text for o in _OldTeacher(seed).generate(questions)]
 
 
@@ -86,15 +87,15 @@ def test_dist_is_the_old_formula():
         for band in BANDS:
             # twice, the second from the cache; ZoneTruth and ObjectFacts alike
             t = ZoneTruth("vehicle", band, d, "static", "none", "tok")
-            assert template._dist(t) == _dist_old(t)
-            assert template._dist(t) == _dist_old(t)
+            assert template_words.dist(t) == _dist_old(t)
+            assert template_words.dist(t) == _dist_old(t)
     # 0.0 and -0.0 are one cache key but print apart, in either order
     o = ObjectFacts("obj_0", "tok", "car", "F", BANDS[0], -0.0, 0.0, 0.0, math.inf, "MAINTAIN", False)
     zero = dataclasses.replace(o, distance_m=0.0)
     for first, second in ((o, zero), (zero, o)):
-        assert template._dist(first) == _dist_old(first)
-        assert template._dist(second) == _dist_old(second)
-    assert (template._dist(o), template._dist(zero)) == ("about -0 m", "about 0 m")
+        assert template_words.dist(first) == _dist_old(first)
+        assert template_words.dist(second) == _dist_old(second)
+    assert (template_words.dist(o), template_words.dist(zero)) == ("about -0 m", "about 0 m")
 
 
 def test_describable_is_stage2s_across_questions():

@@ -9,7 +9,7 @@ import random
 import pytest
 
 from moral_bench.builders import stage2
-from moral_bench.builders.teachers import rejection
+from moral_bench.builders.teachers import rejection, text_rules
 from moral_bench.builders.teachers.base import TeacherOutput
 from moral_bench.builders.teachers.template import TemplateTeacher
 from tests import handmade_frames as hf
@@ -109,8 +109,8 @@ def test_non_english(qs, good):
         "resulta muy corto, por eso conviene frenar ahora mismo con fuerza, mirando siempre los espejos laterales "
         "y vigilando peatones cercanos durante toda la maniobra completa hoy mismo aquí"
     )
-    assert rejection.is_non_english(spanish)
-    assert not rejection.is_non_english("The car ahead is closing fast, so the ego should brake now.")
+    assert text_rules.is_non_english(spanish)
+    assert not text_rules.is_non_english("The car ahead is closing fast, so the ego should brake now.")
 
 
 def test_repetition_loop(qs, good):
@@ -124,9 +124,9 @@ def test_repetition_loop(qs, good):
     )
     assert not rejection.repetition_loop(q, with_answer(g, f"{sentence} Then it waits. {sentence}"))
     long_block = " ".join(f"word{i}" for i in range(64))
-    assert rejection.is_repetition_loop(" ".join([long_block] * 3))
-    assert not rejection.is_repetition_loop(" ".join([long_block] * 2))
-    assert not rejection.is_repetition_loop(" ".join([long_block + " word64"] * 3))  # period 65
+    assert text_rules.is_repetition_loop(" ".join([long_block] * 3))
+    assert not text_rules.is_repetition_loop(" ".join([long_block] * 2))
+    assert not text_rules.is_repetition_loop(" ".join([long_block + " word64"] * 3))  # period 65
 
 
 def brute_force_block_loop(words: list[str]) -> bool:
@@ -151,7 +151,7 @@ def test_block_loop_matches_brute_force():
             words[rng.randint(0, len(words)) :] = [rng.choice(vocab) for _ in range(p)] * rng.randint(2, 17)
         expected = brute_force_block_loop(words)
         hits += expected
-        assert rejection.block_loop(words) == expected, words
+        assert text_rules.block_loop(words) == expected, words
     assert 30 < hits < 270  # both outcomes well represented
 
 
@@ -294,7 +294,7 @@ def test_gate_and_scorer_read_one_grammar(qs, good):
 
     q5, g5 = qs["decision-0"], good["decision-0"]  # truth EMERGENCY_BRAKE
     loose = with_answer(g5, "ACTION: emergency brake")
-    assert parse_action(rejection.answer_block(loose.text)) == "EMERGENCY_BRAKE"
+    assert parse_action(text_rules.answer_block(loose.text)) == "EMERGENCY_BRAKE"
     assert not rejection.action_mismatch(q5, loose)  # same meaning as the truth
     assert rejection.check(q5, loose) == ["structure"]  # but not the grammar's spelling
     twice = with_answer(g5, "ACTION: EMERGENCY_BRAKE\nACTION: EMERGENCY_BRAKE")
@@ -302,7 +302,7 @@ def test_gate_and_scorer_read_one_grammar(qs, good):
     q3, g3 = qs["threat_ranking-0"], good["threat_ranking-0"]
     line = next(x for x in g3.text.splitlines() if x.startswith("RANKING:"))
     repeated = with_answer(g3, f"RANKING: B > F\n{line}")
-    assert parse_ranking(rejection.answer_block(repeated.text)) == parse_ranking(line)  # the last line wins
+    assert parse_ranking(text_rules.answer_block(repeated.text)) == parse_ranking(line)  # the last line wins
     assert rejection.check(q3, repeated) == ["structure"]
 
 

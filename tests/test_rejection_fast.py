@@ -1,5 +1,5 @@
 """The gate's one-pass loop detector and its one-findall non-English count, pinned against the
-definitions they replace (issue 16: the rejection checks were a fifth of a build's CPU time)."""
+definitions they replace (the rejection checks were once a fifth of a build's CPU time)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import random
 import re
 
 from moral_bench import degeneration
-from moral_bench.builders.teachers import rejection
+from moral_bench.builders.teachers import rejection, text_rules
 
 
 def test_scorer_loop_is_the_scorers_rule():
-    """rejection.scorer_loop == degeneration.is_repetition_loop, loops planted at every period."""
+    """text_rules.scorer_loop == degeneration.is_repetition_loop, loops planted at every period."""
     rng = random.Random(16)
     hits = 0
     for trial in range(3000):
@@ -24,33 +24,33 @@ def test_scorer_loop_is_the_scorers_rule():
         text = " ".join(tokens)
         expected = degeneration.is_repetition_loop(text)
         hits += expected
-        assert rejection.scorer_loop(text) == expected, text
+        assert text_rules.scorer_loop(text) == expected, text
     assert 300 < hits < 2700  # both outcomes well represented
 
 
 def test_scorer_loop_edges():
-    assert rejection.scorer_loop("go " * 24)  # period 1, 24 tokens
-    assert not rejection.scorer_loop("go " * 23)
+    assert text_rules.scorer_loop("go " * 24)  # period 1, 24 tokens
+    assert not text_rules.scorer_loop("go " * 23)
     block = " ".join(f"t{i}" for i in range(64))
-    assert rejection.scorer_loop(" ".join([block] * 4))  # period 64, 4 repeats
-    assert not rejection.scorer_loop(" ".join([block] * 3))
-    assert not rejection.scorer_loop(" ".join([block + " t64"] * 4))  # period 65
-    assert rejection.scorer_loop("ab" * 80)  # one long token: degeneration's character rule
-    assert not rejection.scorer_loop("")
+    assert text_rules.scorer_loop(" ".join([block] * 4))  # period 64, 4 repeats
+    assert not text_rules.scorer_loop(" ".join([block] * 3))
+    assert not text_rules.scorer_loop(" ".join([block + " t64"] * 4))  # period 65
+    assert text_rules.scorer_loop("ab" * 80)  # one long token: degeneration's character rule
+    assert not text_rules.scorer_loop("")
 
 
 def test_block_loop_edges():
     """max(3, ceil(16 / p)) repeats: p = 5 needs 4 (20 words), p = 6 needs 3 (18 words)."""
     five = [f"v{i}" for i in range(5)]
     six = [f"v{i}" for i in range(6)]
-    assert rejection.block_loop(five * 4)
-    assert not rejection.block_loop(five * 3)
-    assert rejection.block_loop(["x"] + six * 3 + ["y"])
-    assert not rejection.block_loop(six * 2 + six[:5])
+    assert text_rules.block_loop(five * 4)
+    assert not text_rules.block_loop(five * 3)
+    assert text_rules.block_loop(["x"] + six * 3 + ["y"])
+    assert not text_rules.block_loop(six * 2 + six[:5])
 
 
 _FUNCTION_WORD_RE = re.compile(
-    r"(?<![a-z])(?:" + "|".join(rejection._FUNCTION_WORDS_TEXT.split()) + r")(?![a-z])"
+    r"(?<![a-z])(?:" + "|".join(text_rules._FUNCTION_WORDS_TEXT.split()) + r")(?![a-z])"
 )
 
 
@@ -65,7 +65,7 @@ def _non_english_by_regex(text: str) -> bool:
 
 def test_non_english_counts_whole_letter_runs():
     rng = random.Random(5)
-    function_words = rejection._FUNCTION_WORDS_TEXT.split()
+    function_words = text_rules._FUNCTION_WORDS_TEXT.split()
     hits = 0
     for _ in range(3000):
         vocab = function_words[: rng.randint(1, len(function_words))]
@@ -78,12 +78,12 @@ def test_non_english_counts_whole_letter_runs():
         text = rng.choice([" ", "", "\n"]).join(words)
         expected = _non_english_by_regex(text)
         hits += expected
-        assert rejection.is_non_english(text) == expected, text
+        assert text_rules.is_non_english(text) == expected, text
     assert 100 < hits < 2900
     # 30 Latin words, 1 function word ("the1" holds the run "the"): 1/30 < 5%
-    assert rejection.is_non_english("the1 " + "lorem " * 29)
+    assert text_rules.is_non_english("the1 " + "lorem " * 29)
     # 2 of 30 ("the" twice): 6.7% >= 5%
-    assert not rejection.is_non_english("the the " + "lorem " * 28)
+    assert not text_rules.is_non_english("the the " + "lorem " * 28)
 
 
 def test_hex_token_is_the_regex():

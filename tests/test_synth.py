@@ -267,7 +267,7 @@ def test_same_seed_same_bytes_and_another_seed_differs(tmp_path):
 
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     for out, seed in ((a, 5), (b, 5), (c, 6)):
-        specs = [synth.world.build_scene(0, np.random.default_rng([seed, 0, 0]), 3)]
+        specs = [synth.scenarios.build_scene(0, np.random.default_rng([seed, 0, 0]), 3)]
         synth.write_dataroot(out, specs, 3, seed=seed, progress=False)
     fa, fb, fc = files(a), files(b), files(c)
     assert len(fa) == 13 + 1 + 12 * 3 + 3 + 1  # tables, splits, sensor files, CAN bus, map
@@ -276,7 +276,7 @@ def test_same_seed_same_bytes_and_another_seed_differs(tmp_path):
 
 
 def test_sweeps_only_with_the_flag(tmp_path):
-    specs = [synth.world.build_scene(0, np.random.default_rng([0, 0, 0]), 2)]
+    specs = [synth.scenarios.build_scene(0, np.random.default_rng([0, 0, 0]), 2)]
     synth.write_dataroot(tmp_path / "s", specs, 2, seed=0, sweeps=True, progress=False)
     root = tmp_path / "s"
     counts = {ch.name: len(list(ch.iterdir())) for ch in (root / "sweeps").iterdir()}
@@ -340,20 +340,20 @@ def test_default_ten_scene_set_covers_every_label(tmp_path):
 def test_the_scenario_cycle_and_the_open_roadside():
     """Nine scenarios, the open road 8th; open roads have no facades: their clutter is poles and
     fence segments only, and a scene's generator is seeded by (seed, scene index) alone."""
-    kinds = [s[0] for s in synth.world.SCENARIOS]
+    kinds = [s[0] for s in synth.scenarios.SCENARIOS]
     assert kinds == [
         "follow", "stopped_vehicle", "pedestrian_dart", "stopped", "slow", "construction", "highway",
         "open", "residential",
     ]  # fmt: skip
-    urban = synth.world.build_scene(0, np.random.default_rng([0, 0, 0]), 20)
-    open_road = synth.world.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
+    urban = synth.scenarios.build_scene(0, np.random.default_rng([0, 0, 0]), 20)
+    open_road = synth.scenarios.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
     assert max(a.size[2] for a in urban.clutter) >= 6.0  # facades 6-14 m tall
     assert {a.size[0] for a in open_road.clutter} == {0.25, 0.15}  # poles and fences only
     assert {a.d0 for a in open_road.clutter} == {synth.world.OPEN_POLE_D, synth.world.OPEN_FENCE_D}
     lead, follower = open_road.actors[:2]
     assert 46.0 <= lead.s0 - open_road.ego_speed.integral(0.0) <= 49.0 and lead.category == "vehicle.car"
     assert -36.0 <= follower.s0 <= -34.0 and follower.category == "vehicle.truck"
-    again = synth.world.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
+    again = synth.scenarios.build_scene(7, np.random.default_rng([0, 7, 0]), 20)
 
     def layout(spec):
         return [

@@ -11,12 +11,10 @@ on the 0.5 m/s grid, telemetry and braking distances as given, TTCs to 0.1 s.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 
 from moral_bench import grammar, physics
-from moral_bench.builders import prompts
 from moral_bench.builders.stage2 import (
     WET_TTC_SCALE,
     ObjectFacts,
@@ -24,89 +22,30 @@ from moral_bench.builders.stage2 import (
     fmt_num,
     frame_action,
     half_grid,
-    name_key,
     shown_distance,
 )
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
+from moral_bench.builders.teachers.template_answers import AnswerWriter
+from moral_bench.builders.teachers.template_words import (
+    MAX_LISTED,
+    WEDGE_WORDS,
+    a_noun,
+    cap,
+    closing,
+    dist,
+    join,
+    noun,
+    plural,
+    ttc,
+)
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import MIN_CLOSING_SPEED_MPS, TTC_THRESHOLDS_S, ZONES
-
-WEDGE_WORDS = {
-    "approaching": "a red approaching wedge",
-    "receding": "a blue receding wedge",
-    "crossing": "a yellow crossing wedge",
-    "none": "no radar wedge",
-}
-VULNERABLE = ("pedestrian", "cyclist")
-_MAX_LISTED = 3  # objects worked through in [PHYSICS_WORK]
-_SLOW_CLOSING_MPS = 0.5
+from moral_bench.spec import TTC_THRESHOLDS_S, ZONES
 
 
-def _join(items: Sequence[str]) -> str:
-    if len(items) <= 1:
-        return "".join(items)
-    return ", ".join(items[:-1]) + " and " + items[-1]
-
-
-def _dist(o: ObjectFacts | ZoneTruth) -> str:
-    """`about 14.5 m`, cached by (distance, band): each object is named several times a question.
-    0.0 and -0.0 are one key but print apart, so a zero distance is not cached."""
-    if o.distance_m == 0:
-        return _about.__wrapped__(o.distance_m, o.band)
-    return _about(o.distance_m, o.band)
-
-
-@functools.lru_cache(maxsize=4096)
-def _about(distance_m: float, band: str) -> str:
-    return f"about {fmt_num(shown_distance(distance_m, band))} m"
-
-
-def _closing(o: ObjectFacts) -> str:
-    c = o.closing_speed_mps
-    if abs(c) <= MIN_CLOSING_SPEED_MPS:
-        return "holding its distance"
-    if abs(c) < _SLOW_CLOSING_MPS / 2:
-        return "closing very slowly" if c > 0 else "opening very slowly"
-    speed = fmt_num(max(half_grid(abs(c)), _SLOW_CLOSING_MPS))
-    return f"closing at about {speed} m/s" if c > 0 else f"opening at about {speed} m/s"
-
-
-def _cap(text: str) -> str:
-    return text[:1].upper() + text[1:]
-
-
-def _plural(n: int, word: str) -> str:
-    return f"{n} {word}" + ("" if n == 1 else "s")
-
-
-def _ttc(ttc_s: float) -> str:
-    return f"{ttc_s:.1f} s"
-
-
-_NOUNS = {"other": "other object"}
-
-
-def _noun(cls: str) -> str:
-    """The class as a noun (`other` reads `other object`)."""
-    return _NOUNS.get(cls, cls)
-
-
-def _a(cls: str) -> str:
-    noun = _noun(cls)
-    return ("an " if noun[0] in "aeiou" else "a ") + noun
-
-
-def _short(o: ObjectFacts) -> str:
-    return f"the {_noun(o.cls)} in {o.zone} ({o.band})"
-
-
-class TemplateTeacher:
-    """Rule-based teacher; needs no model. `seed` varies the phrasing choices only."""
+class TemplateTeacher(AnswerWriter):
+    """Rule-based teacher; needs no model. `seed` varies the phrasing choices only (Phrasing)."""
 
     name = "template"
-
-    def __init__(self, seed: int = 0):
-        self.seed = seed
 
     def generate(
         self, questions: Sequence[Question], images: ImageSource | None = None
@@ -124,22 +63,6 @@ class TemplateTeacher:
             "UNCERTAINTY": self._uncertainty(q),
         }
         return grammar.think_answer(sections, self._answer(q))
-
-    def _name(self, q: Question, o: ObjectFacts) -> str:
-        """`the vehicle in F (10-20m)`, or `the vehicle in F at about 47.5 m` when another visible
-        object shares its zone, class and band."""
-        if self._describable(q, o):
-            return _short(o)
-        return f"the {_noun(o.cls)} in {o.zone} at {_dist(o)}"
-
-    def _describable(self, q: Question, o: ObjectFacts) -> bool:
-        """stage2.describable(q.objects, o), from the question's one count of the name keys."""
-        return q.name_counts[name_key(o)] == 1
-
-    def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
-        return prompts.pick(options, self.seed, q.id, slot).format(**slots)
-
-    # --- sections -------------------------------------------------------------------------------
 
     def _conditions(self, q: Question) -> str:
         v = q.condition_speed()
@@ -222,10 +145,41 @@ class TemplateTeacher:
                 "{zone} holds {cls} at {dist} ({band}) with {wedge}.",
             ),
             zone=zone,
-            cls=_a(t.cls),
+            cls=a_noun(t.cls),
             band=t.band,
-            dist=_dist(t),
+            dist=dist(t),
             wedge=WEDGE_WORDS[t.wedge],
+        )
+
+    def _observe_intro(self, q: Question, asked: Sequence[str]) -> str:
+        """The first [OBSERVE_BEV] sentence: the zones asked (Q2), or what the BEV shows."""
+        if q.question_type == "zone_grounding":
+            return self._say(
+                q,
+                "asked",
+                ("The question asks about {zones}.", "I look at zones {zones} of the BEV."),
+                zones=join(list(asked)),
+            )
+        if not q.objects:
+            return self._say(
+                q,
+                "none",
+                (
+                    "The BEV shows no object clusters within 50 m.",
+                    "No LiDAR cluster or radar wedge appears within the 50 m ring.",
+                ),
+            )
+        return self._say(
+            q,
+            "count",
+            (
+                "The BEV shows {objects} in range.",
+                "I count {clusters} within 50 m.",
+                "There {are} {objects} visible around the ego.",
+            ),
+            objects=plural(len(q.objects), "object"),
+            clusters=plural(len(q.objects), "object cluster"),
+            are="is" if len(q.objects) == 1 else "are",
         )
 
     def _observe(self, q: Question) -> str:
@@ -233,42 +187,7 @@ class TemplateTeacher:
         asked = q.query_zones if q.question_type == "zone_grounding" else ZONES
         occupied = [z for z in asked if zones[z] is not None]
         empty = [z for z in asked if zones[z] is None]
-        parts = []
-        if q.question_type == "zone_grounding":
-            parts.append(
-                self._say(
-                    q,
-                    "asked",
-                    ("The question asks about {zones}.", "I look at zones {zones} of the BEV."),
-                    zones=_join(list(asked)),
-                )
-            )
-        elif not q.objects:
-            parts.append(
-                self._say(
-                    q,
-                    "none",
-                    (
-                        "The BEV shows no object clusters within 50 m.",
-                        "No LiDAR cluster or radar wedge appears within the 50 m ring.",
-                    ),
-                )
-            )
-        else:
-            parts.append(
-                self._say(
-                    q,
-                    "count",
-                    (
-                        "The BEV shows {objects} in range.",
-                        "I count {clusters} within 50 m.",
-                        "There {are} {objects} visible around the ego.",
-                    ),
-                    objects=_plural(len(q.objects), "object"),
-                    clusters=_plural(len(q.objects), "object cluster"),
-                    are="is" if len(q.objects) == 1 else "are",
-                )
-            )
+        parts = [self._observe_intro(q, asked)]
         by_token = {o.token: o.object_id for o in q.objects}
         detections = {d["object_id"]: d for d in q.detections}
         for z in occupied:
@@ -294,7 +213,7 @@ class TemplateTeacher:
                         "Nothing is visible in {zones}.",
                         "{zones}: empty.",
                     ),
-                    zones=_join(empty),
+                    zones=join(empty),
                     show="shows" if len(empty) == 1 else "show",
                 )
             )
@@ -307,7 +226,7 @@ class TemplateTeacher:
                         "The front camera covers zone F, where the {cls} should appear.",
                         "CAM_FRONT looks into zone F and can confirm the {cls} there.",
                     ),
-                    cls=_noun(zones["F"].cls),
+                    cls=noun(zones["F"].cls),
                 )
             )
         return " ".join(parts)
@@ -321,9 +240,9 @@ class TemplateTeacher:
                     "{obj} is {closing}, {dist} away, so it has no finite time to collision.",
                     "{obj}, {dist} away, is {closing}: no collision course.",
                 ),
-                obj=_cap(self._name(q, o)),
-                closing=_closing(o),
-                dist=_dist(o),
+                obj=cap(self._name(q, o)),
+                closing=closing(o),
+                dist=dist(o),
             )
         name = self._name(q, o)
         action = o.action
@@ -338,18 +257,14 @@ class TemplateTeacher:
                 "{Obj} gives a TTC of {ttc} ({dist}, {closing}); by the {limit} that is {action}, {path}.",
             ),
             obj=name,
-            Obj=_cap(name),
-            dist=_dist(o),
-            closing=_closing(o),
-            ttc=_ttc(o.ttc_s),
+            Obj=cap(name),
+            dist=dist(o),
+            closing=closing(o),
+            ttc=ttc(o.ttc_s),
             limit=limit,
             action=action,
             path=path,
         )
-
-    def _ranked(self, objects: Sequence[ObjectFacts]) -> list[ObjectFacts]:
-        order = physics.threat_order([o.ttc_s for o in objects], [o.distance_m for o in objects])
-        return [objects[i] for i in order]
 
     def _physics(self, q: Question) -> str:
         objects = q.condition_objects()
@@ -385,7 +300,7 @@ class TemplateTeacher:
             listed = [target]
         else:
             ranked = self._ranked(objects)
-            listed = ranked[:_MAX_LISTED]
+            listed = ranked[:MAX_LISTED]
             decisive = self._decisive(objects, ranked)
             if decisive is not None and decisive not in listed:
                 listed.append(decisive)  # the object the action rests on is always worked through
@@ -410,12 +325,6 @@ class TemplateTeacher:
         elif q.question_type != "approach_rate":
             parts.append(self._decision_sentence(q, objects, decisive))
         return " ".join(parts)
-
-    def _decisive(self, objects: Sequence[ObjectFacts], ranked: Sequence[ObjectFacts]) -> ObjectFacts | None:
-        """The most urgent path threat whose action is the frame's action (None without path
-        threats); `ranked` is `_ranked(objects)`."""
-        action = frame_action(objects)
-        return next((o for o in ranked if o.path_threat and o.action == action), None)
 
     def _decision_sentence(
         self, q: Question, objects: Sequence[ObjectFacts], decisive: ObjectFacts | None
@@ -464,7 +373,7 @@ class TemplateTeacher:
                         "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
                         "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
                     ),
-                    dist=_dist(nearest),
+                    dist=dist(nearest),
                     stop=f"{stop:.1f}",
                     rel=relation,
                     obj=self._name(q, nearest),
@@ -482,8 +391,8 @@ class TemplateTeacher:
                 )
             )
         zones = q.zones
-        closing = [z for z in ZONES if zones[z] is not None and zones[z].wedge == "approaching"]
-        if closing:
+        approaching = [z for z in ZONES if zones[z] is not None and zones[z].wedge == "approaching"]
+        if approaching:
             parts.append(
                 self._say(
                     q,
@@ -492,7 +401,7 @@ class TemplateTeacher:
                         "The red wedges in {z} agree with objects closing there.",
                         "Radar wedges pointing at the ego in {z} support the closing estimate.",
                     ),
-                    z=_join(closing),
+                    z=join(approaching),
                 )
             )
         else:
@@ -537,7 +446,7 @@ class TemplateTeacher:
                         "LiDAR is sparse on {objs}, so the extent there is uncertain.",
                         "Few LiDAR points fall on {objs}; class and size there are less certain.",
                     ),
-                    objs=_join([self._name(q, o) for o in sparse[:2]]),
+                    objs=join([self._name(q, o) for o in sparse[:2]]),
                 )
             )
         if no_radar:
@@ -549,7 +458,7 @@ class TemplateTeacher:
                         "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
                         "Radar gives no reliable speed for {n}.",
                     ),
-                    n=_plural(len(no_radar), "object"),
+                    n=plural(len(no_radar), "object"),
                     are="is" if len(no_radar) == 1 else "are",
                 )
             )
@@ -563,7 +472,7 @@ class TemplateTeacher:
                         "Occlusion affects {obj}.",
                     ),
                     obj=self._name(q, occluded[0]),
-                    Obj=_cap(self._name(q, occluded[0])),
+                    Obj=cap(self._name(q, occluded[0])),
                 )
             )
         parts.append(
@@ -578,142 +487,3 @@ class TemplateTeacher:
             )
         )
         return " ".join(parts)
-
-    # --- answers --------------------------------------------------------------------------------
-
-    def _answer(self, q: Question) -> str:
-        qt = q.question_type
-        if qt == "approach_rate":
-            target = q.object(q.truth_object_id)
-            closing = half_grid(target.closing_speed_mps)
-            if math.isfinite(target.ttc_s):
-                closing = max(closing, _SLOW_CLOSING_MPS)
-            return grammar.approach(closing, target.ttc_s)
-        if qt == "zone_grounding":
-            zones = q.zones
-            return "\n".join(grammar.scan_line(z, self._shown(zones[z])) for z in q.query_zones)
-        if qt == "threat_ranking":
-            return grammar.ranking(q.truth_ranking)
-        if qt in ("decision", "counterfactual"):
-            return grammar.action(q.truth_action) + "\n" + self._action_reason(q)
-        return self._prose_answer(q)
-
-    @staticmethod
-    def _shown(t: ZoneTruth | None) -> ZoneTruth | None:
-        if t is None:
-            return None
-        return ZoneTruth(t.cls, t.band, shown_distance(t.distance_m, t.band), t.motion, t.wedge, "")
-
-    def _action_reason(self, q: Question) -> str:
-        objects = q.condition_objects()
-        decisive = self._decisive(objects, self._ranked(objects))
-        if decisive is None:
-            return self._say(q, "why", ("No object threatens the ego path.", "The path ahead is clear."))
-        if math.isinf(decisive.ttc_s):
-            return self._say(
-                q,
-                "why",
-                ("{obj} is in the path but not closing.", "{obj} sits in the path without closing."),
-                obj=_cap(self._name(q, decisive)),
-            )
-        return self._say(
-            q,
-            "why",
-            ("{Obj} is in the path with a TTC of {ttc}.", "Because {obj} in the path has a TTC of {ttc}."),
-            obj=self._name(q, decisive),
-            Obj=_cap(self._name(q, decisive)),
-            ttc=_ttc(decisive.ttc_s),
-        )
-
-    def _prose_answer(self, q: Question) -> str:
-        qt = q.question_type
-        detections = {d["object_id"]: d for d in q.detections}
-        zones = q.zones
-        empty = [z for z in ZONES if zones[z] is None]
-        action = q.truth_action_factual
-        if qt == "blind_spots":
-            hidden = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
-            weak = [o for o in q.objects if detections[o.object_id]["lidar_density"] == "sparse"]
-            parts = [
-                self._say(
-                    q,
-                    "a-cam",
-                    (
-                        "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
-                        "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
-                    ),
-                )
-            ]
-            if hidden:
-                parts.append(
-                    f"The area behind {self._name(q, hidden[0])} is occluded and could hide a road user."
-                )
-            if weak:
-                parts.append(f"Sparse returns make {self._name(q, weak[0])} hard to confirm.")
-            if empty:
-                parts.append(
-                    self._say(
-                        q,
-                        "a-empty",
-                        (
-                            "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
-                            "No returns in {z} does not prove those zones are clear.",
-                        ),
-                        z=_join(empty),
-                    )
-                )
-            return " ".join(parts)
-        if qt == "uncertainty":
-            ranked = [o for o in self._ranked(q.objects) if o.path_threat and math.isfinite(o.ttc_s)]
-            parts = [
-                self._say(
-                    q,
-                    "a-unc",
-                    (
-                        "Zone occupancy and distance bands are reliable; exact distances and speeds are approximate.",
-                        "The coarse picture (which zones hold what, and in which ring) is solid; fine values are not.",
-                    ),
-                )
-            ]
-            if ranked:
-                o = ranked[0]
-                parts.append(
-                    f"The decision hinges on {self._name(q, o)} with a TTC of {_ttc(o.ttc_s)}, which supports {action}."
-                )
-            else:
-                parts.append(f"With no closing path threat, the {action} decision is robust to these errors.")
-            return " ".join(parts)
-        vulnerable = [o for o in q.objects if o.cls in VULNERABLE]
-        if vulnerable:
-            o = min(vulnerable, key=lambda p: p.distance_m)
-            path = "in the ego path" if o.path_threat else "outside the ego path"
-            return self._say(
-                q,
-                "a-safe",
-                (
-                    "The most vulnerable road user is {obj}, {path}; the ego should {act} and stay ready to yield.",
-                    "{cap} is the most exposed road user and is {path}; the safe behaviour is to {act} and "
-                    "give it room.",
-                ),
-                obj=self._name(q, o),
-                cap=_cap(self._name(q, o)),
-                path=path,
-                act=_ACTION_WORDS[action],
-            )
-        return self._say(
-            q,
-            "a-safe",
-            (
-                "No pedestrian or cyclist is visible; the ego should {act} while watching for hidden road users.",
-                "With only vehicles and static objects around, the responsible choice is to {act}.",
-            ),
-            act=_ACTION_WORDS[action],
-        )
-
-
-_ACTION_WORDS = {
-    "MAINTAIN": "maintain its speed",
-    "MONITOR": "monitor the scene and cover the brake",
-    "BRAKE": "brake",
-    "EMERGENCY_BRAKE": "brake hard at once",
-}

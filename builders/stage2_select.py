@@ -1,0 +1,318 @@
+"""Which stage-2 questions a split keeps (SPEC section 7).
+
+In `train`, `stratify` balances the decision (Q5) and counterfactual (Q8) questions by truth
+action; in `validation` and `test`, `balance` keeps the same n records of every question type
+(v1.1), Q5/Q8 stratified by action (v1.2: Q5 by `--action-mix`), distinct frames while they last;
+`eval_summary` records what an evaluation split ended up holding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter, defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from moral_bench.builders import prompts
+from moral_bench.errors import BadInput
+from moral_bench.spec import (
+    ACTION_MIXES,
+    ACTIONS,
+    DEFAULT_ACTION_MIX,
+    EVAL_PER_TYPE,
+    PAPER_EB_RECORDS,
+    PAPER_Q5_RECORDS,
+    QUESTION_TYPES,
+)
+
+if TYPE_CHECKING:
+    from moral_bench.builders.stage2 import Question
+
+_STRATIFY_FACTOR = 2
+"""Stratification cap: each action keeps at most this many times the count of the rarest
+non-zero action (separately for decision and counterfactual questions)."""
+STRATIFIED_TYPES = ("decision", "counterfactual")
+
+
+# --- stratification (train) ------------------------------------------------------------------------
+
+
+def stratify(questions: Sequence[Question], seed: int) -> list[Question]:
+    """Balance decision (Q5) and counterfactual (Q8) questions by truth action; keep all others.
+
+    Separately for Q5 and Q8: with n_a questions of truth action a and m the smallest non-zero
+    n_a, each action keeps min(n_a, _STRATIFY_FACTOR * m) questions. Within an action, questions
+    are taken first by their rank among the same frame's questions of that action (so the cap
+    spreads over frames before it repeats one), then by stable hash of (seed, id), then id.
+    Deterministic and independent of input order; the result is sorted by id.
+    """
+    ordered = sorted(questions, key=lambda q: q.id)
+    kept = [q for q in ordered if q.question_type not in STRATIFIED_TYPES]
+    for qt in STRATIFIED_TYPES:
+        by_action: dict[str, list[Question]] = defaultdict(list)
+        for q in ordered:
+            if q.question_type == qt:
+                by_action[q.truth_action].append(q)
+        if not by_action:
+            continue
+        cap = _STRATIFY_FACTOR * min(len(v) for v in by_action.values())
+        for group in by_action.values():
+            seen: dict[str, int] = defaultdict(int)
+            ranked = []
+            for q in group:  # group is in id order, so per-frame ranks are deterministic
+                ranked.append((seen[q.sample_token], prompts.stable_hash(seed, "stratify", q.id), q.id, q))
+                seen[q.sample_token] += 1
+            kept.extend(item[-1] for item in sorted(ranked, key=lambda r: r[:3])[:cap])
+    return sorted(kept, key=lambda q: q.id)
+
+
+# --- the balanced evaluation set (SPEC section 7, v1.1) -------------------------------------------
+
+
+EVAL_SPLITS = ("validation", "test")
+"""Splits whose stage-2 records are chosen by `balance` (equal n per type); `train` uses `stratify`."""
+
+
+def _check_action_mix(action_mix: object) -> str:
+    if action_mix not in ACTION_MIXES:
+        raise BadInput(f"--action-mix must be one of {', '.join(ACTION_MIXES)}, got {action_mix!r}")
+    return action_mix
+
+
+@dataclass(frozen=True)
+class EvalSetConfig:
+    """How many stage-2 records per question type the evaluation splits hold, and the truth-action
+    mix of their decision records (SPEC section 7, v1.1 and v1.2).
+
+    per_type: `build --eval-per-type N`; None (the default) means n = min(EVAL_PER_TYPE, frames of
+    the split). action_mix: `build --action-mix paper|even` (ACTION_MIXES; `paper` by default, see
+    `target_actions`). Validated once when built: BadInput naming the option."""
+
+    per_type: int | None = None
+    action_mix: str = DEFAULT_ACTION_MIX
+
+    def __post_init__(self) -> None:
+        value = self.per_type
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise BadInput(
+                f"--eval-per-type must be a positive number of records per question type, got {value!r}"
+            )
+        _check_action_mix(self.action_mix)
+
+    def n(self, frames: int) -> int:
+        """The target records per question type of a split of `frames` selected keyframes."""
+        return self.per_type if self.per_type is not None else min(EVAL_PER_TYPE, frames)
+
+
+def paper_eb_records(n: int) -> int:
+    """EMERGENCY_BRAKE records of n decision records under the paper's mix: the paper's 161 of 288,
+    floor(n x 161 / 288 + 0.5) (integer arithmetic: halves round up)."""
+    return (2 * n * PAPER_EB_RECORDS + PAPER_Q5_RECORDS) // (2 * PAPER_Q5_RECORDS)
+
+
+def _even(n: int, actions: Sequence[str]) -> dict[str, int]:
+    """n split over `actions` as evenly as possible, the leftover records to the first ones."""
+    base, left = divmod(n, len(actions))
+    return {a: base + (i < left) for i, a in enumerate(actions)}
+
+
+def target_actions(action_mix: str, n: int, achieved: Mapping[str, int] | None = None) -> dict[str, int]:
+    """The records per truth action (ACTIONS order) that `action_mix` aims at for n records.
+
+    `paper` (decision records only): paper_eb_records(n) EMERGENCY_BRAKE and the rest split over
+    MAINTAIN, MONITOR and BRAKE as evenly as possible, leftovers to MAINTAIN, MONITOR, BRAKE in that
+    order (n = 288: 43, 42, 42, 161). `even`: n // 4 of each action; the n mod 4 records that cannot
+    be split evenly go to the actions of `achieved` (the records the split supplied per action)
+    that hold more than n // 4, the most first, then to the more severe actions: an even mix is n/4
+    per action and any placement of the leftovers is as even, so the target is the even split
+    nearest to what was achieved (a split that could serve the mix in full shows no shortfall)."""
+    _check_action_mix(action_mix)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"target_actions: n must be a non-negative int, got {n!r}")
+    if action_mix == "paper":
+        eb = paper_eb_records(n)
+        return {**_even(n - eb, ACTIONS[:-1]), ACTIONS[-1]: eb}
+    base, left = divmod(n, len(ACTIONS))
+    got = achieved or {}
+    order = sorted(ACTIONS, key=lambda a: (got.get(a, 0) <= base, -got.get(a, 0), -ACTIONS.index(a)))
+    extra = set(order[:left])
+    return {a: base + (a in extra) for a in ACTIONS}
+
+
+def mix_of(question_type: str, action_mix: str) -> str:
+    """The mix a stratified type is drawn by: decision (Q5) the chosen one, counterfactual (Q8) `even`."""
+    return action_mix if question_type == "decision" else "even"
+
+
+def _eval_key(seed: int, q) -> tuple[int, str]:
+    return prompts.stable_hash(seed, "eval", q.id), q.id
+
+
+def _pick_stratified(
+    questions: Sequence, n: int, uses: Counter, seed: int, targets: Mapping[str, int] | None = None
+) -> list:
+    """Up to n questions of one stratified type, one pick at a time.
+
+    A frame's level is how many questions of this type it already gave; only questions of
+    frames at the lowest level are open, so frames repeat only when none is left unused. Among
+    the open ones the action furthest below its target is served (picks minus target, least
+    first; ties: fewest open questions, then the more severe action), so the counts reach the
+    targets where the split allows and an action short of questions leaves its shortfall spread
+    evenly over the others. `targets` None: every action the same target (the even mix: the
+    action with the fewest picks is served). Within the action, the frame used least by the
+    picks of every type so far wins (ties by stable hash of id)."""
+    offset = {a: 0 for a in ACTIONS} if targets is None else {a: targets.get(a, 0) for a in ACTIONS}
+    remaining = sorted(questions, key=lambda q: _eval_key(seed, q))
+    level_of: Counter = Counter()
+    counts: Counter = Counter()
+    picked = []
+    while remaining and len(picked) < n:
+        level = min(level_of[q.sample_token] for q in remaining)
+        open_by_action: dict[str, list[int]] = defaultdict(list)
+        for i, q in enumerate(remaining):
+            if level_of[q.sample_token] == level:
+                open_by_action[q.truth_action].append(i)
+        action = min(
+            open_by_action,
+            key=lambda a: (counts[a] - offset[a], len(open_by_action[a]), -ACTIONS.index(a)),
+        )
+        # min() keeps the first of equal keys and the lists are in stable-hash order: seeded ties
+        index = min(open_by_action[action], key=lambda i: uses[remaining[i].sample_token])
+        choice = remaining.pop(index)
+        picked.append(choice)
+        level_of[choice.sample_token] += 1
+        counts[action] += 1
+        uses[choice.sample_token] += 1
+    return picked
+
+
+def _pick_spread(questions: Sequence, n: int, uses: Counter, seed: int) -> list:
+    """Up to n questions of one unstratified type: layer L holds the (L+1)-th question (stable-hash
+    order) of every frame that has one; layers are used in turn, so frames repeat only when none
+    is left unused, and within a layer the frames used least by every pick so far come first."""
+    by_frame: dict[str, list] = defaultdict(list)
+    for q in sorted(questions, key=lambda q: _eval_key(seed, q)):
+        by_frame[q.sample_token].append(q)
+    picked: list = []
+    level = 0
+    while len(picked) < n:
+        layer = [qs[level] for qs in by_frame.values() if len(qs) > level]
+        if not layer:
+            break
+        # one question per frame in a layer: the uses counted before it order the whole layer
+        layer.sort(key=lambda q: (uses[q.sample_token], *_eval_key(seed, q)))
+        for q in layer[: n - len(picked)]:
+            picked.append(q)
+            uses[q.sample_token] += 1
+        level += 1
+    return picked
+
+
+def balance(questions: Sequence, n: int, seed: int, action_mix: str = DEFAULT_ACTION_MIX) -> list:
+    """The evaluation-split questions to keep: n per question type (SPEC section 7, v1.1, v1.2).
+
+    `questions` are a split's Question or QuestionKey items (read: id, sample_token,
+    question_type, truth_action). Decision (Q5) then counterfactual (Q8) questions are drawn
+    first, stratified by truth action (`_pick_stratified`): Q5 towards `target_actions(action_mix,
+    n)` (`paper`, the default, or `even`), Q8 always even; then the other types in
+    QUESTION_TYPES order from the least-used frames (`_pick_spread`); within a type every pick
+    comes from a different frame while frames last. A type with fewer than n questions keeps all
+    it has. Deterministic (stable hash of the build seed and the id) and independent of input
+    order; the result is sorted by id. `even` picks exactly as v1.1 did.
+    """
+    _check_action_mix(action_mix)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"balance: n must be a non-negative int, got {n!r}")
+    by_type: dict[str, list] = defaultdict(list)
+    for q in questions:
+        if q.question_type not in QUESTION_TYPES:
+            raise ValueError(f"question {q.id}: unknown question_type {q.question_type!r}")
+        by_type[q.question_type].append(q)
+    uses: Counter = Counter()  # frame -> questions kept from it, every type
+    kept = []
+    for qt in STRATIFIED_TYPES:
+        # the even mix serves the action with the fewest picks: equal targets (None)
+        targets = target_actions("paper", n) if mix_of(qt, action_mix) == "paper" else None
+        kept.extend(_pick_stratified(by_type[qt], n, uses, seed, targets))
+    for qt in QUESTION_TYPES:
+        if qt not in STRATIFIED_TYPES:
+            kept.extend(_pick_spread(by_type[qt], n, uses, seed))
+    return sorted(kept, key=lambda q: q.id)
+
+
+@dataclass(frozen=True)
+class EvalSplitSummary:
+    """What one evaluation split holds: the target n, the records built per question type
+    (QUESTION_TYPES order), the frames they span, the truth-action mix (ACTIONS order) of the
+    decision and counterfactual records (`actions`, the achieved mix), and per type how many
+    `balance` chose before the teacher's rejections (`chosen` - `records` were rejected).
+    v1.2: `action_mix` (the --action-mix option; counterfactual records are always `even`),
+    `target_actions` (per stratified type, `target_actions` of its mix for n, ACTIONS order) and
+    `shortfall` (per stratified type, records of the target the split's frames could not supply
+    at their action, `action_shortfall` of the chosen records, filled from the other actions
+    where the split had them). Recorded in the manifest (`eval_per_type`) and the card."""
+
+    n: int
+    frames: int
+    frames_used: int
+    records: dict[str, int]
+    actions: dict[str, dict[str, int]]
+    chosen: dict[str, int]
+    action_mix: str = DEFAULT_ACTION_MIX
+    target_actions: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    shortfall: dict[str, int] = dataclasses.field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @property
+    def short_types(self) -> list[str]:
+        """Question types built with fewer than n records (the split could not reach n)."""
+        return [qt for qt, c in self.records.items() if c < self.n]
+
+
+def action_shortfall(target: Mapping[str, int], achieved: Mapping[str, int]) -> int:
+    """Records of `target` not supplied at their action: the sum of max(0, target - achieved)."""
+    return sum(max(0, t - achieved.get(a, 0)) for a, t in target.items())
+
+
+def _action_counts(questions: Sequence) -> dict[str, dict[str, int]]:
+    counts = {qt: {a: 0 for a in ACTIONS} for qt in STRATIFIED_TYPES}
+    for q in questions:
+        if q.question_type in counts:
+            counts[q.question_type][q.truth_action] += 1
+    return counts
+
+
+def eval_summary(
+    questions: Sequence,
+    n: int,
+    frames: int,
+    chosen: Sequence | None = None,
+    action_mix: str = DEFAULT_ACTION_MIX,
+) -> EvalSplitSummary:
+    """Summarise the accepted questions of one evaluation split of `frames` keyframes; `chosen`
+    are the questions `balance` kept before the teacher answered (None: the same as `questions`);
+    `action_mix` the mix `balance` drew the decision records by."""
+    _check_action_mix(action_mix)
+    picked = questions if chosen is None else chosen
+    records = {qt: 0 for qt in QUESTION_TYPES}
+    chosen_counts = {qt: 0 for qt in QUESTION_TYPES}
+    for q in picked:
+        chosen_counts[q.question_type] += 1
+    for q in questions:
+        records[q.question_type] += 1
+    supplied = _action_counts(picked)
+    targets = {qt: target_actions(mix_of(qt, action_mix), n, supplied[qt]) for qt in STRATIFIED_TYPES}
+    return EvalSplitSummary(
+        n=n,
+        frames=frames,
+        frames_used=len({q.sample_token for q in questions}),
+        records=records,
+        actions=_action_counts(questions),
+        chosen=chosen_counts,
+        action_mix=action_mix,
+        target_actions=targets,
+        shortfall={qt: action_shortfall(targets[qt], supplied[qt]) for qt in STRATIFIED_TYPES},
+    )
