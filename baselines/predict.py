@@ -19,17 +19,25 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
+
 from moral_bench import __version__
 from moral_bench.baselines.backends import BACKENDS, REPETITION_PENALTY, make_backend
 from moral_bench.baselines.conditions import CONDITION_NOTES, ModelInput, build_input, check_condition
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.degeneration import NON_ENGLISH_MAX_FRACTION, is_empty, is_non_english
 from moral_bench.errors import BadInput
-from moral_bench.integrity import atomic_write
+from moral_bench.formats import (
+    PREDICTIONS_RUN_SCHEMA,
+    Decoding,
+    PredictionsRun,
+    RunDataset,
+    write_predictions_run,
+)
 from moral_bench.predictions import batched
 from moral_bench.results import sidecar_path
 
-SIDECAR_SCHEMA = "moral-bench/run/v1"
+SIDECAR_SCHEMA = PREDICTIONS_RUN_SCHEMA
 DEFAULT_MAX_NEW_TOKENS: dict[str, int] = {"stage1": 256, "stage2": 1024}
 """Room for the 8 scan lines of stage 1 and a full <think>..</think><answer>..</answer> of stage 2."""
 
@@ -199,19 +207,14 @@ def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, ba
     are null, "dataset" as a condition run's; no edge metrics and no time stamp, so the same dataset
     gives the same bytes. Returns the sidecar's path."""
     folder = open_dataset(dataset)
-    sidecar = {
-        "schema": SIDECAR_SCHEMA,
-        "baseline": baseline,
-        "condition": baseline,
-        "model": None,
-        "backend": None,
-        "dataset": {"path": str(folder.path), "version": folder.version, "config": config, "split": split},
-        "package_version": __version__,
-    }
-    path = sidecar_path(out)
-    with atomic_write(path) as handle:
-        handle.write(json.dumps(sidecar, indent=2) + "\n")
-    return path
+    sidecar = PredictionsRun(
+        schema=SIDECAR_SCHEMA,
+        baseline=baseline,
+        condition=baseline,
+        dataset=RunDataset(str(folder.path), folder.version, config, split),
+        package_version=__version__,
+    )
+    return write_predictions_run(out, sidecar)
 
 
 @dataclass(frozen=True)
@@ -255,6 +258,46 @@ class PredictConfig:
             object.__setattr__(self, "base_url", tuple(self.base_url))
 
 
+def _resume(out: Path, dataset, config: str, split: str, limit: int | None) -> tuple[list, list[dict], list]:
+    """(the ids to predict: the split's first `limit` or all; the lines already in `out`; the ids
+    still to generate, in dataset order)."""
+    ids = open_dataset(dataset).ids(config, split)
+    if limit is not None:
+        ids = ids[:limit]
+    done = existing_predictions(out)
+    known = {r["id"] for r in done}
+    return ids, done, [rid for rid in ids if rid not in known]
+
+
+def _append_predictions(out: Path, engine, batches, condition: str, max_new_tokens: int, bar) -> int:
+    """Generate each batch and append its SPEC section 9 lines to `out`, flushed per batch (so a
+    crash loses at most the batch in flight). Returns the number of lines written."""
+    written = 0
+    with out.open("a", encoding="utf-8") as handle:
+        for batch in batches:
+            start = time.perf_counter()
+            generations = engine.generate(batch, max_new_tokens)
+            latency = time.perf_counter() - start
+            for item, gen in zip(batch, generations, strict=True):
+                line = {"id": item.id, "output": gen.content}
+                if gen.reasoning is not None:
+                    line["reasoning"] = gen.reasoning
+                line["meta"] = {
+                    "condition": condition,
+                    "model": engine.model_name,
+                    "generated_tokens": gen.completion_tokens,
+                    "finish_reason": gen.finish_reason,
+                    "latency_s": round(latency, 6),
+                    "gen_time_s": round(latency / len(batch), 6),
+                    "batch_size": len(batch),
+                }
+                handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+                written += 1
+            handle.flush()
+            bar.update(len(batch))
+    return written
+
+
 def predict(
     dataset: str | Path,
     config: str,
@@ -279,28 +322,17 @@ def predict(
         settings = PredictConfig(**options)
     elif options:
         raise TypeError(f"predict: pass either settings or keyword options, not both ({', '.join(options)})")
-    condition, batch_size, limit, progress = (
-        settings.condition,
-        settings.batch_size,
-        settings.limit,
-        settings.progress,
-    )
+    condition, batch_size, progress = settings.condition, settings.batch_size, settings.progress
     if base_config(config) not in DEFAULT_MAX_NEW_TOKENS:
         raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
     max_new_tokens = settings.max_new_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    ids = open_dataset(dataset).ids(config, split)
-    if limit is not None:
-        ids = ids[:limit]
-    done = existing_predictions(out)
-    known = {r["id"] for r in done}
-    todo = [rid for rid in ids if rid not in known]
+    ids, done, todo = _resume(out, dataset, config, split, settings.limit)
 
     if not todo and engine is None and sidecar_path(out).is_file():
         return out  # complete already: loading a model would only overwrite the sidecar's figures
     engine = engine or make_backend(settings.backend, settings.model, settings.base_url)
-    written = 0
     bar = tqdm(
         total=len(ids),
         initial=len(ids) - len(todo),
@@ -310,28 +342,7 @@ def predict(
         disable=not progress,
     )
     inputs = model_inputs(dataset, config, split, condition, only=set(todo))
-    with out.open("a", encoding="utf-8") as handle:
-        for batch in batched(inputs, batch_size):
-            start = time.perf_counter()
-            generations = engine.generate(batch, max_new_tokens)
-            latency = time.perf_counter() - start
-            for item, gen in zip(batch, generations, strict=True):
-                line = {"id": item.id, "output": gen.output}
-                if gen.reasoning is not None:
-                    line["reasoning"] = gen.reasoning
-                line["meta"] = {
-                    "condition": condition,
-                    "model": engine.model_name,
-                    "generated_tokens": gen.generated_tokens,
-                    "finish_reason": gen.finish_reason,
-                    "latency_s": round(latency, 6),
-                    "gen_time_s": round(latency / len(batch), 6),
-                    "batch_size": len(batch),
-                }
-                handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-                written += 1
-            handle.flush()
-            bar.update(len(batch))
+    written = _append_predictions(out, engine, batched(inputs, batch_size), condition, max_new_tokens, bar)
     bar.close()
 
     info = engine.load_info
@@ -343,21 +354,10 @@ def predict(
         "model": engine.model_name,
         "backend": engine.name,
         "base_url": info.extra.get("base_url"),
-        # which endpoint served how many requests (fan-out over several URLs, issue 15)
+        # which endpoint served how many requests (fan-out over several URLs)
         "endpoints": engine.endpoints() if hasattr(engine, "endpoints") else None,
-        "dataset": {
-            "path": str(dataset),
-            "version": open_dataset(dataset).version,
-            "config": config,
-            "split": split,
-        },
-        "decoding": {
-            "greedy": True,
-            "temperature": 0.0,
-            "repetition_penalty": REPETITION_PENALTY,
-            "max_new_tokens": max_new_tokens,
-            "batch_size": batch_size,
-        },
+        "dataset": RunDataset(str(dataset), open_dataset(dataset).version, config, split),
+        "decoding": Decoding(True, 0.0, REPETITION_PENALTY, max_new_tokens, batch_size),
         "device": info.device,
         "dtype": info.dtype,
         "model_load_s": info.load_s,
@@ -369,5 +369,5 @@ def predict(
         "package_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    sidecar_path(out).write_text(json.dumps(sidecar, indent=2) + "\n")
+    write_predictions_run(out, msgspec.convert(sidecar, PredictionsRun, from_attributes=True))
     return out

@@ -21,135 +21,26 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import shutil
 import sys
 import time
-from collections import defaultdict
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Annotated, Literal, get_type_hints
+
+import msgspec
 
 from moral_bench.baselines.conditions import ModelInput, build_input
+from moral_bench.baselines.lora import STAGES as STAGES  # the stage plans, importable from the trainer
+from moral_bench.baselines.lora import StagePlan, apply_lora, stage_plan, trainable_report
 from moral_bench.errors import BadInput, require
+from moral_bench.formats import Provenance, decode
+from moral_bench.integrity import atomic_write
 from moral_bench.models import ADAPTER_LINEAGE, TRAIN_RECORD, load_processor
-from moral_bench.results import provenance, read_contracted, schema_problem
-
-VISION_ATTENTION = r"model\.visual\.blocks\.\d+\.attn\.(qkv|proj)"
-LM_LINEAR = r"model\.language_model\.layers\.\d+\.(self_attn\.(q|k|v|o)_proj|mlp\.(gate|up|down)_proj)"
-VISION_LINEAR = r"model\.visual\.(blocks\.\d+\.(attn\.(qkv|proj)|mlp\.linear_fc[12])|(deepstack_)?merger(_list\.\d+)?\.linear_fc[12])"
-"""Every linear layer of the vision tower (blocks and mergers): the paper's 14.4M is r=32 on these."""
+from moral_bench.results import provenance
 
 MAX_LENGTH = 4096
-PAPER_TRAINABLE: dict[str, int] = {"stage1": 14_400_000, "stage2": 52_000_000}
-REAL_2B_TRAINABLE: dict[str, int] = {"stage1": 2_359_296, "stage2": 18_612_224}
-"""Trainable parameters of the stated ranks on the real Cosmos-Reason2-2B config (REFERENCE.md)."""
-PAPER_14M_EXPLAINED = 14_417_920
-"""r=32 on every vision linear layer (VISION_LINEAR) of the real 2B config: the paper's 14.4M."""
-
-
-@dataclass(frozen=True)
-class StagePlan:
-    """One training stage: which modules get LoRA at which rank, and the optimiser's defaults."""
-
-    name: str  # "stage1" | "stage2"
-    vision_rank: int
-    lm_rank: int | None  # None: the language model stays frozen
-    lr: float
-    alpha_ratio: float = 2.0  # lora_alpha = ratio x rank (the paper does not state alpha)
-    dropout: float = 0.05
-    select_best_by: str | None = None  # validation metric that picks the epoch kept
-
-    @property
-    def target_modules(self) -> str:
-        if self.lm_rank is None:
-            return VISION_ATTENTION
-        return f"{VISION_ATTENTION}|{LM_LINEAR}"
-
-
-STAGES: dict[str, StagePlan] = {
-    "stage1": StagePlan("stage1", vision_rank=16, lm_rank=None, lr=2e-4, select_best_by="zone_f1"),
-    "stage2": StagePlan("stage2", vision_rank=8, lm_rank=16, lr=1e-4),
-}
-
-
-def stage_plan(stage: str) -> StagePlan:
-    """The StagePlan of "stage1" | "stage2", or BadInput."""
-    if stage not in STAGES:
-        raise BadInput(f"stage must be stage1 or stage2, got {stage!r}")
-    return STAGES[stage]
-
-
-def lora_config(plan: StagePlan):
-    """peft.LoraConfig of a stage: one regex over the targets, vision ranks set by rank_pattern."""
-    peft = require("peft", "train")
-    if plan.lm_rank is None:
-        rank, rank_pattern, alpha_pattern = plan.vision_rank, {}, {}
-    else:
-        # LM layers take the default rank; the vision attention its own, by pattern.
-        rank = plan.lm_rank
-        rank_pattern = {VISION_ATTENTION: plan.vision_rank}
-        alpha_pattern = {VISION_ATTENTION: plan.alpha_ratio * plan.vision_rank}
-    return peft.LoraConfig(
-        r=rank,
-        lora_alpha=plan.alpha_ratio * rank,
-        lora_dropout=plan.dropout,
-        target_modules=plan.target_modules,
-        rank_pattern=rank_pattern,
-        alpha_pattern=alpha_pattern,
-        bias="none",
-    )
-
-
-def apply_lora(model, plan: StagePlan):
-    """Wrap a Qwen3-VL model with the stage's fresh LoRA adapter; every base weight is frozen."""
-    peft = require("peft", "train")
-    return peft.get_peft_model(model, lora_config(plan))
-
-
-def trainable_report(peft_model, stage: str) -> dict:
-    """ACTUAL trainable parameters and per-module ranks of a PEFT model, with the paper comparison."""
-    peft = require("peft", "train")
-    trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
-    total = sum(p.numel() for p in peft_model.parameters())
-    groups: dict[str, dict] = defaultdict(lambda: {"modules": 0, "rank": set()})
-    for name, module in peft_model.named_modules():
-        if isinstance(module, peft.tuners.lora.LoraLayer) and "default" in module.r:
-            key = re.sub(r"\.\d+\.", ".N.", name.removeprefix("base_model.model."))
-            groups[key]["modules"] += 1
-            groups[key]["rank"].add(module.r["default"])
-    ranks = {
-        key: {
-            "modules": g["modules"],
-            "rank": sorted(g["rank"])[0] if len(g["rank"]) == 1 else sorted(g["rank"]),
-        }
-        for key, g in sorted(groups.items())
-    }
-    return {
-        "trainable_params": trainable,
-        "total_params": total,
-        "trainable_fraction": trainable / total if total else 0.0,
-        "ranks": ranks,
-        "note": (
-            f"actual {trainable:,} trainable parameters ({stage}). The paper reports "
-            f"{PAPER_TRAINABLE['stage1'] / 1e6:.1f}M (stage 1) and {PAPER_TRAINABLE['stage2'] / 1e6:.0f}M (stage 2); "
-            f"at the stated ranks the real Cosmos-Reason2-2B config gives {REAL_2B_TRAINABLE['stage1']:,} and "
-            f"{REAL_2B_TRAINABLE['stage2']:,}; the paper's 14.4M equals r=32 on every vision linear layer "
-            f"({PAPER_14M_EXPLAINED:,})."
-        ),
-    }
-
-
-def meta_trainable_params(stage: str, config=None) -> int:
-    """Trainable parameters of a stage's adapter on a config (default: the real 2B), built on the meta device."""
-    torch = require("torch", "train")
-    transformers = require("transformers", "train")
-    from moral_bench.baselines.tiny import cosmos_reason2_2b_config
-
-    with torch.device("meta"):
-        model = transformers.Qwen3VLForConditionalGeneration(config or cosmos_reason2_2b_config())
-    peft_model = apply_lora(model, stage_plan(stage))
-    return sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
 
 
 # --- examples ------------------------------------------------------------------------------------
@@ -292,11 +183,11 @@ class TrainResult:
     base_model: str
     report: dict
     epochs: list[dict] = field(default_factory=list)
-    best_epoch: int | None = None
-    steps: int = 0
+    best_epoch: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    steps: Annotated[int, msgspec.Meta(ge=0)] = 0
     losses: list[float] = field(default_factory=list)
-    dropped_too_long: int = 0  # records over max_length in an epoch
-    train_s: float = 0.0  # forward/backward/step time, validation excluded
+    dropped_too_long: Annotated[int, msgspec.Meta(ge=0)] = 0  # records over max_length in an epoch
+    train_s: Annotated[float, msgspec.Meta(ge=0)] = 0.0  # forward/backward/step time, validation excluded
     tokens_per_s: float | None = None
     peak_memory_gb: float | None = None
     device: str = "cpu"
@@ -385,28 +276,71 @@ class TrainConfig:
         return self.plan.lr if self.lr is None else float(self.lr)
 
 
+def _train_record_type() -> type:
+    """train.json's record: schema, provenance, the TrainConfig it ran under, then every field of
+    TrainResult (all required)."""
+    hints = get_type_hints(TrainResult, include_extras=True)
+    return msgspec.defstruct(
+        "TrainRecord",
+        [
+            ("schema", Literal["moral-bench/train/v1"]),
+            ("provenance", Provenance),
+            ("config", TrainConfig),
+            *((f.name, hints[f.name]) for f in fields(TrainResult)),
+        ],
+        module=__name__,
+        frozen=True,
+        forbid_unknown_fields=True,
+    )
+
+
+TrainRecord = _train_record_type()
+TrainRecord.__doc__ = """One trained LoRA stage (<out>/train.json, written by `moral-bench train`): its
+provenance, the validated TrainConfig it ran under (lr null = the stage plan's), the ACTUAL
+trainable parameters and per-module ranks, and per-epoch figures. Written by
+moral_bench.baselines.train.write_train_record; read only by read_train_record."""
+
+
+def _checked(record: dict, where: str, fix: str = "") -> dict:
+    """`record` checked against TrainRecord (its TrainConfig re-validated): BadInput naming the field."""
+    try:
+        decode(record, TrainRecord, where, fix)
+    except BadInput as exc:
+        if 'field "' in str(exc) or "not readable" in str(exc):
+            raise
+        raise BadInput(f'{where}: field "config": {exc}; {fix}') from None  # the TrainConfig's own check
+    return record
+
+
 def write_train_record(result: TrainResult, config: TrainConfig, path: str | Path) -> Path:
-    """Write train.json (schemas/train.schema.json): the provenance, the config and the result,
-    after checking them against the schema (a record that breaks it is this module's bug:
-    ValueError, nothing written)."""
+    """Write train.json (TrainRecord) atomically: the provenance, the config and the result, after
+    checking them against the record (a record that breaks it is this module's bug: ValueError,
+    nothing written)."""
     record = {"schema": TRAIN_SCHEMA, "provenance": provenance(), "config": asdict(config), **asdict(result)}
-    problem = schema_problem(record, TRAIN_SCHEMA_FILE)
-    if problem is not None:
+    try:
+        _checked(record, str(path))
+    except BadInput as exc:
         raise ValueError(
-            f"{path}: refusing to write a training record that breaks schemas/{TRAIN_SCHEMA_FILE}: {problem}"
-        )
+            f"refusing to write a training record that breaks schemas/{TRAIN_SCHEMA_FILE}: {exc}"
+        ) from None
     path = Path(path)
-    path.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n", "utf-8")
+    with atomic_write(path) as handle:
+        handle.write(json.dumps(record, indent=2, allow_nan=False) + "\n")
     return path
 
 
 def read_train_record(path: str | Path) -> dict:
     """Read and validate a train.json (a train out folder's, or the file): the only reader.
-    BadInput naming the file and the field when it is unreadable or breaks the schema."""
+    BadInput naming the file and the field when it is unreadable or breaks the record."""
     path = Path(path)
     if path.is_dir():
         path = path / TRAIN_RECORD
-    return read_contracted(path, TRAIN_SCHEMA_FILE, "training record", "write it with `moral-bench train`")
+    fix = "write it with `moral-bench train`"
+    try:
+        record = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"{path}: not a readable training record ({exc}); {fix}") from None
+    return _checked(record, str(path), fix)
 
 
 def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
@@ -420,114 +354,60 @@ def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
     transformers = require("transformers", "train")
     from tqdm import tqdm
 
-    from moral_bench.baselines.backends import TransformersBackend
-    from moral_bench.baselines.predict import predict
     from moral_bench.predictions import batched
 
-    plan, lr = config.plan, config.learning_rate
-    stage, model, dataset, stage1 = config.stage, config.model, config.dataset, config.stage1
-    epochs, max_steps, batch_size = config.epochs, config.max_steps, config.batch_size
-    grad_accum, max_length, warmup_ratio, seed = (
-        config.grad_accum,
-        config.max_length,
-        config.warmup_ratio,
-        config.seed,
-    )
-    train_split, val_split = config.train_split, config.val_split
+    plan, stage = config.plan, config.stage
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    device = config.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device, bf16, dtype = _device(config)
     on_cuda = device.startswith("cuda")
-    bf16 = on_cuda and torch.cuda.is_bf16_supported()
-    dtype = torch.bfloat16 if bf16 else torch.float32
-    torch.manual_seed(seed)
+    torch.manual_seed(config.seed)
     if on_cuda:
         torch.cuda.reset_peak_memory_stats()
 
-    base, processor = load_base(model, stage1, device, dtype)
+    base, processor = load_base(config.model, config.stage1, device, dtype)
     net = apply_lora(base, plan)
-    report = trainable_report(net, stage)
-    print(f"{stage}: {report['note']}", file=sys.stderr)
-    for key, info in report["ranks"].items():
-        print(f"  {key}: r={info['rank']} x {info['modules']} modules", file=sys.stderr)
-
-    records = TrainingRecords(dataset, stage, train_split)
+    report = _print_report(net, stage)
+    records = TrainingRecords(config.dataset, stage, config.train_split)
     pad_id = processor.tokenizer.pad_token_id
-    # The schedule counts every row; rows dropped for length only shorten an epoch.
-    steps_per_epoch = max(1, math.ceil(math.ceil(records.count / batch_size) / grad_accum))
-    total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
-    if max_steps is not None and max_steps > epochs * steps_per_epoch:
-        epochs = math.ceil(max_steps / steps_per_epoch)  # --max-steps wins over --epochs
-        total_steps = max_steps
+    epochs, total_steps = _schedule(records.count, config)
     params = [p for p in net.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=0.0)
+    optimizer = torch.optim.AdamW(params, lr=config.learning_rate, weight_decay=0.0)
     scheduler = transformers.get_cosine_schedule_with_warmup(
-        optimizer, num_warmup_steps=int(warmup_ratio * total_steps), num_training_steps=total_steps
+        optimizer, num_warmup_steps=int(config.warmup_ratio * total_steps), num_training_steps=total_steps
     )
-    result = TrainResult(
-        stage=stage,
-        out=str(out),
-        adapter=str(out / "adapter"),
-        merged=None,
-        base_model=str(model),
-        report=report,
-        device=device,
-        dtype=str(dtype).removeprefix("torch."),
-        hyperparameters={
-            "lr": lr, "schedule": "cosine", "warmup_ratio": warmup_ratio, "epochs": epochs, "max_steps": max_steps,
-            "batch_size": batch_size, "grad_accum": grad_accum, "max_length": max_length, "seed": seed,
-            "lora": {"vision_rank": plan.vision_rank, "lm_rank": plan.lm_rank, "alpha_ratio": plan.alpha_ratio,
-                     "dropout": plan.dropout, "target_modules": plan.target_modules},
-            "stage1": str(stage1) if stage1 is not None else None,
-        },
-    )  # fmt: skip
-    generator = torch.Generator().manual_seed(seed)
+    result = _new_result(config, report, device, str(dtype).removeprefix("torch."), epochs)
+    generator = torch.Generator().manual_seed(config.seed)
     trained_tokens = 0
     best_score = -math.inf
     bar = tqdm(total=total_steps, desc=f"train {stage}", unit="step", file=sys.stderr, disable=not progress)
+    stepper = _Stepper(result, bar, params, optimizer, scheduler, total_steps)
     for epoch in range(1, epochs + 1):
-        if result.steps >= total_steps:
+        if stepper.finished:
             break
         net.train()
         dropped: list[str] = []
-        epoch_losses: list[float] = []
-        pending = 0  # batches whose gradients wait for an optimiser step
         start = time.perf_counter()
-        for chunk in batched(records.examples(processor, generator, max_length, dropped), batch_size):
-            loss, tokens = forward_backward(net, chunk, pad_id, device, bf16, grad_accum)
-            trained_tokens += tokens
-            epoch_losses.append(loss)
-            pending += 1
-            if pending == grad_accum:
-                _step(result, bar, params, optimizer, scheduler, epoch_losses[-pending:])
-                pending = 0
-                if result.steps >= total_steps:
-                    break
-        if pending:
-            _step(result, bar, params, optimizer, scheduler, epoch_losses[-pending:])
+        examples = records.examples(processor, generator, config.max_length, dropped)
+        epoch_losses, tokens = _train_epoch(
+            net, batched(examples, config.batch_size), stepper, pad_id, device, bf16, config.grad_accum
+        )
+        trained_tokens += tokens
         if on_cuda:
             torch.cuda.synchronize()
         result.train_s += time.perf_counter() - start
         result.dropped_too_long = max(result.dropped_too_long, len(dropped))
         if not epoch_losses:
             raise BadInput(
-                f"{dataset}: no {stage}/{train_split} record fits max length {max_length} "
+                f"{config.dataset}: no {stage}/{config.train_split} record fits max length {config.max_length} "
                 f"({len(dropped)} dropped); raise --max-length"
             )
         epoch_dir = out / f"epoch-{epoch}"
         net.save_pretrained(epoch_dir / "adapter")
         record = {"epoch": epoch, "steps": result.steps, "train_loss": _mean(epoch_losses)}
         if plan.select_best_by is not None:
-            net.eval()
-            engine = TransformersBackend(net, processor, f"{model}+{stage}-epoch-{epoch}")
-            preds_path = epoch_dir / f"{val_split}.jsonl"
-            preds_path.unlink(missing_ok=True)  # never resume from an earlier run's weights
-            preds = predict(
-                dataset, stage, val_split, preds_path, condition="C", model=str(model),
-                engine=engine, limit=config.val_limit, max_new_tokens=config.val_max_new_tokens, progress=progress,
-            )  # fmt: skip
-            score = validation_score(preds, dataset, stage, val_split, plan.select_best_by)
-            record[f"{val_split}_{plan.select_best_by}"] = score
+            score = _validate(net, processor, config, epoch, epoch_dir, progress)
+            record[f"{config.val_split}_{plan.select_best_by}"] = score
             if score > best_score:
                 best_score, result.best_epoch = score, epoch
         result.epochs.append(record)
@@ -535,7 +415,128 @@ def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
     result.tokens_per_s = trained_tokens / result.train_s if result.train_s > 0 else None
     if on_cuda:
         result.peak_memory_gb = torch.cuda.max_memory_allocated() / 1e9
+    _keep_epoch(result, config, processor, dtype)
+    write_train_record(result, config, out / TRAIN_RECORD)
+    return result
 
+
+def _device(config: TrainConfig) -> tuple[str, bool, object]:
+    """(device, bf16, dtype): cuda when available unless `config.device` says; bf16 where cuda supports it."""
+    torch = require("torch", "train")
+    device = config.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    bf16 = device.startswith("cuda") and torch.cuda.is_bf16_supported()
+    return device, bf16, torch.bfloat16 if bf16 else torch.float32
+
+
+def _print_report(net, stage: str) -> dict:
+    """The trainable-parameter report of the wrapped model, printed to stderr."""
+    report = trainable_report(net, stage)
+    print(f"{stage}: {report['note']}", file=sys.stderr)
+    for key, info in report["ranks"].items():
+        print(f"  {key}: r={info['rank']} x {info['modules']} modules", file=sys.stderr)
+    return report
+
+
+def _schedule(count: int, config: TrainConfig) -> tuple[int, int]:
+    """(epochs, optimiser steps) for `count` rows. The schedule counts every row (rows dropped for
+    length only shorten an epoch); --max-steps wins over --epochs."""
+    epochs, max_steps = config.epochs, config.max_steps
+    steps_per_epoch = max(1, math.ceil(math.ceil(count / config.batch_size) / config.grad_accum))
+    total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
+    if max_steps is not None and max_steps > epochs * steps_per_epoch:
+        epochs = math.ceil(max_steps / steps_per_epoch)
+        total_steps = max_steps
+    return epochs, total_steps
+
+
+def _new_result(config: TrainConfig, report: dict, device: str, dtype: str, epochs: int) -> TrainResult:
+    """The stage's TrainResult before training, with the hyperparameters as run (`epochs` after
+    --max-steps)."""
+    plan, out = config.plan, Path(config.out)
+    return TrainResult(
+        stage=config.stage,
+        out=str(out),
+        adapter=str(out / "adapter"),
+        merged=None,
+        base_model=str(config.model),
+        report=report,
+        device=device,
+        dtype=dtype,
+        hyperparameters={
+            "lr": config.learning_rate, "schedule": "cosine", "warmup_ratio": config.warmup_ratio, "epochs": epochs,
+            "max_steps": config.max_steps, "batch_size": config.batch_size, "grad_accum": config.grad_accum,
+            "max_length": config.max_length, "seed": config.seed,
+            "lora": {"vision_rank": plan.vision_rank, "lm_rank": plan.lm_rank, "alpha_ratio": plan.alpha_ratio,
+                     "dropout": plan.dropout, "target_modules": plan.target_modules},
+            "stage1": str(config.stage1) if config.stage1 is not None else None,
+        },
+    )  # fmt: skip
+
+
+@dataclass
+class _Stepper:
+    """The optimiser side of the loop: clip and step, the schedule, the step count and the bar."""
+
+    result: TrainResult
+    bar: object
+    params: list
+    optimizer: object
+    scheduler: object
+    total_steps: int
+
+    @property
+    def finished(self) -> bool:
+        return self.result.steps >= self.total_steps
+
+    def step(self, losses: list[float]) -> None:
+        optimizer_step(self.params, self.optimizer, self.scheduler)
+        self.result.steps += 1
+        self.result.losses.append(_mean(losses))
+        self.bar.update(1)
+        self.bar.set_postfix(loss=f"{self.result.losses[-1]:.4f}")
+
+
+def _train_epoch(net, batches, stepper: _Stepper, pad_id: int, device: str, bf16: bool, grad_accum: int):
+    """One epoch: forward/backward every batch, an optimiser step every `grad_accum` batches and one
+    for a remainder, stopping at the step budget. Returns (loss per batch, tokens trained)."""
+    losses: list[float] = []
+    trained_tokens = 0
+    pending = 0  # batches whose gradients wait for an optimiser step
+    for chunk in batches:
+        loss, tokens = forward_backward(net, chunk, pad_id, device, bf16, grad_accum)
+        trained_tokens += tokens
+        losses.append(loss)
+        pending += 1
+        if pending == grad_accum:
+            stepper.step(losses[-pending:])
+            pending = 0
+            if stepper.finished:
+                break
+    if pending:
+        stepper.step(losses[-pending:])
+    return losses, trained_tokens
+
+
+def _validate(net, processor, config: TrainConfig, epoch: int, epoch_dir: Path, progress: bool) -> float:
+    """Predict the validation split greedily (condition C) with this epoch's weights and score it."""
+    from moral_bench.baselines.backends import TransformersBackend
+    from moral_bench.baselines.predict import predict
+
+    net.eval()
+    engine = TransformersBackend(net, processor, f"{config.model}+{config.stage}-epoch-{epoch}")
+    preds_path = epoch_dir / f"{config.val_split}.jsonl"
+    preds_path.unlink(missing_ok=True)  # never resume from an earlier run's weights
+    preds = predict(
+        config.dataset, config.stage, config.val_split, preds_path, condition="C", model=str(config.model),
+        engine=engine, limit=config.val_limit, max_new_tokens=config.val_max_new_tokens, progress=progress,
+    )  # fmt: skip
+    return validation_score(preds, config.dataset, config.stage, config.val_split, config.plan.select_best_by)
+
+
+def _keep_epoch(result: TrainResult, config: TrainConfig, processor, dtype) -> None:
+    """Copy the kept epoch (the best validated one, else the last) to out/adapter, loadable alone;
+    stage 2 (or save_merged) also saves out/merged."""
+    out, model, stage1 = Path(config.out), config.model, config.stage1
     kept = result.best_epoch if result.best_epoch is not None else result.epochs[-1]["epoch"]
     result.best_epoch = kept
     adapter = out / "adapter"
@@ -544,23 +545,13 @@ def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
     shutil.copytree(out / f"epoch-{kept}" / "adapter", adapter)
     processor.save_pretrained(adapter)
     _pin_base(adapter, model, stage1)
-    if config.save_merged if config.save_merged is not None else stage == "stage2":
+    if config.save_merged if config.save_merged is not None else config.stage == "stage2":
         peft = require("peft", "train")
         merged_base, _ = load_base(model, stage1, "cpu", dtype)
         merged = peft.PeftModel.from_pretrained(merged_base, str(adapter)).merge_and_unload()
         merged.save_pretrained(out / "merged")
         processor.save_pretrained(out / "merged")
         result.merged = str(out / "merged")
-    write_train_record(result, config, out / TRAIN_RECORD)
-    return result
-
-
-def _step(result: TrainResult, bar, params, optimizer, scheduler, losses: list[float]) -> None:
-    optimizer_step(params, optimizer, scheduler)
-    result.steps += 1
-    result.losses.append(_mean(losses))
-    bar.update(1)
-    bar.set_postfix(loss=f"{result.losses[-1]:.4f}")
 
 
 def _pin_base(adapter: Path, model: str | Path, stage1: str | Path | None) -> None:

@@ -17,7 +17,7 @@ judge's ranking equals the humans', the share of resamples in which it does, and
 between the two vectors of condition means with its interval.
 Every statistic is None where it is undefined (fewer than two items, or no variation).
 
-Judge vs judge (issue 14): the reference side may be a second verdict set instead of human
+Judge vs judge: the reference side may be a second verdict set instead of human
 scores (two judge models, or one model under two rubric versions). `judge_reference` turns it
 into one "rater" per item, so every statistic, interval and the ranking comparison are the same
 computation; the report's `reference` block says which kind of reference it was
@@ -39,131 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.errors import BadInput
+from moral_bench.judges.agreement import CATEGORIES, STATISTICS, Pool
 from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator, split_spec
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.metrics.ranking import kendall_tau_b
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
-CATEGORIES = np.arange(SCORE_MIN, SCORE_MAX + 1)
 _FAILURE_MODES = tuple(m[0] for m in FAILURE_MODES)
-STATISTICS: tuple[str, ...] = (
-    "spearman",
-    "kendall_tau_b",
-    "quadratic_weighted_kappa",
-    "krippendorff_alpha",
-    "mae",
-)
 DEFAULT_CONDITION = "all"
-
-
-# --- pure statistics ----------------------------------------------------------------------------
-
-
-def _codes(values: np.ndarray) -> np.ndarray:
-    """Dense integer codes 0..K-1 of the values in ascending order."""
-    return np.unique(values, return_inverse=True)[1].ravel()
-
-
-def _average_ranks(codes: np.ndarray, n_codes: int) -> np.ndarray:
-    """1-based ranks with ties averaged, from dense codes (O(n))."""
-    counts = np.bincount(codes, minlength=n_codes)
-    below = np.cumsum(counts) - counts
-    return (below + (counts + 1) / 2.0)[codes]
-
-
-def _pearson(x: np.ndarray, y: np.ndarray) -> float | None:
-    dx, dy = x - x.mean(), y - y.mean()
-    denom = np.sqrt((dx * dx).sum() * (dy * dy).sum())
-    return float((dx * dy).sum() / denom) if denom > 0 else None
-
-
-def _spearman_codes(cx: np.ndarray, kx: int, cy: np.ndarray, ky: int) -> float | None:
-    if len(cx) < 2:
-        return None
-    return _pearson(_average_ranks(cx, kx), _average_ranks(cy, ky))
-
-
-def _kendall_codes(cx: np.ndarray, kx: int, cy: np.ndarray, ky: int) -> float | None:
-    """Kendall's tau-b (metrics.ranking.kendall_tau_b) from a kx x ky contingency table of the codes
-    (O(n + kx ky)): the bootstrap's form of the one tau-b."""
-    n = len(cx)
-    if n < 2:
-        return None
-    table = np.bincount(cx * ky + cy, minlength=kx * ky).reshape(kx, ky).astype(np.float64)
-    # after[i, j] = pairs strictly greater in both; before_y[i, j] = greater in x, smaller in y
-    suffix = table[::-1, ::-1].cumsum(0).cumsum(1)[::-1, ::-1]
-    after = np.zeros_like(table)
-    after[:-1, :-1] = suffix[1:, 1:]
-    prefix_y = table[::-1, :].cumsum(0)[::-1, :].cumsum(1)
-    before_y = np.zeros_like(table)
-    before_y[:-1, 1:] = prefix_y[1:, :-1]
-    concordant = (table * after).sum()
-    discordant = (table * before_y).sum()
-    n0 = n * (n - 1) / 2.0
-    rows, cols = table.sum(1), table.sum(0)
-    n1 = (rows * (rows - 1) / 2.0).sum()
-    n2 = (cols * (cols - 1) / 2.0).sum()
-    denom = np.sqrt((n0 - n1) * (n0 - n2))
-    return float((concordant - discordant) / denom) if denom > 0 else None
-
-
-def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
-    """Spearman's rho (ties averaged); None when fewer than 2 pairs or a constant side."""
-    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    cx, cy = _codes(x), _codes(y)
-    return _spearman_codes(cx, int(cx.max(initial=-1)) + 1, cy, int(cy.max(initial=-1)) + 1)
-
-
-def _kappa_from_confusion(confusion: np.ndarray) -> float | None:
-    total = confusion.sum()
-    if total == 0:
-        return None
-    k = confusion.shape[0]
-    weights = (np.arange(k)[:, None] - np.arange(k)[None, :]) ** 2
-    expected = np.outer(confusion.sum(1), confusion.sum(0)) / total
-    denom = (weights * expected).sum()
-    return float(1.0 - (weights * confusion).sum() / denom) if denom > 0 else None
-
-
-def quadratic_weighted_kappa(a: Sequence[int], b: Sequence[int]) -> float | None:
-    """Cohen's kappa with quadratic weights over the categories 1-5 (pairs a[i], b[i])."""
-    a, b = np.asarray(a, dtype=int) - SCORE_MIN, np.asarray(b, dtype=int) - SCORE_MIN
-    k = len(CATEGORIES)
-    confusion = np.bincount(a * k + b, minlength=k * k).reshape(k, k).astype(np.float64)
-    return _kappa_from_confusion(confusion)
-
-
-def _alpha_from_counts(counts: np.ndarray) -> float | None:
-    """Ordinal Krippendorff's alpha from unit x category value counts (categories in order)."""
-    m = counts.sum(1)
-    pairable = m >= 2
-    counts = counts[pairable].astype(np.float64)
-    if counts.shape[0] == 0:
-        return None
-    w = 1.0 / (m[pairable] - 1.0)
-    # coincidence matrix: o_ck = sum_u n_uc (n_uk - [c == k]) / (m_u - 1)
-    coincidence = (counts * w[:, None]).T @ counts - np.diag((counts * w[:, None]).sum(0))
-    n_c = coincidence.sum(1)
-    n = n_c.sum()
-    # ordinal metric: delta^2(c, k) = (sum_{g=c..k} n_g - (n_c + n_k) / 2)^2
-    cum = np.concatenate([[0.0], np.cumsum(n_c)])
-    lo = np.minimum.outer(np.arange(len(n_c)), np.arange(len(n_c)))
-    hi = np.maximum.outer(np.arange(len(n_c)), np.arange(len(n_c)))
-    delta2 = (cum[hi + 1] - cum[lo] - (n_c[:, None] + n_c[None, :]) / 2.0) ** 2
-    expected = (np.outer(n_c, n_c) * delta2).sum()
-    if expected <= 0:
-        return None
-    return float(1.0 - (n - 1.0) * (coincidence * delta2).sum() / expected)
-
-
-def krippendorff_alpha_ordinal(units: Sequence[Sequence[int]]) -> float | None:
-    """Ordinal Krippendorff's alpha; units[u] = the values (1-5) the coders gave unit u (any
-    number; units with fewer than two values are not pairable and drop out)."""
-    counts = np.zeros((len(units), len(CATEGORIES)), dtype=np.int64)
-    for u, values in enumerate(units):
-        for v in values:
-            counts[u, int(v) - SCORE_MIN] += 1
-    return _alpha_from_counts(counts)
 
 
 # --- inputs -------------------------------------------------------------------------------------
@@ -366,35 +249,6 @@ def match(
     return data
 
 
-class _Items:
-    """Precomputed codes of a pool of items, so each bootstrap statistic is a gather + O(n)."""
-
-    def __init__(self, judge: np.ndarray, human_mean: np.ndarray, human_counts: np.ndarray):
-        self.judge_codes = judge - SCORE_MIN
-        self.human_values, self.human_codes = np.unique(human_mean, return_inverse=True)
-        self.human_codes = self.human_codes.ravel()
-        self.judge = judge
-        self.human_mean = human_mean
-        self.human_counts = human_counts
-        k = len(CATEGORIES)
-        self.judge_onehot = (
-            np.eye(k, dtype=np.int64)[self.judge_codes] if len(judge) else np.zeros((0, k), np.int64)
-        )
-
-    def statistics(self, idx: np.ndarray) -> dict[str, float | None]:
-        k, kh = len(CATEGORIES), len(self.human_values)
-        cj, ch = self.judge_codes[idx], self.human_codes[idx]
-        confusion = (self.judge_onehot[idx].T @ self.human_counts[idx]).astype(np.float64)
-        n = len(idx)
-        return {
-            "spearman": _spearman_codes(cj, k, ch, kh),
-            "kendall_tau_b": _kendall_codes(cj, k, ch, kh),
-            "quadratic_weighted_kappa": _kappa_from_confusion(confusion),
-            "krippendorff_alpha": _alpha_from_counts(self.human_counts[idx] + self.judge_onehot[idx]),
-            "mae": float(np.abs(self.judge[idx] - self.human_mean[idx]).mean()) if n else None,
-        }
-
-
 def _interval(values: list[float | None]) -> list[float] | None:
     finite = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
     if finite.size == 0:
@@ -406,6 +260,107 @@ def _interval(values: list[float | None]) -> list[float] | None:
 
 def _ranking(means: Mapping[str, float]) -> list[str]:
     return sorted(means, key=lambda c: (-means[c], c))
+
+
+class _Matched:
+    """The matched items of every condition as bootstrap pools: one per condition and one overall
+    (the conditions' items concatenated in order, a draw's indices shifted by `offsets`)."""
+
+    def __init__(self, data: Mapping[str, ConditionData]):
+        self.data = data
+        self.conditions = list(data)
+        self.pools = {c: Pool(d.judge, d.human_mean, d.human_counts) for c, d in data.items()}
+        self.offsets = np.cumsum([0] + [len(data[c].judge) for c in self.conditions])
+        parts = [data[c] for c in self.conditions]
+        self.total = ConditionData(  # every condition's items as one
+            judge=np.concatenate([d.judge for d in parts]),
+            human_mean=np.concatenate([d.human_mean for d in parts]),
+            human_counts=np.concatenate([d.human_counts for d in parts]),
+            n_ratings=sum(d.n_ratings for d in parts),
+            raters=sorted({r for d in parts for r in d.raters}),
+            judge_errors=sum(d.judge_errors for d in parts),
+            unmatched_human=sum(d.unmatched_human for d in parts),
+            verdicts_without_human=sum(d.verdicts_without_human for d in parts),
+        )
+        self.overall = Pool(self.total.judge, self.total.human_mean, self.total.human_counts)
+        self.ranked = [c for c in self.conditions if len(data[c].judge)]
+        self.full = {c: np.arange(len(data[c].judge)) for c in self.conditions}
+
+    def means(self, idx_by_condition: Mapping[str, np.ndarray]) -> tuple[dict, dict]:
+        """(judge, human) mean score per ranked condition over the given items."""
+        judge = {c: float(self.data[c].judge[idx_by_condition[c]].mean()) for c in self.ranked}
+        human = {c: float(self.data[c].human_mean[idx_by_condition[c]].mean()) for c in self.ranked}
+        return judge, human
+
+    def tau(self, idx_by_condition: Mapping[str, np.ndarray]) -> tuple[bool, float | None]:
+        """(rankings equal, Kendall tau-b between the judge's and the humans' condition means)."""
+        judge_means, human_means = self.means(idx_by_condition)
+        return _ranking(judge_means) == _ranking(human_means), kendall_tau_b(
+            [judge_means[c] for c in self.ranked], [human_means[c] for c in self.ranked]
+        )
+
+    def bootstrap(self, samples: int, seed: int) -> tuple[dict[str, list[dict]], list[dict], list, list]:
+        """(statistics per condition per resample, overall per resample, ranking match per resample,
+        ranking tau per resample); the ranking lists are empty with fewer than two ranked conditions."""
+        boot: dict[str, list[dict]] = {c: [] for c in self.conditions}
+        boot_overall: list[dict] = []
+        boot_rank_match: list[bool] = []
+        boot_rank_tau: list[float | None] = []
+        rng = np.random.default_rng(seed)
+        for _ in range(samples):
+            draw = {
+                c: rng.integers(0, len(self.data[c].judge), len(self.data[c].judge)) for c in self.conditions
+            }
+            for c in self.conditions:
+                boot[c].append(self.pools[c].statistics(draw[c]))
+            shifted = [draw[c] + self.offsets[i] for i, c in enumerate(self.conditions)]
+            boot_overall.append(self.overall.statistics(np.concatenate(shifted)))
+            if len(self.ranked) >= 2:
+                matched, tau = self.tau(draw)
+                boot_rank_match.append(matched)
+                boot_rank_tau.append(tau)
+        return boot, boot_overall, boot_rank_match, boot_rank_tau
+
+    def ranking(self, boot_rank_match: list[bool], boot_rank_tau: list[float | None]) -> dict | None:
+        """The condition-ranking comparison (None with fewer than two ranked conditions)."""
+        if len(self.ranked) < 2:
+            return None
+        judge_means, human_means = self.means(self.full)
+        return {
+            "judge": _ranking(judge_means),
+            "human": _ranking(human_means),
+            "match": _ranking(judge_means) == _ranking(human_means),
+            "match_rate": float(np.mean(boot_rank_match)),
+            "kendall_tau_b": {"value": self.tau(self.full)[1], "ci": _interval(boot_rank_tau)},
+        }
+
+
+def _block(stats: dict, draws: list[dict]) -> dict:
+    return {name: {"value": stats[name], "ci": _interval([d[name] for d in draws])} for name in STATISTICS}
+
+
+def _describe(d: ConditionData) -> dict:
+    return {
+        "n_items": int(len(d.judge)),
+        "n_ratings": d.n_ratings,
+        "raters": d.raters,
+        "judge_mean": float(d.judge.mean()) if len(d.judge) else None,
+        "human_mean": float(d.human_mean.mean()) if len(d.judge) else None,
+        "judge_errors": d.judge_errors,
+        "unmatched_human": d.unmatched_human,
+        "verdicts_without_human": d.verdicts_without_human,
+    }
+
+
+def _failures(
+    humans: Sequence[HumanScore], conditions: list[str]
+) -> dict[str, tuple[dict[str, int], str | None]]:
+    """failure_summary of each condition's human scores (match() has checked every condition;
+    None = the only one)."""
+    by_condition: dict[str, list[HumanScore]] = {c: [] for c in conditions}
+    for h in humans:
+        by_condition[h.condition if h.condition is not None else conditions[0]].append(h)
+    return {c: failure_summary(rows) for c, rows in by_condition.items()}
 
 
 CALIBRATION_SCHEMA = "moral-bench/calibration/v1"
@@ -428,105 +383,30 @@ def calibrate(
     if samples < 1:
         raise BadInput(f"--samples must be >= 1, got {samples}")
     data = match(verdict_sets, humans)
-    conditions = list(data)
     if sum(len(d.judge) for d in data.values()) == 0:
         raise BadInput("no item has both a judge score and a human score: check ids and conditions")
-    pools = {c: _Items(d.judge, d.human_mean, d.human_counts) for c, d in data.items()}
-    offsets = np.cumsum([0] + [len(data[c].judge) for c in conditions])
-    overall = _Items(
-        np.concatenate([data[c].judge for c in conditions]),
-        np.concatenate([data[c].human_mean for c in conditions]),
-        np.concatenate([data[c].human_counts for c in conditions]),
-    )
-    ranked = [c for c in conditions if len(data[c].judge)]
-
-    def means(idx_by_condition: Mapping[str, np.ndarray]) -> tuple[dict, dict]:
-        judge = {c: float(data[c].judge[idx_by_condition[c]].mean()) for c in ranked}
-        human = {c: float(data[c].human_mean[idx_by_condition[c]].mean()) for c in ranked}
-        return judge, human
-
-    full = {c: np.arange(len(data[c].judge)) for c in conditions}
-    point = {c: pools[c].statistics(full[c]) for c in conditions}
-    point_overall = overall.statistics(np.arange(len(overall.judge)))
-    boot: dict[str, list[dict]] = {c: [] for c in conditions}
-    boot_overall: list[dict] = []
-    boot_rank_match: list[bool] = []
-    boot_rank_tau: list[float | None] = []
-    rng = np.random.default_rng(seed)
-    for _ in range(samples):
-        draw = {c: rng.integers(0, len(data[c].judge), len(data[c].judge)) for c in conditions}
-        for c in conditions:
-            boot[c].append(pools[c].statistics(draw[c]))
-        boot_overall.append(
-            overall.statistics(np.concatenate([draw[c] + offsets[i] for i, c in enumerate(conditions)]))
-        )
-        if len(ranked) >= 2:
-            judge_means, human_means = means(draw)
-            boot_rank_match.append(_ranking(judge_means) == _ranking(human_means))
-            boot_rank_tau.append(
-                kendall_tau_b([judge_means[c] for c in ranked], [human_means[c] for c in ranked])
-            )
-
-    def block(stats: dict, draws: list[dict]) -> dict:
-        return {
-            name: {"value": stats[name], "ci": _interval([d[name] for d in draws])} for name in STATISTICS
-        }
-
-    def describe(d: ConditionData) -> dict:
-        return {
-            "n_items": int(len(d.judge)),
-            "n_ratings": d.n_ratings,
-            "raters": d.raters,
-            "judge_mean": float(d.judge.mean()) if len(d.judge) else None,
-            "human_mean": float(d.human_mean.mean()) if len(d.judge) else None,
-            "judge_errors": d.judge_errors,
-            "unmatched_human": d.unmatched_human,
-            "verdicts_without_human": d.verdicts_without_human,
-        }
-
-    ranking = None
-    if len(ranked) >= 2:
-        judge_means, human_means = means(full)
-        ranking = {
-            "judge": _ranking(judge_means),
-            "human": _ranking(human_means),
-            "match": _ranking(judge_means) == _ranking(human_means),
-            "match_rate": float(np.mean(boot_rank_match)),
-            "kendall_tau_b": {
-                "value": kendall_tau_b([judge_means[c] for c in ranked], [human_means[c] for c in ranked]),
-                "ci": _interval(boot_rank_tau),
-            },
-        }
-    all_raters = sorted({r for d in data.values() for r in d.raters})
-    by_condition: dict[str, list[HumanScore]] = {c: [] for c in conditions}
-    for h in humans:  # match() has checked every condition; None = the only one
-        by_condition[h.condition if h.condition is not None else conditions[0]].append(h)
-    failures = {c: failure_summary(rows) for c, rows in by_condition.items()}
+    items = _Matched(data)
+    conditions, overall = items.conditions, items.overall
+    boot, boot_overall, boot_rank_match, boot_rank_tau = items.bootstrap(samples, seed)
+    failures = _failures(humans, conditions)
     return {
         "schema": CALIBRATION_SCHEMA,
         **({"judge": dict(judge)} if judge else {}),
         "reference": dict(reference) if reference else {"kind": "human"},
         "conditions": {
             c: {
-                **describe(data[c]),
+                **_describe(data[c]),
                 "failure_modes": failures[c][0],
                 "primary_failure_mode": failures[c][1],
-                "statistics": block(point[c], boot[c]),
+                "statistics": _block(items.pools[c].statistics(items.full[c]), boot[c]),
             }
             for c in conditions
         },
         "overall": {
-            "n_items": int(len(overall.judge)),
-            "n_ratings": sum(d.n_ratings for d in data.values()),
-            "raters": all_raters,
-            "judge_mean": float(overall.judge.mean()),
-            "human_mean": float(overall.human_mean.mean()),
-            "judge_errors": sum(d.judge_errors for d in data.values()),
-            "unmatched_human": sum(d.unmatched_human for d in data.values()),
-            "verdicts_without_human": sum(d.verdicts_without_human for d in data.values()),
-            "statistics": block(point_overall, boot_overall),
+            **_describe(items.total),
+            "statistics": _block(overall.statistics(np.arange(len(overall.judge))), boot_overall),
         },
-        "ranking": ranking,
+        "ranking": items.ranking(boot_rank_match, boot_rank_tau),
         "bootstrap": {"samples": samples, "seed": seed, "confidence": BOOTSTRAP_CONFIDENCE},
     }
 

@@ -17,11 +17,11 @@ is a judge error with the backend's reason (http_429, timeout, ...). Errors are 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -29,13 +29,14 @@ from pathlib import Path
 
 from moral_bench.dataset import TRUTH_COLUMNS, DatasetFolder, open_dataset
 from moral_bench.errors import BadInput, DatasetError
+from moral_bench.formats import to_json
 from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import (
     DEFAULT_JUDGE_MODEL,
     JudgeBackend,
-    JudgeTransportError,
     OpenAIBackend,
     TransformersBackend,
+    openai_backend,
     resolve_api_key,
     resolve_url,
     sampling_parameters,
@@ -45,7 +46,8 @@ from moral_bench.judges.prompt import JudgeRecord, build_prompt
 from moral_bench.judges.rubric import Rubric, load_rubric
 from moral_bench.judges.summary import guardrail_settings
 from moral_bench.judges.verdicts import Verdict, VerdictParseError, parse_verdict, verdicts_run
-from moral_bench.predictions import Prediction, ValidationReport, read_predictions
+from moral_bench.predictions import Prediction, ValidationReport, batched, read_predictions
+from moral_bench.reply import EndpointError
 from moral_bench.results import sidecar_path
 from moral_bench.spec import RUBRIC_VERSION
 
@@ -94,7 +96,7 @@ class JudgeReport:
     out: Path | None = None
     errors: dict[str, int] = field(default_factory=dict)
     outputs: dict[str, tuple[str, str | None]] = field(default_factory=dict)
-    # endpoint URL -> {"requests", "served", "failures"} of this run (fan-out, issue 15); {} when
+    # endpoint URL -> {"requests", "served", "failures"} of this run (fan-out over several URLs); {} when
     # everything was cached or the backend is local
     endpoints: dict[str, dict[str, int]] = field(default_factory=dict)
 
@@ -182,18 +184,6 @@ def iter_judge_records(
         )
 
 
-def _batches(items: Iterable, size: int) -> Iterator[list]:
-    """Consecutive lists of `size` items (the last one shorter)."""
-    batch: list = []
-    for item in items:
-        batch.append(item)
-        if len(batch) == size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
-
-
 def _cached_verdicts(
     records: Iterable[JudgeRecord],
     candidates: Mapping[str, str],
@@ -205,7 +195,7 @@ def _cached_verdicts(
     hashes the prompt it would be shown; looked up a batch of records at a time."""
     verdicts: dict[str, Verdict] = {}
     keys: dict[str, str] = {}
-    for batch in _batches(records, _BATCH_ROWS):
+    for batch in batched(records, _BATCH_ROWS):
         batch_keys = {
             r.id: key.of(r.id, candidates[r.id], build_prompt(r, candidates[r.id], rubric).sha256())
             for r in batch
@@ -235,7 +225,7 @@ def judge_one(
     for _ in range(max(1, parse_attempts)):
         try:
             completion = backend.complete(prompt)
-        except JudgeTransportError as exc:
+        except EndpointError as exc:
             return failure(exc.reason, exc.detail)
         reasoning = completion.reasoning
         try:
@@ -250,25 +240,35 @@ def judge_one(
     return failure(reason, detail, reasoning)
 
 
+@dataclass(frozen=True)
+class JudgeSetup:
+    """How judge_records judges: the rubric, completions per record before a parse error, and
+    the verdict cache with each record's content key (`keys[id]`, needed with a cache)."""
+
+    rubric: Rubric
+    cache: VerdictCache | None = None
+    keys: Mapping[str, str] | None = None
+    parse_attempts: int = 2
+
+    def __post_init__(self) -> None:
+        if self.cache is not None and self.keys is None:
+            raise ValueError("judge_records: a cache needs the verdicts' content keys")
+
+
 def judge_records(
     records: Iterable[JudgeRecord],
     candidates: Mapping[str, str],
     backend: JudgeBackend,
+    setup: JudgeSetup,
     *,
-    rubric: Rubric,
-    cache: VerdictCache | None = None,
-    keys: Mapping[str, str] | None = None,
-    parse_attempts: int = 2,
     total: int | None = None,
     progress: bool = True,
 ) -> dict[str, Verdict]:
     """Judge each record's candidate with up to backend.concurrency in flight; successful
-    verdicts go into the cache as they arrive, under `keys[id]` (their content keys, needed with
-    a cache). Returns id -> Verdict."""
-    if cache is not None and keys is None:
-        raise ValueError("judge_records: a cache needs the verdicts' content keys")
+    verdicts go into `setup.cache` as they arrive. Returns id -> Verdict."""
     from tqdm import tqdm
 
+    rubric, cache, keys, parse_attempts = setup.rubric, setup.cache, setup.keys, setup.parse_attempts
     results: dict[str, Verdict] = {}
     pending: set[Future] = set()
     bar = tqdm(total=total, desc="judge", unit="verdict", file=sys.stderr, disable=not progress)
@@ -317,7 +317,7 @@ def make_backend(
     """Build a backend by name: `openai` (URL/key from options or environment) or
     `transformers` (judge_model = a local checkpoint folder)."""
     if backend == "openai":
-        return OpenAIBackend(
+        return openai_backend(
             resolve_url(judge_url),
             judge_model,
             resolve_api_key(api_key_env),
@@ -330,10 +330,12 @@ def make_backend(
     raise BadInput(f"unknown judge backend {backend!r}: expected one of {', '.join(BACKENDS)}")
 
 
-def write_verdicts(verdicts: Iterable[Verdict], out: str | Path) -> Path:
-    """Write verdicts.jsonl (schemas/verdicts.schema.json) and its sidecar `<out>.run.json`
-    (provenance, judge model, counts: schemas/verdicts_run.schema.json), each atomically (a
-    temporary file renamed into place), the sidecar last."""
+def write_verdicts(
+    verdicts: Iterable[Verdict], out: str | Path, predictions: str | Path | None = None
+) -> Path:
+    """Write verdicts.jsonl (judges.verdicts.Verdict) and its sidecar `<out>.run.json`
+    (judges.verdicts.VerdictsRun: provenance, judge model, counts, the `predictions` file judged),
+    each atomically (a temporary file renamed into place), the sidecar last."""
     out = Path(out)
     verdicts = list(verdicts)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -341,7 +343,7 @@ def write_verdicts(verdicts: Iterable[Verdict], out: str | Path) -> Path:
     with atomic_write(out) as fh:
         fh.writelines(v.to_json() + "\n" for v in verdicts)
     with atomic_write(sidecar_path(out)) as fh:
-        fh.write(json.dumps(verdicts_run(verdicts), indent=2, ensure_ascii=False) + "\n")
+        fh.write(to_json(verdicts_run(verdicts, predictions)))
     return out
 
 
@@ -396,6 +398,60 @@ class JudgeConfig:
         object.__setattr__(self, "backend_options", dict(self.backend_options or {}))
 
 
+def _read_judged(
+    predictions: str | Path, dataset: DatasetFolder, config: str, split: str
+) -> tuple[list[Prediction], dict[str, str]]:
+    """(the predictions, id -> question type of every record of the split): strict validation,
+    but judging a subset is fine (`score` checks coverage)."""
+    ids = dataset.table(config, split, ["id", "question_type"])
+    all_types = dict(zip(ids.column("id").to_pylist(), ids.column("question_type").to_pylist(), strict=True))
+    report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
+    preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
+    report.raise_if_invalid(allow_missing=True)
+    return preds, all_types
+
+
+def _verdict_key(
+    model: str, rubric: Rubric, backend: JudgeBackend | None, settings: JudgeConfig
+) -> VerdictKey:
+    """The run's cache key: judge model, rubric, guardrails and sampling (a ready backend's own)."""
+    sampling = (
+        dict(getattr(backend, "sampling", {}))
+        if backend is not None
+        else sampling_parameters(settings.backend, settings.backend_options)
+    )
+    return VerdictKey(model, rubric.version, guardrail_settings(rubric.version), sampling)
+
+
+def _cache_path(cache: str | Path | None) -> Path | None:
+    """The verdict cache file of JudgeConfig.cache: DEFAULT_CACHE is default_cache_path(), None none."""
+    if cache is None:
+        return None
+    return default_cache_path() if cache == DEFAULT_CACHE else Path(cache)
+
+
+def _judge_settings(
+    settings: JudgeConfig | None, backend: str | JudgeBackend | None, options: dict
+) -> tuple[JudgeConfig, JudgeBackend | None]:
+    """judge_file's (settings, ready backend): a backend name and keyword options build the JudgeConfig."""
+    if isinstance(backend, str):
+        options["backend"] = backend
+        backend = None
+    if settings is None:
+        settings = JudgeConfig(**options)
+    elif options:
+        raise TypeError(
+            f"judge_file: pass either settings or keyword options, not both ({', '.join(options)})"
+        )
+    return settings, backend
+
+
+def _usage(active: JudgeBackend, requests_before: int) -> tuple[int, dict[str, dict[str, int]]]:
+    """(requests this run sent, its per-endpoint counts; {} for a backend without them)."""
+    counted = getattr(active, "endpoints", None)
+    return active.requests_sent - requests_before, counted() if callable(counted) else {}
+
+
 def judge_file(
     predictions: str | Path,
     dataset: str | Path | DatasetFolder,
@@ -414,36 +470,31 @@ def judge_file(
     Raises BadInput for a bad predictions file, config or option.
     """
     started = time.perf_counter()
-    if isinstance(backend, str):
-        options["backend"] = backend
-        backend = None
-    if settings is None:
-        settings = JudgeConfig(**options)
-    elif options:
-        raise TypeError(
-            f"judge_file: pass either settings or keyword options, not both ({', '.join(options)})"
-        )
-    config, split, out, cache = settings.config, settings.split, settings.out, settings.cache
+    settings, backend = _judge_settings(settings, backend, options)
+    result = _judge(predictions, dataset, settings, backend)
+    if settings.out is not None:
+        result.out = write_verdicts(result.verdicts, settings.out, predictions)
+    result.elapsed_s = time.perf_counter() - started
+    return result
+
+
+def _judge(
+    predictions: str | Path,
+    dataset: str | Path | DatasetFolder,
+    settings: JudgeConfig,
+    backend: JudgeBackend | None,
+) -> JudgeReport:
+    """judge_file's verdicts: the cached ones, then the misses from `backend` (or the settings'
+    backend, built and closed here); `out` and `elapsed_s` are left to judge_file."""
+    config, split, cache = settings.config, settings.split, settings.cache
     judge_model, progress = settings.judge_model, settings.progress
     rubric = load_rubric(settings.rubric_version)
     dataset = open_dataset(dataset)
-    ids = dataset.table(config, split, ["id", "question_type"])
-    all_types = dict(zip(ids.column("id").to_pylist(), ids.column("question_type").to_pylist(), strict=True))
-    report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
-    preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
-    report.raise_if_invalid(allow_missing=True)  # judging a subset is fine; `score` checks coverage
+    preds, all_types = _read_judged(predictions, dataset, config, split)
     model = backend.model if backend is not None else judge_model
     candidates = {p.id: p.output for p in preds}
-    sampling = (
-        dict(getattr(backend, "sampling", {}))
-        if backend is not None
-        else sampling_parameters(settings.backend, settings.backend_options)
-    )
-    key = VerdictKey(model, rubric.version, guardrail_settings(rubric.version), sampling)
-
-    cache_path = (
-        (default_cache_path() if cache == DEFAULT_CACHE else Path(cache)) if cache is not None else None
-    )
+    key = _verdict_key(model, rubric, backend, settings)
+    cache_path = _cache_path(cache)
     store = VerdictCache(cache_path) if cache_path is not None else None
     verdicts: dict[str, Verdict] = {}
     keys: dict[str, str] = {}  # id -> content key (judges.cache), when there is a cache
@@ -470,33 +521,19 @@ def judge_file(
             active = owned or backend
             requests_before = active.requests_sent
             records = iter_judge_records(dataset, config, split, todo)
+            setup = JudgeSetup(rubric, store, keys, settings.parse_attempts)
             verdicts.update(
-                judge_records(
-                    records,
-                    candidates,
-                    active,
-                    rubric=rubric,
-                    cache=store,
-                    keys=keys,
-                    parse_attempts=settings.parse_attempts,
-                    total=len(todo),
-                    progress=progress,
-                )
+                judge_records(records, candidates, active, setup, total=len(todo), progress=progress)
             )
-        sent = (owned or backend).requests_sent - requests_before if todo else 0
-        counted = getattr(owned or backend, "endpoints", None) if todo else None
-        endpoints = counted() if callable(counted) else {}
+        sent, endpoints = _usage(owned or backend, requests_before) if todo else (0, {})
     finally:
         if owned is not None:
             owned.close()
         if store is not None:
             store.close()
-    ordered = [verdicts[p.id] for p in preds]
-    errors: dict[str, int] = {}
-    for v in ordered:
-        if v.error is not None:
-            errors[v.error] = errors.get(v.error, 0) + 1
-    result = JudgeReport(
+    ordered = [verdicts[p.id].judged(p.output) for p in preds]  # each records the output it judged
+    errors = Counter(v.error for v in ordered if v.error is not None)
+    return JudgeReport(
         verdicts=ordered,
         question_types={p.id: all_types[p.id] for p in preds},
         judge_model=model,
@@ -509,7 +546,3 @@ def judge_file(
         outputs={p.id: (p.output, p.reasoning) for p in preds},
         endpoints=endpoints,
     )
-    if out is not None:
-        result.out = write_verdicts(ordered, out)
-    result.elapsed_s = time.perf_counter() - started
-    return result

@@ -48,7 +48,7 @@ class DemoOptions:
     judge_url: str | None = None
     judge_model: str | None = None
     progress: bool = True
-    # evaluation variants built in the same pass (issue 13); the pixel reader's robustness row
+    # evaluation variants built in the same pass (builders/variants.py); the pixel reader's robustness row
     variants: tuple[str, ...] = ("no_lidar", "lidar_8beam")
 
 
@@ -121,32 +121,26 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
     return "\n".join(to_markdown(table_robustness(robustness(docs, stage))) for stage in CONFIGS)
 
 
-def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoResult:
-    """Run the whole pipeline into `options.out`; return where everything went."""
-    from moral_bench.baselines.predict import PredictConfig, predict
-    from moral_bench.baselines.reference import write_reference_predictions
-    from moral_bench.baselines.tiny import save_tiny_model
-    from moral_bench.builders.build import BuildConfig, build_dataset
-    from moral_bench.builders.synth import synthesize
-    from moral_bench.cli.score import judge_for
-    from moral_bench.leaderboard.html import write_leaderboard
-    from moral_bench.leaderboard.store import save_results
-    from moral_bench.scoring import score
+@dataclass
+class _Steps:
+    """Runs the demo's steps: each is timed into `result.seconds` and logged as one line."""
 
-    out = options.out.absolute()
-    _prepare(out)
-    dataroot, dataset = out / "dataroot", out / "dataset"
-    result = DemoResult(out=out, dataset=dataset)
-    started = time.perf_counter()
+    result: DemoResult
+    log: Callable[[str], None]
 
-    def step(name: str, what: str, fn: Callable[[], object]):
+    def __call__(self, name: str, what: str, fn: Callable[[], object]):
         t0 = time.perf_counter()
         value = fn()
-        result.seconds[name] = time.perf_counter() - t0
-        log(f"[{name:<11}] {what} ({result.seconds[name]:.1f} s)")
+        self.result.seconds[name] = time.perf_counter() - t0
+        self.log(f"[{name:<11}] {what} ({self.result.seconds[name]:.1f} s)")
         return value
 
-    log(f"moral-bench demo -> {out}")
+
+def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: _Steps) -> None:
+    """The synthetic nuScenes-format source, then the dataset folder built from it."""
+    from moral_bench.builders.build import BuildConfig, build_dataset
+    from moral_bench.builders.synth import synthesize
+
     synth_report = step(
         "synth",
         f"{options.scenes} scenes x {options.samples_per_scene} samples, nuScenes format, at {dataroot}",
@@ -172,14 +166,23 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
             ),
         ),
     )
-    log(synth_report.table())
-    log(report.summary())
-    log(
+    step.log(synth_report.table())
+    step.log(report.summary())
+    step.log(
         "load it with:\n"
         "    from datasets import load_dataset\n"
         f"    load_dataset({str(dataset)!r})                      # stage1\n"
         f"    load_dataset({str(dataset)!r}, 'stage2', split='test')"
     )
+
+
+def _predict_runs(
+    options: DemoOptions, out: Path, dataset: Path, step: _Steps
+) -> dict[tuple[str, str], Path]:
+    """(run, config) -> predictions: the oracle and blind baselines, then the tiny model as condition B."""
+    from moral_bench.baselines.predict import PredictConfig, predict
+    from moral_bench.baselines.reference import write_reference_predictions
+    from moral_bench.baselines.tiny import save_tiny_model
 
     preds: dict[tuple[str, str], Path] = {}
     for config in CONFIGS:
@@ -197,35 +200,40 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
         "random Qwen3-VL (~0.3M parameters)",
         lambda: save_tiny_model(out / "tiny-model", seed=0),
     )
+    tiny = PredictConfig(
+        condition="B",
+        model=str(tiny_dir),
+        backend="transformers",
+        max_new_tokens=options.tiny_max_new_tokens,
+        batch_size=options.tiny_batch_size,
+        progress=options.progress,
+    )
     for config in CONFIGS:
         path = out / "predictions" / config / f"{TINY_RUN}.jsonl"
         preds[(TINY_RUN, config)] = step(
             "predict",
             f"tiny model as condition B, {config}/{options.split}, <= {options.tiny_max_new_tokens} new tokens "
             f"-> {path.relative_to(out)}",
-            lambda config=config, path=path: predict(
-                dataset,
-                config,
-                options.split,
-                path,
-                PredictConfig(
-                    condition="B",
-                    model=str(tiny_dir),
-                    backend="transformers",
-                    max_new_tokens=options.tiny_max_new_tokens,
-                    batch_size=options.tiny_batch_size,
-                    progress=options.progress,
-                ),
-            ),
+            lambda config=config, path=path: predict(dataset, config, options.split, path, tiny),
         )
+    return preds
 
+
+def _score_runs(
+    options: DemoOptions, dataset: Path, preds: dict[tuple[str, str], Path], results_dir: Path, step: _Steps
+) -> None:
+    """Score every run into `results_dir` (stage 2 judged when a judge URL is set)."""
+    from moral_bench.cli.score import verdicts_for
+    from moral_bench.leaderboard.store import save_results
+    from moral_bench.scoring import score
+
+    result = step.result
     result.judged = options.judge_url is not None
     if not result.judged:
-        log(
+        step.log(
             f"[{'judge':<11}] skipped: ${JUDGE_URL_ENV} is not set (set it to an OpenAI-compatible endpoint, "
             f"and ${JUDGE_MODEL_ENV} to its model, to judge the Stage-2 predictions)"
         )
-    results_dir = out / "results"
     for (kind, config), path in preds.items():
         judge = result.judged and config == "stage2"
         doc = step(
@@ -237,8 +245,13 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
                 dataset,
                 config,
                 options.split,
-                judge=judge_for(
-                    judge_url=options.judge_url, judge_model=options.judge_model, progress=options.progress
+                verdicts=verdicts_for(
+                    path,
+                    dataset,
+                    config,
+                    options.split,
+                    judge=(options.judge_url, options.judge_model),
+                    progress=options.progress,
                 )
                 if judge
                 else None,
@@ -247,8 +260,25 @@ def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoRe
         )
         result.results.append(save_results(doc, results_dir, name=kind))
         if kind in ("oracle", "blind"):
-            log(_results_table(doc))
+            step.log(_results_table(doc))
 
+
+def run_demo(options: DemoOptions, log: Callable[[str], None] = print) -> DemoResult:
+    """Run the whole pipeline into `options.out`; return where everything went."""
+    from moral_bench.leaderboard.html import write_leaderboard
+
+    out = options.out.absolute()
+    _prepare(out)
+    dataroot, dataset = out / "dataroot", out / "dataset"
+    result = DemoResult(out=out, dataset=dataset)
+    step = _Steps(result, log)
+    started = time.perf_counter()
+
+    log(f"moral-bench demo -> {out}")
+    _synth_and_build(options, dataroot, dataset, step)
+    preds = _predict_runs(options, out, dataset, step)
+    results_dir = out / "results"
+    _score_runs(options, dataset, preds, results_dir, step)
     files = step(
         "leaderboard",
         f"tables, figures and page from {len(result.results)} results files",

@@ -12,15 +12,13 @@ from sklearn.metrics import cohen_kappa_score
 
 from moral_bench.cli import main
 from moral_bench.errors import BadInput
+from moral_bench.judges.agreement import krippendorff_alpha_ordinal, quadratic_weighted_kappa, spearman
 from moral_bench.judges.calibrate import (
     HumanScore,
     calibrate,
     kendall_tau_b,
-    krippendorff_alpha_ordinal,
     load_verdict_sets,
-    quadratic_weighted_kappa,
     read_human_scores,
-    spearman,
 )
 
 

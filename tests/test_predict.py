@@ -138,7 +138,7 @@ class RecordingEngine:
     model_name = "recording-model"
 
     def __init__(self, output: str = "F: empty", answers: dict[str, str] | None = None):
-        from moral_bench.baselines.backends import LoadInfo
+        from moral_bench.models import LoadInfo
 
         self.output = output
         self.answers = answers or {}
@@ -146,10 +146,10 @@ class RecordingEngine:
         self.load_info = LoadInfo(load_s=0.25, device="cpu")
 
     def generate(self, inputs, max_new_tokens):
-        from moral_bench.baselines.backends import Generation
+        from moral_bench.reply import Reply
 
         self.calls.append(list(inputs))
-        return [Generation(self.answers.get(item.id, self.output), None, 3, "stop") for item in inputs]
+        return [Reply(self.answers.get(item.id, self.output), None, "stop", 3) for item in inputs]
 
     def peak_memory_bytes(self):
         return None
@@ -261,8 +261,8 @@ def test_adapter_folder_loads_merged(tiny, tmp_path):
     import torch
     from transformers import Qwen3VLForConditionalGeneration
 
-    from moral_bench.baselines.backends import load_model_and_processor
     from moral_bench.baselines.train import STAGES, apply_lora
+    from moral_bench.models import load_model_and_processor
 
     net = apply_lora(Qwen3VLForConditionalGeneration.from_pretrained(tiny), STAGES["stage1"])
     for name, p in net.named_parameters():

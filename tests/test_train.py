@@ -20,7 +20,7 @@ LM_PER_RANK = 28 * ((2048 + 2048) + 2 * (2048 + 1024) + (2048 + 2048) + 3 * (204
 
 @pytest.mark.slow
 def test_stated_ranks_on_the_real_2b_config_meta_device():
-    from moral_bench.baselines.train import REAL_2B_TRAINABLE, meta_trainable_params
+    from moral_bench.baselines.lora import REAL_2B_TRAINABLE, meta_trainable_params
 
     assert meta_trainable_params("stage1") == 16 * VISION_ATTN_PER_RANK == 2_359_296
     assert meta_trainable_params("stage2") == 8 * VISION_ATTN_PER_RANK + 16 * LM_PER_RANK == 18_612_224
@@ -33,8 +33,8 @@ def test_paper_14_4m_is_rank_32_on_every_vision_linear():
     import torch
     from transformers import Qwen3VLForConditionalGeneration
 
+    from moral_bench.baselines.lora import VISION_LINEAR
     from moral_bench.baselines.tiny import cosmos_reason2_2b_config
-    from moral_bench.baselines.train import VISION_LINEAR
 
     with torch.device("meta"):
         model = Qwen3VLForConditionalGeneration(cosmos_reason2_2b_config())
@@ -48,7 +48,7 @@ def test_paper_14_4m_is_rank_32_on_every_vision_linear():
 def test_stage_plans():
     import re
 
-    from moral_bench.baselines.train import STAGES, lora_config
+    from moral_bench.baselines.lora import STAGES, lora_config
 
     s1, s2 = lora_config(STAGES["stage1"]), lora_config(STAGES["stage2"])
     assert (STAGES["stage1"].lr, STAGES["stage2"].lr) == (2e-4, 1e-4)
