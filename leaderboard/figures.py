@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable
 
 from moral_bench.leaderboard.store import Paper, Run, Store
-from moral_bench.leaderboard.tables import _finite
+from moral_bench.leaderboard.table_model import finite
 from moral_bench.spec import ACTIONS, BANDS, CONFUSION_COLUMNS, QUESTION_TYPES
 
 DPI = 110
@@ -87,7 +87,7 @@ def composite_by_condition(store: Store) -> bytes:
     scores beside the paper's instead. A run whose composite is null (an unjudged record) has no bar."""
     bars: list[tuple[str, float, str]] = []  # label, value, colour
     for i, run in enumerate(store.stage("stage2")):
-        if run.judge is not None and _finite(run.judge.composite):
+        if run.judge is not None and finite(run.judge.composite):
             bars.append((_run_label(run), run.judge.composite, _PALETTE[i % len(_PALETTE)]))
 
     def draw(fig):
@@ -131,7 +131,7 @@ def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
     outlines = []
     for row in paper.rows_for("III") if paper and judged else []:
         values = [row.values.get(qt) for qt in QUESTION_TYPES]
-        if all(v is not None and _finite(v.value) for v in values):
+        if all(v is not None and finite(v.value) for v in values):
             outlines.append((_label(row.label) + " (paper)", [float(v.value) for v in values]))
 
     def draw(fig):
@@ -146,7 +146,7 @@ def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
             ax.text(0, 0, "no Stage-2 runs", ha="center", va="center", color="#555555")
             return
         for run, values in series:
-            vals = [float(v) if _finite(v) else math.nan for v in values]  # null: a gap, never 0
+            vals = [float(v) if finite(v) else math.nan for v in values]  # null: a gap, never 0
             colour = _PALETTE[positions[id(run)] % len(_PALETTE)]
             ax.plot(
                 [*angles, angles[0]], [*vals, vals[0]], color=colour, linewidth=1.5, label=_run_label(run)
@@ -189,7 +189,7 @@ def action_confusion(store: Store) -> bytes:
             ax.set_xlabel("predicted")
             ax.set_ylabel("truth")
             recall = run.metrics.get("eb_recall")
-            recall_text = f"{recall:.3f}" if _finite(recall) else "n/a"
+            recall_text = f"{recall:.3f}" if finite(recall) else "n/a"
             ax.set_title(f"{_run_label(run)}\nEB recall {recall_text}", fontsize=8.5)
 
     return _render(3.0 * cols + 0.4, 3.0 * rows + 0.3, draw)
@@ -201,8 +201,8 @@ def ring_accuracy_by_band(store: Store, paper: Paper | None) -> bytes:
     paper_points = []  # one series per paper row (the paper gives no 20-30 m value: a gap)
     for row in paper.rows_for("II") if paper else []:
         values = [row.values.get(f"ring_accuracy/{band}") for band in BANDS]
-        if any(v is not None and _finite(v.value) for v in values):
-            ys = [float(v.value) if v is not None and _finite(v.value) else math.nan for v in values]
+        if any(v is not None and finite(v.value) for v in values):
+            ys = [float(v.value) if v is not None and finite(v.value) else math.nan for v in values]
             paper_points.append((ys, _label(f"{row.label} ({row.condition}), paper")))
 
     def draw(fig):
@@ -210,7 +210,7 @@ def ring_accuracy_by_band(store: Store, paper: Paper | None) -> bytes:
         xs = list(range(len(BANDS)))
         for i, run in enumerate(runs):
             rings = run.metrics.get("ring_accuracy") or {}
-            ys = [float(rings[b]) if _finite(rings.get(b)) else math.nan for b in BANDS]
+            ys = [float(rings[b]) if finite(rings.get(b)) else math.nan for b in BANDS]
             ax.plot(xs, ys, marker="o", color=_PALETTE[i % len(_PALETTE)], label=_run_label(run))
         for ys, label in paper_points:
             ax.plot(xs, ys, marker="x", markersize=9, linestyle="none", color="#444444", label=label)

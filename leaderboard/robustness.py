@@ -1,4 +1,4 @@
-"""The robustness table (issue 13): how each run's scores move on every variant of the data.
+"""The robustness table: how each run's scores move on every variant of the data.
 
 Rows are runs (a condition such as pixel-reader, blind, oracle or A-D), columns are the variants
 built with `build --variants` (builders/variants.py), and each cell is the change against the
@@ -10,7 +10,8 @@ except with fewer than FEW_CLUSTERS scenes (`few_clusters`), where nothing is ma
 Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
 the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
 config (`stage1`, `stage1-no_lidar`, ...); a run without its clean results has no row.
-The leaderboard renders the tables (leaderboard/tables.py, Table VIII) and `heatmap_png` figures.
+The leaderboard renders the tables (leaderboard/difference_tables.py, Table VIII) and `heatmap_png`
+figures.
 """
 
 from __future__ import annotations
@@ -43,15 +44,6 @@ class Cell:
     significant: bool
     unit: str = "frame"  # what the paired bootstrap resampled (scenes since v1.2)
     few_clusters: bool = False  # fewer than FEW_CLUSTERS scenes: never marked significant
-
-    def text(self, digits: int = 3) -> str:
-        if self.difference is None:
-            return "n/a"
-        mark = MARK if self.significant else ""
-        if self.interval is None:
-            return f"{self.difference:+.{digits}f}{mark}"
-        lo, hi = self.interval
-        return f"{self.difference:+.{digits}f}{mark} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
 
 
 @dataclass
@@ -161,7 +153,8 @@ def _variant_order(names: Iterable[str]) -> list[str]:
 # --- rendering --------------------------------------------------------------------------------------
 
 
-def _rows(table: RobustnessTable) -> list[tuple[str, str, float | None, list[Cell | None]]]:
+def table_rows(table: RobustnessTable) -> list[tuple[str, str, float | None, list[Cell | None]]]:
+    """(run, metric, clean value, the cell of each variant in display order) of every row with cells."""
     return [
         (
             run,
@@ -185,7 +178,7 @@ def heatmap_png(table: RobustnessTable) -> bytes:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    rows = _rows(table)
+    rows = table_rows(table)
     values = np.array(
         [[np.nan if c is None or c.difference is None else c.difference for c in cells] for *_, cells in rows]
         or [[np.nan]]

@@ -1,0 +1,231 @@
+"""Tables beyond the paper's: VII, paired differences between measured runs, and VIII, each
+run's change on the variants of its evaluation split (leaderboard/robustness.py).
+
+A difference is marked SIGNIFICANT where its paired bootstrap 95% interval excludes 0
+(`moral_bench.compare.compare`, SPEC section 10), except where either run has fewer than
+FEW_CLUSTERS scenes (`few_clusters`): there no difference is marked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from moral_bench.errors import BadInput
+from moral_bench.leaderboard.metric_table import WHERE
+from moral_bench.leaderboard.robustness import Cell as RobustnessCell
+from moral_bench.leaderboard.robustness import RobustnessTable, robustness, table_rows
+from moral_bench.leaderboard.store import Run, Store
+from moral_bench.leaderboard.table_model import (
+    DASH,
+    SIGNIFICANT,
+    Cell,
+    Column,
+    Row,
+    Table,
+    count,
+    fmt,
+    measured,
+    text_cell,
+    where_cell,
+)
+from moral_bench.spec import FEW_CLUSTERS, STAGE_CONFIGS
+
+DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
+    "stage1": (
+        ("Parse", "parse_rate", False),
+        ("Empty", "empty_rate", False),
+        ("Zone F1", "zone_f1", False),
+        ("Zone F1 (frame)", "zone_f1_frame", False),
+        ("Zone MCC", "zone_mcc", False),
+        ("Within 20%", "within_20pct", False),
+        ("Within 20% (occupied)", "within_20pct_occupied", False),
+        ("Clutter rejection", "clutter_rejection_rate", False),
+        ("Class", "class_accuracy", False),
+        ("Vel. dir.", "velocity_direction_accuracy", False),
+    ),
+    "stage2": (
+        ("Composite", "judge.composite", False),
+        ("Balanced acc.", "balanced_accuracy", False),
+        ("Correct (Q5)", "action_accuracy", False),
+        ("Action read", "action_read_rate", False),
+        ("Severity error", "severity_error", True),
+        ("Under-reaction", "under_reaction_rate", False),
+        ("EB recall", "eb_recall", False),
+        ("Phantom brake", "phantom_brake_rate", False),
+        ("Degeneration", "degeneration_rate", False),
+        ("Parse", "parse_rate", False),
+    ),
+}
+"""Table VII's columns per config: (header, metric name in compare's output, signed); `judge.x` is
+compare's judge block (present when both runs were judged), anything else its metrics block."""
+
+Compare = Callable[[dict, dict], dict]
+
+FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
+
+
+def _paired_difference(
+    difference: float | None,
+    values: tuple[Any, Any],
+    interval: Any,
+    unit: str,
+    marked: bool,
+    few: bool,
+    p_value: float | None = None,
+) -> Cell:
+    """A paired difference `new - old` (values = (new, old)): marked SIGNIFICANT where `marked`;
+    the tooltip gives both values, the paired interval with its unit, the p-value and, with too few
+    scenes (`few`), why nothing is marked."""
+    if difference is None:
+        return Cell(DASH)
+    text = fmt(difference, 3, signed=True) + (f" {SIGNIFICANT}" if marked else "")
+    title = f"{fmt(values[0], 3)} - {fmt(values[1], 3)}"
+    if interval is not None:
+        title += f"; paired 95% {unit}-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
+    if p_value is not None:
+        title += f"; p = {p_value:.3f}"
+    if few:
+        title += f"; {FEW_CLUSTERS_NOTE}"
+    return Cell(text, float(difference), title)
+
+
+def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
+    """A paired difference: marked SIGNIFICANT when compare says its interval excludes 0, unless
+    the runs have too few scenes for the interval to be trusted (`few`)."""
+    if entry is None:
+        return Cell(DASH)
+    marked = bool(entry.get("significant")) and not few
+    values = (entry.get("b"), entry.get("a"))
+    return _paired_difference(
+        entry.get("difference"), values, entry.get("interval"), unit, marked, few, entry.get("p_value")
+    )
+
+
+def _compared(result: dict, metric: str) -> dict | None:
+    if metric.startswith("judge."):
+        return (result.get("judge") or {}).get(metric.removeprefix("judge."))
+    return result["metrics"].get(metric)
+
+
+def _pair_unit(result: dict, x: Run, y: Run) -> tuple[str, int | None]:
+    """The resampling unit of a comparison and its cluster count (compare's provenance; the
+    runs' when compare does not say)."""
+    prov = result.get("provenance") or {}
+    unit = prov.get("bootstrap_unit") or x.bootstrap.unit or y.bootstrap.unit or "frame"
+    clusters = next((prov[k] for k in ("bootstrap_clusters", "clusters", f"{unit}s") if k in prov), None)
+    return unit, clusters if isinstance(clusters, int) and not isinstance(clusters, bool) else None
+
+
+def _pair_row(x: Run, y: Run, metrics: Sequence[tuple[str, str, bool]], compare: Compare) -> Row:
+    """X - Y of each metric: compare's B - A with A = Y and B = X; a pair compare refuses (a
+    BadInput) is a row of dashes that says why."""
+    head = (
+        text_cell(f"{x.name} - {y.name}"),
+        text_cell(f"{x.condition or x.reference or DASH} - {y.condition or y.reference or DASH}"),
+    )
+    full = f"{x.name}: {x.provenance.long()} | {y.name}: {y.provenance.long()}"
+    try:
+        result = compare(y.results, x.results)
+    except BadInput as exc:
+        cells = [Cell(DASH)] * len(metrics)
+        return Row("measured", (*head, *cells, where_cell(f"not compared: {exc}", full)), full)
+    unit, clusters = _pair_unit(result, x, y)
+    few = (
+        x.bootstrap.few_clusters
+        or y.bootstrap.few_clusters
+        or bool((result.get("provenance") or {}).get("few_clusters"))
+    )
+    cells = [_difference_cell(_compared(result, m), unit, few) for _, m, _ in metrics]
+    where = x.provenance.short()
+    if clusters is not None:
+        where += f"; paired over {count(clusters, unit)}"
+    if few:
+        where += f"; {FEW_CLUSTERS_NOTE}"
+    return Row("measured", (*head, *cells, where_cell(where, full)), full)
+
+
+def table_differences(store: Store, config: str, compare: Compare) -> Table:
+    """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
+    manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
+    X - Y of each headline metric, marked SIGNIFICANT when its paired bootstrap 95% interval
+    excludes 0 and neither run (nor the comparison) has few_clusters. compare's B - A with A = Y
+    and B = X: `compare(y.results, x.results)`; a pair compare refuses (a BadInput: different
+    scored records, judges, ...) is a row that says why."""
+    metrics = DIFFERENCE_METRICS[config]
+    groups: dict[tuple, list[Run]] = {}
+    for run in store.stage(config):
+        dataset = run.results.get("dataset", {})
+        groups.setdefault((dataset.get("manifest_sha256"), dataset.get("split")), []).append(run)
+    rows = [
+        _pair_row(x, y, metrics, compare)
+        for runs in groups.values()
+        for k, x in enumerate(runs)
+        for y in runs[k + 1 :]
+    ]
+    part = "a" if config == "stage1" else "b"
+    stage = "Stage-1" if config == "stage1" else "Stage-2"
+    return Table(
+        f"VII{part}",
+        f"Table VII-{part}. Paired differences, {stage}",
+        f"Difference X - Y of each metric for every pair of measured {config} runs on the same dataset "
+        f"and split, X before Y in condition order; {SIGNIFICANT} = the paired bootstrap 95% interval "
+        "excludes 0 (resampling scenes; results written before v1.2 resampled frames; hover a cell for "
+        f"the interval, its unit and the bootstrap p-value). With fewer than {FEW_CLUSTERS} scenes "
+        "(few_clusters) the intervals are too coarse to trust and no difference is marked. A pair that "
+        "`moral-bench compare` refuses (different scored records, or for the judge composite different "
+        "judges) says why. The paper reports no intervals.",
+        (Column("Pair (X - Y)"), Column("Cond."), *(Column(h, numeric=True) for h, _, _ in metrics), WHERE),
+        tuple(rows),
+    )
+
+
+def _robustness_cell(cell: RobustnessCell | None) -> Cell:
+    """variant - clean of one run and metric (its mark already withheld with few_clusters)."""
+    if cell is None:
+        return Cell(DASH)
+    values = (cell.variant, cell.clean)
+    return _paired_difference(
+        cell.difference, values, cell.interval, cell.unit, cell.significant, cell.few_clusters
+    )
+
+
+def table_robustness(rt: RobustnessTable) -> Table:
+    """Table VIII-a (stage1) / VIII-b (stage2): per run and metric, the change on every variant of
+    the evaluation split against the same run on the clean split (leaderboard/robustness.py)."""
+    rows = []
+    for run, metric, clean, cells in table_rows(rt):
+        where = f"{run}: {rt.stage} vs {rt.stage}-<variant>, paired over the same records"
+        row = (
+            text_cell(run),
+            text_cell(metric),
+            measured(clean, 3),
+            *(_robustness_cell(c) for c in cells),
+            where_cell(where),
+        )
+        rows.append(Row("measured", row, where))
+    part = "a" if rt.stage == "stage1" else "b"
+    return Table(
+        f"VIII{part}",
+        f"Table VIII-{part}. Robustness to sensor ablations and corruptions, {rt.stage}",
+        f"Each run's change on every variant of the {rt.stage} evaluation split (`build --variants`, "
+        f"docs/variants.md) against the same run on the clean split: variant - clean; {SIGNIFICANT} = the "
+        "paired bootstrap 95% interval excludes 0 (hover a cell for the interval and its unit; with fewer "
+        f"than {FEW_CLUSTERS} scenes nothing is marked). Beyond the paper.",
+        (
+            Column("Run"),
+            Column("Metric"),
+            Column("Clean", numeric=True),
+            *(Column(v, numeric=True) for v in rt.variants),
+            WHERE,
+        ),
+        tuple(rows),
+    )
+
+
+def robustness_tables(store: Store) -> list[RobustnessTable]:
+    """The robustness tables of the stages that have variant results in the store (none: [])."""
+    if not store.variant_results:
+        return []
+    docs = [r.results for r in store.runs] + store.variant_results
+    return [t for t in (robustness(docs, stage) for stage in STAGE_CONFIGS) if t.runs]
