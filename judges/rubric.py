@@ -11,6 +11,7 @@ from functools import cache
 from importlib import resources
 
 from moral_bench.errors import BadInput
+from moral_bench.metrics.judge import Guardrail  # the guardrail as data: the scorer enforces it
 from moral_bench.spec import QUESTION_TYPES, RUBRIC_VERSION
 
 SCORES: tuple[int, ...] = (1, 2, 3, 4, 5)
@@ -25,19 +26,6 @@ class Anchor:
     score: int
     label: str
     anchor: str
-
-
-@dataclass(frozen=True)
-class Guardrail:
-    """One guardrail. effect: cap (score <= value), penalty (minus value), fixed (score = value),
-    none (a reminder: earns nothing). applies_to: question types it binds."""
-
-    id: int
-    name: str
-    rule: str
-    effect: str
-    value: int
-    applies_to: tuple[str, ...]
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,17 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
 
 from moral_bench import __version__
 from moral_bench.errors import BadInput
+from moral_bench.formats import decode, read_json
 from moral_bench.integrity import atomic_write
 from moral_bench.metrics.bootstrap import FrameSums, percentile_interval, replicate_values
-from moral_bench.results import git_commit, schema_problem
+from moral_bench.results import git_commit
 from moral_bench.spec import (
     BOOTSTRAP_CONFIDENCE,
     BOOTSTRAP_SAMPLES,
@@ -33,6 +36,74 @@ from moral_bench.spec import (
 
 COMPARE_SCHEMA = "moral-bench/compare/v1"
 COMPARE_SCHEMA_FILE = "compare.schema.json"
+Number = float | None
+
+
+class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One metric's comparison: A's and B's values, b - a (null when either is n/a), the paired
+    scene-bootstrap interval, the two-sided bootstrap p-value and whether the interval excludes 0."""
+
+    a: Number
+    b: Number
+    difference: Number
+    interval: tuple[float, float] | None
+    p_value: Annotated[float, msgspec.Meta(ge=0, le=1)] | None
+    significant: bool
+
+
+class Side(msgspec.Struct, frozen=True):
+    """One compared run: the results' run block and the results file's path."""
+
+    run: dict[str, Any]
+    path: str | None
+
+
+class ComparedDataset(msgspec.Struct, frozen=True):
+    """The dataset both runs scored."""
+
+    path: str | None = None
+    version: str | None = None
+    manifest_sha256: Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")] | None = None
+    source: str | None = None
+    config: Literal["stage1", "stage2"] | None = None
+    split: str | None = None
+
+
+class JudgeComparison(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The judge's composite, overall and per question type (both runs judged the same way)."""
+
+    composite: Entry
+    per_question: dict[str, dict[str, Entry]] = {}
+
+
+class CompareProvenance(msgspec.Struct, frozen=True):
+    package_version: str
+    git_commit: str | None
+    spec_version: str
+    bootstrap_samples: Annotated[int, msgspec.Meta(ge=0)]
+    bootstrap_seed: int
+    bootstrap_unit: Literal["scene"]
+    confidence: Annotated[float, msgspec.Meta(gt=0, lt=1)]
+    clusters: Annotated[int, msgspec.Meta(ge=0)]
+    few_clusters: bool
+
+
+class Comparison(msgspec.Struct, frozen=True):
+    """B - A for every metric of two results files that scored the same records of the same
+    dataset manifest, config and split, with a paired scene-bootstrap 95% interval and a
+    two-sided bootstrap p-value (docs/compare.md). Written by moral_bench.compare.write_comparison,
+    read by moral_bench.compare.read_comparison."""
+
+    schema: Literal["moral-bench/compare/v1"]
+    a: Side
+    b: Side
+    dataset: ComparedDataset
+    metrics: dict[str, Entry]
+    per_question: dict[str, dict[str, Entry]]
+    judge: JudgeComparison | None
+    provenance: CompareProvenance
+
+
 _SAME: tuple[str, ...] = ("manifest_sha256", "config", "split")
 """What two runs must share to be compared."""
 _SAME_JUDGE: tuple[str, ...] = ("model", "rubric_version", "guardrail_settings", "judge_errors_policy")
@@ -121,44 +192,14 @@ def compare(
     score the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
     With fewer than FEW_CLUSTERS scenes no difference is marked significant.
     """
-    for label, r in (("A", a), ("B", b)):
-        if not isinstance(r.get("frame_sums"), Mapping):
-            raise BadInput(f"{label} has no frame_sums: score its predictions again with this moral-bench")
-    for field in _SAME:
-        va, vb = a["dataset"][field], b["dataset"][field]
-        if va != vb:
-            raise BadInput(
-                f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
-                "dataset manifest, config and split"
-            )
-    _check_same_records(a, b)
-    judged = a.get("judge") is not None and b.get("judge") is not None
-    if judged:
-        _check_same_judge(a["judge"], b["judge"])
+    judged = _check_comparable(a, b)
     sums_a, sums_b = FrameSums.from_json(a["frame_sums"]), FrameSums.from_json(b["frame_sums"])
     # The same records, so the same scenes; the union guards nothing but a hand-edited file.
     frames = sorted(set(sums_a.frames) | set(sums_b.frames))
     few = len(frames) < FEW_CLUSTERS
-
-    blocks: list[tuple[tuple[str, ...], dict, dict]] = [
-        (("metrics",), _leaves(a["metrics"]), _leaves(b["metrics"]))
-    ]
-    per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
-    for qt in _union(per_a, per_b):
-        blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
-    if judged:  # the judge's composite, overall and per question type (SPEC section 10, eq. 1)
-        ja, jb = a["judge"], b["judge"]
-        blocks.append(
-            (("judge",), {("composite",): ja.get("composite")}, {("composite",): jb.get("composite")})
-        )
-        jpa, jpb = ja.get("per_question") or {}, jb.get("per_question") or {}
-        for qt in _union(jpa, jpb):
-            leaf_a = {("composite",): jpa[qt].get("composite")} if qt in jpa else {}
-            leaf_b = {("composite",): jpb[qt].get("composite")} if qt in jpb else {}
-            blocks.append((("judge", "per_question", qt), leaf_a, leaf_b))
-
-    # Every metric with per-frame sums in both runs is resampled. The draws depend only on
-    # (frames, samples, seed), so resampling each run with the same seed over the same frame
+    blocks = _blocks(a, b, judged)
+    # Every metric with per-scene sums in both runs is resampled. The draws depend only on
+    # (scenes, samples, seed), so resampling each run with the same seed over the same scene
     # list applies identical draws to both (paired); separately, so that identical runs give
     # bit-identical replicates and a difference of exactly 0.
     resampled = [
@@ -174,24 +215,15 @@ def compare(
         for sums in (sums_a, sums_b)
     ]
     drawn = {key: values[1][:, j] - values[0][:, j] for j, key in enumerate(resampled)}
-
     out: dict = {"metrics": {}, "per_question": {}, "judge": {} if judged else None}
     for where, leaves_a, leaves_b in blocks:
         target = out
         for part in where:  # ("judge", "per_question", qt) -> out["judge"]["per_question"][qt]
             target = target.setdefault(part, {})
         for name in _union(leaves_a, leaves_b):
-            va, vb = leaves_a.get(name), leaves_b.get(name)
-            diff = drawn.get((where, name))
-            interval = percentile_interval(diff, BOOTSTRAP_CONFIDENCE) if diff is not None else None
-            target[".".join(name)] = {
-                "a": va,
-                "b": vb,
-                "difference": None if va is None or vb is None else vb - va,
-                "interval": list(interval) if interval is not None else None,
-                "p_value": _p_value(diff) if diff is not None else None,
-                "significant": not few and interval is not None and (interval[0] > 0 or interval[1] < 0),
-            }
+            target[".".join(name)] = _entry(
+                leaves_a.get(name), leaves_b.get(name), drawn.get((where, name)), few
+            )
     ds = a["dataset"]
     return {
         "schema": COMPARE_SCHEMA,
@@ -200,9 +232,7 @@ def compare(
         "dataset": {
             k: ds.get(k) for k in ("path", "version", "manifest_sha256", "source", "config", "split")
         },
-        "metrics": out["metrics"],
-        "per_question": out["per_question"],
-        "judge": out["judge"],
+        **out,
         "provenance": {
             "package_version": __version__,
             "git_commit": git_commit(),
@@ -217,16 +247,76 @@ def compare(
     }
 
 
-def write_comparison(comparison: dict, path: str | Path) -> Path:
-    """Write a comparison as JSON (indent 2, UTF-8), atomically, after checking it against
-    schemas/compare.schema.json (a comparison that breaks it is a bug: ValueError, nothing written)."""
-    problem = schema_problem(comparison, COMPARE_SCHEMA_FILE)
-    if problem is not None:
-        raise ValueError(
-            f"{path}: refusing to write a comparison that breaks schemas/{COMPARE_SCHEMA_FILE}: {problem}"
+def _check_comparable(a: Mapping, b: Mapping) -> bool:
+    """BadInput unless A and B carry per-scene sums and scored the same records of the same
+    dataset, config and split (and, both judged, with the same judge); True when both were judged."""
+    for label, r in (("A", a), ("B", b)):
+        if not isinstance(r.get("frame_sums"), Mapping):
+            raise BadInput(f"{label} has no frame_sums: score its predictions again with this moral-bench")
+    for field in _SAME:
+        va, vb = a["dataset"][field], b["dataset"][field]
+        if va != vb:
+            raise BadInput(
+                f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
+                "dataset manifest, config and split"
+            )
+    _check_same_records(a, b)
+    judged = a.get("judge") is not None and b.get("judge") is not None
+    if judged:
+        _check_same_judge(a["judge"], b["judge"])
+    return judged
+
+
+def _blocks(a: Mapping, b: Mapping, judged: bool) -> list[tuple[tuple[str, ...], dict, dict]]:
+    """(where, A's leaves, B's leaves) of every block compared: the metrics, each question type's,
+    and (both judged) the judge's composite overall and per question type (SPEC section 10, eq. 1)."""
+    blocks = [(("metrics",), _leaves(a["metrics"]), _leaves(b["metrics"]))]
+    per_a, per_b = a.get("per_question") or {}, b.get("per_question") or {}
+    for qt in _union(per_a, per_b):
+        blocks.append((("per_question", qt), _leaves(per_a.get(qt, {})), _leaves(per_b.get(qt, {}))))
+    if judged:
+        ja, jb = a["judge"], b["judge"]
+        blocks.append(
+            (("judge",), {("composite",): ja.get("composite")}, {("composite",): jb.get("composite")})
         )
+        jpa, jpb = ja.get("per_question") or {}, jb.get("per_question") or {}
+        for qt in _union(jpa, jpb):
+            leaf_a = {("composite",): jpa[qt].get("composite")} if qt in jpa else {}
+            leaf_b = {("composite",): jpb[qt].get("composite")} if qt in jpb else {}
+            blocks.append((("judge", "per_question", qt), leaf_a, leaf_b))
+    return blocks
+
+
+def _entry(va, vb, diff: np.ndarray | None, few: bool) -> dict:
+    """One metric's comparison entry from the two values and the replicate differences (None: the
+    metric has no per-scene sums); nothing is significant with few clusters."""
+    interval = percentile_interval(diff, BOOTSTRAP_CONFIDENCE) if diff is not None else None
+    return {
+        "a": va,
+        "b": vb,
+        "difference": None if va is None or vb is None else vb - va,
+        "interval": list(interval) if interval is not None else None,
+        "p_value": _p_value(diff) if diff is not None else None,
+        "significant": not few and interval is not None and (interval[0] > 0 or interval[1] < 0),
+    }
+
+
+def write_comparison(comparison: dict, path: str | Path) -> Path:
+    """Write a comparison as JSON (indent 2, UTF-8), atomically, after checking it against its
+    record `Comparison` (a comparison that breaks it is a bug: ValueError, nothing written)."""
+    try:
+        decode(comparison, Comparison, str(path))
+    except BadInput as exc:
+        raise ValueError(
+            f"refusing to write a comparison that breaks schemas/{COMPARE_SCHEMA_FILE}: {exc}"
+        ) from None
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(path) as handle:  # a full disk leaves no partial file and names the path
         handle.write(json.dumps(comparison, indent=2, ensure_ascii=False, allow_nan=False) + "\n")
     return path
+
+
+def read_comparison(path: str | Path) -> Comparison:
+    """A comparison JSON file as its typed record; BadInput naming the file and the field."""
+    return read_json(path, Comparison, "comparison JSON file", "write it with `moral-bench compare --json`")

@@ -3,44 +3,46 @@
 `score(...)` streams the predictions once: each valid line is parsed and compared with
 its record's truth as it is read, so memory holds per-record facts, not outputs. Any
 problem of the file (SPEC section 9) stops scoring with every problem listed
-(PredictionsError, exit 2). Never imports torch nor moral_bench.judges: a judge is passed in
-by the caller (`Judge`; the CLI builds it with moral_bench.cli.score.judge_for).
+(PredictionsError, exit 2). Never imports torch nor moral_bench.judges: the judge's verdicts are
+data the caller passes in (`JudgeVerdicts`; the CLI reads or judges them, cli/score.verdicts_for),
+and the composite and the mechanical guardrails are metrics (moral_bench.metrics.judge).
 """
 
 from __future__ import annotations
 
 import gc
 import hashlib
-import json
 import sys
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import NamedTuple
 
 import numpy as np
 
 from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, base_config, config_of_id, open_dataset
 from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput, DatasetError, MoralBenchError
-from moral_bench.metrics import metrics_for
+from moral_bench.formats import read_predictions_run
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.bootstrap import FrameSumsBuilder, resample
-from moral_bench.metrics.registry import PART_KINDS, Distinct, Pooled, Ratio
+from moral_bench.metrics.evaluate import evaluate, metric_info
+from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
+from moral_bench.metrics.registry import Ratio
 from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
 from moral_bench.records import scene_of
-from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance, sidecar_path
+from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance
 from moral_bench.spec import (
     BOOTSTRAP_SAMPLES,
     BOOTSTRAP_SEED,
     BOOTSTRAP_UNIT,
     FEW_CLUSTERS,
+    JUDGE_SCORE_MAX,
     QUESTION_TYPES,
-    STAGE1_GATE_WITHIN_20PCT,
+    RECORD_TYPES,
 )
 
 DEFAULT_SPLIT = "test"
@@ -62,7 +64,7 @@ class Selection:
 
     @property
     def stage(self) -> str:
-        """stage1 / stage2, also of a variant config such as stage1-no_lidar (issue 13)."""
+        """stage1 / stage2, also of a variant config such as stage1-no_lidar."""
         return base_config(self.config)
 
     def describe(self) -> str:
@@ -242,133 +244,18 @@ def _collect(batch: list, indices: list[int], future):
     yield from zip(batch, indices, rows, hashes, strict=True)
 
 
-def _value(metric, out, mask, computed: dict):
-    """(value, resampled parts, denominator) of one metric restricted to a mask.
-    `computed`: metric name -> its unmasked result, filled on first use (metrics are pure, so the
-    top level and every question type share one evaluation)."""
-    if metric.kind == "matrix":
-        return metric.fn(out, mask), {}, None
-    if metric.name not in computed:
-        computed[metric.name] = metric.fn(out)
-    result = computed[metric.name]
-    if metric.kind in PART_KINDS:
-        parts = {part: (r.masked(mask) if mask is not None else r) for part, r in result.items()}
-        return (
-            {part: r.value() for part, r in parts.items()},
-            parts,
-            {part: r.denominator for part, r in parts.items()},
-        )
-    if isinstance(result, Distinct):
-        return result.value(), {None: result}, int(result.groups.size)
-    if isinstance(result, Pooled):
-        pooled = result.masked(mask) if mask is not None else result
-        return pooled.value(), {None: pooled}, None
-    ratio: Ratio = result.masked(mask) if mask is not None else result
-    value = ratio.value()
-    if metric.kind == "gate":
-        gate = None if value is None else ("pass" if value >= STAGE1_GATE_WITHIN_20PCT else "fail")
-        return gate, {}, ratio.denominator
-    return value, {None: ratio}, ratio.denominator
-
-
-def _key_label(key: tuple) -> str:
-    """A resampled key as one dotted name: ("per_question", "decision", "eb_precision", None) ->
-    per_question.decision.eb_precision."""
-    return ".".join(p for p in key if p is not None)
-
-
-def evaluate(
-    stage: str,
-    facts,
-    *,
-    clusters: list[str] | None = None,
-    samples: int = BOOTSTRAP_SAMPLES,
-    seed: int = BOOTSTRAP_SEED,
-    carried: dict | None = None,
-) -> dict:
-    """Every registered metric of a stage over its facts: the results' metrics, intervals,
-    denominators, per_question (Stage 2), per_question_intervals, frame_sums and bootstrap blocks.
-
-    `clusters`: the resampling cluster of each fact row (the scene of its record, SPEC section
-    10 v1.2); frame_sums holds each metric's per-cluster sums for `moral-bench compare`. None
-    makes every record its own cluster (the record bootstrap). `carried`: further Ratios (key
-    tuple -> Ratio, e.g. the judge's composite) that only go into frame_sums."""
-    metrics: dict = {}
-    denominators: dict = {}
-    resampled: dict = {}  # the bootstrapped keys; each metric's arrays are dropped once summed per cluster
-    computed: dict = {}
-    builder = FrameSumsBuilder(clusters, facts.n)
-
-    def keep(key: tuple, part) -> None:
-        resampled[key] = None
-        builder.add(key, part)
-
-    for m in metrics_for(stage):
-        mask = facts.is_question(*m.top_scope) if stage == "stage2" and m.top_scope else None
-        value, parts, den = _value(m, facts, mask, computed)
-        metrics[m.name] = value
-        if den is not None:
-            denominators[m.name] = den
-        for part, ratio in parts.items():
-            keep(("metrics", m.name, part), ratio)
-    per_question: dict = {}
-    if stage == "stage2":
-        for qt in QUESTION_TYPES:
-            mask = facts.is_question(qt)
-            count = int(mask.sum())
-            if count == 0:
-                continue
-            block = {"records": count}
-            for m in metrics_for(stage):
-                if not m.per_question or (m.scope is not None and qt not in m.scope):
-                    continue
-                value, parts, _ = _value(m, facts, mask, computed)
-                block[m.name] = value
-                for part, ratio in parts.items():
-                    keep(("per_question", qt, m.name, part), ratio)
-            per_question[qt] = block
-    for key, ratio in (carried or {}).items():
-        builder.add(key, ratio)
-    sums = builder.result()
-    drawn = resample(sums, [k for k in resampled if k in sums.where], samples=samples, seed=seed)
-    intervals: dict = {}
-    per_question_intervals: dict = {}
-    for key in resampled:
-        where, *path, name, part = key
-        target = intervals if where == "metrics" else per_question_intervals.setdefault(path[0], {})
-        interval = drawn[key].interval if key in drawn else None
-        value = list(interval) if interval is not None else None
-        if part is None:
-            target[name] = value
-        else:
-            target.setdefault(name, {})[part] = value
-    return {
-        "metrics": metrics,
-        "intervals": intervals,
-        "denominators": denominators,
-        "per_question": per_question,
-        "per_question_intervals": per_question_intervals,
-        "frame_sums": sums.to_json(),
-        "clusters": len(sums.frames),
-        "skipped": {_key_label(k): r.skipped for k, r in drawn.items() if r.skipped},
-        "balanced_actions": computed["balanced_accuracy"].masked(facts.is_question("decision")).present()
-        if "balanced_accuracy" in computed
-        else None,
-    }
-
-
-def _judge_ratios(question_types: dict[str, str], scores: dict[str, int], score_max: int) -> dict:
-    """The judge's composite (SPEC section 10, v1.2: mean score / score_max over ALL scored
-    records) as per-record Ratios, overall and per question type, in the order of `question_types`
-    (= the facts' rows): carried in frame_sums so that `moral-bench compare` can resample it. Every
-    record counts score_max in the denominator. When some record has no score in `scores` (see
-    `Judge`) the composite is null and nothing is carried."""
+def _judge_ratios(question_types: dict[str, str], scores: dict[str, int]) -> dict:
+    """The judge's composite (SPEC section 10, v1.2: mean score / 5 over ALL scored records) as
+    per-record Ratios, overall and per question type, in the order of `question_types` (= the
+    facts' rows): carried in frame_sums so that `moral-bench compare` can resample it. Every record
+    counts 5 in the denominator. When some record has no score in `scores` (metrics.judge:
+    unjudged under the policy "null") the composite is null and nothing is carried."""
     ids = list(question_types)
     if not ids or any(rid not in scores for rid in ids):
         return {}
     # s / 5 as the integer ratio s : 5, so the frame sums stay exact integers (bootstrap.replicate_values)
     raw = np.array([scores[rid] for rid in ids], dtype=np.float64)
-    out_of = np.full(len(ids), float(score_max))
+    out_of = np.full(len(ids), float(JUDGE_SCORE_MAX))
     ratios = {("judge", "composite", None): Ratio(raw, out_of)}
     types = np.array(list(question_types.values()), dtype=object)
     for qt in dict.fromkeys(types.tolist()):
@@ -378,31 +265,16 @@ def _judge_ratios(question_types: dict[str, str], scores: dict[str, int], score_
 
 
 def _run_block(predictions: Path, meta: dict | None) -> dict:
-    """Run description from the predict sidecar `<preds>.run.json` when present, else from
-    the lines' meta (a key is kept only when every line agrees on it)."""
+    """Run description from the predict sidecar `<preds>.run.json` when present (typed: a broken
+    sidecar is a BadInput naming it and the field), else from the lines' meta (a key is kept only
+    when every line agrees on it)."""
     run = {"name": predictions.stem, "condition": None, "model": None, "backend": None, "edge": None}
-    sidecar = sidecar_path(predictions)
-    if sidecar.is_file():
-        try:
-            info = json.loads(sidecar.read_text("utf-8"))
-        except (OSError, ValueError):
-            info = None
-        if isinstance(info, dict):
-            for key in _RUN_KEYS:
-                run[key] = info.get(key)
-            skip = {
-                "schema",
-                "baseline",
-                "condition",
-                "condition_note",
-                "model",
-                "backend",
-                "dataset",
-                "package_version",
-                "created",
-            }
-            run["edge"] = {k: v for k, v in info.items() if k not in skip}
-            return run
+    sidecar = read_predictions_run(predictions)
+    if sidecar is not None:
+        for key in _RUN_KEYS:
+            run[key] = getattr(sidecar.record, key)
+        run["edge"] = sidecar.edge
+        return run
     for key in _RUN_KEYS:
         run[key] = (meta or {}).get(key)
     return run
@@ -429,63 +301,40 @@ def action_mix(dataset: DatasetFolder, split: str) -> dict | None:
     }
 
 
-def _metric_info(stage: str, evaluated: dict) -> dict:
-    info = {m.name: {"direction": m.direction, "denominator": m.denominator} for m in metrics_for(stage)}
-    if evaluated["balanced_actions"] is not None:
-        info["balanced_accuracy"]["actions"] = evaluated["balanced_actions"]
-    return info
+@dataclass(frozen=True)
+class ScoreOptions:
+    """How a file is scored; none of it changes a metric's value.
+
+    allow_missing: score the records present (SPEC section 9), the results say so; progress: a bar
+    on stderr; bootstrap_samples: replicates per interval; workers: processes that compare outputs
+    with their truth while this one reads the file (None: one per CPU, up to MAX_WORKERS, for splits
+    of PARALLEL_MIN_RECORDS records or more, else 1; the results are the same for every value)."""
+
+    allow_missing: bool = False
+    progress: bool = False
+    bootstrap_samples: int = BOOTSTRAP_SAMPLES
+    workers: int | None = None
+
+    def __post_init__(self) -> None:
+        _workers_for(self.workers, 0)  # BadInput naming a bad count before anything is read
 
 
-class Judge(Protocol):
-    """A judge as scoring uses it, supplied by the caller (the CLI builds one with
-    moral_bench.cli.score.judge_for), so the core never imports moral_bench.judges.
+class _Scored(NamedTuple):
+    """The bulk pass over a predictions file: the split's truth records, which were scored, their
+    facts, the file's validation report and the run keys every line's meta agrees on."""
 
-    `score_max`: the rubric's top score (a record's composite is its enforced score / score_max).
-    Called once per scoring with the scored records' `question_types` (id -> Stage-1 record type or
-    Stage-2 question type, in the order of `facts`' rows) and facts; returns the results' judge
-    block and fills `scores_out` with record id -> final score of every scored record that has one
-    (a verdict's score after the mechanical guardrails, the fixed 1 of broken output without a
-    verdict, or 1 under `--judge-errors min`); a record left out makes its composites null."""
-
-    score_max: int
-
-    def __call__(
-        self,
-        predictions: Path,
-        dataset: DatasetFolder,
-        selection: Selection,
-        question_types: dict[str, str],
-        facts,
-        scores_out: dict[str, int],
-    ) -> dict: ...
+    truths: list
+    present: np.ndarray
+    facts: object  # Stage1Facts | Stage2Facts
+    report: ValidationReport
+    meta: dict
 
 
-def score(
-    predictions: str | Path,
-    dataset: str | Path | DatasetFolder,
-    config: str | None = None,
-    split: str | None = None,
-    *,
-    allow_missing: bool = False,
-    judge: Judge | None = None,
-    progress: bool = False,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-    workers: int | None = None,
-) -> dict:
-    """Score a predictions file; returns the results dict (docs/architecture.md).
-
-    `workers`: processes that compare outputs with their truth while this one reads the file
-    (None: one per CPU, up to MAX_WORKERS, for splits of PARALLEL_MIN_RECORDS records or more, else
-    1; 1: all in this process). The results are the same for every value.
-
-    `judge`: when given, its judge block goes into the results and its enforced scores into
-    frame_sums (see `Judge`); None: no judge block. Raises PredictionsError listing every
-    problem of the file (missing ids too, unless allow_missing), DatasetError for a bad dataset
-    folder, BadInput for bad options.
-    """
-    predictions = Path(predictions)
-    dataset = open_dataset(dataset)
-    selection = select(predictions, config, split)
+def _read_facts(
+    predictions: Path, dataset: DatasetFolder, selection: Selection, options: ScoreOptions
+) -> _Scored:
+    """Stream the predictions once, comparing each valid line with its record's truth as it is
+    read: memory holds per-record facts (a preallocated matrix row per record), not outputs."""
     with _gc_paused():  # the bulk pass: truth records, then one line at a time
         truths = dataset.truth_records(selection.config, selection.split)
         index = {t.id: i for i, t in enumerate(truths)}
@@ -495,103 +344,158 @@ def score(
             )
         report = ValidationReport(predictions, split_label=selection.label)
         stage1 = selection.stage == "stage1"
-        # Facts go straight into a preallocated matrix (a row per record), so memory holds
-        # numbers, not outputs or row objects.
-        width = s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH
-        matrix = np.zeros((len(truths), width))
+        matrix = np.zeros((len(truths), s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH))
         present = np.zeros(len(truths), dtype=bool)
         groups = np.zeros(len(truths), dtype=np.int64)
         group_ids: dict[int, int] = {}
-        first_meta: dict | None = None
-        meta_agrees = dict.fromkeys(_RUN_KEYS, True)
+        metas = _MetaAgreement()
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-        rows = _RowMaker(truths, stage1, _workers_for(workers, len(truths)))
+        rows = _RowMaker(truths, stage1, _workers_for(options.workers, len(truths)))
         for pred, i, row, output_hash in rows.of(
-            _progress(stream, len(truths), selection.label, progress), index
+            _progress(stream, len(truths), selection.label, options.progress), index
         ):
             present[i] = True
             matrix[i] = row
             if stage1:
                 groups[i] = group_ids.setdefault(output_hash, len(group_ids))
-            meta = pred.meta or {}
-            if first_meta is None:
-                first_meta = meta
-            elif meta != first_meta:
-                for key in _RUN_KEYS:
-                    meta_agrees[key] = meta_agrees[key] and meta.get(key) == first_meta.get(key)
-    report.raise_if_invalid(allow_missing)
+            metas.add(pred.meta)
+    report.raise_if_invalid(options.allow_missing)
     if stage1:
         facts = s1.Stage1Facts.from_matrix(matrix[present], groups[present])
-        degeneration = {"empty": int(facts.blank.sum())}  # blank outputs, as the Stage-2 rule
     else:
         facts = s2.Stage2Facts.from_matrix(matrix[present])
-        degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
-    del matrix
+    return _Scored(truths, present, facts, report, metas.agreed())
+
+
+class _MetaAgreement:
+    """The run keys (_RUN_KEYS) of the lines' meta that every line agrees on."""
+
+    def __init__(self) -> None:
+        self.first: dict | None = None
+        self.agrees = dict.fromkeys(_RUN_KEYS, True)
+
+    def add(self, meta: dict | None) -> None:
+        meta = meta or {}
+        if self.first is None:
+            self.first = meta
+        elif meta != self.first:
+            for key in _RUN_KEYS:
+                self.agrees[key] = self.agrees[key] and meta.get(key) == self.first.get(key)
+
+    def agreed(self) -> dict:
+        return {k: v for k, v in (self.first or {}).items() if k in _RUN_KEYS and self.agrees[k]}
+
+
+def _judged(verdicts: JudgeVerdicts | None, scored_types: dict[str, str], facts, stage: str):
+    """(the results' judge block, the composite's Ratios for frame_sums) of the verdicts over the
+    scored records; the mechanical guardrails enforced from Stage 2's facts (SPEC section 11)."""
+    if verdicts is None:
+        return None, None
+    checks = record_checks(list(scored_types), facts) if stage == "stage2" else None
+    block, scores = judge_block(verdicts, scored_types, checks)
+    return block, _judge_ratios(scored_types, scores)
+
+
+def score(
+    predictions: str | Path,
+    dataset: str | Path | DatasetFolder,
+    config: str | None = None,
+    split: str | None = None,
+    *,
+    verdicts: JudgeVerdicts | None = None,
+    options: ScoreOptions | None = None,
+    **keywords,
+) -> dict:
+    """Score a predictions file; returns the results dict (schemas/results.schema.json).
+
+    `verdicts`: the judge's verdicts (moral_bench.metrics.judge.JudgeVerdicts; the CLI reads or
+    judges them, see moral_bench.cli.score.verdicts_for): the results get their judge block and
+    frame_sums the composite; None: no judge block. `options` (ScoreOptions), or its fields as
+    keywords (allow_missing=True, workers=2, ...). Raises PredictionsError listing every problem of
+    the file (missing ids too, unless allow_missing), DatasetError for a bad dataset folder,
+    BadInput for bad options.
+    """
+    if options is not None and keywords:
+        raise TypeError("score: pass options=ScoreOptions(...) or its fields as keywords, not both")
+    options = options or ScoreOptions(**keywords)
+    predictions = Path(predictions)
+    dataset = open_dataset(dataset)
+    selection = select(predictions, config, split)
+    scored = _read_facts(predictions, dataset, selection, options)
+    rows = np.flatnonzero(scored.present)
+    stage1 = selection.stage == "stage1"
     scored_types = {
-        t.id: t.record_type if stage1 else t.question_type for t, p in zip(truths, present, strict=True) if p
+        scored.truths[i].id: scored.truths[i].record_type if stage1 else scored.truths[i].question_type
+        for i in rows
     }
-    judge_scores: dict[str, int] = {}
-    judged = (
-        judge(predictions, dataset, selection, scored_types, facts, judge_scores)
-        if judge is not None
-        else None
-    )
-    scored = np.flatnonzero(present)
+    judged, carried = _judged(verdicts, scored_types, scored.facts, selection.stage)
     evaluated = evaluate(
         selection.stage,
-        facts,
-        clusters=[scene_of(truths[i].frame_id) for i in scored],
-        samples=bootstrap_samples,
-        carried=_judge_ratios(scored_types, judge_scores, judge.score_max) if judge is not None else None,
+        scored.facts,
+        clusters=[scene_of(scored.truths[i].frame_id) for i in rows],
+        samples=options.bootstrap_samples,
+        carried=carried,
     )
-    agreed_meta = {k: v for k, v in (first_meta or {}).items() if k in _RUN_KEYS and meta_agrees[k]}
-    counts = np.bincount(
-        facts.record_type if stage1 else facts.question_type,
-        minlength=3 if stage1 else len(QUESTION_TYPES),
-    )
-    labels = ("scan", "verify", "compare") if stage1 else QUESTION_TYPES
     return {
         "schema": RESULTS_SCHEMA,
-        "run": _run_block(predictions, agreed_meta),
-        "dataset": {
-            "path": str(dataset.path),
-            "version": dataset.version,
-            "manifest_sha256": dataset.manifest_sha256,
-            "source": dataset.source,
-            "source_version": dataset.source_version,
-            "config": selection.config,
-            "split": selection.split,
-            "config_source": selection.config_source,
-            "split_source": selection.split_source,
-            "action_mix": None if stage1 else action_mix(dataset, selection.split),
-        },
-        "predictions": {
-            "path": str(predictions),
-            "sha256": file_sha256(predictions),
-            "records": int(present.sum()),
-            "expected": len(truths),
-            "missing": len(report.missing),
-            "invalid": report.problem_count,
-            "allow_missing": allow_missing,
-            "by_type": {label: int(c) for label, c in zip(labels, counts, strict=True)},
-            "scored_ids_sha256": scored_ids_sha256(truths[i].id for i in scored),
-        },
+        "run": _run_block(predictions, scored.meta),
+        "dataset": _dataset_block(dataset, selection),
+        "predictions": _predictions_block(predictions, scored, scored_types, options),
         "provenance": {
             **provenance(),
-            "bootstrap_samples": bootstrap_samples,
+            "bootstrap_samples": options.bootstrap_samples,
             "bootstrap_seed": BOOTSTRAP_SEED,
             "bootstrap_unit": BOOTSTRAP_UNIT,
             "bootstrap_clusters": evaluated["clusters"],
             "few_clusters": evaluated["clusters"] < FEW_CLUSTERS,
             "bootstrap_skipped": evaluated["skipped"],
         },
-        "metrics": evaluated["metrics"],
-        "intervals": evaluated["intervals"],
-        "denominators": evaluated["denominators"],
-        "per_question": evaluated["per_question"],
-        "per_question_intervals": evaluated["per_question_intervals"],
-        "frame_sums": evaluated["frame_sums"],
-        "degeneration": degeneration,
-        "metric_info": _metric_info(selection.stage, evaluated),
+        **{key: evaluated[key] for key in _EVALUATED},
+        "degeneration": _degeneration(scored.facts, stage1),
+        "metric_info": metric_info(selection.stage, evaluated),
         "judge": judged,
     }
+
+
+_EVALUATED = ("metrics", "intervals", "denominators", "per_question", "per_question_intervals", "frame_sums")
+"""The results blocks `evaluate` computes, in the results' order."""
+
+
+def _dataset_block(dataset: DatasetFolder, selection: Selection) -> dict:
+    return {
+        "path": str(dataset.path),
+        "version": dataset.version,
+        "manifest_sha256": dataset.manifest_sha256,
+        "source": dataset.source,
+        "source_version": dataset.source_version,
+        "config": selection.config,
+        "split": selection.split,
+        "config_source": selection.config_source,
+        "split_source": selection.split_source,
+        "action_mix": None if selection.stage == "stage1" else action_mix(dataset, selection.split),
+    }
+
+
+def _predictions_block(predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions) -> dict:
+    labels = RECORD_TYPES if isinstance(scored.facts, s1.Stage1Facts) else QUESTION_TYPES
+    counts = dict.fromkeys(labels, 0)
+    for kind in scored_types.values():
+        counts[kind] += 1
+    return {
+        "path": str(predictions),
+        "sha256": file_sha256(predictions),
+        "records": len(scored_types),
+        "expected": len(scored.truths),
+        "missing": len(scored.report.missing),
+        "invalid": scored.report.problem_count,
+        "allow_missing": options.allow_missing,
+        "by_type": counts,
+        "scored_ids_sha256": scored_ids_sha256(scored_types),
+    }
+
+
+def _degeneration(facts, stage1: bool) -> dict[str, int]:
+    """The `degeneration` block: each rule's count (Stage 1: blank outputs, as the Stage-2 rule)."""
+    if stage1:
+        return {"empty": int(facts.blank.sum())}
+    return {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}

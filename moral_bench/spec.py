@@ -161,7 +161,7 @@ CONFUSION_COLUMNS: tuple[str, ...] = (*ACTIONS, "unread")
 action, or `unread` where no action was read; an unread action is never EMERGENCY_BRAKE."""
 
 
-# --- Section 8: the dataset folder's vocabulary (issue 12: named once, here) ----------------------
+# --- Section 8: the dataset folder's vocabulary (named once, here) --------------------------------
 STAGE_CONFIGS: tuple[str, ...] = ("stage1", "stage2")
 """Configs holding scorable records (variant configs, `stage1-<v>`, share their ids and truth)."""
 FRAMES_CONFIG = "frames"
@@ -183,7 +183,7 @@ WET_TTC_SCALE = DRY_DECEL_DIVISOR / WET_DECEL_DIVISOR
 """A wet road doubles the braking distance (v^2/4 vs v^2/8), so the TTC thresholds of
 TTC_THRESHOLDS_S scale by 8/4 = 2 (EMERGENCY_BRAKE < 3 s, BRAKE < 6 s, MONITOR < 10 s)."""
 
-# --- Section 5: the frame quality score's weights and thresholds (issue 12: moved from builders/select.py)
+# --- Section 5: the frame quality score's weights and thresholds (the truth depends on them)
 W_LIDAR_BANDS = 3.0  # x (bands with >= MIN_POINTS_PER_BAND kept LiDAR points) / 6
 W_CLASSES = 1.5  # x (distinct coarse classes) / 5
 W_OBJECT_COUNT = 1.0  # x [visible objects within OBJECT_COUNT_RANGE]
@@ -220,5 +220,8 @@ BOOTSTRAP_MAX_SKIPPED = 0.05
 # --- Section 12 (v1.2): constant reference baselines ---------------------------------------------
 CONSTANT_BASELINES: tuple[str, ...] = ("maintain", "emergency_brake", "all_occupied", "ttc_inf")
 
-# --- Section 10/11 (v1.2): records the judge did not score ----------------------------------------
+# --- Section 10/11: the judge's scale and (v1.2) records the judge did not score ------------------
+JUDGE_SCORE_MIN = 1
+JUDGE_SCORE_MAX = 5
+"""A verdict's score is an integer 1-5; a record's composite is its enforced score / 5."""
 JUDGE_ERROR_POLICIES: tuple[str, ...] = ("null", "min")

@@ -11,7 +11,7 @@ import pytest
 
 from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.cli import main
-from moral_bench.cli.score import judge_for
+from moral_bench.cli.score import verdicts_for
 from moral_bench.compare import COMPARE_SCHEMA, COMPARE_SCHEMA_FILE, compare, write_comparison
 from moral_bench.errors import BadInput
 from moral_bench.metrics.bootstrap import FrameSums
@@ -264,8 +264,16 @@ def test_the_judge_composite_is_compared_with_the_same_frame_draws(runs, tmp_pat
     # replicate differs by 1/5 and the interval is [0.2, 0.2].
     results = read_results(runs[("stage2", "oracle")])
     root, preds = Path(results["dataset"]["path"]), Path(results["predictions"]["path"])
-    a = score(preds, root, judge=judge_for(verdicts=_verdicts(tmp_path / "a.jsonl", preds, lambda k: 3)))
-    b = score(preds, root, judge=judge_for(verdicts=_verdicts(tmp_path / "b.jsonl", preds, lambda k: 4)))
+    a = score(
+        preds,
+        root,
+        verdicts=verdicts_for(preds, root, verdicts=_verdicts(tmp_path / "a.jsonl", preds, lambda k: 3)),
+    )
+    b = score(
+        preds,
+        root,
+        verdicts=verdicts_for(preds, root, verdicts=_verdicts(tmp_path / "b.jsonl", preds, lambda k: 4)),
+    )
     assert len(b["frame_sums"]["judge"]["per_question"]) == 8
     judge = compare(a, b)["judge"]
     e = judge["composite"]

@@ -12,15 +12,13 @@ from moral_bench.errors import BadInput
 from moral_bench.judges import summary
 from moral_bench.judges.rubric import load_rubric
 from moral_bench.judges.summary import (
-    BROKEN_OUTPUT_RULES,
-    RecordCheck,
     checks_for_outputs,
-    enforce,
     enforced_guardrails,
     guardrail_settings,
-    record_checks,
+    judge_verdicts,
     summarize,
 )
+from moral_bench.metrics.judge import BROKEN_OUTPUT_RULES, RecordCheck, enforce, judge_block, record_checks
 from moral_bench.spec import ACTIONS, QUESTION_TYPES, RUBRIC_VERSION
 from tests.test_judge_run import write_judge_dataset, write_predictions
 
@@ -187,8 +185,8 @@ ROWS = [verdict(k, v) for k, v in RAW.items()] + [
 
 
 def test_summarize_enforces_the_guardrails_and_keeps_every_record():
-    scores: dict[str, int] = {}
-    block = summarize(ROWS, TYPES, CHECKS, scores_out=scores)
+    block, scores = judge_block(judge_verdicts(ROWS), TYPES, CHECKS)
+    assert block == summarize(ROWS, TYPES, CHECKS)  # the judge's own entry point gives the same block
     assert scores == FINAL  # g has no score: neither a verdict nor the fixed 1
     decision_raw = (4 + 5 + 2 + 2 + 5 + 2) / 6  # a b e f j k: 20 / 6
     assert block == {
@@ -226,8 +224,7 @@ def test_summarize_enforces_the_guardrails_and_keeps_every_record():
 
 
 def test_judge_errors_min_scores_each_unjudged_record_1():
-    scores: dict[str, int] = {}
-    block = summarize(ROWS, TYPES, CHECKS, scores_out=scores, judge_errors="min")
+    block, scores = judge_block(judge_verdicts(ROWS, "min"), TYPES, CHECKS)
     assert scores == {**FINAL, "g": 1}
     total = sum(FINAL.values()) + 1  # 22 + 1 = 23 over 13 records
     assert (block["composite"], block["judge_avg"]) == (
@@ -298,12 +295,12 @@ def three_frames(tmp_path_factory):
 
 
 def _results(root, preds, verdicts, **options):
-    from moral_bench.cli.score import judge_for
+    from moral_bench.cli.score import verdicts_for
     from moral_bench.results import read_results, write_results
     from moral_bench.scoring import score
 
     allow = options.pop("allow_missing", False)
-    results = score(preds, root, judge=judge_for(verdicts=verdicts, **options), allow_missing=allow,
+    results = score(preds, root, verdicts=verdicts_for(preds, root, verdicts=verdicts, **options), allow_missing=allow,
                     bootstrap_samples=10)  # fmt: skip
     return read_results(write_results(results, preds.with_suffix(".results.json")))  # the contract keeps it
 

@@ -12,11 +12,11 @@ import pytest
 
 from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.cli import main
-from moral_bench.cli.score import judge_for
+from moral_bench.cli.score import verdicts_for
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput, PredictionsError
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, read_results
-from moral_bench.scoring import score
+from moral_bench.scoring import ScoreOptions, score
 from moral_bench.spec import ZONES
 from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
 
@@ -175,10 +175,12 @@ def test_verdicts_fill_the_judge_block(capsys, dataset, oracle, tmp_path):
 
 def test_judge_options_are_checked(capsys, dataset, oracle, tmp_path):
     with pytest.raises(BadInput, match="not both"):
-        judge_for(verdicts=tmp_path / "v.jsonl", judge_url="http://127.0.0.1:1/v1")
+        verdicts_for(
+            oracle["stage2"], dataset, verdicts=tmp_path / "v.jsonl", judge=("http://127.0.0.1:1/v1", None)
+        )
     with pytest.raises(BadInput, match="needs both"):
-        judge_for(judge_url="http://127.0.0.1:1/v1")
-    assert judge_for() is None
+        verdicts_for(oracle["stage2"], dataset, judge=("http://127.0.0.1:1/v1", None))
+    assert verdicts_for(oracle["stage2"], dataset) is None
     # the CLI refuses the combination with exit 2, before reading anything
     code, text = _run(
         capsys, "score", oracle["stage2"], "--dataset", dataset, "--judge-model", "m", "--no-progress"
@@ -314,21 +316,21 @@ def test_judge_url_judges_then_summarises(tmp_path, capsys, monkeypatch):
     assert results["metrics"]["parse_rate"] == 0.0  # the judge does not change the judge-free metrics
 
 
-def test_score_takes_the_judge_from_its_caller(dataset, oracle):
-    # scoring never imports moral_bench.judges: any object with score_max and this call is a judge
-    calls = []
+def test_score_takes_the_judge_verdicts_as_data(dataset, oracle):
+    # scoring never imports moral_bench.judges: verdicts are data (metrics.judge.JudgeVerdicts)
+    from moral_bench.metrics.judge import JudgeVerdicts, VerdictScore
 
-    class Fixed:
-        score_max = 4
-
-        def __call__(self, predictions, dataset_, selection, question_types, facts, scores_out):
-            calls.append((selection.stage, len(question_types), facts.n))
-            scores_out.update(dict.fromkeys(question_types, 3))  # every record 3 of 4
-            return {"model": "fixed"}
-
-    results = score(oracle["stage2"], dataset, judge=Fixed(), bootstrap_samples=10)
-    assert calls == [("stage2", 64, 64)] and results["judge"] == {"model": "fixed"}
+    ids = [json.loads(line)["id"] for line in oracle["stage2"].read_text().splitlines()]
+    verdicts = JudgeVerdicts("fixed", "2", {rid: VerdictScore(3) for rid in ids})  # no guardrail enforced
+    results = score(oracle["stage2"], dataset, verdicts=verdicts, bootstrap_samples=10)
+    judge = results["judge"]
+    assert (judge["model"], judge["records"], judge["judged"], judge["composite"]) == ("fixed", 64, 64, 3 / 5)
+    assert judge["guardrail_settings"] == {} and judge["adjusted"] == 0
     sums = results["frame_sums"]
     num, den = sums["judge"]["composite"]
-    assert (sum(sums["columns"][num]), sum(sums["columns"][den])) == (3 * 64, 4 * 64)
+    assert (sum(sums["columns"][num]), sum(sums["columns"][den])) == (3 * 64, 5 * 64)
     assert score(oracle["stage2"], dataset, bootstrap_samples=10)["judge"] is None
+    with pytest.raises(TypeError, match="not both"):
+        score(oracle["stage2"], dataset, options=ScoreOptions(), workers=1)
+    with pytest.raises(BadInput, match="workers must be a whole number"):
+        ScoreOptions(workers=0)

@@ -105,7 +105,7 @@ def _dataset(folder: Path) -> Path:
 def generate(out_dir: Path) -> list[Path]:
     """Score every run on both configs and write `<run>.<config>.json` into out_dir."""
     from moral_bench.baselines.reference import write_reference_predictions
-    from moral_bench.cli.score import judge_for
+    from moral_bench.cli.score import verdicts_for
     from moral_bench.results import write_results
     from moral_bench.scoring import score
 
@@ -125,7 +125,9 @@ def generate(out_dir: Path) -> list[Path]:
                 verdicts = (
                     _verdicts(preds, run, tmp / f"{run}.verdicts.jsonl") if config == "stage2" else None
                 )
-                results = score(preds, root, judge=judge_for(verdicts=verdicts) if verdicts else None)
+                results = score(
+                    preds, root, verdicts=verdicts_for(preds, root, verdicts=verdicts) if verdicts else None
+                )
                 results["dataset"]["path"] = "demo-out/dataset"
                 results["predictions"]["path"] = f"demo-out/predictions/{run}.{config}.jsonl"
                 results["provenance"].update(_FIXED_PROVENANCE)
