@@ -1,5 +1,5 @@
 """`moral-bench annotate --dataset D --predictions [COND=]P... --out RATINGS --rater NAME`: a local
-rating page for human scores (issue 14); the ratings file is what `calibrate --human` reads."""
+rating page for human scores; the ratings file is what `calibrate --human` reads."""
 
 from __future__ import annotations
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from moral_bench.cli import ray_address_option
+from moral_bench.cli.options import out_option, seed_option, workers_option
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, DEFAULT_FRAMES, EVAL_PER_TYPE
@@ -15,7 +16,7 @@ from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, 
 @click.command(name="build")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes-format dataroot.")
 @click.option("--version", "version", required=True, help="Version folder, e.g. v1.0-trainval or v1.0-synth.")
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="Dataset folder to create.")
+@out_option("Dataset folder to create.", folder=None)
 @click.option(
     "--frames",
     type=click.IntRange(min=1),
@@ -23,7 +24,7 @@ from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, 
     show_default=True,
     help="Keyframes to keep (top K by quality).",
 )
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
+@workers_option("Worker processes.")
 @click.option(
     "--teacher",
     type=click.Choice(["template", "openai"]),
@@ -59,9 +60,7 @@ from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, 
     "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
     "Counterfactual (Q8) records are always even.",
 )
-@click.option(
-    "--seed", type=int, default=0, show_default=True, help="Seed of every phrasing/sampling choice."
-)
+@seed_option("Seed of every phrasing/sampling choice.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @click.option(

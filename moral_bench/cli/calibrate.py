@@ -1,5 +1,5 @@
 """`moral-bench calibrate --verdicts [COND=]V (--human [COND=]H | --against [COND=]V2) [--json OUT]`
-(SPEC section 11; judge vs judge: issue 14)."""
+(SPEC section 11), or a judge against a reference judge."""
 
 from __future__ import annotations
 

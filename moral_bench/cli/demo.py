@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
+
+from moral_bench.cli.options import out_option, progress_option, seed_option, workers_option
 
 
 @click.command("demo")
-@click.option(
-    "--out", default="demo-out", show_default=True, type=click.Path(file_okay=False, path_type=Path)
-)
+@out_option("Folder of everything the demo writes.", folder=True, default="demo-out")
 @click.option("--scenes", type=click.IntRange(min=3), default=5, show_default=True, help="Synthetic scenes.")
 @click.option("--samples-per-scene", type=click.IntRange(min=2), default=8, show_default=True)
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
-@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True, help="Build processes.")
-@click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bars on stderr.")
+@seed_option()
+@workers_option("Build processes.", default=2)
+@progress_option("Progress bars on stderr.")
 def command(out, scenes, samples_per_scene, seed, workers, progress):
     """synth -> build -> predict (oracle, blind, tiny model as condition B) -> score -> leaderboard.
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli.options import out_option, progress_option
 from moral_bench.cli.score import judge_errors_option
 from moral_bench.endpoint import url_option
 from moral_bench.judges.backends import API_KEY_ENVS, DEFAULT_JUDGE_MODEL, URL_ENV
@@ -104,14 +105,12 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     help=f"Verdict cache (SQLite); default ${CACHE_ENV} or ~/.cache/moral-bench/verdicts.sqlite.",
 )
 @click.option("--no-cache", is_flag=True, help="Neither read nor write the verdict cache.")
-@click.option(
-    "--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="verdicts.jsonl to write."
-)
+@out_option("verdicts.jsonl to write.")
 @click.option(
     "--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), help="Also write the judge block."
 )
 @judge_errors_option
-@click.option("--progress/--no-progress", default=True, help="Progress bar on stderr.")
+@progress_option()
 def command(
     predictions: Path,
     dataset: Path,

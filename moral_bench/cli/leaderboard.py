@@ -6,10 +6,12 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli.options import out_option
+
 
 @click.command("leaderboard")
 @click.argument("results", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+@out_option("Output folder.", folder=True)
 @click.option("--no-paper", is_flag=True, help="Leave out the paper's reference rows (measured rows only).")
 @click.option("--title", default="moral-bench leaderboard", show_default=True, help="Page title.")
 def command(results, out, no_paper, title):

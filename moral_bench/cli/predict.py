@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import click
 
+from moral_bench.cli.options import out_option
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output
@@ -55,9 +56,7 @@ BASELINES: tuple[str, ...] = (
     help="stage1, stage2, or a variant config (stage1-no_lidar).",
 )
 @click.option("--split", default="test", show_default=True)
-@click.option(
-    "--out", required=True, type=click.Path(dir_okay=False), help="Predictions JSON Lines to write."
-)
+@out_option("Predictions JSON Lines to write.")
 def command(
     baseline,
     condition,

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli.options import out_option
+
 
 def render_sample(dataroot: str, version: str, sample: str, out: Path) -> int:
     """Render one keyframe's BEV image (renderer v1) to a PNG file; returns the drawn wedge count."""
@@ -25,9 +27,7 @@ def render_sample(dataroot: str, version: str, sample: str, out: Path) -> int:
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes-format dataroot.")
 @click.option("--version", "version", required=True, help="Version folder, e.g. v1.0-mini or v1.0-synth.")
 @click.option("--sample", required=True, help="Sample token of the keyframe to render.")
-@click.option(
-    "--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Output PNG path."
-)
+@out_option("Output PNG path.")
 def command(dataroot: str, version: str, sample: str, out: Path) -> None:
     """Render one keyframe's BEV image (renderer v1) to a PNG."""
     from moral_bench.spec import RENDERER_V1 as R

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
+from moral_bench.cli.options import progress_option, workers_option
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output, with_sidecars
@@ -28,54 +28,22 @@ def judge_errors_option(command):
     )(command)
 
 
-@dataclass(frozen=True)
-class _Judge:
-    """scoring.Judge over judge verdicts: read from a verdicts file, or judged now by an LLM."""
-
-    verdicts: Path | None
-    judge_url: str | tuple[str, ...] | None  # several endpoints share the requests (judges.run)
-    judge_model: str | None
-    progress: bool
-    score_max: int
-    judge_errors: str = "null"  # spec.JUDGE_ERROR_POLICIES: what a record without any score gets
-
-    def __call__(self, predictions, dataset, selection, question_types, facts, scores_out) -> dict:
-        from moral_bench.judges import summary
-
-        if self.verdicts is not None:
-            from moral_bench.judges.verdicts import read_verdicts
-
-            rows = read_verdicts(self.verdicts)
-        else:
-            from moral_bench.judges.run import judge_file
-
-            rows = judge_file(
-                predictions,
-                dataset,
-                config=selection.config,
-                split=selection.split,
-                judge_model=self.judge_model,
-                judge_url=self.judge_url,
-                progress=self.progress,
-            ).rows()
-        # Stage 2 enforces guardrails 2, 5 and 6 from the scorer's facts (SPEC section 11, v1.2)
-        checks = summary.record_checks(list(question_types), facts) if selection.stage == "stage2" else None
-        return summary.summarize(
-            rows, question_types, checks, scores_out=scores_out, judge_errors=self.judge_errors
-        )
-
-
-def judge_for(
+def verdicts_for(
+    predictions: str | Path,
+    dataset,
+    config: str | None = None,
+    split: str | None = None,
+    *,
     verdicts: str | Path | None = None,
-    judge_url: str | tuple[str, ...] | None = None,
-    judge_model: str | None = None,
-    progress: bool = False,
+    judge: tuple[str | tuple[str, ...] | None, str | None] = (None, None),
     judge_errors: str | None = None,
+    progress: bool = False,
 ):
-    """The judge `moral_bench.scoring.score(judge=...)` takes for `--verdicts F` or
-    `--judge-url U --judge-model M`, or None when neither was given. judge_errors: the
-    `--judge-errors` policy (spec.JUDGE_ERROR_POLICIES; None = "null"). BadInput for a bad
-    combination or an installation without the judge."""
+    """The judge's verdicts `moral_bench.scoring.score(verdicts=...)` takes: read from `--verdicts F`,
+    or judged now by the LLM judge of `--judge-url U --judge-model M` (judge = (url, model)); None
+    when neither was given. judge_errors: the `--judge-errors` policy (spec.JUDGE_ERROR_POLICIES;
+    None = "null"). BadInput for a bad combination or an installation without the judge."""
+    judge_url, judge_model = judge
     if judge_errors is not None and judge_errors not in JUDGE_ERROR_POLICIES:
         raise BadInput(
             f"--judge-errors must be one of {', '.join(JUDGE_ERROR_POLICIES)}, got {judge_errors!r}"
@@ -89,17 +57,28 @@ def judge_for(
     if verdicts is None and (not judge_url or not judge_model):
         raise BadInput("an LLM judge needs both --judge-url U and --judge-model M")
     try:
-        from moral_bench.judges.verdicts import SCORE_MAX
+        from moral_bench.judges.summary import judge_verdicts
     except ImportError as exc:
         raise BadInput(f"the judge is not available in this installation ({exc})") from exc
-    return _Judge(
-        Path(verdicts) if verdicts is not None else None,
-        judge_url,
-        judge_model,
-        progress,
-        SCORE_MAX,
-        judge_errors or "null",
-    )
+    if verdicts is not None:
+        from moral_bench.judges.verdicts import read_verdicts
+
+        rows = read_verdicts(verdicts, belonging_to=predictions)  # verdicts of these outputs only
+    else:
+        from moral_bench.judges.run import judge_file
+        from moral_bench.scoring import select
+
+        selection = select(predictions, config, split)
+        rows = judge_file(
+            predictions,
+            dataset,
+            config=selection.config,
+            split=selection.split,
+            judge_model=judge_model,
+            judge_url=judge_url,
+            progress=progress,
+        ).rows()
+    return judge_verdicts(rows, judge_errors or "null")
 
 
 @click.command("score")
@@ -123,13 +102,12 @@ def judge_for(
 )
 @click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
 @judge_errors_option
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    help="Processes comparing outputs with the truth while the file is read; the results are the"
+@workers_option(
+    "Processes comparing outputs with the truth while the file is read; the results are the"
     " same for any number. Default: one per CPU (at most 4) for splits of 20,000 records or more, else 1.",
+    default=None,
 )
-@click.option("--progress/--no-progress", default=True, show_default=True, help="Progress bar on stderr.")
+@progress_option()
 def command(
     predictions,
     dataset,
@@ -152,22 +130,23 @@ def command(
     from rich.console import Console
 
     from moral_bench.results import write_results
-    from moral_bench.scoring import score
+    from moral_bench.scoring import ScoreOptions, score
     from moral_bench.table import print_results
 
-    judge = judge_for(verdicts, judge_url, judge_model, progress, judge_errors)
+    options = ScoreOptions(allow_missing=allow_missing, progress=progress, workers=workers)
     if json_out:  # never over an input (the predictions, their sidecar, the verdicts) or into the dataset
         check_output(json_out, "--json", inputs=with_sidecars([predictions, verdicts]), datasets=[dataset])
-    results = score(
+    judged = verdicts_for(
         predictions,
         dataset,
         config,
         split,
-        allow_missing=allow_missing,
-        judge=judge,
+        verdicts=verdicts,
+        judge=(judge_url or None, judge_model),
+        judge_errors=judge_errors,
         progress=progress,
-        workers=workers,
     )
+    results = score(predictions, dataset, config, split, verdicts=judged, options=options)
     print_results(results, Console(width=160, soft_wrap=True))
     if json_out:
         click.echo(f"wrote {write_results(results, json_out)}")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from moral_bench.cli.options import seed_option
+
 
 @click.command(name="synth")
 @click.argument("out", type=click.Path(path_type=Path))
@@ -13,7 +15,7 @@ import click
 @click.option(
     "--samples-per-scene", default=20, show_default=True, type=int, help="Keyframes (2 Hz) per scene."
 )
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed: same seed, same bytes.")
+@seed_option()
 @click.option(
     "--sweeps",
     is_flag=True,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from moral_bench.cli.options import group, out_option, seed_option
 from moral_bench.spec import STAGE_CONFIGS
 
 
@@ -13,30 +14,29 @@ from moral_bench.spec import STAGE_CONFIGS
     "--model", required=True, help="Base checkpoint folder or hub id (e.g. nvidia/Cosmos-Reason2-2B)."
 )
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
-@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@out_option("Output folder.", folder=True)
 @click.option(
     "--stage1", "stage1_dir", type=click.Path(file_okay=False), help="Stage-1 out folder (stage2 only)."
 )
-@click.option("--epochs", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--max-steps", type=click.IntRange(min=1), help="Cap on optimiser steps over all epochs.")
-@click.option("--lr", type=float, help="Learning rate (default: 2e-4 stage1, 1e-4 stage2; cosine).")
-@click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--grad-accum", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--max-length", type=click.IntRange(min=16), default=4096, show_default=True)
-@click.option(
-    "--val-limit", type=click.IntRange(min=1), help="Stage 1: validate each epoch on the first N records."
+@group(
+    "schedule",
+    dict,
+    click.option("--epochs", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option("--max-steps", type=click.IntRange(min=1), help="Cap on optimiser steps over all epochs."),
+    click.option("--lr", type=float, help="Learning rate (default: 2e-4 stage1, 1e-4 stage2; cosine)."),
+    click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option("--grad-accum", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option("--max-length", type=click.IntRange(min=16), default=4096, show_default=True),
+    click.option(
+        "--val-limit", type=click.IntRange(min=1), help="Stage 1: validate each epoch on the first N records."
+    ),
+    seed_option("Seed of the data order and the LoRA initialisation."),
 )
-@click.option("--seed", type=int, default=0, show_default=True)
-def command(stage, model, dataset, out, stage1_dir, epochs, max_steps, lr, batch_size, grad_accum, max_length,
-            val_limit, seed):  # fmt: skip
+def command(stage, model, dataset, out, stage1_dir, schedule):
     """Train a LoRA stage; prints and records (out/train.json) the actual trainable parameters."""
     from moral_bench.baselines.train import TrainConfig, train
 
-    config = TrainConfig(
-        stage, model, dataset, out, stage1=stage1_dir, epochs=epochs, max_steps=max_steps, lr=lr,
-        batch_size=batch_size, grad_accum=grad_accum, max_length=max_length, val_limit=val_limit, seed=seed,
-    )  # fmt: skip
-    result = train(config)
+    result = train(TrainConfig(stage, model, dataset, out, stage1=stage1_dir, **schedule))
     report = result.report
     click.echo(f"{stage}: {report['trainable_params']:,} trainable of {report['total_params']:,} parameters")
     for key, info in report["ranks"].items():

@@ -1,10 +1,12 @@
-"""`moral-bench view RESULTS... --dataset D --out DIR`: the static results viewer (issue 14)."""
+"""`moral-bench view RESULTS... --dataset D --out DIR`: the static results viewer."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import click
+
+from moral_bench.cli.options import out_option
 
 
 @click.command("view")
@@ -17,7 +19,7 @@ import click
     type=click.Path(file_okay=False, path_type=Path),
     help="Dataset folder scored.",
 )
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+@out_option("Output folder.", folder=True)
 @click.option(
     "--predictions",
     multiple=True,

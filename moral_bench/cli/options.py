@@ -1,0 +1,62 @@
+"""Options the commands share, defined once, and option groups.
+
+`out_option`, `seed_option`, `workers_option` and `progress_option` are the one definition of a
+flag several commands take (each command says what its output or its workers are). `group`
+bundles several options into one parameter of the command function: the command receives the
+record its builder makes of their values, so a command with many flags takes a few records, and
+the record's own validation (BadInput naming the flag) runs before any work starts.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+
+import click
+
+
+def out_option(help: str, *, folder: bool | None = False, default: str | None = None):
+    """`--out PATH` (a pathlib.Path): a file, a folder (`folder` True) or either (None); required
+    unless it has a default."""
+    kind = click.Path(file_okay=folder is not True, dir_okay=folder is not False, path_type=Path)
+    shown = default is not None
+    return click.option(
+        "--out", required=not shown, default=default, show_default=shown, type=kind, help=help
+    )
+
+
+def seed_option(help: str = "Seed: same seed, same bytes.", default: int = 0):
+    return click.option("--seed", type=click.IntRange(min=0), default=default, show_default=True, help=help)
+
+
+def workers_option(help: str, default: int | None = 1):
+    """`--workers N` (N >= 1); `default` None leaves the choice to the command (its help says how)."""
+    shown = default is not None
+    return click.option(
+        "--workers", type=click.IntRange(min=1), default=default, show_default=shown, help=help
+    )
+
+
+def progress_option(help: str = "Progress bar on stderr."):
+    return click.option("--progress/--no-progress", default=True, show_default=True, help=help)
+
+
+def group(name: str, build: Callable[..., object], *options) -> Callable:
+    """A decorator applying `options` (click.option decorators, in the order they are listed) whose
+    values reach the command as one keyword `name` = build(**values), not as parameters of their own."""
+
+    def decorate(command: Callable) -> Callable:
+        @functools.wraps(command)
+        def wrapper(*args, **kwargs):
+            values = {key: kwargs.pop(key) for key in names}
+            return command(*args, **kwargs, **{name: build(**values)})
+
+        wrapper.__click_params__ = list(getattr(command, "__click_params__", []))
+        before = len(wrapper.__click_params__)
+        for option in reversed(options):
+            wrapper = option(wrapper)
+        names = [p.name for p in wrapper.__click_params__[before:]]
+        return wrapper
+
+    return decorate
