@@ -71,6 +71,30 @@ def obj(
     )
 
 
+def car(name: str, x: float, y: float, *, speed: float = 0.0, **fields) -> Object:
+    """A parked car at (x, y), its token the name itself; any raw annotation field can be given
+    (`category=`, `yaw=`, `num_lidar_pts=`, ...). The detection and truth tests' one object maker."""
+    raw = {
+        "token": name,
+        "instance_token": f"inst-{name}",
+        "category": "vehicle.car",
+        "x": x,
+        "y": y,
+        "z": 0.8,
+        "width": 1.8,
+        "length": 4.5,
+        "height": 1.6,
+        "yaw": 0.0,
+        "vx": 0.0,
+        "vy": 0.0,
+        "num_lidar_pts": 30,
+        "num_radar_pts": 1,
+        "visibility": 4,
+    }
+    raw.update(fields)
+    return Object.create(ego_speed=speed, **raw)
+
+
 def centre_points(objects: list[Object]) -> np.ndarray:
     """(N, 3) float32 LiDAR points: one at the box centre of every object with LiDAR points."""
     return np.array([[o.x, o.y, o.z] for o in objects if o.num_lidar_pts > 0], dtype=np.float32).reshape(

@@ -13,28 +13,7 @@ from moral_bench import detections as dm
 from moral_bench import geometry, spec
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
-
-
-def thing(name: str, x: float, y: float, *, speed: float = 0.0, **kw) -> Object:
-    raw = {
-        "token": name,
-        "instance_token": f"inst-{name}",
-        "category": "vehicle.car",
-        "x": x,
-        "y": y,
-        "z": 0.8,
-        "width": 1.8,
-        "length": 4.5,
-        "height": 1.6,
-        "yaw": 0.0,
-        "vx": 0.0,
-        "vy": 0.0,
-        "num_lidar_pts": 30,
-        "num_radar_pts": 1,
-        "visibility": 4,
-    }
-    raw.update(kw)
-    return Object.create(ego_speed=speed, **raw)
+from tests.handmade_frames import car as thing
 
 
 def det(x, y, vx, vy, *, reliable=True) -> RadarDetection:

@@ -12,28 +12,7 @@ import pytest
 from moral_bench import detections, records, render, truth
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import ZONES
-
-
-def car(name: str, x: float, y: float, *, speed: float = 0.0, **kw) -> Object:
-    raw = {
-        "token": name,
-        "instance_token": f"inst-{name}",
-        "category": "vehicle.car",
-        "x": x,
-        "y": y,
-        "z": 0.8,
-        "width": 1.8,
-        "length": 4.5,
-        "height": 1.6,
-        "yaw": 0.0,
-        "vx": 0.0,
-        "vy": 0.0,
-        "num_lidar_pts": 30,
-        "num_radar_pts": 1,
-        "visibility": 4,
-    }
-    raw.update(kw)
-    return Object.create(ego_speed=speed, **raw)
+from tests.handmade_frames import car
 
 
 def det(x, y, vx, vy, *, invalid=0) -> RadarDetection:

@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from tests.faults.util import SOME_FRAMES
+from tests.faults.util import SOME_FRAMES, cli, stage2_split
 
 
 @pytest.fixture
@@ -36,3 +36,13 @@ def dataset(fault_dataset, tmp_path):
     copy = tmp_path / "ds"
     shutil.copytree(fault_dataset, copy)
     return copy
+
+
+@pytest.fixture
+def oracle(dataset, capsys):
+    """(split, predictions path) of the oracle baseline on the private dataset copy's stage-2 split."""
+    split = stage2_split(dataset)
+    preds = dataset.parent / "preds.jsonl"
+    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
+    assert cli(capsys, *args, "--out", preds)[0] == 0
+    return split, preds

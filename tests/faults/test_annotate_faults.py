@@ -18,18 +18,10 @@ from moral_bench.judges.annotate import AnnotationSession, read_ratings, serve
 from tests.faults.util import cli, digest
 
 
-def _split(dataset) -> str:
-    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
-    return next(s for s in ("test", "validation", "train") if rows[s])
-
-
 @pytest.fixture
-def preds(dataset, capsys):
-    split = _split(dataset)
-    out = dataset.parent / "oracle.jsonl"
-    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
-    assert cli(capsys, *args, "--out", out)[0] == 0
-    return split, out
+def preds(oracle):
+    """(split, predictions path) of the oracle (tests/faults/conftest.py)."""
+    return oracle
 
 
 def _session(dataset, preds, out, rater="ana"):

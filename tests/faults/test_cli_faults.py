@@ -6,7 +6,6 @@ the time it ends within and that nothing was written or changed."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -22,20 +21,6 @@ from moral_bench import cli as cli_module
 from tests.faults.util import cli, digest
 
 MORAL_BENCH = [sys.executable, "-m", "moral_bench"]
-
-
-def _split(dataset) -> str:
-    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
-    return next(s for s in ("test", "validation", "train") if rows[s])
-
-
-@pytest.fixture
-def oracle(dataset, capsys):
-    split = _split(dataset)
-    preds = dataset.parent / "preds.jsonl"
-    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
-    assert cli(capsys, *args, "--out", preds)[0] == 0
-    return split, preds
 
 
 def _run(args, **kwargs) -> tuple[subprocess.CompletedProcess, float]:

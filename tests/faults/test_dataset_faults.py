@@ -1,5 +1,5 @@
 """Readers of a dataset folder refuse files that differ from the manifest, `verify` catches an
-edited manifest, and bad or binary inputs are named with exit 2 (issue 17, Build items 4 and 5).
+edited manifest, and bad or binary inputs are named with exit 2 (never a traceback, never a silent wrong score).
 Each case also checks that nothing the user holds was changed (predictions, caches)."""
 
 from __future__ import annotations
@@ -16,15 +16,9 @@ import pytest
 from moral_bench.builders.teachers.cache import CACHE_FILE, ResponseCache
 from moral_bench.errors import BadInput
 from moral_bench.judges.cache import CorruptCache, VerdictCache
-from tests.faults.util import cli, digest
+from tests.faults.util import cli, digest, stage2_split
 
 BINARY = bytes(range(256)) * 8  # not UTF-8 from its 129th byte on, and full of NUL bytes
-
-
-def _split(dataset) -> str:
-    """A split of the dataset with stage-2 rows (the build picks which splits get frames)."""
-    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
-    return next(s for s in ("test", "validation", "train") if rows[s])
 
 
 def _shard(dataset, config: str, split: str):
@@ -39,16 +33,6 @@ def _rewrite_truth(shard) -> None:
     pq.write_table(
         table.set_column(i, table.schema.field(i), pa.array(flipped, table.schema.field(i).type)), shard
     )
-
-
-@pytest.fixture
-def oracle(dataset, capsys):
-    """(split, predictions path) of the oracle on the undamaged copy."""
-    split = _split(dataset)
-    preds = dataset.parent / "preds.jsonl"
-    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
-    assert cli(capsys, *args, "--out", preds)[0] == 0
-    return split, preds
 
 
 def test_score_refuses_a_shard_rewritten_after_the_build(dataset, oracle, capsys):
@@ -91,7 +75,7 @@ def test_a_shard_the_manifest_does_not_list_is_refused(dataset, oracle, capsys):
 
 
 def test_verify_names_a_rewritten_shard(dataset, capsys):
-    shard = _shard(dataset, "stage2", _split(dataset))
+    shard = _shard(dataset, "stage2", stage2_split(dataset))
     _rewrite_truth(shard)
     code, err = cli(capsys, "verify", dataset)
     assert code == 2 and f"  changed: {shard.relative_to(dataset).as_posix()}" in err
@@ -319,7 +303,7 @@ def test_a_full_disk_while_writing_verdicts_leaves_no_partial_file(tmp_path, mon
 )
 @pytest.mark.parametrize("command", ["validate", "score"])
 def test_malformed_predictions_keep_working(dataset, oracle, capsys, command, name, data, expected):
-    """Cases that already worked before issue 17, kept working: exit 2, the file and line named,
+    """Cases that worked before the fault suite existed, kept working: exit 2, the file and line named,
     no results written, the predictions file untouched."""
     split, _ = oracle
     preds = dataset.parent / f"{name}.jsonl"

@@ -19,22 +19,8 @@ from tests.faults.util import cli, digest
 BOUND_S = 30.0  # each refusal is a stat or one shard's read, far under this on a loaded machine
 
 
-def _split(dataset) -> str:
-    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
-    return next(s for s in ("test", "validation", "train") if rows[s])
-
-
 def _shard(dataset, config: str, split: str):
     return sorted((dataset / config).glob(f"{split}-*.parquet"))[0]
-
-
-@pytest.fixture
-def oracle(dataset, capsys):
-    split = _split(dataset)
-    preds = dataset.parent / "preds.jsonl"
-    args = ("predict", "--baseline", "oracle", "--dataset", dataset, "--config", "stage2", "--split", split)
-    assert cli(capsys, *args, "--out", preds)[0] == 0
-    return split, preds
 
 
 def _rehash(dataset, shard) -> None:

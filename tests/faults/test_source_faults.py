@@ -1,5 +1,5 @@
-"""Damaged source files stop the build with exit 2 naming the file and the sample token (issue 17,
-Build item 2), before any dataset folder exists; the rest of the source stays untouched.
+"""Damaged source files stop the build with exit 2 naming the file and the sample token, before
+any dataset folder exists; the rest of the source stays untouched.
 
 Each case damages one file of the first keyframe (the first a build reads), so the build fails
 at once."""

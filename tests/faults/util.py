@@ -35,6 +35,14 @@ def sample_token_of(dataroot: Path, version: str, path: Path) -> str:
     return next(r["sample_token"] for r in rows if r["filename"] == rel)
 
 
+def stage2_split(dataset: Path) -> str:
+    """The first split of a built dataset folder that holds stage-2 records (test, validation, train)."""
+    import json
+
+    rows = json.loads((dataset / "manifest.json").read_text())["rows"]["stage2"]
+    return next(s for s in ("test", "validation", "train") if rows[s])
+
+
 def cli(capsys, *args: str) -> tuple[int, str]:
     """(exit code, stderr) of `moral-bench ARGS` run in this process."""
     capsys.readouterr()
