@@ -213,7 +213,7 @@ def write_reference_predictions(
     truths = open_dataset(dataset).truth_records(config, split)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:  # a full disk leaves no partial .tmp (issue 17)
+    with atomic_write(out) as handle:  # a full disk leaves no partial file and names the path
         for truth in truths:
             line = {"id": truth.id, "output": writer(truth), "meta": {"condition": kind}}
             handle.write(json.dumps(line, ensure_ascii=False) + "\n")

@@ -220,7 +220,7 @@ def read_radar_points(path: str, sample_token: str) -> np.ndarray:
 
     A file with the standard header and all its declared points (plus the trailing byte the
     devkit requires) is decoded with one numpy read instead of the devkit's struct.unpack per
-    field and point (issue 16: 5 of a keyframe's 18 ms); anything else (a missing, empty,
+    field and point (5 of a keyframe's 18 ms when it was a per-field loop); anything else (a missing, empty,
     truncated or unusual file) goes through the checked devkit read, which names the problem."""
     try:
         with open(path, "rb") as fh:

@@ -198,7 +198,7 @@ def read_camera(path: str | Path, sample_token: str | None, channel: str) -> byt
         with Image.open(io.BytesIO(data)) as image:
             if image.format != "JPEG":
                 raise _error(path, sample_token, f"{channel} image is {image.format}, expected a JPEG")
-            # Decoded at 1/8 scale (libjpeg DCT scaling, issue 16: 1.3 -> 0.4 ms per image): the
+            # Decoded at 1/8 scale (libjpeg DCT scaling: 1.3 -> 0.4 ms per image): the
             # whole entropy-coded stream is still read and decoded, so a truncated or corrupt file
             # fails as it does at full size; only the inverse DCT is cheaper.
             image.draft(image.mode, (image.size[0] // 8, image.size[1] // 8))

@@ -1,4 +1,5 @@
-"""Variants of the evaluation splits: channel ablations and sensor corruptions (issue 13).
+"""Variants of the evaluation splits: channel ablations and sensor corruptions: what a
+reader loses when a sensor is missing or damaged.
 
 Each variant is one `Variant` entry of `REGISTRY`: a name, a version, a kind (`channel`:
 an input channel of the image or prompt removed or added; `corruption`: the sensor data

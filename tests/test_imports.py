@@ -1,4 +1,4 @@
-"""Imports point one way (issue 12): core <- builders, judges, baselines <- leaderboard and the CLI.
+"""Imports point one way, so that a room can be read without the rooms above it: core <- builders, judges, baselines <- leaderboard and the CLI.
 
 The graph is read from the source with `ast` (nothing is imported), every import counted: at the
 top of a module, inside a function (the lazy imports of optional dependencies) and

@@ -1,4 +1,4 @@
-"""The scorer's fast paths (issue 16) read exactly what the paths they short-cut read.
+"""The scorer's fast paths (which make 100k + 100k records score in seconds) read exactly what the paths they short-cut read.
 
 Each fast path is pinned against the general one it skips: msgspec predictions lines against
 the strict json decoder and field checks, the str.find tag scan against the tag regex, the
