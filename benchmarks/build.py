@@ -20,7 +20,7 @@ baseline), side by side.
 from that folder), side by side; with --reference-paths only those files are taken from COMMIT
 and the rest from HEAD, so the rows differ by exactly those files. Both folders' files are
 compared byte for byte (column `same`).
-Targets (issue 16): >= 60 frames/s with 2 workers; peak memory < 1 GB and flat in N.
+Targets: >= 60 frames/s with 2 workers; peak memory < 1 GB and flat in N.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Benchmark `build --engine local` against `--engine ray` on one synthetic source (issue 15).
+"""Benchmark `build --engine local` against `--engine ray` on one synthetic source.
 
     .venv/bin/python benchmarks/engines.py [--frames 500 2000] [--workers 1 2] [--engines local ray]
         [--samples-per-scene 40] [--keep DIR]

@@ -18,7 +18,7 @@ LIDAR_TOP sweep is ~34k points):
   3. extract + render + encode per keyframe through builders.extract on a real dataroot
      (--dataroot/--version) or on a fresh `moral-bench synth` dataroot, each step timed, with
      the OpenCV encoder's total beside it.
-Targets (issue 16): encode <= 5 ms per 896 x 896 BEV, files <= 1.10 x OpenCV level 3, decoded
+Targets (the build's PNG encoding was a third of its time): encode <= 5 ms per 896 x 896 BEV, files <= 1.10 x OpenCV level 3, decoded
 pixels identical; extract + render + encode <= 12 ms per keyframe. All judged on CPU time of this
 one-thread process (time.process_time, the best of --repeat runs per image), which a shared
 machine's contention inflates least; the mean over images is printed.

@@ -10,11 +10,11 @@ of it and its worker processes and their CPU time from getrusage (report CPU tim
 work shares the machine); "now" is the default (worker processes from 20,000 records), "now -w1"
 the same code with `--workers 1`; an interpreter that only imports moral_bench is the start-up
 baseline. The reference is the
-scorer of `--reference COMMIT` (default: the commit before issue 16's fast scorer), its package
+scorer of `--reference COMMIT` (default: the commit before the fast scorer), its package
 files taken with `git archive` into the work folder and imported from there; both scorers'
 results must be equal except for their provenance (the script stops otherwise). The floor is
 the CPU time to only decode the predictions with msgspec, the fastest decoder tried.
-Targets (issue 16): 100k + 100k < 6 s wall and < 400 MB including start-up; paper size < 1.5 s.
+Targets: 100k + 100k < 6 s wall and < 400 MB including start-up; paper size < 1.5 s.
 
     .venv/bin/python benchmarks/score.py [--sizes paper,100k] [--layouts frames,distinct]
         [--reference COMMIT|none] [--work DIR]
@@ -45,7 +45,7 @@ from tests.dataset_fixture import random_stage1, random_stage2, write_dataset  #
 
 SIZES = {"paper": (5_655, 2_304), "100k": (100_000, 100_000)}
 REFERENCE = "4fcb736"
-"""The scorer before issue 16 (json + per-field checks, regex tag scans, the judge via importlib)."""
+"""The scorer before its fast paths (json + per-field checks, regex tag scans, the judge via importlib)."""
 
 
 def _tree_pss(proc: psutil.Process) -> int:

@@ -8,7 +8,7 @@
    telemetry-only variants reuse the clean PNG: ~0 ms). The best of --repeat runs per frame,
    mean over frames.
 2. With --build: wall time of `build_dataset` on the same source without variants and with
-   `--variants all` (workers 1), and the ratio. Issue 13's target: at most about one extra
+   `--variants all` (workers 1), and the ratio. The target: at most about one extra
    render + encode per variant and validation/test frame.
 """
 

@@ -7,7 +7,7 @@ k mod 2,042 (a copy of a base frame under a new frame id, so every frame's image
 once, as on the real set); Stage-1 record k is on frame (k // 6) mod 2,042 (six records per
 frame, as the paper's scan + 3 verify + 2 compare). The oracle and blind baselines of both
 configs are scored and viewed together (4 runs, 2 side by side per record) in a fresh
-subprocess, timed with its peak RSS. Targets (issue 14): < 60 s on 2 cores, < 300 MB on disk.
+subprocess, timed with its peak RSS. Targets: < 60 s on 2 cores, < 300 MB on disk.
 
 Synthetic images are smaller than nuScenes' (BEV about 29 KB, CAM_FRONT 800 px about 27 KB
 here; a real BEV PNG is larger and CAM_FRONT is scaled from 1600 px to 800 px by the viewer),

@@ -1,4 +1,4 @@
-"""Human rating of Stage-2 outputs on a local page, for judge calibration (issue 14, SPEC 11).
+"""Human rating of Stage-2 outputs on a local page, for judge calibration (SPEC 11).
 
 `stratified_sample` draws the items: for each question type, `per_cell` record ids (seeded, from
 the ids every condition predicted), each shown once per condition, so the sample is stratified

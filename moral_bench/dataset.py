@@ -69,7 +69,7 @@ _CLASS_LABELS: dict[str, tuple[str, ...]] = {"record_type": RECORD_TYPES, "quest
 
 
 def base_config(config: str) -> str:
-    """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py, issue 13);
+    """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py);
     any other name unchanged. A variant's records keep the clean ids and truth columns."""
     stage, sep, name = config.partition("-")
     return stage if sep and stage in CONFIGS and name.replace("_", "").isalnum() else config

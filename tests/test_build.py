@@ -400,7 +400,7 @@ def test_openai_teacher_build_drops_rejected_answers(synth_root, tmp_path):
     assert manifest["teacher"] == {
         "name": "openai",
         "options": {"base_url": server.base_url, "model": "fake-model"},  # no api_key, no progress flag
-        # which endpoint served how many (issue 15): the one server, every request, no failure
+        # which endpoint served how many (the manifest says where the teacher ran): the one server, every request, no failure
         "endpoints": {server.base_url: {"requests": len(requests), "served": len(requests), "failures": 0}},
     }
     assert "sk-secret" not in (root / "manifest.json").read_text() + (root / "README.md").read_text()

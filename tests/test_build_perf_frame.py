@@ -1,4 +1,4 @@
-"""The per-frame steps' faster paths (issue 16), pinned against the definitions they replace: the
+"""The per-frame steps' faster paths (the build's CPU time per keyframe), pinned against the definitions they replace: the
 detections (radar split once per frame, nearest_within's reach filter, the plain-float occlusion
 test with its numpy fallback, footprints once per frame), the image truth's wedge association,
 and stage 2's counterfactual physics (footprints once per frame), zone lines, detection JSON and
