@@ -12,7 +12,8 @@ import io
 import math
 from collections.abc import Callable
 
-from moral_bench.leaderboard.store import Paper, Run, Store
+from moral_bench.leaderboard.paper import Paper
+from moral_bench.leaderboard.store import Run, Store
 from moral_bench.leaderboard.table_model import finite
 from moral_bench.spec import ACTIONS, BANDS, CONFUSION_COLUMNS, QUESTION_TYPES
 

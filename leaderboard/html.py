@@ -16,8 +16,9 @@ from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.leaderboard.figures import FIGURES, render_figures
+from moral_bench.leaderboard.paper import Paper, load_paper
 from moral_bench.leaderboard.robustness import heatmap_png
-from moral_bench.leaderboard.store import Paper, load_paper, load_store
+from moral_bench.leaderboard.store import load_store
 from moral_bench.leaderboard.tables import (
     Cell,
     Table,

@@ -15,8 +15,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from moral_bench.leaderboard.paper import Paper, PaperRow
 from moral_bench.leaderboard.paper_rows import Placement, as_published
-from moral_bench.leaderboard.store import Paper, PaperRow, Run
+from moral_bench.leaderboard.store import Run
 from moral_bench.leaderboard.table_model import (
     DASH,
     Cell,

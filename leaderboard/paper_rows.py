@@ -19,7 +19,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Sequence
 
-from moral_bench.leaderboard.store import PaperRow
+from moral_bench.leaderboard.paper import PaperRow
 from moral_bench.leaderboard.table_model import finite
 from moral_bench.spec import PAPER_EB_RECORDS, PAPER_Q5_RECORDS, QUESTION_TYPES
 

@@ -25,7 +25,8 @@ from moral_bench.leaderboard.metric_table import (
     row_kind,
     run_metric,
 )
-from moral_bench.leaderboard.store import Calibration, ConditionAgreement, Paper, PaperRow, Run, Store, cite
+from moral_bench.leaderboard.paper import Paper, PaperRow, cite
+from moral_bench.leaderboard.store import Calibration, ConditionAgreement, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
     Cell,

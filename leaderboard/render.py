@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 
-from moral_bench.leaderboard.store import Paper
+from moral_bench.leaderboard.paper import Paper
 from moral_bench.leaderboard.table_model import DASH, ROW_KINDS, SIGNIFICANT, Table
 from moral_bench.spec import FEW_CLUSTERS
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from moral_bench.compare import compare
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
-from moral_bench.leaderboard.store import CONDITION_ORDER
+from moral_bench.leaderboard.paper import CONDITION_ORDER
 
 METRICS: dict[str, tuple[str, ...]] = {
     "stage1": ("zone_f1",),

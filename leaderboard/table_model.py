@@ -13,7 +13,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from moral_bench.leaderboard.store import Bootstrap, Paper, PaperRow
+from moral_bench.leaderboard.paper import Paper, PaperRow
+from moral_bench.leaderboard.store import Bootstrap
 from moral_bench.spec import FEW_CLUSTERS
 
 DASH = "—"  # an empty cell: the value is not measured or not published

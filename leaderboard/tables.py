@@ -22,6 +22,7 @@ from moral_bench.leaderboard.difference_tables import (
     table_robustness,
 )
 from moral_bench.leaderboard.metric_table import SPEC_REFERENCES
+from moral_bench.leaderboard.paper import Paper
 from moral_bench.leaderboard.paper_rows import micro_f1_range, not_micro, paper_basis
 from moral_bench.leaderboard.paper_tables import (
     table_conditions,
@@ -34,7 +35,7 @@ from moral_bench.leaderboard.paper_tables import (
 )
 from moral_bench.leaderboard.render import latex_document, markdown_document, to_latex, to_markdown
 from moral_bench.leaderboard.robustness import RobustnessTable
-from moral_bench.leaderboard.store import Paper, Store
+from moral_bench.leaderboard.store import Store
 from moral_bench.leaderboard.table_model import DASH, Cell, Column, Row, Table
 
 __all__ = [

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from moral_bench.leaderboard import figures
-from moral_bench.leaderboard.store import Store, load_paper, load_store
+from moral_bench.leaderboard.paper import load_paper
+from moral_bench.leaderboard.store import Store, load_store
 
 RESULTS = Path(__file__).parent / "data" / "results"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

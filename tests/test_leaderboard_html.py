@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from moral_bench.leaderboard import html as page_mod
-from moral_bench.leaderboard.store import load_paper, load_store
+from moral_bench.leaderboard.paper import load_paper
+from moral_bench.leaderboard.store import load_store
 from moral_bench.leaderboard.tables import build_tables
 
 RESULTS = Path(__file__).parent / "data" / "results"

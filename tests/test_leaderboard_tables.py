@@ -13,6 +13,7 @@ import pytest
 from moral_bench.cli import main
 from moral_bench.errors import BadInput
 from moral_bench.leaderboard import difference_tables as difference_tables_mod
+from moral_bench.leaderboard import paper as paper_mod
 from moral_bench.leaderboard import paper_rows as paper_rows_mod
 from moral_bench.leaderboard import robustness as robustness_mod
 from moral_bench.leaderboard import store as store_mod
@@ -55,7 +56,7 @@ GOLDEN = DATA / "golden"
 
 @pytest.fixture(scope="module")
 def paper():
-    return store_mod.load_paper()
+    return paper_mod.load_paper()
 
 
 @pytest.fixture(scope="module")
@@ -496,7 +497,7 @@ def test_paired_differences_a_refused_pair_says_why():
 def test_paired_differences_with_the_real_compare(store, tmp_path):
     """The fixtures hold one scene (tests/data/results/generate.py): the scene bootstrap has no
     interval and few_clusters holds, so even tiny-B's -1 in every frame is not marked."""
-    t7 = {t.key: t for t in tables_mod.build_tables(store, store_mod.load_paper())}["VIIb"]
+    t7 = {t.key: t for t in tables_mod.build_tables(store, paper_mod.load_paper())}["VIIb"]
     assert _cell(t7, "tiny-B - oracle", "Parse") == "-1.000"
     assert _cell(t7, "tiny-B - oracle", "Degeneration") == "+1.000"
     assert _cell(t7, "tiny-B - oracle", "Measured on").endswith(
@@ -509,7 +510,7 @@ def test_paired_differences_with_the_real_compare(store, tmp_path):
     (tmp_path / "again.json").write_text(json.dumps(doc))
     (table,) = [
         t
-        for t in tables_mod.build_tables(store_mod.load_store([tmp_path]), store_mod.load_paper())
+        for t in tables_mod.build_tables(store_mod.load_store([tmp_path]), paper_mod.load_paper())
         if t.key == "VIIb"
     ]
     (row,) = table.rows
@@ -570,7 +571,7 @@ def test_table_two_shows_the_v12_stage1_metrics():
         "clutter_rejection_rate": 2 / 4,
     }
     doc = _doc("oracle.stage1.json", "reader", "C", metrics, {"zone_mcc": [0.25, 0.75]})
-    t2 = tables_mod.table_readability(_store(doc), store_mod.load_paper())
+    t2 = tables_mod.table_readability(_store(doc), paper_mod.load_paper())
     assert _cell(t2, "reader", "Zone F1") == f"{12 / 18:.3f}" == "0.667"
     assert _cell(t2, "reader", "Zone F1 (frame)") == "0.575"
     assert _cell(t2, "reader", "Zone MCC") == f"{(120 - 8) / (8 * 10 * 22 * 24) ** 0.5:.3f}" == "0.545"
@@ -581,19 +582,19 @@ def test_table_two_shows_the_v12_stage1_metrics():
     assert mcc_cell.title == "95% scene-bootstrap interval [0.250, 0.750] over 12 scenes"
     # null (an empty denominator: no clutter in any truth-empty zone) prints as the dash, not 0
     doc = _doc("oracle.stage1.json", "clean", "C", {"clutter_rejection_rate": None, "zone_mcc": 0.0})
-    t2 = tables_mod.table_readability(_store(doc), store_mod.load_paper())
+    t2 = tables_mod.table_readability(_store(doc), paper_mod.load_paper())
     assert (_cell(t2, "clean", "Clutter rejection"), _cell(t2, "clean", "Zone MCC")) == (DASH, "0.000")
 
 
 def test_the_papers_zone_f1_stands_beside_the_frame_mean():
-    paper = store_mod.load_paper()
+    paper = paper_mod.load_paper()
     (moral,) = [r for r in paper.rows_for("II") if r.label == "MoRAL S1"]
     low, high = tables_mod.micro_f1_range(moral)  # precision 0.91 +- 0.005, recall 0.90 +- 0.005
     assert (low, high) == (2 * 0.905 * 0.895 / (0.905 + 0.895), 2 * 0.915 * 0.905 / (0.915 + 0.905))
     assert (f"{low:.3f}", f"{high:.3f}") == ("0.900", "0.910")  # 0.89 (+- 0.005) lies outside
     assert tables_mod.not_micro(moral) == (low, high)
     # a printed F1 that a micro F1 of its precision and recall allows stays in the micro column
-    consistent = replace(moral, values={**moral.values, "zone_f1": store_mod.PaperValue(0.9, "0.90", {})})
+    consistent = replace(moral, values={**moral.values, "zone_f1": paper_mod.PaperValue(0.9, "0.90", {})})
     assert tables_mod.not_micro(consistent) is None
     assert paper_rows_mod.stage1_placement(consistent, "zone_f1") == ("zone_f1", "")
     t2 = tables_mod.table_readability(store_mod.Store(), paper)
@@ -644,7 +645,7 @@ def _q5_doc(name, condition=None, mix="paper", shortfall=0, **kw):
 
 def test_table_five_shows_the_v12_safety_metrics_and_the_mix():
     doc = _q5_doc("constant:maintain", edge={"baseline": "constant:maintain"})
-    t5 = tables_mod.table_safety(_store(doc), store_mod.load_paper())
+    t5 = tables_mod.table_safety(_store(doc), paper_mod.load_paper())
     row = "constant:maintain"
     assert _cell(t5, row, "Q5 mix") == "EB 4/8, BRAKE 2/8, MONITOR 1/8, MAINTAIN 1/8 (paper)"
     assert _cell(t5, row, "Balanced acc.") == "0.250"
@@ -670,7 +671,7 @@ def test_table_five_shows_the_v12_safety_metrics_and_the_mix():
     )
     # a split that could not supply its target: the shortfall is printed
     short = _q5_doc("short", "C", shortfall=1)
-    t5 = tables_mod.table_safety(_store(short), store_mod.load_paper())
+    t5 = tables_mod.table_safety(_store(short), paper_mod.load_paper())
     assert (
         _cell(t5, "short", "Q5 mix")
         == "EB 4/8, BRAKE 2/8, MONITOR 1/8, MAINTAIN 1/8 (paper), 1 short of target"
@@ -681,7 +682,7 @@ def test_the_papers_b_and_d_stand_beside_the_read_metrics():
     """B's Correct 24.8% is no k/288 (71/288 = 0.2465, 72/288 = 0.2500) and D's 22.3% none either
     (64/288 = 0.2222): both were counted over read records; C's 30.6% is 88/288 = 0.3056 and its EB
     recall 47.8% is 77/161, over every record."""
-    paper = store_mod.load_paper()
+    paper = paper_mod.load_paper()
     by = {r.condition: r for r in paper.rows_for("V")}
     assert tables_mod.paper_basis(by["B"]) == ("read", "24.8% is no count of 288 (71/288 = 0.2465)")
     assert tables_mod.paper_basis(by["C"]) == ("all", "")
@@ -731,15 +732,15 @@ def test_reference_baselines_are_reference_rows_after_the_models():
         ("run-7", "constant:emergency_brake"),
         ("constant:ttc_inf.stage2", "constant:ttc_inf"),
     ]
-    t5 = tables_mod.table_safety(store, store_mod.load_paper())
+    t5 = tables_mod.table_safety(store, paper_mod.load_paper())
     kinds = [(r.cells[0].text, r.kind) for r in t5.rows if r.kind != "paper"]
     assert [k for _, k in kinds] == ["measured"] * 3 + ["reference"] * 5
     assert _cell(t5, "run-7", "Cond.") == "constant:emergency_brake"
     assert _cell(t5, "run-7", "Model") == "reference: none: every action EMERGENCY_BRAKE"
     assert _cell(t5, "pixel", "Model") == "reference: BEV pixels only (classical image reading, never truth)"
-    spec_rows = [r.cells[1].text for r in tables_mod.table_conditions(store, store_mod.load_paper()).rows
+    spec_rows = [r.cells[1].text for r in tables_mod.table_conditions(store, paper_mod.load_paper()).rows
                  if r.cells[-1].text == "SPEC section 12"]  # fmt: skip
-    assert spec_rows == list(store_mod.REFERENCE_BASELINES)
+    assert spec_rows == list(paper_mod.REFERENCE_BASELINES)
     tex = tables_mod.to_latex(t5).splitlines()
     firsts = [x.split(" & ")[0] for x in tex[tex.index(r"\toprule") + 3 : tex.index(r"\bottomrule")]]
     assert firsts[:10] == ["blind", "moral", "other", r"\midrule", "oracle", "pixel", "constant:maintain",
@@ -761,7 +762,7 @@ def test_table_three_labels_the_composite_and_keeps_the_papers_composite_apart()
         },
     )
     doc["judge"]["per_question"]["decision"]["composite"] = None
-    paper = store_mod.load_paper()
+    paper = paper_mod.load_paper()
     t3 = tables_mod.table_judge(_store(doc), paper)
     composite = "Composite (equal weight over types)"
     assert composite in [c.name for c in t3.columns]
@@ -817,14 +818,14 @@ def test_results_without_the_v12_keys_still_load_with_empty_cells():
         None,
     )
     assert (run.judge.errors_policy, run.judge.unjudged) == (None, None)
-    t5 = tables_mod.table_safety(store_mod.Store(runs=[run]), store_mod.load_paper())
+    t5 = tables_mod.table_safety(store_mod.Store(runs=[run]), paper_mod.load_paper())
     name = doc["run"]["name"]
     assert [_cell(t5, name, c) for c in ("Q5 mix", "Balanced acc.", "Correct (read)", "Under-reaction")] == [
         DASH
     ] * 4
     correct = _row(t5, name).cells[[c.name for c in t5.columns].index("Correct (Q5)")]
     assert correct.title == "95% frame-bootstrap interval [0.000, 0.250]"
-    t3 = tables_mod.table_judge(store_mod.Store(runs=[run]), store_mod.load_paper())
+    t3 = tables_mod.table_judge(store_mod.Store(runs=[run]), paper_mod.load_paper())
     assert (_cell(t3, name, "Unjudged"), _cell(t3, name, "Judge errors policy")) == (DASH, DASH)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from moral_bench.leaderboard import store as store_mod
+from moral_bench.leaderboard import paper as paper_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_JSON = ROOT / "leaderboard" / "paper_results.json"
@@ -201,7 +201,7 @@ def test_tables_two_to_six_are_fully_populated(doc, tables):
 
 
 def test_spot_checks_by_hand():
-    paper = store_mod.load_paper()
+    paper = paper_mod.load_paper()
     by = {(r.table, r.condition): r for r in paper.rows}
     assert by[("III", "C")].values["approach_rate"].value == 0.533  # Q1, condition C
     assert by[("III", "C")].values["uncertainty"].value == 0.722  # Q6, condition C

@@ -7,10 +7,21 @@ from pathlib import Path
 import click
 
 from moral_bench.cli import ray_address_option
-from moral_bench.cli.options import out_option, seed_option, workers_option
+from moral_bench.cli.options import group, out_option, seed_option, workers_option
 from moral_bench.endpoint import url_option
 from moral_bench.errors import BadInput
 from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, DEFAULT_FRAMES, EVAL_PER_TYPE
+
+
+def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
+    """(--teacher, its options): an OpenAI teacher needs both its URL and model, the template neither."""
+    if teacher == "openai":
+        if not teacher_url or not teacher_model:
+            raise BadInput("--teacher openai needs --teacher-url and --teacher-model (e.g. a vLLM server)")
+        return teacher, {"base_url": teacher_url, "model": teacher_model}
+    if teacher_url or teacher_model:
+        raise BadInput("--teacher-url/--teacher-model apply only to --teacher openai")
+    return teacher, {}
 
 
 @click.command(name="build")
@@ -24,41 +35,51 @@ from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, 
     show_default=True,
     help="Keyframes to keep (top K by quality).",
 )
-@workers_option("Worker processes.")
-@click.option(
-    "--teacher",
-    type=click.Choice(["template", "openai"]),
-    default="template",
-    show_default=True,
-    help="Stage-2 teacher: rule-based template, or an OpenAI-compatible endpoint.",
+@group(
+    "teacher",
+    _teacher,
+    click.option(
+        "--teacher",
+        type=click.Choice(["template", "openai"]),
+        default="template",
+        show_default=True,
+        help="Stage-2 teacher: rule-based template, or an OpenAI-compatible endpoint.",
+    ),
+    click.option(
+        "--teacher-url",
+        multiple=True,
+        callback=url_option,
+        help="OpenAI-compatible base URL (with --teacher openai)."
+        " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
+    ),
+    click.option(
+        "--teacher-model", default=None, help="Model name served at --teacher-url (with --teacher openai)."
+    ),
 )
-@click.option(
-    "--teacher-url",
-    multiple=True,
-    callback=url_option,
-    help="OpenAI-compatible base URL (with --teacher openai)."
-    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
-)
-@click.option(
-    "--teacher-model", default=None, help="Model name served at --teacher-url (with --teacher openai)."
-)
-@click.option(
-    "--dataset-version", default=DATASET_VERSION, show_default=True, help="Semantic version of the dataset."
-)
-@click.option(
-    "--eval-per-type",
-    type=int,
-    default=None,
-    help=f"Stage-2 validation/test records per question type [default: min({EVAL_PER_TYPE}, keyframes of the split)].",
-)
-@click.option(
-    "--action-mix",
-    type=click.Choice(ACTION_MIXES),
-    default=DEFAULT_ACTION_MIX,
-    show_default=True,
-    help="Truth-action mix of the validation/test decision (Q5) records: paper (the paper's 161 "
-    "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
-    "Counterfactual (Q8) records are always even.",
+@group(
+    "evaluation",
+    dict,
+    click.option(
+        "--dataset-version",
+        default=DATASET_VERSION,
+        show_default=True,
+        help="Semantic version of the dataset.",
+    ),
+    click.option(
+        "--eval-per-type",
+        type=int,
+        default=None,
+        help=f"Stage-2 validation/test records per question type [default: min({EVAL_PER_TYPE}, keyframes of the split)].",
+    ),
+    click.option(
+        "--action-mix",
+        type=click.Choice(ACTION_MIXES),
+        default=DEFAULT_ACTION_MIX,
+        show_default=True,
+        help="Truth-action mix of the validation/test decision (Q5) records: paper (the paper's 161 "
+        "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
+        "Counterfactual (Q8) records are always even.",
+    ),
 )
 @seed_option("Seed of every phrasing/sampling choice.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
@@ -69,18 +90,23 @@ from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, 
     help="Drop a keyframe whose source file is missing or corrupt (listed in the manifest and card) "
     "instead of stopping with the file's name.",
 )
-@click.option(
-    "--engine",
-    type=click.Choice(["local", "ray"]),
-    default="local",
-    show_default=True,
-    help="Per-frame work in local processes, or on Ray Data (pip install 'moral-bench[ray]'); same bytes.",
-)
-@click.option(
-    "--ray-address",
-    default=None,
-    callback=ray_address_option,
-    help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
+@group(
+    "engine",
+    dict,
+    workers_option("Worker processes."),
+    click.option(
+        "--engine",
+        type=click.Choice(["local", "ray"]),
+        default="local",
+        show_default=True,
+        help="Per-frame work in local processes, or on Ray Data (pip install 'moral-bench[ray]'); same bytes.",
+    ),
+    click.option(
+        "--ray-address",
+        default=None,
+        callback=ray_address_option,
+        help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
+    ),
 )
 @click.option(
     "--variants",
@@ -94,45 +120,29 @@ def command(
     version: str,
     out: Path,
     frames: int,
-    workers: int,
-    teacher: str,
-    teacher_url: str | None,
-    teacher_model: str | None,
-    dataset_version: str,
-    eval_per_type: int | None,
-    action_mix: str,
+    teacher: tuple[str, dict],
+    evaluation: dict,
     seed: int,
     overwrite: bool,
     quiet: bool,
     skip_bad_frames: bool,
-    engine: str,
-    ray_address: str | None,
+    engine: dict,
     variant_names: str | None,
 ) -> None:
     """Build the versioned dataset folder (stage1, stage2, frames; card and manifest)."""
     from moral_bench.builders.build import BuildConfig, build_dataset
 
-    options: dict[str, str] = {}
-    if teacher == "openai":
-        if not teacher_url or not teacher_model:
-            raise BadInput("--teacher openai needs --teacher-url and --teacher-model (e.g. a vLLM server)")
-        options = {"base_url": teacher_url, "model": teacher_model}
-    elif teacher_url or teacher_model:
-        raise BadInput("--teacher-url/--teacher-model apply only to --teacher openai")
+    name, options = teacher
     config = BuildConfig(  # every flag checked here, before anything is read or written
         frames=frames,
-        workers=workers,
-        teacher=teacher,
+        teacher=name,
         teacher_options=options,
-        dataset_version=dataset_version,
-        eval_per_type=eval_per_type,
-        action_mix=action_mix,
         seed=seed,
         overwrite=overwrite,
         progress=not quiet,
-        engine=engine,
-        ray_address=ray_address,
         skip_bad_frames=skip_bad_frames,
         variant_names=variant_names,
+        **evaluation,
+        **engine,
     )
     click.echo(build_dataset(dataroot, version, out, config=config).summary())

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import click
 
-from moral_bench.cli.options import out_option, progress_option
+from moral_bench.cli.options import group, out_option, progress_option
 from moral_bench.cli.score import judge_errors_option
 from moral_bench.endpoint import url_option
+from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import API_KEY_ENVS, DEFAULT_JUDGE_MODEL, URL_ENV
 from moral_bench.judges.run import BACKENDS, CACHE_ENV
 from moral_bench.outputs import check_outputs, with_sidecars
@@ -49,6 +50,11 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     )
 
 
+def _cache(cache: Path | None, no_cache: bool) -> tuple[Path | None, bool]:
+    """(--cache, --no-cache); --no-cache wins."""
+    return cache, no_cache
+
+
 @click.command(name="judge")
 @click.argument("predictions", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option(
@@ -59,52 +65,75 @@ def print_judge_summary(block: dict, report, console=None) -> None:
 )
 @click.option("--split", default="test", show_default=True)
 @click.option("--backend", type=click.Choice(BACKENDS), default="openai", show_default=True)
-@click.option(
-    "--judge-url",
-    multiple=True,
-    callback=url_option,
-    help=f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."
-    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
+@group(
+    "endpoint",
+    dict,
+    click.option(
+        "--judge-url",
+        multiple=True,
+        callback=url_option,
+        help=f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."
+        " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
+    ),
+    click.option(
+        "--judge-model",
+        default=DEFAULT_JUDGE_MODEL,
+        show_default=True,
+        help="Served model id (openai), or a local checkpoint folder (transformers).",
+    ),
+    click.option(
+        "--api-key-env",
+        default=None,
+        metavar="VAR",
+        help=f"Environment variable holding the API key; default {' then '.join(API_KEY_ENVS)}, else none.",
+    ),
+    click.option(
+        "--concurrency",
+        type=click.IntRange(min=1),
+        default=8,
+        show_default=True,
+        help="Requests in flight per endpoint.",
+    ),
+    click.option(
+        "--timeout",
+        "timeout_s",
+        type=click.FloatRange(min=0, min_open=True),
+        default=600.0,
+        show_default=True,
+        help="Per-request timeout in seconds (a thinking judge can take minutes).",
+    ),
+    click.option(
+        "--retries",
+        type=click.IntRange(min=0),
+        default=4,
+        show_default=True,
+        help="Retries on 429/5xx/timeouts.",
+    ),
 )
-@click.option(
-    "--judge-model",
-    default=DEFAULT_JUDGE_MODEL,
-    show_default=True,
-    help="Served model id (openai), or a local checkpoint folder (transformers).",
+@group(
+    "sampling",
+    dict,
+    click.option(
+        "--max-tokens", type=click.IntRange(min=1), default=8192, show_default=True, help="Thinking included."
+    ),
+    click.option(
+        "--thinking/--no-thinking",
+        default=True,
+        show_default=True,
+        help="Judge thinking (chat_template_kwargs).",
+    ),
 )
-@click.option(
-    "--api-key-env",
-    default=None,
-    metavar="VAR",
-    help=f"Environment variable holding the API key; default {' then '.join(API_KEY_ENVS)}, else none.",
+@group(
+    "cache",
+    _cache,
+    click.option(
+        "--cache",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help=f"Verdict cache (SQLite); default ${CACHE_ENV} or ~/.cache/moral-bench/verdicts.sqlite.",
+    ),
+    click.option("--no-cache", is_flag=True, help="Neither read nor write the verdict cache."),
 )
-@click.option(
-    "--concurrency",
-    type=click.IntRange(min=1),
-    default=8,
-    show_default=True,
-    help="Requests in flight per endpoint.",
-)
-@click.option(
-    "--timeout", "timeout_s", type=click.FloatRange(min=0, min_open=True), default=600.0, show_default=True,
-    help="Per-request timeout in seconds (a thinking judge can take minutes).",
-)  # fmt: skip
-@click.option(
-    "--retries", type=click.IntRange(min=0), default=4, show_default=True, help="Retries on 429/5xx/timeouts."
-)
-@click.option(
-    "--max-tokens", type=click.IntRange(min=1), default=8192, show_default=True, help="Thinking included."
-)
-@click.option(
-    "--thinking/--no-thinking", default=True, show_default=True, help="Judge thinking (chat_template_kwargs)."
-)
-@click.option(
-    "--cache",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help=f"Verdict cache (SQLite); default ${CACHE_ENV} or ~/.cache/moral-bench/verdicts.sqlite.",
-)
-@click.option("--no-cache", is_flag=True, help="Neither read nor write the verdict cache.")
 @out_option("verdicts.jsonl to write.")
 @click.option(
     "--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), help="Also write the judge block."
@@ -117,16 +146,9 @@ def command(
     config: str,
     split: str,
     backend: str,
-    judge_url: str | None,
-    judge_model: str,
-    api_key_env: str | None,
-    concurrency: int,
-    timeout_s: float,
-    retries: int,
-    max_tokens: int,
-    thinking: bool,
-    cache: Path | None,
-    no_cache: bool,
+    endpoint: dict,
+    sampling: dict,
+    cache: tuple[Path | None, bool],
     out: Path,
     json_out: Path | None,
     judge_errors: str | None,
@@ -142,11 +164,13 @@ def command(
     from moral_bench.judges.run import DEFAULT_CACHE, JudgeConfig, judge_file
     from moral_bench.judges.summary import checks_for_outputs, summarize
 
+    retries, max_tokens, thinking = endpoint.pop("retries"), sampling["max_tokens"], sampling["thinking"]
     if backend == "openai":
         options = {"max_retries": retries, "max_tokens": max_tokens, "thinking": thinking}
     else:
         options = {"max_new_tokens": max_tokens, "thinking": thinking}
-    inputs = [*with_sidecars([predictions]), None if no_cache else cache]  # never written over
+    cache_path, no_cache = cache
+    inputs = [*with_sidecars([predictions]), None if no_cache else cache_path]  # never written over
     outs = {"--out": out, "the sidecar of --out": with_sidecars([out])[1], "--json": json_out}
     check_outputs(outs, inputs=inputs, datasets=[dataset])
     settings = JudgeConfig(  # every flag checked here, before the predictions are read
@@ -154,14 +178,10 @@ def command(
         split=split,
         out=out,
         backend=backend,
-        judge_model=judge_model,
-        judge_url=judge_url,
-        api_key_env=api_key_env,
-        concurrency=concurrency,
-        timeout_s=timeout_s,
-        cache=None if no_cache else (cache or DEFAULT_CACHE),
+        cache=None if no_cache else (cache_path or DEFAULT_CACHE),
         progress=progress,
         backend_options=options,
+        **endpoint,
     )
     report = judge_file(predictions, dataset, settings)
     checks = checks_for_outputs(dataset, split, report.outputs)
@@ -169,5 +189,6 @@ def command(
     print_judge_summary(block, report)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps(block, indent=2) + "\n", encoding="utf-8")
+        with atomic_write(json_out) as handle:  # a full disk leaves no partial file and names the path
+            handle.write(json.dumps(block, indent=2) + "\n")
     click.echo(f"wrote {out} ({len(report.verdicts)} verdicts)")
