@@ -4,7 +4,7 @@ Sizes: the paper's test set (5,655 stage-1 + 2,304 stage-2 predictions) and 100,
 Each size gets a synthetic dataset folder with the architecture.md truth columns (tiny
 placeholder images, tests/dataset_fixture.py) and oracle and blind predictions, in two
 layouts (LAYOUTS): records grouped into frames as the builder groups them, and every record its
-own frame (the frame bootstrap's worst case: 100,000 frames to resample). Every
+own frame (fixture frames come four to a scene, so 25,000 scenes to resample). Every
 `score` runs in a fresh subprocess (python -m moral_bench score ...), timed with the peak PSS
 of it and its worker processes and their CPU time from getrusage (report CPU time when other
 work shares the machine); "now" is the default (worker processes from 20,000 records), "now -w1"
@@ -125,9 +125,10 @@ def decode_floor(path: Path) -> float:
 
 
 def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, int, int]:
-    """(best CPU seconds, records, frames) of scoring.evaluate at 1,000 resamples on a run's facts:
-    every metric, its per-frame sums and the frame bootstrap of all of them (target 4; an upper
-    bound of the bootstrap alone, which is too short to time apart from the metrics)."""
+    """(best CPU seconds, records, scenes) of scoring.evaluate at 1,000 resamples on a run's facts:
+    every metric, its per-scene sums and the scene bootstrap of all of them (target: under 0.5 s
+    for a paper-sized run; an upper bound of the bootstrap alone, which is too short to time apart
+    from the metrics)."""
     from moral_bench import scoring
 
     seen: dict = {}
@@ -148,7 +149,7 @@ def bootstrap_time(folder: Path, preds: Path, repeats: int = 3) -> tuple[float, 
         start = time.process_time()
         evaluate(stage, facts, **{**options, "samples": 1000})
         best = min(best, time.process_time() - start)
-    return best, facts.n, len(set(options["frames"]))
+    return best, facts.n, len(set(options["clusters"]))
 
 
 def phases(folder: Path, preds: Path, config: str) -> dict[str, float]:
@@ -164,6 +165,7 @@ def phases(folder: Path, preds: Path, config: str) -> dict[str, float]:
     from moral_bench import scoring
     from moral_bench.metrics import stage1 as s1
     from moral_bench.metrics import stage2 as s2
+    from moral_bench.records import scene_of
     from moral_bench.results import write_results
 
     clock = time.process_time
@@ -194,10 +196,10 @@ def phases(folder: Path, preds: Path, config: str) -> dict[str, float]:
             ]
             facts = s2.Stage2Facts.from_matrix(np.array(rows, dtype=np.float64))
         out["per-record facts (parse, compare)"] = clock() - start
-        frames = [truths[index[p.id]].frame_id for p in predictions]
+        scenes = [scene_of(truths[index[p.id]].frame_id) for p in predictions]
         start = clock()
-        scoring.evaluate(config, facts, frames=frames)
-        out["metrics, frame sums, bootstrap"] = clock() - start
+        scoring.evaluate(config, facts, clusters=scenes)
+        out["metrics, scene sums, bootstrap"] = clock() - start
         start = clock()
         with tempfile.TemporaryDirectory() as tmp:
             write_results(results, Path(tmp) / "results.json")
@@ -253,8 +255,8 @@ def main() -> None:
         print(f"\n{size}, {layout}: {n['stage1']} stage-1 + {n['stage2']} stage-2 predictions "
               f"({per_frame['stage1']} and {per_frame['stage2']} records per frame)")  # fmt: skip
         for config in n:
-            seconds, records, frames = bootstrap_time(folder, args.work / f"{tag}-{config}-oracle.jsonl")
-            print(f"  every metric + frame bootstrap at 1,000 resamples, {config} ({records} records, {frames} frames): "
+            seconds, records, scenes = bootstrap_time(folder, args.work / f"{tag}-{config}-oracle.jsonl")
+            print(f"  every metric + scene bootstrap at 1,000 resamples, {config} ({records} records, {scenes} scenes): "
                   f"{seconds:.3f} s CPU")  # fmt: skip
         for config in n:
             timed = phases(folder, args.work / f"{tag}-{config}-oracle.jsonl", config)
