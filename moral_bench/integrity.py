@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
-import math
 import os
 import re
 import stat
@@ -317,41 +316,46 @@ def _truth_type_problem(name: str, kind) -> str | None:
 
 
 def _first_not_finite(array) -> int | None:
-    """Row of the first NaN or infinite value of a numeric arrow array (nulls are fine)."""
+    """Row of the first NaN or infinite value of a numeric arrow array (nulls are fine), found with
+    numpy: pyarrow.compute would cost every scoring a fifth of a second to import, more than the
+    check itself."""
+    import numpy as np
     import pyarrow as pa
-    import pyarrow.compute as pc
 
     if not pa.types.is_floating(array.type) or len(array) == 0:
         return None
-    bad = pc.invert(pc.fill_null(pc.is_finite(array), True))
-    if not pc.any(bad).as_py():
-        return None
-    return next(i for i, v in enumerate(array.to_pylist()) if v is not None and not math.isfinite(v))
+    validity, data = array.buffers()[:2]  # read in place: to_numpy of an array with nulls imports pandas
+    dtype = np.dtype(f"float{array.type.bit_width}")
+    start = array.offset
+    bad = ~np.isfinite(np.frombuffer(data, dtype=dtype)[start : start + len(array)])
+    if bad.any() and array.null_count:  # a null slot holds any bits: only valid slots count
+        bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+        bad &= bits[start : start + len(array)].astype(bool)
+    hits = np.flatnonzero(bad)
+    return int(hits[0]) if hits.size else None
 
 
 def truth_problems(table) -> list[str]:
     """What is wrong with the truth columns present in an arrow table (one shard's read): each
     column of the wrong type, and the first NaN or infinite value of a numeric truth column or of
     a truth zone's distance_m (null is how the build writes "none" and an infinite TTC)."""
-    import pyarrow.compute as pc
-
     problems = []
     for name in table.column_names:
         kind = table.schema.field(name).type
         expected = _truth_type_problem(name, kind)
         if expected is not None:
             problems.append(f"column {name!r} is {kind}, expected {expected}")
-            continue
-        column = table.column(name).combine_chunks()
-        if name in _NUMBERS:
+        elif name in _NUMBERS:
+            column = table.column(name).combine_chunks()
             row = _first_not_finite(column)
             if row is not None:
                 problems.append(f"column {name!r} row {row}: {column[row].as_py()} is not a finite number")
-        elif name == "truth_zones" and len(column):
-            distances = pc.list_flatten(column).field("distance_m")
-            if _first_not_finite(distances) is not None:
+        elif name == "truth_zones" and table.num_rows:
+            column = table.column(name).combine_chunks()
+            zones = column.flatten()  # the zone structs of every row, in row order
+            flat = _first_not_finite(zones.flatten()[zones.type.get_field_index("distance_m")])
+            if flat is not None:
                 offsets = [o - column.offsets[0].as_py() for o in column.offsets.to_pylist()]
-                flat = _first_not_finite(distances)
                 row = next(r for r in range(len(offsets) - 1) if offsets[r] <= flat < offsets[r + 1])
                 problems.append(f"column 'truth_zones' row {row}: a distance_m that is not a finite number")
     return problems
