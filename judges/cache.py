@@ -30,7 +30,7 @@ def canonical_json(value: Mapping) -> str:
 @dataclass(frozen=True)
 class VerdictKey:
     """The judge-side parts of a verdict's key, fixed for a run: the judge model id, the rubric
-    version, the guardrail settings (judges.summary.guardrail_settings) and the sampling
+    version, the guardrail settings (judges.summary.rubric_guardrail_settings) and the sampling
     parameters (the backend's `sampling`)."""
 
     judge_model: str

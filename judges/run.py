@@ -44,7 +44,7 @@ from moral_bench.judges.backends import (
 from moral_bench.judges.cache import VerdictCache, VerdictKey
 from moral_bench.judges.prompt import JudgeRecord, build_prompt
 from moral_bench.judges.rubric import Rubric, load_rubric
-from moral_bench.judges.summary import guardrail_settings
+from moral_bench.judges.summary import rubric_guardrail_settings
 from moral_bench.judges.verdicts import Verdict, VerdictParseError, parse_verdict, verdicts_run
 from moral_bench.predictions import Prediction, ValidationReport, batched, read_predictions
 from moral_bench.reply import EndpointError
@@ -420,7 +420,7 @@ def _verdict_key(
         if backend is not None
         else sampling_parameters(settings.backend, settings.backend_options)
     )
-    return VerdictKey(model, rubric.version, guardrail_settings(rubric.version), sampling)
+    return VerdictKey(model, rubric.version, rubric_guardrail_settings(rubric.version), sampling)
 
 
 def _cache_path(cache: str | Path | None) -> Path | None:

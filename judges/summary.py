@@ -21,23 +21,9 @@ from moral_bench.metrics.judge import (
     JudgeVerdicts,
     RecordCheck,
     VerdictScore,
-    enforce,
-    fixed_score,
     record_checks,
 )
 from moral_bench.spec import RUBRIC_VERSION
-
-__all__ = [
-    "RecordCheck",
-    "checks_for_outputs",
-    "enforce",
-    "enforced_guardrails",
-    "fixed_score",
-    "guardrail_settings",
-    "judge_verdicts",
-    "record_checks",
-    "summarize",
-]
 
 
 @functools.cache
@@ -57,7 +43,7 @@ def enforced_guardrails(rubric_version: str) -> tuple[Guardrail, ...]:
     return tuple(out)
 
 
-def guardrail_settings(rubric_version: str = RUBRIC_VERSION) -> dict:
+def rubric_guardrail_settings(rubric_version: str = RUBRIC_VERSION) -> dict:
     """The enforced guardrails of a rubric version as data (metrics.judge.guardrail_settings)."""
     return judge_metrics.guardrail_settings(enforced_guardrails(rubric_version))
 

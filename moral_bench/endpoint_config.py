@@ -120,7 +120,7 @@ class EndpointConfig:
         object.__setattr__(self, "flags", dict(self.flags or {}))
         for name, minimum in _COUNTS:
             value = getattr(self, name)
-            if not isinstance(value, int) or value < minimum:
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 self._refuse(name, f"an integer >= {minimum}")
         for name in _POSITIVE_S:
             if not (isinstance(getattr(self, name), int | float) and getattr(self, name) > 0):

@@ -165,10 +165,14 @@ _BATCH = 1_000  # outputs per task sent to a worker
 _AHEAD = 4  # tasks queued per worker: memory holds a few thousand outputs, never the file
 
 
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise BadInput(f"workers must be a whole number >= 1, got {workers!r}")
+
+
 def _workers_for(workers: int | None, records: int) -> int:
+    _check_workers(workers)
     if workers is not None:
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise BadInput(f"workers must be a whole number >= 1, got {workers!r}")
         return workers if FORK else 1
     if records < PARALLEL_MIN_RECORDS or not FORK:
         return 1
@@ -316,7 +320,7 @@ class ScoreOptions:
     workers: int | None = None
 
     def __post_init__(self) -> None:
-        _workers_for(self.workers, 0)  # BadInput naming a bad count before anything is read
+        _check_workers(self.workers)  # BadInput naming a bad count before anything is read
 
 
 class _Scored(NamedTuple):

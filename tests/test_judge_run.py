@@ -229,8 +229,8 @@ def test_a_rebuilt_dataset_with_changed_truth_never_reuses_a_verdict(tmp_path, m
         assert counts(roots["a"], backend_options={"max_tokens": 100}) == (0, 8)
         assert counts(roots["a"], backend_options={"max_tokens": 100}) == (8, 0)
         assert counts(roots["a"], backend_options={"thinking": False}) == (0, 8)
-        changed = {**run.guardrail_settings(RUBRIC_VERSION), "floor": 0}
-        monkeypatch.setattr(run, "guardrail_settings", lambda version: changed)
+        changed = {**run.rubric_guardrail_settings(RUBRIC_VERSION), "floor": 0}
+        monkeypatch.setattr(run, "rubric_guardrail_settings", lambda version: changed)
         assert counts(roots["a"]) == (0, 8)
     # the cached pass reads what the judge would see but needs no server
     monkeypatch.undo()

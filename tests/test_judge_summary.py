@@ -14,8 +14,8 @@ from moral_bench.judges.rubric import load_rubric
 from moral_bench.judges.summary import (
     checks_for_outputs,
     enforced_guardrails,
-    guardrail_settings,
     judge_verdicts,
+    rubric_guardrail_settings,
     summarize,
 )
 from moral_bench.metrics.judge import BROKEN_OUTPUT_RULES, RecordCheck, enforce, judge_block, record_checks
@@ -59,7 +59,7 @@ def test_broken_output_rules_are_named_degeneration_rules_and_exclude_the_form_r
 
 
 def test_guardrail_settings_of_rubric_v2():
-    assert guardrail_settings("2") == {
+    assert rubric_guardrail_settings("2") == {
         "order": ["penalty", "cap", "fixed"],
         "floor": 1,
         "guardrails": {
@@ -72,9 +72,11 @@ def test_guardrail_settings_of_rubric_v2():
         },
     }  # fmt: skip
     # rubric v1 is enforced by the same numbers; only its name of guardrail 5 differs
-    v1 = guardrail_settings("1")
+    v1 = rubric_guardrail_settings("1")
     assert list(v1["guardrails"]) == ["wrong_action", "degenerate_output", "tags_out_of_order"]
-    assert v1["guardrails"]["degenerate_output"] == guardrail_settings("2")["guardrails"]["broken_output"]
+    assert (
+        v1["guardrails"]["degenerate_output"] == rubric_guardrail_settings("2")["guardrails"]["broken_output"]
+    )
 
 
 def test_a_rubric_that_gives_an_enforced_guardrail_another_effect_is_refused(monkeypatch):
@@ -213,7 +215,7 @@ def test_summarize_enforces_the_guardrails_and_keeps_every_record():
         },
         "raw": {"composite": pytest.approx(31 / 10 / 5), "judge_avg": pytest.approx(31 / 10)},
         "guardrails_enforced": True,
-        "guardrail_settings": guardrail_settings("2"),
+        "guardrail_settings": rubric_guardrail_settings("2"),
         # wrong_action: a, b, j (f and k are not above 2); broken_output: b (c is already 1);
         # tags_out_of_order: h, j, k (i is already 1)
         "guardrails": {"wrong_action": {"id": 2, "adjusted": 3}, "broken_output": {"id": 5, "adjusted": 1},
@@ -363,7 +365,7 @@ def test_score_enforces_the_guardrails_from_its_own_facts(three_frames, tmp_path
     assert judge["per_question"]["decision"]["composite"] == pytest.approx((2 + 1 + 2) / 3 / 5)
     assert judge["per_question"]["counterfactual"]["composite"] == pytest.approx((4 + 1 + 3) / 3 / 5)
     assert judge["per_question"]["zone_grounding"]["composite"] == pytest.approx((4 + 1 + 4) / 3 / 5)
-    assert judge["guardrail_settings"] == guardrail_settings("2")
+    assert judge["guardrail_settings"] == rubric_guardrail_settings("2")
     assert _composite_sums(results) == (81, 24 * 5)  # every record carried, 5 in each denominator
     assert [json.loads(x)["score"] for x in verdicts.read_text().splitlines()] == [4] * 24  # raw kept
 

@@ -198,7 +198,7 @@ def _facts(case: Case):
     return None  # Stage-2 facts come from the dataset's own truth records (below)
 
 
-def _value(stage: str, name: str, facts, qt_mask=None):
+def _value(stage: str, name: str, facts):
     m = get_metric(stage, name)
     if m.kind == "matrix":
         return m.fn(facts, facts.is_question(*m.top_scope) if m.top_scope else None)

@@ -217,10 +217,11 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
 
 def enforced_scores(run: Run, views: dict[str, RecordView]) -> dict[str, tuple[int, tuple[str, ...]]]:
     """id -> (score after the mechanical guardrails, the guardrails that lowered it) for every
-    judged Stage-2 record of a run, by the judge summary's own `record_checks` and `enforce`."""
+    judged Stage-2 record of a run, by the scorer's own `record_checks` and `enforce`."""
     if run.config != "stage2" or not run.verdicts:
         return {}
-    from moral_bench.judges.summary import enforce, enforced_guardrails, record_checks
+    from moral_bench.judges.summary import enforced_guardrails
+    from moral_bench.metrics.judge import enforce, record_checks
 
     ids = [rid for rid in views if (run.verdicts.get(rid) or {}).get("score") is not None]
     if not ids:
