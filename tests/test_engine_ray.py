@@ -143,6 +143,17 @@ def test_worker_killed_without_retries_fails_with_one_message_and_no_folder(
 
 
 @pytest.mark.slow
+def _cmdline(process) -> str:
+    """A process's command line, or "" for one that has ended or is a zombie meanwhile (a finished
+    child of the test process, which is no Ray head)."""
+    import psutil
+
+    try:
+        return " ".join(process.cmdline())
+    except (psutil.ZombieProcess, psutil.NoSuchProcess):
+        return ""
+
+
 def test_self_started_instance_talks_only_to_127_0_0_1(ray_instance):
     """Node address, every listening socket and every peer of the instance's processes are on
     the loopback; no dashboard web server; usage statistics off."""
@@ -160,11 +171,7 @@ def test_self_started_instance_talks_only_to_127_0_0_1(ray_instance):
     assert {c.raddr.ip.removeprefix("::ffff:") for c in conns if c.raddr} <= {"127.0.0.1"}
     # include_dashboard=False leaves Ray's headless head process (usage-stats module only, which
     # RAY_USAGE_STATS_ENABLED=0 silences): no web frontend and no listening socket.
-    heads = [
-        p
-        for p in psutil.Process().children(recursive=True)
-        if "dashboard/dashboard.py" in " ".join(p.cmdline())
-    ]
+    heads = [p for p in psutil.Process().children(recursive=True) if "dashboard/dashboard.py" in _cmdline(p)]
     for head in heads:
         assert {"--minimal", "--disable-frontend", "--modules-to-load=UsageStatsHead"} <= set(head.cmdline())
         assert [c for c in head.net_connections() if c.status == psutil.CONN_LISTEN] == []
