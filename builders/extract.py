@@ -421,6 +421,7 @@ class Source:
             telemetry=telemetry,
             lidar=lidar,
             lidar_ring=lidar_ring,
+            ego_pose=tuple(float(v) for v in (*pose["translation"], *pose["rotation"])),
             radar=self._radar(sample, t_ego, r_ego_inv),
             objects=self._objects(sample, t_ego, r_ego_inv, telemetry.speed_mps),
             cameras={

@@ -297,6 +297,10 @@ class Frame:
     # (N,) beam index of each `lidar` point (the 5th .pcd.bin column), None when not read; the
     # sensor-corruption variants (builders/variants.py) drop beams by it
     lidar_ring: np.ndarray | None = None
+    # (x, y, z, qw, qx, qy, qz): the global pose of the ego at the LIDAR_TOP keyframe sample, the
+    # frame every ego-frame quantity above is in; None for frames built by hand. The temporal
+    # configs (SPEC section 14) take one keyframe's points and boxes into another's ego frame with it.
+    ego_pose: tuple[float, ...] | None = None
 
     @cached_property
     def visible_objects(self) -> tuple[Object, ...]:

@@ -91,6 +91,23 @@ def _by_category(frame, category, near):
     )
 
 
+def test_frame_carries_the_global_ego_pose_of_its_lidar_keyframe(roundtrip):
+    """The ego drives the road from (523.4, -211.9) at heading 0.7 rad and 8 m/s: at keyframe 2
+    (T_CHECK = 1.0 s) it is 8 m along the road, its rotation the yaw of 0.7 rad."""
+    _, _, frame = roundtrip
+    x, y, _, qw, qx, qy, qz = frame.ego_pose
+    assert (x, y) == (
+        pytest.approx(523.4 + 8.0 * math.cos(HEADING), abs=1e-6),
+        pytest.approx(-211.9 + 8.0 * math.sin(HEADING), abs=1e-6),
+    )
+    assert (qw, qx, qy, qz) == (
+        pytest.approx(math.cos(HEADING / 2), abs=1e-9),
+        pytest.approx(0.0, abs=1e-9),
+        pytest.approx(0.0, abs=1e-9),
+        pytest.approx(math.sin(HEADING / 2), abs=1e-9),
+    )
+
+
 def test_known_geometry_round_trips_through_the_devkit(roundtrip):
     _, _, frame = roundtrip
     assert frame.telemetry.source == "can_bus"
