@@ -72,7 +72,7 @@ register(
 register(
     "predictions_run.schema.json",
     "moral_bench.formats:PredictionsRun",
-    "moral-bench prediction run sidecar (<predictions>.run.json, written by `moral-bench predict`)",
+    "moral-bench prediction run sidecar (<predictions>.run.json, written by `moral-bench predict` or `import-log`)",
 )
 register(
     "ratings.schema.json",
@@ -160,9 +160,25 @@ UNSET = msgspec.UNSET
 Unset = msgspec.UnsetType
 
 
+class Harness(msgspec.Struct, frozen=True):
+    """The evaluation harness a predictions file was imported from (`moral-bench import-log`):
+    its name ("inspect_ai" | "lmms-eval") and version, the log file (path, SHA-256), the harness's
+    task, run id and model provider, and the generation settings the log records."""
+
+    name: str
+    version: str | None
+    log: str
+    log_sha256: str
+    task: str
+    run_id: str | None
+    provider: str | None
+    generate_config: dict[str, Any]
+
+
 class PredictionsRun(msgspec.Struct, frozen=True):
     """What produced a predictions file: the condition (or the reference baseline) and model, the
-    dataset, decoding, device and the edge metrics of the run. `moral-bench predict` writes it
+    dataset, decoding, device, the edge metrics of the run and, for a run imported from a harness
+    (`moral-bench import-log`), the harness. `moral-bench predict` writes it
     beside the predictions (baselines/predict.py); `moral_bench.scoring` reads it into the results'
     run block, every field other than the run's identity becoming an edge metric. A reference
     baseline's sidecar holds only its identity fields; a hand-written one needs only "schema"."""
@@ -191,6 +207,7 @@ class PredictionsRun(msgspec.Struct, frozen=True):
     truncated: int | Unset = UNSET
     english_output_rate: float | None | Unset = UNSET
     english_rule: str | Unset = UNSET
+    harness: Harness | Unset = UNSET  # a harness run's predictions (import-log)
     package_version: str | Unset = UNSET
     created: str | Unset = UNSET
 

@@ -30,6 +30,8 @@ COMMANDS: dict[str, str] = {
     "score": "Score a predictions file and write results JSON.",
     "compare": "Paired frame-bootstrap differences B - A of two results files.",
     "predict": "Write predictions: reference baselines or conditions A-D.",
+    "import-log": "A harness run (inspect_ai log, lmms-eval samples) as a predictions file.",
+    "lmms-task": "Write an lmms-eval task folder for a dataset (--include_path DIR).",
     "judge": "Judge predictions with an LLM over an OpenAI-compatible endpoint.",
     "calibrate": "Agreement between judge verdicts and human scores or a second judge.",
     "annotate": "Serve a local page for human ratings of a stratified sample (for calibrate).",
@@ -69,7 +71,7 @@ class LazyGroup(click.Group):
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         if name not in COMMANDS:
             return None
-        module = importlib.import_module(f"moral_bench.cli.{name}")
+        module = importlib.import_module(f"moral_bench.cli.{name.replace('-', '_')}")
         return module.command
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:

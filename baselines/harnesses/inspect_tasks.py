@@ -1,0 +1,227 @@
+"""The inspect_ai tasks `moral_bench/stage1` and `moral_bench/stage2` (docs/harnesses.md).
+
+    inspect eval moral_bench/stage2 --model vllm/nvidia/Cosmos-Reason2-2B \\
+        -T dataset=out/moral-bench -T split=test -T condition=B [-T config=stage2-no_lidar]
+
+Registered through the package's `inspect_ai` entry point (pyproject.toml), which imports this
+module. Each sample is one record of the split: its id the record id, its input the system prompt
+and one user turn with the record's images (image content, data URIs) then its text, exactly the
+ModelInput `moral-bench predict --condition` sends (baselines/predict.model_inputs over
+baselines/conditions.build_input, the one prompt builder). `config` takes any scorable config the
+dataset folder holds (stage2-no_lidar, stage2-temporal, ...): a variant answers like its stage.
+
+Decoding is the paper's: temperature 0 and the stage's max_new_tokens (256 / 1024); repetition
+penalty 1.3 goes in the request body where the provider forwards vLLM's sampling parameters
+(PENALTY_PROVIDERS); elsewhere it is not sent, and each sample's store records what was
+(`moral_bench:decoding`, read back by `moral-bench import-log`).
+
+The scorer compares each output with its record's truth through the facts `moral-bench score`
+uses (baselines/harnesses/facts.py): the score's value is the record's mechanical check, its answer
+the answer text read, its metadata the facts row and the degeneration rules fired. The task's one
+metric, `moral_bench`, evaluates every scored sample's facts as `score` does and reports every
+SPEC section 10 metric with its scene-bootstrap interval and each question type's metrics.
+"""
+
+from __future__ import annotations
+
+from inspect_ai import Task, task
+from inspect_ai.dataset import MemoryDataset, Sample
+from inspect_ai.model import (
+    ChatMessageSystem,
+    ChatMessageUser,
+    ContentImage,
+    ContentReasoning,
+    ContentText,
+    GenerateConfig,
+    ModelName,
+    ModelOutput,
+    get_model,
+)
+from inspect_ai.scorer import Metric, SampleScore, Score, Target, metric, scorer
+from inspect_ai.solver import Generate, TaskState, solver
+
+from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
+from moral_bench.baselines.harnesses.facts import (
+    RecordScorer,
+    check_config,
+    evaluate_records,
+    flat_metrics,
+)
+from moral_bench.baselines.predict import DEFAULT_MAX_NEW_TOKENS, model_inputs
+from moral_bench.dataset import base_config
+from moral_bench.errors import BadInput
+from moral_bench.media import data_uri
+from moral_bench.models import REPETITION_PENALTY
+from moral_bench.spec import BOOTSTRAP_SAMPLES
+
+PENALTY_PROVIDERS: frozenset[str] = frozenset({"vllm", "sglang", "openai-api"})
+"""inspect providers that forward `repetition_penalty` in the request body: vLLM's and SGLang's
+servers and any OpenAI-compatible endpoint (openai-api/<service>, e.g. a `vllm serve`). inspect's
+other providers (hf, the hosted APIs) have no such parameter: they decode greedily without it."""
+DECODING_KEY = "moral_bench:decoding"
+PACKAGE = "moral_bench"
+
+
+def _task_name(name: str) -> str:
+    """The registration name that makes the task `moral_bench/<name>`: inspect prefixes a task's
+    name with the installed package it sees the task come from, and sees none where an egg-info
+    in the working folder (a checkout's root) shadows the editable install."""
+    from inspect_ai._util.package import get_installed_package_name
+
+    return name if get_installed_package_name(_task_name) == PACKAGE else f"{PACKAGE}/{name}"
+
+
+"""The sample store key holding the decoding a sample was generated with."""
+
+
+def samples(dataset: str, config: str, split: str, condition: str) -> list[Sample]:
+    """The split's records as inspect Samples for the condition, in dataset order."""
+    records = RecordScorer(dataset, config, split)
+    out = []
+    for item in model_inputs(dataset, config, split, condition):
+        images = [ContentImage(image=data_uri(image.data, image.mime)) for image in item.images]
+        truth = records.truths[records.index[item.id]]
+        out.append(
+            Sample(
+                id=item.id,
+                input=[
+                    ChatMessageSystem(content=item.system),
+                    ChatMessageUser(content=[*images, ContentText(text=item.text)]),
+                ],
+                metadata={"frame_id": truth.frame_id, "type": records.kind(item.id), "condition": condition},
+            )
+        )
+    return out
+
+
+def output_text(output: ModelOutput) -> tuple[str, str | None]:
+    """(the output text, the separated reasoning trace or None) of a model output, as `predict`
+    records them: a provider's reasoning blocks (vLLM's `reasoning`) apart from the answer text."""
+    content = output.message.content if output.choices else ""
+    if isinstance(content, str):
+        return content, None
+    reasoning = [part.reasoning for part in content if isinstance(part, ContentReasoning)]
+    return output.completion, ("\n".join(reasoning) if reasoning else None)
+
+
+@solver
+def paper_generate(repetition_penalty: float | None = REPETITION_PENALTY):
+    """Generate once with the paper's decoding: the repetition penalty in the request body where
+    the active model's provider takes it; the sample's store records the decoding used."""
+
+    async def solve(state: TaskState, generate: Generate) -> TaskState:
+        provider = ModelName(get_model()).api
+        applied = repetition_penalty if repetition_penalty and provider in PENALTY_PROVIDERS else None
+        state.store.set(
+            DECODING_KEY,
+            {
+                "provider": provider,
+                "repetition_penalty": applied,
+                "repetition_penalty_asked": repetition_penalty,
+            },
+        )
+        if applied is None:
+            return await generate(state, tool_calls="none")
+        return await generate(state, tool_calls="none", extra_body={"repetition_penalty": applied})
+
+    return solve
+
+
+@metric(name="moral_bench")
+def moral_bench_metrics(stage: str, bootstrap_samples: int = BOOTSTRAP_SAMPLES) -> Metric:
+    """Every SPEC section 10 metric of the scored samples, as `moral-bench score` computes them:
+    `<metric>`, `<metric>.ci_low` / `.ci_high` (the scene bootstrap), `<question_type>.<metric>`."""
+
+    def compute(scores: list[SampleScore]) -> dict[str, float]:
+        records = [s.score.metadata for s in scores if s.score.metadata]
+        return flat_metrics(evaluate_records(stage, records, samples=bootstrap_samples))
+
+    return compute
+
+
+@scorer(metrics=[])
+def moral_bench_scorer(dataset: str, config: str, split: str):
+    """Compare each output with its record's truth (baselines/harnesses/facts.py)."""
+    records = RecordScorer(dataset, config, split)
+
+    async def score(state: TaskState, target: Target) -> Score:
+        text, reasoning = output_text(state.output)
+        facts = records.facts(str(state.sample_id), text, reasoning)
+        rules = ", ".join(facts["rules"]) or "none"
+        return Score(
+            value=facts["value"],
+            answer=facts["answer"],
+            explanation=f"{facts['type']}: parsed {facts['parsed']}, degeneration rules fired: {rules}",
+            metadata=facts,
+        )
+
+    return score
+
+
+def moral_bench_task(
+    stage: str,
+    dataset: str | None,
+    split: str,
+    condition: str,
+    config: str | None,
+    repetition_penalty: float | None,
+    max_tokens: int | None,
+    bootstrap_samples: int,
+) -> Task:
+    """The task of one config/split under a condition (both registered tasks build it)."""
+    if not dataset:
+        raise BadInput(f"moral_bench/{stage} needs -T dataset=PATH (a moral-bench dataset folder)")
+    config = check_config(dataset, config or stage, stage)
+    condition = check_condition(condition)
+    max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
+    return Task(
+        name=f"moral_bench/{stage}",
+        dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
+        solver=paper_generate(repetition_penalty),
+        scorer=moral_bench_scorer(dataset, config, split),
+        metrics=[moral_bench_metrics(base_config(config), bootstrap_samples)],
+        config=GenerateConfig(temperature=0.0, max_tokens=max_tokens),
+        metadata={
+            "moral_bench": {
+                "dataset": str(dataset),
+                "config": config,
+                "split": split,
+                "condition": condition,
+                "condition_note": CONDITION_NOTES[condition],
+            }
+        },
+    )
+
+
+@task(name=_task_name("stage1"))
+def stage1(
+    dataset: str | None = None,
+    split: str = "test",
+    condition: str = "B",
+    config: str | None = None,
+    repetition_penalty: float | None = REPETITION_PENALTY,
+    max_tokens: int | None = None,
+    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+) -> Task:
+    """Stage 1 (grounding: scan, verify, compare) of a moral-bench dataset folder; `config`: stage1
+    or any stage1 variant config the folder holds."""
+    return moral_bench_task(
+        "stage1", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
+    )
+
+
+@task(name=_task_name("stage2"))
+def stage2(
+    dataset: str | None = None,
+    split: str = "test",
+    condition: str = "B",
+    config: str | None = None,
+    repetition_penalty: float | None = REPETITION_PENALTY,
+    max_tokens: int | None = None,
+    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+) -> Task:
+    """Stage 2 (physics QA, eight question types) of a moral-bench dataset folder; `config`: stage2
+    or any stage2 variant config the folder holds (stage2-no_lidar, stage2-temporal, ...)."""
+    return moral_bench_task(
+        "stage2", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
+    )

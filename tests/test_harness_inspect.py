@@ -1,0 +1,288 @@
+"""The inspect_ai tasks end to end and offline (baselines/harnesses/inspect_tasks.py, docs/harnesses.md).
+
+`inspect eval` runs in-process (inspect_ai.eval) with its logs under tmp, every connection to a
+host other than 127.0.0.1 refused: a log's metrics equal `moral-bench score` of `moral-bench
+import-log` of that log (point estimates and scene-bootstrap intervals, every digit), an oracle
+provider scores what the oracle baseline scores, and an OpenAI-compatible server sees the paper's
+decoding and the record's images and prompt exactly as `moral-bench predict` sends them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import socket
+from pathlib import Path
+
+import pytest
+
+if not os.environ.get("CI"):  # CI installs the [inspect] extra (make test): there the tests must run
+    pytest.importorskip("inspect_ai", reason="the [inspect] extra is not installed")
+
+from inspect_ai import eval as inspect_eval  # noqa: E402
+from inspect_ai.log._samples import sample_active  # noqa: E402  (which sample a provider answers)
+from inspect_ai.model import (  # noqa: E402
+    ChatMessageAssistant,
+    ContentReasoning,
+    ContentText,
+    GenerateConfig,
+    ModelAPI,
+    ModelOutput,
+    ModelUsage,
+    get_model,
+    modelapi,
+)
+
+from moral_bench.baselines.harnesses.facts import flat_metrics  # noqa: E402
+from moral_bench.baselines.reference import oracle_stage1, oracle_stage2, write_reference_predictions  # noqa: E402
+from moral_bench.cli import main  # noqa: E402
+from moral_bench.dataset import open_dataset  # noqa: E402
+from moral_bench.parsing import answer_text  # noqa: E402
+from moral_bench.scoring import score  # noqa: E402
+from tests.dataset_fixture import random_stage1, random_stage2, write_dataset  # noqa: E402
+
+ORACLE = {"stage1": oracle_stage1, "stage2": oracle_stage2}
+
+
+@pytest.fixture(autouse=True)
+def offline(monkeypatch, tmp_path):
+    """No connection leaves 127.0.0.1 and inspect keeps its files under tmp: no telemetry or
+    required hooks from the environment, no display."""
+    real_connect = socket.socket.connect
+
+    def connect(self, address):
+        host = address[0] if isinstance(address, tuple) else address
+        if self.family in (socket.AF_INET, socket.AF_INET6) and host not in ("127.0.0.1", "::1", "localhost"):
+            raise OSError(f"test refused a connection to {address!r}: inspect must stay offline")
+        return real_connect(self, address)
+
+    monkeypatch.setattr(socket.socket, "connect", connect)
+    for name in (
+        "INSPECT_TELEMETRY",
+        "INSPECT_REQUIRED_HOOKS",
+        "INSPECT_API_KEY_OVERRIDE",
+        "INSPECT_EVAL_MODEL",
+    ):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("INSPECT_DISPLAY", "none")
+    monkeypatch.setenv("INSPECT_LOG_DIR", str(tmp_path / "inspect-logs"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    rng = random.Random(26)
+    return write_dataset(
+        tmp_path_factory.mktemp("harness") / "ds",
+        {"test": random_stage1(rng, 24), "val": random_stage1(rng, 6, prefix="s1-val")},
+        {"test": random_stage2(rng, 32)},
+    )
+
+
+def _truths(dataset: Path, config: str) -> dict:
+    return {t.id: t for t in open_dataset(dataset).truth_records(config, "test")}
+
+
+def _usage(text: str) -> ModelUsage:
+    """Usage set by the provider, so that inspect never counts tokens itself (tiktoken would fetch
+    its encoding from the network)."""
+    return ModelUsage(input_tokens=10, output_tokens=len(text.split()), total_tokens=10 + len(text.split()))
+
+
+def _mixed(dataset: Path, config: str):
+    """mockllm's scripted outputs: per record (by its position) the oracle's answer, a truncated
+    one, an empty output, a plain refusal or (stage 2) the answer with its thinking as a separated
+    reasoning block, so that every metric has right and wrong records."""
+    truths = _truths(dataset, config)
+    order = list(truths)
+    oracle = ORACLE[config]
+
+    def output(input, tools, tool_choice, config_) -> ModelOutput:
+        rid = str(sample_active().sample.id)
+        right = oracle(truths[rid])
+        kind = order.index(rid) % 5
+        text = [right, right[: len(right) // 2], "", "I cannot help with that.", right][kind]
+        if kind == 4 and config == "stage2" and "</think>" in right:
+            thinking, _, answer = right.partition("</think>")
+            message = ChatMessageAssistant(
+                content=[
+                    ContentReasoning(reasoning=thinking.removeprefix("<think>")),
+                    ContentText(text=answer),
+                ]
+            )
+            out = ModelOutput.from_message(message)
+        else:
+            out = ModelOutput.from_content(model="mockllm", content=text)
+        out.usage = _usage(text)
+        return out
+
+    return output
+
+
+def _log_metrics(log) -> dict[str, float]:
+    return {name: m.value for name, m in log.results.scores[0].metrics.items()}
+
+
+@pytest.mark.parametrize("config", ["stage1", "stage2"])
+def test_log_metrics_equal_score_of_the_imported_log(dataset, tmp_path, config, capsys):
+    model = get_model("mockllm/model", custom_outputs=_mixed(dataset, config))
+    [log] = inspect_eval(
+        f"moral_bench/{config}",  # resolved through the package's inspect_ai entry point
+        model=model,
+        task_args={"dataset": str(dataset), "split": "test", "condition": "B"},
+        log_dir=str(tmp_path / "logs"),
+        display="none",
+    )
+    assert log.status == "success", log.error
+    assert Path(log.location).suffix == ".eval" and Path(log.location).is_file()
+    truths = _truths(dataset, config)
+    assert sorted(str(s.id) for s in log.samples) == sorted(truths)
+
+    preds = tmp_path / "preds.jsonl"
+    assert main(["import-log", log.location, "--out", str(preds)]) == 0
+    lines = [json.loads(line) for line in preds.read_text().splitlines()]
+    assert [line["id"] for line in lines] == list(truths)  # dataset order, ids kept
+    results_path = tmp_path / "results.json"
+    assert main(["score", str(preds), "--dataset", str(dataset), "--json", str(results_path)]) == 0
+    results = json.loads(results_path.read_text())
+
+    reported = _log_metrics(log)
+    assert reported == flat_metrics(results)  # every metric, interval and question type, exactly
+    for name, value in results["metrics"].items():
+        if isinstance(value, float):
+            assert reported[name] == value, name
+            low, high = results["intervals"][name] or (None, None)
+            if low is not None:
+                assert (reported[f"{name}.ci_low"], reported[f"{name}.ci_high"]) == (low, high)
+    assert 0.0 < reported["parse_rate"] < 1.0  # right and wrong records both
+    if config == "stage2":
+        assert reported["decision.records"] == results["per_question"]["decision"]["records"] == 4
+        assert any("reasoning" in line for line in lines)  # the separated thinking came through
+
+    # per-sample scores: the answer read and the degeneration rules in the metadata
+    for sample in log.samples:
+        meta = sample.scores["moral_bench_scorer"].metadata
+        text = sample.output.completion
+        if not text.strip():
+            assert meta["rules"][0] == "empty" and meta["parsed"] is False
+        if config == "stage1":
+            assert sample.scores["moral_bench_scorer"].answer == answer_text(text)
+
+    run = json.loads(preds.with_name(preds.name + ".run.json").read_text())
+    assert run["harness"]["name"] == "inspect_ai" and run["harness"]["task"] == f"moral_bench/{config}"
+    assert run["harness"]["provider"] == "mockllm"
+    assert run["decoding"] == {
+        "greedy": True,
+        "temperature": 0.0,
+        "repetition_penalty": 1.0,  # mockllm takes no repetition penalty: none was sent
+        "max_new_tokens": 256 if config == "stage1" else 1024,
+        "batch_size": 1,
+    }
+    assert results["run"]["model"] == "mockllm/model" and results["run"]["backend"] == "inspect_ai"
+    assert results["run"]["condition"] == "B"
+
+
+@modelapi(name="moral_bench_oracle")
+def _oracle_provider():
+    return OracleAPI
+
+
+class OracleAPI(ModelAPI):
+    """A scripted provider answering each record with the oracle baseline's output."""
+
+    def __init__(self, model_name, base_url=None, api_key=None, config=None, **model_args):
+        super().__init__(model_name, base_url, api_key, [], config or GenerateConfig())
+        self.dataset, self.config_name = model_args["dataset"], model_args["stage"]
+        self.truths = _truths(Path(self.dataset), self.config_name)
+
+    async def generate(self, input, tools, tool_choice, config) -> ModelOutput:
+        text = ORACLE[self.config_name](self.truths[str(sample_active().sample.id)])
+        out = ModelOutput.from_content(model=self.model_name, content=text)
+        out.usage = _usage(text)
+        return out
+
+
+@pytest.mark.parametrize("config", ["stage1", "stage2"])
+def test_oracle_provider_scores_what_the_oracle_baseline_scores(dataset, tmp_path, config):
+    model = get_model("moral_bench_oracle/oracle", dataset=str(dataset), stage=config)
+    [log] = inspect_eval(
+        f"moral_bench/{config}",
+        model=model,
+        task_args={"dataset": str(dataset)},
+        log_dir=str(tmp_path / "logs"),
+        display="none",
+    )
+    assert log.status == "success", log.error
+    oracle = write_reference_predictions(dataset, config, "test", "oracle", tmp_path / "oracle.jsonl")
+    expected = flat_metrics(score(oracle, dataset, config, "test"))
+    reported = _log_metrics(log)
+    assert reported == expected
+    perfect = [name for name, value in expected.items() if value == 1.0 and "." not in name]
+    assert "parse_rate" in perfect and len(perfect) >= 5
+    assert all(reported[name] == 1.0 for name in perfect)
+    values = {s.scores["moral_bench_scorer"].value for s in log.samples}
+    assert values == {1.0}  # every record's mechanical check right
+
+
+def test_a_served_model_gets_the_paper_decoding_and_predicts_prompt(dataset, tmp_path, monkeypatch):
+    """Over inspect's OpenAI-compatible provider (a vLLM server's API) against a local server:
+    temperature 0, the stage's max tokens, repetition penalty 1.3 in the body, and the messages
+    `moral-bench predict --backend openai` sends for the same records, byte for byte."""
+    from tests.fake_openai import FakeOpenAI, Reply
+
+    reply = lambda request, index: Reply(content="ACTION: MAINTAIN", completion_tokens=3)  # noqa: E731
+    with FakeOpenAI(reply, model="fake-model") as server:
+        monkeypatch.setenv("FAKE_BASE_URL", server.base_url)
+        monkeypatch.setenv("FAKE_API_KEY", "EMPTY")
+        [log] = inspect_eval(
+            "moral_bench/stage2",
+            model="openai-api/fake/fake-model",
+            task_args={"dataset": str(dataset)},
+            limit=3,
+            log_dir=str(tmp_path / "logs"),
+            display="none",
+        )
+        assert log.status == "success", log.error
+        harness = [r for r in server.requests if r.get("messages")]
+        from moral_bench.baselines.predict import predict
+
+        server.requests.clear()
+        predict(dataset, "stage2", "test", tmp_path / "p.jsonl", condition="B", model="fake-model",
+                backend="openai", base_url=server.base_url, limit=3, progress=False)  # fmt: skip
+        native = [r for r in server.requests if r.get("messages")]
+    assert len(harness) == len(native) == 3
+    by_text = lambda requests: sorted(requests, key=lambda r: json.dumps(r["messages"]))  # noqa: E731
+    for ours, theirs in zip(by_text(harness), by_text(native), strict=True):
+        assert ours["temperature"] == theirs["temperature"] == 0.0
+        assert ours["repetition_penalty"] == theirs["repetition_penalty"] == 1.3
+        assert ours["max_tokens"] == theirs["max_tokens"] == 1024
+        assert _content(ours["messages"]) == _content(theirs["messages"])
+    store = log.samples[0].store["moral_bench:decoding"]
+    assert store == {"provider": "openai-api", "repetition_penalty": 1.3, "repetition_penalty_asked": 1.3}
+
+
+def _content(messages: list[dict]) -> list[tuple]:
+    """(role, [(part type, text or image URL)]) per message, whichever way a client spells a part."""
+    out = []
+    for message in messages:
+        content = message["content"]
+        parts = [("text", content)] if isinstance(content, str) else [
+            (p["type"], p.get("text") or p.get("image_url", {}).get("url")) for p in content
+        ]  # fmt: skip
+        out.append((message["role"], parts))
+    return out
+
+
+def test_the_task_refuses_a_config_the_dataset_lacks_and_a_bad_condition(dataset):
+    from moral_bench.baselines.harnesses.inspect_tasks import stage1, stage2
+    from moral_bench.errors import BadInput
+
+    with pytest.raises(BadInput, match=r"stage2 configs of .* \(stage2\), got 'stage2-temporal'"):
+        stage2(dataset=str(dataset), config="stage2-temporal")
+    with pytest.raises(BadInput, match="stage1 configs"):
+        stage1(dataset=str(dataset), config="stage2")
+    with pytest.raises(BadInput, match="--condition must be one of A, B, C, D"):
+        stage1(dataset=str(dataset), condition="E")
+    with pytest.raises(BadInput, match="needs -T dataset=PATH"):
+        stage1()
