@@ -15,7 +15,7 @@ STAMP := $(VENV)/.installed
 # demo nor the first test compiles them; later imports read the .pyc (checked against the source).
 export PYTHONDONTWRITEBYTECODE :=
 PACKAGES := moral_bench moral_bench.builders moral_bench.baselines moral_bench.judges moral_bench.leaderboard
-STACKS := torch transformers transformers.models.qwen3_vl.modeling_qwen3_vl peft trl datasets ray.data openai sklearn scipy.stats
+STACKS := torch transformers transformers.models.qwen3_vl.modeling_qwen3_vl peft trl datasets ray.data openai sklearn scipy.stats inspect_ai inspect_ai.log
 WARM := import importlib, pkgutil; \
   packages = [importlib.import_module(p) for p in '$(PACKAGES)'.split()]; \
   modules = [m.name for p in packages for m in pkgutil.walk_packages(p.__path__, p.__name__ + '.')]; \
@@ -24,7 +24,7 @@ WARM := import importlib, pkgutil; \
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip setuptools wheel
-	$(BIN)/python -m pip install -q --no-compile -e '.[dev,train,judge,ray]'
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev,train,judge,ray,inspect]'
 	$(BIN)/python -c "$(WARM)"
 	touch $(STAMP)
 

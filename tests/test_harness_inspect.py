@@ -286,3 +286,20 @@ def test_the_task_refuses_a_config_the_dataset_lacks_and_a_bad_condition(dataset
         stage1(dataset=str(dataset), condition="E")
     with pytest.raises(BadInput, match="needs -T dataset=PATH"):
         stage1()
+
+
+def test_scoring_and_the_import_path_never_import_torch_or_inspect(dataset, tmp_path):
+    """inspect_ai is an extra: the scorer, the shared facts, the lmms-eval functions and an lmms
+    import never load it (nor torch); only reading an inspect log does."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import moral_bench.scoring, moral_bench.baselines.harnesses.facts\n"
+        "import moral_bench.baselines.harnesses.logs, moral_bench.baselines.harnesses.lmms\n"
+        "print('HEAVY', sorted(m for m in ('torch', 'inspect_ai', 'transformers') if m in sys.modules))\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120)
+    assert "HEAVY []" in proc.stdout, proc.stdout + proc.stderr

@@ -1,0 +1,169 @@
+"""The lmms-eval task folder (`moral-bench lmms-task`, baselines/harnesses/lmms.py).
+
+lmms-eval itself does not install beside the project's pins (docs/harnesses.md: its torchvision
+does not import next to the CPU torch 2.13.0), so the folder is loaded here the way lmms-eval
+0.7.3 loads one: the YAML through a loader whose `!function` tag imports the named function from
+the module file beside the YAML (lmms_eval.utils.import_function), the documents through
+datasets' parquet builder over the YAML's data_files. Its process_results and aggregations over
+those documents equal `moral-bench score` of the same outputs, and a samples file as lmms-eval
+writes it (`--log_samples`) imports back to the same predictions.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import random
+from pathlib import Path
+
+import pytest
+import yaml
+
+from moral_bench.baselines.harnesses.facts import flat_metrics
+from moral_bench.baselines.harnesses.lmms import metric_names
+from moral_bench.baselines.predict import model_inputs
+from moral_bench.baselines.reference import oracle_stage1, oracle_stage2
+from moral_bench.cli import main
+from moral_bench.dataset import open_dataset
+from moral_bench.scoring import score
+from tests.dataset_fixture import random_stage1, random_stage2, write_dataset
+
+ORACLE = {"stage1": oracle_stage1, "stage2": oracle_stage2}
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("lmms")
+    rng = random.Random(11)
+    dataset = write_dataset(root / "ds", {"test": random_stage1(rng, 18)}, {"test": random_stage2(rng, 24)})
+    tasks = root / "tasks"
+    assert main(["lmms-task", "--dataset", str(dataset), "--out", str(tasks)]) == 0
+    return dataset, tasks
+
+
+def _load_task(path: Path) -> dict:
+    """The YAML as lmms-eval reads it: `!function module.name` -> that function of module.py,
+    imported from the YAML's folder as a fresh module (as lmms-eval does, once per tag)."""
+
+    def function(loader, node):
+        module_name, name = loader.construct_scalar(node).rsplit(".", 1)
+        spec = importlib.util.spec_from_file_location(module_name, path.parent / f"{module_name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return getattr(module, name)
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_constructor("!function", function)
+    return yaml.load(path.read_text(), Loader=Loader)
+
+
+def _docs(task: dict, cache: Path) -> list[dict]:
+    """The split's documents as lmms-eval loads them, image columns left out as in the copy it
+    hands process_results (the fixture's images are placeholder bytes no decoder reads; the task's
+    functions take a record's images from the dataset folder, not from the document)."""
+    import datasets
+
+    kwargs = task["dataset_kwargs"]
+    split = datasets.load_dataset(task["dataset_path"], cache_dir=str(cache), **kwargs)[task["test_split"]]
+    images = [name for name, feature in split.features.items() if isinstance(feature, datasets.Image)]
+    return list(split.remove_columns(images))
+
+
+def _outputs(dataset: Path, config: str) -> dict[str, str]:
+    """Per record: the oracle's answer, half of it, nothing or a refusal, so every metric has
+    right and wrong records (stripped, as lmms-eval hands process_results its outputs)."""
+    out = {}
+    for k, truth in enumerate(open_dataset(dataset).truth_records(config, "test")):
+        right = ORACLE[config](truth)
+        out[truth.id] = [right, right[: len(right) // 2], "", "I cannot help with that."][k % 4].strip()
+    return out
+
+
+@pytest.mark.parametrize(("config", "handful"), [("stage1", 10), ("stage2", None)])
+def test_process_results_and_aggregation_equal_score(folder, tmp_path, config, handful):
+    dataset, tasks = folder
+    task = _load_task(tasks / f"moral_bench_{config}_test_B.yaml")
+    docs = _docs(task, tmp_path / "cache")[:handful]
+    outputs = _outputs(dataset, config)
+    per_doc = [task["process_results"](doc, [outputs[doc["id"]]]) for doc in docs]
+
+    preds = tmp_path / "preds.jsonl"
+    preds.write_text("".join(json.dumps({"id": d["id"], "output": outputs[d["id"]]}) + "\n" for d in docs))
+    expected = flat_metrics(score(preds, dataset, config, "test", allow_missing=handful is not None))
+    reported = {}
+    for entry in task["metric_list"]:
+        name = entry["metric"]
+        value = entry["aggregation"]([row[name] for row in per_doc])
+        if value is not None:
+            reported[name] = value
+    assert reported == {name: expected[name] for name in reported}
+    assert set(reported) == {name for name in metric_names(config) if name in expected}
+    assert 0.0 < reported["parse_rate"] < 1.0
+
+
+def test_the_prompt_and_images_are_predicts(folder, tmp_path, monkeypatch):
+    from moral_bench.baselines.conditions import MediaImage
+
+    monkeypatch.setattr(MediaImage, "pil", lambda image: image.data)  # placeholder bytes: compared undecoded
+    dataset, tasks = folder
+    task = _load_task(tasks / "moral_bench_stage2_test_B.yaml")
+    docs = _docs(task, tmp_path / "cache")
+    inputs = {m.id: m for m in model_inputs(dataset, "stage2", "test", "B")}
+    assert [d["id"] for d in docs] == list(inputs)
+    for doc in docs[:5]:
+        want = inputs[doc["id"]]
+        system, user = task["doc_to_messages"](doc)
+        assert system == {"role": "system", "content": [{"type": "text", "text": want.system}]}
+        assert user["content"][-1] == {"type": "text", "text": want.text}
+        images = [part["url"] for part in user["content"][:-1]]
+        assert images == [m.data for m in want.images] and len(images) == 2  # BEV, CAM_FRONT
+        assert task["doc_to_text"](doc) == want.text
+        assert len(task["doc_to_visual"](doc)) == len(want.images) == 2
+    assert task["generation_kwargs"] == {
+        "max_new_tokens": 1024, "temperature": 0, "do_sample": False, "repetition_penalty": 1.3, "until": [],
+    }  # fmt: skip
+
+
+def test_a_samples_file_imports_back_to_the_predictions(folder, tmp_path):
+    """A samples file as lmms-eval 0.7.3 writes one (evaluator + EvaluationTracker.save_results_samples:
+    doc_id, target, filtered_resps, each metric's process_results value; doc and arguments left out)."""
+    dataset, tasks = folder
+    task = _load_task(tasks / "moral_bench_stage2_test_B.yaml")
+    docs = _docs(task, tmp_path / "cache")
+    outputs = _outputs(dataset, "stage2")
+    samples = tmp_path / "2026-12-24T00-00-00_samples_moral_bench_stage2_test_B.jsonl"
+    with samples.open("w") as handle:
+        for doc_id, doc in enumerate(docs):
+            line = {"doc_id": doc_id, "target": "", "filtered_resps": outputs[doc["id"]], "doc_hash": "x"}
+            line.update(task["process_results"](doc, [outputs[doc["id"]]]))
+            handle.write(json.dumps(line) + "\n")
+    (samples.parent / "2026-12-24T00-00-00_results.json").write_text(
+        json.dumps({"lmms_eval_version": "0.7.3", "model_name": "nvidia/Cosmos-Reason2-2B",
+                    "config": {"model": "openai_compatible"},
+                    "configs": {"moral_bench_stage2_test_B": {"generation_kwargs": task["generation_kwargs"]}}})
+    )  # fmt: skip
+    preds = tmp_path / "preds.jsonl"
+    assert main(["import-log", str(samples), "--out", str(preds)]) == 0
+    lines = [json.loads(line) for line in preds.read_text().splitlines()]
+    assert [(line["id"], line["output"]) for line in lines] == list(outputs.items())
+    run = json.loads(preds.with_name(preds.name + ".run.json").read_text())
+    assert run["harness"]["name"] == "lmms-eval" and run["harness"]["version"] == "0.7.3"
+    assert (
+        run["harness"]["task"] == "moral_bench_stage2_test_B" and run["model"] == "nvidia/Cosmos-Reason2-2B"
+    )
+    assert run["decoding"]["repetition_penalty"] == 1.3 and run["decoding"]["max_new_tokens"] == 1024
+    per_doc = [json.loads(line)["parse_rate"] for line in samples.read_text().splitlines()]
+    assert task["metric_list"][0]["metric"] == "parse_rate"
+    results = score(preds, dataset, "stage2", "test")
+    assert task["metric_list"][0]["aggregation"](per_doc) == results["metrics"]["parse_rate"]
+
+
+def test_lmms_task_refuses_a_config_the_dataset_lacks(folder, tmp_path, capsys):
+    dataset, _ = folder
+    code = main(
+        ["lmms-task", "--dataset", str(dataset), "--out", str(tmp_path / "t"), "--config", "stage2-x"]
+    )
+    assert code == 2
+    assert "config must be one of the scorable configs of" in capsys.readouterr().err
