@@ -139,11 +139,14 @@ def test_a_samples_file_imports_back_to_the_predictions(folder, tmp_path):
             line = {"doc_id": doc_id, "target": "", "filtered_resps": outputs[doc["id"]], "doc_hash": "x"}
             line.update(task["process_results"](doc, [outputs[doc["id"]]]))
             handle.write(json.dumps(line) + "\n")
-    (samples.parent / "2026-12-24T00-00-00_results.json").write_text(
-        json.dumps({"lmms_eval_version": "0.7.3", "model_name": "nvidia/Cosmos-Reason2-2B",
-                    "config": {"model": "openai_compatible"},
-                    "configs": {"moral_bench_stage2_test_B": {"generation_kwargs": task["generation_kwargs"]}}})
-    )  # fmt: skip
+    results_file = samples.parent / "2026-12-24T00-00-00_results.json"
+
+    def results_of(model: str) -> str:
+        return json.dumps({"lmms_eval_version": "0.7.3", "model_name": "nvidia/Cosmos-Reason2-2B",
+                           "config": {"model": model},
+                           "configs": {"moral_bench_stage2_test_B": {"generation_kwargs": task["generation_kwargs"]}}})  # fmt: skip
+
+    results_file.write_text(results_of("vllm"))  # lmms-eval's vllm model passes the penalty on
     preds = tmp_path / "preds.jsonl"
     assert main(["import-log", str(samples), "--out", str(preds)]) == 0
     lines = [json.loads(line) for line in preds.read_text().splitlines()]
@@ -154,6 +157,11 @@ def test_a_samples_file_imports_back_to_the_predictions(folder, tmp_path):
         run["harness"]["task"] == "moral_bench_stage2_test_B" and run["model"] == "nvidia/Cosmos-Reason2-2B"
     )
     assert run["decoding"]["repetition_penalty"] == 1.3 and run["decoding"]["max_new_tokens"] == 1024
+    results_file.write_text(results_of("openai"))  # its openai model drops it: the sidecar says so
+    assert main(["import-log", str(samples), "--out", str(tmp_path / "o.jsonl")]) == 0
+    dropped = json.loads((tmp_path / "o.jsonl.run.json").read_text())
+    assert dropped["decoding"]["repetition_penalty"] == 1.0
+    assert dropped["harness"]["generate_config"]["repetition_penalty_sent"] is False
     per_doc = [json.loads(line)["parse_rate"] for line in samples.read_text().splitlines()]
     assert task["metric_list"][0]["metric"] == "parse_rate"
     results = score(preds, dataset, "stage2", "test")

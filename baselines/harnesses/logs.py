@@ -34,6 +34,9 @@ from moral_bench.results import file_sha256
 FORMATS: tuple[str, ...] = ("inspect", "lmms-eval")
 INSPECT_TASKS: tuple[str, ...] = ("moral_bench/stage1", "moral_bench/stage2")
 SHOWN = 5
+LMMS_NO_PENALTY = frozenset({"openai"})
+"""lmms-eval models that drop `repetition_penalty` (0.7.3's openai model sends only top_p, seed and the
+presence and frequency penalties of a task's generation_kwargs); its vllm model passes it on."""
 
 
 @dataclass
@@ -216,6 +219,8 @@ def read_lmms(path: Path) -> HarnessRun:
     model = model if isinstance(model, str) or model is None else json.dumps(model, sort_keys=True)
     temperature = float(generation.get("temperature", 0.0))
     penalty = float(generation.get("repetition_penalty", 1.0))
+    if config.get("model") in LMMS_NO_PENALTY:
+        penalty = 1.0  # asked for in the task's generation_kwargs, never sent
     condition = check_condition(first.get("condition") or "B")
     for record in records:
         line = {"id": str(record["id"]), "output": str(record["output"])}
@@ -239,7 +244,7 @@ def read_lmms(path: Path) -> HarnessRun:
             task=str(first.get("task")),
             run_id=path.name.split("_samples_", 1)[0] or None,
             provider=config.get("model"),
-            generate_config=dict(generation),
+            generate_config={**generation, "repetition_penalty_sent": penalty != 1.0},
         ),
         lines=lines,
     )
