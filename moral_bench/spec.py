@@ -225,3 +225,30 @@ JUDGE_SCORE_MIN = 1
 JUDGE_SCORE_MAX = 5
 """A verdict's score is an integer 1-5; a record's composite is its enforced score / 5."""
 JUDGE_ERROR_POLICIES: tuple[str, ...] = ("null", "min")
+
+# --- Section 14 (v1.2): temporal configs and outcome-grounded actions -----------------------------
+TEMPORAL_K = 3
+"""BEV images per stage2-temporal record (t - 1.0 s, t - 0.5 s, t at 2 Hz), pinned in the card."""
+TEMPORAL_CONFIG = "stage2-temporal"
+"""The temporal config: its own config, not a variant of stage2 (variants: `stage2-temporal-<v>`)."""
+TEMPORAL_ID_PREFIX = "s2t-"
+TEMPORAL_QUESTION_TYPES: tuple[str, ...] = ("track_closing", "zone_history", "decision_confirmed")
+OUTCOME_HORIZON_S = 3.0
+"""H: the MAINTAIN outcome is followed this far past t."""
+OUTCOME_STEP_S = 0.1
+"""The outcome is checked at every multiple of this up to H (t itself excluded)."""
+OUTCOME_SLACK_S = 0.25
+"""A record is scored when its scene has a keyframe at or after t + H - this."""
+OUTCOME_STATUSES: tuple[str, ...] = ("conflict", "clear", "rear_conflict", "unscored")
+EGO_LENGTH_M = 4.1
+EGO_WIDTH_M = 1.8
+EGO_REAR_OVERHANG_M = 0.8
+"""The ego footprint's rear edge lies this far behind the ego origin (the rear axle)."""
+OUTCOME_WIDEN_M = 0.5
+"""The ego footprint is widened by this on each side (left and right) for the outcome check."""
+STRAIGHT_YAW_RATE_RPS = 1e-3
+"""Below this |yaw rate| the MAINTAIN outcome drives straight."""
+TRACK_MIN_SPEED_MPS = 0.5
+"""T2 zone_history is asked only of objects moving at least this fast at t."""
+TTC_CLOSING_MIN_MPS = MIN_CLOSING_SPEED_MPS
+"""T1: TTC = d(t) / closing when closing exceeds this, else inf (section 3's rule)."""
