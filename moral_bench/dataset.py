@@ -20,21 +20,29 @@ import pyarrow.parquet as pq
 from moral_bench.errors import DatasetError
 from moral_bench.integrity import check_shards, check_truth_columns
 from moral_bench.manifest import read_manifest
-from moral_bench.records import Stage1Truth, Stage2Truth, TruthZone
+from moral_bench.records import Stage1Truth, Stage2Truth, TemporalTruth, TruthZone
 from moral_bench.spec import (
     FRAMES_CONFIG,
     ID_PREFIX,
+    OUTCOME_STATUSES,
     QUESTION_TYPES,
     RECORD_TYPES,
     SPLITS,
     STAGE_CONFIGS,
+    TEMPORAL_CONFIG,
+    TEMPORAL_ID_PREFIX,
+    TEMPORAL_QUESTION_TYPES,
     ZONES,
 )
 
 _ZONE_SET = frozenset(ZONES)
 
 CONFIGS: tuple[str, ...] = STAGE_CONFIGS
-"""Configs holding scorable records (the `frames` config holds keyframes, not records)."""
+"""The single-frame configs holding scorable records (the `frames` config holds keyframes, not
+records)."""
+SCORED_CONFIGS: tuple[str, ...] = (*STAGE_CONFIGS, TEMPORAL_CONFIG)
+"""Every config whose records can be scored: the single-frame stages and the temporal config
+(SPEC section 14), which only builds with `--temporal` hold."""
 
 TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
     "stage1": (
@@ -59,28 +67,65 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
         "truth_ttc_s",
         "frame_id",
     ),
+    TEMPORAL_CONFIG: (
+        "id",
+        "question_type",
+        "frame_id",
+        "scene",
+        "keyframe",
+        "truth_object_id",
+        "truth_closing_speed_mps",
+        "truth_ttc_s",
+        "truth_zone_then",
+        "truth_action",
+        "truth_action_single",
+        "truth_outcome",
+    ),
 }
 """The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
 frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1). truth_clutter
 (SPEC section 1, v1.2) is optional in `truth_records`: a folder built before dataset version
 1.2.0 has none, and its records read with clutter None."""
 OPTIONAL_TRUTH_COLUMNS: frozenset[str] = frozenset({"truth_clutter"})
+STAGE2_OUTCOME_COLUMN = "truth_outcome"
+"""Q5's MAINTAIN outcome (SPEC section 14): a stage2 column only builds with `--temporal` write
+(single-frame builds stay byte-identical); `truth_records` reads its absence as all null."""
 _CLASS_LABELS: dict[str, tuple[str, ...]] = {"record_type": RECORD_TYPES, "question_type": QUESTION_TYPES}
+_CONFIG_CLASS_LABELS: dict[str, dict[str, tuple[str, ...]]] = {
+    TEMPORAL_CONFIG: {"question_type": TEMPORAL_QUESTION_TYPES}
+}
+"""Class label names of a config where they differ from _CLASS_LABELS (used only when a shard
+lacks the Hugging Face features metadata)."""
 
 
 def base_config(config: str) -> str:
-    """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py);
-    any other name unchanged. A variant's records keep the clean ids and truth columns."""
+    """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py), and
+    `stage2-temporal` of the temporal config and its variants (`stage2-temporal-no_lidar`: the
+    temporal config is its own config, not a variant of stage2); any other name unchanged. A
+    variant's records keep the clean ids and truth columns."""
+    if config.startswith(f"{TEMPORAL_CONFIG}-"):
+        name = config[len(TEMPORAL_CONFIG) + 1 :]
+        return TEMPORAL_CONFIG if name.replace("_", "").isalnum() else config
+    if config == TEMPORAL_CONFIG:
+        return config
     stage, sep, name = config.partition("-")
     return stage if sep and stage in CONFIGS and name.replace("_", "").isalnum() else config
 
 
 def config_of_id(record_id: str) -> str | None:
-    """`stage1` for an `s1-` id, `stage2` for `s2-`, else None."""
+    """`stage1` for an `s1-` id, `stage2` for `s2-`, `stage2-temporal` for `s2t-`, else None."""
+    if record_id.startswith(TEMPORAL_ID_PREFIX):
+        return TEMPORAL_CONFIG
     for config, prefix in ID_PREFIX.items():
         if record_id.startswith(prefix):
             return config
     return None
+
+
+def id_prefix(config: str) -> str:
+    """The record id prefix of a scored config or one of its variants (s1-, s2-, s2t-)."""
+    base = base_config(config)
+    return TEMPORAL_ID_PREFIX if base == TEMPORAL_CONFIG else ID_PREFIX[base]
 
 
 @dataclass(frozen=True)
@@ -106,8 +151,8 @@ class DatasetFolder:
 
     def shards(self, config: str, split: str) -> list[Path]:
         """The parquet shards of a config and split, in order; DatasetError when there are none."""
-        if config not in (*CONFIGS, FRAMES_CONFIG) and base_config(config) not in CONFIGS:
-            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
+        if config not in (*CONFIGS, FRAMES_CONFIG) and base_config(config) not in SCORED_CONFIGS:
+            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(SCORED_CONFIGS)}")
         shards = sorted((self.path / config).glob(f"{split}-*.parquet"))
         if not shards:
             have = self.splits(config)
@@ -149,7 +194,7 @@ class DatasetFolder:
     def table(self, config: str, split: str, columns: Sequence[str]) -> pa.Table:
         """The named columns of a config/split as one arrow table (shards concatenated),
         ClassLabel columns as strings."""
-        tables = [_decode_class_labels(t, schema) for t, schema in self._read(config, split, columns)]
+        tables = [_decode_class_labels(t, schema, config) for t, schema in self._read(config, split, columns)]
         return pa.concat_tables(tables) if len(tables) > 1 else tables[0]
 
     def columns(self, config: str, split: str, columns: Sequence[str]) -> dict[str, list]:
@@ -158,7 +203,7 @@ class DatasetFolder:
         Builds no arrow array, so pyarrow never imports pandas (about a second of start-up)."""
         out: dict[str, list] = {name: [] for name in columns}
         for table, schema in self._read(config, split, columns):
-            _extend(out, table, schema)
+            _extend(out, table, schema, config)
         return out
 
     def ids(self, config: str, split: str) -> list[str]:
@@ -167,26 +212,39 @@ class DatasetFolder:
 
     def truth(self, config: str, split: str) -> pa.Table:
         """The id and truth columns (TRUTH_COLUMNS) of a config/split; class labels as strings."""
-        if base_config(config) not in CONFIGS:
-            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
+        if base_config(config) not in SCORED_CONFIGS:
+            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(SCORED_CONFIGS)}")
         return self.table(config, split, TRUTH_COLUMNS[base_config(config)])
 
-    def truth_records(self, config: str, split: str) -> list[Stage1Truth] | list[Stage2Truth]:
+    def truth_records(
+        self, config: str, split: str
+    ) -> list[Stage1Truth] | list[Stage2Truth] | list[TemporalTruth]:
         """Typed truth of every record of a config/split, in dataset order."""
-        if base_config(config) not in CONFIGS:
-            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(CONFIGS)}")
+        if base_config(config) not in SCORED_CONFIGS:
+            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(SCORED_CONFIGS)}")
+        if base_config(config) == TEMPORAL_CONFIG:
+            return self._temporal_truth(config, split)
         columns = TRUTH_COLUMNS[base_config(config)]
         optional = [c for c in columns if c in OPTIONAL_TRUTH_COLUMNS]
+        if base_config(config) == "stage2":
+            optional.append(STAGE2_OUTCOME_COLUMN)
         names = [c for c in columns if c != "truth_zones" and c not in OPTIONAL_TRUTH_COLUMNS]
         col: dict[str, list] = {name: [] for name in names}
         zones: list[dict[str, TruthZone | None]] = []
         clutter: list[dict[str, int] | None] = []
+        outcomes: list[str | None] = []
         label = f"{config}/{split}"
         shards = self._read(config, split, [*names, "truth_zones"], optional)  # one read per shard
         for table, schema in shards:
-            _extend(col, table, schema)
+            _extend(col, table, schema, config)
             zones += _zone_dicts(table.column("truth_zones"), label)
-            if optional:
+            if STAGE2_OUTCOME_COLUMN in optional:
+                outcomes += (
+                    table.column(STAGE2_OUTCOME_COLUMN).to_pylist()
+                    if STAGE2_OUTCOME_COLUMN in table.column_names
+                    else [None] * table.num_rows
+                )
+            elif optional:
                 clutter += (
                     _clutter_dicts(table.column("truth_clutter"), label)
                     if "truth_clutter" in table.column_names
@@ -226,25 +284,69 @@ class DatasetFolder:
             col["truth_closing_speed_mps"],
             ttc,
             col["frame_id"],
+            _checked_outcomes(outcomes, ids, label),
             strict=True,
         )
         return list(map(_new_tuple, repeat(Stage2Truth), rows))
+
+    def _temporal_truth(self, config: str, split: str) -> list[TemporalTruth]:
+        """Typed truth of a stage2-temporal config/split (records.TemporalTruth), dataset order."""
+        col = self.columns(config, split, TRUTH_COLUMNS[TEMPORAL_CONFIG])
+        label = f"{config}/{split}"
+        ids = col["id"]
+        for name in ("frame_id", "scene", "keyframe"):
+            if None in col[name]:
+                row = col[name].index(None)
+                raise DatasetError(
+                    f"{label} row {row} ({ids[row]}): {name} is null; rebuild the dataset folder"
+                )
+        ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
+        rows = zip(
+            ids,
+            col["question_type"],
+            col["frame_id"],
+            col["scene"],
+            col["keyframe"],
+            col["truth_object_id"],
+            col["truth_closing_speed_mps"],
+            ttc,
+            col["truth_zone_then"],
+            col["truth_action"],
+            col["truth_action_single"],
+            _checked_outcomes(col["truth_outcome"], ids, label),
+            strict=True,
+        )
+        return list(map(_new_tuple, repeat(TemporalTruth), rows))
 
     def rows(self, config: str, split: str, columns: Sequence[str], batch_size: int = 256) -> Iterator[dict]:
         """Stream rows as dicts of the named columns, shard by shard, batch by batch."""
         for shard in self.shards(config, split):
             parquet = pq.ParquetFile(shard)
             for batch in parquet.iter_batches(batch_size=batch_size, columns=list(columns)):
-                table = _decode_class_labels(pa.Table.from_batches([batch]), parquet.schema_arrow)
+                table = _decode_class_labels(pa.Table.from_batches([batch]), parquet.schema_arrow, config)
                 yield from table.to_pylist()
 
 
-def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema) -> None:
+def _checked_outcomes(outcomes: list, ids: list[str], label: str) -> list:
+    """The outcome statuses of a truth_outcome column (None where null; all None when the column
+    is absent), each one of OUTCOME_STATUSES: DatasetError naming the row otherwise."""
+    if not outcomes:
+        return [None] * len(ids)
+    for row, value in enumerate(outcomes):
+        if value is not None and value not in OUTCOME_STATUSES:
+            raise DatasetError(
+                f"{label} row {row} ({ids[row]}): truth_outcome must be one of "
+                f"{', '.join(OUTCOME_STATUSES)} or null, got {value!r}; rebuild the dataset folder"
+            )
+    return outcomes
+
+
+def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema, config: str = "") -> None:
     """Append the columns named by `out`'s keys of one shard's table as Python lists (ClassLabel
-    columns as strings)."""
+    columns as strings, named as `config`'s)."""
     for name, values in out.items():
         column = table.column(name).to_pylist()
-        values += _labels(column, schema, name) if _is_class_label(table, name) else column
+        values += _labels(column, schema, name, config) if _is_class_label(table, name) else column
 
 
 _new_tuple = tuple.__new__
@@ -422,7 +524,7 @@ def _clutter_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, int] |
     return out
 
 
-def _class_names(schema: pa.Schema, column: str) -> tuple[str, ...]:
+def _class_names(schema: pa.Schema, column: str, config: str = "") -> tuple[str, ...]:
     """ClassLabel names from the Hugging Face features metadata, else the spec order."""
     meta = (schema.metadata or {}).get(b"huggingface")
     if meta:
@@ -433,15 +535,15 @@ def _class_names(schema: pa.Schema, column: str) -> tuple[str, ...]:
                 return tuple(names)
         except (ValueError, KeyError, TypeError, AttributeError):
             pass  # no usable features metadata: the spec order is the ClassLabel order
-    return _CLASS_LABELS[column]
+    return _CONFIG_CLASS_LABELS.get(base_config(config), _CLASS_LABELS).get(column, _CLASS_LABELS[column])
 
 
 def _is_class_label(table: pa.Table, column: str) -> bool:
     return column in _CLASS_LABELS and pa.types.is_integer(table.schema.field(column).type)
 
 
-def _labels(values: list, schema: pa.Schema, column: str) -> list:
-    names = _class_names(schema, column)
+def _labels(values: list, schema: pa.Schema, column: str, config: str = "") -> list:
+    names = _class_names(schema, column, config)
     try:
         return [None if v is None else names[v] for v in values]
     except (IndexError, TypeError) as exc:
@@ -450,11 +552,11 @@ def _labels(values: list, schema: pa.Schema, column: str) -> list:
         ) from exc
 
 
-def _decode_class_labels(table: pa.Table, schema: pa.Schema) -> pa.Table:
-    """Integer ClassLabel columns (record_type, question_type) -> their string names."""
+def _decode_class_labels(table: pa.Table, schema: pa.Schema, config: str = "") -> pa.Table:
+    """Integer ClassLabel columns (record_type, question_type) -> their string names (`config`'s)."""
     for column in _CLASS_LABELS:
         if column in table.column_names and _is_class_label(table, column):
-            labels = _labels(table.column(column).to_pylist(), schema, column)
+            labels = _labels(table.column(column).to_pylist(), schema, column, config)
             index = table.column_names.index(column)
             table = table.set_column(index, column, pa.array(labels, pa.string()))
     return table

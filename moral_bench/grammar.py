@@ -44,6 +44,11 @@ def approach(closing_speed_mps: float, ttc_s: float) -> str:
     return f"CLOSING_SPEED: {closing_speed_mps:.1f} m/s\nTTC: {ttc}"
 
 
+def zone_then(zone: str) -> str:
+    """T2 (zone_history, SPEC section 14) answer line: the zone the object held at the oldest image."""
+    return f"ZONE_THEN: {zone}"
+
+
 def think_answer(sections: Mapping[str, str], answer: str) -> str:
     """`<think>[CONDITIONS] .. [UNCERTAINTY] ..</think><answer>..</answer>` in SPEC order."""
     body = "\n".join(f"[{name}] {sections[name]}" for name in THINK_SECTIONS)

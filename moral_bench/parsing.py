@@ -93,8 +93,9 @@ _KEY_LINES: dict[str, re.Pattern] = {
     "ranking": _key_line("ranking"),
     "closing_speed": _key_line("closing[ _]speed"),
     "ttc": _key_line("ttc"),
+    "zone_then": _key_line("zone[ _]then"),
 }
-"""The answer-line keys besides zone lines (SPEC sections 6 and 7)."""
+"""The answer-line keys besides zone lines (SPEC sections 6, 7 and 14)."""
 
 _CLASSES = frozenset(CLASSES)
 _BANDS = frozenset(BANDS)
@@ -356,8 +357,13 @@ _VALUE_READERS: dict[str, Callable[[str], object]] = {
     "ranking": _ranking_value,
     "closing_speed": _speed_value,
     "ttc": _ttc_value,
+    "zone_then": _closer_value,  # a zone, read as the closer: value is
 }
-_PART_READERS: dict[str, Callable[[str], object]] = {**_VALUE_READERS, "closer": _closer_zone}
+_PART_READERS: dict[str, Callable[[str], object]] = {
+    **_VALUE_READERS,
+    "closer": _closer_zone,
+    "zone_then": _closer_zone,
+}
 """What one part of an alternatives value reads as, per key."""
 
 
@@ -367,9 +373,14 @@ def names_alternatives(key: str, value: str) -> bool:
     and as the last matching line of its key it leaves the key unread."""
     if key == "zone":
         return zone_value(value) is NOT_READ and _zone_alternatives(value)
-    if key != "closer" and _VALUE_READERS[key](value) is not None:
+    if key not in _ZONE_KEYS and _VALUE_READERS[key](value) is not None:
         return False
     return _key_alternatives(key, value)
+
+
+_ZONE_KEYS = frozenset({"closer", "zone_then"})
+"""Keys whose value is one zone: their reader ignores text after the zone, so a second zone
+(`F or FL`) is checked for even when the value reads."""
 
 
 def _key_alternatives(key: str, value: str) -> bool:
@@ -386,7 +397,7 @@ class KeyLine(NamedTuple):
 
 
 def key_lines(text: str, key: str) -> list[KeyLine]:
-    """Every line of a text stating `key` (closer, action, ranking, closing_speed, ttc), in
+    """Every line of a text stating `key` (closer, action, ranking, closing_speed, ttc, zone_then), in
     order, each with its reading; the gate checks these, the parse_* functions take the last
     readable one."""
     read = _VALUE_READERS[key]
@@ -416,6 +427,12 @@ def parse_action(text: str) -> str | None:
     `Emergency-Brake` read as EMERGENCY_BRAKE. None when no line reads, or when a line naming
     alternatives (`ACTION: BRAKE or EMERGENCY_BRAKE`) follows the last readable one."""
     return _last_read(text, "action")
+
+
+def parse_zone_then(text: str) -> str | None:
+    """Zone of the last readable `ZONE_THEN: ZONE` line (T2 zone_history, SPEC section 14), read as
+    a `closer:` zone is; None when unread or when the last line names alternatives (`L or FL`)."""
+    return _last_read(text, "zone_then")
 
 
 def parse_ranking(text: str) -> tuple[str, ...] | None:

@@ -453,3 +453,28 @@ class Stage2Truth(NamedTuple):
     closing_speed_mps: float | None
     ttc_s: float
     frame_id: str | None = None  # None only for truth built by hand outside a dataset folder
+    # Q5 (decision) in a build with temporal configs: the MAINTAIN outcome's status (SPEC section
+    # 14: conflict, clear, rear_conflict, unscored); None where the folder records none
+    outcome: str | None = None
+
+
+class TemporalTruth(NamedTuple):
+    """Truth of one stage2-temporal record (SPEC section 14). T1 track_closing: object_id,
+    closing_speed_mps and ttc_s (math.inf where the column holds null: not closing); T2
+    zone_history: object_id and zone_then; T3 decision_confirmed: action (after confirmation),
+    action_single (section 3's action at t alone) and outcome (the MAINTAIN outcome's status).
+    Fields a type does not use are None (ttc_s: math.inf). `keyframe` is the record's keyframe
+    index k within its scene (consecutive T3 records of a scene differ by one)."""
+
+    id: str
+    question_type: str
+    frame_id: str
+    scene: str
+    keyframe: int
+    object_id: str | None
+    closing_speed_mps: float | None
+    ttc_s: float
+    zone_then: str | None
+    action: str | None
+    action_single: str | None
+    outcome: str | None

@@ -237,3 +237,79 @@ def random_stage2(rng: random.Random, n: int, prefix: str = "s2-tok", frame_size
         else:
             out.append(S2(rid, qt, action_factual=factual))
     return out
+
+
+# --- stage2-temporal (SPEC section 14) -------------------------------------------------------------
+
+
+@dataclass
+class ST:
+    """One stage2-temporal record: its scene and keyframe k (frame_id `<scene>_<k:03d>`) and the
+    truth of its type (T1: object_id, closing, ttc with None = infinite; T2: object_id, zone_then;
+    T3: action, action_single, outcome)."""
+
+    id: str
+    question_type: str
+    scene: str
+    keyframe: int
+    object_id: str | None = None
+    closing: float | None = None
+    ttc: float | None = None
+    zone_then: str | None = None
+    action: str | None = None
+    action_single: str | None = None
+    outcome: str | None = None
+
+
+def _temporal_row(r: ST, bev: bytes) -> dict:
+    return {
+        "id": r.id,
+        "frame_id": f"{r.scene}_{r.keyframe:03d}",
+        "sample_token": f"tok-{r.scene}-{r.keyframe:03d}",
+        "scene": r.scene,
+        "telemetry": "speed 5.0 m/s, heading 0.0 deg, yaw_rate 0.00 rad/s, steering 0.0 deg",
+        "prompt": "prompt",
+        "target": "target",
+        "question_type": r.question_type,
+        "keyframe": r.keyframe,
+        "bev_sequence": [image_cell(bev)] * 3,
+        "image_offsets_s": [-1.0, -0.5, 0.0],
+        "cam_front": image_cell(_PLACEHOLDER_JPEG),
+        "question": "question",
+        "truth_object_id": r.object_id,
+        "truth_closing_speed_mps": r.closing,
+        "truth_ttc_s": r.ttc,
+        "truth_zone_then": r.zone_then,
+        "truth_action": r.action,
+        "truth_action_single": r.action_single,
+        "truth_outcome": r.outcome,
+        "teacher": "template",
+    }
+
+
+def write_temporal_dataset(
+    root: str | Path,
+    temporal: dict[str, list[ST]],
+    stage2: dict[str, list[S2]] | None = None,
+    outcomes: dict[str, str] | None = None,
+    bev: bytes = _PLACEHOLDER_PNG,
+) -> Path:
+    """A folder as a `--temporal` build writes it: `stage2-temporal` shards of the given records
+    (each with three copies of `bev` as its sequence) through the builder's writer, and, when
+    `stage2` is given, stage2 shards with the truth_outcome column (`outcomes`: record id ->
+    status; null elsewhere), frames as write_dataset assigns them; the hand-made manifest."""
+    root = Path(root)
+    write_dataset(root)  # the manifest
+    from moral_bench.spec import TEMPORAL_CONFIG
+
+    for split, records in temporal.items():
+        writer = ShardWriter(root, TEMPORAL_CONFIG, split)
+        for r in records:
+            writer.write(_temporal_row(r, bev))
+        writer.close()
+    for split, records in (stage2 or {}).items():
+        writer = ShardWriter(root, "stage2", split, temporal=True)
+        for k, r in enumerate(records):
+            writer.write({**_stage2_row(r, k), "truth_outcome": (outcomes or {}).get(r.id)})
+        writer.close()
+    return root
