@@ -36,10 +36,13 @@ from moral_bench.formats import (
 )
 from moral_bench.predictions import batched
 from moral_bench.results import sidecar_path
+from moral_bench.spec import TEMPORAL_CONFIG
 
 SIDECAR_SCHEMA = PREDICTIONS_RUN_SCHEMA
-DEFAULT_MAX_NEW_TOKENS: dict[str, int] = {"stage1": 256, "stage2": 1024}
-"""Room for the 8 scan lines of stage 1 and a full <think>..</think><answer>..</answer> of stage 2."""
+DEFAULT_MAX_NEW_TOKENS: dict[str, int] = {"stage1": 256, "stage2": 1024, TEMPORAL_CONFIG: 1024}
+"""Room for the 8 scan lines of stage 1 and a full <think>..</think><answer>..</answer> of stage 2
+(a temporal record's answer is as long as a stage-2 one)."""
+CONFIG_CHOICES = f"stage1, stage2, {TEMPORAL_CONFIG} or a variant config"
 
 
 # --- the dataset folder ----------------------------------------------------------------------
@@ -48,6 +51,15 @@ DEFAULT_MAX_NEW_TOKENS: dict[str, int] = {"stage1": 256, "stage2": 1024}
 INPUT_COLUMNS: dict[str, tuple[str, ...]] = {
     "stage1": ("id", "frame_id", "telemetry", "prompt", "bev"),
     "stage2": ("id", "frame_id", "telemetry", "prompt", "bev", "cam_front"),
+    TEMPORAL_CONFIG: (
+        "id",
+        "frame_id",
+        "telemetry",
+        "prompt",
+        "bev_sequence",
+        "image_offsets_s",
+        "cam_front",
+    ),
 }
 """The columns a student's inputs come from (the trainer adds `target`)."""
 
@@ -99,8 +111,8 @@ def model_inputs(
     """
     stage = base_config(config)
     if stage not in DEFAULT_MAX_NEW_TOKENS:
-        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
-    cameras = FrameCameras(dataset, split) if check_condition(condition) == "A" else None
+        raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
+    cameras = FrameCameras(dataset, split) if check_condition(condition, stage) == "A" else None
     left = None if only is None else set(only)
     if left is not None and not left:
         return
@@ -324,7 +336,8 @@ def predict(
         raise TypeError(f"predict: pass either settings or keyword options, not both ({', '.join(options)})")
     condition, batch_size, progress = settings.condition, settings.batch_size, settings.progress
     if base_config(config) not in DEFAULT_MAX_NEW_TOKENS:
-        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
+        raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
+    check_condition(condition, base_config(config))  # before a model loads
     max_new_tokens = settings.max_new_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
