@@ -63,10 +63,6 @@ _THINK = {
 }
 
 
-def _zone_then(zone: str) -> str:
-    return f"ZONE_THEN: {zone}"
-
-
 def yaw_rate_of(telemetry: str) -> float:
     """The yaw rate stated in the telemetry text (`yaw_rate 0.02 rad/s`)."""
     match = re.search(_YAW_RATE, telemetry or "")
@@ -148,7 +144,7 @@ def answer_temporal(
         answer = _track_closing(path, offsets, speed, yaw)
     elif "ZONE_THEN" in text:
         seen = next((o for o in path if o is not None), None)
-        answer = _zone_then(seen.zone if seen is not None else "F")
+        answer = grammar.zone_then(seen.zone if seen is not None else "F")
     else:
         answer = grammar.action(_confirmed_action(images, offsets, speed, yaw, config))
     tracked = sum(o is not None for o in path)

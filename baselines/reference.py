@@ -15,12 +15,18 @@ A constant writes its own lines to every record of the configs it applies to (CO
 also where they answer nothing (an action line on Q1, the TTC lines on Q5): such a record reads
 as unanswered, never as a guess. All are deterministic: same dataset folder, same bytes; a
 constant also writes the sidecar `<out>.run.json` naming it (`"baseline": "constant:maintain"`).
+stage2-temporal (SPEC section 14): the oracle writes T1 `CLOSING_SPEED`/`TTC`, T2 `ZONE_THEN` and
+T3 `ACTION` from the truth columns; blind answers nothing closing (T1), MAINTAIN (T3) and, for T2,
+the zone the question names the object in now (the prompt's text, no image: the prior that nothing
+moved); the constants answer their own lines (`ttc_inf` T1, `maintain` / `emergency_brake` T3,
+`all_occupied` T2 `ZONE_THEN: F`, the first zone in canonical order).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -28,19 +34,28 @@ from moral_bench import grammar
 from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, base_config, open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
-from moral_bench.records import ZoneTruth
+from moral_bench.records import TemporalTruth, ZoneTruth
 from moral_bench.results import sidecar_path
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, CONSTANT_BASELINES, WEDGES, ZONES
+from moral_bench.spec import (
+    ACTIONS,
+    BANDS,
+    CLASSES,
+    CONSTANT_BASELINES,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
+    WEDGES,
+    ZONES,
+)
 
 CONSTANT_PREFIX = "constant:"
 CONSTANT_KINDS: tuple[str, ...] = tuple(CONSTANT_PREFIX + name for name in CONSTANT_BASELINES)
 """`constant:maintain`, `constant:emergency_brake`, `constant:all_occupied`, `constant:ttc_inf`."""
 KINDS: tuple[str, ...] = ("oracle", "blind", *CONSTANT_KINDS)
 CONSTANT_STAGES: dict[str, tuple[str, ...]] = {
-    "maintain": ("stage2",),
-    "emergency_brake": ("stage2",),
-    "all_occupied": ("stage1", "stage2"),
-    "ttc_inf": ("stage2",),
+    "maintain": ("stage2", TEMPORAL_CONFIG),
+    "emergency_brake": ("stage2", TEMPORAL_CONFIG),
+    "all_occupied": ("stage1", "stage2", TEMPORAL_CONFIG),
+    "ttc_inf": ("stage2", TEMPORAL_CONFIG),
 }
 """The configs (by stage; variant configs follow their stage) each constant answers: an action or a
 TTC says nothing about Stage-1 zones, so those constants refuse stage1 rather than duplicate blind."""
@@ -177,7 +192,59 @@ def _constant_stage2(name: str):
     return write
 
 
+# --- stage2-temporal (SPEC section 14) -----------------------------------------------------------
+
+T1, T2, T3 = TEMPORAL_QUESTION_TYPES
+_NAMED_ZONE = re.compile(r"\bin zone (FL|FR|RL|RR|F|L|R|B) \(")
+
+
+def zone_now(prompt: str) -> str:
+    """The zone a temporal question names its object in (`the vehicle in zone FR (front-right), ..`),
+    F when it names none: what blind reads of T2 from the text alone."""
+    match = _NAMED_ZONE.search(prompt)
+    return match.group(1) if match else ZONES[0]
+
+
+def _temporal_answer(truth: TemporalTruth, oracle: bool, prompt: str = "") -> str:
+    if truth.question_type == T1:
+        if not oracle:
+            return grammar.approach(0.0, math.inf)
+        return grammar.approach(truth.closing_speed_mps or 0.0, truth.ttc_s)
+    if truth.question_type == T2:
+        return grammar.zone_then(truth.zone_then if oracle and truth.zone_then else zone_now(prompt))
+    return grammar.action(truth.action if oracle and truth.action else ACTIONS[0])
+
+
+def oracle_temporal(truth: TemporalTruth) -> str:
+    return grammar.think_answer(_ORACLE_THINK, _temporal_answer(truth, oracle=True))
+
+
+def blind_temporal(truth: TemporalTruth, prompt: str) -> str:
+    """Blind on a temporal record: the images unseen, the question's text read (T2's zone now)."""
+    return grammar.think_answer(_BLIND_THINK, _temporal_answer(truth, oracle=False, prompt=prompt))
+
+
+_CONSTANT_TEMPORAL_ANSWER: dict[str, str] = {
+    **_CONSTANT_STAGE2_ANSWER,
+    "all_occupied": grammar.zone_then(ZONES[0]),
+}
+
+
+def _constant_temporal(name: str):
+    fixed = grammar.think_answer(_constant_think(_CONSTANT_CLAIM[name]), _CONSTANT_TEMPORAL_ANSWER[name])
+
+    def write(truth: TemporalTruth) -> str:
+        return fixed
+
+    write.__name__ = f"{name}_temporal"
+    write.__doc__ = f"constant:{name} on a stage2-temporal record (see the module docstring)."
+    return write
+
+
 _WRITERS = {
+    ("oracle", TEMPORAL_CONFIG): oracle_temporal,
+    ("blind", TEMPORAL_CONFIG): blind_temporal,
+    **{(CONSTANT_PREFIX + name, TEMPORAL_CONFIG): _constant_temporal(name) for name in CONSTANT_BASELINES},
     ("oracle", "stage1"): oracle_stage1,
     ("blind", "stage1"): blind_stage1,
     ("oracle", "stage2"): oracle_stage2,
@@ -197,8 +264,10 @@ def write_reference_predictions(
     if kind not in KINDS:
         raise BadInput(f"--baseline must be one of {', '.join(KINDS)}, got {kind!r}")
     stage = base_config(config)  # a variant config (stage1-no_lidar) answers like its stage
-    if stage not in ("stage1", "stage2"):
-        raise BadInput(f"--config must be stage1, stage2 or a variant config, got {config!r}")
+    if stage not in ("stage1", "stage2", TEMPORAL_CONFIG):
+        raise BadInput(
+            f"--config must be stage1, stage2, {TEMPORAL_CONFIG} or a variant config, got {config!r}"
+        )
     if (kind, stage) not in _WRITERS:
         name = kind.removeprefix(CONSTANT_PREFIX)
         answers = " and ".join(CONSTANT_STAGES[name])
@@ -211,11 +280,16 @@ def write_reference_predictions(
         )
     writer = _WRITERS[(kind, stage)]
     truths = open_dataset(dataset).truth_records(config, split)
+    if (kind, stage) == ("blind", TEMPORAL_CONFIG):  # T2's zone now is in the question's text
+        prompts = open_dataset(dataset).columns(config, split, ["prompt"])["prompt"]
+        outputs = [blind_temporal(truth, prompt) for truth, prompt in zip(truths, prompts, strict=True)]
+    else:
+        outputs = [writer(truth) for truth in truths]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(out) as handle:  # a full disk leaves no partial file and names the path
-        for truth in truths:
-            line = {"id": truth.id, "output": writer(truth), "meta": {"condition": kind}}
+        for truth, output in zip(truths, outputs, strict=True):
+            line = {"id": truth.id, "output": output, "meta": {"condition": kind}}
             handle.write(json.dumps(line, ensure_ascii=False) + "\n")
     if kind in CONSTANT_KINDS:
         from moral_bench.baselines.predict import write_baseline_sidecar

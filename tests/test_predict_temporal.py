@@ -202,3 +202,64 @@ def test_predict_over_a_temporal_folder_sends_every_records_sequence(tmp_path):
     with pytest.raises(BadInput, match="stores no camera sequence"):
         predict(dataset, TEMPORAL_CONFIG, "test", tmp_path / "a.jsonl", condition="A", model="m",
                 backend="openai", base_url="http://127.0.0.1:9/v1", progress=False)  # fmt: skip
+
+
+# --- the reference baselines on temporal records -----------------------------------------------
+
+
+def _reference_records():
+    from tests.dataset_fixture import ST
+
+    return [
+        ST("s2t-a-track_closing-0", "track_closing", "scene-0001", 2, object_id="obj_00", closing=5.0, ttc=2.55),
+        ST("s2t-a-track_closing-1", "track_closing", "scene-0001", 2, object_id="obj_01", closing=-1.0, ttc=None),
+        ST("s2t-a-zone_history-0", "zone_history", "scene-0001", 2, object_id="obj_01", zone_then="RL"),
+        ST("s2t-a-decision_confirmed-0", "decision_confirmed", "scene-0001", 2, action="BRAKE",
+           action_single="EMERGENCY_BRAKE", outcome="conflict"),
+    ]  # fmt: skip
+
+
+def _answers(path: Path) -> dict[str, str]:
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    return {x["id"]: x["output"].split("<answer>\n", 1)[1].split("\n</answer>", 1)[0] for x in lines}
+
+
+@pytest.fixture(scope="module")
+def reference_folder(tmp_path_factory) -> Path:
+    import pyarrow.compute as pc
+
+    from tests.dataset_fixture import write_temporal_dataset
+
+    root = write_temporal_dataset(tmp_path_factory.mktemp("ref"), {"test": _reference_records()})
+    # the T2 record's question names its object's zone now, as the build's prompts do
+    shard = next((root / TEMPORAL_CONFIG).glob("test-*.parquet"))
+    table = pq.read_table(shard)
+    named = "In which zone was the vehicle in zone L (left), 5-10m ring in the first image (t - 1.0 s)?"
+    is_t2 = pc.equal(table.column("id"), "s2t-a-zone_history-0")
+    prompts = pc.if_else(is_t2, pa.scalar(named), table.column("prompt"))
+    pq.write_table(table.set_column(table.schema.get_field_index("prompt"), "prompt", prompts), shard)
+    return root
+
+
+EXPECTED = {
+    "oracle": ["CLOSING_SPEED: 5.0 m/s\nTTC: 2.5 s", "CLOSING_SPEED: -1.0 m/s\nTTC: inf", "ZONE_THEN: RL",
+               "ACTION: BRAKE"],
+    "blind": ["CLOSING_SPEED: 0.0 m/s\nTTC: inf"] * 2 + ["ZONE_THEN: L", "ACTION: MAINTAIN"],
+    "constant:maintain": ["ACTION: MAINTAIN"] * 4,
+    "constant:emergency_brake": ["ACTION: EMERGENCY_BRAKE"] * 4,
+    "constant:ttc_inf": ["CLOSING_SPEED: 0.0 m/s\nTTC: inf"] * 4,
+    "constant:all_occupied": ["ZONE_THEN: F"] * 4,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", list(EXPECTED))
+def test_reference_baselines_answer_the_three_temporal_types(reference_folder, tmp_path, kind):
+    """The oracle restates the truth (2.55 s is written 2.5: the float lies just below 2.55; the scorer
+    compares the unrounded truth within 20%); blind reads the T2 question's zone now (L) and nothing
+    else; each constant writes its own line to every record."""
+    from moral_bench.baselines.reference import write_reference_predictions
+
+    out = write_reference_predictions(reference_folder, TEMPORAL_CONFIG, "test", kind, tmp_path / "r.jsonl")
+    assert list(_answers(out).values()) == EXPECTED[kind]
+    again = write_reference_predictions(reference_folder, TEMPORAL_CONFIG, "test", kind, tmp_path / "s.jsonl")
+    assert again.read_bytes() == out.read_bytes()
