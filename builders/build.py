@@ -14,6 +14,7 @@ every worker opens the Source once):
    answer, accepted ones become rows that come back in folder order (`imap`, either engine).
 4. write (main process, as pass 3's rows come): frames, stage-1 and stage-2 rows stream into
    parquet shards; then the rejection report, the card and the manifest (`Manifest`).
+5. temporal (--temporal only, builders/temporal_build.py): the `stage2-temporal` config's shards.
 
 Determinism: every output is ordered by stable keys (split, scene, keyframe index, record
 order), workers only change who computes a frame, and no file holds a timestamp or a path of
@@ -32,10 +33,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
-from tqdm import tqdm
 
 from moral_bench import __version__, render, spec
-from moral_bench.builders import card, extract, folder, select, stage2, staging, variants, worker
+from moral_bench.builders import (
+    card,
+    extract,
+    folder,
+    select,
+    stage2,
+    staging,
+    temporal_build,
+    variants,
+    worker,
+)
 from moral_bench.builders.build_config import BuildConfig, BuildReport, cap_workers
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
@@ -133,6 +143,10 @@ def build_dataset(
     if not tokens:
         raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
     scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
+    # --temporal: every keyframe with K - 1 before it (and its scene), builders/temporal_build.py
+    temporal = (
+        {t: source.frame_index(t)[0] for t in temporal_build.eligible(source)} if config.temporal else {}
+    )
     if workers > 1 or config.engine == "ray":
         # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
         # trainval), so the main process does not keep a copy it will not read.
@@ -142,12 +156,14 @@ def build_dataset(
         stack.callback(worker.single_threaded())
         init = WorkerInit(
             str(dataroot), version, config.teacher, options, config.seed, str(spill_dir), scene_splits,
-            config.skip_bad_frames, config.variant_names,
+            config.skip_bad_frames, config.variant_names, config.temporal,
         )  # fmt: skip
         local = Worker(init, source, teacher) if source is not None else None
         runner = _make_runner(config.engine, config.ray_address, workers, init, local, config.progress)
         stack.callback(runner.close)
         built = _run_passes(runner, init, tokens, root, config)
+        if config.temporal:  # the stage2-temporal config, after the single-frame shards
+            built.temporal = temporal_build.run(runner, root, temporal, init.splits, built, _sum_endpoints)
         runner.close()  # before the card and hashes: a Ray instance or a pool is let go early
         fields = _finish(root, built, config)
         staging.publish(root, out, config.overwrite, dataroot)
@@ -164,6 +180,7 @@ class _Built:
     report: rejection.RejectionReport
     eval_summaries: dict[str, stage2.EvalSplitSummary]
     skipped: list[BadFrame]
+    temporal: temporal_build.TemporalBuilt | None = None  # --temporal only
 
 
 def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, config: BuildConfig) -> _Built:
@@ -202,9 +219,8 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
             answered.append((failed, counts))
             yield rows
 
-    # one bar, the answer pass's: the writing keeps pace with it
     built_variants = variants.parse_variants(config.variant_names)
-    stats = _write_folder(root, by_split, False, built_variants, stage2_rows())
+    stats = _write_folder(root, by_split, config.temporal, built_variants, stage2_rows())
     report = rejection.RejectionReport()
     accepted: dict[str, list[QuestionKey]] = {s: [] for s in by_split}
     for split, questions, (failed, _) in zip(task_splits, keys, answered, strict=True):
@@ -301,29 +317,28 @@ class _Stats:
 def _write_folder(
     root: Path,
     by_split: Mapping[str, list[FrameResult]],
-    progress: bool,
+    temporal: bool,
     built_variants: Sequence,
     stage2_rows: Iterator[list[dict]],
 ) -> _Stats:
     """Stream every row into parquet shards, split by split, frame by frame (spills deleted).
-    `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming)."""
+    `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming);
+    `temporal`: a --temporal build, whose stage2 rows carry truth_outcome."""
     rows = {c: {} for c in folder.CONFIGS}
     num_bytes = {c: {} for c in folder.CONFIGS}
-    total = sum(len(v) for v in by_split.values())
     variant_writers: list = []
-    with tqdm(total=total, desc="write shards", unit="frame", disable=not progress) as bar:
-        for split, split_frames in by_split.items():
-            writers = {c: folder.ShardWriter(root, c, split) for c in folder.CONFIGS}
-            variant_writers.append(variants.VariantWriters(root, split, built_variants))
-            for r in split_frames:
-                _write_frame(writers, variant_writers[-1], r, next(stage2_rows))
-                bar.update(1)
-            for config, writer in writers.items():
-                writer.close()
-                if writer.rows:
-                    rows[config][split] = writer.rows
-                    num_bytes[config][split] = writer.arrow_bytes
-            variant_writers[-1].close(rows, num_bytes)
+    # no bar of its own: the writing keeps pace with the answer pass, whose bar is shown
+    for split, split_frames in by_split.items():
+        writers = {c: folder.ShardWriter(root, c, split, temporal=temporal) for c in folder.CONFIGS}
+        variant_writers.append(variants.VariantWriters(root, split, built_variants, temporal))
+        for r in split_frames:
+            _write_frame(writers, variant_writers[-1], r, next(stage2_rows))
+        for config, writer in writers.items():
+            writer.close()
+            if writer.rows:
+                rows[config][split] = writer.rows
+                num_bytes[config][split] = writer.arrow_bytes
+        variant_writers[-1].close(rows, num_bytes)
     variant_block = variants.manifest_block(built_variants, variant_writers) if built_variants else None
     return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)
 
@@ -401,12 +416,12 @@ def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
         ),
         frames_requested=config.frames,
         candidates=built.candidates,
-        configs=list(folder.CONFIGS),
+        configs=_configs(built),
         default_config=folder.DEFAULT_CONFIG,
         splits={s: [r.sample_token for r in frames[s]] for s in select.SPLITS},
         frame_ids={s: [r.frame_id for r in frames[s]] for s in select.SPLITS},
         scenes=dict(init.splits),
-        rows={c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in folder.CONFIGS},
+        rows={c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in _configs(built)},
         action_mix=config.action_mix,  # the truth-action mix of the evaluation decision records
         # the option (null = min(288, frames of the split)) and, per evaluation split, the n
         # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix, the
@@ -421,4 +436,9 @@ def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
         skipped_frames=[b.as_dict() for b in built.skipped],
         files={},
         variants=variant_block,
+        temporal=built.temporal.manifest_block() if built.temporal else None,  # K pinned, agreement
     )
+
+
+def _configs(built: _Built) -> list[str]:
+    return [*folder.CONFIGS, *([spec.TEMPORAL_CONFIG] if built.temporal else [])]

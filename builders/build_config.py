@@ -32,7 +32,11 @@ class BuildReport:
     manifest_sha256: str
 
     def summary(self) -> str:
-        per = ", ".join(f"{c} {sum(self.rows[c].values())}" for c in folder.CONFIGS)
+        per = ", ".join(
+            f"{c} {sum(self.rows[c].values())}"
+            for c in (*folder.CONFIGS, spec.TEMPORAL_CONFIG)
+            if c in self.rows
+        )
         return (
             f"built {self.out} (dataset {self.dataset_version}): {sum(self.frames.values())} of "
             f"{self.candidates} keyframes ({', '.join(f'{s} {n}' for s, n in self.frames.items())}); "
@@ -71,6 +75,8 @@ class BuildConfig:
     its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
     and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
     or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
+    temporal: also build the `stage2-temporal` config (SPEC section 14, builders/temporal_build.py)
+    and give the stage2 decision rows their `truth_outcome`; False leaves the folder as without it.
     """
 
     frames: int = spec.DEFAULT_FRAMES
@@ -87,6 +93,7 @@ class BuildConfig:
     ray_address: str | None = None
     skip_bad_frames: bool = False
     variant_names: str | Sequence[str] | None = ()
+    temporal: bool = False
 
     def __post_init__(self) -> None:
         folder.validate_semver(self.dataset_version)
@@ -112,6 +119,8 @@ class BuildConfig:
             )
         else:
             object.__setattr__(self, "teacher_options", dict(self.teacher_options))
+        if not isinstance(self.temporal, bool):
+            raise BadInput(f"--temporal is a flag (True or False), got {self.temporal!r}")
         if self.engine not in ENGINES:
             raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.engine != "ray" and self.ray_address is not None:

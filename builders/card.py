@@ -11,10 +11,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import msgspec
 import yaml
 
 from moral_bench import render
-from moral_bench.builders.folder import DEFAULT_CONFIG, FEATURES, data_files_glob
+from moral_bench.builders.folder import DEFAULT_CONFIG, data_files_glob, features_of
 from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
 from moral_bench.manifest import Manifest
 from moral_bench.spec import (
@@ -26,6 +27,8 @@ from moral_bench.spec import (
     PAPER_Q5_RECORDS,
     QUESTION_TYPES,
     SPLITS,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
 )
 from moral_bench.spec import DATASET_CONFIGS as CONFIGS
 
@@ -92,6 +95,34 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         "counterfactual": "counterfactual: the stated change (e.g. `speed 15.0 m/s`, `wet road`).",
         "teacher": "Teacher that wrote the target chain of thought (`template` or an endpoint model).",
     },
+    TEMPORAL_CONFIG: {
+        **_COMMON_DOCS,
+        "id": "Record id, unique and stable across rebuilds (`s2t-<sample_token>-<question_type>-<k>`).",
+        "frame_id": "Keyframe id `<scene>_<k:03d>` of t, the record's current keyframe; joins to `frames` "
+        "when t is a kept keyframe.",
+        "telemetry": "Ego telemetry text at t shown to the student.",
+        "question_type": "ClassLabel of the temporal question types: "
+        + ", ".join(TEMPORAL_QUESTION_TYPES)
+        + ".",
+        "keyframe": "k, the index of t in its scene (a record has K - 1 keyframes before it).",
+        "bev_sequence": "The K BEV images (renderer v1, PNG), oldest first: each keyframe's own sweep and "
+        "radar drawn in the ego frame of t (ego-motion compensated: static structure stays put).",
+        "image_offsets_s": "Each image's time minus t in seconds, from the keyframe timestamps.",
+        "cam_front": "CAM_FRONT image at t, the JPEG bytes as stored in the source.",
+        "question": "The question text (also inside `prompt`).",
+        "truth_object_id": "track_closing / zone_history: the object asked about at t (`obj_NN`, as in stage2).",
+        "truth_closing_speed_mps": "track_closing: (d(oldest) - d(t)) / the time gap, each d the distance in "
+        "its own keyframe's ego frame.",
+        "truth_ttc_s": "track_closing: d(t) / closing when closing > 0.1 m/s; null = infinite.",
+        "truth_zone_then": "zone_history: the zone (bearing in the ego frame of t) the object held at the "
+        "oldest image.",
+        "truth_action": "decision_confirmed: the frame action after confirmation (an EMERGENCY_BRAKE path "
+        "threat not already one at the previous keyframe drops to BRAKE).",
+        "truth_action_single": "decision_confirmed: the single-frame required action at t (SPEC section 3).",
+        "truth_outcome": "decision_confirmed: the MAINTAIN outcome of t: conflict, clear, rear_conflict or "
+        "unscored (less than 3 s of scene after t).",
+        "teacher": "Teacher that wrote the target chain of thought.",
+    },
     "frames": {
         "frame_id": _COMMON_DOCS["frame_id"],
         "sample_token": _COMMON_DOCS["sample_token"],
@@ -148,6 +179,8 @@ class CardFacts:
     skipped_frames: Sequence[Mapping[str, str]] = ()
     # the evaluation variants built (builders/variants.py `Variant.as_dict`), none by default
     variants: Sequence[Mapping] = ()
+    # build --temporal: the manifest's `temporal` block (K, offsets, agreement), else None
+    temporal: Mapping | None = None
 
 
 def card_facts(
@@ -188,6 +221,7 @@ def card_facts(
         action_mix=manifest.action_mix,
         skipped_frames=tuple(manifest.skipped_frames),
         variants=tuple(variants.get("built", ())),
+        temporal=msgspec.to_builtins(manifest.temporal) if manifest.temporal is not None else None,
     )
 
 
@@ -214,7 +248,7 @@ def front_matter(facts: CardFacts) -> dict:
         infos.append(
             {
                 "config_name": config,
-                "features": FEATURES[config.partition("-")[0]]._to_yaml_list(),
+                "features": features_of(config, facts.temporal is not None)._to_yaml_list(),
                 "splits": split_infos,
                 "download_size": facts.download_size.get(config, 0),
                 "dataset_size": sum(facts.num_bytes[config][s] for s in splits),
@@ -352,6 +386,59 @@ keyframes could not supply at their action):
 {mix}{mix_text}{short_text}"""
 
 
+OUTCOME_DOC = (
+    "decision: the keyframe's MAINTAIN outcome (SPEC section 14): conflict, clear, rear_conflict or "
+    "unscored; null for the other types (only in builds with --temporal)."
+)
+
+
+def _share(value: float | None) -> str:
+    return "n/a" if value is None else f"{100.0 * value:.1f}%"
+
+
+def temporal_section(facts: CardFacts) -> str:
+    """The card's "Temporal config" section (build --temporal only): K pinned, the image times,
+    the outcome check and the agreement of the section-3 rule with it, per split."""
+    t = facts.temporal
+    if t is None:
+        return ""
+    times = ", ".join("t" if o == 0 else f"t - {-o:.1f} s" for o in t["offsets_s"])
+    rows = [
+        [s, t["keyframes"].get(s, 0), a["scored"], a["conflicts"], a["clear"],
+         f"{a['eb_without_conflict']} ({_share(a['eb_clear_share'])})",
+         f"{a['conflict_called_maintain']} ({_share(a['conflict_maintain_share'])})",
+         a["rear_conflicts"], a["unscored"]]
+        for s in SPLITS if (a := t["agreement"].get(s)) is not None and t["keyframes"].get(s, 0)
+    ]  # fmt: skip
+    table = _table(
+        ["split", "keyframes", "scored", "conflict", "clear", "rule EB, no conflict", "conflict, rule MAINTAIN",
+         "rear conflict", "unscored"],
+        rows,
+    )  # fmt: skip
+    return f"""
+## Temporal config
+
+`{t["config"]}` (SPEC section 14): K = {t["k"]} BEV images per record, at {times} (the nominal
+times; `image_offsets_s` holds each record's from the keyframe timestamps), each drawn in the ego
+frame of t, plus CAM_FRONT and the telemetry of t. Every keyframe with {t["k"] - 1} keyframes before
+it in its scene is a record keyframe, whatever `--frames` kept: the test split holds every such
+keyframe of the test scenes, so consecutive decisions are comparable and the action mix is the
+natural one (balanced_accuracy is its headline). Questions: `track_closing` (closing speed and TTC
+from the distances at the oldest image and at t), `zone_history` (the zone a moving object held at
+the oldest image) and `decision_confirmed` (EMERGENCY_BRAKE only for a threat already one at the
+previous keyframe).
+
+Outcome check: the ego held at its speed and yaw rate of t for {t["outcome_horizon_s"]:g} s
+(MAINTAIN); a conflict is an annotated box meeting its footprint (4.1 x 1.8 m, widened 0.5 m each
+side: narrower than the section-3 corridor) ahead of the rear axle; from behind it is a rear
+conflict, counted apart; a keyframe with less than that much scene after it is unscored. Real
+drivers reacted, so a conflict means "had the ego not reacted". Agreement of the section-3 rule
+(the single-frame required action at t) with the outcome, over the record keyframes:
+
+{table}
+"""
+
+
 def render_card(facts: CardFacts) -> str:
     """The full README.md text."""
     yaml_text = yaml.safe_dump(front_matter(facts), sort_keys=False, allow_unicode=True, width=1000)
@@ -360,18 +447,22 @@ def render_card(facts: CardFacts) -> str:
 
 def _overview(facts: CardFacts) -> str:
     """The card from its title to its columns: what the data is, its splits and counts."""
+    configs = [*CONFIGS, *([TEMPORAL_CONFIG] if facts.temporal is not None else [])]
     counts = _table(
         ["config", *SPLITS],
-        [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in CONFIGS],
+        [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in configs],
     )
     frames = _table(
         ["split", "scenes", "keyframes"],
         [[s, facts.scenes.get(s, 0), facts.frames.get(s, 0)] for s in SPLITS],
     )
     columns = []
-    for config in CONFIGS:
+    for config in configs:
+        docs = dict(COLUMN_DOCS[config])
+        if config == "stage2" and facts.temporal is not None:
+            docs["truth_outcome"] = OUTCOME_DOC
         columns.append(f"### `{config}`\n")
-        columns.append(_table(["column", "meaning"], [[f"`{c}`", d] for c, d in COLUMN_DOCS[config].items()]))
+        columns.append(_table(["column", "meaning"], [[f"`{c}`", d] for c, d in docs.items()]))
         columns.append("")
     source_line = (
         f"a **synthetic** nuScenes-format dataroot (`{facts.source_version}`, written by `moral-bench synth`); "
@@ -410,7 +501,7 @@ Rows per config and split:
 ## Evaluation set
 
 {eval_set_section(facts)}
-
+{temporal_section(facts)}
 ## Columns
 
 {chr(10).join(columns)}
@@ -430,7 +521,7 @@ def _how_built(facts: CardFacts) -> str:
             f"All {facts.candidates} keyframes of the source are kept (--frames {facts.frames_requested})."
         )
     eval_option = "" if facts.eval_per_type is None else f" --eval-per-type {facts.eval_per_type}"
-    eval_option += f" --action-mix {facts.action_mix}"
+    eval_option += f" --action-mix {facts.action_mix}" + (" --temporal" if facts.temporal is not None else "")
     teacher = facts.teacher
     if facts.teacher_options:
         teacher += " (" + ", ".join(f"{k}={v}" for k, v in facts.teacher_options.items()) + ")"

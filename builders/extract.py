@@ -400,8 +400,9 @@ class Source:
         for token in ordered:
             yield self.frame(token)
 
-    def frame(self, token: str) -> Frame:
-        """The Frame of one sample token."""
+    def frame(self, token: str, sensors: bool = True) -> Frame:
+        """The Frame of one sample token. sensors=False reads no sensor file (no LiDAR, radar or
+        camera): pose, telemetry and objects only, for the outcome's future keyframes (SPEC 14)."""
         scene_name, _ = self.frame_index(token)
         nusc = self.nusc
         sample = nusc.get("sample", token)
@@ -413,7 +414,7 @@ class Source:
         t_ego = np.array(pose["translation"], dtype=np.float64)
         r_ego_inv = q_ego.inverse.rotation_matrix
         telemetry = self._telemetry(scene_name, sample, lidar_sd, q_ego)
-        lidar, lidar_ring = self._lidar(lidar_sd)
+        lidar, lidar_ring = self._lidar(lidar_sd) if sensors else (np.zeros((0, 3), np.float32), None)
         return Frame(
             sample_token=token,
             scene=scene_name,
@@ -422,12 +423,12 @@ class Source:
             lidar=lidar,
             lidar_ring=lidar_ring,
             ego_pose=tuple(float(v) for v in (*pose["translation"], *pose["rotation"])),
-            radar=self._radar(sample, t_ego, r_ego_inv),
+            radar=self._radar(sample, t_ego, r_ego_inv) if sensors else (),
             objects=self._objects(sample, t_ego, r_ego_inv, telemetry.speed_mps),
             cameras={
                 ch: nusc.get_sample_data_path(sample["data"][ch])
                 for ch in CAMERA_CHANNELS
-                if ch in sample["data"]
+                if ch in sample["data"] and sensors
             },
         )
 

@@ -44,6 +44,8 @@ from moral_bench.spec import (
     QUESTION_TYPES,
     RECORD_TYPES,
     STAGE_CONFIGS,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
 )
 
 CONFIGS: tuple[str, ...] = DATASET_CONFIGS
@@ -56,7 +58,7 @@ REJECTION_REPORT = "rejection_report.json"
 # Writer options, fixed so shards are byte-identical across runs. Images are PNG/JPEG already,
 # so a cheap codec is enough. ~100 rows per row group keeps writer memory flat (REFERENCE.md).
 ROW_GROUP_ROWS = 100
-ROWS_PER_SHARD: Mapping[str, int] = {"stage1": 2000, "stage2": 1000, "frames": 250}
+ROWS_PER_SHARD: Mapping[str, int] = {"stage1": 2000, "stage2": 1000, "frames": 250, TEMPORAL_CONFIG: 250}
 _PARQUET_OPTIONS = {
     "compression": "snappy",
     "version": "2.6",
@@ -164,6 +166,34 @@ STAGE2_FEATURES = Features(
     }
 )
 
+STAGE2_OUTCOME_FEATURES = Features({**STAGE2_FEATURES, "truth_outcome": Value("string")})
+"""The stage2 columns of a build with --temporal: `truth_outcome` (decision rows: the keyframe's
+MAINTAIN outcome status, SPEC section 14; null for the other types) after the others. A build
+without --temporal writes STAGE2_FEATURES, so its bytes do not change."""
+
+STAGE2_TEMPORAL_FEATURES = Features(
+    {
+        **_COMMON,
+        "question_type": ClassLabel(names=list(TEMPORAL_QUESTION_TYPES)),
+        "keyframe": Value("int32"),
+        "bev_sequence": List(Image()),
+        "image_offsets_s": List(Value("float64")),
+        "cam_front": Image(),
+        "question": Value("string"),
+        "truth_object_id": Value("string"),
+        "truth_closing_speed_mps": Value("float64"),
+        "truth_ttc_s": Value("float64"),
+        "truth_zone_then": Value("string"),
+        "truth_action": Value("string"),
+        "truth_action_single": Value("string"),
+        "truth_outcome": Value("string"),
+        "teacher": Value("string"),
+    }
+)
+"""The `stage2-temporal` config (SPEC section 14, builders/temporal_records.py): K BEV images
+(`bev_sequence`, oldest first, ego-motion compensated) with their times (`image_offsets_s`,
+seconds before t), CAM_FRONT at t and the temporal truth columns."""
+
 FRAMES_FEATURES = Features(
     {
         "frame_id": Value("string"),
@@ -209,7 +239,20 @@ FEATURES: Mapping[str, Features] = {
     "stage1": STAGE1_FEATURES,
     "stage2": STAGE2_FEATURES,
     "frames": FRAMES_FEATURES,
+    TEMPORAL_CONFIG: STAGE2_TEMPORAL_FEATURES,
 }
+
+
+def features_of(config: str, temporal: bool = False) -> Features:
+    """The features of a config or variant config: its base config's (`dataset.base_config`:
+    `stage2-no_lidar` has stage2's, `stage2-temporal-no_lidar` stage2-temporal's); stage2 (and its
+    variants) with `truth_outcome` in a --temporal build (STAGE2_OUTCOME_FEATURES)."""
+    base = base_config(config)
+    if base == "stage2" and temporal:
+        return STAGE2_OUTCOME_FEATURES
+    return FEATURES[base]
+
+
 IMAGE_COLUMNS: Mapping[str, tuple[str, ...]] = {
     config: tuple(name for name, feat in features.items() if isinstance(feat, Image))
     for config, features in FEATURES.items()
@@ -309,6 +352,7 @@ class ShardWriter:
     config: str
     split: str
     shard_rows: int | None = None  # rows per shard; None: ROWS_PER_SHARD of the config's stage
+    temporal: bool = False  # a --temporal build: stage2 rows carry truth_outcome (features_of)
     rows: int = 0
     arrow_bytes: int = 0
     _buffer: list[dict] = field(default_factory=list)
@@ -319,7 +363,7 @@ class ShardWriter:
     def __post_init__(self) -> None:
         # A variant config (`stage1-no_lidar`, builders/variants.py) has its stage's columns.
         self.stage = base_config(self.config)
-        self.features = FEATURES[self.stage]
+        self.features = features_of(self.config, self.temporal)
         self._columns = set(self.features)
         # The only encoding rows need: ClassLabel names to their ids (all top-level). Doing it
         # here rather than through Features.encode_example's generic recursion halves the

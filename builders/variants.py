@@ -308,7 +308,7 @@ def variant_row(row: dict, clean_telemetry: str, inputs: dict, bev_cell, cam_cel
 class VariantWriters:
     """The ShardWriters of the variant configs of one split (validation / test only)."""
 
-    def __init__(self, root, split: str, variants: Sequence[Variant]):
+    def __init__(self, root, split: str, variants: Sequence[Variant], temporal: bool = False):
         from moral_bench.builders import folder
 
         self.split = split
@@ -316,7 +316,10 @@ class VariantWriters:
         self.writers = {}
         for v in self.variants:
             for stage in v.configs:
-                self.writers[v.config(stage)] = folder.ShardWriter(root, v.config(stage), split)
+                # a --temporal build's stage2 rows carry truth_outcome: its variants' rows too
+                self.writers[v.config(stage)] = folder.ShardWriter(
+                    root, v.config(stage), split, temporal=temporal
+                )
         self.bev_sha256: dict[str, dict[str, str | None]] = {v.name: {} for v in self.variants}
         self._image_cell = folder.image_cell
 

@@ -130,15 +130,16 @@ def shard_problems(root: Path, manifest: dict) -> list[str]:
     (integrity.truth_problems). One line per problem, naming the shard."""
     import pyarrow.parquet as pq
 
-    from moral_bench.builders.folder import FEATURES
+    from moral_bench.builders.folder import FEATURES, features_of
     from moral_bench.dataset import TRUTH_COLUMNS, base_config
 
     configs = [*(manifest.get("configs") or []), *((manifest.get("variants") or {}).get("configs") or [])]
     problems = []
     for config in dict.fromkeys(configs):
-        features = FEATURES.get(base_config(config))
-        if features is None:
+        if base_config(config) not in FEATURES:
             continue
+        # a --temporal build (a `temporal` block) gives its stage2 rows truth_outcome
+        features = features_of(config, manifest.get("temporal") is not None)
         expected = features.arrow_schema
         for shard in sorted((root / config).glob("*.parquet")):
             rel = shard.relative_to(root).as_posix()

@@ -38,7 +38,16 @@ from typing import NamedTuple
 from tqdm import tqdm
 
 from moral_bench import detections, endpoint, render, spec, truth
-from moral_bench.builders import extract, folder, select, source_checks, stage1, stage2, variants
+from moral_bench.builders import (
+    extract,
+    folder,
+    select,
+    source_checks,
+    stage1,
+    stage2,
+    temporal_build,
+    variants,
+)
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.errors import DatasetError, TeacherError
 from moral_bench.parallel import FORK
@@ -167,6 +176,7 @@ class WorkerInit:
     splits: Mapping[str, str]
     skip_bad_frames: bool = False
     variant_names: Sequence[str] = ()
+    temporal: bool = False  # build --temporal: the outcome of Q5 rows and the temporal pass
 
 
 class Worker:
@@ -180,6 +190,8 @@ class Worker:
         self.spill_dir = Path(init.spill_dir)
         self.splits = init.splits
         self.skip_bad_frames = init.skip_bad_frames
+        # build --temporal: the keyframes the temporal pass and the Q5 outcomes read (cached)
+        self.frames = temporal_build.FrameCache(source) if init.temporal else None
 
     def _each(self, tokens: Sequence[str], work) -> list:
         """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
@@ -225,8 +237,12 @@ class Worker:
         dets = detections.detections(frame)
         questions = stage2.stage2_questions(frame, fid, zones, dets, self.seed)
         spill = self.spill_dir / f"{fid}.pkl"
-        # the questions apart: pass 3 reads only them (and the images, for a teacher that looks)
-        dump_spill(questions_spill(spill), {"questions": questions})
+        # the questions apart: pass 3 reads only them (and the images, for a teacher that looks);
+        # with --temporal the keyframe's MAINTAIN outcome goes with them, for its decision row
+        small = {"questions": questions}
+        if self.frames is not None:
+            small["outcome"] = temporal_build.frame_outcome(self.frames, frame)
+        dump_spill(questions_spill(spill), small)
         dump_spill(
             spill,
             {
@@ -256,11 +272,14 @@ class Worker:
         what this call added to the teacher's endpoint counters (URL -> requests/served/failures;
         {} for a teacher without endpoints) and the task's stage2 rows: both engines stream them
         back (`imap`), so the main process holds them only until their frame is written."""
-        before = _endpoint_counts(self.teacher)
+        before = endpoint_counts(self.teacher)
         pending = []  # (task, question)
+        outcomes = {}  # spill -> the keyframe's outcome status (--temporal builds only)
         for t in tasks:
-            by_id = {q.id: q for q in load_spill(questions_spill(t.spill))["questions"]}
+            small = load_spill(questions_spill(t.spill))
+            by_id = {q.id: q for q in small["questions"]}
             pending.extend((t, by_id[qid]) for qid in t.kept)
+            outcomes[t.spill] = small.get("outcome")
         spill_of = {q.id: t.spill for t, q in pending}
 
         @functools.cache  # once per frame (an endpoint teacher asks from threads)
@@ -278,24 +297,32 @@ class Worker:
             raise RuntimeError(
                 f"teacher {self.teacher.name} returned {len(outputs)} outputs for {len(pending)} questions"
             )
-        _require_replies(self.teacher, outputs)
+        require_replies(self.teacher, outputs)
         failures: dict[str, list[list[str]]] = {t.spill: [] for t in tasks}
         rows: dict[str, list[dict]] = {t.spill: [] for t in tasks}
         for (t, q), output in zip(pending, outputs, strict=True):
             failed = rejection.check(q, output)
             failures[t.spill].append(failed)
             if not failed:
-                rows[t.spill].append(stage2.to_row(q, output))
-        delta = _count_delta(_endpoint_counts(self.teacher), before)
+                row = stage2.to_row(q, output)
+                if self.frames is not None:  # the column exists only in --temporal builds
+                    row["truth_outcome"] = outcomes[t.spill] if q.question_type == "decision" else None
+                rows[t.spill].append(row)
+        delta = count_delta(endpoint_counts(self.teacher), before)
         return [(failures[t.spill], delta if i == 0 else {}, rows[t.spill]) for i, t in enumerate(tasks)]
 
+    def temporal_rows(self, tokens: Sequence[str]) -> list[temporal_build.KeyframeResult]:
+        """The temporal pass (build --temporal) over a chunk of record keyframes: per keyframe its
+        questions' keys and failed criteria and its accepted stage2-temporal rows."""
+        return temporal_build.keyframe_rows(self, self.frames, tokens)
 
-def _endpoint_counts(teacher) -> dict[str, dict[str, int]]:
+
+def endpoint_counts(teacher) -> dict[str, dict[str, int]]:
     counted = getattr(teacher, "endpoints", None)  # endpoint teachers (openai_teacher) only
     return counted() if callable(counted) else {}
 
 
-def _count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
+def count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
     """after - before, endpoint by endpoint (an endpoint missing from before counts from 0)."""
     return {
         url: {k: n - before.get(url, {}).get(k, 0) for k, n in counts.items()}
@@ -303,7 +330,7 @@ def _count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
     }
 
 
-def _require_replies(teacher, outputs: Sequence) -> None:
+def require_replies(teacher, outputs: Sequence) -> None:
     """TeacherError when a request got no reply after the teacher's retries (finish_reason
     "error": connection refused, timeouts, 5xx): a transport failure names the endpoint and
     fails the build, rather than being counted as an `empty` answer by the rejection criteria.

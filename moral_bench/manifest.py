@@ -35,6 +35,20 @@ class ManifestTeacher(msgspec.Struct, omit_defaults=True):
     endpoints: dict | None = None
 
 
+class ManifestTemporal(msgspec.Struct):
+    """The temporal config of a --temporal build (SPEC section 14): its name, K (images per record)
+    and their nominal times in seconds before t, the outcome horizon, per split the record
+    keyframes, and per split the agreement of section 3's rule with the MAINTAIN outcome over
+    them (moral_bench.temporal.rule_outcome_agreement)."""
+
+    config: str
+    k: int
+    offsets_s: list[float]
+    outcome_horizon_s: float
+    keyframes: dict[str, int]
+    agreement: dict[str, dict]
+
+
 class Manifest(msgspec.Struct, kw_only=True, omit_defaults=True):
     """A build manifest (schemas/manifest.schema.json), fields in the order they are written.
 
@@ -43,7 +57,8 @@ class Manifest(msgspec.Struct, kw_only=True, omit_defaults=True):
     split: stage2.EvalSplitSummary.as_dict()}; rejections: {"rejected", "file"}; bev_sha256:
     frame id -> digest; skipped_frames: worker.BadFrame.as_dict() of each frame --skip-bad-frames
     dropped; files: path -> {"sha256", "bytes"}; variants: the variant configs (builders/variants.py),
-    written only when the build made some."""
+    written only when the build made some; temporal: the stage2-temporal config (ManifestTemporal),
+    written only by a --temporal build."""
 
     schema: str  # spec.MANIFEST_SCHEMA
     dataset_version: str
@@ -72,6 +87,7 @@ class Manifest(msgspec.Struct, kw_only=True, omit_defaults=True):
     skipped_frames: list[dict]
     files: dict[str, dict]
     variants: dict | None = None
+    temporal: ManifestTemporal | None = None  # --temporal builds only (K pinned)
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,11 @@ CRITERIA: tuple[str, ...] = (
     "structure",
 )
 
+ACTION_TYPES = ("decision", "counterfactual", "decision_confirmed")
+"""The question types whose answer is an `ACTION:` line checked against truth_action."""
+APPROACH_TYPES = ("approach_rate", "track_closing")
+"""The question types whose answer is the `CLOSING_SPEED:` and `TTC:` lines."""
+
 SECTION_TAGS: tuple[str, ...] = parsing.SECTION_TAGS
 ALL_TAGS: tuple[str, ...] = parsing.TAG_ORDER
 _TAG_RE = re.compile("|".join(re.escape(t) for t in ALL_TAGS))
@@ -244,9 +249,9 @@ def ground_truth_leak(question: Question, output: TeacherOutput) -> bool:
 
 
 def action_mismatch(question: Question, output: TeacherOutput) -> bool:
-    """(9) Q5/Q8 only: the answer has no `ACTION:` line, or one of its `ACTION:` lines does not
-    read (parsing.key_lines) as `truth_action` (the required, or counterfactual, action)."""
-    if question.question_type not in ("decision", "counterfactual"):
+    """(9) Q5/Q8/T3 only: the answer has no `ACTION:` line, or one of its `ACTION:` lines does not
+    read (parsing.key_lines) as `truth_action` (the required, counterfactual or confirmed action)."""
+    if question.question_type not in ACTION_TYPES:
         return False
     lines = parsing.key_lines(answer_block(output.text) or "", "action")
     return not lines or any(line.value != question.truth_action for line in lines)
@@ -299,13 +304,14 @@ def _ttc_mentions(text: str) -> Iterable[re.Match]:
 
 
 def ttc_off(question: Question, output: TeacherOutput) -> bool:
-    """(10) Q1: the answer's `TTC:` line is more than 20% from the precomputed TTC (inf must be
-    answered `inf`). Every question: a TTC stated in the reasoning matches no precomputed finite
-    TTC of the frame's visible objects (factual or counterfactual) within 20%."""
+    """(10) Q1 and T1: the answer's `TTC:` line is more than 20% from the precomputed TTC (inf
+    must be answered `inf`; T1's is the track TTC). Every question: a TTC stated in the reasoning
+    matches no precomputed finite TTC of the frame's visible objects (factual or counterfactual;
+    a temporal question's also the previous keyframe's and the asked track's) within 20%."""
     references = question.reference_ttcs()
     if any(not any(ttc_within(v, r) for r in references) for v in stated_ttcs(think_block(output.text))):
         return True
-    if question.question_type != "approach_rate":
+    if question.question_type not in APPROACH_TYPES:
         return False
     stated = [line.value for line in parsing.key_lines(answer_block(output.text) or "", "ttc")]
     truth = math.inf if question.truth_ttc_s is None else question.truth_ttc_s
@@ -339,11 +345,20 @@ def structure(question: Question, output: TeacherOutput) -> bool:
     written) and a `TTC: y s` (or `TTC: inf`) line; Q2 one line per query zone and no other zone
     line; Q3 a `RANKING: Z1 > Z2 ..` line of distinct zones (at least one); Q5/Q8 an
     `ACTION: LABEL` line written as moral_bench.grammar.action writes it (`ACTION: emergency
-    brake` reads as EMERGENCY_BRAKE for the scorer, but is no training target). Q4, Q6 and Q7
-    answer in prose and have no structural check."""
+    brake` reads as EMERGENCY_BRAKE for the scorer, but is no training target). The temporal
+    types: T1 as Q1, T3 as Q5, T2 one `ZONE_THEN: Z` line written as moral_bench.grammar.zone_then
+    writes it whose zone is the truth's (the zone is T2's whole answer, as the action is Q5's).
+    Q4, Q6 and Q7 answer in prose and have no structural check."""
     qt = question.question_type
     answer = answer_block(output.text) or ""
-    if qt == "approach_rate":
+    if qt == "zone_history":
+        zone = _one_read_line(answer, "zone_then")
+        return (
+            zone is None
+            or zone.line.strip() != grammar.zone_then(zone.value)
+            or zone.value != question.truth_zone_then
+        )
+    if qt in APPROACH_TYPES:
         closing = _one_read_line(answer, "closing_speed")
         return closing is None or "m/s" not in closing.line or _one_read_line(answer, "ttc") is None
     if qt == "zone_grounding":
@@ -351,7 +366,7 @@ def structure(question: Question, output: TeacherOutput) -> bool:
     if qt == "threat_ranking":
         ranking = _one_read_line(answer, "ranking")
         return ranking is None or not ranking.value
-    if qt in ("decision", "counterfactual"):
+    if qt in ACTION_TYPES:
         action = _one_read_line(answer, "action")
         return action is None or action.line.strip() != grammar.action(action.value)
     return False

@@ -26,6 +26,7 @@ from moral_bench.builders.stage2 import (
 )
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
 from moral_bench.builders.teachers.template_answers import AnswerWriter
+from moral_bench.builders.teachers.template_temporal import TemporalWriter
 from moral_bench.builders.teachers.template_words import (
     MAX_LISTED,
     WEDGE_WORDS,
@@ -39,11 +40,12 @@ from moral_bench.builders.teachers.template_words import (
     ttc,
 )
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import TTC_THRESHOLDS_S, ZONES
+from moral_bench.spec import TEMPORAL_QUESTION_TYPES, TTC_THRESHOLDS_S, ZONES
 
 
-class TemplateTeacher(AnswerWriter):
-    """Rule-based teacher; needs no model. `seed` varies the phrasing choices only (Phrasing)."""
+class TemplateTeacher(AnswerWriter, TemporalWriter):
+    """Rule-based teacher; needs no model. `seed` varies the phrasing choices only (Phrasing).
+    A temporal question (builders/temporal_records.py) gets TemporalWriter's target."""
 
     name = "template"
 
@@ -55,6 +57,8 @@ class TemplateTeacher(AnswerWriter):
 
     def write(self, q: Question) -> str:
         """The full target text of one question."""
+        if q.question_type in TEMPORAL_QUESTION_TYPES:
+            return self.write_temporal(q)
         sections = {
             "CONDITIONS": self._conditions(q),
             "OBSERVE_BEV": self._observe(q),

@@ -80,6 +80,12 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
         "Counterfactual (Q8) records are always even.",
     ),
+    click.option(
+        "--temporal",
+        is_flag=True,
+        help="Also build the stage2-temporal config (K = 3 ego-motion-compensated BEV images per record, "
+        "every keyframe with two before it) and the MAINTAIN outcome of each decision record (SPEC 14).",
+    ),
 )
 @seed_option("Seed of every phrasing/sampling choice.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUT folder.")
@@ -129,7 +135,8 @@ def command(
     engine: dict,
     variant_names: str | None,
 ) -> None:
-    """Build the versioned dataset folder (stage1, stage2, frames; card and manifest)."""
+    """Build the versioned dataset folder (stage1, stage2, frames; stage2-temporal with --temporal;
+    card and manifest)."""
     from moral_bench.builders.build import BuildConfig, build_dataset
 
     name, options = teacher

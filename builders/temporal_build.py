@@ -1,0 +1,232 @@
+"""The temporal pass of `moral-bench build --temporal` (SPEC section 14): the `stage2-temporal` config.
+
+After the single-frame passes (builders/build.py), every eligible keyframe of every scene
+(keyframe index k >= K - 1; all of them, whatever --frames kept, so a test scene's consecutive
+decisions are all there) becomes the records of builders/temporal_records.py: per chunk of
+keyframes a worker reads the K keyframes of each record (the older ones from a small cache, as
+consecutive records share them), the later keyframes of the scene up to t + H with their objects
+only (`Source.frame(token, sensors=False)`) for the MAINTAIN outcome, draws the K images, asks
+the teacher (who sees the K images and CAM_FRONT) and checks every answer with the rejection
+criteria; accepted rows come back in keyframe order and stream into the config's shards.
+
+The same outcome is computed, in the process pass, for each kept keyframe's decision (Q5) row
+(`frame_outcome`): its `truth_outcome` column exists only in --temporal builds.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moral_bench import temporal
+from moral_bench.builders import folder, select, source_checks, temporal_records
+from moral_bench.builders.teachers import rejection
+from moral_bench.errors import DatasetError
+from moral_bench.records import Frame
+from moral_bench.spec import CAMERA_CHANNELS, OUTCOME_HORIZON_S, TEMPORAL_CONFIG, TEMPORAL_K
+
+KEYFRAME_STEP_S = 0.5  # nuScenes keyframes come at 2 Hz: the nominal gap between the K images
+FULL_CACHE = TEMPORAL_K + 1  # full keyframes a worker keeps (a record's K share K - 1 with the next)
+LIGHT_CACHE = 16  # objects-only keyframes a worker keeps (the outcome's future, shared by neighbours)
+
+
+def nominal_offsets(k: int = TEMPORAL_K) -> list[float]:
+    """The nominal image times of a record, seconds before t: [-1.0, -0.5, 0.0] for K = 3."""
+    return [-(k - 1 - i) * KEYFRAME_STEP_S for i in range(k)]
+
+
+def eligible(source, k: int = TEMPORAL_K) -> list[str]:
+    """Sample tokens of every keyframe with K - 1 preceding keyframes in its scene, in source order."""
+    return [t for t in source.sample_tokens() if source.frame_index(t)[1] >= k - 1]
+
+
+class FrameCache:
+    """A worker's keyframes by sample token: full Frames (`full`) and objects-only ones (`light`),
+    each in a small LRU cache, with each scene's tokens in keyframe order."""
+
+    def __init__(self, source):
+        self.source = source
+        self._scenes: dict[str, list[str]] | None = None
+        self._full: OrderedDict[str, Frame] = OrderedDict()
+        self._light: OrderedDict[str, Frame] = OrderedDict()
+
+    def scene_tokens(self, scene: str) -> list[str]:
+        if self._scenes is None:
+            self._scenes = {}
+            for t in self.source.sample_tokens():
+                self._scenes.setdefault(self.source.frame_index(t)[0], []).append(t)
+        return self._scenes[scene]
+
+    def _cached(self, cache: OrderedDict, size: int, token: str, sensors: bool) -> Frame:
+        if token in cache:
+            cache.move_to_end(token)
+            return cache[token]
+        frame = self.source.frame(token, sensors=sensors)
+        cache[token] = frame
+        if len(cache) > size:
+            cache.popitem(last=False)
+        return frame
+
+    def full(self, token: str) -> Frame:
+        return self._cached(self._full, FULL_CACHE, token, True)
+
+    def light(self, token: str) -> Frame:
+        if token in self._full:  # a full frame has every object a light one has
+            return self._full[token]
+        return self._cached(self._light, LIGHT_CACHE, token, False)
+
+    def window(self, token: str, k: int = TEMPORAL_K) -> tuple[Frame, ...]:
+        """The K keyframes of the record at `token`, oldest first."""
+        scene, index = self.source.frame_index(token)
+        tokens = self.scene_tokens(scene)[index - k + 1 : index + 1]
+        return tuple(self.full(t) for t in tokens)
+
+    def future(self, current: Frame) -> list[Frame]:
+        """The scene's keyframes after `current`, objects only, up to the first at or after t + H."""
+        scene, index = self.source.frame_index(current.sample_token)
+        out = []
+        for t in self.scene_tokens(scene)[index + 1 :]:
+            frame = self.light(t)
+            out.append(frame)
+            if temporal.gap_s(current, frame) >= OUTCOME_HORIZON_S:
+                break
+        return out
+
+
+def frame_outcome(cache: FrameCache, frame: Frame) -> str:
+    """The MAINTAIN outcome status of a keyframe (moral_bench.temporal.outcome)."""
+    return temporal.outcome(frame, cache.future(frame)).status
+
+
+@dataclass(frozen=True)
+class KeyframeResult:
+    """One record keyframe's temporal work: per question its key (id, question_type, the action
+    before confirmation, the outcome) and failed criteria, and the accepted rows with images."""
+
+    keys: list[tuple[str, str, str | None, str | None]]
+    failed: list[list[str]]
+    rows: list[dict]
+    endpoints: dict = field(default_factory=dict)
+
+
+def _cam_front(frame: Frame) -> bytes:
+    path = frame.cameras.get("CAM_FRONT")
+    if path is None:
+        raise DatasetError(f"sample {frame.sample_token}: no CAM_FRONT image in the dataroot")
+    return source_checks.read_camera(path, frame.sample_token, CAMERA_CHANNELS[0])
+
+
+def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[KeyframeResult]:
+    """The temporal pass over a chunk of record keyframes (the body of `Worker.temporal_rows`:
+    `worker` gives the source, teacher, seed and --skip-bad-frames)."""
+    from moral_bench.builders import worker as worker_module  # it imports this module
+
+    before = worker_module.endpoint_counts(worker.teacher)
+    built = []  # (questions, images, cam)
+    for token in tokens:
+        try:
+            frames = cache.window(token)
+        except source_checks.SourceFileError:
+            if not worker.skip_bad_frames:
+                raise
+            built.append(([], [], b""))  # a keyframe dropped by --skip-bad-frames: no record
+            continue
+        current = frames[-1]
+        scene, k = worker.source.frame_index(token)
+        kf = temporal_records.Keyframe(frames, select.frame_id(scene, k), k, frame_outcome(cache, current))
+        questions = temporal_records.temporal_questions(kf, worker.seed)
+        built.append((questions, temporal_records.sequence_images(frames), _cam_front(current)))
+    pending = [(i, q) for i, (qs, _, _) in enumerate(built) for q in qs]
+    images_of = {q.id: built[i] for i, q in pending}
+
+    def images(q) -> dict[str, bytes]:
+        _, pngs, cam = images_of[q.id]
+        shown = {
+            f"bev {temporal_records.time_label(o)}": png
+            for o, png in zip(q.image_offsets_s, pngs, strict=True)
+        }
+        return {**shown, "cam_front": cam}
+
+    outputs = worker.teacher.generate([q for _, q in pending], images) if pending else []
+    worker_module.require_replies(worker.teacher, outputs)
+    results = [KeyframeResult([], [], []) for _ in built]
+    for (i, q), output in zip(pending, outputs, strict=True):
+        failed = rejection.check(q, output)
+        r = results[i]
+        r.keys.append((q.id, q.question_type, q.truth_action_single, q.truth_outcome))
+        r.failed.append(failed)
+        if not failed:
+            _, pngs, cam = built[i]
+            row = temporal_records.to_row(q, output.text, output.teacher)
+            r.rows.append(temporal_records.with_images(row, pngs, cam, folder.image_cell))
+    if results:
+        results[0].endpoints.update(
+            worker_module.count_delta(worker_module.endpoint_counts(worker.teacher), before)
+        )
+    return results
+
+
+# --- the pass (main process) -----------------------------------------------------------------------
+
+
+@dataclass
+class TemporalBuilt:
+    """What the temporal pass wrote: rows and arrow bytes per split, the rule-vs-outcome agreement
+    per split (over the T3 records: every record keyframe) and the teacher's endpoint counters."""
+
+    rows: dict[str, int] = field(default_factory=dict)
+    num_bytes: dict[str, int] = field(default_factory=dict)
+    keyframes: dict[str, int] = field(default_factory=dict)
+    agreement: dict[str, dict] = field(default_factory=dict)
+    endpoints: list[dict] = field(default_factory=list)
+
+    def manifest_block(self) -> dict:
+        """The manifest's `temporal` block (moral_bench.manifest.ManifestTemporal's fields)."""
+        return {
+            "config": TEMPORAL_CONFIG,
+            "k": TEMPORAL_K,
+            "offsets_s": nominal_offsets(),
+            "outcome_horizon_s": OUTCOME_HORIZON_S,
+            "keyframes": dict(self.keyframes),
+            "agreement": dict(self.agreement),
+        }
+
+
+def run(
+    runner, root: Path, scene_of: Mapping[str, str], splits: Mapping[str, str], built, sum_endpoints
+) -> TemporalBuilt:
+    """The temporal pass over the record keyframes (`scene_of`: sample token -> scene, in source
+    order; `splits`: scene -> split): rows streamed into `root`/stage2-temporal/, rejections added
+    to the build's report, rows, bytes and endpoint counters to its stats (`built`: build._Built;
+    `sum_endpoints`: build._sum_endpoints)."""
+    out = TemporalBuilt()
+    for split in select.SPLITS:
+        writer = folder.ShardWriter(root, TEMPORAL_CONFIG, split)
+        pairs = []
+        tokens = [t for t, scene in scene_of.items() if splits[scene] == split]
+        for r in runner.imap("temporal_rows", tokens, f"temporal {split}"):
+            for (qid, qt, single, status), failed in zip(r.keys, r.failed, strict=True):
+                built.report.add(_Key(qid, qt), failed)
+                if status is not None:
+                    pairs.append((single, status))
+            for row in r.rows:
+                writer.write(row)
+            out.endpoints.append(r.endpoints)
+        writer.close()
+        out.keyframes[split] = len(pairs)
+        if writer.rows:
+            out.rows[split] = writer.rows
+            out.num_bytes[split] = writer.arrow_bytes
+        out.agreement[split] = temporal.rule_outcome_agreement(pairs)
+    stats = built.stats  # the config beside the single-frame ones, for the card and manifest
+    stats.rows[TEMPORAL_CONFIG], stats.num_bytes[TEMPORAL_CONFIG] = out.rows, out.num_bytes
+    stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *out.endpoints])
+    return out
+
+
+@dataclass(frozen=True)
+class _Key:
+    id: str
+    question_type: str
