@@ -24,9 +24,11 @@ from moral_bench.formats import decode
 from moral_bench.judges.calibrate import CALIBRATION_SCHEMA
 from moral_bench.leaderboard.paper import MODEL_CONDITIONS, REFERENCE_BASELINES, condition_rank
 from moral_bench.results import ABSENT, RESULTS_SCHEMA, ActionMixBlock, JudgeResults, read_results
-from moral_bench.spec import CONSTANT_BASELINES, STAGE_CONFIGS
+from moral_bench.spec import CONSTANT_BASELINES, STAGE_CONFIGS, TEMPORAL_CONFIG
 
 _FIX = "write results with `moral-bench score --json`"
+RUN_CONFIGS: tuple[str, ...] = (*STAGE_CONFIGS, TEMPORAL_CONFIG)
+"""The configs a run is scored on (their variants are the robustness table's)."""
 
 
 @dataclass(frozen=True)
@@ -118,7 +120,7 @@ class Run:
     condition: str | None
     model: str | None
     backend: str | None
-    config: str  # stage1 | stage2
+    config: str  # stage1 | stage2 | stage2-temporal
     metrics: dict[str, Any]
     intervals: dict[str, list[float]]
     per_question: dict[str, dict[str, Any]]
@@ -186,7 +188,7 @@ class Store:
         return [r for r in self.runs if r.config == config]
 
 
-_CONFIG_SUFFIX = re.compile(r"\.stage[12](-[a-z0-9_]+)?$")
+_CONFIG_SUFFIX = re.compile(r"\.stage[12](-[a-z0-9_]+)*$")
 
 
 def reference_of(run: dict) -> str | None:
@@ -291,8 +293,8 @@ def parse_results(doc: dict, path: str) -> Run:
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]
-    if config not in STAGE_CONFIGS:
-        raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in STAGE_CONFIGS), config)
+    if config not in RUN_CONFIGS:
+        raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in RUN_CONFIGS), config)
     return Run(
         name=run["name"],
         condition=run["condition"],

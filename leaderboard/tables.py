@@ -1,4 +1,5 @@
 """The leaderboard's tables in paper order: the paper's Tables I-VI beside its published rows,
+the Temporal table (SPEC section 14, when some run has temporal figures: leaderboard/temporal_table.py),
 Table VII (paired differences between the measured runs) and Table VIII (robustness).
 
 Each table is built as a renderer-neutral `Table` (leaderboard/table_model.py); `to_markdown`,
@@ -37,6 +38,7 @@ from moral_bench.leaderboard.render import latex_document, markdown_document, to
 from moral_bench.leaderboard.robustness import RobustnessTable
 from moral_bench.leaderboard.store import Store
 from moral_bench.leaderboard.table_model import DASH, Cell, Column, Row, Table
+from moral_bench.leaderboard.temporal_table import table_temporal
 
 __all__ = [
     "DASH",
@@ -62,6 +64,7 @@ __all__ = [
     "table_readability",
     "table_robustness",
     "table_safety",
+    "table_temporal",
     "to_latex",
     "to_markdown",
 ]
@@ -91,6 +94,7 @@ def build_tables(
         table_human(store, ref),
         table_safety(store, ref),
         table_edge(store, ref),
+        *(t for t in (table_temporal(store, ref),) if t is not None),  # only with temporal runs
         table_differences(store, "stage1", compare),
         table_differences(store, "stage2", compare),
         *(table_robustness(t) for t in robust),

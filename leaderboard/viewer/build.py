@@ -10,7 +10,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moral_bench.dataset import CONFIGS, DatasetFolder, open_dataset
+from moral_bench.baselines.conditions import offset_label
+from moral_bench.dataset import SCORED_CONFIGS, DatasetFolder, open_dataset
 from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput
 from moral_bench.leaderboard.viewer.load import (
@@ -25,13 +26,15 @@ from moral_bench.leaderboard.viewer.read import RecordView, check_counts, enforc
 from moral_bench.leaderboard.viewer.site import RecordPage, index_page, record_page
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
-from moral_bench.spec import ACTIONS
+from moral_bench.spec import ACTIONS, TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES
 
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,120}$")
 _ROW_COLUMNS = {
     "stage1": ("id", "frame_id", "telemetry", "prompt", "target"),
     "stage2": ("id", "frame_id", "telemetry", "prompt", "target", "question"),
+    TEMPORAL_CONFIG: ("id", "frame_id", "telemetry", "prompt", "target", "question", "image_offsets_s"),
 }
+_KINDS = {"stage1": s1.RECORD_TYPES, "stage2": s2.QUESTION_TYPES, TEMPORAL_CONFIG: TEMPORAL_QUESTION_TYPES}
 _FRAME_COLUMNS = ("frame_id", "bev", "CAM_FRONT", "detections", "physics")
 
 
@@ -66,6 +69,7 @@ class _Site:
     frames: dict[str, dict]
     geometry: dict[str, dict]
     written: dict[str, dict[str, str]] = field(default_factory=dict)
+    sequences: dict[str, dict] = field(default_factory=dict)
 
     def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
         """The frame's image links, its images written on first sight (from the frames config,
@@ -85,6 +89,29 @@ class _Site:
             (self.out / "img" / f"{base}.{ext}").write_bytes(data)
             links["cam"] = f"../img/{base}.{ext}"
         self.written[frame_id] = links
+        return links
+
+    def sequence_of(self, frame_id: str, row: dict) -> dict:
+        """A temporal record's image links: its K bird's-eye views (`img/<frame>.seq<i>.png`, oldest
+        first, each with its time, from the record's own column: the frames config holds keyframe t
+        only) and CAM_FRONT of t, written on first sight of the keyframe (its records share them)."""
+        if frame_id in self.sequences:
+            return self.sequences[frame_id]
+        base = _safe_name(frame_id)
+        times = [offset_label(o) for o in row.get("image_offsets_s") or ()]
+        sequence = []
+        for i, cell in enumerate(row.get("bev_sequence") or ()):
+            data = image_bytes(cell)
+            if data:
+                (self.out / "img" / f"{base}.seq{i}.png").write_bytes(data)
+                sequence.append(
+                    (times[i] if i < len(times) else f"image {i + 1}", f"../img/{base}.seq{i}.png")
+                )
+        links: dict = {"sequence": sequence}
+        cam = self.images_of(frame_id, row).get("cam")
+        if cam:
+            links["cam"] = cam
+        self.sequences[frame_id] = links
         return links
 
 
@@ -137,7 +164,7 @@ def build_viewer(
     configs: dict[str, dict] = {}
     mismatches: dict[str, list[str]] = {}
     pages = 0
-    for config in CONFIGS:
+    for config in SCORED_CONFIGS:
         config_runs = [r for r in runs if r.config == config]
         if config_runs:
             configs[config], written = _write_config(site, config, config_runs)
@@ -166,10 +193,13 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
     judged = {r.name: enforced_scores(r, views[r.name]) for r in runs}
     names = {rid: _safe_name(rid) for rid in shown}
     order = {rid: k for k, rid in enumerate(shown)}
-    image_columns = ("bev", "cam_front") if config == "stage2" else ("bev",)
+    image_columns = {"stage1": ("bev",), "stage2": ("bev", "cam_front")}.get(config, ("cam_front",))
     # Images come from the frames config, once per frame; from the records' own columns
-    # only in a folder without one (a hand-written test folder).
+    # only in a folder without one (a hand-written test folder). A temporal record's sequence
+    # is in its own column only.
     columns = _ROW_COLUMNS[config] + (() if site.frames else image_columns)
+    if config == TEMPORAL_CONFIG:
+        columns += ("bev_sequence",)
     records = []
     for row in site.dataset.rows(config, site.split, columns, batch_size=256):
         rid = row["id"]
@@ -184,7 +214,7 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
             runs,
             [views[r.name].get(rid) for r in runs],
             site.frames.get(frame_id),
-            site.images_of(frame_id, row),
+            site.sequence_of(frame_id, row) if config == TEMPORAL_CONFIG else site.images_of(frame_id, row),
             (
                 f"{names[shown[k - 1]]}.html" if k > 0 else None,
                 f"{names[shown[k + 1]]}.html" if k + 1 < len(shown) else None,
@@ -199,12 +229,11 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
         ]
         records.append((k, [rid, page.kind, frame_id, f"r/{names[rid]}.html", entries]))
     records.sort(key=lambda item: item[0])
-    kinds = s1.RECORD_TYPES if config == "stage1" else s2.QUESTION_TYPES
     section = {
         "runs": [{"name": r.name, "results": str(r.path), "mismatches": mismatches[r.name]} for r in runs],
-        "types": [t for t in kinds if any(rec[1] == t for _, rec in records)],
-        "rules": list(RULES) if config == "stage2" else ["empty"],
-        "actions": list(ACTIONS) if config == "stage2" else [],
+        "types": [t for t in _KINDS[config] if any(rec[1] == t for _, rec in records)],
+        "rules": list(RULES) if config != "stage1" else ["empty"],
+        "actions": list(ACTIONS) if config != "stage1" else [],
         "records": [rec for _, rec in records],
     }
     return section, len(records)
@@ -225,7 +254,7 @@ def _index_entry(config: str, view: RecordView, verdict: dict | None, enforced: 
         "t": -1,
         "x": -1,
     }
-    if config == "stage2" and facts.action_truth >= 0:
+    if config != "stage1" and facts.action_truth >= 0:
         entry["t"] = int(facts.action_truth)
         entry["x"] = int(facts.action_pred)
     return entry

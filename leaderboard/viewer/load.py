@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moral_bench.dataset import CONFIGS, DatasetFolder
+from moral_bench.dataset import SCORED_CONFIGS, DatasetFolder
 from moral_bench.errors import BadInput
 from moral_bench.predictions import ValidationReport, read_predictions
 from moral_bench.results import file_sha256, read_results
@@ -53,8 +53,10 @@ def load_run(
     results_path = Path(results_path)
     results = read_results(results_path)
     config = results["dataset"]["config"]
-    if config not in CONFIGS:
-        raise BadInput(f"{results_path}: dataset.config must be one of {', '.join(CONFIGS)}, got {config!r}")
+    if config not in SCORED_CONFIGS:
+        raise BadInput(
+            f"{results_path}: dataset.config must be one of {', '.join(SCORED_CONFIGS)}, got {config!r}"
+        )
     path = Path(predictions) if predictions is not None else _predictions_path(results, results_path)
     digest = file_sha256(path)
     if digest != results["predictions"]["sha256"]:

@@ -13,9 +13,12 @@ from moral_bench.degeneration import RULES
 from moral_bench.leaderboard.viewer.load import Run
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
+from moral_bench.metrics import temporal as st
 from moral_bench.parsing import ApproachReading, Located, answer_pieces, answer_text, locate, locate_zones
 from moral_bench.records import scene_of
-from moral_bench.spec import ZONES
+from moral_bench.spec import TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES, ZONES
+
+T1, T2, T3 = TEMPORAL_QUESTION_TYPES
 
 METRIC_TOLERANCE = 1e-9
 """Re-derived metrics that differ from the results file by more than this are reported."""
@@ -31,11 +34,14 @@ class Reading:
     action: str | None = None
     approach: ApproachReading | None = None
     ranking: tuple[str, ...] | None = None
+    zone_then: str | None = None  # T2 zone_history (stage2-temporal)
     spans: tuple[tuple[int, int], ...] = field(default=(), compare=False)
 
 
-_KEYS = {"compare": "closer", "threat_ranking": "ranking"} | dict.fromkeys(s2.ACTION_QUESTIONS, "action")
-"""The answer-line key read per record type, besides zone lines and Q1's two keys."""
+_KEYS = {"compare": "closer", "threat_ranking": "ranking", T2: "zone_then", T3: "action"} | dict.fromkeys(
+    s2.ACTION_QUESTIONS, "action"
+)
+"""The answer-line key read per record type, besides zone lines and the two keys of Q1 and T1."""
 
 
 def read_answer(config: str, kind: str, text: str) -> Reading:
@@ -44,7 +50,7 @@ def read_answer(config: str, kind: str, text: str) -> Reading:
     if (config == "stage1" and kind != "compare") or kind == "zone_grounding":
         zones = locate_zones(text)
         return Reading(zones={z: at.value for z, at in zones.items()}, spans=_spans(*zones.values()))
-    if kind == "approach_rate":
+    if kind in ("approach_rate", T1):
         speed, ttc = locate(text, "closing_speed"), locate(text, "ttc")
         approach = ApproachReading(*(None if at is None else at.value for at in (speed, ttc)))
         return Reading(approach=approach, spans=_spans(speed, ttc))
@@ -63,7 +69,7 @@ def highlighted_lines(
 ) -> set[int]:
     """Indexes of the output's lines (str.splitlines(keepends=True)) holding a read line: each
     span of the answer text (Reading.spans) mapped onto the output (parsing.answer_pieces)."""
-    pieces = answer_pieces(output, reasoning if config == "stage2" else None)
+    pieces = answer_pieces(output, reasoning if config != "stage1" else None)
 
     def in_output(at: int) -> int:
         return next((start + at - first for first, start, n in pieces if first <= at < first + n), -1)
@@ -102,6 +108,8 @@ def reading_summary(reading: Reading, query: Sequence[str]) -> str:
         return f"closing {speed}, TTC {ttc}"
     if reading.ranking is not None:
         return " > ".join(reading.ranking) or "none"
+    if reading.zone_then is not None:
+        return f"zone then {reading.zone_then}"
     return ""
 
 
@@ -109,7 +117,7 @@ def reading_summary(reading: Reading, query: Sequence[str]) -> str:
 class RecordView:
     """One run's facts on one record, as the index and the record page show them."""
 
-    facts: object  # Stage1Row | Stage2Row
+    facts: object  # Stage1Row | Stage2Row | TemporalRow
     reading: Reading
     summary: str
     parsed: bool
@@ -138,9 +146,22 @@ def _stage2_correct(row: s2.Stage2Row) -> tuple[bool | None, str]:
     return None, "judge only"
 
 
+def _temporal_correct(row: st.TemporalRow) -> tuple[bool, str]:
+    if row.question_type == T1:
+        return row.closing_ok and row.ttc_ok, "closing speed and TTC within 20%"
+    if row.question_type == T2:
+        return row.zone_ok, "zone then right"
+    return row.action_pred == row.action_truth, "action right"
+
+
 def record_view(config: str, truth, output: str, reasoning: str | None) -> RecordView:
     """Facts (the scorer's record_facts), the read answer and the highlighted lines of one output."""
-    if config == "stage1":
+    if config == TEMPORAL_CONFIG:
+        facts = st.record_facts(truth, output, reasoning)
+        kind, query = truth.question_type, ()
+        correct, check = _temporal_correct(facts)
+        rules = tuple(r for r in RULES if r in facts.rules)
+    elif config == "stage1":
         facts = s1.record_facts(truth, output)
         kind = truth.record_type
         query = ZONES if kind == "scan" else truth.query_zones
@@ -152,7 +173,7 @@ def record_view(config: str, truth, output: str, reasoning: str | None) -> Recor
         query = truth.query_zones
         correct, check = _stage2_correct(facts)
         rules = tuple(r for r in RULES if r in facts.rules)
-    text = answer_text(output, reasoning if config == "stage2" else None)  # as record_facts reads it
+    text = answer_text(output, reasoning if config != "stage1" else None)  # as record_facts reads it
     reading = read_answer(config, kind, text)
     return RecordView(
         facts,
@@ -203,6 +224,9 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
         group = [groups.setdefault(s1.normalise_output(run.outputs[rid][0]), len(groups)) for rid in ids]
         facts = s1.Stage1Facts.from_rows(rows, group)
         degeneration = {"empty": int(facts.blank.sum())}
+    elif run.config == TEMPORAL_CONFIG:
+        facts = st.TemporalFacts.from_rows(rows, scenes)
+        degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
     else:
         facts = s2.Stage2Facts.from_rows(rows)
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}

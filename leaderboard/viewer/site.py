@@ -16,7 +16,7 @@ from moral_bench.leaderboard.viewer.load import Run
 from moral_bench.leaderboard.viewer.read import RecordView, zone_text
 from moral_bench.page import csp, head, json_script
 from moral_bench.page import escape as _e
-from moral_bench.spec import ZONES
+from moral_bench.spec import TEMPORAL_CONFIG, ZONES
 
 
 def _asset(name: str) -> str:
@@ -60,8 +60,32 @@ def _truth_zone_text(zone) -> str:
     return f"{zone.cls} | {zone.band} | {zone.distance_m:.2f}m | {zone.wedge}"
 
 
+def _temporal_truth_html(truth) -> str:
+    """A temporal record's truth (SPEC section 14): the asked object's closing and TTC (T1) or zone
+    then (T2); the confirmed action, the action of t alone and the MAINTAIN outcome (T3)."""
+    rows = [("question type", truth.question_type), ("keyframe", str(truth.keyframe))]
+    if truth.object_id is not None:
+        rows.append(("object (at t)", truth.object_id))
+    if truth.closing_speed_mps is not None:
+        ttc = "inf" if math.isinf(truth.ttc_s) else f"{truth.ttc_s:.2f} s"
+        rows.append(("closing speed / TTC", f"{truth.closing_speed_mps:.2f} m/s / {ttc}"))
+    if truth.zone_then is not None:
+        rows.append(("zone at the oldest image", truth.zone_then))
+    for label, value in (
+        ("action (confirmed)", truth.action),
+        ("action of t alone", truth.action_single),
+        ("MAINTAIN outcome", truth.outcome),
+    ):
+        if value is not None:
+            rows.append((label, value))
+    facts = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in rows)
+    return f'<dl class="facts">{facts}</dl>'
+
+
 def _truth_html(config: str, truth) -> str:
     rows = []
+    if config == TEMPORAL_CONFIG:
+        return _temporal_truth_html(truth)
     if config == "stage1":
         rows.append(("record type", truth.record_type))
         rows.append(
@@ -198,8 +222,41 @@ class RecordPage:
         return self.truth.record_type if self.config == "stage1" else self.truth.question_type
 
 
+def _cam_html(images: dict) -> str:
+    if "cam" not in images:
+        return ""
+    return (
+        f'<figure class="cam"><img src="{_e(images["cam"])}" alt="CAM_FRONT" loading="lazy"><figcaption class="legend">'
+        "CAM_FRONT</figcaption></figure>"
+    )
+
+
+def _sequence_html(page: RecordPage) -> str:
+    """A temporal record's K bird's-eye views side by side, oldest first, each captioned with its
+    time (all drawn in the ego frame of t), then CAM_FRONT of t."""
+    sequence = page.images.get("sequence") or ()
+    figures = "".join(
+        f'<figure class="seq"><img src="{_e(link)}" alt="BEV at {_e(label)}" width="896" height="896" '
+        f'style="width:100%;height:auto"><figcaption class="legend">BEV at {_e(label)}</figcaption></figure>'
+        for label, link in sequence
+    )
+    n = max(1, len(sequence))
+    row = (
+        f'<div class="sequence" style="display:grid;gap:.5rem;grid-template-columns:repeat({n}, minmax(0, 1fr))">'
+        f"{figures}</div>"
+        '<p class="legend">the images are drawn in the ego frame of t: static structure stays put, '
+        "moving objects move from image to image</p>"
+        if sequence
+        else ""
+    )
+    return f'<section class="media temporal"><div>{row}</div>{_cam_html(page.images)}</section>'
+
+
 def _media_html(page: RecordPage) -> str:
-    """The BEV with the truth overlay toggle and its legend, and CAM_FRONT."""
+    """The BEV with the truth overlay toggle and its legend, and CAM_FRONT; a temporal record's
+    image sequence side by side (`_sequence_html`)."""
+    if page.config == TEMPORAL_CONFIG:
+        return _sequence_html(page)
     truth, images, geometry = page.truth, page.images, page.geometry
     query = ZONES if (page.config == "stage1" and page.kind == "scan") else truth.query_zones
     predicted = [
@@ -227,13 +284,7 @@ def _media_html(page: RecordPage) -> str:
         if "bev" in images
         else ""
     )
-    cam = (
-        f'<figure class="cam"><img src="{_e(images["cam"])}" alt="CAM_FRONT" loading="lazy"><figcaption class="legend">'
-        "CAM_FRONT</figcaption></figure>"
-        if "cam" in images
-        else ""
-    )
-    return f'<section class="media">{bev}{cam}</section>'
+    return f'<section class="media">{bev}{_cam_html(images)}</section>'
 
 
 def record_page(page: RecordPage) -> str:
@@ -279,7 +330,9 @@ def record_page(page: RecordPage) -> str:
 def index_page(configs: dict[str, dict], title: str) -> str:
     """The index (pure): the records of every config as JSON data, rendered and filtered by one
     inline script (allowed by its hash); every string reaches the page as text."""
-    order = [c for c in ("stage2", "stage1") if c in configs]  # the physics QA first, as the paper
+    order = [
+        c for c in ("stage2", "stage1", TEMPORAL_CONFIG) if c in configs
+    ]  # physics QA first, as the paper
     data = {"order": order, "configs": configs}
     runs = "".join(
         f"<li>{_e(c)}: "
