@@ -65,7 +65,7 @@ class ComparedDataset(msgspec.Struct, frozen=True):
     version: str | None = None
     manifest_sha256: Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")] | None = None
     source: str | None = None
-    config: Literal["stage1", "stage2"] | None = None
+    config: Literal["stage1", "stage2", "stage2-temporal"] | None = None
     split: str | None = None
 
 

@@ -77,11 +77,13 @@ class DatasetBlock(msgspec.Struct, frozen=True):
     manifest_sha256: Sha256
     source: str | None
     source_version: str | None
-    config: Annotated[str, msgspec.Meta(pattern="^stage[12](-[a-z0-9_]+)?$")]
+    config: Annotated[str, msgspec.Meta(pattern="^stage[12](-temporal)?(-[a-z0-9_]+)?$")]
     split: Annotated[str, msgspec.Meta(min_length=1)]
     config_source: str | Absent = ABSENT
     split_source: str | Absent = ABSENT
     action_mix: ActionMixBlock | None | Absent = ABSENT
+    # stage2-temporal (SPEC section 14): the BEV images per record; absent for single-frame configs
+    temporal_k: Annotated[int, msgspec.Meta(ge=1)] | None | Absent = ABSENT
 
 
 class PredictionsBlock(msgspec.Struct, frozen=True):

@@ -22,12 +22,20 @@ from typing import NamedTuple
 
 import numpy as np
 
-from moral_bench.dataset import CONFIGS, ID_PREFIX, DatasetFolder, base_config, config_of_id, open_dataset
+from moral_bench.dataset import (
+    SCORED_CONFIGS,
+    DatasetFolder,
+    base_config,
+    config_of_id,
+    id_prefix,
+    open_dataset,
+)
 from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput, DatasetError, MoralBenchError
 from moral_bench.formats import read_predictions_run
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
+from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import evaluate, metric_info
 from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
 from moral_bench.metrics.registry import Ratio
@@ -43,6 +51,8 @@ from moral_bench.spec import (
     JUDGE_SCORE_MAX,
     QUESTION_TYPES,
     RECORD_TYPES,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
 )
 
 DEFAULT_SPLIT = "test"
@@ -64,7 +74,7 @@ class Selection:
 
     @property
     def stage(self) -> str:
-        """stage1 / stage2, also of a variant config such as stage1-no_lidar."""
+        """stage1 / stage2 / stage2-temporal, also of a variant config such as stage1-no_lidar."""
         return base_config(self.config)
 
     def describe(self) -> str:
@@ -72,9 +82,9 @@ class Selection:
 
 
 def select(predictions: str | Path, config: str | None, split: str | None) -> Selection:
-    """Resolve the config (given, else from the first id's s1-/s2- prefix) and split (default test)."""
-    if config is not None and base_config(config) not in CONFIGS:
-        raise BadInput(f"--config must be one of {', '.join(CONFIGS)}, got {config!r}")
+    """Resolve the config (given, else from the first id's s1-/s2-/s2t- prefix) and split (default test)."""
+    if config is not None and base_config(config) not in SCORED_CONFIGS:
+        raise BadInput(f"--config must be one of {', '.join(SCORED_CONFIGS)}, got {config!r}")
     config_source = "given"
     if config is None:
         first = sniff_first_id(predictions)
@@ -87,7 +97,7 @@ def select(predictions: str | Path, config: str | None, split: str | None) -> Se
             )
             raise BadInput(
                 f"{predictions}: cannot infer the config ({seen}; stage1 ids start with s1-, stage2 ids "
-                "with s2-); pass --config stage1|stage2"
+                f"with s2-, {TEMPORAL_CONFIG} ids with s2t-); pass --config {'|'.join(SCORED_CONFIGS)}"
             )
         config_source = "inferred from ids"
     return Selection(config, split or DEFAULT_SPLIT, config_source, "given" if split else "default")
@@ -99,9 +109,9 @@ def _unknown_hint(dataset: DatasetFolder, selection: Selection) -> Callable[[str
     def hint(record_id: str) -> str:
         other = config_of_id(record_id)
         if other is None:
-            return f" (ids of {selection.config} start with {ID_PREFIX[selection.stage]})"
+            return f" (ids of {selection.config} start with {id_prefix(selection.stage)})"
         if other != selection.stage:
-            return f" (an {ID_PREFIX[other]} id is a {other} record: pass --config {other})"
+            return f" (an {id_prefix(other)} id is a {other} record: pass --config {other})"
         for split in dataset.splits(selection.config):
             if split == selection.split:
                 continue
@@ -179,26 +189,29 @@ def _workers_for(workers: int | None, records: int) -> int:
     return max(1, min(MAX_WORKERS, usable_cpus()))
 
 
-def _row(truths: list, stage1: bool, i: int, output: str, reasoning: str | None) -> tuple:
+def _row(truths: list, stage: str, i: int, output: str, reasoning: str | None) -> tuple:
     """(facts row, output hash) of one output against record i's truth. The hash groups the
     normalised Stage-1 outputs (distinct outputs); hash() agrees between this process and its
     forked workers, and a 64-bit collision is negligible."""
-    if stage1:
+    if stage == "stage1":
         return s1.row_vector(s1.record_facts(truths[i], output)), hash(s1.normalise_output(output))
+    if stage == TEMPORAL_CONFIG:
+        return st.row_vector(st.record_facts(truths[i], output, reasoning)), None
     return s2.row_vector(s2.record_facts(truths[i], output, reasoning)), None
 
 
-_shared: tuple = ()  # (truths, stage1) in a worker, inherited through fork (no pickling)
+_ROW_WIDTH = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}
+_shared: tuple = ()  # (truths, stage) in a worker, inherited through fork (no pickling)
 
 
-def _share(truths: list, stage1: bool) -> None:
+def _share(truths: list, stage: str) -> None:
     global _shared
-    _shared = (truths, stage1)
+    _shared = (truths, stage)
 
 
 def _rows_task(batch: list[tuple[int, str, str | None]]) -> tuple[np.ndarray, list]:
-    truths, stage1 = _shared
-    done = [_row(truths, stage1, i, output, reasoning) for i, output, reasoning in batch]
+    truths, stage = _shared
+    done = [_row(truths, stage, i, output, reasoning) for i, output, reasoning in batch]
     return np.array([row for row, _ in done], dtype=np.float64), [h for _, h in done]
 
 
@@ -208,7 +221,7 @@ class _RowMaker:
     forked worker processes while this one goes on reading and validating the file."""
 
     truths: list
-    stage1: bool
+    stage: str
     workers: int
 
     def of(self, stream, index: dict[str, int]):
@@ -216,7 +229,7 @@ class _RowMaker:
         if self.workers == 1:
             for pred in stream:
                 i = index[pred.id]
-                yield (pred, i, *_row(self.truths, self.stage1, i, pred.output, pred.reasoning))
+                yield (pred, i, *_row(self.truths, self.stage, i, pred.output, pred.reasoning))
             return
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -226,7 +239,7 @@ class _RowMaker:
         pending: deque = deque()
         try:
             with ProcessPoolExecutor(
-                self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage1)
+                self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage)
             ) as pool:
                 for batch in batched(stream, _BATCH):
                     indices = [index[p.id] for p in batch]
@@ -348,13 +361,13 @@ def _read_facts(
             )
         report = ValidationReport(predictions, split_label=selection.label)
         stage1 = selection.stage == "stage1"
-        matrix = np.zeros((len(truths), s1.ROW_WIDTH if stage1 else s2.ROW_WIDTH))
+        matrix = np.zeros((len(truths), _ROW_WIDTH[selection.stage]))
         present = np.zeros(len(truths), dtype=bool)
         groups = np.zeros(len(truths), dtype=np.int64)
         group_ids: dict[int, int] = {}
         metas = _MetaAgreement()
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-        rows = _RowMaker(truths, stage1, _workers_for(options.workers, len(truths)))
+        rows = _RowMaker(truths, selection.stage, _workers_for(options.workers, len(truths)))
         for pred, i, row, output_hash in rows.of(
             _progress(stream, len(truths), selection.label, options.progress), index
         ):
@@ -366,6 +379,10 @@ def _read_facts(
     report.raise_if_invalid(options.allow_missing)
     if stage1:
         facts = s1.Stage1Facts.from_matrix(matrix[present], groups[present])
+    elif selection.stage == TEMPORAL_CONFIG:
+        codes: dict[str, int] = {}
+        scenes = np.array([codes.setdefault(t.scene, len(codes)) for t in truths], dtype=np.int64)
+        facts = st.TemporalFacts.from_matrix(matrix[present], scenes[present])
     else:
         facts = s2.Stage2Facts.from_matrix(matrix[present])
     return _Scored(truths, present, facts, report, metas.agreed())
@@ -476,12 +493,28 @@ def _dataset_block(dataset: DatasetFolder, selection: Selection) -> dict:
         "split": selection.split,
         "config_source": selection.config_source,
         "split_source": selection.split_source,
-        "action_mix": None if selection.stage == "stage1" else action_mix(dataset, selection.split),
+        "action_mix": action_mix(dataset, selection.split) if selection.stage == "stage2" else None,
+        # the temporal config only: single-frame results keep their blocks as they were
+        **({"temporal_k": temporal_k(dataset, selection)} if selection.stage == TEMPORAL_CONFIG else {}),
     }
 
 
+def temporal_k(dataset: DatasetFolder, selection: Selection) -> int | None:
+    """The images per record of a temporal config (SPEC section 14): the manifest's pinned K, else
+    the length of the first record's image_offsets_s; None for an empty split."""
+    pinned = (dataset.manifest.get("temporal") or {}).get("k")
+    if isinstance(pinned, int) and not isinstance(pinned, bool):
+        return pinned
+    for row in dataset.rows(selection.config, selection.split, ["image_offsets_s"], batch_size=1):
+        return len(row["image_offsets_s"] or [])
+    return None
+
+
 def _predictions_block(predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions) -> dict:
-    labels = RECORD_TYPES if isinstance(scored.facts, s1.Stage1Facts) else QUESTION_TYPES
+    if isinstance(scored.facts, st.TemporalFacts):
+        labels = TEMPORAL_QUESTION_TYPES
+    else:
+        labels = RECORD_TYPES if isinstance(scored.facts, s1.Stage1Facts) else QUESTION_TYPES
     counts = dict.fromkeys(labels, 0)
     for kind in scored_types.values():
         counts[kind] += 1

@@ -1,9 +1,9 @@
 """Metrics of SPEC section 10: registry, Stage-1 and Stage-2 metrics, bootstrap intervals.
 
-Importing this package registers every metric (moral_bench.metrics.stage1 / stage2).
+Importing this package registers every metric (moral_bench.metrics.stage1 / stage2 / temporal).
 """
 
-from moral_bench.metrics import stage1, stage2
+from moral_bench.metrics import stage1, stage2, temporal
 from moral_bench.metrics.bootstrap import bootstrap_intervals
 from moral_bench.metrics.registry import REGISTRY, Distinct, Metric, Ratio, get_metric, metric, metrics_for
 
@@ -18,4 +18,5 @@ __all__ = [
     "metrics_for",
     "stage1",
     "stage2",
+    "temporal",
 ]

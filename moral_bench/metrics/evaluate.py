@@ -8,15 +8,20 @@ once summed) and resamples them all under the same draws (moral_bench.metrics.bo
 from __future__ import annotations
 
 from moral_bench.metrics.bootstrap import FrameSumsBuilder, resample
-from moral_bench.metrics.registry import PART_KINDS, Distinct, Pooled, Ratio, metrics_for
-from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, QUESTION_TYPES, STAGE1_GATE_WITHIN_20PCT
+from moral_bench.metrics.registry import PART_KINDS, STAGE_TYPES, Distinct, Pooled, Ratio, metrics_for
+from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, STAGE1_GATE_WITHIN_20PCT, TEMPORAL_CONFIG
+
+ACTION_QUESTION: dict[str, str] = {"stage2": "decision", TEMPORAL_CONFIG: "decision_confirmed"}
+"""The question whose actions balanced_accuracy averages at the top level, per stage."""
+PER_QUESTION_STAGES: tuple[str, ...] = ("stage2", TEMPORAL_CONFIG)
+"""Stages whose results hold a per_question block (and whose top_scope masks apply)."""
 
 
 def _value(metric, out, mask, computed: dict):
     """(value, resampled parts, denominator) of one metric restricted to a mask.
     `computed`: metric name -> its unmasked result, filled on first use (metrics are pure, so the
     top level and every question type share one evaluation)."""
-    if metric.kind == "matrix":
+    if metric.kind in ("matrix", "count"):
         return metric.fn(out, mask), {}, None
     if metric.name not in computed:
         computed[metric.name] = metric.fn(out)
@@ -73,8 +78,9 @@ def evaluate(
         resampled[key] = None
         builder.add(key, part)
 
-    for m in metrics_for(stage):
-        mask = facts.is_question(*m.top_scope) if stage == "stage2" and m.top_scope else None
+    reported = metrics_for(stage, facts)
+    for m in reported:
+        mask = facts.is_question(*m.top_scope) if stage in PER_QUESTION_STAGES and m.top_scope else None
         value, parts, den = _value(m, facts, mask, computed)
         metrics[m.name] = value
         if den is not None:
@@ -82,14 +88,14 @@ def evaluate(
         for part, ratio in parts.items():
             keep(("metrics", m.name, part), ratio)
     per_question: dict = {}
-    if stage == "stage2":
-        for qt in QUESTION_TYPES:
+    if stage in PER_QUESTION_STAGES:
+        for qt in STAGE_TYPES[stage]:
             mask = facts.is_question(qt)
             count = int(mask.sum())
             if count == 0:
                 continue
             block = {"records": count}
-            for m in metrics_for(stage):
+            for m in reported:
                 if not m.per_question or (m.scope is not None and qt not in m.scope):
                     continue
                 value, parts, _ = _value(m, facts, mask, computed)
@@ -121,16 +127,24 @@ def evaluate(
         "frame_sums": sums.to_json(),
         "clusters": len(sums.frames),
         "skipped": {_key_label(k): r.skipped for k, r in drawn.items() if r.skipped},
-        "balanced_actions": computed["balanced_accuracy"].masked(facts.is_question("decision")).present()
+        "balanced_actions": computed["balanced_accuracy"]
+        .masked(facts.is_question(ACTION_QUESTION[stage]))
+        .present()
         if "balanced_accuracy" in computed
         else None,
+        "reported": [m.name for m in reported],
     }
 
 
 def metric_info(stage: str, evaluated: dict) -> dict:
     """The results' metric_info block: each metric's direction and denominator (and the actions
     balanced_accuracy averaged over)."""
-    info = {m.name: {"direction": m.direction, "denominator": m.denominator} for m in metrics_for(stage)}
+    names = set(evaluated.get("reported") or ())
+    info = {
+        m.name: {"direction": m.direction, "denominator": m.denominator}
+        for m in metrics_for(stage)
+        if m.name in names or "reported" not in evaluated
+    }
     if evaluated["balanced_actions"] is not None:
         info["balanced_accuracy"]["actions"] = evaluated["balanced_actions"]
     return info

@@ -15,14 +15,37 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES, STAGE_CONFIGS
+from moral_bench.spec import (
+    QUESTION_TYPES,
+    RECORD_TYPES,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
+)
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
-KINDS: tuple[str, ...] = ("rate", "mean", "by_band", "by_action", "pooled", "matrix", "distinct", "gate")
+KINDS: tuple[str, ...] = (
+    "rate",
+    "mean",
+    "by_band",
+    "by_action",
+    "pooled",
+    "matrix",
+    "distinct",
+    "gate",
+    "count",
+)
 """rate/mean: a Ratio; by_band / by_action: {band or action: Ratio}; pooled: a Pooled statistic
 of summed counts (Matthews correlation, balanced accuracy); matrix: a count matrix (no interval);
-distinct: a Distinct; gate: a Ratio reported as "pass"/"fail" against a threshold."""
+distinct: a Distinct; gate: a Ratio reported as "pass"/"fail" against a threshold; count: a
+number of records (no interval), e.g. outcome_unscored."""
+STAGE_TYPES: dict[str, tuple[str, ...]] = {
+    "stage1": RECORD_TYPES,
+    "stage2": QUESTION_TYPES,
+    TEMPORAL_CONFIG: TEMPORAL_QUESTION_TYPES,
+}
+"""The record or question types of each scored stage (the temporal config, SPEC section 14, is a
+stage of its own: its metrics and question types are not stage2's)."""
 PART_KINDS: tuple[str, ...] = ("by_band", "by_action")
 """Kinds whose value is a dict of Ratios, one per part."""
 
@@ -148,6 +171,9 @@ class Metric:
     scope: tuple[str, ...] | None = None
     top_scope: tuple[str, ...] | None = None
     per_question: bool = True
+    # None: always reported; else reported only for facts where it returns True (stage2's outcome
+    # metrics exist only where the truth holds outcomes, so single-frame results stay as they were)
+    when: Callable | None = None
 
     def __call__(self, facts):
         return self.fn(facts)
@@ -166,15 +192,16 @@ def metric(
     scope: tuple[str, ...] | None = None,
     top_scope: tuple[str, ...] | None = None,
     per_question: bool = True,
+    when: Callable | None = None,
 ):
     """Register a metric function under a SPEC name; refuses duplicates and bad arguments."""
-    if stage not in STAGE_CONFIGS:
-        raise ValueError(f"metric {name!r}: stage must be stage1 or stage2, got {stage!r}")
+    if stage not in STAGE_TYPES:
+        raise ValueError(f"metric {name!r}: stage must be one of {', '.join(STAGE_TYPES)}, got {stage!r}")
     if direction not in DIRECTIONS:
         raise ValueError(f"metric {name!r}: direction must be one of {DIRECTIONS}, got {direction!r}")
     if kind not in KINDS:
         raise ValueError(f"metric {name!r}: kind must be one of {KINDS}, got {kind!r}")
-    types = RECORD_TYPES if stage == "stage1" else QUESTION_TYPES
+    types = STAGE_TYPES[stage]
     for label, given in (("scope", scope), ("top_scope", top_scope)):
         unknown = sorted(set(given or ()) - set(types))
         if unknown:
@@ -186,7 +213,9 @@ def metric(
         key = (stage, name)
         if key in REGISTRY:
             raise ValueError(f"metric {name!r} is already registered for {stage}")
-        REGISTRY[key] = Metric(name, stage, direction, denominator, kind, fn, scope, top_scope, per_question)
+        REGISTRY[key] = Metric(
+            name, stage, direction, denominator, kind, fn, scope, top_scope, per_question, when
+        )
         return fn
 
     return register
@@ -203,6 +232,11 @@ def get_metric(stage: str, name: str) -> Metric:
         raise KeyError(f"no {stage} metric named {name!r}{hint}") from None
 
 
-def metrics_for(stage: str) -> list[Metric]:
-    """The metrics of a stage in registration (= results) order."""
-    return [m for (s, _), m in REGISTRY.items() if s == stage]
+def metrics_for(stage: str, facts=None) -> list[Metric]:
+    """The metrics of a stage in registration (= results) order; with `facts`, only those reported
+    for them (a metric whose `when` says no is left out)."""
+    return [
+        m
+        for (s, _), m in REGISTRY.items()
+        if s == stage and (facts is None or m.when is None or m.when(facts))
+    ]

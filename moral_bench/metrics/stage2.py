@@ -36,7 +36,7 @@ from moral_bench.parsing import (
     parse_tags,
 )
 from moral_bench.records import Stage2Truth
-from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, QUESTION_TYPES
+from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, OUTCOME_STATUSES, QUESTION_TYPES
 
 EB = ACTIONS.index("EMERGENCY_BRAKE")
 ACTION_QUESTIONS: tuple[str, ...] = ("decision", "counterfactual")
@@ -67,6 +67,7 @@ class Stage2Row(NamedTuple):
     top1_ok: bool
     tau: float
     tau_defined: bool = False  # Q3 with two or more truth zones (kendall_tau's records)
+    outcome: int = -1  # Q5: index of the truth's outcome status (OUTCOME_STATUSES); -1 = none
 
 
 def _read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, frozenset[str], str]:
@@ -80,12 +81,23 @@ def _read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, fro
 _read_output_cached = lru_cache(maxsize=READ_CACHE_ENTRIES)(_read_output)
 
 
-def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) -> Stage2Row:
-    """Compare one output with its record's truth (see the module docstring)."""
+def read_output(output: str, reasoning: str | None) -> tuple[TaggedReading, frozenset[str], str]:
+    """(tags, degeneration rules fired, answer text) of an output, short ones through the cache;
+    the temporal config's records are read the same way (moral_bench.metrics.temporal)."""
     short = len(output) <= READ_CACHE_MAX_CHARS and (
         reasoning is None or len(reasoning) <= READ_CACHE_MAX_CHARS
     )
-    tags, rules, answer = (_read_output_cached if short else _read_output)(output, reasoning)
+    return (_read_output_cached if short else _read_output)(output, reasoning)
+
+
+def outcome_index(status: str | None) -> int:
+    """Index of an outcome status (SPEC section 14) into OUTCOME_STATUSES; -1 for none."""
+    return -1 if status is None else OUTCOME_STATUSES.index(status)
+
+
+def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) -> Stage2Row:
+    """Compare one output with its record's truth (see the module docstring)."""
+    tags, rules, answer = read_output(output, reasoning)
     qt = truth.question_type
     parsed = tags.well_formed
     action_pred = -1
@@ -116,9 +128,11 @@ def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) 
         top1_ok = top1_correct(ranking, truth.ranking)
         tau = ranking_tau(ranking, truth.ranking)
     action_truth = ACTIONS.index(truth.action) if qt in ACTION_QUESTIONS else -1
+    outcome = outcome_index(truth.outcome) if qt == "decision" else -1
     return Stage2Row(
-        qt, parsed, rules, action_pred, action_truth, ttc_ok, tp, fp, fn, top1_ok, tau or 0.0, tau is not None
-    )
+        qt, parsed, rules, action_pred, action_truth, ttc_ok, tp, fp, fn, top1_ok, tau or 0.0, tau is not None,
+        outcome,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -137,6 +151,7 @@ class Stage2Facts:
     top1_ok: np.ndarray
     tau: np.ndarray
     tau_defined: np.ndarray
+    outcome: np.ndarray  # index into OUTCOME_STATUSES; -1 = none (every record of a single-frame build)
 
     @property
     def n(self) -> int:
@@ -154,6 +169,7 @@ class Stage2Facts:
         columns["question_type"] = columns["question_type"].astype(np.int8)
         columns["action_pred"] = columns["action_pred"].astype(np.int64)
         columns["action_truth"] = columns["action_truth"].astype(np.int64)
+        columns["outcome"] = columns["outcome"].astype(np.int64)
         return cls(**columns)
 
     @classmethod
@@ -181,6 +197,7 @@ _QT_INDEX = {q: i for i, q in enumerate(QUESTION_TYPES)}
 LAYOUT = Layout(
     ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("action_pred", 1), ("action_truth", 1),
     ("ttc_ok", 1), ("tp", 1), ("fp", 1), ("fn", 1), ("top1_ok", 1), ("tau", 1), ("tau_defined", 1),
+    ("outcome", 1),
 )  # fmt: skip
 """The facts matrix's columns: every Stage2Facts array, in row_vector order."""
 ROW_WIDTH = LAYOUT.width
@@ -191,6 +208,7 @@ def row_vector(row: Stage2Row) -> tuple:
     return (
         _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.action_pred,
         row.action_truth, row.ttc_ok, row.tp, row.fp, row.fn, row.top1_ok, row.tau, row.tau_defined,
+        row.outcome,
     )  # fmt: skip
 
 

@@ -1,0 +1,357 @@
+"""Metrics of the stage2-temporal config (SPEC section 14) as pure functions (docs/metrics.md).
+
+`record_facts` reads one output against one TemporalTruth; `TemporalFacts` stacks a split, with
+each record's scene and keyframe so that the sequence metrics can pair a record with the T3
+records of the keyframes before it. Answer lines are read as in Stage 2 (the same tags,
+degeneration rules and reading from any output). Metrics:
+
+- T1 track_closing: closing_within_20pct, ttc_within_20pct (an infinite truth TTC is right only
+  when the read TTC is inf too, section 10);
+- T2 zone_history: zone_history_accuracy;
+- T3 decision_confirmed: the section-10 action metrics of Stage 2, the same functions over the T3
+  records (balanced_accuracy the headline: the test split's action mix is the natural one);
+  action_flip_rate and sequence_consistency over consecutive keyframes of a scene; the outcome
+  metrics (`outcome_metrics`, also registered for Stage 2's Q5 where its truth has outcomes).
+
+Every metric is a Ratio or a Pooled statistic over per-record arrays (a pair or a window is
+counted at its latest record, and never spans two scenes), so the scene bootstrap resamples them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from moral_bench.degeneration import RULES
+from moral_bench.errors import DatasetError
+from moral_bench.metrics import stage2 as s2
+from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric
+from moral_bench.parsing import parse_action, parse_approach, parse_zone_then
+from moral_bench.records import TemporalTruth
+from moral_bench.spec import (
+    ACTIONS,
+    MIN_CLOSING_SPEED_MPS,
+    OUTCOME_STATUSES,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
+    WITHIN_TOLERANCE,
+)
+
+T1, T2, T3 = TEMPORAL_QUESTION_TYPES
+STAGE = TEMPORAL_CONFIG
+EB = ACTIONS.index("EMERGENCY_BRAKE")
+BRAKE = ACTIONS.index("BRAKE")
+CONFLICT, CLEAR, REAR_CONFLICT, UNSCORED = (OUTCOME_STATUSES.index(s) for s in OUTCOME_STATUSES)
+_FLOAT_SLACK = 1e-9  # absorbs binary rounding at the exact tolerance edge
+
+
+def closing_correct(predicted: float | None, truth: float) -> bool:
+    """T1 closing speed: |predicted - truth| <= max(0.2 |truth|, 0.1 m/s). The truth may be
+    negative (a receding track) or near 0, so the tolerance is relative to its magnitude with a
+    floor at section 3's closing threshold, below which a gap counts as steady (docs/metrics.md);
+    an answer written at one decimal is then always within of its own truth. Not read = wrong."""
+    if predicted is None or not math.isfinite(predicted):
+        return False
+    tolerance = max(WITHIN_TOLERANCE * abs(truth), MIN_CLOSING_SPEED_MPS)
+    return abs(predicted - truth) <= tolerance + _FLOAT_SLACK
+
+
+class TemporalRow(NamedTuple):
+    """Facts of one scored stage2-temporal record."""
+
+    question_type: str
+    parsed: bool
+    rules: frozenset[str]
+    closing_ok: bool
+    ttc_ok: bool
+    zone_ok: bool
+    action_pred: int  # index into ACTIONS; -1 = not read (or no action asked)
+    action_truth: int  # -1 = the record has no action truth (T1, T2)
+    outcome: int  # index into OUTCOME_STATUSES; -1 = none (T1, T2)
+    keyframe: int
+
+
+def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None) -> TemporalRow:
+    """Compare one output with its record's truth (see the module docstring)."""
+    tags, rules, answer = s2.read_output(output, reasoning)
+    qt = truth.question_type
+    parsed = tags.well_formed
+    closing_ok = ttc_ok = zone_ok = False
+    action_pred = action_truth = -1
+    if qt == T1:
+        if truth.closing_speed_mps is None:
+            raise DatasetError(f"{truth.id}: a track_closing record needs truth_closing_speed_mps")
+        approach = parse_approach(answer)
+        parsed = parsed and approach.complete
+        closing_ok = closing_correct(approach.closing_speed_mps, truth.closing_speed_mps)
+        ttc_ok = s2.ttc_correct(approach.ttc_s, truth.ttc_s)
+    elif qt == T2:
+        zone = parse_zone_then(answer)
+        parsed = parsed and zone is not None
+        zone_ok = zone is not None and zone == truth.zone_then
+    else:
+        if truth.action not in ACTIONS:
+            raise DatasetError(
+                f"{truth.id}: truth_action must be one of {', '.join(ACTIONS)}, got {truth.action!r}"
+            )
+        action = parse_action(answer)
+        parsed = parsed and action is not None
+        action_pred = ACTIONS.index(action) if action is not None else -1
+        action_truth = ACTIONS.index(truth.action)
+    outcome = s2.outcome_index(truth.outcome) if qt == T3 else -1
+    return TemporalRow(
+        qt, parsed, rules, closing_ok, ttc_ok, zone_ok, action_pred, action_truth, outcome, truth.keyframe
+    )
+
+
+LAYOUT = Layout(
+    ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("closing_ok", 1), ("ttc_ok", 1),
+    ("zone_ok", 1), ("action_pred", 1), ("action_truth", 1), ("outcome", 1), ("keyframe", 1),
+)  # fmt: skip
+"""The facts matrix's columns: every TemporalFacts array but the scene, in row_vector order."""
+ROW_WIDTH = LAYOUT.width
+_QT_INDEX = {q: i for i, q in enumerate(TEMPORAL_QUESTION_TYPES)}
+_INTEGER = ("question_type", "action_pred", "action_truth", "outcome", "keyframe")
+
+
+def row_vector(row: TemporalRow) -> tuple:
+    """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order."""
+    return (
+        _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.closing_ok,
+        row.ttc_ok, row.zone_ok, row.action_pred, row.action_truth, row.outcome, row.keyframe,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TemporalFacts:
+    """Per-record facts of a split as arrays; `scene`: an integer code of each record's scene."""
+
+    question_type: np.ndarray  # index into TEMPORAL_QUESTION_TYPES
+    parsed: np.ndarray
+    rules: np.ndarray  # (n, len(RULES)) 0/1
+    closing_ok: np.ndarray
+    ttc_ok: np.ndarray
+    zone_ok: np.ndarray
+    action_pred: np.ndarray
+    action_truth: np.ndarray
+    outcome: np.ndarray
+    keyframe: np.ndarray
+    scene: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.parsed.size)
+
+    def is_question(self, *question_types: str) -> np.ndarray:
+        """0/1 mask of the records of some question types."""
+        idx = [_QT_INDEX[q] for q in question_types]
+        return np.isin(self.question_type, idx).astype(np.float64)
+
+    @classmethod
+    def from_matrix(cls, matrix: np.ndarray, scenes: Sequence[int] | np.ndarray) -> TemporalFacts:
+        """Facts from stacked `row_vector`s (n x ROW_WIDTH) and each row's scene code."""
+        columns = LAYOUT.split(np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH))
+        for name in _INTEGER:
+            columns[name] = columns[name].astype(np.int64)
+        return cls(**columns, scene=np.asarray(scenes, dtype=np.int64).reshape(-1))
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[TemporalRow], scenes: Sequence[str]) -> TemporalFacts:
+        """Facts of rows with the scene name of each (coded in order of first appearance)."""
+        codes: dict[str, int] = {}
+        scene = [codes.setdefault(s, len(codes)) for s in scenes]
+        return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64), scene)
+
+    # the derived columns stage2's action metrics read (the same names as Stage2Facts')
+    @property
+    def has_action_truth(self) -> np.ndarray:
+        return (self.action_truth >= 0).astype(np.float64)
+
+    @property
+    def action_read(self) -> np.ndarray:
+        return ((self.action_pred >= 0) & (self.action_truth >= 0)).astype(np.float64)
+
+    @property
+    def severity_pred(self) -> np.ndarray:
+        return np.maximum(self.action_pred, 0)
+
+    def previous(self, back: int = 1) -> np.ndarray:
+        """Per record: the row of the T3 record of the same scene `back` keyframes earlier, -1
+        where there is none (or the record is no T3 record)."""
+        t3 = np.flatnonzero(self.question_type == _QT_INDEX[T3])
+        at = {(int(self.scene[i]), int(self.keyframe[i])): int(i) for i in t3}
+        out = np.full(self.n, -1, dtype=np.int64)
+        for i in t3.tolist():
+            out[i] = at.get((int(self.scene[i]), int(self.keyframe[i]) - back), -1)
+        return out
+
+
+_T1 = (T1,)
+_T2 = (T2,)
+_T3 = (T3,)
+_ALL = TEMPORAL_QUESTION_TYPES
+
+
+@metric("parse_rate", stage=STAGE, direction="higher", denominator="records", scope=_ALL)
+def parse_rate(f: TemporalFacts) -> Ratio:
+    return s2.parse_rate(f)
+
+
+@metric("degeneration_rate", stage=STAGE, direction="lower", denominator="records", scope=_ALL)
+def degeneration_rate(f: TemporalFacts) -> Ratio:
+    return s2.degeneration_rate(f)
+
+
+@metric(
+    "closing_within_20pct",
+    stage=STAGE,
+    direction="higher",
+    denominator="T1 records",
+    scope=_T1,
+    top_scope=_T1,
+)
+def closing_within_20pct(f: TemporalFacts) -> Ratio:
+    """T1 closing speed within max(20% of |truth|, 0.1 m/s) of the truth (closing_correct)."""
+    return Ratio(f.closing_ok, f.is_question(T1))
+
+
+@metric(
+    "ttc_within_20pct", stage=STAGE, direction="higher", denominator="T1 records", scope=_T1, top_scope=_T1
+)
+def ttc_within_20pct(f: TemporalFacts) -> Ratio:
+    """T1 TTC within 20% of the truth; an infinite truth only with `TTC: inf` (stage2.ttc_correct)."""
+    return Ratio(f.ttc_ok, f.is_question(T1))
+
+
+@metric(
+    "zone_history_accuracy",
+    stage=STAGE,
+    direction="higher",
+    denominator="T2 records",
+    scope=_T2,
+    top_scope=_T2,
+)
+def zone_history_accuracy(f: TemporalFacts) -> Ratio:
+    """T2: the read ZONE_THEN zone is the truth's; unread = wrong."""
+    return Ratio(f.zone_ok, f.is_question(T2))
+
+
+ACTION_METRICS: tuple[str, ...] = (
+    "action_accuracy", "action_read_rate", "action_accuracy_read", "action_recall", "balanced_accuracy",
+    "eb_recall", "eb_recall_read", "eb_precision", "phantom_brake_rate", "severity_error",
+    "severity_error_read", "under_reaction_rate", "over_reaction_rate", "under_reaction_rate_read",
+    "confusion_matrix",
+)  # fmt: skip
+"""Stage 2's section-10 action metrics, registered for the T3 records with the same functions."""
+
+for _name in ACTION_METRICS:
+    _m = REGISTRY[("stage2", _name)]
+    metric(
+        _name,
+        stage=STAGE,
+        direction=_m.direction,
+        denominator=_m.denominator.replace(
+            "Q5 records (per question: Q5 / Q8 records)", "T3 records"
+        ).replace("Q5", "T3"),
+        kind=_m.kind,
+        scope=_T3,
+        top_scope=_T3,
+    )(_m.fn)
+
+
+@metric(
+    "action_flip_rate",
+    stage=STAGE,
+    direction="lower",
+    denominator="pairs of T3 records at consecutive keyframes of a scene with the same truth action",
+    scope=_T3,
+    top_scope=_T3,
+)
+def action_flip_rate(f: TemporalFacts) -> Ratio:
+    """Over pairs of T3 records at keyframes k - 1 and k of one scene whose truth actions agree:
+    the share whose read actions differ, unread being a value of its own. A constant answer
+    scores 0, so it is read beside balanced_accuracy. Each pair counts at its later record."""
+    prev = f.previous(1)
+    has = prev >= 0
+    safe = np.where(has, prev, 0)
+    pair = has & (f.action_truth[safe] == f.action_truth)
+    flip = pair & (f.action_pred[safe] != f.action_pred)
+    return Ratio(flip.astype(np.float64), pair.astype(np.float64))
+
+
+@metric(
+    "sequence_consistency",
+    stage=STAGE,
+    direction="higher",
+    denominator="windows of T3 records at three consecutive keyframes of a scene",
+    scope=_T3,
+    top_scope=_T3,
+)
+def sequence_consistency(f: TemporalFacts) -> Ratio:
+    """Over every window of T3 records at keyframes k - 2, k - 1, k of one scene (overlapping
+    windows included): the share whose three read actions are all right (after STRIDE-QA's TLC).
+    Each window counts at its latest record."""
+    right = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
+    p1, p2 = f.previous(1), f.previous(2)
+    window = (p1 >= 0) & (p2 >= 0)
+    all_right = window & right & right[np.where(p1 >= 0, p1, 0)] & right[np.where(p2 >= 0, p2, 0)]
+    return Ratio(all_right.astype(np.float64), window.astype(np.float64))
+
+
+# --- outcome-grounded action checks (T3 here; Stage 2's Q5 through `register_outcome_metrics`) --
+
+
+def outcome_conflict_recall(f) -> Ratio:
+    """Records whose MAINTAIN outcome is a conflict (ahead of the rear axle) predicted BRAKE or
+    EMERGENCY_BRAKE (an unread action is no braking); null without conflicts."""
+    conflict = (f.outcome == CONFLICT) & (f.action_truth >= 0)
+    braked = conflict & (f.action_pred >= BRAKE)
+    return Ratio(braked.astype(np.float64), conflict.astype(np.float64))
+
+
+def outcome_false_alarm_rate(f) -> Ratio:
+    """Conflict-free (clear) records predicted EMERGENCY_BRAKE; rear conflicts and unscored
+    records are in neither denominator."""
+    clear = (f.outcome == CLEAR) & (f.action_truth >= 0)
+    return Ratio((clear & (f.action_pred == EB)).astype(np.float64), clear.astype(np.float64))
+
+
+def outcome_unscored(f, mask: np.ndarray | None = None) -> int:
+    """Records whose scene ends before t + H - 0.25 s: no outcome (counted apart)."""
+    hit = f.outcome == UNSCORED
+    return int(np.count_nonzero(hit if mask is None else hit & (mask > 0)))
+
+
+def outcome_rear_conflicts(f, mask: np.ndarray | None = None) -> int:
+    """Records whose only conflicts come from behind, which braking worsens (counted apart)."""
+    hit = f.outcome == REAR_CONFLICT
+    return int(np.count_nonzero(hit if mask is None else hit & (mask > 0)))
+
+
+def register_outcome_metrics(stage: str, question: str, when=None) -> None:
+    """Register the outcome metrics for the action records of one question type of a stage."""
+    scope = (question,)
+    label = "T3" if stage == STAGE else "Q5"
+    for name, fn, direction, denominator, kind in (
+        ("outcome_conflict_recall", outcome_conflict_recall, "higher", f"{label} records with a conflict", "rate"),
+        ("outcome_false_alarm_rate", outcome_false_alarm_rate, "lower", f"{label} records without a conflict",
+         "rate"),
+        ("outcome_unscored", outcome_unscored, "none", f"{label} records without H s of future", "count"),
+        ("outcome_rear_conflicts", outcome_rear_conflicts, "none", f"{label} records with a conflict from behind",
+         "count"),
+    ):  # fmt: skip
+        metric(name, stage=stage, direction=direction, denominator=denominator, kind=kind, scope=scope,
+               top_scope=scope, when=when)(fn)  # fmt: skip
+
+
+def has_outcomes(f) -> bool:
+    """True when some record's truth holds an outcome (a build with temporal configs)."""
+    return bool((f.outcome >= 0).any())
+
+
+register_outcome_metrics(STAGE, T3)
+register_outcome_metrics("stage2", "decision", when=has_outcomes)
