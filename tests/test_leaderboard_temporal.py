@@ -143,7 +143,9 @@ def test_the_viewer_shows_the_sequence_side_by_side_and_agrees_with_the_results(
     dataset, results = scored
     files = [results / f"{kind.replace(':', '-')}.{TEMPORAL_CONFIG}.json" for kind in RUNS]
     site = build_viewer(files, dataset, tmp_path / "site")
-    assert site.mismatches == {kind.replace(":", "-"): [] for kind in RUNS}  # the re-derived metrics are the results'
+    assert site.mismatches == {
+        kind.replace(":", "-"): [] for kind in RUNS
+    }  # the re-derived metrics are the results'
     assert site.records == len(_temporal())
     page = (tmp_path / "site" / "r" / "s2t-a-track_closing-0.html").read_text()
     captions = ["BEV at t - 1.0 s", "BEV at t - 0.5 s", "BEV at t"]
