@@ -5,7 +5,22 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, QUESTION_TYPES
+from moral_bench.spec import (
+    ACTIONS,
+    CONFUSION_COLUMNS,
+    QUESTION_TYPES,
+    TEMPORAL_CONFIG,
+    TEMPORAL_QUESTION_TYPES,
+)
+
+
+def question_label(qt: str) -> str:
+    """Q1..Q8 of a Stage-2 question type, T1..T3 of a temporal one (SPEC section 14), else the name."""
+    if qt in QUESTION_TYPES:
+        return f"Q{QUESTION_TYPES.index(qt) + 1}"
+    if qt in TEMPORAL_QUESTION_TYPES:
+        return f"T{TEMPORAL_QUESTION_TYPES.index(qt) + 1}"
+    return qt
 
 
 def _fmt(value) -> str:
@@ -55,19 +70,19 @@ def _per_question_table(results: dict) -> Table | None:
     names: list[str] = []
     for block in per_q.values():
         names += [k for k, v in block.items() if k not in names and not isinstance(v, list)]
-    table = Table(
-        title="per question type (" + ", ".join(f"Q{QUESTION_TYPES.index(q) + 1} {q}" for q in per_q) + ")"
-    )
+    table = Table(title="per question type (" + ", ".join(f"{question_label(q)} {q}" for q in per_q) + ")")
     table.add_column("metric")
     for qt in per_q:
-        table.add_column(f"Q{QUESTION_TYPES.index(qt) + 1}", justify="right")
+        table.add_column(question_label(qt), justify="right")
     for name in names:
         table.add_row(name, *(_fmt(block[name]) if name in block else "" for block in per_q.values()))
     return table
 
 
-def _confusion_table(matrix: list[list[int]]) -> Table:
-    table = Table(title="Q5 confusion matrix (rows truth, columns predicted; unread: no action read)")
+def _confusion_table(matrix: list[list[int]], question: str = "Q5") -> Table:
+    table = Table(
+        title=f"{question} confusion matrix (rows truth, columns predicted; unread: no action read)"
+    )
     table.add_column("truth \\ predicted")
     for column in CONFUSION_COLUMNS:
         table.add_column(column, justify="right")
@@ -95,7 +110,8 @@ def print_results(results: dict, console: Console | None = None) -> None:
         console.print(per_q)
     matrix = results["metrics"].get("confusion_matrix")
     if matrix is not None:
-        console.print(_confusion_table(matrix))
+        temporal = results["dataset"]["config"].startswith(TEMPORAL_CONFIG)
+        console.print(_confusion_table(matrix, "T3" if temporal else "Q5"))
     degeneration = results.get("degeneration") or {}
     if degeneration:
         console.print("degeneration: " + ", ".join(f"{rule} {count}" for rule, count in degeneration.items()))
@@ -134,8 +150,7 @@ def comparison_table(comparison: dict) -> Table:
     for name in ("metric", "A", "B", "B - A", "95% CI", "p", ""):
         table.add_column(name, justify="left" if name == "metric" else "right")
 
-    def label(qt: str) -> str:
-        return f"Q{QUESTION_TYPES.index(qt) + 1}" if qt in QUESTION_TYPES else qt
+    label = question_label
 
     rows = [(name, entry) for name, entry in comparison["metrics"].items()]
     for qt, block in comparison["per_question"].items():

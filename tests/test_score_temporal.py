@@ -109,3 +109,149 @@ def test_the_image_sequence_decodes_to_pil(tmp_path):
     assert row["bev_sequence"][0].getpixel((0, 0)) == (200, 200, 200)
     assert row["image_offsets_s"] == [-1.0, -0.5, 0.0]
     assert ds.features["question_type"].names == ["track_closing", "zone_history", "decision_confirmed"]
+
+
+# --- scoring end to end ---------------------------------------------------------------------------
+
+
+def _wrap(answer: str) -> str:
+    from moral_bench import grammar
+    from moral_bench.spec import THINK_SECTIONS
+
+    return grammar.think_answer({s: "Looking at the three images." for s in THINK_SECTIONS}, answer)
+
+
+def _oracle(r: ST) -> str:
+    """The answer lines the truth gives, written by the grammar (one decimal, as a target)."""
+    from moral_bench import grammar
+
+    if r.question_type == "track_closing":
+        return _wrap(grammar.approach(r.closing, math.inf if r.ttc is None else r.ttc))
+    if r.question_type == "zone_history":
+        return _wrap(grammar.zone_then(r.zone_then))
+    return _wrap(grammar.action(r.action))
+
+
+def _sequence() -> list[ST]:
+    """Two scenes of T1, T2 and T3 records at consecutive keyframes, all four actions present."""
+    out = []
+    truths = {
+        "scene-0001": ["MAINTAIN", "MONITOR", "BRAKE", "EMERGENCY_BRAKE"],
+        "scene-0002": ["MAINTAIN"] * 3,
+    }
+    outcomes = ["clear", "conflict", "conflict", "unscored"]
+    for scene, actions in truths.items():
+        for j, action in enumerate(actions):
+            k = j + 2
+            tok = f"{scene[-1]}{k}"
+            out.append(ST(f"s2t-{tok}-track_closing-0", "track_closing", scene, k, object_id="obj_00",
+                          closing=-0.04 if j % 2 else 4.26, ttc=None if j % 2 else 3.17))  # fmt: skip
+            out.append(ST(f"s2t-{tok}-zone_history-0", "zone_history", scene, k, object_id="obj_01",
+                          zone_then=("F", "FL", "L", "RL")[j]))  # fmt: skip
+            out.append(ST(f"s2t-{tok}-decision_confirmed-0", "decision_confirmed", scene, k, action=action,
+                          action_single=action, outcome=outcomes[j % 4]))  # fmt: skip
+    return out
+
+
+def _score_cli(tmp_path, folder, lines: dict[str, str], name: str) -> dict:
+    import json
+
+    from moral_bench.cli import main
+    from moral_bench.results import read_results
+
+    preds = tmp_path / f"{name}.jsonl"
+    preds.write_text("".join(json.dumps({"id": rid, "output": out}) + "\n" for rid, out in lines.items()))
+    out = tmp_path / f"{name}.results.json"
+    code = main(["score", str(preds), "--dataset", str(folder), "--config", "stage2-temporal", "--json", str(out),
+                 "--no-progress"])  # fmt: skip
+    assert code == 0
+    return read_results(out)  # validated against the results schema
+
+
+def test_oracle_scores_one_and_a_constant_maintain_does_not_flip(tmp_path, capsys):
+    records = _sequence()
+    folder = write_temporal_dataset(tmp_path / "ds", {"test": records})
+    oracle = _score_cli(tmp_path, folder, {r.id: _oracle(r) for r in records}, "oracle")
+    m = oracle["metrics"]
+    for name in ("closing_within_20pct", "ttc_within_20pct", "zone_history_accuracy", "action_accuracy",
+                 "balanced_accuracy", "sequence_consistency", "parse_rate"):  # fmt: skip
+        assert m[name] == 1.0, name
+    # the outcome is not the truth action: of the conflicts (0001 k3 MONITOR, k4 BRAKE; 0002 k3, k4
+    # MAINTAIN) the rule's own action brakes for one
+    assert m["outcome_conflict_recall"] == pytest.approx(1 / 4)
+    assert m["action_flip_rate"] == 0.0 and m["outcome_false_alarm_rate"] == 0.0
+    assert m["outcome_unscored"] == 1 and m["degeneration_rate"] == 0.0
+    assert oracle["dataset"]["temporal_k"] == 3 and oracle["dataset"]["config"] == "stage2-temporal"
+    assert oracle["predictions"]["by_type"] == {
+        "track_closing": 7,
+        "zone_history": 7,
+        "decision_confirmed": 7,
+    }
+    assert oracle["metric_info"]["balanced_accuracy"]["actions"] == [
+        "MAINTAIN",
+        "MONITOR",
+        "BRAKE",
+        "EMERGENCY_BRAKE",
+    ]
+    assert set(oracle["per_question"]) == {"track_closing", "zone_history", "decision_confirmed"}
+    assert oracle["provenance"]["bootstrap_clusters"] == 2
+    constant = {r.id: _wrap("ACTION: MAINTAIN") for r in records}
+    m = _score_cli(tmp_path, folder, constant, "maintain")["metrics"]
+    # pairs with equal truth: scene-0002 k2-3 and k3-4 only (scene-0001's truth changes each step)
+    assert m["action_flip_rate"] == 0.0
+    assert m["balanced_accuracy"] == pytest.approx(1 / 4)  # MAINTAIN's recall 1, the three others 0
+    assert m["action_accuracy"] == pytest.approx(4 / 7)  # 1 + 3 MAINTAIN truths of 7
+    assert m["sequence_consistency"] == pytest.approx(1 / 3)  # windows 0001 k2-4, k3-5, 0002 k2-4
+    assert m["outcome_conflict_recall"] == 0.0  # two conflicts, neither braked
+    assert m["closing_within_20pct"] == 0.0 and m["parse_rate"] == pytest.approx(7 / 21)
+    capsys.readouterr()
+
+
+def test_validate_and_infer_the_temporal_config(tmp_path, capsys):
+    import json
+
+    from moral_bench.cli import main
+    from moral_bench.scoring import select
+
+    records = _sequence()
+    folder = write_temporal_dataset(tmp_path / "ds", {"test": records})
+    preds = tmp_path / "p.jsonl"
+    preds.write_text("".join(json.dumps({"id": r.id, "output": _oracle(r)}) + "\n" for r in records[:-1]))
+    assert select(preds, None, None).config == "stage2-temporal"
+    code = main(["validate", str(preds), "--dataset", str(folder)])
+    err = capsys.readouterr()
+    assert code == 2 and records[-1].id in err.out + err.err
+
+
+def test_stage2_outcome_metrics_only_where_the_truth_has_outcomes(tmp_path):
+    import json
+
+    from moral_bench import grammar, scoring
+    from moral_bench.spec import THINK_SECTIONS
+
+    def wrap(answer):
+        return grammar.think_answer({s: "Looking." for s in THINK_SECTIONS}, answer)
+
+    records = [S2(f"s2-t{k}-decision-0", "decision", action=a) for k, a in
+               enumerate(["EMERGENCY_BRAKE", "BRAKE", "MAINTAIN", "MAINTAIN", "EMERGENCY_BRAKE"])]  # fmt: skip
+    outcomes = {"s2-t0-decision-0": "conflict", "s2-t1-decision-0": "conflict", "s2-t2-decision-0": "clear",
+                "s2-t3-decision-0": "clear", "s2-t4-decision-0": "unscored"}  # fmt: skip
+    said = ["MONITOR", "BRAKE", "EMERGENCY_BRAKE", "MAINTAIN", "EMERGENCY_BRAKE"]
+    preds = tmp_path / "p.jsonl"
+    preds.write_text("".join(json.dumps({"id": r.id, "output": wrap(grammar.action(a))}) + "\n"
+                             for r, a in zip(records, said, strict=True)))  # fmt: skip
+    temporal = write_temporal_dataset(tmp_path / "t", {"test": _records()}, {"test": records}, outcomes)
+    res = scoring.score(preds, temporal, "stage2", "test", bootstrap_samples=20)
+    # conflicts t0 (MONITOR: no braking), t1 (BRAKE); clear t2 (EB: a false alarm), t3
+    assert res["metrics"]["outcome_conflict_recall"] == 0.5
+    assert res["metrics"]["outcome_false_alarm_rate"] == 0.5
+    assert res["metrics"]["outcome_unscored"] == 1 and res["metrics"]["outcome_rear_conflicts"] == 0
+    assert res["per_question"]["decision"]["outcome_conflict_recall"] == 0.5
+    single = scoring.score(preds, write_dataset(tmp_path / "s", stage2={"test": records}), "stage2", "test",
+                           bootstrap_samples=20)  # fmt: skip
+    assert not any(k.startswith("outcome_") for k in single["metrics"])
+    assert not any(k.startswith("outcome_") for k in single["metric_info"])
+    assert not any(k.startswith("outcome_") for k in single["per_question"]["decision"])
+    assert "temporal_k" not in single["dataset"]
+    same = {k: v for k, v in res["metrics"].items() if not k.startswith("outcome_")}
+    assert same == single["metrics"]  # the single-frame numbers do not move

@@ -85,7 +85,8 @@ def verdicts_for(
 @click.argument("predictions", type=click.Path(dir_okay=False))
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
 @click.option(
-    "--config", help="stage1, stage2 or a variant config (stage1-no_lidar); default: inferred from the ids."
+    "--config",
+    help="stage1, stage2, stage2-temporal or a variant config (stage1-no_lidar); default: inferred from the ids.",
 )
 @click.option("--split", help="Default: test.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Write results JSON here.")

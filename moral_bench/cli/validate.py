@@ -9,7 +9,9 @@ import click
 @click.argument("predictions", type=click.Path(dir_okay=False))
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
 @click.option(
-    "--config", type=click.Choice(["stage1", "stage2"]), help="Default: inferred from the ids (s1-/s2-)."
+    "--config",
+    type=click.Choice(["stage1", "stage2", "stage2-temporal"]),
+    help="Default: inferred from the ids (s1-/s2-/s2t-).",
 )
 @click.option("--split", help="Default: test.")
 def command(predictions, dataset, config, split):
