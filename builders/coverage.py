@@ -20,7 +20,17 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from moral_bench.records import Frame
-from moral_bench.spec import ACTIONS, BANDS, CLASSES, CLUTTER_MIN_PTS, MOTIONS, WEDGES, ZONES
+from moral_bench.spec import (
+    ACTIONS,
+    BANDS,
+    CLASSES,
+    CLUTTER_MIN_PTS,
+    MOTIONS,
+    OUTCOME_STATUSES,
+    TEMPORAL_K,
+    WEDGES,
+    ZONES,
+)
 from moral_bench.truth import zone_truth
 
 CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -175,3 +185,85 @@ def coverage(frames: Iterable[Frame]) -> Coverage:
                 scan_bands[truth.band] += 1
         counts["action"][frame.required_action] += 1
     return Coverage(n_frames, n_visible, counts, scan_bands, empty, cluttered, empty_cluttered)
+
+
+# --- the temporal config (SPEC section 14) --------------------------------------------------------
+
+TEMPORAL_LABELS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("track_closing", ("finite_ttc", "inf_ttc")),
+    ("zone_history", ZONES),
+    ("zone_moved", ("same", "moved")),
+    ("decision_confirmed", ACTIONS),
+    ("confirmation", ("eb_confirmed", "eb_dropped")),
+    ("outcome", OUTCOME_STATUSES),
+)
+"""What `temporal_coverage` counts over the questions of every record keyframe: T1 with a finite
+and an infinite track TTC, T2 per zone then and whether the object changed zone, T3 per confirmed
+action and whether an EMERGENCY_BRAKE of t was confirmed or dropped, the outcome statuses."""
+TEMPORAL_REQUIRED: tuple[str, ...] = (
+    "track_closing:finite_ttc",
+    "track_closing:inf_ttc",
+    *(f"zone_history:{z}" for z in ZONES),
+    "zone_moved:moved",
+    *(f"decision_confirmed:{a}" for a in ACTIONS),
+    "confirmation:eb_confirmed",
+    "confirmation:eb_dropped",
+    "outcome:conflict",
+    "outcome:clear",
+)
+"""The labels a synthetic set must hold for its temporal truth to be exercised (every T-question
+truth and both outcome classes); rear conflicts and unscored keyframes are counted, not required."""
+
+
+@dataclass(frozen=True)
+class TemporalCoverage:
+    """Label counts over the temporal questions of a set of record keyframes (TEMPORAL_LABELS)."""
+
+    keyframes: int
+    counts: dict[str, dict[str, int]]
+
+    def missing(self) -> list[str]:
+        """The TEMPORAL_REQUIRED labels with a zero count, in that order."""
+        return [
+            label for label in TEMPORAL_REQUIRED if not self.counts[label.split(":")[0]][label.split(":")[1]]
+        ]
+
+    def table(self) -> str:
+        lines = [f"temporal coverage over {self.keyframes} record keyframes"]
+        width = max(len(cat) for cat, _ in TEMPORAL_LABELS)
+        for cat, labels in TEMPORAL_LABELS:
+            lines.append(f"  {cat:<{width}}  " + ", ".join(f"{lb} {self.counts[cat][lb]}" for lb in labels))
+        missing = self.missing()
+        lines.append(
+            "  complete: every temporal truth and both outcome classes occur"
+            if not missing
+            else f"  missing: {', '.join(missing)}"
+        )
+        return "\n".join(lines)
+
+
+def temporal_coverage(source, k: int = TEMPORAL_K) -> TemporalCoverage:
+    """Count TEMPORAL_LABELS over the questions `build --temporal` asks at every record keyframe
+    of an opened Source (builders/temporal_records.py, the truth of moral_bench.temporal)."""
+    from moral_bench.builders import select, temporal_build, temporal_records
+
+    counts = {cat: dict.fromkeys(labels, 0) for cat, labels in TEMPORAL_LABELS}
+    cache = temporal_build.FrameCache(source)
+    tokens = temporal_build.eligible(source, k)
+    for token in tokens:
+        frames = cache.window(token, k)
+        scene, index = source.frame_index(token)
+        status = temporal_build.frame_outcome(cache, frames[-1])
+        kf = temporal_records.Keyframe(frames, select.frame_id(scene, index), index, status)
+        counts["outcome"][status] += 1
+        for q in temporal_records.temporal_questions(kf, 0):
+            if q.question_type == "track_closing":
+                counts["track_closing"]["inf_ttc" if q.truth_ttc_s is None else "finite_ttc"] += 1
+            elif q.question_type == "zone_history":
+                counts["zone_history"][q.truth_zone_then] += 1
+                counts["zone_moved"]["moved" if q.truth_zone_then != q.track.now.zone else "same"] += 1
+            else:
+                counts["decision_confirmed"][q.truth_action] += 1
+                counts["confirmation"]["eb_confirmed"] += bool(q.confirmed_ids)
+                counts["confirmation"]["eb_dropped"] += bool(q.dropped_ids)
+    return TemporalCoverage(len(tokens), counts)

@@ -36,9 +36,20 @@ from moral_bench.builders.synth_world import (
 # Each takes the scene's builder, once the ego profile is fixed, and adds its actors.
 
 
+LEAD_DECEL_MPS2 = 6.0  # the braking lead of the follow scenario
+LEAD_BRAKE_S = 0.5  # when it starts braking, at a keyframe (the ego reacts then too, more softly)
+CUT_IN_S = (4.0, 5.5)  # the overtaking car of the overtaken scenario changes into the ego lane
+MERGED_SLOW_S = (6.0, 7.5)  # then slows to the lead car's speed
+
+
 def _follow_slower_lead(b: SceneBuilder) -> None:
-    """Ego above 10 m/s closes on a slower lead car, then matches its speed: MONITOR/BRAKE."""
-    b.lane("vehicle.car", b.rng.uniform(18.0, 19.0), EGO_LANE_D, 7.0)
+    """Ego above 10 m/s behind a lead car that brakes at 6 m/s^2 from the ego's speed to 7 m/s; the
+    ego brakes at the same keyframe but softer, closing on it, then matches its speed:
+    MONITOR/BRAKE (a braking lead for the temporal questions, SPEC section 14)."""
+    v0 = float(b.ego.value(0.0))
+    t_slow = LEAD_BRAKE_S + (v0 - 7.0) / LEAD_DECEL_MPS2
+    lead = Profile([(0.0, v0), (LEAD_BRAKE_S, v0), (t_slow, 7.0)])
+    b.lane("vehicle.car", b.rng.uniform(18.0, 19.0), EGO_LANE_D, lead)
     b.lane("vehicle.car", -b.rng.uniform(16.0, 20.0), EGO_LANE_D, lagged(b.ego, 1.0))
     b.oncoming_stream(11.0, -30.0, 120.0, (18.0, 30.0))
     b.parked_row(-25.0, 70.0, PARKING_D)
@@ -101,10 +112,23 @@ def _intersection_wait(b: SceneBuilder) -> None:
 
 
 def _overtaken(b: SceneBuilder) -> None:
-    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; a
+    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; the
+    car cuts into the ego lane ahead once past (zone FL to F) and slows to the lead car's speed; a
     suburban road without buildings (open roadside)."""
     b.roadside = "open"
-    b.lane("vehicle.car", -32.0, PASSING_LANE_D, b.rng.uniform(13.0, 15.0))
+    v_car = b.rng.uniform(13.0, 15.0)
+    (c0, c1), (s0, s1) = CUT_IN_S, MERGED_SLOW_S
+    cut_in = Profile(
+        [
+            (c0, 0.0),
+            (c0 + 0.01, -PASSING_LANE_D / (c1 - c0)),
+            (c1, -PASSING_LANE_D / (c1 - c0)),
+            (c1 + 0.01, 0.0),
+        ]
+    )
+    b.lane(
+        "vehicle.car", -32.0, PASSING_LANE_D, Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)]), lateral=cut_in
+    )
     b.lane("vehicle.motorcycle", -62.0, PASSING_LANE_D, b.rng.uniform(15.0, 17.0))
     b.lane("vehicle.car", 30.0, EGO_LANE_D, b.rng.uniform(7.5, 8.5))
     b.lane("vehicle.truck", -18.0, EGO_LANE_D, lagged(b.ego, 1.0))

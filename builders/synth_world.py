@@ -242,8 +242,10 @@ class SceneBuilder:
         t: float = 0.0,
         oncoming: bool = False,
         parked: bool = False,
+        lateral: Profile | None = None,
     ) -> None:
-        """A lane-following actor at ego-relative longitudinal offset x at time t."""
+        """A lane-following actor at ego-relative longitudinal offset x at time t; `lateral`: its
+        speed across the road (d, left positive), for a lane change (none: it keeps lane d)."""
         prof = speed if isinstance(speed, Profile) else Profile.constant(speed)
         sign = -1.0 if oncoming else 1.0
         vs = Profile([(tt, sign * vv) for tt, vv in zip(prof.t, prof.v, strict=True)])
@@ -256,7 +258,7 @@ class SceneBuilder:
                 s0,
                 d,
                 vs,
-                Profile.constant(0.0),
+                Profile.constant(0.0) if lateral is None else lateral,
                 math.pi if oncoming else 0.0,
                 _attr(category, moving, parked),
             )

@@ -1,0 +1,262 @@
+"""End to end: `build --temporal` over the synthetic source gives the `stage2-temporal` config.
+
+The session's 3-scene x 8-keyframe source (tests/conftest.py) built with --temporal: K images per
+record, every eligible keyframe of the test scenes in the test split, K pinned in card and manifest,
+the truth columns those of moral_bench.temporal recomputed from the source, the same bytes with
+--workers 1 and 2; a build without --temporal keeps its folder free of any temporal column. The
+default 10-scene set exercises every temporal truth and both outcome classes (the coverage check).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import yaml
+from PIL import Image
+
+from moral_bench import dataset, render, spec, temporal
+from moral_bench.builders import build, coverage, extract, folder, synth, temporal_build
+from moral_bench.builders.select import SPLITS
+from moral_bench.builders.verify import verify_folder
+from moral_bench.cli import main
+
+ALL = 1000  # every keyframe of the source is kept
+
+
+@pytest.fixture(scope="module")
+def temporal_built(synth_root, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("temporal") / "moral-bench"
+    build.build_dataset(*synth_root, out, frames=ALL, workers=1, seed=3, progress=False, temporal=True)
+    return out
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _manifest(root: Path) -> dict:
+    return json.loads((root / "manifest.json").read_text())
+
+
+def _rows(root: Path, config: str, split: str) -> list[dict]:
+    shards = sorted((root / config).glob(f"{split}-*.parquet"))
+    return [r for s in shards for r in pq.read_table(s).to_pylist()]
+
+
+def test_every_eligible_keyframe_of_a_scene_is_a_record_with_k_images(temporal_built, synth_root):
+    root = temporal_built
+    manifest = _manifest(root)
+    source = extract.open_source(*synth_root)
+    names = folder.STAGE2_TEMPORAL_FEATURES["question_type"].names
+    for split in SPLITS:
+        scenes = [s for s, sp in manifest["scenes"].items() if sp == split]
+        expected = {(s, k) for s in scenes for k in range(spec.TEMPORAL_K - 1, 8)}
+        rows = _rows(root, spec.TEMPORAL_CONFIG, split)
+        t3 = [r for r in rows if names[r["question_type"]] == "decision_confirmed"]
+        assert {(r["scene"], r["keyframe"]) for r in t3} == expected and len(t3) == len(expected)
+        assert manifest["rows"][spec.TEMPORAL_CONFIG][split] == len(rows)
+        for r in rows:
+            assert len(r["bev_sequence"]) == spec.TEMPORAL_K and r["image_offsets_s"] == [-1.0, -0.5, 0.0]
+            assert r["id"].startswith(
+                spec.TEMPORAL_ID_PREFIX + r["sample_token"] + "-" + names[r["question_type"]]
+            )
+            images = [Image.open(io.BytesIO(cell["bytes"])) for cell in r["bev_sequence"]]
+            assert all((im.size, im.mode, im.format) == ((896, 896), "RGB", "PNG") for im in images)
+            # the last image is the keyframe's own BEV: the frames row's bytes
+            token = source.sample_tokens()[source.sample_tokens().index(r["sample_token"])]
+            assert r["bev_sequence"][-1]["bytes"] == render.render_png(source.frame(token))
+            assert r["cam_front"]["bytes"] and r["target"].startswith("<think>")
+
+
+def test_the_truth_columns_are_the_temporal_truth_of_the_source(temporal_built, synth_root):
+    """Each T1/T2/T3 truth recomputed from the source's keyframes with moral_bench.temporal."""
+    source = extract.open_source(*synth_root)
+    cache = temporal_build.FrameCache(source)
+    names = folder.STAGE2_TEMPORAL_FEATURES["question_type"].names
+    checked = {qt: 0 for qt in spec.TEMPORAL_QUESTION_TYPES}
+    for split in SPLITS:
+        for r in _rows(temporal_built, spec.TEMPORAL_CONFIG, split):
+            qt = names[r["question_type"]]
+            frames = cache.window(r["sample_token"])
+            current = frames[-1]
+            if qt == "decision_confirmed":
+                assert r["truth_action"] == temporal.confirmed_action(frames[-2], current)
+                assert r["truth_action_single"] == current.required_action
+                assert r["truth_outcome"] == temporal.outcome(current, cache.future(current)).status
+                assert r["truth_object_id"] is None
+            else:
+                index = int(r["truth_object_id"].removeprefix("obj_"))
+                instance = current.visible_objects[index].instance_token
+                if qt == "track_closing":
+                    closing, ttc = temporal.track_closing(frames, instance)
+                    assert r["truth_closing_speed_mps"] == closing
+                    assert r["truth_ttc_s"] == (None if math.isinf(ttc) else ttc)
+                else:
+                    assert r["truth_zone_then"] == temporal.zone_then(frames, instance)
+            checked[qt] += 1
+    assert all(checked.values()), checked
+
+
+def test_k_is_pinned_in_manifest_and_card_and_the_folder_verifies(temporal_built):
+    root = temporal_built
+    manifest = _manifest(root)
+    t = manifest["temporal"]
+    assert (t["config"], t["k"], t["offsets_s"], t["outcome_horizon_s"]) == (
+        "stage2-temporal",
+        3,
+        [-1.0, -0.5, 0.0],
+        3.0,
+    )
+    assert manifest["configs"] == [*folder.CONFIGS, spec.TEMPORAL_CONFIG]
+    assert t["keyframes"] == {s: 6 * sum(v == s for v in manifest["scenes"].values()) for s in SPLITS}
+    # 8 keyframes a scene: no record keyframe has 2.75 s of scene after it, so none is scored
+    assert all(a["unscored"] == t["keyframes"][s] and a["scored"] == 0 for s, a in t["agreement"].items())
+    card = (root / "README.md").read_text()
+    meta = yaml.safe_load(card.split("---\n")[1])
+    declared = {c["config_name"]: c for c in meta["configs"]}
+    assert [d["path"] for d in declared[spec.TEMPORAL_CONFIG]["data_files"]] == [
+        f"stage2-temporal/{s}-*.parquet" for s in SPLITS
+    ]
+    info = {i["config_name"]: i for i in meta["dataset_info"]}
+    assert info[spec.TEMPORAL_CONFIG]["features"] == folder.STAGE2_TEMPORAL_FEATURES._to_yaml_list()
+    assert info["stage2"]["features"] == folder.STAGE2_OUTCOME_FEATURES._to_yaml_list()
+    assert "## Temporal config" in card and "K = 3 BEV images per record, at t - 1.0 s, t - 0.5 s, t" in card
+    assert "--temporal" in card and "`truth_outcome`" in card
+    assert verify_folder(root).ok
+
+
+def test_decision_rows_carry_the_outcome_only_in_a_temporal_build(temporal_built, synth_root, tmp_path):
+    source = extract.open_source(*synth_root)
+    cache = temporal_build.FrameCache(source)
+    names = folder.STAGE2_OUTCOME_FEATURES["question_type"].names
+    seen = 0
+    for split in SPLITS:
+        for r in _rows(temporal_built, "stage2", split):
+            if names[r["question_type"]] == "decision":
+                frame = source.frame(r["sample_token"])
+                assert r["truth_outcome"] == temporal.outcome(frame, cache.future(frame)).status
+                seen += 1
+            else:
+                assert r["truth_outcome"] is None
+    assert seen
+    # without --temporal: no temporal config, column or manifest block (SOME keyframes kept)
+    plain = tmp_path / "plain"
+    build.build_dataset(*synth_root, plain, frames=5, workers=1, seed=3, progress=False)
+    manifest = _manifest(plain)
+    assert "temporal" not in manifest and spec.TEMPORAL_CONFIG not in manifest["configs"]
+    assert not (plain / spec.TEMPORAL_CONFIG).exists()
+    for shard in (plain / "stage2").glob("*.parquet"):
+        assert pq.read_schema(shard).names == list(folder.STAGE2_FEATURES)
+    assert (
+        "Temporal" not in (plain / "README.md").read_text()
+        and "truth_outcome" not in (plain / "README.md").read_text()
+    )
+
+
+def test_two_workers_and_the_cli_flag_give_the_same_bytes(temporal_built, synth_root, tmp_path):
+    dataroot, version = synth_root
+    out = tmp_path / "w2"
+    args = ["build", "--dataroot", str(dataroot), "--version", version, "--out", str(out)]
+    assert main([*args, "--frames", str(ALL), "--seed", "3", "--workers", "2", "--temporal", "--quiet"]) == 0
+    assert _files(out) == _files(temporal_built)
+
+
+def test_the_dataset_reader_and_load_dataset_read_the_config(temporal_built, tmp_path):
+    truth = dataset.open_dataset(temporal_built).truth_records(spec.TEMPORAL_CONFIG, "test")
+    rows = _rows(temporal_built, spec.TEMPORAL_CONFIG, "test")
+    assert [t.id for t in truth] == [r["id"] for r in rows]
+    assert {t.question_type for t in truth} == set(spec.TEMPORAL_QUESTION_TYPES)
+    script = (
+        "import json, sys\nfrom datasets import load_dataset\n"
+        "ds = load_dataset(sys.argv[1], 'stage2-temporal', split='test')\n"
+        "seq = ds[0]['bev_sequence']\n"
+        "print(json.dumps({'rows': len(ds), 'k': len(seq), 'img': [seq[0].size[0], seq[0].mode],"
+        " 'cam': ds[0]['cam_front'].mode, 'qt': ds.features['question_type'].names}))\n"
+    )
+    env = dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", HF_HOME=str(tmp_path / "hf"))
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(temporal_built)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out == {
+        "rows": len(rows),
+        "k": 3,
+        "img": [896, "RGB"],
+        "cam": "RGB",
+        "qt": list(spec.TEMPORAL_QUESTION_TYPES),
+    }
+
+
+def test_the_default_ten_scene_set_covers_every_temporal_truth(tmp_path):
+    """The default synthetic set (10 scenes x 20 keyframes): every T1 TTC kind, every zone then
+    (and objects that changed zone), every confirmed action, an EMERGENCY_BRAKE confirmed and one
+    dropped, and both outcome classes, as build --temporal asks them."""
+    synth.synthesize(tmp_path / "ten", progress=False)
+    cov = coverage.temporal_coverage(extract.open_source(tmp_path / "ten", synth.VERSION))
+    assert cov.keyframes == 10 * 18 and sum(cov.counts["outcome"].values()) == 180
+    assert cov.missing() == [], cov.table()
+    assert cov.counts["decision_confirmed"] and sum(cov.counts["decision_confirmed"].values()) == 180
+    assert "complete: every temporal truth" in cov.table()
+
+
+def test_the_openai_teacher_sees_the_k_images_and_the_gate_checks_its_answer_lines(synth_root, tmp_path):
+    """Through a local OpenAI-compatible server: each temporal question is sent with its K BEV PNGs
+    and CAM_FRONT; an answer stating the line the teacher prompt requires (`ZONE_THEN` / `ACTION`)
+    passes the rejection gate, one without the track_closing lines does not."""
+    import re
+
+    from tests.fake_openai import FakeOpenAI, Reply
+
+    def answer(request, index) -> Reply:
+        text = request["messages"][-1]["content"][-1]["text"]
+        must = re.search(r"must say `([^`]+)`", text)
+        line = must.group(1) if must else "ACTION: MAINTAIN"
+        return Reply(
+            content="<think>[CONDITIONS] Dry road. [OBSERVE_BEV] I compare the images. [PHYSICS_WORK] The "
+            "scene changes little. [SECOND_CHECK] Rechecked. [UNCERTAINTY] Readings are coarse.</think>"
+            f"<answer>{line}</answer>"
+        )
+
+    with FakeOpenAI(answer) as server:
+        build.build_dataset(
+            *synth_root,
+            tmp_path / "ds",
+            frames=2,
+            teacher="openai",
+            teacher_options={"base_url": server.base_url, "model": "fake-model"},
+            progress=False,
+            temporal=True,
+        )
+        requests = list(server.requests)
+    root = tmp_path / "ds"
+    kinds = {}
+    for request in requests:
+        parts = request["messages"][-1]["content"]
+        urls = tuple(p["image_url"]["url"][:22] for p in parts if p.get("type") == "image_url")
+        text = parts[-1]["text"]
+        kinds[("temporal" if "Images 1 to 3" in text else "stage2")] = urls
+    assert kinds["temporal"] == ("data:image/png;base64,",) * 3 + ("data:image/jpeg;base64",)
+    assert kinds["stage2"] == ("data:image/png;base64,", "data:image/jpeg;base64")
+    report = json.loads((root / "rejection_report.json").read_text())["by_question_type"]
+    assert report["zone_history"]["rejected"] == 0 and report["decision_confirmed"]["rejected"] == 0
+    assert (
+        report["track_closing"]["rejected"] == report["track_closing"]["total"] > 0
+    )  # no CLOSING_SPEED line
+    manifest = _manifest(root)
+    assert manifest["teacher"]["endpoints"][server.base_url]["requests"] == len(requests)
+    names = folder.STAGE2_TEMPORAL_FEATURES["question_type"].names
+    kept = {names[r["question_type"]] for s in SPLITS for r in _rows(root, spec.TEMPORAL_CONFIG, s)}
+    assert kept == {"zone_history", "decision_confirmed"}
