@@ -270,12 +270,14 @@ def write_reference_predictions(
         )
     if (kind, stage) not in _WRITERS:
         name = kind.removeprefix(CONSTANT_PREFIX)
-        answers = " and ".join(CONSTANT_STAGES[name])
+        # the single-frame stages first (the temporal config is named apart: it is no stage)
+        answers = " and ".join(c for c in CONSTANT_STAGES[name] if c != TEMPORAL_CONFIG)
         others = ", ".join(
             k for k in CONSTANT_KINDS if stage in CONSTANT_STAGES[k.removeprefix(CONSTANT_PREFIX)]
         )
         raise BadInput(
-            f"--baseline {kind} answers {answers} records only (it says nothing about {stage}); "
+            f"--baseline {kind} answers {answers} records only, and {TEMPORAL_CONFIG} ones (it says nothing "
+            f"about {stage}); "
             f"for --config {config} use oracle, blind or {others}"
         )
     writer = _WRITERS[(kind, stage)]
