@@ -302,6 +302,14 @@ def ego_contact(box: _Pose, ego: tuple[float, float, float]) -> str | None:
     the ego's own frame at that instant), "rear" when it meets it only behind the axle, else None."""
     ex, ey, heading = ego
     c, s = math.cos(heading), math.sin(heading)
+    # bounding circles first: most boxes of a scene are nowhere near the ego at a given instant
+    mid = (EGO_LENGTH_M / 2.0 - EGO_REAR_OVERHANG_M, 0.0)
+    reach = (
+        math.hypot(EGO_LENGTH_M / 2.0, EGO_WIDTH_M / 2.0 + OUTCOME_WIDEN_M)
+        + math.hypot(box.length, box.width) / 2
+    )
+    if math.hypot(box.x - (ex + c * mid[0]), box.y - (ey + s * mid[0])) > reach + 1e-9:
+        return None
     corners = geometry.footprint(box.x, box.y, box.width, box.length, box.yaw) - np.array([ex, ey])
     local = corners @ np.array([[c, -s], [s, c]])  # into the ego's frame at the instant
     half_w = EGO_WIDTH_M / 2.0 + OUTCOME_WIDEN_M

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from moral_bench import temporal
+from moral_bench import geometry, temporal
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from tests.handmade_frames import token
 
@@ -444,3 +444,36 @@ def test_a_frame_without_a_pose_cannot_be_moved():
     handmade = Frame("h", "scene-0001", T0_US, a.telemetry, a.lidar, (), ())
     with pytest.raises(ValueError, match="no ego pose"):
         temporal.into_ego_frame(handmade, a)
+
+
+def test_ego_contact_agrees_with_shapely():
+    """The contact test (bounding circles, then separating axes) against shapely's polygon
+    intersection, independently: seeded random boxes around random ego poses."""
+    from shapely.affinity import rotate, translate
+    from shapely.geometry import Polygon, box
+
+    rng = np.random.default_rng(11)
+    counts = {"front": 0, "rear": 0, None: 0}
+    for _ in range(3000):
+        ex, ey, heading = (float(v) for v in rng.uniform((-5, -5, -math.pi), (5, 5, math.pi)))
+        bx, by = ex + float(rng.uniform(-9, 9)), ey + float(rng.uniform(-6, 6))
+        yaw, width, length = (
+            float(rng.uniform(-math.pi, math.pi)),
+            float(rng.uniform(0.4, 2.6)),
+            float(rng.uniform(0.4, 8)),
+        )
+        pose = temporal._Pose(0.0, bx, by, yaw, width, length)
+        got = temporal.ego_contact(pose, (ex, ey, heading))
+        corners = geometry.footprint(bx, by, width, length, yaw)
+        # the object in the ego's own frame at the instant, via shapely's transforms
+        obj_poly = rotate(translate(Polygon(corners), -ex, -ey), -heading, origin=(0, 0), use_radians=True)
+        front_part = obj_poly.intersection(box(0.0, -1.4, 3.3, 1.4))
+        if not front_part.is_empty and front_part.bounds[2] > 0.0:
+            want = "front"
+        elif obj_poly.intersects(box(-0.8, -1.4, 0.0, 1.4)):
+            want = "rear"
+        else:
+            want = None
+        assert got == want, (ex, ey, heading, bx, by, yaw, width, length)
+        counts[want] += 1
+    assert min(counts.values()) > 50  # every outcome is exercised
