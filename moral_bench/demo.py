@@ -5,6 +5,10 @@ the tiny random Qwen3-VL model as condition B) -> score (results JSON, one file 
 judge (only when $MORAL_JUDGE_URL is set) -> leaderboard (tables, figures, HTML page) ->
 robustness (the build also makes two variants, no_lidar and lidar_8beam, builders/variants.py;
 the pixel reader predicts the clean and variant configs and its robustness row is printed).
+The build is a `--temporal` one (SPEC section 14): its stage2-temporal config is predicted by the
+oracle, blind and the pixel reader (the solvability check of the temporal truth, its T1/T2 read
+from cluster displacement between the K images) and scored into the leaderboard's Temporal table;
+the tiny model is not run on it (K + 1 images a record would add minutes on CPU for random text).
 Every step is the public Python API the CLI commands call; nothing here is demo-only
 scoring. Each step prints one line with its timing.
 """
@@ -20,13 +24,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import BadInput
-from moral_bench.spec import DATASET_VERSION, STAGE_CONFIGS
+from moral_bench.spec import DATASET_VERSION, STAGE_CONFIGS, TEMPORAL_CONFIG
 
 MARKER = ".moral-bench-demo"  # marks a folder this demo made, so a rerun may clear it
 JUDGE_URL_ENV = "MORAL_JUDGE_URL"
 JUDGE_MODEL_ENV = "MORAL_JUDGE_MODEL"
 CONFIGS = STAGE_CONFIGS
 TINY_RUN = "tiny-B"  # the tiny random model predicting as condition B (BEV + CAM_FRONT)
+TEMPORAL_RUNS = ("oracle", "blind", "pixel-reader")
+"""The runs of the temporal config: the floors and the pixel reader (its solvability row)."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,8 @@ class DemoOptions:
     progress: bool = True
     # evaluation variants built in the same pass (builders/variants.py); the pixel reader's robustness row
     variants: tuple[str, ...] = ("no_lidar", "lidar_8beam")
+    # build --temporal: the stage2-temporal config, scored for the oracle, blind and the pixel reader
+    temporal: bool = True
 
 
 @dataclass
@@ -163,6 +171,7 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
                 seed=options.seed,
                 progress=options.progress,
                 variant_names=tuple(options.variants),
+                temporal=options.temporal,
             ),
         ),
     )
@@ -173,6 +182,11 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
         "    from datasets import load_dataset\n"
         f"    load_dataset({str(dataset)!r})                      # stage1\n"
         f"    load_dataset({str(dataset)!r}, 'stage2', split='test')"
+        + (
+            f"\n    load_dataset({str(dataset)!r}, {TEMPORAL_CONFIG!r}, split='test')"
+            if options.temporal
+            else ""
+        )
     )
 
 
@@ -215,6 +229,30 @@ def _predict_runs(
             f"tiny model as condition B, {config}/{options.split}, <= {options.tiny_max_new_tokens} new tokens "
             f"-> {path.relative_to(out)}",
             lambda config=config, path=path: predict(dataset, config, options.split, path, tiny),
+        )
+    if options.temporal:
+        preds.update(_temporal_runs(options, out, dataset, step))
+    return preds
+
+
+def _temporal_runs(
+    options: DemoOptions, out: Path, dataset: Path, step: _Steps
+) -> dict[tuple[str, str], Path]:
+    """(run, stage2-temporal) -> predictions of the oracle, blind and the pixel reader."""
+    from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
+    from moral_bench.baselines.reference import write_reference_predictions
+
+    preds: dict[tuple[str, str], Path] = {}
+    for kind in TEMPORAL_RUNS:
+        path = out / "predictions" / TEMPORAL_CONFIG / f"{kind}.jsonl"
+
+        def write(kind=kind, path=path) -> Path:
+            if kind == "pixel-reader":
+                return write_pixel_reader_predictions(dataset, TEMPORAL_CONFIG, options.split, path)
+            return write_reference_predictions(dataset, TEMPORAL_CONFIG, options.split, kind, path)
+
+        preds[(kind, TEMPORAL_CONFIG)] = step(
+            "predict", f"{kind}, {TEMPORAL_CONFIG}/{options.split} -> {path.relative_to(out)}", write
         )
     return preds
 
@@ -259,7 +297,7 @@ def _score_runs(
             ),
         )
         result.results.append(save_results(doc, results_dir, name=kind))
-        if kind in ("oracle", "blind"):
+        if kind in ("oracle", "blind") or config == TEMPORAL_CONFIG:
             step.log(_results_table(doc))
 
 

@@ -34,8 +34,11 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
     assert result.page.is_file() and "<table" in result.page.read_text()
     docs = {p.name: json.loads(p.read_text()) for p in result.results}
     assert sorted(docs) == sorted(
-        f"{run}.{c}.json" for run in ("oracle", "blind", "tiny-B") for c in ("stage1", "stage2")
-    )
+        [f"{run}.{c}.json" for run in ("oracle", "blind", "tiny-B") for c in ("stage1", "stage2")]
+        + [f"{run}.stage2-temporal.json" for run in ("oracle", "blind", "pixel-reader")]
+    )  # the build is a --temporal one: its config scored for the floors and the pixel reader
+    assert docs["oracle.stage2-temporal.json"]["metrics"]["balanced_accuracy"] == 1.0
+    assert "### Temporal." in (result.page.parent / "tables.md").read_text()
     assert docs["oracle.stage1.json"]["metrics"]["zone_f1"] == 1.0
     assert docs["oracle.stage2.json"]["metrics"]["action_accuracy"] == 1.0
     assert docs["blind.stage1.json"]["metrics"]["zone_recall"] == 0.0
