@@ -395,7 +395,7 @@ def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
     frames = stats.frames
     variant_block = stats.variants
     if variant_block is not None:  # the variant configs, their rows and BEV digests
-        names = [c for c in stats.rows if c not in folder.CONFIGS]
+        names = [c for c in stats.rows if c not in _configs(built)]
         variant_block["configs"] = names
         variant_block["rows"] = {c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in names}
     return Manifest(

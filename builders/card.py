@@ -269,7 +269,12 @@ def variants_section(facts: CardFacts) -> str:
     """The card's `## Variants` section (empty without variants)."""
     if not facts.variants:
         return ""
-    rows = [[v["name"], v["version"], v["kind"], ", ".join(f"`{c}`" for c in v["configs"]), v["description"]]
+
+    def configs(v) -> list[str]:  # a --temporal build: every stage-2 variant has a temporal config too
+        temporal = facts.temporal is not None and f"stage2-{v['name']}" in v["configs"]
+        return [*v["configs"], *([f"{TEMPORAL_CONFIG}-{v['name']}"] if temporal else [])]
+
+    rows = [[v["name"], v["version"], v["kind"], ", ".join(f"`{c}`" for c in configs(v)), v["description"]]
             for v in facts.variants]  # fmt: skip
     return (
         "\n## Variants\n\nEvaluation variants of the validation and test splits (docs/variants.md): each\n"
@@ -386,10 +391,7 @@ keyframes could not supply at their action):
 {mix}{mix_text}{short_text}"""
 
 
-OUTCOME_DOC = (
-    "decision: the keyframe's MAINTAIN outcome (SPEC section 14): conflict, clear, rear_conflict or "
-    "unscored; null for the other types (only in builds with --temporal)."
-)
+OUTCOME_DOC = "decision: the keyframe's MAINTAIN outcome (SPEC 14); null for other types (--temporal only)."
 
 
 def _share(value: float | None) -> str:

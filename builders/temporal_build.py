@@ -20,8 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moral_bench import temporal
-from moral_bench.builders import folder, select, source_checks, temporal_records
+from moral_bench import detections, temporal
+from moral_bench.builders import folder, select, source_checks, temporal_records, variants
 from moral_bench.builders.teachers import rejection
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame
@@ -109,6 +109,7 @@ class KeyframeResult:
     failed: list[list[str]]
     rows: list[dict]
     endpoints: dict = field(default_factory=dict)
+    variant_rows: dict[str, list[dict]] = field(default_factory=dict)  # variant config -> rows
 
 
 def _cam_front(frame: Frame) -> bytes:
@@ -131,18 +132,23 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[Keyf
         except source_checks.SourceFileError:
             if not worker.skip_bad_frames:
                 raise
-            built.append(([], [], b""))  # a keyframe dropped by --skip-bad-frames: no record
+            built.append(([], [], b"", None))  # a keyframe dropped by --skip-bad-frames: no record
             continue
         current = frames[-1]
         scene, k = worker.source.frame_index(token)
         kf = temporal_records.Keyframe(frames, select.frame_id(scene, k), k, frame_outcome(cache, current))
         questions = temporal_records.temporal_questions(kf, worker.seed)
-        built.append((questions, temporal_records.sequence_images(frames), _cam_front(current)))
-    pending = [(i, q) for i, (qs, _, _) in enumerate(built) for q in qs]
+        pngs = temporal_records.sequence_images(frames)
+        shown = None  # the evaluation variants' inputs (validation / test only), builders/variants.py
+        if worker.variants and worker.splits[scene] in variants.VARIANT_SPLITS:
+            dets = detections.detections(current)
+            shown = variants.render_temporal_variants(worker.variants, frames, pngs, dets, worker.seed)
+        built.append((questions, pngs, _cam_front(current), shown))
+    pending = [(i, q) for i, (qs, _, _, _) in enumerate(built) for q in qs]
     images_of = {q.id: built[i] for i, q in pending}
 
     def images(q) -> dict[str, bytes]:
-        _, pngs, cam = images_of[q.id]
+        _, pngs, cam, _ = images_of[q.id]
         shown = {
             f"bev {temporal_records.time_label(o)}": png
             for o, png in zip(q.image_offsets_s, pngs, strict=True)
@@ -158,9 +164,13 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[Keyf
         r.keys.append((q.id, q.question_type, q.truth_action_single, q.truth_outcome))
         r.failed.append(failed)
         if not failed:
-            _, pngs, cam = built[i]
+            _, pngs, cam, shown = built[i]
             row = temporal_records.to_row(q, output.text, output.teacher)
-            r.rows.append(temporal_records.with_images(row, pngs, cam, folder.image_cell))
+            row = temporal_records.with_images(row, pngs, cam, folder.image_cell)
+            r.rows.append(row)
+            for v in variants.temporal_variants(worker.variants) if shown is not None else ():
+                clean = variants.temporal_variant_row(row, q.telemetry, shown[v.name], folder.image_cell)
+                r.variant_rows.setdefault(variants.temporal_config(v), []).append(clean)
     if results:
         results[0].endpoints.update(
             worker_module.count_delta(worker_module.endpoint_counts(worker.teacher), before)
@@ -202,8 +212,13 @@ def run(
     to the build's report, rows, bytes and endpoint counters to its stats (`built`: build._Built;
     `sum_endpoints`: build._sum_endpoints)."""
     out = TemporalBuilt()
+    shown = variants.temporal_variants(variants.parse_variants(tuple(built.init.variant_names)))
+    stats = built.stats  # the configs beside the single-frame ones, for the card and manifest
     for split in select.SPLITS:
         writer = folder.ShardWriter(root, TEMPORAL_CONFIG, split)
+        extra = {}  # the variant configs' writers (validation / test only)
+        if split in variants.VARIANT_SPLITS:
+            extra = {c: folder.ShardWriter(root, c, split) for c in map(variants.temporal_config, shown)}
         pairs = []
         tokens = [t for t, scene in scene_of.items() if splits[scene] == split]
         for r in runner.imap("temporal_rows", tokens, f"temporal {split}"):
@@ -213,14 +228,21 @@ def run(
                     pairs.append((single, status))
             for row in r.rows:
                 writer.write(row)
+            for config, rows in r.variant_rows.items():
+                for row in rows:
+                    extra[config].write(row)
             out.endpoints.append(r.endpoints)
         writer.close()
+        for config, w in extra.items():
+            w.close()
+            stats.rows.setdefault(config, {}), stats.num_bytes.setdefault(config, {})
+            if w.rows:
+                stats.rows[config][split], stats.num_bytes[config][split] = w.rows, w.arrow_bytes
         out.keyframes[split] = len(pairs)
         if writer.rows:
             out.rows[split] = writer.rows
             out.num_bytes[split] = writer.arrow_bytes
         out.agreement[split] = temporal.rule_outcome_agreement(pairs)
-    stats = built.stats  # the config beside the single-frame ones, for the card and manifest
     stats.rows[TEMPORAL_CONFIG], stats.num_bytes[TEMPORAL_CONFIG] = out.rows, out.num_bytes
     stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *out.endpoints])
     return out

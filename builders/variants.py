@@ -364,3 +364,76 @@ def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters
         "built": [v.as_dict() for v in variants],
         "bev_sha256": digests,
     }
+
+
+# --- the temporal config (build --temporal with --variants) -------------------------------------
+
+
+def temporal_config(v: Variant) -> str:
+    """The variant's config of the temporal records: `stage2-temporal-no_lidar`. Every variant
+    that applies to stage 2 applies to them: it changes each of the K keyframes as it changes one
+    (its generator seeded by that keyframe's sample token), before the keyframe is drawn in the
+    ego frame of t."""
+    from moral_bench.spec import TEMPORAL_CONFIG
+
+    return f"{TEMPORAL_CONFIG}-{v.name}"
+
+
+def temporal_variants(variants: Sequence[Variant]) -> tuple[Variant, ...]:
+    return tuple(v for v in variants if "stage2" in v.configs)
+
+
+def render_temporal_variants(
+    variants: Sequence[Variant], frames: Sequence[Frame], clean: Sequence[bytes], dets, seed: int
+) -> dict:
+    """Per variant the student inputs of one temporal record: {"images": the K PNGs or None,
+    "cam": bool, "telemetry": text at t, "detections": text or None} (as `render_variants`)."""
+    from moral_bench import render, temporal
+    from moral_bench.builders.stage2 import detections_text
+
+    out = {}
+    for v in temporal_variants(variants):
+        shown = [v.apply(f, seed) for f in frames]
+        if v.images != "bev+cam":
+            images = None
+        elif (
+            all(s.lidar is f.lidar and s.radar is f.radar for s, f in zip(shown, frames, strict=True))
+            and v.rings
+        ):
+            images = list(clean)  # the images are untouched (prompt or telemetry variants)
+        else:
+            current = shown[-1]
+            images = [
+                render.encode_png(
+                    render.render_bev(
+                        s if s is current else temporal.into_ego_frame(s, current), rings=v.rings
+                    )
+                )
+                for s in shown
+            ]
+        out[v.name] = {
+            "images": images,
+            "cam": v.images != "none",
+            "telemetry": shown[-1].telemetry.text(),
+            "detections": detections_text(dets) if v.detections_in_prompt else None,
+        }
+    return out
+
+
+def temporal_variant_row(row: dict, clean_telemetry: str, inputs: dict, cell) -> dict:
+    """A clean stage2-temporal row (images set) as the variant shows it: the same id and truth;
+    the K images (null without them), the camera, the telemetry text and the prompt changed."""
+    out = dict(row)
+    images = inputs["images"]
+    out["bev_sequence"] = None if images is None else [cell(png) for png in images]
+    if not inputs["cam"]:
+        out["cam_front"] = None
+    told = inputs["telemetry"]
+    prompt = row["prompt"]
+    if told != clean_telemetry:
+        prompt = prompt.replace(f"Ego telemetry at t: {clean_telemetry}.", f"Ego telemetry at t: {told}.")
+        out["telemetry"] = told
+    if inputs["detections"] is not None:
+        prompt = f"{prompt}\n\n{DETECTIONS_HEADER}\n{inputs['detections']}"
+    out["prompt"] = prompt
+    return out

@@ -260,3 +260,48 @@ def test_the_openai_teacher_sees_the_k_images_and_the_gate_checks_its_answer_lin
     names = folder.STAGE2_TEMPORAL_FEATURES["question_type"].names
     kept = {names[r["question_type"]] for s in SPLITS for r in _rows(root, spec.TEMPORAL_CONFIG, s)}
     assert kept == {"zone_history", "decision_confirmed"}
+
+
+def test_variants_apply_to_the_temporal_records(synth_root, tmp_path):
+    """--variants with --temporal: stage2-temporal-no_lidar keeps every clean validation/test
+    record's id and truth and draws its K images without a LiDAR point; text_only has no image."""
+    import numpy as np
+
+    from moral_bench.spec import RENDERER_V1
+
+    out = tmp_path / "v"
+    build.build_dataset(
+        *synth_root,
+        out,
+        frames=ALL,
+        seed=3,
+        progress=False,
+        temporal=True,
+        variant_names="no_lidar,text_only",
+    )
+    manifest = _manifest(out)
+    configs = ["stage2-temporal-no_lidar", "stage2-temporal-text_only"]
+    assert (
+        manifest["variants"]["configs"][-2:] == configs
+        and spec.TEMPORAL_CONFIG not in manifest["variants"]["configs"]
+    )
+    band_codes = [(r << 16) | (g << 8) | b for r, g, b in RENDERER_V1.band_rgb]
+
+    def has_lidar(png: bytes) -> bool:
+        p = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3).astype(np.uint32)
+        return bool(np.isin((p[:, 0] << 16) | (p[:, 1] << 8) | p[:, 2], band_codes).any())
+
+    truth = [c for c in folder.STAGE2_TEMPORAL_FEATURES if c.startswith("truth_") or c in ("id", "keyframe")]
+    for split in ("validation", "test"):
+        clean = _rows(out, spec.TEMPORAL_CONFIG, split)
+        no_lidar, text_only = (_rows(out, c, split) for c in configs)
+        assert [[r[c] for c in truth] for r in no_lidar] == [[r[c] for c in truth] for r in clean]
+        assert [r["id"] for r in text_only] == [r["id"] for r in clean]
+        for r, c in zip(no_lidar, clean, strict=True):
+            assert len(r["bev_sequence"]) == 3 and r["cam_front"] == c["cam_front"]
+        images = {cell["bytes"] for r in no_lidar for cell in r["bev_sequence"]}  # one per keyframe and time
+        assert images and not any(map(has_lidar, images))
+        assert all(map(has_lidar, {cell["bytes"] for r in clean for cell in r["bev_sequence"][-1:]}))
+        assert all(r["bev_sequence"] is None and r["cam_front"] is None for r in text_only)
+    assert manifest["variants"]["rows"]["stage2-temporal-no_lidar"]["train"] == 0
+    assert "`stage2-temporal-no_lidar`" in (out / "README.md").read_text() and verify_folder(out).ok
