@@ -52,6 +52,27 @@ def _key_label(key: tuple) -> str:
     return ".".join(p for p in key if p is not None)
 
 
+def _per_question(stage: str, facts, reported: list, computed: dict, keep) -> dict:
+    """The per_question block: each question type's records and its metrics (those whose scope
+    holds it), each resampled part handed to `keep`."""
+    per_question: dict = {}
+    for qt in STAGE_TYPES[stage]:
+        mask = facts.is_question(qt)
+        count = int(mask.sum())
+        if count == 0:
+            continue
+        block = {"records": count}
+        for m in reported:
+            if not m.per_question or (m.scope is not None and qt not in m.scope):
+                continue
+            value, parts, _ = _value(m, facts, mask, computed)
+            block[m.name] = value
+            for part, ratio in parts.items():
+                keep(("per_question", qt, m.name, part), ratio)
+        per_question[qt] = block
+    return per_question
+
+
 def evaluate(
     stage: str,
     facts,
@@ -87,22 +108,9 @@ def evaluate(
             denominators[m.name] = den
         for part, ratio in parts.items():
             keep(("metrics", m.name, part), ratio)
-    per_question: dict = {}
-    if stage in PER_QUESTION_STAGES:
-        for qt in STAGE_TYPES[stage]:
-            mask = facts.is_question(qt)
-            count = int(mask.sum())
-            if count == 0:
-                continue
-            block = {"records": count}
-            for m in reported:
-                if not m.per_question or (m.scope is not None and qt not in m.scope):
-                    continue
-                value, parts, _ = _value(m, facts, mask, computed)
-                block[m.name] = value
-                for part, ratio in parts.items():
-                    keep(("per_question", qt, m.name, part), ratio)
-            per_question[qt] = block
+    per_question = (
+        _per_question(stage, facts, reported, computed, keep) if stage in PER_QUESTION_STAGES else {}
+    )
     for key, ratio in (carried or {}).items():
         builder.add(key, ratio)
     sums = builder.result()

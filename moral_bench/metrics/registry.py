@@ -9,6 +9,7 @@ a question type by masking.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -192,7 +193,6 @@ def metric(
     scope: tuple[str, ...] | None = None,
     top_scope: tuple[str, ...] | None = None,
     per_question: bool = True,
-    when: Callable | None = None,
 ):
     """Register a metric function under a SPEC name; refuses duplicates and bad arguments."""
     if stage not in STAGE_TYPES:
@@ -213,12 +213,15 @@ def metric(
         key = (stage, name)
         if key in REGISTRY:
             raise ValueError(f"metric {name!r} is already registered for {stage}")
-        REGISTRY[key] = Metric(
-            name, stage, direction, denominator, kind, fn, scope, top_scope, per_question, when
-        )
+        REGISTRY[key] = Metric(name, stage, direction, denominator, kind, fn, scope, top_scope, per_question)
         return fn
 
     return register
+
+
+def report_only_when(stage: str, name: str, when: Callable) -> None:
+    """Make a registered metric reported only for facts where `when(facts)` is True."""
+    REGISTRY[(stage, name)] = dataclasses.replace(REGISTRY[(stage, name)], when=when)
 
 
 def get_metric(stage: str, name: str) -> Metric:

@@ -29,7 +29,7 @@ import numpy as np
 from moral_bench.degeneration import RULES
 from moral_bench.errors import DatasetError
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric
+from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric, report_only_when
 from moral_bench.parsing import parse_action, parse_approach, parse_zone_then
 from moral_bench.records import TemporalTruth
 from moral_bench.spec import (
@@ -345,7 +345,9 @@ def register_outcome_metrics(stage: str, question: str, when=None) -> None:
          "count"),
     ):  # fmt: skip
         metric(name, stage=stage, direction=direction, denominator=denominator, kind=kind, scope=scope,
-               top_scope=scope, when=when)(fn)  # fmt: skip
+               top_scope=scope)(fn)  # fmt: skip
+        if when is not None:
+            report_only_when(stage, name, when)
 
 
 def has_outcomes(f) -> bool:
