@@ -453,7 +453,7 @@ def score(
     evaluated = evaluate(
         selection.stage,
         scored.facts,
-        clusters=[scene_of(scored.truths[i].frame_id) for i in rows],
+        clusters=[_scene(scored.truths[i]) for i in rows],
         samples=options.bootstrap_samples,
         carried=carried,
     )
@@ -476,6 +476,13 @@ def score(
         "metric_info": metric_info(selection.stage, evaluated),
         "judge": judged,
     }
+
+
+def _scene(truth) -> str:
+    """The bootstrap cluster of a record: its scene (a temporal record names it; the others' frame
+    ids `<scene>_<k>` do)."""
+    scene = getattr(truth, "scene", None)
+    return scene if scene is not None else scene_of(truth.frame_id)
 
 
 _EVALUATED = ("metrics", "intervals", "denominators", "per_question", "per_question_intervals", "frame_sums")

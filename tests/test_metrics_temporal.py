@@ -178,3 +178,19 @@ def test_zone_then_lines():
         None,
     ]
     assert parsing.parse_scan("ZONE_THEN: L").zones == {}  # not a zone line
+
+
+def test_sequence_metrics_do_not_depend_on_record_order():
+    import random
+
+    case = CASES[2]
+    records = list(case.records)
+    random.Random(3).shuffle(records)
+    rows = [st.record_facts(_truth(truth), output) for truth, output in records]
+    facts = st.TemporalFacts.from_rows(rows, [truth.scene for truth, _ in records])
+    for name in ("action_flip_rate", "sequence_consistency", "balanced_accuracy", "outcome_conflict_recall"):
+        assert _value(facts, name) == pytest.approx(case.expected[name], abs=1e-12), name
+    # the same keyframes under another scene name pair with nothing
+    renamed = [f"{truth.scene}-{k}" for k, (truth, _) in enumerate(records)]
+    alone = st.TemporalFacts.from_rows(rows, renamed)
+    assert _value(alone, "action_flip_rate") is None and _value(alone, "sequence_consistency") is None
