@@ -237,7 +237,9 @@ def instants(horizon_s: float = OUTCOME_HORIZON_S, step_s: float = OUTCOME_STEP_
     return [round(k * step_s, 9) for k in range(1, n + 1)]
 
 
-class _Pose(NamedTuple):
+class TrackBox(NamedTuple):
+    """An object's footprint at a time after t (seconds), in the ego frame of t."""
+
     time_s: float
     x: float
     y: float
@@ -246,10 +248,10 @@ class _Pose(NamedTuple):
     length: float
 
 
-def _tracks(current: Frame, future: Sequence[Frame]) -> dict[str, list[_Pose]]:
+def _tracks(current: Frame, future: Sequence[Frame]) -> dict[str, list[TrackBox]]:
     """Every instance's annotated boxes at t and the later keyframes, in the ego frame of t,
     ordered by time (instances in first-seen order)."""
-    out: dict[str, list[_Pose]] = {}
+    out: dict[str, list[TrackBox]] = {}
     target = _pose_of(current)
     for f in (current, *future):
         t = gap_s(current, f)
@@ -258,14 +260,14 @@ def _tracks(current: Frame, future: Sequence[Frame]) -> dict[str, list[_Pose]]:
             c = m[:3, :3] @ np.array([o.x, o.y, o.z]) + m[:3, 3]
             yaw = _yaw_of(m[:3, :3] @ o.rotation_matrix)
             out.setdefault(o.instance_token, []).append(
-                _Pose(t, float(c[0]), float(c[1]), yaw, o.width, o.length)
+                TrackBox(t, float(c[0]), float(c[1]), yaw, o.width, o.length)
             )
     for poses in out.values():
         poses.sort(key=lambda p: p.time_s)
     return out
 
 
-def _interpolated(poses: Sequence[_Pose], tau: float) -> _Pose | None:
+def _interpolated(poses: Sequence[TrackBox], tau: float) -> TrackBox | None:
     """The box at tau, linear in centre and yaw (the shorter way round) between the annotated
     keyframes around it; None outside the annotated span (no extrapolation)."""
     if tau < poses[0].time_s or tau > poses[-1].time_s:
@@ -275,7 +277,7 @@ def _interpolated(poses: Sequence[_Pose], tau: float) -> _Pose | None:
             span = b.time_s - a.time_s
             f = 0.0 if span <= 0.0 else (tau - a.time_s) / span
             dyaw = math.remainder(b.yaw - a.yaw, math.tau)
-            return _Pose(
+            return TrackBox(
                 tau, a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.yaw + f * dyaw, a.width, a.length
             )
     return poses[0] if len(poses) == 1 and poses[0].time_s == tau else None
@@ -297,7 +299,7 @@ def _overlaps(corners: np.ndarray, x0: float, x1: float, half_w: float) -> bool:
     return True
 
 
-def ego_contact(box: _Pose, ego: tuple[float, float, float]) -> str | None:
+def ego_contact(box: TrackBox, ego: tuple[float, float, float]) -> str | None:
     """ "front" when an object box meets the widened ego footprint ahead of the rear axle (x > 0 in
     the ego's own frame at that instant), "rear" when it meets it only behind the axle, else None."""
     ex, ey, heading = ego

@@ -462,7 +462,7 @@ def test_ego_contact_agrees_with_shapely():
             float(rng.uniform(0.4, 2.6)),
             float(rng.uniform(0.4, 8)),
         )
-        pose = temporal._Pose(0.0, bx, by, yaw, width, length)
+        pose = temporal.TrackBox(0.0, bx, by, yaw, width, length)
         got = temporal.ego_contact(pose, (ex, ey, heading))
         corners = geometry.footprint(bx, by, width, length, yaw)
         # the object in the ego's own frame at the instant, via shapely's transforms
