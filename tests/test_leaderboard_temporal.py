@@ -146,7 +146,7 @@ def test_the_viewer_shows_the_sequence_side_by_side_and_agrees_with_the_results(
     assert site.mismatches == {
         kind.replace(":", "-"): [] for kind in RUNS
     }  # the re-derived metrics are the results'
-    assert site.records == len(_temporal())
+    assert site.records == len(_temporal()) and site.frames == 3  # keyframes 2, 3 and 4 of scene-0001
     page = (tmp_path / "site" / "r" / "s2t-a-track_closing-0.html").read_text()
     captions = ["BEV at t - 1.0 s", "BEV at t - 0.5 s", "BEV at t"]
     assert [page.index(f'<figcaption class="legend">{c}</figcaption>') for c in captions] == sorted(
@@ -156,6 +156,7 @@ def test_the_viewer_shows_the_sequence_side_by_side_and_agrees_with_the_results(
     for i in range(3):
         assert f'src="../img/scene-0001_002.seq{i}.png"' in page
         assert (tmp_path / "site" / "img" / f"scene-0001_002.seq{i}.png").read_bytes() == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "site" / "img" / "scene-0001_002.png").exists()  # the BEV at t is seq2
     assert "closing speed / TTC</dt><dd>5.00 m/s / 2.55 s" in page
     t3 = (tmp_path / "site" / "r" / "s2t-a-decision_confirmed-0.html").read_text()
     assert "action of t alone</dt><dd>EMERGENCY_BRAKE" in t3 and "MAINTAIN outcome</dt><dd>conflict" in t3

@@ -91,6 +91,19 @@ class _Site:
         self.written[frame_id] = links
         return links
 
+    def _camera(self, frame_id: str, row: dict) -> str | None:
+        """CAM_FRONT's link for a temporal record: the stage-2 link when written, else its own."""
+        if frame_id in self.written:
+            return self.written[frame_id].get("cam")
+        frame = self.frames.get(frame_id) or {}
+        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row.get("cam_front"))
+        if not cam:
+            return None
+        data, ext = camera_bytes(cam)
+        name = f"{_safe_name(frame_id)}.{ext}"
+        (self.out / "img" / name).write_bytes(data)
+        return f"../img/{name}"
+
     def sequence_of(self, frame_id: str, row: dict) -> dict:
         """A temporal record's image links: its K bird's-eye views (`img/<frame>.seq<i>.png`, oldest
         first, each with its time, from the record's own column: the frames config holds keyframe t
@@ -108,7 +121,7 @@ class _Site:
                     (times[i] if i < len(times) else f"image {i + 1}", f"../img/{base}.seq{i}.png")
                 )
         links: dict = {"sequence": sequence}
-        cam = self.images_of(frame_id, row).get("cam")
+        cam = self._camera(frame_id, row)
         if cam:
             links["cam"] = cam
         self.sequences[frame_id] = links
@@ -173,7 +186,8 @@ def build_viewer(
     index = out / "index.html"
     index.write_text(index_page(configs, title), encoding="utf-8")
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    return ViewerSite(out, index, pages, len(site.written), size, time.perf_counter() - started, mismatches)
+    frames_shown = len(set(site.written) | set(site.sequences))
+    return ViewerSite(out, index, pages, frames_shown, size, time.perf_counter() - started, mismatches)
 
 
 def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, int]:
