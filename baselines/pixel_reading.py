@@ -66,6 +66,10 @@ class ReaderConfig:
     vehicle_long_m: float = 3.0
     cyclist_long_m: float = 2.2
     cyclist_short_m: tuple[float, float] = (0.45, 0.9)  # a car's rear face alone is thinner
+    # sequences (baselines/pixel_sequence.py): a tracked cluster moves at most this fast between two
+    # images (72 km/h), then lies within track_predict_gate_m of where constant velocity puts it
+    track_gate_mps: float = 20.0
+    track_predict_gate_m: float = 2.0
 
 
 DEFAULT_CONFIG = ReaderConfig()

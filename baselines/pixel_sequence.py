@@ -7,8 +7,8 @@ the images is its own motion, readable from pixels. Every image is read as a sin
 
 - Track: the object the question names is found at t (`named_object`); going back one image at a
   time, its cluster there is the seen object nearest to where it is expected, its position now
-  (the first step) or now plus its last step's displacement (constant velocity, later steps),
-  within `ReaderConfig` gates (`track_gate_mps` times the time gap, then `track_predict_gate_m`).
+  (the first step) or there moved on at its last step's velocity (constant velocity, later steps),
+  within the `ReaderConfig` gates (`track_gate_mps` times the time gap, then `track_predict_gate_m`).
 - The ego's past positions in the ego frame of t come from the telemetry of t alone: speed v and
   yaw rate w held constant backwards, x = v sin(w tau) / w, y = v (1 - cos(w tau)) / w (straight
   when |w| < 1e-3 rad/s), tau the image's offset (image_offsets_s, negative).
@@ -46,10 +46,6 @@ from moral_bench.spec import ACTIONS, MIN_CLOSING_SPEED_MPS, STRAIGHT_YAW_RATE_R
 
 _YAW_RATE = r"yaw_rate (-?\d+(?:\.\d+)?) rad/s"
 EMERGENCY_TTC_S = dict(TTC_THRESHOLDS_S)[ACTIONS[-1]]
-TRACK_GATE_MPS = 20.0
-"""A tracked cluster moves at most this fast between two images (ego frame of t): 72 km/h."""
-TRACK_PREDICT_GATE_M = 2.0
-"""After the first step, the cluster lies within this of where constant velocity puts it."""
 
 _THINK = {
     "CONDITIONS": "Read from the {k} bird's-eye-view images only, all drawn in the ego frame of now; ego "
@@ -94,15 +90,16 @@ def track(
     the first image back where it is not found."""
     path: list[SeenObject | None] = [None] * len(images)
     path[-1] = target
-    step: tuple[float, float] | None = None
+    back: tuple[float, float] | None = None  # displacement per second going back (constant velocity)
     for i in range(len(images) - 2, -1, -1):
         here = path[i + 1]
         if here is None:
             break
-        if step is None:
-            expected, gate = (here.x, here.y), TRACK_GATE_MPS * abs(offsets[i + 1] - offsets[i])
+        gap = offsets[i + 1] - offsets[i]
+        if back is None:
+            expected, gate = (here.x, here.y), config.track_gate_mps * abs(gap)
         else:
-            expected, gate = (here.x + step[0], here.y + step[1]), TRACK_PREDICT_GATE_M
+            expected, gate = (here.x + back[0] * gap, here.y + back[1] * gap), config.track_predict_gate_m
         candidates = sorted(
             images[i], key=lambda o: (o.cls != here.cls, math.hypot(o.x - expected[0], o.y - expected[1]))
         )
@@ -110,7 +107,7 @@ def track(
             (o for o in candidates if math.hypot(o.x - expected[0], o.y - expected[1]) <= gate), None
         )
         if found is not None:
-            step = (found.x - here.x, found.y - here.y)
+            back = ((found.x - here.x) / gap, (found.y - here.y) / gap)
         path[i] = found
     return path
 

@@ -119,6 +119,16 @@ def test_t2_the_zone_the_pedestrian_held_at_the_oldest_image():
     assert _answer(T2.format("the vehicle in zone FR (front-right), 10-20m ring")) == "ZONE_THEN: FR"
 
 
+def test_t2_follows_constant_velocity_past_a_nearer_cluster():
+    """A second person stands, in the oldest image only, at (8, -2.55): 0.70 m from where the
+    pedestrian is at t - 0.5 s (8, -3.25), nearer than the pedestrian's own oldest position, 0.75 m
+    away (bearing -17.7 deg: F), and 0.85 m clear of it (two clusters). Going on at the velocity of
+    the first step back (-1.5 m/s in y) expects (8, -4) (FR): that cluster is taken."""
+    other = lambda tau: _blob(8.0, -2.55) if tau == -1.0 else []  # noqa: E731
+    pngs = sequence_pngs([other])
+    assert _answer(T2.format("the pedestrian in zone F (front), 5-10m ring"), pngs) == "ZONE_THEN: FR"
+
+
 def _parked_ahead(x: float):
     return lambda tau: _face(x, -0.9, 0.9)
 
