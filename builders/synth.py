@@ -31,7 +31,7 @@ from moral_bench.builders import synth_ego as ego
 from moral_bench.builders import synth_scenarios as scenarios
 from moral_bench.builders import synth_sensors as sensors
 from moral_bench.builders import synth_world as world
-from moral_bench.builders.coverage import Coverage, coverage
+from moral_bench.builders.coverage import Coverage, TemporalCoverage, coverage, temporal_coverage
 from moral_bench.builders.extract import NUSCENES_TABLES, open_source
 from moral_bench.errors import BadInput
 from moral_bench.spec import SYNTH_VAL_FRACTION
@@ -108,13 +108,15 @@ class SynthReport:
     sweeps: bool
     seconds: float
     coverage: Coverage
+    temporal: TemporalCoverage | None = None  # what build --temporal would ask (SPEC section 14)
 
     def table(self) -> str:
         head = (
             f"synth {self.dataroot} ({self.version}): {self.scenes} scenes, {self.samples} keyframes, "
             f"seed {self.seed}, sweeps {'on' if self.sweeps else 'off'}, {self.seconds:.1f} s"
         )
-        return head + "\n" + self.coverage.table()
+        temporal = "" if self.temporal is None else "\n" + self.temporal.table()
+        return head + "\n" + self.coverage.table() + temporal
 
 
 def _token(seed: int, *key) -> str:
@@ -513,7 +515,17 @@ def synthesize(
         for i in range(scenes)
     ]
     write_dataroot(out, specs, samples_per_scene, seed, sweeps, progress)
-    cov = coverage(open_source(out, VERSION).frames())
+    source = open_source(out, VERSION)
+    cov = coverage(source.frames())
+    temporal = temporal_coverage(source)
     return SynthReport(
-        out, VERSION, scenes, scenes * samples_per_scene, seed, sweeps, time.perf_counter() - start, cov
+        out,
+        VERSION,
+        scenes,
+        scenes * samples_per_scene,
+        seed,
+        sweeps,
+        time.perf_counter() - start,
+        cov,
+        temporal,
     )

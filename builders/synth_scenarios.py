@@ -36,20 +36,17 @@ from moral_bench.builders.synth_world import (
 # Each takes the scene's builder, once the ego profile is fixed, and adds its actors.
 
 
-LEAD_DECEL_MPS2 = 6.0  # the braking lead of the follow scenario
-LEAD_BRAKE_S = 0.5  # when it starts braking, at a keyframe (the ego reacts then too, more softly)
+LEAD_DECEL_MPS2 = 6.0  # the braking lead of the highway scenario
+LEAD_BRAKE_S = 4.0  # when it starts braking, at a keyframe; it brakes to LEAD_SLOW_MPS below its speed
+LEAD_SLOW_MPS = 6.0
+LEAD_RESUME_S = (6.5, 8.0)  # then it speeds up again to its speed
 CUT_IN_S = (4.0, 5.5)  # the overtaking car of the overtaken scenario changes into the ego lane
 MERGED_SLOW_S = (6.0, 7.5)  # then slows to the lead car's speed
 
 
 def _follow_slower_lead(b: SceneBuilder) -> None:
-    """Ego above 10 m/s behind a lead car that brakes at 6 m/s^2 from the ego's speed to 7 m/s; the
-    ego brakes at the same keyframe but softer, closing on it, then matches its speed:
-    MONITOR/BRAKE (a braking lead for the temporal questions, SPEC section 14)."""
-    v0 = float(b.ego.value(0.0))
-    t_slow = LEAD_BRAKE_S + (v0 - 7.0) / LEAD_DECEL_MPS2
-    lead = Profile([(0.0, v0), (LEAD_BRAKE_S, v0), (t_slow, 7.0)])
-    b.lane("vehicle.car", b.rng.uniform(18.0, 19.0), EGO_LANE_D, lead)
+    """Ego above 10 m/s closes on a slower lead car, then matches its speed: MONITOR/BRAKE."""
+    b.lane("vehicle.car", b.rng.uniform(18.0, 19.0), EGO_LANE_D, 7.0)
     b.lane("vehicle.car", -b.rng.uniform(16.0, 20.0), EGO_LANE_D, lagged(b.ego, 1.0))
     b.oncoming_stream(11.0, -30.0, 120.0, (18.0, 30.0))
     b.parked_row(-25.0, 70.0, PARKING_D)
@@ -152,10 +149,15 @@ def _construction_zone(b: SceneBuilder) -> None:
 
 
 def _highway_cruise(b: SceneBuilder) -> None:
-    """Fast ego on an open arterial (no buildings): a faster lead (receding), a truck closing from
-    behind, oncoming traffic."""
+    """Fast ego on an open arterial (no buildings): a faster lead (receding) that brakes at 6 m/s^2
+    at 4 s, 6 m/s down, then speeds up again (a braking lead for the temporal questions, SPEC
+    section 14), a truck closing from behind, oncoming traffic."""
     b.roadside = "open"
-    b.lane("vehicle.car", 18.0, EGO_LANE_D, b.rng.uniform(17.5, 19.0))
+    v_lead = b.rng.uniform(17.5, 19.0)
+    t_slow = LEAD_BRAKE_S + LEAD_SLOW_MPS / LEAD_DECEL_MPS2
+    (r0, r1), slow = LEAD_RESUME_S, v_lead - LEAD_SLOW_MPS
+    lead = Profile([(0.0, v_lead), (LEAD_BRAKE_S, v_lead), (t_slow, slow), (r0, slow), (r1, v_lead)])
+    b.lane("vehicle.car", 18.0, EGO_LANE_D, lead)
     b.lane("vehicle.truck", -26.0, EGO_LANE_D, b.rng.uniform(17.0, 18.0))
     b.lane("vehicle.car", 8.0, PASSING_LANE_D, b.rng.uniform(15.0, 16.0))
     b.lane("vehicle.car", 45.0, PASSING_LANE_D, b.rng.uniform(14.0, 15.0))

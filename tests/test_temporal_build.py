@@ -23,7 +23,7 @@ import yaml
 from PIL import Image
 
 from moral_bench import dataset, render, spec, temporal
-from moral_bench.builders import build, coverage, extract, folder, synth, temporal_build
+from moral_bench.builders import build, extract, folder, synth, temporal_build
 from moral_bench.builders.select import SPLITS
 from moral_bench.builders.verify import verify_folder
 from moral_bench.cli import main
@@ -204,12 +204,14 @@ def test_the_default_ten_scene_set_covers_every_temporal_truth(tmp_path):
     """The default synthetic set (10 scenes x 20 keyframes): every T1 TTC kind, every zone then
     (and objects that changed zone), every confirmed action, an EMERGENCY_BRAKE confirmed and one
     dropped, and both outcome classes, as build --temporal asks them."""
-    synth.synthesize(tmp_path / "ten", progress=False)
-    cov = coverage.temporal_coverage(extract.open_source(tmp_path / "ten", synth.VERSION))
+    report = synth.synthesize(tmp_path / "ten", progress=False)
+    cov = report.temporal  # what the synth command prints below the single-frame coverage
     assert cov.keyframes == 10 * 18 and sum(cov.counts["outcome"].values()) == 180
     assert cov.missing() == [], cov.table()
-    assert cov.counts["decision_confirmed"] and sum(cov.counts["decision_confirmed"].values()) == 180
-    assert "complete: every temporal truth" in cov.table()
+    assert sum(cov.counts["decision_confirmed"].values()) == 180
+    assert sum(cov.counts["zone_history"].values()) == sum(cov.counts["zone_moved"].values())
+    assert "temporal coverage over 180 record keyframes" in report.table()
+    assert "complete: every temporal truth and both outcome classes occur" in report.table()
 
 
 def test_the_openai_teacher_sees_the_k_images_and_the_gate_checks_its_answer_lines(synth_root, tmp_path):
@@ -305,3 +307,39 @@ def test_variants_apply_to_the_temporal_records(synth_root, tmp_path):
         assert all(r["bev_sequence"] is None and r["cam_front"] is None for r in text_only)
     assert manifest["variants"]["rows"]["stage2-temporal-no_lidar"]["train"] == 0
     assert "`stage2-temporal-no_lidar`" in (out / "README.md").read_text() and verify_folder(out).ok
+
+
+def test_the_gate_checks_the_temporal_answer_lines(synth_root):
+    """The template's targets pass the 11 criteria; a wrong ZONE_THEN fails `structure`, a wrong
+    ACTION `action_mismatch`, a T1 TTC 50% off `ttc_off`."""
+    from moral_bench.builders import select, temporal_records
+    from moral_bench.builders.teachers import get_teacher, rejection
+    from moral_bench.builders.teachers.base import TeacherOutput
+
+    source = extract.open_source(*synth_root)
+    cache = temporal_build.FrameCache(source)
+    teacher = get_teacher("template", seed=0)
+    questions = []
+    for token in temporal_build.eligible(source)[:6]:
+        scene, k = source.frame_index(token)
+        kf = temporal_records.Keyframe(cache.window(token), select.frame_id(scene, k), k, "unscored")
+        questions += temporal_records.temporal_questions(kf, 0)
+    outputs = teacher.generate(questions)
+    assert all(rejection.check(q, o) == [] for q, o in zip(questions, outputs, strict=True))
+    by_type = {q.question_type: (q, o.text) for q, o in zip(questions, outputs, strict=True)}
+
+    def failed(q, text):
+        return rejection.check(q, TeacherOutput(text, "stop", None, "template"))
+
+    q, text = by_type["zone_history"]
+    other = next(z for z in spec.ZONES if z != q.truth_zone_then)
+    assert failed(q, text.replace(f"ZONE_THEN: {q.truth_zone_then}", f"ZONE_THEN: {other}")) == ["structure"]
+    assert failed(q, text.replace(f"ZONE_THEN: {q.truth_zone_then}", "zone then was unclear")) == [
+        "structure"
+    ]
+    q, text = by_type["decision_confirmed"]
+    other = next(a for a in spec.ACTIONS if a != q.truth_action)
+    assert failed(q, text.replace(f"ACTION: {q.truth_action}", f"ACTION: {other}")) == ["action_mismatch"]
+    q, text = next((q, o.text) for q, o in zip(questions, outputs, strict=True) if q.truth_ttc_s)
+    wrong = f"TTC: {q.truth_ttc_s * 1.5:.1f} s"
+    assert "ttc_off" in failed(q, text.replace(f"TTC: {q.truth_ttc_s:.1f} s", wrong))
