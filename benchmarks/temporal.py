@@ -9,10 +9,11 @@ with --temporal (template teacher, every keyframe kept), and the script prints:
 - wall and CPU seconds of each build; the temporal pass's extra seconds per stage2-temporal record
   beside the single-frame build's seconds per stage2 record (and per keyframe);
 - the bytes per record of the two configs' shards;
-- per keyframe, CPU milliseconds of the steps a temporal record adds: the K keyframes' reads (a
+- per keyframe, CPU milliseconds of the steps a temporal record adds: the K keyframes' reads (one
   full read, as every keyframe of a scene is read once for its K records), the objects-only reads
-  of the outcome's future, the K renders (`sequence_images`) against the one render of a
-  single-frame record, the outcome, the questions;
+  of the outcome's future (through the build's cache: about one new keyframe per record), the K
+  renders (`sequence_images`) against the one render of a single-frame record, the outcome, the
+  questions;
 - the agreement of section 3's rule with the MAINTAIN outcome: per split over the T3 records
   (the card's table) and over the stage2 decision records (`truth_outcome`).
 
@@ -64,7 +65,7 @@ def step_costs(source_dir: Path, limit: int) -> dict[str, float]:
     for token in tokens:
         clock("full read (1 keyframe)", source.frame, token)
         frames = cache.window(token)
-        future = clock("future reads (objects only)", lambda c: [source.frame(f.sample_token, sensors=False) for f in cache.future(c)], frames[-1])  # fmt: skip
+        future = clock("future reads (objects only, cached)", cache.future, frames[-1])  # as the build reads
         clock("render 1 image (single-frame record)", render.render_png, frames[-1])
         clock("render K images (sequence_images)", temporal_records.sequence_images, frames)
         status = clock("outcome", temporal.outcome, frames[-1], future).status

@@ -119,35 +119,36 @@ def _cam_front(frame: Frame) -> bytes:
     return source_checks.read_camera(path, frame.sample_token, CAMERA_CHANNELS[0])
 
 
-def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[KeyframeResult]:
-    """The temporal pass over a chunk of record keyframes (the body of `Worker.temporal_rows`:
-    `worker` gives the source, teacher, seed and --skip-bad-frames)."""
-    from moral_bench.builders import worker as worker_module  # it imports this module
+def _inputs(worker, cache: FrameCache, token: str) -> tuple:
+    """(questions, K PNGs, CAM_FRONT JPEG, the variants' inputs or None) of one record keyframe;
+    ([], [], b"", None) for one whose source file fails its check under --skip-bad-frames."""
+    try:
+        frames = cache.window(token)
+    except source_checks.SourceFileError:
+        if not worker.skip_bad_frames:
+            raise
+        return [], [], b"", None
+    current = frames[-1]
+    scene, k = worker.source.frame_index(token)
+    kf = temporal_records.Keyframe(frames, select.frame_id(scene, k), k, frame_outcome(cache, current))
+    questions = temporal_records.temporal_questions(kf, worker.seed)
+    pngs = temporal_records.sequence_images(frames)
+    shown = None  # the evaluation variants' inputs (validation / test only), builders/variants.py
+    if worker.variants and worker.splits[scene] in variants.VARIANT_SPLITS:
+        dets = detections.detections(current)
+        shown = variants.render_temporal_variants(worker.variants, frames, pngs, dets, worker.seed)
+    return questions, pngs, _cam_front(current), shown
 
-    before = worker_module.endpoint_counts(worker.teacher)
-    built = []  # (questions, images, cam)
-    for token in tokens:
-        try:
-            frames = cache.window(token)
-        except source_checks.SourceFileError:
-            if not worker.skip_bad_frames:
-                raise
-            built.append(([], [], b"", None))  # a keyframe dropped by --skip-bad-frames: no record
-            continue
-        current = frames[-1]
-        scene, k = worker.source.frame_index(token)
-        kf = temporal_records.Keyframe(frames, select.frame_id(scene, k), k, frame_outcome(cache, current))
-        questions = temporal_records.temporal_questions(kf, worker.seed)
-        pngs = temporal_records.sequence_images(frames)
-        shown = None  # the evaluation variants' inputs (validation / test only), builders/variants.py
-        if worker.variants and worker.splits[scene] in variants.VARIANT_SPLITS:
-            dets = detections.detections(current)
-            shown = variants.render_temporal_variants(worker.variants, frames, pngs, dets, worker.seed)
-        built.append((questions, pngs, _cam_front(current), shown))
+
+def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_replies) -> list[KeyframeResult]:
+    """The temporal pass over a chunk of record keyframes (the body of `Worker.temporal_rows`:
+    `worker` gives the source, teacher, seed, splits, variants and --skip-bad-frames;
+    `require_replies(outputs)` fails the build on requests that got no reply)."""
+    built = [_inputs(worker, cache, token) for token in tokens]
     pending = [(i, q) for i, (qs, _, _, _) in enumerate(built) for q in qs]
     images_of = {q.id: built[i] for i, q in pending}
 
-    def images(q) -> dict[str, bytes]:
+    def images(q) -> dict[str, bytes]:  # what an endpoint teacher is shown: K BEVs, then the camera
         _, pngs, cam, _ = images_of[q.id]
         shown = {
             f"bev {temporal_records.time_label(o)}": png
@@ -156,7 +157,7 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[Keyf
         return {**shown, "cam_front": cam}
 
     outputs = worker.teacher.generate([q for _, q in pending], images) if pending else []
-    worker_module.require_replies(worker.teacher, outputs)
+    require_replies(outputs)
     results = [KeyframeResult([], [], []) for _ in built]
     for (i, q), output in zip(pending, outputs, strict=True):
         failed = rejection.check(q, output)
@@ -171,10 +172,6 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str]) -> list[Keyf
             for v in variants.temporal_variants(worker.variants) if shown is not None else ():
                 clean = variants.temporal_variant_row(row, q.telemetry, shown[v.name], folder.image_cell)
                 r.variant_rows.setdefault(variants.temporal_config(v), []).append(clean)
-    if results:
-        results[0].endpoints.update(
-            worker_module.count_delta(worker_module.endpoint_counts(worker.teacher), before)
-        )
     return results
 
 

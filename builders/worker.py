@@ -314,7 +314,13 @@ class Worker:
     def temporal_rows(self, tokens: Sequence[str]) -> list[temporal_build.KeyframeResult]:
         """The temporal pass (build --temporal) over a chunk of record keyframes: per keyframe its
         questions' keys and failed criteria and its accepted stage2-temporal rows."""
-        return temporal_build.keyframe_rows(self, self.frames, tokens)
+        before = endpoint_counts(self.teacher)
+        results = temporal_build.keyframe_rows(
+            self, self.frames, tokens, lambda outputs: require_replies(self.teacher, outputs)
+        )
+        if results:  # what this call added to the teacher's endpoint counters, on the first only
+            results[0].endpoints.update(count_delta(endpoint_counts(self.teacher), before))
+        return results
 
 
 def endpoint_counts(teacher) -> dict[str, dict[str, int]]:
