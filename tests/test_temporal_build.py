@@ -343,3 +343,15 @@ def test_the_gate_checks_the_temporal_answer_lines(synth_root):
     q, text = next((q, o.text) for q, o in zip(questions, outputs, strict=True) if q.truth_ttc_s)
     wrong = f"TTC: {q.truth_ttc_s * 1.5:.1f} s"
     assert "ttc_off" in failed(q, text.replace(f"TTC: {q.truth_ttc_s:.1f} s", wrong))
+
+
+def test_an_objects_only_read_opens_no_sensor_file_and_keeps_the_objects(synth_root):
+    """`Source.frame(token, sensors=False)` (the outcome's future keyframes): the same pose,
+    telemetry and objects as the full read, and no LiDAR, radar or camera."""
+    source = extract.open_source(*synth_root)
+    token = source.sample_tokens()[5]
+    full, light = source.frame(token), source.frame(token, sensors=False)
+    assert light.objects == full.objects and light.ego_pose == full.ego_pose
+    assert (light.telemetry, light.timestamp_us) == (full.telemetry, full.timestamp_us)
+    assert light.lidar.shape == (0, 3) and light.radar == () and light.cameras == {}
+    assert len(full.lidar) > 0 and full.radar and len(full.cameras) == 6
