@@ -150,7 +150,7 @@ def student_text(row: Mapping, config: str, condition: str = "B") -> str:
     if check_condition(condition) == "A":
         head, marker, rest = prompt.partition("Ego telemetry:")
         prompt = f"{CAMERAS_DESCRIPTION}\n{marker}{rest}" if marker else f"{CAMERAS_DESCRIPTION}\n{head}"
-    if config == TEMPORAL_CONFIG:
+    if config == TEMPORAL_CONFIG and row.get("bev_sequence") is not None:
         offsets = _offsets(row)
         if not states_times(prompt, offsets):
             camera = row.get("cam_front") is not None
@@ -169,10 +169,14 @@ def _offsets(row: Mapping) -> list[float]:
 
 def temporal_images(row: Mapping) -> tuple[MediaImage, ...]:
     """A stage2-temporal row's K BEV images (oldest first, named `bev@t - 1.0 s` .. `bev@t`), then
-    CAM_FRONT of t; a null camera is one a variant removed."""
+    CAM_FRONT of t; a null sequence or camera is one a variant removed (text_only, cam_only:
+    docs/variants.md)."""
     record_id = str(row["id"])
     sequence = row.get("bev_sequence")
-    offsets = _offsets(row)
+    if sequence is None:
+        sequence, offsets = [], []
+    else:
+        offsets = _offsets(row)
     if not isinstance(sequence, Sequence) or len(sequence) != len(offsets):
         raise DatasetError(
             f"record {record_id}: column 'bev_sequence' holds {len(sequence or ())} images for "

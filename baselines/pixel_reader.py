@@ -166,8 +166,9 @@ def predictions(
     stage = stage_of(config)
     for row in rows:
         if stage == TEMPORAL_CONFIG:
-            bevs = [_png_bytes(cell) for cell in row.get("bev_sequence") or ()]
             offsets = [float(o) for o in row.get("image_offsets_s") or ()]
+            # a variant without images (text_only): K blank images, nothing seen in any
+            bevs = [_png_bytes(cell) for cell in row.get("bev_sequence") or [None] * len(offsets)]
             output = pixel_sequence.answer_temporal(row["prompt"], row["telemetry"], bevs, offsets, reader)
         else:
             output = _ANSWER[stage](row["prompt"], row["telemetry"], _png_bytes(row.get("bev")), reader)

@@ -228,3 +228,18 @@ def test_predictions_over_temporal_rows_read_only_the_student_columns():
     assert line["meta"] == {"condition": "pixel-reader", "reader_version": pr.READER_VERSION}
     assert "<answer>\nCLOSING_SPEED: 3.0 m/s\nTTC: 4.0 s\n</answer>" in line["output"]
     assert pr.stage_of("stage2-temporal-no_lidar") == TEMPORAL_CONFIG
+
+
+def test_a_variant_without_images_is_read_as_k_blank_images():
+    """text_only rows hold a null sequence: nothing is seen, so nothing closes and the zone is the
+    reader's default, F, for every question (as the single-frame reader on a blank BEV)."""
+    rows = [
+        {"id": f"s2t-a-{q}-0", "telemetry": TELEMETRY, "image_offsets_s": list(OFFSETS), "bev_sequence": None,
+         "prompt": f"Ego telemetry at t: {TELEMETRY}.\n" + question.format("the vehicle in zone F (front), 10-20m ring")}
+        for q, question in (("track_closing", T1), ("zone_history", T2), ("decision_confirmed", T3))
+    ]  # fmt: skip
+    answers = [
+        line["output"].split("<answer>\n")[1].split("\n</answer>")[0]
+        for line in pr.predictions(rows, "stage2-temporal-text_only")
+    ]
+    assert answers == ["CLOSING_SPEED: 0.0 m/s\nTTC: inf", "ZONE_THEN: F", "ACTION: MAINTAIN"]

@@ -85,6 +85,16 @@ def test_a_prompt_that_states_the_times_is_not_told_them_twice_and_a_removed_cam
     )
 
 
+def test_a_variant_without_the_sequence_shows_the_camera_alone_and_names_no_views():
+    """A text_only / cam_only variant's rows hold a null sequence: no BEV is shown and no view's
+    time is said (the builder's variant prompt says what is shown)."""
+    item = conditions.build_input(temporal_row(bev_sequence=None), TEMPORAL_CONFIG, "B")
+    assert [i.name for i in item.images] == ["CAM_FRONT"]
+    assert item.text == f"{PROMPT}\n\n{conditions.REASONING_SUFFIX}"
+    blind = conditions.build_input(temporal_row(bev_sequence=None, cam_front=None), TEMPORAL_CONFIG, "B")
+    assert blind.images == ()
+
+
 def test_a_sequence_that_does_not_match_its_times_is_a_dataset_error():
     from moral_bench.errors import DatasetError
 
