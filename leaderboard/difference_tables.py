@@ -15,7 +15,7 @@ from moral_bench.errors import BadInput
 from moral_bench.leaderboard.metric_table import WHERE
 from moral_bench.leaderboard.robustness import Cell as RobustnessCell
 from moral_bench.leaderboard.robustness import RobustnessTable, robustness, table_rows
-from moral_bench.leaderboard.store import Run, Store
+from moral_bench.leaderboard.store import RUN_CONFIGS, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
     SIGNIFICANT,
@@ -29,7 +29,7 @@ from moral_bench.leaderboard.table_model import (
     text_cell,
     where_cell,
 )
-from moral_bench.spec import FEW_CLUSTERS, STAGE_CONFIGS
+from moral_bench.spec import FEW_CLUSTERS
 
 DIFFERENCE_METRICS: dict[str, tuple[tuple[str, str, bool], ...]] = {
     "stage1": (
@@ -191,7 +191,7 @@ def _robustness_cell(cell: RobustnessCell | None) -> Cell:
 
 
 def table_robustness(rt: RobustnessTable) -> Table:
-    """Table VIII-a (stage1) / VIII-b (stage2): per run and metric, the change on every variant of
+    """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the change on every variant of
     the evaluation split against the same run on the clean split (leaderboard/robustness.py)."""
     rows = []
     for run, metric, clean, cells in table_rows(rt):
@@ -204,7 +204,7 @@ def table_robustness(rt: RobustnessTable) -> Table:
             where_cell(where),
         )
         rows.append(Row("measured", row, where))
-    part = "a" if rt.stage == "stage1" else "b"
+    part = {"stage1": "a", "stage2": "b"}.get(rt.stage, "c")  # c: the temporal config
     return Table(
         f"VIII{part}",
         f"Table VIII-{part}. Robustness to sensor ablations and corruptions, {rt.stage}",
@@ -228,4 +228,4 @@ def robustness_tables(store: Store) -> list[RobustnessTable]:
     if not store.variant_results:
         return []
     docs = [r.results for r in store.runs] + store.variant_results
-    return [t for t in (robustness(docs, stage) for stage in STAGE_CONFIGS) if t.runs]
+    return [t for t in (robustness(docs, stage) for stage in RUN_CONFIGS) if t.runs]

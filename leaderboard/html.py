@@ -18,7 +18,7 @@ from moral_bench import __version__
 from moral_bench.leaderboard.figures import FIGURES, render_figures
 from moral_bench.leaderboard.paper import Paper, load_paper
 from moral_bench.leaderboard.robustness import heatmap_png
-from moral_bench.leaderboard.store import load_store
+from moral_bench.leaderboard.store import RUN_CONFIGS, load_store
 from moral_bench.leaderboard.tables import (
     Cell,
     Table,
@@ -30,7 +30,7 @@ from moral_bench.leaderboard.tables import (
 from moral_bench.page import csp
 from moral_bench.page import escape as _e
 from moral_bench.page import head as page_head
-from moral_bench.spec import FEW_CLUSTERS, STAGE_CONFIGS
+from moral_bench.spec import FEW_CLUSTERS
 
 _SCRIPT = """(function () {
   function key(td) {
@@ -119,7 +119,7 @@ def _table_html(table: Table) -> str:
 def _figures_html(figures: dict[str, bytes]) -> str:
     captions = dict(FIGURES) | {
         f"robustness_{stage}.png": f"Robustness, {stage}: variant - clean per run (* = interval excludes 0)"
-        for stage in STAGE_CONFIGS
+        for stage in RUN_CONFIGS
     }
     parts = []
     for name, png in figures.items():

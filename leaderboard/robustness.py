@@ -23,12 +23,15 @@ from moral_bench.compare import compare
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
 from moral_bench.leaderboard.paper import CONDITION_ORDER
+from moral_bench.spec import TEMPORAL_CONFIG
 
 METRICS: dict[str, tuple[str, ...]] = {
     "stage1": ("zone_f1",),
     "stage2": ("action_accuracy", "eb_recall", "judge_composite"),
+    TEMPORAL_CONFIG: ("closing_within_20pct", "zone_history_accuracy", "balanced_accuracy"),
 }
-"""The metrics each stage's robustness cells report (the judge composite only when judged)."""
+"""The metrics each stage's robustness cells report (the judge composite only when judged); the
+temporal config (SPEC section 14) its T1, T2 and T3 headlines."""
 MARK = "*"  # the paired 95% interval excludes 0
 
 
@@ -109,7 +112,7 @@ def run_key(result: Mapping) -> str:
 def robustness(results: Iterable[Mapping], stage: str) -> RobustnessTable:
     """The robustness table of one stage from any set of results files (read_results dicts)."""
     if stage not in METRICS:
-        raise BadInput(f"robustness: stage must be stage1 or stage2, got {stage!r}")
+        raise BadInput(f"robustness: stage must be one of {', '.join(METRICS)}, got {stage!r}")
     grouped: dict[str, dict[str, Mapping]] = {}
     for r in results:
         config = r["dataset"]["config"]
@@ -128,7 +131,7 @@ def robustness(results: Iterable[Mapping], stage: str) -> RobustnessTable:
         table.runs.append(key)
         clean = configs[stage]
         for config in sorted(c for c in configs if c != stage):
-            name = config.partition("-")[2]
+            name = config[len(stage) + 1 :]  # stage2-temporal-no_lidar -> no_lidar
             variant_names.add(name)
             for metric, cell in variant_cells(clean, configs[config], METRICS[stage]).items():
                 if cell is not None:

@@ -105,19 +105,27 @@ def _results_table(results: dict) -> str:
 
 
 def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoResult) -> str:
-    """The pixel reader predicts and is scored on the clean and variant configs of the split; returns
-    its robustness rows (Markdown). Kept apart from results/: the leaderboard ranks clean runs."""
+    """The pixel reader predicts and is scored on the clean and variant configs of the split (the
+    temporal config's too, those the build made); returns its robustness rows (Markdown). Kept apart
+    from results/: the leaderboard ranks clean runs."""
     from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
-    from moral_bench.builders.variants import parse_variants
+    from moral_bench.builders.variants import parse_variants, temporal_config, temporal_variants
+    from moral_bench.dataset import open_dataset
     from moral_bench.leaderboard.robustness import robustness
     from moral_bench.leaderboard.tables import table_robustness, to_markdown
     from moral_bench.results import write_results
     from moral_bench.scoring import score
 
     docs = []
-    for stage in CONFIGS:
-        configs = [stage] + [v.config(stage) for v in parse_variants(options.variants) if stage in v.configs]
-        for config in configs:
+    chosen = parse_variants(options.variants)
+    stages = [*CONFIGS, TEMPORAL_CONFIG] if options.temporal else list(CONFIGS)
+    built = open_dataset(dataset)
+    for stage in stages:
+        if stage == TEMPORAL_CONFIG:  # every variant of stage 2 applies to the temporal records
+            configs = [stage] + [temporal_config(v) for v in temporal_variants(chosen)]
+        else:
+            configs = [stage] + [v.config(stage) for v in chosen if stage in v.configs]
+        for config in (c for c in configs if options.split in built.splits(c)):
             preds = write_pixel_reader_predictions(
                 dataset, config, options.split, where / f"pixel-reader.{config}.jsonl"
             )
@@ -126,7 +134,8 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
             write_results(doc, path)
             result.robustness.append(path)
             docs.append(doc)
-    return "\n".join(to_markdown(table_robustness(robustness(docs, stage))) for stage in CONFIGS)
+    tables = (robustness(docs, stage) for stage in stages)
+    return "\n".join(to_markdown(table_robustness(t)) for t in tables if t.runs)
 
 
 @dataclass

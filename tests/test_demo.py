@@ -59,11 +59,12 @@ def test_demo_runs_every_step_and_judges_through_the_endpoint(tmp_path, monkeypa
     # its rows of variant - clean printed.
     assert sorted(p.name for p in result.robustness) == sorted(
         f"pixel-reader.{c}.json"
-        for s in ("stage1", "stage2")
+        for s in ("stage1", "stage2", "stage2-temporal")
         for c in (s, f"{s}-no_lidar", f"{s}-lidar_8beam")
-    )
+    )  # the temporal config's variants too (the build is a --temporal one)
     table = result.robustness_table
     assert "| pixel-reader | zone_f1 |" in table and "no_lidar" in table and "lidar_8beam" in table
+    assert "Table VIII-c." in table and "| pixel-reader | closing_within_20pct |" in table
 
 
 _BROKEN = {"empty", "non_english", "repetition_loop", "missing_answer", "unclosed_answer", "unclosed_think"}

@@ -172,3 +172,47 @@ def test_the_viewer_shows_the_sequence_side_by_side_and_agrees_with_the_results(
     )
     assert oracle["s2t-a-zone_history-0"]["a"] == "zone then RL"
     assert (oracle["s2t-a-decision_confirmed-0"]["t"], oracle["s2t-a-decision_confirmed-0"]["x"]) == (2, 2)
+
+
+# --- robustness: a temporal variant against its clean config -----------------------------------
+
+
+def test_a_temporal_variant_gets_its_robustness_table(scored, tmp_path):
+    """The oracle's lines on `stage2-temporal-no_lidar` (the same records) with one T1 answer
+    wrong: closing within 20% drops by 1 of the 2 T1 records, -0.5; the rest does not move."""
+    import json
+
+    from moral_bench.builders.folder import ShardWriter
+    from moral_bench.leaderboard.difference_tables import robustness_tables, table_robustness
+    from tests.dataset_fixture import _temporal_row
+
+    dataset, results = scored
+    variant = f"{TEMPORAL_CONFIG}-no_lidar"
+    writer = ShardWriter(dataset, variant, "test")
+    for r in _temporal():
+        writer.write(_temporal_row(r, b"\x89PNG\r\n\x1a\n"))
+    writer.close()
+    clean = tmp_path / "oracle.jsonl"
+    write_reference_predictions(dataset, TEMPORAL_CONFIG, "test", "oracle", clean)
+    lines = [json.loads(x) for x in clean.read_text().splitlines()]
+    lines[0]["output"] = lines[0]["output"].replace("CLOSING_SPEED: 5.0 m/s", "CLOSING_SPEED: 1.0 m/s")
+    preds = tmp_path / "oracle-no_lidar.jsonl"
+    preds.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    from moral_bench.results import write_results
+
+    store_dir = tmp_path / "store"
+    save_results(
+        score(clean, dataset, TEMPORAL_CONFIG, "test", bootstrap_samples=20, progress=False), store_dir
+    )
+    doc = score(preds, dataset, variant, "test", bootstrap_samples=20, progress=False)
+    write_results(doc, store_dir / f"oracle.{variant}.json")  # as the demo writes a variant's
+    (table,) = robustness_tables(load_store([store_dir]))
+    assert table.stage == TEMPORAL_CONFIG and table.variants == ["no_lidar"] and table.runs == ["oracle"]
+    rendered = table_robustness(table)
+    assert rendered.key == "VIIIc"
+    cells = {r.cells[1].text: (r.cells[2].text, r.cells[3].text) for r in rendered.rows}
+    assert cells == {
+        "closing_within_20pct": ("1.000", "-0.500"),
+        "zone_history_accuracy": ("1.000", "+0.000"),
+        "balanced_accuracy": ("1.000", "+0.000"),
+    }
