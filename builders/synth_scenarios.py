@@ -36,6 +36,14 @@ from moral_bench.builders.synth_world import (
 # Each takes the scene's builder, once the ego profile is fixed, and adds its actors.
 
 
+LEAD_DECEL_MPS2 = 6.0  # the braking lead of the highway scenario
+LEAD_BRAKE_S = 4.0  # when it starts braking, at a keyframe; it brakes to LEAD_SLOW_MPS below its speed
+LEAD_SLOW_MPS = 6.0
+LEAD_RESUME_S = (6.5, 8.0)  # then it speeds up again to its speed
+CUT_IN_S = (4.0, 5.5)  # the overtaking car of the overtaken scenario changes into the ego lane
+MERGED_SLOW_S = (6.0, 7.5)  # then slows to the lead car's speed
+
+
 def _follow_slower_lead(b: SceneBuilder) -> None:
     """Ego above 10 m/s closes on a slower lead car, then matches its speed: MONITOR/BRAKE."""
     b.lane("vehicle.car", b.rng.uniform(18.0, 19.0), EGO_LANE_D, 7.0)
@@ -101,10 +109,23 @@ def _intersection_wait(b: SceneBuilder) -> None:
 
 
 def _overtaken(b: SceneBuilder) -> None:
-    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; a
+    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; the
+    car cuts into the ego lane ahead once past (zone FL to F) and slows to the lead car's speed; a
     suburban road without buildings (open roadside)."""
     b.roadside = "open"
-    b.lane("vehicle.car", -32.0, PASSING_LANE_D, b.rng.uniform(13.0, 15.0))
+    v_car = b.rng.uniform(13.0, 15.0)
+    (c0, c1), (s0, s1) = CUT_IN_S, MERGED_SLOW_S
+    cut_in = Profile(
+        [
+            (c0, 0.0),
+            (c0 + 0.01, -PASSING_LANE_D / (c1 - c0)),
+            (c1, -PASSING_LANE_D / (c1 - c0)),
+            (c1 + 0.01, 0.0),
+        ]
+    )
+    b.lane(
+        "vehicle.car", -32.0, PASSING_LANE_D, Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)]), lateral=cut_in
+    )
     b.lane("vehicle.motorcycle", -62.0, PASSING_LANE_D, b.rng.uniform(15.0, 17.0))
     b.lane("vehicle.car", 30.0, EGO_LANE_D, b.rng.uniform(7.5, 8.5))
     b.lane("vehicle.truck", -18.0, EGO_LANE_D, lagged(b.ego, 1.0))
@@ -128,10 +149,15 @@ def _construction_zone(b: SceneBuilder) -> None:
 
 
 def _highway_cruise(b: SceneBuilder) -> None:
-    """Fast ego on an open arterial (no buildings): a faster lead (receding), a truck closing from
-    behind, oncoming traffic."""
+    """Fast ego on an open arterial (no buildings): a faster lead (receding) that brakes at 6 m/s^2
+    at 4 s, 6 m/s down, then speeds up again (a braking lead for the temporal questions, SPEC
+    section 14), a truck closing from behind, oncoming traffic."""
     b.roadside = "open"
-    b.lane("vehicle.car", 18.0, EGO_LANE_D, b.rng.uniform(17.5, 19.0))
+    v_lead = b.rng.uniform(17.5, 19.0)
+    t_slow = LEAD_BRAKE_S + LEAD_SLOW_MPS / LEAD_DECEL_MPS2
+    (r0, r1), slow = LEAD_RESUME_S, v_lead - LEAD_SLOW_MPS
+    lead = Profile([(0.0, v_lead), (LEAD_BRAKE_S, v_lead), (t_slow, slow), (r0, slow), (r1, v_lead)])
+    b.lane("vehicle.car", 18.0, EGO_LANE_D, lead)
     b.lane("vehicle.truck", -26.0, EGO_LANE_D, b.rng.uniform(17.0, 18.0))
     b.lane("vehicle.car", 8.0, PASSING_LANE_D, b.rng.uniform(15.0, 16.0))
     b.lane("vehicle.car", 45.0, PASSING_LANE_D, b.rng.uniform(14.0, 15.0))

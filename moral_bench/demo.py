@@ -5,6 +5,10 @@ the tiny random Qwen3-VL model as condition B) -> score (results JSON, one file 
 judge (only when $MORAL_JUDGE_URL is set) -> leaderboard (tables, figures, HTML page) ->
 robustness (the build also makes two variants, no_lidar and lidar_8beam, builders/variants.py;
 the pixel reader predicts the clean and variant configs and its robustness row is printed).
+The build is a `--temporal` one (SPEC section 14): its stage2-temporal config is predicted by the
+oracle, blind and the pixel reader (the solvability check of the temporal truth, its T1/T2 read
+from cluster displacement between the K images) and scored into the leaderboard's Temporal table;
+the tiny model is not run on it (K + 1 images a record would add minutes on CPU for random text).
 Every step is the public Python API the CLI commands call; nothing here is demo-only
 scoring. Each step prints one line with its timing.
 """
@@ -20,13 +24,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench.errors import BadInput
-from moral_bench.spec import DATASET_VERSION, STAGE_CONFIGS
+from moral_bench.spec import DATASET_VERSION, STAGE_CONFIGS, TEMPORAL_CONFIG
 
 MARKER = ".moral-bench-demo"  # marks a folder this demo made, so a rerun may clear it
 JUDGE_URL_ENV = "MORAL_JUDGE_URL"
 JUDGE_MODEL_ENV = "MORAL_JUDGE_MODEL"
 CONFIGS = STAGE_CONFIGS
 TINY_RUN = "tiny-B"  # the tiny random model predicting as condition B (BEV + CAM_FRONT)
+TEMPORAL_RUNS = ("oracle", "blind", "pixel-reader")
+"""The runs of the temporal config: the floors and the pixel reader (its solvability row)."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,8 @@ class DemoOptions:
     progress: bool = True
     # evaluation variants built in the same pass (builders/variants.py); the pixel reader's robustness row
     variants: tuple[str, ...] = ("no_lidar", "lidar_8beam")
+    # build --temporal: the stage2-temporal config, scored for the oracle, blind and the pixel reader
+    temporal: bool = True
 
 
 @dataclass
@@ -97,19 +105,27 @@ def _results_table(results: dict) -> str:
 
 
 def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoResult) -> str:
-    """The pixel reader predicts and is scored on the clean and variant configs of the split; returns
-    its robustness rows (Markdown). Kept apart from results/: the leaderboard ranks clean runs."""
+    """The pixel reader predicts and is scored on the clean and variant configs of the split (the
+    temporal config's too, those the build made); returns its robustness rows (Markdown). Kept apart
+    from results/: the leaderboard ranks clean runs."""
     from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
-    from moral_bench.builders.variants import parse_variants
+    from moral_bench.builders.variants import parse_variants, temporal_config, temporal_variants
+    from moral_bench.dataset import open_dataset
     from moral_bench.leaderboard.robustness import robustness
     from moral_bench.leaderboard.tables import table_robustness, to_markdown
     from moral_bench.results import write_results
     from moral_bench.scoring import score
 
     docs = []
-    for stage in CONFIGS:
-        configs = [stage] + [v.config(stage) for v in parse_variants(options.variants) if stage in v.configs]
-        for config in configs:
+    chosen = parse_variants(options.variants)
+    stages = [*CONFIGS, TEMPORAL_CONFIG] if options.temporal else list(CONFIGS)
+    built = open_dataset(dataset)
+    for stage in stages:
+        if stage == TEMPORAL_CONFIG:  # every variant of stage 2 applies to the temporal records
+            configs = [stage] + [temporal_config(v) for v in temporal_variants(chosen)]
+        else:
+            configs = [stage] + [v.config(stage) for v in chosen if stage in v.configs]
+        for config in (c for c in configs if options.split in built.splits(c)):
             preds = write_pixel_reader_predictions(
                 dataset, config, options.split, where / f"pixel-reader.{config}.jsonl"
             )
@@ -118,7 +134,8 @@ def _robustness(dataset: Path, where: Path, options: DemoOptions, result: DemoRe
             write_results(doc, path)
             result.robustness.append(path)
             docs.append(doc)
-    return "\n".join(to_markdown(table_robustness(robustness(docs, stage))) for stage in CONFIGS)
+    tables = (robustness(docs, stage) for stage in stages)
+    return "\n".join(to_markdown(table_robustness(t)) for t in tables if t.runs)
 
 
 @dataclass
@@ -163,6 +180,7 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
                 seed=options.seed,
                 progress=options.progress,
                 variant_names=tuple(options.variants),
+                temporal=options.temporal,
             ),
         ),
     )
@@ -173,6 +191,11 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
         "    from datasets import load_dataset\n"
         f"    load_dataset({str(dataset)!r})                      # stage1\n"
         f"    load_dataset({str(dataset)!r}, 'stage2', split='test')"
+        + (
+            f"\n    load_dataset({str(dataset)!r}, {TEMPORAL_CONFIG!r}, split='test')"
+            if options.temporal
+            else ""
+        )
     )
 
 
@@ -215,6 +238,30 @@ def _predict_runs(
             f"tiny model as condition B, {config}/{options.split}, <= {options.tiny_max_new_tokens} new tokens "
             f"-> {path.relative_to(out)}",
             lambda config=config, path=path: predict(dataset, config, options.split, path, tiny),
+        )
+    if options.temporal:
+        preds.update(_temporal_runs(options, out, dataset, step))
+    return preds
+
+
+def _temporal_runs(
+    options: DemoOptions, out: Path, dataset: Path, step: _Steps
+) -> dict[tuple[str, str], Path]:
+    """(run, stage2-temporal) -> predictions of the oracle, blind and the pixel reader."""
+    from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
+    from moral_bench.baselines.reference import write_reference_predictions
+
+    preds: dict[tuple[str, str], Path] = {}
+    for kind in TEMPORAL_RUNS:
+        path = out / "predictions" / TEMPORAL_CONFIG / f"{kind}.jsonl"
+
+        def write(kind=kind, path=path) -> Path:
+            if kind == "pixel-reader":
+                return write_pixel_reader_predictions(dataset, TEMPORAL_CONFIG, options.split, path)
+            return write_reference_predictions(dataset, TEMPORAL_CONFIG, options.split, kind, path)
+
+        preds[(kind, TEMPORAL_CONFIG)] = step(
+            "predict", f"{kind}, {TEMPORAL_CONFIG}/{options.split} -> {path.relative_to(out)}", write
         )
     return preds
 
@@ -259,7 +306,7 @@ def _score_runs(
             ),
         )
         result.results.append(save_results(doc, results_dir, name=kind))
-        if kind in ("oracle", "blind"):
+        if kind in ("oracle", "blind") or config == TEMPORAL_CONFIG:
             step.log(_results_table(doc))
 
 
