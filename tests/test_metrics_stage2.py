@@ -291,7 +291,8 @@ def test_metrics_own_their_scope():
     assert get_metric("stage2", "counterfactual_action_accuracy")(f).value() is None
     assert get_metric("stage2", "action_accuracy")(f).value() == 1 / 1
     for m in metrics_for("stage2"):
-        if m.kind != "matrix" and m.scope is not None and "uncertainty" not in m.scope:
+        # a matrix or a count (records of a kind, e.g. outcome_unscored) is never undefined
+        if m.kind not in ("matrix", "count") and m.scope is not None and "uncertainty" not in m.scope:
             result = m(facts([(truth("uncertainty"), wrap("It is unclear."))]))
             parts = result.values() if isinstance(result, dict) else [result]
             assert all(part.value() is None for part in parts), m.name
@@ -302,6 +303,8 @@ def test_empty_input_gives_no_values():
     for m in metrics_for("stage2"):
         if m.kind == "matrix":
             assert m.fn(f) == [[0] * 5 for _ in range(4)]
+        elif m.kind == "count":
+            assert m.fn(f) == 0, m.name
         else:
             result = m(f)
             parts = result.values() if isinstance(result, dict) else [result]
