@@ -96,6 +96,21 @@ def test_ray_build_is_byte_identical_to_local(synth_root, tmp_path, ray_instance
 
 
 @pytest.mark.slow
+def test_ray_temporal_build_is_byte_identical_to_local(synth_root, tmp_path, ray_instance):
+    """The temporal pass (build --temporal) runs through the same runner: Ray's actors, each
+    with its own keyframe cache, write the stage2-temporal shards the local engine writes."""
+    dataroot, version = synth_root
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    build.build_dataset(dataroot, version, local, frames=SOME, workers=1, progress=False, temporal=True)
+    build.build_dataset(
+        dataroot, version, on_ray, frames=SOME, workers=2, progress=False, engine="ray", temporal=True
+    )
+    files = _files(local)
+    assert any("stage2-temporal" in str(name) for name in files)
+    assert _files(on_ray) == files
+
+
+@pytest.mark.slow
 def test_worker_killed_mid_build_is_retried_to_the_same_bytes(synth_root, tmp_path, ray_instance):
     dataroot, version = synth_root
     local, on_ray = tmp_path / "local", tmp_path / "ds"
