@@ -131,7 +131,10 @@ def test_a_log_of_another_task_is_refused(run, tmp_path, capsys):
     other = _edited(log, tmp_path / "other.json", foreign)
     code, err = _import([other, "--out", tmp_path / "o.jsonl"], capsys)
     assert code == 2
-    assert "a log of the task 'someone/else_task', not of moral_bench/stage1 or moral_bench/stage2" in err
+    assert (
+        "a log of the task 'someone/else_task', not of moral_bench/stage1, moral_bench/stage2 or "
+        "moral_bench/stage2_temporal; import the log of a moral-bench task" in err
+    )
 
 
 def test_unreadable_logs_and_a_moved_dataset_are_bad_input(run, tmp_path, capsys):
@@ -164,3 +167,58 @@ def test_an_lmms_samples_file_of_another_task_is_refused(tmp_path, capsys):
     code, err = _import([samples, "--out", tmp_path / "x.jsonl"], capsys)
     assert code == 2
     assert f"{samples} line 1: no moral-bench record: the samples of another task" in err
+
+
+def test_a_temporal_log_imports_for_its_config_and_is_refused_for_a_folder_without_it(run, tmp_path, capsys):
+    """A log of moral_bench/stage2_temporal (a variant config) imports to predictions that `score`
+    takes for that config; against a folder without the config the problem is named."""
+    import shutil
+
+    from inspect_ai import eval as inspect_eval
+    from inspect_ai.model import ModelOutput, ModelUsage, get_model
+
+    from tests.dataset_fixture import ST, write_temporal_dataset
+
+    records = [
+        ST(f"s2t-{k}-decision_confirmed-0", "decision_confirmed", "scene-0001", k, action=action,
+           action_single=action, outcome="clear")
+        for k, action in enumerate(["MAINTAIN", "MAINTAIN", "BRAKE"], start=2)
+    ]  # fmt: skip
+    temporal = write_temporal_dataset(tmp_path / "ds", {"test": records})
+    shutil.copytree(temporal / "stage2-temporal", temporal / "stage2-temporal-cam_only")
+
+    def answer(input, tools, tool_choice, config) -> ModelOutput:
+        out = ModelOutput.from_content(model="mockllm", content="<answer>ACTION: MAINTAIN</answer>")
+        out.usage = ModelUsage(input_tokens=1, output_tokens=3, total_tokens=4)
+        return out
+
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("INSPECT_DISPLAY", "none")
+        env.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+        env.delenv("INSPECT_TELEMETRY", raising=False)
+        [log] = inspect_eval(
+            "moral_bench/stage2_temporal",
+            model=get_model("mockllm/model", custom_outputs=answer),
+            task_args={"dataset": str(temporal), "config": "stage2-temporal-cam_only"},
+            log_dir=str(tmp_path / "logs"),
+            display="none",
+        )
+    assert log.status == "success", log.error
+    preds = tmp_path / "t.jsonl"
+    assert main(["import-log", log.location, "--out", str(preds)]) == 0
+    assert [json.loads(line)["id"] for line in preds.read_text().splitlines()] == [r.id for r in records]
+    sidecar = json.loads(preds.with_name(preds.name + ".run.json").read_text())
+    assert sidecar["dataset"]["config"] == "stage2-temporal-cam_only"
+    assert sidecar["harness"]["task"] == "moral_bench/stage2_temporal"
+    from moral_bench.scoring import score
+
+    metrics = score(preds, temporal, "stage2-temporal-cam_only", "test")["metrics"]
+    # MAINTAIN three times: right at keyframes 2 and 3, the pair (2, 3) of equal truth kept
+    assert metrics["action_accuracy"] == 2 / 3 and metrics["action_flip_rate"] == 0.0
+    assert metrics["sequence_consistency"] == 0.0  # the one window (2, 3, 4) misses the BRAKE
+
+    dataset, _ = run
+    code, err = _import([log.location, "--out", tmp_path / "x.jsonl", "--dataset", dataset], capsys)
+    assert code == 2
+    assert f"config must be one of the scorable configs of {dataset} (stage1, stage2), got " in err
+    assert "'stage2-temporal-cam_only'" in err and not (tmp_path / "x.jsonl").exists()

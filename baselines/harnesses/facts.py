@@ -2,12 +2,14 @@
 
 A harness (inspect_ai's scorer, lmms-eval's process_results) sees one output at a time and
 aggregates at the end. `RecordScorer.facts` compares one output with its record's truth through
-the functions `moral-bench score` uses (moral_bench.metrics.stage1/stage2 `record_facts` and
-`row_vector`) and returns a JSON-able dict: the facts row, what the answer read, the degeneration
-rules fired and a per-record value for the harness's own display. `evaluate_records` stacks those
-dicts in dataset order and runs moral_bench.metrics.evaluate over them exactly as the scorer does
-(the same rows, the same scene clusters, the same bootstrap draws), so the point estimates and the
-scene-bootstrap intervals are those of `moral-bench score` on the same outputs. `flat_metrics`
+the functions `moral-bench score` uses (moral_bench.metrics.stage1/stage2/temporal `record_facts`
+and `row_vector`) and returns a JSON-able dict: the facts row, the record's scene, what the answer
+read, the degeneration rules fired and a per-record value for the harness's own display.
+`evaluate_records` stacks those dicts in dataset order and runs moral_bench.metrics.evaluate over
+them exactly as the scorer does (the same rows, the same scene clusters, the same bootstrap draws;
+for stage2-temporal the scenes and keyframes that pair a record with the ones before it), so the
+point estimates and the scene-bootstrap intervals are those of `moral-bench score` on the same
+outputs. `flat_metrics`
 turns the results' metric blocks into the flat name -> number map a harness reports.
 """
 
@@ -19,22 +21,31 @@ from pathlib import Path
 
 import numpy as np
 
-from moral_bench.dataset import CONFIGS, base_config, open_dataset
+from moral_bench.dataset import SCORED_CONFIGS, base_config, open_dataset
 from moral_bench.degeneration import RULES, stage2_rules
 from moral_bench.errors import BadInput
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
+from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import evaluate
 from moral_bench.parsing import answer_text, parse_tags
 from moral_bench.records import scene_of
-from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS
+from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
+
+INSPECT_TASKS: dict[str, str] = {
+    "stage1": "stage1",
+    "stage2": "stage2",
+    TEMPORAL_CONFIG: "stage2_temporal",
+}
+"""The inspect_ai task of each stage, `moral_bench/<name>` (inspect_tasks registers them,
+`moral-bench import-log` reads their logs): a Python name, as the task's function is named."""
 
 
 def dataset_configs(dataset: str | Path) -> list[str]:
     """The scorable configs a dataset folder holds (stage1, stage2 and every variant folder, e.g.
     stage2-no_lidar or stage2-temporal), sorted."""
     root = open_dataset(dataset).path
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in CONFIGS)
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in SCORED_CONFIGS)
 
 
 def check_config(dataset: str | Path, config: str, stage: str | None = None) -> str:
@@ -80,6 +91,22 @@ def _stage2_value(row: s2.Stage2Row) -> float:
     return float(row.parsed and not row.rules)
 
 
+def _temporal_value(row: st.TemporalRow) -> float:
+    """T1: the closing speed and the TTC both right; T2: the zone then; T3: the action."""
+    if row.question_type == st.T1:
+        return float(row.closing_ok and row.ttc_ok)
+    if row.question_type == st.T2:
+        return float(row.zone_ok)
+    return float(row.action_pred == row.action_truth)
+
+
+def record_scene(truth) -> str:
+    """The bootstrap cluster of a record as the scorer takes it: the scene a temporal record
+    names, else the scene of its frame id `<scene>_<k>`."""
+    scene = getattr(truth, "scene", None)
+    return scene if scene is not None else scene_of(truth.frame_id)
+
+
 class RecordScorer:
     """The truth of one config/split, to compare outputs with one at a time."""
 
@@ -105,6 +132,11 @@ class RecordScorer:
             row = s1.record_facts(truth, output)
             vector, value, key = s1.row_vector(row), _stage1_value(row), output_key(output)
             answer, rules = answer_text(output), (["empty"] if row.blank else [])
+        elif self.stage == TEMPORAL_CONFIG:
+            row = st.record_facts(truth, output, reasoning)
+            vector, value, key = st.row_vector(row), _temporal_value(row), None
+            answer = s2.read_output(output, reasoning)[2]
+            rules = [r for r in RULES if r in row.rules]
         else:
             row = s2.record_facts(truth, output, reasoning)
             vector, value, key = s2.row_vector(row), _stage2_value(row), None
@@ -115,6 +147,7 @@ class RecordScorer:
             "id": record_id,
             "index": i,
             "frame_id": truth.frame_id,
+            "scene": record_scene(truth),
             "type": self.kind(record_id),
             "row": [float(v) for v in vector],
             "output_key": key,
@@ -134,15 +167,18 @@ def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOT
     if len(set(ids)) != len(ids):
         twice = sorted({i for i in ids if ids.count(i) > 1})
         raise BadInput(f"records scored twice: {', '.join(twice[:5])}")
-    width = s1.ROW_WIDTH if stage == "stage1" else s2.ROW_WIDTH
+    width = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}[stage]
     matrix = np.array([r["row"] for r in ordered], dtype=np.float64).reshape(-1, width)
+    clusters = [r.get("scene") or scene_of(r["frame_id"]) for r in ordered]
     if stage == "stage1":
         groups: dict[str, int] = {}
         codes = [groups.setdefault(r["output_key"], len(groups)) for r in ordered]
         facts = s1.Stage1Facts.from_matrix(matrix, np.array(codes, dtype=np.int64))
+    elif stage == TEMPORAL_CONFIG:
+        scenes: dict[str, int] = {}
+        facts = st.TemporalFacts.from_matrix(matrix, [scenes.setdefault(c, len(scenes)) for c in clusters])
     else:
         facts = s2.Stage2Facts.from_matrix(matrix)
-    clusters = [scene_of(r["frame_id"]) for r in ordered]
     return evaluate(stage, facts, clusters=clusters, samples=samples)
 
 

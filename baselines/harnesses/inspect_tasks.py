@@ -1,14 +1,19 @@
-"""The inspect_ai tasks `moral_bench/stage1` and `moral_bench/stage2` (docs/harnesses.md).
+"""The inspect_ai tasks `moral_bench/stage1`, `moral_bench/stage2` and `moral_bench/stage2_temporal`
+(docs/harnesses.md).
 
     inspect eval moral_bench/stage2 --model vllm/nvidia/Cosmos-Reason2-2B \\
         -T dataset=out/moral-bench -T split=test -T condition=B [-T config=stage2-no_lidar]
+    inspect eval moral_bench/stage2_temporal --model ... -T dataset=out/moral-bench \\
+        [-T config=stage2-temporal-no_lidar]
 
 Registered through the package's `inspect_ai` entry point (pyproject.toml), which imports this
 module. Each sample is one record of the split: its id the record id, its input the system prompt
 and one user turn with the record's images (image content, data URIs) then its text, exactly the
 ModelInput `moral-bench predict --condition` sends (baselines/predict.model_inputs over
-baselines/conditions.build_input, the one prompt builder). `config` takes any scorable config the
-dataset folder holds (stage2-no_lidar, stage2-temporal, ...): a variant answers like its stage.
+baselines/conditions.build_input, the one prompt builder): a stage2-temporal record's K bird's-eye
+views oldest first, then CAM_FRONT. `config` takes any config of the task's stage the dataset
+folder holds (stage2-no_lidar, stage2-temporal-no_lidar, ...): a variant answers like its stage.
+The temporal task's name is stage2_temporal, a Python name as its function's (facts.INSPECT_TASKS).
 
 Decoding is the paper's: temperature 0 and the stage's max_new_tokens (256 / 1024); repetition
 penalty 1.3 goes in the request body where the provider forwards vLLM's sampling parameters
@@ -19,7 +24,8 @@ The scorer compares each output with its record's truth through the facts `moral
 uses (baselines/harnesses/facts.py): the score's value is the record's mechanical check, its answer
 the answer text read, its metadata the facts row and the degeneration rules fired. The task's one
 metric, `moral_bench`, evaluates every scored sample's facts as `score` does and reports every
-SPEC section 10 metric with its scene-bootstrap interval and each question type's metrics.
+SPEC section 10 (and, for stage2-temporal, section 14) metric with its scene-bootstrap interval
+and each question type's metrics; the sequence metrics pair records in dataset order.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from inspect_ai.solver import Generate, TaskState, solver
 
 from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
 from moral_bench.baselines.harnesses.facts import (
+    INSPECT_TASKS,
     RecordScorer,
     check_config,
     evaluate_records,
@@ -52,13 +59,14 @@ from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
 from moral_bench.media import data_uri
 from moral_bench.models import REPETITION_PENALTY
-from moral_bench.spec import BOOTSTRAP_SAMPLES
+from moral_bench.spec import BOOTSTRAP_SAMPLES, TEMPORAL_CONFIG
 
 PENALTY_PROVIDERS: frozenset[str] = frozenset({"vllm", "sglang", "openai-api"})
 """inspect providers that forward `repetition_penalty` in the request body: vLLM's and SGLang's
 servers and any OpenAI-compatible endpoint (openai-api/<service>, e.g. a `vllm serve`). inspect's
 other providers (hf, the hosted APIs) have no such parameter: they decode greedily without it."""
 DECODING_KEY = "moral_bench:decoding"
+"""The sample store key holding the decoding a sample was generated with."""
 PACKAGE = "moral_bench"
 
 
@@ -69,9 +77,6 @@ def _task_name(name: str) -> str:
     from inspect_ai._util.package import get_installed_package_name
 
     return name if get_installed_package_name(_task_name) == PACKAGE else f"{PACKAGE}/{name}"
-
-
-"""The sample store key holding the decoding a sample was generated with."""
 
 
 def samples(dataset: str, config: str, split: str, condition: str) -> list[Sample]:
@@ -168,14 +173,21 @@ def moral_bench_task(
     max_tokens: int | None,
     bootstrap_samples: int,
 ) -> Task:
-    """The task of one config/split under a condition (both registered tasks build it)."""
+    """The task of one config/split under a condition (every registered task builds it)."""
+    name = f"{PACKAGE}/{INSPECT_TASKS[stage]}"
     if not dataset:
-        raise BadInput(f"moral_bench/{stage} needs -T dataset=PATH (a moral-bench dataset folder)")
-    config = check_config(dataset, config or stage, stage)
-    condition = check_condition(condition)
-    max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[base_config(config)]
+        raise BadInput(f"{name} needs -T dataset=PATH (a moral-bench dataset folder)")
+    try:
+        config = check_config(dataset, config or stage, stage)
+    except BadInput as exc:
+        other = INSPECT_TASKS.get(base_config(config or stage))
+        if other is None or other == INSPECT_TASKS[stage]:
+            raise
+        raise BadInput(f"{exc}; the {base_config(config)} configs are the task {PACKAGE}/{other}'s") from None
+    condition = check_condition(condition, stage)
+    max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[stage]
     return Task(
-        name=f"moral_bench/{stage}",
+        name=name,
         dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
         solver=paper_generate(repetition_penalty),
         scorer=moral_bench_scorer(dataset, config, split),
@@ -221,7 +233,27 @@ def stage2(
     bootstrap_samples: int = BOOTSTRAP_SAMPLES,
 ) -> Task:
     """Stage 2 (physics QA, eight question types) of a moral-bench dataset folder; `config`: stage2
-    or any stage2 variant config the folder holds (stage2-no_lidar, stage2-temporal, ...)."""
+    or any stage2 variant config the folder holds (stage2-no_lidar, ...); stage2-temporal is the
+    task stage2_temporal's."""
     return moral_bench_task(
         "stage2", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
+    )
+
+
+@task(name=_task_name(INSPECT_TASKS[TEMPORAL_CONFIG]))
+def stage2_temporal(
+    dataset: str | None = None,
+    split: str = "test",
+    condition: str = "B",
+    config: str | None = None,
+    repetition_penalty: float | None = REPETITION_PENALTY,
+    max_tokens: int | None = None,
+    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+) -> Task:
+    """The temporal config (SPEC section 14: track closing, zone history, confirmed decision over K
+    bird's-eye views and CAM_FRONT) of a moral-bench dataset folder; `config`: stage2-temporal or
+    any of its variant configs the folder holds (stage2-temporal-no_lidar, ...); condition B, C or
+    D (A's six cameras exist for one keyframe only)."""
+    return moral_bench_task(
+        TEMPORAL_CONFIG, dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
     )

@@ -1,6 +1,7 @@
 """The lmms-eval task folder of a dataset (`moral-bench lmms-task`, docs/harnesses.md).
 
-    moral-bench lmms-task --dataset out/moral-bench --out tasks/ --config stage2
+    moral-bench lmms-task --dataset out/moral-bench --out tasks/ --config stage2 \\
+        [--config stage2-temporal]
     lmms-eval --model openai_compatible --model_args model_version=nvidia/Cosmos-Reason2-2B \\
         --include_path tasks/ --tasks moral_bench_stage2_test_B --log_samples --output_path runs/
 
@@ -9,9 +10,11 @@ datasets' parquet builder; the utils module binds this module's LmmsTask to the 
 split and condition it was written for, so the functions lmms-eval calls are the package's:
 doc_to_messages / doc_to_visual / doc_to_text build the ModelInput `moral-bench predict
 --condition` sends (baselines/predict.model_inputs: the one prompt builder; images from the
-dataset folder, the six cameras for condition A), process_results compares the output with the
-record's truth (baselines/harnesses/facts.py) and each metric's aggregation evaluates the facts of
-every document as `moral-bench score` does. lmms-eval reports point estimates; the scene-bootstrap
+dataset folder: the six cameras for condition A, a stage2-temporal record's K bird's-eye views
+then CAM_FRONT), process_results compares the output with the record's truth
+(baselines/harnesses/facts.py) and each metric's aggregation evaluates the facts of every document
+as `moral-bench score` does (a stage2-temporal task's sequence metrics pair the documents in
+dataset order, whatever order lmms-eval hands them in). lmms-eval reports point estimates; the scene-bootstrap
 intervals are `moral-bench score`'s of `moral-bench import-log` of the samples file.
 """
 
@@ -44,6 +47,7 @@ def metric_names(stage: str) -> list[str]:
     `moral-bench score` (lmms-eval's aggregations are numbers)."""
     import moral_bench.metrics.stage1  # noqa: F401  (registers the metrics)
     import moral_bench.metrics.stage2  # noqa: F401
+    import moral_bench.metrics.temporal  # noqa: F401
 
     out = []
     for m in metrics_for(stage):
@@ -243,6 +247,7 @@ def write_task_folder(
     for config in configs:
         check_config(folder.path, config)
         stage = base_config(config)
+        check_condition(condition, stage)  # A cannot show a stage2-temporal record
         spec = LmmsSpec(
             str(folder.path.resolve()), config, split, condition, task_name(config, split, condition)
         )

@@ -1,9 +1,9 @@
 """A harness run back into a predictions file and its sidecar (`moral-bench import-log`).
 
 An inspect_ai log (`.eval` or `.json`, read through inspect_ai's own `read_eval_log`) of the task
-`moral_bench/stage1` or `moral_bench/stage2`, or an lmms-eval samples file
-(`<date>_samples_<task>.jsonl`, written with `--log_samples`) of a task folder that `moral-bench
-lmms-task` wrote, becomes SPEC section 9 lines in dataset order: the record ids kept, the output
+`moral_bench/stage1`, `moral_bench/stage2` or `moral_bench/stage2_temporal`, or an lmms-eval
+samples file (`<date>_samples_<task>.jsonl`, written with `--log_samples`) of a task folder that
+`moral-bench lmms-task` wrote, becomes SPEC section 9 lines in dataset order: the record ids kept, the output
 (and a separated reasoning trace), and per line the meta `predict` writes (condition, model,
 tokens, finish reason, latency). The sidecar (moral_bench.formats.PredictionsRun) names the
 condition, the model and its provider, the dataset, the decoding and the harness (name, version,
@@ -23,6 +23,7 @@ from pathlib import Path
 
 from moral_bench import __version__
 from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
+from moral_bench.baselines.harnesses.facts import INSPECT_TASKS as TASK_NAMES
 from moral_bench.baselines.harnesses.facts import check_config
 from moral_bench.baselines.predict import SIDECAR_SCHEMA, edge_metrics
 from moral_bench.dataset import open_dataset
@@ -32,7 +33,8 @@ from moral_bench.integrity import atomic_write
 from moral_bench.results import file_sha256
 
 FORMATS: tuple[str, ...] = ("inspect", "lmms-eval")
-INSPECT_TASKS: tuple[str, ...] = ("moral_bench/stage1", "moral_bench/stage2")
+INSPECT_TASKS: dict[str, str] = {f"moral_bench/{name}": stage for stage, name in TASK_NAMES.items()}
+"""The moral-bench inspect tasks and the stage (the default config) of each."""
 SHOWN = 5
 LMMS_NO_PENALTY = frozenset({"openai"})
 """lmms-eval models that drop `repetition_penalty` (0.7.3's openai model sends only top_p, seed and the
@@ -68,6 +70,10 @@ def guess_format(path: Path) -> str:
         f"{path}: cannot tell the harness from the name (.eval/.json: inspect, .jsonl: lmms-eval "
         "samples); pass --format inspect|lmms-eval"
     )
+
+
+def _either(names: list[str]) -> str:
+    return " or ".join(names) if len(names) < 3 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
 def _shown(ids: list[str]) -> str:
@@ -112,17 +118,17 @@ def _inspect_line(sample, condition: str, model: str) -> dict:
 
 
 def read_inspect(path: Path) -> HarnessRun:
-    """An inspect log of moral_bench/stage1 or stage2 as a HarnessRun; BadInput for a log of
+    """An inspect log of a moral-bench task (INSPECT_TASKS) as a HarnessRun; BadInput for a log of
     another task."""
     log = _inspect_log(path)
     spec = log.eval
     if spec.task not in INSPECT_TASKS:
         raise BadInput(
-            f"{path}: a log of the task {spec.task!r}, not of {' or '.join(INSPECT_TASKS)}; "
+            f"{path}: a log of the task {spec.task!r}, not of {_either(list(INSPECT_TASKS))}; "
             "import the log of a moral-bench task"
         )
     args = spec.task_args
-    stage = spec.task.rsplit("/", 1)[1]
+    stage = INSPECT_TASKS[spec.task]
     samples = log.samples or []
     decoding_used = next((s.store.get("moral_bench:decoding") for s in samples if s.store), None) or {}
     generate = {k: v for k, v in log.plan.config.model_dump().items() if v is not None}
