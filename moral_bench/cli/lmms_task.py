@@ -15,7 +15,7 @@ from moral_bench.cli.options import out_option
     "--config",
     "configs",
     multiple=True,
-    help="stage1, stage2 or any variant config the dataset holds; repeat for several tasks. "
+    help="stage1, stage2, stage2-temporal or any variant config the dataset holds; repeat for several tasks. "
     "Default: stage1 and stage2.",
 )
 @click.option("--split", default="test", show_default=True)
