@@ -35,7 +35,17 @@ import msgspec
 from tqdm import tqdm
 
 from moral_bench import __version__, render, spec
-from moral_bench.builders import card, extract, folder, select, stage2, staging, variants, worker
+from moral_bench.builders import (
+    card,
+    extract,
+    folder,
+    select,
+    source_index,
+    stage2,
+    staging,
+    variants,
+    worker,
+)
 from moral_bench.builders.build_config import BuildConfig, BuildReport, cap_workers
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.verify import file_entries
@@ -128,23 +138,28 @@ def build_dataset(
         options.setdefault("progress", False)  # one bar per worker would garble the build's own bar
     teacher = get_teacher(config.teacher, **options)  # fail on a bad teacher before any heavy work
     check_teacher_endpoint(teacher)
-    source = extract.open_source(str(dataroot), version)
-    tokens = list(source.sample_tokens())
-    if not tokens:
-        raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
-    scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
-    if workers > 1 or config.engine == "ray":
-        # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
-        # trainval), so the main process does not keep a copy it will not read.
-        source = None
     with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
+        index_dir = None
+        if config.reader == "index":  # written in a child process: this one never holds the tables
+            index_dir = str(source_index.ensure_index(dataroot, version, config.index_dir or spill_dir))
+            source = source_index.open_index(dataroot, version, index_dir)
+        else:
+            source = extract.open_source(str(dataroot), version)
+        tokens = list(source.sample_tokens())
+        if not tokens:
+            raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
+        scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
+        if (workers > 1 or config.engine == "ray") and index_dir is None:
+            # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
+            # trainval), so the main process does not keep a copy it will not read.
+            source = None
         # before the pool forks, so its workers start that way too; restored for the caller
         stack.callback(worker.single_threaded())
         init = WorkerInit(
             str(dataroot), version, config.teacher, options, config.seed, str(spill_dir), scene_splits,
-            config.skip_bad_frames, config.variant_names,
+            config.skip_bad_frames, config.variant_names, index_dir,
         )  # fmt: skip
-        local = Worker(init, source, teacher) if source is not None else None
+        local = Worker(init, source, teacher) if workers == 1 and config.engine == "local" else None
         runner = _make_runner(config.engine, config.ray_address, workers, init, local, config.progress)
         stack.callback(runner.close)
         built = _run_passes(runner, init, tokens, root, config)
@@ -170,7 +185,8 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
     """Passes 1-4 (see the module docstring): the shards of `root` written, what they hold counted."""
     skipped: list[BadFrame] = []
     if config.frames < len(tokens):
-        scored = _drop_bad(runner.map("score", tokens, "score keyframes"), skipped)
+        # streamed: the top K kept as the scores come, no list of every candidate
+        scored = _dropping_bad(runner.imap("score", tokens, "score keyframes"), skipped)
         chosen = {c.sample_token for c in select.select_top(scored, config.frames)}
         selected = [t for t in tokens if t in chosen]
     else:
@@ -233,6 +249,15 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
             for k, n in c.items():
                 sums[k] = sums.get(k, 0) + n
     return total
+
+
+def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
+    """`_drop_bad` as the items come."""
+    for item in items:
+        if isinstance(item, BadFrame):
+            _drop_bad([item], skipped)
+        else:
+            yield item
 
 
 def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:

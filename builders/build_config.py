@@ -14,6 +14,7 @@ from moral_bench.errors import BadInput
 from moral_bench.parallel import usable_cpus
 
 ENGINES = ("local", "ray")
+READERS = ("index", "devkit")
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,11 @@ class BuildConfig:
     its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
     and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
     or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
+    reader: how the build's processes read the source tables: "index" (the columnar source
+    index, builders/source_index.py, memory-mapped: no process loads the devkit) or "devkit"
+    (the reference reader, each process holding every table); the output does not depend on it.
+    index_dir: where the index is kept and reused (keyed by the source's digests); None = in the
+    build's spill folder beside --out, written for this build and removed with it.
     """
 
     frames: int = spec.DEFAULT_FRAMES
@@ -87,6 +93,8 @@ class BuildConfig:
     ray_address: str | None = None
     skip_bad_frames: bool = False
     variant_names: str | Sequence[str] | None = ()
+    reader: str = "index"
+    index_dir: str | Path | None = None
 
     def __post_init__(self) -> None:
         folder.validate_semver(self.dataset_version)
@@ -114,5 +122,7 @@ class BuildConfig:
             object.__setattr__(self, "teacher_options", dict(self.teacher_options))
         if self.engine not in ENGINES:
             raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.reader not in READERS:
+            raise BadInput(f"reader must be one of {', '.join(READERS)}, got {self.reader!r}")
         if self.engine != "ray" and self.ray_address is not None:
             raise BadInput("--ray-address applies only to --engine ray")

@@ -22,11 +22,11 @@ import sys
 import types
 from collections.abc import Iterable, Iterator
 from contextlib import redirect_stdout
-from itertools import repeat
 from pathlib import Path
 
 import numpy as np
 
+from moral_bench.builders import frame_parts as parts
 from moral_bench.builders import source_checks
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
@@ -48,20 +48,10 @@ NUSCENES_TABLES: tuple[str, ...] = (
     "map",
 )
 SPLITS_FILE = "splits.json"  # custom scene split inside a version folder (synthetic sources)
-# Renault Zoe geometry, for the steering estimate of the ego_pose fallback (bicycle model).
-ZOE_WHEELBASE_M = 2.588
-ZOE_STEERING_RATIO = 16.0  # steering-wheel angle / road-wheel angle
-CAN_MAX_GAP_S = 0.5  # a CAN message farther than this from the keyframe is not used
 # RadarPointCloud filters covering every int8 value: keep every detection with its quality fields.
 _ALL_STATES = frozenset(range(-128, 128))
 
 _DEVKITS: dict[tuple[str, str], object] = {}
-
-
-def _quat(elements):
-    from pyquaternion import Quaternion
-
-    return Quaternion(elements)
 
 
 def _check_layout(dataroot: Path, version: str) -> Path:
@@ -248,56 +238,33 @@ def read_radar_points(path: str, sample_token: str) -> np.ndarray:
     return rows.transpose()
 
 
-class _CanScene:
-    """CAN bus pose and steering messages of one scene as sorted arrays (or None when absent)."""
-
-    def __init__(self, can, scene_name: str):
-        self.pose = self.steer = None
-        if can is None:
-            return
+def load_splits(dataroot: Path, version: str) -> dict[str, str]:
+    """Scene name -> "train" | "val": the version folder's splits.json if it has one (synthetic
+    sources), else the devkit's official split (mini_train/mini_val, train/val). DatasetError for a
+    malformed splits.json or a version whose split is unknown."""
+    path = Path(dataroot) / version / SPLITS_FILE
+    if path.is_file():
         try:
-            pose = can.get_messages(scene_name, "pose", print_warnings=False)
-            steer = can.get_messages(scene_name, "steeranglefeedback", print_warnings=False)
-        except Exception:  # blacklisted scene, missing file or malformed messages: fall back
-            return
-        if not pose or not steer:
-            return
-        self.pose = (
-            np.array([m["utime"] for m in pose], dtype=np.int64),
-            np.array([m["vel"][0] for m in pose], dtype=np.float64),
-            np.array([m["rotation_rate"][2] for m in pose], dtype=np.float64),
+            data = json.loads(path.read_text())
+            pairs = [(s, split) for split in ("train", "val") for s in data[split]]
+        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise DatasetError(
+                f'{path}: expected {{"train": [scene names], "val": [scene names]}} ({exc})'
+            ) from exc
+        return dict(pairs)
+    from nuscenes.utils.splits import create_splits_scenes
+
+    official = create_splits_scenes()
+    if version.endswith("mini"):
+        names = {"train": "mini_train", "val": "mini_val"}
+    elif version.endswith("trainval"):
+        names = {"train": "train", "val": "val"}
+    else:
+        raise DatasetError(
+            f"{version}: no train/val scene split is known; write {path} as "
+            '{"train": [scene names], "val": [scene names]}'
         )
-        self.steer = (
-            np.array([m["utime"] for m in steer], dtype=np.int64),
-            np.array([m["value"] for m in steer], dtype=np.float64),
-        )
-
-    @staticmethod
-    def nearest(utime: np.ndarray, ts: int) -> int | None:
-        """Index of the message nearest `ts`, or None when it is farther than CAN_MAX_GAP_S."""
-        i = int(np.searchsorted(utime, ts))
-        best = min((j for j in (i - 1, i) if 0 <= j < len(utime)), key=lambda j: abs(int(utime[j]) - ts))
-        return best if abs(int(utime[best]) - ts) <= CAN_MAX_GAP_S * 1e6 else None
-
-    def telemetry(self, ts: int, heading_deg: float) -> Telemetry | None:
-        if self.pose is None:
-            return None
-        i = self.nearest(self.pose[0], ts)
-        j = self.nearest(self.steer[0], ts)
-        if i is None or j is None:
-            return None
-        return Telemetry(
-            speed_mps=float(self.pose[1][i]),
-            yaw_rate_rps=float(self.pose[2][i]),
-            steering_deg=math.degrees(float(self.steer[1][j])),
-            heading_deg=heading_deg,
-            source="can_bus",
-        )
-
-
-def _yaw(q) -> float:
-    m = q.rotation_matrix
-    return math.atan2(m[1, 0], m[0, 0])
+    return {s: split for split, official_name in names.items() for s in official[official_name]}
 
 
 class Source:
@@ -313,7 +280,7 @@ class Source:
         self.nusc = nusc
         self._can = None
         self._can_loaded = False
-        self._can_scene: tuple[str, _CanScene] | None = None
+        self._can_scene: tuple[str, parts.CanScene] | None = None
         self._splits: dict[str, str] | None = None
         self._annotation_table = self.dataroot / version / "sample_annotation.json"  # named in errors
         self._pose_table = self.dataroot / version / "ego_pose.json"
@@ -355,37 +322,12 @@ class Source:
         """ "train" or "val": the dataroot's own splits.json if it has one (synthetic sources), else
         the devkit's official split (mini_train/mini_val for v1.0-mini, train/val for v1.0-trainval)."""
         if self._splits is None:
-            self._splits = self._load_splits()
+            self._splits = load_splits(self.dataroot, self.version)
         if scene_name not in self._splits:
             raise DatasetError(
                 f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
             )
         return self._splits[scene_name]
-
-    def _load_splits(self) -> dict[str, str]:
-        path = self.dataroot / self.version / SPLITS_FILE
-        if path.is_file():
-            try:
-                data = json.loads(path.read_text())
-                pairs = [(s, split) for split in ("train", "val") for s in data[split]]
-            except (json.JSONDecodeError, KeyError, TypeError) as exc:
-                raise DatasetError(
-                    f'{path}: expected {{"train": [scene names], "val": [scene names]}} ({exc})'
-                ) from exc
-            return dict(pairs)
-        from nuscenes.utils.splits import create_splits_scenes
-
-        official = create_splits_scenes()
-        if self.version.endswith("mini"):
-            names = {"train": "mini_train", "val": "mini_val"}
-        elif self.version.endswith("trainval"):
-            names = {"train": "train", "val": "val"}
-        else:
-            raise DatasetError(
-                f"{self.version}: no train/val scene split is known; write {path} as "
-                '{"train": [scene names], "val": [scene names]}'
-            )
-        return {s: split for split, official_name in names.items() for s in official[official_name]}
 
     # --- frames ----------------------------------------------------------------------------
     def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
@@ -409,10 +351,8 @@ class Source:
         pose = source_checks.check_pose(
             nusc.get("ego_pose", lidar_sd["ego_pose_token"]), self._pose_table, token, "ego_pose"
         )
-        q_ego = _quat(pose["rotation"])
-        t_ego = np.array(pose["translation"], dtype=np.float64)
-        r_ego_inv = q_ego.inverse.rotation_matrix
-        telemetry = self._telemetry(scene_name, sample, lidar_sd, q_ego)
+        ego = parts.ego_frame(pose)
+        telemetry = self._telemetry(scene_name, sample, lidar_sd, ego.q)
         lidar, lidar_ring = self._lidar(lidar_sd)
         return Frame(
             sample_token=token,
@@ -421,9 +361,9 @@ class Source:
             telemetry=telemetry,
             lidar=lidar,
             lidar_ring=lidar_ring,
-            ego_pose=tuple(float(v) for v in (*pose["translation"], *pose["rotation"])),
-            radar=self._radar(sample, t_ego, r_ego_inv),
-            objects=self._objects(sample, t_ego, r_ego_inv, telemetry.speed_mps),
+            ego_pose=parts.pose_tuple(pose),
+            radar=self._radar(sample, ego),
+            objects=self._objects(sample, ego, telemetry.speed_mps),
             cameras={
                 ch: nusc.get_sample_data_path(sample["data"][ch])
                 for ch in CAMERA_CHANNELS
@@ -431,70 +371,36 @@ class Source:
             },
         )
 
-    def _lidar(self, sd: dict) -> tuple[np.ndarray, np.ndarray]:
-        """(points (N, 3) float32 in the ego frame, ring index (N,) int16) from one checked read."""
-        cs = source_checks.check_pose(
+    def _calibration(self, sd: dict, sample_token: str) -> dict:
+        return source_checks.check_pose(
             self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]),
             self._calibration_table,
-            sd["sample_token"],
+            sample_token,
             "calibrated_sensor",
         )
+
+    def _lidar(self, sd: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(points (N, 3) float32 in the ego frame, ring index (N,) int16) from one checked read."""
+        cs = self._calibration(sd, sd["sample_token"])
         # checked read (builders/source_checks.py): a bad file is named with its sample token
         rows = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
-        rot = _quat(cs["rotation"]).rotation_matrix
-        # (3, N) C-ordered layout (rows[:, :3].T is a strided view; a plain astype would keep that
-        # layout and cost 3x): the product and the float32 rounding run over contiguous rows,
-        # then one transposing copy gives the (N, 3) C-ordered array, the same values as the
-        # (N, 3) product
-        xyz = np.ascontiguousarray(rows[:, :3].T, dtype=np.float64)
-        pts = (rot @ xyz + np.array(cs["translation"])[:, None]).astype(np.float32)
-        return np.ascontiguousarray(pts.T), rows[:, 4].astype(np.int16)
+        return parts.lidar_points(rows, cs)
 
-    def _radar(self, sample: dict, t_ego: np.ndarray, r_ego_inv: np.ndarray) -> tuple[RadarDetection, ...]:
+    def _radar(self, sample: dict, ego: parts.EgoFrame) -> tuple[RadarDetection, ...]:
         out: list[RadarDetection] = []
         for channel in RADAR_CHANNELS:
             if channel not in sample["data"]:
                 continue
             sd = self.nusc.get("sample_data", sample["data"][channel])
-            cs = source_checks.check_pose(
-                self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]),
-                self._calibration_table,
-                sample["token"],
-                "calibrated_sensor",
-            )
+            cs = self._calibration(sd, sample["token"])
             radar_pose = source_checks.check_pose(
                 self.nusc.get("ego_pose", sd["ego_pose_token"]), self._pose_table, sample["token"], "ego_pose"
             )
             p = read_radar_points(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
-            if p.shape[1] == 0:
-                continue
-            # sensor -> ego at the radar's time -> global -> ego at the keyframe (LIDAR_TOP) time.
-            r_pose = _quat(radar_pose["rotation"]).rotation_matrix
-            rot = r_ego_inv @ r_pose @ _quat(cs["rotation"]).rotation_matrix
-            shift = r_ego_inv @ (
-                r_pose @ np.array(cs["translation"]) + np.array(radar_pose["translation"]) - t_ego
-            )
-            xyz = rot @ p[0:3] + shift[:, None]
-            vel = rot @ np.vstack([p[8], p[9], np.zeros(p.shape[1])])  # velocities rotate, never translate
-            # whole rows to Python numbers at once (tolist gives what float() / int() of each
-            # element gives), one RadarDetection per column, fields in declaration order
-            out.extend(
-                map(
-                    RadarDetection,
-                    repeat(channel),
-                    xyz[0].tolist(),
-                    xyz[1].tolist(),
-                    vel[0].tolist(),
-                    vel[1].tolist(),
-                    map(int, p[3].tolist()),  # dyn_prop
-                    map(int, p[14].tolist()),  # invalid_state
-                    map(int, p[11].tolist()),  # ambig_state
-                    map(int, p[15].tolist()),  # pdh0
-                )
-            )
+            out.extend(parts.radar_detections(channel, p, cs, radar_pose, ego))
         return tuple(out)
 
-    def _objects(self, sample, t_ego, r_ego_inv, ego_speed: float) -> tuple[Object, ...]:
+    def _objects(self, sample, ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
         nusc = self.nusc
         out = []
         table = self._annotation_table
@@ -502,88 +408,51 @@ class Source:
             ann = nusc.get("sample_annotation", ann_token)
             source_checks.check_annotation(ann, table, sample["token"])
             box = nusc.get_box(ann_token)
-            # Box.translate(-t_ego) then Box.rotate(q_ego.inverse), with the rotation as a matrix
-            # (pyquaternion's per-box rotate costs more than the rest of the object): the box's
-            # full rotation in the ego frame, the ego pose's pitch and roll included, which the
-            # point-in-box counts use (SPEC section 1, v1.2)
-            centre = r_ego_inv @ (box.center - t_ego)
-            rot = r_ego_inv @ box.rotation_matrix
-            vel = nusc.box_velocity(ann_token)
-            vel = np.where(np.isfinite(vel), vel, 0.0)  # no neighbour annotation: no velocity known
-            v_ego = r_ego_inv @ vel
-            w, length, h = (float(v) for v in box.wlh)
+            fields = {
+                "token": ann_token,
+                "instance_token": ann["instance_token"],
+                "category_name": ann["category_name"],
+                "num_lidar_pts": ann["num_lidar_pts"],
+                "num_radar_pts": ann["num_radar_pts"],
+                "visibility": parts.visibility_bin(ann["visibility_token"]),
+            }
+            box_parts = parts.Box(box.center, box.wlh, box.rotation_matrix)
             out.append(
-                Object.create(
-                    ego_speed=ego_speed,
-                    token=ann_token,
-                    instance_token=ann["instance_token"],
-                    category=ann["category_name"],
-                    x=float(centre[0]),
-                    y=float(centre[1]),
-                    z=float(centre[2]),
-                    width=w,
-                    length=length,
-                    height=h,
-                    yaw=math.atan2(rot[1, 0], rot[0, 0]),
-                    vx=float(v_ego[0]),
-                    vy=float(v_ego[1]),
-                    num_lidar_pts=int(ann["num_lidar_pts"]),
-                    num_radar_pts=int(ann["num_radar_pts"]),
-                    visibility=int(ann["visibility_token"]) if ann["visibility_token"] else 0,
-                    rotation=tuple(rot.ravel().tolist()),
-                )
+                parts.annotation_object(fields, box_parts, nusc.box_velocity(ann_token), ego, ego_speed)
             )
         return tuple(out)
 
     # --- telemetry -------------------------------------------------------------------------
-    def _can_for(self, scene_name: str) -> _CanScene:
+    def _can_for(self, scene_name: str) -> parts.CanScene:
         if not self._can_loaded:
             self._can_loaded = True
-            if (self.dataroot / "can_bus").is_dir():
-                from nuscenes.can_bus.can_bus_api import NuScenesCanBus
-
-                self._can = NuScenesCanBus(dataroot=str(self.dataroot))
+            self._can = parts.open_can_bus(self.dataroot)
         if self._can_scene is None or self._can_scene[0] != scene_name:
-            self._can_scene = (scene_name, _CanScene(self._can, scene_name))
+            self._can_scene = (scene_name, parts.CanScene(self._can, scene_name))
         return self._can_scene[1]
 
     def _telemetry(self, scene_name: str, sample: dict, lidar_sd: dict, q_ego) -> Telemetry:
-        heading = math.degrees(_yaw(q_ego))
-        can = self._can_for(scene_name).telemetry(int(sample["timestamp"]), heading)
-        if can is not None:  # a NaN in the message read names the CAN bus file and the keyframe
-            where = self.dataroot / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
-            source_checks.check_can(
-                {"vel": can.speed_mps, "rotation_rate": can.yaw_rate_rps, "steering": can.steering_deg},
-                where,
-                sample["token"],
-            )
-        return can if can is not None else self._ego_pose_telemetry(lidar_sd, q_ego, heading)
-
-    def _ego_pose_telemetry(self, lidar_sd: dict, q_ego, heading: float) -> Telemetry:
-        """Speed and yaw rate by central differences of the LIDAR_TOP ego poses around the keyframe;
-        steering from the kinematic bicycle model (steering is not observable from poses)."""
+        heading = math.degrees(parts.yaw_of(q_ego))
+        can = parts.can_telemetry(
+            self._can_for(scene_name),
+            self.dataroot,
+            scene_name,
+            sample["token"],
+            int(sample["timestamp"]),
+            heading,
+        )
+        if can is not None:
+            return can
         nusc = self.nusc
         before = nusc.get("sample_data", lidar_sd["prev"]) if lidar_sd["prev"] else lidar_sd
         after = nusc.get("sample_data", lidar_sd["next"]) if lidar_sd["next"] else lidar_sd
-        p0 = source_checks.check_pose(
-            nusc.get("ego_pose", before["ego_pose_token"]),
-            self._pose_table,
-            lidar_sd["sample_token"],
-            "ego_pose",
+        p0, p1 = (
+            source_checks.check_pose(
+                nusc.get("ego_pose", sd["ego_pose_token"]),
+                self._pose_table,
+                lidar_sd["sample_token"],
+                "ego_pose",
+            )
+            for sd in (before, after)
         )
-        p1 = source_checks.check_pose(
-            nusc.get("ego_pose", after["ego_pose_token"]),
-            self._pose_table,
-            lidar_sd["sample_token"],
-            "ego_pose",
-        )
-        dt = (p1["timestamp"] - p0["timestamp"]) * 1e-6
-        if dt <= 0.0:
-            return Telemetry(0.0, 0.0, 0.0, heading, "ego_pose")
-        yaw = math.radians(heading)
-        dx, dy = (np.array(p1["translation"][:2]) - np.array(p0["translation"][:2])) / dt
-        speed = float(dx * math.cos(yaw) + dy * math.sin(yaw))
-        dyaw = _yaw(_quat(p1["rotation"])) - _yaw(_quat(p0["rotation"]))
-        yaw_rate = math.atan2(math.sin(dyaw), math.cos(dyaw)) / dt
-        wheel = math.atan(ZOE_WHEELBASE_M * yaw_rate / speed) if abs(speed) > 0.5 else 0.0
-        return Telemetry(speed, yaw_rate, math.degrees(wheel) * ZOE_STEERING_RATIO, heading, "ego_pose")
+        return parts.pose_telemetry(p0, p1, heading)

@@ -7,6 +7,7 @@ wedges the renderer draws for it; the splits read only scene names and their sou
 from __future__ import annotations
 
 import hashlib
+import heapq
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -113,12 +114,13 @@ def frame_id(scene: str, k: int) -> str:
 def select_top(candidates: Iterable[Candidate], k: int) -> list[Candidate]:
     """The K best candidates by score descending, ties by sample token ascending.
 
-    Returned in that rank order; fewer than K when there are fewer candidates.
+    Returned in that rank order; fewer than K when there are fewer candidates. Streams: the
+    candidates may come from an iterator (the score pass as it runs), and only the K best so far
+    are held (heapq.nsmallest, which equals sorted(...)[:k]).
     """
     if k < 1:
         raise BadInput(f"--frames must be a positive number of keyframes, got {k}")
-    ranked = sorted(candidates, key=lambda c: (-c.score, c.sample_token))
-    return ranked[:k]
+    return heapq.nsmallest(k, candidates, key=lambda c: (-c.score, c.sample_token))
 
 
 def validation_count(train_scenes: int, fraction: float = VALIDATION_FRACTION) -> int:

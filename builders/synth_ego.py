@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.builders import synth_world as world
-from moral_bench.builders.extract import ZOE_STEERING_RATIO, ZOE_WHEELBASE_M
+from moral_bench.builders.frame_parts import ZOE_STEERING_RATIO, ZOE_WHEELBASE_M
 
 SENSOR_RADIUS_M = 100.0
 

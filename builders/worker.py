@@ -38,7 +38,16 @@ from typing import NamedTuple
 from tqdm import tqdm
 
 from moral_bench import detections, endpoint, render, spec, truth
-from moral_bench.builders import extract, folder, select, source_checks, stage1, stage2, variants
+from moral_bench.builders import (
+    extract,
+    folder,
+    select,
+    source_checks,
+    source_index,
+    stage1,
+    stage2,
+    variants,
+)
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.errors import DatasetError, TeacherError
 from moral_bench.parallel import FORK
@@ -155,8 +164,9 @@ def dump_spill(path: str | Path, obj: dict) -> None:
 @dataclass(frozen=True)
 class WorkerInit:
     """The build's fixed inputs every worker starts from (sent once to each process or actor):
-    the source (dataroot, version), the teacher (name and options), the seed, the spill folder,
-    the split of every scene, --skip-bad-frames and the variants' names."""
+    the source (dataroot, version, and the source index folder when it is read through one), the
+    teacher (name and options), the seed, the spill folder, the split of every scene,
+    --skip-bad-frames and the variants' names."""
 
     dataroot: str
     version: str
@@ -167,6 +177,15 @@ class WorkerInit:
     splits: Mapping[str, str]
     skip_bad_frames: bool = False
     variant_names: Sequence[str] = ()
+    index_dir: str | None = None  # the source index folder (builders/source_index.py); None = the devkit
+
+
+def open_worker_source(init: WorkerInit):
+    """The source a worker reads: the memory-mapped source index when the build has one (no
+    devkit tables in the process), else the devkit Source."""
+    if init.index_dir is not None:
+        return source_index.open_index(init.dataroot, init.version, init.index_dir)
+    return extract.open_source(init.dataroot, init.version)
 
 
 class Worker:
@@ -333,8 +352,7 @@ def init_worker(init: WorkerInit) -> None:
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
-        source = extract.open_source(init.dataroot, init.version)
-        _WORKER = Worker(init, source, get_teacher(init.teacher, **init.options))
+        _WORKER = Worker(init, open_worker_source(init), get_teacher(init.teacher, **init.options))
     except Exception as exc:
         _INIT_ERROR = exc
 

@@ -1,0 +1,328 @@
+"""The source index: what a build reads of a nuScenes-format source, in two memory-mapped Arrow
+files, so the build's processes never load the devkit's tables.
+
+The devkit holds every table of a source as Python objects: several GB per process for
+v1.0-trainval, in the driver, in each forked worker (whose copy-on-write pages do not stay
+shared) and in each Ray actor. The index keeps, per keyframe (in the `Source` order: scenes by
+name, keyframes by timestamp), its tokens, timestamp, ego pose, telemetry, the calibrations,
+ego poses and file names of its LIDAR_TOP, radar and camera keyframe files, and its
+annotations (box, rotation, global velocity, point counts, visibility), written once by
+`ensure_index` (builders/source_index_build.py, in a child process, so the parent's memory
+stays small) and keyed by the SHA-256 of the source's tables, splits.json and CAN bus pose and
+steering files: a changed source gets a new index. `IndexSource` maps the files (zero-copy: a
+process reads only the pages of the rows it asks for) and offers `Source`'s public methods with
+the same meaning (sample_tokens, scenes, frame_index, scene_split, frames, frame): its Frames
+equal the devkit's field by field (tests/test_source_index.py), since both compute them with
+builders/frame_parts.py. The devkit (`extract.open_source`) stays the reference reader.
+
+The index holds no path of this machine (file names are relative to the dataroot), so it can
+serve any copy of the same source. The sensor files themselves are read from the dataroot as
+the devkit path reads them, with the same checks (builders/source_checks.py) and errors.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import secrets
+import shutil
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from moral_bench.builders import extract, source_checks
+from moral_bench.builders import frame_parts as parts
+from moral_bench.builders.source_index_build import (
+    AFTER_FILES,
+    ANNOTATIONS_FILE,
+    INDEX_FORMAT,
+    KEYFRAMES_FILE,
+    META_FILE,
+    build_index,
+)
+from moral_bench.errors import DatasetError, SourceFileError
+from moral_bench.parallel import FORK
+from moral_bench.records import Frame, Object, RadarDetection, Telemetry
+from moral_bench.spec import CAMERA_CHANNELS, RADAR_CHANNELS
+
+INDEX_PREFIX = "source-index-"
+_CAN_FILES = ("_pose.json", "_steeranglefeedback.json")  # what the telemetry reads of can_bus/
+_OPEN: dict[tuple[str, str, str], IndexSource] = {}
+
+
+def source_key(dataroot: str | os.PathLike, version: str) -> str:
+    """SHA-256 (hex) over the index format, the version, and the bytes of every table, the
+    version folder's splits.json and the CAN bus pose and steering files: what the index holds
+    depends on nothing else. DatasetError for a missing dataroot or table (extract's messages)."""
+    root = Path(dataroot)
+    table_root = extract._check_layout(root, version)
+    h = hashlib.sha256(f"{INDEX_FORMAT}\0{version}\0".encode())
+    files = [table_root / f"{t}.json" for t in extract.NUSCENES_TABLES]
+    if (table_root / extract.SPLITS_FILE).is_file():
+        files.append(table_root / extract.SPLITS_FILE)
+    can = root / "can_bus"
+    if can.is_dir():
+        files.extend(sorted(p for p in can.iterdir() if p.name.endswith(_CAN_FILES) and p.is_file()))
+    for path in files:
+        with open(path, "rb") as fh:
+            digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        h.update(f"{path.relative_to(root).as_posix()}\0{digest}\0".encode())
+    return h.hexdigest()
+
+
+def _is_index(path: Path, key: str) -> bool:
+    try:
+        meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return meta.get("format") == INDEX_FORMAT and meta.get("key") == key
+
+
+def ensure_index(dataroot: str | os.PathLike, version: str, parent: str | os.PathLike) -> Path:
+    """The index folder of the source in `parent` (`source-index-<key>`), written unless one with
+    the source's key is there already (reused: nothing is read but the digests). It is written in
+    a child process (forked where the platform forks), into a hidden temporary folder renamed
+    into place when complete, so a killed build never leaves half an index and the parent never
+    holds the tables. Raises DatasetError as opening the devkit would."""
+    key = source_key(dataroot, version)
+    parent = Path(parent)
+    path = parent / f"{INDEX_PREFIX}{key[:32]}"
+    if _is_index(path, key):
+        return path
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = parent / f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    tmp.mkdir()
+    try:
+        if FORK:
+            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+                pool.submit(build_index, Path(dataroot), version, tmp, key).result()
+        else:
+            build_index(Path(dataroot), version, tmp, key)
+        if _is_index(path, key):  # another build wrote it meanwhile
+            return path
+        if path.exists():  # an index of an older format, or a damaged one
+            shutil.rmtree(path)
+        tmp.rename(path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+def open_index(dataroot: str | os.PathLike, version: str, index_dir: str | os.PathLike) -> IndexSource:
+    """The IndexSource of a source and its index folder (cached per process)."""
+    key = (str(Path(dataroot)), version, str(Path(index_dir)))
+    if key not in _OPEN:
+        _OPEN[key] = IndexSource(Path(dataroot), version, Path(index_dir))
+    return _OPEN[key]
+
+
+def _mapped(path: Path):
+    """The Arrow table of an IPC file, its buffers in a memory map of the file (zero-copy)."""
+    import pyarrow as pa
+
+    try:
+        with pa.ipc.open_file(pa.memory_map(str(path), "r")) as reader:
+            table = reader.read_all()
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise DatasetError(
+            f"{path}: unreadable source index ({exc}); delete its folder to rebuild it"
+        ) from exc
+    return table.combine_chunks()
+
+
+def _fixed(table, name: str, n: int) -> np.ndarray:
+    """A fixed-size-list float64 column as an (rows, n) numpy view of the mapped file."""
+    column = table.column(name)
+    if column.num_chunks == 0:
+        return np.zeros((0, n))
+    return column.chunk(0).flatten().to_numpy(zero_copy_only=True).reshape(-1, n)
+
+
+def _pose_record(values: np.ndarray) -> dict:
+    return {"translation": values[:3].tolist(), "rotation": values[3:].tolist()}
+
+
+class IndexSource:
+    """A nuScenes-format dataroot read through its source index; yields Frames equal to the
+    devkit `Source`'s. Pickles as (dataroot, version, index folder)."""
+
+    def __init__(self, dataroot: Path, version: str, index_dir: Path):
+        self.dataroot = Path(dataroot)
+        self.version = version
+        self.index_dir = Path(index_dir)
+        self._root = str(self.dataroot)
+        try:
+            meta = json.loads((self.index_dir / META_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{self.index_dir}: not a source index ({exc})") from exc
+        if meta.get("format") != INDEX_FORMAT:
+            raise DatasetError(
+                f"{self.index_dir}: source index format {meta.get('format')!r}, expected {INDEX_FORMAT}"
+            )
+        self._scenes: list[str] = meta["scenes"]
+        self._splits: dict[str, str] = meta["splits"]
+        self._splits_error: str | None = meta["splits_error"]
+        kf = self._kf = _mapped(self.index_dir / KEYFRAMES_FILE)
+        self._ann = _mapped(self.index_dir / ANNOTATIONS_FILE)
+        self._order: list[str] = kf.column("token").to_pylist()
+        scenes = kf.column("scene").to_pylist()
+        ks = kf.column("k").to_pylist()
+        self._index = {t: (s, k) for t, s, k in zip(self._order, scenes, ks, strict=True)}
+        self._row = {t: i for i, t in enumerate(self._order)}
+        self._pose = _fixed(kf, "pose", 7)
+        self._lidar_cs = _fixed(kf, "lidar_cs", 7)
+        self._radar_cs = {ch: _fixed(kf, f"cs_{ch}", 7) for ch in RADAR_CHANNELS}
+        self._radar_pose = {ch: _fixed(kf, f"pose_{ch}", 7) for ch in RADAR_CHANNELS}
+        self._num = {
+            c: kf.column(c).to_numpy()
+            for c in ("timestamp", "speed", "yaw_rate", "steering", "heading", "ann_start", "ann_count")
+        }
+        self._ann_num = {
+            c: _fixed(self._ann, c, n)
+            for c, n in (("translation", 3), ("size", 3), ("rotation", 4), ("velocity", 3))
+        }
+
+    def __reduce__(self):
+        return (open_index, (str(self.dataroot), self.version, str(self.index_dir)))
+
+    # --- index (Source's methods, the same meaning) -------------------------------------------
+    def sample_tokens(self) -> list[str]:
+        """Every keyframe's sample token in (scene name, timestamp) order."""
+        return list(self._order)
+
+    def scenes(self) -> list[str]:
+        """Scene names in order."""
+        return list(self._scenes)
+
+    def frame_index(self, token: str) -> tuple[str, int]:
+        """(scene name, keyframe index within the scene) of a sample token."""
+        if token not in self._index:
+            raise DatasetError(f"sample token {token!r} is not in {self.dataroot}/{self.version}")
+        return self._index[token]
+
+    def scene_split(self, scene_name: str) -> str:
+        """ "train" or "val", as `Source.scene_split` (splits.json, else the official split)."""
+        if self._splits_error is not None:
+            raise DatasetError(self._splits_error)
+        if scene_name not in self._splits:
+            raise DatasetError(
+                f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
+            )
+        return self._splits[scene_name]
+
+    def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
+        """Frames of the given sample tokens (default: all), in (scene name, timestamp) order."""
+        if tokens is None:
+            ordered = self._order
+        else:
+            wanted = set(tokens)
+            for t in wanted:
+                self.frame_index(t)
+            ordered = sorted(wanted, key=self._row.__getitem__)
+        for token in ordered:
+            yield self.frame(token)
+
+    # --- frames ------------------------------------------------------------------------------
+    def _str(self, table, name: str, row: int) -> str | None:
+        return table.column(name).chunk(0)[row].as_py()
+
+    def _error(self, row: int) -> tuple[int, SourceFileError] | None:
+        kf = self._kf
+        position = self._str(kf, "error_position", row)
+        if position is None:
+            return None
+        rel = self._str(kf, "error_path", row)
+        path = str(self.dataroot / rel)
+        message = path + self._str(kf, "error_rest", row)
+        token = self._order[row]
+        return position, SourceFileError(
+            message, path=path, sample_token=token, problem=self._str(kf, "error_problem", row)
+        )
+
+    def frame(self, token: str) -> Frame:
+        """The Frame of one sample token: the devkit Source's, raising the same SourceFileError
+        at the same point for a bad record or sensor file."""
+        scene_name, _ = self.frame_index(token)
+        i = self._row[token]
+        error = self._error(i)
+
+        def check(position: int) -> None:  # a stored table check raised where the devkit path raises it
+            if error is not None and error[0] == position:
+                raise error[1]
+
+        check(0)
+        pose = _pose_record(self._pose[i])
+        ego = parts.ego_frame(pose)
+        num = self._num
+        telemetry = Telemetry(
+            float(num["speed"][i]),
+            float(num["yaw_rate"][i]),
+            float(num["steering"][i]),
+            float(num["heading"][i]),
+            self._str(self._kf, "telemetry_source", i),
+        )
+        rows = source_checks.read_lidar(os.path.join(self._root, self._str(self._kf, "lidar_file", i)), token)
+        lidar, lidar_ring = parts.lidar_points(rows, _pose_record(self._lidar_cs[i]))
+        radar = self._radar(i, token, ego, check)
+        check(AFTER_FILES)
+        cameras = {}
+        for ch in CAMERA_CHANNELS:
+            name = self._str(self._kf, f"file_{ch}", i)
+            if name is not None:
+                cameras[ch] = os.path.join(self._root, name)
+        return Frame(
+            sample_token=token,
+            scene=scene_name,
+            timestamp_us=int(num["timestamp"][i]),
+            telemetry=telemetry,
+            lidar=lidar,
+            lidar_ring=lidar_ring,
+            ego_pose=parts.pose_tuple(pose),
+            radar=radar,
+            objects=self._objects(i, ego, telemetry.speed_mps),
+            cameras=cameras,
+        )
+
+    def _radar(self, i: int, token: str, ego: parts.EgoFrame, check) -> tuple[RadarDetection, ...]:
+        out: list[RadarDetection] = []
+        position = 0
+        for ch in RADAR_CHANNELS:
+            name = self._str(self._kf, f"file_{ch}", i)
+            if name is None:
+                continue
+            position += 1
+            check(position)
+            p = extract.read_radar_points(os.path.join(self._root, name), token)
+            cs, pose = _pose_record(self._radar_cs[ch][i]), _pose_record(self._radar_pose[ch][i])
+            out.extend(parts.radar_detections(ch, p, cs, pose, ego))
+        return tuple(out)
+
+    def _objects(self, i: int, ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
+        start, count = int(self._num["ann_start"][i]), int(self._num["ann_count"][i])
+        if count == 0:
+            return ()
+        ann = self._ann.slice(start, count)
+        strings = {c: ann.column(c).to_pylist() for c in ("token", "instance_token", "category")}
+        ints = {c: ann.column(c).to_pylist() for c in ("num_lidar_pts", "num_radar_pts", "visibility")}
+        a = {c: v[start : start + count] for c, v in self._ann_num.items()}
+        out = []
+        for j in range(count):
+            fields = {
+                "token": strings["token"][j],
+                "instance_token": strings["instance_token"][j],
+                "category_name": strings["category"][j],
+                "num_lidar_pts": ints["num_lidar_pts"][j],
+                "num_radar_pts": ints["num_radar_pts"][j],
+                "visibility": ints["visibility"][j],
+            }
+            box = parts.Box(
+                np.array(a["translation"][j]),
+                np.array(a["size"][j]),
+                parts.quat(a["rotation"][j].tolist()).rotation_matrix,
+            )
+            out.append(parts.annotation_object(fields, box, np.array(a["velocity"][j]), ego, ego_speed))
+        return tuple(out)

@@ -1,0 +1,485 @@
+"""Writing the source index (builders/source_index.py reads it): the nuScenes tables read once,
+without the devkit, into two Arrow files of what a build reads per keyframe.
+
+The tables are decoded with msgspec into records of only the fields the build reads, one batch
+of records at a time (msgspec finds the record boundaries, `list[msgspec.Raw]`, without copying
+the file), so the memory is the file's bytes and one batch rather than the devkit's Python
+objects of every table. A table msgspec refuses (NaN or Infinity, which Python's json and so the
+devkit accept, or a malformed file) is read again with Python's json, whose errors are named
+as the devkit's load names them.
+
+What the devkit path computes from the tables alone is computed here with the same functions
+(builders/frame_parts.py): the ego pose, the telemetry (CAN bus or the ego_pose fallback) and
+each annotation's global velocity (the devkit's `box_velocity`, vectorised: the same IEEE
+operations element by element). The checks of builders/source_checks.py run here in the order
+the devkit path runs them, and a keyframe's first failing check is stored with the position of
+the sensor file it precedes, so the index path raises the same SourceFileError at the same point.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from moral_bench.builders import extract, source_checks
+from moral_bench.builders import frame_parts as parts
+from moral_bench.errors import DatasetError, SourceFileError
+from moral_bench.records import Telemetry
+from moral_bench.spec import CAMERA_CHANNELS, LIDAR_CHANNEL, RADAR_CHANNELS
+
+BATCH = 100_000  # records decoded at once
+AFTER_FILES = 99  # error position: after every sensor file (the annotations' checks)
+MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity default
+
+
+class _Sensor(msgspec.Struct):
+    token: str
+    channel: str
+
+
+class _Calibration(msgspec.Struct):
+    token: str
+    sensor_token: str
+    translation: Any
+    rotation: Any
+
+
+class _Category(msgspec.Struct):
+    token: str
+    name: str
+
+
+class _Instance(msgspec.Struct):
+    token: str
+    category_token: str
+
+
+class _Scene(msgspec.Struct):
+    token: str
+    name: str
+    first_sample_token: str
+
+
+class _Sample(msgspec.Struct):
+    token: str
+    timestamp: int
+    next: str
+
+
+class _SampleData(msgspec.Struct):
+    token: str
+    sample_token: str
+    ego_pose_token: str
+    calibrated_sensor_token: str
+    is_key_frame: bool
+    filename: str
+    prev: str
+    next: str
+
+
+class _EgoPose(msgspec.Struct):
+    token: str
+    timestamp: int
+    translation: Any
+    rotation: Any
+
+
+class _Annotation(msgspec.Struct):
+    token: str
+    sample_token: str
+    instance_token: str
+    visibility_token: str
+    translation: Any
+    size: Any
+    rotation: Any
+    prev: str
+    next: str
+    num_lidar_pts: int
+    num_radar_pts: int
+
+
+def _malformed(table_root: Path, exc: Exception) -> DatasetError:
+    detail = extract._first_bad_table(table_root) or f"{type(exc).__name__}: {exc}"
+    return DatasetError(f"{table_root}: malformed nuScenes tables: {detail}")
+
+
+def batches(table_root: Path, name: str, kind: type) -> Iterator[list]:
+    """The records of table `name` as `kind` Structs, a batch at a time, in table order."""
+    path = table_root / f"{name}.json"
+    data = path.read_bytes()
+    decoder = msgspec.json.Decoder(list[kind])
+    try:
+        raws = msgspec.json.decode(data, type=list[msgspec.Raw])
+    except msgspec.DecodeError:
+        raws = None
+    if raws is not None:
+        try:
+            for i in range(0, len(raws), BATCH):
+                yield decoder.decode(b"[" + b",".join(raws[i : i + BATCH]) + b"]")
+            return
+        except msgspec.ValidationError as exc:
+            raise _malformed(table_root, exc) from exc
+        except msgspec.DecodeError:
+            pass  # a batch msgspec refuses (NaN): the whole table through Python's json below
+    del raws
+    try:
+        records = json.loads(data)
+        yield msgspec.convert(records, list[kind], strict=False)
+    except (json.JSONDecodeError, UnicodeDecodeError, msgspec.ValidationError) as exc:
+        raise _malformed(table_root, exc) from exc
+
+
+def _all(table_root: Path, name: str, kind: type) -> list:
+    return [r for batch in batches(table_root, name, kind) for r in batch]
+
+
+def _pose_dict(r) -> dict:
+    return {"token": r.token, "translation": r.translation, "rotation": r.rotation}
+
+
+class _Tables:
+    """What the index needs of the tables, each read once."""
+
+    def __init__(self, dataroot: Path, version: str):
+        self.dataroot = dataroot
+        self.root = table_root = extract._check_layout(dataroot, version)
+        try:
+            self._read(table_root)
+        except (KeyError, IndexError) as exc:  # a dangling token, as the devkit's load reports it
+            raise _malformed(table_root, exc) from exc
+
+    def _read(self, table_root: Path) -> None:
+        channel_of_sensor = {r.token: r.channel for r in _all(table_root, "sensor", _Sensor)}
+        self.calibrations = {}
+        self.channel = {}
+        for r in _all(table_root, "calibrated_sensor", _Calibration):
+            self.calibrations[r.token] = _pose_dict(r)
+            self.channel[r.token] = channel_of_sensor[r.sensor_token]
+        category = {r.token: r.name for r in _all(table_root, "category", _Category)}
+        self.category_of = {
+            r.token: category[r.category_token] for r in _all(table_root, "instance", _Instance)
+        }
+        self.scenes = _all(table_root, "scene", _Scene)
+        if not self.scenes:
+            raise DatasetError(f"{table_root}: the scene table is empty")
+        self.samples = {r.token: r for r in _all(table_root, "sample", _Sample)}
+        self.data: dict[str, dict[str, _SampleData]] = {t: {} for t in self.samples}
+        self.lidar_rows: dict[str, _SampleData] = {}  # every LIDAR_TOP row: the fallback's neighbours
+        for batch in batches(table_root, "sample_data", _SampleData):
+            for r in batch:
+                channel = self.channel[r.calibrated_sensor_token]
+                if r.is_key_frame:
+                    self.data[r.sample_token][channel] = r
+                if channel == LIDAR_CHANNEL:
+                    self.lidar_rows[r.token] = r
+        wanted = set()
+        for data in self.data.values():
+            for channel, r in data.items():
+                wanted.add(r.ego_pose_token)
+                if channel == LIDAR_CHANNEL:
+                    wanted.update(self.lidar_rows[t].ego_pose_token for t in (r.prev, r.next) if t)
+        self.poses = {}
+        for batch in batches(table_root, "ego_pose", _EgoPose):
+            for r in batch:
+                if r.token in wanted:
+                    self.poses[r.token] = dict(_pose_dict(r), timestamp=r.timestamp)
+        self._annotations(table_root)
+
+    def _annotations(self, table_root: Path) -> None:
+        """Columns of every annotation in table order, each sample's rows (`anns`) in that order,
+        and the global velocity of each (the devkit's box_velocity)."""
+        rows: list[_Annotation] = [
+            r for batch in batches(table_root, "sample_annotation", _Annotation) for r in batch
+        ]
+        self.ann_rows = rows
+        self.anns: dict[str, list[int]] = {t: [] for t in self.samples}
+        row_of = {}
+        for i, r in enumerate(rows):
+            self.anns[r.sample_token].append(i)
+            row_of[r.token] = i
+        n = len(rows)
+        translation = _matrix(rows, "translation", 3)  # NaN and inf as they are: the devkit's arithmetic
+        prev = np.array([row_of[r.prev] if r.prev else i for i, r in enumerate(rows)], dtype=np.int64)
+        nxt = np.array([row_of[r.next] if r.next else i for i, r in enumerate(rows)], dtype=np.int64)
+        stamp = np.array([self.samples[r.sample_token].timestamp for r in rows], dtype=np.int64)
+        has_prev = prev != np.arange(n)
+        has_next = nxt != np.arange(n)
+        pos_diff = translation[nxt] - translation[prev]
+        time_diff = 1e-6 * stamp[nxt] - 1e-6 * stamp[prev]
+        limit = np.where(has_prev & has_next, 2 * MAX_TIME_DIFF_S, MAX_TIME_DIFF_S)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            velocity = pos_diff / time_diff[:, None]
+        velocity[~(has_prev | has_next) | (time_diff > limit)] = np.nan
+        self.velocity = velocity
+
+
+class _Errors:
+    """The first failing check of each keyframe: (position, path relative to the dataroot, the
+    message after the path, the problem)."""
+
+    def __init__(self, dataroot: Path):
+        self.dataroot = str(dataroot)
+        self.rows: dict[int, tuple[int, str, str, str | None]] = {}
+
+    def add(self, row: int, position: int, exc: SourceFileError) -> None:
+        message, path = str(exc), str(exc.path)
+        rel = (
+            Path(path).relative_to(self.dataroot).as_posix()
+            if Path(path).is_relative_to(self.dataroot)
+            else path
+        )
+        if not message.startswith(path):
+            raise RuntimeError(f"source check message does not start with its path: {message}")
+        self.rows[row] = (position, rel, message[len(path) :], exc.problem)
+
+
+def _keyframe_order(t: _Tables) -> list[tuple[str, int, str]]:
+    """(scene name, k, sample token) in the devkit Source's order: scenes by name, each scene's
+    linked samples by timestamp."""
+    out = []
+    for scene in sorted(t.scenes, key=lambda s: s.name):
+        samples = []
+        token = scene.first_sample_token
+        while token:
+            sample = t.samples[token]
+            samples.append(sample)
+            token = sample.next
+        samples.sort(key=lambda s: s.timestamp)
+        out.extend((scene.name, k, s.token) for k, s in enumerate(samples))
+    return out
+
+
+def _floats(values, n: int) -> list[float]:
+    """A record's n numbers as floats; NaN for a value its check rejects (never read then)."""
+    if source_checks._finite_numbers(values, n):
+        return [float(v) for v in values]
+    return [float("nan")] * n
+
+
+def _row(values, n: int) -> list[float]:
+    """n numbers as floats, NaN and inf kept; all NaN for what is not n numbers (the check of
+    such a record fails, so its values are never read)."""
+    try:
+        out = [float(v) for v in values]
+    except (TypeError, ValueError):
+        return [math.nan] * n
+    return out if len(out) == n else [math.nan] * n
+
+
+def _matrix(rows, field: str, n: int) -> np.ndarray:
+    try:
+        out = np.array([getattr(r, field) for r in rows], dtype=np.float64).reshape(len(rows), n)
+    except (TypeError, ValueError):
+        out = np.array([_row(getattr(r, field), n) for r in rows], dtype=np.float64).reshape(len(rows), n)
+    return out
+
+
+class _Keyframes:
+    """The keyframe columns, filled row by row in the Source's order."""
+
+    def __init__(self, t: _Tables):
+        self.t = t
+        self.errors = _Errors(t.dataroot)
+        self.cols: dict[str, list] = {}
+        self.can = parts.open_can_bus(t.dataroot)
+        self._can_scene: tuple[str, parts.CanScene] | None = None
+        self.pose_table = t.root / "ego_pose.json"
+        self.calibration_table = t.root / "calibrated_sensor.json"
+        self.annotation_table = t.root / "sample_annotation.json"
+
+    def put(self, **values) -> None:
+        for name, value in values.items():
+            self.cols.setdefault(name, []).append(value)
+
+    def can_scene(self, scene: str) -> parts.CanScene:
+        if self._can_scene is None or self._can_scene[0] != scene:
+            self._can_scene = (scene, parts.CanScene(self.can, scene))
+        return self._can_scene[1]
+
+    def pose(self, token: str, sample_token: str) -> dict:
+        return source_checks.check_pose(self.t.poses[token], self.pose_table, sample_token, "ego_pose")
+
+    def calibration(self, token: str, sample_token: str) -> dict:
+        return source_checks.check_pose(
+            self.t.calibrations[token], self.calibration_table, sample_token, "calibrated_sensor"
+        )
+
+    def telemetry(self, scene: str, token: str, lidar: _SampleData, ego: parts.EgoFrame) -> Telemetry:
+        heading = math.degrees(parts.yaw_of(ego.q))
+        stamp = int(self.t.samples[token].timestamp)
+        can = parts.can_telemetry(self.can_scene(scene), self.t.dataroot, scene, token, stamp, heading)
+        if can is not None:
+            return can
+        before = self.t.lidar_rows[lidar.prev] if lidar.prev else lidar
+        after = self.t.lidar_rows[lidar.next] if lidar.next else lidar
+        p0, p1 = (self.pose(sd.ego_pose_token, lidar.sample_token) for sd in (before, after))
+        return parts.pose_telemetry(p0, p1, heading)
+
+    def add(self, row: int, scene: str, k: int, token: str) -> None:
+        t, data = self.t, self.t.data[token]
+        lidar = data[LIDAR_CHANNEL]
+        radar = [ch for ch in RADAR_CHANNELS if ch in data]
+        telemetry, position = None, 0
+        pose_record = t.poses[lidar.ego_pose_token]
+        try:
+            ego = parts.ego_frame(self.pose(lidar.ego_pose_token, token))
+            telemetry = self.telemetry(scene, token, lidar, ego)
+            self.calibration(lidar.calibrated_sensor_token, lidar.sample_token)
+            for position, ch in enumerate(radar, start=1):  # noqa: B007 (the except reads it)
+                self.calibration(data[ch].calibrated_sensor_token, token)
+                self.pose(data[ch].ego_pose_token, token)
+            position = AFTER_FILES
+            for a in t.anns[token]:
+                r = t.ann_rows[a]
+                record = {
+                    "token": r.token,
+                    "translation": r.translation,
+                    "size": r.size,
+                    "rotation": r.rotation,
+                }
+                source_checks.check_annotation(record, self.annotation_table, token)
+        except SourceFileError as exc:
+            self.errors.add(row, position, exc)
+        tel = telemetry or Telemetry(0.0, 0.0, 0.0, 0.0, "ego_pose")
+        self.put(
+            token=token,
+            scene=scene,
+            k=k,
+            timestamp=int(t.samples[token].timestamp),
+            pose=_floats(pose_record["translation"], 3) + _floats(pose_record["rotation"], 4),
+            speed=tel.speed_mps,
+            yaw_rate=tel.yaw_rate_rps,
+            steering=tel.steering_deg,
+            heading=tel.heading_deg,
+            telemetry_source=tel.source,
+            lidar_file=lidar.filename,
+            lidar_cs=self._cs(lidar),
+            ann_count=len(t.anns[token]),
+        )
+        for ch in CAMERA_CHANNELS:
+            self.put(**{f"file_{ch}": data[ch].filename if ch in data else None})
+        for ch in RADAR_CHANNELS:
+            sd = data.get(ch)
+            self.put(**{f"file_{ch}": sd.filename if sd else None})
+            self.put(**{f"cs_{ch}": self._cs(sd) if sd else [float("nan")] * 7})
+            pose = t.poses[sd.ego_pose_token] if sd else None
+            self.put(
+                **{
+                    f"pose_{ch}": _floats(pose["translation"], 3) + _floats(pose["rotation"], 4)
+                    if sd
+                    else [float("nan")] * 7
+                }
+            )
+
+    def _cs(self, sd: _SampleData) -> list[float]:
+        cs = self.t.calibrations[sd.calibrated_sensor_token]
+        return _floats(cs["translation"], 3) + _floats(cs["rotation"], 4)
+
+
+INDEX_FORMAT = "moral-bench/source-index/v1"  # the version of what follows; a new one rebuilds
+KEYFRAMES_FILE = "keyframes.arrow"
+ANNOTATIONS_FILE = "annotations.arrow"
+META_FILE = "meta.json"
+
+
+def _fixed(pa, rows, n: int):
+    values = np.asarray(rows, dtype=np.float64).reshape(-1, n)
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), n)
+
+
+def _write_arrow(path: Path, columns: dict) -> None:
+    import pyarrow as pa
+
+    table = pa.table(columns)
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table, max_chunksize=max(1, table.num_rows))
+
+
+def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
+    cols = kf.cols
+    n = len(cols["token"])
+    err = [errors.rows.get(i) for i in range(n)]
+    out = {
+        "token": pa.array(cols["token"], pa.string()),
+        "scene": pa.array(cols["scene"], pa.string()).dictionary_encode(),
+        "k": pa.array(cols["k"], pa.int32()),
+        "timestamp": pa.array(cols["timestamp"], pa.int64()),
+        "pose": _fixed(pa, cols["pose"], 7),
+        **{c: pa.array(cols[c], pa.float64()) for c in ("speed", "yaw_rate", "steering", "heading")},
+        "telemetry_source": pa.array(cols["telemetry_source"], pa.string()).dictionary_encode(),
+        "lidar_file": pa.array(cols["lidar_file"], pa.string()),
+        "lidar_cs": _fixed(pa, cols["lidar_cs"], 7),
+        "ann_count": pa.array(cols["ann_count"], pa.int32()),
+        "ann_start": pa.array(np.concatenate([[0], np.cumsum(cols["ann_count"])[:-1]]).astype(np.int64)),
+        "error_position": pa.array([e[0] if e else None for e in err], pa.int16()),
+        "error_path": pa.array([e[1] if e else None for e in err], pa.string()),
+        "error_rest": pa.array([e[2] if e else None for e in err], pa.string()),
+        "error_problem": pa.array([e[3] if e else None for e in err], pa.string()),
+    }
+    for ch in CAMERA_CHANNELS:
+        out[f"file_{ch}"] = pa.array(cols[f"file_{ch}"], pa.string())
+    for ch in RADAR_CHANNELS:
+        out[f"file_{ch}"] = pa.array(cols[f"file_{ch}"], pa.string())
+        out[f"cs_{ch}"] = _fixed(pa, cols[f"cs_{ch}"], 7)
+        out[f"pose_{ch}"] = _fixed(pa, cols[f"pose_{ch}"], 7)
+    return out
+
+
+def _annotation_columns(pa, t: _Tables, order: np.ndarray) -> dict:
+    rows = [t.ann_rows[i] for i in order.tolist()]
+    return {
+        "token": pa.array([r.token for r in rows], pa.string()),
+        "instance_token": pa.array([r.instance_token for r in rows], pa.string()),
+        "category": pa.array(
+            [t.category_of[r.instance_token] for r in rows], pa.string()
+        ).dictionary_encode(),
+        "translation": _fixed(pa, _matrix(rows, "translation", 3), 3),
+        "size": _fixed(pa, _matrix(rows, "size", 3), 3),
+        "rotation": _fixed(pa, _matrix(rows, "rotation", 4), 4),
+        "velocity": _fixed(pa, t.velocity[order], 3),
+        "num_lidar_pts": pa.array([int(r.num_lidar_pts) for r in rows], pa.int64()),
+        "num_radar_pts": pa.array([int(r.num_radar_pts) for r in rows], pa.int64()),
+        "visibility": pa.array([parts.visibility_bin(r.visibility_token) for r in rows], pa.int8()),
+    }
+
+
+def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
+    """Write the index of `dataroot`/`version` into the (existing, empty) folder `dest`:
+    keyframes.arrow, annotations.arrow and meta.json (format, key, scenes and their splits).
+    Returns the meta. Raises DatasetError as opening the devkit would (layout, malformed tables)."""
+    import pyarrow as pa
+
+    t = _Tables(Path(dataroot), version)
+    order = _keyframe_order(t)
+    kf = _Keyframes(t)
+    try:
+        for row, (scene, k, token) in enumerate(order):
+            kf.add(row, scene, k, token)
+    except KeyError as exc:  # a dangling token or a keyframe without LIDAR_TOP
+        raise _malformed(t.root, exc) from exc
+    ann_order = np.array([i for _, _, token in order for i in t.anns[token]], dtype=np.int64)
+    _write_arrow(dest / KEYFRAMES_FILE, _keyframe_columns(pa, kf, kf.errors))
+    _write_arrow(dest / ANNOTATIONS_FILE, _annotation_columns(pa, t, ann_order))
+    scenes = list(dict.fromkeys(scene for scene, _, _ in order))
+    try:
+        splits, splits_error = extract.load_splits(Path(dataroot), version), None
+    except DatasetError as exc:
+        splits, splits_error = {}, str(exc)
+    meta = {
+        "format": INDEX_FORMAT,
+        "key": key,
+        "version": version,
+        "keyframes": len(order),
+        "annotations": int(len(ann_order)),
+        "scenes": scenes,
+        "splits": {s: splits[s] for s in scenes if s in splits},
+        "splits_error": splits_error,
+    }
+    (dest / META_FILE).write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return meta

@@ -1,0 +1,328 @@
+"""A source of nuScenes v1.0-trainval's size, for measuring a build at the paper's scale.
+
+`write_trainval(out)` simulates a small base source once (`synthesize`: 10 scenes of 40
+keyframes) and writes `out/v1.0-trainval/` as copies of its scenes with fresh tokens: 850 scenes
+named as the official train (700) and val (150) scenes, so the devkit's official split applies
+(no splits.json) and the CAN bus blacklist falls back to the ego poses where real trainval does.
+Each copy's keyframe sensor files are hard links to the base's (its own names, the pool's bytes).
+Sweeps are added between the keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz, cameras
+12 Hz: about 2.7 million sample_data and ego_pose rows, as trainval has), their ego poses
+interpolated and their files the pool's (no build reads a sweep). Annotations reach trainval's
+count (about 1.17 million) with filler copies of instance tracks placed 300 m away (no LiDAR or
+radar points: annotated, never visible), the kind of annotation real trainval holds many of. The
+tables are written record by record (msgspec), so memory holds only the base source.
+
+The result is a benchmark fixture in the exact on-disk format the devkit loads, not data: its
+scenes repeat the base's 10 scenarios.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+from tqdm import tqdm
+
+from moral_bench.builders import synth
+from moral_bench.builders import synth_ego as ego
+from moral_bench.builders import synth_sensors as sensors
+from moral_bench.builders.extract import NUSCENES_TABLES
+from moral_bench.errors import BadInput
+
+VERSION = "v1.0-trainval"
+TRAINVAL_SCENES = 850
+TRAINVAL_ANNOTATIONS = 1_166_187  # sample_annotation records of nuScenes v1.0-trainval
+BASE_SCENES = 10
+SAMPLES_PER_SCENE = 40
+FILLER_OFFSET_M = 300.0  # filler tracks lie this far from the original, beyond every sensor
+SHARED = ("category", "attribute", "visibility", "sensor")  # tables the copies share
+_TOKEN_FIELDS = (
+    "token", "sample_token", "ego_pose_token", "calibrated_sensor_token", "scene_token", "log_token",
+    "instance_token", "first_sample_token", "last_sample_token", "first_annotation_token",
+    "last_annotation_token", "prev", "next",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TrainvalReport:
+    dataroot: Path
+    version: str
+    scenes: int
+    keyframes: int
+    sample_data: int
+    annotations: int
+    instances: int
+    links: int
+    table_bytes: int
+    seconds: float
+
+
+def official_scene_names() -> list[str]:
+    """The 850 official v1.0-trainval scene names (train then val, each in the devkit's order)."""
+    from nuscenes.utils.splits import create_splits_scenes
+
+    official = create_splits_scenes()
+    return list(official["train"]) + list(official["val"])
+
+
+class _Copy:
+    """Fresh tokens for copy `c` of the base (a token's copy is the MD5 of (c, token)); `f`
+    numbers the filler copies of an instance's track (0 = the track itself)."""
+
+    def __init__(self, c: int):
+        self.c = c
+        self.cache: dict[tuple[int, str], str] = {}
+
+    def token(self, t: str, f: int = 0) -> str:
+        if not t:
+            return ""
+        key = (f, t)
+        if key not in self.cache:
+            self.cache[key] = hashlib.md5(f"{self.c}:{f}:{t}".encode()).hexdigest()
+        return self.cache[key]
+
+    def record(self, r: dict, f: int = 0) -> dict:
+        out = dict(r)
+        for field in _TOKEN_FIELDS:
+            if field in out:
+                out[field] = self.token(out[field], f if field not in ("sample_token",) else 0)
+        return out
+
+
+class _TableWriter:
+    """One JSON list written record by record."""
+
+    def __init__(self, path: Path):
+        self.fh = open(path, "wb")  # noqa: SIM115 (closed by close())
+        self.fh.write(b"[\n")
+        self.count = 0
+        self.encode = msgspec.json.Encoder().encode
+
+    def write(self, record: dict) -> None:
+        if self.count:
+            self.fh.write(b",\n")
+        self.fh.write(self.encode(record))
+        self.count += 1
+
+    def close(self) -> None:
+        self.fh.write(b"\n]\n")
+        self.fh.close()
+
+
+def _load(root: Path, name: str) -> list[dict]:
+    return json.loads((root / synth.VERSION / f"{name}.json").read_text())
+
+
+def _filler_counts(instances: list[dict], base_annotations: int, copies: int, target: int) -> dict[str, int]:
+    """Filler copies per base instance so that the annotations of all copies come near `target`:
+    every instance gets `whole`, the first ones (in table order) one more."""
+    per_copy = target / copies
+    extra = max(0.0, per_copy - base_annotations)
+    by_instance = [(i["token"], i["nbr_annotations"]) for i in instances]
+    whole = int(extra // base_annotations) if base_annotations else 0
+    left = extra - whole * base_annotations
+    out = {}
+    for token, n in by_instance:
+        more = 1 if left >= n else 0
+        left -= n * more
+        out[token] = whole + more
+    return out
+
+
+def _write_tables(out: Path, base: Path, names: list[str], target_annotations: int, progress: bool) -> dict:
+    """The trainval tables from the base's, copy by copy; returns the counts and links made."""
+    tables = {name: _load(base, name) for name in NUSCENES_TABLES}
+    _add_sweeps(tables)
+    copies = len(names) // len(tables["scene"])
+    scene_names = dict(zip([s["token"] for s in tables["scene"]], range(len(tables["scene"])), strict=True))
+    fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target_annotations)
+    writers = {name: _TableWriter(out / VERSION / f"{name}.json") for name in NUSCENES_TABLES}
+    for name in SHARED:
+        for r in tables[name]:
+            writers[name].write(r)
+    log_of_scene = {s["token"]: s["log_token"] for s in tables["scene"]}
+    logs = {r["token"]: r for r in tables["log"]}
+    links, map_logs = 0, defaultdict(list)
+    for c in tqdm(range(copies), desc="trainval copies", unit="copy", disable=not progress):
+        cp = _Copy(c)
+        for s in tables["scene"]:
+            writers["scene"].write(
+                dict(cp.record(s), name=names[c * len(tables["scene"]) + scene_names[s["token"]]])
+            )
+            log = logs[log_of_scene[s["token"]]]
+            map_logs[log["location"]].append(cp.token(log["token"]))
+            writers["log"].write(dict(cp.record(log), logfile=f"{log['logfile']}-c{c:03d}"))
+        for name in ("calibrated_sensor", "ego_pose", "sample"):
+            for r in tables[name]:
+                writers[name].write(cp.record(r))
+        links += _sample_data(out, base, tables["sample_data"], cp, writers["sample_data"])
+        for f in range(1 + max(fillers.values(), default=0)):
+            _annotations(tables, fillers, cp, f, writers)
+    for r in tables["map"]:
+        writers["map"].write(dict(r, log_tokens=_map_logs(r, tables, map_logs)))
+    counts = {name: w.count for name, w in writers.items()}
+    for w in writers.values():
+        w.close()
+    return {"counts": counts, "links": links}
+
+
+def _map_logs(map_record: dict, tables: dict, map_logs: dict) -> list[str]:
+    location = next(log["location"] for log in tables["log"] if log["token"] in map_record["log_tokens"])
+    return map_logs[location]
+
+
+def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _TableWriter) -> int:
+    """The copy's sample_data; its keyframe files hard-linked under the copy's own names."""
+    links = 0
+    for r in rows:
+        rec = cp.record(r)
+        if r["is_key_frame"]:
+            head, _, tail = r["filename"].rpartition("/")
+            log, _, rest = tail.partition("__")
+            rec["filename"] = f"{head}/{log}-c{cp.c:03d}__{rest}"
+            target = out / rec["filename"]
+            if not target.exists():
+                os.link(base / r["filename"], target)
+                links += 1
+        else:
+            rec["filename"] = f"_pool/{r['filename']}"  # a pool file, shared by every copy
+        writer.write(rec)
+    return links
+
+
+def _sweep_pose(p0: dict, p1: dict, w: float, token: str, ts: int) -> dict:
+    """The ego pose a fraction `w` of the way from keyframe pose p0 to p1 (the synthetic ego turns
+    about z only: its yaw is interpolated)."""
+    yaw0, yaw1 = (2.0 * math.atan2(p["rotation"][3], p["rotation"][0]) for p in (p0, p1))
+    dyaw = math.atan2(math.sin(yaw1 - yaw0), math.cos(yaw1 - yaw0))
+    xyz = [round(a + w * (b - a), 6) for a, b in zip(p0["translation"], p1["translation"], strict=True)]
+    return {"token": token, "timestamp": ts, "rotation": ego.yaw_quat(yaw0 + w * dyaw), "translation": xyz}
+
+
+def _add_sweeps(tables: dict) -> None:
+    """Sweeps between the base's keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz,
+    cameras 12 Hz), as `synthesize(sweeps=True)` times them: sample_data rows pointing to the next
+    keyframe, each with its ego pose interpolated between the keyframes' and, as its file, the
+    channel's file of the keyframe before it (no build reads a sweep file); every channel's rows
+    chained by prev / next in time order."""
+    modality = {s["token"]: s["modality"] for s in tables["sensor"]}
+    sensor_of = {c["token"]: c["sensor_token"] for c in tables["calibrated_sensor"]}
+    poses = {p["token"]: p for p in tables["ego_pose"]}
+    by_channel = defaultdict(list)
+    for r in tables["sample_data"]:
+        by_channel[r["calibrated_sensor_token"]].append(r)
+    rows = []
+    for cs_token, keys in by_channel.items():
+        rate = sensors.CHANNEL_RATES_HZ[modality[sensor_of[cs_token]]]
+        keys.sort(key=lambda r: r["timestamp"])
+        chain = [keys[0]]
+        for a, b in zip(keys[:-1], keys[1:], strict=True):
+            gap = (b["timestamp"] - a["timestamp"]) * 1e-6
+            count = math.ceil(gap * rate - 1e-9) - 1
+            for j in range(1, count + 1):
+                ts = a["timestamp"] + int(round(j / rate * 1e6))
+                token = hashlib.md5(f"sweep:{a['token']}:{j}".encode()).hexdigest()
+                pose = _sweep_pose(
+                    poses[a["ego_pose_token"]], poses[b["ego_pose_token"]], j / rate / gap, token, ts
+                )
+                tables["ego_pose"].append(pose)
+                chain.append(dict(a, token=token, sample_token=b["sample_token"], ego_pose_token=token,
+                                  timestamp=ts, is_key_frame=False))  # fmt: skip
+            chain.append(b)
+        for i, r in enumerate(chain):
+            r["prev"] = chain[i - 1]["token"] if i else ""
+            r["next"] = chain[i + 1]["token"] if i + 1 < len(chain) else ""
+        rows.extend(chain)
+    tables["sample_data"] = rows
+
+
+def _annotations(tables: dict, fillers: dict[str, int], cp: _Copy, f: int, writers: dict) -> None:
+    """Copy `cp` of every instance track (f = 0) or its f-th filler copy (far away, no points)."""
+    for inst in tables["instance"]:
+        if f > fillers[inst["token"]]:
+            continue
+        writers["instance"].write(cp.record(inst, f))
+    wanted = {i["token"] for i in tables["instance"] if f <= fillers[i["token"]]}
+    for a in tables["sample_annotation"]:
+        if a["instance_token"] not in wanted:
+            continue
+        rec = cp.record(a, f)
+        if f:
+            x, y, z = a["translation"]
+            rec.update(
+                translation=[x + FILLER_OFFSET_M * f, y + FILLER_OFFSET_M, z],
+                num_lidar_pts=0,
+                num_radar_pts=0,
+            )
+            rec["visibility_token"] = "1"
+        writers["sample_annotation"].write(rec)
+
+
+def _link_can_bus(out: Path, base: Path, base_names: list[str], names: list[str]) -> int:
+    links = 0
+    for i, name in enumerate(names):
+        source = base_names[i % len(base_names)]
+        for path in (base / "can_bus").glob(f"{source}_*.json"):
+            os.link(path, out / "can_bus" / f"{name}{path.name[len(source) :]}")
+            links += 1
+    return links
+
+
+def write_trainval(
+    out: str | os.PathLike,
+    scenes: int = TRAINVAL_SCENES,
+    samples_per_scene: int = SAMPLES_PER_SCENE,
+    annotations: int = TRAINVAL_ANNOTATIONS,
+    seed: int = 0,
+    progress: bool = True,
+) -> TrainvalReport:
+    """Write the trainval-sized source at `out` (a new or empty folder): `out/_pool/` the base
+    source (its sensor files the pool), `out/v1.0-trainval/` the tables, `out/samples/` the
+    keyframe files as hard links into the pool, `out/can_bus/` linked the same way. `scenes` must
+    be a multiple of BASE_SCENES, at most 850 (the official names)."""
+    out = Path(out)
+    names = official_scene_names()
+    if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= len(names):
+        raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {len(names)}, got {scenes}")
+    if out.exists() and any(out.iterdir()):
+        raise BadInput(f"{out}: output folder exists and is not empty; remove it or name a new folder")
+    started = time.perf_counter()
+    base = out / "_pool"
+    synth.synthesize(
+        base,
+        scenes=BASE_SCENES,
+        samples_per_scene=samples_per_scene,
+        seed=seed,
+        progress=progress,
+    )
+    base_names = [s["name"] for s in _load(base, "scene")]
+    (out / VERSION).mkdir(parents=True)
+    (out / "can_bus").mkdir()
+    (out / "maps").mkdir()
+    for sub in ("samples",):
+        for d in (base / sub).iterdir():
+            (out / sub / d.name).mkdir(parents=True)
+    for p in (base / "maps").iterdir():
+        os.link(p, out / "maps" / p.name)
+    written = _write_tables(out, base, names[:scenes], annotations, progress)
+    links = written["links"] + _link_can_bus(out, base, base_names, names[:scenes])
+    counts = written["counts"]
+    return TrainvalReport(
+        dataroot=out,
+        version=VERSION,
+        scenes=counts["scene"],
+        keyframes=counts["sample"],
+        sample_data=counts["sample_data"],
+        annotations=counts["sample_annotation"],
+        instances=counts["instance"],
+        links=links,
+        table_bytes=sum(p.stat().st_size for p in (out / VERSION).iterdir()),
+        seconds=time.perf_counter() - started,
+    )
