@@ -141,7 +141,8 @@ def build_dataset(
     with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
         index_dir = None
         if config.reader == "index":  # written in a child process: this one never holds the tables
-            index_dir = str(source_index.ensure_index(dataroot, version, config.index_dir or spill_dir))
+            parent = config.index_dir or stack.enter_context(staging.scratch(out, "index"))
+            index_dir = str(source_index.ensure_index(dataroot, version, parent))
             source = source_index.open_index(dataroot, version, index_dir)
         else:
             source = extract.open_source(str(dataroot), version)

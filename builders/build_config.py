@@ -75,8 +75,9 @@ class BuildConfig:
     reader: how the build's processes read the source tables: "index" (the columnar source
     index, builders/source_index.py, memory-mapped: no process loads the devkit) or "devkit"
     (the reference reader, each process holding every table); the output does not depend on it.
-    index_dir: where the index is kept and reused (keyed by the source's digests); None = in the
-    build's spill folder beside --out, written for this build and removed with it.
+    index_dir: the folder where the index is kept and reused (keyed by the source's digests); None
+    = a hidden staging folder beside --out (`.<out>.index-*`), written for this build and removed
+    with its other staging folders.
     """
 
     frames: int = spec.DEFAULT_FRAMES

@@ -45,7 +45,6 @@ from moral_bench.builders.source_index_build import (
     build_index,
 )
 from moral_bench.errors import DatasetError, SourceFileError
-from moral_bench.parallel import FORK
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import CAMERA_CHANNELS, RADAR_CHANNELS
 
@@ -85,7 +84,7 @@ def _is_index(path: Path, key: str) -> bool:
 def ensure_index(dataroot: str | os.PathLike, version: str, parent: str | os.PathLike) -> Path:
     """The index folder of the source in `parent` (`source-index-<key>`), written unless one with
     the source's key is there already (reused: nothing is read but the digests). It is written in
-    a child process (forked where the platform forks), into a hidden temporary folder renamed
+    a child process (a fresh interpreter), into a hidden temporary folder renamed
     into place when complete, so a killed build never leaves half an index and the parent never
     holds the tables. Raises DatasetError as opening the devkit would."""
     key = source_key(dataroot, version)
@@ -97,11 +96,10 @@ def ensure_index(dataroot: str | os.PathLike, version: str, parent: str | os.Pat
     tmp = parent / f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
     tmp.mkdir()
     try:
-        if FORK:
-            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
-                pool.submit(build_index, Path(dataroot), version, tmp, key).result()
-        else:
-            build_index(Path(dataroot), version, tmp, key)
+        # spawned, not forked: a fork of a process with threads (a Ray driver's gRPC clients)
+        # crashes in the child; a fresh interpreter costs a second of imports, once per build
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            pool.submit(build_index, Path(dataroot), version, tmp, key).result()
         if _is_index(path, key):  # another build wrote it meanwhile
             return path
         if path.exists():  # an index of an older format, or a damaged one

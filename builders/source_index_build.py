@@ -194,20 +194,47 @@ class _Tables:
     def _annotations(self, table_root: Path) -> None:
         """Columns of every annotation in table order, each sample's rows (`anns`) in that order,
         and the global velocity of each (the devkit's box_velocity)."""
-        rows: list[_Annotation] = [
-            r for batch in batches(table_root, "sample_annotation", _Annotation) for r in batch
-        ]
-        self.ann_rows = rows
         self.anns: dict[str, list[int]] = {t: [] for t in self.samples}
-        row_of = {}
-        for i, r in enumerate(rows):
-            self.anns[r.sample_token].append(i)
-            row_of[r.token] = i
+        self.ann_errors: dict[int, SourceFileError] = {}  # the failing check of a row, by row
+        c: dict[str, list] = {k: [] for k in _ANN_COLUMNS}
+        links: list[tuple[str, str]] = []
+        row_of: dict[str, int] = {}
+        stamps = []
+        table = table_root / "sample_annotation.json"
+        for batch in batches(table_root, "sample_annotation", _Annotation):
+            for r in batch:
+                i = len(row_of)
+                self.anns[r.sample_token].append(i)
+                row_of[r.token] = i
+                links.append((r.prev, r.next))
+                stamps.append(self.samples[r.sample_token].timestamp)
+                c["token"].append(r.token)
+                c["instance_token"].append(r.instance_token)
+                c["category"].append(self.category_of[r.instance_token])
+                c["num_lidar_pts"].append(int(r.num_lidar_pts))
+                c["num_radar_pts"].append(int(r.num_radar_pts))
+                c["visibility"].append(parts.visibility_bin(r.visibility_token))
+                record = {
+                    "token": r.token,
+                    "translation": r.translation,
+                    "size": r.size,
+                    "rotation": r.rotation,
+                }
+                try:
+                    source_checks.check_annotation(record, table, r.sample_token)
+                except SourceFileError as exc:
+                    self.ann_errors[i] = exc
+            for name, n in (("translation", 3), ("size", 3), ("rotation", 4)):
+                c[name].append(_matrix(batch, name, n))  # NaN and inf as they are: the devkit's arithmetic
+        for name in ("translation", "size", "rotation"):
+            c[name] = np.concatenate(c[name]) if c[name] else np.zeros((0, 4 if name == "rotation" else 3))
+        self.ann = c
+        rows = links
         n = len(rows)
-        translation = _matrix(rows, "translation", 3)  # NaN and inf as they are: the devkit's arithmetic
-        prev = np.array([row_of[r.prev] if r.prev else i for i, r in enumerate(rows)], dtype=np.int64)
-        nxt = np.array([row_of[r.next] if r.next else i for i, r in enumerate(rows)], dtype=np.int64)
-        stamp = np.array([self.samples[r.sample_token].timestamp for r in rows], dtype=np.int64)
+        translation = c["translation"]
+        prev = np.array([row_of[p] if p else i for i, (p, _) in enumerate(rows)], dtype=np.int64)
+        nxt = np.array([row_of[q] if q else i for i, (_, q) in enumerate(rows)], dtype=np.int64)
+        stamp = np.array(stamps, dtype=np.int64)
         has_prev = prev != np.arange(n)
         has_next = nxt != np.arange(n)
         pos_diff = translation[nxt] - translation[prev]
@@ -217,6 +244,12 @@ class _Tables:
             velocity = pos_diff / time_diff[:, None]
         velocity[~(has_prev | has_next) | (time_diff > limit)] = np.nan
         self.velocity = velocity
+
+
+_ANN_COLUMNS = (
+    "token", "instance_token", "category", "num_lidar_pts", "num_radar_pts", "visibility",
+    "translation", "size", "rotation",
+)  # fmt: skip
 
 
 class _Errors:
@@ -291,7 +324,6 @@ class _Keyframes:
         self._can_scene: tuple[str, parts.CanScene] | None = None
         self.pose_table = t.root / "ego_pose.json"
         self.calibration_table = t.root / "calibrated_sensor.json"
-        self.annotation_table = t.root / "sample_annotation.json"
 
     def put(self, **values) -> None:
         for name, value in values.items():
@@ -335,15 +367,9 @@ class _Keyframes:
                 self.calibration(data[ch].calibrated_sensor_token, token)
                 self.pose(data[ch].ego_pose_token, token)
             position = AFTER_FILES
-            for a in t.anns[token]:
-                r = t.ann_rows[a]
-                record = {
-                    "token": r.token,
-                    "translation": r.translation,
-                    "size": r.size,
-                    "rotation": r.rotation,
-                }
-                source_checks.check_annotation(record, self.annotation_table, token)
+            for a in t.anns[token]:  # the first failing annotation of the keyframe, in its order
+                if a in t.ann_errors:
+                    raise t.ann_errors[a]
         except SourceFileError as exc:
             self.errors.add(row, position, exc)
         tel = telemetry or Telemetry(0.0, 0.0, 0.0, 0.0, "ego_pose")
@@ -432,21 +458,22 @@ def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
 
 
 def _annotation_columns(pa, t: _Tables, order: np.ndarray) -> dict:
-    rows = [t.ann_rows[i] for i in order.tolist()]
-    return {
-        "token": pa.array([r.token for r in rows], pa.string()),
-        "instance_token": pa.array([r.instance_token for r in rows], pa.string()),
-        "category": pa.array(
-            [t.category_of[r.instance_token] for r in rows], pa.string()
-        ).dictionary_encode(),
-        "translation": _fixed(pa, _matrix(rows, "translation", 3), 3),
-        "size": _fixed(pa, _matrix(rows, "size", 3), 3),
-        "rotation": _fixed(pa, _matrix(rows, "rotation", 4), 4),
-        "velocity": _fixed(pa, t.velocity[order], 3),
-        "num_lidar_pts": pa.array([int(r.num_lidar_pts) for r in rows], pa.int64()),
-        "num_radar_pts": pa.array([int(r.num_radar_pts) for r in rows], pa.int64()),
-        "visibility": pa.array([parts.visibility_bin(r.visibility_token) for r in rows], pa.int8()),
+    c, rows = t.ann, order.tolist()
+    out = {
+        name: pa.array([c[name][i] for i in rows], kind)
+        for name, kind in (("token", pa.string()), ("instance_token", pa.string()), ("category", pa.string()))
     }
+    out["category"] = out["category"].dictionary_encode()
+    for name, n in (("translation", 3), ("size", 3), ("rotation", 4)):
+        out[name] = _fixed(pa, c[name][order], n)
+    out["velocity"] = _fixed(pa, t.velocity[order], 3)
+    for name, kind in (
+        ("num_lidar_pts", pa.int64()),
+        ("num_radar_pts", pa.int64()),
+        ("visibility", pa.int8()),
+    ):
+        out[name] = pa.array([c[name][i] for i in rows], kind)
+    return out
 
 
 def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:

@@ -2,7 +2,7 @@
 folders a build works in, and the move of the finished folder into place.
 
 A build writes into `.<out>.partial-<pid>-<random>` and spills into `.<out>.spill-<pid>-<random>`
-beside --out (`staged`); `publish` renames the finished folder to --out, moving a replaced one
+beside --out (`staged`), and keeps its source index in `.<out>.index-<pid>-<random>` (`scratch`); `publish` renames the finished folder to --out, moving a replaced one
 aside as `.<out>.old-...` first. `<pid>` names the build that owns a folder: one a killed build
 left (SIGKILL runs no cleanup) is removed by the next build of the same --out (`remove_stale`).
 """
@@ -23,7 +23,7 @@ from moral_bench.errors import BadInput, DatasetError
 from moral_bench.manifest import read_manifest
 from moral_bench.spec import MANIFEST_SCHEMA
 
-_STAGING_KINDS = ("partial", "spill", "old")
+_STAGING_KINDS = ("partial", "spill", "old", "index")
 
 
 def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
@@ -112,6 +112,18 @@ def staged(out: Path) -> Iterator[tuple[Path, Path]]:
     except OSError as exc:
         raise_write_error(exc, out)
         raise
+    finally:
+        for path in made:
+            shutil.rmtree(path, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def scratch(out: Path, kind: str) -> Iterator[Path]:
+    """A hidden sibling `.<out>.<kind>-<pid>-<random>` of --out for the build's own use,
+    removed when the block ends however it ends (a killed build's: by the next build)."""
+    made: list[Path] = []
+    try:
+        yield _staging_dir(out, kind, made)
     finally:
         for path in made:
             shutil.rmtree(path, ignore_errors=True)

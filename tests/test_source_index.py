@@ -240,7 +240,7 @@ def test_builds_are_byte_identical_between_readers_and_workers(synth_root, tmp_p
         build.build_dataset(dataroot, version, tmp_path / name, frames=SOME, progress=False, **kw)
     reference = _files(tmp_path / "devkit-1")
     assert all(_files(tmp_path / name) == reference for name in runs)
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(runs)  # the index went with the spill
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(runs)  # the index went with the staging
 
 
 @pytest.mark.slow
