@@ -151,9 +151,10 @@ def ensure_source(dataroot: Path, scenes: int) -> None:
     if (dataroot / VERSION / "scene.json").is_file():
         print(f"source: {dataroot} (kept from an earlier run)")
         return
-    from moral_bench.builders.synth_trainval import write_trainval
+    from moral_bench.builders.synth_trainval import TRAINVAL_ANNOTATIONS, TRAINVAL_SCENES, write_trainval
 
-    report = write_trainval(dataroot, scenes=scenes, progress=False)
+    annotations = round(TRAINVAL_ANNOTATIONS * scenes / TRAINVAL_SCENES)  # trainval's per keyframe
+    report = write_trainval(dataroot, scenes=scenes, annotations=annotations, progress=False)
     disk = subprocess.run(["du", "-sb", str(dataroot)], capture_output=True, text=True).stdout.split()[0]
     print(
         f"source: {report.scenes} scenes, {report.keyframes} keyframes, {report.sample_data} sample_data "

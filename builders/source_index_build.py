@@ -165,25 +165,26 @@ class _Tables:
         self.category_of = {
             r.token: category[r.category_token] for r in _all(table_root, "instance", _Instance)
         }
+        self.instances: dict[str, str] = {}  # one str per instance token, not one per annotation
         self.scenes = _all(table_root, "scene", _Scene)
         if not self.scenes:
             raise DatasetError(f"{table_root}: the scene table is empty")
         self.samples = {r.token: r for r in _all(table_root, "sample", _Sample)}
         self.data: dict[str, dict[str, _SampleData]] = {t: {} for t in self.samples}
-        self.lidar_rows: dict[str, _SampleData] = {}  # every LIDAR_TOP row: the fallback's neighbours
+        self.lidar_pose: dict[str, str] = {}  # every LIDAR_TOP row's ego pose: the fallback's neighbours
         for batch in batches(table_root, "sample_data", _SampleData):
             for r in batch:
                 channel = self.channel[r.calibrated_sensor_token]
                 if r.is_key_frame:
                     self.data[r.sample_token][channel] = r
                 if channel == LIDAR_CHANNEL:
-                    self.lidar_rows[r.token] = r
+                    self.lidar_pose[r.token] = r.ego_pose_token
         wanted = set()
         for data in self.data.values():
             for channel, r in data.items():
                 wanted.add(r.ego_pose_token)
                 if channel == LIDAR_CHANNEL:
-                    wanted.update(self.lidar_rows[t].ego_pose_token for t in (r.prev, r.next) if t)
+                    wanted.update(self.lidar_pose[t] for t in (r.prev, r.next) if t)
         self.poses = {}
         for batch in batches(table_root, "ego_pose", _EgoPose):
             for r in batch:
@@ -209,11 +210,19 @@ class _Tables:
                 links.append((r.prev, r.next))
                 stamps.append(self.samples[r.sample_token].timestamp)
                 c["token"].append(r.token)
-                c["instance_token"].append(r.instance_token)
+                c["instance_token"].append(self.instances.setdefault(r.instance_token, r.instance_token))
                 c["category"].append(self.category_of[r.instance_token])
                 c["num_lidar_pts"].append(int(r.num_lidar_pts))
                 c["num_radar_pts"].append(int(r.num_radar_pts))
                 c["visibility"].append(parts.visibility_bin(r.visibility_token))
+            start = len(row_of) - len(batch)
+            matrices = [
+                _matrix(batch, name, n) for name, n in (("translation", 3), ("size", 3), ("rotation", 4))
+            ]
+            for name, m in zip(("translation", "size", "rotation"), matrices, strict=True):
+                c[name].append(m)  # NaN and inf as they are: the devkit's arithmetic
+            for j in _suspects(batch, matrices):  # the exact check, with its message
+                r = batch[j]
                 record = {
                     "token": r.token,
                     "translation": r.translation,
@@ -223,9 +232,7 @@ class _Tables:
                 try:
                     source_checks.check_annotation(record, table, r.sample_token)
                 except SourceFileError as exc:
-                    self.ann_errors[i] = exc
-            for name, n in (("translation", 3), ("size", 3), ("rotation", 4)):
-                c[name].append(_matrix(batch, name, n))  # NaN and inf as they are: the devkit's arithmetic
+                    self.ann_errors[start + j] = exc
         for name in ("translation", "size", "rotation"):
             c[name] = np.concatenate(c[name]) if c[name] else np.zeros((0, 4 if name == "rotation" else 3))
         self.ann = c
@@ -305,6 +312,22 @@ def _row(values, n: int) -> list[float]:
     return out if len(out) == n else [math.nan] * n
 
 
+def _suspects(batch: list, matrices: list[np.ndarray]) -> list[int]:
+    """The rows of an annotation batch check_annotation may refuse: every row unless all three
+    fields are lists of numbers (msgspec's strict conversion: no bool, no str) of the expected
+    lengths, else those with a value not finite or a size not positive. The others pass it."""
+    try:
+        for name in ("translation", "size", "rotation"):
+            msgspec.convert([getattr(r, name) for r in batch], list[list[float]])
+    except msgspec.ValidationError:
+        return list(range(len(batch)))
+    lengths = all(len(r.translation) == 3 and len(r.size) == 3 and len(r.rotation) == 4 for r in batch)
+    if not lengths:
+        return list(range(len(batch)))
+    bad = ~np.isfinite(np.hstack(matrices)).all(axis=1) | (matrices[1] <= 0).any(axis=1)
+    return np.flatnonzero(bad).tolist()
+
+
 def _matrix(rows, field: str, n: int) -> np.ndarray:
     try:
         out = np.array([getattr(r, field) for r in rows], dtype=np.float64).reshape(len(rows), n)
@@ -320,6 +343,7 @@ class _Keyframes:
         self.t = t
         self.errors = _Errors(t.dataroot)
         self.cols: dict[str, list] = {}
+        extract._defer_sklearn()  # the devkit's package import pulls in scikit-learn, unused here
         self.can = parts.open_can_bus(t.dataroot)
         self._can_scene: tuple[str, parts.CanScene] | None = None
         self.pose_table = t.root / "ego_pose.json"
@@ -348,9 +372,9 @@ class _Keyframes:
         can = parts.can_telemetry(self.can_scene(scene), self.t.dataroot, scene, token, stamp, heading)
         if can is not None:
             return can
-        before = self.t.lidar_rows[lidar.prev] if lidar.prev else lidar
-        after = self.t.lidar_rows[lidar.next] if lidar.next else lidar
-        p0, p1 = (self.pose(sd.ego_pose_token, lidar.sample_token) for sd in (before, after))
+        before = self.t.lidar_pose[lidar.prev] if lidar.prev else lidar.ego_pose_token
+        after = self.t.lidar_pose[lidar.next] if lidar.next else lidar.ego_pose_token
+        p0, p1 = (self.pose(pose, lidar.sample_token) for pose in (before, after))
         return parts.pose_telemetry(p0, p1, heading)
 
     def add(self, row: int, scene: str, k: int, token: str) -> None:
