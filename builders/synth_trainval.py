@@ -64,12 +64,15 @@ class TrainvalReport:
     seconds: float
 
 
-def official_scene_names() -> list[str]:
-    """The 850 official v1.0-trainval scene names (train then val, each in the devkit's order)."""
+def official_scene_names(count: int = TRAINVAL_SCENES) -> list[str]:
+    """`count` official v1.0-trainval scene names, train and val in trainval's proportion (700 :
+    150; all 850 for count 850): the first of each list in the devkit's order, train first."""
     from nuscenes.utils.splits import create_splits_scenes
 
     official = create_splits_scenes()
-    return list(official["train"]) + list(official["val"])
+    train, val = list(official["train"]), list(official["val"])
+    n_train = round(count * len(train) / (len(train) + len(val)))
+    return train[:n_train] + val[: count - n_train]
 
 
 class _Copy:
@@ -288,9 +291,9 @@ def write_trainval(
     keyframe files as hard links into the pool, `out/can_bus/` linked the same way. `scenes` must
     be a multiple of BASE_SCENES, at most 850 (the official names)."""
     out = Path(out)
-    names = official_scene_names()
-    if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= len(names):
-        raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {len(names)}, got {scenes}")
+    if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= TRAINVAL_SCENES:
+        raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {TRAINVAL_SCENES}, got {scenes}")
+    names = official_scene_names(scenes)
     if out.exists() and any(out.iterdir()):
         raise BadInput(f"{out}: output folder exists and is not empty; remove it or name a new folder")
     started = time.perf_counter()
@@ -311,8 +314,8 @@ def write_trainval(
             (out / sub / d.name).mkdir(parents=True)
     for p in (base / "maps").iterdir():
         os.link(p, out / "maps" / p.name)
-    written = _write_tables(out, base, names[:scenes], annotations, progress)
-    links = written["links"] + _link_can_bus(out, base, base_names, names[:scenes])
+    written = _write_tables(out, base, names, annotations, progress)
+    links = written["links"] + _link_can_bus(out, base, base_names, names)
     counts = written["counts"]
     return TrainvalReport(
         dataroot=out,

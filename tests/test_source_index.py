@@ -332,3 +332,26 @@ def test_select_top_streams_and_equals_the_sorted_prefix():
     cands = [select.Candidate(f"t{9 - i}", "scene-0001", i, s) for i, s in enumerate(scores)]
     top = select.select_top(iter(cands), 4)  # an iterator: the score pass as it streams
     assert [c.sample_token for c in top] == ["t5", "t7", "t9", "t3"]  # 3.0 by token, then 2.0's smaller token
+
+
+def test_trainval_sized_source_is_nuscenes_format_and_reads_the_same_both_ways(tmp_path):
+    """builders/synth_trainval.py at a small size: official scene names and split, sweeps at each
+    sensor's rate, filler annotations far away, keyframe files hard links into the pool."""
+    from moral_bench.builders.synth_trainval import VERSION, write_trainval
+
+    root = tmp_path / "tv"
+    report = write_trainval(root, scenes=20, samples_per_scene=3, annotations=2_000, progress=False)
+    assert (report.scenes, report.keyframes) == (20, 60)
+    # per scene and channel 2 gaps of 0.5 s: LiDAR 9 sweeps a gap, radar 6 (x5), cameras 5 (x6)
+    assert report.sample_data == 20 * (3 * 12 + 2 * (9 + 5 * 6 + 6 * 5))
+    devkit = extract.open_source(root, VERSION)
+    index = _indexed(root, VERSION, tmp_path)
+    assert index.sample_tokens() == devkit.sample_tokens()
+    assert len(index.scenes()) == 20 and [index.scene_split(s) for s in index.scenes()].count("val") == 4
+    assert index.scene_split("scene-0003") == devkit.scene_split("scene-0003") == "val"
+    for token in devkit.sample_tokens()[::7]:
+        _same(index.frame(token), devkit.frame(token), token)
+    frame = devkit.frame(devkit.sample_tokens()[1])
+    assert os.stat(frame.cameras["CAM_FRONT"]).st_nlink >= 2  # a link into the pool
+    far = [o for o in frame.objects if o.num_lidar_pts == 0 and o.distance_m > 250]
+    assert far and not any(o.visible for o in far)
