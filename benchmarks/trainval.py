@@ -19,9 +19,10 @@ later runs), then measures, each in a fresh interpreter:
   on the engine or the workers). The builds reuse the index measured above (--index-dir), so a
   build's time is its passes; a build without it writes its own first (the index line's time).
 
-From the passes at 1 and 2 local workers it splits each pass's seconds per keyframe into what
-spreads over workers (p) and what stays on the driver (s), b(w) = p / w + s, and prints
-docs/scale.md's model T(N nodes x c cores) = a + sum over passes of F_pass x (s + p / (N x c)).
+From the 1-worker local build and the Ray build it takes each pass's core-seconds per keyframe
+(pass seconds x workers / keyframes: what spreads over cores) and the driver's shard writer,
+timed apart (what does not), and prints docs/scale.md's model for 34,149 candidates and K:
+T(N nodes x c cores) = fixed + F x score / (N c) + K x (process + answer) / (N c) + K x writer.
 Timings on this shared 2-core machine are noisy: read them as orders of magnitude.
 """
 
@@ -56,6 +57,12 @@ def timed(cls):
             passes[method] = before + time.perf_counter() - start
     cls.imap = imap
 timed(worker.LocalRunner)
+write = build._write_frame
+def write_frame(*args):  # the driver's shard writer: the part of a frame that stays serial
+    start = time.perf_counter()
+    write(*args)
+    passes["write"] = passes.get("write", 0.0) + time.perf_counter() - start
+build._write_frame = write_frame
 if engine == "ray":
     from moral_bench.builders import engine_ray
     timed(engine_ray.RayRunner)
@@ -164,39 +171,42 @@ def ensure_source(dataroot: Path, scenes: int) -> None:
     )
 
 
-def _split(b1: float, b2: float) -> tuple[float, float]:
-    """(p, s) from the seconds per keyframe at 1 and 2 workers: b(w) = p / w + s."""
-    p, s = 2 * (b1 - b2), 2 * b2 - b1
-    return max(p, 0.0), max(s, 0.0)
-
-
-def print_model(builds: dict[str, dict], index_s: float) -> None:
-    one = next((b for k, b in builds.items() if k.startswith("local:1")), None)
-    two = next((b for k, b in builds.items() if k.startswith("local:2")), None)
-    if one is None or two is None:
-        print("\n(no model: the runs need local:1 and local:2)")
-        return
-    model = {}
-    print("\nper keyframe (ms): pass, F, 1 worker, 2 workers -> p (spreads), s (driver)")
-    for method in ("score", "process", "answer_rows"):
-        counts = [b["candidates"] if method == "score" else b["frames"] for b in (one, two)]
-        b1, b2 = (b["passes"].get(method, 0.0) / n for b, n in zip((one, two), counts, strict=True))
-        p, s = _split(b1, b2)
-        model[method] = (p, s)
-        print(
-            f"  {method:>11} {counts[1]:>7} {1000 * b1:8.2f} {1000 * b2:8.2f} -> p {1000 * p:7.2f}, s {1000 * s:6.2f}"
-        )
-    fixed = index_s + max(0.0, two["seconds"] - sum(two["passes"].values()))
-    print(f"fixed a = index {index_s:.0f} s + start-up and card {fixed - index_s:.0f} s (the 2-worker build)")
-    print(f"  {'nodes x cores':>14} {'score s':>9} {'process s':>10} {'answer s':>9} {'total s':>8}")
-    for nodes, cores in ((1, 2), (1, 16), (4, 16)):
-        parts = []
-        for method, f in (("score", TRAINVAL_KEYFRAMES), ("process", 10_000), ("answer_rows", 10_000)):
-            p, s = model[method]
-            parts.append(f * (s + p / (nodes * cores)))
-        print(
-            f"  {f'{nodes} x {cores}':>14} {parts[0]:9.0f} {parts[1]:10.0f} {parts[2]:9.0f} {fixed + sum(parts):8.0f}"
-        )
+def print_model(builds: dict[str, dict], index_s: float, frames: int) -> None:
+    """docs/scale.md's model from the runs: per keyframe, the core-seconds of each pass (a local
+    1-worker build, or a Ray build's actors: pass seconds x actors) spread over the cores; the
+    driver's shard writer (timed apart) does not; the fixed part is the index and the start-up."""
+    lines = []
+    for name, b in builds.items():
+        engine, workers = name.split(":")[:2]
+        if not (engine == "ray" or workers == "1"):
+            continue
+        w = int(workers)
+        per = {
+            m: b["passes"].get(m, 0.0) * w / (b["candidates"] if m == "score" else b["frames"])
+            for m in ("score", "process", "answer_rows")
+        }
+        s_write = b["passes"].get("write", 0.0) / b["frames"]
+        per["answer_rows"] = max(0.0, per["answer_rows"] - s_write * w)
+        fixed = index_s + max(0.0, b["seconds"] - sum(v for k, v in b["passes"].items() if k != "write"))
+        lines.append((engine, per, s_write, fixed))
+        print(f"\n{name}: core-ms per keyframe: score {1000 * per['score']:.2f}, process {1000 * per['process']:.2f}, "
+              f"answer {1000 * per['answer_rows']:.2f}; driver's writer {1000 * s_write:.2f} ms a frame; "
+              f"fixed {fixed:.0f} s (index {index_s:.0f} s + start-up and card)")  # fmt: skip
+    print(f"\nprojection for {TRAINVAL_KEYFRAMES} candidates and K = {frames}: "
+          "T = fixed + F x score / cores + K x (process + answer) / cores + K x writer")  # fmt: skip
+    print(
+        f"  {'engine':>6} {'nodes x cores':>14} {'score s':>8} {'process s':>10} {'answer+write s':>15} {'total s':>8}"
+    )
+    for engine, per, s_write, fixed in lines:
+        for nodes, cores in ((1, 2), (1, 16)) if engine == "local" else ((1, 16), (4, 16)):
+            n = nodes * cores
+            score = TRAINVAL_KEYFRAMES * per["score"] / n
+            process = frames * per["process"] / n
+            answer = frames * (per["answer_rows"] / n + s_write)
+            total = fixed + score + process + answer
+            print(
+                f"  {engine:>6} {f'{nodes} x {cores}':>14} {score:8.0f} {process:10.0f} {answer:15.0f} {total:8.0f}"
+            )
 
 
 def main() -> None:
@@ -244,7 +254,7 @@ def main() -> None:
     for b in builds.values():
         by_k.setdefault(b["frames"], set()).add(b["manifest_sha256"])
     print("same manifest for every build of one K:", all(len(v) == 1 for v in by_k.values()))
-    print_model(builds, idx["seconds"])
+    print_model(builds, idx["seconds"], args.frames)
 
 
 if __name__ == "__main__":
