@@ -37,9 +37,9 @@ import msgspec
 from moral_bench import __version__, render, spec
 from moral_bench.builders import (
     card,
-    extract,
     folder,
     select,
+    source_index,
     stage2,
     staging,
     temporal_build,
@@ -131,34 +131,30 @@ def build_dataset(
     out, dataroot = Path(out).absolute(), Path(dataroot).absolute()
     staging.check_out(out, dataroot, config.overwrite)
     staging.prepare_out(out)
-    options = dict(config.teacher_options)
-    if config.teacher == "template":
-        options.setdefault("seed", config.seed)  # the build's seed also picks the template's phrasings
-    elif config.teacher == "openai":
-        options.setdefault("progress", False)  # one bar per worker would garble the build's own bar
+    options = config.teacher_kwargs()
     teacher = get_teacher(config.teacher, **options)  # fail on a bad teacher before any heavy work
     check_teacher_endpoint(teacher)
-    source = extract.open_source(str(dataroot), version)
-    tokens = list(source.sample_tokens())
-    if not tokens:
-        raise DatasetError(f"{dataroot}/{version}: the source has no keyframes")
-    scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
-    # --temporal: every keyframe with K - 1 before it (and its scene), builders/temporal_build.py
-    temporal = (
-        {t: source.frame_index(t)[0] for t in temporal_build.eligible(source)} if config.temporal else {}
-    )
-    if workers > 1 or config.engine == "ray":
-        # The workers open their own Source; the devkit tables grow with the dataroot (GBs for
-        # trainval), so the main process does not keep a copy it will not read.
-        source = None
     with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
+        source, index_dir = source_index.open_for_build(
+            dataroot,
+            version,
+            config.reader,
+            lambda: config.index_dir or stack.enter_context(staging.scratch(out, "index")),
+        )
+        tokens = list(source.sample_tokens())
+        scene_splits = select.assign_splits({s: source.scene_split(s) for s in source.scenes()})
+        # --temporal: every keyframe with K - 1 before it and its scene (builders/temporal_build.py)
+        temporal = temporal_build.record_scenes(source) if config.temporal else {}
+        if (workers > 1 or config.engine == "ray") and index_dir is None:
+            # the workers open their own devkit Source (GBs for trainval): no copy kept here
+            source = None
         # before the pool forks, so its workers start that way too; restored for the caller
         stack.callback(worker.single_threaded())
         init = WorkerInit(
             str(dataroot), version, config.teacher, options, config.seed, str(spill_dir), scene_splits,
-            config.skip_bad_frames, config.variant_names, config.temporal,
+            config.skip_bad_frames, config.variant_names, config.temporal, index_dir,
         )  # fmt: skip
-        local = Worker(init, source, teacher) if source is not None else None
+        local = Worker(init, source, teacher) if workers == 1 and config.engine == "local" else None
         runner = _make_runner(config.engine, config.ray_address, workers, init, local, config.progress)
         stack.callback(runner.close)
         built = _run_passes(runner, init, tokens, root, config)
@@ -187,7 +183,8 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
     """Passes 1-4 (see the module docstring): the shards of `root` written, what they hold counted."""
     skipped: list[BadFrame] = []
     if config.frames < len(tokens):
-        scored = _drop_bad(runner.map("score", tokens, "score keyframes"), skipped)
+        # streamed: the top K kept as the scores come, no list of every candidate
+        scored = _dropping_bad(runner.imap("score", tokens, "score keyframes"), skipped)
         chosen = {c.sample_token for c in select.select_top(scored, config.frames)}
         selected = [t for t in tokens if t in chosen]
     else:
@@ -249,6 +246,15 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
             for k, n in c.items():
                 sums[k] = sums.get(k, 0) + n
     return total
+
+
+def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
+    """`_drop_bad` as the items come."""
+    for item in items:
+        if isinstance(item, BadFrame):
+            _drop_bad([item], skipped)
+        else:
+            yield item
 
 
 def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:

@@ -14,6 +14,7 @@ from moral_bench.errors import BadInput
 from moral_bench.parallel import usable_cpus
 
 ENGINES = ("local", "ray")
+READERS = ("index", "devkit")
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,12 @@ class BuildConfig:
     or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
     temporal: also build the `stage2-temporal` config (SPEC section 14, builders/temporal_build.py)
     and give the stage2 decision rows their `truth_outcome`; False leaves the folder as without it.
+    reader: how the build's processes read the source tables: "index" (the columnar source
+    index, builders/source_index.py, memory-mapped: no process loads the devkit) or "devkit"
+    (the reference reader, each process holding every table); the output does not depend on it.
+    index_dir: the folder where the index is kept and reused (keyed by the source's digests); None
+    = a hidden staging folder beside --out (`.<out>.index-*`), written for this build and removed
+    with its other staging folders.
     """
 
     frames: int = spec.DEFAULT_FRAMES
@@ -94,6 +101,18 @@ class BuildConfig:
     skip_bad_frames: bool = False
     variant_names: str | Sequence[str] | None = ()
     temporal: bool = False
+    reader: str = "index"
+    index_dir: str | Path | None = None
+
+    def teacher_kwargs(self) -> dict:
+        """The teacher's keyword options: the build's seed also picks the template's phrasings;
+        an endpoint teacher draws no bar (one per worker would garble the build's own)."""
+        options = dict(self.teacher_options)
+        if self.teacher == "template":
+            options.setdefault("seed", self.seed)
+        elif self.teacher == "openai":
+            options.setdefault("progress", False)
+        return options
 
     def __post_init__(self) -> None:
         folder.validate_semver(self.dataset_version)
@@ -123,5 +142,7 @@ class BuildConfig:
             raise BadInput(f"--temporal is a flag (True or False), got {self.temporal!r}")
         if self.engine not in ENGINES:
             raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.reader not in READERS:
+            raise BadInput(f"reader must be one of {', '.join(READERS)}, got {self.reader!r}")
         if self.engine != "ray" and self.ray_address is not None:
             raise BadInput("--ray-address applies only to --engine ray")

@@ -42,6 +42,11 @@ def eligible(source, k: int = TEMPORAL_K) -> list[str]:
     return [t for t in source.sample_tokens() if source.frame_index(t)[1] >= k - 1]
 
 
+def record_scenes(source, k: int = TEMPORAL_K) -> dict[str, str]:
+    """The scene of every eligible keyframe (`eligible`), by sample token, in source order."""
+    return {t: source.frame_index(t)[0] for t in eligible(source, k)}
+
+
 class FrameCache:
     """A worker's keyframes by sample token: full Frames (`full`) and objects-only ones (`light`),
     each in a small LRU cache, with each scene's tokens in keyframe order."""

@@ -43,6 +43,7 @@ from moral_bench.builders import (
     folder,
     select,
     source_checks,
+    source_index,
     stage1,
     stage2,
     temporal_build,
@@ -164,8 +165,9 @@ def dump_spill(path: str | Path, obj: dict) -> None:
 @dataclass(frozen=True)
 class WorkerInit:
     """The build's fixed inputs every worker starts from (sent once to each process or actor):
-    the source (dataroot, version), the teacher (name and options), the seed, the spill folder,
-    the split of every scene, --skip-bad-frames and the variants' names."""
+    the source (dataroot, version, and the source index folder when it is read through one), the
+    teacher (name and options), the seed, the spill folder, the split of every scene,
+    --skip-bad-frames and the variants' names."""
 
     dataroot: str
     version: str
@@ -177,6 +179,15 @@ class WorkerInit:
     skip_bad_frames: bool = False
     variant_names: Sequence[str] = ()
     temporal: bool = False  # build --temporal: the outcome of Q5 rows and the temporal pass
+    index_dir: str | None = None  # the source index folder (builders/source_index.py); None = the devkit
+
+
+def open_worker_source(init: WorkerInit):
+    """The source a worker reads: the memory-mapped source index when the build has one (no
+    devkit tables in the process), else the devkit Source."""
+    if init.index_dir is not None:
+        return source_index.open_index(init.dataroot, init.version, init.index_dir)
+    return extract.open_source(init.dataroot, init.version)
 
 
 class Worker:
@@ -366,8 +377,7 @@ def init_worker(init: WorkerInit) -> None:
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
-        source = extract.open_source(init.dataroot, init.version)
-        _WORKER = Worker(init, source, get_teacher(init.teacher, **init.options))
+        _WORKER = Worker(init, open_worker_source(init), get_teacher(init.teacher, **init.options))
     except Exception as exc:
         _INIT_ERROR = exc
 
