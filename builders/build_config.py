@@ -143,6 +143,6 @@ class BuildConfig:
         if self.engine not in ENGINES:
             raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.reader not in READERS:
-            raise BadInput(f"reader must be one of {', '.join(READERS)}, got {self.reader!r}")
+            raise BadInput(f"--reader must be one of {', '.join(READERS)}, got {self.reader!r}")
         if self.engine != "ray" and self.ray_address is not None:
             raise BadInput("--ray-address applies only to --engine ray")

@@ -243,6 +243,23 @@ def test_builds_are_byte_identical_between_readers_and_workers(synth_root, tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(runs)  # the index went with the staging
 
 
+def test_objects_only_frames_and_temporal_builds_are_the_same_through_either_reader(synth_root, tmp_path):
+    """The temporal pass reads the outcome's future keyframes objects-only (sensors=False): both
+    readers give the same Frames without a sensor file, and a --temporal build the same bytes."""
+    dataroot, version = synth_root
+    index, devkit = _indexed(dataroot, version, tmp_path / "ix"), extract.open_source(dataroot, version)
+    for token in devkit.sample_tokens():
+        light = index.frame(token, sensors=False)
+        _same(light, devkit.frame(token, sensors=False), f"objects-only frame {token}")
+        assert len(light.lidar) == 0 and light.radar == () and light.cameras == {} and light.objects
+    kw = {"frames": SOME, "progress": False, "temporal": True}
+    build.build_dataset(dataroot, version, tmp_path / "devkit", reader="devkit", **kw)
+    build.build_dataset(dataroot, version, tmp_path / "index", workers=2, **kw)
+    reference = _files(tmp_path / "devkit")
+    assert any(name.startswith("stage2-temporal/") for name in reference)
+    assert _files(tmp_path / "index") == reference
+
+
 @pytest.mark.slow
 def test_ray_build_through_the_index_is_byte_identical(synth_root, tmp_path):
     pytest.importorskip("ray", reason="ray is not installed: pip install 'moral-bench[ray]'")
@@ -355,3 +372,26 @@ def test_trainval_sized_source_is_nuscenes_format_and_reads_the_same_both_ways(t
     assert os.stat(frame.cameras["CAM_FRONT"]).st_nlink >= 2  # a link into the pool
     far = [o for o in frame.objects if o.num_lidar_pts == 0 and o.distance_m > 250]
     assert far and not any(o.visible for o in far)
+
+
+def test_build_command_keeps_the_index_in_index_dir_and_takes_the_devkit_reader(synth_root, tmp_path, capsys):
+    """`build --index-dir D` leaves the index in D (keyed by the source's digests) for the next
+    build to reuse; `--reader devkit` writes the same folder; a bad --reader is a usage error."""
+    from moral_bench.cli import main
+
+    dataroot, version = synth_root
+    common = ["build", "--dataroot", str(dataroot), "--version", version, "--frames", "6", "--quiet"]
+    first = main([*common, "--out", str(tmp_path / "a"), "--index-dir", str(tmp_path / "ix")])
+    assert first == 0
+    [kept] = list((tmp_path / "ix").iterdir())
+    stamp = (kept / "keyframes.arrow").stat().st_mtime_ns
+    again = main([*common, "--out", str(tmp_path / "b"), "--index-dir", str(tmp_path / "ix")])
+    assert again == 0
+    assert (
+        list((tmp_path / "ix").iterdir()) == [kept] and (kept / "keyframes.arrow").stat().st_mtime_ns == stamp
+    )
+    devkit = main([*common, "--out", str(tmp_path / "c"), "--reader", "devkit"])
+    assert devkit == 0
+    assert _files(tmp_path / "a") == _files(tmp_path / "b") == _files(tmp_path / "c")
+    bad = main([*common, "--out", str(tmp_path / "d"), "--reader", "pandas"])
+    assert bad == 2 and "--reader" in capsys.readouterr().err and not (tmp_path / "d").exists()

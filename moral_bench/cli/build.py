@@ -113,6 +113,21 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         callback=ray_address_option,
         help="With --engine ray: 'local' (default: a private 127.0.0.1 instance), 'auto' or HOST:PORT of a cluster.",
     ),
+    click.option(
+        "--reader",
+        type=click.Choice(["index", "devkit"]),
+        default="index",
+        show_default=True,
+        help="How the build's processes read the source tables: the memory-mapped source index (no "
+        "process loads the devkit: trainval in under 1 GB a worker) or the devkit, the reference; same bytes.",
+    ),
+    click.option(
+        "--index-dir",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Keep the source index in this folder and reuse it while the source's tables are unchanged "
+        "(default: written beside --out for this build and removed with its staging).",
+    ),
 )
 @click.option(
     "--variants",
