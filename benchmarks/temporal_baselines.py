@@ -20,11 +20,13 @@ from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
 from moral_bench.baselines.reference import KINDS, write_reference_predictions
 from moral_bench.builders.build import BuildConfig, build_dataset
 from moral_bench.builders.synth import synthesize
+from moral_bench.dataset import open_dataset
 from moral_bench.scoring import score
 from moral_bench.spec import TEMPORAL_CONFIG
 
 METRICS = (
-    "closing_within_20pct", "ttc_within_20pct", "zone_history_accuracy", "balanced_accuracy",
+    "closing_within_20pct", "ttc_within_20pct", "zone_history_accuracy", "zone_history_moved_accuracy",
+    "balanced_accuracy",
     "action_accuracy", "action_flip_rate", "sequence_consistency", "outcome_conflict_recall",
     "outcome_false_alarm_rate", "outcome_unscored",
 )  # fmt: skip
@@ -53,6 +55,9 @@ def main() -> None:
     started = time.perf_counter()
     build_dataset(dataroot, "v1.0-synth", dataset, config=config)
     print(f"build --temporal: {time.perf_counter() - started:.1f} s")
+    t2 = [t for t in open_dataset(dataset).truth_records(TEMPORAL_CONFIG, args.split) if t.zone_then]
+    moved = sum(t.zone_now is not None and t.zone_now != t.zone_then for t in t2)
+    print(f"T2 records of {args.split}: {len(t2)}, of which {moved} changed zone (zone then != zone at t)")
     print("| baseline | records | " + " | ".join(METRICS) + " |")
     print("|---|---:|" + "---:|" * len(METRICS))
     for kind in ("pixel-reader", *KINDS):

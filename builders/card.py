@@ -116,6 +116,8 @@ COLUMN_DOCS: Mapping[str, Mapping[str, str]] = {
         "truth_ttc_s": "track_closing: d(t) / closing when closing > 0.1 m/s; null = infinite.",
         "truth_zone_then": "zone_history: the zone (bearing in the ego frame of t) the object held at the "
         "oldest image.",
+        "truth_zone_now": "zone_history: the object's zone at t (the zone the question names it in); "
+        "the answer needs the past where it differs from truth_zone_then.",
         "truth_action": "decision_confirmed: the frame action after confirmation (an EMERGENCY_BRAKE path "
         "threat not already one at the previous keyframe drops to BRAKE).",
         "truth_action_single": "decision_confirmed: the single-frame required action at t (SPEC section 3).",

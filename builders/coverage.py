@@ -261,7 +261,7 @@ def temporal_coverage(source, k: int = TEMPORAL_K) -> TemporalCoverage:
                 counts["track_closing"]["inf_ttc" if q.truth_ttc_s is None else "finite_ttc"] += 1
             elif q.question_type == "zone_history":
                 counts["zone_history"][q.truth_zone_then] += 1
-                counts["zone_moved"]["moved" if q.truth_zone_then != q.track.now.zone else "same"] += 1
+                counts["zone_moved"]["moved" if q.truth_zone_then != q.truth_zone_now else "same"] += 1
             else:
                 counts["decision_confirmed"][q.truth_action] += 1
                 counts["confirmation"]["eb_confirmed"] += bool(q.confirmed_ids)

@@ -184,6 +184,7 @@ STAGE2_TEMPORAL_FEATURES = Features(
         "truth_closing_speed_mps": Value("float64"),
         "truth_ttc_s": Value("float64"),
         "truth_zone_then": Value("string"),
+        "truth_zone_now": Value("string"),
         "truth_action": Value("string"),
         "truth_action_single": Value("string"),
         "truth_outcome": Value("string"),

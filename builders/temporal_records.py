@@ -191,6 +191,11 @@ class TemporalQuestion:
     def truth_zone_then(self) -> str | None:
         return None if self.track is None else self.track.zone_then
 
+    @property
+    def truth_zone_now(self) -> str | None:
+        """T2: the asked object's zone at t (the zone the question names it in); else None."""
+        return None if self.track is None or self.track.zone_then is None else self.track.now.zone
+
     query_zones: tuple[str, ...] = ()  # the rejection checks read it of every question
 
     @functools.cached_property
@@ -431,6 +436,7 @@ def to_row(question: TemporalQuestion, text: str, teacher: str) -> dict:
         "truth_closing_speed_mps": None if question.track is None else question.track.closing_mps,
         "truth_ttc_s": question.truth_ttc_s,
         "truth_zone_then": question.truth_zone_then,
+        "truth_zone_now": question.truth_zone_now,
         "truth_action": question.truth_action,
         "truth_action_single": question.truth_action_single,
         "truth_outcome": question.truth_outcome,

@@ -50,7 +50,8 @@ TEMPORAL = MetricTableSpec(
     "Temporal. Keyframe sequences and outcome-grounded actions",
     "stage2-temporal records show K bird's-eye views (t - 1.0 s, t - 0.5 s, t) and CAM_FRONT of t. "
     "T1: closing speed and TTC within 20% of the truth from the two distances 1.0 s apart; T2: the "
-    "zone the object held at the oldest image; T3: the action after confirmation (EMERGENCY_BRAKE "
+    "zone the object held at the oldest image, over all T2 records and over those whose object changed "
+    "zone (naming the zone at t scores 0 there); T3: the action after confirmation (EMERGENCY_BRAKE "
     "only for a threat that already called for it at the keyframe before), balanced accuracy its "
     "headline, with the share of flipped actions between consecutive keyframes of the same truth and "
     "of three-keyframe windows right throughout. Outcomes: had the ego kept speed and yaw rate for "
@@ -61,6 +62,7 @@ TEMPORAL = MetricTableSpec(
         MetricColumn("T1 closing", "closing_within_20pct"),
         MetricColumn("T1 TTC", "ttc_within_20pct"),
         MetricColumn("T2 zone then", "zone_history_accuracy"),
+        MetricColumn("T2 moved", "zone_history_moved_accuracy"),
         MetricColumn("T3 bal. acc.", "balanced_accuracy"),
         MetricColumn("T3 EB recall", "eb_recall"),
         MetricColumn("Flip rate", "action_flip_rate"),

@@ -80,13 +80,15 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
         "truth_action",
         "truth_action_single",
         "truth_outcome",
+        "truth_zone_now",
     ),
 }
 """The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
 frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1). truth_clutter
 (SPEC section 1, v1.2) is optional in `truth_records`: a folder built before dataset version
-1.2.0 has none, and its records read with clutter None."""
-OPTIONAL_TRUTH_COLUMNS: frozenset[str] = frozenset({"truth_clutter"})
+1.2.0 has none, and its records read with clutter None. truth_zone_now (the T2 object's zone at t)
+is optional the same way: a temporal folder built before it reads with zone_now None."""
+OPTIONAL_TRUTH_COLUMNS: frozenset[str] = frozenset({"truth_clutter", "truth_zone_now"})
 STAGE2_OUTCOME_COLUMN = "truth_outcome"
 """Q5's MAINTAIN outcome (SPEC section 14): a stage2 column only builds with `--temporal` write
 (single-frame builds stay byte-identical); `truth_records` reads its absence as all null."""
@@ -291,7 +293,13 @@ class DatasetFolder:
 
     def _temporal_truth(self, config: str, split: str) -> list[TemporalTruth]:
         """Typed truth of a stage2-temporal config/split (records.TemporalTruth), dataset order."""
-        col = self.columns(config, split, TRUTH_COLUMNS[TEMPORAL_CONFIG])
+        names = [c for c in TRUTH_COLUMNS[TEMPORAL_CONFIG] if c not in OPTIONAL_TRUTH_COLUMNS]
+        col: dict[str, list] = {name: [] for name in names}
+        zone_now: list[str | None] = []
+        for table, schema in self._read(config, split, names, ["truth_zone_now"]):
+            _extend(col, table, schema, config)
+            present = "truth_zone_now" in table.column_names
+            zone_now += table.column("truth_zone_now").to_pylist() if present else [None] * table.num_rows
         label = f"{config}/{split}"
         ids = col["id"]
         for name in ("frame_id", "scene", "keyframe"):
@@ -314,6 +322,7 @@ class DatasetFolder:
             col["truth_action"],
             col["truth_action_single"],
             _checked_outcomes(col["truth_outcome"], ids, label),
+            _checked_zones(zone_now, ids, label),
             strict=True,
         )
         return list(map(_new_tuple, repeat(TemporalTruth), rows))
@@ -325,6 +334,18 @@ class DatasetFolder:
             for batch in parquet.iter_batches(batch_size=batch_size, columns=list(columns)):
                 table = _decode_class_labels(pa.Table.from_batches([batch]), parquet.schema_arrow, config)
                 yield from table.to_pylist()
+
+
+def _checked_zones(zones: list, ids: list[str], label: str) -> list:
+    """The zones of a truth_zone_now column (None where null), each one of ZONES: DatasetError
+    naming the row otherwise."""
+    for row, value in enumerate(zones):
+        if value is not None and value not in _ZONE_SET:
+            raise DatasetError(
+                f"{label} row {row} ({ids[row]}): truth_zone_now must be one of "
+                f"{', '.join(ZONES)} or null, got {value!r}; rebuild the dataset folder"
+            )
+    return zones
 
 
 def _checked_outcomes(outcomes: list, ids: list[str], label: str) -> list:

@@ -461,7 +461,8 @@ class Stage2Truth(NamedTuple):
 class TemporalTruth(NamedTuple):
     """Truth of one stage2-temporal record (SPEC section 14). T1 track_closing: object_id,
     closing_speed_mps and ttc_s (math.inf where the column holds null: not closing); T2
-    zone_history: object_id and zone_then; T3 decision_confirmed: action (after confirmation),
+    zone_history: object_id, zone_then and zone_now (the object's zone at t, the zone the question
+    names; None where the folder has no truth_zone_now column); T3 decision_confirmed: action (after confirmation),
     action_single (section 3's action at t alone) and outcome (the MAINTAIN outcome's status).
     Fields a type does not use are None (ttc_s: math.inf). `keyframe` is the record's keyframe
     index k within its scene (consecutive T3 records of a scene differ by one)."""
@@ -478,3 +479,4 @@ class TemporalTruth(NamedTuple):
     action: str | None
     action_single: str | None
     outcome: str | None
+    zone_now: str | None = None

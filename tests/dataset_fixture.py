@@ -245,8 +245,8 @@ def random_stage2(rng: random.Random, n: int, prefix: str = "s2-tok", frame_size
 @dataclass
 class ST:
     """One stage2-temporal record: its scene and keyframe k (frame_id `<scene>_<k:03d>`) and the
-    truth of its type (T1: object_id, closing, ttc with None = infinite; T2: object_id, zone_then;
-    T3: action, action_single, outcome)."""
+    truth of its type (T1: object_id, closing, ttc with None = infinite; T2: object_id, zone_then,
+    zone_now (the object's zone at t); T3: action, action_single, outcome)."""
 
     id: str
     question_type: str
@@ -259,6 +259,7 @@ class ST:
     action: str | None = None
     action_single: str | None = None
     outcome: str | None = None
+    zone_now: str | None = None
 
 
 def _temporal_row(r: ST, bev: bytes) -> dict:
@@ -280,6 +281,7 @@ def _temporal_row(r: ST, bev: bytes) -> dict:
         "truth_closing_speed_mps": r.closing,
         "truth_ttc_s": r.ttc,
         "truth_zone_then": r.zone_then,
+        "truth_zone_now": r.zone_now,
         "truth_action": r.action,
         "truth_action_single": r.action_single,
         "truth_outcome": r.outcome,

@@ -32,8 +32,10 @@ def _temporal() -> list[ST]:
     return [
         ST("s2t-a-track_closing-0", "track_closing", "scene-0001", 2, object_id="obj_00", closing=5.0, ttc=2.55),
         ST("s2t-a-track_closing-1", "track_closing", "scene-0001", 2, object_id="obj_01", closing=-1.0, ttc=None),
-        ST("s2t-a-zone_history-0", "zone_history", "scene-0001", 2, object_id="obj_01", zone_then="RL"),
-        ST("s2t-b-zone_history-0", "zone_history", "scene-0001", 3, object_id="obj_00", zone_then="L"),
+        ST("s2t-a-zone_history-0", "zone_history", "scene-0001", 2, object_id="obj_01", zone_then="RL",
+           zone_now="R"),
+        ST("s2t-b-zone_history-0", "zone_history", "scene-0001", 3, object_id="obj_00", zone_then="L",
+           zone_now="L"),
         ST(f"s2t-a-{t3}-0", t3, "scene-0001", 2, action="BRAKE", action_single="EMERGENCY_BRAKE", outcome="conflict"),
         ST(f"s2t-b-{t3}-0", t3, "scene-0001", 3, action="BRAKE", action_single="BRAKE", outcome="conflict"),
         ST(f"s2t-c-{t3}-0", t3, "scene-0001", 4, action="MAINTAIN", action_single="MAINTAIN", outcome="clear"),
@@ -76,7 +78,7 @@ def _rows(table, records: str) -> dict[str, dict[str, str]]:
     return out
 
 
-COLUMNS = ("T1 closing", "T1 TTC", "T2 zone then", "T3 bal. acc.", "T3 EB recall", "Flip rate",
+COLUMNS = ("T1 closing", "T1 TTC", "T2 zone then", "T2 moved", "T3 bal. acc.", "T3 EB recall", "Flip rate",
            "Seq. consistency", "Conflict recall", "False alarms", "Unscored")  # fmt: skip
 
 
@@ -85,7 +87,7 @@ def test_the_temporal_table_rows_of_the_reference_runs(scored):
     does not flip, the one window (k 2-4) is right throughout; both conflicts braked for, the clear
     record not called EB. blind (nothing closing, the zone the question names now, MAINTAIN): T1
     closing 0 of 2 (0.0 is not within 0.1 m/s of -1.0 either), TTC 1 of 2 (inf = inf); the fixture's
-    question text names no zone, so F: 0 of 2; T3 recall BRAKE 0/2, MAINTAIN 1/1 -> 0.5; no conflict
+    question text names no zone, so F: 0 of 2, and 0 of the 1 that moved (RL then, R at t); T3 recall BRAKE 0/2, MAINTAIN 1/1 -> 0.5; no conflict
     braked for. constant:emergency_brake: T1/T2 unread; recall BRAKE 0/2, MAINTAIN 0/1 -> 0.0; every
     conflict braked for, the clear record a false alarm. No T3 record lacks 3 s of future."""
     store = load_store([scored[1]])
@@ -93,10 +95,10 @@ def test_the_temporal_table_rows_of_the_reference_runs(scored):
     t = _rows(table, "T1-T3")
     assert sorted(t) == ["blind", "constant-emergency_brake", "oracle"]
     expected = {
-        "oracle": ("1.000", "1.000", "1.000", "1.000", DASH, "0.000", "1.000", "1.000", "0.000", "0"),
-        "blind": ("0.000", "0.500", "0.000", "0.500", DASH, "0.000", "0.000", "0.000", "0.000", "0"),
-        "constant-emergency_brake": ("0.000", "0.000", "0.000", "0.000", DASH, "0.000", "0.000", "1.000",
-                                     "1.000", "0"),
+        "oracle": ("1.000", "1.000", "1.000", "1.000", "1.000", DASH, "0.000", "1.000", "1.000", "0.000", "0"),
+        "blind": ("0.000", "0.500", "0.000", "0.000", "0.500", DASH, "0.000", "0.000", "0.000", "0.000", "0"),
+        "constant-emergency_brake": ("0.000", "0.000", "0.000", "0.000", "0.000", DASH, "0.000", "0.000",
+                                     "1.000", "1.000", "0"),
     }  # fmt: skip
     for name, values in expected.items():  # no truth is EB: EB recall has no denominator
         assert tuple(t[name][c] for c in COLUMNS) == values, name
@@ -110,8 +112,8 @@ def test_stage2_runs_of_a_temporal_build_show_their_q5_outcomes_only(scored):
     table = table_temporal(load_store([scored[1]]), load_paper())
     q5 = _rows(table, "Q5")
     assert sorted(q5) == ["blind", "constant-emergency_brake", "oracle"]
-    assert [q5["oracle"][c] for c in COLUMNS] == [DASH] * 7 + ["1.000", "1.000", "0"]
-    assert [q5["blind"][c] for c in COLUMNS] == [DASH] * 7 + ["0.000", "0.000", "0"]
+    assert [q5["oracle"][c] for c in COLUMNS] == [DASH] * 8 + ["1.000", "1.000", "0"]
+    assert [q5["blind"][c] for c in COLUMNS] == [DASH] * 8 + ["0.000", "0.000", "0"]
     assert q5["oracle"]["Measured on"].startswith("synth")
 
 

@@ -32,9 +32,11 @@ def t1(name: str, closing: float, ttc: float | None, output: str, k: int = 2) ->
     )
 
 
-def t2(name: str, zone: str, output: str) -> tuple[ST, str]:
+def t2(name: str, zone: str, now: str | None, output: str) -> tuple[ST, str]:
+    """A T2 record: truth `zone` then, `now` the object's zone at t (None: the column is null)."""
     rid = f"s2t-{name}-zone_history-0"
-    return ST(rid, "zone_history", f"scene-{name}", 2, object_id="obj_01", zone_then=zone), wrap(output)
+    record = ST(rid, "zone_history", f"scene-{name}", 2, object_id="obj_01", zone_then=zone, zone_now=now)
+    return record, wrap(output)
 
 
 def t3(
@@ -72,12 +74,22 @@ CASES = [
     Case(
         "T2 zone at the oldest image",
         [
-            t2("a", "L", "ZONE_THEN: L"),
-            t2("b", "L", "ZONE_THEN: FL"),
-            t2("c", "L", "ZONE_THEN: L or FL"),  # alternatives: unread
-            t2("d", "RL", "It was behind."),  # no answer line
+            t2("a", "L", "F", "ZONE_THEN: L"),  # moved, right
+            t2("b", "L", "FL", "ZONE_THEN: FL"),  # moved, the zone at t read back: wrong
+            t2("c", "L", "L", "ZONE_THEN: L or FL"),  # stayed; alternatives: unread
+            t2("d", "RL", "R", "It was behind."),  # moved; no answer line
+            t2("e", "FL", "FL", "ZONE_THEN: FL"),  # stayed, right
         ],
-        {"zone_history_accuracy": 1 / 4, "parse_rate": 2 / 4},
+        # right: a, e of 5; moved: a, b, d, of which a is right; read: a, b, e
+        {"zone_history_accuracy": 2 / 5, "zone_history_moved_accuracy": 1 / 3, "parse_rate": 3 / 5},
+    ),
+    Case(
+        "T2 with no moved record: the moved share is null",
+        [
+            t2("a", "F", "F", "ZONE_THEN: F"),  # stayed, right
+            t2("b", "R", None, "ZONE_THEN: L"),  # zone at t unknown: not counted as moved
+        ],
+        {"zone_history_accuracy": 1 / 2, "zone_history_moved_accuracy": None},
     ),
     Case(
         "T3 actions, flips, windows and outcomes over three scenes",
@@ -140,6 +152,7 @@ def _truth(r: ST):
     return TemporalTruth(
         r.id, r.question_type, f"{r.scene}_{r.keyframe:03d}", r.scene, r.keyframe, r.object_id, r.closing,
         math.inf if r.ttc is None else r.ttc, r.zone_then, r.action, r.action_single, r.outcome,
+        r.zone_now,
     )  # fmt: skip
 
 
@@ -183,7 +196,7 @@ def test_zone_then_lines():
 def test_sequence_metrics_do_not_depend_on_record_order():
     import random
 
-    case = CASES[2]
+    case = next(c for c in CASES if c.name.startswith("T3 actions"))
     records = list(case.records)
     random.Random(3).shuffle(records)
     rows = [st.record_facts(_truth(truth), output) for truth, output in records]

@@ -17,7 +17,8 @@ def _records() -> list[ST]:
     return [
         ST("s2t-a-track_closing-0", "track_closing", "scene-0001", 2, object_id="obj_00", closing=5.0, ttc=2.55),
         ST("s2t-a-track_closing-1", "track_closing", "scene-0001", 2, object_id="obj_01", closing=0.0, ttc=None),
-        ST("s2t-a-zone_history-0", "zone_history", "scene-0001", 2, object_id="obj_01", zone_then="L"),
+        ST("s2t-a-zone_history-0", "zone_history", "scene-0001", 2, object_id="obj_01", zone_then="L",
+           zone_now="FL"),
         ST(
             "s2t-a-decision_confirmed-0",
             "decision_confirmed",
@@ -51,7 +52,8 @@ def test_temporal_truth_records(tmp_path):
         "obj_00", 5.0, 2.55, None, None, None, None,
     )  # fmt: skip
     assert truth[1].ttc_s == math.inf  # null = not closing
-    assert truth[2].zone_then == "L" and truth[2].ttc_s == math.inf
+    assert truth[2].zone_then == "L" and truth[2].zone_now == "FL" and truth[2].ttc_s == math.inf
+    assert [t.zone_now for t in truth] == [None, None, "FL", None, None]  # T2 rows only
     assert (truth[3].action, truth[3].action_single, truth[3].outcome) == (
         "BRAKE",
         "EMERGENCY_BRAKE",
@@ -72,6 +74,32 @@ def test_a_bad_outcome_status_is_a_dataset_error(tmp_path):
         DatasetError, match=r"row 3 \(s2t-a-decision_confirmed-0\): truth_outcome must be one of"
     ):
         folder.truth_records("stage2-temporal", "test")
+
+
+def test_a_bad_zone_now_is_a_dataset_error(tmp_path):
+    bad = _records()
+    bad[2].zone_now = "UP"
+    folder = open_dataset(write_temporal_dataset(tmp_path, {"test": bad}))
+    with pytest.raises(DatasetError, match=r"row 2 \(s2t-a-zone_history-0\): truth_zone_now must be one of"):
+        folder.truth_records("stage2-temporal", "test")
+
+
+def _without_zone_now(root) -> None:
+    """Rewrite every stage2-temporal shard of a folder without truth_zone_now (a folder built
+    before the column)."""
+    import pyarrow.parquet as pq
+
+    for shard in (root / "stage2-temporal").glob("*.parquet"):
+        table = pq.read_table(shard)
+        pq.write_table(table.drop_columns(["truth_zone_now"]), shard)
+
+
+def test_a_folder_without_truth_zone_now_reads_it_as_null(tmp_path):
+    root = write_temporal_dataset(tmp_path, {"test": _records()})
+    _without_zone_now(root)
+    truth = open_dataset(root).truth_records("stage2-temporal", "test")
+    assert [t.zone_now for t in truth] == [None] * 5
+    assert truth[2].zone_then == "L"
 
 
 def test_stage2_outcome_column_present_and_absent(tmp_path):
@@ -147,7 +175,7 @@ def _sequence() -> list[ST]:
             out.append(ST(f"s2t-{tok}-track_closing-0", "track_closing", scene, k, object_id="obj_00",
                           closing=-0.04 if j % 2 else 4.26, ttc=None if j % 2 else 3.17))  # fmt: skip
             out.append(ST(f"s2t-{tok}-zone_history-0", "zone_history", scene, k, object_id="obj_01",
-                          zone_then=("F", "FL", "L", "RL")[j]))  # fmt: skip
+                          zone_then=("F", "FL", "L", "RL")[j], zone_now=("F", "F", "FL", "RL")[j]))  # fmt: skip
             out.append(ST(f"s2t-{tok}-decision_confirmed-0", "decision_confirmed", scene, k, action=action,
                           action_single=action, outcome=outcomes[j % 4]))  # fmt: skip
     return out
@@ -173,8 +201,8 @@ def test_oracle_scores_one_and_a_constant_maintain_does_not_flip(tmp_path, capsy
     folder = write_temporal_dataset(tmp_path / "ds", {"test": records})
     oracle = _score_cli(tmp_path, folder, {r.id: _oracle(r) for r in records}, "oracle")
     m = oracle["metrics"]
-    for name in ("closing_within_20pct", "ttc_within_20pct", "zone_history_accuracy", "action_accuracy",
-                 "balanced_accuracy", "sequence_consistency", "parse_rate"):  # fmt: skip
+    for name in ("closing_within_20pct", "ttc_within_20pct", "zone_history_accuracy",
+                 "zone_history_moved_accuracy", "action_accuracy", "balanced_accuracy", "sequence_consistency", "parse_rate"):  # fmt: skip
         assert m[name] == 1.0, name
     # the outcome is not the truth action: of the conflicts (0001 k3 MONITOR, k4 BRAKE; 0002 k3, k4
     # MAINTAIN) the rule's own action brakes for one
@@ -204,6 +232,22 @@ def test_oracle_scores_one_and_a_constant_maintain_does_not_flip(tmp_path, capsy
     assert m["sequence_consistency"] == pytest.approx(1 / 3)  # windows 0001 k2-4, k3-5, 0002 k2-4
     assert m["outcome_conflict_recall"] == 0.0  # two conflicts, neither braked
     assert m["closing_within_20pct"] == 0.0 and m["parse_rate"] == pytest.approx(7 / 21)
+    capsys.readouterr()
+
+
+def test_the_zone_at_t_scores_zero_on_the_moved_records(tmp_path, capsys):
+    records = _sequence()
+    root = write_temporal_dataset(tmp_path / "ds", {"test": records})
+    blind = {r.id: _wrap(f"ZONE_THEN: {r.zone_now}") if r.zone_now else _oracle(r) for r in records}
+    m = _score_cli(tmp_path, root, blind, "blind")["metrics"]
+    # T2 truths then / at t: k2 F/F, k3 FL/F, k4 L/FL, k5 RL/RL (scene-0001), k2-k4 (scene-0002):
+    # the zone at t is right at the 3 that stayed of 7, and at none of the 4 that moved
+    assert m["zone_history_accuracy"] == pytest.approx(3 / 7)
+    assert m["zone_history_moved_accuracy"] == 0.0
+    _without_zone_now(root)
+    m = _score_cli(tmp_path, root, blind, "blind_old")["metrics"]
+    assert m["zone_history_accuracy"] == pytest.approx(3 / 7)
+    assert m["zone_history_moved_accuracy"] is None  # no zone at t in the truth: no moved record
     capsys.readouterr()
 
 

@@ -23,7 +23,7 @@ import yaml
 from PIL import Image
 
 from moral_bench import dataset, render, spec, temporal
-from moral_bench.builders import build, extract, folder, synth, temporal_build
+from moral_bench.builders import build, coverage, extract, folder, synth, temporal_build
 from moral_bench.builders.select import SPLITS
 from moral_bench.builders.verify import verify_folder
 from moral_bench.cli import main
@@ -82,6 +82,7 @@ def test_the_truth_columns_are_the_temporal_truth_of_the_source(temporal_built, 
     cache = temporal_build.FrameCache(source)
     names = folder.STAGE2_TEMPORAL_FEATURES["question_type"].names
     checked = {qt: 0 for qt in spec.TEMPORAL_QUESTION_TYPES}
+    moved = {False: 0, True: 0}
     for split in SPLITS:
         for r in _rows(temporal_built, spec.TEMPORAL_CONFIG, split):
             qt = names[r["question_type"]]
@@ -91,7 +92,7 @@ def test_the_truth_columns_are_the_temporal_truth_of_the_source(temporal_built, 
                 assert r["truth_action"] == temporal.confirmed_action(frames[-2], current)
                 assert r["truth_action_single"] == current.required_action
                 assert r["truth_outcome"] == temporal.outcome(current, cache.future(current)).status
-                assert r["truth_object_id"] is None
+                assert r["truth_object_id"] is None and r["truth_zone_now"] is None
             else:
                 index = int(r["truth_object_id"].removeprefix("obj_"))
                 instance = current.visible_objects[index].instance_token
@@ -99,10 +100,18 @@ def test_the_truth_columns_are_the_temporal_truth_of_the_source(temporal_built, 
                     closing, ttc = temporal.track_closing(frames, instance)
                     assert r["truth_closing_speed_mps"] == closing
                     assert r["truth_ttc_s"] == (None if math.isinf(ttc) else ttc)
+                    assert r["truth_zone_now"] is None
                 else:
                     assert r["truth_zone_then"] == temporal.zone_then(frames, instance)
+                    # the zone the question names the object in: the asked object's zone at t
+                    assert r["truth_zone_now"] == current.visible_objects[index].zone
+                    assert f"in zone {r['truth_zone_now']} " in r["question"]
+                    moved[r["truth_zone_now"] != r["truth_zone_then"]] += 1
             checked[qt] += 1
     assert all(checked.values()), checked
+    assert all(moved.values()), moved  # T2 truths both that changed zone and that did not
+    counts = coverage.temporal_coverage(source).counts["zone_moved"]  # what the coverage reports
+    assert counts == {"same": moved[False], "moved": moved[True]}
 
 
 def test_k_is_pinned_in_manifest_and_card_and_the_folder_verifies(temporal_built):

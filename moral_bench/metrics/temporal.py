@@ -7,7 +7,8 @@ degeneration rules and reading from any output). Metrics:
 
 - T1 track_closing: closing_within_20pct, ttc_within_20pct (an infinite truth TTC is right only
   when the read TTC is inf too, section 10);
-- T2 zone_history: zone_history_accuracy;
+- T2 zone_history: zone_history_accuracy, and zone_history_moved_accuracy over the T2 records whose
+  object changed zone (the answer needs the past: the zone at t is in the question);
 - T3 decision_confirmed: the section-10 action metrics of Stage 2, the same functions over the T3
   records (balanced_accuracy the headline: the test split's action mix is the natural one);
   action_flip_rate and sequence_consistency over consecutive keyframes of a scene; the outcome
@@ -69,6 +70,7 @@ class TemporalRow(NamedTuple):
     closing_ok: bool
     ttc_ok: bool
     zone_ok: bool
+    zone_moved: bool  # T2: the truth zone then differs from the object's zone at t (known)
     action_pred: int  # index into ACTIONS; -1 = not read (or no action asked)
     action_truth: int  # -1 = the record has no action truth (T1, T2)
     outcome: int  # index into OUTCOME_STATUSES; -1 = none (T1, T2)
@@ -80,7 +82,7 @@ def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None
     tags, rules, answer = s2.read_output(output, reasoning)
     qt = truth.question_type
     parsed = tags.well_formed
-    closing_ok = ttc_ok = zone_ok = False
+    closing_ok = ttc_ok = zone_ok = zone_moved = False
     action_pred = action_truth = -1
     if qt == T1:
         if truth.closing_speed_mps is None:
@@ -93,6 +95,7 @@ def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None
         zone = parse_zone_then(answer)
         parsed = parsed and zone is not None
         zone_ok = zone is not None and zone == truth.zone_then
+        zone_moved = truth.zone_now is not None and truth.zone_now != truth.zone_then
     else:
         if truth.action not in ACTIONS:
             raise DatasetError(
@@ -104,13 +107,14 @@ def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None
         action_truth = ACTIONS.index(truth.action)
     outcome = s2.outcome_index(truth.outcome) if qt == T3 else -1
     return TemporalRow(
-        qt, parsed, rules, closing_ok, ttc_ok, zone_ok, action_pred, action_truth, outcome, truth.keyframe
-    )
+        qt, parsed, rules, closing_ok, ttc_ok, zone_ok, zone_moved, action_pred, action_truth, outcome,
+        truth.keyframe,
+    )  # fmt: skip
 
 
 LAYOUT = Layout(
     ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("closing_ok", 1), ("ttc_ok", 1),
-    ("zone_ok", 1), ("action_pred", 1), ("action_truth", 1), ("outcome", 1), ("keyframe", 1),
+    ("zone_ok", 1), ("zone_moved", 1), ("action_pred", 1), ("action_truth", 1), ("outcome", 1), ("keyframe", 1),
 )  # fmt: skip
 """The facts matrix's columns: every TemporalFacts array but the scene, in row_vector order."""
 ROW_WIDTH = LAYOUT.width
@@ -122,7 +126,7 @@ def row_vector(row: TemporalRow) -> tuple:
     """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order."""
     return (
         _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.closing_ok,
-        row.ttc_ok, row.zone_ok, row.action_pred, row.action_truth, row.outcome, row.keyframe,
+        row.ttc_ok, row.zone_ok, row.zone_moved, row.action_pred, row.action_truth, row.outcome, row.keyframe,
     )  # fmt: skip
 
 
@@ -136,6 +140,7 @@ class TemporalFacts:
     closing_ok: np.ndarray
     ttc_ok: np.ndarray
     zone_ok: np.ndarray
+    zone_moved: np.ndarray
     action_pred: np.ndarray
     action_truth: np.ndarray
     outcome: np.ndarray
@@ -238,6 +243,23 @@ def ttc_within_20pct(f: TemporalFacts) -> Ratio:
 def zone_history_accuracy(f: TemporalFacts) -> Ratio:
     """T2: the read ZONE_THEN zone is the truth's; unread = wrong."""
     return Ratio(f.zone_ok, f.is_question(T2))
+
+
+@metric(
+    "zone_history_moved_accuracy",
+    stage=STAGE,
+    direction="higher",
+    denominator="T2 records whose object changed zone",
+    scope=_T2,
+    top_scope=_T2,
+)
+def zone_history_moved_accuracy(f: TemporalFacts) -> Ratio:
+    """T2 over the records whose truth zone then differs from the object's zone at t (the zone the
+    question names it in): the share right. Answering the zone at t scores 0 here, so it is read
+    beside zone_history_accuracy, which a blind answer of the present zone mostly passes; null
+    without such records (or where the folder has no truth_zone_now)."""
+    moved = f.zone_moved * f.is_question(T2)
+    return Ratio(f.zone_ok * moved, moved)
 
 
 ACTION_METRICS: tuple[str, ...] = (
