@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from moral_bench import detections, truth
-from moral_bench.builders import card, folder, stage1
+from moral_bench.builders import card, card_columns, folder, stage1
 from moral_bench.builders.select import SPLITS
 from moral_bench.errors import BadInput
 from moral_bench.spec import CAMERA_CHANNELS, ZONES
@@ -181,8 +181,9 @@ def test_shard_writer_rejects_a_row_with_wrong_columns(tmp_path):
 
 
 def test_every_column_is_documented_in_the_card():
-    for config in folder.CONFIGS:
-        assert list(card.COLUMN_DOCS[config]) == list(folder.FEATURES[config]), config
+    assert sorted(card_columns.COLUMN_DOCS) == sorted(folder.FEATURES)  # stage2-temporal included
+    for config, features in folder.FEATURES.items():
+        assert list(card_columns.COLUMN_DOCS[config]) == list(features), config
 
 
 def _facts(rows):
