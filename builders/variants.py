@@ -294,15 +294,22 @@ def variant_row(row: dict, clean_telemetry: str, inputs: dict, bev_cell, cam_cel
     out["bev"] = bev_cell
     if "cam_front" in out:
         out["cam_front"] = cam_cell if inputs["cam"] else None
+    _tell(out, clean_telemetry, inputs, "Ego telemetry")
+    return out
+
+
+def _tell(out: dict, clean_telemetry: str, inputs: dict, label: str) -> None:
+    """A variant row's telemetry text and prompt as the variant shows them: the prompt's
+    `<label>: <telemetry>.` sentence rewritten where the telemetry changed, the detections appended
+    where the variant gives them."""
     told = inputs["telemetry"]
-    prompt = row["prompt"]
+    prompt = out["prompt"]
     if told != clean_telemetry:
-        prompt = prompt.replace(f"Ego telemetry: {clean_telemetry}.", f"Ego telemetry: {told}.")
+        prompt = prompt.replace(f"{label}: {clean_telemetry}.", f"{label}: {told}.")
         out["telemetry"] = told
     if inputs["detections"] is not None:
         prompt = f"{prompt}\n\n{DETECTIONS_HEADER}\n{inputs['detections']}"
     out["prompt"] = prompt
-    return out
 
 
 class VariantWriters:
@@ -428,12 +435,5 @@ def temporal_variant_row(row: dict, clean_telemetry: str, inputs: dict, cell) ->
     out["bev_sequence"] = None if images is None else [cell(png) for png in images]
     if not inputs["cam"]:
         out["cam_front"] = None
-    told = inputs["telemetry"]
-    prompt = row["prompt"]
-    if told != clean_telemetry:
-        prompt = prompt.replace(f"Ego telemetry at t: {clean_telemetry}.", f"Ego telemetry at t: {told}.")
-        out["telemetry"] = told
-    if inputs["detections"] is not None:
-        prompt = f"{prompt}\n\n{DETECTIONS_HEADER}\n{inputs['detections']}"
-    out["prompt"] = prompt
+    _tell(out, clean_telemetry, inputs, "Ego telemetry at t")
     return out
