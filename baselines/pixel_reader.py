@@ -59,15 +59,6 @@ from moral_bench.baselines.pixel_reading import (
     read_png,
     zones_of,
 )
-from moral_bench.baselines.pixel_reading import CLUTTER as CLUTTER
-from moral_bench.baselines.pixel_reading import SeenWedge as SeenWedge
-from moral_bench.baselines.pixel_reading import block_corners as block_corners
-from moral_bench.baselines.pixel_reading import classify as classify
-from moral_bench.baselines.pixel_reading import colour_mask as colour_mask
-from moral_bench.baselines.pixel_reading import decode_png as decode_png
-from moral_bench.baselines.pixel_reading import pixel_to_ego as pixel_to_ego
-from moral_bench.baselines.pixel_reading import read_objects as read_objects
-from moral_bench.baselines.pixel_reading import read_wedges as read_wedges
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write

@@ -12,6 +12,7 @@ import pytest
 
 from moral_bench import render
 from moral_bench.baselines import pixel_reader as pr
+from moral_bench.baselines import pixel_reading as reading
 from moral_bench.builders import build
 from moral_bench.cli import main
 from moral_bench.dataset import open_dataset
@@ -52,7 +53,7 @@ def bev() -> bytes:
 
 
 def test_reads_band_distance_wedge_and_class_from_pixels(bev):
-    objects = pr.read_objects(pr.decode_png(bev), EGO_SPEED)
+    objects = reading.read_objects(reading.decode_png(bev), EGO_SPEED)
     assert [(o.zone, o.cls, o.band, o.wedge) for o in objects] == [
         ("L", "pedestrian", "5-10m", "none"),
         ("F", "vehicle", "5-10m", "approaching"),
@@ -70,12 +71,12 @@ def test_colour_mask_is_the_exact_colour_match(bev):
     """OpenCV's inRange mask equals numpy's definition (all three channels equal), 0/1 uint8, on a
     rendered BEV for every colour the reader looks for and on random pixels near those colours."""
     rng = np.random.default_rng(3)
-    rendered = pr.decode_png(bev)
+    rendered = reading.decode_png(bev)
     for rgb in [*pr.R.band_rgb, *(rgb for _, rgb in pr.R.wedge_rgb)]:
         near = np.clip(np.array(rgb) + rng.integers(-1, 2, (64, 64, 3)), 0, 255).astype(np.uint8)
         for image in (rendered, near):
             expected = np.all(image == np.array(rgb, dtype=np.uint8), axis=2).astype(np.uint8)
-            got = pr.colour_mask(image, rgb)
+            got = reading.colour_mask(image, rgb)
             assert got.dtype == np.uint8 and got.shape == expected.shape
             assert np.array_equal(got, expected), rgb
 
@@ -122,7 +123,7 @@ def test_bad_inputs_are_named():
         pr.stage_of("frames")
     assert pr.stage_of("stage2-no_lidar") == "stage2"
     with pytest.raises(BadInput, match="does not decode"):
-        pr.decode_png(b"not a png")
+        reading.decode_png(b"not a png")
 
 
 @pytest.fixture(scope="module")

@@ -22,6 +22,7 @@ import pytest
 
 from moral_bench import grammar, render, temporal
 from moral_bench.baselines import pixel_reader as pr
+from moral_bench.baselines import pixel_reading as reading
 from moral_bench.baselines import pixel_sequence as ps
 from moral_bench.records import Frame, Object, Telemetry
 from moral_bench.spec import TEMPORAL_CONFIG
@@ -148,7 +149,7 @@ def test_an_object_not_found_in_the_oldest_image_falls_back_to_the_present():
     of t (no wedge: static, closing at the ego's speed along its bearing), T2 its zone now."""
     late = lambda tau: _face(20.0, 3.1, 4.9) if tau == 0.0 else []  # noqa: E731
     pngs = sequence_pngs([late])
-    seen = [o for o in pr.read_objects(pr.decode_png(pngs[-1]), SPEED) if o.band == "20-30m"]
+    seen = [o for o in reading.read_objects(reading.decode_png(pngs[-1]), SPEED) if o.band == "20-30m"]
     assert [(o.zone, o.cls) for o in seen] == [("F", "vehicle")]
     threat = seen[0].threat(SPEED)
     bearing = math.atan2(seen[0].y, seen[0].x)
