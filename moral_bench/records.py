@@ -411,6 +411,13 @@ def scene_of(frame_id: str) -> str:
     return frame_id.rsplit("_", 1)[0]
 
 
+def record_scene(truth) -> str:
+    """The bootstrap cluster of a record's truth: the scene a temporal record names, else the scene
+    of its frame id `<scene>_<k>`."""
+    scene = getattr(truth, "scene", None)
+    return scene if scene is not None else scene_of(truth.frame_id)
+
+
 class TruthZone(NamedTuple):
     """Image truth of one occupied zone as the dataset stores it (the truth zone struct of
     docs/architecture.md): the `ZoneTruth` above less what the folder does not store (motion,

@@ -41,7 +41,7 @@ from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
 from moral_bench.metrics.registry import Ratio
 from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
-from moral_bench.records import scene_of
+from moral_bench.records import record_scene
 from moral_bench.results import RESULTS_SCHEMA, file_sha256, provenance
 from moral_bench.spec import (
     BOOTSTRAP_SAMPLES,
@@ -453,7 +453,7 @@ def score(
     evaluated = evaluate(
         selection.stage,
         scored.facts,
-        clusters=[_scene(scored.truths[i]) for i in rows],
+        clusters=[record_scene(scored.truths[i]) for i in rows],
         samples=options.bootstrap_samples,
         carried=carried,
     )
@@ -476,13 +476,6 @@ def score(
         "metric_info": metric_info(selection.stage, evaluated),
         "judge": judged,
     }
-
-
-def _scene(truth) -> str:
-    """The bootstrap cluster of a record: its scene (a temporal record names it; the others' frame
-    ids `<scene>_<k>` do)."""
-    scene = getattr(truth, "scene", None)
-    return scene if scene is not None else scene_of(truth.frame_id)
 
 
 _EVALUATED = ("metrics", "intervals", "denominators", "per_question", "per_question_intervals", "frame_sums")

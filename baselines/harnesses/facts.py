@@ -29,7 +29,7 @@ from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import evaluate
 from moral_bench.parsing import answer_text, parse_tags
-from moral_bench.records import scene_of
+from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
 
 INSPECT_TASKS: dict[str, str] = {
@@ -98,13 +98,6 @@ def _temporal_value(row: st.TemporalRow) -> float:
     if row.question_type == st.T2:
         return float(row.zone_ok)
     return float(row.action_pred == row.action_truth)
-
-
-def record_scene(truth) -> str:
-    """The bootstrap cluster of a record as the scorer takes it: the scene a temporal record
-    names, else the scene of its frame id `<scene>_<k>`."""
-    scene = getattr(truth, "scene", None)
-    return scene if scene is not None else scene_of(truth.frame_id)
 
 
 class RecordScorer:
