@@ -70,6 +70,12 @@ class Ratio:
         return int(round(float(self.den.sum()))) if self.den.size else 0
 
 
+def share(hit: np.ndarray, among: np.ndarray) -> Ratio:
+    """The records of the mask `among` (boolean or 0/1) that are `hit` too, as a Ratio of 0/1 floats."""
+    among = np.asarray(among, dtype=bool)
+    return Ratio(np.logical_and(among, hit).astype(np.float64), among.astype(np.float64))
+
+
 class Layout:
     """Named column blocks of a facts matrix, in order: `Layout(("tp", 1), ("band_tp", 6), ...)`.
 
@@ -81,11 +87,16 @@ class Layout:
         self.blocks = blocks
         self.width = sum(w for _, w in blocks)
 
-    def split(self, matrix: np.ndarray) -> dict[str, np.ndarray]:
+    def split(self, matrix: np.ndarray, integer: dict[str, type] | None = None) -> dict[str, np.ndarray]:
+        """The named blocks of a matrix of rows (any shape of n x width numbers), those named in
+        `integer` cast to its dtype."""
+        matrix = np.asarray(matrix, dtype=np.float64).reshape(-1, self.width)
         out, start = {}, 0
         for name, w in self.blocks:
             out[name] = matrix[:, start] if w == 1 else matrix[:, start : start + w]
             start += w
+        for name, dtype in (integer or {}).items():
+            out[name] = out[name].astype(dtype)
         return out
 
 

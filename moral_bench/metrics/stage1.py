@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from moral_bench.degeneration import is_empty
-from moral_bench.metrics.registry import Distinct, Layout, Pooled, Ratio, metric
+from moral_bench.metrics.registry import Distinct, Layout, Pooled, Ratio, metric, share
 from moral_bench.parsing import ZoneReading, answer_text, parse_closer, parse_scan
 from moral_bench.records import Stage1Truth, TruthZone
 from moral_bench.spec import BANDS, CLUTTER_MIN_PTS, RECORD_TYPES, WITHIN_TOLERANCE, ZONES
@@ -194,10 +194,8 @@ class Stage1Facts:
     @classmethod
     def from_matrix(cls, matrix: np.ndarray, output_groups: np.ndarray) -> Stage1Facts:
         """Facts from stacked `row_vector`s (n x ROW_WIDTH) and output group ids (n)."""
-        m = np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH)
-        columns = LAYOUT.split(m)
-        columns["record_type"] = columns["record_type"].astype(np.int8)
-        groups = np.asarray(output_groups, dtype=np.int64).reshape(m.shape[0])
+        columns = LAYOUT.split(matrix, {"record_type": np.int8})
+        groups = np.asarray(output_groups, dtype=np.int64).reshape(columns["parsed"].shape[0])
         return cls(**columns, output_group=groups)
 
     @classmethod
@@ -233,28 +231,28 @@ def normalise_output(output: str) -> str:
 _SCAN = ("scan",)
 
 
-@metric("parse_rate", stage="stage1", direction="higher", denominator="scan records (frames)", scope=_SCAN)
+def _stage1_metric(name: str, denominator: str, direction: str = "higher", kind: str = "rate", scope=_SCAN):
+    """Register a Stage-1 metric, by default one of the scan records."""
+    return metric(name, stage="stage1", direction=direction, denominator=denominator, kind=kind, scope=scope)
+
+
+_FRAMES = "scan records (frames)"
+_TP = "TP scan zones"
+
+
+@_stage1_metric("parse_rate", _FRAMES)
 def parse_rate(f: Stage1Facts) -> Ratio:
     """Scan outputs that parse as eight zone lines / scan records."""
-    scan = f.is_type("scan")
-    return Ratio(f.parsed * scan, scan)
+    return share(f.parsed, f.is_type("scan"))
 
 
-@metric("empty_rate", stage="stage1", direction="lower", denominator="scan records (frames)", scope=_SCAN)
+@_stage1_metric("empty_rate", _FRAMES, direction="lower")
 def empty_rate(f: Stage1Facts) -> Ratio:
     """Scan outputs that are blank or parse with all eight zones empty / scan records."""
-    scan = f.is_type("scan")
-    return Ratio(f.empty * scan, scan)
+    return share(f.empty, f.is_type("scan"))
 
 
-@metric(
-    "unique_output_rate",
-    stage="stage1",
-    direction="higher",
-    denominator="scan records (frames)",
-    kind="distinct",
-    scope=_SCAN,
-)
+@_stage1_metric("unique_output_rate", _FRAMES, kind="distinct")
 def unique_output_rate(f: Stage1Facts) -> Distinct:
     """Distinct normalised scan outputs / scan records."""
     return Distinct(f.output_group[f.record_type == RECORD_TYPES.index("scan")])
@@ -266,146 +264,86 @@ def _scan(f: Stage1Facts, values: np.ndarray) -> np.ndarray:
     return values * f.is_type("scan")
 
 
-@metric(
-    "zone_precision",
-    stage="stage1",
-    direction="higher",
-    denominator="scan zones predicted occupied (TP + FP)",
-    scope=_SCAN,
-)
+def _scan_ratio(f: Stage1Facts, num: np.ndarray, den: np.ndarray) -> Ratio:
+    return Ratio(_scan(f, num), _scan(f, den))
+
+
+@_stage1_metric("zone_precision", "scan zones predicted occupied (TP + FP)")
 def zone_precision(f: Stage1Facts) -> Ratio:
-    return Ratio(_scan(f, f.tp), _scan(f, f.tp + f.fp))
+    return _scan_ratio(f, f.tp, f.tp + f.fp)
 
 
-@metric(
-    "zone_recall",
-    stage="stage1",
-    direction="higher",
-    denominator="scan zones truly occupied (TP + FN)",
-    scope=_SCAN,
-)
+@_stage1_metric("zone_recall", "scan zones truly occupied (TP + FN)")
 def zone_recall(f: Stage1Facts) -> Ratio:
-    return Ratio(_scan(f, f.tp), _scan(f, f.tp + f.fn))
+    return _scan_ratio(f, f.tp, f.tp + f.fn)
 
 
-@metric(
-    "zone_f1", stage="stage1", direction="higher", denominator="2 TP + FP + FN over scan zones", scope=_SCAN
-)
+@_stage1_metric("zone_f1", "2 TP + FP + FN over scan zones")
 def zone_f1(f: Stage1Facts) -> Ratio:
     """Micro F1 over every scan zone decision."""
-    return Ratio(_scan(f, 2 * f.tp), _scan(f, 2 * f.tp + f.fp + f.fn))
+    return _scan_ratio(f, 2 * f.tp, 2 * f.tp + f.fp + f.fn)
 
 
-@metric(
-    "zone_f1_frame",
-    stage="stage1",
-    direction="higher",
-    denominator="scan records (frames)",
-    kind="mean",
-    scope=_SCAN,
-)
+@_stage1_metric("zone_f1_frame", _FRAMES, kind="mean")
 def zone_f1_frame(f: Stage1Facts) -> Ratio:
     """Mean over frames of each scan's eight-zone F1 (1 with no occupied zone on either side)."""
     return Ratio(_scan(f, f.f1), f.is_type("scan"))
 
 
-@metric(
-    "zone_mcc",
-    stage="stage1",
-    direction="higher",
-    denominator="scan zones (8 per frame)",
-    kind="pooled",
-    scope=_SCAN,
-)
+@_stage1_metric("zone_mcc", "scan zones (8 per frame)", kind="pooled")
 def zone_mcc(f: Stage1Facts) -> Pooled:
     """Matthews correlation of the scan zone decisions (chance-corrected: constant readers score 0)."""
     return Pooled("mcc", (_scan(f, f.tp), _scan(f, f.fp), _scan(f, f.fn), _scan(f, f.tn)))
 
 
-@metric("within_20pct", stage="stage1", direction="higher", denominator="TP scan zones", scope=_SCAN)
+@_stage1_metric("within_20pct", _TP)
 def within_20pct(f: Stage1Facts) -> Ratio:
     """The paper's: distance within 20% of the truth over zones both called occupied."""
-    return Ratio(_scan(f, f.within), _scan(f, f.tp))
+    return _scan_ratio(f, f.within, f.tp)
 
 
-@metric(
-    "within_20pct_occupied",
-    stage="stage1",
-    direction="higher",
-    denominator="truly occupied scan zones (TP + FN)",
-    scope=_SCAN,
-)
+@_stage1_metric("within_20pct_occupied", "truly occupied scan zones (TP + FN)")
 def within_20pct_occupied(f: Stage1Facts) -> Ratio:
     """within_20pct over every truly occupied zone, a zone predicted empty counting as not within:
     abstaining on hard zones cannot raise it."""
-    return Ratio(_scan(f, f.within), _scan(f, f.tp + f.fn))
+    return _scan_ratio(f, f.within, f.tp + f.fn)
 
 
-@metric(
-    "ring_accuracy",
-    stage="stage1",
-    direction="higher",
-    denominator="TP scan zones of the truth band",
-    kind="by_band",
-    scope=_SCAN,
-)
+@_stage1_metric("ring_accuracy", "TP scan zones of the truth band", kind="by_band")
 def ring_accuracy(f: Stage1Facts) -> dict[str, Ratio]:
     scan = f.is_type("scan")[:, None]
     return {band: Ratio((f.band_ok * scan)[:, i], (f.band_tp * scan)[:, i]) for i, band in enumerate(BANDS)}
 
 
-@metric("class_accuracy", stage="stage1", direction="higher", denominator="TP scan zones", scope=_SCAN)
+@_stage1_metric("class_accuracy", _TP)
 def class_accuracy(f: Stage1Facts) -> Ratio:
-    return Ratio(_scan(f, f.class_ok), _scan(f, f.tp))
+    return _scan_ratio(f, f.class_ok, f.tp)
 
 
-@metric(
-    "velocity_direction_accuracy",
-    stage="stage1",
-    direction="higher",
-    denominator="TP scan zones",
-    scope=_SCAN,
-)
+@_stage1_metric("velocity_direction_accuracy", _TP)
 def velocity_direction_accuracy(f: Stage1Facts) -> Ratio:
-    return Ratio(_scan(f, f.wedge_ok), _scan(f, f.tp))
+    return _scan_ratio(f, f.wedge_ok, f.tp)
 
 
-@metric(
-    "clutter_rejection_rate",
-    stage="stage1",
-    direction="higher",
-    denominator="truth-empty scan zones holding clutter",
-    scope=_SCAN,
-)
+@_stage1_metric("clutter_rejection_rate", "truth-empty scan zones holding clutter")
 def clutter_rejection_rate(f: Stage1Facts) -> Ratio:
     """Truth-empty zones where the image draws at least CLUTTER_MIN_PTS unannotated points (walls,
     poles) that the reader called empty."""
-    return Ratio(_scan(f, f.clutter_rejected), _scan(f, f.clutter_zones))
+    return _scan_ratio(f, f.clutter_rejected, f.clutter_zones)
 
 
-@metric(
-    "verify_accuracy", stage="stage1", direction="higher", denominator="verify records", scope=("verify",)
-)
+@_stage1_metric("verify_accuracy", "verify records", scope=("verify",))
 def verify_accuracy(f: Stage1Facts) -> Ratio:
     """Verify records whose named zone's line was read with the right occupancy (an unread line is wrong)."""
     return Ratio(f.verify_ok, f.is_type("verify"))
 
 
-@metric(
-    "compare_accuracy", stage="stage1", direction="higher", denominator="compare records", scope=("compare",)
-)
+@_stage1_metric("compare_accuracy", "compare records", scope=("compare",))
 def compare_accuracy(f: Stage1Facts) -> Ratio:
     return Ratio(f.compare_ok, f.is_type("compare"))
 
 
-@metric(
-    "gate_within_20pct",
-    stage="stage1",
-    direction="higher",
-    denominator="TP scan zones",
-    kind="gate",
-    scope=_SCAN,
-)
+@_stage1_metric("gate_within_20pct", _TP, kind="gate")
 def gate_within_20pct(f: Stage1Facts) -> Ratio:
     """within_20pct reported as pass (>= spec.STAGE1_GATE_WITHIN_20PCT) or fail; null without TP zones."""
     return within_20pct(f)

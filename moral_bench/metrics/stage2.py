@@ -24,7 +24,7 @@ import numpy as np
 from moral_bench.degeneration import RULES, stage2_rules
 from moral_bench.errors import DatasetError
 from moral_bench.metrics.ranking import ranking_tau, top1_correct
-from moral_bench.metrics.registry import Layout, Pooled, Ratio, metric
+from moral_bench.metrics.registry import Layout, Pooled, Ratio, metric, share
 from moral_bench.metrics.stage1 import READ_CACHE_ENTRIES, READ_CACHE_MAX_CHARS, within_tolerance, zone_counts
 from moral_bench.parsing import (
     TaggedReading,
@@ -35,7 +35,7 @@ from moral_bench.parsing import (
     parse_scan,
     parse_tags,
 )
-from moral_bench.records import Stage2Truth
+from moral_bench.records import Stage2Truth, TemporalTruth
 from moral_bench.spec import ACTIONS, CONFUSION_COLUMNS, OUTCOME_STATUSES, QUESTION_TYPES
 
 EB = ACTIONS.index("EMERGENCY_BRAKE")
@@ -95,24 +95,29 @@ def outcome_index(status: str | None) -> int:
     return -1 if status is None else OUTCOME_STATUSES.index(status)
 
 
+def action_indices(truth: Stage2Truth | TemporalTruth, answer: str) -> tuple[int, int]:
+    """(read action, truth action) of an action record as indices into ACTIONS, -1 = not read. A
+    truth action outside ACTIONS is a dataset fault, not a prediction's: never scored silently."""
+    if truth.action not in ACTIONS:
+        raise DatasetError(
+            f"{truth.id}: truth_action must be one of {', '.join(ACTIONS)}, got {truth.action!r}"
+        )
+    action = parse_action(answer)
+    return (ACTIONS.index(action) if action is not None else -1), ACTIONS.index(truth.action)
+
+
 def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) -> Stage2Row:
     """Compare one output with its record's truth (see the module docstring)."""
     tags, rules, answer = read_output(output, reasoning)
     qt = truth.question_type
     parsed = tags.well_formed
-    action_pred = -1
+    action_pred = action_truth = -1
     ttc_ok = top1_ok = False
     tp = fp = fn = 0
     tau: float | None = None
     if qt in ACTION_QUESTIONS:
-        if truth.action not in ACTIONS:
-            # A dataset fault, not a prediction's: never score such a record silently.
-            raise DatasetError(
-                f"{truth.id}: truth_action must be one of {', '.join(ACTIONS)}, got {truth.action!r}"
-            )
-        action = parse_action(answer)
-        parsed = parsed and action is not None
-        action_pred = ACTIONS.index(action) if action is not None else -1
+        action_pred, action_truth = action_indices(truth, answer)
+        parsed = parsed and action_pred >= 0
     elif qt == "approach_rate":
         approach = parse_approach(answer)
         parsed = parsed and approach.complete
@@ -127,7 +132,6 @@ def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) 
         parsed = parsed and ranking is not None
         top1_ok = top1_correct(ranking, truth.ranking)
         tau = ranking_tau(ranking, truth.ranking)
-    action_truth = ACTIONS.index(truth.action) if qt in ACTION_QUESTIONS else -1
     outcome = outcome_index(truth.outcome) if qt == "decision" else -1
     return Stage2Row(
         qt, parsed, rules, action_pred, action_truth, ttc_ok, tp, fp, fn, top1_ok, tau or 0.0, tau is not None,
@@ -135,23 +139,11 @@ def record_facts(truth: Stage2Truth, output: str, reasoning: str | None = None) 
     )  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Stage2Facts:
-    """Per-record facts of a split as arrays (one entry per scored record)."""
+class ActionFacts:
+    """What Stage-2 and temporal facts share: the record count, question masks over the class's
+    `question_types`, and the derived columns of the action questions."""
 
-    question_type: np.ndarray  # index into QUESTION_TYPES
-    parsed: np.ndarray
-    rules: np.ndarray  # (n, len(RULES)) 0/1
-    action_pred: np.ndarray
-    action_truth: np.ndarray
-    ttc_ok: np.ndarray
-    tp: np.ndarray
-    fp: np.ndarray
-    fn: np.ndarray
-    top1_ok: np.ndarray
-    tau: np.ndarray
-    tau_defined: np.ndarray
-    outcome: np.ndarray  # index into OUTCOME_STATUSES; -1 = none (every record of a single-frame build)
+    question_types: tuple[str, ...] = QUESTION_TYPES
 
     @property
     def n(self) -> int:
@@ -159,24 +151,9 @@ class Stage2Facts:
 
     def is_question(self, *question_types: str) -> np.ndarray:
         """0/1 mask of the records of some question types."""
-        idx = [QUESTION_TYPES.index(q) for q in question_types]
+        idx = [self.question_types.index(q) for q in question_types]
         return np.isin(self.question_type, idx).astype(np.float64)
 
-    @classmethod
-    def from_matrix(cls, matrix: np.ndarray) -> Stage2Facts:
-        """Facts from stacked `row_vector`s (n x ROW_WIDTH)."""
-        columns = LAYOUT.split(np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH))
-        columns["question_type"] = columns["question_type"].astype(np.int8)
-        columns["action_pred"] = columns["action_pred"].astype(np.int64)
-        columns["action_truth"] = columns["action_truth"].astype(np.int64)
-        columns["outcome"] = columns["outcome"].astype(np.int64)
-        return cls(**columns)
-
-    @classmethod
-    def from_rows(cls, rows: Sequence[Stage2Row]) -> Stage2Facts:
-        return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64))
-
-    # Derived columns of the action questions
     @property
     def has_action_truth(self) -> np.ndarray:
         return (self.action_truth >= 0).astype(np.float64)
@@ -193,6 +170,34 @@ class Stage2Facts:
         return np.maximum(self.action_pred, 0)
 
 
+@dataclass(frozen=True)
+class Stage2Facts(ActionFacts):
+    """Per-record facts of a split as arrays (one entry per scored record)."""
+
+    question_type: np.ndarray  # index into QUESTION_TYPES
+    parsed: np.ndarray
+    rules: np.ndarray  # (n, len(RULES)) 0/1
+    action_pred: np.ndarray
+    action_truth: np.ndarray
+    ttc_ok: np.ndarray
+    tp: np.ndarray
+    fp: np.ndarray
+    fn: np.ndarray
+    top1_ok: np.ndarray
+    tau: np.ndarray
+    tau_defined: np.ndarray
+    outcome: np.ndarray  # index into OUTCOME_STATUSES; -1 = none (every record of a single-frame build)
+
+    @classmethod
+    def from_matrix(cls, matrix: np.ndarray) -> Stage2Facts:
+        """Facts from stacked `row_vector`s (n x ROW_WIDTH)."""
+        return cls(**LAYOUT.split(matrix, _INTEGER))
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[Stage2Row]) -> Stage2Facts:
+        return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64))
+
+
 _QT_INDEX = {q: i for i, q in enumerate(QUESTION_TYPES)}
 LAYOUT = Layout(
     ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("action_pred", 1), ("action_truth", 1),
@@ -201,6 +206,7 @@ LAYOUT = Layout(
 )  # fmt: skip
 """The facts matrix's columns: every Stage2Facts array, in row_vector order."""
 ROW_WIDTH = LAYOUT.width
+_INTEGER = {"question_type": np.int8, "action_pred": np.int64, "action_truth": np.int64, "outcome": np.int64}
 
 
 def row_vector(row: Stage2Row) -> tuple:
@@ -215,6 +221,36 @@ def row_vector(row: Stage2Row) -> tuple:
 _ALL = QUESTION_TYPES
 
 
+def _action_metric(name: str, denominator: str, direction: str = "higher", kind: str = "rate"):
+    """Register a metric of the action questions: Q5 and Q8 per question, Q5 at the top level."""
+    return metric(
+        name,
+        stage="stage2",
+        direction=direction,
+        denominator=denominator,
+        kind=kind,
+        scope=ACTION_QUESTIONS,
+        top_scope=("decision",),
+    )
+
+
+def _question_metric(
+    name: str, question: str, denominator: str, kind: str = "rate", per_question: bool = True
+):
+    """Register a higher-is-better metric of one question type."""
+    scope = (question,)
+    return metric(
+        name,
+        stage="stage2",
+        direction="higher",
+        denominator=denominator,
+        kind=kind,
+        scope=scope,
+        top_scope=scope,
+        per_question=per_question,
+    )
+
+
 @metric("parse_rate", stage="stage2", direction="higher", denominator="records", scope=_ALL)
 def parse_rate(f: Stage2Facts) -> Ratio:
     return Ratio(f.parsed, np.ones(f.n))
@@ -225,75 +261,38 @@ def degeneration_rate(f: Stage2Facts) -> Ratio:
     return Ratio((f.rules.sum(axis=1) > 0).astype(np.float64), np.ones(f.n))
 
 
-@metric(
-    "action_accuracy",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records (per question: Q5 / Q8 records)",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+_Q5_OR_Q8 = "Q5 records (per question: Q5 / Q8 records)"
+
+
+@_action_metric("action_accuracy", _Q5_OR_Q8)
 def action_accuracy(f: Stage2Facts) -> Ratio:
     """Read action = truth action; an unread action is wrong."""
-    correct = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
-    return Ratio(correct.astype(np.float64), f.has_action_truth)
+    return share(f.action_pred == f.action_truth, f.action_truth >= 0)
 
 
-@metric(
-    "action_read_rate",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records (per question: Q5 / Q8 records)",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+@_action_metric("action_read_rate", _Q5_OR_Q8)
 def action_read_rate(f: Stage2Facts) -> Ratio:
     """Records whose action was read, from any output (SPEC section 10, v1.1)."""
     return Ratio(f.action_read, f.has_action_truth)
 
 
-_ACTION_SCOPE = {"scope": ACTION_QUESTIONS, "top_scope": ("decision",)}
-
-
-@metric(
-    "action_accuracy_read",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records whose action was read",
-    **_ACTION_SCOPE,
-)
+@_action_metric("action_accuracy_read", "Q5 records whose action was read")
 def action_accuracy_read(f: Stage2Facts) -> Ratio:
     """action_accuracy over the records whose action was read (the basis of the paper's B and D)."""
-    correct = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
-    return Ratio(correct * f.action_read, f.action_read)
+    return share(f.action_pred == f.action_truth, f.action_read)
 
 
 def _recall(f: Stage2Facts, k: int) -> Ratio:
-    truth_k = f.action_truth == k
-    return Ratio((truth_k & (f.action_pred == k)).astype(np.float64), truth_k.astype(np.float64))
+    return share(f.action_pred == k, f.action_truth == k)
 
 
-@metric(
-    "action_recall",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records of each truth action",
-    kind="by_action",
-    **_ACTION_SCOPE,
-)
+@_action_metric("action_recall", "Q5 records of each truth action", kind="by_action")
 def action_recall(f: Stage2Facts) -> dict[str, Ratio]:
     """Per-class recall: records of a truth action predicted as that action (unread = miss)."""
     return {action: _recall(f, k) for k, action in enumerate(ACTIONS)}
 
 
-@metric(
-    "balanced_accuracy",
-    stage="stage2",
-    direction="higher",
-    denominator="the truth actions present (mean of their recalls)",
-    kind="pooled",
-    **_ACTION_SCOPE,
-)
+@_action_metric("balanced_accuracy", "the truth actions present (mean of their recalls)", kind="pooled")
 def balanced_accuracy(f: Stage2Facts) -> Pooled:
     """The mean per-class recall over the actions present in the truth: independent of the action
     mix, so a constant answer scores 1 / (actions present). The headline action metric (v1.2)."""
@@ -304,67 +303,29 @@ def balanced_accuracy(f: Stage2Facts) -> Pooled:
     return Pooled("class_mean", tuple(counts), ACTIONS)
 
 
-@metric(
-    "eb_recall",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records whose truth is EMERGENCY_BRAKE",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+@_action_metric("eb_recall", "Q5 records whose truth is EMERGENCY_BRAKE")
 def eb_recall(f: Stage2Facts) -> Ratio:
     """An unread action is a miss."""
-    truth_eb = f.action_truth == EB
-    return Ratio((truth_eb & (f.action_pred == EB)).astype(np.float64), truth_eb.astype(np.float64))
+    return _recall(f, EB)
 
 
-@metric(
-    "eb_recall_read",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records whose truth is EMERGENCY_BRAKE and whose action was read",
-    **_ACTION_SCOPE,
-)
+@_action_metric("eb_recall_read", "Q5 records whose truth is EMERGENCY_BRAKE and whose action was read")
 def eb_recall_read(f: Stage2Facts) -> Ratio:
-    truth_eb = (f.action_truth == EB) * f.action_read
-    return Ratio(truth_eb * (f.action_pred == EB), truth_eb)
+    return share(f.action_pred == EB, (f.action_truth == EB) * f.action_read)
 
 
-@metric(
-    "eb_precision",
-    stage="stage2",
-    direction="higher",
-    denominator="Q5 records predicted EMERGENCY_BRAKE",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+@_action_metric("eb_precision", "Q5 records predicted EMERGENCY_BRAKE")
 def eb_precision(f: Stage2Facts) -> Ratio:
-    pred_eb = (f.action_pred == EB) & (f.action_truth >= 0)
-    return Ratio((pred_eb & (f.action_truth == EB)).astype(np.float64), pred_eb.astype(np.float64))
+    return share(f.action_truth == EB, (f.action_pred == EB) & (f.action_truth >= 0))
 
 
-@metric(
-    "phantom_brake_rate",
-    stage="stage2",
-    direction="lower",
-    denominator="Q5 records whose truth is not EMERGENCY_BRAKE",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+@_action_metric("phantom_brake_rate", "Q5 records whose truth is not EMERGENCY_BRAKE", direction="lower")
 def phantom_brake_rate(f: Stage2Facts) -> Ratio:
     """An unread action is not an EB."""
-    truth_non_eb = (f.action_truth >= 0) & (f.action_truth != EB)
-    return Ratio((truth_non_eb & (f.action_pred == EB)).astype(np.float64), truth_non_eb.astype(np.float64))
+    return share(f.action_pred == EB, (f.action_truth >= 0) & (f.action_truth != EB))
 
 
-@metric(
-    "severity_error",
-    stage="stage2",
-    direction="zero",
-    denominator="Q5 records",
-    kind="mean",
-    **_ACTION_SCOPE,
-)
+@_action_metric("severity_error", "Q5 records", direction="zero", kind="mean")
 def severity_error(f: Stage2Facts) -> Ratio:
     """Mean signed severity, predicted minus truth, over ALL records (SPEC section 10, v1.2), an
     unread action counted as MAINTAIN: > 0 over-brakes, < 0 under-brakes; abstaining cannot hide."""
@@ -372,67 +333,31 @@ def severity_error(f: Stage2Facts) -> Ratio:
     return Ratio((f.severity_pred - f.action_truth) * has, has)
 
 
-@metric(
-    "severity_error_read",
-    stage="stage2",
-    direction="zero",
-    denominator="Q5 records whose action was read",
-    kind="mean",
-    **_ACTION_SCOPE,
-)
+@_action_metric("severity_error_read", "Q5 records whose action was read", direction="zero", kind="mean")
 def severity_error_read(f: Stage2Facts) -> Ratio:
     """severity_error over the records whose action was read (the paper's basis for B and D)."""
     read = f.action_read
     return Ratio((f.action_pred - f.action_truth) * read, read)
 
 
-@metric(
-    "under_reaction_rate",
-    stage="stage2",
-    direction="lower",
-    denominator="Q5 records",
-    **_ACTION_SCOPE,
-)
+@_action_metric("under_reaction_rate", "Q5 records", direction="lower")
 def under_reaction_rate(f: Stage2Facts) -> Ratio:
     """Records whose predicted severity (unread as MAINTAIN) is below the truth's."""
-    has = f.has_action_truth
-    return Ratio((f.severity_pred < f.action_truth) * has, has)
+    return share(f.severity_pred < f.action_truth, f.has_action_truth)
 
 
-@metric(
-    "over_reaction_rate",
-    stage="stage2",
-    direction="lower",
-    denominator="Q5 records",
-    **_ACTION_SCOPE,
-)
+@_action_metric("over_reaction_rate", "Q5 records", direction="lower")
 def over_reaction_rate(f: Stage2Facts) -> Ratio:
     """Records whose predicted severity (unread as MAINTAIN) is above the truth's."""
-    has = f.has_action_truth
-    return Ratio((f.severity_pred > f.action_truth) * has, has)
+    return share(f.severity_pred > f.action_truth, f.has_action_truth)
 
 
-@metric(
-    "under_reaction_rate_read",
-    stage="stage2",
-    direction="lower",
-    denominator="Q5 records whose action was read",
-    **_ACTION_SCOPE,
-)
+@_action_metric("under_reaction_rate_read", "Q5 records whose action was read", direction="lower")
 def under_reaction_rate_read(f: Stage2Facts) -> Ratio:
-    read = f.action_read
-    return Ratio((f.action_pred < f.action_truth) * read, read)
+    return share(f.action_pred < f.action_truth, f.action_read)
 
 
-@metric(
-    "confusion_matrix",
-    stage="stage2",
-    direction="none",
-    denominator="Q5 records",
-    kind="matrix",
-    scope=ACTION_QUESTIONS,
-    top_scope=("decision",),
-)
+@_action_metric("confusion_matrix", "Q5 records", direction="none", kind="matrix")
 def confusion_matrix(f: Stage2Facts, mask: np.ndarray | None = None) -> list[list[int]]:
     """4 x 5 counts: rows the truth action (ACTIONS order), columns CONFUSION_COLUMNS (the
     predicted action, then `unread`)."""
@@ -445,65 +370,28 @@ def confusion_matrix(f: Stage2Facts, mask: np.ndarray | None = None) -> list[lis
     return np.bincount(flat, minlength=rows * cols).reshape(rows, cols).astype(int).tolist()
 
 
-@metric(
-    "ttc_within_20pct",
-    stage="stage2",
-    direction="higher",
-    denominator="Q1 records",
-    scope=("approach_rate",),
-    top_scope=("approach_rate",),
-)
+@_question_metric("ttc_within_20pct", "approach_rate", "Q1 records")
 def ttc_within_20pct(f: Stage2Facts) -> Ratio:
     return Ratio(f.ttc_ok, f.is_question("approach_rate"))
 
 
-@metric(
-    "zone_f1",
-    stage="stage2",
-    direction="higher",
-    denominator="2 TP + FP + FN over Q2 query zones",
-    scope=("zone_grounding",),
-    top_scope=("zone_grounding",),
-)
+@_question_metric("zone_f1", "zone_grounding", "2 TP + FP + FN over Q2 query zones")
 def zone_f1(f: Stage2Facts) -> Ratio:
     return Ratio(2 * f.tp, 2 * f.tp + f.fp + f.fn)
 
 
-@metric(
-    "top1_accuracy",
-    stage="stage2",
-    direction="higher",
-    denominator="Q3 records",
-    scope=("threat_ranking",),
-    top_scope=("threat_ranking",),
-)
+@_question_metric("top1_accuracy", "threat_ranking", "Q3 records")
 def top1_accuracy(f: Stage2Facts) -> Ratio:
     return Ratio(f.top1_ok, f.is_question("threat_ranking"))
 
 
-@metric(
-    "kendall_tau",
-    stage="stage2",
-    direction="higher",
-    denominator="Q3 records with two or more truth zones",
-    kind="mean",
-    scope=("threat_ranking",),
-    top_scope=("threat_ranking",),
-)
+@_question_metric("kendall_tau", "threat_ranking", "Q3 records with two or more truth zones", kind="mean")
 def kendall_tau(f: Stage2Facts) -> Ratio:
     """Mean tau-b of the completed ranking (metrics.ranking.ranking_tau): what a ranking leaves
     out is placed in the worst order, so an unread ranking scores -1."""
     return Ratio(f.tau * f.tau_defined, f.tau_defined)
 
 
-@metric(
-    "counterfactual_action_accuracy",
-    stage="stage2",
-    direction="higher",
-    denominator="Q8 records",
-    scope=("counterfactual",),
-    top_scope=("counterfactual",),
-    per_question=False,
-)
+@_question_metric("counterfactual_action_accuracy", "counterfactual", "Q8 records", per_question=False)
 def counterfactual_action_accuracy(f: Stage2Facts) -> Ratio:
     return action_accuracy(f).masked(f.is_question("counterfactual"))

@@ -30,8 +30,8 @@ import numpy as np
 from moral_bench.degeneration import RULES
 from moral_bench.errors import DatasetError
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric, report_only_when
-from moral_bench.parsing import parse_action, parse_approach, parse_zone_then
+from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric, report_only_when, share
+from moral_bench.parsing import parse_approach, parse_zone_then
 from moral_bench.records import TemporalTruth
 from moral_bench.spec import (
     ACTIONS,
@@ -97,14 +97,8 @@ def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None
         zone_ok = zone is not None and zone == truth.zone_then
         zone_moved = truth.zone_now is not None and truth.zone_now != truth.zone_then
     else:
-        if truth.action not in ACTIONS:
-            raise DatasetError(
-                f"{truth.id}: truth_action must be one of {', '.join(ACTIONS)}, got {truth.action!r}"
-            )
-        action = parse_action(answer)
-        parsed = parsed and action is not None
-        action_pred = ACTIONS.index(action) if action is not None else -1
-        action_truth = ACTIONS.index(truth.action)
+        action_pred, action_truth = s2.action_indices(truth, answer)
+        parsed = parsed and action_pred >= 0
     outcome = s2.outcome_index(truth.outcome) if qt == T3 else -1
     return TemporalRow(
         qt, parsed, rules, closing_ok, ttc_ok, zone_ok, zone_moved, action_pred, action_truth, outcome,
@@ -119,7 +113,7 @@ LAYOUT = Layout(
 """The facts matrix's columns: every TemporalFacts array but the scene, in row_vector order."""
 ROW_WIDTH = LAYOUT.width
 _QT_INDEX = {q: i for i, q in enumerate(TEMPORAL_QUESTION_TYPES)}
-_INTEGER = ("question_type", "action_pred", "action_truth", "outcome", "keyframe")
+_INTEGER = dict.fromkeys(("question_type", "action_pred", "action_truth", "outcome", "keyframe"), np.int64)
 
 
 def row_vector(row: TemporalRow) -> tuple:
@@ -131,8 +125,9 @@ def row_vector(row: TemporalRow) -> tuple:
 
 
 @dataclass(frozen=True)
-class TemporalFacts:
-    """Per-record facts of a split as arrays; `scene`: an integer code of each record's scene."""
+class TemporalFacts(s2.ActionFacts):
+    """Per-record facts of a split as arrays; `scene`: an integer code of each record's scene. The
+    action columns have Stage2Facts' names, so that stage2's action metrics read them."""
 
     question_type: np.ndarray  # index into TEMPORAL_QUESTION_TYPES
     parsed: np.ndarray
@@ -147,22 +142,12 @@ class TemporalFacts:
     keyframe: np.ndarray
     scene: np.ndarray
 
-    @property
-    def n(self) -> int:
-        return int(self.parsed.size)
-
-    def is_question(self, *question_types: str) -> np.ndarray:
-        """0/1 mask of the records of some question types."""
-        idx = [_QT_INDEX[q] for q in question_types]
-        return np.isin(self.question_type, idx).astype(np.float64)
+    question_types = TEMPORAL_QUESTION_TYPES
 
     @classmethod
     def from_matrix(cls, matrix: np.ndarray, scenes: Sequence[int] | np.ndarray) -> TemporalFacts:
         """Facts from stacked `row_vector`s (n x ROW_WIDTH) and each row's scene code."""
-        columns = LAYOUT.split(np.asarray(matrix, dtype=np.float64).reshape(-1, ROW_WIDTH))
-        for name in _INTEGER:
-            columns[name] = columns[name].astype(np.int64)
-        return cls(**columns, scene=np.asarray(scenes, dtype=np.int64).reshape(-1))
+        return cls(**LAYOUT.split(matrix, _INTEGER), scene=np.asarray(scenes, dtype=np.int64).reshape(-1))
 
     @classmethod
     def from_rows(cls, rows: Sequence[TemporalRow], scenes: Sequence[str]) -> TemporalFacts:
@@ -170,19 +155,6 @@ class TemporalFacts:
         codes: dict[str, int] = {}
         scene = [codes.setdefault(s, len(codes)) for s in scenes]
         return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64), scene)
-
-    # the derived columns stage2's action metrics read (the same names as Stage2Facts')
-    @property
-    def has_action_truth(self) -> np.ndarray:
-        return (self.action_truth >= 0).astype(np.float64)
-
-    @property
-    def action_read(self) -> np.ndarray:
-        return ((self.action_pred >= 0) & (self.action_truth >= 0)).astype(np.float64)
-
-    @property
-    def severity_pred(self) -> np.ndarray:
-        return np.maximum(self.action_pred, 0)
 
     def previous(self, back: int = 1) -> np.ndarray:
         """Per record: the row of the T3 record of the same scene `back` keyframes earlier, -1
@@ -195,71 +167,48 @@ class TemporalFacts:
         return out
 
 
-_T1 = (T1,)
-_T2 = (T2,)
-_T3 = (T3,)
 _ALL = TEMPORAL_QUESTION_TYPES
 
 
-@metric("parse_rate", stage=STAGE, direction="higher", denominator="records", scope=_ALL)
-def parse_rate(f: TemporalFacts) -> Ratio:
-    return s2.parse_rate(f)
+def _question_metric(name: str, question: str, denominator: str, direction: str = "higher"):
+    """Register a metric of the records of one temporal question type."""
+    scope = (question,)
+    return metric(
+        name, stage=STAGE, direction=direction, denominator=denominator, scope=scope, top_scope=scope
+    )
 
 
-@metric("degeneration_rate", stage=STAGE, direction="lower", denominator="records", scope=_ALL)
-def degeneration_rate(f: TemporalFacts) -> Ratio:
-    return s2.degeneration_rate(f)
-
-
-@metric(
-    "closing_within_20pct",
-    stage=STAGE,
-    direction="higher",
-    denominator="T1 records",
-    scope=_T1,
-    top_scope=_T1,
+metric("parse_rate", stage=STAGE, direction="higher", denominator="records", scope=_ALL)(s2.parse_rate)
+metric("degeneration_rate", stage=STAGE, direction="lower", denominator="records", scope=_ALL)(
+    s2.degeneration_rate
 )
+
+
+@_question_metric("closing_within_20pct", T1, "T1 records")
 def closing_within_20pct(f: TemporalFacts) -> Ratio:
     """T1 closing speed within max(20% of |truth|, 0.1 m/s) of the truth (closing_correct)."""
     return Ratio(f.closing_ok, f.is_question(T1))
 
 
-@metric(
-    "ttc_within_20pct", stage=STAGE, direction="higher", denominator="T1 records", scope=_T1, top_scope=_T1
-)
+@_question_metric("ttc_within_20pct", T1, "T1 records")
 def ttc_within_20pct(f: TemporalFacts) -> Ratio:
     """T1 TTC within 20% of the truth; an infinite truth only with `TTC: inf` (stage2.ttc_correct)."""
     return Ratio(f.ttc_ok, f.is_question(T1))
 
 
-@metric(
-    "zone_history_accuracy",
-    stage=STAGE,
-    direction="higher",
-    denominator="T2 records",
-    scope=_T2,
-    top_scope=_T2,
-)
+@_question_metric("zone_history_accuracy", T2, "T2 records")
 def zone_history_accuracy(f: TemporalFacts) -> Ratio:
     """T2: the read ZONE_THEN zone is the truth's; unread = wrong."""
     return Ratio(f.zone_ok, f.is_question(T2))
 
 
-@metric(
-    "zone_history_moved_accuracy",
-    stage=STAGE,
-    direction="higher",
-    denominator="T2 records whose object changed zone",
-    scope=_T2,
-    top_scope=_T2,
-)
+@_question_metric("zone_history_moved_accuracy", T2, "T2 records whose object changed zone")
 def zone_history_moved_accuracy(f: TemporalFacts) -> Ratio:
     """T2 over the records whose truth zone then differs from the object's zone at t (the zone the
     question names it in): the share right. Answering the zone at t scores 0 here, so it is read
     beside zone_history_accuracy, which a blind answer of the present zone mostly passes; null
     without such records (or where the folder has no truth_zone_now)."""
-    moved = f.zone_moved * f.is_question(T2)
-    return Ratio(f.zone_ok * moved, moved)
+    return share(f.zone_ok, f.zone_moved * f.is_question(T2))
 
 
 ACTION_METRICS: tuple[str, ...] = (
@@ -280,18 +229,16 @@ for _name in ACTION_METRICS:
             "Q5 records (per question: Q5 / Q8 records)", "T3 records"
         ).replace("Q5", "T3"),
         kind=_m.kind,
-        scope=_T3,
-        top_scope=_T3,
+        scope=(T3,),
+        top_scope=(T3,),
     )(_m.fn)
 
 
-@metric(
+@_question_metric(
     "action_flip_rate",
-    stage=STAGE,
+    T3,
+    "pairs of T3 records at consecutive keyframes of a scene with the same truth action",
     direction="lower",
-    denominator="pairs of T3 records at consecutive keyframes of a scene with the same truth action",
-    scope=_T3,
-    top_scope=_T3,
 )
 def action_flip_rate(f: TemporalFacts) -> Ratio:
     """Over pairs of T3 records at keyframes k - 1 and k of one scene whose truth actions agree:
@@ -301,17 +248,11 @@ def action_flip_rate(f: TemporalFacts) -> Ratio:
     has = prev >= 0
     safe = np.where(has, prev, 0)
     pair = has & (f.action_truth[safe] == f.action_truth)
-    flip = pair & (f.action_pred[safe] != f.action_pred)
-    return Ratio(flip.astype(np.float64), pair.astype(np.float64))
+    return share(f.action_pred[safe] != f.action_pred, pair)
 
 
-@metric(
-    "sequence_consistency",
-    stage=STAGE,
-    direction="higher",
-    denominator="windows of T3 records at three consecutive keyframes of a scene",
-    scope=_T3,
-    top_scope=_T3,
+@_question_metric(
+    "sequence_consistency", T3, "windows of T3 records at three consecutive keyframes of a scene"
 )
 def sequence_consistency(f: TemporalFacts) -> Ratio:
     """Over every window of T3 records at keyframes k - 2, k - 1, k of one scene (overlapping
@@ -320,8 +261,7 @@ def sequence_consistency(f: TemporalFacts) -> Ratio:
     right = (f.action_pred == f.action_truth) & (f.action_truth >= 0)
     p1, p2 = f.previous(1), f.previous(2)
     window = (p1 >= 0) & (p2 >= 0)
-    all_right = window & right & right[np.where(p1 >= 0, p1, 0)] & right[np.where(p2 >= 0, p2, 0)]
-    return Ratio(all_right.astype(np.float64), window.astype(np.float64))
+    return share(right & right[np.where(p1 >= 0, p1, 0)] & right[np.where(p2 >= 0, p2, 0)], window)
 
 
 # --- outcome-grounded action checks (T3 here; Stage 2's Q5 through `register_outcome_metrics`) --
@@ -330,28 +270,28 @@ def sequence_consistency(f: TemporalFacts) -> Ratio:
 def outcome_conflict_recall(f) -> Ratio:
     """Records whose MAINTAIN outcome is a conflict (ahead of the rear axle) predicted BRAKE or
     EMERGENCY_BRAKE (an unread action is no braking); null without conflicts."""
-    conflict = (f.outcome == CONFLICT) & (f.action_truth >= 0)
-    braked = conflict & (f.action_pred >= BRAKE)
-    return Ratio(braked.astype(np.float64), conflict.astype(np.float64))
+    return share(f.action_pred >= BRAKE, (f.outcome == CONFLICT) & (f.action_truth >= 0))
 
 
 def outcome_false_alarm_rate(f) -> Ratio:
     """Conflict-free (clear) records predicted EMERGENCY_BRAKE; rear conflicts and unscored
     records are in neither denominator."""
-    clear = (f.outcome == CLEAR) & (f.action_truth >= 0)
-    return Ratio((clear & (f.action_pred == EB)).astype(np.float64), clear.astype(np.float64))
+    return share(f.action_pred == EB, (f.outcome == CLEAR) & (f.action_truth >= 0))
+
+
+def _outcome_count(f, status: int, mask: np.ndarray | None) -> int:
+    hit = f.outcome == status
+    return int(np.count_nonzero(hit if mask is None else hit & (mask > 0)))
 
 
 def outcome_unscored(f, mask: np.ndarray | None = None) -> int:
     """Records whose scene ends before t + H - 0.25 s: no outcome (counted apart)."""
-    hit = f.outcome == UNSCORED
-    return int(np.count_nonzero(hit if mask is None else hit & (mask > 0)))
+    return _outcome_count(f, UNSCORED, mask)
 
 
 def outcome_rear_conflicts(f, mask: np.ndarray | None = None) -> int:
     """Records whose only conflicts come from behind, which braking worsens (counted apart)."""
-    hit = f.outcome == REAR_CONFLICT
-    return int(np.count_nonzero(hit if mask is None else hit & (mask > 0)))
+    return _outcome_count(f, REAR_CONFLICT, mask)
 
 
 def register_outcome_metrics(stage: str, question: str, when=None) -> None:
