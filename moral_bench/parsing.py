@@ -23,13 +23,10 @@ from typing import NamedTuple
 from moral_bench.spec import ACTIONS, BANDS, CLASSES, WEDGES, ZONES
 
 # The tag structure lives in moral_bench/tags.py; its readers are part of the reading side's API.
-from moral_bench.tags import (  # noqa: F401 - re-exported (_ANY_TAG, _EXACT_TAG, _spelling: for the tests)
-    _ANY_TAG,
-    _EXACT_TAG,
+from moral_bench.tags import (  # noqa: F401 - re-exported
     SECTION_TAGS,
     TAG_ORDER,
     TaggedReading,
-    _spelling,
     answer_pieces,
     answer_text,
     parse_tags,

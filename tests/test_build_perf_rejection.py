@@ -9,7 +9,7 @@ import re
 from collections import Counter
 from types import SimpleNamespace
 
-from moral_bench import parsing
+from moral_bench import parsing, tags
 from moral_bench.builders.teachers import rejection, text_rules
 
 # --- the definitions as they were -------------------------------------------------------------
@@ -253,7 +253,7 @@ def test_exact_tag_sequence_is_the_exact_regex():
     fast = 0
     for _ in range(6000):
         text = _tagged_text(rng)
-        expected = parsing._EXACT_TAG.findall(text)
+        expected = tags._EXACT_TAG.findall(text)
         fast += expected == list(rejection.ALL_TAGS)
         assert parsing.tag_sequence(text, exact=True) == expected, repr(text)
         assert rejection._exact_tags(text) == expected, repr(text)
@@ -306,7 +306,7 @@ def test_gate_on_template_outputs(synth_root):
         texts.append(o.text.replace("[UNCERTAINTY] ", "[UNCERTAINTY] " + sentence * 3, 1))
         for text in texts:
             assert rejection.empty(q, SimpleNamespace(text=text)) == _empty_by_sub(text)
-            assert rejection._exact_tags(text) == parsing._EXACT_TAG.findall(text)
+            assert rejection._exact_tags(text) == tags._EXACT_TAG.findall(text)
             expected = _leaked_by_finditer(q, text)
             assert rejection.leaked_values(q, text) == expected, text
             loop = _loop_by_regex(text)

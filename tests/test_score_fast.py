@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from moral_bench import parsing, predictions, scoring
+from moral_bench import parsing, predictions, scoring, tags
 from moral_bench.baselines.reference import write_reference_predictions
 from moral_bench.cli import main
 from moral_bench.errors import BadInput, PredictionsError
@@ -112,7 +112,7 @@ def test_read_predictions_reports_the_same_with_and_without_the_fast_path(tmp_pa
 
 
 def _regex_tags(text: str) -> list[str]:
-    return [parsing._spelling(g) for g in parsing._ANY_TAG.findall(text)]
+    return [tags._spelling(g) for g in tags._ANY_TAG.findall(text)]
 
 
 def test_the_tag_scan_equals_the_regex_scan():
