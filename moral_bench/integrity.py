@@ -32,12 +32,9 @@ from typing import IO
 from moral_bench.errors import BadInput, DatasetError
 from moral_bench.spec import DATASET_CONFIGS, MANIFEST_FILE, MANIFEST_SCHEMA, SPLITS
 
-MANIFEST = MANIFEST_FILE
 _CHUNK = 1 << 20
 _SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(?:-[0-9A-Za-z.-]+)?(?:\+[0-9A-Za-z.-]+)?$")
 _VERSION_FIELDS = ("package_version", "spec_version", "renderer_version", "schema_version", "rubric_version")
-_CONFIGS = DATASET_CONFIGS
-_SPLITS = SPLITS
 _VERIFIED: set[tuple[str, str, int, int]] = set()
 # OSErrors of the machine, not of the code: reported as bad input naming the file
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
@@ -150,7 +147,7 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
         return
     if not isinstance(files, Mapping):
         raise DatasetError(
-            f'{root / MANIFEST}: "files" (the SHA-256 of every file) is missing or malformed; '
+            f'{root / MANIFEST_FILE}: "files" (the SHA-256 of every file) is missing or malformed; '
             "rebuild or re-download the dataset folder"
         )
     for shard in shards:
@@ -162,19 +159,19 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
         entry = files.get(rel)
         if not isinstance(entry, Mapping) or not isinstance(entry.get("sha256"), str):
             raise DatasetError(
-                f"{shard}: not listed in {root / MANIFEST}; a shard the build did not write "
+                f"{shard}: not listed in {root / MANIFEST_FILE}; a shard the build did not write "
                 f"(run `moral-bench verify {root}`; remove it or rebuild the folder)"
             )
         size = entry.get("bytes")
         if isinstance(size, int) and not isinstance(size, bool) and size != st.st_size:
             raise DatasetError(
-                f"{shard}: {st.st_size} bytes differ from the {size} bytes in {MANIFEST}: the shard changed after the build "
+                f"{shard}: {st.st_size} bytes differ from the {size} bytes in {MANIFEST_FILE}: the shard changed after the build "
                 f"(run `moral-bench verify {root}`; rebuild or re-download the folder)"
             )
         actual = sha256_file(shard)
         if actual != entry["sha256"]:
             raise DatasetError(
-                f"{shard}: SHA-256 {actual[:16]}... differs from {entry['sha256'][:16]}... in {MANIFEST}: "
+                f"{shard}: SHA-256 {actual[:16]}... differs from {entry['sha256'][:16]}... in {MANIFEST_FILE}: "
                 f"the shard changed after the build, so scores would not be those of this manifest "
                 f"(run `moral-bench verify {root}`; rebuild or re-download the folder)"
             )
@@ -218,17 +215,17 @@ def manifest_problems(root: str | Path, manifest: Mapping) -> list[str]:
         if not isinstance(manifest.get(name), str) or not manifest.get(name):
             problems.append(f'"{name}" must be a non-empty string, got {manifest.get(name)!r}')
     splits, frame_ids, rows = manifest.get("splits"), manifest.get("frame_ids"), manifest.get("rows")
-    if not isinstance(splits, Mapping) or set(splits) != set(_SPLITS):
-        problems.append(f'"splits" must map {", ".join(_SPLITS)} to sample tokens')
+    if not isinstance(splits, Mapping) or set(splits) != set(SPLITS):
+        problems.append(f'"splits" must map {", ".join(SPLITS)} to sample tokens')
         return problems
-    if not isinstance(frame_ids, Mapping) or set(frame_ids) != set(_SPLITS):
-        problems.append(f'"frame_ids" must map {", ".join(_SPLITS)} to frame ids')
+    if not isinstance(frame_ids, Mapping) or set(frame_ids) != set(SPLITS):
+        problems.append(f'"frame_ids" must map {", ".join(SPLITS)} to frame ids')
         return problems
-    if not isinstance(rows, Mapping) or not all(isinstance(rows.get(c), Mapping) for c in _CONFIGS):
-        problems.append(f'"rows" must map {", ".join(_CONFIGS)} to row counts per split')
+    if not isinstance(rows, Mapping) or not all(isinstance(rows.get(c), Mapping) for c in DATASET_CONFIGS):
+        problems.append(f'"rows" must map {", ".join(DATASET_CONFIGS)} to row counts per split')
         return problems
     seen: dict[str, str] = {}
-    for split in _SPLITS:
+    for split in SPLITS:
         tokens = splits[split]
         if len(set(tokens)) != len(tokens):
             problems.append(f'"splits".{split} lists a sample token twice')
@@ -244,12 +241,12 @@ def manifest_problems(root: str | Path, manifest: Mapping) -> list[str]:
             problems.append(
                 f'"rows".frames.{split} is {rows["frames"].get(split)}, "splits".{split} has {len(tokens)} frames'
             )
-    all_ids = [f for split in _SPLITS for f in frame_ids[split]]
+    all_ids = [f for split in SPLITS for f in frame_ids[split]]
     bev = manifest.get("bev_sha256")
     if not isinstance(bev, Mapping) or set(bev) != set(all_ids):
         problems.append('"bev_sha256" must hold one hash per frame id of "frame_ids"')
-    for config in _CONFIGS:
-        for split in _SPLITS:
+    for config in DATASET_CONFIGS:
+        for split in SPLITS:
             shards = sorted((root / config).glob(f"{split}-*.parquet"))
             try:
                 actual = sum(pq.ParquetFile(s).metadata.num_rows for s in shards)

@@ -402,16 +402,10 @@ def key_lines(text: str, key: str) -> list[KeyLine]:
 
 
 def _last_read(text: str, key: str):
-    """The reading of the last matching `key` line (key_lines' values, last first, without
-    the lines): the last readable line, unless a later line names alternatives (then None)."""
-    read = _VALUE_READERS[key]
-    for raw in reversed(_KEY_LINES[key].findall(_lf(text))):
-        value = read(raw)
-        if value is not None:
-            return value
-        if _key_alternatives(key, raw):
-            return None
-    return None
+    """The reading of the last readable `key` line, unless a later line names alternatives
+    (then None): `locate` without where it was read."""
+    located = locate(text, key)
+    return None if located is None else located.value
 
 
 def parse_closer(text: str) -> str | None:

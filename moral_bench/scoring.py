@@ -38,7 +38,7 @@ from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import evaluate, metric_info
 from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
-from moral_bench.metrics.registry import Ratio
+from moral_bench.metrics.registry import STAGE_TYPES, Ratio
 from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
 from moral_bench.records import record_scene
@@ -49,10 +49,7 @@ from moral_bench.spec import (
     BOOTSTRAP_UNIT,
     FEW_CLUSTERS,
     JUDGE_SCORE_MAX,
-    QUESTION_TYPES,
-    RECORD_TYPES,
     TEMPORAL_CONFIG,
-    TEMPORAL_QUESTION_TYPES,
 )
 
 DEFAULT_SPLIT = "test"
@@ -195,12 +192,12 @@ def _row(truths: list, stage: str, i: int, output: str, reasoning: str | None) -
     forked workers, and a 64-bit collision is negligible."""
     if stage == "stage1":
         return s1.row_vector(s1.record_facts(truths[i], output)), hash(s1.normalise_output(output))
-    if stage == TEMPORAL_CONFIG:
-        return st.row_vector(st.record_facts(truths[i], output, reasoning)), None
-    return s2.row_vector(s2.record_facts(truths[i], output, reasoning)), None
+    facts = _FACTS[stage]
+    return facts.row_vector(facts.record_facts(truths[i], output, reasoning)), None
 
 
-_ROW_WIDTH = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}
+_FACTS = {"stage1": s1, "stage2": s2, TEMPORAL_CONFIG: st}
+"""The facts module of each stage: record_facts, row_vector and ROW_WIDTH."""
 _shared: tuple = ()  # (truths, stage) in a worker, inherited through fork (no pickling)
 
 
@@ -285,16 +282,12 @@ def _run_block(predictions: Path, meta: dict | None) -> dict:
     """Run description from the predict sidecar `<preds>.run.json` when present (typed: a broken
     sidecar is a BadInput naming it and the field), else from the lines' meta (a key is kept only
     when every line agrees on it)."""
-    run = {"name": predictions.stem, "condition": None, "model": None, "backend": None, "edge": None}
     sidecar = read_predictions_run(predictions)
     if sidecar is not None:
-        for key in _RUN_KEYS:
-            run[key] = getattr(sidecar.record, key)
-        run["edge"] = sidecar.edge
-        return run
-    for key in _RUN_KEYS:
-        run[key] = (meta or {}).get(key)
-    return run
+        keys = {key: getattr(sidecar.record, key) for key in _RUN_KEYS}
+    else:
+        keys = {key: (meta or {}).get(key) for key in _RUN_KEYS}
+    return {"name": predictions.stem, **keys, "edge": sidecar.edge if sidecar is not None else None}
 
 
 def scored_ids_sha256(ids) -> str:
@@ -361,7 +354,7 @@ def _read_facts(
             )
         report = ValidationReport(predictions, split_label=selection.label)
         stage1 = selection.stage == "stage1"
-        matrix = np.zeros((len(truths), _ROW_WIDTH[selection.stage]))
+        matrix = np.zeros((len(truths), _FACTS[selection.stage].ROW_WIDTH))
         present = np.zeros(len(truths), dtype=bool)
         groups = np.zeros(len(truths), dtype=np.int64)
         group_ids: dict[int, int] = {}
@@ -393,18 +386,17 @@ class _MetaAgreement:
 
     def __init__(self) -> None:
         self.first: dict | None = None
-        self.agrees = dict.fromkeys(_RUN_KEYS, True)
+        self.differ: set[str] = set()
 
     def add(self, meta: dict | None) -> None:
         meta = meta or {}
         if self.first is None:
             self.first = meta
         elif meta != self.first:
-            for key in _RUN_KEYS:
-                self.agrees[key] = self.agrees[key] and meta.get(key) == self.first.get(key)
+            self.differ.update(key for key in _RUN_KEYS if meta.get(key) != self.first.get(key))
 
     def agreed(self) -> dict:
-        return {k: v for k, v in (self.first or {}).items() if k in _RUN_KEYS and self.agrees[k]}
+        return {k: v for k, v in (self.first or {}).items() if k in _RUN_KEYS and k not in self.differ}
 
 
 def _judged(verdicts: JudgeVerdicts | None, scored_types: dict[str, str], facts, stage: str):
@@ -461,7 +453,7 @@ def score(
         "schema": RESULTS_SCHEMA,
         "run": _run_block(predictions, scored.meta),
         "dataset": _dataset_block(dataset, selection),
-        "predictions": _predictions_block(predictions, scored, scored_types, options),
+        "predictions": _predictions_block(predictions, scored, scored_types, options, selection.stage),
         "provenance": {
             **provenance(),
             "bootstrap_samples": options.bootstrap_samples,
@@ -510,12 +502,10 @@ def temporal_k(dataset: DatasetFolder, selection: Selection) -> int | None:
     return None
 
 
-def _predictions_block(predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions) -> dict:
-    if isinstance(scored.facts, st.TemporalFacts):
-        labels = TEMPORAL_QUESTION_TYPES
-    else:
-        labels = RECORD_TYPES if isinstance(scored.facts, s1.Stage1Facts) else QUESTION_TYPES
-    counts = dict.fromkeys(labels, 0)
+def _predictions_block(
+    predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions, stage: str
+) -> dict:
+    counts = dict.fromkeys(STAGE_TYPES[stage], 0)
     for kind in scored_types.values():
         counts[kind] += 1
     return {
