@@ -16,7 +16,6 @@ import numpy as np
 from moral_bench import geometry
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection
-from moral_bench.results import schema
 from moral_bench.spec import (
     CORRIDOR_HALF_WIDTH_M,
     HEADINGS,
@@ -34,7 +33,7 @@ from moral_bench.spec import (
     VISIBILITY_LABELS,
 )
 
-SCHEMA_FILE = "detection.schema.json"
+SCHEMA_FILE = "detection.schema.json"  # the JSON Schema of one detection, in schemas/
 FIELDS: tuple[str, ...] = (
     "object_id",
     "class",
@@ -55,11 +54,6 @@ FIELDS: tuple[str, ...] = (
 """The 15 fields, in the order every detection dict holds them."""
 
 _REACH_MARGIN_M = 1e-6
-
-
-def detection_schema() -> dict:
-    """The JSON Schema of one detection (schemas/detection.schema.json)."""
-    return schema(SCHEMA_FILE)
 
 
 def object_id(index: int) -> str:

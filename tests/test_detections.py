@@ -13,6 +13,7 @@ from moral_bench import detections as dm
 from moral_bench import geometry, spec
 from moral_bench.errors import DatasetError
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
+from moral_bench.results import schema as read_schema
 from tests.handmade_frames import car as thing
 
 
@@ -32,7 +33,7 @@ def make_frame(objects, radar=(), speed: float = 0.0) -> Frame:
     )
 
 
-VALIDATOR = jsonschema.Draft202012Validator(dm.detection_schema())
+VALIDATOR = jsonschema.Draft202012Validator(read_schema(dm.SCHEMA_FILE))
 
 
 def one(obj: Object, radar=(), speed: float = 0.0) -> dict:
@@ -45,7 +46,7 @@ def one(obj: Object, radar=(), speed: float = 0.0) -> dict:
 
 
 def test_schema_has_exactly_the_fifteen_fields():
-    schema = dm.detection_schema()
+    schema = read_schema(dm.SCHEMA_FILE)
     jsonschema.Draft202012Validator.check_schema(schema)
     assert len(dm.FIELDS) == 15
     assert list(schema["properties"]) == list(dm.FIELDS)
@@ -70,7 +71,7 @@ def test_schema_has_exactly_the_fifteen_fields():
     ],
 )
 def test_schema_enums_are_the_spec_vocabularies(field, vocabulary):
-    assert dm.detection_schema()["properties"][field]["enum"] == list(vocabulary)
+    assert read_schema(dm.SCHEMA_FILE)["properties"][field]["enum"] == list(vocabulary)
 
 
 GOOD = {

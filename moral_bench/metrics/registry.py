@@ -16,12 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moral_bench.spec import (
-    QUESTION_TYPES,
-    RECORD_TYPES,
-    TEMPORAL_CONFIG,
-    TEMPORAL_QUESTION_TYPES,
-)
+from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES, TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
