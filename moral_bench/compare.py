@@ -179,19 +179,12 @@ def compare(
     a_path: str | None = None,
     b_path: str | None = None,
 ) -> dict:
-    """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns).
-
-    Returns {"schema", "a": {run, path}, "b": {run, path}, "dataset": {...}, "metrics": {name:
-    entry}, "per_question": {qt: {name: entry}}, "judge": None (unless both runs were judged) |
-    {"composite": entry, "per_question": {qt: {"composite": entry}}}, "provenance": {...}},
-    entry = {"a", "b",
-    "difference", "interval": [lo, hi] | None, "p_value", "significant"}; a per-band metric's
-    name is "<metric>.<band>". The interval is None where the metric has no per-frame sums (a
-    distinct-output rate) or no replicate is defined; `significant` = the interval excludes 0.
-    Raises BadInput when the runs are not of the same dataset manifest, config and split, did not
-    score the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
-    With fewer than FEW_CLUSTERS scenes no difference is marked significant.
-    """
+    """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns),
+    as the `Comparison` record; a per-band metric's name is "<metric>.<band>". The interval is None
+    where the metric has no per-scene sums (a distinct-output rate) or no replicate is defined.
+    BadInput when the runs are not of the same dataset manifest, config and split, did not score
+    the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
+    With fewer than FEW_CLUSTERS scenes no difference is marked significant."""
     judged = _check_comparable(a, b)
     sums_a, sums_b = FrameSums.from_json(a["frame_sums"]), FrameSums.from_json(b["frame_sums"])
     # The same records, so the same scenes; the union guards nothing but a hand-edited file.

@@ -1,18 +1,11 @@
 """Integrity of a dataset folder: the shards a reader opens against the manifest, and the manifest
-against itself.
+against itself; and (`atomic_write`) of the files the commands write.
 
 `check_shards` runs where the readers find their shards (`DatasetFolder.shards`): every shard that
-`score`, `predict`, `judge` (and every other reader) opens is hashed once (streamed, 1 MiB at a
-time) and compared with the SHA-256 that manifest.json records for it, so results are never
-stamped with the hash of a manifest they were not computed on. A shard already checked in this
-process (same manifest, path, size and modification time) is not hashed again.
-
-A manifest written by `moral-bench build` (it has "schema") must list every shard; a hand-made
-manifest without "schema" and "files" (test fixtures) holds no hashes, so its shards are not
-checked. `manifest_problems` checks a manifest's own consistency for `moral-bench verify`.
-
-`atomic_write` is the other half of integrity, for the files the commands write (predictions,
-verdicts): a file appears whole or not at all, and a full disk leaves no partial `.tmp` file.
+any reader opens is hashed once and compared with the SHA-256 that manifest.json records for it,
+so results are never stamped with the hash of a manifest they were not computed on. A shard
+already checked in this process (same manifest, path, size and modification time) is not hashed
+again. `manifest_problems` checks a manifest's own consistency for `moral-bench verify`.
 """
 
 from __future__ import annotations

@@ -212,45 +212,38 @@ def _rows_task(batch: list[tuple[int, str, str | None]]) -> tuple[np.ndarray, li
     return np.array([row for row, _ in done], dtype=np.float64), [h for _, h in done]
 
 
-@dataclass(frozen=True)
-class _RowMaker:
-    """Facts rows of the valid predictions, in file order: compared here (workers == 1), or by
-    forked worker processes while this one goes on reading and validating the file."""
+def _fact_rows(stream, index: dict[str, int], truths: list, stage: str, workers: int):
+    """(prediction, record index, facts row, output hash) per prediction of `stream`, in file order:
+    compared here (workers == 1), or by forked worker processes while this one goes on reading and
+    validating the file."""
+    if workers == 1:
+        for pred in stream:
+            i = index[pred.id]
+            yield (pred, i, *_row(truths, stage, i, pred.output, pred.reasoning))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
-    truths: list
-    stage: str
-    workers: int
-
-    def of(self, stream, index: dict[str, int]):
-        """(prediction, record index, facts row, output hash) per prediction of `stream`."""
-        if self.workers == 1:
-            for pred in stream:
-                i = index[pred.id]
-                yield (pred, i, *_row(self.truths, self.stage, i, pred.output, pred.reasoning))
-            return
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures.process import BrokenProcessPool
-
-        context = multiprocessing.get_context("fork")
-        pending: deque = deque()
-        try:
-            with ProcessPoolExecutor(
-                self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage)
-            ) as pool:
-                for batch in batched(stream, _BATCH):
-                    indices = [index[p.id] for p in batch]
-                    tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
-                    pending.append((batch, indices, pool.submit(_rows_task, tasks)))
-                    if len(pending) >= _AHEAD * self.workers:
-                        yield from _collect(*pending.popleft())
-                while pending:
+    context = multiprocessing.get_context("fork")
+    pending: deque = deque()
+    try:
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_share, initargs=(truths, stage)
+        ) as pool:
+            for batch in batched(stream, _BATCH):
+                indices = [index[p.id] for p in batch]
+                tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
+                pending.append((batch, indices, pool.submit(_rows_task, tasks)))
+                if len(pending) >= _AHEAD * workers:
                     yield from _collect(*pending.popleft())
-        except BrokenProcessPool as exc:
-            raise WorkerDied(
-                "a scoring worker process ended abruptly (killed, perhaps for memory): nothing was "
-                "written; rerun, or score in one process with --workers 1"
-            ) from exc
+            while pending:
+                yield from _collect(*pending.popleft())
+    except BrokenProcessPool as exc:
+        raise WorkerDied(
+            "a scoring worker process ended abruptly (killed, perhaps for memory): nothing was "
+            "written; rerun, or score in one process with --workers 1"
+        ) from exc
 
 
 def _collect(batch: list, indices: list[int], future):
@@ -360,10 +353,9 @@ def _read_facts(
         group_ids: dict[int, int] = {}
         metas = _MetaAgreement()
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-        rows = _RowMaker(truths, selection.stage, _workers_for(options.workers, len(truths)))
-        for pred, i, row, output_hash in rows.of(
-            _progress(stream, len(truths), selection.label, options.progress), index
-        ):
+        workers = _workers_for(options.workers, len(truths))
+        stream = _progress(stream, len(truths), selection.label, options.progress)
+        for pred, i, row, output_hash in _fact_rows(stream, index, truths, selection.stage, workers):
             present[i] = True
             matrix[i] = row
             if stage1:

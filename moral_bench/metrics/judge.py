@@ -1,10 +1,7 @@
 """The judge's composite and the mechanical guardrails as metrics over data (SPEC sections 10, 11).
 
-The judge itself (moral_bench.judges: rubric, prompt, endpoint, cache) produces verdicts; what the
-results report from them is arithmetic on data, and lives here beside the other metrics: the
-scorer takes a `JudgeVerdicts` (the verdicts' scores, the rubric's enforced guardrails, the
-judge-errors policy) and `judge_block` turns it and the scorer's facts into the results' judge
-block and one final score per record.
+The judge itself (moral_bench.judges) produces verdicts; `judge_block` turns them (`JudgeVerdicts`)
+and the scorer's facts into the results' judge block and one final score per record.
 
 Every scored record is in the composite (v1.2): composite = mean over ALL N scored records of the
 enforced score / 5, judge_avg = the mean enforced score. A record gets its score from its verdict
@@ -267,11 +264,7 @@ class JudgeBlock(NamedTuple):
 def judge_block(
     verdicts: JudgeVerdicts, question_types: Mapping[str, str], checks: Mapping[str, RecordCheck] | None
 ) -> JudgeBlock:
-    """The "judge" block (docs/judge.md): {model, rubric_version, composite, judge_avg, records,
-    judged, judge_errors, judge_error_reasons, unjudged, fixed_without_verdict,
-    judge_errors_policy, per_question: {qt: {composite, judge_avg, n, judged, unjudged,
-    raw_composite}}, raw: {composite, judge_avg}, guardrails_enforced, guardrail_settings,
-    guardrails: {name: {id, adjusted}}, adjusted}.
+    """The "judge" block (docs/judge.md) and the final scores.
 
     question_types: id -> question type of EVERY scored record (the composite's N), covering every
     verdict id; checks: id -> RecordCheck of every scored record (the scorer's facts), or None (or

@@ -199,23 +199,16 @@ class Stage2Facts(ActionFacts):
 
 
 _QT_INDEX = {q: i for i, q in enumerate(QUESTION_TYPES)}
-LAYOUT = Layout(
-    ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("action_pred", 1), ("action_truth", 1),
-    ("ttc_ok", 1), ("tp", 1), ("fp", 1), ("fn", 1), ("top1_ok", 1), ("tau", 1), ("tau_defined", 1),
-    ("outcome", 1),
-)  # fmt: skip
-"""The facts matrix's columns: every Stage2Facts array, in row_vector order."""
+LAYOUT = Layout(*((name, len(RULES) if name == "rules" else 1) for name in Stage2Row._fields))
+"""The facts matrix's columns: Stage2Row's fields in order (rules: one column per rule), which are
+Stage2Facts' arrays."""
 ROW_WIDTH = LAYOUT.width
 _INTEGER = {"question_type": np.int8, "action_pred": np.int64, "action_truth": np.int64, "outcome": np.int64}
 
 
 def row_vector(row: Stage2Row) -> tuple:
     """A record's facts as one flat tuple (a row of the facts matrix the scorer fills), in LAYOUT order."""
-    return (
-        _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.action_pred,
-        row.action_truth, row.ttc_ok, row.tp, row.fp, row.fn, row.top1_ok, row.tau, row.tau_defined,
-        row.outcome,
-    )  # fmt: skip
+    return (_QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), *row[3:])
 
 
 _ALL = QUESTION_TYPES

@@ -1,19 +1,10 @@
 """Metrics of the stage2-temporal config (SPEC section 14) as pure functions (docs/metrics.md).
 
-`record_facts` reads one output against one TemporalTruth; `TemporalFacts` stacks a split, with
-each record's scene and keyframe so that the sequence metrics can pair a record with the T3
-records of the keyframes before it. Answer lines are read as in Stage 2 (the same tags,
-degeneration rules and reading from any output). Metrics:
-
-- T1 track_closing: closing_within_20pct, ttc_within_20pct (an infinite truth TTC is right only
-  when the read TTC is inf too, section 10);
-- T2 zone_history: zone_history_accuracy, and zone_history_moved_accuracy over the T2 records whose
-  object changed zone (the answer needs the past: the zone at t is in the question);
-- T3 decision_confirmed: the section-10 action metrics of Stage 2, the same functions over the T3
-  records (balanced_accuracy the headline: the test split's action mix is the natural one);
-  action_flip_rate and sequence_consistency over consecutive keyframes of a scene; the outcome
-  metrics (`outcome_metrics`, also registered for Stage 2's Q5 where its truth has outcomes).
-
+`record_facts` reads one output against one TemporalTruth as Stage 2 reads its outputs;
+`TemporalFacts` stacks a split with each record's scene and keyframe, so that the sequence metrics
+can pair a T3 record with those of the keyframes before it. T3 takes Stage 2's action metrics
+(the same functions; balanced_accuracy the headline: the test split's action mix is the natural
+one) and the outcome metrics, also registered for Stage 2's Q5 where its truth has outcomes.
 Every metric is a Ratio or a Pooled statistic over per-record arrays (a pair or a window is
 counted at its latest record, and never spans two scenes), so the scene bootstrap resamples them.
 """
@@ -106,11 +97,9 @@ def record_facts(truth: TemporalTruth, output: str, reasoning: str | None = None
     )  # fmt: skip
 
 
-LAYOUT = Layout(
-    ("question_type", 1), ("parsed", 1), ("rules", len(RULES)), ("closing_ok", 1), ("ttc_ok", 1),
-    ("zone_ok", 1), ("zone_moved", 1), ("action_pred", 1), ("action_truth", 1), ("outcome", 1), ("keyframe", 1),
-)  # fmt: skip
-"""The facts matrix's columns: every TemporalFacts array but the scene, in row_vector order."""
+LAYOUT = Layout(*((name, len(RULES) if name == "rules" else 1) for name in TemporalRow._fields))
+"""The facts matrix's columns: TemporalRow's fields in order (rules: one column per rule), which
+are TemporalFacts' arrays but the scene."""
 ROW_WIDTH = LAYOUT.width
 _QT_INDEX = {q: i for i, q in enumerate(TEMPORAL_QUESTION_TYPES)}
 _INTEGER = dict.fromkeys(("question_type", "action_pred", "action_truth", "outcome", "keyframe"), np.int64)
@@ -118,10 +107,7 @@ _INTEGER = dict.fromkeys(("question_type", "action_pred", "action_truth", "outco
 
 def row_vector(row: TemporalRow) -> tuple:
     """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order."""
-    return (
-        _QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), row.closing_ok,
-        row.ttc_ok, row.zone_ok, row.zone_moved, row.action_pred, row.action_truth, row.outcome, row.keyframe,
-    )  # fmt: skip
+    return (_QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), *row[3:])
 
 
 @dataclass(frozen=True)
