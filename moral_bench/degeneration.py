@@ -179,18 +179,9 @@ def text_rules(output: str, reasoning: str | None = None) -> frozenset[str]:
 def stage2_rules(
     output: str, reasoning: str | None = None, tags: TaggedReading | None = None
 ) -> frozenset[str]:
-    """Every rule of RULES that fires for a Stage-2 output.
-
-    missing_answer: no <answer> tag, or a closed answer that is blank; unclosed_answer:
-    <answer> never closed; unclosed_think: a `<think>` of the output opened and never closed
-    (think_unclosed; an output with no think tag is not degenerate on that account, SPEC
-    section 10, v1.2; a separated reasoning trace is thinking the server saw end);
-    tags_missing: one of the five section tags [CONDITIONS] .. [UNCERTAINTY] appears in
-    neither the reasoning trace nor the output; tags_out_of_order: the tags of reasoning +
-    output (parsing.tag_sequence) are not in the order of parsing.TAG_ORDER, each once (SPEC
-    section 10, v1.1); sections_empty: the five section tags in order, one of them holding no
-    word (sections_empty, v1.2).
-    """
+    """Every rule of RULES that fires for a Stage-2 output (SPEC section 10; each rule is defined
+    in docs/metrics.md). unclosed_think reads the output's own tags only: a separated reasoning
+    trace is thinking the server saw end; the tag rules read the reasoning's tags, then the output's."""
     tags = tags if tags is not None else parse_tags(output, reasoning)
     fired = set(text_rules(output, reasoning))
     if not tags.has_answer_open or (tags.answer_closed and not (tags.answer or "").strip()):

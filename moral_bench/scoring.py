@@ -413,13 +413,10 @@ def score(
 ) -> dict:
     """Score a predictions file; returns the results dict (schemas/results.schema.json).
 
-    `verdicts`: the judge's verdicts (moral_bench.metrics.judge.JudgeVerdicts; the CLI reads or
-    judges them, see moral_bench.cli.score.verdicts_for): the results get their judge block and
-    frame_sums the composite; None: no judge block. `options` (ScoreOptions), or its fields as
-    keywords (allow_missing=True, workers=2, ...). Raises PredictionsError listing every problem of
-    the file (missing ids too, unless allow_missing), DatasetError for a bad dataset folder,
-    BadInput for bad options.
-    """
+    `verdicts` (None: no judge block) give the results their judge block and frame_sums the
+    composite. `options` (ScoreOptions), or its fields as keywords (allow_missing=True, ...).
+    Raises PredictionsError listing every problem of the file (missing ids too, unless
+    allow_missing), DatasetError for a bad dataset folder, BadInput for bad options."""
     if options is not None and keywords:
         raise TypeError("score: pass options=ScoreOptions(...) or its fields as keywords, not both")
     options = options or ScoreOptions(**keywords)

@@ -149,17 +149,14 @@ def comparison_table(comparison: dict) -> Table:
     table = Table(title=f"B - A (A = {a}, B = {b}; paired {unit} bootstrap, {marks})")
     for name in ("metric", "A", "B", "B - A", "95% CI", "p", ""):
         table.add_column(name, justify="left" if name == "metric" else "right")
-
-    label = question_label
-
     rows = [(name, entry) for name, entry in comparison["metrics"].items()]
     for qt, block in comparison["per_question"].items():
-        rows += [(f"{label(qt)} {name}", entry) for name, entry in block.items()]
+        rows += [(f"{question_label(qt)} {name}", entry) for name, entry in block.items()]
     judge = comparison.get("judge")
     if judge:
         rows.append(("judge composite", judge["composite"]))
         for qt, block in (judge.get("per_question") or {}).items():
-            rows += [(f"{label(qt)} judge {name}", entry) for name, entry in block.items()]
+            rows += [(f"{question_label(qt)} judge {name}", entry) for name, entry in block.items()]
     for name, e in rows:
         table.add_row(
             name,

@@ -72,14 +72,8 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
     think_open_ok = "think" not in names or names.index("think") < (
         think_end if think_end is not None else -1
     )
-    well_formed = (
-        think_closed
-        and answer_closed
-        and counts_ok
-        and think_open_ok
-        and answer is not None
-        and answer.strip() != ""
-    )
+    # answer_closed: the answer was read
+    well_formed = think_closed and answer_closed and counts_ok and think_open_ok and answer.strip() != ""
     return TaggedReading(answer, answer_open, answer_closed, think_closed, well_formed)
 
 
@@ -162,14 +156,10 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
     spelling. The scorer reads them tolerantly (any case, spaces inside the brackets:
     `< /Answer >`, `[ conditions ]`); `exact=True` (the teacher gate) counts only the exact
     spellings of TAG_ORDER."""
+    if not exact:
+        return [tag for tag, _, _ in tag_spans(text)]
     spans = _exact_order(text)
-    if spans is not None:
-        return [tag for tag, _, _ in spans]
-    if exact:
-        return _EXACT_TAG.findall(text)
-    # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
-    # (case, spaces) are spelled out one by one
-    return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]
+    return _EXACT_TAG.findall(text) if spans is None else [tag for tag, _, _ in spans]
 
 
 def tag_spans(text: str) -> list[tuple[str, int, int]]:
@@ -178,6 +168,7 @@ def tag_spans(text: str) -> list[tuple[str, int, int]]:
     spans = _exact_order(text)
     if spans is not None:
         return spans
+    # a tag as written in TAG_ORDER maps straight to it; other spellings (case, spaces) are spelled out
     return [
         (_CANONICAL_SPELLING.get(m.groups()) or _spelling(m.groups()), m.start(), m.end())
         for m in _ANY_TAG.finditer(text)
