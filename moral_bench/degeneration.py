@@ -63,14 +63,9 @@ def is_non_english(text: str) -> bool:
     """More than NON_ENGLISH_MAX_FRACTION of the letters are outside ASCII a-z, A-Z."""
     if text.isascii():
         return False
-    letters = 0
-    foreign = 0
-    for ch in text:
-        if ch.isalpha():
-            letters += 1
-            if not ch.isascii():
-                foreign += 1
-    return letters > 0 and foreign > NON_ENGLISH_MAX_FRACTION * letters
+    letters = [ch for ch in text if ch.isalpha()]
+    foreign = sum(not ch.isascii() for ch in letters)
+    return bool(letters) and foreign > NON_ENGLISH_MAX_FRACTION * len(letters)
 
 
 def _periodic_run(ids: np.ndarray) -> bool:

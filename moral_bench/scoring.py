@@ -16,7 +16,7 @@ import sys
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -298,9 +298,7 @@ def action_mix(dataset: DatasetFolder, split: str) -> dict | None:
         return None
     return {
         "mode": summary.get("action_mix", dataset.manifest.get("action_mix")),
-        "actions": summary.get("actions"),
-        "target_actions": summary.get("target_actions"),
-        "shortfall": summary.get("shortfall"),
+        **{key: summary.get(key) for key in ("actions", "target_actions", "shortfall")},
     }
 
 
@@ -466,14 +464,8 @@ _EVALUATED = ("metrics", "intervals", "denominators", "per_question", "per_quest
 def _dataset_block(dataset: DatasetFolder, selection: Selection) -> dict:
     return {
         "path": str(dataset.path),
-        "version": dataset.version,
-        "manifest_sha256": dataset.manifest_sha256,
-        "source": dataset.source,
-        "source_version": dataset.source_version,
-        "config": selection.config,
-        "split": selection.split,
-        "config_source": selection.config_source,
-        "split_source": selection.split_source,
+        **{key: getattr(dataset, key) for key in ("version", "manifest_sha256", "source", "source_version")},
+        **asdict(selection),  # config, split, config_source, split_source
         "action_mix": action_mix(dataset, selection.split) if selection.stage == "stage2" else None,
         # the temporal config only: single-frame results keep their blocks as they were
         **({"temporal_k": temporal_k(dataset, selection)} if selection.stage == TEMPORAL_CONFIG else {}),
