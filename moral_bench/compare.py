@@ -6,8 +6,7 @@ of the same dataset manifest, config and split: the difference B - A, a paired s
 applies the same draw counts to both runs' per-scene sums (the results' `frame_sums`), so the
 scene-to-scene variation both runs share cancels out of the difference. Works from the two
 results files alone; never re-reads the dataset or the predictions. Refuses runs that scored
-different record sets, and judge metrics of runs judged differently.
-"""
+different record sets, and judge metrics of runs judged differently."""
 
 from __future__ import annotations
 

@@ -2,8 +2,7 @@
 
 A Stage-2 output is degenerate when any rule fires; the scorer counts every rule
 separately, so one output can count under several rules. Stage-1 outputs are checked
-with the text rules only (they have no tags).
-"""
+with the text rules only (they have no tags)."""
 
 from __future__ import annotations
 

@@ -2,8 +2,7 @@
 
 The teacher's detection supplement: each visible object reduced to 15 coarse fields, so no
 exact ground-truth value can leak into a chain of thought. schemas/detection.schema.json
-is the contract; tests validate every detection produced here against it.
-"""
+is the contract; tests validate every detection produced here against it."""
 
 from __future__ import annotations
 
@@ -65,8 +64,7 @@ def nearest_within(obj: Object, positions: Sequence[tuple[float, float]], limit_
     """Index of the position nearest to the object's footprint, if within limit_m (inclusive).
 
     Distance = 2-D distance from the position to the nearest footprint point (0 inside);
-    ties go to the lower index. None when no position is within the limit.
-    """
+    ties go to the lower index. None when no position is within the limit."""
     # A position farther than half the box diagonal + limit_m from the box centre is farther than
     # limit_m from the box: skipped before the exact distance (the margin dwarfs rounding; a NaN
     # never compares greater, so it still takes the exact path).
@@ -92,8 +90,7 @@ def heading_label(obj: Object) -> str:
     least the perpendicular one; otherwise crossing_left when the heading turns
     counter-clockwise about the ego (to the left as seen from the ego looking at the
     object; for an object ahead, toward the ego's left), crossing_right when clockwise.
-    A centre exactly at the ego origin takes p = forward.
-    """
+    A centre exactly at the ego origin takes p = forward."""
     if math.hypot(obj.vx, obj.vy) >= STATIC_SPEED_MPS:
         hx, hy = obj.vx, obj.vy
     else:
@@ -182,8 +179,7 @@ def radar_summary(obj: Object, radar: RadarSplit) -> tuple[float | None, str]:
     velocity_mps = |v_comp| of the nearest reliable detection, rounded to 0.5 m/s (None when
     there is none); radar_quality = reliable when a reliable detection is within 2 m,
     unreliable when only unreliable ones are, none when no detection is. `radar`: the frame's
-    detections split once per frame (`RadarSplit.of(frame.radar)`).
-    """
+    detections split once per frame (`RadarSplit.of(frame.radar)`)."""
     limit = RADAR_DETECTION_ASSOCIATION_M
     nearest = nearest_within(obj, radar.reliable_at, limit)
     if nearest is not None:
@@ -198,8 +194,7 @@ def segment_hits_polygon(a: tuple[float, float], b: tuple[float, float], polygon
 
     Separating-axis test: the segment and the polygon are disjoint exactly when their
     projections are strictly apart on some edge normal of either. Decided in plain floats
-    (`_clear_verdict`) unless some axis is within rounding of touching; then by `_sat_numpy`.
-    """
+    (`_clear_verdict`) unless some axis is within rounding of touching; then by `_sat_numpy`."""
     verdict = _clear_verdict(a, b, polygon.tolist())
     return _sat_numpy(a, b, polygon) if verdict is None else verdict
 
@@ -221,8 +216,7 @@ def _clear_verdict(a: tuple[float, float], b: tuple[float, float], corners: list
 
     numpy's products may round differently (fused multiply-add) in the last bit, so an axis
     counts only when the projections are apart, or overlap, by more than 1e-9 of their scale
-    (rounding is ~1e-16 of it): False when one is clearly apart, True when all clearly overlap.
-    """
+    (rounding is ~1e-16 of it): False when one is clearly apart, True when all clearly overlap."""
     n = len(corners)
     edges = [
         (corners[(i + 1) % n][0] - corners[i][0], corners[(i + 1) % n][1] - corners[i][1]) for i in range(n)
@@ -257,8 +251,7 @@ def detections(frame: Frame) -> list[dict]:
     `Frame.visible_objects` order (distance, then annotation token). Every visible object is
     detected, image-visible or not (SPEC section 1, v1.1): the teacher must know the hazards the
     image hides. No field depends on the drawn wedges (velocity_mps and radar_quality read
-    every radar detection), so unlike `truth.zone_truth` it takes no wedge list.
-    """
+    every radar detection), so unlike `truth.zone_truth` it takes no wedge list."""
     visible = frame.visible_objects
     radar = RadarSplit.of(frame.radar)
     footprints = frame.visible_footprints

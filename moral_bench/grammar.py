@@ -1,7 +1,6 @@
 """The answer grammar of SPEC sections 6 and 7, written side (targets, oracle answers).
 
-Parsing lives in moral_bench/parsing.py; both follow docs/grammar.md.
-"""
+Parsing lives in moral_bench/parsing.py; both follow docs/grammar.md."""
 
 from __future__ import annotations
 

@@ -5,8 +5,7 @@ against itself; and (`atomic_write`) of the files the commands write.
 any reader opens is hashed once and compared with the SHA-256 that manifest.json records for it,
 so results are never stamped with the hash of a manifest they were not computed on. A shard
 already checked in this process (same manifest, path, size and modification time) is not hashed
-again. `manifest_problems` checks a manifest's own consistency for `moral-bench verify`.
-"""
+again. `manifest_problems` checks a manifest's own consistency for `moral-bench verify`."""
 
 from __future__ import annotations
 

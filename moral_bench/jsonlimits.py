@@ -5,8 +5,7 @@ Python's json module recurses once per level: a document nested 200,000 levels d
 RecursionError (or, a little under the interpreter's limit, in a crash of whatever walks the
 parsed value), and an integer of more than 4300 digits raises a ValueError that is not a
 JSONDecodeError. Readers call `too_deep` first and catch `PARSE_ERRORS`, so both end as bad input
-naming the file and line.
-"""
+naming the file and line."""
 
 from __future__ import annotations
 

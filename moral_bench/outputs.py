@@ -13,8 +13,7 @@ after resolving symbolic links (and, for an existing file, by identity, so a har
 Folder outputs (`view --out`, `leaderboard --out`) also refuse a non-empty folder that the same
 command did not write: each such folder carries a marker file the command writes first
 (`claim_folder`), so rerunning the command into its own folder works and a folder of the user's
-files is never mixed into. `build --out` publishes with `rename_noreplace` and `check_replaceable`.
-"""
+files is never mixed into. `build --out` publishes with `rename_noreplace` and `check_replaceable`."""
 
 from __future__ import annotations
 

@@ -9,8 +9,7 @@ non-ASCII letter or digit (a homoglyph) or one naming alternatives (`BRAKE or
 EMERGENCY_BRAKE`). Where a key is stated on several matching lines, the last one wins (SPEC
 section 10, v1.1 and v1.2): a line naming alternatives matches and leaves the key unread, a
 line that is not the grammar at all is skipped. Nothing here raises on any input string.
-moral_bench/grammar.py writes the grammar.
-"""
+moral_bench/grammar.py writes the grammar."""
 
 from __future__ import annotations
 
@@ -116,8 +115,7 @@ class ScanReading(NamedTuple):
     `zones` maps each zone with a readable line to the reading of its last readable line,
     or to None for `ZONE: empty`. A zone absent from `zones` was not stated, none of its
     lines read as the grammar, or a line naming alternatives followed its last readable line;
-    `invalid` lists the zones that had at least one line that did not read as the grammar.
-    """
+    `invalid` lists the zones that had at least one line that did not read as the grammar."""
 
     zones: dict[str, ZoneReading | None]
     invalid: frozenset[str]
@@ -430,8 +428,7 @@ def parse_ranking(text: str) -> tuple[str, ...] | None:
     """Zones of the last readable `RANKING: Z1 > Z2 > ..` line (Q3), most threatening first.
 
     `RANKING:` or `RANKING: none` reads as the empty ranking (); a line with an unknown or
-    repeated zone is not read.
-    """
+    repeated zone is not read."""
     return _last_read(text, "ranking")
 
 

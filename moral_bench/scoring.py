@@ -5,8 +5,7 @@ its record's truth as it is read, so memory holds per-record facts, not outputs.
 problem of the file (SPEC section 9) stops scoring with every problem listed
 (PredictionsError, exit 2). Never imports torch nor moral_bench.judges: the judge's verdicts are
 data the caller passes in (`JudgeVerdicts`; the CLI reads or judges them, cli/score.verdicts_for),
-and the composite and the mechanical guardrails are metrics (moral_bench.metrics.judge).
-"""
+and the composite and the mechanical guardrails are metrics (moral_bench.metrics.judge)."""
 
 from __future__ import annotations
 

@@ -3,8 +3,7 @@
 read tolerantly (any case, spaces inside the brackets), and the text the answer lines are read
 from (`answer_text`), with where each piece of it comes from in the output (`answer_pieces`).
 Pure functions that never raise on any input string; moral_bench/parsing.py reads the answer
-lines and re-exports these.
-"""
+lines and re-exports these."""
 
 from __future__ import annotations
 
@@ -32,8 +31,7 @@ class TaggedReading(NamedTuple):
     before the answer: a `</think>` (the chat template may have opened it, so a missing
     `<think>` before it is tolerated), or a separated reasoning trace. `well_formed` is True
     when the thinking block closes before `<answer>`, each tag appears once and the
-    answer is not blank.
-    """
+    answer is not blank."""
 
     answer: str | None
     has_answer_open: bool

@@ -13,8 +13,7 @@ BOOTSTRAP_MAX_SKIPPED of them (or none usable) leaves the metric without an inte
 
 The per-cluster sums are what a results file carries (`FrameSums.to_json`), so two results
 files alone are enough for a paired comparison (moral_bench.compare), which applies one
-set of draws to both runs through `replicate_values`.
-"""
+set of draws to both runs through `replicate_values`."""
 
 from __future__ import annotations
 
@@ -41,8 +40,7 @@ class FrameSums:
 
     `frames`: distinct cluster ids (scenes, or frames), sorted; `columns`: (F, C) float64, one
     column per distinct per-cluster sum (many metrics share a denominator); `where`: metric key ->
-    its Entry. Keys are tuples of strings; a trailing None is dropped in JSON.
-    """
+    its Entry. Keys are tuples of strings; a trailing None is dropped in JSON."""
 
     frames: tuple[str, ...]
     columns: np.ndarray
@@ -287,8 +285,7 @@ def bootstrap_intervals(
     `frames`: the cluster id of each record (its scene under SPEC v1.2, its frame under v1.1);
     None resamples records. A Distinct metric (distinct outputs / records) gets None: resampling
     with replacement duplicates records, so every replicate undercounts (about 63% for
-    all-distinct outputs) and the percentile interval would not even contain the estimate.
-    """
+    all-distinct outputs) and the percentile interval would not even contain the estimate."""
     out: dict[Hashable, tuple[float, float] | None] = {key: None for key in metrics}
     if n == 0:
         return out

@@ -2,8 +2,7 @@
 
 `evaluate` computes each metric once (a question type is a mask over the same result), sums
 what the bootstrap resamples per cluster as it goes (so a metric's per-record arrays are dropped
-once summed) and resamples them all under the same draws (moral_bench.metrics.bootstrap).
-"""
+once summed) and resamples them all under the same draws (moral_bench.metrics.bootstrap)."""
 
 from __future__ import annotations
 

@@ -20,8 +20,7 @@ the fixed score; never below 1):
 Guardrails are identified by their number, so a rubric of any version is enforced the same way;
 names, effects and values come from the rubric. The verdict's own score stays in verdicts.jsonl;
 `raw` keeps the means of the verdicts' scores over the judged records, and `guardrails` counts,
-per guardrail, the verdicts whose score it lowered (one lowered by two counts under both).
-"""
+per guardrail, the verdicts whose score it lowered (one lowered by two counts under both)."""
 
 from __future__ import annotations
 

@@ -4,8 +4,7 @@ A metric is a pure function of a stage's per-record facts (moral_bench.metrics.s
 stage2) returning a `Ratio` of per-record numerators and denominators (value = sum(num) /
 sum(den); None when the denominator is 0, never a silent 0), a dict of Ratios, or a
 count matrix. Ratios make every metric resampleable by the bootstrap and restrictable to
-a question type by masking.
-"""
+a question type by masking."""
 
 from __future__ import annotations
 
@@ -166,8 +165,7 @@ class Metric:
     Stage 2's per_question block reports it for these types only (None = all types).
     `top_scope`: Stage-2 question types the top-level value is computed over when that is
     narrower than `scope` (action metrics: Q5 at top level, Q5 and Q8 per question; None =
-    the whole scope).
-    """
+    the whole scope)."""
 
     name: str
     stage: str

@@ -6,8 +6,7 @@ record types it is defined on (its registry `scope`): readability over scan reco
 per frame, paper Table II) and zone decisions over scan records (v1.2: the paper's "across
 eight BEV zones" per frame), verify_accuracy over verify, compare_accuracy over compare.
 Failures are never dropped: a zone whose line is missing or unreadable is predicted empty.
-Answer lines are read as in Stage 2 (parsing.answer_text: a thinking block is skipped).
-"""
+Answer lines are read as in Stage 2 (parsing.answer_text: a thinking block is skipped)."""
 
 from __future__ import annotations
 
@@ -111,8 +110,7 @@ class Stage1Row(NamedTuple):
 
     blank: the output is only whitespace. empty: blank, or (scan) parsed with all eight
     zones empty (SPEC section 10, v1.1: the paper's "Empty" of Table II); for other record
-    types empty = blank.
-    """
+    types empty = blank."""
 
     record_type: str
     parsed: bool
@@ -142,8 +140,7 @@ def record_facts(truth: Stage1Truth, output: str) -> Stage1Row:
     """Compare one output with its record's truth.
 
     parsed: scan = all 8 zone lines read; verify = the queried zone's line read; compare =
-    a `closer: ZONE` line read.
-    """
+    a `closer: ZONE` line read."""
     blank, answer = _read_answer(output) if len(output) <= READ_CACHE_MAX_CHARS else _answer(output)
     if truth.record_type == "compare":
         closer = parse_closer(answer)

@@ -8,8 +8,7 @@ section 10 v1.1); parse_rate still asks for a well-formed output. An action that
 read is wrong in action accuracy, a miss in EB recall and in its class's recall, not an EB in
 phantom braking and EB precision, MAINTAIN in severity error and the reaction rates (v1.2: an
 abstaining model earns nothing), left out of the `_read` variants (the basis of the paper's B and
-D), and the `unread` column of the confusion matrix.
-"""
+D), and the `unread` column of the confusion matrix."""
 
 from __future__ import annotations
 

@@ -6,8 +6,7 @@ can pair a T3 record with those of the keyframes before it. T3 takes Stage 2's a
 (the same functions; balanced_accuracy the headline: the test split's action mix is the natural
 one) and the outcome metrics, also registered for Stage 2's Q5 where its truth has outcomes.
 Every metric is a Ratio or a Pooled statistic over per-record arrays (a pair or a window is
-counted at its latest record, and never spans two scenes), so the scene bootstrap resamples them.
-"""
+counted at its latest record, and never spans two scenes), so the scene bootstrap resamples them."""
 
 from __future__ import annotations
 
