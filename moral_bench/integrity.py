@@ -287,19 +287,10 @@ def _truth_type_problem(name: str, kind) -> str | None:
         return "a number column (float64, null where there is no value)"
     if name == "truth_zones":
         item = kind.value_type if t.is_list(kind) else None
-        fields = (
-            {item.field(i).name: item.field(i).type for i in range(item.num_fields)}
-            if item is not None and t.is_struct(item)
-            else None
-        )
-        if (
-            fields is None
-            or any(not (f in fields and (t.is_string(fields[f]) or t.is_null(fields[f]))) for f in _ZONE_TEXT)
-            or not (
-                "distance_m" in fields
-                and (t.is_floating(fields["distance_m"]) or t.is_null(fields["distance_m"]))
-            )
-        ):
+        fields = {f.name: f.type for f in item} if item is not None and t.is_struct(item) else {}
+        zone_text = all(f in fields and (t.is_string(fields[f]) or t.is_null(fields[f])) for f in _ZONE_TEXT)
+        distance = fields.get("distance_m")
+        if not (zone_text and distance is not None and (t.is_floating(distance) or t.is_null(distance))):
             return "a list of zone structs (zone, class, band, wedge: string; distance_m: float64)"
     return None
 

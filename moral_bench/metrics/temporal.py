@@ -20,7 +20,7 @@ import numpy as np
 from moral_bench.degeneration import RULES
 from moral_bench.errors import DatasetError
 from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics.registry import REGISTRY, Layout, Ratio, metric, report_only_when, share
+from moral_bench.metrics.registry import Layout, Ratio, metric, metrics_for, report_only_when, share
 from moral_bench.parsing import parse_approach, parse_zone_then
 from moral_bench.records import TemporalTruth
 from moral_bench.spec import (
@@ -196,18 +196,13 @@ def zone_history_moved_accuracy(f: TemporalFacts) -> Ratio:
     return share(f.zone_ok, f.zone_moved * f.is_question(T2))
 
 
-ACTION_METRICS: tuple[str, ...] = (
-    "action_accuracy", "action_read_rate", "action_accuracy_read", "action_recall", "balanced_accuracy",
-    "eb_recall", "eb_recall_read", "eb_precision", "phantom_brake_rate", "severity_error",
-    "severity_error_read", "under_reaction_rate", "over_reaction_rate", "under_reaction_rate_read",
-    "confusion_matrix",
-)  # fmt: skip
-"""Stage 2's section-10 action metrics, registered for the T3 records with the same functions."""
+ACTION_METRICS = tuple(m for m in metrics_for("stage2") if m.scope == s2.ACTION_QUESTIONS)
+"""Stage 2's section-10 action metrics (those of Q5 and Q8), registered for the T3 records with the
+same functions."""
 
-for _name in ACTION_METRICS:
-    _m = REGISTRY[("stage2", _name)]
+for _m in ACTION_METRICS:
     metric(
-        _name,
+        _m.name,
         stage=STAGE,
         direction=_m.direction,
         denominator=_m.denominator.replace(
