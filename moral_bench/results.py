@@ -1,10 +1,7 @@
 """Results JSON (docs/architecture.md, schemas/results.schema.json): provenance, writing, reading.
 
 The file `moral-bench score` writes and the leaderboard, `moral-bench compare` and the viewer
-read, only through `read_results`, which validates it against the JSON Schema. Every results
-file records the package version, the git commit of the package source (when it is a git
-checkout), the spec/renderer/schema/rubric versions, the dataset version and manifest hash,
-and the predictions file's hash."""
+read, only through `read_results`, which validates it against the JSON Schema."""
 
 from __future__ import annotations
 

@@ -1,8 +1,6 @@
 """Stage-1 (grounding) metrics of SPEC section 10 as pure functions (docs/metrics.md).
 
-`record_facts` compares one output with one record's truth; `Stage1Facts` stacks the
-per-record facts of a split; the registered metrics turn facts into Ratios, each over the
-record types it is defined on (its registry `scope`): readability over scan records (one
+Each metric is over the record types of its registry `scope`: readability over scan records (one
 per frame, paper Table II) and zone decisions over scan records (v1.2: the paper's "across
 eight BEV zones" per frame), verify_accuracy over verify, compare_accuracy over compare.
 Failures are never dropped: a zone whose line is missing or unreadable is predicted empty.

@@ -1,8 +1,5 @@
 """Stage-2 (physics QA) metrics of SPEC section 10 as pure functions (docs/metrics.md).
 
-`record_facts` reads one output (tags, degeneration, answer lines) against one record's
-truth; `Stage2Facts` stacks a split; the registered metrics turn facts into Ratios, each
-restricted to the question types it is defined on (its registry `scope`).
 Answer lines are read from any output, degenerate ones too (parsing.answer_text, SPEC
 section 10 v1.1); parse_rate still asks for a well-formed output. An action that is not
 read is wrong in action accuracy, a miss in EB recall and in its class's recall, not an EB in
