@@ -93,12 +93,6 @@ _KEY_LINES: dict[str, re.Pattern] = {
 }
 """The answer-line keys besides zone lines (SPEC sections 6, 7 and 14)."""
 
-_CLASSES = frozenset(CLASSES)
-_BANDS = frozenset(BANDS)
-_WEDGES = frozenset(WEDGES)
-_ZONE_SET = frozenset(ZONES)
-_ACTION_SET = frozenset(ACTIONS)
-
 
 class ZoneReading(NamedTuple):
     """One occupied-zone scan line as read: `class | band | distance m | wedge`."""
@@ -169,14 +163,14 @@ def _tolerant_zone_value(value: str) -> ZoneReading | None | object:
 
 def _cls_field(text: str) -> str | None:
     cls = _clean(text).lower()
-    return cls if cls in _CLASSES else None
+    return cls if cls in CLASSES else None
 
 
 def _band_field(text: str) -> str | None:
     band = _clean("".join(text.split())).lower()
     if band and not band.endswith("m"):
         band += "m"
-    return band if band in _BANDS else None
+    return band if band in BANDS else None
 
 
 def _distance_field(text: str) -> float | None:
@@ -189,7 +183,7 @@ def _distance_field(text: str) -> float | None:
 
 def _wedge_field(text: str) -> str | None:
     wedge = _clean(text).lower()
-    return wedge if wedge in _WEDGES else None
+    return wedge if wedge in WEDGES else None
 
 
 _FIELD_READERS = (_cls_field, _band_field, _distance_field, _wedge_field)
@@ -316,7 +310,7 @@ def _action_value(value: str) -> str | None:
     if _foreign(value):
         return None
     label = re.sub(r"[\s\-]+", "_", value.upper())
-    return label if label in _ACTION_SET else None
+    return label if label in ACTIONS else None
 
 
 def _ranking_value(value: str) -> tuple[str, ...] | None:
@@ -326,7 +320,7 @@ def _ranking_value(value: str) -> tuple[str, ...] | None:
     if value.lower() in ("", "none"):
         return ()
     zones = tuple(_clean(part).upper() for part in value.split(">"))
-    if any(z not in _ZONE_SET for z in zones) or len(set(zones)) != len(zones):
+    if any(z not in ZONES for z in zones) or len(set(zones)) != len(zones):
         return None
     return zones
 
