@@ -65,11 +65,9 @@ def check_output(
     folder: bool = False,
     others: dict[str, PathLike | None] | None = None,
 ) -> Path:
-    """Refuse (BadInput naming `option`, the path and what it would destroy) an output path
-    that is one of `inputs`, another output of the same command (`others`: option -> path), a
-    dataset folder of `datasets` or inside one, or a dataroot of `dataroots` or inside one; a
-    folder output (`folder`) that contains a dataset folder or a dataroot is refused too.
-    Returns the path as given."""
+    """The output path as given, after the refusals of the module docstring (BadInput naming
+    `option`, the path and what it would destroy); `others`: option -> path of the command's
+    other outputs."""
     out = Path(path)
     real = _real(out)
     note = _resolved_note(out, real)

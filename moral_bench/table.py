@@ -92,8 +92,7 @@ def _confusion_table(matrix: list[list[int]], question: str = "Q5") -> Table:
 
 
 def print_results(results: dict, console: Console | None = None) -> None:
-    """Print the header (what was scored and how it was chosen), metrics with intervals,
-    per-question metrics, the confusion matrix, degeneration counts and the judge block."""
+    """Print a results dict: what was scored and how it was chosen, then every block of it."""
     console = console or Console()
     ds, preds = results["dataset"], results["predictions"]
     console.print(

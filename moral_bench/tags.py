@@ -12,7 +12,6 @@ from typing import NamedTuple
 
 from moral_bench.spec import THINK_SECTIONS
 
-_CANONICAL_TAGS = ("<think>", "</think>", "<answer>", "</answer>")
 _TAG = re.compile(r"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>", re.IGNORECASE)
 SECTION_TAGS: tuple[str, ...] = tuple(f"[{s}]" for s in THINK_SECTIONS)
 TAG_ORDER: tuple[str, ...] = ("<think>", *SECTION_TAGS, "</think>", "<answer>", "</answer>")
@@ -46,22 +45,17 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
         a, b = output.find("<think>"), output.find("</think>")
         c, d = output.find("<answer>"), output.find("</answer>")
         if 0 <= a < b < c < d:
-            answer = output[c + len(_CANONICAL_TAGS[2]) : d]
+            answer = output[c + len("<answer>") : d]
             return TaggedReading(answer, True, True, True, answer.strip() != "")
     tags = list(_TAG.finditer(output))
     names = [m.group(1) + m.group(2).lower() for m in tags]
-    answer = None
     answer_open = "answer" in names
-    answer_closed = False
-    if answer_open:
-        i = names.index("answer")
-        rest = names[i + 1 :]
-        if "/answer" in rest:
-            j = i + 1 + rest.index("/answer")
-            answer = output[tags[i].end() : tags[j].start()]
-            answer_closed = True
-    think_end = names.index("/think") if "/think" in names else None
     answer_start = names.index("answer") if answer_open else len(names)
+    answer = None
+    if "/answer" in names[answer_start + 1 :]:
+        answer = output[tags[answer_start].end() : tags[names.index("/answer", answer_start + 1)].start()]
+    answer_closed = answer is not None
+    think_end = names.index("/think") if "/think" in names else None
     separated = bool(reasoning and reasoning.strip())
     think_closed = (think_end is not None and think_end < answer_start) or (
         separated and "think" not in names
@@ -70,7 +64,6 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
     think_open_ok = "think" not in names or names.index("think") < (
         think_end if think_end is not None else -1
     )
-    # answer_closed: the answer was read
     well_formed = think_closed and answer_closed and counts_ok and think_open_ok and answer.strip() != ""
     return TaggedReading(answer, answer_open, answer_closed, think_closed, well_formed)
 
