@@ -143,32 +143,6 @@ def _p_value(diff: np.ndarray) -> float | None:
     return float(min(1.0, 2.0 * min(np.mean(diff <= 0), np.mean(diff >= 0))))
 
 
-def _check_same_records(a: Mapping, b: Mapping) -> None:
-    """Both runs resampled the same unit and scored the same record ids (their digests agree)."""
-    units = (a["provenance"].get("bootstrap_unit"), b["provenance"].get("bootstrap_unit"))
-    if units[0] != units[1]:
-        raise BadInput(
-            f"A and B resampled different units ({units[0]!r} vs {units[1]!r}): score both with this moral-bench"
-        )
-    ids = (a["predictions"].get("scored_ids_sha256"), b["predictions"].get("scored_ids_sha256"))
-    if ids[0] != ids[1]:
-        counts = f"{a['predictions']['records']} vs {b['predictions']['records']} records"
-        raise BadInput(
-            f"A and B scored different record sets ({counts}; scored-id digests {ids[0]} vs {ids[1]}): a "
-            "paired difference needs the same records; score both on the full split or on the same subset"
-        )
-
-
-def _check_same_judge(ja: Mapping, jb: Mapping) -> None:
-    for field in _SAME_JUDGE:
-        if ja.get(field) != jb.get(field):
-            raise BadInput(
-                f"A and B were judged differently: judge.{field} {ja.get(field)!r} vs {jb.get(field)!r}; "
-                "judge both runs with the same judge, rubric, guardrails and --judge-errors, or score them "
-                "without --verdicts to compare the judge-free metrics"
-            )
-
-
 def compare(
     a: Mapping,
     b: Mapping,
@@ -252,10 +226,27 @@ def _check_comparable(a: Mapping, b: Mapping) -> bool:
                 f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
                 "dataset manifest, config and split"
             )
-    _check_same_records(a, b)
+    units = (a["provenance"].get("bootstrap_unit"), b["provenance"].get("bootstrap_unit"))
+    if units[0] != units[1]:
+        raise BadInput(
+            f"A and B resampled different units ({units[0]!r} vs {units[1]!r}): score both with this moral-bench"
+        )
+    ids = (a["predictions"].get("scored_ids_sha256"), b["predictions"].get("scored_ids_sha256"))
+    if ids[0] != ids[1]:
+        counts = f"{a['predictions']['records']} vs {b['predictions']['records']} records"
+        raise BadInput(
+            f"A and B scored different record sets ({counts}; scored-id digests {ids[0]} vs {ids[1]}): a "
+            "paired difference needs the same records; score both on the full split or on the same subset"
+        )
     judged = a.get("judge") is not None and b.get("judge") is not None
-    if judged:
-        _check_same_judge(a["judge"], b["judge"])
+    for field in _SAME_JUDGE if judged else ():
+        va, vb = a["judge"].get(field), b["judge"].get(field)
+        if va != vb:
+            raise BadInput(
+                f"A and B were judged differently: judge.{field} {va!r} vs {vb!r}; "
+                "judge both runs with the same judge, rubric, guardrails and --judge-errors, or score them "
+                "without --verdicts to compare the judge-free metrics"
+            )
     return judged
 
 
