@@ -132,8 +132,7 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
     does not list. Hand-made manifests without "schema" and "files" hold no hashes: their
     shards are only checked to be regular files."""
     root = Path(root)
-    for shard in shards:
-        shard_stat(root, shard)
+    stats = [shard_stat(root, shard) for shard in shards]
     files = manifest.get("files")
     if files is None and "schema" not in manifest:
         return
@@ -142,8 +141,7 @@ def check_shards(root: str | Path, manifest: Mapping, manifest_sha256: str, shar
             f'{root / MANIFEST_FILE}: "files" (the SHA-256 of every file) is missing or malformed; '
             "rebuild or re-download the dataset folder"
         )
-    for shard in shards:
-        st = shard_stat(root, shard)
+    for shard, st in zip(shards, stats, strict=True):
         key = (manifest_sha256, str(shard), st.st_size, st.st_mtime_ns)
         if key in _VERIFIED:
             continue
