@@ -150,8 +150,9 @@ class JudgeQuestion(msgspec.Struct, frozen=True):
 
 
 class JudgeResults(msgspec.Struct, frozen=True):
-    """The judge block (docs/judge.md): composite and judge_avg are null while a record is unjudged
-    under the judge-errors policy null; raw is before the mechanical guardrails."""
+    """The judge block: composite and judge_avg after the mechanical guardrails over every scored
+    record (null while a record is unjudged under the judge-errors policy null), the counts, raw
+    before the guardrails, and each guardrail's adjustments."""
 
     model: str | None
     composite: float | None
@@ -170,7 +171,10 @@ class JudgeResults(msgspec.Struct, frozen=True):
 
 
 class Results(msgspec.Struct, frozen=True):
-    """One scored run (`moral-bench score --json`). Written by write_results; read only by read_results."""
+    """One scored run (`moral-bench score --json`): what was scored against what, the metrics with
+    their scene-bootstrap intervals and denominators, per question type, the per-scene sums that
+    `moral-bench compare` resamples, degeneration counts, each metric's direction and, when judged,
+    the judge block. Written by moral_bench.results.write_results; read only by read_results."""
 
     schema: Literal["moral-bench/results/v3"]
     run: RunBlock
