@@ -1,26 +1,14 @@
-"""The judge's composite and the mechanical guardrails as metrics over data (SPEC sections 10, 11).
+"""The judge's composite and the mechanical guardrails as metrics over data (SPEC sections 10, 11;
+docs/judge.md, which gives the rules in full).
 
 The judge itself (moral_bench.judges) produces verdicts; `judge_block` turns them (`JudgeVerdicts`)
-and the scorer's facts into the results' judge block and one final score per record.
-
-Every scored record is in the composite (v1.2): composite = mean over ALL N scored records of the
-enforced score / 5, judge_avg = the mean enforced score. A record gets its score from its verdict
-(after the mechanical guardrails), or, without a verdict (a judge error, or no verdict line), from
-guardrail 5 alone when its output is broken (score 1, which needs no judge). A record with neither
-is `unjudged`: it makes the composite, judge_avg and its question type's composite null, unless
-the judge-errors policy is "min", which scores each such record 1 (JUDGE_ERROR_POLICIES).
-
-Mechanical guardrails (SPEC section 11, v1.2), from the scorer's facts of each record
-(`RecordCheck`), applied to the verdict's score in the rubric's order (penalties, then caps, then
-the fixed score; never below 1):
-- 2 (cap 2): a Q5/Q8 record whose action is wrong or unread;
-- 5 (score 1): broken output, the degeneration rules of BROKEN_OUTPUT_RULES; the form rules
-  (tags_missing, tags_out_of_order, sections_empty) count in degeneration_rate but do not score 1;
-- 6 (minus 1): the section tags out of order.
-Guardrails are identified by their number, so a rubric of any version is enforced the same way;
-names, effects and values come from the rubric. The verdict's own score stays in verdicts.jsonl;
-`raw` keeps the means of the verdicts' scores over the judged records, and `guardrails` counts,
-per guardrail, the verdicts whose score it lowered (one lowered by two counts under both)."""
+and the scorer's facts into the results' judge block and one final score per record. Every scored
+record is in the composite (v1.2): composite = mean over ALL N scored records of the enforced
+score / 5. A record without a verdict scores by guardrail 5 alone when its output is broken, else
+it is `unjudged` (null composite, or 1 under the judge-errors policy "min"). The mechanical
+guardrails (2: cap on a wrong or unread action, 5: broken output scores 1, 6: tags out of order
+lose a point) are identified by their number, so a rubric of any version is enforced the same way;
+names, effects and values come from the rubric. The verdict's own score stays in verdicts.jsonl."""
 
 from __future__ import annotations
 
