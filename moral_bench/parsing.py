@@ -296,13 +296,7 @@ def _closer_value(value: str) -> str | None:
     """_closer_zone, unless the value names alternatives (`closer: F or FL`): text after the
     zone is otherwise ignored, so a second zone must not be."""
     zone = _closer_zone(value)
-    if (
-        zone is not None
-        and _ALT_HINT_KEY.search(value) is not None
-        and _alternatives(value, _closer_zone, None)
-    ):
-        return None
-    return zone
+    return None if zone is not None and _key_alternatives("closer", value) else zone
 
 
 def _action_value(value: str) -> str | None:
