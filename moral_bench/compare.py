@@ -6,8 +6,7 @@ of the same dataset manifest, config and split: the difference B - A, a paired s
 applies the same draw counts to both runs' per-scene sums (the results' `frame_sums`), so the
 scene-to-scene variation both runs share cancels out of the difference. Works from the two
 results files alone; never re-reads the dataset or the predictions. Refuses runs that scored
-different record sets, and judge metrics of runs judged differently.
-"""
+different record sets, and judge metrics of runs judged differently."""
 
 from __future__ import annotations
 
@@ -144,32 +143,6 @@ def _p_value(diff: np.ndarray) -> float | None:
     return float(min(1.0, 2.0 * min(np.mean(diff <= 0), np.mean(diff >= 0))))
 
 
-def _check_same_records(a: Mapping, b: Mapping) -> None:
-    """Both runs resampled the same unit and scored the same record ids (their digests agree)."""
-    units = (a["provenance"].get("bootstrap_unit"), b["provenance"].get("bootstrap_unit"))
-    if units[0] != units[1]:
-        raise BadInput(
-            f"A and B resampled different units ({units[0]!r} vs {units[1]!r}): score both with this moral-bench"
-        )
-    ids = (a["predictions"].get("scored_ids_sha256"), b["predictions"].get("scored_ids_sha256"))
-    if ids[0] != ids[1]:
-        counts = f"{a['predictions']['records']} vs {b['predictions']['records']} records"
-        raise BadInput(
-            f"A and B scored different record sets ({counts}; scored-id digests {ids[0]} vs {ids[1]}): a "
-            "paired difference needs the same records; score both on the full split or on the same subset"
-        )
-
-
-def _check_same_judge(ja: Mapping, jb: Mapping) -> None:
-    for field in _SAME_JUDGE:
-        if ja.get(field) != jb.get(field):
-            raise BadInput(
-                f"A and B were judged differently: judge.{field} {ja.get(field)!r} vs {jb.get(field)!r}; "
-                "judge both runs with the same judge, rubric, guardrails and --judge-errors, or score them "
-                "without --verdicts to compare the judge-free metrics"
-            )
-
-
 def compare(
     a: Mapping,
     b: Mapping,
@@ -179,19 +152,12 @@ def compare(
     a_path: str | None = None,
     b_path: str | None = None,
 ) -> dict:
-    """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns).
-
-    Returns {"schema", "a": {run, path}, "b": {run, path}, "dataset": {...}, "metrics": {name:
-    entry}, "per_question": {qt: {name: entry}}, "judge": None (unless both runs were judged) |
-    {"composite": entry, "per_question": {qt: {"composite": entry}}}, "provenance": {...}},
-    entry = {"a", "b",
-    "difference", "interval": [lo, hi] | None, "p_value", "significant"}; a per-band metric's
-    name is "<metric>.<band>". The interval is None where the metric has no per-frame sums (a
-    distinct-output rate) or no replicate is defined; `significant` = the interval excludes 0.
-    Raises BadInput when the runs are not of the same dataset manifest, config and split, did not
-    score the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
-    With fewer than FEW_CLUSTERS scenes no difference is marked significant.
-    """
+    """B - A for every metric of two results dicts (as `moral_bench.results.read_results` returns),
+    as the `Comparison` record; a per-band metric's name is "<metric>.<band>". The interval is None
+    where the metric has no per-scene sums (a distinct-output rate) or no replicate is defined.
+    BadInput when the runs are not of the same dataset manifest, config and split, did not score
+    the same records, or (both judged) differ in judge model, rubric, guardrails or policy.
+    With fewer than FEW_CLUSTERS scenes no difference is marked significant."""
     judged = _check_comparable(a, b)
     sums_a, sums_b = FrameSums.from_json(a["frame_sums"]), FrameSums.from_json(b["frame_sums"])
     # The same records, so the same scenes; the union guards nothing but a hand-edited file.
@@ -260,10 +226,27 @@ def _check_comparable(a: Mapping, b: Mapping) -> bool:
                 f"A and B differ in dataset.{field} ({va!r} vs {vb!r}): compare two runs of the same "
                 "dataset manifest, config and split"
             )
-    _check_same_records(a, b)
+    units = (a["provenance"].get("bootstrap_unit"), b["provenance"].get("bootstrap_unit"))
+    if units[0] != units[1]:
+        raise BadInput(
+            f"A and B resampled different units ({units[0]!r} vs {units[1]!r}): score both with this moral-bench"
+        )
+    ids = (a["predictions"].get("scored_ids_sha256"), b["predictions"].get("scored_ids_sha256"))
+    if ids[0] != ids[1]:
+        counts = f"{a['predictions']['records']} vs {b['predictions']['records']} records"
+        raise BadInput(
+            f"A and B scored different record sets ({counts}; scored-id digests {ids[0]} vs {ids[1]}): a "
+            "paired difference needs the same records; score both on the full split or on the same subset"
+        )
     judged = a.get("judge") is not None and b.get("judge") is not None
-    if judged:
-        _check_same_judge(a["judge"], b["judge"])
+    for field in _SAME_JUDGE if judged else ():
+        va, vb = a["judge"].get(field), b["judge"].get(field)
+        if va != vb:
+            raise BadInput(
+                f"A and B were judged differently: judge.{field} {va!r} vs {vb!r}; "
+                "judge both runs with the same judge, rubric, guardrails and --judge-errors, or score them "
+                "without --verdicts to compare the judge-free metrics"
+            )
     return judged
 
 

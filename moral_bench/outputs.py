@@ -13,12 +13,7 @@ after resolving symbolic links (and, for an existing file, by identity, so a har
 Folder outputs (`view --out`, `leaderboard --out`) also refuse a non-empty folder that the same
 command did not write: each such folder carries a marker file the command writes first
 (`claim_folder`), so rerunning the command into its own folder works and a folder of the user's
-files is never mixed into.
-
-`build --out` publishes its staged folder with `rename_noreplace` (a rename that never replaces
-what exists) after checking `--out` again, and `--overwrite` replaces only a dataset folder whose
-files are exactly those its manifest lists (`check_replaceable`, naming any other file).
-"""
+files is never mixed into. `build --out` publishes with `rename_noreplace` and `check_replaceable`."""
 
 from __future__ import annotations
 
@@ -70,11 +65,9 @@ def check_output(
     folder: bool = False,
     others: dict[str, PathLike | None] | None = None,
 ) -> Path:
-    """Refuse (BadInput naming `option`, the path and what it would destroy) an output path
-    that is one of `inputs`, another output of the same command (`others`: option -> path), a
-    dataset folder of `datasets` or inside one, or a dataroot of `dataroots` or inside one; a
-    folder output (`folder`) that contains a dataset folder or a dataroot is refused too.
-    Returns the path as given."""
+    """The output path as given, after the refusals of the module docstring (BadInput naming
+    `option`, the path and what it would destroy); `others`: option -> path of the command's
+    other outputs."""
     out = Path(path)
     real = _real(out)
     note = _resolved_note(out, real)

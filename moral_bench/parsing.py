@@ -9,8 +9,7 @@ non-ASCII letter or digit (a homoglyph) or one naming alternatives (`BRAKE or
 EMERGENCY_BRAKE`). Where a key is stated on several matching lines, the last one wins (SPEC
 section 10, v1.1 and v1.2): a line naming alternatives matches and leaves the key unread, a
 line that is not the grammar at all is skipped. Nothing here raises on any input string.
-moral_bench/grammar.py writes the grammar.
-"""
+moral_bench/grammar.py writes the grammar."""
 
 from __future__ import annotations
 
@@ -23,13 +22,10 @@ from typing import NamedTuple
 from moral_bench.spec import ACTIONS, BANDS, CLASSES, WEDGES, ZONES
 
 # The tag structure lives in moral_bench/tags.py; its readers are part of the reading side's API.
-from moral_bench.tags import (  # noqa: F401 - re-exported (_ANY_TAG, _EXACT_TAG, _spelling: for the tests)
-    _ANY_TAG,
-    _EXACT_TAG,
+from moral_bench.tags import (  # noqa: F401 - re-exported
     SECTION_TAGS,
     TAG_ORDER,
     TaggedReading,
-    _spelling,
     answer_pieces,
     answer_text,
     parse_tags,
@@ -97,12 +93,6 @@ _KEY_LINES: dict[str, re.Pattern] = {
 }
 """The answer-line keys besides zone lines (SPEC sections 6, 7 and 14)."""
 
-_CLASSES = frozenset(CLASSES)
-_BANDS = frozenset(BANDS)
-_WEDGES = frozenset(WEDGES)
-_ZONE_SET = frozenset(ZONES)
-_ACTION_SET = frozenset(ACTIONS)
-
 
 class ZoneReading(NamedTuple):
     """One occupied-zone scan line as read: `class | band | distance m | wedge`."""
@@ -119,8 +109,7 @@ class ScanReading(NamedTuple):
     `zones` maps each zone with a readable line to the reading of its last readable line,
     or to None for `ZONE: empty`. A zone absent from `zones` was not stated, none of its
     lines read as the grammar, or a line naming alternatives followed its last readable line;
-    `invalid` lists the zones that had at least one line that did not read as the grammar.
-    """
+    `invalid` lists the zones that had at least one line that did not read as the grammar."""
 
     zones: dict[str, ZoneReading | None]
     invalid: frozenset[str]
@@ -174,14 +163,14 @@ def _tolerant_zone_value(value: str) -> ZoneReading | None | object:
 
 def _cls_field(text: str) -> str | None:
     cls = _clean(text).lower()
-    return cls if cls in _CLASSES else None
+    return cls if cls in CLASSES else None
 
 
 def _band_field(text: str) -> str | None:
     band = _clean("".join(text.split())).lower()
     if band and not band.endswith("m"):
         band += "m"
-    return band if band in _BANDS else None
+    return band if band in BANDS else None
 
 
 def _distance_field(text: str) -> float | None:
@@ -194,7 +183,7 @@ def _distance_field(text: str) -> float | None:
 
 def _wedge_field(text: str) -> str | None:
     wedge = _clean(text).lower()
-    return wedge if wedge in _WEDGES else None
+    return wedge if wedge in WEDGES else None
 
 
 _FIELD_READERS = (_cls_field, _band_field, _distance_field, _wedge_field)
@@ -307,13 +296,7 @@ def _closer_value(value: str) -> str | None:
     """_closer_zone, unless the value names alternatives (`closer: F or FL`): text after the
     zone is otherwise ignored, so a second zone must not be."""
     zone = _closer_zone(value)
-    if (
-        zone is not None
-        and _ALT_HINT_KEY.search(value) is not None
-        and _alternatives(value, _closer_zone, None)
-    ):
-        return None
-    return zone
+    return None if zone is not None and _key_alternatives("closer", value) else zone
 
 
 def _action_value(value: str) -> str | None:
@@ -321,7 +304,7 @@ def _action_value(value: str) -> str | None:
     if _foreign(value):
         return None
     label = re.sub(r"[\s\-]+", "_", value.upper())
-    return label if label in _ACTION_SET else None
+    return label if label in ACTIONS else None
 
 
 def _ranking_value(value: str) -> tuple[str, ...] | None:
@@ -331,7 +314,7 @@ def _ranking_value(value: str) -> tuple[str, ...] | None:
     if value.lower() in ("", "none"):
         return ()
     zones = tuple(_clean(part).upper() for part in value.split(">"))
-    if any(z not in _ZONE_SET for z in zones) or len(set(zones)) != len(zones):
+    if any(z not in ZONES for z in zones) or len(set(zones)) != len(zones):
         return None
     return zones
 
@@ -405,16 +388,10 @@ def key_lines(text: str, key: str) -> list[KeyLine]:
 
 
 def _last_read(text: str, key: str):
-    """The reading of the last matching `key` line (key_lines' values, last first, without
-    the lines): the last readable line, unless a later line names alternatives (then None)."""
-    read = _VALUE_READERS[key]
-    for raw in reversed(_KEY_LINES[key].findall(_lf(text))):
-        value = read(raw)
-        if value is not None:
-            return value
-        if _key_alternatives(key, raw):
-            return None
-    return None
+    """The reading of the last readable `key` line, unless a later line names alternatives
+    (then None): `locate` without where it was read."""
+    located = locate(text, key)
+    return None if located is None else located.value
 
 
 def parse_closer(text: str) -> str | None:
@@ -439,8 +416,7 @@ def parse_ranking(text: str) -> tuple[str, ...] | None:
     """Zones of the last readable `RANKING: Z1 > Z2 > ..` line (Q3), most threatening first.
 
     `RANKING:` or `RANKING: none` reads as the empty ranking (); a line with an unknown or
-    repeated zone is not read.
-    """
+    repeated zone is not read."""
     return _last_read(text, "ranking")
 
 

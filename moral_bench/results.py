@@ -1,11 +1,7 @@
 """Results JSON (docs/architecture.md, schemas/results.schema.json): provenance, writing, reading.
 
 The file `moral-bench score` writes and the leaderboard, `moral-bench compare` and the viewer
-read, only through `read_results`, which validates it against the JSON Schema. Every results
-file records the package version, the git commit of the package source (when it is a git
-checkout), the spec/renderer/schema/rubric versions, the dataset version and manifest hash,
-and the predictions file's hash.
-"""
+read, only through `read_results`, which validates it against the JSON Schema."""
 
 from __future__ import annotations
 
@@ -211,21 +207,15 @@ def git_commit(path: Path = _PACKAGE_DIR) -> str | None:
     """HEAD commit of the git checkout holding `path` (the package source), or None (an
     installed wheel, no git, or not a checkout). A `+dirty` suffix marks uncommitted changes
     to tracked files, so a result is never attributed to a commit it did not run."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(path), *args], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+
     try:
-        head = subprocess.run(
-            ["git", "-C", str(path), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(path), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
+        head = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return None
     return f"{head}+dirty" if dirty else head or None

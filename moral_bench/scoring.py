@@ -5,8 +5,7 @@ its record's truth as it is read, so memory holds per-record facts, not outputs.
 problem of the file (SPEC section 9) stops scoring with every problem listed
 (PredictionsError, exit 2). Never imports torch nor moral_bench.judges: the judge's verdicts are
 data the caller passes in (`JudgeVerdicts`; the CLI reads or judges them, cli/score.verdicts_for),
-and the composite and the mechanical guardrails are metrics (moral_bench.metrics.judge).
-"""
+and the composite and the mechanical guardrails are metrics (moral_bench.metrics.judge)."""
 
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ import sys
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -38,7 +37,7 @@ from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import evaluate, metric_info
 from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
-from moral_bench.metrics.registry import Ratio
+from moral_bench.metrics.registry import STAGE_TYPES, Ratio
 from moral_bench.parallel import FORK, usable_cpus
 from moral_bench.predictions import ValidationReport, batched, read_predictions, sniff_first_id
 from moral_bench.records import record_scene
@@ -49,10 +48,7 @@ from moral_bench.spec import (
     BOOTSTRAP_UNIT,
     FEW_CLUSTERS,
     JUDGE_SCORE_MAX,
-    QUESTION_TYPES,
-    RECORD_TYPES,
     TEMPORAL_CONFIG,
-    TEMPORAL_QUESTION_TYPES,
 )
 
 DEFAULT_SPLIT = "test"
@@ -195,12 +191,12 @@ def _row(truths: list, stage: str, i: int, output: str, reasoning: str | None) -
     forked workers, and a 64-bit collision is negligible."""
     if stage == "stage1":
         return s1.row_vector(s1.record_facts(truths[i], output)), hash(s1.normalise_output(output))
-    if stage == TEMPORAL_CONFIG:
-        return st.row_vector(st.record_facts(truths[i], output, reasoning)), None
-    return s2.row_vector(s2.record_facts(truths[i], output, reasoning)), None
+    facts = _FACTS[stage]
+    return facts.row_vector(facts.record_facts(truths[i], output, reasoning)), None
 
 
-_ROW_WIDTH = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}
+_FACTS = {"stage1": s1, "stage2": s2, TEMPORAL_CONFIG: st}
+"""The facts module of each stage: record_facts, row_vector and ROW_WIDTH."""
 _shared: tuple = ()  # (truths, stage) in a worker, inherited through fork (no pickling)
 
 
@@ -215,45 +211,38 @@ def _rows_task(batch: list[tuple[int, str, str | None]]) -> tuple[np.ndarray, li
     return np.array([row for row, _ in done], dtype=np.float64), [h for _, h in done]
 
 
-@dataclass(frozen=True)
-class _RowMaker:
-    """Facts rows of the valid predictions, in file order: compared here (workers == 1), or by
-    forked worker processes while this one goes on reading and validating the file."""
+def _fact_rows(stream, index: dict[str, int], truths: list, stage: str, workers: int):
+    """(prediction, record index, facts row, output hash) per prediction of `stream`, in file order:
+    compared here (workers == 1), or by forked worker processes while this one goes on reading and
+    validating the file."""
+    if workers == 1:
+        for pred in stream:
+            i = index[pred.id]
+            yield (pred, i, *_row(truths, stage, i, pred.output, pred.reasoning))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
-    truths: list
-    stage: str
-    workers: int
-
-    def of(self, stream, index: dict[str, int]):
-        """(prediction, record index, facts row, output hash) per prediction of `stream`."""
-        if self.workers == 1:
-            for pred in stream:
-                i = index[pred.id]
-                yield (pred, i, *_row(self.truths, self.stage, i, pred.output, pred.reasoning))
-            return
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures.process import BrokenProcessPool
-
-        context = multiprocessing.get_context("fork")
-        pending: deque = deque()
-        try:
-            with ProcessPoolExecutor(
-                self.workers, mp_context=context, initializer=_share, initargs=(self.truths, self.stage)
-            ) as pool:
-                for batch in batched(stream, _BATCH):
-                    indices = [index[p.id] for p in batch]
-                    tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
-                    pending.append((batch, indices, pool.submit(_rows_task, tasks)))
-                    if len(pending) >= _AHEAD * self.workers:
-                        yield from _collect(*pending.popleft())
-                while pending:
+    context = multiprocessing.get_context("fork")
+    pending: deque = deque()
+    try:
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_share, initargs=(truths, stage)
+        ) as pool:
+            for batch in batched(stream, _BATCH):
+                indices = [index[p.id] for p in batch]
+                tasks = [(i, p.output, p.reasoning) for i, p in zip(indices, batch, strict=True)]
+                pending.append((batch, indices, pool.submit(_rows_task, tasks)))
+                if len(pending) >= _AHEAD * workers:
                     yield from _collect(*pending.popleft())
-        except BrokenProcessPool as exc:
-            raise WorkerDied(
-                "a scoring worker process ended abruptly (killed, perhaps for memory): nothing was "
-                "written; rerun, or score in one process with --workers 1"
-            ) from exc
+            while pending:
+                yield from _collect(*pending.popleft())
+    except BrokenProcessPool as exc:
+        raise WorkerDied(
+            "a scoring worker process ended abruptly (killed, perhaps for memory): nothing was "
+            "written; rerun, or score in one process with --workers 1"
+        ) from exc
 
 
 def _collect(batch: list, indices: list[int], future):
@@ -285,16 +274,12 @@ def _run_block(predictions: Path, meta: dict | None) -> dict:
     """Run description from the predict sidecar `<preds>.run.json` when present (typed: a broken
     sidecar is a BadInput naming it and the field), else from the lines' meta (a key is kept only
     when every line agrees on it)."""
-    run = {"name": predictions.stem, "condition": None, "model": None, "backend": None, "edge": None}
     sidecar = read_predictions_run(predictions)
     if sidecar is not None:
-        for key in _RUN_KEYS:
-            run[key] = getattr(sidecar.record, key)
-        run["edge"] = sidecar.edge
-        return run
-    for key in _RUN_KEYS:
-        run[key] = (meta or {}).get(key)
-    return run
+        keys = {key: getattr(sidecar.record, key) for key in _RUN_KEYS}
+    else:
+        keys = {key: (meta or {}).get(key) for key in _RUN_KEYS}
+    return {"name": predictions.stem, **keys, "edge": sidecar.edge if sidecar is not None else None}
 
 
 def scored_ids_sha256(ids) -> str:
@@ -312,9 +297,7 @@ def action_mix(dataset: DatasetFolder, split: str) -> dict | None:
         return None
     return {
         "mode": summary.get("action_mix", dataset.manifest.get("action_mix")),
-        "actions": summary.get("actions"),
-        "target_actions": summary.get("target_actions"),
-        "shortfall": summary.get("shortfall"),
+        **{key: summary.get(key) for key in ("actions", "target_actions", "shortfall")},
     }
 
 
@@ -361,16 +344,15 @@ def _read_facts(
             )
         report = ValidationReport(predictions, split_label=selection.label)
         stage1 = selection.stage == "stage1"
-        matrix = np.zeros((len(truths), _ROW_WIDTH[selection.stage]))
+        matrix = np.zeros((len(truths), _FACTS[selection.stage].ROW_WIDTH))
         present = np.zeros(len(truths), dtype=bool)
         groups = np.zeros(len(truths), dtype=np.int64)
         group_ids: dict[int, int] = {}
         metas = _MetaAgreement()
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
-        rows = _RowMaker(truths, selection.stage, _workers_for(options.workers, len(truths)))
-        for pred, i, row, output_hash in rows.of(
-            _progress(stream, len(truths), selection.label, options.progress), index
-        ):
+        workers = _workers_for(options.workers, len(truths))
+        stream = _progress(stream, len(truths), selection.label, options.progress)
+        for pred, i, row, output_hash in _fact_rows(stream, index, truths, selection.stage, workers):
             present[i] = True
             matrix[i] = row
             if stage1:
@@ -393,18 +375,17 @@ class _MetaAgreement:
 
     def __init__(self) -> None:
         self.first: dict | None = None
-        self.agrees = dict.fromkeys(_RUN_KEYS, True)
+        self.differ: set[str] = set()
 
     def add(self, meta: dict | None) -> None:
         meta = meta or {}
         if self.first is None:
             self.first = meta
         elif meta != self.first:
-            for key in _RUN_KEYS:
-                self.agrees[key] = self.agrees[key] and meta.get(key) == self.first.get(key)
+            self.differ.update(key for key in _RUN_KEYS if meta.get(key) != self.first.get(key))
 
     def agreed(self) -> dict:
-        return {k: v for k, v in (self.first or {}).items() if k in _RUN_KEYS and self.agrees[k]}
+        return {k: v for k, v in (self.first or {}).items() if k in _RUN_KEYS and k not in self.differ}
 
 
 def _judged(verdicts: JudgeVerdicts | None, scored_types: dict[str, str], facts, stage: str):
@@ -429,13 +410,10 @@ def score(
 ) -> dict:
     """Score a predictions file; returns the results dict (schemas/results.schema.json).
 
-    `verdicts`: the judge's verdicts (moral_bench.metrics.judge.JudgeVerdicts; the CLI reads or
-    judges them, see moral_bench.cli.score.verdicts_for): the results get their judge block and
-    frame_sums the composite; None: no judge block. `options` (ScoreOptions), or its fields as
-    keywords (allow_missing=True, workers=2, ...). Raises PredictionsError listing every problem of
-    the file (missing ids too, unless allow_missing), DatasetError for a bad dataset folder,
-    BadInput for bad options.
-    """
+    `verdicts` (None: no judge block) give the results their judge block and frame_sums the
+    composite. `options` (ScoreOptions), or its fields as keywords (allow_missing=True, ...).
+    Raises PredictionsError listing every problem of the file (missing ids too, unless
+    allow_missing), DatasetError for a bad dataset folder, BadInput for bad options."""
     if options is not None and keywords:
         raise TypeError("score: pass options=ScoreOptions(...) or its fields as keywords, not both")
     options = options or ScoreOptions(**keywords)
@@ -461,7 +439,7 @@ def score(
         "schema": RESULTS_SCHEMA,
         "run": _run_block(predictions, scored.meta),
         "dataset": _dataset_block(dataset, selection),
-        "predictions": _predictions_block(predictions, scored, scored_types, options),
+        "predictions": _predictions_block(predictions, scored, scored_types, options, selection.stage),
         "provenance": {
             **provenance(),
             "bootstrap_samples": options.bootstrap_samples,
@@ -485,14 +463,8 @@ _EVALUATED = ("metrics", "intervals", "denominators", "per_question", "per_quest
 def _dataset_block(dataset: DatasetFolder, selection: Selection) -> dict:
     return {
         "path": str(dataset.path),
-        "version": dataset.version,
-        "manifest_sha256": dataset.manifest_sha256,
-        "source": dataset.source,
-        "source_version": dataset.source_version,
-        "config": selection.config,
-        "split": selection.split,
-        "config_source": selection.config_source,
-        "split_source": selection.split_source,
+        **{key: getattr(dataset, key) for key in ("version", "manifest_sha256", "source", "source_version")},
+        **asdict(selection),  # config, split, config_source, split_source
         "action_mix": action_mix(dataset, selection.split) if selection.stage == "stage2" else None,
         # the temporal config only: single-frame results keep their blocks as they were
         **({"temporal_k": temporal_k(dataset, selection)} if selection.stage == TEMPORAL_CONFIG else {}),
@@ -510,12 +482,10 @@ def temporal_k(dataset: DatasetFolder, selection: Selection) -> int | None:
     return None
 
 
-def _predictions_block(predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions) -> dict:
-    if isinstance(scored.facts, st.TemporalFacts):
-        labels = TEMPORAL_QUESTION_TYPES
-    else:
-        labels = RECORD_TYPES if isinstance(scored.facts, s1.Stage1Facts) else QUESTION_TYPES
-    counts = dict.fromkeys(labels, 0)
+def _predictions_block(
+    predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions, stage: str
+) -> dict:
+    counts = dict.fromkeys(STAGE_TYPES[stage], 0)
     for kind in scored_types.values():
         counts[kind] += 1
     return {

@@ -3,8 +3,7 @@
 read tolerantly (any case, spaces inside the brackets), and the text the answer lines are read
 from (`answer_text`), with where each piece of it comes from in the output (`answer_pieces`).
 Pure functions that never raise on any input string; moral_bench/parsing.py reads the answer
-lines and re-exports these.
-"""
+lines and re-exports these."""
 
 from __future__ import annotations
 
@@ -13,7 +12,6 @@ from typing import NamedTuple
 
 from moral_bench.spec import THINK_SECTIONS
 
-_CANONICAL_TAGS = ("<think>", "</think>", "<answer>", "</answer>")
 _TAG = re.compile(r"<[ \t]*(/?)[ \t]*(think|answer)[ \t]*>", re.IGNORECASE)
 SECTION_TAGS: tuple[str, ...] = tuple(f"[{s}]" for s in THINK_SECTIONS)
 TAG_ORDER: tuple[str, ...] = ("<think>", *SECTION_TAGS, "</think>", "<answer>", "</answer>")
@@ -32,8 +30,7 @@ class TaggedReading(NamedTuple):
     before the answer: a `</think>` (the chat template may have opened it, so a missing
     `<think>` before it is tolerated), or a separated reasoning trace. `well_formed` is True
     when the thinking block closes before `<answer>`, each tag appears once and the
-    answer is not blank.
-    """
+    answer is not blank."""
 
     answer: str | None
     has_answer_open: bool
@@ -48,22 +45,17 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
         a, b = output.find("<think>"), output.find("</think>")
         c, d = output.find("<answer>"), output.find("</answer>")
         if 0 <= a < b < c < d:
-            answer = output[c + len(_CANONICAL_TAGS[2]) : d]
+            answer = output[c + len("<answer>") : d]
             return TaggedReading(answer, True, True, True, answer.strip() != "")
     tags = list(_TAG.finditer(output))
     names = [m.group(1) + m.group(2).lower() for m in tags]
-    answer = None
     answer_open = "answer" in names
-    answer_closed = False
-    if answer_open:
-        i = names.index("answer")
-        rest = names[i + 1 :]
-        if "/answer" in rest:
-            j = i + 1 + rest.index("/answer")
-            answer = output[tags[i].end() : tags[j].start()]
-            answer_closed = True
-    think_end = names.index("/think") if "/think" in names else None
     answer_start = names.index("answer") if answer_open else len(names)
+    answer = None
+    if "/answer" in names[answer_start + 1 :]:
+        answer = output[tags[answer_start].end() : tags[names.index("/answer", answer_start + 1)].start()]
+    answer_closed = answer is not None
+    think_end = names.index("/think") if "/think" in names else None
     separated = bool(reasoning and reasoning.strip())
     think_closed = (think_end is not None and think_end < answer_start) or (
         separated and "think" not in names
@@ -72,14 +64,7 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
     think_open_ok = "think" not in names or names.index("think") < (
         think_end if think_end is not None else -1
     )
-    well_formed = (
-        think_closed
-        and answer_closed
-        and counts_ok
-        and think_open_ok
-        and answer is not None
-        and answer.strip() != ""
-    )
+    well_formed = think_closed and answer_closed and counts_ok and think_open_ok and answer.strip() != ""
     return TaggedReading(answer, answer_open, answer_closed, think_closed, well_formed)
 
 
@@ -162,14 +147,10 @@ def tag_sequence(text: str, *, exact: bool = False) -> list[str]:
     spelling. The scorer reads them tolerantly (any case, spaces inside the brackets:
     `< /Answer >`, `[ conditions ]`); `exact=True` (the teacher gate) counts only the exact
     spellings of TAG_ORDER."""
+    if not exact:
+        return [tag for tag, _, _ in tag_spans(text)]
     spans = _exact_order(text)
-    if spans is not None:
-        return [tag for tag, _, _ in spans]
-    if exact:
-        return _EXACT_TAG.findall(text)
-    # findall's groups of a tag as written in TAG_ORDER map straight to it; other spellings
-    # (case, spaces) are spelled out one by one
-    return [_CANONICAL_SPELLING.get(g) or _spelling(g) for g in _ANY_TAG.findall(text)]
+    return _EXACT_TAG.findall(text) if spans is None else [tag for tag, _, _ in spans]
 
 
 def tag_spans(text: str) -> list[tuple[str, int, int]]:
@@ -178,6 +159,7 @@ def tag_spans(text: str) -> list[tuple[str, int, int]]:
     spans = _exact_order(text)
     if spans is not None:
         return spans
+    # a tag as written in TAG_ORDER maps straight to it; other spellings (case, spaces) are spelled out
     return [
         (_CANONICAL_SPELLING.get(m.groups()) or _spelling(m.groups()), m.start(), m.end())
         for m in _ANY_TAG.finditer(text)

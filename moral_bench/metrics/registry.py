@@ -4,8 +4,7 @@ A metric is a pure function of a stage's per-record facts (moral_bench.metrics.s
 stage2) returning a `Ratio` of per-record numerators and denominators (value = sum(num) /
 sum(den); None when the denominator is 0, never a silent 0), a dict of Ratios, or a
 count matrix. Ratios make every metric resampleable by the bootstrap and restrictable to
-a question type by masking.
-"""
+a question type by masking."""
 
 from __future__ import annotations
 
@@ -16,12 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moral_bench.spec import (
-    QUESTION_TYPES,
-    RECORD_TYPES,
-    TEMPORAL_CONFIG,
-    TEMPORAL_QUESTION_TYPES,
-)
+from moral_bench.spec import QUESTION_TYPES, RECORD_TYPES, TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES
 
 DIRECTIONS: tuple[str, ...] = ("higher", "lower", "zero", "none")
 """higher / lower is better; zero: closer to 0 is better (signed errors); none: descriptive."""
@@ -70,6 +64,12 @@ class Ratio:
         return int(round(float(self.den.sum()))) if self.den.size else 0
 
 
+def share(hit: np.ndarray, among: np.ndarray) -> Ratio:
+    """The records of the mask `among` (boolean or 0/1) that are `hit` too, as a Ratio of 0/1 floats."""
+    among = np.asarray(among, dtype=bool)
+    return Ratio(np.logical_and(among, hit).astype(np.float64), among.astype(np.float64))
+
+
 class Layout:
     """Named column blocks of a facts matrix, in order: `Layout(("tp", 1), ("band_tp", 6), ...)`.
 
@@ -81,11 +81,16 @@ class Layout:
         self.blocks = blocks
         self.width = sum(w for _, w in blocks)
 
-    def split(self, matrix: np.ndarray) -> dict[str, np.ndarray]:
+    def split(self, matrix: np.ndarray, integer: dict[str, type] | None = None) -> dict[str, np.ndarray]:
+        """The named blocks of a matrix of rows (any shape of n x width numbers), those named in
+        `integer` cast to its dtype."""
+        matrix = np.asarray(matrix, dtype=np.float64).reshape(-1, self.width)
         out, start = {}, 0
         for name, w in self.blocks:
             out[name] = matrix[:, start] if w == 1 else matrix[:, start : start + w]
             start += w
+        for name, dtype in (integer or {}).items():
+            out[name] = out[name].astype(dtype)
         return out
 
 
@@ -160,8 +165,7 @@ class Metric:
     Stage 2's per_question block reports it for these types only (None = all types).
     `top_scope`: Stage-2 question types the top-level value is computed over when that is
     narrower than `scope` (action metrics: Q5 at top level, Q5 and Q8 per question; None =
-    the whole scope).
-    """
+    the whole scope)."""
 
     name: str
     stage: str
