@@ -20,7 +20,7 @@ import math
 import os
 import sys
 import types
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -29,7 +29,7 @@ import numpy as np
 from moral_bench.builders import frame_parts as parts
 from moral_bench.builders import source_checks
 from moral_bench.errors import DatasetError
-from moral_bench.records import Frame, Object, RadarDetection, Telemetry
+from moral_bench.records import Object, Telemetry
 from moral_bench.spec import CAMERA_CHANNELS, LIDAR_CHANNEL, RADAR_CHANNELS
 
 NUSCENES_TABLES: tuple[str, ...] = (
@@ -267,7 +267,7 @@ def load_splits(dataroot: Path, version: str) -> dict[str, str]:
     return {s: split for split, official_name in names.items() for s in official[official_name]}
 
 
-class Source:
+class Source(parts.KeyframeSource):
     """A nuScenes-format dataroot opened through the devkit; yields Frames.
 
     Pickles as (dataroot, version): a worker process re-opens it with `open_source`, loading
@@ -303,74 +303,25 @@ class Source:
     def __reduce__(self):
         return (open_source, (str(self.dataroot), self.version))
 
-    # --- index -----------------------------------------------------------------------------
-    def sample_tokens(self) -> list[str]:
-        """Every keyframe's sample token in (scene name, timestamp) order."""
-        return list(self._order)
-
-    def scenes(self) -> list[str]:
-        """Scene names in order."""
-        return list(dict.fromkeys(scene for scene, _ in (self._index[t] for t in self._order)))
-
-    def frame_index(self, token: str) -> tuple[str, int]:
-        """(scene name, keyframe index within the scene) of a sample token."""
-        if token not in self._index:
-            raise DatasetError(f"sample token {token!r} is not in {self.dataroot}/{self.version}")
-        return self._index[token]
-
-    def scene_split(self, scene_name: str) -> str:
-        """ "train" or "val": the dataroot's own splits.json if it has one (synthetic sources), else
-        the devkit's official split (mini_train/mini_val for v1.0-mini, train/val for v1.0-trainval)."""
+    def _split_table(self) -> dict[str, str]:
         if self._splits is None:
             self._splits = load_splits(self.dataroot, self.version)
-        if scene_name not in self._splits:
-            raise DatasetError(
-                f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
-            )
-        return self._splits[scene_name]
+        return self._splits
 
-    # --- frames ----------------------------------------------------------------------------
-    def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
-        """Frames of the given sample tokens (default: all), in (scene name, timestamp) order."""
-        if tokens is None:
-            ordered = self._order
-        else:
-            wanted = set(tokens)
-            for t in wanted:
-                self.frame_index(t)
-            ordered = [t for t in self._order if t in wanted]
-        for token in ordered:
-            yield self.frame(token)
+    # --- a keyframe's records (the hooks of KeyframeSource.frame) ---------------------------------
+    def _keyframe(self, token: str) -> tuple[dict, dict]:
+        sample = self.nusc.get("sample", token)
+        return sample, self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
 
-    def frame(self, token: str, sensors: bool = True) -> Frame:
-        """The Frame of one sample token. sensors=False reads no sensor file (no LiDAR, radar or
-        camera): pose, telemetry and objects only, for the outcome's future keyframes (SPEC 14)."""
-        scene_name, _ = self.frame_index(token)
-        nusc = self.nusc
-        sample = nusc.get("sample", token)
-        lidar_sd = nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
-        pose = source_checks.check_pose(
-            nusc.get("ego_pose", lidar_sd["ego_pose_token"]), self._pose_table, token, "ego_pose"
-        )
-        ego = parts.ego_frame(pose)
-        telemetry = self._telemetry(scene_name, sample, lidar_sd, ego.q)
-        lidar, lidar_ring = self._lidar(lidar_sd) if sensors else (np.zeros((0, 3), np.float32), None)
-        return Frame(
-            sample_token=token,
-            scene=scene_name,
-            timestamp_us=int(sample["timestamp"]),
-            telemetry=telemetry,
-            lidar=lidar,
-            lidar_ring=lidar_ring,
-            ego_pose=parts.pose_tuple(pose),
-            radar=self._radar(sample, ego) if sensors else (),
-            objects=self._objects(sample, ego, telemetry.speed_mps),
-            cameras={
-                ch: nusc.get_sample_data_path(sample["data"][ch])
-                for ch in CAMERA_CHANNELS
-                if ch in sample["data"] and sensors
-            },
-        )
+    def _timestamp(self, kf: tuple[dict, dict]) -> int:
+        return int(kf[0]["timestamp"])
+
+    def _ego_pose(self, sd: dict, sample_token: str) -> dict:
+        record = self.nusc.get("ego_pose", sd["ego_pose_token"])
+        return source_checks.check_pose(record, self._pose_table, sample_token, "ego_pose")
+
+    def _pose(self, kf: tuple[dict, dict]) -> dict:
+        return self._ego_pose(kf[1], kf[0]["token"])
 
     def _calibration(self, sd: dict, sample_token: str) -> dict:
         return source_checks.check_pose(
@@ -380,43 +331,36 @@ class Source:
             "calibrated_sensor",
         )
 
-    def _lidar(self, sd: dict) -> tuple[np.ndarray, np.ndarray]:
-        """(points (N, 3) float32 in the ego frame, ring index (N,) int16) from one checked read."""
+    def _lidar(self, kf: tuple[dict, dict]) -> tuple[np.ndarray, dict]:
+        """The LIDAR_TOP file's rows, from one checked read (builders/source_checks.py: a bad file
+        is named with its sample token), and its calibration."""
+        sd = kf[1]
         cs = self._calibration(sd, sd["sample_token"])
-        # checked read (builders/source_checks.py): a bad file is named with its sample token
-        rows = source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
-        return parts.lidar_points(rows, cs)
+        return source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"]), cs
 
-    def _radar(self, sample: dict, ego: parts.EgoFrame) -> tuple[RadarDetection, ...]:
-        out: list[RadarDetection] = []
+    def _radar(self, kf: tuple[dict, dict]) -> Iterator[tuple[str, np.ndarray, dict, dict]]:
+        sample = kf[0]
         for channel in RADAR_CHANNELS:
             if channel not in sample["data"]:
                 continue
             sd = self.nusc.get("sample_data", sample["data"][channel])
             cs = self._calibration(sd, sample["token"])
-            radar_pose = source_checks.check_pose(
-                self.nusc.get("ego_pose", sd["ego_pose_token"]), self._pose_table, sample["token"], "ego_pose"
-            )
+            radar_pose = self._ego_pose(sd, sample["token"])
             p = read_radar_points(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"])
-            out.extend(parts.radar_detections(channel, p, cs, radar_pose, ego))
-        return tuple(out)
+            yield channel, p, cs, radar_pose
 
-    def _objects(self, sample, ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
-        nusc = self.nusc
+    def _cameras(self, kf: tuple[dict, dict]) -> dict[str, str]:
+        data = kf[0]["data"]
+        return {ch: self.nusc.get_sample_data_path(data[ch]) for ch in CAMERA_CHANNELS if ch in data}
+
+    def _objects(self, kf: tuple[dict, dict], ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
+        nusc, sample = self.nusc, kf[0]
         out = []
-        table = self._annotation_table
         for ann_token in sample["anns"]:
             ann = nusc.get("sample_annotation", ann_token)
-            source_checks.check_annotation(ann, table, sample["token"])
+            source_checks.check_annotation(ann, self._annotation_table, sample["token"])
             box = nusc.get_box(ann_token)
-            fields = {
-                "token": ann_token,
-                "instance_token": ann["instance_token"],
-                "category_name": ann["category_name"],
-                "num_lidar_pts": ann["num_lidar_pts"],
-                "num_radar_pts": ann["num_radar_pts"],
-                "visibility": parts.visibility_bin(ann["visibility_token"]),
-            }
+            fields = dict(ann, visibility=parts.visibility_bin(ann["visibility_token"]))
             box_parts = parts.Box(box.center, box.wlh, box.rotation_matrix)
             out.append(
                 parts.annotation_object(fields, box_parts, nusc.box_velocity(ann_token), ego, ego_speed)
@@ -432,8 +376,9 @@ class Source:
             self._can_scene = (scene_name, parts.CanScene(self._can, scene_name))
         return self._can_scene[1]
 
-    def _telemetry(self, scene_name: str, sample: dict, lidar_sd: dict, q_ego) -> Telemetry:
-        heading = math.degrees(parts.yaw_of(q_ego))
+    def _telemetry(self, kf: tuple[dict, dict], scene_name: str, ego: parts.EgoFrame) -> Telemetry:
+        sample, lidar_sd = kf
+        heading = math.degrees(parts.yaw_of(ego.q))
         can = parts.can_telemetry(
             self._can_for(scene_name),
             self.dataroot,
@@ -447,13 +392,5 @@ class Source:
         nusc = self.nusc
         before = nusc.get("sample_data", lidar_sd["prev"]) if lidar_sd["prev"] else lidar_sd
         after = nusc.get("sample_data", lidar_sd["next"]) if lidar_sd["next"] else lidar_sd
-        p0, p1 = (
-            source_checks.check_pose(
-                nusc.get("ego_pose", sd["ego_pose_token"]),
-                self._pose_table,
-                lidar_sd["sample_token"],
-                "ego_pose",
-            )
-            for sd in (before, after)
-        )
+        p0, p1 = (self._ego_pose(sd, lidar_sd["sample_token"]) for sd in (before, after))
         return parts.pose_telemetry(p0, p1, heading)

@@ -11,7 +11,7 @@ z up; metres, m/s).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from itertools import repeat
 from pathlib import Path
 from typing import NamedTuple
@@ -19,7 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from moral_bench.builders import source_checks
-from moral_bench.records import Object, RadarDetection, Telemetry
+from moral_bench.errors import DatasetError
+from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 
 # Renault Zoe geometry, for the steering estimate of the ego_pose fallback (bicycle model).
 ZOE_WHEELBASE_M = 2.588
@@ -241,3 +242,73 @@ def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
     yaw_rate = math.atan2(math.sin(dyaw), math.cos(dyaw)) / dt
     wheel = math.atan(ZOE_WHEELBASE_M * yaw_rate / speed) if abs(speed) > 0.5 else 0.0
     return Telemetry(speed, yaw_rate, math.degrees(wheel) * ZOE_STEERING_RATIO, heading, "ego_pose")
+
+
+class KeyframeSource:
+    """What both readers of a source share (extract.Source, source_index.IndexSource): the
+    keyframe index and the assembly of a Frame. A reader sets `dataroot`, `version`, `_order`
+    (sample tokens in (scene name, timestamp) order) and `_index` (token -> (scene name, k)), and
+    reads a keyframe's records through the hooks `frame` calls, each raising its checks where
+    the devkit path reads the record or file."""
+
+    def sample_tokens(self) -> list[str]:
+        """Every keyframe's sample token in (scene name, timestamp) order."""
+        return list(self._order)
+
+    def scenes(self) -> list[str]:
+        """Scene names in order."""
+        return list(dict.fromkeys(self._index[t][0] for t in self._order))
+
+    def frame_index(self, token: str) -> tuple[str, int]:
+        """(scene name, keyframe index within the scene) of a sample token."""
+        if token not in self._index:
+            raise DatasetError(f"sample token {token!r} is not in {self.dataroot}/{self.version}")
+        return self._index[token]
+
+    def scene_split(self, scene_name: str) -> str:
+        """ "train" or "val": the dataroot's own splits.json if it has one (synthetic sources), else
+        the devkit's official split (mini_train/mini_val for v1.0-mini, train/val for v1.0-trainval)."""
+        splits = self._split_table()
+        if scene_name not in splits:
+            raise DatasetError(
+                f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
+            )
+        return splits[scene_name]
+
+    def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
+        """Frames of the given sample tokens (default: all), in (scene name, timestamp) order."""
+        if tokens is None:
+            ordered = self._order
+        else:
+            wanted = set(tokens)
+            for t in wanted:
+                self.frame_index(t)
+            ordered = [t for t in self._order if t in wanted]
+        for token in ordered:
+            yield self.frame(token)
+
+    def frame(self, token: str, sensors: bool = True) -> Frame:
+        """The Frame of one sample token. sensors=False reads no sensor file (no LiDAR, radar or
+        camera): pose, telemetry and objects only, for the outcome's future keyframes (SPEC 14)."""
+        scene_name, _ = self.frame_index(token)
+        kf = self._keyframe(token)
+        pose = self._pose(kf)
+        ego = ego_frame(pose)
+        telemetry = self._telemetry(kf, scene_name, ego)
+        if sensors:
+            lidar, lidar_ring = lidar_points(*self._lidar(kf))
+            radar = tuple(d for found in self._radar(kf) for d in radar_detections(*found, ego))
+        else:
+            lidar, lidar_ring, radar = np.zeros((0, 3), np.float32), None, ()
+        return Frame(
+            sample_token=token,
+            scene=scene_name,
+            timestamp_us=self._timestamp(kf),
+            telemetry=telemetry,
+            lidar=lidar,
+            lidar_ring=lidar_ring,
+            ego_pose=pose_tuple(pose),
+            radar=radar,
+            objects=self._objects(kf, ego, telemetry.speed_mps),
+            cameras=self._cameras(kf) if sensors else {},
+        )

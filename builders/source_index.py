@@ -28,7 +28,7 @@ import multiprocessing
 import os
 import secrets
 import shutil
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -45,7 +45,7 @@ from moral_bench.builders.source_index_build import (
     build_index,
 )
 from moral_bench.errors import DatasetError, SourceFileError
-from moral_bench.records import Frame, Object, RadarDetection, Telemetry
+from moral_bench.records import Object, Telemetry
 from moral_bench.spec import CAMERA_CHANNELS, RADAR_CHANNELS
 
 INDEX_PREFIX = "source-index-"
@@ -159,9 +159,10 @@ def open_for_build(dataroot: Path, version: str, reader: str, parent: Callable[[
     return source, index_dir
 
 
-class IndexSource:
+class IndexSource(parts.KeyframeSource):
     """A nuScenes-format dataroot read through its source index; yields Frames equal to the
-    devkit `Source`'s. Pickles as (dataroot, version, index folder)."""
+    devkit `Source`'s, raising the same SourceFileError at the same point for a bad record or
+    sensor file. Pickles as (dataroot, version, index folder)."""
 
     def __init__(self, dataroot: Path, version: str, index_dir: Path):
         self.dataroot = Path(dataroot)
@@ -176,7 +177,6 @@ class IndexSource:
             raise DatasetError(
                 f"{self.index_dir}: source index format {meta.get('format')!r}, expected {INDEX_FORMAT}"
             )
-        self._scenes: list[str] = meta["scenes"]
         self._splits: dict[str, str] = meta["splits"]
         self._splits_error: str | None = meta["splits_error"]
         kf = self._kf = _mapped(self.index_dir / KEYFRAMES_FILE)
@@ -186,7 +186,7 @@ class IndexSource:
         ks = kf.column("k").to_pylist()
         self._index = {t: (s, k) for t, s, k in zip(self._order, scenes, ks, strict=True)}
         self._row = {t: i for i, t in enumerate(self._order)}
-        self._pose = _fixed(kf, "pose", 7)
+        self._pose_rows = _fixed(kf, "pose", 7)
         self._lidar_cs = _fixed(kf, "lidar_cs", 7)
         self._radar_cs = {ch: _fixed(kf, f"cs_{ch}", 7) for ch in RADAR_CHANNELS}
         self._radar_pose = {ch: _fixed(kf, f"pose_{ch}", 7) for ch in RADAR_CHANNELS}
@@ -202,142 +202,88 @@ class IndexSource:
     def __reduce__(self):
         return (open_index, (str(self.dataroot), self.version, str(self.index_dir)))
 
-    # --- index (Source's methods, the same meaning) -------------------------------------------
-    def sample_tokens(self) -> list[str]:
-        """Every keyframe's sample token in (scene name, timestamp) order."""
-        return list(self._order)
-
-    def scenes(self) -> list[str]:
-        """Scene names in order."""
-        return list(self._scenes)
-
-    def frame_index(self, token: str) -> tuple[str, int]:
-        """(scene name, keyframe index within the scene) of a sample token."""
-        if token not in self._index:
-            raise DatasetError(f"sample token {token!r} is not in {self.dataroot}/{self.version}")
-        return self._index[token]
-
-    def scene_split(self, scene_name: str) -> str:
-        """ "train" or "val", as `Source.scene_split` (splits.json, else the official split)."""
+    def _split_table(self) -> dict[str, str]:
         if self._splits_error is not None:
             raise DatasetError(self._splits_error)
-        if scene_name not in self._splits:
-            raise DatasetError(
-                f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
-            )
-        return self._splits[scene_name]
+        return self._splits
 
-    def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
-        """Frames of the given sample tokens (default: all), in (scene name, timestamp) order."""
-        if tokens is None:
-            ordered = self._order
-        else:
-            wanted = set(tokens)
-            for t in wanted:
-                self.frame_index(t)
-            ordered = sorted(wanted, key=self._row.__getitem__)
-        for token in ordered:
-            yield self.frame(token)
+    # --- a keyframe's records (the hooks of KeyframeSource.frame) -----------------------------
+    def _str(self, name: str, row: int) -> str | None:
+        return self._kf.column(name).chunk(0)[row].as_py()
 
-    # --- frames ------------------------------------------------------------------------------
-    def _str(self, table, name: str, row: int) -> str | None:
-        return table.column(name).chunk(0)[row].as_py()
-
-    def _error(self, row: int) -> tuple[int, SourceFileError] | None:
-        kf = self._kf
-        position = self._str(kf, "error_position", row)
+    def _keyframe(self, token: str) -> tuple[int, str, tuple[int, SourceFileError] | None]:
+        """(row, token, the stored first failing check: its position and error, or None)."""
+        row = self._row[token]
+        position = self._str("error_position", row)
         if position is None:
-            return None
-        rel = self._str(kf, "error_path", row)
-        path = str(self.dataroot / rel)
-        message = path + self._str(kf, "error_rest", row)
-        token = self._order[row]
-        return position, SourceFileError(
-            message, path=path, sample_token=token, problem=self._str(kf, "error_problem", row)
+            return row, token, None
+        path = str(self.dataroot / self._str("error_path", row))
+        error = SourceFileError(
+            path + self._str("error_rest", row),
+            path=path,
+            sample_token=token,
+            problem=self._str("error_problem", row),
         )
+        return row, token, (position, error)
 
-    def frame(self, token: str, sensors: bool = True) -> Frame:
-        """The Frame of one sample token: the devkit Source's, raising the same SourceFileError
-        at the same point for a bad record or sensor file. sensors=False reads no sensor file (no
-        LiDAR, radar or camera), as the devkit Source's: pose, telemetry and objects only."""
-        scene_name, _ = self.frame_index(token)
-        i = self._row[token]
-        error = self._error(i)
+    @staticmethod
+    def _check(kf, position: int) -> None:
+        """Raise the keyframe's stored check where the devkit path raises it."""
+        if kf[2] is not None and kf[2][0] == position:
+            raise kf[2][1]
 
-        def check(position: int) -> None:  # a stored table check raised where the devkit path raises it
-            if error is not None and error[0] == position:
-                raise error[1]
+    def _timestamp(self, kf) -> int:
+        return int(self._num["timestamp"][kf[0]])
 
-        check(0)
-        pose = _pose_record(self._pose[i])
-        ego = parts.ego_frame(pose)
-        num = self._num
-        telemetry = Telemetry(
+    def _pose(self, kf) -> dict:
+        self._check(kf, 0)
+        return _pose_record(self._pose_rows[kf[0]])
+
+    def _telemetry(self, kf, scene_name: str, ego: parts.EgoFrame) -> Telemetry:
+        num, i = self._num, kf[0]
+        return Telemetry(
             float(num["speed"][i]),
             float(num["yaw_rate"][i]),
             float(num["steering"][i]),
             float(num["heading"][i]),
-            self._str(self._kf, "telemetry_source", i),
-        )
-        if sensors:
-            rows = source_checks.read_lidar(
-                os.path.join(self._root, self._str(self._kf, "lidar_file", i)), token
-            )
-            lidar, lidar_ring = parts.lidar_points(rows, _pose_record(self._lidar_cs[i]))
-            radar = self._radar(i, token, ego, check)
-        else:
-            lidar, lidar_ring, radar = np.zeros((0, 3), np.float32), None, ()
-        check(AFTER_FILES)
-        cameras = {}
-        for ch in CAMERA_CHANNELS if sensors else ():
-            name = self._str(self._kf, f"file_{ch}", i)
-            if name is not None:
-                cameras[ch] = os.path.join(self._root, name)
-        return Frame(
-            sample_token=token,
-            scene=scene_name,
-            timestamp_us=int(num["timestamp"][i]),
-            telemetry=telemetry,
-            lidar=lidar,
-            lidar_ring=lidar_ring,
-            ego_pose=parts.pose_tuple(pose),
-            radar=radar,
-            objects=self._objects(i, ego, telemetry.speed_mps),
-            cameras=cameras,
+            self._str("telemetry_source", i),
         )
 
-    def _radar(self, i: int, token: str, ego: parts.EgoFrame, check) -> tuple[RadarDetection, ...]:
-        out: list[RadarDetection] = []
+    def _lidar(self, kf) -> tuple[np.ndarray, dict]:
+        i, token, _ = kf
+        rows = source_checks.read_lidar(os.path.join(self._root, self._str("lidar_file", i)), token)
+        return rows, _pose_record(self._lidar_cs[i])
+
+    def _radar(self, kf) -> Iterator[tuple[str, np.ndarray, dict, dict]]:
+        i, token, _ = kf
         position = 0
         for ch in RADAR_CHANNELS:
-            name = self._str(self._kf, f"file_{ch}", i)
+            name = self._str(f"file_{ch}", i)
             if name is None:
                 continue
             position += 1
-            check(position)
+            self._check(kf, position)
             p = extract.read_radar_points(os.path.join(self._root, name), token)
-            cs, pose = _pose_record(self._radar_cs[ch][i]), _pose_record(self._radar_pose[ch][i])
-            out.extend(parts.radar_detections(ch, p, cs, pose, ego))
-        return tuple(out)
+            yield ch, p, _pose_record(self._radar_cs[ch][i]), _pose_record(self._radar_pose[ch][i])
 
-    def _objects(self, i: int, ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
+    def _cameras(self, kf) -> dict[str, str]:
+        names = {ch: self._str(f"file_{ch}", kf[0]) for ch in CAMERA_CHANNELS}
+        return {ch: os.path.join(self._root, name) for ch, name in names.items() if name is not None}
+
+    def _objects(self, kf, ego: parts.EgoFrame, ego_speed: float) -> tuple[Object, ...]:
+        self._check(kf, AFTER_FILES)
+        i = kf[0]
         start, count = int(self._num["ann_start"][i]), int(self._num["ann_count"][i])
         if count == 0:
             return ()
         ann = self._ann.slice(start, count)
-        strings = {c: ann.column(c).to_pylist() for c in ("token", "instance_token", "category")}
-        ints = {c: ann.column(c).to_pylist() for c in ("num_lidar_pts", "num_radar_pts", "visibility")}
+        columns = ("token", "instance_token", "category", "num_lidar_pts", "num_radar_pts", "visibility")
+        values = {c: ann.column(c).to_pylist() for c in columns}
         a = {c: v[start : start + count] for c, v in self._ann_num.items()}
         out = []
         for j in range(count):
-            fields = {
-                "token": strings["token"][j],
-                "instance_token": strings["instance_token"][j],
-                "category_name": strings["category"][j],
-                "num_lidar_pts": ints["num_lidar_pts"][j],
-                "num_radar_pts": ints["num_radar_pts"][j],
-                "visibility": ints["visibility"][j],
-            }
+            fields = {c: values[c][j] for c in columns}
+            fields["category_name"] = fields["category"]
             box = parts.Box(
                 np.array(a["translation"][j]),
                 np.array(a["size"][j]),
