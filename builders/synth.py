@@ -14,6 +14,7 @@ extraction reads back (builders/coverage.py), not from the generator's intention
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -93,7 +94,6 @@ VISIBILITY: tuple[tuple[str, str, str], ...] = (
     ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
     ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
 )
-TABLES = NUSCENES_TABLES
 
 
 @dataclass(frozen=True)
@@ -171,16 +171,11 @@ class _Writer:
         self.root = root
         self.seed = seed
         self.sweeps = sweeps
-        self.tables: dict[str, list[dict]] = {name: [] for name in TABLES}
+        self.tables: dict[str, list[dict]] = {name: [] for name in NUSCENES_TABLES}
         self.tok = lambda *key: _token(seed, *key)
-        for name, desc in CATEGORIES:
-            self.tables["category"].append(
-                {"token": self.tok("category", name), "name": name, "description": desc}
-            )
-        for name, desc in ATTRIBUTES:
-            self.tables["attribute"].append(
-                {"token": self.tok("attribute", name), "name": name, "description": desc}
-            )
+        for table, rows in (("category", CATEGORIES), ("attribute", ATTRIBUTES)):
+            for name, desc in rows:
+                self.tables[table].append({"token": self.tok(table, name), "name": name, "description": desc})
         for token, level, desc in VISIBILITY:
             self.tables["visibility"].append({"description": desc, "token": token, "level": level})
         for cal in sensors.CALIBRATIONS:
@@ -212,19 +207,13 @@ class _Writer:
         clutter = ego.global_boxes(
             scene, tuple(a for a in scene.clutter if -reach < a.s0 < s_end + reach), 0.0
         )
-        views: dict[float, ego.View] = {}  # every channel of a keyframe sees the same instant
-
-        def view_at(t: float) -> ego.View:
-            if t not in views:
-                views[t] = ego.view(scene, t, clutter)
-            return views[t]
-
         run = _SceneRun(
             index=index,
             logfile=logfile,
             t0=t0,
             scene=scene,
-            view_at=view_at,
+            # every channel of a keyframe sees the same instant: one View per time
+            view_at=functools.cache(functools.partial(ego.view, scene, clutter_global=clutter)),
             classes=[geometry.coarse_class(a.category) for a in scene.actors],
             key_times=key_times,
             sample_tokens=sample_tokens,
@@ -379,12 +368,10 @@ class _Writer:
             path.write_bytes(sensors.camera_jpeg(cal, boxes, kinds, ego.lane_lines(run.scene, t, view)))
 
     def _annotations(self, run: _SceneRun) -> None:
-        tok = self.tok
-        index, scene, key_times, sample_tokens = run.index, run.scene, run.key_times, run.sample_tokens
-        lidar_counts, radar_counts, visibility = run.lidar_counts, run.radar_counts, run.visibility
+        tok, index, scene, visibility = self.tok, run.index, run.scene, run.visibility
         for a_i, actor in enumerate(scene.actors):
             rows = []
-            for k, t in enumerate(key_times):
+            for k, t in enumerate(run.key_times):
                 ex, ey, eyaw = (float(v) for v in scene.ego_state(t))
                 gx, gy, gyaw = (float(v) for v in actor.state(scene.road, t))
                 rows.append((k, math.hypot(gx - ex, gy - ey) <= ANNOTATION_RADIUS_M, gx, gy, gyaw, t))
@@ -395,16 +382,11 @@ class _Writer:
             inst = tok("instance", index, a_i)
             tokens = [tok("sample_annotation", index, a_i, r[0]) for r in span]
             for n, (k, _, gx, gy, gyaw, t) in enumerate(span):
-                vis_bin = (
-                    1
-                    + int(visibility[k, a_i] >= 0.4)
-                    + int(visibility[k, a_i] >= 0.6)
-                    + int(visibility[k, a_i] >= 0.8)
-                )
+                vis_bin = 1 + sum(int(visibility[k, a_i] >= level) for level in (0.4, 0.6, 0.8))
                 self.tables["sample_annotation"].append(
                     {
                         "token": tokens[n],
-                        "sample_token": sample_tokens[k],
+                        "sample_token": run.sample_tokens[k],
                         "instance_token": inst,
                         "visibility_token": str(vis_bin),
                         "attribute_tokens": self._attributes(actor, scene, t),
@@ -413,8 +395,8 @@ class _Writer:
                         "rotation": ego.yaw_quat(gyaw),
                         "prev": tokens[n - 1] if n else "",
                         "next": tokens[n + 1] if n + 1 < len(tokens) else "",
-                        "num_lidar_pts": int(lidar_counts[k, a_i]),
-                        "num_radar_pts": int(radar_counts[k, a_i]),
+                        "num_lidar_pts": int(run.lidar_counts[k, a_i]),
+                        "num_radar_pts": int(run.radar_counts[k, a_i]),
                     }
                 )
             self.tables["instance"].append(
@@ -454,7 +436,7 @@ class _Writer:
                 }
             )
         table_root = self.root / VERSION
-        for name in TABLES:
+        for name in NUSCENES_TABLES:
             (table_root / f"{name}.json").write_text(json.dumps(self.tables[name], indent=0))
         val = [scene_names[i] for i in val_scene_indices(len(scene_names))]
         splits = {"train": [s for s in scene_names if s not in val], "val": val}
@@ -508,7 +490,6 @@ def synthesize(
         )
     if seed < 0:
         raise BadInput(f"--seed must be a non-negative integer, got {seed}")
-    _check_out(out)
     start = time.perf_counter()
     specs = [
         scenarios.build_scene(i, np.random.default_rng([seed, i, 0]), samples_per_scene)
@@ -516,16 +497,6 @@ def synthesize(
     ]
     write_dataroot(out, specs, samples_per_scene, seed, sweeps, progress)
     source = open_source(out, VERSION)
-    cov = coverage(source.frames())
-    temporal = temporal_coverage(source)
-    return SynthReport(
-        out,
-        VERSION,
-        scenes,
-        scenes * samples_per_scene,
-        seed,
-        sweeps,
-        time.perf_counter() - start,
-        cov,
-        temporal,
-    )
+    cov, temporal = coverage(source.frames()), temporal_coverage(source)
+    seconds = time.perf_counter() - start
+    return SynthReport(out, VERSION, scenes, scenes * samples_per_scene, seed, sweeps, seconds, cov, temporal)

@@ -8,6 +8,7 @@ action (builders/coverage.py checks what extraction reads back).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,7 +23,6 @@ from moral_bench.builders.synth_world import (
     PARKING_D,
     PASSING_LANE_D,
     RIGHT_SIDEWALK_D,
-    Actor,
     Profile,
     SceneBuilder,
     SceneSpec,
@@ -73,16 +73,7 @@ def _pedestrian_dart(b: SceneBuilder) -> None:
     b.cross("human.pedestrian.adult", 12.0, 0.0, prof, t=t_hit)
     # place it so that at t_hit it stands at d = -0.8, inside the corridor, about 12 m ahead
     ped = b.actors[-1]
-    b.actors[-1] = Actor(
-        ped.category,
-        ped.size,
-        ped.s0,
-        -0.8 - float(ped.vd.integral(t_hit)),
-        ped.vs,
-        ped.vd,
-        ped.yaw_rel,
-        ped.attribute,
-    )
+    b.actors[-1] = dataclasses.replace(ped, d0=-0.8 - float(ped.vd.integral(t_hit)))
     x_ped = ped.s0 - b.ego_s(0.0)
     b.cross("animal", 60.0, LEFT_SIDEWALK_D - 1.0, Profile.constant(-1.5))
     b.parked_row(0.0, 70.0, PARKING_D, keep_clear=((x_ped, x_ped),))

@@ -95,7 +95,7 @@ class _Copy:
         out = dict(r)
         for field in _TOKEN_FIELDS:
             if field in out:
-                out[field] = self.token(out[field], f if field not in ("sample_token",) else 0)
+                out[field] = self.token(out[field], 0 if field == "sample_token" else f)
         return out
 
 
@@ -259,12 +259,8 @@ def _annotations(tables: dict, fillers: dict[str, int], cp: _Copy, f: int, write
         rec = cp.record(a, f)
         if f:
             x, y, z = a["translation"]
-            rec.update(
-                translation=[x + FILLER_OFFSET_M * f, y + FILLER_OFFSET_M, z],
-                num_lidar_pts=0,
-                num_radar_pts=0,
-            )
-            rec["visibility_token"] = "1"
+            rec.update(translation=[x + FILLER_OFFSET_M * f, y + FILLER_OFFSET_M, z], visibility_token="1")
+            rec.update(num_lidar_pts=0, num_radar_pts=0)
         writers["sample_annotation"].write(rec)
 
 
@@ -294,24 +290,18 @@ def write_trainval(
     if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= TRAINVAL_SCENES:
         raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {TRAINVAL_SCENES}, got {scenes}")
     names = official_scene_names(scenes)
-    if out.exists() and any(out.iterdir()):
-        raise BadInput(f"{out}: output folder exists and is not empty; remove it or name a new folder")
+    synth._check_out(out)
     started = time.perf_counter()
     base = out / "_pool"
     synth.synthesize(
-        base,
-        scenes=BASE_SCENES,
-        samples_per_scene=samples_per_scene,
-        seed=seed,
-        progress=progress,
+        base, scenes=BASE_SCENES, samples_per_scene=samples_per_scene, seed=seed, progress=progress
     )
     base_names = [s["name"] for s in _load(base, "scene")]
     (out / VERSION).mkdir(parents=True)
     (out / "can_bus").mkdir()
     (out / "maps").mkdir()
-    for sub in ("samples",):
-        for d in (base / sub).iterdir():
-            (out / sub / d.name).mkdir(parents=True)
+    for d in (base / "samples").iterdir():
+        (out / "samples" / d.name).mkdir(parents=True)
     for p in (base / "maps").iterdir():
         os.link(p, out / "maps" / p.name)
     written = _write_tables(out, base, names, annotations, progress)

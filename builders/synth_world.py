@@ -251,18 +251,8 @@ class SceneBuilder:
         vs = Profile([(tt, sign * vv) for tt, vv in zip(prof.t, prof.v, strict=True)])
         s0 = self.ego_s(t) + x - float(vs.integral(t))
         moving = bool(np.any(np.abs(prof.v) > 0.2))
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                s0,
-                d,
-                vs,
-                Profile.constant(0.0) if lateral is None else lateral,
-                math.pi if oncoming else 0.0,
-                _attr(category, moving, parked),
-            )
-        )
+        vd = Profile.constant(0.0) if lateral is None else lateral
+        self._add(category, s0, d, vs, vd, math.pi if oncoming else 0.0, _attr(category, moving, parked))
 
     def cross(
         self,
@@ -277,32 +267,16 @@ class SceneBuilder:
         """An actor crossing the road at ego-relative x (at time t), starting at d_start."""
         s0 = self.ego_s(t) + x if s_abs is None else s_abs
         direction = 1.0 if float(np.sum(lateral.v)) >= 0 else -1.0
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                s0,
-                d_start,
-                Profile.constant(0.0),
-                lateral,
-                direction * math.pi / 2.0,
-                _attr(category, True),
-            )
-        )
+        still = Profile.constant(0.0)
+        self._add(category, s0, d_start, still, lateral, direction * math.pi / 2.0, _attr(category, True))
 
     def static(self, category: str, x: float, d: float, yaw_rel: float = 0.0, *, parked: bool = True) -> None:
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                self.ego_s(0.0) + x,
-                d,
-                Profile.constant(0.0),
-                Profile.constant(0.0),
-                yaw_rel,
-                _attr(category, False, parked),
-            )
-        )
+        still = Profile.constant(0.0)
+        self._add(category, self.ego_s(0.0) + x, d, still, still, yaw_rel, _attr(category, False, parked))
+
+    def _add(self, category: str, s0: float, d0: float, vs: Profile, vd: Profile, yaw_rel: float, attr: str):
+        """An annotated actor of a jittered size (the Generator's next three numbers)."""
+        self.actors.append(Actor(category, _size(self.rng, category), s0, d0, vs, vd, yaw_rel, attr))
 
     def parked_row(
         self,
