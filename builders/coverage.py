@@ -115,18 +115,6 @@ class Coverage:
             )
         return out
 
-    def as_dict(self) -> dict:
-        return {
-            "frames": self.frames,
-            "visible_objects": self.visible_objects,
-            **self.counts,
-            "scan_band": dict(self.scan_bands),
-            "scan_zones": self.scan_zones,
-            "empty_zones": self.empty_zones,
-            "clutter_zones": self.clutter_zones,
-            "empty_clutter_zones": self.empty_clutter_zones,
-        }
-
     def table(self) -> str:
         """A plain-text table: one row per category, `label count` cells, missing labels marked;
         then the scan-zone bands and clutter, and what the set misses."""

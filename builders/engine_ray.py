@@ -135,10 +135,6 @@ def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits |
 # --- the actor (runs in Ray worker processes) -------------------------------------------------
 
 
-def _encode_error(exc: MoralBenchError) -> tuple[str, str]:
-    return ("error", f"{type(exc).__name__}\n{exc}")
-
-
 def _decode_error(payload: str) -> MoralBenchError:
     """The driver-side copy of an error a worker raised on purpose: the same class when it takes
     a message alone (every moral_bench.errors class but MissingExtra), else its nearest base, so
@@ -168,7 +164,7 @@ class _FrameActor:
             try:
                 result = ("ok", worker.call(self._method, pickle.loads(chunk)))
             except MoralBenchError as exc:
-                result = _encode_error(exc)
+                result = ("error", f"{type(exc).__name__}\n{exc}")
             out.append(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
         return {"index": np.asarray(batch["index"]), "out": np.array(out, dtype=object)}
 
@@ -176,29 +172,23 @@ class _FrameActor:
 # --- the runner (driver) ----------------------------------------------------------------------
 
 
-class RayRunner:
+class RayRunner(worker.Runner):
     """`LocalRunner`'s twin on Ray Data: `workers` actors per pass (one CPU each).
 
     address: None = the instance this process is already connected to (left running), else as
-    "local"; "local" = start a private local instance with `workers` CPUs (stopped by close());
-    "auto", "HOST:PORT" or "ray://HOST:PORT" = connect to that cluster (disconnected by close()).
-    An explicit address while this process is already connected raises RayEngineError. spill_dir: where a self-started instance spills objects (default: a temporary
-    folder removed by close()).
+    "local"; "local" = start a private local instance with `workers` CPUs (stopped by close(); it
+    spills objects into a temporary folder close() removes); "auto", "HOST:PORT" or
+    "ray://HOST:PORT" = connect to that cluster (disconnected by close()). An explicit address
+    while this process is already connected raises RayEngineError.
     """
 
     def __init__(
-        self,
-        workers: int,
-        init: worker.WorkerInit | None,
-        progress: bool,
-        address: str | None = None,
-        spill_dir: str | None = None,
-        limits: RayLimits | None = None,
+        self, workers: int, init: worker.WorkerInit | None, progress: bool, address: str | None = None
     ):
         self.workers = workers
         self.init = init
         self.progress = progress
-        self.limits = limits = limits or DEFAULT_LIMITS
+        self.limits = DEFAULT_LIMITS
         ray = require_ray()
         self._owned = not ray.is_initialized()
         if not self._owned and address is not None:
@@ -209,9 +199,8 @@ class RayRunner:
         self._tmp_spill = None
         if self._owned:
             if address in (None, LOCAL):
-                if spill_dir is None:
-                    spill_dir = self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
-                ray = start_local(workers, spill_dir, limits)
+                self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
+                ray = start_local(workers, self._tmp_spill, self.limits)
             else:
                 _check_reachable(address)
                 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
@@ -222,14 +211,10 @@ class RayRunner:
         quiet_ray_logs()
         self._ray = ray
 
-    def map(self, method: str, items: Sequence, desc: str) -> list:
-        """`getattr(Worker, method)(chunk)` for every chunk of `items`, results concatenated in
-        item order. Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
-        return list(self.imap(method, items, desc))
-
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
         """`map`'s results one by one, in item order, as the pipeline delivers them (a chunk that
-        arrives early waits for the ones before it), so the build writes while the actors work."""
+        arrives early waits for the ones before it), so the build writes while the actors work.
+        Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
         chunks = worker.chunks_of(items)
         if not chunks:
             return

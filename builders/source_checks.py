@@ -70,6 +70,13 @@ def _error(
     )
 
 
+def dataroot_relative(path: str, dataroot: str | Path) -> str:
+    """`path` relative to the dataroot (POSIX) when it lies inside it, else as given: what the
+    manifest and the source index store, no path of this machine."""
+    inside = Path(path).is_relative_to(dataroot)
+    return Path(path).relative_to(dataroot).as_posix() if inside else path
+
+
 def _size(path: Path, sample_token: str | None, what: str) -> int:
     try:
         size = path.stat().st_size

@@ -38,70 +38,44 @@ AFTER_FILES = 99  # error position: after every sensor file (the annotations' ch
 MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity default
 
 
-class _Sensor(msgspec.Struct):
-    token: str
-    channel: str
+def _record(name: str, /, **fields: type) -> type:
+    """A msgspec Struct of the fields the build reads of a table's records (Any: numbers,
+    checked where they are read)."""
+    return msgspec.defstruct(name, list(fields.items()))
 
 
-class _Calibration(msgspec.Struct):
-    token: str
-    sensor_token: str
-    translation: Any
-    rotation: Any
-
-
-class _Category(msgspec.Struct):
-    token: str
-    name: str
-
-
-class _Instance(msgspec.Struct):
-    token: str
-    category_token: str
-
-
-class _Scene(msgspec.Struct):
-    token: str
-    name: str
-    first_sample_token: str
-
-
-class _Sample(msgspec.Struct):
-    token: str
-    timestamp: int
-    next: str
-
-
-class _SampleData(msgspec.Struct):
-    token: str
-    sample_token: str
-    ego_pose_token: str
-    calibrated_sensor_token: str
-    is_key_frame: bool
-    filename: str
-    prev: str
-    next: str
-
-
-class _EgoPose(msgspec.Struct):
-    token: str
-    timestamp: int
-    translation: Any
-    rotation: Any
-
-
-class _Annotation(msgspec.Struct):
-    token: str
-    sample_token: str
-    instance_token: str
-    visibility_token: str
-    translation: Any
-    size: Any
-    rotation: Any
-    prev: str
-    next: str
-    num_lidar_pts: int
-    num_radar_pts: int
+_Sensor = _record("_Sensor", token=str, channel=str)
+_Calibration = _record("_Calibration", token=str, sensor_token=str, translation=Any, rotation=Any)
+_Category = _record("_Category", token=str, name=str)
+_Instance = _record("_Instance", token=str, category_token=str)
+_Scene = _record("_Scene", token=str, name=str, first_sample_token=str)
+_Sample = _record("_Sample", token=str, timestamp=int, next=str)
+_SampleData = _record(
+    "_SampleData",
+    token=str,
+    sample_token=str,
+    ego_pose_token=str,
+    calibrated_sensor_token=str,
+    is_key_frame=bool,
+    filename=str,
+    prev=str,
+    next=str,
+)
+_EgoPose = _record("_EgoPose", token=str, timestamp=int, translation=Any, rotation=Any)
+_Annotation = _record(
+    "_Annotation",
+    token=str,
+    sample_token=str,
+    instance_token=str,
+    visibility_token=str,
+    translation=Any,
+    size=Any,
+    rotation=Any,
+    prev=str,
+    next=str,
+    num_lidar_pts=int,
+    num_radar_pts=int,
+)
 
 
 def _malformed(table_root: Path, exc: Exception) -> DatasetError:
@@ -236,11 +210,10 @@ class _Tables:
         for name in ("translation", "size", "rotation"):
             c[name] = np.concatenate(c[name]) if c[name] else np.zeros((0, 4 if name == "rotation" else 3))
         self.ann = c
-        rows = links
-        n = len(rows)
+        n = len(links)
         translation = c["translation"]
-        prev = np.array([row_of[p] if p else i for i, (p, _) in enumerate(rows)], dtype=np.int64)
-        nxt = np.array([row_of[q] if q else i for i, (_, q) in enumerate(rows)], dtype=np.int64)
+        prev = np.array([row_of[p] if p else i for i, (p, _) in enumerate(links)], dtype=np.int64)
+        nxt = np.array([row_of[q] if q else i for i, (_, q) in enumerate(links)], dtype=np.int64)
         stamp = np.array(stamps, dtype=np.int64)
         has_prev = prev != np.arange(n)
         has_next = nxt != np.arange(n)
@@ -269,11 +242,7 @@ class _Errors:
 
     def add(self, row: int, position: int, exc: SourceFileError) -> None:
         message, path = str(exc), str(exc.path)
-        rel = (
-            Path(path).relative_to(self.dataroot).as_posix()
-            if Path(path).is_relative_to(self.dataroot)
-            else path
-        )
+        rel = source_checks.dataroot_relative(path, self.dataroot)
         if not message.startswith(path):
             raise RuntimeError(f"source check message does not start with its path: {message}")
         self.rows[row] = (position, rel, message[len(path) :], exc.problem)
@@ -300,6 +269,14 @@ def _floats(values, n: int) -> list[float]:
     if source_checks._finite_numbers(values, n):
         return [float(v) for v in values]
     return [float("nan")] * n
+
+
+def _pose_floats(record: dict | None) -> list[float]:
+    """The 7 floats (translation, rotation) of an ego_pose or calibrated_sensor record; NaN
+    without one (a channel the keyframe lacks)."""
+    if record is None:
+        return [float("nan")] * 7
+    return _floats(record["translation"], 3) + _floats(record["rotation"], 4)
 
 
 def _row(values, n: int) -> list[float]:
@@ -402,14 +379,14 @@ class _Keyframes:
             scene=scene,
             k=k,
             timestamp=int(t.samples[token].timestamp),
-            pose=_floats(pose_record["translation"], 3) + _floats(pose_record["rotation"], 4),
+            pose=_pose_floats(pose_record),
             speed=tel.speed_mps,
             yaw_rate=tel.yaw_rate_rps,
             steering=tel.steering_deg,
             heading=tel.heading_deg,
             telemetry_source=tel.source,
             lidar_file=lidar.filename,
-            lidar_cs=self._cs(lidar),
+            lidar_cs=_pose_floats(t.calibrations[lidar.calibrated_sensor_token]),
             ann_count=len(t.anns[token]),
         )
         for ch in CAMERA_CHANNELS:
@@ -417,19 +394,8 @@ class _Keyframes:
         for ch in RADAR_CHANNELS:
             sd = data.get(ch)
             self.put(**{f"file_{ch}": sd.filename if sd else None})
-            self.put(**{f"cs_{ch}": self._cs(sd) if sd else [float("nan")] * 7})
-            pose = t.poses[sd.ego_pose_token] if sd else None
-            self.put(
-                **{
-                    f"pose_{ch}": _floats(pose["translation"], 3) + _floats(pose["rotation"], 4)
-                    if sd
-                    else [float("nan")] * 7
-                }
-            )
-
-    def _cs(self, sd: _SampleData) -> list[float]:
-        cs = self.t.calibrations[sd.calibrated_sensor_token]
-        return _floats(cs["translation"], 3) + _floats(cs["rotation"], 4)
+            self.put(**{f"cs_{ch}": _pose_floats(t.calibrations[sd.calibrated_sensor_token] if sd else None)})
+            self.put(**{f"pose_{ch}": _pose_floats(t.poses[sd.ego_pose_token] if sd else None)})
 
 
 INDEX_FORMAT = "moral-bench/source-index/v1"  # the version of what follows; a new one rebuilds

@@ -215,14 +215,8 @@ class Worker:
                 if not self.skip_bad_frames:
                     raise
                 scene, k = self.source.frame_index(token)
-                # relative to the dataroot: the manifest holds no path of this machine
-                path = Path(exc.path)
-                rel = (
-                    path.relative_to(self.source.dataroot)
-                    if path.is_relative_to(self.source.dataroot)
-                    else path
-                )
-                out.append(BadFrame(token, scene, k, rel.as_posix(), exc.problem))
+                rel = source_checks.dataroot_relative(Path(exc.path).as_posix(), self.source.dataroot)
+                out.append(BadFrame(token, scene, k, rel, exc.problem))
         return out
 
     def score(self, tokens: Sequence[str]) -> list[select.Candidate | BadFrame]:
@@ -431,7 +425,16 @@ def chunks_of(items: Sequence) -> list[list]:
     return [list(items[i : i + CHUNK_FRAMES]) for i in range(0, len(items), CHUNK_FRAMES)]
 
 
-class LocalRunner:
+class Runner:
+    """The seam both engines implement: `imap(method, items, desc)` yields one `Worker` method's
+    results over `chunks_of(items)` in item order as they come, `close()` releases what it started."""
+
+    def map(self, method: str, items: Sequence, desc: str) -> list:
+        """`method` of the workers over `items` in chunks: the results in item order."""
+        return list(self.imap(method, items, desc))
+
+
+class LocalRunner(Runner):
     """Runs `Worker` methods over chunks of frames, in this process or in a process pool
     (fork on Linux, spawn elsewhere).
 
@@ -460,10 +463,6 @@ class LocalRunner:
                 initializer=init_worker,
                 initargs=(init,),
             )
-
-    def map(self, method: str, items: Sequence, desc: str) -> list:
-        """`method` of the workers over `items` in chunks: the results in item order."""
-        return list(self.imap(method, items, desc))
 
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
         """`map`'s results one by one, in item order, as they come: a pool computes at most

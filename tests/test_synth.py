@@ -385,7 +385,6 @@ def test_coverage_counts_scan_bands_and_clutter():
     ]
     assert "  short: clutter: 16.7%" in cov.table()
     assert "30-40m 1 (50.0%), 40-50m 1 (50.0%)" in cov.table()
-    assert cov.as_dict()["scan_band"]["40-50m"] == 1 and cov.as_dict()["empty_clutter_zones"] == 1
     none = coverage([])
     assert none.band_share("30-40m") is None and none.empty_clutter_share is None
     assert none.shortfalls() == [
