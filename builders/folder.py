@@ -265,10 +265,6 @@ def image_cell(data: bytes) -> dict:
     return {"bytes": data, "path": None}
 
 
-def _finite_or_none(value: float) -> float | None:
-    return value if math.isfinite(value) else None
-
-
 def frames_row(
     frame: Frame,
     frame_id: str,
@@ -319,7 +315,7 @@ def frames_row(
                 {
                     "object_id": ids[o.token],
                     "closing_speed_mps": o.closing_speed_mps,
-                    "ttc_s": _finite_or_none(o.ttc_s),
+                    "ttc_s": o.ttc_s if math.isfinite(o.ttc_s) else None,
                     "action": o.action,
                     "path_threat": o.path_threat,
                     "drawn_lidar_pts": points,
@@ -424,11 +420,9 @@ class ShardWriter:
         if self._writer is not None:
             self._writer.close()
             self._writer = None
-        names = []
-        for i, part in enumerate(self._parts):
-            name = shard_name(self.config, self.split, i, len(self._parts))
+        names = [shard_name(self.config, self.split, i, len(self._parts)) for i in range(len(self._parts))]
+        for part, name in zip(self._parts, names, strict=True):
             os.replace(part, self.root / name)
-            names.append(name)
         return names
 
 

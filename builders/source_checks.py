@@ -28,16 +28,6 @@ import numpy as np
 
 from moral_bench.errors import SourceFileError
 
-__all__ = [
-    "SourceFileError",
-    "check_annotation",
-    "check_can",
-    "check_pose",
-    "read_camera",
-    "read_lidar",
-    "read_radar",
-]
-
 LIDAR_POINT_BYTES = 20  # x, y, z, intensity, ring index: five float32 per point (devkit LidarPointCloud)
 # A nuScenes radar .pcd header: these keywords on these lines (RadarPointCloud.from_file reads
 # the header by line position, so a line out of place misreads every field after it).
@@ -145,11 +135,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
         raise _error(
             path, sample_token, "malformed radar header: SIZE/WIDTH/HEIGHT/POINTS must be integers"
         ) from None
-    if (
-        len(fields["FIELDS"]) != RADAR_FIELDS
-        or len(sizes) != RADAR_FIELDS
-        or len(fields["TYPE"]) != RADAR_FIELDS
-    ):
+    if {len(fields["FIELDS"]), len(sizes), len(fields["TYPE"])} != {RADAR_FIELDS}:
         raise _error(
             path,
             sample_token,
@@ -221,31 +207,27 @@ def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: 
     """A sample_annotation record with finite translation, size and rotation (and positive size);
     SourceFileError naming the table, the annotation token and the field otherwise."""
     token = annotation.get("token")
+    fix = "correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe"
     for name in _ANNOTATION_FIELDS:
         values = annotation.get(name)
-        bad = not isinstance(values, list | tuple) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
-        )
-        if bad:
+        if not _finite_numbers(values):
             raise _error(
                 table_path,
                 sample_token,
                 f'annotation {token}: "{name}" must be finite numbers, got {values!r}',
-                fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
+                fix,
             )
     if any(v <= 0 for v in annotation["size"]):
-        raise _error(
-            table_path,
-            sample_token,
-            f'annotation {token}: "size" must be positive (width, length, height in m), got {annotation["size"]!r}',
-            fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
-        )
+        size = annotation["size"]
+        problem = f'annotation {token}: "size" must be positive (width, length, height in m), got {size!r}'
+        raise _error(table_path, sample_token, problem, fix)
 
 
-def _finite_numbers(values, count: int) -> bool:
+def _finite_numbers(values, count: int | None = None) -> bool:
+    """A list or tuple of `count` (any number when None) finite numbers, bool excluded."""
     return (
         isinstance(values, list | tuple)
-        and len(values) == count
+        and (count is None or len(values) == count)
         and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values)
     )
 

@@ -55,9 +55,8 @@ def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
             f"{out} is not a moral-bench dataset folder (no manifest.json written by `moral-bench build`) "
             "and not empty; --overwrite replaces only a dataset folder: choose another --out or empty it"
         )
-    outputs.check_replaceable(
-        out
-    )  # with --overwrite: a dataset folder holding only the files its manifest lists
+    # with --overwrite: a dataset folder holding only the files its manifest lists
+    outputs.check_replaceable(out)
 
 
 def _is_dataset_folder(path: Path) -> bool:
@@ -139,11 +138,10 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_stale(out: Path) -> list[Path]:
+def remove_stale(out: Path) -> None:
     """Remove the staging folders a killed build of the same --out left (SIGKILL runs no
-    cleanup); a folder whose owning build is still running is kept. Returns what was removed."""
+    cleanup); a folder whose owning build is still running is kept."""
     pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?:{'|'.join(_STAGING_KINDS)})-(?:(\d+)-)?")
-    removed = []
     for path in out.parent.iterdir():
         match = pattern.match(path.name)
         if not match or not path.is_dir():
@@ -152,8 +150,6 @@ def remove_stale(out: Path) -> list[Path]:
         if pid is not None and pid != os.getpid() and _alive(pid):
             continue
         shutil.rmtree(path, ignore_errors=True)
-        removed.append(path)
-    return removed
 
 
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
