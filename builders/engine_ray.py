@@ -1,9 +1,7 @@
 """The build's per-frame passes on Ray Data (`build --engine ray`).
 
-`RayRunner` is the second implementation of the seam `builders.worker.LocalRunner`: `map(method,
-items, desc)` runs one `Worker` method (score / process / answer_rows) over chunks of frames and
-returns the results in item order, `imap` yields them in item order as they come; `close()`
-releases what it started. Each call is one Ray Data pipeline:
+`RayRunner` is the second implementation of the seam `builders.worker.Runner`; each call is one
+Ray Data pipeline:
 
     from_items(chunks, one block per chunk)
       -> map_batches(_FrameActor, ActorPoolStrategy(size=workers), batch_size=1)
@@ -15,10 +13,9 @@ chunk is computed by the same code whichever engine runs it. The chunks are thos
 engine (`worker.chunks_of`), every result is put back in chunk order, and the one shard writer of
 build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
 
-Memory: rows are small (frame keys, question keys, rejection verdicts, a chunk's stage-2 text rows,
-written as they come); the heavy part of a frame (PNG, camera JPEGs, rows) goes to the build's
-spill folder as in the local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the dataroot must be on storage every
-node sees (docs/scale.md).
+Memory: rows are small; the heavy part of a frame goes to the build's spill folder as in the
+local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the
+dataroot must be on storage every node sees (docs/scale.md).
 
 Faults: a worker that dies (killed, out of memory) is restarted by Ray up to `max_restarts` times
 and its chunks are rerun (`max_task_retries`); every pass is idempotent (a chunk's spill files are
@@ -67,18 +64,12 @@ class RayEngineError(MoralBenchError):
 
 @dataclass(frozen=True)
 class RayLimits:
-    """Resource bounds of a self-started Ray instance and of every pipeline.
+    """Resource bounds of a self-started Ray instance and of every pipeline."""
 
-    object_store_bytes: plasma store size (Ray's minimum is 75 MiB). Rows are small, so a small
-    store suffices; what does not fit spills to `spill_dir`.
-    disk_fraction: Ray refuses to spill once the spill disk is this full
-    (RayConfig local_fs_capacity_threshold), so spilling never fills the disk.
-    max_restarts / max_task_retries: a dead worker is restarted, and its chunk rerun, at most this
-    often (Ray Data's default is forever, which turns a worker that always dies into a hang).
-    """
-
-    object_store_bytes: int = 256 * 2**20
-    disk_fraction: float = 0.9
+    object_store_bytes: int = 256 * 2**20  # plasma store (Ray's minimum: 75 MiB); the rest spills
+    disk_fraction: float = 0.9  # Ray stops spilling once the spill disk is this full
+    # a dead worker is restarted, and its chunk rerun, at most this often (Ray Data's default is
+    # forever, which turns a worker that always dies into a hang)
     max_restarts: int = 3
     max_task_retries: int = 3
 
@@ -97,12 +88,10 @@ DEFAULT_LIMITS = RayLimits()
 
 
 def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits | None = None):
-    """Start a private Ray instance on this machine: 127.0.0.1 only, no dashboard, no usage
-    statistics, `num_cpus` CPUs, a bounded object store spilling into `spill_dir` (a new temporary
-    folder when None, left to the caller) up to `limits.disk_fraction` of its disk. Returns the
-    `ray` module; `ray.shutdown()` stops the instance.
-    Raises RayEngineError when Ray was imported before with cluster mode on and still binds the
-    machine's address (it is shut down again)."""
+    """Start a private Ray instance on this machine (127.0.0.1 only, no dashboard, no usage
+    statistics) spilling into `spill_dir` (a new temporary folder when None, left to the caller);
+    returns the `ray` module. RayEngineError when Ray, imported before with cluster mode on,
+    still binds the machine's address (it is shut down again)."""
     limits = limits or DEFAULT_LIMITS
     os.environ.update(_LOCAL_ENV)
     ray = require_ray()
@@ -147,10 +136,9 @@ def _decode_error(payload: str) -> MoralBenchError:
 
 
 class _FrameActor:
-    """One Ray Data actor: `worker.init_worker(init)` once (Source + teacher), then one `Worker`
-    method per chunk. Rows in: {"index", "chunk" (pickled items)}; rows out: {"index", "out"
-    (pickled ("ok", results) or ("error", "Class\\nmessage"))}. Errors the project raises on purpose
-    travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
+    """One Ray Data actor: `worker.init_worker(init)` once, then one `Worker` method per chunk.
+    Rows out hold pickled ("ok", results) or ("error", "Class\\nmessage"): errors the project raises
+    on purpose travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
 
     def __init__(self, method: str, init: worker.WorkerInit):
         self._method = method

@@ -7,13 +7,9 @@ file, silently yields no points). Every reader here checks first and raises `Sou
 can find and re-download that one file. `build --skip-bad-frames` drops such a keyframe instead
 and lists it in the manifest and the card.
 
-Readers: `read_lidar` (LIDAR_TOP .pcd.bin rows), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
-decoded once) and `check_annotation` (finite box values of a sample_annotation record). Every other
-numeric field a keyframe is built from is checked the same way where it is read: `check_pose`
-(an ego_pose or calibrated_sensor record: finite translation, a finite non-zero rotation
-quaternion) and `check_can` (the CAN bus speed, yaw rate and steering angle of the message a
-keyframe uses); each names its table or file and the keyframe, and --skip-bad-frames drops just
-the keyframes that read the bad record.
+The readers (`read_lidar`, `read_radar`, `read_camera`) and the record checks (`check_annotation`,
+`check_pose`, `check_can`: every numeric field a keyframe is built from) each name their file or
+table and the keyframe, and --skip-bad-frames drops just the keyframes that read the bad one.
 """
 
 from __future__ import annotations

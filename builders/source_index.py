@@ -3,17 +3,13 @@ files, so the build's processes never load the devkit's tables.
 
 The devkit holds every table of a source as Python objects: several GB per process for
 v1.0-trainval, in the driver, in each forked worker (whose copy-on-write pages do not stay
-shared) and in each Ray actor. The index keeps, per keyframe (in the `Source` order: scenes by
-name, keyframes by timestamp), its tokens, timestamp, ego pose, telemetry, the calibrations,
-ego poses and file names of its LIDAR_TOP, radar and camera keyframe files, and its
-annotations (box, rotation, global velocity, point counts, visibility), written once by
-`ensure_index` (builders/source_index_build.py, in a child process, so the parent's memory
-stays small) and keyed by the SHA-256 of the source's tables, splits.json and CAN bus pose and
-steering files: a changed source gets a new index. `IndexSource` maps the files (zero-copy: a
-process reads only the pages of the rows it asks for) and offers `Source`'s public methods with
-the same meaning (sample_tokens, scenes, frame_index, scene_split, frames, frame): its Frames
-equal the devkit's field by field (tests/test_source_index.py), since both compute them with
-builders/frame_parts.py. The devkit (`extract.open_source`) stays the reference reader.
+shared) and in each Ray actor. The index keeps, per keyframe in the `Source` order, what its
+Frame is computed from (builders/source_index_build.py), written once by `ensure_index` in a
+child process (so the parent's memory stays small) and keyed by the SHA-256 of the source's
+tables, splits.json and CAN bus pose and steering files: a changed source gets a new index.
+`IndexSource` maps the files (zero-copy: a process reads only the pages of the rows it asks for)
+and is a `frame_parts.KeyframeSource` like the devkit's `Source`: its Frames equal the devkit's
+field by field (tests/test_source_index.py). The devkit stays the reference reader.
 
 The index holds no path of this machine (file names are relative to the dataroot), so it can
 serve any copy of the same source. The sensor files themselves are read from the dataroot as

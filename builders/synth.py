@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import itertools
 import json
 import math
 import time
@@ -125,12 +126,7 @@ def _token(seed: int, *key) -> str:
 
 def scene_numbers(count: int) -> list[int]:
     """The first `count` scene numbers from 1, skipping the CAN-blacklisted ones."""
-    out, n = [], 0
-    while len(out) < count:
-        n += 1
-        if n not in CAN_BLACKLIST:
-            out.append(n)
-    return out
+    return list(itertools.islice((n for n in itertools.count(1) if n not in CAN_BLACKLIST), count))
 
 
 def val_scene_indices(count: int) -> list[int]:

@@ -389,9 +389,8 @@ def corners_3d(boxes: np.ndarray) -> np.ndarray:
     ly = np.array([0.5, 0.5, -0.5, -0.5])[None, :] * w[:, None]
     x = cx[:, None] + c[:, None] * lx - s[:, None] * ly
     y = cy[:, None] + s[:, None] * lx + c[:, None] * ly
-    z0 = np.repeat((cz - h / 2.0)[:, None], 4, axis=1)
-    z1 = np.repeat((cz + h / 2.0)[:, None], 4, axis=1)
-    return np.stack([np.concatenate([x, x], 1), np.concatenate([y, y], 1), np.concatenate([z0, z1], 1)], -1)
+    z = np.repeat(np.column_stack([cz - h / 2.0, cz + h / 2.0]), 4, axis=1)
+    return np.stack([np.tile(x, 2), np.tile(y, 2), z], -1)
 
 
 @functools.lru_cache(maxsize=8)

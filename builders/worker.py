@@ -1,19 +1,13 @@
 """The build's per-frame work, shared by both engines (builders/build.py runs the passes).
 
-`Worker` is one process's state (the opened Source, the teacher, the build's fixed inputs) and
-offers the three per-frame passes as methods over a chunk of keyframes: `score`, `process` and
-`answer_rows` (see build.py's module docstring). An engine runs `Worker` methods over
-`chunks_of(items)` and returns the results in item order (`map`), or yields them in item order as
-they come (`imap`):
-
-- `LocalRunner`: in this process, or in a process pool whose workers call `init_worker` once;
-- `builders.engine_ray.RayRunner`: Ray Data actors that call the same `init_worker` and `call`.
-
-Both engines import this module and neither imports the other (nor build.py), so a chunk is
-computed by the same code whichever engine runs it, and the bytes of the folder do not depend on
-the engine. The heavy part of a frame (BEV PNG, camera JPEGs, rows) goes to one spill file per
-frame and its stage-2 questions to one beside it (`dump_spill` / `load_spill`, the same for both
-engines); only small keys, verdicts and the accepted stage-2 rows travel back to the main process.
+`Worker` is one process's state and offers the per-frame passes (`score`, `process`,
+`answer_rows`, `temporal_rows`; see build.py's module docstring) over a chunk of keyframes. An
+engine (`Runner`) runs them over `chunks_of(items)`: `LocalRunner` in this process or a process
+pool whose workers call `init_worker` once, `builders.engine_ray.RayRunner` in Ray Data actors
+calling the same `init_worker` and `call`, so a chunk is computed by the same code whichever
+engine runs it and the folder's bytes do not depend on the engine. The heavy part of a frame goes
+to spill files (`dump_spill` / `load_spill`); only small keys, verdicts and the accepted stage-2
+rows travel back to the main process.
 """
 
 from __future__ import annotations
@@ -149,25 +143,21 @@ def spill_files(spill: str | Path) -> tuple[str, str]:
 
 
 def dump_spill(path: str | Path, obj: dict) -> None:
-    # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
-    # leaves a truncated spill file behind.
+    # Write then rename: a worker killed mid-write (the ray engine retries its chunk), or a full
+    # disk, never leaves a truncated spill file behind.
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
             pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
     except BaseException:
-        # a full disk (or a kill) must not leave a partial file behind
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
 @dataclass(frozen=True)
 class WorkerInit:
-    """The build's fixed inputs every worker starts from (sent once to each process or actor):
-    the source (dataroot, version, and the source index folder when it is read through one), the
-    teacher (name and options), the seed, the spill folder, the split of every scene,
-    --skip-bad-frames and the variants' names."""
+    """The build's fixed inputs every worker starts from (sent once to each process or actor)."""
 
     dataroot: str
     version: str
@@ -182,19 +172,11 @@ class WorkerInit:
     index_dir: str | None = None  # the source index folder (builders/source_index.py); None = the devkit
 
 
-def open_worker_source(init: WorkerInit):
-    """The source a worker reads: the memory-mapped source index when the build has one (no
-    devkit tables in the process), else the devkit Source."""
-    if init.index_dir is not None:
-        return source_index.open_index(init.dataroot, init.version, init.index_dir)
-    return extract.open_source(init.dataroot, init.version)
-
-
 class Worker:
     """Per-process state: the opened Source, the teacher and the build's fixed inputs."""
 
     def __init__(self, init: WorkerInit, source, teacher):
-        self.variants = variants.parse_variants(tuple(init.variant_names))  # evaluation variants
+        self.variants = variants.parse_variants(tuple(init.variant_names))
         self.source = source
         self.teacher = teacher
         self.seed = init.seed
@@ -271,12 +253,10 @@ class Worker:
         )
 
     def answer_rows(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
-        """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
-        is checked by the rejection criteria and accepted ones become stage2 rows. Returns, per
-        task, the failed criteria of each kept question (in `kept` order), on the first task only
-        what this call added to the teacher's endpoint counters (URL -> requests/served/failures;
-        {} for a teacher without endpoints) and the task's stage2 rows: both engines stream them
-        back (`imap`), so the main process holds them only until their frame is written."""
+        """Pass 3: the teacher answers the kept questions of some frames in one call; accepted
+        answers (rejection criteria) become stage2 rows. Per task: the failed criteria of each kept
+        question (in `kept` order), on the first task only what this call added to the teacher's
+        endpoint counters ({} without endpoints), and the task's stage2 rows."""
         before = endpoint_counts(self.teacher)
         pending = []  # (task, question)
         outcomes = {}  # spill -> the keyframe's outcome status (--temporal builds only)
@@ -371,20 +351,22 @@ def init_worker(init: WorkerInit) -> None:
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
-        _WORKER = Worker(init, open_worker_source(init), get_teacher(init.teacher, **init.options))
+        # the memory-mapped source index when the build has one (no devkit tables in the process)
+        if init.index_dir is not None:
+            source = source_index.open_index(init.dataroot, init.version, init.index_dir)
+        else:
+            source = extract.open_source(init.dataroot, init.version)
+        _WORKER = Worker(init, source, get_teacher(init.teacher, **init.options))
     except Exception as exc:
         _INIT_ERROR = exc
 
 
 def single_threaded() -> Callable[[], None]:
-    """Run OpenCV's calls (the renderer's) and the BLAS behind numpy (the frame's 3 x 3
-    transforms) on the calling thread; returns the function that puts the thread counts back.
-
-    A frame's OpenCV and BLAS work is a few small calls: their thread pools only add helper
-    threads that spin (OpenBLAS: sched_yield in a loop) between calls, which cost 40% more CPU
-    than the build itself and, with one worker per core, steal the other workers' cores. No
-    value depends on it: a small product is split over threads by columns, each column
-    summed as on one thread, and OpenCV's draws are exact. The BLAS limit is threadpoolctl's."""
+    """Run OpenCV's calls and the BLAS behind numpy on the calling thread; returns the function
+    that puts the thread counts back. A frame's OpenCV and BLAS work is a few small calls: their
+    pools' spinning helper threads cost 40% more CPU than the build itself and steal the other
+    workers' cores. No value depends on it (a small product is split over threads by columns,
+    each summed as on one thread; OpenCV's draws are exact)."""
     import cv2
     from threadpoolctl import threadpool_limits
 
