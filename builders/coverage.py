@@ -1,12 +1,10 @@
 """What a set of extracted frames covers: zones, bands, classes, motions, wedges, actions, the
 far bands of the Stage-1 truth and clutter.
 
-Counted from Frames as extraction reads them back (never from a generator's intentions):
-zones, bands, classes and motion labels over visible objects; wedge labels over the
-occupied zones' image truth (moral_bench.truth.zone_truth: the wedge associated with each
-zone's nearest image-visible object); required actions over frames. Over the scan zones (8 per
-frame): the distance band of each occupied zone's image truth (what a Stage-1 scan asks), and
-which zones hold clutter (`Frame.clutter`, SPEC section 1, v1.2), truth-empty zones apart.
+Counted from Frames as extraction reads them back (never from a generator's intentions): zones,
+bands, classes and motions over visible objects, wedges over the occupied zones' image truth,
+actions over frames; over the scan zones (8 per frame) the band of each occupied zone's image
+truth (what a Stage-1 scan asks) and which zones hold clutter (SPEC section 1, v1.2).
 
 Beyond every label occurring, a set meets two requirements (`shortfalls`): each of the far
 bands (FAR_BANDS) holds at least FAR_BAND_MIN_SHARE of the occupied scan zones, so ring accuracy

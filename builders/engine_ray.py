@@ -7,11 +7,9 @@ Ray Data pipeline:
       -> map_batches(_FrameActor, ActorPoolStrategy(size=workers), batch_size=1)
       -> iter_rows() on the driver, sorted on the chunk's stable index
 
-`_FrameActor` opens the nuScenes source and the teacher once per actor with the very function the
-local process pool uses (`worker.init_worker`), so the teacher's calls run inside the pipeline and a
-chunk is computed by the same code whichever engine runs it. The chunks are those of the local
-engine (`worker.chunks_of`), every result is put back in chunk order, and the one shard writer of
-build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
+`_FrameActor` starts with the very function the local process pool uses (`worker.init_worker`)
+and the chunks are the local engine's, every result put back in chunk order: a ray build is
+byte-identical to a local one, for any number of workers.
 
 Memory: rows are small; the heavy part of a frame goes to the build's spill folder as in the
 local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the
@@ -22,9 +20,8 @@ and its chunks are rerun (`max_task_retries`); every pass is idempotent (a chunk
 rewritten whole), so a retried build gives the same bytes. Past the retries the pass raises one
 `RayEngineError`; build.py then removes its staging folder, so no half folder is left.
 
-Privacy: every Ray instance this module starts itself (`address` None or "local") is bound to
-127.0.0.1 with the dashboard off and usage statistics off, and is given `num_cpus=workers`, a
-bounded object store and a bounded spilling folder.
+Privacy: every Ray instance this module starts itself is bound to 127.0.0.1 with the dashboard
+and usage statistics off, `num_cpus=workers`, a bounded object store and spilling folder.
 """
 
 from __future__ import annotations

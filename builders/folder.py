@@ -9,11 +9,9 @@ Layout (Hugging Face hub layout, no .py file):
     stage2/<split>-NNNNN-of-NNNNN.parquet       config `stage2`
     frames/<split>-NNNNN-of-NNNNN.parquet       config `frames`
 
-Shards are written with `schema=features.arrow_schema` of the `datasets.Features` below, so
-Image and ClassLabel columns come back typed from `load_dataset`; images are embedded as
-struct<bytes, path> with path None, so every file is self-contained. The parquet writer
-options are fixed and nothing time-dependent goes into a file: the same rows give the same
-bytes.
+Shards are written with the arrow schema of the `datasets.Features` below, so Image and ClassLabel
+columns come back typed from `load_dataset`; images are embedded (path None), so every file is
+self-contained; fixed writer options and nothing time-dependent: the same rows give the same bytes.
 """
 
 from __future__ import annotations

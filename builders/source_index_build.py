@@ -2,11 +2,9 @@
 without the devkit, into two Arrow files of what a build reads per keyframe.
 
 The tables are decoded with msgspec into records of only the fields the build reads, one batch
-of records at a time (msgspec finds the record boundaries, `list[msgspec.Raw]`, without copying
-the file), so the memory is the file's bytes and one batch rather than the devkit's Python
-objects of every table. A table msgspec refuses (NaN or Infinity, which Python's json and so the
-devkit accept, or a malformed file) is read again with Python's json, whose errors are named
-as the devkit's load names them.
+at a time, so the memory is the file's bytes and one batch rather than the devkit's Python objects
+of every table. A table msgspec refuses (NaN or Infinity, which Python's json and so the devkit
+accept, or a malformed file) is read again with Python's json, whose errors the devkit's load names.
 
 What the devkit path computes from the tables alone is computed here with the same functions
 (builders/frame_parts.py): the ego pose, the telemetry (CAN bus or the ego_pose fallback) and

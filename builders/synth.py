@@ -5,11 +5,10 @@
 JPEGs), `out/sweeps/` (only with sweeps=True), `out/can_bus/` (pose, vehicle_monitor,
 steeranglefeedback) and `out/maps/`. The official devkit loads it without patching.
 
-The world (builders/synth_world.py, scripted by builders/synth_scenarios.py) is simulated by the sensors (builders/synth_sensors.py);
-annotation point counts come from the generated points, ego_pose agrees with the CAN pose.
-Determinism: one numpy Generator per (seed, scene, purpose); tokens are hashes of
-(seed, kind, key); same arguments -> same bytes. The coverage table is computed from what
-extraction reads back (builders/coverage.py), not from the generator's intentions.
+The sensors (builders/synth_sensors.py) simulate the scripted world (builders/synth_world.py,
+synth_scenarios.py); annotation point counts come from the generated points, ego_pose agrees with
+the CAN pose. Determinism: one numpy Generator per (seed, scene, purpose), tokens hash (seed, kind,
+key): same arguments -> same bytes. The coverage table is what extraction reads back.
 """
 
 from __future__ import annotations
@@ -178,12 +177,9 @@ class _Writer:
             self.tables["sensor"].append(
                 {"token": self.tok("sensor", cal.channel), "channel": cal.channel, "modality": cal.modality}
             )
-        self.category_token = {name: self.tok("category", name) for name, _ in CATEGORIES}
-        self.attribute_token = {name: self.tok("attribute", name) for name, _ in ATTRIBUTES}
-        for sub in ("samples", "sweeps"):
+        for sub in ("samples", "sweeps") if sweeps else ("samples",):
             for cal in sensors.CALIBRATIONS:
-                if sub == "samples" or sweeps:
-                    (root / sub / cal.channel).mkdir(parents=True, exist_ok=True)
+                (root / sub / cal.channel).mkdir(parents=True, exist_ok=True)
         for sub in ("can_bus", "maps", VERSION):
             (root / sub).mkdir(parents=True, exist_ok=True)
         self.maps: dict[str, list[str]] = {}
@@ -398,7 +394,7 @@ class _Writer:
             self.tables["instance"].append(
                 {
                     "token": inst,
-                    "category_token": self.category_token[actor.category],
+                    "category_token": self.tok("category", actor.category),
                     "nbr_annotations": len(tokens),
                     "first_annotation_token": tokens[0],
                     "last_annotation_token": tokens[-1],
@@ -414,7 +410,7 @@ class _Writer:
             name = "vehicle.moving" if moving else "vehicle.stopped"
         elif name in ("pedestrian.moving", "pedestrian.standing"):
             name = "pedestrian.moving" if moving else "pedestrian.standing"
-        return [self.attribute_token[name]]
+        return [self.tok("attribute", name)]
 
     # --- finish --------------------------------------------------------------------------------
     def finish(self, scene_names: list[str]) -> None:

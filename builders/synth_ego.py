@@ -72,7 +72,7 @@ def view(scene: world.SceneSpec, t: float, clutter_global: np.ndarray) -> View:
     return View(
         np.array([ex, ey]),
         eyaw,
-        float(scene.ego_speed_at(t)),
+        float(scene.ego_speed.value(t)),
         float(scene.ego_yaw_rate(t)),
         near,
         boxes[near],
@@ -103,7 +103,7 @@ def write_can_bus(root: Path, name: str, t0: int, scene: world.SceneSpec, durati
     pose = []
     t_pose = times(50.0)
     xs, ys, yaws = scene.ego_state(t_pose)
-    speeds, accels = scene.ego_speed_at(t_pose), scene.ego_speed.rate(t_pose)
+    speeds, accels = scene.ego_speed.value(t_pose), scene.ego_speed.rate(t_pose)
     for i, t in enumerate(t_pose):
         v = float(speeds[i])
         pose.append(
@@ -122,7 +122,7 @@ def write_can_bus(root: Path, name: str, t0: int, scene: world.SceneSpec, durati
     ]
     monitor = []
     for t in times(2.0):
-        v = float(scene.ego_speed_at(t))
+        v = float(scene.ego_speed.value(t))
         accel = float(scene.ego_speed.rate(t))
         monitor.append(
             {

@@ -4,16 +4,11 @@
 keyframes) and writes `out/v1.0-trainval/` as copies of its scenes with fresh tokens: 850 scenes
 named as the official train (700) and val (150) scenes, so the devkit's official split applies
 (no splits.json) and the CAN bus blacklist falls back to the ego poses where real trainval does.
-Each copy's keyframe sensor files are hard links to the base's (its own names, the pool's bytes).
-Sweeps are added between the keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz, cameras
-12 Hz: about 2.7 million sample_data and ego_pose rows, as trainval has), their ego poses
-interpolated and their files the pool's (no build reads a sweep). Annotations reach trainval's
-count (about 1.17 million) with filler copies of instance tracks placed 300 m away (no LiDAR or
-radar points: annotated, never visible), the kind of annotation real trainval holds many of. The
-tables are written record by record (msgspec), so memory holds only the base source.
-
-The result is a benchmark fixture in the exact on-disk format the devkit loads, not data: its
-scenes repeat the base's 10 scenarios.
+Each copy's keyframe sensor files are hard links to the base's. Sweeps (`_add_sweeps`: about 2.7
+million sample_data and ego_pose rows, as trainval has) and filler copies of instance tracks 300 m
+away (annotated, never visible: trainval's 1.17 million annotations) give the tables trainval's
+size; they are written record by record (msgspec), so memory holds only the base source. A
+benchmark fixture in the exact on-disk format, not data: its scenes repeat the base's scenarios.
 """
 
 from __future__ import annotations

@@ -7,12 +7,9 @@ left of it, metres). Motion is scripted as piecewise-linear speed profiles along
 so positions, velocities and accelerations are exact closed forms at any time, and every
 sensor, table and CAN message reads the same trajectories.
 
-Scenario scripts (`SCENARIOS` in builders/synth_scenarios.py) place the actors so that a default 10-scene set exercises
-every zone, band, coarse class, motion label, wedge label and required action, puts the nearest
-object of enough zones 30-50 m away (the open road), and lines the roads with unannotated
-structure of two kinds (`ROADSIDES`: urban facades, poles and trees; open verges with poles and
-fences), so a known share of the zones holds LiDAR clutter. The truth is not taken from these
-intentions: it is extracted back from the written files (builders/coverage.py checks both).
+The scenario scripts (builders/synth_scenarios.py) place the actors and line the roads with
+unannotated structure of two kinds (`ROADSIDES`), so a known share of the zones holds LiDAR
+clutter; the truth is extracted back from the written files, not taken from these intentions.
 """
 
 from __future__ import annotations
@@ -170,9 +167,6 @@ class SceneSpec:
         """Global (x, y, yaw) of the ego pose at time(s) t."""
         s = self.ego_speed.integral(t)
         return self.road.pose(s, 0.0)
-
-    def ego_speed_at(self, t) -> np.ndarray:
-        return self.ego_speed.value(t)
 
     def ego_yaw_rate(self, t) -> np.ndarray:
         return self.road.curvature * self.ego_speed.value(t)
