@@ -358,6 +358,7 @@ class ShardWriter:
     def __post_init__(self) -> None:
         # A variant config (`stage1-no_lidar`, builders/variants.py) has its stage's columns.
         self.stage = base_config(self.config)
+        self._shard_limit = ROWS_PER_SHARD[self.stage] if self.shard_rows is None else self.shard_rows
         self.features = features_of(self.config, self.temporal)
         self._columns = set(self.features)
         # The only encoding rows need: ClassLabel names to their ids (all top-level). Doing it
@@ -389,10 +390,6 @@ class ShardWriter:
         self._buffer.append(encoded)
         if len(self._buffer) >= ROW_GROUP_ROWS or self._shard_rows + len(self._buffer) >= self._shard_limit:
             self._flush()
-
-    @property
-    def _shard_limit(self) -> int:
-        return ROWS_PER_SHARD[self.stage] if self.shard_rows is None else self.shard_rows
 
     def _flush(self) -> None:
         if not self._buffer:

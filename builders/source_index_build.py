@@ -417,8 +417,7 @@ def _write_arrow(path: Path, columns: dict) -> None:
 
 def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
     cols = kf.cols
-    n = len(cols["token"])
-    err = [errors.rows.get(i) for i in range(n)]
+    err = [errors.rows.get(i) for i in range(len(cols["token"]))]
     out = {
         "token": pa.array(cols["token"], pa.string()),
         "scene": pa.array(cols["scene"], pa.string()).dictionary_encode(),
@@ -431,11 +430,9 @@ def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
         "lidar_cs": _fixed(pa, cols["lidar_cs"], 7),
         "ann_count": pa.array(cols["ann_count"], pa.int32()),
         "ann_start": pa.array(np.concatenate([[0], np.cumsum(cols["ann_count"])[:-1]]).astype(np.int64)),
-        "error_position": pa.array([e[0] if e else None for e in err], pa.int16()),
-        "error_path": pa.array([e[1] if e else None for e in err], pa.string()),
-        "error_rest": pa.array([e[2] if e else None for e in err], pa.string()),
-        "error_problem": pa.array([e[3] if e else None for e in err], pa.string()),
     }
+    for j, name in enumerate(("error_position", "error_path", "error_rest", "error_problem")):  # _Errors.rows
+        out[name] = pa.array([e[j] if e else None for e in err], pa.int16() if j == 0 else pa.string())
     for ch in CAMERA_CHANNELS:
         out[f"file_{ch}"] = pa.array(cols[f"file_{ch}"], pa.string())
     for ch in RADAR_CHANNELS:
