@@ -1,14 +1,10 @@
 """Frame extraction through the official nuScenes devkit: one typed `Frame` per keyframe.
 
 The same code reads real nuScenes (v1.0-mini, v1.0-trainval) and `moral-bench synth` output:
-`NuScenes` for the tables, `LidarPointCloud` / `RadarPointCloud` for the sensor files (radar
-read with its filters disabled, so the quality fields survive and `RadarDetection.reliable`
-applies the SPEC rule), `NuScenesCanBus` for telemetry (falling back to ego_pose finite
-differences where the CAN bus is missing or blacklisted), `box_velocity` for annotation
-velocities. Everything in a Frame is in the ego frame of the keyframe's LIDAR_TOP pose.
-
-`Source` pickles as (dataroot, version) and re-opens in a worker process; the devkit is loaded
-once per process and cached.
+`NuScenes` for the tables, the devkit's point clouds for the sensor files (radar with its filters
+disabled, so the quality fields survive and `RadarDetection.reliable` applies the SPEC rule),
+`NuScenesCanBus` for telemetry (ego_pose finite differences where the CAN bus is missing or
+blacklisted), `box_velocity` for annotation velocities. The devkit is loaded once per process.
 """
 
 from __future__ import annotations
@@ -22,6 +18,7 @@ import sys
 import types
 from collections.abc import Iterator
 from contextlib import redirect_stdout
+from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -271,20 +268,12 @@ class Source(parts.KeyframeSource):
         self._annotation_table = self.dataroot / version / "sample_annotation.json"  # named in errors
         self._pose_table = self.dataroot / version / "ego_pose.json"
         self._calibration_table = self.dataroot / version / "calibrated_sensor.json"
-        scenes = sorted(nusc.scene, key=lambda s: s["name"])
-        self._order: list[str] = []
-        self._index: dict[str, tuple[str, int]] = {}
-        for scene in scenes:
-            samples = []
-            token = scene["first_sample_token"]
-            while token:
-                sample = nusc.get("sample", token)
-                samples.append(sample)
-                token = sample["next"]
-            samples.sort(key=lambda s: s["timestamp"])
-            for k, sample in enumerate(samples):
-                self._order.append(sample["token"])
-                self._index[sample["token"]] = (scene["name"], k)
+        scenes = ((s["name"], s["first_sample_token"]) for s in nusc.scene)
+        order = parts.keyframe_order(
+            scenes, lambda token: itemgetter("timestamp", "next")(nusc.get("sample", token))
+        )
+        self._order = [token for _, _, token in order]
+        self._index = {token: (scene, k) for scene, k, token in order}
 
     def __reduce__(self):
         return (open_source, (str(self.dataroot), self.version))

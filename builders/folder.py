@@ -273,11 +273,9 @@ def frames_row(
 ) -> dict:
     """One `frames` row without its images (bev and the six cameras are added by the writer).
 
-    `zones` is the image truth (`truth.zone_truth`, the `truth_zones` column); the row adds the
-    world (`world_zones`: each zone's nearest visible object), the clutter evidence per zone
-    (`truth_clutter`, `Frame.clutter`) and, per object, its drawn LiDAR points and image visibility. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list
-    the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the same
-    ids as the detections; TTC null = infinite.
+    `zones` is the image truth (`truth_zones`); `wedges` (default `render.drawn_wedges(frame)`) the
+    list the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the
+    same ids as the detections; TTC null = infinite.
     """
     if wedges is None:
         wedges = drawn_wedges(frame)

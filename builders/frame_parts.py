@@ -11,7 +11,7 @@ z up; metres, m/s).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from itertools import repeat
 from pathlib import Path
 from typing import NamedTuple
@@ -242,6 +242,24 @@ def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
     yaw_rate = math.atan2(math.sin(dyaw), math.cos(dyaw)) / dt
     wheel = math.atan(ZOE_WHEELBASE_M * yaw_rate / speed) if abs(speed) > 0.5 else 0.0
     return Telemetry(speed, yaw_rate, math.degrees(wheel) * ZOE_STEERING_RATIO, heading, "ego_pose")
+
+
+def keyframe_order(
+    scenes: Iterable[tuple[str, str]], sample: Callable[[str], tuple[int, str]]
+) -> list[tuple[str, int, str]]:
+    """(scene name, k, sample token) of every keyframe in the readers' order: `scenes` (name, first
+    sample token) by name, each scene's linked samples by timestamp (`sample(token)`: a sample's
+    timestamp and next token)."""
+    out = []
+    for name, token in sorted(scenes, key=lambda scene: scene[0]):
+        samples = []
+        while token:
+            timestamp, following = sample(token)
+            samples.append((timestamp, token))
+            token = following
+        samples.sort(key=lambda s: s[0])
+        out.extend((name, k, token) for k, (_, token) in enumerate(samples))
+    return out
 
 
 class KeyframeSource:

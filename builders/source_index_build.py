@@ -246,22 +246,6 @@ class _Errors:
         self.rows[row] = (position, rel, message[len(path) :], exc.problem)
 
 
-def _keyframe_order(t: _Tables) -> list[tuple[str, int, str]]:
-    """(scene name, k, sample token) in the devkit Source's order: scenes by name, each scene's
-    linked samples by timestamp."""
-    out = []
-    for scene in sorted(t.scenes, key=lambda s: s.name):
-        samples = []
-        token = scene.first_sample_token
-        while token:
-            sample = t.samples[token]
-            samples.append(sample)
-            token = sample.next
-        samples.sort(key=lambda s: s.timestamp)
-        out.extend((scene.name, k, s.token) for k, s in enumerate(samples))
-    return out
-
-
 def _floats(values, n: int) -> list[float]:
     """A record's n numbers as floats; NaN for a value its check rejects (never read then)."""
     if source_checks._finite_numbers(values, n):
@@ -468,7 +452,8 @@ def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
     import pyarrow as pa
 
     t = _Tables(Path(dataroot), version)
-    order = _keyframe_order(t)
+    scenes = ((s.name, s.first_sample_token) for s in t.scenes)
+    order = parts.keyframe_order(scenes, lambda token: (t.samples[token].timestamp, t.samples[token].next))
     kf = _Keyframes(t)
     try:
         for row, (scene, k, token) in enumerate(order):

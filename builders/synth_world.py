@@ -52,11 +52,10 @@ class Profile:
                 pts[-1] = (pts[-1][0], v)
             else:
                 pts.append((t, v))
+        if len(pts) == 1:  # a constant: one segment of length 1 s
+            pts.append((pts[0][0] + 1.0, pts[0][1]))
         self.t = np.array([p[0] for p in pts], dtype=np.float64)
         self.v = np.array([p[1] for p in pts], dtype=np.float64)
-        if len(self.t) == 1:
-            self.t = np.array([self.t[0], self.t[0] + 1.0])
-            self.v = np.array([self.v[0], self.v[0]])
         seg = np.diff(self.t)
         self.slope = np.diff(self.v) / seg
         self.cum = np.concatenate([[0.0], np.cumsum(0.5 * (self.v[:-1] + self.v[1:]) * seg)])
