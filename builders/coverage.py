@@ -52,11 +52,8 @@ def _pct(x: float) -> str:
 
 @dataclass(frozen=True)
 class Coverage:
-    """Label counts of a frame set; `counts[category][label]` for every label of the spec.
-
-    `scan_bands[band]`: occupied scan zones (a zone's nearest image-visible object) per band;
-    `empty_zones`: truth-empty scan zones; `clutter_zones` / `empty_clutter_zones`: scan zones /
-    truth-empty scan zones holding clutter (clutter_pts >= CLUTTER_MIN_PTS)."""
+    """Label counts of a frame set; `counts[category][label]` for every label of the spec, and the
+    scan zones: occupied per band, truth-empty, holding clutter (clutter_pts >= CLUTTER_MIN_PTS)."""
 
     frames: int
     visible_objects: int

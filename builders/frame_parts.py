@@ -114,9 +114,8 @@ class Box(NamedTuple):
 def annotation_object(
     ann: Mapping, box: Box, velocity: np.ndarray, ego: EgoFrame, ego_speed: float
 ) -> Object:
-    """The Object of one sample_annotation: `ann` gives token, instance_token, category_name,
-    num_lidar_pts, num_radar_pts and visibility (the bin as an int, 0 when none); `velocity` the
-    global velocity (NaN where no neighbour annotation gives one)."""
+    """The Object of one sample_annotation (`ann`: its fields, visibility the bin as an int, 0 when
+    none) from its global box and velocity (NaN where no neighbour annotation gives one)."""
     # Box.translate(-t_ego) then Box.rotate(q_ego.inverse), with the rotation as a matrix
     # (pyquaternion's per-box rotate costs more than the rest of the object): the box's
     # full rotation in the ego frame, the ego pose's pitch and roll included, which the
@@ -263,11 +262,9 @@ def keyframe_order(
 
 
 class KeyframeSource:
-    """What both readers of a source share (extract.Source, source_index.IndexSource): the
-    keyframe index and the assembly of a Frame. A reader sets `dataroot`, `version`, `_order`
-    (sample tokens in (scene name, timestamp) order) and `_index` (token -> (scene name, k)), and
-    reads a keyframe's records through the hooks `frame` calls, each raising its checks where
-    the devkit path reads the record or file."""
+    """What both readers of a source share (extract.Source, source_index.IndexSource): the keyframe
+    index (`_order`, `_index` from `keyframe_order`) and a Frame's assembly, whose hooks read a
+    keyframe's records, each raising its checks where the devkit path reads the record or file."""
 
     def sample_tokens(self) -> list[str]:
         """Every keyframe's sample token in (scene name, timestamp) order."""

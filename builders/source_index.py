@@ -78,11 +78,9 @@ def _is_index(path: Path, key: str) -> bool:
 
 
 def ensure_index(dataroot: str | os.PathLike, version: str, parent: str | os.PathLike) -> Path:
-    """The index folder of the source in `parent` (`source-index-<key>`), written unless one with
-    the source's key is there already (reused: nothing is read but the digests). It is written in
-    a child process (a fresh interpreter), into a hidden temporary folder renamed
-    into place when complete, so a killed build never leaves half an index and the parent never
-    holds the tables. Raises DatasetError as opening the devkit would."""
+    """The index folder of the source in `parent` (`source-index-<key>`), reused when there, else
+    written in a child process into a hidden temporary folder renamed into place when complete, so
+    a killed build never leaves half an index and the parent never holds the tables."""
     key = source_key(dataroot, version)
     parent = Path(parent)
     path = parent / f"{INDEX_PREFIX}{key[:32]}"
@@ -141,10 +139,8 @@ def _pose_record(values: np.ndarray) -> dict:
 
 
 def open_for_build(dataroot: Path, version: str, reader: str, parent: Callable[[], str | Path]):
-    """(the build's Source, the index folder its workers open). reader "index": the index is
-    written (or reused) under `parent()` in a child process, so this one never holds the devkit's
-    tables, and opened memory-mapped; "devkit": the devkit Source and no folder. DatasetError
-    when the source has no keyframes."""
+    """(the build's Source, the index folder its workers open): reader "index" the index written
+    (or reused) under `parent()`, memory-mapped; "devkit" the devkit Source and no folder."""
     if reader == "index":
         index_dir = str(ensure_index(dataroot, version, parent()))
         source = open_index(dataroot, version, index_dir)

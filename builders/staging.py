@@ -27,10 +27,8 @@ _STAGING_KINDS = ("partial", "spill", "old", "index")
 
 
 def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
-    """Refuse, before anything is touched, an --out that would destroy data: one that equals,
-    contains or lies inside the dataroot (symlinks resolved), an existing one without
-    --overwrite, and with --overwrite one that is neither empty nor a moral-bench dataset folder
-    (a manifest.json written by `moral-bench build`)."""
+    """Refuse, before anything is touched, an --out that would destroy data: the dataroot, inside
+    or around it, or an existing one without --overwrite, or that is not a dataset folder."""
     out_real, root_real = out.resolve(), dataroot.resolve()
     if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
         how = (
@@ -167,11 +165,9 @@ def raise_write_error(exc: OSError, out: Path) -> None:
 
 
 def publish(staging: Path, out: Path, overwrite: bool = False, dataroot: Path | None = None) -> None:
-    """Move the finished folder into place with a rename that never replaces what is there
-    (outputs.rename_noreplace), after checking `out` again: a link made meanwhile into the
-    dataroot is refused, a folder that appeared at `out` while the build ran is refused without
-    `overwrite` (nothing of it touched), and with it an existing `out` is replaced whole only
-    while it is still a dataset folder holding just the files its manifest lists."""
+    """Move the finished folder into place with a rename that never replaces what is there, after
+    checking `out` again: a link made meanwhile into the dataroot, or a folder that appeared at
+    `out` while the build ran (without `overwrite`), is refused and left untouched."""
     if dataroot is not None:
         outputs.check_output(out, "--out", dataroots=[dataroot], folder=True)
     appeared = (

@@ -170,9 +170,8 @@ def _residential(b: SceneBuilder) -> None:
 
 
 def _open_country(b: SceneBuilder) -> None:
-    """Open road, no buildings: a slower lead car closing from 46-49 m to under 40 m, a truck falling
-    back from 34-36 m behind, parked cars, trucks, bicycle racks and walkers in rows 31-37 m to the
-    left and 40-46 m to the right from 60 m behind the start to 60 m past the end, one oncoming car:
+    """Open road, no buildings: a slower lead car closing to under 40 m, a truck falling back
+    behind, rows of parked cars, trucks, racks and walkers 31-46 m to either side, one oncoming car:
     the nearest object of most zones lies in the 30-40 m and 40-50 m bands."""
     b.roadside = "open"
     v_ego = float(b.ego.value(0.0))
