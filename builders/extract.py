@@ -261,9 +261,7 @@ class Source(parts.KeyframeSource):
         self.dataroot = Path(dataroot)
         self.version = version
         self.nusc = nusc
-        self._can = None
-        self._can_loaded = False
-        self._can_scene: tuple[str, parts.CanScene] | None = None
+        self._can = parts.CanBus(self.dataroot)
         self._splits: dict[str, str] | None = None
         self._annotation_table = self.dataroot / version / "sample_annotation.json"  # named in errors
         self._pose_table = self.dataroot / version / "ego_pose.json"
@@ -343,25 +341,10 @@ class Source(parts.KeyframeSource):
         return tuple(out)
 
     # --- telemetry -------------------------------------------------------------------------
-    def _can_for(self, scene_name: str) -> parts.CanScene:
-        if not self._can_loaded:
-            self._can_loaded = True
-            self._can = parts.open_can_bus(self.dataroot)
-        if self._can_scene is None or self._can_scene[0] != scene_name:
-            self._can_scene = (scene_name, parts.CanScene(self._can, scene_name))
-        return self._can_scene[1]
-
     def _telemetry(self, kf: tuple[dict, dict], scene_name: str, ego: parts.EgoFrame) -> Telemetry:
         sample, lidar_sd = kf
         heading = math.degrees(parts.yaw_of(ego.q))
-        can = parts.can_telemetry(
-            self._can_for(scene_name),
-            self.dataroot,
-            scene_name,
-            sample["token"],
-            int(sample["timestamp"]),
-            heading,
-        )
+        can = self._can.telemetry(scene_name, sample["token"], int(sample["timestamp"]), heading)
         if can is not None:
             return can
         nusc = self.nusc

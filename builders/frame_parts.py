@@ -198,33 +198,33 @@ class CanScene:
         )
 
 
-def open_can_bus(dataroot: Path):
-    """The devkit's NuScenesCanBus of a dataroot with a can_bus/ folder, else None."""
-    if not (Path(dataroot) / "can_bus").is_dir():
-        return None
-    from nuscenes.can_bus.can_bus_api import NuScenesCanBus
+class CanBus:
+    """A dataroot's CAN bus: the devkit's NuScenesCanBus (opened at first use; None without a
+    can_bus/ folder) and the messages of the scene read last."""
 
-    return NuScenesCanBus(dataroot=str(dataroot))
+    def __init__(self, dataroot: Path):
+        self.dataroot = Path(dataroot)
+        self._api = self._scene = None
+        self._opened = False
 
+    def telemetry(self, scene_name: str, sample_token: str, ts: int, heading: float) -> Telemetry | None:
+        """The CAN bus telemetry of a keyframe at `ts`, None when the scene has none near it; a NaN
+        in the message read names the CAN bus file and the keyframe (SourceFileError)."""
+        if not self._opened:
+            self._opened = True
+            if (self.dataroot / "can_bus").is_dir():
+                from nuscenes.can_bus.can_bus_api import NuScenesCanBus
 
-def can_telemetry(
-    can: CanScene, dataroot: Path, scene_name: str, sample_token: str, ts: int, heading: float
-) -> Telemetry | None:
-    """The CAN bus telemetry of a keyframe at `ts`, None when the scene has none near it; a NaN in
-    the message read names the CAN bus file and the keyframe (SourceFileError)."""
-    telemetry = can.telemetry(ts, heading)
-    if telemetry is not None:
-        where = Path(dataroot) / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
-        source_checks.check_can(
-            {
-                "vel": telemetry.speed_mps,
-                "rotation_rate": telemetry.yaw_rate_rps,
-                "steering": telemetry.steering_deg,
-            },
-            where,
-            sample_token,
-        )
-    return telemetry
+                self._api = NuScenesCanBus(dataroot=str(self.dataroot))
+        if self._scene is None or self._scene[0] != scene_name:
+            self._scene = (scene_name, CanScene(self._api, scene_name))
+        telemetry = self._scene[1].telemetry(ts, heading)
+        if telemetry is None:
+            return None
+        where = self.dataroot / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
+        values = {"vel": telemetry.speed_mps, "rotation_rate": telemetry.yaw_rate_rps}
+        source_checks.check_can(dict(values, steering=telemetry.steering_deg), where, sample_token)
+        return telemetry
 
 
 def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:

@@ -303,19 +303,13 @@ class _Keyframes:
         self.errors = _Errors(t.dataroot)
         self.cols: dict[str, list] = {}
         extract._defer_sklearn()  # the devkit's package import pulls in scikit-learn, unused here
-        self.can = parts.open_can_bus(t.dataroot)
-        self._can_scene: tuple[str, parts.CanScene] | None = None
+        self.can = parts.CanBus(t.dataroot)
         self.pose_table = t.root / "ego_pose.json"
         self.calibration_table = t.root / "calibrated_sensor.json"
 
     def put(self, **values) -> None:
         for name, value in values.items():
             self.cols.setdefault(name, []).append(value)
-
-    def can_scene(self, scene: str) -> parts.CanScene:
-        if self._can_scene is None or self._can_scene[0] != scene:
-            self._can_scene = (scene, parts.CanScene(self.can, scene))
-        return self._can_scene[1]
 
     def pose(self, token: str, sample_token: str) -> dict:
         return source_checks.check_pose(self.t.poses[token], self.pose_table, sample_token, "ego_pose")
@@ -328,7 +322,7 @@ class _Keyframes:
     def telemetry(self, scene: str, token: str, lidar: _SampleData, ego: parts.EgoFrame) -> Telemetry:
         heading = math.degrees(parts.yaw_of(ego.q))
         stamp = int(self.t.samples[token].timestamp)
-        can = parts.can_telemetry(self.can_scene(scene), self.t.dataroot, scene, token, stamp, heading)
+        can = self.can.telemetry(scene, token, stamp, heading)
         if can is not None:
             return can
         before = self.t.lidar_pose[lidar.prev] if lidar.prev else lidar.ego_pose_token

@@ -28,7 +28,7 @@ _STAGING_KINDS = ("partial", "spill", "old", "index")
 
 def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
     """Refuse, before anything is touched, an --out that would destroy data: the dataroot, inside
-    or around it, or an existing one without --overwrite, or that is not a dataset folder."""
+    or around it, an existing one without --overwrite, with it one neither empty nor a dataset folder."""
     out_real, root_real = out.resolve(), dataroot.resolve()
     if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
         how = (

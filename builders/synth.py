@@ -190,7 +190,7 @@ class _Writer:
         rng = np.random.default_rng([self.seed, index, 1])
         logfile = f"synth-{self.seed:04d}-{name}"
         log_token = self._log(index, logfile, scene)
-        cs_token = self._calibrations(index)
+        self._calibrations(index)
         t0 = TIMESTAMP_ORIGIN_US + index * SCENE_SPACING_US
         key_times = [k * world.KEYFRAME_INTERVAL_S for k in range(samples)]
         sample_tokens = self._samples(index, name, scene, log_token, t0, key_times)
@@ -214,8 +214,8 @@ class _Writer:
             radar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
             visibility=np.zeros((samples, len(scene.actors))),
         )
-        for channel_cal in sensors.CALIBRATIONS:
-            self._channel(run, channel_cal, cs_token[channel_cal.channel])
+        for cal in sensors.CALIBRATIONS:
+            self._channel(run, cal)
         self._annotations(run)
         ego.write_can_bus(self.root, name, t0, scene, key_times[-1], rng)
 
@@ -234,21 +234,18 @@ class _Writer:
         self.maps.setdefault(scene.location, []).append(log_token)
         return log_token
 
-    def _calibrations(self, index: int) -> dict[str, str]:
-        """The scene's calibrated_sensor records; returns their tokens by channel."""
-        cs_token = {}
+    def _calibrations(self, index: int) -> None:
+        """The scene's calibrated_sensor records."""
         for cal in sensors.CALIBRATIONS:
-            cs_token[cal.channel] = self.tok("calibrated_sensor", index, cal.channel)
             self.tables["calibrated_sensor"].append(
                 {
-                    "token": cs_token[cal.channel],
+                    "token": self.tok("calibrated_sensor", index, cal.channel),
                     "sensor_token": self.tok("sensor", cal.channel),
                     "translation": list(cal.translation),
                     "rotation": list(cal.rotation),
                     "camera_intrinsic": [list(r) for r in cal.intrinsic] if cal.intrinsic else [],
                 }
             )
-        return cs_token
 
     def _samples(
         self, index: int, name: str, scene: world.SceneSpec, log_token: str, t0: int, key_times: list[float]
@@ -292,7 +289,7 @@ class _Writer:
                     yield key_times[k - 1] + j / rate, k, False
             yield t, k, True
 
-    def _channel(self, run: _SceneRun, cal, cs_token: str) -> None:
+    def _channel(self, run: _SceneRun, cal) -> None:
         """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar
         channels fill `run`'s keyframe hit counts and visibility, which the radar channel and the
         annotations read (CALIBRATIONS lists LiDAR first)."""
@@ -318,7 +315,7 @@ class _Writer:
                     "token": self.tok("sample_data", run.index, cal.channel, j),
                     "sample_token": run.sample_tokens[k],
                     "ego_pose_token": pose_token,
-                    "calibrated_sensor_token": cs_token,
+                    "calibrated_sensor_token": self.tok("calibrated_sensor", run.index, cal.channel),
                     "timestamp": ts,
                     "fileformat": ext.split(".")[0],
                     "is_key_frame": key,

@@ -123,11 +123,10 @@ def _filler_counts(instances: list[dict], base_annotations: int, copies: int, ta
     every instance gets `whole`, the first ones (in table order) one more."""
     per_copy = target / copies
     extra = max(0.0, per_copy - base_annotations)
-    by_instance = [(i["token"], i["nbr_annotations"]) for i in instances]
     whole = int(extra // base_annotations) if base_annotations else 0
     left = extra - whole * base_annotations
     out = {}
-    for token, n in by_instance:
+    for token, n in ((i["token"], i["nbr_annotations"]) for i in instances):
         more = 1 if left >= n else 0
         left -= n * more
         out[token] = whole + more
@@ -138,23 +137,20 @@ def _write_tables(out: Path, base: Path, names: list[str], target_annotations: i
     """The trainval tables from the base's, copy by copy; returns the counts and links made."""
     tables = {name: _load(base, name) for name in NUSCENES_TABLES}
     _add_sweeps(tables)
-    copies = len(names) // len(tables["scene"])
-    scene_names = dict(zip([s["token"] for s in tables["scene"]], range(len(tables["scene"])), strict=True))
+    scenes = tables["scene"]
+    copies = len(names) // len(scenes)
     fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target_annotations)
     writers = {name: _TableWriter(out / VERSION / f"{name}.json") for name in NUSCENES_TABLES}
     for name in SHARED:
         for r in tables[name]:
             writers[name].write(r)
-    log_of_scene = {s["token"]: s["log_token"] for s in tables["scene"]}
     logs = {r["token"]: r for r in tables["log"]}
     links, map_logs = 0, defaultdict(list)
     for c in tqdm(range(copies), desc="trainval copies", unit="copy", disable=not progress):
         cp = _Copy(c)
-        for s in tables["scene"]:
-            writers["scene"].write(
-                dict(cp.record(s), name=names[c * len(tables["scene"]) + scene_names[s["token"]]])
-            )
-            log = logs[log_of_scene[s["token"]]]
+        for i, s in enumerate(scenes):
+            writers["scene"].write(dict(cp.record(s), name=names[c * len(scenes) + i]))
+            log = logs[s["log_token"]]
             map_logs[log["location"]].append(cp.token(log["token"]))
             writers["log"].write(dict(cp.record(log), logfile=f"{log['logfile']}-c{c:03d}"))
         for name in ("calibrated_sensor", "ego_pose", "sample"):
@@ -243,11 +239,11 @@ def _add_sweeps(tables: dict) -> None:
 
 def _annotations(tables: dict, fillers: dict[str, int], cp: _Copy, f: int, writers: dict) -> None:
     """Copy `cp` of every instance track (f = 0) or its f-th filler copy (far away, no points)."""
+    wanted = set()
     for inst in tables["instance"]:
-        if f > fillers[inst["token"]]:
-            continue
-        writers["instance"].write(cp.record(inst, f))
-    wanted = {i["token"] for i in tables["instance"] if f <= fillers[i["token"]]}
+        if f <= fillers[inst["token"]]:
+            writers["instance"].write(cp.record(inst, f))
+            wanted.add(inst["token"])
     for a in tables["sample_annotation"]:
         if a["instance_token"] not in wanted:
             continue
