@@ -195,12 +195,7 @@ class _Tables:
                 c[name].append(m)  # NaN and inf as they are: the devkit's arithmetic
             for j in _suspects(batch, matrices):  # the exact check, with its message
                 r = batch[j]
-                record = {
-                    "token": r.token,
-                    "translation": r.translation,
-                    "size": r.size,
-                    "rotation": r.rotation,
-                }
+                record = {name: getattr(r, name) for name in ("token", "translation", "size", "rotation")}
                 try:
                     source_checks.check_annotation(record, table, r.sample_token)
                 except SourceFileError as exc:
@@ -230,20 +225,13 @@ _ANN_COLUMNS = (
 )  # fmt: skip
 
 
-class _Errors:
-    """The first failing check of each keyframe: (position, path relative to the dataroot, the
+def _error_row(position: int, exc: SourceFileError, dataroot: Path) -> tuple[int, str, str, str | None]:
+    """A keyframe's first failing check as stored: (position, path relative to the dataroot, the
     message after the path, the problem)."""
-
-    def __init__(self, dataroot: Path):
-        self.dataroot = str(dataroot)
-        self.rows: dict[int, tuple[int, str, str, str | None]] = {}
-
-    def add(self, row: int, position: int, exc: SourceFileError) -> None:
-        message, path = str(exc), str(exc.path)
-        rel = source_checks.dataroot_relative(path, self.dataroot)
-        if not message.startswith(path):
-            raise RuntimeError(f"source check message does not start with its path: {message}")
-        self.rows[row] = (position, rel, message[len(path) :], exc.problem)
+    message, path = str(exc), str(exc.path)
+    if not message.startswith(path):
+        raise RuntimeError(f"source check message does not start with its path: {message}")
+    return position, source_checks.dataroot_relative(path, str(dataroot)), message[len(path) :], exc.problem
 
 
 def _floats(values, n: int) -> list[float]:
@@ -300,7 +288,7 @@ class _Keyframes:
 
     def __init__(self, t: _Tables):
         self.t = t
-        self.errors = _Errors(t.dataroot)
+        self.errors: dict[int, tuple[int, str, str, str | None]] = {}  # row -> _error_row
         self.cols: dict[str, list] = {}
         extract._defer_sklearn()  # the devkit's package import pulls in scikit-learn, unused here
         self.can = parts.CanBus(t.dataroot)
@@ -348,7 +336,7 @@ class _Keyframes:
                 if a in t.ann_errors:
                     raise t.ann_errors[a]
         except SourceFileError as exc:
-            self.errors.add(row, position, exc)
+            self.errors[row] = _error_row(position, exc, self.t.dataroot)
         tel = telemetry or Telemetry(0.0, 0.0, 0.0, 0.0, "ego_pose")
         self.put(
             token=token,
@@ -393,9 +381,9 @@ def _write_arrow(path: Path, columns: dict) -> None:
         writer.write_table(table, max_chunksize=max(1, table.num_rows))
 
 
-def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
+def _keyframe_columns(pa, kf: _Keyframes) -> dict:
     cols = kf.cols
-    err = [errors.rows.get(i) for i in range(len(cols["token"]))]
+    err = [kf.errors.get(i) for i in range(len(cols["token"]))]
     out = {
         "token": pa.array(cols["token"], pa.string()),
         "scene": pa.array(cols["scene"], pa.string()).dictionary_encode(),
@@ -409,7 +397,7 @@ def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
         "ann_count": pa.array(cols["ann_count"], pa.int32()),
         "ann_start": pa.array(np.concatenate([[0], np.cumsum(cols["ann_count"])[:-1]]).astype(np.int64)),
     }
-    for j, name in enumerate(("error_position", "error_path", "error_rest", "error_problem")):  # _Errors.rows
+    for j, name in enumerate(("error_position", "error_path", "error_rest", "error_problem")):  # _error_row
         out[name] = pa.array([e[j] if e else None for e in err], pa.int16() if j == 0 else pa.string())
     for ch in CAMERA_CHANNELS:
         out[f"file_{ch}"] = pa.array(cols[f"file_{ch}"], pa.string())
@@ -455,7 +443,7 @@ def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
     except KeyError as exc:  # a dangling token or a keyframe without LIDAR_TOP
         raise _malformed(t.root, exc) from exc
     ann_order = np.array([i for _, _, token in order for i in t.anns[token]], dtype=np.int64)
-    _write_arrow(dest / KEYFRAMES_FILE, _keyframe_columns(pa, kf, kf.errors))
+    _write_arrow(dest / KEYFRAMES_FILE, _keyframe_columns(pa, kf))
     _write_arrow(dest / ANNOTATIONS_FILE, _annotation_columns(pa, t, ann_order))
     scenes = list(dict.fromkeys(scene for scene, _, _ in order))
     try:
