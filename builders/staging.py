@@ -30,14 +30,9 @@ def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
     """Refuse, before anything is touched, an --out that would destroy data: the dataroot, inside
     or around it, an existing one without --overwrite, with it one neither empty nor a dataset folder."""
     out_real, root_real = out.resolve(), dataroot.resolve()
-    if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
-        how = (
-            "is the dataroot"
-            if out_real == root_real
-            else "is inside the dataroot"
-            if root_real in out_real.parents
-            else "contains the dataroot"
-        )
+    same, inside, around = out_real == root_real, root_real in out_real.parents, out_real in root_real.parents
+    if same or inside or around:
+        how = "is the dataroot" if same else "is inside the dataroot" if inside else "contains the dataroot"
         raise BadInput(
             f"--out {out} {how} {dataroot}; a build never writes into or over its source: "
             "choose an --out outside the dataroot"

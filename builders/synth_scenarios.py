@@ -106,17 +106,10 @@ def _overtaken(b: SceneBuilder) -> None:
     b.roadside = "open"
     v_car = b.rng.uniform(13.0, 15.0)
     (c0, c1), (s0, s1) = CUT_IN_S, MERGED_SLOW_S
-    cut_in = Profile(
-        [
-            (c0, 0.0),
-            (c0 + 0.01, -PASSING_LANE_D / (c1 - c0)),
-            (c1, -PASSING_LANE_D / (c1 - c0)),
-            (c1 + 0.01, 0.0),
-        ]
-    )
-    b.lane(
-        "vehicle.car", -32.0, PASSING_LANE_D, Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)]), lateral=cut_in
-    )
+    across = -PASSING_LANE_D / (c1 - c0)
+    cut_in = Profile([(c0, 0.0), (c0 + 0.01, across), (c1, across), (c1 + 0.01, 0.0)])
+    slowing = Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)])
+    b.lane("vehicle.car", -32.0, PASSING_LANE_D, slowing, lateral=cut_in)
     b.lane("vehicle.motorcycle", -62.0, PASSING_LANE_D, b.rng.uniform(15.0, 17.0))
     b.lane("vehicle.car", 30.0, EGO_LANE_D, b.rng.uniform(7.5, 8.5))
     b.lane("vehicle.truck", -18.0, EGO_LANE_D, lagged(b.ego, 1.0))
