@@ -160,11 +160,9 @@ class _FrameActor:
 class RayRunner(worker.Runner):
     """`LocalRunner`'s twin on Ray Data: `workers` actors per pass (one CPU each).
 
-    address: None = the instance this process is already connected to (left running), else as
-    "local"; "local" = start a private local instance with `workers` CPUs (stopped by close(); it
-    spills objects into a temporary folder close() removes); "auto", "HOST:PORT" or
-    "ray://HOST:PORT" = connect to that cluster (disconnected by close()). An explicit address
-    while this process is already connected raises RayEngineError.
+    address: None = the instance this process is already connected to, else as "local"; "local" =
+    a private local instance stopped by close(); "auto", "HOST:PORT" or "ray://HOST:PORT" = that
+    cluster. An explicit address while this process is already connected raises RayEngineError.
     """
 
     def __init__(

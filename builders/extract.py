@@ -105,10 +105,8 @@ def _defer_sklearn() -> None:
     """Let the devkit's `import sklearn.metrics` bind stand-ins that load on first use.
 
     nuscenes.nuscenes imports scikit-learn (1.3 CPU s of the devkit's 1.9 s import, per build)
-    for one map-rendering method a build never calls. With `_DeferredModule`s under both names
-    that import costs nothing; the devkit's map rendering, or any other code using sklearn
-    later, loads the real modules then. Skipped when scikit-learn is already imported or is
-    not installed."""
+    for one map-rendering method a build never calls; any code using sklearn later loads the real
+    modules then. Skipped when scikit-learn is already imported or is not installed."""
     if any(name in sys.modules for name in _DEFERRED) or importlib.util.find_spec("sklearn") is None:
         return
     for name in _DEFERRED:
@@ -194,9 +192,8 @@ def read_radar_points(path: str, sample_token: str) -> np.ndarray:
     `source_checks.read_radar(path, sample_token, <every state kept>).points`, the same array.
 
     A file with the standard header and all its declared points (plus the trailing byte the
-    devkit requires) is decoded with one numpy read instead of the devkit's struct.unpack per
-    field and point (5 of a keyframe's 18 ms when it was a per-field loop); anything else (a missing, empty,
-    truncated or unusual file) goes through the checked devkit read, which names the problem."""
+    devkit requires) is decoded with one numpy read instead of the devkit's struct.unpack per field
+    and point; anything else goes through the checked devkit read, which names the problem."""
     try:
         with open(path, "rb") as fh:
             raw = fh.read()

@@ -335,10 +335,9 @@ def shard_name(config: str, split: str, index: int, total: int) -> str:
 class ShardWriter:
     """Streams the rows of one (config, split) into parquet shards under `root`.
 
-    Rows are buffered ROW_GROUP_ROWS at a time and written as one row group; a shard holds
-    at most ROWS_PER_SHARD[config] rows. The total shard count is known only at the end, so
-    shards are written under provisional names and renamed by `close()`. A split without
-    rows writes no shard (parquet readers reject a file without row groups).
+    The total shard count is known only at the end, so shards are written under provisional
+    names and renamed by `close()`. A split without rows writes no shard (parquet readers reject a
+    file without row groups).
     """
 
     root: Path

@@ -1,11 +1,8 @@
-"""The arithmetic of a keyframe's parts, from source records to the ego frame: one definition
-that both readers of a source call, the devkit's (builders/extract.py `Source`) and the
-columnar index's (builders/source_index.py `IndexSource`), so the two give equal Frames.
-
-A record here is what the nuScenes tables hold (an ego_pose or calibrated_sensor record:
-`translation` and `rotation` lists); every function takes the values it needs and no table.
-Everything returned is in the ego frame of the keyframe's LIDAR_TOP pose (x forward, y left,
-z up; metres, m/s).
+"""A keyframe's parts, from source records to the ego frame: one definition that both readers of
+a source use, the devkit's (builders/extract.py) and the index's (builders/source_index.py), so the
+two give equal Frames. A record is what the nuScenes tables hold (`translation` and `rotation`
+lists); everything returned is in the ego frame of the keyframe's LIDAR_TOP pose (x forward, y
+left, z up; metres, m/s).
 """
 
 from __future__ import annotations

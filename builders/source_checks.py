@@ -79,9 +79,8 @@ def _size(path: Path, sample_token: str | None, what: str) -> int:
 
 def read_lidar(path: str | Path, sample_token: str | None) -> np.ndarray:
     """The (N, 5) little-endian float32 rows (x, y, z, intensity, ring; sensor frame) of a
-    LIDAR_TOP .pcd.bin, as the devkit's LidarPointCloud.from_file reads them, after checking that
-    the file exists, is not empty and holds whole points (size a multiple of 20 bytes). One read
-    serves the points and the ring index (the devkit keeps 4 of the 5 columns)."""
+    LIDAR_TOP .pcd.bin, as the devkit reads them, after checking that the file holds whole points.
+    One read serves the points and the ring index (the devkit keeps 4 of the 5 columns)."""
     path = Path(path)
     size = _size(path, sample_token, "LiDAR")
     if size % LIDAR_POINT_BYTES:
@@ -229,10 +228,8 @@ def _finite_numbers(values, count: int | None = None) -> bool:
 
 
 def check_pose(record: Mapping, table_path: str | Path, sample_token: str | None, table: str) -> Mapping:
-    """An ego_pose or calibrated_sensor record (`table` names which) with a finite translation
-    (x, y, z in m) and a finite rotation quaternion (w, x, y, z) that is not all zeros;
-    SourceFileError naming the table file, the record token, the field and the keyframe
-    otherwise. Returns the record."""
+    """The ego_pose or calibrated_sensor record (`table` names which) when its translation and
+    rotation quaternion are finite, the quaternion not all zeros; SourceFileError otherwise."""
     token = record.get("token")
     for name, count, what in (("translation", 3, "x, y, z in m"), ("rotation", 4, "a quaternion w, x, y, z")):
         values = record.get(name)

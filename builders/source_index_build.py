@@ -7,11 +7,10 @@ of every table. A table msgspec refuses (NaN or Infinity, which Python's json an
 accept, or a malformed file) is read again with Python's json, whose errors the devkit's load names.
 
 What the devkit path computes from the tables alone is computed here with the same functions
-(builders/frame_parts.py): the ego pose, the telemetry (CAN bus or the ego_pose fallback) and
-each annotation's global velocity (the devkit's `box_velocity`, vectorised: the same IEEE
-operations element by element). The checks of builders/source_checks.py run here in the order
-the devkit path runs them, and a keyframe's first failing check is stored with the position of
-the sensor file it precedes, so the index path raises the same SourceFileError at the same point.
+(builders/frame_parts.py), annotation velocities as the devkit's `box_velocity` (vectorised: the
+same IEEE operations). The checks run in the devkit path's order, and a keyframe's first failing
+check is stored with the position of the sensor file it precedes, so the index path raises the
+same SourceFileError at the same point.
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """The staging of a build's --out: the checks before anything is touched, the hidden sibling
 folders a build works in, and the move of the finished folder into place.
 
-A build writes into `.<out>.partial-<pid>-<random>` and spills into `.<out>.spill-<pid>-<random>`
-beside --out (`staged`), and keeps its source index in `.<out>.index-<pid>-<random>` (`scratch`); `publish` renames the finished folder to --out, moving a replaced one
-aside as `.<out>.old-...` first. `<pid>` names the build that owns a folder: one a killed build
-left (SIGKILL runs no cleanup) is removed by the next build of the same --out (`remove_stale`).
+The siblings are `.<out>.<kind>-<pid>-<random>` (partial, spill, index, old); `<pid>` names the
+build that owns one, so one a killed build left is removed by the next build (`remove_stale`).
 """
 
 from __future__ import annotations

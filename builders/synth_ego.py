@@ -1,8 +1,6 @@
 """The synthetic ego's side of a scene: the world seen from the ego at one instant, and its CAN bus.
 
-`view` puts the scene's actors and clutter in the ego frame (what every sensor channel of one
-instant sees); `write_can_bus` writes the pose, steering and vehicle_monitor messages of the
-ego's trajectory. Both are pure functions of the scripted scene (and the CAN noise Generator).
+Both are pure functions of the scripted scene (and the CAN noise Generator).
 """
 
 from __future__ import annotations

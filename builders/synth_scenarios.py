@@ -1,9 +1,7 @@
 """The scenario scripts of `moral-bench synth`: which actors each scene places, and how the ego drives.
 
-Scene i runs `SCENARIOS[i % 9]` (`build_scene`): a script adds its actors through the world's
-builder (builders/synth_world.py) once the ego's speed profile is fixed, so that a default
-10-scene set exercises every zone, band, coarse class, motion label, wedge label and required
-action (builders/coverage.py checks what extraction reads back).
+Scene i runs `SCENARIOS[i % 9]`: its script adds actors once the ego's speed profile is fixed, so
+that a default 10-scene set exercises every label and required action (builders/coverage.py).
 """
 
 from __future__ import annotations
@@ -31,10 +29,6 @@ from moral_bench.builders.synth_world import (
     random_road,
     urban_clutter,
 )
-
-# --- scenario scripts ---------------------------------------------------------------------------
-# Each takes the scene's builder, once the ego profile is fixed, and adds its actors.
-
 
 LEAD_DECEL_MPS2 = 6.0  # the braking lead of the highway scenario
 LEAD_BRAKE_S = 4.0  # when it starts braking, at a keyframe; it brakes to LEAD_SLOW_MPS below its speed

@@ -201,11 +201,9 @@ def _sweep_pose(p0: dict, p1: dict, w: float, token: str, ts: int) -> dict:
 
 
 def _add_sweeps(tables: dict) -> None:
-    """Sweeps between the base's keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz,
-    cameras 12 Hz), as `synthesize(sweeps=True)` times them: sample_data rows pointing to the next
-    keyframe, each with its ego pose interpolated between the keyframes' and, as its file, the
-    channel's file of the keyframe before it (no build reads a sweep file); every channel's rows
-    chained by prev / next in time order."""
+    """Sweeps between the base's keyframes at each sensor's rate, as `synthesize(sweeps=True)` times
+    them, each with its ego pose interpolated and, as its file, the keyframe's before it (no build
+    reads a sweep file); every channel's rows chained by prev / next in time order."""
     modality = {s["token"]: s["modality"] for s in tables["sensor"]}
     sensor_of = {c["token"]: c["sensor_token"] for c in tables["calibrated_sensor"]}
     poses = {p["token"]: p for p in tables["ego_pose"]}
@@ -273,10 +271,9 @@ def write_trainval(
     seed: int = 0,
     progress: bool = True,
 ) -> TrainvalReport:
-    """Write the trainval-sized source at `out` (a new or empty folder): `out/_pool/` the base
-    source (its sensor files the pool), `out/v1.0-trainval/` the tables, `out/samples/` the
-    keyframe files as hard links into the pool, `out/can_bus/` linked the same way. `scenes` must
-    be a multiple of BASE_SCENES, at most 850 (the official names)."""
+    """Write the trainval-sized source at `out` (a new or empty folder): `out/_pool/` the base source,
+    `out/v1.0-trainval/` the tables, sensor and CAN bus files hard-linked into the pool. `scenes`: a
+    multiple of BASE_SCENES, at most 850 (the official names)."""
     out = Path(out)
     if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= TRAINVAL_SCENES:
         raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {TRAINVAL_SCENES}, got {scenes}")

@@ -111,10 +111,8 @@ def _read_cameras(frame: Frame) -> dict[str, bytes]:
 
 
 class QuestionKey(NamedTuple):
-    """What stratification and the rejection report read of a stage-2 question (see the
-    `stage2.stratify` docstring): ~250 bytes instead of the ~17 kB of a full Question. The main
-    process holds the keys of every question of a split; full questions stay in the spill files,
-    so memory stays flat in the number of frames."""
+    """What stratification and the rejection report read of a stage-2 question: ~250 bytes instead
+    of a full Question's ~17 kB, so the main process's memory stays flat in the number of frames."""
 
     id: str
     sample_token: str
@@ -132,8 +130,8 @@ def load_spill(path: str) -> dict:
 
 
 def questions_spill(spill: str | Path) -> str:
-    """The file beside a frame's spill that holds its stage-2 questions (pass 2 writes it, pass 3
-    reads it): pass 3 needs neither the images nor the rows of the frame's main spill file."""
+    """The file beside a frame's spill with its stage-2 questions: pass 3 reads no more of a frame
+    unless its teacher looks at the images."""
     return f"{spill}.questions"
 
 
@@ -297,8 +295,7 @@ class Worker:
         return [(failures[t.spill], delta if i == 0 else {}, rows[t.spill]) for i, t in enumerate(tasks)]
 
     def temporal_rows(self, tokens: Sequence[str]) -> list[temporal_build.KeyframeResult]:
-        """The temporal pass (build --temporal) over a chunk of record keyframes: per keyframe its
-        questions' keys and failed criteria and its accepted stage2-temporal rows."""
+        """The temporal pass (build --temporal) over a chunk of record keyframes."""
         before = endpoint_counts(self.teacher)
         results = temporal_build.keyframe_rows(
             self, self.frames, tokens, lambda outputs: require_replies(self.teacher, outputs)
@@ -322,10 +319,9 @@ def count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
 
 
 def require_replies(teacher, outputs: Sequence) -> None:
-    """TeacherError when a request got no reply after the teacher's retries (finish_reason
-    "error": connection refused, timeouts, 5xx): a transport failure names the endpoint and
-    fails the build, rather than being counted as an `empty` answer by the rejection criteria.
-    The API key is redacted from the error text (a server may echo the request headers)."""
+    """TeacherError when a request got no reply after the teacher's retries (finish_reason "error"):
+    a transport failure names the endpoint and fails the build, rather than counting as an `empty`
+    answer. The API key is redacted from the error text (a server may echo the request headers)."""
     failed = [o for o in outputs if o.finish_reason == "error"]
     if not failed:
         return
@@ -382,9 +378,8 @@ def single_threaded() -> Callable[[], None]:
 
 
 def die_with_parent() -> None:
-    """Ask the kernel to SIGKILL this (worker) process when its parent dies (Linux prctl
-    PR_SET_PDEATHSIG), so a build killed with SIGKILL leaves no orphaned workers. Elsewhere
-    a no-op: the executor's workers then end when they next read their closed call queue."""
+    """Ask the kernel to SIGKILL this worker when its parent dies (Linux prctl PR_SET_PDEATHSIG),
+    so a build killed with SIGKILL leaves no orphaned workers; elsewhere a no-op."""
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -417,12 +412,8 @@ class Runner:
 
 
 class LocalRunner(Runner):
-    """Runs `Worker` methods over chunks of frames, in this process or in a process pool
-    (fork on Linux, spawn elsewhere).
-
-    The pool (when workers > 1) starts once and serves every pass; results come back in
-    chunk order, so the output never depends on which process computed what.
-    """
+    """Runs `Worker` methods in this process or in a process pool (workers > 1), which starts once
+    and serves every pass; results come back in chunk order whichever process computed them."""
 
     def __init__(self, workers: int, init: WorkerInit, local: Worker | None, progress: bool):
         self.progress = progress
@@ -447,9 +438,8 @@ class LocalRunner(Runner):
             )
 
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
-        """`map`'s results one by one, in item order, as they come: a pool computes at most
-        IMAP_AHEAD chunks per worker ahead of the consumer, so results not yet consumed stay
-        bounded whatever the number of items (and the consumer's work overlaps the workers')."""
+        """A pool computes at most IMAP_AHEAD chunks per worker ahead of the consumer, so results
+        not yet consumed stay bounded whatever the number of items."""
         chunks = chunks_of(items)
         with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
             if self.pool is None:
