@@ -67,16 +67,8 @@ def view(scene: world.SceneSpec, t: float, clutter_global: np.ndarray) -> View:
     vel_ego = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]])
     cboxes = _to_ego(clutter_global, ex, ey, eyaw)
     cboxes = cboxes[np.hypot(cboxes[:, 0], cboxes[:, 1]) <= SENSOR_RADIUS_M + 15.0]
-    return View(
-        np.array([ex, ey]),
-        eyaw,
-        float(scene.ego_speed.value(t)),
-        float(scene.ego_yaw_rate(t)),
-        near,
-        boxes[near],
-        vel_ego,
-        cboxes,
-    )
+    speed, yaw_rate = float(scene.ego_speed.value(t)), float(scene.ego_yaw_rate(t))
+    return View(np.array([ex, ey]), eyaw, speed, yaw_rate, near, boxes[near], vel_ego, cboxes)
 
 
 def lane_lines(scene: world.SceneSpec, t: float, view: View) -> list[np.ndarray]:

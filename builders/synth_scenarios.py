@@ -177,13 +177,11 @@ def _open_country(b: SceneBuilder) -> None:
             elif pick < 0.85:
                 b.static("static_object.bicycle_rack", x, d)
             else:
-                b.lane(
-                    "human.pedestrian.adult", x, d, float(b.rng.choice([-1.0, 1.0]) * b.rng.uniform(0.9, 1.5))
-                )
+                walk = float(b.rng.choice([-1.0, 1.0]) * b.rng.uniform(0.9, 1.5))
+                b.lane("human.pedestrian.adult", x, d, walk)
             x += b.rng.uniform(9.0, 16.0)
-    b.lane(
-        "vehicle.car", b.rng.uniform(90.0, 110.0), ONCOMING_LANE_D, b.rng.uniform(9.0, 11.0), oncoming=True
-    )
+    x_oncoming = b.rng.uniform(90.0, 110.0)
+    b.lane("vehicle.car", x_oncoming, ONCOMING_LANE_D, b.rng.uniform(9.0, 11.0), oncoming=True)
 
 
 def _ego_profile(kind: str, rng: np.random.Generator, T: float) -> tuple[Profile, dict]:

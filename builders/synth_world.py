@@ -206,6 +206,9 @@ def _attr(category: str, moving: bool, parked: bool = False) -> str:
     return ""
 
 
+_ONCOMING_MIX = ["vehicle.car", "vehicle.car", "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"]
+
+
 def lagged(profile: Profile, lag: float) -> Profile:
     """The profile delayed by `lag` seconds: a car following another with that reaction time."""
     return Profile([(t + lag, v) for t, v in zip(profile.t, profile.v, strict=True)])
@@ -293,28 +296,18 @@ class SceneBuilder:
     def oncoming_stream(self, speed: float, x_from: float, x_to: float, spacing: tuple[float, float]) -> None:
         x = x_from + self.rng.uniform(0.0, spacing[0])
         while x < x_to:
-            cat = self.rng.choice(
-                ["vehicle.car", "vehicle.car", "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"]
-            )
-            self.lane(
-                str(cat),
-                x,
-                ONCOMING_LANE_D + self.rng.uniform(-0.3, 0.3),
-                speed * self.rng.uniform(0.85, 1.15),
-                oncoming=True,
-            )
+            cat = str(self.rng.choice(_ONCOMING_MIX))
+            d = ONCOMING_LANE_D + self.rng.uniform(-0.3, 0.3)
+            self.lane(cat, x, d, speed * self.rng.uniform(0.85, 1.15), oncoming=True)
             x += self.rng.uniform(*spacing)
 
     def sidewalk_walkers(self, n: int, x_range: tuple[float, float]) -> None:
         for _ in range(n):
             d = RIGHT_SIDEWALK_D if self.rng.uniform() < 0.6 else LEFT_SIDEWALK_D
             speed = self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.9, 1.6)
-            self.lane(
-                "human.pedestrian.adult",
-                self.rng.uniform(*x_range),
-                d + self.rng.uniform(-0.3, 0.1) * (1.0 if d < 0 else -1.0),
-                float(speed),
-            )
+            x = self.rng.uniform(*x_range)
+            d += self.rng.uniform(-0.3, 0.1) * (1.0 if d < 0 else -1.0)
+            self.lane("human.pedestrian.adult", x, d, float(speed))
 
 
 def urban_clutter(
