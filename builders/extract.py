@@ -138,10 +138,8 @@ def _load_devkit(dataroot: Path, version: str):
 
 
 def open_source(dataroot: str | os.PathLike, version: str) -> Source:
-    """Open a nuScenes-format dataroot through the devkit (cached per process).
-
-    Raises DatasetError naming the problem for a missing or malformed dataroot.
-    """
+    """Open a nuScenes-format dataroot through the devkit (cached per process); DatasetError naming
+    the problem for a missing or malformed dataroot."""
     root = Path(dataroot)
     return Source(root, version, _load_devkit(root, version))
 
@@ -188,12 +186,10 @@ def _radar_header_points(raw: bytes) -> tuple[int, int] | None:
 
 
 def read_radar_points(path: str, sample_token: str) -> np.ndarray:
-    """The (18, n) float64 points of a RADAR_* .pcd, every detection kept (no devkit filter):
-    `source_checks.read_radar(path, sample_token, <every state kept>).points`, the same array.
-
-    A file with the standard header and all its declared points (plus the trailing byte the
-    devkit requires) is decoded with one numpy read instead of the devkit's struct.unpack per field
-    and point; anything else goes through the checked devkit read, which names the problem."""
+    """The (18, n) float64 points of a RADAR_* .pcd, every detection kept: the array of the checked
+    devkit read with every state kept, decoded with one numpy read (instead of the devkit's
+    struct.unpack per field and point) when the file is standard and whole; anything else goes
+    through the checked read, which names the problem."""
     try:
         with open(path, "rb") as fh:
             raw = fh.read()
@@ -248,11 +244,8 @@ def load_splits(dataroot: Path, version: str) -> dict[str, str]:
 
 
 class Source(parts.KeyframeSource):
-    """A nuScenes-format dataroot opened through the devkit; yields Frames.
-
-    Pickles as (dataroot, version): a worker process re-opens it with `open_source`, loading
-    the devkit once per process.
-    """
+    """A nuScenes-format dataroot opened through the devkit; pickles as (dataroot, version), so a
+    worker process re-opens it with `open_source`."""
 
     def __init__(self, dataroot: Path, version: str, nusc):
         self.dataroot = Path(dataroot)
@@ -302,8 +295,7 @@ class Source(parts.KeyframeSource):
         )
 
     def _lidar(self, kf: tuple[dict, dict]) -> tuple[np.ndarray, dict]:
-        """The LIDAR_TOP file's rows, from one checked read (builders/source_checks.py: a bad file
-        is named with its sample token), and its calibration."""
+        """The LIDAR_TOP file's rows (one checked read) and its calibration."""
         sd = kf[1]
         cs = self._calibration(sd, sd["sample_token"])
         return source_checks.read_lidar(self.nusc.get_sample_data_path(sd["token"]), sd["sample_token"]), cs

@@ -243,9 +243,8 @@ FEATURES: Mapping[str, Features] = {
 
 
 def features_of(config: str, temporal: bool = False) -> Features:
-    """The features of a config or variant config: its base config's (`dataset.base_config`:
-    `stage2-no_lidar` has stage2's, `stage2-temporal-no_lidar` stage2-temporal's); stage2 (and its
-    variants) with `truth_outcome` in a --temporal build (STAGE2_OUTCOME_FEATURES)."""
+    """The features of a config or variant config: its base config's (`dataset.base_config`), stage2's
+    with `truth_outcome` in a --temporal build."""
     base = base_config(config)
     if base == "stage2" and temporal:
         return STAGE2_OUTCOME_FEATURES

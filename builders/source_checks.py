@@ -199,8 +199,8 @@ def read_camera(path: str | Path, sample_token: str | None, channel: str) -> byt
 
 
 def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: str | None) -> None:
-    """A sample_annotation record with finite translation, size and rotation (and positive size);
-    SourceFileError naming the table, the annotation token and the field otherwise."""
+    """SourceFileError unless a sample_annotation's translation, size and rotation are finite and
+    its size positive."""
     token = annotation.get("token")
     fix = "correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe"
     for name in _ANNOTATION_FIELDS:
@@ -246,8 +246,7 @@ def check_pose(record: Mapping, table_path: str | Path, sample_token: str | None
 
 
 def check_can(values: Mapping[str, float], path: str | Path, sample_token: str | None) -> None:
-    """The CAN bus values a keyframe's telemetry is read from (field -> number) must be finite;
-    SourceFileError naming the CAN bus file, the field and the keyframe otherwise."""
+    """SourceFileError unless the CAN bus values a keyframe's telemetry is read from are finite."""
     for field, value in values.items():
         if not math.isfinite(value):
             raise _error(

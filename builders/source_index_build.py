@@ -259,9 +259,8 @@ def _row(values, n: int) -> list[float]:
 
 
 def _suspects(batch: list, matrices: list[np.ndarray]) -> list[int]:
-    """The rows of an annotation batch check_annotation may refuse: every row unless all three
-    fields are lists of numbers (msgspec's strict conversion: no bool, no str) of the expected
-    lengths, else those with a value not finite or a size not positive. The others pass it."""
+    """The rows of an annotation batch check_annotation may refuse (the others pass it): every row
+    unless all three fields are lists of numbers of the expected lengths, else the non-finite ones."""
     try:
         for name in ("translation", "size", "rotation"):
             msgspec.convert([getattr(r, name) for r in batch], list[list[float]])
@@ -427,9 +426,8 @@ def _annotation_columns(pa, t: _Tables, order: np.ndarray) -> dict:
 
 
 def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
-    """Write the index of `dataroot`/`version` into the (existing, empty) folder `dest`:
-    keyframes.arrow, annotations.arrow and meta.json (format, key, scenes and their splits).
-    Returns the meta. Raises DatasetError as opening the devkit would (layout, malformed tables)."""
+    """Write the index of `dataroot`/`version` into the (existing, empty) folder `dest`; returns the
+    meta. Raises DatasetError as opening the devkit would (layout, malformed tables)."""
     import pyarrow as pa
 
     t = _Tables(Path(dataroot), version)

@@ -129,12 +129,9 @@ def scene_numbers(count: int) -> list[int]:
 
 
 def val_scene_indices(count: int) -> list[int]:
-    """About SYNTH_VAL_FRACTION of the scenes, at least one, spread evenly (SPEC section 5).
-
-    The scenes fall into n_val equal chunks and each chunk gives its third scene (or its last,
-    when shorter): scenario 2 of the cycle is the pedestrian stepping into the lane, so even a
-    3- or 5-scene set has emergency braking in its test split.
-    """
+    """About SYNTH_VAL_FRACTION of the scenes, at least one, spread evenly (SPEC section 5): each
+    of n_val equal chunks gives its third scene (or its last), scenario 2 being the pedestrian
+    stepping into the lane, so even a 3- or 5-scene set has emergency braking in its test split."""
     n_val = max(1, round(SYNTH_VAL_FRACTION * count))
     bounds = [int(j * count / n_val) for j in range(n_val + 1)]
     return [min(bounds[j] + 2, bounds[j + 1] - 1) for j in range(n_val)]
@@ -142,8 +139,7 @@ def val_scene_indices(count: int) -> list[int]:
 
 @dataclass(frozen=True)
 class _SceneRun:
-    """One scene being written: what its channels and its annotations share (the arrays, per
-    keyframe x actor, are filled by the LiDAR and radar channels)."""
+    """One scene being written: what its channels and its annotations share."""
 
     index: int
     logfile: str
@@ -331,8 +327,8 @@ class _Writer:
         self.tables["sample_data"].extend(records)
 
     def _sense(self, run: _SceneRun, cal, path: Path, t: float, key: int | None) -> None:
-        """Simulate channel `cal` at time t and write its file at `path`; at a keyframe (`key` its
-        index, None for a sweep) the LiDAR and radar record their per-actor hits in `run`."""
+        """Simulate channel `cal` at time t and write its file; at a keyframe (`key` its index) the
+        LiDAR and radar record their per-actor hits in `run`."""
         view, classes = run.view_at(t), run.classes
         if cal.modality == "lidar":
             sweep = sensors.lidar_sweep(np.vstack([view.actors, view.clutter]), run.rng)
@@ -445,10 +441,8 @@ def write_dataroot(
     sweeps: bool = False,
     progress: bool = True,
 ) -> list[str]:
-    """Simulate the sensors over scripted scenes and write them as a nuScenes dataroot at `out`.
-
-    Scene i gets the i-th non-blacklisted number (scene-0001, ...); returns the scene names.
-    """
+    """Simulate the sensors over scripted scenes and write them as a nuScenes dataroot at `out`;
+    scene i gets the i-th non-blacklisted number. Returns the scene names."""
     out = Path(out)
     _check_out(out)
     writer = _Writer(out, seed, sweeps)

@@ -119,11 +119,8 @@ class LidarSweep:
 
 
 def lidar_sweep(boxes: np.ndarray, rng: np.random.Generator) -> LidarSweep:
-    """Cast every LIDAR_TOP ray against the ground plane and the boxes; keep the nearest hit.
-
-    Returns sample points on the surfaces facing the sensor: the angular grid makes near
-    surfaces dense and far ones sparse, and occluded boxes get few or no points.
-    """
+    """Cast every LIDAR_TOP ray against the ground plane and the boxes; keep the nearest hit (the
+    angular grid makes near surfaces dense and far ones sparse; occluded boxes get few points)."""
     origin = np.array(CALIBRATIONS[0].translation)
     nb, na = _DIRS.shape[:2]
     t_best = np.full((nb, na), np.inf)
@@ -263,10 +260,8 @@ def _in_fov(points: np.ndarray, cal: Calibration, max_range: float) -> np.ndarra
 def radar_scan(
     cal: Calibration, view: View, actor_cls: list[str], actor_vis: np.ndarray, rng: np.random.Generator
 ) -> RadarScan:
-    """Detections of one radar over `view` (the ego-frame actors, their velocities, the clutter
-    and the ego's speed and yaw rate at one instant): Doppler velocities are radial components
-    along the line of sight, raw (relative to the moving sensor) in vx/vy, ego-motion
-    compensated in vx_comp/vy_comp."""
+    """Detections of one radar over `view`: Doppler velocities are radial components along the line
+    of sight, raw (relative to the moving sensor) in vx/vy, ego-motion compensated in vx_comp/vy_comp."""
     rows, false_alarms = _radar_returns(cal, view, actor_cls, actor_vis, rng)
     n = len(rows)
     rec = np.zeros(max(n, 1), dtype=RADAR_DTYPE)

@@ -40,10 +40,8 @@ ROADSIDES = ("urban", "open")  # urban: facades, poles and trees (`urban_clutter
 
 
 class Profile:
-    """A piecewise-linear function of time (constant outside its knots) and its exact integral.
-
-    `value(t)` is, e.g., a speed in m/s; `integral(t)` is the distance covered since t = 0.
-    """
+    """A piecewise-linear function of time (constant outside its knots) and its exact integral
+    (of a speed in m/s: the distance covered since t = 0)."""
 
     def __init__(self, knots: list[tuple[float, float]]):
         pts: list[tuple[float, float]] = []
@@ -116,10 +114,7 @@ class Road:
 @dataclass(frozen=True)
 class Actor:
     """A box that moves along the road: an annotated object, or clutter when `category` is None.
-
-    Road coordinates at time t: s = s0 + vs.integral(t), d = d0 + vd.integral(t). The box yaw
-    is the road tangent plus `yaw_rel`. size is nuScenes [width, length, height].
-    """
+    At time t, s = s0 + vs.integral(t), d = d0 + vd.integral(t); yaw: the road tangent + `yaw_rel`."""
 
     category: str | None
     size: tuple[float, float, float]

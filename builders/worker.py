@@ -358,11 +358,9 @@ def init_worker(init: WorkerInit) -> None:
 
 
 def single_threaded() -> Callable[[], None]:
-    """Run OpenCV's calls and the BLAS behind numpy on the calling thread; returns the function
-    that puts the thread counts back. A frame's OpenCV and BLAS work is a few small calls: their
-    pools' spinning helper threads cost 40% more CPU than the build itself and steal the other
-    workers' cores. No value depends on it (a small product is split over threads by columns,
-    each summed as on one thread; OpenCV's draws are exact)."""
+    """Run OpenCV's calls and the BLAS behind numpy on the calling thread (returns the function that
+    puts the thread counts back): for a frame's few small calls their pools' spinning helper threads
+    cost 40% more CPU than the build itself. No value depends on it."""
     import cv2
     from threadpoolctl import threadpool_limits
 
@@ -403,8 +401,8 @@ def chunks_of(items: Sequence) -> list[list]:
 
 
 class Runner:
-    """The seam both engines implement: `imap(method, items, desc)` yields one `Worker` method's
-    results over `chunks_of(items)` in item order as they come, `close()` releases what it started."""
+    """The seam both engines implement: `imap` yields a `Worker` method's results over
+    `chunks_of(items)` in item order as they come; `close()` releases what it started."""
 
     def map(self, method: str, items: Sequence, desc: str) -> list:
         """`method` of the workers over `items` in chunks: the results in item order."""
