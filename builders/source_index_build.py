@@ -260,7 +260,7 @@ def _row(values, n: int) -> list[float]:
 
 def _suspects(batch: list, matrices: list[np.ndarray]) -> list[int]:
     """The rows of an annotation batch check_annotation may refuse (the others pass it): every row
-    unless all three fields are lists of numbers of the expected lengths, else the non-finite ones."""
+    unless all fields are lists of numbers of the right lengths, else those not finite or sized <= 0."""
     try:
         for name in ("translation", "size", "rotation"):
             msgspec.convert([getattr(r, name) for r in batch], list[list[float]])
