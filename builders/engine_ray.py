@@ -121,6 +121,10 @@ def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits |
 # --- the actor (runs in Ray worker processes) -------------------------------------------------
 
 
+def _encode_error(exc: MoralBenchError) -> tuple[str, str]:
+    return ("error", f"{type(exc).__name__}\n{exc}")
+
+
 def _decode_error(payload: str) -> MoralBenchError:
     """The driver-side copy of an error a worker raised on purpose: the same class when it takes
     a message alone (every moral_bench.errors class but MissingExtra), else its nearest base, so
@@ -149,7 +153,7 @@ class _FrameActor:
             try:
                 result = ("ok", worker.call(self._method, pickle.loads(chunk)))
             except MoralBenchError as exc:
-                result = ("error", f"{type(exc).__name__}\n{exc}")
+                result = _encode_error(exc)
             out.append(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
         return {"index": np.asarray(batch["index"]), "out": np.array(out, dtype=object)}
 

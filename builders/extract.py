@@ -48,6 +48,7 @@ NUSCENES_TABLES: tuple[str, ...] = (
 SPLITS_FILE = "splits.json"  # custom scene split inside a version folder (synthetic sources)
 # RadarPointCloud filters covering every int8 value: keep every detection with its quality fields.
 _ALL_STATES = frozenset(range(-128, 128))
+_KEEP_EVERY_STATE = dict.fromkeys(("invalid_states", "dynprop_states", "ambig_states"), _ALL_STATES)
 
 _DEVKITS: dict[tuple[str, str], object] = {}
 
@@ -197,13 +198,7 @@ def read_radar_points(path: str, sample_token: str) -> np.ndarray:
         raw = b""
     header = _radar_header_points(raw) if path.endswith(".pcd") else None
     if header is None or len(raw) - header[1] <= header[0] * _RADAR_DTYPE.itemsize:
-        return source_checks.read_radar(
-            path,
-            sample_token,
-            invalid_states=_ALL_STATES,
-            dynprop_states=_ALL_STATES,
-            ambig_states=_ALL_STATES,
-        ).points
+        return source_checks.read_radar(path, sample_token, **_KEEP_EVERY_STATE).points
     n, offset = header
     records = np.frombuffer(raw, dtype=_RADAR_DTYPE, count=n, offset=offset)
     rows = structured_to_unstructured(records, dtype=np.float64)  # np.array(points) of the devkit
@@ -287,12 +282,8 @@ class Source(parts.KeyframeSource):
         return self._ego_pose(kf[1], kf[0]["token"])
 
     def _calibration(self, sd: dict, sample_token: str) -> dict:
-        return source_checks.check_pose(
-            self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]),
-            self._calibration_table,
-            sample_token,
-            "calibrated_sensor",
-        )
+        record = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        return source_checks.check_pose(record, self._calibration_table, sample_token, "calibrated_sensor")
 
     def _lidar(self, kf: tuple[dict, dict]) -> tuple[np.ndarray, dict]:
         """The LIDAR_TOP file's rows (one checked read) and its calibration."""

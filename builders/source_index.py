@@ -232,14 +232,8 @@ class IndexSource(parts.KeyframeSource):
         return _pose_record(self._pose_rows[kf[0]])
 
     def _telemetry(self, kf, scene_name: str, ego: parts.EgoFrame) -> Telemetry:
-        num, i = self._num, kf[0]
-        return Telemetry(
-            float(num["speed"][i]),
-            float(num["yaw_rate"][i]),
-            float(num["steering"][i]),
-            float(num["heading"][i]),
-            self._str("telemetry_source", i),
-        )
+        values = (float(self._num[c][kf[0]]) for c in ("speed", "yaw_rate", "steering", "heading"))
+        return Telemetry(*values, self._str("telemetry_source", kf[0]))
 
     def _lidar(self, kf) -> tuple[np.ndarray, dict]:
         i, token, _ = kf
