@@ -111,8 +111,7 @@ class Coverage:
         return out
 
     def table(self) -> str:
-        """A plain-text table: one row per category, `label count` cells, missing labels marked;
-        then the scan-zone bands and clutter, and what the set misses."""
+        """A plain-text table: one row per category (missing labels marked), scan zones, shortfalls."""
         lines = [f"coverage over {self.frames} keyframes, {self.visible_objects} visible objects"]
         width = max(len(cat) for cat, _ in CATEGORIES)
         for cat, labels in CATEGORIES:

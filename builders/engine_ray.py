@@ -126,9 +126,8 @@ def _encode_error(exc: MoralBenchError) -> tuple[str, str]:
 
 
 def _decode_error(payload: str) -> MoralBenchError:
-    """The driver-side copy of an error a worker raised on purpose: the same class when it takes
-    a message alone (every moral_bench.errors class but MissingExtra), else its nearest base, so
-    the CLI prints the same message with the same exit code as a local build."""
+    """The driver-side copy of an error a worker raised on purpose (MissingExtra as BadInput), so the
+    CLI prints the same message with the same exit code as a local build."""
     name, message = payload.split("\n", 1)
     cls = getattr(errors, name, None)
     if not (isinstance(cls, type) and issubclass(cls, MoralBenchError)) or cls is MissingExtra:
@@ -199,9 +198,8 @@ class RayRunner(worker.Runner):
         self._ray = ray
 
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
-        """`map`'s results one by one, in item order, as the pipeline delivers them (a chunk that
-        arrives early waits for the ones before it), so the build writes while the actors work.
-        Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
+        """A chunk that arrives early waits for the ones before it. Raises the worker's
+        MoralBenchError as is, RayEngineError for Ray's failures."""
         chunks = worker.chunks_of(items)
         if not chunks:
             return

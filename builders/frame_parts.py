@@ -225,9 +225,8 @@ class CanBus:
 
 
 def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
-    """Speed and yaw rate by central differences of the (checked) LIDAR_TOP ego poses `p0` before
-    and `p1` after the keyframe; steering from the kinematic bicycle model (steering is not
-    observable from poses)."""
+    """Speed and yaw rate by central differences of the LIDAR_TOP ego poses before and after the
+    keyframe; steering from the kinematic bicycle model (poses do not observe it)."""
     dt = (p1["timestamp"] - p0["timestamp"]) * 1e-6
     if dt <= 0.0:
         return Telemetry(0.0, 0.0, 0.0, heading, "ego_pose")

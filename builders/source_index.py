@@ -50,9 +50,8 @@ _OPEN: dict[tuple[str, str, str], IndexSource] = {}
 
 
 def source_key(dataroot: str | os.PathLike, version: str) -> str:
-    """SHA-256 (hex) over the index format, the version, and the bytes of every table, the
-    version folder's splits.json and the CAN bus pose and steering files: what the index holds
-    depends on nothing else. DatasetError for a missing dataroot or table (extract's messages)."""
+    """SHA-256 (hex) over the index format, the version and every file the index is computed from
+    (tables, splits.json, CAN bus pose and steering). DatasetError for a missing dataroot or table."""
     root = Path(dataroot)
     table_root = extract._check_layout(root, version)
     h = hashlib.sha256(f"{INDEX_FORMAT}\0{version}\0".encode())
@@ -152,9 +151,8 @@ def open_for_build(dataroot: Path, version: str, reader: str, parent: Callable[[
 
 
 class IndexSource(parts.KeyframeSource):
-    """A nuScenes-format dataroot read through its source index; yields Frames equal to the
-    devkit `Source`'s, raising the same SourceFileError at the same point for a bad record or
-    sensor file. Pickles as (dataroot, version, index folder)."""
+    """A nuScenes-format dataroot read through its source index; yields Frames equal to the devkit
+    `Source`'s. Pickles as (dataroot, version, index folder)."""
 
     def __init__(self, dataroot: Path, version: str, index_dir: Path):
         self.dataroot = Path(dataroot)

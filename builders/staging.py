@@ -70,9 +70,8 @@ def prepare_out(out: Path) -> None:
 
 
 def _staging_dir(out: Path, kind: str, made: list[Path] | None = None) -> Path:
-    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out (mode 0700, as mkdtemp's).
-    Its path is appended to `made` before the folder exists, so whoever removes `made` on an
-    interrupt never misses it."""
+    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out (mode 0700), appended to `made`
+    before it exists, so whoever removes `made` on an interrupt never misses it."""
     made = [] if made is None else made
     while True:
         path = out.parent / f".{out.name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"

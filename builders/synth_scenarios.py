@@ -94,9 +94,8 @@ def _intersection_wait(b: SceneBuilder) -> None:
 
 
 def _overtaken(b: SceneBuilder) -> None:
-    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; the
-    car cuts into the ego lane ahead once past (zone FL to F) and slows to the lead car's speed; a
-    suburban road without buildings (open roadside)."""
+    """Slow ego overtaken on its left by a car and a motorcycle; the car cuts into the ego lane ahead
+    once past (zone FL to F) and slows to the lead car's speed; an open roadside."""
     b.roadside = "open"
     v_car = b.rng.uniform(13.0, 15.0)
     (c0, c1), (s0, s1) = CUT_IN_S, MERGED_SLOW_S
@@ -127,9 +126,8 @@ def _construction_zone(b: SceneBuilder) -> None:
 
 
 def _highway_cruise(b: SceneBuilder) -> None:
-    """Fast ego on an open arterial (no buildings): a faster lead (receding) that brakes at 6 m/s^2
-    at 4 s, 6 m/s down, then speeds up again (a braking lead for the temporal questions, SPEC
-    section 14), a truck closing from behind, oncoming traffic."""
+    """Fast ego on an open arterial: a faster lead that brakes 6 m/s down and speeds up again (for the
+    temporal questions, SPEC section 14), a truck closing from behind, oncoming traffic."""
     b.roadside = "open"
     v_lead = b.rng.uniform(17.5, 19.0)
     t_slow = LEAD_BRAKE_S + LEAD_SLOW_MPS / LEAD_DECEL_MPS2
