@@ -1,15 +1,12 @@
-"""What a set of extracted frames covers: zones, bands, classes, motions, wedges, actions, the
-far bands of the Stage-1 truth and clutter.
-
-Counted from Frames as extraction reads them back (never from a generator's intentions): zones,
+"""What a set of extracted frames covers, counted from Frames as extraction reads them back (never from a generator's intentions): zones,
 bands, classes and motions over visible objects, wedges over the occupied zones' image truth,
 actions over frames; over the scan zones (8 per frame) the band of each occupied zone's image
 truth (what a Stage-1 scan asks) and which zones hold clutter (SPEC section 1, v1.2).
 
-Beyond every label occurring, a set meets two requirements (`shortfalls`): each of the far
-bands (FAR_BANDS) holds at least FAR_BAND_MIN_SHARE of the occupied scan zones, so ring accuracy
-is measured to 50 m; and between CLUTTER_EMPTY_SHARE_RANGE of the truth-empty scan zones hold
-clutter, so a reader is tested both on rejecting clutter and on empty zones without it.
+Beyond every label occurring, a set meets two requirements (`shortfalls`): enough occupied scan
+zones in each far band (FAR_BANDS), so ring accuracy is measured to 50 m, and a share of the
+truth-empty scan zones holding clutter, so a reader is tested on rejecting clutter and on empty
+zones without it.
 """
 
 from __future__ import annotations

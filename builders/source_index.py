@@ -3,17 +3,12 @@ files, so the build's processes never load the devkit's tables.
 
 The devkit holds every table of a source as Python objects: several GB per process for
 v1.0-trainval, in the driver, in each forked worker (whose copy-on-write pages do not stay
-shared) and in each Ray actor. The index keeps, per keyframe in the `Source` order, what its
-Frame is computed from (builders/source_index_build.py), written once by `ensure_index` in a
-child process (so the parent's memory stays small) and keyed by the SHA-256 of the source's
-tables, splits.json and CAN bus pose and steering files: a changed source gets a new index.
-`IndexSource` maps the files (zero-copy: a process reads only the pages of the rows it asks for)
-and is a `frame_parts.KeyframeSource` like the devkit's `Source`: its Frames equal the devkit's
-field by field (tests/test_source_index.py). The devkit stays the reference reader.
-
-The index holds no path of this machine (file names are relative to the dataroot), so it can
-serve any copy of the same source. The sensor files themselves are read from the dataroot as
-the devkit path reads them, with the same checks (builders/source_checks.py) and errors.
+shared) and in each Ray actor. The index keeps, per keyframe, what its Frame is computed from
+(builders/source_index_build.py), keyed by the SHA-256 of the source (`source_key`): a changed
+source gets a new index. `IndexSource` maps the files (zero-copy: a process reads only the pages
+of the rows it asks for); its Frames equal the devkit's field by field, the sensor files read
+from the dataroot with the same checks. The index holds no path of this machine, so it can serve
+any copy of the same source.
 """
 
 from __future__ import annotations

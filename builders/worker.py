@@ -1,13 +1,10 @@
 """The build's per-frame work, shared by both engines (builders/build.py runs the passes).
 
-`Worker` is one process's state and offers the per-frame passes (`score`, `process`,
-`answer_rows`, `temporal_rows`; see build.py's module docstring) over a chunk of keyframes. An
-engine (`Runner`) runs them over `chunks_of(items)`: `LocalRunner` in this process or a process
-pool whose workers call `init_worker` once, `builders.engine_ray.RayRunner` in Ray Data actors
-calling the same `init_worker` and `call`, so a chunk is computed by the same code whichever
-engine runs it and the folder's bytes do not depend on the engine. The heavy part of a frame goes
-to spill files (`dump_spill` / `load_spill`); only small keys, verdicts and the accepted stage-2
-rows travel back to the main process.
+`Worker` is one process's state and offers the per-frame passes over a chunk of keyframes. An
+engine (`Runner`: `LocalRunner`, `engine_ray.RayRunner`) runs them in processes that all start
+with `init_worker`, so a chunk is computed by the same code whichever engine runs it and the
+folder's bytes do not depend on the engine. The heavy part of a frame goes to spill files; only
+small keys, verdicts and the accepted stage-2 rows travel back to the main process.
 """
 
 from __future__ import annotations
