@@ -11,9 +11,8 @@ Ray Data pipeline:
 and the chunks are the local engine's, every result put back in chunk order: a ray build is
 byte-identical to a local one, for any number of workers.
 
-Memory: rows are small; the heavy part of a frame goes to the build's spill folder as in the
-local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the
-dataroot must be on storage every node sees (docs/scale.md).
+Memory: the driver holds no image (spill files, as in the local engine); on a cluster the spill
+folder (beside `--out`) and the dataroot must be on storage every node sees (docs/scale.md).
 
 Faults: a worker that dies (killed, out of memory) is restarted by Ray up to `max_restarts` times
 and its chunks are rerun (`max_task_retries`); every pass is idempotent (a chunk's spill files are

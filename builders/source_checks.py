@@ -1,11 +1,9 @@
 """Checks of the source files a build reads, where they are read, naming the file and the keyframe.
 
-A nuScenes download holds about 1.4 million sensor files; when one is missing, empty, truncated
-or malformed, the devkit fails with a bare AssertionError or ValueError (or, for an empty LiDAR
-file, silently yields no points). Every reader here checks first and raises `SourceFileError`
-(a DatasetError: exit 2) naming the file, the sample token and what was expected, so the user
-can find and re-download that one file. `build --skip-bad-frames` drops such a keyframe instead
-and lists it in the manifest and the card.
+For a missing, empty, truncated or malformed file of the 1.4 million of a nuScenes download, the
+devkit fails with a bare AssertionError or ValueError (or yields no points); these check first and
+raise `SourceFileError` (exit 2) naming the file, the sample token and what was expected, so the
+user can restore that one file; `build --skip-bad-frames` drops such a keyframe instead.
 
 The readers (`read_lidar`, `read_radar`, `read_camera`) and the record checks (`check_annotation`,
 `check_pose`, `check_can`: every numeric field a keyframe is built from) each name their file or

@@ -1,9 +1,8 @@
 """`moral-bench synth`: procedural scenes written in the exact nuScenes on-disk format.
 
-`synthesize(out, ...)` writes `out/v1.0-synth/` (all 13 tables with their full fields plus
-`splits.json`), `out/samples/` (LIDAR_TOP `.pcd.bin`, five RADAR_* `.pcd`, six camera
-JPEGs), `out/sweeps/` (only with sweeps=True), `out/can_bus/` (pose, vehicle_monitor,
-steeranglefeedback) and `out/maps/`. The official devkit loads it without patching.
+`synthesize(out, ...)` writes `out/v1.0-synth/` (all 13 tables plus `splits.json`), the sensor
+files under `out/samples/` (and `out/sweeps/`), `out/can_bus/` and `out/maps/`; the official devkit
+loads it without patching.
 
 The sensors (builders/synth_sensors.py) simulate the scripted world (builders/synth_world.py,
 synth_scenarios.py); annotation point counts come from the generated points, ego_pose agrees with

@@ -1,11 +1,9 @@
 """The procedural world behind `moral-bench synth`: roads, the ego, actors and clutter.
 
-Everything lives on a flat ground plane (z = 0) in a global frame. A road is a circular
-arc (or a straight line) described by its start point, start heading and curvature;
-positions on it are road coordinates (s along the centre line of the ego lane, d to the
-left of it, metres). Motion is scripted as piecewise-linear speed profiles along s and d,
-so positions, velocities and accelerations are exact closed forms at any time, and every
-sensor, table and CAN message reads the same trajectories.
+Everything lives on a flat ground plane (z = 0). A road is a circular arc (or a straight line);
+positions on it are road coordinates (s along the centre line of the ego lane, d to its left,
+metres). Motion is scripted as piecewise-linear speed profiles along s and d, so positions,
+velocities and accelerations are exact closed forms, the same for every sensor, table and message.
 
 The scenario scripts (builders/synth_scenarios.py) place the actors and line the roads with
 unannotated structure of two kinds (`ROADSIDES`), so a known share of the zones holds LiDAR
