@@ -1,10 +1,9 @@
 """Writing the source index (builders/source_index.py reads it): the nuScenes tables read once,
 without the devkit, into two Arrow files of what a build reads per keyframe.
 
-The tables are decoded with msgspec into records of only the fields the build reads, one batch
-at a time, so the memory is the file's bytes and one batch rather than the devkit's Python objects
-of every table. A table msgspec refuses (NaN or Infinity, which Python's json and so the devkit
-accept, or a malformed file) is read again with Python's json, whose errors the devkit's load names.
+The tables are decoded with msgspec into records of only the fields the build reads, a batch at a
+time, so the memory is the file's bytes and one batch; a table msgspec refuses (NaN or Infinity,
+which the devkit's json accepts, or a malformed file) is read again with Python's json.
 
 What the devkit path computes from the tables alone is computed here with the same functions
 (builders/frame_parts.py), annotation velocities as the devkit's `box_velocity` (vectorised: the

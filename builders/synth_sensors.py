@@ -1,10 +1,8 @@
 """Sensor simulation for `moral-bench synth`: LiDAR ray casting, Doppler radar, pinhole cameras.
 
-All inputs are in the ego frame (x forward, y left, z up, metres). Boxes are arrays of rows
-[cx, cy, cz, width, length, height, yaw] (centre, nuScenes size order, yaw from x). The
-sensor rigs are modelled on the nuScenes Renault Zoe: a 32-beam LIDAR_TOP at 20 Hz, five
-ARS408-like radars, six cameras. Outputs are what the sensors would write, in the sensor
-frames and byte formats of nuScenes (see `write_lidar`, `write_radar`, `camera_jpeg`).
+All inputs are in the ego frame (x forward, y left, z up, metres); boxes are rows [cx, cy, cz,
+width, length, height, yaw]. The rigs are modelled on the nuScenes Renault Zoe; outputs are what
+its sensors would write, in the sensor frames and byte formats of nuScenes.
 """
 
 from __future__ import annotations

@@ -1,14 +1,11 @@
 """A source of nuScenes v1.0-trainval's size, for measuring a build at the paper's scale.
 
-`write_trainval(out)` simulates a small base source once (`synthesize`: 10 scenes of 40
-keyframes) and writes `out/v1.0-trainval/` as copies of its scenes with fresh tokens: 850 scenes
-named as the official train (700) and val (150) scenes, so the devkit's official split applies
-(no splits.json) and the CAN bus blacklist falls back to the ego poses where real trainval does.
-Each copy's keyframe sensor files are hard links to the base's. Sweeps (`_add_sweeps`: about 2.7
-million sample_data and ego_pose rows, as trainval has) and filler copies of instance tracks 300 m
-away (annotated, never visible: trainval's 1.17 million annotations) give the tables trainval's
-size; they are written record by record (msgspec), so memory holds only the base source. A
-benchmark fixture in the exact on-disk format, not data: its scenes repeat the base's scenarios.
+`write_trainval(out)` simulates a small base source once and writes `out/v1.0-trainval/` as copies
+of its scenes with fresh tokens, named as the official train and val scenes (the devkit's split
+applies; the CAN bus blacklist falls back to the ego poses where real trainval does), sensor files
+hard-linked. Sweeps and filler copies of instance tracks 300 m away (annotated, never visible) give
+the tables trainval's size, written record by record so memory holds only the base source. A
+benchmark fixture, not data: its scenes repeat the base's scenarios.
 """
 
 from __future__ import annotations
