@@ -156,17 +156,13 @@ def _write_tables(out: Path, base: Path, names: list[str], target_annotations: i
         links += _sample_data(out, base, tables["sample_data"], cp, writers["sample_data"])
         for f in range(1 + max(fillers.values(), default=0)):
             _annotations(tables, fillers, cp, f, writers)
-    for r in tables["map"]:
-        writers["map"].write(dict(r, log_tokens=_map_logs(r, tables, map_logs)))
+    for r in tables["map"]:  # each map lists the copied logs of its location
+        location = next(log["location"] for log in tables["log"] if log["token"] in r["log_tokens"])
+        writers["map"].write(dict(r, log_tokens=map_logs[location]))
     counts = {name: w.count for name, w in writers.items()}
     for w in writers.values():
         w.close()
     return {"counts": counts, "links": links}
-
-
-def _map_logs(map_record: dict, tables: dict, map_logs: dict) -> list[str]:
-    location = next(log["location"] for log in tables["log"] if log["token"] in map_record["log_tokens"])
-    return map_logs[location]
 
 
 def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _TableWriter) -> int:
