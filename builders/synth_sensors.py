@@ -40,19 +40,16 @@ class Calibration:
         return math.atan2(m[1, 0], m[0, 0])
 
 
-def _yaw_q(yaw_deg: float) -> tuple[float, float, float, float]:
+def _yaw_q(yaw_deg: float, base: Quaternion | None = None) -> tuple[float, float, float, float]:
+    """The rotation by `yaw_deg` about z (after `base`), rounded as the tables store it."""
     q = Quaternion(axis=[0.0, 0.0, 1.0], degrees=yaw_deg)
-    return tuple(round(float(v), 10) for v in q.elements)
+    return tuple(round(float(v), 10) for v in (q if base is None else q * base).elements)
 
 
 # Camera axes (x right, y down, z forward) expressed in the ego frame for a forward camera.
 _CAM_BASE = Quaternion(matrix=np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
 CAMERA_WIDTH, CAMERA_HEIGHT = 800, 450  # half the nuScenes 1600 x 900, intrinsics scaled alike
-
-
-def _cam_q(yaw_deg: float) -> tuple[float, float, float, float]:
-    q = Quaternion(axis=[0.0, 0.0, 1.0], degrees=yaw_deg) * _CAM_BASE
-    return tuple(round(float(v), 10) for v in q.elements)
+_cam_q = functools.partial(_yaw_q, base=_CAM_BASE)
 
 
 def _intrinsic(focal: float) -> tuple[tuple[float, ...], ...]:
