@@ -169,9 +169,8 @@ _RADAR_HEADER_MAX_BYTES = 4096  # source_checks: the header lies within the firs
 
 
 def _radar_header_points(raw: bytes) -> tuple[int, int] | None:
-    """(points, offset of the binary data) when `raw` starts with the standard nuScenes radar
-    header (every line as _RADAR_HEADER, ASCII, within the first 4 kB, WIDTH = POINTS >= 1),
-    else None (the checked devkit read then reports, or reads, whatever the file holds)."""
+    """(points, offset of the binary data) when `raw` starts with the standard nuScenes radar header
+    (within the first 4 kB, WIDTH = POINTS >= 1), else None (the checked devkit read takes over)."""
     lines = raw[:_RADAR_HEADER_MAX_BYTES].split(b"\n", len(_RADAR_HEADER))
     if len(lines) <= len(_RADAR_HEADER):
         return None
@@ -210,9 +209,8 @@ def read_radar_points(path: str, sample_token: str) -> np.ndarray:
 
 
 def load_splits(dataroot: Path, version: str) -> dict[str, str]:
-    """Scene name -> "train" | "val": the version folder's splits.json if it has one (synthetic
-    sources), else the devkit's official split (mini_train/mini_val, train/val). DatasetError for a
-    malformed splits.json or a version whose split is unknown."""
+    """Scene name -> "train" | "val": the version folder's splits.json if it has one, else the
+    devkit's official split. DatasetError for a malformed splits.json or an unknown split."""
     path = Path(dataroot) / version / SPLITS_FILE
     if path.is_file():
         try:

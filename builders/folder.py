@@ -270,12 +270,9 @@ def frames_row(
     detections: Sequence[Mapping],
     wedges: Sequence[Wedge] | None = None,
 ) -> dict:
-    """One `frames` row without its images (bev and the six cameras are added by the writer).
-
-    `zones` is the image truth (`truth_zones`); `wedges` (default `render.drawn_wedges(frame)`) the
-    list the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the
-    same ids as the detections; TTC null = infinite.
-    """
+    """One `frames` row without its images; `zones` is the image truth, `wedges` (default
+    `render.drawn_wedges(frame)`) those the image was drawn from. Object ids are the detections'
+    (`obj_NN` in `Frame.visible_objects` order); TTC null = infinite."""
     if wedges is None:
         wedges = drawn_wedges(frame)
     visible = frame.visible_objects

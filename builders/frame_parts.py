@@ -242,9 +242,8 @@ def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
 def keyframe_order(
     scenes: Iterable[tuple[str, str]], sample: Callable[[str], tuple[int, str]]
 ) -> list[tuple[str, int, str]]:
-    """(scene name, k, sample token) of every keyframe in the readers' order: `scenes` (name, first
-    sample token) by name, each scene's linked samples by timestamp (`sample(token)`: a sample's
-    timestamp and next token)."""
+    """(scene name, k, sample token) of every keyframe: `scenes` (name, first sample token) by name,
+    each scene's linked samples (`sample(token)`: its timestamp and next token) by timestamp."""
     out = []
     for name, token in sorted(scenes, key=lambda scene: scene[0]):
         samples = []

@@ -169,9 +169,8 @@ def read_radar(path: str | Path, sample_token: str | None, **filters):
 
 
 def read_camera(path: str | Path, sample_token: str | None, channel: str) -> bytes:
-    """The bytes of a camera JPEG as stored in the source, after decoding them once (every
-    byte of the compressed stream, pixels at 1/8 scale): a zero-byte or truncated JPEG would
-    otherwise be embedded and fail only when a user loads the row."""
+    """The bytes of a camera JPEG as stored, after decoding them once: a zero-byte or truncated JPEG
+    would otherwise be embedded and fail only when a user loads the row."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)

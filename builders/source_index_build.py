@@ -232,19 +232,14 @@ def _error_row(position: int, exc: SourceFileError, dataroot: Path) -> tuple[int
     return position, source_checks.dataroot_relative(path, str(dataroot)), message[len(path) :], exc.problem
 
 
-def _floats(values, n: int) -> list[float]:
-    """A record's n numbers as floats; NaN for a value its check rejects (never read then)."""
-    if source_checks._finite_numbers(values, n):
-        return [float(v) for v in values]
-    return [float("nan")] * n
-
-
 def _pose_floats(record: dict | None) -> list[float]:
-    """The 7 floats (translation, rotation) of an ego_pose or calibrated_sensor record; NaN
-    without one (a channel the keyframe lacks)."""
-    if record is None:
-        return [float("nan")] * 7
-    return _floats(record["translation"], 3) + _floats(record["rotation"], 4)
+    """The 7 floats (translation, rotation) of an ego_pose or calibrated_sensor record; NaN for
+    what its check rejects (never read then) and without one (a channel the keyframe lacks)."""
+    out = []
+    for name, n in (("translation", 3), ("rotation", 4)):
+        values = None if record is None else record[name]
+        out += [float(v) for v in values] if source_checks._finite_numbers(values, n) else [float("nan")] * n
+    return out
 
 
 def _row(values, n: int) -> list[float]:

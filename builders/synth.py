@@ -118,10 +118,6 @@ class SynthReport:
         return head + "\n" + self.coverage.table() + temporal
 
 
-def _token(seed: int, *key) -> str:
-    return hashlib.md5(":".join(str(k) for k in (seed, *key)).encode()).hexdigest()
-
-
 def scene_numbers(count: int) -> list[int]:
     """The first `count` scene numbers from 1, skipping the CAN-blacklisted ones."""
     return list(itertools.islice((n for n in itertools.count(1) if n not in CAN_BLACKLIST), count))
@@ -162,7 +158,6 @@ class _Writer:
         self.seed = seed
         self.sweeps = sweeps
         self.tables: dict[str, list[dict]] = {name: [] for name in NUSCENES_TABLES}
-        self.tok = lambda *key: _token(seed, *key)
         for table, rows in (("category", CATEGORIES), ("attribute", ATTRIBUTES)):
             for name, desc in rows:
                 self.tables[table].append({"token": self.tok(table, name), "name": name, "description": desc})
@@ -178,6 +173,10 @@ class _Writer:
         for sub in ("can_bus", "maps", VERSION):
             (root / sub).mkdir(parents=True, exist_ok=True)
         self.maps: dict[str, list[str]] = {}
+
+    def tok(self, *key) -> str:
+        """A table token: the MD5 of (seed, kind, key)."""
+        return hashlib.md5(":".join(str(k) for k in (self.seed, *key)).encode()).hexdigest()
 
     # --- one scene -----------------------------------------------------------------------------
     def scene(self, index: int, number: int, scene: world.SceneSpec, samples: int) -> None:
@@ -273,8 +272,7 @@ class _Writer:
         return sample_tokens
 
     def _times(self, modality: str, key_times: list[float]) -> Iterator[tuple[float, int, bool]]:
-        """(time, index of the sample it belongs to, is_key_frame) in time order; sweeps point to
-        the next sample."""
+        """(time, index of its sample, is_key_frame) in time order; sweeps point to the next sample."""
         rate = sensors.CHANNEL_RATES_HZ[modality]
         for k, t in enumerate(key_times):
             if self.sweeps and k > 0:
@@ -285,9 +283,8 @@ class _Writer:
             yield t, k, True
 
     def _channel(self, run: _SceneRun, cal) -> None:
-        """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar
-        channels fill `run`'s keyframe hit counts and visibility, which the radar channel and the
-        annotations read (CALIBRATIONS lists LiDAR first)."""
+        """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar fill
+        `run`'s hit counts and visibility, which the radar and the annotations read (LiDAR first)."""
         ext = {"lidar": "pcd.bin", "radar": "pcd", "camera": "jpg"}[cal.modality]
         records = []
         for j, (t, k, key) in enumerate(self._times(cal.modality, run.key_times)):

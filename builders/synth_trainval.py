@@ -185,8 +185,7 @@ def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _Ta
 
 
 def _sweep_pose(p0: dict, p1: dict, w: float, token: str, ts: int) -> dict:
-    """The ego pose a fraction `w` of the way from keyframe pose p0 to p1 (the synthetic ego turns
-    about z only: its yaw is interpolated)."""
+    """The ego pose a fraction `w` of the way from keyframe pose p0 to p1 (yaw interpolated)."""
     yaw0, yaw1 = (2.0 * math.atan2(p["rotation"][3], p["rotation"][0]) for p in (p0, p1))
     dyaw = math.atan2(math.sin(yaw1 - yaw0), math.cos(yaw1 - yaw0))
     xyz = [round(a + w * (b - a), 6) for a, b in zip(p0["translation"], p1["translation"], strict=True)]
