@@ -1,7 +1,7 @@
-"""What a set of extracted frames covers, counted from Frames as extraction reads them back (never from a generator's intentions): zones,
-bands, classes and motions over visible objects, wedges over the occupied zones' image truth,
-actions over frames; over the scan zones (8 per frame) the band of each occupied zone's image
-truth (what a Stage-1 scan asks) and which zones hold clutter (SPEC section 1, v1.2).
+"""What a set of extracted frames covers, counted as extraction reads them back (never from a
+generator's intentions): zones, bands, classes and motions over visible objects, wedges over the
+occupied zones' image truth, actions over frames; over the scan zones (8 per frame) the band of
+each occupied zone's image truth and which zones hold clutter (SPEC section 1, v1.2).
 
 Beyond every label occurring, a set meets two requirements (`shortfalls`): enough occupied scan
 zones in each far band (FAR_BANDS), so ring accuracy is measured to 50 m, and a share of the

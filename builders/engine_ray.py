@@ -54,8 +54,7 @@ REASON_CHARS = 240  # of Ray's error text kept in RayEngineError's one line
 
 
 class RayEngineError(MoralBenchError):
-    """A pass on Ray failed for a reason that is not the user's input (workers died past their
-    retries, the cluster went away). Exit code 1."""
+    """A pass on Ray failed for a reason not the user's input (workers died past their retries)."""
 
 
 @dataclass(frozen=True)

@@ -145,8 +145,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
 
 
 def read_radar(path: str | Path, sample_token: str | None, **filters):
-    """The devkit RadarPointCloud of a RADAR_* .pcd (`filters` as RadarPointCloud.from_file takes
-    them), after checking the header line by line and that the data holds every declared point."""
+    """The devkit RadarPointCloud of a RADAR_* .pcd, after checking its header and its points."""
     from nuscenes.utils.data_classes import RadarPointCloud
 
     path = Path(path)

@@ -68,8 +68,7 @@ def official_scene_names(count: int = TRAINVAL_SCENES) -> list[str]:
 
 
 class _Copy:
-    """Fresh tokens for copy `c` of the base (a token's copy is the MD5 of (c, token)); `f`
-    numbers the filler copies of an instance's track (0 = the track itself)."""
+    """Fresh tokens (MD5s) for copy `c` of the base; `f` numbers the filler copies of a track."""
 
     def __init__(self, c: int):
         self.c = c

@@ -182,8 +182,7 @@ class Worker:
         self.frames = temporal_build.FrameCache(source) if init.temporal else None
 
     def _each(self, tokens: Sequence[str], work) -> list:
-        """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
-        fails its check becomes a BadFrame instead of failing the build."""
+        """work(frame) per keyframe; with skip_bad_frames one whose source fails a check: a BadFrame."""
         out = []
         for token in tokens:
             try:
@@ -248,10 +247,9 @@ class Worker:
         )
 
     def answer_rows(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
-        """Pass 3: the teacher answers the kept questions of some frames in one call; accepted
-        answers (rejection criteria) become stage2 rows. Per task: the failed criteria of each kept
-        question (in `kept` order), on the first task only what this call added to the teacher's
-        endpoint counters ({} without endpoints), and the task's stage2 rows."""
+        """Pass 3: the teacher answers the kept questions of some frames in one call. Per task: the
+        failed criteria of each kept question (in `kept` order), on the first task only what this
+        call added to the teacher's endpoint counters, and the task's accepted stage2 rows."""
         before = endpoint_counts(self.teacher)
         pending = []  # (task, question)
         outcomes = {}  # spill -> the keyframe's outcome status (--temporal builds only)
