@@ -310,15 +310,12 @@ class Source(parts.KeyframeSource):
         for ann_token in sample["anns"]:
             ann = nusc.get("sample_annotation", ann_token)
             source_checks.check_annotation(ann, self._annotation_table, sample["token"])
-            box = nusc.get_box(ann_token)
             fields = dict(ann, visibility=parts.visibility_bin(ann["visibility_token"]))
-            box_parts = parts.Box(box.center, box.wlh, box.rotation_matrix)
-            out.append(
-                parts.annotation_object(fields, box_parts, nusc.box_velocity(ann_token), ego, ego_speed)
-            )
+            devkit_box = nusc.get_box(ann_token)
+            box = parts.Box(devkit_box.center, devkit_box.wlh, devkit_box.rotation_matrix)
+            out.append(parts.annotation_object(fields, box, nusc.box_velocity(ann_token), ego, ego_speed))
         return tuple(out)
 
-    # --- telemetry -------------------------------------------------------------------------
     def _telemetry(self, kf: tuple[dict, dict], scene_name: str, ego: parts.EgoFrame) -> Telemetry:
         sample, lidar_sd = kf
         heading = math.degrees(parts.yaw_of(ego.q))

@@ -240,8 +240,7 @@ road is 8th so a 10-scene set evaluates on it (scene indices 2 and 7)."""
 
 
 def build_scene(index: int, rng: np.random.Generator, samples: int) -> SceneSpec:
-    """Scene `index` of a synthetic set: scenario index % 9 (SCENARIOS) with per-scene random
-    variation; the roadside structure (clutter) is the scenario's (`ROADSIDES`)."""
+    """Scene `index` of a synthetic set: scenario index % 9 with per-scene random variation."""
     kind, description, script, location = SCENARIOS[index % len(SCENARIOS)]
     duration = (samples - 1) * KEYFRAME_INTERVAL_S
     road = random_road(rng)

@@ -115,8 +115,7 @@ def _load(root: Path, name: str) -> list[dict]:
 
 
 def _filler_counts(instances: list[dict], base_annotations: int, copies: int, target: int) -> dict[str, int]:
-    """Filler copies per base instance so that the annotations of all copies come near `target`:
-    every instance gets `whole`, the first ones (in table order) one more."""
+    """Filler copies per base instance so that the annotations of all copies come near `target`."""
     per_copy = target / copies
     extra = max(0.0, per_copy - base_annotations)
     whole = int(extra // base_annotations) if base_annotations else 0

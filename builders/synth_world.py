@@ -131,8 +131,7 @@ class Actor:
         return x, y, phi + self.yaw_rel
 
     def velocity(self, road: Road, t: float) -> tuple[float, float]:
-        """Global velocity (vx, vy) at time t: the time derivative of `state`'s position,
-        ds/dt (1 - curvature d) along the tangent plus dd/dt along the normal."""
+        """Global velocity (vx, vy) at time t: ds/dt (1 - curvature d) along the tangent, dd/dt across."""
         s = self.s0 + float(self.vs.integral(t))
         d = self.d0 + float(self.vd.integral(t))
         phi = road.heading0 + road.curvature * s
@@ -306,8 +305,7 @@ class SceneBuilder:
 def urban_clutter(
     rng: np.random.Generator, s_from: float, s_to: float, gaps: tuple[tuple[float, float], ...]
 ) -> tuple[Actor, ...]:
-    """Unannotated static structure: building facades, poles and trees along both sides,
-    leaving the s intervals of `gaps` open (a cross street)."""
+    """Unannotated facades, poles and trees along both sides, the s intervals of `gaps` left open."""
     zero = Profile.constant(0.0)
     out: list[Actor] = []
 
@@ -335,8 +333,8 @@ def urban_clutter(
 
 
 def open_clutter(rng: np.random.Generator, s_from: float, s_to: float) -> tuple[Actor, ...]:
-    """Unannotated structure of an open road: a pole every 30-45 m on the right verge, and a
-    short fence segment on the left now and then; no buildings, so far objects stay in view."""
+    """Unannotated structure of an open road (verge poles, fence segments): no buildings, so far
+    objects stay in view."""
     zero = Profile.constant(0.0)
     out: list[Actor] = []
     s = s_from + rng.uniform(0.0, 20.0)
