@@ -128,13 +128,13 @@ def _filler_counts(instances: list[dict], base_annotations: int, copies: int, ta
     return out
 
 
-def _write_tables(out: Path, base: Path, names: list[str], target_annotations: int, progress: bool) -> dict:
-    """The trainval tables from the base's, copy by copy; returns the counts and links made."""
+def _write_tables(out: Path, base: Path, names: list[str], target: int, progress: bool) -> tuple[dict, int]:
+    """The trainval tables from the base's, copy by copy; returns the record counts and links made."""
     tables = {name: _load(base, name) for name in NUSCENES_TABLES}
     _add_sweeps(tables)
     scenes = tables["scene"]
     copies = len(names) // len(scenes)
-    fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target_annotations)
+    fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target)
     writers = {name: _TableWriter(out / VERSION / f"{name}.json") for name in NUSCENES_TABLES}
     for name in SHARED:
         for r in tables[name]:
@@ -160,7 +160,7 @@ def _write_tables(out: Path, base: Path, names: list[str], target_annotations: i
     counts = {name: w.count for name, w in writers.items()}
     for w in writers.values():
         w.close()
-    return {"counts": counts, "links": links}
+    return counts, links
 
 
 def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _TableWriter) -> int:
@@ -271,20 +271,17 @@ def write_trainval(
     synth._check_out(out)
     started = time.perf_counter()
     base = out / "_pool"
-    synth.synthesize(
-        base, scenes=BASE_SCENES, samples_per_scene=samples_per_scene, seed=seed, progress=progress
-    )
+    synth.synthesize(base, BASE_SCENES, samples_per_scene, seed, progress=progress)
     base_names = [s["name"] for s in _load(base, "scene")]
     (out / VERSION).mkdir(parents=True)
-    (out / "can_bus").mkdir()
-    (out / "maps").mkdir()
+    for sub in ("can_bus", "maps"):
+        (out / sub).mkdir()
     for d in (base / "samples").iterdir():
         (out / "samples" / d.name).mkdir(parents=True)
     for p in (base / "maps").iterdir():
         os.link(p, out / "maps" / p.name)
-    written = _write_tables(out, base, names, annotations, progress)
-    links = written["links"] + _link_can_bus(out, base, base_names, names)
-    counts = written["counts"]
+    counts, links = _write_tables(out, base, names, annotations, progress)
+    links += _link_can_bus(out, base, base_names, names)
     return TrainvalReport(
         dataroot=out,
         version=VERSION,
