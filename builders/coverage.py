@@ -1,17 +1,12 @@
-"""What a set of extracted frames covers: zones, bands, classes, motions, wedges, actions, the
-far bands of the Stage-1 truth and clutter.
+"""What a set of extracted frames covers, counted as extraction reads them back (never from a
+generator's intentions): zones, bands, classes and motions over visible objects, wedges over the
+occupied zones' image truth, actions over frames; over the scan zones (8 per frame) the band of
+each occupied zone's image truth and which zones hold clutter (SPEC section 1, v1.2).
 
-Counted from Frames as extraction reads them back (never from a generator's intentions):
-zones, bands, classes and motion labels over visible objects; wedge labels over the
-occupied zones' image truth (moral_bench.truth.zone_truth: the wedge associated with each
-zone's nearest image-visible object); required actions over frames. Over the scan zones (8 per
-frame): the distance band of each occupied zone's image truth (what a Stage-1 scan asks), and
-which zones hold clutter (`Frame.clutter`, SPEC section 1, v1.2), truth-empty zones apart.
-
-Beyond every label occurring, a set meets two requirements (`shortfalls`): each of the far
-bands (FAR_BANDS) holds at least FAR_BAND_MIN_SHARE of the occupied scan zones, so ring accuracy
-is measured to 50 m; and between CLUTTER_EMPTY_SHARE_RANGE of the truth-empty scan zones hold
-clutter, so a reader is tested both on rejecting clutter and on empty zones without it.
+Beyond every label occurring, a set meets two requirements (`shortfalls`): enough occupied scan
+zones in each far band (FAR_BANDS), so ring accuracy is measured to 50 m, and a share of the
+truth-empty scan zones holding clutter, so a reader is tested on rejecting clutter and on empty
+zones without it.
 """
 
 from __future__ import annotations
@@ -54,11 +49,8 @@ def _pct(x: float) -> str:
 
 @dataclass(frozen=True)
 class Coverage:
-    """Label counts of a frame set; `counts[category][label]` for every label of the spec.
-
-    `scan_bands[band]`: occupied scan zones (a zone's nearest image-visible object) per band;
-    `empty_zones`: truth-empty scan zones; `clutter_zones` / `empty_clutter_zones`: scan zones /
-    truth-empty scan zones holding clutter (clutter_pts >= CLUTTER_MIN_PTS)."""
+    """Label counts of a frame set; `counts[category][label]` for every label of the spec, and the
+    scan zones: occupied per band, truth-empty, holding clutter (clutter_pts >= CLUTTER_MIN_PTS)."""
 
     frames: int
     visible_objects: int
@@ -115,21 +107,8 @@ class Coverage:
             )
         return out
 
-    def as_dict(self) -> dict:
-        return {
-            "frames": self.frames,
-            "visible_objects": self.visible_objects,
-            **self.counts,
-            "scan_band": dict(self.scan_bands),
-            "scan_zones": self.scan_zones,
-            "empty_zones": self.empty_zones,
-            "clutter_zones": self.clutter_zones,
-            "empty_clutter_zones": self.empty_clutter_zones,
-        }
-
     def table(self) -> str:
-        """A plain-text table: one row per category, `label count` cells, missing labels marked;
-        then the scan-zone bands and clutter, and what the set misses."""
+        """A plain-text table: one row per category (missing labels marked), scan zones, shortfalls."""
         lines = [f"coverage over {self.frames} keyframes, {self.visible_objects} visible objects"]
         width = max(len(cat) for cat, _ in CATEGORIES)
         for cat, labels in CATEGORIES:

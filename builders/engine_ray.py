@@ -1,33 +1,26 @@
 """The build's per-frame passes on Ray Data (`build --engine ray`).
 
-`RayRunner` is the second implementation of the seam `builders.worker.LocalRunner`: `map(method,
-items, desc)` runs one `Worker` method (score / process / answer_rows) over chunks of frames and
-returns the results in item order, `imap` yields them in item order as they come; `close()`
-releases what it started. Each call is one Ray Data pipeline:
+`RayRunner` is the second implementation of the seam `builders.worker.Runner`; each call is one
+Ray Data pipeline:
 
     from_items(chunks, one block per chunk)
       -> map_batches(_FrameActor, ActorPoolStrategy(size=workers), batch_size=1)
       -> iter_rows() on the driver, sorted on the chunk's stable index
 
-`_FrameActor` opens the nuScenes source and the teacher once per actor with the very function the
-local process pool uses (`worker.init_worker`), so the teacher's calls run inside the pipeline and a
-chunk is computed by the same code whichever engine runs it. The chunks are those of the local
-engine (`worker.chunks_of`), every result is put back in chunk order, and the one shard writer of
-build.py writes the folder: a ray build is byte-identical to a local one, for any number of workers.
+`_FrameActor` starts with the very function the local process pool uses (`worker.init_worker`)
+and the chunks are the local engine's, every result put back in chunk order: a ray build is
+byte-identical to a local one, for any number of workers.
 
-Memory: rows are small (frame keys, question keys, rejection verdicts, a chunk's stage-2 text rows,
-written as they come); the heavy part of a frame (PNG, camera JPEGs, rows) goes to the build's
-spill folder as in the local engine, so the driver holds no image. On a cluster that folder (beside `--out`) and the dataroot must be on storage every
-node sees (docs/scale.md).
+Memory: the driver holds no image (spill files, as in the local engine); on a cluster the spill
+folder (beside `--out`) and the dataroot must be on storage every node sees (docs/scale.md).
 
 Faults: a worker that dies (killed, out of memory) is restarted by Ray up to `max_restarts` times
 and its chunks are rerun (`max_task_retries`); every pass is idempotent (a chunk's spill files are
 rewritten whole), so a retried build gives the same bytes. Past the retries the pass raises one
 `RayEngineError`; build.py then removes its staging folder, so no half folder is left.
 
-Privacy: every Ray instance this module starts itself (`address` None or "local") is bound to
-127.0.0.1 with the dashboard off and usage statistics off, and is given `num_cpus=workers`, a
-bounded object store and a bounded spilling folder.
+Privacy: every Ray instance this module starts itself is bound to 127.0.0.1 with the dashboard
+and usage statistics off, `num_cpus=workers`, a bounded object store and spilling folder.
 """
 
 from __future__ import annotations
@@ -61,24 +54,17 @@ REASON_CHARS = 240  # of Ray's error text kept in RayEngineError's one line
 
 
 class RayEngineError(MoralBenchError):
-    """A pass on Ray failed for a reason that is not the user's input (workers died past their
-    retries, the cluster went away). Exit code 1."""
+    """A pass on Ray failed for a reason not the user's input (workers died past their retries)."""
 
 
 @dataclass(frozen=True)
 class RayLimits:
-    """Resource bounds of a self-started Ray instance and of every pipeline.
+    """Resource bounds of a self-started Ray instance and of every pipeline."""
 
-    object_store_bytes: plasma store size (Ray's minimum is 75 MiB). Rows are small, so a small
-    store suffices; what does not fit spills to `spill_dir`.
-    disk_fraction: Ray refuses to spill once the spill disk is this full
-    (RayConfig local_fs_capacity_threshold), so spilling never fills the disk.
-    max_restarts / max_task_retries: a dead worker is restarted, and its chunk rerun, at most this
-    often (Ray Data's default is forever, which turns a worker that always dies into a hang).
-    """
-
-    object_store_bytes: int = 256 * 2**20
-    disk_fraction: float = 0.9
+    object_store_bytes: int = 256 * 2**20  # plasma store (Ray's minimum: 75 MiB); the rest spills
+    disk_fraction: float = 0.9  # Ray stops spilling once the spill disk is this full
+    # a dead worker is restarted, and its chunk rerun, at most this often (Ray Data's default is
+    # forever, which turns a worker that always dies into a hang)
     max_restarts: int = 3
     max_task_retries: int = 3
 
@@ -97,12 +83,10 @@ DEFAULT_LIMITS = RayLimits()
 
 
 def start_local(num_cpus: int, spill_dir: str | None = None, limits: RayLimits | None = None):
-    """Start a private Ray instance on this machine: 127.0.0.1 only, no dashboard, no usage
-    statistics, `num_cpus` CPUs, a bounded object store spilling into `spill_dir` (a new temporary
-    folder when None, left to the caller) up to `limits.disk_fraction` of its disk. Returns the
-    `ray` module; `ray.shutdown()` stops the instance.
-    Raises RayEngineError when Ray was imported before with cluster mode on and still binds the
-    machine's address (it is shut down again)."""
+    """Start a private Ray instance on this machine (127.0.0.1 only, no dashboard, no usage
+    statistics) spilling into `spill_dir` (a new temporary folder when None, left to the caller);
+    returns the `ray` module. RayEngineError when Ray, imported before with cluster mode on,
+    still binds the machine's address (it is shut down again)."""
     limits = limits or DEFAULT_LIMITS
     os.environ.update(_LOCAL_ENV)
     ray = require_ray()
@@ -140,9 +124,8 @@ def _encode_error(exc: MoralBenchError) -> tuple[str, str]:
 
 
 def _decode_error(payload: str) -> MoralBenchError:
-    """The driver-side copy of an error a worker raised on purpose: the same class when it takes
-    a message alone (every moral_bench.errors class but MissingExtra), else its nearest base, so
-    the CLI prints the same message with the same exit code as a local build."""
+    """The driver-side copy of an error a worker raised on purpose (MissingExtra as BadInput), so the
+    CLI prints the same message with the same exit code as a local build."""
     name, message = payload.split("\n", 1)
     cls = getattr(errors, name, None)
     if not (isinstance(cls, type) and issubclass(cls, MoralBenchError)) or cls is MissingExtra:
@@ -151,10 +134,9 @@ def _decode_error(payload: str) -> MoralBenchError:
 
 
 class _FrameActor:
-    """One Ray Data actor: `worker.init_worker(init)` once (Source + teacher), then one `Worker`
-    method per chunk. Rows in: {"index", "chunk" (pickled items)}; rows out: {"index", "out"
-    (pickled ("ok", results) or ("error", "Class\\nmessage"))}. Errors the project raises on purpose
-    travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
+    """One Ray Data actor: `worker.init_worker(init)` once, then one `Worker` method per chunk.
+    Rows out hold pickled ("ok", results) or ("error", "Class\\nmessage"): errors the project raises
+    on purpose travel as data, so the driver re-raises them typed; anything else is Ray's to report."""
 
     def __init__(self, method: str, init: worker.WorkerInit):
         self._method = method
@@ -176,29 +158,21 @@ class _FrameActor:
 # --- the runner (driver) ----------------------------------------------------------------------
 
 
-class RayRunner:
+class RayRunner(worker.Runner):
     """`LocalRunner`'s twin on Ray Data: `workers` actors per pass (one CPU each).
 
-    address: None = the instance this process is already connected to (left running), else as
-    "local"; "local" = start a private local instance with `workers` CPUs (stopped by close());
-    "auto", "HOST:PORT" or "ray://HOST:PORT" = connect to that cluster (disconnected by close()).
-    An explicit address while this process is already connected raises RayEngineError. spill_dir: where a self-started instance spills objects (default: a temporary
-    folder removed by close()).
+    address: None = the instance this process is already connected to, else as "local"; "local" =
+    a private local instance stopped by close(); "auto", "HOST:PORT" or "ray://HOST:PORT" = that
+    cluster. An explicit address while this process is already connected raises RayEngineError.
     """
 
     def __init__(
-        self,
-        workers: int,
-        init: worker.WorkerInit | None,
-        progress: bool,
-        address: str | None = None,
-        spill_dir: str | None = None,
-        limits: RayLimits | None = None,
+        self, workers: int, init: worker.WorkerInit | None, progress: bool, address: str | None = None
     ):
         self.workers = workers
         self.init = init
         self.progress = progress
-        self.limits = limits = limits or DEFAULT_LIMITS
+        self.limits = DEFAULT_LIMITS
         ray = require_ray()
         self._owned = not ray.is_initialized()
         if not self._owned and address is not None:
@@ -209,9 +183,8 @@ class RayRunner:
         self._tmp_spill = None
         if self._owned:
             if address in (None, LOCAL):
-                if spill_dir is None:
-                    spill_dir = self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
-                ray = start_local(workers, spill_dir, limits)
+                self._tmp_spill = tempfile.mkdtemp(prefix="moral-bench-ray-objects-")
+                ray = start_local(workers, self._tmp_spill, self.limits)
             else:
                 _check_reachable(address)
                 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
@@ -222,14 +195,9 @@ class RayRunner:
         quiet_ray_logs()
         self._ray = ray
 
-    def map(self, method: str, items: Sequence, desc: str) -> list:
-        """`getattr(Worker, method)(chunk)` for every chunk of `items`, results concatenated in
-        item order. Raises the worker's MoralBenchError as is, RayEngineError for Ray's failures."""
-        return list(self.imap(method, items, desc))
-
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
-        """`map`'s results one by one, in item order, as the pipeline delivers them (a chunk that
-        arrives early waits for the ones before it), so the build writes while the actors work."""
+        """A chunk that arrives early waits for the ones before it. Raises the worker's
+        MoralBenchError as is, RayEngineError for Ray's failures."""
         chunks = worker.chunks_of(items)
         if not chunks:
             return

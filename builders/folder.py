@@ -9,11 +9,9 @@ Layout (Hugging Face hub layout, no .py file):
     stage2/<split>-NNNNN-of-NNNNN.parquet       config `stage2`
     frames/<split>-NNNNN-of-NNNNN.parquet       config `frames`
 
-Shards are written with `schema=features.arrow_schema` of the `datasets.Features` below, so
-Image and ClassLabel columns come back typed from `load_dataset`; images are embedded as
-struct<bytes, path> with path None, so every file is self-contained. The parquet writer
-options are fixed and nothing time-dependent goes into a file: the same rows give the same
-bytes.
+Shards are written with the arrow schema of the `datasets.Features` below, so Image and ClassLabel
+columns come back typed from `load_dataset`; images are embedded (path None), so every file is
+self-contained; fixed writer options and nothing time-dependent: the same rows give the same bytes.
 """
 
 from __future__ import annotations
@@ -245,9 +243,8 @@ FEATURES: Mapping[str, Features] = {
 
 
 def features_of(config: str, temporal: bool = False) -> Features:
-    """The features of a config or variant config: its base config's (`dataset.base_config`:
-    `stage2-no_lidar` has stage2's, `stage2-temporal-no_lidar` stage2-temporal's); stage2 (and its
-    variants) with `truth_outcome` in a --temporal build (STAGE2_OUTCOME_FEATURES)."""
+    """The features of a config or variant config: its base config's (`dataset.base_config`), stage2's
+    with `truth_outcome` in a --temporal build."""
     base = base_config(config)
     if base == "stage2" and temporal:
         return STAGE2_OUTCOME_FEATURES
@@ -265,10 +262,6 @@ def image_cell(data: bytes) -> dict:
     return {"bytes": data, "path": None}
 
 
-def _finite_or_none(value: float) -> float | None:
-    return value if math.isfinite(value) else None
-
-
 def frames_row(
     frame: Frame,
     frame_id: str,
@@ -277,14 +270,9 @@ def frames_row(
     detections: Sequence[Mapping],
     wedges: Sequence[Wedge] | None = None,
 ) -> dict:
-    """One `frames` row without its images (bev and the six cameras are added by the writer).
-
-    `zones` is the image truth (`truth.zone_truth`, the `truth_zones` column); the row adds the
-    world (`world_zones`: each zone's nearest visible object), the clutter evidence per zone
-    (`truth_clutter`, `Frame.clutter`) and, per object, its drawn LiDAR points and image visibility. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list
-    the image was drawn from. Object ids are `obj_NN` in `Frame.visible_objects` order, the same
-    ids as the detections; TTC null = infinite.
-    """
+    """One `frames` row without its images; `zones` is the image truth, `wedges` (default
+    `render.drawn_wedges(frame)`) those the image was drawn from. Object ids are the detections'
+    (`obj_NN` in `Frame.visible_objects` order); TTC null = infinite."""
     if wedges is None:
         wedges = drawn_wedges(frame)
     visible = frame.visible_objects
@@ -319,7 +307,7 @@ def frames_row(
                 {
                     "object_id": ids[o.token],
                     "closing_speed_mps": o.closing_speed_mps,
-                    "ttc_s": _finite_or_none(o.ttc_s),
+                    "ttc_s": o.ttc_s if math.isfinite(o.ttc_s) else None,
                     "action": o.action,
                     "path_threat": o.path_threat,
                     "drawn_lidar_pts": points,
@@ -343,10 +331,9 @@ def shard_name(config: str, split: str, index: int, total: int) -> str:
 class ShardWriter:
     """Streams the rows of one (config, split) into parquet shards under `root`.
 
-    Rows are buffered ROW_GROUP_ROWS at a time and written as one row group; a shard holds
-    at most ROWS_PER_SHARD[config] rows. The total shard count is known only at the end, so
-    shards are written under provisional names and renamed by `close()`. A split without
-    rows writes no shard (parquet readers reject a file without row groups).
+    The total shard count is known only at the end, so shards are written under provisional
+    names and renamed by `close()`. A split without rows writes no shard (parquet readers reject a
+    file without row groups).
     """
 
     root: Path
@@ -364,6 +351,7 @@ class ShardWriter:
     def __post_init__(self) -> None:
         # A variant config (`stage1-no_lidar`, builders/variants.py) has its stage's columns.
         self.stage = base_config(self.config)
+        self._shard_limit = ROWS_PER_SHARD[self.stage] if self.shard_rows is None else self.shard_rows
         self.features = features_of(self.config, self.temporal)
         self._columns = set(self.features)
         # The only encoding rows need: ClassLabel names to their ids (all top-level). Doing it
@@ -396,10 +384,6 @@ class ShardWriter:
         if len(self._buffer) >= ROW_GROUP_ROWS or self._shard_rows + len(self._buffer) >= self._shard_limit:
             self._flush()
 
-    @property
-    def _shard_limit(self) -> int:
-        return ROWS_PER_SHARD[self.stage] if self.shard_rows is None else self.shard_rows
-
     def _flush(self) -> None:
         if not self._buffer:
             return
@@ -424,11 +408,9 @@ class ShardWriter:
         if self._writer is not None:
             self._writer.close()
             self._writer = None
-        names = []
-        for i, part in enumerate(self._parts):
-            name = shard_name(self.config, self.split, i, len(self._parts))
+        names = [shard_name(self.config, self.split, i, len(self._parts)) for i in range(len(self._parts))]
+        for part, name in zip(self._parts, names, strict=True):
             os.replace(part, self.root / name)
-            names.append(name)
         return names
 
 

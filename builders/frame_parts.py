@@ -1,17 +1,14 @@
-"""The arithmetic of a keyframe's parts, from source records to the ego frame: one definition
-that both readers of a source call, the devkit's (builders/extract.py `Source`) and the
-columnar index's (builders/source_index.py `IndexSource`), so the two give equal Frames.
-
-A record here is what the nuScenes tables hold (an ego_pose or calibrated_sensor record:
-`translation` and `rotation` lists); every function takes the values it needs and no table.
-Everything returned is in the ego frame of the keyframe's LIDAR_TOP pose (x forward, y left,
-z up; metres, m/s).
+"""A keyframe's parts, from source records to the ego frame: one definition that both readers of
+a source use, the devkit's (builders/extract.py) and the index's (builders/source_index.py), so the
+two give equal Frames. A record is what the nuScenes tables hold (`translation` and `rotation`
+lists); everything returned is in the ego frame of the keyframe's LIDAR_TOP pose (x forward, y
+left, z up; metres, m/s).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from itertools import repeat
 from pathlib import Path
 from typing import NamedTuple
@@ -19,7 +16,8 @@ from typing import NamedTuple
 import numpy as np
 
 from moral_bench.builders import source_checks
-from moral_bench.records import Object, RadarDetection, Telemetry
+from moral_bench.errors import DatasetError
+from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 
 # Renault Zoe geometry, for the steering estimate of the ego_pose fallback (bicycle model).
 ZOE_WHEELBASE_M = 2.588
@@ -113,9 +111,8 @@ class Box(NamedTuple):
 def annotation_object(
     ann: Mapping, box: Box, velocity: np.ndarray, ego: EgoFrame, ego_speed: float
 ) -> Object:
-    """The Object of one sample_annotation: `ann` gives token, instance_token, category_name,
-    num_lidar_pts, num_radar_pts and visibility (the bin as an int, 0 when none); `velocity` the
-    global velocity (NaN where no neighbour annotation gives one)."""
+    """The Object of one sample_annotation (`ann`: its fields, visibility the bin as an int, 0 when
+    none) from its global box and velocity (NaN where no neighbour annotation gives one)."""
     # Box.translate(-t_ego) then Box.rotate(q_ego.inverse), with the rotation as a matrix
     # (pyquaternion's per-box rotate costs more than the rest of the object): the box's
     # full rotation in the ego frame, the ego pose's pitch and roll included, which the
@@ -198,39 +195,38 @@ class CanScene:
         )
 
 
-def open_can_bus(dataroot: Path):
-    """The devkit's NuScenesCanBus of a dataroot with a can_bus/ folder, else None."""
-    if not (Path(dataroot) / "can_bus").is_dir():
-        return None
-    from nuscenes.can_bus.can_bus_api import NuScenesCanBus
+class CanBus:
+    """A dataroot's CAN bus: the devkit's NuScenesCanBus (opened at first use; None without a
+    can_bus/ folder) and the messages of the scene read last."""
 
-    return NuScenesCanBus(dataroot=str(dataroot))
+    def __init__(self, dataroot: Path):
+        self.dataroot = Path(dataroot)
+        self._api = self._scene = None
+        self._opened = False
 
+    def telemetry(self, scene_name: str, sample_token: str, ts: int, heading: float) -> Telemetry | None:
+        """The CAN bus telemetry of a keyframe at `ts`, None when the scene has none near it; a NaN
+        in the message read names the CAN bus file and the keyframe (SourceFileError)."""
+        if not self._opened:
+            self._opened = True
+            if (self.dataroot / "can_bus").is_dir():
+                from nuscenes.can_bus.can_bus_api import NuScenesCanBus
 
-def can_telemetry(
-    can: CanScene, dataroot: Path, scene_name: str, sample_token: str, ts: int, heading: float
-) -> Telemetry | None:
-    """The CAN bus telemetry of a keyframe at `ts`, None when the scene has none near it; a NaN in
-    the message read names the CAN bus file and the keyframe (SourceFileError)."""
-    telemetry = can.telemetry(ts, heading)
-    if telemetry is not None:
-        where = Path(dataroot) / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
-        source_checks.check_can(
-            {
-                "vel": telemetry.speed_mps,
-                "rotation_rate": telemetry.yaw_rate_rps,
-                "steering": telemetry.steering_deg,
-            },
-            where,
-            sample_token,
-        )
-    return telemetry
+                self._api = NuScenesCanBus(dataroot=str(self.dataroot))
+        if self._scene is None or self._scene[0] != scene_name:
+            self._scene = (scene_name, CanScene(self._api, scene_name))
+        telemetry = self._scene[1].telemetry(ts, heading)
+        if telemetry is None:
+            return None
+        where = self.dataroot / "can_bus" / f"{scene_name}_pose.json (or _steeranglefeedback.json)"
+        values = {"vel": telemetry.speed_mps, "rotation_rate": telemetry.yaw_rate_rps}
+        source_checks.check_can(dict(values, steering=telemetry.steering_deg), where, sample_token)
+        return telemetry
 
 
 def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
-    """Speed and yaw rate by central differences of the (checked) LIDAR_TOP ego poses `p0` before
-    and `p1` after the keyframe; steering from the kinematic bicycle model (steering is not
-    observable from poses)."""
+    """Speed and yaw rate by central differences of the LIDAR_TOP ego poses before and after the
+    keyframe; steering from the kinematic bicycle model (poses do not observe it)."""
     dt = (p1["timestamp"] - p0["timestamp"]) * 1e-6
     if dt <= 0.0:
         return Telemetry(0.0, 0.0, 0.0, heading, "ego_pose")
@@ -241,3 +237,88 @@ def pose_telemetry(p0: Mapping, p1: Mapping, heading: float) -> Telemetry:
     yaw_rate = math.atan2(math.sin(dyaw), math.cos(dyaw)) / dt
     wheel = math.atan(ZOE_WHEELBASE_M * yaw_rate / speed) if abs(speed) > 0.5 else 0.0
     return Telemetry(speed, yaw_rate, math.degrees(wheel) * ZOE_STEERING_RATIO, heading, "ego_pose")
+
+
+def keyframe_order(
+    scenes: Iterable[tuple[str, str]], sample: Callable[[str], tuple[int, str]]
+) -> list[tuple[str, int, str]]:
+    """(scene name, k, sample token) of every keyframe: `scenes` (name, first sample token) by name,
+    each scene's linked samples (`sample(token)`: its timestamp and next token) by timestamp."""
+    out = []
+    for name, token in sorted(scenes, key=lambda scene: scene[0]):
+        samples = []
+        while token:
+            timestamp, following = sample(token)
+            samples.append((timestamp, token))
+            token = following
+        samples.sort(key=lambda s: s[0])
+        out.extend((name, k, token) for k, (_, token) in enumerate(samples))
+    return out
+
+
+class KeyframeSource:
+    """What both readers of a source share (extract.Source, source_index.IndexSource): the keyframe
+    index (`_order`, `_index` from `keyframe_order`) and a Frame's assembly, whose hooks read a
+    keyframe's records, each raising its checks where the devkit path reads the record or file."""
+
+    def sample_tokens(self) -> list[str]:
+        """Every keyframe's sample token in (scene name, timestamp) order."""
+        return list(self._order)
+
+    def scenes(self) -> list[str]:
+        """Scene names in order."""
+        return list(dict.fromkeys(self._index[t][0] for t in self._order))
+
+    def frame_index(self, token: str) -> tuple[str, int]:
+        """(scene name, keyframe index within the scene) of a sample token."""
+        if token not in self._index:
+            raise DatasetError(f"sample token {token!r} is not in {self.dataroot}/{self.version}")
+        return self._index[token]
+
+    def scene_split(self, scene_name: str) -> str:
+        """ "train" or "val": the dataroot's own splits.json if it has one (synthetic sources), else
+        the devkit's official split (mini_train/mini_val for v1.0-mini, train/val for v1.0-trainval)."""
+        splits = self._split_table()
+        if scene_name not in splits:
+            raise DatasetError(
+                f"scene {scene_name!r} is in neither the train nor the val split of {self.version}"
+            )
+        return splits[scene_name]
+
+    def frames(self, tokens: Iterable[str] | None = None) -> Iterator[Frame]:
+        """Frames of the given sample tokens (default: all), in (scene name, timestamp) order."""
+        if tokens is None:
+            ordered = self._order
+        else:
+            wanted = set(tokens)
+            for t in wanted:
+                self.frame_index(t)
+            ordered = [t for t in self._order if t in wanted]
+        for token in ordered:
+            yield self.frame(token)
+
+    def frame(self, token: str, sensors: bool = True) -> Frame:
+        """The Frame of one sample token. sensors=False reads no sensor file (no LiDAR, radar or
+        camera): pose, telemetry and objects only, for the outcome's future keyframes (SPEC 14)."""
+        scene_name, _ = self.frame_index(token)
+        kf = self._keyframe(token)
+        pose = self._pose(kf)
+        ego = ego_frame(pose)
+        telemetry = self._telemetry(kf, scene_name, ego)
+        if sensors:
+            lidar, lidar_ring = lidar_points(*self._lidar(kf))
+            radar = tuple(d for found in self._radar(kf) for d in radar_detections(*found, ego))
+        else:
+            lidar, lidar_ring, radar = np.zeros((0, 3), np.float32), None, ()
+        return Frame(
+            sample_token=token,
+            scene=scene_name,
+            timestamp_us=self._timestamp(kf),
+            telemetry=telemetry,
+            lidar=lidar,
+            lidar_ring=lidar_ring,
+            ego_pose=pose_tuple(pose),
+            radar=radar,
+            objects=self._objects(kf, ego, telemetry.speed_mps),
+            cameras=self._cameras(kf) if sensors else {},
+        )

@@ -1,19 +1,13 @@
 """Checks of the source files a build reads, where they are read, naming the file and the keyframe.
 
-A nuScenes download holds about 1.4 million sensor files; when one is missing, empty, truncated
-or malformed, the devkit fails with a bare AssertionError or ValueError (or, for an empty LiDAR
-file, silently yields no points). Every reader here checks first and raises `SourceFileError`
-(a DatasetError: exit 2) naming the file, the sample token and what was expected, so the user
-can find and re-download that one file. `build --skip-bad-frames` drops such a keyframe instead
-and lists it in the manifest and the card.
+For a missing, empty, truncated or malformed file of the 1.4 million of a nuScenes download, the
+devkit fails with a bare AssertionError or ValueError (or yields no points); these check first and
+raise `SourceFileError` (exit 2) naming the file, the sample token and what was expected, so the
+user can restore that one file; `build --skip-bad-frames` drops such a keyframe instead.
 
-Readers: `read_lidar` (LIDAR_TOP .pcd.bin rows), `read_radar` (RADAR_* .pcd), `read_camera` (JPEG bytes,
-decoded once) and `check_annotation` (finite box values of a sample_annotation record). Every other
-numeric field a keyframe is built from is checked the same way where it is read: `check_pose`
-(an ego_pose or calibrated_sensor record: finite translation, a finite non-zero rotation
-quaternion) and `check_can` (the CAN bus speed, yaw rate and steering angle of the message a
-keyframe uses); each names its table or file and the keyframe, and --skip-bad-frames drops just
-the keyframes that read the bad record.
+The readers (`read_lidar`, `read_radar`, `read_camera`) and the record checks (`check_annotation`,
+`check_pose`, `check_can`: every numeric field a keyframe is built from) each name their file or
+table and the keyframe, and --skip-bad-frames drops just the keyframes that read the bad one.
 """
 
 from __future__ import annotations
@@ -27,16 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.errors import SourceFileError
-
-__all__ = [
-    "SourceFileError",
-    "check_annotation",
-    "check_can",
-    "check_pose",
-    "read_camera",
-    "read_lidar",
-    "read_radar",
-]
 
 LIDAR_POINT_BYTES = 20  # x, y, z, intensity, ring index: five float32 per point (devkit LidarPointCloud)
 # A nuScenes radar .pcd header: these keywords on these lines (RadarPointCloud.from_file reads
@@ -70,6 +54,13 @@ def _error(
     )
 
 
+def dataroot_relative(path: str, dataroot: str | Path) -> str:
+    """`path` relative to the dataroot (POSIX) when it lies inside it, else as given: what the
+    manifest and the source index store, no path of this machine."""
+    inside = Path(path).is_relative_to(dataroot)
+    return Path(path).relative_to(dataroot).as_posix() if inside else path
+
+
 def _size(path: Path, sample_token: str | None, what: str) -> int:
     try:
         size = path.stat().st_size
@@ -86,9 +77,8 @@ def _size(path: Path, sample_token: str | None, what: str) -> int:
 
 def read_lidar(path: str | Path, sample_token: str | None) -> np.ndarray:
     """The (N, 5) little-endian float32 rows (x, y, z, intensity, ring; sensor frame) of a
-    LIDAR_TOP .pcd.bin, as the devkit's LidarPointCloud.from_file reads them, after checking that
-    the file exists, is not empty and holds whole points (size a multiple of 20 bytes). One read
-    serves the points and the ring index (the devkit keeps 4 of the 5 columns)."""
+    LIDAR_TOP .pcd.bin, as the devkit reads them, after checking that the file holds whole points.
+    One read serves the points and the ring index (the devkit keeps 4 of the 5 columns)."""
     path = Path(path)
     size = _size(path, sample_token, "LiDAR")
     if size % LIDAR_POINT_BYTES:
@@ -138,11 +128,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
         raise _error(
             path, sample_token, "malformed radar header: SIZE/WIDTH/HEIGHT/POINTS must be integers"
         ) from None
-    if (
-        len(fields["FIELDS"]) != RADAR_FIELDS
-        or len(sizes) != RADAR_FIELDS
-        or len(fields["TYPE"]) != RADAR_FIELDS
-    ):
+    if {len(fields["FIELDS"]), len(sizes), len(fields["TYPE"])} != {RADAR_FIELDS}:
         raise _error(
             path,
             sample_token,
@@ -159,8 +145,7 @@ def _radar_header(path: Path, sample_token: str | None) -> tuple[int, int, int]:
 
 
 def read_radar(path: str | Path, sample_token: str | None, **filters):
-    """The devkit RadarPointCloud of a RADAR_* .pcd (`filters` as RadarPointCloud.from_file takes
-    them), after checking the header line by line and that the data holds every declared point."""
+    """The devkit RadarPointCloud of a RADAR_* .pcd, after checking its header and its points."""
     from nuscenes.utils.data_classes import RadarPointCloud
 
     path = Path(path)
@@ -183,9 +168,8 @@ def read_radar(path: str | Path, sample_token: str | None, **filters):
 
 
 def read_camera(path: str | Path, sample_token: str | None, channel: str) -> bytes:
-    """The bytes of a camera JPEG as stored in the source, after decoding them once (every
-    byte of the compressed stream, pixels at 1/8 scale): a zero-byte or truncated JPEG would
-    otherwise be embedded and fail only when a user loads the row."""
+    """The bytes of a camera JPEG as stored, after decoding them once: a zero-byte or truncated JPEG
+    would otherwise be embedded and fail only when a user loads the row."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
@@ -211,43 +195,37 @@ def read_camera(path: str | Path, sample_token: str | None, channel: str) -> byt
 
 
 def check_annotation(annotation: Mapping, table_path: str | Path, sample_token: str | None) -> None:
-    """A sample_annotation record with finite translation, size and rotation (and positive size);
-    SourceFileError naming the table, the annotation token and the field otherwise."""
+    """SourceFileError unless a sample_annotation's translation, size and rotation are finite and
+    its size positive."""
     token = annotation.get("token")
+    fix = "correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe"
     for name in _ANNOTATION_FIELDS:
         values = annotation.get(name)
-        bad = not isinstance(values, list | tuple) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
-        )
-        if bad:
+        if not _finite_numbers(values):
             raise _error(
                 table_path,
                 sample_token,
                 f'annotation {token}: "{name}" must be finite numbers, got {values!r}',
-                fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
+                fix,
             )
     if any(v <= 0 for v in annotation["size"]):
-        raise _error(
-            table_path,
-            sample_token,
-            f'annotation {token}: "size" must be positive (width, length, height in m), got {annotation["size"]!r}',
-            fix="correct or remove this annotation, or pass --skip-bad-frames to drop its keyframe",
-        )
+        size = annotation["size"]
+        problem = f'annotation {token}: "size" must be positive (width, length, height in m), got {size!r}'
+        raise _error(table_path, sample_token, problem, fix)
 
 
-def _finite_numbers(values, count: int) -> bool:
+def _finite_numbers(values, count: int | None = None) -> bool:
+    """A list or tuple of `count` (any number when None) finite numbers, bool excluded."""
     return (
         isinstance(values, list | tuple)
-        and len(values) == count
+        and (count is None or len(values) == count)
         and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values)
     )
 
 
 def check_pose(record: Mapping, table_path: str | Path, sample_token: str | None, table: str) -> Mapping:
-    """An ego_pose or calibrated_sensor record (`table` names which) with a finite translation
-    (x, y, z in m) and a finite rotation quaternion (w, x, y, z) that is not all zeros;
-    SourceFileError naming the table file, the record token, the field and the keyframe
-    otherwise. Returns the record."""
+    """The ego_pose or calibrated_sensor record (`table` names which) when its translation and
+    rotation quaternion are finite, the quaternion not all zeros; SourceFileError otherwise."""
     token = record.get("token")
     for name, count, what in (("translation", 3, "x, y, z in m"), ("rotation", 4, "a quaternion w, x, y, z")):
         values = record.get(name)
@@ -264,8 +242,7 @@ def check_pose(record: Mapping, table_path: str | Path, sample_token: str | None
 
 
 def check_can(values: Mapping[str, float], path: str | Path, sample_token: str | None) -> None:
-    """The CAN bus values a keyframe's telemetry is read from (field -> number) must be finite;
-    SourceFileError naming the CAN bus file, the field and the keyframe otherwise."""
+    """SourceFileError unless the CAN bus values a keyframe's telemetry is read from are finite."""
     for field, value in values.items():
         if not math.isfinite(value):
             raise _error(

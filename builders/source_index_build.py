@@ -1,19 +1,15 @@
 """Writing the source index (builders/source_index.py reads it): the nuScenes tables read once,
 without the devkit, into two Arrow files of what a build reads per keyframe.
 
-The tables are decoded with msgspec into records of only the fields the build reads, one batch
-of records at a time (msgspec finds the record boundaries, `list[msgspec.Raw]`, without copying
-the file), so the memory is the file's bytes and one batch rather than the devkit's Python
-objects of every table. A table msgspec refuses (NaN or Infinity, which Python's json and so the
-devkit accept, or a malformed file) is read again with Python's json, whose errors are named
-as the devkit's load names them.
+The tables are decoded with msgspec into records of only the fields the build reads, a batch at a
+time, so the memory is the file's bytes and one batch; a table msgspec refuses (NaN or Infinity,
+which the devkit's json accepts, or a malformed file) is read again with Python's json.
 
 What the devkit path computes from the tables alone is computed here with the same functions
-(builders/frame_parts.py): the ego pose, the telemetry (CAN bus or the ego_pose fallback) and
-each annotation's global velocity (the devkit's `box_velocity`, vectorised: the same IEEE
-operations element by element). The checks of builders/source_checks.py run here in the order
-the devkit path runs them, and a keyframe's first failing check is stored with the position of
-the sensor file it precedes, so the index path raises the same SourceFileError at the same point.
+(builders/frame_parts.py), annotation velocities as the devkit's `box_velocity` (vectorised: the
+same IEEE operations). The checks run in the devkit path's order, and a keyframe's first failing
+check is stored with the position of the sensor file it precedes, so the index path raises the
+same SourceFileError at the same point.
 """
 
 from __future__ import annotations
@@ -38,70 +34,44 @@ AFTER_FILES = 99  # error position: after every sensor file (the annotations' ch
 MAX_TIME_DIFF_S = 1.5  # the devkit's box_velocity default
 
 
-class _Sensor(msgspec.Struct):
-    token: str
-    channel: str
+def _record(name: str, /, **fields: type) -> type:
+    """A msgspec Struct of the fields the build reads of a table's records (Any: numbers,
+    checked where they are read)."""
+    return msgspec.defstruct(name, list(fields.items()))
 
 
-class _Calibration(msgspec.Struct):
-    token: str
-    sensor_token: str
-    translation: Any
-    rotation: Any
-
-
-class _Category(msgspec.Struct):
-    token: str
-    name: str
-
-
-class _Instance(msgspec.Struct):
-    token: str
-    category_token: str
-
-
-class _Scene(msgspec.Struct):
-    token: str
-    name: str
-    first_sample_token: str
-
-
-class _Sample(msgspec.Struct):
-    token: str
-    timestamp: int
-    next: str
-
-
-class _SampleData(msgspec.Struct):
-    token: str
-    sample_token: str
-    ego_pose_token: str
-    calibrated_sensor_token: str
-    is_key_frame: bool
-    filename: str
-    prev: str
-    next: str
-
-
-class _EgoPose(msgspec.Struct):
-    token: str
-    timestamp: int
-    translation: Any
-    rotation: Any
-
-
-class _Annotation(msgspec.Struct):
-    token: str
-    sample_token: str
-    instance_token: str
-    visibility_token: str
-    translation: Any
-    size: Any
-    rotation: Any
-    prev: str
-    next: str
-    num_lidar_pts: int
-    num_radar_pts: int
+_Sensor = _record("_Sensor", token=str, channel=str)
+_Calibration = _record("_Calibration", token=str, sensor_token=str, translation=Any, rotation=Any)
+_Category = _record("_Category", token=str, name=str)
+_Instance = _record("_Instance", token=str, category_token=str)
+_Scene = _record("_Scene", token=str, name=str, first_sample_token=str)
+_Sample = _record("_Sample", token=str, timestamp=int, next=str)
+_SampleData = _record(
+    "_SampleData",
+    token=str,
+    sample_token=str,
+    ego_pose_token=str,
+    calibrated_sensor_token=str,
+    is_key_frame=bool,
+    filename=str,
+    prev=str,
+    next=str,
+)
+_EgoPose = _record("_EgoPose", token=str, timestamp=int, translation=Any, rotation=Any)
+_Annotation = _record(
+    "_Annotation",
+    token=str,
+    sample_token=str,
+    instance_token=str,
+    visibility_token=str,
+    translation=Any,
+    size=Any,
+    rotation=Any,
+    prev=str,
+    next=str,
+    num_lidar_pts=int,
+    num_radar_pts=int,
+)
 
 
 def _malformed(table_root: Path, exc: Exception) -> DatasetError:
@@ -223,12 +193,7 @@ class _Tables:
                 c[name].append(m)  # NaN and inf as they are: the devkit's arithmetic
             for j in _suspects(batch, matrices):  # the exact check, with its message
                 r = batch[j]
-                record = {
-                    "token": r.token,
-                    "translation": r.translation,
-                    "size": r.size,
-                    "rotation": r.rotation,
-                }
+                record = {name: getattr(r, name) for name in ("token", "translation", "size", "rotation")}
                 try:
                     source_checks.check_annotation(record, table, r.sample_token)
                 except SourceFileError as exc:
@@ -236,11 +201,10 @@ class _Tables:
         for name in ("translation", "size", "rotation"):
             c[name] = np.concatenate(c[name]) if c[name] else np.zeros((0, 4 if name == "rotation" else 3))
         self.ann = c
-        rows = links
-        n = len(rows)
+        n = len(links)
         translation = c["translation"]
-        prev = np.array([row_of[p] if p else i for i, (p, _) in enumerate(rows)], dtype=np.int64)
-        nxt = np.array([row_of[q] if q else i for i, (_, q) in enumerate(rows)], dtype=np.int64)
+        prev = np.array([row_of[p] if p else i for i, (p, _) in enumerate(links)], dtype=np.int64)
+        nxt = np.array([row_of[q] if q else i for i, (_, q) in enumerate(links)], dtype=np.int64)
         stamp = np.array(stamps, dtype=np.int64)
         has_prev = prev != np.arange(n)
         has_next = nxt != np.arange(n)
@@ -259,47 +223,23 @@ _ANN_COLUMNS = (
 )  # fmt: skip
 
 
-class _Errors:
-    """The first failing check of each keyframe: (position, path relative to the dataroot, the
+def _error_row(position: int, exc: SourceFileError, dataroot: Path) -> tuple[int, str, str, str | None]:
+    """A keyframe's first failing check as stored: (position, path relative to the dataroot, the
     message after the path, the problem)."""
-
-    def __init__(self, dataroot: Path):
-        self.dataroot = str(dataroot)
-        self.rows: dict[int, tuple[int, str, str, str | None]] = {}
-
-    def add(self, row: int, position: int, exc: SourceFileError) -> None:
-        message, path = str(exc), str(exc.path)
-        rel = (
-            Path(path).relative_to(self.dataroot).as_posix()
-            if Path(path).is_relative_to(self.dataroot)
-            else path
-        )
-        if not message.startswith(path):
-            raise RuntimeError(f"source check message does not start with its path: {message}")
-        self.rows[row] = (position, rel, message[len(path) :], exc.problem)
+    message, path = str(exc), str(exc.path)
+    if not message.startswith(path):
+        raise RuntimeError(f"source check message does not start with its path: {message}")
+    return position, source_checks.dataroot_relative(path, str(dataroot)), message[len(path) :], exc.problem
 
 
-def _keyframe_order(t: _Tables) -> list[tuple[str, int, str]]:
-    """(scene name, k, sample token) in the devkit Source's order: scenes by name, each scene's
-    linked samples by timestamp."""
+def _pose_floats(record: dict | None) -> list[float]:
+    """The 7 floats (translation, rotation) of an ego_pose or calibrated_sensor record; NaN for
+    what its check rejects (never read then) and without one (a channel the keyframe lacks)."""
     out = []
-    for scene in sorted(t.scenes, key=lambda s: s.name):
-        samples = []
-        token = scene.first_sample_token
-        while token:
-            sample = t.samples[token]
-            samples.append(sample)
-            token = sample.next
-        samples.sort(key=lambda s: s.timestamp)
-        out.extend((scene.name, k, s.token) for k, s in enumerate(samples))
+    for name, n in (("translation", 3), ("rotation", 4)):
+        values = None if record is None else record[name]
+        out += [float(v) for v in values] if source_checks._finite_numbers(values, n) else [float("nan")] * n
     return out
-
-
-def _floats(values, n: int) -> list[float]:
-    """A record's n numbers as floats; NaN for a value its check rejects (never read then)."""
-    if source_checks._finite_numbers(values, n):
-        return [float(v) for v in values]
-    return [float("nan")] * n
 
 
 def _row(values, n: int) -> list[float]:
@@ -313,9 +253,8 @@ def _row(values, n: int) -> list[float]:
 
 
 def _suspects(batch: list, matrices: list[np.ndarray]) -> list[int]:
-    """The rows of an annotation batch check_annotation may refuse: every row unless all three
-    fields are lists of numbers (msgspec's strict conversion: no bool, no str) of the expected
-    lengths, else those with a value not finite or a size not positive. The others pass it."""
+    """The rows of an annotation batch check_annotation may refuse (the others pass it): every row
+    unless all fields are lists of numbers of the right lengths, else those not finite or sized <= 0."""
     try:
         for name in ("translation", "size", "rotation"):
             msgspec.convert([getattr(r, name) for r in batch], list[list[float]])
@@ -341,22 +280,16 @@ class _Keyframes:
 
     def __init__(self, t: _Tables):
         self.t = t
-        self.errors = _Errors(t.dataroot)
+        self.errors: dict[int, tuple[int, str, str, str | None]] = {}  # row -> _error_row
         self.cols: dict[str, list] = {}
         extract._defer_sklearn()  # the devkit's package import pulls in scikit-learn, unused here
-        self.can = parts.open_can_bus(t.dataroot)
-        self._can_scene: tuple[str, parts.CanScene] | None = None
+        self.can = parts.CanBus(t.dataroot)
         self.pose_table = t.root / "ego_pose.json"
         self.calibration_table = t.root / "calibrated_sensor.json"
 
     def put(self, **values) -> None:
         for name, value in values.items():
             self.cols.setdefault(name, []).append(value)
-
-    def can_scene(self, scene: str) -> parts.CanScene:
-        if self._can_scene is None or self._can_scene[0] != scene:
-            self._can_scene = (scene, parts.CanScene(self.can, scene))
-        return self._can_scene[1]
 
     def pose(self, token: str, sample_token: str) -> dict:
         return source_checks.check_pose(self.t.poses[token], self.pose_table, sample_token, "ego_pose")
@@ -369,7 +302,7 @@ class _Keyframes:
     def telemetry(self, scene: str, token: str, lidar: _SampleData, ego: parts.EgoFrame) -> Telemetry:
         heading = math.degrees(parts.yaw_of(ego.q))
         stamp = int(self.t.samples[token].timestamp)
-        can = parts.can_telemetry(self.can_scene(scene), self.t.dataroot, scene, token, stamp, heading)
+        can = self.can.telemetry(scene, token, stamp, heading)
         if can is not None:
             return can
         before = self.t.lidar_pose[lidar.prev] if lidar.prev else lidar.ego_pose_token
@@ -395,21 +328,21 @@ class _Keyframes:
                 if a in t.ann_errors:
                     raise t.ann_errors[a]
         except SourceFileError as exc:
-            self.errors.add(row, position, exc)
+            self.errors[row] = _error_row(position, exc, self.t.dataroot)
         tel = telemetry or Telemetry(0.0, 0.0, 0.0, 0.0, "ego_pose")
         self.put(
             token=token,
             scene=scene,
             k=k,
             timestamp=int(t.samples[token].timestamp),
-            pose=_floats(pose_record["translation"], 3) + _floats(pose_record["rotation"], 4),
+            pose=_pose_floats(pose_record),
             speed=tel.speed_mps,
             yaw_rate=tel.yaw_rate_rps,
             steering=tel.steering_deg,
             heading=tel.heading_deg,
             telemetry_source=tel.source,
             lidar_file=lidar.filename,
-            lidar_cs=self._cs(lidar),
+            lidar_cs=_pose_floats(t.calibrations[lidar.calibrated_sensor_token]),
             ann_count=len(t.anns[token]),
         )
         for ch in CAMERA_CHANNELS:
@@ -417,19 +350,8 @@ class _Keyframes:
         for ch in RADAR_CHANNELS:
             sd = data.get(ch)
             self.put(**{f"file_{ch}": sd.filename if sd else None})
-            self.put(**{f"cs_{ch}": self._cs(sd) if sd else [float("nan")] * 7})
-            pose = t.poses[sd.ego_pose_token] if sd else None
-            self.put(
-                **{
-                    f"pose_{ch}": _floats(pose["translation"], 3) + _floats(pose["rotation"], 4)
-                    if sd
-                    else [float("nan")] * 7
-                }
-            )
-
-    def _cs(self, sd: _SampleData) -> list[float]:
-        cs = self.t.calibrations[sd.calibrated_sensor_token]
-        return _floats(cs["translation"], 3) + _floats(cs["rotation"], 4)
+            self.put(**{f"cs_{ch}": _pose_floats(t.calibrations[sd.calibrated_sensor_token] if sd else None)})
+            self.put(**{f"pose_{ch}": _pose_floats(t.poses[sd.ego_pose_token] if sd else None)})
 
 
 INDEX_FORMAT = "moral-bench/source-index/v1"  # the version of what follows; a new one rebuilds
@@ -451,10 +373,9 @@ def _write_arrow(path: Path, columns: dict) -> None:
         writer.write_table(table, max_chunksize=max(1, table.num_rows))
 
 
-def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
+def _keyframe_columns(pa, kf: _Keyframes) -> dict:
     cols = kf.cols
-    n = len(cols["token"])
-    err = [errors.rows.get(i) for i in range(n)]
+    err = [kf.errors.get(i) for i in range(len(cols["token"]))]
     out = {
         "token": pa.array(cols["token"], pa.string()),
         "scene": pa.array(cols["scene"], pa.string()).dictionary_encode(),
@@ -467,11 +388,9 @@ def _keyframe_columns(pa, kf: _Keyframes, errors: _Errors) -> dict:
         "lidar_cs": _fixed(pa, cols["lidar_cs"], 7),
         "ann_count": pa.array(cols["ann_count"], pa.int32()),
         "ann_start": pa.array(np.concatenate([[0], np.cumsum(cols["ann_count"])[:-1]]).astype(np.int64)),
-        "error_position": pa.array([e[0] if e else None for e in err], pa.int16()),
-        "error_path": pa.array([e[1] if e else None for e in err], pa.string()),
-        "error_rest": pa.array([e[2] if e else None for e in err], pa.string()),
-        "error_problem": pa.array([e[3] if e else None for e in err], pa.string()),
     }
+    for j, name in enumerate(("error_position", "error_path", "error_rest", "error_problem")):  # _error_row
+        out[name] = pa.array([e[j] if e else None for e in err], pa.int16() if j == 0 else pa.string())
     for ch in CAMERA_CHANNELS:
         out[f"file_{ch}"] = pa.array(cols[f"file_{ch}"], pa.string())
     for ch in RADAR_CHANNELS:
@@ -501,13 +420,13 @@ def _annotation_columns(pa, t: _Tables, order: np.ndarray) -> dict:
 
 
 def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
-    """Write the index of `dataroot`/`version` into the (existing, empty) folder `dest`:
-    keyframes.arrow, annotations.arrow and meta.json (format, key, scenes and their splits).
-    Returns the meta. Raises DatasetError as opening the devkit would (layout, malformed tables)."""
+    """Write the index of `dataroot`/`version` into the (existing, empty) folder `dest`; returns the
+    meta. Raises DatasetError as opening the devkit would (layout, malformed tables)."""
     import pyarrow as pa
 
     t = _Tables(Path(dataroot), version)
-    order = _keyframe_order(t)
+    scenes = ((s.name, s.first_sample_token) for s in t.scenes)
+    order = parts.keyframe_order(scenes, lambda token: (t.samples[token].timestamp, t.samples[token].next))
     kf = _Keyframes(t)
     try:
         for row, (scene, k, token) in enumerate(order):
@@ -515,7 +434,7 @@ def build_index(dataroot: Path, version: str, dest: Path, key: str) -> dict:
     except KeyError as exc:  # a dangling token or a keyframe without LIDAR_TOP
         raise _malformed(t.root, exc) from exc
     ann_order = np.array([i for _, _, token in order for i in t.anns[token]], dtype=np.int64)
-    _write_arrow(dest / KEYFRAMES_FILE, _keyframe_columns(pa, kf, kf.errors))
+    _write_arrow(dest / KEYFRAMES_FILE, _keyframe_columns(pa, kf))
     _write_arrow(dest / ANNOTATIONS_FILE, _annotation_columns(pa, t, ann_order))
     scenes = list(dict.fromkeys(scene for scene, _, _ in order))
     try:

@@ -1,10 +1,8 @@
 """The staging of a build's --out: the checks before anything is touched, the hidden sibling
 folders a build works in, and the move of the finished folder into place.
 
-A build writes into `.<out>.partial-<pid>-<random>` and spills into `.<out>.spill-<pid>-<random>`
-beside --out (`staged`), and keeps its source index in `.<out>.index-<pid>-<random>` (`scratch`); `publish` renames the finished folder to --out, moving a replaced one
-aside as `.<out>.old-...` first. `<pid>` names the build that owns a folder: one a killed build
-left (SIGKILL runs no cleanup) is removed by the next build of the same --out (`remove_stale`).
+The siblings are `.<out>.<kind>-<pid>-<random>` (partial, spill, index, old); `<pid>` names the
+build that owns one, so one a killed build left is removed by the next build (`remove_stale`).
 """
 
 from __future__ import annotations
@@ -27,19 +25,12 @@ _STAGING_KINDS = ("partial", "spill", "old", "index")
 
 
 def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
-    """Refuse, before anything is touched, an --out that would destroy data: one that equals,
-    contains or lies inside the dataroot (symlinks resolved), an existing one without
-    --overwrite, and with --overwrite one that is neither empty nor a moral-bench dataset folder
-    (a manifest.json written by `moral-bench build`)."""
+    """Refuse, before anything is touched, an --out that would destroy data: the dataroot, inside
+    or around it, an existing one without --overwrite, with it one neither empty nor a dataset folder."""
     out_real, root_real = out.resolve(), dataroot.resolve()
-    if out_real == root_real or root_real in out_real.parents or out_real in root_real.parents:
-        how = (
-            "is the dataroot"
-            if out_real == root_real
-            else "is inside the dataroot"
-            if root_real in out_real.parents
-            else "contains the dataroot"
-        )
+    same, inside, around = out_real == root_real, root_real in out_real.parents, out_real in root_real.parents
+    if same or inside or around:
+        how = "is the dataroot" if same else "is inside the dataroot" if inside else "contains the dataroot"
         raise BadInput(
             f"--out {out} {how} {dataroot}; a build never writes into or over its source: "
             "choose an --out outside the dataroot"
@@ -55,9 +46,8 @@ def check_out(out: Path, dataroot: Path, overwrite: bool) -> None:
             f"{out} is not a moral-bench dataset folder (no manifest.json written by `moral-bench build`) "
             "and not empty; --overwrite replaces only a dataset folder: choose another --out or empty it"
         )
-    outputs.check_replaceable(
-        out
-    )  # with --overwrite: a dataset folder holding only the files its manifest lists
+    # with --overwrite: a dataset folder holding only the files its manifest lists
+    outputs.check_replaceable(out)
 
 
 def _is_dataset_folder(path: Path) -> bool:
@@ -80,9 +70,8 @@ def prepare_out(out: Path) -> None:
 
 
 def _staging_dir(out: Path, kind: str, made: list[Path] | None = None) -> Path:
-    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out (mode 0700, as mkdtemp's).
-    Its path is appended to `made` before the folder exists, so whoever removes `made` on an
-    interrupt never misses it."""
+    """A new hidden sibling `.<out>.<kind>-<pid>-<random>` of --out (mode 0700), appended to `made`
+    before it exists, so whoever removes `made` on an interrupt never misses it."""
     made = [] if made is None else made
     while True:
         path = out.parent / f".{out.name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}"
@@ -139,11 +128,10 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_stale(out: Path) -> list[Path]:
+def remove_stale(out: Path) -> None:
     """Remove the staging folders a killed build of the same --out left (SIGKILL runs no
-    cleanup); a folder whose owning build is still running is kept. Returns what was removed."""
+    cleanup); a folder whose owning build is still running is kept."""
     pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?:{'|'.join(_STAGING_KINDS)})-(?:(\d+)-)?")
-    removed = []
     for path in out.parent.iterdir():
         match = pattern.match(path.name)
         if not match or not path.is_dir():
@@ -152,8 +140,6 @@ def remove_stale(out: Path) -> list[Path]:
         if pid is not None and pid != os.getpid() and _alive(pid):
             continue
         shutil.rmtree(path, ignore_errors=True)
-        removed.append(path)
-    return removed
 
 
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
@@ -171,11 +157,9 @@ def raise_write_error(exc: OSError, out: Path) -> None:
 
 
 def publish(staging: Path, out: Path, overwrite: bool = False, dataroot: Path | None = None) -> None:
-    """Move the finished folder into place with a rename that never replaces what is there
-    (outputs.rename_noreplace), after checking `out` again: a link made meanwhile into the
-    dataroot is refused, a folder that appeared at `out` while the build ran is refused without
-    `overwrite` (nothing of it touched), and with it an existing `out` is replaced whole only
-    while it is still a dataset folder holding just the files its manifest lists."""
+    """Move the finished folder into place with a rename that never replaces what is there, after
+    checking `out` again: a link made meanwhile into the dataroot, or a folder that appeared at
+    `out` while the build ran (without `overwrite`), is refused and left untouched."""
     if dataroot is not None:
         outputs.check_output(out, "--out", dataroots=[dataroot], folder=True)
     appeared = (

@@ -1,20 +1,20 @@
 """`moral-bench synth`: procedural scenes written in the exact nuScenes on-disk format.
 
-`synthesize(out, ...)` writes `out/v1.0-synth/` (all 13 tables with their full fields plus
-`splits.json`), `out/samples/` (LIDAR_TOP `.pcd.bin`, five RADAR_* `.pcd`, six camera
-JPEGs), `out/sweeps/` (only with sweeps=True), `out/can_bus/` (pose, vehicle_monitor,
-steeranglefeedback) and `out/maps/`. The official devkit loads it without patching.
+`synthesize(out, ...)` writes `out/v1.0-synth/` (all 13 tables plus `splits.json`), the sensor
+files under `out/samples/` (and `out/sweeps/`), `out/can_bus/` and `out/maps/`; the official devkit
+loads it without patching.
 
-The world (builders/synth_world.py, scripted by builders/synth_scenarios.py) is simulated by the sensors (builders/synth_sensors.py);
-annotation point counts come from the generated points, ego_pose agrees with the CAN pose.
-Determinism: one numpy Generator per (seed, scene, purpose); tokens are hashes of
-(seed, kind, key); same arguments -> same bytes. The coverage table is computed from what
-extraction reads back (builders/coverage.py), not from the generator's intentions.
+The sensors (builders/synth_sensors.py) simulate the scripted world (builders/synth_world.py,
+synth_scenarios.py); annotation point counts come from the generated points, ego_pose agrees with
+the CAN pose. Determinism: one numpy Generator per (seed, scene, purpose), tokens hash (seed, kind,
+key): same arguments -> same bytes. The coverage table is what extraction reads back.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import itertools
 import json
 import math
 import time
@@ -93,7 +93,6 @@ VISIBILITY: tuple[tuple[str, str, str], ...] = (
     ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
     ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
 )
-TABLES = NUSCENES_TABLES
 
 
 @dataclass(frozen=True)
@@ -119,27 +118,15 @@ class SynthReport:
         return head + "\n" + self.coverage.table() + temporal
 
 
-def _token(seed: int, *key) -> str:
-    return hashlib.md5(":".join(str(k) for k in (seed, *key)).encode()).hexdigest()
-
-
 def scene_numbers(count: int) -> list[int]:
     """The first `count` scene numbers from 1, skipping the CAN-blacklisted ones."""
-    out, n = [], 0
-    while len(out) < count:
-        n += 1
-        if n not in CAN_BLACKLIST:
-            out.append(n)
-    return out
+    return list(itertools.islice((n for n in itertools.count(1) if n not in CAN_BLACKLIST), count))
 
 
 def val_scene_indices(count: int) -> list[int]:
-    """About SYNTH_VAL_FRACTION of the scenes, at least one, spread evenly (SPEC section 5).
-
-    The scenes fall into n_val equal chunks and each chunk gives its third scene (or its last,
-    when shorter): scenario 2 of the cycle is the pedestrian stepping into the lane, so even a
-    3- or 5-scene set has emergency braking in its test split.
-    """
+    """About SYNTH_VAL_FRACTION of the scenes, at least one, spread evenly (SPEC section 5): each
+    of n_val equal chunks gives its third scene (or its last), scenario 2 being the pedestrian
+    stepping into the lane, so even a 3- or 5-scene set has emergency braking in its test split."""
     n_val = max(1, round(SYNTH_VAL_FRACTION * count))
     bounds = [int(j * count / n_val) for j in range(n_val + 1)]
     return [min(bounds[j] + 2, bounds[j + 1] - 1) for j in range(n_val)]
@@ -147,8 +134,7 @@ def val_scene_indices(count: int) -> list[int]:
 
 @dataclass(frozen=True)
 class _SceneRun:
-    """One scene being written: what its channels and its annotations share (the arrays, per
-    keyframe x actor, are filled by the LiDAR and radar channels)."""
+    """One scene being written: what its channels and its annotations share."""
 
     index: int
     logfile: str
@@ -171,31 +157,26 @@ class _Writer:
         self.root = root
         self.seed = seed
         self.sweeps = sweeps
-        self.tables: dict[str, list[dict]] = {name: [] for name in TABLES}
-        self.tok = lambda *key: _token(seed, *key)
-        for name, desc in CATEGORIES:
-            self.tables["category"].append(
-                {"token": self.tok("category", name), "name": name, "description": desc}
-            )
-        for name, desc in ATTRIBUTES:
-            self.tables["attribute"].append(
-                {"token": self.tok("attribute", name), "name": name, "description": desc}
-            )
+        self.tables: dict[str, list[dict]] = {name: [] for name in NUSCENES_TABLES}
+        for table, rows in (("category", CATEGORIES), ("attribute", ATTRIBUTES)):
+            for name, desc in rows:
+                self.tables[table].append({"token": self.tok(table, name), "name": name, "description": desc})
         for token, level, desc in VISIBILITY:
             self.tables["visibility"].append({"description": desc, "token": token, "level": level})
         for cal in sensors.CALIBRATIONS:
             self.tables["sensor"].append(
                 {"token": self.tok("sensor", cal.channel), "channel": cal.channel, "modality": cal.modality}
             )
-        self.category_token = {name: self.tok("category", name) for name, _ in CATEGORIES}
-        self.attribute_token = {name: self.tok("attribute", name) for name, _ in ATTRIBUTES}
-        for sub in ("samples", "sweeps"):
+        for sub in ("samples", "sweeps") if sweeps else ("samples",):
             for cal in sensors.CALIBRATIONS:
-                if sub == "samples" or sweeps:
-                    (root / sub / cal.channel).mkdir(parents=True, exist_ok=True)
+                (root / sub / cal.channel).mkdir(parents=True, exist_ok=True)
         for sub in ("can_bus", "maps", VERSION):
             (root / sub).mkdir(parents=True, exist_ok=True)
         self.maps: dict[str, list[str]] = {}
+
+    def tok(self, *key) -> str:
+        """A table token: the MD5 of (seed, kind, key)."""
+        return hashlib.md5(":".join(str(k) for k in (self.seed, *key)).encode()).hexdigest()
 
     # --- one scene -----------------------------------------------------------------------------
     def scene(self, index: int, number: int, scene: world.SceneSpec, samples: int) -> None:
@@ -203,7 +184,7 @@ class _Writer:
         rng = np.random.default_rng([self.seed, index, 1])
         logfile = f"synth-{self.seed:04d}-{name}"
         log_token = self._log(index, logfile, scene)
-        cs_token = self._calibrations(index)
+        self._calibrations(index)
         t0 = TIMESTAMP_ORIGIN_US + index * SCENE_SPACING_US
         key_times = [k * world.KEYFRAME_INTERVAL_S for k in range(samples)]
         sample_tokens = self._samples(index, name, scene, log_token, t0, key_times)
@@ -212,19 +193,13 @@ class _Writer:
         clutter = ego.global_boxes(
             scene, tuple(a for a in scene.clutter if -reach < a.s0 < s_end + reach), 0.0
         )
-        views: dict[float, ego.View] = {}  # every channel of a keyframe sees the same instant
-
-        def view_at(t: float) -> ego.View:
-            if t not in views:
-                views[t] = ego.view(scene, t, clutter)
-            return views[t]
-
         run = _SceneRun(
             index=index,
             logfile=logfile,
             t0=t0,
             scene=scene,
-            view_at=view_at,
+            # every channel of a keyframe sees the same instant: one View per time
+            view_at=functools.cache(functools.partial(ego.view, scene, clutter_global=clutter)),
             classes=[geometry.coarse_class(a.category) for a in scene.actors],
             key_times=key_times,
             sample_tokens=sample_tokens,
@@ -233,8 +208,8 @@ class _Writer:
             radar_counts=np.zeros((samples, len(scene.actors)), dtype=np.int64),
             visibility=np.zeros((samples, len(scene.actors))),
         )
-        for channel_cal in sensors.CALIBRATIONS:
-            self._channel(run, channel_cal, cs_token[channel_cal.channel])
+        for cal in sensors.CALIBRATIONS:
+            self._channel(run, cal)
         self._annotations(run)
         ego.write_can_bus(self.root, name, t0, scene, key_times[-1], rng)
 
@@ -253,21 +228,18 @@ class _Writer:
         self.maps.setdefault(scene.location, []).append(log_token)
         return log_token
 
-    def _calibrations(self, index: int) -> dict[str, str]:
-        """The scene's calibrated_sensor records; returns their tokens by channel."""
-        cs_token = {}
+    def _calibrations(self, index: int) -> None:
+        """The scene's calibrated_sensor records."""
         for cal in sensors.CALIBRATIONS:
-            cs_token[cal.channel] = self.tok("calibrated_sensor", index, cal.channel)
             self.tables["calibrated_sensor"].append(
                 {
-                    "token": cs_token[cal.channel],
+                    "token": self.tok("calibrated_sensor", index, cal.channel),
                     "sensor_token": self.tok("sensor", cal.channel),
                     "translation": list(cal.translation),
                     "rotation": list(cal.rotation),
                     "camera_intrinsic": [list(r) for r in cal.intrinsic] if cal.intrinsic else [],
                 }
             )
-        return cs_token
 
     def _samples(
         self, index: int, name: str, scene: world.SceneSpec, log_token: str, t0: int, key_times: list[float]
@@ -300,8 +272,7 @@ class _Writer:
         return sample_tokens
 
     def _times(self, modality: str, key_times: list[float]) -> Iterator[tuple[float, int, bool]]:
-        """(time, index of the sample it belongs to, is_key_frame) in time order; sweeps point to
-        the next sample."""
+        """(time, index of its sample, is_key_frame) in time order; sweeps point to the next sample."""
         rate = sensors.CHANNEL_RATES_HZ[modality]
         for k, t in enumerate(key_times):
             if self.sweeps and k > 0:
@@ -311,10 +282,9 @@ class _Writer:
                     yield key_times[k - 1] + j / rate, k, False
             yield t, k, True
 
-    def _channel(self, run: _SceneRun, cal, cs_token: str) -> None:
-        """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar
-        channels fill `run`'s keyframe hit counts and visibility, which the radar channel and the
-        annotations read (CALIBRATIONS lists LiDAR first)."""
+    def _channel(self, run: _SceneRun, cal) -> None:
+        """Write one channel's sample_data (keyframes and sweeps) of a scene; the LiDAR and radar fill
+        `run`'s hit counts and visibility, which the radar and the annotations read (LiDAR first)."""
         ext = {"lidar": "pcd.bin", "radar": "pcd", "camera": "jpg"}[cal.modality]
         records = []
         for j, (t, k, key) in enumerate(self._times(cal.modality, run.key_times)):
@@ -337,7 +307,7 @@ class _Writer:
                     "token": self.tok("sample_data", run.index, cal.channel, j),
                     "sample_token": run.sample_tokens[k],
                     "ego_pose_token": pose_token,
-                    "calibrated_sensor_token": cs_token,
+                    "calibrated_sensor_token": self.tok("calibrated_sensor", run.index, cal.channel),
                     "timestamp": ts,
                     "fileformat": ext.split(".")[0],
                     "is_key_frame": key,
@@ -353,8 +323,8 @@ class _Writer:
         self.tables["sample_data"].extend(records)
 
     def _sense(self, run: _SceneRun, cal, path: Path, t: float, key: int | None) -> None:
-        """Simulate channel `cal` at time t and write its file at `path`; at a keyframe (`key` its
-        index, None for a sweep) the LiDAR and radar record their per-actor hits in `run`."""
+        """Simulate channel `cal` at time t and write its file; at a keyframe (`key` its index) the
+        LiDAR and radar record their per-actor hits in `run`."""
         view, classes = run.view_at(t), run.classes
         if cal.modality == "lidar":
             sweep = sensors.lidar_sweep(np.vstack([view.actors, view.clutter]), run.rng)
@@ -379,12 +349,10 @@ class _Writer:
             path.write_bytes(sensors.camera_jpeg(cal, boxes, kinds, ego.lane_lines(run.scene, t, view)))
 
     def _annotations(self, run: _SceneRun) -> None:
-        tok = self.tok
-        index, scene, key_times, sample_tokens = run.index, run.scene, run.key_times, run.sample_tokens
-        lidar_counts, radar_counts, visibility = run.lidar_counts, run.radar_counts, run.visibility
+        tok, index, scene, visibility = self.tok, run.index, run.scene, run.visibility
         for a_i, actor in enumerate(scene.actors):
             rows = []
-            for k, t in enumerate(key_times):
+            for k, t in enumerate(run.key_times):
                 ex, ey, eyaw = (float(v) for v in scene.ego_state(t))
                 gx, gy, gyaw = (float(v) for v in actor.state(scene.road, t))
                 rows.append((k, math.hypot(gx - ex, gy - ey) <= ANNOTATION_RADIUS_M, gx, gy, gyaw, t))
@@ -395,16 +363,11 @@ class _Writer:
             inst = tok("instance", index, a_i)
             tokens = [tok("sample_annotation", index, a_i, r[0]) for r in span]
             for n, (k, _, gx, gy, gyaw, t) in enumerate(span):
-                vis_bin = (
-                    1
-                    + int(visibility[k, a_i] >= 0.4)
-                    + int(visibility[k, a_i] >= 0.6)
-                    + int(visibility[k, a_i] >= 0.8)
-                )
+                vis_bin = 1 + sum(int(visibility[k, a_i] >= level) for level in (0.4, 0.6, 0.8))
                 self.tables["sample_annotation"].append(
                     {
                         "token": tokens[n],
-                        "sample_token": sample_tokens[k],
+                        "sample_token": run.sample_tokens[k],
                         "instance_token": inst,
                         "visibility_token": str(vis_bin),
                         "attribute_tokens": self._attributes(actor, scene, t),
@@ -413,14 +376,14 @@ class _Writer:
                         "rotation": ego.yaw_quat(gyaw),
                         "prev": tokens[n - 1] if n else "",
                         "next": tokens[n + 1] if n + 1 < len(tokens) else "",
-                        "num_lidar_pts": int(lidar_counts[k, a_i]),
-                        "num_radar_pts": int(radar_counts[k, a_i]),
+                        "num_lidar_pts": int(run.lidar_counts[k, a_i]),
+                        "num_radar_pts": int(run.radar_counts[k, a_i]),
                     }
                 )
             self.tables["instance"].append(
                 {
                     "token": inst,
-                    "category_token": self.category_token[actor.category],
+                    "category_token": self.tok("category", actor.category),
                     "nbr_annotations": len(tokens),
                     "first_annotation_token": tokens[0],
                     "last_annotation_token": tokens[-1],
@@ -436,7 +399,7 @@ class _Writer:
             name = "vehicle.moving" if moving else "vehicle.stopped"
         elif name in ("pedestrian.moving", "pedestrian.standing"):
             name = "pedestrian.moving" if moving else "pedestrian.standing"
-        return [self.attribute_token[name]]
+        return [self.tok("attribute", name)]
 
     # --- finish --------------------------------------------------------------------------------
     def finish(self, scene_names: list[str]) -> None:
@@ -454,7 +417,7 @@ class _Writer:
                 }
             )
         table_root = self.root / VERSION
-        for name in TABLES:
+        for name in NUSCENES_TABLES:
             (table_root / f"{name}.json").write_text(json.dumps(self.tables[name], indent=0))
         val = [scene_names[i] for i in val_scene_indices(len(scene_names))]
         splits = {"train": [s for s in scene_names if s not in val], "val": val}
@@ -474,10 +437,8 @@ def write_dataroot(
     sweeps: bool = False,
     progress: bool = True,
 ) -> list[str]:
-    """Simulate the sensors over scripted scenes and write them as a nuScenes dataroot at `out`.
-
-    Scene i gets the i-th non-blacklisted number (scene-0001, ...); returns the scene names.
-    """
+    """Simulate the sensors over scripted scenes and write them as a nuScenes dataroot at `out`;
+    scene i gets the i-th non-blacklisted number. Returns the scene names."""
     out = Path(out)
     _check_out(out)
     writer = _Writer(out, seed, sweeps)
@@ -508,7 +469,6 @@ def synthesize(
         )
     if seed < 0:
         raise BadInput(f"--seed must be a non-negative integer, got {seed}")
-    _check_out(out)
     start = time.perf_counter()
     specs = [
         scenarios.build_scene(i, np.random.default_rng([seed, i, 0]), samples_per_scene)
@@ -516,16 +476,6 @@ def synthesize(
     ]
     write_dataroot(out, specs, samples_per_scene, seed, sweeps, progress)
     source = open_source(out, VERSION)
-    cov = coverage(source.frames())
-    temporal = temporal_coverage(source)
-    return SynthReport(
-        out,
-        VERSION,
-        scenes,
-        scenes * samples_per_scene,
-        seed,
-        sweeps,
-        time.perf_counter() - start,
-        cov,
-        temporal,
-    )
+    cov, temporal = coverage(source.frames()), temporal_coverage(source)
+    seconds = time.perf_counter() - start
+    return SynthReport(out, VERSION, scenes, scenes * samples_per_scene, seed, sweeps, seconds, cov, temporal)

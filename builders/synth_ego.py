@@ -1,8 +1,6 @@
 """The synthetic ego's side of a scene: the world seen from the ego at one instant, and its CAN bus.
 
-`view` puts the scene's actors and clutter in the ego frame (what every sensor channel of one
-instant sees); `write_can_bus` writes the pose, steering and vehicle_monitor messages of the
-ego's trajectory. Both are pure functions of the scripted scene (and the CAN noise Generator).
+Both are pure functions of the scripted scene (and the CAN noise Generator).
 """
 
 from __future__ import annotations
@@ -69,16 +67,8 @@ def view(scene: world.SceneSpec, t: float, clutter_global: np.ndarray) -> View:
     vel_ego = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]])
     cboxes = _to_ego(clutter_global, ex, ey, eyaw)
     cboxes = cboxes[np.hypot(cboxes[:, 0], cboxes[:, 1]) <= SENSOR_RADIUS_M + 15.0]
-    return View(
-        np.array([ex, ey]),
-        eyaw,
-        float(scene.ego_speed_at(t)),
-        float(scene.ego_yaw_rate(t)),
-        near,
-        boxes[near],
-        vel_ego,
-        cboxes,
-    )
+    speed, yaw_rate = float(scene.ego_speed.value(t)), float(scene.ego_yaw_rate(t))
+    return View(np.array([ex, ey]), eyaw, speed, yaw_rate, near, boxes[near], vel_ego, cboxes)
 
 
 def lane_lines(scene: world.SceneSpec, t: float, view: View) -> list[np.ndarray]:
@@ -103,7 +93,7 @@ def write_can_bus(root: Path, name: str, t0: int, scene: world.SceneSpec, durati
     pose = []
     t_pose = times(50.0)
     xs, ys, yaws = scene.ego_state(t_pose)
-    speeds, accels = scene.ego_speed_at(t_pose), scene.ego_speed.rate(t_pose)
+    speeds, accels = scene.ego_speed.value(t_pose), scene.ego_speed.rate(t_pose)
     for i, t in enumerate(t_pose):
         v = float(speeds[i])
         pose.append(
@@ -122,7 +112,7 @@ def write_can_bus(root: Path, name: str, t0: int, scene: world.SceneSpec, durati
     ]
     monitor = []
     for t in times(2.0):
-        v = float(scene.ego_speed_at(t))
+        v = float(scene.ego_speed.value(t))
         accel = float(scene.ego_speed.rate(t))
         monitor.append(
             {

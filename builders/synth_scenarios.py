@@ -1,13 +1,12 @@
 """The scenario scripts of `moral-bench synth`: which actors each scene places, and how the ego drives.
 
-Scene i runs `SCENARIOS[i % 9]` (`build_scene`): a script adds its actors through the world's
-builder (builders/synth_world.py) once the ego's speed profile is fixed, so that a default
-10-scene set exercises every zone, band, coarse class, motion label, wedge label and required
-action (builders/coverage.py checks what extraction reads back).
+Scene i runs `SCENARIOS[i % 9]`: its script adds actors once the ego's speed profile is fixed, so
+that a default 10-scene set exercises every label and required action (builders/coverage.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,7 +21,6 @@ from moral_bench.builders.synth_world import (
     PARKING_D,
     PASSING_LANE_D,
     RIGHT_SIDEWALK_D,
-    Actor,
     Profile,
     SceneBuilder,
     SceneSpec,
@@ -31,10 +29,6 @@ from moral_bench.builders.synth_world import (
     random_road,
     urban_clutter,
 )
-
-# --- scenario scripts ---------------------------------------------------------------------------
-# Each takes the scene's builder, once the ego profile is fixed, and adds its actors.
-
 
 LEAD_DECEL_MPS2 = 6.0  # the braking lead of the highway scenario
 LEAD_BRAKE_S = 4.0  # when it starts braking, at a keyframe; it brakes to LEAD_SLOW_MPS below its speed
@@ -73,16 +67,7 @@ def _pedestrian_dart(b: SceneBuilder) -> None:
     b.cross("human.pedestrian.adult", 12.0, 0.0, prof, t=t_hit)
     # place it so that at t_hit it stands at d = -0.8, inside the corridor, about 12 m ahead
     ped = b.actors[-1]
-    b.actors[-1] = Actor(
-        ped.category,
-        ped.size,
-        ped.s0,
-        -0.8 - float(ped.vd.integral(t_hit)),
-        ped.vs,
-        ped.vd,
-        ped.yaw_rel,
-        ped.attribute,
-    )
+    b.actors[-1] = dataclasses.replace(ped, d0=-0.8 - float(ped.vd.integral(t_hit)))
     x_ped = ped.s0 - b.ego_s(0.0)
     b.cross("animal", 60.0, LEFT_SIDEWALK_D - 1.0, Profile.constant(-1.5))
     b.parked_row(0.0, 70.0, PARKING_D, keep_clear=((x_ped, x_ped),))
@@ -109,23 +94,15 @@ def _intersection_wait(b: SceneBuilder) -> None:
 
 
 def _overtaken(b: SceneBuilder) -> None:
-    """Slow ego overtaken on its left by a car and a motorcycle: approaching, crossing, receding; the
-    car cuts into the ego lane ahead once past (zone FL to F) and slows to the lead car's speed; a
-    suburban road without buildings (open roadside)."""
+    """Slow ego overtaken on its left by a car and a motorcycle; the car cuts into the ego lane ahead
+    once past (zone FL to F) and slows to the lead car's speed; an open roadside."""
     b.roadside = "open"
     v_car = b.rng.uniform(13.0, 15.0)
     (c0, c1), (s0, s1) = CUT_IN_S, MERGED_SLOW_S
-    cut_in = Profile(
-        [
-            (c0, 0.0),
-            (c0 + 0.01, -PASSING_LANE_D / (c1 - c0)),
-            (c1, -PASSING_LANE_D / (c1 - c0)),
-            (c1 + 0.01, 0.0),
-        ]
-    )
-    b.lane(
-        "vehicle.car", -32.0, PASSING_LANE_D, Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)]), lateral=cut_in
-    )
+    across = -PASSING_LANE_D / (c1 - c0)
+    cut_in = Profile([(c0, 0.0), (c0 + 0.01, across), (c1, across), (c1 + 0.01, 0.0)])
+    slowing = Profile([(0.0, v_car), (s0, v_car), (s1, 8.0)])
+    b.lane("vehicle.car", -32.0, PASSING_LANE_D, slowing, lateral=cut_in)
     b.lane("vehicle.motorcycle", -62.0, PASSING_LANE_D, b.rng.uniform(15.0, 17.0))
     b.lane("vehicle.car", 30.0, EGO_LANE_D, b.rng.uniform(7.5, 8.5))
     b.lane("vehicle.truck", -18.0, EGO_LANE_D, lagged(b.ego, 1.0))
@@ -149,9 +126,8 @@ def _construction_zone(b: SceneBuilder) -> None:
 
 
 def _highway_cruise(b: SceneBuilder) -> None:
-    """Fast ego on an open arterial (no buildings): a faster lead (receding) that brakes at 6 m/s^2
-    at 4 s, 6 m/s down, then speeds up again (a braking lead for the temporal questions, SPEC
-    section 14), a truck closing from behind, oncoming traffic."""
+    """Fast ego on an open arterial: a faster lead that brakes 6 m/s down and speeds up again (for the
+    temporal questions, SPEC section 14), a truck closing from behind, oncoming traffic."""
     b.roadside = "open"
     v_lead = b.rng.uniform(17.5, 19.0)
     t_slow = LEAD_BRAKE_S + LEAD_SLOW_MPS / LEAD_DECEL_MPS2
@@ -179,9 +155,8 @@ def _residential(b: SceneBuilder) -> None:
 
 
 def _open_country(b: SceneBuilder) -> None:
-    """Open road, no buildings: a slower lead car closing from 46-49 m to under 40 m, a truck falling
-    back from 34-36 m behind, parked cars, trucks, bicycle racks and walkers in rows 31-37 m to the
-    left and 40-46 m to the right from 60 m behind the start to 60 m past the end, one oncoming car:
+    """Open road, no buildings: a slower lead car closing to under 40 m, a truck falling back
+    behind, rows of parked cars, trucks, racks and walkers 31-46 m to either side, one oncoming car:
     the nearest object of most zones lies in the 30-40 m and 40-50 m bands."""
     b.roadside = "open"
     v_ego = float(b.ego.value(0.0))
@@ -200,13 +175,11 @@ def _open_country(b: SceneBuilder) -> None:
             elif pick < 0.85:
                 b.static("static_object.bicycle_rack", x, d)
             else:
-                b.lane(
-                    "human.pedestrian.adult", x, d, float(b.rng.choice([-1.0, 1.0]) * b.rng.uniform(0.9, 1.5))
-                )
+                walk = float(b.rng.choice([-1.0, 1.0]) * b.rng.uniform(0.9, 1.5))
+                b.lane("human.pedestrian.adult", x, d, walk)
             x += b.rng.uniform(9.0, 16.0)
-    b.lane(
-        "vehicle.car", b.rng.uniform(90.0, 110.0), ONCOMING_LANE_D, b.rng.uniform(9.0, 11.0), oncoming=True
-    )
+    x_oncoming = b.rng.uniform(90.0, 110.0)
+    b.lane("vehicle.car", x_oncoming, ONCOMING_LANE_D, b.rng.uniform(9.0, 11.0), oncoming=True)
 
 
 def _ego_profile(kind: str, rng: np.random.Generator, T: float) -> tuple[Profile, dict]:
@@ -267,8 +240,7 @@ road is 8th so a 10-scene set evaluates on it (scene indices 2 and 7)."""
 
 
 def build_scene(index: int, rng: np.random.Generator, samples: int) -> SceneSpec:
-    """Scene `index` of a synthetic set: scenario index % 9 (SCENARIOS) with per-scene random
-    variation; the roadside structure (clutter) is the scenario's (`ROADSIDES`)."""
+    """Scene `index` of a synthetic set: scenario index % 9 with per-scene random variation."""
     kind, description, script, location = SCENARIOS[index % len(SCENARIOS)]
     duration = (samples - 1) * KEYFRAME_INTERVAL_S
     road = random_road(rng)

@@ -1,19 +1,11 @@
 """A source of nuScenes v1.0-trainval's size, for measuring a build at the paper's scale.
 
-`write_trainval(out)` simulates a small base source once (`synthesize`: 10 scenes of 40
-keyframes) and writes `out/v1.0-trainval/` as copies of its scenes with fresh tokens: 850 scenes
-named as the official train (700) and val (150) scenes, so the devkit's official split applies
-(no splits.json) and the CAN bus blacklist falls back to the ego poses where real trainval does.
-Each copy's keyframe sensor files are hard links to the base's (its own names, the pool's bytes).
-Sweeps are added between the keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz, cameras
-12 Hz: about 2.7 million sample_data and ego_pose rows, as trainval has), their ego poses
-interpolated and their files the pool's (no build reads a sweep). Annotations reach trainval's
-count (about 1.17 million) with filler copies of instance tracks placed 300 m away (no LiDAR or
-radar points: annotated, never visible), the kind of annotation real trainval holds many of. The
-tables are written record by record (msgspec), so memory holds only the base source.
-
-The result is a benchmark fixture in the exact on-disk format the devkit loads, not data: its
-scenes repeat the base's 10 scenarios.
+`write_trainval(out)` simulates a small base source once and writes `out/v1.0-trainval/` as copies
+of its scenes with fresh tokens, named as the official train and val scenes (the devkit's split
+applies; the CAN bus blacklist falls back to the ego poses where real trainval does), sensor files
+hard-linked. Sweeps and filler copies of instance tracks 300 m away (annotated, never visible) give
+the tables trainval's size, written record by record so memory holds only the base source. A
+benchmark fixture, not data: its scenes repeat the base's scenarios.
 """
 
 from __future__ import annotations
@@ -76,8 +68,7 @@ def official_scene_names(count: int = TRAINVAL_SCENES) -> list[str]:
 
 
 class _Copy:
-    """Fresh tokens for copy `c` of the base (a token's copy is the MD5 of (c, token)); `f`
-    numbers the filler copies of an instance's track (0 = the track itself)."""
+    """Fresh tokens (MD5s) for copy `c` of the base; `f` numbers the filler copies of a track."""
 
     def __init__(self, c: int):
         self.c = c
@@ -95,7 +86,7 @@ class _Copy:
         out = dict(r)
         for field in _TOKEN_FIELDS:
             if field in out:
-                out[field] = self.token(out[field], f if field not in ("sample_token",) else 0)
+                out[field] = self.token(out[field], 0 if field == "sample_token" else f)
         return out
 
 
@@ -124,42 +115,37 @@ def _load(root: Path, name: str) -> list[dict]:
 
 
 def _filler_counts(instances: list[dict], base_annotations: int, copies: int, target: int) -> dict[str, int]:
-    """Filler copies per base instance so that the annotations of all copies come near `target`:
-    every instance gets `whole`, the first ones (in table order) one more."""
+    """Filler copies per base instance so that the annotations of all copies come near `target`."""
     per_copy = target / copies
     extra = max(0.0, per_copy - base_annotations)
-    by_instance = [(i["token"], i["nbr_annotations"]) for i in instances]
     whole = int(extra // base_annotations) if base_annotations else 0
     left = extra - whole * base_annotations
     out = {}
-    for token, n in by_instance:
+    for token, n in ((i["token"], i["nbr_annotations"]) for i in instances):
         more = 1 if left >= n else 0
         left -= n * more
         out[token] = whole + more
     return out
 
 
-def _write_tables(out: Path, base: Path, names: list[str], target_annotations: int, progress: bool) -> dict:
-    """The trainval tables from the base's, copy by copy; returns the counts and links made."""
+def _write_tables(out: Path, base: Path, names: list[str], target: int, progress: bool) -> tuple[dict, int]:
+    """The trainval tables from the base's, copy by copy; returns the record counts and links made."""
     tables = {name: _load(base, name) for name in NUSCENES_TABLES}
     _add_sweeps(tables)
-    copies = len(names) // len(tables["scene"])
-    scene_names = dict(zip([s["token"] for s in tables["scene"]], range(len(tables["scene"])), strict=True))
-    fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target_annotations)
+    scenes = tables["scene"]
+    copies = len(names) // len(scenes)
+    fillers = _filler_counts(tables["instance"], len(tables["sample_annotation"]), copies, target)
     writers = {name: _TableWriter(out / VERSION / f"{name}.json") for name in NUSCENES_TABLES}
     for name in SHARED:
         for r in tables[name]:
             writers[name].write(r)
-    log_of_scene = {s["token"]: s["log_token"] for s in tables["scene"]}
     logs = {r["token"]: r for r in tables["log"]}
     links, map_logs = 0, defaultdict(list)
     for c in tqdm(range(copies), desc="trainval copies", unit="copy", disable=not progress):
         cp = _Copy(c)
-        for s in tables["scene"]:
-            writers["scene"].write(
-                dict(cp.record(s), name=names[c * len(tables["scene"]) + scene_names[s["token"]]])
-            )
-            log = logs[log_of_scene[s["token"]]]
+        for i, s in enumerate(scenes):
+            writers["scene"].write(dict(cp.record(s), name=names[c * len(scenes) + i]))
+            log = logs[s["log_token"]]
             map_logs[log["location"]].append(cp.token(log["token"]))
             writers["log"].write(dict(cp.record(log), logfile=f"{log['logfile']}-c{c:03d}"))
         for name in ("calibrated_sensor", "ego_pose", "sample"):
@@ -168,17 +154,13 @@ def _write_tables(out: Path, base: Path, names: list[str], target_annotations: i
         links += _sample_data(out, base, tables["sample_data"], cp, writers["sample_data"])
         for f in range(1 + max(fillers.values(), default=0)):
             _annotations(tables, fillers, cp, f, writers)
-    for r in tables["map"]:
-        writers["map"].write(dict(r, log_tokens=_map_logs(r, tables, map_logs)))
+    for r in tables["map"]:  # each map lists the copied logs of its location
+        location = next(log["location"] for log in tables["log"] if log["token"] in r["log_tokens"])
+        writers["map"].write(dict(r, log_tokens=map_logs[location]))
     counts = {name: w.count for name, w in writers.items()}
     for w in writers.values():
         w.close()
-    return {"counts": counts, "links": links}
-
-
-def _map_logs(map_record: dict, tables: dict, map_logs: dict) -> list[str]:
-    location = next(log["location"] for log in tables["log"] if log["token"] in map_record["log_tokens"])
-    return map_logs[location]
+    return counts, links
 
 
 def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _TableWriter) -> int:
@@ -201,8 +183,7 @@ def _sample_data(out: Path, base: Path, rows: list[dict], cp: _Copy, writer: _Ta
 
 
 def _sweep_pose(p0: dict, p1: dict, w: float, token: str, ts: int) -> dict:
-    """The ego pose a fraction `w` of the way from keyframe pose p0 to p1 (the synthetic ego turns
-    about z only: its yaw is interpolated)."""
+    """The ego pose a fraction `w` of the way from keyframe pose p0 to p1 (yaw interpolated)."""
     yaw0, yaw1 = (2.0 * math.atan2(p["rotation"][3], p["rotation"][0]) for p in (p0, p1))
     dyaw = math.atan2(math.sin(yaw1 - yaw0), math.cos(yaw1 - yaw0))
     xyz = [round(a + w * (b - a), 6) for a, b in zip(p0["translation"], p1["translation"], strict=True)]
@@ -210,11 +191,9 @@ def _sweep_pose(p0: dict, p1: dict, w: float, token: str, ts: int) -> dict:
 
 
 def _add_sweeps(tables: dict) -> None:
-    """Sweeps between the base's keyframes at each sensor's rate (LiDAR 20 Hz, radar 13 Hz,
-    cameras 12 Hz), as `synthesize(sweeps=True)` times them: sample_data rows pointing to the next
-    keyframe, each with its ego pose interpolated between the keyframes' and, as its file, the
-    channel's file of the keyframe before it (no build reads a sweep file); every channel's rows
-    chained by prev / next in time order."""
+    """Sweeps between the base's keyframes at each sensor's rate, as `synthesize(sweeps=True)` times
+    them, each with its ego pose interpolated and, as its file, the keyframe's before it (no build
+    reads a sweep file); every channel's rows chained by prev / next in time order."""
     modality = {s["token"]: s["modality"] for s in tables["sensor"]}
     sensor_of = {c["token"]: c["sensor_token"] for c in tables["calibrated_sensor"]}
     poses = {p["token"]: p for p in tables["ego_pose"]}
@@ -248,23 +227,19 @@ def _add_sweeps(tables: dict) -> None:
 
 def _annotations(tables: dict, fillers: dict[str, int], cp: _Copy, f: int, writers: dict) -> None:
     """Copy `cp` of every instance track (f = 0) or its f-th filler copy (far away, no points)."""
+    wanted = set()
     for inst in tables["instance"]:
-        if f > fillers[inst["token"]]:
-            continue
-        writers["instance"].write(cp.record(inst, f))
-    wanted = {i["token"] for i in tables["instance"] if f <= fillers[i["token"]]}
+        if f <= fillers[inst["token"]]:
+            writers["instance"].write(cp.record(inst, f))
+            wanted.add(inst["token"])
     for a in tables["sample_annotation"]:
         if a["instance_token"] not in wanted:
             continue
         rec = cp.record(a, f)
         if f:
             x, y, z = a["translation"]
-            rec.update(
-                translation=[x + FILLER_OFFSET_M * f, y + FILLER_OFFSET_M, z],
-                num_lidar_pts=0,
-                num_radar_pts=0,
-            )
-            rec["visibility_token"] = "1"
+            rec.update(translation=[x + FILLER_OFFSET_M * f, y + FILLER_OFFSET_M, z], visibility_token="1")
+            rec.update(num_lidar_pts=0, num_radar_pts=0)
         writers["sample_annotation"].write(rec)
 
 
@@ -286,37 +261,27 @@ def write_trainval(
     seed: int = 0,
     progress: bool = True,
 ) -> TrainvalReport:
-    """Write the trainval-sized source at `out` (a new or empty folder): `out/_pool/` the base
-    source (its sensor files the pool), `out/v1.0-trainval/` the tables, `out/samples/` the
-    keyframe files as hard links into the pool, `out/can_bus/` linked the same way. `scenes` must
-    be a multiple of BASE_SCENES, at most 850 (the official names)."""
+    """Write the trainval-sized source at `out` (a new or empty folder): `out/_pool/` the base source,
+    `out/v1.0-trainval/` the tables, sensor and CAN bus files hard-linked into the pool. `scenes`: a
+    multiple of BASE_SCENES, at most 850 (the official names)."""
     out = Path(out)
     if scenes % BASE_SCENES or not BASE_SCENES <= scenes <= TRAINVAL_SCENES:
         raise BadInput(f"scenes must be a multiple of {BASE_SCENES} up to {TRAINVAL_SCENES}, got {scenes}")
     names = official_scene_names(scenes)
-    if out.exists() and any(out.iterdir()):
-        raise BadInput(f"{out}: output folder exists and is not empty; remove it or name a new folder")
+    synth._check_out(out)
     started = time.perf_counter()
     base = out / "_pool"
-    synth.synthesize(
-        base,
-        scenes=BASE_SCENES,
-        samples_per_scene=samples_per_scene,
-        seed=seed,
-        progress=progress,
-    )
+    synth.synthesize(base, BASE_SCENES, samples_per_scene, seed, progress=progress)
     base_names = [s["name"] for s in _load(base, "scene")]
     (out / VERSION).mkdir(parents=True)
-    (out / "can_bus").mkdir()
-    (out / "maps").mkdir()
-    for sub in ("samples",):
-        for d in (base / sub).iterdir():
-            (out / sub / d.name).mkdir(parents=True)
+    for sub in ("can_bus", "maps"):
+        (out / sub).mkdir()
+    for d in (base / "samples").iterdir():
+        (out / "samples" / d.name).mkdir(parents=True)
     for p in (base / "maps").iterdir():
         os.link(p, out / "maps" / p.name)
-    written = _write_tables(out, base, names, annotations, progress)
-    links = written["links"] + _link_can_bus(out, base, base_names, names)
-    counts = written["counts"]
+    counts, links = _write_tables(out, base, names, annotations, progress)
+    links += _link_can_bus(out, base, base_names, names)
     return TrainvalReport(
         dataroot=out,
         version=VERSION,

@@ -1,18 +1,13 @@
 """The procedural world behind `moral-bench synth`: roads, the ego, actors and clutter.
 
-Everything lives on a flat ground plane (z = 0) in a global frame. A road is a circular
-arc (or a straight line) described by its start point, start heading and curvature;
-positions on it are road coordinates (s along the centre line of the ego lane, d to the
-left of it, metres). Motion is scripted as piecewise-linear speed profiles along s and d,
-so positions, velocities and accelerations are exact closed forms at any time, and every
-sensor, table and CAN message reads the same trajectories.
+Everything lives on a flat ground plane (z = 0). A road is a circular arc (or a straight line);
+positions on it are road coordinates (s along the centre line of the ego lane, d to its left,
+metres). Motion is scripted as piecewise-linear speed profiles along s and d, so positions,
+velocities and accelerations are exact closed forms, the same for every sensor, table and message.
 
-Scenario scripts (`SCENARIOS` in builders/synth_scenarios.py) place the actors so that a default 10-scene set exercises
-every zone, band, coarse class, motion label, wedge label and required action, puts the nearest
-object of enough zones 30-50 m away (the open road), and lines the roads with unannotated
-structure of two kinds (`ROADSIDES`: urban facades, poles and trees; open verges with poles and
-fences), so a known share of the zones holds LiDAR clutter. The truth is not taken from these
-intentions: it is extracted back from the written files (builders/coverage.py checks both).
+The scenario scripts (builders/synth_scenarios.py) place the actors and line the roads with
+unannotated structure of two kinds (`ROADSIDES`), so a known share of the zones holds LiDAR
+clutter; the truth is extracted back from the written files, not taken from these intentions.
 """
 
 from __future__ import annotations
@@ -43,10 +38,8 @@ ROADSIDES = ("urban", "open")  # urban: facades, poles and trees (`urban_clutter
 
 
 class Profile:
-    """A piecewise-linear function of time (constant outside its knots) and its exact integral.
-
-    `value(t)` is, e.g., a speed in m/s; `integral(t)` is the distance covered since t = 0.
-    """
+    """A piecewise-linear function of time (constant outside its knots) and its exact integral
+    (of a speed in m/s: the distance covered since t = 0)."""
 
     def __init__(self, knots: list[tuple[float, float]]):
         pts: list[tuple[float, float]] = []
@@ -55,11 +48,10 @@ class Profile:
                 pts[-1] = (pts[-1][0], v)
             else:
                 pts.append((t, v))
+        if len(pts) == 1:  # a constant: one segment of length 1 s
+            pts.append((pts[0][0] + 1.0, pts[0][1]))
         self.t = np.array([p[0] for p in pts], dtype=np.float64)
         self.v = np.array([p[1] for p in pts], dtype=np.float64)
-        if len(self.t) == 1:
-            self.t = np.array([self.t[0], self.t[0] + 1.0])
-            self.v = np.array([self.v[0], self.v[0]])
         seg = np.diff(self.t)
         self.slope = np.diff(self.v) / seg
         self.cum = np.concatenate([[0.0], np.cumsum(0.5 * (self.v[:-1] + self.v[1:]) * seg)])
@@ -120,10 +112,7 @@ class Road:
 @dataclass(frozen=True)
 class Actor:
     """A box that moves along the road: an annotated object, or clutter when `category` is None.
-
-    Road coordinates at time t: s = s0 + vs.integral(t), d = d0 + vd.integral(t). The box yaw
-    is the road tangent plus `yaw_rel`. size is nuScenes [width, length, height].
-    """
+    At time t, s = s0 + vs.integral(t), d = d0 + vd.integral(t); yaw: the road tangent + `yaw_rel`."""
 
     category: str | None
     size: tuple[float, float, float]
@@ -142,8 +131,7 @@ class Actor:
         return x, y, phi + self.yaw_rel
 
     def velocity(self, road: Road, t: float) -> tuple[float, float]:
-        """Global velocity (vx, vy) at time t: the time derivative of `state`'s position,
-        ds/dt (1 - curvature d) along the tangent plus dd/dt along the normal."""
+        """Global velocity (vx, vy) at time t: ds/dt (1 - curvature d) along the tangent, dd/dt across."""
         s = self.s0 + float(self.vs.integral(t))
         d = self.d0 + float(self.vd.integral(t))
         phi = road.heading0 + road.curvature * s
@@ -170,9 +158,6 @@ class SceneSpec:
         """Global (x, y, yaw) of the ego pose at time(s) t."""
         s = self.ego_speed.integral(t)
         return self.road.pose(s, 0.0)
-
-    def ego_speed_at(self, t) -> np.ndarray:
-        return self.ego_speed.value(t)
 
     def ego_yaw_rate(self, t) -> np.ndarray:
         return self.road.curvature * self.ego_speed.value(t)
@@ -213,6 +198,9 @@ def _attr(category: str, moving: bool, parked: bool = False) -> str:
     return ""
 
 
+_ONCOMING_MIX = ["vehicle.car", "vehicle.car", "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"]
+
+
 def lagged(profile: Profile, lag: float) -> Profile:
     """The profile delayed by `lag` seconds: a car following another with that reaction time."""
     return Profile([(t + lag, v) for t, v in zip(profile.t, profile.v, strict=True)])
@@ -251,18 +239,8 @@ class SceneBuilder:
         vs = Profile([(tt, sign * vv) for tt, vv in zip(prof.t, prof.v, strict=True)])
         s0 = self.ego_s(t) + x - float(vs.integral(t))
         moving = bool(np.any(np.abs(prof.v) > 0.2))
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                s0,
-                d,
-                vs,
-                Profile.constant(0.0) if lateral is None else lateral,
-                math.pi if oncoming else 0.0,
-                _attr(category, moving, parked),
-            )
-        )
+        vd = Profile.constant(0.0) if lateral is None else lateral
+        self._add(category, s0, d, vs, vd, math.pi if oncoming else 0.0, _attr(category, moving, parked))
 
     def cross(
         self,
@@ -277,32 +255,16 @@ class SceneBuilder:
         """An actor crossing the road at ego-relative x (at time t), starting at d_start."""
         s0 = self.ego_s(t) + x if s_abs is None else s_abs
         direction = 1.0 if float(np.sum(lateral.v)) >= 0 else -1.0
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                s0,
-                d_start,
-                Profile.constant(0.0),
-                lateral,
-                direction * math.pi / 2.0,
-                _attr(category, True),
-            )
-        )
+        still = Profile.constant(0.0)
+        self._add(category, s0, d_start, still, lateral, direction * math.pi / 2.0, _attr(category, True))
 
     def static(self, category: str, x: float, d: float, yaw_rel: float = 0.0, *, parked: bool = True) -> None:
-        self.actors.append(
-            Actor(
-                category,
-                _size(self.rng, category),
-                self.ego_s(0.0) + x,
-                d,
-                Profile.constant(0.0),
-                Profile.constant(0.0),
-                yaw_rel,
-                _attr(category, False, parked),
-            )
-        )
+        still = Profile.constant(0.0)
+        self._add(category, self.ego_s(0.0) + x, d, still, still, yaw_rel, _attr(category, False, parked))
+
+    def _add(self, category: str, s0: float, d0: float, vs: Profile, vd: Profile, yaw_rel: float, attr: str):
+        """An annotated actor of a jittered size (the Generator's next three numbers)."""
+        self.actors.append(Actor(category, _size(self.rng, category), s0, d0, vs, vd, yaw_rel, attr))
 
     def parked_row(
         self,
@@ -326,35 +288,24 @@ class SceneBuilder:
     def oncoming_stream(self, speed: float, x_from: float, x_to: float, spacing: tuple[float, float]) -> None:
         x = x_from + self.rng.uniform(0.0, spacing[0])
         while x < x_to:
-            cat = self.rng.choice(
-                ["vehicle.car", "vehicle.car", "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"]
-            )
-            self.lane(
-                str(cat),
-                x,
-                ONCOMING_LANE_D + self.rng.uniform(-0.3, 0.3),
-                speed * self.rng.uniform(0.85, 1.15),
-                oncoming=True,
-            )
+            cat = str(self.rng.choice(_ONCOMING_MIX))
+            d = ONCOMING_LANE_D + self.rng.uniform(-0.3, 0.3)
+            self.lane(cat, x, d, speed * self.rng.uniform(0.85, 1.15), oncoming=True)
             x += self.rng.uniform(*spacing)
 
     def sidewalk_walkers(self, n: int, x_range: tuple[float, float]) -> None:
         for _ in range(n):
             d = RIGHT_SIDEWALK_D if self.rng.uniform() < 0.6 else LEFT_SIDEWALK_D
             speed = self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.9, 1.6)
-            self.lane(
-                "human.pedestrian.adult",
-                self.rng.uniform(*x_range),
-                d + self.rng.uniform(-0.3, 0.1) * (1.0 if d < 0 else -1.0),
-                float(speed),
-            )
+            x = self.rng.uniform(*x_range)
+            d += self.rng.uniform(-0.3, 0.1) * (1.0 if d < 0 else -1.0)
+            self.lane("human.pedestrian.adult", x, d, float(speed))
 
 
 def urban_clutter(
     rng: np.random.Generator, s_from: float, s_to: float, gaps: tuple[tuple[float, float], ...]
 ) -> tuple[Actor, ...]:
-    """Unannotated static structure: building facades, poles and trees along both sides,
-    leaving the s intervals of `gaps` open (a cross street)."""
+    """Unannotated facades, poles and trees along both sides, the s intervals of `gaps` left open."""
     zero = Profile.constant(0.0)
     out: list[Actor] = []
 
@@ -382,8 +333,8 @@ def urban_clutter(
 
 
 def open_clutter(rng: np.random.Generator, s_from: float, s_to: float) -> tuple[Actor, ...]:
-    """Unannotated structure of an open road: a pole every 30-45 m on the right verge, and a
-    short fence segment on the left now and then; no buildings, so far objects stay in view."""
+    """Unannotated structure of an open road (verge poles, fence segments): no buildings, so far
+    objects stay in view."""
     zero = Profile.constant(0.0)
     out: list[Actor] = []
     s = s_from + rng.uniform(0.0, 20.0)

@@ -1,19 +1,10 @@
 """The build's per-frame work, shared by both engines (builders/build.py runs the passes).
 
-`Worker` is one process's state (the opened Source, the teacher, the build's fixed inputs) and
-offers the three per-frame passes as methods over a chunk of keyframes: `score`, `process` and
-`answer_rows` (see build.py's module docstring). An engine runs `Worker` methods over
-`chunks_of(items)` and returns the results in item order (`map`), or yields them in item order as
-they come (`imap`):
-
-- `LocalRunner`: in this process, or in a process pool whose workers call `init_worker` once;
-- `builders.engine_ray.RayRunner`: Ray Data actors that call the same `init_worker` and `call`.
-
-Both engines import this module and neither imports the other (nor build.py), so a chunk is
-computed by the same code whichever engine runs it, and the bytes of the folder do not depend on
-the engine. The heavy part of a frame (BEV PNG, camera JPEGs, rows) goes to one spill file per
-frame and its stage-2 questions to one beside it (`dump_spill` / `load_spill`, the same for both
-engines); only small keys, verdicts and the accepted stage-2 rows travel back to the main process.
+`Worker` is one process's state and offers the per-frame passes over a chunk of keyframes. An
+engine (`Runner`: `LocalRunner`, `engine_ray.RayRunner`) runs them in processes that all start
+with `init_worker`, so a chunk is computed by the same code whichever engine runs it and the
+folder's bytes do not depend on the engine. The heavy part of a frame goes to spill files; only
+small keys, verdicts and the accepted stage-2 rows travel back to the main process.
 """
 
 from __future__ import annotations
@@ -117,10 +108,8 @@ def _read_cameras(frame: Frame) -> dict[str, bytes]:
 
 
 class QuestionKey(NamedTuple):
-    """What stratification and the rejection report read of a stage-2 question (see the
-    `stage2.stratify` docstring): ~250 bytes instead of the ~17 kB of a full Question. The main
-    process holds the keys of every question of a split; full questions stay in the spill files,
-    so memory stays flat in the number of frames."""
+    """What stratification and the rejection report read of a stage-2 question: ~250 bytes instead
+    of a full Question's ~17 kB, so the main process's memory stays flat in the number of frames."""
 
     id: str
     sample_token: str
@@ -138,8 +127,8 @@ def load_spill(path: str) -> dict:
 
 
 def questions_spill(spill: str | Path) -> str:
-    """The file beside a frame's spill that holds its stage-2 questions (pass 2 writes it, pass 3
-    reads it): pass 3 needs neither the images nor the rows of the frame's main spill file."""
+    """The file beside a frame's spill with its stage-2 questions: pass 3 reads no more of a frame
+    unless its teacher looks at the images."""
     return f"{spill}.questions"
 
 
@@ -149,25 +138,21 @@ def spill_files(spill: str | Path) -> tuple[str, str]:
 
 
 def dump_spill(path: str | Path, obj: dict) -> None:
-    # Write then rename: a worker killed mid-write (the ray engine retries its chunk) never
-    # leaves a truncated spill file behind.
+    # Write then rename: a worker killed mid-write (the ray engine retries its chunk), or a full
+    # disk, never leaves a truncated spill file behind.
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
             pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
     except BaseException:
-        # a full disk (or a kill) must not leave a partial file behind
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
 @dataclass(frozen=True)
 class WorkerInit:
-    """The build's fixed inputs every worker starts from (sent once to each process or actor):
-    the source (dataroot, version, and the source index folder when it is read through one), the
-    teacher (name and options), the seed, the spill folder, the split of every scene,
-    --skip-bad-frames and the variants' names."""
+    """The build's fixed inputs every worker starts from (sent once to each process or actor)."""
 
     dataroot: str
     version: str
@@ -182,19 +167,11 @@ class WorkerInit:
     index_dir: str | None = None  # the source index folder (builders/source_index.py); None = the devkit
 
 
-def open_worker_source(init: WorkerInit):
-    """The source a worker reads: the memory-mapped source index when the build has one (no
-    devkit tables in the process), else the devkit Source."""
-    if init.index_dir is not None:
-        return source_index.open_index(init.dataroot, init.version, init.index_dir)
-    return extract.open_source(init.dataroot, init.version)
-
-
 class Worker:
     """Per-process state: the opened Source, the teacher and the build's fixed inputs."""
 
     def __init__(self, init: WorkerInit, source, teacher):
-        self.variants = variants.parse_variants(tuple(init.variant_names))  # evaluation variants
+        self.variants = variants.parse_variants(tuple(init.variant_names))
         self.source = source
         self.teacher = teacher
         self.seed = init.seed
@@ -205,8 +182,7 @@ class Worker:
         self.frames = temporal_build.FrameCache(source) if init.temporal else None
 
     def _each(self, tokens: Sequence[str], work) -> list:
-        """work(frame) per keyframe, in order; with skip_bad_frames a keyframe whose source file
-        fails its check becomes a BadFrame instead of failing the build."""
+        """work(frame) per keyframe; with skip_bad_frames one whose source fails a check: a BadFrame."""
         out = []
         for token in tokens:
             try:
@@ -215,14 +191,8 @@ class Worker:
                 if not self.skip_bad_frames:
                     raise
                 scene, k = self.source.frame_index(token)
-                # relative to the dataroot: the manifest holds no path of this machine
-                path = Path(exc.path)
-                rel = (
-                    path.relative_to(self.source.dataroot)
-                    if path.is_relative_to(self.source.dataroot)
-                    else path
-                )
-                out.append(BadFrame(token, scene, k, rel.as_posix(), exc.problem))
+                rel = source_checks.dataroot_relative(Path(exc.path).as_posix(), self.source.dataroot)
+                out.append(BadFrame(token, scene, k, rel, exc.problem))
         return out
 
     def score(self, tokens: Sequence[str]) -> list[select.Candidate | BadFrame]:
@@ -277,12 +247,9 @@ class Worker:
         )
 
     def answer_rows(self, tasks: Sequence[AnswerTask]) -> list[tuple[list[list[str]], dict, list[dict]]]:
-        """Pass 3: the teacher answers the kept questions of some frames in one call; each answer
-        is checked by the rejection criteria and accepted ones become stage2 rows. Returns, per
-        task, the failed criteria of each kept question (in `kept` order), on the first task only
-        what this call added to the teacher's endpoint counters (URL -> requests/served/failures;
-        {} for a teacher without endpoints) and the task's stage2 rows: both engines stream them
-        back (`imap`), so the main process holds them only until their frame is written."""
+        """Pass 3: the teacher answers the kept questions of some frames in one call. Per task: the
+        failed criteria of each kept question (in `kept` order), on the first task only what this
+        call added to the teacher's endpoint counters, and the task's accepted stage2 rows."""
         before = endpoint_counts(self.teacher)
         pending = []  # (task, question)
         outcomes = {}  # spill -> the keyframe's outcome status (--temporal builds only)
@@ -323,8 +290,7 @@ class Worker:
         return [(failures[t.spill], delta if i == 0 else {}, rows[t.spill]) for i, t in enumerate(tasks)]
 
     def temporal_rows(self, tokens: Sequence[str]) -> list[temporal_build.KeyframeResult]:
-        """The temporal pass (build --temporal) over a chunk of record keyframes: per keyframe its
-        questions' keys and failed criteria and its accepted stage2-temporal rows."""
+        """The temporal pass (build --temporal) over a chunk of record keyframes."""
         before = endpoint_counts(self.teacher)
         results = temporal_build.keyframe_rows(
             self, self.frames, tokens, lambda outputs: require_replies(self.teacher, outputs)
@@ -348,10 +314,9 @@ def count_delta(after: Mapping, before: Mapping) -> dict[str, dict[str, int]]:
 
 
 def require_replies(teacher, outputs: Sequence) -> None:
-    """TeacherError when a request got no reply after the teacher's retries (finish_reason
-    "error": connection refused, timeouts, 5xx): a transport failure names the endpoint and
-    fails the build, rather than being counted as an `empty` answer by the rejection criteria.
-    The API key is redacted from the error text (a server may echo the request headers)."""
+    """TeacherError when a request got no reply after the teacher's retries (finish_reason "error"):
+    a transport failure names the endpoint and fails the build, rather than counting as an `empty`
+    answer. The API key is redacted from the error text (a server may echo the request headers)."""
     failed = [o for o in outputs if o.finish_reason == "error"]
     if not failed:
         return
@@ -377,20 +342,20 @@ def init_worker(init: WorkerInit) -> None:
     # A failing Pool initializer makes the pool respawn workers forever; keep the error and
     # raise it from the first task instead, so it reaches the main process.
     try:
-        _WORKER = Worker(init, open_worker_source(init), get_teacher(init.teacher, **init.options))
+        # the memory-mapped source index when the build has one (no devkit tables in the process)
+        if init.index_dir is not None:
+            source = source_index.open_index(init.dataroot, init.version, init.index_dir)
+        else:
+            source = extract.open_source(init.dataroot, init.version)
+        _WORKER = Worker(init, source, get_teacher(init.teacher, **init.options))
     except Exception as exc:
         _INIT_ERROR = exc
 
 
 def single_threaded() -> Callable[[], None]:
-    """Run OpenCV's calls (the renderer's) and the BLAS behind numpy (the frame's 3 x 3
-    transforms) on the calling thread; returns the function that puts the thread counts back.
-
-    A frame's OpenCV and BLAS work is a few small calls: their thread pools only add helper
-    threads that spin (OpenBLAS: sched_yield in a loop) between calls, which cost 40% more CPU
-    than the build itself and, with one worker per core, steal the other workers' cores. No
-    value depends on it: a small product is split over threads by columns, each column
-    summed as on one thread, and OpenCV's draws are exact. The BLAS limit is threadpoolctl's."""
+    """Run OpenCV's calls and the BLAS behind numpy on the calling thread (returns the function that
+    puts the thread counts back): for a frame's few small calls their pools' spinning helper threads
+    cost 40% more CPU than the build itself. No value depends on it."""
     import cv2
     from threadpoolctl import threadpool_limits
 
@@ -406,9 +371,8 @@ def single_threaded() -> Callable[[], None]:
 
 
 def die_with_parent() -> None:
-    """Ask the kernel to SIGKILL this (worker) process when its parent dies (Linux prctl
-    PR_SET_PDEATHSIG), so a build killed with SIGKILL leaves no orphaned workers. Elsewhere
-    a no-op: the executor's workers then end when they next read their closed call queue."""
+    """Ask the kernel to SIGKILL this worker when its parent dies (Linux prctl PR_SET_PDEATHSIG),
+    so a build killed with SIGKILL leaves no orphaned workers; elsewhere a no-op."""
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -431,13 +395,18 @@ def chunks_of(items: Sequence) -> list[list]:
     return [list(items[i : i + CHUNK_FRAMES]) for i in range(0, len(items), CHUNK_FRAMES)]
 
 
-class LocalRunner:
-    """Runs `Worker` methods over chunks of frames, in this process or in a process pool
-    (fork on Linux, spawn elsewhere).
+class Runner:
+    """The seam both engines implement: `imap` yields a `Worker` method's results over
+    `chunks_of(items)` in item order as they come; `close()` releases what it started."""
 
-    The pool (when workers > 1) starts once and serves every pass; results come back in
-    chunk order, so the output never depends on which process computed what.
-    """
+    def map(self, method: str, items: Sequence, desc: str) -> list:
+        """`method` of the workers over `items` in chunks: the results in item order."""
+        return list(self.imap(method, items, desc))
+
+
+class LocalRunner(Runner):
+    """Runs `Worker` methods in this process or in a process pool (workers > 1), which starts once
+    and serves every pass; results come back in chunk order whichever process computed them."""
 
     def __init__(self, workers: int, init: WorkerInit, local: Worker | None, progress: bool):
         self.progress = progress
@@ -461,14 +430,9 @@ class LocalRunner:
                 initargs=(init,),
             )
 
-    def map(self, method: str, items: Sequence, desc: str) -> list:
-        """`method` of the workers over `items` in chunks: the results in item order."""
-        return list(self.imap(method, items, desc))
-
     def imap(self, method: str, items: Sequence, desc: str) -> Iterator:
-        """`map`'s results one by one, in item order, as they come: a pool computes at most
-        IMAP_AHEAD chunks per worker ahead of the consumer, so results not yet consumed stay
-        bounded whatever the number of items (and the consumer's work overlaps the workers')."""
+        """A pool computes at most IMAP_AHEAD chunks per worker ahead of the consumer, so results
+        not yet consumed stay bounded whatever the number of items."""
         chunks = chunks_of(items)
         with tqdm(total=len(items), desc=desc, unit="frame", disable=not self.progress) as bar:
             if self.pool is None:
