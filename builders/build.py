@@ -8,8 +8,8 @@ every worker opens the Source once):
    -> stage-1 records -> stage-2 questions. Each frame's heavy results (BEV PNG, camera JPEG
    bytes, rows, questions) go to one temporary spill file, so memory stays flat in the
    number of frames; only question keys (id, type, truth action) come back for stratification.
-3. answer: stage-2 questions are chosen per split (main process: `stage2.stratify` in train,
-   `stage2.balance` with n per question type in validation and test), then the teacher
+3. answer: stage-2 questions are chosen per split (main process: `stage2_select.stratify` in train,
+   `stage2_select.balance` with n per question type in validation and test), then the teacher
    answers each chunk's kept questions in one call, the 11 rejection criteria check every
    answer, accepted ones become rows that come back in folder order (`imap`, either engine).
 4. write (main process, as pass 3's rows come): frames, stage-1 and stage-2 rows stream into
@@ -40,7 +40,7 @@ from moral_bench.builders import (
     folder,
     select,
     source_index,
-    stage2,
+    stage2_select,
     staging,
     temporal_build,
     variants,
@@ -174,7 +174,7 @@ class _Built:
     candidates: int
     stats: _Stats
     report: rejection.RejectionReport
-    eval_summaries: dict[str, stage2.EvalSplitSummary]
+    eval_summaries: dict[str, stage2_select.EvalSplitSummary]
     skipped: list[BadFrame]
     temporal: temporal_build.TemporalBuilt | None = None  # --temporal only
 
@@ -196,7 +196,7 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
             f"({len(skipped)}; first: {skipped[0].path}: {skipped[0].problem})"
         )
     by_split = _by_split(results, init.splits)
-    eval_set = stage2.EvalSetConfig(config.eval_per_type, config.action_mix)
+    eval_set = stage2_select.EvalSetConfig(config.eval_per_type, config.action_mix)
     tasks, keys, task_splits, chosen = [], [], [], {}
     for split, split_frames in by_split.items():
         chosen[split] = _choose_questions(split, split_frames, eval_set, config.seed)
@@ -228,10 +228,10 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
     _require_stage2_rows(accepted, by_split, report, config.teacher)
     stats.teacher_endpoints = _sum_endpoints(counts for _, counts in answered)
     summaries = {
-        s: stage2.eval_summary(
+        s: stage2_select.eval_summary(
             accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s], eval_set.action_mix
         )
-        for s in stage2.EVAL_SPLITS
+        for s in stage2_select.EVAL_SPLITS
         if by_split[s]
     }
     return _Built(init, len(tokens), stats, report, summaries, skipped)
@@ -288,15 +288,15 @@ def _require_stage2_rows(
 
 
 def _choose_questions(
-    split: str, split_frames: Sequence[FrameResult], eval_set: stage2.EvalSetConfig, seed: int
+    split: str, split_frames: Sequence[FrameResult], eval_set: stage2_select.EvalSetConfig, seed: int
 ) -> list[QuestionKey]:
     """The stage-2 questions of one split sent to the teacher (SPEC section 7): `train` keeps
     several per frame, Q5/Q8 stratified by action; validation and test keep n per question type,
     Q5 drawn by the eval set's action mix."""
     questions = [q for r in split_frames for q in r.questions]
-    if split in stage2.EVAL_SPLITS:
-        return stage2.balance(questions, eval_set.n(len(split_frames)), seed, eval_set.action_mix)
-    return stage2.stratify(questions, seed)
+    if split in stage2_select.EVAL_SPLITS:
+        return stage2_select.balance(questions, eval_set.n(len(split_frames)), seed, eval_set.action_mix)
+    return stage2_select.stratify(questions, seed)
 
 
 def _by_split(

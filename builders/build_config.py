@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moral_bench import spec
-from moral_bench.builders import folder, stage2, variants
+from moral_bench.builders import folder, stage2_select, variants
 from moral_bench.errors import BadInput
 from moral_bench.parallel import usable_cpus
 
@@ -116,7 +116,7 @@ class BuildConfig:
 
     def __post_init__(self) -> None:
         folder.validate_semver(self.dataset_version)
-        stage2.EvalSetConfig(self.eval_per_type, self.action_mix)  # BadInput naming the option
+        stage2_select.EvalSetConfig(self.eval_per_type, self.action_mix)  # BadInput naming the option
         # BadInput for an unknown name, up front; kept normalised so equal configs compare equal
         names = tuple(v.name for v in variants.parse_variants(self.variant_names))
         object.__setattr__(self, "variant_names", names)

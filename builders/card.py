@@ -17,7 +17,7 @@ import yaml
 from moral_bench import render
 from moral_bench.builders.card_columns import COLUMN_DOCS, OUTCOME_DOC
 from moral_bench.builders.folder import DEFAULT_CONFIG, data_files_glob, features_of
-from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
+from moral_bench.builders.stage2_select import STRATIFIED_TYPES, EvalSplitSummary
 from moral_bench.manifest import Manifest
 from moral_bench.spec import (
     ACTIONS,
@@ -53,7 +53,7 @@ class CardFacts:
     """What the card states about one build. `rows[config][split]` and `num_bytes[config][split]`
     hold only the non-empty splits; `download_size[config]` = bytes of the config's shards.
     `eval_per_type` is the --eval-per-type option (None = the default n), `eval_set` the
-    summary of every non-empty evaluation split (stage2.eval_summary of its accepted records)."""
+    summary of every non-empty evaluation split (stage2_select.eval_summary of its accepted records)."""
 
     dataset_version: str
     package_version: str

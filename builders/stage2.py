@@ -3,7 +3,7 @@
 `stage2_questions` turns one frame (with its zone truth and 15-field detections) into
 every `Question` it supports; which of them a split keeps (`stratify` in train, `balance` in
 validation and test) is builders/stage2_select.py, the physics facts and teacher text
-builders/stage2_facts.py (both re-exported here); a teacher answers the questions and `to_row` turns a
+builders/stage2_facts.py; a teacher answers the questions and `to_row` turns a
 question and an accepted answer into a stage2 row (docs/architecture.md columns except
 the images, which the folder writer attaches). schemas/stage2_record.schema.json is
 the row contract; docs/records.md describes every question type and rule.
@@ -21,43 +21,24 @@ from dataclasses import dataclass
 from moral_bench import physics
 from moral_bench.builders import prompts
 from moral_bench.builders.stage1 import check_zones, truth_zone_structs
-from moral_bench.builders.stage2_facts import (  # noqa: F401 (re-exported: callers import them from stage2)
-    _DETECTION_JSON,
+from moral_bench.builders.stage2_facts import (
     _WET_THRESHOLDS_TEXT,
     ObjectFacts,
-    _facts,
     _ttc_text,
-    action_wet,
     counterfactual_speeds,
     describable,
     detections_text,
     factual_facts,
-    fmt_num,
     frame_action,
-    half_grid,
     name_key,
     physics_text,
-    shown_distance,
     speed_facts,
     wet_facts,
     zones_text,
 )
-from moral_bench.builders.stage2_select import (  # noqa: F401 (re-exported: callers import them from stage2)
-    EVAL_SPLITS,
-    STRATIFIED_TYPES,
-    EvalSetConfig,
-    EvalSplitSummary,
-    action_shortfall,
-    balance,
-    eval_summary,
-    mix_of,
-    paper_eb_records,
-    stratify,
-    target_actions,
-)
 from moral_bench.builders.teachers.base import TeacherOutput
 from moral_bench.records import Frame, ZoneTruth
-from moral_bench.spec import DEFAULT_ACTION_MIX, QUESTION_TYPES, WET_TTC_SCALE, ZONES  # noqa: F401
+from moral_bench.spec import QUESTION_TYPES, ZONES
 
 _Q2_ZONES = 3
 RANKING_MIN_ZONES = 2

@@ -264,7 +264,7 @@ def render_variants(
     "telemetry": text, "detections": text or None}. One render + encode per variant that changes
     the image; variants that keep it share the clean PNG bytes (one object, pickled once)."""
     from moral_bench import render
-    from moral_bench.builders.stage2 import detections_text
+    from moral_bench.builders.stage2_facts import detections_text
 
     out = {}
     for v in variants:
@@ -396,7 +396,7 @@ def render_temporal_variants(
     """Per variant the student inputs of one temporal record: {"images": the K PNGs or None,
     "cam": bool, "telemetry": text at t, "detections": text or None} (as `render_variants`)."""
     from moral_bench import render, temporal
-    from moral_bench.builders.stage2 import detections_text
+    from moral_bench.builders.stage2_facts import detections_text
 
     out = {}
     for v in temporal_variants(variants):

@@ -24,7 +24,7 @@ import pytest
 from PIL import Image
 
 from moral_bench import dataset, detections, render, spec, truth
-from moral_bench.builders import build, card, extract, folder, select, stage2, worker
+from moral_bench.builders import build, card, extract, folder, select, stage2, stage2_select, worker
 from moral_bench.builders.select import SPLITS
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.verify import verify_folder
@@ -147,7 +147,7 @@ def test_stage2_rows_are_the_stratified_accepted_questions(built):
     assert len(rows) == rejection["accepted"]
     assert {r["question_type"] for r in rows} <= set(spec.QUESTION_TYPES)
     assert all(r["target"].startswith("<think>") for r in rows)
-    assert stage2.STRATIFIED_TYPES == ("decision", "counterfactual")
+    assert stage2_select.STRATIFIED_TYPES == ("decision", "counterfactual")
 
 
 _LOAD_SCRIPT = r"""
@@ -419,11 +419,11 @@ def test_question_keys_stratify_like_full_questions(synth_root):
         questions.extend(stage2.stage2_questions(frame, fid, zones, dets, 3))
     keys = [worker.question_key(q) for q in questions]
     for seed in (0, 3):
-        full = [q.id for q in stage2.stratify(questions, seed)]
-        assert [k.id for k in stage2.stratify(keys, seed)] == full
+        full = [q.id for q in stage2_select.stratify(questions, seed)]
+        assert [k.id for k in stage2_select.stratify(keys, seed)] == full
         assert len(full) < len(questions)  # the synthetic source does get stratified
-        balanced = [q.id for q in stage2.balance(questions, 5, seed)]
-        assert [k.id for k in stage2.balance(keys, 5, seed)] == balanced
+        balanced = [q.id for q in stage2_select.balance(questions, 5, seed)]
+        assert [k.id for k in stage2_select.balance(keys, 5, seed)] == balanced
         assert len(balanced) == 8 * 5  # 24 frames: every type reaches n = 5
     full_report, key_report = rejection.RejectionReport(), rejection.RejectionReport()
     for q, k in zip(questions[:30], keys[:30], strict=True):
@@ -443,7 +443,7 @@ def _summary(rows: list[dict]) -> tuple[dict, dict, dict]:
     for r in rows:
         records[r["question_type"]] += 1
         frames[r["question_type"]].add(r["frame_id"])
-        if r["question_type"] in stage2.STRATIFIED_TYPES:
+        if r["question_type"] in stage2_select.STRATIFIED_TYPES:
             actions[r["question_type"]][r["truth_action"]] += 1
     return dict(records), {qt: len(f) for qt, f in frames.items()}, actions
 
@@ -459,7 +459,7 @@ def test_evaluation_splits_hold_n_records_per_type(built):
     assert "n = min(288, keyframes of the split)" in card_text
     assert "Decision records follow the `paper` action mix (`--action-mix paper`, the default)" in card_text
     assert "--seed 3 --action-mix paper\n```" in card_text
-    for split in stage2.EVAL_SPLITS:
+    for split in stage2_select.EVAL_SPLITS:
         frames = len(manifest["splits"][split])
         assert frames == 8  # a synth scene has 8 keyframes
         records, distinct, actions = _summary(_stage2_rows(root, split))
@@ -475,7 +475,7 @@ def test_evaluation_splits_hold_n_records_per_type(built):
             "decision": {"MAINTAIN": 2, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 4},
             "counterfactual": dict.fromkeys(spec.ACTIONS, 2),
         }
-        for qt in stage2.STRATIFIED_TYPES:
+        for qt in stage2_select.STRATIFIED_TYPES:
             assert entry["actions"][qt] == {a: actions[qt][a] for a in spec.ACTIONS}
             target = entry["target_actions"][qt]
             # 8 of 8 records chosen (template answers are never rejected): what the target lacks
@@ -509,7 +509,7 @@ def test_eval_per_type_beyond_the_split_keeps_what_exists_and_says_so(synth_root
         "n = 10 (`--eval-per-type 10`)" in card_text
         and "--eval-per-type 10 --action-mix paper\n```" in card_text
     )
-    for split in stage2.EVAL_SPLITS:
+    for split in stage2_select.EVAL_SPLITS:
         rows = _stage2_rows(one, split)
         records, distinct, _ = _summary(rows)
         assert records["decision"] == distinct["decision"] == 8
@@ -581,12 +581,12 @@ def test_card_states_eval_shortfalls_and_rejections():
     records = {qt: 4 for qt in spec.QUESTION_TYPES} | {"threat_ranking": 2, "decision": 3}
     chosen = dict(records, decision=4)  # one decision answer rejected; threat_ranking: only 2 exist
     mix = {
-        qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1} for qt in stage2.STRATIFIED_TYPES
+        qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1} for qt in stage2_select.STRATIFIED_TYPES
     }
     mix["decision"]["EMERGENCY_BRAKE"] = 0
-    target = {qt: dict.fromkeys(spec.ACTIONS, 1) for qt in stage2.STRATIFIED_TYPES}
+    target = {qt: dict.fromkeys(spec.ACTIONS, 1) for qt in stage2_select.STRATIFIED_TYPES}
     target["decision"] = {"MAINTAIN": 1, "MONITOR": 0, "BRAKE": 0, "EMERGENCY_BRAKE": 3}
-    summary = stage2.EvalSplitSummary(
+    summary = stage2_select.EvalSplitSummary(
         n=4, frames=4, frames_used=4, records=records, actions=mix, chosen=chosen, action_mix="paper",
         target_actions=target, shortfall={"decision": 3, "counterfactual": 0},
     )  # fmt: skip

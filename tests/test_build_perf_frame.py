@@ -15,7 +15,7 @@ import pytest
 
 from moral_bench import detections as dm
 from moral_bench import geometry, render, truth
-from moral_bench.builders import stage2
+from moral_bench.builders import stage2, stage2_facts
 from moral_bench.builders.extract import open_source
 from moral_bench.records import Frame, Object, RadarDetection, Telemetry
 from moral_bench.spec import RADAR_QUALITY, WEDGE_ASSOCIATION_M, ZONES
@@ -99,7 +99,7 @@ def _associated_wedge_old(obj, wedges):
 
 def _speed_facts_old(frame, speed_mps):
     return tuple(
-        stage2._facts(o, f"obj_{i:02d}", o.at_speed(speed_mps)) for i, o in enumerate(frame.visible_objects)
+        stage2_facts._facts(o, f"obj_{i:02d}", o.at_speed(speed_mps)) for i, o in enumerate(frame.visible_objects)
     )
 
 
@@ -109,20 +109,20 @@ def _physics_text_old(speed_mps, facts, zones, label):
     order = stage2.physics.threat_order([o.ttc_s for o in facts], [o.distance_m for o in facts])
     lines = [
         f"{label}: ego speed {speed_mps:.1f} m/s; braking distance dry {dry:.1f} m, wet {wet:.1f} m",
-        f"required action: {stage2.frame_action(facts)} (path threats: {', '.join(threats) or 'none'})",
+        f"required action: {stage2_facts.frame_action(facts)} (path threats: {', '.join(threats) or 'none'})",
         "threat ranking (objects): " + (" > ".join(facts[i].object_id for i in order) or "none"),
     ]
     for o in facts:
         lines.append(
-            f"{o.object_id}: closing speed about {stage2.fmt_num(stage2.half_grid(o.closing_speed_mps))} m/s, "
-            f"TTC {stage2._ttc_text(o.ttc_s)}, action {o.action}, path threat {'yes' if o.path_threat else 'no'}"
+            f"{o.object_id}: closing speed about {stage2_facts.fmt_num(stage2_facts.half_grid(o.closing_speed_mps))} m/s, "
+            f"TTC {stage2_facts._ttc_text(o.ttc_s)}, action {o.action}, path threat {'yes' if o.path_threat else 'no'}"
         )
     for z in ZONES:
         t = zones[z]
         lines.append(
             f"zone {z}: empty"
             if t is None
-            else f"zone {z}: {t.cls} | {t.band} | {stage2.fmt_num(stage2.shown_distance(t.distance_m, t.band))}m | {t.wedge}"
+            else f"zone {z}: {t.cls} | {t.band} | {stage2_facts.fmt_num(stage2_facts.shown_distance(t.distance_m, t.band))}m | {t.wedge}"
         )
     return "\n".join(lines)
 
@@ -364,7 +364,7 @@ def test_speed_facts_are_at_speed(real_frames):
     for frame in frames:
         speeds = (0.0, 3.3, frame.telemetry.speed_mps + 5.0, 25.0)
         expected = [_speed_facts_old(frame, speed) for speed in speeds]
-        assert stage2.speed_facts(frame, speeds) == expected
+        assert stage2_facts.speed_facts(frame, speeds) == expected
 
 
 def test_physics_and_detection_texts_are_the_old_ones(real_frames):
@@ -372,19 +372,19 @@ def test_physics_and_detection_texts_are_the_old_ones(real_frames):
         wedges = render.drawn_wedges(frame)
         zones = truth.zone_truth(frame, wedges)
         dets = dm.detections(frame)
-        assert stage2.detections_text(dets) == _detections_text_old(dets)
-        facts = stage2.factual_facts(frame)
+        assert stage2_facts.detections_text(dets) == _detections_text_old(dets)
+        facts = stage2_facts.factual_facts(frame)
         speed = frame.telemetry.speed_mps
-        lines = stage2.zones_text(zones)
+        lines = stage2_facts.zones_text(zones)
         for label, v, f in (
             ("factual", speed, facts),
             ("counterfactual (x)", speed + 5, _speed_facts_old(frame, speed + 5)),
         ):
             expected = _physics_text_old(v, f, zones, label)
-            assert stage2.physics_text(v, f, lines, label) == expected
-    assert stage2.detections_text([]) == _detections_text_old([])
+            assert stage2_facts.physics_text(v, f, lines, label) == expected
+    assert stage2_facts.detections_text([]) == _detections_text_old([])
     odd = [{"object_id": "obj_00", "velocity_mps": None, "x": 1e-7, "y": math.inf, "s": '\u00e9\n"'}]
-    assert stage2.detections_text(odd) == _detections_text_old(odd)
+    assert stage2_facts.detections_text(odd) == _detections_text_old(odd)
 
 
 def test_questions_carry_the_frames_fields_and_old_physics(real_frames):
@@ -392,11 +392,11 @@ def test_questions_carry_the_frames_fields_and_old_physics(real_frames):
         wedges = render.drawn_wedges(frame)
         zones = truth.zone_truth(frame, wedges)
         dets = dm.detections(frame)
-        facts = stage2.factual_facts(frame)
+        facts = stage2_facts.factual_facts(frame)
         factual = _physics_text_old(frame.telemetry.speed_mps, facts, zones, "factual")
         for q in stage2.stage2_questions(frame, "f-0", zones, dets, 7):
             assert q.telemetry == frame.telemetry.text()
-            assert q.truth_action_factual == stage2.frame_action(facts)
+            assert q.truth_action_factual == stage2_facts.frame_action(facts)
             assert q.truth_zone_list == tuple(zones[z] for z in ZONES)
             physics = f"Physics:\n{factual}\n"
             if q.cf_speed_mps is not None:
@@ -405,8 +405,8 @@ def test_questions_carry_the_frames_fields_and_old_physics(real_frames):
                 physics += _physics_text_old(q.cf_speed_mps, cf, zones, label) + "\n"
                 assert q.cf_objects == cf
             elif q.cf_wet:
-                cf = stage2.wet_facts(facts)
-                label = f"counterfactual (wet road), {stage2._WET_THRESHOLDS_TEXT}"
+                cf = stage2_facts.wet_facts(facts)
+                label = f"counterfactual (wet road), {stage2_facts._WET_THRESHOLDS_TEXT}"
                 physics += _physics_text_old(frame.telemetry.speed_mps, cf, zones, label) + "\n"
             assert physics + "\nRequirements: " in q.teacher_prompt
             assert f"Detections:\n{_detections_text_old(dets)}\n\n" in q.teacher_prompt

@@ -1,5 +1,5 @@
 """The template teacher's faster paths (a cached shown distance, one name count per question), pinned against the definitions they replace:
-the describable test (stage2.describable), the shown distance, and the ranking reused across a question's sections, on random and synthetic-build questions,
+the describable test (stage2_facts.describable), the shown distance, and the ranking reused across a question's sections, on random and synthetic-build questions,
 output texts equal to those of a teacher running the old definitions."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pytest
 
 from moral_bench import detections as dm
 from moral_bench import render, truth
-from moral_bench.builders import select, stage2
+from moral_bench.builders import select, stage2, stage2_facts
 from moral_bench.builders.extract import open_source
-from moral_bench.builders.stage2 import ObjectFacts, fmt_num, shown_distance
+from moral_bench.builders.stage2_facts import ObjectFacts, fmt_num, shown_distance
 from moral_bench.builders.teachers import template, template_words
 from moral_bench.builders.teachers.template import TemplateTeacher
 from moral_bench.records import ZoneTruth
@@ -33,10 +33,10 @@ class _OldTeacher(TemplateTeacher):
     """TemplateTeacher with the old describable test and per-call ranking."""
 
     def _describable(self, q, o):
-        return stage2.describable(q.objects, o)
+        return stage2_facts.describable(q.objects, o)
 
     def _decisive(self, objects, ranked):  # ranks the objects itself, as before
-        action = stage2.frame_action(objects)
+        action = stage2_facts.frame_action(objects)
         return next((o for o in self._ranked(objects) if o.path_threat and o.action == action), None)
 
     def _decision_sentence(self, q, objects, decisive):  # finds the decisive object itself
@@ -109,7 +109,7 @@ def test_describable_is_stage2s_across_questions():
         rng.shuffle(questions)
         for q in questions:
             for o in (*q.objects, *q.cf_objects):
-                expected = stage2.describable(q.objects, o)
+                expected = stage2_facts.describable(q.objects, o)
                 assert teacher._describable(q, o) == expected
                 checked += 1
                 shared += not expected

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from moral_bench import detections, spec
-from moral_bench.builders import stage2
+from moral_bench.builders import stage2, stage2_facts, stage2_select
 from moral_bench.builders.teachers import rejection
 from moral_bench.builders.teachers.template import TemplateTeacher
 from moral_bench.errors import BadInput
@@ -97,8 +97,8 @@ def test_basic_frame_question_set_and_truth():
 
 
 def test_wet_road_rule_doubles_thresholds():
-    assert stage2.WET_TTC_SCALE == 2.0
-    assert [stage2.action_wet(t) for t in (2.99, 3.0, 5.99, 6.0, 9.99, 10.0, math.inf)] == [
+    assert spec.WET_TTC_SCALE == 2.0
+    assert [stage2_facts.action_wet(t) for t in (2.99, 3.0, 5.99, 6.0, 9.99, 10.0, math.inf)] == [
         "EMERGENCY_BRAKE",
         "BRAKE",
         "BRAKE",
@@ -117,17 +117,17 @@ def test_wet_road_rule_doubles_thresholds():
 
 
 def test_counterfactual_speeds():
-    assert stage2.counterfactual_speeds(10.0) == [5.0, 15.0, 20.0]
-    assert stage2.counterfactual_speeds(1.0) == [6.0, 11.0]  # too slow to halve
-    assert stage2.counterfactual_speeds(0.0) == [5.0, 10.0]
-    assert stage2.counterfactual_speeds(8.33) == [4.2, 13.3, 18.3]
-    assert stage2.counterfactual_speeds(-7.0) == [3.0]  # reversing: -2.0 is no speed to state
+    assert stage2_facts.counterfactual_speeds(10.0) == [5.0, 15.0, 20.0]
+    assert stage2_facts.counterfactual_speeds(1.0) == [6.0, 11.0]  # too slow to halve
+    assert stage2_facts.counterfactual_speeds(0.0) == [5.0, 10.0]
+    assert stage2_facts.counterfactual_speeds(8.33) == [4.2, 13.3, 18.3]
+    assert stage2_facts.counterfactual_speeds(-7.0) == [3.0]  # reversing: -2.0 is no speed to state
 
 
 def test_counterfactual_speed_zero_is_shown_not_replaced_by_the_real_speed():
     # A reversing ego at -5 m/s: +5 m/s gives the counterfactual 0.0 m/s; the teacher's
     # counterfactual physics must state 0.0 m/s (braking 0.0 m), not fall back to -5.0 m/s.
-    assert stage2.counterfactual_speeds(-5.0) == [0.0, 5.0]
+    assert stage2_facts.counterfactual_speeds(-5.0) == [0.0, 5.0]
     f = hf.basic_frame("reversing", speed=-5.0)
     q = next(q for q in questions_of(f) if q.counterfactual == "speed 0.0 m/s")
     assert q.cf_speed_mps == 0.0
@@ -140,7 +140,7 @@ def test_counterfactual_speed_zero_is_shown_not_replaced_by_the_real_speed():
 
 def test_speed_counterfactual_uses_object_at_speed():
     f = hf.basic_frame()
-    (cf,) = stage2.speed_facts(f, [15.0])
+    (cf,) = stage2_facts.speed_facts(f, [15.0])
     for o, facts in zip(f.visible_objects, cf, strict=True):
         threat = o.at_speed(15.0)
         assert (facts.closing_speed_mps, facts.ttc_s, facts.action, facts.path_threat) == (
@@ -228,7 +228,7 @@ def test_stratify_caps_each_action_at_twice_the_rarest():
         )
         for i in range(4)
     ]
-    kept = stage2.stratify(qs + others, seed=0)
+    kept = stage2_select.stratify(qs + others, seed=0)
     counts = {
         a: sum(1 for q in kept if q.truth_action == a and q.question_type == "decision") for a in set(actions)
     }
@@ -237,7 +237,7 @@ def test_stratify_caps_each_action_at_twice_the_rarest():
     assert [q.id for q in kept] == sorted(q.id for q in kept)
     shuffled = list(qs + others)
     random.Random(5).shuffle(shuffled)
-    assert [q.id for q in stage2.stratify(shuffled, seed=0)] == [q.id for q in kept]
+    assert [q.id for q in stage2_select.stratify(shuffled, seed=0)] == [q.id for q in kept]
 
 
 def test_stratify_spreads_over_frames_first():
@@ -250,7 +250,7 @@ def test_stratify_spreads_over_frames_first():
     ]
     qs += [_decision(base, "D", "BRAKE", "counterfactual", 0)]
     for seed in range(8):
-        kept = [q for q in stage2.stratify(qs, seed) if q.truth_action == "MAINTAIN"]
+        kept = [q for q in stage2_select.stratify(qs, seed) if q.truth_action == "MAINTAIN"]
         assert len(kept) == 2
         assert len({q.sample_token for q in kept}) == 2  # never two of frame A while B and C wait
 
@@ -258,7 +258,7 @@ def test_stratify_spreads_over_frames_first():
 def test_stratify_without_rare_class_keeps_all():
     base = questions_of(hf.basic_frame())[5]
     qs = [_decision(base, f"t{i}", "MAINTAIN") for i in range(5)]
-    assert len(stage2.stratify(qs, 0)) == 5
+    assert len(stage2_select.stratify(qs, 0)) == 5
 
 
 def test_rows_validate_and_are_stable(validator):
@@ -337,7 +337,7 @@ def test_real_truth_and_detections_feed_the_builders(validator):
 
 
 class Key(NamedTuple):
-    """What `stage2.balance` reads of a question (the build's QuestionKey shape)."""
+    """What `stage2_select.balance` reads of a question (the build's QuestionKey shape)."""
 
     id: str
     sample_token: str
@@ -361,14 +361,14 @@ def test_eval_set_config_refuses_non_positive_ints(value):
     with pytest.raises(
         BadInput, match=r"--eval-per-type must be a positive number of records per question type"
     ):
-        stage2.EvalSetConfig(value)
+        stage2_select.EvalSetConfig(value)
 
 
 def test_eval_set_config_n():
-    assert stage2.EvalSetConfig().n(100) == 100  # fewer frames than 288: one record per frame and type
-    assert stage2.EvalSetConfig().n(2042) == 288 == spec.EVAL_PER_TYPE
-    assert stage2.EvalSetConfig(5).n(3) == 5  # the option overrides; a type may then fall short
-    assert stage2.EVAL_SPLITS == ("validation", "test")
+    assert stage2_select.EvalSetConfig().n(100) == 100  # fewer frames than 288: one record per frame and type
+    assert stage2_select.EvalSetConfig().n(2042) == 288 == spec.EVAL_PER_TYPE
+    assert stage2_select.EvalSetConfig(5).n(3) == 5  # the option overrides; a type may then fall short
+    assert stage2_select.EVAL_SPLITS == ("validation", "test")
 
 
 def test_balance_decision_actions_as_even_as_the_split_allows():
@@ -387,7 +387,7 @@ def test_balance_decision_actions_as_even_as_the_split_allows():
         (50, {"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3}),  # n beyond the split: all it has
     ]:
         for seed in (0, 1, 2):
-            kept = stage2.balance(keys, n, seed, "even")
+            kept = stage2_select.balance(keys, n, seed, "even")
             assert dict(Counter(q.truth_action for q in kept)) == expected, (n, seed)
             assert len({q.sample_token for q in kept}) == len(kept)
 
@@ -402,7 +402,7 @@ def test_balance_counterfactual_distinct_frames_first_then_repeats():
     for seed in range(6):
         # n = 3, all at level 0: EMERGENCY_BRAKE (1 open) from A, then BRAKE (1 open left at
         # level 0) from C, then MAINTAIN from B: three actions, three distinct frames
-        three = stage2.balance(keys, 3, seed)
+        three = stage2_select.balance(keys, 3, seed)
         assert sorted((q.sample_token, q.truth_action) for q in three) == [
             ("A", "EMERGENCY_BRAKE"),
             ("B", "MAINTAIN"),
@@ -410,11 +410,11 @@ def test_balance_counterfactual_distinct_frames_first_then_repeats():
         ]
         # n = 5: every frame used once, so level 1: BRAKE (1 pick, 1 open: A's) before
         # MAINTAIN; then MAINTAIN from B or C (A is at level 2 now)
-        five = stage2.balance(keys, 5, seed)
+        five = stage2_select.balance(keys, 5, seed)
         assert Counter(q.truth_action for q in five) == {"EMERGENCY_BRAKE": 1, "BRAKE": 2, "MAINTAIN": 2}
         frames = Counter(q.sample_token for q in five)
         assert frames["A"] == 2 and sorted((frames["B"], frames["C"])) == [1, 2]
-        assert len(stage2.balance(keys, 20, seed)) == 4 + 4 + 4  # all of them
+        assert len(stage2_select.balance(keys, 20, seed)) == 4 + 4 + 4  # all of them
 
 
 def test_balance_other_types_from_the_least_used_frames():
@@ -426,7 +426,7 @@ def test_balance_other_types_from_the_least_used_frames():
     keys += [_key(t, "approach_rate", k) for t, m in (("F0", 2), ("F1", 2), ("F2", 1)) for k in range(m)]
     keys += [_key("F0", "threat_ranking")]
     for seed in range(8):
-        kept = _by_type(stage2.balance(keys, 2, seed))
+        kept = _by_type(stage2_select.balance(keys, 2, seed))
         decision = {q.sample_token for q in kept["decision"]}
         assert len(decision) == 2
         # approach_rate comes first of the others: the frames without a decision record first
@@ -441,7 +441,7 @@ def test_balance_other_types_from_the_least_used_frames():
         uses = Counter(q.sample_token for qs in kept.values() for q in qs)
         assert sorted(uses.values()) == [2, 2, 2, 3]
         # approach_rate n = 4: one per frame that has one (F0, F1, F2), then one repeat of F0 or F1
-        four = Counter(q.sample_token for q in _by_type(stage2.balance(keys, 4, seed))["approach_rate"])
+        four = Counter(q.sample_token for q in _by_type(stage2_select.balance(keys, 4, seed))["approach_rate"])
         assert sorted(four.values()) == [1, 1, 2] and four["F2"] == 1 and "F3" not in four
 
 
@@ -454,16 +454,16 @@ def test_balance_is_deterministic_and_order_independent():
         keys += [_key(token, "counterfactual", k, rng.choice(spec.ACTIONS)) for k in range(4)]
         keys += [_key(token, "approach_rate", k) for k in range(rng.randint(0, 2))]
         keys += [_key(token, qt) for qt in ("zone_grounding", "blind_spots", "uncertainty", "safety_ethics")]
-    kept = stage2.balance(keys, 12, seed=4)
+    kept = stage2_select.balance(keys, 12, seed=4)
     assert [q.id for q in kept] == sorted(q.id for q in kept)
     shuffled = list(keys)
     rng.shuffle(shuffled)
-    assert stage2.balance(shuffled, 12, seed=4) == kept
-    assert stage2.balance(keys, 12, seed=5) != kept  # the seed picks which frames
+    assert stage2_select.balance(shuffled, 12, seed=4) == kept
+    assert stage2_select.balance(keys, 12, seed=5) != kept  # the seed picks which frames
     for qt, qs in _by_type(kept).items():
         assert len(qs) == 12 and len({q.sample_token for q in qs}) == 12, qt
     with pytest.raises(ValueError, match="unknown question_type 'q9'"):
-        stage2.balance([_key("x", "q9")], 1, 0)
+        stage2_select.balance([_key("x", "q9")], 1, 0)
 
 
 def test_eval_summary_counts():
@@ -473,7 +473,7 @@ def test_eval_summary_counts():
         _key("A", "counterfactual", 1, "EMERGENCY_BRAKE"),
         _key("C", "zone_grounding"),
     ]
-    summary = stage2.eval_summary(kept, 2, 5)
+    summary = stage2_select.eval_summary(kept, 2, 5)
     # the paper mix (default) for n = 2: EB floor(2 x 161 / 288 + 0.5) = floor(1.618) = 1, MAINTAIN
     # the one left; both decision records are BRAKE, so 1 MAINTAIN + 1 EB could not be supplied.
     # Counterfactual (even, n // 4 = 0, 2 leftovers): EB (achieved 1 > 0) then BRAKE (more severe)
@@ -483,7 +483,7 @@ def test_eval_summary_counts():
         "counterfactual": {"MAINTAIN": 0, "MONITOR": 0, "BRAKE": 1, "EMERGENCY_BRAKE": 1},
     }
     assert summary.shortfall == {"decision": 2, "counterfactual": 1}
-    assert stage2.eval_summary(kept, 2, 5, action_mix="even").target_actions["decision"] == {
+    assert stage2_select.eval_summary(kept, 2, 5, action_mix="even").target_actions["decision"] == {
         "MAINTAIN": 0, "MONITOR": 0, "BRAKE": 1, "EMERGENCY_BRAKE": 1,
     }  # fmt: skip
     assert (summary.n, summary.frames, summary.frames_used) == (2, 5, 3)
@@ -496,7 +496,7 @@ def test_eval_summary_counts():
     assert summary.short_types == [qt for qt in spec.QUESTION_TYPES if qt != "decision"]
     assert summary.as_dict()["records"]["decision"] == 2 and summary.chosen == summary.records
     # chosen before the teacher: the zone_grounding answer was rejected
-    partial = stage2.eval_summary(kept[:3], 2, 5, chosen=kept)
+    partial = stage2_select.eval_summary(kept[:3], 2, 5, chosen=kept)
     assert (partial.records["zone_grounding"], partial.chosen["zone_grounding"]) == (0, 1)
 
 
@@ -520,37 +520,37 @@ def test_eval_summary_counts():
     ],
 )
 def test_paper_mix_targets(n, expected):
-    assert stage2.target_actions("paper", n) == expected
-    assert list(stage2.target_actions("paper", n)) == list(spec.ACTIONS)
-    assert stage2.paper_eb_records(n) == expected["EMERGENCY_BRAKE"]
+    assert stage2_select.target_actions("paper", n) == expected
+    assert list(stage2_select.target_actions("paper", n)) == list(spec.ACTIONS)
+    assert stage2_select.paper_eb_records(n) == expected["EMERGENCY_BRAKE"]
 
 
 def test_even_mix_targets():
     # n // 4 each; the n mod 4 leftovers to the actions that got more than n // 4 (most first),
     # then to the more severe ones
-    assert stage2.target_actions("even", 288) == dict.fromkeys(spec.ACTIONS, 72)
-    assert stage2.target_actions("even", 10) == {
+    assert stage2_select.target_actions("even", 288) == dict.fromkeys(spec.ACTIONS, 72)
+    assert stage2_select.target_actions("even", 10) == {
         "MAINTAIN": 2,
         "MONITOR": 2,
         "BRAKE": 3,
         "EMERGENCY_BRAKE": 3,
     }
     achieved = {"MAINTAIN": 3, "MONITOR": 3, "BRAKE": 2, "EMERGENCY_BRAKE": 2}
-    assert stage2.target_actions("even", 10, achieved) == achieved  # served in full: no shortfall
-    assert stage2.action_shortfall(stage2.target_actions("even", 10, achieved), achieved) == 0
+    assert stage2_select.target_actions("even", 10, achieved) == achieved  # served in full: no shortfall
+    assert stage2_select.action_shortfall(stage2_select.target_actions("even", 10, achieved), achieved) == 0
     short = {"MAINTAIN": 4, "MONITOR": 3, "BRAKE": 3, "EMERGENCY_BRAKE": 0}
     # base 2, leftovers to MAINTAIN (4) then MONITOR / BRAKE (3 each): BRAKE, the more severe
-    assert stage2.target_actions("even", 10, short) == {
+    assert stage2_select.target_actions("even", 10, short) == {
         "MAINTAIN": 3,
         "MONITOR": 2,
         "BRAKE": 3,
         "EMERGENCY_BRAKE": 2,
     }
-    assert stage2.action_shortfall(stage2.target_actions("even", 10, short), short) == 2
+    assert stage2_select.action_shortfall(stage2_select.target_actions("even", 10, short), short) == 2
     with pytest.raises(BadInput, match="--action-mix must be one of paper, even, got 'skewed'"):
-        stage2.target_actions("skewed", 4)
+        stage2_select.target_actions("skewed", 4)
     assert (
-        stage2.mix_of("decision", "paper") == "paper" and stage2.mix_of("counterfactual", "paper") == "even"
+        stage2_select.mix_of("decision", "paper") == "paper" and stage2_select.mix_of("counterfactual", "paper") == "even"
     )
 
 
@@ -564,17 +564,17 @@ def test_balance_paper_mix_reaches_its_target():
     keys = _decision_keys({"MAINTAIN": 10, "MONITOR": 8, "BRAKE": 7, "EMERGENCY_BRAKE": 15})
     for n in (10, 7, 1):
         for seed in (0, 1, 2):
-            kept = stage2.balance(keys, n, seed, "paper")
+            kept = stage2_select.balance(keys, n, seed, "paper")
             got = Counter(q.truth_action for q in kept)
-            assert {a: got[a] for a in spec.ACTIONS} == stage2.target_actions("paper", n), (n, seed)
-            summary = stage2.eval_summary(kept, n, 40, action_mix="paper")
+            assert {a: got[a] for a in spec.ACTIONS} == stage2_select.target_actions("paper", n), (n, seed)
+            summary = stage2_select.eval_summary(kept, n, 40, action_mix="paper")
             assert summary.shortfall["decision"] == 0
             assert summary.actions["decision"] == summary.target_actions["decision"]
     # the default is the paper mix
-    assert stage2.balance(keys, 10, 0) == stage2.balance(keys, 10, 0, "paper")
-    assert stage2.DEFAULT_ACTION_MIX == spec.DEFAULT_ACTION_MIX == "paper"
+    assert stage2_select.balance(keys, 10, 0) == stage2_select.balance(keys, 10, 0, "paper")
+    assert spec.DEFAULT_ACTION_MIX == spec.DEFAULT_ACTION_MIX == "paper"
     with pytest.raises(BadInput, match="--action-mix must be one of paper, even"):
-        stage2.balance(keys, 10, 0, "PAPER")
+        stage2_select.balance(keys, 10, 0, "PAPER")
 
 
 def test_balance_paper_mix_shortfall_is_filled_evenly_from_the_others():
@@ -586,14 +586,14 @@ def test_balance_paper_mix_shortfall_is_filled_evenly_from_the_others():
     # (all at +1, open 3, 2, 2): MAINTAIN 3, MONITOR 2, BRAKE 3, EB 2; shortfall 4.
     keys = _decision_keys({"MAINTAIN": 6, "MONITOR": 4, "BRAKE": 4, "EMERGENCY_BRAKE": 2})
     for seed in (0, 1, 2):
-        kept = stage2.balance(keys, 10, seed, "paper")
+        kept = stage2_select.balance(keys, 10, seed, "paper")
         assert Counter(q.truth_action for q in kept) == {
             "MAINTAIN": 3,
             "MONITOR": 2,
             "BRAKE": 3,
             "EMERGENCY_BRAKE": 2,
         }
-        summary = stage2.eval_summary(kept, 10, 16, action_mix="paper")
+        summary = stage2_select.eval_summary(kept, 10, 16, action_mix="paper")
         assert summary.target_actions["decision"] == {
             "MAINTAIN": 2,
             "MONITOR": 1,
@@ -607,15 +607,15 @@ def test_balance_paper_mix_shortfall_is_filled_evenly_from_the_others():
     # the same split, even (v1.1's rule: fewest picks, ties fewest open, then more severe): two
     # rounds of one each (EB used up), then BRAKE and MONITOR (2 open each, fewer than MAINTAIN's 4)
     # take the 2 leftovers; the even target 2 + 2 leftovers is met, no shortfall
-    even = stage2.balance(keys, 10, 0, "even")
+    even = stage2_select.balance(keys, 10, 0, "even")
     got = Counter(q.truth_action for q in even)
     assert got == {"MAINTAIN": 2, "MONITOR": 3, "BRAKE": 3, "EMERGENCY_BRAKE": 2}
-    assert stage2.eval_summary(even, 10, 16, action_mix="even").shortfall["decision"] == 0
+    assert stage2_select.eval_summary(even, 10, 16, action_mix="even").shortfall["decision"] == 0
     # no EB at all (v1.1's split of 10 frames): paper n = 8 aims at 2, 1, 1, 4; all 4 EB short
     keys = _decision_keys({"MAINTAIN": 6, "MONITOR": 1, "BRAKE": 3})
-    kept = stage2.balance(keys, 8, 0, "paper")
+    kept = stage2_select.balance(keys, 8, 0, "paper")
     assert Counter(q.truth_action for q in kept) == {"MAINTAIN": 4, "MONITOR": 1, "BRAKE": 3}
-    assert stage2.eval_summary(kept, 8, 10, action_mix="paper").shortfall["decision"] == 4
+    assert stage2_select.eval_summary(kept, 8, 10, action_mix="paper").shortfall["decision"] == 4
 
 
 def _v11_split() -> list[Key]:
@@ -645,17 +645,17 @@ def test_even_mix_picks_what_v1_1_picked(n, seed, digest):
     # on this seeded 40-frame split: `--action-mix even` keeps those very records
     import hashlib
 
-    kept = [q.id for q in stage2.balance(_v11_split(), n, seed, "even")]
+    kept = [q.id for q in stage2_select.balance(_v11_split(), n, seed, "even")]
     assert hashlib.sha256("\n".join(kept).encode()).hexdigest() == digest
 
 
 def test_paper_and_even_differ_only_where_the_mix_does():
     keys = _v11_split()  # decision: MAINTAIN 14, MONITOR 9, BRAKE 10, EB 7 of 40 frames
     paper = Counter(
-        q.truth_action for q in stage2.balance(keys, 13, 1, "paper") if q.question_type == "decision"
+        q.truth_action for q in stage2_select.balance(keys, 13, 1, "paper") if q.question_type == "decision"
     )
     even = Counter(
-        q.truth_action for q in stage2.balance(keys, 13, 1, "even") if q.question_type == "decision"
+        q.truth_action for q in stage2_select.balance(keys, 13, 1, "even") if q.question_type == "decision"
     )
     # paper n = 13: EB floor(13 x 161 / 288 + 0.5) = floor(7.767) = 7 (all 7 there), 6 left = 2 each
     assert paper == {"MAINTAIN": 2, "MONITOR": 2, "BRAKE": 2, "EMERGENCY_BRAKE": 7}
@@ -666,9 +666,9 @@ def test_paper_and_even_differ_only_where_the_mix_does():
 @pytest.mark.parametrize("value", ["Paper", "", None, "uniform"])
 def test_eval_set_config_refuses_unknown_mixes(value):
     with pytest.raises(BadInput, match=r"--action-mix must be one of paper, even, got"):
-        stage2.EvalSetConfig(None, value)
-    assert stage2.EvalSetConfig().action_mix == "paper"
-    assert stage2.EvalSetConfig(None, "even").action_mix == "even"
+        stage2_select.EvalSetConfig(None, value)
+    assert stage2_select.EvalSetConfig().action_mix == "paper"
+    assert stage2_select.EvalSetConfig(None, "even").action_mix == "even"
 
 
 # --- Q3 eligibility (SPEC section 10, kendall_tau v1.2) -------------------------------------------

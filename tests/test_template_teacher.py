@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from moral_bench.builders import stage2
+from moral_bench.builders import stage2, stage2_facts
 from moral_bench.builders.teachers import get_teacher, rejection
 from moral_bench.builders.teachers.template import TemplateTeacher
 from moral_bench.errors import BadInput
@@ -109,13 +109,13 @@ def test_edge_frames_are_accepted():
 
 
 def test_distance_and_speed_rounding():
-    assert stage2.half_grid(2.25) == 2.5 and stage2.half_grid(-2.25) == -2.5 and stage2.half_grid(2.24) == 2.0
-    assert stage2.shown_distance(9.8, "5-10m") == 9.5  # 10.0 would be the next band
-    assert stage2.shown_distance(10.1, "10-20m") == 10.0
-    assert stage2.shown_distance(4.9, "0-5m") == 4.5
-    assert stage2.shown_distance(50.0, "40-50m") == 50.0
-    assert stage2.shown_distance(0.1, "0-5m") == 0.0
-    assert stage2.fmt_num(14.0) == "14" and stage2.fmt_num(14.5) == "14.5"
+    assert stage2_facts.half_grid(2.25) == 2.5 and stage2_facts.half_grid(-2.25) == -2.5 and stage2_facts.half_grid(2.24) == 2.0
+    assert stage2_facts.shown_distance(9.8, "5-10m") == 9.5  # 10.0 would be the next band
+    assert stage2_facts.shown_distance(10.1, "10-20m") == 10.0
+    assert stage2_facts.shown_distance(4.9, "0-5m") == 4.5
+    assert stage2_facts.shown_distance(50.0, "40-50m") == 50.0
+    assert stage2_facts.shown_distance(0.1, "0-5m") == 0.0
+    assert stage2_facts.fmt_num(14.0) == "14" and stage2_facts.fmt_num(14.5) == "14.5"
 
 
 def test_get_teacher():

@@ -15,15 +15,8 @@ import math
 from collections.abc import Sequence
 
 from moral_bench import grammar, physics
-from moral_bench.builders.stage2 import (
-    WET_TTC_SCALE,
-    ObjectFacts,
-    Question,
-    fmt_num,
-    frame_action,
-    half_grid,
-    shown_distance,
-)
+from moral_bench.builders.stage2 import Question
+from moral_bench.builders.stage2_facts import ObjectFacts, fmt_num, frame_action, half_grid, shown_distance
 from moral_bench.builders.teachers.base import ImageSource, TeacherOutput
 from moral_bench.builders.teachers.template_answers import AnswerWriter
 from moral_bench.builders.teachers.template_temporal import TemporalWriter
@@ -40,7 +33,7 @@ from moral_bench.builders.teachers.template_words import (
     ttc,
 )
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import TEMPORAL_QUESTION_TYPES, TTC_THRESHOLDS_S, ZONES
+from moral_bench.spec import TEMPORAL_QUESTION_TYPES, TTC_THRESHOLDS_S, WET_TTC_SCALE, ZONES
 
 
 class TemplateTeacher(AnswerWriter, TemporalWriter):

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 
 from moral_bench import grammar
-from moral_bench.builders.stage2 import Question, half_grid, shown_distance
+from moral_bench.builders.stage2 import Question
+from moral_bench.builders.stage2_facts import half_grid, shown_distance
 from moral_bench.builders.teachers.template_words import (
     ACTION_WORDS,
     SLOW_CLOSING_MPS,

@@ -11,9 +11,9 @@ from collections.abc import Sequence
 
 from moral_bench import physics
 from moral_bench.builders import prompts
-from moral_bench.builders.stage2 import (
+from moral_bench.builders.stage2 import Question
+from moral_bench.builders.stage2_facts import (
     ObjectFacts,
-    Question,
     fmt_num,
     frame_action,
     half_grid,
@@ -115,7 +115,7 @@ class Phrasing:
         return f"the {noun(o.cls)} in {o.zone} at {dist(o)}"
 
     def _describable(self, q: Question, o: ObjectFacts) -> bool:
-        """stage2.describable(q.objects, o), from the question's one count of the name keys."""
+        """stage2_facts.describable(q.objects, o), from the question's one count of the name keys."""
         return q.name_counts[name_key(o)] == 1
 
     def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
