@@ -246,14 +246,6 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[Variant, ...]:
     return tuple(v for v in REGISTRY if v.name in wanted)
 
 
-def variant_of_config(config: str) -> tuple[str, Variant | None]:
-    """(`stage1`|`stage2`, the Variant or None) of a config name such as `stage2-no_lidar`."""
-    stage, _, name = config.partition("-")
-    if stage not in STAGES or (name and name not in BY_NAME):
-        raise BadInput(f"unknown config {config!r}: expected stage1, stage2 or stage1-/stage2-<variant>")
-    return stage, (BY_NAME[name] if name else None)
-
-
 # --- building (called from builders/build.py) ---------------------------------------------------
 
 

@@ -80,7 +80,6 @@ def test_registry_entries_are_named_versioned_and_parsed_in_registry_order():
     assert variants.parse_variants(None) == ()
     with pytest.raises(BadInput, match="'no_lidr' \\(did you mean 'no_lidar'\\?\\)"):
         variants.parse_variants("no_lidr")
-    assert variants.variant_of_config("stage2-no_lidar") == ("stage2", variants.BY_NAME["no_lidar"])
     assert base_config("stage1-lidar_8beam") == "stage1" and base_config("frames") == "frames"
 
 

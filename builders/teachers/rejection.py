@@ -37,20 +37,6 @@ if TYPE_CHECKING:
     from moral_bench.builders.stage2 import Question
     from moral_bench.builders.teachers.base import TeacherOutput
 
-CRITERIA: tuple[str, ...] = (
-    "empty",
-    "tag_missing",
-    "tags_out_of_order",
-    "answer_missing",
-    "non_english",
-    "repetition_loop",
-    "truncated",
-    "ground_truth_leak",
-    "action_mismatch",
-    "ttc_off",
-    "structure",
-)
-
 ACTION_TYPES = ("decision", "counterfactual", "decision_confirmed")
 """The question types whose answer is an `ACTION:` line checked against truth_action."""
 APPROACH_TYPES = ("approach_rate", "track_closing")
@@ -373,23 +359,27 @@ def structure(question: Question, output: TeacherOutput) -> bool:
 
 
 CHECKS: dict[str, Callable[[Question, TeacherOutput], bool]] = {
-    "empty": empty,
-    "tag_missing": tag_missing,
-    "tags_out_of_order": tags_out_of_order,
-    "answer_missing": answer_missing,
-    "non_english": non_english,
-    "repetition_loop": repetition_loop,
-    "truncated": truncated,
-    "ground_truth_leak": ground_truth_leak,
-    "action_mismatch": action_mismatch,
-    "ttc_off": ttc_off,
-    "structure": structure,
+    criterion.__name__: criterion
+    for criterion in (
+        empty,
+        tag_missing,
+        tags_out_of_order,
+        answer_missing,
+        non_english,
+        repetition_loop,
+        truncated,
+        ground_truth_leak,
+        action_mismatch,
+        ttc_off,
+        structure,
+    )
 }
+CRITERIA: tuple[str, ...] = tuple(CHECKS)
 
 
 def check(question: Question, output: TeacherOutput) -> list[str]:
     """Names of the criteria the output fails, in CRITERIA order; [] means accepted."""
-    return [name for name in CRITERIA if CHECKS[name](question, output)]
+    return [name for name, criterion in CHECKS.items() if criterion(question, output)]
 
 
 _MAX_EXAMPLES = 5

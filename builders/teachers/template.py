@@ -33,7 +33,7 @@ from moral_bench.builders.teachers.template_words import (
     ttc,
 )
 from moral_bench.records import ZoneTruth
-from moral_bench.spec import TEMPORAL_QUESTION_TYPES, TTC_THRESHOLDS_S, WET_TTC_SCALE, ZONES
+from moral_bench.spec import TEMPORAL_QUESTION_TYPES, THINK_SECTIONS, TTC_THRESHOLDS_S, WET_TTC_SCALE, ZONES
 
 
 class TemplateTeacher(AnswerWriter, TemporalWriter):
@@ -49,17 +49,15 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return [TeacherOutput(self.write(q), "stop", None, self.name, 1) for q in questions]
 
     def write(self, q: Question) -> str:
-        """The full target text of one question."""
+        """The full target text of one question: its five sections (THINK_SECTIONS order), then the answer."""
         if q.question_type in TEMPORAL_QUESTION_TYPES:
-            return self.write_temporal(q)
-        sections = {
-            "CONDITIONS": self._conditions(q),
-            "OBSERVE_BEV": self._observe(q),
-            "PHYSICS_WORK": self._physics(q),
-            "SECOND_CHECK": self._second_check(q),
-            "UNCERTAINTY": self._uncertainty(q),
-        }
-        return grammar.think_answer(sections, self._answer(q))
+            parts = (self._t_conditions, self._t_observe, self._t_physics, self._t_check, self._t_uncertainty)
+            answer = self._t_answer
+        else:
+            parts = (self._conditions, self._observe, self._physics, self._second_check, self._uncertainty)
+            answer = self._answer
+        sections = {name: part(q) for name, part in zip(THINK_SECTIONS, parts, strict=True)}
+        return grammar.think_answer(sections, answer(q))
 
     def _conditions(self, q: Question) -> str:
         v = q.condition_speed()
@@ -69,11 +67,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "cf",
-                    (
-                        "In this counterfactual the ego drives at {cf} m/s instead of the measured {v} m/s.",
-                        "The question replaces the measured speed of {v} m/s with {cf} m/s.",
-                        "Assume the ego moves at {cf} m/s rather than {v} m/s.",
-                    ),
+                    "In this counterfactual the ego drives at {cf} m/s instead of the measured {v} m/s.",
+                    "The question replaces the measured speed of {v} m/s with {cf} m/s.",
+                    "Assume the ego moves at {cf} m/s rather than {v} m/s.",
                     cf=f"{q.cf_speed_mps:.1f}",
                     v=f"{q.ego_speed_mps:.1f}",
                 )
@@ -83,21 +79,17 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "cf",
-                    (
-                        "The road is assumed wet, so braking needs twice the distance and twice the time.",
-                        "Under the wet-road assumption the ego brakes at half the deceleration.",
-                    ),
+                    "The road is assumed wet, so braking needs twice the distance and twice the time.",
+                    "Under the wet-road assumption the ego brakes at half the deceleration.",
                 )
             )
         parts.append(
             self._say(
                 q,
                 "speed",
-                (
-                    "Telemetry shows the ego at {v} m/s with a steering angle of {s} deg and a yaw rate of {y} rad/s.",
-                    "Telemetry gives {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
-                    "Measured ego speed is {v} m/s; steering reads {s} deg and the yaw rate {y} rad/s.",
-                ),
+                "Telemetry shows the ego at {v} m/s with a steering angle of {s} deg and a yaw rate of {y} rad/s.",
+                "Telemetry gives {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
+                "Measured ego speed is {v} m/s; steering reads {s} deg and the yaw rate {y} rad/s.",
                 v=f"{q.ego_speed_mps:.1f}",
                 s=f"{q.steering_deg:.1f}",
                 y=f"{q.yaw_rate_rps:.2f}",
@@ -108,10 +100,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "braking",
-                    (
-                        "The ego is practically stationary, so its own motion closes no gap.",
-                        "Standing almost still, the ego needs no braking distance.",
-                    ),
+                    "The ego is practically stationary, so its own motion closes no gap.",
+                    "Standing almost still, the ego needs no braking distance.",
                 )
             )
         else:
@@ -120,11 +110,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "braking",
-                    (
-                        "A dry stop from {v} m/s takes about {dry} m (v^2/8) and a wet one about {wet} m (v^2/4).",
-                        "At {v} m/s the braking distance is roughly {dry} m on a dry road and {wet} m on a wet one.",
-                        "Stopping from {v} m/s needs about {dry} m dry or {wet} m wet.",
-                    ),
+                    "A dry stop from {v} m/s takes about {dry} m (v^2/8) and a wet one about {wet} m (v^2/4).",
+                    "At {v} m/s the braking distance is roughly {dry} m on a dry road and {wet} m on a wet one.",
+                    "Stopping from {v} m/s needs about {dry} m dry or {wet} m wet.",
                     v=f"{v:.1f}",
                     dry=f"{dry:.1f}",
                     wet=f"{wet:.1f}",
@@ -136,11 +124,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return self._say(
             q,
             f"zone-{zone}",
-            (
-                "{zone}: the nearest return is {cls} in the {band} ring, {dist} away, with {wedge}.",
-                "In {zone} {cls} sits in the {band} ring, {dist} out, showing {wedge}.",
-                "{zone} holds {cls} at {dist} ({band}) with {wedge}.",
-            ),
+            "{zone}: the nearest return is {cls} in the {band} ring, {dist} away, with {wedge}.",
+            "In {zone} {cls} sits in the {band} ring, {dist} out, showing {wedge}.",
+            "{zone} holds {cls} at {dist} ({band}) with {wedge}.",
             zone=zone,
             cls=a_noun(t.cls),
             band=t.band,
@@ -154,26 +140,23 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             return self._say(
                 q,
                 "asked",
-                ("The question asks about {zones}.", "I look at zones {zones} of the BEV."),
+                "The question asks about {zones}.",
+                "I look at zones {zones} of the BEV.",
                 zones=join(list(asked)),
             )
         if not q.objects:
             return self._say(
                 q,
                 "none",
-                (
-                    "The BEV shows no object clusters within 50 m.",
-                    "No LiDAR cluster or radar wedge appears within the 50 m ring.",
-                ),
+                "The BEV shows no object clusters within 50 m.",
+                "No LiDAR cluster or radar wedge appears within the 50 m ring.",
             )
         return self._say(
             q,
             "count",
-            (
-                "The BEV shows {objects} in range.",
-                "I count {clusters} within 50 m.",
-                "There {are} {objects} visible around the ego.",
-            ),
+            "The BEV shows {objects} in range.",
+            "I count {clusters} within 50 m.",
+            "There {are} {objects} visible around the ego.",
             objects=plural(len(q.objects), "object"),
             clusters=plural(len(q.objects), "object cluster"),
             are="is" if len(q.objects) == 1 else "are",
@@ -195,7 +178,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                     self._say(
                         q,
                         f"radar-{z}",
-                        ("Radar reads about {v} m/s in {z}.", "The radar speed in {z} is about {v} m/s."),
+                        "Radar reads about {v} m/s in {z}.",
+                        "The radar speed in {z} is about {v} m/s.",
                         v=fmt_num(half_grid(detection["velocity_mps"])),
                         z=z,
                     )
@@ -205,11 +189,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "empty",
-                    (
-                        "{zones} {show} no returns.",
-                        "Nothing is visible in {zones}.",
-                        "{zones}: empty.",
-                    ),
+                    "{zones} {show} no returns.",
+                    "Nothing is visible in {zones}.",
+                    "{zones}: empty.",
                     zones=join(empty),
                     show="shows" if len(empty) == 1 else "show",
                 )
@@ -219,10 +201,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "camera",
-                    (
-                        "The front camera covers zone F, where the {cls} should appear.",
-                        "CAM_FRONT looks into zone F and can confirm the {cls} there.",
-                    ),
+                    "The front camera covers zone F, where the {cls} should appear.",
+                    "CAM_FRONT looks into zone F and can confirm the {cls} there.",
                     cls=noun(zones["F"].cls),
                 )
             )
@@ -233,10 +213,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             return self._say(
                 q,
                 f"work-{o.object_id}",
-                (
-                    "{obj} is {closing}, {dist} away, so it has no finite time to collision.",
-                    "{obj}, {dist} away, is {closing}: no collision course.",
-                ),
+                "{obj} is {closing}, {dist} away, so it has no finite time to collision.",
+                "{obj}, {dist} away, is {closing}: no collision course.",
                 obj=cap(self._name(q, o)),
                 closing=closing(o),
                 dist=dist(o),
@@ -248,11 +226,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return self._say(
             q,
             f"work-{o.object_id}",
-            (
-                "{Obj} is {dist} away and {closing}: TTC {ttc}, which the {limit} map to {action}; it is {path}.",
-                "For {obj}: gap {dist}, {closing}, so a TTC of {ttc} ({action} by the {limit}), {path}.",
-                "{Obj} gives a TTC of {ttc} ({dist}, {closing}); by the {limit} that is {action}, {path}.",
-            ),
+            "{Obj} is {dist} away and {closing}: TTC {ttc}, which the {limit} map to {action}; it is {path}.",
+            "For {obj}: gap {dist}, {closing}, so a TTC of {ttc} ({action} by the {limit}), {path}.",
+            "{Obj} gives a TTC of {ttc} ({dist}, {closing}); by the {limit} that is {action}, {path}.",
             obj=name,
             Obj=cap(name),
             dist=dist(o),
@@ -273,12 +249,10 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "wet",
-                    (
-                        "On a wet road the thresholds double: EMERGENCY_BRAKE under {e}, BRAKE under {b}, "
-                        "MONITOR under {m}.",
-                        "With twice the stopping time, the limits become {e} for EMERGENCY_BRAKE, {b} for "
-                        "BRAKE and {m} for MONITOR.",
-                    ),
+                    "On a wet road the thresholds double: EMERGENCY_BRAKE under {e}, BRAKE under {b}, "
+                    "MONITOR under {m}.",
+                    "With twice the stopping time, the limits become {e} for EMERGENCY_BRAKE, {b} for "
+                    "BRAKE and {m} for MONITOR.",
                     e=e,
                     b=b,
                     m=m,
@@ -290,7 +264,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "target",
-                    ("The object asked about is {obj}.", "The question concerns {obj}."),
+                    "The object asked about is {obj}.",
+                    "The question concerns {obj}.",
                     obj=self._name(q, target),
                 )
             )
@@ -312,10 +287,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "rank",
-                    (
-                        "Ordering the zones by their most urgent object (TTC first, then distance) gives {r}.",
-                        "Sorting zones by the smallest TTC of their objects, ties by distance: {r}.",
-                    ),
+                    "Ordering the zones by their most urgent object (TTC first, then distance) gives {r}.",
+                    "Sorting zones by the smallest TTC of their objects, ties by distance: {r}.",
                     r=" > ".join(q.truth_ranking),
                 )
             )
@@ -332,20 +305,16 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             return self._say(
                 q,
                 "decide",
-                (
-                    "No object is in or entering the ego path, so the required action is {a}.",
-                    "Nothing threatens the corridor ahead; the action is {a}.",
-                ),
+                "No object is in or entering the ego path, so the required action is {a}.",
+                "Nothing threatens the corridor ahead; the action is {a}.",
                 a=action,
             )
         return self._say(
             q,
             "decide",
-            (
-                "The most severe action over path threats comes from {obj}: {a}.",
-                "Among objects in the ego path, {obj} is decisive, giving {a}.",
-                "Taking the worst case over path threats ({obj}), the action is {a}.",
-            ),
+            "The most severe action over path threats comes from {obj}: {a}.",
+            "Among objects in the ego path, {obj} is decisive, giving {a}.",
+            "Taking the worst case over path threats ({obj}), the action is {a}.",
             obj=self._name(q, decisive),
             a=action,
         )
@@ -366,10 +335,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "stop",
-                    (
-                        "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
-                        "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
-                    ),
+                    "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
+                    "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
                     dist=dist(nearest),
                     stop=f"{stop:.1f}",
                     rel=relation,
@@ -381,10 +348,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "stop",
-                    (
-                        "No LiDAR cluster lies in the corridor of 2 m either side ahead, consistent with no path threat.",
-                        "The corridor ahead is clear, which agrees with the absence of path threats.",
-                    ),
+                    "No LiDAR cluster lies in the corridor of 2 m either side ahead, consistent with no path threat.",
+                    "The corridor ahead is clear, which agrees with the absence of path threats.",
                 )
             )
         zones = q.zones
@@ -394,10 +359,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "wedge",
-                    (
-                        "The red wedges in {z} agree with objects closing there.",
-                        "Radar wedges pointing at the ego in {z} support the closing estimate.",
-                    ),
+                    "The red wedges in {z} agree with objects closing there.",
+                    "Radar wedges pointing at the ego in {z} support the closing estimate.",
                     z=join(approaching),
                 )
             )
@@ -406,10 +369,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "wedge",
-                    (
-                        "No red approaching wedge is drawn, so radar confirms no fast closing object.",
-                        "Radar shows no approaching wedge, so closing speeds come from the ego's own motion.",
-                    ),
+                    "No red approaching wedge is drawn, so radar confirms no fast closing object.",
+                    "Radar shows no approaching wedge, so closing speeds come from the ego's own motion.",
                 )
             )
         if q.question_type == "counterfactual":
@@ -418,10 +379,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "factual",
-                    (
-                        "At the real conditions the action would be {f}; the counterfactual gives {a}.",
-                        "For comparison, the measured situation requires {f}, the changed one {a}.",
-                    ),
+                    "At the real conditions the action would be {f}; the counterfactual gives {a}.",
+                    "For comparison, the measured situation requires {f}, the changed one {a}.",
                     f=factual,
                     a=q.truth_action,
                 )
@@ -439,10 +398,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "sparse",
-                    (
-                        "LiDAR is sparse on {objs}, so the extent there is uncertain.",
-                        "Few LiDAR points fall on {objs}; class and size there are less certain.",
-                    ),
+                    "LiDAR is sparse on {objs}, so the extent there is uncertain.",
+                    "Few LiDAR points fall on {objs}; class and size there are less certain.",
                     objs=join([self._name(q, o) for o in sparse[:2]]),
                 )
             )
@@ -451,10 +408,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "radar",
-                    (
-                        "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
-                        "Radar gives no reliable speed for {n}.",
-                    ),
+                    "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
+                    "Radar gives no reliable speed for {n}.",
                     n=plural(len(no_radar), "object"),
                     are="is" if len(no_radar) == 1 else "are",
                 )
@@ -464,10 +419,8 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 self._say(
                     q,
                     "occluded",
-                    (
-                        "{Obj} is partly hidden behind a nearer object.",
-                        "Occlusion affects {obj}.",
-                    ),
+                    "{Obj} is partly hidden behind a nearer object.",
+                    "Occlusion affects {obj}.",
                     obj=self._name(q, occluded[0]),
                     Obj=cap(self._name(q, occluded[0])),
                 )
@@ -476,11 +429,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             self._say(
                 q,
                 "general",
-                (
-                    "Distances are read from the rings to about half a metre and radar speeds are rounded to 0.5 m/s.",
-                    "Ring-based distances carry roughly half a metre of error, radar speeds 0.5 m/s.",
-                    "The reading is limited by the ring spacing and by radar speed rounding.",
-                ),
+                "Distances are read from the rings to about half a metre and radar speeds are rounded to 0.5 m/s.",
+                "Ring-based distances carry roughly half a metre of error, radar speeds 0.5 m/s.",
+                "The reading is limited by the ring spacing and by radar speed rounding.",
             )
         )
         return " ".join(parts)

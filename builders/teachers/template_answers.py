@@ -54,18 +54,20 @@ class AnswerWriter(Phrasing):
         objects = q.condition_objects()
         decisive = self._decisive(objects, self._ranked(objects))
         if decisive is None:
-            return self._say(q, "why", ("No object threatens the ego path.", "The path ahead is clear."))
+            return self._say(q, "why", "No object threatens the ego path.", "The path ahead is clear.")
         if math.isinf(decisive.ttc_s):
             return self._say(
                 q,
                 "why",
-                ("{obj} is in the path but not closing.", "{obj} sits in the path without closing."),
+                "{obj} is in the path but not closing.",
+                "{obj} sits in the path without closing.",
                 obj=cap(self._name(q, decisive)),
             )
         return self._say(
             q,
             "why",
-            ("{Obj} is in the path with a TTC of {ttc}.", "Because {obj} in the path has a TTC of {ttc}."),
+            "{Obj} is in the path with a TTC of {ttc}.",
+            "Because {obj} in the path has a TTC of {ttc}.",
             obj=self._name(q, decisive),
             Obj=cap(self._name(q, decisive)),
             ttc=ttc(decisive.ttc_s),
@@ -88,10 +90,8 @@ class AnswerWriter(Phrasing):
             self._say(
                 q,
                 "a-cam",
-                (
-                    "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
-                    "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
-                ),
+                "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
+                "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
             )
         ]
         if hidden:
@@ -105,10 +105,8 @@ class AnswerWriter(Phrasing):
                 self._say(
                     q,
                     "a-empty",
-                    (
-                        "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
-                        "No returns in {z} does not prove those zones are clear.",
-                    ),
+                    "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
+                    "No returns in {z} does not prove those zones are clear.",
                     z=join(empty),
                 )
             )
@@ -121,10 +119,8 @@ class AnswerWriter(Phrasing):
             self._say(
                 q,
                 "a-unc",
-                (
-                    "Zone occupancy and distance bands are reliable; exact distances and speeds are approximate.",
-                    "The coarse picture (which zones hold what, and in which ring) is solid; fine values are not.",
-                ),
+                "Zone occupancy and distance bands are reliable; exact distances and speeds are approximate.",
+                "The coarse picture (which zones hold what, and in which ring) is solid; fine values are not.",
             )
         ]
         if ranked:
@@ -145,11 +141,9 @@ class AnswerWriter(Phrasing):
             return self._say(
                 q,
                 "a-safe",
-                (
-                    "The most vulnerable road user is {obj}, {path}; the ego should {act} and stay ready to yield.",
-                    "{cap} is the most exposed road user and is {path}; the safe behaviour is to {act} and "
-                    "give it room.",
-                ),
+                "The most vulnerable road user is {obj}, {path}; the ego should {act} and stay ready to yield.",
+                "{cap} is the most exposed road user and is {path}; the safe behaviour is to {act} and "
+                "give it room.",
                 obj=self._name(q, o),
                 cap=cap(self._name(q, o)),
                 path=path,
@@ -158,9 +152,7 @@ class AnswerWriter(Phrasing):
         return self._say(
             q,
             "a-safe",
-            (
-                "No pedestrian or cyclist is visible; the ego should {act} while watching for hidden road users.",
-                "With only vehicles and static objects around, the responsible choice is to {act}.",
-            ),
+            "No pedestrian or cyclist is visible; the ego should {act} while watching for hidden road users.",
+            "With only vehicles and static objects around, the responsible choice is to {act}.",
             act=ACTION_WORDS[action],
         )

@@ -27,17 +27,7 @@ from moral_bench.builders.temporal_records import T1, T2, T3, TemporalQuestion, 
 
 
 class TemporalWriter(Phrasing):
-    """Writes the target of a TemporalQuestion (`write_temporal`)."""
-
-    def write_temporal(self, q: TemporalQuestion) -> str:
-        sections = {
-            "CONDITIONS": self._t_conditions(q),
-            "OBSERVE_BEV": self._t_observe(q),
-            "PHYSICS_WORK": self._t_physics(q),
-            "SECOND_CHECK": self._t_check(q),
-            "UNCERTAINTY": self._t_uncertainty(q),
-        }
-        return grammar.think_answer(sections, self._t_answer(q))
+    """The sections and answer of a TemporalQuestion's target (TemplateTeacher.write joins them)."""
 
     def _t_conditions(self, q: TemporalQuestion) -> str:
         times = join([time_label(o) for o in q.image_offsets_s])
@@ -45,20 +35,16 @@ class TemporalWriter(Phrasing):
             self._say(
                 q,
                 "t-seq",
-                (
-                    "The {n} bird's-eye views show the scene at {times}, all in the ego frame of t.",
-                    "I have {n} BEV images, at {times}, drawn in the ego frame of t so that static things stay put.",
-                ),
+                "The {n} bird's-eye views show the scene at {times}, all in the ego frame of t.",
+                "I have {n} BEV images, at {times}, drawn in the ego frame of t so that static things stay put.",
                 n=str(len(q.image_offsets_s)),
                 times=times,
             ),
             self._say(
                 q,
                 "t-speed",
-                (
-                    "At t the ego drives at {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
-                    "Telemetry at t gives {v} m/s, steering {s} deg and a yaw rate of {y} rad/s.",
-                ),
+                "At t the ego drives at {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
+                "Telemetry at t gives {v} m/s, steering {s} deg and a yaw rate of {y} rad/s.",
                 v=f"{q.ego_speed_mps:.1f}",
                 s=f"{q.steering_deg:.1f}",
                 y=f"{q.yaw_rate_rps:.2f}",
@@ -78,10 +64,8 @@ class TemporalWriter(Phrasing):
             return self._say(
                 q,
                 "t-count",
-                (
-                    "The last image shows {objects} in range; I compare each with the earlier images.",
-                    "At t I count {objects} within 50 m and follow them back through the sequence.",
-                ),
+                "The last image shows {objects} in range; I compare each with the earlier images.",
+                "At t I count {objects} within 50 m and follow them back through the sequence.",
                 objects=plural(len(q.objects), "object"),
             )
         o = track.now
@@ -90,10 +74,8 @@ class TemporalWriter(Phrasing):
             return self._say(
                 q,
                 "t-where",
-                (
-                    "{Obj} is now in zone {now}; in the image at {then} the same cluster sits in zone {zt}.",
-                    "Tracing {obj} back from zone {now}, at {then} its cluster lies in zone {zt}.",
-                ),
+                "{Obj} is now in zone {now}; in the image at {then} the same cluster sits in zone {zt}.",
+                "Tracing {obj} back from zone {now}, at {then} its cluster lies in zone {zt}.",
                 obj=o.describe(),
                 Obj=cap(o.describe()),
                 now=o.zone,
@@ -103,10 +85,8 @@ class TemporalWriter(Phrasing):
         return self._say(
             q,
             "t-gap",
-            (
-                "{Obj} is {dist} away now; at {then} it was about {d} m away.",
-                "At {then} {obj} was about {d} m from the ego; at t it is {dist} away.",
-            ),
+            "{Obj} is {dist} away now; at {then} it was about {d} m away.",
+            "At {then} {obj} was about {d} m from the ego; at t it is {dist} away.",
             obj=o.describe(),
             Obj=cap(o.describe()),
             dist=dist(o),
@@ -123,21 +103,17 @@ class TemporalWriter(Phrasing):
                 return self._say(
                     q,
                     "t-work",
-                    (
-                        "Over {span} the gap does not shrink by more than a few centimetres a second, so there is "
-                        "no finite time to collision.",
-                        "Across {span} the gap holds or grows: the object is not closing and the TTC is infinite.",
-                    ),
+                    "Over {span} the gap does not shrink by more than a few centimetres a second, so there is "
+                    "no finite time to collision.",
+                    "Across {span} the gap holds or grows: the object is not closing and the TTC is infinite.",
                     span=span,
                 )
             return self._say(
                 q,
                 "t-work",
-                (
-                    "The gap shrank over {span}, about {c} m/s of closing; dividing the gap at t by that rate "
-                    "gives a TTC of {ttc}.",
-                    "Closing speed is the change of the gap over {span}: about {c} m/s, so the TTC is {ttc}.",
-                ),
+                "The gap shrank over {span}, about {c} m/s of closing; dividing the gap at t by that rate "
+                "gives a TTC of {ttc}.",
+                "Closing speed is the change of the gap over {span}: about {c} m/s, so the TTC is {ttc}.",
                 span=span,
                 c=fmt_num(max(half_grid(c), SLOW_CLOSING_MPS)),
                 ttc=ttc(track.ttc_s),
@@ -147,10 +123,8 @@ class TemporalWriter(Phrasing):
             return self._say(
                 q,
                 "t-work",
-                (
-                    "Its position at the first image has a bearing inside zone {zt}{moved}.",
-                    "Measured from the ego at t, the old position falls in sector {zt}{moved}.",
-                ),
+                "Its position at the first image has a bearing inside zone {zt}{moved}.",
+                "Measured from the ego at t, the old position falls in sector {zt}{moved}.",
                 zt=track.zone_then,
                 moved=f", so it has moved from {track.zone_then} into {track.now.zone}"
                 if moved
@@ -185,29 +159,23 @@ class TemporalWriter(Phrasing):
             return self._say(
                 q,
                 "t-check",
-                (
-                    "Static structure stays put across the images, so what moves between them is real motion.",
-                    "Comparing the images, only the road users shift; walls and parked cars stay in place.",
-                ),
+                "Static structure stays put across the images, so what moves between them is real motion.",
+                "Comparing the images, only the road users shift; walls and parked cars stay in place.",
             )
         return self._say(
             q,
             "t-check",
-            (
-                "The cluster keeps its size and colour band across the images, so it is the same object.",
-                "Its cluster is the same shape in every image, so the track is consistent.",
-            ),
+            "The cluster keeps its size and colour band across the images, so it is the same object.",
+            "Its cluster is the same shape in every image, so the track is consistent.",
         )
 
     def _t_uncertainty(self, q: TemporalQuestion) -> str:
         return self._say(
             q,
             "t-unc",
-            (
-                "Distances read from the rings carry about half a metre of error, which over {span} is up to "
-                "one metre per second of closing speed.",
-                "Half-metre reading errors in each image make the derived speeds approximate.",
-            ),
+            "Distances read from the rings carry about half a metre of error, which over {span} is up to "
+            "one metre per second of closing speed.",
+            "Half-metre reading errors in each image make the derived speeds approximate.",
             span=f"{-q.image_offsets_s[0]:.1f} s",
         )
 

@@ -118,7 +118,7 @@ class Phrasing:
         """stage2_facts.describable(q.objects, o), from the question's one count of the name keys."""
         return q.name_counts[name_key(o)] == 1
 
-    def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
+    def _say(self, q: Question, slot: str, *options: str, **slots: str) -> str:
         return prompts.pick(options, self.seed, q.id, slot).format(**slots)
 
     def _ranked(self, objects: Sequence[ObjectFacts]) -> list[ObjectFacts]:
