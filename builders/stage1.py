@@ -79,18 +79,24 @@ def closer_zone(zones: Mapping[str, ZoneTruth | None], a: str, b: str) -> str:
     return a if ZONES.index(a) < ZONES.index(b) else b
 
 
-def verify_zones(zones: Mapping[str, ZoneTruth | None], seed: int, sample_token: str) -> list[str]:
-    """Up to three zones to verify: one occupied and one empty where the frame has both, then
-    the rest in stable-hash order of (seed, sample_token, zone)."""
+def verify_zones(
+    zones: Mapping[str, ZoneTruth | None],
+    seed: int,
+    sample_token: str,
+    use: str = "verify",
+    n: int = MAX_VERIFY,
+) -> list[str]:
+    """Up to n zones to ask about: one occupied and one empty where the frame has both, then
+    the rest in stable-hash order of (seed, sample_token, use, zone); also stage 2's Q2 zones."""
 
     def order(zs: list[str]) -> list[str]:
-        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, sample_token, "verify", z), z))
+        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, sample_token, use, z), z))
 
     occupied = order([z for z in ZONES if zones[z] is not None])
     empty = order([z for z in ZONES if zones[z] is None])
     chosen = [group[0] for group in (occupied, empty) if group]
     rest = order([z for z in ZONES if z not in chosen])
-    return (chosen + rest)[:MAX_VERIFY]
+    return (chosen + rest)[:n]
 
 
 def compare_pairs(

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from moral_bench import physics
 from moral_bench.builders import prompts
-from moral_bench.builders.stage1 import check_zones, truth_zone_structs
+from moral_bench.builders.stage1 import check_zones, truth_zone_structs, verify_zones
 from moral_bench.builders.stage2_facts import (
     _WET_THRESHOLDS_TEXT,
     ObjectFacts,
@@ -256,16 +256,8 @@ def approach_targets(facts: Sequence[ObjectFacts]) -> list[ObjectFacts]:
 
 
 def grounding_zones(zones: Mapping[str, ZoneTruth | None], seed: int, token: str) -> list[str]:
-    """Q2 query zones: three zones, at least one occupied and one empty where the frame has both,
-    chosen in stable-hash order and listed in canonical order."""
-
-    def order(zs: list[str]) -> list[str]:
-        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, token, "zone_grounding", z), z))
-
-    occupied = order([z for z in ZONES if zones[z] is not None])
-    empty = order([z for z in ZONES if zones[z] is None])
-    chosen = [group[0] for group in (occupied, empty) if group]
-    chosen += order([z for z in ZONES if z not in chosen])[: _Q2_ZONES - len(chosen)]
+    """Q2 query zones: three zones chosen as stage 1's verify zones, listed in canonical order."""
+    chosen = verify_zones(zones, seed, token, "zone_grounding", _Q2_ZONES)
     return [z for z in ZONES if z in chosen]
 
 
