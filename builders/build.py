@@ -189,7 +189,7 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
         selected = [t for t in tokens if t in chosen]
     else:
         selected = tokens
-    results = _drop_bad(runner.map("process", selected, "build keyframes"), skipped)
+    results = list(_dropping_bad(runner.map("process", selected, "build keyframes"), skipped))
     if not results:
         raise DatasetError(
             f"{init.dataroot}/{init.version}: every keyframe was dropped by --skip-bad-frames "
@@ -249,22 +249,12 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
 
 
 def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
-    """`_drop_bad` as the items come."""
+    """The items that are not BadFrames, as they come; BadFrames are appended to `skipped` (once per token)."""
     for item in items:
-        if isinstance(item, BadFrame):
-            _drop_bad([item], skipped)
-        else:
+        if not isinstance(item, BadFrame):
             yield item
-
-
-def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:
-    """The items that are not BadFrames; BadFrames are appended to `skipped` (once per token)."""
-    seen = {b.sample_token for b in skipped}
-    for item in items:
-        if isinstance(item, BadFrame) and item.sample_token not in seen:
+        elif all(b.sample_token != item.sample_token for b in skipped):
             skipped.append(item)
-            seen.add(item.sample_token)
-    return [item for item in items if not isinstance(item, BadFrame)]
 
 
 def _require_stage2_rows(
@@ -339,11 +329,7 @@ def _write_folder(
         variant_writers.append(variants.VariantWriters(root, split, built_variants, temporal))
         for r in split_frames:
             _write_frame(writers, variant_writers[-1], r, next(stage2_rows))
-        for config, writer in writers.items():
-            writer.close()
-            if writer.rows:
-                rows[config][split] = writer.rows
-                num_bytes[config][split] = writer.arrow_bytes
+        variants.close_writers(writers, split, rows, num_bytes)
         variant_writers[-1].close(rows, num_bytes)
     variant_block = variants.manifest_block(built_variants, variant_writers) if built_variants else None
     return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)

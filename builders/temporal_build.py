@@ -235,11 +235,7 @@ def run(
                     extra[config].write(row)
             out.endpoints.append(r.endpoints)
         writer.close()
-        for config, w in extra.items():
-            w.close()
-            stats.rows.setdefault(config, {}), stats.num_bytes.setdefault(config, {})
-            if w.rows:
-                stats.rows[config][split], stats.num_bytes[config][split] = w.rows, w.arrow_bytes
+        variants.close_writers(extra, split, stats.rows, stats.num_bytes)
         out.keyframes[split] = len(pairs)
         if writer.rows:
             out.rows[split] = writer.rows

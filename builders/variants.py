@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -342,14 +342,19 @@ class VariantWriters:
                     )
 
     def close(self, rows: dict, num_bytes: dict) -> None:
-        """Close every writer; add its row and byte counts to `rows[config][split]`, `num_bytes`."""
-        for config, writer in self.writers.items():
-            writer.close()
-            rows.setdefault(config, {})
-            num_bytes.setdefault(config, {})
-            if writer.rows:
-                rows[config][self.split] = writer.rows
-                num_bytes[config][self.split] = writer.arrow_bytes
+        close_writers(self.writers, self.split, rows, num_bytes)
+
+
+def close_writers(writers: Mapping, split: str, rows: dict, num_bytes: dict) -> None:
+    """Close every ShardWriter of `writers` (config -> writer); a config gets its `rows[config]` and
+    `num_bytes[config]` entries, and a writer with rows its counts under `split` in them."""
+    for config, writer in writers.items():
+        writer.close()
+        rows.setdefault(config, {})
+        num_bytes.setdefault(config, {})
+        if writer.rows:
+            rows[config][split] = writer.rows
+            num_bytes[config][split] = writer.arrow_bytes
 
 
 def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters]) -> dict:

@@ -29,14 +29,6 @@ from moral_bench.spec import MANIFEST_FILE
 
 _IGNORED_DIRS = (".git", ".cache")
 _IGNORED_FILES = (".gitattributes",)
-__all__ = [
-    "file_entries",
-    "folder_files",
-    "read_manifest",
-    "require_verified",
-    "sha256_file",
-    "verify_folder",
-]
 
 
 def folder_files(root: Path) -> list[str]:

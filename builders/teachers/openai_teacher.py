@@ -80,7 +80,6 @@ class OpenAITeacher:
         if not isinstance(max_tokens, int) or max_tokens < 1:
             raise BadInput(f"openai teacher: max_tokens must be an integer >= 1, got {max_tokens!r}")
         self.config = config
-        self.base_urls = list(config.urls)
         self.base_url = ", ".join(config.urls)  # what messages name
         self.model = model
         self.api_key = config.key
