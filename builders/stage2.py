@@ -33,6 +33,7 @@ from moral_bench.builders.stage2_facts import (
     name_key,
     physics_text,
     speed_facts,
+    threat_and_nearest,
     wet_facts,
     zones_text,
 )
@@ -246,13 +247,8 @@ def approach_targets(facts: Sequence[ObjectFacts]) -> list[ObjectFacts]:
     """Q1 objects: k=0 the most threatening describable object with a finite TTC, k=1 the nearest
     describable object when it differs (it may be not closing: `TTC: inf`). Threat order is
     TTC ascending, ties by distance (SPEC section 3); facts are in distance order."""
-    order = physics.threat_order([o.ttc_s for o in facts], [o.distance_m for o in facts])
-    ranked = [facts[i] for i in order if describable(facts, facts[i])]
-    out = [o for o in ranked if math.isfinite(o.ttc_s)][:1]
-    nearest = next((o for o in facts if describable(facts, o)), None)
-    if nearest is not None and nearest not in out:
-        out.append(nearest)
-    return out
+    shown = [o for o in facts if describable(facts, o)]
+    return threat_and_nearest(shown, [o.ttc_s for o in shown], [o.distance_m for o in shown])
 
 
 def grounding_zones(zones: Mapping[str, ZoneTruth | None], seed: int, token: str) -> list[str]:

@@ -140,6 +140,16 @@ def wet_facts(facts: Sequence[ObjectFacts]) -> tuple[ObjectFacts, ...]:
 frame_action = physics.frame_action  # over ObjectFacts: the same SPEC section 3 rule
 
 
+def threat_and_nearest(items: Sequence, ttcs: Sequence[float], distances: Sequence[float]) -> list:
+    """Q1/T1 targets among `items` (in distance order): the most threatening with a finite TTC (TTC
+    ascending, ties by distance: SPEC section 3), then the nearest when it differs."""
+    order = physics.threat_order(ttcs, distances)
+    out = [items[i] for i in order if math.isfinite(ttcs[i])][:1]
+    if items and items[0] not in out:
+        out.append(items[0])
+    return out
+
+
 def counterfactual_speeds(speed_mps: float) -> list[float]:
     """Counterfactual ego speeds: half (if moving >= 2 m/s), +5 and +10 m/s, rounded to 0.1 m/s,
     each differing from the factual speed by at least 1 m/s and not negative (a reversing ego)."""

@@ -40,6 +40,7 @@ from moral_bench.builders.stage2_facts import (
     name_key,
     physics_text,
     shown_distance,
+    threat_and_nearest,
     zones_text,
 )
 from moral_bench.records import Frame
@@ -258,23 +259,20 @@ def _tracks(kf: Keyframe, facts: Sequence[ObjectFacts]) -> tuple[list[Track], li
         oldest = temporal.annotation_of(frames[0], obj.instance_token)
         if oldest is None:
             continue
-        base = Track(f, oldest.distance_m, oldest.band or "40-50m")
+        band_then = oldest.band or "40-50m"
         t1 = temporal.track_closing(frames, obj.instance_token)
         if t1 is not None:
-            closing.append(Track(f, oldest.distance_m, base.band_then, closing_mps=t1[0], ttc_s=t1[1]))
+            closing.append(Track(f, oldest.distance_m, band_then, closing_mps=t1[0], ttc_s=t1[1]))
         zone = temporal.zone_then(frames, obj.instance_token)
         if zone is not None:
-            history.append(Track(f, oldest.distance_m, base.band_then, zone_then=zone))
+            history.append(Track(f, oldest.distance_m, band_then, zone_then=zone))
     return closing, history
 
 
 def _t1_targets(candidates: Sequence[Track]) -> list[Track]:
-    order = physics.threat_order([t.ttc_s for t in candidates], [t.now.distance_m for t in candidates])
-    out = [candidates[i] for i in order if math.isfinite(candidates[i].ttc_s)][:1]
-    nearest = candidates[0] if candidates else None  # facts are in distance order
-    if nearest is not None and nearest not in out:
-        out.append(nearest)
-    return out
+    return threat_and_nearest(
+        candidates, [t.ttc_s for t in candidates], [t.now.distance_m for t in candidates]
+    )
 
 
 def _t2_targets(candidates: Sequence[Track]) -> list[Track]:
@@ -337,13 +335,11 @@ def _question(s: _Shared, qt: str, k: int, track: Track | None, seed: int) -> Te
     text = prompts.pick(QUESTIONS[qt], seed, token, qt, k).format(**slots)
     student = student_prompt(tel.text(), text, qt, offsets)
     single = physics.frame_action(s.facts)
-    must = _requirements(qt, track, single, s, offsets)
-    temporal_text = _temporal_text(qt, track, offsets, s, single)
     teacher = prompts.teacher_prompt(
         student,
         s.context[0],
-        f"{s.context[1]}\n{temporal_text}",
-        f"{prompts.THINK_FORMAT} {ANSWER_FORMATS[qt]} {must}",
+        f"{s.context[1]}\n{_temporal_text(qt, track, offsets, s, single)}",
+        f"{prompts.THINK_FORMAT} {ANSWER_FORMATS[qt]} {_requirements(qt, track, s.confirmed_action)}",
     )
     older = tuple(t for f in frames[:-1] for t in (f.sample_token, *(o.token for o in f.objects)))
     return TemporalQuestion(
@@ -378,14 +374,12 @@ def _ttc_words(ttc_s: float | None) -> str:
     return "inf (not closing)" if ttc_s is None or math.isinf(ttc_s) else f"{ttc_s:.1f} s"
 
 
-def _requirements(qt: str, track: Track | None, single: str, s: _Shared, offsets) -> str:
+def _requirements(qt: str, track: Track | None, confirmed_action: str) -> str:
     if qt == T1:
         return f"The object asked about is {track.now.object_id}; its track TTC is {_ttc_words(track.ttc_s)}."
     if qt == T2:
         return f"The object asked about is {track.now.object_id}; the answer must say `ZONE_THEN: {track.zone_then}`."
-    return (
-        f"The confirmed action is {s.confirmed_action}: the answer must say `ACTION: {s.confirmed_action}`."
-    )
+    return f"The confirmed action is {confirmed_action}: the answer must say `ACTION: {confirmed_action}`."
 
 
 def _temporal_text(qt: str, track: Track | None, offsets, s: _Shared, single: str) -> str:
