@@ -41,12 +41,10 @@ STRATIFIED_TYPES = ("decision", "counterfactual")
 def stratify(questions: Sequence[Question], seed: int) -> list[Question]:
     """Balance decision (Q5) and counterfactual (Q8) questions by truth action; keep all others.
 
-    Separately for Q5 and Q8: with n_a questions of truth action a and m the smallest non-zero
-    n_a, each action keeps min(n_a, _STRATIFY_FACTOR * m) questions. Within an action, questions
-    are taken first by their rank among the same frame's questions of that action (so the cap
-    spreads over frames before it repeats one), then by stable hash of (seed, id), then id.
-    Deterministic and independent of input order; the result is sorted by id.
-    """
+    Separately for Q5 and Q8, each action keeps min(n_a, _STRATIFY_FACTOR * m) of its n_a
+    questions (m: the smallest non-zero n_a), taken by their rank among the same frame's
+    questions of that action (the cap spreads over frames first), then stable hash, then id.
+    Independent of input order; sorted by id."""
     ordered = sorted(questions, key=lambda q: q.id)
     kept = [q for q in ordered if q.question_type not in STRATIFIED_TYPES]
     for qt in STRATIFIED_TYPES:
@@ -82,12 +80,10 @@ def _check_action_mix(action_mix: object) -> str:
 
 @dataclass(frozen=True)
 class EvalSetConfig:
-    """How many stage-2 records per question type the evaluation splits hold, and the truth-action
-    mix of their decision records (SPEC section 7, v1.1 and v1.2).
-
-    per_type: `build --eval-per-type N`; None (the default) means n = min(EVAL_PER_TYPE, frames of
-    the split). action_mix: `build --action-mix paper|even` (ACTION_MIXES; `paper` by default, see
-    `target_actions`). Validated once when built: BadInput naming the option."""
+    """The evaluation splits' stage-2 records per question type (`--eval-per-type`; None: n =
+    min(EVAL_PER_TYPE, frames of the split)) and the truth-action mix of their decision records
+    (`--action-mix`, see `target_actions`); SPEC section 7, v1.1 and v1.2. BadInput naming the
+    option when built with a bad one."""
 
     per_type: int | None = None
     action_mix: str = DEFAULT_ACTION_MIX
@@ -120,13 +116,11 @@ def _even(n: int, actions: Sequence[str]) -> dict[str, int]:
 def target_actions(action_mix: str, n: int, achieved: Mapping[str, int] | None = None) -> dict[str, int]:
     """The records per truth action (ACTIONS order) that `action_mix` aims at for n records.
 
-    `paper` (decision records only): paper_eb_records(n) EMERGENCY_BRAKE and the rest split over
-    MAINTAIN, MONITOR and BRAKE as evenly as possible, leftovers to MAINTAIN, MONITOR, BRAKE in that
-    order (n = 288: 43, 42, 42, 161). `even`: n // 4 of each action; the n mod 4 records that cannot
-    be split evenly go to the actions of `achieved` (the records the split supplied per action)
-    that hold more than n // 4, the most first, then to the more severe actions: an even mix is n/4
-    per action and any placement of the leftovers is as even, so the target is the even split
-    nearest to what was achieved (a split that could serve the mix in full shows no shortfall)."""
+    `paper`: paper_eb_records(n) EMERGENCY_BRAKE, the rest split evenly over MAINTAIN, MONITOR
+    and BRAKE, leftovers in that order (n = 288: 43, 42, 42, 161). `even`: n // 4 each, the n mod 4
+    leftovers to the actions of `achieved` (supplied per action) above n // 4, the most first, then
+    the more severe: the even split nearest to what was achieved, so a split that could serve the
+    mix in full shows no shortfall."""
     _check_action_mix(action_mix)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"target_actions: n must be a non-negative int, got {n!r}")
@@ -154,14 +148,11 @@ def _pick_stratified(
 ) -> list:
     """Up to n questions of one stratified type, one pick at a time.
 
-    A frame's level is how many questions of this type it already gave; only questions of
-    frames at the lowest level are open, so frames repeat only when none is left unused. Among
-    the open ones the action furthest below its target is served (picks minus target, least
-    first; ties: fewest open questions, then the more severe action), so the counts reach the
-    targets where the split allows and an action short of questions leaves its shortfall spread
-    evenly over the others. `targets` None: every action the same target (the even mix: the
-    action with the fewest picks is served). Within the action, the frame used least by the
-    picks of every type so far wins (ties by stable hash of id)."""
+    Only questions of the frames that gave this type fewest questions are open (frames repeat
+    only when none is left unused). Among them the action furthest below its target is served
+    (ties: fewest open questions, then the more severe action), so an action short of questions
+    spreads its shortfall over the others; `targets` None: equal targets (the even mix). Within
+    the action, the frame used least by every pick so far wins (ties by stable hash of id)."""
     offset = {a: 0 for a in ACTIONS} if targets is None else {a: targets.get(a, 0) for a in ACTIONS}
     remaining = sorted(questions, key=lambda q: _eval_key(seed, q))
     level_of: Counter = Counter()
@@ -212,15 +203,11 @@ def _pick_spread(questions: Sequence, n: int, uses: Counter, seed: int) -> list:
 def balance(questions: Sequence, n: int, seed: int, action_mix: str = DEFAULT_ACTION_MIX) -> list:
     """The evaluation-split questions to keep: n per question type (SPEC section 7, v1.1, v1.2).
 
-    `questions` are a split's Question or QuestionKey items (read: id, sample_token,
-    question_type, truth_action). Decision (Q5) then counterfactual (Q8) questions are drawn
-    first, stratified by truth action (`_pick_stratified`): Q5 towards `target_actions(action_mix,
-    n)` (`paper`, the default, or `even`), Q8 always even; then the other types in
-    QUESTION_TYPES order from the least-used frames (`_pick_spread`); within a type every pick
-    comes from a different frame while frames last. A type with fewer than n questions keeps all
-    it has. Deterministic (stable hash of the build seed and the id) and independent of input
-    order; the result is sorted by id. `even` picks exactly as v1.1 did.
-    """
+    `questions`: Question or QuestionKey items. Q5 then Q8 are drawn first, stratified by truth
+    action (`_pick_stratified`: Q5 towards `target_actions(action_mix, n)`, Q8 even), then the
+    other types from the least-used frames (`_pick_spread`); within a type each pick comes from
+    another frame while frames last, and a type short of n keeps all it has. Seeded by stable
+    hash, independent of input order; sorted by id. `even` picks exactly as v1.1 did."""
     _check_action_mix(action_mix)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"balance: n must be a non-negative int, got {n!r}")
@@ -243,15 +230,11 @@ def balance(questions: Sequence, n: int, seed: int, action_mix: str = DEFAULT_AC
 
 @dataclass(frozen=True)
 class EvalSplitSummary:
-    """What one evaluation split holds: the target n, the records built per question type
-    (QUESTION_TYPES order), the frames they span, the truth-action mix (ACTIONS order) of the
-    decision and counterfactual records (`actions`, the achieved mix), and per type how many
-    `balance` chose before the teacher's rejections (`chosen` - `records` were rejected).
-    v1.2: `action_mix` (the --action-mix option; counterfactual records are always `even`),
-    `target_actions` (per stratified type, `target_actions` of its mix for n, ACTIONS order) and
-    `shortfall` (per stratified type, records of the target the split's frames could not supply
-    at their action, `action_shortfall` of the chosen records, filled from the other actions
-    where the split had them). Recorded in the manifest (`eval_per_type`) and the card."""
+    """What one evaluation split holds (manifest `eval_per_type`, the card): the target n, records
+    per question type, the frames they span, the achieved truth-action mix of Q5/Q8 (`actions`),
+    per type the records `balance` chose before the teacher's rejections (`chosen`); v1.2: the
+    --action-mix, per stratified type its `target_actions` for n and the `shortfall` of the chosen
+    records against it (`action_shortfall`)."""
 
     n: int
     frames: int
@@ -277,6 +260,11 @@ def action_shortfall(target: Mapping[str, int], achieved: Mapping[str, int]) -> 
     return sum(max(0, t - achieved.get(a, 0)) for a, t in target.items())
 
 
+def _type_counts(questions: Sequence) -> dict[str, int]:
+    counts = Counter(q.question_type for q in questions)
+    return {qt: counts[qt] for qt in QUESTION_TYPES}
+
+
 def _action_counts(questions: Sequence) -> dict[str, dict[str, int]]:
     counts = {qt: {a: 0 for a in ACTIONS} for qt in STRATIFIED_TYPES}
     for q in questions:
@@ -293,25 +281,18 @@ def eval_summary(
     action_mix: str = DEFAULT_ACTION_MIX,
 ) -> EvalSplitSummary:
     """Summarise the accepted questions of one evaluation split of `frames` keyframes; `chosen`
-    are the questions `balance` kept before the teacher answered (None: the same as `questions`);
-    `action_mix` the mix `balance` drew the decision records by."""
+    are the questions `balance` kept before the teacher answered (None: the same as `questions`)."""
     _check_action_mix(action_mix)
     picked = questions if chosen is None else chosen
-    records = {qt: 0 for qt in QUESTION_TYPES}
-    chosen_counts = {qt: 0 for qt in QUESTION_TYPES}
-    for q in picked:
-        chosen_counts[q.question_type] += 1
-    for q in questions:
-        records[q.question_type] += 1
     supplied = _action_counts(picked)
     targets = {qt: target_actions(mix_of(qt, action_mix), n, supplied[qt]) for qt in STRATIFIED_TYPES}
     return EvalSplitSummary(
         n=n,
         frames=frames,
         frames_used=len({q.sample_token for q in questions}),
-        records=records,
+        records=_type_counts(questions),
         actions=_action_counts(questions),
-        chosen=chosen_counts,
+        chosen=_type_counts(picked),
         action_mix=action_mix,
         target_actions=targets,
         shortfall={qt: action_shortfall(targets[qt], supplied[qt]) for qt in STRATIFIED_TYPES},

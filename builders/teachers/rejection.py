@@ -1,16 +1,10 @@
 """The 11 hard rejection criteria of SPEC section 7 for Stage-2 teacher outputs.
 
-Each criterion is its own function `criterion(question, output) -> bool`, True when the
-output FAILS it. `check` runs all of them and returns the names of the failed ones (empty
-list = accepted); `RejectionReport` counts them. The exact rules are written in
-docs/records.md ("Rejection criteria"); the docstrings below are the short form.
-
-One grammar for scorer and gate: the answer lines are read with moral_bench/parsing.py
-(key_lines, zone_lines), the tags with parsing.tag_sequence / tags_out_of_order, the text
-rules start from moral_bench/degeneration.py. On top the gate is stricter, because a
-training target must teach the grammar exactly: tags spelled exactly, each answer line
-stated once, `ACTION:` written as moral_bench.grammar writes it, every stated action right,
-and stricter non-English and repetition rules (docs/records.md, docs/spec-decisions.md).
+Each criterion `criterion(question, output) -> bool` is True when the output FAILS it; `check`
+names the failed ones ([] = accepted), `RejectionReport` counts them. docs/records.md
+("Rejection criteria") writes the exact rules. The scorer's grammar reads the answer
+(moral_bench/parsing.py, degeneration.py), and the gate is stricter on top, because a training
+target must teach the grammar exactly (docs/spec-decisions.md).
 """
 
 from __future__ import annotations
@@ -50,9 +44,8 @@ _TAG_RE = re.compile("|".join(re.escape(t) for t in ALL_TAGS))
 
 
 def empty(question: Question, output: TeacherOutput) -> bool:
-    """(1) Once the format tags are removed, the output has no letter or digit at all.
-    What _TAG_RE.sub leaves is the text between the tags, so each gap is searched in turn,
-    stopping at the first word character (the text after the first tag, as a rule)."""
+    """(1) Once the format tags are removed, the output has no letter or digit at all (each gap
+    between tags searched in turn, stopping at the first word character)."""
     text = output.text
     at = 0
     for tag in _TAG_RE.finditer(text):
@@ -64,16 +57,13 @@ def empty(question: Question, output: TeacherOutput) -> bool:
 
 @functools.lru_cache(maxsize=4)
 def _exact_tags(text: str) -> list[str]:
-    """parsing.tag_sequence(text, exact=True), read once per output for criteria 2 and 3
-    (neither changes the list)."""
+    """parsing.tag_sequence(text, exact=True), read once per output for criteria 2 and 3."""
     return parsing.tag_sequence(text, exact=True)
 
 
 def tag_missing(question: Question, output: TeacherOutput) -> bool:
-    """(2) `<think>` or one of the five section tags [CONDITIONS] .. [UNCERTAINTY] is absent
-    (exact spelling; the scorer's tags_missing rule reads them in any case), or a section is
-    there in name only: the scorer's sections_empty rule (a section without a letter or digit),
-    so no accepted target is degenerate by that rule."""
+    """(2) `<think>` or one of the five section tags is absent (exact spelling), or a section is
+    there in name only (the scorer's sections_empty rule)."""
     sequence = _exact_tags(output.text)
     return (
         "<think>" not in sequence
@@ -83,9 +73,8 @@ def tag_missing(question: Question, output: TeacherOutput) -> bool:
 
 
 def tags_out_of_order(question: Question, output: TeacherOutput) -> bool:
-    """(3) The tags present, in the order they occur, are not the canonical sequence
-    <think> [CONDITIONS] .. [UNCERTAINTY] </think> <answer> </answer> restricted to them,
-    each once (parsing.tags_out_of_order, the scorer's rule, over the exact spellings)."""
+    """(3) The tags present are not the canonical sequence restricted to them, each once
+    (parsing.tags_out_of_order, the scorer's rule, over the exact spellings)."""
     return parsing.tags_out_of_order(_exact_tags(output.text))
 
 
@@ -138,11 +127,9 @@ def _near(value: float, references: Iterable[float]) -> bool:
 
 
 def leaked_values(question: Question, text: str) -> list[str]:
-    """Distance and speed literals of `text` that leak an exact truth value: more precise than
-    the 0.5 grid (see `_precise`), within 0.05 of an exact object distance (for `m`) or of an
-    exact object speed or closing speed (for `m/s`, sign ignored), and not within 0.05 of a
-    number the student is given or can derive from it (telemetry, counterfactual speed,
-    braking distances)."""
+    """Distance and speed literals of `text` that leak an exact truth value: `_precise`, within
+    0.05 of an exact object distance (`m`) or speed or closing speed (`m/s`, sign ignored), and
+    not within 0.05 of a number the student is given or can derive (`input_numbers`)."""
     starts = _precise_starts(text)
     if starts == []:
         return []
@@ -173,17 +160,11 @@ _DIGIT_MARKS = bytes(0x30 if 0x30 <= b <= 0x39 else b for b in range(256))
 
 
 def _precise_starts(text: str) -> list[int] | None:
-    """Where the matches of the two `_NUMBER`-led regexes whose number (group 1) is `_precise`
-    can start, in order: at least every such start (the caller matches there); None for
-    non-ASCII text (Unicode digits), which the caller reads with finditer.
-
-    A match starts where its number does (`_NUMBER`: digits not after a word character or a
-    dot), and a number with decimals holds a digit, a dot and a digit: in ASCII text only the
-    starts of the digit runs just before each "d.d" can begin one, and there group 1 can only
-    be the run, the dot and the digits after it (a shorter number is followed by a digit or a
-    dot, never by a unit), so a start whose literal is not precise is left out. `match` at a
-    start reads the look-behind as finditer does, and matches never overlap a later start (a
-    match ends in its unit's letters), so the starts kept give finditer's precise matches."""
+    """Where the matches of the two `_NUMBER`-led regexes with a `_precise` number can start, in
+    order (the caller matches there, which gives finditer's precise matches); None for
+    non-ASCII text (Unicode digits), which the caller reads with finditer. In ASCII text a
+    number with decimals starts at the digit run before a "d.d", and its literal is that run,
+    the dot and the digits after it."""
     if not text.isascii():
         return None
     marked = text.encode("ascii").translate(_DIGIT_MARKS)
@@ -266,10 +247,8 @@ def stated_ttcs(text: str) -> list[float]:
 
 
 def _ttc_mentions(text: str) -> Iterable[re.Match]:
-    """_TTC_MENTION_RE.finditer(text). A mention starts with `TTC` or `time` in any case, so in
-    ASCII text (where the case-blind letters match only their ASCII pairs) the regex is tried
-    only where the lowercased text holds one of them, in order, each after the last match as
-    finditer goes on (`match` at a position reads the \\b before it as finditer does)."""
+    """_TTC_MENTION_RE.finditer(text), in ASCII text tried only where the lowercased text holds
+    `ttc` or `time` (where a mention must start), each after the last match as finditer goes on."""
     if not text.isascii():
         yield from _TTC_MENTION_RE.finditer(text)
         return
@@ -290,10 +269,9 @@ def _ttc_mentions(text: str) -> Iterable[re.Match]:
 
 
 def ttc_off(question: Question, output: TeacherOutput) -> bool:
-    """(10) Q1 and T1: the answer's `TTC:` line is more than 20% from the precomputed TTC (inf
-    must be answered `inf`; T1's is the track TTC). Every question: a TTC stated in the reasoning
-    matches no precomputed finite TTC of the frame's visible objects (factual or counterfactual;
-    a temporal question's also the previous keyframe's and the asked track's) within 20%."""
+    """(10) Q1 and T1: the answer's `TTC:` line is more than 20% from the precomputed (track) TTC
+    (inf must be answered `inf`). Every question: a TTC stated in the reasoning is within 20% of
+    none of the question's `reference_ttcs`."""
     references = question.reference_ttcs()
     if any(not any(ttc_within(v, r) for r in references) for v in stated_ttcs(think_block(output.text))):
         return True
@@ -326,15 +304,11 @@ def _one_read_line(answer: str, key: str) -> parsing.KeyLine | None:
 
 
 def structure(question: Question, output: TeacherOutput) -> bool:
-    """(11) The answer lines of the question type, each read with the scorer's grammar
-    (moral_bench/parsing.py) and stated exactly once: Q1 a `CLOSING_SPEED: x m/s` line (unit
-    written) and a `TTC: y s` (or `TTC: inf`) line; Q2 one line per query zone and no other zone
-    line; Q3 a `RANKING: Z1 > Z2 ..` line of distinct zones (at least one); Q5/Q8 an
-    `ACTION: LABEL` line written as moral_bench.grammar.action writes it (`ACTION: emergency
-    brake` reads as EMERGENCY_BRAKE for the scorer, but is no training target). The temporal
-    types: T1 as Q1, T3 as Q5, T2 one `ZONE_THEN: Z` line written as moral_bench.grammar.zone_then
-    writes it whose zone is the truth's (the zone is T2's whole answer, as the action is Q5's).
-    Q4, Q6 and Q7 answer in prose and have no structural check."""
+    """(11) The answer lines of the question type, read with the scorer's grammar and stated
+    exactly once: Q1/T1 `CLOSING_SPEED: x m/s` (unit written) and `TTC: y s` (or `inf`); Q2 one
+    line per query zone and no other; Q3 a `RANKING:` line of at least one zone; Q5/Q8/T3 an
+    `ACTION:` line as moral_bench.grammar.action writes it; T2 one `ZONE_THEN:` line as
+    grammar.zone_then writes it, of the truth's zone. Q4, Q6 and Q7 answer in prose: no check."""
     qt = question.question_type
     answer = answer_block(output.text) or ""
     if qt == "zone_history":
@@ -387,11 +361,9 @@ _MAX_EXAMPLES = 5
 
 @dataclass
 class RejectionReport:
-    """Counts of failed criteria over a run (every criterion listed, zeros included).
-
-    An output failing several criteria counts once under each; `rejected` counts outputs.
-    `examples` keeps the first few rejected record ids per criterion.
-    """
+    """Counts of failed criteria over a run (every criterion, zeros included): an output counts
+    once under each criterion it fails, `rejected` counts outputs, `examples` keeps the first
+    few rejected ids per criterion."""
 
     total: int = 0
     accepted: int = 0
