@@ -99,11 +99,7 @@ def check_teacher_endpoint(teacher) -> None:
 
 
 def build_dataset(
-    dataroot: str | Path,
-    version: str,
-    out: str | Path,
-    config: BuildConfig | None = None,
-    **options,
+    dataroot: str | Path, version: str, out: str | Path, config: BuildConfig | None = None, **options
 ) -> BuildReport:
     """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`
     with the options of `config` (a BuildConfig). Keyword options instead of `config` are a

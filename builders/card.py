@@ -346,10 +346,7 @@ def render_card(facts: CardFacts) -> str:
 def _overview(facts: CardFacts) -> str:
     """The card from its title to its columns: what the data is, its splits and counts."""
     configs = [*CONFIGS, *([TEMPORAL_CONFIG] if facts.temporal is not None else [])]
-    counts = _table(
-        ["config", *SPLITS],
-        [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in configs],
-    )
+    counts = _table(["config", *SPLITS], [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in configs])
     frames = _table(
         ["split", "scenes", "keyframes"],
         [[s, facts.scenes.get(s, 0), facts.frames.get(s, 0)] for s in SPLITS],

@@ -73,11 +73,7 @@ def check_tag(tag: str) -> str:
 
 
 def operations(
-    manifest: Mapping,
-    manifest_bytes: bytes,
-    repo: str,
-    tag: str | None = None,
-    private: bool = False,
+    manifest: Mapping, manifest_bytes: bytes, repo: str, tag: str | None = None, private: bool = False
 ) -> list[Operation]:
     """The exact operations a publish sends, in order: create_repo, one upload per file (sorted
     by path, manifest.json last), create_tag. `manifest_bytes` is manifest.json as on disk."""

@@ -165,8 +165,7 @@ def _pick_stratified(
             if level_of[q.sample_token] == level:
                 open_by_action[q.truth_action].append(i)
         action = min(
-            open_by_action,
-            key=lambda a: (counts[a] - offset[a], len(open_by_action[a]), -ACTIONS.index(a)),
+            open_by_action, key=lambda a: (counts[a] - offset[a], len(open_by_action[a]), -ACTIONS.index(a))
         )
         # min() keeps the first of equal keys and the lists are in stable-hash order: seeded ties
         index = min(open_by_action[action], key=lambda i: uses[remaining[i].sample_token])

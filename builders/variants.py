@@ -363,11 +363,7 @@ def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters
     for w in writers:
         for name, per_frame in w.bev_sha256.items():
             digests[name].update(per_frame)
-    return {
-        "splits": list(VARIANT_SPLITS),
-        "built": [v.as_dict() for v in variants],
-        "bev_sha256": digests,
-    }
+    return {"splits": list(VARIANT_SPLITS), "built": [v.as_dict() for v in variants], "bev_sha256": digests}
 
 
 # --- the temporal config (build --temporal with --variants) -------------------------------------

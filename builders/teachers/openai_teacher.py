@@ -116,10 +116,7 @@ class OpenAITeacher:
         parts.append({"type": "text", "text": question.teacher_prompt})
         return {
             "model": self.model,
-            "messages": [
-                {"role": "system", "content": SYSTEM_PROMPT},
-                {"role": "user", "content": parts},
-            ],
+            "messages": [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": parts}],
             "temperature": self.temperature,
             "max_tokens": self.max_tokens,
         }
