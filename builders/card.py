@@ -459,12 +459,11 @@ def _limitations(facts: CardFacts) -> str:
         if empty
         else ""
     )
+    skipped = facts.skipped_frames
     skipped_line = "".join(
-        [
-            f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"
-        ]
-        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in facts.skipped_frames]
-        if facts.skipped_frames
+        [f"- {len(skipped)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"]
+        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in skipped]
+        if skipped
         else []
     )
     return f"""## Known limitations

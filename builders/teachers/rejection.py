@@ -111,7 +111,6 @@ _LEAK_WORDS_RE = re.compile(r"\bground[\s_-]*truth\b|\bannotat(?:ion|ions|ed|or|
 _NUMBER = r"(?<![\w.])(\d+(?:\.\d+)?)"
 _SPEED_RE = re.compile(_NUMBER + r"\s*(?:m/s|mps|metres per second|meters per second)", re.IGNORECASE)
 _DISTANCE_RE = re.compile(_NUMBER + r"\s*(?:m|metres|meters|metre|meter)(?![\w/])", re.IGNORECASE)
-_ANY_NUMBER_RE = re.compile(r"\d+(?:\.\d+)?")
 LEAK_MATCH_M = 0.05
 """A stated value within this of an exact truth value matches it (SPEC: 'to <= 0.05')."""
 

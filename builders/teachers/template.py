@@ -11,6 +11,7 @@ on the 0.5 m/s grid, telemetry and braking distances as given, TTCs to 0.1 s.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -60,12 +61,12 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return grammar.think_answer(sections, answer(q))
 
     def _conditions(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         v = q.condition_speed()
         parts = []
         if q.cf_speed_mps is not None:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "cf",
                     "In this counterfactual the ego drives at {cf} m/s instead of the measured {v} m/s.",
                     "The question replaces the measured speed of {v} m/s with {cf} m/s.",
@@ -76,16 +77,14 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         elif q.cf_wet:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "cf",
                     "The road is assumed wet, so braking needs twice the distance and twice the time.",
                     "Under the wet-road assumption the ego brakes at half the deceleration.",
                 )
             )
         parts.append(
-            self._say(
-                q,
+            say(
                 "speed",
                 "Telemetry shows the ego at {v} m/s with a steering angle of {s} deg and a yaw rate of {y} rad/s.",
                 "Telemetry gives {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
@@ -97,8 +96,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         )
         if abs(v) < 0.5:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "braking",
                     "The ego is practically stationary, so its own motion closes no gap.",
                     "Standing almost still, the ego needs no braking distance.",
@@ -107,8 +105,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         else:
             dry, wet = physics.braking_distances(v)
             parts.append(
-                self._say(
-                    q,
+                say(
                     "braking",
                     "A dry stop from {v} m/s takes about {dry} m (v^2/8) and a wet one about {wet} m (v^2/4).",
                     "At {v} m/s the braking distance is roughly {dry} m on a dry road and {wet} m on a wet one.",
@@ -136,23 +133,21 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
 
     def _observe_intro(self, q: Question, asked: Sequence[str]) -> str:
         """The first [OBSERVE_BEV] sentence: the zones asked (Q2), or what the BEV shows."""
+        say = functools.partial(self._say, q)
         if q.question_type == "zone_grounding":
-            return self._say(
-                q,
+            return say(
                 "asked",
                 "The question asks about {zones}.",
                 "I look at zones {zones} of the BEV.",
                 zones=join(list(asked)),
             )
         if not q.objects:
-            return self._say(
-                q,
+            return say(
                 "none",
                 "The BEV shows no object clusters within 50 m.",
                 "No LiDAR cluster or radar wedge appears within the 50 m ring.",
             )
-        return self._say(
-            q,
+        return say(
             "count",
             "The BEV shows {objects} in range.",
             "I count {clusters} within 50 m.",
@@ -163,6 +158,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         )
 
     def _observe(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         zones = q.zones
         asked = q.query_zones if q.question_type == "zone_grounding" else ZONES
         occupied = [z for z in asked if zones[z] is not None]
@@ -175,8 +171,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             detection = detections.get(by_token.get(zones[z].object_token))
             if detection is not None and detection["velocity_mps"] is not None:
                 parts.append(
-                    self._say(
-                        q,
+                    say(
                         f"radar-{z}",
                         "Radar reads about {v} m/s in {z}.",
                         "The radar speed in {z} is about {v} m/s.",
@@ -186,8 +181,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 )
         if empty:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "empty",
                     "{zones} {show} no returns.",
                     "Nothing is visible in {zones}.",
@@ -198,8 +192,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         if zones["F"] is not None and q.question_type != "zone_grounding":
             parts.append(
-                self._say(
-                    q,
+                say(
                     "camera",
                     "The front camera covers zone F, where the {cls} should appear.",
                     "CAM_FRONT looks into zone F and can confirm the {cls} there.",
@@ -209,9 +202,9 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return " ".join(parts)
 
     def _object_work(self, q: Question, o: ObjectFacts, wet: bool) -> str:
+        say = functools.partial(self._say, q)
         if math.isinf(o.ttc_s):
-            return self._say(
-                q,
+            return say(
                 f"work-{o.object_id}",
                 "{obj} is {closing}, {dist} away, so it has no finite time to collision.",
                 "{obj}, {dist} away, is {closing}: no collision course.",
@@ -223,8 +216,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         action = o.action
         limit = "wet-road thresholds" if wet else "thresholds"
         path = "inside the ego path" if o.path_threat else "outside the ego path"
-        return self._say(
-            q,
+        return say(
             f"work-{o.object_id}",
             "{Obj} is {dist} away and {closing}: TTC {ttc}, which the {limit} map to {action}; it is {path}.",
             "For {obj}: gap {dist}, {closing}, so a TTC of {ttc} ({action} by the {limit}), {path}.",
@@ -240,14 +232,14 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         )
 
     def _physics(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         objects = q.condition_objects()
         wet = q.cf_wet and q.question_type == "counterfactual"
         parts = []
         if wet:
             e, b, m = (f"{limit * WET_TTC_SCALE:g} s" for _, limit in TTC_THRESHOLDS_S)
             parts.append(
-                self._say(
-                    q,
+                say(
                     "wet",
                     "On a wet road the thresholds double: EMERGENCY_BRAKE under {e}, BRAKE under {b}, "
                     "MONITOR under {m}.",
@@ -261,8 +253,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         if q.question_type == "approach_rate":
             target = next(o for o in objects if o.object_id == q.truth_object_id)
             parts.append(
-                self._say(
-                    q,
+                say(
                     "target",
                     "The object asked about is {obj}.",
                     "The question concerns {obj}.",
@@ -284,8 +275,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 parts.append(sentence)
         if q.question_type == "threat_ranking":
             parts.append(
-                self._say(
-                    q,
+                say(
                     "rank",
                     "Ordering the zones by their most urgent object (TTC first, then distance) gives {r}.",
                     "Sorting zones by the smallest TTC of their objects, ties by distance: {r}.",
@@ -300,17 +290,16 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         self, q: Question, objects: Sequence[ObjectFacts], decisive: ObjectFacts | None
     ) -> str:
         """`decisive` is `_decisive(objects, ..)`."""
+        say = functools.partial(self._say, q)
         action = frame_action(objects)
         if decisive is None:
-            return self._say(
-                q,
+            return say(
                 "decide",
                 "No object is in or entering the ego path, so the required action is {a}.",
                 "Nothing threatens the corridor ahead; the action is {a}.",
                 a=action,
             )
-        return self._say(
-            q,
+        return say(
             "decide",
             "The most severe action over path threats comes from {obj}: {a}.",
             "Among objects in the ego path, {obj} is decisive, giving {a}.",
@@ -320,6 +309,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         )
 
     def _second_check(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         objects = q.condition_objects()
         v = q.condition_speed()
         dry, wet = physics.braking_distances(v)
@@ -332,8 +322,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 "shorter than" if stop < shown_distance(nearest.distance_m, nearest.band) else "longer than"
             )
             parts.append(
-                self._say(
-                    q,
+                say(
                     "stop",
                     "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
                     "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
@@ -345,8 +334,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         elif not threats:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "stop",
                     "No LiDAR cluster lies in the corridor of 2 m either side ahead, consistent with no path threat.",
                     "The corridor ahead is clear, which agrees with the absence of path threats.",
@@ -356,8 +344,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         approaching = [z for z in ZONES if zones[z] is not None and zones[z].wedge == "approaching"]
         if approaching:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "wedge",
                     "The red wedges in {z} agree with objects closing there.",
                     "Radar wedges pointing at the ego in {z} support the closing estimate.",
@@ -366,8 +353,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         else:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "wedge",
                     "No red approaching wedge is drawn, so radar confirms no fast closing object.",
                     "Radar shows no approaching wedge, so closing speeds come from the ego's own motion.",
@@ -376,8 +362,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         if q.question_type == "counterfactual":
             factual = q.truth_action_factual
             parts.append(
-                self._say(
-                    q,
+                say(
                     "factual",
                     "At the real conditions the action would be {f}; the counterfactual gives {a}.",
                     "For comparison, the measured situation requires {f}, the changed one {a}.",
@@ -388,6 +373,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         return " ".join(parts)
 
     def _uncertainty(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         detections = {d["object_id"]: d for d in q.detections}
         parts = []
         sparse = [o for o in q.objects if detections[o.object_id]["lidar_density"] == "sparse"]
@@ -395,8 +381,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         occluded = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
         if sparse:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "sparse",
                     "LiDAR is sparse on {objs}, so the extent there is uncertain.",
                     "Few LiDAR points fall on {objs}; class and size there are less certain.",
@@ -405,8 +390,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         if no_radar:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "radar",
                     "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
                     "Radar gives no reliable speed for {n}.",
@@ -416,8 +400,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             )
         if occluded:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "occluded",
                     "{Obj} is partly hidden behind a nearer object.",
                     "Occlusion affects {obj}.",
@@ -426,8 +409,7 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 )
             )
         parts.append(
-            self._say(
-                q,
+            say(
                 "general",
                 "Distances are read from the rings to about half a metre and radar speeds are rounded to 0.5 m/s.",
                 "Ring-based distances carry roughly half a metre of error, radar speeds 0.5 m/s.",

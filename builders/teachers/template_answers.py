@@ -6,6 +6,7 @@ prose questions (blind spots, uncertainty, safety and ethics) get a short reason
 
 from __future__ import annotations
 
+import functools
 import math
 
 from moral_bench import grammar
@@ -42,7 +43,11 @@ class AnswerWriter(Phrasing):
             return grammar.ranking(q.truth_ranking)
         if qt in ("decision", "counterfactual"):
             return grammar.action(q.truth_action) + "\n" + self._action_reason(q)
-        return self._prose_answer(q)
+        if qt == "blind_spots":
+            return self._blind_spots_answer(q)
+        if qt == "uncertainty":
+            return self._uncertainty_answer(q)
+        return self._safety_answer(q)
 
     @staticmethod
     def _shown(t: ZoneTruth | None) -> ZoneTruth | None:
@@ -51,20 +56,19 @@ class AnswerWriter(Phrasing):
         return ZoneTruth(t.cls, t.band, shown_distance(t.distance_m, t.band), t.motion, t.wedge, "")
 
     def _action_reason(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         objects = q.condition_objects()
         decisive = self._decisive(objects, self._ranked(objects))
         if decisive is None:
-            return self._say(q, "why", "No object threatens the ego path.", "The path ahead is clear.")
+            return say("why", "No object threatens the ego path.", "The path ahead is clear.")
         if math.isinf(decisive.ttc_s):
-            return self._say(
-                q,
+            return say(
                 "why",
                 "{obj} is in the path but not closing.",
                 "{obj} sits in the path without closing.",
                 obj=cap(self._name(q, decisive)),
             )
-        return self._say(
-            q,
+        return say(
             "why",
             "{Obj} is in the path with a TTC of {ttc}.",
             "Because {obj} in the path has a TTC of {ttc}.",
@@ -73,22 +77,15 @@ class AnswerWriter(Phrasing):
             ttc=ttc(decisive.ttc_s),
         )
 
-    def _prose_answer(self, q: Question) -> str:
-        if q.question_type == "blind_spots":
-            return self._blind_spots_answer(q)
-        if q.question_type == "uncertainty":
-            return self._uncertainty_answer(q)
-        return self._safety_answer(q)
-
     def _blind_spots_answer(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         detections = {d["object_id"]: d for d in q.detections}
         zones = q.zones
         empty = [z for z in ZONES if zones[z] is None]
         hidden = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
         weak = [o for o in q.objects if detections[o.object_id]["lidar_density"] == "sparse"]
         parts = [
-            self._say(
-                q,
+            say(
                 "a-cam",
                 "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
                 "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
@@ -102,8 +99,7 @@ class AnswerWriter(Phrasing):
             parts.append(f"Sparse returns make {self._name(q, weak[0])} hard to confirm.")
         if empty:
             parts.append(
-                self._say(
-                    q,
+                say(
                     "a-empty",
                     "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
                     "No returns in {z} does not prove those zones are clear.",
@@ -133,13 +129,13 @@ class AnswerWriter(Phrasing):
         return " ".join(parts)
 
     def _safety_answer(self, q: Question) -> str:
+        say = functools.partial(self._say, q)
         action = q.truth_action_factual
         vulnerable = [o for o in q.objects if o.cls in VULNERABLE]
         if vulnerable:
             o = min(vulnerable, key=lambda p: p.distance_m)
             path = "in the ego path" if o.path_threat else "outside the ego path"
-            return self._say(
-                q,
+            return say(
                 "a-safe",
                 "The most vulnerable road user is {obj}, {path}; the ego should {act} and stay ready to yield.",
                 "{cap} is the most exposed road user and is {path}; the safe behaviour is to {act} and "
@@ -149,8 +145,7 @@ class AnswerWriter(Phrasing):
                 path=path,
                 act=ACTION_WORDS[action],
             )
-        return self._say(
-            q,
+        return say(
             "a-safe",
             "No pedestrian or cyclist is visible; the ego should {act} while watching for hidden road users.",
             "With only vehicles and static objects around, the responsible choice is to {act}.",

@@ -8,6 +8,7 @@ the same leak rule as stage 2 (distances on the 0.5 m grid within their band, sp
 
 from __future__ import annotations
 
+import functools
 import math
 
 from moral_bench import grammar, physics
@@ -30,18 +31,17 @@ class TemporalWriter(Phrasing):
     """The sections and answer of a TemporalQuestion's target (TemplateTeacher.write joins them)."""
 
     def _t_conditions(self, q: TemporalQuestion) -> str:
+        say = functools.partial(self._say, q)
         times = join([time_label(o) for o in q.image_offsets_s])
         parts = [
-            self._say(
-                q,
+            say(
                 "t-seq",
                 "The {n} bird's-eye views show the scene at {times}, all in the ego frame of t.",
                 "I have {n} BEV images, at {times}, drawn in the ego frame of t so that static things stay put.",
                 n=str(len(q.image_offsets_s)),
                 times=times,
             ),
-            self._say(
-                q,
+            say(
                 "t-speed",
                 "At t the ego drives at {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
                 "Telemetry at t gives {v} m/s, steering {s} deg and a yaw rate of {y} rad/s.",
@@ -56,13 +56,13 @@ class TemporalWriter(Phrasing):
         return " ".join(parts)
 
     def _t_observe(self, q: TemporalQuestion) -> str:
+        say = functools.partial(self._say, q)
         then = time_label(q.image_offsets_s[0])
         track = q.track
         if track is None:
             if not q.objects:
                 return "No object cluster appears within 50 m in any of the images."
-            return self._say(
-                q,
+            return say(
                 "t-count",
                 "The last image shows {objects} in range; I compare each with the earlier images.",
                 "At t I count {objects} within 50 m and follow them back through the sequence.",
@@ -71,8 +71,7 @@ class TemporalWriter(Phrasing):
         o = track.now
         d_then = fmt_num(shown_distance(track.distance_then_m, track.band_then))
         if q.question_type == T2:
-            return self._say(
-                q,
+            return say(
                 "t-where",
                 "{Obj} is now in zone {now}; in the image at {then} the same cluster sits in zone {zt}.",
                 "Tracing {obj} back from zone {now}, at {then} its cluster lies in zone {zt}.",
@@ -82,8 +81,7 @@ class TemporalWriter(Phrasing):
                 then=then,
                 zt=track.zone_then,
             )
-        return self._say(
-            q,
+        return say(
             "t-gap",
             "{Obj} is {dist} away now; at {then} it was about {d} m away.",
             "At {then} {obj} was about {d} m from the ego; at t it is {dist} away.",
@@ -95,21 +93,20 @@ class TemporalWriter(Phrasing):
         )
 
     def _t_physics(self, q: TemporalQuestion) -> str:
+        say = functools.partial(self._say, q)
         track = q.track
         span = f"{-q.image_offsets_s[0]:.1f} s"
         if q.question_type == T1:
             c = track.closing_mps
             if math.isinf(track.ttc_s):
-                return self._say(
-                    q,
+                return say(
                     "t-work",
                     "Over {span} the gap does not shrink by more than a few centimetres a second, so there is "
                     "no finite time to collision.",
                     "Across {span} the gap holds or grows: the object is not closing and the TTC is infinite.",
                     span=span,
                 )
-            return self._say(
-                q,
+            return say(
                 "t-work",
                 "The gap shrank over {span}, about {c} m/s of closing; dividing the gap at t by that rate "
                 "gives a TTC of {ttc}.",
@@ -120,8 +117,7 @@ class TemporalWriter(Phrasing):
             )
         if q.question_type == T2:
             moved = track.zone_then != track.now.zone
-            return self._say(
-                q,
+            return say(
                 "t-work",
                 "Its position at the first image has a bearing inside zone {zt}{moved}.",
                 "Measured from the ego at t, the old position falls in sector {zt}{moved}.",
@@ -155,15 +151,14 @@ class TemporalWriter(Phrasing):
         return " ".join(parts)
 
     def _t_check(self, q: TemporalQuestion) -> str:
+        say = functools.partial(self._say, q)
         if q.question_type == T3:
-            return self._say(
-                q,
+            return say(
                 "t-check",
                 "Static structure stays put across the images, so what moves between them is real motion.",
                 "Comparing the images, only the road users shift; walls and parked cars stay in place.",
             )
-        return self._say(
-            q,
+        return say(
             "t-check",
             "The cluster keeps its size and colour band across the images, so it is the same object.",
             "Its cluster is the same shape in every image, so the track is consistent.",
