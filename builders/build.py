@@ -101,17 +101,11 @@ def check_teacher_endpoint(teacher) -> None:
 def build_dataset(
     dataroot: str | Path, version: str, out: str | Path, config: BuildConfig | None = None, **options
 ) -> BuildReport:
-    """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`
-    with the options of `config` (a BuildConfig). Keyword options instead of `config` are a
-    convenience: they build the BuildConfig (the one validation path); both at once is a
-    TypeError.
-
-    Raises BadInput for bad options, an `out` that overlaps the dataroot, or an existing `out`
-    without `overwrite` (with it, `out` must be empty or a dataset folder), all before anything
-    is written; MissingExtra for engine "ray" without the `ray` extra; DatasetError for a bad
-    dataroot or source file; TeacherError when a split with frames ends with no stage-2 row.
-    Returns a BuildReport.
-    """
+    """Build the dataset folder `out` from the dataroot `dataroot`/`version` with `config` (or
+    keyword options that make one; both at once is a TypeError). Before anything is written:
+    BadInput for bad options or `out` (overlapping the dataroot, or existing without
+    `overwrite`), MissingExtra for engine "ray" without the extra; later DatasetError for a bad
+    source and TeacherError when a split with frames gets no stage-2 row."""
     started = time.perf_counter()
     if config is None:
         config = BuildConfig(**options)

@@ -58,33 +58,18 @@ def cap_workers(workers: int) -> int:
 
 @dataclass(frozen=True)
 class BuildConfig:
-    """The options of one `moral-bench build`, validated once here (the CLI maps its flags onto
-    it; every error is BadInput naming the flag), so a build never starts on a bad option.
+    """The options of one `moral-bench build` (the CLI's flags), validated once here: every error
+    is BadInput naming the flag, so a build never starts on a bad option.
 
-    frames: K, the number of keyframes kept by quality score (all when the source has fewer).
-    workers: processes (or Ray actors) for the per-frame work (1 = in this process); the output
-    does not depend on it. teacher / teacher_options: `builders.teachers.get_teacher(teacher,
-    **options)` (copied into a dict). dataset_version: semver recorded in the manifest and card
-    (published as tag v<version>). eval_per_type: stage-2 records per question type in validation
-    and test (SPEC section 7, v1.1); None = min(288, frames of the split); a type that cannot reach
-    it keeps what exists. action_mix: the truth-action mix of the evaluation splits' decision
-    records (SPEC section 7, v1.2): "paper" (the default: the paper's 161 EMERGENCY_BRAKE of 288)
-    or "even" (v1.1); counterfactual records are always even. engine: "local" (this process or a
-    process pool) or "ray" (Ray Data,
-    builders/engine_ray.py; ray_address None/"local" starts a private instance, else the cluster to
-    join); the output does not depend on it. skip_bad_frames: a keyframe whose source file fails
-    its check (builders/source_checks.py) is dropped and listed in the manifest's `skipped_frames`
-    and the card, instead of failing the build with the file's name. variant_names: "all", "A,B"
-    or a sequence of names (builders/variants.py), kept as the tuple of names in registry order.
-    temporal: also build the `stage2-temporal` config (SPEC section 14, builders/temporal_build.py)
-    and give the stage2 decision rows their `truth_outcome`; False leaves the folder as without it.
-    reader: how the build's processes read the source tables: "index" (the columnar source
-    index, builders/source_index.py, memory-mapped: no process loads the devkit) or "devkit"
-    (the reference reader, each process holding every table); the output does not depend on it.
-    index_dir: the folder where the index is kept and reused (keyed by the source's digests); None
-    = a hidden staging folder beside --out (`.<out>.index-*`), written for this build and removed
-    with its other staging folders.
-    """
+    frames: keyframes kept by quality score; teacher / teacher_options: `get_teacher(teacher,
+    **options)`; eval_per_type (None: min(288, frames of the split)) and action_mix: the
+    evaluation set (stage2_select.EvalSetConfig); skip_bad_frames: drop a keyframe whose source
+    file fails its check (listed in the manifest and card) instead of failing; variant_names:
+    "all", "A,B" or names, kept as a tuple in registry order; temporal: also the
+    `stage2-temporal` config and the decision rows' `truth_outcome`; reader: "index" (the
+    memory-mapped source index, builders/source_index.py) or "devkit"; index_dir: where the
+    index is kept and reused (None: a staging folder beside --out, removed after). workers,
+    engine ("local" or "ray", ray_address) and reader do not change the output."""
 
     frames: int = spec.DEFAULT_FRAMES
     workers: int = 1

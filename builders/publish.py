@@ -1,13 +1,10 @@
 """Publish a verified dataset folder to the Hugging Face hub and tag its version.
 
-A publish is three operations, computed by the pure `operations` from the folder's manifest:
-create the dataset repo (exist_ok), upload exactly the manifest's files plus manifest.json in
-one commit (remote files not in the folder are deleted, so stale shards of an older version
-cannot leak into the split globs), and create the tag `v<dataset version>`. Git tags on the
-hub are the source of truth for versions: `load_dataset(repo, revision="v1.0.0")`.
-
-A folder that fails `verify` is refused. The token comes from HF_TOKEN or the hub login
-(`huggingface_hub.get_token()`), is passed to the client and is never printed or recorded.
+A publish is three operations (the pure `operations`, from the manifest): create the dataset
+repo, upload exactly the manifest's files plus manifest.json in one commit (remote files not in
+the folder are deleted, so stale shards cannot leak into the split globs), and tag it
+`v<dataset version>` (`load_dataset(repo, revision="v1.0.0")`). A folder that fails `verify` is
+refused; the token (HF_TOKEN or the hub login) is never printed or recorded.
 """
 
 from __future__ import annotations

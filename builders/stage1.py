@@ -159,16 +159,10 @@ class _FrameRows:
 def stage1_records(
     frame: Frame, frame_id: str, zones: Mapping[str, ZoneTruth | None], seed: int
 ) -> list[dict]:
-    """Stage-1 records of one frame: 1 scan, up to 3 verify, up to 2 compare (SPEC section 6).
-
-    `zones` is `moral_bench.truth.zone_truth(frame)` (all eight zones). Record ids are
-    `s1-<sample_token>-<scan|verify|compare>-<k>`, k counting from 0 within the type; the
-    prompt phrasing is chosen by a stable hash of (seed, sample_token, type, k), so ids,
-    prompts and targets are identical across calls and rebuilds. Compare records exist only
-    for pairs of occupied zones; `truth_closer` is the zone with the smaller truth distance
-    (ties: the earlier canonical zone). Every record of the frame carries the frame's clutter
-    evidence (`truth_clutter`, `Frame.clutter`). Returns dicts with the stage1 columns except `bev`.
-    """
+    """Stage-1 records of one frame (stage1 columns except `bev`): 1 scan, up to 3 verify, up to 2
+    compare (SPEC section 6). `zones`: `moral_bench.truth.zone_truth(frame)`. Ids are
+    `s1-<sample_token>-<scan|verify|compare>-<k>`; phrasings are picked by stable hash of (seed,
+    sample_token, type, k), so records are identical across rebuilds."""
     check_zones(zones)
     token = frame.sample_token
     rows = _FrameRows(frame, frame_id, truth_zone_structs(zones), truth_clutter_structs(frame.clutter))

@@ -49,17 +49,11 @@ Kendall's tau over the truth's zones is undefined on one zone (SPEC section 10, 
 
 @dataclass(frozen=True)
 class Question:
-    """One Stage-2 question with everything a teacher, the rejection checks and `to_row` need.
-
-    Student-facing: `question`, `prompt` (full student prompt), `telemetry`. Teacher-facing:
-    `teacher_prompt` (student prompt + 15-field detections + physics text). Truth columns:
-    truth_action (Q5 required action, Q8 counterfactual action, else None), truth_action_factual
-    (the frame's required action), truth_zone_list (the ZoneTruth of all eight zones; the
-    `truth_zones` property gives them as column structs), query_zones (Q2),
-    truth_ranking (Q3 zones), truth_object_id / truth_closing_speed_mps / truth_ttc_s (Q1; TTC
-    None when infinite), counterfactual (Q8: `speed 15.0 m/s` or `wet road`). Context for the
-    template teacher: objects (factual), cf_objects (Q8 conditions), detections, zone truth.
-    """
+    """One Stage-2 question with everything a teacher, the rejection checks and `to_row` need:
+    the student's `prompt`, the `teacher_prompt` (plus detections and physics), the truth columns
+    (truth_action: Q5's required or Q8's counterfactual action; Q1's truth_ttc_s None when
+    infinite; counterfactual: `speed 15.0 m/s` or `wet road`) and the frame's objects, factual
+    and under Q8's conditions (`cf_objects`), and detections."""
 
     id: str
     frame_id: str
@@ -268,17 +262,11 @@ def stage2_questions(
     detections: Sequence[Mapping],
     seed: int,
 ) -> list[Question]:
-    """Every Stage-2 question one frame supports, in QUESTION_TYPES order, then k.
-
-    Per frame: approach_rate up to 2 (see `approach_targets`; none without visible objects),
-    zone_grounding 1 (three zones), threat_ranking 1 (only when the truth ranking, the zones of the
-    visible objects, holds RANKING_MIN_ZONES or more zones),
-    blind_spots 1, decision 1, uncertainty 1, safety_ethics 1, counterfactual up to 4 (the speeds
-    of `counterfactual_speeds`, then `wet road`). `detections` are the 15-field detections of
-    moral_bench.truth (object_id obj_00.. in `frame.visible_objects` order); `zones` all eight
-    zones. Ids are `s2-<sample_token>-<question_type>-<k>`; phrasings are picked by a stable hash
-    of (seed, sample_token, question_type, k).
-    """
+    """Every Stage-2 question one frame supports, in QUESTION_TYPES order, then k: approach_rate
+    up to 2 (`approach_targets`), threat_ranking only over RANKING_MIN_ZONES or more zones,
+    counterfactual up to 4 (`counterfactual_speeds`, then `wet road`), one of each other type.
+    `detections`: the frame's 15-field detections (moral_bench.detections); `zones` all eight.
+    Ids are `s2-<sample_token>-<question_type>-<k>`; phrasings are picked by stable hash."""
     ctx = _frame_context(frame, frame_id, zones, detections, seed)
     return [_question(ctx, ask) for ask in (*_factual_asks(ctx), *_counterfactual_asks(ctx))]
 

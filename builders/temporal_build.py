@@ -1,16 +1,12 @@
 """The temporal pass of `moral-bench build --temporal` (SPEC section 14): the `stage2-temporal` config.
 
-After the single-frame passes (builders/build.py), every eligible keyframe of every scene
-(keyframe index k >= K - 1; all of them, whatever --frames kept, so a test scene's consecutive
-decisions are all there) becomes the records of builders/temporal_records.py: per chunk of
-keyframes a worker reads the K keyframes of each record (the older ones from a small cache, as
-consecutive records share them), the later keyframes of the scene up to t + H with their objects
-only (`Source.frame(token, sensors=False)`) for the MAINTAIN outcome, draws the K images, asks
-the teacher (who sees the K images and CAM_FRONT) and checks every answer with the rejection
-criteria; accepted rows come back in keyframe order and stream into the config's shards.
-
-The same outcome is computed, in the process pass, for each kept keyframe's decision (Q5) row
-(`frame_outcome`): its `truth_outcome` column exists only in --temporal builds.
+After the single-frame passes, every keyframe with K - 1 before it in its scene (whatever
+--frames kept, so consecutive decisions are all there) becomes the records of
+builders/temporal_records.py: a worker reads each record's K keyframes (from a small cache, as
+neighbours share them) and the scene's later keyframes up to t + H, objects only, for the
+MAINTAIN outcome; draws the K images, asks the teacher and checks every answer; accepted rows
+stream into the config's shards in keyframe order. The process pass gives each kept keyframe's
+decision (Q5) row the same outcome (`frame_outcome`, --temporal builds only).
 """
 
 from __future__ import annotations

@@ -1,22 +1,12 @@
 """The records of the `stage2-temporal` config (SPEC section 14): image sequences, questions, rows.
 
-A record at keyframe t of a scene (k >= K - 1) shows K BEV images, oldest first (t - 1.0 s,
-t - 0.5 s, t at 2 Hz): each is renderer v1 of its own keyframe's sweep after the keyframe's
-points, radar detections and boxes were taken into the ego frame of t
-(`moral_bench.temporal.into_ego_frame`), so structure stays put and movers move across the
-images (ego-motion compensated), plus CAM_FRONT and the telemetry of t. The truth of its
-questions is moral_bench.temporal's:
-
-- T1 `track_closing` (up to 2 per keyframe, like Q1): k = 0 the describable tracked object with
-  the smallest finite track TTC, k = 1 the nearest describable tracked object when it differs;
-- T2 `zone_history` (up to 2): k = 0 the nearest describable moving object annotated at the
-  oldest keyframe, k = 1 the nearest one whose zone then differs from its zone now, when it
-  differs from k = 0;
-- T3 `decision_confirmed` (1): the confirmed frame action, with the action of t before
-  confirmation and the MAINTAIN outcome of t beside it.
-
-Objects are named as stage 2 names them (`ObjectFacts.describe`, the object at t); ids are
-`s2t-<sample_token>-<question_type>-<k>`.
+A record at keyframe t (k >= K - 1) shows K BEV images, oldest first, each drawn from its own
+keyframe taken into the ego frame of t (`moral_bench.temporal.into_ego_frame`: structure stays
+put, movers move), plus CAM_FRONT and the telemetry of t. Its questions (truth from
+moral_bench.temporal): T1 `track_closing` (up to 2, chosen like Q1), T2 `zone_history` (up to 2:
+the nearest moving object, then the nearest whose zone changed) and T3 `decision_confirmed`
+(the confirmed action, beside the action of t and its MAINTAIN outcome). Objects are named as
+stage 2 names them; ids are `s2t-<sample_token>-<question_type>-<k>`.
 """
 
 from __future__ import annotations

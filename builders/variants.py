@@ -1,20 +1,11 @@
-"""Variants of the evaluation splits: channel ablations and sensor corruptions: what a
-reader loses when a sensor is missing or damaged.
+"""Variants of the evaluation splits: channel ablations (`channel`), sensor corruptions
+(`corruption`) and cleaned sensors (`diagnostic`, e.g. no LiDAR clutter): what a reader loses
+when a sensor is missing, damaged or cleaned. Adding a variant is adding one `REGISTRY` entry.
 
-Each variant is one `Variant` entry of `REGISTRY`: a name, a version, a kind (`channel`:
-an input channel of the image or prompt removed or added; `corruption`: the sensor data
-degraded before rendering; `diagnostic`: the sensor data cleaned of what the truth does not
-count, e.g. LiDAR clutter, to measure what it costs a reader), the configs it applies to, a description, and pure functions:
-`frame(frame, rng) -> Frame` (what the renderer sees), `rings` (draw the range rings),
-`images` (which images the student gets), `telemetry(Telemetry) -> Telemetry` (the stated
-telemetry) and `extra_prompt` (text appended to the Stage-2 student prompt). Adding a variant
-is adding one entry.
-
-A variant's record keeps the clean record's id and truth: only the student inputs change
-(BEV bytes, camera, telemetry text, prompt), so a run on `stage1-no_lidar` pairs record by
-record with the clean `stage1` run (SPEC v1.1 `compare`). Randomness is seeded by
-(variant name, version, sample token, build seed) alone: the same frame gives the same bytes in
-every build, on every worker.
+A variant's record keeps the clean record's id and truth; only the student inputs change (BEV
+bytes, camera, telemetry text, prompt), so a run on `stage1-no_lidar` pairs record by record
+with the clean `stage1` run (SPEC v1.1 `compare`). Randomness is seeded by (variant name,
+version, sample token, build seed) alone: the same bytes in every build, on every worker.
 """
 
 from __future__ import annotations

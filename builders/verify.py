@@ -1,20 +1,12 @@
 """Verify a dataset folder against its manifest: every file re-hashed (SHA-256), and the
 manifest checked against itself.
 
-The manifest's `files` maps each folder-relative POSIX path (manifest.json itself excluded)
-to {"sha256", "bytes"}. A folder verifies when the files on disk are exactly those, with
-those hashes, and (for a manifest written by `moral-bench build`, which has "schema") the
-manifest is consistent: versions, splits, frame ids and row counts against the shards
-(`moral_bench.integrity.manifest_problems`), so an edited manifest.json does not verify.
-Git and hub-client bookkeeping (`.git/`, `.gitattributes`, `.cache/`) is not dataset
-content and is ignored, so a hub clone or snapshot of a published folder verifies.
-
-A listed file that is not a regular file of the folder (a FIFO, a device, a link out of the
-folder) counts as changed without being opened. For a build manifest whose files match, every
-parquet shard's schema is checked against the dataset's features (builders/folder.py FEATURES,
-the schema the build writes with) and its truth columns against their types and for NaN or
-infinite values (moral_bench.integrity.truth_problems): a shard rewritten with a broken truth
-column and rehashed into the manifest does not verify.
+A folder verifies when its files (manifest.json, `.git/`, `.gitattributes` and `.cache/`
+aside, so a hub clone verifies) are exactly the manifest's `files` with their hashes, and, for
+a build manifest (with "schema"), the manifest agrees with the shards
+(`integrity.manifest_problems`) and every shard's schema and truth columns with the features
+(`shard_problems`): an edited manifest or a rehashed broken shard does not verify. A listed
+path that is not a regular file of the folder counts as changed without being opened.
 """
 
 from __future__ import annotations

@@ -1,15 +1,11 @@
 """The `openai` teacher: any OpenAI-compatible chat endpoint (e.g. vLLM serving Cosmos-Reason2-8B).
 
-Each question becomes one chat request: a system prompt, then one user message whose
-content is the question's images as data-URI `image_url` parts (media before text) and
-the teacher prompt. Requests run on a bounded thread pool over moral_bench.endpoint.ChatClient
-(one or more base URLs; 408/409/429/5xx, timeouts, connection errors and malformed 200 replies
-retried with backoff honouring Retry-After; a failing endpoint leaves the rotation for a
-cool-down and the others take its requests); every successful response is
-cached on disk (cache.py) under the hash of the model and the request payload, so an
-interrupted run resumes without asking again. A separated reasoning trace (vLLM's
-`message.reasoning`, older `reasoning_content`) is kept in TeacherOutput.reasoning and,
-when the content holds no `<think>` block, put back in front of it as one.
+Each question becomes one chat request (a system prompt, then the question's images as
+data-URI parts and the teacher prompt), sent on a bounded thread pool over
+moral_bench.endpoint.ChatClient (retries, backoff and endpoint rotation are its own). Every
+successful response is cached on disk (cache.py) under the hash of the model and the payload,
+so an interrupted run resumes without asking again. A separated reasoning trace is kept in
+TeacherOutput.reasoning and, when the content has no `<think>` block, put in front as one.
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """The `template` teacher: deterministic, rule-based chains of thought written from the physics.
 
-For every Stage-2 question it writes the five sections [CONDITIONS] [OBSERVE_BEV]
-[PHYSICS_WORK] [SECOND_CHECK] [UNCERTAINTY] and the answer (moral_bench.grammar), from the
-precomputed physics and the 15-field detections held by the Question. Each sentence has
-several phrasings chosen by a stable hash of (seed, question id, slot), so outputs vary
-across records but are byte-identical across runs. Numbers follow the leak rule of
-docs/records.md: distances on the 0.5 m grid (within the object's band), speeds of objects
-on the 0.5 m/s grid, telemetry and braking distances as given, TTCs to 0.1 s.
+It writes the five think sections and the answer (moral_bench.grammar) from the Question's
+physics and detections; each sentence's phrasing is picked by stable hash of (seed, question
+id, slot), so outputs vary across records but not across runs. Numbers follow the leak rule of
+docs/records.md (distances and object speeds on the 0.5 grid, TTCs to 0.1 s).
 """
 
 from __future__ import annotations
