@@ -244,27 +244,44 @@ def render_variants(
     variants: Sequence[Variant], frame: Frame, clean_png: bytes, dets: Sequence, seed: int
 ) -> dict:
     """Per variant the student inputs of one frame: {"bev": PNG bytes or None, "cam": bool,
-    "telemetry": text, "detections": text or None}. One render + encode per variant that changes
-    the image; variants that keep it share the clean PNG bytes (one object, pickled once)."""
-    from moral_bench import render
-    from moral_bench.builders.stage2_facts import detections_text
-
+    "telemetry": text, "detections": text or None}. Variants that keep the image share the clean
+    PNG bytes (one object, pickled once)."""
     out = {}
     for v in variants:
-        shown = v.apply(frame, seed)
-        if v.images != "bev+cam":
-            bev = None
-        elif shown.lidar is frame.lidar and shown.radar is frame.radar and v.rings:
-            bev = clean_png  # the image is untouched (prompt or telemetry variants)
-        else:
-            bev = render.encode_png(render.render_bev(shown, render.drawn_wedges(shown), rings=v.rings))
-        out[v.name] = {
-            "bev": bev,
-            "cam": v.images != "none",
-            "telemetry": shown.telemetry.text(),
-            "detections": detections_text(dets) if v.detections_in_prompt else None,
-        }
+        inputs = _shown_inputs(v, [frame], [clean_png], dets, seed)
+        images = inputs.pop("images")
+        out[v.name] = {"bev": None if images is None else images[0], **inputs}
     return out
+
+
+def _shown_inputs(v: Variant, frames: Sequence[Frame], clean: Sequence[bytes], dets, seed: int) -> dict:
+    """One variant's inputs of a record's K keyframes (oldest first, t last; K = 1 for a single
+    frame): {"images": the K PNGs (each drawn in the ego frame of t) or None, "cam": bool,
+    "telemetry": text at t, "detections": text or None}; `clean` where the images are untouched."""
+    from moral_bench import render, temporal
+    from moral_bench.builders.stage2_facts import detections_text
+
+    shown = [v.apply(f, seed) for f in frames]
+    if v.images != "bev+cam":
+        images = None
+    elif v.rings and all(
+        s.lidar is f.lidar and s.radar is f.radar for s, f in zip(shown, frames, strict=True)
+    ):
+        images = list(clean)  # prompt or telemetry variants
+    else:
+        current = shown[-1]
+        images = [
+            render.encode_png(
+                render.render_bev(s if s is current else temporal.into_ego_frame(s, current), rings=v.rings)
+            )
+            for s in shown
+        ]
+    return {
+        "images": images,
+        "cam": v.images != "none",
+        "telemetry": shown[-1].telemetry.text(),
+        "detections": detections_text(dets) if v.detections_in_prompt else None,
+    }
 
 
 DETECTIONS_HEADER = "Detections (15-field schema, one JSON object per object):"
@@ -377,38 +394,8 @@ def temporal_variants(variants: Sequence[Variant]) -> tuple[Variant, ...]:
 def render_temporal_variants(
     variants: Sequence[Variant], frames: Sequence[Frame], clean: Sequence[bytes], dets, seed: int
 ) -> dict:
-    """Per variant the student inputs of one temporal record: {"images": the K PNGs or None,
-    "cam": bool, "telemetry": text at t, "detections": text or None} (as `render_variants`)."""
-    from moral_bench import render, temporal
-    from moral_bench.builders.stage2_facts import detections_text
-
-    out = {}
-    for v in temporal_variants(variants):
-        shown = [v.apply(f, seed) for f in frames]
-        if v.images != "bev+cam":
-            images = None
-        elif (
-            all(s.lidar is f.lidar and s.radar is f.radar for s, f in zip(shown, frames, strict=True))
-            and v.rings
-        ):
-            images = list(clean)  # the images are untouched (prompt or telemetry variants)
-        else:
-            current = shown[-1]
-            images = [
-                render.encode_png(
-                    render.render_bev(
-                        s if s is current else temporal.into_ego_frame(s, current), rings=v.rings
-                    )
-                )
-                for s in shown
-            ]
-        out[v.name] = {
-            "images": images,
-            "cam": v.images != "none",
-            "telemetry": shown[-1].telemetry.text(),
-            "detections": detections_text(dets) if v.detections_in_prompt else None,
-        }
-    return out
+    """Per stage-2 variant the student inputs of one temporal record (`_shown_inputs`)."""
+    return {v.name: _shown_inputs(v, frames, clean, dets, seed) for v in temporal_variants(variants)}
 
 
 def temporal_variant_row(row: dict, clean_telemetry: str, inputs: dict, cell) -> dict:
