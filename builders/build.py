@@ -89,15 +89,6 @@ def _make_runner(engine: str, ray_address, workers: int, init: WorkerInit, local
 ENDPOINT_CHECK_TIMEOUT_S = 10.0  # the up-front model list: seconds, not the completion timeout
 
 
-def check_teacher_endpoint(teacher) -> None:
-    """For an endpoint teacher (one with `check_endpoint`), TeacherError (exit 2) unless each of
-    its endpoints answers GET /models within ENDPOINT_CHECK_TIMEOUT_S and serves the teacher's
-    model (OpenAITeacher.check_endpoint, through the one client): before any heavy work."""
-    check = getattr(teacher, "check_endpoint", None)
-    if check is not None:
-        check(ENDPOINT_CHECK_TIMEOUT_S)
-
-
 def build_dataset(
     dataroot: str | Path, version: str, out: str | Path, config: BuildConfig | None = None, **options
 ) -> BuildReport:
@@ -123,7 +114,9 @@ def build_dataset(
     staging.prepare_out(out)
     options = config.teacher_kwargs()
     teacher = get_teacher(config.teacher, **options)  # fail on a bad teacher before any heavy work
-    check_teacher_endpoint(teacher)
+    check = getattr(teacher, "check_endpoint", None)  # an endpoint teacher: TeacherError unless it serves
+    if check is not None:  # the model within ENDPOINT_CHECK_TIMEOUT_S, before any heavy work
+        check(ENDPOINT_CHECK_TIMEOUT_S)
     with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
         source, index_dir = source_index.open_for_build(
             dataroot,

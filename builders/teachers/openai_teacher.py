@@ -117,11 +117,6 @@ class OpenAITeacher:
             "max_tokens": self.max_tokens,
         }
 
-    def _get_client(self) -> endpoint.ChatClient:
-        if self._client is None:
-            self._client = endpoint.ChatClient(self.config)
-        return self._client
-
     def check_endpoint(self, list_timeout_s: float) -> None:
         """TeacherError (exit 2) unless every endpoint answers GET /models within
         `list_timeout_s` and serves the model: run before any heavy work, as the judge checks its
@@ -152,7 +147,9 @@ class OpenAITeacher:
         finish_reason `error` with empty text (the build then fails naming the endpoints)."""
         if not questions:
             return []
-        client = self._get_client()
+        if self._client is None:
+            self._client = endpoint.ChatClient(self.config)
+        client = self._client
         from tqdm import tqdm
 
         with ThreadPoolExecutor(max_workers=min(len(questions), client.capacity)) as pool:
