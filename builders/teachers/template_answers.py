@@ -11,12 +11,12 @@ import math
 
 from moral_bench import grammar
 from moral_bench.builders.stage2 import Question
-from moral_bench.builders.stage2_facts import half_grid, shown_distance
+from moral_bench.builders.stage2_facts import shown_distance
 from moral_bench.builders.teachers.template_words import (
     ACTION_WORDS,
-    SLOW_CLOSING_MPS,
     VULNERABLE,
     Phrasing,
+    approach_answer,
     cap,
     join,
     ttc,
@@ -32,10 +32,7 @@ class AnswerWriter(Phrasing):
         qt = q.question_type
         if qt == "approach_rate":
             target = q.object(q.truth_object_id)
-            closing_mps = half_grid(target.closing_speed_mps)
-            if math.isfinite(target.ttc_s):
-                closing_mps = max(closing_mps, SLOW_CLOSING_MPS)
-            return grammar.approach(closing_mps, target.ttc_s)
+            return approach_answer(target.closing_speed_mps, target.ttc_s)
         if qt == "zone_grounding":
             zones = q.zones
             return "\n".join(grammar.scan_line(z, self._shown(zones[z])) for z in q.query_zones)

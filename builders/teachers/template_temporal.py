@@ -17,6 +17,7 @@ from moral_bench.builders.teachers.template_words import (
     ACTION_WORDS,
     SLOW_CLOSING_MPS,
     Phrasing,
+    approach_answer,
     cap,
     closing,
     dist,
@@ -131,14 +132,12 @@ class TemporalWriter(Phrasing):
     def _t_decision(self, q: TemporalQuestion) -> str:
         threats = [o for o in q.objects if o.path_threat]
         single, final = q.truth_action_single, q.truth_action
-        parts = []
         if not threats:
-            parts.append(f"No object is in or entering the ego path at t, so the action is {final}.")
-            return " ".join(parts)
+            return f"No object is in or entering the ego path at t, so the action is {final}."
         worst = min(threats, key=lambda o: (o.ttc_s, o.distance_m))
-        parts.append(
+        parts = [
             f"At t the most urgent path threat is {self._name(q, worst)}, {closing(worst)}, which alone would call for {single}."
-        )
+        ]
         if q.confirmed_ids:
             parts.append(
                 "The same object already called for EMERGENCY_BRAKE one image earlier, so the emergency is confirmed."
@@ -177,10 +176,7 @@ class TemporalWriter(Phrasing):
     def _t_answer(self, q: TemporalQuestion) -> str:
         track = q.track
         if q.question_type == T1:
-            c = half_grid(track.closing_mps)
-            if math.isfinite(track.ttc_s):
-                c = max(c, SLOW_CLOSING_MPS)
-            return grammar.approach(c, track.ttc_s)
+            return approach_answer(track.closing_mps, track.ttc_s)
         if q.question_type == T2:
             return grammar.zone_then(track.zone_then)
         why = (

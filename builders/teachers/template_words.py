@@ -7,9 +7,10 @@ object's band, object speeds on the 0.5 m/s grid, TTCs to 0.1 s).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 
-from moral_bench import physics
+from moral_bench import grammar, physics
 from moral_bench.builders import prompts
 from moral_bench.builders.stage2 import Question
 from moral_bench.builders.stage2_facts import (
@@ -61,6 +62,14 @@ def closing(o: ObjectFacts) -> str:
         return "closing very slowly" if c > 0 else "opening very slowly"
     speed = fmt_num(max(half_grid(abs(c)), SLOW_CLOSING_MPS))
     return f"closing at about {speed} m/s" if c > 0 else f"opening at about {speed} m/s"
+
+
+def approach_answer(closing_mps: float, ttc_s: float) -> str:
+    """Q1's and T1's answer lines: the closing speed on the 0.5 grid (at least 0.5 m/s for a finite TTC)."""
+    closing_mps = half_grid(closing_mps)
+    if math.isfinite(ttc_s):
+        closing_mps = max(closing_mps, SLOW_CLOSING_MPS)
+    return grammar.approach(closing_mps, ttc_s)
 
 
 def cap(text: str) -> str:
