@@ -80,15 +80,8 @@ def operations(
     for path in sorted(manifest["files"]):
         entry = manifest["files"][path]
         ops.append(Operation("upload", repo, path=path, bytes=int(entry["bytes"]), sha256=entry["sha256"]))
-    ops.append(
-        Operation(
-            "upload",
-            repo,
-            path=MANIFEST_FILE,
-            bytes=len(manifest_bytes),
-            sha256=hashlib.sha256(manifest_bytes).hexdigest(),
-        )
-    )
+    digest = hashlib.sha256(manifest_bytes).hexdigest()
+    ops.append(Operation("upload", repo, path=MANIFEST_FILE, bytes=len(manifest_bytes), sha256=digest))
     ops.append(Operation("create_tag", repo, tag=tag))
     return ops
 
@@ -133,6 +126,7 @@ def publish(
 
         api = HfApi(token=resolve_token())
     create, *uploads, tagging = ops
+    message = f"moral-bench dataset {tagging.tag}"
     api.create_repo(repo, repo_type="dataset", private=create.private, exist_ok=True)
     commit = api.upload_folder(
         repo_id=repo,
@@ -140,14 +134,8 @@ def publish(
         repo_type="dataset",
         allow_patterns=[op.path for op in uploads],
         delete_patterns=["*"],
-        commit_message=f"moral-bench dataset {tagging.tag}",
+        commit_message=message,
     )
     revision = getattr(commit, "oid", None)
-    api.create_tag(
-        repo,
-        tag=tagging.tag,
-        tag_message=f"moral-bench dataset {tagging.tag}",
-        revision=revision,
-        repo_type="dataset",
-    )
+    api.create_tag(repo, tag=tagging.tag, tag_message=message, revision=revision, repo_type="dataset")
     return ops

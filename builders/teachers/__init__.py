@@ -4,12 +4,10 @@ is then checked by `rejection.check` before it becomes a row."""
 
 from __future__ import annotations
 
-from moral_bench.builders.teachers.base import ImageSource, Teacher, TeacherOutput
+from moral_bench.builders.teachers.base import Teacher
 from moral_bench.errors import BadInput
 
 TEACHERS: tuple[str, ...] = ("template", "openai")
-
-__all__ = ["TEACHERS", "ImageSource", "Teacher", "TeacherOutput", "get_teacher"]
 
 
 def get_teacher(name: str, **options) -> Teacher:

@@ -139,12 +139,9 @@ def leaked_values(question: Question, text: str) -> list[str]:
         truth = None
         matches = regex.finditer(text) if starts is None else (regex.match(text, at) for at in starts)
         for match in matches:
-            if match is None:
+            if match is None or not _precise(match.group(1)):
                 continue
-            literal = match.group(1)
-            value = float(literal)
-            if not _precise(literal):
-                continue
+            value = float(match.group(1))
             truth = values() if truth is None else truth
             if not _near(value, truth):
                 continue
