@@ -181,14 +181,11 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_repl
 
 @dataclass
 class TemporalBuilt:
-    """What the temporal pass wrote: rows and arrow bytes per split, the rule-vs-outcome agreement
-    per split (over the T3 records: every record keyframe) and the teacher's endpoint counters."""
+    """The temporal pass's record keyframes and rule-vs-outcome agreement (over the T3 records)
+    per split; its rows and bytes are the build's stats."""
 
-    rows: dict[str, int] = field(default_factory=dict)
-    num_bytes: dict[str, int] = field(default_factory=dict)
     keyframes: dict[str, int] = field(default_factory=dict)
     agreement: dict[str, dict] = field(default_factory=dict)
-    endpoints: list[dict] = field(default_factory=list)
 
     def manifest_block(self) -> dict:
         """The manifest's `temporal` block (moral_bench.manifest.ManifestTemporal's fields)."""
@@ -209,14 +206,16 @@ def run(
     order; `splits`: scene -> split): rows streamed into `root`/stage2-temporal/, rejections added
     to the build's report, rows, bytes and endpoint counters to its stats (`built`: build._Built;
     `sum_endpoints`: build._sum_endpoints)."""
-    out = TemporalBuilt()
+    out, endpoints = TemporalBuilt(), []
     shown = variants.temporal_variants(variants.parse_variants(tuple(built.init.variant_names)))
     stats = built.stats  # the configs beside the single-frame ones, for the card and manifest
     for split in select.SPLITS:
         writer = folder.ShardWriter(root, TEMPORAL_CONFIG, split)
-        extra = {}  # the variant configs' writers (validation / test only)
-        if split in variants.VARIANT_SPLITS:
-            extra = {c: folder.ShardWriter(root, c, split) for c in map(variants.temporal_config, shown)}
+        writers = {TEMPORAL_CONFIG: writer}
+        if split in variants.VARIANT_SPLITS:  # and the variant configs' writers
+            writers.update(
+                (c, folder.ShardWriter(root, c, split)) for c in map(variants.temporal_config, shown)
+            )
         pairs = []
         tokens = [t for t, scene in scene_of.items() if splits[scene] == split]
         for r in runner.imap("temporal_rows", tokens, f"temporal {split}"):
@@ -228,17 +227,12 @@ def run(
                 writer.write(row)
             for config, rows in r.variant_rows.items():
                 for row in rows:
-                    extra[config].write(row)
-            out.endpoints.append(r.endpoints)
-        writer.close()
-        variants.close_writers(extra, split, stats.rows, stats.num_bytes)
+                    writers[config].write(row)
+            endpoints.append(r.endpoints)
+        variants.close_writers(writers, split, stats.rows, stats.num_bytes)
         out.keyframes[split] = len(pairs)
-        if writer.rows:
-            out.rows[split] = writer.rows
-            out.num_bytes[split] = writer.arrow_bytes
         out.agreement[split] = temporal.rule_outcome_agreement(pairs)
-    stats.rows[TEMPORAL_CONFIG], stats.num_bytes[TEMPORAL_CONFIG] = out.rows, out.num_bytes
-    stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *out.endpoints])
+    stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *endpoints])
     return out
 
 
