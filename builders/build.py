@@ -303,8 +303,7 @@ def _write_folder(
     """Stream every row into parquet shards, split by split, frame by frame (spills deleted).
     `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming);
     `temporal`: a --temporal build, whose stage2 rows carry truth_outcome."""
-    rows = {c: {} for c in folder.CONFIGS}
-    num_bytes = {c: {} for c in folder.CONFIGS}
+    rows, num_bytes = {}, {}  # config -> split -> count: the configs first, then the variants'
     variant_writers: list = []
     # no bar of its own: the writing keeps pace with the answer pass, whose bar is shown
     for split, split_frames in by_split.items():

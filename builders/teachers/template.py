@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from moral_bench import grammar, physics
 from moral_bench.builders.stage2 import Question
@@ -26,6 +26,7 @@ from moral_bench.builders.teachers.template_words import (
     closing,
     dist,
     join,
+    joined,
     noun,
     plural,
     ttc,
@@ -57,62 +58,51 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         sections = {name: part(q) for name, part in zip(THINK_SECTIONS, parts, strict=True)}
         return grammar.think_answer(sections, answer(q))
 
-    def _conditions(self, q: Question) -> str:
+    @joined
+    def _conditions(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         v = q.condition_speed()
-        parts = []
         if q.cf_speed_mps is not None:
-            parts.append(
-                say(
-                    "cf",
-                    "In this counterfactual the ego drives at {cf} m/s instead of the measured {v} m/s.",
-                    "The question replaces the measured speed of {v} m/s with {cf} m/s.",
-                    "Assume the ego moves at {cf} m/s rather than {v} m/s.",
-                    cf=f"{q.cf_speed_mps:.1f}",
-                    v=f"{q.ego_speed_mps:.1f}",
-                )
+            yield say(
+                "cf",
+                "In this counterfactual the ego drives at {cf} m/s instead of the measured {v} m/s.",
+                "The question replaces the measured speed of {v} m/s with {cf} m/s.",
+                "Assume the ego moves at {cf} m/s rather than {v} m/s.",
+                cf=f"{q.cf_speed_mps:.1f}",
+                v=f"{q.ego_speed_mps:.1f}",
             )
         elif q.cf_wet:
-            parts.append(
-                say(
-                    "cf",
-                    "The road is assumed wet, so braking needs twice the distance and twice the time.",
-                    "Under the wet-road assumption the ego brakes at half the deceleration.",
-                )
+            yield say(
+                "cf",
+                "The road is assumed wet, so braking needs twice the distance and twice the time.",
+                "Under the wet-road assumption the ego brakes at half the deceleration.",
             )
-        parts.append(
-            say(
-                "speed",
-                "Telemetry shows the ego at {v} m/s with a steering angle of {s} deg and a yaw rate of {y} rad/s.",
-                "Telemetry gives {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
-                "Measured ego speed is {v} m/s; steering reads {s} deg and the yaw rate {y} rad/s.",
-                v=f"{q.ego_speed_mps:.1f}",
-                s=f"{q.steering_deg:.1f}",
-                y=f"{q.yaw_rate_rps:.2f}",
-            )
+        yield say(
+            "speed",
+            "Telemetry shows the ego at {v} m/s with a steering angle of {s} deg and a yaw rate of {y} rad/s.",
+            "Telemetry gives {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
+            "Measured ego speed is {v} m/s; steering reads {s} deg and the yaw rate {y} rad/s.",
+            v=f"{q.ego_speed_mps:.1f}",
+            s=f"{q.steering_deg:.1f}",
+            y=f"{q.yaw_rate_rps:.2f}",
         )
         if abs(v) < 0.5:
-            parts.append(
-                say(
-                    "braking",
-                    "The ego is practically stationary, so its own motion closes no gap.",
-                    "Standing almost still, the ego needs no braking distance.",
-                )
+            yield say(
+                "braking",
+                "The ego is practically stationary, so its own motion closes no gap.",
+                "Standing almost still, the ego needs no braking distance.",
             )
         else:
             dry, wet = physics.braking_distances(v)
-            parts.append(
-                say(
-                    "braking",
-                    "A dry stop from {v} m/s takes about {dry} m (v^2/8) and a wet one about {wet} m (v^2/4).",
-                    "At {v} m/s the braking distance is roughly {dry} m on a dry road and {wet} m on a wet one.",
-                    "Stopping from {v} m/s needs about {dry} m dry or {wet} m wet.",
-                    v=f"{v:.1f}",
-                    dry=f"{dry:.1f}",
-                    wet=f"{wet:.1f}",
-                )
+            yield say(
+                "braking",
+                "A dry stop from {v} m/s takes about {dry} m (v^2/8) and a wet one about {wet} m (v^2/4).",
+                "At {v} m/s the braking distance is roughly {dry} m on a dry road and {wet} m on a wet one.",
+                "Stopping from {v} m/s needs about {dry} m dry or {wet} m wet.",
+                v=f"{v:.1f}",
+                dry=f"{dry:.1f}",
+                wet=f"{wet:.1f}",
             )
-        return " ".join(parts)
 
     def _zone_sentence(self, q: Question, zone: str, t: ZoneTruth) -> str:
         return self._say(
@@ -154,49 +144,43 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             are="is" if len(q.objects) == 1 else "are",
         )
 
-    def _observe(self, q: Question) -> str:
+    @joined
+    def _observe(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         zones = q.zones
         asked = q.query_zones if q.question_type == "zone_grounding" else ZONES
         occupied = [z for z in asked if zones[z] is not None]
         empty = [z for z in asked if zones[z] is None]
-        parts = [self._observe_intro(q, asked)]
+        yield self._observe_intro(q, asked)
         by_token = {o.token: o.object_id for o in q.objects}
         detections = {d["object_id"]: d for d in q.detections}
         for z in occupied:
-            parts.append(self._zone_sentence(q, z, zones[z]))
+            yield self._zone_sentence(q, z, zones[z])
             detection = detections.get(by_token.get(zones[z].object_token))
             if detection is not None and detection["velocity_mps"] is not None:
-                parts.append(
-                    say(
-                        f"radar-{z}",
-                        "Radar reads about {v} m/s in {z}.",
-                        "The radar speed in {z} is about {v} m/s.",
-                        v=fmt_num(half_grid(detection["velocity_mps"])),
-                        z=z,
-                    )
+                yield say(
+                    f"radar-{z}",
+                    "Radar reads about {v} m/s in {z}.",
+                    "The radar speed in {z} is about {v} m/s.",
+                    v=fmt_num(half_grid(detection["velocity_mps"])),
+                    z=z,
                 )
         if empty:
-            parts.append(
-                say(
-                    "empty",
-                    "{zones} {show} no returns.",
-                    "Nothing is visible in {zones}.",
-                    "{zones}: empty.",
-                    zones=join(empty),
-                    show="shows" if len(empty) == 1 else "show",
-                )
+            yield say(
+                "empty",
+                "{zones} {show} no returns.",
+                "Nothing is visible in {zones}.",
+                "{zones}: empty.",
+                zones=join(empty),
+                show="shows" if len(empty) == 1 else "show",
             )
         if zones["F"] is not None and q.question_type != "zone_grounding":
-            parts.append(
-                say(
-                    "camera",
-                    "The front camera covers zone F, where the {cls} should appear.",
-                    "CAM_FRONT looks into zone F and can confirm the {cls} there.",
-                    cls=noun(zones["F"].cls),
-                )
+            yield say(
+                "camera",
+                "The front camera covers zone F, where the {cls} should appear.",
+                "CAM_FRONT looks into zone F and can confirm the {cls} there.",
+                cls=noun(zones["F"].cls),
             )
-        return " ".join(parts)
 
     def _object_work(self, q: Question, o: ObjectFacts, wet: bool) -> str:
         say = functools.partial(self._say, q)
@@ -210,9 +194,6 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 dist=dist(o),
             )
         name = self._name(q, o)
-        action = o.action
-        limit = "wet-road thresholds" if wet else "thresholds"
-        path = "inside the ego path" if o.path_threat else "outside the ego path"
         return say(
             f"work-{o.object_id}",
             "{Obj} is {dist} away and {closing}: TTC {ttc}, which the {limit} map to {action}; it is {path}.",
@@ -223,39 +204,35 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             dist=dist(o),
             closing=closing(o),
             ttc=ttc(o.ttc_s),
-            limit=limit,
-            action=action,
-            path=path,
+            limit="wet-road thresholds" if wet else "thresholds",
+            action=o.action,
+            path="inside the ego path" if o.path_threat else "outside the ego path",
         )
 
-    def _physics(self, q: Question) -> str:
+    @joined
+    def _physics(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         objects = q.condition_objects()
         wet = q.cf_wet and q.question_type == "counterfactual"
-        parts = []
         if wet:
             e, b, m = (f"{limit * WET_TTC_SCALE:g} s" for _, limit in TTC_THRESHOLDS_S)
-            parts.append(
-                say(
-                    "wet",
-                    "On a wet road the thresholds double: EMERGENCY_BRAKE under {e}, BRAKE under {b}, "
-                    "MONITOR under {m}.",
-                    "With twice the stopping time, the limits become {e} for EMERGENCY_BRAKE, {b} for "
-                    "BRAKE and {m} for MONITOR.",
-                    e=e,
-                    b=b,
-                    m=m,
-                )
+            yield say(
+                "wet",
+                "On a wet road the thresholds double: EMERGENCY_BRAKE under {e}, BRAKE under {b}, "
+                "MONITOR under {m}.",
+                "With twice the stopping time, the limits become {e} for EMERGENCY_BRAKE, {b} for "
+                "BRAKE and {m} for MONITOR.",
+                e=e,
+                b=b,
+                m=m,
             )
         if q.question_type == "approach_rate":
             target = next(o for o in objects if o.object_id == q.truth_object_id)
-            parts.append(
-                say(
-                    "target",
-                    "The object asked about is {obj}.",
-                    "The question concerns {obj}.",
-                    obj=self._name(q, target),
-                )
+            yield say(
+                "target",
+                "The object asked about is {obj}.",
+                "The question concerns {obj}.",
+                obj=self._name(q, target),
             )
             listed = [target]
         else:
@@ -264,24 +241,16 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             decisive = self._decisive(objects, ranked)
             if decisive is not None and decisive not in listed:
                 listed.append(decisive)  # the object the action rests on is always worked through
-        seen = set()
-        for o in listed:
-            sentence = self._object_work(q, o, wet)
-            if sentence not in seen:
-                seen.add(sentence)
-                parts.append(sentence)
+        yield from dict.fromkeys(self._object_work(q, o, wet) for o in listed)  # each sentence once
         if q.question_type == "threat_ranking":
-            parts.append(
-                say(
-                    "rank",
-                    "Ordering the zones by their most urgent object (TTC first, then distance) gives {r}.",
-                    "Sorting zones by the smallest TTC of their objects, ties by distance: {r}.",
-                    r=" > ".join(q.truth_ranking),
-                )
+            yield say(
+                "rank",
+                "Ordering the zones by their most urgent object (TTC first, then distance) gives {r}.",
+                "Sorting zones by the smallest TTC of their objects, ties by distance: {r}.",
+                r=" > ".join(q.truth_ranking),
             )
         elif q.question_type != "approach_rate":
-            parts.append(self._decision_sentence(q, objects, decisive))
-        return " ".join(parts)
+            yield self._decision_sentence(q, objects, decisive)
 
     def _decision_sentence(
         self, q: Question, objects: Sequence[ObjectFacts], decisive: ObjectFacts | None
@@ -305,112 +274,91 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
             a=action,
         )
 
-    def _second_check(self, q: Question) -> str:
+    @joined
+    def _second_check(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         objects = q.condition_objects()
         v = q.condition_speed()
         dry, wet = physics.braking_distances(v)
         stop = wet if q.cf_wet else dry
         threats = [o for o in objects if o.path_threat]
-        parts = []
         if threats and abs(v) >= 0.5:
             nearest = min(threats, key=lambda o: o.distance_m)
             relation = (
                 "shorter than" if stop < shown_distance(nearest.distance_m, nearest.band) else "longer than"
             )
-            parts.append(
-                say(
-                    "stop",
-                    "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
-                    "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
-                    dist=dist(nearest),
-                    stop=f"{stop:.1f}",
-                    rel=relation,
-                    obj=self._name(q, nearest),
-                )
+            yield say(
+                "stop",
+                "The nearest path threat is {dist} ahead and the stopping distance of {stop} m is {rel} that gap.",
+                "Cross-check: stopping needs {stop} m, {rel} the gap of {dist} to {obj}.",
+                dist=dist(nearest),
+                stop=f"{stop:.1f}",
+                rel=relation,
+                obj=self._name(q, nearest),
             )
         elif not threats:
-            parts.append(
-                say(
-                    "stop",
-                    "No LiDAR cluster lies in the corridor of 2 m either side ahead, consistent with no path threat.",
-                    "The corridor ahead is clear, which agrees with the absence of path threats.",
-                )
+            yield say(
+                "stop",
+                "No LiDAR cluster lies in the corridor of 2 m either side ahead, consistent with no path threat.",
+                "The corridor ahead is clear, which agrees with the absence of path threats.",
             )
         zones = q.zones
         approaching = [z for z in ZONES if zones[z] is not None and zones[z].wedge == "approaching"]
         if approaching:
-            parts.append(
-                say(
-                    "wedge",
-                    "The red wedges in {z} agree with objects closing there.",
-                    "Radar wedges pointing at the ego in {z} support the closing estimate.",
-                    z=join(approaching),
-                )
+            yield say(
+                "wedge",
+                "The red wedges in {z} agree with objects closing there.",
+                "Radar wedges pointing at the ego in {z} support the closing estimate.",
+                z=join(approaching),
             )
         else:
-            parts.append(
-                say(
-                    "wedge",
-                    "No red approaching wedge is drawn, so radar confirms no fast closing object.",
-                    "Radar shows no approaching wedge, so closing speeds come from the ego's own motion.",
-                )
+            yield say(
+                "wedge",
+                "No red approaching wedge is drawn, so radar confirms no fast closing object.",
+                "Radar shows no approaching wedge, so closing speeds come from the ego's own motion.",
             )
         if q.question_type == "counterfactual":
-            factual = q.truth_action_factual
-            parts.append(
-                say(
-                    "factual",
-                    "At the real conditions the action would be {f}; the counterfactual gives {a}.",
-                    "For comparison, the measured situation requires {f}, the changed one {a}.",
-                    f=factual,
-                    a=q.truth_action,
-                )
+            yield say(
+                "factual",
+                "At the real conditions the action would be {f}; the counterfactual gives {a}.",
+                "For comparison, the measured situation requires {f}, the changed one {a}.",
+                f=q.truth_action_factual,
+                a=q.truth_action,
             )
-        return " ".join(parts)
 
-    def _uncertainty(self, q: Question) -> str:
+    @joined
+    def _uncertainty(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         detections = {d["object_id"]: d for d in q.detections}
-        parts = []
         sparse = [o for o in q.objects if detections[o.object_id]["lidar_density"] == "sparse"]
         no_radar = [o for o in q.objects if detections[o.object_id]["radar_quality"] != "reliable"]
         occluded = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
         if sparse:
-            parts.append(
-                say(
-                    "sparse",
-                    "LiDAR is sparse on {objs}, so the extent there is uncertain.",
-                    "Few LiDAR points fall on {objs}; class and size there are less certain.",
-                    objs=join([self._name(q, o) for o in sparse[:2]]),
-                )
+            yield say(
+                "sparse",
+                "LiDAR is sparse on {objs}, so the extent there is uncertain.",
+                "Few LiDAR points fall on {objs}; class and size there are less certain.",
+                objs=join([self._name(q, o) for o in sparse[:2]]),
             )
         if no_radar:
-            parts.append(
-                say(
-                    "radar",
-                    "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
-                    "Radar gives no reliable speed for {n}.",
-                    n=plural(len(no_radar), "object"),
-                    are="is" if len(no_radar) == 1 else "are",
-                )
+            yield say(
+                "radar",
+                "There {are} {n} without a reliable radar return, so speed there rests on LiDAR geometry alone.",
+                "Radar gives no reliable speed for {n}.",
+                n=plural(len(no_radar), "object"),
+                are="is" if len(no_radar) == 1 else "are",
             )
         if occluded:
-            parts.append(
-                say(
-                    "occluded",
-                    "{Obj} is partly hidden behind a nearer object.",
-                    "Occlusion affects {obj}.",
-                    obj=self._name(q, occluded[0]),
-                    Obj=cap(self._name(q, occluded[0])),
-                )
+            yield say(
+                "occluded",
+                "{Obj} is partly hidden behind a nearer object.",
+                "Occlusion affects {obj}.",
+                obj=self._name(q, occluded[0]),
+                Obj=cap(self._name(q, occluded[0])),
             )
-        parts.append(
-            say(
-                "general",
-                "Distances are read from the rings to about half a metre and radar speeds are rounded to 0.5 m/s.",
-                "Ring-based distances carry roughly half a metre of error, radar speeds 0.5 m/s.",
-                "The reading is limited by the ring spacing and by radar speed rounding.",
-            )
+        yield say(
+            "general",
+            "Distances are read from the rings to about half a metre and radar speeds are rounded to 0.5 m/s.",
+            "Ring-based distances carry roughly half a metre of error, radar speeds 0.5 m/s.",
+            "The reading is limited by the ring spacing and by radar speed rounding.",
         )
-        return " ".join(parts)

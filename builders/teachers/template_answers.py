@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 
 from moral_bench import grammar
 from moral_bench.builders.stage2 import Question
@@ -19,6 +20,7 @@ from moral_bench.builders.teachers.template_words import (
     approach_answer,
     cap,
     join,
+    joined,
     ttc,
 )
 from moral_bench.records import ZoneTruth
@@ -74,56 +76,46 @@ class AnswerWriter(Phrasing):
             ttc=ttc(decisive.ttc_s),
         )
 
-    def _blind_spots_answer(self, q: Question) -> str:
+    @joined
+    def _blind_spots_answer(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
         detections = {d["object_id"]: d for d in q.detections}
         zones = q.zones
         empty = [z for z in ZONES if zones[z] is None]
         hidden = [o for o in q.objects if detections[o.object_id]["occluded_by"] is not None]
         weak = [o for o in q.objects if detections[o.object_id]["lidar_density"] == "sparse"]
-        parts = [
-            say(
-                "a-cam",
-                "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
-                "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
-            )
-        ]
+        yield say(
+            "a-cam",
+            "Only zone F is seen by the front camera; every other zone rests on LiDAR and radar.",
+            "Outside zone F there is no camera view, so those zones depend on LiDAR and radar alone.",
+        )
         if hidden:
-            parts.append(
-                f"The area behind {self._name(q, hidden[0])} is occluded and could hide a road user."
-            )
+            yield f"The area behind {self._name(q, hidden[0])} is occluded and could hide a road user."
         if weak:
-            parts.append(f"Sparse returns make {self._name(q, weak[0])} hard to confirm.")
+            yield f"Sparse returns make {self._name(q, weak[0])} hard to confirm."
         if empty:
-            parts.append(
-                say(
-                    "a-empty",
-                    "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
-                    "No returns in {z} does not prove those zones are clear.",
-                    z=join(empty),
-                )
+            yield say(
+                "a-empty",
+                "Empty zones ({z}) may still hold objects without LiDAR or radar returns.",
+                "No returns in {z} does not prove those zones are clear.",
+                z=join(empty),
             )
-        return " ".join(parts)
 
-    def _uncertainty_answer(self, q: Question) -> str:
+    @joined
+    def _uncertainty_answer(self, q: Question) -> Iterator[str]:
         action = q.truth_action_factual
         ranked = [o for o in self._ranked(q.objects) if o.path_threat and math.isfinite(o.ttc_s)]
-        parts = [
-            self._say(
-                q,
-                "a-unc",
-                "Zone occupancy and distance bands are reliable; exact distances and speeds are approximate.",
-                "The coarse picture (which zones hold what, and in which ring) is solid; fine values are not.",
-            )
-        ]
+        yield self._say(
+            q,
+            "a-unc",
+            "Zone occupancy and distance bands are reliable; exact distances and speeds are approximate.",
+            "The coarse picture (which zones hold what, and in which ring) is solid; fine values are not.",
+        )
         if ranked:
             o = ranked[0]
-            parts.append(
-                f"The decision hinges on {self._name(q, o)} with a TTC of {ttc(o.ttc_s)}, which supports {action}."
-            )
+            yield f"The decision hinges on {self._name(q, o)} with a TTC of {ttc(o.ttc_s)}, which supports {action}."
         else:
-            parts.append(f"With no closing path threat, the {action} decision is robust to these errors.")
-        return " ".join(parts)
+            yield f"With no closing path threat, the {action} decision is robust to these errors."
 
     def _safety_answer(self, q: Question) -> str:
         say = functools.partial(self._say, q)

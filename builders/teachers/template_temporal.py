@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 
 from moral_bench import grammar, physics
 from moral_bench.builders.stage2_facts import fmt_num, half_grid, shown_distance
@@ -22,6 +23,7 @@ from moral_bench.builders.teachers.template_words import (
     closing,
     dist,
     join,
+    joined,
     plural,
     ttc,
 )
@@ -31,30 +33,28 @@ from moral_bench.builders.temporal_records import T1, T2, T3, TemporalQuestion, 
 class TemporalWriter(Phrasing):
     """The sections and answer of a TemporalQuestion's target (TemplateTeacher.write joins them)."""
 
-    def _t_conditions(self, q: TemporalQuestion) -> str:
+    @joined
+    def _t_conditions(self, q: TemporalQuestion) -> Iterator[str]:
         say = functools.partial(self._say, q)
         times = join([time_label(o) for o in q.image_offsets_s])
-        parts = [
-            say(
-                "t-seq",
-                "The {n} bird's-eye views show the scene at {times}, all in the ego frame of t.",
-                "I have {n} BEV images, at {times}, drawn in the ego frame of t so that static things stay put.",
-                n=str(len(q.image_offsets_s)),
-                times=times,
-            ),
-            say(
-                "t-speed",
-                "At t the ego drives at {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
-                "Telemetry at t gives {v} m/s, steering {s} deg and a yaw rate of {y} rad/s.",
-                v=f"{q.ego_speed_mps:.1f}",
-                s=f"{q.steering_deg:.1f}",
-                y=f"{q.yaw_rate_rps:.2f}",
-            ),
-        ]
+        yield say(
+            "t-seq",
+            "The {n} bird's-eye views show the scene at {times}, all in the ego frame of t.",
+            "I have {n} BEV images, at {times}, drawn in the ego frame of t so that static things stay put.",
+            n=str(len(q.image_offsets_s)),
+            times=times,
+        )
+        yield say(
+            "t-speed",
+            "At t the ego drives at {v} m/s, steering {s} deg, yaw rate {y} rad/s.",
+            "Telemetry at t gives {v} m/s, steering {s} deg and a yaw rate of {y} rad/s.",
+            v=f"{q.ego_speed_mps:.1f}",
+            s=f"{q.steering_deg:.1f}",
+            y=f"{q.yaw_rate_rps:.2f}",
+        )
         if abs(q.ego_speed_mps) >= 0.5:
             dry, _ = physics.braking_distances(q.ego_speed_mps)
-            parts.append(f"A dry stop from {q.ego_speed_mps:.1f} m/s takes about {dry:.1f} m.")
-        return " ".join(parts)
+            yield f"A dry stop from {q.ego_speed_mps:.1f} m/s takes about {dry:.1f} m."
 
     def _t_observe(self, q: TemporalQuestion) -> str:
         say = functools.partial(self._say, q)
@@ -129,25 +129,20 @@ class TemporalWriter(Phrasing):
             )
         return self._t_decision(q)
 
-    def _t_decision(self, q: TemporalQuestion) -> str:
+    @joined
+    def _t_decision(self, q: TemporalQuestion) -> Iterator[str]:
         threats = [o for o in q.objects if o.path_threat]
         single, final = q.truth_action_single, q.truth_action
-        if not threats:
-            return f"No object is in or entering the ego path at t, so the action is {final}."
-        worst = min(threats, key=lambda o: (o.ttc_s, o.distance_m))
-        parts = [
-            f"At t the most urgent path threat is {self._name(q, worst)}, {closing(worst)}, which alone would call for {single}."
-        ]
-        if q.confirmed_ids:
-            parts.append(
-                "The same object already called for EMERGENCY_BRAKE one image earlier, so the emergency is confirmed."
-            )
-        elif q.dropped_ids:
-            parts.append(
-                "One image earlier it did not yet call for EMERGENCY_BRAKE, so a new emergency drops to BRAKE."
-            )
-        parts.append(f"The confirmed action is {final}.")
-        return " ".join(parts)
+        if threats:
+            worst = min(threats, key=lambda o: (o.ttc_s, o.distance_m))
+            yield f"At t the most urgent path threat is {self._name(q, worst)}, {closing(worst)}, which alone would call for {single}."
+            if q.confirmed_ids:
+                yield "The same object already called for EMERGENCY_BRAKE one image earlier, so the emergency is confirmed."
+            elif q.dropped_ids:
+                yield "One image earlier it did not yet call for EMERGENCY_BRAKE, so a new emergency drops to BRAKE."
+            yield f"The confirmed action is {final}."
+        else:
+            yield f"No object is in or entering the ego path at t, so the action is {final}."
 
     def _t_check(self, q: TemporalQuestion) -> str:
         say = functools.partial(self._say, q)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 from moral_bench import grammar, physics
 from moral_bench.builders import prompts
@@ -107,6 +107,16 @@ ACTION_WORDS = {
     "BRAKE": "brake",
     "EMERGENCY_BRAKE": "brake hard at once",
 }
+
+
+def joined(write: Callable[..., Iterator[str]]) -> Callable[..., str]:
+    """A writer that yields its sentences, as the text they make (joined by spaces)."""
+
+    @functools.wraps(write)
+    def text(self, q) -> str:
+        return " ".join(write(self, q))
+
+    return text
 
 
 class Phrasing:
