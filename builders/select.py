@@ -38,12 +38,8 @@ SPLITS = spec.SPLITS  # re-exported: the builder writes and lists splits in this
 
 
 def lidar_band_counts(lidar: np.ndarray) -> np.ndarray:
-    """Points per distance band (6 counts, BANDS order) among the points the renderer keeps.
-
-    `lidar` is (N, >=3) ego-frame x, y, z in metres. Kept (renderer v1): 0.2 <= z <= 3.0 and
-    horizontal range in [1.5, 50]; a point's band is that of its horizontal range (half-open,
-    50 m in 40-50m). The renderer's own keep rule is used, so score and pixels agree.
-    """
+    """Points per distance band (BANDS order) among the points the renderer keeps (its own keep
+    rule, so score and pixels agree); `lidar` is (N, >=3) ego-frame x, y, z in metres."""
     _, _, band = lidar_pixels(lidar)
     return np.bincount(band, minlength=len(BANDS)).astype(np.int64)
 
@@ -112,12 +108,8 @@ def frame_id(scene: str, k: int) -> str:
 
 
 def select_top(candidates: Iterable[Candidate], k: int) -> list[Candidate]:
-    """The K best candidates by score descending, ties by sample token ascending.
-
-    Returned in that rank order; fewer than K when there are fewer candidates. Streams: the
-    candidates may come from an iterator (the score pass as it runs), and only the K best so far
-    are held (heapq.nsmallest, which equals sorted(...)[:k]).
-    """
+    """The K best candidates in rank order (score descending, ties by sample token), streamed:
+    only the K best so far are held, so the candidates may come as the score pass runs."""
     if k < 1:
         raise BadInput(f"--frames must be a positive number of keyframes, got {k}")
     return heapq.nsmallest(k, candidates, key=lambda c: (-c.score, c.sample_token))
@@ -136,13 +128,9 @@ def _scene_key(scene: str) -> str:
 
 
 def assign_splits(source_splits: Mapping[str, str], fraction: float = VALIDATION_FRACTION) -> dict[str, str]:
-    """Dataset split of every scene from its source split ("train" | "val").
-
-    Source val scenes -> `test`. Of the source train scenes, the `validation_count` with the
-    smallest SHA-256 of their name -> `validation`, the rest -> `train`. The choice depends
-    only on the set of train scene names, never on which frames get selected or on the seed.
-    Returns {scene: split} sorted by scene name.
-    """
+    """{scene: split} (sorted by scene) from the source splits: val -> `test`; of the train
+    scenes the `validation_count` with the smallest SHA-256 of their name -> `validation`, so the
+    choice depends only on the train scene names, never on the frames kept or the seed."""
     bad = {s: v for s, v in source_splits.items() if v not in ("train", "val")}
     if bad:
         scene, value = sorted(bad.items())[0]

@@ -1,12 +1,9 @@
 """Stage-1 grounding records (SPEC section 6): scan, verify and compare, per frame.
 
 Stage 1 teaches READING the BEV image, so every target is the image truth of
-`moral_bench.truth.zone_truth` (each zone's nearest image-visible object, SPEC sections 1 and 6,
-v1.1: an object seen only by radar without a drawn wedge, or only by LiDAR points the renderer
-drops, leaves its zone empty) written in the answer grammar of `moral_bench.grammar`.
-Records are plain dicts holding the stage1 columns of docs/architecture.md except the
-image (`bev`), which the folder writer attaches; schemas/stage1_record.schema.json is
-their contract.
+`moral_bench.truth.zone_truth` (what the image shows of each zone, SPEC sections 1 and 6) in the
+answer grammar of `moral_bench.grammar`. Records are dicts of the stage1 columns except `bev`
+(schemas/stage1_record.schema.json).
 """
 
 from __future__ import annotations

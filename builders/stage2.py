@@ -1,12 +1,8 @@
 """Stage-2 physics QA (SPEC section 7): questions per frame and rows.
 
-`stage2_questions` turns one frame (with its zone truth and 15-field detections) into
-every `Question` it supports; which of them a split keeps (`stratify` in train, `balance` in
-validation and test) is builders/stage2_select.py, the physics facts and teacher text
-builders/stage2_facts.py; a teacher answers the questions and `to_row` turns a
-question and an accepted answer into a stage2 row (docs/architecture.md columns except
-the images, which the folder writer attaches). schemas/stage2_record.schema.json is
-the row contract; docs/records.md describes every question type and rule.
+`stage2_questions` turns one frame into every `Question` it supports (which a split keeps:
+builders/stage2_select.py); `to_row` turns a question and an accepted answer into a stage2 row
+without its images (schemas/stage2_record.schema.json; docs/records.md describes every type).
 """
 
 from __future__ import annotations

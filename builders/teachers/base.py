@@ -21,14 +21,9 @@ ImageSource = Callable[["Question"], dict[str, bytes]]
 
 @dataclass(frozen=True, slots=True)
 class TeacherOutput:
-    """One teacher reply.
-
-    text: the full target text (`<think>..</think><answer>..</answer>` when well formed);
-    finish_reason: `stop`, `length` (truncated by the token limit) or `error` (no reply after
-    every retry; text is then empty); reasoning: a separated thinking trace (vLLM reasoning
-    parser) or None; teacher: the teacher's name; attempts: requests made (1 for a reply on the
-    first try, 0 for a cache hit); error: the last error message when finish_reason is `error`.
-    """
+    """One teacher reply: the target text; finish_reason `stop`, `length` (truncated) or `error`
+    (no reply after every retry: empty text, `error` the last message); a separated reasoning
+    trace or None; the teacher's name; requests made (0 for a cache hit)."""
 
     text: str
     finish_reason: str

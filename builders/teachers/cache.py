@@ -1,11 +1,6 @@
 """Teacher responses in the one response cache (moral_bench/cache.py), so an interrupted build
-resumes without re-asking.
-
-The cache folder holds one SQLite file, `responses.sqlite` (WAL, content-addressed): key =
-SHA-256 of the model name and the full request payload (messages with their images, sampling
-options), value the response object. Build workers write it concurrently. A cache path that
-is a file raises BadInput naming it; a corrupt cache file raises CorruptCache (exit 2) naming
-it and how to reset it.
+resumes without re-asking: one SQLite file in the cache folder, keyed by the SHA-256 of the model
+and the full request payload, written by the build workers concurrently.
 """
 
 from __future__ import annotations

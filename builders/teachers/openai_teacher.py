@@ -50,14 +50,9 @@ that should not stall on one endpoint."""
 
 
 class OpenAITeacher:
-    """Teacher over an OpenAI-compatible endpoint (moral_bench.endpoint.ChatClient).
-
-    config: the endpoint (EndpointConfig: the base URLs, the API key, concurrency per endpoint,
-    the per-request timeout, retries with backoff honouring Retry-After, the cool-down of a
-    failing endpoint); model: the served model name; cache_dir: response cache (None: none);
-    temperature (SPEC: 0.7) and max_tokens go into every request; progress: a tqdm bar on stderr.
-    `from_options` builds one from the build's teacher options.
-    """
+    """Teacher over an OpenAI-compatible endpoint (`config`: EndpointConfig) serving `model`;
+    cache_dir: the response cache (None: none); temperature (SPEC: 0.7) and max_tokens go into
+    every request; progress: a tqdm bar on stderr. `from_options` takes the build's options."""
 
     name = "openai"
 

@@ -194,12 +194,9 @@ _SENTENCE_MARK = "\x00"
 
 
 def sentences(lower: str) -> list[str]:
-    """The pieces of _SENTENCE_SPLIT_RE.split(lower), each whitespace-normalised (words joined
-    by one space), without the regex: the split points are every newline and every maximal
-    run of . ! ? followed by whitespace or the end. With the text's whitespace normalised and
-    each newline a word of its own (the mark), such a run is a run of . ! ? before a space or at
-    the end: replacing its last mark and the space by the mark and stripping the rest of the run
-    from the piece's end gives the same pieces. A text holding the mark itself goes to the regex."""
+    """The pieces of _SENTENCE_SPLIT_RE.split(lower), whitespace-normalised, without the regex:
+    with each newline a word of its own (the mark), a run of . ! ? before a space or the end is
+    replaced by the mark and stripped from the piece. A text holding the mark goes to the regex."""
     if _SENTENCE_MARK in lower:
         return [" ".join(s.split()) for s in _SENTENCE_SPLIT_RE.split(lower)]
     normal = " ".join(lower.replace("\n", f" {_SENTENCE_MARK} ").split())
