@@ -3,17 +3,14 @@
 Passes over the keyframes (each in worker processes when workers > 1, chunks of 8 frames;
 every worker opens the Source once):
 
-1. score (only when K < keyframes): extract -> drawn_wedges -> quality score; keep the top K.
-2. process: extract -> drawn_wedges -> render_bev -> encode_png -> zone_truth -> detections
-   -> stage-1 records -> stage-2 questions. Each frame's heavy results (BEV PNG, camera JPEG
-   bytes, rows, questions) go to one temporary spill file, so memory stays flat in the
-   number of frames; only question keys (id, type, truth action) come back for stratification.
-3. answer: stage-2 questions are chosen per split (main process: `stage2_select.stratify` in train,
-   `stage2_select.balance` with n per question type in validation and test), then the teacher
-   answers each chunk's kept questions in one call, the 11 rejection criteria check every
-   answer, accepted ones become rows that come back in folder order (`imap`, either engine).
+1. score (only when K < keyframes): the quality score of each keyframe; keep the top K.
+2. process: render, truth, detections, stage-1 records and stage-2 questions of each frame; its
+   heavy results go to a spill file (memory stays flat), only question keys come back.
+3. answer: the questions kept per split (stage2_select: `stratify` in train, `balance` in
+   validation and test) are answered by the teacher and checked by the rejection criteria;
+   accepted rows come back in folder order.
 4. write (main process, as pass 3's rows come): frames, stage-1 and stage-2 rows stream into
-   parquet shards; then the rejection report, the card and the manifest (`Manifest`).
+   parquet shards; then the rejection report, the card and the manifest.
 5. temporal (--temporal only, builders/temporal_build.py): the `stage2-temporal` config's shards.
 
 Determinism: every output is ordered by stable keys (split, scene, keyframe index, record

@@ -184,11 +184,10 @@ class _Ask:
 def _question(ctx: _Context, ask: _Ask) -> Question:
     frame, question_type, k, target, cf = ctx.frame, ask.question_type, ask.k, ask.target, ask.cf
     token = frame.sample_token
-    telemetry = ctx.telemetry
     text = prompts.pick(prompts.QUESTIONS[question_type], ctx.seed, token, question_type, k).format(
         **ask.slots
     )
-    student = prompts.student_prompt_stage2(telemetry, text, question_type)
+    student = prompts.student_prompt_stage2(ctx.telemetry, text, question_type)
     physics_parts = [ctx.physics_text]
     if cf is not None:
         label = f"counterfactual ({cf.label})"
@@ -207,7 +206,7 @@ def _question(ctx: _Context, ask: _Ask) -> Question:
         scene=frame.scene,
         question_type=question_type,
         k=k,
-        telemetry=telemetry,
+        telemetry=ctx.telemetry,
         ego_speed_mps=frame.telemetry.speed_mps,
         steering_deg=frame.telemetry.steering_deg,
         yaw_rate_rps=frame.telemetry.yaw_rate_rps,

@@ -338,16 +338,11 @@ class VariantWriters:
             bev = inputs["bev"]
             self.bev_sha256[v.name][frame_id] = hashlib.sha256(bev).hexdigest() if bev is not None else None
             bev_cell = self._image_cell(bev) if bev is not None else None
-            if "stage1" in v.configs:
-                for row in heavy["stage1"]:
-                    self.writers[v.config("stage1")].write(
-                        variant_row(row, clean_telemetry, inputs, bev_cell, None)
-                    )
-            if "stage2" in v.configs:
-                for row in heavy["stage2"]:
-                    self.writers[v.config("stage2")].write(
-                        variant_row(dict(row, cam_front=None), clean_telemetry, inputs, bev_cell, cam_cell)
-                    )
+            for stage in v.configs:
+                camera = {"cam_front": None} if stage == "stage2" else {}  # stage-2 rows show the camera
+                for row in heavy[stage]:
+                    shown = variant_row({**row, **camera}, clean_telemetry, inputs, bev_cell, cam_cell)
+                    self.writers[v.config(stage)].write(shown)
 
     def close(self, rows: dict, num_bytes: dict) -> None:
         close_writers(self.writers, self.split, rows, num_bytes)
