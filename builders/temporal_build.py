@@ -168,7 +168,9 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_repl
         if not failed:
             _, pngs, cam, shown = built[i]
             row = temporal_records.to_row(q, output.text, output.teacher)
-            row = temporal_records.with_images(row, pngs, cam, folder.image_cell)
+            row.update(
+                bev_sequence=[folder.image_cell(png) for png in pngs], cam_front=folder.image_cell(cam)
+            )
             r.rows.append(row)
             for v in variants.temporal_variants(worker.variants) if shown is not None else ():
                 clean = variants.temporal_variant_row(row, q.telemetry, shown[v.name], folder.image_cell)

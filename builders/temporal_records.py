@@ -15,7 +15,7 @@ import functools
 import math
 import re
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from moral_bench import detections, physics, render, temporal, truth
@@ -426,8 +426,3 @@ def to_row(question: TemporalQuestion, text: str, teacher: str) -> dict:
         "truth_outcome": question.truth_outcome,
         "teacher": teacher,
     }
-
-
-def with_images(row: Mapping, images: Sequence[bytes], cam_front: bytes, cell) -> dict:
-    """`row` with its K BEV PNGs and CAM_FRONT JPEG as image cells (`cell`: folder.image_cell)."""
-    return dict(row, bev_sequence=[cell(png) for png in images], cam_front=cell(cam_front))

@@ -149,15 +149,8 @@ class OpenAITeacher:
 
         with ThreadPoolExecutor(max_workers=min(len(questions), client.capacity)) as pool:
             futures = [pool.submit(self._one, client, q, images) for q in questions]
-            bar = tqdm(
-                total=len(futures), desc="teacher", unit="q", file=sys.stderr, disable=not self.progress
-            )
-            outputs = []
-            for future in futures:
-                outputs.append(future.result())
-                bar.update(1)
-            bar.close()
-        return outputs
+            bar = tqdm(futures, desc="teacher", unit="q", file=sys.stderr, disable=not self.progress)
+            return [future.result() for future in bar]
 
     def _one(self, client: endpoint.ChatClient, question, images: ImageSource | None) -> TeacherOutput:
         payload = self.payload(question, images)
