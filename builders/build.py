@@ -274,10 +274,8 @@ def _by_split(
 ) -> dict[str, list[FrameResult]]:
     """Frames per split (SPLITS order), each in (scene, keyframe index) order."""
     by_split: dict[str, list[FrameResult]] = {s: [] for s in select.SPLITS}
-    for r in results:
+    for r in sorted(results, key=lambda r: (r.scene, r.k)):
         by_split[scene_splits[r.scene]].append(r)
-    for split_frames in by_split.values():
-        split_frames.sort(key=lambda r: (r.scene, r.k))
     return by_split
 
 

@@ -115,14 +115,11 @@ class BuildConfig:
             raise BadInput(f"--seed must be an integer, got {self.seed!r}")
         if not isinstance(self.teacher, str) or not self.teacher:
             raise BadInput(f"--teacher must name a teacher, got {self.teacher!r}")
-        if self.teacher_options is None:
-            object.__setattr__(self, "teacher_options", {})
-        elif not isinstance(self.teacher_options, Mapping):
+        if self.teacher_options is not None and not isinstance(self.teacher_options, Mapping):
             raise BadInput(
                 f"teacher options must be a mapping of names to values, got {self.teacher_options!r}"
             )
-        else:
-            object.__setattr__(self, "teacher_options", dict(self.teacher_options))
+        object.__setattr__(self, "teacher_options", dict(self.teacher_options or {}))
         if not isinstance(self.temporal, bool):
             raise BadInput(f"--temporal is a flag (True or False), got {self.temporal!r}")
         if self.engine not in ENGINES:

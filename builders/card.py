@@ -1,9 +1,8 @@
 """The dataset card (README.md) of a built folder: YAML front matter for `load_dataset` + prose.
 
-The YAML declares the three configs (stage1 default, stage2, frames) with their split globs
-and `dataset_info` features, so ClassLabel and Image columns come back typed; the prose says
-what every column means, how the folder was built, its versions and its known limitations.
-The text is a pure function of the build's facts: the same build gives the same bytes.
+The YAML declares the configs with their split globs and `dataset_info` features (so ClassLabel
+and Image columns come back typed); the prose says what every column means, how the folder was
+built and its limitations. The text is a pure function of the build's facts.
 """
 
 from __future__ import annotations

@@ -26,11 +26,8 @@ REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 @dataclass(frozen=True)
 class Operation:
-    """One hub operation. kind: create_repo | upload | create_tag.
-
-    upload: `path` folder-relative, `bytes` and `sha256` of the file; create_repo: `private`;
-    create_tag: `tag` and the `revision` it points at (the upload's commit).
-    """
+    """One hub operation: create_repo (`private`), upload (folder-relative `path`, its `bytes` and
+    `sha256`) or create_tag (`tag`, on the upload's commit)."""
 
     kind: str
     repo: str
@@ -112,12 +109,8 @@ def publish(
     dry_run: bool = False,
     api=None,
 ) -> list[Operation]:
-    """Publish a verified folder: create the repo, upload the files, tag the commit.
-
-    dry_run: only compute and return the operations (no network, no token needed).
-    api: an `huggingface_hub.HfApi`-like client (default: HfApi with the resolved token).
-    Returns the operations performed (or, with dry_run, those that would be).
-    """
+    """Publish a verified folder (create the repo, upload the files, tag the commit) through `api`
+    (default: HfApi with the resolved token); returns the operations, only computed with dry_run."""
     ops = plan(folder, repo, tag, private)
     if dry_run:
         return ops

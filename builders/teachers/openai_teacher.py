@@ -113,11 +113,9 @@ class OpenAITeacher:
         }
 
     def check_endpoint(self, list_timeout_s: float) -> None:
-        """TeacherError (exit 2) unless every endpoint answers GET /models within
-        `list_timeout_s` and serves the model: run before any heavy work, as the judge checks its
-        endpoint, so a server that is down or slow to accept is not found out minutes later as
-        rejected answers. Messages carry no server text (it may echo the key). A client of its
-        own, closed after: the teacher itself stays free of connections (workers get copies)."""
+        """TeacherError (exit 2) unless every endpoint answers GET /models within `list_timeout_s`
+        and serves the model, before any heavy work; messages carry no server text (it may echo
+        the key). A client of its own, closed after: the teacher stays free of connections."""
         client = endpoint.ChatClient(self.config)
         try:
             listed = client.served_models(list_timeout_s)

@@ -1,9 +1,5 @@
-"""The template teacher's chains of thought for the temporal questions (SPEC section 14).
-
-The five sections and the answer lines of T1 track_closing, T2 zone_history and T3
-decision_confirmed, written from the temporal truth a TemporalQuestion holds. The numbers follow
-the same leak rule as stage 2 (distances on the 0.5 m grid within their band, speeds on the
-0.5 m/s grid, TTCs to 0.1 s), and every phrasing is picked by the seeded stable hash.
+"""The template teacher's chains of thought for the temporal questions (SPEC section 14): the
+sections and answers of T1, T2 and T3 from a TemporalQuestion's truth, under stage 2's leak rule.
 """
 
 from __future__ import annotations

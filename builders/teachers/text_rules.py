@@ -1,9 +1,6 @@
 """The text rules of the stage-2 rejection gate: answer and reasoning blocks, non-English text,
-repetition loops and sentences.
-
-Stricter than the scorer's rules in moral_bench/degeneration.py (which they start from), because
-a training target must not teach a loop or another language; docs/records.md ("Rejection
-criteria") writes the exact rules.
+repetition loops and sentences. Stricter than the scorer's (moral_bench/degeneration.py), as a
+training target must not teach a loop or another language (docs/records.md).
 """
 
 from __future__ import annotations
