@@ -40,7 +40,7 @@ T1, T2, T3 = TEMPORAL_QUESTION_TYPES
 EB = "EMERGENCY_BRAKE"
 
 
-def sequence_images(frames: Sequence[Frame]) -> list[bytes]:
+def sequence_images(frames: Sequence[Frame], rings: bool = True) -> list[bytes]:
     """The K PNGs of a temporal record, oldest first: `frames` are the K keyframes (oldest first,
     the current one last); each is drawn by renderer v1 in the ego frame of the last one. The last
     image is the current keyframe's own BEV (the stage2 `bev` bytes of that keyframe)."""
@@ -50,7 +50,7 @@ def sequence_images(frames: Sequence[Frame]) -> list[bytes]:
     images = []
     for frame in frames:
         moved = frame if frame is current else temporal.into_ego_frame(frame, current)
-        images.append(render.encode_png(render.render_bev(moved)))
+        images.append(render.encode_png(render.render_bev(moved, rings=rings)))
     return images
 
 

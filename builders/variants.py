@@ -258,8 +258,8 @@ def _shown_inputs(v: Variant, frames: Sequence[Frame], clean: Sequence[bytes], d
     """One variant's inputs of a record's K keyframes (oldest first, t last; K = 1 for a single
     frame): {"images": the K PNGs (each drawn in the ego frame of t) or None, "cam": bool,
     "telemetry": text at t, "detections": text or None}; `clean` where the images are untouched."""
-    from moral_bench import render, temporal
     from moral_bench.builders.stage2_facts import detections_text
+    from moral_bench.builders.temporal_records import sequence_images
 
     shown = [v.apply(f, seed) for f in frames]
     if v.images != "bev+cam":
@@ -269,13 +269,7 @@ def _shown_inputs(v: Variant, frames: Sequence[Frame], clean: Sequence[bytes], d
     ):
         images = list(clean)  # prompt or telemetry variants
     else:
-        current = shown[-1]
-        images = [
-            render.encode_png(
-                render.render_bev(s if s is current else temporal.into_ego_frame(s, current), rings=v.rings)
-            )
-            for s in shown
-        ]
+        images = sequence_images(shown, v.rings)
     return {
         "images": images,
         "cam": v.images != "none",
