@@ -124,11 +124,9 @@ def card_facts(
 
 
 def front_matter(facts: CardFacts) -> dict:
-    """The YAML header: configs with data_files for every non-empty split, dataset_info features;
-    the variant configs (`stage1-no_lidar`, ...) after the three, declared like their stage's.
-
-    A config without any row (e.g. stage2 when the teacher's every answer was rejected) is not
-    declared: a config whose globs match nothing would make loading it fail obscurely."""
+    """The YAML header: each config (the variant configs last) with data_files for its non-empty
+    splits and its dataset_info. A config without rows is not declared: globs that match nothing
+    would make loading it fail obscurely."""
     configs, infos = [], []
     for config in [*CONFIGS, *(c for c in facts.rows if c not in CONFIGS)]:
         splits = [s for s in SPLITS if facts.rows[config].get(s, 0) > 0]
@@ -224,10 +222,8 @@ def _mix_shortfall(split: str, summary: EvalSplitSummary, qt: str) -> str:
 
 
 def eval_set_section(facts: CardFacts) -> str:
-    """The card's "Evaluation set" section: n, the records built per question type, and the
-    action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1):
-    v1.2 adds the mix requested (--action-mix), the target beside the achieved counts and any
-    shortfall of an action."""
+    """The card's "Evaluation set" section (SPEC 7, v1.1, v1.2): per evaluation split n, the records
+    per question type and the Q5/Q8 action mix beside its target, with any shortfall."""
     rule = (
         f"n = {facts.eval_per_type} (`--eval-per-type {facts.eval_per_type}`)"
         if facts.eval_per_type is not None

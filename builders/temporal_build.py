@@ -142,9 +142,8 @@ def _inputs(worker, cache: FrameCache, token: str) -> tuple:
 
 
 def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_replies) -> list[KeyframeResult]:
-    """The temporal pass over a chunk of record keyframes (the body of `Worker.temporal_rows`:
-    `worker` gives the source, teacher, seed, splits, variants and --skip-bad-frames;
-    `require_replies(outputs)` fails the build on requests that got no reply)."""
+    """The temporal pass over a chunk of record keyframes (`Worker.temporal_rows`; `require_replies`
+    fails the build on requests that got no reply)."""
     built = [_inputs(worker, cache, token) for token in tokens]
     pending = [(i, q) for i, (qs, _, _, _) in enumerate(built) for q in qs]
     images_of = {q.id: built[i] for i, q in pending}
@@ -204,10 +203,9 @@ class TemporalBuilt:
 def run(
     runner, root: Path, scene_of: Mapping[str, str], splits: Mapping[str, str], built, sum_endpoints
 ) -> TemporalBuilt:
-    """The temporal pass over the record keyframes (`scene_of`: sample token -> scene, in source
-    order; `splits`: scene -> split): rows streamed into `root`/stage2-temporal/, rejections added
-    to the build's report, rows, bytes and endpoint counters to its stats (`built`: build._Built;
-    `sum_endpoints`: build._sum_endpoints)."""
+    """The temporal pass over the record keyframes (`scene_of`: token -> scene, in source order):
+    rows streamed into `root`, rejections, rows, bytes and endpoint counters added to `built`'s
+    report and stats (`built`: build._Built; `sum_endpoints`: build._sum_endpoints)."""
     out, endpoints = TemporalBuilt(), []
     shown = variants.temporal_variants(variants.parse_variants(tuple(built.init.variant_names)))
     stats = built.stats  # the configs beside the single-frame ones, for the card and manifest
