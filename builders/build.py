@@ -392,9 +392,7 @@ def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
         scenes=dict(init.splits),
         rows={c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in _configs(built)},
         action_mix=config.action_mix,  # the truth-action mix of the evaluation decision records
-        # the option (null = min(288, frames of the split)) and, per evaluation split, the n
-        # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix, the
-        # mix aimed at and the records of an action the split could not supply)
+        # the option (null = min(288, frames of the split)), then each evaluation split's EvalSplitSummary
         eval_per_type={
             "requested": config.eval_per_type,
             **{s: summary.as_dict() for s, summary in built.eval_summaries.items()},

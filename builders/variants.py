@@ -314,13 +314,12 @@ class VariantWriters:
 
         self.split = split
         self.variants = tuple(variants) if split in VARIANT_SPLITS else ()
-        self.writers = {}
-        for v in self.variants:
-            for stage in v.configs:
-                # a --temporal build's stage2 rows carry truth_outcome: its variants' rows too
-                self.writers[v.config(stage)] = folder.ShardWriter(
-                    root, v.config(stage), split, temporal=temporal
-                )
+        # a --temporal build's stage2 rows carry truth_outcome: its variants' rows too
+        self.writers = {
+            v.config(stage): folder.ShardWriter(root, v.config(stage), split, temporal=temporal)
+            for v in self.variants
+            for stage in v.configs
+        }
         self.bev_sha256: dict[str, dict[str, str | None]] = {v.name: {} for v in self.variants}
         self._image_cell = folder.image_cell
 

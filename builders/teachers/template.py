@@ -31,7 +31,6 @@ from moral_bench.builders.teachers.template_words import (
     plural,
     ttc,
 )
-from moral_bench.records import ZoneTruth
 from moral_bench.spec import TEMPORAL_QUESTION_TYPES, THINK_SECTIONS, TTC_THRESHOLDS_S, WET_TTC_SCALE, ZONES
 
 
@@ -104,20 +103,6 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 wet=f"{wet:.1f}",
             )
 
-    def _zone_sentence(self, q: Question, zone: str, t: ZoneTruth) -> str:
-        return self._say(
-            q,
-            f"zone-{zone}",
-            "{zone}: the nearest return is {cls} in the {band} ring, {dist} away, with {wedge}.",
-            "In {zone} {cls} sits in the {band} ring, {dist} out, showing {wedge}.",
-            "{zone} holds {cls} at {dist} ({band}) with {wedge}.",
-            zone=zone,
-            cls=a_noun(t.cls),
-            band=t.band,
-            dist=dist(t),
-            wedge=WEDGE_WORDS[t.wedge],
-        )
-
     def _observe_intro(self, q: Question, asked: Sequence[str]) -> str:
         """The first [OBSERVE_BEV] sentence: the zones asked (Q2), or what the BEV shows."""
         say = functools.partial(self._say, q)
@@ -155,8 +140,19 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         by_token = {o.token: o.object_id for o in q.objects}
         detections = {d["object_id"]: d for d in q.detections}
         for z in occupied:
-            yield self._zone_sentence(q, z, zones[z])
-            detection = detections.get(by_token.get(zones[z].object_token))
+            t = zones[z]
+            yield say(
+                f"zone-{z}",
+                "{zone}: the nearest return is {cls} in the {band} ring, {dist} away, with {wedge}.",
+                "In {zone} {cls} sits in the {band} ring, {dist} out, showing {wedge}.",
+                "{zone} holds {cls} at {dist} ({band}) with {wedge}.",
+                zone=z,
+                cls=a_noun(t.cls),
+                band=t.band,
+                dist=dist(t),
+                wedge=WEDGE_WORDS[t.wedge],
+            )
+            detection = detections.get(by_token.get(t.object_token))
             if detection is not None and detection["velocity_mps"] is not None:
                 yield say(
                     f"radar-{z}",
