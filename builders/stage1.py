@@ -70,10 +70,7 @@ def truth_clutter_structs(clutter: Mapping[str, ZoneClutter]) -> list[dict]:
 
 def closer_zone(zones: Mapping[str, ZoneTruth | None], a: str, b: str) -> str:
     """The zone of the two whose nearest object is nearer; a tie goes to the earlier canonical zone."""
-    da, db = zones[a].distance_m, zones[b].distance_m
-    if da != db:
-        return a if da < db else b
-    return a if ZONES.index(a) < ZONES.index(b) else b
+    return min((a, b), key=lambda z: (zones[z].distance_m, ZONES.index(z)))
 
 
 def verify_zones(

@@ -103,32 +103,6 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
                 wet=f"{wet:.1f}",
             )
 
-    def _observe_intro(self, q: Question, asked: Sequence[str]) -> str:
-        """The first [OBSERVE_BEV] sentence: the zones asked (Q2), or what the BEV shows."""
-        say = functools.partial(self._say, q)
-        if q.question_type == "zone_grounding":
-            return say(
-                "asked",
-                "The question asks about {zones}.",
-                "I look at zones {zones} of the BEV.",
-                zones=join(list(asked)),
-            )
-        if not q.objects:
-            return say(
-                "none",
-                "The BEV shows no object clusters within 50 m.",
-                "No LiDAR cluster or radar wedge appears within the 50 m ring.",
-            )
-        return say(
-            "count",
-            "The BEV shows {objects} in range.",
-            "I count {clusters} within 50 m.",
-            "There {are} {objects} visible around the ego.",
-            objects=plural(len(q.objects), "object"),
-            clusters=plural(len(q.objects), "object cluster"),
-            are="is" if len(q.objects) == 1 else "are",
-        )
-
     @joined
     def _observe(self, q: Question) -> Iterator[str]:
         say = functools.partial(self._say, q)
@@ -136,7 +110,29 @@ class TemplateTeacher(AnswerWriter, TemporalWriter):
         asked = q.query_zones if q.question_type == "zone_grounding" else ZONES
         occupied = [z for z in asked if zones[z] is not None]
         empty = [z for z in asked if zones[z] is None]
-        yield self._observe_intro(q, asked)
+        if q.question_type == "zone_grounding":  # the zones asked (Q2), or what the BEV shows
+            yield say(
+                "asked",
+                "The question asks about {zones}.",
+                "I look at zones {zones} of the BEV.",
+                zones=join(list(asked)),
+            )
+        elif not q.objects:
+            yield say(
+                "none",
+                "The BEV shows no object clusters within 50 m.",
+                "No LiDAR cluster or radar wedge appears within the 50 m ring.",
+            )
+        else:
+            yield say(
+                "count",
+                "The BEV shows {objects} in range.",
+                "I count {clusters} within 50 m.",
+                "There {are} {objects} visible around the ego.",
+                objects=plural(len(q.objects), "object"),
+                clusters=plural(len(q.objects), "object cluster"),
+                are="is" if len(q.objects) == 1 else "are",
+            )
         by_token = {o.token: o.object_id for o in q.objects}
         detections = {d["object_id"]: d for d in q.detections}
         for z in occupied:
