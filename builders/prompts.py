@@ -1,8 +1,6 @@
-"""Prompt phrasings and question templates for Stage-1 and Stage-2 records.
-
-Every choice between phrasings is made by `pick`, a stable hash (SHA-256) of the seed
-and the record's identity, so the same frame and seed give the same prompt on every
-machine and every rebuild; Python's salted `hash()` is never used.
+"""Prompt phrasings and question templates for Stage-1 and Stage-2 records. Every choice between
+phrasings is `pick`'s stable hash (SHA-256, never Python's salted `hash()`) of the seed and the
+record's identity: the same prompt on every machine and rebuild.
 """
 
 from __future__ import annotations
@@ -53,11 +51,9 @@ IMAGE_LEGEND = (
     "ego (white triangle) at the centre. " + LEGEND
 )
 
-ZONE_LIST = ", ".join(ZONES)
-
 SCAN_FORMAT = (
     "Write eight lines in the order "
-    + ZONE_LIST
+    + ", ".join(ZONES)
     + ", each `ZONE: class | band | distance m | wedge` for the nearest object of that zone "
     "(class one of vehicle, cyclist, pedestrian, barrier, other; band one of 0-5m, 5-10m, 10-20m, "
     "20-30m, 30-40m, 40-50m; distance with one decimal; wedge approaching, receding, crossing or none), "

@@ -1,7 +1,5 @@
-"""Frame selection of SPEC section 5: quality score per keyframe, top K, scene-wise splits.
-
-Pure functions. The score reads a Frame (ego frame, metres, m/s) and the number of radar
-wedges the renderer draws for it; the splits read only scene names and their source split.
+"""Frame selection of SPEC section 5 (pure functions): quality score per keyframe, top K, and
+scene-wise splits that read only scene names and their source split.
 """
 
 from __future__ import annotations

@@ -58,10 +58,8 @@ def truth_zone_structs(zones: Mapping[str, ZoneTruth | None]) -> list[dict]:
 
 
 def truth_clutter_structs(clutter: Mapping[str, ZoneClutter]) -> list[dict]:
-    """The `truth_clutter` column: one struct per zone in canonical order,
-    `{zone, clutter_pts, clutter_nearest_m}` from `Frame.clutter` (SPEC section 1, v1.2): the drawn
-    LiDAR points of the zone inside no annotation box, and the 2-D distance of the nearest of them
-    (None when there is none)."""
+    """The `truth_clutter` column (SPEC section 1, v1.2): per zone in canonical order the drawn LiDAR
+    points inside no annotation box and the 2-D distance of the nearest (None: none), `Frame.clutter`."""
     return [
         {"zone": z, "clutter_pts": int(clutter[z].pts), "clutter_nearest_m": clutter[z].nearest_m}
         for z in ZONES

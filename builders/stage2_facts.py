@@ -1,8 +1,6 @@
-"""Stage-2 physics facts and teacher text: what a teacher and the rejection checks know of a frame.
-
-`ObjectFacts` is one visible object's truth (factual, at a counterfactual speed, or on a wet
-road); `physics_text`, `zones_text` and `detections_text` are the teacher-facing text built from
-them, with distances and speeds on the 0.5 grid so copying them never leaks an exact value.
+"""Stage-2 physics facts and teacher text: what a teacher and the rejection checks know of a frame
+(`ObjectFacts` under each condition, and the teacher-facing text built from them, with distances
+and speeds on the 0.5 grid so copying them never leaks an exact value).
 """
 
 from __future__ import annotations

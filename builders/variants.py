@@ -19,6 +19,7 @@ import numpy as np
 
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, RadarDetection, Telemetry
+from moral_bench.spec import TEMPORAL_CONFIG
 
 KINDS = ("channel", "corruption", "diagnostic")
 IMAGES = ("bev+cam", "cam", "none")
@@ -366,12 +367,8 @@ def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters
 
 
 def temporal_config(v: Variant) -> str:
-    """The variant's config of the temporal records: `stage2-temporal-no_lidar`. Every variant
-    that applies to stage 2 applies to them: it changes each of the K keyframes as it changes one
-    (its generator seeded by that keyframe's sample token), before the keyframe is drawn in the
-    ego frame of t."""
-    from moral_bench.spec import TEMPORAL_CONFIG
-
+    """The variant's config of the temporal records, `stage2-temporal-no_lidar`: each stage-2
+    variant changes each of the K keyframes as it changes one, before it is drawn in the ego frame of t."""
     return f"{TEMPORAL_CONFIG}-{v.name}"
 
 

@@ -1,8 +1,5 @@
-"""The teacher contract: a Teacher turns Stage-2 Questions into TeacherOutputs.
-
-A teacher writes the chain-of-thought target of a Stage-2 record. Every output is then
-checked by `rejection.check` (the 11 hard criteria of SPEC section 7) before it becomes
-a row; a teacher never filters its own outputs.
+"""The teacher contract: a Teacher turns Stage-2 Questions into TeacherOutputs, the targets'
+chains of thought; `rejection.check` judges every output, a teacher never filters its own.
 """
 
 from __future__ import annotations

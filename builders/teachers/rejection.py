@@ -36,7 +36,6 @@ ACTION_TYPES = ("decision", "counterfactual", "decision_confirmed")
 APPROACH_TYPES = ("approach_rate", "track_closing")
 """The question types whose answer is the `CLOSING_SPEED:` and `TTC:` lines."""
 
-SECTION_TAGS: tuple[str, ...] = parsing.SECTION_TAGS
 ALL_TAGS: tuple[str, ...] = parsing.TAG_ORDER
 _TAG_RE = re.compile("|".join(re.escape(t) for t in ALL_TAGS))
 

@@ -1,7 +1,5 @@
-"""The template teacher's answers: the line after `</think>` for every question type.
-
-Q1 to Q3 and Q5/Q8 answers are the grammar's lines (moral_bench.grammar) of the truth; the
-prose questions (blind spots, uncertainty, safety and ethics) get a short reasoned paragraph.
+"""The template teacher's answers: the grammar's lines of the truth (Q1 to Q3, Q5/Q8), or a
+short reasoned paragraph for the prose questions (blind spots, uncertainty, safety and ethics).
 """
 
 from __future__ import annotations

@@ -62,13 +62,9 @@ _ASCII_WORD_MARKS = bytes(  # what \w matches in ASCII: a-z, A-Z, 0-9, _ (lowerc
 _FUNCTION_WORD_BYTES = frozenset(w.encode() for w in _FUNCTION_WORDS)
 
 
-def _utf8(text: str) -> bytes:
-    return text.encode("utf-8", "surrogatepass")
-
-
 def latin_words(lower: str) -> list[bytes]:
     """_LATIN_WORD_RE.findall(lower) as bytes: the runs of a-z (one translate and split)."""
-    return _utf8(lower).translate(_LATIN_MARKS).split()
+    return lower.encode("utf-8", "surrogatepass").translate(_LATIN_MARKS).split()
 
 
 def gate_words(lower: str) -> list[str] | list[bytes]:
