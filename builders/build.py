@@ -179,7 +179,12 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
     eval_set = stage2_select.EvalSetConfig(config.eval_per_type, config.action_mix)
     tasks, keys, task_splits, chosen = [], [], [], {}
     for split, split_frames in by_split.items():
-        chosen[split] = _choose_questions(split, split_frames, eval_set, config.seed)
+        # the questions sent to the teacher (SPEC section 7): n per type in validation and test
+        asked, n = [q for r in split_frames for q in r.questions], eval_set.n(len(split_frames))
+        if split in stage2_select.EVAL_SPLITS:
+            chosen[split] = stage2_select.balance(asked, n, config.seed, eval_set.action_mix)
+        else:
+            chosen[split] = stage2_select.stratify(asked, config.seed)
         kept = {q.id for q in chosen[split]}
         for r in split_frames:
             questions = [q for q in r.questions if q.id in kept]
@@ -255,18 +260,6 @@ def _require_stage2_rows(
         f"({sum(len(by_split[s]) for s in empty)} frames; rejections: {top or 'none'}); "
         "check the teacher endpoint and its outputs (rejection criteria: SPEC section 7)"
     )
-
-
-def _choose_questions(
-    split: str, split_frames: Sequence[FrameResult], eval_set: stage2_select.EvalSetConfig, seed: int
-) -> list[QuestionKey]:
-    """The stage-2 questions of one split sent to the teacher (SPEC section 7): `train` keeps
-    several per frame, Q5/Q8 stratified by action; validation and test keep n per question type,
-    Q5 drawn by the eval set's action mix."""
-    questions = [q for r in split_frames for q in r.questions]
-    if split in stage2_select.EVAL_SPLITS:
-        return stage2_select.balance(questions, eval_set.n(len(split_frames)), seed, eval_set.action_mix)
-    return stage2_select.stratify(questions, seed)
 
 
 def _by_split(

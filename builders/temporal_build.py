@@ -113,13 +113,6 @@ class KeyframeResult:
     variant_rows: dict[str, list[dict]] = field(default_factory=dict)  # variant config -> rows
 
 
-def _cam_front(frame: Frame) -> bytes:
-    path = frame.cameras.get("CAM_FRONT")
-    if path is None:
-        raise DatasetError(f"sample {frame.sample_token}: no CAM_FRONT image in the dataroot")
-    return source_checks.read_camera(path, frame.sample_token, CAMERA_CHANNELS[0])
-
-
 def _inputs(worker, cache: FrameCache, token: str) -> tuple:
     """(questions, K PNGs, CAM_FRONT JPEG, the variants' inputs or None) of one record keyframe;
     ([], [], b"", None) for one whose source file fails its check under --skip-bad-frames."""
@@ -138,7 +131,10 @@ def _inputs(worker, cache: FrameCache, token: str) -> tuple:
     if worker.variants and worker.splits[scene] in variants.VARIANT_SPLITS:
         dets = detections.detections(current)
         shown = variants.render_temporal_variants(worker.variants, frames, pngs, dets, worker.seed)
-    return questions, pngs, _cam_front(current), shown
+    path = current.cameras.get("CAM_FRONT")
+    if path is None:
+        raise DatasetError(f"sample {current.sample_token}: no CAM_FRONT image in the dataroot")
+    return questions, pngs, source_checks.read_camera(path, current.sample_token, CAMERA_CHANNELS[0]), shown
 
 
 def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_replies) -> list[KeyframeResult]:

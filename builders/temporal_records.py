@@ -259,12 +259,6 @@ def _tracks(kf: Keyframe, facts: Sequence[ObjectFacts]) -> tuple[list[Track], li
     return closing, history
 
 
-def _t1_targets(candidates: Sequence[Track]) -> list[Track]:
-    return threat_and_nearest(
-        candidates, [t.ttc_s for t in candidates], [t.now.distance_m for t in candidates]
-    )
-
-
 def _t2_targets(candidates: Sequence[Track]) -> list[Track]:
     out = list(candidates[:1])
     moved = next((t for t in candidates if t.zone_then != t.now.zone), None)
@@ -284,7 +278,8 @@ def temporal_questions(kf: Keyframe, seed: int) -> list[TemporalQuestion]:
     zone_lines = zones_text(truth.zone_truth(current, wedges))
     context = (detections_text(dets), physics_text(current.telemetry.speed_mps, facts, zone_lines, "at t"))
     closing, history = _tracks(kf, facts)
-    asks: list[tuple[str, int, Track | None]] = [(T1, k, t) for k, t in enumerate(_t1_targets(closing))]
+    t1 = threat_and_nearest(closing, [t.ttc_s for t in closing], [t.now.distance_m for t in closing])
+    asks: list[tuple[str, int, Track | None]] = [(T1, k, t) for k, t in enumerate(t1)]
     asks += [(T2, k, t) for k, t in enumerate(_t2_targets(history))]
     asks.append((T3, 0, None))
     confirmed = {o.instance_token for o in previous.visible_objects if o.path_threat and o.action == EB}

@@ -284,14 +284,6 @@ def _ttc_agrees(stated: float, truth: float) -> bool:
     return ttc_within(stated, truth)
 
 
-def _zone_lines_ok(answer: str, query_zones: Iterable[str]) -> bool:
-    """Every zone line reads as the grammar, and the zones stated are the query zones, each once."""
-    lines = parsing.zone_lines(answer)
-    if any(value is parsing.NOT_READ for _, _, value in lines):
-        return False
-    return sorted(zone for zone, _, _ in lines) == sorted(query_zones)
-
-
 def _one_read_line(answer: str, key: str) -> parsing.KeyLine | None:
     """The answer's single `key` line if there is exactly one and it reads, else None."""
     lines = parsing.key_lines(answer, key)
@@ -316,8 +308,10 @@ def structure(question: Question, output: TeacherOutput) -> bool:
     if qt in APPROACH_TYPES:
         closing = _one_read_line(answer, "closing_speed")
         return closing is None or "m/s" not in closing.line or _one_read_line(answer, "ttc") is None
-    if qt == "zone_grounding":
-        return not _zone_lines_ok(answer, question.query_zones)
+    if qt == "zone_grounding":  # every zone line read, and the query zones each stated once
+        lines = parsing.zone_lines(answer)
+        unread = any(value is parsing.NOT_READ for _, _, value in lines)
+        return unread or sorted(zone for zone, _, _ in lines) != sorted(question.query_zones)
     if qt == "threat_ranking":
         ranking = _one_read_line(answer, "ranking")
         return ranking is None or not ranking.value
