@@ -234,7 +234,7 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
 
 
 def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
-    """The items that are not BadFrames, as they come; BadFrames are appended to `skipped` (once per token)."""
+    """The items that are not BadFrames, as they come; BadFrames go to `skipped` (once per token)."""
     for item in items:
         if not isinstance(item, BadFrame):
             yield item

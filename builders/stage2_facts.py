@@ -52,11 +52,9 @@ def fmt_num(value: float) -> str:
 
 @dataclass(frozen=True, slots=True)
 class ObjectFacts:
-    """One visible object's truth for the teacher and the rejection checks (never shown to the student).
-
-    speed_mps is |v_obj| (absolute), closing_speed_mps the SPEC closing speed (positive closing),
-    ttc_s math.inf when not closing; action and path_threat per SPEC section 3 under the
-    question's conditions (factual, or the counterfactual for `cf_objects`)."""
+    """One visible object's truth for the teacher and the rejection checks (never shown to the
+    student), under the question's conditions: speed_mps |v_obj|, closing_speed_mps positive when
+    closing, ttc_s math.inf when not; action and path_threat per SPEC section 3."""
 
     object_id: str
     token: str

@@ -39,12 +39,9 @@ STRATIFIED_TYPES = ("decision", "counterfactual")
 
 
 def stratify(questions: Sequence[Question], seed: int) -> list[Question]:
-    """Balance decision (Q5) and counterfactual (Q8) questions by truth action; keep all others.
-
-    Separately for Q5 and Q8, each action keeps min(n_a, _STRATIFY_FACTOR * m) of its n_a
-    questions (m: the smallest non-zero n_a), taken by their rank among the same frame's
-    questions of that action (the cap spreads over frames first), then stable hash, then id.
-    Independent of input order; sorted by id."""
+    """Balance Q5 and Q8 questions by truth action (keep all others): separately for each, an action
+    keeps min(n_a, _STRATIFY_FACTOR * smallest non-zero n_a), first by rank within its frame (the
+    cap spreads over frames), then stable hash, then id. Sorted by id."""
     ordered = sorted(questions, key=lambda q: q.id)
     kept = [q for q in ordered if q.question_type not in STRATIFIED_TYPES]
     for qt in STRATIFIED_TYPES:
@@ -114,13 +111,10 @@ def _even(n: int, actions: Sequence[str]) -> dict[str, int]:
 
 
 def target_actions(action_mix: str, n: int, achieved: Mapping[str, int] | None = None) -> dict[str, int]:
-    """The records per truth action (ACTIONS order) that `action_mix` aims at for n records.
-
-    `paper`: paper_eb_records(n) EMERGENCY_BRAKE, the rest split evenly over MAINTAIN, MONITOR
-    and BRAKE, leftovers in that order (n = 288: 43, 42, 42, 161). `even`: n // 4 each, the n mod 4
-    leftovers to the actions of `achieved` (supplied per action) above n // 4, the most first, then
-    the more severe: the even split nearest to what was achieved, so a split that could serve the
-    mix in full shows no shortfall."""
+    """The records per truth action (ACTIONS order) that `action_mix` aims at for n records: `paper`
+    paper_eb_records(n) EMERGENCY_BRAKE, the rest even over the others (n = 288: 43, 42, 42, 161);
+    `even` n // 4 each, the leftovers to the actions `achieved` supplied most beyond n // 4, then the
+    more severe (the even split nearest to what was achieved: no false shortfall)."""
     _check_action_mix(action_mix)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"target_actions: n must be a non-negative int, got {n!r}")
@@ -146,13 +140,9 @@ def _eval_key(seed: int, q) -> tuple[int, str]:
 def _pick_stratified(
     questions: Sequence, n: int, uses: Counter, seed: int, targets: Mapping[str, int] | None = None
 ) -> list:
-    """Up to n questions of one stratified type, one pick at a time.
-
-    Only questions of the frames that gave this type fewest questions are open (frames repeat
-    only when none is left unused). Among them the action furthest below its target is served
-    (ties: fewest open questions, then the more severe action), so an action short of questions
-    spreads its shortfall over the others; `targets` None: equal targets (the even mix). Within
-    the action, the frame used least by every pick so far wins (ties by stable hash of id)."""
+    """Up to n questions of one stratified type, one pick at a time: among the frames that gave it
+    fewest, the action furthest below its target (None: equal targets; ties: fewest open, then the
+    more severe), there the frame least used by every pick so far (ties by stable hash of id)."""
     offset = {a: 0 for a in ACTIONS} if targets is None else {a: targets.get(a, 0) for a in ACTIONS}
     remaining = sorted(questions, key=lambda q: _eval_key(seed, q))
     level_of: Counter = Counter()
@@ -200,13 +190,10 @@ def _pick_spread(questions: Sequence, n: int, uses: Counter, seed: int) -> list:
 
 
 def balance(questions: Sequence, n: int, seed: int, action_mix: str = DEFAULT_ACTION_MIX) -> list:
-    """The evaluation-split questions to keep: n per question type (SPEC section 7, v1.1, v1.2).
-
-    `questions`: Question or QuestionKey items. Q5 then Q8 are drawn first, stratified by truth
-    action (`_pick_stratified`: Q5 towards `target_actions(action_mix, n)`, Q8 even), then the
-    other types from the least-used frames (`_pick_spread`); within a type each pick comes from
-    another frame while frames last, and a type short of n keeps all it has. Seeded by stable
-    hash, independent of input order; sorted by id. `even` picks exactly as v1.1 did."""
+    """The evaluation-split questions (or QuestionKeys) to keep, n per type (SPEC section 7, v1.1, v1.2):
+    Q5 towards `target_actions(action_mix, n)` and Q8 evenly first (`_pick_stratified`), then the
+    other types from the least-used frames (`_pick_spread`); a type short of n keeps all it has.
+    Seeded by stable hash, sorted by id; `even` picks exactly as v1.1 did."""
     _check_action_mix(action_mix)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"balance: n must be a non-negative int, got {n!r}")

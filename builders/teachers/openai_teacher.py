@@ -142,11 +142,10 @@ class OpenAITeacher:
             return []
         if self._client is None:
             self._client = endpoint.ChatClient(self.config)
-        client = self._client
         from tqdm import tqdm
 
-        with ThreadPoolExecutor(max_workers=min(len(questions), client.capacity)) as pool:
-            futures = [pool.submit(self._one, client, q, images) for q in questions]
+        with ThreadPoolExecutor(max_workers=min(len(questions), self._client.capacity)) as pool:
+            futures = [pool.submit(self._one, self._client, q, images) for q in questions]
             bar = tqdm(futures, desc="teacher", unit="q", file=sys.stderr, disable=not self.progress)
             return [future.result() for future in bar]
 

@@ -115,12 +115,9 @@ def _scorer_span(p: int) -> int:
 
 
 def periodic_span(words: Sequence[str], span: Callable[[int], int], anchors: int) -> bool:
-    """Some p in 1..64 and a such that words[a : a + span(p)] has period p (each word equals
-    the one p further on), given span(p) >= (anchors - 1) * p + 6.
-
-    One pass for both loop rules. The loop's first 6 words then recur at a + p, ..,
-    a + (anchors - 1) * p, so only 6-grams seen `anchors` times give candidates (a, p), each
-    checked exactly by one slice comparison. Clean text repeats few 6-grams: few candidates."""
+    """Some p in 1..64 and a with words[a : a + span(p)] of period p, given span(p) >= (anchors - 1)
+    * p + 6 (both loop rules): the loop's first 6 words recur `anchors` times, so only 6-grams seen
+    that often give candidates, each checked by one slice comparison."""
     words = list(words)
     n = len(words)
     # the 6-gram starting at each i (shorter shifted lists end the zip early, as they should)
