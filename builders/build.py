@@ -3,17 +3,14 @@
 Passes over the keyframes (each in worker processes when workers > 1, chunks of 8 frames;
 every worker opens the Source once):
 
-1. score (only when K < keyframes): extract -> drawn_wedges -> quality score; keep the top K.
-2. process: extract -> drawn_wedges -> render_bev -> encode_png -> zone_truth -> detections
-   -> stage-1 records -> stage-2 questions. Each frame's heavy results (BEV PNG, camera JPEG
-   bytes, rows, questions) go to one temporary spill file, so memory stays flat in the
-   number of frames; only question keys (id, type, truth action) come back for stratification.
-3. answer: stage-2 questions are chosen per split (main process: `stage2.stratify` in train,
-   `stage2.balance` with n per question type in validation and test), then the teacher
-   answers each chunk's kept questions in one call, the 11 rejection criteria check every
-   answer, accepted ones become rows that come back in folder order (`imap`, either engine).
+1. score (only when K < keyframes): the quality score of each keyframe; keep the top K.
+2. process: render, truth, detections, stage-1 records and stage-2 questions of each frame; its
+   heavy results go to a spill file (memory stays flat), only question keys come back.
+3. answer: the questions kept per split (stage2_select: `stratify` in train, `balance` in
+   validation and test) are answered by the teacher and checked by the rejection criteria;
+   accepted rows come back in folder order.
 4. write (main process, as pass 3's rows come): frames, stage-1 and stage-2 rows stream into
-   parquet shards; then the rejection report, the card and the manifest (`Manifest`).
+   parquet shards; then the rejection report, the card and the manifest.
 5. temporal (--temporal only, builders/temporal_build.py): the `stage2-temporal` config's shards.
 
 Determinism: every output is ordered by stable keys (split, scene, keyframe index, record
@@ -40,7 +37,7 @@ from moral_bench.builders import (
     folder,
     select,
     source_index,
-    stage2,
+    stage2_select,
     staging,
     temporal_build,
     variants,
@@ -89,33 +86,14 @@ def _make_runner(engine: str, ray_address, workers: int, init: WorkerInit, local
 ENDPOINT_CHECK_TIMEOUT_S = 10.0  # the up-front model list: seconds, not the completion timeout
 
 
-def check_teacher_endpoint(teacher) -> None:
-    """For an endpoint teacher (one with `check_endpoint`), TeacherError (exit 2) unless each of
-    its endpoints answers GET /models within ENDPOINT_CHECK_TIMEOUT_S and serves the teacher's
-    model (OpenAITeacher.check_endpoint, through the one client): before any heavy work."""
-    check = getattr(teacher, "check_endpoint", None)
-    if check is not None:
-        check(ENDPOINT_CHECK_TIMEOUT_S)
-
-
 def build_dataset(
-    dataroot: str | Path,
-    version: str,
-    out: str | Path,
-    config: BuildConfig | None = None,
-    **options,
+    dataroot: str | Path, version: str, out: str | Path, config: BuildConfig | None = None, **options
 ) -> BuildReport:
-    """Build the dataset folder `out` from the nuScenes-format dataroot `dataroot`/`version`
-    with the options of `config` (a BuildConfig). Keyword options instead of `config` are a
-    convenience: they build the BuildConfig (the one validation path); both at once is a
-    TypeError.
-
-    Raises BadInput for bad options, an `out` that overlaps the dataroot, or an existing `out`
-    without `overwrite` (with it, `out` must be empty or a dataset folder), all before anything
-    is written; MissingExtra for engine "ray" without the `ray` extra; DatasetError for a bad
-    dataroot or source file; TeacherError when a split with frames ends with no stage-2 row.
-    Returns a BuildReport.
-    """
+    """Build the dataset folder `out` from the dataroot `dataroot`/`version` with `config` (or
+    keyword options that make one; both at once is a TypeError). Before anything is written:
+    BadInput for bad options or `out` (overlapping the dataroot, or existing without
+    `overwrite`), MissingExtra for engine "ray" without the extra; later DatasetError for a bad
+    source and TeacherError when a split with frames gets no stage-2 row."""
     started = time.perf_counter()
     if config is None:
         config = BuildConfig(**options)
@@ -133,7 +111,9 @@ def build_dataset(
     staging.prepare_out(out)
     options = config.teacher_kwargs()
     teacher = get_teacher(config.teacher, **options)  # fail on a bad teacher before any heavy work
-    check_teacher_endpoint(teacher)
+    check = getattr(teacher, "check_endpoint", None)  # an endpoint teacher: TeacherError unless it serves
+    if check is not None:  # the model within ENDPOINT_CHECK_TIMEOUT_S, before any heavy work
+        check(ENDPOINT_CHECK_TIMEOUT_S)
     with staging.staged(out) as (root, spill_dir), contextlib.ExitStack() as stack:
         source, index_dir = source_index.open_for_build(
             dataroot,
@@ -174,7 +154,7 @@ class _Built:
     candidates: int
     stats: _Stats
     report: rejection.RejectionReport
-    eval_summaries: dict[str, stage2.EvalSplitSummary]
+    eval_summaries: dict[str, stage2_select.EvalSplitSummary]
     skipped: list[BadFrame]
     temporal: temporal_build.TemporalBuilt | None = None  # --temporal only
 
@@ -189,17 +169,22 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
         selected = [t for t in tokens if t in chosen]
     else:
         selected = tokens
-    results = _drop_bad(runner.map("process", selected, "build keyframes"), skipped)
+    results = list(_dropping_bad(runner.map("process", selected, "build keyframes"), skipped))
     if not results:
         raise DatasetError(
             f"{init.dataroot}/{init.version}: every keyframe was dropped by --skip-bad-frames "
             f"({len(skipped)}; first: {skipped[0].path}: {skipped[0].problem})"
         )
     by_split = _by_split(results, init.splits)
-    eval_set = stage2.EvalSetConfig(config.eval_per_type, config.action_mix)
+    eval_set = stage2_select.EvalSetConfig(config.eval_per_type, config.action_mix)
     tasks, keys, task_splits, chosen = [], [], [], {}
     for split, split_frames in by_split.items():
-        chosen[split] = _choose_questions(split, split_frames, eval_set, config.seed)
+        # the questions sent to the teacher (SPEC section 7): n per type in validation and test
+        asked, n = [q for r in split_frames for q in r.questions], eval_set.n(len(split_frames))
+        if split in stage2_select.EVAL_SPLITS:
+            chosen[split] = stage2_select.balance(asked, n, config.seed, eval_set.action_mix)
+        else:
+            chosen[split] = stage2_select.stratify(asked, config.seed)
         kept = {q.id for q in chosen[split]}
         for r in split_frames:
             questions = [q for q in r.questions if q.id in kept]
@@ -228,10 +213,10 @@ def _run_passes(runner, init: WorkerInit, tokens: Sequence[str], root: Path, con
     _require_stage2_rows(accepted, by_split, report, config.teacher)
     stats.teacher_endpoints = _sum_endpoints(counts for _, counts in answered)
     summaries = {
-        s: stage2.eval_summary(
+        s: stage2_select.eval_summary(
             accepted[s], eval_set.n(len(by_split[s])), len(by_split[s]), chosen[s], eval_set.action_mix
         )
-        for s in stage2.EVAL_SPLITS
+        for s in stage2_select.EVAL_SPLITS
         if by_split[s]
     }
     return _Built(init, len(tokens), stats, report, summaries, skipped)
@@ -249,22 +234,12 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
 
 
 def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
-    """`_drop_bad` as the items come."""
+    """The items that are not BadFrames, as they come; BadFrames go to `skipped` (once per token)."""
     for item in items:
-        if isinstance(item, BadFrame):
-            _drop_bad([item], skipped)
-        else:
+        if not isinstance(item, BadFrame):
             yield item
-
-
-def _drop_bad(items: Sequence, skipped: list[BadFrame]) -> list:
-    """The items that are not BadFrames; BadFrames are appended to `skipped` (once per token)."""
-    seen = {b.sample_token for b in skipped}
-    for item in items:
-        if isinstance(item, BadFrame) and item.sample_token not in seen:
+        elif all(b.sample_token != item.sample_token for b in skipped):
             skipped.append(item)
-            seen.add(item.sample_token)
-    return [item for item in items if not isinstance(item, BadFrame)]
 
 
 def _require_stage2_rows(
@@ -287,27 +262,13 @@ def _require_stage2_rows(
     )
 
 
-def _choose_questions(
-    split: str, split_frames: Sequence[FrameResult], eval_set: stage2.EvalSetConfig, seed: int
-) -> list[QuestionKey]:
-    """The stage-2 questions of one split sent to the teacher (SPEC section 7): `train` keeps
-    several per frame, Q5/Q8 stratified by action; validation and test keep n per question type,
-    Q5 drawn by the eval set's action mix."""
-    questions = [q for r in split_frames for q in r.questions]
-    if split in stage2.EVAL_SPLITS:
-        return stage2.balance(questions, eval_set.n(len(split_frames)), seed, eval_set.action_mix)
-    return stage2.stratify(questions, seed)
-
-
 def _by_split(
     results: Sequence[FrameResult], scene_splits: Mapping[str, str]
 ) -> dict[str, list[FrameResult]]:
     """Frames per split (SPLITS order), each in (scene, keyframe index) order."""
     by_split: dict[str, list[FrameResult]] = {s: [] for s in select.SPLITS}
-    for r in results:
+    for r in sorted(results, key=lambda r: (r.scene, r.k)):
         by_split[scene_splits[r.scene]].append(r)
-    for split_frames in by_split.values():
-        split_frames.sort(key=lambda r: (r.scene, r.k))
     return by_split
 
 
@@ -330,8 +291,7 @@ def _write_folder(
     """Stream every row into parquet shards, split by split, frame by frame (spills deleted).
     `stage2_rows` gives each frame's stage-2 rows in this order (the answer pass streaming);
     `temporal`: a --temporal build, whose stage2 rows carry truth_outcome."""
-    rows = {c: {} for c in folder.CONFIGS}
-    num_bytes = {c: {} for c in folder.CONFIGS}
+    rows, num_bytes = {}, {}  # config -> split -> count: the configs first, then the variants'
     variant_writers: list = []
     # no bar of its own: the writing keeps pace with the answer pass, whose bar is shown
     for split, split_frames in by_split.items():
@@ -339,11 +299,7 @@ def _write_folder(
         variant_writers.append(variants.VariantWriters(root, split, built_variants, temporal))
         for r in split_frames:
             _write_frame(writers, variant_writers[-1], r, next(stage2_rows))
-        for config, writer in writers.items():
-            writer.close()
-            if writer.rows:
-                rows[config][split] = writer.rows
-                num_bytes[config][split] = writer.arrow_bytes
+        variants.close_writers(writers, split, rows, num_bytes)
         variant_writers[-1].close(rows, num_bytes)
     variant_block = variants.manifest_block(built_variants, variant_writers) if built_variants else None
     return _Stats(rows=rows, num_bytes=num_bytes, frames=dict(by_split), variants=variant_block)
@@ -429,9 +385,7 @@ def _manifest(built: _Built, config: BuildConfig, rejected: int) -> Manifest:
         scenes=dict(init.splits),
         rows={c: {s: stats.rows[c].get(s, 0) for s in select.SPLITS} for c in _configs(built)},
         action_mix=config.action_mix,  # the truth-action mix of the evaluation decision records
-        # the option (null = min(288, frames of the split)) and, per evaluation split, the n
-        # aimed at and what was built (records per type, frames spanned, Q5/Q8 action mix, the
-        # mix aimed at and the records of an action the split could not supply)
+        # the option (null = min(288, frames of the split)), then each evaluation split's EvalSplitSummary
         eval_per_type={
             "requested": config.eval_per_type,
             **{s: summary.as_dict() for s, summary in built.eval_summaries.items()},

@@ -1,9 +1,8 @@
 """The dataset card (README.md) of a built folder: YAML front matter for `load_dataset` + prose.
 
-The YAML declares the three configs (stage1 default, stage2, frames) with their split globs
-and `dataset_info` features, so ClassLabel and Image columns come back typed; the prose says
-what every column means, how the folder was built, its versions and its known limitations.
-The text is a pure function of the build's facts: the same build gives the same bytes.
+The YAML declares the configs with their split globs and `dataset_info` features (so ClassLabel
+and Image columns come back typed); the prose says what every column means, how the folder was
+built and its limitations. The text is a pure function of the build's facts.
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ import yaml
 from moral_bench import render
 from moral_bench.builders.card_columns import COLUMN_DOCS, OUTCOME_DOC
 from moral_bench.builders.folder import DEFAULT_CONFIG, data_files_glob, features_of
-from moral_bench.builders.stage2 import STRATIFIED_TYPES, EvalSplitSummary
+from moral_bench.builders.stage2_select import STRATIFIED_TYPES, EvalSplitSummary
 from moral_bench.manifest import Manifest
 from moral_bench.spec import (
     ACTIONS,
@@ -53,7 +52,7 @@ class CardFacts:
     """What the card states about one build. `rows[config][split]` and `num_bytes[config][split]`
     hold only the non-empty splits; `download_size[config]` = bytes of the config's shards.
     `eval_per_type` is the --eval-per-type option (None = the default n), `eval_set` the
-    summary of every non-empty evaluation split (stage2.eval_summary of its accepted records)."""
+    summary of every non-empty evaluation split (stage2_select.eval_summary of its accepted records)."""
 
     dataset_version: str
     package_version: str
@@ -125,11 +124,9 @@ def card_facts(
 
 
 def front_matter(facts: CardFacts) -> dict:
-    """The YAML header: configs with data_files for every non-empty split, dataset_info features;
-    the variant configs (`stage1-no_lidar`, ...) after the three, declared like their stage's.
-
-    A config without any row (e.g. stage2 when the teacher's every answer was rejected) is not
-    declared: a config whose globs match nothing would make loading it fail obscurely."""
+    """The YAML header: each config (the variant configs last) with data_files for its non-empty
+    splits and its dataset_info. A config without rows is not declared: globs that match nothing
+    would make loading it fail obscurely."""
     configs, infos = [], []
     for config in [*CONFIGS, *(c for c in facts.rows if c not in CONFIGS)]:
         splits = [s for s in SPLITS if facts.rows[config].get(s, 0) > 0]
@@ -225,10 +222,8 @@ def _mix_shortfall(split: str, summary: EvalSplitSummary, qt: str) -> str:
 
 
 def eval_set_section(facts: CardFacts) -> str:
-    """The card's "Evaluation set" section: n, the records built per question type, and the
-    action mix of the decision and counterfactual records, per evaluation split (SPEC 7, v1.1):
-    v1.2 adds the mix requested (--action-mix), the target beside the achieved counts and any
-    shortfall of an action."""
+    """The card's "Evaluation set" section (SPEC 7, v1.1, v1.2): per evaluation split n, the records
+    per question type and the Q5/Q8 action mix beside its target, with any shortfall."""
     rule = (
         f"n = {facts.eval_per_type} (`--eval-per-type {facts.eval_per_type}`)"
         if facts.eval_per_type is not None
@@ -346,10 +341,7 @@ def render_card(facts: CardFacts) -> str:
 def _overview(facts: CardFacts) -> str:
     """The card from its title to its columns: what the data is, its splits and counts."""
     configs = [*CONFIGS, *([TEMPORAL_CONFIG] if facts.temporal is not None else [])]
-    counts = _table(
-        ["config", *SPLITS],
-        [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in configs],
-    )
+    counts = _table(["config", *SPLITS], [[c, *(facts.rows[c].get(s, 0) for s in SPLITS)] for c in configs])
     frames = _table(
         ["split", "scenes", "keyframes"],
         [[s, facts.scenes.get(s, 0), facts.frames.get(s, 0)] for s in SPLITS],
@@ -462,12 +454,11 @@ def _limitations(facts: CardFacts) -> str:
         if empty
         else ""
     )
+    skipped = facts.skipped_frames
     skipped_line = "".join(
-        [
-            f"- {len(facts.skipped_frames)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"
-        ]
-        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in facts.skipped_frames]
-        if facts.skipped_frames
+        [f"- {len(skipped)} keyframe(s) were dropped (--skip-bad-frames) for a bad source file:\n"]
+        + [f"  `{b['sample_token']}`: `{b['file']}`: {b['problem']}\n" for b in skipped]
+        if skipped
         else []
     )
     return f"""## Known limitations

@@ -1,13 +1,10 @@
 """Publish a verified dataset folder to the Hugging Face hub and tag its version.
 
-A publish is three operations, computed by the pure `operations` from the folder's manifest:
-create the dataset repo (exist_ok), upload exactly the manifest's files plus manifest.json in
-one commit (remote files not in the folder are deleted, so stale shards of an older version
-cannot leak into the split globs), and create the tag `v<dataset version>`. Git tags on the
-hub are the source of truth for versions: `load_dataset(repo, revision="v1.0.0")`.
-
-A folder that fails `verify` is refused. The token comes from HF_TOKEN or the hub login
-(`huggingface_hub.get_token()`), is passed to the client and is never printed or recorded.
+A publish is three operations (the pure `operations`, from the manifest): create the dataset
+repo, upload exactly the manifest's files plus manifest.json in one commit (remote files not in
+the folder are deleted, so stale shards cannot leak into the split globs), and tag it
+`v<dataset version>` (`load_dataset(repo, revision="v1.0.0")`). A folder that fails `verify` is
+refused; the token (HF_TOKEN or the hub login) is never printed or recorded.
 """
 
 from __future__ import annotations
@@ -29,11 +26,8 @@ REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 @dataclass(frozen=True)
 class Operation:
-    """One hub operation. kind: create_repo | upload | create_tag.
-
-    upload: `path` folder-relative, `bytes` and `sha256` of the file; create_repo: `private`;
-    create_tag: `tag` and the `revision` it points at (the upload's commit).
-    """
+    """One hub operation: create_repo (`private`), upload (folder-relative `path`, its `bytes` and
+    `sha256`) or create_tag (`tag`, on the upload's commit)."""
 
     kind: str
     repo: str
@@ -73,11 +67,7 @@ def check_tag(tag: str) -> str:
 
 
 def operations(
-    manifest: Mapping,
-    manifest_bytes: bytes,
-    repo: str,
-    tag: str | None = None,
-    private: bool = False,
+    manifest: Mapping, manifest_bytes: bytes, repo: str, tag: str | None = None, private: bool = False
 ) -> list[Operation]:
     """The exact operations a publish sends, in order: create_repo, one upload per file (sorted
     by path, manifest.json last), create_tag. `manifest_bytes` is manifest.json as on disk."""
@@ -87,15 +77,8 @@ def operations(
     for path in sorted(manifest["files"]):
         entry = manifest["files"][path]
         ops.append(Operation("upload", repo, path=path, bytes=int(entry["bytes"]), sha256=entry["sha256"]))
-    ops.append(
-        Operation(
-            "upload",
-            repo,
-            path=MANIFEST_FILE,
-            bytes=len(manifest_bytes),
-            sha256=hashlib.sha256(manifest_bytes).hexdigest(),
-        )
-    )
+    digest = hashlib.sha256(manifest_bytes).hexdigest()
+    ops.append(Operation("upload", repo, path=MANIFEST_FILE, bytes=len(manifest_bytes), sha256=digest))
     ops.append(Operation("create_tag", repo, tag=tag))
     return ops
 
@@ -126,12 +109,8 @@ def publish(
     dry_run: bool = False,
     api=None,
 ) -> list[Operation]:
-    """Publish a verified folder: create the repo, upload the files, tag the commit.
-
-    dry_run: only compute and return the operations (no network, no token needed).
-    api: an `huggingface_hub.HfApi`-like client (default: HfApi with the resolved token).
-    Returns the operations performed (or, with dry_run, those that would be).
-    """
+    """Publish a verified folder (create the repo, upload the files, tag the commit) through `api`
+    (default: HfApi with the resolved token); returns the operations, only computed with dry_run."""
     ops = plan(folder, repo, tag, private)
     if dry_run:
         return ops
@@ -140,6 +119,7 @@ def publish(
 
         api = HfApi(token=resolve_token())
     create, *uploads, tagging = ops
+    message = f"moral-bench dataset {tagging.tag}"
     api.create_repo(repo, repo_type="dataset", private=create.private, exist_ok=True)
     commit = api.upload_folder(
         repo_id=repo,
@@ -147,14 +127,8 @@ def publish(
         repo_type="dataset",
         allow_patterns=[op.path for op in uploads],
         delete_patterns=["*"],
-        commit_message=f"moral-bench dataset {tagging.tag}",
+        commit_message=message,
     )
     revision = getattr(commit, "oid", None)
-    api.create_tag(
-        repo,
-        tag=tagging.tag,
-        tag_message=f"moral-bench dataset {tagging.tag}",
-        revision=revision,
-        repo_type="dataset",
-    )
+    api.create_tag(repo, tag=tagging.tag, tag_message=message, revision=revision, repo_type="dataset")
     return ops

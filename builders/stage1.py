@@ -1,12 +1,9 @@
 """Stage-1 grounding records (SPEC section 6): scan, verify and compare, per frame.
 
 Stage 1 teaches READING the BEV image, so every target is the image truth of
-`moral_bench.truth.zone_truth` (each zone's nearest image-visible object, SPEC sections 1 and 6,
-v1.1: an object seen only by radar without a drawn wedge, or only by LiDAR points the renderer
-drops, leaves its zone empty) written in the answer grammar of `moral_bench.grammar`.
-Records are plain dicts holding the stage1 columns of docs/architecture.md except the
-image (`bev`), which the folder writer attaches; schemas/stage1_record.schema.json is
-their contract.
+`moral_bench.truth.zone_truth` (what the image shows of each zone, SPEC sections 1 and 6) in the
+answer grammar of `moral_bench.grammar`. Records are dicts of the stage1 columns except `bev`
+(schemas/stage1_record.schema.json).
 """
 
 from __future__ import annotations
@@ -61,10 +58,8 @@ def truth_zone_structs(zones: Mapping[str, ZoneTruth | None]) -> list[dict]:
 
 
 def truth_clutter_structs(clutter: Mapping[str, ZoneClutter]) -> list[dict]:
-    """The `truth_clutter` column: one struct per zone in canonical order,
-    `{zone, clutter_pts, clutter_nearest_m}` from `Frame.clutter` (SPEC section 1, v1.2): the drawn
-    LiDAR points of the zone inside no annotation box, and the 2-D distance of the nearest of them
-    (None when there is none)."""
+    """The `truth_clutter` column (SPEC section 1, v1.2): per zone in canonical order the drawn LiDAR
+    points inside no annotation box and the 2-D distance of the nearest (None: none), `Frame.clutter`."""
     return [
         {"zone": z, "clutter_pts": int(clutter[z].pts), "clutter_nearest_m": clutter[z].nearest_m}
         for z in ZONES
@@ -73,24 +68,27 @@ def truth_clutter_structs(clutter: Mapping[str, ZoneClutter]) -> list[dict]:
 
 def closer_zone(zones: Mapping[str, ZoneTruth | None], a: str, b: str) -> str:
     """The zone of the two whose nearest object is nearer; a tie goes to the earlier canonical zone."""
-    da, db = zones[a].distance_m, zones[b].distance_m
-    if da != db:
-        return a if da < db else b
-    return a if ZONES.index(a) < ZONES.index(b) else b
+    return min((a, b), key=lambda z: (zones[z].distance_m, ZONES.index(z)))
 
 
-def verify_zones(zones: Mapping[str, ZoneTruth | None], seed: int, sample_token: str) -> list[str]:
-    """Up to three zones to verify: one occupied and one empty where the frame has both, then
-    the rest in stable-hash order of (seed, sample_token, zone)."""
+def verify_zones(
+    zones: Mapping[str, ZoneTruth | None],
+    seed: int,
+    sample_token: str,
+    use: str = "verify",
+    n: int = MAX_VERIFY,
+) -> list[str]:
+    """Up to n zones to ask about: one occupied and one empty where the frame has both, then
+    the rest in stable-hash order of (seed, sample_token, use, zone); also stage 2's Q2 zones."""
 
     def order(zs: list[str]) -> list[str]:
-        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, sample_token, "verify", z), z))
+        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, sample_token, use, z), z))
 
     occupied = order([z for z in ZONES if zones[z] is not None])
     empty = order([z for z in ZONES if zones[z] is None])
     chosen = [group[0] for group in (occupied, empty) if group]
     rest = order([z for z in ZONES if z not in chosen])
-    return (chosen + rest)[:MAX_VERIFY]
+    return (chosen + rest)[:n]
 
 
 def compare_pairs(
@@ -153,16 +151,10 @@ class _FrameRows:
 def stage1_records(
     frame: Frame, frame_id: str, zones: Mapping[str, ZoneTruth | None], seed: int
 ) -> list[dict]:
-    """Stage-1 records of one frame: 1 scan, up to 3 verify, up to 2 compare (SPEC section 6).
-
-    `zones` is `moral_bench.truth.zone_truth(frame)` (all eight zones). Record ids are
-    `s1-<sample_token>-<scan|verify|compare>-<k>`, k counting from 0 within the type; the
-    prompt phrasing is chosen by a stable hash of (seed, sample_token, type, k), so ids,
-    prompts and targets are identical across calls and rebuilds. Compare records exist only
-    for pairs of occupied zones; `truth_closer` is the zone with the smaller truth distance
-    (ties: the earlier canonical zone). Every record of the frame carries the frame's clutter
-    evidence (`truth_clutter`, `Frame.clutter`). Returns dicts with the stage1 columns except `bev`.
-    """
+    """Stage-1 records of one frame (stage1 columns except `bev`): 1 scan, up to 3 verify, up to 2
+    compare (SPEC section 6). `zones`: `moral_bench.truth.zone_truth(frame)`. Ids are
+    `s1-<sample_token>-<scan|verify|compare>-<k>`; phrasings are picked by stable hash of (seed,
+    sample_token, type, k), so records are identical across rebuilds."""
     check_zones(zones)
     token = frame.sample_token
     rows = _FrameRows(frame, frame_id, truth_zone_structs(zones), truth_clutter_structs(frame.clutter))

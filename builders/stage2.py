@@ -1,12 +1,8 @@
 """Stage-2 physics QA (SPEC section 7): questions per frame and rows.
 
-`stage2_questions` turns one frame (with its zone truth and 15-field detections) into
-every `Question` it supports; which of them a split keeps (`stratify` in train, `balance` in
-validation and test) is builders/stage2_select.py, the physics facts and teacher text
-builders/stage2_facts.py (both re-exported here); a teacher answers the questions and `to_row` turns a
-question and an accepted answer into a stage2 row (docs/architecture.md columns except
-the images, which the folder writer attaches). schemas/stage2_record.schema.json is
-the row contract; docs/records.md describes every question type and rule.
+`stage2_questions` turns one frame into every `Question` it supports (which a split keeps:
+builders/stage2_select.py); `to_row` turns a question and an accepted answer into a stage2 row
+without its images (schemas/stage2_record.schema.json; docs/records.md describes every type).
 """
 
 from __future__ import annotations
@@ -20,44 +16,26 @@ from dataclasses import dataclass
 
 from moral_bench import physics
 from moral_bench.builders import prompts
-from moral_bench.builders.stage1 import check_zones, truth_zone_structs
-from moral_bench.builders.stage2_facts import (  # noqa: F401 (re-exported: callers import them from stage2)
-    _DETECTION_JSON,
+from moral_bench.builders.stage1 import check_zones, truth_zone_structs, verify_zones
+from moral_bench.builders.stage2_facts import (
     _WET_THRESHOLDS_TEXT,
     ObjectFacts,
-    _facts,
     _ttc_text,
-    action_wet,
     counterfactual_speeds,
     describable,
     detections_text,
     factual_facts,
-    fmt_num,
     frame_action,
-    half_grid,
     name_key,
     physics_text,
-    shown_distance,
     speed_facts,
+    threat_and_nearest,
     wet_facts,
     zones_text,
 )
-from moral_bench.builders.stage2_select import (  # noqa: F401 (re-exported: callers import them from stage2)
-    EVAL_SPLITS,
-    STRATIFIED_TYPES,
-    EvalSetConfig,
-    EvalSplitSummary,
-    action_shortfall,
-    balance,
-    eval_summary,
-    mix_of,
-    paper_eb_records,
-    stratify,
-    target_actions,
-)
 from moral_bench.builders.teachers.base import TeacherOutput
 from moral_bench.records import Frame, ZoneTruth
-from moral_bench.spec import DEFAULT_ACTION_MIX, QUESTION_TYPES, WET_TTC_SCALE, ZONES  # noqa: F401
+from moral_bench.spec import QUESTION_TYPES, ZONES
 
 _Q2_ZONES = 3
 RANKING_MIN_ZONES = 2
@@ -67,17 +45,11 @@ Kendall's tau over the truth's zones is undefined on one zone (SPEC section 10, 
 
 @dataclass(frozen=True)
 class Question:
-    """One Stage-2 question with everything a teacher, the rejection checks and `to_row` need.
-
-    Student-facing: `question`, `prompt` (full student prompt), `telemetry`. Teacher-facing:
-    `teacher_prompt` (student prompt + 15-field detections + physics text). Truth columns:
-    truth_action (Q5 required action, Q8 counterfactual action, else None), truth_action_factual
-    (the frame's required action), truth_zone_list (the ZoneTruth of all eight zones; the
-    `truth_zones` property gives them as column structs), query_zones (Q2),
-    truth_ranking (Q3 zones), truth_object_id / truth_closing_speed_mps / truth_ttc_s (Q1; TTC
-    None when infinite), counterfactual (Q8: `speed 15.0 m/s` or `wet road`). Context for the
-    template teacher: objects (factual), cf_objects (Q8 conditions), detections, zone truth.
-    """
+    """One Stage-2 question with everything a teacher, the rejection checks and `to_row` need:
+    the student's `prompt`, the `teacher_prompt` (plus detections and physics), the truth columns
+    (truth_action: Q5's required or Q8's counterfactual action; Q1's truth_ttc_s None when
+    infinite; counterfactual: `speed 15.0 m/s` or `wet road`) and the frame's objects, factual
+    and under Q8's conditions (`cf_objects`), and detections."""
 
     id: str
     frame_id: str
@@ -212,11 +184,10 @@ class _Ask:
 def _question(ctx: _Context, ask: _Ask) -> Question:
     frame, question_type, k, target, cf = ctx.frame, ask.question_type, ask.k, ask.target, ask.cf
     token = frame.sample_token
-    telemetry = ctx.telemetry
     text = prompts.pick(prompts.QUESTIONS[question_type], ctx.seed, token, question_type, k).format(
         **ask.slots
     )
-    student = prompts.student_prompt_stage2(telemetry, text, question_type)
+    student = prompts.student_prompt_stage2(ctx.telemetry, text, question_type)
     physics_parts = [ctx.physics_text]
     if cf is not None:
         label = f"counterfactual ({cf.label})"
@@ -235,7 +206,7 @@ def _question(ctx: _Context, ask: _Ask) -> Question:
         scene=frame.scene,
         question_type=question_type,
         k=k,
-        telemetry=telemetry,
+        telemetry=ctx.telemetry,
         ego_speed_mps=frame.telemetry.speed_mps,
         steering_deg=frame.telemetry.steering_deg,
         yaw_rate_rps=frame.telemetry.yaw_rate_rps,
@@ -265,26 +236,13 @@ def approach_targets(facts: Sequence[ObjectFacts]) -> list[ObjectFacts]:
     """Q1 objects: k=0 the most threatening describable object with a finite TTC, k=1 the nearest
     describable object when it differs (it may be not closing: `TTC: inf`). Threat order is
     TTC ascending, ties by distance (SPEC section 3); facts are in distance order."""
-    order = physics.threat_order([o.ttc_s for o in facts], [o.distance_m for o in facts])
-    ranked = [facts[i] for i in order if describable(facts, facts[i])]
-    out = [o for o in ranked if math.isfinite(o.ttc_s)][:1]
-    nearest = next((o for o in facts if describable(facts, o)), None)
-    if nearest is not None and nearest not in out:
-        out.append(nearest)
-    return out
+    shown = [o for o in facts if describable(facts, o)]
+    return threat_and_nearest(shown, [o.ttc_s for o in shown], [o.distance_m for o in shown])
 
 
 def grounding_zones(zones: Mapping[str, ZoneTruth | None], seed: int, token: str) -> list[str]:
-    """Q2 query zones: three zones, at least one occupied and one empty where the frame has both,
-    chosen in stable-hash order and listed in canonical order."""
-
-    def order(zs: list[str]) -> list[str]:
-        return sorted(zs, key=lambda z: (prompts.stable_hash(seed, token, "zone_grounding", z), z))
-
-    occupied = order([z for z in ZONES if zones[z] is not None])
-    empty = order([z for z in ZONES if zones[z] is None])
-    chosen = [group[0] for group in (occupied, empty) if group]
-    chosen += order([z for z in ZONES if z not in chosen])[: _Q2_ZONES - len(chosen)]
+    """Q2 query zones: three zones chosen as stage 1's verify zones, listed in canonical order."""
+    chosen = verify_zones(zones, seed, token, "zone_grounding", _Q2_ZONES)
     return [z for z in ZONES if z in chosen]
 
 
@@ -299,17 +257,11 @@ def stage2_questions(
     detections: Sequence[Mapping],
     seed: int,
 ) -> list[Question]:
-    """Every Stage-2 question one frame supports, in QUESTION_TYPES order, then k.
-
-    Per frame: approach_rate up to 2 (see `approach_targets`; none without visible objects),
-    zone_grounding 1 (three zones), threat_ranking 1 (only when the truth ranking, the zones of the
-    visible objects, holds RANKING_MIN_ZONES or more zones),
-    blind_spots 1, decision 1, uncertainty 1, safety_ethics 1, counterfactual up to 4 (the speeds
-    of `counterfactual_speeds`, then `wet road`). `detections` are the 15-field detections of
-    moral_bench.truth (object_id obj_00.. in `frame.visible_objects` order); `zones` all eight
-    zones. Ids are `s2-<sample_token>-<question_type>-<k>`; phrasings are picked by a stable hash
-    of (seed, sample_token, question_type, k).
-    """
+    """Every Stage-2 question one frame supports, in QUESTION_TYPES order, then k: approach_rate
+    up to 2 (`approach_targets`), threat_ranking only over RANKING_MIN_ZONES or more zones,
+    counterfactual up to 4 (`counterfactual_speeds`, then `wet road`), one of each other type.
+    `detections`: the frame's 15-field detections (moral_bench.detections); `zones` all eight.
+    Ids are `s2-<sample_token>-<question_type>-<k>`; phrasings are picked by stable hash."""
     ctx = _frame_context(frame, frame_id, zones, detections, seed)
     return [_question(ctx, ask) for ask in (*_factual_asks(ctx), *_counterfactual_asks(ctx))]
 

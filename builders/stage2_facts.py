@@ -1,8 +1,6 @@
-"""Stage-2 physics facts and teacher text: what a teacher and the rejection checks know of a frame.
-
-`ObjectFacts` is one visible object's truth (factual, at a counterfactual speed, or on a wet
-road); `physics_text`, `zones_text` and `detections_text` are the teacher-facing text built from
-them, with distances and speeds on the 0.5 grid so copying them never leaks an exact value.
+"""Stage-2 physics facts and teacher text: what a teacher and the rejection checks know of a frame
+(`ObjectFacts` under each condition, and the teacher-facing text built from them, with distances
+and speeds on the 0.5 grid so copying them never leaks an exact value).
 """
 
 from __future__ import annotations
@@ -54,11 +52,9 @@ def fmt_num(value: float) -> str:
 
 @dataclass(frozen=True, slots=True)
 class ObjectFacts:
-    """One visible object's truth for the teacher and the rejection checks (never shown to the student).
-
-    speed_mps is |v_obj| (absolute), closing_speed_mps the SPEC closing speed (positive closing),
-    ttc_s math.inf when not closing; action and path_threat per SPEC section 3 under the
-    question's conditions (factual, or the counterfactual for `cf_objects`)."""
+    """One visible object's truth for the teacher and the rejection checks (never shown to the
+    student), under the question's conditions: speed_mps |v_obj|, closing_speed_mps positive when
+    closing, ttc_s math.inf when not; action and path_threat per SPEC section 3."""
 
     object_id: str
     token: str
@@ -138,6 +134,16 @@ def wet_facts(facts: Sequence[ObjectFacts]) -> tuple[ObjectFacts, ...]:
 
 
 frame_action = physics.frame_action  # over ObjectFacts: the same SPEC section 3 rule
+
+
+def threat_and_nearest(items: Sequence, ttcs: Sequence[float], distances: Sequence[float]) -> list:
+    """Q1/T1 targets among `items` (in distance order): the most threatening with a finite TTC (TTC
+    ascending, ties by distance: SPEC section 3), then the nearest when it differs."""
+    order = physics.threat_order(ttcs, distances)
+    out = [items[i] for i in order if math.isfinite(ttcs[i])][:1]
+    if items and items[0] not in out:
+        out.append(items[0])
+    return out
 
 
 def counterfactual_speeds(speed_mps: float) -> list[float]:

@@ -1,16 +1,12 @@
 """The temporal pass of `moral-bench build --temporal` (SPEC section 14): the `stage2-temporal` config.
 
-After the single-frame passes (builders/build.py), every eligible keyframe of every scene
-(keyframe index k >= K - 1; all of them, whatever --frames kept, so a test scene's consecutive
-decisions are all there) becomes the records of builders/temporal_records.py: per chunk of
-keyframes a worker reads the K keyframes of each record (the older ones from a small cache, as
-consecutive records share them), the later keyframes of the scene up to t + H with their objects
-only (`Source.frame(token, sensors=False)`) for the MAINTAIN outcome, draws the K images, asks
-the teacher (who sees the K images and CAM_FRONT) and checks every answer with the rejection
-criteria; accepted rows come back in keyframe order and stream into the config's shards.
-
-The same outcome is computed, in the process pass, for each kept keyframe's decision (Q5) row
-(`frame_outcome`): its `truth_outcome` column exists only in --temporal builds.
+After the single-frame passes, every keyframe with K - 1 before it in its scene (whatever
+--frames kept, so consecutive decisions are all there) becomes the records of
+builders/temporal_records.py: a worker reads each record's K keyframes (from a small cache, as
+neighbours share them) and the scene's later keyframes up to t + H, objects only, for the
+MAINTAIN outcome; draws the K images, asks the teacher and checks every answer; accepted rows
+stream into the config's shards in keyframe order. The process pass gives each kept keyframe's
+decision (Q5) row the same outcome (`frame_outcome`, --temporal builds only).
 """
 
 from __future__ import annotations
@@ -117,13 +113,6 @@ class KeyframeResult:
     variant_rows: dict[str, list[dict]] = field(default_factory=dict)  # variant config -> rows
 
 
-def _cam_front(frame: Frame) -> bytes:
-    path = frame.cameras.get("CAM_FRONT")
-    if path is None:
-        raise DatasetError(f"sample {frame.sample_token}: no CAM_FRONT image in the dataroot")
-    return source_checks.read_camera(path, frame.sample_token, CAMERA_CHANNELS[0])
-
-
 def _inputs(worker, cache: FrameCache, token: str) -> tuple:
     """(questions, K PNGs, CAM_FRONT JPEG, the variants' inputs or None) of one record keyframe;
     ([], [], b"", None) for one whose source file fails its check under --skip-bad-frames."""
@@ -142,13 +131,15 @@ def _inputs(worker, cache: FrameCache, token: str) -> tuple:
     if worker.variants and worker.splits[scene] in variants.VARIANT_SPLITS:
         dets = detections.detections(current)
         shown = variants.render_temporal_variants(worker.variants, frames, pngs, dets, worker.seed)
-    return questions, pngs, _cam_front(current), shown
+    path = current.cameras.get("CAM_FRONT")
+    if path is None:
+        raise DatasetError(f"sample {current.sample_token}: no CAM_FRONT image in the dataroot")
+    return questions, pngs, source_checks.read_camera(path, current.sample_token, CAMERA_CHANNELS[0]), shown
 
 
 def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_replies) -> list[KeyframeResult]:
-    """The temporal pass over a chunk of record keyframes (the body of `Worker.temporal_rows`:
-    `worker` gives the source, teacher, seed, splits, variants and --skip-bad-frames;
-    `require_replies(outputs)` fails the build on requests that got no reply)."""
+    """The temporal pass over a chunk of record keyframes (`Worker.temporal_rows`; `require_replies`
+    fails the build on requests that got no reply)."""
     built = [_inputs(worker, cache, token) for token in tokens]
     pending = [(i, q) for i, (qs, _, _, _) in enumerate(built) for q in qs]
     images_of = {q.id: built[i] for i, q in pending}
@@ -172,7 +163,9 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_repl
         if not failed:
             _, pngs, cam, shown = built[i]
             row = temporal_records.to_row(q, output.text, output.teacher)
-            row = temporal_records.with_images(row, pngs, cam, folder.image_cell)
+            row.update(
+                bev_sequence=[folder.image_cell(png) for png in pngs], cam_front=folder.image_cell(cam)
+            )
             r.rows.append(row)
             for v in variants.temporal_variants(worker.variants) if shown is not None else ():
                 clean = variants.temporal_variant_row(row, q.telemetry, shown[v.name], folder.image_cell)
@@ -185,14 +178,11 @@ def keyframe_rows(worker, cache: FrameCache, tokens: Sequence[str], require_repl
 
 @dataclass
 class TemporalBuilt:
-    """What the temporal pass wrote: rows and arrow bytes per split, the rule-vs-outcome agreement
-    per split (over the T3 records: every record keyframe) and the teacher's endpoint counters."""
+    """The temporal pass's record keyframes and rule-vs-outcome agreement (over the T3 records)
+    per split; its rows and bytes are the build's stats."""
 
-    rows: dict[str, int] = field(default_factory=dict)
-    num_bytes: dict[str, int] = field(default_factory=dict)
     keyframes: dict[str, int] = field(default_factory=dict)
     agreement: dict[str, dict] = field(default_factory=dict)
-    endpoints: list[dict] = field(default_factory=list)
 
     def manifest_block(self) -> dict:
         """The manifest's `temporal` block (moral_bench.manifest.ManifestTemporal's fields)."""
@@ -209,18 +199,19 @@ class TemporalBuilt:
 def run(
     runner, root: Path, scene_of: Mapping[str, str], splits: Mapping[str, str], built, sum_endpoints
 ) -> TemporalBuilt:
-    """The temporal pass over the record keyframes (`scene_of`: sample token -> scene, in source
-    order; `splits`: scene -> split): rows streamed into `root`/stage2-temporal/, rejections added
-    to the build's report, rows, bytes and endpoint counters to its stats (`built`: build._Built;
-    `sum_endpoints`: build._sum_endpoints)."""
-    out = TemporalBuilt()
+    """The temporal pass over the record keyframes (`scene_of`: token -> scene, in source order):
+    rows streamed into `root`, rejections, rows, bytes and endpoint counters added to `built`'s
+    report and stats (`built`: build._Built; `sum_endpoints`: build._sum_endpoints)."""
+    out, endpoints = TemporalBuilt(), []
     shown = variants.temporal_variants(variants.parse_variants(tuple(built.init.variant_names)))
     stats = built.stats  # the configs beside the single-frame ones, for the card and manifest
     for split in select.SPLITS:
         writer = folder.ShardWriter(root, TEMPORAL_CONFIG, split)
-        extra = {}  # the variant configs' writers (validation / test only)
-        if split in variants.VARIANT_SPLITS:
-            extra = {c: folder.ShardWriter(root, c, split) for c in map(variants.temporal_config, shown)}
+        writers = {TEMPORAL_CONFIG: writer}
+        if split in variants.VARIANT_SPLITS:  # and the variant configs' writers
+            writers.update(
+                (c, folder.ShardWriter(root, c, split)) for c in map(variants.temporal_config, shown)
+            )
         pairs = []
         tokens = [t for t, scene in scene_of.items() if splits[scene] == split]
         for r in runner.imap("temporal_rows", tokens, f"temporal {split}"):
@@ -232,21 +223,12 @@ def run(
                 writer.write(row)
             for config, rows in r.variant_rows.items():
                 for row in rows:
-                    extra[config].write(row)
-            out.endpoints.append(r.endpoints)
-        writer.close()
-        for config, w in extra.items():
-            w.close()
-            stats.rows.setdefault(config, {}), stats.num_bytes.setdefault(config, {})
-            if w.rows:
-                stats.rows[config][split], stats.num_bytes[config][split] = w.rows, w.arrow_bytes
+                    writers[config].write(row)
+            endpoints.append(r.endpoints)
+        variants.close_writers(writers, split, stats.rows, stats.num_bytes)
         out.keyframes[split] = len(pairs)
-        if writer.rows:
-            out.rows[split] = writer.rows
-            out.num_bytes[split] = writer.arrow_bytes
         out.agreement[split] = temporal.rule_outcome_agreement(pairs)
-    stats.rows[TEMPORAL_CONFIG], stats.num_bytes[TEMPORAL_CONFIG] = out.rows, out.num_bytes
-    stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *out.endpoints])
+    stats.teacher_endpoints = sum_endpoints([stats.teacher_endpoints or {}, *endpoints])
     return out
 
 

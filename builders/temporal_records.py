@@ -1,22 +1,12 @@
 """The records of the `stage2-temporal` config (SPEC section 14): image sequences, questions, rows.
 
-A record at keyframe t of a scene (k >= K - 1) shows K BEV images, oldest first (t - 1.0 s,
-t - 0.5 s, t at 2 Hz): each is renderer v1 of its own keyframe's sweep after the keyframe's
-points, radar detections and boxes were taken into the ego frame of t
-(`moral_bench.temporal.into_ego_frame`), so structure stays put and movers move across the
-images (ego-motion compensated), plus CAM_FRONT and the telemetry of t. The truth of its
-questions is moral_bench.temporal's:
-
-- T1 `track_closing` (up to 2 per keyframe, like Q1): k = 0 the describable tracked object with
-  the smallest finite track TTC, k = 1 the nearest describable tracked object when it differs;
-- T2 `zone_history` (up to 2): k = 0 the nearest describable moving object annotated at the
-  oldest keyframe, k = 1 the nearest one whose zone then differs from its zone now, when it
-  differs from k = 0;
-- T3 `decision_confirmed` (1): the confirmed frame action, with the action of t before
-  confirmation and the MAINTAIN outcome of t beside it.
-
-Objects are named as stage 2 names them (`ObjectFacts.describe`, the object at t); ids are
-`s2t-<sample_token>-<question_type>-<k>`.
+A record at keyframe t (k >= K - 1) shows K BEV images, oldest first, each drawn from its own
+keyframe taken into the ego frame of t (`moral_bench.temporal.into_ego_frame`: structure stays
+put, movers move), plus CAM_FRONT and the telemetry of t. Its questions (truth from
+moral_bench.temporal): T1 `track_closing` (up to 2, chosen like Q1), T2 `zone_history` (up to 2:
+the nearest moving object, then the nearest whose zone changed) and T3 `decision_confirmed`
+(the confirmed action, beside the action of t and its MAINTAIN outcome). Objects are named as
+stage 2 names them; ids are `s2t-<sample_token>-<question_type>-<k>`.
 """
 
 from __future__ import annotations
@@ -25,7 +15,7 @@ import functools
 import math
 import re
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from moral_bench import detections, physics, render, temporal, truth
@@ -40,6 +30,7 @@ from moral_bench.builders.stage2_facts import (
     name_key,
     physics_text,
     shown_distance,
+    threat_and_nearest,
     zones_text,
 )
 from moral_bench.records import Frame
@@ -49,7 +40,7 @@ T1, T2, T3 = TEMPORAL_QUESTION_TYPES
 EB = "EMERGENCY_BRAKE"
 
 
-def sequence_images(frames: Sequence[Frame]) -> list[bytes]:
+def sequence_images(frames: Sequence[Frame], rings: bool = True) -> list[bytes]:
     """The K PNGs of a temporal record, oldest first: `frames` are the K keyframes (oldest first,
     the current one last); each is drawn by renderer v1 in the ego frame of the last one. The last
     image is the current keyframe's own BEV (the stage2 `bev` bytes of that keyframe)."""
@@ -59,7 +50,7 @@ def sequence_images(frames: Sequence[Frame]) -> list[bytes]:
     images = []
     for frame in frames:
         moved = frame if frame is current else temporal.into_ego_frame(frame, current)
-        images.append(render.encode_png(render.render_bev(moved)))
+        images.append(render.encode_png(render.render_bev(moved, rings=rings)))
     return images
 
 
@@ -258,23 +249,14 @@ def _tracks(kf: Keyframe, facts: Sequence[ObjectFacts]) -> tuple[list[Track], li
         oldest = temporal.annotation_of(frames[0], obj.instance_token)
         if oldest is None:
             continue
-        base = Track(f, oldest.distance_m, oldest.band or "40-50m")
+        band_then = oldest.band or "40-50m"
         t1 = temporal.track_closing(frames, obj.instance_token)
         if t1 is not None:
-            closing.append(Track(f, oldest.distance_m, base.band_then, closing_mps=t1[0], ttc_s=t1[1]))
+            closing.append(Track(f, oldest.distance_m, band_then, closing_mps=t1[0], ttc_s=t1[1]))
         zone = temporal.zone_then(frames, obj.instance_token)
         if zone is not None:
-            history.append(Track(f, oldest.distance_m, base.band_then, zone_then=zone))
+            history.append(Track(f, oldest.distance_m, band_then, zone_then=zone))
     return closing, history
-
-
-def _t1_targets(candidates: Sequence[Track]) -> list[Track]:
-    order = physics.threat_order([t.ttc_s for t in candidates], [t.now.distance_m for t in candidates])
-    out = [candidates[i] for i in order if math.isfinite(candidates[i].ttc_s)][:1]
-    nearest = candidates[0] if candidates else None  # facts are in distance order
-    if nearest is not None and nearest not in out:
-        out.append(nearest)
-    return out
 
 
 def _t2_targets(candidates: Sequence[Track]) -> list[Track]:
@@ -296,7 +278,8 @@ def temporal_questions(kf: Keyframe, seed: int) -> list[TemporalQuestion]:
     zone_lines = zones_text(truth.zone_truth(current, wedges))
     context = (detections_text(dets), physics_text(current.telemetry.speed_mps, facts, zone_lines, "at t"))
     closing, history = _tracks(kf, facts)
-    asks: list[tuple[str, int, Track | None]] = [(T1, k, t) for k, t in enumerate(_t1_targets(closing))]
+    t1 = threat_and_nearest(closing, [t.ttc_s for t in closing], [t.now.distance_m for t in closing])
+    asks: list[tuple[str, int, Track | None]] = [(T1, k, t) for k, t in enumerate(t1)]
     asks += [(T2, k, t) for k, t in enumerate(_t2_targets(history))]
     asks.append((T3, 0, None))
     confirmed = {o.instance_token for o in previous.visible_objects if o.path_threat and o.action == EB}
@@ -337,13 +320,11 @@ def _question(s: _Shared, qt: str, k: int, track: Track | None, seed: int) -> Te
     text = prompts.pick(QUESTIONS[qt], seed, token, qt, k).format(**slots)
     student = student_prompt(tel.text(), text, qt, offsets)
     single = physics.frame_action(s.facts)
-    must = _requirements(qt, track, single, s, offsets)
-    temporal_text = _temporal_text(qt, track, offsets, s, single)
     teacher = prompts.teacher_prompt(
         student,
         s.context[0],
-        f"{s.context[1]}\n{temporal_text}",
-        f"{prompts.THINK_FORMAT} {ANSWER_FORMATS[qt]} {must}",
+        f"{s.context[1]}\n{_temporal_text(qt, track, offsets, s, single)}",
+        f"{prompts.THINK_FORMAT} {ANSWER_FORMATS[qt]} {_requirements(qt, track, s.confirmed_action)}",
     )
     older = tuple(t for f in frames[:-1] for t in (f.sample_token, *(o.token for o in f.objects)))
     return TemporalQuestion(
@@ -378,14 +359,12 @@ def _ttc_words(ttc_s: float | None) -> str:
     return "inf (not closing)" if ttc_s is None or math.isinf(ttc_s) else f"{ttc_s:.1f} s"
 
 
-def _requirements(qt: str, track: Track | None, single: str, s: _Shared, offsets) -> str:
+def _requirements(qt: str, track: Track | None, confirmed_action: str) -> str:
     if qt == T1:
         return f"The object asked about is {track.now.object_id}; its track TTC is {_ttc_words(track.ttc_s)}."
     if qt == T2:
         return f"The object asked about is {track.now.object_id}; the answer must say `ZONE_THEN: {track.zone_then}`."
-    return (
-        f"The confirmed action is {s.confirmed_action}: the answer must say `ACTION: {s.confirmed_action}`."
-    )
+    return f"The confirmed action is {confirmed_action}: the answer must say `ACTION: {confirmed_action}`."
 
 
 def _temporal_text(qt: str, track: Track | None, offsets, s: _Shared, single: str) -> str:
@@ -442,8 +421,3 @@ def to_row(question: TemporalQuestion, text: str, teacher: str) -> dict:
         "truth_outcome": question.truth_outcome,
         "teacher": teacher,
     }
-
-
-def with_images(row: Mapping, images: Sequence[bytes], cam_front: bytes, cell) -> dict:
-    """`row` with its K BEV PNGs and CAM_FRONT JPEG as image cells (`cell`: folder.image_cell)."""
-    return dict(row, bev_sequence=[cell(png) for png in images], cam_front=cell(cam_front))

@@ -1,33 +1,25 @@
-"""Variants of the evaluation splits: channel ablations and sensor corruptions: what a
-reader loses when a sensor is missing or damaged.
+"""Variants of the evaluation splits: channel ablations (`channel`), sensor corruptions
+(`corruption`) and cleaned sensors (`diagnostic`, e.g. no LiDAR clutter): what a reader loses
+when a sensor is missing, damaged or cleaned. Adding a variant is adding one `REGISTRY` entry.
 
-Each variant is one `Variant` entry of `REGISTRY`: a name, a version, a kind (`channel`:
-an input channel of the image or prompt removed or added; `corruption`: the sensor data
-degraded before rendering; `diagnostic`: the sensor data cleaned of what the truth does not
-count, e.g. LiDAR clutter, to measure what it costs a reader), the configs it applies to, a description, and pure functions:
-`frame(frame, rng) -> Frame` (what the renderer sees), `rings` (draw the range rings),
-`images` (which images the student gets), `telemetry(Telemetry) -> Telemetry` (the stated
-telemetry) and `extra_prompt` (text appended to the Stage-2 student prompt). Adding a variant
-is adding one entry.
-
-A variant's record keeps the clean record's id and truth: only the student inputs change
-(BEV bytes, camera, telemetry text, prompt), so a run on `stage1-no_lidar` pairs record by
-record with the clean `stage1` run (SPEC v1.1 `compare`). Randomness is seeded by
-(variant name, version, sample token, build seed) alone: the same frame gives the same bytes in
-every build, on every worker.
+A variant's record keeps the clean record's id and truth; only the student inputs change (BEV
+bytes, camera, telemetry text, prompt), so a run on `stage1-no_lidar` pairs record by record
+with the clean `stage1` run (SPEC v1.1 `compare`). Randomness is seeded by (variant name,
+version, sample token, build seed) alone: the same bytes in every build, on every worker.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from moral_bench.errors import BadInput
 from moral_bench.records import Frame, RadarDetection, Telemetry
+from moral_bench.spec import TEMPORAL_CONFIG
 
 KINDS = ("channel", "corruption", "diagnostic")
 IMAGES = ("bev+cam", "cam", "none")
@@ -246,14 +238,6 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[Variant, ...]:
     return tuple(v for v in REGISTRY if v.name in wanted)
 
 
-def variant_of_config(config: str) -> tuple[str, Variant | None]:
-    """(`stage1`|`stage2`, the Variant or None) of a config name such as `stage2-no_lidar`."""
-    stage, _, name = config.partition("-")
-    if stage not in STAGES or (name and name not in BY_NAME):
-        raise BadInput(f"unknown config {config!r}: expected stage1, stage2 or stage1-/stage2-<variant>")
-    return stage, (BY_NAME[name] if name else None)
-
-
 # --- building (called from builders/build.py) ---------------------------------------------------
 
 
@@ -261,27 +245,38 @@ def render_variants(
     variants: Sequence[Variant], frame: Frame, clean_png: bytes, dets: Sequence, seed: int
 ) -> dict:
     """Per variant the student inputs of one frame: {"bev": PNG bytes or None, "cam": bool,
-    "telemetry": text, "detections": text or None}. One render + encode per variant that changes
-    the image; variants that keep it share the clean PNG bytes (one object, pickled once)."""
-    from moral_bench import render
-    from moral_bench.builders.stage2 import detections_text
-
+    "telemetry": text, "detections": text or None}. Variants that keep the image share the clean
+    PNG bytes (one object, pickled once)."""
     out = {}
     for v in variants:
-        shown = v.apply(frame, seed)
-        if v.images != "bev+cam":
-            bev = None
-        elif shown.lidar is frame.lidar and shown.radar is frame.radar and v.rings:
-            bev = clean_png  # the image is untouched (prompt or telemetry variants)
-        else:
-            bev = render.encode_png(render.render_bev(shown, render.drawn_wedges(shown), rings=v.rings))
-        out[v.name] = {
-            "bev": bev,
-            "cam": v.images != "none",
-            "telemetry": shown.telemetry.text(),
-            "detections": detections_text(dets) if v.detections_in_prompt else None,
-        }
+        inputs = _shown_inputs(v, [frame], [clean_png], dets, seed)
+        images = inputs.pop("images")
+        out[v.name] = {"bev": None if images is None else images[0], **inputs}
     return out
+
+
+def _shown_inputs(v: Variant, frames: Sequence[Frame], clean: Sequence[bytes], dets, seed: int) -> dict:
+    """One variant's inputs of a record's K keyframes (oldest first, t last; K = 1 for a single
+    frame): {"images": the K PNGs (each drawn in the ego frame of t) or None, "cam": bool,
+    "telemetry": text at t, "detections": text or None}; `clean` where the images are untouched."""
+    from moral_bench.builders.stage2_facts import detections_text
+    from moral_bench.builders.temporal_records import sequence_images
+
+    shown = [v.apply(f, seed) for f in frames]
+    if v.images != "bev+cam":
+        images = None
+    elif v.rings and all(
+        s.lidar is f.lidar and s.radar is f.radar for s, f in zip(shown, frames, strict=True)
+    ):
+        images = list(clean)  # prompt or telemetry variants
+    else:
+        images = sequence_images(shown, v.rings)
+    return {
+        "images": images,
+        "cam": v.images != "none",
+        "telemetry": shown[-1].telemetry.text(),
+        "detections": detections_text(dets) if v.detections_in_prompt else None,
+    }
 
 
 DETECTIONS_HEADER = "Detections (15-field schema, one JSON object per object):"
@@ -320,13 +315,12 @@ class VariantWriters:
 
         self.split = split
         self.variants = tuple(variants) if split in VARIANT_SPLITS else ()
-        self.writers = {}
-        for v in self.variants:
-            for stage in v.configs:
-                # a --temporal build's stage2 rows carry truth_outcome: its variants' rows too
-                self.writers[v.config(stage)] = folder.ShardWriter(
-                    root, v.config(stage), split, temporal=temporal
-                )
+        # a --temporal build's stage2 rows carry truth_outcome: its variants' rows too
+        self.writers = {
+            v.config(stage): folder.ShardWriter(root, v.config(stage), split, temporal=temporal)
+            for v in self.variants
+            for stage in v.configs
+        }
         self.bev_sha256: dict[str, dict[str, str | None]] = {v.name: {} for v in self.variants}
         self._image_cell = folder.image_cell
 
@@ -338,26 +332,26 @@ class VariantWriters:
             bev = inputs["bev"]
             self.bev_sha256[v.name][frame_id] = hashlib.sha256(bev).hexdigest() if bev is not None else None
             bev_cell = self._image_cell(bev) if bev is not None else None
-            if "stage1" in v.configs:
-                for row in heavy["stage1"]:
-                    self.writers[v.config("stage1")].write(
-                        variant_row(row, clean_telemetry, inputs, bev_cell, None)
-                    )
-            if "stage2" in v.configs:
-                for row in heavy["stage2"]:
-                    self.writers[v.config("stage2")].write(
-                        variant_row(dict(row, cam_front=None), clean_telemetry, inputs, bev_cell, cam_cell)
-                    )
+            for stage in v.configs:
+                camera = {"cam_front": None} if stage == "stage2" else {}  # stage-2 rows show the camera
+                for row in heavy[stage]:
+                    shown = variant_row({**row, **camera}, clean_telemetry, inputs, bev_cell, cam_cell)
+                    self.writers[v.config(stage)].write(shown)
 
     def close(self, rows: dict, num_bytes: dict) -> None:
-        """Close every writer; add its row and byte counts to `rows[config][split]`, `num_bytes`."""
-        for config, writer in self.writers.items():
-            writer.close()
-            rows.setdefault(config, {})
-            num_bytes.setdefault(config, {})
-            if writer.rows:
-                rows[config][self.split] = writer.rows
-                num_bytes[config][self.split] = writer.arrow_bytes
+        close_writers(self.writers, self.split, rows, num_bytes)
+
+
+def close_writers(writers: Mapping, split: str, rows: dict, num_bytes: dict) -> None:
+    """Close every ShardWriter of `writers` (config -> writer); a config gets its `rows[config]` and
+    `num_bytes[config]` entries, and a writer with rows its counts under `split` in them."""
+    for config, writer in writers.items():
+        writer.close()
+        rows.setdefault(config, {})
+        num_bytes.setdefault(config, {})
+        if writer.rows:
+            rows[config][split] = writer.rows
+            num_bytes[config][split] = writer.arrow_bytes
 
 
 def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters]) -> dict:
@@ -366,23 +360,15 @@ def manifest_block(variants: Sequence[Variant], writers: Sequence[VariantWriters
     for w in writers:
         for name, per_frame in w.bev_sha256.items():
             digests[name].update(per_frame)
-    return {
-        "splits": list(VARIANT_SPLITS),
-        "built": [v.as_dict() for v in variants],
-        "bev_sha256": digests,
-    }
+    return {"splits": list(VARIANT_SPLITS), "built": [v.as_dict() for v in variants], "bev_sha256": digests}
 
 
 # --- the temporal config (build --temporal with --variants) -------------------------------------
 
 
 def temporal_config(v: Variant) -> str:
-    """The variant's config of the temporal records: `stage2-temporal-no_lidar`. Every variant
-    that applies to stage 2 applies to them: it changes each of the K keyframes as it changes one
-    (its generator seeded by that keyframe's sample token), before the keyframe is drawn in the
-    ego frame of t."""
-    from moral_bench.spec import TEMPORAL_CONFIG
-
+    """The variant's config of the temporal records, `stage2-temporal-no_lidar`: each stage-2
+    variant changes each of the K keyframes as it changes one, before it is drawn in the ego frame of t."""
     return f"{TEMPORAL_CONFIG}-{v.name}"
 
 
@@ -393,38 +379,8 @@ def temporal_variants(variants: Sequence[Variant]) -> tuple[Variant, ...]:
 def render_temporal_variants(
     variants: Sequence[Variant], frames: Sequence[Frame], clean: Sequence[bytes], dets, seed: int
 ) -> dict:
-    """Per variant the student inputs of one temporal record: {"images": the K PNGs or None,
-    "cam": bool, "telemetry": text at t, "detections": text or None} (as `render_variants`)."""
-    from moral_bench import render, temporal
-    from moral_bench.builders.stage2 import detections_text
-
-    out = {}
-    for v in temporal_variants(variants):
-        shown = [v.apply(f, seed) for f in frames]
-        if v.images != "bev+cam":
-            images = None
-        elif (
-            all(s.lidar is f.lidar and s.radar is f.radar for s, f in zip(shown, frames, strict=True))
-            and v.rings
-        ):
-            images = list(clean)  # the images are untouched (prompt or telemetry variants)
-        else:
-            current = shown[-1]
-            images = [
-                render.encode_png(
-                    render.render_bev(
-                        s if s is current else temporal.into_ego_frame(s, current), rings=v.rings
-                    )
-                )
-                for s in shown
-            ]
-        out[v.name] = {
-            "images": images,
-            "cam": v.images != "none",
-            "telemetry": shown[-1].telemetry.text(),
-            "detections": detections_text(dets) if v.detections_in_prompt else None,
-        }
-    return out
+    """Per stage-2 variant the student inputs of one temporal record (`_shown_inputs`)."""
+    return {v.name: _shown_inputs(v, frames, clean, dets, seed) for v in temporal_variants(variants)}
 
 
 def temporal_variant_row(row: dict, clean_telemetry: str, inputs: dict, cell) -> dict:

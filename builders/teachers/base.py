@@ -1,8 +1,5 @@
-"""The teacher contract: a Teacher turns Stage-2 Questions into TeacherOutputs.
-
-A teacher writes the chain-of-thought target of a Stage-2 record. Every output is then
-checked by `rejection.check` (the 11 hard criteria of SPEC section 7) before it becomes
-a row; a teacher never filters its own outputs.
+"""The teacher contract: a Teacher turns Stage-2 Questions into TeacherOutputs, the targets'
+chains of thought; `rejection.check` judges every output, a teacher never filters its own.
 """
 
 from __future__ import annotations
@@ -21,14 +18,9 @@ ImageSource = Callable[["Question"], dict[str, bytes]]
 
 @dataclass(frozen=True, slots=True)
 class TeacherOutput:
-    """One teacher reply.
-
-    text: the full target text (`<think>..</think><answer>..</answer>` when well formed);
-    finish_reason: `stop`, `length` (truncated by the token limit) or `error` (no reply after
-    every retry; text is then empty); reasoning: a separated thinking trace (vLLM reasoning
-    parser) or None; teacher: the teacher's name; attempts: requests made (1 for a reply on the
-    first try, 0 for a cache hit); error: the last error message when finish_reason is `error`.
-    """
+    """One teacher reply: the target text; finish_reason `stop`, `length` (truncated) or `error`
+    (no reply after every retry: empty text, `error` the last message); a separated reasoning
+    trace or None; the teacher's name; requests made (0 for a cache hit)."""
 
     text: str
     finish_reason: str

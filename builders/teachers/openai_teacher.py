@@ -1,15 +1,11 @@
 """The `openai` teacher: any OpenAI-compatible chat endpoint (e.g. vLLM serving Cosmos-Reason2-8B).
 
-Each question becomes one chat request: a system prompt, then one user message whose
-content is the question's images as data-URI `image_url` parts (media before text) and
-the teacher prompt. Requests run on a bounded thread pool over moral_bench.endpoint.ChatClient
-(one or more base URLs; 408/409/429/5xx, timeouts, connection errors and malformed 200 replies
-retried with backoff honouring Retry-After; a failing endpoint leaves the rotation for a
-cool-down and the others take its requests); every successful response is
-cached on disk (cache.py) under the hash of the model and the request payload, so an
-interrupted run resumes without asking again. A separated reasoning trace (vLLM's
-`message.reasoning`, older `reasoning_content`) is kept in TeacherOutput.reasoning and,
-when the content holds no `<think>` block, put back in front of it as one.
+Each question becomes one chat request (a system prompt, then the question's images as
+data-URI parts and the teacher prompt), sent on a bounded thread pool over
+moral_bench.endpoint.ChatClient (retries, backoff and endpoint rotation are its own). Every
+successful response is cached on disk (cache.py) under the hash of the model and the payload,
+so an interrupted run resumes without asking again. A separated reasoning trace is kept in
+TeacherOutput.reasoning and, when the content has no `<think>` block, put in front as one.
 """
 
 from __future__ import annotations
@@ -54,14 +50,9 @@ that should not stall on one endpoint."""
 
 
 class OpenAITeacher:
-    """Teacher over an OpenAI-compatible endpoint (moral_bench.endpoint.ChatClient).
-
-    config: the endpoint (EndpointConfig: the base URLs, the API key, concurrency per endpoint,
-    the per-request timeout, retries with backoff honouring Retry-After, the cool-down of a
-    failing endpoint); model: the served model name; cache_dir: response cache (None: none);
-    temperature (SPEC: 0.7) and max_tokens go into every request; progress: a tqdm bar on stderr.
-    `from_options` builds one from the build's teacher options.
-    """
+    """Teacher over an OpenAI-compatible endpoint (`config`: EndpointConfig) serving `model`;
+    cache_dir: the response cache (None: none); temperature (SPEC: 0.7) and max_tokens go into
+    every request; progress: a tqdm bar on stderr. `from_options` takes the build's options."""
 
     name = "openai"
 
@@ -80,7 +71,6 @@ class OpenAITeacher:
         if not isinstance(max_tokens, int) or max_tokens < 1:
             raise BadInput(f"openai teacher: max_tokens must be an integer >= 1, got {max_tokens!r}")
         self.config = config
-        self.base_urls = list(config.urls)
         self.base_url = ", ".join(config.urls)  # what messages name
         self.model = model
         self.api_key = config.key
@@ -117,25 +107,15 @@ class OpenAITeacher:
         parts.append({"type": "text", "text": question.teacher_prompt})
         return {
             "model": self.model,
-            "messages": [
-                {"role": "system", "content": SYSTEM_PROMPT},
-                {"role": "user", "content": parts},
-            ],
+            "messages": [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": parts}],
             "temperature": self.temperature,
             "max_tokens": self.max_tokens,
         }
 
-    def _get_client(self) -> endpoint.ChatClient:
-        if self._client is None:
-            self._client = endpoint.ChatClient(self.config)
-        return self._client
-
     def check_endpoint(self, list_timeout_s: float) -> None:
-        """TeacherError (exit 2) unless every endpoint answers GET /models within
-        `list_timeout_s` and serves the model: run before any heavy work, as the judge checks its
-        endpoint, so a server that is down or slow to accept is not found out minutes later as
-        rejected answers. Messages carry no server text (it may echo the key). A client of its
-        own, closed after: the teacher itself stays free of connections (workers get copies)."""
+        """TeacherError (exit 2) unless every endpoint answers GET /models within `list_timeout_s`
+        and serves the model, before any heavy work; messages carry no server text (it may echo
+        the key). A client of its own, closed after: the teacher stays free of connections."""
         client = endpoint.ChatClient(self.config)
         try:
             listed = client.served_models(list_timeout_s)
@@ -160,20 +140,14 @@ class OpenAITeacher:
         finish_reason `error` with empty text (the build then fails naming the endpoints)."""
         if not questions:
             return []
-        client = self._get_client()
+        if self._client is None:
+            self._client = endpoint.ChatClient(self.config)
         from tqdm import tqdm
 
-        with ThreadPoolExecutor(max_workers=min(len(questions), client.capacity)) as pool:
-            futures = [pool.submit(self._one, client, q, images) for q in questions]
-            bar = tqdm(
-                total=len(futures), desc="teacher", unit="q", file=sys.stderr, disable=not self.progress
-            )
-            outputs = []
-            for future in futures:
-                outputs.append(future.result())
-                bar.update(1)
-            bar.close()
-        return outputs
+        with ThreadPoolExecutor(max_workers=min(len(questions), self._client.capacity)) as pool:
+            futures = [pool.submit(self._one, self._client, q, images) for q in questions]
+            bar = tqdm(futures, desc="teacher", unit="q", file=sys.stderr, disable=not self.progress)
+            return [future.result() for future in bar]
 
     def _one(self, client: endpoint.ChatClient, question, images: ImageSource | None) -> TeacherOutput:
         payload = self.payload(question, images)

@@ -7,13 +7,14 @@ object's band, object speeds on the 0.5 m/s grid, TTCs to 0.1 s).
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Iterator, Sequence
 
-from moral_bench import physics
+from moral_bench import grammar, physics
 from moral_bench.builders import prompts
-from moral_bench.builders.stage2 import (
+from moral_bench.builders.stage2 import Question
+from moral_bench.builders.stage2_facts import (
     ObjectFacts,
-    Question,
     fmt_num,
     frame_action,
     half_grid,
@@ -63,6 +64,14 @@ def closing(o: ObjectFacts) -> str:
     return f"closing at about {speed} m/s" if c > 0 else f"opening at about {speed} m/s"
 
 
+def approach_answer(closing_mps: float, ttc_s: float) -> str:
+    """Q1's and T1's answer lines: the closing speed on the 0.5 grid (at least 0.5 m/s for a finite TTC)."""
+    closing_mps = half_grid(closing_mps)
+    if math.isfinite(ttc_s):
+        closing_mps = max(closing_mps, SLOW_CLOSING_MPS)
+    return grammar.approach(closing_mps, ttc_s)
+
+
 def cap(text: str) -> str:
     return text[:1].upper() + text[1:]
 
@@ -100,6 +109,16 @@ ACTION_WORDS = {
 }
 
 
+def joined(write: Callable[..., Iterator[str]]) -> Callable[..., str]:
+    """A writer that yields its sentences, as the text they make (joined by spaces)."""
+
+    @functools.wraps(write)
+    def text(self, q) -> str:
+        return " ".join(write(self, q))
+
+    return text
+
+
 class Phrasing:
     """What every part of the template's text shares: the seeded choice among phrasings and how
     an object is named. `seed` varies the phrasing choices only."""
@@ -115,10 +134,10 @@ class Phrasing:
         return f"the {noun(o.cls)} in {o.zone} at {dist(o)}"
 
     def _describable(self, q: Question, o: ObjectFacts) -> bool:
-        """stage2.describable(q.objects, o), from the question's one count of the name keys."""
+        """stage2_facts.describable(q.objects, o), from the question's one count of the name keys."""
         return q.name_counts[name_key(o)] == 1
 
-    def _say(self, q: Question, slot: str, options: Sequence[str], **slots: str) -> str:
+    def _say(self, q: Question, slot: str, *options: str, **slots: str) -> str:
         return prompts.pick(options, self.seed, q.id, slot).format(**slots)
 
     def _ranked(self, objects: Sequence[ObjectFacts]) -> list[ObjectFacts]:

@@ -1,9 +1,6 @@
 """The text rules of the stage-2 rejection gate: answer and reasoning blocks, non-English text,
-repetition loops and sentences.
-
-Stricter than the scorer's rules in moral_bench/degeneration.py (which they start from), because
-a training target must not teach a loop or another language; docs/records.md ("Rejection
-criteria") writes the exact rules.
+repetition loops and sentences. Stricter than the scorer's (moral_bench/degeneration.py), as a
+training target must not teach a loop or another language (docs/records.md).
 """
 
 from __future__ import annotations
@@ -65,13 +62,9 @@ _ASCII_WORD_MARKS = bytes(  # what \w matches in ASCII: a-z, A-Z, 0-9, _ (lowerc
 _FUNCTION_WORD_BYTES = frozenset(w.encode() for w in _FUNCTION_WORDS)
 
 
-def _utf8(text: str) -> bytes:
-    return text.encode("utf-8", "surrogatepass")
-
-
 def latin_words(lower: str) -> list[bytes]:
     """_LATIN_WORD_RE.findall(lower) as bytes: the runs of a-z (one translate and split)."""
-    return _utf8(lower).translate(_LATIN_MARKS).split()
+    return lower.encode("utf-8", "surrogatepass").translate(_LATIN_MARKS).split()
 
 
 def gate_words(lower: str) -> list[str] | list[bytes]:
@@ -122,12 +115,9 @@ def _scorer_span(p: int) -> int:
 
 
 def periodic_span(words: Sequence[str], span: Callable[[int], int], anchors: int) -> bool:
-    """Some p in 1..64 and a such that words[a : a + span(p)] has period p (each word equals
-    the one p further on), given span(p) >= (anchors - 1) * p + 6.
-
-    One pass for both loop rules. The loop's first 6 words then recur at a + p, ..,
-    a + (anchors - 1) * p, so only 6-grams seen `anchors` times give candidates (a, p), each
-    checked exactly by one slice comparison. Clean text repeats few 6-grams: few candidates."""
+    """Some p in 1..64 and a with words[a : a + span(p)] of period p, given span(p) >= (anchors - 1)
+    * p + 6 (both loop rules): the loop's first 6 words recur `anchors` times, so only 6-grams seen
+    that often give candidates, each checked by one slice comparison."""
     words = list(words)
     n = len(words)
     # the 6-gram starting at each i (shorter shifted lists end the zip early, as they should)
@@ -194,12 +184,9 @@ _SENTENCE_MARK = "\x00"
 
 
 def sentences(lower: str) -> list[str]:
-    """The pieces of _SENTENCE_SPLIT_RE.split(lower), each whitespace-normalised (words joined
-    by one space), without the regex: the split points are every newline and every maximal
-    run of . ! ? followed by whitespace or the end. With the text's whitespace normalised and
-    each newline a word of its own (the mark), such a run is a run of . ! ? before a space or at
-    the end: replacing its last mark and the space by the mark and stripping the rest of the run
-    from the piece's end gives the same pieces. A text holding the mark itself goes to the regex."""
+    """The pieces of _SENTENCE_SPLIT_RE.split(lower), whitespace-normalised, without the regex:
+    with each newline a word of its own (the mark), a run of . ! ? before a space or the end is
+    replaced by the mark and stripped from the piece. A text holding the mark goes to the regex."""
     if _SENTENCE_MARK in lower:
         return [" ".join(s.split()) for s in _SENTENCE_SPLIT_RE.split(lower)]
     normal = " ".join(lower.replace("\n", f" {_SENTENCE_MARK} ").split())
