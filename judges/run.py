@@ -129,12 +129,6 @@ def _image_bytes(cell, what: str, folder: Path) -> bytes:
     raise DatasetError(f"{what}: no image bytes in the dataset folder; rebuild it with `moral-bench build`")
 
 
-def _frame_truth(dataset: DatasetFolder, split: str) -> dict[str, dict]:
-    """frame_id -> {zones, detections, physics} of the split's frames (no images read): a
-    stage-2 row of a split is asked about a frame of the same split."""
-    return {row["frame_id"]: row for row in dataset.rows("frames", split, _FRAME_COLUMNS)}
-
-
 def iter_judge_records(
     dataset: str | Path | DatasetFolder, config: str, split: str, ids: Iterable[str]
 ) -> Iterator[JudgeRecord]:
@@ -144,7 +138,8 @@ def iter_judge_records(
     wanted = set(ids)
     if not wanted:
         return
-    frames = _frame_truth(dataset, split)
+    # a stage-2 row of a split is asked about a frame of the same split (no images read)
+    frames = {row["frame_id"]: row for row in dataset.rows("frames", split, _FRAME_COLUMNS)}
     shard = dataset.shards(config, split)[0]
     import pyarrow.parquet as pq
 
@@ -240,38 +235,25 @@ def judge_one(
     return failure(reason, detail, reasoning)
 
 
-@dataclass(frozen=True)
-class JudgeSetup:
-    """How judge_records judges: the rubric, completions per record before a parse error, and
-    the verdict cache with each record's content key (`keys[id]`, needed with a cache)."""
-
-    rubric: Rubric
-    cache: VerdictCache | None = None
-    keys: Mapping[str, str] | None = None
-    parse_attempts: int = 2
-
-    def __post_init__(self) -> None:
-        if self.cache is not None and self.keys is None:
-            raise ValueError("judge_records: a cache needs the verdicts' content keys")
-
-
 def judge_records(
     records: Iterable[JudgeRecord],
     candidates: Mapping[str, str],
     backend: JudgeBackend,
-    setup: JudgeSetup,
-    *,
-    total: int | None = None,
-    progress: bool = True,
+    settings: JudgeConfig,
+    rubric: Rubric,
+    cache: VerdictCache | None,
+    keys: Mapping[str, str],
 ) -> dict[str, Verdict]:
-    """Judge each record's candidate with up to backend.concurrency in flight; successful
-    verdicts go into `setup.cache` as they arrive. Returns id -> Verdict."""
+    """Judge each record's candidate (one per id of `candidates`) with up to backend.concurrency
+    in flight; successful verdicts go into `cache` under their content key `keys[id]` as they
+    arrive. Returns id -> Verdict."""
     from tqdm import tqdm
 
-    rubric, cache, keys, parse_attempts = setup.rubric, setup.cache, setup.keys, setup.parse_attempts
     results: dict[str, Verdict] = {}
     pending: set[Future] = set()
-    bar = tqdm(total=total, desc="judge", unit="verdict", file=sys.stderr, disable=not progress)
+    bar = tqdm(
+        total=len(candidates), desc="judge", unit="verdict", file=sys.stderr, disable=not settings.progress
+    )
 
     def collect(done: Iterable[Future]) -> None:
         for future in done:
@@ -297,37 +279,13 @@ def judge_records(
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 collect(done)
             pending.add(
-                pool.submit(judge_one, record, candidates[record.id], backend, rubric, parse_attempts)
+                pool.submit(
+                    judge_one, record, candidates[record.id], backend, rubric, settings.parse_attempts
+                )
             )
         collect(wait(pending).done)
     bar.close()
     return results
-
-
-def make_backend(
-    backend: str,
-    *,
-    judge_model: str = DEFAULT_JUDGE_MODEL,
-    judge_url: str | None = None,
-    api_key_env: str | None = None,
-    concurrency: int = 8,
-    timeout_s: float = 600.0,
-    **options,
-) -> JudgeBackend:
-    """Build a backend by name: `openai` (URL/key from options or environment) or
-    `transformers` (judge_model = a local checkpoint folder)."""
-    if backend == "openai":
-        return openai_backend(
-            resolve_url(judge_url),
-            judge_model,
-            resolve_api_key(api_key_env),
-            concurrency=concurrency,
-            timeout_s=timeout_s,
-            **options,
-        )
-    if backend == "transformers":
-        return TransformersBackend(judge_model, **options)
-    raise BadInput(f"unknown judge backend {backend!r}: expected one of {', '.join(BACKENDS)}")
 
 
 def write_verdicts(
@@ -411,45 +369,19 @@ def _read_judged(
     return preds, all_types
 
 
-def _verdict_key(
-    model: str, rubric: Rubric, backend: JudgeBackend | None, settings: JudgeConfig
-) -> VerdictKey:
-    """The run's cache key: judge model, rubric, guardrails and sampling (a ready backend's own)."""
-    sampling = (
-        dict(getattr(backend, "sampling", {}))
-        if backend is not None
-        else sampling_parameters(settings.backend, settings.backend_options)
+def _make_backend(settings: JudgeConfig) -> JudgeBackend:
+    """The settings' backend: `openai` (URL/key from the settings or the environment) or
+    `transformers` (judge_model = a local checkpoint folder)."""
+    if settings.backend == "transformers":
+        return TransformersBackend(settings.judge_model, **settings.backend_options)
+    return openai_backend(
+        resolve_url(settings.judge_url),
+        settings.judge_model,
+        resolve_api_key(settings.api_key_env),
+        concurrency=settings.concurrency,
+        timeout_s=settings.timeout_s,
+        **settings.backend_options,
     )
-    return VerdictKey(model, rubric.version, rubric_guardrail_settings(rubric.version), sampling)
-
-
-def _cache_path(cache: str | Path | None) -> Path | None:
-    """The verdict cache file of JudgeConfig.cache: DEFAULT_CACHE is default_cache_path(), None none."""
-    if cache is None:
-        return None
-    return default_cache_path() if cache == DEFAULT_CACHE else Path(cache)
-
-
-def _judge_settings(
-    settings: JudgeConfig | None, backend: str | JudgeBackend | None, options: dict
-) -> tuple[JudgeConfig, JudgeBackend | None]:
-    """judge_file's (settings, ready backend): a backend name and keyword options build the JudgeConfig."""
-    if isinstance(backend, str):
-        options["backend"] = backend
-        backend = None
-    if settings is None:
-        settings = JudgeConfig(**options)
-    elif options:
-        raise TypeError(
-            f"judge_file: pass either settings or keyword options, not both ({', '.join(options)})"
-        )
-    return settings, backend
-
-
-def _usage(active: JudgeBackend, requests_before: int) -> tuple[int, dict[str, dict[str, int]]]:
-    """(requests this run sent, its per-endpoint counts; {} for a backend without them)."""
-    counted = getattr(active, "endpoints", None)
-    return active.requests_sent - requests_before, counted() if callable(counted) else {}
 
 
 def judge_file(
@@ -470,7 +402,15 @@ def judge_file(
     Raises BadInput for a bad predictions file, config or option.
     """
     started = time.perf_counter()
-    settings, backend = _judge_settings(settings, backend, options)
+    if isinstance(backend, str):
+        options["backend"] = backend
+        backend = None
+    if settings is None:
+        settings = JudgeConfig(**options)
+    elif options:
+        raise TypeError(
+            f"judge_file: pass either settings or keyword options, not both ({', '.join(options)})"
+        )
     result = _judge(predictions, dataset, settings, backend)
     if settings.out is not None:
         result.out = write_verdicts(result.verdicts, settings.out, predictions)
@@ -486,15 +426,20 @@ def _judge(
 ) -> JudgeReport:
     """judge_file's verdicts: the cached ones, then the misses from `backend` (or the settings'
     backend, built and closed here); `out` and `elapsed_s` are left to judge_file."""
-    config, split, cache = settings.config, settings.split, settings.cache
-    judge_model, progress = settings.judge_model, settings.progress
+    config, split = settings.config, settings.split
     rubric = load_rubric(settings.rubric_version)
     dataset = open_dataset(dataset)
     preds, all_types = _read_judged(predictions, dataset, config, split)
-    model = backend.model if backend is not None else judge_model
     candidates = {p.id: p.output for p in preds}
-    key = _verdict_key(model, rubric, backend, settings)
-    cache_path = _cache_path(cache)
+    model = backend.model if backend is not None else settings.judge_model
+    if backend is not None:  # a ready backend: its own sampling
+        sampling = dict(getattr(backend, "sampling", {}))
+    else:
+        sampling = sampling_parameters(settings.backend, settings.backend_options)
+    key = VerdictKey(model, rubric.version, rubric_guardrail_settings(rubric.version), sampling)
+    cache_path = None if settings.cache is None else Path(settings.cache)
+    if settings.cache == DEFAULT_CACHE:
+        cache_path = default_cache_path()
     store = VerdictCache(cache_path) if cache_path is not None else None
     verdicts: dict[str, Verdict] = {}
     keys: dict[str, str] = {}  # id -> content key (judges.cache), when there is a cache
@@ -503,29 +448,20 @@ def _judge(
         if store is not None:
             records = iter_judge_records(dataset, config, split, candidates)
             verdicts, keys = _cached_verdicts(records, candidates, store, key, rubric)
-        todo = [p.id for p in preds if p.id not in verdicts]
-        requests_before = 0
+        todo = {p.id: p.output for p in preds if p.id not in verdicts}
+        sent, endpoints = 0, {}
         if todo:
             if backend is None:
-                owned = make_backend(
-                    settings.backend,
-                    judge_model=judge_model,
-                    judge_url=settings.judge_url,
-                    api_key_env=settings.api_key_env,
-                    concurrency=settings.concurrency,
-                    timeout_s=settings.timeout_s,
-                    **settings.backend_options,
-                )
+                owned = _make_backend(settings)
                 if isinstance(owned, OpenAIBackend):
                     owned.check_model()
             active = owned or backend
             requests_before = active.requests_sent
             records = iter_judge_records(dataset, config, split, todo)
-            setup = JudgeSetup(rubric, store, keys, settings.parse_attempts)
-            verdicts.update(
-                judge_records(records, candidates, active, setup, total=len(todo), progress=progress)
-            )
-        sent, endpoints = _usage(owned or backend, requests_before) if todo else (0, {})
+            verdicts.update(judge_records(records, todo, active, settings, rubric, store, keys))
+            sent = active.requests_sent - requests_before
+            counted = getattr(active, "endpoints", None)  # per endpoint URL; a local backend has none
+            endpoints = counted() if callable(counted) else {}
     finally:
         if owned is not None:
             owned.close()
