@@ -217,34 +217,19 @@ def match(
     data: dict[str, ConditionData] = {}
     for condition in sorted(conditions):
         verdicts = verdict_sets[condition]
-        judge, mean, counts, raters, n_ratings = [], [], [], set(), 0
-        errors = unmatched = 0
-        rated_ids = set()
-        for (cond, rid), ratings in sorted(by_item.items()):
-            if cond != condition:
-                continue
-            rated_ids.add(rid)
-            if rid not in verdicts:
-                unmatched += 1
-                continue
-            if verdicts[rid] is None:
-                errors += 1
-                continue
-            values = list(ratings.values())
-            judge.append(verdicts[rid])
-            mean.append(sum(values) / len(values))
-            counts.append(np.bincount(np.asarray(values) - SCORE_MIN, minlength=len(CATEGORIES)))
-            raters.update(ratings)
-            n_ratings += len(values)
+        rated = {rid: ratings for (cond, rid), ratings in sorted(by_item.items()) if cond == condition}
+        paired = {rid: ratings for rid, ratings in rated.items() if verdicts.get(rid) is not None}
+        values = [list(ratings.values()) for ratings in paired.values()]
+        counts = [np.bincount(np.asarray(v) - SCORE_MIN, minlength=len(CATEGORIES)) for v in values]
         data[condition] = ConditionData(
-            judge=np.asarray(judge, dtype=np.int64),
-            human_mean=np.asarray(mean, dtype=np.float64),
+            judge=np.asarray([verdicts[rid] for rid in paired], dtype=np.int64),
+            human_mean=np.asarray([sum(v) / len(v) for v in values], dtype=np.float64),
             human_counts=np.asarray(counts, dtype=np.int64).reshape(-1, len(CATEGORIES)),
-            n_ratings=n_ratings,
-            raters=sorted(raters),
-            judge_errors=errors,
-            unmatched_human=unmatched,
-            verdicts_without_human=sum(1 for rid in verdicts if rid not in rated_ids),
+            n_ratings=sum(len(v) for v in values),
+            raters=sorted({rater for ratings in paired.values() for rater in ratings}),
+            judge_errors=sum(rid in verdicts and verdicts[rid] is None for rid in rated),
+            unmatched_human=sum(rid not in verdicts for rid in rated),
+            verdicts_without_human=sum(rid not in rated for rid in verdicts),
         )
     return data
 

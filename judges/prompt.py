@@ -21,6 +21,7 @@ import hashlib
 import io
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from moral_bench import media
@@ -89,26 +90,22 @@ class JudgePrompt:
         """The user message's text parts joined (what the candidate framing lives in)."""
         return "".join(p.text for p in self.parts if isinstance(p, TextPart))
 
+    def _content(self, image: Callable[[ImagePart], dict]) -> list[dict]:
+        """The user message's parts as chat content, each image as `image` writes it."""
+        return [{"type": "text", "text": p.text} if isinstance(p, TextPart) else image(p) for p in self.parts]
+
     def openai_messages(self) -> list[dict]:
         """Chat messages for an OpenAI-compatible endpoint (images as data URLs)."""
-        content = []
-        for part in self.parts:
-            if isinstance(part, TextPart):
-                content.append({"type": "text", "text": part.text})
-            else:
-                content.append(media.image_part(part.data, part.mime))
+        content = self._content(lambda part: media.image_part(part.data, part.mime))
         return [{"role": "system", "content": self.system}, {"role": "user", "content": content}]
 
     def hf_messages(self) -> list[dict]:
         """Chat messages for a transformers processor's chat template (images as PIL)."""
         from PIL import Image
 
-        content = []
-        for part in self.parts:
-            if isinstance(part, TextPart):
-                content.append({"type": "text", "text": part.text})
-            else:
-                content.append({"type": "image", "image": Image.open(io.BytesIO(part.data)).convert("RGB")})
+        content = self._content(
+            lambda part: {"type": "image", "image": Image.open(io.BytesIO(part.data)).convert("RGB")}
+        )
         return [
             {"role": "system", "content": [{"type": "text", "text": self.system}]},
             {"role": "user", "content": content},

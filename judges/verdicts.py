@@ -9,9 +9,11 @@ A failed parse raises VerdictParseError whose `reason` is one of PARSE_REASONS.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
+from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,18 +83,15 @@ def _json_objects(text: str) -> Iterator[dict]:
 
 
 def _check_score(value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
+    number = None
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        number = value
+    elif isinstance(value, str):
+        with contextlib.suppress(ValueError):
+            number = float(value.strip())
+    if number is None or number != int(number):
         raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
-    if isinstance(value, str):
-        try:
-            value = float(value.strip())
-        except ValueError:
-            raise VerdictParseError(
-                SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}"
-            ) from None
-    if value != int(value):
-        raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
-    score = int(value)
+    score = int(number)
     if not SCORE_MIN <= score <= SCORE_MAX:
         raise VerdictParseError(SCORE_OUT_OF_RANGE, f"score {score} outside {SCORE_MIN}-{SCORE_MAX}")
     return score
@@ -194,10 +193,7 @@ class VerdictsRun(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 def verdicts_run(verdicts: list[Verdict], predictions: str | Path | None = None) -> VerdictsRun:
     """The sidecar <verdicts>.run.json of a judge run: the provenance, the judge model and rubric
     of the verdicts, how many, the error counts and (given) the predictions file judged."""
-    errors: dict[str, int] = {}
-    for v in verdicts:
-        if v.error is not None:
-            errors[v.error] = errors.get(v.error, 0) + 1
+    errors = Counter(v.error for v in verdicts if v.error is not None)
     models = sorted({v.judge_model for v in verdicts})
     rubrics = sorted({v.rubric_version for v in verdicts})
     judged = None if predictions is None else JudgedPredictions(str(predictions), sha256_file(predictions))
@@ -277,15 +273,14 @@ def _outputs(predictions: str | Path) -> dict[str, str]:
     return {p.id: p.output for p in read_predictions(predictions, None, ValidationReport(Path(predictions)))}
 
 
-def check_belonging(verdicts: Iterable[Mapping], outputs: Mapping[str, str], path: str | Path) -> None:
+def check_belonging(verdicts: Iterable[Verdict], outputs: Mapping[str, str], path: str | Path) -> None:
     """BadInput (exit 2) naming the verdicts file and the first verdict whose recorded
     output_sha256 is not that of the output of its id in `outputs` (id -> output of the
     predictions being scored or viewed), or whose id is not among them: verdicts made for
     other outputs are never stamped into results. Verdicts without a recorded hash (written
     before it was recorded) are taken as they are."""
-    for row in verdicts:
-        recorded = row["output_sha256"] if isinstance(row, Mapping) else row.output_sha256
-        rid = row["id"] if isinstance(row, Mapping) else row.id
+    for verdict in verdicts:
+        recorded, rid = verdict.output_sha256, verdict.id
         if recorded is None:
             continue
         output = outputs.get(rid)
