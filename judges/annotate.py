@@ -281,10 +281,8 @@ class AnnotationSession:
                 "bev": f"/image/{item.index}/bev" if record.bev else None,
                 "cam": f"/image/{item.index}/cam" if record.cam else None,
             }
-        return {"rater": self.rater, "total": len(self.sample), "done": self._rated(), "item": shown}
-
-    def _rated(self) -> int:
-        return sum((i.condition, i.id) in self.done for i in self.sample)
+        done = sum((i.condition, i.id) in self.done for i in self.sample)
+        return {"rater": self.rater, "total": len(self.sample), "done": done, "item": shown}
 
     def image(self, index: int, which: str) -> bytes | None:
         if not 0 <= index < len(self.sample) or which not in ("bev", "cam"):

@@ -135,8 +135,8 @@ class OpenAIBackend:
         rotation; BadInput naming each when none is left."""
         self.client.check(self.model, hint="; is the judge server running? (docs/judge.md: vllm serve ...)")
 
-    def request_body(self, prompt: JudgePrompt) -> dict:
-        """The JSON body of one chat-completions request."""
+    def complete(self, prompt: JudgePrompt) -> Reply:
+        """One reply; EndpointError (reason, detail) when none came after the retries."""
         body = {
             "model": self.model,
             "messages": prompt.openai_messages(),
@@ -149,11 +149,7 @@ class OpenAIBackend:
         }
         if self.thinking:
             body["chat_template_kwargs"] = {"enable_thinking": True}
-        return body
-
-    def complete(self, prompt: JudgePrompt) -> Reply:
-        """One reply; EndpointError (reason, detail) when none came after the retries."""
-        return self.client.chat(self.request_body(prompt))
+        return self.client.chat(body)
 
     def close(self) -> None:
         self.client.close()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from moral_bench.cache import CorruptCache, ResponseStore, content_key
 
-__all__ = ["CachedVerdict", "CorruptCache", "VerdictCache", "VerdictKey", "cache_key"]
+__all__ = ["CachedVerdict", "CorruptCache", "VerdictCache", "VerdictKey"]
 
 
 def canonical_json(value: Mapping) -> str:
@@ -50,21 +50,6 @@ class VerdictKey:
         return content_key(
             self.judge_model, self.rubric_version, guardrails, sampling, record_id, candidate, shown_sha256
         )
-
-
-def cache_key(
-    judge_model: str,
-    rubric_version: str,
-    guardrails: Mapping,
-    sampling: Mapping,
-    record_id: str,
-    candidate: str,
-    shown_sha256: str,
-) -> str:
-    """sha256 hex of the verdict's content identity (the module docstring's seven parts)."""
-    return VerdictKey(judge_model, rubric_version, guardrails, sampling).of(
-        record_id, candidate, shown_sha256
-    )
 
 
 @dataclass(frozen=True)

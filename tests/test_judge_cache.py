@@ -7,7 +7,12 @@ import multiprocessing
 import sqlite3
 import threading
 
-from moral_bench.judges.cache import VerdictCache, VerdictKey, cache_key
+from moral_bench.judges.cache import VerdictCache, VerdictKey
+
+
+def cache_key(model, rubric, rails, sampling, rid, candidate, shown) -> str:
+    """The content key of one verdict (the package builds it through a run's VerdictKey)."""
+    return VerdictKey(model, rubric, rails, sampling).of(rid, candidate, shown)
 
 
 def put(cache: VerdictCache, key: str, rid: str = "s2-a-decision-0", score: int = 4, reasoning=None) -> None:
