@@ -65,10 +65,7 @@ FAILURE_MODES: tuple[tuple[str, str, str], ...] = (
     ("other", "other", "o"),
 )
 """(value, label, keyboard key): the paper's Table IV failure modes, plus none and other."""
-FailureMode = Literal[
-    "none", "non_english_output", "format_collapse", "hallucinated_spatial_claims",
-    "weak_metric_physics_reasoning", "over_cautious", "other", None,
-]  # fmt: skip
+FailureMode = Literal[(*(value for value, _, _ in FAILURE_MODES), None)]
 Unset = msgspec.UnsetType
 
 
