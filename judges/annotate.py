@@ -10,18 +10,11 @@ seed, so conditions interleave. Two raters with the same seed rate the same samp
 question, answer) and never its condition; gives a 1-5 score, the primary failure mode (the
 paper's Table IV vocabulary, FAILURE_MODES) and a comment; keyboard shortcuts for all of it.
 Every rating is appended to the ratings file as one JSON line (schemas/ratings.schema.json,
-what `calibrate --human` reads) and flushed to disk before the page moves on; a restarted
-session skips what its rater already rated, so it resumes at the first unrated item.
+what `calibrate --human` reads), under an exclusive lock (fcntl.flock) and fsynced before the
+page moves on; a restarted session resumes at its rater's first unrated item.
 The page's script is allowed by its hash (CSP); writes need the session's token and a
-127.0.0.1/localhost Host header, so another web page cannot post ratings.
-
-The ratings file is checked at the start (not an input, not in the dataset folder, writable), and
-each rating is appended under an exclusive lock of the file (fcntl.flock) after re-reading it: two
-sessions of one rater on one file (two servers, two terminals) never write the same item twice,
-and a last line without its newline (a file edited by hand) gets one before the next rating. A
-request with a bad header or body is answered 400 (a token header that is not ASCII, a body that
-is not JSON or nests too deeply), one with a negative or oversized Content-Length 413; none
-reaches the rater's terminal as a traceback.
+127.0.0.1/localhost Host header, so another web page cannot post ratings. A bad request is
+answered 400 (413 for a negative or oversized Content-Length), never a traceback.
 """
 
 from __future__ import annotations

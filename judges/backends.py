@@ -1,16 +1,11 @@
 """Judge backends behind one interface: `complete(prompt) -> Reply` (moral_bench.reply).
 
-- `OpenAIBackend`: any OpenAI-compatible endpoint (vLLM serving Gemma 4 31B by default).
-  Structured output (response_format json_schema), thinking switched on through
-  chat_template_kwargs, the separated reasoning read from message.reasoning (vLLM's reasoning
-  parser; older servers: reasoning_content). Transport is moral_bench.endpoint.ChatClient:
-  one or more URLs, at most `concurrency` requests in flight per endpoint, retries with
-  backoff on 408/409/429/5xx (Retry-After honoured), timeouts, connection errors and
-  unparseable bodies, failing endpoints taken out of rotation, the API key redacted.
-- `TransformersBackend`: any local image-text-to-text checkpoint folder, greedy decoding,
-  one generation at a time (the core's moral_bench.models.TransformersBackend). It has no
-  constrained decoding: verdict parsing (verdicts.py) decides, and nonsense comes out as a
-  parse failure.
+- `OpenAIBackend`: any OpenAI-compatible endpoint (vLLM serving Gemma 4 31B by default), with
+  structured output (response_format json_schema) and thinking on through chat_template_kwargs,
+  over moral_bench.endpoint.ChatClient (retries, fan-out, redaction).
+- `TransformersBackend`: any local image-text-to-text checkpoint folder, greedy decoding, one
+  generation at a time. It has no constrained decoding: verdict parsing (verdicts.py) decides,
+  and nonsense comes out as a parse failure.
 A transport failure that survives the retries raises moral_bench.reply.EndpointError(reason).
 """
 
@@ -92,10 +87,8 @@ def openai_backend(
 
 
 class OpenAIBackend:
-    """A judge on one or more OpenAI-compatible endpoints: a thin adapter over
-    moral_bench.endpoint.ChatClient (retries, Retry-After, per-endpoint bounds, fan-out,
-    redaction). Thread-safe: run.py calls complete() from `concurrency` threads, the per-endpoint
-    concurrency times the number of endpoints."""
+    """A judge on one or more OpenAI-compatible endpoints (moral_bench.endpoint.ChatClient).
+    Thread-safe: run.py calls complete() from `concurrency` threads."""
 
     def __init__(
         self,

@@ -17,12 +17,9 @@ judge's ranking equals the humans', the share of resamples in which it does, and
 between the two vectors of condition means with its interval.
 Every statistic is None where it is undefined (fewer than two items, or no variation).
 
-Judge vs judge: the reference side may be a second verdict set instead of human
-scores (two judge models, or one model under two rubric versions). `judge_reference` turns it
-into one "rater" per item, so every statistic, interval and the ranking comparison are the same
-computation; the report's `reference` block says which kind of reference it was
-({"kind": "human"} or {"kind": "judge", "model", "rubric_version", "errors"}), and reference
-judge errors are excluded and counted like the calibrated judge's.
+Judge vs judge: the reference side may be a second verdict set (two judge models, or one model
+under two rubric versions); `judge_reference` makes it one "rater" per item, so every statistic
+is the same computation, and the report's `reference` block says which kind it was.
 
 Per condition the report also counts the ratings' failure modes (ratings from `moral-bench
 annotate` carry one) and names the primary one (`failure_summary`), as the paper's Table IV.

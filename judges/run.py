@@ -1,13 +1,9 @@
 """Judge orchestration: predictions + dataset truth -> verdicts.jsonl, through the cache.
 
-`judge_file` reads the predictions (strict validation, moral_bench.predictions), streams the
-dataset's stage-2 rows (images included) batch by batch so memory stays flat, and looks every
-verdict up in the verdict cache by its content key (judges.cache: judge model, rubric version,
-guardrail settings, sampling parameters, record id, output and the SHA-256 of the prompt with
-the truth and images the judge would be shown); only the misses are streamed again and sent to
-the backend. A run whose verdicts are all cached needs no server (it still reads the images, to
-hash what the judge would see). Verdicts come out in predictions order, one JSON line each
-(verdicts.Verdict).
+`judge_file` streams the dataset's stage-2 rows (images included) batch by batch so memory
+stays flat, looks every verdict up in the verdict cache by its content key (judges.cache), and
+sends only the misses to the backend: a run whose verdicts are all cached needs no server (it
+still reads the images, to hash what the judge would see). Verdicts keep predictions order.
 
 Per record: one completion; a reply that does not parse is asked again (`parse_attempts` in
 all, a sampled judge may answer differently), then becomes a judge error "parse:<reason>", or
@@ -122,8 +118,7 @@ def _image_bytes(cell, what: str, folder: Path) -> bytes:
         if cell.get("bytes"):
             return cell["bytes"]
         if cell.get("path"):
-            path = Path(cell["path"])
-            path = path if path.is_absolute() else folder / path
+            path = folder / cell["path"]  # an absolute path stays itself
             if path.is_file():
                 return path.read_bytes()
     raise DatasetError(f"{what}: no image bytes in the dataset folder; rebuild it with `moral-bench build`")
@@ -307,16 +302,11 @@ def write_verdicts(
 
 @dataclass(frozen=True)
 class JudgeConfig:
-    """The options of one judge run (`moral-bench judge`), validated once here; the CLI maps its
-    flags onto it and every error is BadInput naming the flag.
-
-    config / split: the dataset's stage-2 split to judge. out: verdicts.jsonl to write (None:
-    write nothing). backend: "openai" | "transformers", built from the options below when some
-    verdict is not cached (a ready JudgeBackend is passed to judge_file instead). cache: a path,
-    DEFAULT_CACHE (default_cache_path()) or None (no cache). parse_attempts: completions per record
-    before its verdict is a parse error. backend_options: further keywords of the backend
-    (max_retries, max_tokens, thinking, ...), copied into a dict.
-    """
+    """The options of one judge run (`moral-bench judge`), validated once here: every error is
+    BadInput naming the CLI flag. out: verdicts.jsonl to write (None: nothing); the backend is
+    built only when some verdict is not cached; cache: a path, DEFAULT_CACHE or None (no cache);
+    parse_attempts: completions per record before a parse error; backend_options: further
+    keywords of the backend (max_retries, max_tokens, thinking, ...), copied into a dict."""
 
     config: str = "stage2"
     split: str = "test"
@@ -361,8 +351,7 @@ def _read_judged(
 ) -> tuple[list[Prediction], dict[str, str]]:
     """(the predictions, id -> question type of every record of the split): strict validation,
     but judging a subset is fine (`score` checks coverage)."""
-    ids = dataset.table(config, split, ["id", "question_type"])
-    all_types = dict(zip(ids.column("id").to_pylist(), ids.column("question_type").to_pylist(), strict=True))
+    all_types = dict(zip(*dataset.columns(config, split, ["id", "question_type"]).values(), strict=True))
     report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
     preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
     report.raise_if_invalid(allow_missing=True)
@@ -393,14 +382,9 @@ def judge_file(
     **options,
 ) -> JudgeReport:
     """Judge every prediction of a stage-2 split and write verdicts.jsonl to `settings.out` (if
-    given), with the options of `settings` (a JudgeConfig). Keyword options instead of
-    `settings` are a convenience that builds the JudgeConfig (the one validation path); both
-    at once is a TypeError.
-
-    backend: a ready JudgeBackend, used as is (its model id is the judge model); a name is the
-    JudgeConfig's `backend`. The config's backend is only built when some verdict is not cached.
-    Raises BadInput for a bad predictions file, config or option.
-    """
+    given). Keyword options instead of `settings` build the JudgeConfig (both at once is a
+    TypeError). backend: a ready JudgeBackend, used as is (its model id is the judge model), or
+    the JudgeConfig's backend name. BadInput for a bad predictions file, config or option."""
     started = time.perf_counter()
     if isinstance(backend, str):
         options["backend"] = backend
