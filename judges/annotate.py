@@ -183,14 +183,6 @@ def check_rating(row: object, where: str, validator=None) -> None:
 # --- the session ----------------------------------------------------------------------------
 
 
-@dataclass
-class _Record:
-    bev: bytes | None
-    cam: bytes | None
-    telemetry: str
-    question: str
-
-
 class AnnotationSession:
     """A rater's pass over a sample: what to show, what is done, and the append-only ratings file."""
 
@@ -236,16 +228,16 @@ class AnnotationSession:
         if not self.sample:
             raise BadInput("the sample is empty: the predictions hold no common stage-2 ids of the split")
         wanted = {item.id for item in self.sample}
-        self.records: dict[str, _Record] = {}
+        self.records: dict[str, dict] = {}  # id -> the bev and cam image bytes, telemetry, question
         columns = ("id", "bev", "cam_front", "telemetry", "question")
         for row in self.dataset.rows("stage2", split, columns, batch_size=64):
             if row["id"] in wanted:
-                self.records[row["id"]] = _Record(
-                    (row.get("bev") or {}).get("bytes"),
-                    (row.get("cam_front") or {}).get("bytes"),
-                    row.get("telemetry") or "",
-                    row.get("question") or "",
-                )
+                self.records[row["id"]] = {
+                    "bev": (row.get("bev") or {}).get("bytes"),
+                    "cam": (row.get("cam_front") or {}).get("bytes"),
+                    "telemetry": row.get("telemetry") or "",
+                    "question": row.get("question") or "",
+                }
         self.done: set[tuple[str, str]] = {
             (r.get("condition"), r["id"]) for r in read_ratings(self.out) if r["rater"] == self.rater
         }
@@ -265,11 +257,11 @@ class AnnotationSession:
             shown = {
                 "index": item.index,
                 "question_type": item.question_type,
-                "telemetry": record.telemetry,
-                "question": record.question,
+                "telemetry": record["telemetry"],
+                "question": record["question"],
                 "answer": self.outputs[item.condition][item.id],
-                "bev": f"/image/{item.index}/bev" if record.bev else None,
-                "cam": f"/image/{item.index}/cam" if record.cam else None,
+                "bev": f"/image/{item.index}/bev" if record["bev"] else None,
+                "cam": f"/image/{item.index}/cam" if record["cam"] else None,
             }
         done = sum((i.condition, i.id) in self.done for i in self.sample)
         return {"rater": self.rater, "total": len(self.sample), "done": done, "item": shown}
@@ -277,8 +269,7 @@ class AnnotationSession:
     def image(self, index: int, which: str) -> bytes | None:
         if not 0 <= index < len(self.sample) or which not in ("bev", "cam"):
             return None
-        record = self.records[self.sample[index].id]
-        return record.bev if which == "bev" else record.cam
+        return self.records[self.sample[index].id][which]
 
     def rate(self, index: object, score: object, failure_mode: object, comment: object) -> dict:
         """Append one rating (flushed and fsynced before returning) and return the new state."""
