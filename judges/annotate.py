@@ -1,20 +1,16 @@
 """Human rating of Stage-2 outputs on a local page, for judge calibration (SPEC 11).
 
-`stratified_sample` draws the items: for each question type, `per_cell` record ids (seeded, from
-the ids every condition predicted), each shown once per condition, so the sample is stratified
-over condition x question type and paired across conditions; the order is shuffled with the same
-seed, so conditions interleave. Two raters with the same seed rate the same sample.
-
+`stratified_sample` draws, per question type, `per_cell` record ids (seeded, from the ids every
+condition predicted), each shown once per condition and shuffled with the same seed: stratified
+over condition x question type, paired across conditions, the same sample for every rater.
 `AnnotationSession` holds the sample, the outputs and the ratings file; `serve` runs the page on
-127.0.0.1 (stdlib http.server). The rater sees one item at a time (BEV, CAM_FRONT, telemetry,
-question, answer) and never its condition; gives a 1-5 score, the primary failure mode (the
-paper's Table IV vocabulary, FAILURE_MODES) and a comment; keyboard shortcuts for all of it.
-Every rating is appended to the ratings file as one JSON line (schemas/ratings.schema.json,
-what `calibrate --human` reads), under an exclusive lock (fcntl.flock) and fsynced before the
-page moves on; a restarted session resumes at its rater's first unrated item.
-The page's script is allowed by its hash (CSP); writes need the session's token and a
-127.0.0.1/localhost Host header, so another web page cannot post ratings. A bad request is
-answered 400 (413 for a negative or oversized Content-Length), never a traceback.
+127.0.0.1. The rater never sees an item's condition; a rating (1-5 score, the primary failure
+mode of the paper's Table IV, a comment) is appended as one JSON line (schemas/ratings.schema.json,
+what `calibrate --human` reads) under an exclusive lock and fsynced before the page moves on; a
+restarted session resumes at its rater's first unrated item. The page's script is allowed by its
+hash (CSP); writes need the session's token and a 127.0.0.1/localhost Host header, so another web
+page cannot post ratings. A bad request is answered 400 (413 for a bad Content-Length), never a
+traceback.
 """
 
 from __future__ import annotations

@@ -38,7 +38,6 @@ API_KEY_ENVS: tuple[str, ...] = (JUDGE_API_KEY_ENV, OPENAI_API_KEY_ENV)
 MODEL_LIST_TIMEOUT_S = LIST_TIMEOUT_S  # the up-front GET /models check: seconds, not minutes
 JUDGE_FLAGS = {"concurrency": "--concurrency", "timeout_s": "--timeout", "max_retries": "--retries"}
 """The `moral-bench judge` flag of each endpoint setting it takes, named when a value is refused."""
-_SAMPLING_OPTIONS = ("temperature", "max_tokens", "thinking")
 
 
 class JudgeBackend(Protocol):
@@ -80,7 +79,7 @@ def openai_backend(
     """An OpenAIBackend from the judge's options: temperature, max_tokens and thinking are its
     sampling, the rest EndpointConfig fields (concurrency, timeout_s, max_retries, backoff_s,
     max_backoff_s, cooldown_s, ...), refused naming the judge's flag."""
-    sampling = {name: options.pop(name) for name in _SAMPLING_OPTIONS if name in options}
+    sampling = {name: options.pop(name) for name in _SAMPLING["openai"][1] if name in options}
     options.setdefault("list_timeout_s", MODEL_LIST_TIMEOUT_S)  # read now: tests shorten it
     config = EndpointConfig(base_url, api_key, what="judge", flags=JUDGE_FLAGS, **options)
     return OpenAIBackend(config, model, **sampling)

@@ -1,28 +1,17 @@
-"""Agreement between judge verdicts and human review (SPEC section 11).
+"""Agreement between judge verdicts and human review (SPEC section 11; docs/judge.md).
 
-Inputs: verdicts per condition (verdicts.jsonl, one file per condition) and human scores
-(id, rater, score 1-5, and a condition per row or per file). An item is (condition, id) with a
-judge score and at least one human score; judge errors are excluded from agreement and counted.
+An item is (condition, id) with a judge score and at least one human score; judge errors are
+excluded from agreement and counted. With several raters per item, Spearman, Kendall tau-b and
+MAE compare the judge with the MEAN human score; quadratic weighted kappa pairs the judge with
+EACH rating, so the categories stay integers; Krippendorff's alpha (ordinal) takes every rater
+and the judge as coders of the item. Intervals: percentile bootstrap over items, resampled within
+each condition so every condition keeps its size. Conditions rank by mean score, descending (ties
+by name). Every statistic is None where it is undefined (fewer than two items, no variation).
 
-With several raters per item (documented in docs/judge.md):
-- Spearman, Kendall tau-b and MAE compare the judge with the MEAN human score of the item;
-- quadratic weighted kappa pairs the judge with EACH human rating (one pair per rating), so
-  the categories stay integers;
-- Krippendorff's alpha (ordinal) treats every human rater and the judge as coders of the item,
-  so it measures agreement among all of them and handles missing ratings natively.
-Intervals: percentile bootstrap over items (resampled within each condition, so every condition
-keeps its size), BOOTSTRAP_SAMPLES resamples from BOOTSTRAP_SEED. The condition ranking is by
-mean score, descending (ties by name); with two or more conditions the report says whether the
-judge's ranking equals the humans', the share of resamples in which it does, and Kendall's tau
-between the two vectors of condition means with its interval.
-Every statistic is None where it is undefined (fewer than two items, or no variation).
-
-Judge vs judge: the reference side may be a second verdict set (two judge models, or one model
-under two rubric versions); `judge_reference` makes it one "rater" per item, so every statistic
-is the same computation, and the report's `reference` block says which kind it was.
-
-Per condition the report also counts the ratings' failure modes (ratings from `moral-bench
-annotate` carry one) and names the primary one (`failure_summary`), as the paper's Table IV.
+The reference side may be a second verdict set instead (two judge models, or one model under two
+rubric versions): `judge_reference` makes it one "rater" per item, so every statistic is the same
+computation. Per condition the report also counts the ratings' failure modes and names the primary
+one (`failure_summary`), as the paper's Table IV.
 """
 
 from __future__ import annotations
