@@ -335,12 +335,9 @@ class JudgeConfig:
         for flag, value in (("concurrency", self.concurrency), ("parse-attempts", self.parse_attempts)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise BadInput(f"--{flag} must be >= 1, got {value!r}")
-        if (
-            isinstance(self.timeout_s, bool)
-            or not isinstance(self.timeout_s, int | float)
-            or self.timeout_s <= 0
-        ):
-            raise BadInput(f"--timeout must be > 0 seconds, got {self.timeout_s!r}")
+        timeout = self.timeout_s
+        if isinstance(timeout, bool) or not isinstance(timeout, int | float) or timeout <= 0:
+            raise BadInput(f"--timeout must be > 0 seconds, got {timeout!r}")
         if not isinstance(self.backend_options or {}, Mapping):
             raise BadInput(f"judge backend options must be a mapping, got {self.backend_options!r}")
         object.__setattr__(self, "backend_options", dict(self.backend_options or {}))
