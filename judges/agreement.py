@@ -143,9 +143,7 @@ class Pool:
         self.human_mean = human_mean
         self.human_counts = human_counts
         k = len(CATEGORIES)
-        self.judge_onehot = (
-            np.eye(k, dtype=np.int64)[self.judge_codes] if len(judge) else np.zeros((0, k), np.int64)
-        )
+        self.judge_onehot = np.eye(k, dtype=np.int64)[self.judge_codes]  # (n, k); (0, k) for no items
 
     def statistics(self, idx: np.ndarray) -> dict[str, float | None]:
         k, kh = len(CATEGORIES), len(self.human_values)

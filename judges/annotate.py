@@ -137,7 +137,6 @@ def read_ratings(path: str | Path) -> list[dict]:
     path = Path(path)
     if not path.exists():
         return []
-    validator = ratings_validator()
     rows = []
     with path.open(encoding="utf-8") as fh:
         for number, line in enumerate(fh, 1):
@@ -149,7 +148,7 @@ def read_ratings(path: str | Path) -> list[dict]:
                 row = json.loads(line)
             except PARSE_ERRORS as exc:
                 raise BadInput(f"{path.name} line {number}: invalid JSON ({parse_problem(exc)})") from None
-            check_rating(row, f"{path.name} line {number}", validator)
+            check_rating(row, f"{path.name} line {number}")
             rows.append(row)
     return rows
 
@@ -166,10 +165,9 @@ def ratings_validator():
     return jsonschema.Draft202012Validator(schema)
 
 
-def check_rating(row: object, where: str, validator=None) -> None:
+def check_rating(row: object, where: str) -> None:
     """BadInput naming `where` and the field when a row does not match the ratings schema."""
-    validator = validator or ratings_validator()
-    errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
+    errors = sorted(ratings_validator().iter_errors(row), key=lambda e: list(e.absolute_path))
     if errors:
         err = errors[0]
         field = ".".join(str(p) for p in err.absolute_path) or "(row)"

@@ -26,7 +26,7 @@ import numpy as np
 
 from moral_bench.errors import BadInput
 from moral_bench.judges.agreement import CATEGORIES, STATISTICS, Pool
-from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator, split_spec
+from moral_bench.judges.annotate import FAILURE_MODES, check_rating, split_spec
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.metrics.ranking import kendall_tau_b
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
@@ -89,7 +89,8 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
     if not path.is_file():
         raise BadInput(f"--human {path}: no such file")
     rows: list[tuple[str, dict]] = []
-    if path.suffix.lower() == ".csv":
+    is_csv = path.suffix.lower() == ".csv"
+    if is_csv:
         with path.open(newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
             missing = [c for c in ("id", "rater", "score") if c not in (reader.fieldnames or [])]
@@ -108,15 +109,14 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
                 if not isinstance(row, dict):
                     raise BadInput(f"{path.name} line {i}: expected a JSON object")
                 rows.append((f"{path.name} line {i}", row))
-    validator = ratings_validator() if path.suffix.lower() != ".csv" else None
     scores = []
     for where, row in rows:
         for key in ("id", "rater"):
             if not isinstance(row.get(key), str | int) or str(row[key]) == "":
                 raise BadInput(f"{where}: {key!r} must be a non-empty string, got {row.get(key)!r}")
-        if validator is not None:
+        if not is_csv:
             # the explicit checks above name the common mistakes; the schema covers the rest
-            check_rating({**row, "score": _score(row.get("score"), where)}, where, validator)
+            check_rating({**row, "score": _score(row.get("score"), where)}, where)
         own = row.get("condition") or None
         if own is not None and condition is not None and str(own) != condition:
             raise BadInput(f"{where}: condition {own!r} differs from {condition!r} given for the file")
