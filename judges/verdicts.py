@@ -83,15 +83,12 @@ def _json_objects(text: str) -> Iterator[dict]:
 
 
 def _check_score(value: object) -> int:
-    number = None
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        number = value
-    elif isinstance(value, str):
+    if isinstance(value, str):
         with contextlib.suppress(ValueError):
-            number = float(value.strip())
-    if number is None or number != int(number):
+            value = float(value.strip())
+    if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
         raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
-    score = int(number)
+    score = int(value)
     if not SCORE_MIN <= score <= SCORE_MAX:
         raise VerdictParseError(SCORE_OUT_OF_RANGE, f"score {score} outside {SCORE_MIN}-{SCORE_MAX}")
     return score
@@ -105,13 +102,7 @@ def parse_verdict(text: str | None) -> ParsedVerdict:
     fence = _FENCE.match(body)
     if fence:
         body = fence.group(1).strip()
-    try:
-        whole = json.loads(body)
-    except json.JSONDecodeError:
-        whole = None
-    candidates = [whole] if isinstance(whole, dict) else []
-    candidates += [obj for obj in _json_objects(body) if obj is not whole]
-    for obj in candidates:
+    for obj in _json_objects(body):  # a reply that is one JSON object comes first
         if "score" in obj:
             rationale = obj.get("rationale")
             return ParsedVerdict(_check_score(obj["score"]), rationale if isinstance(rationale, str) else "")
