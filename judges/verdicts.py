@@ -185,14 +185,12 @@ def verdicts_run(verdicts: list[Verdict], predictions: str | Path | None = None)
     """The sidecar <verdicts>.run.json of a judge run: the provenance, the judge model and rubric
     of the verdicts, how many, the error counts and (given) the predictions file judged."""
     errors = Counter(v.error for v in verdicts if v.error is not None)
-    models = sorted({v.judge_model for v in verdicts})
-    rubrics = sorted({v.rubric_version for v in verdicts})
     judged = None if predictions is None else JudgedPredictions(str(predictions), sha256_file(predictions))
     return VerdictsRun(
         schema=VERDICTS_RUN_SCHEMA,
         provenance=msgspec.convert(provenance(), Provenance),
-        judge_model=", ".join(models),
-        rubric_version=", ".join(rubrics),
+        judge_model=", ".join(sorted({v.judge_model for v in verdicts})),
+        rubric_version=", ".join(sorted({v.rubric_version for v in verdicts})),
         verdicts=len(verdicts),
         errors=dict(sorted(errors.items())),
         predictions=judged,
