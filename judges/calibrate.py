@@ -270,13 +270,12 @@ class _Matched:
             [judge_means[c] for c in self.ranked], [human_means[c] for c in self.ranked]
         )
 
-    def bootstrap(self, samples: int, seed: int) -> tuple[dict[str, list[dict]], list[dict], list, list]:
-        """(statistics per condition per resample, overall per resample, ranking match per resample,
-        ranking tau per resample); the ranking lists are empty with fewer than two ranked conditions."""
+    def bootstrap(self, samples: int, seed: int) -> tuple[dict[str, list[dict]], list[dict], list]:
+        """(statistics per condition per resample, overall per resample, `tau` per resample); the
+        last is empty with fewer than two ranked conditions."""
         boot: dict[str, list[dict]] = {c: [] for c in self.conditions}
         boot_overall: list[dict] = []
-        boot_rank_match: list[bool] = []
-        boot_rank_tau: list[float | None] = []
+        boot_rank: list[tuple[bool, float | None]] = []
         rng = np.random.default_rng(seed)
         for _ in range(samples):
             draw = {
@@ -287,12 +286,10 @@ class _Matched:
             shifted = [draw[c] + self.offsets[i] for i, c in enumerate(self.conditions)]
             boot_overall.append(self.overall.statistics(np.concatenate(shifted)))
             if len(self.ranked) >= 2:
-                matched, tau = self.tau(draw)
-                boot_rank_match.append(matched)
-                boot_rank_tau.append(tau)
-        return boot, boot_overall, boot_rank_match, boot_rank_tau
+                boot_rank.append(self.tau(draw))
+        return boot, boot_overall, boot_rank
 
-    def ranking(self, boot_rank_match: list[bool], boot_rank_tau: list[float | None]) -> dict | None:
+    def ranking(self, boot_rank: list[tuple[bool, float | None]]) -> dict | None:
         """The condition-ranking comparison (None with fewer than two ranked conditions)."""
         if len(self.ranked) < 2:
             return None
@@ -301,8 +298,11 @@ class _Matched:
             "judge": _ranking(judge_means),
             "human": _ranking(human_means),
             "match": _ranking(judge_means) == _ranking(human_means),
-            "match_rate": float(np.mean(boot_rank_match)),
-            "kendall_tau_b": {"value": self.tau(self.full)[1], "ci": _interval(boot_rank_tau)},
+            "match_rate": float(np.mean([matched for matched, _ in boot_rank])),
+            "kendall_tau_b": {
+                "value": self.tau(self.full)[1],
+                "ci": _interval([tau for _, tau in boot_rank]),
+            },
         }
 
 
@@ -358,7 +358,7 @@ def calibrate(
         raise BadInput("no item has both a judge score and a human score: check ids and conditions")
     items = _Matched(data)
     conditions, overall = items.conditions, items.overall
-    boot, boot_overall, boot_rank_match, boot_rank_tau = items.bootstrap(samples, seed)
+    boot, boot_overall, boot_rank = items.bootstrap(samples, seed)
     failures = _failures(humans, conditions)
     return {
         "schema": CALIBRATION_SCHEMA,
@@ -377,7 +377,7 @@ def calibrate(
             **_describe(items.total),
             "statistics": _block(overall.statistics(np.arange(len(overall.judge))), boot_overall),
         },
-        "ranking": items.ranking(boot_rank_match, boot_rank_tau),
+        "ranking": items.ranking(boot_rank),
         "bootstrap": {"samples": samples, "seed": seed, "confidence": BOOTSTRAP_CONFIDENCE},
     }
 
@@ -391,9 +391,7 @@ def render_report(report: Mapping, console=None) -> None:
     kind = (report.get("reference") or {}).get("kind", "human")
     table = Table(title=f"judge vs {kind} agreement (95% bootstrap intervals)")
     table.add_column("condition")
-    table.add_column("items", justify="right")
-    table.add_column("judge / human mean", justify="right")
-    for name in STATISTICS:
+    for name in ("items", "judge / human mean", *STATISTICS):
         table.add_column(name, justify="right")
 
     def cell(stat: Mapping) -> str:
