@@ -103,7 +103,6 @@ class OpenAIBackend:
         self.sampling = sampling_parameters(
             "openai", {"temperature": temperature, "max_tokens": max_tokens, "thinking": thinking}
         )
-        self.base_url = ", ".join(self.client.urls)
         self.temperature = temperature
         self.max_tokens = max_tokens
         self.thinking = thinking
