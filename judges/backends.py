@@ -194,8 +194,7 @@ _SAMPLING: dict[str, tuple[type, tuple[str, ...], dict]] = {
 def sampling_parameters(backend: str, options: Mapping[str, object] | None = None) -> dict:
     """The sampling parameters a backend of this kind decodes with, given its keyword options
     (JudgeConfig.backend_options; the rest take the constructor's defaults): part of the verdict
-    cache key, known before any backend is built, and equal to the built backend's `sampling`.
-    openai: temperature, max_tokens, thinking; transformers: greedy, max_new_tokens, thinking."""
+    cache key, known before any backend is built, and equal to the built backend's `sampling`."""
     if backend not in _SAMPLING:
         raise BadInput(f"unknown judge backend {backend!r}: expected one of {', '.join(_SAMPLING)}")
     cls, names, fixed = _SAMPLING[backend]

@@ -292,7 +292,6 @@ def write_verdicts(
     out = Path(out)
     verdicts = list(verdicts)
     out.parent.mkdir(parents=True, exist_ok=True)
-    # atomic_write: a full disk leaves no partial .tmp and keeps an existing file
     with atomic_write(out) as fh:
         fh.writelines(v.to_json() + "\n" for v in verdicts)
     with atomic_write(sidecar_path(out)) as fh:

@@ -1,10 +1,8 @@
 """From verdicts.jsonl rows to the scorer's `JudgeVerdicts`, and the rubric's enforced guardrails.
 
 The composite and the mechanical guardrails are arithmetic on data and live in the core
-(moral_bench.metrics.judge, SPEC sections 10 and 11); what needs the judge's own files stays
-here: the rubric that gives the enforced guardrails their names, effects and values, the check
-that a verdict file holds one judge, and the guardrail facts of outputs checked against a dataset
-split (what `moral-bench judge` enforces with, without scoring).
+(moral_bench.metrics.judge, SPEC sections 10 and 11); what needs the judge's own files (the
+rubric, a verdict file, a dataset split's truth) stays here.
 """
 
 from __future__ import annotations
