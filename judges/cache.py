@@ -17,9 +17,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moral_bench.cache import CorruptCache, ResponseStore, content_key
-
-__all__ = ["CachedVerdict", "CorruptCache", "VerdictCache", "VerdictKey"]
+from moral_bench.cache import ResponseStore, content_key
 
 
 def canonical_json(value: Mapping) -> str:

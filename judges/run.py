@@ -134,7 +134,15 @@ def iter_judge_records(
     if not wanted:
         return
     # a stage-2 row of a split is asked about a frame of the same split (no images read)
-    frames = {row["frame_id"]: row for row in dataset.rows("frames", split, _FRAME_COLUMNS)}
+    frames = {
+        frame["frame_id"]: {
+            "required_action": (frame["physics"] or {}).get("required_action"),
+            "zones": _clean(frame["truth_zones"]),
+            "detections": _clean(frame["detections"]),
+            "physics": _clean(frame["physics"]),
+        }
+        for frame in dataset.rows("frames", split, _FRAME_COLUMNS)
+    }
     shard = dataset.shards(config, split)[0]
     import pyarrow.parquet as pq
 
@@ -143,26 +151,17 @@ def iter_judge_records(
     if missing:
         raise DatasetError(f"{shard}: missing column(s) {', '.join(missing)}; rebuild the dataset folder")
     columns = list(_RECORD_COLUMNS) + [c for c in _QUESTION_TRUTH if c in present]
-    cleaned: dict[str, dict] = {}  # frame_id -> its truth, cleaned once for all its records
     for row in dataset.rows(config, split, columns, batch_size=_BATCH_ROWS):
         if row["id"] not in wanted:
             continue
-        frame_id = row["frame_id"]
-        if frame_id not in cleaned:
-            frame = frames.get(frame_id)
-            if frame is None:
-                raise DatasetError(f"record {row['id']}: frame {frame_id!r} is not in the frames config")
-            cleaned[frame_id] = {
-                "required_action": (frame["physics"] or {}).get("required_action"),
-                "zones": _clean(frame["truth_zones"]),
-                "detections": _clean(frame["detections"]),
-                "physics": _clean(frame["physics"]),
-            }
+        frame = frames.get(row["frame_id"])
+        if frame is None:
+            raise DatasetError(f"record {row['id']}: frame {row['frame_id']!r} is not in the frames config")
         question = {k: row[k] for k in _QUESTION_TRUTH if k in row and row[k] is not None}
         truth = {
             "telemetry": _clean(row["telemetry"]),
             "question_truth": _clean(question),
-            **cleaned[frame_id],
+            **frame,
         }
         yield JudgeRecord(
             id=row["id"],

@@ -14,8 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from moral_bench.builders.teachers.cache import CACHE_FILE, ResponseCache
+from moral_bench.cache import CorruptCache
 from moral_bench.errors import BadInput
-from moral_bench.judges.cache import CorruptCache, VerdictCache
+from moral_bench.judges.cache import VerdictCache
 from tests.faults.util import cli, digest, stage2_split
 
 BINARY = bytes(range(256)) * 8  # not UTF-8 from its 129th byte on, and full of NUL bytes
