@@ -346,11 +346,10 @@ def calibrate(
     judge: Mapping[str, str | None] | None = None,
     reference: Mapping[str, object] | None = None,
 ) -> dict:
-    """The calibration report (JSON-ready): per condition and overall statistics with
-    bootstrap intervals, and the condition-ranking comparison. `judge` ({model,
-    rubric_version}) is recorded so the leaderboard can say which judge was calibrated;
-    `reference` says what it was compared with (default {"kind": "human"}; a second judge:
-    {"kind": "judge", "model", "rubric_version", "errors"}, see `judge_reference`)."""
+    """The calibration report (JSON-ready): per condition and overall statistics with bootstrap
+    intervals, and the condition-ranking comparison. `judge` ({model, rubric_version}) says which
+    judge was calibrated (for the leaderboard); `reference` what it was compared with (default
+    {"kind": "human"}; a second judge: {"kind": "judge", "model", "rubric_version", "errors"})."""
     if samples < 1:
         raise BadInput(f"--samples must be >= 1, got {samples}")
     data = match(verdict_sets, humans)

@@ -118,10 +118,13 @@ Sha256 = Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")]
 
 class Verdict(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One line of verdicts.jsonl, one per judged prediction in predictions order; ids unique
-    within a file. Exactly one of score / error is null: a judge error has an error reason code
-    (parse:<reason>, truncated, http_429, timeout, ...), a human-readable detail as rationale, and
-    is never cached. output_sha256: SHA-256 of the UTF-8 output judged, which `score --verdicts`
-    and the viewer check against their predictions (null in files written before it was recorded)."""
+    within a file. Exactly one of score / error is null: a judge error has score null, error a
+    reason code (parse:<reason>, truncated, http_429, timeout, ...) and rationale a human-readable
+    detail; it is never cached. reasoning: the judge's reasoning field when the server returns
+    one; cached: read from the verdict cache rather than asked. output_sha256: SHA-256 of the
+    UTF-8 output judged, which `score --verdicts` and the viewer check against the predictions
+    they read (null in files written before it was recorded). Written by
+    moral_bench.judges.run.write_verdicts; read only by moral_bench.judges.verdicts.read_verdicts."""
 
     id: Annotated[str, msgspec.Meta(min_length=1)]
     score: Score | None
@@ -163,9 +166,11 @@ class JudgedPredictions(msgspec.Struct, frozen=True):
 
 
 class VerdictsRun(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """What produced a verdicts file (its sidecar): provenance, the judge model and rubric, how many
-    verdicts, the error counts (reason -> count) and the predictions file judged (absent in sidecars
-    written before it was recorded). A verdicts file without a sidecar still reads."""
+    """What produced a verdicts file: provenance, the judge model and rubric of the verdicts,
+    how many, the error counts (reason -> count) and the predictions file judged (absent in
+    sidecars written before it was recorded). Written by moral_bench.judges.run.write_verdicts;
+    read by moral_bench.judges.verdicts.read_verdicts_run. A verdicts file without a sidecar
+    still reads."""
 
     schema: Literal["moral-bench/verdicts-run/v1"]
     provenance: Provenance
