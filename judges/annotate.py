@@ -1,27 +1,16 @@
 """Human rating of Stage-2 outputs on a local page, for judge calibration (SPEC 11).
 
-`stratified_sample` draws the items: for each question type, `per_cell` record ids (seeded, from
-the ids every condition predicted), each shown once per condition, so the sample is stratified
-over condition x question type and paired across conditions; the order is shuffled with the same
-seed, so conditions interleave. Two raters with the same seed rate the same sample.
-
+`stratified_sample` draws, per question type, `per_cell` record ids (seeded, from the ids every
+condition predicted), each shown once per condition and shuffled with the same seed: stratified
+over condition x question type, paired across conditions, the same sample for every rater.
 `AnnotationSession` holds the sample, the outputs and the ratings file; `serve` runs the page on
-127.0.0.1 (stdlib http.server). The rater sees one item at a time (BEV, CAM_FRONT, telemetry,
-question, answer) and never its condition; gives a 1-5 score, the primary failure mode (the
-paper's Table IV vocabulary, FAILURE_MODES) and a comment; keyboard shortcuts for all of it.
-Every rating is appended to the ratings file as one JSON line (schemas/ratings.schema.json,
-what `calibrate --human` reads) and flushed to disk before the page moves on; a restarted
-session skips what its rater already rated, so it resumes at the first unrated item.
-The page's script is allowed by its hash (CSP); writes need the session's token and a
-127.0.0.1/localhost Host header, so another web page cannot post ratings.
-
-The ratings file is checked at the start (not an input, not in the dataset folder, writable), and
-each rating is appended under an exclusive lock of the file (fcntl.flock) after re-reading it: two
-sessions of one rater on one file (two servers, two terminals) never write the same item twice,
-and a last line without its newline (a file edited by hand) gets one before the next rating. A
-request with a bad header or body is answered 400 (a token header that is not ASCII, a body that
-is not JSON or nests too deeply), one with a negative or oversized Content-Length 413; none
-reaches the rater's terminal as a traceback.
+127.0.0.1. The rater never sees an item's condition; a rating (1-5 score, the primary failure
+mode of the paper's Table IV, a comment) is appended as one JSON line (schemas/ratings.schema.json,
+what `calibrate --human` reads) under an exclusive lock and fsynced before the page moves on; a
+restarted session resumes at its rater's first unrated item. The page's script is allowed by its
+hash (CSP); writes need the session's token and a 127.0.0.1/localhost Host header, so another web
+page cannot post ratings. A bad request is answered 400 (413 for a bad Content-Length), never a
+traceback.
 """
 
 from __future__ import annotations
@@ -65,10 +54,7 @@ FAILURE_MODES: tuple[tuple[str, str, str], ...] = (
     ("other", "other", "o"),
 )
 """(value, label, keyboard key): the paper's Table IV failure modes, plus none and other."""
-FailureMode = Literal[
-    "none", "non_english_output", "format_collapse", "hallucinated_spatial_claims",
-    "weak_metric_physics_reasoning", "over_cautious", "other", None,
-]  # fmt: skip
+FailureMode = Literal[(*(value for value, _, _ in FAILURE_MODES), None)]
 Unset = msgspec.UnsetType
 
 
@@ -151,7 +137,6 @@ def read_ratings(path: str | Path) -> list[dict]:
     path = Path(path)
     if not path.exists():
         return []
-    validator = ratings_validator()
     rows = []
     with path.open(encoding="utf-8") as fh:
         for number, line in enumerate(fh, 1):
@@ -163,7 +148,7 @@ def read_ratings(path: str | Path) -> list[dict]:
                 row = json.loads(line)
             except PARSE_ERRORS as exc:
                 raise BadInput(f"{path.name} line {number}: invalid JSON ({parse_problem(exc)})") from None
-            check_rating(row, f"{path.name} line {number}", validator)
+            check_rating(row, f"{path.name} line {number}")
             rows.append(row)
     return rows
 
@@ -180,10 +165,9 @@ def ratings_validator():
     return jsonschema.Draft202012Validator(schema)
 
 
-def check_rating(row: object, where: str, validator=None) -> None:
+def check_rating(row: object, where: str) -> None:
     """BadInput naming `where` and the field when a row does not match the ratings schema."""
-    validator = validator or ratings_validator()
-    errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
+    errors = sorted(ratings_validator().iter_errors(row), key=lambda e: list(e.absolute_path))
     if errors:
         err = errors[0]
         field = ".".join(str(p) for p in err.absolute_path) or "(row)"
@@ -191,14 +175,6 @@ def check_rating(row: object, where: str, validator=None) -> None:
 
 
 # --- the session ----------------------------------------------------------------------------
-
-
-@dataclass
-class _Record:
-    bev: bytes | None
-    cam: bytes | None
-    telemetry: str
-    question: str
 
 
 class AnnotationSession:
@@ -246,16 +222,16 @@ class AnnotationSession:
         if not self.sample:
             raise BadInput("the sample is empty: the predictions hold no common stage-2 ids of the split")
         wanted = {item.id for item in self.sample}
-        self.records: dict[str, _Record] = {}
+        self.records: dict[str, dict] = {}  # id -> the bev and cam image bytes, telemetry, question
         columns = ("id", "bev", "cam_front", "telemetry", "question")
         for row in self.dataset.rows("stage2", split, columns, batch_size=64):
             if row["id"] in wanted:
-                self.records[row["id"]] = _Record(
-                    (row.get("bev") or {}).get("bytes"),
-                    (row.get("cam_front") or {}).get("bytes"),
-                    row.get("telemetry") or "",
-                    row.get("question") or "",
-                )
+                self.records[row["id"]] = {
+                    "bev": (row.get("bev") or {}).get("bytes"),
+                    "cam": (row.get("cam_front") or {}).get("bytes"),
+                    "telemetry": row.get("telemetry") or "",
+                    "question": row.get("question") or "",
+                }
         self.done: set[tuple[str, str]] = {
             (r.get("condition"), r["id"]) for r in read_ratings(self.out) if r["rater"] == self.rater
         }
@@ -275,22 +251,19 @@ class AnnotationSession:
             shown = {
                 "index": item.index,
                 "question_type": item.question_type,
-                "telemetry": record.telemetry,
-                "question": record.question,
+                "telemetry": record["telemetry"],
+                "question": record["question"],
                 "answer": self.outputs[item.condition][item.id],
-                "bev": f"/image/{item.index}/bev" if record.bev else None,
-                "cam": f"/image/{item.index}/cam" if record.cam else None,
+                "bev": f"/image/{item.index}/bev" if record["bev"] else None,
+                "cam": f"/image/{item.index}/cam" if record["cam"] else None,
             }
-        return {"rater": self.rater, "total": len(self.sample), "done": self._rated(), "item": shown}
-
-    def _rated(self) -> int:
-        return sum((i.condition, i.id) in self.done for i in self.sample)
+        done = sum((i.condition, i.id) in self.done for i in self.sample)
+        return {"rater": self.rater, "total": len(self.sample), "done": done, "item": shown}
 
     def image(self, index: int, which: str) -> bytes | None:
         if not 0 <= index < len(self.sample) or which not in ("bev", "cam"):
             return None
-        record = self.records[self.sample[index].id]
-        return record.bev if which == "bev" else record.cam
+        return self.records[self.sample[index].id][which]
 
     def rate(self, index: object, score: object, failure_mode: object, comment: object) -> dict:
         """Append one rating (flushed and fsynced before returning) and return the new state."""

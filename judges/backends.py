@@ -1,16 +1,11 @@
 """Judge backends behind one interface: `complete(prompt) -> Reply` (moral_bench.reply).
 
-- `OpenAIBackend`: any OpenAI-compatible endpoint (vLLM serving Gemma 4 31B by default).
-  Structured output (response_format json_schema), thinking switched on through
-  chat_template_kwargs, the separated reasoning read from message.reasoning (vLLM's reasoning
-  parser; older servers: reasoning_content). Transport is moral_bench.endpoint.ChatClient:
-  one or more URLs, at most `concurrency` requests in flight per endpoint, retries with
-  backoff on 408/409/429/5xx (Retry-After honoured), timeouts, connection errors and
-  unparseable bodies, failing endpoints taken out of rotation, the API key redacted.
-- `TransformersBackend`: any local image-text-to-text checkpoint folder, greedy decoding,
-  one generation at a time (the core's moral_bench.models.TransformersBackend). It has no
-  constrained decoding: verdict parsing (verdicts.py) decides, and nonsense comes out as a
-  parse failure.
+- `OpenAIBackend`: any OpenAI-compatible endpoint (vLLM serving Gemma 4 31B by default), with
+  structured output (response_format json_schema) and thinking on through chat_template_kwargs,
+  over moral_bench.endpoint.ChatClient (retries, fan-out, redaction).
+- `TransformersBackend`: any local image-text-to-text checkpoint folder, greedy decoding, one
+  generation at a time. It has no constrained decoding: verdict parsing (verdicts.py) decides,
+  and nonsense comes out as a parse failure.
 A transport failure that survives the retries raises moral_bench.reply.EndpointError(reason).
 """
 
@@ -43,7 +38,6 @@ API_KEY_ENVS: tuple[str, ...] = (JUDGE_API_KEY_ENV, OPENAI_API_KEY_ENV)
 MODEL_LIST_TIMEOUT_S = LIST_TIMEOUT_S  # the up-front GET /models check: seconds, not minutes
 JUDGE_FLAGS = {"concurrency": "--concurrency", "timeout_s": "--timeout", "max_retries": "--retries"}
 """The `moral-bench judge` flag of each endpoint setting it takes, named when a value is refused."""
-_SAMPLING_OPTIONS = ("temperature", "max_tokens", "thinking")
 
 
 class JudgeBackend(Protocol):
@@ -85,17 +79,15 @@ def openai_backend(
     """An OpenAIBackend from the judge's options: temperature, max_tokens and thinking are its
     sampling, the rest EndpointConfig fields (concurrency, timeout_s, max_retries, backoff_s,
     max_backoff_s, cooldown_s, ...), refused naming the judge's flag."""
-    sampling = {name: options.pop(name) for name in _SAMPLING_OPTIONS if name in options}
+    sampling = {name: options.pop(name) for name in _SAMPLING["openai"][1] if name in options}
     options.setdefault("list_timeout_s", MODEL_LIST_TIMEOUT_S)  # read now: tests shorten it
     config = EndpointConfig(base_url, api_key, what="judge", flags=JUDGE_FLAGS, **options)
     return OpenAIBackend(config, model, **sampling)
 
 
 class OpenAIBackend:
-    """A judge on one or more OpenAI-compatible endpoints: a thin adapter over
-    moral_bench.endpoint.ChatClient (retries, Retry-After, per-endpoint bounds, fan-out,
-    redaction). Thread-safe: run.py calls complete() from `concurrency` threads, the per-endpoint
-    concurrency times the number of endpoints."""
+    """A judge on one or more OpenAI-compatible endpoints (moral_bench.endpoint.ChatClient).
+    Thread-safe: run.py calls complete() from `concurrency` threads."""
 
     def __init__(
         self,
@@ -111,7 +103,6 @@ class OpenAIBackend:
         self.sampling = sampling_parameters(
             "openai", {"temperature": temperature, "max_tokens": max_tokens, "thinking": thinking}
         )
-        self.base_url = ", ".join(self.client.urls)
         self.temperature = temperature
         self.max_tokens = max_tokens
         self.thinking = thinking
@@ -135,8 +126,8 @@ class OpenAIBackend:
         rotation; BadInput naming each when none is left."""
         self.client.check(self.model, hint="; is the judge server running? (docs/judge.md: vllm serve ...)")
 
-    def request_body(self, prompt: JudgePrompt) -> dict:
-        """The JSON body of one chat-completions request."""
+    def complete(self, prompt: JudgePrompt) -> Reply:
+        """One reply; EndpointError (reason, detail) when none came after the retries."""
         body = {
             "model": self.model,
             "messages": prompt.openai_messages(),
@@ -149,11 +140,7 @@ class OpenAIBackend:
         }
         if self.thinking:
             body["chat_template_kwargs"] = {"enable_thinking": True}
-        return body
-
-    def complete(self, prompt: JudgePrompt) -> Reply:
-        """One reply; EndpointError (reason, detail) when none came after the retries."""
-        return self.client.chat(self.request_body(prompt))
+        return self.client.chat(body)
 
     def close(self) -> None:
         self.client.close()
@@ -207,8 +194,7 @@ _SAMPLING: dict[str, tuple[type, tuple[str, ...], dict]] = {
 def sampling_parameters(backend: str, options: Mapping[str, object] | None = None) -> dict:
     """The sampling parameters a backend of this kind decodes with, given its keyword options
     (JudgeConfig.backend_options; the rest take the constructor's defaults): part of the verdict
-    cache key, known before any backend is built, and equal to the built backend's `sampling`.
-    openai: temperature, max_tokens, thinking; transformers: greedy, max_new_tokens, thinking."""
+    cache key, known before any backend is built, and equal to the built backend's `sampling`."""
     if backend not in _SAMPLING:
         raise BadInput(f"unknown judge backend {backend!r}: expected one of {', '.join(_SAMPLING)}")
     cls, names, fixed = _SAMPLING[backend]

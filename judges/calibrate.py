@@ -1,31 +1,17 @@
-"""Agreement between judge verdicts and human review (SPEC section 11).
+"""Agreement between judge verdicts and human review (SPEC section 11; docs/judge.md).
 
-Inputs: verdicts per condition (verdicts.jsonl, one file per condition) and human scores
-(id, rater, score 1-5, and a condition per row or per file). An item is (condition, id) with a
-judge score and at least one human score; judge errors are excluded from agreement and counted.
+An item is (condition, id) with a judge score and at least one human score; judge errors are
+excluded from agreement and counted. With several raters per item, Spearman, Kendall tau-b and
+MAE compare the judge with the MEAN human score; quadratic weighted kappa pairs the judge with
+EACH rating, so the categories stay integers; Krippendorff's alpha (ordinal) takes every rater
+and the judge as coders of the item. Intervals: percentile bootstrap over items, resampled within
+each condition so every condition keeps its size. Conditions rank by mean score, descending (ties
+by name). Every statistic is None where it is undefined (fewer than two items, no variation).
 
-With several raters per item (documented in docs/judge.md):
-- Spearman, Kendall tau-b and MAE compare the judge with the MEAN human score of the item;
-- quadratic weighted kappa pairs the judge with EACH human rating (one pair per rating), so
-  the categories stay integers;
-- Krippendorff's alpha (ordinal) treats every human rater and the judge as coders of the item,
-  so it measures agreement among all of them and handles missing ratings natively.
-Intervals: percentile bootstrap over items (resampled within each condition, so every condition
-keeps its size), BOOTSTRAP_SAMPLES resamples from BOOTSTRAP_SEED. The condition ranking is by
-mean score, descending (ties by name); with two or more conditions the report says whether the
-judge's ranking equals the humans', the share of resamples in which it does, and Kendall's tau
-between the two vectors of condition means with its interval.
-Every statistic is None where it is undefined (fewer than two items, or no variation).
-
-Judge vs judge: the reference side may be a second verdict set instead of human
-scores (two judge models, or one model under two rubric versions). `judge_reference` turns it
-into one "rater" per item, so every statistic, interval and the ranking comparison are the same
-computation; the report's `reference` block says which kind of reference it was
-({"kind": "human"} or {"kind": "judge", "model", "rubric_version", "errors"}), and reference
-judge errors are excluded and counted like the calibrated judge's.
-
-Per condition the report also counts the ratings' failure modes (ratings from `moral-bench
-annotate` carry one) and names the primary one (`failure_summary`), as the paper's Table IV.
+The reference side may be a second verdict set instead (two judge models, or one model under two
+rubric versions): `judge_reference` makes it one "rater" per item, so every statistic is the same
+computation. Per condition the report also counts the ratings' failure modes and names the primary
+one (`failure_summary`), as the paper's Table IV.
 """
 
 from __future__ import annotations
@@ -40,7 +26,7 @@ import numpy as np
 
 from moral_bench.errors import BadInput
 from moral_bench.judges.agreement import CATEGORIES, STATISTICS, Pool
-from moral_bench.judges.annotate import FAILURE_MODES, check_rating, ratings_validator, split_spec
+from moral_bench.judges.annotate import FAILURE_MODES, check_rating, split_spec
 from moral_bench.judges.verdicts import SCORE_MAX, SCORE_MIN, read_verdicts
 from moral_bench.metrics.ranking import kendall_tau_b
 from moral_bench.spec import BOOTSTRAP_CONFIDENCE, BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
@@ -103,7 +89,8 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
     if not path.is_file():
         raise BadInput(f"--human {path}: no such file")
     rows: list[tuple[str, dict]] = []
-    if path.suffix.lower() == ".csv":
+    is_csv = path.suffix.lower() == ".csv"
+    if is_csv:
         with path.open(newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
             missing = [c for c in ("id", "rater", "score") if c not in (reader.fieldnames or [])]
@@ -122,15 +109,14 @@ def read_human_scores(path: str | Path, condition: str | None = None) -> list[Hu
                 if not isinstance(row, dict):
                     raise BadInput(f"{path.name} line {i}: expected a JSON object")
                 rows.append((f"{path.name} line {i}", row))
-    validator = ratings_validator() if path.suffix.lower() != ".csv" else None
     scores = []
     for where, row in rows:
         for key in ("id", "rater"):
             if not isinstance(row.get(key), str | int) or str(row[key]) == "":
                 raise BadInput(f"{where}: {key!r} must be a non-empty string, got {row.get(key)!r}")
-        if validator is not None:
+        if not is_csv:
             # the explicit checks above name the common mistakes; the schema covers the rest
-            check_rating({**row, "score": _score(row.get("score"), where)}, where, validator)
+            check_rating({**row, "score": _score(row.get("score"), where)}, where)
         own = row.get("condition") or None
         if own is not None and condition is not None and str(own) != condition:
             raise BadInput(f"{where}: condition {own!r} differs from {condition!r} given for the file")
@@ -217,34 +203,19 @@ def match(
     data: dict[str, ConditionData] = {}
     for condition in sorted(conditions):
         verdicts = verdict_sets[condition]
-        judge, mean, counts, raters, n_ratings = [], [], [], set(), 0
-        errors = unmatched = 0
-        rated_ids = set()
-        for (cond, rid), ratings in sorted(by_item.items()):
-            if cond != condition:
-                continue
-            rated_ids.add(rid)
-            if rid not in verdicts:
-                unmatched += 1
-                continue
-            if verdicts[rid] is None:
-                errors += 1
-                continue
-            values = list(ratings.values())
-            judge.append(verdicts[rid])
-            mean.append(sum(values) / len(values))
-            counts.append(np.bincount(np.asarray(values) - SCORE_MIN, minlength=len(CATEGORIES)))
-            raters.update(ratings)
-            n_ratings += len(values)
+        rated = {rid: ratings for (cond, rid), ratings in sorted(by_item.items()) if cond == condition}
+        paired = {rid: ratings for rid, ratings in rated.items() if verdicts.get(rid) is not None}
+        values = [list(ratings.values()) for ratings in paired.values()]
+        counts = [np.bincount(np.asarray(v) - SCORE_MIN, minlength=len(CATEGORIES)) for v in values]
         data[condition] = ConditionData(
-            judge=np.asarray(judge, dtype=np.int64),
-            human_mean=np.asarray(mean, dtype=np.float64),
+            judge=np.asarray([verdicts[rid] for rid in paired], dtype=np.int64),
+            human_mean=np.asarray([sum(v) / len(v) for v in values], dtype=np.float64),
             human_counts=np.asarray(counts, dtype=np.int64).reshape(-1, len(CATEGORIES)),
-            n_ratings=n_ratings,
-            raters=sorted(raters),
-            judge_errors=errors,
-            unmatched_human=unmatched,
-            verdicts_without_human=sum(1 for rid in verdicts if rid not in rated_ids),
+            n_ratings=sum(len(v) for v in values),
+            raters=sorted({rater for ratings in paired.values() for rater in ratings}),
+            judge_errors=sum(rid in verdicts and verdicts[rid] is None for rid in rated),
+            unmatched_human=sum(rid not in verdicts for rid in rated),
+            verdicts_without_human=sum(rid not in rated for rid in verdicts),
         )
     return data
 
@@ -299,13 +270,12 @@ class _Matched:
             [judge_means[c] for c in self.ranked], [human_means[c] for c in self.ranked]
         )
 
-    def bootstrap(self, samples: int, seed: int) -> tuple[dict[str, list[dict]], list[dict], list, list]:
-        """(statistics per condition per resample, overall per resample, ranking match per resample,
-        ranking tau per resample); the ranking lists are empty with fewer than two ranked conditions."""
+    def bootstrap(self, samples: int, seed: int) -> tuple[dict[str, list[dict]], list[dict], list]:
+        """(statistics per condition per resample, overall per resample, `tau` per resample); the
+        last is empty with fewer than two ranked conditions."""
         boot: dict[str, list[dict]] = {c: [] for c in self.conditions}
         boot_overall: list[dict] = []
-        boot_rank_match: list[bool] = []
-        boot_rank_tau: list[float | None] = []
+        boot_rank: list[tuple[bool, float | None]] = []
         rng = np.random.default_rng(seed)
         for _ in range(samples):
             draw = {
@@ -316,12 +286,10 @@ class _Matched:
             shifted = [draw[c] + self.offsets[i] for i, c in enumerate(self.conditions)]
             boot_overall.append(self.overall.statistics(np.concatenate(shifted)))
             if len(self.ranked) >= 2:
-                matched, tau = self.tau(draw)
-                boot_rank_match.append(matched)
-                boot_rank_tau.append(tau)
-        return boot, boot_overall, boot_rank_match, boot_rank_tau
+                boot_rank.append(self.tau(draw))
+        return boot, boot_overall, boot_rank
 
-    def ranking(self, boot_rank_match: list[bool], boot_rank_tau: list[float | None]) -> dict | None:
+    def ranking(self, boot_rank: list[tuple[bool, float | None]]) -> dict | None:
         """The condition-ranking comparison (None with fewer than two ranked conditions)."""
         if len(self.ranked) < 2:
             return None
@@ -330,8 +298,11 @@ class _Matched:
             "judge": _ranking(judge_means),
             "human": _ranking(human_means),
             "match": _ranking(judge_means) == _ranking(human_means),
-            "match_rate": float(np.mean(boot_rank_match)),
-            "kendall_tau_b": {"value": self.tau(self.full)[1], "ci": _interval(boot_rank_tau)},
+            "match_rate": float(np.mean([matched for matched, _ in boot_rank])),
+            "kendall_tau_b": {
+                "value": self.tau(self.full)[1],
+                "ci": _interval([tau for _, tau in boot_rank]),
+            },
         }
 
 
@@ -375,11 +346,10 @@ def calibrate(
     judge: Mapping[str, str | None] | None = None,
     reference: Mapping[str, object] | None = None,
 ) -> dict:
-    """The calibration report (JSON-ready): per condition and overall statistics with
-    bootstrap intervals, and the condition-ranking comparison. `judge` ({model,
-    rubric_version}) is recorded so the leaderboard can say which judge was calibrated;
-    `reference` says what it was compared with (default {"kind": "human"}; a second judge:
-    {"kind": "judge", "model", "rubric_version", "errors"}, see `judge_reference`)."""
+    """The calibration report (JSON-ready): per condition and overall statistics with bootstrap
+    intervals, and the condition-ranking comparison. `judge` ({model, rubric_version}) says which
+    judge was calibrated (for the leaderboard); `reference` what it was compared with (default
+    {"kind": "human"}; a second judge: {"kind": "judge", "model", "rubric_version", "errors"})."""
     if samples < 1:
         raise BadInput(f"--samples must be >= 1, got {samples}")
     data = match(verdict_sets, humans)
@@ -387,7 +357,7 @@ def calibrate(
         raise BadInput("no item has both a judge score and a human score: check ids and conditions")
     items = _Matched(data)
     conditions, overall = items.conditions, items.overall
-    boot, boot_overall, boot_rank_match, boot_rank_tau = items.bootstrap(samples, seed)
+    boot, boot_overall, boot_rank = items.bootstrap(samples, seed)
     failures = _failures(humans, conditions)
     return {
         "schema": CALIBRATION_SCHEMA,
@@ -406,7 +376,7 @@ def calibrate(
             **_describe(items.total),
             "statistics": _block(overall.statistics(np.arange(len(overall.judge))), boot_overall),
         },
-        "ranking": items.ranking(boot_rank_match, boot_rank_tau),
+        "ranking": items.ranking(boot_rank),
         "bootstrap": {"samples": samples, "seed": seed, "confidence": BOOTSTRAP_CONFIDENCE},
     }
 
@@ -420,9 +390,7 @@ def render_report(report: Mapping, console=None) -> None:
     kind = (report.get("reference") or {}).get("kind", "human")
     table = Table(title=f"judge vs {kind} agreement (95% bootstrap intervals)")
     table.add_column("condition")
-    table.add_column("items", justify="right")
-    table.add_column("judge / human mean", justify="right")
-    for name in STATISTICS:
+    for name in ("items", "judge / human mean", *STATISTICS):
         table.add_column(name, justify="right")
 
     def cell(stat: Mapping) -> str:

@@ -9,9 +9,11 @@ A failed parse raises VerdictParseError whose `reason` is one of PARSE_REASONS.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
+from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,16 +83,10 @@ def _json_objects(text: str) -> Iterator[dict]:
 
 
 def _check_score(value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
-        raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
     if isinstance(value, str):
-        try:
+        with contextlib.suppress(ValueError):
             value = float(value.strip())
-        except ValueError:
-            raise VerdictParseError(
-                SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}"
-            ) from None
-    if value != int(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
         raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
     score = int(value)
     if not SCORE_MIN <= score <= SCORE_MAX:
@@ -106,13 +102,7 @@ def parse_verdict(text: str | None) -> ParsedVerdict:
     fence = _FENCE.match(body)
     if fence:
         body = fence.group(1).strip()
-    try:
-        whole = json.loads(body)
-    except json.JSONDecodeError:
-        whole = None
-    candidates = [whole] if isinstance(whole, dict) else []
-    candidates += [obj for obj in _json_objects(body) if obj is not whole]
-    for obj in candidates:
+    for obj in _json_objects(body):  # a reply that is one JSON object comes first
         if "score" in obj:
             rationale = obj.get("rationale")
             return ParsedVerdict(_check_score(obj["score"]), rationale if isinstance(rationale, str) else "")
@@ -194,18 +184,13 @@ class VerdictsRun(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 def verdicts_run(verdicts: list[Verdict], predictions: str | Path | None = None) -> VerdictsRun:
     """The sidecar <verdicts>.run.json of a judge run: the provenance, the judge model and rubric
     of the verdicts, how many, the error counts and (given) the predictions file judged."""
-    errors: dict[str, int] = {}
-    for v in verdicts:
-        if v.error is not None:
-            errors[v.error] = errors.get(v.error, 0) + 1
-    models = sorted({v.judge_model for v in verdicts})
-    rubrics = sorted({v.rubric_version for v in verdicts})
+    errors = Counter(v.error for v in verdicts if v.error is not None)
     judged = None if predictions is None else JudgedPredictions(str(predictions), sha256_file(predictions))
     return VerdictsRun(
         schema=VERDICTS_RUN_SCHEMA,
         provenance=msgspec.convert(provenance(), Provenance),
-        judge_model=", ".join(models),
-        rubric_version=", ".join(rubrics),
+        judge_model=", ".join(sorted({v.judge_model for v in verdicts})),
+        rubric_version=", ".join(sorted({v.rubric_version for v in verdicts})),
         verdicts=len(verdicts),
         errors=dict(sorted(errors.items())),
         predictions=judged,
@@ -277,15 +262,12 @@ def _outputs(predictions: str | Path) -> dict[str, str]:
     return {p.id: p.output for p in read_predictions(predictions, None, ValidationReport(Path(predictions)))}
 
 
-def check_belonging(verdicts: Iterable[Mapping], outputs: Mapping[str, str], path: str | Path) -> None:
-    """BadInput (exit 2) naming the verdicts file and the first verdict whose recorded
-    output_sha256 is not that of the output of its id in `outputs` (id -> output of the
-    predictions being scored or viewed), or whose id is not among them: verdicts made for
-    other outputs are never stamped into results. Verdicts without a recorded hash (written
-    before it was recorded) are taken as they are."""
-    for row in verdicts:
-        recorded = row["output_sha256"] if isinstance(row, Mapping) else row.output_sha256
-        rid = row["id"] if isinstance(row, Mapping) else row.id
+def check_belonging(verdicts: Iterable[Verdict], outputs: Mapping[str, str], path: str | Path) -> None:
+    """BadInput (exit 2) naming the first verdict whose recorded output_sha256 is not that of its
+    id's output in `outputs` (or whose id is not there): verdicts made for other outputs are never
+    stamped into results. Verdicts without a recorded hash are taken as they are."""
+    for verdict in verdicts:
+        recorded, rid = verdict.output_sha256, verdict.id
         if recorded is None:
             continue
         output = outputs.get(rid)
