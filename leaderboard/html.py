@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import base64
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 from moral_bench import __version__
@@ -32,62 +33,14 @@ from moral_bench.page import escape as _e
 from moral_bench.page import head as page_head
 from moral_bench.spec import FEW_CLUSTERS
 
-_SCRIPT = """(function () {
-  function key(td) {
-    var s = td.getAttribute("data-sort");
-    if (s === null) return null;
-    var n = Number(s);
-    return s !== "" && !isNaN(n) ? n : s.toLowerCase();
-  }
-  var tables = document.querySelectorAll("table.sortable");
-  Array.prototype.forEach.call(tables, function (table) {
-    var heads = table.querySelectorAll("thead th");
-    Array.prototype.forEach.call(heads, function (th, col) {
-      th.addEventListener("click", function () {
-        var asc = th.getAttribute("aria-sort") !== "ascending";
-        Array.prototype.forEach.call(heads, function (o) { o.removeAttribute("aria-sort"); });
-        th.setAttribute("aria-sort", asc ? "ascending" : "descending");
-        var body = table.tBodies[0];
-        var rows = Array.prototype.slice.call(body.rows);
-        rows.sort(function (a, b) {
-          var x = key(a.cells[col]), y = key(b.cells[col]);
-          if (x === null && y === null) return 0;
-          if (x === null) return 1;
-          if (y === null) return -1;
-          if (typeof x !== typeof y) { x = String(x); y = String(y); }
-          var c = x < y ? -1 : (x > y ? 1 : 0);
-          return asc ? c : -c;
-        });
-        rows.forEach(function (r) { body.appendChild(r); });
-      });
-    });
-  });
-})();
-"""
 
-_STYLE = """
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0 auto;
-       max-width: 1400px; padding: 1.2rem 1.6rem 3rem; color: #1d1d1f; background: #fff; }
-h1 { font-size: 1.6rem; margin: 0 0 .3rem; }
-h2 { font-size: 1.15rem; margin: 2rem 0 .3rem; }
-p.lead, p.caption { color: #444; margin: .2rem 0 .6rem; max-width: 70rem; }
-nav a { margin-right: .8rem; font-size: .9rem; }
-.scroll { overflow-x: auto; }
-table { border-collapse: collapse; font-size: .82rem; margin: .4rem 0 .2rem; }
-th, td { padding: .3rem .55rem; border-bottom: 1px solid #e3e3e6; text-align: left; vertical-align: top; }
-th { border-bottom: 2px solid #1d1d1f; cursor: pointer; white-space: nowrap; user-select: none; }
-th[aria-sort=ascending]::after { content: " \\25B2"; font-size: .7em; }
-th[aria-sort=descending]::after { content: " \\25BC"; font-size: .7em; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-td.where { color: #555; font-size: .76rem; min-width: 16rem; }
-tr.paper td { background: #f6f6f8; font-style: italic; }
-tr.reference td { background: #f3f7f3; }
-figure { display: inline-block; margin: .6rem 1.2rem .6rem 0; vertical-align: top; }
-figure img { max-width: 100%; border: 1px solid #e3e3e6; }
-figcaption { font-size: .85rem; color: #444; }
-ul.sources li { font-size: .85rem; margin-bottom: .3rem; max-width: 80rem; }
-footer { margin-top: 2.5rem; font-size: .78rem; color: #777; }
-"""
+def _asset(name: str) -> str:
+    """A file of viewer/assets/ (package data), which also holds this page's script and stylesheet."""
+    return resources.files(__package__).joinpath("viewer", "assets", name).read_text(encoding="utf-8")
+
+
+_SCRIPT = _asset("leaderboard.js")  # sorts a table by clicking a header
+_STYLE = "\n" + _asset("leaderboard.css")
 
 
 def _sort_attr(cell: Cell) -> str:
