@@ -9,6 +9,8 @@ leaderboard/difference_tables.py (VII, VIII); where the paper's values stand is 
 leaderboard/paper_rows.py. This module is the public face: it re-exports what callers use.
 """
 
+# ruff: noqa: F401
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -37,37 +39,8 @@ from moral_bench.leaderboard.paper_tables import (
 from moral_bench.leaderboard.render import latex_document, markdown_document, to_latex, to_markdown
 from moral_bench.leaderboard.robustness import RobustnessTable
 from moral_bench.leaderboard.store import Store
-from moral_bench.leaderboard.table_model import DASH, Cell, Column, Row, Table
+from moral_bench.leaderboard.table_model import DASH, Cell, Table
 from moral_bench.leaderboard.temporal_table import table_temporal
-
-__all__ = [
-    "DASH",
-    "DIFFERENCE_METRICS",
-    "SPEC_REFERENCES",
-    "Cell",
-    "Column",
-    "Row",
-    "Table",
-    "build_tables",
-    "latex_document",
-    "markdown_document",
-    "micro_f1_range",
-    "not_micro",
-    "paper_basis",
-    "robustness_tables",
-    "table_conditions",
-    "table_differences",
-    "table_edge",
-    "table_grounding",
-    "table_human",
-    "table_judge",
-    "table_readability",
-    "table_robustness",
-    "table_safety",
-    "table_temporal",
-    "to_latex",
-    "to_markdown",
-]
 
 
 def build_tables(
@@ -81,11 +54,7 @@ def build_tables(
     tables of `robust` (Table VIII, from `robustness_tables(store)`); `include_paper=False`
     leaves the paper's reference rows out (Table I still takes the condition definitions from the
     paper data). `compare`: the paired comparison of two results dicts (moral_bench.compare)."""
-    ref = (
-        paper
-        if include_paper
-        else Paper(paper.citation, paper.source, [], paper.evaluation, paper.conditions, [])
-    )
+    ref = paper if include_paper else replace(paper, notes=[], rows=[])
     tables = [
         table_conditions(store, ref),
         table_readability(store, ref),

@@ -30,27 +30,5 @@ assets/viewer.js and assets/*.css, package data) and build.py (writing the folde
 
 # The public names, re-exported: `from moral_bench.leaderboard.viewer import build_viewer, ...`.
 # ruff: noqa: F401
-from moral_bench.leaderboard.viewer.build import ViewerSite, build_viewer
-from moral_bench.leaderboard.viewer.draw import overlay_svg
-from moral_bench.leaderboard.viewer.load import (
-    VIEW_CAMERA_QUALITY,
-    VIEW_CAMERA_WIDTH_PX,
-    Run,
-    camera_bytes,
-    check_runs,
-    frame_geometry,
-    load_geometry,
-    load_run,
-)
-from moral_bench.leaderboard.viewer.read import (
-    METRIC_TOLERANCE,
-    Reading,
-    RecordView,
-    check_counts,
-    enforced_scores,
-    highlighted_lines,
-    read_answer,
-    reading_summary,
-    record_view,
-)
-from moral_bench.leaderboard.viewer.site import RecordPage, index_page, record_page
+from moral_bench.leaderboard.viewer.build import build_viewer
+from moral_bench.leaderboard.viewer.read import Reading, highlighted_lines, read_answer, record_view
