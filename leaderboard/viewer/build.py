@@ -83,20 +83,18 @@ class _Site:
         if bev:
             (self.out / "img" / f"{base}.png").write_bytes(bev)
             links["bev"] = f"../img/{base}.png"
-        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row_images.get("cam_front"))
+        cam = self._write_camera(frame_id, row_images)
         if cam:
-            data, ext = camera_bytes(cam)
-            (self.out / "img" / f"{base}.{ext}").write_bytes(data)
-            links["cam"] = f"../img/{base}.{ext}"
+            links["cam"] = cam
         self.written[frame_id] = links
         return links
 
-    def _camera(self, frame_id: str, row: dict) -> str | None:
-        """CAM_FRONT's link for a temporal record: the stage-2 link when written, else its own."""
-        if frame_id in self.written:
-            return self.written[frame_id].get("cam")
-        frame = self.frames.get(frame_id) or {}
-        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row.get("cam_front"))
+    def _write_camera(self, frame_id: str, row: dict) -> str | None:
+        """CAM_FRONT of a frame (from the frames config, else the record's column) written at viewer
+        size; its link, or None without one."""
+        cam = image_bytes((self.frames.get(frame_id) or {}).get("CAM_FRONT")) or image_bytes(
+            row.get("cam_front")
+        )
         if not cam:
             return None
         data, ext = camera_bytes(cam)
@@ -121,7 +119,12 @@ class _Site:
                     (times[i] if i < len(times) else f"image {i + 1}", f"../img/{base}.seq{i}.png")
                 )
         links: dict = {"sequence": sequence}
-        cam = self._camera(frame_id, row)
+        # CAM_FRONT of t: the stage-2 link when written, else its own
+        cam = (
+            self.written[frame_id].get("cam")
+            if frame_id in self.written
+            else self._write_camera(frame_id, row)
+        )
         if cam:
             links["cam"] = cam
         self.sequences[frame_id] = links

@@ -60,60 +60,70 @@ def _truth_zone_text(zone) -> str:
     return f"{zone.cls} | {zone.band} | {zone.distance_m:.2f}m | {zone.wedge}"
 
 
-def _temporal_truth_html(truth) -> str:
-    """A temporal record's truth (SPEC section 14): the asked object's closing and TTC (T1) or zone
-    then (T2); the confirmed action, the action of t alone and the MAINTAIN outcome (T3)."""
-    rows = [("question type", truth.question_type), ("keyframe", str(truth.keyframe))]
-    if truth.object_id is not None:
-        rows.append(("object (at t)", truth.object_id))
-    if truth.closing_speed_mps is not None:
-        ttc = "inf" if math.isinf(truth.ttc_s) else f"{truth.ttc_s:.2f} s"
-        rows.append(("closing speed / TTC", f"{truth.closing_speed_mps:.2f} m/s / {ttc}"))
-    if truth.zone_then is not None:
-        rows.append(("zone at the oldest image", truth.zone_then))
-    for label, value in (
-        ("action (confirmed)", truth.action),
-        ("action of t alone", truth.action_single),
-        ("MAINTAIN outcome", truth.outcome),
-    ):
-        if value is not None:
-            rows.append((label, value))
+def _ttc(truth) -> str:
+    return "inf" if math.isinf(truth.ttc_s) else f"{truth.ttc_s:.2f} s"
+
+
+def _facts_html(rows: Sequence[tuple[str, str | None]]) -> str:
     facts = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in rows)
     return f'<dl class="facts">{facts}</dl>'
 
 
+def _given(rows: Sequence[tuple[str, str | None]]) -> list[tuple[str, str | None]]:
+    """The rows whose value is not None."""
+    return [(k, v) for k, v in rows if v is not None]
+
+
+def _temporal_truth_html(truth) -> str:
+    """A temporal record's truth (SPEC section 14): the asked object's closing and TTC (T1) or zone
+    then (T2); the confirmed action, the action of t alone and the MAINTAIN outcome (T3)."""
+    closing = (
+        None if truth.closing_speed_mps is None else f"{truth.closing_speed_mps:.2f} m/s / {_ttc(truth)}"
+    )
+    rows = [
+        ("question type", truth.question_type),
+        ("keyframe", str(truth.keyframe)),
+        ("object (at t)", truth.object_id),
+        ("closing speed / TTC", closing),
+        ("zone at the oldest image", truth.zone_then),
+        ("action (confirmed)", truth.action),
+        ("action of t alone", truth.action_single),
+        ("MAINTAIN outcome", truth.outcome),
+    ]
+    return _facts_html(_given(rows))
+
+
 def _truth_html(config: str, truth) -> str:
-    rows = []
     if config == TEMPORAL_CONFIG:
         return _temporal_truth_html(truth)
     if config == "stage1":
-        rows.append(("record type", truth.record_type))
-        rows.append(
-            ("queried zones", " ".join(truth.query_zones) if truth.record_type != "scan" else "all 8")
-        )
+        scan = truth.record_type == "scan"
+        rows = [
+            ("record type", truth.record_type),
+            ("queried zones", "all 8" if scan else " ".join(truth.query_zones)),
+        ]
         if truth.record_type == "compare":
             rows.append(("closer", truth.closer))
     else:
-        rows.append(("question type", truth.question_type))
-        if truth.query_zones:
-            rows.append(("queried zones", " ".join(truth.query_zones)))
-        if truth.action is not None:
-            rows.append(("action", truth.action))
-        if truth.action_factual is not None:
-            rows.append(("frame's required action", truth.action_factual))
-        if truth.question_type == "threat_ranking":
+        qt = truth.question_type
+        rows = _given(
+            [
+                ("question type", qt),
+                ("queried zones", " ".join(truth.query_zones) or None),
+                ("action", truth.action),
+                ("frame's required action", truth.action_factual),
+            ]
+        )
+        if qt == "threat_ranking":
             rows.append(("ranking", " > ".join(truth.ranking) or "none"))
-        if truth.question_type == "approach_rate":
-            ttc = "inf" if math.isinf(truth.ttc_s) else f"{truth.ttc_s:.2f} s"
+        if qt == "approach_rate":
             speed = "n/a" if truth.closing_speed_mps is None else f"{truth.closing_speed_mps:.2f} m/s"
-            rows.append(("object", truth.object_id))
-            rows.append(("closing speed / TTC", f"{speed} / {ttc}"))
-    facts = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in rows)
+            rows += [("object", truth.object_id), ("closing speed / TTC", f"{speed} / {_ttc(truth)}")]
     zones = "".join(
         f"<tr><td>{_e(z)}</td><td>{_e(_truth_zone_text(truth.zones.get(z)))}</td></tr>" for z in ZONES
     )
     return (
-        f'<dl class="facts">{facts}</dl><table class="truth-zones"><thead><tr><th>zone</th>'
+        f'{_facts_html(rows)}<table class="truth-zones"><thead><tr><th>zone</th>'
         f"<th>image truth (nearest image-visible object)</th></tr></thead><tbody>{zones}</tbody></table>"
     )
 
@@ -289,14 +299,7 @@ def _media_html(page: RecordPage) -> str:
 
 def record_page(page: RecordPage) -> str:
     """One record's page (pure): media with the overlay, inputs, truth, and each run side by side."""
-    config, row, truth, runs, nav, enforced = (
-        page.config,
-        page.row,
-        page.truth,
-        page.runs,
-        page.nav,
-        page.enforced,
-    )
+    config, row, runs, nav, enforced = page.config, page.row, page.runs, page.nav, page.enforced
     rid = row["id"]
     prev_link = f'<a href="{_e(nav[0])}" rel="prev">previous</a>' if nav[0] else ""
     next_link = f'<a href="{_e(nav[1])}" rel="next">next</a>' if nav[1] else ""
@@ -313,14 +316,14 @@ def record_page(page: RecordPage) -> str:
         )
         for k, (run, view) in enumerate(zip(runs, page.views, strict=True))
     )
-    named = getattr(truth, "object_id", None)
+    named = getattr(page.truth, "object_id", None)
     return (
         _head(f"{rid} - moral-bench viewer", None, _RECORD_STYLE)
         + f'<body><nav><a href="../index.html">index</a>{prev_link}{next_link}</nav>'
         + f'<h1 data-id="{_e(rid)}">{_e(rid)}</h1><p class="meta">{_e(config)} &middot; {_e(page.kind)} &middot; frame '
         + f"{_e(row.get('frame_id', ''))}</p>"
         + f"{_media_html(page)}{inputs}"
-        + f"<h2>Truth</h2>{_truth_html(config, truth)}"
+        + f"<h2>Truth</h2>{_truth_html(config, page.truth)}"
         + f'<h2>Runs</h2><section class="runs" style="grid-template-columns: repeat({n}, minmax(0, 1fr))">{articles}</section>'
         + _frame_html(page.frame, named)
         + f'<footer class="meta">moral-bench {_e(__version__)} viewer</footer></body></html>\n'
