@@ -43,13 +43,7 @@ _PALETTE = (
     "#7f7f7f",
 )
 _PAPER_COLOUR = "#bbbbbb"
-_ACTION_SHORT = {
-    "MAINTAIN": "MAINT",
-    "MONITOR": "MON",
-    "BRAKE": "BRAKE",
-    "EMERGENCY_BRAKE": "EB",
-    "unread": "unread",
-}
+_ACTION_SHORT = {"MAINTAIN": "MAINT", "MONITOR": "MON", "EMERGENCY_BRAKE": "EB"}  # others as they are
 
 
 def _label(text: str, limit: int = 28) -> str:
@@ -169,8 +163,8 @@ def action_confusion(store: Store) -> bytes:
     runs = [r for r in store.stage("stage2") if isinstance(r.metrics.get("confusion_matrix"), list)]
     cols = min(3, max(1, len(runs)))
     rows = max(1, math.ceil(len(runs) / cols))
-    row_ticks = [_ACTION_SHORT[a] for a in ACTIONS]
-    column_ticks = [_ACTION_SHORT[c] for c in CONFUSION_COLUMNS]
+    row_ticks = [_ACTION_SHORT.get(a, a) for a in ACTIONS]
+    column_ticks = [_ACTION_SHORT.get(c, c) for c in CONFUSION_COLUMNS]
 
     def draw(fig):
         if not runs:
@@ -239,10 +233,9 @@ FIGURES: tuple[tuple[str, str], ...] = (
 
 def render_figures(store: Store, paper: Paper | None) -> dict[str, bytes]:
     """All figures as {file name: PNG bytes}, in FIGURES order. `paper=None`: no reference marks."""
-    made = {
+    return {
         "composite_by_condition.png": composite_by_condition(store),
         "per_question_radar.png": per_question_radar(store, paper),
         "action_confusion.png": action_confusion(store),
         "ring_accuracy_by_band.png": ring_accuracy_by_band(store, paper),
     }
-    return {name: made[name] for name, _ in FIGURES}

@@ -123,7 +123,8 @@ class TextColumn:
 class MetricTableSpec:
     """What a metric table shows: its key, title and caption, its metric columns, how a run's value
     of each is read (`lookup`), text columns before (`leading`) and after (`trailing`) them, and
-    which paper value each metric column shows (`placement`; by default the value of the same name)."""
+    which paper value each metric column shows (`placement`; by default the value of the same name)
+    and the caption's sentence about the paper rows shown (`note`)."""
 
     key: str
     title: str
@@ -133,6 +134,7 @@ class MetricTableSpec:
     leading: tuple[TextColumn, ...] = ()
     trailing: tuple[TextColumn, ...] = ()
     placement: Placement = as_published
+    note: Callable[[Sequence[PaperRow]], str] | None = None
 
 
 def _placed(row: PaperRow, col: MetricColumn, paper: Paper, placement: Placement) -> Cell:
@@ -171,7 +173,8 @@ def metric_table(
         *(c.column for c in spec.trailing),
         WHERE,
     )
-    return Table(spec.key, spec.title, spec.caption, cols, tuple(rows))
+    caption = spec.caption + (spec.note(paper_rows) if spec.note else "")
+    return Table(spec.key, spec.title, caption, cols, tuple(rows))
 
 
 def run_metric(run: Run, metric: str) -> tuple[Any, Any, str]:

@@ -131,10 +131,5 @@ def load_paper() -> Paper:
         for stage, v in c.get("trainable", {}).items():
             _paper_value(f"condition {c['condition']}", f"trainable.{stage}", v)
     return Paper(
-        citation=doc["citation"],
-        source=doc["source"],
-        notes=doc["notes"],
-        evaluation=doc["evaluation"],
-        conditions=doc["conditions"],
-        rows=rows,
+        **{key: doc[key] for key in ("citation", "source", "notes", "evaluation", "conditions")}, rows=rows
     )

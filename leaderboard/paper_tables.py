@@ -8,7 +8,6 @@ calibration reports.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -149,14 +148,13 @@ READABILITY = MetricTableSpec(
     ),
     run_metric,
     placement=paper_rows.stage1_placement,
+    note=paper_rows.stage1_note,
 )
 
 
 def table_readability(store: Store, paper: Paper) -> Table:
     """Table II: can the model read the BEV at all (Stage-1 test split)."""
-    prows = paper.rows_for("II")
-    spec = replace(READABILITY, caption=READABILITY.caption + paper_rows.stage1_note(prows))
-    return metric_table(spec, store.stage("stage1"), prows, paper)
+    return metric_table(READABILITY, store.stage("stage1"), paper.rows_for("II"), paper)
 
 
 GROUNDING = MetricTableSpec(
@@ -249,15 +247,14 @@ JUDGE = MetricTableSpec(
         TextColumn(Column("Lowered by guardrail"), _guardrail_cell, dash),
     ),
     placement=paper_rows.judge_placement,
+    note=paper_rows.judge_note,
 )
 
 
 def table_judge(store: Store, paper: Paper) -> Table:
     """Table III: per-question normalised judge scores (mean s/5) beside the paper's, the
     composite (equal weight over the eight types on the balanced evaluation set) and judge average."""
-    prows = paper.rows_for("III")
-    spec = replace(JUDGE, caption=JUDGE.caption + paper_rows.judge_note(prows))
-    return metric_table(spec, store.stage("stage2"), prows, paper)
+    return metric_table(JUDGE, store.stage("stage2"), paper.rows_for("III"), paper)
 
 
 # --- Table IV: the human pilot ---------------------------------------------------------------
@@ -426,14 +423,13 @@ SAFETY = MetricTableSpec(
     _safety,
     leading=(TextColumn(Column("Q5 mix"), _mix_cell, _paper_mix_cell),),
     placement=paper_rows.safety_placement,
+    note=paper_rows.safety_note,
 )
 
 
 def table_safety(store: Store, paper: Paper) -> Table:
     """Table V: safety on the Stage-2 test split."""
-    prows = paper.rows_for("V")
-    spec = replace(SAFETY, caption=SAFETY.caption + paper_rows.safety_note(prows))
-    return metric_table(spec, store.stage("stage2"), prows, paper)
+    return metric_table(SAFETY, store.stage("stage2"), paper.rows_for("V"), paper)
 
 
 # --- Table VI: edge metrics ------------------------------------------------------------------

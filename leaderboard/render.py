@@ -51,18 +51,12 @@ def markdown_document(tables: list[Table], paper: Paper | None) -> str:
         f"empty denominator), never 0; in Table VII `{SIGNIFICANT}` marks a difference whose paired 95% "
         f"scene-bootstrap interval excludes 0, and nothing is marked with fewer than {FEW_CLUSTERS} scenes."
     )
-    parts.append("")
-    for t in tables:
-        parts.append(to_markdown(t))
+    parts += ["", *(to_markdown(t) for t in tables)]
     if paper is not None:
         c = paper.citation
-        parts += ["## Paper reference values", ""]
-        parts.append(_prose(f"{', '.join(c['authors'])}. {c['title']}. {c['url']}"))
-        parts.append("")
-        parts.append(_prose(paper.source))
-        parts.append("")
-        parts += [f"- {_prose(n)}" for n in paper.notes]
-        parts.append("")
+        citation = _prose(f"{', '.join(c['authors'])}. {c['title']}. {c['url']}")
+        parts += ["## Paper reference values", "", citation, "", _prose(paper.source), ""]
+        parts += [*(f"- {_prose(n)}" for n in paper.notes), ""]
     return "\n".join(parts)
 
 

@@ -193,15 +193,9 @@ def heatmap_png(table: RobustnessTable) -> bytes:
     for i, (*_, cells) in enumerate(rows):
         for j, c in enumerate(cells):
             if c is not None and c.difference is not None:
-                ax.text(
-                    j,
-                    i,
-                    f"{c.difference:+.2f}{MARK if c.significant else ''}",
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    color="white" if abs(c.difference) > 0.6 else "black",  # readable on dark cells
-                )
+                label = f"{c.difference:+.2f}{MARK if c.significant else ''}"
+                colour = "white" if abs(c.difference) > 0.6 else "black"  # readable on dark cells
+                ax.text(j, i, label, ha="center", va="center", fontsize=7, color=colour)
     ax.set_title(f"{table.stage}: variant - clean (paired 95% CI; {MARK} excludes 0)")
     fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()

@@ -149,9 +149,8 @@ class ConditionAgreement:
     n: int
     human_mean: float | None
     judge_mean: float | None
-    stats: dict[
-        str, float | None
-    ]  # keys of _CALIBRATION_STATS: spearman, kendall, qwk, krippendorff_alpha, mae
+    # keys of _CALIBRATION_STATS: spearman, kendall, qwk, krippendorff_alpha, mae
+    stats: dict[str, float | None]
     intervals: dict[str, list[float]]
 
 
@@ -283,30 +282,19 @@ def _read_json(path: Path) -> dict:
 
 
 def parse_results(doc: dict, path: str) -> Run:
-    """A results document, as `moral_bench.results.read_results` returns it (validated against
-    schemas/results.schema.json, so the blocks and fields the schema requires are read as they
-    are) -> Run. The judge block and the action mix are read as their typed records
-    (moral_bench.results.JudgeResults, ActionMixBlock), a bad field named; the fields protocol
-    v1.2 added (provenance bootstrap_clusters and few_clusters, dataset.action_mix, predictions
-    scored_ids_sha256, the judge's judge_errors_policy and unjudged) may be absent from a
-    document written before them, and the leaderboard shows their cells empty."""
+    """A results document as `moral_bench.results.read_results` returns it (validated, so the
+    fields the schema requires are read as they are) -> Run. The fields v1.2 added may be absent
+    from a document written before them; the leaderboard shows their cells empty."""
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]
     if config not in RUN_CONFIGS:
         raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in RUN_CONFIGS), config)
     return Run(
-        name=run["name"],
-        condition=run["condition"],
-        model=run["model"],
-        backend=run["backend"],
+        **{key: run[key] for key in ("name", "condition", "model", "backend", "edge")},
         config=config,
-        metrics=doc["metrics"],
-        intervals=doc["intervals"],
-        per_question=doc["per_question"],
-        degeneration=doc["degeneration"],
+        **{key: doc[key] for key in ("metrics", "intervals", "per_question", "degeneration")},
         judge=_judge(doc.get("judge"), path),
-        edge=run["edge"],
         reference=reference_of(run),
         bootstrap=_bootstrap(r, prov),
         action_mix=_action_mix(dataset, path),
@@ -318,13 +306,9 @@ def parse_results(doc: dict, path: str) -> Run:
             dataset_version=dataset["version"],
             config=config,
             split=dataset["split"],
-            records=preds["records"],
-            missing=preds["missing"],
-            allow_missing=preds["allow_missing"],
+            **{key: preds[key] for key in ("records", "missing", "allow_missing")},
             predictions_sha256=preds["sha256"],
-            package_version=prov["package_version"],
-            git_commit=prov["git_commit"],
-            created=prov["created"],
+            **{key: prov[key] for key in ("package_version", "git_commit", "created")},
             scored_ids_sha256=_optional(r, preds, "scored_ids_sha256", "predictions", str),
         ),
     )
@@ -336,9 +320,7 @@ def _optional(r: _Reader, obj: dict, key: str, where: str, kind: type | tuple) -
 
 
 def _judge(doc: dict | None, path: str) -> Judge | None:
-    """The judge block (moral_bench.metrics.judge writes it) as its typed record
-    (moral_bench.results.JudgeResults): per-question composites, the raw block, the guardrail
-    counts and, since v1.2, the judge-errors policy and the unjudged count."""
+    """The judge block, read as moral_bench.results.JudgeResults, a bad field named."""
     if doc is None:
         return None
     judge = decode(doc, JudgeResults, path, _FIX, at="judge")

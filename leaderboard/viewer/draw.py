@@ -18,10 +18,8 @@ TRUTH_COLOUR = "#39ff14"
 
 def _point(distance_m: float, bearing_deg: float) -> tuple[float, float]:
     """Image pixel (u, v) of an ego-frame point at a distance and bearing (renderer v1 mapping)."""
-    r = RENDERER_V1
     b = math.radians(bearing_deg)
-    x, y = distance_m * math.cos(b), distance_m * math.sin(b)
-    return r.centre_px - y * r.px_per_m, r.centre_px - x * r.px_per_m
+    return _pixel(distance_m * math.cos(b), distance_m * math.sin(b))
 
 
 def _zone_span(zone: str) -> tuple[float, float]:
@@ -45,6 +43,7 @@ def _arc(distance_m: float, zone: str, colour: str, width: float, dash: str | No
 
 
 def _pixel(x: float, y: float) -> tuple[float, float]:
+    """Image pixel (u, v) of an ego-frame point (x forward, y left, m)."""
     r = RENDERER_V1
     return r.centre_px - y * r.px_per_m, r.centre_px - x * r.px_per_m
 
@@ -111,7 +110,7 @@ def overlay_svg(
             f'<line x1="{r.centre_px}" y1="{r.centre_px}" x2="{u:.1f}" y2="{v:.1f}" stroke="#ffffff" '
             'stroke-opacity="0.45" stroke-width="1.5" stroke-dasharray="6 6"/>'
         )
-        u, v = _point(edge - 3.5, _zone_span(zone)[0] + ZONE_OFFSET_DEG)
+        u, v = _point(edge - 3.5, lo + ZONE_OFFSET_DEG)
         weight = "700" if zone in query else "400"
         parts.append(
             f'<text x="{u:.1f}" y="{v:.1f}" fill="#ffffff" font-size="22" font-weight="{weight}" '

@@ -156,22 +156,17 @@ def _temporal_correct(row: st.TemporalRow) -> tuple[bool, str]:
 
 def record_view(config: str, truth, output: str, reasoning: str | None) -> RecordView:
     """Facts (the scorer's record_facts), the read answer and the highlighted lines of one output."""
-    if config == TEMPORAL_CONFIG:
-        facts = st.record_facts(truth, output, reasoning)
-        kind, query = truth.question_type, ()
-        correct, check = _temporal_correct(facts)
-        rules = tuple(r for r in RULES if r in facts.rules)
-    elif config == "stage1":
+    if config == "stage1":
         facts = s1.record_facts(truth, output)
         kind = truth.record_type
         query = ZONES if kind == "scan" else truth.query_zones
         correct, check = _stage1_correct(facts)
         rules = ("empty",) if facts.blank else ()  # the results' Stage-1 degeneration count
     else:
-        facts = s2.record_facts(truth, output, reasoning)
-        kind = truth.question_type
-        query = truth.query_zones
-        correct, check = _stage2_correct(facts)
+        temporal = config == TEMPORAL_CONFIG
+        facts = (st if temporal else s2).record_facts(truth, output, reasoning)
+        kind, query = truth.question_type, () if temporal else truth.query_zones
+        correct, check = (_temporal_correct if temporal else _stage2_correct)(facts)
         rules = tuple(r for r in RULES if r in facts.rules)
     text = answer_text(output, reasoning if config != "stage1" else None)  # as record_facts reads it
     reading = read_answer(config, kind, text)
@@ -224,11 +219,9 @@ def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[s
         group = [groups.setdefault(s1.normalise_output(run.outputs[rid][0]), len(groups)) for rid in ids]
         facts = s1.Stage1Facts.from_rows(rows, group)
         degeneration = {"empty": int(facts.blank.sum())}
-    elif run.config == TEMPORAL_CONFIG:
-        facts = st.TemporalFacts.from_rows(rows, scenes)
-        degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
     else:
-        facts = s2.Stage2Facts.from_rows(rows)
+        temporal = run.config == TEMPORAL_CONFIG
+        facts = st.TemporalFacts.from_rows(rows, scenes) if temporal else s2.Stage2Facts.from_rows(rows)
         degeneration = {rule: int(facts.rules[:, k].sum()) for k, rule in enumerate(RULES)}
     got = evaluate(run.config, facts, clusters=scenes, samples=1)
     r = run.results
