@@ -74,9 +74,8 @@ def _paired_difference(
     few: bool,
     p_value: float | None = None,
 ) -> Cell:
-    """A paired difference `new - old` (values = (new, old)): marked SIGNIFICANT where `marked`;
-    the tooltip gives both values, the paired interval with its unit, the p-value and, with too few
-    scenes (`few`), why nothing is marked."""
+    """A paired difference `new - old` (values = (new, old)), marked SIGNIFICANT where `marked`;
+    the tooltip gives both values, the interval, the p-value and, with `few` scenes, why unmarked."""
     if difference is None:
         return Cell(DASH)
     text = fmt(difference, 3, signed=True) + (f" {SIGNIFICANT}" if marked else "")
@@ -91,8 +90,7 @@ def _paired_difference(
 
 
 def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
-    """A paired difference: marked SIGNIFICANT when compare says its interval excludes 0, unless
-    the runs have too few scenes for the interval to be trusted (`few`)."""
+    """compare's entry of one metric, marked where its interval excludes 0 unless `few` scenes."""
     if entry is None:
         return Cell(DASH)
     marked = bool(entry.get("significant")) and not few
@@ -146,12 +144,8 @@ def _pair_row(x: Run, y: Run, metrics: Sequence[tuple[str, str, bool]], compare:
 
 
 def table_differences(store: Store, config: str, compare: Compare) -> Table:
-    """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
-    manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
-    X - Y of each headline metric, marked SIGNIFICANT when its paired bootstrap 95% interval
-    excludes 0 and neither run (nor the comparison) has few_clusters. compare's B - A with A = Y
-    and B = X: `compare(y.results, x.results)`; a pair compare refuses (a BadInput: different
-    scored records, judges, ...) is a row that says why."""
+    """Table VII-a (stage1) / VII-b (stage2): X - Y of each headline metric for every pair of
+    measured runs of the same dataset manifest and split, X before Y in the store's order."""
     metrics = DIFFERENCE_METRICS[config]
     groups: dict[tuple, list[Run]] = {}
     for run in store.stage(config):
@@ -191,8 +185,8 @@ def _robustness_cell(cell: RobustnessCell | None) -> Cell:
 
 
 def table_robustness(rt: RobustnessTable) -> Table:
-    """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the change on every variant of
-    the evaluation split against the same run on the clean split (leaderboard/robustness.py)."""
+    """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the
+    change on every variant of the evaluation split against the clean split."""
     rows = []
     for run, metric, clean, cells in table_rows(rt):
         where = f"{run}: {rt.stage} vs {rt.stage}-<variant>, paired over the same records"

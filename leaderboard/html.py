@@ -1,10 +1,8 @@
 """The static, self-contained HTML leaderboard page, and the leaderboard's output folder.
 
-`render_page` is pure: tables + figure bytes + paper -> one HTML string with the figures
-inline as data URIs, a small inline script that sorts tables by clicking a header, and
-each row's provenance in its last cell and tooltip. Every name and string from a results
-file is HTML-escaped; the page also carries a Content-Security-Policy that allows only
-its own script (by hash), so markup smuggled into a model name can never execute.
+`render_page` is pure: tables + figure bytes + paper -> one HTML string, figures inline as data
+URIs. Every string from a results file is HTML-escaped and the page's Content-Security-Policy
+allows only its own script (by hash), so markup smuggled into a model name can never execute.
 `write_leaderboard` is the I/O edge the CLI and the demo call.
 """
 

@@ -1,12 +1,10 @@
 """Rows of the leaderboard's tables: the head and provenance cells every row shares, and one
 builder for the tables made of metric columns (Tables II, II-b, III, V, VI).
 
-Measured rows come first, in the store's order; the paper's reference rows (kind `paper`)
-follow, each showing the value as published and citing the paper's table cell or sentence it was
-read from. A measured row's last cell says what it was measured on (source, dataset version,
-config/split, records). Runs of the reference baselines (SPEC section 12: blind, oracle,
-pixel-reader and the constant answers) are rows of kind `reference`, so that every number can be
-read against what a floor or a constant earns.
+Measured rows come first, in the store's order, each ending in what it was measured on; runs of
+the reference baselines (SPEC section 12) are rows of kind `reference`, so every number can be
+read against what a floor or a constant earns; the paper's rows (kind `paper`) follow, each value
+as published, citing the table cell or sentence it was read from.
 """
 
 from __future__ import annotations

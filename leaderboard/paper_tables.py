@@ -356,16 +356,17 @@ def _mix_cell(run: Run) -> Cell:
     """The Q5 truth-action mix the run was scored on (results dataset.action_mix, v1.2), EB first;
     the tooltip gives the target mix, the shortfall and the counterfactual (Q8) mix."""
     mix = run.action_mix
-    if mix is None or not mix.actions.get("decision"):
+    actions, target = (mix.actions or {}, mix.target_actions or {}) if mix else ({}, {})
+    if not actions.get("decision"):
         return Cell(DASH)
-    text, share = _mix_text(mix.actions["decision"])
-    short = mix.shortfall.get("decision", 0)
+    text, share = _mix_text(actions["decision"])
+    short = (mix.shortfall or {}).get("decision", 0)
     text += (f" ({mix.mode})" if mix.mode else "") + (f", {short} short of target" if short else "")
     notes = [f"Q5 truth actions of the evaluation split, achieved ({mix.mode or 'unknown'} mix)"]
-    if mix.target_actions.get("decision"):
-        notes.append("target " + _mix_text(mix.target_actions["decision"])[0])
-    if mix.actions.get("counterfactual"):
-        notes.append("Q8 " + _mix_text(mix.actions["counterfactual"])[0])
+    if target.get("decision"):
+        notes.append("target " + _mix_text(target["decision"])[0])
+    if actions.get("counterfactual"):
+        notes.append("Q8 " + _mix_text(actions["counterfactual"])[0])
     return Cell(text, share, "; ".join(notes))
 
 

@@ -1,17 +1,10 @@
 """The robustness table: how each run's scores move on every variant of the data.
 
-Rows are runs (a condition such as pixel-reader, blind, oracle or A-D), columns are the variants
-built with `build --variants` (builders/variants.py), and each cell is the change against the
-same run on the clean config: variant minus clean, with the paired bootstrap 95% interval of
-`moral_bench.compare.compare` (a variant record keeps its clean record's id and truth, so the
-two runs pair record by record and scene by scene) and a mark where the interval excludes 0,
-except with fewer than FEW_CLUSTERS scenes (`few_clusters`), where nothing is marked.
-
-Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
-the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
-config (`stage1`, `stage1-no_lidar`, ...); a run without its clean results has no row.
-The leaderboard renders the tables (leaderboard/difference_tables.py, Table VIII) and `heatmap_png`
-figures.
+Rows are runs (grouped by `run.condition`, else `run.name`), columns the variants built with
+`build --variants`, and each cell the change variant - clean of the same run, with the paired
+bootstrap 95% interval of `moral_bench.compare.compare` (a variant record keeps its clean
+record's id and truth, so the two runs pair record by record) and a mark where it excludes 0,
+except with fewer than FEW_CLUSTERS scenes. A run without its clean results has no row.
 """
 
 from __future__ import annotations

@@ -1,13 +1,9 @@
 """The results store: a folder of JSON files, one per scored run (plus calibration files).
 
-A results file is what `moral-bench score --json` writes (schemas/results.schema.json,
-docs/architecture.md), read only through `moral_bench.results.read_results`, which validates
-it; a calibration file is what `moral-bench calibrate --json` writes (schema
-`moral-bench/calibration/v1`, the shape documented in docs/leaderboard.md). The store reads
-both into typed records, strictly: a malformed file is a BadInput naming the file, the field
-and what was expected. The paper's published values (paper_results.json, package data, every
-value read from the paper's own text with the table cell or sentence it came from) load into
-`PaperRow`s through `leaderboard.paper.load_paper()`.
+Results files (`moral-bench score --json`) are read through `moral_bench.results.read_results`,
+which validates them; calibration files (`moral-bench calibrate --json`, the shape in
+docs/leaderboard.md) here. Both become typed records, strictly: a malformed file is a BadInput
+naming the file, the field and what was expected.
 """
 
 from __future__ import annotations
@@ -71,10 +67,8 @@ class Provenance:
 @dataclass(frozen=True)
 class Judge:
     """The results' judge block: composite and judge_avg after the mechanical guardrails (SPEC
-    section 11), over every scored record (v1.2; null while a record is unjudged under the
-    judge-errors policy "null"); raw_composite before them; adjusted = records each guardrail
-    lowered, by guardrail name, and guardrail_ids = each name's number in the rubric.
-    errors_policy and unjudged are None in results written before v1.2."""
+    section 11), raw_composite before them; adjusted = records each guardrail lowered and
+    guardrail_ids = its number in the rubric, by name. errors_policy and unjudged: None before v1.2."""
 
     model: str
     composite: float | None
@@ -100,19 +94,6 @@ class Bootstrap:
 
 
 @dataclass(frozen=True)
-class ActionMix:
-    """The truth-action mix of a Stage-2 evaluation split (results dataset.action_mix, v1.2):
-    mode ("paper" | "even"), achieved and target counts per stratified question type
-    ({"decision": {ACTION: n}, "counterfactual": {...}}) and the shortfall per type (records of
-    an action the split could not supply, filled from the others)."""
-
-    mode: str | None
-    actions: dict[str, dict[str, int]]
-    target_actions: dict[str, dict[str, int]]
-    shortfall: dict[str, int]
-
-
-@dataclass(frozen=True)
 class Run:
     """One results file: a predictions file of one condition scored on one config and split."""
 
@@ -131,7 +112,8 @@ class Run:
     reference: str | None = None
     """The reference baseline this run is (a name of REFERENCE_BASELINES), or None for a model run."""
     bootstrap: Bootstrap = field(default_factory=Bootstrap)
-    action_mix: ActionMix | None = None
+    action_mix: ActionMixBlock | None = None
+    """The truth-action mix of a Stage-2 evaluation split (results dataset.action_mix, v1.2)."""
     results: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The whole results document (what `moral_bench.compare.compare` reads)."""
 
@@ -191,11 +173,9 @@ _CONFIG_SUFFIX = re.compile(r"\.stage[12](-[a-z0-9_]+)*$")
 
 
 def reference_of(run: dict) -> str | None:
-    """Which reference baseline a results' run block is, or None: a sidecar `baseline` key
-    where the run or its edge block carries one (`maintain` stands for `constant:maintain`), else
-    the condition (the constant baselines' sidecar and every reference writer's line meta name
-    it: `constant:maintain`, `oracle`, `pixel-reader`), else the run name with any `.<config>`
-    suffix removed. A run of condition A-D is never a reference."""
+    """Which reference baseline a results' run block is, or None: a sidecar `baseline` key of the
+    run or its edge block (`maintain` stands for `constant:maintain`), else the condition, else the
+    run name without any `.<config>` suffix. A run of condition A-D is never a reference."""
     if run.get("condition") in MODEL_CONDITIONS:
         return None
     edge = run.get("edge") if isinstance(run.get("edge"), dict) else {}
@@ -348,12 +328,11 @@ def _bootstrap(r: _Reader, prov: dict) -> Bootstrap:
     )
 
 
-def _action_mix(dataset: dict, path: str) -> ActionMix | None:
-    """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2) -> ActionMix or None."""
+def _action_mix(dataset: dict, path: str) -> ActionMixBlock | None:
+    """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2), a bad field named."""
     if dataset.get("action_mix") is None:
         return None
-    mix = decode(dataset["action_mix"], ActionMixBlock, path, _FIX, at="dataset.action_mix")
-    return ActionMix(mix.mode, mix.actions or {}, mix.target_actions or {}, mix.shortfall or {})
+    return decode(dataset["action_mix"], ActionMixBlock, path, _FIX, at="dataset.action_mix")
 
 
 _CALIBRATION_STATS = {  # our column -> the statistic's name in the calibrate report
@@ -393,11 +372,8 @@ def is_calibration(doc: dict) -> bool:
 
 
 def parse_calibration(doc: dict, path: str) -> Calibration:
-    """A calibration report (what `moral-bench calibrate --json` writes, judges/calibrate.py):
-    {conditions: {COND: {n_items, judge_mean, human_mean, raters, statistics: {spearman,
-    kendall_tau_b, quadratic_weighted_kappa, krippendorff_alpha, mae: {value, ci}}}},
-    overall: {same}, ranking: null | {judge: [...], human: [...], match}, and optionally
-    judge: {model, rubric_version} and dataset: "..."} -> Calibration."""
+    """A calibration report (`moral-bench calibrate --json`, judges/calibrate.py; its shape is in
+    docs/leaderboard.md) -> Calibration."""
     r = _Reader(path)
     per = r.get(doc, "conditions", "", dict)
     overall = r.get(doc, "overall", "", dict)
@@ -425,10 +401,8 @@ def parse_calibration(doc: dict, path: str) -> Calibration:
 
 
 def load_store(paths: list[str | Path]) -> Store:
-    """Read results and calibration files from folders (every *.json inside) and files.
-
-    Files are read in sorted path order, so the same folder always gives the same store.
-    """
+    """Read results and calibration files from folders (every *.json inside, in sorted path
+    order, so the same folder always gives the same store) and files."""
     files: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -461,12 +435,8 @@ def load_store(paths: list[str | Path]) -> Store:
 
 
 def save_results(results: dict, folder: str | Path, name: str | None = None) -> Path:
-    """Write one results document into the store folder as `<name>.<config>.json`.
-
-    The document is validated first (the same reader the leaderboard uses), so a store
-    never holds a file the leaderboard cannot read; it is written by
-    `moral_bench.results.write_results` (atomic, NaN -> null), as `moral-bench score --json` does.
-    """
+    """Write one results document into the store folder as `<name>.<config>.json`, validated
+    first so a store never holds a file the leaderboard cannot read (written as `score --json` does)."""
     from moral_bench.results import problems, write_results
 
     bad = problems(results)

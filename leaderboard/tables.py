@@ -2,11 +2,9 @@
 the Temporal table (SPEC section 14, when some run has temporal figures: leaderboard/temporal_table.py),
 Table VII (paired differences between the measured runs) and Table VIII (robustness).
 
-Each table is built as a renderer-neutral `Table` (leaderboard/table_model.py); `to_markdown`,
-`to_latex` (leaderboard/render.py) and the HTML page (leaderboard/html.py) only format it. The
-tables themselves are built in leaderboard/paper_tables.py (I-VI) and
-leaderboard/difference_tables.py (VII, VIII); where the paper's values stand is decided in
-leaderboard/paper_rows.py. This module is the public face: it re-exports what callers use.
+Each table is a renderer-neutral `Table` (table_model.py), built in paper_tables.py (I-VI) and
+difference_tables.py (VII, VIII) and only formatted by render.py and html.py. This module is the
+public face: it re-exports what callers use.
 """
 
 # ruff: noqa: F401

@@ -1,12 +1,9 @@
 """The Temporal table (SPEC section 14, beyond the paper): sequences and outcome-grounded actions.
 
-One row per run scored on `stage2-temporal` (T1 closing and TTC within 20%, T2 zone-history
-accuracy, the T3 action metrics with balanced accuracy the headline, action flips and sequence
-consistency, and the outcome-grounded metrics on T3), then one per `stage2` run whose truth holds
-MAINTAIN outcomes (a `--temporal` build): those show the outcome metrics of their Q5 records only,
-their T columns empty (a Q5 action is not a T3 one). The paper has no temporal results, so the
-table has no paper rows; it is left out of the leaderboard when no run has temporal figures, and a
-single-frame leaderboard is unchanged.
+One row per run scored on `stage2-temporal`, then one per `stage2` run whose truth holds MAINTAIN
+outcomes (a `--temporal` build): those show the outcome metrics of their Q5 records only, their T
+columns empty (a Q5 action is not a T3 one). No paper rows (the paper has no temporal results);
+left out when no run has temporal figures, so a single-frame leaderboard is unchanged.
 """
 
 from __future__ import annotations

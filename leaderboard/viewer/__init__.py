@@ -1,27 +1,12 @@
-"""The results viewer: a static site over scored results, one page per record.
+"""The results viewer: a static site over scored results, one page per record (docs/viewer.md).
 
-`build_viewer(results, dataset, out)` reads one or more results files of one dataset split
-(stage1 and/or stage2; several runs of a config are shown side by side), the predictions
-each results file names (its SHA-256 must match) and the dataset folder, and writes:
-
-    index.html          every record: type, frame, read answer, parsed / correct per run,
-                        degeneration rules fired, judge score after the mechanical guardrails
-                        (with --verdicts); filters, sort, search, counts
-    r/<record>.html     BEV with a truth overlay toggle (zone sectors, truth and read zone arcs;
-                        object footprints and drawn wedges when the source dataroot is given),
-                        CAM_FRONT, prompt, target, truth, each run's raw output with the answer
-                        lines that were read highlighted, the judge's rationale and reasoning
-    img/<frame>.png     the BEV, written once per frame; img/<frame>.jpg CAM_FRONT (at most
-                        VIEW_CAMERA_WIDTH_PX wide), loaded lazily
-
-Per-record facts come from the scorer's own `record_facts` (metrics/stage1.py, stage2.py) and
-answers from its own `parsing.answer_text` and `locate` / `locate_zones` (the `parse_*` readings
-with the lines they came from, which the record pages highlight), so the index counts are the
-results' counts; `build_viewer` re-derives every metric from those facts with the scorer's `evaluate`
-and reports any difference from the results file (docs/viewer.md).
-Everything from a results, predictions or verdicts file is HTML-escaped (record pages carry no
-script at all; the overlay toggle is CSS); pages ship a Content-Security-Policy, as the
-leaderboard page does. Opens from disk: no server, nothing fetched from the network.
+`build_viewer(results, dataset, out)` reads results files of one dataset split, the predictions
+each names (SHA-256 checked) and the dataset folder, and writes index.html (every record, with
+filters, sort and search), r/<record>.html (BEV with a truth overlay, CAM_FRONT, prompt, truth,
+each run's output with the lines that were read highlighted, the judge's verdict) and img/.
+Facts and readings come from the scorer's own `record_facts` and parsers, so the index counts are
+the results' counts; the metrics re-derived from them are checked against the results file.
+Everything read from a file is HTML-escaped and every page ships a Content-Security-Policy.
 
 The rooms: load.py (runs, predictions, verdicts, source geometry, images), read.py (what was
 read per record, the re-derived metrics), draw.py (the overlay SVG), site.py (the pages, with

@@ -143,12 +143,10 @@ def build_viewer(
 ) -> ViewerSite:
     """Write the viewer site for results files of one dataset split (see the package docstring).
 
-    `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]`; predictions default to
-    the path the results file records. `source` = (dataroot, version) of the nuScenes-format
-    source the dataset was built from adds object footprints and drawn wedges to the overlay
-    (`frame_geometry`; the frames config holds neither). BadInput when the files do not belong
-    together.
-    """
+    `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]` (predictions default to the
+    path the results file records); `source` = (dataroot, version) of the nuScenes-format source
+    adds object footprints and drawn wedges to the overlay. BadInput when the files do not belong
+    together."""
     started = time.perf_counter()
     dataset = open_dataset(dataset)
     runs = [
