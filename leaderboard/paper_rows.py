@@ -143,10 +143,8 @@ def judge_note(rows: Sequence[PaperRow]) -> str:
 # --- Table V: over all Q5 records or over the read ones ---------------------------------------
 
 READ_VARIANTS: dict[str, str] = {
-    "action_accuracy": "action_accuracy_read",
-    "severity_error": "severity_error_read",
-    "under_reaction_rate": "under_reaction_rate_read",
-    "eb_recall": "eb_recall_read",
+    metric: f"{metric}_read"
+    for metric in ("action_accuracy", "severity_error", "under_reaction_rate", "eb_recall")
 }
 """Each Table V metric over all Q5 records -> its variant over the records whose action was read."""
 PAPER_DENOMINATORS: dict[str, int] = {"action_accuracy": PAPER_Q5_RECORDS, "eb_recall": PAPER_EB_RECORDS}

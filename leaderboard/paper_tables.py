@@ -311,19 +311,13 @@ def _pilot_row(prow: PaperRow, paper: Paper) -> Row:
 
 def table_human(store: Store, paper: Paper) -> Table:
     """Table IV: the human pilot, judge-vs-human agreement per condition (calibration files)."""
-    numeric = [
-        Column(n, numeric=True) for n in ("N", "Reference mean", "Judge mean", "Spearman", "Kendall", "QWK")
-    ]
+    numeric = ("N", "Reference mean", "Judge mean", "Spearman", "Kendall", "QWK")
     cols = (
-        Column("Row"),
-        Column("Cond.", "Cond."),
-        Column("Judge"),
-        Column("Against"),
-        *numeric,
+        *(Column(n) for n in ("Row", "Cond.", "Judge", "Against")),
+        *(Column(n, numeric=True) for n in numeric),
         Column("Alpha", r"$\alpha$", numeric=True),
         Column("MAE", numeric=True),
-        Column("Ranking match"),
-        Column("Primary failure mode"),
+        *(Column(n) for n in ("Ranking match", "Primary failure mode")),
         WHERE,
     )
     rows = [row for cal in store.calibrations for row in _calibration_rows(cal)]

@@ -201,7 +201,7 @@ class _Reader:
         self.path = path
 
     def fail(self, where: str, expected: str, got: Any) -> BadInput:
-        shown = json.dumps(got)[:60] if not isinstance(got, _Missing) else "nothing (field missing)"
+        shown = json.dumps(got)[:60] if got is not _MISSING else "nothing (field missing)"
         return BadInput(
             f"{self.path}: {where} must be {expected}, got {shown}; "
             "re-create the file with the moral-bench command that writes it"
@@ -235,11 +235,7 @@ _KIND_NAMES = {
 }
 
 
-class _Missing:
-    pass
-
-
-_MISSING = _Missing()
+_MISSING = object()
 
 
 def _read_json(path: Path) -> dict:
