@@ -9,12 +9,11 @@ FEW_CLUSTERS scenes (`few_clusters`): there no difference is marked.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
 
 from moral_bench.errors import BadInput
 from moral_bench.leaderboard.metric_table import WHERE
 from moral_bench.leaderboard.robustness import Cell as RobustnessCell
-from moral_bench.leaderboard.robustness import RobustnessTable, robustness, table_rows
+from moral_bench.leaderboard.robustness import RobustnessTable, paired_cell, robustness, table_rows
 from moral_bench.leaderboard.store import RUN_CONFIGS, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
@@ -65,39 +64,27 @@ Compare = Callable[[dict, dict], dict]
 FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
 
 
-def _paired_difference(
-    difference: float | None,
-    values: tuple[Any, Any],
-    interval: Any,
-    unit: str,
-    marked: bool,
-    few: bool,
-    p_value: float | None = None,
-) -> Cell:
-    """A paired difference `new - old` (values = (new, old)), marked SIGNIFICANT where `marked`;
-    the tooltip gives both values, the interval, the p-value and, with `few` scenes, why unmarked."""
-    if difference is None:
+def _robustness_cell(cell: RobustnessCell | None, p_value: float | None = None) -> Cell:
+    """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT where its
+    interval excludes 0 (never with few_clusters); the tooltip gives both values, the interval with
+    its unit, the p-value and, with too few scenes, why nothing is marked."""
+    if cell is None or cell.difference is None:
         return Cell(DASH)
-    text = fmt(difference, 3, signed=True) + (f" {SIGNIFICANT}" if marked else "")
-    title = f"{fmt(values[0], 3)} - {fmt(values[1], 3)}"
-    if interval is not None:
-        title += f"; paired 95% {unit}-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
+    text = fmt(cell.difference, 3, signed=True) + (f" {SIGNIFICANT}" if cell.significant else "")
+    title = f"{fmt(cell.variant, 3)} - {fmt(cell.clean, 3)}"
+    if cell.interval is not None:
+        lo, hi = cell.interval
+        title += f"; paired 95% {cell.unit}-bootstrap interval [{lo:.3f}, {hi:.3f}]"
     if p_value is not None:
         title += f"; p = {p_value:.3f}"
-    if few:
+    if cell.few_clusters:
         title += f"; {FEW_CLUSTERS_NOTE}"
-    return Cell(text, float(difference), title)
+    return Cell(text, float(cell.difference), title)
 
 
 def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
-    """compare's entry of one metric, marked where its interval excludes 0 unless `few` scenes."""
-    if entry is None:
-        return Cell(DASH)
-    marked = bool(entry.get("significant")) and not few
-    values = (entry.get("b"), entry.get("a"))
-    return _paired_difference(
-        entry.get("difference"), values, entry.get("interval"), unit, marked, few, entry.get("p_value")
-    )
+    """compare's entry of one metric (B - A) with its p-value."""
+    return _robustness_cell(paired_cell(entry, unit, few), (entry or {}).get("p_value"))
 
 
 def _compared(result: dict, metric: str) -> dict | None:
@@ -171,16 +158,6 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
         "judges) says why. The paper reports no intervals.",
         (Column("Pair (X - Y)"), Column("Cond."), *(Column(h, numeric=True) for h, _, _ in metrics), WHERE),
         tuple(rows),
-    )
-
-
-def _robustness_cell(cell: RobustnessCell | None) -> Cell:
-    """variant - clean of one run and metric (its mark already withheld with few_clusters)."""
-    if cell is None:
-        return Cell(DASH)
-    values = (cell.variant, cell.clean)
-    return _paired_difference(
-        cell.difference, values, cell.interval, cell.unit, cell.significant, cell.few_clusters
     )
 
 

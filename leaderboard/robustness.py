@@ -59,12 +59,8 @@ def few_clusters(*documents: Mapping) -> bool:
     return any(bool((d.get("provenance") or {}).get("few_clusters")) for d in documents)
 
 
-def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
-    if metric == "judge_composite":
-        judge = result.get("judge")
-        entry = judge.get("composite") if judge else None
-    else:
-        entry = result["metrics"].get(metric)
+def paired_cell(entry: Mapping | None, unit: str, few: bool) -> Cell | None:
+    """compare's entry of one metric (b - a) as a Cell, unmarked with `few` scenes; None without one."""
     if entry is None:
         return None
     interval = entry.get("interval")
@@ -74,9 +70,18 @@ def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
         difference=entry.get("difference"),
         interval=tuple(interval) if interval else None,
         significant=bool(entry.get("significant")) and not few,
-        unit=(result.get("provenance") or {}).get("bootstrap_unit") or "frame",
+        unit=unit,
         few_clusters=few,
     )
+
+
+def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
+    if metric == "judge_composite":
+        judge = result.get("judge")
+        entry = judge.get("composite") if judge else None
+    else:
+        entry = result["metrics"].get(metric)
+    return paired_cell(entry, (result.get("provenance") or {}).get("bootstrap_unit") or "frame", few)
 
 
 def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> dict[str, Cell | None]:
