@@ -60,6 +60,12 @@ def _trainable(c: dict[str, Any]) -> Cell:
     )
 
 
+def _conditions_row(kind: str, texts: tuple, trainable: Cell, where: str, full: str) -> Row:
+    """A Table I row: texts = Row, Cond., Model, Backend, Inputs, Role and Scored (None: the dash)."""
+    *head, scored = map(text_cell, texts)
+    return Row(kind, (*head, trainable, scored, where_cell(where, full)), full)
+
+
 def _condition_rows(store: Store, paper: Paper) -> list[Row]:
     """One row per measured run (its configs together)."""
     groups: dict[tuple, list[Run]] = {}
@@ -71,18 +77,9 @@ def _condition_rows(store: Store, paper: Paper) -> list[Row]:
         configs = ", ".join(sorted({r.config for r in runs}))
         wheres = "; ".join(dict.fromkeys(r.provenance.short() for r in runs))
         longs = " | ".join(r.provenance.long() for r in runs)
-        cells = (
-            text_cell(name),
-            text_cell(condition or runs[0].reference),
-            text_cell(model),
-            text_cell(backend),
-            text_cell(definition.get("inputs")),
-            text_cell(definition.get("role")),
-            Cell(DASH),
-            text_cell(configs),
-            where_cell(wheres, longs),
-        )
-        rows.append(Row(row_kind(runs[0]), cells, longs))
+        inputs, role = definition.get("inputs"), definition.get("role")
+        texts = (name, condition or runs[0].reference, model, backend, inputs, role, configs)
+        rows.append(_conditions_row(row_kind(runs[0]), texts, Cell(DASH), wheres, longs))
     return rows
 
 
@@ -93,18 +90,8 @@ def _definition_rows(paper: Paper) -> list[Row]:
     rows = []
     for c, where, tag in definitions:
         label = f"Condition {c['condition']}" if tag == "(paper)" else f"{c['condition']} baseline"
-        cells = (
-            text_cell(f"{label} {tag}"),
-            text_cell(c["condition"]),
-            text_cell(c["model"]),
-            Cell(DASH),
-            text_cell(c["inputs"]),
-            text_cell(c["role"]),
-            _trainable(c),
-            Cell(DASH),
-            where_cell(where),
-        )
-        rows.append(Row("paper", cells, where))
+        texts = (f"{label} {tag}", c["condition"], c["model"], None, c["inputs"], c["role"], None)
+        rows.append(_conditions_row("paper", texts, _trainable(c), where, where))
     return rows
 
 
