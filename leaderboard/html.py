@@ -8,7 +8,6 @@ allows only its own script (by hash), so markup smuggled into a model name can n
 
 from __future__ import annotations
 
-import base64
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -26,6 +25,7 @@ from moral_bench.leaderboard.tables import (
     markdown_document,
     robustness_tables,
 )
+from moral_bench.media import data_uri
 from moral_bench.page import csp
 from moral_bench.page import escape as _e
 from moral_bench.page import head as page_head
@@ -74,7 +74,7 @@ def _figures_html(figures: dict[str, bytes]) -> str:
     }
     parts = []
     for name, png in figures.items():
-        uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+        uri = data_uri(png, "image/png")
         caption = captions.get(name, name)
         parts.append(
             f'<figure><img src="{uri}" alt="{_e(caption)}" data-name="{_e(name)}">'

@@ -192,12 +192,10 @@ def _guardrail_cell(run: Run) -> Cell:
 
 def _judge_value(run: Run, metric: str) -> tuple[Any, Any, str]:
     """A judge block's score; the judge block carries no bootstrap intervals."""
-    judge = run.judge
-    if judge is None:
+    if run.judge is None:
         return None, None, ""
-    if metric in QUESTION_TYPES:
-        return judge.per_question.get(metric), None, ""
-    return getattr(judge, metric), None, ""
+    value = run.judge.per_question.get(metric) if metric in QUESTION_TYPES else getattr(run.judge, metric)
+    return value, None, ""
 
 
 JUDGE = MetricTableSpec(

@@ -163,10 +163,9 @@ def build_viewer(
     out = Path(out)
     (out / "r").mkdir(parents=True, exist_ok=True)
     (out / "img").mkdir(exist_ok=True)
-    frames: dict[str, dict] = {}
-    if split in dataset.splits("frames"):
-        for row in dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64):
-            frames[row["frame_id"]] = row
+    has_frames = split in dataset.splits("frames")
+    frame_rows = dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64) if has_frames else ()
+    frames = {row["frame_id"]: row for row in frame_rows}
     geometry: dict[str, dict] = {}
     if source is not None:
         tokens: dict[str, str] = {}
@@ -176,14 +175,12 @@ def build_viewer(
         geometry = load_geometry(source[0], source[1], tokens)
     site = _Site(dataset, split, out, frames, geometry)
     configs: dict[str, dict] = {}
-    mismatches: dict[str, list[str]] = {}
-    pages = 0
     for config in SCORED_CONFIGS:
         config_runs = [r for r in runs if r.config == config]
         if config_runs:
-            configs[config], written = _write_config(site, config, config_runs)
-            mismatches.update({r["name"]: r["mismatches"] for r in configs[config]["runs"]})
-            pages += written
+            configs[config] = _write_config(site, config, config_runs)
+    mismatches = {r["name"]: r["mismatches"] for section in configs.values() for r in section["runs"]}
+    pages = sum(len(section["records"]) for section in configs.values())
     index = out / "index.html"
     index.write_text(index_page(configs, title), encoding="utf-8")
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
@@ -191,8 +188,8 @@ def build_viewer(
     return ViewerSite(out, index, pages, frames_shown, size, time.perf_counter() - started, mismatches)
 
 
-def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, int]:
-    """Write the record pages of one config; its part of the index's data and the pages written."""
+def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> dict:
+    """Write the record pages of one config; its part of the index's data."""
     truths = {t.id: t for t in site.dataset.truth_records(config, site.split)}
     shown = [rid for rid in truths if any(rid in r.outputs for r in runs)]
     unknown = [rid for r in runs for rid in r.outputs if rid not in truths]
@@ -244,14 +241,13 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
         ]
         records.append((k, [rid, page.kind, frame_id, f"r/{names[rid]}.html", entries]))
     records.sort(key=lambda item: item[0])
-    section = {
+    return {
         "runs": [{"name": r.name, "results": str(r.path), "mismatches": mismatches[r.name]} for r in runs],
         "types": [t for t in _KINDS[config] if any(rec[1] == t for _, rec in records)],
         "rules": list(RULES) if config != "stage1" else ["empty"],
         "actions": list(ACTIONS) if config != "stage1" else [],
         "records": [rec for _, rec in records],
     }
-    return section, len(records)
 
 
 def _index_entry(config: str, view: RecordView, verdict: dict | None, enforced: tuple | None) -> dict:

@@ -333,9 +333,8 @@ def record_page(page: RecordPage) -> str:
 def index_page(configs: dict[str, dict], title: str) -> str:
     """The index (pure): the records of every config as JSON data, rendered and filtered by one
     inline script (allowed by its hash); every string reaches the page as text."""
-    order = [
-        c for c in ("stage2", "stage1", TEMPORAL_CONFIG) if c in configs
-    ]  # physics QA first, as the paper
+    # physics QA first, as the paper
+    order = [c for c in ("stage2", "stage1", TEMPORAL_CONFIG) if c in configs]
     data = {"order": order, "configs": configs}
     runs = "".join(
         f"<li>{_e(c)}: "
