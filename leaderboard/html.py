@@ -157,15 +157,11 @@ def write_leaderboard(
     figures.update({f"robustness_{t.stage}.png": heatmap_png(t) for t in robust})
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    md = out / "tables.md"
+    md, tex, page = out / "tables.md", out / "tables.tex", out / "index.html"
     md.write_text(markdown_document(tables, shown), encoding="utf-8")
-    tex = out / "tables.tex"
     tex.write_text(latex_document(tables), encoding="utf-8")
-    figure_paths = []
-    for name, png in figures.items():
-        path = out / "figures" / name
+    figure_paths = tuple(out / "figures" / name for name in figures)
+    for path, png in zip(figure_paths, figures.values(), strict=True):
         path.write_bytes(png)
-        figure_paths.append(path)
-    page = out / "index.html"
     page.write_text(render_page(tables, figures, shown, title), encoding="utf-8")
-    return LeaderboardFiles(md, tex, page, tuple(figure_paths), len(store.runs), len(store.calibrations))
+    return LeaderboardFiles(md, tex, page, figure_paths, len(store.runs), len(store.calibrations))

@@ -39,7 +39,6 @@ class Provenance:
     split: str
     records: int
     missing: int
-    allow_missing: bool
     predictions_sha256: str
     package_version: str
     git_commit: str | None
@@ -105,7 +104,6 @@ class Run:
     metrics: dict[str, Any]
     intervals: dict[str, list[float]]
     per_question: dict[str, dict[str, Any]]
-    degeneration: dict[str, int]
     judge: Judge | None
     edge: dict[str, Any] | None
     provenance: Provenance
@@ -269,7 +267,7 @@ def parse_results(doc: dict, path: str) -> Run:
     return Run(
         **{key: run[key] for key in ("name", "condition", "model", "backend", "edge")},
         config=config,
-        **{key: doc[key] for key in ("metrics", "intervals", "per_question", "degeneration")},
+        **{key: doc[key] for key in ("metrics", "intervals", "per_question")},
         judge=_judge(doc.get("judge"), path),
         reference=reference_of(run),
         bootstrap=_bootstrap(r, prov),
@@ -282,7 +280,7 @@ def parse_results(doc: dict, path: str) -> Run:
             dataset_version=dataset["version"],
             config=config,
             split=dataset["split"],
-            **{key: preds[key] for key in ("records", "missing", "allow_missing")},
+            **{key: preds[key] for key in ("records", "missing")},
             predictions_sha256=preds["sha256"],
             **{key: prov[key] for key in ("package_version", "git_commit", "created")},
             scored_ids_sha256=_optional(r, preds, "scored_ids_sha256", "predictions", str),
