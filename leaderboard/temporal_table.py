@@ -73,17 +73,9 @@ TEMPORAL = MetricTableSpec(
 )
 
 
-def has_outcomes(run: Run) -> bool:
-    """A stage2 run whose truth held MAINTAIN outcomes (its results carry the outcome metrics)."""
-    return run.metrics.get("outcome_unscored") is not None
-
-
-def temporal_runs(store: Store) -> list[Run]:
-    """The Temporal table's runs: stage2-temporal ones, then stage2 ones with outcomes (store order)."""
-    return [*store.stage(TEMPORAL_CONFIG), *(r for r in store.stage("stage2") if has_outcomes(r))]
-
-
 def table_temporal(store: Store, paper: Paper) -> Table | None:
-    """The Temporal table, or None when no run has temporal figures."""
-    runs = temporal_runs(store)
+    """The Temporal table, or None when no run has temporal figures: the stage2-temporal runs, then
+    the stage2 runs whose truth held MAINTAIN outcomes (their results carry the outcome metrics)."""
+    outcomes = (r for r in store.stage("stage2") if r.metrics.get("outcome_unscored") is not None)
+    runs = [*store.stage(TEMPORAL_CONFIG), *outcomes]
     return metric_table(TEMPORAL, runs, (), paper) if runs else None

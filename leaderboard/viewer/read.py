@@ -85,10 +85,12 @@ def highlighted_lines(
     return marked
 
 
-def zone_text(reading) -> str:
-    if reading is None:
+def zone_text(zone, distance: str = "g") -> str:
+    """A read (or truth) zone as a zone line; `distance` formats its metres (a truth zone's at
+    centimetres, `.2f`: unrounded, where the grammar states decimetres)."""
+    if zone is None:
         return "empty"
-    return f"{reading.cls} | {reading.band} | {reading.distance_m:g}m | {reading.wedge}"
+    return f"{zone.cls} | {zone.band} | {zone.distance_m:{distance}}m | {zone.wedge}"
 
 
 def reading_summary(reading: Reading, query: Sequence[str]) -> str:

@@ -53,13 +53,6 @@ def _output_html(output: str, highlight: set[int]) -> str:
     return f'<pre class="output">{"".join(parts)}</pre>'
 
 
-def _truth_zone_text(zone) -> str:
-    """A truth zone with its unrounded distance at centimetres (the grammar states decimetres)."""
-    if zone is None:
-        return "empty"
-    return f"{zone.cls} | {zone.band} | {zone.distance_m:.2f}m | {zone.wedge}"
-
-
 def _ttc(truth) -> str:
     return "inf" if math.isinf(truth.ttc_s) else f"{truth.ttc_s:.2f} s"
 
@@ -120,7 +113,7 @@ def _truth_html(config: str, truth) -> str:
             speed = "n/a" if truth.closing_speed_mps is None else f"{truth.closing_speed_mps:.2f} m/s"
             rows += [("object", truth.object_id), ("closing speed / TTC", f"{speed} / {_ttc(truth)}")]
     zones = "".join(
-        f"<tr><td>{_e(z)}</td><td>{_e(_truth_zone_text(truth.zones.get(z)))}</td></tr>" for z in ZONES
+        f"<tr><td>{_e(z)}</td><td>{_e(zone_text(truth.zones.get(z), '.2f'))}</td></tr>" for z in ZONES
     )
     return (
         f'{_facts_html(rows)}<table class="truth-zones"><thead><tr><th>zone</th>'
