@@ -1,9 +1,7 @@
 """The leaderboard's figures as PNG bytes (matplotlib, Agg canvas, no pyplot state).
 
-Deterministic: the same store gives the same bytes. Figures are drawn on a bare
-`Figure` with an Agg canvas under a fixed rc context (font, sizes, DPI), and saved
-without metadata (`Software: None`), so no version string or timestamp lands in the PNG.
-Names and labels are drawn as text, never as mathtext (`$` is escaped).
+Deterministic: a bare `Figure` under a fixed rc context, saved without metadata, so the same
+store gives the same bytes. Labels are drawn as text, never as mathtext (`$` is escaped).
 """
 
 from __future__ import annotations
@@ -76,10 +74,8 @@ def _empty(ax, message: str) -> None:
 
 
 def composite_by_condition(store: Store) -> bytes:
-    """Bar chart: judge composite of every judged Stage-2 run. The paper's composites are not
-    drawn beside them (SPEC section 10): ours weigh the eight question types equally, the paper's
-    is not the equal-weight mean of its own per-question scores; the radar sets the per-question
-    scores beside the paper's instead. A run whose composite is null (an unjudged record) has no bar."""
+    """Bar chart: judge composite of every judged Stage-2 run (a null composite has no bar). No paper
+    bars (SPEC section 10): its composite is not the equal-weight mean of its per-question scores."""
     bars: list[tuple[str, float, str]] = []  # label, value, colour
     for i, run in enumerate(store.stage("stage2")):
         if run.judge is not None and finite(run.judge.composite):

@@ -1,17 +1,10 @@
 """Where the paper's published values stand beside ours, and why (SPEC section 10).
 
 A placement maps a metric column to the paper value it shows (or None, leaving the cell empty
-on purpose) and a note for the tooltip. Three of the paper's tables need one:
-
-- Table II: a printed Zone F1 that its printed precision and recall rule out as a micro F1 stands
-  beside the frame-mean F1, not the micro one (`not_micro`).
-- Table III: the paper's per-question scores stand beside ours, its composite and judge average
-  do not (they are not the equal-weight means of its per-question scores, `equal_weight_mean`).
-- Table V: a row whose rates fit no count of the paper's 288 Q5 records (161 EMERGENCY_BRAKE) was
-  counted over the records whose action it read, so it stands in the `(read)` columns
-  (`paper_basis`).
-
-Each rule's caption sentence (the `*_note` functions) says the same for the whole table.
+on purpose) and a note for the tooltip; a `*_note` function gives the caption's sentence. Three
+tables need one: II (a Zone F1 that cannot be micro stands beside the frame-mean F1), III (the
+paper's composite and judge average are not the equal-weight means of its per-question scores)
+and V (rates that fit no count of the paper's Q5 records stand in the `(read)` columns).
 """
 
 from __future__ import annotations

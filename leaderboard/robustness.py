@@ -85,10 +85,8 @@ def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
 
 
 def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> dict[str, Cell | None]:
-    """Per metric, the paired change variant - clean of one run (`compare(clean, variant)`).
-
-    BadInput when `variant` is not a variant config of `clean`'s config, or not of the same
-    dataset manifest and split."""
+    """Per metric, the paired change variant - clean of one run (`compare(clean, variant)`); BadInput
+    unless `variant` is a variant config of `clean`'s, of the same dataset manifest and split."""
     c_cfg, v_cfg = clean["dataset"]["config"], variant["dataset"]["config"]
     if base_config(v_cfg) != c_cfg or v_cfg == c_cfg:
         raise BadInput(

@@ -48,10 +48,8 @@ def build_tables(
     compare: Compare = compare_runs,
     robust: Sequence[RobustnessTable] = (),
 ) -> list[Table]:
-    """All tables in paper order, then the paired differences (Table VII) and the robustness
-    tables of `robust` (Table VIII, from `robustness_tables(store)`); `include_paper=False`
-    leaves the paper's reference rows out (Table I still takes the condition definitions from the
-    paper data). `compare`: the paired comparison of two results dicts (moral_bench.compare)."""
+    """All tables in paper order, then the paired differences (Table VII, by `compare`) and the
+    robustness tables of `robust` (Table VIII); `include_paper=False` leaves the paper's rows out."""
     ref = paper if include_paper else replace(paper, notes=[], rows=[])
     tables = [
         table_conditions(store, ref),

@@ -94,10 +94,8 @@ def overlay_svg(
     predicted: Sequence[tuple[str, dict]],
     geometry: dict | None = None,
 ) -> str:
-    """The truth overlay: zone sectors and labels, the truth nearest object per zone as a solid arc
-    at its distance (with its label), each run's read zone lines as dashed arcs and, where the
-    geometry is known (`frame_geometry`), every visible object's footprint (white: image-visible,
-    dashed orange: hidden) and every drawn wedge outlined, joined to the objects it is attributed to."""
+    """The truth overlay: zone sectors, the truth nearest object per zone as a solid arc, each run's
+    read zone lines as dashed arcs and, with `geometry` (`frame_geometry`), footprints and wedges."""
     r = RENDERER_V1
     parts = [f'<svg viewBox="0 0 {r.size_px} {r.size_px}" class="overlay" aria-label="truth overlay">']
     if geometry:

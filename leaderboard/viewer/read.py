@@ -208,9 +208,8 @@ def _differences(expected, got, path: str) -> list[str]:
 
 def check_counts(run: Run, views: dict[str, RecordView], truths: dict) -> list[str]:
     """Differences between the results file and the metrics re-derived from the viewer's facts
-    (records, degeneration counts, every metric and per-question metric); [] when they agree.
-    The records are grouped by scene, the scorer's resampling unit (SPEC section 10), so what
-    the re-derivation resamples is what the results' intervals resampled."""
+    (records, degeneration counts, metrics, per-question metrics); [] when they agree. Records are
+    grouped by scene, the scorer's resampling unit (SPEC section 10)."""
     from moral_bench.scoring import evaluate
 
     ids = [rid for rid in truths if rid in views]

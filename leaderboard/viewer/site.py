@@ -204,10 +204,8 @@ def _run_article(
 
 @dataclass(frozen=True)
 class RecordPage:
-    """What one record's page shows: the record's row (id, frame_id, telemetry, prompt, target,
-    question) and truth, each run of its config with its view (None: no prediction), the frame's
-    row (detections, physics), the image links, the previous / next page, each run's judge score
-    after the mechanical guardrails (`enforced_scores`) and the source geometry (`frame_geometry`)."""
+    """What one record's page shows: its row and truth, each run with its view (None: no
+    prediction) and judge score after the guardrails, the frame's row, images, nav and geometry."""
 
     config: str
     row: dict
@@ -256,8 +254,7 @@ def _sequence_html(page: RecordPage) -> str:
 
 
 def _media_html(page: RecordPage) -> str:
-    """The BEV with the truth overlay toggle and its legend, and CAM_FRONT; a temporal record's
-    image sequence side by side (`_sequence_html`)."""
+    """The BEV with the truth overlay toggle and its legend, and CAM_FRONT (or the temporal sequence)."""
     if page.config == TEMPORAL_CONFIG:
         return _sequence_html(page)
     truth, images, geometry = page.truth, page.images, page.geometry
