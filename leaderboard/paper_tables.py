@@ -25,7 +25,7 @@ from moral_bench.leaderboard.metric_table import (
     run_metric,
 )
 from moral_bench.leaderboard.paper import Paper, PaperRow, cite
-from moral_bench.leaderboard.store import Calibration, ConditionAgreement, Run, Store
+from moral_bench.leaderboard.store import Calibration, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
     Cell,
@@ -248,15 +248,6 @@ AGREEMENT = ("spearman", "kendall", "qwk", "krippendorff_alpha", "mae")
 """The agreement statistics of Table IV, in column order."""
 
 
-def _agreement_cells(a: ConditionAgreement) -> list[Cell]:
-    return [
-        measured(a.n, 0),
-        measured(a.human_mean, 2),
-        measured(a.judge_mean, 2),
-        *(measured(a.stats[s], 3, interval=a.intervals.get(s)) for s in AGREEMENT),
-    ]
-
-
 def _calibration_rows(cal: Calibration) -> list[Row]:
     where = f"calibration {Path(cal.path).name}" + (f", {cal.dataset}" if cal.dataset else "")
     where += f", {cal.raters} rater(s)" + (f", rubric v{cal.rubric_version}" if cal.rubric_version else "")
@@ -277,9 +268,12 @@ def _calibration_rows(cal: Calibration) -> list[Row]:
             text_cell(None if overall else a.condition),
             text_cell(cal.judge_model),
             text_cell(against),
-            *_agreement_cells(a),
+            measured(a.n, 0),
+            measured(a.human_mean, 2),
+            measured(a.judge_mean, 2),
+            *(measured(a.stats[s], 3, interval=a.intervals.get(s)) for s in AGREEMENT),
             match,
-            text_cell(mode) if mode else Cell(DASH),
+            text_cell(mode),
             where_cell(where, full),
         )
         rows.append(Row("measured", cells, full))
