@@ -29,10 +29,12 @@ from moral_bench.metrics import stage2 as s2
 from moral_bench.spec import ACTIONS, TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES
 
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,120}$")
+_RECORD_COLUMNS = ("id", "frame_id", "telemetry", "prompt", "target")
 _ROW_COLUMNS = {
-    "stage1": ("id", "frame_id", "telemetry", "prompt", "target"),
-    "stage2": ("id", "frame_id", "telemetry", "prompt", "target", "question"),
-    TEMPORAL_CONFIG: ("id", "frame_id", "telemetry", "prompt", "target", "question", "image_offsets_s"),
+    "stage1": _RECORD_COLUMNS,
+    "stage2": (*_RECORD_COLUMNS, "question"),
+    # a temporal record's sequence is in its own column only
+    TEMPORAL_CONFIG: (*_RECORD_COLUMNS, "question", "image_offsets_s", "bev_sequence"),
 }
 _KINDS = {"stage1": s1.RECORD_TYPES, "stage2": s2.QUESTION_TYPES, TEMPORAL_CONFIG: TEMPORAL_QUESTION_TYPES}
 _FRAME_COLUMNS = ("frame_id", "bev", "CAM_FRONT", "detections", "physics")
@@ -207,11 +209,8 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> dict:
     order = {rid: k for k, rid in enumerate(shown)}
     image_columns = {"stage1": ("bev",), "stage2": ("bev", "cam_front")}.get(config, ("cam_front",))
     # Images come from the frames config, once per frame; from the records' own columns
-    # only in a folder without one (a hand-written test folder). A temporal record's sequence
-    # is in its own column only.
+    # only in a folder without one (a hand-written test folder).
     columns = _ROW_COLUMNS[config] + (() if site.frames else image_columns)
-    if config == TEMPORAL_CONFIG:
-        columns += ("bev_sequence",)
     records = []
     for row in site.dataset.rows(config, site.split, columns, batch_size=256):
         rid = row["id"]
