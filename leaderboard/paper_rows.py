@@ -55,11 +55,8 @@ def not_micro(row: PaperRow) -> tuple[float, float] | None:
     v, bounds = row.values.get("zone_f1"), micro_f1_range(row)
     if v is None or bounds is None or not finite(v.value):
         return None
-    return (
-        bounds
-        if not bounds[0] - half_unit(v.published) <= v.value <= bounds[1] + half_unit(v.published)
-        else None
-    )
+    slack = half_unit(v.published)
+    return None if bounds[0] - slack <= v.value <= bounds[1] + slack else bounds
 
 
 def stage1_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:

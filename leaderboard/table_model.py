@@ -101,11 +101,8 @@ def measured(
     """A measured value's cell: the number (null as the dash, never 0), its interval and `note`
     in the tooltip."""
     title = "; ".join(t for t in (_interval_title(interval, digits, bootstrap), note) if t)
-    return Cell(
-        text=fmt(value, digits, signed),
-        sort=float(value) if finite(value) else (value if isinstance(value, str) else None),
-        title=title,
-    )
+    sort = float(value) if finite(value) else (value if isinstance(value, str) else None)
+    return Cell(fmt(value, digits, signed), sort, title)
 
 
 _PLAIN_NUMBER = re.compile(r"^[+-]?\d+(\.\d+)?$")
