@@ -65,9 +65,8 @@ FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters
 
 
 def _robustness_cell(cell: RobustnessCell | None, p_value: float | None = None) -> Cell:
-    """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT where its
-    interval excludes 0 (never with few_clusters); the tooltip gives both values, the interval with
-    its unit, the p-value and, with too few scenes, why nothing is marked."""
+    """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT as the cell says;
+    the tooltip gives both values, the interval with its unit, the p-value and why nothing is marked."""
     if cell is None or cell.difference is None:
         return Cell(DASH)
     text = fmt(cell.difference, 3, signed=True) + (f" {SIGNIFICANT}" if cell.significant else "")
@@ -94,8 +93,7 @@ def _compared(result: dict, metric: str) -> dict | None:
 
 
 def _pair_unit(result: dict, x: Run, y: Run) -> tuple[str, int | None]:
-    """The resampling unit of a comparison and its cluster count (compare's provenance; the
-    runs' when compare does not say)."""
+    """The resampling unit of a comparison and its cluster count (else the runs' unit)."""
     prov = result.get("provenance") or {}
     unit = prov.get("bootstrap_unit") or x.bootstrap.unit or y.bootstrap.unit or "frame"
     clusters = next((prov[k] for k in ("bootstrap_clusters", "clusters", f"{unit}s") if k in prov), None)

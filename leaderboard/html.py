@@ -146,8 +146,7 @@ def write_leaderboard(
     include_paper: bool = True,
     title: str = "moral-bench leaderboard",
 ) -> LeaderboardFiles:
-    """Render the store at `results` (folders and/or files) into `out`:
-    tables.md, tables.tex, figures/*.png and index.html (self-contained)."""
+    """Render the store at `results` into `out`: tables.md, tables.tex, figures/*.png and index.html."""
     store = load_store(list(results))
     paper = load_paper()
     shown = paper if include_paper else None

@@ -95,8 +95,7 @@ Lookup = Callable[[Run, str], tuple[Any, Any, str]]
 
 @dataclass(frozen=True)
 class MetricColumn:
-    """A metric column: its header (and LaTeX header when it differs), the metric it shows, its
-    decimals, and whether a `+` is kept (signed metrics)."""
+    """A metric column: header (LaTeX header when it differs), metric, decimals, `+` kept (signed)."""
 
     name: str
     metric: str
@@ -119,10 +118,8 @@ class TextColumn:
 
 @dataclass(frozen=True)
 class MetricTableSpec:
-    """What a metric table shows: its key, title and caption, its metric columns, how a run's value
-    of each is read (`lookup`), text columns before (`leading`) and after (`trailing`) them, and
-    which paper value each metric column shows (`placement`; by default the value of the same name)
-    and the caption's sentence about the paper rows shown (`note`)."""
+    """What a metric table shows: `lookup` reads a run's value of a column, `placement` which paper
+    value it shows (by default the same metric's) and `note` adds the caption's sentence on the paper rows."""
 
     key: str
     title: str

@@ -45,8 +45,7 @@ from moral_bench.spec import ACTIONS, BANDS, PAPER_Q5_RECORDS, QUESTION_TYPES
 
 
 def _definition(paper: Paper, run: Run) -> dict[str, Any]:
-    """A run's model, inputs and role: its condition's in the paper's Table I, or its reference
-    baseline's in SPEC section 12."""
+    """A run's model, inputs and role: its condition's (paper Table I) or reference baseline's (SPEC 12)."""
     return paper.condition(run.condition) or SPEC_REFERENCES.get(run.reference or "", {})
 
 
@@ -96,8 +95,7 @@ def _definition_rows(paper: Paper) -> list[Row]:
 
 
 def table_conditions(store: Store, paper: Paper) -> Table:
-    """Table I: the conditions (the paper's Table I; the floors of SPEC section 12) and the
-    measured runs of each."""
+    """Table I: the conditions (the paper's and SPEC section 12's) and the measured runs of each."""
     names = ("Backend", "Inputs", "Role", "Trainable params", "Scored")
     return Table(
         "I",

@@ -30,8 +30,7 @@ MARK = "*"  # the paired 95% interval excludes 0
 
 @dataclass(frozen=True)
 class Cell:
-    """variant - clean of one metric: the difference, its paired interval, whether it excludes 0,
-    and the two values."""
+    """variant - clean of one metric: the difference, its paired interval, its mark and the two values."""
 
     clean: float | None
     variant: float | None

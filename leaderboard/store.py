@@ -395,8 +395,7 @@ def parse_calibration(doc: dict, path: str) -> Calibration:
 
 
 def load_store(paths: list[str | Path]) -> Store:
-    """Read results and calibration files from folders (every *.json inside, in sorted path
-    order, so the same folder always gives the same store) and files."""
+    """Read results and calibration files from folders (every *.json, in sorted order) and files."""
     files: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():

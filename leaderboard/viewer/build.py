@@ -62,8 +62,7 @@ def _safe_name(text: str) -> str:
 
 @dataclass
 class _Site:
-    """The folder being written, with what every config's pages share: the dataset split, the
-    frames config's rows and source geometry by frame id, and the image links written so far."""
+    """The folder being written, with what every config's pages share (frames by id, image links)."""
 
     dataset: DatasetFolder
     split: str
@@ -74,8 +73,7 @@ class _Site:
     sequences: dict[str, dict] = field(default_factory=dict)
 
     def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
-        """The frame's image links, its images written on first sight (from the frames config,
-        else from the record's own columns)."""
+        """The frame's image links, its images written on first sight."""
         if frame_id in self.written:
             return self.written[frame_id]
         frame = self.frames.get(frame_id) or {}
@@ -92,8 +90,7 @@ class _Site:
         return links
 
     def _write_camera(self, frame_id: str, row: dict) -> str | None:
-        """CAM_FRONT of a frame (from the frames config, else the record's column) written at viewer
-        size; its link, or None without one."""
+        """CAM_FRONT of a frame written at viewer size: its link, or None without one."""
         cam = image_bytes((self.frames.get(frame_id) or {}).get("CAM_FRONT")) or image_bytes(
             row.get("cam_front")
         )
@@ -143,12 +140,9 @@ def build_viewer(
     source: tuple[str | Path, str] | None = None,
     title: str = "moral-bench results viewer",
 ) -> ViewerSite:
-    """Write the viewer site for results files of one dataset split (see the package docstring).
-
-    `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]` (predictions default to the
-    path the results file records); `source` = (dataroot, version) of the nuScenes-format source
-    adds object footprints and drawn wedges to the overlay. BadInput when the files do not belong
-    together."""
+    """Write the viewer site for results files of one dataset split (see the package docstring);
+    `predictions[i]` / `verdicts[i]` belong to `results[i]`, `source` = (dataroot, version) adds the
+    overlay's footprints and wedges. BadInput when the files do not belong together."""
     started = time.perf_counter()
     dataset = open_dataset(dataset)
     runs = [

@@ -100,10 +100,8 @@ def check_runs(runs: Sequence[Run], dataset: DatasetFolder) -> str:
 
 
 def frame_geometry(frame) -> dict:
-    """The overlay's geometry of one Frame (moral_bench.records): every visible object's
-    footprint (ego frame, m) with its object_id (`Frame.visible_objects` order, as the 15-field
-    detections) and whether the image shows it (truth.image_visibility), and every drawn wedge
-    (pixel vertices, label) with the objects it is attributed to (truth.associated_wedge)."""
+    """The overlay's geometry of one Frame: every visible object's footprint (ego frame, m), id and
+    image visibility, and every drawn wedge (pixel vertices, label) with the objects attributed to it."""
     from moral_bench.detections import object_id
     from moral_bench.render import drawn_wedges
     from moral_bench.truth import associated_wedge, image_visibility
@@ -138,8 +136,7 @@ def frame_geometry(frame) -> dict:
 
 
 def load_geometry(dataroot: str | Path, version: str, tokens: dict[str, str]) -> dict[str, dict]:
-    """frame_id -> frame_geometry for the frames whose sample tokens are given (frame_id -> token),
-    re-extracted from the nuScenes-format dataroot the dataset was built from."""
+    """frame_id -> frame_geometry, re-extracted from the source dataroot (tokens: frame_id -> token)."""
     from moral_bench.builders.extract import open_source
 
     source = open_source(dataroot, version)
