@@ -142,8 +142,7 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
         for k, x in enumerate(runs)
         for y in runs[k + 1 :]
     ]
-    part = "a" if config == "stage1" else "b"
-    stage = "Stage-1" if config == "stage1" else "Stage-2"
+    part, stage = ("a", "Stage-1") if config == "stage1" else ("b", "Stage-2")
     return Table(
         f"VII{part}",
         f"Table VII-{part}. Paired differences, {stage}",

@@ -267,9 +267,8 @@ def _media_html(page: RecordPage) -> str:
     overlay = overlay_svg(truth.zones, query, predicted, geometry)
     legend = f'<div class="legend">overlay: <span style="background:{TRUTH_COLOUR}"></span>truth nearest object per zone'
     for k, (name, _) in enumerate(predicted):
-        legend += (
-            f'<span style="background:{RUN_COLOURS[k % len(RUN_COLOURS)]}"></span>{_e(name)} read (dashed)'
-        )
+        colour = RUN_COLOURS[k % len(RUN_COLOURS)]
+        legend += f'<span style="background:{colour}"></span>{_e(name)} read (dashed)'
     legend += "; dashed white lines: zone sectors"
     if geometry:
         legend += (
