@@ -72,62 +72,51 @@ class _Site:
     written: dict[str, dict[str, str]] = field(default_factory=dict)
     sequences: dict[str, dict] = field(default_factory=dict)
 
-    def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
-        """The frame's image links, its images written on first sight."""
-        if frame_id in self.written:
-            return self.written[frame_id]
-        frame = self.frames.get(frame_id) or {}
-        base = _safe_name(frame_id)
-        links: dict[str, str] = {}
-        bev = image_bytes(frame.get("bev")) or image_bytes(row_images.get("bev"))
-        if bev:
-            (self.out / "img" / f"{base}.png").write_bytes(bev)
-            links["bev"] = f"../img/{base}.png"
-        cam = self._write_camera(frame_id, row_images)
-        if cam:
-            links["cam"] = cam
-        self.written[frame_id] = links
-        return links
-
-    def _write_camera(self, frame_id: str, row: dict) -> str | None:
-        """CAM_FRONT of a frame written at viewer size: its link, or None without one."""
-        cam = image_bytes((self.frames.get(frame_id) or {}).get("CAM_FRONT")) or image_bytes(
-            row.get("cam_front")
-        )
-        if not cam:
-            return None
-        data, ext = camera_bytes(cam)
-        name = f"{_safe_name(frame_id)}.{ext}"
+    def _image(self, name: str, data: bytes) -> str:
+        """Write img/<name>: its link from a record page."""
         (self.out / "img" / name).write_bytes(data)
         return f"../img/{name}"
+
+    def _camera(self, frame_id: str, row: dict) -> dict[str, str]:
+        """{"cam": link} of the frame's CAM_FRONT written at viewer size (from the frames config, else
+        the record's column); {} without one."""
+        frame = self.frames.get(frame_id) or {}
+        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row.get("cam_front"))
+        if not cam:
+            return {}
+        data, ext = camera_bytes(cam)
+        return {"cam": self._image(f"{_safe_name(frame_id)}.{ext}", data)}
+
+    def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
+        """The frame's image links, its images written on first sight."""
+        if frame_id not in self.written:
+            frame = self.frames.get(frame_id) or {}
+            bev = image_bytes(frame.get("bev")) or image_bytes(row_images.get("bev"))
+            links = {"bev": self._image(f"{_safe_name(frame_id)}.png", bev)} if bev else {}
+            self.written[frame_id] = links | self._camera(frame_id, row_images)
+        return self.written[frame_id]
 
     def sequence_of(self, frame_id: str, row: dict) -> dict:
         """A temporal record's image links: its K bird's-eye views (`img/<frame>.seq<i>.png`, oldest
         first, each with its time, from the record's own column: the frames config holds keyframe t
         only) and CAM_FRONT of t, written on first sight of the keyframe (its records share them)."""
-        if frame_id in self.sequences:
-            return self.sequences[frame_id]
-        base = _safe_name(frame_id)
-        times = [offset_label(o) for o in row.get("image_offsets_s") or ()]
-        sequence = []
-        for i, cell in enumerate(row.get("bev_sequence") or ()):
-            data = image_bytes(cell)
-            if data:
-                (self.out / "img" / f"{base}.seq{i}.png").write_bytes(data)
-                sequence.append(
-                    (times[i] if i < len(times) else f"image {i + 1}", f"../img/{base}.seq{i}.png")
-                )
-        links: dict = {"sequence": sequence}
-        # CAM_FRONT of t: the stage-2 link when written, else its own
-        cam = (
-            self.written[frame_id].get("cam")
-            if frame_id in self.written
-            else self._write_camera(frame_id, row)
-        )
-        if cam:
-            links["cam"] = cam
-        self.sequences[frame_id] = links
-        return links
+        if frame_id not in self.sequences:
+            base = _safe_name(frame_id)
+            times = [offset_label(o) for o in row.get("image_offsets_s") or ()]
+            sequence = [
+                (times[i] if i < len(times) else f"image {i + 1}", self._image(f"{base}.seq{i}.png", data))
+                for i, data in enumerate(map(image_bytes, row.get("bev_sequence") or ()))
+                if data
+            ]
+            # CAM_FRONT of t: the stage-2 link when written, else its own
+            known = self.written.get(frame_id)
+            cam = (
+                self._camera(frame_id, row)
+                if known is None
+                else {k: v for k, v in known.items() if k == "cam"}
+            )
+            self.sequences[frame_id] = {"sequence": sequence} | cam
+        return self.sequences[frame_id]
 
 
 def build_viewer(
