@@ -1,9 +1,8 @@
 """Tables beyond the paper's: VII, paired differences between measured runs, and VIII, each
 run's change on the variants of its evaluation split (leaderboard/robustness.py).
 
-A difference is marked SIGNIFICANT where its paired bootstrap 95% interval excludes 0
-(`moral_bench.compare.compare`, SPEC section 10), except where either run has fewer than
-FEW_CLUSTERS scenes (`few_clusters`): there no difference is marked.
+A difference is marked SIGNIFICANT where its paired bootstrap 95% interval excludes 0 (SPEC
+section 10), except where either run has fewer than FEW_CLUSTERS scenes (`few_clusters`).
 """
 
 from __future__ import annotations

@@ -153,9 +153,8 @@ def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
 
 
 def action_confusion(store: Store) -> bytes:
-    """One 4x5 action confusion matrix per Stage-2 run (rows the truth action, columns the
-    predicted action then `unread`, SPEC section 10 v1.1), counts annotated, colour = share of
-    the truth row; titles give EMERGENCY_BRAKE recall."""
+    """One 4x5 action confusion matrix per Stage-2 run (truth rows, predicted columns then `unread`),
+    counts annotated, colour = share of the truth row; titles give EMERGENCY_BRAKE recall."""
     runs = [r for r in store.stage("stage2") if isinstance(r.metrics.get("confusion_matrix"), list)]
     cols = min(3, max(1, len(runs)))
     rows = max(1, math.ceil(len(runs) / cols))

@@ -57,11 +57,10 @@ def row_kind(run: Run) -> str:
 
 def _run_head(run: Run) -> list[Cell]:
     """Row, condition and model cells; a reference baseline says which (SPEC_REFERENCES)."""
-    if run.reference:
-        inputs = SPEC_REFERENCES[run.reference]["inputs"]
-        model = run.model or f"reference: {inputs}"
-        return [text_cell(run.name), text_cell(run.condition or run.reference), text_cell(model)]
-    return [text_cell(run.name), text_cell(run.condition), text_cell(run.model)]
+    model = run.model
+    if run.reference and not model:
+        model = f"reference: {SPEC_REFERENCES[run.reference]['inputs']}"
+    return [text_cell(run.name), text_cell(run.condition or run.reference), text_cell(model)]
 
 
 def run_row(run: Run, cells: Sequence[Cell]) -> Row:

@@ -1,9 +1,8 @@
 """The paper's Tables I-VI from a results store, each beside the paper's published rows.
 
-Table I lists the conditions (the paper's Table I and the reference baselines of SPEC section
-12); Tables II, II-b, III, V and VI are metric tables (leaderboard/metric_table.py) whose paper
-rows stand where leaderboard/paper_rows.py places them; Table IV is the human pilot, from
-calibration reports.
+Table I lists the conditions (the paper's and SPEC section 12's reference baselines); II, II-b,
+III, V and VI are metric tables (metric_table.py, paper rows placed by paper_rows.py); Table IV
+is the human pilot, from calibration reports.
 """
 
 from __future__ import annotations

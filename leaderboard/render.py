@@ -1,8 +1,7 @@
 """Markdown and LaTeX (booktabs) renderings of the leaderboard's Table records.
 
-Cells are escaped so that a run name or meta field stays text: no HTML, no Markdown table break,
-link or image, and every LaTeX special character escaped. Our own prose (titles, captions, notes)
-only has its whitespace collapsed.
+Cells are escaped so that a run name or meta field stays text (no HTML, Markdown table break, link
+or image; every LaTeX special escaped); our own prose only has its whitespace collapsed.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ def _md_escape(text: str) -> str:
     or meta field such as `[l](javascript:alert(1))` stays text), whitespace collapsed."""
     text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
     text = text.replace("\\", "\\\\").replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
-    return re.sub(r"\s+", " ", text).strip()
+    return _prose(text)
 
 
 def _prose(text: str) -> str:
@@ -81,7 +80,7 @@ _LATEX_SPECIALS = {
 
 
 def latex_escape(text: str) -> str:
-    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in re.sub(r"\s+", " ", text).strip())
+    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in _prose(text))
 
 
 def to_latex(table: Table) -> str:

@@ -83,9 +83,8 @@ class Judge:
 
 @dataclass(frozen=True)
 class Bootstrap:
-    """How a run's intervals were resampled (results provenance): the unit ("scene" since v1.2,
-    "frame" before; None when the results do not say), the number of clusters drawn from, and
-    whether there were fewer than FEW_CLUSTERS scenes (the leaderboard then marks no difference)."""
+    """How a run's intervals were resampled: the unit ("scene" since v1.2, "frame" before, None when
+    unsaid), the clusters drawn from, and whether fewer than FEW_CLUSTERS (then nothing is marked)."""
 
     unit: str | None = None
     clusters: int | None = None

@@ -1,9 +1,7 @@
 """The renderer-neutral table records (Cell, Row, Column, Table) and the cell formatters.
 
-A table is built once as records; Markdown, LaTeX (leaderboard/render.py) and the HTML page
-(leaderboard/html.py) only format it. A cell holds its plain text, a sort key and a tooltip; a
-null metric is the dash, never 0. Interval tooltips name the resampling unit (scenes since
-v1.2, frames before).
+A table is built once as records; render.py and html.py only format it. A cell holds its plain
+text, a sort key and a tooltip; a null metric is the dash, never 0.
 """
 
 from __future__ import annotations
