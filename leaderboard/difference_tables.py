@@ -10,9 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from moral_bench.errors import BadInput
+from moral_bench.leaderboard import robustness as rb
 from moral_bench.leaderboard.metric_table import WHERE
-from moral_bench.leaderboard.robustness import Cell as RobustnessCell
-from moral_bench.leaderboard.robustness import RobustnessTable, paired_cell, robustness, table_rows
 from moral_bench.leaderboard.store import RUN_CONFIGS, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
@@ -63,7 +62,7 @@ Compare = Callable[[dict, dict], dict]
 FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
 
 
-def _robustness_cell(cell: RobustnessCell | None, p_value: float | None = None) -> Cell:
+def _robustness_cell(cell: rb.Cell | None, p_value: float | None = None) -> Cell:
     """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT as the cell says;
     the tooltip gives both values, the interval with its unit, the p-value and why nothing is marked."""
     if cell is None or cell.difference is None:
@@ -82,7 +81,7 @@ def _robustness_cell(cell: RobustnessCell | None, p_value: float | None = None) 
 
 def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
     """compare's entry of one metric (B - A) with its p-value."""
-    return _robustness_cell(paired_cell(entry, unit, few), (entry or {}).get("p_value"))
+    return _robustness_cell(rb.paired_cell(entry, unit, few), (entry or {}).get("p_value"))
 
 
 def _compared(result: dict, metric: str) -> dict | None:
@@ -113,11 +112,7 @@ def _pair_row(x: Run, y: Run, metrics: Sequence[tuple[str, str, bool]], compare:
         cells = [Cell(DASH)] * len(metrics)
         return Row("measured", (*head, *cells, where_cell(f"not compared: {exc}", full)), full)
     unit, clusters = _pair_unit(result, x, y)
-    few = (
-        x.bootstrap.few_clusters
-        or y.bootstrap.few_clusters
-        or bool((result.get("provenance") or {}).get("few_clusters"))
-    )
+    few = x.bootstrap.few_clusters or y.bootstrap.few_clusters or rb.few_clusters(result)
     cells = [_difference_cell(_compared(result, m), unit, few) for _, m, _ in metrics]
     where = x.provenance.short()
     if clusters is not None:
@@ -157,11 +152,11 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
     )
 
 
-def table_robustness(rt: RobustnessTable) -> Table:
+def table_robustness(rt: rb.RobustnessTable) -> Table:
     """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the
     change on every variant of the evaluation split against the clean split."""
     rows = []
-    for run, metric, clean, cells in table_rows(rt):
+    for run, metric, clean, cells in rb.table_rows(rt):
         where = f"{run}: {rt.stage} vs {rt.stage}-<variant>, paired over the same records"
         row = (
             text_cell(run),
@@ -190,9 +185,9 @@ def table_robustness(rt: RobustnessTable) -> Table:
     )
 
 
-def robustness_tables(store: Store) -> list[RobustnessTable]:
+def robustness_tables(store: Store) -> list[rb.RobustnessTable]:
     """The robustness tables of the stages that have variant results in the store (none: [])."""
     if not store.variant_results:
         return []
     docs = [r.results for r in store.runs] + store.variant_results
-    return [t for t in (robustness(docs, stage) for stage in RUN_CONFIGS) if t.runs]
+    return [t for t in (rb.robustness(docs, stage) for stage in RUN_CONFIGS) if t.runs]
