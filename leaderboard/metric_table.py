@@ -1,10 +1,7 @@
 """Rows of the leaderboard's tables: the head and provenance cells every row shares, and one
-builder for the tables made of metric columns (Tables II, II-b, III, V, VI).
-
-Measured rows come first, in the store's order, each ending in what it was measured on; runs of
-the reference baselines (SPEC section 12) are rows of kind `reference`, so every number can be
-read against what a floor or a constant earns; the paper's rows (kind `paper`) follow, each value
-as published, citing the table cell or sentence it was read from.
+builder for the tables of metric columns (II, II-b, III, V, VI). Measured rows come first, then
+the reference baselines' (kind `reference`, so every number can be read against a floor or a
+constant), then the paper's (kind `paper`), each value as published, citing where it was read.
 """
 
 from __future__ import annotations

@@ -101,8 +101,7 @@ def equal_weight_mean(row: PaperRow) -> float | None:
 
 def judge_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
     """The paper's per-question scores stand beside ours; its composite and judge average do not
-    (SPEC section 10): ours weigh the eight types equally, and the paper's composite is not the
-    equal-weight mean of its own per-question scores."""
+    (SPEC section 10): they are not the equal-weight means of its own per-question scores."""
     if metric not in ("composite", "judge_avg") or metric not in row.values:
         return as_published(row, metric)
     v = row.values[metric]

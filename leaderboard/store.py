@@ -255,9 +255,8 @@ def _read_json(path: Path) -> dict:
 
 
 def parse_results(doc: dict, path: str) -> Run:
-    """A results document as `moral_bench.results.read_results` returns it (validated, so the
-    fields the schema requires are read as they are) -> Run. The fields v1.2 added may be absent
-    from a document written before them; the leaderboard shows their cells empty."""
+    """A validated results document -> Run; the fields v1.2 added may be absent (from a document
+    written before them), and the leaderboard shows their cells empty."""
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]

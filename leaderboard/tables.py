@@ -1,10 +1,7 @@
-"""The leaderboard's tables in paper order: the paper's Tables I-VI beside its published rows,
-the Temporal table (SPEC section 14, when some run has temporal figures: leaderboard/temporal_table.py),
-Table VII (paired differences between the measured runs) and Table VIII (robustness).
-
-Each table is a renderer-neutral `Table` (table_model.py), built in paper_tables.py (I-VI) and
-difference_tables.py (VII, VIII) and only formatted by render.py and html.py. This module is the
-public face: it re-exports what callers use.
+"""The leaderboard's tables in paper order: Tables I-VI beside the paper's rows, the Temporal
+table, Table VII (paired differences) and VIII (robustness). Each is a renderer-neutral `Table`
+(table_model.py) built in paper_tables.py, temporal_table.py or difference_tables.py; this module
+is the public face and re-exports what callers use.
 """
 
 # ruff: noqa: F401

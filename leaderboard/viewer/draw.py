@@ -1,6 +1,4 @@
-"""The record page's truth overlay, an SVG over the BEV in its pixels (renderer v1): zone
-sectors, the truth's nearest object per zone and each run's read zone lines as arcs, and, where
-the source geometry is known, object footprints and the drawn radar wedges."""
+"""The record page's truth overlay, an SVG over the BEV in its pixels (renderer v1)."""
 
 from __future__ import annotations
 

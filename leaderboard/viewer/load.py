@@ -1,6 +1,5 @@
-"""Loading what the viewer shows: each results file with the predictions it scored (SHA-256
-checked) and its verdicts, the check that the runs belong to one dataset split, the overlay's
-object and wedge geometry re-extracted from the source dataroot, and CAM_FRONT at viewer size."""
+"""Loading what the viewer shows: runs (results, predictions SHA-256 checked, verdicts) of one
+dataset split, the overlay's geometry from the source dataroot, and CAM_FRONT at viewer size."""
 
 from __future__ import annotations
 

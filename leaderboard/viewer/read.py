@@ -1,7 +1,5 @@
-"""What was read from each output, per record, with the scorer's own pieces: the readings of
-its parsers (moral_bench.parsing), the facts of its `record_facts`, the answer lines to
-highlight, and the metrics re-derived from those facts with the scorer's `evaluate`, compared
-with the results file (docs/viewer.md)."""
+"""What was read from each output, per record, with the scorer's own parsers and `record_facts`,
+the answer lines to highlight, and the metrics re-derived from those facts (docs/viewer.md)."""
 
 from __future__ import annotations
 

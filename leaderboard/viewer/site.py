@@ -1,7 +1,5 @@
-"""The site's pages, pure functions of what was loaded and read: the index (every record as
-JSON data, drawn by one script, assets/viewer.js, allowed by its hash) and one page per record
-(no script at all; the overlay toggle is CSS). Every string is escaped and every page carries a
-Content-Security-Policy, through the package's one page shell (moral_bench.page)."""
+"""The site's pages, pure functions of what was loaded and read: the index (JSON data drawn by
+assets/viewer.js) and one page per record (no script; the overlay toggle is CSS), via moral_bench.page."""
 
 from __future__ import annotations
 
