@@ -1,20 +1,17 @@
 """Tables beyond the paper's: VII, paired differences between measured runs, and VIII, each
 run's change on the variants of its evaluation split (leaderboard/robustness.py).
 
-A difference is marked SIGNIFICANT where its paired bootstrap 95% interval excludes 0
-(`moral_bench.compare.compare`, SPEC section 10), except where either run has fewer than
-FEW_CLUSTERS scenes (`few_clusters`): there no difference is marked.
+A difference is marked SIGNIFICANT where its paired bootstrap 95% interval excludes 0 (SPEC
+section 10), except where either run has fewer than FEW_CLUSTERS scenes (`few_clusters`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
 
 from moral_bench.errors import BadInput
+from moral_bench.leaderboard import robustness as rb
 from moral_bench.leaderboard.metric_table import WHERE
-from moral_bench.leaderboard.robustness import Cell as RobustnessCell
-from moral_bench.leaderboard.robustness import RobustnessTable, robustness, table_rows
 from moral_bench.leaderboard.store import RUN_CONFIGS, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
@@ -65,41 +62,26 @@ Compare = Callable[[dict, dict], dict]
 FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
 
 
-def _paired_difference(
-    difference: float | None,
-    values: tuple[Any, Any],
-    interval: Any,
-    unit: str,
-    marked: bool,
-    few: bool,
-    p_value: float | None = None,
-) -> Cell:
-    """A paired difference `new - old` (values = (new, old)): marked SIGNIFICANT where `marked`;
-    the tooltip gives both values, the paired interval with its unit, the p-value and, with too few
-    scenes (`few`), why nothing is marked."""
-    if difference is None:
+def _robustness_cell(cell: rb.Cell | None, p_value: float | None = None) -> Cell:
+    """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT as the cell says;
+    the tooltip gives both values, the interval with its unit, the p-value and why nothing is marked."""
+    if cell is None or cell.difference is None:
         return Cell(DASH)
-    text = fmt(difference, 3, signed=True) + (f" {SIGNIFICANT}" if marked else "")
-    title = f"{fmt(values[0], 3)} - {fmt(values[1], 3)}"
-    if interval is not None:
-        title += f"; paired 95% {unit}-bootstrap interval [{interval[0]:.3f}, {interval[1]:.3f}]"
+    text = fmt(cell.difference, 3, signed=True) + (f" {SIGNIFICANT}" if cell.significant else "")
+    title = f"{fmt(cell.variant, 3)} - {fmt(cell.clean, 3)}"
+    if cell.interval is not None:
+        lo, hi = cell.interval
+        title += f"; paired 95% {cell.unit}-bootstrap interval [{lo:.3f}, {hi:.3f}]"
     if p_value is not None:
         title += f"; p = {p_value:.3f}"
-    if few:
+    if cell.few_clusters:
         title += f"; {FEW_CLUSTERS_NOTE}"
-    return Cell(text, float(difference), title)
+    return Cell(text, float(cell.difference), title)
 
 
 def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
-    """A paired difference: marked SIGNIFICANT when compare says its interval excludes 0, unless
-    the runs have too few scenes for the interval to be trusted (`few`)."""
-    if entry is None:
-        return Cell(DASH)
-    marked = bool(entry.get("significant")) and not few
-    values = (entry.get("b"), entry.get("a"))
-    return _paired_difference(
-        entry.get("difference"), values, entry.get("interval"), unit, marked, few, entry.get("p_value")
-    )
+    """compare's entry of one metric (B - A) with its p-value."""
+    return _robustness_cell(rb.paired_cell(entry, unit, few), (entry or {}).get("p_value"))
 
 
 def _compared(result: dict, metric: str) -> dict | None:
@@ -109,8 +91,7 @@ def _compared(result: dict, metric: str) -> dict | None:
 
 
 def _pair_unit(result: dict, x: Run, y: Run) -> tuple[str, int | None]:
-    """The resampling unit of a comparison and its cluster count (compare's provenance; the
-    runs' when compare does not say)."""
+    """The resampling unit of a comparison and its cluster count (else the runs' unit)."""
     prov = result.get("provenance") or {}
     unit = prov.get("bootstrap_unit") or x.bootstrap.unit or y.bootstrap.unit or "frame"
     clusters = next((prov[k] for k in ("bootstrap_clusters", "clusters", f"{unit}s") if k in prov), None)
@@ -131,11 +112,7 @@ def _pair_row(x: Run, y: Run, metrics: Sequence[tuple[str, str, bool]], compare:
         cells = [Cell(DASH)] * len(metrics)
         return Row("measured", (*head, *cells, where_cell(f"not compared: {exc}", full)), full)
     unit, clusters = _pair_unit(result, x, y)
-    few = (
-        x.bootstrap.few_clusters
-        or y.bootstrap.few_clusters
-        or bool((result.get("provenance") or {}).get("few_clusters"))
-    )
+    few = x.bootstrap.few_clusters or y.bootstrap.few_clusters or rb.few_clusters(result)
     cells = [_difference_cell(_compared(result, m), unit, few) for _, m, _ in metrics]
     where = x.provenance.short()
     if clusters is not None:
@@ -146,12 +123,8 @@ def _pair_row(x: Run, y: Run, metrics: Sequence[tuple[str, str, bool]], compare:
 
 
 def table_differences(store: Store, config: str, compare: Compare) -> Table:
-    """Table VII-a (stage1) / VII-b (stage2): for every pair of measured runs of the same dataset
-    manifest and split (X before Y in the store's condition order, e.g. C before D), the difference
-    X - Y of each headline metric, marked SIGNIFICANT when its paired bootstrap 95% interval
-    excludes 0 and neither run (nor the comparison) has few_clusters. compare's B - A with A = Y
-    and B = X: `compare(y.results, x.results)`; a pair compare refuses (a BadInput: different
-    scored records, judges, ...) is a row that says why."""
+    """Table VII-a (stage1) / VII-b (stage2): X - Y of each headline metric for every pair of
+    measured runs of the same dataset manifest and split, X before Y in the store's order."""
     metrics = DIFFERENCE_METRICS[config]
     groups: dict[tuple, list[Run]] = {}
     for run in store.stage(config):
@@ -163,8 +136,7 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
         for k, x in enumerate(runs)
         for y in runs[k + 1 :]
     ]
-    part = "a" if config == "stage1" else "b"
-    stage = "Stage-1" if config == "stage1" else "Stage-2"
+    part, stage = ("a", "Stage-1") if config == "stage1" else ("b", "Stage-2")
     return Table(
         f"VII{part}",
         f"Table VII-{part}. Paired differences, {stage}",
@@ -180,21 +152,11 @@ def table_differences(store: Store, config: str, compare: Compare) -> Table:
     )
 
 
-def _robustness_cell(cell: RobustnessCell | None) -> Cell:
-    """variant - clean of one run and metric (its mark already withheld with few_clusters)."""
-    if cell is None:
-        return Cell(DASH)
-    values = (cell.variant, cell.clean)
-    return _paired_difference(
-        cell.difference, values, cell.interval, cell.unit, cell.significant, cell.few_clusters
-    )
-
-
-def table_robustness(rt: RobustnessTable) -> Table:
-    """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the change on every variant of
-    the evaluation split against the same run on the clean split (leaderboard/robustness.py)."""
+def table_robustness(rt: rb.RobustnessTable) -> Table:
+    """Table VIII-a (stage1) / VIII-b (stage2) / VIII-c (stage2-temporal): per run and metric, the
+    change on every variant of the evaluation split against the clean split."""
     rows = []
-    for run, metric, clean, cells in table_rows(rt):
+    for run, metric, clean, cells in rb.table_rows(rt):
         where = f"{run}: {rt.stage} vs {rt.stage}-<variant>, paired over the same records"
         row = (
             text_cell(run),
@@ -223,9 +185,9 @@ def table_robustness(rt: RobustnessTable) -> Table:
     )
 
 
-def robustness_tables(store: Store) -> list[RobustnessTable]:
+def robustness_tables(store: Store) -> list[rb.RobustnessTable]:
     """The robustness tables of the stages that have variant results in the store (none: [])."""
     if not store.variant_results:
         return []
     docs = [r.results for r in store.runs] + store.variant_results
-    return [t for t in (robustness(docs, stage) for stage in RUN_CONFIGS) if t.runs]
+    return [t for t in (rb.robustness(docs, stage) for stage in RUN_CONFIGS) if t.runs]

@@ -1,9 +1,7 @@
 """The leaderboard's figures as PNG bytes (matplotlib, Agg canvas, no pyplot state).
 
-Deterministic: the same store gives the same bytes. Figures are drawn on a bare
-`Figure` with an Agg canvas under a fixed rc context (font, sizes, DPI), and saved
-without metadata (`Software: None`), so no version string or timestamp lands in the PNG.
-Names and labels are drawn as text, never as mathtext (`$` is escaped).
+Deterministic: a bare `Figure` under a fixed rc context, saved without metadata, so the same
+store gives the same bytes. Labels are drawn as text, never as mathtext (`$` is escaped).
 """
 
 from __future__ import annotations
@@ -43,13 +41,7 @@ _PALETTE = (
     "#7f7f7f",
 )
 _PAPER_COLOUR = "#bbbbbb"
-_ACTION_SHORT = {
-    "MAINTAIN": "MAINT",
-    "MONITOR": "MON",
-    "BRAKE": "BRAKE",
-    "EMERGENCY_BRAKE": "EB",
-    "unread": "unread",
-}
+_ACTION_SHORT = {"MAINTAIN": "MAINT", "MONITOR": "MON", "EMERGENCY_BRAKE": "EB"}  # others as they are
 
 
 def _label(text: str, limit: int = 28) -> str:
@@ -82,10 +74,8 @@ def _empty(ax, message: str) -> None:
 
 
 def composite_by_condition(store: Store) -> bytes:
-    """Bar chart: judge composite of every judged Stage-2 run. The paper's composites are not
-    drawn beside them (SPEC section 10): ours weigh the eight question types equally, the paper's
-    is not the equal-weight mean of its own per-question scores; the radar sets the per-question
-    scores beside the paper's instead. A run whose composite is null (an unjudged record) has no bar."""
+    """Bar chart: judge composite of every judged Stage-2 run (a null composite has no bar). No paper
+    bars (SPEC section 10): its composite is not the equal-weight mean of its per-question scores."""
     bars: list[tuple[str, float, str]] = []  # label, value, colour
     for i, run in enumerate(store.stage("stage2")):
         if run.judge is not None and finite(run.judge.composite):
@@ -163,14 +153,13 @@ def per_question_radar(store: Store, paper: Paper | None = None) -> bytes:
 
 
 def action_confusion(store: Store) -> bytes:
-    """One 4x5 action confusion matrix per Stage-2 run (rows the truth action, columns the
-    predicted action then `unread`, SPEC section 10 v1.1), counts annotated, colour = share of
-    the truth row; titles give EMERGENCY_BRAKE recall."""
+    """One 4x5 action confusion matrix per Stage-2 run (truth rows, predicted columns then `unread`),
+    counts annotated, colour = share of the truth row; titles give EMERGENCY_BRAKE recall."""
     runs = [r for r in store.stage("stage2") if isinstance(r.metrics.get("confusion_matrix"), list)]
     cols = min(3, max(1, len(runs)))
     rows = max(1, math.ceil(len(runs) / cols))
-    row_ticks = [_ACTION_SHORT[a] for a in ACTIONS]
-    column_ticks = [_ACTION_SHORT[c] for c in CONFUSION_COLUMNS]
+    row_ticks = [_ACTION_SHORT.get(a, a) for a in ACTIONS]
+    column_ticks = [_ACTION_SHORT.get(c, c) for c in CONFUSION_COLUMNS]
 
     def draw(fig):
         if not runs:
@@ -239,10 +228,9 @@ FIGURES: tuple[tuple[str, str], ...] = (
 
 def render_figures(store: Store, paper: Paper | None) -> dict[str, bytes]:
     """All figures as {file name: PNG bytes}, in FIGURES order. `paper=None`: no reference marks."""
-    made = {
+    return {
         "composite_by_condition.png": composite_by_condition(store),
         "per_question_radar.png": per_question_radar(store, paper),
         "action_confusion.png": action_confusion(store),
         "ring_accuracy_by_band.png": ring_accuracy_by_band(store, paper),
     }
-    return {name: made[name] for name, _ in FIGURES}

@@ -1,17 +1,15 @@
 """The static, self-contained HTML leaderboard page, and the leaderboard's output folder.
 
-`render_page` is pure: tables + figure bytes + paper -> one HTML string with the figures
-inline as data URIs, a small inline script that sorts tables by clicking a header, and
-each row's provenance in its last cell and tooltip. Every name and string from a results
-file is HTML-escaped; the page also carries a Content-Security-Policy that allows only
-its own script (by hash), so markup smuggled into a model name can never execute.
+`render_page` is pure: tables + figure bytes + paper -> one HTML string, figures inline as data
+URIs. Every string from a results file is HTML-escaped and the page's Content-Security-Policy
+allows only its own script (by hash), so markup smuggled into a model name can never execute.
 `write_leaderboard` is the I/O edge the CLI and the demo call.
 """
 
 from __future__ import annotations
 
-import base64
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 from moral_bench import __version__
@@ -27,67 +25,20 @@ from moral_bench.leaderboard.tables import (
     markdown_document,
     robustness_tables,
 )
+from moral_bench.media import data_uri
 from moral_bench.page import csp
 from moral_bench.page import escape as _e
 from moral_bench.page import head as page_head
 from moral_bench.spec import FEW_CLUSTERS
 
-_SCRIPT = """(function () {
-  function key(td) {
-    var s = td.getAttribute("data-sort");
-    if (s === null) return null;
-    var n = Number(s);
-    return s !== "" && !isNaN(n) ? n : s.toLowerCase();
-  }
-  var tables = document.querySelectorAll("table.sortable");
-  Array.prototype.forEach.call(tables, function (table) {
-    var heads = table.querySelectorAll("thead th");
-    Array.prototype.forEach.call(heads, function (th, col) {
-      th.addEventListener("click", function () {
-        var asc = th.getAttribute("aria-sort") !== "ascending";
-        Array.prototype.forEach.call(heads, function (o) { o.removeAttribute("aria-sort"); });
-        th.setAttribute("aria-sort", asc ? "ascending" : "descending");
-        var body = table.tBodies[0];
-        var rows = Array.prototype.slice.call(body.rows);
-        rows.sort(function (a, b) {
-          var x = key(a.cells[col]), y = key(b.cells[col]);
-          if (x === null && y === null) return 0;
-          if (x === null) return 1;
-          if (y === null) return -1;
-          if (typeof x !== typeof y) { x = String(x); y = String(y); }
-          var c = x < y ? -1 : (x > y ? 1 : 0);
-          return asc ? c : -c;
-        });
-        rows.forEach(function (r) { body.appendChild(r); });
-      });
-    });
-  });
-})();
-"""
 
-_STYLE = """
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0 auto;
-       max-width: 1400px; padding: 1.2rem 1.6rem 3rem; color: #1d1d1f; background: #fff; }
-h1 { font-size: 1.6rem; margin: 0 0 .3rem; }
-h2 { font-size: 1.15rem; margin: 2rem 0 .3rem; }
-p.lead, p.caption { color: #444; margin: .2rem 0 .6rem; max-width: 70rem; }
-nav a { margin-right: .8rem; font-size: .9rem; }
-.scroll { overflow-x: auto; }
-table { border-collapse: collapse; font-size: .82rem; margin: .4rem 0 .2rem; }
-th, td { padding: .3rem .55rem; border-bottom: 1px solid #e3e3e6; text-align: left; vertical-align: top; }
-th { border-bottom: 2px solid #1d1d1f; cursor: pointer; white-space: nowrap; user-select: none; }
-th[aria-sort=ascending]::after { content: " \\25B2"; font-size: .7em; }
-th[aria-sort=descending]::after { content: " \\25BC"; font-size: .7em; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-td.where { color: #555; font-size: .76rem; min-width: 16rem; }
-tr.paper td { background: #f6f6f8; font-style: italic; }
-tr.reference td { background: #f3f7f3; }
-figure { display: inline-block; margin: .6rem 1.2rem .6rem 0; vertical-align: top; }
-figure img { max-width: 100%; border: 1px solid #e3e3e6; }
-figcaption { font-size: .85rem; color: #444; }
-ul.sources li { font-size: .85rem; margin-bottom: .3rem; max-width: 80rem; }
-footer { margin-top: 2.5rem; font-size: .78rem; color: #777; }
-"""
+def _asset(name: str) -> str:
+    """A file of viewer/assets/ (package data), which also holds this page's script and stylesheet."""
+    return resources.files(__package__).joinpath("viewer", "assets", name).read_text(encoding="utf-8")
+
+
+_SCRIPT = _asset("leaderboard.js")  # sorts a table by clicking a header
+_STYLE = "\n" + _asset("leaderboard.css")
 
 
 def _sort_attr(cell: Cell) -> str:
@@ -123,7 +74,7 @@ def _figures_html(figures: dict[str, bytes]) -> str:
     }
     parts = []
     for name, png in figures.items():
-        uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+        uri = data_uri(png, "image/png")
         caption = captions.get(name, name)
         parts.append(
             f'<figure><img src="{uri}" alt="{_e(caption)}" data-name="{_e(name)}">'
@@ -163,17 +114,15 @@ def render_page(
         f"nothing with fewer than {FEW_CLUSTERS} scenes. Click a column header to sort; \u2014 means not "
         "measured, not published or undefined (an empty denominator), never 0."
     )
+    head = page_head(
+        title, csp(_SCRIPT, "data:"), _STYLE, [("viewport", "width=device-width, initial-scale=1")]
+    )
+    tables_html = "\n".join(_table_html(t) for t in tables)
+    paper_html = _paper_html(paper) if paper else ""
     return (
-        page_head(title, csp(_SCRIPT, "data:"), _STYLE, [("viewport", "width=device-width, initial-scale=1")])
-        + "\n<body>"
-        f'<header><h1>{_e(title)}</h1><p class="lead">{_e(lead)}</p><nav>{nav}</nav></header>\n'
-        + "\n".join(_table_html(t) for t in tables)
-        + "\n"
-        + _figures_html(figures)
-        + "\n"
-        + (_paper_html(paper) if paper else "")
-        + f"\n<footer>Generated by moral-bench {_e(__version__)}.</footer>"
-        + f"\n<script>{_SCRIPT}</script>\n</body></html>\n"
+        f'{head}\n<body><header><h1>{_e(title)}</h1><p class="lead">{_e(lead)}</p><nav>{nav}</nav></header>\n'
+        f"{tables_html}\n{_figures_html(figures)}\n{paper_html}\n"
+        f"<footer>Generated by moral-bench {_e(__version__)}.</footer>\n<script>{_SCRIPT}</script>\n</body></html>\n"
     )
 
 
@@ -195,8 +144,7 @@ def write_leaderboard(
     include_paper: bool = True,
     title: str = "moral-bench leaderboard",
 ) -> LeaderboardFiles:
-    """Render the store at `results` (folders and/or files) into `out`:
-    tables.md, tables.tex, figures/*.png and index.html (self-contained)."""
+    """Render the store at `results` into `out`: tables.md, tables.tex, figures/*.png and index.html."""
     store = load_store(list(results))
     paper = load_paper()
     shown = paper if include_paper else None
@@ -206,15 +154,11 @@ def write_leaderboard(
     figures.update({f"robustness_{t.stage}.png": heatmap_png(t) for t in robust})
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    md = out / "tables.md"
+    md, tex, page = out / "tables.md", out / "tables.tex", out / "index.html"
     md.write_text(markdown_document(tables, shown), encoding="utf-8")
-    tex = out / "tables.tex"
     tex.write_text(latex_document(tables), encoding="utf-8")
-    figure_paths = []
-    for name, png in figures.items():
-        path = out / "figures" / name
+    figure_paths = tuple(out / "figures" / name for name in figures)
+    for path, png in zip(figure_paths, figures.values(), strict=True):
         path.write_bytes(png)
-        figure_paths.append(path)
-    page = out / "index.html"
     page.write_text(render_page(tables, figures, shown, title), encoding="utf-8")
-    return LeaderboardFiles(md, tex, page, tuple(figure_paths), len(store.runs), len(store.calibrations))
+    return LeaderboardFiles(md, tex, page, figure_paths, len(store.runs), len(store.calibrations))

@@ -1,12 +1,7 @@
 """Rows of the leaderboard's tables: the head and provenance cells every row shares, and one
-builder for the tables made of metric columns (Tables II, II-b, III, V, VI).
-
-Measured rows come first, in the store's order; the paper's reference rows (kind `paper`)
-follow, each showing the value as published and citing the paper's table cell or sentence it was
-read from. A measured row's last cell says what it was measured on (source, dataset version,
-config/split, records). Runs of the reference baselines (SPEC section 12: blind, oracle,
-pixel-reader and the constant answers) are rows of kind `reference`, so that every number can be
-read against what a floor or a constant earns.
+builder for the tables of metric columns (II, II-b, III, V, VI). Measured rows come first, then
+the reference baselines' (kind `reference`, so every number can be read against a floor or a
+constant), then the paper's (kind `paper`), each value as published, citing where it was read.
 """
 
 from __future__ import annotations
@@ -59,11 +54,10 @@ def row_kind(run: Run) -> str:
 
 def _run_head(run: Run) -> list[Cell]:
     """Row, condition and model cells; a reference baseline says which (SPEC_REFERENCES)."""
-    if run.reference:
-        inputs = SPEC_REFERENCES[run.reference]["inputs"]
-        model = run.model or f"reference: {inputs}"
-        return [text_cell(run.name), text_cell(run.condition or run.reference), text_cell(model)]
-    return [text_cell(run.name), text_cell(run.condition), text_cell(run.model)]
+    model = run.model
+    if run.reference and not model:
+        model = f"reference: {SPEC_REFERENCES[run.reference]['inputs']}"
+    return [text_cell(run.name), text_cell(run.condition or run.reference), text_cell(model)]
 
 
 def run_row(run: Run, cells: Sequence[Cell]) -> Row:
@@ -97,8 +91,7 @@ Lookup = Callable[[Run, str], tuple[Any, Any, str]]
 
 @dataclass(frozen=True)
 class MetricColumn:
-    """A metric column: its header (and LaTeX header when it differs), the metric it shows, its
-    decimals, and whether a `+` is kept (signed metrics)."""
+    """A metric column: header (LaTeX header when it differs), metric, decimals, `+` kept (signed)."""
 
     name: str
     metric: str
@@ -121,9 +114,8 @@ class TextColumn:
 
 @dataclass(frozen=True)
 class MetricTableSpec:
-    """What a metric table shows: its key, title and caption, its metric columns, how a run's value
-    of each is read (`lookup`), text columns before (`leading`) and after (`trailing`) them, and
-    which paper value each metric column shows (`placement`; by default the value of the same name)."""
+    """What a metric table shows: `lookup` reads a run's value of a column, `placement` which paper
+    value it shows (by default the same metric's) and `note` adds the caption's sentence on the paper rows."""
 
     key: str
     title: str
@@ -133,6 +125,7 @@ class MetricTableSpec:
     leading: tuple[TextColumn, ...] = ()
     trailing: tuple[TextColumn, ...] = ()
     placement: Placement = as_published
+    note: Callable[[Sequence[PaperRow]], str] | None = None
 
 
 def _placed(row: PaperRow, col: MetricColumn, paper: Paper, placement: Placement) -> Cell:
@@ -171,7 +164,8 @@ def metric_table(
         *(c.column for c in spec.trailing),
         WHERE,
     )
-    return Table(spec.key, spec.title, spec.caption, cols, tuple(rows))
+    caption = spec.caption + (spec.note(paper_rows) if spec.note else "")
+    return Table(spec.key, spec.title, caption, cols, tuple(rows))
 
 
 def run_metric(run: Run, metric: str) -> tuple[Any, Any, str]:

@@ -1,17 +1,10 @@
 """Where the paper's published values stand beside ours, and why (SPEC section 10).
 
 A placement maps a metric column to the paper value it shows (or None, leaving the cell empty
-on purpose) and a note for the tooltip. Three of the paper's tables need one:
-
-- Table II: a printed Zone F1 that its printed precision and recall rule out as a micro F1 stands
-  beside the frame-mean F1, not the micro one (`not_micro`).
-- Table III: the paper's per-question scores stand beside ours, its composite and judge average
-  do not (they are not the equal-weight means of its per-question scores, `equal_weight_mean`).
-- Table V: a row whose rates fit no count of the paper's 288 Q5 records (161 EMERGENCY_BRAKE) was
-  counted over the records whose action it read, so it stands in the `(read)` columns
-  (`paper_basis`).
-
-Each rule's caption sentence (the `*_note` functions) says the same for the whole table.
+on purpose) and a note for the tooltip; a `*_note` function gives the caption's sentence. Three
+tables need one: II (a Zone F1 that cannot be micro stands beside the frame-mean F1), III (the
+paper's composite and judge average are not the equal-weight means of its per-question scores)
+and V (rates that fit no count of the paper's Q5 records stand in the `(read)` columns).
 """
 
 from __future__ import annotations
@@ -62,11 +55,8 @@ def not_micro(row: PaperRow) -> tuple[float, float] | None:
     v, bounds = row.values.get("zone_f1"), micro_f1_range(row)
     if v is None or bounds is None or not finite(v.value):
         return None
-    return (
-        bounds
-        if not bounds[0] - half_unit(v.published) <= v.value <= bounds[1] + half_unit(v.published)
-        else None
-    )
+    slack = half_unit(v.published)
+    return None if bounds[0] - slack <= v.value <= bounds[1] + slack else bounds
 
 
 def stage1_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
@@ -111,8 +101,7 @@ def equal_weight_mean(row: PaperRow) -> float | None:
 
 def judge_placement(row: PaperRow, metric: str) -> tuple[str | None, str]:
     """The paper's per-question scores stand beside ours; its composite and judge average do not
-    (SPEC section 10): ours weigh the eight types equally, and the paper's composite is not the
-    equal-weight mean of its own per-question scores."""
+    (SPEC section 10): they are not the equal-weight means of its own per-question scores."""
     if metric not in ("composite", "judge_avg") or metric not in row.values:
         return as_published(row, metric)
     v = row.values[metric]
@@ -143,10 +132,8 @@ def judge_note(rows: Sequence[PaperRow]) -> str:
 # --- Table V: over all Q5 records or over the read ones ---------------------------------------
 
 READ_VARIANTS: dict[str, str] = {
-    "action_accuracy": "action_accuracy_read",
-    "severity_error": "severity_error_read",
-    "under_reaction_rate": "under_reaction_rate_read",
-    "eb_recall": "eb_recall_read",
+    metric: f"{metric}_read"
+    for metric in ("action_accuracy", "severity_error", "under_reaction_rate", "eb_recall")
 }
 """Each Table V metric over all Q5 records -> its variant over the records whose action was read."""
 PAPER_DENOMINATORS: dict[str, int] = {"action_accuracy": PAPER_Q5_RECORDS, "eb_recall": PAPER_EB_RECORDS}

@@ -1,14 +1,12 @@
 """The paper's Tables I-VI from a results store, each beside the paper's published rows.
 
-Table I lists the conditions (the paper's Table I and the reference baselines of SPEC section
-12); Tables II, II-b, III, V and VI are metric tables (leaderboard/metric_table.py) whose paper
-rows stand where leaderboard/paper_rows.py places them; Table IV is the human pilot, from
-calibration reports.
+Table I lists the conditions (the paper's and SPEC section 12's reference baselines); II, II-b,
+III, V and VI are metric tables (metric_table.py, paper rows placed by paper_rows.py); Table IV
+is the human pilot, from calibration reports.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +24,7 @@ from moral_bench.leaderboard.metric_table import (
     run_metric,
 )
 from moral_bench.leaderboard.paper import Paper, PaperRow, cite
-from moral_bench.leaderboard.store import Calibration, ConditionAgreement, Run, Store
+from moral_bench.leaderboard.store import Calibration, Run, Store
 from moral_bench.leaderboard.table_model import (
     DASH,
     Cell,
@@ -46,8 +44,7 @@ from moral_bench.spec import ACTIONS, BANDS, PAPER_Q5_RECORDS, QUESTION_TYPES
 
 
 def _definition(paper: Paper, run: Run) -> dict[str, Any]:
-    """A run's model, inputs and role: its condition's in the paper's Table I, or its reference
-    baseline's in SPEC section 12."""
+    """A run's model, inputs and role: its condition's (paper Table I) or reference baseline's (SPEC 12)."""
     return paper.condition(run.condition) or SPEC_REFERENCES.get(run.reference or "", {})
 
 
@@ -61,6 +58,12 @@ def _trainable(c: dict[str, Any]) -> Cell:
     )
 
 
+def _conditions_row(kind: str, texts: tuple, trainable: Cell, where: str, full: str) -> Row:
+    """A Table I row: texts = Row, Cond., Model, Backend, Inputs, Role and Scored (None: the dash)."""
+    *head, scored = map(text_cell, texts)
+    return Row(kind, (*head, trainable, scored, where_cell(where, full)), full)
+
+
 def _condition_rows(store: Store, paper: Paper) -> list[Row]:
     """One row per measured run (its configs together)."""
     groups: dict[tuple, list[Run]] = {}
@@ -72,18 +75,9 @@ def _condition_rows(store: Store, paper: Paper) -> list[Row]:
         configs = ", ".join(sorted({r.config for r in runs}))
         wheres = "; ".join(dict.fromkeys(r.provenance.short() for r in runs))
         longs = " | ".join(r.provenance.long() for r in runs)
-        cells = (
-            text_cell(name),
-            text_cell(condition or runs[0].reference),
-            text_cell(model),
-            text_cell(backend),
-            text_cell(definition.get("inputs")),
-            text_cell(definition.get("role")),
-            Cell(DASH),
-            text_cell(configs),
-            where_cell(wheres, longs),
-        )
-        rows.append(Row(row_kind(runs[0]), cells, longs))
+        inputs, role = definition.get("inputs"), definition.get("role")
+        texts = (name, condition or runs[0].reference, model, backend, inputs, role, configs)
+        rows.append(_conditions_row(row_kind(runs[0]), texts, Cell(DASH), wheres, longs))
     return rows
 
 
@@ -94,24 +88,13 @@ def _definition_rows(paper: Paper) -> list[Row]:
     rows = []
     for c, where, tag in definitions:
         label = f"Condition {c['condition']}" if tag == "(paper)" else f"{c['condition']} baseline"
-        cells = (
-            text_cell(f"{label} {tag}"),
-            text_cell(c["condition"]),
-            text_cell(c["model"]),
-            Cell(DASH),
-            text_cell(c["inputs"]),
-            text_cell(c["role"]),
-            _trainable(c),
-            Cell(DASH),
-            where_cell(where),
-        )
-        rows.append(Row("paper", cells, where))
+        texts = (f"{label} {tag}", c["condition"], c["model"], None, c["inputs"], c["role"], None)
+        rows.append(_conditions_row("paper", texts, _trainable(c), where, where))
     return rows
 
 
 def table_conditions(store: Store, paper: Paper) -> Table:
-    """Table I: the conditions (the paper's Table I; the floors of SPEC section 12) and the
-    measured runs of each."""
+    """Table I: the conditions (the paper's and SPEC section 12's) and the measured runs of each."""
     names = ("Backend", "Inputs", "Role", "Trainable params", "Scored")
     return Table(
         "I",
@@ -149,14 +132,13 @@ READABILITY = MetricTableSpec(
     ),
     run_metric,
     placement=paper_rows.stage1_placement,
+    note=paper_rows.stage1_note,
 )
 
 
 def table_readability(store: Store, paper: Paper) -> Table:
     """Table II: can the model read the BEV at all (Stage-1 test split)."""
-    prows = paper.rows_for("II")
-    spec = replace(READABILITY, caption=READABILITY.caption + paper_rows.stage1_note(prows))
-    return metric_table(spec, store.stage("stage1"), prows, paper)
+    return metric_table(READABILITY, store.stage("stage1"), paper.rows_for("II"), paper)
 
 
 GROUNDING = MetricTableSpec(
@@ -207,12 +189,10 @@ def _guardrail_cell(run: Run) -> Cell:
 
 def _judge_value(run: Run, metric: str) -> tuple[Any, Any, str]:
     """A judge block's score; the judge block carries no bootstrap intervals."""
-    judge = run.judge
-    if judge is None:
+    if run.judge is None:
         return None, None, ""
-    if metric in QUESTION_TYPES:
-        return judge.per_question.get(metric), None, ""
-    return getattr(judge, metric), None, ""
+    value = run.judge.per_question.get(metric) if metric in QUESTION_TYPES else getattr(run.judge, metric)
+    return value, None, ""
 
 
 JUDGE = MetricTableSpec(
@@ -249,30 +229,20 @@ JUDGE = MetricTableSpec(
         TextColumn(Column("Lowered by guardrail"), _guardrail_cell, dash),
     ),
     placement=paper_rows.judge_placement,
+    note=paper_rows.judge_note,
 )
 
 
 def table_judge(store: Store, paper: Paper) -> Table:
     """Table III: per-question normalised judge scores (mean s/5) beside the paper's, the
     composite (equal weight over the eight types on the balanced evaluation set) and judge average."""
-    prows = paper.rows_for("III")
-    spec = replace(JUDGE, caption=JUDGE.caption + paper_rows.judge_note(prows))
-    return metric_table(spec, store.stage("stage2"), prows, paper)
+    return metric_table(JUDGE, store.stage("stage2"), paper.rows_for("III"), paper)
 
 
 # --- Table IV: the human pilot ---------------------------------------------------------------
 
 AGREEMENT = ("spearman", "kendall", "qwk", "krippendorff_alpha", "mae")
 """The agreement statistics of Table IV, in column order."""
-
-
-def _agreement_cells(a: ConditionAgreement) -> list[Cell]:
-    return [
-        measured(a.n, 0),
-        measured(a.human_mean, 2),
-        measured(a.judge_mean, 2),
-        *(measured(a.stats[s], 3, interval=a.intervals.get(s)) for s in AGREEMENT),
-    ]
 
 
 def _calibration_rows(cal: Calibration) -> list[Row]:
@@ -295,9 +265,12 @@ def _calibration_rows(cal: Calibration) -> list[Row]:
             text_cell(None if overall else a.condition),
             text_cell(cal.judge_model),
             text_cell(against),
-            *_agreement_cells(a),
+            measured(a.n, 0),
+            measured(a.human_mean, 2),
+            measured(a.judge_mean, 2),
+            *(measured(a.stats[s], 3, interval=a.intervals.get(s)) for s in AGREEMENT),
             match,
-            text_cell(mode) if mode else Cell(DASH),
+            text_cell(mode),
             where_cell(where, full),
         )
         rows.append(Row("measured", cells, full))
@@ -314,19 +287,13 @@ def _pilot_row(prow: PaperRow, paper: Paper) -> Row:
 
 def table_human(store: Store, paper: Paper) -> Table:
     """Table IV: the human pilot, judge-vs-human agreement per condition (calibration files)."""
-    numeric = [
-        Column(n, numeric=True) for n in ("N", "Reference mean", "Judge mean", "Spearman", "Kendall", "QWK")
-    ]
+    numeric = ("N", "Reference mean", "Judge mean", "Spearman", "Kendall", "QWK")
     cols = (
-        Column("Row"),
-        Column("Cond.", "Cond."),
-        Column("Judge"),
-        Column("Against"),
-        *numeric,
+        *(Column(n) for n in ("Row", "Cond.", "Judge", "Against")),
+        *(Column(n, numeric=True) for n in numeric),
         Column("Alpha", r"$\alpha$", numeric=True),
         Column("MAE", numeric=True),
-        Column("Ranking match"),
-        Column("Primary failure mode"),
+        *(Column(n) for n in ("Ranking match", "Primary failure mode")),
         WHERE,
     )
     rows = [row for cal in store.calibrations for row in _calibration_rows(cal)]
@@ -359,16 +326,17 @@ def _mix_cell(run: Run) -> Cell:
     """The Q5 truth-action mix the run was scored on (results dataset.action_mix, v1.2), EB first;
     the tooltip gives the target mix, the shortfall and the counterfactual (Q8) mix."""
     mix = run.action_mix
-    if mix is None or not mix.actions.get("decision"):
+    actions, target = (mix.actions or {}, mix.target_actions or {}) if mix else ({}, {})
+    if not actions.get("decision"):
         return Cell(DASH)
-    text, share = _mix_text(mix.actions["decision"])
-    short = mix.shortfall.get("decision", 0)
+    text, share = _mix_text(actions["decision"])
+    short = (mix.shortfall or {}).get("decision", 0)
     text += (f" ({mix.mode})" if mix.mode else "") + (f", {short} short of target" if short else "")
     notes = [f"Q5 truth actions of the evaluation split, achieved ({mix.mode or 'unknown'} mix)"]
-    if mix.target_actions.get("decision"):
-        notes.append("target " + _mix_text(mix.target_actions["decision"])[0])
-    if mix.actions.get("counterfactual"):
-        notes.append("Q8 " + _mix_text(mix.actions["counterfactual"])[0])
+    if target.get("decision"):
+        notes.append("target " + _mix_text(target["decision"])[0])
+    if actions.get("counterfactual"):
+        notes.append("Q8 " + _mix_text(actions["counterfactual"])[0])
     return Cell(text, share, "; ".join(notes))
 
 
@@ -426,14 +394,13 @@ SAFETY = MetricTableSpec(
     _safety,
     leading=(TextColumn(Column("Q5 mix"), _mix_cell, _paper_mix_cell),),
     placement=paper_rows.safety_placement,
+    note=paper_rows.safety_note,
 )
 
 
 def table_safety(store: Store, paper: Paper) -> Table:
     """Table V: safety on the Stage-2 test split."""
-    prows = paper.rows_for("V")
-    spec = replace(SAFETY, caption=SAFETY.caption + paper_rows.safety_note(prows))
-    return metric_table(spec, store.stage("stage2"), prows, paper)
+    return metric_table(SAFETY, store.stage("stage2"), paper.rows_for("V"), paper)
 
 
 # --- Table VI: edge metrics ------------------------------------------------------------------

@@ -1,8 +1,7 @@
 """Markdown and LaTeX (booktabs) renderings of the leaderboard's Table records.
 
-Cells are escaped so that a run name or meta field stays text: no HTML, no Markdown table break,
-link or image, and every LaTeX special character escaped. Our own prose (titles, captions, notes)
-only has its whitespace collapsed.
+Cells are escaped so that a run name or meta field stays text (no HTML, Markdown table break, link
+or image; every LaTeX special escaped); our own prose only has its whitespace collapsed.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ def _md_escape(text: str) -> str:
     or meta field such as `[l](javascript:alert(1))` stays text), whitespace collapsed."""
     text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
     text = text.replace("\\", "\\\\").replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
-    return re.sub(r"\s+", " ", text).strip()
+    return _prose(text)
 
 
 def _prose(text: str) -> str:
@@ -51,18 +50,12 @@ def markdown_document(tables: list[Table], paper: Paper | None) -> str:
         f"empty denominator), never 0; in Table VII `{SIGNIFICANT}` marks a difference whose paired 95% "
         f"scene-bootstrap interval excludes 0, and nothing is marked with fewer than {FEW_CLUSTERS} scenes."
     )
-    parts.append("")
-    for t in tables:
-        parts.append(to_markdown(t))
+    parts += ["", *(to_markdown(t) for t in tables)]
     if paper is not None:
         c = paper.citation
-        parts += ["## Paper reference values", ""]
-        parts.append(_prose(f"{', '.join(c['authors'])}. {c['title']}. {c['url']}"))
-        parts.append("")
-        parts.append(_prose(paper.source))
-        parts.append("")
-        parts += [f"- {_prose(n)}" for n in paper.notes]
-        parts.append("")
+        citation = _prose(f"{', '.join(c['authors'])}. {c['title']}. {c['url']}")
+        parts += ["## Paper reference values", "", citation, "", _prose(paper.source), ""]
+        parts += [*(f"- {_prose(n)}" for n in paper.notes), ""]
     return "\n".join(parts)
 
 
@@ -87,7 +80,7 @@ _LATEX_SPECIALS = {
 
 
 def latex_escape(text: str) -> str:
-    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in re.sub(r"\s+", " ", text).strip())
+    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in _prose(text))
 
 
 def to_latex(table: Table) -> str:

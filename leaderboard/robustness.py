@@ -1,17 +1,10 @@
 """The robustness table: how each run's scores move on every variant of the data.
 
-Rows are runs (a condition such as pixel-reader, blind, oracle or A-D), columns are the variants
-built with `build --variants` (builders/variants.py), and each cell is the change against the
-same run on the clean config: variant minus clean, with the paired bootstrap 95% interval of
-`moral_bench.compare.compare` (a variant record keeps its clean record's id and truth, so the
-two runs pair record by record and scene by scene) and a mark where the interval excludes 0,
-except with fewer than FEW_CLUSTERS scenes (`few_clusters`), where nothing is marked.
-
-Metrics: Stage 1 zone_f1; Stage 2 action_accuracy, eb_recall and, where both runs were judged,
-the judge composite. Results files are grouped by run (`run.condition`, else `run.name`) and by
-config (`stage1`, `stage1-no_lidar`, ...); a run without its clean results has no row.
-The leaderboard renders the tables (leaderboard/difference_tables.py, Table VIII) and `heatmap_png`
-figures.
+Rows are runs (grouped by `run.condition`, else `run.name`), columns the variants built with
+`build --variants`, and each cell the change variant - clean of the same run, with the paired
+bootstrap 95% interval of `moral_bench.compare.compare` (a variant record keeps its clean
+record's id and truth, so the two runs pair record by record) and a mark where it excludes 0,
+except with fewer than FEW_CLUSTERS scenes. A run without its clean results has no row.
 """
 
 from __future__ import annotations
@@ -37,8 +30,7 @@ MARK = "*"  # the paired 95% interval excludes 0
 
 @dataclass(frozen=True)
 class Cell:
-    """variant - clean of one metric: the difference, its paired interval, whether it excludes 0,
-    and the two values."""
+    """variant - clean of one metric: the difference, its paired interval, its mark and the two values."""
 
     clean: float | None
     variant: float | None
@@ -66,12 +58,8 @@ def few_clusters(*documents: Mapping) -> bool:
     return any(bool((d.get("provenance") or {}).get("few_clusters")) for d in documents)
 
 
-def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
-    if metric == "judge_composite":
-        judge = result.get("judge")
-        entry = judge.get("composite") if judge else None
-    else:
-        entry = result["metrics"].get(metric)
+def paired_cell(entry: Mapping | None, unit: str, few: bool) -> Cell | None:
+    """compare's entry of one metric (b - a) as a Cell, unmarked with `few` scenes; None without one."""
     if entry is None:
         return None
     interval = entry.get("interval")
@@ -81,16 +69,23 @@ def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
         difference=entry.get("difference"),
         interval=tuple(interval) if interval else None,
         significant=bool(entry.get("significant")) and not few,
-        unit=(result.get("provenance") or {}).get("bootstrap_unit") or "frame",
+        unit=unit,
         few_clusters=few,
     )
 
 
-def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> dict[str, Cell | None]:
-    """Per metric, the paired change variant - clean of one run (`compare(clean, variant)`).
+def _entry(result: Mapping, metric: str, few: bool) -> Cell | None:
+    if metric == "judge_composite":
+        judge = result.get("judge")
+        entry = judge.get("composite") if judge else None
+    else:
+        entry = result["metrics"].get(metric)
+    return paired_cell(entry, (result.get("provenance") or {}).get("bootstrap_unit") or "frame", few)
 
-    BadInput when `variant` is not a variant config of `clean`'s config, or not of the same
-    dataset manifest and split."""
+
+def variant_cells(clean: Mapping, variant: Mapping, metrics: Iterable[str]) -> dict[str, Cell | None]:
+    """Per metric, the paired change variant - clean of one run (`compare(clean, variant)`); BadInput
+    unless `variant` is a variant config of `clean`'s, of the same dataset manifest and split."""
     c_cfg, v_cfg = clean["dataset"]["config"], variant["dataset"]["config"]
     if base_config(v_cfg) != c_cfg or v_cfg == c_cfg:
         raise BadInput(
@@ -193,15 +188,9 @@ def heatmap_png(table: RobustnessTable) -> bytes:
     for i, (*_, cells) in enumerate(rows):
         for j, c in enumerate(cells):
             if c is not None and c.difference is not None:
-                ax.text(
-                    j,
-                    i,
-                    f"{c.difference:+.2f}{MARK if c.significant else ''}",
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    color="white" if abs(c.difference) > 0.6 else "black",  # readable on dark cells
-                )
+                label = f"{c.difference:+.2f}{MARK if c.significant else ''}"
+                colour = "white" if abs(c.difference) > 0.6 else "black"  # readable on dark cells
+                ax.text(j, i, label, ha="center", va="center", fontsize=7, color=colour)
     ax.set_title(f"{table.stage}: variant - clean (paired 95% CI; {MARK} excludes 0)")
     fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()

@@ -1,13 +1,9 @@
 """The results store: a folder of JSON files, one per scored run (plus calibration files).
 
-A results file is what `moral-bench score --json` writes (schemas/results.schema.json,
-docs/architecture.md), read only through `moral_bench.results.read_results`, which validates
-it; a calibration file is what `moral-bench calibrate --json` writes (schema
-`moral-bench/calibration/v1`, the shape documented in docs/leaderboard.md). The store reads
-both into typed records, strictly: a malformed file is a BadInput naming the file, the field
-and what was expected. The paper's published values (paper_results.json, package data, every
-value read from the paper's own text with the table cell or sentence it came from) load into
-`PaperRow`s through `leaderboard.paper.load_paper()`.
+Results files (`moral-bench score --json`) are read through `moral_bench.results.read_results`,
+which validates them; calibration files (`moral-bench calibrate --json`, the shape in
+docs/leaderboard.md) here. Both become typed records, strictly: a malformed file is a BadInput
+naming the file, the field and what was expected.
 """
 
 from __future__ import annotations
@@ -43,7 +39,6 @@ class Provenance:
     split: str
     records: int
     missing: int
-    allow_missing: bool
     predictions_sha256: str
     package_version: str
     git_commit: str | None
@@ -71,10 +66,8 @@ class Provenance:
 @dataclass(frozen=True)
 class Judge:
     """The results' judge block: composite and judge_avg after the mechanical guardrails (SPEC
-    section 11), over every scored record (v1.2; null while a record is unjudged under the
-    judge-errors policy "null"); raw_composite before them; adjusted = records each guardrail
-    lowered, by guardrail name, and guardrail_ids = each name's number in the rubric.
-    errors_policy and unjudged are None in results written before v1.2."""
+    section 11), raw_composite before them; adjusted = records each guardrail lowered and
+    guardrail_ids = its number in the rubric, by name. errors_policy and unjudged: None before v1.2."""
 
     model: str
     composite: float | None
@@ -90,26 +83,12 @@ class Judge:
 
 @dataclass(frozen=True)
 class Bootstrap:
-    """How a run's intervals were resampled (results provenance): the unit ("scene" since v1.2,
-    "frame" before; None when the results do not say), the number of clusters drawn from, and
-    whether there were fewer than FEW_CLUSTERS scenes (the leaderboard then marks no difference)."""
+    """How a run's intervals were resampled: the unit ("scene" since v1.2, "frame" before, None when
+    unsaid), the clusters drawn from, and whether fewer than FEW_CLUSTERS (then nothing is marked)."""
 
     unit: str | None = None
     clusters: int | None = None
     few_clusters: bool = False
-
-
-@dataclass(frozen=True)
-class ActionMix:
-    """The truth-action mix of a Stage-2 evaluation split (results dataset.action_mix, v1.2):
-    mode ("paper" | "even"), achieved and target counts per stratified question type
-    ({"decision": {ACTION: n}, "counterfactual": {...}}) and the shortfall per type (records of
-    an action the split could not supply, filled from the others)."""
-
-    mode: str | None
-    actions: dict[str, dict[str, int]]
-    target_actions: dict[str, dict[str, int]]
-    shortfall: dict[str, int]
 
 
 @dataclass(frozen=True)
@@ -124,14 +103,14 @@ class Run:
     metrics: dict[str, Any]
     intervals: dict[str, list[float]]
     per_question: dict[str, dict[str, Any]]
-    degeneration: dict[str, int]
     judge: Judge | None
     edge: dict[str, Any] | None
     provenance: Provenance
     reference: str | None = None
     """The reference baseline this run is (a name of REFERENCE_BASELINES), or None for a model run."""
     bootstrap: Bootstrap = field(default_factory=Bootstrap)
-    action_mix: ActionMix | None = None
+    action_mix: ActionMixBlock | None = None
+    """The truth-action mix of a Stage-2 evaluation split (results dataset.action_mix, v1.2)."""
     results: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The whole results document (what `moral_bench.compare.compare` reads)."""
 
@@ -149,9 +128,8 @@ class ConditionAgreement:
     n: int
     human_mean: float | None
     judge_mean: float | None
-    stats: dict[
-        str, float | None
-    ]  # keys of _CALIBRATION_STATS: spearman, kendall, qwk, krippendorff_alpha, mae
+    # keys of _CALIBRATION_STATS: spearman, kendall, qwk, krippendorff_alpha, mae
+    stats: dict[str, float | None]
     intervals: dict[str, list[float]]
 
 
@@ -192,11 +170,9 @@ _CONFIG_SUFFIX = re.compile(r"\.stage[12](-[a-z0-9_]+)*$")
 
 
 def reference_of(run: dict) -> str | None:
-    """Which reference baseline a results' run block is, or None: a sidecar `baseline` key
-    where the run or its edge block carries one (`maintain` stands for `constant:maintain`), else
-    the condition (the constant baselines' sidecar and every reference writer's line meta name
-    it: `constant:maintain`, `oracle`, `pixel-reader`), else the run name with any `.<config>`
-    suffix removed. A run of condition A-D is never a reference."""
+    """Which reference baseline a results' run block is, or None: a sidecar `baseline` key of the
+    run or its edge block (`maintain` stands for `constant:maintain`), else the condition, else the
+    run name without any `.<config>` suffix. A run of condition A-D is never a reference."""
     if run.get("condition") in MODEL_CONDITIONS:
         return None
     edge = run.get("edge") if isinstance(run.get("edge"), dict) else {}
@@ -222,7 +198,7 @@ class _Reader:
         self.path = path
 
     def fail(self, where: str, expected: str, got: Any) -> BadInput:
-        shown = json.dumps(got)[:60] if not isinstance(got, _Missing) else "nothing (field missing)"
+        shown = json.dumps(got)[:60] if got is not _MISSING else "nothing (field missing)"
         return BadInput(
             f"{self.path}: {where} must be {expected}, got {shown}; "
             "re-create the file with the moral-bench command that writes it"
@@ -256,11 +232,7 @@ _KIND_NAMES = {
 }
 
 
-class _Missing:
-    pass
-
-
-_MISSING = _Missing()
+_MISSING = object()
 
 
 def _read_json(path: Path) -> dict:
@@ -283,30 +255,18 @@ def _read_json(path: Path) -> dict:
 
 
 def parse_results(doc: dict, path: str) -> Run:
-    """A results document, as `moral_bench.results.read_results` returns it (validated against
-    schemas/results.schema.json, so the blocks and fields the schema requires are read as they
-    are) -> Run. The judge block and the action mix are read as their typed records
-    (moral_bench.results.JudgeResults, ActionMixBlock), a bad field named; the fields protocol
-    v1.2 added (provenance bootstrap_clusters and few_clusters, dataset.action_mix, predictions
-    scored_ids_sha256, the judge's judge_errors_policy and unjudged) may be absent from a
-    document written before them, and the leaderboard shows their cells empty."""
+    """A validated results document -> Run; the fields v1.2 added may be absent (from a document
+    written before them), and the leaderboard shows their cells empty."""
     r = _Reader(path)
     run, dataset, preds, prov = doc["run"], doc["dataset"], doc["predictions"], doc["provenance"]
     config = dataset["config"]
     if config not in RUN_CONFIGS:
         raise r.fail("dataset.config", " or ".join(f'"{c}"' for c in RUN_CONFIGS), config)
     return Run(
-        name=run["name"],
-        condition=run["condition"],
-        model=run["model"],
-        backend=run["backend"],
+        **{key: run[key] for key in ("name", "condition", "model", "backend", "edge")},
         config=config,
-        metrics=doc["metrics"],
-        intervals=doc["intervals"],
-        per_question=doc["per_question"],
-        degeneration=doc["degeneration"],
+        **{key: doc[key] for key in ("metrics", "intervals", "per_question")},
         judge=_judge(doc.get("judge"), path),
-        edge=run["edge"],
         reference=reference_of(run),
         bootstrap=_bootstrap(r, prov),
         action_mix=_action_mix(dataset, path),
@@ -318,13 +278,9 @@ def parse_results(doc: dict, path: str) -> Run:
             dataset_version=dataset["version"],
             config=config,
             split=dataset["split"],
-            records=preds["records"],
-            missing=preds["missing"],
-            allow_missing=preds["allow_missing"],
+            **{key: preds[key] for key in ("records", "missing")},
             predictions_sha256=preds["sha256"],
-            package_version=prov["package_version"],
-            git_commit=prov["git_commit"],
-            created=prov["created"],
+            **{key: prov[key] for key in ("package_version", "git_commit", "created")},
             scored_ids_sha256=_optional(r, preds, "scored_ids_sha256", "predictions", str),
         ),
     )
@@ -336,9 +292,7 @@ def _optional(r: _Reader, obj: dict, key: str, where: str, kind: type | tuple) -
 
 
 def _judge(doc: dict | None, path: str) -> Judge | None:
-    """The judge block (moral_bench.metrics.judge writes it) as its typed record
-    (moral_bench.results.JudgeResults): per-question composites, the raw block, the guardrail
-    counts and, since v1.2, the judge-errors policy and the unjudged count."""
+    """The judge block, read as moral_bench.results.JudgeResults, a bad field named."""
     if doc is None:
         return None
     judge = decode(doc, JudgeResults, path, _FIX, at="judge")
@@ -366,12 +320,11 @@ def _bootstrap(r: _Reader, prov: dict) -> Bootstrap:
     )
 
 
-def _action_mix(dataset: dict, path: str) -> ActionMix | None:
-    """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2) -> ActionMix or None."""
+def _action_mix(dataset: dict, path: str) -> ActionMixBlock | None:
+    """dataset.action_mix (v1.2: null for Stage 1, absent before v1.2), a bad field named."""
     if dataset.get("action_mix") is None:
         return None
-    mix = decode(dataset["action_mix"], ActionMixBlock, path, _FIX, at="dataset.action_mix")
-    return ActionMix(mix.mode, mix.actions or {}, mix.target_actions or {}, mix.shortfall or {})
+    return decode(dataset["action_mix"], ActionMixBlock, path, _FIX, at="dataset.action_mix")
 
 
 _CALIBRATION_STATS = {  # our column -> the statistic's name in the calibrate report
@@ -411,11 +364,8 @@ def is_calibration(doc: dict) -> bool:
 
 
 def parse_calibration(doc: dict, path: str) -> Calibration:
-    """A calibration report (what `moral-bench calibrate --json` writes, judges/calibrate.py):
-    {conditions: {COND: {n_items, judge_mean, human_mean, raters, statistics: {spearman,
-    kendall_tau_b, quadratic_weighted_kappa, krippendorff_alpha, mae: {value, ci}}}},
-    overall: {same}, ranking: null | {judge: [...], human: [...], match}, and optionally
-    judge: {model, rubric_version} and dataset: "..."} -> Calibration."""
+    """A calibration report (`moral-bench calibrate --json`, judges/calibrate.py; its shape is in
+    docs/leaderboard.md) -> Calibration."""
     r = _Reader(path)
     per = r.get(doc, "conditions", "", dict)
     overall = r.get(doc, "overall", "", dict)
@@ -443,10 +393,7 @@ def parse_calibration(doc: dict, path: str) -> Calibration:
 
 
 def load_store(paths: list[str | Path]) -> Store:
-    """Read results and calibration files from folders (every *.json inside) and files.
-
-    Files are read in sorted path order, so the same folder always gives the same store.
-    """
+    """Read results and calibration files from folders (every *.json, in sorted order) and files."""
     files: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -479,12 +426,8 @@ def load_store(paths: list[str | Path]) -> Store:
 
 
 def save_results(results: dict, folder: str | Path, name: str | None = None) -> Path:
-    """Write one results document into the store folder as `<name>.<config>.json`.
-
-    The document is validated first (the same reader the leaderboard uses), so a store
-    never holds a file the leaderboard cannot read; it is written by
-    `moral_bench.results.write_results` (atomic, NaN -> null), as `moral-bench score --json` does.
-    """
+    """Write one results document into the store folder as `<name>.<config>.json`, validated
+    first so a store never holds a file the leaderboard cannot read (written as `score --json` does)."""
     from moral_bench.results import problems, write_results
 
     bad = problems(results)

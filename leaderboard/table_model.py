@@ -1,9 +1,7 @@
 """The renderer-neutral table records (Cell, Row, Column, Table) and the cell formatters.
 
-A table is built once as records; Markdown, LaTeX (leaderboard/render.py) and the HTML page
-(leaderboard/html.py) only format it. A cell holds its plain text, a sort key and a tooltip; a
-null metric is the dash, never 0. Interval tooltips name the resampling unit (scenes since
-v1.2, frames before).
+A table is built once as records; render.py and html.py only format it. A cell holds its plain
+text, a sort key and a tooltip; a null metric is the dash, never 0.
 """
 
 from __future__ import annotations
@@ -101,11 +99,8 @@ def measured(
     """A measured value's cell: the number (null as the dash, never 0), its interval and `note`
     in the tooltip."""
     title = "; ".join(t for t in (_interval_title(interval, digits, bootstrap), note) if t)
-    return Cell(
-        text=fmt(value, digits, signed),
-        sort=float(value) if finite(value) else (value if isinstance(value, str) else None),
-        title=title,
-    )
+    sort = float(value) if finite(value) else (value if isinstance(value, str) else None)
+    return Cell(fmt(value, digits, signed), sort, title)
 
 
 _PLAIN_NUMBER = re.compile(r"^[+-]?\d+(\.\d+)?$")

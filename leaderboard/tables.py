@@ -1,13 +1,10 @@
-"""The leaderboard's tables in paper order: the paper's Tables I-VI beside its published rows,
-the Temporal table (SPEC section 14, when some run has temporal figures: leaderboard/temporal_table.py),
-Table VII (paired differences between the measured runs) and Table VIII (robustness).
-
-Each table is built as a renderer-neutral `Table` (leaderboard/table_model.py); `to_markdown`,
-`to_latex` (leaderboard/render.py) and the HTML page (leaderboard/html.py) only format it. The
-tables themselves are built in leaderboard/paper_tables.py (I-VI) and
-leaderboard/difference_tables.py (VII, VIII); where the paper's values stand is decided in
-leaderboard/paper_rows.py. This module is the public face: it re-exports what callers use.
+"""The leaderboard's tables in paper order: Tables I-VI beside the paper's rows, the Temporal
+table, Table VII (paired differences) and VIII (robustness). Each is a renderer-neutral `Table`
+(table_model.py) built in paper_tables.py, temporal_table.py or difference_tables.py; this module
+is the public face and re-exports what callers use.
 """
+
+# ruff: noqa: F401
 
 from __future__ import annotations
 
@@ -37,37 +34,8 @@ from moral_bench.leaderboard.paper_tables import (
 from moral_bench.leaderboard.render import latex_document, markdown_document, to_latex, to_markdown
 from moral_bench.leaderboard.robustness import RobustnessTable
 from moral_bench.leaderboard.store import Store
-from moral_bench.leaderboard.table_model import DASH, Cell, Column, Row, Table
+from moral_bench.leaderboard.table_model import DASH, Cell, Table
 from moral_bench.leaderboard.temporal_table import table_temporal
-
-__all__ = [
-    "DASH",
-    "DIFFERENCE_METRICS",
-    "SPEC_REFERENCES",
-    "Cell",
-    "Column",
-    "Row",
-    "Table",
-    "build_tables",
-    "latex_document",
-    "markdown_document",
-    "micro_f1_range",
-    "not_micro",
-    "paper_basis",
-    "robustness_tables",
-    "table_conditions",
-    "table_differences",
-    "table_edge",
-    "table_grounding",
-    "table_human",
-    "table_judge",
-    "table_readability",
-    "table_robustness",
-    "table_safety",
-    "table_temporal",
-    "to_latex",
-    "to_markdown",
-]
 
 
 def build_tables(
@@ -77,15 +45,9 @@ def build_tables(
     compare: Compare = compare_runs,
     robust: Sequence[RobustnessTable] = (),
 ) -> list[Table]:
-    """All tables in paper order, then the paired differences (Table VII) and the robustness
-    tables of `robust` (Table VIII, from `robustness_tables(store)`); `include_paper=False`
-    leaves the paper's reference rows out (Table I still takes the condition definitions from the
-    paper data). `compare`: the paired comparison of two results dicts (moral_bench.compare)."""
-    ref = (
-        paper
-        if include_paper
-        else Paper(paper.citation, paper.source, [], paper.evaluation, paper.conditions, [])
-    )
+    """All tables in paper order, then the paired differences (Table VII, by `compare`) and the
+    robustness tables of `robust` (Table VIII); `include_paper=False` leaves the paper's rows out."""
+    ref = paper if include_paper else replace(paper, notes=[], rows=[])
     tables = [
         table_conditions(store, ref),
         table_readability(store, ref),

@@ -29,10 +29,12 @@ from moral_bench.metrics import stage2 as s2
 from moral_bench.spec import ACTIONS, TEMPORAL_CONFIG, TEMPORAL_QUESTION_TYPES
 
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,120}$")
+_RECORD_COLUMNS = ("id", "frame_id", "telemetry", "prompt", "target")
 _ROW_COLUMNS = {
-    "stage1": ("id", "frame_id", "telemetry", "prompt", "target"),
-    "stage2": ("id", "frame_id", "telemetry", "prompt", "target", "question"),
-    TEMPORAL_CONFIG: ("id", "frame_id", "telemetry", "prompt", "target", "question", "image_offsets_s"),
+    "stage1": _RECORD_COLUMNS,
+    "stage2": (*_RECORD_COLUMNS, "question"),
+    # a temporal record's sequence is in its own column only
+    TEMPORAL_CONFIG: (*_RECORD_COLUMNS, "question", "image_offsets_s", "bev_sequence"),
 }
 _KINDS = {"stage1": s1.RECORD_TYPES, "stage2": s2.QUESTION_TYPES, TEMPORAL_CONFIG: TEMPORAL_QUESTION_TYPES}
 _FRAME_COLUMNS = ("frame_id", "bev", "CAM_FRONT", "detections", "physics")
@@ -60,8 +62,7 @@ def _safe_name(text: str) -> str:
 
 @dataclass
 class _Site:
-    """The folder being written, with what every config's pages share: the dataset split, the
-    frames config's rows and source geometry by frame id, and the image links written so far."""
+    """The folder being written, with what every config's pages share (frames by id, image links)."""
 
     dataset: DatasetFolder
     split: str
@@ -71,61 +72,51 @@ class _Site:
     written: dict[str, dict[str, str]] = field(default_factory=dict)
     sequences: dict[str, dict] = field(default_factory=dict)
 
-    def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
-        """The frame's image links, its images written on first sight (from the frames config,
-        else from the record's own columns)."""
-        if frame_id in self.written:
-            return self.written[frame_id]
-        frame = self.frames.get(frame_id) or {}
-        base = _safe_name(frame_id)
-        links: dict[str, str] = {}
-        bev = image_bytes(frame.get("bev")) or image_bytes(row_images.get("bev"))
-        if bev:
-            (self.out / "img" / f"{base}.png").write_bytes(bev)
-            links["bev"] = f"../img/{base}.png"
-        cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row_images.get("cam_front"))
-        if cam:
-            data, ext = camera_bytes(cam)
-            (self.out / "img" / f"{base}.{ext}").write_bytes(data)
-            links["cam"] = f"../img/{base}.{ext}"
-        self.written[frame_id] = links
-        return links
+    def _image(self, name: str, data: bytes) -> str:
+        """Write img/<name>: its link from a record page."""
+        (self.out / "img" / name).write_bytes(data)
+        return f"../img/{name}"
 
-    def _camera(self, frame_id: str, row: dict) -> str | None:
-        """CAM_FRONT's link for a temporal record: the stage-2 link when written, else its own."""
-        if frame_id in self.written:
-            return self.written[frame_id].get("cam")
+    def _camera(self, frame_id: str, row: dict) -> dict[str, str]:
+        """{"cam": link} of the frame's CAM_FRONT written at viewer size (from the frames config, else
+        the record's column); {} without one."""
         frame = self.frames.get(frame_id) or {}
         cam = image_bytes(frame.get("CAM_FRONT")) or image_bytes(row.get("cam_front"))
         if not cam:
-            return None
+            return {}
         data, ext = camera_bytes(cam)
-        name = f"{_safe_name(frame_id)}.{ext}"
-        (self.out / "img" / name).write_bytes(data)
-        return f"../img/{name}"
+        return {"cam": self._image(f"{_safe_name(frame_id)}.{ext}", data)}
+
+    def images_of(self, frame_id: str, row_images: dict) -> dict[str, str]:
+        """The frame's image links, its images written on first sight."""
+        if frame_id not in self.written:
+            frame = self.frames.get(frame_id) or {}
+            bev = image_bytes(frame.get("bev")) or image_bytes(row_images.get("bev"))
+            links = {"bev": self._image(f"{_safe_name(frame_id)}.png", bev)} if bev else {}
+            self.written[frame_id] = links | self._camera(frame_id, row_images)
+        return self.written[frame_id]
 
     def sequence_of(self, frame_id: str, row: dict) -> dict:
         """A temporal record's image links: its K bird's-eye views (`img/<frame>.seq<i>.png`, oldest
         first, each with its time, from the record's own column: the frames config holds keyframe t
         only) and CAM_FRONT of t, written on first sight of the keyframe (its records share them)."""
-        if frame_id in self.sequences:
-            return self.sequences[frame_id]
-        base = _safe_name(frame_id)
-        times = [offset_label(o) for o in row.get("image_offsets_s") or ()]
-        sequence = []
-        for i, cell in enumerate(row.get("bev_sequence") or ()):
-            data = image_bytes(cell)
-            if data:
-                (self.out / "img" / f"{base}.seq{i}.png").write_bytes(data)
-                sequence.append(
-                    (times[i] if i < len(times) else f"image {i + 1}", f"../img/{base}.seq{i}.png")
-                )
-        links: dict = {"sequence": sequence}
-        cam = self._camera(frame_id, row)
-        if cam:
-            links["cam"] = cam
-        self.sequences[frame_id] = links
-        return links
+        if frame_id not in self.sequences:
+            base = _safe_name(frame_id)
+            times = [offset_label(o) for o in row.get("image_offsets_s") or ()]
+            sequence = [
+                (times[i] if i < len(times) else f"image {i + 1}", self._image(f"{base}.seq{i}.png", data))
+                for i, data in enumerate(map(image_bytes, row.get("bev_sequence") or ()))
+                if data
+            ]
+            # CAM_FRONT of t: the stage-2 link when written, else its own
+            known = self.written.get(frame_id)
+            cam = (
+                self._camera(frame_id, row)
+                if known is None
+                else {k: v for k, v in known.items() if k == "cam"}
+            )
+            self.sequences[frame_id] = {"sequence": sequence} | cam
+        return self.sequences[frame_id]
 
 
 def build_viewer(
@@ -138,14 +129,9 @@ def build_viewer(
     source: tuple[str | Path, str] | None = None,
     title: str = "moral-bench results viewer",
 ) -> ViewerSite:
-    """Write the viewer site for results files of one dataset split (see the package docstring).
-
-    `predictions[i]` / `verdicts[i]` (optional) belong to `results[i]`; predictions default to
-    the path the results file records. `source` = (dataroot, version) of the nuScenes-format
-    source the dataset was built from adds object footprints and drawn wedges to the overlay
-    (`frame_geometry`; the frames config holds neither). BadInput when the files do not belong
-    together.
-    """
+    """Write the viewer site for results files of one dataset split (see the package docstring);
+    `predictions[i]` / `verdicts[i]` belong to `results[i]`, `source` = (dataroot, version) adds the
+    overlay's footprints and wedges. BadInput when the files do not belong together."""
     started = time.perf_counter()
     dataset = open_dataset(dataset)
     runs = [
@@ -162,10 +148,9 @@ def build_viewer(
     out = Path(out)
     (out / "r").mkdir(parents=True, exist_ok=True)
     (out / "img").mkdir(exist_ok=True)
-    frames: dict[str, dict] = {}
-    if split in dataset.splits("frames"):
-        for row in dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64):
-            frames[row["frame_id"]] = row
+    has_frames = split in dataset.splits("frames")
+    frame_rows = dataset.rows("frames", split, _FRAME_COLUMNS, batch_size=64) if has_frames else ()
+    frames = {row["frame_id"]: row for row in frame_rows}
     geometry: dict[str, dict] = {}
     if source is not None:
         tokens: dict[str, str] = {}
@@ -175,14 +160,12 @@ def build_viewer(
         geometry = load_geometry(source[0], source[1], tokens)
     site = _Site(dataset, split, out, frames, geometry)
     configs: dict[str, dict] = {}
-    mismatches: dict[str, list[str]] = {}
-    pages = 0
     for config in SCORED_CONFIGS:
         config_runs = [r for r in runs if r.config == config]
         if config_runs:
-            configs[config], written = _write_config(site, config, config_runs)
-            mismatches.update({r["name"]: r["mismatches"] for r in configs[config]["runs"]})
-            pages += written
+            configs[config] = _write_config(site, config, config_runs)
+    mismatches = {r["name"]: r["mismatches"] for section in configs.values() for r in section["runs"]}
+    pages = sum(len(section["records"]) for section in configs.values())
     index = out / "index.html"
     index.write_text(index_page(configs, title), encoding="utf-8")
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
@@ -190,8 +173,8 @@ def build_viewer(
     return ViewerSite(out, index, pages, frames_shown, size, time.perf_counter() - started, mismatches)
 
 
-def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, int]:
-    """Write the record pages of one config; its part of the index's data and the pages written."""
+def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> dict:
+    """Write the record pages of one config; its part of the index's data."""
     truths = {t.id: t for t in site.dataset.truth_records(config, site.split)}
     shown = [rid for rid in truths if any(rid in r.outputs for r in runs)]
     unknown = [rid for r in runs for rid in r.outputs if rid not in truths]
@@ -209,11 +192,8 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
     order = {rid: k for k, rid in enumerate(shown)}
     image_columns = {"stage1": ("bev",), "stage2": ("bev", "cam_front")}.get(config, ("cam_front",))
     # Images come from the frames config, once per frame; from the records' own columns
-    # only in a folder without one (a hand-written test folder). A temporal record's sequence
-    # is in its own column only.
+    # only in a folder without one (a hand-written test folder).
     columns = _ROW_COLUMNS[config] + (() if site.frames else image_columns)
-    if config == TEMPORAL_CONFIG:
-        columns += ("bev_sequence",)
     records = []
     for row in site.dataset.rows(config, site.split, columns, batch_size=256):
         rid = row["id"]
@@ -243,14 +223,13 @@ def _write_config(site: _Site, config: str, runs: Sequence[Run]) -> tuple[dict, 
         ]
         records.append((k, [rid, page.kind, frame_id, f"r/{names[rid]}.html", entries]))
     records.sort(key=lambda item: item[0])
-    section = {
+    return {
         "runs": [{"name": r.name, "results": str(r.path), "mismatches": mismatches[r.name]} for r in runs],
         "types": [t for t in _KINDS[config] if any(rec[1] == t for _, rec in records)],
         "rules": list(RULES) if config != "stage1" else ["empty"],
         "actions": list(ACTIONS) if config != "stage1" else [],
         "records": [rec for _, rec in records],
     }
-    return section, len(records)
 
 
 def _index_entry(config: str, view: RecordView, verdict: dict | None, enforced: tuple | None) -> dict:
