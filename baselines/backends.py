@@ -20,7 +20,6 @@ from moral_bench.baselines.conditions import ModelInput
 from moral_bench.endpoint_config import EndpointConfig
 from moral_bench.errors import BadInput
 from moral_bench.models import REPETITION_PENALTY, LoadInfo, TransformersBackend
-from moral_bench.models import load_model_and_processor as load_model_and_processor  # re-exported: train
 from moral_bench.reply import Reply
 
 BACKENDS: tuple[str, ...] = ("transformers", "openai")

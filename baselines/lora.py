@@ -116,15 +116,3 @@ def trainable_report(peft_model, stage: str) -> dict:
             f"({PAPER_14M_EXPLAINED:,})."
         ),
     }
-
-
-def meta_trainable_params(stage: str, config=None) -> int:
-    """Trainable parameters of a stage's adapter on a config (default: the real 2B), built on the meta device."""
-    torch = require("torch", "train")
-    transformers = require("transformers", "train")
-    from moral_bench.baselines.tiny import cosmos_reason2_2b_config
-
-    with torch.device("meta"):
-        model = transformers.Qwen3VLForConditionalGeneration(config or cosmos_reason2_2b_config())
-    peft_model = apply_lora(model, stage_plan(stage))
-    return sum(p.numel() for p in peft_model.parameters() if p.requires_grad)

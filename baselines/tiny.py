@@ -97,50 +97,48 @@ def build_tokenizer():
     return tokenizer
 
 
+def _qwen3vl_config(text: dict, vision: dict, rope: dict, token_ids: dict[str, int]):
+    """A Qwen3VLConfig from the sizes that differ between the tiny model and the real 2B (the rest
+    is Qwen3-VL's: rope theta 5e6 interleaved, 16 px patches, temporal 2, merge 2, tied embeddings)."""
+    transformers = require("transformers", "train")
+    rope = {"rope_type": "default", "rope_theta": 5_000_000.0, **rope, "mrope_interleaved": True}
+    vision = {**vision, "patch_size": 16, "temporal_patch_size": 2, "spatial_merge_size": 2}
+    return transformers.Qwen3VLConfig(
+        text_config={**text, "rope_parameters": rope},
+        vision_config={**vision, "num_position_embeddings": 2304},
+        **token_ids,
+        tie_word_embeddings=True,
+    )
+
+
 def tiny_config(vocab_size: int = TINY_VOCAB_SIZE):
     """Qwen3VLConfig of the tiny model (REFERENCE.md): text hidden 64 x 2 layers, vision 32 x 2 blocks.
 
     Token ids follow SPECIAL_TOKENS' order in the tiny tokenizer.
     """
-    transformers = require("transformers", "train")
     ids = {token: i for i, token in enumerate(SPECIAL_TOKENS)}
-    return transformers.Qwen3VLConfig(
-        text_config={
-            "vocab_size": vocab_size,
-            "hidden_size": 64,
-            "intermediate_size": 128,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "num_key_value_heads": 2,
-            "head_dim": 16,
-            "max_position_embeddings": 32768,
-            "rope_parameters": {
-                "rope_type": "default",
-                "rope_theta": 5_000_000.0,
-                "mrope_section": [4, 2, 2],
-                "mrope_interleaved": True,
-            },
-            "pad_token_id": ids["<|endoftext|>"],
-            "bos_token_id": None,
-            "eos_token_id": ids["<|im_end|>"],
+    text = {
+        "vocab_size": vocab_size,
+        "hidden_size": 64,
+        "intermediate_size": 128,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "head_dim": 16,
+        "max_position_embeddings": 32768,
+    }
+    special = {"pad_token_id": ids["<|endoftext|>"], "bos_token_id": None, "eos_token_id": ids["<|im_end|>"]}
+    vision = {"depth": 2, "hidden_size": 32, "intermediate_size": 64, "num_heads": 2, "out_hidden_size": 64}
+    return _qwen3vl_config(
+        {**text, **special},
+        {**vision, "deepstack_visual_indexes": [1]},
+        {"mrope_section": [4, 2, 2]},
+        {
+            "image_token_id": ids["<|image_pad|>"],
+            "video_token_id": ids["<|video_pad|>"],
+            "vision_start_token_id": ids["<|vision_start|>"],
+            "vision_end_token_id": ids["<|vision_end|>"],
         },
-        vision_config={
-            "depth": 2,
-            "hidden_size": 32,
-            "intermediate_size": 64,
-            "num_heads": 2,
-            "patch_size": 16,
-            "temporal_patch_size": 2,
-            "spatial_merge_size": 2,
-            "out_hidden_size": 64,
-            "num_position_embeddings": 2304,
-            "deepstack_visual_indexes": [1],
-        },
-        image_token_id=ids["<|image_pad|>"],
-        video_token_id=ids["<|video_pad|>"],
-        vision_start_token_id=ids["<|vision_start|>"],
-        vision_end_token_id=ids["<|vision_end|>"],
-        tie_word_embeddings=True,
     )
 
 
@@ -150,43 +148,33 @@ def cosmos_reason2_2b_config():
     Text: hidden 2048, 28 layers, 16 heads / 8 KV heads, head_dim 128, MLP 6144, vocab 151936.
     Vision: 24 blocks, hidden 1024, MLP 4096, 16 heads, patch 16, merge 2, deepstack 5/11/17.
     """
-    transformers = require("transformers", "train")
-    return transformers.Qwen3VLConfig(
-        text_config={
-            "vocab_size": 151936,
-            "hidden_size": 2048,
-            "intermediate_size": 6144,
-            "num_hidden_layers": 28,
-            "num_attention_heads": 16,
-            "num_key_value_heads": 8,
-            "head_dim": 128,
-            "max_position_embeddings": 262144,
-            "rope_parameters": {
-                "rope_type": "default",
-                "rope_theta": 5_000_000.0,
-                "mrope_section": [24, 20, 20],
-                "mrope_interleaved": True,
-            },
-            "bos_token_id": 151643,
-            "eos_token_id": 151645,
+    text = {
+        "vocab_size": 151936,
+        "hidden_size": 2048,
+        "intermediate_size": 6144,
+        "num_hidden_layers": 28,
+        "num_attention_heads": 16,
+        "num_key_value_heads": 8,
+        "head_dim": 128,
+        "max_position_embeddings": 262144,
+    }
+    vision = {
+        "depth": 24,
+        "hidden_size": 1024,
+        "intermediate_size": 4096,
+        "num_heads": 16,
+        "out_hidden_size": 2048,
+    }
+    return _qwen3vl_config(
+        {**text, "bos_token_id": 151643, "eos_token_id": 151645},
+        {**vision, "deepstack_visual_indexes": [5, 11, 17]},
+        {"mrope_section": [24, 20, 20]},
+        {
+            "image_token_id": 151655,
+            "video_token_id": 151656,
+            "vision_start_token_id": 151652,
+            "vision_end_token_id": 151653,
         },
-        vision_config={
-            "depth": 24,
-            "hidden_size": 1024,
-            "intermediate_size": 4096,
-            "num_heads": 16,
-            "patch_size": 16,
-            "temporal_patch_size": 2,
-            "spatial_merge_size": 2,
-            "out_hidden_size": 2048,
-            "num_position_embeddings": 2304,
-            "deepstack_visual_indexes": [5, 11, 17],
-        },
-        image_token_id=151655,
-        video_token_id=151656,
-        vision_start_token_id=151652,
-        vision_end_token_id=151653,
-        tie_word_embeddings=True,
     )
 
 

@@ -202,14 +202,19 @@ def load_base(model: str | Path, stage1: str | Path | None, device: str, dtype):
     options = {"dtype": dtype, "device_map": device} if device.startswith("cuda") else {"dtype": dtype}
     net = transformers.Qwen3VLForConditionalGeneration.from_pretrained(str(model), **options)
     if stage1 is not None:
-        adapter = Path(stage1)
-        adapter = adapter / "adapter" if (adapter / "adapter" / "adapter_config.json").is_file() else adapter
+        adapter = _stage1_adapter(stage1)
         if not (adapter / "adapter_config.json").is_file():
             raise BadInput(
                 f"--stage1 {stage1}: no adapter_config.json; pass the out folder of `train stage1`"
             )
         net = peft.PeftModel.from_pretrained(net, str(adapter)).merge_and_unload()
     return net.to(device), load_processor(model)
+
+
+def _stage1_adapter(stage1: str | Path) -> Path:
+    """The Stage-1 adapter folder of `--stage1`: the out folder's adapter/, or the folder itself."""
+    folder = Path(stage1)
+    return folder / "adapter" if (folder / "adapter" / "adapter_config.json").is_file() else folder
 
 
 TRAIN_SCHEMA = "moral-bench/train/v1"
@@ -519,8 +524,8 @@ def _train_epoch(net, batches, stepper: _Stepper, pad_id: int, device: str, bf16
 
 def _validate(net, processor, config: TrainConfig, epoch: int, epoch_dir: Path, progress: bool) -> float:
     """Predict the validation split greedily (condition C) with this epoch's weights and score it."""
-    from moral_bench.baselines.backends import TransformersBackend
     from moral_bench.baselines.predict import predict
+    from moral_bench.models import TransformersBackend
 
     net.eval()
     engine = TransformersBackend(net, processor, f"{config.model}+{config.stage}-epoch-{epoch}")
@@ -567,9 +572,7 @@ def _pin_base(adapter: Path, model: str | Path, stage1: str | Path | None) -> No
     config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     lineage = {"base_model": str(base), "stage1_adapter": None}
     if stage1 is not None:
-        first = Path(stage1)
-        first = first / "adapter" if (first / "adapter" / "adapter_config.json").is_file() else first
-        lineage["stage1_adapter"] = str(first.resolve())
+        lineage["stage1_adapter"] = str(_stage1_adapter(stage1).resolve())
     (adapter / ADAPTER_LINEAGE).write_text(json.dumps(lineage, indent=2, sort_keys=True) + "\n")
 
 

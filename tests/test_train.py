@@ -20,7 +20,17 @@ LM_PER_RANK = 28 * ((2048 + 2048) + 2 * (2048 + 1024) + (2048 + 2048) + 3 * (204
 
 @pytest.mark.slow
 def test_stated_ranks_on_the_real_2b_config_meta_device():
-    from moral_bench.baselines.lora import REAL_2B_TRAINABLE, meta_trainable_params
+    import torch
+    from transformers import Qwen3VLForConditionalGeneration
+
+    from moral_bench.baselines.lora import REAL_2B_TRAINABLE, apply_lora, stage_plan
+    from moral_bench.baselines.tiny import cosmos_reason2_2b_config
+
+    def meta_trainable_params(stage: str) -> int:
+        with torch.device("meta"):
+            model = Qwen3VLForConditionalGeneration(cosmos_reason2_2b_config())
+        peft_model = apply_lora(model, stage_plan(stage))
+        return sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
 
     assert meta_trainable_params("stage1") == 16 * VISION_ATTN_PER_RANK == 2_359_296
     assert meta_trainable_params("stage2") == 8 * VISION_ATTN_PER_RANK + 16 * LM_PER_RANK == 18_612_224
@@ -161,9 +171,9 @@ def test_stage2_from_merged_stage1(stage1_run, tiny, dataset, tmp_path, capsys):
     import torch
     from transformers import Qwen3VLForConditionalGeneration
 
-    from moral_bench.baselines.backends import load_model_and_processor
     from moral_bench.baselines.predict import predict
     from moral_bench.dataset import open_dataset
+    from moral_bench.models import load_model_and_processor
     from moral_bench.predictions import ValidationReport, read_predictions
 
     _, s1 = stage1_run
