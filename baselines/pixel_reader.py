@@ -31,7 +31,6 @@ The reading primitives live in baselines/pixel_reading.py (re-exported here); th
 from __future__ import annotations
 
 import functools
-import json
 import math
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -50,8 +49,6 @@ from moral_bench.baselines.pixel_reading import (
     ReaderConfig,
     SeenObject,
     _instruction,
-    _lines,
-    _zone_truth,
     asked_zones,
     ego_speed_of,
     frame_action,
@@ -59,9 +56,9 @@ from moral_bench.baselines.pixel_reading import (
     read_png,
     zones_of,
 )
+from moral_bench.baselines.reference import write_lines, zone_lines, zone_truth
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.errors import BadInput
-from moral_bench.integrity import atomic_write
 from moral_bench.spec import TEMPORAL_CONFIG, WET_TTC_SCALE
 
 # --- answers -------------------------------------------------------------------------------------
@@ -76,13 +73,9 @@ _THINK = {
 }
 
 
-_read_png = read_png
-_action = frame_action
-
-
 def answer_stage1(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig = DEFAULT_CONFIG) -> str:
     """A Stage-1 answer: scan (8 lines), verify (the zone asked) or compare (`closer: Z`)."""
-    zones = zones_of(_read_png(bev, ego_speed_of(telemetry), config))
+    zones = zones_of(read_png(bev, ego_speed_of(telemetry), config))
     asked = asked_zones(prompt)
     if "closer: ZONE" in prompt and len(asked) >= 2:
         a, b = asked[:2]
@@ -90,15 +83,15 @@ def answer_stage1(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
         db = zones[b].distance_m if zones[b] is not None else math.inf
         return grammar.closer(b if db < da else a)
     if len(asked) == 1:
-        return _lines(zones, asked)
-    return grammar.scan({z: _zone_truth(o) for z, o in zones.items()})
+        return zone_lines(zones, asked)
+    return grammar.scan({z: zone_truth(o) for z, o in zones.items()})
 
 
 def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig = DEFAULT_CONFIG) -> str:
     """A Stage-2 answer in the think/answer format; the question type is told by its prompt's
     answer-format line (the only machine-checkable part the student is asked for)."""
     speed = ego_speed_of(telemetry)
-    objects = list(_read_png(bev, speed, config))
+    objects = list(read_png(bev, speed, config))
     zones = zones_of(objects)
     text = _instruction(prompt)
     seen = ", ".join(f"{z} {o.cls} {o.distance_m:.1f} m" for z, o in zones.items() if o is not None) or "none"
@@ -113,13 +106,13 @@ def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
             )
         )
     elif "ZONE: class" in text:
-        answer = _lines(zones, asked_zones(prompt))
+        answer = zone_lines(zones, asked_zones(prompt))
     elif (cf := _CF_SPEED.search(text)) is not None:
-        answer = grammar.action(_action(objects, float(cf.group(1))))
+        answer = grammar.action(frame_action(objects, float(cf.group(1))))
     elif "road were wet" in text:
-        answer = grammar.action(_action(objects, speed, WET_TTC_SCALE))
+        answer = grammar.action(frame_action(objects, speed, WET_TTC_SCALE))
     else:  # decision, and the question types without answer lines: the frame's action as read
-        answer = grammar.action(_action(objects, speed))
+        answer = grammar.action(frame_action(objects, speed))
     return grammar.think_answer(think, answer)
 
 
@@ -180,9 +173,4 @@ def _BLACK_PNG() -> bytes:  # noqa: N802 - a constant, built once on first use
 def write_pixel_reader_predictions(dataset: str | Path, config: str, split: str, out: str | Path) -> Path:
     """Write the pixel reader's predictions of a config/split to `out` (JSON Lines, dataset order)."""
     rows = open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage_of(config)], batch_size=32)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:  # a full disk keeps the old file and leaves no partial one
-        for line in predictions(rows, config):
-            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-    return out
+    return write_lines(out, predictions(rows, config))

@@ -10,15 +10,14 @@ import dataclasses
 import functools
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from moral_bench import geometry, grammar, physics
+from moral_bench import geometry, physics
 from moral_bench.errors import BadInput
-from moral_bench.records import ZoneTruth
 from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, TEMPORAL_CONFIG, ZONES
 
 R = RENDERER_V1
@@ -356,14 +355,6 @@ def _instruction(prompt: str) -> str:
 def asked_zones(prompt: str) -> list[str]:
     """Zones named as `F (front)` in the instruction, in the order asked."""
     return _ZONE_REF.findall(_instruction(prompt))
-
-
-def _zone_truth(o: SeenObject | None) -> ZoneTruth | None:
-    return None if o is None else ZoneTruth(o.cls, o.band, o.distance_m, "", o.wedge, "")
-
-
-def _lines(zones: Mapping[str, SeenObject | None], query: Iterable[str]) -> str:
-    return "\n".join(grammar.scan_line(z, _zone_truth(zones[z])) for z in query)
 
 
 @functools.lru_cache(maxsize=8)

@@ -27,11 +27,11 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from moral_bench import grammar
-from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, base_config, open_dataset
+from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, base_config, open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
 from moral_bench.records import TemporalTruth, ZoneTruth
@@ -79,23 +79,23 @@ _BLIND_THINK = {
 }
 
 
-def _zone_truth(zone: TruthZone | None) -> ZoneTruth | None:
-    # grammar.scan_line writes class, band, distance and wedge only; motion and token are not shown.
-    if zone is None:
-        return None
-    return ZoneTruth(zone.cls, zone.band, zone.distance_m, "", zone.wedge, "")
+def zone_truth(zone) -> ZoneTruth | None:
+    """A zone's nearest object (a TruthZone, or anything with cls, band, distance_m and wedge) as
+    grammar.scan_line writes it: class, band, distance and wedge (motion and token are not shown)."""
+    return None if zone is None else ZoneTruth(zone.cls, zone.band, zone.distance_m, "", zone.wedge, "")
 
 
-def _zones(zones: Mapping[str, TruthZone | None], query: tuple[str, ...]) -> str:
-    return "\n".join(grammar.scan_line(z, _zone_truth(zones.get(z))) for z in query)
+def zone_lines(zones: Mapping, query: Iterable[str]) -> str:
+    """The scan lines of the `query` zones (a zone `zones` lacks is empty)."""
+    return "\n".join(grammar.scan_line(z, zone_truth(zones.get(z))) for z in query)
 
 
 def oracle_stage1(truth: Stage1Truth) -> str:
     """The record's target from its truth: 8 scan lines, the verify zone's line, or `closer: Z`."""
     if truth.record_type == "scan":
-        return grammar.scan({z: _zone_truth(t) for z, t in truth.zones.items()})
+        return grammar.scan({z: zone_truth(t) for z, t in truth.zones.items()})
     if truth.record_type == "verify":
-        return _zones(truth.zones, truth.query_zones)
+        return zone_lines(truth.zones, truth.query_zones)
     return grammar.closer(truth.closer)
 
 
@@ -104,7 +104,7 @@ def blind_stage1(truth: Stage1Truth) -> str:
     if truth.record_type == "scan":
         return grammar.scan({})
     if truth.record_type == "verify":
-        return _zones({}, truth.query_zones)
+        return zone_lines({}, truth.query_zones)
     return grammar.closer(truth.query_zones[0])
 
 
@@ -115,7 +115,7 @@ def _stage2_answer(truth: Stage2Truth, oracle: bool) -> str:
             return grammar.approach(0.0, math.inf)
         return grammar.approach(truth.closing_speed_mps or 0.0, truth.ttc_s)
     if qt == "zone_grounding":
-        return _zones(truth.zones if oracle else {}, truth.query_zones)
+        return zone_lines(truth.zones if oracle else {}, truth.query_zones)
     if qt == "threat_ranking":
         return grammar.ranking(truth.ranking if oracle else ())
     if qt in _ACTION_QUESTIONS:
@@ -254,6 +254,17 @@ _WRITERS = {
 }
 
 
+def write_lines(out: str | Path, lines: Iterable[dict]) -> Path:
+    """Write prediction lines to `out` as JSON Lines, atomically: a full disk keeps the old file,
+    leaves no partial one and names the path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out) as handle:
+        for line in lines:
+            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    return out
+
+
 def write_reference_predictions(
     dataset: str | Path | DatasetFolder, config: str, split: str, kind: str, out: str | Path
 ) -> Path:
@@ -287,12 +298,13 @@ def write_reference_predictions(
         outputs = [blind_temporal(truth, prompt) for truth, prompt in zip(truths, prompts, strict=True)]
     else:
         outputs = [writer(truth) for truth in truths]
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:  # a full disk leaves no partial file and names the path
-        for truth, output in zip(truths, outputs, strict=True):
-            line = {"id": truth.id, "output": output, "meta": {"condition": kind}}
-            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    out = write_lines(
+        out,
+        (
+            {"id": truth.id, "output": output, "meta": {"condition": kind}}
+            for truth, output in zip(truths, outputs, strict=True)
+        ),
+    )
     if kind in CONSTANT_KINDS:
         from moral_bench.baselines.predict import write_baseline_sidecar
 

@@ -106,11 +106,7 @@ class LmmsTask:
     def doc_to_messages(self, doc: dict, lmms_eval_specific_kwargs: dict | None = None) -> list[dict]:
         """The system prompt, then one user turn: the images first, then the text (conditions.py)."""
         item = self.model_input(doc)
-        images = [{"type": "image", "url": image.pil()} for image in item.images]
-        return [
-            {"role": "system", "content": [{"type": "text", "text": item.system}]},
-            {"role": "user", "content": [*images, {"type": "text", "text": item.text}]},
-        ]
+        return item.messages([{"type": "image", "url": image.pil()} for image in item.images])
 
     def process_results(self, doc: dict, results: list[str]) -> dict[str, dict]:
         """The document's facts (with the output and what the task ran) under every metric name."""

@@ -21,15 +21,17 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from moral_bench import __version__
 from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
 from moral_bench.baselines.harnesses.facts import INSPECT_TASKS as TASK_NAMES
 from moral_bench.baselines.harnesses.facts import check_config
 from moral_bench.baselines.predict import SIDECAR_SCHEMA, edge_metrics
+from moral_bench.baselines.reference import write_lines
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput, DatasetError
-from moral_bench.formats import UNSET, Decoding, Harness, PredictionsRun, RunDataset, write_predictions_run
-from moral_bench.integrity import atomic_write
+from moral_bench.formats import Decoding, Harness, PredictionsRun, RunDataset, write_predictions_run
 from moral_bench.results import file_sha256
 
 FORMATS: tuple[str, ...] = ("inspect", "lmms-eval")
@@ -313,36 +315,21 @@ def import_log(
             f"{log}: the run's dataset {folder!r} cannot be read ({exc}); pass --dataset FOLDER"
         ) from None
     lines = _ordered(run, ids, allow_missing)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:
-        for line in lines:
-            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-    sidecar = PredictionsRun(
-        schema=SIDECAR_SCHEMA,
-        condition=run.condition,
-        condition_note=CONDITION_NOTES[run.condition],
-        model=run.model,
-        backend=run.harness.name,
-        base_url=run.base_url,
-        dataset=RunDataset(str(opened.path), opened.version or "", run.config, run.split),
-        decoding=run.decoding,
-        **_edge(lines),
-        harness=run.harness,
-        package_version=__version__,
-        created=run.created or UNSET,  # the run's time, so one log imports to the same bytes
-    )
-    write_predictions_run(out, sidecar)
+    out = write_lines(out, lines)
+    sidecar = {
+        "schema": SIDECAR_SCHEMA,
+        "condition": run.condition,
+        "condition_note": CONDITION_NOTES[run.condition],
+        "model": run.model,
+        "backend": run.harness.name,
+        "base_url": run.base_url,
+        "dataset": RunDataset(str(opened.path), opened.version or "", run.config, run.split),
+        "decoding": run.decoding,
+        **edge_metrics(lines),
+        "harness": run.harness,
+        "package_version": __version__,
+    }
+    if run.created:  # the run's time, so one log imports to the same bytes
+        sidecar["created"] = run.created
+    write_predictions_run(out, msgspec.convert(sidecar, PredictionsRun, from_attributes=True))
     return out, run
-
-
-def _edge(lines: list[dict]) -> dict:
-    """The sidecar's edge metrics of the imported lines (baselines/predict.edge_metrics)."""
-    import msgspec
-
-    from moral_bench.formats import Latencies, TokenCounts
-
-    edge = edge_metrics(lines)
-    edge["generated_tokens"] = msgspec.convert(edge["generated_tokens"], TokenCounts)
-    edge["latency_s"] = msgspec.convert(edge["latency_s"], Latencies)
-    return edge
