@@ -163,97 +163,71 @@ def moral_bench_scorer(dataset: str, config: str, split: str):
     return score
 
 
-def moral_bench_task(
-    stage: str,
-    dataset: str | None,
-    split: str,
-    condition: str,
-    config: str | None,
-    repetition_penalty: float | None,
-    max_tokens: int | None,
-    bootstrap_samples: int,
-) -> Task:
-    """The task of one config/split under a condition (every registered task builds it)."""
-    name = f"{PACKAGE}/{INSPECT_TASKS[stage]}"
-    if not dataset:
-        raise BadInput(f"{name} needs -T dataset=PATH (a moral-bench dataset folder)")
-    try:
-        config = check_config(dataset, config or stage, stage)
-    except BadInput as exc:
-        other = INSPECT_TASKS.get(base_config(config or stage))
-        if other is None or other == INSPECT_TASKS[stage]:
-            raise
-        raise BadInput(f"{exc}; the {base_config(config)} configs are the task {PACKAGE}/{other}'s") from None
-    condition = check_condition(condition, stage)
-    max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[stage]
-    return Task(
-        name=name,
-        dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
-        solver=paper_generate(repetition_penalty),
-        scorer=moral_bench_scorer(dataset, config, split),
-        metrics=[moral_bench_metrics(base_config(config), bootstrap_samples)],
-        config=GenerateConfig(temperature=0.0, max_tokens=max_tokens),
-        metadata={
-            "moral_bench": {
-                "dataset": str(dataset),
-                "config": config,
-                "split": split,
-                "condition": condition,
-                "condition_note": CONDITION_NOTES[condition],
-            }
-        },
-    )
+def _registered(stage: str, doc: str):
+    """Register the task `moral_bench/<INSPECT_TASKS[stage]>` of one stage: its -T options are the
+    task function's parameters (the same for every stage), `doc` its docstring."""
+
+    def build(
+        dataset: str | None = None,
+        split: str = "test",
+        condition: str = "B",
+        config: str | None = None,
+        repetition_penalty: float | None = REPETITION_PENALTY,
+        max_tokens: int | None = None,
+        bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+    ) -> Task:
+        name = f"{PACKAGE}/{INSPECT_TASKS[stage]}"
+        if not dataset:
+            raise BadInput(f"{name} needs -T dataset=PATH (a moral-bench dataset folder)")
+        try:
+            config = check_config(dataset, config or stage, stage)
+        except BadInput as exc:
+            other = INSPECT_TASKS.get(base_config(config or stage))
+            if other is None or other == INSPECT_TASKS[stage]:
+                raise
+            raise BadInput(
+                f"{exc}; the {base_config(config)} configs are the task {PACKAGE}/{other}'s"
+            ) from None
+        condition = check_condition(condition, stage)
+        max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[stage]
+        return Task(
+            name=name,
+            dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
+            solver=paper_generate(repetition_penalty),
+            scorer=moral_bench_scorer(dataset, config, split),
+            metrics=[moral_bench_metrics(base_config(config), bootstrap_samples)],
+            config=GenerateConfig(temperature=0.0, max_tokens=max_tokens),
+            metadata={
+                "moral_bench": {
+                    "dataset": str(dataset),
+                    "config": config,
+                    "split": split,
+                    "condition": condition,
+                    "condition_note": CONDITION_NOTES[condition],
+                }
+            },
+        )
+
+    build.__name__ = build.__qualname__ = INSPECT_TASKS[stage]
+    build.__doc__ = doc
+    return task(name=_task_name(INSPECT_TASKS[stage]))(build)
 
 
-@task(name=_task_name("stage1"))
-def stage1(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+stage1 = _registered(
+    "stage1",
     """Stage 1 (grounding: scan, verify, compare) of a moral-bench dataset folder; `config`: stage1
-    or any stage1 variant config the folder holds."""
-    return moral_bench_task(
-        "stage1", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
-
-
-@task(name=_task_name("stage2"))
-def stage2(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+    or any stage1 variant config the folder holds.""",
+)
+stage2 = _registered(
+    "stage2",
     """Stage 2 (physics QA, eight question types) of a moral-bench dataset folder; `config`: stage2
     or any stage2 variant config the folder holds (stage2-no_lidar, ...); stage2-temporal is the
-    task stage2_temporal's."""
-    return moral_bench_task(
-        "stage2", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
-
-
-@task(name=_task_name(INSPECT_TASKS[TEMPORAL_CONFIG]))
-def stage2_temporal(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+    task stage2_temporal's.""",
+)
+stage2_temporal = _registered(
+    TEMPORAL_CONFIG,
     """The temporal config (SPEC section 14: track closing, zone history, confirmed decision over K
     bird's-eye views and CAM_FRONT) of a moral-bench dataset folder; `config`: stage2-temporal or
     any of its variant configs the folder holds (stage2-temporal-no_lidar, ...); condition B, C or
-    D (A's six cameras exist for one keyframe only)."""
-    return moral_bench_task(
-        TEMPORAL_CONFIG, dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
+    D (A's six cameras exist for one keyframe only).""",
+)
