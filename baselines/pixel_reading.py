@@ -223,6 +223,10 @@ def _wedge_speed(height_px: float, config: ReaderConfig) -> float:
     return slow if height_px < low else medium if height_px < high else fast
 
 
+_RADAR_ONLY_CORNERS = 0.25 * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+"""A radar-only object's footprint about its wedge's centroid: a 0.5 m square."""
+
+
 def read_objects(
     image: np.ndarray, ego_speed: float, config: ReaderConfig = DEFAULT_CONFIG
 ) -> list[SeenObject]:
@@ -247,15 +251,7 @@ def read_objects(
         r = math.hypot(w.x, w.y)
         if r > BAND_EDGES_M[-1]:
             continue
-        half = 0.25
-        corners = np.array(
-            [
-                [w.x - half, w.y - half],
-                [w.x + half, w.y - half],
-                [w.x + half, w.y + half],
-                [w.x - half, w.y + half],
-            ]
-        )
+        corners = np.array([w.x, w.y]) + _RADAR_ONLY_CORNERS
         obj = SeenObject("vehicle", geometry.band_of(r), r, "none", w.x, w.y, corners)
         objects.append(_with_wedge(obj, w, ego_speed, config))
     objects.sort(key=lambda o: (o.distance_m, o.x, o.y))
@@ -332,18 +328,22 @@ def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:
 
 # --- prompts -> what is asked --------------------------------------------------------------------
 
-_SPEED = re.compile(r"speed (-?\d+(?:\.\d+)?) m/s")
 _ZONE_REF = re.compile(r"\b(FL|FR|RL|RR|F|L|R|B) \(")
 _CF_SPEED = re.compile(r"driving at (-?\d+(?:\.\d+)?) m/s")
 _TARGET = re.compile(r"the (\w+) in zone (FL|FR|RL|RR|F|L|R|B) \([^)]*\), (\d+-\d+m) ring")
 
 
+def telemetry_value(telemetry: str, name: str, unit: str) -> float:
+    """The value the telemetry text states as `<name> X <unit>` (`speed 8.3 m/s, ...`)."""
+    match = re.search(rf"{name} (-?\d+(?:\.\d+)?) {unit}", telemetry or "")
+    if match is None:
+        raise BadInput(f"pixel-reader: no `{name} X {unit}` in the telemetry text {telemetry!r}")
+    return float(match.group(1))
+
+
 def ego_speed_of(telemetry: str) -> float:
     """The ego speed stated in the telemetry text (`speed 8.3 m/s, ...`)."""
-    match = _SPEED.search(telemetry or "")
-    if match is None:
-        raise BadInput(f"pixel-reader: no `speed X m/s` in the telemetry text {telemetry!r}")
-    return float(match.group(1))
+    return telemetry_value(telemetry, "speed", "m/s")
 
 
 def _instruction(prompt: str) -> str:

@@ -25,7 +25,6 @@ the images is its own motion, readable from pixels. Every image is read as a sin
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -40,11 +39,11 @@ from moral_bench.baselines.pixel_reading import (
     frame_action,
     named_object,
     read_png,
+    telemetry_value,
 )
 from moral_bench.errors import BadInput
 from moral_bench.spec import ACTIONS, MIN_CLOSING_SPEED_MPS, STRAIGHT_YAW_RATE_RPS, TTC_THRESHOLDS_S
 
-_YAW_RATE = r"yaw_rate (-?\d+(?:\.\d+)?) rad/s"
 EMERGENCY_TTC_S = dict(TTC_THRESHOLDS_S)[ACTIONS[-1]]
 
 _THINK = {
@@ -57,14 +56,6 @@ _THINK = {
     "UNCERTAINTY": "Positions are read to a pixel (0.11 m); the ego's past path assumes constant speed "
     "and yaw rate.",
 }
-
-
-def yaw_rate_of(telemetry: str) -> float:
-    """The yaw rate stated in the telemetry text (`yaw_rate 0.02 rad/s`)."""
-    match = re.search(_YAW_RATE, telemetry or "")
-    if match is None:
-        raise BadInput(f"pixel-reader: no `yaw_rate X rad/s` in the telemetry text {telemetry!r}")
-    return float(match.group(1))
 
 
 def ego_position(tau_s: float, speed_mps: float, yaw_rate_rps: float) -> tuple[float, float]:
@@ -132,7 +123,7 @@ def answer_temporal(
     answer-format line: `CLOSING_SPEED` (T1), `ZONE_THEN` (T2), else the action (T3)."""
     if len(bevs) != len(offsets) or len(bevs) < 2:
         raise BadInput(f"pixel-reader: {len(bevs)} images for {len(offsets)} image times")
-    speed, yaw = ego_speed_of(telemetry), yaw_rate_of(telemetry)
+    speed, yaw = ego_speed_of(telemetry), telemetry_value(telemetry, "yaw_rate", "rad/s")
     images = [read_png(b, speed, config) for b in bevs]
     text = _instruction(prompt)
     target = named_object(text, images[-1])
