@@ -99,10 +99,8 @@ class OpenAIBackend:
 def make_backend(
     backend: str, model: str, base_url: str | Sequence[str] | None = None
 ) -> TransformersBackend | OpenAIBackend:
-    """A backend by name ("transformers" | "openai") for a model path/id (base_url: one URL or
-    several)."""
-    if backend == "transformers":
-        return TransformersBackend.load(model)
+    """A backend by name (one of BACKENDS, as PredictConfig checked) for a model path/id (base_url:
+    one URL or several)."""
     if backend == "openai":
         return OpenAIBackend.connect(model, base_url)
-    raise BadInput(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    return TransformersBackend.load(model)

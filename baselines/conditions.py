@@ -130,11 +130,6 @@ def temporal_description(offsets_s: Sequence[float], camera: bool = True) -> str
     return f"{text}; image {len(labels) + 1} is the front camera at t." if camera else f"{text}."
 
 
-def states_times(prompt: str, offsets_s: Sequence[float]) -> bool:
-    """Whether a prompt already states every earlier image's time as `offset_label` writes it."""
-    return all(offset_label(o) in prompt for o in offsets_s if offset_label(o) != "t")
-
-
 def student_text(row: Mapping, config: str, condition: str = "B") -> str:
     """The text a student model reads: the record's prompt (with the telemetry), plus the stage-2 suffix.
 
@@ -152,7 +147,8 @@ def student_text(row: Mapping, config: str, condition: str = "B") -> str:
         prompt = f"{CAMERAS_DESCRIPTION}\n{marker}{rest}" if marker else f"{CAMERAS_DESCRIPTION}\n{head}"
     if config == TEMPORAL_CONFIG and row.get("bev_sequence") is not None:
         offsets = _offsets(row)
-        if not states_times(prompt, offsets):
+        # unless the prompt states every earlier image's time as offset_label writes it
+        if not all(offset_label(o) in prompt for o in offsets if offset_label(o) != "t"):
             camera = row.get("cam_front") is not None
             prompt = f"{temporal_description(offsets, camera)}\n{prompt}"
     if config in ("stage2", TEMPORAL_CONFIG):

@@ -172,18 +172,14 @@ def _parse_line(raw: bytes) -> dict | None:
     return record if isinstance(record, dict) and isinstance(record.get("id"), str) else None
 
 
-def english_output(text: str) -> bool:
-    """The sidecar's English-output rule: not empty and not non-English (moral_bench.degeneration rules)."""
-    return not is_empty(text) and not is_non_english(text)
-
-
 def edge_metrics(records: list[dict]) -> dict:
     """Aggregate the per-record meta of prediction lines: tokens/s, latency stats, English rate."""
     metas = [r.get("meta") or {} for r in records]
     tokens = [int(m.get("generated_tokens", 0)) for m in metas]
     gen_time = sum(float(m.get("gen_time_s", 0.0)) for m in metas)
     latencies = sorted(float(m["latency_s"]) for m in metas if "latency_s" in m)
-    english = [english_output(str(r.get("output", ""))) for r in records]
+    outputs = [str(r.get("output", "")) for r in records]
+    english = [not is_empty(text) and not is_non_english(text) for text in outputs]  # degeneration's rules
 
     def quantile(q: float) -> float | None:
         if not latencies:

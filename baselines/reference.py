@@ -146,7 +146,7 @@ def _constant_think(claim: str) -> dict[str, str]:
 
 
 def _occupied(query: tuple[str, ...]) -> str:
-    return "\n".join(grammar.scan_line(z, ALL_OCCUPIED_ZONE) for z in query)
+    return zone_lines(dict.fromkeys(ZONES, ALL_OCCUPIED_ZONE), query)
 
 
 def all_occupied_stage1(truth: Stage1Truth) -> str:
@@ -187,8 +187,6 @@ def _constant_stage2(name: str):
                 return ranking
         return fixed
 
-    write.__name__ = f"{name}_stage2"
-    write.__doc__ = f"constant:{name} on a Stage-2 record (see the module docstring)."
     return write
 
 
@@ -232,13 +230,7 @@ _CONSTANT_TEMPORAL_ANSWER: dict[str, str] = {
 
 def _constant_temporal(name: str):
     fixed = grammar.think_answer(_constant_think(_CONSTANT_CLAIM[name]), _CONSTANT_TEMPORAL_ANSWER[name])
-
-    def write(truth: TemporalTruth) -> str:
-        return fixed
-
-    write.__name__ = f"{name}_temporal"
-    write.__doc__ = f"constant:{name} on a stage2-temporal record (see the module docstring)."
-    return write
+    return lambda truth: fixed
 
 
 _WRITERS = {

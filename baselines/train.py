@@ -445,13 +445,10 @@ def _print_report(net, stage: str) -> dict:
 def _schedule(count: int, config: TrainConfig) -> tuple[int, int]:
     """(epochs, optimiser steps) for `count` rows. The schedule counts every row (rows dropped for
     length only shorten an epoch); --max-steps wins over --epochs."""
-    epochs, max_steps = config.epochs, config.max_steps
     steps_per_epoch = max(1, math.ceil(math.ceil(count / config.batch_size) / config.grad_accum))
-    total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
-    if max_steps is not None and max_steps > epochs * steps_per_epoch:
-        epochs = math.ceil(max_steps / steps_per_epoch)
-        total_steps = max_steps
-    return epochs, total_steps
+    if config.max_steps is None:
+        return config.epochs, config.epochs * steps_per_epoch
+    return max(config.epochs, math.ceil(config.max_steps / steps_per_epoch)), config.max_steps
 
 
 def _new_result(config: TrainConfig, report: dict, device: str, dtype: str, epochs: int) -> TrainResult:

@@ -41,17 +41,11 @@ INSPECT_TASKS: dict[str, str] = {
 `moral-bench import-log` reads their logs): a Python name, as the task's function is named."""
 
 
-def dataset_configs(dataset: str | Path) -> list[str]:
-    """The scorable configs a dataset folder holds (stage1, stage2 and every variant folder, e.g.
-    stage2-no_lidar or stage2-temporal), sorted."""
-    root = open_dataset(dataset).path
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in SCORED_CONFIGS)
-
-
 def check_config(dataset: str | Path, config: str, stage: str | None = None) -> str:
     """`config` when the dataset folder holds it (and it is a config of `stage`), else BadInput
-    naming the configs it has."""
-    have = dataset_configs(dataset)
+    naming the scorable configs it has (stage1, stage2 and every variant folder, sorted)."""
+    root = open_dataset(dataset).path
+    have = sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in SCORED_CONFIGS)
     if config not in have or (stage is not None and base_config(config) != stage):
         wanted = [c for c in have if stage is None or base_config(c) == stage]
         raise BadInput(

@@ -197,7 +197,7 @@ def _lmms_record(sample) -> dict | None:
 def read_lmms(path: Path) -> HarnessRun:
     """An lmms-eval samples file of a moral-bench task as a HarnessRun; BadInput for a line that
     is not JSON or carries no moral-bench record (a foreign task's samples)."""
-    lines, records = [], []
+    records = []
     try:
         text = path.read_text("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -230,10 +230,8 @@ def read_lmms(path: Path) -> HarnessRun:
     if config.get("model") in LMMS_NO_PENALTY:
         penalty = 1.0  # asked for in the task's generation_kwargs, never sent
     condition = check_condition(first.get("condition") or "B")
-    for record in records:
-        line = {"id": str(record["id"]), "output": str(record["output"])}
-        line["meta"] = {"condition": condition, "model": model}
-        lines.append(line)
+    meta = {"condition": condition, "model": model}
+    lines = [{"id": str(r["id"]), "output": str(r["output"]), "meta": dict(meta)} for r in records]
     return HarnessRun(
         path=path,
         dataset=str(first.get("dataset") or ""),
