@@ -12,6 +12,7 @@ moral_bench.endpoint.ChatClient and reads a separated thinking trace from `messa
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -80,13 +81,11 @@ class OpenAIBackend:
             reply = self.client.chat(body)
         except endpoint.EndpointError as exc:
             raise BadInput(f"record {item.id}: no reply from {self.base_url}: {exc}") from None
-        return Reply(
+        return dataclasses.replace(
+            reply,
             content=reply.content or "",
-            reasoning=reply.reasoning,
             finish_reason="length" if reply.finish_reason == "length" else "stop",
             completion_tokens=reply.completion_tokens or 0,
-            endpoint=reply.endpoint,
-            attempts=reply.attempts,
         )
 
     def generate(self, inputs: list[ModelInput], max_new_tokens: int) -> list[Reply]:

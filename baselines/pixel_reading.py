@@ -96,10 +96,6 @@ class SeenObject:
     corners: np.ndarray = field(repr=False)  # 4 x 2 footprint (minimum-area rectangle)
     vx: float = 0.0  # absolute velocity estimate (0 when no wedge is attached)
     vy: float = 0.0
-    v_rel: tuple[float, float] | None = None  # relative velocity read from the wedge
-    long_m: float = 0.0  # sides of the minimum-area rectangle of its pixels (0 for radar-only)
-    short_m: float = 0.0
-    pixels: int = 0
     # ego (x, y) of the pixels where its points can be (n x 2): distances from any origin
     near: np.ndarray | None = field(default=None, repr=False)
 
@@ -302,9 +298,6 @@ def _lidar_objects(
             x=float(xs.mean()),
             y=float(ys.mean()),
             corners=corners,
-            long_m=float(long_m),
-            short_m=float(short_m),
-            pixels=len(us),
             near=np.column_stack([xs, ys])[at_point] if at_point.any() else np.column_stack([xs, ys]),
         )
         seen.append((obj, xs, ys))
@@ -314,7 +307,7 @@ def _lidar_objects(
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
     speed = _wedge_speed(wedge.height_px, config)
     vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
-    return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry))
+    return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry)
 
 
 def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:

@@ -1,20 +1,11 @@
-"""The reference two-stage MoRAL LoRA training (SPEC section 12).
+"""The reference two-stage MoRAL LoRA training (SPEC section 12; the adapters: baselines/lora.py).
 
-Stage 1 (grounding): LoRA r=16 on the vision tower's attention only
-(model.visual.blocks.N.attn.{qkv,proj}), language model frozen, lr 2e-4 cosine; after
-every epoch the validation split is predicted greedily and scored with the project's
-scorer, and the epoch with the best zone_f1 is kept.
-Stage 2 (physics QA): from the merged Stage-1 weights
-(PeftModel.from_pretrained(base, s1).merge_and_unload()), a new adapter with r=8 on the
-vision attention and r=16 on every language-model linear layer (rank_pattern), lr 1e-4
-cosine, max length 4096, bf16 where the device supports it (fp32 on CPU).
-
-The loop is a plain PyTorch loop equivalent to TRL's prompt/completion SFT: prompt and
-completion are tokenised separately and concatenated, only completion tokens (the target
-and the end-of-turn token) carry labels. Prompts come from baselines/conditions.py, so a
-fine-tuned model is later asked (condition C) exactly what it was taught.
-
-The trainer prints and records the ACTUAL trainable parameter count and per-module ranks.
+Stage 1 (grounding, lr 2e-4 cosine) validates every epoch with the project's scorer and keeps the
+best zone_f1; Stage 2 (physics QA, lr 1e-4 cosine) trains a new adapter on the merged Stage-1
+weights. Max length 4096, bf16 where the device supports it (fp32 on CPU). A plain PyTorch loop
+equivalent to TRL's prompt/completion SFT: only the completion (target + end-of-turn) carries
+labels; prompts come from baselines/conditions.py, so condition C asks what was taught. The
+ACTUAL trainable parameter count and per-module ranks are printed and recorded.
 """
 
 from __future__ import annotations
@@ -94,12 +85,8 @@ def collate(examples: list[Example], pad_id: int) -> dict:
 
 
 class TrainingRecords:
-    """A split's training rows, streamed from parquet with a seeded shuffle, one row group in memory.
-
-    Order per epoch: the row groups in a random order, the rows of each group in a random
-    order (a split's images run to gigabytes; nothing holds them all). `count` is the
-    number of rows.
-    """
+    """A split's training rows, streamed from parquet with a seeded shuffle, one row group in memory
+    (a split's images run to gigabytes): the groups in a random order, each group's rows too."""
 
     def __init__(self, dataset: str | Path, stage: str, split: str):
         import pyarrow.parquet as pq
@@ -155,12 +142,8 @@ def optimizer_step(params, optimizer, scheduler, max_grad_norm: float = 1.0) -> 
 
 
 def validation_score(preds: Path, dataset: str | Path, stage: str, split: str, metric: str) -> float:
-    """One metric of `moral-bench score` (moral_bench.scoring) over a validation predictions file.
-
-    Only the records the file predicts are scored (the trainer may validate on the first
-    N); among those, an unparseable output counts as wrong. A metric without a value (an
-    empty denominator) scores 0.
-    """
+    """One metric of `moral-bench score` over the records a validation predictions file holds (an
+    unparseable output counts as wrong; a metric without a value scores 0)."""
     from moral_bench.scoring import score
 
     # Intervals are not used to pick an epoch: a small bootstrap keeps validation cheap.
@@ -349,12 +332,9 @@ def read_train_record(path: str | Path) -> dict:
 
 
 def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
-    """Train one stage and write `config.out/` (adapter/, epoch-K/, merged/ for stage 2, train.json).
-
-    Stage 1 keeps the epoch with the best validation zone_f1 (ties: the earlier epoch) as
-    `out/adapter`; stage 2 keeps the last epoch and also saves the merged model (base + Stage 1
-    + Stage 2) as `out/merged`, a plain checkpoint for condition C.
-    """
+    """Train one stage and write `config.out/` (adapter/, epoch-K/, merged/ for stage 2, train.json):
+    stage 1 keeps its best validated epoch (ties: the earlier), stage 2 its last, and also the
+    merged model (base + Stage 1 + Stage 2), a plain checkpoint for condition C."""
     torch = require("torch", "train")
     transformers = require("transformers", "train")
     from tqdm import tqdm
@@ -557,11 +537,8 @@ def _keep_epoch(result: TrainResult, config: TrainConfig, processor, dtype) -> N
 
 
 def _pin_base(adapter: Path, model: str | Path, stage1: str | Path | None) -> None:
-    """Make the adapter folder loadable alone: its base model as given, and (stage 2) its Stage-1 adapter.
-
-    A Stage-2 adapter sits on base + Stage 1, so `moral_bench.json` in the folder names
-    the Stage-1 adapter; baselines.backends merges both, in order, when given this folder.
-    """
+    """Make the adapter folder loadable alone: its base model as given and, in `moral_bench.json`,
+    the Stage-1 adapter a Stage-2 adapter sits on (moral_bench.models merges both, in order)."""
     config_path = adapter / "adapter_config.json"
     config = json.loads(config_path.read_text())
     base = Path(model).resolve() if Path(model).exists() else model  # a local base: absolute, a hub id: as is

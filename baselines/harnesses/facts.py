@@ -1,16 +1,10 @@
 """The scorer's per-record facts and a run's metrics, for harnesses that score one sample at a time.
 
-A harness (inspect_ai's scorer, lmms-eval's process_results) sees one output at a time and
-aggregates at the end. `RecordScorer.facts` compares one output with its record's truth through
-the functions `moral-bench score` uses (moral_bench.metrics.stage1/stage2/temporal `record_facts`
-and `row_vector`) and returns a JSON-able dict: the facts row, the record's scene, what the answer
-read, the degeneration rules fired and a per-record value for the harness's own display.
-`evaluate_records` stacks those dicts in dataset order and runs moral_bench.metrics.evaluate over
-them exactly as the scorer does (the same rows, the same scene clusters, the same bootstrap draws;
-for stage2-temporal the scenes and keyframes that pair a record with the ones before it), so the
-point estimates and the scene-bootstrap intervals are those of `moral-bench score` on the same
-outputs. `flat_metrics`
-turns the results' metric blocks into the flat name -> number map a harness reports.
+`RecordScorer.facts` compares one output with its truth through the functions `moral-bench score`
+uses (`record_facts`, `row_vector`) and returns a JSON-able dict; `evaluate_records` stacks those in
+dataset order and runs moral_bench.metrics.evaluate exactly as the scorer does (same rows, scene
+clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s;
+`flat_metrics` turns the metric blocks into the flat name -> number map a harness reports.
 """
 
 from __future__ import annotations

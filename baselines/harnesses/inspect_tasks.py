@@ -6,26 +6,15 @@
     inspect eval moral_bench/stage2_temporal --model ... -T dataset=out/moral-bench \\
         [-T config=stage2-temporal-no_lidar]
 
-Registered through the package's `inspect_ai` entry point (pyproject.toml), which imports this
-module. Each sample is one record of the split: its id the record id, its input the system prompt
-and one user turn with the record's images (image content, data URIs) then its text, exactly the
-ModelInput `moral-bench predict --condition` sends (baselines/predict.model_inputs over
-baselines/conditions.build_input, the one prompt builder): a stage2-temporal record's K bird's-eye
-views oldest first, then CAM_FRONT. `config` takes any config of the task's stage the dataset
-folder holds (stage2-no_lidar, stage2-temporal-no_lidar, ...): a variant answers like its stage.
-The temporal task's name is stage2_temporal, a Python name as its function's (facts.INSPECT_TASKS).
-
-Decoding is the paper's: temperature 0 and the stage's max_new_tokens (256 / 1024); repetition
-penalty 1.3 goes in the request body where the provider forwards vLLM's sampling parameters
-(PENALTY_PROVIDERS); elsewhere it is not sent, and each sample's store records what was
-(`moral_bench:decoding`, read back by `moral-bench import-log`).
-
-The scorer compares each output with its record's truth through the facts `moral-bench score`
-uses (baselines/harnesses/facts.py): the score's value is the record's mechanical check, its answer
-the answer text read, its metadata the facts row and the degeneration rules fired. The task's one
-metric, `moral_bench`, evaluates every scored sample's facts as `score` does and reports every
-SPEC section 10 (and, for stage2-temporal, section 14) metric with its scene-bootstrap interval
-and each question type's metrics; the sequence metrics pair records in dataset order.
+Registered through the package's `inspect_ai` entry point (pyproject.toml). A sample is one record,
+its input exactly the ModelInput `moral-bench predict --condition` sends (the one prompt builder,
+baselines/conditions.py), images as data URIs; `config` takes any config of the task's stage the
+folder holds (a variant answers like its stage). Decoding is the paper's: temperature 0, the stage's
+max_new_tokens, repetition penalty 1.3 in the body where the provider forwards it
+(PENALTY_PROVIDERS); each sample's store records what was sent (`moral_bench:decoding`, read back
+by `moral-bench import-log`). The scorer compares each output with its truth through the facts
+`moral-bench score` uses (baselines/harnesses/facts.py); the one metric, `moral_bench`, reports
+every SPEC section 10 / 14 metric as `score` computes it, with its scene-bootstrap interval.
 """
 
 from __future__ import annotations

@@ -5,16 +5,11 @@
     lmms-eval --model openai_compatible --model_args model_version=nvidia/Cosmos-Reason2-2B \\
         --include_path tasks/ --tasks moral_bench_stage2_test_B --log_samples --output_path runs/
 
-Each task is a YAML file and its utils module. The YAML reads the split's parquet shards with
-datasets' parquet builder; the utils module binds this module's LmmsTask to the dataset, config,
-split and condition it was written for, so the functions lmms-eval calls are the package's:
-doc_to_messages / doc_to_visual / doc_to_text build the ModelInput `moral-bench predict
---condition` sends (baselines/predict.model_inputs: the one prompt builder; images from the
-dataset folder: the six cameras for condition A, a stage2-temporal record's K bird's-eye views
-then CAM_FRONT), process_results compares the output with the record's truth
-(baselines/harnesses/facts.py) and each metric's aggregation evaluates the facts of every document
-as `moral-bench score` does (a stage2-temporal task's sequence metrics pair the documents in
-dataset order, whatever order lmms-eval hands them in). lmms-eval reports point estimates; the scene-bootstrap
+Each task is a YAML file (reading the split's parquet shards) and a utils module binding LmmsTask
+to its dataset, config, split and condition, so the functions lmms-eval calls are the package's:
+the ModelInput `moral-bench predict --condition` sends (the one prompt builder), the record's facts
+(baselines/harnesses/facts.py), and aggregations that evaluate them as `moral-bench score` does (in
+dataset order, whatever order lmms-eval hands them in). lmms-eval reports point estimates; the
 intervals are `moral-bench score`'s of `moral-bench import-log` of the samples file.
 """
 

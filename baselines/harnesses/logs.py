@@ -1,14 +1,11 @@
 """A harness run back into a predictions file and its sidecar (`moral-bench import-log`).
 
-An inspect_ai log (`.eval` or `.json`, read through inspect_ai's own `read_eval_log`) of the task
-`moral_bench/stage1`, `moral_bench/stage2` or `moral_bench/stage2_temporal`, or an lmms-eval
-samples file (`<date>_samples_<task>.jsonl`, written with `--log_samples`) of a task folder that
-`moral-bench lmms-task` wrote, becomes SPEC section 9 lines in dataset order: the record ids kept, the output
-(and a separated reasoning trace), and per line the meta `predict` writes (condition, model,
-tokens, finish reason, latency). The sidecar (moral_bench.formats.PredictionsRun) names the
-condition, the model and its provider, the dataset, the decoding and the harness (name, version,
-the log and its SHA-256, the task, the run and the generation settings the log records), so
-`score`, `judge`, `compare`, `view` and the leaderboard take a harness run like any other.
+An inspect_ai log (`.eval` or `.json`) of a moral-bench task, or an lmms-eval samples file
+(`<date>_samples_<task>.jsonl`, `--log_samples`) of a `moral-bench lmms-task` folder, becomes SPEC
+section 9 lines in dataset order with the meta `predict` writes; the sidecar
+(moral_bench.formats.PredictionsRun) names the condition, model, dataset, decoding and the harness
+(name, version, the log and its SHA-256, task, run, generation settings), so every command and the
+leaderboard take a harness run like any other.
 
 Refused with BadInput (exit 2), every problem named: a log of another task, a sample id given
 twice, an id the split does not hold, a sample that errored, and the split's records the log lacks
