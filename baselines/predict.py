@@ -11,6 +11,7 @@ every line of the file from the per-record `meta`.
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 import sys
@@ -84,21 +85,16 @@ class FrameCameras:
             for g in range(parquet.num_row_groups):
                 ids = parquet.read_row_group(g, columns=["frame_id"]).column("frame_id").to_pylist()
                 self._where.update(dict.fromkeys(ids, (f, g)))
-        self._cache: dict[tuple[int, int], dict[str, dict]] = {}
-        self._cache_groups = cache_groups
+        self._group = functools.lru_cache(maxsize=cache_groups)(self._read_group)
+
+    def _read_group(self, f: int, g: int) -> dict[str, dict]:
+        rows = self._files[f].read_row_group(g, columns=self._columns).to_pylist()
+        return {row["frame_id"]: row for row in rows}
 
     def get(self, frame_id: str | None) -> dict | None:
         """The frame's {frame_id, CAM_*} row, None when the split has no such frame."""
         where = self._where.get(frame_id) if frame_id is not None else None
-        if where is None:
-            return None
-        if where not in self._cache:
-            if len(self._cache) >= self._cache_groups:
-                self._cache.pop(next(iter(self._cache)))
-            f, g = where
-            rows = self._files[f].read_row_group(g, columns=self._columns).to_pylist()
-            self._cache[where] = {row["frame_id"]: row for row in rows}
-        return self._cache[where][frame_id]
+        return None if where is None else self._group(*where)[frame_id]
 
 
 def model_inputs(

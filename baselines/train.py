@@ -264,25 +264,19 @@ class TrainConfig:
         return self.plan.lr if self.lr is None else float(self.lr)
 
 
-def _train_record_type() -> type:
-    """train.json's record: schema, provenance, the TrainConfig it ran under, then every field of
-    TrainResult (all required)."""
-    hints = get_type_hints(TrainResult, include_extras=True)
-    return msgspec.defstruct(
-        "TrainRecord",
-        [
-            ("schema", Literal["moral-bench/train/v1"]),
-            ("provenance", Provenance),
-            ("config", TrainConfig),
-            *((f.name, hints[f.name]) for f in fields(TrainResult)),
-        ],
-        module=__name__,
-        frozen=True,
-        forbid_unknown_fields=True,
-    )
-
-
-TrainRecord = _train_record_type()
+_RESULT_HINTS = get_type_hints(TrainResult, include_extras=True)
+TrainRecord = msgspec.defstruct(  # every field required
+    "TrainRecord",
+    [
+        ("schema", Literal["moral-bench/train/v1"]),
+        ("provenance", Provenance),
+        ("config", TrainConfig),
+        *((f.name, _RESULT_HINTS[f.name]) for f in fields(TrainResult)),
+    ],
+    module=__name__,
+    frozen=True,
+    forbid_unknown_fields=True,
+)
 TrainRecord.__doc__ = """One trained LoRA stage (<out>/train.json, written by `moral-bench train`): its
 provenance, the validated TrainConfig it ran under (lr null = the stage plan's), the ACTUAL
 trainable parameters and per-module ranks, and per-epoch figures. Written by
