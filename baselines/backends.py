@@ -1,13 +1,7 @@
-"""Generation backends for conditions A-D: local transformers, or any OpenAI-compatible endpoint.
-
+"""Generation backends for conditions A-D: local transformers (the core's
+moral_bench.models.TransformersBackend), or any OpenAI-compatible endpoint (images as data URIs).
 Both decode greedily with repetition penalty 1.3 (SPEC section 12) and answer each ModelInput
-with one moral_bench.reply.Reply. The transformers backend is the core's
-(moral_bench.models.TransformersBackend): it loads checkpoints through `from_pretrained` (a hub
-id, a folder, a MoRAL merged checkpoint, or a PEFT adapter folder over its base) and encodes
-each distinct image once (VisionCache: records come frame by frame, and a frame's records share
-its BEV and CAM_FRONT); the openai backend sends the images as data URIs over
-moral_bench.endpoint.ChatClient and reads a separated thinking trace from `message.reasoning`
-(vLLM) or `reasoning_content` (older).
+with one moral_bench.reply.Reply.
 """
 
 from __future__ import annotations

@@ -1,25 +1,15 @@
 """The judge-free reference baselines (SPEC section 12): oracle, blind and the constants.
 
-oracle: reads each record's truth columns and writes it in the answer grammar
-(moral_bench.grammar), so every accuracy is 1.0 and no output degenerates: the scorer's
-own check. blind: the language prior with the BEV blanked: every zone empty, no ranking,
-nothing closing, always MAINTAIN; for Stage 2 wrapped in a well-formed
-<think>..</think><answer>..</answer>. The floor of the leaderboard.
-constant:NAME (v1.2, CONSTANT_BASELINES): one fixed answer that never reads the images or the
-truth, so every metric can be read against what a constant earns (docs/baselines.md has the
-table): `maintain` / `emergency_brake` answer `ACTION: X` to every Stage-2 record; `all_occupied`
-calls every zone `vehicle | 5-10m | 8.0m | none` (Stage-1 scan and verify, Q2), ranks the zones in
-canonical order (Q3) and, its zones all tied at 8.0 m, names the compared zone first in that order;
-`ttc_inf` answers `CLOSING_SPEED: 0.0 m/s` and `TTC: inf` (nothing closing) to every Stage-2 record.
-A constant writes its own lines to every record of the configs it applies to (CONSTANT_STAGES),
-also where they answer nothing (an action line on Q1, the TTC lines on Q5): such a record reads
-as unanswered, never as a guess. All are deterministic: same dataset folder, same bytes; a
-constant also writes the sidecar `<out>.run.json` naming it (`"baseline": "constant:maintain"`).
-stage2-temporal (SPEC section 14): the oracle writes T1 `CLOSING_SPEED`/`TTC`, T2 `ZONE_THEN` and
-T3 `ACTION` from the truth columns; blind answers nothing closing (T1), MAINTAIN (T3) and, for T2,
-the zone the question names the object in now (the prompt's text, no image: the prior that nothing
-moved); the constants answer their own lines (`ttc_inf` T1, `maintain` / `emergency_brake` T3,
-`all_occupied` T2 `ZONE_THEN: F`, the first zone in canonical order).
+oracle: the truth columns in the answer grammar, so every accuracy is 1.0: the scorer's own check.
+blind: the language prior with the BEV blanked (every zone empty, no ranking, nothing closing,
+MAINTAIN; on stage2-temporal T2, the zone the question names the object in now): the floor.
+constant:NAME (v1.2, CONSTANT_BASELINES; docs/baselines.md has the table): one fixed answer that
+reads neither images nor truth, written to every record of the configs it applies to
+(CONSTANT_STAGES), also where it answers nothing (such a record reads as unanswered, never as a
+guess); `all_occupied` calls every zone `vehicle | 5-10m | 8.0m | none`, ranks the zones in
+canonical order and, all tied, names the compared zone first in that order. Stage-2 answers are
+wrapped in a well-formed <think>..</think><answer>..</answer>. All are deterministic (same dataset
+folder, same bytes); a constant also writes the sidecar naming it (`"baseline": "constant:maintain"`).
 """
 
 from __future__ import annotations

@@ -207,15 +207,12 @@ def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     tokenizer = build_tokenizer()
     config = tiny_config(vocab_size=len(tokenizer))
-    for token, index in zip(SPECIAL_TOKENS, range(len(SPECIAL_TOKENS)), strict=True):
+    for index, token in enumerate(SPECIAL_TOKENS):
         if tokenizer.convert_tokens_to_ids(token) != index:  # the config's token ids rely on this order
             raise RuntimeError(f"tiny tokenizer gave {token} id {tokenizer.convert_tokens_to_ids(token)}")
-    generator_state = torch.random.get_rng_state()
-    torch.manual_seed(seed)
-    try:
+    with torch.random.fork_rng(devices=[]):  # the caller's random state is left as it was
+        torch.manual_seed(seed)
         model = transformers.Qwen3VLForConditionalGeneration(config).eval()
-    finally:
-        torch.random.set_rng_state(generator_state)
     model.generation_config = transformers.GenerationConfig(
         eos_token_id=[
             tokenizer.convert_tokens_to_ids("<|im_end|>"),
