@@ -169,10 +169,7 @@ def temporal_images(row: Mapping) -> tuple[MediaImage, ...]:
     docs/variants.md)."""
     record_id = str(row["id"])
     sequence = row.get("bev_sequence")
-    if sequence is None:
-        sequence, offsets = [], []
-    else:
-        offsets = _offsets(row)
+    sequence, offsets = ([], []) if sequence is None else (sequence, _offsets(row))
     if not isinstance(sequence, Sequence) or len(sequence) != len(offsets):
         raise DatasetError(
             f"record {record_id}: column 'bev_sequence' holds {len(sequence or ())} images for "
@@ -188,17 +185,13 @@ def temporal_images(row: Mapping) -> tuple[MediaImage, ...]:
 
 
 def build_input(row: Mapping, config: str, condition: str, frame: Mapping | None = None) -> ModelInput:
-    """The ModelInput of one stage1/stage2 row under a condition.
-
-    `frame` is the row's `frames` record (same frame_id), needed only for condition A.
-    """
+    """The ModelInput of one row under a condition; `frame`: the row's `frames` record (same
+    frame_id), needed only for condition A."""
     condition = check_condition(condition, config)
     record_id = str(row["id"])
     if config == TEMPORAL_CONFIG:
-        return ModelInput(
-            id=record_id, images=temporal_images(row), text=student_text(row, config, condition)
-        )
-    if condition == "A":
+        images = temporal_images(row)
+    elif condition == "A":
         if frame is None:
             raise DatasetError(
                 f"record {record_id}: frame {row.get('frame_id')!r} is not in the frames config"

@@ -110,17 +110,15 @@ def model_inputs(
         raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
     cameras = FrameCameras(dataset, split) if check_condition(condition, stage) == "A" else None
     left = None if only is None else set(only)
-    if left is not None and not left:
-        return
     for row in open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage], batch_size=32):
         if left is not None:
+            if not left:
+                return
             if row["id"] not in left:
                 continue
             left.discard(row["id"])
         frame = cameras.get(row.get("frame_id")) if cameras is not None else None
         yield build_input(row, stage, condition, frame)
-        if left is not None and not left:
-            return
 
 
 # --- the predictions file ----------------------------------------------------------------------

@@ -114,9 +114,8 @@ def paper_generate(repetition_penalty: float | None = REPETITION_PENALTY):
                 "repetition_penalty_asked": repetition_penalty,
             },
         )
-        if applied is None:
-            return await generate(state, tool_calls="none")
-        return await generate(state, tool_calls="none", extra_body={"repetition_penalty": applied})
+        extra = {} if applied is None else {"extra_body": {"repetition_penalty": applied}}
+        return await generate(state, tool_calls="none", **extra)
 
     return solve
 

@@ -71,10 +71,6 @@ def guess_format(path: Path) -> str:
     )
 
 
-def _either(names: list[str]) -> str:
-    return " or ".join(names) if len(names) < 3 else f"{', '.join(names[:-1])} or {names[-1]}"
-
-
 def _shown(ids: list[str]) -> str:
     more = f" and {len(ids) - SHOWN} more" if len(ids) > SHOWN else ""
     return ", ".join(ids[:SHOWN]) + more
@@ -122,8 +118,9 @@ def read_inspect(path: Path) -> HarnessRun:
     log = _inspect_log(path)
     spec = log.eval
     if spec.task not in INSPECT_TASKS:
+        *tasks, last = INSPECT_TASKS
         raise BadInput(
-            f"{path}: a log of the task {spec.task!r}, not of {_either(list(INSPECT_TASKS))}; "
+            f"{path}: a log of the task {spec.task!r}, not of {', '.join(tasks)} or {last}; "
             "import the log of a moral-bench task"
         )
     args = spec.task_args
