@@ -367,17 +367,14 @@ def named_object(text: str, objects: Iterable[SeenObject]) -> SeenObject | None:
     """The seen object a question names (`the vehicle in zone F (front), 10-20m ring`): the nearest
     of its class, zone and band, else of its zone and band, else of its zone; with no name, the
     nearest object; None when nothing fits."""
-    objects = list(objects)
+    pool = list(objects)
     match = _TARGET.search(text)
-    pool = objects
     if match is not None:
         cls, zone, band = match.groups()
-        for pick in (
-            [o for o in objects if o.zone == zone and o.band == band and o.cls == cls],
-            [o for o in objects if o.zone == zone and o.band == band],
-            [o for o in objects if o.zone == zone],
-        ):
-            if pick:
-                pool = pick
-                break
+        picks = (
+            [o for o in pool if o.zone == zone and o.band == band and o.cls == cls],
+            [o for o in pool if o.zone == zone and o.band == band],
+            [o for o in pool if o.zone == zone],
+        )
+        pool = next((pick for pick in picks if pick), pool)
     return pool[0] if pool else None

@@ -85,10 +85,7 @@ def build_tokenizer():
     )
     model.train_from_iterator(list(_CORPUS) * 4, trainer=trainer)
     tokenizer = transformers.PreTrainedTokenizerFast(
-        tokenizer_object=model,
-        eos_token="<|im_end|>",
-        pad_token="<|endoftext|>",
-        model_max_length=32768,
+        tokenizer_object=model, eos_token="<|im_end|>", pad_token="<|endoftext|>", model_max_length=32768
     )
     tokenizer.add_tokens(
         [tokenizers.AddedToken(t, special=False, normalized=False) for t in REASONING_TOKENS]

@@ -26,11 +26,7 @@ from moral_bench.parsing import answer_text, parse_tags
 from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
 
-INSPECT_TASKS: dict[str, str] = {
-    "stage1": "stage1",
-    "stage2": "stage2",
-    TEMPORAL_CONFIG: "stage2_temporal",
-}
+INSPECT_TASKS: dict[str, str] = {"stage1": "stage1", "stage2": "stage2", TEMPORAL_CONFIG: "stage2_temporal"}
 """The inspect_ai task of each stage, `moral_bench/<name>` (inspect_tasks registers them,
 `moral-bench import-log` reads their logs): a Python name, as the task's function is named."""
 

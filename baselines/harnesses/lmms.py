@@ -139,9 +139,7 @@ class LmmsTask:
         return aggregate
 
 
-@cache
-def bind(spec: LmmsSpec) -> LmmsTask:
-    return LmmsTask(spec)
+bind = cache(LmmsTask)
 
 
 def task_name(config: str, split: str, condition: str) -> str:
