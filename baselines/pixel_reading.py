@@ -96,6 +96,7 @@ class SeenObject:
     corners: np.ndarray = field(repr=False)  # 4 x 2 footprint (minimum-area rectangle)
     vx: float = 0.0  # absolute velocity estimate (0 when no wedge is attached)
     vy: float = 0.0
+    v_rel: tuple[float, float] | None = None  # relative velocity read from the wedge
     # ego (x, y) of the pixels where its points can be (n x 2): distances from any origin
     near: np.ndarray | None = field(default=None, repr=False)
 
@@ -307,7 +308,7 @@ def _lidar_objects(
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
     speed = _wedge_speed(wedge.height_px, config)
     vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
-    return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry)
+    return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry))
 
 
 def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:
