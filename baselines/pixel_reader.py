@@ -47,7 +47,6 @@ from moral_bench.baselines.pixel_reading import (
     READER_VERSION,
     R,
     ReaderConfig,
-    SeenObject,
     _instruction,
     asked_zones,
     ego_speed_of,
@@ -97,7 +96,10 @@ def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
     seen = ", ".join(f"{z} {o.cls} {o.distance_m:.1f} m" for z, o in zones.items() if o is not None) or "none"
     think = {k: v.format(speed=speed, n=len(objects), zones=seen) for k, v in _THINK.items()}
     if "CLOSING_SPEED" in text:
-        answer = _approach(text, objects, speed)
+        target = named_object(text, objects)
+        t = target.threat(speed) if target is not None else None
+        closing, ttc = (max(t.closing_speed_mps, 0.0), t.ttc_s) if t is not None else (0.0, math.inf)
+        answer = grammar.approach(closing, ttc)
     elif "RANKING:" in text:
         threats = [o.threat(speed) for o in objects]
         answer = grammar.ranking(
@@ -114,14 +116,6 @@ def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
     else:  # decision, and the question types without answer lines: the frame's action as read
         answer = grammar.action(frame_action(objects, speed))
     return grammar.think_answer(think, answer)
-
-
-def _approach(text: str, objects: list[SeenObject], speed: float) -> str:
-    target = named_object(text, objects)
-    if target is None:
-        return grammar.approach(0.0, math.inf)
-    t = target.threat(speed)
-    return grammar.approach(max(t.closing_speed_mps, 0.0), t.ttc_s)
 
 
 _ANSWER = {"stage1": answer_stage1, "stage2": answer_stage2}

@@ -214,12 +214,6 @@ def read_wedges(image: np.ndarray, config: ReaderConfig = DEFAULT_CONFIG) -> lis
     return out
 
 
-def _wedge_speed(height_px: float, config: ReaderConfig) -> float:
-    low, high = config.wedge_height_edges_px
-    slow, medium, fast = config.wedge_speed_mps
-    return slow if height_px < low else medium if height_px < high else fast
-
-
 _RADAR_ONLY_CORNERS = 0.25 * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 """A radar-only object's footprint about its wedge's centroid: a 0.5 m square."""
 
@@ -306,7 +300,9 @@ def _lidar_objects(
 
 
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
-    speed = _wedge_speed(wedge.height_px, config)
+    low, high = config.wedge_height_edges_px
+    slow, medium, fast = config.wedge_speed_mps  # |v_rel| of the wedge's size band
+    speed = slow if wedge.height_px < low else medium if wedge.height_px < high else fast
     vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
     return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry))
 

@@ -155,12 +155,12 @@ def read_inspect(path: Path) -> HarnessRun:
         ),
     )
     for sample in samples:
-        if sample.error is not None:
+        if sample.error is None:
+            run.lines.append(_inspect_line(sample, condition, spec.model))
+        else:
             run.errored[str(sample.id)] = (
                 sample.error.message.splitlines()[0] if sample.error.message else "error"
             )
-            continue
-        run.lines.append(_inspect_line(sample, condition, spec.model))
     return run
 
 
@@ -180,12 +180,10 @@ def _lmms_results(path: Path) -> dict:
 
 def _lmms_record(sample) -> dict | None:
     """The moral-bench record of a samples line: the value process_results gave each metric."""
-    if not isinstance(sample, dict):
-        return None
-    for value in sample.values():
-        if isinstance(value, dict) and value.get("harness") == "lmms-eval" and "id" in value:
-            return value
-    return None
+    values = sample.values() if isinstance(sample, dict) else ()
+    return next(
+        (v for v in values if isinstance(v, dict) and v.get("harness") == "lmms-eval" and "id" in v), None
+    )
 
 
 def read_lmms(path: Path) -> HarnessRun:
