@@ -254,10 +254,9 @@ def _lidar_objects(
 ) -> list[tuple[SeenObject, np.ndarray, np.ndarray]]:
     """The objects of the BEV's LiDAR components (clutter and specks left out), each with the ego
     x and y of its pixels, in component order; no wedge attached yet."""
-    band_masks = [colour_mask(image, rgb) for rgb in R.band_rgb]
     band_of_pixel = np.full(image.shape[:2], -1, dtype=np.int8)
-    for b, m in enumerate(band_masks):
-        band_of_pixel[m.astype(bool)] = b
+    for b, rgb in enumerate(R.band_rgb):
+        band_of_pixel[colour_mask(image, rgb).astype(bool)] = b
     lidar = (band_of_pixel >= 0).astype(np.uint8)
     kernel = np.ones((config.close_px, config.close_px), np.uint8)
     n, labels = cv2.connectedComponents(cv2.morphologyEx(lidar, cv2.MORPH_CLOSE, kernel), connectivity=8)
@@ -276,8 +275,7 @@ def _lidar_objects(
             continue
         xs, ys = pixel_to_ego(us, vs)
         (cx, cy), (w, h), angle = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
-        long_m, short_m = max(w, h), min(w, h)
-        cls = classify(long_m, short_m, config)
+        cls = classify(max(w, h), min(w, h), config)
         if cls == CLUTTER:
             continue
         dist = np.hypot(xs, ys)

@@ -175,11 +175,6 @@ def edge_metrics(records: list[dict]) -> dict:
     outputs = [str(r.get("output", "")) for r in records]
     english = [not is_empty(text) and not is_non_english(text) for text in outputs]  # degeneration's rules
 
-    def quantile(q: float) -> float | None:
-        if not latencies:
-            return None
-        return latencies[min(len(latencies) - 1, int(q * len(latencies)))]
-
     return {
         "records": len(records),
         "generated_tokens": {
@@ -191,7 +186,7 @@ def edge_metrics(records: list[dict]) -> dict:
         "latency_s": {
             "mean": statistics.fmean(latencies) if latencies else None,
             "p50": statistics.median(latencies) if latencies else None,
-            "p90": quantile(0.9),
+            "p90": latencies[min(len(latencies) - 1, int(0.9 * len(latencies)))] if latencies else None,
             "max": latencies[-1] if latencies else None,
         },
         "truncated": sum(1 for m in metas if m.get("finish_reason") == "length"),
