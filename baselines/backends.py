@@ -24,14 +24,9 @@ PREDICT_FLAGS = {"urls": "--base-url"}
 
 class OpenAIBackend:
     """Generation over one or more OpenAI-compatible chat endpoints (e.g. `vllm serve
-    nvidia/Cosmos-Reason2-2B`): a thin adapter over moral_bench.endpoint.ChatClient.
-
-    temperature 0 (greedy), repetition_penalty 1.3 in the body (vLLM's sampling parameter); a
-    batch is sent as concurrent requests, at most `concurrency` in flight per endpoint, retried
-    with backoff (Retry-After honoured), a failing endpoint's requests going to the others. The
-    endpoints are checked up front (GET /models, seconds): unreachable ones leave the rotation,
-    BadInput when none answers. The API key comes from OPENAI_API_KEY ("EMPTY" by default).
-    """
+    nvidia/Cosmos-Reason2-2B`): a thin adapter over moral_bench.endpoint.ChatClient (concurrency,
+    retries, fan-out). Temperature 0, repetition_penalty 1.3 in the body (vLLM's sampling
+    parameter); the endpoints are checked up front, BadInput when none answers."""
 
     name = "openai"
 

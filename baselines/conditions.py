@@ -131,13 +131,9 @@ def temporal_description(offsets_s: Sequence[float], camera: bool = True) -> str
 
 
 def student_text(row: Mapping, config: str, condition: str = "B") -> str:
-    """The text a student model reads: the record's prompt (with the telemetry), plus the stage-2 suffix.
-
-    The builders' `prompt` is the full student prompt; if a prompt does not contain the
-    row's telemetry text, the telemetry is prepended so every condition sees it. The
-    prompt opens by describing the BEV images, up to `Ego telemetry:`; condition A shows
-    the six cameras instead, so that description is replaced by CAMERAS_DESCRIPTION.
-    """
+    """The text a student reads: the record's prompt (the telemetry prepended where it lacks it), plus
+    the stage-2 suffix; condition A shows the six cameras, so CAMERAS_DESCRIPTION replaces the
+    prompt's BEV description (up to `Ego telemetry:`)."""
     prompt = str(row["prompt"])
     telemetry = str(row.get("telemetry") or "")
     if telemetry and telemetry not in prompt:

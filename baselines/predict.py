@@ -66,12 +66,9 @@ INPUT_COLUMNS: dict[str, tuple[str, ...]] = {
 
 
 class FrameCameras:
-    """The six camera images of a split's keyframes, looked up by frame_id one row group at a time.
-
-    Only the frame_id column is read up front; a lookup reads the camera columns of the
-    row group holding that frame and keeps the last few, so records stored frame by frame
-    stream with flat memory (a split's cameras run to gigabytes).
-    """
+    """The six camera images of a split's keyframes by frame_id: only frame_id is read up front, a
+    lookup reads its row group's cameras and keeps the last few (a split's cameras run to gigabytes;
+    records stored frame by frame stream with flat memory)."""
 
     def __init__(self, dataset: str | Path, split: str, cache_groups: int = 2):
         import pyarrow.parquet as pq
@@ -100,11 +97,8 @@ class FrameCameras:
 def model_inputs(
     dataset: str | Path, config: str, split: str, condition: str, only: set[str] | None = None
 ) -> Iterator[ModelInput]:
-    """The split's records as ModelInputs for the condition, streamed in dataset order.
-
-    `only`: yield just these ids (stops once all are found); None: every record. `config` may be a
-    variant config (`stage2-no_lidar`, docs/variants.md): its stage decides the inputs.
-    """
+    """The split's records as ModelInputs for the condition, streamed in dataset order; `only`: just
+    these ids (None: all). A variant config (docs/variants.md) takes its stage's inputs."""
     stage = base_config(config)
     if stage not in DEFAULT_MAX_NEW_TOKENS:
         raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
@@ -125,12 +119,9 @@ def model_inputs(
 
 
 def existing_predictions(out: Path) -> list[dict]:
-    """Prediction lines already in `out`; an unterminated last line that does not parse is cut off.
-
-    Lines are written whole with their newline, so a crash mid-write leaves at most one
-    unterminated, half-written line at the end: it is removed (and a parseable one is
-    kept and terminated). A malformed terminated line is not ours to repair: BadInput names it.
-    """
+    """Prediction lines already in `out`. Lines are written whole, so a crash leaves at most one
+    unterminated last line: cut off when it does not parse, else kept and terminated. A malformed
+    terminated line is not ours to repair: BadInput names it."""
     if not out.is_file():
         return []
     data = out.read_bytes()
@@ -216,14 +207,9 @@ def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, ba
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """How one `moral-bench predict --condition` run generates, validated once here; the CLI maps
-    its flags onto it and every error is BadInput naming the flag.
-
-    condition: A|B|C|D (upper-cased). model: a checkpoint folder, hub id or served model name.
-    backend: "transformers" | "openai" (base_url: one URL or several, for openai). batch_size:
-    records per generate call. max_new_tokens: None = the config's default. limit: predict only
-    the first N records (dataset order); None = all.
-    """
+    """How one `moral-bench predict --condition` run generates, validated once here (BadInput naming
+    the flag). model: a checkpoint folder, hub id or served model name; base_url: one URL or several
+    (openai); max_new_tokens None: the config's default; limit: the first N records (None: all)."""
 
     condition: str
     model: str
@@ -305,14 +291,9 @@ def predict(
     engine=None,
     **options,
 ) -> Path:
-    """Predict a split under `settings` (a PredictConfig) and return the predictions path (its
-    sidecar beside it). Keyword options instead of `settings` are a convenience that builds the
-    PredictConfig (the one validation path); both at once is a TypeError.
-
-    `engine` is an already built backend (e.g. the trainer's in-memory model); otherwise
-    `settings.backend` and `settings.model` build one. Resumes: records whose id is already in
-    `out` are not generated again. BadInput for a bad option or config.
-    """
+    """Predict a split under `settings` (or keyword options building the PredictConfig; both: a
+    TypeError) and return the predictions path, its sidecar beside it. `engine`: an already built
+    backend (the trainer's in-memory model). Resumes: ids already in `out` are not generated again."""
     from tqdm import tqdm
 
     if settings is None:

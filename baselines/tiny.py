@@ -109,10 +109,8 @@ def _qwen3vl_config(text: dict, vision: dict, rope: dict, token_ids: dict[str, i
 
 
 def tiny_config(vocab_size: int = TINY_VOCAB_SIZE):
-    """Qwen3VLConfig of the tiny model (REFERENCE.md): text hidden 64 x 2 layers, vision 32 x 2 blocks.
-
-    Token ids follow SPECIAL_TOKENS' order in the tiny tokenizer.
-    """
+    """Qwen3VLConfig of the tiny model (REFERENCE.md): text hidden 64 x 2 layers, vision 32 x 2
+    blocks; token ids in SPECIAL_TOKENS' order."""
     ids = {token: i for i, token in enumerate(SPECIAL_TOKENS)}
     text = {
         "vocab_size": vocab_size,
@@ -140,11 +138,7 @@ def tiny_config(vocab_size: int = TINY_VOCAB_SIZE):
 
 
 def cosmos_reason2_2b_config():
-    """Qwen3VLConfig of nvidia/Cosmos-Reason2-2B (the Qwen3-VL-2B architecture), written out offline.
-
-    Text: hidden 2048, 28 layers, 16 heads / 8 KV heads, head_dim 128, MLP 6144, vocab 151936.
-    Vision: 24 blocks, hidden 1024, MLP 4096, 16 heads, patch 16, merge 2, deepstack 5/11/17.
-    """
+    """Qwen3VLConfig of nvidia/Cosmos-Reason2-2B (the Qwen3-VL-2B architecture), written out offline."""
     text = {
         "vocab_size": 151936,
         "hidden_size": 2048,
@@ -188,12 +182,8 @@ def image_processor_kwargs() -> dict:
 
 
 def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
-    """Write the tiny random Qwen3-VL checkpoint folder to `out_dir` and return its path.
-
-    Deterministic: the same seed gives the same weights and the same tokenizer files.
-    Loadable with Qwen3VLForConditionalGeneration.from_pretrained and
-    moral_bench.models.load_processor.
-    """
+    """Write the tiny random Qwen3-VL checkpoint folder to `out_dir` and return its path; the same
+    seed gives the same weights and tokenizer files."""
     torch = require("torch", "train")
     transformers = require("transformers", "train")
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
