@@ -84,8 +84,6 @@ def track(
     back: tuple[float, float] | None = None  # displacement per second going back (constant velocity)
     for i in range(len(images) - 2, -1, -1):
         here = path[i + 1]
-        if here is None:
-            break
         gap = offsets[i + 1] - offsets[i]
         if back is None:
             expected, gate = (here.x, here.y), config.track_gate_mps * abs(gap)
@@ -97,9 +95,10 @@ def track(
         found = next(
             (o for o in candidates if math.hypot(o.x - expected[0], o.y - expected[1]) <= gate), None
         )
-        if found is not None:
-            back = ((found.x - here.x) / gap, (found.y - here.y) / gap)
         path[i] = found
+        if found is None:
+            break
+        back = ((found.x - here.x) / gap, (found.y - here.y) / gap)
     return path
 
 
