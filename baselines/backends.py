@@ -33,14 +33,12 @@ class OpenAIBackend:
     def __init__(self, model: str, config: EndpointConfig):
         start = time.perf_counter()
         self.client = endpoint.ChatClient(config)
+        self.base_url = ", ".join(self.client.urls)
         try:
             self.client.check()
         except BadInput as exc:
-            raise BadInput(
-                f"cannot reach {', '.join(self.client.urls)}: {exc}; is the server running?"
-            ) from None
+            raise BadInput(f"cannot reach {self.base_url}: {exc}; is the server running?") from None
         self.model_name = model
-        self.base_url = ", ".join(self.client.urls)
         self.load_info = LoadInfo(
             load_s=time.perf_counter() - start, device="remote", extra={"base_url": self.base_url}
         )

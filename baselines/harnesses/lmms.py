@@ -241,10 +241,9 @@ def write_task_folder(
             str(folder.path.resolve()), config, split, condition, task_name(config, split, condition)
         )
         shards = [str(p.resolve()) for p in folder.shards(config, split)]
-        tokens = DEFAULT_MAX_NEW_TOKENS[stage]
         for path, text in (
             (out / f"{spec.task}_utils.py", _utils_source(spec, stage)),
-            (out / f"{spec.task}.yaml", _yaml_source(spec, stage, shards, tokens)),
+            (out / f"{spec.task}.yaml", _yaml_source(spec, stage, shards, DEFAULT_MAX_NEW_TOKENS[stage])),
         ):
             with atomic_write(path) as handle:
                 handle.write(text)
