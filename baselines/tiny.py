@@ -201,10 +201,7 @@ def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
         torch.manual_seed(seed)
         model = transformers.Qwen3VLForConditionalGeneration(config).eval()
     model.generation_config = transformers.GenerationConfig(
-        eos_token_id=[
-            tokenizer.convert_tokens_to_ids("<|im_end|>"),
-            tokenizer.convert_tokens_to_ids("<|endoftext|>"),
-        ],
+        eos_token_id=tokenizer.convert_tokens_to_ids(["<|im_end|>", "<|endoftext|>"]),
         pad_token_id=tokenizer.pad_token_id,
         do_sample=False,
     )
