@@ -101,12 +101,9 @@ def answer_stage2(prompt: str, telemetry: str, bev: bytes, config: ReaderConfig 
         closing, ttc = (max(t.closing_speed_mps, 0.0), t.ttc_s) if t is not None else (0.0, math.inf)
         answer = grammar.approach(closing, ttc)
     elif "RANKING:" in text:
-        threats = [o.threat(speed) for o in objects]
-        answer = grammar.ranking(
-            physics.zone_ranking(
-                [o.zone for o in objects], [t.ttc_s for t in threats], [o.distance_m for o in objects]
-            )
-        )
+        ttcs = [o.threat(speed).ttc_s for o in objects]
+        ranking = physics.zone_ranking([o.zone for o in objects], ttcs, [o.distance_m for o in objects])
+        answer = grammar.ranking(ranking)
     elif "ZONE: class" in text:
         answer = zone_lines(zones, asked_zones(prompt))
     elif (cf := _CF_SPEED.search(text)) is not None:
@@ -150,11 +147,8 @@ def predictions(
             output = pixel_sequence.answer_temporal(row["prompt"], row["telemetry"], bevs, offsets, reader)
         else:
             output = _ANSWER[stage](row["prompt"], row["telemetry"], _png_bytes(row.get("bev")), reader)
-        yield {
-            "id": row["id"],
-            "output": output,
-            "meta": {"condition": KIND, "reader_version": READER_VERSION},
-        }
+        meta = {"condition": KIND, "reader_version": READER_VERSION}
+        yield {"id": row["id"], "output": output, "meta": meta}
 
 
 @functools.cache

@@ -106,14 +106,12 @@ def paper_generate(repetition_penalty: float | None = REPETITION_PENALTY):
     async def solve(state: TaskState, generate: Generate) -> TaskState:
         provider = ModelName(get_model()).api
         applied = repetition_penalty if repetition_penalty and provider in PENALTY_PROVIDERS else None
-        state.store.set(
-            DECODING_KEY,
-            {
-                "provider": provider,
-                "repetition_penalty": applied,
-                "repetition_penalty_asked": repetition_penalty,
-            },
-        )
+        decoding = {
+            "provider": provider,
+            "repetition_penalty": applied,
+            "repetition_penalty_asked": repetition_penalty,
+        }
+        state.store.set(DECODING_KEY, decoding)
         extra = {} if applied is None else {"extra_body": {"repetition_penalty": applied}}
         return await generate(state, tool_calls="none", **extra)
 
