@@ -40,9 +40,7 @@ class StagePlan:
 
     @property
     def target_modules(self) -> str:
-        if self.lm_rank is None:
-            return VISION_ATTENTION
-        return f"{VISION_ATTENTION}|{LM_LINEAR}"
+        return VISION_ATTENTION if self.lm_rank is None else f"{VISION_ATTENTION}|{LM_LINEAR}"
 
 
 STAGES: dict[str, StagePlan] = {
