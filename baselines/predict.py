@@ -190,10 +190,9 @@ def edge_metrics(records: list[dict]) -> dict:
 
 
 def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, baseline: str) -> Path:
-    """Write `<out>.run.json` for a reference baseline's predictions (constant:NAME): "baseline" and
-    "condition" name it (the leaderboard's reference rows are identified by it), model and backend
-    are null, "dataset" as a condition run's; no edge metrics and no time stamp, so the same dataset
-    gives the same bytes. Returns the sidecar's path."""
+    """Write `<out>.run.json` for a reference baseline's predictions (constant:NAME), naming it as
+    "baseline" and "condition" (the leaderboard's reference rows); no edge metrics and no time
+    stamp, so the same dataset gives the same bytes. Returns the sidecar's path."""
     folder = open_dataset(dataset)
     sidecar = PredictionsRun(
         schema=SIDECAR_SCHEMA,

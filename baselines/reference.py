@@ -250,10 +250,9 @@ def write_lines(out: str | Path, lines: Iterable[dict]) -> Path:
 def write_reference_predictions(
     dataset: str | Path | DatasetFolder, config: str, split: str, kind: str, out: str | Path
 ) -> Path:
-    """Write the oracle, blind or constant:NAME predictions of a config/split to `out` (JSON Lines,
-    dataset order, `meta` {"condition": kind}); returns `out`. A constant also writes the sidecar
-    `<out>.run.json` naming it (baselines.predict.write_baseline_sidecar); BadInput for a constant
-    on a config it does not answer (CONSTANT_STAGES)."""
+    """Write the oracle, blind or constant:NAME predictions of a config/split to `out` (dataset
+    order) and return it; a constant also writes its sidecar, and refuses a config it does not
+    answer (CONSTANT_STAGES)."""
     if kind not in KINDS:
         raise BadInput(f"--baseline must be one of {', '.join(KINDS)}, got {kind!r}")
     stage = base_config(config)  # a variant config (stage1-no_lidar) answers like its stage

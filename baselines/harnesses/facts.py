@@ -98,9 +98,7 @@ class RecordScorer:
         return truth.record_type if self.stage == "stage1" else truth.question_type
 
     def facts(self, record_id: str, output: str, reasoning: str | None = None) -> dict:
-        """The facts of one output (JSON-able): id, dataset index, frame_id, record or question
-        type, the facts row, the Stage-1 output key, the answer read, the degeneration rules fired,
-        parsed and the per-record value. BadInput for an id the split does not hold."""
+        """The facts of one output, JSON-able; BadInput for an id the split does not hold."""
         if record_id not in self.index:
             raise BadInput(f"sample id {record_id!r} is not a record of {self.config}/{self.split}")
         i = self.index[record_id]
@@ -136,9 +134,8 @@ class RecordScorer:
 
 
 def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES) -> dict:
-    """moral_bench.metrics.evaluate over the facts of `records` (RecordScorer.facts dicts), in
-    dataset order as the scorer stacks them: the results' metrics, intervals, denominators and
-    per_question blocks. BadInput for a record given twice."""
+    """moral_bench.metrics.evaluate over RecordScorer.facts dicts, in dataset order as the scorer
+    stacks them; BadInput for a record given twice."""
     ordered = sorted(records, key=lambda r: r["index"])
     ids = [r["id"] for r in ordered]
     if len(set(ids)) != len(ids):
