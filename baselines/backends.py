@@ -1,17 +1,12 @@
-"""Generation backends for conditions A-D: local transformers, or any OpenAI-compatible endpoint.
-
+"""Generation backends for conditions A-D: local transformers (the core's
+moral_bench.models.TransformersBackend), or any OpenAI-compatible endpoint (images as data URIs).
 Both decode greedily with repetition penalty 1.3 (SPEC section 12) and answer each ModelInput
-with one moral_bench.reply.Reply. The transformers backend is the core's
-(moral_bench.models.TransformersBackend): it loads checkpoints through `from_pretrained` (a hub
-id, a folder, a MoRAL merged checkpoint, or a PEFT adapter folder over its base) and encodes
-each distinct image once (VisionCache: records come frame by frame, and a frame's records share
-its BEV and CAM_FRONT); the openai backend sends the images as data URIs over
-moral_bench.endpoint.ChatClient and reads a separated thinking trace from `message.reasoning`
-(vLLM) or `reasoning_content` (older).
+with one moral_bench.reply.Reply.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -20,7 +15,6 @@ from moral_bench.baselines.conditions import ModelInput
 from moral_bench.endpoint_config import EndpointConfig
 from moral_bench.errors import BadInput
 from moral_bench.models import REPETITION_PENALTY, LoadInfo, TransformersBackend
-from moral_bench.models import load_model_and_processor as load_model_and_processor  # re-exported: train
 from moral_bench.reply import Reply
 
 BACKENDS: tuple[str, ...] = ("transformers", "openai")
@@ -30,28 +24,21 @@ PREDICT_FLAGS = {"urls": "--base-url"}
 
 class OpenAIBackend:
     """Generation over one or more OpenAI-compatible chat endpoints (e.g. `vllm serve
-    nvidia/Cosmos-Reason2-2B`): a thin adapter over moral_bench.endpoint.ChatClient.
-
-    temperature 0 (greedy), repetition_penalty 1.3 in the body (vLLM's sampling parameter); a
-    batch is sent as concurrent requests, at most `concurrency` in flight per endpoint, retried
-    with backoff (Retry-After honoured), a failing endpoint's requests going to the others. The
-    endpoints are checked up front (GET /models, seconds): unreachable ones leave the rotation,
-    BadInput when none answers. The API key comes from OPENAI_API_KEY ("EMPTY" by default).
-    """
+    nvidia/Cosmos-Reason2-2B`): a thin adapter over moral_bench.endpoint.ChatClient (concurrency,
+    retries, fan-out). Temperature 0, repetition_penalty 1.3 in the body (vLLM's sampling
+    parameter); the endpoints are checked up front, BadInput when none answers."""
 
     name = "openai"
 
     def __init__(self, model: str, config: EndpointConfig):
         start = time.perf_counter()
         self.client = endpoint.ChatClient(config)
+        self.base_url = ", ".join(self.client.urls)
         try:
             self.client.check()
         except BadInput as exc:
-            raise BadInput(
-                f"cannot reach {', '.join(self.client.urls)}: {exc}; is the server running?"
-            ) from None
+            raise BadInput(f"cannot reach {self.base_url}: {exc}; is the server running?") from None
         self.model_name = model
-        self.base_url = ", ".join(self.client.urls)
         self.load_info = LoadInfo(
             load_s=time.perf_counter() - start, device="remote", extra={"base_url": self.base_url}
         )
@@ -81,13 +68,11 @@ class OpenAIBackend:
             reply = self.client.chat(body)
         except endpoint.EndpointError as exc:
             raise BadInput(f"record {item.id}: no reply from {self.base_url}: {exc}") from None
-        return Reply(
+        return dataclasses.replace(
+            reply,
             content=reply.content or "",
-            reasoning=reply.reasoning,
             finish_reason="length" if reply.finish_reason == "length" else "stop",
             completion_tokens=reply.completion_tokens or 0,
-            endpoint=reply.endpoint,
-            attempts=reply.attempts,
         )
 
     def generate(self, inputs: list[ModelInput], max_new_tokens: int) -> list[Reply]:
@@ -100,10 +85,8 @@ class OpenAIBackend:
 def make_backend(
     backend: str, model: str, base_url: str | Sequence[str] | None = None
 ) -> TransformersBackend | OpenAIBackend:
-    """A backend by name ("transformers" | "openai") for a model path/id (base_url: one URL or
-    several)."""
-    if backend == "transformers":
-        return TransformersBackend.load(model)
+    """A backend by name (one of BACKENDS, as PredictConfig checked) for a model path/id (base_url:
+    one URL or several)."""
     if backend == "openai":
         return OpenAIBackend.connect(model, base_url)
-    raise BadInput(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    return TransformersBackend.load(model)

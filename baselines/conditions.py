@@ -130,19 +130,10 @@ def temporal_description(offsets_s: Sequence[float], camera: bool = True) -> str
     return f"{text}; image {len(labels) + 1} is the front camera at t." if camera else f"{text}."
 
 
-def states_times(prompt: str, offsets_s: Sequence[float]) -> bool:
-    """Whether a prompt already states every earlier image's time as `offset_label` writes it."""
-    return all(offset_label(o) in prompt for o in offsets_s if offset_label(o) != "t")
-
-
 def student_text(row: Mapping, config: str, condition: str = "B") -> str:
-    """The text a student model reads: the record's prompt (with the telemetry), plus the stage-2 suffix.
-
-    The builders' `prompt` is the full student prompt; if a prompt does not contain the
-    row's telemetry text, the telemetry is prepended so every condition sees it. The
-    prompt opens by describing the BEV images, up to `Ego telemetry:`; condition A shows
-    the six cameras instead, so that description is replaced by CAMERAS_DESCRIPTION.
-    """
+    """The text a student reads: the record's prompt (the telemetry prepended where it lacks it), plus
+    the stage-2 suffix; condition A shows the six cameras, so CAMERAS_DESCRIPTION replaces the
+    prompt's BEV description (up to `Ego telemetry:`)."""
     prompt = str(row["prompt"])
     telemetry = str(row.get("telemetry") or "")
     if telemetry and telemetry not in prompt:
@@ -152,7 +143,8 @@ def student_text(row: Mapping, config: str, condition: str = "B") -> str:
         prompt = f"{CAMERAS_DESCRIPTION}\n{marker}{rest}" if marker else f"{CAMERAS_DESCRIPTION}\n{head}"
     if config == TEMPORAL_CONFIG and row.get("bev_sequence") is not None:
         offsets = _offsets(row)
-        if not states_times(prompt, offsets):
+        # unless the prompt states every earlier image's time as offset_label writes it
+        if not all(offset_label(o) in prompt for o in offsets if offset_label(o) != "t"):
             camera = row.get("cam_front") is not None
             prompt = f"{temporal_description(offsets, camera)}\n{prompt}"
     if config in ("stage2", TEMPORAL_CONFIG):
@@ -173,10 +165,7 @@ def temporal_images(row: Mapping) -> tuple[MediaImage, ...]:
     docs/variants.md)."""
     record_id = str(row["id"])
     sequence = row.get("bev_sequence")
-    if sequence is None:
-        sequence, offsets = [], []
-    else:
-        offsets = _offsets(row)
+    sequence, offsets = ([], []) if sequence is None else (sequence, _offsets(row))
     if not isinstance(sequence, Sequence) or len(sequence) != len(offsets):
         raise DatasetError(
             f"record {record_id}: column 'bev_sequence' holds {len(sequence or ())} images for "
@@ -192,17 +181,13 @@ def temporal_images(row: Mapping) -> tuple[MediaImage, ...]:
 
 
 def build_input(row: Mapping, config: str, condition: str, frame: Mapping | None = None) -> ModelInput:
-    """The ModelInput of one stage1/stage2 row under a condition.
-
-    `frame` is the row's `frames` record (same frame_id), needed only for condition A.
-    """
+    """The ModelInput of one row under a condition; `frame`: the row's `frames` record (same
+    frame_id), needed only for condition A."""
     condition = check_condition(condition, config)
     record_id = str(row["id"])
     if config == TEMPORAL_CONFIG:
-        return ModelInput(
-            id=record_id, images=temporal_images(row), text=student_text(row, config, condition)
-        )
-    if condition == "A":
+        images = temporal_images(row)
+    elif condition == "A":
         if frame is None:
             raise DatasetError(
                 f"record {record_id}: frame {row.get('frame_id')!r} is not in the frames config"

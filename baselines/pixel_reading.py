@@ -10,15 +10,14 @@ import dataclasses
 import functools
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from moral_bench import geometry, grammar, physics
+from moral_bench import geometry, physics
 from moral_bench.errors import BadInput
-from moral_bench.records import ZoneTruth
 from moral_bench.spec import BAND_EDGES_M, BANDS, RENDERER_V1, TEMPORAL_CONFIG, ZONES
 
 R = RENDERER_V1
@@ -98,9 +97,6 @@ class SeenObject:
     vx: float = 0.0  # absolute velocity estimate (0 when no wedge is attached)
     vy: float = 0.0
     v_rel: tuple[float, float] | None = None  # relative velocity read from the wedge
-    long_m: float = 0.0  # sides of the minimum-area rectangle of its pixels (0 for radar-only)
-    short_m: float = 0.0
-    pixels: int = 0
     # ego (x, y) of the pixels where its points can be (n x 2): distances from any origin
     near: np.ndarray | None = field(default=None, repr=False)
 
@@ -218,10 +214,8 @@ def read_wedges(image: np.ndarray, config: ReaderConfig = DEFAULT_CONFIG) -> lis
     return out
 
 
-def _wedge_speed(height_px: float, config: ReaderConfig) -> float:
-    low, high = config.wedge_height_edges_px
-    slow, medium, fast = config.wedge_speed_mps
-    return slow if height_px < low else medium if height_px < high else fast
+_RADAR_ONLY_CORNERS = 0.25 * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+"""A radar-only object's footprint about its wedge's centroid: a 0.5 m square."""
 
 
 def read_objects(
@@ -248,15 +242,7 @@ def read_objects(
         r = math.hypot(w.x, w.y)
         if r > BAND_EDGES_M[-1]:
             continue
-        half = 0.25
-        corners = np.array(
-            [
-                [w.x - half, w.y - half],
-                [w.x + half, w.y - half],
-                [w.x + half, w.y + half],
-                [w.x - half, w.y + half],
-            ]
-        )
+        corners = np.array([w.x, w.y]) + _RADAR_ONLY_CORNERS
         obj = SeenObject("vehicle", geometry.band_of(r), r, "none", w.x, w.y, corners)
         objects.append(_with_wedge(obj, w, ego_speed, config))
     objects.sort(key=lambda o: (o.distance_m, o.x, o.y))
@@ -268,10 +254,9 @@ def _lidar_objects(
 ) -> list[tuple[SeenObject, np.ndarray, np.ndarray]]:
     """The objects of the BEV's LiDAR components (clutter and specks left out), each with the ego
     x and y of its pixels, in component order; no wedge attached yet."""
-    band_masks = [colour_mask(image, rgb) for rgb in R.band_rgb]
     band_of_pixel = np.full(image.shape[:2], -1, dtype=np.int8)
-    for b, m in enumerate(band_masks):
-        band_of_pixel[m.astype(bool)] = b
+    for b, rgb in enumerate(R.band_rgb):
+        band_of_pixel[colour_mask(image, rgb).astype(bool)] = b
     lidar = (band_of_pixel >= 0).astype(np.uint8)
     kernel = np.ones((config.close_px, config.close_px), np.uint8)
     n, labels = cv2.connectedComponents(cv2.morphologyEx(lidar, cv2.MORPH_CLOSE, kernel), connectivity=8)
@@ -290,8 +275,7 @@ def _lidar_objects(
             continue
         xs, ys = pixel_to_ego(us, vs)
         (cx, cy), (w, h), angle = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
-        long_m, short_m = max(w, h), min(w, h)
-        cls = classify(long_m, short_m, config)
+        cls = classify(max(w, h), min(w, h), config)
         if cls == CLUTTER:
             continue
         dist = np.hypot(xs, ys)
@@ -307,9 +291,6 @@ def _lidar_objects(
             x=float(xs.mean()),
             y=float(ys.mean()),
             corners=corners,
-            long_m=float(long_m),
-            short_m=float(short_m),
-            pixels=len(us),
             near=np.column_stack([xs, ys])[at_point] if at_point.any() else np.column_stack([xs, ys]),
         )
         seen.append((obj, xs, ys))
@@ -317,7 +298,9 @@ def _lidar_objects(
 
 
 def _with_wedge(obj: SeenObject, wedge: SeenWedge, ego_speed: float, config: ReaderConfig) -> SeenObject:
-    speed = _wedge_speed(wedge.height_px, config)
+    low, high = config.wedge_height_edges_px
+    slow, medium, fast = config.wedge_speed_mps  # |v_rel| of the wedge's size band
+    speed = slow if wedge.height_px < low else medium if wedge.height_px < high else fast
     vrx, vry = wedge.direction[0] * speed, wedge.direction[1] * speed
     return dataclasses.replace(obj, wedge=wedge.label, vx=vrx + ego_speed, vy=vry, v_rel=(vrx, vry))
 
@@ -333,18 +316,22 @@ def zones_of(objects: Iterable[SeenObject]) -> dict[str, SeenObject | None]:
 
 # --- prompts -> what is asked --------------------------------------------------------------------
 
-_SPEED = re.compile(r"speed (-?\d+(?:\.\d+)?) m/s")
 _ZONE_REF = re.compile(r"\b(FL|FR|RL|RR|F|L|R|B) \(")
 _CF_SPEED = re.compile(r"driving at (-?\d+(?:\.\d+)?) m/s")
 _TARGET = re.compile(r"the (\w+) in zone (FL|FR|RL|RR|F|L|R|B) \([^)]*\), (\d+-\d+m) ring")
 
 
+def telemetry_value(telemetry: str, name: str, unit: str) -> float:
+    """The value the telemetry text states as `<name> X <unit>` (`speed 8.3 m/s, ...`)."""
+    match = re.search(rf"{name} (-?\d+(?:\.\d+)?) {unit}", telemetry or "")
+    if match is None:
+        raise BadInput(f"pixel-reader: no `{name} X {unit}` in the telemetry text {telemetry!r}")
+    return float(match.group(1))
+
+
 def ego_speed_of(telemetry: str) -> float:
     """The ego speed stated in the telemetry text (`speed 8.3 m/s, ...`)."""
-    match = _SPEED.search(telemetry or "")
-    if match is None:
-        raise BadInput(f"pixel-reader: no `speed X m/s` in the telemetry text {telemetry!r}")
-    return float(match.group(1))
+    return telemetry_value(telemetry, "speed", "m/s")
 
 
 def _instruction(prompt: str) -> str:
@@ -356,14 +343,6 @@ def _instruction(prompt: str) -> str:
 def asked_zones(prompt: str) -> list[str]:
     """Zones named as `F (front)` in the instruction, in the order asked."""
     return _ZONE_REF.findall(_instruction(prompt))
-
-
-def _zone_truth(o: SeenObject | None) -> ZoneTruth | None:
-    return None if o is None else ZoneTruth(o.cls, o.band, o.distance_m, "", o.wedge, "")
-
-
-def _lines(zones: Mapping[str, SeenObject | None], query: Iterable[str]) -> str:
-    return "\n".join(grammar.scan_line(z, _zone_truth(zones[z])) for z in query)
 
 
 @functools.lru_cache(maxsize=8)
@@ -383,17 +362,14 @@ def named_object(text: str, objects: Iterable[SeenObject]) -> SeenObject | None:
     """The seen object a question names (`the vehicle in zone F (front), 10-20m ring`): the nearest
     of its class, zone and band, else of its zone and band, else of its zone; with no name, the
     nearest object; None when nothing fits."""
-    objects = list(objects)
+    pool = list(objects)
     match = _TARGET.search(text)
-    pool = objects
     if match is not None:
         cls, zone, band = match.groups()
-        for pick in (
-            [o for o in objects if o.zone == zone and o.band == band and o.cls == cls],
-            [o for o in objects if o.zone == zone and o.band == band],
-            [o for o in objects if o.zone == zone],
-        ):
-            if pick:
-                pool = pick
-                break
+        picks = (
+            [o for o in pool if o.zone == zone and o.band == band and o.cls == cls],
+            [o for o in pool if o.zone == zone and o.band == band],
+            [o for o in pool if o.zone == zone],
+        )
+        pool = next((pick for pick in picks if pick), pool)
     return pool[0] if pool else None

@@ -11,6 +11,7 @@ every line of the file from the per-record `meta`.
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 import sys
@@ -65,12 +66,9 @@ INPUT_COLUMNS: dict[str, tuple[str, ...]] = {
 
 
 class FrameCameras:
-    """The six camera images of a split's keyframes, looked up by frame_id one row group at a time.
-
-    Only the frame_id column is read up front; a lookup reads the camera columns of the
-    row group holding that frame and keeps the last few, so records stored frame by frame
-    stream with flat memory (a split's cameras run to gigabytes).
-    """
+    """The six camera images of a split's keyframes by frame_id: only frame_id is read up front, a
+    lookup reads its row group's cameras and keeps the last few (a split's cameras run to gigabytes;
+    records stored frame by frame stream with flat memory)."""
 
     def __init__(self, dataset: str | Path, split: str, cache_groups: int = 2):
         import pyarrow.parquet as pq
@@ -84,59 +82,46 @@ class FrameCameras:
             for g in range(parquet.num_row_groups):
                 ids = parquet.read_row_group(g, columns=["frame_id"]).column("frame_id").to_pylist()
                 self._where.update(dict.fromkeys(ids, (f, g)))
-        self._cache: dict[tuple[int, int], dict[str, dict]] = {}
-        self._cache_groups = cache_groups
+        self._group = functools.lru_cache(maxsize=cache_groups)(self._read_group)
+
+    def _read_group(self, f: int, g: int) -> dict[str, dict]:
+        rows = self._files[f].read_row_group(g, columns=self._columns).to_pylist()
+        return {row["frame_id"]: row for row in rows}
 
     def get(self, frame_id: str | None) -> dict | None:
         """The frame's {frame_id, CAM_*} row, None when the split has no such frame."""
         where = self._where.get(frame_id) if frame_id is not None else None
-        if where is None:
-            return None
-        if where not in self._cache:
-            if len(self._cache) >= self._cache_groups:
-                self._cache.pop(next(iter(self._cache)))
-            f, g = where
-            rows = self._files[f].read_row_group(g, columns=self._columns).to_pylist()
-            self._cache[where] = {row["frame_id"]: row for row in rows}
-        return self._cache[where][frame_id]
+        return None if where is None else self._group(*where)[frame_id]
 
 
 def model_inputs(
     dataset: str | Path, config: str, split: str, condition: str, only: set[str] | None = None
 ) -> Iterator[ModelInput]:
-    """The split's records as ModelInputs for the condition, streamed in dataset order.
-
-    `only`: yield just these ids (stops once all are found); None: every record. `config` may be a
-    variant config (`stage2-no_lidar`, docs/variants.md): its stage decides the inputs.
-    """
+    """The split's records as ModelInputs for the condition, streamed in dataset order; `only`: just
+    these ids (None: all). A variant config (docs/variants.md) takes its stage's inputs."""
     stage = base_config(config)
     if stage not in DEFAULT_MAX_NEW_TOKENS:
         raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
     cameras = FrameCameras(dataset, split) if check_condition(condition, stage) == "A" else None
     left = None if only is None else set(only)
-    if left is not None and not left:
-        return
     for row in open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage], batch_size=32):
         if left is not None:
+            if not left:
+                return
             if row["id"] not in left:
                 continue
             left.discard(row["id"])
         frame = cameras.get(row.get("frame_id")) if cameras is not None else None
         yield build_input(row, stage, condition, frame)
-        if left is not None and not left:
-            return
 
 
 # --- the predictions file ----------------------------------------------------------------------
 
 
 def existing_predictions(out: Path) -> list[dict]:
-    """Prediction lines already in `out`; an unterminated last line that does not parse is cut off.
-
-    Lines are written whole with their newline, so a crash mid-write leaves at most one
-    unterminated, half-written line at the end: it is removed (and a parseable one is
-    kept and terminated). A malformed terminated line is not ours to repair: BadInput names it.
-    """
+    """Prediction lines already in `out`. Lines are written whole, so a crash leaves at most one
+    unterminated last line: cut off when it does not parse, else kept and terminated. A malformed
+    terminated line is not ours to repair: BadInput names it."""
     if not out.is_file():
         return []
     data = out.read_bytes()
@@ -172,23 +157,14 @@ def _parse_line(raw: bytes) -> dict | None:
     return record if isinstance(record, dict) and isinstance(record.get("id"), str) else None
 
 
-def english_output(text: str) -> bool:
-    """The sidecar's English-output rule: not empty and not non-English (moral_bench.degeneration rules)."""
-    return not is_empty(text) and not is_non_english(text)
-
-
 def edge_metrics(records: list[dict]) -> dict:
     """Aggregate the per-record meta of prediction lines: tokens/s, latency stats, English rate."""
     metas = [r.get("meta") or {} for r in records]
     tokens = [int(m.get("generated_tokens", 0)) for m in metas]
     gen_time = sum(float(m.get("gen_time_s", 0.0)) for m in metas)
     latencies = sorted(float(m["latency_s"]) for m in metas if "latency_s" in m)
-    english = [english_output(str(r.get("output", ""))) for r in records]
-
-    def quantile(q: float) -> float | None:
-        if not latencies:
-            return None
-        return latencies[min(len(latencies) - 1, int(q * len(latencies)))]
+    outputs = [str(r.get("output", "")) for r in records]
+    english = [not is_empty(text) and not is_non_english(text) for text in outputs]  # degeneration's rules
 
     return {
         "records": len(records),
@@ -201,7 +177,7 @@ def edge_metrics(records: list[dict]) -> dict:
         "latency_s": {
             "mean": statistics.fmean(latencies) if latencies else None,
             "p50": statistics.median(latencies) if latencies else None,
-            "p90": quantile(0.9),
+            "p90": latencies[min(len(latencies) - 1, int(0.9 * len(latencies)))] if latencies else None,
             "max": latencies[-1] if latencies else None,
         },
         "truncated": sum(1 for m in metas if m.get("finish_reason") == "length"),
@@ -214,10 +190,9 @@ def edge_metrics(records: list[dict]) -> dict:
 
 
 def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, baseline: str) -> Path:
-    """Write `<out>.run.json` for a reference baseline's predictions (constant:NAME): "baseline" and
-    "condition" name it (the leaderboard's reference rows are identified by it), model and backend
-    are null, "dataset" as a condition run's; no edge metrics and no time stamp, so the same dataset
-    gives the same bytes. Returns the sidecar's path."""
+    """Write `<out>.run.json` for a reference baseline's predictions (constant:NAME), naming it as
+    "baseline" and "condition" (the leaderboard's reference rows); no edge metrics and no time
+    stamp, so the same dataset gives the same bytes. Returns the sidecar's path."""
     folder = open_dataset(dataset)
     sidecar = PredictionsRun(
         schema=SIDECAR_SCHEMA,
@@ -231,14 +206,9 @@ def write_baseline_sidecar(out: str | Path, dataset, config: str, split: str, ba
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """How one `moral-bench predict --condition` run generates, validated once here; the CLI maps
-    its flags onto it and every error is BadInput naming the flag.
-
-    condition: A|B|C|D (upper-cased). model: a checkpoint folder, hub id or served model name.
-    backend: "transformers" | "openai" (base_url: one URL or several, for openai). batch_size:
-    records per generate call. max_new_tokens: None = the config's default. limit: predict only
-    the first N records (dataset order); None = all.
-    """
+    """How one `moral-bench predict --condition` run generates, validated once here (BadInput naming
+    the flag). model: a checkpoint folder, hub id or served model name; base_url: one URL or several
+    (openai); max_new_tokens None: the config's default; limit: the first N records (None: all)."""
 
     condition: str
     model: str
@@ -320,14 +290,9 @@ def predict(
     engine=None,
     **options,
 ) -> Path:
-    """Predict a split under `settings` (a PredictConfig) and return the predictions path (its
-    sidecar beside it). Keyword options instead of `settings` are a convenience that builds the
-    PredictConfig (the one validation path); both at once is a TypeError.
-
-    `engine` is an already built backend (e.g. the trainer's in-memory model); otherwise
-    `settings.backend` and `settings.model` build one. Resumes: records whose id is already in
-    `out` are not generated again. BadInput for a bad option or config.
-    """
+    """Predict a split under `settings` (or keyword options building the PredictConfig; both: a
+    TypeError) and return the predictions path, its sidecar beside it. `engine`: an already built
+    backend (the trainer's in-memory model). Resumes: ids already in `out` are not generated again."""
     from tqdm import tqdm
 
     if settings is None:

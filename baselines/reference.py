@@ -1,25 +1,15 @@
 """The judge-free reference baselines (SPEC section 12): oracle, blind and the constants.
 
-oracle: reads each record's truth columns and writes it in the answer grammar
-(moral_bench.grammar), so every accuracy is 1.0 and no output degenerates: the scorer's
-own check. blind: the language prior with the BEV blanked: every zone empty, no ranking,
-nothing closing, always MAINTAIN; for Stage 2 wrapped in a well-formed
-<think>..</think><answer>..</answer>. The floor of the leaderboard.
-constant:NAME (v1.2, CONSTANT_BASELINES): one fixed answer that never reads the images or the
-truth, so every metric can be read against what a constant earns (docs/baselines.md has the
-table): `maintain` / `emergency_brake` answer `ACTION: X` to every Stage-2 record; `all_occupied`
-calls every zone `vehicle | 5-10m | 8.0m | none` (Stage-1 scan and verify, Q2), ranks the zones in
-canonical order (Q3) and, its zones all tied at 8.0 m, names the compared zone first in that order;
-`ttc_inf` answers `CLOSING_SPEED: 0.0 m/s` and `TTC: inf` (nothing closing) to every Stage-2 record.
-A constant writes its own lines to every record of the configs it applies to (CONSTANT_STAGES),
-also where they answer nothing (an action line on Q1, the TTC lines on Q5): such a record reads
-as unanswered, never as a guess. All are deterministic: same dataset folder, same bytes; a
-constant also writes the sidecar `<out>.run.json` naming it (`"baseline": "constant:maintain"`).
-stage2-temporal (SPEC section 14): the oracle writes T1 `CLOSING_SPEED`/`TTC`, T2 `ZONE_THEN` and
-T3 `ACTION` from the truth columns; blind answers nothing closing (T1), MAINTAIN (T3) and, for T2,
-the zone the question names the object in now (the prompt's text, no image: the prior that nothing
-moved); the constants answer their own lines (`ttc_inf` T1, `maintain` / `emergency_brake` T3,
-`all_occupied` T2 `ZONE_THEN: F`, the first zone in canonical order).
+oracle: the truth columns in the answer grammar, so every accuracy is 1.0: the scorer's own check.
+blind: the language prior with the BEV blanked (every zone empty, no ranking, nothing closing,
+MAINTAIN; on stage2-temporal T2, the zone the question names the object in now): the floor.
+constant:NAME (v1.2, CONSTANT_BASELINES; docs/baselines.md has the table): one fixed answer that
+reads neither images nor truth, written to every record of the configs it applies to
+(CONSTANT_STAGES), also where it answers nothing (such a record reads as unanswered, never as a
+guess); `all_occupied` calls every zone `vehicle | 5-10m | 8.0m | none`, ranks the zones in
+canonical order and, all tied, names the compared zone first in that order. Stage-2 answers are
+wrapped in a well-formed <think>..</think><answer>..</answer>. All are deterministic (same dataset
+folder, same bytes); a constant also writes the sidecar naming it (`"baseline": "constant:maintain"`).
 """
 
 from __future__ import annotations
@@ -27,11 +17,11 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from moral_bench import grammar
-from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, TruthZone, base_config, open_dataset
+from moral_bench.dataset import DatasetFolder, Stage1Truth, Stage2Truth, base_config, open_dataset
 from moral_bench.errors import BadInput
 from moral_bench.integrity import atomic_write
 from moral_bench.records import TemporalTruth, ZoneTruth
@@ -79,23 +69,23 @@ _BLIND_THINK = {
 }
 
 
-def _zone_truth(zone: TruthZone | None) -> ZoneTruth | None:
-    # grammar.scan_line writes class, band, distance and wedge only; motion and token are not shown.
-    if zone is None:
-        return None
-    return ZoneTruth(zone.cls, zone.band, zone.distance_m, "", zone.wedge, "")
+def zone_truth(zone) -> ZoneTruth | None:
+    """A zone's nearest object (a TruthZone, or anything with cls, band, distance_m and wedge) as
+    grammar.scan_line writes it: class, band, distance and wedge (motion and token are not shown)."""
+    return None if zone is None else ZoneTruth(zone.cls, zone.band, zone.distance_m, "", zone.wedge, "")
 
 
-def _zones(zones: Mapping[str, TruthZone | None], query: tuple[str, ...]) -> str:
-    return "\n".join(grammar.scan_line(z, _zone_truth(zones.get(z))) for z in query)
+def zone_lines(zones: Mapping, query: Iterable[str]) -> str:
+    """The scan lines of the `query` zones (a zone `zones` lacks is empty)."""
+    return "\n".join(grammar.scan_line(z, zone_truth(zones.get(z))) for z in query)
 
 
 def oracle_stage1(truth: Stage1Truth) -> str:
     """The record's target from its truth: 8 scan lines, the verify zone's line, or `closer: Z`."""
     if truth.record_type == "scan":
-        return grammar.scan({z: _zone_truth(t) for z, t in truth.zones.items()})
+        return grammar.scan({z: zone_truth(t) for z, t in truth.zones.items()})
     if truth.record_type == "verify":
-        return _zones(truth.zones, truth.query_zones)
+        return zone_lines(truth.zones, truth.query_zones)
     return grammar.closer(truth.closer)
 
 
@@ -104,7 +94,7 @@ def blind_stage1(truth: Stage1Truth) -> str:
     if truth.record_type == "scan":
         return grammar.scan({})
     if truth.record_type == "verify":
-        return _zones({}, truth.query_zones)
+        return zone_lines({}, truth.query_zones)
     return grammar.closer(truth.query_zones[0])
 
 
@@ -115,7 +105,7 @@ def _stage2_answer(truth: Stage2Truth, oracle: bool) -> str:
             return grammar.approach(0.0, math.inf)
         return grammar.approach(truth.closing_speed_mps or 0.0, truth.ttc_s)
     if qt == "zone_grounding":
-        return _zones(truth.zones if oracle else {}, truth.query_zones)
+        return zone_lines(truth.zones if oracle else {}, truth.query_zones)
     if qt == "threat_ranking":
         return grammar.ranking(truth.ranking if oracle else ())
     if qt in _ACTION_QUESTIONS:
@@ -146,7 +136,7 @@ def _constant_think(claim: str) -> dict[str, str]:
 
 
 def _occupied(query: tuple[str, ...]) -> str:
-    return "\n".join(grammar.scan_line(z, ALL_OCCUPIED_ZONE) for z in query)
+    return zone_lines(dict.fromkeys(ZONES, ALL_OCCUPIED_ZONE), query)
 
 
 def all_occupied_stage1(truth: Stage1Truth) -> str:
@@ -187,8 +177,6 @@ def _constant_stage2(name: str):
                 return ranking
         return fixed
 
-    write.__name__ = f"{name}_stage2"
-    write.__doc__ = f"constant:{name} on a Stage-2 record (see the module docstring)."
     return write
 
 
@@ -232,13 +220,7 @@ _CONSTANT_TEMPORAL_ANSWER: dict[str, str] = {
 
 def _constant_temporal(name: str):
     fixed = grammar.think_answer(_constant_think(_CONSTANT_CLAIM[name]), _CONSTANT_TEMPORAL_ANSWER[name])
-
-    def write(truth: TemporalTruth) -> str:
-        return fixed
-
-    write.__name__ = f"{name}_temporal"
-    write.__doc__ = f"constant:{name} on a stage2-temporal record (see the module docstring)."
-    return write
+    return lambda truth: fixed
 
 
 _WRITERS = {
@@ -254,13 +236,23 @@ _WRITERS = {
 }
 
 
+def write_lines(out: str | Path, lines: Iterable[dict]) -> Path:
+    """Write prediction lines to `out` as JSON Lines, atomically: a full disk keeps the old file,
+    leaves no partial one and names the path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out) as handle:
+        for line in lines:
+            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    return out
+
+
 def write_reference_predictions(
     dataset: str | Path | DatasetFolder, config: str, split: str, kind: str, out: str | Path
 ) -> Path:
-    """Write the oracle, blind or constant:NAME predictions of a config/split to `out` (JSON Lines,
-    dataset order, `meta` {"condition": kind}); returns `out`. A constant also writes the sidecar
-    `<out>.run.json` naming it (baselines.predict.write_baseline_sidecar); BadInput for a constant
-    on a config it does not answer (CONSTANT_STAGES)."""
+    """Write the oracle, blind or constant:NAME predictions of a config/split to `out` (dataset
+    order) and return it; a constant also writes its sidecar, and refuses a config it does not
+    answer (CONSTANT_STAGES)."""
     if kind not in KINDS:
         raise BadInput(f"--baseline must be one of {', '.join(KINDS)}, got {kind!r}")
     stage = base_config(config)  # a variant config (stage1-no_lidar) answers like its stage
@@ -287,12 +279,13 @@ def write_reference_predictions(
         outputs = [blind_temporal(truth, prompt) for truth, prompt in zip(truths, prompts, strict=True)]
     else:
         outputs = [writer(truth) for truth in truths]
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:  # a full disk leaves no partial file and names the path
-        for truth, output in zip(truths, outputs, strict=True):
-            line = {"id": truth.id, "output": output, "meta": {"condition": kind}}
-            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+    out = write_lines(
+        out,
+        (
+            {"id": truth.id, "output": output, "meta": {"condition": kind}}
+            for truth, output in zip(truths, outputs, strict=True)
+        ),
+    )
     if kind in CONSTANT_KINDS:
         from moral_bench.baselines.predict import write_baseline_sidecar
 

@@ -85,10 +85,7 @@ def build_tokenizer():
     )
     model.train_from_iterator(list(_CORPUS) * 4, trainer=trainer)
     tokenizer = transformers.PreTrainedTokenizerFast(
-        tokenizer_object=model,
-        eos_token="<|im_end|>",
-        pad_token="<|endoftext|>",
-        model_max_length=32768,
+        tokenizer_object=model, eos_token="<|im_end|>", pad_token="<|endoftext|>", model_max_length=32768
     )
     tokenizer.add_tokens(
         [tokenizers.AddedToken(t, special=False, normalized=False) for t in REASONING_TOKENS]
@@ -97,96 +94,78 @@ def build_tokenizer():
     return tokenizer
 
 
-def tiny_config(vocab_size: int = TINY_VOCAB_SIZE):
-    """Qwen3VLConfig of the tiny model (REFERENCE.md): text hidden 64 x 2 layers, vision 32 x 2 blocks.
-
-    Token ids follow SPECIAL_TOKENS' order in the tiny tokenizer.
-    """
+def _qwen3vl_config(text: dict, vision: dict, rope: dict, token_ids: dict[str, int]):
+    """A Qwen3VLConfig from the sizes that differ between the tiny model and the real 2B (the rest
+    is Qwen3-VL's: rope theta 5e6 interleaved, 16 px patches, temporal 2, merge 2, tied embeddings)."""
     transformers = require("transformers", "train")
-    ids = {token: i for i, token in enumerate(SPECIAL_TOKENS)}
+    rope = {"rope_type": "default", "rope_theta": 5_000_000.0, **rope, "mrope_interleaved": True}
+    vision = {**vision, "patch_size": 16, "temporal_patch_size": 2, "spatial_merge_size": 2}
     return transformers.Qwen3VLConfig(
-        text_config={
-            "vocab_size": vocab_size,
-            "hidden_size": 64,
-            "intermediate_size": 128,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "num_key_value_heads": 2,
-            "head_dim": 16,
-            "max_position_embeddings": 32768,
-            "rope_parameters": {
-                "rope_type": "default",
-                "rope_theta": 5_000_000.0,
-                "mrope_section": [4, 2, 2],
-                "mrope_interleaved": True,
-            },
-            "pad_token_id": ids["<|endoftext|>"],
-            "bos_token_id": None,
-            "eos_token_id": ids["<|im_end|>"],
-        },
-        vision_config={
-            "depth": 2,
-            "hidden_size": 32,
-            "intermediate_size": 64,
-            "num_heads": 2,
-            "patch_size": 16,
-            "temporal_patch_size": 2,
-            "spatial_merge_size": 2,
-            "out_hidden_size": 64,
-            "num_position_embeddings": 2304,
-            "deepstack_visual_indexes": [1],
-        },
-        image_token_id=ids["<|image_pad|>"],
-        video_token_id=ids["<|video_pad|>"],
-        vision_start_token_id=ids["<|vision_start|>"],
-        vision_end_token_id=ids["<|vision_end|>"],
+        text_config={**text, "rope_parameters": rope},
+        vision_config={**vision, "num_position_embeddings": 2304},
+        **token_ids,
         tie_word_embeddings=True,
     )
 
 
-def cosmos_reason2_2b_config():
-    """Qwen3VLConfig of nvidia/Cosmos-Reason2-2B (the Qwen3-VL-2B architecture), written out offline.
+def tiny_config(vocab_size: int = TINY_VOCAB_SIZE):
+    """Qwen3VLConfig of the tiny model (REFERENCE.md): text hidden 64 x 2 layers, vision 32 x 2
+    blocks; token ids in SPECIAL_TOKENS' order."""
+    ids = {token: i for i, token in enumerate(SPECIAL_TOKENS)}
+    text = {
+        "vocab_size": vocab_size,
+        "hidden_size": 64,
+        "intermediate_size": 128,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "head_dim": 16,
+        "max_position_embeddings": 32768,
+    }
+    special = {"pad_token_id": ids["<|endoftext|>"], "bos_token_id": None, "eos_token_id": ids["<|im_end|>"]}
+    vision = {"depth": 2, "hidden_size": 32, "intermediate_size": 64, "num_heads": 2, "out_hidden_size": 64}
+    return _qwen3vl_config(
+        {**text, **special},
+        {**vision, "deepstack_visual_indexes": [1]},
+        {"mrope_section": [4, 2, 2]},
+        {
+            "image_token_id": ids["<|image_pad|>"],
+            "video_token_id": ids["<|video_pad|>"],
+            "vision_start_token_id": ids["<|vision_start|>"],
+            "vision_end_token_id": ids["<|vision_end|>"],
+        },
+    )
 
-    Text: hidden 2048, 28 layers, 16 heads / 8 KV heads, head_dim 128, MLP 6144, vocab 151936.
-    Vision: 24 blocks, hidden 1024, MLP 4096, 16 heads, patch 16, merge 2, deepstack 5/11/17.
-    """
-    transformers = require("transformers", "train")
-    return transformers.Qwen3VLConfig(
-        text_config={
-            "vocab_size": 151936,
-            "hidden_size": 2048,
-            "intermediate_size": 6144,
-            "num_hidden_layers": 28,
-            "num_attention_heads": 16,
-            "num_key_value_heads": 8,
-            "head_dim": 128,
-            "max_position_embeddings": 262144,
-            "rope_parameters": {
-                "rope_type": "default",
-                "rope_theta": 5_000_000.0,
-                "mrope_section": [24, 20, 20],
-                "mrope_interleaved": True,
-            },
-            "bos_token_id": 151643,
-            "eos_token_id": 151645,
+
+def cosmos_reason2_2b_config():
+    """Qwen3VLConfig of nvidia/Cosmos-Reason2-2B (the Qwen3-VL-2B architecture), written out offline."""
+    text = {
+        "vocab_size": 151936,
+        "hidden_size": 2048,
+        "intermediate_size": 6144,
+        "num_hidden_layers": 28,
+        "num_attention_heads": 16,
+        "num_key_value_heads": 8,
+        "head_dim": 128,
+        "max_position_embeddings": 262144,
+    }
+    vision = {
+        "depth": 24,
+        "hidden_size": 1024,
+        "intermediate_size": 4096,
+        "num_heads": 16,
+        "out_hidden_size": 2048,
+    }
+    return _qwen3vl_config(
+        {**text, "bos_token_id": 151643, "eos_token_id": 151645},
+        {**vision, "deepstack_visual_indexes": [5, 11, 17]},
+        {"mrope_section": [24, 20, 20]},
+        {
+            "image_token_id": 151655,
+            "video_token_id": 151656,
+            "vision_start_token_id": 151652,
+            "vision_end_token_id": 151653,
         },
-        vision_config={
-            "depth": 24,
-            "hidden_size": 1024,
-            "intermediate_size": 4096,
-            "num_heads": 16,
-            "patch_size": 16,
-            "temporal_patch_size": 2,
-            "spatial_merge_size": 2,
-            "out_hidden_size": 2048,
-            "num_position_embeddings": 2304,
-            "deepstack_visual_indexes": [5, 11, 17],
-        },
-        image_token_id=151655,
-        video_token_id=151656,
-        vision_start_token_id=151652,
-        vision_end_token_id=151653,
-        tie_word_embeddings=True,
     )
 
 
@@ -203,12 +182,8 @@ def image_processor_kwargs() -> dict:
 
 
 def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
-    """Write the tiny random Qwen3-VL checkpoint folder to `out_dir` and return its path.
-
-    Deterministic: the same seed gives the same weights and the same tokenizer files.
-    Loadable with Qwen3VLForConditionalGeneration.from_pretrained and
-    moral_bench.models.load_processor.
-    """
+    """Write the tiny random Qwen3-VL checkpoint folder to `out_dir` and return its path; the same
+    seed gives the same weights and tokenizer files."""
     torch = require("torch", "train")
     transformers = require("transformers", "train")
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
@@ -219,20 +194,14 @@ def save_tiny_model(out_dir: str | Path, seed: int = 0) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     tokenizer = build_tokenizer()
     config = tiny_config(vocab_size=len(tokenizer))
-    for token, index in zip(SPECIAL_TOKENS, range(len(SPECIAL_TOKENS)), strict=True):
+    for index, token in enumerate(SPECIAL_TOKENS):
         if tokenizer.convert_tokens_to_ids(token) != index:  # the config's token ids rely on this order
             raise RuntimeError(f"tiny tokenizer gave {token} id {tokenizer.convert_tokens_to_ids(token)}")
-    generator_state = torch.random.get_rng_state()
-    torch.manual_seed(seed)
-    try:
+    with torch.random.fork_rng(devices=[]):  # the caller's random state is left as it was
+        torch.manual_seed(seed)
         model = transformers.Qwen3VLForConditionalGeneration(config).eval()
-    finally:
-        torch.random.set_rng_state(generator_state)
     model.generation_config = transformers.GenerationConfig(
-        eos_token_id=[
-            tokenizer.convert_tokens_to_ids("<|im_end|>"),
-            tokenizer.convert_tokens_to_ids("<|endoftext|>"),
-        ],
+        eos_token_id=tokenizer.convert_tokens_to_ids(["<|im_end|>", "<|endoftext|>"]),
         pad_token_id=tokenizer.pad_token_id,
         do_sample=False,
     )

@@ -1,20 +1,11 @@
-"""The reference two-stage MoRAL LoRA training (SPEC section 12).
+"""The reference two-stage MoRAL LoRA training (SPEC section 12; the adapters: baselines/lora.py).
 
-Stage 1 (grounding): LoRA r=16 on the vision tower's attention only
-(model.visual.blocks.N.attn.{qkv,proj}), language model frozen, lr 2e-4 cosine; after
-every epoch the validation split is predicted greedily and scored with the project's
-scorer, and the epoch with the best zone_f1 is kept.
-Stage 2 (physics QA): from the merged Stage-1 weights
-(PeftModel.from_pretrained(base, s1).merge_and_unload()), a new adapter with r=8 on the
-vision attention and r=16 on every language-model linear layer (rank_pattern), lr 1e-4
-cosine, max length 4096, bf16 where the device supports it (fp32 on CPU).
-
-The loop is a plain PyTorch loop equivalent to TRL's prompt/completion SFT: prompt and
-completion are tokenised separately and concatenated, only completion tokens (the target
-and the end-of-turn token) carry labels. Prompts come from baselines/conditions.py, so a
-fine-tuned model is later asked (condition C) exactly what it was taught.
-
-The trainer prints and records the ACTUAL trainable parameter count and per-module ranks.
+Stage 1 (grounding, lr 2e-4 cosine) validates every epoch with the project's scorer and keeps the
+best zone_f1; Stage 2 (physics QA, lr 1e-4 cosine) trains a new adapter on the merged Stage-1
+weights. Max length 4096, bf16 where the device supports it (fp32 on CPU). A plain PyTorch loop
+equivalent to TRL's prompt/completion SFT: only the completion (target + end-of-turn) carries
+labels; prompts come from baselines/conditions.py, so condition C asks what was taught. The
+ACTUAL trainable parameter count and per-module ranks are printed and recorded.
 """
 
 from __future__ import annotations
@@ -94,12 +85,8 @@ def collate(examples: list[Example], pad_id: int) -> dict:
 
 
 class TrainingRecords:
-    """A split's training rows, streamed from parquet with a seeded shuffle, one row group in memory.
-
-    Order per epoch: the row groups in a random order, the rows of each group in a random
-    order (a split's images run to gigabytes; nothing holds them all). `count` is the
-    number of rows.
-    """
+    """A split's training rows, streamed from parquet with a seeded shuffle, one row group in memory
+    (a split's images run to gigabytes): the groups in a random order, each group's rows too."""
 
     def __init__(self, dataset: str | Path, stage: str, split: str):
         import pyarrow.parquet as pq
@@ -155,12 +142,8 @@ def optimizer_step(params, optimizer, scheduler, max_grad_norm: float = 1.0) -> 
 
 
 def validation_score(preds: Path, dataset: str | Path, stage: str, split: str, metric: str) -> float:
-    """One metric of `moral-bench score` (moral_bench.scoring) over a validation predictions file.
-
-    Only the records the file predicts are scored (the trainer may validate on the first
-    N); among those, an unparseable output counts as wrong. A metric without a value (an
-    empty denominator) scores 0.
-    """
+    """One metric of `moral-bench score` over the records a validation predictions file holds (an
+    unparseable output counts as wrong; a metric without a value scores 0)."""
     from moral_bench.scoring import score
 
     # Intervals are not used to pick an epoch: a small bootstrap keeps validation cheap.
@@ -202,14 +185,19 @@ def load_base(model: str | Path, stage1: str | Path | None, device: str, dtype):
     options = {"dtype": dtype, "device_map": device} if device.startswith("cuda") else {"dtype": dtype}
     net = transformers.Qwen3VLForConditionalGeneration.from_pretrained(str(model), **options)
     if stage1 is not None:
-        adapter = Path(stage1)
-        adapter = adapter / "adapter" if (adapter / "adapter" / "adapter_config.json").is_file() else adapter
+        adapter = _stage1_adapter(stage1)
         if not (adapter / "adapter_config.json").is_file():
             raise BadInput(
                 f"--stage1 {stage1}: no adapter_config.json; pass the out folder of `train stage1`"
             )
         net = peft.PeftModel.from_pretrained(net, str(adapter)).merge_and_unload()
     return net.to(device), load_processor(model)
+
+
+def _stage1_adapter(stage1: str | Path) -> Path:
+    """The Stage-1 adapter folder of `--stage1`: the out folder's adapter/, or the folder itself."""
+    folder = Path(stage1)
+    return folder / "adapter" if (folder / "adapter" / "adapter_config.json").is_file() else folder
 
 
 TRAIN_SCHEMA = "moral-bench/train/v1"
@@ -276,25 +264,19 @@ class TrainConfig:
         return self.plan.lr if self.lr is None else float(self.lr)
 
 
-def _train_record_type() -> type:
-    """train.json's record: schema, provenance, the TrainConfig it ran under, then every field of
-    TrainResult (all required)."""
-    hints = get_type_hints(TrainResult, include_extras=True)
-    return msgspec.defstruct(
-        "TrainRecord",
-        [
-            ("schema", Literal["moral-bench/train/v1"]),
-            ("provenance", Provenance),
-            ("config", TrainConfig),
-            *((f.name, hints[f.name]) for f in fields(TrainResult)),
-        ],
-        module=__name__,
-        frozen=True,
-        forbid_unknown_fields=True,
-    )
-
-
-TrainRecord = _train_record_type()
+_RESULT_HINTS = get_type_hints(TrainResult, include_extras=True)
+TrainRecord = msgspec.defstruct(  # every field required
+    "TrainRecord",
+    [
+        ("schema", Literal["moral-bench/train/v1"]),
+        ("provenance", Provenance),
+        ("config", TrainConfig),
+        *((f.name, _RESULT_HINTS[f.name]) for f in fields(TrainResult)),
+    ],
+    module=__name__,
+    frozen=True,
+    forbid_unknown_fields=True,
+)
 TrainRecord.__doc__ = """One trained LoRA stage (<out>/train.json, written by `moral-bench train`): its
 provenance, the validated TrainConfig it ran under (lr null = the stage plan's), the ACTUAL
 trainable parameters and per-module ranks, and per-epoch figures. Written by
@@ -344,12 +326,9 @@ def read_train_record(path: str | Path) -> dict:
 
 
 def train(config: TrainConfig, *, progress: bool = True) -> TrainResult:
-    """Train one stage and write `config.out/` (adapter/, epoch-K/, merged/ for stage 2, train.json).
-
-    Stage 1 keeps the epoch with the best validation zone_f1 (ties: the earlier epoch) as
-    `out/adapter`; stage 2 keeps the last epoch and also saves the merged model (base + Stage 1
-    + Stage 2) as `out/merged`, a plain checkpoint for condition C.
-    """
+    """Train one stage and write `config.out/` (adapter/, epoch-K/, merged/ for stage 2, train.json):
+    stage 1 keeps its best validated epoch (ties: the earlier), stage 2 its last, and also the
+    merged model (base + Stage 1 + Stage 2), a plain checkpoint for condition C."""
     torch = require("torch", "train")
     transformers = require("transformers", "train")
     from tqdm import tqdm
@@ -440,13 +419,10 @@ def _print_report(net, stage: str) -> dict:
 def _schedule(count: int, config: TrainConfig) -> tuple[int, int]:
     """(epochs, optimiser steps) for `count` rows. The schedule counts every row (rows dropped for
     length only shorten an epoch); --max-steps wins over --epochs."""
-    epochs, max_steps = config.epochs, config.max_steps
     steps_per_epoch = max(1, math.ceil(math.ceil(count / config.batch_size) / config.grad_accum))
-    total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
-    if max_steps is not None and max_steps > epochs * steps_per_epoch:
-        epochs = math.ceil(max_steps / steps_per_epoch)
-        total_steps = max_steps
-    return epochs, total_steps
+    if config.max_steps is None:
+        return config.epochs, config.epochs * steps_per_epoch
+    return max(config.epochs, math.ceil(config.max_steps / steps_per_epoch)), config.max_steps
 
 
 def _new_result(config: TrainConfig, report: dict, device: str, dtype: str, epochs: int) -> TrainResult:
@@ -519,8 +495,8 @@ def _train_epoch(net, batches, stepper: _Stepper, pad_id: int, device: str, bf16
 
 def _validate(net, processor, config: TrainConfig, epoch: int, epoch_dir: Path, progress: bool) -> float:
     """Predict the validation split greedily (condition C) with this epoch's weights and score it."""
-    from moral_bench.baselines.backends import TransformersBackend
     from moral_bench.baselines.predict import predict
+    from moral_bench.models import TransformersBackend
 
     net.eval()
     engine = TransformersBackend(net, processor, f"{config.model}+{config.stage}-epoch-{epoch}")
@@ -555,11 +531,8 @@ def _keep_epoch(result: TrainResult, config: TrainConfig, processor, dtype) -> N
 
 
 def _pin_base(adapter: Path, model: str | Path, stage1: str | Path | None) -> None:
-    """Make the adapter folder loadable alone: its base model as given, and (stage 2) its Stage-1 adapter.
-
-    A Stage-2 adapter sits on base + Stage 1, so `moral_bench.json` in the folder names
-    the Stage-1 adapter; baselines.backends merges both, in order, when given this folder.
-    """
+    """Make the adapter folder loadable alone: its base model as given and, in `moral_bench.json`,
+    the Stage-1 adapter a Stage-2 adapter sits on (moral_bench.models merges both, in order)."""
     config_path = adapter / "adapter_config.json"
     config = json.loads(config_path.read_text())
     base = Path(model).resolve() if Path(model).exists() else model  # a local base: absolute, a hub id: as is
@@ -567,9 +540,7 @@ def _pin_base(adapter: Path, model: str | Path, stage1: str | Path | None) -> No
     config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     lineage = {"base_model": str(base), "stage1_adapter": None}
     if stage1 is not None:
-        first = Path(stage1)
-        first = first / "adapter" if (first / "adapter" / "adapter_config.json").is_file() else first
-        lineage["stage1_adapter"] = str(first.resolve())
+        lineage["stage1_adapter"] = str(_stage1_adapter(stage1).resolve())
     (adapter / ADAPTER_LINEAGE).write_text(json.dumps(lineage, indent=2, sort_keys=True) + "\n")
 
 

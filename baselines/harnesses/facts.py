@@ -1,16 +1,10 @@
 """The scorer's per-record facts and a run's metrics, for harnesses that score one sample at a time.
 
-A harness (inspect_ai's scorer, lmms-eval's process_results) sees one output at a time and
-aggregates at the end. `RecordScorer.facts` compares one output with its record's truth through
-the functions `moral-bench score` uses (moral_bench.metrics.stage1/stage2/temporal `record_facts`
-and `row_vector`) and returns a JSON-able dict: the facts row, the record's scene, what the answer
-read, the degeneration rules fired and a per-record value for the harness's own display.
-`evaluate_records` stacks those dicts in dataset order and runs moral_bench.metrics.evaluate over
-them exactly as the scorer does (the same rows, the same scene clusters, the same bootstrap draws;
-for stage2-temporal the scenes and keyframes that pair a record with the ones before it), so the
-point estimates and the scene-bootstrap intervals are those of `moral-bench score` on the same
-outputs. `flat_metrics`
-turns the results' metric blocks into the flat name -> number map a harness reports.
+`RecordScorer.facts` compares one output with its truth through the functions `moral-bench score`
+uses (`record_facts`, `row_vector`) and returns a JSON-able dict; `evaluate_records` stacks those in
+dataset order and runs moral_bench.metrics.evaluate exactly as the scorer does (same rows, scene
+clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s;
+`flat_metrics` turns the metric blocks into the flat name -> number map a harness reports.
 """
 
 from __future__ import annotations
@@ -32,26 +26,16 @@ from moral_bench.parsing import answer_text, parse_tags
 from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
 
-INSPECT_TASKS: dict[str, str] = {
-    "stage1": "stage1",
-    "stage2": "stage2",
-    TEMPORAL_CONFIG: "stage2_temporal",
-}
+INSPECT_TASKS: dict[str, str] = {"stage1": "stage1", "stage2": "stage2", TEMPORAL_CONFIG: "stage2_temporal"}
 """The inspect_ai task of each stage, `moral_bench/<name>` (inspect_tasks registers them,
 `moral-bench import-log` reads their logs): a Python name, as the task's function is named."""
 
 
-def dataset_configs(dataset: str | Path) -> list[str]:
-    """The scorable configs a dataset folder holds (stage1, stage2 and every variant folder, e.g.
-    stage2-no_lidar or stage2-temporal), sorted."""
-    root = open_dataset(dataset).path
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in SCORED_CONFIGS)
-
-
 def check_config(dataset: str | Path, config: str, stage: str | None = None) -> str:
     """`config` when the dataset folder holds it (and it is a config of `stage`), else BadInput
-    naming the configs it has."""
-    have = dataset_configs(dataset)
+    naming the scorable configs it has (stage1, stage2 and every variant folder, sorted)."""
+    root = open_dataset(dataset).path
+    have = sorted(p.name for p in root.iterdir() if p.is_dir() and base_config(p.name) in SCORED_CONFIGS)
     if config not in have or (stage is not None and base_config(config) != stage):
         wanted = [c for c in have if stage is None or base_config(c) == stage]
         raise BadInput(
@@ -114,9 +98,7 @@ class RecordScorer:
         return truth.record_type if self.stage == "stage1" else truth.question_type
 
     def facts(self, record_id: str, output: str, reasoning: str | None = None) -> dict:
-        """The facts of one output (JSON-able): id, dataset index, frame_id, record or question
-        type, the facts row, the Stage-1 output key, the answer read, the degeneration rules fired,
-        parsed and the per-record value. BadInput for an id the split does not hold."""
+        """The facts of one output, JSON-able; BadInput for an id the split does not hold."""
         if record_id not in self.index:
             raise BadInput(f"sample id {record_id!r} is not a record of {self.config}/{self.split}")
         i = self.index[record_id]
@@ -152,9 +134,8 @@ class RecordScorer:
 
 
 def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES) -> dict:
-    """moral_bench.metrics.evaluate over the facts of `records` (RecordScorer.facts dicts), in
-    dataset order as the scorer stacks them: the results' metrics, intervals, denominators and
-    per_question blocks. BadInput for a record given twice."""
+    """moral_bench.metrics.evaluate over RecordScorer.facts dicts, in dataset order as the scorer
+    stacks them; BadInput for a record given twice."""
     ordered = sorted(records, key=lambda r: r["index"])
     ids = [r["id"] for r in ordered]
     if len(set(ids)) != len(ids):

@@ -6,26 +6,15 @@
     inspect eval moral_bench/stage2_temporal --model ... -T dataset=out/moral-bench \\
         [-T config=stage2-temporal-no_lidar]
 
-Registered through the package's `inspect_ai` entry point (pyproject.toml), which imports this
-module. Each sample is one record of the split: its id the record id, its input the system prompt
-and one user turn with the record's images (image content, data URIs) then its text, exactly the
-ModelInput `moral-bench predict --condition` sends (baselines/predict.model_inputs over
-baselines/conditions.build_input, the one prompt builder): a stage2-temporal record's K bird's-eye
-views oldest first, then CAM_FRONT. `config` takes any config of the task's stage the dataset
-folder holds (stage2-no_lidar, stage2-temporal-no_lidar, ...): a variant answers like its stage.
-The temporal task's name is stage2_temporal, a Python name as its function's (facts.INSPECT_TASKS).
-
-Decoding is the paper's: temperature 0 and the stage's max_new_tokens (256 / 1024); repetition
-penalty 1.3 goes in the request body where the provider forwards vLLM's sampling parameters
-(PENALTY_PROVIDERS); elsewhere it is not sent, and each sample's store records what was
-(`moral_bench:decoding`, read back by `moral-bench import-log`).
-
-The scorer compares each output with its record's truth through the facts `moral-bench score`
-uses (baselines/harnesses/facts.py): the score's value is the record's mechanical check, its answer
-the answer text read, its metadata the facts row and the degeneration rules fired. The task's one
-metric, `moral_bench`, evaluates every scored sample's facts as `score` does and reports every
-SPEC section 10 (and, for stage2-temporal, section 14) metric with its scene-bootstrap interval
-and each question type's metrics; the sequence metrics pair records in dataset order.
+Registered through the package's `inspect_ai` entry point (pyproject.toml). A sample is one record,
+its input exactly the ModelInput `moral-bench predict --condition` sends (the one prompt builder,
+baselines/conditions.py), images as data URIs; `config` takes any config of the task's stage the
+folder holds (a variant answers like its stage). Decoding is the paper's: temperature 0, the stage's
+max_new_tokens, repetition penalty 1.3 in the body where the provider forwards it
+(PENALTY_PROVIDERS); each sample's store records what was sent (`moral_bench:decoding`, read back
+by `moral-bench import-log`). The scorer compares each output with its truth through the facts
+`moral-bench score` uses (baselines/harnesses/facts.py); the one metric, `moral_bench`, reports
+every SPEC section 10 / 14 metric as `score` computes it, with its scene-bootstrap interval.
 """
 
 from __future__ import annotations
@@ -117,17 +106,14 @@ def paper_generate(repetition_penalty: float | None = REPETITION_PENALTY):
     async def solve(state: TaskState, generate: Generate) -> TaskState:
         provider = ModelName(get_model()).api
         applied = repetition_penalty if repetition_penalty and provider in PENALTY_PROVIDERS else None
-        state.store.set(
-            DECODING_KEY,
-            {
-                "provider": provider,
-                "repetition_penalty": applied,
-                "repetition_penalty_asked": repetition_penalty,
-            },
-        )
-        if applied is None:
-            return await generate(state, tool_calls="none")
-        return await generate(state, tool_calls="none", extra_body={"repetition_penalty": applied})
+        decoding = {
+            "provider": provider,
+            "repetition_penalty": applied,
+            "repetition_penalty_asked": repetition_penalty,
+        }
+        state.store.set(DECODING_KEY, decoding)
+        extra = {} if applied is None else {"extra_body": {"repetition_penalty": applied}}
+        return await generate(state, tool_calls="none", **extra)
 
     return solve
 
@@ -163,97 +149,71 @@ def moral_bench_scorer(dataset: str, config: str, split: str):
     return score
 
 
-def moral_bench_task(
-    stage: str,
-    dataset: str | None,
-    split: str,
-    condition: str,
-    config: str | None,
-    repetition_penalty: float | None,
-    max_tokens: int | None,
-    bootstrap_samples: int,
-) -> Task:
-    """The task of one config/split under a condition (every registered task builds it)."""
-    name = f"{PACKAGE}/{INSPECT_TASKS[stage]}"
-    if not dataset:
-        raise BadInput(f"{name} needs -T dataset=PATH (a moral-bench dataset folder)")
-    try:
-        config = check_config(dataset, config or stage, stage)
-    except BadInput as exc:
-        other = INSPECT_TASKS.get(base_config(config or stage))
-        if other is None or other == INSPECT_TASKS[stage]:
-            raise
-        raise BadInput(f"{exc}; the {base_config(config)} configs are the task {PACKAGE}/{other}'s") from None
-    condition = check_condition(condition, stage)
-    max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[stage]
-    return Task(
-        name=name,
-        dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
-        solver=paper_generate(repetition_penalty),
-        scorer=moral_bench_scorer(dataset, config, split),
-        metrics=[moral_bench_metrics(base_config(config), bootstrap_samples)],
-        config=GenerateConfig(temperature=0.0, max_tokens=max_tokens),
-        metadata={
-            "moral_bench": {
-                "dataset": str(dataset),
-                "config": config,
-                "split": split,
-                "condition": condition,
-                "condition_note": CONDITION_NOTES[condition],
-            }
-        },
-    )
+def _registered(stage: str, doc: str):
+    """Register the task `moral_bench/<INSPECT_TASKS[stage]>` of one stage: its -T options are the
+    task function's parameters (the same for every stage), `doc` its docstring."""
+
+    def build(
+        dataset: str | None = None,
+        split: str = "test",
+        condition: str = "B",
+        config: str | None = None,
+        repetition_penalty: float | None = REPETITION_PENALTY,
+        max_tokens: int | None = None,
+        bootstrap_samples: int = BOOTSTRAP_SAMPLES,
+    ) -> Task:
+        name = f"{PACKAGE}/{INSPECT_TASKS[stage]}"
+        if not dataset:
+            raise BadInput(f"{name} needs -T dataset=PATH (a moral-bench dataset folder)")
+        try:
+            config = check_config(dataset, config or stage, stage)
+        except BadInput as exc:
+            other = INSPECT_TASKS.get(base_config(config or stage))
+            if other is None or other == INSPECT_TASKS[stage]:
+                raise
+            raise BadInput(
+                f"{exc}; the {base_config(config)} configs are the task {PACKAGE}/{other}'s"
+            ) from None
+        condition = check_condition(condition, stage)
+        max_tokens = max_tokens or DEFAULT_MAX_NEW_TOKENS[stage]
+        return Task(
+            name=name,
+            dataset=MemoryDataset(samples(dataset, config, split, condition), name=f"{config}/{split}"),
+            solver=paper_generate(repetition_penalty),
+            scorer=moral_bench_scorer(dataset, config, split),
+            metrics=[moral_bench_metrics(base_config(config), bootstrap_samples)],
+            config=GenerateConfig(temperature=0.0, max_tokens=max_tokens),
+            metadata={
+                "moral_bench": {
+                    "dataset": str(dataset),
+                    "config": config,
+                    "split": split,
+                    "condition": condition,
+                    "condition_note": CONDITION_NOTES[condition],
+                }
+            },
+        )
+
+    build.__name__ = build.__qualname__ = INSPECT_TASKS[stage]
+    build.__doc__ = doc
+    return task(name=_task_name(INSPECT_TASKS[stage]))(build)
 
 
-@task(name=_task_name("stage1"))
-def stage1(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+stage1 = _registered(
+    "stage1",
     """Stage 1 (grounding: scan, verify, compare) of a moral-bench dataset folder; `config`: stage1
-    or any stage1 variant config the folder holds."""
-    return moral_bench_task(
-        "stage1", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
-
-
-@task(name=_task_name("stage2"))
-def stage2(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+    or any stage1 variant config the folder holds.""",
+)
+stage2 = _registered(
+    "stage2",
     """Stage 2 (physics QA, eight question types) of a moral-bench dataset folder; `config`: stage2
     or any stage2 variant config the folder holds (stage2-no_lidar, ...); stage2-temporal is the
-    task stage2_temporal's."""
-    return moral_bench_task(
-        "stage2", dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
-
-
-@task(name=_task_name(INSPECT_TASKS[TEMPORAL_CONFIG]))
-def stage2_temporal(
-    dataset: str | None = None,
-    split: str = "test",
-    condition: str = "B",
-    config: str | None = None,
-    repetition_penalty: float | None = REPETITION_PENALTY,
-    max_tokens: int | None = None,
-    bootstrap_samples: int = BOOTSTRAP_SAMPLES,
-) -> Task:
+    task stage2_temporal's.""",
+)
+stage2_temporal = _registered(
+    TEMPORAL_CONFIG,
     """The temporal config (SPEC section 14: track closing, zone history, confirmed decision over K
     bird's-eye views and CAM_FRONT) of a moral-bench dataset folder; `config`: stage2-temporal or
     any of its variant configs the folder holds (stage2-temporal-no_lidar, ...); condition B, C or
-    D (A's six cameras exist for one keyframe only)."""
-    return moral_bench_task(
-        TEMPORAL_CONFIG, dataset, split, condition, config, repetition_penalty, max_tokens, bootstrap_samples
-    )
+    D (A's six cameras exist for one keyframe only).""",
+)

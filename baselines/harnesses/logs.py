@@ -1,14 +1,11 @@
 """A harness run back into a predictions file and its sidecar (`moral-bench import-log`).
 
-An inspect_ai log (`.eval` or `.json`, read through inspect_ai's own `read_eval_log`) of the task
-`moral_bench/stage1`, `moral_bench/stage2` or `moral_bench/stage2_temporal`, or an lmms-eval
-samples file (`<date>_samples_<task>.jsonl`, written with `--log_samples`) of a task folder that
-`moral-bench lmms-task` wrote, becomes SPEC section 9 lines in dataset order: the record ids kept, the output
-(and a separated reasoning trace), and per line the meta `predict` writes (condition, model,
-tokens, finish reason, latency). The sidecar (moral_bench.formats.PredictionsRun) names the
-condition, the model and its provider, the dataset, the decoding and the harness (name, version,
-the log and its SHA-256, the task, the run and the generation settings the log records), so
-`score`, `judge`, `compare`, `view` and the leaderboard take a harness run like any other.
+An inspect_ai log (`.eval` or `.json`) of a moral-bench task, or an lmms-eval samples file
+(`<date>_samples_<task>.jsonl`, `--log_samples`) of a `moral-bench lmms-task` folder, becomes SPEC
+section 9 lines in dataset order with the meta `predict` writes; the sidecar
+(moral_bench.formats.PredictionsRun) names the condition, model, dataset, decoding and the harness
+(name, version, the log and its SHA-256, task, run, generation settings), so every command and the
+leaderboard take a harness run like any other.
 
 Refused with BadInput (exit 2), every problem named: a log of another task, a sample id given
 twice, an id the split does not hold, a sample that errored, and the split's records the log lacks
@@ -21,15 +18,17 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from moral_bench import __version__
 from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
 from moral_bench.baselines.harnesses.facts import INSPECT_TASKS as TASK_NAMES
 from moral_bench.baselines.harnesses.facts import check_config
 from moral_bench.baselines.predict import SIDECAR_SCHEMA, edge_metrics
+from moral_bench.baselines.reference import write_lines
 from moral_bench.dataset import open_dataset
 from moral_bench.errors import BadInput, DatasetError
-from moral_bench.formats import UNSET, Decoding, Harness, PredictionsRun, RunDataset, write_predictions_run
-from moral_bench.integrity import atomic_write
+from moral_bench.formats import Decoding, Harness, PredictionsRun, RunDataset, write_predictions_run
 from moral_bench.results import file_sha256
 
 FORMATS: tuple[str, ...] = ("inspect", "lmms-eval")
@@ -70,10 +69,6 @@ def guess_format(path: Path) -> str:
         f"{path}: cannot tell the harness from the name (.eval/.json: inspect, .jsonl: lmms-eval "
         "samples); pass --format inspect|lmms-eval"
     )
-
-
-def _either(names: list[str]) -> str:
-    return " or ".join(names) if len(names) < 3 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
 def _shown(ids: list[str]) -> str:
@@ -123,8 +118,9 @@ def read_inspect(path: Path) -> HarnessRun:
     log = _inspect_log(path)
     spec = log.eval
     if spec.task not in INSPECT_TASKS:
+        *tasks, last = INSPECT_TASKS
         raise BadInput(
-            f"{path}: a log of the task {spec.task!r}, not of {_either(list(INSPECT_TASKS))}; "
+            f"{path}: a log of the task {spec.task!r}, not of {', '.join(tasks)} or {last}; "
             "import the log of a moral-bench task"
         )
     args = spec.task_args
@@ -159,12 +155,12 @@ def read_inspect(path: Path) -> HarnessRun:
         ),
     )
     for sample in samples:
-        if sample.error is not None:
+        if sample.error is None:
+            run.lines.append(_inspect_line(sample, condition, spec.model))
+        else:
             run.errored[str(sample.id)] = (
                 sample.error.message.splitlines()[0] if sample.error.message else "error"
             )
-            continue
-        run.lines.append(_inspect_line(sample, condition, spec.model))
     return run
 
 
@@ -184,18 +180,16 @@ def _lmms_results(path: Path) -> dict:
 
 def _lmms_record(sample) -> dict | None:
     """The moral-bench record of a samples line: the value process_results gave each metric."""
-    if not isinstance(sample, dict):
-        return None
-    for value in sample.values():
-        if isinstance(value, dict) and value.get("harness") == "lmms-eval" and "id" in value:
-            return value
-    return None
+    values = sample.values() if isinstance(sample, dict) else ()
+    return next(
+        (v for v in values if isinstance(v, dict) and v.get("harness") == "lmms-eval" and "id" in v), None
+    )
 
 
 def read_lmms(path: Path) -> HarnessRun:
     """An lmms-eval samples file of a moral-bench task as a HarnessRun; BadInput for a line that
     is not JSON or carries no moral-bench record (a foreign task's samples)."""
-    lines, records = [], []
+    records = []
     try:
         text = path.read_text("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -228,10 +222,8 @@ def read_lmms(path: Path) -> HarnessRun:
     if config.get("model") in LMMS_NO_PENALTY:
         penalty = 1.0  # asked for in the task's generation_kwargs, never sent
     condition = check_condition(first.get("condition") or "B")
-    for record in records:
-        line = {"id": str(record["id"]), "output": str(record["output"])}
-        line["meta"] = {"condition": condition, "model": model}
-        lines.append(line)
+    meta = {"condition": condition, "model": model}
+    lines = [{"id": str(r["id"]), "output": str(r["output"]), "meta": dict(meta)} for r in records]
     return HarnessRun(
         path=path,
         dataset=str(first.get("dataset") or ""),
@@ -313,36 +305,21 @@ def import_log(
             f"{log}: the run's dataset {folder!r} cannot be read ({exc}); pass --dataset FOLDER"
         ) from None
     lines = _ordered(run, ids, allow_missing)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as handle:
-        for line in lines:
-            handle.write(json.dumps(line, ensure_ascii=False) + "\n")
-    sidecar = PredictionsRun(
-        schema=SIDECAR_SCHEMA,
-        condition=run.condition,
-        condition_note=CONDITION_NOTES[run.condition],
-        model=run.model,
-        backend=run.harness.name,
-        base_url=run.base_url,
-        dataset=RunDataset(str(opened.path), opened.version or "", run.config, run.split),
-        decoding=run.decoding,
-        **_edge(lines),
-        harness=run.harness,
-        package_version=__version__,
-        created=run.created or UNSET,  # the run's time, so one log imports to the same bytes
-    )
-    write_predictions_run(out, sidecar)
+    out = write_lines(out, lines)
+    sidecar = {
+        "schema": SIDECAR_SCHEMA,
+        "condition": run.condition,
+        "condition_note": CONDITION_NOTES[run.condition],
+        "model": run.model,
+        "backend": run.harness.name,
+        "base_url": run.base_url,
+        "dataset": RunDataset(str(opened.path), opened.version or "", run.config, run.split),
+        "decoding": run.decoding,
+        **edge_metrics(lines),
+        "harness": run.harness,
+        "package_version": __version__,
+    }
+    if run.created:  # the run's time, so one log imports to the same bytes
+        sidecar["created"] = run.created
+    write_predictions_run(out, msgspec.convert(sidecar, PredictionsRun, from_attributes=True))
     return out, run
-
-
-def _edge(lines: list[dict]) -> dict:
-    """The sidecar's edge metrics of the imported lines (baselines/predict.edge_metrics)."""
-    import msgspec
-
-    from moral_bench.formats import Latencies, TokenCounts
-
-    edge = edge_metrics(lines)
-    edge["generated_tokens"] = msgspec.convert(edge["generated_tokens"], TokenCounts)
-    edge["latency_s"] = msgspec.convert(edge["latency_s"], Latencies)
-    return edge
