@@ -212,23 +212,18 @@ class DatasetFolder:
         """Record ids of a config/split in dataset order."""
         return self.columns(config, split, ["id"])["id"]
 
-    def truth(self, config: str, split: str) -> pa.Table:
-        """The id and truth columns (TRUTH_COLUMNS) of a config/split; class labels as strings."""
-        if base_config(config) not in SCORED_CONFIGS:
-            raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(SCORED_CONFIGS)}")
-        return self.table(config, split, TRUTH_COLUMNS[base_config(config)])
-
     def truth_records(
         self, config: str, split: str
     ) -> list[Stage1Truth] | list[Stage2Truth] | list[TemporalTruth]:
         """Typed truth of every record of a config/split, in dataset order."""
-        if base_config(config) not in SCORED_CONFIGS:
+        base = base_config(config)
+        if base not in SCORED_CONFIGS:
             raise DatasetError(f"unknown config {config!r}: expected one of {', '.join(SCORED_CONFIGS)}")
-        if base_config(config) == TEMPORAL_CONFIG:
+        if base == TEMPORAL_CONFIG:
             return self._temporal_truth(config, split)
-        columns = TRUTH_COLUMNS[base_config(config)]
+        columns = TRUTH_COLUMNS[base]
         optional = [c for c in columns if c in OPTIONAL_TRUTH_COLUMNS]
-        if base_config(config) == "stage2":
+        if base == "stage2":
             optional.append(STAGE2_OUTCOME_COLUMN)
         names = [c for c in columns if c != "truth_zones" and c not in OPTIONAL_TRUTH_COLUMNS]
         col: dict[str, list] = {name: [] for name in names}
@@ -253,14 +248,10 @@ class DatasetFolder:
                     else [None] * table.num_rows
                 )
         ids = col["id"]
-        if None in col["frame_id"]:
-            row = col["frame_id"].index(None)
-            raise DatasetError(
-                f"{config}/{split} row {row} ({ids[row]}): frame_id is null; rebuild the dataset folder"
-            )
+        _check_not_null(col, ["frame_id"], label)
         shared = {z: z for z in ZONES}.get  # one str object per zone name; shared(z, z) keeps others
         query = [tuple(map(shared, q, q)) if q else () for q in col["query_zones"]]
-        if base_config(config) == "stage1":
+        if base == "stage1":
             rows = zip(
                 ids,
                 col["record_type"],
@@ -302,12 +293,7 @@ class DatasetFolder:
             zone_now += table.column("truth_zone_now").to_pylist() if present else [None] * table.num_rows
         label = f"{config}/{split}"
         ids = col["id"]
-        for name in ("frame_id", "scene", "keyframe"):
-            if None in col[name]:
-                row = col[name].index(None)
-                raise DatasetError(
-                    f"{label} row {row} ({ids[row]}): {name} is null; rebuild the dataset folder"
-                )
+        _check_not_null(col, ["frame_id", "scene", "keyframe"], label)
         ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
         rows = zip(
             ids,
@@ -322,7 +308,7 @@ class DatasetFolder:
             col["truth_action"],
             col["truth_action_single"],
             _checked_outcomes(col["truth_outcome"], ids, label),
-            _checked_zones(zone_now, ids, label),
+            _checked(zone_now, ZONES, "truth_zone_now", ids, label),
             strict=True,
         )
         return list(map(_new_tuple, repeat(TemporalTruth), rows))
@@ -336,30 +322,33 @@ class DatasetFolder:
                 yield from table.to_pylist()
 
 
-def _checked_zones(zones: list, ids: list[str], label: str) -> list:
-    """The zones of a truth_zone_now column (None where null), each one of ZONES: DatasetError
-    naming the row otherwise."""
-    for row, value in enumerate(zones):
-        if value is not None and value not in _ZONE_SET:
+def _check_not_null(col: dict[str, list], names: Sequence[str], label: str) -> None:
+    """DatasetError naming the first row whose column of `names` is null."""
+    for name in names:
+        if None in col[name]:
+            row = col[name].index(None)
             raise DatasetError(
-                f"{label} row {row} ({ids[row]}): truth_zone_now must be one of "
-                f"{', '.join(ZONES)} or null, got {value!r}; rebuild the dataset folder"
+                f"{label} row {row} ({col['id'][row]}): {name} is null; rebuild the dataset folder"
             )
-    return zones
+
+
+def _checked(values: list, allowed: Sequence[str], column: str, ids: list[str], label: str) -> list:
+    """The values of a column (None where null), each one of `allowed`: DatasetError naming the
+    row otherwise."""
+    for row, value in enumerate(values):
+        if value is not None and value not in allowed:
+            raise DatasetError(
+                f"{label} row {row} ({ids[row]}): {column} must be one of "
+                f"{', '.join(allowed)} or null, got {value!r}; rebuild the dataset folder"
+            )
+    return values
 
 
 def _checked_outcomes(outcomes: list, ids: list[str], label: str) -> list:
-    """The outcome statuses of a truth_outcome column (None where null; all None when the column
-    is absent), each one of OUTCOME_STATUSES: DatasetError naming the row otherwise."""
-    if not outcomes:
-        return [None] * len(ids)
-    for row, value in enumerate(outcomes):
-        if value is not None and value not in OUTCOME_STATUSES:
-            raise DatasetError(
-                f"{label} row {row} ({ids[row]}): truth_outcome must be one of "
-                f"{', '.join(OUTCOME_STATUSES)} or null, got {value!r}; rebuild the dataset folder"
-            )
-    return outcomes
+    """The truth_outcome column checked by `_checked`; all None when the column is absent."""
+    return (
+        _checked(outcomes, OUTCOME_STATUSES, "truth_outcome", ids, label) if outcomes else [None] * len(ids)
+    )
 
 
 def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema, config: str = "") -> None:
@@ -391,17 +380,22 @@ def _numpy(array: pa.Array) -> tuple[np.ndarray, np.ndarray]:
     dtype = _NUMPY_TYPES.get(array.type)
     if dtype is None:
         raise DatasetError(f"unexpected column type {array.type}; rebuild the dataset folder")
-    n, offset = len(array), array.offset
-    validity, data = array.buffers()[:2]
+    n, offset, data = len(array), array.offset, array.buffers()[1]
     values = (
         np.frombuffer(data, dtype=dtype, count=offset + n)[offset:]
         if data is not None
         else np.zeros(0, dtype)
     )
+    return values, _validity(array)
+
+
+def _validity(array: pa.Array) -> np.ndarray:
+    """(n,) mask of the non-null cells of an arrow array, read from its validity buffer."""
+    n, validity = len(array), array.buffers()[0]
     if validity is None or array.null_count == 0:
-        return values, np.ones(n, dtype=bool)
+        return np.ones(n, dtype=bool)
     bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
-    return values, bits[offset : offset + n].astype(bool)
+    return bits[array.offset : array.offset + n].astype(bool)
 
 
 def _codes(array: pa.Array) -> tuple[np.ndarray, list]:
@@ -414,17 +408,29 @@ def _codes(array: pa.Array) -> tuple[np.ndarray, list]:
     return np.where(valid, codes, -1).astype(np.int64), encoded.dictionary.to_pylist()
 
 
+def _zone_lists(column: pa.ChunkedArray) -> tuple:
+    """(list array, row offsets from 0, the flattened structs, their zone codes and names,
+    canonical) of a per-zone truth column; canonical: every row the 8 zones in ZONES order."""
+    lists = column.combine_chunks()
+    offsets = _numpy(lists.offsets)[0].astype(np.int64)
+    offsets = offsets - offsets[0]  # flatten() starts at the first row's offset
+    flat = lists.flatten()
+    zone_code, zone_names = _codes(flat.field("zone"))
+    n, width = len(lists), len(ZONES)
+    position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
+    canonical = np.array_equal(offsets, np.arange(n + 1) * width) and np.array_equal(
+        position[zone_code], np.tile(np.arange(width), n)
+    )
+    return lists, offsets, flat, zone_code, zone_names, canonical
+
+
 def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone | None]]:
     """truth_zones (list<struct>, all 8 zones per row) -> one {zone: TruthZone | None} per row.
 
     Column-wise: a TruthZone is built only for occupied zones, and rows in the builder's
     layout (8 zones in canonical order) are sliced without per-zone checks.
     """
-    lists = column.combine_chunks()
-    offsets = _numpy(lists.offsets)[0].astype(np.int64)
-    offsets = offsets - offsets[0]  # flatten() starts at the first row's offset
-    flat = lists.flatten()
-    zone_code, zone_names = _codes(flat.field("zone"))
+    lists, offsets, flat, zone_code, zone_names, canonical = _zone_lists(column)
     cls_code, cls_names = _codes(flat.field("class"))
     band_code, band_names = _codes(flat.field("band"))
     wedge_code, wedge_names = _codes(flat.field("wedge"))
@@ -455,12 +461,7 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
             out[slot] = zone
         return out
 
-    n = len(lists)
-    width = len(ZONES)
-    position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
-    canonical = np.array_equal(offsets, np.arange(n + 1) * width) and np.array_equal(
-        position[zone_code], np.tile(np.arange(width), n)
-    )
+    n, width = len(lists), len(ZONES)
     if canonical:
         # Every row the 8 zones in ZONES order. The records of a frame share its truth zones, so
         # a row equal to the row before shares that row's dict (truth is never written): each
@@ -488,15 +489,6 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
     return out
 
 
-def _list_validity(lists: pa.Array) -> np.ndarray:
-    """(n,) mask of the non-null cells of a list array, read from its validity buffer."""
-    n, validity = len(lists), lists.buffers()[0]
-    if validity is None or lists.null_count == 0:
-        return np.ones(n, dtype=bool)
-    bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
-    return bits[lists.offset : lists.offset + n].astype(bool)
-
-
 def _clutter_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, int] | None]:
     """truth_clutter (list<struct>, all 8 zones per row) -> one {zone: clutter_pts} per row; a null
     cell (no clutter evidence recorded) -> None.
@@ -504,25 +496,11 @@ def _clutter_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, int] |
     Column-wise as `_zone_dicts`: rows in the builder's layout (8 zones in canonical order) are
     sliced without per-zone checks, and a row equal to the row before (the records of one frame)
     shares that row's dict (truth is never written)."""
-    lists = column.combine_chunks()
-    n = len(lists)
-    valid = _list_validity(lists)
-    offsets = _numpy(lists.offsets)[0].astype(np.int64)
-    offsets = offsets - offsets[0]  # flatten() starts at the first row's offset
-    flat = lists.flatten()
-    zone_code, zone_names = _codes(flat.field("zone"))
+    lists, _, flat, _, _, canonical = _zone_lists(column)
+    n, width = len(lists), len(ZONES)
     pts_values, pts_valid = _numpy(flat.field("clutter_pts"))
-    pts = pts_values.astype(np.int64)
-    width = len(ZONES)
-    position = np.array([ZONES.index(z) if z in _ZONE_SET else -1 for z in zone_names] + [-1], dtype=np.int64)
-    canonical = (
-        bool(valid.all())
-        and bool(pts_valid.all())
-        and np.array_equal(offsets, np.arange(n + 1) * width)
-        and np.array_equal(position[zone_code], np.tile(np.arange(width), n))
-    )
-    if canonical:
-        grid = pts.reshape(n, width)
+    if canonical and _validity(lists).all() and pts_valid.all():
+        grid = pts_values.astype(np.int64).reshape(n, width)
         repeats = np.zeros(n, dtype=bool)
         repeats[1:] = (grid[1:] == grid[:-1]).all(axis=1)
         rank = np.cumsum(~repeats) - 1

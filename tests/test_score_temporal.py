@@ -62,7 +62,7 @@ def test_temporal_truth_records(tmp_path):
     assert truth[4].keyframe == 3 and truth[4].frame_id == "scene-0002_003"
     assert folder.ids("stage2-temporal", "test") == [r.id for r in _records()]
     # the table view (class labels as strings)
-    table = folder.truth("stage2-temporal", "test")
+    table = folder.table("stage2-temporal", "test", ["id", "question_type"])
     assert table.column("question_type").to_pylist()[:3] == ["track_closing", "track_closing", "zone_history"]
 
 
