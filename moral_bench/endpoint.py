@@ -40,7 +40,6 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 
 from moral_bench.endpoint_config import EndpointConfig
-from moral_bench.endpoint_config import url_option as url_option  # re-exported: the CLI's URL flags
 from moral_bench.endpoint_guard import DEADLINE, ReplyRefused, display_url, http_client, redact, url_secrets
 from moral_bench.errors import BadInput, require
 from moral_bench.reply import EndpointError, Reply, reasoning_of
@@ -279,9 +278,8 @@ class ChatClient:
                 raise ValueError(f"no choices in the response: {str(response)[:200]}")
             choice = choices[0]
             content = choice.message.content
-            usage = getattr(response, "usage", None)
-            tokens = getattr(usage, "completion_tokens", None) if usage is not None else None
-            reply = Reply(
+            tokens = getattr(getattr(response, "usage", None), "completion_tokens", None)
+            return Reply(
                 content if content is None or isinstance(content, str) else str(content),
                 reasoning_of(choice.message),
                 choice.finish_reason,
@@ -291,7 +289,6 @@ class ChatClient:
             )
         except (TypeError, AttributeError, IndexError, KeyError, OverflowError) as exc:  # not a completion
             raise ValueError(f"not a chat completion ({type(exc).__name__}: {exc})") from exc
-        return reply
 
     def chat(self, body: dict) -> Reply:
         """One chat completion for a request body (model, messages, sampling fields). Raises
@@ -302,6 +299,8 @@ class ChatClient:
         for attempt in range(self.max_retries + 1):
             e = self._acquire()
             retry_after = None
+            give_up = False  # asking again cannot help: raised at once
+            cool = 0.0
             try:
                 reply = self._send(e, body)
             except openai.APITimeoutError as exc:
@@ -310,40 +309,28 @@ class ChatClient:
                 cool = self.config.cooldown_s  # a hanging endpoint: the others take its requests
             except openai.APIConnectionError as exc:
                 kind = type(exc).__name__
-                reason, detail, cool = (
-                    "connection_error",
-                    f"{type(exc).__name__}: {exc}",
-                    self.config.cooldown_s,
-                )
+                reason, detail, cool = "connection_error", f"{kind}: {exc}", self.config.cooldown_s
             except openai.APIStatusError as exc:
                 kind = type(exc).__name__
                 reason, detail = f"http_{exc.status_code}", str(exc)
                 retry_after = self._retry_after(exc)
-                if exc.status_code not in RETRY_STATUS and exc.status_code < 500:
-                    self._release(e, False, error=reason)
-                    tried[e.url] = reason
-                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
+                give_up = exc.status_code not in RETRY_STATUS and exc.status_code < 500
                 cool = self.config.cooldown_s if exc.status_code >= 500 else 0.0
             except ReplyRefused as exc:
                 kind = type(exc).__name__
                 reason, detail = exc.reason, exc.detail
-                if reason == "redirect":  # asking again goes the same way: refused at once
-                    self._release(e, False, error=reason)
-                    tried[e.url] = reason
-                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
-                cool = 0.0
-            except (
-                ValueError,
-                RecursionError,
-                openai.APIResponseValidationError,
-            ) as exc:  # 200, not a completion
-                kind = "malformed response"
-                reason, detail, cool = "bad_response", str(exc), 0.0
+                give_up = reason == "redirect"  # asking again goes the same way
+            except (ValueError, RecursionError, openai.APIResponseValidationError) as exc:
+                kind = "malformed response"  # a 200 that is not a completion
+                reason, detail = "bad_response", str(exc)
             else:
                 self._release(e, True)
                 return dataclasses.replace(reply, attempts=attempt + 1)
-            self._release(e, False, cool, retry_after, reason)
             tried[e.url] = reason
+            if give_up:
+                self._release(e, False, error=reason)
+                raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
+            self._release(e, False, cool, retry_after, reason)
             if attempt < self.max_retries:
                 self._sleep(self.backoff(attempt))
         raise self._error(reason, detail, self.max_retries + 1, tried, kind, final=True)

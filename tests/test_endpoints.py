@@ -13,7 +13,7 @@ import pytest
 
 from moral_bench import endpoint
 from moral_bench.endpoint import ChatClient, EndpointConfig, EndpointError
-from moral_bench.endpoint_config import expand_urls
+from moral_bench.endpoint_config import expand_urls, url_option
 from moral_bench.errors import BadInput
 from tests.fake_openai import FakeOpenAI, Reply
 
@@ -245,9 +245,9 @@ def test_expand_urls_repeated_and_at_file(tmp_path):
     assert expand_urls(["http://h:1/v1", f"@{urls}"]) == [
         "http://h:1/v1", "http://10.0.0.1:8000/v1", "http://10.0.0.2:8000/v1"]  # fmt: skip
     assert expand_urls("http://h:1/v1") == ["http://h:1/v1"] and expand_urls(None) == []
-    assert endpoint.url_option(None, None, ("http://h:1/v1",)) == "http://h:1/v1"
-    assert endpoint.url_option(None, None, ()) is None
-    assert endpoint.url_option(None, None, (f"@{urls}",)) == (
+    assert url_option(None, None, ("http://h:1/v1",)) == "http://h:1/v1"
+    assert url_option(None, None, ()) is None
+    assert url_option(None, None, (f"@{urls}",)) == (
         "http://10.0.0.1:8000/v1",
         "http://10.0.0.2:8000/v1",
     )

@@ -3,17 +3,14 @@ rating page for human scores; the ratings file is what `calibrate --human` reads
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
+from moral_bench.cli.options import dataset_option, out_option
 from moral_bench.judges.annotate import DEFAULT_PER_CELL, DEFAULT_PORT, DEFAULT_SAMPLE_SEED
 
 
 @click.command("annotate")
-@click.option(
-    "--dataset", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset folder."
-)
+@dataset_option()
 @click.option(
     "--predictions",
     "prediction_specs",
@@ -22,12 +19,7 @@ from moral_bench.judges.annotate import DEFAULT_PER_CELL, DEFAULT_PORT, DEFAULT_
     metavar="[COND=]PATH",
     help="Stage-2 predictions of one condition (repeat; COND=PATH names it, else the file stem).",
 )
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Ratings JSON Lines (appended).",
-)
+@out_option("Ratings JSON Lines (appended).")
 @click.option("--rater", required=True, help="The rater's name, written with every rating.")
 @click.option("--split", default="test", show_default=True)
 @click.option(

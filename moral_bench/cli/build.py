@@ -7,8 +7,7 @@ from pathlib import Path
 import click
 
 from moral_bench.cli import ray_address_option
-from moral_bench.cli.options import group, out_option, seed_option, workers_option
-from moral_bench.endpoint import url_option
+from moral_bench.cli.options import group, out_option, seed_option, urls_option, workers_option
 from moral_bench.errors import BadInput
 from moral_bench.spec import ACTION_MIXES, DATASET_VERSION, DEFAULT_ACTION_MIX, DEFAULT_FRAMES, EVAL_PER_TYPE
 
@@ -45,13 +44,7 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         show_default=True,
         help="Stage-2 teacher: rule-based template, or an OpenAI-compatible endpoint.",
     ),
-    click.option(
-        "--teacher-url",
-        multiple=True,
-        callback=url_option,
-        help="OpenAI-compatible base URL (with --teacher openai)."
-        " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
-    ),
+    urls_option("--teacher-url", "OpenAI-compatible base URL (with --teacher openai)."),
     click.option(
         "--teacher-model", default=None, help="Model name served at --teacher-url (with --teacher openai)."
     ),

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import click
 
-from moral_bench.cli.options import group, out_option, progress_option
+from moral_bench.cli.options import dataset_option, group, out_option, progress_option, urls_option
 from moral_bench.cli.score import judge_errors_option
-from moral_bench.endpoint import url_option
 from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import API_KEY_ENVS, DEFAULT_JUDGE_MODEL, URL_ENV
 from moral_bench.judges.run import BACKENDS, CACHE_ENV
@@ -50,16 +49,9 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     )
 
 
-def _cache(cache: Path | None, no_cache: bool) -> tuple[Path | None, bool]:
-    """(--cache, --no-cache); --no-cache wins."""
-    return cache, no_cache
-
-
 @click.command(name="judge")
 @click.argument("predictions", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "--dataset", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset folder."
-)
+@dataset_option()
 @click.option(
     "--config", default="stage2", show_default=True, help="Config to judge (the rubric covers stage2)."
 )
@@ -68,13 +60,7 @@ def _cache(cache: Path | None, no_cache: bool) -> tuple[Path | None, bool]:
 @group(
     "endpoint",
     dict,
-    click.option(
-        "--judge-url",
-        multiple=True,
-        callback=url_option,
-        help=f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."
-        " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
-    ),
+    urls_option("--judge-url", f"OpenAI-compatible base URL (ends in /v1); default ${URL_ENV}."),
     click.option(
         "--judge-model",
         default=DEFAULT_JUDGE_MODEL,
@@ -125,7 +111,7 @@ def _cache(cache: Path | None, no_cache: bool) -> tuple[Path | None, bool]:
 )
 @group(
     "cache",
-    _cache,
+    dict,
     click.option(
         "--cache",
         type=click.Path(dir_okay=False, path_type=Path),
@@ -148,7 +134,7 @@ def command(
     backend: str,
     endpoint: dict,
     sampling: dict,
-    cache: tuple[Path | None, bool],
+    cache: dict,
     out: Path,
     json_out: Path | None,
     judge_errors: str | None,
@@ -169,7 +155,7 @@ def command(
         options = {"max_retries": retries, "max_tokens": max_tokens, "thinking": thinking}
     else:
         options = {"max_new_tokens": max_tokens, "thinking": thinking}
-    cache_path, no_cache = cache
+    cache_path, no_cache = cache["cache"], cache["no_cache"]  # --no-cache wins
     inputs = [*with_sidecars([predictions]), None if no_cache else cache_path]  # never written over
     outs = {"--out": out, "the sidecar of --out": with_sidecars([out])[1], "--json": json_out}
     check_outputs(outs, inputs=inputs, datasets=[dataset])

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import click
 
+from moral_bench.endpoint_config import url_option
+
 
 def out_option(help: str, *, folder: bool | None = False, default: str | None = None):
     """`--out PATH` (a pathlib.Path): a file, a folder (`folder` True) or either (None); required
@@ -40,6 +42,19 @@ def workers_option(help: str, default: int | None = 1):
 
 def progress_option(help: str = "Progress bar on stderr."):
     return click.option("--progress/--no-progress", default=True, show_default=True, help=help)
+
+
+def urls_option(flag: str, help: str):
+    """A repeatable base-URL flag (`@FILE` read too): one endpoint or several."""
+    more = " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints."
+    return click.option(flag, multiple=True, callback=url_option, help=help + more)
+
+
+def dataset_option(help: str = "Dataset folder."):
+    """`--dataset DIR` (a pathlib.Path), required."""
+    return click.option(
+        "--dataset", required=True, type=click.Path(file_okay=False, path_type=Path), help=help
+    )
 
 
 def group(name: str, build: Callable[..., object], *options) -> Callable:

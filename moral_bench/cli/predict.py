@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import click
 
-from moral_bench.cli.options import out_option
-from moral_bench.endpoint import url_option
+from moral_bench.cli.options import out_option, urls_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output
 from moral_bench.results import sidecar_path
@@ -38,13 +37,7 @@ BASELINES: tuple[str, ...] = (
 @click.option(
     "--backend", type=click.Choice(["transformers", "openai"]), default="transformers", show_default=True
 )
-@click.option(
-    "--base-url",
-    multiple=True,
-    callback=url_option,
-    help="OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1."
-    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
-)
+@urls_option("--base-url", "OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2).")
 @click.option("--limit", type=click.IntRange(min=1), help="Predict only the first N records of the split.")

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import click
 
-from moral_bench.cli.options import progress_option, workers_option
-from moral_bench.endpoint import url_option
+from moral_bench.cli.options import progress_option, urls_option, workers_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output, with_sidecars
 from moral_bench.spec import JUDGE_ERROR_POLICIES
@@ -94,13 +93,7 @@ def verdicts_for(
 @click.option(
     "--verdicts", type=click.Path(dir_okay=False, exists=True), help="Judge verdicts JSONL to summarise."
 )
-@click.option(
-    "--judge-url",
-    multiple=True,
-    callback=url_option,
-    help="OpenAI-compatible endpoint of an LLM judge (with --judge-model)."
-    " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints.",
-)
+@urls_option("--judge-url", "OpenAI-compatible endpoint of an LLM judge (with --judge-model).")
 @click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
 @judge_errors_option
 @workers_option(

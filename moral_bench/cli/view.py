@@ -6,19 +6,14 @@ from pathlib import Path
 
 import click
 
-from moral_bench.cli.options import out_option
+from moral_bench.cli.options import dataset_option, out_option
 
 
 @click.command("view")
 @click.argument(
     "results", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
 )
-@click.option(
-    "--dataset",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Dataset folder scored.",
-)
+@dataset_option("Dataset folder scored.")
 @out_option("Output folder.", folder=True)
 @click.option(
     "--predictions",
