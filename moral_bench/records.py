@@ -182,8 +182,8 @@ def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
     """Boolean mask of the LiDAR points renderer v1 draws, from an (N, >=3) x, y, z array.
 
     Kept: 0.2 <= z <= 3.0 m and horizontal range in [1.5, 50] m, ranges compared squared in
-    float64 exactly as `render.lidar_pixels` does (tests hold the two to the same count), so a
-    point counted here is a point painted in the image.
+    float64; `render.lidar_pixels` paints exactly these points, so a point counted here is a point
+    painted in the image.
     """
     pts = np.asarray(points, dtype=np.float64)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]

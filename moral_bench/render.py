@@ -24,15 +24,8 @@ import numpy as np
 import zlib_ng
 from zlib_ng import zlib_ng as zlib_ng_core
 
-from moral_bench.records import Frame, RadarDetection
-from moral_bench.spec import (
-    BAND_EDGES_M,
-    LIDAR_RANGE_MIN_M,
-    LIDAR_Z_MAX_M,
-    LIDAR_Z_MIN_M,
-    MAX_RANGE_M,
-    RENDERER_V1,
-)
+from moral_bench.records import Frame, RadarDetection, drawn_lidar_mask
+from moral_bench.spec import BAND_EDGES_M, RENDERER_V1
 
 R = RENDERER_V1
 _WEDGE_RGB = dict(R.wedge_rgb)
@@ -81,9 +74,7 @@ def wedge_height_px(speed_rel_mps: float) -> int:
     small, medium, large = R.wedge_heights_px
     if speed_rel_mps < low:
         return small
-    if speed_rel_mps <= high:
-        return medium
-    return large
+    return medium if speed_rel_mps <= high else large
 
 
 def triangle_vertices(
@@ -102,8 +93,7 @@ def triangle_vertices(
     half = base / 2.0
     left = (mid[0] + nu * half, mid[1] + nv * half)
     right = (mid[0] - nu * half, mid[1] - nv * half)
-    a, b, c = ((_round_half_up(pu), _round_half_up(pv)) for pu, pv in (apex, left, right))
-    return a, b, c
+    return tuple((_round_half_up(pu), _round_half_up(pv)) for pu, pv in (apex, left, right))
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,11 +182,9 @@ def lidar_pixels(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"LiDAR points must be an (N, 3) array of x, y, z, got shape {pts.shape}")
     pts = pts.astype(np.float64)
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    kept = np.flatnonzero(drawn_lidar_mask(pts))
+    x, y = pts[kept, 0], pts[kept, 1]
     r2 = x * x + y * y
-    keep = (z >= LIDAR_Z_MIN_M) & (z <= LIDAR_Z_MAX_M) & (r2 >= LIDAR_RANGE_MIN_M**2) & (r2 <= MAX_RANGE_M**2)
-    kept = np.flatnonzero(keep)
-    x, y, r2 = x[kept], y[kept], r2[kept]
     band = np.zeros(r2.shape, dtype=np.int8)
     for edge in BAND_EDGES_M[1:-1]:
         band += r2 >= edge * edge
@@ -239,8 +227,7 @@ def render_bev(frame: Frame, wedges: list[Wedge] | None = None, *, rings: bool =
     list when the caller also needs it (truth), so both read one list. `rings=False` leaves the
     range rings out (the no_rings / blank variants of builders/variants.py; renderer v1 draws them).
     """
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     image = np.empty((R.size_px, R.size_px, 3), dtype=np.uint8)
     # Filling by whole rows: broadcasting a 3-byte colour pixel by pixel costs ~8 ms.
     image[...] = np.tile(np.asarray(R.background_rgb, dtype=np.uint8), (R.size_px, 1))

@@ -45,8 +45,7 @@ def image_visibility(frame: Frame, wedges: Sequence[Wedge] | None = None) -> tup
     a drawn wedge is attributed to it (`associated_wedge`); the wedge search runs only for
     objects without a drawn point. `wedges` defaults to `render.drawn_wedges(frame)`.
     """
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     return tuple(
         points >= 1 or associated_wedge(obj, wedges) is not None
         for obj, points in zip(frame.visible_objects, frame.drawn_lidar_pts, strict=True)
@@ -59,22 +58,13 @@ def _nearest_per_zone(objects: Iterable[Object], wedges: Sequence[Wedge]) -> dic
     nearest: dict[str, Object] = {}
     for obj in objects:
         nearest.setdefault(obj.zone, obj)
-    truth: dict[str, ZoneTruth | None] = {}
-    for zone in ZONES:
-        obj = nearest.get(zone)
-        if obj is None:
-            truth[zone] = None
-            continue
-        wedge = associated_wedge(obj, wedges)
-        truth[zone] = ZoneTruth(
-            cls=obj.cls,
-            band=obj.band,
-            distance_m=obj.distance_m,
-            motion=obj.motion,
-            wedge=NO_WEDGE if wedge is None else wedge.label,
-            object_token=obj.token,
-        )
-    return truth
+    return {zone: _zone_truth(nearest[zone], wedges) if zone in nearest else None for zone in ZONES}
+
+
+def _zone_truth(obj: Object, wedges: Sequence[Wedge]) -> ZoneTruth:
+    wedge = associated_wedge(obj, wedges)
+    label = NO_WEDGE if wedge is None else wedge.label
+    return ZoneTruth(obj.cls, obj.band, obj.distance_m, obj.motion, label, obj.token)
 
 
 def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
@@ -87,8 +77,7 @@ def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str,
     drawn wedge, or only by LiDAR points the renderer drops) lies in the zone.
     `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
     """
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     shown = image_visibility(frame, wedges)
     return _nearest_per_zone(
         (obj for obj, seen in zip(frame.visible_objects, shown, strict=True) if seen), wedges
@@ -99,6 +88,5 @@ def world_zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dic
     """The world per zone, all eight zones in canonical order: the nearest VISIBLE object
     (image-visible or not), or None. Same fields and tie rule as `zone_truth`; the wedge label
     is that object's associated drawn wedge (`none` when it has none)."""
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     return _nearest_per_zone(frame.visible_objects, wedges)
