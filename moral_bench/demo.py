@@ -202,22 +202,30 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
 def _predict_runs(
     options: DemoOptions, out: Path, dataset: Path, step: _Steps
 ) -> dict[tuple[str, str], Path]:
-    """(run, config) -> predictions: the oracle and blind baselines, then the tiny model as condition B."""
+    """(run, config) -> predictions: the oracle and blind baselines, the tiny model as condition B,
+    then the temporal runs (TEMPORAL_RUNS)."""
+    from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
     from moral_bench.baselines.predict import PredictConfig, predict
     from moral_bench.baselines.reference import write_reference_predictions
     from moral_bench.baselines.tiny import save_tiny_model
 
     preds: dict[tuple[str, str], Path] = {}
+
+    def baseline(kind: str, config: str, label: str) -> None:
+        path = out / "predictions" / config / f"{kind}.jsonl"
+
+        def write() -> Path:
+            if kind == "pixel-reader":
+                return write_pixel_reader_predictions(dataset, config, options.split, path)
+            return write_reference_predictions(dataset, config, options.split, kind, path)
+
+        preds[(kind, config)] = step(
+            "predict", f"{label}, {config}/{options.split} -> {path.relative_to(out)}", write
+        )
+
     for config in CONFIGS:
         for kind in ("oracle", "blind"):
-            path = out / "predictions" / config / f"{kind}.jsonl"
-            preds[(kind, config)] = step(
-                "predict",
-                f"{kind} baseline, {config}/{options.split} -> {path.relative_to(out)}",
-                lambda kind=kind, config=config, path=path: write_reference_predictions(
-                    dataset, config, options.split, kind, path
-                ),
-            )
+            baseline(kind, config, f"{kind} baseline")
     tiny_dir = step(
         "tiny model",
         "random Qwen3-VL (~0.3M parameters)",
@@ -239,30 +247,8 @@ def _predict_runs(
             f"-> {path.relative_to(out)}",
             lambda config=config, path=path: predict(dataset, config, options.split, path, tiny),
         )
-    if options.temporal:
-        preds.update(_temporal_runs(options, out, dataset, step))
-    return preds
-
-
-def _temporal_runs(
-    options: DemoOptions, out: Path, dataset: Path, step: _Steps
-) -> dict[tuple[str, str], Path]:
-    """(run, stage2-temporal) -> predictions of the oracle, blind and the pixel reader."""
-    from moral_bench.baselines.pixel_reader import write_pixel_reader_predictions
-    from moral_bench.baselines.reference import write_reference_predictions
-
-    preds: dict[tuple[str, str], Path] = {}
-    for kind in TEMPORAL_RUNS:
-        path = out / "predictions" / TEMPORAL_CONFIG / f"{kind}.jsonl"
-
-        def write(kind=kind, path=path) -> Path:
-            if kind == "pixel-reader":
-                return write_pixel_reader_predictions(dataset, TEMPORAL_CONFIG, options.split, path)
-            return write_reference_predictions(dataset, TEMPORAL_CONFIG, options.split, kind, path)
-
-        preds[(kind, TEMPORAL_CONFIG)] = step(
-            "predict", f"{kind}, {TEMPORAL_CONFIG}/{options.split} -> {path.relative_to(out)}", write
-        )
+    for kind in TEMPORAL_RUNS if options.temporal else ():
+        baseline(kind, TEMPORAL_CONFIG, kind)
     return preds
 
 
@@ -283,28 +269,18 @@ def _score_runs(
         )
     for (kind, config), path in preds.items():
         judge = result.judged and config == "stage2"
-        doc = step(
-            "score",
-            f"{kind} {config}"
-            + (f" with judge {options.judge_model} at {options.judge_url}" if judge else ""),
-            lambda path=path, config=config, judge=judge: score(
-                path,
-                dataset,
-                config,
-                options.split,
-                verdicts=verdicts_for(
-                    path,
-                    dataset,
-                    config,
-                    options.split,
-                    judge=(options.judge_url, options.judge_model),
-                    progress=options.progress,
+
+        def run(path: Path = path, config: str = config, judge: bool = judge) -> dict:
+            verdicts = None
+            if judge:
+                llm = (options.judge_url, options.judge_model)
+                verdicts = verdicts_for(
+                    path, dataset, config, options.split, judge=llm, progress=options.progress
                 )
-                if judge
-                else None,
-                progress=options.progress,
-            ),
-        )
+            return score(path, dataset, config, options.split, verdicts=verdicts, progress=options.progress)
+
+        judged_by = f" with judge {options.judge_model} at {options.judge_url}" if judge else ""
+        doc = step("score", f"{kind} {config}{judged_by}", run)
         result.results.append(save_results(doc, results_dir, name=kind))
         if kind in ("oracle", "blind") or config == TEMPORAL_CONFIG:
             step.log(_results_table(doc))

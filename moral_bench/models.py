@@ -179,10 +179,8 @@ class VisionCache:
         output = self._inner.get_image_features(pixels.to(device), grid.to(device), return_dict=True)
         self.encoded += 1
         tokens = int(grid.prod()) // self._visual.spatial_merge_size**2
-        embeds, deepstack = (
-            getattr(output, "pooler_output", None),
-            getattr(output, "deepstack_features", None),
-        )
+        embeds = getattr(output, "pooler_output", None)
+        deepstack = getattr(output, "deepstack_features", None)
 
         def one_image(part) -> bool:
             return isinstance(part, tuple | list) and len(part) == 1 and tuple(part[0].shape[:1]) == (tokens,)
@@ -414,9 +412,7 @@ def load_model_and_processor(model: str | Path, dtype=None, device: str = "cpu")
     # On CUDA the weights load straight onto the device (no full copy in host memory first).
     options = {"dtype": dtype, "device_map": device} if device.startswith("cuda") else {"dtype": dtype}
     path = Path(model)
-    if (
-        path / TRAIN_RECORD
-    ).is_file():  # a `moral-bench train` out folder: its merged model, else its adapter
+    if (path / TRAIN_RECORD).is_file():  # a `moral-bench train` out folder: its merged model or adapter
         path = path / "merged" if (path / "merged" / "config.json").is_file() else path / "adapter"
         model = path
     adapter_config = path / "adapter_config.json"
