@@ -353,14 +353,10 @@ def read_json(path: str | Path, kind: type[T], what: str, fix: str = "") -> T:
     return decode(data, kind, str(path), fix)
 
 
-def to_builtins(record: msgspec.Struct) -> dict:
-    """A Struct as a dict in its fields' order (unset optional fields left out)."""
-    return msgspec.to_builtins(record)
-
-
 def to_json(record: msgspec.Struct, ensure_ascii: bool = False) -> str:
-    """A Struct as indented JSON (indent 2), one trailing newline."""
-    return json.dumps(to_builtins(record), indent=2, ensure_ascii=ensure_ascii) + "\n"
+    """A Struct as indented JSON (indent 2) in its fields' order (unset optional fields left out),
+    one trailing newline."""
+    return json.dumps(msgspec.to_builtins(record), indent=2, ensure_ascii=ensure_ascii) + "\n"
 
 
 # --- the schema generator ----------------------------------------------------------------------

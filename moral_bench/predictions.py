@@ -21,6 +21,7 @@ from moral_bench.errors import PredictionsError
 from moral_bench.jsonlimits import parse_problem
 
 ALLOWED_FIELDS: tuple[str, ...] = ("id", "output", "reasoning", "meta")
+_FIELD_NAMES = tuple(f'"{name}"'.encode() for name in ALLOWED_FIELDS)
 MAX_LINE_BYTES = 16 * 1024 * 1024
 """A line longer than 16 MiB is rejected unread (no model output is that long)."""
 MAX_PROBLEMS_SHOWN = 50
@@ -171,6 +172,11 @@ def _check_object(obj, escaped: bool = True) -> tuple[str | None, list[str]]:
     return rid, problems
 
 
+def _may_repeat_a_field(raw: bytes) -> bool:
+    """A field name occurs twice in the raw line, or could hide behind a \\u escape."""
+    return b"\\u" in raw or any(raw.count(name) > 1 for name in _FIELD_NAMES)
+
+
 def _decode_line(raw: bytes) -> tuple[object, str | None]:
     """(decoded JSON value, None) or (None, problem)."""
     try:
@@ -184,17 +190,9 @@ def _decode_line(raw: bytes) -> tuple[object, str | None]:
         return None, "starts with a UTF-8 byte-order mark; save the file as UTF-8 without BOM"
     if not text.strip():
         return None, 'empty line; JSON Lines holds one {"id", "output"} object on every line'
-    # The duplicate-key hook costs a Python call per object: run it only where a field name
-    # occurs twice in the raw text or could hide behind a \u escape.
-    suspicious = (
-        "\\u" in text
-        or text.count('"id"') > 1
-        or text.count('"output"') > 1
-        or text.count('"reasoning"') > 1
-        or text.count('"meta"') > 1
-    )
+    # The duplicate-key hook costs a Python call per object: run only where a field may repeat.
     try:
-        return (_STRICT_DECODER if suspicious else _DECODER).decode(text), None
+        return (_STRICT_DECODER if _may_repeat_a_field(raw) else _DECODER).decode(text), None
     except _Constant as exc:
         return None, f"{exc.args[0]} is not valid JSON (use null or a string)"
     except _DuplicateKey as exc:
@@ -230,12 +228,8 @@ def _fast_line(raw: bytes) -> _Line | None:
     types); what the decoders could read differently (escapes, repeated field names, a BOM,
     deep nesting) never takes the fast path."""
     if (
-        b"\\u" in raw
-        or raw.startswith(_BOM)
-        or raw.count(b'"id"') > 1
-        or raw.count(b'"output"') > 1
-        or raw.count(b'"reasoning"') > 1
-        or raw.count(b'"meta"') > 1
+        raw.startswith(_BOM)
+        or _may_repeat_a_field(raw)
         or raw.count(b"{") + raw.count(b"[") > _MAX_FAST_BRACKETS
     ):
         return None
