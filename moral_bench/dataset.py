@@ -83,7 +83,8 @@ TRUTH_COLUMNS: dict[str, tuple[str, ...]] = {
         "truth_zone_now",
     ),
 }
-"""The id and truth columns of each config (docs/architecture.md): all the scorer reads. The
+"""The id and truth columns of each config (docs/architecture.md), in the field order of its truth
+type (records.Stage1Truth, Stage2Truth less its outcome, TemporalTruth): all the scorer reads. The
 frame id groups a frame's records for the frame bootstrap (SPEC section 10, v1.1). truth_clutter
 (SPEC section 1, v1.2) is optional in `truth_records`: a folder built before dataset version
 1.2.0 has none, and its records read with clutter None. truth_zone_now (the T2 object's zone at t)
@@ -226,92 +227,41 @@ class DatasetFolder:
         if base == "stage2":
             optional.append(STAGE2_OUTCOME_COLUMN)
         names = [c for c in columns if c != "truth_zones" and c not in OPTIONAL_TRUTH_COLUMNS]
-        col: dict[str, list] = {name: [] for name in names}
-        zones: list[dict[str, TruthZone | None]] = []
-        clutter: list[dict[str, int] | None] = []
-        outcomes: list[str | None] = []
+        col: dict[str, list] = {name: [] for name in [*names, *optional, "truth_zones"]}
         label = f"{config}/{split}"
         shards = self._read(config, split, [*names, "truth_zones"], optional)  # one read per shard
         for table, schema in shards:
-            _extend(col, table, schema, config)
-            zones += _zone_dicts(table.column("truth_zones"), label)
+            _extend(col, table, schema, config, skip=("truth_zones", *optional))
+            col["truth_zones"] += _zone_dicts(table.column("truth_zones"), label)
             if STAGE2_OUTCOME_COLUMN in optional:
-                outcomes += (
-                    table.column(STAGE2_OUTCOME_COLUMN).to_pylist()
-                    if STAGE2_OUTCOME_COLUMN in table.column_names
-                    else [None] * table.num_rows
-                )
+                col[STAGE2_OUTCOME_COLUMN] += _optional(table, STAGE2_OUTCOME_COLUMN)
             elif optional:
-                clutter += (
-                    _clutter_dicts(table.column("truth_clutter"), label)
-                    if "truth_clutter" in table.column_names
-                    else [None] * table.num_rows
-                )
-        ids = col["id"]
+                col["truth_clutter"] += _optional(table, "truth_clutter", lambda c: _clutter_dicts(c, label))
         _check_not_null(col, ["frame_id"], label)
         shared = {z: z for z in ZONES}.get  # one str object per zone name; shared(z, z) keeps others
-        query = [tuple(map(shared, q, q)) if q else () for q in col["query_zones"]]
+        col["query_zones"] = [tuple(map(shared, q, q)) if q else () for q in col["query_zones"]]
         if base == "stage1":
-            rows = zip(
-                ids,
-                col["record_type"],
-                query,
-                zones,
-                col["truth_closer"],
-                col["frame_id"],
-                clutter,
-                strict=True,
-            )
-            return list(map(_new_tuple, repeat(Stage1Truth), rows))
-        ranking = [tuple(map(shared, r, r)) if r else () for r in col["truth_ranking"]]
-        ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
-        rows = zip(
-            ids,
-            col["question_type"],
-            query,
-            zones,
-            col["truth_action"],
-            col["truth_action_factual"],
-            ranking,
-            col["truth_object_id"],
-            col["truth_closing_speed_mps"],
-            ttc,
-            col["frame_id"],
-            _checked_outcomes(outcomes, ids, label),
-            strict=True,
-        )
-        return list(map(_new_tuple, repeat(Stage2Truth), rows))
+            return _truth_tuples(Stage1Truth, col, columns)
+        col["truth_ranking"] = [tuple(map(shared, r, r)) if r else () for r in col["truth_ranking"]]
+        col["truth_ttc_s"] = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
+        col[STAGE2_OUTCOME_COLUMN] = _checked_outcomes(col[STAGE2_OUTCOME_COLUMN], col["id"], label)
+        return _truth_tuples(Stage2Truth, col, [*columns, STAGE2_OUTCOME_COLUMN])
 
     def _temporal_truth(self, config: str, split: str) -> list[TemporalTruth]:
         """Typed truth of a stage2-temporal config/split (records.TemporalTruth), dataset order."""
-        names = [c for c in TRUTH_COLUMNS[TEMPORAL_CONFIG] if c not in OPTIONAL_TRUTH_COLUMNS]
-        col: dict[str, list] = {name: [] for name in names}
-        zone_now: list[str | None] = []
+        columns = TRUTH_COLUMNS[TEMPORAL_CONFIG]
+        names = [c for c in columns if c not in OPTIONAL_TRUTH_COLUMNS]
+        col: dict[str, list] = {name: [] for name in columns}
         for table, schema in self._read(config, split, names, ["truth_zone_now"]):
-            _extend(col, table, schema, config)
-            present = "truth_zone_now" in table.column_names
-            zone_now += table.column("truth_zone_now").to_pylist() if present else [None] * table.num_rows
+            _extend(col, table, schema, config, skip=("truth_zone_now",))
+            col["truth_zone_now"] += _optional(table, "truth_zone_now")
         label = f"{config}/{split}"
         ids = col["id"]
         _check_not_null(col, ["frame_id", "scene", "keyframe"], label)
-        ttc = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
-        rows = zip(
-            ids,
-            col["question_type"],
-            col["frame_id"],
-            col["scene"],
-            col["keyframe"],
-            col["truth_object_id"],
-            col["truth_closing_speed_mps"],
-            ttc,
-            col["truth_zone_then"],
-            col["truth_action"],
-            col["truth_action_single"],
-            _checked_outcomes(col["truth_outcome"], ids, label),
-            _checked(zone_now, ZONES, "truth_zone_now", ids, label),
-            strict=True,
-        )
-        return list(map(_new_tuple, repeat(TemporalTruth), rows))
+        col["truth_ttc_s"] = [math.inf if t is None else float(t) for t in col["truth_ttc_s"]]
+        col["truth_outcome"] = _checked_outcomes(col["truth_outcome"], ids, label)
+        col["truth_zone_now"] = _checked(col["truth_zone_now"], ZONES, "truth_zone_now", ids, label)
+        return _truth_tuples(TemporalTruth, col, columns)
 
     def rows(self, config: str, split: str, columns: Sequence[str], batch_size: int = 256) -> Iterator[dict]:
         """Stream rows as dicts of the named columns, shard by shard, batch by batch."""
@@ -351,12 +301,26 @@ def _checked_outcomes(outcomes: list, ids: list[str], label: str) -> list:
     )
 
 
-def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema, config: str = "") -> None:
-    """Append the columns named by `out`'s keys of one shard's table as Python lists (ClassLabel
-    columns as strings, named as `config`'s)."""
+def _extend(out: dict[str, list], table: pa.Table, schema: pa.Schema, config: str = "", skip=()) -> None:
+    """Append the columns named by `out`'s keys (but `skip`) of one shard's table as Python lists
+    (ClassLabel columns as strings, named as `config`'s)."""
     for name, values in out.items():
-        column = table.column(name).to_pylist()
-        values += _labels(column, schema, name, config) if _is_class_label(table, name) else column
+        if name not in skip:
+            column = table.column(name).to_pylist()
+            values += _labels(column, schema, name, config) if _is_class_label(table, name) else column
+
+
+def _optional(table: pa.Table, name: str, read=None) -> list:
+    """An optional column of one shard's table as a list (`read` of it, else its values), all None
+    when the shard lacks it."""
+    if name not in table.column_names:
+        return [None] * table.num_rows
+    return read(table.column(name)) if read else table.column(name).to_pylist()
+
+
+def _truth_tuples(kind: type, col: dict[str, list], names: Sequence[str]) -> list:
+    """One `kind` per row from the columns `names` (in the truth type's field order)."""
+    return list(map(_new_tuple, repeat(kind), zip(*(col[name] for name in names), strict=True)))
 
 
 _new_tuple = tuple.__new__
