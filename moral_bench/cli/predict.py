@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import click
 
-from moral_bench.cli.options import out_option, urls_option
+from moral_bench.cli.options import group, out_option, urls_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output
 from moral_bench.results import sidecar_path
@@ -28,19 +28,31 @@ BASELINES: tuple[str, ...] = (
     "EMERGENCY_BRAKE or TTC: inf; constant:all_occupied: every zone `vehicle | 5-10m | 8.0m | none`, "
     "rankings in canonical zone order, Stage 1 and 2; docs/baselines.md).",
 )
-@click.option(
-    "--condition",
-    type=click.Choice(["A", "B", "C", "D"], case_sensitive=False),
-    help="A: 2B six cameras; B: 2B BEV+CAM_FRONT; C: fine-tuned 2B (BEV+CAM_FRONT); D: 8B BEV+CAM_FRONT.",
+@group(
+    "run",
+    dict,
+    click.option(
+        "--condition",
+        type=click.Choice(["A", "B", "C", "D"], case_sensitive=False),
+        help="A: 2B six cameras; B: 2B BEV+CAM_FRONT; C: fine-tuned 2B (BEV+CAM_FRONT); D: 8B BEV+CAM_FRONT.",
+    ),
+    click.option(
+        "--model", help="Checkpoint folder or hub id (conditions); the served model name for openai."
+    ),
+    click.option(
+        "--backend", type=click.Choice(["transformers", "openai"]), default="transformers", show_default=True
+    ),
+    urls_option(
+        "--base-url", "OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1."
+    ),
+    click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option(
+        "--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2)."
+    ),
+    click.option(
+        "--limit", type=click.IntRange(min=1), help="Predict only the first N records of the split."
+    ),
 )
-@click.option("--model", help="Checkpoint folder or hub id (conditions); the served model name for openai.")
-@click.option(
-    "--backend", type=click.Choice(["transformers", "openai"]), default="transformers", show_default=True
-)
-@urls_option("--base-url", "OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1.")
-@click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2).")
-@click.option("--limit", type=click.IntRange(min=1), help="Predict only the first N records of the split.")
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
 @click.option(
     "--config",
@@ -50,20 +62,7 @@ BASELINES: tuple[str, ...] = (
 )
 @click.option("--split", default="test", show_default=True)
 @out_option("Predictions JSON Lines to write.")
-def command(
-    baseline,
-    condition,
-    model,
-    backend,
-    base_url,
-    batch_size,
-    max_new_tokens,
-    limit,
-    dataset,
-    config,
-    split,
-    out,
-):
+def command(baseline, run, dataset, config, split, out):
     """Write predictions for a split: `--baseline NAME` (oracle, blind, pixel-reader, constant:NAME),
     or `--condition A|B|C|D --model M`.
 
@@ -71,6 +70,7 @@ def command(
     records the run's edge metrics (load time, VRAM, tokens/s, latency); a constant baseline's
     sidecar names it ("baseline": "constant:maintain").
     """
+    condition = run["condition"]
     if (baseline is None) == (condition is None):
         raise BadInput(f"pass exactly one of --baseline {'|'.join(BASELINES)} or --condition A|B|C|D")
     check_output(out, "--out", datasets=[dataset])  # never into the dataset folder (verify would fail)
@@ -87,15 +87,12 @@ def command(
         side = f" and {sidecar_path(path)}" if baseline.startswith("constant:") else ""
         click.echo(f"wrote {path}{side} ({baseline} baseline, {config}/{split})")
         return
-    if not model:
+    if not run["model"]:
         raise BadInput(
             f"--condition {condition} needs --model (a checkpoint folder, hub id or served model name)"
         )
     from moral_bench.baselines.predict import PredictConfig, predict
 
-    settings = PredictConfig(  # every flag checked here, before the dataset is opened
-        condition=condition, model=model, backend=backend, base_url=base_url, batch_size=batch_size,
-        max_new_tokens=max_new_tokens, limit=limit,
-    )  # fmt: skip
+    settings = PredictConfig(**run)  # every flag checked here, before the dataset is opened
     path = predict(dataset, config, split, out, settings)
     click.echo(f"wrote {path} and {sidecar_path(path)} (condition {condition.upper()}, {config}/{split})")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from moral_bench.cli.options import progress_option, urls_option, workers_option
+from moral_bench.cli.options import group, progress_option, urls_option, workers_option
 from moral_bench.errors import BadInput
 from moral_bench.outputs import check_output, with_sidecars
 from moral_bench.spec import JUDGE_ERROR_POLICIES
@@ -80,6 +80,11 @@ def verdicts_for(
     return judge_verdicts(rows, judge_errors or "null")
 
 
+def _judging(verdicts, judge_url, judge_model, judge_errors) -> dict:
+    """verdicts_for's keywords from the judge flags."""
+    return {"verdicts": verdicts, "judge": (judge_url or None, judge_model), "judge_errors": judge_errors}
+
+
 @click.command("score")
 @click.argument("predictions", type=click.Path(dir_okay=False))
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
@@ -90,32 +95,23 @@ def verdicts_for(
 @click.option("--split", help="Default: test.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Write results JSON here.")
 @click.option("--allow-missing", is_flag=True, help="Score the records present; the results say so.")
-@click.option(
-    "--verdicts", type=click.Path(dir_okay=False, exists=True), help="Judge verdicts JSONL to summarise."
+@group(
+    "judging",
+    _judging,
+    click.option(
+        "--verdicts", type=click.Path(dir_okay=False, exists=True), help="Judge verdicts JSONL to summarise."
+    ),
+    urls_option("--judge-url", "OpenAI-compatible endpoint of an LLM judge (with --judge-model)."),
+    click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url)."),
+    judge_errors_option,
 )
-@urls_option("--judge-url", "OpenAI-compatible endpoint of an LLM judge (with --judge-model).")
-@click.option("--judge-model", help="Served model name of the LLM judge (with --judge-url).")
-@judge_errors_option
 @workers_option(
     "Processes comparing outputs with the truth while the file is read; the results are the"
     " same for any number. Default: one per CPU (at most 4) for splits of 20,000 records or more, else 1.",
     default=None,
 )
 @progress_option()
-def command(
-    predictions,
-    dataset,
-    config,
-    split,
-    json_out,
-    allow_missing,
-    verdicts,
-    judge_url,
-    judge_model,
-    judge_errors,
-    workers,
-    progress,
-):
+def command(predictions, dataset, config, split, json_out, allow_missing, judging, workers, progress):
     """Score PREDICTIONS against a dataset split; print a table; optionally write results JSON.
 
     Every problem of the file is listed and scoring stops (exit 2), except missing records
@@ -129,17 +125,9 @@ def command(
 
     options = ScoreOptions(allow_missing=allow_missing, progress=progress, workers=workers)
     if json_out:  # never over an input (the predictions, their sidecar, the verdicts) or into the dataset
-        check_output(json_out, "--json", inputs=with_sidecars([predictions, verdicts]), datasets=[dataset])
-    judged = verdicts_for(
-        predictions,
-        dataset,
-        config,
-        split,
-        verdicts=verdicts,
-        judge=(judge_url or None, judge_model),
-        judge_errors=judge_errors,
-        progress=progress,
-    )
+        inputs = with_sidecars([predictions, judging["verdicts"]])
+        check_output(json_out, "--json", inputs=inputs, datasets=[dataset])
+    judged = verdicts_for(predictions, dataset, config, split, **judging, progress=progress)
     results = score(predictions, dataset, config, split, verdicts=judged, options=options)
     print_results(results, Console(width=160, soft_wrap=True))
     if json_out:
