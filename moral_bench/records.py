@@ -90,14 +90,11 @@ class RadarDetection:
 
 @dataclass(frozen=True, slots=True)
 class Object:
-    """One annotated object in the ego frame, with its SPEC-derived quantities.
-
-    Build with `Object.create`, which derives everything after `rotation` from the raw
-    box and the ego speed; the fields are stored so downstream code never recomputes them.
-    `yaw` (the heading of the box's length axis in the ground plane) serves the 2-D geometry
-    (footprint, distance, zones); `rotation` is the full 3-D rotation of the box in the ego frame
-    (the annotation's rotation composed with the ego pose's, pitch and roll included) that the
-    point-in-box counts use (SPEC section 1, v1.2). None (hand-made objects): the yaw-only box.
+    """One annotated object in the ego frame, with its SPEC-derived quantities (stored, never
+    recomputed: `Object.create` derives everything after `rotation` from the box and ego speed).
+    `yaw` (the box's length axis in the ground plane) serves the 2-D geometry; `rotation`, the
+    full 3-D box rotation in the ego frame (pitch and roll included), the point-in-box counts
+    (SPEC section 1, v1.2). None (hand-made objects): the yaw-only box.
     """
 
     token: str  # sample_annotation token
@@ -179,12 +176,9 @@ class Object:
 
 
 def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
-    """Boolean mask of the LiDAR points renderer v1 draws, from an (N, >=3) x, y, z array.
-
-    Kept: 0.2 <= z <= 3.0 m and horizontal range in [1.5, 50] m, ranges compared squared in
-    float64; `render.lidar_pixels` paints exactly these points, so a point counted here is a point
-    painted in the image.
-    """
+    """Boolean mask of the LiDAR points renderer v1 draws (`render.lidar_pixels` paints these),
+    from an (N, >=3) x, y, z array: 0.2 <= z <= 3.0 m, horizontal range in [1.5, 50] m (compared
+    squared in float64)."""
     pts = np.asarray(points, dtype=np.float64)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     r2 = x * x + y * y
@@ -199,13 +193,9 @@ _CORNER_SIGNS = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [1.0, 1.
 
 def _box_tests(pts: np.ndarray, objects: Sequence[Object], wlh_factor: float):
     """(object index, lo, hi, inside mask of pts[lo:hi]) per object whose box may hold points;
-    `pts` (N, 3) float64 sorted by x.
-
-    The test is the devkit's `points_in_box(box, points, wlh_factor)`: the box corners from the
-    rotation and the wlh scaled by `wlh_factor`, then the projection of each point (from corner 0)
-    onto the three edges from corner 0, each within [0, |edge|^2] (closed on every face). Only the
-    points whose x lies within the box's axis-aligned x extent are tested; the geometry of every
-    box is computed at once."""
+    `pts` (N, 3) float64 sorted by x. The devkit's `points_in_box(box, points, wlh_factor)`: each
+    point's projections on the three edges from corner 0 within [0, |edge|^2] (closed faces),
+    tested only for the points within the box's x extent."""
     rot = np.array([o.rotation_matrix for o in objects], dtype=np.float64)  # (B, 3, 3)
     size = np.array([(o.length, o.width, o.height) for o in objects], dtype=np.float64) * wlh_factor
     half = size / 2.0  # (B, 3): x (length), y (width), z (height)
@@ -251,14 +241,9 @@ def _in_any_sorted(pts: np.ndarray, objects: Sequence[Object], wlh_factor: float
 
 
 def points_in_boxes(points: np.ndarray, objects: Sequence[Object], wlh_factor: float = 1.0) -> np.ndarray:
-    """Number of points inside each object's 3-D box: int64 array aligned with `objects`.
-
-    The box is the object's centre, width, length, height (each scaled by `wlh_factor`) and full
-    rotation (`Object.rotation_matrix`) in the points' frame, closed on every face, as the
-    devkit's `points_in_box(box, points, wlh_factor)` counts (SPEC section 1, v1.2). Points are
-    sorted by x once; each box then tests only the points whose x lies within its axis-aligned
-    extent, so the cost is about one sort per frame.
-    """
+    """Number of points inside each object's 3-D box (size scaled by `wlh_factor`, full rotation,
+    closed faces), as the devkit's `points_in_box` counts (SPEC section 1, v1.2): int64 array
+    aligned with `objects`. About one sort of the points per frame."""
     if len(points) == 0 or not objects:
         return np.zeros(len(objects), dtype=np.int64)
     return _counts_sorted(_sorted_by_x(points)[0], objects, wlh_factor)
@@ -304,22 +289,19 @@ class Frame:
 
     @cached_property
     def visible_objects(self) -> tuple[Object, ...]:
-        """Visible objects ordered by distance, then annotation token (object_id order).
-
-        Cached: truth, detections, questions, physics and selection all read it per frame."""
+        """Visible objects ordered by distance, then annotation token (object_id order)."""
         vis = [o for o in self.objects if o.visible]
         return tuple(sorted(vis, key=lambda o: (o.distance_m, o.token)))
 
     @cached_property
     def visible_footprints(self) -> tuple[np.ndarray, ...]:
-        """Per visible object (`visible_objects` order): its footprint (Object.footprint). Cached:
-        the occlusion test and the counterfactual physics read them per frame."""
+        """Per visible object (`visible_objects` order): its footprint."""
         return tuple(o.footprint for o in self.visible_objects)
 
     @cached_property
     def drawn_lidar_pts(self) -> tuple[int, ...]:
-        """Per visible object (`visible_objects` order): LiDAR points of the keyframe sweep inside
-        its 3-D box that renderer v1 draws (SPEC section 1, v1.1). Cached: computed once per frame."""
+        """Per visible object (`visible_objects` order): drawn LiDAR points inside its 3-D box (SPEC
+        section 1, v1.1)."""
         pts, _ = self._drawn_by_x
         return tuple(int(n) for n in _counts_sorted(pts, self.visible_objects, 1.0))
 
@@ -334,8 +316,7 @@ class Frame:
     @cached_property
     def clutter_mask(self) -> np.ndarray:
         """(N,) mask over `lidar`: the clutter points (SPEC section 1, v1.2), drawn and inside no
-        annotation box of the sample (any annotation, visible or not) scaled by
-        CLUTTER_WLH_FACTOR. Cached: clutter evidence and the `lidar_objects_only` variant read it."""
+        annotation box (visible or not) scaled by CLUTTER_WLH_FACTOR."""
         pts, index = self._drawn_by_x
         mask = np.zeros(len(self.lidar), dtype=bool)
         mask[index[~_in_any_sorted(pts, self.objects, CLUTTER_WLH_FACTOR)]] = True
@@ -343,10 +324,9 @@ class Frame:
 
     @cached_property
     def clutter(self) -> dict[str, ZoneClutter]:
-        """Clutter evidence of all eight zones in canonical order (SPEC section 1, v1.2): each
-        clutter point (`clutter_mask`) zoned by its own bearing; per zone the point count and the
-        2-D distance of the nearest one (None when the zone has none). Cached: computed once per
-        frame for the frames and Stage-1 rows and inspect."""
+        """Clutter evidence of the eight zones in canonical order (SPEC section 1, v1.2): clutter
+        points zoned by their own bearing; per zone the count and the 2-D distance of the nearest
+        (None when none)."""
         pts = np.asarray(self.lidar[self.clutter_mask], dtype=np.float64)
         zone = geometry.zone_indices(pts[:, 0], pts[:, 1])
         dist = np.hypot(pts[:, 0], pts[:, 1])
@@ -419,11 +399,8 @@ def record_scene(truth) -> str:
 
 
 class TruthZone(NamedTuple):
-    """Image truth of one occupied zone as the dataset stores it (the truth zone struct of
-    docs/architecture.md): the `ZoneTruth` above less what the folder does not store (motion,
-    object token). Built by moral_bench.dataset from the truth_zones column.
-
-    The truth types are NamedTuples: immutable, typed and cheap to build by the 100,000."""
+    """Image truth of one occupied zone as the dataset stores it (docs/architecture.md): `ZoneTruth`
+    less motion and object token. The truth types are NamedTuples: cheap to build by the 100,000."""
 
     cls: str
     band: str
