@@ -5,14 +5,8 @@ answers with moral_bench.reply.Reply like the endpoint client does.
 In the core because both baselines/ (predict, train, the tiny model) and judges/ (a local
 checkpoint as judge) run checkpoints, and neither may import the other (tests/test_imports.py).
 Importing this module imports neither torch nor transformers: every use imports them inside.
-
-- `TransformersBackend.load(model)`: a Qwen3-VL checkpoint, a MoRAL train out folder or a PEFT
-  adapter over its base, bf16 on CUDA where supported, fp32 on CPU; `generate(inputs, ...)`
-  decodes a batch greedily with repetition penalty 1.3 (SPEC section 12), each distinct image
-  encoded once (VisionCache). The baselines run it.
-- `TransformersBackend.load_any(folder)`: any local image-text-to-text checkpoint
-  (AutoModelForImageTextToText, the dtype it was saved in); `chat(messages, ...)` decodes one
-  conversation greedily through the processor's own chat template. The judge runs it.
+The baselines run `TransformersBackend.load(model).generate` (a Qwen3-VL checkpoint, SPEC section
+12), the judge `TransformersBackend.load_any(folder).chat` (any image-text-to-text checkpoint).
 
 transformers' Qwen3VLProcessor insists on a video processor, and the video processor
 needs torchvision, which does not import next to the CPU torch this project pins. The
@@ -111,22 +105,15 @@ class EncodedImage:
 
 
 class VisionCache:
-    """Each distinct image decoded, processed and run through the vision tower once, its features
-    reused by every record (of this batch or a later one) that shows the same image.
+    """Each distinct image (keyed by its encoded bytes) run through the vision tower once, its
+    features reused by every record showing it; the last `capacity` images are kept.
 
-    Keyed by the image's encoded bytes (exact: equal bytes decode to equal pixels). An image is
-    encoded alone, through the model's own `get_image_features` (what `generate` calls on the
-    batch's pixel_values): the vision tower attends within each image (cu_seqlens), so its
-    features do not depend on which other images share the call, and on CPU (fp32) they are
-    bitwise those of the batched call (tests/test_vision_cache.py). The last `capacity` images
-    are kept. The weights are taken as fixed: the cache empties when a vision parameter is
-    replaced, moved or updated in place through autograd-visible ops (an optimiser step), or the
-    tower's train/eval mode changes; a write through `.data` is not seen (the trainer builds a
-    new backend for each validation).
-
-    RuntimeError when the model is not the Qwen3-VL layout this relies on (`model.visual`,
-    `model.get_image_features`, a `forward` taking `mm_encoder_outputs`) or the features do not
-    have the shape it expects: never a silent fallback.
+    An image is encoded alone through the model's own `get_image_features`: the tower attends
+    within each image, so on CPU (fp32) its features are bitwise those of the batched call
+    (tests/test_vision_cache.py). The cache empties when a vision parameter is replaced, moved or
+    updated through autograd-visible ops, or the train/eval mode changes (a `.data` write is not
+    seen). RuntimeError when the model is not the Qwen3-VL layout this relies on: never a silent
+    fallback.
     """
 
     def __init__(self, model, processor, capacity: int = VISION_CACHE_IMAGES):
@@ -224,13 +211,9 @@ def _qwen3vl_vision(model):
 
 
 class TransformersBackend:
-    """Local generation with Qwen3VLForConditionalGeneration (greedy, repetition penalty 1.3).
-
-    Build with `TransformersBackend.load(model)` from a path or hub id, or wrap an
-    already loaded (model, processor) pair (the trainer does, for validation). Each distinct
-    image is encoded once for all the records showing it (VisionCache); the weights must not
-    change during the backend's life.
-    """
+    """Local generation with Qwen3VLForConditionalGeneration (greedy, repetition penalty 1.3):
+    `TransformersBackend.load(model)`, or a loaded (model, processor) pair (the trainer's
+    validation). Images are encoded once (VisionCache): the weights must not change meanwhile."""
 
     name = "transformers"
 
@@ -360,13 +343,8 @@ class TransformersBackend:
 
     def prompt_batch(self, texts: list[str], grids: Sequence[tuple[int, int, int]]) -> dict:
         """The processor's text tensors for `texts` whose image placeholders show images of these
-        patch grids (in order): input_ids, attention_mask, mm_token_type_ids (+ image_grid_thw),
-        equal to `processor(text=texts, images=...)`'s without processing a pixel.
-
-        Qwen3VLProcessor.__call__'s text path through its own pieces: each placeholder expanded
-        by `replace_image_token`, the tokenizer with the processor's text defaults
-        (return_token_type_ids=False, padding), `create_mm_token_type_ids`.
-        """
+        patch grids (in order): `processor(text=texts, images=...)`'s without processing a pixel,
+        through Qwen3VLProcessor.__call__'s own text-path pieces."""
         torch = require("torch", "train")
         processor = self.processor
         placeholders = sum(text.count(processor.image_token) for text in texts)
@@ -402,11 +380,9 @@ def inference_dtype(device: str):
 def load_model_and_processor(model: str | Path, dtype=None, device: str = "cpu"):
     """(Qwen3VLForConditionalGeneration, image-only processor) of a checkpoint, merged if it is an adapter.
 
-    A `moral-bench train` out folder stands for its merged/ checkpoint (stage 2) or its
-    adapter/ (stage 1). A folder holding adapter_config.json is a PEFT adapter: its base model is loaded from
-    `base_model_name_or_path` and the adapter merged in (a MoRAL Stage-2 adapter's
-    moral_bench.json names the Stage-1 adapter, merged first); the processor comes from the
-    adapter folder when it holds one (the trainer saves it there), else from the base.
+    A `moral-bench train` out folder stands for its merged/ or adapter/. A PEFT adapter
+    (adapter_config.json) is merged into its base (a Stage-2 adapter's moral_bench.json names the
+    Stage-1 adapter, merged first); the processor comes from the adapter folder when it has one.
     """
     transformers = require("transformers", "train")
     # On CUDA the weights load straight onto the device (no full copy in host memory first).
