@@ -19,12 +19,8 @@
   down, the one back soonest is tried (so one endpoint alone behaves as a plain retrying
   client). A request that fails everywhere raises EndpointError naming every endpoint it tried
   and what each answered.
-- the reasoning field is read once (`message.reasoning`, vLLM; older `reasoning_content`).
-- the API key comes from the environment only and is redacted from every message, and so is a
-  password in a URL; what a server may send back is bounded (redirects, deadline, size cap,
-  nesting: moral_bench.endpoint_guard); every reply that cannot be decoded into a completion is
-  a `bad_response`.
-- `counters()`: per endpoint, requests sent, replies served and failed requests (provenance).
+- the API key and URL passwords are redacted from every message; what a server may send back is
+  bounded (moral_bench.endpoint_guard); a reply that is not a completion is a `bad_response`.
 
 The `openai` package is imported only when a ChatClient is built (extra `judge`).
 """
@@ -62,12 +58,8 @@ class _Endpoint:
 
 
 class ChatClient:
-    """Chat completions over the base URLs of an EndpointConfig (see the module doc).
-
-    Thread-safe: call `chat` from up to `capacity` threads (`map` runs a bounded pool itself).
-    clock/sleep (and the config's seed) are for tests (a fake clock measures Retry-After waits
-    without waiting).
-    """
+    """Chat completions over the base URLs of an EndpointConfig (see the module doc). Thread-safe:
+    call `chat` from up to `capacity` threads. clock/sleep (and the config's seed) are for tests."""
 
     def __init__(
         self,
@@ -145,9 +137,8 @@ class ChatClient:
 
     def served_models(self, list_timeout_s: float | None = None) -> dict[str, list[str] | EndpointError]:
         """GET /models on every endpoint in rotation, within the list timeout (or
-        `list_timeout_s`): URL -> the model ids served there, or the EndpointError saying why not
-        (reason timeout, connection_error, http_NNN, redirect or bad_response; kind the exception
-        class, or the reason for a refused or malformed reply). Nothing leaves the rotation."""
+        `list_timeout_s`): URL -> the model ids served there, or the EndpointError saying why not.
+        Nothing leaves the rotation."""
         timeout = self._list_timeout
         if list_timeout_s is not None:
             read = min(list_timeout_s, self.timeout_s)
@@ -198,10 +189,9 @@ class ChatClient:
     # --- one request ----------------------------------------------------------------------------
 
     def _acquire(self) -> _Endpoint:
-        """An endpoint slot. Endpoints whose Retry-After has not passed are skipped (when all are
-        in that state, it sleeps until the first is due); then healthy endpoints first (fewest in
-        flight, fewest sent, list order); when every endpoint is cooling down, the one back
-        soonest. Waits for a free slot."""
+        """An endpoint slot (waits for one): skipping endpoints whose Retry-After has not passed
+        (sleeping until the first is due when all are), healthy endpoints first (fewest in flight,
+        fewest sent, list order), else the one back from cooling down soonest."""
         while True:
             with self._cond:
                 now = self._clock()
@@ -241,9 +231,8 @@ class ChatClient:
             self._cond.notify_all()
 
     def backoff(self, attempt: int) -> float:
-        """The wait before retry `attempt` (0-based): backoff_s * 2^attempt capped at
-        max_backoff_s, times a factor in [1 - jitter, 1] from the seeded generator. A Retry-After
-        is honoured apart: that endpoint gets nothing before it (capped at max_backoff_s)."""
+        """The wait before retry `attempt` (0-based), as the module doc says; a Retry-After is
+        honoured apart (`_release`)."""
         with self._cond:
             factor = 1.0 - self.config.jitter * self._rng.random()
         return min(self.config.max_backoff_s, self.config.backoff_s * 2**attempt) * factor

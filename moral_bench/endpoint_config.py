@@ -84,14 +84,11 @@ _NONNEGATIVE_S = ("backoff_s", "max_backoff_s", "cooldown_s")
 class EndpointConfig:
     """How to reach one or more OpenAI-compatible endpoints (replicas of one model server).
 
-    urls: one base URL, several, or `@FILE` (expand_urls), kept as a tuple; api_key: the key
-    itself (never shown), else the first set of `key_envs`, then $OPENAI_API_KEY, else "EMPTY";
-    concurrency: requests in flight per endpoint; timeout_s: one completion (minutes for a
-    thinking model), connect_timeout_s / list_timeout_s: the TCP connect and GET /models (seconds);
-    max_retries, backoff_s, max_backoff_s, jitter, seed: the retry schedule (moral_bench.endpoint);
-    cooldown_s: how long a failing endpoint leaves the rotation; max_reply_bytes: the largest reply
-    read. what: who calls ("judge", "teacher", "predict"), the start of every message; flags:
-    field name -> the CLI flag it came from, named when its value is refused.
+    urls: one base URL, several, or `@FILE` (expand_urls); api_key: the key itself (never shown),
+    else the first set of `key_envs`, then $OPENAI_API_KEY, else "EMPTY"; concurrency: requests in
+    flight per endpoint; timeouts in seconds; the retry schedule is moral_bench.endpoint's. what:
+    who calls ("judge", "teacher", "predict"), the start of every message; flags: field name -> the
+    CLI flag it came from, named when its value is refused.
     """
 
     urls: tuple[str, ...]

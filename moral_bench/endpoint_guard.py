@@ -1,15 +1,12 @@
 """What the client takes from a server, and what it shows of a URL (under moral_bench.endpoint).
 
-- redaction: the API key is redacted from every message, whatever a server echoes back; so is a
-  password in a URL (`http://user:KEY@host/v1` is shown, counted and recorded as
-  `http://user:***@host/v1`).
-- `_GuardedTransport`, the HTTP transport under each endpoint's openai client: a redirect to
-  another origin (scheme, host, port) is refused before it is followed, naming both origins, so
-  the prompt never goes anywhere but the configured endpoint; each request has a wall-clock
-  deadline (the timeout), checked on every read, so a server that trickles its reply a byte at a
-  time times out like one that says nothing; a reply is read up to the reply cap (no compression
-  is asked for, gzip/deflate are decoded within the same bound) and refused when it nests deeper
-  than jsonlimits.MAX_DEPTH (`ReplyRefused`).
+- redaction: the API key and a URL's password are redacted from every message, whatever a server
+  echoes back (`http://user:KEY@host/v1` is shown as `http://user:***@host/v1`).
+- `_GuardedTransport`, under each endpoint's openai client: a redirect to another origin is refused
+  before it is followed, so the prompt goes nowhere but the configured endpoint; a wall-clock
+  deadline is checked on every read, so a server that trickles its reply times out like a silent
+  one; a reply is read up to the reply cap (gzip/deflate decoded within it) and refused when it
+  nests deeper than jsonlimits.MAX_DEPTH (`ReplyRefused`).
 
 The HTTP library (httpx2 or httpx, what the openai client is built on) is imported only when a
 transport is built.
@@ -150,9 +147,8 @@ def _httpx():
 
 
 class _GuardedTransport:
-    """The HTTP transport of one endpoint's client: refuses a redirect to another origin before
-    it is followed, and reads each final reply whole here, bounded by the request's deadline
-    (checked on every read, the headers' included), by MAX_REPLY_BYTES and by MAX_DEPTH."""
+    """The HTTP transport of one endpoint's client (the module doc): each final reply is read whole
+    here, bounded by the deadline (the headers' reads included), the size cap and MAX_DEPTH."""
 
     def __init__(self, base_url: str, max_bytes: int):
         httpx, httpcore = self._httpx, self._httpcore = _httpx()
