@@ -91,27 +91,17 @@ def _yaw_of(rot: np.ndarray) -> float:
 
 def _moved_object(o: Object, m: np.ndarray) -> Object:
     rot = m[:3, :3] @ o.rotation_matrix
-    centre = m[:3, :3] @ np.array([o.x, o.y, o.z]) + m[:3, 3]
-    vel = m[:3, :3] @ np.array([o.vx, o.vy, 0.0])
-    return dataclasses.replace(
-        o,
-        x=float(centre[0]),
-        y=float(centre[1]),
-        z=float(centre[2]),
-        yaw=_yaw_of(rot),
-        vx=float(vel[0]),
-        vy=float(vel[1]),
-        rotation=tuple(rot.ravel().tolist()),
-    )
+    x, y, z = (m[:3, :3] @ np.array([o.x, o.y, o.z]) + m[:3, 3]).tolist()
+    vx, vy, _ = (m[:3, :3] @ np.array([o.vx, o.vy, 0.0])).tolist()
+    rotation = tuple(rot.ravel().tolist())
+    return dataclasses.replace(o, x=x, y=y, z=z, yaw=_yaw_of(rot), vx=vx, vy=vy, rotation=rotation)
 
 
 def _moved_radar(d: RadarDetection, m: np.ndarray) -> RadarDetection:
     # a detection has no height: it is taken as lying in the ground plane z = 0 of its ego frame
-    pos = m[:3, :3] @ np.array([d.x, d.y, 0.0]) + m[:3, 3]
-    vel = m[:3, :3] @ np.array([d.vx_comp, d.vy_comp, 0.0])  # velocities rotate, never translate
-    return dataclasses.replace(
-        d, x=float(pos[0]), y=float(pos[1]), vx_comp=float(vel[0]), vy_comp=float(vel[1])
-    )
+    x, y, _ = (m[:3, :3] @ np.array([d.x, d.y, 0.0]) + m[:3, 3]).tolist()
+    vx, vy, _ = (m[:3, :3] @ np.array([d.vx_comp, d.vy_comp, 0.0])).tolist()  # velocities only rotate
+    return dataclasses.replace(d, x=x, y=y, vx_comp=vx, vy_comp=vy)
 
 
 def into_ego_frame(frame: Frame, target: Frame) -> Frame:
