@@ -64,9 +64,10 @@ class ValidationReport:
     def format(self, allow_missing: bool = False) -> str:
         """Every problem, one per line (capped at MAX_PROBLEMS_SHOWN), then the missing ids."""
         name = self.path.name
-        out = []
-        for line, message in self.problems:
-            out.append(f"{name} line {line}: {message}" if line is not None else f"{name}: {message}")
+        out = [
+            f"{name} line {line}: {message}" if line is not None else f"{name}: {message}"
+            for line, message in self.problems
+        ]
         if self.problem_count > len(self.problems):
             out.append(f"... and {self.problem_count - len(self.problems)} more problems")
         if self.missing and not allow_missing:
@@ -147,13 +148,10 @@ def _check_object(obj, escaped: bool = True) -> tuple[str | None, list[str]]:
     rid = obj.get("id")
     if "id" not in obj:
         problems.append('missing field "id" (the record id, a string)')
-        rid = None
     elif not isinstance(rid, str):
         problems.append(f'"id" must be a string, got {_json_type(rid)}')
-        rid = None
     elif not rid:
         problems.append('"id" is an empty string')
-        rid = None
     if "output" not in obj:
         problems.append('missing field "output" (the raw model text, a string; "" for no output)')
     elif not isinstance(obj["output"], str):
@@ -169,7 +167,7 @@ def _check_object(obj, escaped: bool = True) -> tuple[str | None, list[str]]:
         problems.append(f'"reasoning" must be a string or null, got {_json_type(obj["reasoning"])}')
     if "meta" in obj and obj["meta"] is not None and not isinstance(obj["meta"], dict):
         problems.append(f'"meta" must be an object or null, got {_json_type(obj["meta"])}')
-    return rid, problems
+    return (rid if isinstance(rid, str) and rid else None), problems
 
 
 def _may_repeat_a_field(raw: bytes) -> bool:
@@ -317,11 +315,8 @@ def read_predictions(
                 else:
                     seen[rid] = number
                     if expected is not None and rid not in expected:
-                        hint = (
-                            unknown_hint(rid)
-                            if unknown_hint and report.problem_count < MAX_PROBLEMS_SHOWN
-                            else ""
-                        )
+                        hinted = unknown_hint is not None and report.problem_count < MAX_PROBLEMS_SHOWN
+                        hint = unknown_hint(rid) if hinted else ""
                         problems.append(
                             f'unknown id "{_short(rid)}": not a record of {report.split_label}{hint}'
                         )
