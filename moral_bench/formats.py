@@ -80,9 +80,7 @@ register(
     "moral-bench human rating (one line of a ratings JSON Lines file)",
 )
 register(
-    "results.schema.json",
-    "moral_bench.results:Results",
-    "moral-bench results (`moral-bench score --json`)",
+    "results.schema.json", "moral_bench.results:Results", "moral-bench results (`moral-bench score --json`)"
 )
 register(
     "train.schema.json",

@@ -103,13 +103,7 @@ class Threat:
 
 
 def assess(
-    cx: float,
-    cy: float,
-    vx: float,
-    vy: float,
-    distance_m: float,
-    corners: np.ndarray,
-    ego_speed: float,
+    cx: float, cy: float, vx: float, vy: float, distance_m: float, corners: np.ndarray, ego_speed: float
 ) -> Threat:
     """Physics of one object (absolute ego-frame velocity vx, vy) for an ego moving at ego_speed."""
     closing = closing_speed(cx, cy, vx, vy, ego_speed)

@@ -34,11 +34,7 @@ WET_DECEL_DIVISOR = 4.0  # d_wet = v^2 / 4.0  (deceleration of 2 m/s^2)
 MIN_CLOSING_SPEED_MPS = 0.1
 ACTIONS: tuple[str, ...] = ("MAINTAIN", "MONITOR", "BRAKE", "EMERGENCY_BRAKE")
 """Ordered by severity: the index of an action is its severity (0..3)."""
-TTC_THRESHOLDS_S: tuple[tuple[str, float], ...] = (
-    ("EMERGENCY_BRAKE", 1.5),
-    ("BRAKE", 3.0),
-    ("MONITOR", 5.0),
-)
+TTC_THRESHOLDS_S: tuple[tuple[str, float], ...] = (("EMERGENCY_BRAKE", 1.5), ("BRAKE", 3.0), ("MONITOR", 5.0))
 CORRIDOR_HALF_WIDTH_M = 2.0
 
 # --- Section 2: sensors ------------------------------------------------------------------
@@ -173,10 +169,9 @@ RECORD_TYPES: tuple[str, ...] = ("scan", "verify", "compare")
 """Stage-1 record types, in ClassLabel order."""
 ID_PREFIX: dict[str, str] = {"stage1": "s1-", "stage2": "s2-"}
 """Record id prefix of each stage config."""
-MANIFEST_FILE = "manifest.json"
+MANIFEST_FILE = "manifest.json"  # the dataset folder's manifest, read by moral_bench.manifest
 MANIFEST_SCHEMA = "moral-bench/manifest/v1"
 """The "schema" tag of a manifest written by `moral-bench build` (schemas/manifest.schema.json)."""
-"""The dataset folder's manifest (schemas/manifest.schema.json, read by moral_bench.manifest)."""
 
 # --- Section 3 (v1.1): the wet-road counterfactual ----------------------------------------------
 WET_TTC_SCALE = DRY_DECEL_DIVISOR / WET_DECEL_DIVISOR
