@@ -9,20 +9,6 @@ import click
 from moral_bench.cli.options import out_option
 
 
-def render_sample(dataroot: str, version: str, sample: str, out: Path) -> int:
-    """Render one keyframe's BEV image (renderer v1) to a PNG file; returns the drawn wedge count."""
-    from moral_bench.builders.extract import open_source
-    from moral_bench.render import drawn_wedges, encode_png, render_bev
-
-    source = open_source(dataroot, version)
-    frame = source.frame(sample)  # DatasetError (exit 2) naming the token when it is unknown
-    wedges = drawn_wedges(frame)
-    png = encode_png(render_bev(frame, wedges))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(png)
-    return len(wedges)
-
-
 @click.command(name="render")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes-format dataroot.")
 @click.option("--version", "version", required=True, help="Version folder, e.g. v1.0-mini or v1.0-synth.")
@@ -30,7 +16,15 @@ def render_sample(dataroot: str, version: str, sample: str, out: Path) -> int:
 @out_option("Output PNG path.")
 def command(dataroot: str, version: str, sample: str, out: Path) -> None:
     """Render one keyframe's BEV image (renderer v1) to a PNG."""
+    from moral_bench.builders.extract import open_source
+    from moral_bench.render import drawn_wedges, encode_png, render_bev
     from moral_bench.spec import RENDERER_V1 as R
 
-    count = render_sample(dataroot, version, sample, out)
-    click.echo(f"wrote {out} ({R.size_px} x {R.size_px} BEV, renderer v{R.version}, {count} radar wedges)")
+    frame = open_source(dataroot, version).frame(sample)  # DatasetError (exit 2) naming an unknown token
+    wedges = drawn_wedges(frame)
+    png = encode_png(render_bev(frame, wedges))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(png)
+    click.echo(
+        f"wrote {out} ({R.size_px} x {R.size_px} BEV, renderer v{R.version}, {len(wedges)} radar wedges)"
+    )
