@@ -103,9 +103,8 @@ lacks the Hugging Face features metadata)."""
 
 def base_config(config: str) -> str:
     """`stage1` / `stage2` of a variant config (`stage1-no_lidar`, builders/variants.py), and
-    `stage2-temporal` of the temporal config and its variants (`stage2-temporal-no_lidar`: the
-    temporal config is its own config, not a variant of stage2); any other name unchanged. A
-    variant's records keep the clean ids and truth columns."""
+    `stage2-temporal` of the temporal config and its variants (its own config, not a variant of
+    stage2); any other name unchanged."""
     if config.startswith(f"{TEMPORAL_CONFIG}-"):
         name = config[len(TEMPORAL_CONFIG) + 1 :]
         return TEMPORAL_CONFIG if name.replace("_", "").isalnum() else config
@@ -174,8 +173,8 @@ class DatasetFolder:
     def _read(
         self, config: str, split: str, columns: Sequence[str], optional: Sequence[str] = ()
     ) -> Iterator[tuple[pa.Table, pa.Schema]]:
-        """(table of the named columns, the shard's full schema) per shard, class labels raw. The
-        `optional` columns are read where the shard has them (absent from the table otherwise)."""
+        """(table of the named columns and the `optional` ones it has, the shard's schema) per
+        shard, class labels raw."""
         for shard in self.shards(config, split):
             try:
                 parquet = pq.ParquetFile(shard)
@@ -389,11 +388,8 @@ def _zone_lists(column: pa.ChunkedArray) -> tuple:
 
 
 def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone | None]]:
-    """truth_zones (list<struct>, all 8 zones per row) -> one {zone: TruthZone | None} per row.
-
-    Column-wise: a TruthZone is built only for occupied zones, and rows in the builder's
-    layout (8 zones in canonical order) are sliced without per-zone checks.
-    """
+    """truth_zones (list<struct>, all 8 zones per row) -> one {zone: TruthZone | None} per row,
+    column-wise: a TruthZone only for occupied zones, canonical rows without per-zone checks."""
     lists, offsets, flat, zone_code, zone_names, canonical = _zone_lists(column)
     cls_code, cls_names = _codes(flat.field("class"))
     band_code, band_names = _codes(flat.field("band"))
@@ -454,12 +450,8 @@ def _zone_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, TruthZone
 
 
 def _clutter_dicts(column: pa.ChunkedArray, label: str) -> list[dict[str, int] | None]:
-    """truth_clutter (list<struct>, all 8 zones per row) -> one {zone: clutter_pts} per row; a null
-    cell (no clutter evidence recorded) -> None.
-
-    Column-wise as `_zone_dicts`: rows in the builder's layout (8 zones in canonical order) are
-    sliced without per-zone checks, and a row equal to the row before (the records of one frame)
-    shares that row's dict (truth is never written)."""
+    """truth_clutter (list<struct>, all 8 zones per row) -> one {zone: clutter_pts} per row (None
+    for a null cell), column-wise as `_zone_dicts`: a row equal to the row before shares its dict."""
     lists, _, flat, _, _, canonical = _zone_lists(column)
     n, width = len(lists), len(ZONES)
     pts_values, pts_valid = _numpy(flat.field("clutter_pts"))

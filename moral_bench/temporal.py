@@ -105,13 +105,9 @@ def _moved_radar(d: RadarDetection, m: np.ndarray) -> RadarDetection:
 
 
 def into_ego_frame(frame: Frame, target: Frame) -> Frame:
-    """A copy of `frame` with its LiDAR points, radar detections (positions and compensated
-    velocities) and objects (centre, yaw, full rotation, velocity) in `target`'s ego frame, and
-    `ego_pose` set to target's (the frame its quantities are now in).
-
-    Physics and derived fields (distance_m, zone, closing_speed_mps, ttc_s, action, path_threat,
-    visibility) are left as they were: they stay those of the frame's own keyframe (SPEC 14).
-    Telemetry, timestamp and cameras are the frame's own. Both frames need an ego pose."""
+    """A copy of `frame` with its LiDAR points, radar detections and objects (centre, yaw, full
+    rotation, velocity) in `target`'s ego frame, and `ego_pose` set to target's. The physics and
+    derived fields stay those of the frame's own keyframe (SPEC 14). Both frames need an ego pose."""
     m = relative_pose(_pose_of(frame), _pose_of(target))
     pts = np.asarray(frame.lidar, dtype=np.float64).reshape(-1, 3)
     lidar = (pts @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
@@ -144,12 +140,9 @@ def gap_s(older: Frame, newer: Frame) -> float:
 
 def track_closing(frames: Sequence[Frame], instance_token: str) -> tuple[float, float] | None:
     """T1 truth (SPEC 14): (closing_speed_mps, ttc_s) of an instance over the K frames (oldest
-    first, current last).
-
-    closing = (d(oldest) - d(t)) / the true time gap, each d the section-1 distance in its own
-    keyframe's ego frame (`Object.distance_m`), so a parked car ahead closes at the ego's speed;
-    TTC = d(t) / closing when closing > 0.1 m/s, else inf. None (not asked) unless the instance is
-    visible at t and annotated at every one of the K keyframes."""
+    first): closing = (d(oldest) - d(t)) / the true time gap, each d the section-1 distance in its
+    own keyframe's ego frame (a parked car ahead closes at the ego's speed); TTC = d(t) / closing
+    when closing > 0.1 m/s, else inf. None unless visible at t and annotated at all K keyframes."""
     current = visible_of(frames[-1], instance_token)
     if current is None:
         return None
@@ -314,15 +307,12 @@ def ego_contact(box: TrackBox, ego: tuple[float, float, float]) -> str | None:
 
 
 def outcome(current: Frame, future: Sequence[Frame]) -> Outcome:
-    """The MAINTAIN outcome of `current` (SPEC 14) from the later keyframes of its scene (only
-    their objects and poses are read).
+    """The MAINTAIN outcome of `current` (SPEC 14) from the later keyframes of its scene.
 
     "unscored" when no future keyframe lies at or after t + H - 0.25 s. Otherwise the ego keeps
-    the speed and yaw rate of t (`ego_pose_at`); at every 0.1 s up to H each annotated instance's
-    box is interpolated between its keyframes (`_interpolated`) in the ego frame of t and tested
-    against the ego footprint (4.1 x 1.8 m, rear edge 0.8 m behind the origin, widened 0.5 m each
-    side). Each object is classed by its first contact: ahead of the rear axle a conflict, only
-    behind it a rear conflict. The first conflict decides; rear conflicts only when there is none."""
+    the speed and yaw rate of t; every 0.1 s up to H each instance's interpolated box is tested
+    against the widened ego footprint (`ego_contact`), each object classed by its first contact.
+    The first conflict decides; rear conflicts only when there is none."""
     if not future or max(gap_s(current, f) for f in future) < OUTCOME_HORIZON_S - OUTCOME_SLACK_S - 1e-9:
         return Outcome("unscored")
     tracks = _tracks(current, future)
@@ -347,11 +337,7 @@ def outcome(current: Frame, future: Sequence[Frame]) -> Outcome:
 
 def rule_outcome_agreement(pairs: Iterable[tuple[str, str]]) -> dict:
     """Agreement of section 3's required action with the MAINTAIN outcome (the card's figures),
-    over (required action, Outcome.status) pairs: `scored` (status conflict or clear), `conflicts`,
-    `clear`, `eb_without_conflict` (EMERGENCY_BRAKE and clear), `eb_clear_share` (of the rule's
-    EMERGENCY_BRAKE among scored: null when none), `conflict_called_maintain` (conflict and
-    MAINTAIN), `conflict_maintain_share` (of conflicts: null when none), `rear_conflicts` and
-    `unscored` (counted apart)."""
+    over (required action, Outcome.status) pairs; a share is null when its denominator is 0."""
     counts = {"conflict": 0, "clear": 0, "rear_conflict": 0, "unscored": 0}
     eb_scored = eb_clear = conflict_maintain = 0
     for action, status in pairs:
