@@ -325,20 +325,15 @@ class TransformersBackend:
                 eos_token_id=self._eos,
                 pad_token_id=self.processor.tokenizer.pad_token_id,
             )
-        new = out[:, batch["input_ids"].shape[1] :].tolist()
         results = []
-        for ids in new:
+        for ids in out[:, batch["input_ids"].shape[1] :].tolist():
             stop = next((i for i, t in enumerate(ids) if t in self._eos), None)
-            kept = ids if stop is None else ids[:stop]
-            results.append(
-                Reply(
-                    content=self.processor.tokenizer.decode(kept, skip_special_tokens=True),
-                    reasoning=None,
-                    finish_reason="length" if stop is None else "stop",
-                    # The end-of-turn token is generated too; padding after it is not.
-                    completion_tokens=len(ids) if stop is None else stop + 1,
-                )
+            text = self.processor.tokenizer.decode(
+                ids if stop is None else ids[:stop], skip_special_tokens=True
             )
+            # The end-of-turn token is generated too; padding after it is not.
+            finish, tokens = ("length", len(ids)) if stop is None else ("stop", stop + 1)
+            results.append(Reply(text, None, finish, tokens))
         return results
 
     def prompt_batch(self, texts: list[str], grids: Sequence[tuple[int, int, int]]) -> dict:
