@@ -73,11 +73,9 @@ class ChatClient:
         self.what = config.what
         self.api_key = config.key
         self._secrets = [secret for url in config.urls for secret in url_secrets(url)]
-        self.concurrency, self.timeout_s, self.max_retries = (
-            config.concurrency,
-            config.timeout_s,
-            config.max_retries,
-        )
+        self.concurrency = config.concurrency
+        self.timeout_s = config.timeout_s
+        self.max_retries = config.max_retries
         self._clock = clock
         self._sleep = sleep
         self._rng = random.Random(config.seed)
