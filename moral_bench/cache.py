@@ -14,9 +14,7 @@ nothing but time. A value SQLite cannot hold (sqlite3.DataError: a string or blo
 limit) is not corruption: it is not stored (asked again next time). A cache file that cannot be
 created (a read-only or missing folder) is bad input naming it and how to choose another.
 
-`user_cache_dir` is where default caches live: $XDG_CACHE_HOME, else ~/.cache of a usable home
-folder; with HOME empty, unset (and no home in the password database) or not a folder there is
-no default (BadInput saying how to name a cache file), and nothing is created at the root.
+`user_cache_dir` is where default caches live (never at the root).
 """
 
 from __future__ import annotations

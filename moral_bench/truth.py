@@ -5,15 +5,9 @@ object (v1.1): a visible object with at least one drawn LiDAR point inside its b
 (`Frame.drawn_lidar_pts`) or a drawn radar wedge attributed to it. The world
 (`world_zone_truth`, inspect's `zones` and the frames config's `world_zones`) is each zone's
 nearest visible object, image-visible or not; physics, actions, TTC, threats and detections
-stay over visible objects. A zone's truth holds the object's coarse class, distance band,
-distance and motion, and the label of the drawn radar wedge associated with it. The wedges
-come from the very list the renderer draws (`render.drawn_wedges`), so truth and pixels
-cannot disagree. The 15-field detections live in moral_bench/detections.py.
-
-The drawn points are counted in each annotation's full 3-D box in the ego frame (v1.2: rotation
-composed with the ego pose's, pitch and roll included, as the devkit's points_in_box). What the
-image draws outside every annotation box is clutter (`Frame.clutter`, per zone the points and the
-nearest one's distance, v1.2): stored beside the truth, never part of it.
+stay over visible objects. The wedges come from the very list the renderer draws
+(`render.drawn_wedges`), so truth and pixels cannot disagree. What the image draws outside every
+annotation box is clutter (`Frame.clutter`, v1.2): stored beside the truth, never part of it.
 """
 
 from __future__ import annotations
@@ -39,12 +33,8 @@ def associated_wedge(obj: Object, wedges: Sequence[Wedge]) -> Wedge | None:
 
 
 def image_visibility(frame: Frame, wedges: Sequence[Wedge] | None = None) -> tuple[bool, ...]:
-    """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1)?
-
-    True when at least one drawn LiDAR point lies inside its box (`Frame.drawn_lidar_pts`) or
-    a drawn wedge is attributed to it (`associated_wedge`); the wedge search runs only for
-    objects without a drawn point. `wedges` defaults to `render.drawn_wedges(frame)`.
-    """
+    """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1),
+    i.e. has a drawn LiDAR point inside its box or an associated drawn wedge?"""
     wedges = drawn_wedges(frame) if wedges is None else wedges
     return tuple(
         points >= 1 or associated_wedge(obj, wedges) is not None
@@ -68,14 +58,10 @@ def _zone_truth(obj: Object, wedges: Sequence[Wedge]) -> ZoneTruth:
 
 
 def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
-    """Image truth of all eight zones in canonical order (F, FL, L, RL, B, RR, R, FR): the
-    Stage-1 and Q2 truth (SPEC section 6, v1.1).
-
-    A zone's truth is its nearest image-visible object (`image_visibility`; the first such of
-    `Frame.visible_objects`, so distance ties go to the lower annotation token), or None when
-    the image shows nothing there, even if a visible object (seen only by radar without a
-    drawn wedge, or only by LiDAR points the renderer drops) lies in the zone.
-    `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
+    """Image truth of all eight zones in canonical order: the Stage-1 and Q2 truth (SPEC section
+    6, v1.1). A zone's truth is its nearest image-visible object (distance ties to the lower
+    annotation token), or None when the image shows nothing there, even if a visible object lies
+    in it. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
     """
     wedges = drawn_wedges(frame) if wedges is None else wedges
     shown = image_visibility(frame, wedges)
