@@ -32,9 +32,7 @@ def braking_distances(speed_mps: float) -> tuple[float, float]:
 
 def time_to_collision(distance_m: float, closing_speed_mps: float) -> float:
     """distance / closing speed when closing faster than 0.1 m/s, else math.inf."""
-    if closing_speed_mps > MIN_CLOSING_SPEED_MPS:
-        return distance_m / closing_speed_mps
-    return math.inf
+    return distance_m / closing_speed_mps if closing_speed_mps > MIN_CLOSING_SPEED_MPS else math.inf
 
 
 def action_for_ttc(ttc_s: float, threshold_scale: float = 1.0) -> str:
@@ -87,9 +85,7 @@ def is_path_threat(
     the corridor's half width."""
     if footprint_in_corridor(corners):
         return True
-    if math.isfinite(ttc_s) and cx > 0.0:
-        return abs(cy + vy_rel * ttc_s) <= CORRIDOR_HALF_WIDTH_M
-    return False
+    return math.isfinite(ttc_s) and cx > 0.0 and abs(cy + vy_rel * ttc_s) <= CORRIDOR_HALF_WIDTH_M
 
 
 @dataclass(frozen=True, slots=True)
