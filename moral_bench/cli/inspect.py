@@ -12,17 +12,9 @@ from moral_bench.spec import CLUTTER_MIN_PTS
 
 
 def frame_truth(frame: Frame) -> dict:
-    """The extracted truth of one keyframe as SPEC section 13 defines the inspect JSON.
-
-    `objects` lists the visible objects (Frame.visible_objects order), each with
-    `drawn_lidar_pts` (LiDAR points inside its box that the renderer draws) and `image_visible`
-    (SPEC section 1, v1.1); `ttc_s` is null when infinite. `zones` maps every zone (canonical
-    order) to its nearest visible object or null (the world); `image_zones` the same over
-    image-visible objects (the Stage-1 truth). Both read the one wedge list the image is drawn from.
-    `clutter` maps every zone to its clutter evidence (SPEC section 1, v1.2): `pts`, the drawn LiDAR
-    points inside no annotation box (scaled by 1.1), and `nearest_m`, the 2-D distance of the nearest
-    of them (null when none).
-    """
+    """The extracted truth of one keyframe as SPEC section 13 defines the inspect JSON: the visible
+    objects (`ttc_s` null when infinite), `zones` (the world) and `image_zones` (the Stage-1 truth)
+    from the one wedge list the image is drawn from, and per zone its `clutter` (v1.2)."""
     from moral_bench.render import drawn_wedges
     from moral_bench.truth import image_visibility, world_zone_truth, zone_truth
 
