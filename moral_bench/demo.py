@@ -186,16 +186,14 @@ def _synth_and_build(options: DemoOptions, dataroot: Path, dataset: Path, step: 
     )
     step.log(synth_report.table())
     step.log(report.summary())
+    temporal = (
+        f"\n    load_dataset({str(dataset)!r}, {TEMPORAL_CONFIG!r}, split='test')" if options.temporal else ""
+    )
     step.log(
         "load it with:\n"
         "    from datasets import load_dataset\n"
         f"    load_dataset({str(dataset)!r})                      # stage1\n"
-        f"    load_dataset({str(dataset)!r}, 'stage2', split='test')"
-        + (
-            f"\n    load_dataset({str(dataset)!r}, {TEMPORAL_CONFIG!r}, split='test')"
-            if options.temporal
-            else ""
-        )
+        f"    load_dataset({str(dataset)!r}, 'stage2', split='test'){temporal}"
     )
 
 
