@@ -46,12 +46,7 @@ class Telemetry:
         )
 
     def as_dict(self) -> dict:
-        return {
-            "speed_mps": self.speed_mps,
-            "yaw_rate_rps": self.yaw_rate_rps,
-            "steering_deg": self.steering_deg,
-            "source": self.source,
-        }
+        return {name: getattr(self, name) for name in ("speed_mps", "yaw_rate_rps", "steering_deg", "source")}
 
 
 @dataclass(frozen=True, slots=True)
@@ -376,10 +371,7 @@ class ZoneTruth:
     def as_dict(self) -> dict:
         return {
             "class": self.cls,
-            "band": self.band,
-            "distance_m": self.distance_m,
-            "motion": self.motion,
-            "wedge": self.wedge,
+            **{name: getattr(self, name) for name in ("band", "distance_m", "motion", "wedge")},
         }
 
 
