@@ -1,16 +1,11 @@
 """The end-to-end demo (`moral-bench demo`, `make demo`) on a small synthetic source.
 
-synth (nuScenes-format dataroot) -> build (dataset folder) -> predict (oracle, blind, and
-the tiny random Qwen3-VL model as condition B) -> score (results JSON, one file per run) ->
-judge (only when $MORAL_JUDGE_URL is set) -> leaderboard (tables, figures, HTML page) ->
-robustness (the build also makes two variants, no_lidar and lidar_8beam, builders/variants.py;
-the pixel reader predicts the clean and variant configs and its robustness row is printed).
-The build is a `--temporal` one (SPEC section 14): its stage2-temporal config is predicted by the
-oracle, blind and the pixel reader (the solvability check of the temporal truth, its T1/T2 read
-from cluster displacement between the K images) and scored into the leaderboard's Temporal table;
-the tiny model is not run on it (K + 1 images a record would add minutes on CPU for random text).
-Every step is the public Python API the CLI commands call; nothing here is demo-only
-scoring. Each step prints one line with its timing.
+synth -> build (with variants no_lidar and lidar_8beam, and --temporal) -> predict (oracle, blind,
+the tiny random Qwen3-VL model as condition B) -> score -> judge (only when $MORAL_JUDGE_URL is
+set) -> leaderboard -> robustness (the pixel reader on the clean and variant configs). The
+stage2-temporal config is predicted by the oracle, blind and the pixel reader (the solvability
+check of the temporal truth), not the tiny model (K + 1 images a record: minutes on CPU for random
+text). Every step is the public Python API the CLI commands call; each prints one timed line.
 """
 
 from __future__ import annotations
