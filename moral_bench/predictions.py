@@ -114,18 +114,14 @@ _DECODER = json.JSONDecoder(parse_constant=_reject_constant)
 _STRICT_DECODER = json.JSONDecoder(parse_constant=_reject_constant, object_pairs_hook=_pairs)
 
 
+_JSON_TYPES = {type(None): "null", bool: "boolean", str: "string", list: "array"}
+
+
 def _json_type(value) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int | float):
+    """The JSON type of a decoded value, for messages (a short number shown)."""
+    if type(value) in (int, float):
         return f"number {value!r}" if len(repr(value)) <= 20 else "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, list):
-        return "array"
-    return "object"
+    return _JSON_TYPES.get(type(value), "object")
 
 
 def _utf8_ok(text: str) -> bool:
