@@ -1,10 +1,8 @@
 """The settings of an OpenAI-compatible endpoint, declared and validated once.
 
 `EndpointConfig` is the frozen record the teacher, the judge and predict hand to
-moral_bench.endpoint.ChatClient: base URLs, timeouts, retries and backoff, per-endpoint
-concurrency, where the API key comes from, the reply cap. Each adapter maps its CLI flags onto
-it; a value out of range is a BadInput naming the flag it came from (`flags`). Importing this
-module imports no HTTP library.
+moral_bench.endpoint.ChatClient; a value out of range is a BadInput naming the CLI flag it came
+from. Importing this module imports no HTTP library.
 """
 
 from __future__ import annotations

@@ -6,10 +6,8 @@ its JSON Schema in schemas/ is generated from it, never edited by hand:
     python -m moral_bench.schemas --write    # regenerate schemas/ from the registry
     python -m moral_bench.schemas --check    # exit 1 naming each committed schema that differs
 
-A format joins with one `register(...)` line in FORMATS below, naming its Struct as
-"module:Name" (imported only when a schema is generated, so the core never imports a stage).
-`decode`/`read_json` turn a document into its Struct or raise BadInput (exit 2) naming the file
-and the field; `to_json` writes a Struct as indented JSON in its fields' order.
+A format joins with one `register(...)` line below, naming its Struct as "module:Name"
+(imported only when a schema is generated, so the core never imports a stage).
 """
 
 from __future__ import annotations

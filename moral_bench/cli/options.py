@@ -1,10 +1,8 @@
 """Options the commands share, defined once, and option groups.
 
-`out_option`, `seed_option`, `workers_option` and `progress_option` are the one definition of a
-flag several commands take (each command says what its output or its workers are). `group`
-bundles several options into one parameter of the command function: the command receives the
-record its builder makes of their values, so a command with many flags takes a few records, and
-the record's own validation (BadInput naming the flag) runs before any work starts.
+`group` bundles several options into one parameter of the command function: the record its
+builder makes of their values, so a command with many flags takes a few records, validated
+(BadInput naming the flag) before any work starts.
 """
 
 from __future__ import annotations
