@@ -44,9 +44,8 @@ def ego_to_pixel(x: float, y: float) -> tuple[int, int]:
     side = R.metres_per_side
     origin = R.centre_px * side
     # The same IEEE double operations as `ego_to_pixels`, without numpy's per-call overhead.
-    return math.floor((origin - float(y) * R.size_px) / side), math.floor(
-        (origin - float(x) * R.size_px) / side
-    )
+    u = math.floor((origin - float(y) * R.size_px) / side)
+    return u, math.floor((origin - float(x) * R.size_px) / side)
 
 
 def ego_to_pixels(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
