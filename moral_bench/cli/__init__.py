@@ -103,13 +103,8 @@ def _silence_stdout(stream) -> None:
 
 
 class StdoutError(Exception):
-    """A write to standard output failed (a closed pipe, a full device). Not an OSError: click's
-    main would turn a closed pipe (EPIPE) into a bare exit 1."""
-
-    def __init__(self, errno_: int | None, strerror: str | None):
-        super().__init__(strerror)
-        self.errno = errno_
-        self.strerror = strerror
+    """A write to standard output failed (a closed pipe, a full device): its cause is the OSError.
+    Not an OSError itself: click's main would turn a closed pipe (EPIPE) into a bare exit 1."""
 
 
 class _Stdout:
@@ -120,16 +115,17 @@ class _Stdout:
         self._stream = stream
 
     def write(self, text):
-        try:
-            return self._stream.write(text)
-        except OSError as exc:
-            raise StdoutError(exc.errno, exc.strerror) from exc
+        return self._guarded(self._stream.write, text)
 
     def flush(self):
+        return self._guarded(self._stream.flush)
+
+    @staticmethod
+    def _guarded(call, *args):
         try:
-            return self._stream.flush()
+            return call(*args)
         except OSError as exc:
-            raise StdoutError(exc.errno, exc.strerror) from exc
+            raise StdoutError(exc.strerror) from exc
 
     def __getattr__(self, name):
         return getattr(self._stream, name)
@@ -185,9 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         return _interrupted()
     except StdoutError as exc:
         _silence_stdout(stdout)
-        if exc.errno == errno.EPIPE:  # the reader has what it wanted (`| head -1`): not an error
+        if exc.__cause__.errno == errno.EPIPE:  # the reader has what it wanted (`| head -1`): not an error
             return 0
-        click.echo(f"error: standard output: {exc.strerror}; what was printed is incomplete", err=True)
+        click.echo(f"error: standard output: {exc}; what was printed is incomplete", err=True)
         return 2
     except OSError as exc:
         if exc.errno in _MACHINE_ERRNOS and exc.filename is not None:
