@@ -9,16 +9,12 @@
   4xx are not retried (asking again cannot help).
 - Retry-After: N seconds (capped at max_backoff_s) keep that endpoint idle for N s: with other
   endpoints the retry goes to them at once; alone, the client waits the rest of the N s.
-- timeouts: the completion timeout (minutes: long generations) is separate from a short connect
-  timeout and the model-list timeout of `check`, so a server that accepts and never answers is
-  found out in seconds.
-- fan-out: each endpoint has its own bound on requests in flight (`concurrency`); a request
-  goes to the healthy endpoint with the fewest in flight (then the fewest sent, then list order).
-  An endpoint that fails with a connection error or a timeout, or answers 5xx, is taken out of
-  rotation for `cooldown_s` and its requests go to the others; when every endpoint is cooling
-  down, the one back soonest is tried (so one endpoint alone behaves as a plain retrying
-  client). A request that fails everywhere raises EndpointError naming every endpoint it tried
-  and what each answered.
+- timeouts: the completion timeout (minutes) is apart from the short connect and model-list
+  timeouts, so a server that accepts and never answers is found out in seconds.
+- fan-out: each endpoint bounds its requests in flight (`concurrency`); a request goes to the
+  healthy endpoint with the fewest in flight (`_acquire`). An endpoint that times out, cannot be
+  reached or answers 5xx leaves the rotation for `cooldown_s` (alone, it is retried as a plain
+  client). A request that fails everywhere raises EndpointError naming every endpoint it tried.
 - the API key and URL passwords are redacted from every message; what a server may send back is
   bounded (moral_bench.endpoint_guard); a reply that is not a completion is a `bad_response`.
 

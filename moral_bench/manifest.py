@@ -1,11 +1,8 @@
 """The dataset manifest (manifest.json of a dataset folder, schemas/manifest.schema.json): its one reader.
 
-`Manifest` is the typed record of a build manifest: `moral-bench build` (builders/build.py)
-fills it and writes `msgspec.to_builtins` of it, the dataset card reads it. Every reader opens the
-file through `read_manifest`: the dataset reader (moral_bench.dataset.open_dataset, hence score,
-predict, judge and the viewer), `moral-bench verify` and the build's --overwrite check. The
-manifest's SHA-256 is computed here, from the very bytes that were parsed, so results are
-stamped with the hash of what was read.
+`Manifest` is the typed record `moral-bench build` writes; every reader opens the file through
+`read_manifest`, which hashes the very bytes it parsed, so results are stamped with the hash of
+what was read.
 """
 
 from __future__ import annotations
