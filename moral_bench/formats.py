@@ -172,9 +172,12 @@ class Harness(msgspec.Struct, frozen=True):
 
 
 class PredictionsRun(msgspec.Struct, frozen=True):
-    """What produced a predictions file (`<predictions>.run.json`): the run's identity, decoding,
-    device, edge metrics and, for an imported harness run, the harness. `moral_bench.scoring`
-    reads every field but the identity as an edge metric; a hand-written one needs only "schema"."""
+    """What produced a predictions file: the condition (or the reference baseline) and model, the
+    dataset, decoding, device, the edge metrics of the run and, for a run imported from a harness
+    (`moral-bench import-log`), the harness. `moral-bench predict` writes it
+    beside the predictions (baselines/predict.py); `moral_bench.scoring` reads it into the results'
+    run block, every field other than the run's identity becoming an edge metric. A reference
+    baseline's sidecar holds only its identity fields; a hand-written one needs only "schema"."""
 
     schema: str
     baseline: str | Unset = UNSET
