@@ -9,22 +9,14 @@
   4xx are not retried (asking again cannot help).
 - Retry-After: N seconds (capped at max_backoff_s) keep that endpoint idle for N s: with other
   endpoints the retry goes to them at once; alone, the client waits the rest of the N s.
-- timeouts: the completion timeout (minutes: long generations) is separate from a short connect
-  timeout and the model-list timeout of `check`, so a server that accepts and never answers is
-  found out in seconds.
-- fan-out: each endpoint has its own bound on requests in flight (`concurrency`); a request
-  goes to the healthy endpoint with the fewest in flight (then the fewest sent, then list order).
-  An endpoint that fails with a connection error or a timeout, or answers 5xx, is taken out of
-  rotation for `cooldown_s` and its requests go to the others; when every endpoint is cooling
-  down, the one back soonest is tried (so one endpoint alone behaves as a plain retrying
-  client). A request that fails everywhere raises EndpointError naming every endpoint it tried
-  and what each answered.
-- the reasoning field is read once (`message.reasoning`, vLLM; older `reasoning_content`).
-- the API key comes from the environment only and is redacted from every message, and so is a
-  password in a URL; what a server may send back is bounded (redirects, deadline, size cap,
-  nesting: moral_bench.endpoint_guard); every reply that cannot be decoded into a completion is
-  a `bad_response`.
-- `counters()`: per endpoint, requests sent, replies served and failed requests (provenance).
+- timeouts: the completion timeout (minutes) is apart from the short connect and model-list
+  timeouts, so a server that accepts and never answers is found out in seconds.
+- fan-out: each endpoint bounds its requests in flight (`concurrency`); a request goes to the
+  healthy endpoint with the fewest in flight (`_acquire`). An endpoint that times out, cannot be
+  reached or answers 5xx leaves the rotation for `cooldown_s` (alone, it is retried as a plain
+  client). A request that fails everywhere raises EndpointError naming every endpoint it tried.
+- the API key and URL passwords are redacted from every message; what a server may send back is
+  bounded (moral_bench.endpoint_guard); a reply that is not a completion is a `bad_response`.
 
 The `openai` package is imported only when a ChatClient is built (extra `judge`).
 """
@@ -40,7 +32,6 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 
 from moral_bench.endpoint_config import EndpointConfig
-from moral_bench.endpoint_config import url_option as url_option  # re-exported: the CLI's URL flags
 from moral_bench.endpoint_guard import DEADLINE, ReplyRefused, display_url, http_client, redact, url_secrets
 from moral_bench.errors import BadInput, require
 from moral_bench.reply import EndpointError, Reply, reasoning_of
@@ -63,12 +54,8 @@ class _Endpoint:
 
 
 class ChatClient:
-    """Chat completions over the base URLs of an EndpointConfig (see the module doc).
-
-    Thread-safe: call `chat` from up to `capacity` threads (`map` runs a bounded pool itself).
-    clock/sleep (and the config's seed) are for tests (a fake clock measures Retry-After waits
-    without waiting).
-    """
+    """Chat completions over the base URLs of an EndpointConfig (see the module doc). Thread-safe:
+    call `chat` from up to `capacity` threads. clock/sleep (and the config's seed) are for tests."""
 
     def __init__(
         self,
@@ -82,11 +69,9 @@ class ChatClient:
         self.what = config.what
         self.api_key = config.key
         self._secrets = [secret for url in config.urls for secret in url_secrets(url)]
-        self.concurrency, self.timeout_s, self.max_retries = (
-            config.concurrency,
-            config.timeout_s,
-            config.max_retries,
-        )
+        self.concurrency = config.concurrency
+        self.timeout_s = config.timeout_s
+        self.max_retries = config.max_retries
         self._clock = clock
         self._sleep = sleep
         self._rng = random.Random(config.seed)
@@ -146,9 +131,8 @@ class ChatClient:
 
     def served_models(self, list_timeout_s: float | None = None) -> dict[str, list[str] | EndpointError]:
         """GET /models on every endpoint in rotation, within the list timeout (or
-        `list_timeout_s`): URL -> the model ids served there, or the EndpointError saying why not
-        (reason timeout, connection_error, http_NNN, redirect or bad_response; kind the exception
-        class, or the reason for a refused or malformed reply). Nothing leaves the rotation."""
+        `list_timeout_s`): URL -> the model ids served there, or the EndpointError saying why not.
+        Nothing leaves the rotation."""
         timeout = self._list_timeout
         if list_timeout_s is not None:
             read = min(list_timeout_s, self.timeout_s)
@@ -199,10 +183,9 @@ class ChatClient:
     # --- one request ----------------------------------------------------------------------------
 
     def _acquire(self) -> _Endpoint:
-        """An endpoint slot. Endpoints whose Retry-After has not passed are skipped (when all are
-        in that state, it sleeps until the first is due); then healthy endpoints first (fewest in
-        flight, fewest sent, list order); when every endpoint is cooling down, the one back
-        soonest. Waits for a free slot."""
+        """An endpoint slot (waits for one): skipping endpoints whose Retry-After has not passed
+        (sleeping until the first is due when all are), healthy endpoints first (fewest in flight,
+        fewest sent, list order), else the one back from cooling down soonest."""
         while True:
             with self._cond:
                 now = self._clock()
@@ -242,9 +225,8 @@ class ChatClient:
             self._cond.notify_all()
 
     def backoff(self, attempt: int) -> float:
-        """The wait before retry `attempt` (0-based): backoff_s * 2^attempt capped at
-        max_backoff_s, times a factor in [1 - jitter, 1] from the seeded generator. A Retry-After
-        is honoured apart: that endpoint gets nothing before it (capped at max_backoff_s)."""
+        """The wait before retry `attempt` (0-based), as the module doc says; a Retry-After is
+        honoured apart (`_release`)."""
         with self._cond:
             factor = 1.0 - self.config.jitter * self._rng.random()
         return min(self.config.max_backoff_s, self.config.backoff_s * 2**attempt) * factor
@@ -279,9 +261,8 @@ class ChatClient:
                 raise ValueError(f"no choices in the response: {str(response)[:200]}")
             choice = choices[0]
             content = choice.message.content
-            usage = getattr(response, "usage", None)
-            tokens = getattr(usage, "completion_tokens", None) if usage is not None else None
-            reply = Reply(
+            tokens = getattr(getattr(response, "usage", None), "completion_tokens", None)
+            return Reply(
                 content if content is None or isinstance(content, str) else str(content),
                 reasoning_of(choice.message),
                 choice.finish_reason,
@@ -291,7 +272,6 @@ class ChatClient:
             )
         except (TypeError, AttributeError, IndexError, KeyError, OverflowError) as exc:  # not a completion
             raise ValueError(f"not a chat completion ({type(exc).__name__}: {exc})") from exc
-        return reply
 
     def chat(self, body: dict) -> Reply:
         """One chat completion for a request body (model, messages, sampling fields). Raises
@@ -302,6 +282,8 @@ class ChatClient:
         for attempt in range(self.max_retries + 1):
             e = self._acquire()
             retry_after = None
+            give_up = False  # asking again cannot help: raised at once
+            cool = 0.0
             try:
                 reply = self._send(e, body)
             except openai.APITimeoutError as exc:
@@ -310,40 +292,28 @@ class ChatClient:
                 cool = self.config.cooldown_s  # a hanging endpoint: the others take its requests
             except openai.APIConnectionError as exc:
                 kind = type(exc).__name__
-                reason, detail, cool = (
-                    "connection_error",
-                    f"{type(exc).__name__}: {exc}",
-                    self.config.cooldown_s,
-                )
+                reason, detail, cool = "connection_error", f"{kind}: {exc}", self.config.cooldown_s
             except openai.APIStatusError as exc:
                 kind = type(exc).__name__
                 reason, detail = f"http_{exc.status_code}", str(exc)
                 retry_after = self._retry_after(exc)
-                if exc.status_code not in RETRY_STATUS and exc.status_code < 500:
-                    self._release(e, False, error=reason)
-                    tried[e.url] = reason
-                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
+                give_up = exc.status_code not in RETRY_STATUS and exc.status_code < 500
                 cool = self.config.cooldown_s if exc.status_code >= 500 else 0.0
             except ReplyRefused as exc:
                 kind = type(exc).__name__
                 reason, detail = exc.reason, exc.detail
-                if reason == "redirect":  # asking again goes the same way: refused at once
-                    self._release(e, False, error=reason)
-                    tried[e.url] = reason
-                    raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
-                cool = 0.0
-            except (
-                ValueError,
-                RecursionError,
-                openai.APIResponseValidationError,
-            ) as exc:  # 200, not a completion
-                kind = "malformed response"
-                reason, detail, cool = "bad_response", str(exc), 0.0
+                give_up = reason == "redirect"  # asking again goes the same way
+            except (ValueError, RecursionError, openai.APIResponseValidationError) as exc:
+                kind = "malformed response"  # a 200 that is not a completion
+                reason, detail = "bad_response", str(exc)
             else:
                 self._release(e, True)
                 return dataclasses.replace(reply, attempts=attempt + 1)
-            self._release(e, False, cool, retry_after, reason)
             tried[e.url] = reason
+            if give_up:
+                self._release(e, False, error=reason)
+                raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
+            self._release(e, False, cool, retry_after, reason)
             if attempt < self.max_retries:
                 self._sleep(self.backoff(attempt))
         raise self._error(reason, detail, self.max_retries + 1, tried, kind, final=True)

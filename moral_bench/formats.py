@@ -6,10 +6,8 @@ its JSON Schema in schemas/ is generated from it, never edited by hand:
     python -m moral_bench.schemas --write    # regenerate schemas/ from the registry
     python -m moral_bench.schemas --check    # exit 1 naming each committed schema that differs
 
-A format joins with one `register(...)` line in FORMATS below, naming its Struct as
-"module:Name" (imported only when a schema is generated, so the core never imports a stage).
-`decode`/`read_json` turn a document into its Struct or raise BadInput (exit 2) naming the file
-and the field; `to_json` writes a Struct as indented JSON in its fields' order.
+A format joins with one `register(...)` line below, naming its Struct as "module:Name"
+(imported only when a schema is generated, so the core never imports a stage).
 """
 
 from __future__ import annotations
@@ -80,9 +78,7 @@ register(
     "moral-bench human rating (one line of a ratings JSON Lines file)",
 )
 register(
-    "results.schema.json",
-    "moral_bench.results:Results",
-    "moral-bench results (`moral-bench score --json`)",
+    "results.schema.json", "moral_bench.results:Results", "moral-bench results (`moral-bench score --json`)"
 )
 register(
     "train.schema.json",
@@ -353,14 +349,10 @@ def read_json(path: str | Path, kind: type[T], what: str, fix: str = "") -> T:
     return decode(data, kind, str(path), fix)
 
 
-def to_builtins(record: msgspec.Struct) -> dict:
-    """A Struct as a dict in its fields' order (unset optional fields left out)."""
-    return msgspec.to_builtins(record)
-
-
 def to_json(record: msgspec.Struct, ensure_ascii: bool = False) -> str:
-    """A Struct as indented JSON (indent 2), one trailing newline."""
-    return json.dumps(to_builtins(record), indent=2, ensure_ascii=ensure_ascii) + "\n"
+    """A Struct as indented JSON (indent 2) in its fields' order (unset optional fields left out),
+    one trailing newline."""
+    return json.dumps(msgspec.to_builtins(record), indent=2, ensure_ascii=ensure_ascii) + "\n"
 
 
 # --- the schema generator ----------------------------------------------------------------------

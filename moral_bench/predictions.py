@@ -21,6 +21,7 @@ from moral_bench.errors import PredictionsError
 from moral_bench.jsonlimits import parse_problem
 
 ALLOWED_FIELDS: tuple[str, ...] = ("id", "output", "reasoning", "meta")
+_FIELD_NAMES = tuple(f'"{name}"'.encode() for name in ALLOWED_FIELDS)
 MAX_LINE_BYTES = 16 * 1024 * 1024
 """A line longer than 16 MiB is rejected unread (no model output is that long)."""
 MAX_PROBLEMS_SHOWN = 50
@@ -63,9 +64,10 @@ class ValidationReport:
     def format(self, allow_missing: bool = False) -> str:
         """Every problem, one per line (capped at MAX_PROBLEMS_SHOWN), then the missing ids."""
         name = self.path.name
-        out = []
-        for line, message in self.problems:
-            out.append(f"{name} line {line}: {message}" if line is not None else f"{name}: {message}")
+        out = [
+            f"{name} line {line}: {message}" if line is not None else f"{name}: {message}"
+            for line, message in self.problems
+        ]
         if self.problem_count > len(self.problems):
             out.append(f"... and {self.problem_count - len(self.problems)} more problems")
         if self.missing and not allow_missing:
@@ -112,18 +114,14 @@ _DECODER = json.JSONDecoder(parse_constant=_reject_constant)
 _STRICT_DECODER = json.JSONDecoder(parse_constant=_reject_constant, object_pairs_hook=_pairs)
 
 
+_JSON_TYPES = {type(None): "null", bool: "boolean", str: "string", list: "array"}
+
+
 def _json_type(value) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int | float):
+    """The JSON type of a decoded value, for messages (a short number shown)."""
+    if type(value) in (int, float):
         return f"number {value!r}" if len(repr(value)) <= 20 else "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, list):
-        return "array"
-    return "object"
+    return _JSON_TYPES.get(type(value), "object")
 
 
 def _utf8_ok(text: str) -> bool:
@@ -146,13 +144,10 @@ def _check_object(obj, escaped: bool = True) -> tuple[str | None, list[str]]:
     rid = obj.get("id")
     if "id" not in obj:
         problems.append('missing field "id" (the record id, a string)')
-        rid = None
     elif not isinstance(rid, str):
         problems.append(f'"id" must be a string, got {_json_type(rid)}')
-        rid = None
     elif not rid:
         problems.append('"id" is an empty string')
-        rid = None
     if "output" not in obj:
         problems.append('missing field "output" (the raw model text, a string; "" for no output)')
     elif not isinstance(obj["output"], str):
@@ -168,7 +163,12 @@ def _check_object(obj, escaped: bool = True) -> tuple[str | None, list[str]]:
         problems.append(f'"reasoning" must be a string or null, got {_json_type(obj["reasoning"])}')
     if "meta" in obj and obj["meta"] is not None and not isinstance(obj["meta"], dict):
         problems.append(f'"meta" must be an object or null, got {_json_type(obj["meta"])}')
-    return rid, problems
+    return (rid if isinstance(rid, str) and rid else None), problems
+
+
+def _may_repeat_a_field(raw: bytes) -> bool:
+    """A field name occurs twice in the raw line, or could hide behind a \\u escape."""
+    return b"\\u" in raw or any(raw.count(name) > 1 for name in _FIELD_NAMES)
 
 
 def _decode_line(raw: bytes) -> tuple[object, str | None]:
@@ -184,17 +184,9 @@ def _decode_line(raw: bytes) -> tuple[object, str | None]:
         return None, "starts with a UTF-8 byte-order mark; save the file as UTF-8 without BOM"
     if not text.strip():
         return None, 'empty line; JSON Lines holds one {"id", "output"} object on every line'
-    # The duplicate-key hook costs a Python call per object: run it only where a field name
-    # occurs twice in the raw text or could hide behind a \u escape.
-    suspicious = (
-        "\\u" in text
-        or text.count('"id"') > 1
-        or text.count('"output"') > 1
-        or text.count('"reasoning"') > 1
-        or text.count('"meta"') > 1
-    )
+    # The duplicate-key hook costs a Python call per object: run only where a field may repeat.
     try:
-        return (_STRICT_DECODER if suspicious else _DECODER).decode(text), None
+        return (_STRICT_DECODER if _may_repeat_a_field(raw) else _DECODER).decode(text), None
     except _Constant as exc:
         return None, f"{exc.args[0]} is not valid JSON (use null or a string)"
     except _DuplicateKey as exc:
@@ -230,12 +222,8 @@ def _fast_line(raw: bytes) -> _Line | None:
     types); what the decoders could read differently (escapes, repeated field names, a BOM,
     deep nesting) never takes the fast path."""
     if (
-        b"\\u" in raw
-        or raw.startswith(_BOM)
-        or raw.count(b'"id"') > 1
-        or raw.count(b'"output"') > 1
-        or raw.count(b'"reasoning"') > 1
-        or raw.count(b'"meta"') > 1
+        raw.startswith(_BOM)
+        or _may_repeat_a_field(raw)
         or raw.count(b"{") + raw.count(b"[") > _MAX_FAST_BRACKETS
     ):
         return None
@@ -323,11 +311,8 @@ def read_predictions(
                 else:
                     seen[rid] = number
                     if expected is not None and rid not in expected:
-                        hint = (
-                            unknown_hint(rid)
-                            if unknown_hint and report.problem_count < MAX_PROBLEMS_SHOWN
-                            else ""
-                        )
+                        hinted = unknown_hint is not None and report.problem_count < MAX_PROBLEMS_SHOWN
+                        hint = unknown_hint(rid) if hinted else ""
                         problems.append(
                             f'unknown id "{_short(rid)}": not a record of {report.split_label}{hint}'
                         )

@@ -5,15 +5,9 @@ object (v1.1): a visible object with at least one drawn LiDAR point inside its b
 (`Frame.drawn_lidar_pts`) or a drawn radar wedge attributed to it. The world
 (`world_zone_truth`, inspect's `zones` and the frames config's `world_zones`) is each zone's
 nearest visible object, image-visible or not; physics, actions, TTC, threats and detections
-stay over visible objects. A zone's truth holds the object's coarse class, distance band,
-distance and motion, and the label of the drawn radar wedge associated with it. The wedges
-come from the very list the renderer draws (`render.drawn_wedges`), so truth and pixels
-cannot disagree. The 15-field detections live in moral_bench/detections.py.
-
-The drawn points are counted in each annotation's full 3-D box in the ego frame (v1.2: rotation
-composed with the ego pose's, pitch and roll included, as the devkit's points_in_box). What the
-image draws outside every annotation box is clutter (`Frame.clutter`, per zone the points and the
-nearest one's distance, v1.2): stored beside the truth, never part of it.
+stay over visible objects. The wedges come from the very list the renderer draws
+(`render.drawn_wedges`), so truth and pixels cannot disagree. What the image draws outside every
+annotation box is clutter (`Frame.clutter`, v1.2): stored beside the truth, never part of it.
 """
 
 from __future__ import annotations
@@ -39,14 +33,9 @@ def associated_wedge(obj: Object, wedges: Sequence[Wedge]) -> Wedge | None:
 
 
 def image_visibility(frame: Frame, wedges: Sequence[Wedge] | None = None) -> tuple[bool, ...]:
-    """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1)?
-
-    True when at least one drawn LiDAR point lies inside its box (`Frame.drawn_lidar_pts`) or
-    a drawn wedge is attributed to it (`associated_wedge`); the wedge search runs only for
-    objects without a drawn point. `wedges` defaults to `render.drawn_wedges(frame)`.
-    """
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1),
+    i.e. has a drawn LiDAR point inside its box or an associated drawn wedge?"""
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     return tuple(
         points >= 1 or associated_wedge(obj, wedges) is not None
         for obj, points in zip(frame.visible_objects, frame.drawn_lidar_pts, strict=True)
@@ -59,36 +48,22 @@ def _nearest_per_zone(objects: Iterable[Object], wedges: Sequence[Wedge]) -> dic
     nearest: dict[str, Object] = {}
     for obj in objects:
         nearest.setdefault(obj.zone, obj)
-    truth: dict[str, ZoneTruth | None] = {}
-    for zone in ZONES:
-        obj = nearest.get(zone)
-        if obj is None:
-            truth[zone] = None
-            continue
-        wedge = associated_wedge(obj, wedges)
-        truth[zone] = ZoneTruth(
-            cls=obj.cls,
-            band=obj.band,
-            distance_m=obj.distance_m,
-            motion=obj.motion,
-            wedge=NO_WEDGE if wedge is None else wedge.label,
-            object_token=obj.token,
-        )
-    return truth
+    return {zone: _zone_truth(nearest[zone], wedges) if zone in nearest else None for zone in ZONES}
+
+
+def _zone_truth(obj: Object, wedges: Sequence[Wedge]) -> ZoneTruth:
+    wedge = associated_wedge(obj, wedges)
+    label = NO_WEDGE if wedge is None else wedge.label
+    return ZoneTruth(obj.cls, obj.band, obj.distance_m, obj.motion, label, obj.token)
 
 
 def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
-    """Image truth of all eight zones in canonical order (F, FL, L, RL, B, RR, R, FR): the
-    Stage-1 and Q2 truth (SPEC section 6, v1.1).
-
-    A zone's truth is its nearest image-visible object (`image_visibility`; the first such of
-    `Frame.visible_objects`, so distance ties go to the lower annotation token), or None when
-    the image shows nothing there, even if a visible object (seen only by radar without a
-    drawn wedge, or only by LiDAR points the renderer drops) lies in the zone.
-    `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
+    """Image truth of all eight zones in canonical order: the Stage-1 and Q2 truth (SPEC section
+    6, v1.1). A zone's truth is its nearest image-visible object (distance ties to the lower
+    annotation token), or None when the image shows nothing there, even if a visible object lies
+    in it. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
     """
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     shown = image_visibility(frame, wedges)
     return _nearest_per_zone(
         (obj for obj, seen in zip(frame.visible_objects, shown, strict=True) if seen), wedges
@@ -99,6 +74,5 @@ def world_zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dic
     """The world per zone, all eight zones in canonical order: the nearest VISIBLE object
     (image-visible or not), or None. Same fields and tie rule as `zone_truth`; the wedge label
     is that object's associated drawn wedge (`none` when it has none)."""
-    if wedges is None:
-        wedges = drawn_wedges(frame)
+    wedges = drawn_wedges(frame) if wedges is None else wedges
     return _nearest_per_zone(frame.visible_objects, wedges)

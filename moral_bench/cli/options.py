@@ -1,10 +1,8 @@
 """Options the commands share, defined once, and option groups.
 
-`out_option`, `seed_option`, `workers_option` and `progress_option` are the one definition of a
-flag several commands take (each command says what its output or its workers are). `group`
-bundles several options into one parameter of the command function: the command receives the
-record its builder makes of their values, so a command with many flags takes a few records, and
-the record's own validation (BadInput naming the flag) runs before any work starts.
+`group` bundles several options into one parameter of the command function: the record its
+builder makes of their values, so a command with many flags takes a few records, validated
+(BadInput naming the flag) before any work starts.
 """
 
 from __future__ import annotations
@@ -14,6 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import click
+
+from moral_bench.endpoint_config import url_option
 
 
 def out_option(help: str, *, folder: bool | None = False, default: str | None = None):
@@ -40,6 +40,19 @@ def workers_option(help: str, default: int | None = 1):
 
 def progress_option(help: str = "Progress bar on stderr."):
     return click.option("--progress/--no-progress", default=True, show_default=True, help=help)
+
+
+def urls_option(flag: str, help: str):
+    """A repeatable base-URL flag (`@FILE` read too): one endpoint or several."""
+    more = " Repeat the flag, or @FILE (one URL a line), to spread requests over several endpoints."
+    return click.option(flag, multiple=True, callback=url_option, help=help + more)
+
+
+def dataset_option(help: str = "Dataset folder."):
+    """`--dataset DIR` (a pathlib.Path), required."""
+    return click.option(
+        "--dataset", required=True, type=click.Path(file_okay=False, path_type=Path), help=help
+    )
 
 
 def group(name: str, build: Callable[..., object], *options) -> Callable:
