@@ -581,7 +581,8 @@ def test_card_states_eval_shortfalls_and_rejections():
     records = {qt: 4 for qt in spec.QUESTION_TYPES} | {"threat_ranking": 2, "decision": 3}
     chosen = dict(records, decision=4)  # one decision answer rejected; threat_ranking: only 2 exist
     mix = {
-        qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1} for qt in stage2_select.STRATIFIED_TYPES
+        qt: {"MAINTAIN": 1, "MONITOR": 1, "BRAKE": 1, "EMERGENCY_BRAKE": 1}
+        for qt in stage2_select.STRATIFIED_TYPES
     }
     mix["decision"]["EMERGENCY_BRAKE"] = 0
     target = {qt: dict.fromkeys(spec.ACTIONS, 1) for qt in stage2_select.STRATIFIED_TYPES}

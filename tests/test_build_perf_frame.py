@@ -99,7 +99,8 @@ def _associated_wedge_old(obj, wedges):
 
 def _speed_facts_old(frame, speed_mps):
     return tuple(
-        stage2_facts._facts(o, f"obj_{i:02d}", o.at_speed(speed_mps)) for i, o in enumerate(frame.visible_objects)
+        stage2_facts._facts(o, f"obj_{i:02d}", o.at_speed(speed_mps))
+        for i, o in enumerate(frame.visible_objects)
     )
 
 

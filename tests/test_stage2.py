@@ -441,7 +441,9 @@ def test_balance_other_types_from_the_least_used_frames():
         uses = Counter(q.sample_token for qs in kept.values() for q in qs)
         assert sorted(uses.values()) == [2, 2, 2, 3]
         # approach_rate n = 4: one per frame that has one (F0, F1, F2), then one repeat of F0 or F1
-        four = Counter(q.sample_token for q in _by_type(stage2_select.balance(keys, 4, seed))["approach_rate"])
+        four = Counter(
+            q.sample_token for q in _by_type(stage2_select.balance(keys, 4, seed))["approach_rate"]
+        )
         assert sorted(four.values()) == [1, 1, 2] and four["F2"] == 1 and "F3" not in four
 
 
@@ -550,7 +552,8 @@ def test_even_mix_targets():
     with pytest.raises(BadInput, match="--action-mix must be one of paper, even, got 'skewed'"):
         stage2_select.target_actions("skewed", 4)
     assert (
-        stage2_select.mix_of("decision", "paper") == "paper" and stage2_select.mix_of("counterfactual", "paper") == "even"
+        stage2_select.mix_of("decision", "paper") == "paper"
+        and stage2_select.mix_of("counterfactual", "paper") == "even"
     )
 
 

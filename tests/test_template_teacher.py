@@ -109,7 +109,11 @@ def test_edge_frames_are_accepted():
 
 
 def test_distance_and_speed_rounding():
-    assert stage2_facts.half_grid(2.25) == 2.5 and stage2_facts.half_grid(-2.25) == -2.5 and stage2_facts.half_grid(2.24) == 2.0
+    assert (
+        stage2_facts.half_grid(2.25) == 2.5
+        and stage2_facts.half_grid(-2.25) == -2.5
+        and stage2_facts.half_grid(2.24) == 2.0
+    )
     assert stage2_facts.shown_distance(9.8, "5-10m") == 9.5  # 10.0 would be the next band
     assert stage2_facts.shown_distance(10.1, "10-20m") == 10.0
     assert stage2_facts.shown_distance(4.9, "0-5m") == 4.5
