@@ -407,11 +407,9 @@ def table_safety(store: Store, paper: Paper) -> Table:
 
 
 def _edge(run: Run, metric: str) -> tuple[Any, Any, str]:
-    edge = run.edge or {}
-    if "/" in metric:
-        outer, inner = metric.split("/", 1)
-        return (edge.get(outer) or {}).get(inner), None, ""
-    return edge.get(metric), None, ""
+    outer, _, inner = metric.partition("/")
+    value = (run.edge or {}).get(outer)
+    return ((value or {}).get(inner) if inner else value), None, ""
 
 
 def _device(run: Run) -> Cell:

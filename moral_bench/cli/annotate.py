@@ -21,20 +21,18 @@ from moral_bench.judges.annotate import DEFAULT_PER_CELL, DEFAULT_PORT, DEFAULT_
 )
 @out_option("Ratings JSON Lines (appended).")
 @click.option("--rater", required=True, help="The rater's name, written with every rating.")
-@click.option("--split", default="test", show_default=True)
+@click.option("--split", default="test")
 @click.option(
     "--per-cell",
     type=click.IntRange(min=1),
     default=DEFAULT_PER_CELL,
-    show_default=True,
     help="Records per question type (each rated under every condition).",
 )
-@click.option("--seed", type=int, default=DEFAULT_SAMPLE_SEED, show_default=True, help="Sample seed.")
+@click.option("--seed", type=int, default=DEFAULT_SAMPLE_SEED, help="Sample seed.")
 @click.option(
     "--port",
     type=click.IntRange(0, 65535),
     default=DEFAULT_PORT,
-    show_default=True,
     help="Port on 127.0.0.1 (0: any free).",
 )
 def command(dataset, prediction_specs, out, rater, split, per_cell, seed, port):

@@ -31,7 +31,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
     "--frames",
     type=click.IntRange(min=1),
     default=DEFAULT_FRAMES,
-    show_default=True,
     help="Keyframes to keep (top K by quality).",
 )
 @group(
@@ -41,7 +40,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         "--teacher",
         type=click.Choice(["template", "openai"]),
         default="template",
-        show_default=True,
         help="Stage-2 teacher: rule-based template, or an OpenAI-compatible endpoint.",
     ),
     urls_option("--teacher-url", "OpenAI-compatible base URL (with --teacher openai)."),
@@ -55,7 +53,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
     click.option(
         "--dataset-version",
         default=DATASET_VERSION,
-        show_default=True,
         help="Semantic version of the dataset.",
     ),
     click.option(
@@ -68,7 +65,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         "--action-mix",
         type=click.Choice(ACTION_MIXES),
         default=DEFAULT_ACTION_MIX,
-        show_default=True,
         help="Truth-action mix of the validation/test decision (Q5) records: paper (the paper's 161 "
         "EMERGENCY_BRAKE of 288, the rest even) or even (all four actions evenly, v1.1). "
         "Counterfactual (Q8) records are always even.",
@@ -97,7 +93,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         "--engine",
         type=click.Choice(["local", "ray"]),
         default="local",
-        show_default=True,
         help="Per-frame work in local processes, or on Ray Data (pip install 'moral-bench[ray]'); same bytes.",
     ),
     click.option(
@@ -110,7 +105,6 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
         "--reader",
         type=click.Choice(["index", "devkit"]),
         default="index",
-        show_default=True,
         help="How the build's processes read the source tables: the memory-mapped source index (no "
         "process loads the devkit: trainval in under 1 GB a worker) or the devkit, the reference; same bytes.",
     ),

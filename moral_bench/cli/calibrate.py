@@ -40,8 +40,8 @@ from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 @click.option(
     "--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), help="Write the report JSON."
 )
-@click.option("--samples", type=click.IntRange(min=1), default=BOOTSTRAP_SAMPLES, show_default=True)
-@click.option("--seed", type=int, default=BOOTSTRAP_SEED, show_default=True)
+@click.option("--samples", type=click.IntRange(min=1), default=BOOTSTRAP_SAMPLES)
+@click.option("--seed", type=int, default=BOOTSTRAP_SEED)
 def command(
     verdict_specs: tuple[str, ...],
     human_specs: tuple[str, ...],

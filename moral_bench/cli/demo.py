@@ -9,8 +9,8 @@ from moral_bench.cli.options import out_option, progress_option, seed_option, wo
 
 @click.command("demo")
 @out_option("Folder of everything the demo writes.", folder=True, default="demo-out")
-@click.option("--scenes", type=click.IntRange(min=3), default=5, show_default=True, help="Synthetic scenes.")
-@click.option("--samples-per-scene", type=click.IntRange(min=2), default=8, show_default=True)
+@click.option("--scenes", type=click.IntRange(min=3), default=5, help="Synthetic scenes.")
+@click.option("--samples-per-scene", type=click.IntRange(min=2), default=8)
 @seed_option()
 @workers_option("Build processes.", default=2)
 @progress_option("Progress bars on stderr.")

@@ -52,11 +52,9 @@ def print_judge_summary(block: dict, report, console=None) -> None:
 @click.command(name="judge")
 @click.argument("predictions", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @dataset_option()
-@click.option(
-    "--config", default="stage2", show_default=True, help="Config to judge (the rubric covers stage2)."
-)
-@click.option("--split", default="test", show_default=True)
-@click.option("--backend", type=click.Choice(BACKENDS), default="openai", show_default=True)
+@click.option("--config", default="stage2", help="Config to judge (the rubric covers stage2).")
+@click.option("--split", default="test")
+@click.option("--backend", type=click.Choice(BACKENDS), default="openai")
 @group(
     "endpoint",
     dict,
@@ -64,7 +62,6 @@ def print_judge_summary(block: dict, report, console=None) -> None:
     click.option(
         "--judge-model",
         default=DEFAULT_JUDGE_MODEL,
-        show_default=True,
         help="Served model id (openai), or a local checkpoint folder (transformers).",
     ),
     click.option(
@@ -77,7 +74,6 @@ def print_judge_summary(block: dict, report, console=None) -> None:
         "--concurrency",
         type=click.IntRange(min=1),
         default=8,
-        show_default=True,
         help="Requests in flight per endpoint.",
     ),
     click.option(
@@ -85,27 +81,22 @@ def print_judge_summary(block: dict, report, console=None) -> None:
         "timeout_s",
         type=click.FloatRange(min=0, min_open=True),
         default=600.0,
-        show_default=True,
         help="Per-request timeout in seconds (a thinking judge can take minutes).",
     ),
     click.option(
         "--retries",
         type=click.IntRange(min=0),
         default=4,
-        show_default=True,
         help="Retries on 429/5xx/timeouts.",
     ),
 )
 @group(
     "sampling",
     dict,
-    click.option(
-        "--max-tokens", type=click.IntRange(min=1), default=8192, show_default=True, help="Thinking included."
-    ),
+    click.option("--max-tokens", type=click.IntRange(min=1), default=8192, help="Thinking included."),
     click.option(
         "--thinking/--no-thinking",
         default=True,
-        show_default=True,
         help="Judge thinking (chat_template_kwargs).",
     ),
 )

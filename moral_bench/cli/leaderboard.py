@@ -13,7 +13,7 @@ from moral_bench.cli.options import out_option
 @click.argument("results", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @out_option("Output folder.", folder=True)
 @click.option("--no-paper", is_flag=True, help="Leave out the paper's reference rows (measured rows only).")
-@click.option("--title", default="moral-bench leaderboard", show_default=True, help="Page title.")
+@click.option("--title", default="moral-bench leaderboard", help="Page title.")
 def command(results, out, no_paper, title):
     """Render RESULTS (folders of results JSON from `moral-bench score --json`, calibration JSON
     from `moral-bench calibrate --json`, or single files) into OUT: tables.md, tables.tex

@@ -18,12 +18,11 @@ from moral_bench.cli.options import out_option
     help="stage1, stage2, stage2-temporal or any variant config the dataset holds; repeat for several tasks. "
     "Default: stage1 and stage2.",
 )
-@click.option("--split", default="test", show_default=True)
+@click.option("--split", default="test")
 @click.option(
     "--condition",
     type=click.Choice(["A", "B", "C", "D"], case_sensitive=False),
     default="B",
-    show_default=True,
     help="The inputs, as predict --condition: A the six cameras, B/C/D BEV + CAM_FRONT + telemetry.",
 )
 def command(dataset, out, configs, split, condition):

@@ -27,7 +27,7 @@ def out_option(help: str, *, folder: bool | None = False, default: str | None = 
 
 
 def seed_option(help: str = "Seed: same seed, same bytes.", default: int = 0):
-    return click.option("--seed", type=click.IntRange(min=0), default=default, show_default=True, help=help)
+    return click.option("--seed", type=click.IntRange(min=0), default=default, help=help)
 
 
 def workers_option(help: str, default: int | None = 1):
@@ -39,7 +39,7 @@ def workers_option(help: str, default: int | None = 1):
 
 
 def progress_option(help: str = "Progress bar on stderr."):
-    return click.option("--progress/--no-progress", default=True, show_default=True, help=help)
+    return click.option("--progress/--no-progress", default=True, help=help)
 
 
 def urls_option(flag: str, help: str):

@@ -39,13 +39,11 @@ BASELINES: tuple[str, ...] = (
     click.option(
         "--model", help="Checkpoint folder or hub id (conditions); the served model name for openai."
     ),
-    click.option(
-        "--backend", type=click.Choice(["transformers", "openai"]), default="transformers", show_default=True
-    ),
+    click.option("--backend", type=click.Choice(["transformers", "openai"]), default="transformers"),
     urls_option(
         "--base-url", "OpenAI-compatible endpoint for --backend openai, e.g. http://127.0.0.1:8000/v1."
     ),
-    click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option("--batch-size", type=click.IntRange(min=1), default=1),
     click.option(
         "--max-new-tokens", type=click.IntRange(min=1), help="Default: 256 (stage1), 1024 (stage2)."
     ),
@@ -57,10 +55,9 @@ BASELINES: tuple[str, ...] = (
 @click.option(
     "--config",
     default="stage1",
-    show_default=True,
     help="stage1, stage2, or a variant config (stage1-no_lidar).",
 )
-@click.option("--split", default="test", show_default=True)
+@click.option("--split", default="test")
 @out_option("Predictions JSON Lines to write.")
 def command(baseline, run, dataset, config, split, out):
     """Write predictions for a split: `--baseline NAME` (oracle, blind, pixel-reader, constant:NAME),

@@ -11,10 +11,8 @@ from moral_bench.cli.options import seed_option
 
 @click.command(name="synth")
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--scenes", default=10, show_default=True, type=int, help="Number of scenes.")
-@click.option(
-    "--samples-per-scene", default=20, show_default=True, type=int, help="Keyframes (2 Hz) per scene."
-)
+@click.option("--scenes", default=10, type=int, help="Number of scenes.")
+@click.option("--samples-per-scene", default=20, type=int, help="Keyframes (2 Hz) per scene.")
 @seed_option()
 @click.option(
     "--sweeps",

@@ -21,12 +21,12 @@ from moral_bench.spec import STAGE_CONFIGS
 @group(
     "schedule",
     dict,
-    click.option("--epochs", type=click.IntRange(min=1), default=1, show_default=True),
+    click.option("--epochs", type=click.IntRange(min=1), default=1),
     click.option("--max-steps", type=click.IntRange(min=1), help="Cap on optimiser steps over all epochs."),
     click.option("--lr", type=float, help="Learning rate (default: 2e-4 stage1, 1e-4 stage2; cosine)."),
-    click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True),
-    click.option("--grad-accum", type=click.IntRange(min=1), default=1, show_default=True),
-    click.option("--max-length", type=click.IntRange(min=16), default=4096, show_default=True),
+    click.option("--batch-size", type=click.IntRange(min=1), default=1),
+    click.option("--grad-accum", type=click.IntRange(min=1), default=1),
+    click.option("--max-length", type=click.IntRange(min=16), default=4096),
     click.option(
         "--val-limit", type=click.IntRange(min=1), help="Stage 1: validate each epoch on the first N records."
     ),

@@ -36,7 +36,7 @@ from moral_bench.cli.options import dataset_option, out_option
 @click.option(
     "--version", "source_version", help="Source version folder, e.g. v1.0-trainval (with --dataroot)."
 )
-@click.option("--title", default="moral-bench results viewer", show_default=True, help="Page title.")
+@click.option("--title", default="moral-bench results viewer", help="Page title.")
 def command(results, dataset, out, predictions, verdicts, dataroot, source_version, title):
     """Write a static site over RESULTS (results JSON of one dataset split, from `moral-bench
     score --json`): OUT/index.html lists every record with filters, OUT/r/ holds a page per record
