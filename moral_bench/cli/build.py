@@ -50,11 +50,7 @@ def _teacher(teacher: str, teacher_url, teacher_model) -> tuple[str, dict]:
 @group(
     "evaluation",
     dict,
-    click.option(
-        "--dataset-version",
-        default=DATASET_VERSION,
-        help="Semantic version of the dataset.",
-    ),
+    click.option("--dataset-version", default=DATASET_VERSION, help="Semantic version of the dataset."),
     click.option(
         "--eval-per-type",
         type=int,

@@ -52,11 +52,7 @@ BASELINES: tuple[str, ...] = (
     ),
 )
 @click.option("--dataset", required=True, type=click.Path(file_okay=False), help="The dataset folder.")
-@click.option(
-    "--config",
-    default="stage1",
-    help="stage1, stage2, or a variant config (stage1-no_lidar).",
-)
+@click.option("--config", default="stage1", help="stage1, stage2, or a variant config (stage1-no_lidar).")
 @click.option("--split", default="test")
 @out_option("Predictions JSON Lines to write.")
 def command(baseline, run, dataset, config, split, out):
