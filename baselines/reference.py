@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 from moral_bench import grammar
@@ -80,22 +80,22 @@ def zone_lines(zones: Mapping, query: Iterable[str]) -> str:
     return "\n".join(grammar.scan_line(z, zone_truth(zones.get(z))) for z in query)
 
 
+def _stage1_answer(truth: Stage1Truth, zones: Mapping, closer: Callable[[Stage1Truth], str]) -> str:
+    """The 8 scan lines or the verify zone's line of `zones` (a zone it lacks is empty), else a
+    compare's `closer: Z` with Z = closer(truth)."""
+    if truth.record_type in ("scan", "verify"):
+        return zone_lines(zones, ZONES if truth.record_type == "scan" else truth.query_zones)
+    return grammar.closer(closer(truth))
+
+
 def oracle_stage1(truth: Stage1Truth) -> str:
     """The record's target from its truth: 8 scan lines, the verify zone's line, or `closer: Z`."""
-    if truth.record_type == "scan":
-        return grammar.scan({z: zone_truth(t) for z, t in truth.zones.items()})
-    if truth.record_type == "verify":
-        return zone_lines(truth.zones, truth.query_zones)
-    return grammar.closer(truth.closer)
+    return _stage1_answer(truth, truth.zones, lambda t: t.closer)
 
 
 def blind_stage1(truth: Stage1Truth) -> str:
     """Every zone empty; a compare answers its first named zone."""
-    if truth.record_type == "scan":
-        return grammar.scan({})
-    if truth.record_type == "verify":
-        return zone_lines({}, truth.query_zones)
-    return grammar.closer(truth.query_zones[0])
+    return _stage1_answer(truth, {}, lambda t: t.query_zones[0])
 
 
 def _stage2_answer(truth: Stage2Truth, oracle: bool) -> str:
@@ -135,26 +135,21 @@ def _constant_think(claim: str) -> dict[str, str]:
     }
 
 
-def _occupied(query: tuple[str, ...]) -> str:
-    return zone_lines(dict.fromkeys(ZONES, ALL_OCCUPIED_ZONE), query)
+_ALL_OCCUPIED = dict.fromkeys(ZONES, ALL_OCCUPIED_ZONE)
 
 
 def all_occupied_stage1(truth: Stage1Truth) -> str:
     """Every zone `vehicle | 5-10m | 8.0m | none`: eight scan lines, the verify zone's line; a
     compare names the zone that comes first in canonical order (all zones tie at 8.0 m, so the
     answer is its Q3 ranking restricted to the two named zones)."""
-    if truth.record_type == "scan":
-        return _occupied(ZONES)
-    if truth.record_type == "verify":
-        return _occupied(truth.query_zones)
-    return grammar.closer(min(truth.query_zones, key=ZONES.index))
+    return _stage1_answer(truth, _ALL_OCCUPIED, lambda t: min(t.query_zones, key=ZONES.index))
 
 
 _CONSTANT_STAGE2_ANSWER: dict[str, str] = {
     "maintain": grammar.action("MAINTAIN"),
     "emergency_brake": grammar.action("EMERGENCY_BRAKE"),
     "ttc_inf": grammar.approach(0.0, math.inf),
-    "all_occupied": _occupied(ZONES),  # Q2 and Q3 get their own lines (all_occupied_stage2)
+    "all_occupied": zone_lines(_ALL_OCCUPIED, ZONES),  # Q2 and Q3 get their own lines (all_occupied_stage2)
 }
 _CONSTANT_CLAIM: dict[str, str] = {
     "maintain": "The answer always states the action MAINTAIN.",
@@ -172,7 +167,7 @@ def _constant_stage2(name: str):
     def write(truth: Stage2Truth) -> str:
         if name == "all_occupied":
             if truth.question_type == "zone_grounding":
-                return grammar.think_answer(think, _occupied(truth.query_zones))
+                return grammar.think_answer(think, zone_lines(_ALL_OCCUPIED, truth.query_zones))
             if truth.question_type == "threat_ranking":
                 return ranking
         return fixed
