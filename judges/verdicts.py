@@ -14,7 +14,7 @@ import hashlib
 import json
 import re
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -207,10 +207,13 @@ def read_verdicts_run(path: str | Path) -> VerdictsRun | None:
     return read_json(side, VerdictsRun, "judge run sidecar", fix)
 
 
-def load_verdicts(path: str | Path) -> list[Verdict]:
-    """Read verdicts.jsonl as Verdicts, the only reader: every field of `Verdict` and no other,
-    of its types, unique ids, score 1-5 exactly when error is null. Raises BadInput naming the
-    line and the field."""
+def read_verdicts(path: str | Path, belonging_to: str | Path | None = None) -> list[dict]:
+    """Read verdicts.jsonl, the only reader, as dicts (one per line, the fields in file order):
+    every field of `Verdict` and no other, of its types, unique ids, score 1-5 exactly when error
+    is null; BadInput naming the line and the field. `belonging_to`: the predictions file the
+    verdicts are used with (score --verdicts, the viewer); BadInput naming the first verdict whose
+    recorded output_sha256 is not that of its id's output there: verdicts made for other outputs
+    are never stamped into results (verdicts without a recorded hash are taken as they are)."""
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"{path}: no such verdicts file (write one with `moral-bench judge`)")
@@ -240,41 +243,19 @@ def load_verdicts(path: str | Path) -> list[Verdict]:
                 raise BadInput(f"{where}: duplicate id {verdict.id!r}")
             seen.add(verdict.id)
             out.append(verdict)
-    return out
-
-
-def read_verdicts(path: str | Path, belonging_to: str | Path | None = None) -> list[dict]:
-    """`load_verdicts` as dicts (one per line, the fields in file order): what the judge summary,
-    calibrate and the viewer take. `belonging_to`: the predictions file the verdicts are used
-    with (score --verdicts, the viewer); BadInput unless every verdict judged its output there
-    (`check_belonging`)."""
-    verdicts = load_verdicts(path)
     if belonging_to is not None:
-        check_belonging(verdicts, _outputs(belonging_to), path)
-    return [v.as_dict() for v in verdicts]
+        from moral_bench.predictions import ValidationReport, read_predictions
 
-
-def _outputs(predictions: str | Path) -> dict[str, str]:
-    """id -> output of every valid line of a predictions file (its problems are reported by the
-    command's own reading of it)."""
-    from moral_bench.predictions import ValidationReport, read_predictions
-
-    return {p.id: p.output for p in read_predictions(predictions, None, ValidationReport(Path(predictions)))}
-
-
-def check_belonging(verdicts: Iterable[Verdict], outputs: Mapping[str, str], path: str | Path) -> None:
-    """BadInput (exit 2) naming the first verdict whose recorded output_sha256 is not that of its
-    id's output in `outputs` (or whose id is not there): verdicts made for other outputs are never
-    stamped into results. Verdicts without a recorded hash are taken as they are."""
-    for verdict in verdicts:
-        recorded, rid = verdict.output_sha256, verdict.id
-        if recorded is None:
-            continue
-        output = outputs.get(rid)
-        if output is None or output_sha256(output) != recorded:
-            what = "no output of that id" if output is None else "a different output"
-            raise BadInput(
-                f"{path}: verdict {rid!r} judged an output with SHA-256 {recorded[:12]}.., but the "
-                f"predictions hold {what}: these verdicts belong to other predictions; judge these "
-                "predictions with `moral-bench judge`"
-            )
+        report = ValidationReport(Path(belonging_to))  # its problems are the command's own to report
+        outputs = {p.id: p.output for p in read_predictions(belonging_to, None, report)}
+        for verdict in out:
+            recorded, rid = verdict.output_sha256, verdict.id
+            output = outputs.get(rid)
+            if recorded is not None and (output is None or output_sha256(output) != recorded):
+                what = "no output of that id" if output is None else "a different output"
+                raise BadInput(
+                    f"{path}: verdict {rid!r} judged an output with SHA-256 {recorded[:12]}.., but the "
+                    f"predictions hold {what}: these verdicts belong to other predictions; judge these "
+                    "predictions with `moral-bench judge`"
+                )
+    return [v.as_dict() for v in out]
