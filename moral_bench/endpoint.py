@@ -66,19 +66,13 @@ class ChatClient:
     ):
         self._openai = openai = require("openai", "judge")
         self.config = config
-        self.what = config.what
         self.api_key = config.key
         self._secrets = [secret for url in config.urls for secret in url_secrets(url)]
-        self.concurrency = config.concurrency
-        self.timeout_s = config.timeout_s
-        self.max_retries = config.max_retries
         self._clock = clock
         self._sleep = sleep
         self._rng = random.Random(config.seed)
-        self._timeout = openai.Timeout(self.timeout_s, connect=min(config.connect_timeout_s, self.timeout_s))
-        self._list_timeout = openai.Timeout(
-            min(config.list_timeout_s, self.timeout_s),
-            connect=min(config.connect_timeout_s, config.list_timeout_s),
+        self._timeout = openai.Timeout(
+            config.timeout_s, connect=min(config.connect_timeout_s, config.timeout_s)
         )
         # Retries are ours (counted, logged, Retry-After honoured); the client's own are off.
         self._endpoints = [
@@ -91,7 +85,7 @@ class ChatClient:
                     max_retries=0,
                     http_client=http_client(url, config.max_reply_bytes),
                 ),
-                self.concurrency,
+                config.concurrency,
             )
             for url in config.urls
         ]
@@ -108,7 +102,7 @@ class ChatClient:
     @property
     def capacity(self) -> int:
         """Requests that may be in flight at once over all endpoints."""
-        return self.concurrency * len(self._endpoints)
+        return self.config.concurrency * len(self._endpoints)
 
     @property
     def requests_sent(self) -> int:
@@ -133,10 +127,10 @@ class ChatClient:
         """GET /models on every endpoint in rotation, within the list timeout (or
         `list_timeout_s`): URL -> the model ids served there, or the EndpointError saying why not.
         Nothing leaves the rotation."""
-        timeout = self._list_timeout
-        if list_timeout_s is not None:
-            read = min(list_timeout_s, self.timeout_s)
-            timeout = self._openai.Timeout(read, connect=min(self.config.connect_timeout_s, list_timeout_s))
+        config = self.config
+        list_timeout_s = config.list_timeout_s if list_timeout_s is None else list_timeout_s
+        read = min(list_timeout_s, config.timeout_s)
+        timeout = self._openai.Timeout(read, connect=min(config.connect_timeout_s, list_timeout_s))
         return {e.url: self._list_models(e, timeout) for e in list(self._endpoints)}
 
     def _list_models(self, e: _Endpoint, timeout) -> list[str] | EndpointError:
@@ -170,7 +164,7 @@ class ChatClient:
             if isinstance(ids, EndpointError):
                 problems.append(f"cannot list models at {url} ({ids.kind}: {ids.detail})")
             elif model is not None and model not in ids:
-                problems.append(f"{self.what} model {model!r} is not served at {url}; served: {ids}")
+                problems.append(f"{self.config.what} model {model!r} is not served at {url}; served: {ids}")
             else:
                 served[url] = ids
         self.dropped = [self.redact(p) for p in problems]
@@ -245,7 +239,7 @@ class ChatClient:
         # client.post (the client's documented way to send a raw body) rather than
         # chat.completions.create: create() walks every message part through its TypedDict
         # transform, milliseconds of GIL-bound work per request that cap a concurrent judge.
-        DEADLINE.at = time.monotonic() + self.timeout_s  # the whole request, however it trickles
+        DEADLINE.at = time.monotonic() + self.config.timeout_s  # the whole request, however it trickles
         try:
             response = e.client.post(
                 "/chat/completions",
@@ -279,7 +273,8 @@ class ChatClient:
         openai = self._openai
         tried: dict[str, str] = {}
         reason = detail = kind = ""
-        for attempt in range(self.max_retries + 1):
+        max_retries = self.config.max_retries
+        for attempt in range(max_retries + 1):
             e = self._acquire()
             retry_after = None
             give_up = False  # asking again cannot help: raised at once
@@ -288,7 +283,7 @@ class ChatClient:
                 reply = self._send(e, body)
             except openai.APITimeoutError as exc:
                 kind = type(exc).__name__
-                reason, detail = "timeout", f"no reply within {self.timeout_s:g} s ({exc})"
+                reason, detail = "timeout", f"no reply within {self.config.timeout_s:g} s ({exc})"
                 cool = self.config.cooldown_s  # a hanging endpoint: the others take its requests
             except openai.APIConnectionError as exc:
                 kind = type(exc).__name__
@@ -314,9 +309,9 @@ class ChatClient:
                 self._release(e, False, error=reason)
                 raise self._error(reason, detail, attempt + 1, tried, kind, final=False) from None
             self._release(e, False, cool, retry_after, reason)
-            if attempt < self.max_retries:
+            if attempt < max_retries:
                 self._sleep(self.backoff(attempt))
-        raise self._error(reason, detail, self.max_retries + 1, tried, kind, final=True)
+        raise self._error(reason, detail, max_retries + 1, tried, kind, final=True)
 
     def _error(self, reason: str, detail: str, attempts: int, tried: dict[str, str], kind: str, final: bool):
         where = ", ".join(f"{url} ({why})" for url, why in tried.items())
