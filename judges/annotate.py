@@ -109,10 +109,7 @@ def split_spec(spec: str) -> tuple[str | None, Path]:
 
 
 def stratified_sample(
-    ids_by_condition: Mapping[str, Sequence[str]],
-    question_types: Mapping[str, str],
-    per_cell: int,
-    seed: int,
+    ids_by_condition: Mapping[str, Sequence[str]], question_types: Mapping[str, str], per_cell: int, seed: int
 ) -> list[Item]:
     """Per question type, `per_cell` ids drawn (seeded) from the ids every condition holds, each
     paired with every condition; shuffled with the same seed. Deterministic in its inputs."""

@@ -158,11 +158,7 @@ def iter_judge_records(
         if frame is None:
             raise DatasetError(f"record {row['id']}: frame {row['frame_id']!r} is not in the frames config")
         question = {k: row[k] for k in _QUESTION_TRUTH if k in row and row[k] is not None}
-        truth = {
-            "telemetry": _clean(row["telemetry"]),
-            "question_truth": _clean(question),
-            **frame,
-        }
+        truth = {"telemetry": _clean(row["telemetry"]), "question_truth": _clean(question), **frame}
         yield JudgeRecord(
             id=row["id"],
             question_type=row["question_type"],

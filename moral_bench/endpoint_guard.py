@@ -94,43 +94,33 @@ def _left(what: str):
     return left
 
 
-class _DeadlineStream:
-    """A network stream whose reads and writes never wait past the request's deadline."""
+class _Deadline:
+    """A connection pool's network backend, or one of its streams, whose reads and writes never
+    wait past the request's deadline (each stream it connects is wrapped the same way)."""
 
-    def __init__(self, stream, httpcore):
-        self._stream = stream
+    def __init__(self, inner, httpcore):
+        self._inner = inner
         self._httpcore = httpcore
 
     def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
         left = _left(self._httpcore.ReadTimeout)
-        return self._stream.read(max_bytes, left if timeout is None or left is None else min(timeout, left))
+        return self._inner.read(max_bytes, left if timeout is None or left is None else min(timeout, left))
 
     def write(self, buffer: bytes, timeout: float | None = None) -> None:
         left = _left(self._httpcore.WriteTimeout)
-        return self._stream.write(buffer, left if timeout is None or left is None else min(timeout, left))
+        return self._inner.write(buffer, left if timeout is None or left is None else min(timeout, left))
 
     def start_tls(self, *args, **kwargs):
-        return _DeadlineStream(self._stream.start_tls(*args, **kwargs), self._httpcore)
-
-    def __getattr__(self, name):
-        return getattr(self._stream, name)
-
-
-class _DeadlineBackend:
-    """The connection pool's network backend, its streams wrapped in _DeadlineStream."""
-
-    def __init__(self, backend, httpcore):
-        self._backend = backend
-        self._httpcore = httpcore
+        return _Deadline(self._inner.start_tls(*args, **kwargs), self._httpcore)
 
     def connect_tcp(self, *args, **kwargs):
-        return _DeadlineStream(self._backend.connect_tcp(*args, **kwargs), self._httpcore)
+        return _Deadline(self._inner.connect_tcp(*args, **kwargs), self._httpcore)
 
     def connect_unix_socket(self, *args, **kwargs):
-        return _DeadlineStream(self._backend.connect_unix_socket(*args, **kwargs), self._httpcore)
+        return _Deadline(self._inner.connect_unix_socket(*args, **kwargs), self._httpcore)
 
     def __getattr__(self, name):
-        return getattr(self._backend, name)
+        return getattr(self._inner, name)
 
 
 def _httpx():
@@ -158,7 +148,7 @@ class _GuardedTransport:
         self._inner = httpx.HTTPTransport(proxy=_env_proxy(base_url))
         pool = getattr(self._inner, "_pool", None)
         if pool is not None and hasattr(pool, "_network_backend"):  # the headers' reads too
-            pool._network_backend = _DeadlineBackend(pool._network_backend, httpcore)
+            pool._network_backend = _Deadline(pool._network_backend, httpcore)
 
     def handle_request(self, request):
         httpx = self._httpx
