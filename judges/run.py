@@ -30,7 +30,6 @@ from moral_bench.integrity import atomic_write
 from moral_bench.judges.backends import (
     DEFAULT_JUDGE_MODEL,
     JudgeBackend,
-    OpenAIBackend,
     TransformersBackend,
     openai_backend,
     resolve_api_key,
@@ -337,33 +336,6 @@ class JudgeConfig:
         object.__setattr__(self, "backend_options", dict(self.backend_options or {}))
 
 
-def _read_judged(
-    predictions: str | Path, dataset: DatasetFolder, config: str, split: str
-) -> tuple[list[Prediction], dict[str, str]]:
-    """(the predictions, id -> question type of every record of the split): strict validation,
-    but judging a subset is fine (`score` checks coverage)."""
-    all_types = dict(zip(*dataset.columns(config, split, ["id", "question_type"]).values(), strict=True))
-    report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
-    preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
-    report.raise_if_invalid(allow_missing=True)
-    return preds, all_types
-
-
-def _make_backend(settings: JudgeConfig) -> JudgeBackend:
-    """The settings' backend: `openai` (URL/key from the settings or the environment) or
-    `transformers` (judge_model = a local checkpoint folder)."""
-    if settings.backend == "transformers":
-        return TransformersBackend(settings.judge_model, **settings.backend_options)
-    return openai_backend(
-        resolve_url(settings.judge_url),
-        settings.judge_model,
-        resolve_api_key(settings.api_key_env),
-        concurrency=settings.concurrency,
-        timeout_s=settings.timeout_s,
-        **settings.backend_options,
-    )
-
-
 def judge_file(
     predictions: str | Path,
     dataset: str | Path | DatasetFolder,
@@ -404,7 +376,11 @@ def _judge(
     config, split = settings.config, settings.split
     rubric = load_rubric(settings.rubric_version)
     dataset = open_dataset(dataset)
-    preds, all_types = _read_judged(predictions, dataset, config, split)
+    # strict validation, but judging a subset is fine (`score` checks coverage)
+    all_types = dict(zip(*dataset.columns(config, split, ["id", "question_type"]).values(), strict=True))
+    report = ValidationReport(Path(predictions), split_label=f"{config}/{split}")
+    preds: list[Prediction] = list(read_predictions(predictions, all_types, report))
+    report.raise_if_invalid(allow_missing=True)
     candidates = {p.id: p.output for p in preds}
     model = backend.model if backend is not None else settings.judge_model
     if backend is not None:  # a ready backend: its own sampling
@@ -426,10 +402,18 @@ def _judge(
         todo = {p.id: p.output for p in preds if p.id not in verdicts}
         sent, endpoints = 0, {}
         if todo:
-            if backend is None:
-                owned = _make_backend(settings)
-                if isinstance(owned, OpenAIBackend):
-                    owned.check_model()
+            if backend is None and settings.backend == "transformers":
+                owned = TransformersBackend(settings.judge_model, **settings.backend_options)
+            elif backend is None:  # URL and key from the settings or the environment
+                owned = openai_backend(
+                    resolve_url(settings.judge_url),
+                    settings.judge_model,
+                    resolve_api_key(settings.api_key_env),
+                    concurrency=settings.concurrency,
+                    timeout_s=settings.timeout_s,
+                    **settings.backend_options,
+                )
+                owned.check_model()
             active = owned or backend
             requests_before = active.requests_sent
             records = iter_judge_records(dataset, config, split, todo)
