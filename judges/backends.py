@@ -77,8 +77,7 @@ def openai_backend(
     base_url: str | Sequence[str], model: str = DEFAULT_JUDGE_MODEL, api_key: str = NO_API_KEY, **options
 ) -> OpenAIBackend:
     """An OpenAIBackend from the judge's options: temperature, max_tokens and thinking are its
-    sampling, the rest EndpointConfig fields (concurrency, timeout_s, max_retries, backoff_s,
-    max_backoff_s, cooldown_s, ...), refused naming the judge's flag."""
+    sampling, the rest EndpointConfig fields, refused naming the judge's flag."""
     sampling = {name: options.pop(name) for name in _SAMPLING["openai"][1] if name in options}
     options.setdefault("list_timeout_s", MODEL_LIST_TIMEOUT_S)  # read now: tests shorten it
     config = EndpointConfig(base_url, api_key, what="judge", flags=JUDGE_FLAGS, **options)

@@ -85,9 +85,7 @@ class OpenAITeacher:
         cls, base_url: str | Sequence[str] | None = None, model: str = "", **options
     ) -> OpenAITeacher:
         """A teacher from `get_teacher("openai", ...)` options: base_url (one, several, or @FILE),
-        model, api_key=None (then $OPENAI_API_KEY, else `EMPTY`), concurrency=8, timeout_s=60,
-        max_retries=5, backoff_s=1.0, max_backoff_s=30.0, cooldown_s (EndpointConfig), and
-        cache_dir, temperature, max_tokens, progress. TypeError for an unknown option."""
+        model, the ENDPOINT_OPTIONS and the constructor's keywords; TypeError for an unknown one."""
         if not expand_urls(base_url or None) or not model:
             raise BadInput(_REQUIRED)
         fields = {**ENDPOINT_DEFAULTS, **{k: options.pop(k) for k in ENDPOINT_OPTIONS if k in options}}
@@ -131,8 +129,7 @@ class OpenAITeacher:
                 )
 
     def endpoints(self) -> dict[str, dict[str, int]]:
-        """Per endpoint URL: requests sent, served, failed (ChatClient.counters); {} before
-        the first request."""
+        """Per endpoint URL: requests sent, served, failed; {} before the first request."""
         return self._client.counters() if self._client is not None else {}
 
     def generate(self, questions: Sequence, images: ImageSource | None = None) -> list[TeacherOutput]:
