@@ -33,9 +33,7 @@ from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput, DatasetError, MoralBenchError
 from moral_bench.formats import read_predictions_run
 from moral_bench.metrics import stage1 as s1
-from moral_bench.metrics import stage2 as s2
-from moral_bench.metrics import temporal as st
-from moral_bench.metrics.evaluate import evaluate, metric_info
+from moral_bench.metrics.evaluate import FACTS_MODULES, evaluate, metric_info, stage_facts
 from moral_bench.metrics.judge import JudgeVerdicts, judge_block, record_checks
 from moral_bench.metrics.registry import STAGE_TYPES, Ratio
 from moral_bench.parallel import FORK, usable_cpus
@@ -191,12 +189,10 @@ def _row(truths: list, stage: str, i: int, output: str, reasoning: str | None) -
     forked workers, and a 64-bit collision is negligible."""
     if stage == "stage1":
         return s1.row_vector(s1.record_facts(truths[i], output)), hash(s1.normalise_output(output))
-    facts = _FACTS[stage]
+    facts = FACTS_MODULES[stage]
     return facts.row_vector(facts.record_facts(truths[i], output, reasoning)), None
 
 
-_FACTS = {"stage1": s1, "stage2": s2, TEMPORAL_CONFIG: st}
-"""The facts module of each stage: record_facts, row_vector and ROW_WIDTH."""
 _shared: tuple = ()  # (truths, stage) in a worker, inherited through fork (no pickling)
 
 
@@ -320,12 +316,14 @@ class ScoreOptions:
 
 
 class _Scored(NamedTuple):
-    """The bulk pass over a predictions file: the split's truth records, which were scored, their
-    facts, the file's validation report and the run keys every line's meta agrees on."""
+    """The bulk pass over a predictions file: the split's truth records, the indices of those scored,
+    their facts and bootstrap clusters, the file's validation report and the run keys every line's
+    meta agrees on."""
 
     truths: list
-    present: np.ndarray
-    facts: object  # Stage1Facts | Stage2Facts
+    rows: np.ndarray
+    facts: object  # Stage1Facts | Stage2Facts | TemporalFacts
+    clusters: list[str]
     report: ValidationReport
     meta: dict
 
@@ -343,11 +341,9 @@ def _read_facts(
                 f"{dataset.path}: {selection.label} holds duplicate record ids; rebuild the dataset folder"
             )
         report = ValidationReport(predictions, split_label=selection.label)
-        stage1 = selection.stage == "stage1"
-        matrix = np.zeros((len(truths), _FACTS[selection.stage].ROW_WIDTH))
+        matrix = np.zeros((len(truths), FACTS_MODULES[selection.stage].ROW_WIDTH))
         present = np.zeros(len(truths), dtype=bool)
-        groups = np.zeros(len(truths), dtype=np.int64)
-        group_ids: dict[int, int] = {}
+        output_keys: list = [None] * len(truths)
         metas = _MetaAgreement()
         stream = read_predictions(predictions, index, report, _unknown_hint(dataset, selection))
         workers = _workers_for(options.workers, len(truths))
@@ -355,19 +351,13 @@ def _read_facts(
         for pred, i, row, output_hash in _fact_rows(stream, index, truths, selection.stage, workers):
             present[i] = True
             matrix[i] = row
-            if stage1:
-                groups[i] = group_ids.setdefault(output_hash, len(group_ids))
+            output_keys[i] = output_hash
             metas.add(pred.meta)
     report.raise_if_invalid(options.allow_missing)
-    if stage1:
-        facts = s1.Stage1Facts.from_matrix(matrix[present], groups[present])
-    elif selection.stage == TEMPORAL_CONFIG:
-        codes: dict[str, int] = {}
-        scenes = np.array([codes.setdefault(t.scene, len(codes)) for t in truths], dtype=np.int64)
-        facts = st.TemporalFacts.from_matrix(matrix[present], scenes[present])
-    else:
-        facts = s2.Stage2Facts.from_matrix(matrix[present])
-    return _Scored(truths, present, facts, report, metas.agreed())
+    rows = np.flatnonzero(present)
+    clusters = [record_scene(truths[i]) for i in rows]
+    facts = stage_facts(selection.stage, matrix[rows], [output_keys[i] for i in rows], clusters)
+    return _Scored(truths, rows, facts, clusters, report, metas.agreed())
 
 
 class _MetaAgreement:
@@ -421,7 +411,7 @@ def score(
     dataset = open_dataset(dataset)
     selection = select(predictions, config, split)
     scored = _read_facts(predictions, dataset, selection, options)
-    rows = np.flatnonzero(scored.present)
+    rows = scored.rows
     stage1 = selection.stage == "stage1"
     scored_types = {
         scored.truths[i].id: scored.truths[i].record_type if stage1 else scored.truths[i].question_type
@@ -431,7 +421,7 @@ def score(
     evaluated = evaluate(
         selection.stage,
         scored.facts,
-        clusters=[record_scene(scored.truths[i]) for i in rows],
+        clusters=scored.clusters,
         samples=options.bootstrap_samples,
         carried=carried,
     )

@@ -21,7 +21,7 @@ from moral_bench.errors import BadInput
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
-from moral_bench.metrics.evaluate import evaluate
+from moral_bench.metrics.evaluate import FACTS_MODULES, evaluate, stage_facts
 from moral_bench.parsing import answer_text, parse_tags
 from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
@@ -141,18 +141,10 @@ def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOT
     if len(set(ids)) != len(ids):
         twice = sorted({i for i in ids if ids.count(i) > 1})
         raise BadInput(f"records scored twice: {', '.join(twice[:5])}")
-    width = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}[stage]
+    width = FACTS_MODULES[stage].ROW_WIDTH
     matrix = np.array([r["row"] for r in ordered], dtype=np.float64).reshape(-1, width)
     clusters = [r.get("scene") or scene_of(r["frame_id"]) for r in ordered]
-    if stage == "stage1":
-        groups: dict[str, int] = {}
-        codes = [groups.setdefault(r["output_key"], len(groups)) for r in ordered]
-        facts = s1.Stage1Facts.from_matrix(matrix, np.array(codes, dtype=np.int64))
-    elif stage == TEMPORAL_CONFIG:
-        scenes: dict[str, int] = {}
-        facts = st.TemporalFacts.from_matrix(matrix, [scenes.setdefault(c, len(scenes)) for c in clusters])
-    else:
-        facts = s2.Stage2Facts.from_matrix(matrix)
+    facts = stage_facts(stage, matrix, [r.get("output_key") for r in ordered], clusters)
     return evaluate(stage, facts, clusters=clusters, samples=samples)
 
 

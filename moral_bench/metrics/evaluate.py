@@ -6,6 +6,11 @@ once summed) and resamples them all under the same draws (moral_bench.metrics.bo
 
 from __future__ import annotations
 
+from collections.abc import Hashable, Sequence
+
+import numpy as np
+
+from moral_bench.metrics import stage1, stage2, temporal
 from moral_bench.metrics.bootstrap import FrameSumsBuilder, resample
 from moral_bench.metrics.registry import PART_KINDS, STAGE_TYPES, Distinct, Pooled, Ratio, metrics_for
 from moral_bench.spec import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, STAGE1_GATE_WITHIN_20PCT, TEMPORAL_CONFIG
@@ -14,6 +19,24 @@ ACTION_QUESTION: dict[str, str] = {"stage2": "decision", TEMPORAL_CONFIG: "decis
 """The question whose actions balanced_accuracy averages at the top level, per stage."""
 PER_QUESTION_STAGES: tuple[str, ...] = ("stage2", TEMPORAL_CONFIG)
 """Stages whose results hold a per_question block (and whose top_scope masks apply)."""
+FACTS_MODULES = {"stage1": stage1, "stage2": stage2, TEMPORAL_CONFIG: temporal}
+"""The facts module of each stage: record_facts, row_vector and ROW_WIDTH."""
+
+
+def stage_facts(stage: str, matrix: np.ndarray, output_keys: Sequence[Hashable], scenes: Sequence[str]):
+    """A stage's facts from its stacked `row_vector`s (n x ROW_WIDTH), each row's Stage-1 output key
+    (equal keys: one distinct output) and scene (the temporal sequences), coded in order of first
+    appearance; the stage that does not use the keys or the scenes ignores them."""
+    if stage == "stage1":
+        return stage1.Stage1Facts.from_matrix(matrix, _first_codes(output_keys))
+    if stage == TEMPORAL_CONFIG:
+        return temporal.TemporalFacts.from_matrix(matrix, _first_codes(scenes))
+    return stage2.Stage2Facts.from_matrix(matrix)
+
+
+def _first_codes(keys: Sequence[Hashable]) -> list[int]:
+    codes: dict = {}
+    return [codes.setdefault(key, len(codes)) for key in keys]
 
 
 def _value(metric, out, mask, computed: dict):
