@@ -3,8 +3,8 @@
 `RecordScorer.facts` compares one output with its truth through the functions `moral-bench score`
 uses (`record_facts`, `row_vector`) and returns a JSON-able dict; `evaluate_records` stacks those in
 dataset order and runs moral_bench.metrics.evaluate exactly as the scorer does (same rows, scene
-clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s;
-`flat_metrics` turns the metric blocks into the flat name -> number map a harness reports.
+clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s, in the flat
+name -> number map (`flat_metrics`) a harness reports.
 """
 
 from __future__ import annotations
@@ -133,9 +133,11 @@ class RecordScorer:
         }
 
 
-def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES) -> dict:
-    """moral_bench.metrics.evaluate over RecordScorer.facts dicts, in dataset order as the scorer
-    stacks them; BadInput for a record given twice."""
+def evaluate_records(
+    stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES
+) -> dict[str, float]:
+    """The flat metrics (flat_metrics) of moral_bench.metrics.evaluate over RecordScorer.facts dicts,
+    in dataset order as the scorer stacks them; BadInput for a record given twice."""
     ordered = sorted(records, key=lambda r: r["index"])
     ids = [r["id"] for r in ordered]
     if len(set(ids)) != len(ids):
@@ -145,7 +147,7 @@ def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOT
     matrix = np.array([r["row"] for r in ordered], dtype=np.float64).reshape(-1, width)
     clusters = [r.get("scene") or scene_of(r["frame_id"]) for r in ordered]
     facts = stage_facts(stage, matrix, [r.get("output_key") for r in ordered], clusters)
-    return evaluate(stage, facts, clusters=clusters, samples=samples)
+    return flat_metrics(evaluate(stage, facts, clusters=clusters, samples=samples))
 
 
 def _put(out: dict, name: str, value, interval=None) -> None:

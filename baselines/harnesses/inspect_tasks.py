@@ -36,13 +36,7 @@ from inspect_ai.scorer import Metric, SampleScore, Score, Target, metric, scorer
 from inspect_ai.solver import Generate, TaskState, solver
 
 from moral_bench.baselines.conditions import CONDITION_NOTES, check_condition
-from moral_bench.baselines.harnesses.facts import (
-    INSPECT_TASKS,
-    RecordScorer,
-    check_config,
-    evaluate_records,
-    flat_metrics,
-)
+from moral_bench.baselines.harnesses.facts import INSPECT_TASKS, RecordScorer, check_config, evaluate_records
 from moral_bench.baselines.predict import DEFAULT_MAX_NEW_TOKENS, model_inputs
 from moral_bench.dataset import base_config
 from moral_bench.errors import BadInput
@@ -125,7 +119,7 @@ def moral_bench_metrics(stage: str, bootstrap_samples: int = BOOTSTRAP_SAMPLES) 
 
     def compute(scores: list[SampleScore]) -> dict[str, float]:
         records = [s.score.metadata for s in scores if s.score.metadata]
-        return flat_metrics(evaluate_records(stage, records, samples=bootstrap_samples))
+        return evaluate_records(stage, records, samples=bootstrap_samples)
 
     return compute
 

@@ -23,7 +23,7 @@ from functools import cache
 from pathlib import Path
 
 from moral_bench.baselines.conditions import SYSTEM_PROMPT, ModelInput, check_condition
-from moral_bench.baselines.harnesses.facts import RecordScorer, check_config, evaluate_records, flat_metrics
+from moral_bench.baselines.harnesses.facts import RecordScorer, check_config, evaluate_records
 from moral_bench.baselines.predict import DEFAULT_MAX_NEW_TOKENS, model_inputs
 from moral_bench.dataset import base_config, open_dataset
 from moral_bench.errors import BadInput
@@ -40,10 +40,6 @@ def metric_names(stage: str) -> list[str]:
     """The lmms-eval metrics of a stage: every SPEC section 10 metric in results order, a band or
     action map as one metric a part (`ring_accuracy.0-5m`); the confusion matrix is left to
     `moral-bench score` (lmms-eval's aggregations are numbers)."""
-    import moral_bench.metrics.stage1  # noqa: F401  (registers the metrics)
-    import moral_bench.metrics.stage2  # noqa: F401
-    import moral_bench.metrics.temporal  # noqa: F401
-
     out = []
     for m in metrics_for(stage):
         if m.kind == "matrix":
@@ -125,8 +121,7 @@ class LmmsTask:
             json.dumps([[r["id"], r["row"], r["output_key"]] for r in items]).encode()
         ).hexdigest()
         if key not in self._evaluated:
-            evaluated = evaluate_records(self.stage, items, samples=self.spec.bootstrap_samples)
-            self._evaluated[key] = flat_metrics(evaluated)
+            self._evaluated[key] = evaluate_records(self.stage, items, samples=self.spec.bootstrap_samples)
         return self._evaluated[key]
 
     def aggregation(self, name: str):
