@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.dataset import SCORED_CONFIGS, base_config, open_dataset
-from moral_bench.degeneration import RULES, stage2_rules
+from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
 from moral_bench.metrics.evaluate import FACTS_MODULES, evaluate, stage_facts
-from moral_bench.parsing import answer_text, parse_tags
+from moral_bench.parsing import answer_text
 from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
 
@@ -84,6 +84,10 @@ def _temporal_value(row: st.TemporalRow) -> float:
     return float(row.action_pred == row.action_truth)
 
 
+_VALUES = {"stage1": _stage1_value, "stage2": _stage2_value, TEMPORAL_CONFIG: _temporal_value}
+"""The one number of a record each stage's harness metric reports (`value`)."""
+
+
 class RecordScorer:
     """The truth of one config/split, to compare outputs with one at a time."""
 
@@ -103,33 +107,26 @@ class RecordScorer:
             raise BadInput(f"sample id {record_id!r} is not a record of {self.config}/{self.split}")
         i = self.index[record_id]
         truth = self.truths[i]
+        facts = FACTS_MODULES[self.stage]
         if self.stage == "stage1":
             row = s1.record_facts(truth, output)
-            vector, value, key = s1.row_vector(row), _stage1_value(row), output_key(output)
-            answer, rules = answer_text(output), (["empty"] if row.blank else [])
-        elif self.stage == TEMPORAL_CONFIG:
-            row = st.record_facts(truth, output, reasoning)
-            vector, value, key = st.row_vector(row), _temporal_value(row), None
-            answer = s2.read_output(output, reasoning)[2]
+            key, answer, rules = output_key(output), answer_text(output), (["empty"] if row.blank else [])
+        else:  # Stage 2 and the temporal config read an output the same way
+            row = facts.record_facts(truth, output, reasoning)
+            key, answer = None, s2.read_output(output, reasoning)[2]
             rules = [r for r in RULES if r in row.rules]
-        else:
-            row = s2.record_facts(truth, output, reasoning)
-            vector, value, key = s2.row_vector(row), _stage2_value(row), None
-            tags = parse_tags(output, reasoning)
-            answer = answer_text(output, reasoning, tags)
-            rules = [r for r in RULES if r in stage2_rules(output, reasoning, tags)]
         return {
             "id": record_id,
             "index": i,
             "frame_id": truth.frame_id,
             "scene": record_scene(truth),
             "type": self.kind(record_id),
-            "row": [float(v) for v in vector],
+            "row": [float(v) for v in facts.row_vector(row)],
             "output_key": key,
             "answer": answer,
             "rules": rules,
             "parsed": bool(row.parsed),
-            "value": value,
+            "value": _VALUES[self.stage](row),
         }
 
 
