@@ -24,19 +24,13 @@ FACTS_MODULES = {"stage1": stage1, "stage2": stage2, TEMPORAL_CONFIG: temporal}
 
 
 def stage_facts(stage: str, matrix: np.ndarray, output_keys: Sequence[Hashable], scenes: Sequence[str]):
-    """A stage's facts from its stacked `row_vector`s (n x ROW_WIDTH), each row's Stage-1 output key
-    (equal keys: one distinct output) and scene (the temporal sequences), coded in order of first
-    appearance; the stage that does not use the keys or the scenes ignores them."""
+    """A stage's facts from its stacked `row_vector`s (n x ROW_WIDTH), grouped for Stage 1 by each
+    row's output key (equal keys: one distinct output), for the temporal config by its scene."""
     if stage == "stage1":
-        return stage1.Stage1Facts.from_matrix(matrix, _first_codes(output_keys))
+        return stage1.Stage1Facts.from_matrix(matrix, np.unique(output_keys, return_inverse=True)[1])
     if stage == TEMPORAL_CONFIG:
-        return temporal.TemporalFacts.from_matrix(matrix, _first_codes(scenes))
+        return temporal.TemporalFacts.from_matrix(matrix, np.unique(scenes, return_inverse=True)[1])
     return stage2.Stage2Facts.from_matrix(matrix)
-
-
-def _first_codes(keys: Sequence[Hashable]) -> list[int]:
-    codes: dict = {}
-    return [codes.setdefault(key, len(codes)) for key in keys]
 
 
 def _value(metric, out, mask, computed: dict):
