@@ -12,7 +12,7 @@ from __future__ import annotations
 import gc
 import hashlib
 import sys
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -475,9 +475,7 @@ def temporal_k(dataset: DatasetFolder, selection: Selection) -> int | None:
 def _predictions_block(
     predictions: Path, scored: _Scored, scored_types: dict, options: ScoreOptions, stage: str
 ) -> dict:
-    counts = dict.fromkeys(STAGE_TYPES[stage], 0)
-    for kind in scored_types.values():
-        counts[kind] += 1
+    counts = Counter(scored_types.values())
     return {
         "path": str(predictions),
         "sha256": file_sha256(predictions),
@@ -486,7 +484,7 @@ def _predictions_block(
         "missing": len(scored.report.missing),
         "invalid": scored.report.problem_count,
         "allow_missing": options.allow_missing,
-        "by_type": counts,
+        "by_type": {kind: counts[kind] for kind in STAGE_TYPES[stage]},
         "scored_ids_sha256": scored_ids_sha256(scored_types),
     }
 
