@@ -3,8 +3,8 @@
 `RecordScorer.facts` compares one output with its truth through the functions `moral-bench score`
 uses (`record_facts`, `row_vector`) and returns a JSON-able dict; `evaluate_records` stacks those in
 dataset order and runs moral_bench.metrics.evaluate exactly as the scorer does (same rows, scene
-clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s;
-`flat_metrics` turns the metric blocks into the flat name -> number map a harness reports.
+clusters and bootstrap draws), so the estimates and intervals are `moral-bench score`'s, in the flat
+name -> number map (`flat_metrics`) a harness reports.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from moral_bench.dataset import SCORED_CONFIGS, base_config, open_dataset
-from moral_bench.degeneration import RULES, stage2_rules
+from moral_bench.degeneration import RULES
 from moral_bench.errors import BadInput
 from moral_bench.metrics import stage1 as s1
 from moral_bench.metrics import stage2 as s2
 from moral_bench.metrics import temporal as st
-from moral_bench.metrics.evaluate import evaluate
-from moral_bench.parsing import answer_text, parse_tags
+from moral_bench.metrics.evaluate import FACTS_MODULES, evaluate, stage_facts
+from moral_bench.parsing import answer_text
 from moral_bench.records import record_scene, scene_of
 from moral_bench.spec import ACTIONS, BOOTSTRAP_SAMPLES, CONFUSION_COLUMNS, TEMPORAL_CONFIG
 
@@ -84,6 +84,10 @@ def _temporal_value(row: st.TemporalRow) -> float:
     return float(row.action_pred == row.action_truth)
 
 
+_VALUES = {"stage1": _stage1_value, "stage2": _stage2_value, TEMPORAL_CONFIG: _temporal_value}
+"""The one number of a record each stage's harness metric reports (`value`)."""
+
+
 class RecordScorer:
     """The truth of one config/split, to compare outputs with one at a time."""
 
@@ -103,57 +107,44 @@ class RecordScorer:
             raise BadInput(f"sample id {record_id!r} is not a record of {self.config}/{self.split}")
         i = self.index[record_id]
         truth = self.truths[i]
+        facts = FACTS_MODULES[self.stage]
         if self.stage == "stage1":
             row = s1.record_facts(truth, output)
-            vector, value, key = s1.row_vector(row), _stage1_value(row), output_key(output)
-            answer, rules = answer_text(output), (["empty"] if row.blank else [])
-        elif self.stage == TEMPORAL_CONFIG:
-            row = st.record_facts(truth, output, reasoning)
-            vector, value, key = st.row_vector(row), _temporal_value(row), None
-            answer = s2.read_output(output, reasoning)[2]
+            key, answer, rules = output_key(output), answer_text(output), (["empty"] if row.blank else [])
+        else:  # Stage 2 and the temporal config read an output the same way
+            row = facts.record_facts(truth, output, reasoning)
+            key, answer = None, s2.read_output(output, reasoning)[2]
             rules = [r for r in RULES if r in row.rules]
-        else:
-            row = s2.record_facts(truth, output, reasoning)
-            vector, value, key = s2.row_vector(row), _stage2_value(row), None
-            tags = parse_tags(output, reasoning)
-            answer = answer_text(output, reasoning, tags)
-            rules = [r for r in RULES if r in stage2_rules(output, reasoning, tags)]
         return {
             "id": record_id,
             "index": i,
             "frame_id": truth.frame_id,
             "scene": record_scene(truth),
             "type": self.kind(record_id),
-            "row": [float(v) for v in vector],
+            "row": [float(v) for v in facts.row_vector(row)],
             "output_key": key,
             "answer": answer,
             "rules": rules,
             "parsed": bool(row.parsed),
-            "value": value,
+            "value": _VALUES[self.stage](row),
         }
 
 
-def evaluate_records(stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES) -> dict:
-    """moral_bench.metrics.evaluate over RecordScorer.facts dicts, in dataset order as the scorer
-    stacks them; BadInput for a record given twice."""
+def evaluate_records(
+    stage: str, records: Iterable[Mapping], samples: int = BOOTSTRAP_SAMPLES
+) -> dict[str, float]:
+    """The flat metrics (flat_metrics) of moral_bench.metrics.evaluate over RecordScorer.facts dicts,
+    in dataset order as the scorer stacks them; BadInput for a record given twice."""
     ordered = sorted(records, key=lambda r: r["index"])
     ids = [r["id"] for r in ordered]
     if len(set(ids)) != len(ids):
         twice = sorted({i for i in ids if ids.count(i) > 1})
         raise BadInput(f"records scored twice: {', '.join(twice[:5])}")
-    width = {"stage1": s1.ROW_WIDTH, "stage2": s2.ROW_WIDTH, TEMPORAL_CONFIG: st.ROW_WIDTH}[stage]
+    width = FACTS_MODULES[stage].ROW_WIDTH
     matrix = np.array([r["row"] for r in ordered], dtype=np.float64).reshape(-1, width)
     clusters = [r.get("scene") or scene_of(r["frame_id"]) for r in ordered]
-    if stage == "stage1":
-        groups: dict[str, int] = {}
-        codes = [groups.setdefault(r["output_key"], len(groups)) for r in ordered]
-        facts = s1.Stage1Facts.from_matrix(matrix, np.array(codes, dtype=np.int64))
-    elif stage == TEMPORAL_CONFIG:
-        scenes: dict[str, int] = {}
-        facts = st.TemporalFacts.from_matrix(matrix, [scenes.setdefault(c, len(scenes)) for c in clusters])
-    else:
-        facts = s2.Stage2Facts.from_matrix(matrix)
-    return evaluate(stage, facts, clusters=clusters, samples=samples)
+    facts = stage_facts(stage, matrix, [r.get("output_key") for r in ordered], clusters)
+    return flat_metrics(evaluate(stage, facts, clusters=clusters, samples=samples))
 
 
 def _put(out: dict, name: str, value, interval=None) -> None:
