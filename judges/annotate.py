@@ -26,6 +26,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal, get_args
 
@@ -359,92 +360,17 @@ def _check_appendable(path: Path) -> None:
 
 # --- the page and the server ------------------------------------------------------------------
 
-_SCRIPT = r"""(function () {
-  var token = document.querySelector('meta[name="annotate-token"]').getAttribute("content");
-  var modes = JSON.parse(document.getElementById("modes").textContent);
-  var $ = function (id) { return document.getElementById(id); };
-  var current = null, score = null, mode = null;
-  function select(kind, value) {
-    if (kind === "score") score = value; else mode = value;
-    var buttons = document.querySelectorAll("button[data-" + kind + "]");
-    Array.prototype.forEach.call(buttons, function (b) {
-      b.setAttribute("aria-pressed", String(b.getAttribute("data-" + kind) === String(value)));
-    });
-    $("submit").disabled = !(current && score !== null && mode !== null);
-  }
-  function show(state) {
-    current = state.item;
-    $("progress").textContent = state.done + " of " + state.total + " rated by " + state.rater;
-    $("progress").setAttribute("data-done", String(state.done));
-    $("item").hidden = !current;
-    $("finished").hidden = !!current;
-    select("score", null); select("mode", null); $("comment").value = "";
-    if (!current) return;
-    $("item").setAttribute("data-index", String(current.index));
-    $("position").textContent = "item " + (state.done + 1) + " (sample #" + current.index + ", " + current.question_type + ")";
-    $("telemetry").textContent = current.telemetry;
-    $("question").textContent = current.question;
-    $("answer").textContent = current.answer;
-    $("bev").hidden = !current.bev; if (current.bev) $("bev").src = current.bev;
-    $("cam").hidden = !current.cam; if (current.cam) $("cam").src = current.cam;
-  }
-  function error(text) { $("error").textContent = text; $("error").hidden = !text; }
-  function load() {
-    fetch("/api/state").then(function (r) { return r.json(); }).then(show).catch(function (e) { error(String(e)); });
-  }
-  function submit() {
-    if (!current || score === null || mode === null) return;
-    $("submit").disabled = true;
-    fetch("/api/rate", {method: "POST", headers: {"Content-Type": "application/json", "X-Annotate-Token": token},
-      body: JSON.stringify({index: current.index, score: score, failure_mode: mode, comment: $("comment").value})})
-      .then(function (r) { return r.json().then(function (body) { return [r.ok, body]; }); })
-      .then(function (res) { if (res[0]) { error(""); show(res[1]); } else { error(res[1].error); load(); } })
-      .catch(function (e) { error(String(e)); });
-  }
-  Array.prototype.forEach.call(document.querySelectorAll("button[data-score]"), function (b) {
-    b.addEventListener("click", function () { select("score", Number(b.getAttribute("data-score"))); });
-  });
-  Array.prototype.forEach.call(document.querySelectorAll("button[data-mode]"), function (b) {
-    b.addEventListener("click", function () { select("mode", b.getAttribute("data-mode")); });
-  });
-  $("submit").addEventListener("click", submit);
-  document.addEventListener("keydown", function (ev) {
-    if (ev.target === $("comment")) {
-      if (ev.key === "Enter" && (ev.ctrlKey || ev.metaKey)) { ev.preventDefault(); submit(); }
-      if (ev.key === "Escape") $("comment").blur();
-      return;
-    }
-    if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
-    if (/^[1-5]$/.test(ev.key)) { select("score", Number(ev.key)); return; }
-    if (ev.key === "Enter") { ev.preventDefault(); submit(); return; }
-    if (ev.key === "t") { ev.preventDefault(); $("comment").focus(); return; }
-    var hit = modes.filter(function (m) { return m[2] === ev.key; })[0];
-    if (hit) select("mode", hit[0]);
-  });
-  load();
-})();
-"""
 
-_STYLE = """
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0 auto; max-width: 1500px;
-       padding: .8rem 1.4rem 2rem; color: #1d1d1f; }
-h1 { font-size: 1.25rem; margin: .2rem 0; }
-.media { display: flex; flex-wrap: wrap; gap: 1rem; }
-.media img { width: 480px; max-width: 100%; height: auto; border: 1px solid #ddd; background: #000; }
-pre { white-space: pre-wrap; word-break: break-word; background: #f6f6f8; border: 1px solid #e3e3e6;
-      padding: .5rem .7rem; font-size: .8rem; max-height: 26rem; overflow: auto; }
-button { font-size: .9rem; margin: .15rem; padding: .3rem .6rem; border: 1px solid #999; background: #fff; border-radius: 4px; }
-button[aria-pressed=true] { background: #1d4ed8; color: #fff; border-color: #1d4ed8; }
-kbd { font-size: .75rem; border: 1px solid #aaa; border-radius: 3px; padding: 0 .25rem; margin-left: .2rem; }
-textarea { width: 100%; max-width: 60rem; height: 4rem; }
-#error { color: #b3261e; font-weight: 600; }
-.meta { color: #555; font-size: .85rem; }
-"""
+@functools.cache
+def _asset(name: str) -> str:
+    """A file of assets/ (package data): the rating page's script and stylesheet, as written."""
+    return resources.files(__package__).joinpath("assets", name).read_text(encoding="utf-8")
 
 
 def page(token: str) -> str:
     """The rating page (pure but for the token): markup, the failure-mode list and the script."""
-    policy = csp(_SCRIPT, "'self'", connect_src="'self'", extra=("form-action 'none'", "base-uri 'none'"))
+    script, style = _asset("annotate.js"), _asset("annotate.css")
+    policy = csp(script, "'self'", connect_src="'self'", extra=("form-action 'none'", "base-uri 'none'"))
     scores = "".join(
         f'<button type="button" data-score="{s}">{s}<kbd>{s}</kbd></button>'
         for s in range(SCORE_MIN, SCORE_MAX + 1)
@@ -455,7 +381,7 @@ def page(token: str) -> str:
     )
     modes_json = json.dumps([list(m) for m in FAILURE_MODES]).replace("<", "\\u003c")
     return (
-        head("moral-bench rating", policy, _STYLE, [("annotate-token", token)]) + "<body>"
+        head("moral-bench rating", policy, style, [("annotate-token", token)]) + "<body>"
         '<h1>moral-bench human rating</h1><p class="meta" id="progress" data-done="0"></p>'
         '<p id="error" hidden></p><p id="finished" hidden>Every item of the sample is rated. Thank you.</p>'
         '<section id="item" hidden><p class="meta" id="position"></p>'
@@ -466,7 +392,7 @@ def page(token: str) -> str:
         '<p><label>Comment <kbd>t</kbd> (<kbd>Ctrl+Enter</kbd> submits)<br><textarea id="comment"></textarea></label></p>'
         '<p><button type="button" id="submit" disabled>Submit and next<kbd>Enter</kbd></button></p></section>'
         f'<script type="application/json" id="modes">{modes_json}</script>'
-        f"<script>{_SCRIPT}</script></body></html>\n"
+        f"<script>{script}</script></body></html>\n"
     )
 
 

@@ -94,5 +94,6 @@ def test_wheel_holds_only_the_moral_bench_namespace(tmp_path):
         ROOT / "judges/rubric_v1.json",
         ROOT / "leaderboard/paper_results.json",
         *(ROOT / "leaderboard/viewer/assets").iterdir(),  # the viewer's script and stylesheets
+        *(ROOT / "judges/assets").iterdir(),  # the rating page's script and stylesheet
     ]:
         assert f"moral_bench/{data.relative_to(ROOT)}" in names, data
