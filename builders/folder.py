@@ -38,7 +38,6 @@ from moral_bench.render import Wedge, drawn_wedges
 from moral_bench.spec import (
     CAMERA_CHANNELS,
     DATASET_CONFIGS,
-    MANIFEST_FILE,
     QUESTION_TYPES,
     RECORD_TYPES,
     STAGE_CONFIGS,
@@ -49,7 +48,6 @@ from moral_bench.spec import (
 CONFIGS: tuple[str, ...] = DATASET_CONFIGS
 """Dataset configs in card order; stage1 is the default."""
 DEFAULT_CONFIG = STAGE_CONFIGS[0]
-MANIFEST = MANIFEST_FILE
 CARD = "README.md"
 REJECTION_REPORT = "rejection_report.json"
 

@@ -251,14 +251,12 @@ class Worker:
         failed criteria of each kept question (in `kept` order), on the first task only what this
         call added to the teacher's endpoint counters, and the task's accepted stage2 rows."""
         before = endpoint_counts(self.teacher)
-        pending = []  # (task, question)
-        outcomes = {}  # spill -> the keyframe's outcome status (--temporal builds only)
-        for t in tasks:
+        pending = []  # (task index, question, the keyframe's outcome status: --temporal builds only)
+        for i, t in enumerate(tasks):
             small = load_spill(questions_spill(t.spill))
             by_id = {q.id: q for q in small["questions"]}
-            pending.extend((t, by_id[qid]) for qid in t.kept)
-            outcomes[t.spill] = small.get("outcome")
-        spill_of = {q.id: t.spill for t, q in pending}
+            pending.extend((i, by_id[qid], small.get("outcome")) for qid in t.kept)
+        spill_of = {q.id: tasks[i].spill for i, q, _ in pending}
 
         @functools.cache  # once per frame (an endpoint teacher asks from threads)
         def frame_images(spill: str) -> dict[str, bytes]:
@@ -267,7 +265,7 @@ class Worker:
 
         # the images are read only when the teacher asks for them (the template teacher never does)
         outputs = (
-            self.teacher.generate([q for _, q in pending], lambda q: frame_images(spill_of[q.id]))
+            self.teacher.generate([q for _, q, _ in pending], lambda q: frame_images(spill_of[q.id]))
             if pending
             else []
         )
@@ -276,18 +274,18 @@ class Worker:
                 f"teacher {self.teacher.name} returned {len(outputs)} outputs for {len(pending)} questions"
             )
         require_replies(self.teacher, outputs)
-        failures: dict[str, list[list[str]]] = {t.spill: [] for t in tasks}
-        rows: dict[str, list[dict]] = {t.spill: [] for t in tasks}
-        for (t, q), output in zip(pending, outputs, strict=True):
+        results = [([], {}, []) for _ in tasks]
+        for (i, q, outcome), output in zip(pending, outputs, strict=True):
             failed = rejection.check(q, output)
-            failures[t.spill].append(failed)
+            results[i][0].append(failed)
             if not failed:
                 row = stage2.to_row(q, output)
                 if self.frames is not None:  # the column exists only in --temporal builds
-                    row["truth_outcome"] = outcomes[t.spill] if q.question_type == "decision" else None
-                rows[t.spill].append(row)
-        delta = count_delta(endpoint_counts(self.teacher), before)
-        return [(failures[t.spill], delta if i == 0 else {}, rows[t.spill]) for i, t in enumerate(tasks)]
+                    row["truth_outcome"] = outcome if q.question_type == "decision" else None
+                results[i][2].append(row)
+        if results:
+            results[0][1].update(count_delta(endpoint_counts(self.teacher), before))
+        return results
 
     def temporal_rows(self, tokens: Sequence[str]) -> list[temporal_build.KeyframeResult]:
         """The temporal pass (build --temporal) over a chunk of record keyframes."""
