@@ -310,7 +310,7 @@ def _write_frame(writers: Mapping, variant_writer, r: FrameResult, stage2: list[
     rows as the answer pass gave them."""
     heavy = worker.load_spill(r.spill)  # via the module: benchmarks/build.py times it
     heavy["stage2"] = stage2
-    for path in worker.spill_files(r.spill):
+    for path in (r.spill, worker.questions_spill(r.spill)):  # every file of the frame's spill
         os.unlink(path)
     bev = folder.image_cell(heavy["bev"])
     frame_row = dict(heavy["frames_row"], bev=bev)

@@ -132,11 +132,6 @@ def questions_spill(spill: str | Path) -> str:
     return f"{spill}.questions"
 
 
-def spill_files(spill: str | Path) -> tuple[str, str]:
-    """Every file of a frame's spill: the main one and its questions."""
-    return str(spill), questions_spill(spill)
-
-
 def dump_spill(path: str | Path, obj: dict) -> None:
     # Write then rename: a worker killed mid-write (the ray engine retries its chunk), or a full
     # disk, never leaves a truncated spill file behind.
