@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import re
 from collections import Counter
 from collections.abc import Iterator
@@ -86,7 +87,13 @@ def _check_score(value: object) -> int:
     if isinstance(value, str):
         with contextlib.suppress(ValueError):
             value = float(value.strip())
-    if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+    # NaN and infinities (json.loads reads NaN, Infinity; float() reads "inf") are no integer either
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value != int(value)
+    ):
         raise VerdictParseError(SCORE_NOT_INTEGER, f"score must be an integer 1-5, got {value!r}")
     score = int(value)
     if not SCORE_MIN <= score <= SCORE_MAX:

@@ -111,6 +111,9 @@ def test_parse_verdict_fallback_pattern():
         ('{"score": true}', SCORE_NOT_INTEGER),
         ('{"score": "high"}', SCORE_NOT_INTEGER),
         ('{"score": null}', SCORE_NOT_INTEGER),
+        ('{"score": NaN}', SCORE_NOT_INTEGER),
+        ('{"score": Infinity}', SCORE_NOT_INTEGER),
+        ('{"score": "inf"}', SCORE_NOT_INTEGER),
     ],
 )
 def test_parse_verdict_failures(text, reason):
