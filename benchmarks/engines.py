@@ -47,7 +47,7 @@ print(json.dumps({"seconds": seconds, "frames": sum(report.frames.values()),
                   "manifest_sha256": report.manifest_sha256}))
 """
 
-TRAINVAL_KEYFRAMES = 34_149  # nuScenes v1.0-trainval samples (the issue's figure)
+TRAINVAL_KEYFRAMES = 34_149  # samples in nuScenes v1.0-trainval (850 scenes)
 
 
 def run_build(dataroot: Path, out: Path, workers: int, engine: str) -> dict:
