@@ -2,12 +2,15 @@
 method in docs/metrics.md, Intervals).
 
 Records of one cluster are correlated, so the cluster is what is resampled: v1.2 clusters by
-SCENE (the scorer passes each record's scene), v1.1 by frame; with `frames=None` every record is
-its own cluster (the record bootstrap of SPEC v1). Every metric's per-record counts are first
-summed per cluster (`frame_sums`); each replicate draws the clusters with replacement and computes
-the metric from the drawn sums, all metrics under the same draws. The per-cluster sums are what a
-results file carries (`FrameSums.to_json`), so two results files alone are enough for a paired
-comparison (moral_bench.compare), which applies one set of draws to both through `replicate_values`."""
+SCENE (keyframes 0.5 s apart in one scene are as correlated as the records of one frame; the
+scorer passes each record's scene), v1.1 by frame; with `frames=None` every record is its own
+cluster (the record bootstrap of SPEC v1). Every metric's per-record counts are first summed per
+cluster (`frame_sums`); each replicate draws the clusters with replacement and computes the metric
+from the drawn sums, all metrics under the same draws. A replicate where the metric is undefined
+is skipped and counted; more than BOOTSTRAP_MAX_SKIPPED of them (or none usable) leaves the metric
+without an interval. The per-cluster sums are what a results file carries (`FrameSums.to_json`),
+so two results files alone are enough for a paired comparison (moral_bench.compare), which applies
+one set of draws to both through `replicate_values`."""
 
 from __future__ import annotations
 
