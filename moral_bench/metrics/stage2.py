@@ -203,7 +203,9 @@ _INTEGER = {"question_type": np.int8, "action_pred": np.int64, "action_truth": n
 
 
 def row_vector(row: Stage2Row) -> tuple:
-    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills), in LAYOUT order."""
+    """A record's facts as one flat tuple (a row of the facts matrix the scorer fills), in LAYOUT order: the
+    question type's index, parsed, one 0/1 column per rule, then every field after `rules` as it is
+    (`row[3:]`: LAYOUT is built from Stage2Row's fields, so a field added there gets its column)."""
     return (_QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), *row[3:])
 
 

@@ -105,7 +105,9 @@ _INTEGER = dict.fromkeys(("question_type", "action_pred", "action_truth", "outco
 
 
 def row_vector(row: TemporalRow) -> tuple:
-    """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order."""
+    """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order: the
+    question type's index, parsed, one 0/1 column per rule, then every field after `rules` as it is
+    (`row[3:]`: LAYOUT is built from TemporalRow's fields, so a field added there gets its column)."""
     return (_QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), *row[3:])
 
 
