@@ -171,9 +171,10 @@ class Object:
 
 
 def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
-    """Boolean mask of the LiDAR points renderer v1 draws (`render.lidar_pixels` paints these),
-    from an (N, >=3) x, y, z array: 0.2 <= z <= 3.0 m, horizontal range in [1.5, 50] m (compared
-    squared in float64)."""
+    """Boolean mask of the LiDAR points renderer v1 draws, from an (N, >=3) x, y, z array: 0.2 <= z
+    <= 3.0 m, horizontal range in [1.5, 50] m, ranges compared squared in float64 exactly as
+    `render.lidar_pixels` does (tests hold the two to the same count), so a point counted here is a
+    point painted in the image."""
     pts = np.asarray(points, dtype=np.float64)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     r2 = x * x + y * y
@@ -284,13 +285,15 @@ class Frame:
 
     @cached_property
     def visible_objects(self) -> tuple[Object, ...]:
-        """Visible objects ordered by distance, then annotation token (object_id order)."""
+        """Visible objects ordered by distance, then annotation token (object_id order). Cached:
+        truth, detections, questions, physics and selection all read it per frame."""
         vis = [o for o in self.objects if o.visible]
         return tuple(sorted(vis, key=lambda o: (o.distance_m, o.token)))
 
     @cached_property
     def visible_footprints(self) -> tuple[np.ndarray, ...]:
-        """Per visible object (`visible_objects` order): its footprint."""
+        """Per visible object (`visible_objects` order): its footprint. Cached: the occlusion test
+        and the counterfactual physics read them per frame."""
         return tuple(o.footprint for o in self.visible_objects)
 
     @cached_property
@@ -311,7 +314,8 @@ class Frame:
     @cached_property
     def clutter_mask(self) -> np.ndarray:
         """(N,) mask over `lidar`: the clutter points (SPEC section 1, v1.2), drawn and inside no
-        annotation box (visible or not) scaled by CLUTTER_WLH_FACTOR."""
+        annotation box (visible or not) scaled by CLUTTER_WLH_FACTOR. Cached: clutter evidence and
+        the `lidar_objects_only` variant read it."""
         pts, index = self._drawn_by_x
         mask = np.zeros(len(self.lidar), dtype=bool)
         mask[index[~_in_any_sorted(pts, self.objects, CLUTTER_WLH_FACTOR)]] = True
@@ -438,8 +442,8 @@ class TemporalTruth(NamedTuple):
     """Truth of one stage2-temporal record (SPEC section 14). T1 track_closing: object_id,
     closing_speed_mps and ttc_s (math.inf where the column holds null: not closing); T2
     zone_history: object_id, zone_then and zone_now (the object's zone at t, the zone the question
-    names; None where the folder has no truth_zone_now column); T3 decision_confirmed: action (after confirmation),
-    action_single (section 3's action at t alone) and outcome (the MAINTAIN outcome's status).
+    names; None where the folder has no truth_zone_now column); T3 decision_confirmed: action
+    (after confirmation), action_single (section 3's action at t alone) and outcome (the MAINTAIN outcome's status).
     Fields a type does not use are None (ttc_s: math.inf). `keyframe` is the record's keyframe
     index k within its scene (consecutive T3 records of a scene differ by one)."""
 

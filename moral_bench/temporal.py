@@ -337,7 +337,11 @@ def outcome(current: Frame, future: Sequence[Frame]) -> Outcome:
 
 def rule_outcome_agreement(pairs: Iterable[tuple[str, str]]) -> dict:
     """Agreement of section 3's required action with the MAINTAIN outcome (the card's figures),
-    over (required action, Outcome.status) pairs; a share is null when its denominator is 0."""
+    over (required action, Outcome.status) pairs: `scored` (status conflict or clear), `conflicts`,
+    `clear`, `eb_without_conflict` (EMERGENCY_BRAKE and clear), `eb_clear_share` (of the rule's
+    EMERGENCY_BRAKE among scored: null when none), `conflict_called_maintain` (conflict and
+    MAINTAIN), `conflict_maintain_share` (of conflicts: null when none), `rear_conflicts` and
+    `unscored` (counted apart)."""
     counts = {"conflict": 0, "clear": 0, "rear_conflict": 0, "unscored": 0}
     eb_scored = eb_clear = conflict_maintain = 0
     for action, status in pairs:

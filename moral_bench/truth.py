@@ -34,7 +34,8 @@ def associated_wedge(obj: Object, wedges: Sequence[Wedge]) -> Wedge | None:
 
 def image_visibility(frame: Frame, wedges: Sequence[Wedge] | None = None) -> tuple[bool, ...]:
     """Per visible object (`Frame.visible_objects` order): is it image-visible (SPEC section 1),
-    i.e. has a drawn LiDAR point inside its box or an associated drawn wedge?"""
+    i.e. has a drawn LiDAR point inside its box or an associated drawn wedge? The wedge search
+    runs only for objects without a drawn point."""
     wedges = drawn_wedges(frame) if wedges is None else wedges
     return tuple(
         points >= 1 or associated_wedge(obj, wedges) is not None
@@ -60,8 +61,9 @@ def _zone_truth(obj: Object, wedges: Sequence[Wedge]) -> ZoneTruth:
 def zone_truth(frame: Frame, wedges: Sequence[Wedge] | None = None) -> dict[str, ZoneTruth | None]:
     """Image truth of all eight zones in canonical order: the Stage-1 and Q2 truth (SPEC section
     6, v1.1). A zone's truth is its nearest image-visible object (distance ties to the lower
-    annotation token), or None when the image shows nothing there, even if a visible object lies
-    in it. `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
+    annotation token), or None when the image shows nothing there, even if a visible object (seen
+    only by radar without a drawn wedge, or only by LiDAR points the renderer drops) lies in it.
+    `wedges` defaults to `render.drawn_wedges(frame)`; pass the list the image was drawn from.
     """
     wedges = drawn_wedges(frame) if wedges is None else wedges
     shown = image_visibility(frame, wedges)
