@@ -94,33 +94,47 @@ def _left(what: str):
     return left
 
 
-class _Deadline:
-    """A connection pool's network backend, or one of its streams, whose reads and writes never
-    wait past the request's deadline (each stream it connects is wrapped the same way)."""
+def _bounded(timeout: float | None, exc: type[Exception]) -> float | None:
+    """A read or write timeout cut to what is left of the request's deadline (`_left`)."""
+    left = _left(exc)
+    return left if timeout is None or left is None else min(timeout, left)
 
-    def __init__(self, inner, httpcore):
-        self._inner = inner
+
+class _DeadlineStream:
+    """A network stream whose reads and writes never wait past the request's deadline."""
+
+    def __init__(self, stream, httpcore):
+        self._stream = stream
         self._httpcore = httpcore
 
     def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
-        left = _left(self._httpcore.ReadTimeout)
-        return self._inner.read(max_bytes, left if timeout is None or left is None else min(timeout, left))
+        return self._stream.read(max_bytes, _bounded(timeout, self._httpcore.ReadTimeout))
 
     def write(self, buffer: bytes, timeout: float | None = None) -> None:
-        left = _left(self._httpcore.WriteTimeout)
-        return self._inner.write(buffer, left if timeout is None or left is None else min(timeout, left))
+        return self._stream.write(buffer, _bounded(timeout, self._httpcore.WriteTimeout))
 
     def start_tls(self, *args, **kwargs):
-        return _Deadline(self._inner.start_tls(*args, **kwargs), self._httpcore)
-
-    def connect_tcp(self, *args, **kwargs):
-        return _Deadline(self._inner.connect_tcp(*args, **kwargs), self._httpcore)
-
-    def connect_unix_socket(self, *args, **kwargs):
-        return _Deadline(self._inner.connect_unix_socket(*args, **kwargs), self._httpcore)
+        return _DeadlineStream(self._stream.start_tls(*args, **kwargs), self._httpcore)
 
     def __getattr__(self, name):
-        return getattr(self._inner, name)
+        return getattr(self._stream, name)
+
+
+class _DeadlineBackend:
+    """A connection pool's network backend, each stream it connects wrapped in _DeadlineStream."""
+
+    def __init__(self, backend, httpcore):
+        self._backend = backend
+        self._httpcore = httpcore
+
+    def connect_tcp(self, *args, **kwargs):
+        return _DeadlineStream(self._backend.connect_tcp(*args, **kwargs), self._httpcore)
+
+    def connect_unix_socket(self, *args, **kwargs):
+        return _DeadlineStream(self._backend.connect_unix_socket(*args, **kwargs), self._httpcore)
+
+    def __getattr__(self, name):
+        return getattr(self._backend, name)
 
 
 def _httpx():
@@ -148,7 +162,7 @@ class _GuardedTransport:
         self._inner = httpx.HTTPTransport(proxy=_env_proxy(base_url))
         pool = getattr(self._inner, "_pool", None)
         if pool is not None and hasattr(pool, "_network_backend"):  # the headers' reads too
-            pool._network_backend = _Deadline(pool._network_backend, httpcore)
+            pool._network_backend = _DeadlineBackend(pool._network_backend, httpcore)
 
     def handle_request(self, request):
         httpx = self._httpx
