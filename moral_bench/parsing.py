@@ -387,11 +387,24 @@ def key_lines(text: str, key: str) -> list[KeyLine]:
     return [KeyLine(m.group(0), read(m.group(1))) for m in _KEY_LINES[key].finditer(_lf(text))]
 
 
+def _last_match(lf: str, key: str):
+    """(reading, match) of the last readable `key` line of `lf` (text through _lf), unless a later
+    line names alternatives; None then or when no line reads."""
+    read = _VALUE_READERS[key]
+    for m in reversed(list(_KEY_LINES[key].finditer(lf))):
+        value = read(m.group(1))
+        if value is not None:
+            return value, m
+        if _key_alternatives(key, m.group(1)):
+            break
+    return None
+
+
 def _last_read(text: str, key: str):
-    """The reading of the last readable `key` line, unless a later line names alternatives
-    (then None): `locate` without where it was read."""
-    located = locate(text, key)
-    return None if located is None else located.value
+    """The reading `locate` gives, without where it was read: the scorer's path, which never pays
+    for mapping the line back to the text's offsets."""
+    found = _last_match(_lf(text), key)
+    return None if found is None else found[0]
 
 
 def parse_closer(text: str) -> str | None:
@@ -452,15 +465,8 @@ def locate(text: str, key: str) -> Located | None:
     """The reading parse_closer / parse_action / parse_ranking / parse_approach give for `key`
     (closer, action, ranking, closing_speed, ttc), with the line it was read from; None when
     the key is unread."""
-    read = _VALUE_READERS[key]
-    lf = _lf(text)
-    for m in reversed(list(_KEY_LINES[key].finditer(lf))):
-        value = read(m.group(1))
-        if value is not None:
-            return Located(value, *_origin(text, m.span()))
-        if _key_alternatives(key, m.group(1)):
-            break
-    return None
+    found = _last_match(_lf(text), key)
+    return None if found is None else Located(found[0], *_origin(text, found[1].span()))
 
 
 def locate_zones(text: str) -> dict[str, Located]:
