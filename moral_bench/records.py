@@ -172,9 +172,8 @@ class Object:
 
 def drawn_lidar_mask(points: np.ndarray) -> np.ndarray:
     """Boolean mask of the LiDAR points renderer v1 draws, from an (N, >=3) x, y, z array: 0.2 <= z
-    <= 3.0 m, horizontal range in [1.5, 50] m, ranges compared squared in float64 exactly as
-    `render.lidar_pixels` does (tests hold the two to the same count), so a point counted here is a
-    point painted in the image."""
+    <= 3.0 m, horizontal range in [1.5, 50] m (compared squared in float64). `render.lidar_pixels`
+    paints the points of this very mask, so a point counted here is a point painted in the image."""
     pts = np.asarray(points, dtype=np.float64)
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     r2 = x * x + y * y
