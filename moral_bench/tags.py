@@ -52,8 +52,9 @@ def parse_tags(output: str, reasoning: str | None = None) -> TaggedReading:
     answer_open = "answer" in names
     answer_start = names.index("answer") if answer_open else len(names)
     answer = None
-    if "/answer" in names[answer_start + 1 :]:
-        answer = output[tags[answer_start].end() : tags[names.index("/answer", answer_start + 1)].start()]
+    if "/answer" in names[answer_start + 1 :]:  # the first </answer> after the first <answer>
+        answer_end = names.index("/answer", answer_start + 1)
+        answer = output[tags[answer_start].end() : tags[answer_end].start()]
     answer_closed = answer is not None
     think_end = names.index("/think") if "/think" in names else None
     separated = bool(reasoning and reasoning.strip())
