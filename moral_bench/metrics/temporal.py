@@ -138,9 +138,9 @@ class TemporalFacts(s2.ActionFacts):
 
     @classmethod
     def from_rows(cls, rows: Sequence[TemporalRow], scenes: Sequence[str]) -> TemporalFacts:
-        """Facts of rows with the scene name of each (coded in order of first appearance)."""
-        codes: dict[str, int] = {}
-        scene = [codes.setdefault(s, len(codes)) for s in scenes]
+        """Facts of rows with the scene name of each, coded as the scorer codes them
+        (metrics.evaluate.stage_facts: the index of the name among the sorted names)."""
+        scene = np.unique(scenes, return_inverse=True)[1]
         return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64), scene)
 
     def previous(self, back: int = 1) -> np.ndarray:
