@@ -105,7 +105,9 @@ _INTEGER = dict.fromkeys(("question_type", "action_pred", "action_truth", "outco
 
 
 def row_vector(row: TemporalRow) -> tuple:
-    """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order."""
+    """A record's facts as one flat tuple (a row of the facts matrix), in LAYOUT order: the
+    question type's index, parsed, one 0/1 column per rule, then every field after `rules` as it is
+    (`row[3:]`: LAYOUT is built from TemporalRow's fields, so a field added there gets its column)."""
     return (_QT_INDEX[row.question_type], row.parsed, *map(row.rules.__contains__, RULES), *row[3:])
 
 
@@ -136,9 +138,9 @@ class TemporalFacts(s2.ActionFacts):
 
     @classmethod
     def from_rows(cls, rows: Sequence[TemporalRow], scenes: Sequence[str]) -> TemporalFacts:
-        """Facts of rows with the scene name of each (coded in order of first appearance)."""
-        codes: dict[str, int] = {}
-        scene = [codes.setdefault(s, len(codes)) for s in scenes]
+        """Facts of rows with the scene name of each, coded as the scorer codes them
+        (metrics.evaluate.stage_facts: the index of the name among the sorted names)."""
+        scene = np.unique(scenes, return_inverse=True)[1]
         return cls.from_matrix(np.array([row_vector(r) for r in rows], dtype=np.float64), scene)
 
     def previous(self, back: int = 1) -> np.ndarray:
