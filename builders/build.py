@@ -235,10 +235,12 @@ def _sum_endpoints(deltas: Iterable[Mapping[str, Mapping[str, int]]]) -> dict[st
 
 def _dropping_bad(items: Iterable, skipped: list[BadFrame]) -> Iterator:
     """The items that are not BadFrames, as they come; BadFrames go to `skipped` (once per token)."""
+    seen = {b.sample_token for b in skipped}  # a set: a source may have thousands of bad keyframes
     for item in items:
         if not isinstance(item, BadFrame):
             yield item
-        elif all(b.sample_token != item.sample_token for b in skipped):
+        elif item.sample_token not in seen:
+            seen.add(item.sample_token)
             skipped.append(item)
 
 
