@@ -231,8 +231,10 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[Variant, ...]:
     if unknown:
         import difflib
 
-        hints = [f"{n!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(n, BY_NAME, 1)) else repr(n)
-                 for n in unknown]  # fmt: skip
+        hints = []
+        for n in unknown:
+            close = difflib.get_close_matches(n, BY_NAME, 1)
+            hints.append(f"{n!r} (did you mean {close[0]!r}?)" if close else repr(n))
         raise BadInput(f"--variants: unknown variant {', '.join(hints)}; known: all, {', '.join(BY_NAME)}")
     wanted = set(names)
     return tuple(v for v in REGISTRY if v.name in wanted)
