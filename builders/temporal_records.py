@@ -289,11 +289,14 @@ def temporal_questions(kf: Keyframe, seed: int) -> list[TemporalQuestion]:
         if f.path_threat and f.action == EB
     ]
     shared = _Shared(
-        kf, facts, before, context,
-        tuple(f.object_id for o, f in eb_now if o.instance_token in confirmed),
-        tuple(f.object_id for o, f in eb_now if o.instance_token not in confirmed),
-        temporal.confirmed_action(previous, current),
-    )  # fmt: skip
+        kf=kf,
+        facts=facts,
+        before=before,
+        context=context,
+        confirmed_ids=tuple(f.object_id for o, f in eb_now if o.instance_token in confirmed),
+        dropped_ids=tuple(f.object_id for o, f in eb_now if o.instance_token not in confirmed),
+        confirmed_action=temporal.confirmed_action(previous, current),
+    )
     return [_question(shared, qt, k, track, seed) for qt, k, track in asks]
 
 
