@@ -131,9 +131,18 @@ def build_dataset(
         # before the pool forks, so its workers start that way too; restored for the caller
         stack.callback(worker.single_threaded())
         init = WorkerInit(
-            str(dataroot), version, config.teacher, options, config.seed, str(spill_dir), scene_splits,
-            config.skip_bad_frames, config.variant_names, config.temporal, index_dir,
-        )  # fmt: skip
+            dataroot=str(dataroot),
+            version=version,
+            teacher=config.teacher,
+            options=options,
+            seed=config.seed,
+            spill_dir=str(spill_dir),
+            splits=scene_splits,
+            skip_bad_frames=config.skip_bad_frames,
+            variant_names=config.variant_names,
+            temporal=config.temporal,
+            index_dir=index_dir,
+        )
         local = Worker(init, source, teacher) if workers == 1 and config.engine == "local" else None
         runner = _make_runner(config.engine, config.ray_address, workers, init, local, config.progress)
         stack.callback(runner.close)
