@@ -215,8 +215,8 @@ def _add_sweeps(tables: dict) -> None:
                     poses[a["ego_pose_token"]], poses[b["ego_pose_token"]], j / rate / gap, token, ts
                 )
                 tables["ego_pose"].append(pose)
-                chain.append(dict(a, token=token, sample_token=b["sample_token"], ego_pose_token=token,
-                                  timestamp=ts, is_key_frame=False))  # fmt: skip
+                sweep = dict(a, token=token, sample_token=b["sample_token"], ego_pose_token=token)
+                chain.append(dict(sweep, timestamp=ts, is_key_frame=False))
             chain.append(b)
         for i, r in enumerate(chain):
             r["prev"] = chain[i - 1]["token"] if i else ""
