@@ -68,8 +68,7 @@ def _stage2_value(row: s2.Stage2Row) -> float:
     if qt == "approach_rate":
         return float(row.ttc_ok)
     if qt == "zone_grounding":
-        den = 2 * row.tp + row.fp + row.fn
-        return 2 * row.tp / den if den else 1.0
+        return s1.ZoneCounts(row.tp, row.fp, row.fn).f1  # the record's zone F1, as Stage 1 defines it
     if qt == "threat_ranking":
         return float(row.top1_ok)
     return float(row.parsed and not row.rules)
