@@ -44,7 +44,10 @@ def metric_names(stage: str) -> list[str]:
     for m in metrics_for(stage):
         if m.kind == "matrix":
             continue
-        out.extend(f"{m.name}.{part}" for part in _PARTS[m.kind]) if m.kind in _PARTS else out.append(m.name)
+        if m.kind in _PARTS:
+            out.extend(f"{m.name}.{part}" for part in _PARTS[m.kind])
+        else:
+            out.append(m.name)
     return out
 
 
@@ -201,12 +204,13 @@ def _yaml_source(spec: LmmsSpec, stage: str, shards: list[str], max_new_tokens: 
         "  until: []",
         "metric_list:",
     ]
+    direction = {m.name: m.direction for m in metrics_for(stage)}
     for name in metric_names(stage):
-        direction = {m.name: m.direction for m in metrics_for(stage)}[name.split(".")[0]]
+        lower = direction[name.split(".")[0]] == "lower"  # a band or action part: its metric's
         lines += [
             f"  - metric: {q(name)}",
             f"    aggregation: !function {module}.{_python_name(name)}",
-            f"    higher_is_better: {'false' if direction == 'lower' else 'true'}",
+            f"    higher_is_better: {'false' if lower else 'true'}",
         ]
     lines += [
         "metadata:",
