@@ -308,6 +308,30 @@ def test_oracle_provider_scores_what_the_oracle_baseline_scores(request, tmp_pat
     assert values == {1.0}  # every record's mechanical check right
 
 
+def test_a_records_value_is_its_mechanical_check_on_a_wrong_answer_too(dataset, tmp_path):
+    """The all-occupied baseline reads every queried zone occupied: a Q2 record's value is its
+    zone F1 counted by hand from the truth (2 TP / (2 TP + FP), no FN), strictly between 0 and 1
+    where the truth holds an empty and an occupied query zone; the oracle's is 1 throughout."""
+    from moral_bench.baselines.harnesses.facts import RecordScorer
+
+    records = RecordScorer(dataset, "stage2", "test")
+    preds = write_reference_predictions(
+        dataset, "stage2", "test", "constant:all_occupied", tmp_path / "all.jsonl"
+    )
+    outputs = {line["id"]: line["output"] for line in map(json.loads, preds.read_text().splitlines())}
+    partial = 0
+    for truth in records.truths:
+        assert records.facts(truth.id, ORACLE["stage2"](truth))["value"] == 1.0
+        if truth.question_type != "zone_grounding":
+            continue
+        tp = sum(truth.zones.get(z) is not None for z in truth.query_zones)
+        fp = len(truth.query_zones) - tp
+        expected = 2 * tp / (2 * tp + fp) if tp + fp else 1.0
+        assert records.facts(truth.id, outputs[truth.id])["value"] == pytest.approx(expected)
+        partial += 0.0 < expected < 1.0
+    assert partial  # the fixture holds Q2 records the baseline gets partly right
+
+
 @pytest.mark.parametrize("config", ["stage2", "stage2-temporal"])
 def test_a_served_model_gets_the_paper_decoding_and_predicts_prompt(request, tmp_path, monkeypatch, config):
     """Over inspect's OpenAI-compatible provider (a vLLM server's API) against a local server:
