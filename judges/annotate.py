@@ -155,8 +155,6 @@ def read_ratings(path: str | Path) -> list[dict]:
 def ratings_validator():
     """The jsonschema validator of schemas/ratings.schema.json, generated from `Rating` (read once:
     the server checks every rating it receives; its messages name the field and the rule)."""
-    from importlib import resources
-
     import jsonschema
 
     schema = json.loads(resources.files("moral_bench.schemas").joinpath("ratings.schema.json").read_text())
