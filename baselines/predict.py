@@ -98,21 +98,24 @@ def model_inputs(
     dataset: str | Path, config: str, split: str, condition: str, only: set[str] | None = None
 ) -> Iterator[ModelInput]:
     """The split's records as ModelInputs for the condition, streamed in dataset order; `only`: just
-    these ids (None: all). A variant config (docs/variants.md) takes its stage's inputs."""
+    these ids, read no further than the last of them (None: all). A variant config
+    (docs/variants.md) takes its stage's inputs."""
     stage = base_config(config)
     if stage not in DEFAULT_MAX_NEW_TOKENS:
         raise BadInput(f"--config must be {CONFIG_CHOICES}, got {config!r}")
     cameras = FrameCameras(dataset, split) if check_condition(condition, stage) == "A" else None
     left = None if only is None else set(only)
+    if left is not None and not left:
+        return
     for row in open_dataset(dataset).rows(config, split, INPUT_COLUMNS[stage], batch_size=32):
         if left is not None:
-            if not left:
-                return
             if row["id"] not in left:
                 continue
             left.discard(row["id"])
         frame = cameras.get(row.get("frame_id")) if cameras is not None else None
         yield build_input(row, stage, condition, frame)
+        if left is not None and not left:
+            return  # the last id found: no further row (a next batch of images) is read
 
 
 # --- the predictions file ----------------------------------------------------------------------

@@ -189,6 +189,30 @@ def test_condition_inputs(dataset):
         conditions.build_input(row, "stage2", "E")
 
 
+def test_model_inputs_read_no_row_past_the_last_wanted_id(dataset, monkeypatch):
+    """`only` stops the stream at its last id (a further row can mean a further batch of images
+    read) and an empty set reads none."""
+    from moral_bench.baselines.predict import model_inputs
+    from moral_bench.dataset import DatasetFolder
+
+    ids = [row["id"] for row in open_dataset(dataset).rows("stage2", "test", ["id"])]
+    assert len(ids) >= 2
+    read: list[str] = []
+    rows = DatasetFolder.rows
+
+    def counted(self, *args, **kwargs):
+        for row in rows(self, *args, **kwargs):
+            read.append(row["id"])
+            yield row
+
+    monkeypatch.setattr(DatasetFolder, "rows", counted)
+    assert [m.id for m in model_inputs(dataset, "stage2", "test", "B", only={ids[0]})] == ids[:1]
+    assert read == ids[:1]
+    read.clear()
+    assert list(model_inputs(dataset, "stage2", "test", "B", only=set())) == []
+    assert read == []
+
+
 def test_frame_cameras_lookup_across_row_groups(dataset):
     from moral_bench.baselines.predict import FrameCameras
 
