@@ -1,10 +1,8 @@
 """The leaderboard's tables in paper order: Tables I-VI beside the paper's rows, the Temporal
 table, Table VII (paired differences) and VIII (robustness). Each is a renderer-neutral `Table`
 (table_model.py) built in paper_tables.py, temporal_table.py or difference_tables.py; this module
-is the public face and re-exports what callers use.
+is the public face and re-exports what callers use (`__all__`).
 """
-
-# ruff: noqa: F401
 
 from __future__ import annotations
 
@@ -36,6 +34,33 @@ from moral_bench.leaderboard.robustness import RobustnessTable
 from moral_bench.leaderboard.store import Store
 from moral_bench.leaderboard.table_model import DASH, Cell, Table
 from moral_bench.leaderboard.temporal_table import table_temporal
+
+__all__ = [
+    "DASH",
+    "DIFFERENCE_METRICS",
+    "SPEC_REFERENCES",
+    "Cell",
+    "Table",
+    "build_tables",
+    "latex_document",
+    "markdown_document",
+    "micro_f1_range",
+    "not_micro",
+    "paper_basis",
+    "robustness_tables",
+    "table_conditions",
+    "table_differences",
+    "table_edge",
+    "table_grounding",
+    "table_human",
+    "table_judge",
+    "table_readability",
+    "table_robustness",
+    "table_safety",
+    "table_temporal",
+    "to_latex",
+    "to_markdown",
+]
 
 
 def build_tables(
