@@ -62,7 +62,7 @@ Compare = Callable[[dict, dict], dict]
 FEW_CLUSTERS_NOTE = f"not marked: fewer than {FEW_CLUSTERS} scenes (few_clusters)"
 
 
-def _robustness_cell(cell: rb.Cell | None, p_value: float | None = None) -> Cell:
+def _paired_difference(cell: rb.Cell | None, p_value: float | None = None) -> Cell:
     """A paired difference new - old (variant - clean, or X - Y), marked SIGNIFICANT as the cell says;
     the tooltip gives both values, the interval with its unit, the p-value and why nothing is marked."""
     if cell is None or cell.difference is None:
@@ -81,7 +81,7 @@ def _robustness_cell(cell: rb.Cell | None, p_value: float | None = None) -> Cell
 
 def _difference_cell(entry: dict | None, unit: str, few: bool) -> Cell:
     """compare's entry of one metric (B - A) with its p-value."""
-    return _robustness_cell(rb.paired_cell(entry, unit, few), (entry or {}).get("p_value"))
+    return _paired_difference(rb.paired_cell(entry, unit, few), (entry or {}).get("p_value"))
 
 
 def _compared(result: dict, metric: str) -> dict | None:
@@ -162,7 +162,7 @@ def table_robustness(rt: rb.RobustnessTable) -> Table:
             text_cell(run),
             text_cell(metric),
             measured(clean, 3),
-            *(_robustness_cell(c) for c in cells),
+            *(_paired_difference(c) for c in cells),
             where_cell(where),
         )
         rows.append(Row("measured", row, where))

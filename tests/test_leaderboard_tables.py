@@ -894,7 +894,7 @@ def test_robustness_marks_nothing_with_few_scenes(monkeypatch):
     few = dict(variant, provenance=dict(variant["provenance"], few_clusters=True, bootstrap_clusters=7))
     cell = robustness_mod.variant_cells(clean, few, ["zone_f1"])["zone_f1"]
     assert (cell.significant, cell.few_clusters) == (False, True)
-    shown = difference_tables_mod._robustness_cell(cell)
+    shown = difference_tables_mod._paired_difference(cell)
     assert shown.text == "-0.500"
     assert shown.title == (
         "0.500 - 1.000; paired 95% scene-bootstrap interval [-0.700, -0.300]; not marked: fewer than 10 "
