@@ -1,7 +1,7 @@
 """Benchmark `build --temporal`: its cost per record against a single-frame record, and the
 rule-vs-outcome agreement (SPEC section 14) on a synthetic build.
 
-    .venv/bin/python benchmarks/temporal.py [--scenes 10] [--samples-per-scene 20] [--workers 1]
+    .venv/bin/python benchmarks/temporal.py [--scenes 10] [--samples-per-scene 20] [--workers 1] [--steps 40]
 
 A synthetic source is written once; then the same build runs twice in this process, without and
 with --temporal (template teacher, every keyframe kept), and the script prints:
@@ -77,6 +77,7 @@ def step_costs(source_dir: Path, limit: int) -> dict[str, float]:
 
 def decision_agreement(root: Path) -> dict:
     """rule_outcome_agreement over the stage2 decision records of every split (truth_outcome)."""
+    decision = spec.QUESTION_TYPES.index("decision")
     out = {}
     for split in select.SPLITS:
         pairs = []
@@ -84,7 +85,6 @@ def decision_agreement(root: Path) -> dict:
             table = pq.read_table(
                 shard, columns=["question_type", "truth_action", "truth_outcome"]
             ).to_pylist()
-            decision = spec.QUESTION_TYPES.index("decision")
             pairs += [
                 (r["truth_action"], r["truth_outcome"]) for r in table if r["question_type"] == decision
             ]
