@@ -39,7 +39,7 @@ def _fmt(value) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--samples-per-scene", type=int, default=20)
     parser.add_argument("--out", type=Path, default=Path("/tmp/temporal-bench"))
