@@ -212,7 +212,7 @@ def print_model(builds: dict[str, dict], index_s: float, frames: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataroot", type=Path, required=True)
-    ap.add_argument("--scenes", type=int, default=850)
+    ap.add_argument("--scenes", type=int, default=850, help="a multiple of 10 up to 850 (synth_trainval)")
     ap.add_argument("--frames", type=int, default=10_000)
     ap.add_argument("--runs", nargs="+", default=["local:1", "local:2", "ray:2"])
     ap.add_argument(
