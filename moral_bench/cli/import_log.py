@@ -24,8 +24,8 @@ from moral_bench.cli.options import out_option
 )
 @click.option("--allow-missing", is_flag=True, help="Import a run of part of the split (e.g. --limit).")
 def command(log, out, fmt, dataset, allow_missing):
-    """Write the predictions of an inspect_ai log (.eval or .json) of moral_bench/stage1 or stage2,
-    or of an lmms-eval samples file (--log_samples) of a `moral-bench lmms-task` folder.
+    """Write the predictions of an inspect_ai log (.eval or .json) of moral_bench/stage1, stage2 or
+    stage2_temporal, or of an lmms-eval samples file (--log_samples) of a `moral-bench lmms-task` folder.
 
     The record ids are kept and the lines come in dataset order; the sidecar names the condition,
     model, provider, decoding and the harness (its version, the log's SHA-256, the task, the
